@@ -1,0 +1,189 @@
+//! Torque to PWM duty for the two DC motors: torque split, motor model with
+//! back-EMF, battery-voltage compensation, deadband compensation, clamping
+//! and quantisation to PWM counts.
+
+use crate::linalg::sgn;
+
+/// A DC gear-motor, one per wheel (datasheet-style numbers, SI).
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+#[cfg_attr(feature = "serde", serde(default, deny_unknown_fields))]
+pub struct MotorParams {
+    /// Winding resistance `R` [ohm].
+    pub resistance_ohm: f64,
+    /// Torque constant `K_t` at the motor shaft [N m / A].
+    pub torque_constant_nm_per_a: f64,
+    /// Back-EMF constant `K_e` at the motor shaft [V s / rad].
+    pub back_emf_v_s_per_rad: f64,
+    /// Gear ratio `N` (motor turns per wheel turn).
+    pub gear_ratio: f64,
+    /// Gearbox efficiency in (0, 1].
+    pub gear_efficiency: f64,
+}
+
+impl Default for MotorParams {
+    /// A 12 V 30:1 37 mm brushed gear-motor (Pololu 37D class: stall 5.5 A,
+    /// 1.37 N m at the output, 330 rpm free): `R = 12/5.5`,
+    /// `K_t = 1.37/(30 * 5.5)`, `K_e = 12/(330 * 30 * 2 pi / 60)`.
+    fn default() -> Self {
+        Self {
+            resistance_ohm: 12.0 / 5.5,
+            torque_constant_nm_per_a: 1.37 / (30.0 * 5.5),
+            back_emf_v_s_per_rad: 12.0 / (330.0 * 30.0 * core::f64::consts::PI / 30.0),
+            gear_ratio: 30.0,
+            gear_efficiency: 1.0,
+        }
+    }
+}
+
+/// How torque commands become PWM duty.
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+#[cfg_attr(feature = "serde", serde(default, deny_unknown_fields))]
+pub struct DriveConfig {
+    /// The motor model used for the inversion.
+    pub motor: MotorParams,
+    /// Largest |duty| commanded, in (0, 1].
+    pub duty_max: f64,
+    /// Duty added in the direction of motion to cross the driver/motor
+    /// deadband (calibrated), in [0, 1).
+    pub deadband_duty: f64,
+    /// PWM counts at full duty (timer top), >= 1.
+    pub pwm_resolution_counts: u32,
+    /// Divide by the measured battery voltage (true) or by `nominal_battery_v`.
+    pub battery_compensation: bool,
+    /// Battery voltage assumed without compensation [V].
+    pub nominal_battery_v: f64,
+    /// Include the back-EMF term `K_e omega_m` in the voltage.
+    pub back_emf_compensation: bool,
+}
+
+impl Default for DriveConfig {
+    fn default() -> Self {
+        Self {
+            motor: MotorParams::default(),
+            duty_max: 0.95,
+            deadband_duty: 0.0,
+            pwm_resolution_counts: 1000,
+            battery_compensation: true,
+            nominal_battery_v: 12.0,
+            back_emf_compensation: true,
+        }
+    }
+}
+
+/// The drive command for both wheels.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct DutyCommand {
+    /// Per-wheel torque `[left, right]` [N m].
+    pub wheel_torque_nm: [f64; 2],
+    /// Per-motor terminal voltage asked for `[left, right]` [V].
+    pub voltage_v: [f64; 2],
+    /// Duty after deadband compensation and clamping, in [-duty_max, duty_max].
+    pub duty: [f64; 2],
+    /// Duty as integer PWM counts (sign gives the direction).
+    pub counts: [i32; 2],
+    /// True when either side was clamped at `duty_max`.
+    pub saturated: bool,
+}
+
+impl DriveConfig {
+    /// Map a total torque `u_nm` [N m] and a yaw differential `yaw_nm` [N m]
+    /// (right minus left, default 0) to duty. `wheel_speed_rad_s` is each
+    /// wheel's speed relative to the body [rad/s] (for back-EMF),
+    /// `battery_v` the measured battery voltage [V].
+    pub fn torque_to_duty(
+        &self,
+        u_nm: f64,
+        yaw_nm: f64,
+        wheel_speed_rad_s: [f64; 2],
+        battery_v: f64,
+    ) -> DutyCommand {
+        let m = &self.motor;
+        let supply = if self.battery_compensation && battery_v.is_finite() && battery_v > 0.0 {
+            battery_v
+        } else {
+            self.nominal_battery_v
+        };
+        let wheel = [0.5 * (u_nm - yaw_nm), 0.5 * (u_nm + yaw_nm)];
+        let mut out = DutyCommand {
+            wheel_torque_nm: wheel,
+            ..Default::default()
+        };
+        let top = self.pwm_resolution_counts.max(1) as f64;
+        for i in 0..2 {
+            let tau_m = wheel[i] / (m.gear_ratio * m.gear_efficiency);
+            let omega_m = m.gear_ratio * wheel_speed_rad_s[i];
+            let emf = if self.back_emf_compensation {
+                m.back_emf_v_s_per_rad * omega_m
+            } else {
+                0.0
+            };
+            let v = m.resistance_ohm * tau_m / m.torque_constant_nm_per_a + emf;
+            out.voltage_v[i] = v;
+            let mut d = v / supply;
+            if d != 0.0 {
+                d += sgn(d) * self.deadband_duty;
+            }
+            if !d.is_finite() {
+                d = 0.0;
+            }
+            if d > self.duty_max {
+                d = self.duty_max;
+                out.saturated = true;
+            } else if d < -self.duty_max {
+                d = -self.duty_max;
+                out.saturated = true;
+            }
+            out.duty[i] = d;
+            out.counts[i] = libm::round(d * top) as i32;
+        }
+        out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn stall_inversion_closed_form() {
+        let cfg = DriveConfig {
+            duty_max: 1.0,
+            ..Default::default()
+        };
+        // total 1.37 N m -> 0.685 N m per wheel -> half stall -> 6 V of 12 V
+        let d = cfg.torque_to_duty(1.37, 0.0, [0.0, 0.0], 12.0);
+        assert!((d.duty[0] - 0.5).abs() < 1e-12);
+        assert!((d.duty[1] - 0.5).abs() < 1e-12);
+        assert_eq!(d.counts, [500, 500]);
+        // free speed at full voltage -> duty 1 with zero torque
+        let free = 330.0 * core::f64::consts::PI / 30.0;
+        let d = cfg.torque_to_duty(0.0, 0.0, [free, free], 12.0);
+        assert!((d.duty[0] - 1.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn battery_compensation_and_clamp() {
+        let cfg = DriveConfig::default();
+        let a = cfg.torque_to_duty(1.0, 0.0, [0.0; 2], 12.0);
+        let b = cfg.torque_to_duty(1.0, 0.0, [0.0; 2], 10.0);
+        assert!((b.duty[0] / a.duty[0] - 1.2).abs() < 1e-12);
+        let c = cfg.torque_to_duty(100.0, 0.0, [0.0; 2], 12.0);
+        assert!(c.saturated && c.duty[0] == 0.95);
+        let y = cfg.torque_to_duty(0.0, 0.2, [0.0; 2], 12.0);
+        assert!(y.wheel_torque_nm[0] == -0.1 && y.wheel_torque_nm[1] == 0.1);
+    }
+
+    #[test]
+    fn deadband_adds_in_direction_of_motion() {
+        let cfg = DriveConfig {
+            deadband_duty: 0.05,
+            ..Default::default()
+        };
+        let z = cfg.torque_to_duty(0.0, 0.0, [0.0; 2], 12.0);
+        assert_eq!(z.duty, [0.0, 0.0]);
+        let n = cfg.torque_to_duty(-0.137, 0.0, [0.0; 2], 12.0);
+        assert!((n.duty[0] - (-0.05 - 0.05)).abs() < 1e-12);
+    }
+}

@@ -1,0 +1,232 @@
+//! State estimation from the wheel encoders and the IMU: a complementary
+//! filter for the pitch, the gyro for the pitch rate, and the encoders (plus
+//! the pitch, since they measure the wheel relative to the body) for the
+//! position, differentiated and low-pass filtered for the speed.
+
+use core::f64::consts::PI;
+
+/// Estimator configuration (SI).
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+#[cfg_attr(feature = "serde", serde(default, deny_unknown_fields))]
+pub struct EstimatorConfig {
+    /// Wheel radius [m].
+    pub wheel_radius_m: f64,
+    /// Gear ratio (motor turns per wheel turn); encoders sit on the motor shaft.
+    pub gear_ratio: f64,
+    /// Encoder counts per motor revolution (after quadrature decoding).
+    pub encoder_counts_per_rev: f64,
+    /// Sign applied to each encoder `[left, right]` so that forward travel counts up.
+    pub encoder_sign: [f64; 2],
+    /// Sign applied to the gyro pitch channel so that it reads `+thetadot`.
+    pub gyro_sign: f64,
+    /// Gyro pitch-rate bias to subtract [rad/s] (from start-up calibration).
+    pub gyro_bias_rad_s: f64,
+    /// Complementary-filter time constant [s]: below `1/tau` the
+    /// accelerometer angle wins, above it the integrated gyro.
+    pub complementary_tau_s: f64,
+    /// Cut-off of the first-order low-pass on the differentiated speed [Hz].
+    pub speed_cutoff_hz: f64,
+}
+
+impl Default for EstimatorConfig {
+    fn default() -> Self {
+        Self {
+            wheel_radius_m: 0.08,
+            gear_ratio: 30.0,
+            encoder_counts_per_rev: 64.0,
+            encoder_sign: [1.0, 1.0],
+            gyro_sign: 1.0,
+            gyro_bias_rad_s: 0.0,
+            complementary_tau_s: 0.5,
+            speed_cutoff_hz: 30.0,
+        }
+    }
+}
+
+/// One tick of raw sensor data as the MCU reports it.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct SensorSample {
+    /// Encoder counts `[left, right]` (cumulative, wrapping i32).
+    pub encoder_counts: [i32; 2],
+    /// Gyro `[x, y, z]` [rad/s]; `y` is the pitch axis.
+    pub gyro_rad_s: [f64; 3],
+    /// Accelerometer `[x, y, z]` [m/s^2], body frame: `x` forward, `z` up the body.
+    pub accel_mps2: [f64; 3],
+    /// Battery voltage [V].
+    pub battery_v: f64,
+}
+
+/// The estimated state and the wheel speeds used for back-EMF.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Estimate {
+    /// `[x, xdot, theta, thetadot]` [m, m/s, rad, rad/s].
+    pub state: [f64; 4],
+    /// Each wheel's speed relative to the body `[left, right]` [rad/s].
+    pub wheel_speed_rad_s: [f64; 2],
+}
+
+/// Complementary-filter estimator. No allocation.
+#[derive(Debug, Clone)]
+pub struct Estimator {
+    cfg: EstimatorConfig,
+    period_s: f64,
+    alpha: f64,
+    beta: f64,
+    counts_to_rad: f64,
+    initialised: bool,
+    theta: f64,
+    speed: f64,
+    last_x: f64,
+    last_wheel: [f64; 2],
+    wheel_speed: [f64; 2],
+    origin: [i32; 2],
+}
+
+impl Estimator {
+    /// An estimator for loop period `period_s` [s].
+    pub fn new(cfg: EstimatorConfig, period_s: f64) -> Self {
+        let tau = cfg.complementary_tau_s;
+        Self {
+            alpha: tau / (tau + period_s),
+            beta: 1.0 - libm::exp(-2.0 * PI * cfg.speed_cutoff_hz * period_s),
+            counts_to_rad: 2.0 * PI / (cfg.encoder_counts_per_rev * cfg.gear_ratio),
+            cfg,
+            period_s,
+            initialised: false,
+            theta: 0.0,
+            speed: 0.0,
+            last_x: 0.0,
+            last_wheel: [0.0; 2],
+            wheel_speed: [0.0; 2],
+            origin: [0; 2],
+        }
+    }
+
+    /// Start again: the next sample sets the position origin and the pitch.
+    pub fn reset(&mut self) {
+        self.initialised = false;
+    }
+
+    /// Set the gyro bias [rad/s], e.g. after [`GyroCalibrator`] has finished.
+    pub fn set_gyro_bias(&mut self, bias_rad_s: f64) {
+        self.cfg.gyro_bias_rad_s = bias_rad_s;
+    }
+
+    /// Pitch from the accelerometer alone [rad].
+    pub fn accel_pitch(accel: &[f64; 3]) -> f64 {
+        libm::atan2(-accel[0], accel[2])
+    }
+
+    /// Update with one sample; returns the estimate.
+    pub fn update(&mut self, s: &SensorSample) -> Estimate {
+        let rate = self.cfg.gyro_sign * s.gyro_rad_s[1] - self.cfg.gyro_bias_rad_s;
+        let th_acc = Self::accel_pitch(&s.accel_mps2);
+        if !self.initialised {
+            self.origin = s.encoder_counts;
+        }
+        let mut wheel = [0.0; 2];
+        for (i, w) in wheel.iter_mut().enumerate() {
+            let d = s.encoder_counts[i].wrapping_sub(self.origin[i]);
+            *w = self.cfg.encoder_sign[i] * d as f64 * self.counts_to_rad;
+        }
+        if !self.initialised {
+            self.theta = th_acc;
+            self.speed = 0.0;
+            self.wheel_speed = [0.0; 2];
+        } else {
+            self.theta =
+                self.alpha * (self.theta + self.period_s * rate) + (1.0 - self.alpha) * th_acc;
+        }
+        let x = self.cfg.wheel_radius_m * (0.5 * (wheel[0] + wheel[1]) + self.theta);
+        if self.initialised {
+            let raw = (x - self.last_x) / self.period_s;
+            self.speed += self.beta * (raw - self.speed);
+            for i in 0..2 {
+                let raw = (wheel[i] - self.last_wheel[i]) / self.period_s;
+                self.wheel_speed[i] += self.beta * (raw - self.wheel_speed[i]);
+            }
+        }
+        self.initialised = true;
+        self.last_x = x;
+        self.last_wheel = wheel;
+        Estimate {
+            state: [x, self.speed, self.theta, rate],
+            wheel_speed_rad_s: self.wheel_speed,
+        }
+    }
+}
+
+/// Averages the gyro pitch channel while the robot is held still.
+#[derive(Debug, Clone, Default)]
+pub struct GyroCalibrator {
+    sum: f64,
+    n: u32,
+}
+
+impl GyroCalibrator {
+    /// Add one still sample [rad/s] (already multiplied by the gyro sign).
+    pub fn add(&mut self, pitch_rate_rad_s: f64) {
+        self.sum += pitch_rate_rad_s;
+        self.n += 1;
+    }
+    /// Samples so far.
+    pub fn count(&self) -> u32 {
+        self.n
+    }
+    /// Mean bias [rad/s], or `None` before any sample.
+    pub fn bias(&self) -> Option<f64> {
+        if self.n == 0 {
+            None
+        } else {
+            Some(self.sum / self.n as f64)
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn static_tilt_from_accelerometer() {
+        let mut e = Estimator::new(EstimatorConfig::default(), 0.001);
+        let th: f64 = 0.1;
+        let g = 9.81;
+        let s = SensorSample {
+            accel_mps2: [-g * th.sin(), 0.0, g * th.cos()],
+            ..Default::default()
+        };
+        let est = e.update(&s);
+        assert!((est.state[2] - th).abs() < 1e-12);
+        // x = r * theta when the wheel has not turned relative to the body
+        assert!((est.state[0] - 0.08 * th).abs() < 1e-12);
+    }
+
+    #[test]
+    fn encoder_counts_to_position() {
+        let cfg = EstimatorConfig::default();
+        let mut e = Estimator::new(cfg, 0.001);
+        let up = SensorSample {
+            accel_mps2: [0.0, 0.0, 9.81],
+            ..Default::default()
+        };
+        e.update(&up);
+        // one full wheel turn
+        let n = (cfg.encoder_counts_per_rev * cfg.gear_ratio) as i32;
+        let est = e.update(&SensorSample {
+            encoder_counts: [n, n],
+            ..up
+        });
+        assert!((est.state[0] - 2.0 * PI * 0.08).abs() < 1e-12);
+    }
+
+    #[test]
+    fn calibrator_mean() {
+        let mut c = GyroCalibrator::default();
+        assert!(c.bias().is_none());
+        c.add(0.01);
+        c.add(0.03);
+        assert!((c.bias().unwrap() - 0.02).abs() < 1e-15);
+    }
+}
