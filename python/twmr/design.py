@@ -1,0 +1,697 @@
+"""Offline design for the two-wheeled robot: model, linearisation, LQR, ISMC gains.
+
+Everything here follows ``shared/reference/paper-model.md`` (the spec) and
+``docs/ALGORITHMS.md`` sections 1-2. All quantities are SI: metres, seconds,
+kilograms, radians, newtons, newton-metres.
+
+State ``x = [x, xdot, theta, thetadot]`` in [m, m/s, rad, rad/s]; input ``u`` is the
+total wheel torque [N m]; the nominal law is ``u0 = -k^T (x - x_r) + gamma_c``.
+
+Only numpy and scipy are used; nothing from the compiled ``twmr._core``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, fields
+from typing import Any
+
+import numpy as np
+import scipy.linalg
+
+__all__ = [
+    "DesignError",
+    "LqrDesign",
+    "RobotModel",
+    "SwitchingGain",
+    "UnstableGainsError",
+    "a43_over_b4",
+    "check_hurwitz",
+    "closed_loop_poles",
+    "discretize",
+    "gamma_c_equilibrium",
+    "gamma_c_travel",
+    "linearize",
+    "lqr",
+    "position_error_per_lean",
+    "switching_gain",
+    "theta_r_travel",
+    "unmatched_factor",
+]
+
+STATE_DIM = 4
+"""Length of the state vector ``[x, xdot, theta, thetadot]``."""
+
+
+class DesignError(ValueError):
+    """A design input is invalid; the message names the input and what is allowed."""
+
+
+class UnstableGainsError(DesignError):
+    """The gains do not make ``A0 - g0 k^T`` Hurwitz.
+
+    Attributes
+    ----------
+    poles : numpy.ndarray
+        Closed-loop poles [1/s] (complex, shape ``(4,)``) that were found.
+    """
+
+    def __init__(self, message: str, poles: np.ndarray) -> None:
+        super().__init__(message)
+        self.poles: np.ndarray = np.asarray(poles, dtype=complex)
+
+
+# ----------------------------------------------------------------------------------------
+# validation helpers
+
+
+def _finite_float(value: Any, name: str) -> float:
+    """Return ``value`` as a float, or raise DesignError if it is not a finite real number."""
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise DesignError(f"{name} must be a finite real number, got {value!r}")
+    result = float(value)
+    if not math.isfinite(result):
+        raise DesignError(f"{name} must be a finite real number, got {value!r}")
+    return result
+
+
+def _positive_float(value: Any, name: str) -> float:
+    """Return ``value`` as a float, or raise DesignError unless it is finite and > 0."""
+    try:
+        result = _finite_float(value, name)
+    except DesignError:
+        raise DesignError(f"{name} must be a finite number > 0, got {value!r}") from None
+    if result <= 0.0:
+        raise DesignError(f"{name} must be a finite number > 0, got {value!r}")
+    return result
+
+
+def _nonnegative_float(value: Any, name: str) -> float:
+    """Return ``value`` as a float, or raise DesignError unless it is finite and >= 0."""
+    try:
+        result = _finite_float(value, name)
+    except DesignError:
+        raise DesignError(f"{name} must be a finite number >= 0, got {value!r}") from None
+    if result < 0.0:
+        raise DesignError(f"{name} must be a finite number >= 0, got {value!r}")
+    return result
+
+
+def _finite_array(value: Any, name: str, shape: tuple[int, ...]) -> np.ndarray:
+    """Return ``value`` as a float array of ``shape``; raise DesignError otherwise."""
+    try:
+        array = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise DesignError(f"{name} must be a real array of shape {shape}, got {value!r}") from None
+    if array.shape != shape:
+        raise DesignError(f"{name} must have shape {shape}, got shape {array.shape}")
+    if not np.all(np.isfinite(array)):
+        raise DesignError(f"{name} must contain only finite numbers, got {array.tolist()}")
+    return array
+
+
+def _gain_vector(gains: Any) -> np.ndarray:
+    """Validate a state-feedback gain vector ``k`` (shape ``(4,)``, finite)."""
+    return _finite_array(gains, "gains", (STATE_DIM,))
+
+
+# ----------------------------------------------------------------------------------------
+# model
+
+
+@dataclass(frozen=True)
+class RobotModel:
+    """The designer's model of the robot (spec section 3 defaults).
+
+    Parameters
+    ----------
+    body_mass_kg : float
+        Body (pendulum) mass ``m_p`` [kg]. Default 1.6 [paper].
+    com_height_m : float
+        Height of the body's centre of mass above the wheel axle ``l`` [m].
+        Default 0.13 [paper].
+    wheel_radius_m : float
+        Wheel radius ``r`` [m]. Default 0.08 [fit].
+    body_inertia_kgm2 : float
+        Body inertia about its centre of mass ``I_p`` [kg m^2]. Default 0.027 [fit].
+    wheel_mass_kg : float
+        Mass of both wheels together ``m_w`` [kg]. Default 2.0 [assumed].
+    wheel_inertia_kgm2 : float
+        Inertia of both wheels together about the axle ``I_w`` [kg m^2].
+        Default ``(3.9322 - 3.6) * 0.08**2 = 0.00212608`` [fit given m_w], so that
+        ``a = 3.9322 kg``.
+    gravity_mps2 : float
+        Gravitational acceleration ``g`` [m/s^2]. Default 9.81.
+
+    Raises
+    ------
+    DesignError
+        If any field is not a finite number > 0.
+    """
+
+    body_mass_kg: float = 1.6
+    com_height_m: float = 0.13
+    wheel_radius_m: float = 0.08
+    body_inertia_kgm2: float = 0.027
+    wheel_mass_kg: float = 2.0
+    wheel_inertia_kgm2: float = 0.00212608
+    gravity_mps2: float = 9.81
+
+    def __post_init__(self) -> None:
+        for field in fields(self):
+            value = _positive_float(getattr(self, field.name), field.name)
+            object.__setattr__(self, field.name, value)
+
+    @classmethod
+    def field_names(cls) -> tuple[str, ...]:
+        """Names of the model's parameters, in declaration order."""
+        return tuple(field.name for field in fields(cls))
+
+    @classmethod
+    def from_mapping(cls, values: Mapping[str, Any]) -> RobotModel:
+        """Build a model from a mapping of field name to value; missing fields keep defaults.
+
+        Parameters
+        ----------
+        values : Mapping[str, Any]
+            Parameter values in SI units, keyed by field name (e.g. ``"body_mass_kg"``).
+
+        Returns
+        -------
+        RobotModel
+
+        Raises
+        ------
+        DesignError
+            If a key is not a field name (the message lists the allowed keys), or a
+            value is not a finite number > 0.
+        """
+        allowed = cls.field_names()
+        unknown = sorted(str(key) for key in values if key not in allowed)
+        if unknown:
+            raise DesignError(
+                f"unknown RobotModel parameter(s) {unknown}; allowed keys are {list(allowed)}"
+            )
+        return cls(**dict(values))
+
+    @property
+    def a(self) -> float:
+        """``a = m_w + m_p + I_w / r^2`` [kg]: translational inertia of the robot."""
+        return (
+            self.wheel_mass_kg
+            + self.body_mass_kg
+            + self.wheel_inertia_kgm2 / self.wheel_radius_m**2
+        )
+
+    @property
+    def b(self) -> float:
+        """``b = m_p l`` [kg m]: the body's first mass moment about the axle."""
+        return self.body_mass_kg * self.com_height_m
+
+    @property
+    def c(self) -> float:
+        """``c = I_p + m_p l^2`` [kg m^2]: the body's inertia about the axle."""
+        return self.body_inertia_kgm2 + self.body_mass_kg * self.com_height_m**2
+
+    @property
+    def d(self) -> float:
+        """``D = a c - b^2`` [kg^2 m^2]: determinant of the upright mass matrix."""
+        return self.a * self.c - self.b**2
+
+
+# ----------------------------------------------------------------------------------------
+# linear model
+
+
+def linearize(model: RobotModel) -> tuple[np.ndarray, np.ndarray]:
+    """Linearise equations (1), (2) at the upright on flat ground, without friction.
+
+    Parameters
+    ----------
+    model : RobotModel
+        Designer's model.
+
+    Returns
+    -------
+    a0 : numpy.ndarray
+        State matrix ``A0``, shape ``(4, 4)``, acting on ``[x, xdot, theta, thetadot]``
+        [m, m/s, rad, rad/s]; entries in 1/s and 1/s^2 (e.g. ``A0[3, 2]`` [1/s^2]).
+    g0 : numpy.ndarray
+        Input vector ``g0``, shape ``(4,)``: accelerations per unit wheel torque,
+        ``g0[1]`` [m/s^2 per N m], ``g0[3]`` [rad/s^2 per N m].
+    """
+    a, b, c, d = model.a, model.b, model.c, model.d
+    g, r = model.gravity_mps2, model.wheel_radius_m
+    a0 = np.array(
+        [
+            [0.0, 1.0, 0.0, 0.0],
+            [0.0, 0.0, -(b**2) * g / d, 0.0],
+            [0.0, 0.0, 0.0, 1.0],
+            [0.0, 0.0, a * b * g / d, 0.0],
+        ]
+    )
+    g0 = np.array([0.0, (c / r + b) / d, 0.0, -(a + b / r) / d])
+    return a0, g0
+
+
+def discretize(a0: np.ndarray, g0: np.ndarray, period_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """Exact zero-order-hold discretisation of ``xdot = A0 x + g0 u``.
+
+    Both results are read off ``expm([[A0 T, g0 T], [0, 0]])`` (ALGORITHMS.md section 2).
+
+    Parameters
+    ----------
+    a0 : numpy.ndarray
+        Continuous state matrix, shape ``(n, n)`` [1/s, 1/s^2].
+    g0 : numpy.ndarray
+        Continuous input vector, shape ``(n,)`` [state units per second per N m].
+    period_s : float
+        Control period ``T`` [s], finite and > 0.
+
+    Returns
+    -------
+    phi : numpy.ndarray
+        ``Phi = expm(A0 T)``, shape ``(n, n)`` [dimensionless map over one period].
+    gamma : numpy.ndarray
+        ``Gamma = (integral_0^T expm(A0 t) dt) g0``, shape ``(n,)`` [state units per N m].
+
+    Raises
+    ------
+    DesignError
+        If the shapes disagree, an entry is not finite, or ``period_s`` is not > 0.
+    """
+    period = _positive_float(period_s, "period_s")
+    a0_array = np.asarray(a0, dtype=float)
+    if a0_array.ndim != 2 or a0_array.shape[0] != a0_array.shape[1]:
+        raise DesignError(f"a0 must be a square matrix, got shape {a0_array.shape}")
+    n = a0_array.shape[0]
+    a0_array = _finite_array(a0_array, "a0", (n, n))
+    g0_array = _finite_array(g0, "g0", (n,))
+    augmented = np.zeros((n + 1, n + 1))
+    augmented[:n, :n] = a0_array * period
+    augmented[:n, n] = g0_array * period
+    exponential = scipy.linalg.expm(augmented)
+    return exponential[:n, :n].copy(), exponential[:n, n].copy()
+
+
+def closed_loop_poles(model: RobotModel, gains: Sequence[float] | np.ndarray) -> np.ndarray:
+    """Eigenvalues of ``A0 - g0 k^T`` for ``u = -k^T x``.
+
+    Parameters
+    ----------
+    model : RobotModel
+        Designer's model.
+    gains : sequence of 4 floats
+        ``k = [k1, k2, k3, k4]`` in [N m/m, N m s/m, N m/rad, N m s/rad].
+
+    Returns
+    -------
+    numpy.ndarray
+        Complex poles [1/s], shape ``(4,)``, sorted by real part then imaginary part.
+    """
+    k = _gain_vector(gains)
+    a0, g0 = linearize(model)
+    return np.sort_complex(np.linalg.eigvals(a0 - np.outer(g0, k)).astype(complex))
+
+
+def _format_poles(poles: np.ndarray) -> str:
+    """Human-readable list of complex poles [1/s]."""
+    return "[" + ", ".join(f"{p.real:+.6g}{p.imag:+.6g}j" for p in poles) + "]"
+
+
+def check_hurwitz(model: RobotModel, gains: Sequence[float] | np.ndarray) -> np.ndarray:
+    """Return the closed-loop poles, refusing gains that leave a pole with ``Re >= 0``.
+
+    Parameters
+    ----------
+    model : RobotModel
+        Designer's model.
+    gains : sequence of 4 floats
+        ``k`` for ``u = -k^T x`` [N m/m, N m s/m, N m/rad, N m s/rad].
+
+    Returns
+    -------
+    numpy.ndarray
+        Complex poles [1/s], as :func:`closed_loop_poles`.
+
+    Raises
+    ------
+    UnstableGainsError
+        If any pole has a real part >= 0; the message lists all poles.
+    """
+    poles = closed_loop_poles(model, gains)
+    if np.any(poles.real >= 0.0):
+        raise UnstableGainsError(
+            f"gains {np.asarray(gains, dtype=float).tolist()} do not stabilise the nominal "
+            f"model: closed-loop poles {_format_poles(poles)} [1/s] include Re >= 0",
+            poles,
+        )
+    return poles
+
+
+# ----------------------------------------------------------------------------------------
+# LQR
+
+
+@dataclass(frozen=True, eq=False)
+class LqrDesign:
+    """Result of :func:`lqr`. Arrays are read-only.
+
+    Attributes
+    ----------
+    gains : numpy.ndarray
+        ``k``, shape ``(4,)`` [N m/m, N m s/m, N m/rad, N m s/rad], for ``u = -k^T x``.
+    poles : numpy.ndarray
+        Closed-loop poles [1/s], complex, shape ``(4,)``.
+    riccati : numpy.ndarray
+        Stabilising solution ``P`` of the continuous algebraic Riccati equation,
+        shape ``(4, 4)`` [cost units: (N m)^2 s per unit state product].
+    q : numpy.ndarray
+        State weight ``Q`` used, shape ``(4, 4)`` [(N m)^2 per unit state product].
+    r : float
+        Input weight ``R`` used [dimensionless; cost is ``x^T Q x + R u^2``].
+    """
+
+    gains: np.ndarray
+    poles: np.ndarray
+    riccati: np.ndarray
+    q: np.ndarray
+    r: float
+
+
+def _state_weight(q: Any) -> np.ndarray:
+    """Validate the LQR state weight: a length-4 diagonal or a 4x4 symmetric PSD matrix."""
+    try:
+        array = np.asarray(q, dtype=float)
+    except (TypeError, ValueError):
+        raise DesignError(
+            f"q must be a length-4 diagonal or a 4x4 symmetric PSD matrix, got {q!r}"
+        ) from None
+    if array.shape == (STATE_DIM,):
+        weight = np.diag(array)
+    elif array.shape == (STATE_DIM, STATE_DIM):
+        weight = array.copy()
+    else:
+        raise DesignError(
+            f"q must be a length-4 diagonal or a 4x4 symmetric PSD matrix, got shape {array.shape}"
+        )
+    if not np.all(np.isfinite(weight)):
+        raise DesignError(f"q must contain only finite numbers, got {array.tolist()}")
+    scale = max(float(np.max(np.abs(weight))), 1.0)
+    if not np.allclose(weight, weight.T, rtol=0.0, atol=1e-12 * scale):
+        raise DesignError(f"q must be symmetric, got {weight.tolist()}")
+    weight = 0.5 * (weight + weight.T)
+    min_eigenvalue = float(np.min(np.linalg.eigvalsh(weight)))
+    if min_eigenvalue < -1e-12 * scale:
+        raise DesignError(
+            "q must be positive semi-definite (all eigenvalues >= 0), "
+            f"smallest eigenvalue is {min_eigenvalue:.6g}"
+        )
+    return weight
+
+
+def lqr(model: RobotModel, q: Any, r: float) -> LqrDesign:
+    """Continuous-time LQR for the nominal model: minimise ``int x^T Q x + R u^2 dt``.
+
+    ``P`` solves ``A0^T P + P A0 - P g0 R^-1 g0^T P + Q = 0``; ``k = R^-1 g0^T P``;
+    the law is ``u = -k^T x``.
+
+    Parameters
+    ----------
+    model : RobotModel
+        Designer's model.
+    q : array_like
+        State weight: a length-4 diagonal or a 4x4 symmetric positive semi-definite
+        matrix [(N m)^2 per unit state product].
+    r : float
+        Input weight, finite and > 0 [dimensionless].
+
+    Returns
+    -------
+    LqrDesign
+
+    Raises
+    ------
+    DesignError
+        If ``q`` or ``r`` is invalid, or the Riccati equation has no stabilising solution.
+    UnstableGainsError
+        If the resulting gains are not stabilising (should not happen for a valid design).
+    """
+    weight_q = _state_weight(q)
+    weight_r = _positive_float(r, "r")
+    a0, g0 = linearize(model)
+    g0_column = g0[:, None]
+    try:
+        riccati = scipy.linalg.solve_continuous_are(a0, g0_column, weight_q, np.array([[weight_r]]))
+    except (np.linalg.LinAlgError, ValueError) as error:
+        raise DesignError(
+            f"the Riccati equation for q={weight_q.tolist()}, r={weight_r} has no "
+            f"stabilising solution ((A0, sqrt(q)) must be detectable): {error}"
+        ) from error
+    gains = (g0_column.T @ riccati).ravel() / weight_r
+    poles = check_hurwitz(model, gains)
+    for array in (gains, poles, riccati, weight_q):
+        array.setflags(write=False)
+    return LqrDesign(gains=gains, poles=poles, riccati=riccati, q=weight_q, r=weight_r)
+
+
+# ----------------------------------------------------------------------------------------
+# ISMC switching gain
+
+
+@dataclass(frozen=True)
+class SwitchingGain:
+    """State-dependent switching gain ``rho = rho0 + rho_x2 |xdot| + rho_x4 |thetadot|``.
+
+    The switching law is ``u1 = -rho sgn(s g0 sigma)`` [N m].
+
+    Attributes
+    ----------
+    rho0 : float
+        Constant part [N m].
+    rho_x2 : float
+        Coefficient of ``|xdot|`` [N s] (N m per m/s).
+    rho_x4 : float
+        Coefficient of ``|thetadot|`` [N m s/rad].
+    """
+
+    rho0: float
+    rho_x2: float
+    rho_x4: float
+
+    def __post_init__(self) -> None:
+        for name in ("rho0", "rho_x2", "rho_x4"):
+            object.__setattr__(self, name, _nonnegative_float(getattr(self, name), name))
+
+    def value(self, xdot_mps: float, thetadot_radps: float) -> float:
+        """Evaluate ``rho`` [N m] at wheel speed ``xdot_mps`` [m/s] and pitch rate
+        ``thetadot_radps`` [rad/s]."""
+        return self.rho0 + self.rho_x2 * abs(xdot_mps) + self.rho_x4 * abs(thetadot_radps)
+
+
+def unmatched_factor(model: RobotModel) -> float:
+    """Factor ``b r / (b + a r)`` that maps ground friction into the switching gain.
+
+    Parameters
+    ----------
+    model : RobotModel
+        Designer's model.
+
+    Returns
+    -------
+    float
+        Factor [m]: N of ground force to N m of equivalent matched torque
+        (0.0318 m with the defaults).
+    """
+    a, b, r = model.a, model.b, model.wheel_radius_m
+    return b * r / (b + a * r)
+
+
+def switching_gain(
+    model: RobotModel,
+    joint_viscous_nms_per_rad: float,
+    joint_coulomb_nm: float,
+    margin_nm: float = 0.1,
+    ground_viscous_ns_per_m: float = 0.0,
+    ground_coulomb_n: float = 0.0,
+) -> SwitchingGain:
+    """Switching gain that dominates the friction bounds (spec section 6).
+
+    ``rho = margin + cj_v |x4| + cj_c + f (cg_v |x2| + cg_c)``, with ``f`` from
+    :func:`unmatched_factor`; so ``rho0 = margin + cj_c + f cg_c``,
+    ``rho_x2 = f cg_v``, ``rho_x4 = cj_v``.
+
+    Parameters
+    ----------
+    model : RobotModel
+        Designer's model.
+    joint_viscous_nms_per_rad : float
+        Bound on the joint viscous coefficient ``cj_v`` [N m s/rad], >= 0.
+    joint_coulomb_nm : float
+        Bound on the joint Coulomb torque ``cj_c`` [N m], >= 0.
+    margin_nm : float
+        Margin added on top of the bounds [N m], >= 0. Default 0.1 [paper].
+    ground_viscous_ns_per_m : float
+        Bound on the ground viscous coefficient ``cg_v`` [N s/m], >= 0. Default 0.
+    ground_coulomb_n : float
+        Bound on the ground Coulomb force ``cg_c`` [N], >= 0. Default 0.
+
+    Returns
+    -------
+    SwitchingGain
+
+    Raises
+    ------
+    DesignError
+        If an input is negative or not finite.
+    """
+    cj_v = _nonnegative_float(joint_viscous_nms_per_rad, "joint_viscous_nms_per_rad")
+    cj_c = _nonnegative_float(joint_coulomb_nm, "joint_coulomb_nm")
+    margin = _nonnegative_float(margin_nm, "margin_nm")
+    cg_v = _nonnegative_float(ground_viscous_ns_per_m, "ground_viscous_ns_per_m")
+    cg_c = _nonnegative_float(ground_coulomb_n, "ground_coulomb_n")
+    factor = unmatched_factor(model)
+    return SwitchingGain(
+        rho0=margin + cj_c + factor * cg_c,
+        rho_x2=factor * cg_v,
+        rho_x4=cj_v,
+    )
+
+
+# ----------------------------------------------------------------------------------------
+# lean reference and compensation (spec section 7)
+
+
+def a43_over_b4(model: RobotModel) -> float:
+    """``A0[3, 2] / g0[3] = -a b g r / (a r + b)`` [N m/rad] (-1.2283 with the defaults).
+
+    At a steady state on ``sigma = 0`` the torque that holds a lean ``theta_ss`` is
+    ``u0 = -(A43/B4) theta_ss``.
+    """
+    a, b = model.a, model.b
+    g, r = model.gravity_mps2, model.wheel_radius_m
+    return -a * b * g * r / (a * r + b)
+
+
+def theta_r_travel(
+    model: RobotModel,
+    speed_mps: float,
+    ground_viscous_ns_per_m: float,
+    ground_coulomb_n: float,
+) -> float:
+    """Lean that balances the ground friction while travelling at constant speed.
+
+    ``theta_r = asin(r f_r(v) / (m_p g l))`` with ``f_r(v) = cg_v v + cg_c sgn(v)``.
+
+    Parameters
+    ----------
+    model : RobotModel
+        Designer's model.
+    speed_mps : float
+        Travel speed ``v`` [m/s] (sign gives the direction; ``sgn(0) = 0``).
+    ground_viscous_ns_per_m : float
+        Ground viscous coefficient ``cg_v`` [N s/m], >= 0.
+    ground_coulomb_n : float
+        Ground Coulomb force ``cg_c`` [N], >= 0.
+
+    Returns
+    -------
+    float
+        ``theta_r`` [rad] (0.0412 rad at 0.1 m/s with ``cg_v = 0.5``, ``cg_c = 1``).
+
+    Raises
+    ------
+    DesignError
+        If an input is invalid or ``|r f_r / (m_p g l)| >= 1`` (no lean can balance it).
+    """
+    speed = _finite_float(speed_mps, "speed_mps")
+    cg_v = _nonnegative_float(ground_viscous_ns_per_m, "ground_viscous_ns_per_m")
+    cg_c = _nonnegative_float(ground_coulomb_n, "ground_coulomb_n")
+    sign = (speed > 0.0) - (speed < 0.0)
+    friction_n = cg_v * speed + cg_c * sign
+    argument = (
+        model.wheel_radius_m
+        * friction_n
+        / (model.body_mass_kg * model.gravity_mps2 * model.com_height_m)
+    )
+    if abs(argument) >= 1.0:
+        raise DesignError(
+            f"ground friction {friction_n:.6g} N at speed_mps={speed} needs "
+            f"|r f_r / (m_p g l)| = {abs(argument):.6g}, which must be < 1"
+        )
+    return math.asin(argument)
+
+
+def gamma_c_travel(model: RobotModel, theta_r_rad: float) -> float:
+    """Feedforward torque that holds the travel lean: ``gamma_c = -(A43/B4) theta_r``.
+
+    Parameters
+    ----------
+    model : RobotModel
+        Designer's model.
+    theta_r_rad : float
+        Lean reference ``theta_r`` [rad].
+
+    Returns
+    -------
+    float
+        ``gamma_c`` [N m].
+    """
+    theta_r = _finite_float(theta_r_rad, "theta_r_rad")
+    return -a43_over_b4(model) * theta_r
+
+
+def gamma_c_equilibrium(
+    model: RobotModel, gains: Sequence[float] | np.ndarray, theta_e_rad: float
+) -> float:
+    """Compensation that removes the position error at a measured lean ``theta_e``.
+
+    ``gamma_c = (k3 - A43/B4) theta_e`` with ``k3 = gains[2]`` (spec section 7, slope or
+    wrong parameters, ``theta_r = 0``).
+
+    Parameters
+    ----------
+    model : RobotModel
+        Designer's model.
+    gains : sequence of 4 floats
+        ``k`` [N m/m, N m s/m, N m/rad, N m s/rad].
+    theta_e_rad : float
+        Measured equilibrium lean ``theta_e`` [rad].
+
+    Returns
+    -------
+    float
+        ``gamma_c`` [N m].
+    """
+    k = _gain_vector(gains)
+    theta_e = _finite_float(theta_e_rad, "theta_e_rad")
+    return (float(k[2]) - a43_over_b4(model)) * theta_e
+
+
+def position_error_per_lean(model: RobotModel, gains: Sequence[float] | np.ndarray) -> float:
+    """Plant-independent ratio ``e1 / theta_e = (A43/B4 - k3) / k1`` [m/rad].
+
+    ``k1 = gains[0]``, ``k3 = gains[2]``; -3.648 m/rad for the paper's LQR gains.
+
+    Parameters
+    ----------
+    model : RobotModel
+        Designer's model.
+    gains : sequence of 4 floats
+        ``k`` [N m/m, N m s/m, N m/rad, N m s/rad]; ``k1`` must be non-zero.
+
+    Returns
+    -------
+    float
+        Position error per unit equilibrium lean [m/rad].
+
+    Raises
+    ------
+    DesignError
+        If ``gains[0]`` is zero.
+    """
+    k = _gain_vector(gains)
+    if k[0] == 0.0:
+        raise DesignError("gains[0] (k1, position gain) must be non-zero for this ratio")
+    return (a43_over_b4(model) - float(k[2])) / float(k[0])

@@ -1,0 +1,660 @@
+"""Pure-Python reference of the controller step and the SIL plant (docs/ALGORITHMS.md).
+
+This module is the oracle that the Rust core (``crates/ismc-core``) and SIL plant
+(``crates/ismc-sim``) are tested against: 1e-12 for a controller step, 1e-9 for the
+plant over 10 s. It therefore follows ALGORITHMS.md sections 3-5 to the order of
+operations, and its hot functions use only the standard library ``math`` module
+(no numpy), which also makes it a fair speed baseline.
+
+Units are SI throughout. State ``[x, xd, th, thd]`` is ``[m, m/s, rad, rad/s]``;
+torques are N m, forces N, times s.
+
+Only :meth:`ReferenceController.from_model` and :meth:`PlantParams.from_model` touch
+:mod:`twmr.design` (imported lazily, so importing this module needs nothing but the
+standard library).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, fields
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from .design import RobotModel
+
+__all__ = [
+    "PlantParams",
+    "PushSpec",
+    "ReferenceController",
+    "coulomb_parts",
+    "rhs",
+    "rk4_tick",
+    "simulate_closed_loop",
+]
+
+MODES = ("lqr", "ismc")
+SWITCHING_FUNCTIONS = ("sign", "sat", "tanh")
+
+PushSpec = Callable[[float], float] | tuple[float, float, float] | None
+"""A push on the body [N]: ``None`` (no push), a callable ``t_s -> force_n``, or a
+pulse ``(t_start_s, duration_s, force_n)`` active on ``t_start_s <= t < t_start_s +
+duration_s``. The force is horizontal, applied at the body's centre of mass."""
+
+
+def _sgn(value: float) -> float:
+    """Sign with ``sgn(0) = 0`` (and ``sgn(nan) = 0``)."""
+    if value > 0.0:
+        return 1.0
+    if value < 0.0:
+        return -1.0
+    return 0.0
+
+
+def _four_floats(values: Sequence[float], name: str) -> tuple[float, float, float, float]:
+    """Return ``values`` as a 4-tuple of finite floats, or raise ValueError."""
+    items = tuple(float(v) for v in values)
+    if len(items) != 4:
+        raise ValueError(f"{name} must have 4 entries, got {len(items)}")
+    if not all(math.isfinite(v) for v in items):
+        raise ValueError(f"{name} must contain only finite numbers, got {list(items)}")
+    return items[0], items[1], items[2], items[3]
+
+
+def _finite(value: float, name: str) -> float:
+    result = float(value)
+    if not math.isfinite(result):
+        raise ValueError(f"{name} must be a finite number, got {value!r}")
+    return result
+
+
+# ----------------------------------------------------------------------------------------
+# controller (ALGORITHMS.md section 3)
+
+
+class ReferenceController:
+    """LQR / ISMC controller step, exactly as ALGORITHMS.md section 3.
+
+    Parameters
+    ----------
+    gains : sequence of 4 floats
+        ``k`` [N m/m, N m s/m, N m/rad, N m s/rad]; ``u0 = -k^T (x - x_ref) + gamma_c``.
+    s : sequence of 4 floats
+        Sliding projection row ``s`` [1/m, s/m, 1/rad, s/rad] (sigma units per state unit).
+    mode : {"lqr", "ismc"}
+        ``"lqr"``: ``u1 = 0``; ``"ismc"``: ``u1 = -rho f(sgn(sg) sigma)``.
+    rho0 : float
+        Constant part of the switching gain [N m], >= 0.
+    rho_x2 : float
+        Coefficient of ``|xdot|`` in the switching gain [N s], >= 0.
+    rho_x4 : float
+        Coefficient of ``|thetadot|`` in the switching gain [N m s/rad], >= 0.
+    switching : {"sign", "sat", "tanh"}
+        Switching function ``f``: ``sgn(z)`` (``sgn(0) = 0``), ``clamp(z/eps, -1, 1)`` or
+        ``tanh(z/eps)``.
+    eps : float
+        Boundary-layer width [sigma units], > 0 (unused by ``"sign"``).
+    p : sequence of 4 floats
+        ``s^T (Phi - I)`` [sigma units per state unit].
+    q : float
+        ``s^T Gamma`` [sigma units per N m].
+    sg : float
+        ``s^T g0`` [sigma units per second per N m]; only its sign is used.
+
+    Notes
+    -----
+    The internal state (``initialised``, ``x_init``, ``integral``) is cleared by
+    :meth:`reset`, so ``sigma`` is re-zeroed at the first step after each (re-)enable.
+    """
+
+    def __init__(
+        self,
+        gains: Sequence[float],
+        s: Sequence[float],
+        mode: str,
+        rho0: float,
+        rho_x2: float,
+        rho_x4: float,
+        switching: str,
+        eps: float,
+        p: Sequence[float],
+        q: float,
+        sg: float,
+    ) -> None:
+        if mode not in MODES:
+            raise ValueError(f"mode must be one of {list(MODES)}, got {mode!r}")
+        if switching not in SWITCHING_FUNCTIONS:
+            raise ValueError(
+                f"switching must be one of {list(SWITCHING_FUNCTIONS)}, got {switching!r}"
+            )
+        self.gains = _four_floats(gains, "gains")
+        self.s = _four_floats(s, "s")
+        self.mode = mode
+        self.rho0 = _finite(rho0, "rho0")
+        self.rho_x2 = _finite(rho_x2, "rho_x2")
+        self.rho_x4 = _finite(rho_x4, "rho_x4")
+        for name, value in (("rho0", rho0), ("rho_x2", rho_x2), ("rho_x4", rho_x4)):
+            if value < 0.0:
+                raise ValueError(f"{name} must be >= 0, got {value!r}")
+        self.switching = switching
+        self.eps = _finite(eps, "eps")
+        if self.eps <= 0.0:
+            raise ValueError(f"eps must be a finite number > 0, got {eps!r}")
+        self.p = _four_floats(p, "p")
+        self.q = _finite(q, "q")
+        self.sg = _finite(sg, "sg")
+        self._initialised = False
+        self._x_init = (0.0, 0.0, 0.0, 0.0)
+        self._integral = 0.0
+
+    @classmethod
+    def from_model(
+        cls,
+        model: RobotModel,
+        period_s: float,
+        gains: Sequence[float],
+        s: Sequence[float],
+        mode: str = "ismc",
+        rho0: float = 0.0,
+        rho_x2: float = 0.0,
+        rho_x4: float = 0.0,
+        switching: str = "sign",
+        eps: float = 1.0,
+    ) -> ReferenceController:
+        """Build a controller, computing ``p``, ``q``, ``sg`` from the nominal model.
+
+        Parameters
+        ----------
+        model : twmr.design.RobotModel
+            Designer's model; ``A0, g0`` come from :func:`twmr.design.linearize`.
+        period_s : float
+            Control period ``T`` [s]; ``Phi, Gamma`` from :func:`twmr.design.discretize`.
+        gains, s, mode, rho0, rho_x2, rho_x4, switching, eps
+            As for the constructor.
+
+        Returns
+        -------
+        ReferenceController
+        """
+        from . import design
+
+        a0, g0 = design.linearize(model)
+        phi, gamma = design.discretize(a0, g0, period_s)
+        s_row = _four_floats(s, "s")
+        p = [
+            float(sum(s_row[i] * (phi[i, j] - (1.0 if i == j else 0.0)) for i in range(4)))
+            for j in range(4)
+        ]
+        q = float(sum(s_row[i] * gamma[i] for i in range(4)))
+        sg = float(sum(s_row[i] * g0[i] for i in range(4)))
+        return cls(gains, s_row, mode, rho0, rho_x2, rho_x4, switching, eps, p, q, sg)
+
+    @property
+    def integral(self) -> float:
+        """Accumulated nominal-model integral ``sum s[(Phi - I) x_k + Gamma u0_k]``
+        [sigma units]."""
+        return self._integral
+
+    @property
+    def initialised(self) -> bool:
+        """Whether ``x_init`` has been latched since the last :meth:`reset`."""
+        return self._initialised
+
+    def reset(self) -> None:
+        """Clear ``initialised``; the next :meth:`step` re-latches ``x_init`` and zeroes
+        the integral, so ``sigma`` restarts at 0."""
+        self._initialised = False
+
+    def step(
+        self, x: Sequence[float], x_ref: Sequence[float], gamma_c: float
+    ) -> tuple[float, float, float, float]:
+        """One control tick.
+
+        Parameters
+        ----------
+        x : sequence of 4 floats
+            Measured state ``[x, xdot, theta, thetadot]`` [m, m/s, rad, rad/s].
+        x_ref : sequence of 4 floats
+            Reference state, same units.
+        gamma_c : float
+            Compensation torque [N m].
+
+        Returns
+        -------
+        u : float
+            Total torque command ``u0 + u1`` [N m].
+        u0 : float
+            Nominal LQR part [N m].
+        u1 : float
+            Switching part [N m] (0 in ``"lqr"`` mode).
+        sigma : float
+            Sliding variable before this tick's integral update [sigma units].
+        """
+        x0, x1, x2, x3 = x[0], x[1], x[2], x[3]
+        if not self._initialised:
+            self._x_init = (x0, x1, x2, x3)
+            self._integral = 0.0
+            self._initialised = True
+        k0, k1, k2, k3 = self.gains
+        s0, s1, s2, s3 = self.s
+        p0, p1, p2, p3 = self.p
+        xi0, xi1, xi2, xi3 = self._x_init
+        u0 = (
+            -(
+                k0 * (x0 - x_ref[0])
+                + k1 * (x1 - x_ref[1])
+                + k2 * (x2 - x_ref[2])
+                + k3 * (x3 - x_ref[3])
+            )
+            + gamma_c
+        )
+        sigma = (
+            s0 * (x0 - xi0) + s1 * (x1 - xi1) + s2 * (x2 - xi2) + s3 * (x3 - xi3)
+        ) - self._integral
+        if self.mode == "ismc":
+            rho = self.rho0 + self.rho_x2 * abs(x1) + self.rho_x4 * abs(x3)
+            z = _sgn(self.sg) * sigma
+            if self.switching == "sign":
+                f = _sgn(z)
+            elif self.switching == "sat":
+                f = min(max(z / self.eps, -1.0), 1.0)
+            else:
+                f = math.tanh(z / self.eps)
+            u1 = -rho * f
+        else:
+            u1 = 0.0
+        self._integral = self._integral + (p0 * x0 + p1 * x1 + p2 * x2 + p3 * x3) + self.q * u0
+        u = u0 + u1
+        return u, u0, u1, sigma
+
+
+# ----------------------------------------------------------------------------------------
+# plant (ALGORITHMS.md section 4)
+
+
+@dataclass
+class PlantParams:
+    """The true plant for the SIL reference.
+
+    Parameters
+    ----------
+    body_mass_kg : float
+        ``m_p`` [kg].
+    com_height_m : float
+        ``l``, COM height above the axle [m].
+    wheel_radius_m : float
+        ``r`` [m].
+    body_inertia_kgm2 : float
+        ``I_p`` about the COM [kg m^2].
+    wheel_mass_kg : float
+        ``m_w``, both wheels [kg].
+    wheel_inertia_kgm2 : float
+        ``I_w``, both wheels [kg m^2].
+    gravity_mps2 : float
+        ``g`` [m/s^2].
+    slope_rad : float
+        Ground slope ``phi`` [rad]; ``x`` is measured along the slope.
+    joint_viscous_nms_per_rad : float
+        Joint viscous coefficient ``cj_v`` [N m s/rad] (multiplies ``thd``).
+    joint_coulomb_nm : float
+        Joint Coulomb level ``cj_c`` [N m], >= 0.
+    ground_viscous_ns_per_m : float
+        Ground viscous coefficient ``cg_v`` [N s/m] (multiplies ``xd``).
+    ground_coulomb_n : float
+        Ground Coulomb level ``cg_c`` [N], >= 0.
+    stick_band : float
+        Karnopp velocity band ``v_stick`` [m/s for ``xd``, rad/s for ``thd``], >= 0;
+        an element with ``|v| < v_stick`` is a stick candidate (0 disables sticking).
+    stick_relax_s : float
+        Relaxation time ``t_stick`` [s], > 0: a stuck velocity decays as ``-v/t_stick``.
+
+    The defaults are the spec's nominal robot (section 3) without friction.
+    """
+
+    body_mass_kg: float = 1.6
+    com_height_m: float = 0.13
+    wheel_radius_m: float = 0.08
+    body_inertia_kgm2: float = 0.027
+    wheel_mass_kg: float = 2.0
+    wheel_inertia_kgm2: float = 0.00212608
+    gravity_mps2: float = 9.81
+    slope_rad: float = 0.0
+    joint_viscous_nms_per_rad: float = 0.0
+    joint_coulomb_nm: float = 0.0
+    ground_viscous_ns_per_m: float = 0.0
+    ground_coulomb_n: float = 0.0
+    stick_band: float = 1e-3
+    stick_relax_s: float = 0.01
+
+    def __post_init__(self) -> None:
+        for field in fields(self):
+            value = float(getattr(self, field.name))
+            if not math.isfinite(value):
+                raise ValueError(f"{field.name} must be a finite number, got {value!r}")
+            setattr(self, field.name, value)
+        positive = (
+            "body_mass_kg",
+            "com_height_m",
+            "wheel_radius_m",
+            "body_inertia_kgm2",
+            "wheel_mass_kg",
+            "wheel_inertia_kgm2",
+            "gravity_mps2",
+            "stick_relax_s",
+        )
+        for name in positive:
+            if getattr(self, name) <= 0.0:
+                raise ValueError(f"{name} must be a finite number > 0")
+        for name in ("joint_coulomb_nm", "ground_coulomb_n", "stick_band"):
+            if getattr(self, name) < 0.0:
+                raise ValueError(f"{name} must be a finite number >= 0")
+
+    @classmethod
+    def from_model(cls, model: RobotModel, **others: float) -> PlantParams:
+        """Plant with ``model``'s 7 physical parameters; ``others`` sets the rest
+        (slope, frictions, stick band/relaxation) by field name, SI units."""
+        physical = {name: float(getattr(model, name)) for name in model.field_names()}
+        return cls(**physical, **others)
+
+
+def _mass_terms(p: PlantParams) -> tuple[float, float, float, float]:
+    """``(a, b, c, M_s)`` [kg, kg m, kg m^2, kg] of ALGORITHMS.md section 1."""
+    r = p.wheel_radius_m
+    a = p.wheel_mass_kg + p.body_mass_kg + p.wheel_inertia_kgm2 / (r * r)
+    b = p.body_mass_kg * p.com_height_m
+    c = p.body_inertia_kgm2 + p.body_mass_kg * p.com_height_m * p.com_height_m
+    m_s = p.wheel_mass_kg + p.body_mass_kg
+    return a, b, c, m_s
+
+
+def _coulomb(
+    state: Sequence[float], u_nm: float, push_force_n: float, p: PlantParams
+) -> tuple[float, float, float, float, float, float, float]:
+    """Karnopp Coulomb parts and the smooth forcing.
+
+    Returns ``(Tc, Fc, a, b cos(th+phi), c, h1, h2)``.
+    """
+    _, xd, th, thd = state[0], state[1], state[2], state[3]
+    a, b, c, m_s = _mass_terms(p)
+    r = p.wheel_radius_m
+    g = p.gravity_mps2
+    phi = p.slope_rad
+    l_com = p.com_height_m
+    cj_v, cj_c = p.joint_viscous_nms_per_rad, p.joint_coulomb_nm
+    cg_v, cg_c = p.ground_viscous_ns_per_m, p.ground_coulomb_n
+    force = push_force_n
+
+    b_cos = b * math.cos(th + phi)
+    h1 = (
+        b * math.sin(th + phi) * thd * thd
+        - m_s * g * math.sin(phi)
+        + (u_nm + cj_v * thd) / r
+        - cg_v * xd
+        + force * math.cos(phi)
+    )
+    h2 = b * g * math.sin(th) - (u_nm + cj_v * thd) + force * l_com * math.cos(th)
+
+    band = p.stick_band
+    relax = p.stick_relax_s
+    ground_candidate = abs(xd) < band
+    joint_candidate = abs(thd) < band
+
+    # Required Coulomb parts for a stuck element (its acceleration = -v / t_stick):
+    #   ground stuck (xdd given, Tc fixed): thdd = (h2 - Tc - bc xdd)/c,
+    #                                       Fc = h1 + Tc/r - a xdd - bc thdd
+    #   joint stuck (thdd given, Fc fixed): xdd = (h1 + h2/r - Fc - (c/r + bc) thdd)
+    #                                             / (a + bc/r),
+    #                                       Tc = h2 - bc xdd - c thdd
+    def ground_required(tc: float) -> float:
+        xdd = -xd / relax
+        thdd = (h2 - tc - b_cos * xdd) / c
+        return h1 + tc / r - a * xdd - b_cos * thdd
+
+    def joint_required(fc: float) -> float:
+        thdd = -thd / relax
+        xdd = (h1 + h2 / r - fc - (c / r + b_cos) * thdd) / (a + b_cos / r)
+        return h2 - b_cos * xdd - c * thdd
+
+    if not ground_candidate and not joint_candidate:
+        tc = cj_c * _sgn(thd)
+        fc = cg_c * _sgn(xd)
+    elif ground_candidate and not joint_candidate:
+        tc = cj_c * _sgn(thd)
+        fc = ground_required(tc)
+        if abs(fc) > cg_c:
+            fc = cg_c * _sgn(fc)
+    elif joint_candidate and not ground_candidate:
+        fc = cg_c * _sgn(xd)
+        tc = joint_required(fc)
+        if abs(tc) > cj_c:
+            tc = cj_c * _sgn(tc)
+    else:
+        # both stuck: xdd = -xd/t, thdd = -thd/t
+        xdd = -xd / relax
+        thdd = -thd / relax
+        tc = h2 - b_cos * xdd - c * thdd
+        fc = h1 + tc / r - a * xdd - b_cos * thdd
+        tc_over = abs(tc) > cj_c
+        fc_over = abs(fc) > cg_c
+        if tc_over and fc_over:
+            tc = cj_c * _sgn(tc)
+            fc = cg_c * _sgn(fc)
+        elif tc_over:
+            tc = cj_c * _sgn(tc)
+            fc = ground_required(tc)
+            if abs(fc) > cg_c:
+                fc = cg_c * _sgn(fc)
+        elif fc_over:
+            fc = cg_c * _sgn(fc)
+            tc = joint_required(fc)
+            if abs(tc) > cj_c:
+                tc = cj_c * _sgn(tc)
+    return tc, fc, a, b_cos, c, h1, h2
+
+
+def coulomb_parts(
+    state: Sequence[float], u_nm: float, push_force_n: float, p: PlantParams
+) -> tuple[float, float]:
+    """Coulomb parts chosen by the Karnopp logic of ALGORITHMS.md section 4.
+
+    Parameters
+    ----------
+    state : sequence of 4 floats
+        ``[x, xd, th, thd]`` [m, m/s, rad, rad/s].
+    u_nm : float
+        Wheel torque ``u`` [N m].
+    push_force_n : float
+        Horizontal push ``F`` at the COM [N].
+    p : PlantParams
+        Plant.
+
+    Returns
+    -------
+    joint_coulomb_nm : float
+        ``Tc`` [N m], ``|Tc| <= cj_c``.
+    ground_coulomb_n : float
+        ``Fc`` [N], ``|Fc| <= cg_c``.
+
+    Notes
+    -----
+    Slipping element (``|v| >= v_stick``): ``Tc = cj_c sgn(thd)``, ``Fc = cg_c sgn(xd)``.
+    Candidate (``|v| < v_stick``): the force that makes its acceleration ``-v/t_stick``,
+    with the other element's force fixed (other slipping) or solved jointly (both
+    candidates). A required force over its bound is replaced by the bound with the
+    required force's sign. Both candidates: if both joint-solve forces are over, both are
+    clamped; if one is over, it is clamped and the other is re-solved with that value
+    and clamped in turn if over. Coulomb levels of 0 give exactly 0.
+    """
+    tc, fc, *_ = _coulomb(state, u_nm, push_force_n, p)
+    return tc, fc
+
+
+def rhs(state: Sequence[float], u_nm: float, push_force_n: float, p: PlantParams) -> list[float]:
+    """Time derivative of the plant state, equations (1), (2) with Karnopp friction.
+
+    Parameters
+    ----------
+    state : sequence of 4 floats
+        ``[x, xd, th, thd]`` [m, m/s, rad, rad/s].
+    u_nm : float
+        Wheel torque ``u`` [N m].
+    push_force_n : float
+        Horizontal push ``F`` at the COM [N].
+    p : PlantParams
+        Plant.
+
+    Returns
+    -------
+    list of 4 floats
+        ``[xd, xdd, thd, thdd]`` [m/s, m/s^2, rad/s, rad/s^2]. The accelerations always
+        come from Cramer's rule on ``M [xdd, thdd]^T = [h1 + Tc/r - Fc, h2 - Tc]``:
+        ``xdd = (c R1 - bc R2)/det``, ``thdd = (a R2 - bc R1)/det``,
+        ``det = a c - bc^2``, ``bc = b cos(th + phi)``.
+    """
+    tc, fc, a, b_cos, c, h1, h2 = _coulomb(state, u_nm, push_force_n, p)
+    r1 = h1 + tc / p.wheel_radius_m - fc
+    r2 = h2 - tc
+    det = a * c - b_cos * b_cos
+    xdd = (c * r1 - b_cos * r2) / det
+    thdd = (a * r2 - b_cos * r1) / det
+    return [float(state[1]), xdd, float(state[3]), thdd]
+
+
+def _push_force(push: PushSpec, t_s: float) -> float:
+    """Evaluate a :data:`PushSpec` at time ``t_s`` [s]; returns force [N]."""
+    if push is None:
+        return 0.0
+    if callable(push):
+        return float(push(t_s))
+    t_start, duration, force = push
+    if t_start <= t_s < t_start + duration:
+        return float(force)
+    return 0.0
+
+
+def rk4_tick(
+    state: Sequence[float],
+    u_nm: float,
+    period_s: float,
+    substeps: int,
+    p: PlantParams,
+    push: PushSpec = None,
+    t_start_s: float = 0.0,
+) -> list[float]:
+    """Advance the plant by one control period with classical RK4 (ALGORITHMS.md sec. 5).
+
+    Parameters
+    ----------
+    state : sequence of 4 floats
+        ``[x, xd, th, thd]`` at ``t_start_s`` [m, m/s, rad, rad/s].
+    u_nm : float
+        Wheel torque, held over the period (ZOH) [N m].
+    period_s : float
+        Period ``T`` [s], > 0.
+    substeps : int
+        Number of RK4 steps of length ``h = T / substeps``, >= 1.
+    p : PlantParams
+        Plant.
+    push : PushSpec
+        Push force [N], evaluated at each RK4 stage time (``t_i``, ``t_i + h/2``,
+        ``t_i + h/2``, ``t_i + h`` with ``t_i = t_start_s + i h``).
+    t_start_s : float
+        Absolute time at the start of the period [s], used only to evaluate ``push``.
+
+    Returns
+    -------
+    list of 4 floats
+        State at ``t_start_s + T``.
+
+    Notes
+    -----
+    One substep is ``y + (h/6) (k1 + 2 k2 + 2 k3 + k4)``, with the stage states
+    ``y + (h/2) k1``, ``y + (h/2) k2``, ``y + h k3``, component by component.
+    """
+    if substeps < 1:
+        raise ValueError(f"substeps must be >= 1, got {substeps}")
+    if not period_s > 0.0:
+        raise ValueError(f"period_s must be > 0, got {period_s}")
+    h = period_s / substeps
+    half = 0.5 * h
+    sixth = h / 6.0
+    y = [float(v) for v in state]
+    for i in range(substeps):
+        t = t_start_s + i * h
+        f_mid = _push_force(push, t + half)
+        k1 = rhs(y, u_nm, _push_force(push, t), p)
+        k2 = rhs([y[j] + half * k1[j] for j in range(4)], u_nm, f_mid, p)
+        k3 = rhs([y[j] + half * k2[j] for j in range(4)], u_nm, f_mid, p)
+        k4 = rhs([y[j] + h * k3[j] for j in range(4)], u_nm, _push_force(push, t + h), p)
+        y = [y[j] + sixth * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j]) for j in range(4)]
+    return y
+
+
+def simulate_closed_loop(
+    controller: ReferenceController,
+    plant_params: PlantParams,
+    x0: Sequence[float],
+    period_s: float,
+    substeps: int,
+    n_ticks: int,
+    x_ref: Sequence[float] = (0.0, 0.0, 0.0, 0.0),
+    gamma_c: float = 0.0,
+    push: PushSpec = None,
+) -> dict[str, list]:
+    """Closed-loop SIL with ideal sensors and an ideal torque actuator.
+
+    Per tick ``k``: ``t = k T``; ``(u, u0, u1, sigma) = controller.step(state, x_ref,
+    gamma_c)``; record ``t``, ``state`` (before integrating) and the outputs; then
+    ``state = rk4_tick(state, u, T, substeps, plant_params, push, t)``.
+
+    Parameters
+    ----------
+    controller : ReferenceController
+        Controller; it is used as given (call ``reset()`` first for a fresh run).
+    plant_params : PlantParams
+        Plant.
+    x0 : sequence of 4 floats
+        Initial state [m, m/s, rad, rad/s].
+    period_s : float
+        Control period ``T`` [s].
+    substeps : int
+        RK4 substeps per period.
+    n_ticks : int
+        Number of control ticks.
+    x_ref : sequence of 4 floats
+        Constant reference state [m, m/s, rad, rad/s].
+    gamma_c : float
+        Constant compensation torque [N m].
+    push : PushSpec
+        Optional push force [N] on the body (see :data:`PushSpec`).
+
+    Returns
+    -------
+    dict
+        ``"time"`` [s] (n_ticks), ``"states"`` (n_ticks lists of 4), ``"u"``, ``"u0"``,
+        ``"u1"`` [N m] and ``"sigma"`` [sigma units], plus ``"final_state"`` (the state
+        after the last tick).
+    """
+    state = [float(v) for v in x0]
+    reference = [float(v) for v in x_ref]
+    record: dict[str, list] = {
+        "time": [],
+        "states": [],
+        "u": [],
+        "u0": [],
+        "u1": [],
+        "sigma": [],
+    }
+    for k in range(n_ticks):
+        t = k * period_s
+        u, u0, u1, sigma = controller.step(state, reference, gamma_c)
+        record["time"].append(t)
+        record["states"].append(list(state))
+        record["u"].append(u)
+        record["u0"].append(u0)
+        record["u1"].append(u1)
+        record["sigma"].append(sigma)
+        state = rk4_tick(state, u, period_s, substeps, plant_params, push, t)
+    record["final_state"] = state
+    return record
