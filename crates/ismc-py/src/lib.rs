@@ -1,0 +1,299 @@
+//! Python bindings for twmr (`twmr._core`): conversion and error mapping
+//! only. Every operation is a plain Rust function in `ismc-core` or
+//! `ismc-sim`; configuration crosses as JSON produced by `twmr` in Python.
+
+use ismc_core::{ControllerConfig, DriveConfig, PhysicalParams};
+use ismc_sim::{PlantConfig, PlantInput, Scenario, ScenarioError};
+use numpy::{IntoPyArray, PyArray1, PyArrayMethods};
+use pyo3::create_exception;
+use pyo3::exceptions::PyValueError;
+use pyo3::prelude::*;
+use pyo3::types::PyDict;
+
+create_exception!(
+    _core,
+    ConfigError,
+    PyValueError,
+    "A configuration was refused; args are (key, message)."
+);
+
+/// The one place where Rust errors become Python exceptions.
+fn to_py(e: ScenarioError) -> PyErr {
+    ConfigError::new_err((e.key, e.message))
+}
+
+fn parse<T: serde::de::DeserializeOwned>(what: &str, json: &str) -> PyResult<T> {
+    let de = &mut serde_json::Deserializer::from_str(json);
+    serde_path_to_error::deserialize(de).map_err(|e| {
+        let path = e.path().to_string();
+        let key = if path == "." {
+            what.to_string()
+        } else {
+            format!("{what}.{path}")
+        };
+        to_py(ScenarioError {
+            key,
+            message: e.inner().to_string(),
+        })
+    })
+}
+
+type Vec4 = (f64, f64, f64, f64);
+
+/// The balance controller (LQR or ISMC) of `ismc-core`.
+#[pyclass(module = "twmr._core")]
+struct Controller {
+    inner: ismc_core::Controller,
+}
+
+#[pymethods]
+impl Controller {
+    #[new]
+    fn new(config_json: &str, model_json: &str, period_s: f64) -> PyResult<Self> {
+        let cfg: ControllerConfig = parse("controller", config_json)?;
+        let model: PhysicalParams = parse("model", model_json)?;
+        model.validate().map_err(|e| {
+            to_py(ScenarioError {
+                key: format!("model.{}", e.field),
+                message: "must be a finite number > 0".into(),
+            })
+        })?;
+        let inner = ismc_core::Controller::new(cfg, &model.linearize(), period_s).map_err(|e| {
+            let field = match e {
+                ismc_core::ConfigError::NonFinite(f) | ismc_core::ConfigError::NegativeGain(f) => f,
+                ismc_core::ConfigError::NonPositiveEps => "eps",
+                ismc_core::ConfigError::ProjectionBlind => "s",
+                ismc_core::ConfigError::BadPeriod => "period_s",
+            };
+            to_py(ScenarioError {
+                key: format!("controller.{field}"),
+                message: e.message().into(),
+            })
+        })?;
+        Ok(Self { inner })
+    }
+
+    #[pyo3(signature = (x, x_ref = None, gamma_c = 0.0))]
+    fn step(&mut self, x: Vec4, x_ref: Option<Vec4>, gamma_c: f64) -> Vec4 {
+        let r = x_ref.unwrap_or((0.0, 0.0, 0.0, 0.0));
+        let o = self
+            .inner
+            .step(&[x.0, x.1, x.2, x.3], &[r.0, r.1, r.2, r.3], gamma_c);
+        (o.u, o.u0, o.u1, o.sigma)
+    }
+
+    fn reset(&mut self) {
+        self.inner.reset();
+    }
+
+    fn set_gains(&mut self, gains: Vec4) {
+        self.inner.set_gains([gains.0, gains.1, gains.2, gains.3]);
+    }
+
+    #[getter]
+    fn zoh_terms(&self) -> (Vec4, f64) {
+        let (p, q) = self.inner.zoh_terms();
+        ((p[0], p[1], p[2], p[3]), q)
+    }
+}
+
+/// The SIL plant of `ismc-sim`, stepped one tick at a time.
+#[pyclass(module = "twmr._core")]
+struct Plant {
+    inner: ismc_sim::Plant,
+    time_s: f64,
+}
+
+#[pymethods]
+impl Plant {
+    #[new]
+    fn new(config_json: &str) -> PyResult<Self> {
+        let cfg: PlantConfig = parse("plant", config_json)?;
+        let sc = Scenario {
+            plant: cfg.clone(),
+            ..Default::default()
+        };
+        sc.validate().map_err(to_py)?;
+        Ok(Self {
+            inner: ismc_sim::Plant::new(&cfg),
+            time_s: 0.0,
+        })
+    }
+
+    #[pyo3(signature = (u_nm, period_s, substeps = 1))]
+    fn step(&mut self, u_nm: f64, period_s: f64, substeps: u32) -> PyResult<Vec4> {
+        if !(period_s.is_finite() && period_s > 0.0) || substeps == 0 {
+            return Err(to_py(ScenarioError {
+                key: "period_s".into(),
+                message: "period_s must be finite and > 0, substeps >= 1".into(),
+            }));
+        }
+        let input = PlantInput {
+            torque_nm: u_nm,
+            emf_damping_nms_per_rad: 0.0,
+        };
+        self.inner.advance(self.time_s, period_s, substeps, &input);
+        self.time_s += period_s;
+        Ok(self.state())
+    }
+
+    #[getter]
+    fn state(&self) -> Vec4 {
+        let s = self.inner.state;
+        (s[0], s[1], s[2], s[3])
+    }
+
+    #[getter]
+    fn time_s(&self) -> f64 {
+        self.time_s
+    }
+
+    fn derivative(&self, u_nm: f64) -> Vec4 {
+        let d = self.inner.rhs(
+            self.time_s,
+            &self.inner.state,
+            &PlantInput {
+                torque_nm: u_nm,
+                emf_damping_nms_per_rad: 0.0,
+            },
+        );
+        (d[0], d[1], d[2], d[3])
+    }
+}
+
+fn scenario(json: &str) -> PyResult<Scenario> {
+    Scenario::from_json(json).map_err(to_py)
+}
+
+/// Run a whole scenario in Rust; returns a dict of numpy arrays.
+#[pyfunction]
+fn simulate<'py>(py: Python<'py>, scenario_json: &str) -> PyResult<Bound<'py, PyDict>> {
+    let sc = scenario(scenario_json)?;
+    let trace = py.detach(|| ismc_sim::simulate(&sc)).map_err(to_py)?;
+    let n = trace.time.len();
+    let d = PyDict::new(py);
+    d.set_item("time", trace.time.into_pyarray(py))?;
+    d.set_item("states", trace.states.into_pyarray(py).reshape([n, 4])?)?;
+    d.set_item(
+        "estimates",
+        trace.estimates.into_pyarray(py).reshape([n, 4])?,
+    )?;
+    d.set_item("x_ref", trace.x_ref.into_pyarray(py).reshape([n, 4])?)?;
+    d.set_item("u", trace.u.into_pyarray(py))?;
+    d.set_item("u0", trace.u0.into_pyarray(py))?;
+    d.set_item("u1", trace.u1.into_pyarray(py))?;
+    d.set_item("sigma", trace.sigma.into_pyarray(py))?;
+    d.set_item("gamma_c", trace.gamma_c.into_pyarray(py))?;
+    d.set_item("duty", trace.duty.into_pyarray(py).reshape([n, 2])?)?;
+    d.set_item("wheel_torque", trace.wheel_torque.into_pyarray(py))?;
+    d.set_item("faults", trace.faults.into_pyarray(py))?;
+    d.set_item("fallen_at_s", trace.fallen_at_s)?;
+    Ok(d)
+}
+
+/// Run many scenarios in Rust; returns a dict of numpy arrays, one row each.
+#[pyfunction]
+fn simulate_batch<'py>(
+    py: Python<'py>,
+    scenario_jsons: Vec<String>,
+) -> PyResult<Bound<'py, PyDict>> {
+    let scs = scenario_jsons
+        .iter()
+        .enumerate()
+        .map(|(i, j)| {
+            Scenario::from_json(j).map_err(|e| {
+                to_py(ScenarioError {
+                    key: format!("[{i}].{}", e.key),
+                    message: e.message,
+                })
+            })
+        })
+        .collect::<PyResult<Vec<_>>>()?;
+    let out = py
+        .detach(|| ismc_sim::simulate_batch(&scs))
+        .map_err(|(i, e)| {
+            to_py(ScenarioError {
+                key: format!("[{i}].{}", e.key),
+                message: e.message,
+            })
+        })?;
+    let n = out.len();
+    let d = PyDict::new(py);
+    let fs: Vec<f64> = out.iter().flat_map(|s| s.final_state).collect();
+    d.set_item("final_state", fs.into_pyarray(py).reshape([n, 4])?)?;
+    let col = |f: &dyn Fn(&ismc_sim::Summary) -> f64| -> Vec<f64> { out.iter().map(f).collect() };
+    d.set_item("max_abs_theta", col(&|s| s.max_abs_theta).into_pyarray(py))?;
+    d.set_item("max_abs_u", col(&|s| s.max_abs_u).into_pyarray(py))?;
+    d.set_item("mse_position", col(&|s| s.mse_position).into_pyarray(py))?;
+    d.set_item("ticks", col(&|s| s.ticks as f64).into_pyarray(py))?;
+    let faults: Vec<u16> = out.iter().map(|s| s.faults).collect();
+    d.set_item("faults", faults.into_pyarray(py))?;
+    let fallen: Vec<bool> = out.iter().map(|s| s.fallen).collect();
+    d.set_item("fallen", PyArray1::from_vec(py, fallen))?;
+    Ok(d)
+}
+
+/// Validate a scenario and return it normalised (all defaults filled in) as JSON.
+#[pyfunction]
+fn normalize_scenario(scenario_json: &str) -> PyResult<String> {
+    Ok(scenario(scenario_json)?.to_json())
+}
+
+/// `(A0, g0)` of the core's linearisation, as nested tuples.
+#[pyfunction]
+fn linearize(model_json: &str) -> PyResult<(Vec<Vec<f64>>, Vec<f64>)> {
+    let m: PhysicalParams = parse("model", model_json)?;
+    let l = m.linearize();
+    Ok((l.a0.iter().map(|r| r.to_vec()).collect(), l.g0.to_vec()))
+}
+
+/// `(Phi, Gamma)` of the core's exact ZOH discretisation.
+#[pyfunction]
+fn discretize(model_json: &str, period_s: f64) -> PyResult<(Vec<Vec<f64>>, Vec<f64>)> {
+    let m: PhysicalParams = parse("model", model_json)?;
+    let d = m.linearize().discretize(period_s);
+    Ok((d.phi.iter().map(|r| r.to_vec()).collect(), d.gamma.to_vec()))
+}
+
+/// Map a torque to PWM duty with the core's drive mapping; returns a dict.
+#[pyfunction]
+#[pyo3(signature = (drive_json, u_nm, yaw_nm = 0.0, wheel_speed_rad_s = (0.0, 0.0), battery_v = 12.0))]
+fn torque_to_duty<'py>(
+    py: Python<'py>,
+    drive_json: &str,
+    u_nm: f64,
+    yaw_nm: f64,
+    wheel_speed_rad_s: (f64, f64),
+    battery_v: f64,
+) -> PyResult<Bound<'py, PyDict>> {
+    let drive: DriveConfig = parse("drive", drive_json)?;
+    let c = drive.torque_to_duty(
+        u_nm,
+        yaw_nm,
+        [wheel_speed_rad_s.0, wheel_speed_rad_s.1],
+        battery_v,
+    );
+    let d = PyDict::new(py);
+    d.set_item("wheel_torque_nm", c.wheel_torque_nm.to_vec())?;
+    d.set_item("voltage_v", c.voltage_v.to_vec())?;
+    d.set_item("duty", c.duty.to_vec())?;
+    d.set_item("counts", c.counts.to_vec())?;
+    d.set_item("saturated", c.saturated)?;
+    Ok(d)
+}
+
+/// The compiled core of twmr.
+#[pymodule]
+fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_class::<Controller>()?;
+    m.add_class::<Plant>()?;
+    m.add_function(wrap_pyfunction!(simulate, m)?)?;
+    m.add_function(wrap_pyfunction!(simulate_batch, m)?)?;
+    m.add_function(wrap_pyfunction!(normalize_scenario, m)?)?;
+    m.add_function(wrap_pyfunction!(linearize, m)?)?;
+    m.add_function(wrap_pyfunction!(discretize, m)?)?;
+    m.add_function(wrap_pyfunction!(torque_to_duty, m)?)?;
+    m.add("ConfigError", m.py().get_type::<ConfigError>())?;
+    m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+    Ok(())
+}

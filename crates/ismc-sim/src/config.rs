@@ -1,0 +1,484 @@
+//! The scenario: everything one SIL run needs, in SI units. Python resolves
+//! a TOML scenario (design-time quantities such as LQR gains included) into
+//! this structure and hands it over as JSON; unknown keys are refused.
+
+use ismc_core::{
+    ControllerConfig, DriveConfig, EstimatorConfig, MotorParams, PhysicalParams, ReferenceConfig,
+    SafetyConfig,
+};
+use serde::{Deserialize, Serialize};
+
+/// Friction of the true plant (paper-model section 2).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Friction {
+    /// Viscous joint friction `tau_f` coefficient on `thetadot` [N m s/rad].
+    pub joint_viscous_nms_per_rad: f64,
+    /// Coulomb joint friction torque [N m].
+    pub joint_coulomb_nm: f64,
+    /// Viscous ground friction coefficient on `xdot` [N s/m].
+    pub ground_viscous_ns_per_m: f64,
+    /// Coulomb ground friction force [N].
+    pub ground_coulomb_n: f64,
+    /// Velocity band inside which a Coulomb element may stick [m/s or rad/s].
+    pub stick_band: f64,
+    /// Time constant with which a stuck velocity is driven to zero [s].
+    pub stick_relax_s: f64,
+}
+
+impl Default for Friction {
+    fn default() -> Self {
+        Self {
+            joint_viscous_nms_per_rad: 0.0,
+            joint_coulomb_nm: 0.0,
+            ground_viscous_ns_per_m: 0.0,
+            ground_coulomb_n: 0.0,
+            stick_band: 1e-3,
+            stick_relax_s: 0.005,
+        }
+    }
+}
+
+/// Drivetrain backlash between motor and wheel (optional).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Backlash {
+    /// Total free play at the wheel [rad]; 0 disables the model.
+    pub width_rad: f64,
+    /// Contact stiffness once the play is taken up [N m/rad].
+    pub stiffness_nm_per_rad: f64,
+    /// Contact damping [N m s/rad].
+    pub damping_nms_per_rad: f64,
+    /// Motor-side inertia reflected to the wheels, both motors [kg m^2].
+    pub motor_inertia_kgm2: f64,
+}
+
+impl Default for Backlash {
+    fn default() -> Self {
+        Self {
+            width_rad: 0.0,
+            stiffness_nm_per_rad: 200.0,
+            damping_nms_per_rad: 0.5,
+            // 2 rotors x 3e-6 kg m^2 (37 mm motor class) x 30^2
+            motor_inertia_kgm2: 2.0 * 3.0e-6 * 900.0,
+        }
+    }
+}
+
+/// An external disturbance.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum Push {
+    /// A horizontal force at the body's centre of mass held for a while.
+    Force {
+        /// Start [s].
+        time_s: f64,
+        /// Force, positive towards +x [N].
+        force_n: f64,
+        /// Duration [s].
+        duration_s: f64,
+    },
+    /// An instantaneous change of the wheel speed `xdot`.
+    Impulse {
+        /// When [s].
+        time_s: f64,
+        /// Change of `xdot` [m/s].
+        delta_xdot_mps: f64,
+    },
+}
+
+/// The true robot the SIL simulates.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PlantConfig {
+    /// True physical parameters.
+    pub params: PhysicalParams,
+    /// Ground slope [rad]; `x` runs up the slope.
+    pub slope_rad: f64,
+    /// Friction.
+    pub friction: Friction,
+    /// Backlash.
+    pub backlash: Backlash,
+    /// Initial state `[x, xdot, theta, thetadot]`.
+    pub initial_state: [f64; 4],
+    /// Disturbances.
+    pub pushes: Vec<Push>,
+    /// |theta| at which the body lies on the ground and the run stops [rad].
+    pub fall_angle_rad: f64,
+}
+
+impl Default for PlantConfig {
+    fn default() -> Self {
+        Self {
+            params: PhysicalParams::default(),
+            slope_rad: 0.0,
+            friction: Friction::default(),
+            backlash: Backlash::default(),
+            initial_state: [0.0; 4],
+            pushes: Vec::new(),
+            fall_angle_rad: 1.4,
+        }
+    }
+}
+
+/// How the commanded torque reaches the wheels.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum Actuator {
+    /// The torque `u` is applied exactly (the paper's simulations).
+    IdealTorque,
+    /// PWM duty into an H-bridge and a DC gear-motor per wheel, with
+    /// back-EMF, from a battery.
+    DcMotor {
+        /// The true motors.
+        motor: MotorParams,
+        /// Driver/motor deadband: |duty| below this gives no voltage.
+        deadband_duty: f64,
+        /// Open-circuit battery voltage [V].
+        battery_v: f64,
+        /// PWM counts at full duty on the true timer.
+        pwm_resolution_counts: u32,
+    },
+}
+
+impl Default for Actuator {
+    fn default() -> Self {
+        Actuator::IdealTorque
+    }
+}
+
+/// What the controller gets to see.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum Sensors {
+    /// The true state (the paper's simulations).
+    Ideal,
+    /// Encoders, IMU and battery monitor, through the core's estimator.
+    Modelled {
+        /// Encoder counts per motor revolution (after quadrature).
+        encoder_counts_per_rev: f64,
+        /// Gyro bias on the pitch channel [rad/s].
+        gyro_bias_rad_s: f64,
+        /// Gyro white-noise standard deviation per sample [rad/s].
+        gyro_noise_rad_s: f64,
+        /// Accelerometer noise standard deviation per sample [m/s^2].
+        accel_noise_mps2: f64,
+        /// IMU height above the axle [m] (it sees the motion).
+        imu_height_m: f64,
+        /// Battery measurement noise [V].
+        battery_noise_v: f64,
+        /// Time the robot is held still at start-up for gyro calibration [s].
+        calibration_s: f64,
+    },
+}
+
+impl Default for Sensors {
+    fn default() -> Self {
+        Sensors::Ideal
+    }
+}
+
+/// One SIL run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Scenario {
+    /// Short name.
+    pub name: String,
+    /// Simulated time [s].
+    pub duration_s: f64,
+    /// Control period `T` [s].
+    pub period_s: f64,
+    /// RK4 substeps per control period.
+    pub substeps: u32,
+    /// Noise seed.
+    pub seed: u64,
+    /// Sensor-to-actuator delay in whole ticks.
+    pub delay_ticks: u32,
+    /// The designer's model (used by the controller).
+    pub model: PhysicalParams,
+    /// The true robot.
+    pub plant: PlantConfig,
+    /// Controller.
+    pub controller: ControllerConfig,
+    /// Reference.
+    pub reference: ReferenceConfig,
+    /// Torque to duty mapping on the controller side.
+    pub drive: DriveConfig,
+    /// Actuator model.
+    pub actuator: Actuator,
+    /// Sensor model.
+    pub sensors: Sensors,
+    /// Estimator (used with modelled sensors).
+    pub estimator: EstimatorConfig,
+    /// Safety limits.
+    pub safety: SafetyConfig,
+}
+
+impl Default for Scenario {
+    fn default() -> Self {
+        Self {
+            name: String::from("unnamed"),
+            duration_s: 10.0,
+            period_s: 0.001,
+            substeps: 1,
+            seed: 0,
+            delay_ticks: 0,
+            model: PhysicalParams::default(),
+            plant: PlantConfig::default(),
+            controller: ControllerConfig::default(),
+            reference: ReferenceConfig::default(),
+            drive: DriveConfig::default(),
+            actuator: Actuator::default(),
+            sensors: Sensors::default(),
+            estimator: EstimatorConfig::default(),
+            safety: SafetyConfig::default(),
+        }
+    }
+}
+
+/// A scenario that could not be used: where, and why.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ScenarioError {
+    /// Dotted path of the offending key (e.g. `plant.friction.stick_band`).
+    pub key: String,
+    /// What was wrong and what is allowed.
+    pub message: String,
+}
+
+impl core::fmt::Display for ScenarioError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        if self.key.is_empty() {
+            write!(f, "{}", self.message)
+        } else {
+            write!(f, "{}: {}", self.key, self.message)
+        }
+    }
+}
+
+impl std::error::Error for ScenarioError {}
+
+fn err(key: &str, message: impl Into<String>) -> ScenarioError {
+    ScenarioError {
+        key: key.into(),
+        message: message.into(),
+    }
+}
+
+fn positive(key: &str, v: f64) -> Result<(), ScenarioError> {
+    if v.is_finite() && v > 0.0 {
+        Ok(())
+    } else {
+        Err(err(key, format!("must be a finite number > 0, got {v}")))
+    }
+}
+
+fn non_negative(key: &str, v: f64) -> Result<(), ScenarioError> {
+    if v.is_finite() && v >= 0.0 {
+        Ok(())
+    } else {
+        Err(err(key, format!("must be a finite number >= 0, got {v}")))
+    }
+}
+
+fn finite(key: &str, v: f64) -> Result<(), ScenarioError> {
+    if v.is_finite() {
+        Ok(())
+    } else {
+        Err(err(key, format!("must be a finite number, got {v}")))
+    }
+}
+
+fn physical(prefix: &str, p: &PhysicalParams) -> Result<(), ScenarioError> {
+    p.validate().map_err(|e| {
+        err(
+            &format!("{prefix}.{}", e.field),
+            "must be a finite number > 0",
+        )
+    })
+}
+
+impl Scenario {
+    /// Parse a scenario from JSON, naming the key of the first error.
+    pub fn from_json(text: &str) -> Result<Self, ScenarioError> {
+        let de = &mut serde_json::Deserializer::from_str(text);
+        let sc: Scenario = serde_path_to_error::deserialize(de).map_err(|e| {
+            let path = e.path().to_string();
+            err(if path == "." { "" } else { &path }, e.inner().to_string())
+        })?;
+        sc.validate()?;
+        Ok(sc)
+    }
+
+    /// Serialise to JSON.
+    pub fn to_json(&self) -> String {
+        serde_json::to_string(self).unwrap_or_default()
+    }
+
+    /// Number of control ticks in the run.
+    pub fn n_ticks(&self) -> usize {
+        (self.duration_s / self.period_s).round() as usize
+    }
+
+    /// Check ranges; errors name the key and what is allowed.
+    pub fn validate(&self) -> Result<(), ScenarioError> {
+        positive("duration_s", self.duration_s)?;
+        positive("period_s", self.period_s)?;
+        if self.period_s > 0.1 {
+            return Err(err(
+                "period_s",
+                format!("must be <= 0.1 s, got {}", self.period_s),
+            ));
+        }
+        if self.substeps == 0 || self.substeps > 1000 {
+            return Err(err(
+                "substeps",
+                format!("must be in 1..=1000, got {}", self.substeps),
+            ));
+        }
+        if self.n_ticks() > 50_000_000 {
+            return Err(err(
+                "duration_s",
+                "duration_s / period_s must be at most 5e7 ticks",
+            ));
+        }
+        if self.delay_ticks > 1000 {
+            return Err(err("delay_ticks", "must be in 0..=1000"));
+        }
+        physical("model", &self.model)?;
+        physical("plant.params", &self.plant.params)?;
+        let p = &self.plant;
+        finite("plant.slope_rad", p.slope_rad)?;
+        if p.slope_rad.abs() >= 0.5 * core::f64::consts::PI {
+            return Err(err("plant.slope_rad", "must be in (-pi/2, pi/2)"));
+        }
+        let f = &p.friction;
+        non_negative(
+            "plant.friction.joint_viscous_nms_per_rad",
+            f.joint_viscous_nms_per_rad,
+        )?;
+        non_negative("plant.friction.joint_coulomb_nm", f.joint_coulomb_nm)?;
+        non_negative(
+            "plant.friction.ground_viscous_ns_per_m",
+            f.ground_viscous_ns_per_m,
+        )?;
+        non_negative("plant.friction.ground_coulomb_n", f.ground_coulomb_n)?;
+        positive("plant.friction.stick_band", f.stick_band)?;
+        positive("plant.friction.stick_relax_s", f.stick_relax_s)?;
+        let b = &p.backlash;
+        non_negative("plant.backlash.width_rad", b.width_rad)?;
+        if b.width_rad > 0.0 {
+            positive(
+                "plant.backlash.stiffness_nm_per_rad",
+                b.stiffness_nm_per_rad,
+            )?;
+            non_negative("plant.backlash.damping_nms_per_rad", b.damping_nms_per_rad)?;
+            positive("plant.backlash.motor_inertia_kgm2", b.motor_inertia_kgm2)?;
+        }
+        for (i, v) in p.initial_state.iter().enumerate() {
+            finite(&format!("plant.initial_state[{i}]"), *v)?;
+        }
+        for (i, push) in p.pushes.iter().enumerate() {
+            let key = format!("plant.pushes[{i}]");
+            match *push {
+                Push::Force {
+                    time_s,
+                    force_n,
+                    duration_s,
+                } => {
+                    non_negative(&format!("{key}.time_s"), time_s)?;
+                    finite(&format!("{key}.force_n"), force_n)?;
+                    positive(&format!("{key}.duration_s"), duration_s)?;
+                }
+                Push::Impulse {
+                    time_s,
+                    delta_xdot_mps,
+                } => {
+                    non_negative(&format!("{key}.time_s"), time_s)?;
+                    finite(&format!("{key}.delta_xdot_mps"), delta_xdot_mps)?;
+                }
+            }
+        }
+        positive("plant.fall_angle_rad", p.fall_angle_rad)?;
+        let c = &self.controller;
+        for (i, v) in c.gains.iter().enumerate() {
+            finite(&format!("controller.gains[{i}]"), *v)?;
+        }
+        let d = &self.drive;
+        if !(d.duty_max > 0.0 && d.duty_max <= 1.0) {
+            return Err(err(
+                "drive.duty_max",
+                format!("must be in (0, 1], got {}", d.duty_max),
+            ));
+        }
+        if !(d.deadband_duty >= 0.0 && d.deadband_duty < 1.0) {
+            return Err(err("drive.deadband_duty", "must be in [0, 1)"));
+        }
+        motor("drive.motor", &d.motor)?;
+        positive("drive.nominal_battery_v", d.nominal_battery_v)?;
+        if d.pwm_resolution_counts == 0 {
+            return Err(err("drive.pwm_resolution_counts", "must be >= 1"));
+        }
+        if let Actuator::DcMotor {
+            motor: m,
+            deadband_duty,
+            battery_v,
+            pwm_resolution_counts,
+        } = &self.actuator
+        {
+            motor("actuator.motor", m)?;
+            if !(*deadband_duty >= 0.0 && *deadband_duty < 1.0) {
+                return Err(err("actuator.deadband_duty", "must be in [0, 1)"));
+            }
+            positive("actuator.battery_v", *battery_v)?;
+            if *pwm_resolution_counts == 0 {
+                return Err(err("actuator.pwm_resolution_counts", "must be >= 1"));
+            }
+        }
+        if let Sensors::Modelled {
+            encoder_counts_per_rev,
+            gyro_bias_rad_s,
+            gyro_noise_rad_s,
+            accel_noise_mps2,
+            imu_height_m,
+            battery_noise_v,
+            calibration_s,
+        } = self.sensors
+        {
+            positive("sensors.encoder_counts_per_rev", encoder_counts_per_rev)?;
+            finite("sensors.gyro_bias_rad_s", gyro_bias_rad_s)?;
+            non_negative("sensors.gyro_noise_rad_s", gyro_noise_rad_s)?;
+            non_negative("sensors.accel_noise_mps2", accel_noise_mps2)?;
+            finite("sensors.imu_height_m", imu_height_m)?;
+            non_negative("sensors.battery_noise_v", battery_noise_v)?;
+            non_negative("sensors.calibration_s", calibration_s)?;
+            let e = &self.estimator;
+            positive("estimator.wheel_radius_m", e.wheel_radius_m)?;
+            positive("estimator.gear_ratio", e.gear_ratio)?;
+            positive("estimator.encoder_counts_per_rev", e.encoder_counts_per_rev)?;
+            positive("estimator.complementary_tau_s", e.complementary_tau_s)?;
+            positive("estimator.speed_cutoff_hz", e.speed_cutoff_hz)?;
+        }
+        positive("safety.tilt_limit_rad", self.safety.tilt_limit_rad)?;
+        Ok(())
+    }
+}
+
+fn motor(prefix: &str, m: &MotorParams) -> Result<(), ScenarioError> {
+    positive(&format!("{prefix}.resistance_ohm"), m.resistance_ohm)?;
+    positive(
+        &format!("{prefix}.torque_constant_nm_per_a"),
+        m.torque_constant_nm_per_a,
+    )?;
+    non_negative(
+        &format!("{prefix}.back_emf_v_s_per_rad"),
+        m.back_emf_v_s_per_rad,
+    )?;
+    positive(&format!("{prefix}.gear_ratio"), m.gear_ratio)?;
+    if !(m.gear_efficiency > 0.0 && m.gear_efficiency <= 1.0) {
+        return Err(err(
+            &format!("{prefix}.gear_efficiency"),
+            "must be in (0, 1]",
+        ));
+    }
+    Ok(())
+}

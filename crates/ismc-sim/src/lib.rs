@@ -1,0 +1,22 @@
+//! # ismc-sim
+//!
+//! The software-in-the-loop plant for twmr: the nonlinear wheeled inverted
+//! pendulum of the paper model (equations (1), (2)) with stick-slip Coulomb
+//! friction, slope, pushes, optional backlash, DC motors behind an H-bridge,
+//! encoders and an IMU, closed around the `ismc-core` controller.
+//!
+//! Deterministic: the same scenario and seed give the same run, bit for bit.
+
+#![warn(missing_docs)]
+
+pub mod config;
+pub mod plant;
+pub mod rng;
+pub mod runner;
+pub mod sensors;
+
+pub use config::{
+    Actuator, Backlash, Friction, PlantConfig, Push, Scenario, ScenarioError, Sensors,
+};
+pub use plant::{Plant, PlantInput};
+pub use runner::{run, simulate, simulate_batch, Recorder, Summary, TickRecord, Trace};

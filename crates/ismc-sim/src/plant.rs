@@ -1,0 +1,338 @@
+//! The true robot: equations (1), (2) of the paper model with Karnopp
+//! stick-slip Coulomb friction, optional drivetrain backlash and a DC-motor
+//! input that is affine in the motor speed (back-EMF), integrated by
+//! fixed-step RK4 (`docs/ALGORITHMS.md` sections 4-5).
+
+use crate::config::{PlantConfig, Push};
+
+/// Number of plant states: `[x, xdot, theta, thetadot, beta, betadot]`,
+/// where `beta` is the backlash coordinate (motor side minus wheel side, at
+/// the wheel) and stays 0 without backlash.
+pub const N_STATES: usize = 6;
+
+/// The drive input held over one tick. The torque that reaches the
+/// drivetrain is `torque_nm - emf_damping_nms_per_rad * omega`, with `omega`
+/// the motor-side speed relative to the body at the wheel [rad/s]. An ideal
+/// torque source has zero damping.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct PlantInput {
+    /// Torque at zero speed, both wheels [N m].
+    pub torque_nm: f64,
+    /// Back-EMF damping, both wheels [N m s/rad].
+    pub emf_damping_nms_per_rad: f64,
+}
+
+/// Plant parameters, precomputed.
+#[derive(Debug, Clone)]
+pub struct Plant {
+    a: f64,
+    b: f64,
+    c: f64,
+    ms_g_sin_phi: f64,
+    g: f64,
+    r: f64,
+    l: f64,
+    phi: f64,
+    cos_phi: f64,
+    cjv: f64,
+    cjc: f64,
+    cgv: f64,
+    cgc: f64,
+    band: f64,
+    inv_relax: f64,
+    backlash_half: f64,
+    backlash_k: f64,
+    backlash_c: f64,
+    inv_motor_j: f64,
+    has_backlash: bool,
+    forces: Vec<(f64, f64, f64)>,
+    /// Current state.
+    pub state: [f64; N_STATES],
+}
+
+impl Plant {
+    /// Build from the plant configuration, at its initial state.
+    pub fn new(cfg: &PlantConfig) -> Self {
+        let p = &cfg.params;
+        let f = &cfg.friction;
+        let bl = &cfg.backlash;
+        let mut state = [0.0; N_STATES];
+        state[..4].copy_from_slice(&cfg.initial_state);
+        let forces = cfg
+            .pushes
+            .iter()
+            .filter_map(|p| match *p {
+                Push::Force {
+                    time_s,
+                    force_n,
+                    duration_s,
+                } => Some((time_s, time_s + duration_s, force_n)),
+                Push::Impulse { .. } => None,
+            })
+            .collect();
+        Self {
+            a: p.a(),
+            b: p.b(),
+            c: p.c(),
+            ms_g_sin_phi: (p.wheel_mass_kg + p.body_mass_kg) * p.gravity_mps2 * cfg.slope_rad.sin(),
+            g: p.gravity_mps2,
+            r: p.wheel_radius_m,
+            l: p.com_height_m,
+            phi: cfg.slope_rad,
+            cos_phi: cfg.slope_rad.cos(),
+            cjv: f.joint_viscous_nms_per_rad,
+            cjc: f.joint_coulomb_nm,
+            cgv: f.ground_viscous_ns_per_m,
+            cgc: f.ground_coulomb_n,
+            band: f.stick_band,
+            inv_relax: 1.0 / f.stick_relax_s,
+            backlash_half: 0.5 * bl.width_rad,
+            backlash_k: bl.stiffness_nm_per_rad,
+            backlash_c: bl.damping_nms_per_rad,
+            inv_motor_j: if bl.motor_inertia_kgm2 > 0.0 {
+                1.0 / bl.motor_inertia_kgm2
+            } else {
+                0.0
+            },
+            has_backlash: bl.width_rad > 0.0,
+            forces,
+            state,
+        }
+    }
+
+    /// Push force active at time `t` [N].
+    #[inline]
+    fn push_force(&self, t: f64) -> f64 {
+        let mut f = 0.0;
+        for &(t0, t1, force) in &self.forces {
+            if t >= t0 && t < t1 {
+                f += force;
+            }
+        }
+        f
+    }
+
+    /// The torque the drivetrain delivers to the wheels for state `s` [N m]
+    /// (the contact torque with backlash).
+    pub fn wheel_torque(&self, s: &[f64; N_STATES], input: &PlantInput) -> f64 {
+        let alpha_dot = s[1] / self.r - s[3];
+        if self.has_backlash {
+            self.contact_torque(s)
+        } else {
+            input.torque_nm - input.emf_damping_nms_per_rad * alpha_dot
+        }
+    }
+
+    #[inline]
+    fn contact_torque(&self, s: &[f64; N_STATES]) -> f64 {
+        let beta = s[4];
+        let h = self.backlash_half;
+        if beta > h {
+            self.backlash_k * (beta - h) + self.backlash_c * s[5]
+        } else if beta < -h {
+            self.backlash_k * (beta + h) + self.backlash_c * s[5]
+        } else {
+            0.0
+        }
+    }
+
+    /// Time derivative of the state at time `t` [s].
+    pub fn rhs(&self, t: f64, s: &[f64; N_STATES], input: &PlantInput) -> [f64; N_STATES] {
+        let (xd, th, thd) = (s[1], s[2], s[3]);
+        let alpha_dot = xd / self.r - thd;
+        let (u, drive) = if self.has_backlash {
+            let drive = input.torque_nm - input.emf_damping_nms_per_rad * (alpha_dot + s[5]);
+            (self.contact_torque(s), drive)
+        } else {
+            (
+                input.torque_nm - input.emf_damping_nms_per_rad * alpha_dot,
+                0.0,
+            )
+        };
+        let force = self.push_force(t);
+        let (sn, co) = (th + self.phi).sin_cos();
+        let (a, b, c) = (self.a, self.b, self.c);
+        let bco = b * co;
+        let tau_v = u + self.cjv * thd;
+        let h1 = b * sn * thd * thd - self.ms_g_sin_phi + tau_v / self.r - self.cgv * xd
+            + force * self.cos_phi;
+        let h2 = b * self.g * th.sin() - tau_v + force * self.l * th.cos();
+        let inv_det = 1.0 / (a * c - bco * bco);
+        let (tc, fc) = self.coulomb(xd, thd, h1, h2, a, bco, c, inv_det);
+        let r1 = h1 + tc / self.r - fc;
+        let r2 = h2 - tc;
+        let xdd = (c * r1 - bco * r2) * inv_det;
+        let thdd = (a * r2 - bco * r1) * inv_det;
+        let mut out = [xd, xdd, thd, thdd, 0.0, 0.0];
+        if self.has_backlash {
+            let alpha_dd = xdd / self.r - thdd;
+            out[4] = s[5];
+            out[5] = (drive - u) * self.inv_motor_j - alpha_dd;
+        }
+        out
+    }
+
+    /// Karnopp stick-slip: the Coulomb joint torque `Tc` and ground force
+    /// `Fc` (`docs/ALGORITHMS.md` section 4).
+    #[allow(clippy::too_many_arguments)]
+    #[inline]
+    fn coulomb(
+        &self,
+        xd: f64,
+        thd: f64,
+        h1: f64,
+        h2: f64,
+        a: f64,
+        bco: f64,
+        c: f64,
+        inv_det: f64,
+    ) -> (f64, f64) {
+        let joint_cand = self.cjc > 0.0 && thd.abs() < self.band;
+        let ground_cand = self.cgc > 0.0 && xd.abs() < self.band;
+        let mut tc = self.cjc * sgn(thd);
+        let mut fc = self.cgc * sgn(xd);
+        if !joint_cand && !ground_cand {
+            return (tc, fc);
+        }
+        // accelerations without Coulomb terms, and the effect of each
+        let xdd0 = (c * h1 - bco * h2) * inv_det;
+        let thdd0 = (a * h2 - bco * h1) * inv_det;
+        let et_x = (c / self.r + bco) * inv_det;
+        let et_t = -(bco / self.r + a) * inv_det;
+        let ef_x = -c * inv_det;
+        let ef_t = bco * inv_det;
+        let tx = -xd * self.inv_relax; // target xdd when stuck
+        let tt = -thd * self.inv_relax; // target thdd when stuck
+        let ground_alone = |tc: f64| clamp_to(((tx - xdd0) - et_x * tc) / ef_x, self.cgc);
+        let joint_alone = |fc: f64| clamp_to(((tt - thdd0) - ef_t * fc) / et_t, self.cjc);
+        match (joint_cand, ground_cand) {
+            (true, true) => {
+                let det = et_x * ef_t - ef_x * et_t;
+                let rx = tx - xdd0;
+                let rt = tt - thdd0;
+                let t_req = (rx * ef_t - ef_x * rt) / det;
+                let f_req = (et_x * rt - et_t * rx) / det;
+                let t_over = t_req.abs() > self.cjc;
+                let f_over = f_req.abs() > self.cgc;
+                match (t_over, f_over) {
+                    (false, false) => {
+                        tc = t_req;
+                        fc = f_req;
+                    }
+                    (true, true) => {
+                        tc = self.cjc * sgn(t_req);
+                        fc = self.cgc * sgn(f_req);
+                    }
+                    (true, false) => {
+                        tc = self.cjc * sgn(t_req);
+                        fc = ground_alone(tc);
+                    }
+                    (false, true) => {
+                        fc = self.cgc * sgn(f_req);
+                        tc = joint_alone(fc);
+                    }
+                }
+            }
+            (true, false) => tc = joint_alone(fc),
+            (false, true) => fc = ground_alone(tc),
+            (false, false) => {}
+        }
+        (tc, fc)
+    }
+
+    /// Advance by `dt` [s] from time `t` [s] with one classical RK4 step.
+    pub fn rk4(&mut self, t: f64, dt: f64, input: &PlantInput) {
+        let s = self.state;
+        let k1 = self.rhs(t, &s, input);
+        let k2 = self.rhs(t + 0.5 * dt, &axpy(&s, 0.5 * dt, &k1), input);
+        let k3 = self.rhs(t + 0.5 * dt, &axpy(&s, 0.5 * dt, &k2), input);
+        let k4 = self.rhs(t + dt, &axpy(&s, dt, &k3), input);
+        for i in 0..N_STATES {
+            self.state[i] = s[i] + dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
+        }
+    }
+
+    /// Advance one control period `period_s` [s] in `substeps` RK4 steps.
+    pub fn advance(&mut self, t: f64, period_s: f64, substeps: u32, input: &PlantInput) {
+        let h = period_s / substeps as f64;
+        for i in 0..substeps {
+            self.rk4(t + i as f64 * h, h, input);
+        }
+    }
+}
+
+#[inline]
+fn axpy(s: &[f64; N_STATES], h: f64, k: &[f64; N_STATES]) -> [f64; N_STATES] {
+    let mut o = [0.0; N_STATES];
+    for i in 0..N_STATES {
+        o[i] = s[i] + h * k[i];
+    }
+    o
+}
+
+#[inline]
+fn sgn(v: f64) -> f64 {
+    ismc_core::linalg::sgn(v)
+}
+
+#[inline]
+fn clamp_to(v: f64, bound: f64) -> f64 {
+    v.clamp(-bound, bound)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::Friction;
+
+    #[test]
+    fn upright_is_an_equilibrium() {
+        let p = Plant::new(&PlantConfig::default());
+        let d = p.rhs(0.0, &[0.0; N_STATES], &PlantInput::default());
+        assert!(d.iter().all(|v| *v == 0.0));
+    }
+
+    #[test]
+    fn ground_coulomb_holds_a_small_torque() {
+        // Body held upright with its pitch stuck by the joint Coulomb element,
+        // ground stuck: a torque too small to overcome ground stiction moves nothing.
+        let cfg = PlantConfig {
+            friction: Friction {
+                joint_coulomb_nm: 0.3,
+                ground_coulomb_n: 1.0,
+                ..Default::default()
+            },
+            ..Default::default()
+        };
+        let mut p = Plant::new(&cfg);
+        let input = PlantInput {
+            torque_nm: 0.01,
+            emf_damping_nms_per_rad: 0.0,
+        };
+        for i in 0..1000 {
+            p.rk4(i as f64 * 1e-3, 1e-3, &input);
+        }
+        assert!(p.state[0].abs() < 1e-9, "x moved: {}", p.state[0]);
+        assert!(p.state[2].abs() < 1e-9, "theta moved: {}", p.state[2]);
+    }
+
+    #[test]
+    fn slipping_when_torque_exceeds_stiction() {
+        let cfg = PlantConfig {
+            friction: Friction {
+                ground_coulomb_n: 1.0,
+                ..Default::default()
+            },
+            ..Default::default()
+        };
+        let mut p = Plant::new(&cfg);
+        let input = PlantInput {
+            torque_nm: 0.5,
+            emf_damping_nms_per_rad: 0.0,
+        };
+        for i in 0..100 {
+            p.rk4(i as f64 * 1e-3, 1e-3, &input);
+        }
+        assert!(p.state[0] > 1e-4);
+    }
+}

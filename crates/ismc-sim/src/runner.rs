@@ -1,0 +1,390 @@
+//! The closed loop: sensors -> estimator -> reference -> controller -> drive
+//! mapping -> safety -> (delay) -> actuator -> plant, once per tick.
+
+use std::collections::VecDeque;
+
+use crate::config::{Actuator, Push, Scenario, ScenarioError, Sensors};
+use crate::plant::{Plant, PlantInput};
+use crate::rng::Rng;
+use crate::sensors::SensorModel;
+use ismc_core::{
+    Controller, Estimator, GyroCalibrator, ReferenceGenerator, SafetyMonitor, SensorSample,
+};
+
+/// What happened in one tick, handed to a [`Recorder`].
+#[derive(Debug, Clone, Copy, Default)]
+pub struct TickRecord {
+    /// Time at the start of the tick [s].
+    pub time_s: f64,
+    /// True state `[x, xdot, theta, thetadot]`.
+    pub state: [f64; 4],
+    /// The controller's state estimate.
+    pub estimate: [f64; 4],
+    /// Reference state.
+    pub x_ref: [f64; 4],
+    /// Total torque command [N m].
+    pub u: f64,
+    /// Nominal part [N m].
+    pub u0: f64,
+    /// Switching part [N m].
+    pub u1: f64,
+    /// Sliding variable.
+    pub sigma: f64,
+    /// Lean compensation [N m].
+    pub gamma_c: f64,
+    /// Commanded duty `[left, right]` (zero while faulted).
+    pub duty: [f64; 2],
+    /// Torque the drivetrain delivered at the start of the tick [N m].
+    pub wheel_torque_nm: f64,
+    /// Latched fault bits.
+    pub faults: u16,
+    /// True once the body lies on the ground.
+    pub fallen: bool,
+}
+
+/// Receives every tick of a run.
+pub trait Recorder {
+    /// Called once per tick.
+    fn record(&mut self, rec: &TickRecord);
+}
+
+/// Columns of a whole run.
+#[derive(Debug, Clone, Default)]
+pub struct Trace {
+    /// Tick times [s].
+    pub time: Vec<f64>,
+    /// True states, row-major `n x 4`.
+    pub states: Vec<f64>,
+    /// Estimated states, `n x 4`.
+    pub estimates: Vec<f64>,
+    /// Reference states, `n x 4`.
+    pub x_ref: Vec<f64>,
+    /// Torque command [N m].
+    pub u: Vec<f64>,
+    /// Nominal part [N m].
+    pub u0: Vec<f64>,
+    /// Switching part [N m].
+    pub u1: Vec<f64>,
+    /// Sliding variable.
+    pub sigma: Vec<f64>,
+    /// Lean compensation [N m].
+    pub gamma_c: Vec<f64>,
+    /// Duty, `n x 2`.
+    pub duty: Vec<f64>,
+    /// Delivered wheel torque [N m].
+    pub wheel_torque: Vec<f64>,
+    /// Fault bits.
+    pub faults: Vec<u16>,
+    /// Time the body hit the ground [s], if it did.
+    pub fallen_at_s: Option<f64>,
+}
+
+impl Trace {
+    /// An empty trace with room for `n` ticks.
+    pub fn with_capacity(n: usize) -> Self {
+        Self {
+            time: Vec::with_capacity(n),
+            states: Vec::with_capacity(4 * n),
+            estimates: Vec::with_capacity(4 * n),
+            x_ref: Vec::with_capacity(4 * n),
+            u: Vec::with_capacity(n),
+            u0: Vec::with_capacity(n),
+            u1: Vec::with_capacity(n),
+            sigma: Vec::with_capacity(n),
+            gamma_c: Vec::with_capacity(n),
+            duty: Vec::with_capacity(2 * n),
+            wheel_torque: Vec::with_capacity(n),
+            faults: Vec::with_capacity(n),
+            fallen_at_s: None,
+        }
+    }
+}
+
+impl Recorder for Trace {
+    fn record(&mut self, r: &TickRecord) {
+        self.time.push(r.time_s);
+        self.states.extend_from_slice(&r.state);
+        self.estimates.extend_from_slice(&r.estimate);
+        self.x_ref.extend_from_slice(&r.x_ref);
+        self.u.push(r.u);
+        self.u0.push(r.u0);
+        self.u1.push(r.u1);
+        self.sigma.push(r.sigma);
+        self.gamma_c.push(r.gamma_c);
+        self.duty.extend_from_slice(&r.duty);
+        self.wheel_torque.push(r.wheel_torque_nm);
+        self.faults.push(r.faults);
+        if r.fallen && self.fallen_at_s.is_none() {
+            self.fallen_at_s = Some(r.time_s);
+        }
+    }
+}
+
+/// A few numbers per run, for batches.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Summary {
+    /// State at the last tick.
+    pub final_state: [f64; 4],
+    /// Largest |theta| [rad].
+    pub max_abs_theta: f64,
+    /// Largest |u| [N m].
+    pub max_abs_u: f64,
+    /// Mean squared position error against the reference over the run [m^2].
+    pub mse_position: f64,
+    /// Faults latched at the end.
+    pub faults: u16,
+    /// Whether the body hit the ground.
+    pub fallen: bool,
+    /// Ticks run.
+    pub ticks: u64,
+}
+
+impl Recorder for Summary {
+    fn record(&mut self, r: &TickRecord) {
+        self.final_state = r.state;
+        self.max_abs_theta = self.max_abs_theta.max(r.state[2].abs());
+        self.max_abs_u = self.max_abs_u.max(r.u.abs());
+        let e = r.state[0] - r.x_ref[0];
+        self.ticks += 1;
+        self.mse_position += (e * e - self.mse_position) / self.ticks as f64;
+        self.faults = r.faults;
+        self.fallen |= r.fallen;
+    }
+}
+
+fn map_core(key: &str, e: ismc_core::ConfigError) -> ScenarioError {
+    let field = match e {
+        ismc_core::ConfigError::NonFinite(f) | ismc_core::ConfigError::NegativeGain(f) => f,
+        ismc_core::ConfigError::NonPositiveEps => "eps",
+        ismc_core::ConfigError::ProjectionBlind => "s",
+        ismc_core::ConfigError::BadPeriod => "period_s",
+    };
+    ScenarioError {
+        key: format!("{key}.{field}"),
+        message: e.message().into(),
+    }
+}
+
+/// Run one scenario, handing each tick to `rec`.
+pub fn run<R: Recorder>(sc: &Scenario, rec: &mut R) -> Result<(), ScenarioError> {
+    sc.validate()?;
+    let t_period = sc.period_s;
+    let lin = sc.model.linearize();
+    let mut ctrl =
+        Controller::new(sc.controller, &lin, t_period).map_err(|e| map_core("controller", e))?;
+    let refgen = ReferenceGenerator::new(sc.reference, sc.model);
+    let mut safety = SafetyMonitor::new(sc.safety);
+    let mut plant = Plant::new(&sc.plant);
+    let mut rng = Rng::new(sc.seed);
+    let mut impulses: Vec<(f64, f64)> = sc
+        .plant
+        .pushes
+        .iter()
+        .filter_map(|p| match *p {
+            Push::Impulse {
+                time_s,
+                delta_xdot_mps,
+            } => Some((time_s, delta_xdot_mps)),
+            Push::Force { .. } => None,
+        })
+        .collect();
+    impulses.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let mut next_impulse = 0usize;
+
+    let (battery_v, motor, act_deadband, act_res) = match sc.actuator {
+        Actuator::IdealTorque => (sc.drive.nominal_battery_v, None, 0.0, 0),
+        Actuator::DcMotor {
+            motor,
+            deadband_duty,
+            battery_v,
+            pwm_resolution_counts,
+        } => (battery_v, Some(motor), deadband_duty, pwm_resolution_counts),
+    };
+    let sensor_model = match sc.sensors {
+        Sensors::Ideal => None,
+        Sensors::Modelled {
+            encoder_counts_per_rev,
+            gyro_bias_rad_s,
+            gyro_noise_rad_s,
+            accel_noise_mps2,
+            imu_height_m,
+            battery_noise_v,
+            calibration_s,
+        } => Some((
+            SensorModel {
+                counts_per_rev: encoder_counts_per_rev,
+                gear_ratio: motor.map_or(sc.estimator.gear_ratio, |m| m.gear_ratio),
+                gyro_bias_rad_s,
+                gyro_noise_rad_s,
+                accel_noise_mps2,
+                imu_height_m,
+                battery_noise_v,
+                wheel_radius_m: sc.plant.params.wheel_radius_m,
+                slope_rad: sc.plant.slope_rad,
+                gravity_mps2: sc.plant.params.gravity_mps2,
+            },
+            calibration_s,
+        )),
+    };
+    let mut estimator = Estimator::new(sc.estimator, t_period);
+    if let Some((sm, calibration_s)) = &sensor_model {
+        let n_cal = (calibration_s / t_period).round() as u32;
+        let mut cal = GyroCalibrator::default();
+        for _ in 0..n_cal {
+            let s = sm.sample(
+                &mut rng,
+                &plant,
+                0.0,
+                &PlantInput::default(),
+                battery_v,
+                true,
+            );
+            cal.add(sc.estimator.gyro_sign * s.gyro_rad_s[1]);
+        }
+        if let Some(b) = cal.bias() {
+            estimator.set_gyro_bias(b);
+        }
+    }
+
+    let mut queue: VecDeque<(PlantInput, [f64; 2])> =
+        VecDeque::with_capacity(sc.delay_ticks as usize + 1);
+    for _ in 0..sc.delay_ticks {
+        queue.push_back((PlantInput::default(), [0.0; 2]));
+    }
+    let mut applied = PlantInput::default();
+    let mut fallen = false;
+    let n = sc.n_ticks();
+    for k in 0..n {
+        let t = k as f64 * t_period;
+        while next_impulse < impulses.len() && impulses[next_impulse].0 <= t + 1e-12 {
+            if !fallen {
+                plant.state[1] += impulses[next_impulse].1;
+            }
+            next_impulse += 1;
+        }
+        let truth = [
+            plant.state[0],
+            plant.state[1],
+            plant.state[2],
+            plant.state[3],
+        ];
+        let (est, wheel_speed, measured_battery, sample) = match &sensor_model {
+            None => {
+                let ws = truth[1] / sc.plant.params.wheel_radius_m - truth[3];
+                (truth, [ws, ws], battery_v, SensorSample::default())
+            }
+            Some((sm, _)) => {
+                let s = sm.sample(&mut rng, &plant, t, &applied, battery_v, false);
+                let e = estimator.update(&s);
+                (e.state, e.wheel_speed_rad_s, s.battery_v, s)
+            }
+        };
+        let r = refgen.sample(t, &est);
+        let out = ctrl.step(&est, &r.x_ref, r.gamma_c);
+        let cmd = sc
+            .drive
+            .torque_to_duty(out.u, 0.0, wheel_speed, measured_battery);
+        let checks = [
+            out.u,
+            measured_battery,
+            sample.gyro_rad_s[1],
+            sample.accel_mps2[0],
+            sample.accel_mps2[2],
+        ];
+        let faults = safety.check(&est, &checks, cmd.saturated);
+        let (input, duty) = if faults != 0 {
+            (PlantInput::default(), [0.0; 2])
+        } else {
+            let input = match motor {
+                None => PlantInput {
+                    torque_nm: out.u,
+                    emf_damping_nms_per_rad: 0.0,
+                },
+                Some(m) => {
+                    let top = act_res as f64;
+                    let mut tau0 = 0.0;
+                    for c in cmd.counts {
+                        let d = c as f64 / sc.drive.pwm_resolution_counts as f64;
+                        let d = (d * top).round() / top;
+                        let eff = if d.abs() > act_deadband {
+                            d.signum() * (d.abs() - act_deadband)
+                        } else {
+                            0.0
+                        };
+                        tau0 += m.gear_ratio
+                            * m.gear_efficiency
+                            * m.torque_constant_nm_per_a
+                            * eff
+                            * battery_v
+                            / m.resistance_ohm;
+                    }
+                    PlantInput {
+                        torque_nm: tau0,
+                        emf_damping_nms_per_rad: 2.0
+                            * m.gear_ratio
+                            * m.gear_efficiency
+                            * m.torque_constant_nm_per_a
+                            * m.back_emf_v_s_per_rad
+                            * m.gear_ratio
+                            / m.resistance_ohm,
+                    }
+                }
+            };
+            (input, cmd.duty)
+        };
+        queue.push_back((input, duty));
+        let (now_input, _now_duty) = queue.pop_front().unwrap_or_default();
+        applied = now_input;
+        rec.record(&TickRecord {
+            time_s: t,
+            state: truth,
+            estimate: est,
+            x_ref: r.x_ref,
+            u: out.u,
+            u0: out.u0,
+            u1: out.u1,
+            sigma: out.sigma,
+            gamma_c: r.gamma_c,
+            duty,
+            wheel_torque_nm: plant.wheel_torque(&plant.state, &applied),
+            faults,
+            fallen,
+        });
+        if !fallen {
+            plant.advance(t, t_period, sc.substeps, &applied);
+            if plant.state[2].abs() >= sc.plant.fall_angle_rad || !plant.state[2].is_finite() {
+                fallen = true;
+                let th = plant.state[2];
+                plant.state[1] = 0.0;
+                plant.state[3] = 0.0;
+                plant.state[5] = 0.0;
+                plant.state[2] = if th.is_finite() {
+                    th.signum() * sc.plant.fall_angle_rad
+                } else {
+                    0.0
+                };
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Run one scenario and keep every tick.
+pub fn simulate(sc: &Scenario) -> Result<Trace, ScenarioError> {
+    let mut trace = Trace::with_capacity(sc.n_ticks());
+    run(sc, &mut trace)?;
+    Ok(trace)
+}
+
+/// Run many scenarios and keep a summary of each.
+pub fn simulate_batch(scenarios: &[Scenario]) -> Result<Vec<Summary>, (usize, ScenarioError)> {
+    scenarios
+        .iter()
+        .enumerate()
+        .map(|(i, sc)| {
+            let mut s = Summary::default();
+            run(sc, &mut s).map_err(|e| (i, e))?;
+            Ok(s)
+        })
+        .collect()
+}

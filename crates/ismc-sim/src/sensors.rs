@@ -1,0 +1,138 @@
+//! Sensor models: quadrature encoders on the motor shafts, an IMU (gyro with
+//! bias and noise, accelerometer that sees gravity and the motion) at a
+//! height on the body, and a battery monitor.
+
+use crate::plant::{Plant, PlantInput, N_STATES};
+use crate::rng::Rng;
+use ismc_core::SensorSample;
+
+/// Parameters of the modelled sensors.
+#[derive(Debug, Clone, Copy)]
+pub struct SensorModel {
+    /// Encoder counts per motor revolution.
+    pub counts_per_rev: f64,
+    /// Gear ratio between motor (encoder) and wheel.
+    pub gear_ratio: f64,
+    /// Gyro pitch bias [rad/s].
+    pub gyro_bias_rad_s: f64,
+    /// Gyro noise standard deviation [rad/s].
+    pub gyro_noise_rad_s: f64,
+    /// Accelerometer noise standard deviation [m/s^2].
+    pub accel_noise_mps2: f64,
+    /// IMU height above the axle [m].
+    pub imu_height_m: f64,
+    /// Battery measurement noise [V].
+    pub battery_noise_v: f64,
+    /// Wheel radius of the true robot [m].
+    pub wheel_radius_m: f64,
+    /// Ground slope [rad].
+    pub slope_rad: f64,
+    /// Gravity [m/s^2].
+    pub gravity_mps2: f64,
+}
+
+impl SensorModel {
+    /// Encoder counts for a motor-side wheel angle relative to the body [rad].
+    pub fn counts(&self, motor_side_wheel_angle_rad: f64) -> i32 {
+        let turns = motor_side_wheel_angle_rad * self.gear_ratio / (2.0 * core::f64::consts::PI);
+        (turns * self.counts_per_rev).floor() as i32
+    }
+
+    /// Specific force in body axes `[forward, up-the-body]` [m/s^2] for the
+    /// state `s` and accelerations `xdd`, `thdd`.
+    pub fn specific_force(&self, s: &[f64; N_STATES], xdd: f64, thdd: f64) -> [f64; 2] {
+        let (th, thd) = (s[2], s[3]);
+        let h = self.imu_height_m;
+        let (sp, cp) = self.slope_rad.sin_cos();
+        let (st, ct) = th.sin_cos();
+        let ax = xdd * cp + h * (thdd * ct - thd * thd * st);
+        let az = xdd * sp + h * (-thdd * st - thd * thd * ct) + self.gravity_mps2;
+        [ax * ct - az * st, ax * st + az * ct]
+    }
+
+    /// Sample every sensor at time `t` with the plant under `input`.
+    /// `held_still` models the robot held at its pose during calibration.
+    pub fn sample(
+        &self,
+        rng: &mut Rng,
+        plant: &Plant,
+        t: f64,
+        input: &PlantInput,
+        battery_v: f64,
+        held_still: bool,
+    ) -> SensorSample {
+        let s = plant.state;
+        let (xdd, thdd, thd) = if held_still {
+            (0.0, 0.0, 0.0)
+        } else {
+            let d = plant.rhs(t, &s, input);
+            (d[1], d[3], s[3])
+        };
+        let mut still = s;
+        if held_still {
+            still[1] = 0.0;
+            still[3] = 0.0;
+        }
+        let f = self.specific_force(&still, xdd, thdd);
+        let wheel_rel = s[0] / self.wheel_radius_m - s[2] + s[4];
+        let c = self.counts(wheel_rel);
+        let gyro_y = thd + self.gyro_bias_rad_s + self.gyro_noise_rad_s * rng.normal();
+        let gyro_x = self.gyro_noise_rad_s * rng.normal();
+        let gyro_z = self.gyro_noise_rad_s * rng.normal();
+        let ax = f[0] + self.accel_noise_mps2 * rng.normal();
+        let ay = self.accel_noise_mps2 * rng.normal();
+        let az = f[1] + self.accel_noise_mps2 * rng.normal();
+        SensorSample {
+            encoder_counts: [c, c],
+            gyro_rad_s: [gyro_x, gyro_y, gyro_z],
+            accel_mps2: [ax, ay, az],
+            battery_v: battery_v + self.battery_noise_v * rng.normal(),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn model() -> SensorModel {
+        SensorModel {
+            counts_per_rev: 64.0,
+            gear_ratio: 30.0,
+            gyro_bias_rad_s: 0.0,
+            gyro_noise_rad_s: 0.0,
+            accel_noise_mps2: 0.0,
+            imu_height_m: 0.1,
+            battery_noise_v: 0.0,
+            wheel_radius_m: 0.08,
+            slope_rad: 0.0,
+            gravity_mps2: 9.81,
+        }
+    }
+
+    #[test]
+    fn accelerometer_at_rest_sees_tilted_gravity() {
+        let m = model();
+        let th: f64 = 0.2;
+        let f = m.specific_force(&[0.0, 0.0, th, 0.0, 0.0, 0.0], 0.0, 0.0);
+        assert!((f[0] - -9.81 * th.sin()).abs() < 1e-12);
+        assert!((f[1] - 9.81 * th.cos()).abs() < 1e-12);
+    }
+
+    #[test]
+    fn accelerometer_upright_sees_forward_acceleration() {
+        let m = model();
+        let f = m.specific_force(&[0.0; 6], 2.0, 0.0);
+        assert!((f[0] - 2.0).abs() < 1e-12 && (f[1] - 9.81).abs() < 1e-12);
+    }
+
+    #[test]
+    fn encoder_quantisation() {
+        let m = model();
+        // one count = 2 pi / (64 * 30) rad at the wheel
+        let one = 2.0 * core::f64::consts::PI / (64.0 * 30.0);
+        assert_eq!(m.counts(0.5 * one), 0);
+        assert_eq!(m.counts(1.5 * one), 1);
+        assert_eq!(m.counts(-0.5 * one), -1);
+    }
+}

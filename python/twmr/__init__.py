@@ -1,0 +1,25 @@
+"""twmr: a real-time controller host for two-wheeled self-balancing robots.
+
+The integral sliding-mode controller (ISMC) with an LQR nominal law of Xu, Guo & Lee
+(IEEE Trans. Ind. Electron. 61(7), 2014), in a ``no_std`` Rust core, with a software-in-the-loop
+plant, gain design and tuning from Python, and a command-line tool.
+
+Modules
+-------
+design
+    LQR gains, switching gain from friction bounds, lean compensation (scipy).
+scenario
+    TOML scenarios and presets S1-S9.
+sim
+    ``run(scenario) -> Trace``: a whole closed loop in Rust.
+plot
+    Paper-style figures.
+reference
+    A pure-Python reference of the plant and the controller step, for cross-checks.
+"""
+
+from __future__ import annotations
+
+__version__ = "0.1.0"
+
+__all__ = ["__version__"]

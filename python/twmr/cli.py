@@ -1,0 +1,191 @@
+"""The ``twmr`` command line: SIL runs, scenario presets and gain design."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+
+from . import design
+
+
+def _floats(text: str) -> list[float]:
+    try:
+        return [float(v) for v in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected comma-separated numbers, e.g. 50,0.1,500,1; got {text!r}"
+        ) from None
+
+
+def _fmt_poles(poles: Sequence[complex]) -> str:
+    return ", ".join(f"{p.real:.4g}{p.imag:+.4g}j" if p.imag else f"{p.real:.4g}" for p in poles)
+
+
+def cmd_sim(args: argparse.Namespace) -> int:
+    from . import plot, scenario, sim
+
+    overrides = list(args.set or [])
+    if args.controller:
+        overrides.append(f"controller.mode={args.controller}")
+    sc = scenario.load(args.scenario, overrides)
+    trace = sim.run(sc)
+    m = trace.metrics()
+    out = sys.stdout
+    print(f"scenario   {sc.name}: {sc.description}", file=out)
+    print(f"source     {sc.source}", file=out)
+    d = sc.design
+    ctrl = sc.config["controller"]
+    print(f"controller {ctrl['mode']}  gains k = {[round(k, 4) for k in d['gains']]}", file=out)
+    print(f"           closed-loop poles (designer's model): {_fmt_poles(d['poles'])}", file=out)
+    if not d["hurwitz"]:
+        print("           note: these gains do not stabilise the nominal linear model", file=out)
+    if ctrl["mode"] == "ismc":
+        r = d["rho"]
+        print(
+            f"           rho = {r['rho0']:.4g} + {r['rho_x2']:.4g}|xdot| + {r['rho_x4']:.4g}|thd|"
+            f"  s = {ctrl['s']}  switching = {ctrl['switching']}",
+            file=out,
+        )
+    if "gamma_c_nm" in d:
+        print(
+            f"           theta_e = {d['theta_e_rad']:.4f} rad ({d['theta_e_from']})"
+            f" -> gamma_c = {d['gamma_c_nm']:.4f} N m",
+            file=out,
+        )
+    print(
+        f"result     {len(trace.time)} ticks of {sc.period_s * 1e3:g} ms; "
+        f"max|u| = {m['max_abs_u_nm']:.3f} N m, max|theta| = {m['max_abs_theta_rad']:.4f} rad",
+        file=out,
+    )
+    print(
+        f"           final x = {m['final_x_m']:.4f} m (error {m['final_position_error_m']:+.4f} m),"
+        f" final theta = {m['final_theta_rad']:+.4f} rad",
+        file=out,
+    )
+    if ctrl["mode"] == "ismc":
+        print(
+            f"           chattering: u total variation {m['u_total_variation_nm']:.1f} N m, "
+            f"u1 switching {m['switching_frequency_hz']:.0f} Hz",
+            file=out,
+        )
+    if trace.fallen_at_s is not None:
+        print(f"           FELL at t = {trace.fallen_at_s:.3f} s", file=out)
+    if int(trace.faults[-1]):
+        print(f"           faults latched: 0x{int(trace.faults[-1]):04x}", file=out)
+    if sc.paper.get("reports"):
+        print(f"paper      {sc.paper['reports']}", file=out)
+    if args.plot:
+        p = plot.save(trace, args.plot)
+        print(f"plot       {p}", file=out)
+    if args.csv:
+        p = trace.to_csv(args.csv)
+        print(f"csv        {p}", file=out)
+    return 0
+
+
+def cmd_scenarios(args: argparse.Namespace) -> int:
+    from . import scenario
+
+    presets = scenario.list_presets()
+    width = max(len(p.name) for p in presets)
+    for p in presets:
+        print(f"{p.name:<{width}}  {p.description}")
+    return 0
+
+
+def _model(items: Sequence[str] | None) -> design.RobotModel:
+    values: dict[str, float] = {}
+    for item in items or []:
+        if "=" not in item:
+            raise design.DesignError(f"--model expects key=value, got {item!r}")
+        k, v = item.split("=", 1)
+        try:
+            values[k.strip()] = float(v)
+        except ValueError:
+            raise design.DesignError(f"--model {k}: expected a number, got {v!r}") from None
+    return design.RobotModel.from_mapping(values)
+
+
+def cmd_design_lqr(args: argparse.Namespace) -> int:
+    model = _model(args.model)
+    res = design.lqr(model, args.q, args.r)
+    print(f"k     = [{', '.join(f'{k:.4f}' for k in res.gains)}]   (u = -k^T x)")
+    print(f"poles = {_fmt_poles(list(res.poles))}")
+    return 0
+
+
+def cmd_design_rho(args: argparse.Namespace) -> int:
+    model = _model(args.model)
+    sw = design.switching_gain(
+        model,
+        joint_viscous_nms_per_rad=args.joint_viscous,
+        joint_coulomb_nm=args.joint_coulomb,
+        margin_nm=args.margin,
+        ground_viscous_ns_per_m=args.ground_viscous,
+        ground_coulomb_n=args.ground_coulomb,
+    )
+    print(f"rho = {sw.rho0:.4f} + {sw.rho_x2:.4f}|xdot| + {sw.rho_x4:.4f}|thetadot|   [N m]")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="twmr", description="ISMC/LQR controller host for two-wheeled balancing robots"
+    )
+    sub = p.add_subparsers(dest="command", required=True)
+
+    s = sub.add_parser("sim", help="run a software-in-the-loop scenario")
+    s.add_argument("scenario", help="preset name (see `twmr scenarios`) or a TOML file")
+    s.add_argument("--controller", choices=["lqr", "ismc"], help="override controller.mode")
+    s.add_argument(
+        "--set",
+        action="append",
+        metavar="KEY=VALUE",
+        help="override a scenario key, e.g. --set plant.slope_rad=0.1 (repeatable)",
+    )
+    s.add_argument("--plot", metavar="OUT.png", help="write a paper-style figure")
+    s.add_argument("--csv", metavar="OUT.csv", help="write every tick as CSV")
+    s.set_defaults(func=cmd_sim)
+
+    s = sub.add_parser("scenarios", help="list the shipped scenario presets")
+    s.set_defaults(func=cmd_scenarios)
+
+    d = sub.add_parser("design", help="gain design")
+    dsub = d.add_subparsers(dest="what", required=True)
+    lq = dsub.add_parser("lqr", help="continuous-time LQR gains for the model")
+    lq.add_argument("--q", type=_floats, default=[50.0, 0.1, 500.0, 1.0], help="diag(Q)")
+    lq.add_argument("--r", type=float, default=1.0, help="R (> 0)")
+    lq.add_argument("--model", action="append", metavar="KEY=VALUE", help="model parameter")
+    lq.set_defaults(func=cmd_design_lqr)
+    rh = dsub.add_parser("rho", help="ISMC switching gain from friction bounds")
+    rh.add_argument("--joint-viscous", type=float, default=0.2, help="[N m s/rad]")
+    rh.add_argument("--joint-coulomb", type=float, default=0.3, help="[N m]")
+    rh.add_argument("--ground-viscous", type=float, default=0.0, help="[N s/m]")
+    rh.add_argument("--ground-coulomb", type=float, default=0.0, help="[N]")
+    rh.add_argument("--margin", type=float, default=0.1, help="[N m]")
+    rh.add_argument("--model", action="append", metavar="KEY=VALUE", help="model parameter")
+    rh.set_defaults(func=cmd_design_rho)
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``twmr`` command. Returns the exit status (2 for bad input)."""
+    from .scenario import ScenarioError
+
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args))
+    except (ScenarioError, design.DesignError) as exc:
+        print(f"twmr: error: {exc}", file=sys.stderr)
+        return 2
+    except BrokenPipeError:
+        return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
+
+
+__all__ = ["main", "build_parser"]

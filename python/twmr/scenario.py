@@ -1,0 +1,555 @@
+"""Scenario files: load a TOML scenario, apply ``--set`` overrides, do the design-time work
+(LQR gains, switching gain from friction bounds, lean compensation) and hand the Rust SIL a
+fully resolved, validated configuration.
+
+A scenario is a TOML file (SI units everywhere). Presets S1-S9 ship inside the package; list
+them with ``twmr scenarios``. Errors name the file, the key and what is allowed.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import math
+import tomllib
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from . import design
+
+PACKAGE_DIR = Path(__file__).resolve().parent
+PRESET_DIR = PACKAGE_DIR / "scenarios"
+ROBOT_DIR = PACKAGE_DIR / "robots"
+
+
+class ScenarioError(ValueError):
+    """A scenario could not be used.
+
+    Parameters
+    ----------
+    source : str
+        The file (or ``"<override>"``) the bad value came from.
+    key : str
+        Dotted key of the offending value, e.g. ``plant.friction.stick_band``.
+    message : str
+        What was wrong and what is allowed.
+    """
+
+    def __init__(self, source: str, key: str, message: str) -> None:
+        self.source = source
+        self.key = key
+        self.message = message
+        where = f"{source}: {key}" if key else source
+        super().__init__(f"{where}: {message}")
+
+
+TOP_KEYS = {
+    "name": "short name",
+    "description": "one line saying what the run shows",
+    "paper": "table: what the paper reports for this scenario (text)",
+    "duration_s": "simulated time [s]",
+    "period_s": "control period [s]",
+    "substeps": "RK4 substeps per control period",
+    "seed": "noise seed (integer)",
+    "delay_ticks": "sensor-to-actuator delay in whole ticks",
+    "robot_file": "robot hardware file: a preset name in twmr/robots or a path",
+    "robot": "table: overrides of the robot file",
+    "actuator": '"ideal_torque" or "dc_motor"',
+    "sensors": '"ideal" or "modelled"',
+    "model": "table: the designer's model (physical parameters)",
+    "plant": "table: the true robot",
+    "controller": "table: LQR/ISMC controller",
+    "reference": "table: trajectory and lean feedforward",
+    "safety": "table: tilt and saturation limits",
+    "estimator": "table: overrides of the state estimator",
+    "drive": "table: overrides of the torque-to-duty mapping",
+}
+CONTROLLER_KEYS = {"mode", "gains", "q", "r", "s", "switching", "eps", "rho", "rho_bound"}
+RHO_BOUND_KEYS = {
+    "joint_viscous_nms_per_rad",
+    "joint_coulomb_nm",
+    "margin_nm",
+    "ground_viscous_ns_per_m",
+    "ground_coulomb_n",
+}
+MODEL_KEYS = set(design.RobotModel.field_names())
+
+
+@dataclass
+class Scenario:
+    """A resolved scenario, ready for the Rust SIL.
+
+    Attributes
+    ----------
+    name : str
+        Short name.
+    description : str
+        What the run shows.
+    source : str
+        File it came from.
+    raw : dict
+        The TOML content after overrides, before resolution.
+    config : dict
+        The resolved configuration (the Rust ``Scenario`` schema), JSON-serialisable.
+    design : dict
+        Design-time results: gains, closed-loop poles, switching gain, lean compensation.
+    paper : dict
+        What the paper reports for this scenario, if the file says.
+    """
+
+    name: str
+    description: str
+    source: str
+    raw: dict[str, Any]
+    config: dict[str, Any]
+    design: dict[str, Any] = field(default_factory=dict)
+    paper: dict[str, Any] = field(default_factory=dict)
+
+    def to_json(self) -> str:
+        """The resolved configuration as JSON (what ``twmr._core.simulate`` takes)."""
+        return json.dumps(self.config)
+
+    @property
+    def period_s(self) -> float:
+        """Control period [s]."""
+        return float(self.config["period_s"])
+
+    def with_overrides(self, overrides: Sequence[str]) -> Scenario:
+        """A new scenario with ``key=value`` overrides applied to the raw TOML."""
+        raw = copy.deepcopy(self.raw)
+        for item in overrides:
+            apply_override(raw, item)
+        return resolve(raw, self.source)
+
+
+@dataclass(frozen=True)
+class PresetInfo:
+    """A shipped scenario preset."""
+
+    name: str
+    description: str
+    path: Path
+
+
+def list_presets() -> list[PresetInfo]:
+    """The scenario presets shipped with twmr, sorted by name."""
+    out = []
+    for path in sorted(PRESET_DIR.glob("*.toml")):
+        with path.open("rb") as fh:
+            data = tomllib.load(fh)
+        out.append(PresetInfo(path.stem, str(data.get("description", "")), path))
+    return out
+
+
+def find(name_or_path: str | Path) -> Path:
+    """Locate a scenario: a path to a TOML file, or a preset name (``s1``, ``S4b``...)."""
+    p = Path(name_or_path)
+    if p.suffix == ".toml" or p.exists():
+        if not p.is_file():
+            raise ScenarioError(str(p), "", "no such scenario file")
+        return p
+    preset = PRESET_DIR / f"{str(name_or_path).lower()}.toml"
+    if preset.is_file():
+        return preset
+    names = ", ".join(i.name for i in list_presets())
+    raise ScenarioError(
+        str(name_or_path), "", f"not a file and not a preset; presets are: {names}"
+    )
+
+
+def _read_toml(path: Path) -> dict[str, Any]:
+    try:
+        with path.open("rb") as fh:
+            return tomllib.load(fh)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(str(path), "", f"not valid TOML: {exc}") from None
+    except OSError as exc:
+        raise ScenarioError(str(path), "", f"cannot read: {exc.strerror}") from None
+
+
+def load(name_or_path: str | Path, overrides: Sequence[str] = ()) -> Scenario:
+    """Load, override and resolve a scenario.
+
+    Parameters
+    ----------
+    name_or_path : str or Path
+        A preset name (see :func:`list_presets`) or a TOML file.
+    overrides : sequence of str
+        ``key=value`` items, dotted keys into the TOML (``plant.slope_rad=0.1``); the value is
+        read as a TOML value, or as a string if it is not one.
+
+    Returns
+    -------
+    Scenario
+        The resolved scenario.
+
+    Raises
+    ------
+    ScenarioError
+        Naming the file, the key and what is allowed.
+    """
+    path = find(name_or_path)
+    raw = _read_toml(path)
+    for item in overrides:
+        apply_override(raw, item)
+    return resolve(raw, str(path))
+
+
+def parse_value(text: str) -> Any:
+    """Read an override value as TOML (numbers, booleans, arrays, strings in quotes) or a bare
+    string."""
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def apply_override(raw: dict[str, Any], item: str) -> None:
+    """Apply one ``dotted.key=value`` override to a raw scenario dict in place."""
+    if "=" not in item:
+        raise ScenarioError("<override>", item, "expected key=value, e.g. plant.slope_rad=0.1")
+    key, text = item.split("=", 1)
+    key = key.strip()
+    parts = key.split(".")
+    if not all(parts):
+        raise ScenarioError("<override>", key, "empty component in the dotted key")
+    if parts[0] not in TOP_KEYS:
+        raise ScenarioError(
+            "<override>", key, f"unknown top-level key; allowed: {', '.join(sorted(TOP_KEYS))}"
+        )
+    node = raw
+    for p in parts[:-1]:
+        nxt = node.setdefault(p, {})
+        if not isinstance(nxt, dict):
+            raise ScenarioError("<override>", key, f"{p} is not a table")
+        node = nxt
+    node[parts[-1]] = parse_value(text.strip())
+
+
+def _table(raw: Mapping[str, Any], key: str, source: str) -> dict[str, Any]:
+    v = raw.get(key, {})
+    if not isinstance(v, dict):
+        raise ScenarioError(source, key, "must be a table")
+    return dict(v)
+
+
+def _check_keys(d: Mapping[str, Any], allowed: set[str], source: str, prefix: str) -> None:
+    for k in d:
+        if k not in allowed:
+            raise ScenarioError(
+                source, f"{prefix}.{k}", f"unknown key; allowed: {', '.join(sorted(allowed))}"
+            )
+
+
+def _number(v: Any, source: str, key: str) -> float:
+    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(float(v)):
+        raise ScenarioError(source, key, f"must be a finite number, got {v!r}")
+    return float(v)
+
+
+def _vec4(v: Any, source: str, key: str) -> list[float]:
+    if not isinstance(v, list) or len(v) != 4:
+        raise ScenarioError(source, key, f"must be an array of 4 numbers, got {v!r}")
+    return [_number(x, source, f"{key}[{i}]") for i, x in enumerate(v)]
+
+
+def _model(d: Mapping[str, Any], source: str, key: str) -> design.RobotModel:
+    _check_keys(d, MODEL_KEYS, source, key)
+    try:
+        return design.RobotModel.from_mapping(d)
+    except design.DesignError as exc:
+        raise ScenarioError(source, key, str(exc)) from None
+
+
+def load_robot(raw: Mapping[str, Any], source: str) -> dict[str, Any]:
+    """The robot hardware file named by ``robot_file`` (default ``reference``), with the
+    scenario's ``[robot]`` overrides merged in."""
+    name = raw.get("robot_file", "reference")
+    if not isinstance(name, str):
+        raise ScenarioError(source, "robot_file", "must be a preset name or a path")
+    path = Path(name)
+    if path.suffix != ".toml":
+        path = ROBOT_DIR / f"{name}.toml"
+    elif not path.is_absolute() and not path.exists():
+        path = Path(source).parent / name
+    if not path.is_file():
+        presets = ", ".join(p.stem for p in ROBOT_DIR.glob("*.toml"))
+        raise ScenarioError(
+            source, "robot_file", f"{name!r} not found; presets: {presets}, or give a .toml path"
+        )
+    robot = _read_toml(path)
+    over = _table(raw, "robot", source)
+    for section, values in over.items():
+        if section not in robot or not isinstance(values, dict):
+            raise ScenarioError(
+                source, f"robot.{section}", f"allowed sections: {', '.join(sorted(robot))}"
+            )
+        for k, v in values.items():
+            if k not in robot[section]:
+                raise ScenarioError(
+                    source,
+                    f"robot.{section}.{k}",
+                    f"unknown key; allowed: {', '.join(sorted(robot[section]))}",
+                )
+            robot[section][k] = v
+    robot["_path"] = str(path)
+    return robot
+
+
+def _motor(robot: Mapping[str, Any]) -> dict[str, float]:
+    m = robot["motor"]
+    return {
+        k: float(m[k])
+        for k in (
+            "resistance_ohm",
+            "torque_constant_nm_per_a",
+            "back_emf_v_s_per_rad",
+            "gear_ratio",
+            "gear_efficiency",
+        )
+    }
+
+
+def _controller(
+    c: dict[str, Any], model: design.RobotModel, source: str
+) -> tuple[dict[str, Any], dict[str, Any]]:
+    _check_keys(c, CONTROLLER_KEYS, source, "controller")
+    info: dict[str, Any] = {}
+    mode = c.get("mode", "ismc")
+    if mode not in ("lqr", "ismc"):
+        raise ScenarioError(source, "controller.mode", f'must be "lqr" or "ismc", got {mode!r}')
+    if "gains" in c and ("q" in c or "r" in c):
+        raise ScenarioError(source, "controller", "give either gains or q and r, not both")
+    if "gains" in c:
+        gains = _vec4(c["gains"], source, "controller.gains")
+        info["gains_from"] = "file"
+    else:
+        q = c.get("q", [50.0, 0.1, 500.0, 1.0])
+        r = c.get("r", 1.0)
+        try:
+            lq = design.lqr(model, q, r)
+        except design.DesignError as exc:
+            raise ScenarioError(source, "controller.q", str(exc)) from None
+        gains = [float(v) for v in lq.gains]
+        info["gains_from"] = f"lqr(q={q}, r={r})"
+    info["gains"] = gains
+    poles = design.closed_loop_poles(model, gains)
+    info["poles"] = [complex(p) for p in poles]
+    info["hurwitz"] = bool(all(p.real < 0 for p in poles))
+    s = _vec4(c.get("s", [0.0, 0.0, 0.0, 1.0]), source, "controller.s")
+    switching = c.get("switching", "sign")
+    if switching not in ("sign", "sat", "tanh"):
+        raise ScenarioError(
+            source, "controller.switching", f'must be "sign", "sat" or "tanh", got {switching!r}'
+        )
+    eps = _number(c.get("eps", 0.01), source, "controller.eps")
+    if "rho" in c and "rho_bound" in c:
+        raise ScenarioError(source, "controller", "give either rho or rho_bound, not both")
+    if "rho_bound" in c:
+        b = c["rho_bound"]
+        if not isinstance(b, dict):
+            raise ScenarioError(source, "controller.rho_bound", "must be a table")
+        _check_keys(b, RHO_BOUND_KEYS, source, "controller.rho_bound")
+        try:
+            sw = design.switching_gain(
+                model,
+                joint_viscous_nms_per_rad=b.get("joint_viscous_nms_per_rad", 0.0),
+                joint_coulomb_nm=b.get("joint_coulomb_nm", 0.0),
+                margin_nm=b.get("margin_nm", 0.1),
+                ground_viscous_ns_per_m=b.get("ground_viscous_ns_per_m", 0.0),
+                ground_coulomb_n=b.get("ground_coulomb_n", 0.0),
+            )
+        except design.DesignError as exc:
+            raise ScenarioError(source, "controller.rho_bound", str(exc)) from None
+        rho = {"rho0": sw.rho0, "rho_x2": sw.rho_x2, "rho_x4": sw.rho_x4}
+    else:
+        rho_in = c.get("rho", {})
+        if not isinstance(rho_in, dict):
+            raise ScenarioError(source, "controller.rho", "must be a table of rho0, rho_x2, rho_x4")
+        _check_keys(rho_in, {"rho0", "rho_x2", "rho_x4"}, source, "controller.rho")
+        rho = {
+            k: _number(rho_in.get(k, 0.0), source, f"controller.rho.{k}")
+            for k in ("rho0", "rho_x2", "rho_x4")
+        }
+    info["rho"] = rho
+    cfg = {"mode": mode, "gains": gains, "s": s, "rho": rho, "switching": switching, "eps": eps}
+    return cfg, info
+
+
+def resolve(raw: dict[str, Any], source: str) -> Scenario:
+    """Resolve a raw scenario dict into the Rust schema and validate it there.
+
+    Parameters
+    ----------
+    raw : dict
+        TOML content (after overrides).
+    source : str
+        File name, for error messages.
+
+    Returns
+    -------
+    Scenario
+        The resolved scenario.
+    """
+    from . import _core
+
+    _check_keys(raw, set(TOP_KEYS), source, "")
+    raw = copy.deepcopy(raw)
+    model_tbl = _table(raw, "model", source)
+    model = _model(model_tbl, source, "model")
+    model_dict = {k: getattr(model, k) for k in MODEL_KEYS}
+    robot = load_robot(raw, source)
+
+    plant = _table(raw, "plant", source)
+    params = dict(model_dict)
+    p_over = _table(plant, "params", source)
+    _check_keys(p_over, MODEL_KEYS, source, "plant.params")
+    params.update(p_over)
+    plant["params"] = params
+    backlash = dict(plant.get("backlash", {}))
+    if "motor_inertia_kgm2" not in backlash:
+        n = float(robot["motor"]["gear_ratio"])
+        backlash["motor_inertia_kgm2"] = 2.0 * float(robot["motor"]["rotor_inertia_kgm2"]) * n * n
+    plant["backlash"] = backlash
+    if "initial_state" in plant:
+        plant["initial_state"] = _vec4(plant["initial_state"], source, "plant.initial_state")
+
+    controller, info = _controller(_table(raw, "controller", source), model, source)
+
+    actuator_kind = raw.get("actuator", "ideal_torque")
+    drv = robot["driver"]
+    if actuator_kind == "ideal_torque":
+        actuator: dict[str, Any] = {"kind": "ideal_torque"}
+    elif actuator_kind == "dc_motor":
+        actuator = {
+            "kind": "dc_motor",
+            "motor": _motor(robot),
+            "deadband_duty": float(drv["deadband_duty"]),
+            "battery_v": float(robot["battery"]["voltage_v"]),
+            "pwm_resolution_counts": int(drv["pwm_resolution_counts"]),
+        }
+    else:
+        raise ScenarioError(
+            source, "actuator", f'must be "ideal_torque" or "dc_motor", got {actuator_kind!r}'
+        )
+    sensors_kind = raw.get("sensors", "ideal")
+    imu = robot["imu"]
+    if sensors_kind == "ideal":
+        sensors: dict[str, Any] = {"kind": "ideal"}
+    elif sensors_kind == "modelled":
+        sensors = {
+            "kind": "modelled",
+            "encoder_counts_per_rev": float(robot["encoder"]["counts_per_rev"]),
+            "gyro_bias_rad_s": float(imu["gyro_bias_rad_s"]),
+            "gyro_noise_rad_s": float(imu["gyro_noise_rad_s"]),
+            "accel_noise_mps2": float(imu["accel_noise_mps2"]),
+            "imu_height_m": float(imu["height_m"]),
+            "battery_noise_v": float(robot["battery"]["measurement_noise_v"]),
+            "calibration_s": float(imu["calibration_s"]),
+        }
+    else:
+        raise ScenarioError(
+            source, "sensors", f'must be "ideal" or "modelled", got {sensors_kind!r}'
+        )
+    drive = {
+        "motor": _motor(robot),
+        "duty_max": float(drv["duty_max"]),
+        "deadband_duty": float(drv["deadband_duty"]),
+        "pwm_resolution_counts": int(drv["pwm_resolution_counts"]),
+        "battery_compensation": True,
+        "nominal_battery_v": float(robot["battery"]["voltage_v"]),
+        "back_emf_compensation": True,
+    }
+    d_over = _table(raw, "drive", source)
+    _check_keys(d_over, set(drive), source, "drive")
+    drive.update(d_over)
+    estimator = {
+        "wheel_radius_m": model.wheel_radius_m,
+        "gear_ratio": float(robot["motor"]["gear_ratio"]),
+        "encoder_counts_per_rev": float(robot["encoder"]["counts_per_rev"]),
+        "encoder_sign": [1.0, 1.0],
+        "gyro_sign": 1.0,
+        "gyro_bias_rad_s": 0.0,
+        "complementary_tau_s": 0.5,
+        "speed_cutoff_hz": 10.0,
+    }
+    e_over = _table(raw, "estimator", source)
+    _check_keys(e_over, set(estimator), source, "estimator")
+    estimator.update(e_over)
+
+    reference = _table(raw, "reference", source)
+    ff = reference.get("feedforward", {"kind": "none"})
+    if isinstance(ff, dict) and ff.get("kind") == "equilibrium":
+        _check_keys(ff, {"kind", "theta_e_rad"}, source, "reference.feedforward")
+        theta_e = ff.get("theta_e_rad", "auto")
+        info["theta_e_from"] = "file"
+        if theta_e == "auto":
+            info["theta_e_from"] = "a first run with gamma_c = 0"
+            theta_e = None
+        else:
+            theta_e = _number(theta_e, source, "reference.feedforward.theta_e_rad")
+        reference["feedforward"] = {"kind": "equilibrium_pending", "theta_e_rad": theta_e}
+
+    config: dict[str, Any] = {
+        "name": str(raw.get("name", Path(source).stem)),
+        "model": model_dict,
+        "plant": plant,
+        "controller": controller,
+        "reference": reference,
+        "drive": drive,
+        "actuator": actuator,
+        "sensors": sensors,
+        "estimator": estimator,
+        "safety": _table(raw, "safety", source),
+    }
+    for k in ("duration_s", "period_s", "substeps", "seed", "delay_ticks"):
+        if k in raw:
+            config[k] = raw[k]
+
+    pending = reference.get("feedforward", {})
+    if isinstance(pending, dict) and pending.get("kind") == "equilibrium_pending":
+        theta_e = pending["theta_e_rad"]
+        if theta_e is None:
+            first = copy.deepcopy(config)
+            first["reference"]["feedforward"] = {"kind": "none"}
+            theta_e = measure_equilibrium_lean(_validated(first, source, _core))
+        gamma_c = design.gamma_c_equilibrium(model, controller["gains"], theta_e)
+        info["theta_e_rad"] = float(theta_e)
+        info["gamma_c_nm"] = float(gamma_c)
+        reference["feedforward"] = {"kind": "constant", "theta_r_rad": 0.0, "gamma_c_nm": gamma_c}
+
+    config = _validated(config, source, _core)
+    paper = raw.get("paper", {})
+    return Scenario(
+        name=str(config["name"]),
+        description=str(raw.get("description", "")),
+        source=source,
+        raw=raw,
+        config=config,
+        design=info,
+        paper=paper if isinstance(paper, dict) else {"reports": str(paper)},
+    )
+
+
+def _validated(config: dict[str, Any], source: str, core: Any) -> dict[str, Any]:
+    try:
+        return json.loads(core.normalize_scenario(json.dumps(config)))
+    except core.ConfigError as exc:
+        key, message = exc.args
+        raise ScenarioError(source, key, message) from None
+
+
+def measure_equilibrium_lean(config: Mapping[str, Any], tail_fraction: float = 0.2) -> float:
+    """Run a resolved configuration and return the mean lean over its last part [rad].
+
+    This is the "measured equilibrium lean" theta_e of paper-model section 7, taken from the
+    simulated run rather than the robot.
+    """
+    from . import _core
+
+    out = _core.simulate(json.dumps(config))
+    theta = out["states"][:, 2]
+    n = max(1, int(len(theta) * tail_fraction))
+    return float(theta[-n:].mean())

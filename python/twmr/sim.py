@@ -1,0 +1,230 @@
+"""Software-in-the-loop runs: the whole closed loop (plant, sensors, estimator, controller,
+PWM mapping, safety) runs in Rust; the results come back as a :class:`Trace`."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from . import _core
+from .scenario import Scenario, load
+
+if TYPE_CHECKING:
+    import pandas as pd
+
+STATE_NAMES = ("x_m", "xdot_mps", "theta_rad", "thetadot_radps")
+
+
+@dataclass(frozen=True)
+class Trace:
+    """The result of one SIL run.
+
+    Attributes
+    ----------
+    scenario : Scenario
+        What was run.
+    time : ndarray, shape (n,)
+        Tick times [s].
+    states : ndarray, shape (n, 4)
+        True state ``[x, xdot, theta, thetadot]`` [m, m/s, rad, rad/s] at each tick.
+    estimates : ndarray, shape (n, 4)
+        The controller's state estimate (equal to ``states`` with ideal sensors).
+    x_ref : ndarray, shape (n, 4)
+        Reference state.
+    u, u0, u1 : ndarray, shape (n,)
+        Torque command and its nominal and switching parts [N m].
+    sigma : ndarray, shape (n,)
+        Integral sliding variable.
+    gamma_c : ndarray, shape (n,)
+        Lean compensation [N m].
+    duty : ndarray, shape (n, 2)
+        Commanded PWM duty, left and right, in [-1, 1] (zero while faulted).
+    wheel_torque : ndarray, shape (n,)
+        Torque the drivetrain delivered [N m].
+    faults : ndarray of uint16, shape (n,)
+        Latched fault bits.
+    fallen_at_s : float or None
+        Time the body hit the ground [s], if it did.
+    """
+
+    scenario: Scenario
+    time: np.ndarray
+    states: np.ndarray
+    estimates: np.ndarray
+    x_ref: np.ndarray
+    u: np.ndarray
+    u0: np.ndarray
+    u1: np.ndarray
+    sigma: np.ndarray
+    gamma_c: np.ndarray
+    duty: np.ndarray
+    wheel_torque: np.ndarray
+    faults: np.ndarray
+    fallen_at_s: float | None
+
+    @property
+    def inputs(self) -> np.ndarray:
+        """Torque command ``u`` [N m] (python-control naming)."""
+        return self.u
+
+    @property
+    def x(self) -> np.ndarray:
+        """Wheel position [m]."""
+        return self.states[:, 0]
+
+    @property
+    def theta(self) -> np.ndarray:
+        """Body lean [rad]."""
+        return self.states[:, 2]
+
+    def window(self, t_from_s: float, t_to_s: float = math.inf) -> np.ndarray:
+        """Boolean mask of the ticks with ``t_from_s <= t < t_to_s``."""
+        return (self.time >= t_from_s) & (self.time < t_to_s)
+
+    def metrics(self) -> dict[str, float]:
+        """Summary numbers: maxima, final errors, chattering.
+
+        Returns
+        -------
+        dict
+            ``max_abs_u_nm``, ``max_abs_theta_rad``, ``final_x_m``, ``final_theta_rad``,
+            ``final_position_error_m`` (against the reference), ``u_total_variation_nm``
+            (sum of |u[k+1]-u[k]|), ``switching_frequency_hz`` (sign changes of ``u1`` per
+            second), ``fallen`` (1 or 0).
+        """
+        du = np.abs(np.diff(self.u)).sum() if len(self.u) > 1 else 0.0
+        s = np.sign(self.u1)
+        s = s[s != 0]
+        flips = int(np.count_nonzero(np.diff(s))) if len(s) > 1 else 0
+        duration = float(self.time[-1] - self.time[0]) if len(self.time) > 1 else 0.0
+        return {
+            "max_abs_u_nm": float(np.max(np.abs(self.u))),
+            "max_abs_theta_rad": float(np.max(np.abs(self.theta))),
+            "final_x_m": float(self.x[-1]),
+            "final_theta_rad": float(self.theta[-1]),
+            "final_position_error_m": float(self.x[-1] - self.x_ref[-1, 0]),
+            "u_total_variation_nm": float(du),
+            "switching_frequency_hz": flips / duration if duration > 0 else 0.0,
+            "fallen": 1.0 if self.fallen_at_s is not None else 0.0,
+        }
+
+    def columns(self) -> dict[str, np.ndarray]:
+        """Flat named columns (SI units in the names)."""
+        cols: dict[str, np.ndarray] = {"time_s": self.time}
+        for i, n in enumerate(STATE_NAMES):
+            cols[n] = self.states[:, i]
+        for i, n in enumerate(STATE_NAMES):
+            cols[f"est_{n}"] = self.estimates[:, i]
+        for i, n in enumerate(STATE_NAMES):
+            cols[f"ref_{n}"] = self.x_ref[:, i]
+        cols.update(
+            {
+                "u_nm": self.u,
+                "u0_nm": self.u0,
+                "u1_nm": self.u1,
+                "sigma": self.sigma,
+                "gamma_c_nm": self.gamma_c,
+                "duty_left": self.duty[:, 0],
+                "duty_right": self.duty[:, 1],
+                "wheel_torque_nm": self.wheel_torque,
+                "faults": self.faults.astype(np.int64),
+            }
+        )
+        return cols
+
+    def to_csv(self, path: str | Path) -> Path:
+        """Write every column to a CSV file (written to a temporary file, then renamed, so a
+        failure never leaves a half-written file).
+
+        Parameters
+        ----------
+        path : str or Path
+            Output file.
+
+        Returns
+        -------
+        Path
+            The file written.
+        """
+        path = Path(path)
+        cols = self.columns()
+        tmp = path.with_name(path.name + ".part")
+        with tmp.open("w", newline="") as fh:
+            w = csv.writer(fh)
+            w.writerow(list(cols))
+            arrays = list(cols.values())
+            for i in range(len(self.time)):
+                w.writerow([repr(float(a[i])) if a.dtype.kind == "f" else int(a[i]) for a in arrays])
+        tmp.replace(path)
+        return path
+
+    def to_pandas(self) -> pd.DataFrame:
+        """The columns as a pandas DataFrame indexed by ``time_s`` (needs pandas)."""
+        import pandas as pd
+
+        return pd.DataFrame(self.columns()).set_index("time_s")
+
+
+def _trace(scenario: Scenario, out: dict[str, Any]) -> Trace:
+    return Trace(
+        scenario=scenario,
+        time=out["time"],
+        states=out["states"],
+        estimates=out["estimates"],
+        x_ref=out["x_ref"],
+        u=out["u"],
+        u0=out["u0"],
+        u1=out["u1"],
+        sigma=out["sigma"],
+        gamma_c=out["gamma_c"],
+        duty=out["duty"],
+        wheel_torque=out["wheel_torque"],
+        faults=out["faults"],
+        fallen_at_s=out["fallen_at_s"],
+    )
+
+
+def run(scenario: Scenario | str | Path, overrides: Sequence[str] = ()) -> Trace:
+    """Run one scenario in the Rust SIL.
+
+    Parameters
+    ----------
+    scenario : Scenario, str or Path
+        A resolved scenario, a preset name (``"s1"``) or a TOML file.
+    overrides : sequence of str
+        ``key=value`` overrides (see :func:`twmr.scenario.load`).
+
+    Returns
+    -------
+    Trace
+        Every tick of the run.
+    """
+    if not isinstance(scenario, Scenario):
+        scenario = load(scenario, overrides)
+    elif overrides:
+        scenario = scenario.with_overrides(overrides)
+    return _trace(scenario, _core.simulate(scenario.to_json()))
+
+
+def run_batch(scenarios: Iterable[Scenario]) -> dict[str, np.ndarray]:
+    """Run many resolved scenarios in one Rust call and return per-run summaries.
+
+    Returns
+    -------
+    dict
+        ``final_state`` (n, 4), ``max_abs_theta`` [rad], ``max_abs_u`` [N m],
+        ``mse_position`` [m^2], ``ticks``, ``faults``, ``fallen`` (bool).
+    """
+    return _core.simulate_batch([s.to_json() for s in scenarios])
+
+
+def vary(base: Scenario, key: str, values: Iterable[Any]) -> list[Scenario]:
+    """Copies of ``base`` with one dotted key set to each value (for batch sweeps)."""
+    return [base.with_overrides([f"{key}={json.dumps(v)}"]) for v in values]
