@@ -31,7 +31,9 @@ pub mod model;
 pub mod reference;
 pub mod safety;
 
-pub use control::{ConfigError, Controller, ControllerConfig, Mode, StepOutput, Switching, SwitchingGain};
+pub use control::{
+    ConfigError, Controller, ControllerConfig, Mode, StepOutput, Switching, SwitchingGain,
+};
 pub use drive::{DriveConfig, DutyCommand, MotorParams};
 pub use estimator::{Estimate, Estimator, EstimatorConfig, GyroCalibrator, SensorSample};
 pub use model::{Discretization, Linearization, PhysicalParams};

@@ -36,8 +36,8 @@ impl Default for PhysicalParams {
             wheel_radius_m: 0.080,
             body_inertia_kgm2: 0.0270,
             wheel_mass_kg: 2.0,
-            // (a - m_w - m_p) r^2 with a = 3.9322 kg [fit]
-            wheel_inertia_kgm2: (3.9322 - 3.6) * 0.080 * 0.080,
+            // (a - m_w - m_p) r^2 = (3.9322 - 3.6) * 0.08^2 with a = 3.9322 kg [fit]
+            wheel_inertia_kgm2: 0.00212608,
             gravity_mps2: 9.81,
         }
     }

@@ -110,8 +110,8 @@ pub fn theta_r_travel(
     ground_coulomb_n: f64,
 ) -> f64 {
     let f_r = ground_viscous_ns_per_m * speed_mps + ground_coulomb_n * sgn(speed_mps);
-    let arg = model.wheel_radius_m * f_r
-        / (model.body_mass_kg * model.gravity_mps2 * model.com_height_m);
+    let arg =
+        model.wheel_radius_m * f_r / (model.body_mass_kg * model.gravity_mps2 * model.com_height_m);
     libm::asin(arg.clamp(-1.0, 1.0))
 }
 
@@ -206,12 +206,8 @@ impl ReferenceGenerator {
                 ground_viscous_ns_per_m,
                 ground_coulomb_n,
             } => {
-                let th = theta_r_travel(
-                    &self.model,
-                    v_d,
-                    ground_viscous_ns_per_m,
-                    ground_coulomb_n,
-                );
+                let th =
+                    theta_r_travel(&self.model, v_d, ground_viscous_ns_per_m, ground_coulomb_n);
                 (th, -self.a43_over_b4 * th)
             }
             Feedforward::Constant {
