@@ -58,18 +58,8 @@ impl Controller {
                 message: "must be a finite number > 0".into(),
             })
         })?;
-        let inner = ismc_core::Controller::new(cfg, &model.linearize(), period_s).map_err(|e| {
-            let field = match e {
-                ismc_core::ConfigError::NonFinite(f) | ismc_core::ConfigError::NegativeGain(f) => f,
-                ismc_core::ConfigError::NonPositiveEps => "eps",
-                ismc_core::ConfigError::ProjectionBlind => "s",
-                ismc_core::ConfigError::BadPeriod => "period_s",
-            };
-            to_py(ScenarioError {
-                key: format!("controller.{field}"),
-                message: e.message().into(),
-            })
-        })?;
+        let inner = ismc_core::Controller::new(cfg, &model.linearize(), period_s)
+            .map_err(|e| to_py(ismc_sim::config::map_core("controller", e)))?;
         Ok(Self { inner })
     }
 

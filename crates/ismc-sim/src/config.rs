@@ -403,6 +403,8 @@ impl Scenario {
         for (i, v) in c.gains.iter().enumerate() {
             finite(&format!("controller.gains[{i}]"), *v)?;
         }
+        ismc_core::Controller::new(*c, &self.model.linearize(), self.period_s)
+            .map_err(|e| map_core("controller", e))?;
         let d = &self.drive;
         if !(d.duty_max > 0.0 && d.duty_max <= 1.0) {
             return Err(err(
@@ -481,4 +483,18 @@ fn motor(prefix: &str, m: &MotorParams) -> Result<(), ScenarioError> {
         ));
     }
     Ok(())
+}
+
+/// Name the controller key behind a core configuration error.
+pub fn map_core(prefix: &str, e: ismc_core::ConfigError) -> ScenarioError {
+    let field = match e {
+        ismc_core::ConfigError::NonFinite(f) | ismc_core::ConfigError::NegativeGain(f) => f,
+        ismc_core::ConfigError::NonPositiveEps => "eps",
+        ismc_core::ConfigError::ProjectionBlind => "s",
+        ismc_core::ConfigError::BadPeriod => "period_s",
+    };
+    ScenarioError {
+        key: format!("{prefix}.{field}"),
+        message: e.message().into(),
+    }
 }

@@ -3,7 +3,7 @@
 
 use std::collections::VecDeque;
 
-use crate::config::{Actuator, Push, Scenario, ScenarioError, Sensors};
+use crate::config::{map_core, Actuator, Push, Scenario, ScenarioError, Sensors};
 use crate::plant::{Plant, PlantInput};
 use crate::rng::Rng;
 use crate::sensors::SensorModel;
@@ -149,19 +149,6 @@ impl Recorder for Summary {
         self.mse_position += (e * e - self.mse_position) / self.ticks as f64;
         self.faults = r.faults;
         self.fallen |= r.fallen;
-    }
-}
-
-fn map_core(key: &str, e: ismc_core::ConfigError) -> ScenarioError {
-    let field = match e {
-        ismc_core::ConfigError::NonFinite(f) | ismc_core::ConfigError::NegativeGain(f) => f,
-        ismc_core::ConfigError::NonPositiveEps => "eps",
-        ismc_core::ConfigError::ProjectionBlind => "s",
-        ismc_core::ConfigError::BadPeriod => "period_s",
-    };
-    ScenarioError {
-        key: format!("{key}.{field}"),
-        message: e.message().into(),
     }
 }
 

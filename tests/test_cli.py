@@ -1,0 +1,94 @@
+"""The ``twmr`` command, exercised as a user would: in a subprocess, from a clean directory."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from twmr import scenario
+
+PRESETS = [p.name for p in scenario.list_presets()]
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+
+def twmr(*args: str, cwd: Path) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "twmr.cli", *args],
+        cwd=cwd,
+        capture_output=True,
+        text=True,
+        timeout=300,
+        stdin=subprocess.DEVNULL,
+    )
+
+
+def test_scenarios_lists_every_paper_scenario(tmp_path: Path) -> None:
+    out = twmr("scenarios", cwd=tmp_path)
+    assert out.returncode == 0, out.stderr
+    names = [line.split()[0] for line in out.stdout.splitlines()]
+    for required in ["s1", "s2", "s3", "s4", "s4b", "s5", "s6", "s7", "s8", "s9"]:
+        assert required in names
+
+
+@pytest.mark.parametrize("name", PRESETS)
+def test_every_preset_runs_and_writes_a_png(name: str, tmp_path: Path) -> None:
+    png = tmp_path / f"{name}.png"
+    out = twmr("sim", name, "--plot", str(png), cwd=tmp_path)
+    assert out.returncode == 0, out.stderr
+    assert "result" in out.stdout
+    data = png.read_bytes()
+    assert data.startswith(PNG_MAGIC)
+    import matplotlib.image
+
+    img = matplotlib.image.imread(png)
+    assert img.ndim == 3 and img.shape[0] > 200 and img.shape[1] > 200
+    # not a blank canvas: the plot has many distinct colours
+    assert len(np.unique(img.reshape(-1, img.shape[2]), axis=0)) > 20
+    assert not list(tmp_path.glob("*.part*"))
+
+
+def test_sim_csv_and_overrides(tmp_path: Path) -> None:
+    csv = tmp_path / "s1.csv"
+    out = twmr(
+        "sim", "s1", "--controller", "ismc", "--set", "duration_s=2.0", "--csv", str(csv),
+        cwd=tmp_path,
+    )
+    assert out.returncode == 0, out.stderr
+    assert "controller ismc" in out.stdout
+    import pandas as pd
+
+    df = pd.read_csv(csv)
+    assert len(df) == 2000
+    assert df["time_s"].iloc[-1] == pytest.approx(1.999)
+    assert {"x_m", "theta_rad", "u_nm", "sigma", "duty_left"} <= set(df.columns)
+
+
+def test_design_lqr_prints_the_paper_gains(tmp_path: Path) -> None:
+    out = twmr("design", "lqr", "--q", "50,0.1,500,1", "--r", "1", cwd=tmp_path)
+    assert out.returncode == 0, out.stderr
+    assert "-7.0711, -9.6708, -27.0228, -2.8418" in out.stdout
+
+
+@pytest.mark.parametrize(
+    "args,expect",
+    [
+        (["sim", "nope"], "presets are"),
+        (["sim", "s1", "--set", "plant.friction.stick_bnd=1"], "stick_bnd"),
+        (["sim", "s1", "--set", "period_s=-1"], "period_s"),
+        (["sim", "s1", "--set", "controller.switching=bang"], "controller.switching"),
+        (["sim", "s1", "--set", "bogus=1"], "unknown top-level key"),
+        (["design", "lqr", "--r", "0"], "r"),
+    ],
+)
+def test_bad_input_is_refused_with_a_clear_message(
+    args: list[str], expect: str, tmp_path: Path
+) -> None:
+    out = twmr(*args, cwd=tmp_path)
+    assert out.returncode == 2
+    assert expect in out.stderr
+    assert "Traceback" not in out.stderr
+    assert not list(tmp_path.iterdir())  # nothing half-written

@@ -1,0 +1,200 @@
+"""The Rust core and plant against independent oracles: the pure-Python reference written from
+docs/ALGORITHMS.md, scipy, and closed forms."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+import scipy.integrate
+import scipy.linalg
+from conftest import reference_controller, reference_plant
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from twmr import _core, design, reference, scenario
+
+
+def _model_json(model: design.RobotModel) -> str:
+    return json.dumps({k: getattr(model, k) for k in model.field_names()})
+
+
+MODELS = [
+    design.RobotModel(),
+    design.RobotModel(body_mass_kg=2.0, com_height_m=0.18),
+    design.RobotModel(wheel_radius_m=0.05, body_inertia_kgm2=0.01, wheel_mass_kg=0.4),
+]
+
+
+@pytest.mark.parametrize("model", MODELS)
+def test_rust_linearisation_equals_python(model: design.RobotModel) -> None:
+    a0, g0 = _core.linearize(_model_json(model))
+    pa0, pg0 = design.linearize(model)
+    np.testing.assert_allclose(np.array(a0), pa0, rtol=1e-14, atol=1e-14)
+    np.testing.assert_allclose(np.array(g0), pg0, rtol=1e-14, atol=1e-14)
+
+
+@pytest.mark.parametrize("model", MODELS)
+@pytest.mark.parametrize("period_s", [0.001, 0.005, 0.02])
+def test_rust_zoh_equals_scipy_expm(model: design.RobotModel, period_s: float) -> None:
+    phi, gamma = _core.discretize(_model_json(model), period_s)
+    a0, g0 = design.linearize(model)
+    aug = np.zeros((5, 5))
+    aug[:4, :4] = a0 * period_s
+    aug[:4, 4] = g0 * period_s
+    e = scipy.linalg.expm(aug)
+    np.testing.assert_allclose(np.array(phi), e[:4, :4], rtol=0, atol=1e-13)
+    np.testing.assert_allclose(np.array(gamma), e[:4, 4], rtol=0, atol=1e-13)
+
+
+finite = st.floats(-2.0, 2.0, allow_nan=False)
+vec4 = st.tuples(finite, finite, finite, finite)
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    mode=st.sampled_from(["lqr", "ismc"]),
+    switching=st.sampled_from(["sign", "sat", "tanh"]),
+    eps=st.floats(1e-3, 1.0),
+    rho=st.tuples(st.floats(0, 2), st.floats(0, 1), st.floats(0, 1)),
+    s=st.sampled_from([[0, 0, 0, 1.0], [0, 0, 0, 0.05], [0.3, 0.1, 2.0, 1.0]]),
+    gains=st.sampled_from(
+        [[-7.0711, -9.6708, -27.0228, -2.8418], [-10.0, -0.5, -35.0, -3.0], [-3.0, -4.0, -20, -2]]
+    ),
+    period_s=st.sampled_from([0.001, 0.005, 0.01]),
+    xs=st.lists(st.tuples(vec4, vec4, st.floats(-1, 1)), min_size=1, max_size=12),
+)
+def test_rust_step_equals_reference_step(mode, switching, eps, rho, s, gains, period_s, xs):
+    """The ISMC step, over a random sequence of inputs, to 1e-12 (acceptance item)."""
+    model = design.RobotModel()
+    cfg = {
+        "mode": mode,
+        "gains": gains,
+        "s": s,
+        "rho": {"rho0": rho[0], "rho_x2": rho[1], "rho_x4": rho[2]},
+        "switching": switching,
+        "eps": eps,
+    }
+    rust = _core.Controller(json.dumps(cfg), _model_json(model), period_s)
+    py = reference.ReferenceController.from_model(
+        model, period_s, gains, s, mode, rho[0], rho[1], rho[2], switching, eps
+    )
+    for x, r, gamma_c in xs:
+        a = rust.step(x, r, gamma_c)
+        b = py.step(x, r, gamma_c)
+        for va, vb in zip(a, b, strict=True):
+            assert abs(va - vb) <= 1e-12, (a, b)
+
+
+def _closed_loop_pair(name: str, overrides: list[str], seconds: float):
+    sc = scenario.load(name, overrides + [f"duration_s={seconds}"])
+    cfg = sc.config
+    rust = _core.simulate(sc.to_json())
+    n = len(rust["time"])
+    py = reference.simulate_closed_loop(
+        reference_controller(cfg),
+        reference_plant(cfg),
+        cfg["plant"]["initial_state"],
+        cfg["period_s"],
+        cfg["substeps"],
+        n,
+    )
+    return rust, py
+
+
+@pytest.mark.parametrize(
+    "name,overrides",
+    [
+        ("s1", []),
+        # ISMC with a smooth switching function, viscous friction, a slope and wrong parameters:
+        # every smooth term of the plant is exercised, Coulomb terms are off
+        (
+            "s5",
+            [
+                "controller.switching=tanh",
+                "controller.eps=0.05",
+                "plant.friction.joint_coulomb_nm=0.0",
+                "plant.friction.ground_coulomb_n=0.0",
+                "plant.initial_state=[0.0, 0.1, 0.05, -0.2]",
+            ],
+        ),
+    ],
+)
+def test_rust_plant_follows_reference_plant(name: str, overrides: list[str]) -> None:
+    """Coulomb terms off: the Rust SIL follows the pure-Python reference to 1e-9 over 10 s."""
+    rust, py = _closed_loop_pair(name, overrides, 10.0)
+    states = np.array(py["states"])
+    assert states.shape == rust["states"].shape
+    err = np.max(np.abs(rust["states"] - states))
+    assert err < 1e-9, err
+    assert np.max(np.abs(rust["u"] - np.array(py["u"]))) < 1e-9
+    # the run is not trivial: it moves
+    assert np.ptp(states[:, 2]) > 0.04
+
+
+# The documented bound for the Coulomb (stick-slip) case: fixed-step RK4 at 1 kHz against
+# solve_ivp (RK45, rtol 1e-10) on the same closed loop. The Karnopp forces switch inside a step,
+# where RK4 is only first-order accurate, so the bound is looser than the smooth case
+# (measured: 1.7e-8 m and 5.5e-8 rad; the bound keeps a margin of about 20).
+COULOMB_BOUND_X_M = 1e-6
+COULOMB_BOUND_THETA_RAD = 1e-6
+
+
+def test_rust_coulomb_plant_agrees_with_solve_ivp() -> None:
+    """S2 (LQR with both frictions, sticking within the first second) for 2 s."""
+    sc = scenario.load("s2", ["duration_s=2.0"])
+    cfg = sc.config
+    rust = _core.simulate(sc.to_json())
+    ctrl = reference_controller(cfg)
+    p = reference_plant(cfg)
+    period = cfg["period_s"]
+    y = list(cfg["plant"]["initial_state"])
+    states = []
+    for k in range(len(rust["time"])):
+        states.append(y)
+        u = ctrl.step(y, (0.0, 0.0, 0.0, 0.0), 0.0)[0]
+        sol = scipy.integrate.solve_ivp(
+            lambda _t, s, u=u: reference.rhs(s, u, 0.0, p),
+            (k * period, (k + 1) * period),
+            y,
+            method="RK45",
+            rtol=1e-10,
+            atol=1e-12,
+        )
+        y = list(sol.y[:, -1])
+    states_a = np.array(states)
+    dx = np.max(np.abs(rust["states"][:, 0] - states_a[:, 0]))
+    dth = np.max(np.abs(rust["states"][:, 2] - states_a[:, 2]))
+    print(f"Coulomb case: max |dx| = {dx:.3e} m, max |dtheta| = {dth:.3e} rad")
+    assert dx < COULOMB_BOUND_X_M
+    assert dth < COULOMB_BOUND_THETA_RAD
+    # and both stick: the last 0.5 s has zero velocity in both
+    tail = rust["time"] > 1.5
+    assert np.max(np.abs(rust["states"][tail, 1])) < 1e-6
+    assert np.max(np.abs(states_a[tail, 1])) < 1e-6
+
+
+def test_rust_plant_single_step_matches_reference_rhs() -> None:
+    """One RK4 tick of the bound ``Plant`` against the reference ``rk4_tick``, with
+    friction and slope but no Coulomb terms."""
+    plant_cfg = {
+        "params": {k: getattr(design.RobotModel(), k) for k in design.RobotModel.field_names()},
+        "slope_rad": 0.1,
+        "friction": {"joint_viscous_nms_per_rad": 0.2, "ground_viscous_ns_per_m": 0.5},
+        "initial_state": [0.1, -0.2, 0.15, 0.4],
+    }
+    p = _core.Plant(json.dumps(plant_cfg))
+    ref = reference.PlantParams.from_model(
+        design.RobotModel(),
+        slope_rad=0.1,
+        joint_viscous_nms_per_rad=0.2,
+        ground_viscous_ns_per_m=0.5,
+    )
+    y = [0.1, -0.2, 0.15, 0.4]
+    for k in range(50):
+        u = 0.3 * math.sin(0.1 * k)
+        got = p.step(u, 0.002, 2)
+        y = reference.rk4_tick(y, u, 0.002, 2, ref)
+        np.testing.assert_allclose(got, y, rtol=0, atol=1e-13)

@@ -1,0 +1,127 @@
+"""The paper's scenarios (paper-model.md section 9), checked against the paper's printed numbers
+and the closed forms of section 7. Each test names the acceptance item it covers."""
+
+from __future__ import annotations
+
+import numpy as np
+from conftest import run_preset
+
+from twmr import design
+
+PAPER_K = np.array([-7.0711, -9.6708, -27.0228, -2.8418])
+
+
+def test_s1_converges_with_the_paper_peak_torque() -> None:
+    tr = run_preset("s1")
+    np.testing.assert_allclose(tr.scenario.design["gains"], PAPER_K, atol=5e-5)
+    tail = tr.window(8.0)
+    assert np.max(np.abs(tr.states[tail])) < 1e-3
+    # reconstruction printed in the spec: max |u| = 2.70 N m
+    assert abs(np.max(np.abs(tr.u)) - 2.70) < 0.01
+    assert tr.fallen_at_s is None and int(tr.faults[-1]) == 0
+
+
+def test_s2_lqr_alone_with_friction_does_not_regulate() -> None:
+    """Acceptance: 'the x1 amplitude after 20 s is more than 1 cm'.
+
+    With stick-slip Coulomb friction the robot comes to rest inside the stiction dead band
+    about 1.3 cm from the target (both velocities exactly stuck), which is the Filippov solution
+    of the spec's friction model; see the next test for the limit cycle."""
+    tr = run_preset("s2")
+    after = tr.window(20.0)
+    assert np.max(np.abs(tr.x[after])) > 0.01
+    assert tr.fallen_at_s is None
+
+
+def test_s2_limit_cycle_from_the_matched_friction() -> None:
+    """With the matched joint friction alone (ground Coulomb off), LQR keeps a limit cycle of
+    a few centimetres (the reconstruction's |x1| up to about 0.04 m)."""
+    tr = run_preset("s2", "plant.friction.ground_coulomb_n=0.0", "duration_s=60.0")
+    windows = [tr.window(20.0, 40.0), tr.window(40.0, 60.0)]
+    amplitudes = [float(np.ptp(tr.x[w])) for w in windows]
+    for w, amp in zip(windows, amplitudes, strict=True):
+        assert amp > 0.02
+        # it keeps oscillating: the wheel speed changes sign in every window
+        v = np.sign(tr.states[w, 1])
+        v = v[v != 0]
+        assert np.count_nonzero(np.diff(v)) >= 4
+        assert np.max(np.abs(tr.x[w])) < 0.1
+    # a limit cycle, not a decaying oscillation
+    assert abs(amplitudes[1] - amplitudes[0]) < 0.05 * amplitudes[0]
+
+
+def test_s3_ismc_rejects_joint_friction_with_no_reaching_phase() -> None:
+    tr = run_preset("s3")
+    after = tr.window(10.0)
+    assert np.max(np.abs(tr.x[after])) < 1e-3
+    # no reaching phase: sigma starts at 0 and stays small compared with the motion it watches
+    assert tr.sigma[0] == 0.0
+    assert np.max(np.abs(tr.sigma)) < 0.05 * np.max(np.abs(tr.states[:, 3]))
+    # and the response is the friction-free LQR response (S1) to within a millimetre
+    s1 = run_preset("s1", "duration_s=15.0")
+    assert np.max(np.abs(tr.x - s1.x)) < 1e-3
+    assert np.max(np.abs(tr.theta - s1.theta)) < 1e-2
+    # the control signal switches
+    assert tr.metrics()["switching_frequency_hz"] > 100
+
+
+def test_s4_travel_lean_and_lag() -> None:
+    tr = run_preset("s4")
+    travel = tr.window(6.0, 15.0)
+    lean = float(np.mean(tr.theta[travel]))
+    # paper: theta = 0.041 rad during travel; the closed form asin(r f_r / (m_p g l))
+    closed_form = design.theta_r_travel(design.RobotModel(), 0.1, 0.5, 1.0)
+    assert abs(lean - 0.041) < 0.002
+    assert abs(lean - closed_form) < 0.002
+    lag = float(np.mean(tr.x_ref[travel, 0] - tr.x[travel]))
+    assert lag > 0.05  # a tracking error exists while travelling (reconstruction: 0.15 m)
+    # the reference reaches 1.2 m at t = 15 s and holds
+    assert abs(tr.x_ref[-1, 0] - 1.2) < 1e-9
+
+
+def test_s4b_lean_feedforward_removes_the_travel_error() -> None:
+    tr = run_preset("s4b")
+    travel = tr.window(6.0, 15.0)
+    assert np.max(np.abs(tr.x_ref[travel, 0] - tr.x[travel])) < 0.01
+    # and the robot still leans into the friction as section 7 says
+    assert abs(np.mean(tr.theta[travel]) - 0.041) < 0.002
+
+
+def test_s5_equilibrium_obeys_the_plant_independent_ratio() -> None:
+    tr = run_preset("s5")
+    cfg = tr.scenario.config
+    model = design.RobotModel.from_mapping(cfg["model"])
+    k = np.array(cfg["controller"]["gains"])
+    tail = tr.window(cfg["duration_s"] - 5.0)
+    e1 = float(np.mean(tr.x[tail] - tr.x_ref[tail, 0]))
+    theta_e = float(np.mean(tr.theta[tail]))
+    ratio_closed_form = design.position_error_per_lean(model, k)
+    assert abs(ratio_closed_form - -3.648) < 5e-4
+    assert abs(e1 / theta_e - ratio_closed_form) < 0.01 * abs(ratio_closed_form)
+    # gamma_c from section 7 equals -k1 e1
+    gamma_c = design.gamma_c_equilibrium(model, k, theta_e)
+    assert abs(gamma_c - (-k[0] * e1)) < 0.01 * abs(gamma_c)
+    # the body really leans on the slope (standard physics: about 0.186 rad)
+    assert 0.15 < theta_e < 0.2015
+
+
+def test_s5b_gamma_c_removes_the_steady_state_error() -> None:
+    tr = run_preset("s5b")
+    cfg = tr.scenario.config
+    gamma_c = tr.scenario.design["gamma_c_nm"]
+    assert cfg["reference"]["feedforward"]["gamma_c_nm"] == gamma_c
+    assert gamma_c < 0
+    tail = tr.window(cfg["duration_s"] - 5.0)
+    assert np.max(np.abs(tr.x[tail])) < 0.01
+
+
+def test_s7_push_is_rejected() -> None:
+    tr = run_preset("s7")
+    during = tr.window(18.0, 22.0)
+    # the push really moves the robot
+    assert np.max(np.abs(tr.x[during])) > 0.05
+    assert tr.fallen_at_s is None and int(tr.faults[-1]) == 0
+    # and it comes back to the origin
+    tail = tr.window(28.0)
+    assert np.max(np.abs(tr.x[tail])) < 0.01
+    assert np.max(np.abs(tr.theta[tail])) < 0.01

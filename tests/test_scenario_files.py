@@ -1,0 +1,82 @@
+"""Scenario files: a bad file gets an error naming the file, the key and what is allowed."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from twmr import scenario, sim
+from twmr.scenario import ScenarioError
+
+
+def write(tmp_path: Path, text: str) -> Path:
+    p = tmp_path / "mine.toml"
+    p.write_text(text)
+    return p
+
+
+@pytest.mark.parametrize(
+    "text,key,allowed",
+    [
+        ("duration_s = 1.0\nwat = 3\n", "wat", "allowed"),
+        ("[plant.friction]\nground_coulomb_n = -1.0\n", "plant.friction.ground_coulomb_n", ">= 0"),
+        ("[plant]\ninitial_state = [0, 0, 0.1]\n", "plant.initial_state", "4 numbers"),
+        ("[model]\nbody_mass_kg = 0\n", "model", "> 0"),
+        ("[controller]\nmode = 'pid'\n", "controller.mode", '"lqr" or "ismc"'),
+        ("[controller]\ngains = [1, 2, 3, 4]\nq = [1, 1, 1, 1]\n", "controller", "not both"),
+        ("[controller]\nq = [1, 1, 1]\n", "controller.q", "q"),
+        ("[controller.rho]\nrho0 = -1\n", "controller.rho0", ">= 0"),
+        ("[controller.rho_bound]\njoint_coulomb = 0.3\n", "controller.rho_bound.joint_coulomb",
+         "joint_coulomb_nm"),
+        ("period_s = 0.5\n", "period_s", "<= 0.1"),
+        ("substeps = 0\n", "substeps", "1..=1000"),
+        ("actuator = 'servo'\n", "actuator", "dc_motor"),
+        ("[reference.profile]\nkind = 'warp'\n", "reference.profile", "ramp_hold"),
+        ("[[plant.pushes]]\nkind = 'force'\ntime_s = 1\nforce_n = 1\nduration_s = 0\n",
+         "plant.pushes[0].duration_s", "> 0"),
+        ("robot_file = 'nosuch'\n", "robot_file", "reference"),
+        ("[robot.motor]\ngear = 3\n", "robot.motor.gear", "gear_ratio"),
+        ("[safety]\ntilt_limit_rad = 0\n", "safety.tilt_limit_rad", "> 0"),
+    ],
+)
+def test_errors_name_file_key_and_allowed(tmp_path: Path, text: str, key: str, allowed: str):
+    p = write(tmp_path, text)
+    with pytest.raises(ScenarioError) as info:
+        scenario.load(p)
+    msg = str(info.value)
+    assert str(p) in msg
+    assert key in msg
+    assert allowed in msg
+
+
+def test_not_toml(tmp_path: Path) -> None:
+    p = write(tmp_path, "duration_s = = 1\n")
+    with pytest.raises(ScenarioError, match="not valid TOML"):
+        scenario.load(p)
+
+
+def test_a_minimal_file_gets_the_defaults(tmp_path: Path) -> None:
+    p = write(tmp_path, "duration_s = 1.0\n[plant]\ninitial_state = [0, 0, 0.05, 0]\n")
+    sc = scenario.load(p)
+    # defaults: the paper's Q, R design and ISMC with s = [0, 0, 0, 1]
+    assert sc.config["controller"]["mode"] == "ismc"
+    assert sc.config["controller"]["s"] == [0.0, 0.0, 0.0, 1.0]
+    tr = sim.run(sc)
+    assert len(tr.time) == 1000
+
+
+def test_overrides_parse_toml_values(tmp_path: Path) -> None:
+    sc = scenario.load("s1", ["plant.initial_state=[0, 0, 0.05, 0]", "controller.mode=ismc"])
+    assert sc.config["plant"]["initial_state"] == [0.0, 0.0, 0.05, 0.0]
+    assert sc.config["controller"]["mode"] == "ismc"
+    with pytest.raises(ScenarioError, match="key=value"):
+        scenario.load("s1", ["duration_s"])
+
+
+def test_user_robot_file(tmp_path: Path) -> None:
+    robot = scenario.ROBOT_DIR.joinpath("reference.toml").read_text()
+    (tmp_path / "bot.toml").write_text(robot.replace("voltage_v = 11.1", "voltage_v = 7.4"))
+    p = write(tmp_path, "robot_file = 'bot.toml'\nactuator = 'dc_motor'\nduration_s = 0.5\n")
+    sc = scenario.load(p)
+    assert sc.config["actuator"]["battery_v"] == 7.4

@@ -1,0 +1,60 @@
+"""Trace: exports, determinism, safety behaviour of a SIL run."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from twmr import sim
+
+
+def test_csv_round_trip_is_exact(tmp_path: Path) -> None:
+    tr = sim.run("s3", ["duration_s=0.5"])
+    path = tr.to_csv(tmp_path / "t.csv")
+    df = pd.read_csv(path)
+    np.testing.assert_array_equal(df["theta_rad"].to_numpy(), tr.theta)
+    np.testing.assert_array_equal(df["sigma"].to_numpy(), tr.sigma)
+    frame = tr.to_pandas()
+    assert frame.index.name == "time_s"
+    np.testing.assert_array_equal(frame["u_nm"].to_numpy(), tr.u)
+
+
+def test_same_seed_same_run_bit_for_bit() -> None:
+    a = sim.run("s6", ["duration_s=3.0"])
+    b = sim.run("s6", ["duration_s=3.0"])
+    assert a.states.tobytes() == b.states.tobytes()
+    assert a.estimates.tobytes() == b.estimates.tobytes()
+    c = sim.run("s6", ["duration_s=3.0", "seed=7"])
+    assert c.estimates.tobytes() != a.estimates.tobytes()
+
+
+def test_modelled_sensors_estimate_the_state() -> None:
+    tr = sim.run("s6", ["duration_s=5.0"])
+    err = tr.estimates - tr.states
+    # complementary filter: lean to a few milliradians, position to a few millimetres
+    assert np.max(np.abs(err[1000:, 2])) < 0.01
+    assert np.max(np.abs(err[1000:, 0])) < 0.01
+
+
+def test_tilt_fault_latches_and_zeroes_the_duty() -> None:
+    # a controller with the wrong sign cannot balance: the tilt limit trips and latches
+    tr = sim.run(
+        "s6", ["duration_s=3.0", "controller.gains=[10.0, 0.5, 35.0, 3.0]", "controller.mode=lqr"]
+    )
+    tripped = np.flatnonzero(tr.faults & 0x2)
+    assert len(tripped) > 0
+    k = tripped[0]
+    assert np.abs(tr.theta[k]) > 0.79
+    assert np.all(tr.faults[k:] & 0x2)
+    assert np.all(tr.duty[k:] == 0.0)
+    assert tr.fallen_at_s is not None
+
+
+def test_metrics_report_chattering() -> None:
+    sign = sim.run("s3", ["duration_s=3.0"]).metrics()
+    smooth = sim.run("s3", ["duration_s=3.0", "controller.switching=tanh", "controller.eps=0.05"])
+    m = smooth.metrics()
+    assert m["u_total_variation_nm"] < 0.2 * sign["u_total_variation_nm"]
+    assert sign["switching_frequency_hz"] > 100
