@@ -6,11 +6,10 @@ import functools
 from typing import Any
 
 import pytest
-
 from twmr import design, reference, scenario, sim
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def run_preset(name: str, *overrides: str) -> sim.Trace:
     """Run a preset once per test session (the runs are deterministic)."""
     return sim.run(name, list(overrides))

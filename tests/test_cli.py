@@ -8,7 +8,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from twmr import scenario
 
 PRESETS = [p.name for p in scenario.list_presets()]
@@ -54,7 +53,14 @@ def test_every_preset_runs_and_writes_a_png(name: str, tmp_path: Path) -> None:
 def test_sim_csv_and_overrides(tmp_path: Path) -> None:
     csv = tmp_path / "s1.csv"
     out = twmr(
-        "sim", "s1", "--controller", "ismc", "--set", "duration_s=2.0", "--csv", str(csv),
+        "sim",
+        "s1",
+        "--controller",
+        "ismc",
+        "--set",
+        "duration_s=2.0",
+        "--csv",
+        str(csv),
         cwd=tmp_path,
     )
     assert out.returncode == 0, out.stderr

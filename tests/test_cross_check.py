@@ -13,7 +13,6 @@ import scipy.linalg
 from conftest import reference_controller, reference_plant
 from hypothesis import given, settings
 from hypothesis import strategies as st
-
 from twmr import _core, design, reference, scenario
 
 

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import numpy as np
 from conftest import run_preset
-
 from twmr import design
 
 PAPER_K = np.array([-7.0711, -9.6708, -27.0228, -2.8418])

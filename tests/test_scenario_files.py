@@ -5,7 +5,6 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-
 from twmr import scenario, sim
 from twmr.scenario import ScenarioError
 
@@ -27,14 +26,20 @@ def write(tmp_path: Path, text: str) -> Path:
         ("[controller]\ngains = [1, 2, 3, 4]\nq = [1, 1, 1, 1]\n", "controller", "not both"),
         ("[controller]\nq = [1, 1, 1]\n", "controller.q", "q"),
         ("[controller.rho]\nrho0 = -1\n", "controller.rho0", ">= 0"),
-        ("[controller.rho_bound]\njoint_coulomb = 0.3\n", "controller.rho_bound.joint_coulomb",
-         "joint_coulomb_nm"),
+        (
+            "[controller.rho_bound]\njoint_coulomb = 0.3\n",
+            "controller.rho_bound.joint_coulomb",
+            "joint_coulomb_nm",
+        ),
         ("period_s = 0.5\n", "period_s", "<= 0.1"),
         ("substeps = 0\n", "substeps", "1..=1000"),
         ("actuator = 'servo'\n", "actuator", "dc_motor"),
         ("[reference.profile]\nkind = 'warp'\n", "reference.profile", "ramp_hold"),
-        ("[[plant.pushes]]\nkind = 'force'\ntime_s = 1\nforce_n = 1\nduration_s = 0\n",
-         "plant.pushes[0].duration_s", "> 0"),
+        (
+            "[[plant.pushes]]\nkind = 'force'\ntime_s = 1\nforce_n = 1\nduration_s = 0\n",
+            "plant.pushes[0].duration_s",
+            "> 0",
+        ),
         ("robot_file = 'nosuch'\n", "robot_file", "reference"),
         ("[robot.motor]\ngear = 3\n", "robot.motor.gear", "gear_ratio"),
         ("[safety]\ntilt_limit_rad = 0\n", "safety.tilt_limit_rad", "> 0"),
@@ -80,3 +85,10 @@ def test_user_robot_file(tmp_path: Path) -> None:
     p = write(tmp_path, "robot_file = 'bot.toml'\nactuator = 'dc_motor'\nduration_s = 0.5\n")
     sc = scenario.load(p)
     assert sc.config["actuator"]["battery_v"] == 7.4
+
+
+def test_numbers_cross_to_rust_bit_for_bit() -> None:
+    """Gains designed in Python reach the Rust core unchanged (JSON float round trip)."""
+    sc = scenario.load("s1")
+    assert sc.config["controller"]["gains"] == sc.design["gains"]
+    assert sc.config["drive"]["motor"]["back_emf_v_s_per_rad"] == 0.011575

@@ -11,11 +11,12 @@ from __future__ import annotations
 import copy
 import json
 import math
-import tomllib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+
+import tomllib
 
 from . import design
 
@@ -154,9 +155,7 @@ def find(name_or_path: str | Path) -> Path:
     if preset.is_file():
         return preset
     names = ", ".join(i.name for i in list_presets())
-    raise ScenarioError(
-        str(name_or_path), "", f"not a file and not a preset; presets are: {names}"
-    )
+    raise ScenarioError(str(name_or_path), "", f"not a file and not a preset; presets are: {names}")
 
 
 def _read_toml(path: Path) -> dict[str, Any]:

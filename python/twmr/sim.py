@@ -161,7 +161,9 @@ class Trace:
             w.writerow(list(cols))
             arrays = list(cols.values())
             for i in range(len(self.time)):
-                w.writerow([repr(float(a[i])) if a.dtype.kind == "f" else int(a[i]) for a in arrays])
+                w.writerow(
+                    [repr(float(a[i])) if a.dtype.kind == "f" else int(a[i]) for a in arrays]
+                )
         tmp.replace(path)
         return path
 

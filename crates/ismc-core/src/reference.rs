@@ -194,9 +194,8 @@ impl ReferenceGenerator {
     pub fn sample(&self, t_s: f64, x_meas: &[f64; 4]) -> RefSample {
         let (mut x_d, v_d) = self.plan(t_s);
         if self.cfg.forward_only {
-            if v_d > 0.0 && x_meas[0] > x_d {
-                x_d = x_meas[0];
-            } else if v_d < 0.0 && x_meas[0] < x_d {
+            let ahead = (v_d > 0.0 && x_meas[0] > x_d) || (v_d < 0.0 && x_meas[0] < x_d);
+            if ahead {
                 x_d = x_meas[0];
             }
         }

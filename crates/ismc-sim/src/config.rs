@@ -122,10 +122,11 @@ impl Default for PlantConfig {
 }
 
 /// How the commanded torque reaches the wheels.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
 pub enum Actuator {
     /// The torque `u` is applied exactly (the paper's simulations).
+    #[default]
     IdealTorque,
     /// PWM duty into an H-bridge and a DC gear-motor per wheel, with
     /// back-EMF, from a battery.
@@ -141,17 +142,13 @@ pub enum Actuator {
     },
 }
 
-impl Default for Actuator {
-    fn default() -> Self {
-        Actuator::IdealTorque
-    }
-}
 
 /// What the controller gets to see.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
 pub enum Sensors {
     /// The true state (the paper's simulations).
+    #[default]
     Ideal,
     /// Encoders, IMU and battery monitor, through the core's estimator.
     Modelled {
@@ -172,11 +169,6 @@ pub enum Sensors {
     },
 }
 
-impl Default for Sensors {
-    fn default() -> Self {
-        Sensors::Ideal
-    }
-}
 
 /// One SIL run.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

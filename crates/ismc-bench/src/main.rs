@@ -1,0 +1,297 @@
+//! `ismc-bench`: timing of the twmr Rust core and SIL, driven by `benches/run.py`.
+//!
+//! ```text
+//! ismc-bench --scenario S1.json --out rust.json [--quick]
+//! ```
+//!
+//! * `--scenario`: the resolved scenario JSON (`twmr.scenario.load("s1").to_json()`),
+//!   written by the Python driver.
+//! * `--out`: where to write the figures as JSON.
+//! * `--quick`: fewer samples and repetitions (for a smoke run).
+//!
+//! Every figure is a set of samples timed with `std::time::Instant`; each sample
+//! covers many repetitions, and we report the median and p99 over samples. The
+//! VM this runs on stalls for tens of milliseconds several times a minute, so
+//! the p99 describes the host as much as the code: report it, never gate on it.
+
+use std::hint::black_box;
+use std::time::Instant;
+
+use ismc_core::{Controller, ControllerConfig, Mode, PhysicalParams};
+use ismc_sim::{run, simulate, simulate_batch, Scenario, Summary};
+use serde_json::{json, Value};
+
+/// Median / p99 / min / max of a set of samples (nearest-rank percentiles).
+fn stats(samples: &[f64]) -> Value {
+    let mut s = samples.to_vec();
+    s.sort_by(|a, b| a.total_cmp(b));
+    let n = s.len();
+    let rank = |q: f64| s[((q * n as f64).ceil() as usize).clamp(1, n) - 1];
+    let median = if n % 2 == 1 {
+        s[n / 2]
+    } else {
+        0.5 * (s[n / 2 - 1] + s[n / 2])
+    };
+    json!({
+        "median": median,
+        "p99": rank(0.99),
+        "p01": rank(0.01),
+        "min": s[0],
+        "max": s[n - 1],
+        "n_samples": n,
+    })
+}
+
+fn median(v: &Value) -> f64 {
+    v["median"].as_f64().unwrap_or(f64::NAN)
+}
+
+fn p99(v: &Value) -> f64 {
+    v["p99"].as_f64().unwrap_or(f64::NAN)
+}
+
+/// ns per controller step, throughput-bound: the state changes every
+/// iteration (so nothing can be hoisted) but does not depend on the previous
+/// output, so consecutive steps may overlap in the pipeline (the only
+/// loop-carried dependency is the controller's own sliding integral).
+fn step_throughput(mode: Mode, samples: usize, reps: usize) -> Vec<f64> {
+    let lin = PhysicalParams::default().linearize();
+    let cfg = ControllerConfig {
+        mode,
+        ..Default::default()
+    };
+    let mut ctrl = Controller::new(cfg, &lin, 0.001).expect("default controller config");
+    let x_ref = [0.0; 4];
+    let mut out = Vec::with_capacity(samples);
+    for _ in 0..samples {
+        ctrl.reset();
+        let mut acc = 0.0;
+        let t0 = Instant::now();
+        for i in 0..reps {
+            // depends on i, so it cannot be hoisted; the outputs are consumed
+            // by one add each (no store to memory per step)
+            let f = i as f64 * 1e-9;
+            let x = [0.01 + f, -0.02 - f, 0.05 - f, 0.1 + f];
+            let o = ctrl.step(&x, &x_ref, 0.0);
+            acc += o.u + o.sigma;
+        }
+        out.push(t0.elapsed().as_nanos() as f64 / reps as f64);
+        black_box(acc);
+    }
+    out
+}
+
+/// ns per controller step, latency-bound: the next state depends on this
+/// step's torque, as in a real loop, so steps cannot overlap.
+fn step_latency(mode: Mode, samples: usize, reps: usize) -> Vec<f64> {
+    let lin = PhysicalParams::default().linearize();
+    let cfg = ControllerConfig {
+        mode,
+        ..Default::default()
+    };
+    let mut ctrl = Controller::new(cfg, &lin, 0.001).expect("default controller config");
+    let x_ref = [0.0; 4];
+    let mut out = Vec::with_capacity(samples);
+    for _ in 0..samples {
+        ctrl.reset();
+        let mut x = [0.01, -0.02, 0.05, 0.1];
+        let t0 = Instant::now();
+        for _ in 0..reps {
+            let o = ctrl.step(&x, &x_ref, 0.0);
+            // a tiny, bounded feedback of the output into the next state
+            x[3] = 0.1 + 1e-9 * o.u;
+            x[2] = 0.05 - 1e-9 * o.u0;
+        }
+        black_box(x);
+        out.push(t0.elapsed().as_nanos() as f64 / reps as f64);
+    }
+    out
+}
+
+/// ns per iteration of the same loop without the step (harness cost).
+fn loop_overhead(samples: usize, reps: usize) -> Vec<f64> {
+    let mut out = Vec::with_capacity(samples);
+    for _ in 0..samples {
+        let t0 = Instant::now();
+        let mut acc = 0.0;
+        for i in 0..reps {
+            let f = i as f64 * 1e-9;
+            let x = [0.01 + f, -0.02 - f, 0.05 - f, 0.1 + f];
+            acc += black_box(x[0] + x[1] + x[2] + x[3]);
+        }
+        black_box(acc);
+        out.push(t0.elapsed().as_nanos() as f64 / reps as f64);
+    }
+    out
+}
+
+fn arg(args: &[String], name: &str) -> Option<String> {
+    args.iter()
+        .position(|a| a == name)
+        .and_then(|i| args.get(i + 1).cloned())
+}
+
+fn main() {
+    let args: Vec<String> = std::env::args().collect();
+    if args.iter().any(|a| a == "-h" || a == "--help") {
+        println!("usage: ismc-bench --scenario S1.json --out rust.json [--quick]");
+        return;
+    }
+    let quick = args.iter().any(|a| a == "--quick");
+    let scenario_path = arg(&args, "--scenario").unwrap_or_else(|| {
+        eprintln!("ismc-bench: --scenario PATH (resolved scenario JSON) is required");
+        std::process::exit(2)
+    });
+    let out_path = arg(&args, "--out");
+    let text = std::fs::read_to_string(&scenario_path).unwrap_or_else(|e| {
+        eprintln!("ismc-bench: cannot read {scenario_path}: {e}");
+        std::process::exit(2)
+    });
+
+    let (step_samples, step_reps) = if quick { (30, 100_000) } else { (100, 100_000) };
+    let (sil_runs, batch_robots, batch_samples) = if quick {
+        (15, 200, 1)
+    } else {
+        (100, 1000, 3)
+    };
+
+    // warm up caches, branch predictors and CPU frequency
+    let _ = step_throughput(Mode::Ismc, 5, step_reps);
+
+    // (a), (b): controller step
+    let ismc = stats(&step_throughput(Mode::Ismc, step_samples, step_reps));
+    let ismc_lat = stats(&step_latency(Mode::Ismc, step_samples, step_reps));
+    let lqr = stats(&step_throughput(Mode::Lqr, step_samples, step_reps));
+    let lqr_lat = stats(&step_latency(Mode::Lqr, step_samples, step_reps));
+    let overhead = stats(&loop_overhead(step_samples, step_reps));
+
+    // (c): whole scenario
+    let t0 = Instant::now();
+    let sc = Scenario::from_json(&text).unwrap_or_else(|e| {
+        eprintln!("ismc-bench: bad scenario {scenario_path}: {}: {}", e.key, e.message);
+        std::process::exit(2)
+    });
+    let parse_us = t0.elapsed().as_nanos() as f64 / 1e3;
+    let sim_s = sc.n_ticks() as f64 * sc.period_s;
+    let mut full = Vec::with_capacity(sil_runs);
+    let mut summ = Vec::with_capacity(sil_runs);
+    let mut parse_and_full = Vec::with_capacity(sil_runs);
+    let mut last_summary = Summary::default();
+    let _ = simulate(&sc); // warm-up
+    for _ in 0..sil_runs {
+        let t0 = Instant::now();
+        let trace = simulate(black_box(&sc)).expect("scenario runs");
+        let dt = t0.elapsed().as_secs_f64();
+        black_box(&trace);
+        drop(trace);
+        full.push(sim_s / dt);
+
+        let t0 = Instant::now();
+        let mut s = Summary::default();
+        run(black_box(&sc), &mut s).expect("scenario runs");
+        let dt = t0.elapsed().as_secs_f64();
+        last_summary = black_box(s);
+        summ.push(sim_s / dt);
+
+        let t0 = Instant::now();
+        let sc2 = Scenario::from_json(black_box(&text)).expect("scenario parses");
+        let trace = simulate(&sc2).expect("scenario runs");
+        let dt = t0.elapsed().as_secs_f64();
+        black_box(&trace);
+        parse_and_full.push(sim_s / dt);
+    }
+    let rtf_full = stats(&full);
+    let rtf_summary = stats(&summ);
+    let rtf_parse_full = stats(&parse_and_full);
+
+    // (d): batch of robots with varied initial tilt, one thread
+    let batch: Vec<Scenario> = (0..batch_robots)
+        .map(|i| {
+            let mut s = sc.clone();
+            let frac = if batch_robots > 1 {
+                i as f64 / (batch_robots - 1) as f64
+            } else {
+                0.5
+            };
+            s.plant.initial_state[2] = -0.2 + 0.4 * frac;
+            s
+        })
+        .collect();
+    let robot_s = batch.iter().map(|s| s.n_ticks() as f64 * s.period_s).sum::<f64>();
+    let mut batch_rate = Vec::with_capacity(batch_samples);
+    let mut n_fallen = 0;
+    for _ in 0..batch_samples {
+        let t0 = Instant::now();
+        let out = simulate_batch(black_box(&batch)).expect("batch runs");
+        let dt = t0.elapsed().as_secs_f64();
+        n_fallen = out.iter().filter(|s| s.fallen || s.faults != 0).count();
+        black_box(&out);
+        batch_rate.push(robot_s / dt);
+    }
+    let batch_stats = stats(&batch_rate);
+
+    let result = json!({
+        "quick": quick,
+        "scenario": sc.name,
+        "step": {
+            "reps_per_sample": step_reps,
+            "ismc_ns": ismc,
+            "ismc_latency_ns": ismc_lat,
+            "lqr_ns": lqr,
+            "lqr_latency_ns": lqr_lat,
+            "loop_overhead_ns": overhead,
+        },
+        "sil": {
+            "simulated_s": sim_s,
+            "ticks": sc.n_ticks(),
+            "scenario_parse_us": parse_us,
+            "rtf_full_trace": rtf_full,
+            "rtf_summary_only": rtf_summary,
+            "rtf_parse_plus_full_trace": rtf_parse_full,
+            "final_state": last_summary.final_state,
+            "max_abs_u": last_summary.max_abs_u,
+        },
+        "batch": {
+            "robots": batch_robots,
+            "robot_seconds": robot_s,
+            "threads": 1,
+            "robot_s_per_s": batch_stats,
+            "fallen_or_faulted": n_fallen,
+        },
+    });
+
+    println!("ismc-bench ({}; scenario {})", if quick { "quick" } else { "full" }, sc.name);
+    println!("{:<44} {:>14} {:>14}", "figure", "median", "p99");
+    let row = |name: &str, v: &Value, unit: &str| {
+        println!("{:<44} {:>11.2} {unit:<2} {:>11.2} {unit:<2}", name, median(v), p99(v));
+    };
+    row("ISMC step, throughput [ns]", &ismc, "ns");
+    row("ISMC step, latency-bound [ns]", &ismc_lat, "ns");
+    row("LQR step, throughput [ns]", &lqr, "ns");
+    row("LQR step, latency-bound [ns]", &lqr_lat, "ns");
+    row("harness loop alone [ns]", &overhead, "ns");
+    // for rates the slow tail is the low one: print p01 (the p99 of the time per run)
+    let row_rate = |name: &str, v: &Value| {
+        println!(
+            "{:<44} {:>14.0} {:>14.0}  (p01: slow tail)",
+            name,
+            median(v),
+            v["p01"].as_f64().unwrap_or(f64::NAN)
+        );
+    };
+    row_rate("SIL RTF, full trace [x]", &rtf_full);
+    row_rate("SIL RTF, summary only [x]", &rtf_summary);
+    row_rate("SIL RTF, JSON parse + full trace [x]", &rtf_parse_full);
+    row_rate(
+        &format!("batch {batch_robots} robots, 1 thread [robot-s/s]"),
+        &batch_stats,
+    );
+
+    if let Some(path) = out_path {
+        let text = serde_json::to_string_pretty(&result).expect("json");
+        if let Err(e) = std::fs::write(&path, text) {
+            eprintln!("ismc-bench: cannot write {path}: {e}");
+            std::process::exit(1);
+        }
+    }
+}
