@@ -1,0 +1,169 @@
+//! Construction-time configuration and the run-time parameters.
+
+use ismc_core::{DriveConfig, EstimatorConfig, PhysicalParams};
+use ismc_proto::{caps, FailsafeMode, ParamId};
+
+/// The local fallback balance loop and the brake failsafe.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FallbackConfig {
+    /// LQR gains `k` for `u = -k^T (x - x_hold)` [N m/m, N m s/m, N m/rad, N m s/rad].
+    pub gains: [f64; 4],
+    /// `|xdot|` below which the robot counts as at rest [m/s].
+    pub rest_speed_mps: f64,
+    /// `|thetadot|` below which the robot counts as at rest [rad/s].
+    pub rest_rate_rad_s: f64,
+    /// How long both must stay below their thresholds before disarming [s].
+    pub rest_hold_s: f64,
+    /// Longest the fallback loop runs before disarming anyway [s].
+    pub max_duration_s: f64,
+    /// How long the brake failsafe shorts the windings before disarming [s].
+    pub brake_s: f64,
+}
+
+impl Default for FallbackConfig {
+    fn default() -> Self {
+        Self {
+            gains: [-7.0711, -9.6708, -27.0228, -2.8418],
+            rest_speed_mps: 0.05,
+            rest_rate_rad_s: 0.1,
+            rest_hold_s: 0.5,
+            max_duration_s: 5.0,
+            brake_s: 0.5,
+        }
+    }
+}
+
+/// Everything [`crate::Firmware::new`] needs. The first five fields are the initial values of
+/// the host-settable parameters ([`Params`]); the rest are fixed at construction.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FirmwareConfig {
+    /// Initial `TickRateHz`: the rate at which [`crate::Firmware::tick`] is called [Hz].
+    pub tick_rate_hz: u32,
+    /// Initial `WatchdogTicks`.
+    pub watchdog_ticks: u32,
+    /// Initial `TiltLimitRad`.
+    pub tilt_limit_rad: f32,
+    /// Initial `DutyMax`.
+    pub duty_max: f32,
+    /// Initial `FailsafeMode`.
+    pub failsafe_mode: FailsafeMode,
+    /// A Heartbeat frame every this many ticks (0 = never).
+    pub heartbeat_every_ticks: u32,
+    /// Capability bits announced in HelloAck (see `ismc_proto::caps`).
+    pub capabilities: u32,
+    /// Ticks of gyro-bias calibration at start-up (robot held still; arming refused meanwhile).
+    pub gyro_calibration_ticks: u32,
+    /// Consecutive failed IMU reads that latch `ImuReadError` (>= 1).
+    pub imu_error_limit: u32,
+    /// Consecutive ticks at `|duty| >= DutyMax` that latch `DutySaturation` (0 = off).
+    pub saturation_limit_ticks: u32,
+    /// Answer a mismatching Hello with our own HelloAck (as PROTOCOL.md section 5 says), so the
+    /// host can show both versions. The handshake is refused either way.
+    pub ack_mismatched_hello: bool,
+    /// The designer's model (for the fallback loop's discretisation).
+    pub model: PhysicalParams,
+    /// The on-MCU estimator (encoders + IMU complementary filter).
+    pub estimator: EstimatorConfig,
+    /// Torque to duty for the fallback loop.
+    pub drive: DriveConfig,
+    /// Fallback loop and brake failsafe.
+    pub fallback: FallbackConfig,
+}
+
+impl Default for FirmwareConfig {
+    fn default() -> Self {
+        Self {
+            tick_rate_hz: 1000,
+            watchdog_ticks: 50,
+            tilt_limit_rad: 0.8,
+            duty_max: 0.95,
+            failsafe_mode: FailsafeMode::Balance,
+            heartbeat_every_ticks: 100,
+            capabilities: caps::ENCODERS
+                | caps::BATTERY_SENSE
+                | caps::BRAKE
+                | caps::FALLBACK_BALANCE,
+            gyro_calibration_ticks: 1000,
+            imu_error_limit: 5,
+            saturation_limit_ticks: 0,
+            ack_mismatched_hello: true,
+            model: PhysicalParams::default(),
+            estimator: EstimatorConfig::default(),
+            drive: DriveConfig::default(),
+            fallback: FallbackConfig::default(),
+        }
+    }
+}
+
+/// Allowed ranges of the parameters (inclusive unless noted).
+pub mod limits {
+    /// `TickRateHz`.
+    pub const TICK_RATE_HZ: (u32, u32) = (10, 5000);
+    /// `WatchdogTicks`.
+    pub const WATCHDOG_TICKS: (u32, u32) = (1, 60_000);
+    /// `TiltLimitRad`.
+    pub const TILT_LIMIT_RAD: (f32, f32) = (0.05, 1.5);
+    /// `DutyMax`: lower bound exclusive.
+    pub const DUTY_MAX: (f32, f32) = (0.0, 1.0);
+}
+
+/// The host-settable parameters in force.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Params {
+    /// Control tick rate [Hz].
+    pub tick_rate_hz: u32,
+    /// Link watchdog timeout [ticks].
+    pub watchdog_ticks: u32,
+    /// Tilt limit [rad].
+    pub tilt_limit_rad: f32,
+    /// Max |duty|.
+    pub duty_max: f32,
+    /// Action on watchdog expiry.
+    pub failsafe_mode: FailsafeMode,
+}
+
+impl Params {
+    /// The raw wire value of `id`.
+    pub fn get(&self, id: ParamId) -> u32 {
+        match id {
+            ParamId::TickRateHz => self.tick_rate_hz,
+            ParamId::WatchdogTicks => self.watchdog_ticks,
+            ParamId::TiltLimitRad => self.tilt_limit_rad.to_bits(),
+            ParamId::DutyMax => self.duty_max.to_bits(),
+            ParamId::FailsafeMode => self.failsafe_mode as u32,
+        }
+    }
+
+    /// `self` with `id` set to the raw wire value `raw`, or `None` if it is out of range.
+    pub fn with(&self, id: ParamId, raw: u32) -> Option<Params> {
+        let mut p = *self;
+        let f = f32::from_bits(raw);
+        let in_u = |(lo, hi): (u32, u32)| raw >= lo && raw <= hi;
+        match id {
+            ParamId::TickRateHz if in_u(limits::TICK_RATE_HZ) => p.tick_rate_hz = raw,
+            ParamId::WatchdogTicks if in_u(limits::WATCHDOG_TICKS) => p.watchdog_ticks = raw,
+            ParamId::TiltLimitRad
+                if f.is_finite()
+                    && f >= limits::TILT_LIMIT_RAD.0
+                    && f <= limits::TILT_LIMIT_RAD.1 =>
+            {
+                p.tilt_limit_rad = f
+            }
+            ParamId::DutyMax
+                if f.is_finite() && f > limits::DUTY_MAX.0 && f <= limits::DUTY_MAX.1 =>
+            {
+                p.duty_max = f
+            }
+            ParamId::FailsafeMode => p.failsafe_mode = FailsafeMode::from_u32(raw)?,
+            _ => return None,
+        }
+        Some(p)
+    }
+
+    /// True when every value is in range.
+    pub fn valid(&self) -> bool {
+        ismc_proto::ParamId::ALL
+            .iter()
+            .all(|&id| self.with(id, self.get(id)).is_some())
+    }
+}

@@ -1,0 +1,705 @@
+//! The per-tick firmware state machine.
+
+use crate::board::Board;
+use crate::config::{FirmwareConfig, Params};
+use crate::imu::ImuReading;
+use crate::motor::MotorOutput;
+use ismc_core::{
+    Controller, ControllerConfig, Estimate, Estimator, GyroCalibrator, Mode, SensorSample,
+};
+use ismc_proto::{
+    cmd_flags, encode_frame, status, Command, Error as ProtoError, FailsafeMode, Fault, FaultCode,
+    FrameDecoder, Heartbeat, Hello, HelloAck, Message, ParamId, ParamStatus, ParamValue, Sensor,
+    MAX_FRAME_LEN,
+};
+
+/// Why [`Firmware::new`] refused a configuration.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FirmwareError {
+    /// An initial parameter value is out of its range (see [`crate::config::limits`]).
+    Param(ParamId),
+    /// A physical parameter of the model is not finite and positive; names the field.
+    Model(&'static str),
+    /// The fallback controller refused its configuration.
+    Controller(ismc_core::ConfigError),
+    /// `imu_error_limit` must be at least 1.
+    ImuErrorLimit,
+}
+
+/// The coarse state, for display (the exact bits are in [`Firmware::status`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum State {
+    /// Motors coasted, ready to arm (after the handshake, with no fault latched).
+    Disarmed,
+    /// Following host Commands.
+    Armed,
+    /// The link watchdog expired; the failsafe is running or has run. Leave with CLEAR_FAULTS.
+    Failsafe(FailsafePhase),
+    /// A fault is latched; motors coasted until CLEAR_FAULTS.
+    Faulted,
+}
+
+/// Where the failsafe is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FailsafePhase {
+    /// Brake mode: windings shorted.
+    Braking,
+    /// Balance mode: the local LQR loop holds the robot at the position where the link was lost.
+    Balancing,
+    /// The failsafe action has finished; motors coasted, disarmed.
+    Done,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Failsafe {
+    Off,
+    Braking {
+        ticks_left: u32,
+    },
+    Balancing {
+        x_hold: f64,
+        rest_ticks: u32,
+        elapsed: u32,
+    },
+    Done,
+}
+
+/// The MCU firmware: protocol endpoint, watchdog, failsafe and limits around a [`Board`].
+///
+/// Call [`Firmware::tick`] once per control period from the timer interrupt (or a loop that
+/// waits for it), with the bytes received since the previous tick.
+#[derive(Debug)]
+pub struct Firmware<B> {
+    board: B,
+    cfg: FirmwareConfig,
+    params: Params,
+    decoder: FrameDecoder,
+    estimator: Estimator,
+    controller: Controller,
+    calibrator: GyroCalibrator,
+    calib_left: u32,
+    est: Estimate,
+    est_valid: bool,
+    imu: ImuReading,
+    imu_errors: u32,
+    battery_v: f32,
+    enc: [i32; 2],
+    tick: u32,
+    now_us: u32,
+    last_now_us: Option<u32>,
+    uptime_us: u64,
+    link_seq: u8,
+    handshake: bool,
+    armed: bool,
+    faults: u16,
+    failsafe: Failsafe,
+    since_cmd: u32,
+    last_cmd_seq: u16,
+    active: Option<Command>,
+    duty_clamped: bool,
+    saturated_ticks: u32,
+    output: [MotorOutput; 2],
+    drive_errors: u32,
+    tx_errors: u32,
+}
+
+fn ticks_for(seconds: f64, rate_hz: u32) -> u32 {
+    let t = seconds * rate_hz as f64;
+    if t.is_finite() && t >= 1.0 {
+        libm::round(t) as u32
+    } else {
+        1
+    }
+}
+
+fn build_controller(cfg: &FirmwareConfig, rate_hz: u32) -> Result<Controller, FirmwareError> {
+    let c = ControllerConfig {
+        mode: Mode::Lqr,
+        gains: cfg.fallback.gains,
+        ..ControllerConfig::default()
+    };
+    Controller::new(c, &cfg.model.linearize(), 1.0 / rate_hz as f64)
+        .map_err(FirmwareError::Controller)
+}
+
+impl<B: Board> Firmware<B> {
+    /// Firmware around `board`, configured by `cfg`. Nothing is driven until the first tick,
+    /// which coasts both motors.
+    pub fn new(board: B, cfg: FirmwareConfig) -> Result<Self, FirmwareError> {
+        let params = Params {
+            tick_rate_hz: cfg.tick_rate_hz,
+            watchdog_ticks: cfg.watchdog_ticks,
+            tilt_limit_rad: cfg.tilt_limit_rad,
+            duty_max: cfg.duty_max,
+            failsafe_mode: cfg.failsafe_mode,
+        };
+        for id in ParamId::ALL {
+            if params.with(id, params.get(id)).is_none() {
+                return Err(FirmwareError::Param(id));
+            }
+        }
+        cfg.model
+            .validate()
+            .map_err(|e| FirmwareError::Model(e.field))?;
+        if cfg.imu_error_limit == 0 {
+            return Err(FirmwareError::ImuErrorLimit);
+        }
+        let controller = build_controller(&cfg, params.tick_rate_hz)?;
+        Ok(Self {
+            board,
+            estimator: Estimator::new(cfg.estimator, 1.0 / params.tick_rate_hz as f64),
+            controller,
+            calibrator: GyroCalibrator::default(),
+            calib_left: cfg.gyro_calibration_ticks,
+            cfg,
+            params,
+            decoder: FrameDecoder::new(),
+            est: Estimate::default(),
+            est_valid: false,
+            imu: ImuReading::default(),
+            imu_errors: 0,
+            battery_v: 0.0,
+            enc: [0; 2],
+            tick: 0,
+            now_us: 0,
+            last_now_us: None,
+            uptime_us: 0,
+            link_seq: 0,
+            handshake: false,
+            armed: false,
+            faults: 0,
+            failsafe: Failsafe::Off,
+            since_cmd: 0,
+            last_cmd_seq: 0,
+            active: None,
+            duty_clamped: false,
+            saturated_ticks: 0,
+            output: [MotorOutput::Coast; 2],
+            drive_errors: 0,
+            tx_errors: 0,
+        })
+    }
+
+    /// One control tick.
+    ///
+    /// * `now_us`: the MCU clock at sampling [us] (wrapping), reported in the Sensor frame;
+    /// * `rx`: every byte received from the host since the previous tick (any split into
+    ///   frames: partial frames are kept for the next tick);
+    /// * `tx`: called once per outgoing frame with its complete wire bytes (delimiter
+    ///   included), in order: answers (HelloAck, ParamValue), Fault events, Sensor, Heartbeat.
+    ///
+    /// Order: sample encoders, IMU and battery and update the estimator; decode `rx` and
+    /// handle every frame (the newest valid Command wins); run the watchdog, the tilt check
+    /// and the failsafe; drive the motors; send the Sensor frame (and a Heartbeat every
+    /// `heartbeat_every_ticks`).
+    pub fn tick<T: FnMut(&[u8])>(&mut self, now_us: u32, rx: &[u8], tx: &mut T) {
+        if let Some(prev) = self.last_now_us {
+            self.uptime_us += u64::from(now_us.wrapping_sub(prev));
+        }
+        self.last_now_us = Some(now_us);
+        self.now_us = now_us;
+        self.duty_clamped = false;
+
+        self.sample(tx);
+
+        let mut newest: Option<Command> = None;
+        for &b in rx {
+            if let Some(r) = self.decoder.push(b) {
+                self.on_frame(r, &mut newest, tx);
+            }
+        }
+        match newest {
+            Some(c) => {
+                self.since_cmd = 0;
+                self.on_command(c, tx);
+            }
+            None => self.since_cmd = self.since_cmd.saturating_add(1),
+        }
+
+        if self.armed
+            && self.failsafe == Failsafe::Off
+            && self.since_cmd >= self.params.watchdog_ticks
+        {
+            self.enter_failsafe(tx);
+        }
+
+        if self.armed
+            && self.est_valid
+            && libm::fabs(self.est.state[2]) > f64::from(self.params.tilt_limit_rad)
+        {
+            self.latch(FaultCode::TiltLimit, tx);
+        }
+
+        let out = self.compute_output(tx);
+        self.output = out;
+        if !self.board.drive(out[0], out[1]) {
+            self.drive_errors = self.drive_errors.wrapping_add(1);
+        }
+
+        let sensor = Sensor {
+            tick: self.tick,
+            timestamp_us: now_us,
+            enc_left: self.enc[0],
+            enc_right: self.enc[1],
+            gyro: self.imu.gyro_rad_s,
+            accel: self.imu.accel_mps2,
+            battery_mv: battery_mv(self.battery_v),
+            status: self.status(),
+            faults: self.faults,
+            last_cmd_seq: self.last_cmd_seq,
+        };
+        self.send(tx, &Message::Sensor(sensor));
+        let k = self.cfg.heartbeat_every_ticks;
+        if k > 0 && self.tick.is_multiple_of(k) {
+            let hb = Heartbeat {
+                tick: self.tick,
+                uptime_ms: (self.uptime_us / 1000) as u32,
+            };
+            self.send(tx, &Message::Heartbeat(hb));
+        }
+        self.tick = self.tick.wrapping_add(1);
+    }
+
+    fn sample<T: FnMut(&[u8])>(&mut self, tx: &mut T) {
+        self.enc = self.board.encoders();
+        let imu = self.board.imu().filter(ImuReading::is_finite);
+        self.battery_v = self.board.battery_volts();
+        let Some(r) = imu else {
+            self.imu_errors = self.imu_errors.saturating_add(1);
+            if self.imu_errors >= self.cfg.imu_error_limit {
+                self.est_valid = false;
+                self.latch(FaultCode::ImuReadError, tx);
+            }
+            return;
+        };
+        self.imu_errors = 0;
+        self.imu = r;
+        let f = |v: [f32; 3]| [f64::from(v[0]), f64::from(v[1]), f64::from(v[2])];
+        let s = SensorSample {
+            encoder_counts: self.enc,
+            gyro_rad_s: f(r.gyro_rad_s),
+            accel_mps2: f(r.accel_mps2),
+            battery_v: f64::from(self.battery_v),
+        };
+        if self.calib_left > 0 {
+            self.calibrator
+                .add(self.cfg.estimator.gyro_sign * s.gyro_rad_s[1]);
+            self.calib_left -= 1;
+            if self.calib_left == 0 {
+                if let Some(b) = self.calibrator.bias() {
+                    self.estimator.set_gyro_bias(b);
+                }
+                self.estimator.reset();
+            }
+        }
+        self.est = self.estimator.update(&s);
+        self.est_valid = self.est.state.iter().all(|v| v.is_finite());
+        if !self.est_valid {
+            self.latch(FaultCode::ImuReadError, tx);
+        }
+    }
+
+    fn on_frame<T: FnMut(&[u8])>(
+        &mut self,
+        r: Result<(u8, Message), ProtoError>,
+        newest: &mut Option<Command>,
+        tx: &mut T,
+    ) {
+        let msg = match r {
+            Ok((_seq, m)) => m,
+            // A good CRC around a forbidden value: from the host that is a Command with duty
+            // -32768 or reserved flags. Refuse it (the frame is dropped) and say so.
+            Err(ProtoError::BadValue) if self.handshake => {
+                self.event(FaultCode::NonFiniteCommand, tx);
+                return;
+            }
+            Err(_) => return,
+        };
+        match msg {
+            Message::Hello(h) => self.on_hello(&h, tx),
+            Message::Command(c) if self.handshake => *newest = Some(c),
+            Message::ParamGet(g) if self.handshake => {
+                let pv = match ParamId::from_u8(g.id) {
+                    Some(id) => ParamValue {
+                        id: g.id,
+                        status: ParamStatus::Ok,
+                        value: self.params.get(id),
+                    },
+                    None => ParamValue {
+                        id: g.id,
+                        status: ParamStatus::UnknownId,
+                        value: 0,
+                    },
+                };
+                self.send(tx, &Message::ParamValue(pv));
+            }
+            Message::ParamSet(s) if self.handshake => {
+                let pv = self.param_set(s.id, s.value);
+                self.send(tx, &Message::ParamValue(pv));
+            }
+            // Commands and params before the handshake, heartbeats (they do not feed the
+            // watchdog) and MCU -> host types are ignored.
+            _ => {}
+        }
+    }
+
+    fn on_hello<T: FnMut(&[u8])>(&mut self, h: &Hello, tx: &mut T) {
+        let ok = h.check().is_ok();
+        if self.armed && self.failsafe == Failsafe::Off {
+            // A (re)connecting host starts from disarmed; a running failsafe keeps running.
+            self.armed = false;
+            self.active = None;
+        }
+        let ack = HelloAck::answer(h, self.params.tick_rate_hz as u16, self.cfg.capabilities);
+        if ok {
+            self.handshake = true;
+            self.faults &= !FaultCode::HandshakeMismatch.bit();
+            self.since_cmd = 0;
+            self.send(tx, &Message::HelloAck(ack));
+        } else {
+            self.handshake = false;
+            self.faults |= FaultCode::HandshakeMismatch.bit();
+            self.event(FaultCode::HandshakeMismatch, tx);
+            if self.cfg.ack_mismatched_hello {
+                self.send(tx, &Message::HelloAck(ack));
+            }
+        }
+    }
+
+    fn param_set(&mut self, raw_id: u8, value: u32) -> ParamValue {
+        let Some(id) = ParamId::from_u8(raw_id) else {
+            return ParamValue {
+                id: raw_id,
+                status: ParamStatus::UnknownId,
+                value: 0,
+            };
+        };
+        let busy = id == ParamId::TickRateHz && (self.armed || self.failsafe != Failsafe::Off);
+        let status = if busy {
+            ParamStatus::Busy
+        } else {
+            match self.params.with(id, value) {
+                None => ParamStatus::OutOfRange,
+                Some(p) => {
+                    if id == ParamId::TickRateHz && p.tick_rate_hz != self.params.tick_rate_hz {
+                        match build_controller(&self.cfg, p.tick_rate_hz) {
+                            Ok(c) => {
+                                self.controller = c;
+                                self.estimator =
+                                    Estimator::new(self.cfg.estimator, 1.0 / p.tick_rate_hz as f64);
+                                if let Some(b) = self.calibrator.bias() {
+                                    self.estimator.set_gyro_bias(b);
+                                }
+                                self.params = p;
+                                ParamStatus::Ok
+                            }
+                            Err(_) => ParamStatus::OutOfRange,
+                        }
+                    } else {
+                        self.params = p;
+                        ParamStatus::Ok
+                    }
+                }
+            }
+        };
+        ParamValue {
+            id: raw_id,
+            status,
+            value: self.params.get(id),
+        }
+    }
+
+    fn on_command<T: FnMut(&[u8])>(&mut self, c: Command, tx: &mut T) {
+        self.last_cmd_seq = c.seq;
+        let dl = Command::duty_to_f32(c.duty_left);
+        let dr = Command::duty_to_f32(c.duty_right);
+        if !(dl.is_finite() && dr.is_finite())
+            || c.duty_left == i16::MIN
+            || c.duty_right == i16::MIN
+        {
+            self.event(FaultCode::NonFiniteCommand, tx);
+            return;
+        }
+        if c.flags & cmd_flags::ARM == 0 {
+            if c.flags & cmd_flags::CLEAR_FAULTS != 0 {
+                self.faults = 0;
+                self.failsafe = Failsafe::Off;
+                self.saturated_ticks = 0;
+                self.imu_errors = 0;
+            } else if matches!(
+                self.failsafe,
+                Failsafe::Braking { .. } | Failsafe::Balancing { .. }
+            ) {
+                // The host is back and asks for the motors off: end the failsafe action now.
+                self.finish_failsafe(tx);
+            }
+            self.armed = false;
+            self.active = None;
+            return;
+        }
+        // ARM set. During or after a failsafe, or with a latched fault, it is refused: the
+        // host must send CLEAR_FAULTS (with ARM clear), then a fresh ARM.
+        if self.failsafe != Failsafe::Off || self.faults != 0 || self.calib_left > 0 {
+            return;
+        }
+        self.armed = true;
+        self.active = Some(c);
+    }
+
+    fn enter_failsafe<T: FnMut(&[u8])>(&mut self, tx: &mut T) {
+        self.active = None;
+        match self.params.failsafe_mode {
+            FailsafeMode::Coast => self.finish_failsafe(tx),
+            FailsafeMode::Brake => {
+                self.failsafe = Failsafe::Braking {
+                    ticks_left: ticks_for(self.cfg.fallback.brake_s, self.params.tick_rate_hz),
+                }
+            }
+            FailsafeMode::Balance if self.est_valid => {
+                self.controller.reset();
+                self.failsafe = Failsafe::Balancing {
+                    x_hold: self.est.state[0],
+                    rest_ticks: 0,
+                    elapsed: 0,
+                };
+            }
+            FailsafeMode::Balance => self.finish_failsafe(tx),
+        }
+    }
+
+    fn finish_failsafe<T: FnMut(&[u8])>(&mut self, tx: &mut T) {
+        self.armed = false;
+        self.active = None;
+        self.failsafe = Failsafe::Done;
+        self.latch(FaultCode::WatchdogExpired, tx);
+    }
+
+    fn compute_output<T: FnMut(&[u8])>(&mut self, tx: &mut T) -> [MotorOutput; 2] {
+        const COAST: [MotorOutput; 2] = [MotorOutput::Coast; 2];
+        if !self.armed {
+            if matches!(
+                self.failsafe,
+                Failsafe::Braking { .. } | Failsafe::Balancing { .. }
+            ) {
+                // Disarmed by a fault while the failsafe ran.
+                self.finish_failsafe(tx);
+            }
+            return COAST;
+        }
+        let duty_max = f64::from(self.params.duty_max);
+        match self.failsafe {
+            Failsafe::Braking { ticks_left } => {
+                if ticks_left == 0 {
+                    self.finish_failsafe(tx);
+                    COAST
+                } else {
+                    self.failsafe = Failsafe::Braking {
+                        ticks_left: ticks_left - 1,
+                    };
+                    [MotorOutput::Brake; 2]
+                }
+            }
+            Failsafe::Balancing {
+                x_hold,
+                rest_ticks,
+                elapsed,
+            } => {
+                let fb = &self.cfg.fallback;
+                let rate = self.params.tick_rate_hz;
+                let s = self.est.state;
+                let at_rest =
+                    libm::fabs(s[1]) < fb.rest_speed_mps && libm::fabs(s[3]) < fb.rest_rate_rad_s;
+                let rest_ticks = if at_rest { rest_ticks + 1 } else { 0 };
+                let elapsed = elapsed + 1;
+                if rest_ticks >= ticks_for(fb.rest_hold_s, rate)
+                    || elapsed >= ticks_for(fb.max_duration_s, rate)
+                {
+                    self.finish_failsafe(tx);
+                    return COAST;
+                }
+                self.failsafe = Failsafe::Balancing {
+                    x_hold,
+                    rest_ticks,
+                    elapsed,
+                };
+                let u = self.controller.step(&s, &[x_hold, 0.0, 0.0, 0.0], 0.0).u;
+                let d = self.cfg.drive.torque_to_duty(
+                    u,
+                    0.0,
+                    self.est.wheel_speed_rad_s,
+                    f64::from(self.battery_v),
+                );
+                let mut out = COAST;
+                for (o, &di) in out.iter_mut().zip(d.duty.iter()) {
+                    let c = di.clamp(-duty_max, duty_max);
+                    if d.saturated || c != di {
+                        self.duty_clamped = true;
+                    }
+                    *o = if c.is_finite() {
+                        MotorOutput::Duty(c as f32)
+                    } else {
+                        MotorOutput::Coast
+                    };
+                }
+                out
+            }
+            Failsafe::Done => COAST,
+            Failsafe::Off => {
+                let Some(c) = self.active else {
+                    return COAST;
+                };
+                if c.flags & cmd_flags::BRAKE != 0 {
+                    self.saturated_ticks = 0;
+                    return [MotorOutput::Brake; 2];
+                }
+                let dm = self.params.duty_max;
+                let mut out = COAST;
+                let mut at_max = false;
+                for (o, raw) in out.iter_mut().zip([c.duty_left, c.duty_right]) {
+                    let d = Command::duty_to_f32(raw);
+                    let cl = d.clamp(-dm, dm);
+                    if cl != d {
+                        self.duty_clamped = true;
+                    }
+                    at_max |= libm::fabsf(cl) >= dm;
+                    *o = MotorOutput::Duty(cl);
+                }
+                self.saturated_ticks = if at_max { self.saturated_ticks + 1 } else { 0 };
+                let lim = self.cfg.saturation_limit_ticks;
+                if lim > 0 && self.saturated_ticks >= lim {
+                    self.latch(FaultCode::DutySaturation, tx);
+                    return COAST;
+                }
+                out
+            }
+        }
+    }
+
+    /// Latch `code` (disarming) and send its Fault frame once per occurrence.
+    fn latch<T: FnMut(&[u8])>(&mut self, code: FaultCode, tx: &mut T) {
+        if code != FaultCode::WatchdogExpired {
+            self.armed = false;
+            self.active = None;
+        }
+        if self.faults & code.bit() == 0 {
+            self.faults |= code.bit();
+            self.event(code, tx);
+        }
+    }
+
+    fn event<T: FnMut(&[u8])>(&mut self, code: FaultCode, tx: &mut T) {
+        let f = Fault {
+            code,
+            tick: self.tick,
+        };
+        self.send(tx, &Message::Fault(f));
+    }
+
+    fn send<T: FnMut(&[u8])>(&mut self, tx: &mut T, msg: &Message) {
+        let mut buf = [0u8; MAX_FRAME_LEN];
+        match encode_frame(msg, self.link_seq, &mut buf) {
+            Ok(n) => {
+                self.link_seq = self.link_seq.wrapping_add(1);
+                tx(&buf[..n]);
+            }
+            Err(_) => self.tx_errors = self.tx_errors.wrapping_add(1),
+        }
+    }
+
+    /// The `Sensor.status` bits as of the last tick.
+    pub fn status(&self) -> u16 {
+        let mut s = 0;
+        if self.armed {
+            s |= status::ARMED;
+        }
+        if self.handshake {
+            s |= status::HANDSHAKE_DONE;
+        }
+        if self.failsafe != Failsafe::Off {
+            s |= status::FAILSAFE_ACTIVE;
+        }
+        if matches!(self.failsafe, Failsafe::Balancing { .. }) {
+            s |= status::FALLBACK_BALANCING;
+        }
+        if self.calib_left > 0 {
+            s |= status::CALIBRATING;
+        }
+        if self.faults != 0 {
+            s |= status::FAULT_LATCHED;
+        }
+        if self.duty_clamped {
+            s |= status::DUTY_CLAMPED;
+        }
+        s
+    }
+
+    /// The coarse state.
+    pub fn state(&self) -> State {
+        match self.failsafe {
+            Failsafe::Braking { .. } => State::Failsafe(FailsafePhase::Braking),
+            Failsafe::Balancing { .. } => State::Failsafe(FailsafePhase::Balancing),
+            Failsafe::Done => State::Failsafe(FailsafePhase::Done),
+            Failsafe::Off if self.faults != 0 => State::Faulted,
+            Failsafe::Off if self.armed => State::Armed,
+            Failsafe::Off => State::Disarmed,
+        }
+    }
+
+    /// Latched fault bits (`bit code - 1` per `FaultCode`).
+    pub fn faults(&self) -> u16 {
+        self.faults
+    }
+    /// The parameters in force.
+    pub fn params(&self) -> &Params {
+        &self.params
+    }
+    /// The configuration given at construction.
+    pub fn config(&self) -> &FirmwareConfig {
+        &self.cfg
+    }
+    /// The latest state estimate `[x, xdot, theta, thetadot]` and wheel speeds.
+    pub fn estimate(&self) -> &Estimate {
+        &self.est
+    }
+    /// The motor outputs applied at the last tick `[left, right]`.
+    pub fn output(&self) -> [MotorOutput; 2] {
+        self.output
+    }
+    /// Ticks run so far (the `tick` of the next Sensor frame).
+    pub fn tick_count(&self) -> u32 {
+        self.tick
+    }
+    /// Ticks since the last valid Command.
+    pub fn ticks_since_command(&self) -> u32 {
+        self.since_cmd
+    }
+    /// Receive-side link counters.
+    pub fn link_stats(&self) -> ismc_proto::DecoderStats {
+        self.decoder.stats()
+    }
+    /// Ticks on which [`Board::drive`] reported a hardware error.
+    pub fn drive_errors(&self) -> u32 {
+        self.drive_errors
+    }
+    /// The board.
+    pub fn board(&self) -> &B {
+        &self.board
+    }
+    /// The board, mutably (a SIL harness updates its simulated sensors through this).
+    pub fn board_mut(&mut self) -> &mut B {
+        &mut self.board
+    }
+    /// Replace the fallback LQR gains (takes effect at the next failsafe).
+    pub fn set_fallback_gains(&mut self, gains: [f64; 4]) {
+        self.cfg.fallback.gains = gains;
+        self.controller.set_gains(gains);
+    }
+}
+
+fn battery_mv(v: f32) -> u16 {
+    if v.is_finite() && v > 0.0 {
+        libm::roundf((v * 1000.0).min(65535.0)) as u16
+    } else {
+        0
+    }
+}

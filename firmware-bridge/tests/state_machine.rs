@@ -1,0 +1,516 @@
+//! The firmware state machine against a mock board and a host endpoint.
+
+mod common;
+
+use common::{cfg, MockBoard, Rig};
+use firmware_bridge::{FailsafePhase, FirmwareConfig, MotorOutput, State};
+use ismc_proto::{
+    cmd_flags, status, FailsafeMode, FaultCode, Hello, Message, ParamGet, ParamId, ParamSet,
+    ParamStatus, SCHEMA_HASH,
+};
+
+fn rig() -> Rig<MockBoard> {
+    Rig::new(MockBoard::upright(), cfg())
+}
+
+fn rig_with(mode: FailsafeMode) -> Rig<MockBoard> {
+    Rig::new(
+        MockBoard::upright(),
+        FirmwareConfig {
+            failsafe_mode: mode,
+            ..cfg()
+        },
+    )
+}
+
+fn param_values(o: &common::Out) -> Vec<ismc_proto::ParamValue> {
+    o.msgs
+        .iter()
+        .filter_map(|m| match m {
+            Message::ParamValue(v) => Some(*v),
+            _ => None,
+        })
+        .collect()
+}
+
+#[test]
+fn nothing_arms_before_the_handshake() {
+    let mut r = rig();
+    for _ in 0..20 {
+        let c = r.host.command(0.5, 0.5, cmd_flags::ARM);
+        let o = r.tick(&c);
+        let s = o.sensor();
+        assert_eq!(s.status & (status::ARMED | status::HANDSHAKE_DONE), 0);
+        assert_eq!(
+            s.last_cmd_seq, 0,
+            "commands before the handshake are not applied"
+        );
+        assert_eq!(r.fw.board().out, [MotorOutput::Coast; 2]);
+    }
+    // Params are not answered before the handshake either.
+    let g = r.host.frame(&Message::ParamGet(ParamGet { id: 2 }));
+    assert!(param_values(&r.tick(&g)).is_empty());
+    // After the handshake the same command arms and drives.
+    let h = r.host.hello();
+    let o = r.tick(&h);
+    assert_ne!(o.sensor().status & status::HANDSHAKE_DONE, 0);
+    assert_eq!(r.fw.board().out, [MotorOutput::Coast; 2]);
+    let c = r.host.command(0.5, -0.25, cmd_flags::ARM);
+    let o = r.tick(&c);
+    assert_ne!(o.sensor().status & status::ARMED, 0);
+    assert_eq!(o.sensor().last_cmd_seq, r.host.cmd_seq);
+    match r.fw.board().out {
+        [MotorOutput::Duty(a), MotorOutput::Duty(b)] => {
+            assert!((a - 0.5).abs() < 1e-4 && (b + 0.25).abs() < 1e-4)
+        }
+        o => panic!("{o:?}"),
+    }
+}
+
+#[test]
+fn handshake_mismatch_is_refused_with_a_fault() {
+    let mut r = rig();
+    let bad = Hello {
+        schema_hash: SCHEMA_HASH ^ 1,
+        ..Hello::new(0x1234_5678)
+    };
+    let f = r.host.frame(&Message::Hello(bad));
+    let o = r.tick(&f);
+    assert_eq!(o.faults(), vec![FaultCode::HandshakeMismatch]);
+    // PROTOCOL.md section 5: the MCU still answers with its own version and hash, which the
+    // host's check refuses.
+    let ack = o
+        .msgs
+        .iter()
+        .find_map(|m| match m {
+            Message::HelloAck(a) => Some(*a),
+            _ => None,
+        })
+        .unwrap();
+    assert_eq!(ack.schema_hash, SCHEMA_HASH);
+    assert!(bad.check().is_err());
+    let s = o.sensor();
+    assert_eq!(s.status & status::HANDSHAKE_DONE, 0);
+    assert_ne!(s.faults & FaultCode::HandshakeMismatch.bit(), 0);
+    let a = r.host.arm();
+    let o = r.tick(&a);
+    assert_eq!(o.sensor().status & status::ARMED, 0);
+    assert_eq!(r.fw.board().out, [MotorOutput::Coast; 2]);
+
+    // Version mismatch, with the ack switched off: a Fault and no HelloAck.
+    let mut r = Rig::new(
+        MockBoard::upright(),
+        FirmwareConfig {
+            ack_mismatched_hello: false,
+            ..cfg()
+        },
+    );
+    let f = r.host.frame(&Message::Hello(Hello {
+        protocol_version: 2,
+        ..Hello::new(1)
+    }));
+    let o = r.tick(&f);
+    assert_eq!(o.faults(), vec![FaultCode::HandshakeMismatch]);
+    assert!(!o.msgs.iter().any(|m| matches!(m, Message::HelloAck(_))));
+    // A good Hello afterwards clears the mismatch.
+    r.connect_and_arm();
+    assert_eq!(r.fw.faults(), 0);
+}
+
+#[test]
+fn watchdog_fires_after_exactly_n_ticks() {
+    for n in [1u32, 7, 50] {
+        let mut r = rig_with(FailsafeMode::Coast);
+        let set = r
+            .host
+            .frame(&Message::ParamSet(ParamSet::int(ParamId::WatchdogTicks, n)));
+        let h = r.host.hello();
+        r.tick(&[h, set].concat());
+        let c = r.host.command(0.2, 0.2, cmd_flags::ARM);
+        r.tick(&c); // last command: tick t0
+        for k in 1..n {
+            let o = r.tick(&[]);
+            let s = o.sensor();
+            assert_eq!(s.status & status::FAILSAFE_ACTIVE, 0, "n={n} k={k}");
+            assert_ne!(s.status & status::ARMED, 0, "n={n} k={k}");
+            assert!(matches!(r.fw.board().out[0], MotorOutput::Duty(_)));
+        }
+        let o = r.tick(&[]);
+        let s = o.sensor();
+        assert_ne!(
+            s.status & status::FAILSAFE_ACTIVE,
+            0,
+            "n={n}: failsafe at tick N"
+        );
+        assert_eq!(o.faults(), vec![FaultCode::WatchdogExpired]);
+    }
+}
+
+#[test]
+fn commands_keep_the_watchdog_fed_and_heartbeats_do_not() {
+    let mut r = rig_with(FailsafeMode::Coast);
+    r.connect_and_arm();
+    for _ in 0..200 {
+        let c = r.host.command(0.1, 0.1, cmd_flags::ARM);
+        assert_eq!(r.tick(&c).sensor().status & status::FAILSAFE_ACTIVE, 0);
+    }
+    let mut failsafe_at = None;
+    for k in 1..=60 {
+        let hb = r.host.frame(&Message::Heartbeat(ismc_proto::Heartbeat {
+            tick: k,
+            uptime_ms: k,
+        }));
+        if r.tick(&hb).sensor().status & status::FAILSAFE_ACTIVE != 0 {
+            failsafe_at = Some(k);
+            break;
+        }
+    }
+    assert_eq!(failsafe_at, Some(50));
+}
+
+#[test]
+fn coast_mode_coasts_and_disarms() {
+    let mut r = rig_with(FailsafeMode::Coast);
+    r.connect_and_arm();
+    let c = r.host.command(0.6, 0.6, cmd_flags::ARM);
+    r.tick(&c);
+    for _ in 0..49 {
+        r.tick(&[]);
+    }
+    assert!(matches!(r.fw.board().out[0], MotorOutput::Duty(_)));
+    let o = r.tick(&[]);
+    assert_eq!(r.fw.board().out, [MotorOutput::Coast; 2]);
+    assert_eq!(o.sensor().status & status::ARMED, 0);
+    assert_eq!(r.fw.state(), State::Failsafe(FailsafePhase::Done));
+    assert_ne!(o.sensor().faults & FaultCode::WatchdogExpired.bit(), 0);
+}
+
+#[test]
+fn brake_mode_brakes_then_disarms() {
+    let mut r = rig_with(FailsafeMode::Brake);
+    r.connect_and_arm();
+    let c = r.host.command(0.6, 0.6, cmd_flags::ARM);
+    r.tick(&c);
+    for _ in 0..49 {
+        r.tick(&[]);
+    }
+    // brake_s = 0.5 s at 1 kHz = 500 ticks of short brake, then coast and disarm.
+    for k in 0..500 {
+        let o = r.tick(&[]);
+        assert_eq!(r.fw.board().out, [MotorOutput::Brake; 2], "k={k}");
+        assert_ne!(o.sensor().status & status::FAILSAFE_ACTIVE, 0);
+        assert!(o.faults().is_empty());
+    }
+    let o = r.tick(&[]);
+    assert_eq!(r.fw.board().out, [MotorOutput::Coast; 2]);
+    assert_eq!(o.faults(), vec![FaultCode::WatchdogExpired]);
+    assert_eq!(o.sensor().status & status::ARMED, 0);
+}
+
+#[test]
+fn failsafe_needs_clear_faults_then_a_fresh_arm() {
+    let mut r = rig_with(FailsafeMode::Coast);
+    r.connect_and_arm();
+    for _ in 0..50 {
+        r.tick(&[]);
+    }
+    assert_eq!(r.fw.state(), State::Failsafe(FailsafePhase::Done));
+    // The link comes back with ARM still set: not re-armed.
+    for _ in 0..10 {
+        let c = r.host.command(0.5, 0.5, cmd_flags::ARM);
+        let o = r.tick(&c);
+        assert_eq!(o.sensor().status & status::ARMED, 0);
+        assert_eq!(r.fw.board().out, [MotorOutput::Coast; 2]);
+    }
+    // CLEAR_FAULTS together with ARM is not honoured.
+    let c = r
+        .host
+        .command(0.0, 0.0, cmd_flags::ARM | cmd_flags::CLEAR_FAULTS);
+    r.tick(&c);
+    assert_ne!(r.fw.faults(), 0);
+    // CLEAR_FAULTS alone, then a fresh ARM.
+    let c = r.host.command(0.0, 0.0, cmd_flags::CLEAR_FAULTS);
+    let o = r.tick(&c);
+    assert_eq!(o.sensor().faults, 0);
+    assert_eq!(o.sensor().status & status::FAILSAFE_ACTIVE, 0);
+    assert_eq!(r.fw.state(), State::Disarmed);
+    let c = r.host.command(0.3, 0.3, cmd_flags::ARM);
+    let o = r.tick(&c);
+    assert_ne!(o.sensor().status & status::ARMED, 0);
+    assert!(matches!(r.fw.board().out[0], MotorOutput::Duty(_)));
+}
+
+#[test]
+fn tilt_cutoff_latches_until_clear_faults() {
+    let mut r = Rig::new(
+        MockBoard::upright(),
+        FirmwareConfig {
+            estimator: ismc_core::EstimatorConfig {
+                complementary_tau_s: 0.02,
+                ..Default::default()
+            },
+            ..cfg()
+        },
+    );
+    r.connect_and_arm();
+    r.fw.board_mut().tilt(1.0);
+    let mut fault_tick = None;
+    for k in 0..500 {
+        let c = r.host.command(0.4, 0.4, cmd_flags::ARM);
+        let o = r.tick(&c);
+        if o.faults().contains(&FaultCode::TiltLimit) {
+            fault_tick = Some(k);
+            assert_eq!(r.fw.board().out, [MotorOutput::Coast; 2]);
+            assert!(r.fw.estimate().state[2] > 0.8);
+            break;
+        }
+        assert!(r.fw.estimate().state[2] <= 0.8 + 0.05);
+    }
+    assert!(fault_tick.is_some(), "tilt fault raised");
+    // Latched: stand it back up, keep commanding ARM: stays coasted, fault sent only once.
+    r.fw.board_mut().tilt(0.0);
+    for _ in 0..300 {
+        let c = r.host.command(0.4, 0.4, cmd_flags::ARM);
+        let o = r.tick(&c);
+        assert!(o.faults().is_empty());
+        let s = o.sensor();
+        assert_ne!(s.faults & FaultCode::TiltLimit.bit(), 0);
+        assert_ne!(s.status & status::FAULT_LATCHED, 0);
+        assert_eq!(s.status & status::ARMED, 0);
+        assert_eq!(r.fw.board().out, [MotorOutput::Coast; 2]);
+    }
+    assert_eq!(r.fw.state(), State::Faulted);
+    let c = r.host.command(0.0, 0.0, cmd_flags::CLEAR_FAULTS);
+    assert_eq!(r.tick(&c).sensor().faults, 0);
+    let c = r.host.command(0.4, 0.4, cmd_flags::ARM);
+    assert_ne!(r.tick(&c).sensor().status & status::ARMED, 0);
+}
+
+#[test]
+fn param_get_set_and_range_checks() {
+    let mut r = rig();
+    let h = r.host.hello();
+    r.tick(&h);
+    let ask = |r: &mut Rig<MockBoard>, m: Message| {
+        let f = r.host.frame(&m);
+        let v = param_values(&r.tick(&f));
+        assert_eq!(v.len(), 1);
+        v[0]
+    };
+    // Defaults.
+    let v = ask(&mut r, Message::ParamGet(ParamGet { id: 1 }));
+    assert_eq!((v.status, v.value), (ParamStatus::Ok, 1000));
+    let v = ask(&mut r, Message::ParamGet(ParamGet { id: 3 }));
+    assert_eq!(v.value_f32(), 0.8);
+    let v = ask(&mut r, Message::ParamGet(ParamGet { id: 5 }));
+    assert_eq!(v.value, FailsafeMode::Balance as u32);
+    // Good sets.
+    let v = ask(
+        &mut r,
+        Message::ParamSet(ParamSet::float(ParamId::DutyMax, 0.5)),
+    );
+    assert_eq!((v.status, v.value_f32()), (ParamStatus::Ok, 0.5));
+    let v = ask(
+        &mut r,
+        Message::ParamSet(ParamSet::int(ParamId::FailsafeMode, 1)),
+    );
+    assert_eq!((v.status, v.value), (ParamStatus::Ok, 1));
+    let v = ask(
+        &mut r,
+        Message::ParamSet(ParamSet::int(ParamId::TickRateHz, 500)),
+    );
+    assert_eq!((v.status, v.value), (ParamStatus::Ok, 500));
+    // Out of range: refused, old value kept and reported.
+    for (m, old) in [
+        (ParamSet::float(ParamId::DutyMax, 1.5), 0.5f32.to_bits()),
+        (ParamSet::float(ParamId::DutyMax, 0.0), 0.5f32.to_bits()),
+        (
+            ParamSet::float(ParamId::DutyMax, f32::NAN),
+            0.5f32.to_bits(),
+        ),
+        (
+            ParamSet::float(ParamId::TiltLimitRad, 3.0),
+            0.8f32.to_bits(),
+        ),
+        (
+            ParamSet::float(ParamId::TiltLimitRad, f32::INFINITY),
+            0.8f32.to_bits(),
+        ),
+        (ParamSet::int(ParamId::WatchdogTicks, 0), 50),
+        (ParamSet::int(ParamId::TickRateHz, 1_000_000), 500),
+        (ParamSet::int(ParamId::FailsafeMode, 3), 1),
+    ] {
+        let v = ask(&mut r, Message::ParamSet(m));
+        assert_eq!((v.status, v.value), (ParamStatus::OutOfRange, old), "{m:?}");
+    }
+    assert_eq!(r.fw.params().duty_max, 0.5);
+    assert_eq!(r.fw.params().watchdog_ticks, 50);
+    // Unknown id.
+    let v = ask(&mut r, Message::ParamGet(ParamGet { id: 99 }));
+    assert_eq!((v.status, v.value), (ParamStatus::UnknownId, 0));
+    let v = ask(&mut r, Message::ParamSet(ParamSet { id: 0, value: 1 }));
+    assert_eq!(v.status, ParamStatus::UnknownId);
+    // TickRateHz is Busy while armed; the HelloAck reports the rate in force.
+    let a = r.host.arm();
+    r.tick(&a);
+    let v = ask(
+        &mut r,
+        Message::ParamSet(ParamSet::int(ParamId::TickRateHz, 200)),
+    );
+    assert_eq!((v.status, v.value), (ParamStatus::Busy, 500));
+    let h = r.host.hello();
+    let o = r.tick(&h);
+    assert!(o
+        .msgs
+        .iter()
+        .any(|m| matches!(m, Message::HelloAck(a) if a.tick_rate_hz == 500)));
+}
+
+#[test]
+fn duty_is_clamped_to_duty_max() {
+    let mut r = rig();
+    let h = r.host.hello();
+    let p = r
+        .host
+        .frame(&Message::ParamSet(ParamSet::float(ParamId::DutyMax, 0.3)));
+    r.tick(&[h, p].concat());
+    let c = r.host.command(0.9, -1.0, cmd_flags::ARM);
+    let o = r.tick(&c);
+    assert_eq!(
+        r.fw.board().out,
+        [MotorOutput::Duty(0.3), MotorOutput::Duty(-0.3)]
+    );
+    assert_ne!(o.sensor().status & status::DUTY_CLAMPED, 0);
+    let c = r.host.command(0.1, -0.1, cmd_flags::ARM);
+    assert_eq!(r.tick(&c).sensor().status & status::DUTY_CLAMPED, 0);
+    // BRAKE flag shorts the windings.
+    let c = r.host.command(0.1, 0.1, cmd_flags::ARM | cmd_flags::BRAKE);
+    r.tick(&c);
+    assert_eq!(r.fw.board().out, [MotorOutput::Brake; 2]);
+    // ARM clear disarms and coasts.
+    let c = r.host.command(0.1, 0.1, 0);
+    r.tick(&c);
+    assert_eq!(r.fw.board().out, [MotorOutput::Coast; 2]);
+    assert_eq!(r.fw.state(), State::Disarmed);
+}
+
+#[test]
+fn corrupted_command_frame_is_ignored() {
+    let mut r = rig_with(FailsafeMode::Coast);
+    r.connect_and_arm();
+    let good = r.host.command(0.2, 0.2, cmd_flags::ARM);
+    r.tick(&good);
+    let seq_before = r.fw.board().out;
+    // Flip a bit in each byte position of a new command in turn: never applied.
+    let fresh = r.host.command(-0.7, -0.7, cmd_flags::ARM);
+    for i in 0..fresh.len() - 1 {
+        let mut bad = fresh.clone();
+        bad[i] ^= 0x10;
+        let o = r.tick(&bad);
+        assert_ne!(o.sensor().last_cmd_seq, r.host.cmd_seq, "byte {i}");
+        assert_eq!(r.fw.board().out, seq_before, "byte {i}");
+        if i > 40 {
+            break;
+        }
+    }
+    // The bad frames did not feed the watchdog: it fires 50 ticks after the good one.
+    assert!(r.fw.ticks_since_command() >= 14);
+    assert!(r.fw.link_stats().crc_errors + r.fw.link_stats().framing_errors >= 1);
+    // The decoder resynchronised: the intact frame is applied.
+    let o = r.tick(&fresh);
+    assert_eq!(o.sensor().last_cmd_seq, r.host.cmd_seq);
+    assert!(matches!(r.fw.board().out[0], MotorOutput::Duty(d) if (d + 0.7).abs() < 1e-4));
+}
+
+#[test]
+fn command_with_forbidden_duty_is_refused_with_a_fault() {
+    let mut r = rig();
+    r.connect_and_arm();
+    // Duty -32768 is invalid on the wire; encode_frame refuses it, so build it by hand from a
+    // valid frame: payload bytes, seq, CRC-32C, COBS.
+    let mut raw = vec![0x11, 0x09, 0x00, 0x00, 0x80, 0x00, 0x10, 0x01, 0x33];
+    let crc = ismc_proto::CRC32C.checksum(&raw);
+    raw.extend_from_slice(&crc.to_le_bytes());
+    let mut wire = vec![0u8; 32];
+    let n = cobs::encode(&raw, &mut wire);
+    wire.truncate(n);
+    wire.push(0);
+    let o = r.tick(&wire);
+    assert_eq!(o.faults(), vec![FaultCode::NonFiniteCommand]);
+    assert_ne!(o.sensor().last_cmd_seq, 9);
+}
+
+#[test]
+fn heartbeat_every_k_ticks_and_sensor_every_tick() {
+    let mut r = rig();
+    let mut hb = Vec::new();
+    for k in 0..350u32 {
+        let o = r.tick(&[]);
+        assert_eq!(o.sensor().tick, k);
+        assert_eq!(o.sensor().battery_mv, 12000);
+        for m in &o.msgs {
+            if let Message::Heartbeat(h) = m {
+                hb.push((k, h.tick, h.uptime_ms));
+            }
+        }
+    }
+    assert_eq!(
+        hb,
+        vec![(0, 0, 0), (100, 100, 100), (200, 200, 200), (300, 300, 300)]
+    );
+}
+
+#[test]
+fn imu_failure_latches_imu_read_error() {
+    let mut r = rig();
+    r.connect_and_arm();
+    r.fw.board_mut().imu = None;
+    let mut got = None;
+    for k in 0..10 {
+        let c = r.host.command(0.2, 0.2, cmd_flags::ARM);
+        let o = r.tick(&c);
+        if o.faults().contains(&FaultCode::ImuReadError) {
+            got = Some(k);
+            break;
+        }
+    }
+    assert_eq!(got, Some(4), "imu_error_limit = 5 consecutive misses");
+    assert_eq!(r.fw.board().out, [MotorOutput::Coast; 2]);
+    assert_eq!(r.fw.state(), State::Faulted);
+}
+
+#[test]
+fn calibration_blocks_arming_and_sets_the_status_bit() {
+    let mut r = Rig::new(
+        MockBoard::upright(),
+        FirmwareConfig {
+            gyro_calibration_ticks: 10,
+            ..cfg()
+        },
+    );
+    let h = r.host.hello();
+    r.tick(&h); // calibration sample 1 of 10
+    for _ in 0..8 {
+        let a = r.host.arm();
+        let s = r.tick(&a).sensor();
+        assert_ne!(s.status & status::CALIBRATING, 0);
+        assert_eq!(s.status & status::ARMED, 0);
+    }
+    let a = r.host.arm();
+    let s = r.tick(&a).sensor();
+    assert_eq!(s.status & status::CALIBRATING, 0);
+    assert_ne!(s.status & status::ARMED, 0);
+}
+
+#[test]
+fn bad_initial_config_is_refused() {
+    let e = firmware_bridge::Firmware::new(
+        MockBoard::upright(),
+        FirmwareConfig {
+            duty_max: 2.0,
+            ..cfg()
+        },
+    )
+    .unwrap_err();
+    assert_eq!(e, firmware_bridge::FirmwareError::Param(ParamId::DutyMax));
+}
