@@ -149,11 +149,7 @@ fn main() {
     });
 
     let (step_samples, step_reps) = if quick { (30, 100_000) } else { (100, 100_000) };
-    let (sil_runs, batch_robots, batch_samples) = if quick {
-        (15, 200, 1)
-    } else {
-        (100, 1000, 3)
-    };
+    let (sil_runs, batch_robots, batch_samples) = if quick { (15, 200, 1) } else { (100, 1000, 3) };
 
     // warm up caches, branch predictors and CPU frequency
     let _ = step_throughput(Mode::Ismc, 5, step_reps);
@@ -168,7 +164,10 @@ fn main() {
     // (c): whole scenario
     let t0 = Instant::now();
     let sc = Scenario::from_json(&text).unwrap_or_else(|e| {
-        eprintln!("ismc-bench: bad scenario {scenario_path}: {}: {}", e.key, e.message);
+        eprintln!(
+            "ismc-bench: bad scenario {scenario_path}: {}: {}",
+            e.key, e.message
+        );
         std::process::exit(2)
     });
     let parse_us = t0.elapsed().as_nanos() as f64 / 1e3;
@@ -217,7 +216,10 @@ fn main() {
             s
         })
         .collect();
-    let robot_s = batch.iter().map(|s| s.n_ticks() as f64 * s.period_s).sum::<f64>();
+    let robot_s = batch
+        .iter()
+        .map(|s| s.n_ticks() as f64 * s.period_s)
+        .sum::<f64>();
     let mut batch_rate = Vec::with_capacity(batch_samples);
     let mut n_fallen = 0;
     for _ in 0..batch_samples {
@@ -260,10 +262,19 @@ fn main() {
         },
     });
 
-    println!("ismc-bench ({}; scenario {})", if quick { "quick" } else { "full" }, sc.name);
+    println!(
+        "ismc-bench ({}; scenario {})",
+        if quick { "quick" } else { "full" },
+        sc.name
+    );
     println!("{:<44} {:>14} {:>14}", "figure", "median", "p99");
     let row = |name: &str, v: &Value, unit: &str| {
-        println!("{:<44} {:>11.2} {unit:<2} {:>11.2} {unit:<2}", name, median(v), p99(v));
+        println!(
+            "{:<44} {:>11.2} {unit:<2} {:>11.2} {unit:<2}",
+            name,
+            median(v),
+            p99(v)
+        );
     };
     row("ISMC step, throughput [ns]", &ismc, "ns");
     row("ISMC step, latency-bound [ns]", &ismc_lat, "ns");

@@ -92,6 +92,7 @@ impl DriveConfig {
     /// (right minus left, default 0) to duty. `wheel_speed_rad_s` is each
     /// wheel's speed relative to the body [rad/s] (for back-EMF),
     /// `battery_v` the measured battery voltage [V].
+    #[inline]
     pub fn torque_to_duty(
         &self,
         u_nm: f64,
@@ -111,17 +112,19 @@ impl DriveConfig {
             ..Default::default()
         };
         let top = self.pwm_resolution_counts.max(1) as f64;
+        let volts_per_wheel_nm =
+            m.resistance_ohm / (m.torque_constant_nm_per_a * m.gear_ratio * m.gear_efficiency);
+        let inv_supply = 1.0 / supply;
         for i in 0..2 {
-            let tau_m = wheel[i] / (m.gear_ratio * m.gear_efficiency);
             let omega_m = m.gear_ratio * wheel_speed_rad_s[i];
             let emf = if self.back_emf_compensation {
                 m.back_emf_v_s_per_rad * omega_m
             } else {
                 0.0
             };
-            let v = m.resistance_ohm * tau_m / m.torque_constant_nm_per_a + emf;
+            let v = volts_per_wheel_nm * wheel[i] + emf;
             out.voltage_v[i] = v;
-            let mut d = v / supply;
+            let mut d = v * inv_supply;
             if d != 0.0 {
                 d += sgn(d) * self.deadband_duty;
             }
@@ -136,7 +139,9 @@ impl DriveConfig {
                 out.saturated = true;
             }
             out.duty[i] = d;
-            out.counts[i] = libm::round(d * top) as i32;
+            // round half away from zero (|d * top| <= 2^31 since |d| <= 1)
+            let c = d * top;
+            out.counts[i] = (c + 0.5 * sgn(c)) as i32;
         }
         out
     }

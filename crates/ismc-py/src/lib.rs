@@ -163,18 +163,43 @@ fn simulate<'py>(py: Python<'py>, scenario_json: &str) -> PyResult<Bound<'py, Py
     let n = trace.time.len();
     let d = PyDict::new(py);
     d.set_item("time", trace.time.into_pyarray(py))?;
-    d.set_item("states", trace.states.into_pyarray(py).reshape([n, 4])?)?;
+    d.set_item(
+        "states",
+        trace
+            .states
+            .into_flattened()
+            .into_pyarray(py)
+            .reshape([n, 4])?,
+    )?;
     d.set_item(
         "estimates",
-        trace.estimates.into_pyarray(py).reshape([n, 4])?,
+        trace
+            .estimates
+            .into_flattened()
+            .into_pyarray(py)
+            .reshape([n, 4])?,
     )?;
-    d.set_item("x_ref", trace.x_ref.into_pyarray(py).reshape([n, 4])?)?;
+    d.set_item(
+        "x_ref",
+        trace
+            .x_ref
+            .into_flattened()
+            .into_pyarray(py)
+            .reshape([n, 4])?,
+    )?;
     d.set_item("u", trace.u.into_pyarray(py))?;
     d.set_item("u0", trace.u0.into_pyarray(py))?;
     d.set_item("u1", trace.u1.into_pyarray(py))?;
     d.set_item("sigma", trace.sigma.into_pyarray(py))?;
     d.set_item("gamma_c", trace.gamma_c.into_pyarray(py))?;
-    d.set_item("duty", trace.duty.into_pyarray(py).reshape([n, 2])?)?;
+    d.set_item(
+        "duty",
+        trace
+            .duty
+            .into_flattened()
+            .into_pyarray(py)
+            .reshape([n, 2])?,
+    )?;
     d.set_item("wheel_torque", trace.wheel_torque.into_pyarray(py))?;
     d.set_item("faults", trace.faults.into_pyarray(py))?;
     d.set_item("fallen_at_s", trace.fallen_at_s)?;

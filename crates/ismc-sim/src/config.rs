@@ -142,7 +142,6 @@ pub enum Actuator {
     },
 }
 
-
 /// What the controller gets to see.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
@@ -168,7 +167,6 @@ pub enum Sensors {
         calibration_s: f64,
     },
 }
-
 
 /// One SIL run.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -32,8 +32,10 @@ pub struct Plant {
     g: f64,
     r: f64,
     l: f64,
+    inv_r: f64,
     phi: f64,
     cos_phi: f64,
+    sin_phi: f64,
     cjv: f64,
     cjc: f64,
     cgv: f64,
@@ -45,6 +47,7 @@ pub struct Plant {
     backlash_c: f64,
     inv_motor_j: f64,
     has_backlash: bool,
+    has_coulomb: bool,
     forces: Vec<(f64, f64, f64)>,
     /// Current state.
     pub state: [f64; N_STATES],
@@ -78,8 +81,10 @@ impl Plant {
             g: p.gravity_mps2,
             r: p.wheel_radius_m,
             l: p.com_height_m,
+            inv_r: 1.0 / p.wheel_radius_m,
             phi: cfg.slope_rad,
             cos_phi: cfg.slope_rad.cos(),
+            sin_phi: cfg.slope_rad.sin(),
             cjv: f.joint_viscous_nms_per_rad,
             cjc: f.joint_coulomb_nm,
             cgv: f.ground_viscous_ns_per_m,
@@ -95,6 +100,7 @@ impl Plant {
                 0.0
             },
             has_backlash: bl.width_rad > 0.0,
+            has_coulomb: f.joint_coulomb_nm > 0.0 || f.ground_coulomb_n > 0.0,
             forces,
             state,
         }
@@ -137,9 +143,22 @@ impl Plant {
     }
 
     /// Time derivative of the state at time `t` [s].
+    #[inline]
     pub fn rhs(&self, t: f64, s: &[f64; N_STATES], input: &PlantInput) -> [f64; N_STATES] {
-        let (xd, th, thd) = (s[1], s[2], s[3]);
-        let alpha_dot = xd / self.r - thd;
+        self.rhs_trig(t, s, input, s[2].sin_cos())
+    }
+
+    /// [`Plant::rhs`] with `(sin theta, cos theta)` supplied by the caller.
+    #[inline(always)]
+    fn rhs_trig(
+        &self,
+        t: f64,
+        s: &[f64; N_STATES],
+        input: &PlantInput,
+        (st, ct): (f64, f64),
+    ) -> [f64; N_STATES] {
+        let (xd, thd) = (s[1], s[3]);
+        let alpha_dot = xd * self.inv_r - thd;
         let (u, drive) = if self.has_backlash {
             let drive = input.torque_nm - input.emf_damping_nms_per_rad * (alpha_dot + s[5]);
             (self.contact_torque(s), drive)
@@ -149,23 +168,39 @@ impl Plant {
                 0.0,
             )
         };
-        let force = self.push_force(t);
-        let (sn, co) = (th + self.phi).sin_cos();
+        let force = if self.forces.is_empty() {
+            0.0
+        } else {
+            self.push_force(t)
+        };
+        // sin(th + phi), cos(th + phi) by angle addition
+        let (sn, co) = if self.phi == 0.0 {
+            (st, ct)
+        } else {
+            (
+                st * self.cos_phi + ct * self.sin_phi,
+                ct * self.cos_phi - st * self.sin_phi,
+            )
+        };
         let (a, b, c) = (self.a, self.b, self.c);
         let bco = b * co;
         let tau_v = u + self.cjv * thd;
-        let h1 = b * sn * thd * thd - self.ms_g_sin_phi + tau_v / self.r - self.cgv * xd
+        let h1 = b * sn * thd * thd - self.ms_g_sin_phi + tau_v * self.inv_r - self.cgv * xd
             + force * self.cos_phi;
-        let h2 = b * self.g * th.sin() - tau_v + force * self.l * th.cos();
+        let h2 = b * self.g * st - tau_v + force * self.l * ct;
         let inv_det = 1.0 / (a * c - bco * bco);
-        let (tc, fc) = self.coulomb(xd, thd, h1, h2, a, bco, c, inv_det);
-        let r1 = h1 + tc / self.r - fc;
+        let (tc, fc) = if self.has_coulomb {
+            self.coulomb(xd, thd, h1, h2, a, bco, c, inv_det)
+        } else {
+            (0.0, 0.0)
+        };
+        let r1 = h1 + tc * self.inv_r - fc;
         let r2 = h2 - tc;
         let xdd = (c * r1 - bco * r2) * inv_det;
         let thdd = (a * r2 - bco * r1) * inv_det;
         let mut out = [xd, xdd, thd, thdd, 0.0, 0.0];
         if self.has_backlash {
-            let alpha_dd = xdd / self.r - thdd;
+            let alpha_dd = xdd * self.inv_r - thdd;
             out[4] = s[5];
             out[5] = (drive - u) * self.inv_motor_j - alpha_dd;
         }
@@ -241,12 +276,19 @@ impl Plant {
     }
 
     /// Advance by `dt` [s] from time `t` [s] with one classical RK4 step.
+    #[inline]
     pub fn rk4(&mut self, t: f64, dt: f64, input: &PlantInput) {
         let s = self.state;
-        let k1 = self.rhs(t, &s, input);
-        let k2 = self.rhs(t + 0.5 * dt, &axpy(&s, 0.5 * dt, &k1), input);
-        let k3 = self.rhs(t + 0.5 * dt, &axpy(&s, 0.5 * dt, &k2), input);
-        let k4 = self.rhs(t + dt, &axpy(&s, dt, &k3), input);
+        // the stage angles differ from theta by a few milliradians at most: their sines
+        // and cosines follow from one sin_cos by angle addition (see `shifted`)
+        let base = s[2].sin_cos();
+        let k1 = self.rhs_trig(t, &s, input, base);
+        let s2 = axpy(&s, 0.5 * dt, &k1);
+        let k2 = self.rhs_trig(t + 0.5 * dt, &s2, input, shifted(base, s2[2], s2[2] - s[2]));
+        let s3 = axpy(&s, 0.5 * dt, &k2);
+        let k3 = self.rhs_trig(t + 0.5 * dt, &s3, input, shifted(base, s3[2], s3[2] - s[2]));
+        let s4 = axpy(&s, dt, &k3);
+        let k4 = self.rhs_trig(t + dt, &s4, input, shifted(base, s4[2], s4[2] - s[2]));
         for i in 0..N_STATES {
             self.state[i] = s[i] + dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
         }
@@ -261,7 +303,21 @@ impl Plant {
     }
 }
 
-#[inline]
+/// `(sin, cos)` of `theta = theta0 + delta` from `(sin theta0, cos theta0)`. For
+/// `|delta| <= 2e-3` the Taylor series of `sin delta`, `cos delta` used here are exact to
+/// below 1e-22; larger steps call `sin_cos` directly.
+#[inline(always)]
+fn shifted((s0, c0): (f64, f64), theta: f64, delta: f64) -> (f64, f64) {
+    if delta.abs() > 2e-3 {
+        return theta.sin_cos();
+    }
+    let d2 = delta * delta;
+    let sd = delta * (1.0 - d2 * (1.0 / 6.0) * (1.0 - d2 * (1.0 / 20.0)));
+    let cd = 1.0 - d2 * 0.5 * (1.0 - d2 * (1.0 / 12.0) * (1.0 - d2 * (1.0 / 30.0)));
+    (s0 * cd + c0 * sd, c0 * cd - s0 * sd)
+}
+
+#[inline(always)]
 fn axpy(s: &[f64; N_STATES], h: f64, k: &[f64; N_STATES]) -> [f64; N_STATES] {
     let mut o = [0.0; N_STATES];
     for i in 0..N_STATES {
@@ -284,6 +340,17 @@ fn clamp_to(v: f64, bound: f64) -> f64 {
 mod tests {
     use super::*;
     use crate::config::Friction;
+
+    #[test]
+    fn shifted_trig_matches_sin_cos() {
+        for &th in &[-1.3, -0.2, 0.0, 0.1, 0.7, 1.4] {
+            for &d in &[-2e-3, -1e-4, 0.0, 3e-7, 1.5e-3, 2e-3, 0.01] {
+                let (s, c) = shifted(f64::sin_cos(th), th + d, d);
+                let (es, ec) = (th + d).sin_cos();
+                assert!((s - es).abs() < 4e-16 && (c - ec).abs() < 4e-16, "{th} {d}");
+            }
+        }
+    }
 
     #[test]
     fn upright_is_an_equilibrium() {

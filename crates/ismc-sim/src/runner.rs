@@ -53,12 +53,12 @@ pub trait Recorder {
 pub struct Trace {
     /// Tick times [s].
     pub time: Vec<f64>,
-    /// True states, row-major `n x 4`.
-    pub states: Vec<f64>,
-    /// Estimated states, `n x 4`.
-    pub estimates: Vec<f64>,
-    /// Reference states, `n x 4`.
-    pub x_ref: Vec<f64>,
+    /// True states, one row per tick.
+    pub states: Vec<[f64; 4]>,
+    /// Estimated states.
+    pub estimates: Vec<[f64; 4]>,
+    /// Reference states.
+    pub x_ref: Vec<[f64; 4]>,
     /// Torque command [N m].
     pub u: Vec<f64>,
     /// Nominal part [N m].
@@ -69,8 +69,8 @@ pub struct Trace {
     pub sigma: Vec<f64>,
     /// Lean compensation [N m].
     pub gamma_c: Vec<f64>,
-    /// Duty, `n x 2`.
-    pub duty: Vec<f64>,
+    /// Duty `[left, right]`.
+    pub duty: Vec<[f64; 2]>,
     /// Delivered wheel torque [N m].
     pub wheel_torque: Vec<f64>,
     /// Fault bits.
@@ -84,15 +84,15 @@ impl Trace {
     pub fn with_capacity(n: usize) -> Self {
         Self {
             time: Vec::with_capacity(n),
-            states: Vec::with_capacity(4 * n),
-            estimates: Vec::with_capacity(4 * n),
-            x_ref: Vec::with_capacity(4 * n),
+            states: Vec::with_capacity(n),
+            estimates: Vec::with_capacity(n),
+            x_ref: Vec::with_capacity(n),
             u: Vec::with_capacity(n),
             u0: Vec::with_capacity(n),
             u1: Vec::with_capacity(n),
             sigma: Vec::with_capacity(n),
             gamma_c: Vec::with_capacity(n),
-            duty: Vec::with_capacity(2 * n),
+            duty: Vec::with_capacity(n),
             wheel_torque: Vec::with_capacity(n),
             faults: Vec::with_capacity(n),
             fallen_at_s: None,
@@ -101,17 +101,18 @@ impl Trace {
 }
 
 impl Recorder for Trace {
+    #[inline]
     fn record(&mut self, r: &TickRecord) {
         self.time.push(r.time_s);
-        self.states.extend_from_slice(&r.state);
-        self.estimates.extend_from_slice(&r.estimate);
-        self.x_ref.extend_from_slice(&r.x_ref);
+        self.states.push(r.state);
+        self.estimates.push(r.estimate);
+        self.x_ref.push(r.x_ref);
         self.u.push(r.u);
         self.u0.push(r.u0);
         self.u1.push(r.u1);
         self.sigma.push(r.sigma);
         self.gamma_c.push(r.gamma_c);
-        self.duty.extend_from_slice(&r.duty);
+        self.duty.push(r.duty);
         self.wheel_torque.push(r.wheel_torque_nm);
         self.faults.push(r.faults);
         if r.fallen && self.fallen_at_s.is_none() {
@@ -140,6 +141,7 @@ pub struct Summary {
 }
 
 impl Recorder for Summary {
+    #[inline]
     fn record(&mut self, r: &TickRecord) {
         self.final_state = r.state;
         self.max_abs_theta = self.max_abs_theta.max(r.state[2].abs());

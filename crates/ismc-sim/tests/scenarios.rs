@@ -34,8 +34,13 @@ fn runs_are_bit_identical() {
     sc.plant.initial_state = [0.0, 0.0, 0.1, 0.0];
     let a = simulate(&sc).unwrap();
     let b = simulate(&sc).unwrap();
-    assert_eq!(a.states.len(), 4 * 2000);
-    assert!(a.states.iter().zip(&b.states).all(|(x, y)| x.to_bits() == y.to_bits()));
+    assert_eq!(a.states.len(), 2000);
+    assert!(a
+        .states
+        .iter()
+        .flatten()
+        .zip(b.states.iter().flatten())
+        .all(|(x, y)| x.to_bits() == y.to_bits()));
 }
 
 #[test]
@@ -48,6 +53,6 @@ fn default_ismc_balances_from_a_tilt() {
     let t = simulate(&sc).unwrap();
     let n = t.time.len();
     assert!(t.fallen_at_s.is_none());
-    assert!(t.states[4 * (n - 1) + 2].abs() < 1e-3);
-    assert!(t.states[4 * (n - 1)].abs() < 1e-2);
+    assert!(t.states[n - 1][2].abs() < 1e-3);
+    assert!(t.states[n - 1][0].abs() < 1e-2);
 }
