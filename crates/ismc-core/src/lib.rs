@@ -28,6 +28,7 @@ pub mod drive;
 pub mod estimator;
 pub mod linalg;
 pub mod model;
+pub mod pipeline;
 pub mod reference;
 pub mod safety;
 
@@ -37,5 +38,6 @@ pub use control::{
 pub use drive::{DriveConfig, DutyCommand, MotorParams};
 pub use estimator::{Estimate, Estimator, EstimatorConfig, GyroCalibrator, SensorSample};
 pub use model::{Discretization, Linearization, PhysicalParams};
+pub use pipeline::{BalanceLoop, LoopConfig, LoopOutput};
 pub use reference::{Feedforward, Profile, RefSample, ReferenceConfig, ReferenceGenerator};
 pub use safety::{SafetyConfig, SafetyMonitor};

@@ -2,9 +2,11 @@
 //! a TOML scenario (design-time quantities such as LQR gains included) into
 //! this structure and hands it over as JSON; unknown keys are refused.
 
+use crate::actuator::DcMotorModel;
+use crate::sensors::SensorModel;
 use ismc_core::{
-    ControllerConfig, DriveConfig, EstimatorConfig, MotorParams, PhysicalParams, ReferenceConfig,
-    SafetyConfig,
+    ControllerConfig, DriveConfig, EstimatorConfig, LoopConfig, MotorParams, PhysicalParams,
+    ReferenceConfig, SafetyConfig,
 };
 use serde::{Deserialize, Serialize};
 
@@ -288,6 +290,76 @@ fn physical(prefix: &str, p: &PhysicalParams) -> Result<(), ScenarioError> {
 }
 
 impl Scenario {
+    /// The controller side of the scenario as one loop configuration.
+    pub fn loop_config(&self) -> LoopConfig {
+        LoopConfig {
+            period_s: self.period_s,
+            model: self.model,
+            controller: self.controller,
+            reference: self.reference,
+            drive: self.drive,
+            estimator: self.estimator,
+            safety: self.safety,
+        }
+    }
+
+    /// The true motors, when the actuator is modelled.
+    pub fn motor_model(&self) -> Option<DcMotorModel> {
+        match self.actuator {
+            Actuator::IdealTorque => None,
+            Actuator::DcMotor {
+                motor,
+                deadband_duty,
+                battery_v,
+                pwm_resolution_counts,
+            } => Some(DcMotorModel {
+                motor,
+                deadband_duty,
+                battery_v,
+                pwm_resolution_counts,
+            }),
+        }
+    }
+
+    /// The sensor model, when sensors are modelled.
+    pub fn sensor_model(&self) -> Option<SensorModel> {
+        match self.sensors {
+            Sensors::Ideal => None,
+            Sensors::Modelled {
+                encoder_counts_per_rev,
+                gyro_bias_rad_s,
+                gyro_noise_rad_s,
+                accel_noise_mps2,
+                imu_height_m,
+                battery_noise_v,
+                ..
+            } => Some(SensorModel {
+                counts_per_rev: encoder_counts_per_rev,
+                gear_ratio: self
+                    .motor_model()
+                    .map_or(self.estimator.gear_ratio, |m| m.motor.gear_ratio),
+                gyro_bias_rad_s,
+                gyro_noise_rad_s,
+                accel_noise_mps2,
+                imu_height_m,
+                battery_noise_v,
+                wheel_radius_m: self.plant.params.wheel_radius_m,
+                slope_rad: self.plant.slope_rad,
+                gravity_mps2: self.plant.params.gravity_mps2,
+            }),
+        }
+    }
+
+    /// Ticks of start-up gyro calibration (0 with ideal sensors).
+    pub fn calibration_ticks(&self) -> u32 {
+        match self.sensors {
+            Sensors::Ideal => 0,
+            Sensors::Modelled { calibration_s, .. } => {
+                (calibration_s / self.period_s).round() as u32
+            }
+        }
+    }
+
     /// Parse a scenario from JSON, naming the key of the first error.
     pub fn from_json(text: &str) -> Result<Self, ScenarioError> {
         let de = &mut serde_json::Deserializer::from_str(text);

@@ -9,6 +9,7 @@
 
 #![warn(missing_docs)]
 
+pub mod actuator;
 pub mod config;
 pub mod plant;
 pub mod rng;

@@ -294,6 +294,24 @@ impl Plant {
         }
     }
 
+    /// Once `|theta|` reaches `fall_angle_rad` the body lies on the ground:
+    /// freeze it there (velocities zero) and return true.
+    pub fn check_fallen(&mut self, fall_angle_rad: f64) -> bool {
+        let th = self.state[2];
+        if th.abs() < fall_angle_rad && th.is_finite() {
+            return false;
+        }
+        self.state[1] = 0.0;
+        self.state[3] = 0.0;
+        self.state[5] = 0.0;
+        self.state[2] = if th.is_finite() {
+            th.signum() * fall_angle_rad
+        } else {
+            0.0
+        };
+        true
+    }
+
     /// Advance one control period `period_s` [s] in `substeps` RK4 steps.
     pub fn advance(&mut self, t: f64, period_s: f64, substeps: u32, input: &PlantInput) {
         let h = period_s / substeps as f64;

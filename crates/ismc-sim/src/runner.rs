@@ -3,13 +3,11 @@
 
 use std::collections::VecDeque;
 
-use crate::config::{map_core, Actuator, Push, Scenario, ScenarioError, Sensors};
+use crate::actuator::WheelDrive;
+use crate::config::{map_core, Push, Scenario, ScenarioError};
 use crate::plant::{Plant, PlantInput};
 use crate::rng::Rng;
-use crate::sensors::SensorModel;
-use ismc_core::{
-    Controller, Estimator, GyroCalibrator, ReferenceGenerator, SafetyMonitor, SensorSample,
-};
+use ismc_core::{BalanceLoop, GyroCalibrator};
 
 /// What happened in one tick, handed to a [`Recorder`].
 #[derive(Debug, Clone, Copy, Default)]
@@ -158,11 +156,7 @@ impl Recorder for Summary {
 pub fn run<R: Recorder>(sc: &Scenario, rec: &mut R) -> Result<(), ScenarioError> {
     sc.validate()?;
     let t_period = sc.period_s;
-    let lin = sc.model.linearize();
-    let mut ctrl =
-        Controller::new(sc.controller, &lin, t_period).map_err(|e| map_core("controller", e))?;
-    let refgen = ReferenceGenerator::new(sc.reference, sc.model);
-    let mut safety = SafetyMonitor::new(sc.safety);
+    let mut control = BalanceLoop::new(&sc.loop_config()).map_err(|e| map_core("controller", e))?;
     let mut plant = Plant::new(&sc.plant);
     let mut rng = Rng::new(sc.seed);
     let mut impulses: Vec<(f64, f64)> = sc
@@ -180,46 +174,13 @@ pub fn run<R: Recorder>(sc: &Scenario, rec: &mut R) -> Result<(), ScenarioError>
     impulses.sort_by(|a, b| a.0.total_cmp(&b.0));
     let mut next_impulse = 0usize;
 
-    let (battery_v, motor, act_deadband, act_res) = match sc.actuator {
-        Actuator::IdealTorque => (sc.drive.nominal_battery_v, None, 0.0, 0),
-        Actuator::DcMotor {
-            motor,
-            deadband_duty,
-            battery_v,
-            pwm_resolution_counts,
-        } => (battery_v, Some(motor), deadband_duty, pwm_resolution_counts),
-    };
-    let sensor_model = match sc.sensors {
-        Sensors::Ideal => None,
-        Sensors::Modelled {
-            encoder_counts_per_rev,
-            gyro_bias_rad_s,
-            gyro_noise_rad_s,
-            accel_noise_mps2,
-            imu_height_m,
-            battery_noise_v,
-            calibration_s,
-        } => Some((
-            SensorModel {
-                counts_per_rev: encoder_counts_per_rev,
-                gear_ratio: motor.map_or(sc.estimator.gear_ratio, |m| m.gear_ratio),
-                gyro_bias_rad_s,
-                gyro_noise_rad_s,
-                accel_noise_mps2,
-                imu_height_m,
-                battery_noise_v,
-                wheel_radius_m: sc.plant.params.wheel_radius_m,
-                slope_rad: sc.plant.slope_rad,
-                gravity_mps2: sc.plant.params.gravity_mps2,
-            },
-            calibration_s,
-        )),
-    };
-    let mut estimator = Estimator::new(sc.estimator, t_period);
-    if let Some((sm, calibration_s)) = &sensor_model {
-        let n_cal = (calibration_s / t_period).round() as u32;
+    let motors = sc.motor_model();
+    let battery_v = motors.map_or(sc.drive.nominal_battery_v, |m| m.battery_v);
+    let sensor_model = sc.sensor_model();
+    if let Some(sm) = &sensor_model {
+        // the robot is held still at its initial pose while the gyro bias is measured
         let mut cal = GyroCalibrator::default();
-        for _ in 0..n_cal {
+        for _ in 0..sc.calibration_ticks() {
             let s = sm.sample(
                 &mut rng,
                 &plant,
@@ -231,17 +192,17 @@ pub fn run<R: Recorder>(sc: &Scenario, rec: &mut R) -> Result<(), ScenarioError>
             cal.add(sc.estimator.gyro_sign * s.gyro_rad_s[1]);
         }
         if let Some(b) = cal.bias() {
-            estimator.set_gyro_bias(b);
+            control.estimator_mut().set_gyro_bias(b);
         }
     }
 
-    let mut queue: VecDeque<(PlantInput, [f64; 2])> =
-        VecDeque::with_capacity(sc.delay_ticks as usize + 1);
+    let mut queue: VecDeque<PlantInput> = VecDeque::with_capacity(sc.delay_ticks as usize + 1);
     for _ in 0..sc.delay_ticks {
-        queue.push_back((PlantInput::default(), [0.0; 2]));
+        queue.push_back(PlantInput::default());
     }
     let mut applied = PlantInput::default();
     let mut fallen = false;
+    let inv_res = 1.0 / sc.drive.pwm_resolution_counts as f64;
     let n = sc.n_ticks();
     for k in 0..n {
         let t = k as f64 * t_period;
@@ -257,102 +218,53 @@ pub fn run<R: Recorder>(sc: &Scenario, rec: &mut R) -> Result<(), ScenarioError>
             plant.state[2],
             plant.state[3],
         ];
-        let (est, wheel_speed, measured_battery, sample) = match &sensor_model {
+        let out = match &sensor_model {
             None => {
                 let ws = truth[1] / sc.plant.params.wheel_radius_m - truth[3];
-                (truth, [ws, ws], battery_v, SensorSample::default())
+                control.step_state(t, &truth, [ws, ws], battery_v)
             }
-            Some((sm, _)) => {
+            Some(sm) => {
                 let s = sm.sample(&mut rng, &plant, t, &applied, battery_v, false);
-                let e = estimator.update(&s);
-                (e.state, e.wheel_speed_rad_s, s.battery_v, s)
+                control.step_measured(t, &s)
             }
         };
-        let r = refgen.sample(t, &est);
-        let out = ctrl.step(&est, &r.x_ref, r.gamma_c);
-        let cmd = sc
-            .drive
-            .torque_to_duty(out.u, 0.0, wheel_speed, measured_battery);
-        let checks = [
-            out.u,
-            measured_battery,
-            sample.gyro_rad_s[1],
-            sample.accel_mps2[0],
-            sample.accel_mps2[2],
-        ];
-        let faults = safety.check(&est, &checks, cmd.saturated);
-        let (input, duty) = if faults != 0 {
-            (PlantInput::default(), [0.0; 2])
+        let input = if out.faults != 0 {
+            PlantInput::default()
         } else {
-            let input = match motor {
+            match &motors {
                 None => PlantInput {
-                    torque_nm: out.u,
+                    torque_nm: out.control.u,
                     emf_damping_nms_per_rad: 0.0,
                 },
                 Some(m) => {
-                    let top = act_res as f64;
-                    let mut tau0 = 0.0;
-                    for c in cmd.counts {
-                        let d = c as f64 / sc.drive.pwm_resolution_counts as f64;
-                        let d = (d * top).round() / top;
-                        let eff = if d.abs() > act_deadband {
-                            d.signum() * (d.abs() - act_deadband)
-                        } else {
-                            0.0
-                        };
-                        tau0 += m.gear_ratio
-                            * m.gear_efficiency
-                            * m.torque_constant_nm_per_a
-                            * eff
-                            * battery_v
-                            / m.resistance_ohm;
-                    }
-                    PlantInput {
-                        torque_nm: tau0,
-                        emf_damping_nms_per_rad: 2.0
-                            * m.gear_ratio
-                            * m.gear_efficiency
-                            * m.torque_constant_nm_per_a
-                            * m.back_emf_v_s_per_rad
-                            * m.gear_ratio
-                            / m.resistance_ohm,
-                    }
+                    let [l, r] = out.command.counts;
+                    m.input([
+                        WheelDrive::Duty(l as f64 * inv_res),
+                        WheelDrive::Duty(r as f64 * inv_res),
+                    ])
                 }
-            };
-            (input, cmd.duty)
+            }
         };
-        queue.push_back((input, duty));
-        let (now_input, _now_duty) = queue.pop_front().unwrap_or_default();
-        applied = now_input;
+        queue.push_back(input);
+        applied = queue.pop_front().unwrap_or_default();
         rec.record(&TickRecord {
             time_s: t,
             state: truth,
-            estimate: est,
-            x_ref: r.x_ref,
-            u: out.u,
-            u0: out.u0,
-            u1: out.u1,
-            sigma: out.sigma,
-            gamma_c: r.gamma_c,
-            duty,
+            estimate: out.estimate,
+            x_ref: out.reference.x_ref,
+            u: out.control.u,
+            u0: out.control.u0,
+            u1: out.control.u1,
+            sigma: out.control.sigma,
+            gamma_c: out.reference.gamma_c,
+            duty: out.duty,
             wheel_torque_nm: plant.wheel_torque(&plant.state, &applied),
-            faults,
+            faults: out.faults,
             fallen,
         });
         if !fallen {
             plant.advance(t, t_period, sc.substeps, &applied);
-            if plant.state[2].abs() >= sc.plant.fall_angle_rad || !plant.state[2].is_finite() {
-                fallen = true;
-                let th = plant.state[2];
-                plant.state[1] = 0.0;
-                plant.state[3] = 0.0;
-                plant.state[5] = 0.0;
-                plant.state[2] = if th.is_finite() {
-                    th.signum() * sc.plant.fall_angle_rad
-                } else {
-                    0.0
-                };
-            }
+            fallen = plant.check_fallen(sc.plant.fall_angle_rad);
         }
     }
     Ok(())
