@@ -81,6 +81,7 @@ pub struct Estimator {
     last_wheel: [f64; 2],
     wheel_speed: [f64; 2],
     origin: [i32; 2],
+    x_origin: f64,
 }
 
 impl Estimator {
@@ -100,6 +101,7 @@ impl Estimator {
             last_wheel: [0.0; 2],
             wheel_speed: [0.0; 2],
             origin: [0; 2],
+            x_origin: 0.0,
         }
     }
 
@@ -134,11 +136,14 @@ impl Estimator {
             self.theta = th_acc;
             self.speed = 0.0;
             self.wheel_speed = [0.0; 2];
+            // the position origin is where the wheel stands at the first sample, whatever the lean
+            self.x_origin = self.cfg.wheel_radius_m * th_acc;
         } else {
             self.theta =
                 self.alpha * (self.theta + self.period_s * rate) + (1.0 - self.alpha) * th_acc;
         }
-        let x = self.cfg.wheel_radius_m * (0.5 * (wheel[0] + wheel[1]) + self.theta);
+        let x =
+            self.cfg.wheel_radius_m * (0.5 * (wheel[0] + wheel[1]) + self.theta) - self.x_origin;
         if self.initialised {
             let raw = (x - self.last_x) / self.period_s;
             self.speed += self.beta * (raw - self.speed);
@@ -199,8 +204,23 @@ mod tests {
         };
         let est = e.update(&s);
         assert!((est.state[2] - th).abs() < 1e-12);
-        // x = r * theta when the wheel has not turned relative to the body
-        assert!((est.state[0] - 0.08 * th).abs() < 1e-12);
+        // the origin is where the robot starts, whatever its lean
+        assert_eq!(est.state[0], 0.0);
+        // leaning further with the wheel fixed relative to the body rolls the wheel by r dtheta
+        let th2: f64 = 0.12;
+        let mut e = Estimator::new(
+            EstimatorConfig {
+                complementary_tau_s: 1e-9,
+                ..EstimatorConfig::default()
+            },
+            0.001,
+        );
+        e.update(&s);
+        let est = e.update(&SensorSample {
+            accel_mps2: [-g * th2.sin(), 0.0, g * th2.cos()],
+            ..Default::default()
+        });
+        assert!((est.state[0] - 0.08 * (th2 - th)).abs() < 1e-7);
     }
 
     #[test]

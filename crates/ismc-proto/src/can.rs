@@ -41,6 +41,13 @@ pub const CAN_OFF_HEARTBEAT: u16 = 0x9;
 pub const CAN_OFF_PARAM_REQ: u16 = 0xA;
 /// Id offset of [`ParamValue`](crate::ParamValue).
 pub const CAN_OFF_PARAM_VALUE: u16 = 0xB;
+/// Id offset of the host's [`Hello`](crate::Hello) on CAN (one classic frame; the nonce is
+/// carried as its low 16 bits).
+pub const CAN_OFF_HELLO: u16 = 0xC;
+/// Id offset of the first frame of a [`HelloAck`](crate::HelloAck): version, schema, tick rate.
+pub const CAN_OFF_HELLO_ACK_A: u16 = 0xD;
+/// Id offset of the second frame of a [`HelloAck`](crate::HelloAck): capabilities, nonce.
+pub const CAN_OFF_HELLO_ACK_B: u16 = 0xE;
 /// Number of classic frames a [`Sensor`] is split into.
 pub const CAN_SENSOR_PARTS: usize = 7;
 /// Data bytes of the CAN FD sensor frame.
@@ -385,4 +392,75 @@ pub const fn can_classic_frame_bits(dlc: u32) -> u32 {
 /// split [`Sensor`] (8 full frames) per tick in the worst case, with the bus otherwise idle.
 pub const fn can_classic_max_tick_rate_hz(bitrate: u32) -> u32 {
     bitrate / ((1 + CAN_SENSOR_PARTS as u32) * can_classic_frame_bits(8))
+}
+
+/// Encodes a [`Hello`](crate::Hello) as one classic frame at `base + 0xC`:
+/// `protocol_version u16, schema_hash u32, host_nonce low 16 bits u16` (LE). A nonce above
+/// 0xFFFF gives [`Error::BadValue`]: on CAN the host picks 16-bit nonces.
+pub fn can_encode_hello(h: &crate::Hello, base: u16) -> Result<CanFrame, Error> {
+    check_can_base(base)?;
+    let nonce = u16::try_from(h.host_nonce).map_err(|_| Error::BadValue)?;
+    let mut d = [0u8; 8];
+    d[..2].copy_from_slice(&h.protocol_version.to_le_bytes());
+    d[2..6].copy_from_slice(&h.schema_hash.to_le_bytes());
+    d[6..].copy_from_slice(&nonce.to_le_bytes());
+    frame(base + CAN_OFF_HELLO, &d)
+}
+
+/// Decodes the frame of [`can_encode_hello`].
+pub fn can_decode_hello(f: &CanFrame, base: u16) -> Result<crate::Hello, Error> {
+    check_can_base(base)?;
+    if f.id != base + CAN_OFF_HELLO || f.fd {
+        return Err(Error::BadCanId);
+    }
+    let d = f.data();
+    if d.len() != 8 {
+        return Err(Error::BadLength);
+    }
+    Ok(crate::Hello {
+        protocol_version: u16::from_le_bytes([d[0], d[1]]),
+        schema_hash: u32::from_le_bytes([d[2], d[3], d[4], d[5]]),
+        host_nonce: u32::from(u16::from_le_bytes([d[6], d[7]])),
+    })
+}
+
+/// Encodes a [`HelloAck`](crate::HelloAck) as two classic frames: `base + 0xD` carries
+/// `protocol_version u16, schema_hash u32, tick_rate_hz u16`, `base + 0xE` carries
+/// `capabilities u32, nonce u32` (LE). The host takes the pair in that order.
+pub fn can_encode_hello_ack(a: &crate::HelloAck, base: u16) -> Result<[CanFrame; 2], Error> {
+    check_can_base(base)?;
+    let mut d = [0u8; 8];
+    d[..2].copy_from_slice(&a.protocol_version.to_le_bytes());
+    d[2..6].copy_from_slice(&a.schema_hash.to_le_bytes());
+    d[6..].copy_from_slice(&a.tick_rate_hz.to_le_bytes());
+    let mut e = [0u8; 8];
+    e[..4].copy_from_slice(&a.capabilities.to_le_bytes());
+    e[4..].copy_from_slice(&a.nonce.to_le_bytes());
+    Ok([
+        frame(base + CAN_OFF_HELLO_ACK_A, &d)?,
+        frame(base + CAN_OFF_HELLO_ACK_B, &e)?,
+    ])
+}
+
+/// Decodes the two frames of [`can_encode_hello_ack`].
+pub fn can_decode_hello_ack(
+    first: &CanFrame,
+    second: &CanFrame,
+    base: u16,
+) -> Result<crate::HelloAck, Error> {
+    check_can_base(base)?;
+    if first.id != base + CAN_OFF_HELLO_ACK_A || second.id != base + CAN_OFF_HELLO_ACK_B {
+        return Err(Error::BadCanId);
+    }
+    let (d, e) = (first.data(), second.data());
+    if d.len() != 8 || e.len() != 8 || first.fd || second.fd {
+        return Err(Error::BadLength);
+    }
+    Ok(crate::HelloAck {
+        protocol_version: u16::from_le_bytes([d[0], d[1]]),
+        schema_hash: u32::from_le_bytes([d[2], d[3], d[4], d[5]]),
+        tick_rate_hz: u16::from_le_bytes([d[6], d[7]]),
+        capabilities: u32::from_le_bytes([e[0], e[1], e[2], e[3]]),
+        nonce: u32::from_le_bytes([e[4], e[5], e[6], e[7]]),
+    })
 }

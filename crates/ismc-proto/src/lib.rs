@@ -82,7 +82,9 @@ pub const SCHEMA: &str = concat!(
     "FailsafeMode{Coast=0,Brake=1,Balance=2};",
     "ParamStatus{Ok=0,UnknownId=1,OutOfRange=2,Busy=3};",
     "can{base%16,0x0 Command+crc8autosar,0x1-0x7 Sensor7x(stamp,7B)+crc16ccittfalse,",
-    "0x1fd Sensor48,0x8 Fault,0x9 Heartbeat,0xA ParamReq(op,id[,value]),0xB ParamValue}"
+    "0x1fd Sensor48,0x8 Fault,0x9 Heartbeat,0xA ParamReq(op,id[,value]),0xB ParamValue,",
+    "0xC Hello(version:u16,schema:u32,nonce:u16),0xD HelloAckA(version:u16,schema:u32,",
+    "tick_rate_hz:u16),0xE HelloAckB(capabilities:u32,nonce:u32)}"
 );
 
 /// 32-bit FNV-1a (offset basis 0x811C9DC5, prime 0x01000193) of `bytes`, usable in `const`.

@@ -217,3 +217,23 @@ fn handshake_checks() {
     };
     assert_eq!(bad_hello.check(), Err(Error::SchemaMismatch));
 }
+
+#[test]
+fn can_handshake_frames_match_golden_bytes() {
+    let base = 0x120;
+    let hello = Hello::new(0xBEEF);
+    let f = can_encode_hello(&hello, base).unwrap();
+    assert_eq!((f.id, f.data()), (0x12C, &vector("can.hello")[..]));
+    assert_eq!(can_decode_hello(&f, base).unwrap(), hello);
+    let ack = HelloAck::answer(&hello, 1000, 0x0F);
+    let [a, b] = can_encode_hello_ack(&ack, base).unwrap();
+    assert_eq!((a.id, a.data()), (0x12D, &vector("can.hello_ack.a")[..]));
+    assert_eq!((b.id, b.data()), (0x12E, &vector("can.hello_ack.b")[..]));
+    assert_eq!(can_decode_hello_ack(&a, &b, base).unwrap(), ack);
+    assert_eq!(can_decode_hello_ack(&b, &a, base), Err(Error::BadCanId));
+    // a 32-bit nonce has no CAN layout
+    assert_eq!(
+        can_encode_hello(&Hello::new(0x1_0000), base),
+        Err(Error::BadValue)
+    );
+}

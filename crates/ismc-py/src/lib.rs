@@ -10,6 +10,8 @@ use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
+mod link;
+
 create_exception!(
     _core,
     ConfigError,
@@ -309,6 +311,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(discretize, m)?)?;
     m.add_function(wrap_pyfunction!(torque_to_duty, m)?)?;
     m.add("ConfigError", m.py().get_type::<ConfigError>())?;
+    link::register(m)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())
 }

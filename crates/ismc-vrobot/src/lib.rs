@@ -1,0 +1,310 @@
+//! # ismc-vrobot
+//!
+//! The virtual robot: the real `firmware-bridge` state machine (handshake,
+//! watchdog, failsafe, fallback balance loop) running on simulated peripherals
+//! ([`SimBoard`]) over the `ismc-sim` plant, sensor and motor models. It takes
+//! the host's bytes and returns the MCU's bytes one tick at a time, so a pty or
+//! slcan server can put it behind a real byte path, and it keeps its own record
+//! of ground truth and of the firmware's state changes.
+
+#![warn(missing_docs)]
+
+use firmware_bridge::{Board, Firmware, FirmwareConfig, FirmwareError, ImuReading, MotorOutput};
+use ismc_proto::{status, FailsafeMode};
+use ismc_sim::actuator::{DcMotorModel, WheelDrive};
+use ismc_sim::plant::{Plant, PlantInput};
+use ismc_sim::rng::Rng;
+use ismc_sim::sensors::SensorModel;
+use ismc_sim::{Scenario, ScenarioError};
+
+/// Simulated peripherals: encoders, IMU and battery read from the plant;
+/// H-bridges into the DC-motor model.
+#[derive(Debug, Clone)]
+pub struct SimBoard {
+    /// The true robot.
+    pub plant: Plant,
+    sensors: SensorModel,
+    motors: DcMotorModel,
+    rng: Rng,
+    applied: PlantInput,
+    /// Time since the robot was released [s].
+    pub time_s: f64,
+    /// True while the robot is held still (before the first arming).
+    pub held: bool,
+    cache: Option<ismc_core::SensorSample>,
+    drive_log: [MotorOutput; 2],
+}
+
+impl SimBoard {
+    fn sample(&mut self) -> ismc_core::SensorSample {
+        if let Some(s) = self.cache {
+            return s;
+        }
+        let s = self.sensors.sample(
+            &mut self.rng,
+            &self.plant,
+            self.time_s,
+            &self.applied,
+            self.motors.battery_v,
+            self.held,
+        );
+        self.cache = Some(s);
+        s
+    }
+
+    /// The outputs the firmware applied last `[left, right]`.
+    pub fn last_outputs(&self) -> [MotorOutput; 2] {
+        self.drive_log
+    }
+}
+
+fn f32x3(v: [f64; 3]) -> [f32; 3] {
+    [v[0] as f32, v[1] as f32, v[2] as f32]
+}
+
+impl Board for SimBoard {
+    fn encoders(&mut self) -> [i32; 2] {
+        self.cache = None;
+        self.sample().encoder_counts
+    }
+    fn imu(&mut self) -> Option<ImuReading> {
+        let s = self.sample();
+        Some(ImuReading {
+            gyro_rad_s: f32x3(s.gyro_rad_s),
+            accel_mps2: f32x3(s.accel_mps2),
+        })
+    }
+    fn battery_volts(&mut self) -> f32 {
+        self.sample().battery_v as f32
+    }
+    fn drive(&mut self, left: MotorOutput, right: MotorOutput) -> bool {
+        let map = |o: MotorOutput| match o {
+            MotorOutput::Coast => WheelDrive::Coast,
+            MotorOutput::Brake => WheelDrive::Brake,
+            MotorOutput::Duty(d) => WheelDrive::Duty(f64::from(d)),
+        };
+        self.applied = self.motors.input([map(left), map(right)]);
+        self.drive_log = [left, right];
+        true
+    }
+}
+
+/// A change of the firmware's status or fault bits, as the virtual robot saw it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Event {
+    /// MCU tick.
+    pub tick: u64,
+    /// Status bits after the change (`ismc_proto::status`).
+    pub status: u16,
+    /// Latched fault bits after the change.
+    pub faults: u16,
+}
+
+/// Ground truth, one row per tick.
+#[derive(Debug, Clone, Default)]
+pub struct Truth {
+    /// MCU tick.
+    pub tick: Vec<u64>,
+    /// Time since release [s] (0 while held).
+    pub time_s: Vec<f64>,
+    /// True state at the start of the tick.
+    pub states: Vec<[f64; 4]>,
+    /// Duty the firmware applied (0 for coast/brake) `[left, right]`.
+    pub duty: Vec<[f64; 2]>,
+    /// Status bits.
+    pub status: Vec<u16>,
+    /// Fault bits.
+    pub faults: Vec<u16>,
+}
+
+/// Virtual-robot options beyond the scenario.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct VirtualRobotOptions {
+    /// What the firmware does when the host goes silent.
+    pub failsafe: FailsafeMode,
+    /// Ticks without a valid command before the failsafe acts.
+    pub watchdog_ticks: u32,
+    /// Hold the robot still at its initial pose until the first arming.
+    pub hold_until_armed: bool,
+}
+
+impl Default for VirtualRobotOptions {
+    fn default() -> Self {
+        Self {
+            failsafe: FailsafeMode::Balance,
+            watchdog_ticks: 50,
+            hold_until_armed: true,
+        }
+    }
+}
+
+/// Why a virtual robot could not be built.
+#[derive(Debug, Clone, PartialEq)]
+pub enum VirtualRobotError {
+    /// The scenario was refused.
+    Scenario(ScenarioError),
+    /// The firmware configuration was refused.
+    Firmware(FirmwareError),
+}
+
+impl core::fmt::Display for VirtualRobotError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self {
+            VirtualRobotError::Scenario(e) => write!(f, "{e}"),
+            VirtualRobotError::Firmware(e) => write!(f, "firmware configuration refused: {e:?}"),
+        }
+    }
+}
+
+/// The firmware on simulated peripherals over the SIL plant.
+pub struct VirtualRobot {
+    fw: Firmware<SimBoard>,
+    period_s: f64,
+    substeps: u32,
+    fall_angle_rad: f64,
+    hold_until_armed: bool,
+    ticks: u64,
+    released_at: Option<u64>,
+    fallen_at: Option<u64>,
+    truth: Truth,
+    events: Vec<Event>,
+    last: (u16, u16),
+}
+
+impl VirtualRobot {
+    /// Build from a scenario: its true plant, sensors and DC motors, and its
+    /// model, estimator and drive mapping for the firmware's fallback loop.
+    pub fn new(sc: &Scenario, opts: VirtualRobotOptions) -> Result<Self, VirtualRobotError> {
+        sc.validate().map_err(VirtualRobotError::Scenario)?;
+        let motors = sc.motor_model().ok_or_else(|| {
+            VirtualRobotError::Scenario(ScenarioError {
+                key: "actuator".into(),
+                message: "the virtual robot drives DC motors: use actuator = \"dc_motor\"".into(),
+            })
+        })?;
+        let sensors = sc.sensor_model().ok_or_else(|| {
+            VirtualRobotError::Scenario(ScenarioError {
+                key: "sensors".into(),
+                message: "the virtual robot has real sensors: use sensors = \"modelled\"".into(),
+            })
+        })?;
+        let rate = (1.0 / sc.period_s).round();
+        let mut cfg = FirmwareConfig {
+            tick_rate_hz: rate as u32,
+            watchdog_ticks: opts.watchdog_ticks,
+            failsafe_mode: opts.failsafe,
+            tilt_limit_rad: sc.safety.tilt_limit_rad as f32,
+            duty_max: sc.drive.duty_max as f32,
+            gyro_calibration_ticks: sc.calibration_ticks(),
+            model: sc.model,
+            estimator: sc.estimator,
+            drive: sc.drive,
+            ..FirmwareConfig::default()
+        };
+        cfg.fallback.gains = sc.controller.gains;
+        let board = SimBoard {
+            plant: Plant::new(&sc.plant),
+            sensors,
+            motors,
+            rng: Rng::new(sc.seed),
+            applied: PlantInput::default(),
+            time_s: 0.0,
+            held: opts.hold_until_armed,
+            cache: None,
+            drive_log: [MotorOutput::Coast; 2],
+        };
+        let fw = Firmware::new(board, cfg).map_err(VirtualRobotError::Firmware)?;
+        Ok(Self {
+            fw,
+            period_s: sc.period_s,
+            substeps: sc.substeps,
+            fall_angle_rad: sc.plant.fall_angle_rad,
+            hold_until_armed: opts.hold_until_armed,
+            ticks: 0,
+            released_at: None,
+            fallen_at: None,
+            truth: Truth::default(),
+            events: Vec::new(),
+            last: (0, 0),
+        })
+    }
+
+    /// One MCU tick: the firmware reads the simulated sensors, consumes `rx`
+    /// (bytes from the host), drives the motors and appends its frames to `tx`;
+    /// then the plant advances one period.
+    pub fn tick(&mut self, rx: &[u8], tx: &mut Vec<u8>) {
+        let now_us = ((self.ticks as f64) * self.period_s * 1e6).round() as u64 as u32;
+        let state = {
+            let s = self.fw.board().plant.state;
+            [s[0], s[1], s[2], s[3]]
+        };
+        let time_s = self.fw.board().time_s;
+        self.fw
+            .tick(now_us, rx, &mut |f: &[u8]| tx.extend_from_slice(f));
+        let st = self.fw.status();
+        let faults = self.fw.faults();
+        if (st, faults) != self.last {
+            self.events.push(Event {
+                tick: self.ticks,
+                status: st,
+                faults,
+            });
+            self.last = (st, faults);
+        }
+        let board = self.fw.board_mut();
+        if board.held && (st & status::ARMED != 0 || !self.hold_until_armed) {
+            board.held = false;
+            self.released_at = Some(self.ticks);
+        }
+        let outputs = board.last_outputs();
+        let duty = outputs.map(|o| match o {
+            MotorOutput::Duty(d) => f64::from(d),
+            _ => 0.0,
+        });
+        if !board.held && self.fallen_at.is_none() {
+            let t = board.time_s;
+            let input = board.applied;
+            board.plant.advance(t, self.period_s, self.substeps, &input);
+            board.time_s += self.period_s;
+            if board.plant.check_fallen(self.fall_angle_rad) {
+                self.fallen_at = Some(self.ticks);
+            }
+        }
+        self.truth.tick.push(self.ticks);
+        self.truth.time_s.push(time_s);
+        self.truth.states.push(state);
+        self.truth.duty.push(duty);
+        self.truth.status.push(st);
+        self.truth.faults.push(faults);
+        self.ticks += 1;
+    }
+
+    /// Control period [s].
+    pub fn period_s(&self) -> f64 {
+        self.period_s
+    }
+    /// Ticks run so far.
+    pub fn ticks(&self) -> u64 {
+        self.ticks
+    }
+    /// Tick at which the robot was released (first armed), if it was.
+    pub fn released_at(&self) -> Option<u64> {
+        self.released_at
+    }
+    /// Tick at which the body hit the ground, if it did.
+    pub fn fallen_at(&self) -> Option<u64> {
+        self.fallen_at
+    }
+    /// Ground truth so far.
+    pub fn truth(&self) -> &Truth {
+        &self.truth
+    }
+    /// Status and fault changes so far.
+    pub fn events(&self) -> &[Event] {
+        &self.events
+    }
+    /// The firmware (read-only).
+    pub fn firmware(&self) -> &Firmware<SimBoard> {
+        &self.fw
+    }
+}
