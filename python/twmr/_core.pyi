@@ -5,6 +5,7 @@ Python package builds it (see :mod:`twmr.scenario`). Errors raise :class:`Config
 ``args == (key, message)``.
 """
 
+from collections.abc import Sequence
 from typing import Any, final
 
 import numpy.typing as npt
@@ -21,7 +22,21 @@ __all__ = [
     "torque_to_duty",
     "ConfigError",
     "__version__",
+    "encode_frame",
+    "can_encode_message",
+    "FrameDecoder",
+    "CanDecoder",
+    "VirtualRobot",
+    "HostLoop",
+    "PROTOCOL_VERSION",
+    "SCHEMA_HASH",
 ]
+
+PROTOCOL_VERSION: int
+SCHEMA_HASH: int
+
+_Message = dict[str, Any]
+_CanFrame = tuple[int, list[int] | bytes, bool]
 
 _Vec4 = tuple[float, float, float, float]
 
@@ -103,3 +118,109 @@ def torque_to_duty(
 ) -> dict[str, Any]:
     """Map a torque [N m] to PWM duty: ``wheel_torque_nm``, ``voltage_v``, ``duty``,
     ``counts``, ``saturated``."""
+
+def encode_frame(msg: _Message, seq: int) -> bytes:
+    """Encode one protocol message (dict with ``"type"``) as a serial frame: COBS of
+    ``payload, seq, CRC-32C``, then 0x00 (firmware-bridge/PROTOCOL.md)."""
+
+def can_encode_message(msg: _Message, base_id: int = 0x100, fd: bool = False) -> list[_CanFrame]:
+    """Encode one message as CAN frames ``(id, data, is_fd)`` of node ``base_id``."""
+
+@final
+class FrameDecoder:
+    """Streaming serial-frame decoder; resyncs on the next 0x00 after any bad byte."""
+
+    def __new__(cls) -> FrameDecoder: ...
+    def feed(self, data: bytes) -> list[tuple[int, _Message]]:
+        """Feed received bytes; returns the ``(seq, message)`` pairs they completed."""
+    def stats(self) -> dict[str, int]:
+        """``frames_ok``, ``crc_errors``, ``framing_errors``, ``payload_errors``, ``overruns``."""
+
+@final
+class CanDecoder:
+    """CAN receiver for one node: reassembles split sensors and two-part hello acks."""
+
+    def __new__(cls, base_id: int = 0x100) -> CanDecoder: ...
+    def push(
+        self, arbitration_id: int, data: bytes | list[int], fd: bool = False
+    ) -> _Message | None:
+        """Push one received frame; a message when one is complete."""
+    @property
+    def rejected(self) -> int:
+        """Frames rejected so far."""
+
+@final
+class VirtualRobot:
+    """The firmware-bridge logic on simulated peripherals over the SIL plant.
+
+    Parameters
+    ----------
+    scenario_json : str
+        A resolved scenario with ``actuator = dc_motor`` and ``sensors = modelled``.
+    failsafe : {"coast", "brake", "balance"}
+        What the firmware does when the host goes silent.
+    watchdog_ticks : int
+        Ticks without a valid command before the failsafe acts.
+    hold_until_armed : bool
+        Hold the robot still at its initial pose until the first arming.
+    can_base_id : int
+        CAN node base id for :meth:`tick_can`.
+    can_fd : bool
+        Send the sensor as one CAN FD frame.
+    """
+
+    def __new__(
+        cls,
+        scenario_json: str,
+        failsafe: str = "balance",
+        watchdog_ticks: int = 50,
+        hold_until_armed: bool = True,
+        can_base_id: int = 0x100,
+        can_fd: bool = False,
+    ) -> VirtualRobot: ...
+    def tick(self, rx: bytes) -> bytes:
+        """One MCU tick over the serial protocol: host bytes in, MCU bytes out."""
+    def tick_can(self, rx: Sequence[_CanFrame]) -> list[_CanFrame]:
+        """One MCU tick over CAN: host frames in, MCU frames out."""
+    @property
+    def period_s(self) -> float:
+        """Control period [s]."""
+    @property
+    def ticks(self) -> int:
+        """Ticks run so far."""
+    @property
+    def released_at(self) -> int | None:
+        """Tick at which the robot was first armed and released."""
+    @property
+    def fallen_at(self) -> int | None:
+        """Tick at which the body hit the ground."""
+    @property
+    def status(self) -> int:
+        """Firmware status bits now."""
+    @property
+    def faults(self) -> int:
+        """Latched fault bits now."""
+    def truth(self) -> dict[str, Any]:
+        """Ground truth: ``tick``, ``time_s``, ``states`` (n, 4), ``duty`` (n, 2), ``status``,
+        ``faults``, ``released_at``, ``fallen_at``."""
+    def events(self) -> list[dict[str, int]]:
+        """Status and fault changes: ``tick``, ``status``, ``faults``."""
+
+@final
+class HostLoop:
+    """The host side of the balance loop (estimator, reference, controller, duty, safety)."""
+
+    def __new__(cls, scenario_json: str) -> HostLoop: ...
+    def calibrate(self, gyro_pitch_rad_s: float) -> None:
+        """Add one still gyro pitch sample [rad/s] to the start-up calibration."""
+    def finish_calibration(self) -> float | None:
+        """Use the calibrated gyro bias; returns it [rad/s]."""
+    def reset(self) -> None:
+        """Start again (new sliding integral, estimator origin)."""
+    def clear_faults(self) -> None:
+        """Clear latched host-side faults."""
+    def step(
+        self, t_s: float, sensor: _Message
+    ) -> tuple[float, float, float, float, float, float, int, _Vec4]:
+        """One tick from a sensor message: ``(duty_left, duty_right, u, u0, u1, sigma, faults,
+        estimate)``."""

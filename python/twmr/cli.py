@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 
 from . import design
 
@@ -94,6 +95,84 @@ def cmd_scenarios(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_virtual_robot(args: argparse.Namespace) -> int:
+    from . import scenario, vrobot
+
+    sc = scenario.load(args.scenario, list(args.set or []))
+
+    def announce(line: str) -> None:
+        print(line, flush=True)
+
+    res = vrobot.serve(
+        sc,
+        link=args.link,
+        mode=args.mode,
+        failsafe=args.failsafe,
+        watchdog_ticks=args.watchdog_ticks,
+        can_base_id=args.can_base_id,
+        max_ticks=args.max_ticks,
+        duration_s=args.duration_s,
+        idle_timeout_s=args.idle_timeout_s,
+        record_path=args.record,
+        announce=announce,
+    )
+    print(f"stopped after {res.ticks} ticks ({res.reason})", flush=True)
+    if res.record_path is not None:
+        print(f"record {res.record_path}", flush=True)
+    return 0
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from . import _core, runtime, scenario
+    from .link import CanLink, SerialLink, check_rate
+
+    sc = runtime.robot_scenario(scenario.load(args.scenario, list(args.set or [])))
+    link: runtime.MessageLink
+    if args.serial:
+        per_tick = 56 + 15  # sensor frame + command frame [bytes], PROTOCOL.md section 2
+        check_rate(args.baud, per_tick, 1.0 / sc.period_s)
+        port = SerialLink(args.serial, baudrate=args.baud, timeout_s=0.001)
+        if port.latency_warning:
+            print(f"twmr: warning: {port.latency_warning}", file=sys.stderr)
+        link = runtime.SerialMessageLink(port)
+    elif args.slcan:
+        bus = CanLink(args.slcan, interface="slcan", bitrate=args.can_bitrate, sleep_after_open=0)
+        link = runtime.CanMessageLink(bus, base_id=args.can_base_id)
+    else:
+        robot = _core.VirtualRobot(sc.to_json())
+        link = runtime.LoopbackLink(robot)
+    host = runtime.Host(sc, link)
+    with link:
+        ack = host.handshake()
+        print(
+            f"connected: protocol {ack['protocol_version']}, MCU tick rate "
+            f"{ack['tick_rate_hz']} Hz, capabilities 0x{ack['capabilities']:x}",
+            flush=True,
+        )
+        rec = host.run(int(round(args.duration_s / sc.period_s)))
+    arrays = rec.arrays()
+    if len(arrays["u"]):
+        print(
+            f"ran {len(arrays['u'])} ticks; max|u| = {np.max(np.abs(arrays['u'])):.3f} N m, "
+            f"final estimate x = {arrays['estimate'][-1, 0]:+.4f} m, "
+            f"theta = {arrays['estimate'][-1, 2]:+.4f} rad",
+            flush=True,
+        )
+    for m in rec.messages:
+        if m["type"] == "fault":
+            print(f"fault at tick {m['tick']}: {m['description']}", flush=True)
+    if args.record:
+        path = Path(args.record)
+        tmp = path.with_name(path.name + ".part.npz")
+        with tmp.open("wb") as fh:
+            np.savez(fh, **arrays)  # type: ignore[arg-type]
+        tmp.replace(path)
+        print(f"record {path}", flush=True)
+    return 0
+
+
 def _model(items: Sequence[str] | None) -> design.RobotModel:
     values: dict[str, float] = {}
     for item in items or []:
@@ -148,6 +227,36 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--csv", metavar="OUT.csv", help="write every tick as CSV")
     s.set_defaults(func=cmd_sim)
 
+    v = sub.add_parser(
+        "virtual-robot",
+        help="serve a virtual robot (firmware + SIL plant) on a pseudo-terminal",
+    )
+    v.add_argument("scenario", help="preset name or TOML file (run with DC motors, real sensors)")
+    v.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario key")
+    v.add_argument("--link", choices=["serial", "slcan"], default="serial")
+    v.add_argument("--mode", choices=["lockstep", "realtime"], default="lockstep")
+    v.add_argument("--failsafe", choices=["coast", "brake", "balance"], default="balance")
+    v.add_argument("--watchdog-ticks", type=int, default=50)
+    v.add_argument("--can-base-id", type=lambda s: int(s, 0), default=0x100)
+    v.add_argument("--max-ticks", type=int)
+    v.add_argument("--duration-s", type=float, help="stop after this much robot time [s]")
+    v.add_argument("--idle-timeout-s", type=float, default=10.0, help="lockstep: stop when idle")
+    v.add_argument("--record", metavar="OUT.npz", help="write ground truth and events here")
+    v.set_defaults(func=cmd_virtual_robot)
+
+    r = sub.add_parser("run", help="run the host balance loop against a robot")
+    r.add_argument("scenario", help="preset name or TOML file: the controller and the robot model")
+    r.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario key")
+    where = r.add_mutually_exclusive_group()
+    where.add_argument("--serial", metavar="DEV", help="serial device (/dev/ttyACM0, /dev/pts/N)")
+    where.add_argument("--slcan", metavar="DEV", help="slcan adapter device (python-can)")
+    r.add_argument("--baud", type=int, default=921600)
+    r.add_argument("--can-bitrate", type=int, default=1_000_000)
+    r.add_argument("--can-base-id", type=lambda s: int(s, 0), default=0x100)
+    r.add_argument("--duration-s", type=float, default=10.0, help="run time after arming [s]")
+    r.add_argument("--record", metavar="OUT.npz", help="write what the host did")
+    r.set_defaults(func=cmd_run)
+
     s = sub.add_parser("scenarios", help="list the shipped scenario presets")
     s.set_defaults(func=cmd_scenarios)
 
@@ -171,15 +280,19 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``twmr`` command. Returns the exit status (2 for bad input)."""
+    from .link import LinkError
     from .scenario import ScenarioError
 
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
         return int(args.func(args))
-    except (ScenarioError, design.DesignError) as exc:
+    except (ScenarioError, design.DesignError, ValueError) as exc:
         print(f"twmr: error: {exc}", file=sys.stderr)
         return 2
+    except LinkError as exc:
+        print(f"twmr: link error: {exc}", file=sys.stderr)
+        return 3
     except BrokenPipeError:
         return 0
 

@@ -1,0 +1,70 @@
+"""Transport layer: raw bytes and raw CAN frames between processes and devices.
+
+No protocol codec lives here (framing and messages are done in Rust); this package moves
+bytes over serial ports and pseudo-terminals, CAN frames through python-can (including an
+slcan adapter served on a pty, so host and virtual robot talk over real byte paths), checks
+link budgets, and times fixed-rate loops.
+
+Modules
+-------
+pty
+    :func:`open_pty`: pseudo-terminal pairs.
+serial_link
+    :class:`SerialLink` (pyserial), :func:`check_latency_timer`, serial link budget.
+slcan_server
+    :class:`SlcanServer`: the adapter side of the slcan protocol on a pty master.
+can_link
+    :class:`CanLink` (python-can), CAN bus budget with worst-case bit stuffing.
+ticker
+    :class:`Ticker`: absolute-deadline loop timing.
+
+pyserial and python-can are imported only when a :class:`SerialLink` or :class:`CanLink`
+is created.
+"""
+
+from __future__ import annotations
+
+from .can_frame import CAN_FD_LENGTHS, CanFrame
+from .can_link import (
+    CanLink,
+    can_classic_frame_bits,
+    can_fd_frame_bits,
+    can_frame_time_s,
+    check_rate_can,
+    max_tick_rate_hz_can,
+)
+from .errors import LinkBudgetError, LinkError
+from .pty import PtyPair, open_pty
+from .serial_link import (
+    SerialLink,
+    check_latency_timer,
+    check_rate,
+    max_tick_rate_hz,
+)
+from .slcan_server import SlcanServer, SlcanStats, encode_frame
+from .ticker import Ticker, TickInfo, TickStats
+
+__all__ = [
+    "CAN_FD_LENGTHS",
+    "CanFrame",
+    "CanLink",
+    "LinkBudgetError",
+    "LinkError",
+    "PtyPair",
+    "SerialLink",
+    "SlcanServer",
+    "SlcanStats",
+    "TickInfo",
+    "TickStats",
+    "Ticker",
+    "can_classic_frame_bits",
+    "can_fd_frame_bits",
+    "can_frame_time_s",
+    "check_latency_timer",
+    "check_rate",
+    "check_rate_can",
+    "encode_frame",
+    "max_tick_rate_hz",
+    "max_tick_rate_hz_can",
+    "open_pty",
+]

@@ -1,0 +1,413 @@
+"""The host runtime: the balance loop on the host side of the robot link.
+
+The MCU (or the virtual robot) owns the clock. Each tick it sends a ``sensor`` message; the host
+estimates the state, runs the reference, the ISMC/LQR law, the torque-to-duty mapping and its
+safety checks (all in the Rust core, :class:`twmr._core.HostLoop`), and answers with one
+``command`` message. The same :class:`Host` runs over a serial port (pyserial), over CAN
+(python-can, e.g. ``slcan``), or in-process against a :class:`twmr._core.VirtualRobot`;
+picking the back end is the only difference.
+
+Protocol messages are dicts, encoded and decoded by the Rust protocol crate through the bindings
+(:func:`twmr._core.encode_frame`, :class:`twmr._core.FrameDecoder`,
+:func:`twmr._core.can_encode_message`, :class:`twmr._core.CanDecoder`).
+"""
+
+from __future__ import annotations
+
+import random
+import time
+from abc import ABC, abstractmethod
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from . import _core
+from .link import LinkError
+from .scenario import Scenario
+
+# status bits (ismc_proto::status)
+ARMED = 1 << 0
+HANDSHAKE_DONE = 1 << 1
+FAILSAFE_ACTIVE = 1 << 2
+FALLBACK_BALANCING = 1 << 3
+CALIBRATING = 1 << 4
+FAULT_LATCHED = 1 << 5
+# command flags (ismc_proto::cmd_flags)
+FLAG_ARM = 1 << 0
+FLAG_CLEAR_FAULTS = 1 << 1
+
+Message = dict[str, Any]
+
+
+class HandshakeError(LinkError):
+    """The MCU did not answer the handshake, or answered with another protocol."""
+
+
+class MessageLink(ABC):
+    """A bidirectional link that carries protocol messages."""
+
+    @abstractmethod
+    def send(self, msg: Message) -> None:
+        """Send one message."""
+
+    @abstractmethod
+    def receive(self, timeout_s: float) -> list[Message]:
+        """Messages that arrived, waiting at most ``timeout_s`` [s] for the first."""
+
+    def close(self) -> None:  # noqa: B027 - optional hook
+        """Release the link."""
+
+    def __enter__(self) -> MessageLink:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class SerialMessageLink(MessageLink):
+    """Messages over a byte stream (COBS + CRC-32C frames, see firmware-bridge/PROTOCOL.md).
+
+    Parameters
+    ----------
+    transport : object
+        Anything with ``write(bytes)``, ``read_available() -> bytes`` and
+        ``read(n, timeout_s) -> bytes``, e.g. :class:`twmr.link.SerialLink`.
+    """
+
+    def __init__(self, transport: Any) -> None:
+        self.transport = transport
+        self.decoder = _core.FrameDecoder()
+        self._seq = 0
+
+    def send(self, msg: Message) -> None:
+        self.transport.write(_core.encode_frame(msg, self._seq))
+        self._seq = (self._seq + 1) & 0xFF
+
+    def receive(self, timeout_s: float) -> list[Message]:
+        deadline = time.monotonic() + timeout_s
+        while True:
+            data = self.transport.read_available()
+            if not data:
+                data = self.transport.read(1, max(0.0, deadline - time.monotonic()))
+                if data:
+                    data += self.transport.read_available()
+            out = [m for _, m in self.decoder.feed(data)] if data else []
+            # a part of a frame is not a message: keep reading until one completes
+            if out or time.monotonic() >= deadline:
+                return out
+
+    def close(self) -> None:
+        self.transport.close()
+
+
+class CanMessageLink(MessageLink):
+    """Messages over CAN frames of one node (the ID map of firmware-bridge/PROTOCOL.md).
+
+    Parameters
+    ----------
+    bus : object
+        Anything with ``send_frame(CanFrame)`` and ``recv(timeout_s) -> CanFrame | None``,
+        e.g. :class:`twmr.link.CanLink`.
+    base_id : int
+        The node's base identifier (a multiple of 16).
+    fd : bool
+        Use the CAN FD layout (the sensor in one 48-byte frame).
+    """
+
+    def __init__(self, bus: Any, base_id: int = 0x100, fd: bool = False) -> None:
+        from .link import CanFrame
+
+        self._frame = CanFrame
+        self.bus = bus
+        self.base_id = base_id
+        self.fd = fd
+        self.decoder = _core.CanDecoder(base_id)
+
+    def send(self, msg: Message) -> None:
+        for arb, data, is_fd in _core.can_encode_message(msg, self.base_id, self.fd):
+            self.bus.send_frame(self._frame(arb, bytes(data), is_fd=is_fd))
+
+    def receive(self, timeout_s: float) -> list[Message]:
+        deadline = time.monotonic() + timeout_s
+        out: list[Message] = []
+        while True:
+            frame = self.bus.recv(max(0.0, deadline - time.monotonic()))
+            while frame is not None:
+                m = self.decoder.push(frame.arbitration_id, bytes(frame.data), frame.is_fd)
+                if m is not None:
+                    out.append(m)
+                frame = self.bus.recv(0.0)
+            # the parts of a split sensor arrive one by one: wait for a whole message
+            if out or time.monotonic() >= deadline:
+                return out
+
+    def close(self) -> None:
+        self.bus.close()
+
+
+class LoopbackLink(MessageLink):
+    """In-process lock-step link to a :class:`twmr._core.VirtualRobot`: every message sent
+    makes the robot run one tick with it; what the robot sends back is received next.
+
+    This is the in-process simulation the pty and slcan paths are compared against: the same
+    firmware, plant and host code, with no byte path in between.
+    """
+
+    def __init__(self, robot: Any, via_can: bool = False, base_id: int = 0x100) -> None:
+        self.robot = robot
+        self.via_can = via_can
+        self.base_id = base_id
+        self.decoder = _core.FrameDecoder()
+        self.can_decoder = _core.CanDecoder(base_id)
+        self._pending: list[Message] = []
+        self._seq = 0
+
+    def send(self, msg: Message) -> None:
+        if self.via_can:
+            frames = _core.can_encode_message(msg, self.base_id, False)
+            for arb, data, fd in self.robot.tick_can(frames):
+                m = self.can_decoder.push(arb, bytes(data), fd)
+                if m is not None:
+                    self._pending.append(m)
+        else:
+            out = self.robot.tick(_core.encode_frame(msg, self._seq))
+            self._seq = (self._seq + 1) & 0xFF
+            self._pending.extend(m for _, m in self.decoder.feed(out))
+
+    def receive(self, timeout_s: float) -> list[Message]:
+        out, self._pending = self._pending, []
+        return out
+
+
+@dataclass
+class HostRecord:
+    """What the host saw and did, one row per answered sensor message.
+
+    Attributes
+    ----------
+    tick : list of int
+        MCU tick of the sensor message.
+    time_s : list of float
+        Controller time since arming [s] (0 before).
+    estimate : list of tuple
+        The host's state estimate ``[x, xdot, theta, thetadot]``.
+    u : list of float
+        Torque command [N m].
+    sigma : list of float
+        Sliding variable.
+    duty : list of tuple
+        Duty sent ``(left, right)``.
+    status : list of int
+        MCU status bits in the sensor message.
+    faults : list of int
+        Host-side latched faults.
+    messages : list of dict
+        Every non-sensor message received (hello_ack, fault, param_value, heartbeat).
+    """
+
+    tick: list[int] = field(default_factory=list)
+    time_s: list[float] = field(default_factory=list)
+    estimate: list[tuple[float, float, float, float]] = field(default_factory=list)
+    u: list[float] = field(default_factory=list)
+    sigma: list[float] = field(default_factory=list)
+    duty: list[tuple[float, float]] = field(default_factory=list)
+    status: list[int] = field(default_factory=list)
+    faults: list[int] = field(default_factory=list)
+    messages: list[Message] = field(default_factory=list)
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The record as numpy arrays."""
+        return {
+            "tick": np.asarray(self.tick, dtype=np.int64),
+            "time_s": np.asarray(self.time_s),
+            "estimate": np.asarray(self.estimate).reshape(-1, 4),
+            "u": np.asarray(self.u),
+            "sigma": np.asarray(self.sigma),
+            "duty": np.asarray(self.duty).reshape(-1, 2),
+            "status": np.asarray(self.status, dtype=np.int64),
+            "faults": np.asarray(self.faults, dtype=np.int64),
+        }
+
+
+class Host:
+    """The host side of the balance loop.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        Designer's model, controller, reference, drive mapping, estimator and limits.
+    link : MessageLink
+        Where the MCU is.
+    nonce : int, optional
+        Handshake nonce (16 bits, so it also fits the CAN layout); random by default.
+    """
+
+    def __init__(self, scenario: Scenario, link: MessageLink, nonce: int | None = None) -> None:
+        self.scenario = scenario
+        self.link = link
+        self.loop = _core.HostLoop(scenario.to_json())
+        self.period_s = scenario.period_s
+        self.nonce = random.randrange(1, 1 << 16) if nonce is None else nonce
+        self.record = HostRecord()
+        self.hello_ack: Message | None = None
+        self._seq = 0
+        self._calibrated = False
+        self._armed_tick: int | None = None
+        self._inbox: list[Message] = []
+
+    def _receive(self, timeout_s: float) -> list[Message]:
+        if self._inbox:
+            out, self._inbox = self._inbox, []
+            return out
+        return self.link.receive(timeout_s)
+
+    def handshake(self, timeout_s: float = 2.0, retries: int = 5) -> Message:
+        """Send ``hello`` until a matching ``hello_ack`` arrives.
+
+        Raises
+        ------
+        HandshakeError
+            With both protocol versions and schema hashes when the MCU speaks another
+            protocol, or when nothing answers.
+        """
+        hello = {
+            "type": "hello",
+            "protocol_version": _core.PROTOCOL_VERSION,
+            "schema_hash": _core.SCHEMA_HASH,
+            "nonce": self.nonce,
+        }
+        for _ in range(retries):
+            self.link.send(hello)
+            msgs = self._receive(timeout_s / retries)
+            for i, msg in enumerate(msgs):
+                if msg["type"] == "hello_ack" and msg["nonce"] == self.nonce:
+                    if (msg["protocol_version"], msg["schema_hash"]) != (
+                        _core.PROTOCOL_VERSION,
+                        _core.SCHEMA_HASH,
+                    ):
+                        raise HandshakeError(
+                            "the MCU speaks protocol "
+                            f"{msg['protocol_version']} (schema 0x{msg['schema_hash']:08x}); "
+                            f"this host speaks {_core.PROTOCOL_VERSION} "
+                            f"(schema 0x{_core.SCHEMA_HASH:08x}): flash matching firmware"
+                        )
+                    self.hello_ack = msg
+                    self._inbox = msgs[i + 1 :]
+                    return msg
+                self._on_other(msg)
+        raise HandshakeError(f"no hello_ack within {timeout_s} s: is the MCU connected and on?")
+
+    def _on_other(self, msg: Message) -> None:
+        if msg["type"] != "sensor":
+            self.record.messages.append(msg)
+
+    def _command(self, duty: tuple[float, float], flags: int) -> None:
+        self.link.send({"type": "command", "seq": self._seq, "duty": list(duty), "flags": flags})
+        self._seq = (self._seq + 1) & 0xFFFF
+
+    def on_sensor(self, msg: Message, answer: bool = True) -> None:
+        """Step the loop with one sensor message and (if ``answer``) send its command."""
+        status = int(msg["status"])
+        tick = int(msg["tick"])
+        if status & CALIBRATING or not status & HANDSHAKE_DONE:
+            # the robot is held still while the MCU calibrates: calibrate the host gyro too
+            self.loop.calibrate(float(msg["gyro"][1]))
+            if answer:
+                self._command((0.0, 0.0), 0)
+            return
+        if not self._calibrated:
+            self.loop.finish_calibration()
+            self.loop.reset()
+            self._calibrated = True
+        if self._armed_tick is None:
+            self._armed_tick = tick
+        t = (tick - self._armed_tick) * self.period_s
+        dl, dr, u, _u0, _u1, sigma, faults, est = self.loop.step(t, msg)
+        flags = 0 if faults or status & (FAILSAFE_ACTIVE | FAULT_LATCHED) else FLAG_ARM
+        if answer:
+            self._command((dl, dr), flags)
+        r = self.record
+        r.tick.append(tick)
+        r.time_s.append(t)
+        r.estimate.append(est)
+        r.u.append(u)
+        r.sigma.append(sigma)
+        r.duty.append((dl, dr))
+        r.status.append(status)
+        r.faults.append(faults)
+
+    def run(
+        self,
+        max_ticks: int,
+        timeout_s: float = 1.0,
+        stop: Callable[[Host], bool] | None = None,
+    ) -> HostRecord:
+        """Answer sensor messages until ``max_ticks`` have been answered after arming.
+
+        Parameters
+        ----------
+        max_ticks : int
+            Ticks to run after the robot was armed.
+        timeout_s : float
+            Longest wait for a message [s] before giving up with :class:`LinkError`.
+        stop : callable, optional
+            Called after each tick; returning True ends the run.
+        """
+        if self.hello_ack is None:
+            self.handshake()
+        answered = 0
+        while answered < max_ticks:
+            msgs = self._receive(timeout_s)
+            if not msgs:
+                raise LinkError(f"no message from the MCU for {timeout_s} s")
+            sensors = [m for m in msgs if m["type"] == "sensor"]
+            for msg in msgs:
+                if msg["type"] == "sensor":
+                    # every sample feeds the estimator; only the newest is answered (when the
+                    # host fell behind, older commands would be stale on arrival)
+                    self.on_sensor(msg, answer=msg is sensors[-1])
+                    if self._armed_tick is not None:
+                        answered += 1
+                else:
+                    self._on_other(msg)
+            if stop is not None and stop(self):
+                break
+        return self.record
+
+
+def lockstep_in_process(
+    scenario: Scenario,
+    seconds: float,
+    via_can: bool = False,
+    failsafe: str = "balance",
+    nonce: int = 0x1234,
+) -> tuple[dict[str, Any], HostRecord]:
+    """Run the virtual robot and the host in one process, lock-step, with no byte path.
+
+    Returns
+    -------
+    truth : dict
+        The virtual robot's ground truth (see :meth:`twmr._core.VirtualRobot.truth`) plus
+        ``events``.
+    record : HostRecord
+        What the host did.
+    """
+    robot = _core.VirtualRobot(scenario.to_json(), failsafe=failsafe)
+    host = Host(scenario, LoopbackLink(robot, via_can=via_can), nonce=nonce)
+    host.run(int(round(seconds / scenario.period_s)))
+    truth = robot.truth()
+    truth["events"] = robot.events()
+    return truth, host.record
+
+
+def robot_scenario(scenario: Scenario) -> Scenario:
+    """The scenario as a robot runs it: DC motors and modelled sensors (a virtual or real
+    robot has no ideal-torque actuator and no ideal sensors)."""
+    over = []
+    if scenario.config["actuator"]["kind"] != "dc_motor":
+        over.append("actuator=dc_motor")
+    if scenario.config["sensors"]["kind"] != "modelled":
+        over.append("sensors=modelled")
+    return scenario.with_overrides(over) if over else scenario

@@ -1,0 +1,250 @@
+"""The virtual robot: the firmware-bridge logic over the SIL plant, behind real byte paths (a pty
+with pyserial; slcan on a pty with python-can), in lock-step and in real time."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from twmr import runtime, scenario, sim, vrobot
+from twmr.link import CanLink, SerialLink
+
+FAILSAFE_ACTIVE = runtime.FAILSAFE_ACTIVE
+FALLBACK_BALANCING = runtime.FALLBACK_BALANCING
+ARMED = runtime.ARMED
+
+
+def robot(name: str, *overrides: str) -> scenario.Scenario:
+    return runtime.robot_scenario(scenario.load(name, list(overrides)))
+
+
+class Server:
+    """``twmr virtual-robot`` in a subprocess; ``.device`` is the pty it serves."""
+
+    def __init__(self, tmp: Path, *args: str) -> None:
+        self.record = tmp / "vr.npz"
+        self.proc = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "twmr.cli",
+                "virtual-robot",
+                *args,
+                "--record",
+                str(self.record),
+            ],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            stdin=subprocess.DEVNULL,
+            text=True,
+        )
+        assert self.proc.stdout is not None
+        line = self.proc.stdout.readline().split()
+        assert len(line) == 2, self.proc.stderr.read() if self.proc.stderr else line
+        self.link, self.device = line
+
+    def stop(self) -> dict:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+        self.proc.wait(timeout=60)
+        assert self.proc.returncode == 0, self.proc.stderr.read() if self.proc.stderr else ""
+        return vrobot.read_record(self.record)
+
+
+# ---------------------------------------------------------------- in process
+
+
+def test_in_process_lockstep_balances_s1_and_rejects_the_s7_push() -> None:
+    truth, rec = runtime.lockstep_in_process(robot("s1"), 10.0)
+    r = truth["released_at"]
+    assert r is not None and truth["fallen_at"] is None
+    st = truth["states"][r:]
+    assert np.max(np.abs(st[-1000:, 2])) < 0.01
+    assert np.max(np.abs(st[-1000:, 0])) < 0.02
+    truth, rec = runtime.lockstep_in_process(robot("s7"), 30.0)
+    st = truth["states"][truth["released_at"] :]
+    t = np.arange(len(st)) * 0.001
+    assert truth["fallen_at"] is None
+    assert np.max(np.abs(st[(t > 18) & (t < 22), 0])) > 0.05  # the push moves it
+    assert np.max(np.abs(st[t > 28, 0])) < 0.02  # and it comes back
+
+
+# Tolerance of the virtual robot against the SIL runner (sim.run) for the same scenario with
+# one tick of delay. They share the plant, sensors, motors and controller, not the firmware, the
+# wire quantisation (f32 sensors, 1/32767 duty) or the noise realisation (the robot samples its
+# sensors during the handshake too), so they agree only to transient-level differences.
+SIL_TOLERANCE_X_M = 0.04
+SIL_TOLERANCE_THETA_RAD = 0.04
+
+
+def test_virtual_robot_follows_the_sil_runner() -> None:
+    sc = robot("s1")
+    truth, _ = runtime.lockstep_in_process(sc, 10.0)
+    st = truth["states"][truth["released_at"] :]
+    tr = sim.run(sc.with_overrides(["delay_ticks=1"]))
+    n = min(len(st), len(tr.time))
+    assert n >= 9990
+    assert np.max(np.abs(st[:n, 0] - tr.states[:n, 0])) < SIL_TOLERANCE_X_M
+    assert np.max(np.abs(st[:n, 2] - tr.states[:n, 2])) < SIL_TOLERANCE_THETA_RAD
+    # and both settle to the same place
+    assert abs(st[n - 1, 0] - tr.states[n - 1, 0]) < 0.01
+
+
+def test_no_arming_before_the_handshake() -> None:
+    from twmr import _core
+
+    vr = _core.VirtualRobot(robot("s1").to_json())
+    cmd = {"type": "command", "seq": 1, "duty": [0.5, 0.5], "flags": runtime.FLAG_ARM}
+    for _ in range(1200):  # past the gyro calibration
+        vr.tick(_core.encode_frame(cmd, 0))
+    assert not vr.status & ARMED
+    assert vr.released_at is None
+    assert np.all(vr.truth()["duty"] == 0.0)
+
+
+# ---------------------------------------------------------------- over real byte paths
+
+
+def test_lockstep_over_a_pty_matches_the_in_process_run_exactly(tmp_path: Path) -> None:
+    """Same firmware, plant and host over pyserial and a pty: bit for bit the in-process run."""
+    server = Server(tmp_path, "s1", "--link", "serial", "--mode", "lockstep")
+    sc = robot("s1")
+    port = SerialLink(server.device, timeout_s=0.001)
+    host = runtime.Host(sc, runtime.SerialMessageLink(port), nonce=0x1234)
+    with host.link:
+        host.run(10_000)
+    rec = server.stop()
+    truth, _ = runtime.lockstep_in_process(sc, 10.0, nonce=0x1234)
+    n = len(truth["states"])
+    assert rec["meta"]["released_at"] == truth["released_at"]
+    np.testing.assert_array_equal(rec["states"][:n], truth["states"])
+    assert rec["meta"]["fallen_at"] is None
+
+
+def test_lockstep_over_slcan_matches_the_in_process_run_exactly(tmp_path: Path) -> None:
+    """The same over python-can's real slcan interface, across processes."""
+    # S7 with its push moved to t = 2 s, to keep the run short (slcan is ASCII: ~9 lines a tick)
+    push = 'plant.pushes=[{kind="force", time_s=2.0, force_n=3.0, duration_s=0.2}]'
+    server = Server(tmp_path, "s7", "--set", push, "--link", "slcan", "--mode", "lockstep")
+    assert server.link == "slcan"
+    sc = robot("s7", push)
+    bus = CanLink(server.device, interface="slcan", bitrate=1_000_000, sleep_after_open=0)
+    host = runtime.Host(sc, runtime.CanMessageLink(bus), nonce=0x4321)
+    with host.link:
+        host.run(10_000)
+    rec = server.stop()
+    truth, _ = runtime.lockstep_in_process(sc, 10.0, via_can=True, nonce=0x4321)
+    n = len(truth["states"])
+    np.testing.assert_array_equal(rec["states"][:n], truth["states"])
+    st = rec["states"][rec["meta"]["released_at"] :]
+    t = np.arange(len(st)) * sc.period_s
+    assert np.max(np.abs(st[(t > 2) & (t < 5), 0])) > 0.05
+    assert np.max(np.abs(st[(t > 9) & (t < 10), 0])) < 0.02
+
+
+def _kill_host_in_realtime(tmp_path: Path, failsafe: str, *extra: str) -> dict:
+    """Real time at 1 kHz: a host subprocess drives S4b on the robot (ISMC, travelling at
+    0.1 m/s from t = 1 s), then is SIGKILLed while the robot moves."""
+    overrides = ["--set", "reference.profile.start_s=1.0", *extra]
+    server = Server(
+        tmp_path,
+        "s4b",
+        *overrides,
+        "--mode",
+        "realtime",
+        "--failsafe",
+        failsafe,
+        "--watchdog-ticks",
+        "50",
+        "--duration-s",
+        "9.0",
+    )
+    host = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "twmr.cli",
+            "run",
+            "s4b",
+            *overrides,
+            "--serial",
+            server.device,
+            "--duration-s",
+            "60",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        stdin=subprocess.DEVNULL,
+    )
+    time.sleep(4.5)  # ~1 s handshake and calibration, then balancing
+    assert host.poll() is None, host.stderr.read() if host.stderr else ""
+    os.kill(host.pid, signal.SIGKILL)
+    host.wait(timeout=10)
+    server.proc.wait(timeout=60)
+    return server.stop()
+
+
+def _failsafe_window(rec: dict) -> tuple[int, int | None]:
+    status = rec["status"]
+    active = np.flatnonzero(status & FAILSAFE_ACTIVE)
+    assert len(active), "the failsafe never acted"
+    start = int(active[0])
+    # balanced under the host for a while before the kill
+    armed = np.flatnonzero(status & ARMED)
+    assert start - int(armed[0]) > 1000, "failsafe before the host was killed"
+    after = np.flatnonzero((status[start:] & ARMED) == 0)
+    end = start + int(after[0]) if len(after) else None
+    return start, end
+
+
+def test_realtime_sigkill_balance_failsafe_comes_to_rest(tmp_path: Path) -> None:
+    rec = _kill_host_in_realtime(tmp_path, "balance")
+    start, end = _failsafe_window(rec)
+    assert end is not None, "the failsafe never disarmed"
+    st = rec["states"]
+    # the host was killed while the robot travelled
+    assert np.mean(st[start - 200 : start, 1]) > 0.05
+    # the MCU balanced on its own: status said so, the tilt stayed well inside the limit
+    assert np.any(rec["status"][start:end] & FALLBACK_BALANCING)
+    assert np.max(np.abs(st[start:end, 2])) < 0.3
+    # and it came to rest before disarming
+    assert np.max(np.abs(st[end - 50 : end, 1])) < 0.1
+    assert np.max(np.abs(st[end - 50 : end, 3])) < 0.3
+    # the record says what happened
+    assert any(f & 0x1 for f in rec["event_faults"]) or np.any(rec["faults"][start:] & 0x1)
+
+
+def test_realtime_sigkill_coast_failsafe_falls(tmp_path: Path) -> None:
+    # without Coulomb friction: the paper's joint stiction (0.3 N m on the pitch rate) can hold
+    # a coasting body upright once it stops, which would hide the fall
+    no_stiction = [
+        "--set",
+        "plant.friction.joint_coulomb_nm=0",
+        "--set",
+        "plant.friction.ground_coulomb_n=0",
+    ]
+    rec = _kill_host_in_realtime(tmp_path, "coast", *no_stiction)
+    start, end = _failsafe_window(rec)
+    assert end is not None and end - start <= 2  # coast disarms at once
+    fallen = rec["meta"]["fallen_at"]
+    assert fallen is not None and fallen > start
+    assert np.max(np.abs(rec["states"][start:, 2])) > 1.0
+
+
+@pytest.mark.parametrize("bad", [["--link", "usb"], ["--mode", "fast"], ["--failsafe", "pray"]])
+def test_bad_virtual_robot_arguments(bad: list[str], tmp_path: Path) -> None:
+    out = subprocess.run(
+        [sys.executable, "-m", "twmr.cli", "virtual-robot", "s1", *bad],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=tmp_path,
+    )
+    assert out.returncode == 2
+    assert "invalid choice" in out.stderr
