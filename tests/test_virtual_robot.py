@@ -108,44 +108,99 @@ def test_no_arming_before_the_handshake() -> None:
     assert np.all(vr.truth()["duty"] == 0.0)
 
 
+class _OtherFirmware(runtime.MessageLink):
+    """Answers every hello with a hello_ack of another schema."""
+
+    def __init__(self) -> None:
+        self.nonce = 0
+
+    def send(self, msg: dict) -> None:
+        self.nonce = msg.get("nonce", self.nonce)
+
+    def receive(self, timeout_s: float) -> list[dict]:
+        from twmr import _core
+
+        return [
+            {
+                "type": "hello_ack",
+                "protocol_version": _core.PROTOCOL_VERSION,
+                "schema_hash": _core.SCHEMA_HASH ^ 0xFF,
+                "tick_rate_hz": 1000,
+                "capabilities": 0,
+                "nonce": self.nonce,
+            }
+        ]
+
+
+def test_host_refuses_firmware_with_another_schema() -> None:
+    from twmr import _core
+
+    host = runtime.Host(robot("s1"), _OtherFirmware())
+    with pytest.raises(runtime.HandshakeError) as info:
+        host.handshake()
+    msg = str(info.value)
+    assert f"0x{_core.SCHEMA_HASH ^ 0xFF:08x}" in msg and f"0x{_core.SCHEMA_HASH:08x}" in msg
+
+
 # ---------------------------------------------------------------- over real byte paths
 
+# S7 with its push moved to t = 2 s, to keep byte-path runs short (slcan is ASCII: ~9 lines a
+# tick); the push still moves the robot several centimetres and it comes back
+SHORT_S7 = 'plant.pushes=[{kind="force", time_s=2.0, force_n=3.0, duration_s=0.2}]'
 
-def test_lockstep_over_a_pty_matches_the_in_process_run_exactly(tmp_path: Path) -> None:
+
+def _check_balanced(rec: dict, period_s: float, pushed: bool) -> None:
+    st = rec["states"][rec["meta"]["released_at"] :]
+    t = np.arange(len(st)) * period_s
+    assert rec["meta"]["fallen_at"] is None
+    if pushed:
+        assert np.max(np.abs(st[(t > 2) & (t < 5), 0])) > 0.05
+    assert np.max(np.abs(st[t > t[-1] - 1.0, 0])) < 0.02
+    assert np.max(np.abs(st[t > t[-1] - 1.0, 2])) < 0.02
+
+
+@pytest.mark.parametrize(
+    "name,overrides,seconds", [("s1", [], 6.0), ("s7", [SHORT_S7], 9.0)], ids=["s1", "s7"]
+)
+def test_lockstep_over_a_pty_matches_the_in_process_run_exactly(
+    name: str, overrides: list[str], seconds: float, tmp_path: Path
+) -> None:
     """Same firmware, plant and host over pyserial and a pty: bit for bit the in-process run."""
-    server = Server(tmp_path, "s1", "--link", "serial", "--mode", "lockstep")
-    sc = robot("s1")
+    sets = [a for o in overrides for a in ("--set", o)]
+    server = Server(tmp_path, name, *sets, "--link", "serial", "--mode", "lockstep")
+    sc = robot(name, *overrides)
     port = SerialLink(server.device, timeout_s=0.001)
     host = runtime.Host(sc, runtime.SerialMessageLink(port), nonce=0x1234)
     with host.link:
-        host.run(10_000)
+        host.run(int(seconds / sc.period_s))
     rec = server.stop()
-    truth, _ = runtime.lockstep_in_process(sc, 10.0, nonce=0x1234)
+    truth, _ = runtime.lockstep_in_process(sc, seconds, nonce=0x1234)
     n = len(truth["states"])
     assert rec["meta"]["released_at"] == truth["released_at"]
     np.testing.assert_array_equal(rec["states"][:n], truth["states"])
-    assert rec["meta"]["fallen_at"] is None
+    _check_balanced({**rec, "states": rec["states"][:n]}, sc.period_s, pushed=name == "s7")
 
 
-def test_lockstep_over_slcan_matches_the_in_process_run_exactly(tmp_path: Path) -> None:
+@pytest.mark.parametrize(
+    "name,overrides,seconds", [("s1", [], 4.0), ("s7", [SHORT_S7], 9.0)], ids=["s1", "s7"]
+)
+def test_lockstep_over_slcan_matches_the_in_process_run_exactly(
+    name: str, overrides: list[str], seconds: float, tmp_path: Path
+) -> None:
     """The same over python-can's real slcan interface, across processes."""
-    # S7 with its push moved to t = 2 s, to keep the run short (slcan is ASCII: ~9 lines a tick)
-    push = 'plant.pushes=[{kind="force", time_s=2.0, force_n=3.0, duration_s=0.2}]'
-    server = Server(tmp_path, "s7", "--set", push, "--link", "slcan", "--mode", "lockstep")
+    sets = [a for o in overrides for a in ("--set", o)]
+    server = Server(tmp_path, name, *sets, "--link", "slcan", "--mode", "lockstep")
     assert server.link == "slcan"
-    sc = robot("s7", push)
+    sc = robot(name, *overrides)
     bus = CanLink(server.device, interface="slcan", bitrate=1_000_000, sleep_after_open=0)
     host = runtime.Host(sc, runtime.CanMessageLink(bus), nonce=0x4321)
     with host.link:
-        host.run(10_000)
+        host.run(int(seconds / sc.period_s))
     rec = server.stop()
-    truth, _ = runtime.lockstep_in_process(sc, 10.0, via_can=True, nonce=0x4321)
+    truth, _ = runtime.lockstep_in_process(sc, seconds, via_can=True, nonce=0x4321)
     n = len(truth["states"])
     np.testing.assert_array_equal(rec["states"][:n], truth["states"])
-    st = rec["states"][rec["meta"]["released_at"] :]
-    t = np.arange(len(st)) * sc.period_s
-    assert np.max(np.abs(st[(t > 2) & (t < 5), 0])) > 0.05
-    assert np.max(np.abs(st[(t > 9) & (t < 10), 0])) < 0.02
+    _check_balanced({**rec, "states": rec["states"][:n]}, sc.period_s, pushed=name == "s7")
 
 
 def _kill_host_in_realtime(tmp_path: Path, failsafe: str, *extra: str) -> dict:

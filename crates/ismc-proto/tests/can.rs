@@ -140,7 +140,7 @@ fn ids_lengths_and_bases_are_checked() {
     assert_eq!(can_decode_sensor_fd(&fd, BASE), Err(Error::BadLength));
 }
 
-/// 300 000 frames on the bus: sensor parts of consecutive ticks with random drops, duplicates,
+/// 1 000 000 frames on the bus: sensor parts of consecutive ticks with random drops, duplicates,
 /// swaps of neighbours, bit flips and junk frames on the sensor ids. No panic, and every
 /// sensor the assembler yields is one that was sent.
 #[test]
@@ -151,7 +151,7 @@ fn random_drop_fuzz_never_yields_a_wrong_sensor() {
     let mut sent = Vec::new();
     let mut tick = 0u32;
     let (mut ok, mut err, mut clean_sets, mut clean_ok) = (0, 0, 0, 0);
-    while bus.len() < 300_000 {
+    while bus.len() < 1_000_000 {
         tick = tick.wrapping_add(if r.chance(0.01) { 256 } else { 1 });
         let s = sensor_with_tick(&mut r, tick);
         sent.push(s);
