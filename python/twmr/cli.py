@@ -164,11 +164,11 @@ def cmd_run(args: argparse.Namespace) -> int:
         if m["type"] == "fault":
             print(f"fault at tick {m['tick']}: {m['description']}", flush=True)
     if args.record:
+        from ._files import atomic_output
+
         path = Path(args.record)
-        tmp = path.with_name(path.name + ".part.npz")
-        with tmp.open("wb") as fh:
+        with atomic_output(path) as tmp, tmp.open("wb") as fh:
             np.savez(fh, **arrays)  # type: ignore[arg-type]
-        tmp.replace(path)
         print(f"record {path}", flush=True)
     return 0
 

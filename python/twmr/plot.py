@@ -84,13 +84,13 @@ def save(trace: Trace, path: str | Path, title: str | None = None) -> Path:
     """
     import matplotlib.pyplot as plt
 
+    from ._files import atomic_output
+
     path = Path(path)
     fig = figure(trace, title)
-    tmp = path.with_name(path.name + ".part.png")
     try:
-        fig.savefig(tmp, dpi=110)
-        tmp.replace(path)
+        with atomic_output(path) as tmp:
+            fig.savefig(tmp, dpi=110, format="png")
     finally:
         plt.close(fig)
-        tmp.unlink(missing_ok=True)
     return path

@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from . import _core
+from ._files import atomic_output
 from .scenario import Scenario, load
 
 if TYPE_CHECKING:
@@ -155,8 +156,7 @@ class Trace:
         """
         path = Path(path)
         cols = self.columns()
-        tmp = path.with_name(path.name + ".part")
-        with tmp.open("w", newline="") as fh:
+        with atomic_output(path) as tmp, tmp.open("w", newline="") as fh:
             w = csv.writer(fh)
             w.writerow(list(cols))
             arrays = list(cols.values())
@@ -164,7 +164,6 @@ class Trace:
                 w.writerow(
                     [repr(float(a[i])) if a.dtype.kind == "f" else int(a[i]) for a in arrays]
                 )
-        tmp.replace(path)
         return path
 
     def to_pandas(self) -> pd.DataFrame:

@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 
 from . import _core
+from ._files import atomic_output
 from .link import CanFrame, SlcanServer, Ticker, open_pty
 from .runtime import robot_scenario
 from .scenario import Scenario
@@ -69,10 +70,8 @@ def write_record(robot: Any, path: Path, meta: dict[str, Any]) -> Path:
     meta["period_s"] = robot.period_s
     arrays["meta_json"] = np.asarray(json.dumps(meta))
     path = Path(path)
-    tmp = path.with_name(path.name + ".part.npz")
-    with tmp.open("wb") as fh:
+    with atomic_output(path) as tmp, tmp.open("wb") as fh:
         np.savez(fh, **arrays)
-    tmp.replace(path)
     return path
 
 
