@@ -149,18 +149,19 @@ def test_host_refuses_firmware_with_another_schema() -> None:
 SHORT_S7 = 'plant.pushes=[{kind="force", time_s=2.0, force_n=3.0, duration_s=0.2}]'
 
 
-def _check_balanced(rec: dict, period_s: float, pushed: bool) -> None:
+def _check_balanced(rec: dict, period_s: float, pushed_at_s: float | None) -> None:
     st = rec["states"][rec["meta"]["released_at"] :]
     t = np.arange(len(st)) * period_s
     assert rec["meta"]["fallen_at"] is None
-    if pushed:
-        assert np.max(np.abs(st[(t > 2) & (t < 5), 0])) > 0.05
+    if pushed_at_s is not None:
+        during = (t > pushed_at_s) & (t < pushed_at_s + 3.0)
+        assert np.max(np.abs(st[during, 0])) > 0.05
     assert np.max(np.abs(st[t > t[-1] - 1.0, 0])) < 0.02
     assert np.max(np.abs(st[t > t[-1] - 1.0, 2])) < 0.02
 
 
 @pytest.mark.parametrize(
-    "name,overrides,seconds", [("s1", [], 6.0), ("s7", [SHORT_S7], 9.0)], ids=["s1", "s7"]
+    "name,overrides,seconds", [("s1", [], 6.0), ("s7", [], 30.0)], ids=["s1", "s7"]
 )
 def test_lockstep_over_a_pty_matches_the_in_process_run_exactly(
     name: str, overrides: list[str], seconds: float, tmp_path: Path
@@ -178,7 +179,8 @@ def test_lockstep_over_a_pty_matches_the_in_process_run_exactly(
     n = len(truth["states"])
     assert rec["meta"]["released_at"] == truth["released_at"]
     np.testing.assert_array_equal(rec["states"][:n], truth["states"])
-    _check_balanced({**rec, "states": rec["states"][:n]}, sc.period_s, pushed=name == "s7")
+    pushed = 18.0 if name == "s7" else None
+    _check_balanced({**rec, "states": rec["states"][:n]}, sc.period_s, pushed)
 
 
 @pytest.mark.parametrize(
@@ -200,7 +202,8 @@ def test_lockstep_over_slcan_matches_the_in_process_run_exactly(
     truth, _ = runtime.lockstep_in_process(sc, seconds, via_can=True, nonce=0x4321)
     n = len(truth["states"])
     np.testing.assert_array_equal(rec["states"][:n], truth["states"])
-    _check_balanced({**rec, "states": rec["states"][:n]}, sc.period_s, pushed=name == "s7")
+    pushed = 2.0 if name == "s7" else None
+    _check_balanced({**rec, "states": rec["states"][:n]}, sc.period_s, pushed)
 
 
 def _kill_host_in_realtime(tmp_path: Path, failsafe: str, *extra: str) -> dict:
