@@ -19,9 +19,8 @@ use std::hint::black_box;
 use std::time::Instant;
 
 use ismc_proto::{
-    can_encode_sensor, encode_frame, CanFrame, CanSensorAssembler, Command, FrameDecoder,
-    Message, Sensor, CAN_SENSOR_PARTS, COMMAND_FRAME_LEN, DEFAULT_CAN_BASE, MAX_FRAME_LEN,
-    SENSOR_FRAME_LEN,
+    can_encode_sensor, encode_frame, CanFrame, CanSensorAssembler, Command, FrameDecoder, Message,
+    Sensor, CAN_SENSOR_PARTS, COMMAND_FRAME_LEN, DEFAULT_CAN_BASE, MAX_FRAME_LEN, SENSOR_FRAME_LEN,
 };
 use serde_json::{json, Value};
 
@@ -162,14 +161,33 @@ fn main() {
     assert_eq!(asm.stats().incomplete_dropped, 0);
 
     let rows = [
-        ("encode_sensor", "encode_frame(Sensor), 56 B", &encode_sensor),
-        ("encode_command", "encode_frame(Command), 15 B", &encode_command),
+        (
+            "encode_sensor",
+            "encode_frame(Sensor), 56 B",
+            &encode_sensor,
+        ),
+        (
+            "encode_command",
+            "encode_frame(Command), 15 B",
+            &encode_command,
+        ),
         ("decode_sensor", "FrameDecoder::push x 56 B", &decode_sensor),
-        ("can_encode_sensor", "can_encode_sensor, 7 parts", &can_encode),
-        ("can_assemble_sensor", "CanSensorAssembler::push x 7", &can_assemble),
+        (
+            "can_encode_sensor",
+            "can_encode_sensor, 7 parts",
+            &can_encode,
+        ),
+        (
+            "can_assemble_sensor",
+            "CanSensorAssembler::push x 7",
+            &can_assemble,
+        ),
     ];
     let mut figures = serde_json::Map::new();
-    println!("{:<22} {:<32} {:>10} {:>10}", "figure", "what", "p50 ns", "p99 ns");
+    println!(
+        "{:<22} {:<32} {:>10} {:>10}",
+        "figure", "what", "p50 ns", "p99 ns"
+    );
     for (key, what, s) in rows {
         let st = stats(s);
         println!(
@@ -177,7 +195,10 @@ fn main() {
             st["median"].as_f64().unwrap_or(f64::NAN),
             st["p99"].as_f64().unwrap_or(f64::NAN)
         );
-        figures.insert(key.to_string(), json!({"what": what, "unit": "ns/frame", "stats": st}));
+        figures.insert(
+            key.to_string(),
+            json!({"what": what, "unit": "ns/frame", "stats": st}),
+        );
     }
     let out = json!({
         "quick": quick,
