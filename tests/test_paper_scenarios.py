@@ -124,3 +124,22 @@ def test_s7_push_is_rejected() -> None:
     tail = tr.window(28.0)
     assert np.max(np.abs(tr.x[tail])) < 0.01
     assert np.max(np.abs(tr.theta[tail])) < 0.01
+
+
+def test_s8_slope_with_the_experimental_gains_and_real_sensors() -> None:
+    """S8 runs on DC motors, encoders and a noisy IMU: theta_e = 0.1 rad (paper), the
+    plant-independent ratio (A43/B4 - k3)/k1 holds, and S8b's gamma_c removes the error."""
+    tr = run_preset("s8")
+    cfg = tr.scenario.config
+    model = design.RobotModel.from_mapping(cfg["model"])
+    k = np.array(cfg["controller"]["gains"])
+    tail = tr.window(25.0)
+    e1 = float(np.mean(tr.x[tail]))
+    theta_e = float(np.mean(tr.theta[tail]))
+    assert abs(theta_e - 0.1) < 0.005
+    ratio = design.position_error_per_lean(model, k)
+    assert abs(e1 / theta_e - ratio) < 0.02 * abs(ratio)
+    b = run_preset("s8b")
+    # paper: gamma_c = -3.5 for its robot; the closed form for ours
+    assert abs(b.scenario.design["gamma_c_nm"] - (-k[0] * e1)) < 0.03 * abs(-k[0] * e1)
+    assert np.max(np.abs(b.x[b.window(25.0)])) < 0.01

@@ -473,6 +473,7 @@ def resolve(raw: dict[str, Any], source: str) -> Scenario:
         "gyro_bias_rad_s": 0.0,
         "complementary_tau_s": 0.5,
         "speed_cutoff_hz": 10.0,
+        "accel_cutoff_hz": 5.0,
     }
     e_over = _table(raw, "estimator", source)
     _check_keys(e_over, set(estimator), source, "estimator")

@@ -27,6 +27,11 @@ pub struct EstimatorConfig {
     pub complementary_tau_s: f64,
     /// Cut-off of the first-order low-pass on the differentiated speed [Hz].
     pub speed_cutoff_hz: f64,
+    /// Cut-off of the first-order low-pass on the accelerometer vector, applied before the
+    /// pitch is computed from it [Hz]; 0 turns it off. Filtering the vector (not the angle)
+    /// keeps zero-mean vibration, such as ISMC chattering, from rectifying into a lean bias
+    /// through the nonlinear `atan2`.
+    pub accel_cutoff_hz: f64,
 }
 
 impl Default for EstimatorConfig {
@@ -40,6 +45,7 @@ impl Default for EstimatorConfig {
             gyro_bias_rad_s: 0.0,
             complementary_tau_s: 0.5,
             speed_cutoff_hz: 30.0,
+            accel_cutoff_hz: 5.0,
         }
     }
 }
@@ -73,6 +79,8 @@ pub struct Estimator {
     period_s: f64,
     alpha: f64,
     beta: f64,
+    beta_accel: f64,
+    accel: [f64; 3],
     counts_to_rad: f64,
     initialised: bool,
     theta: f64,
@@ -91,6 +99,12 @@ impl Estimator {
         Self {
             alpha: tau / (tau + period_s),
             beta: 1.0 - libm::exp(-2.0 * PI * cfg.speed_cutoff_hz * period_s),
+            beta_accel: if cfg.accel_cutoff_hz > 0.0 {
+                1.0 - libm::exp(-2.0 * PI * cfg.accel_cutoff_hz * period_s)
+            } else {
+                1.0
+            },
+            accel: [0.0; 3],
             counts_to_rad: 2.0 * PI / (cfg.encoder_counts_per_rev * cfg.gear_ratio),
             cfg,
             period_s,
@@ -123,7 +137,14 @@ impl Estimator {
     /// Update with one sample; returns the estimate.
     pub fn update(&mut self, s: &SensorSample) -> Estimate {
         let rate = self.cfg.gyro_sign * s.gyro_rad_s[1] - self.cfg.gyro_bias_rad_s;
-        let th_acc = Self::accel_pitch(&s.accel_mps2);
+        if self.initialised {
+            for i in 0..3 {
+                self.accel[i] += self.beta_accel * (s.accel_mps2[i] - self.accel[i]);
+            }
+        } else {
+            self.accel = s.accel_mps2;
+        }
+        let th_acc = Self::accel_pitch(&self.accel);
         if !self.initialised {
             self.origin = s.encoder_counts;
         }
@@ -211,6 +232,7 @@ mod tests {
         let mut e = Estimator::new(
             EstimatorConfig {
                 complementary_tau_s: 1e-9,
+                accel_cutoff_hz: 0.0,
                 ..EstimatorConfig::default()
             },
             0.001,
@@ -239,6 +261,41 @@ mod tests {
             ..up
         });
         assert!((est.state[0] - 2.0 * PI * 0.08).abs() < 1e-12);
+    }
+
+    #[test]
+    fn vibration_does_not_rectify_into_a_lean_bias() {
+        // a body at rest at 0.15 rad, shaken at 500 Hz by +-3 m/s^2 along a world direction
+        // 45 degrees from the vertical: the angle of the specific force swings asymmetrically
+        let th: f64 = 0.15;
+        let g = 9.81;
+        let run = |cutoff: f64| {
+            let cfg = EstimatorConfig {
+                accel_cutoff_hz: cutoff,
+                ..EstimatorConfig::default()
+            };
+            let mut e = Estimator::new(cfg, 0.001);
+            let mut last = 0.0;
+            for k in 0..20_000 {
+                let a = if k % 2 == 0 { 3.0 } else { -3.0 } * core::f64::consts::FRAC_1_SQRT_2;
+                let (ax, az) = (a, g + a);
+                let est = e.update(&SensorSample {
+                    accel_mps2: [
+                        ax * th.cos() - az * th.sin(),
+                        0.0,
+                        ax * th.sin() + az * th.cos(),
+                    ],
+                    ..Default::default()
+                });
+                last = est.state[2];
+            }
+            last - th
+        };
+        assert!(
+            run(0.0).abs() > 5e-3,
+            "the unfiltered estimate should show the bias"
+        );
+        assert!(run(5.0).abs() < 2e-4, "bias {}", run(5.0));
     }
 
     #[test]
