@@ -29,6 +29,8 @@ def reference_controller(cfg: dict[str, Any]) -> reference.ReferenceController:
         rho_x4=c["rho"]["rho_x4"],
         switching=c["switching"],
         eps=c["eps"],
+        st_lambda=c["super_twisting"]["lambda"],
+        st_alpha=c["super_twisting"]["alpha"],
     )
 
 

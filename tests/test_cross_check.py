@@ -55,7 +55,8 @@ vec4 = st.tuples(finite, finite, finite, finite)
 @settings(max_examples=300, deadline=None)
 @given(
     mode=st.sampled_from(["lqr", "ismc"]),
-    switching=st.sampled_from(["sign", "sat", "tanh"]),
+    switching=st.sampled_from(["sign", "sat", "tanh", "super_twisting"]),
+    st_gains=st.tuples(st.floats(0, 3), st.floats(0, 50)),
     eps=st.floats(1e-3, 1.0),
     rho=st.tuples(st.floats(0, 2), st.floats(0, 1), st.floats(0, 1)),
     s=st.sampled_from([[0, 0, 0, 1.0], [0, 0, 0, 0.05], [0.3, 0.1, 2.0, 1.0]]),
@@ -65,7 +66,9 @@ vec4 = st.tuples(finite, finite, finite, finite)
     period_s=st.sampled_from([0.001, 0.005, 0.01]),
     xs=st.lists(st.tuples(vec4, vec4, st.floats(-1, 1)), min_size=1, max_size=12),
 )
-def test_rust_step_equals_reference_step(mode, switching, eps, rho, s, gains, period_s, xs):
+def test_rust_step_equals_reference_step(
+    mode, switching, st_gains, eps, rho, s, gains, period_s, xs
+):
     """The ISMC step, over a random sequence of inputs, to 1e-12 (acceptance item)."""
     model = design.RobotModel()
     cfg = {
@@ -75,10 +78,22 @@ def test_rust_step_equals_reference_step(mode, switching, eps, rho, s, gains, pe
         "rho": {"rho0": rho[0], "rho_x2": rho[1], "rho_x4": rho[2]},
         "switching": switching,
         "eps": eps,
+        "super_twisting": {"lambda": st_gains[0], "alpha": st_gains[1]},
     }
     rust = _core.Controller(json.dumps(cfg), _model_json(model), period_s)
     py = reference.ReferenceController.from_model(
-        model, period_s, gains, s, mode, rho[0], rho[1], rho[2], switching, eps
+        model,
+        period_s,
+        gains,
+        s,
+        mode,
+        rho[0],
+        rho[1],
+        rho[2],
+        switching,
+        eps,
+        st_lambda=st_gains[0],
+        st_alpha=st_gains[1],
     )
     for x, r, gamma_c in xs:
         a = rust.step(x, r, gamma_c)

@@ -143,3 +143,15 @@ def test_s8_slope_with_the_experimental_gains_and_real_sensors() -> None:
     # paper: gamma_c = -3.5 for its robot; the closed form for ours
     assert abs(b.scenario.design["gamma_c_nm"] - (-k[0] * e1)) < 0.03 * abs(-k[0] * e1)
     assert np.max(np.abs(b.x[b.window(25.0)])) < 0.01
+
+
+def test_s3_with_super_twisting_rejects_the_friction_without_chattering() -> None:
+    st = run_preset("s3st")
+    sign = run_preset("s3")
+    assert st.scenario.config["controller"]["switching"] == "super_twisting"
+    assert np.max(np.abs(st.x[st.window(10.0)])) < 1e-3
+    assert st.sigma[0] == 0.0
+    s1 = run_preset("s1", "duration_s=15.0")
+    assert np.max(np.abs(st.x - s1.x)) < 1e-3
+    # continuous control: a small fraction of the sign law's total variation
+    assert st.metrics()["u_total_variation_nm"] < 0.05 * sign.metrics()["u_total_variation_nm"]

@@ -35,7 +35,7 @@ __all__ = [
 ]
 
 MODES = ("lqr", "ismc")
-SWITCHING_FUNCTIONS = ("sign", "sat", "tanh")
+SWITCHING_FUNCTIONS = ("sign", "sat", "tanh", "super_twisting")
 
 PushSpec = Callable[[float], float] | tuple[float, float, float] | None
 """A push on the body [N]: ``None`` (no push), a callable ``t_s -> force_n``, or a
@@ -92,7 +92,8 @@ class ReferenceController:
         Coefficient of ``|thetadot|`` in the switching gain [N m s/rad], >= 0.
     switching : {"sign", "sat", "tanh"}
         Switching function ``f``: ``sgn(z)`` (``sgn(0) = 0``), ``clamp(z/eps, -1, 1)`` or
-        ``tanh(z/eps)``.
+        ``tanh(z/eps)``; or ``"super_twisting"``: ``u1 = -(st_lambda sqrt|z| sgn(z) + v)``
+        with ``v += period_s st_alpha sgn(z)`` after each step.
     eps : float
         Boundary-layer width [sigma units], > 0 (unused by ``"sign"``).
     p : sequence of 4 floats
@@ -121,6 +122,9 @@ class ReferenceController:
         p: Sequence[float],
         q: float,
         sg: float,
+        st_lambda: float = 0.0,
+        st_alpha: float = 0.0,
+        period_s: float = 0.0,
     ) -> None:
         if mode not in MODES:
             raise ValueError(f"mode must be one of {list(MODES)}, got {mode!r}")
@@ -138,6 +142,10 @@ class ReferenceController:
             if value < 0.0:
                 raise ValueError(f"{name} must be >= 0, got {value!r}")
         self.switching = switching
+        self.st_lambda = _finite(st_lambda, "st_lambda")
+        self.st_alpha = _finite(st_alpha, "st_alpha")
+        self.period_s = _finite(period_s, "period_s")
+        self._st_v = 0.0
         self.eps = _finite(eps, "eps")
         if self.eps <= 0.0:
             raise ValueError(f"eps must be a finite number > 0, got {eps!r}")
@@ -161,6 +169,8 @@ class ReferenceController:
         rho_x4: float = 0.0,
         switching: str = "sign",
         eps: float = 1.0,
+        st_lambda: float = 0.0,
+        st_alpha: float = 0.0,
     ) -> ReferenceController:
         """Build a controller, computing ``p``, ``q``, ``sg`` from the nominal model.
 
@@ -188,7 +198,22 @@ class ReferenceController:
         ]
         q = float(sum(s_row[i] * gamma[i] for i in range(4)))
         sg = float(sum(s_row[i] * g0[i] for i in range(4)))
-        return cls(gains, s_row, mode, rho0, rho_x2, rho_x4, switching, eps, p, q, sg)
+        return cls(
+            gains,
+            s_row,
+            mode,
+            rho0,
+            rho_x2,
+            rho_x4,
+            switching,
+            eps,
+            p,
+            q,
+            sg,
+            st_lambda=st_lambda,
+            st_alpha=st_alpha,
+            period_s=period_s,
+        )
 
     @property
     def integral(self) -> float:
@@ -205,6 +230,7 @@ class ReferenceController:
         """Clear ``initialised``; the next :meth:`step` re-latches ``x_init`` and zeroes
         the integral, so ``sigma`` restarts at 0."""
         self._initialised = False
+        self._st_v = 0.0
 
     def step(
         self, x: Sequence[float], x_ref: Sequence[float], gamma_c: float
@@ -235,6 +261,7 @@ class ReferenceController:
         if not self._initialised:
             self._x_init = (x0, x1, x2, x3)
             self._integral = 0.0
+            self._st_v = 0.0
             self._initialised = True
         k0, k1, k2, k3 = self.gains
         s0, s1, s2, s3 = self.s
@@ -252,7 +279,12 @@ class ReferenceController:
         sigma = (
             s0 * (x0 - xi0) + s1 * (x1 - xi1) + s2 * (x2 - xi2) + s3 * (x3 - xi3)
         ) - self._integral
-        if self.mode == "ismc":
+        if self.mode == "ismc" and self.switching == "super_twisting":
+            z = _sgn(self.sg) * sigma
+            sz = _sgn(z)
+            u1 = -(self.st_lambda * math.sqrt(abs(z)) * sz + self._st_v)
+            self._st_v = self._st_v + self.period_s * self.st_alpha * sz
+        elif self.mode == "ismc":
             rho = self.rho0 + self.rho_x2 * abs(x1) + self.rho_x4 * abs(x3)
             z = _sgn(self.sg) * sigma
             if self.switching == "sign":

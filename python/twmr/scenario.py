@@ -67,7 +67,19 @@ TOP_KEYS = {
     "estimator": "table: overrides of the state estimator",
     "drive": "table: overrides of the torque-to-duty mapping",
 }
-CONTROLLER_KEYS = {"mode", "gains", "q", "r", "s", "switching", "eps", "rho", "rho_bound"}
+CONTROLLER_KEYS = {
+    "mode",
+    "gains",
+    "q",
+    "r",
+    "s",
+    "switching",
+    "eps",
+    "rho",
+    "rho_bound",
+    "super_twisting",
+}
+SWITCHING = ("sign", "sat", "tanh", "super_twisting")
 RHO_BOUND_KEYS = {
     "joint_viscous_nms_per_rad",
     "joint_coulomb_nm",
@@ -339,10 +351,19 @@ def _controller(
     info["hurwitz"] = bool(all(p.real < 0 for p in poles))
     s = _vec4(c.get("s", [0.0, 0.0, 0.0, 1.0]), source, "controller.s")
     switching = c.get("switching", "sign")
-    if switching not in ("sign", "sat", "tanh"):
+    if switching not in SWITCHING:
+        allowed = ", ".join(f'"{v}"' for v in SWITCHING)
         raise ScenarioError(
-            source, "controller.switching", f'must be "sign", "sat" or "tanh", got {switching!r}'
+            source, "controller.switching", f"must be one of {allowed}, got {switching!r}"
         )
+    st_in = c.get("super_twisting", {})
+    if not isinstance(st_in, dict):
+        raise ScenarioError(source, "controller.super_twisting", "must be a table")
+    _check_keys(st_in, {"lambda", "alpha"}, source, "controller.super_twisting")
+    st = {
+        "lambda": _number(st_in.get("lambda", 1.5), source, "controller.super_twisting.lambda"),
+        "alpha": _number(st_in.get("alpha", 20.0), source, "controller.super_twisting.alpha"),
+    }
     eps = _number(c.get("eps", 0.01), source, "controller.eps")
     if "rho" in c and "rho_bound" in c:
         raise ScenarioError(source, "controller", "give either rho or rho_bound, not both")
@@ -373,7 +394,15 @@ def _controller(
             for k in ("rho0", "rho_x2", "rho_x4")
         }
     info["rho"] = rho
-    cfg = {"mode": mode, "gains": gains, "s": s, "rho": rho, "switching": switching, "eps": eps}
+    cfg = {
+        "mode": mode,
+        "gains": gains,
+        "s": s,
+        "rho": rho,
+        "switching": switching,
+        "eps": eps,
+        "super_twisting": st,
+    }
     return cfg, info
 
 

@@ -19,7 +19,7 @@ pub enum Mode {
 /// The switching function applied to the sliding variable.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 #[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
-#[cfg_attr(feature = "serde", serde(rename_all = "lowercase"))]
+#[cfg_attr(feature = "serde", serde(rename_all = "snake_case"))]
 pub enum Switching {
     /// `sgn(z)`: the paper's choice; chatters.
     Sign,
@@ -27,6 +27,29 @@ pub enum Switching {
     Sat,
     /// Sigmoid `tanh(z / eps)`.
     Tanh,
+    /// Super-twisting: `u1 = -(lambda |z|^(1/2) sgn(z) + v)`, `v' = alpha sgn(z)`. Continuous
+    /// control that still drives `z` and its derivative to zero in finite time.
+    SuperTwisting,
+}
+
+/// Gains of the super-twisting switching function.
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+#[cfg_attr(feature = "serde", serde(default, deny_unknown_fields))]
+pub struct SuperTwistingGains {
+    /// Gain on `|z|^(1/2) sgn(z)` [N m per sqrt(sigma unit)].
+    pub lambda: f64,
+    /// Rate of the integral term `v` [N m/s].
+    pub alpha: f64,
+}
+
+impl Default for SuperTwistingGains {
+    fn default() -> Self {
+        Self {
+            lambda: 1.5,
+            alpha: 20.0,
+        }
+    }
 }
 
 /// Switching gain `rho(x) = rho0 + rho_x2 |xdot| + rho_x4 |thetadot|`.
@@ -60,6 +83,9 @@ pub struct ControllerConfig {
     pub switching: Switching,
     /// Width of the boundary layer / sigmoid in sigma units (ignored for `Sign`).
     pub eps: f64,
+    /// Gains of the super-twisting switching function (used only by it).
+    #[cfg_attr(feature = "serde", serde(default))]
+    pub super_twisting: SuperTwistingGains,
 }
 
 impl Default for ControllerConfig {
@@ -75,6 +101,7 @@ impl Default for ControllerConfig {
             },
             switching: Switching::Sign,
             eps: 0.01,
+            super_twisting: SuperTwistingGains::default(),
         }
     }
 }
@@ -133,9 +160,12 @@ pub struct Controller {
     /// `sgn(s^T g0)`
     sg_sign: f64,
     inv_eps: f64,
+    period_s: f64,
     initialised: bool,
     x_init: [f64; 4],
     integral: f64,
+    /// Super-twisting integral term [N m].
+    st_v: f64,
 }
 
 impl Controller {
@@ -170,8 +200,20 @@ impl Controller {
                 return Err(ConfigError::NegativeGain(name));
             }
         }
-        if cfg.switching != Switching::Sign && !(cfg.eps.is_finite() && cfg.eps > 0.0) {
+        let smooth = matches!(cfg.switching, Switching::Sat | Switching::Tanh);
+        if smooth && !(cfg.eps.is_finite() && cfg.eps > 0.0) {
             return Err(ConfigError::NonPositiveEps);
+        }
+        for (name, v) in [
+            ("super_twisting.lambda", cfg.super_twisting.lambda),
+            ("super_twisting.alpha", cfg.super_twisting.alpha),
+        ] {
+            if !v.is_finite() {
+                return Err(ConfigError::NonFinite(name));
+            }
+            if v < 0.0 {
+                return Err(ConfigError::NegativeGain(name));
+            }
         }
         let sg = dot4(&cfg.s, &lin.g0);
         if cfg.mode == Mode::Ismc && sg == 0.0 {
@@ -194,9 +236,11 @@ impl Controller {
             q,
             sg_sign: sgn(sg),
             inv_eps: if cfg.eps > 0.0 { 1.0 / cfg.eps } else { 0.0 },
+            period_s,
             initialised: false,
             x_init: [0.0; 4],
             integral: 0.0,
+            st_v: 0.0,
         })
     }
 
@@ -215,6 +259,7 @@ impl Controller {
     pub fn reset(&mut self) {
         self.initialised = false;
         self.integral = 0.0;
+        self.st_v = 0.0;
     }
 
     /// Replace the gains in place (live tuning). The sliding integral is kept.
@@ -230,6 +275,7 @@ impl Controller {
         if !self.initialised {
             self.x_init = *x;
             self.integral = 0.0;
+            self.st_v = 0.0;
             self.initialised = true;
         }
         let k = &self.cfg.gains;
@@ -248,16 +294,24 @@ impl Controller {
         let u1 = match self.cfg.mode {
             Mode::Lqr => 0.0,
             Mode::Ismc => {
-                let rho = self.cfg.rho.rho0
-                    + self.cfg.rho.rho_x2 * libm::fabs(x[1])
-                    + self.cfg.rho.rho_x4 * libm::fabs(x[3]);
                 let z = self.sg_sign * sigma;
-                let f = match self.cfg.switching {
-                    Switching::Sign => sgn(z),
-                    Switching::Sat => (z * self.inv_eps).clamp(-1.0, 1.0),
-                    Switching::Tanh => libm::tanh(z * self.inv_eps),
+                let rho = || {
+                    self.cfg.rho.rho0
+                        + self.cfg.rho.rho_x2 * libm::fabs(x[1])
+                        + self.cfg.rho.rho_x4 * libm::fabs(x[3])
                 };
-                -rho * f
+                match self.cfg.switching {
+                    Switching::Sign => -rho() * sgn(z),
+                    Switching::Sat => -rho() * (z * self.inv_eps).clamp(-1.0, 1.0),
+                    Switching::Tanh => -rho() * libm::tanh(z * self.inv_eps),
+                    Switching::SuperTwisting => {
+                        let st = &self.cfg.super_twisting;
+                        let sz = sgn(z);
+                        let u1 = -(st.lambda * libm::sqrt(libm::fabs(z)) * sz + self.st_v);
+                        self.st_v += self.period_s * st.alpha * sz;
+                        u1
+                    }
+                }
             }
         };
         let p = &self.p;

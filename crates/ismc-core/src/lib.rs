@@ -33,7 +33,8 @@ pub mod reference;
 pub mod safety;
 
 pub use control::{
-    ConfigError, Controller, ControllerConfig, Mode, StepOutput, Switching, SwitchingGain,
+    ConfigError, Controller, ControllerConfig, Mode, StepOutput, SuperTwistingGains, Switching,
+    SwitchingGain,
 };
 pub use drive::{DriveConfig, DutyCommand, MotorParams};
 pub use estimator::{Estimate, Estimator, EstimatorConfig, GyroCalibrator, SensorSample};
