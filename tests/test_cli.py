@@ -98,3 +98,27 @@ def test_bad_input_is_refused_with_a_clear_message(
     assert expect in out.stderr
     assert "Traceback" not in out.stderr
     assert not list(tmp_path.iterdir())  # nothing half-written
+
+
+def test_run_against_the_in_process_virtual_robot(tmp_path: Path) -> None:
+    rec = tmp_path / "host.npz"
+    out = twmr("run", "s1", "--duration-s", "3", "--record", str(rec), cwd=tmp_path)
+    assert out.returncode == 0, out.stderr
+    assert "connected: protocol 1" in out.stdout
+    data = np.load(rec)
+    assert len(data["u"]) == 3000
+    # it balanced: the lean estimate settles near upright
+    assert np.max(np.abs(data["estimate"][-500:, 2])) < 0.02
+
+
+def test_run_with_a_missing_port_is_a_link_error(tmp_path: Path) -> None:
+    out = twmr("run", "s1", "--serial", str(tmp_path / "ttyNOPE"), cwd=tmp_path)
+    assert out.returncode == 3
+    assert "cannot open serial port" in out.stderr
+    assert "Traceback" not in out.stderr
+
+
+def test_run_refuses_a_rate_the_link_cannot_carry(tmp_path: Path) -> None:
+    out = twmr("run", "s1", "--serial", "/dev/null", "--baud", "115200", cwd=tmp_path)
+    assert out.returncode == 2
+    assert "115200" in out.stderr and "Hz" in out.stderr
