@@ -16,6 +16,12 @@ plot
     Paper-style figures.
 reference
     A pure-Python reference of the plant and the controller step, for cross-checks.
+runtime
+    The host side of the robot link: ``Host`` over serial, CAN or an in-process robot.
+vrobot
+    The virtual robot server (firmware + SIL plant on a pseudo-terminal).
+link
+    Transports: ptys, pyserial, an slcan adapter, python-can, link budgets, a ticker.
 """
 
 from __future__ import annotations
