@@ -306,3 +306,23 @@ def test_bad_virtual_robot_arguments(bad: list[str], tmp_path: Path) -> None:
     )
     assert out.returncode == 2
     assert "invalid choice" in out.stderr
+
+
+def test_host_reads_and_sets_mcu_parameters_with_range_checks() -> None:
+    from twmr import _core
+
+    robot_ = _core.VirtualRobot(robot("s1").to_json())
+    host = runtime.Host(robot("s1"), runtime.LoopbackLink(robot_))
+    host.handshake()
+    assert host.get_param("watchdog_ticks") == 50
+    assert host.set_param("watchdog_ticks", 120) == 120
+    assert host.get_param("watchdog_ticks") == 120
+    assert host.set_param("tilt_limit_rad", 0.6) == pytest.approx(0.6)
+    assert host.set_param("failsafe_mode", "coast") == "coast"
+    # firmware-bridge range: TiltLimitRad in [0.05, 1.5]
+    with pytest.raises(ValueError, match="out of range") as info:
+        host.set_param("tilt_limit_rad", 3.0)
+    assert "0.6" in str(info.value)
+    assert host.get_param("tilt_limit_rad") == pytest.approx(0.6)
+    with pytest.raises(ValueError, match="allowed"):
+        host.set_param("gain", 1)

@@ -151,6 +151,15 @@ def cmd_run(args: argparse.Namespace) -> int:
             f"{ack['tick_rate_hz']} Hz, capabilities 0x{ack['capabilities']:x}",
             flush=True,
         )
+        for item in args.param or []:
+            name, _, text = item.partition("=")
+            value: float | int | str = text
+            try:
+                value = float(text) if "." in text else int(text)
+            except ValueError:
+                pass
+            got = host.set_param(name.strip(), value)
+            print(f"param {name.strip()} = {got}", flush=True)
         rec = host.run(int(round(args.duration_s / sc.period_s)))
     arrays = rec.arrays()
     if len(arrays["u"]):
@@ -254,6 +263,13 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--can-bitrate", type=int, default=1_000_000)
     r.add_argument("--can-base-id", type=lambda s: int(s, 0), default=0x100)
     r.add_argument("--duration-s", type=float, default=10.0, help="run time after arming [s]")
+    r.add_argument(
+        "--param",
+        action="append",
+        metavar="NAME=VALUE",
+        help="set an MCU parameter before arming: tick_rate_hz, watchdog_ticks, "
+        "tilt_limit_rad, duty_max, failsafe_mode (coast|brake|balance)",
+    )
     r.add_argument("--record", metavar="OUT.npz", help="write what the host did")
     r.set_defaults(func=cmd_run)
 

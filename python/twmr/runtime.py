@@ -40,6 +40,17 @@ FLAG_CLEAR_FAULTS = 1 << 1
 
 Message = dict[str, Any]
 
+# parameters (ismc_proto::ParamId): name -> (id, is_float)
+PARAMS: dict[str, tuple[int, bool]] = {
+    "tick_rate_hz": (1, False),
+    "watchdog_ticks": (2, False),
+    "tilt_limit_rad": (3, True),
+    "duty_max": (4, True),
+    "failsafe_mode": (5, False),
+}
+FAILSAFE_MODES = {"coast": 0, "brake": 1, "balance": 2}
+PARAM_STATUS = {0: "ok", 1: "unknown id", 2: "out of range", 3: "busy (not while armed)"}
+
 
 class HandshakeError(LinkError):
     """The MCU did not answer the handshake, or answered with another protocol."""
@@ -298,6 +309,79 @@ class Host:
                     return msg
                 self._on_other(msg)
         raise HandshakeError(f"no hello_ack within {timeout_s} s: is the MCU connected and on?")
+
+    def _param(self, request: Message, pid: int, timeout_s: float) -> Message:
+        self.link.send(request)
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            msgs = self._receive(max(0.0, deadline - time.monotonic()))
+            for i, msg in enumerate(msgs):
+                if msg["type"] == "param_value" and msg["id"] == pid:
+                    self._inbox = msgs[i + 1 :] + self._inbox
+                    return msg
+                self._on_other(msg)
+            if not msgs:
+                # lock-step robots tick only when the host sends: keep the link moving
+                self._command((0.0, 0.0), 0)
+        raise LinkError(f"no answer to the parameter request within {timeout_s} s")
+
+    @staticmethod
+    def _param_id(name: str) -> tuple[int, bool]:
+        if name not in PARAMS:
+            raise ValueError(f"unknown parameter {name!r}; allowed: {', '.join(PARAMS)}")
+        return PARAMS[name]
+
+    @staticmethod
+    def _decode_param(name: str, is_float: bool, msg: Message) -> float | int | str:
+        import struct
+
+        raw = int(msg["value"])
+        if is_float:
+            return float(struct.unpack("<f", struct.pack("<I", raw))[0])
+        if name == "failsafe_mode":
+            return {v: k for k, v in FAILSAFE_MODES.items()}.get(raw, str(raw))
+        return raw
+
+    def get_param(self, name: str, timeout_s: float = 1.0) -> float | int | str:
+        """Read one MCU parameter (``tick_rate_hz``, ``watchdog_ticks``, ``tilt_limit_rad``,
+        ``duty_max``, ``failsafe_mode``)."""
+        pid, is_float = self._param_id(name)
+        msg = self._param({"type": "param_get", "id": pid}, pid, timeout_s)
+        return self._decode_param(name, is_float, msg)
+
+    def set_param(
+        self, name: str, value: float | int | str, timeout_s: float = 1.0
+    ) -> float | int | str:
+        """Set one MCU parameter; returns the value in force.
+
+        Raises
+        ------
+        ValueError
+            When the MCU refuses it (out of range, unknown, busy while armed); the MCU keeps
+            its old value.
+        """
+        import struct
+
+        pid, is_float = self._param_id(name)
+        if name == "failsafe_mode" and isinstance(value, str):
+            if value not in FAILSAFE_MODES:
+                raise ValueError(f"failsafe_mode {value!r}: allowed {', '.join(FAILSAFE_MODES)}")
+            value = FAILSAFE_MODES[value]
+        if is_float:
+            raw = struct.unpack("<I", struct.pack("<f", float(value)))[0]
+        else:
+            if int(value) != value or value < 0:
+                raise ValueError(f"{name} must be a whole number >= 0, got {value!r}")
+            raw = int(value)
+        msg = self._param({"type": "param_set", "id": pid, "value": raw}, pid, timeout_s)
+        if msg["status"] != 0:
+            old = self._decode_param(name, is_float, msg)
+            kept = f"{old:.6g}" if isinstance(old, float) else repr(old)
+            raise ValueError(
+                f"the MCU refused {name} = {value!r}: {PARAM_STATUS.get(msg['status'], '?')}; "
+                f"it keeps {kept}"
+            )
+        return self._decode_param(name, is_float, msg)
 
     def _on_other(self, msg: Message) -> None:
         if msg["type"] != "sensor":
