@@ -35,7 +35,6 @@ import argparse
 import datetime as _dt
 import gc
 import json
-import math
 import os
 import platform
 import subprocess
@@ -57,6 +56,9 @@ from twmr.link import (
     max_tick_rate_hz_can,
 )
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _stats import stats  # noqa: E402
+
 ROOT = Path(__file__).resolve().parent.parent
 Stats = dict[str, float]
 Message = dict[str, Any]
@@ -70,25 +72,6 @@ REACTION_TARGET_RATIO = 1.5
 
 # ------------------------------------------------------------------------------------
 # statistics and timing
-
-
-def stats(samples: list[float]) -> Stats:
-    """Median / p99 / p01 / min / max (nearest rank) of ``samples``."""
-    s = sorted(samples)
-    n = len(s)
-
-    def rank(q: float) -> float:
-        return s[min(max(math.ceil(q * n), 1), n) - 1]
-
-    med = s[n // 2] if n % 2 else 0.5 * (s[n // 2 - 1] + s[n // 2])
-    return {
-        "median": med,
-        "p99": rank(0.99),
-        "p01": rank(0.01),
-        "min": s[0],
-        "max": s[-1],
-        "n_samples": float(n),
-    }
 
 
 def per_call_ns(fn: Callable[[int], object], samples: int, reps: int) -> list[float]:

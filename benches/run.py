@@ -38,30 +38,14 @@ from pathlib import Path
 
 import numpy as np
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _stats import stats  # noqa: E402
+
 ROOT = Path(__file__).resolve().parent.parent
 BENCH_CRATE = ROOT / "crates" / "ismc-bench"
 
 # ------------------------------------------------------------------------------------
 # statistics
-
-
-def stats(samples: list[float]) -> dict:
-    """Median / p99 / p01 / min / max (nearest rank) of ``samples``."""
-    s = sorted(samples)
-    n = len(s)
-
-    def rank(q: float) -> float:
-        return s[min(max(math.ceil(q * n), 1), n) - 1]
-
-    med = s[n // 2] if n % 2 else 0.5 * (s[n // 2 - 1] + s[n // 2])
-    return {
-        "median": med,
-        "p99": rank(0.99),
-        "p01": rank(0.01),
-        "min": s[0],
-        "max": s[-1],
-        "n_samples": n,
-    }
 
 
 def timed(fn, samples: int, warmup: int = 1) -> list[int]:

@@ -17,30 +17,10 @@
 use std::hint::black_box;
 use std::time::Instant;
 
+use ismc_bench::{arg, stats};
 use ismc_core::{Controller, ControllerConfig, Mode, PhysicalParams};
 use ismc_sim::{run, simulate, simulate_batch, Scenario, Summary};
 use serde_json::{json, Value};
-
-/// Median / p99 / min / max of a set of samples (nearest-rank percentiles).
-fn stats(samples: &[f64]) -> Value {
-    let mut s = samples.to_vec();
-    s.sort_by(|a, b| a.total_cmp(b));
-    let n = s.len();
-    let rank = |q: f64| s[((q * n as f64).ceil() as usize).clamp(1, n) - 1];
-    let median = if n % 2 == 1 {
-        s[n / 2]
-    } else {
-        0.5 * (s[n / 2 - 1] + s[n / 2])
-    };
-    json!({
-        "median": median,
-        "p99": rank(0.99),
-        "p01": rank(0.01),
-        "min": s[0],
-        "max": s[n - 1],
-        "n_samples": n,
-    })
-}
 
 fn median(v: &Value) -> f64 {
     v["median"].as_f64().unwrap_or(f64::NAN)
@@ -123,12 +103,6 @@ fn loop_overhead(samples: usize, reps: usize) -> Vec<f64> {
         out.push(t0.elapsed().as_nanos() as f64 / reps as f64);
     }
     out
-}
-
-fn arg(args: &[String], name: &str) -> Option<String> {
-    args.iter()
-        .position(|a| a == name)
-        .and_then(|i| args.get(i + 1).cloned())
 }
 
 fn main() {

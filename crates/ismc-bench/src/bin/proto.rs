@@ -18,31 +18,12 @@
 use std::hint::black_box;
 use std::time::Instant;
 
+use ismc_bench::{arg, stats};
 use ismc_proto::{
     can_encode_sensor, encode_frame, CanFrame, CanSensorAssembler, Command, FrameDecoder, Message,
     Sensor, CAN_SENSOR_PARTS, COMMAND_FRAME_LEN, DEFAULT_CAN_BASE, MAX_FRAME_LEN, SENSOR_FRAME_LEN,
 };
-use serde_json::{json, Value};
-
-/// Median / p99 / min / max of a set of samples (nearest-rank percentiles).
-fn stats(samples: &[f64]) -> Value {
-    let mut s = samples.to_vec();
-    s.sort_by(|a, b| a.total_cmp(b));
-    let n = s.len();
-    let rank = |q: f64| s[((q * n as f64).ceil() as usize).clamp(1, n) - 1];
-    let median = if n % 2 == 1 {
-        s[n / 2]
-    } else {
-        0.5 * (s[n / 2 - 1] + s[n / 2])
-    };
-    json!({
-        "median": median,
-        "p99": rank(0.99),
-        "min": s[0],
-        "max": s[n - 1],
-        "n_samples": n,
-    })
-}
+use serde_json::json;
 
 /// A sensor as a balancing robot sends it a moment after release.
 fn sensor(tick: u32) -> Sensor {
@@ -76,12 +57,6 @@ fn bench(samples: usize, reps: usize, mut f: impl FnMut(usize) -> usize) -> Vec<
     }
     black_box(acc);
     out
-}
-
-fn arg(args: &[String], name: &str) -> Option<String> {
-    args.iter()
-        .position(|a| a == name)
-        .and_then(|i| args.get(i + 1).cloned())
 }
 
 fn main() {

@@ -1,0 +1,49 @@
+"""The benchmark commands still run end to end (quick mode) and write their results. Timings
+are not asserted here: they belong to the benchmarks, which report them against targets."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+@pytest.mark.parametrize(
+    "script,results", [("run.py", "results.json"), ("link.py", "link_results.json")]
+)
+def test_benchmark_command_runs_and_writes_results(
+    script: str, results: str, tmp_path: Path
+) -> None:
+    out = subprocess.run(
+        [sys.executable, str(ROOT / "benches" / script), "--quick", "--out-dir", str(tmp_path)],
+        capture_output=True,
+        text=True,
+        timeout=900,
+        stdin=subprocess.DEVNULL,
+    )
+    assert out.returncode == 0, out.stderr[-2000:]
+    data = json.loads((tmp_path / results).read_text())
+    table = data["table"]
+    assert len(table) >= 10
+    # run.py writes rows as dicts, link.py as [figure, median, p99, unit, target, verdict]
+    rows = [
+        r if isinstance(r, dict) else {"median": r[1], "verdict": r[5], "figure": r[0]}
+        for r in table
+    ]
+    measured = 0
+    for row in rows:
+        try:
+            median = float(str(row["median"]).replace(",", ""))
+        except ValueError:
+            continue
+        # every reported figure is a real, positive measurement
+        assert math.isfinite(median) and median > 0, row
+        measured += 1
+    assert measured >= 10
+    assert any(row.get("verdict") in ("PASS", "FAIL") for row in rows)
