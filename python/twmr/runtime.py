@@ -25,6 +25,7 @@ import numpy as np
 
 from . import _core
 from .link import LinkError
+from .link.closing import Closing
 from .scenario import Scenario
 
 # status bits (ismc_proto::status)
@@ -56,8 +57,8 @@ class HandshakeError(LinkError):
     """The MCU did not answer the handshake, or answered with another protocol."""
 
 
-class MessageLink(ABC):
-    """A bidirectional link that carries protocol messages."""
+class MessageLink(Closing, ABC):
+    """A bidirectional link that carries protocol messages (``with link:`` closes it)."""
 
     @abstractmethod
     def send(self, msg: Message) -> None:
@@ -66,15 +67,6 @@ class MessageLink(ABC):
     @abstractmethod
     def receive(self, timeout_s: float) -> list[Message]:
         """Messages that arrived, waiting at most ``timeout_s`` [s] for the first."""
-
-    def close(self) -> None:  # noqa: B027 - optional hook
-        """Release the link."""
-
-    def __enter__(self) -> MessageLink:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
 
 
 class SerialMessageLink(MessageLink):

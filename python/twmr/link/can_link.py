@@ -29,10 +29,10 @@ from __future__ import annotations
 
 import math
 import time
-from types import TracebackType
 from typing import Any, cast
 
 from .can_frame import CAN_FD_LENGTHS, CanFrame
+from .closing import Closing
 from .errors import LinkBudgetError, LinkError
 
 __all__ = [
@@ -210,7 +210,7 @@ def check_rate_can(
     return load
 
 
-class CanLink:
+class CanLink(Closing):
     """Send and receive raw CAN frames through a python-can bus.
 
     Parameters
@@ -399,17 +399,6 @@ class CanLink:
             self._bus.shutdown()
         except (self._can.CanError, OSError):
             pass
-
-    def __enter__(self) -> CanLink:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
 
     def __repr__(self) -> str:
         return f"CanLink(channel={self.channel!r}, interface={self.interface!r})"

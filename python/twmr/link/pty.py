@@ -30,12 +30,13 @@ import select
 import termios
 import time
 import tty
-from types import TracebackType
+
+from .closing import Closing
 
 __all__ = ["PtyPair", "open_pty"]
 
 
-class PtyPair:
+class PtyPair(Closing):
     """The master side of a pseudo-terminal, with the follower's device path.
 
     Use :func:`open_pty` to create one.
@@ -154,17 +155,6 @@ class PtyPair:
                     os.close(fd)
                 except OSError:
                     pass
-
-    def __enter__(self) -> PtyPair:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
 
     def __repr__(self) -> str:
         return f"PtyPair(device={self.device!r}, master_fd={self.master_fd})"

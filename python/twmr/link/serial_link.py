@@ -11,9 +11,9 @@ import os
 import re
 import time
 from pathlib import Path
-from types import TracebackType
 from typing import Any
 
+from .closing import Closing
 from .errors import LinkBudgetError, LinkError
 
 __all__ = [
@@ -148,7 +148,7 @@ def check_latency_timer(port: str, sysfs_root: str | os.PathLike[str] = "/sys") 
     )
 
 
-class SerialLink:
+class SerialLink(Closing):
     """Raw bytes over a serial port with pyserial.
 
     Parameters
@@ -257,17 +257,6 @@ class SerialLink:
     def close(self) -> None:
         """Close the port (idempotent)."""
         self._ser.close()
-
-    def __enter__(self) -> SerialLink:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
 
     def __repr__(self) -> str:
         return f"SerialLink(port={self.port!r}, baudrate={self.baudrate})"
