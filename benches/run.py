@@ -241,29 +241,9 @@ def bench_steps(quick: bool) -> dict:
 
 
 def _ref_objects(cfg: dict):
-    from twmr import design, reference
+    from twmr import reference
 
-    model = design.RobotModel(**cfg["model"])
-    cc = cfg["controller"]
-    ctrl = reference.ReferenceController.from_model(
-        model,
-        cfg["period_s"],
-        cc["gains"],
-        cc["s"],
-        mode=cc["mode"],
-        rho0=cc["rho"]["rho0"],
-        rho_x2=cc["rho"]["rho_x2"],
-        rho_x4=cc["rho"]["rho_x4"],
-        switching=cc["switching"],
-        eps=cc["eps"],
-    )
-    pl = cfg["plant"]
-    plant = reference.PlantParams(
-        **pl["params"],
-        slope_rad=pl["slope_rad"],
-        **pl["friction"],
-    )
-    return ctrl, plant
+    return reference.ReferenceController.from_config(cfg), reference.PlantParams.from_config(cfg)
 
 
 def bench_sil(sc, quick: bool) -> dict:

@@ -10,7 +10,6 @@ import numpy as np
 import pytest
 import scipy.integrate
 import scipy.linalg
-from conftest import reference_controller, reference_plant
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from twmr import _core, design, reference, scenario
@@ -108,8 +107,8 @@ def _closed_loop_pair(name: str, overrides: list[str], seconds: float):
     rust = _core.simulate(sc.to_json())
     n = len(rust["time"])
     py = reference.simulate_closed_loop(
-        reference_controller(cfg),
-        reference_plant(cfg),
+        reference.ReferenceController.from_config(cfg),
+        reference.PlantParams.from_config(cfg),
         cfg["plant"]["initial_state"],
         cfg["period_s"],
         cfg["substeps"],
@@ -161,8 +160,8 @@ def test_rust_coulomb_plant_agrees_with_solve_ivp() -> None:
     sc = scenario.load("s2", ["duration_s=2.0"])
     cfg = sc.config
     rust = _core.simulate(sc.to_json())
-    ctrl = reference_controller(cfg)
-    p = reference_plant(cfg)
+    ctrl = reference.ReferenceController.from_config(cfg)
+    p = reference.PlantParams.from_config(cfg)
     period = cfg["period_s"]
     y = list(cfg["plant"]["initial_state"])
     states = []

@@ -17,9 +17,9 @@ standard library).
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, fields
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     from .design import RobotModel
@@ -215,6 +215,29 @@ class ReferenceController:
             period_s=period_s,
         )
 
+    @classmethod
+    def from_config(cls, config: Mapping[str, Any]) -> ReferenceController:
+        """The controller of a resolved scenario (``twmr.scenario.Scenario.config``): its
+        designer's model, period and controller block, super-twisting gains included."""
+        from .design import RobotModel
+
+        c = config["controller"]
+        st = c.get("super_twisting", {"lambda": 0.0, "alpha": 0.0})
+        return cls.from_model(
+            RobotModel.from_mapping(config["model"]),
+            config["period_s"],
+            c["gains"],
+            c["s"],
+            mode=c["mode"],
+            rho0=c["rho"]["rho0"],
+            rho_x2=c["rho"]["rho_x2"],
+            rho_x4=c["rho"]["rho_x4"],
+            switching=c["switching"],
+            eps=c["eps"],
+            st_lambda=st["lambda"],
+            st_alpha=st["alpha"],
+        )
+
     @property
     def integral(self) -> float:
         """Accumulated nominal-model integral ``sum s[(Phi - I) x_k + Gamma u0_k]``
@@ -381,6 +404,14 @@ class PlantParams:
         for name in ("joint_coulomb_nm", "ground_coulomb_n", "stick_band"):
             if getattr(self, name) < 0.0:
                 raise ValueError(f"{name} must be a finite number >= 0")
+
+    @classmethod
+    def from_config(cls, config: Mapping[str, Any]) -> PlantParams:
+        """The true plant of a resolved scenario (``twmr.scenario.Scenario.config``):
+        physical parameters, slope and friction (backlash and actuators are not modelled
+        here)."""
+        p = config["plant"]
+        return cls(**p["params"], slope_rad=p["slope_rad"], **p["friction"])
 
     @classmethod
     def from_model(cls, model: RobotModel, **others: float) -> PlantParams:
