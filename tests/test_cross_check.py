@@ -211,3 +211,84 @@ def test_rust_plant_single_step_matches_reference_rhs() -> None:
         got = p.step(u, 0.002, 2)
         y = reference.rk4_tick(y, u, 0.002, 2, ref)
         np.testing.assert_allclose(got, y, rtol=0, atol=1e-13)
+
+
+def test_rust_derivative_equals_reference_rhs_with_stick_slip() -> None:
+    """The bound plant's right-hand side, Karnopp friction included, at states inside and
+    outside the stick bands, against the reference ``rhs``."""
+    model = design.RobotModel()
+    friction = {
+        "joint_viscous_nms_per_rad": 0.2,
+        "joint_coulomb_nm": 0.3,
+        "ground_viscous_ns_per_m": 0.5,
+        "ground_coulomb_n": 1.0,
+        "stick_band": 1e-3,
+        "stick_relax_s": 0.005,
+    }
+    params = {k: getattr(model, k) for k in model.field_names()}
+    ref = reference.PlantParams(**params, slope_rad=0.05, **friction)
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        # a third of the velocities inside the stick band
+        state = list(rng.normal(0, [0.1, 0.3, 0.1, 0.5]))
+        if rng.random() < 0.33:
+            state[1] = rng.uniform(-9e-4, 9e-4)
+        if rng.random() < 0.33:
+            state[3] = rng.uniform(-9e-4, 9e-4)
+        u = float(rng.normal(0, 1.0))
+        cfg = {"params": params, "slope_rad": 0.05, "friction": friction, "initial_state": state}
+        got = _core.Plant(json.dumps(cfg)).derivative(u)
+        want = reference.rhs(state, u, 0.0, ref)
+        np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)
+
+
+def test_controller_zoh_terms_and_live_gains() -> None:
+    model = design.RobotModel()
+    cfg = {
+        "mode": "lqr",
+        "gains": [-7.0711, -9.6708, -27.0228, -2.8418],
+        "s": [0.0, 0.0, 0.0, 1.0],
+        "rho": {"rho0": 0.0, "rho_x2": 0.0, "rho_x4": 0.0},
+        "switching": "sign",
+        "eps": 0.01,
+    }
+    ctrl = _core.Controller(json.dumps(cfg), _model_json(model), 0.005)
+    p, q = ctrl.zoh_terms
+    a0, g0 = design.linearize(model)
+    aug = np.zeros((5, 5))
+    aug[:4, :4] = a0 * 0.005
+    aug[:4, 4] = g0 * 0.005
+    e = scipy.linalg.expm(aug)
+    s = np.array(cfg["s"])
+    np.testing.assert_allclose(p, s @ (e[:4, :4] - np.eye(4)), atol=1e-13)
+    assert abs(q - s @ e[:4, 4]) < 1e-13
+    new = (-10.0, -0.5, -35.0, -3.0)
+    ctrl.set_gains(new)
+    x = (0.1, -0.2, 0.05, 0.3)
+    u = ctrl.step(x)[0]
+    assert u == pytest.approx(-float(np.dot(new, x)), rel=1e-15)
+
+
+def test_torque_to_duty_binding_inverts_the_motor_model() -> None:
+    """Datasheet closed form of the reference motor: at stall, V = R tau / (N K_t); moving,
+    the back-EMF K_e N omega adds on; the duty is V over the measured battery voltage."""
+    r_ohm, kt, ke, n = 12 / 5.5, 1.37 / (30 * 5.5), 12 / (330 * 30 * np.pi / 30), 30.0
+    drive = {
+        "motor": {
+            "resistance_ohm": r_ohm,
+            "torque_constant_nm_per_a": kt,
+            "back_emf_v_s_per_rad": ke,
+            "gear_ratio": n,
+            "gear_efficiency": 1.0,
+        },
+        "duty_max": 0.95,
+        "pwm_resolution_counts": 1000,
+    }
+    out = _core.torque_to_duty(json.dumps(drive), 1.0, 0.0, (2.0, 2.0), 11.1)
+    v = r_ohm * 0.5 / (n * kt) + ke * n * 2.0
+    assert out["voltage_v"] == pytest.approx([v, v], rel=1e-12)
+    assert out["duty"] == pytest.approx([v / 11.1, v / 11.1], rel=1e-12)
+    assert out["counts"] == [round(1000 * v / 11.1)] * 2
+    assert not out["saturated"]
+    big = _core.torque_to_duty(json.dumps(drive), 10.0, 0.0, (0.0, 0.0), 11.1)
+    assert big["saturated"] and big["duty"] == [0.95, 0.95]

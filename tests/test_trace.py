@@ -57,3 +57,21 @@ def test_metrics_report_chattering() -> None:
     m = smooth.metrics()
     assert m["u_total_variation_nm"] < 0.2 * sign["u_total_variation_nm"]
     assert sign["switching_frequency_hz"] > 100
+
+
+def test_batch_sweep_equals_the_single_runs() -> None:
+    """One Rust call over a sweep gives, run by run, what sim.run gives (a separate recorder
+    path: summaries, not traces)."""
+    base = sim.run("s1", ["duration_s=3.0"]).scenario
+    tilts = [0.02, 0.06, 0.1]
+    scs = sim.vary(base, "plant.initial_state", [[0.0, 0.0, t, 0.0] for t in tilts])
+    assert [sc.config["plant"]["initial_state"][2] for sc in scs] == tilts
+    out = sim.run_batch(scs)
+    for i, sc in enumerate(scs):
+        tr = sim.run(sc)
+        np.testing.assert_array_equal(out["final_state"][i], tr.states[-1])
+        assert out["max_abs_theta"][i] == np.max(np.abs(tr.theta))
+        assert out["max_abs_u"][i] == np.max(np.abs(tr.u))
+        assert not out["fallen"][i]
+    # the sweep is not trivial: a bigger tilt needs a bigger torque
+    assert out["max_abs_u"][0] < out["max_abs_u"][1] < out["max_abs_u"][2]

@@ -217,8 +217,6 @@ class HostLoop:
         """Use the calibrated gyro bias; returns it [rad/s]."""
     def reset(self) -> None:
         """Start again (new sliding integral, estimator origin)."""
-    def clear_faults(self) -> None:
-        """Clear latched host-side faults."""
     def step(
         self, t_s: float, sensor: _Message
     ) -> tuple[float, float, float, float, float, float, int, _Vec4]:

@@ -177,6 +177,21 @@ def serve(
         for arb, data, fd in robot.tick_can(rx):
             slcan.send(CanFrame(arb, bytes(data), is_fd=fd))
 
+    def lockstep_round() -> int:
+        """One tick per frame the host sent since the last round; returns the tick count."""
+        if slcan is not None:
+            frames_can = slcan.poll(0.05)
+            for f in frames_can:
+                tick_can([f])
+            return len(frames_can)
+        if not pty.wait_readable(0.05):
+            return 0
+        buf.extend(pty.read())
+        frames = _split_frames(buf)
+        for frame in frames:
+            tick_serial(frame)
+        return len(frames)
+
     try:
         if mode == "lockstep":
             last = time.monotonic()
@@ -187,21 +202,7 @@ def serve(
                 if time.monotonic() - last > idle_timeout_s:
                     stop["reason"] = "idle"
                     break
-                if slcan is None:
-                    if not pty.wait_readable(0.05):
-                        continue
-                    buf += pty.read()
-                    frames = _split_frames(buf)
-                    for frame in frames:
-                        tick_serial(frame)
-                        if max_ticks is not None and robot.ticks >= max_ticks:
-                            break
-                else:
-                    frames_can = slcan.poll(0.05)
-                    for f in frames_can:
-                        tick_can([f])
-                    frames = frames_can  # type: ignore[assignment]
-                if frames:
+                if lockstep_round():
                     last = time.monotonic()
         else:
             ticker = Ticker(sc.period_s)

@@ -30,17 +30,22 @@ fn p99(v: &Value) -> f64 {
     v["p99"].as_f64().unwrap_or(f64::NAN)
 }
 
+/// The default controller (the paper's gains, ISMC or LQR) at 1 kHz.
+fn controller(mode: Mode) -> Controller {
+    let cfg = ControllerConfig {
+        mode,
+        ..Default::default()
+    };
+    Controller::new(cfg, &PhysicalParams::default().linearize(), 0.001)
+        .expect("default controller config")
+}
+
 /// ns per controller step, throughput-bound: the state changes every
 /// iteration (so nothing can be hoisted) but does not depend on the previous
 /// output, so consecutive steps may overlap in the pipeline (the only
 /// loop-carried dependency is the controller's own sliding integral).
 fn step_throughput(mode: Mode, samples: usize, reps: usize) -> Vec<f64> {
-    let lin = PhysicalParams::default().linearize();
-    let cfg = ControllerConfig {
-        mode,
-        ..Default::default()
-    };
-    let mut ctrl = Controller::new(cfg, &lin, 0.001).expect("default controller config");
+    let mut ctrl = controller(mode);
     let x_ref = [0.0; 4];
     let mut out = Vec::with_capacity(samples);
     for _ in 0..samples {
@@ -64,12 +69,7 @@ fn step_throughput(mode: Mode, samples: usize, reps: usize) -> Vec<f64> {
 /// ns per controller step, latency-bound: the next state depends on this
 /// step's torque, as in a real loop, so steps cannot overlap.
 fn step_latency(mode: Mode, samples: usize, reps: usize) -> Vec<f64> {
-    let lin = PhysicalParams::default().linearize();
-    let cfg = ControllerConfig {
-        mode,
-        ..Default::default()
-    };
-    let mut ctrl = Controller::new(cfg, &lin, 0.001).expect("default controller config");
+    let mut ctrl = controller(mode);
     let x_ref = [0.0; 4];
     let mut out = Vec::with_capacity(samples);
     for _ in 0..samples {

@@ -613,11 +613,6 @@ impl HostLoop {
         self.inner.reset();
     }
 
-    /// Clear latched host-side faults.
-    fn clear_faults(&mut self) {
-        self.inner.clear_faults();
-    }
-
     /// One tick at time `t_s` [s] from a sensor message dict; returns
     /// `(duty_left, duty_right, u, u0, u1, sigma, faults, estimate)`.
     #[allow(clippy::type_complexity)]
