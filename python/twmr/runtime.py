@@ -312,9 +312,6 @@ class Host:
                     self._inbox = msgs[i + 1 :] + self._inbox
                     return msg
                 self._on_other(msg)
-            if not msgs:
-                # lock-step robots tick only when the host sends: keep the link moving
-                self._command((0.0, 0.0), 0)
         raise LinkError(f"no answer to the parameter request within {timeout_s} s")
 
     @staticmethod
