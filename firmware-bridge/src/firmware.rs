@@ -435,6 +435,15 @@ impl<B: Board> Firmware<B> {
             }
             self.armed = false;
             self.active = None;
+            if c.flags & cmd_flags::CALIBRATE != 0
+                && self.failsafe == Failsafe::Off
+                && self.calib_left == 0
+            {
+                // A host asks for a calibration window it shares: start a fresh one, so a host
+                // that connects after the boot calibration still calibrates on still samples.
+                self.calibrator = GyroCalibrator::default();
+                self.calib_left = self.cfg.gyro_calibration_ticks.max(1);
+            }
             return;
         }
         // ARM set. During or after a failsafe, or with a latched fault, it is refused: the

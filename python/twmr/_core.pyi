@@ -167,6 +167,8 @@ class VirtualRobot:
         CAN node base id for :meth:`tick_can`.
     can_fd : bool
         Send the sensor as one CAN FD frame.
+    lockstep : bool
+        Advertise ``caps::LOCKSTEP`` (one tick per host frame) in the hello_ack.
     """
 
     def __new__(
@@ -177,6 +179,7 @@ class VirtualRobot:
         hold_until_armed: bool = True,
         can_base_id: int = 0x100,
         can_fd: bool = False,
+        lockstep: bool = True,
     ) -> VirtualRobot: ...
     def tick(self, rx: bytes) -> bytes:
         """One MCU tick over the serial protocol: host bytes in, MCU bytes out."""

@@ -141,7 +141,11 @@ def serve(
         raise ValueError(f"failsafe {failsafe!r}: allowed are {', '.join(FAILSAFES)}")
     sc = robot_scenario(scenario)
     robot = _core.VirtualRobot(
-        sc.to_json(), failsafe=failsafe, watchdog_ticks=watchdog_ticks, can_base_id=can_base_id
+        sc.to_json(),
+        failsafe=failsafe,
+        watchdog_ticks=watchdog_ticks,
+        can_base_id=can_base_id,
+        lockstep=mode == "lockstep",
     )
     if duration_s is not None:
         limit = int(round(duration_s / sc.period_s))

@@ -41,9 +41,14 @@ pub mod caps {
     pub const PARAM_SAVE: u32 = 1 << 4;
     /// The MCU speaks the CAN FD layout.
     pub const CAN_FD: u32 = 1 << 5;
+    /// The MCU ticks once per frame received from the host instead of on its own clock (a test
+    /// device such as the virtual robot in lock-step). A host must then answer every Sensor
+    /// and may resend its last Command when an answer is lost; it must not expect wall-clock
+    /// tick timing.
+    pub const LOCKSTEP: u32 = 1 << 6;
 }
 
-/// Bits of [`Command::flags`]. Bits 3..=7 are reserved and must be zero.
+/// Bits of [`Command::flags`]. Bits 4..=7 are reserved and must be zero.
 pub mod cmd_flags {
     /// Drive the motors. Without it the MCU applies its disarmed state (coast) and ignores duty.
     pub const ARM: u8 = 1 << 0;
@@ -51,8 +56,12 @@ pub mod cmd_flags {
     pub const CLEAR_FAULTS: u8 = 1 << 1;
     /// Actively brake both wheels instead of applying duty.
     pub const BRAKE: u8 = 1 << 2;
+    /// (Re)start the MCU's gyro-bias calibration window (only honoured while `ARM` is clear,
+    /// no failsafe is running and no window is already open). The MCU sets
+    /// `status::CALIBRATING` for the whole window, so the host calibrates on the same samples.
+    pub const CALIBRATE: u8 = 1 << 3;
     /// All defined bits; any other bit makes the command invalid.
-    pub const ALL: u8 = ARM | CLEAR_FAULTS | BRAKE;
+    pub const ALL: u8 = ARM | CLEAR_FAULTS | BRAKE | CALIBRATE;
 }
 
 /// Bits of [`Sensor::status`].

@@ -202,7 +202,7 @@ fn forbidden_values_are_refused_both_ways() {
             ..good
         },
         Command {
-            flags: 0x08,
+            flags: 0x10,
             ..good
         },
     ] {

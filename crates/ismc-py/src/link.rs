@@ -420,7 +420,8 @@ pub struct VirtualRobot {
 #[pymethods]
 impl VirtualRobot {
     #[new]
-    #[pyo3(signature = (scenario_json, failsafe = "balance", watchdog_ticks = 50, hold_until_armed = true, can_base_id = 0x100, can_fd = false))]
+    #[pyo3(signature = (scenario_json, failsafe = "balance", watchdog_ticks = 50, hold_until_armed = true, can_base_id = 0x100, can_fd = false, lockstep = true))]
+    #[allow(clippy::too_many_arguments)]
     fn new(
         scenario_json: &str,
         failsafe: &str,
@@ -428,6 +429,7 @@ impl VirtualRobot {
         hold_until_armed: bool,
         can_base_id: u16,
         can_fd: bool,
+        lockstep: bool,
     ) -> PyResult<Self> {
         let sc = Scenario::from_json(scenario_json).map_err(to_py)?;
         let failsafe = match failsafe {
@@ -444,6 +446,7 @@ impl VirtualRobot {
             failsafe,
             watchdog_ticks,
             hold_until_armed,
+            lockstep,
         };
         Ok(Self {
             inner: Robot::new(&sc, opts).map_err(vr_err)?,

@@ -10,7 +10,7 @@
 #![warn(missing_docs)]
 
 use firmware_bridge::{Board, Firmware, FirmwareConfig, FirmwareError, ImuReading, MotorOutput};
-use ismc_proto::{status, FailsafeMode};
+use ismc_proto::{caps, status, FailsafeMode};
 use ismc_sim::actuator::{DcMotorModel, WheelDrive};
 use ismc_sim::plant::{Plant, PlantInput};
 use ismc_sim::rng::Rng;
@@ -126,6 +126,8 @@ pub struct VirtualRobotOptions {
     pub watchdog_ticks: u32,
     /// Hold the robot still at its initial pose until the first arming.
     pub hold_until_armed: bool,
+    /// The robot ticks once per host frame (advertised as `caps::LOCKSTEP` in the HelloAck).
+    pub lockstep: bool,
 }
 
 impl Default for VirtualRobotOptions {
@@ -134,6 +136,7 @@ impl Default for VirtualRobotOptions {
             failsafe: FailsafeMode::Balance,
             watchdog_ticks: 50,
             hold_until_armed: true,
+            lockstep: true,
         }
     }
 }
@@ -202,6 +205,9 @@ impl VirtualRobot {
             ..FirmwareConfig::default()
         };
         cfg.fallback.gains = sc.controller.gains;
+        if opts.lockstep {
+            cfg.capabilities |= caps::LOCKSTEP;
+        }
         let board = SimBoard {
             plant: Plant::new(&sc.plant),
             sensors,
