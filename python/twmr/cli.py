@@ -122,64 +122,227 @@ def cmd_virtual_robot(args: argparse.Namespace) -> int:
     return 0
 
 
-def cmd_run(args: argparse.Namespace) -> int:
+def _check_writable(path: Path, flag: str) -> None:
+    """Refuse an output path that cannot be written, before any work (nothing is created)."""
+    import os
+
+    if path.is_dir():
+        raise ValueError(f"{flag} {path}: is a directory; give a file name")
+    parent = path.parent if str(path.parent) else Path(".")
+    probe = parent
+    while not probe.exists():
+        probe = probe.parent
+    if not probe.is_dir() or not os.access(probe, os.W_OK | os.X_OK):
+        raise ValueError(f"{flag} {path}: the directory {probe} is not writable")
+    if path.exists() and not os.access(path, os.W_OK):
+        raise ValueError(f"{flag} {path}: the file exists and is not writable")
+
+
+def _positive_seconds(text: str, flag: str) -> float:
+    import math
+
+    try:
+        v = float(text)
+    except ValueError:
+        raise ValueError(f"{flag} {text!r}: expected a number of seconds") from None
+    if not math.isfinite(v) or v <= 0:
+        raise ValueError(f"{flag} {text}: must be a finite number of seconds > 0")
+    return v
+
+
+def _parse_params(items: Sequence[str]) -> list[tuple[str, float | int | str]]:
+    """``NAME=VALUE`` pairs, checked before connecting."""
+    from . import runtime
+
+    out: list[tuple[str, float | int | str]] = []
+    for item in items:
+        if "=" not in item:
+            raise ValueError(
+                f"--param {item!r}: expected NAME=VALUE, e.g. --param watchdog_ticks=100; "
+                f"names: {', '.join(runtime.PARAMS)}"
+            )
+        name, _, text = item.partition("=")
+        name, text = name.strip(), text.strip()
+        value: float | int | str = text
+        try:
+            value = float(text) if any(c in text for c in ".eE") else int(text)
+        except ValueError:
+            pass
+        runtime.param_request(name, value)  # refuses unknown names and wrong kinds
+        out.append((name, value))
+    return out
+
+
+def _write_npz_record(log_path: Path, out: Path) -> None:
+    """The host's per-tick record (the older ``--record`` format) from the MCAP log."""
+    import json
+
     import numpy as np
+    from mcap.reader import make_reader
 
-    from . import _core, runtime, scenario
-    from .link import CanLink, SerialLink, check_rate
+    from ._files import atomic_output
 
+    cols: dict[str, list] = {k: [] for k in ("tick", "time_s", "estimate", "u", "sigma", "duty")}
+    cols.update(status=[], faults=[])
+    with log_path.open("rb") as fh:
+        for _sch, ch, msg in make_reader(fh).iter_messages(topics=["/control", "/sensor"]):
+            row = json.loads(msg.data)
+            if ch.topic == "/sensor":
+                cols["status"].append(row["status"])
+                continue
+            if row["phase"] != "armed":
+                cols["status"].pop() if cols["status"] else None
+                continue
+            cols["tick"].append(row["tick"])
+            cols["time_s"].append(row["t_s"])
+            cols["estimate"].append(row["estimate"])
+            cols["u"].append(row["u_nm"])
+            cols["sigma"].append(row["sigma"])
+            cols["duty"].append(row["duty"])
+            cols["faults"].append(row["host_faults"])
+    arrays = {
+        "tick": np.asarray(cols["tick"], dtype=np.int64),
+        "time_s": np.asarray(cols["time_s"]),
+        "estimate": np.asarray(cols["estimate"]).reshape(-1, 4),
+        "u": np.asarray(cols["u"]),
+        "sigma": np.asarray(cols["sigma"]),
+        "duty": np.asarray(cols["duty"]).reshape(-1, 2),
+        "status": np.asarray(cols["status"][: len(cols["tick"])], dtype=np.int64),
+        "faults": np.asarray(cols["faults"], dtype=np.int64),
+    }
+    with atomic_output(out) as tmp, tmp.open("wb") as f:
+        np.savez(f, **arrays)  # type: ignore[arg-type]
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    import tempfile
+    import time as _time
+
+    from . import _core, host, runtime, scenario
+    from .link import CanLink, SerialLink, check_rate, check_rate_can
+
+    # ---- everything that can be checked is checked before a byte goes out or a file is made
     sc = runtime.robot_scenario(scenario.load(args.scenario, list(args.set or [])))
-    link: runtime.MessageLink
+    duration_s = (
+        _positive_seconds(args.duration_s, "--duration-s")
+        if args.duration_s is not None
+        else sc.duration_s
+    )
+    if args.link_timeout_ticks < 1:
+        raise ValueError(f"--link-timeout-ticks {args.link_timeout_ticks}: must be >= 1")
+    if not (args.arm_limit_rad > 0 and args.arm_limit_rad < 1.6):
+        raise ValueError(f"--arm-limit-rad {args.arm_limit_rad}: must be in (0, 1.6) rad")
+    params = _parse_params(args.param or [])
+    rate_hz = 1.0 / sc.period_s
     if args.serial:
-        per_tick = 56 + 15  # sensor frame + command frame [bytes], PROTOCOL.md section 2
-        check_rate(args.baud, per_tick, 1.0 / sc.period_s)
-        port = SerialLink(args.serial, baudrate=args.baud, timeout_s=0.001)
-        if port.latency_warning:
-            print(f"twmr: warning: {port.latency_warning}", file=sys.stderr)
-        link = runtime.SerialMessageLink(port)
+        check_rate(args.baud, _core.SENSOR_FRAME_LEN + _core.COMMAND_FRAME_LEN, rate_hz)
     elif args.slcan:
-        bus = CanLink(args.slcan, interface="slcan", bitrate=args.can_bitrate, sleep_after_open=0)
-        link = runtime.CanMessageLink(bus, base_id=args.can_base_id)
-    else:
-        robot = _core.VirtualRobot(sc.to_json())
-        link = runtime.LoopbackLink(robot)
-    host = runtime.Host(sc, link)
-    with link:
-        ack = host.handshake()
-        print(
-            f"connected: protocol {ack['protocol_version']}, MCU tick rate "
-            f"{ack['tick_rate_hz']} Hz, capabilities 0x{ack['capabilities']:x}",
-            flush=True,
+        if args.can_base_id % 16 or not 0 <= args.can_base_id <= 0x7F0:
+            raise ValueError(
+                f"--can-base-id 0x{args.can_base_id:x}: must be a multiple of 0x10 from 0x000 "
+                "to 0x7f0 (the node uses base+0x0 .. base+0xE)"
+            )
+        if args.fd:
+            check_rate_can(2, rate_hz, args.can_bitrate, True, args.can_data_bitrate, 48)
+        else:
+            check_rate_can(8, rate_hz, args.can_bitrate)
+    log_path: Path | None = None
+    if not args.no_log:
+        if args.log:
+            log_path = Path(args.log)
+        else:
+            stamp = _time.strftime("%Y%m%d-%H%M%S", _time.gmtime())
+            log_path = Path("runs") / f"{sc.name}-{stamp}.mcap"
+        _check_writable(log_path, "--log")
+    record = Path(args.record) if args.record else None
+    if record is not None:
+        _check_writable(record, "--record")
+    options = {
+        "run_ticks": max(1, int(round(duration_s / sc.period_s))),
+        "clear_faults": bool(args.clear_faults),
+        "arm_limit_rad": args.arm_limit_rad,
+        "link_timeout_ticks": args.link_timeout_ticks,
+    }
+    # ---- connect
+    lock: host.PortLock | None = None
+    port: host.Port
+    device = args.serial or args.slcan or "in-process"
+    if args.serial or args.slcan:
+        lock = host.PortLock(device)
+    try:
+        if args.serial:
+            sl = SerialLink(args.serial, baudrate=args.baud, timeout_s=0.0005)
+            if sl.latency_warning:
+                print(f"twmr: warning: {sl.latency_warning}", file=sys.stderr)
+            port = host.SerialPort(sl)
+            link = "serial"
+        elif args.slcan:
+            kw = {"data_bitrate": args.can_data_bitrate} if args.fd else {}
+            bus = CanLink(
+                args.slcan,
+                interface="slcan",
+                bitrate=args.can_bitrate,
+                sleep_after_open=0,
+                **kw,
+            )
+            port = host.CanPort(bus)
+            link = "slcan"
+        else:
+            port = host.InProcessPort(_core.VirtualRobot(sc.to_json()))
+            link = "in-process"
+        tmp_log = None
+        if log_path is None and record is not None:
+            tmp_log = Path(tempfile.mkdtemp()) / "run.mcap"
+        if log_path is not None:
+            log_path.parent.mkdir(parents=True, exist_ok=True)
+        status = host.StatusLine()
+        fh = host.FieldHost(
+            sc,
+            port,
+            options,
+            log_path=log_path or tmp_log,
+            metadata={"link": link, "device": device},
+            status=status,
+            can_base_id=args.can_base_id if args.slcan else None,
+            can_fd=bool(args.fd),
         )
-        for item in args.param or []:
-            name, _, text = item.partition("=")
-            value: float | int | str = text
-            try:
-                value = float(text) if "." in text else int(text)
-            except ValueError:
-                pass
-            got = host.set_param(name.strip(), value)
-            print(f"param {name.strip()} = {got}", flush=True)
-        rec = host.run(int(round(args.duration_s / sc.period_s)))
-    arrays = rec.arrays()
-    if len(arrays["u"]):
-        print(
-            f"ran {len(arrays['u'])} ticks; max|u| = {np.max(np.abs(arrays['u'])):.3f} N m, "
-            f"final estimate x = {arrays['estimate'][-1, 0]:+.4f} m, "
-            f"theta = {arrays['estimate'][-1, 2]:+.4f} rad",
-            flush=True,
-        )
-    for m in rec.messages:
-        if m["type"] == "fault":
-            print(f"fault at tick {m['tick']}: {m['description']}", flush=True)
-    if args.record:
-        from ._files import atomic_output
-
-        path = Path(args.record)
-        with atomic_output(path) as tmp, tmp.open("wb") as fh:
-            np.savez(fh, **arrays)  # type: ignore[arg-type]
-        print(f"record {path}", flush=True)
-    return 0
+        if args.test_raise_at_tick is not None:
+            fh._raise_at_tick = args.test_raise_at_tick
+        try:
+            if fh.connect() is not None:
+                for name, value in params:
+                    got = fh.set_param(name, value)
+                    print(f"twmr: param {name} = {got}", flush=True)
+            res = fh.run()
+        except ValueError as e:
+            # a parameter the MCU refused: stop safely, then report it as bad input
+            fh._request_stop("end", f"stopped before arming: {e}")
+            fh._finish_stop()
+            fh._close_log()
+            raise
+        finally:
+            port.close()
+    finally:
+        if lock is not None:
+            lock.release()
+    print(
+        f"twmr: stopped: {res.reason} ({res.message}); exit {res.exit_status}",
+        file=sys.stdout if res.exit_status == 0 else sys.stderr,
+        flush=True,
+    )
+    s = res.stats
+    print(
+        f"twmr: {res.armed_ticks} armed ticks, {s['sensors']} sensor messages, "
+        f"{s['missed_ticks']} missed, {s['crc_errors'] + s['framing_errors']} link errors, "
+        f"{s['resent_commands']} resent",
+        flush=True,
+    )
+    if log_path is not None:
+        print(f"twmr: log {log_path}", flush=True)
+    if record is not None:
+        _write_npz_record(log_path or tmp_log, record)  # type: ignore[arg-type]
+        print(f"twmr: record {record}", flush=True)
+    return res.exit_status
 
 
 def _model(items: Sequence[str] | None) -> design.RobotModel:
@@ -215,6 +378,19 @@ def cmd_design_rho(args: argparse.Namespace) -> int:
     )
     print(f"rho = {sw.rho0:.4f} + {sw.rho_x2:.4f}|xdot| + {sw.rho_x4:.4f}|thetadot|   [N m]")
     return 0
+
+
+RUN_EPILOG = """\
+exit status:
+  0    ran to the end, armed throughout
+  1    the robot faulted or went to failsafe (or the host's safety checks did)
+  2    bad input, found before connecting
+  3    link or connection (no answer, another protocol, a busy port, link lost)
+  4    refused before arming: a start check failed (the reason is printed)
+  130  interrupted (Ctrl-C or SIGTERM), after the safe stop
+Every exit sends an explicit disarm and waits for the MCU to confirm it. A second
+Ctrl-C forces the exit.
+"""
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -253,16 +429,29 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--record", metavar="OUT.npz", help="write ground truth and events here")
     v.set_defaults(func=cmd_virtual_robot)
 
-    r = sub.add_parser("run", help="run the host balance loop against a robot")
+    r = sub.add_parser(
+        "run",
+        help="run the host balance loop against a robot",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog=RUN_EPILOG,
+    )
     r.add_argument("scenario", help="preset name or TOML file: the controller and the robot model")
     r.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario key")
     where = r.add_mutually_exclusive_group()
     where.add_argument("--serial", metavar="DEV", help="serial device (/dev/ttyACM0, /dev/pts/N)")
     where.add_argument("--slcan", metavar="DEV", help="slcan adapter device (python-can)")
     r.add_argument("--baud", type=int, default=921600)
-    r.add_argument("--can-bitrate", type=int, default=1_000_000)
+    r.add_argument("--can-bitrate", type=int, default=1_000_000, help="[bit/s]")
     r.add_argument("--can-base-id", type=lambda s: int(s, 0), default=0x100)
-    r.add_argument("--duration-s", type=float, default=10.0, help="run time after arming [s]")
+    r.add_argument("--fd", action="store_true", help="CAN FD layout (the sensor in one frame)")
+    r.add_argument(
+        "--can-data-bitrate", type=int, default=5_000_000, help="CAN FD data phase [bit/s]"
+    )
+    r.add_argument(
+        "--duration-s",
+        metavar="SECONDS",
+        help="armed run time [s] (default: the scenario's duration_s)",
+    )
     r.add_argument(
         "--param",
         action="append",
@@ -270,7 +459,24 @@ def build_parser() -> argparse.ArgumentParser:
         help="set an MCU parameter before arming: tick_rate_hz, watchdog_ticks, "
         "tilt_limit_rad, duty_max, failsafe_mode (coast|brake|balance)",
     )
-    r.add_argument("--record", metavar="OUT.npz", help="write what the host did")
+    r.add_argument(
+        "--clear-faults",
+        action="store_true",
+        help="clear faults the MCU latched in an earlier run (after checking the robot)",
+    )
+    r.add_argument(
+        "--arm-limit-rad", type=float, default=0.35, help="largest start lean that arms [rad]"
+    )
+    r.add_argument(
+        "--link-timeout-ticks",
+        type=int,
+        default=3,
+        help="tick periods of silence after which the link counts as lost",
+    )
+    r.add_argument("--log", metavar="OUT.mcap", help="the run log (default runs/NAME-TIME.mcap)")
+    r.add_argument("--no-log", action="store_true", help="do not write the MCAP log")
+    r.add_argument("--record", metavar="OUT.npz", help="also write the armed ticks as .npz")
+    r.add_argument("--test-raise-at-tick", type=int, help=argparse.SUPPRESS)
     r.set_defaults(func=cmd_run)
 
     s = sub.add_parser("scenarios", help="list the shipped scenario presets")

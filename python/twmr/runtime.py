@@ -53,6 +53,30 @@ FAILSAFE_MODES = {"coast": 0, "brake": 1, "balance": 2}
 PARAM_STATUS = {0: "ok", 1: "unknown id", 2: "out of range", 3: "busy (not while armed)"}
 
 
+def param_request(name: str, value: float | int | str) -> tuple[int, bool, Message]:
+    """The ``param_set`` message for ``name = value``: ``(id, is_float, message)``.
+
+    Raises
+    ------
+    ValueError
+        For an unknown name or a value of the wrong kind.
+    """
+    import struct
+
+    pid, is_float = Host._param_id(name)
+    if name == "failsafe_mode" and isinstance(value, str):
+        if value not in FAILSAFE_MODES:
+            raise ValueError(f"failsafe_mode {value!r}: allowed {', '.join(FAILSAFE_MODES)}")
+        value = FAILSAFE_MODES[value]
+    if is_float:
+        raw = struct.unpack("<I", struct.pack("<f", float(value)))[0]
+    else:
+        if isinstance(value, str) or int(value) != value or value < 0:
+            raise ValueError(f"{name} must be a whole number >= 0, got {value!r}")
+        raw = int(value)
+    return pid, is_float, {"type": "param_set", "id": pid, "value": raw}
+
+
 class HandshakeError(LinkError):
     """The MCU did not answer the handshake, or answered with another protocol."""
 
@@ -349,20 +373,8 @@ class Host:
             When the MCU refuses it (out of range, unknown, busy while armed); the MCU keeps
             its old value.
         """
-        import struct
-
-        pid, is_float = self._param_id(name)
-        if name == "failsafe_mode" and isinstance(value, str):
-            if value not in FAILSAFE_MODES:
-                raise ValueError(f"failsafe_mode {value!r}: allowed {', '.join(FAILSAFE_MODES)}")
-            value = FAILSAFE_MODES[value]
-        if is_float:
-            raw = struct.unpack("<I", struct.pack("<f", float(value)))[0]
-        else:
-            if int(value) != value or value < 0:
-                raise ValueError(f"{name} must be a whole number >= 0, got {value!r}")
-            raw = int(value)
-        msg = self._param({"type": "param_set", "id": pid, "value": raw}, pid, timeout_s)
+        pid, is_float, request = param_request(name, value)
+        msg = self._param(request, pid, timeout_s)
         if msg["status"] != 0:
             old = self._decode_param(name, is_float, msg)
             kept = f"{old:.6g}" if isinstance(old, float) else repr(old)

@@ -10,6 +10,7 @@ use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
+mod host;
 mod link;
 
 create_exception!(
@@ -312,6 +313,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(torque_to_duty, m)?)?;
     m.add("ConfigError", m.py().get_type::<ConfigError>())?;
     link::register(m)?;
+    host::register(m)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())
 }

@@ -33,7 +33,7 @@ fn get<'py, T: FromPyObject<'py>>(d: &Bound<'py, PyDict>, key: &str, kind: &str)
 }
 
 /// A protocol message from its dict form (`{"type": "command", ...}`).
-fn dict_to_msg(d: &Bound<'_, PyDict>) -> PyResult<Message> {
+pub(crate) fn dict_to_msg(d: &Bound<'_, PyDict>) -> PyResult<Message> {
     let kind: String = get(d, "type", "a")?;
     let k = kind.as_str();
     Ok(match k {
@@ -245,13 +245,13 @@ impl FrameDecoder {
     }
 }
 
-type PyCanFrame = (u16, Vec<u8>, bool);
+pub(crate) type PyCanFrame = (u16, Vec<u8>, bool);
 
-fn to_py_frame(f: &CanFrame) -> PyCanFrame {
+pub(crate) fn to_py_frame(f: &CanFrame) -> PyCanFrame {
     (f.id, f.data().to_vec(), f.fd)
 }
 
-fn from_py_frame(f: &PyCanFrame) -> PyResult<CanFrame> {
+pub(crate) fn from_py_frame(f: &PyCanFrame) -> PyResult<CanFrame> {
     let built = if f.2 {
         CanFrame::fd(f.0, &f.1)
     } else {
@@ -267,7 +267,11 @@ fn from_py_frame(f: &PyCanFrame) -> PyResult<CanFrame> {
     })
 }
 
-fn can_frames(m: &Message, base: u16, fd: bool) -> Result<Vec<CanFrame>, ismc_proto::Error> {
+pub(crate) fn can_frames(
+    m: &Message,
+    base: u16,
+    fd: bool,
+) -> Result<Vec<CanFrame>, ismc_proto::Error> {
     Ok(match m {
         Message::Sensor(s) if fd => vec![can_encode_sensor_fd(s, base)?],
         Message::Sensor(s) => can_encode_sensor(s, base)?.to_vec(),
@@ -300,7 +304,7 @@ pub struct CanDecoder {
 }
 
 impl CanDecoder {
-    fn push_frame(&mut self, f: &CanFrame) -> Option<Message> {
+    pub(crate) fn push_frame(&mut self, f: &CanFrame) -> Option<Message> {
         let off = f.id.wrapping_sub(self.base);
         if f.fd && off == CAN_OFF_SENSOR {
             return match can_decode_sensor_fd(f, self.base) {
@@ -358,7 +362,7 @@ impl CanDecoder {
 impl CanDecoder {
     #[new]
     #[pyo3(signature = (base_id = 0x100))]
-    fn new(base_id: u16) -> PyResult<Self> {
+    pub(crate) fn new(base_id: u16) -> PyResult<Self> {
         Ok(Self {
             base: base_id,
             sensors: CanSensorAssembler::new(base_id).map_err(|e| proto_err("CAN base id", e))?,
@@ -391,7 +395,7 @@ impl CanDecoder {
 
     /// Frames rejected (bad CRC, wrong length, mixed ticks, foreign ids).
     #[getter]
-    fn rejected(&self) -> u32 {
+    pub(crate) fn rejected(&self) -> u32 {
         self.rejected + self.sensors.stats().crc_errors + self.sensors.stats().bad_frames
     }
 }

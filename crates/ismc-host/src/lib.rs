@@ -1,0 +1,1456 @@
+//! # ismc-host
+//!
+//! The host side of the twmr balance loop, as one state machine that moves bytes (or protocol
+//! messages) in and bytes out, one call per tick:
+//!
+//! handshake -> (parameters) -> start checks -> shared calibration window -> arming -> armed
+//! -> stopping (explicit disarm, confirmed by the MCU's status) -> stopped.
+//!
+//! Every way out goes through `stopping`: the end of the run, a stop request (a signal, an
+//! exception in the caller), a failsafe or fault the MCU reports, a host safety fault, a refused
+//! start check, and link loss. The session never re-arms on its own. It logs every tick to an
+//! MCAP file ([`runlog`], `docs/LOG_FORMAT.md`) and keeps the figures a live view shows.
+//!
+//! No I/O but the log file, and no clock: the caller passes the receive time of every call.
+
+#![warn(missing_docs)]
+
+pub mod runlog;
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use ismc_core::{BalanceLoop, Estimator, LoopOutput, SensorSample};
+use ismc_proto::{
+    caps, cmd_flags, encode_frame, status, Command, FaultCode, FrameDecoder, Hello, HelloAck,
+    Message, ParamId, ParamStatus, Sensor, MAX_FRAME_LEN, PROTOCOL_VERSION, SCHEMA_HASH,
+};
+use ismc_sim::Scenario;
+use serde::Deserialize;
+use serde_json::{json, Value};
+
+pub use runlog::{ControlRow, LinkStats, LogError, RunLog, SensorRow, TimingRow};
+
+/// Host options beyond the scenario (SI units).
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct HostOptions {
+    /// Largest start lean at which the host arms [rad].
+    pub arm_limit_rad: f64,
+    /// Largest standard deviation of the calibrated gyro rate over the calibration window:
+    /// above it the robot moved and the host refuses to arm [rad/s].
+    pub calibration_max_rate_std_rad_s: f64,
+    /// Largest encoder travel during the calibration window [counts].
+    pub calibration_max_encoder_counts: i32,
+    /// Fewest samples a calibration window must have.
+    pub calibration_min_samples: u32,
+    /// Clear latched MCU faults at the start (an explicit operator action).
+    pub clear_faults: bool,
+    /// Armed ticks to run before the normal end (0 = until stopped).
+    pub run_ticks: u64,
+    /// Sensor periods of silence after which the link counts as lost (real-time robot).
+    pub link_timeout_ticks: u32,
+    /// Lock-step robot: resend the last command when no answer came within this [s].
+    pub lockstep_resend_s: f64,
+    /// Lock-step robot: the link counts as lost after this long without a sensor [s].
+    pub lockstep_timeout_s: f64,
+    /// Longest wait for the MCU to confirm the disarm [s].
+    pub stop_timeout_s: f64,
+    /// A sensor message that arrives this many periods later than the earliest arrival seen
+    /// is not answered (a real-time robot only): the host stalled, and a command computed on
+    /// it would be stale. It still feeds the estimator.
+    pub stale_after_ticks: u32,
+    /// Handshake: resend the hello this often [s].
+    pub hello_retry_s: f64,
+    /// Handshake: give up after this long [s].
+    pub hello_timeout_s: f64,
+    /// Ticks to wait for the MCU to clear faults, open the calibration window or arm.
+    pub answer_timeout_ticks: u32,
+    /// Close a log chunk at least this often [s] (what a killed host can lose).
+    pub flush_every_s: f64,
+    /// Battery voltage under which a low-battery event is raised [V] (0 = 85 % of the drive's
+    /// nominal battery voltage).
+    pub low_battery_v: f64,
+    /// Handshake nonce (16 bits, so it also fits the CAN layout).
+    pub nonce: u32,
+    /// Offset from the caller's monotonic clock to Unix time [ns], for the log's times.
+    pub epoch_offset_ns: i64,
+}
+
+impl Default for HostOptions {
+    fn default() -> Self {
+        Self {
+            arm_limit_rad: 0.35,
+            calibration_max_rate_std_rad_s: 0.01,
+            calibration_max_encoder_counts: 20,
+            calibration_min_samples: 50,
+            clear_faults: false,
+            run_ticks: 0,
+            link_timeout_ticks: 3,
+            lockstep_resend_s: 0.02,
+            lockstep_timeout_s: 2.0,
+            stop_timeout_s: 0.25,
+            stale_after_ticks: 20,
+            hello_retry_s: 0.2,
+            hello_timeout_s: 2.0,
+            answer_timeout_ticks: 200,
+            flush_every_s: 0.25,
+            low_battery_v: 0.0,
+            nonce: 0x1234,
+            epoch_offset_ns: 0,
+        }
+    }
+}
+
+impl HostOptions {
+    /// Refuse values that cannot work, naming the option and what is allowed.
+    pub fn validate(&self) -> Result<(), String> {
+        let pos = |name: &str, v: f64| {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                Err(format!("{name} = {v}: must be a finite number > 0"))
+            }
+        };
+        pos("arm_limit_rad", self.arm_limit_rad)?;
+        pos(
+            "calibration_max_rate_std_rad_s",
+            self.calibration_max_rate_std_rad_s,
+        )?;
+        pos("lockstep_resend_s", self.lockstep_resend_s)?;
+        pos("lockstep_timeout_s", self.lockstep_timeout_s)?;
+        pos("stop_timeout_s", self.stop_timeout_s)?;
+        pos("hello_retry_s", self.hello_retry_s)?;
+        pos("hello_timeout_s", self.hello_timeout_s)?;
+        pos("flush_every_s", self.flush_every_s)?;
+        if self.calibration_max_encoder_counts < 0 {
+            return Err("calibration_max_encoder_counts must be >= 0".into());
+        }
+        if self.link_timeout_ticks == 0 {
+            return Err("link_timeout_ticks must be >= 1".into());
+        }
+        if !(self.low_battery_v.is_finite() && self.low_battery_v >= 0.0) {
+            return Err(format!(
+                "low_battery_v = {}: must be a finite number >= 0",
+                self.low_battery_v
+            ));
+        }
+        if self.nonce == 0 || self.nonce > 0xFFFF {
+            return Err(format!("nonce = {}: must be in 1..=65535", self.nonce));
+        }
+        Ok(())
+    }
+}
+
+/// Where the session is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Phase {
+    /// Waiting for the HelloAck.
+    Handshake,
+    /// Handshake done; parameters may be exchanged; not yet started.
+    Connected,
+    /// Asking the MCU to clear latched faults (`clear_faults`).
+    ClearingFaults,
+    /// In the calibration window host and MCU share.
+    Calibrating,
+    /// Sending ARM until the MCU's status shows it armed.
+    Arming,
+    /// Balancing.
+    Armed,
+    /// Disarm sent; waiting for the MCU's status to show it.
+    Stopping,
+    /// Done.
+    Stopped,
+}
+
+impl Phase {
+    /// The phase's name in the log.
+    pub fn name(self) -> &'static str {
+        match self {
+            Phase::Handshake => "handshake",
+            Phase::Connected => "connected",
+            Phase::ClearingFaults => "clearing_faults",
+            Phase::Calibrating => "calibrating",
+            Phase::Arming => "arming",
+            Phase::Armed => "armed",
+            Phase::Stopping => "stopping",
+            Phase::Stopped => "stopped",
+        }
+    }
+}
+
+/// Why the run ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StopReason {
+    /// Ran its ticks.
+    End,
+    /// SIGINT.
+    Sigint,
+    /// SIGTERM.
+    Sigterm,
+    /// The caller hit an exception.
+    Exception,
+    /// No sensor message in time, or the port failed.
+    LinkLost,
+    /// The MCU reported its failsafe.
+    Failsafe,
+    /// The MCU latched a fault, or disarmed on its own.
+    Fault,
+    /// The host's own safety checks latched a fault.
+    HostFault,
+    /// A start check failed before arming.
+    Refused,
+}
+
+impl StopReason {
+    /// The reason's name in the log.
+    pub fn name(self) -> &'static str {
+        match self {
+            StopReason::End => "end",
+            StopReason::Sigint => "sigint",
+            StopReason::Sigterm => "sigterm",
+            StopReason::Exception => "exception",
+            StopReason::LinkLost => "link_lost",
+            StopReason::Failsafe => "failsafe",
+            StopReason::Fault => "fault",
+            StopReason::HostFault => "host_fault",
+            StopReason::Refused => "refused",
+        }
+    }
+
+    /// The reason for a name, if it is one a caller may request.
+    pub fn requested(name: &str) -> Option<StopReason> {
+        Some(match name {
+            "end" => StopReason::End,
+            "sigint" => StopReason::Sigint,
+            "sigterm" => StopReason::Sigterm,
+            "exception" => StopReason::Exception,
+            "link_lost" => StopReason::LinkLost,
+            _ => return None,
+        })
+    }
+
+    /// The process exit status: 0 ran to the end armed throughout; 1 the robot (or the host's
+    /// safety checks) faulted or went to failsafe, or the host hit an exception; 3 link or
+    /// connection; 4 refused before arming; 130 interrupted, after the safe stop.
+    pub fn exit_status(self) -> i32 {
+        match self {
+            StopReason::End => 0,
+            StopReason::Failsafe
+            | StopReason::Fault
+            | StopReason::HostFault
+            | StopReason::Exception => 1,
+            StopReason::LinkLost => 3,
+            StopReason::Refused => 4,
+            StopReason::Sigint | StopReason::Sigterm => 130,
+        }
+    }
+}
+
+/// Event levels (foxglove.Log).
+pub mod level {
+    /// Information.
+    pub const INFO: u8 = 2;
+    /// Warning.
+    pub const WARNING: u8 = 3;
+    /// Error.
+    pub const ERROR: u8 = 4;
+}
+
+/// How the session ended.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StopInfo {
+    /// Why.
+    pub reason: StopReason,
+    /// The sentence shown to the user.
+    pub message: String,
+    /// The MCU's status showed it disarmed after the host's disarm.
+    pub disarm_confirmed: bool,
+}
+
+#[derive(Debug, Clone, Default)]
+struct Calibration {
+    joined: bool,
+    asked: u32,
+    n: u32,
+    sum: f64,
+    sum_sq: f64,
+    accel: [f64; 3],
+    enc_min: [i32; 2],
+    enc_max: [i32; 2],
+}
+
+const RING: usize = 1024;
+
+/// A fixed ring of recent values for percentiles.
+#[derive(Debug, Clone)]
+struct Ring {
+    v: Box<[f64; RING]>,
+    n: usize,
+}
+
+impl Ring {
+    fn new() -> Self {
+        Self {
+            v: Box::new([0.0; RING]),
+            n: 0,
+        }
+    }
+    fn push(&mut self, x: f64) {
+        self.v[self.n % RING] = x;
+        self.n += 1;
+    }
+    fn quantile(&self, q: f64) -> f64 {
+        let m = self.n.min(RING);
+        if m == 0 {
+            return 0.0;
+        }
+        let mut s: Vec<f64> = self.v[..m].to_vec();
+        s.sort_by(|a, b| a.total_cmp(b));
+        s[((q * (m - 1) as f64).round() as usize).min(m - 1)]
+    }
+}
+
+/// A snapshot for the live view.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Snapshot {
+    /// Phase name.
+    pub phase: &'static str,
+    /// Last MCU tick.
+    pub tick: u32,
+    /// Sensor messages per second over the last second [Hz].
+    pub rate_hz: f64,
+    /// Estimated lean [rad].
+    pub theta_rad: f64,
+    /// Estimated position [m].
+    pub x_m: f64,
+    /// Duty sent `[left, right]`.
+    pub duty: [f64; 2],
+    /// Battery [V].
+    pub battery_v: f64,
+    /// Decoder errors plus missed ticks.
+    pub link_errors: u64,
+    /// Lateness p99 over the recent ticks [us].
+    pub lateness_p99_us: f64,
+    /// Receive-to-send p99 over the recent ticks [us].
+    pub rx_to_tx_p99_us: f64,
+    /// Time armed [s].
+    pub armed_s: f64,
+    /// MCU status bits.
+    pub status: u16,
+    /// MCU fault bits.
+    pub faults: u16,
+}
+
+/// The host session.
+pub struct HostSession {
+    opts: HostOptions,
+    period_s: f64,
+    gyro_sign: f64,
+    low_battery_v: f64,
+    core: BalanceLoop,
+    phase: Phase,
+    started_ns: u64,
+    phase_since_ns: u64,
+    phase_ticks: u32,
+    hello_sent_ns: u64,
+    ack: Option<HelloAck>,
+    tick_rate_hz: u32,
+    lockstep: bool,
+    seq: u16,
+    link_seq: u8,
+    decoder: FrameDecoder,
+    calib: Calibration,
+    gyro_bias: Option<f64>,
+    armed_tick: Option<u32>,
+    armed_ticks: u64,
+    was_armed: bool,
+    last_tick: Option<u32>,
+    last_sensor: Option<Sensor>,
+    last_rx_ns: u64,
+    last_sensor_ns: u64,
+    last_tx_ns: u64,
+    last_cmd: Option<Command>,
+    mcu_ts: Option<u32>,
+    mcu_ns: u64,
+    min_offset_ns: Option<i64>,
+    pending_timing: Option<(u32, u64, f64)>,
+    stats: LinkStats,
+    lateness: Ring,
+    rx_to_tx: Ring,
+    rate_window: (u64, u64),
+    rate_hz: f64,
+    clamp_ticks: u32,
+    clamp_quiet: u32,
+    clamp_episode: bool,
+    low_battery_ticks: u32,
+    low_battery_reported: bool,
+    last_out: LoopOutput,
+    last_duty: [f64; 2],
+    events: Vec<(u8, String)>,
+    messages: Vec<String>,
+    log: Option<RunLog>,
+    stop: Option<StopInfo>,
+    msgs: Vec<Message>,
+}
+
+fn sensor_sample(s: &Sensor) -> SensorSample {
+    SensorSample {
+        encoder_counts: [s.enc_left, s.enc_right],
+        gyro_rad_s: s.gyro.map(f64::from),
+        accel_mps2: s.accel.map(f64::from),
+        battery_v: f64::from(s.battery_mv) / 1000.0,
+    }
+}
+
+/// The JSON form of a protocol message (the same shape as the bindings' dicts).
+pub fn message_json(m: &Message) -> Value {
+    match m {
+        Message::Hello(h) => json!({"type": "hello", "protocol_version": h.protocol_version,
+            "schema_hash": h.schema_hash, "nonce": h.host_nonce}),
+        Message::HelloAck(a) => json!({"type": "hello_ack", "protocol_version": a.protocol_version,
+            "schema_hash": a.schema_hash, "tick_rate_hz": a.tick_rate_hz,
+            "capabilities": a.capabilities, "nonce": a.nonce}),
+        Message::Sensor(s) => json!({"type": "sensor", "tick": s.tick,
+            "timestamp_us": s.timestamp_us, "encoders": [s.enc_left, s.enc_right],
+            "gyro": s.gyro, "accel": s.accel, "battery_mv": s.battery_mv, "status": s.status,
+            "faults": s.faults, "last_cmd_seq": s.last_cmd_seq}),
+        Message::Command(c) => json!({"type": "command", "seq": c.seq,
+            "duty": [Command::duty_to_f32(c.duty_left), Command::duty_to_f32(c.duty_right)],
+            "flags": c.flags}),
+        Message::ParamGet(g) => json!({"type": "param_get", "id": g.id}),
+        Message::ParamSet(s) => json!({"type": "param_set", "id": s.id, "value": s.value}),
+        Message::ParamValue(v) => json!({"type": "param_value", "id": v.id,
+            "status": v.status as u8, "value": v.value}),
+        Message::Fault(f) => json!({"type": "fault", "code": f.code.code(), "tick": f.tick,
+            "description": f.code.description()}),
+        Message::Heartbeat(h) => json!({"type": "heartbeat", "tick": h.tick,
+            "uptime_ms": h.uptime_ms}),
+    }
+}
+
+/// The sentences of the MCU fault bits.
+pub fn describe_mcu_faults(bits: u16) -> String {
+    let v: Vec<String> = FaultCode::ALL
+        .iter()
+        .filter(|c| bits & c.bit() != 0)
+        .map(|c| c.description().to_string())
+        .collect();
+    v.join(" ")
+}
+
+fn describe_host_faults(bits: u16) -> String {
+    let mut v = Vec::new();
+    for b in 0..16 {
+        if bits & (1 << b) != 0 {
+            v.push(ismc_core::safety::describe(1 << b));
+        }
+    }
+    v.join("; ")
+}
+
+/// Whether the session wants the caller's attention after a call (bits of the returned notes).
+pub mod notes {
+    /// Events are waiting in [`super::HostSession::take_events`].
+    pub const EVENTS: u32 = 1 << 0;
+    /// Non-sensor messages are waiting in [`super::HostSession::take_messages`].
+    pub const MESSAGES: u32 = 1 << 1;
+    /// The session has stopped.
+    pub const DONE: u32 = 1 << 2;
+}
+
+impl HostSession {
+    /// A session for `scenario`, logging to `log_path` (created now) with `metadata` as the
+    /// `twmr` record. `now_ns` is the caller's monotonic clock.
+    pub fn new(
+        scenario: &Scenario,
+        opts: HostOptions,
+        log_path: Option<&Path>,
+        metadata: &BTreeMap<String, String>,
+        now_ns: u64,
+    ) -> Result<Self, String> {
+        opts.validate()?;
+        let core =
+            BalanceLoop::new(&scenario.loop_config()).map_err(|e| format!("controller: {e:?}"))?;
+        let log = match log_path {
+            Some(p) => Some(
+                RunLog::create(
+                    p,
+                    metadata,
+                    opts.flush_every_s,
+                    Self::epoch(opts.epoch_offset_ns, now_ns),
+                )
+                .map_err(|e| e.to_string())?,
+            ),
+            None => None,
+        };
+        let low_battery_v = if opts.low_battery_v > 0.0 {
+            opts.low_battery_v
+        } else {
+            0.85 * scenario.drive.nominal_battery_v
+        };
+        Ok(Self {
+            opts,
+            period_s: scenario.period_s,
+            gyro_sign: scenario.estimator.gyro_sign,
+            low_battery_v,
+            core,
+            phase: Phase::Handshake,
+            started_ns: now_ns,
+            phase_since_ns: now_ns,
+            phase_ticks: 0,
+            hello_sent_ns: 0,
+            ack: None,
+            tick_rate_hz: 0,
+            lockstep: false,
+            seq: 0,
+            link_seq: 0,
+            decoder: FrameDecoder::new(),
+            calib: Calibration::default(),
+            gyro_bias: None,
+            armed_tick: None,
+            armed_ticks: 0,
+            was_armed: false,
+            last_tick: None,
+            last_sensor: None,
+            last_rx_ns: now_ns,
+            last_sensor_ns: now_ns,
+            last_tx_ns: now_ns,
+            last_cmd: None,
+            mcu_ts: None,
+            mcu_ns: 0,
+            min_offset_ns: None,
+            pending_timing: None,
+            stats: LinkStats::default(),
+            lateness: Ring::new(),
+            rx_to_tx: Ring::new(),
+            rate_window: (now_ns, 0),
+            rate_hz: 0.0,
+            clamp_ticks: 0,
+            clamp_quiet: 0,
+            clamp_episode: false,
+            low_battery_ticks: 0,
+            low_battery_reported: false,
+            last_out: LoopOutput::default(),
+            last_duty: [0.0; 2],
+            events: Vec::new(),
+            messages: Vec::new(),
+            log,
+            stop: None,
+            msgs: Vec::with_capacity(8),
+        })
+    }
+
+    fn epoch(offset: i64, now_ns: u64) -> u64 {
+        (now_ns as i64).saturating_add(offset).max(0) as u64
+    }
+
+    fn t_log(&self, now_ns: u64) -> u64 {
+        Self::epoch(self.opts.epoch_offset_ns, now_ns)
+    }
+
+    // ------------------------------------------------------------------ accessors
+
+    /// The phase.
+    pub fn phase(&self) -> Phase {
+        self.phase
+    }
+    /// How it ended, once it has.
+    pub fn stop_info(&self) -> Option<&StopInfo> {
+        self.stop.as_ref()
+    }
+    /// The HelloAck, once connected.
+    pub fn hello_ack(&self) -> Option<&HelloAck> {
+        self.ack.as_ref()
+    }
+    /// The MCU's tick rate as last reported [Hz].
+    pub fn tick_rate_hz(&self) -> u32 {
+        self.tick_rate_hz
+    }
+    /// The robot ticks per frame (it said `caps::LOCKSTEP`).
+    pub fn lockstep(&self) -> bool {
+        self.lockstep
+    }
+    /// The calibrated gyro bias [rad/s].
+    pub fn gyro_bias(&self) -> Option<f64> {
+        self.gyro_bias
+    }
+    /// Armed ticks so far.
+    pub fn armed_ticks(&self) -> u64 {
+        self.armed_ticks
+    }
+    /// Link counters.
+    pub fn stats(&self) -> LinkStats {
+        let d = self.decoder.stats();
+        LinkStats {
+            frames_ok: d.frames_ok,
+            crc_errors: d.crc_errors,
+            framing_errors: d.framing_errors,
+            payload_errors: d.payload_errors,
+            overruns: d.overruns,
+            ..self.stats
+        }
+    }
+    /// Events since the last call: `(level, sentence)`.
+    pub fn take_events(&mut self) -> Vec<(u8, String)> {
+        core::mem::take(&mut self.events)
+    }
+    /// Non-sensor messages received since the last call, as JSON text.
+    pub fn take_messages(&mut self) -> Vec<String> {
+        core::mem::take(&mut self.messages)
+    }
+    /// The notes bits for the caller.
+    pub fn notes(&self) -> u32 {
+        let mut n = 0;
+        if !self.events.is_empty() {
+            n |= notes::EVENTS;
+        }
+        if !self.messages.is_empty() {
+            n |= notes::MESSAGES;
+        }
+        if self.phase == Phase::Stopped {
+            n |= notes::DONE;
+        }
+        n
+    }
+    /// Seconds the caller should wait for input at most before calling [`Self::poll`].
+    pub fn wait_s(&self) -> f64 {
+        if self.lockstep {
+            self.opts.lockstep_resend_s.min(0.05)
+        } else {
+            (self.period_s * 0.5).clamp(0.0002, 0.05)
+        }
+    }
+    /// The live-view figures.
+    pub fn snapshot(&self) -> Snapshot {
+        let s = self.last_sensor;
+        let st = self.stats();
+        Snapshot {
+            phase: self.phase.name(),
+            tick: s.map_or(0, |s| s.tick),
+            rate_hz: self.rate_hz,
+            theta_rad: self.last_out.estimate[2],
+            x_m: self.last_out.estimate[0],
+            duty: self.last_duty,
+            battery_v: s.map_or(0.0, |s| f64::from(s.battery_mv) / 1000.0),
+            link_errors: u64::from(st.crc_errors)
+                + u64::from(st.framing_errors)
+                + u64::from(st.payload_errors)
+                + u64::from(st.can_rejected)
+                + st.missed_ticks,
+            lateness_p99_us: self.lateness.quantile(0.99),
+            rx_to_tx_p99_us: self.rx_to_tx.quantile(0.99),
+            armed_s: self.armed_ticks as f64 * self.period_s,
+            status: s.map_or(0, |s| s.status),
+            faults: s.map_or(0, |s| s.faults),
+        }
+    }
+
+    // ------------------------------------------------------------------ events
+
+    fn event(&mut self, now_ns: u64, lvl: u8, text: String) {
+        let t = self.t_log(now_ns);
+        if let Some(log) = self.log.as_mut() {
+            log.event(t, lvl, &text);
+        }
+        self.events.push((lvl, text));
+    }
+
+    fn set_phase(&mut self, p: Phase, now_ns: u64) {
+        self.phase = p;
+        self.phase_since_ns = now_ns;
+        self.phase_ticks = 0;
+    }
+
+    fn log_tx(&mut self, m: &Message, now_ns: u64) {
+        if matches!(m, Message::Command(_)) {
+            return;
+        }
+        let t = self.t_log(now_ns);
+        if let Some(log) = self.log.as_mut() {
+            log.message(t, "tx", &message_json(m));
+        }
+    }
+
+    // ------------------------------------------------------------------ transitions
+
+    /// Start: the Hello to send.
+    pub fn start(&mut self, now_ns: u64) -> Message {
+        self.hello_sent_ns = now_ns;
+        let m = Message::Hello(Hello::new(self.opts.nonce));
+        self.log_tx(&m, now_ns);
+        m
+    }
+
+    /// A parameter or other message the caller wants sent (logged).
+    pub fn outgoing(&mut self, m: &Message, now_ns: u64) {
+        self.log_tx(m, now_ns);
+    }
+
+    /// After the handshake (and any parameters): run the start checks, the calibration window
+    /// and arming. Refusals stop the session with [`StopReason::Refused`].
+    pub fn begin(&mut self, now_ns: u64) {
+        if self.phase != Phase::Connected {
+            return;
+        }
+        let rate = self.tick_rate_hz as f64;
+        if (rate * self.period_s - 1.0).abs() > 1e-6 {
+            let msg = format!(
+                "refused: the host's control period is {:.6} s ({:.6} Hz) but the MCU ticks at \
+                 {} Hz; fix: --set period_s={:.6} or --param tick_rate_hz={}",
+                self.period_s,
+                1.0 / self.period_s,
+                self.tick_rate_hz,
+                1.0 / rate.max(1.0),
+                (1.0 / self.period_s).round()
+            );
+            self.begin_stop(StopReason::Refused, msg, now_ns);
+            return;
+        }
+        self.set_phase(Phase::ClearingFaults, now_ns);
+    }
+
+    /// Ask for the safe stop (from a signal handler's flag, an exception, or the end of input).
+    pub fn request_stop(&mut self, reason: StopReason, message: &str, now_ns: u64) {
+        if matches!(self.phase, Phase::Stopping | Phase::Stopped) {
+            return;
+        }
+        self.begin_stop(reason, message.to_string(), now_ns);
+    }
+
+    fn begin_stop(&mut self, reason: StopReason, message: String, now_ns: u64) {
+        let lvl = match reason {
+            StopReason::End => level::INFO,
+            StopReason::Sigint | StopReason::Sigterm => level::WARNING,
+            _ => level::ERROR,
+        };
+        self.event(now_ns, lvl, message.clone());
+        self.stop = Some(StopInfo {
+            reason,
+            message,
+            disarm_confirmed: false,
+        });
+        if self.phase == Phase::Handshake {
+            // nothing was ever armed: no disarm to wait for
+            self.set_phase(Phase::Stopped, now_ns);
+        } else {
+            self.set_phase(Phase::Stopping, now_ns);
+        }
+    }
+
+    fn stopped(&mut self, confirmed: bool, now_ns: u64) {
+        if let Some(s) = self.stop.as_mut() {
+            s.disarm_confirmed = confirmed;
+        }
+        let text = if confirmed {
+            "disarm confirmed by the MCU".to_string()
+        } else {
+            format!(
+                "the MCU did not confirm the disarm within {} s (its watchdog will disarm it)",
+                self.opts.stop_timeout_s
+            )
+        };
+        let lvl = if confirmed {
+            level::INFO
+        } else {
+            level::WARNING
+        };
+        self.event(now_ns, lvl, text);
+        self.set_phase(Phase::Stopped, now_ns);
+    }
+
+    // ------------------------------------------------------------------ commands
+
+    fn command(&mut self, duty: [f64; 2], flags: u8) -> Command {
+        let to = |d: f64| Command::duty_from_f32(d as f32).unwrap_or(0);
+        let c = Command {
+            seq: self.seq,
+            duty_left: to(duty[0]),
+            duty_right: to(duty[1]),
+            flags,
+        };
+        self.seq = self.seq.wrapping_add(1);
+        c
+    }
+
+    /// The disarm command (flags 0, zero duty), for a caller that must send one without a
+    /// sensor to answer (the stop request of a real-time robot, or a forced exit).
+    pub fn disarm_command(&mut self) -> Message {
+        let c = self.command([0.0; 2], 0);
+        self.last_cmd = Some(c);
+        Message::Command(c)
+    }
+
+    // ------------------------------------------------------------------ input
+
+    /// Handle received messages at `rx_ns`; `prev_tx_ns` is when the previous answer was
+    /// written. The messages to send are appended to `out`. Returns the notes bits.
+    pub fn handle(
+        &mut self,
+        msgs: &[Message],
+        rx_ns: u64,
+        prev_tx_ns: u64,
+        out: &mut Vec<Message>,
+    ) -> u32 {
+        if prev_tx_ns > self.last_tx_ns {
+            self.last_tx_ns = prev_tx_ns;
+        }
+        if let Some((tick, t_rx, lateness)) = self.pending_timing.take() {
+            let dt = prev_tx_ns.saturating_sub(t_rx) as f64 / 1e3;
+            self.rx_to_tx.push(dt);
+            let t = self.t_log(t_rx);
+            if let Some(log) = self.log.as_mut() {
+                log.timing(
+                    t,
+                    &TimingRow {
+                        tick,
+                        rx_to_tx_us: dt,
+                        lateness_us: lateness,
+                        answered: true,
+                    },
+                );
+            }
+        }
+        if !msgs.is_empty() {
+            self.last_rx_ns = rx_ns;
+        }
+        let newest = msgs.iter().rposition(|m| matches!(m, Message::Sensor(_)));
+        for (i, m) in msgs.iter().enumerate() {
+            match m {
+                Message::Sensor(s) => {
+                    let answer = Some(i) == newest;
+                    if let Some(c) = self.on_sensor(s, rx_ns, answer) {
+                        self.last_cmd = Some(c);
+                        out.push(Message::Command(c));
+                    }
+                }
+                other => self.on_other(other, rx_ns),
+            }
+        }
+        self.poll(rx_ns, out)
+    }
+
+    /// Handle serial bytes: decode, [`Self::handle`], encode the answers into `tx`.
+    pub fn feed_serial(&mut self, rx: &[u8], rx_ns: u64, prev_tx_ns: u64, tx: &mut Vec<u8>) -> u32 {
+        self.stats.rx_bytes += rx.len() as u64;
+        let mut msgs = core::mem::take(&mut self.msgs);
+        msgs.clear();
+        for &b in rx {
+            if let Some(Ok((_, m))) = self.decoder.push(b) {
+                msgs.push(m);
+            }
+        }
+        let mut out = Vec::new();
+        let n = self.handle(&msgs, rx_ns, prev_tx_ns, &mut out);
+        self.msgs = msgs;
+        for m in &out {
+            self.encode_serial(m, tx);
+        }
+        n
+    }
+
+    /// Encode one message as a serial frame into `tx` (with the session's link sequence).
+    pub fn encode_serial(&mut self, m: &Message, tx: &mut Vec<u8>) {
+        let mut buf = [0u8; MAX_FRAME_LEN];
+        if let Ok(n) = encode_frame(m, self.link_seq, &mut buf) {
+            self.link_seq = self.link_seq.wrapping_add(1);
+            tx.extend_from_slice(&buf[..n]);
+            self.stats.tx_bytes += n as u64;
+        }
+    }
+
+    /// Count CAN frames the caller's receiver rejected.
+    pub fn add_can_rejected(&mut self, n: u32) {
+        self.stats.can_rejected = self.stats.can_rejected.wrapping_add(n);
+    }
+
+    /// Time-driven work with no input: handshake retries, lock-step resends, link loss,
+    /// the stop timeout, the log flush. Appends what to send to `out`; returns the notes.
+    pub fn poll(&mut self, now_ns: u64, out: &mut Vec<Message>) -> u32 {
+        let since = |t: u64| now_ns.saturating_sub(t) as f64 * 1e-9;
+        match self.phase {
+            Phase::Handshake => {
+                if since(self.started_ns) > self.opts.hello_timeout_s {
+                    let msg = format!(
+                        "no hello_ack within {} s: is the MCU connected, powered and running \
+                         twmr firmware at this baud rate?",
+                        self.opts.hello_timeout_s
+                    );
+                    self.begin_stop(StopReason::LinkLost, msg, now_ns);
+                } else if since(self.hello_sent_ns) > self.opts.hello_retry_s {
+                    out.push(self.start(now_ns));
+                }
+            }
+            Phase::Stopped => {}
+            _ => {
+                let silent = since(self.last_sensor_ns);
+                let lost = if self.lockstep {
+                    silent > self.opts.lockstep_timeout_s
+                } else {
+                    silent > f64::from(self.opts.link_timeout_ticks) * self.period_s
+                };
+                if self.phase == Phase::Stopping
+                    && since(self.phase_since_ns) > self.opts.stop_timeout_s
+                {
+                    self.stopped(false, now_ns);
+                } else if lost {
+                    let msg = format!(
+                        "link lost: no sensor message for {:.1} ms ({:.1} tick periods); \
+                         check the cable and the robot's power",
+                        silent * 1e3,
+                        silent / self.period_s
+                    );
+                    if self.phase == Phase::Stopping {
+                        self.event(now_ns, level::ERROR, msg);
+                        self.stopped(false, now_ns);
+                    } else {
+                        self.begin_stop(StopReason::LinkLost, msg, now_ns);
+                    }
+                    // one last disarm, best effort, for a link that is only partly down
+                    out.push(self.disarm_command());
+                    if self.phase == Phase::Stopping {
+                        self.stopped(false, now_ns);
+                    }
+                } else if self.lockstep
+                    && since(self.last_tx_ns.max(self.last_rx_ns)) > self.opts.lockstep_resend_s
+                {
+                    if let Some(c) = self.last_cmd {
+                        out.push(Message::Command(c));
+                        self.stats.resent_commands += 1;
+                        self.last_tx_ns = now_ns;
+                    }
+                }
+            }
+        }
+        let st = self.stats();
+        let t = self.t_log(now_ns);
+        if let Some(log) = self.log.as_mut() {
+            if let Err(e) = log.maybe_flush(t, &st) {
+                let text = format!("{e}; logging stopped");
+                self.log = None;
+                self.events.push((level::ERROR, text));
+            }
+        }
+        self.notes()
+    }
+
+    fn on_other(&mut self, m: &Message, rx_ns: u64) {
+        let j = message_json(m);
+        let t = self.t_log(rx_ns);
+        if let Some(log) = self.log.as_mut() {
+            log.message(t, "rx", &j);
+        }
+        match m {
+            Message::HelloAck(a) if self.phase == Phase::Handshake => {
+                if a.nonce != self.opts.nonce {
+                    return; // an answer to another host's hello
+                }
+                if (a.protocol_version, a.schema_hash) != (PROTOCOL_VERSION, SCHEMA_HASH) {
+                    let msg = format!(
+                        "the MCU speaks protocol {} (schema 0x{:08x}); this host speaks {} \
+                         (schema 0x{:08x}): flash matching firmware",
+                        a.protocol_version, a.schema_hash, PROTOCOL_VERSION, SCHEMA_HASH
+                    );
+                    self.ack = Some(*a);
+                    self.begin_stop(StopReason::LinkLost, msg, rx_ns);
+                    self.set_phase(Phase::Stopped, rx_ns);
+                    return;
+                }
+                self.ack = Some(*a);
+                self.tick_rate_hz = u32::from(a.tick_rate_hz);
+                self.lockstep = a.capabilities & caps::LOCKSTEP != 0;
+                self.last_sensor_ns = rx_ns;
+                self.set_phase(Phase::Connected, rx_ns);
+                let text = format!(
+                    "connected: protocol {}, MCU tick rate {} Hz, capabilities 0x{:x}{}",
+                    a.protocol_version,
+                    a.tick_rate_hz,
+                    a.capabilities,
+                    if self.lockstep { " (lock-step)" } else { "" }
+                );
+                self.event(rx_ns, level::INFO, text);
+            }
+            Message::ParamValue(v)
+                if v.id == ParamId::TickRateHz as u8 && v.status == ParamStatus::Ok =>
+            {
+                self.tick_rate_hz = v.value;
+            }
+            Message::Fault(f) => {
+                let text = format!(
+                    "MCU fault {:?} at tick {}: {}",
+                    f.code,
+                    f.tick,
+                    f.code.description()
+                );
+                self.event(rx_ns, level::ERROR, text);
+            }
+            _ => {}
+        }
+        self.messages.push(j.to_string());
+    }
+
+    fn track_time(&mut self, s: &Sensor, rx_ns: u64) -> f64 {
+        match self.mcu_ts {
+            Some(prev) => self.mcu_ns += u64::from(s.timestamp_us.wrapping_sub(prev)) * 1000,
+            None => self.mcu_ns = u64::from(s.timestamp_us) * 1000,
+        }
+        self.mcu_ts = Some(s.timestamp_us);
+        let offset = rx_ns as i64 - self.mcu_ns as i64;
+        let min = match self.min_offset_ns {
+            Some(m) if m <= offset => m,
+            _ => {
+                self.min_offset_ns = Some(offset);
+                offset
+            }
+        };
+        (offset - min) as f64 / 1e3
+    }
+
+    fn on_sensor(&mut self, s: &Sensor, rx_ns: u64, answer: bool) -> Option<Command> {
+        self.stats.sensors += 1;
+        self.last_sensor_ns = rx_ns;
+        let gap = match self.last_tick {
+            Some(t) => s.tick.wrapping_sub(t),
+            None => 1,
+        };
+        if gap > 1 && gap < 1 << 30 {
+            self.stats.missed_ticks += u64::from(gap - 1);
+        }
+        self.last_tick = Some(s.tick);
+        self.last_sensor = Some(*s);
+        let lateness = self.track_time(s, rx_ns);
+        let stale = !self.lockstep
+            && lateness > f64::from(self.opts.stale_after_ticks) * self.period_s * 1e6;
+        let answer = answer && !stale;
+        if lateness > self.period_s * 1e6 && !self.lockstep {
+            self.stats.late_ticks += 1;
+        }
+        self.lateness.push(lateness);
+        // sensor rate over one-second windows
+        self.rate_window.1 += 1;
+        let span = rx_ns.saturating_sub(self.rate_window.0);
+        if span >= 1_000_000_000 {
+            self.rate_hz = self.rate_window.1 as f64 * 1e9 / span as f64;
+            self.rate_window = (rx_ns, 0);
+        }
+        let t = self.t_log(rx_ns);
+        let mcu_ns = self.mcu_ns;
+        if let Some(log) = self.log.as_mut() {
+            log.sensor(
+                t,
+                mcu_ns,
+                &SensorRow {
+                    tick: s.tick,
+                    timestamp_us: s.timestamp_us,
+                    encoders: [s.enc_left, s.enc_right],
+                    gyro: s.gyro,
+                    accel: s.accel,
+                    battery_mv: s.battery_mv,
+                    status: s.status,
+                    faults: s.faults,
+                    last_cmd_seq: s.last_cmd_seq,
+                },
+            );
+        }
+        self.phase_ticks = self.phase_ticks.saturating_add(1);
+        self.watch(s, rx_ns);
+        let phase_before = self.phase;
+        let (cmd, out, t_s) = self.decide(s, rx_ns, gap);
+        let c = cmd.map(|(duty, flags)| self.command(duty, flags));
+        let row = ControlRow {
+            tick: s.tick,
+            t_s,
+            phase: phase_before.name(),
+            estimate: out.estimate,
+            x_ref: out.reference.x_ref,
+            gamma_c_nm: out.reference.gamma_c,
+            u0_nm: out.control.u0,
+            u1_nm: out.control.u1,
+            u_nm: out.control.u,
+            sigma: out.control.sigma,
+            duty_cmd: out.command.duty,
+            duty: c.map_or([0.0; 2], |c| {
+                [
+                    f64::from(Command::duty_to_f32(c.duty_left)),
+                    f64::from(Command::duty_to_f32(c.duty_right)),
+                ]
+            }),
+            flags: c.map_or(0, |c| c.flags),
+            cmd_seq: c.map_or(0, |c| c.seq),
+            host_faults: out.faults,
+            saturated: out.command.saturated,
+        };
+        self.last_out = out;
+        self.last_duty = row.duty;
+        if let Some(log) = self.log.as_mut() {
+            log.control(t, &row);
+            if !answer {
+                log.timing(
+                    t,
+                    &TimingRow {
+                        tick: s.tick,
+                        rx_to_tx_us: 0.0,
+                        lateness_us: lateness,
+                        answered: false,
+                    },
+                );
+            }
+        }
+        if !answer {
+            return None;
+        }
+        if c.is_some() {
+            self.pending_timing = Some((s.tick, rx_ns, lateness));
+        }
+        c
+    }
+
+    /// Events that do not change the phase: duty-clamp episodes, low battery.
+    fn watch(&mut self, s: &Sensor, rx_ns: u64) {
+        if s.status & status::DUTY_CLAMPED != 0 {
+            self.clamp_ticks += 1;
+            self.clamp_quiet = 0;
+            if !self.clamp_episode {
+                self.clamp_episode = true;
+                let text = format!("duty clamped to duty_max by the MCU (tick {})", s.tick);
+                self.event(rx_ns, level::WARNING, text);
+            }
+        } else if self.clamp_episode {
+            self.clamp_quiet += 1;
+            if self.clamp_quiet >= 100 {
+                let text = format!(
+                    "duty clamp episode ended: {} clamped ticks (tick {})",
+                    self.clamp_ticks, s.tick
+                );
+                self.event(rx_ns, level::INFO, text);
+                self.clamp_episode = false;
+                self.clamp_ticks = 0;
+            }
+        }
+        let v = f64::from(s.battery_mv) / 1000.0;
+        if s.battery_mv > 0 && v < self.low_battery_v {
+            self.low_battery_ticks += 1;
+            if self.low_battery_ticks >= 100 && !self.low_battery_reported {
+                self.low_battery_reported = true;
+                let text = format!(
+                    "low battery: {v:.2} V, under {:.2} V; land the robot",
+                    self.low_battery_v
+                );
+                self.event(rx_ns, level::WARNING, text);
+            }
+        } else {
+            self.low_battery_ticks = 0;
+        }
+    }
+
+    fn refuse(&mut self, msg: String, now_ns: u64) {
+        self.begin_stop(
+            StopReason::Refused,
+            format!("refused to arm: {msg}"),
+            now_ns,
+        );
+    }
+
+    /// What to send for this sensor: `(duty, flags)` or nothing, the loop output, and `t_s`.
+    fn decide(
+        &mut self,
+        s: &Sensor,
+        rx_ns: u64,
+        gap: u32,
+    ) -> (Option<([f64; 2], u8)>, LoopOutput, f64) {
+        let idle = LoopOutput::default();
+        let disarm = Some(([0.0; 2], 0u8));
+        let st = s.status;
+        let timeout = self.phase_ticks > self.opts.answer_timeout_ticks;
+        match self.phase {
+            Phase::Handshake | Phase::Stopped => (None, idle, 0.0),
+            Phase::Connected => (disarm, idle, 0.0),
+            Phase::ClearingFaults => {
+                let latched =
+                    s.faults != 0 || st & (status::FAULT_LATCHED | status::FAILSAFE_ACTIVE) != 0;
+                if !latched {
+                    self.calib = Calibration::default();
+                    self.set_phase(Phase::Calibrating, rx_ns);
+                    return self.decide(s, rx_ns, gap);
+                }
+                if !self.opts.clear_faults {
+                    let what = if s.faults != 0 {
+                        describe_mcu_faults(s.faults)
+                    } else {
+                        "the MCU's failsafe has run.".to_string()
+                    };
+                    self.refuse(
+                        format!(
+                            "the MCU has a latched fault (bits 0x{:04x}): {what} Check the \
+                             robot, then run again with --clear-faults to clear it",
+                            s.faults
+                        ),
+                        rx_ns,
+                    );
+                    return (disarm, idle, 0.0);
+                }
+                if self.phase_ticks == 1 {
+                    let text = format!(
+                        "clearing latched MCU faults (bits 0x{:04x}): {}",
+                        s.faults,
+                        describe_mcu_faults(s.faults)
+                    );
+                    self.event(rx_ns, level::WARNING, text);
+                }
+                if timeout {
+                    self.refuse(
+                        format!(
+                            "the MCU did not clear its faults (bits 0x{:04x}) within {} ticks",
+                            s.faults, self.opts.answer_timeout_ticks
+                        ),
+                        rx_ns,
+                    );
+                    return (disarm, idle, 0.0);
+                }
+                (Some(([0.0; 2], cmd_flags::CLEAR_FAULTS)), idle, 0.0)
+            }
+            Phase::Calibrating => {
+                let open = st & status::CALIBRATING != 0;
+                if !self.calib.joined {
+                    if open {
+                        self.calib.joined = true;
+                        self.calib.enc_min = [s.enc_left, s.enc_right];
+                        self.calib.enc_max = [s.enc_left, s.enc_right];
+                        let text = format!(
+                            "calibrating: keep the robot still (window opened at tick {})",
+                            s.tick
+                        );
+                        self.event(rx_ns, level::INFO, text);
+                    } else {
+                        if timeout {
+                            self.refuse(
+                                "the MCU did not open a calibration window (CALIBRATE sent for \
+                                 too long): is its firmware current?"
+                                    .into(),
+                                rx_ns,
+                            );
+                            return (disarm, idle, 0.0);
+                        }
+                        self.calib.asked += 1;
+                        return (Some(([0.0; 2], cmd_flags::CALIBRATE)), idle, 0.0);
+                    }
+                }
+                if open {
+                    let c = &mut self.calib;
+                    let r = self.gyro_sign * f64::from(s.gyro[1]);
+                    c.n += 1;
+                    c.sum += r;
+                    c.sum_sq += r * r;
+                    for i in 0..3 {
+                        c.accel[i] += f64::from(s.accel[i]);
+                    }
+                    let e = [s.enc_left, s.enc_right];
+                    for i in 0..2 {
+                        c.enc_min[i] = c.enc_min[i].min(e[i]);
+                        c.enc_max[i] = c.enc_max[i].max(e[i]);
+                    }
+                    return (disarm, idle, 0.0);
+                }
+                // the window closed: check it and arm
+                let c = self.calib.clone();
+                if c.n < self.opts.calibration_min_samples {
+                    self.refuse(
+                        format!(
+                            "the calibration window had {} samples, fewer than {}",
+                            c.n, self.opts.calibration_min_samples
+                        ),
+                        rx_ns,
+                    );
+                    return (disarm, idle, 0.0);
+                }
+                let n = f64::from(c.n);
+                let mean = c.sum / n;
+                let std = (c.sum_sq / n - mean * mean).max(0.0).sqrt();
+                let travel = (0..2)
+                    .map(|i| c.enc_max[i].wrapping_sub(c.enc_min[i]))
+                    .max()
+                    .unwrap_or(0);
+                if std > self.opts.calibration_max_rate_std_rad_s
+                    || travel > self.opts.calibration_max_encoder_counts
+                {
+                    self.refuse(
+                        format!(
+                            "the robot moved during calibration: pitch-rate std {std:.4} rad/s \
+                             (allowed {:.4}), encoder travel {travel} counts (allowed {}); hold \
+                             it still and run again",
+                            self.opts.calibration_max_rate_std_rad_s,
+                            self.opts.calibration_max_encoder_counts
+                        ),
+                        rx_ns,
+                    );
+                    return (disarm, idle, 0.0);
+                }
+                let a = [c.accel[0] / n, c.accel[1] / n, c.accel[2] / n];
+                let lean = Estimator::accel_pitch(&a);
+                if lean.is_nan() || lean.abs() > self.opts.arm_limit_rad {
+                    self.refuse(
+                        format!(
+                            "start lean {lean:+.3} rad is beyond the arm limit {:.3} rad; stand \
+                             the robot up (or raise --arm-limit-rad)",
+                            self.opts.arm_limit_rad
+                        ),
+                        rx_ns,
+                    );
+                    return (disarm, idle, 0.0);
+                }
+                self.gyro_bias = Some(mean);
+                self.core.estimator_mut().set_gyro_bias(mean);
+                self.core.reset();
+                let text = format!(
+                    "calibrated on {} samples: gyro bias {mean:+.5} rad/s (std {std:.5}), start \
+                     lean {lean:+.4} rad; arming",
+                    c.n
+                );
+                self.event(rx_ns, level::INFO, text);
+                self.set_phase(Phase::Arming, rx_ns);
+                self.armed_tick = Some(s.tick);
+                self.step_armed(s, 1)
+            }
+            Phase::Arming => {
+                if st & status::ARMED != 0 {
+                    self.was_armed = true;
+                    self.set_phase(Phase::Armed, rx_ns);
+                    let text = format!("armed at tick {}", s.tick);
+                    self.event(rx_ns, level::INFO, text);
+                    return self.decide(s, rx_ns, gap);
+                }
+                if s.faults != 0 || st & status::FAILSAFE_ACTIVE != 0 {
+                    self.refuse(
+                        format!(
+                            "the MCU latched a fault while arming: {}",
+                            describe_mcu_faults(s.faults)
+                        ),
+                        rx_ns,
+                    );
+                    return (disarm, idle, 0.0);
+                }
+                if timeout {
+                    self.refuse(
+                        format!(
+                            "the MCU did not arm within {} ticks (status 0x{:04x})",
+                            self.opts.answer_timeout_ticks, st
+                        ),
+                        rx_ns,
+                    );
+                    return (disarm, idle, 0.0);
+                }
+                self.step_armed(s, gap)
+            }
+            Phase::Armed => {
+                if st & status::FAILSAFE_ACTIVE != 0 {
+                    let msg = format!(
+                        "the MCU went to failsafe at tick {} (status 0x{st:04x}): {}",
+                        s.tick,
+                        if s.faults != 0 {
+                            describe_mcu_faults(s.faults)
+                        } else {
+                            "its link watchdog expired: the host's commands came too late.".into()
+                        }
+                    );
+                    self.begin_stop(StopReason::Failsafe, msg, rx_ns);
+                    return (disarm, idle, self.t_of(s.tick));
+                }
+                if s.faults != 0 || st & status::ARMED == 0 {
+                    let msg = if s.faults != 0 {
+                        format!(
+                            "the MCU faulted at tick {}: {}",
+                            s.tick,
+                            describe_mcu_faults(s.faults)
+                        )
+                    } else {
+                        format!(
+                            "the MCU disarmed on its own at tick {} (status 0x{st:04x})",
+                            s.tick
+                        )
+                    };
+                    self.begin_stop(StopReason::Fault, msg, rx_ns);
+                    return (disarm, idle, self.t_of(s.tick));
+                }
+                self.armed_ticks += 1;
+                let r = self.step_armed(s, gap);
+                if r.1.faults != 0 {
+                    let msg = format!(
+                        "host safety fault at tick {}: {}",
+                        s.tick,
+                        describe_host_faults(r.1.faults)
+                    );
+                    self.begin_stop(StopReason::HostFault, msg, rx_ns);
+                    return (disarm, r.1, r.2);
+                }
+                if self.opts.run_ticks > 0 && self.armed_ticks >= self.opts.run_ticks {
+                    let msg = format!(
+                        "ran to the end: {} armed ticks ({:.3} s)",
+                        self.armed_ticks,
+                        self.armed_ticks as f64 * self.period_s
+                    );
+                    self.begin_stop(StopReason::End, msg, rx_ns);
+                    return (disarm, r.1, r.2);
+                }
+                r
+            }
+            Phase::Stopping => {
+                if st & status::ARMED == 0 {
+                    self.stopped(true, rx_ns);
+                    // one more disarm so the MCU's last applied command is a disarm too
+                    return (disarm, idle, 0.0);
+                }
+                (disarm, idle, 0.0)
+            }
+        }
+    }
+
+    fn t_of(&self, tick: u32) -> f64 {
+        match self.armed_tick {
+            Some(a) => f64::from(tick.wrapping_sub(a)) * self.period_s,
+            None => 0.0,
+        }
+    }
+
+    /// Step the core; a gap of missed ticks is filled by holding this sample (zero-order hold)
+    /// so the loop's discrete-time state keeps step with the MCU's clock.
+    fn step_armed(&mut self, s: &Sensor, gap: u32) -> (Option<([f64; 2], u8)>, LoopOutput, f64) {
+        let sample = sensor_sample(s);
+        let g = gap.clamp(1, 50);
+        let mut o = LoopOutput::default();
+        for j in (0..g).rev() {
+            let t = self.t_of(s.tick.wrapping_sub(j));
+            o = self.core.step_measured(t, &sample);
+        }
+        let t = self.t_of(s.tick);
+        let flags = if o.faults != 0 { 0 } else { cmd_flags::ARM };
+        (Some((o.duty, flags)), o, t)
+    }
+
+    /// Write the `twmr.stop` record and close the log. `extra` is added to the record.
+    pub fn finish_log(&mut self, extra: &BTreeMap<String, String>) -> Result<(), String> {
+        let Some(log) = self.log.take() else {
+            return Ok(());
+        };
+        let mut m = extra.clone();
+        let (reason, message, confirmed) = match &self.stop {
+            Some(s) => (s.reason.name(), s.message.clone(), s.disarm_confirmed),
+            None => ("unknown", String::new(), false),
+        };
+        m.entry("reason".into()).or_insert_with(|| reason.into());
+        m.entry("message".into()).or_insert(message);
+        m.entry("exit_status".into()).or_insert_with(|| {
+            self.stop
+                .as_ref()
+                .map_or(1, |s| s.reason.exit_status())
+                .to_string()
+        });
+        m.insert("ticks".into(), self.stats.sensors.to_string());
+        m.insert("armed_ticks".into(), self.armed_ticks.to_string());
+        m.insert("disarm_confirmed".into(), confirmed.to_string());
+        let mut log = log;
+        let st = self.stats();
+        let t = self.t_log(self.last_rx_ns.max(self.last_tx_ns));
+        log.link(t, &st);
+        log.finish(&m).map_err(|e| e.to_string())
+    }
+}

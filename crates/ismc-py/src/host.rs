@@ -1,0 +1,369 @@
+//! Bindings for the host session of `ismc-host`: one call per tick, bytes (or CAN frames) in,
+//! bytes (or frames) out; the MCAP log is written on the Rust side.
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+
+use ismc_host::{HostOptions, HostSession as Session, StopReason};
+use ismc_proto::Message;
+use ismc_sim::Scenario;
+use pyo3::exceptions::PyValueError;
+use pyo3::prelude::*;
+use pyo3::types::{PyBytes, PyDict};
+
+use crate::link::{can_frames, dict_to_msg, from_py_frame, to_py_frame, CanDecoder, PyCanFrame};
+use crate::to_py;
+
+/// The host side of the balance loop: handshake, start checks, shared calibration, arming,
+/// the per-tick step, the safe stop and the MCAP run log.
+#[pyclass(module = "twmr._core", unsendable)]
+pub struct HostSession {
+    inner: Session,
+    out: Vec<Message>,
+    can: Option<(CanDecoder, u16, bool)>,
+    can_rejected: u32,
+}
+
+impl HostSession {
+    fn serial<'py>(&mut self, py: Python<'py>) -> Bound<'py, PyBytes> {
+        let mut tx = Vec::new();
+        let out = core::mem::take(&mut self.out);
+        for m in &out {
+            self.inner.encode_serial(m, &mut tx);
+        }
+        self.out = out;
+        self.out.clear();
+        PyBytes::new(py, &tx)
+    }
+
+    fn frames(&mut self) -> PyResult<Vec<PyCanFrame>> {
+        let Some((_, base, fd)) = self.can.as_ref().map(|c| (0, c.1, c.2)) else {
+            return Err(PyValueError::new_err("this session was not opened for CAN"));
+        };
+        let mut v = Vec::new();
+        for m in self.out.drain(..) {
+            if let Ok(fs) = can_frames(&m, base, fd) {
+                v.extend(fs.iter().map(to_py_frame));
+            }
+        }
+        Ok(v)
+    }
+}
+
+#[pymethods]
+impl HostSession {
+    #[new]
+    #[pyo3(signature = (scenario_json, options_json = "{}", log_path = None, metadata = None, now_ns = 0, can_base_id = None, can_fd = false))]
+    fn new(
+        scenario_json: &str,
+        options_json: &str,
+        log_path: Option<PathBuf>,
+        metadata: Option<BTreeMap<String, String>>,
+        now_ns: u64,
+        can_base_id: Option<u16>,
+        can_fd: bool,
+    ) -> PyResult<Self> {
+        let sc = Scenario::from_json(scenario_json).map_err(to_py)?;
+        let opts: HostOptions = serde_json::from_str(options_json)
+            .map_err(|e| PyValueError::new_err(format!("host options: {e}")))?;
+        let meta = metadata.unwrap_or_default();
+        let inner = Session::new(&sc, opts, log_path.as_deref(), &meta, now_ns)
+            .map_err(PyValueError::new_err)?;
+        let can = match can_base_id {
+            Some(b) => Some((CanDecoder::new(b)?, b, can_fd)),
+            None => None,
+        };
+        Ok(Self {
+            inner,
+            out: Vec::with_capacity(4),
+            can,
+            can_rejected: 0,
+        })
+    }
+
+    /// The Hello as a serial frame.
+    fn start<'py>(&mut self, py: Python<'py>, now_ns: u64) -> Bound<'py, PyBytes> {
+        let m = self.inner.start(now_ns);
+        self.out.push(m);
+        self.serial(py)
+    }
+
+    /// The Hello as CAN frames.
+    fn start_can(&mut self, now_ns: u64) -> PyResult<Vec<PyCanFrame>> {
+        let m = self.inner.start(now_ns);
+        self.out.push(m);
+        self.frames()
+    }
+
+    /// One tick over serial: bytes read at `rx_ns` in; `(bytes to write, notes)` out.
+    /// `prev_tx_ns` is when the previous answer was written.
+    fn feed<'py>(
+        &mut self,
+        py: Python<'py>,
+        data: &[u8],
+        rx_ns: u64,
+        prev_tx_ns: u64,
+    ) -> (Bound<'py, PyBytes>, u32) {
+        let mut tx = Vec::with_capacity(32);
+        let n = self.inner.feed_serial(data, rx_ns, prev_tx_ns, &mut tx);
+        (PyBytes::new(py, &tx), n)
+    }
+
+    /// One tick over CAN: frames `(id, data, is_fd)` in; `(frames to send, notes)` out.
+    fn feed_can(
+        &mut self,
+        frames: Vec<PyCanFrame>,
+        rx_ns: u64,
+        prev_tx_ns: u64,
+    ) -> PyResult<(Vec<PyCanFrame>, u32)> {
+        let mut msgs = Vec::new();
+        {
+            let Some((dec, _, _)) = self.can.as_mut() else {
+                return Err(PyValueError::new_err("this session was not opened for CAN"));
+            };
+            for f in &frames {
+                if let Ok(frame) = from_py_frame(f) {
+                    if let Some(m) = dec.push_frame(&frame) {
+                        msgs.push(m);
+                    }
+                }
+            }
+            let r = dec.rejected();
+            self.inner
+                .add_can_rejected(r.wrapping_sub(self.can_rejected));
+            self.can_rejected = r;
+        }
+        let mut out = core::mem::take(&mut self.out);
+        let n = self.inner.handle(&msgs, rx_ns, prev_tx_ns, &mut out);
+        self.out = out;
+        Ok((self.frames()?, n))
+    }
+
+    /// Time-driven work with nothing received (serial): `(bytes to write, notes)`.
+    fn poll<'py>(&mut self, py: Python<'py>, now_ns: u64) -> (Bound<'py, PyBytes>, u32) {
+        let mut out = core::mem::take(&mut self.out);
+        let n = self.inner.poll(now_ns, &mut out);
+        self.out = out;
+        (self.serial(py), n)
+    }
+
+    /// Time-driven work with nothing received (CAN): `(frames to send, notes)`.
+    fn poll_can(&mut self, now_ns: u64) -> PyResult<(Vec<PyCanFrame>, u32)> {
+        let mut out = core::mem::take(&mut self.out);
+        let n = self.inner.poll(now_ns, &mut out);
+        self.out = out;
+        Ok((self.frames()?, n))
+    }
+
+    /// Encode a message of the caller's (a parameter request) as a serial frame; it is logged.
+    fn send<'py>(
+        &mut self,
+        py: Python<'py>,
+        msg: &Bound<'py, PyDict>,
+        now_ns: u64,
+    ) -> PyResult<Bound<'py, PyBytes>> {
+        let m = dict_to_msg(msg)?;
+        self.inner.outgoing(&m, now_ns);
+        self.out.push(m);
+        Ok(self.serial(py))
+    }
+
+    /// Encode a message of the caller's as CAN frames; it is logged.
+    fn send_can(&mut self, msg: &Bound<'_, PyDict>, now_ns: u64) -> PyResult<Vec<PyCanFrame>> {
+        let m = dict_to_msg(msg)?;
+        self.inner.outgoing(&m, now_ns);
+        self.out.push(m);
+        self.frames()
+    }
+
+    /// Start the checks, the calibration window and arming.
+    fn begin(&mut self, now_ns: u64) {
+        self.inner.begin(now_ns);
+    }
+
+    /// Ask for the safe stop; `reason` is one of end, sigint, sigterm, exception, link_lost.
+    /// Returns the disarm to write now (serial; empty once stopped).
+    fn request_stop<'py>(
+        &mut self,
+        py: Python<'py>,
+        reason: &str,
+        message: &str,
+        now_ns: u64,
+    ) -> PyResult<Bound<'py, PyBytes>> {
+        let r = StopReason::requested(reason).ok_or_else(|| {
+            PyValueError::new_err(format!(
+                "stop reason {reason:?}: allowed are end, sigint, sigterm, exception, link_lost"
+            ))
+        })?;
+        let was_stopped = self.inner.phase() == ismc_host::Phase::Stopped;
+        self.inner.request_stop(r, message, now_ns);
+        if was_stopped || self.inner.phase() == ismc_host::Phase::Stopped {
+            return Ok(PyBytes::new(py, &[]));
+        }
+        let m = self.inner.disarm_command();
+        self.out.push(m);
+        Ok(self.serial(py))
+    }
+
+    /// Ask for the safe stop over CAN; returns the disarm frames to send now.
+    fn request_stop_can(
+        &mut self,
+        reason: &str,
+        message: &str,
+        now_ns: u64,
+    ) -> PyResult<Vec<PyCanFrame>> {
+        let r = StopReason::requested(reason).ok_or_else(|| {
+            PyValueError::new_err(format!(
+                "stop reason {reason:?}: allowed are end, sigint, sigterm, exception, link_lost"
+            ))
+        })?;
+        let was_stopped = self.inner.phase() == ismc_host::Phase::Stopped;
+        self.inner.request_stop(r, message, now_ns);
+        if was_stopped || self.inner.phase() == ismc_host::Phase::Stopped {
+            return Ok(Vec::new());
+        }
+        let m = self.inner.disarm_command();
+        self.out.push(m);
+        self.frames()
+    }
+
+    /// A disarm command as a serial frame (for a forced exit).
+    fn disarm_frame<'py>(&mut self, py: Python<'py>) -> Bound<'py, PyBytes> {
+        let m = self.inner.disarm_command();
+        self.out.push(m);
+        self.serial(py)
+    }
+
+    /// Host events since the last call: `[(level, sentence)]` (2 info, 3 warning, 4 error).
+    fn take_events(&mut self) -> Vec<(u8, String)> {
+        self.inner.take_events()
+    }
+
+    /// Non-sensor messages received since the last call, as JSON text.
+    fn take_messages(&mut self) -> Vec<String> {
+        self.inner.take_messages()
+    }
+
+    /// Seconds to wait for input at most before calling `poll`.
+    fn wait_s(&self) -> f64 {
+        self.inner.wait_s()
+    }
+
+    /// The phase name.
+    #[getter]
+    fn phase(&self) -> &'static str {
+        self.inner.phase().name()
+    }
+
+    /// True once stopped.
+    #[getter]
+    fn done(&self) -> bool {
+        self.inner.phase() == ismc_host::Phase::Stopped
+    }
+
+    /// True when the robot said it ticks per frame.
+    #[getter]
+    fn lockstep(&self) -> bool {
+        self.inner.lockstep()
+    }
+
+    /// The MCU's tick rate as last reported [Hz].
+    #[getter]
+    fn tick_rate_hz(&self) -> u32 {
+        self.inner.tick_rate_hz()
+    }
+
+    /// The calibrated gyro bias [rad/s], once calibrated.
+    #[getter]
+    fn gyro_bias(&self) -> Option<f64> {
+        self.inner.gyro_bias()
+    }
+
+    /// Armed ticks so far.
+    #[getter]
+    fn armed_ticks(&self) -> u64 {
+        self.inner.armed_ticks()
+    }
+
+    /// The HelloAck as a dict, once connected.
+    fn hello_ack<'py>(&self, py: Python<'py>) -> PyResult<Option<Bound<'py, PyDict>>> {
+        let Some(a) = self.inner.hello_ack() else {
+            return Ok(None);
+        };
+        let d = PyDict::new(py);
+        d.set_item("protocol_version", a.protocol_version)?;
+        d.set_item("schema_hash", a.schema_hash)?;
+        d.set_item("tick_rate_hz", a.tick_rate_hz)?;
+        d.set_item("capabilities", a.capabilities)?;
+        d.set_item("nonce", a.nonce)?;
+        Ok(Some(d))
+    }
+
+    /// How the session ended: `{"reason", "message", "exit_status", "disarm_confirmed"}`.
+    fn stop_info<'py>(&self, py: Python<'py>) -> PyResult<Option<Bound<'py, PyDict>>> {
+        let Some(s) = self.inner.stop_info() else {
+            return Ok(None);
+        };
+        let d = PyDict::new(py);
+        d.set_item("reason", s.reason.name())?;
+        d.set_item("message", &s.message)?;
+        d.set_item("exit_status", s.reason.exit_status())?;
+        d.set_item("disarm_confirmed", s.disarm_confirmed)?;
+        Ok(Some(d))
+    }
+
+    /// Link counters.
+    fn stats<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let s = self.inner.stats();
+        let d = PyDict::new(py);
+        d.set_item("frames_ok", s.frames_ok)?;
+        d.set_item("crc_errors", s.crc_errors)?;
+        d.set_item("framing_errors", s.framing_errors)?;
+        d.set_item("payload_errors", s.payload_errors)?;
+        d.set_item("overruns", s.overruns)?;
+        d.set_item("can_rejected", s.can_rejected)?;
+        d.set_item("sensors", s.sensors)?;
+        d.set_item("missed_ticks", s.missed_ticks)?;
+        d.set_item("late_ticks", s.late_ticks)?;
+        d.set_item("resent_commands", s.resent_commands)?;
+        d.set_item("rx_bytes", s.rx_bytes)?;
+        d.set_item("tx_bytes", s.tx_bytes)?;
+        Ok(d)
+    }
+
+    /// The live-view figures.
+    fn snapshot<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let s = self.inner.snapshot();
+        let d = PyDict::new(py);
+        d.set_item("phase", s.phase)?;
+        d.set_item("tick", s.tick)?;
+        d.set_item("rate_hz", s.rate_hz)?;
+        d.set_item("theta_rad", s.theta_rad)?;
+        d.set_item("x_m", s.x_m)?;
+        d.set_item("duty", s.duty)?;
+        d.set_item("battery_v", s.battery_v)?;
+        d.set_item("link_errors", s.link_errors)?;
+        d.set_item("lateness_p99_us", s.lateness_p99_us)?;
+        d.set_item("rx_to_tx_p99_us", s.rx_to_tx_p99_us)?;
+        d.set_item("armed_s", s.armed_s)?;
+        d.set_item("status", s.status)?;
+        d.set_item("faults", s.faults)?;
+        Ok(d)
+    }
+
+    /// Write the `twmr.stop` record (with `extra` keys) and close the log.
+    #[pyo3(signature = (extra = None))]
+    fn finish_log(&mut self, extra: Option<BTreeMap<String, String>>) -> PyResult<()> {
+        self.inner
+            .finish_log(&extra.unwrap_or_default())
+            .map_err(PyValueError::new_err)
+    }
+}
+
+/// Add the host classes to the module.
+pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_class::<HostSession>()?;
+    m.add("SENSOR_FRAME_LEN", ismc_proto::SENSOR_FRAME_LEN)?;
+    m.add("COMMAND_FRAME_LEN", ismc_proto::COMMAND_FRAME_LEN)?;
+    Ok(())
+}

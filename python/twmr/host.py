@@ -1,0 +1,615 @@
+"""The field host: ``twmr run`` against a robot, safe on every way out.
+
+The per-tick work is one call into Rust (:class:`twmr._core.HostSession`, crate
+``ismc-host``): bytes in, bytes out, the MCAP log row written on the Rust side. This module
+moves the bytes, handles signals, prints events and the live status line, and guarantees the
+stop: every exit path (the end, SIGINT, SIGTERM, an exception in the loop, link loss, a failsafe
+or fault the MCU reports) sends an explicit disarm and waits, bounded, for the MCU's status to
+show it. A second SIGINT forces the exit (after one best-effort disarm).
+
+Exit statuses (:attr:`RunResult.exit_status`):
+
+- 0: ran to the end, armed throughout;
+- 1: the robot faulted or went to failsafe (or the host's safety checks or code did);
+- 2: bad input, found before connecting (raised by the CLI, not here);
+- 3: link or connection;
+- 4: refused before arming (a start check failed; the reason is printed);
+- 130: interrupted (SIGINT or SIGTERM), after the safe stop.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import json
+import os
+import signal
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import FrameType
+from typing import Any, Protocol
+
+from . import _core
+from .link import LinkError
+from .scenario import Scenario
+
+#: Notes bits returned by the session (ismc_host::notes).
+NOTE_EVENTS = 1 << 0
+NOTE_MESSAGES = 1 << 1
+NOTE_DONE = 1 << 2
+
+LEVEL_NAMES = {1: "debug", 2: "info", 3: "warning", 4: "error", 5: "fatal"}
+
+#: Exit statuses.
+EXIT_OK = 0
+EXIT_FAULT = 1
+EXIT_BAD_INPUT = 2
+EXIT_LINK = 3
+EXIT_REFUSED = 4
+EXIT_INTERRUPTED = 130
+
+
+class PortBusyError(LinkError):
+    """Another process holds the port."""
+
+
+class PortLock:
+    """An exclusive, non-blocking ``flock`` on a device file, held for the run.
+
+    A second host that opens the same port is refused before it sends a byte, so the first
+    host's run is undisturbed.
+
+    Raises
+    ------
+    PortBusyError
+        Naming the process that holds the port, when it can be found.
+    """
+
+    def __init__(self, device: str) -> None:
+        self.device = device
+        try:
+            self._fd: int | None = os.open(device, os.O_RDONLY | os.O_NOCTTY | os.O_NONBLOCK)
+        except OSError as e:
+            raise LinkError(f"cannot open {device!r}: {e.strerror}") from e
+        try:
+            fcntl.flock(self._fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = _lock_holder(self._fd)
+            os.close(self._fd)
+            self._fd = None
+            who = f" by process {holder}" if holder else ""
+            raise PortBusyError(
+                f"port {device} is in use{who}: another twmr host is connected; stop it first"
+            ) from None
+
+    def release(self) -> None:
+        """Release the lock (idempotent)."""
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
+
+
+def _lock_holder(fd: int) -> int | None:
+    """The pid holding an flock on the file behind ``fd``, from /proc/locks."""
+    try:
+        st = os.fstat(fd)
+        dev = f"{os.major(st.st_dev):02x}:{os.minor(st.st_dev):02x}:{st.st_ino}"
+        for line in Path("/proc/locks").read_text().splitlines():
+            parts = line.split()
+            if len(parts) > 5 and parts[1] == "FLOCK" and parts[5] == dev:
+                return int(parts[4])
+    except (OSError, ValueError):
+        return None
+    return None
+
+
+class Port(Protocol):
+    """What the run loop needs of a link: bytes (serial) or frames (CAN) both ways."""
+
+    can: bool
+
+    def send(self, tx: Any) -> None:
+        """Send what the session produced (bytes, or a list of CAN frame tuples)."""
+
+    def recv(self, timeout_s: float) -> Any:
+        """What arrived, waiting at most ``timeout_s`` [s] for the first of it; empty if none.
+
+        Raises
+        ------
+        LinkError
+            If the port failed.
+        """
+
+    def close(self) -> None:
+        """Close the link."""
+
+
+class SerialPort:
+    """A :class:`twmr.link.SerialLink` (or any byte transport) as a :class:`Port`."""
+
+    can = False
+
+    def __init__(self, transport: Any) -> None:
+        self.transport = transport
+
+    def send(self, tx: bytes) -> None:
+        self.transport.write(tx)
+
+    def recv(self, timeout_s: float) -> bytes:
+        t = self.transport
+        data: bytes = t.read_available()
+        if not data:
+            data = t.read(1, timeout_s)
+        if data:
+            # drain everything queued, so that after a stall the newest sensor is answered
+            while True:
+                more = t.read_available(65536)
+                if not more:
+                    break
+                data += more
+        return data
+
+    def close(self) -> None:
+        self.transport.close()
+
+
+class CanPort:
+    """A :class:`twmr.link.CanLink` as a :class:`Port` (frames as ``(id, data, is_fd)``)."""
+
+    can = True
+
+    def __init__(self, bus: Any) -> None:
+        from .link import CanFrame
+
+        self._frame = CanFrame
+        self.bus = bus
+
+    def send(self, tx: list[tuple[int, bytes, bool]]) -> None:
+        for arb, data, fd in tx:
+            self.bus.send_frame(self._frame(arb, bytes(data), is_fd=fd))
+
+    def recv(self, timeout_s: float) -> list[tuple[int, bytes, bool]]:
+        out = []
+        f = self.bus.recv(timeout_s)
+        while f is not None:
+            out.append((f.arbitration_id, bytes(f.data), f.is_fd))
+            f = self.bus.recv(0.0)
+        return out
+
+    def close(self) -> None:
+        self.bus.close()
+
+
+class InProcessPort:
+    """An in-process lock-step :class:`twmr._core.VirtualRobot`: each send is one robot tick,
+    whose output is what the next recv returns."""
+
+    def __init__(self, robot: Any, can: bool = False) -> None:
+        self.robot = robot
+        self.can = can
+        self._pending: Any = [] if can else b""
+
+    def send(self, tx: Any) -> None:
+        if self.can:
+            self._pending = list(self._pending) + self.robot.tick_can(list(tx))
+        else:
+            self._pending = bytes(self._pending) + self.robot.tick(bytes(tx))
+
+    def recv(self, timeout_s: float) -> Any:
+        out, self._pending = self._pending, ([] if self.can else b"")
+        return out
+
+    def close(self) -> None:
+        pass
+
+
+@dataclass
+class RunResult:
+    """How a run ended.
+
+    Attributes
+    ----------
+    exit_status : int
+        See the module docs.
+    reason : str
+        ``end``, ``sigint``, ``sigterm``, ``exception``, ``link_lost``, ``failsafe``,
+        ``fault``, ``host_fault``, ``refused``.
+    message : str
+        The sentence printed.
+    disarm_confirmed : bool
+        The MCU's status showed it disarmed after the host's disarm.
+    log_path : Path or None
+        The MCAP log.
+    armed_ticks : int
+        Ticks run armed.
+    stats : dict
+        Link counters.
+    gyro_bias_rad_s : float or None
+        The calibrated gyro bias [rad/s].
+    events : list of (int, str)
+        Every event, in order.
+    """
+
+    exit_status: int
+    reason: str
+    message: str
+    disarm_confirmed: bool
+    log_path: Path | None
+    armed_ticks: int
+    stats: dict[str, int]
+    gyro_bias_rad_s: float | None
+    events: list[tuple[int, str]] = field(default_factory=list)
+
+
+class StatusLine:
+    """The live status line (a TTY only, at most ``rate_hz``)."""
+
+    def __init__(self, stream: Any = None, rate_hz: float = 10.0) -> None:
+        self.stream = stream if stream is not None else sys.stdout
+        self.enabled = bool(getattr(self.stream, "isatty", lambda: False)())
+        self.every_ns = int(1e9 / rate_hz)
+        self.next_ns = 0
+        self.shown = False
+
+    def clear(self) -> None:
+        """Erase the line before an event is printed."""
+        if self.shown:
+            self.stream.write("\r\x1b[K")
+            self.shown = False
+
+    def update(self, session: Any, now_ns: int, extra: str = "") -> None:
+        """Redraw when due."""
+        if not self.enabled or now_ns < self.next_ns:
+            return
+        self.next_ns = now_ns + self.every_ns
+        s = session.snapshot()
+        d = s["duty"]
+        text = (
+            f"{s['phase']:<11} t {s['armed_s']:7.2f} s  {s['rate_hz']:6.0f} Hz  "
+            f"lean {s['theta_rad']:+.3f} rad  x {s['x_m']:+.3f} m  "
+            f"duty {d[0]:+.2f}/{d[1]:+.2f}  batt {s['battery_v']:5.2f} V  "
+            f"link err {s['link_errors']}  late p99 {s['lateness_p99_us']:.0f} us{extra}"
+        )
+        self.stream.write("\r\x1b[K" + text)
+        self.stream.flush()
+        self.shown = True
+
+
+def default_printer(level: int, text: str) -> None:
+    """Print an event: info to stdout, warnings and errors to stderr."""
+    if level >= 3:
+        print(f"twmr: {LEVEL_NAMES.get(level, 'error')}: {text}", file=sys.stderr, flush=True)
+    else:
+        print(f"twmr: {text}", flush=True)
+
+
+class FieldHost:
+    """One ``twmr run``: the session, the port and the safe stop around them.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The controller, the designer's model, the reference, the drive mapping and limits.
+    port : Port
+        Where the robot is.
+    options : dict
+        :class:`ismc_host::HostOptions` fields (``arm_limit_rad``, ``clear_faults``,
+        ``run_ticks``, ``link_timeout_ticks``, ...); unknown keys are refused.
+    log_path : path or None
+        The MCAP log (created now; None for no log).
+    metadata : dict
+        Extra keys for the log's ``twmr`` metadata record.
+    on_event : callable
+        ``(level, sentence)`` for every event as it happens.
+    status : StatusLine or None
+        The live view.
+    can_base_id : int or None
+        CAN node base id, for a CAN port.
+    can_fd : bool
+        Use the CAN FD layout.
+    """
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        port: Port,
+        options: dict[str, Any] | None = None,
+        log_path: str | Path | None = None,
+        metadata: dict[str, str] | None = None,
+        on_event: Callable[[int, str], None] = default_printer,
+        status: StatusLine | None = None,
+        can_base_id: int | None = None,
+        can_fd: bool = False,
+    ) -> None:
+        from . import __version__
+
+        opts = dict(options or {})
+        now = time.monotonic_ns()
+        opts.setdefault("epoch_offset_ns", time.time_ns() - now)
+        meta = {
+            "twmr_version": __version__,
+            "protocol_version": str(_core.PROTOCOL_VERSION),
+            "schema_hash": f"0x{_core.SCHEMA_HASH:08x}",
+            "period_s": repr(scenario.period_s),
+            "argv": json.dumps(sys.argv),
+            "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+            "scenario_json": scenario.to_json(),
+            "scenario": scenario.name,
+            "gains": json.dumps(list(scenario.design["gains"])),
+            "robot_file": str(scenario.config.get("robot_file", "")),
+        }
+        meta.update(metadata or {})
+        self.scenario = scenario
+        self.port = port
+        self.log_path = Path(log_path) if log_path is not None else None
+        self.on_event = on_event
+        self.status = status
+        self.events: list[tuple[int, str]] = []
+        self.messages: list[dict[str, Any]] = []
+        if port.can and can_base_id is None:
+            can_base_id = 0x100
+        self.session = _core.HostSession(
+            scenario.to_json(),
+            json.dumps(opts),
+            str(self.log_path) if self.log_path is not None else None,
+            meta,
+            now,
+            can_base_id if port.can else None,
+            can_fd,
+        )
+        self._last_tx_ns = now
+        self._stop: tuple[str, str] | None = None
+        self._signals = 0
+        self._raise_at_tick: int | None = None
+
+    # ---------------------------------------------------------------- plumbing
+
+    def _send(self, tx: Any) -> None:
+        if len(tx):
+            self.port.send(tx)
+            self._last_tx_ns = time.monotonic_ns()
+
+    def _drain(self, notes: int) -> None:
+        s = self.session
+        if notes & NOTE_MESSAGES:
+            self.messages.extend(json.loads(m) for m in s.take_messages())
+        if notes & NOTE_EVENTS:
+            for level, text in s.take_events():
+                self.events.append((level, text))
+                if self.status is not None:
+                    self.status.clear()
+                self.on_event(level, text)
+
+    def _step(self, wait_s: float) -> int:
+        """One receive-and-answer round; returns the notes."""
+        s = self.session
+        rx = self.port.recv(wait_s)
+        now = time.monotonic_ns()
+        if self.port.can:
+            tx, notes = (
+                s.feed_can(rx, now, self._last_tx_ns) if rx else s.poll_can(now)
+            )
+        else:
+            tx, notes = s.feed(rx, now, self._last_tx_ns) if rx else s.poll(now)
+        self._send(tx)
+        if notes & (NOTE_EVENTS | NOTE_MESSAGES):
+            self._drain(notes)
+        return int(notes)
+
+    def _request_stop(self, reason: str, message: str) -> None:
+        s = self.session
+        now = time.monotonic_ns()
+        tx = (
+            s.request_stop_can(reason, message, now)
+            if self.port.can
+            else s.request_stop(reason, message, now)
+        )
+        try:
+            self._send(tx)
+        except LinkError:
+            pass
+        self._drain(NOTE_EVENTS | NOTE_MESSAGES)
+
+    # ---------------------------------------------------------------- signals
+
+    def _on_signal(self, signum: int, _frame: FrameType | None) -> None:
+        self._signals += 1
+        name = "sigint" if signum == signal.SIGINT else "sigterm"
+        if self._signals >= 2 and signum == signal.SIGINT:
+            # a second Ctrl-C forces the exit: one disarm, best effort, then out
+            try:
+                if not self.port.can:
+                    self.port.send(self.session.disarm_frame())
+            except Exception:  # noqa: BLE001 - the forced exit must not raise
+                pass
+            os.write(2, b"\ntwmr: forced exit (second Ctrl-C); the log is recoverable\n")
+            os._exit(EXIT_INTERRUPTED)
+        if self._stop is None:
+            self._stop = (name, f"stop requested by {signal.Signals(signum).name}")
+
+    # ---------------------------------------------------------------- phases
+
+    def connect(self, timeout_s: float = 2.0) -> dict[str, Any] | None:
+        """Handshake; returns the hello_ack, or None when the session stopped (no answer,
+        or another protocol)."""
+        s = self.session
+        now = time.monotonic_ns()
+        self._send(s.start_can(now) if self.port.can else s.start(now))
+        while s.phase == "handshake" and self._stop is None:
+            self._step(0.01)
+        return s.hello_ack() if not s.done else None
+
+    def request(self, msg: dict[str, Any], timeout_s: float = 1.0) -> dict[str, Any]:
+        """Send a message of the caller's (``param_get``, ``param_set``) and wait for its
+        ``param_value``.
+
+        Raises
+        ------
+        LinkError
+            When no answer comes within ``timeout_s`` [s].
+        """
+        s = self.session
+        now = time.monotonic_ns()
+        self._send(s.send_can(msg, now) if self.port.can else s.send(msg, now))
+        deadline = time.monotonic() + timeout_s
+        start = len(self.messages)
+        while time.monotonic() < deadline and not s.done:
+            self._step(0.01)
+            for m in self.messages[start:]:
+                if m["type"] == "param_value" and m["id"] == msg["id"]:
+                    return m
+        raise LinkError(f"no answer to {msg['type']} {msg['id']} within {timeout_s} s")
+
+    def set_param(self, name: str, value: float | int | str) -> float | int | str:
+        """Set one MCU parameter before arming; returns the value in force.
+
+        Raises
+        ------
+        ValueError
+            When the MCU refuses it, naming the reason and the value it keeps.
+        """
+        from .runtime import Host, param_request
+
+        pid, is_float, msg = param_request(name, value)
+        reply = self.request(msg)
+        got = Host._decode_param(name, is_float, reply)
+        if reply["status"] != 0:
+            from .runtime import PARAM_STATUS
+
+            kept = f"{got:.6g}" if isinstance(got, float) else repr(got)
+            raise ValueError(
+                f"the MCU refused {name} = {value!r}: "
+                f"{PARAM_STATUS.get(reply['status'], '?')}; it keeps {kept}"
+            )
+        return got
+
+    def run(self) -> RunResult:
+        """Start checks, calibration, arming and the loop, until the session stops.
+
+        The loop runs until the scenario's ticks (``options['run_ticks']``) are done, a stop is
+        requested, or the MCU or the link ends it. Signals SIGINT and SIGTERM request the stop.
+        """
+        s = self.session
+        old = {
+            sig: signal.signal(sig, self._on_signal) for sig in (signal.SIGINT, signal.SIGTERM)
+        }
+        try:
+            try:
+                if not s.done:
+                    s.begin(time.monotonic_ns())
+                self._drain(NOTE_EVENTS)
+                self._loop()
+            except LinkError as e:
+                self._request_stop("link_lost", f"link lost: {e}")
+            except BaseException as e:  # noqa: BLE001 - every exception gets the safe stop
+                self._request_stop("exception", f"host error: {type(e).__name__}: {e}")
+                self._finish_stop()
+                self._close_log(extra={"exception": repr(e)})
+                raise
+            self._finish_stop()
+        finally:
+            for sig, h in old.items():
+                signal.signal(sig, h)
+            if self.status is not None:
+                self.status.clear()
+        self._close_log()
+        return self.result()
+
+    def _loop(self) -> None:
+        s = self.session
+        wait = s.wait_s()
+        status = self.status
+        while not s.done:
+            if self._stop is not None:
+                self._request_stop(*self._stop)
+                return
+            notes = self._step(wait)
+            if status is not None and status.enabled:
+                status.update(s, time.monotonic_ns())
+            if self._raise_at_tick is not None and s.armed_ticks >= self._raise_at_tick:
+                raise RuntimeError(f"injected test exception at armed tick {s.armed_ticks}")
+            if notes & NOTE_DONE:
+                return
+
+    def _finish_stop(self) -> None:
+        """Keep answering until the MCU confirms the disarm or the stop times out; never
+        raises."""
+        s = self.session
+        deadline = time.monotonic() + 2.0
+        while not s.done and time.monotonic() < deadline:
+            try:
+                self._step(0.005)
+            except LinkError:
+                self._request_stop("link_lost", "link lost while stopping")
+                now = time.monotonic_ns()
+                # let the session's stop timeout run out without a port
+                while not s.done and time.monotonic() < deadline:
+                    s.poll(now) if not self.port.can else s.poll_can(now)
+                    time.sleep(0.005)
+                    now = time.monotonic_ns()
+            except Exception:  # noqa: BLE001 - the stop path cannot raise
+                break
+        self._drain(NOTE_EVENTS | NOTE_MESSAGES)
+
+    def _close_log(self, extra: dict[str, str] | None = None) -> None:
+        try:
+            self.session.finish_log(extra or {})
+        except Exception as e:  # noqa: BLE001 - reported, never raised from the stop path
+            self.on_event(4, f"the log could not be finished: {e}")
+
+    def result(self) -> RunResult:
+        """The result so far (complete once the run has stopped)."""
+        s = self.session
+        info = s.stop_info() or {
+            "exit_status": EXIT_LINK,
+            "reason": "unknown",
+            "message": "the session did not stop",
+            "disarm_confirmed": False,
+        }
+        return RunResult(
+            exit_status=int(info["exit_status"]),
+            reason=str(info["reason"]),
+            message=str(info["message"]),
+            disarm_confirmed=bool(info["disarm_confirmed"]),
+            log_path=self.log_path,
+            armed_ticks=int(s.armed_ticks),
+            stats=dict(s.stats()),
+            gyro_bias_rad_s=s.gyro_bias,
+            events=list(self.events),
+        )
+
+
+def run_in_process(
+    scenario: Scenario,
+    duration_s: float,
+    options: dict[str, Any] | None = None,
+    log_path: str | Path | None = None,
+    failsafe: str = "balance",
+    robot_kwargs: dict[str, Any] | None = None,
+    on_event: Callable[[int, str], None] | None = None,
+    params: Sequence[tuple[str, Any]] = (),
+) -> tuple[RunResult, Any]:
+    """A whole ``twmr run`` against an in-process lock-step virtual robot.
+
+    Returns
+    -------
+    result : RunResult
+    robot : twmr._core.VirtualRobot
+        For its ground truth and events.
+    """
+    robot = _core.VirtualRobot(scenario.to_json(), failsafe=failsafe, **(robot_kwargs or {}))
+    opts = {"run_ticks": int(round(duration_s / scenario.period_s))}
+    opts.update(options or {})
+    host = FieldHost(
+        scenario,
+        InProcessPort(robot),
+        opts,
+        log_path=log_path,
+        on_event=on_event or (lambda level, text: None),
+    )
+    if host.connect() is not None:
+        for name, value in params:
+            host.set_param(name, value)
+    return host.run(), robot
