@@ -889,10 +889,17 @@ impl HostSession {
                 } else {
                     silent > f64::from(self.opts.link_timeout_ticks) * self.period_s
                 };
-                if self.phase == Phase::Stopping
-                    && since(self.phase_since_ns) > self.opts.stop_timeout_s
-                {
-                    self.stopped(false, now_ns);
+                if self.phase == Phase::Stopping {
+                    if since(self.phase_since_ns) > self.opts.stop_timeout_s {
+                        self.stopped(false, now_ns);
+                    } else if since(self.last_tx_ns.max(self.last_sensor_ns))
+                        > (2.0 * self.period_s).max(self.opts.lockstep_resend_s)
+                    {
+                        // nothing to answer: repeat the disarm, for a link that is only partly
+                        // down (or a lock-step robot waiting for a frame)
+                        out.push(self.disarm_command());
+                        self.last_tx_ns = now_ns;
+                    }
                 } else if lost {
                     let msg = format!(
                         "link lost: no sensor message for {:.1} ms ({:.1} tick periods); \
@@ -900,17 +907,9 @@ impl HostSession {
                         silent * 1e3,
                         silent / self.period_s
                     );
-                    if self.phase == Phase::Stopping {
-                        self.event(now_ns, level::ERROR, msg);
-                        self.stopped(false, now_ns);
-                    } else {
-                        self.begin_stop(StopReason::LinkLost, msg, now_ns);
-                    }
-                    // one last disarm, best effort, for a link that is only partly down
+                    self.begin_stop(StopReason::LinkLost, msg, now_ns);
                     out.push(self.disarm_command());
-                    if self.phase == Phase::Stopping {
-                        self.stopped(false, now_ns);
-                    }
+                    self.last_tx_ns = now_ns;
                 } else if self.lockstep
                     && since(self.last_tx_ns.max(self.last_rx_ns)) > self.opts.lockstep_resend_s
                 {
