@@ -17,6 +17,9 @@ can_link
     :class:`CanLink` (python-can), CAN bus budget with worst-case bit stuffing.
 ticker
     :class:`Ticker`: absolute-deadline loop timing.
+faults
+    :class:`FaultSpec`, :class:`FaultyTransport`, :class:`FaultyCanBus`: seeded fault
+    injection (drop, duplicate, corrupt, delay frames) for tests.
 
 pyserial and python-can are imported only when a :class:`SerialLink` or :class:`CanLink`
 is created.
@@ -34,6 +37,7 @@ from .can_link import (
     max_tick_rate_hz_can,
 )
 from .errors import LinkBudgetError, LinkError
+from .faults import FaultSpec, FaultStats, FaultyCanBus, FaultyTransport, SerialFaultStats
 from .pty import PtyPair, open_pty
 from .serial_link import (
     SerialLink,
@@ -48,9 +52,14 @@ __all__ = [
     "CAN_FD_LENGTHS",
     "CanFrame",
     "CanLink",
+    "FaultSpec",
+    "FaultStats",
+    "FaultyCanBus",
+    "FaultyTransport",
     "LinkBudgetError",
     "LinkError",
     "PtyPair",
+    "SerialFaultStats",
     "SerialLink",
     "SlcanServer",
     "SlcanStats",
