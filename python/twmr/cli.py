@@ -226,7 +226,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     duration_s = (
         _positive_seconds(args.duration_s, "--duration-s")
         if args.duration_s is not None
-        else sc.duration_s
+        else float(sc.config["duration_s"])
     )
     if args.link_timeout_ticks < 1:
         raise ValueError(f"--link-timeout-ticks {args.link_timeout_ticks}: must be >= 1")
@@ -257,7 +257,15 @@ def cmd_run(args: argparse.Namespace) -> int:
     record = Path(args.record) if args.record else None
     if record is not None:
         _check_writable(record, "--record")
+    inject = None
+    if args.inject:
+        from .link.faults import FaultSpec
+
+        inject = FaultSpec.parse(args.inject)
+    if not (args.lockstep_resend_ms > 0 and args.lockstep_resend_ms < 1e4):
+        raise ValueError(f"--lockstep-resend-ms {args.lockstep_resend_ms}: must be in (0, 10000)")
     options = {
+        "lockstep_resend_s": args.lockstep_resend_ms / 1e3,
         "run_ticks": max(1, int(round(duration_s / sc.period_s))),
         "clear_faults": bool(args.clear_faults),
         "arm_limit_rad": args.arm_limit_rad,
@@ -274,7 +282,12 @@ def cmd_run(args: argparse.Namespace) -> int:
             sl = SerialLink(args.serial, baudrate=args.baud, timeout_s=0.0005)
             if sl.latency_warning:
                 print(f"twmr: warning: {sl.latency_warning}", file=sys.stderr)
-            port = host.SerialPort(sl)
+            transport: object = sl
+            if inject is not None:
+                from .link.faults import FaultyTransport
+
+                transport = FaultyTransport(sl, inject)
+            port = host.SerialPort(transport)
             link = "serial"
         elif args.slcan:
             kw = {"data_bitrate": args.can_data_bitrate} if args.fd else {}
@@ -285,7 +298,12 @@ def cmd_run(args: argparse.Namespace) -> int:
                 sleep_after_open=0,
                 **kw,
             )
-            port = host.CanPort(bus)
+            can_bus: object = bus
+            if inject is not None:
+                from .link.faults import FaultyCanBus
+
+                can_bus = FaultyCanBus(bus, inject)
+            port = host.CanPort(can_bus)
             link = "slcan"
         else:
             port = host.InProcessPort(_core.VirtualRobot(sc.to_json()))
@@ -301,11 +319,22 @@ def cmd_run(args: argparse.Namespace) -> int:
             port,
             options,
             log_path=log_path or tmp_log,
-            metadata={"link": link, "device": device},
+            metadata={"link": link, "device": device, "inject": args.inject or ""},
             status=status,
             can_base_id=args.can_base_id if args.slcan else None,
             can_fd=bool(args.fd),
         )
+        if inject is not None:
+            faulty = port.transport if isinstance(port, host.SerialPort) else port.bus
+
+            def injected() -> dict[str, str]:
+                import dataclasses
+                import json as _json
+
+                st = {d: dataclasses.asdict(v) for d, v in faulty.stats.items()}
+                return {"inject_stats": _json.dumps(st)}
+
+            fh.stop_metadata = injected
         if args.test_raise_at_tick is not None:
             fh._raise_at_tick = args.test_raise_at_tick
         try:
@@ -476,6 +505,18 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--log", metavar="OUT.mcap", help="the run log (default runs/NAME-TIME.mcap)")
     r.add_argument("--no-log", action="store_true", help="do not write the MCAP log")
     r.add_argument("--record", metavar="OUT.npz", help="also write the armed ticks as .npz")
+    r.add_argument(
+        "--inject",
+        metavar="SPEC",
+        help="test aid: inject link faults on the host side, e.g. ber=1e-2,drop=0.05,seed=1 "
+        "(keys ber, drop, dup, delay_ms, jitter_ms, seed)",
+    )
+    r.add_argument(
+        "--lockstep-resend-ms",
+        type=float,
+        default=20.0,
+        help="lock-step robots: resend the last command after this silence [ms]",
+    )
     r.add_argument("--test-raise-at-tick", type=int, help=argparse.SUPPRESS)
     r.set_defaults(func=cmd_run)
 

@@ -363,6 +363,8 @@ class FieldHost:
         self._stop: tuple[str, str] | None = None
         self._signals = 0
         self._raise_at_tick: int | None = None
+        #: Called at the stop for extra keys of the log's ``twmr.stop`` record.
+        self.stop_metadata: Callable[[], dict[str, str]] | None = None
 
     # ---------------------------------------------------------------- plumbing
 
@@ -555,7 +557,10 @@ class FieldHost:
 
     def _close_log(self, extra: dict[str, str] | None = None) -> None:
         try:
-            self.session.finish_log(extra or {})
+            more = dict(extra or {})
+            if self.stop_metadata is not None:
+                more.update(self.stop_metadata())
+            self.session.finish_log(more)
         except Exception as e:  # noqa: BLE001 - reported, never raised from the stop path
             self.on_event(4, f"the log could not be finished: {e}")
 

@@ -271,6 +271,7 @@ pub struct StopInfo {
 #[derive(Debug, Clone, Default)]
 struct Calibration {
     joined: bool,
+    retried: bool,
     asked: u32,
     n: u32,
     sum: f64,
@@ -1055,7 +1056,12 @@ impl HostSession {
         self.watch(s, rx_ns);
         let phase_before = self.phase;
         let (cmd, out, t_s) = self.decide(s, rx_ns, gap);
-        let c = cmd.map(|(duty, flags)| self.command(duty, flags));
+        // a command is built (and numbered) only when it is sent
+        let c = if answer {
+            cmd.map(|(duty, flags)| self.command(duty, flags))
+        } else {
+            None
+        };
         let row = ControlRow {
             tick: s.tick,
             t_s,
@@ -1252,6 +1258,16 @@ impl HostSession {
                 }
                 // the window closed: check it and arm
                 let c = self.calib.clone();
+                if c.n < self.opts.calibration_min_samples && !c.retried {
+                    // joined the tail of a window already open (the MCU's boot calibration):
+                    // too few samples, so open a fresh window of our own
+                    self.calib = Calibration {
+                        retried: true,
+                        ..Calibration::default()
+                    };
+                    self.phase_ticks = 0;
+                    return (Some(([0.0; 2], cmd_flags::CALIBRATE)), idle, 0.0);
+                }
                 if c.n < self.opts.calibration_min_samples {
                     self.refuse(
                         format!(

@@ -1,0 +1,416 @@
+"""``twmr run`` as a field tool, against the real-time virtual robot over a pty: every exit path
+disarms explicitly, the exit status says what happened, start checks refuse before arming, and
+the MCAP log is complete (or, after SIGKILL, complete to within its flush interval).
+
+The real-time runs use a 200 Hz robot (``period_s = 0.005``): the virtual robot's Python ticker
+and the host share this 2-core machine with the test, and at 1 kHz their scheduling jitter
+alone can exceed the 3-period link timeout. The tick-rate figures at 1 kHz are measured in
+``benches/link.py``, not asserted here.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from twmr import cli, host, runtime, scenario
+from twmr.link import SerialLink
+from vr_helpers import (
+    ARMED,
+    CALIBRATING,
+    FAILSAFE_ACTIVE,
+    FLAG_ARM,
+    WATCHDOG_BIT,
+    Server,
+    first_not_armed_after,
+    last_arm_command_tick,
+    read_mcap,
+    twmr_run,
+)
+
+RATE = ["--set", "period_s=0.005"]
+# Hosts in the tests that are not about link timing allow 20 silent periods (100 ms) before
+# the link counts as lost, so the shared machine's scheduling cannot end their runs early;
+# test_link_loss_disarms_and_exits_3 runs with 6 (30 ms).
+LT = ["--link-timeout-ticks", "20"]
+PERIOD_S = 0.005
+GYRO_NOISE_RAD_S = 0.0012  # robots/reference.toml
+GYRO_BIAS_RAD_S = 0.02  # robots/reference.toml
+
+
+def realtime_robot(tmp: Path, *extra: str, failsafe: str = "coast") -> Server:
+    return Server(
+        tmp,
+        "s1",
+        *RATE,
+        "--mode",
+        "realtime",
+        "--failsafe",
+        failsafe,
+        "--duration-s",
+        "120",
+        *extra,
+    )
+
+
+def wait_armed(log_path: Path, proc: object, timeout_s: float = 15.0) -> None:
+    """Wait until the host's log shows it armed (the log is flushed every 0.25 s)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if log_path.exists():
+            rows = read_mcap(log_path)["topics"].get("/control", [])
+            if any(r["phase"] == "armed" for r in rows):
+                return
+        assert proc.poll() is None, proc.communicate()  # type: ignore[attr-defined]
+        time.sleep(0.1)
+    raise AssertionError("the host did not arm in time")
+
+
+def check_host_disarmed(rec: dict, log: dict) -> None:
+    """The robot's own record: disarmed by the host within 3 ticks of the host's last ARM
+    command, never by its watchdog; and the host's log reaches the stop."""
+    last_arm = last_arm_command_tick(log)
+    released = rec["meta"]["released_at"]
+    assert released is not None
+    disarm = first_not_armed_after(rec, released)
+    assert disarm is not None, "the robot was never disarmed"
+    assert 0 < disarm - last_arm <= 3, (last_arm, disarm)
+    assert not np.any(rec["status"] & FAILSAFE_ACTIVE), "the watchdog failsafe acted"
+    assert not np.any(rec["faults"] & WATCHDOG_BIT)
+    # the log is complete to the stop: its stop record, and control rows past the disarm
+    stop = log["metadata"]["twmr.stop"]
+    assert stop["disarm_confirmed"] == "true"
+    assert max(r["tick"] for r in log["topics"]["/control"]) >= disarm - 1
+    assert not log.get("truncated")
+
+
+@pytest.mark.parametrize(
+    "how,status,reason",
+    [
+        ("end", 0, "end"),
+        ("sigint", 130, "sigint"),
+        ("sigterm", 130, "sigterm"),
+        ("exception", 1, "exception"),
+    ],
+)
+def test_every_exit_path_disarms_explicitly(
+    how: str, status: int, reason: str, tmp_path: Path
+) -> None:
+    server = realtime_robot(tmp_path)
+    log_path = tmp_path / "run.mcap"
+    args = ["s1", *RATE, *LT, "--serial", server.device, "--log", str(log_path)]
+    args += ["--duration-s", "2" if how == "end" else "60"]
+    if how == "exception":
+        args += ["--test-raise-at-tick", "300"]
+    h = twmr_run(*args)
+    if how in ("sigint", "sigterm"):
+        wait_armed(log_path, h)
+        time.sleep(1.0)
+        h.send_signal(signal.SIGINT if how == "sigint" else signal.SIGTERM)
+    out, err = h.communicate(timeout=60)
+    assert h.returncode == status, err
+    rec = server.stop()
+    log = read_mcap(log_path)
+    assert log["metadata"]["twmr.stop"]["reason"] == reason
+    assert log["metadata"]["twmr.stop"]["exit_status"] == str(status)
+    check_host_disarmed(rec, log)
+    if how == "exception":
+        assert "injected test exception" in err
+
+
+class CutRx:
+    """A byte transport whose receive direction goes dead after ``after_s`` seconds (a cable
+    with a broken RX wire): the host's commands still reach the robot."""
+
+    def __init__(self, inner: SerialLink, after_s: float) -> None:
+        self.inner = inner
+        self.cut_at = time.monotonic() + after_s
+
+    def write(self, data: bytes) -> None:
+        self.inner.write(data)
+
+    def _dead(self) -> bool:
+        return time.monotonic() > self.cut_at
+
+    def read_available(self, max_bytes: int = 4096) -> bytes:
+        data = self.inner.read_available(max_bytes)
+        return b"" if self._dead() else data
+
+    def read(self, n: int, timeout_s: float | None = None) -> bytes:
+        data = self.inner.read(n, timeout_s)
+        return b"" if self._dead() else data
+
+    def close(self) -> None:
+        self.inner.close()
+
+
+def test_link_loss_disarms_and_exits_3(tmp_path: Path) -> None:
+    server = realtime_robot(tmp_path)
+    sc = runtime.robot_scenario(scenario.load("s1", ["period_s=0.005"]))
+    log_path = tmp_path / "run.mcap"
+    port = host.SerialPort(CutRx(SerialLink(server.device, timeout_s=0.0005), after_s=4.0))
+    fh = host.FieldHost(
+        sc, port, {"run_ticks": 10_000, "link_timeout_ticks": 6}, log_path=log_path
+    )
+    assert fh.connect() is not None
+    res = fh.run()
+    port.close()
+    rec = server.stop()
+    assert res.exit_status == 3 and res.reason == "link_lost", res
+    log = read_mcap(log_path)
+    assert rec["meta"]["released_at"] is not None, "lost before arming: a scheduling stall?"
+    # the robot heard the disarm: disarmed within the link timeout plus 3 ticks of the last
+    # sensor the host saw, by the host and not by its watchdog
+    seen = max(r["tick"] for r in log["topics"]["/sensor"])
+    released = rec["meta"]["released_at"]
+    disarm = first_not_armed_after(rec, released)
+    assert disarm is not None
+    assert 0 < disarm - seen <= 6 + 3 + 2, (seen, disarm)
+    assert not np.any(rec["status"] & FAILSAFE_ACTIVE)
+    assert log["metadata"]["twmr.stop"]["reason"] == "link_lost"
+
+
+def test_robot_killed_host_notices_within_3_periods_and_exits_3(tmp_path: Path) -> None:
+    server = realtime_robot(tmp_path)
+    log_path = tmp_path / "run.mcap"
+    h = twmr_run("s1", *RATE, *LT, "--serial", server.device, "--log", str(log_path))
+    wait_armed(log_path, h)
+    time.sleep(0.5)
+    server.kill()
+    out, err = h.communicate(timeout=30)
+    assert h.returncode == 3, err
+    assert "link lost" in err
+    log = read_mcap(log_path)
+    last_sensor_ns = log["topics"]["/sensor"][-1]["_log_time"]
+    lost = [e for e in log["topics"]["/events"] if "link lost" in e["message"]]
+    assert lost
+    noticed_ns = lost[0]["_log_time"]
+    assert noticed_ns - last_sensor_ns <= 3 * PERIOD_S * 1e9, (noticed_ns - last_sensor_ns) / 1e6
+    assert log["metadata"]["twmr.stop"]["reason"] == "link_lost"
+
+
+def test_host_sigkill_log_reads_to_the_kill_and_the_watchdog_acts(tmp_path: Path) -> None:
+    server = realtime_robot(tmp_path, "--watchdog-ticks", "50")
+    log_path = tmp_path / "run.mcap"
+    h = twmr_run("s1", *RATE, *LT, "--serial", server.device, "--log", str(log_path))
+    wait_armed(log_path, h)
+    time.sleep(1.3)
+    killed_ns = time.time_ns()
+    os.kill(h.pid, signal.SIGKILL)
+    h.wait(timeout=10)
+    time.sleep(1.0)
+    rec = server.stop()
+    log = read_mcap(log_path)
+    assert "twmr.stop" not in log["metadata"]
+    last = log["topics"]["/sensor"][-1]["_log_time"]
+    assert killed_ns - last < 0.5e9, (killed_ns - last) / 1e9
+    # the robot's failsafe engaged within its watchdog window of the last command it got
+    active = np.flatnonzero(rec["status"] & FAILSAFE_ACTIVE)
+    assert len(active)
+    start = int(rec["tick"][active[0]])
+    last_cmd_tick = last_arm_command_tick(log)
+    flushed_window = int(0.5 / PERIOD_S)
+    assert 50 <= start - last_cmd_tick <= 50 + flushed_window + 3
+
+
+def test_host_stalled_reports_the_failsafe_exits_1_and_commands_nothing_after(
+    tmp_path: Path,
+) -> None:
+    server = realtime_robot(tmp_path, "--watchdog-ticks", "50")
+    log_path = tmp_path / "run.mcap"
+    h = twmr_run("s1", *RATE, *LT, "--serial", server.device, "--log", str(log_path))
+    wait_armed(log_path, h)
+    time.sleep(1.0)
+    os.kill(h.pid, signal.SIGSTOP)
+    time.sleep(0.3 + 0.1)
+    os.kill(h.pid, signal.SIGCONT)
+    out, err = h.communicate(timeout=30)
+    rec = server.stop()
+    assert h.returncode == 1, err
+    assert "failsafe" in err
+    log = read_mcap(log_path)
+    assert log["metadata"]["twmr.stop"]["reason"] == "failsafe"
+    sensors = log["topics"]["/sensor"]
+    fs = [s["tick"] for s in sensors if s["status"] & FAILSAFE_ACTIVE]
+    assert fs, "the host never saw the failsafe"
+    seen = fs[0]
+    ctrl = log["topics"]["/control"]
+    # nothing with ARM answers a sensor at or after the failsafe the host saw
+    assert not [r for r in ctrl if r["tick"] >= seen and r["flags"] & FLAG_ARM]
+    # and the robot applied nothing once its failsafe started (coast)
+    active = np.flatnonzero(rec["status"] & FAILSAFE_ACTIVE)
+    assert np.all(rec["duty"][active[0] :] == 0.0)
+
+
+def test_refused_start_lean_beyond_the_arm_limit(tmp_path: Path) -> None:
+    lean = ["--set", "plant.initial_state=[0.0, 0.0, 0.5, 0.0]"]
+    server = realtime_robot(tmp_path, *lean)
+    log_path = tmp_path / "run.mcap"
+    h = twmr_run("s1", *RATE, *LT, *lean, "--serial", server.device, "--log", str(log_path))
+    out, err = h.communicate(timeout=60)
+    rec = server.stop()
+    assert h.returncode == 4, err
+    assert "start lean +0.5" in err and "arm limit 0.350" in err
+    assert not np.any(rec["status"] & ARMED)
+
+
+def test_refused_period_mismatch(tmp_path: Path) -> None:
+    server = realtime_robot(tmp_path)
+    log_path = tmp_path / "run.mcap"
+    h = twmr_run("s1", "--set", "period_s=0.0025", *LT, "--serial", server.device, "--log", str(log_path))
+    out, err = h.communicate(timeout=60)
+    rec = server.stop()
+    assert h.returncode == 4, err
+    assert "200 Hz" in err and "period" in err
+    assert not np.any(rec["status"] & ARMED)
+
+
+def test_busy_port_is_refused_and_the_first_run_is_undisturbed(tmp_path: Path) -> None:
+    server = realtime_robot(tmp_path)
+    log_a = tmp_path / "a.mcap"
+    a = twmr_run("s1", *RATE, *LT, "--serial", server.device, "--log", str(log_a), "--duration-s", "4")
+    wait_armed(log_a, a)
+    b = twmr_run("s1", *RATE, *LT, "--serial", server.device, "--log", str(tmp_path / "b.mcap"))
+    out_b, err_b = b.communicate(timeout=30)
+    assert b.returncode == 3, err_b
+    assert "in use" in err_b and str(a.pid) in err_b
+    out_a, err_a = a.communicate(timeout=60)
+    assert a.returncode == 0, err_a
+    rec = server.stop()
+    armed = (rec["status"] & ARMED) != 0
+    # one armed stretch only: never disarmed and re-armed under the first host
+    assert np.count_nonzero(np.diff(armed.astype(int)) == 1) == 1
+    assert not (tmp_path / "b.mcap").exists()
+
+
+def test_latched_fault_refused_then_cleared_with_clear_faults(tmp_path: Path) -> None:
+    server = realtime_robot(tmp_path, "--watchdog-ticks", "20")
+    log1 = tmp_path / "1.mcap"
+    first = twmr_run("s1", *RATE, *LT, "--serial", server.device, "--log", str(log1))
+    wait_armed(log1, first)
+    os.kill(first.pid, signal.SIGKILL)  # the watchdog latches WatchdogExpired
+    first.wait(timeout=10)
+    time.sleep(0.5)
+    second = twmr_run("s1", *RATE, *LT, "--serial", server.device, "--log", str(tmp_path / "2.mcap"))
+    out, err = second.communicate(timeout=60)
+    assert second.returncode == 4, err
+    assert "latched fault" in err and "Link watchdog expired" in err and "--clear-faults" in err
+    third = twmr_run(
+        "s1",
+        *RATE,
+        *LT,
+        "--serial",
+        server.device,
+        "--log",
+        str(tmp_path / "3.mcap"),
+        "--clear-faults",
+        "--duration-s",
+        "1",
+    )
+    out, err = third.communicate(timeout=60)
+    rec = server.stop()
+    assert "clearing latched MCU faults" in err
+    # the fault is gone: the robot's own record shows it cleared during the third run, and the
+    # third host went on to its next check (the coasting robot lies on the ground now, so it is
+    # refused for its lean, not for the fault)
+    assert rec["faults"][-1] == 0 and np.any(rec["faults"] & WATCHDOG_BIT)
+    assert third.returncode == 4 and "start lean" in err and "latched fault" not in err, err
+
+
+def test_late_host_calibrates_on_a_window_it_opens(tmp_path: Path) -> None:
+    server = realtime_robot(tmp_path)
+    time.sleep(3.0)  # the robot's boot calibration (1 s) is long over
+    log_path = tmp_path / "run.mcap"
+    h = twmr_run("s1", *RATE, *LT, "--serial", server.device, "--log", str(log_path), "--duration-s", "1")
+    out, err = h.communicate(timeout=60)
+    server.stop()
+    assert h.returncode == 0, err
+    log = read_mcap(log_path)
+    sensors = log["topics"]["/sensor"]
+    calib = [s for s in sensors if s["status"] & CALIBRATING]
+    assert len(calib) >= 150  # a fresh window of 1 s at 200 Hz, not the boot one
+    bias = next(
+        float(e["message"].split("gyro bias ")[1].split()[0])
+        for e in log["topics"]["/events"]
+        if "gyro bias" in e["message"]
+    )
+    assert abs(bias - GYRO_BIAS_RAD_S) < GYRO_NOISE_RAD_S
+
+
+# ---------------------------------------------------------------- bad input: exit 2, nothing
+
+
+@pytest.mark.parametrize(
+    "args,expect",
+    [
+        (["--log", "FILE/run.mcap"], "--log"),
+        (["--record", "FILE/host.npz"], "--record"),
+        (["--log", "."], "is a directory"),
+        (["--duration-s", "-1"], "--duration-s"),
+        (["--duration-s", "nan"], "--duration-s"),
+        (["--param", "watchdog_ticks"], "NAME=VALUE"),
+        (["--param", "bogus=1"], "unknown parameter"),
+        (["--slcan", "/dev/null", "--can-base-id", "0x105"], "--can-base-id"),
+        (["--slcan", "/dev/null", "--can-bitrate", "125000"], "cannot carry"),
+        (["--serial", "/dev/null", "--baud", "115200"], "115200"),
+        (["--inject", "ber=2"], "ber"),
+    ],
+)
+def test_bad_input_exits_2_before_connecting(
+    args: list[str], expect: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    (tmp_path / "FILE").write_text("a file, not a directory")
+    before = sorted(p.name for p in tmp_path.iterdir())
+    cwd = os.getcwd()
+    os.chdir(tmp_path)
+    try:
+        rc = cli.main(["run", "s1", *args])
+    finally:
+        os.chdir(cwd)
+    err = capsys.readouterr().err
+    assert rc == 2
+    assert expect in err
+    assert len(err.strip().splitlines()) == 1, err
+    assert sorted(p.name for p in tmp_path.iterdir()) == before  # nothing written
+
+
+# ---------------------------------------------------------------- the log of a run
+
+
+def test_log_has_one_sensor_and_one_control_row_per_tick(tmp_path: Path) -> None:
+    from mcap.reader import make_reader
+
+    sc = runtime.robot_scenario(scenario.load("s1"))
+    log_path = tmp_path / "run.mcap"
+    res, robot = host.run_in_process(sc, 2.0, log_path=log_path)
+    assert res.exit_status == 0
+    with log_path.open("rb") as fh:
+        reader = make_reader(fh)
+        summary = reader.get_summary()
+        assert summary is not None
+        counts = {
+            summary.channels[cid].topic: n
+            for cid, n in summary.statistics.channel_message_counts.items()
+        }
+    truth = robot.truth()
+    ticks = len(truth["tick"])
+    # the robot ticked once per frame the host sent; the host saw one sensor per robot tick
+    assert counts["/sensor"] == counts["/control"] == res.stats["sensors"]
+    assert abs(counts["/sensor"] - ticks) <= 1
+    log = read_mcap(log_path)
+    sensor_ticks = [r["tick"] for r in log["topics"]["/sensor"]]
+    assert sensor_ticks == [r["tick"] for r in log["topics"]["/control"]]
+    assert sensor_ticks == list(range(sensor_ticks[0], sensor_ticks[0] + len(sensor_ticks)))
+    # what the robot applied is what the log says the host sent, tick for tick
+    sent = {r["tick"] + 1: r["duty"] for r in log["topics"]["/control"] if r["flags"] & FLAG_ARM}
+    applied = dict(zip(truth["tick"].tolist(), truth["duty"].tolist(), strict=True))
+    common = sorted(set(sent) & set(applied))
+    assert len(common) >= 1990
+    dmax = sc.config["drive"]["duty_max"]
+    for t in common:
+        want = np.clip(np.float32(sent[t]), -np.float32(dmax), np.float32(dmax))
+        np.testing.assert_array_equal(np.float32(applied[t]), want)

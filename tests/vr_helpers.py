@@ -1,0 +1,112 @@
+"""Shared test helpers: a ``twmr virtual-robot`` server in a subprocess, ``twmr run`` hosts in
+subprocesses, and readers for the robot's record and the host's MCAP log."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from twmr import vrobot
+
+ARMED = 1 << 0
+FAILSAFE_ACTIVE = 1 << 2
+FALLBACK_BALANCING = 1 << 3
+CALIBRATING = 1 << 4
+FAULT_LATCHED = 1 << 5
+WATCHDOG_BIT = 1 << 0  # FaultCode::WatchdogExpired bit in the fault bits
+FLAG_ARM = 1 << 0
+
+
+class Server:
+    """``twmr virtual-robot`` in a subprocess; ``.device`` is the pty it serves."""
+
+    def __init__(self, tmp: Path, *args: str, record: str = "vr.npz") -> None:
+        self.record = tmp / record
+        self.proc = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "twmr.cli",
+                "virtual-robot",
+                *args,
+                "--record",
+                str(self.record),
+            ],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            stdin=subprocess.DEVNULL,
+            text=True,
+        )
+        assert self.proc.stdout is not None
+        line = self.proc.stdout.readline().split()
+        assert len(line) == 2, self.proc.stderr.read() if self.proc.stderr else line
+        self.link, self.device = line
+        self.started = time.monotonic()
+
+    def stop(self) -> dict:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+        self.proc.wait(timeout=60)
+        assert self.proc.returncode == 0, self.proc.stderr.read() if self.proc.stderr else ""
+        return vrobot.read_record(self.record)
+
+    def kill(self) -> None:
+        self.proc.kill()
+        self.proc.wait(timeout=10)
+
+
+def twmr_run(*args: str, cwd: Path | None = None) -> subprocess.Popen[str]:
+    """Start ``twmr run ...`` in a subprocess."""
+    return subprocess.Popen(
+        [sys.executable, "-m", "twmr.cli", "run", *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        stdin=subprocess.DEVNULL,
+        text=True,
+        cwd=cwd,
+    )
+
+
+def read_mcap(path: Path) -> dict[str, Any]:
+    """Messages by topic (decoded JSON, with ``_log_time`` added) and metadata by name. Reads
+    record by record, so a file cut by a kill reads up to the cut."""
+    from mcap.exceptions import McapError
+    from mcap.records import Channel, Message, Metadata
+    from mcap.stream_reader import StreamReader
+
+    out: dict[str, Any] = {"topics": {}, "metadata": {}}
+    channels: dict[int, str] = {}
+    with path.open("rb") as fh:
+        try:
+            for rec in StreamReader(fh, skip_magic=False).records:
+                if isinstance(rec, Channel):
+                    channels[rec.id] = rec.topic
+                elif isinstance(rec, Message):
+                    row = json.loads(rec.data)
+                    row["_log_time"] = rec.log_time
+                    out["topics"].setdefault(channels[rec.channel_id], []).append(row)
+                elif isinstance(rec, Metadata):
+                    out["metadata"][rec.name] = dict(rec.metadata)
+        except (McapError, EOFError, ValueError, AssertionError):
+            out["truncated"] = True
+    return out
+
+
+def first_not_armed_after(rec: dict, start: int) -> int | None:
+    """The first robot tick at or after ``start`` whose status has ARMED clear."""
+    st = rec["status"]
+    idx = np.flatnonzero((st[start:] & ARMED) == 0)
+    return int(rec["tick"][start + idx[0]]) if len(idx) else None
+
+
+def last_arm_command_tick(log: dict) -> int:
+    """The sensor tick answered by the host's last command with ARM."""
+    rows = [r for r in log["topics"]["/control"] if r["flags"] & FLAG_ARM]
+    assert rows, "the host never sent ARM"
+    return int(rows[-1]["tick"])
