@@ -414,3 +414,57 @@ def test_log_has_one_sensor_and_one_control_row_per_tick(tmp_path: Path) -> None
     for t in common:
         want = np.clip(np.float32(sent[t]), -np.float32(dmax), np.float32(dmax))
         np.testing.assert_array_equal(np.float32(applied[t]), want)
+
+
+# ---------------------------------------------------------------- fault injection, lock-step
+
+
+def test_s7_through_the_fault_injector_applies_no_corrupted_command(tmp_path: Path) -> None:
+    """20 s of S7 (push at 18 s) in lock-step over a pty, with the host's side of the link
+    corrupting 1 % of bytes and dropping 5 % of frames both ways."""
+    import json
+
+    server = Server(tmp_path, "s7", "--mode", "lockstep", "--idle-timeout-s", "5")
+    log_path = tmp_path / "run.mcap"
+    # 11.5 s of answered armed ticks is about 21 s of robot time at these loss rates (a lost
+    # exchange costs a robot tick that the host never sees)
+    h = twmr_run(
+        "s7",
+        "--serial",
+        server.device,
+        "--log",
+        str(log_path),
+        "--duration-s",
+        "11.5",
+        "--inject",
+        "ber=1e-2,drop=0.05,seed=11",
+        "--lockstep-resend-ms",
+        "2",
+    )
+    out, err = h.communicate(timeout=300)
+    assert h.returncode == 0, err
+    rec = server.stop()
+    released = rec["meta"]["released_at"]
+    assert rec["meta"]["fallen_at"] is None
+    assert len(rec["tick"]) - released >= int(20.0 / 0.001)
+    st = rec["states"][released:]
+    assert np.max(np.abs(st[:, 2])) < 0.3
+    t = np.arange(len(st)) * 0.001
+    assert np.max(np.abs(st[(t > 18) & (t < 21), 0])) > 0.05  # the push happened
+    log = read_mcap(log_path)
+    sc = runtime.robot_scenario(scenario.load("s7"))
+    dmax = np.float32(sc.config["drive"]["duty_max"])
+    sent = {
+        tuple(np.clip(np.float32(r["duty"]), -dmax, dmax).tolist())
+        for r in log["topics"]["/control"]
+        if r["flags"] & FLAG_ARM
+    }
+    applied = {tuple(np.float32(d).tolist()) for d in rec["duty"][released:]}
+    applied.discard((0.0, 0.0))
+    assert len(applied) > 1000
+    assert applied <= sent, f"{len(applied - sent)} applied duties were never sent"
+    link = log["topics"]["/link"][-1]
+    assert link["crc_errors"] + link["framing_errors"] > 100
+    assert link["missed_ticks"] > 100 and link["resent_commands"] > 100
+    injected = json.loads(log["metadata"]["twmr.stop"]["inject_stats"])
+    assert injected["rx"]["corrupted"] > 0 and injected["tx"]["dropped"] > 0

@@ -842,8 +842,23 @@ impl HostSession {
             }
         }
         let mut out = Vec::new();
-        let n = self.handle(&msgs, rx_ns, prev_tx_ns, &mut out);
+        let mut n = self.handle(&msgs, rx_ns, prev_tx_ns, &mut out);
+        let got_sensor = msgs.iter().any(|m| matches!(m, Message::Sensor(_)));
         self.msgs = msgs;
+        if self.lockstep
+            && !got_sensor
+            && out.is_empty()
+            && rx.last() == Some(&0)
+            && !matches!(self.phase, Phase::Handshake | Phase::Stopped)
+        {
+            // a lock-step robot answered, but its sensor frame did not survive the link: ask
+            // again now rather than after the resend timeout
+            if let Some(c) = self.last_cmd {
+                out.push(Message::Command(c));
+                self.stats.resent_commands += 1;
+                n = self.notes();
+            }
+        }
         for m in &out {
             self.encode_serial(m, tx);
         }
