@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
-from twmr import runlog
+from twmr import _core, runlog, runtime, scenario, vrobot
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 T0_NS = 1_760_000_000_123_456_789  # host receive time of the first sensor message [ns]
@@ -720,3 +720,117 @@ def test_plot_writes_png_svg_pdf_and_refuses_other_extensions(
         runlog.plot_log(log, tmp_path / "run.jpg")
     assert not (tmp_path / "run.jpg").exists()
     assert not list(tmp_path.glob("*.part*"))
+
+
+# ---------------------------------------------------------------- the virtual robot's record
+
+
+@pytest.fixture(scope="module")
+def robot() -> Any:
+    """A virtual robot that ran S1 with a host for 300 ticks after arming, then 120 ticks with
+    no host, so its watchdog expired (failsafe coast)."""
+    sc = runtime.robot_scenario(scenario.load("s1", []))
+    vr = _core.VirtualRobot(sc.to_json(), failsafe="coast")
+    host = runtime.Host(sc, runtime.LoopbackLink(vr), nonce=0x1234)
+    host.run(300)
+    for _ in range(120):
+        vr.tick(b"")
+    return vr
+
+
+META = {
+    "scenario": "s1",
+    "link": "serial",
+    "mode": "lockstep",
+    "failsafe": "coast",
+    "watchdog_ticks": 50,
+    "stopped_by": "max_ticks",
+}
+
+
+def test_vrobot_mcap_record_equals_the_robots_truth(robot: Any, tmp_path: Path) -> None:
+    truth, events = robot.truth(), robot.events()
+    assert truth["released_at"] is not None and truth["faults"][-1] == 1  # the test's premise
+    path = vrobot.write_record(robot, tmp_path / "vr.mcap", META)
+    rec = vrobot.read_record(path)
+    for k, name in [
+        ("tick", "tick"),
+        ("time_s", "time_s"),
+        ("states", "states"),
+        ("duty", "duty"),
+        ("status", "status"),
+        ("faults", "faults"),
+    ]:
+        assert rec[k].dtype == truth[name].dtype and rec[k].shape == truth[name].shape, k
+        if truth[name].dtype == np.float64:
+            np.testing.assert_array_equal(bits(rec[k]), bits(truth[name]), err_msg=k)
+        else:
+            np.testing.assert_array_equal(rec[k], truth[name], err_msg=k)
+    assert rec["event_tick"].tolist() == [e["tick"] for e in events]
+    assert rec["event_status"].tolist() == [e["status"] for e in events]
+    assert rec["event_faults"].tolist() == [e["faults"] for e in events]
+    assert rec["meta"] == META | {
+        "released_at": truth["released_at"],
+        "fallen_at": truth["fallen_at"],
+        "period_s": robot.period_s,
+    }
+    npz = vrobot.read_record(vrobot.write_record(robot, tmp_path / "vr.npz", META))
+    assert set(npz) == set(rec)
+    for k in npz:
+        if k == "meta":
+            assert npz[k] == rec[k]
+        else:
+            assert npz[k].dtype == rec[k].dtype, k
+            np.testing.assert_array_equal(npz[k], rec[k], err_msg=k)
+    assert not list(tmp_path.glob("*.part*"))
+
+
+def test_vrobot_mcap_record_follows_log_format(robot: Any, tmp_path: Path) -> None:
+    path = vrobot.write_record(robot, tmp_path / "vr.mcap", META)
+    truth, events = robot.truth(), robot.events()
+    # read by the mcap package's own reader, through the summary
+    with path.open("rb") as fh:
+        reader = make_reader(fh)
+        summary = reader.get_summary()
+        assert summary is not None
+        channels = {c.topic: c for c in summary.channels.values()}
+        assert set(channels) == {"/truth", "/events"}
+        for topic, schema in [("/truth", "twmr.Truth"), ("/events", "foxglove.Log")]:
+            assert channels[topic].message_encoding == "json"
+            s = summary.schemas[channels[topic].schema_id]
+            assert (s.name, s.encoding) == (schema, "jsonschema")
+            json.loads(s.data)
+        stats = summary.statistics
+        assert stats is not None
+        assert stats.channel_message_counts[channels["/truth"].id] == len(truth["tick"])
+        assert stats.channel_message_counts[channels["/events"].id] == len(events)
+        meta = {m.name: m.metadata for m in reader.iter_metadata()}
+        rows = [json.loads(m.data) for _, c, m in reader.iter_messages(topics=["/truth"])]
+    assert set(meta) == {"twmr.vrobot"}
+    assert set(meta["twmr.vrobot"]) == {
+        "scenario",
+        "link",
+        "mode",
+        "failsafe",
+        "watchdog_ticks",
+        "stopped_by",
+        "released_at",
+        "fallen_at",
+        "period_s",
+    }
+    assert set(rows[0]) == {"tick", "time_s", "state", "duty", "status", "faults"}
+    assert rows[-1]["state"] == truth["states"][-1].tolist()
+    # the events carry the firmware's fault sentence (PROTOCOL.md, FaultCode 1)
+    log = runlog.read_log(path)
+    assert log.kind == "vrobot"
+    assert len(log.events) == len(events)
+    assert WATCHDOG_SENTENCE in log.events[-1][2] and log.events[-1][1] == 4
+    info = log.info()
+    assert info["ticks"] == robot.ticks == len(truth["tick"])
+    assert info["released_at"] == robot.released_at and info["fallen_at"] is None
+    assert info["faults"] == [
+        {"code": 1, "name": "WatchdogExpired", "description": WATCHDOG_SENTENCE}
+    ]
+    assert [(c["tick"], c["status"], c["faults"]) for c in info["status_changes"]] == [
+        (e["tick"], e["status"], e["faults"]) for e in events
+    ]

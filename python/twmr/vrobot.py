@@ -13,7 +13,9 @@ Modes:
 - ``realtime``: ticks on the wall clock with absolute deadlines; the firmware watchdog is live.
 
 The server keeps its own record of ground truth and of the firmware's status and fault changes,
-written (atomically) to ``record_path`` as ``.npz`` when it stops.
+written (atomically) to ``record_path`` when it stops: MCAP for a ``.mcap`` path (the run-log
+format of ``docs/LOG_FORMAT.md``, read by :func:`twmr.runlog.read_log`), numpy ``.npz``
+otherwise.
 """
 
 from __future__ import annotations
@@ -49,10 +51,37 @@ class ServeResult:
 
 
 def write_record(robot: Any, path: Path, meta: dict[str, Any]) -> Path:
-    """Write the robot's ground truth, events and ``meta`` to ``path`` (``.npz``), via a
-    temporary file and a rename so a reader never sees half a record."""
+    """Write the robot's ground truth, events and ``meta`` to ``path``, atomically (a temporary
+    file and a rename, so a reader never sees half a record).
+
+    Parameters
+    ----------
+    robot : twmr._core.VirtualRobot
+        The robot.
+    path : Path
+        Output file: ``.mcap`` writes the run-log format (``docs/LOG_FORMAT.md``: channels
+        ``/truth`` and ``/events``, metadata ``twmr.vrobot``, see
+        :func:`twmr.runlog.write_vrobot_log`); any other name writes the numpy ``.npz`` record.
+    meta : dict
+        ``scenario``, ``link``, ``mode``, ``failsafe``, ``watchdog_ticks``, ``stopped_by``;
+        ``released_at``, ``fallen_at`` and ``period_s`` [s] are added from the robot.
+
+    Returns
+    -------
+    Path
+        The file written.
+    """
     truth = robot.truth()
     events = robot.events()
+    meta = dict(meta)
+    meta["released_at"] = truth["released_at"]
+    meta["fallen_at"] = truth["fallen_at"]
+    meta["period_s"] = robot.period_s
+    path = Path(path)
+    if path.suffix.lower() == ".mcap":
+        from .runlog import write_vrobot_log
+
+        return write_vrobot_log(path, truth, events, meta)
     arrays = {
         "tick": truth["tick"],
         "time_s": truth["time_s"],
@@ -64,19 +93,30 @@ def write_record(robot: Any, path: Path, meta: dict[str, Any]) -> Path:
         "event_status": np.asarray([e["status"] for e in events], dtype=np.int64),
         "event_faults": np.asarray([e["faults"] for e in events], dtype=np.int64),
     }
-    meta = dict(meta)
-    meta["released_at"] = truth["released_at"]
-    meta["fallen_at"] = truth["fallen_at"]
-    meta["period_s"] = robot.period_s
     arrays["meta_json"] = np.asarray(json.dumps(meta))
-    path = Path(path)
     with atomic_output(path) as tmp, tmp.open("wb") as fh:
         np.savez(fh, **arrays)
     return path
 
 
 def read_record(path: str | Path) -> dict[str, Any]:
-    """Load a record written by :func:`write_record`; ``meta`` holds the JSON metadata."""
+    """Load a record written by :func:`write_record`, MCAP or ``.npz`` (told apart by the
+    file's first bytes).
+
+    Returns
+    -------
+    dict
+        ``tick``, ``time_s``, ``states`` (n, 4), ``duty`` (n, 2), ``status``, ``faults``,
+        ``event_tick``, ``event_status``, ``event_faults`` (numpy arrays) and ``meta`` (the
+        metadata, with ``released_at``, ``fallen_at`` and ``period_s``): the same for either
+        format.
+    """
+    from . import runlog
+
+    with open(path, "rb") as fh:
+        is_mcap = fh.read(len(runlog.MAGIC)) == runlog.MAGIC
+    if is_mcap:
+        return runlog.vrobot_record(runlog.read_log(path))
     with np.load(path) as z:
         out = {k: z[k] for k in z.files if k != "meta_json"}
         out["meta"] = json.loads(str(z["meta_json"]))
