@@ -9,16 +9,22 @@ from __future__ import annotations
 
 import csv
 import json
+import os
+import re
 import struct
+import subprocess
+import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
+import twmr
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 from twmr import _core, runlog, runtime, scenario, vrobot
+from twmr.cli import main
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 T0_NS = 1_760_000_000_123_456_789  # host receive time of the first sensor message [ns]
@@ -722,6 +728,109 @@ def test_plot_writes_png_svg_pdf_and_refuses_other_extensions(
     assert not list(tmp_path.glob("*.part*"))
 
 
+# ---------------------------------------------------------------- the command
+
+
+def test_log_commands_info_plot_export(
+    host_log: Written, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(["log", "info", str(host_log.path)]) == 0
+    out = capsys.readouterr().out
+    armed = sum(r["phase"] == "armed" for r in host_log.rows["/control"])
+    assert f"ticks      {host_log.n} sensor messages" in out
+    assert f"{armed} armed" in out
+    assert "stop       fault, exit status 1: stopped on a fault" in out
+    assert f"tick {host_log.fault_tick}" in out and TILT_SENTENCE in out
+    rx = [r["rx_to_tx_us"] for r in host_log.rows["/timing"] if r["answered"]]
+    assert f"rx_to_tx p50 {np.percentile(rx, 50):.1f} us, p99 {np.percentile(rx, 99):.1f} us" in out
+    assert "recovered" not in out
+    assert main(["log", "info", "--json", str(host_log.path)]) == 0
+    assert json.loads(capsys.readouterr().out)["ticks"] == host_log.n
+
+    png = tmp_path / "run.png"
+    assert main(["log", "plot", str(host_log.path), "-o", str(png)]) == 0
+    assert png.read_bytes().startswith(PNG_MAGIC)
+    out_csv = tmp_path / "run.csv"
+    assert main(["log", "export", str(host_log.path), "--csv", str(out_csv)]) == 0
+    assert out_csv.read_text().splitlines()[0].split(",") == CSV_HEADER
+    assert len(out_csv.read_text().splitlines()) == host_log.n + 1
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run.csv", "run.png"]
+
+
+def test_log_info_says_when_a_log_was_recovered(
+    host_log: Written, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    _, end, through = host_log.chunks[2]
+    cut = _cut(host_log.path, tmp_path / "cut.mcap", end + 5)
+    assert main(["log", "info", str(cut)]) == 0
+    out = capsys.readouterr().out
+    assert "recovered: the log ends at " in out
+    assert "(no footer: the host did not finish writing)" in out
+    assert f"stop       {runlog.NO_STOP_RECORD}" in out
+    ticks = host_log.order[:through].count("/sensor")
+    assert f"ticks      {ticks} sensor messages" in out
+
+
+def test_log_commands_refuse_bad_outputs_and_write_nothing(
+    host_log: Written, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    src = str(host_log.path)
+    (tmp_path / "adir").mkdir()
+    cases = [
+        (["log", "plot", src, "-o", str(tmp_path / "out.jpg")], r"\.png, \.svg, \.pdf"),
+        (["log", "plot", src, "-o", str(tmp_path / "out")], r"\.png, \.svg, \.pdf"),
+        (["log", "plot", src, "-o", str(tmp_path / "no" / "out.png")], "does not exist"),
+        (["log", "export", src, "--csv", str(tmp_path / "no" / "out.csv")], "does not exist"),
+        (["log", "export", src, "--csv", str(tmp_path / "adir")], "is a directory"),
+    ]
+    for argv, why in cases:
+        assert main(argv) == 2, argv
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith("twmr: error: "), err
+        assert re.search(why, err[0]), err
+    assert sorted(p.name for p in tmp_path.rglob("*")) == ["adir"]
+    notlog = tmp_path / "adir" / "x.txt"
+    notlog.write_text("plain text")
+    assert main(["log", "info", str(notlog)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("twmr: error: ") and "not an MCAP file" in err
+    assert main(["log", "export", str(notlog), "--csv", str(tmp_path / "x.csv")]) == 2
+    assert not (tmp_path / "x.csv").exists()
+
+
+def _env() -> dict[str, str]:
+    """This checkout's package first on the path of a subprocess."""
+    env = dict(os.environ)
+    here = str(Path(twmr.__file__).resolve().parents[1])
+    env["PYTHONPATH"] = os.pathsep.join([here, *filter(None, [env.get("PYTHONPATH")])])
+    return env
+
+
+def test_log_info_in_a_subprocess(host_log: Written, tmp_path: Path) -> None:
+    out = subprocess.run(
+        [sys.executable, "-m", "twmr.cli", "log", "info", str(host_log.path)],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=120,
+        stdin=subprocess.DEVNULL,
+        env=_env(),
+    )
+    assert out.returncode == 0, out.stderr
+    assert f"ticks      {host_log.n} sensor messages" in out.stdout
+    bad = subprocess.run(
+        [sys.executable, "-m", "twmr.cli", "log", "plot", str(host_log.path), "-o", "x.gif"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=120,
+        stdin=subprocess.DEVNULL,
+        env=_env(),
+    )
+    assert bad.returncode == 2 and bad.stderr.startswith("twmr: error: ")
+    assert not list(tmp_path.iterdir())
+
+
 # ---------------------------------------------------------------- the virtual robot's record
 
 
@@ -834,3 +943,65 @@ def test_vrobot_mcap_record_follows_log_format(robot: Any, tmp_path: Path) -> No
     assert [(c["tick"], c["status"], c["faults"]) for c in info["status_changes"]] == [
         (e["tick"], e["status"], e["faults"]) for e in events
     ]
+
+
+def test_log_commands_on_a_vrobot_record(
+    robot: Any, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    path = vrobot.write_record(robot, tmp_path / "vr.mcap", META)
+    assert main(["log", "info", str(path)]) == 0
+    out = capsys.readouterr().out
+    assert f"ticks      {robot.ticks} " in out
+    assert f"released   at tick {robot.released_at}" in out
+    assert "fallen     never" in out
+    assert "WatchdogExpired (code 1): " + WATCHDOG_SENTENCE in out
+    for e in robot.events():
+        assert f"tick {e['tick']}: status 0x{e['status']:04x}" in out
+    assert main(["log", "plot", str(path), "-o", str(tmp_path / "vr.png")]) == 0
+    assert (tmp_path / "vr.png").read_bytes().startswith(PNG_MAGIC)
+    assert main(["log", "export", str(path), "--csv", str(tmp_path / "vr.csv")]) == 0
+    with (tmp_path / "vr.csv").open(newline="") as f:
+        table = list(csv.DictReader(f))
+    truth = robot.truth()
+    assert [int(r["tick"]) for r in table] == truth["tick"].tolist()
+    got = np.asarray(
+        [[float(r[c]) for c in ("x_m", "xdot_mps", "theta_rad", "thetadot_radps")] for r in table]
+    )
+    np.testing.assert_array_equal(bits(got), bits(truth["states"]))
+
+
+STALE_CORE = "lockstep" not in (getattr(_core.VirtualRobot, "__text_signature__", None) or "")
+
+
+@pytest.mark.skipif(
+    STALE_CORE,
+    reason="the compiled twmr._core predates VirtualRobot(lockstep=...), which `twmr "
+    "virtual-robot` passes: rebuild the extension",
+)
+def test_virtual_robot_command_writes_an_mcap_record(tmp_path: Path) -> None:
+    """``twmr virtual-robot --record FILE.mcap`` end to end (stopped before any tick)."""
+    out = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "twmr.cli",
+            "virtual-robot",
+            "s1",
+            "--max-ticks",
+            "0",
+            "--record",
+            "vr.mcap",
+        ],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=120,
+        stdin=subprocess.DEVNULL,
+        env=_env(),
+    )
+    assert out.returncode == 0, out.stderr
+    assert "record vr.mcap" in out.stdout
+    rec = vrobot.read_record(tmp_path / "vr.mcap")
+    assert rec["tick"].shape == (0,) and rec["states"].shape == (0, 4)
+    assert rec["meta"]["stopped_by"] == "max_ticks" and rec["meta"]["released_at"] is None
+    assert runlog.read_log(tmp_path / "vr.mcap").info()["ticks"] == 0

@@ -1,4 +1,5 @@
-"""The ``twmr`` command line: SIL runs, scenario presets and gain design."""
+"""The ``twmr`` command line: SIL runs, scenario presets, gain design, the robot link and run
+logs."""
 
 from __future__ import annotations
 
@@ -182,6 +183,163 @@ def cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _check_output(path: str, what: str) -> Path:
+    """Refuse an output path that cannot be written, before any work is done."""
+    import tempfile
+
+    p = Path(path)
+    if p.is_dir():
+        raise ValueError(f"{p}: is a directory; give a file name for the {what}")
+    parent = p.parent
+    if not parent.is_dir():
+        raise ValueError(f"cannot write the {what} {p}: directory {parent} does not exist")
+    try:
+        with tempfile.TemporaryFile(dir=parent):
+            pass
+    except OSError as exc:
+        raise ValueError(
+            f"cannot write the {what} {p}: {exc.strerror or exc} in {parent}"
+        ) from None
+    return p
+
+
+def _stats(s: dict | None) -> str:
+    if not s:
+        return "no data"
+    return f"p50 {s['p50']:.1f} us, p99 {s['p99']:.1f} us, max {s['max']:.1f} us ({s['n']} ticks)"
+
+
+def _print_log_info(info: dict) -> None:
+    from .runlog import HOST_FAULT_BITS, STATUS_BITS, bit_names
+
+    print(f"log        {info['path']} ({info['size_bytes']} bytes)")
+    if info["kind"] == "vrobot":
+        period = info["period_s"]
+        print(
+            f"robot      virtual robot {info['scenario']}, {info['link']}, {info['mode']}, "
+            f"failsafe {info['failsafe']}, watchdog {info['watchdog_ticks']} ticks; "
+            f"stopped by {info['stopped_by']}"
+        )
+        dur = "" if info["duration_s"] is None else f" ({info['duration_s']:.3f} s"
+        dur += "" if period is None else f" at {period * 1e3:g} ms)"
+        print(f"ticks      {info['ticks']}{dur}")
+        for key, label in (("released_at", "released"), ("fallen_at", "fallen")):
+            v = info[key]
+            print(f"{label:<10} {'never' if v is None else f'at tick {v}'}")
+        if info["faults"]:
+            for i, f in enumerate(info["faults"]):
+                head = "faults" if i == 0 else ""
+                print(f"{head:<10} {f['name']} (code {f['code']}): {f['description']}")
+        else:
+            print("faults     none")
+        for i, c in enumerate(info["status_changes"]):
+            head = "status" if i == 0 else ""
+            faults = "|".join(c["fault_names"]) or "none"
+            print(
+                f"{head:<10} tick {c['tick']}: status 0x{c['status']:04x} ({c['status_names']}), "
+                f"faults 0x{c['faults']:04x} ({faults})"
+            )
+    else:
+        where = " ".join(str(v) for v in (info["link"], info["device"]) if v)
+        print(
+            f"host       twmr {info['twmr_version'] or '?'}, protocol {info['protocol_version']}"
+            f", link {where or '?'}, started {info['started_utc'] or '?'}"
+        )
+        if info["scenario"]:
+            print(f"scenario   {info['scenario']}")
+        period = "" if info["period_s"] is None else f", period {info['period_s'] * 1e3:g} ms"
+        print(
+            f"ticks      {info['ticks']} sensor messages over {info['duration_s']:.3f} s{period};"
+            f" {info['armed_ticks']} armed"
+        )
+        st = info["stop"]
+        line = st["reason"]
+        if st["exit_status"] is not None:
+            line += f", exit status {st['exit_status']}"
+        if st["message"]:
+            line += f": {st['message']}"
+        if st["disarm_confirmed"] is not None:
+            line += f" (disarm confirmed: {'yes' if st['disarm_confirmed'] else 'no'})"
+        print(f"stop       {line}")
+        for i, f in enumerate(info["faults"]):
+            head = "faults" if i == 0 else ""
+            at = "" if f["time_s"] is None else f" (t = {f['time_s']:.3f} s)"
+            print(f"{head:<10} tick {f['tick']}{at}: {f['name']}: {f['description']}")
+        mcu = "|".join(info["mcu_fault_names"]) or "none"
+        host = bit_names(info["host_fault_bits"], HOST_FAULT_BITS)
+        print(
+            f"{'faults' if not info['faults'] else '':<10} MCU fault bits seen "
+            f"0x{info['mcu_fault_bits']:04x} ({mcu}); host fault bits "
+            f"0x{info['host_fault_bits']:04x} ({host})"
+        )
+        print(
+            f"status     bits seen 0x{info['status_bits_seen']:04x} "
+            f"({bit_names(info['status_bits_seen'], STATUS_BITS)})"
+        )
+        if info["link_stats"] is None:
+            print("link       no /link record")
+        else:
+            ls = info["link_stats"]
+            print(
+                f"link       missed ticks {info['missed_ticks']}, late ticks {info['late_ticks']}"
+                f", decoder errors {info['decoder_errors']}, resent commands "
+                f"{ls.get('resent_commands')}; {ls.get('rx_bytes')} bytes in, "
+                f"{ls.get('tx_bytes')} out"
+            )
+        print(f"loop       rx_to_tx {_stats(info['rx_to_tx_us'])}")
+        print(f"           lateness {_stats(info['lateness_us'])}")
+    ev = ", ".join(f"{n} {lv}" for lv, n in info["events"].items()) or "none"
+    print(f"events     {ev}")
+    if info["recovered"]:
+        end = "?" if info["end_s"] is None else f"{info['end_s']:.3f} s"
+        last = info.get("last_tick")
+        end += "" if last is None else f", tick {last}"
+        print(f"recovered: the log ends at {end} (no footer: the host did not finish writing)")
+        print(f"           {info['recovery_note']}")
+    for w in info["warnings"]:
+        print(f"warning    {w}")
+
+
+def cmd_log_info(args: argparse.Namespace) -> int:
+    import json
+
+    from . import runlog
+
+    info = runlog.read_log(args.file).info()
+    if args.json:
+        print(json.dumps(info, indent=2))
+    else:
+        _print_log_info(info)
+    return 0
+
+
+def cmd_log_plot(args: argparse.Namespace) -> int:
+    from . import plot, runlog
+
+    plot.output_format(args.output)
+    out = _check_output(args.output, "figure")
+    log = runlog.read_log(args.file)
+    try:
+        p = runlog.plot_log(log, out)
+    except OSError as exc:
+        raise ValueError(f"cannot write the figure {out}: {exc.strerror or exc}") from None
+    print(f"plot       {p}")
+    return 0
+
+
+def cmd_log_export(args: argparse.Namespace) -> int:
+    from . import runlog
+
+    out = _check_output(args.csv, "CSV file")
+    log = runlog.read_log(args.file)
+    try:
+        p = log.to_csv(out)
+    except OSError as exc:
+        raise ValueError(f"cannot write the CSV file {out}: {exc.strerror or exc}") from None
+    print(f"csv        {p}")
+    return 0
+
+
 def _model(items: Sequence[str] | None) -> design.RobotModel:
     values: dict[str, float] = {}
     for item in items or []:
@@ -250,7 +408,11 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--max-ticks", type=int)
     v.add_argument("--duration-s", type=float, help="stop after this much robot time [s]")
     v.add_argument("--idle-timeout-s", type=float, default=10.0, help="lockstep: stop when idle")
-    v.add_argument("--record", metavar="OUT.npz", help="write ground truth and events here")
+    v.add_argument(
+        "--record",
+        metavar="OUT.mcap|OUT.npz",
+        help="write ground truth and events here (.mcap: the run-log format; else numpy .npz)",
+    )
     v.set_defaults(func=cmd_virtual_robot)
 
     r = sub.add_parser("run", help="run the host balance loop against a robot")
@@ -272,6 +434,21 @@ def build_parser() -> argparse.ArgumentParser:
     )
     r.add_argument("--record", metavar="OUT.npz", help="write what the host did")
     r.set_defaults(func=cmd_run)
+
+    lg = sub.add_parser("log", help="summarise, plot or export a run log (MCAP)")
+    lsub = lg.add_subparsers(dest="what", required=True)
+    li = lsub.add_parser("info", help="what happened in the run: ticks, faults, stop, timing")
+    li.add_argument("file", help="a run log (.mcap), also a virtual robot's record")
+    li.add_argument("--json", action="store_true", help="print the summary as JSON")
+    li.set_defaults(func=cmd_log_info)
+    lp = lsub.add_parser("plot", help="state, torque, sliding variable and loop timing figure")
+    lp.add_argument("file", help="a run log (.mcap)")
+    lp.add_argument("-o", "--output", required=True, metavar="OUT.png", help=".png, .svg or .pdf")
+    lp.set_defaults(func=cmd_log_plot)
+    le = lsub.add_parser("export", help="one CSV row per tick")
+    le.add_argument("file", help="a run log (.mcap)")
+    le.add_argument("--csv", required=True, metavar="OUT.csv", help="output file")
+    le.set_defaults(func=cmd_log_export)
 
     s = sub.add_parser("scenarios", help="list the shipped scenario presets")
     s.set_defaults(func=cmd_scenarios)
