@@ -20,6 +20,8 @@ runtime
     The host side of the robot link: ``Host`` over serial, CAN or an in-process robot.
 vrobot
     The virtual robot server (firmware + SIL plant on a pseudo-terminal).
+runlog
+    MCAP run logs (``docs/LOG_FORMAT.md``): read (also after a kill), summarise, plot, export.
 link
     Transports: ptys, pyserial, an slcan adapter, python-can, link budgets, a ticker.
 """
