@@ -208,6 +208,12 @@ def test_host_sigkill_log_reads_to_the_kill_and_the_watchdog_acts(tmp_path: Path
     assert "twmr.stop" not in log["metadata"]
     last = log["topics"]["/sensor"][-1]["_log_time"]
     assert killed_ns - last < 0.5e9, (killed_ns - last) / 1e9
+    # the product's reader recovers it and says so
+    from twmr.runlog import read_log
+
+    recovered = read_log(log_path)
+    assert recovered.recovered
+    assert len(recovered.sensor["tick"]) >= len(log["topics"]["/sensor"])
     # the robot's failsafe engaged within its watchdog window of the last command it got
     active = np.flatnonzero(rec["status"] & FAILSAFE_ACTIVE)
     assert len(active)
@@ -468,3 +474,27 @@ def test_s7_through_the_fault_injector_applies_no_corrupted_command(tmp_path: Pa
     assert link["missed_ticks"] > 100 and link["resent_commands"] > 100
     injected = json.loads(log["metadata"]["twmr.stop"]["inject_stats"])
     assert injected["rx"]["corrupted"] > 0 and injected["tx"]["dropped"] > 0
+
+
+def test_log_export_csv_gives_the_numbers_the_robot_applied(tmp_path: Path) -> None:
+    """``twmr log export --csv`` of a run: the duty column is what the robot's own record says
+    it applied a tick later, and the sensor columns are the robot's encoder counts."""
+    import csv
+
+    sc = runtime.robot_scenario(scenario.load("s1"))
+    log_path = tmp_path / "run.mcap"
+    res, robot = host.run_in_process(sc, 1.5, log_path=log_path)
+    assert res.exit_status == 0
+    out = tmp_path / "run.csv"
+    assert cli.main(["log", "export", str(log_path), "--csv", str(out)]) == 0
+    with out.open() as fh:
+        rows = list(csv.DictReader(fh))
+    truth = robot.truth()
+    applied = dict(zip(truth["tick"].tolist(), truth["duty"].tolist(), strict=True))
+    dmax = np.float32(sc.config["drive"]["duty_max"])
+    armed = [r for r in rows if int(r["flags"]) & FLAG_ARM]
+    assert len(armed) == res.armed_ticks
+    for r in armed:
+        sent = np.float32([float(r["duty_left"]), float(r["duty_right"])])
+        got = np.float32(applied[int(r["tick"]) + 1])
+        np.testing.assert_array_equal(got, np.clip(sent, -dmax, dmax))

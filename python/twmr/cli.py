@@ -175,41 +175,26 @@ def _parse_params(items: Sequence[str]) -> list[tuple[str, float | int | str]]:
 
 
 def _write_npz_record(log_path: Path, out: Path) -> None:
-    """The host's per-tick record (the older ``--record`` format) from the MCAP log."""
-    import json
-
+    """The host's armed ticks (the older ``--record`` format) from the MCAP log."""
     import numpy as np
-    from mcap.reader import make_reader
 
     from ._files import atomic_output
+    from .runlog import read_log
 
-    cols: dict[str, list] = {k: [] for k in ("tick", "time_s", "estimate", "u", "sigma", "duty")}
-    cols.update(status=[], faults=[])
-    with log_path.open("rb") as fh:
-        for _sch, ch, msg in make_reader(fh).iter_messages(topics=["/control", "/sensor"]):
-            row = json.loads(msg.data)
-            if ch.topic == "/sensor":
-                cols["status"].append(row["status"])
-                continue
-            if row["phase"] != "armed":
-                cols["status"].pop() if cols["status"] else None
-                continue
-            cols["tick"].append(row["tick"])
-            cols["time_s"].append(row["t_s"])
-            cols["estimate"].append(row["estimate"])
-            cols["u"].append(row["u_nm"])
-            cols["sigma"].append(row["sigma"])
-            cols["duty"].append(row["duty"])
-            cols["faults"].append(row["host_faults"])
+    log = read_log(log_path)
+    c, s = log.control, log.sensor
+    armed = c["phase"] == "armed"
+    status = dict(zip(s["tick"].tolist(), s["status"].tolist(), strict=True))
+    ticks = c["tick"][armed]
     arrays = {
-        "tick": np.asarray(cols["tick"], dtype=np.int64),
-        "time_s": np.asarray(cols["time_s"]),
-        "estimate": np.asarray(cols["estimate"]).reshape(-1, 4),
-        "u": np.asarray(cols["u"]),
-        "sigma": np.asarray(cols["sigma"]),
-        "duty": np.asarray(cols["duty"]).reshape(-1, 2),
-        "status": np.asarray(cols["status"][: len(cols["tick"])], dtype=np.int64),
-        "faults": np.asarray(cols["faults"], dtype=np.int64),
+        "tick": ticks.astype(np.int64),
+        "time_s": c["t_s"][armed],
+        "estimate": c["estimate"][armed].reshape(-1, 4),
+        "u": c["u_nm"][armed],
+        "sigma": c["sigma"][armed],
+        "duty": c["duty"][armed].reshape(-1, 2),
+        "status": np.asarray([status[int(t)] for t in ticks], dtype=np.int64),
+        "faults": c["host_faults"][armed].astype(np.int64),
     }
     with atomic_output(out) as tmp, tmp.open("wb") as f:
         np.savez(f, **arrays)  # type: ignore[arg-type]
@@ -277,7 +262,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     port: host.Port
     device = args.serial or args.slcan or "in-process"
     if args.serial or args.slcan:
-        lock = host.PortLock(device)
+        lock = host.PortLock(device, "serial port" if args.serial else "slcan adapter")
     try:
         if args.serial:
             sl = SerialLink(args.serial, baudrate=args.baud, timeout_s=0.0005)

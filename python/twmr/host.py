@@ -67,12 +67,12 @@ class PortLock:
         Naming the process that holds the port, when it can be found.
     """
 
-    def __init__(self, device: str) -> None:
+    def __init__(self, device: str, kind: str = "serial port") -> None:
         self.device = device
         try:
             self._fd: int | None = os.open(device, os.O_RDONLY | os.O_NOCTTY | os.O_NONBLOCK)
         except OSError as e:
-            raise LinkError(f"cannot open {device!r}: {e.strerror}") from e
+            raise LinkError(f"cannot open {kind} {device!r}: {e.strerror}") from e
         try:
             fcntl.flock(self._fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:

@@ -351,6 +351,7 @@ pub struct HostSession {
     low_battery_v: f64,
     core: BalanceLoop,
     phase: Phase,
+    row_phase: Phase,
     started_ns: u64,
     phase_since_ns: u64,
     phase_ticks: u32,
@@ -497,6 +498,7 @@ impl HostSession {
             low_battery_v,
             core,
             phase: Phase::Handshake,
+            row_phase: Phase::Handshake,
             started_ns: now_ns,
             phase_since_ns: now_ns,
             phase_ticks: 0,
@@ -1069,7 +1071,6 @@ impl HostSession {
         }
         self.phase_ticks = self.phase_ticks.saturating_add(1);
         self.watch(s, rx_ns);
-        let phase_before = self.phase;
         let (cmd, out, t_s) = self.decide(s, rx_ns, gap);
         // a command is built (and numbered) only when it is sent
         let c = if answer {
@@ -1080,7 +1081,7 @@ impl HostSession {
         let row = ControlRow {
             tick: s.tick,
             t_s,
-            phase: phase_before.name(),
+            phase: self.row_phase.name(),
             estimate: out.estimate,
             x_ref: out.reference.x_ref,
             gamma_c_nm: out.reference.gamma_c,
@@ -1178,6 +1179,8 @@ impl HostSession {
         rx_ns: u64,
         gap: u32,
     ) -> (Option<([f64; 2], u8)>, LoopOutput, f64) {
+        // the phase that answers this sensor (a transition below may re-enter decide)
+        self.row_phase = self.phase;
         let idle = LoopOutput::default();
         let disarm = Some(([0.0; 2], 0u8));
         let st = s.status;
