@@ -376,6 +376,8 @@ pub struct HostSession {
     mcu_ts: Option<u32>,
     mcu_ns: u64,
     min_offset_ns: Option<i64>,
+    offset_prev_min: Option<i64>,
+    offset_block: u64,
     pending_timing: Option<(u32, u64, f64)>,
     stats: LinkStats,
     lateness: Ring,
@@ -523,6 +525,8 @@ impl HostSession {
             mcu_ts: None,
             mcu_ns: 0,
             min_offset_ns: None,
+            offset_prev_min: None,
+            offset_block: 0,
             pending_timing: None,
             stats: LinkStats::default(),
             lateness: Ring::new(),
@@ -1013,14 +1017,27 @@ impl HostSession {
         }
         self.mcu_ts = Some(s.timestamp_us);
         let offset = rx_ns as i64 - self.mcu_ns as i64;
-        let min = match self.min_offset_ns {
-            Some(m) if m <= offset => m,
-            _ => {
-                self.min_offset_ns = Some(offset);
-                offset
-            }
+        // the earliest arrival over the last two 2-second blocks of MCU time: a baseline that
+        // follows a drift between the MCU's crystal and the host's clock
+        let block = self.mcu_ns / 2_000_000_000;
+        if block != self.offset_block {
+            self.offset_prev_min = if block == self.offset_block + 1 {
+                self.min_offset_ns
+            } else {
+                None
+            };
+            self.min_offset_ns = None;
+            self.offset_block = block;
+        }
+        if self.min_offset_ns.is_none_or(|m| offset < m) {
+            self.min_offset_ns = Some(offset);
+        }
+        let base = match (self.min_offset_ns, self.offset_prev_min) {
+            (Some(a), Some(b)) => a.min(b),
+            (Some(a), None) => a,
+            (None, _) => offset,
         };
-        (offset - min) as f64 / 1e3
+        (offset - base) as f64 / 1e3
     }
 
     fn on_sensor(&mut self, s: &Sensor, rx_ns: u64, answer: bool) -> Option<Command> {

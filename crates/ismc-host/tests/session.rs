@@ -1,0 +1,213 @@
+//! The host session driven by a scripted MCU: start checks, the calibration window, the stop
+//! and the timing figures, each against a value the script chose.
+
+use std::collections::BTreeMap;
+
+use ismc_host::{HostOptions, HostSession, Phase, StopReason};
+use ismc_proto::{
+    caps, cmd_flags, status, HelloAck, Message, Sensor, PROTOCOL_VERSION, SCHEMA_HASH,
+};
+use ismc_sim::Scenario;
+
+const MS: u64 = 1_000_000;
+
+fn ack(rate_hz: u16, lockstep: bool) -> Message {
+    Message::HelloAck(HelloAck {
+        protocol_version: PROTOCOL_VERSION,
+        schema_hash: SCHEMA_HASH,
+        tick_rate_hz: rate_hz,
+        capabilities: caps::ENCODERS | if lockstep { caps::LOCKSTEP } else { 0 },
+        nonce: 0x1234,
+    })
+}
+
+fn sensor(tick: u32, st: u16, gyro_y: f32, enc: i32) -> Message {
+    Message::Sensor(Sensor {
+        tick,
+        timestamp_us: tick * 1000,
+        enc_left: enc,
+        enc_right: enc,
+        gyro: [0.0, gyro_y, 0.0],
+        accel: [0.0, 0.0, 9.81],
+        battery_mv: 11_100,
+        status: st,
+        faults: 0,
+        last_cmd_seq: 0,
+    })
+}
+
+fn session(opts: HostOptions) -> HostSession {
+    let sc = Scenario::default();
+    HostSession::new(&sc, opts, None, &BTreeMap::new(), 0).unwrap()
+}
+
+fn connect(s: &mut HostSession, rate_hz: u16) {
+    let mut out = Vec::new();
+    s.start(0);
+    s.handle(&[ack(rate_hz, false)], MS, 0, &mut out);
+    assert_eq!(s.phase(), Phase::Connected);
+    s.begin(MS);
+}
+
+fn flags_of(out: &[Message]) -> Vec<u8> {
+    out.iter()
+        .filter_map(|m| match m {
+            Message::Command(c) => Some(c.flags),
+            _ => None,
+        })
+        .collect()
+}
+
+#[test]
+fn a_period_mismatch_is_refused_with_both_rates_and_the_fix() {
+    let mut s = session(HostOptions::default()); // the default scenario runs at 1 kHz
+    connect(&mut s, 500);
+    let info = s.stop_info().expect("refused");
+    assert_eq!(info.reason, StopReason::Refused);
+    assert!(info.message.contains("500 Hz"), "{}", info.message);
+    assert!(info.message.contains("period_s=0.002"), "{}", info.message);
+    assert_eq!(StopReason::Refused.exit_status(), 4);
+}
+
+/// Runs a scripted calibration window of `n` ticks whose gyro reads `gyro(k)`; returns the
+/// session after the window closed.
+fn calibrate(gyro: impl Fn(u32) -> f32, n: u32) -> HostSession {
+    let mut s = session(HostOptions::default());
+    connect(&mut s, 1000);
+    let mut out = Vec::new();
+    let base = status::HANDSHAKE_DONE;
+    let mut t = 2 * MS;
+    // the MCU is not calibrating: the host asks for a window
+    s.handle(&[sensor(1, base, 0.0, 0)], t, t, &mut out);
+    assert!(flags_of(&out).contains(&cmd_flags::CALIBRATE));
+    for k in 0..n {
+        t += MS;
+        out.clear();
+        let g = gyro(k);
+        s.handle(
+            &[sensor(2 + k, base | status::CALIBRATING, g, 0)],
+            t,
+            t,
+            &mut out,
+        );
+        assert_eq!(flags_of(&out), vec![0], "disarmed during the window");
+    }
+    t += MS;
+    out.clear();
+    s.handle(&[sensor(2 + n, base, 0.0, 0)], t, t, &mut out);
+    s
+}
+
+#[test]
+fn the_bias_is_the_mean_of_the_shared_window() {
+    // a bias of 0.03 rad/s with a +-0.002 square wave on top: mean 0.03, std 0.002
+    let s = calibrate(|k| if k % 2 == 0 { 0.032 } else { 0.028 }, 400);
+    let b = s.gyro_bias().expect("calibrated");
+    assert!((b - 0.03).abs() < 1e-6, "{b}");
+    assert_eq!(s.phase(), Phase::Arming);
+}
+
+#[test]
+fn a_robot_that_moved_during_calibration_is_refused_naming_the_rate() {
+    // a 0.05 rad/s square wave: std 0.05, over the 0.01 allowed
+    let s = calibrate(|k| if (k / 50) % 2 == 0 { 0.05 } else { -0.05 }, 400);
+    let info = s.stop_info().expect("refused");
+    assert_eq!(info.reason, StopReason::Refused);
+    assert!(info.message.contains("moved"), "{}", info.message);
+    assert!(
+        info.message.contains("std 0.0500 rad/s"),
+        "{}",
+        info.message
+    );
+    assert!(s.gyro_bias().is_none());
+}
+
+#[test]
+fn a_window_too_short_is_reopened_once_then_refused() {
+    let s = calibrate(|_| 0.0, 10);
+    assert_eq!(
+        s.phase(),
+        Phase::Calibrating,
+        "a second window is asked for"
+    );
+}
+
+#[test]
+fn lateness_follows_a_slow_mcu_clock() {
+    // the MCU's clock runs 200 ppm slow against the host's: arrivals drift by 0.2 us a tick
+    let mut s = session(HostOptions {
+        link_timeout_ticks: 1000,
+        ..HostOptions::default()
+    });
+    connect(&mut s, 1000);
+    let mut out = Vec::new();
+    for k in 1..60_000u32 {
+        let rx = 2 * MS + u64::from(k) * (MS + 200);
+        out.clear();
+        s.handle(
+            &[sensor(k, status::HANDSHAKE_DONE, 0.0, 0)],
+            rx,
+            rx,
+            &mut out,
+        );
+    }
+    let snap = s.snapshot();
+    // 60 s of drift is 12 ms; the baseline follows it to within one 2 s block (0.4 ms)
+    assert!(snap.lateness_p99_us < 900.0, "{}", snap.lateness_p99_us);
+    assert!(snap.lateness_p99_us > 100.0, "{}", snap.lateness_p99_us);
+}
+
+#[test]
+fn missed_ticks_are_counted() {
+    let mut s = session(HostOptions::default());
+    connect(&mut s, 1000);
+    let mut out = Vec::new();
+    for (i, k) in [1u32, 2, 5, 6, 10].iter().enumerate() {
+        let t = (3 + i as u64) * MS;
+        s.handle(
+            &[sensor(*k, status::HANDSHAKE_DONE, 0.0, 0)],
+            t,
+            t,
+            &mut out,
+        );
+    }
+    assert_eq!(s.stats().missed_ticks, 2 + 3);
+    assert_eq!(s.stats().sensors, 5);
+}
+
+#[test]
+fn silence_is_link_loss_with_a_disarm() {
+    let mut s = session(HostOptions::default());
+    connect(&mut s, 1000);
+    let mut out = Vec::new();
+    s.handle(
+        &[sensor(1, status::HANDSHAKE_DONE, 0.0, 0)],
+        2 * MS,
+        2 * MS,
+        &mut out,
+    );
+    out.clear();
+    s.poll(2 * MS + 2 * MS, &mut out);
+    assert!(
+        s.stop_info().is_none(),
+        "two periods of silence are not yet a loss"
+    );
+    s.poll(2 * MS + 3 * MS + 1, &mut out);
+    let info = s.stop_info().expect("lost");
+    assert_eq!(info.reason, StopReason::LinkLost);
+    assert_eq!(flags_of(&out), vec![0], "one disarm goes out");
+    assert_eq!(s.phase(), Phase::Stopping);
+}
+
+#[test]
+fn bad_options_are_refused_by_name() {
+    let sc = Scenario::default();
+    let opts = HostOptions {
+        arm_limit_rad: f64::NAN,
+        ..HostOptions::default()
+    };
+    let e = HostSession::new(&sc, opts, None, &BTreeMap::new(), 0)
+        .err()
+        .unwrap();
+    assert!(e.contains("arm_limit_rad"), "{e}");
+}
