@@ -153,9 +153,7 @@ def test_link_loss_disarms_and_exits_3(tmp_path: Path) -> None:
     sc = runtime.robot_scenario(scenario.load("s1", ["period_s=0.005"]))
     log_path = tmp_path / "run.mcap"
     port = host.SerialPort(CutRx(SerialLink(server.device, timeout_s=0.0005), after_s=4.0))
-    fh = host.FieldHost(
-        sc, port, {"run_ticks": 10_000, "link_timeout_ticks": 6}, log_path=log_path
-    )
+    fh = host.FieldHost(sc, port, {"run_ticks": 10_000, "link_timeout_ticks": 6}, log_path=log_path)
     assert fh.connect() is not None
     res = fh.run()
     port.close()
@@ -267,7 +265,9 @@ def test_refused_start_lean_beyond_the_arm_limit(tmp_path: Path) -> None:
 def test_refused_period_mismatch(tmp_path: Path) -> None:
     server = realtime_robot(tmp_path)
     log_path = tmp_path / "run.mcap"
-    h = twmr_run("s1", "--set", "period_s=0.0025", *LT, "--serial", server.device, "--log", str(log_path))
+    h = twmr_run(
+        "s1", "--set", "period_s=0.0025", *LT, "--serial", server.device, "--log", str(log_path)
+    )
     out, err = h.communicate(timeout=60)
     rec = server.stop()
     assert h.returncode == 4, err
@@ -278,7 +278,9 @@ def test_refused_period_mismatch(tmp_path: Path) -> None:
 def test_busy_port_is_refused_and_the_first_run_is_undisturbed(tmp_path: Path) -> None:
     server = realtime_robot(tmp_path)
     log_a = tmp_path / "a.mcap"
-    a = twmr_run("s1", *RATE, *LT, "--serial", server.device, "--log", str(log_a), "--duration-s", "4")
+    a = twmr_run(
+        "s1", *RATE, *LT, "--serial", server.device, "--log", str(log_a), "--duration-s", "4"
+    )
     wait_armed(log_a, a)
     b = twmr_run("s1", *RATE, *LT, "--serial", server.device, "--log", str(tmp_path / "b.mcap"))
     out_b, err_b = b.communicate(timeout=30)
@@ -301,7 +303,9 @@ def test_latched_fault_refused_then_cleared_with_clear_faults(tmp_path: Path) ->
     os.kill(first.pid, signal.SIGKILL)  # the watchdog latches WatchdogExpired
     first.wait(timeout=10)
     time.sleep(0.5)
-    second = twmr_run("s1", *RATE, *LT, "--serial", server.device, "--log", str(tmp_path / "2.mcap"))
+    second = twmr_run(
+        "s1", *RATE, *LT, "--serial", server.device, "--log", str(tmp_path / "2.mcap")
+    )
     out, err = second.communicate(timeout=60)
     assert second.returncode == 4, err
     assert "latched fault" in err and "Link watchdog expired" in err and "--clear-faults" in err
@@ -331,7 +335,9 @@ def test_late_host_calibrates_on_a_window_it_opens(tmp_path: Path) -> None:
     server = realtime_robot(tmp_path)
     time.sleep(3.0)  # the robot's boot calibration (1 s) is long over
     log_path = tmp_path / "run.mcap"
-    h = twmr_run("s1", *RATE, *LT, "--serial", server.device, "--log", str(log_path), "--duration-s", "1")
+    h = twmr_run(
+        "s1", *RATE, *LT, "--serial", server.device, "--log", str(log_path), "--duration-s", "1"
+    )
     out, err = h.communicate(timeout=60)
     server.stop()
     assert h.returncode == 0, err
@@ -498,3 +504,63 @@ def test_log_export_csv_gives_the_numbers_the_robot_applied(tmp_path: Path) -> N
         sent = np.float32([float(r["duty_left"]), float(r["duty_right"])])
         got = np.float32(applied[int(r["tick"]) + 1])
         np.testing.assert_array_equal(got, np.clip(sent, -dmax, dmax))
+
+
+# ---------------------------------------------------------------- live view
+
+
+def test_foxglove_stream_carries_the_control_channel_on_localhost(tmp_path: Path) -> None:
+    """A Foxglove client (the foxglove.sdk.v1 WebSocket protocol, spoken here with ``websockets``)
+    connects to ``twmr run --foxglove``, sees the log's channels advertised and receives
+    ``/control`` rows of the running loop."""
+    import json
+    import struct
+
+    from websockets.sync.client import connect
+
+    server = realtime_robot(tmp_path)
+    h = twmr_run(
+        "s1",
+        *RATE,
+        *LT,
+        "--serial",
+        server.device,
+        "--no-log",
+        "--duration-s",
+        "6",
+        "--foxglove",
+        "0",
+    )
+    assert h.stdout is not None
+    line = h.stdout.readline()
+    assert line.startswith("twmr: foxglove ws://127.0.0.1:"), line
+    url = line.split()[-1]
+    rows = []
+    with connect(
+        url, subprotocols=["foxglove.sdk.v1", "foxglove.websocket.v1"], open_timeout=10
+    ) as ws:
+        channels: dict[str, int] = {}
+        while "/control" not in channels:
+            msg = json.loads(ws.recv(timeout=10))
+            if msg["op"] == "advertise":
+                channels.update({c["topic"]: c["id"] for c in msg["channels"]})
+        assert {"/sensor", "/control", "/events"} <= set(channels)
+        ws.send(
+            json.dumps(
+                {"op": "subscribe", "subscriptions": [{"id": 7, "channelId": channels["/control"]}]}
+            )
+        )
+        deadline = time.monotonic() + 15
+        while len(rows) < 50 and time.monotonic() < deadline:
+            data = ws.recv(timeout=10)
+            if isinstance(data, bytes) and data[0] == 1:
+                sub, _t = struct.unpack_from("<IQ", data, 1)
+                assert sub == 7
+                rows.append(json.loads(data[13:]))
+    h.communicate(timeout=60)
+    server.stop()
+    assert h.returncode == 0
+    assert len(rows) >= 50
+    assert {"tick", "phase", "estimate", "u_nm", "duty"} <= set(rows[0])
+    ticks = [r["tick"] for r in rows]
+    assert ticks == sorted(ticks)

@@ -28,6 +28,10 @@ __all__ = [
     "CanDecoder",
     "VirtualRobot",
     "HostLoop",
+    "HostSession",
+    "log_channel_schemas",
+    "SENSOR_FRAME_LEN",
+    "COMMAND_FRAME_LEN",
     "PROTOCOL_VERSION",
     "SCHEMA_HASH",
 ]
@@ -225,3 +229,108 @@ class HostLoop:
     ) -> tuple[float, float, float, float, float, float, int, _Vec4]:
         """One tick from a sensor message: ``(duty_left, duty_right, u, u0, u1, sigma, faults,
         estimate)``."""
+
+SENSOR_FRAME_LEN: int
+COMMAND_FRAME_LEN: int
+
+def log_channel_schemas() -> list[tuple[str, str, str]]:
+    """``[(topic, schema name, JSON Schema)]`` of the run log's channels."""
+
+@final
+class HostSession:
+    """The host side of the balance loop (crate ``ismc-host``): handshake, start checks, the
+    shared calibration window, arming, the per-tick step, the safe stop and the MCAP log.
+
+    Parameters
+    ----------
+    scenario_json : str
+        The resolved scenario.
+    options_json : str
+        ``HostOptions`` fields as JSON (unknown keys are refused).
+    log_path : str or None
+        The MCAP log, created now.
+    metadata : dict or None
+        The ``twmr`` metadata record.
+    now_ns : int
+        The caller's monotonic clock [ns].
+    can_base_id : int or None
+        Open for CAN with this node base id (else serial).
+    can_fd : bool
+        CAN FD layout.
+    """
+
+    def __new__(
+        cls,
+        scenario_json: str,
+        options_json: str = "{}",
+        log_path: str | None = None,
+        metadata: dict[str, str] | None = None,
+        now_ns: int = 0,
+        can_base_id: int | None = None,
+        can_fd: bool = False,
+    ) -> HostSession: ...
+    def start(self, now_ns: int) -> bytes:
+        """The Hello as a serial frame."""
+    def start_can(self, now_ns: int) -> list[_CanFrame]:
+        """The Hello as CAN frames."""
+    def feed(self, data: bytes, rx_ns: int, prev_tx_ns: int) -> tuple[bytes, int]:
+        """One tick over serial: ``(bytes to write, notes)``."""
+    def feed_can(
+        self, frames: Sequence[_CanFrame], rx_ns: int, prev_tx_ns: int
+    ) -> tuple[list[_CanFrame], int]:
+        """One tick over CAN: ``(frames to send, notes)``."""
+    def poll(self, now_ns: int) -> tuple[bytes, int]:
+        """Time-driven work with nothing received (serial)."""
+    def poll_can(self, now_ns: int) -> tuple[list[_CanFrame], int]:
+        """Time-driven work with nothing received (CAN)."""
+    def send(self, msg: _Message, now_ns: int) -> bytes:
+        """Encode a message of the caller's as a serial frame (logged)."""
+    def send_can(self, msg: _Message, now_ns: int) -> list[_CanFrame]:
+        """Encode a message of the caller's as CAN frames (logged)."""
+    def begin(self, now_ns: int) -> None:
+        """Start the checks, the calibration window and arming."""
+    def request_stop(self, reason: str, message: str, now_ns: int) -> bytes:
+        """Ask for the safe stop; returns the disarm to write now."""
+    def request_stop_can(self, reason: str, message: str, now_ns: int) -> list[_CanFrame]:
+        """Ask for the safe stop over CAN; returns the disarm frames."""
+    def disarm_frame(self) -> bytes:
+        """A disarm command as a serial frame."""
+    def take_events(self) -> list[tuple[int, str]]:
+        """Host events since the last call: ``(level, sentence)``."""
+    def take_messages(self) -> list[str]:
+        """Non-sensor messages received since the last call, as JSON text."""
+    def set_live(self, on: bool) -> None:
+        """Keep every ``/sensor`` and ``/control`` row for a live stream."""
+    def take_live(self) -> list[tuple[int, int, str]]:
+        """Rows kept for the live stream: ``(channel, log_time_ns, json)``."""
+    def wait_s(self) -> float:
+        """Seconds to wait for input at most before calling ``poll``."""
+    @property
+    def phase(self) -> str:
+        """The phase name."""
+    @property
+    def done(self) -> bool:
+        """True once stopped."""
+    @property
+    def lockstep(self) -> bool:
+        """True when the robot ticks per frame."""
+    @property
+    def tick_rate_hz(self) -> int:
+        """The MCU's tick rate as last reported [Hz]."""
+    @property
+    def gyro_bias(self) -> float | None:
+        """The calibrated gyro bias [rad/s]."""
+    @property
+    def armed_ticks(self) -> int:
+        """Armed ticks so far."""
+    def hello_ack(self) -> dict[str, int] | None:
+        """The HelloAck, once connected."""
+    def stop_info(self) -> dict[str, Any] | None:
+        """How the session ended: ``reason``, ``message``, ``exit_status``,
+        ``disarm_confirmed``."""
+    def stats(self) -> dict[str, int]:
+        """Link counters."""
+    def snapshot(self) -> dict[str, Any]:
+        """The live-view figures."""
+    def finish_log(self, extra: dict[str, str] | None = None) -> None:
+        """Write the ``twmr.stop`` record and close the log."""

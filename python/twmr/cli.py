@@ -7,6 +7,7 @@ import argparse
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 from . import design
 
@@ -257,7 +258,18 @@ def cmd_run(args: argparse.Namespace) -> int:
         "arm_limit_rad": args.arm_limit_rad,
         "link_timeout_ticks": args.link_timeout_ticks,
     }
+    if args.foxglove is not None and not 0 <= args.foxglove <= 65535:
+        raise ValueError(f"--foxglove {args.foxglove}: a TCP port is 0..65535")
     # ---- connect
+    live = None
+    if args.foxglove is not None:
+        from .live import FoxgloveStream
+
+        try:
+            live = FoxgloveStream(args.foxglove)
+        except RuntimeError as e:
+            raise ValueError(str(e)) from None
+        print(f"twmr: foxglove ws://127.0.0.1:{live.port}", flush=True)
     lock: host.PortLock | None = None
     port: host.Port
     device = args.serial or args.slcan or "in-process"
@@ -309,9 +321,10 @@ def cmd_run(args: argparse.Namespace) -> int:
             status=status,
             can_base_id=args.can_base_id if args.slcan else None,
             can_fd=bool(args.fd),
+            live=live,
         )
         if inject is not None:
-            faulty = port.transport if isinstance(port, host.SerialPort) else port.bus
+            faulty: Any = port.transport if isinstance(port, host.SerialPort) else port.bus  # type: ignore[union-attr]
 
             def injected() -> dict[str, str]:
                 import dataclasses
@@ -340,6 +353,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     finally:
         if lock is not None:
             lock.release()
+        if live is not None:
+            live.close()
     print(
         f"twmr: stopped: {res.reason} ({res.message}); exit {res.exit_status}",
         file=sys.stdout if res.exit_status == 0 else sys.stderr,
@@ -663,6 +678,14 @@ def build_parser() -> argparse.ArgumentParser:
         type=float,
         default=20.0,
         help="lock-step robots: resend the last command after this silence [ms]",
+    )
+    r.add_argument(
+        "--foxglove",
+        nargs="?",
+        const=8765,
+        type=int,
+        metavar="PORT",
+        help="stream the log's channels live to Foxglove on ws://127.0.0.1:PORT (default 8765)",
     )
     r.add_argument("--test-raise-at-tick", type=int, help=argparse.SUPPRESS)
     r.set_defaults(func=cmd_run)

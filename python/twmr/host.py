@@ -309,6 +309,8 @@ class FieldHost:
         CAN node base id, for a CAN port.
     can_fd : bool
         Use the CAN FD layout.
+    live : twmr.live.FoxgloveStream or None
+        Stream the log's channels live.
     """
 
     def __init__(
@@ -322,6 +324,7 @@ class FieldHost:
         status: StatusLine | None = None,
         can_base_id: int | None = None,
         can_fd: bool = False,
+        live: Any = None,
     ) -> None:
         from . import __version__
 
@@ -359,6 +362,10 @@ class FieldHost:
             can_base_id if port.can else None,
             can_fd,
         )
+        self.live = live
+        if live is not None:
+            self.session.set_live(True)
+        self._live_next_ns = 0
         self._last_tx_ns = now
         self._stop: tuple[str, str] | None = None
         self._signals = 0
@@ -383,16 +390,17 @@ class FieldHost:
                 if self.status is not None:
                     self.status.clear()
                 self.on_event(level, text)
+                if self.live is not None:
+                    self.live.event(level, text)
 
     def _step(self, wait_s: float) -> int:
         """One receive-and-answer round; returns the notes."""
         s = self.session
         rx = self.port.recv(wait_s)
         now = time.monotonic_ns()
+        tx: Any
         if self.port.can:
-            tx, notes = (
-                s.feed_can(rx, now, self._last_tx_ns) if rx else s.poll_can(now)
-            )
+            tx, notes = s.feed_can(rx, now, self._last_tx_ns) if rx else s.poll_can(now)
         else:
             tx, notes = s.feed(rx, now, self._last_tx_ns) if rx else s.poll(now)
         self._send(tx)
@@ -494,9 +502,7 @@ class FieldHost:
         requested, or the MCU or the link ends it. Signals SIGINT and SIGTERM request the stop.
         """
         s = self.session
-        old = {
-            sig: signal.signal(sig, self._on_signal) for sig in (signal.SIGINT, signal.SIGTERM)
-        }
+        old = {sig: signal.signal(sig, self._on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
         try:
             try:
                 if not s.done:
@@ -530,6 +536,11 @@ class FieldHost:
             notes = self._step(wait)
             if status is not None and status.enabled:
                 status.update(s, time.monotonic_ns())
+            if self.live is not None:
+                now = time.monotonic_ns()
+                if now >= self._live_next_ns:
+                    self._live_next_ns = now + 20_000_000
+                    self.live.publish(s)
             if self._raise_at_tick is not None and s.armed_ticks >= self._raise_at_tick:
                 raise RuntimeError(f"injected test exception at armed tick {s.armed_ticks}")
             if notes & NOTE_DONE:
@@ -554,6 +565,11 @@ class FieldHost:
             except Exception:  # noqa: BLE001 - the stop path cannot raise
                 break
         self._drain(NOTE_EVENTS | NOTE_MESSAGES)
+        if self.live is not None:
+            try:
+                self.live.publish(s)
+            except Exception:  # noqa: BLE001 - the stop path cannot raise
+                pass
 
     def _close_log(self, extra: dict[str, str] | None = None) -> None:
         try:

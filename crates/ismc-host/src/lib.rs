@@ -394,6 +394,7 @@ pub struct HostSession {
     events: Vec<(u8, String)>,
     messages: Vec<String>,
     log: Option<RunLog>,
+    live: Option<Vec<(u8, u64, String)>>,
     stop: Option<StopInfo>,
     msgs: Vec<Message>,
 }
@@ -543,6 +544,7 @@ impl HostSession {
             events: Vec::new(),
             messages: Vec::new(),
             log,
+            live: None,
             stop: None,
             msgs: Vec::with_capacity(8),
         })
@@ -601,6 +603,19 @@ impl HostSession {
     /// Events since the last call: `(level, sentence)`.
     pub fn take_events(&mut self) -> Vec<(u8, String)> {
         core::mem::take(&mut self.events)
+    }
+    /// Keep a copy of every `/sensor` and `/control` row for a live stream
+    /// ([`Self::take_live`]); off by default.
+    pub fn set_live(&mut self, on: bool) {
+        self.live = if on { Some(Vec::new()) } else { None };
+    }
+    /// The rows kept for the live stream since the last call: `(channel, log time ns, JSON)`,
+    /// channel 0 `/sensor`, 1 `/control` (at most the newest 10 000).
+    pub fn take_live(&mut self) -> Vec<(u8, u64, String)> {
+        match self.live.as_mut() {
+            Some(v) => core::mem::take(v),
+            None => Vec::new(),
+        }
     }
     /// Non-sensor messages received since the last call, as JSON text.
     pub fn take_messages(&mut self) -> Vec<String> {
@@ -1120,6 +1135,26 @@ impl HostSession {
         };
         self.last_out = out;
         self.last_duty = row.duty;
+        if let Some(live) = self.live.as_mut() {
+            if live.len() >= 10_000 {
+                live.drain(..2);
+            }
+            let srow = SensorRow {
+                tick: s.tick,
+                timestamp_us: s.timestamp_us,
+                encoders: [s.enc_left, s.enc_right],
+                gyro: s.gyro,
+                accel: s.accel,
+                battery_mv: s.battery_mv,
+                status: s.status,
+                faults: s.faults,
+                last_cmd_seq: s.last_cmd_seq,
+            };
+            if let (Ok(a), Ok(b)) = (serde_json::to_string(&srow), serde_json::to_string(&row)) {
+                live.push((0, t, a));
+                live.push((1, t, b));
+            }
+        }
         if let Some(log) = self.log.as_mut() {
             log.control(t, &row);
             if !answer {

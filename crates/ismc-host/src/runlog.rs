@@ -168,6 +168,30 @@ fn object(title: &str, fields: &[(&str, String)]) -> String {
 }
 
 fn schemas() -> [(&'static str, String); 6] {
+    schema_table()
+}
+
+/// The topics of the log, in channel order.
+pub const TOPICS: [&str; 6] = [
+    "/sensor",
+    "/control",
+    "/timing",
+    "/link",
+    "/messages",
+    "/events",
+];
+
+/// `(topic, schema name, JSON Schema)` of every channel (for a live stream with the same
+/// channels as the log).
+pub fn channel_schemas() -> Vec<(&'static str, &'static str, String)> {
+    schemas()
+        .into_iter()
+        .zip(TOPICS)
+        .map(|((name, schema), topic)| (topic, name, schema))
+        .collect()
+}
+
+fn schema_table() -> [(&'static str, String); 6] {
     let i = || INT.to_string();
     let n = || NUM.to_string();
     [
@@ -315,14 +339,7 @@ impl RunLog {
             .create(BufWriter::with_capacity(1 << 16, file))
             .map_err(|e| err("create", e))?;
         let mut ids = [0u16; 6];
-        let topics = [
-            "/sensor",
-            "/control",
-            "/timing",
-            "/link",
-            "/messages",
-            "/events",
-        ];
+        let topics = TOPICS;
         for (k, (name, schema)) in schemas().iter().enumerate() {
             let sid = writer
                 .add_schema(name, "jsonschema", schema.as_bytes())

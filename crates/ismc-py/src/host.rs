@@ -239,6 +239,16 @@ impl HostSession {
         self.inner.take_events()
     }
 
+    /// Keep every `/sensor` and `/control` row for a live stream (see `take_live`).
+    fn set_live(&mut self, on: bool) {
+        self.inner.set_live(on);
+    }
+
+    /// Rows kept for the live stream: `[(channel, log_time_ns, json)]` (0 sensor, 1 control).
+    fn take_live(&mut self) -> Vec<(u8, u64, String)> {
+        self.inner.take_live()
+    }
+
     /// Non-sensor messages received since the last call, as JSON text.
     fn take_messages(&mut self) -> Vec<String> {
         self.inner.take_messages()
@@ -360,9 +370,16 @@ impl HostSession {
     }
 }
 
+/// `[(topic, schema name, JSON Schema)]` of the run log's channels.
+#[pyfunction]
+fn log_channel_schemas() -> Vec<(&'static str, &'static str, String)> {
+    ismc_host::runlog::channel_schemas()
+}
+
 /// Add the host classes to the module.
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<HostSession>()?;
+    m.add_function(wrap_pyfunction!(log_channel_schemas, m)?)?;
     m.add("SENSOR_FRAME_LEN", ismc_proto::SENSOR_FRAME_LEN)?;
     m.add("COMMAND_FRAME_LEN", ismc_proto::COMMAND_FRAME_LEN)?;
     Ok(())
