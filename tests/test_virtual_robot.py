@@ -235,6 +235,10 @@ def _kill_host_in_realtime(tmp_path: Path, failsafe: str, *extra: str) -> dict:
             server.device,
             "--duration-s",
             "60",
+            # this test is about the MCU's failsafe, not the host's link timing: a generous
+            # link timeout keeps the shared machine's scheduling from ending the run early
+            "--link-timeout-ticks",
+            "50",
         ],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,

@@ -383,7 +383,13 @@ class FieldHost:
     def _drain(self, notes: int) -> None:
         s = self.session
         if notes & NOTE_MESSAGES:
-            self.messages.extend(json.loads(m) for m in s.take_messages())
+            # kept for parameter replies; heartbeats are in the log only, and the list is
+            # bounded so a long run's memory stays flat
+            for text in s.take_messages():
+                m = json.loads(text)
+                if m["type"] != "heartbeat":
+                    self.messages.append(m)
+            del self.messages[:-1000]
         if notes & NOTE_EVENTS:
             for level, text in s.take_events():
                 self.events.append((level, text))
@@ -464,10 +470,10 @@ class FieldHost:
         now = time.monotonic_ns()
         self._send(s.send_can(msg, now) if self.port.can else s.send(msg, now))
         deadline = time.monotonic() + timeout_s
-        start = len(self.messages)
+        self.messages.clear()
         while time.monotonic() < deadline and not s.done:
             self._step(0.01)
-            for m in self.messages[start:]:
+            for m in self.messages:
                 if m["type"] == "param_value" and m["id"] == msg["id"]:
                     return m
         raise LinkError(f"no answer to {msg['type']} {msg['id']} within {timeout_s} s")
