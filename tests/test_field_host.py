@@ -564,3 +564,30 @@ def test_foxglove_stream_carries_the_control_channel_on_localhost(tmp_path: Path
     assert {"tick", "phase", "estimate", "u_nm", "duty"} <= set(rows[0])
     ticks = [r["tick"] for r in rows]
     assert ticks == sorted(ticks)
+
+
+def test_a_second_ctrl_c_forces_the_exit_after_a_disarm(tmp_path: Path) -> None:
+    """The robot stops answering (SIGSTOP), so the host's safe stop waits for a confirmation
+    that cannot come; a second SIGINT ends the host at once. The disarms it sent reach the
+    robot when it resumes: it is disarmed by the host, not by its watchdog."""
+    server = realtime_robot(tmp_path, "--watchdog-ticks", "200")
+    log_path = tmp_path / "run.mcap"
+    h = twmr_run("s1", *RATE, *LT, "--serial", server.device, "--log", str(log_path))
+    wait_armed(log_path, h)
+    time.sleep(0.5)
+    os.kill(server.proc.pid, signal.SIGSTOP)
+    try:
+        h.send_signal(signal.SIGINT)
+        time.sleep(0.05)
+        h.send_signal(signal.SIGINT)
+        out, err = h.communicate(timeout=10)
+    finally:
+        os.kill(server.proc.pid, signal.SIGCONT)
+    assert h.returncode == 130, err
+    assert "forced exit" in err
+    assert "Traceback" not in err
+    time.sleep(0.5)
+    rec = server.stop()
+    released = rec["meta"]["released_at"]
+    assert first_not_armed_after(rec, released) is not None
+    assert not np.any(rec["status"] & FAILSAFE_ACTIVE)
