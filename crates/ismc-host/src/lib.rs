@@ -57,8 +57,9 @@ pub struct HostOptions {
     /// Longest wait for the MCU to confirm the disarm [s].
     pub stop_timeout_s: f64,
     /// A sensor message that arrives this many periods later than the earliest arrival seen
-    /// is not answered (a real-time robot only): the host stalled, and a command computed on
-    /// it would be stale. It still feeds the estimator.
+    /// is not answered (a real-time robot only; 0 = off, the default). After a stall the
+    /// caller drains its input and only the newest sensor is answered anyway; this guards a
+    /// link that delivers late but in order. It still feeds the estimator.
     pub stale_after_ticks: u32,
     /// Handshake: resend the hello this often [s].
     pub hello_retry_s: f64,
@@ -90,7 +91,7 @@ impl Default for HostOptions {
             lockstep_resend_s: 0.02,
             lockstep_timeout_s: 2.0,
             stop_timeout_s: 0.25,
-            stale_after_ticks: 20,
+            stale_after_ticks: 0,
             hello_retry_s: 0.2,
             hello_timeout_s: 2.0,
             answer_timeout_ticks: 200,
@@ -1069,6 +1070,7 @@ impl HostSession {
         self.last_sensor = Some(*s);
         let lateness = self.track_time(s, rx_ns);
         let stale = !self.lockstep
+            && self.opts.stale_after_ticks > 0
             && lateness > f64::from(self.opts.stale_after_ticks) * self.period_s * 1e6;
         let answer = answer && !stale;
         if lateness > self.period_s * 1e6 && !self.lockstep {
