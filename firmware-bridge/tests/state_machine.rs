@@ -514,3 +514,177 @@ fn bad_initial_config_is_refused() {
     .unwrap_err();
     assert_eq!(e, firmware_bridge::FirmwareError::Param(ParamId::DutyMax));
 }
+
+// ------------------------------------------------------------------ CALIBRATE
+
+const CALIB_TICKS: u32 = 10;
+
+/// Handshake done and the boot calibration (gyro 0, so bias 0) finished.
+fn calibrated_rig(mode: FailsafeMode) -> Rig<MockBoard> {
+    let mut r = Rig::new(
+        MockBoard::upright(),
+        FirmwareConfig {
+            gyro_calibration_ticks: CALIB_TICKS,
+            failsafe_mode: mode,
+            ..cfg()
+        },
+    );
+    let h = r.host.hello();
+    r.tick(&h);
+    for _ in 1..CALIB_TICKS {
+        r.tick(&[]);
+    }
+    assert_eq!(r.fw.status() & status::CALIBRATING, 0, "boot window over");
+    r
+}
+
+/// The pitch rate the estimator reports for gyro reading `g` with its current bias: it is
+/// `gyro_sign * g - bias`, so a reading of 0 shows `-bias`.
+fn pitch_rate_for(r: &mut Rig<MockBoard>, g: f32) -> f64 {
+    r.fw.board_mut().gyro_pitch(g);
+    let c = r.host.command(0.0, 0.0, 0);
+    r.tick(&c);
+    r.fw.estimate().state[3]
+}
+
+#[test]
+fn calibrate_opens_a_fresh_window_and_the_bias_is_its_mean() {
+    let mut r = calibrated_rig(FailsafeMode::Coast);
+    let sign = r.fw.config().estimator.gyro_sign;
+    assert_eq!(pitch_rate_for(&mut r, 0.0), 0.0, "boot bias is 0");
+    // The tick that carries CALIBRATE samples before the command is handled: its reading (0.5)
+    // is not part of the window.
+    r.fw.board_mut().gyro_pitch(0.5);
+    let c = r.host.command(0.0, 0.0, cmd_flags::CALIBRATE);
+    let s = r.tick(&c).sensor();
+    assert_ne!(
+        s.status & status::CALIBRATING,
+        0,
+        "window opens on the CALIBRATE tick"
+    );
+    let mut calibrating = 1;
+    // The window's samples: a known offset of 0.03125 rad/s with +-0.015625 ripple.
+    let window: Vec<f32> = (0..CALIB_TICKS)
+        .map(|k| if k % 2 == 0 { 0.015625 } else { 0.046875 })
+        .collect();
+    for (k, &g) in window.iter().enumerate() {
+        r.fw.board_mut().gyro_pitch(g);
+        // ARM every tick: refused while the window is open. The last sample is taken before
+        // the tick's commands are handled, so the ARM of that tick is honoured.
+        let a = r.host.arm();
+        let s = r.tick(&a).sensor();
+        let last = k + 1 == window.len();
+        assert_eq!(
+            s.status & status::CALIBRATING == 0,
+            last,
+            "window tick {k}: CALIBRATING until the last sample is in"
+        );
+        assert_eq!(
+            s.status & status::ARMED != 0,
+            last,
+            "window tick {k}: armed"
+        );
+        if s.status & status::CALIBRATING != 0 {
+            calibrating += 1;
+        }
+    }
+    // N frames flagged: the CALIBRATE tick and the first N-1 window ticks. The window's N
+    // samples are the N ticks after the CALIBRATE tick, so the last one is in the first
+    // unflagged frame.
+    assert_eq!(
+        calibrating, CALIB_TICKS,
+        "CALIBRATING for exactly gyro_calibration_ticks"
+    );
+    let mean = window.iter().map(|&g| sign * f64::from(g)).sum::<f64>() / window.len() as f64;
+    assert_eq!(mean, 0.03125 * sign);
+    // The estimator now subtracts exactly the window's mean.
+    assert_eq!(pitch_rate_for(&mut r, 0.03125), 0.0);
+    assert_eq!(pitch_rate_for(&mut r, 0.0), -mean);
+}
+
+#[test]
+fn calibrate_is_ignored_while_a_window_is_open() {
+    let mut r = Rig::new(
+        MockBoard::upright(),
+        FirmwareConfig {
+            gyro_calibration_ticks: CALIB_TICKS,
+            ..cfg()
+        },
+    );
+    let h = r.host.hello();
+    r.fw.board_mut().gyro_pitch(0.25);
+    assert_ne!(r.tick(&h).sensor().status & status::CALIBRATING, 0);
+    // CALIBRATE on every tick that finds the boot window open (ticks 1..=N-2; on tick N-1 the
+    // last sample closes it before commands are handled): it neither restarts nor lengthens
+    // the window, and the bias is the boot window's mean, half 0.25 and half 0.0625.
+    let mut calibrating = 1;
+    for k in 1..3 * CALIB_TICKS {
+        if k == CALIB_TICKS / 2 {
+            r.fw.board_mut().gyro_pitch(0.0625);
+        }
+        let flags = if k + 1 < CALIB_TICKS {
+            cmd_flags::CALIBRATE
+        } else {
+            0
+        };
+        let c = r.host.command(0.0, 0.0, flags);
+        if r.tick(&c).sensor().status & status::CALIBRATING != 0 {
+            calibrating += 1;
+        }
+    }
+    // The boot window samples ticks 0..N and reports CALIBRATING on ticks 0..N-1 (a window a
+    // Command opens also flags the tick that opened it, so N ticks; see the test above).
+    assert_eq!(calibrating, CALIB_TICKS - 1);
+    let boot_mean = (f64::from(0.25f32) * f64::from(CALIB_TICKS / 2)
+        + f64::from(0.0625f32) * f64::from(CALIB_TICKS - CALIB_TICKS / 2))
+        / f64::from(CALIB_TICKS);
+    let sign = r.fw.config().estimator.gyro_sign;
+    assert_eq!(pitch_rate_for(&mut r, 0.0), -sign * boot_mean);
+}
+
+#[test]
+fn calibrate_is_ignored_while_armed() {
+    let mut r = calibrated_rig(FailsafeMode::Coast);
+    r.connect_and_arm();
+    r.fw.board_mut().gyro_pitch(0.125);
+    for _ in 0..2 * CALIB_TICKS {
+        let c = r
+            .host
+            .command(0.2, 0.2, cmd_flags::ARM | cmd_flags::CALIBRATE);
+        let s = r.tick(&c).sensor();
+        assert_eq!(s.status & status::CALIBRATING, 0);
+        assert_ne!(s.status & status::ARMED, 0, "stays armed and driven");
+        assert!(matches!(r.fw.board().out[0], MotorOutput::Duty(_)));
+    }
+    // The bias is still the boot window's (0): the armed ticks' readings were not averaged.
+    let sign = r.fw.config().estimator.gyro_sign;
+    assert_eq!(pitch_rate_for(&mut r, 0.125), sign * f64::from(0.125f32));
+}
+
+#[test]
+fn calibrate_is_ignored_while_a_failsafe_runs() {
+    let mut r = calibrated_rig(FailsafeMode::Brake);
+    r.connect_and_arm();
+    let wd = r.fw.params().watchdog_ticks;
+    for _ in 0..wd {
+        r.tick(&[]);
+    }
+    assert_eq!(r.fw.state(), State::Failsafe(FailsafePhase::Braking));
+    // CALIBRATE (ARM clear) while braking: the host is back, so the failsafe ends, but no
+    // window opens; nor does one open while the failsafe result is latched.
+    for k in 0..2 * CALIB_TICKS {
+        let c = r.host.command(0.0, 0.0, cmd_flags::CALIBRATE);
+        let s = r.tick(&c).sensor();
+        assert_eq!(s.status & status::CALIBRATING, 0, "tick {k}");
+        assert_ne!(s.status & status::FAILSAFE_ACTIVE, 0, "tick {k}");
+        assert_eq!(r.fw.state(), State::Failsafe(FailsafePhase::Done));
+    }
+    // Once CLEAR_FAULTS has ended the failsafe, CALIBRATE opens a window (here in the same
+    // command: CLEAR_FAULTS is handled first).
+    let c = r
+        .host
+        .command(0.0, 0.0, cmd_flags::CLEAR_FAULTS | cmd_flags::CALIBRATE);
+    let s = r.tick(&c).sensor();
+    assert_eq!(s.status & status::FAILSAFE_ACTIVE, 0);
+    assert_ne!(s.status & status::CALIBRATING, 0);
+}

@@ -98,6 +98,12 @@ impl MockBoard {
             out: [MotorOutput::Coast; 2],
         }
     }
+    /// The gyro's pitch channel (body y) reads `rate` [rad/s]; the other readings are kept.
+    pub fn gyro_pitch(&mut self, rate: f32) {
+        if let Some(r) = self.imu.as_mut() {
+            r.gyro_rad_s[1] = rate;
+        }
+    }
     /// Static tilt `theta` (forward positive) as the accelerometer sees it.
     pub fn tilt(&mut self, theta: f32) {
         self.imu = Some(ImuReading {
