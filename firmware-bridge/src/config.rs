@@ -95,18 +95,6 @@ impl Default for FirmwareConfig {
     }
 }
 
-/// Allowed ranges of the parameters (inclusive unless noted).
-pub mod limits {
-    /// `TickRateHz`.
-    pub const TICK_RATE_HZ: (u32, u32) = (10, 5000);
-    /// `WatchdogTicks`.
-    pub const WATCHDOG_TICKS: (u32, u32) = (1, 60_000);
-    /// `TiltLimitRad`.
-    pub const TILT_LIMIT_RAD: (f32, f32) = (0.05, 1.5);
-    /// `DutyMax`: lower bound exclusive.
-    pub const DUTY_MAX: (f32, f32) = (0.0, 1.0);
-}
-
 /// The host-settable parameters in force.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Params {
@@ -135,27 +123,19 @@ impl Params {
     }
 
     /// `self` with `id` set to the raw wire value `raw`, or `None` if it is out of range.
+    ///
+    /// The ranges are the protocol's, [`ParamId::range`] (checked by [`ParamId::accepts`]).
     pub fn with(&self, id: ParamId, raw: u32) -> Option<Params> {
+        if !id.accepts(raw) {
+            return None;
+        }
         let mut p = *self;
-        let f = f32::from_bits(raw);
-        let in_u = |(lo, hi): (u32, u32)| raw >= lo && raw <= hi;
         match id {
-            ParamId::TickRateHz if in_u(limits::TICK_RATE_HZ) => p.tick_rate_hz = raw,
-            ParamId::WatchdogTicks if in_u(limits::WATCHDOG_TICKS) => p.watchdog_ticks = raw,
-            ParamId::TiltLimitRad
-                if f.is_finite()
-                    && f >= limits::TILT_LIMIT_RAD.0
-                    && f <= limits::TILT_LIMIT_RAD.1 =>
-            {
-                p.tilt_limit_rad = f
-            }
-            ParamId::DutyMax
-                if f.is_finite() && f > limits::DUTY_MAX.0 && f <= limits::DUTY_MAX.1 =>
-            {
-                p.duty_max = f
-            }
+            ParamId::TickRateHz => p.tick_rate_hz = raw,
+            ParamId::WatchdogTicks => p.watchdog_ticks = raw,
+            ParamId::TiltLimitRad => p.tilt_limit_rad = f32::from_bits(raw),
+            ParamId::DutyMax => p.duty_max = f32::from_bits(raw),
             ParamId::FailsafeMode => p.failsafe_mode = FailsafeMode::from_u32(raw)?,
-            _ => return None,
         }
         Some(p)
     }

@@ -16,7 +16,7 @@ use ismc_proto::{
 /// Why [`Firmware::new`] refused a configuration.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum FirmwareError {
-    /// An initial parameter value is out of its range (see [`crate::config::limits`]).
+    /// An initial parameter value is out of its range (see [`ParamId::range`]).
     Param(ParamId),
     /// A physical parameter of the model is not finite and positive; names the field.
     Model(&'static str),

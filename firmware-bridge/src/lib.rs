@@ -35,7 +35,7 @@ pub mod imu;
 pub mod motor;
 
 pub use board::{AxisMap, BatteryMonitor, Board, HalBoard, QuadratureCounter};
-pub use config::{limits, FallbackConfig, FirmwareConfig, Params};
+pub use config::{FallbackConfig, FirmwareConfig, Params};
 pub use firmware::{FailsafePhase, Firmware, FirmwareError, State};
 pub use imu::{Imu, ImuReading, Mpu6050, MPU6050_ADDR};
 pub use motor::{Motor, MotorDriver, MotorError, MotorOutput};

@@ -5,8 +5,8 @@ mod common;
 use common::{cfg, MockBoard, Rig};
 use firmware_bridge::{FailsafePhase, FirmwareConfig, MotorOutput, State};
 use ismc_proto::{
-    cmd_flags, status, FailsafeMode, FaultCode, Hello, Message, ParamGet, ParamId, ParamSet,
-    ParamStatus, SCHEMA_HASH,
+    cmd_flags, status, FailsafeMode, FaultCode, Hello, Message, ParamGet, ParamId, ParamKind,
+    ParamSet, ParamStatus, SCHEMA_HASH,
 };
 
 fn rig() -> Rig<MockBoard> {
@@ -364,6 +364,65 @@ fn param_get_set_and_range_checks() {
         .msgs
         .iter()
         .any(|m| matches!(m, Message::HelloAck(a) if a.tick_rate_hz == 500)));
+}
+
+/// Raw wire values at both ends of `id`'s protocol range and the nearest ones outside it.
+fn range_edges(id: ParamId) -> (Vec<u32>, Vec<u32>) {
+    let r = id.range();
+    match id.kind() {
+        ParamKind::U32 => {
+            let (lo, hi) = (r.min as u32, r.max as u32);
+            let outside = [lo.checked_sub(1), hi.checked_add(1)];
+            (vec![lo, hi], outside.into_iter().flatten().collect())
+        }
+        ParamKind::F32 => {
+            let (lo, hi) = (r.min as f32, r.max as f32);
+            let (lo_in, lo_out) = if r.min_exclusive {
+                (lo.next_up(), lo)
+            } else {
+                (lo, lo.next_down())
+            };
+            (
+                vec![lo_in.to_bits(), hi.to_bits()],
+                vec![lo_out.to_bits(), hi.next_up().to_bits()],
+            )
+        }
+    }
+}
+
+#[test]
+fn the_firmware_checks_the_protocols_param_ranges() {
+    let mut r = rig();
+    let h = r.host.hello();
+    r.tick(&h);
+    for id in ParamId::ALL {
+        let (inside, outside) = range_edges(id);
+        for raw in inside {
+            let f = r.host.frame(&Message::ParamSet(ParamSet {
+                id: id as u8,
+                value: raw,
+            }));
+            let v = param_values(&r.tick(&f));
+            assert_eq!(
+                (v[0].status, v[0].value),
+                (ParamStatus::Ok, raw),
+                "{id:?} {raw:#x}"
+            );
+        }
+        for raw in outside {
+            let before = r.fw.params().get(id);
+            let f = r.host.frame(&Message::ParamSet(ParamSet {
+                id: id as u8,
+                value: raw,
+            }));
+            let v = param_values(&r.tick(&f));
+            assert_eq!(
+                (v[0].status, v[0].value),
+                (ParamStatus::OutOfRange, before),
+                "{id:?} {raw:#x}"
+            );
+        }
+    }
 }
 
 #[test]

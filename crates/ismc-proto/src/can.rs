@@ -29,6 +29,10 @@ pub static CRC8_AUTOSAR: Crc<u8> = Crc::<u8>::new(&CRC_8_AUTOSAR);
 
 /// Default base id of node 0. Node `n` conventionally uses `0x100 + 0x10 * n`.
 pub const DEFAULT_CAN_BASE: u16 = 0x100;
+/// Standard ids a node owns, from its base; a base is a multiple of this.
+pub const CAN_IDS_PER_NODE: u16 = 16;
+/// Highest legal base id: the last 16 ids of the 11-bit id space.
+pub const CAN_BASE_MAX: u16 = 0x800 - CAN_IDS_PER_NODE;
 /// Id offset of [`Command`](crate::Command).
 pub const CAN_OFF_COMMAND: u16 = 0x0;
 /// Id offset of sensor part 0 (parts 0..=6 use offsets 0x1..=0x7), and of the FD sensor frame.
@@ -109,9 +113,10 @@ impl CanFrame {
     }
 }
 
-/// Checks that `base` is a legal node base id (a multiple of 16, at most 0x7F0).
+/// Checks that `base` is a legal node base id (a multiple of [`CAN_IDS_PER_NODE`], at most
+/// [`CAN_BASE_MAX`] = 0x7F0).
 pub const fn check_can_base(base: u16) -> Result<(), Error> {
-    if base & 0xF == 0 && base <= 0x7F0 {
+    if base.is_multiple_of(CAN_IDS_PER_NODE) && base <= CAN_BASE_MAX {
         Ok(())
     } else {
         Err(Error::BadCanId)

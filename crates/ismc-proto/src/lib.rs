@@ -10,7 +10,12 @@
 //!   7-part classic split of [`Sensor`] and its [`CanSensorAssembler`], and a one-frame CAN FD
 //!   sensor layout ([`can_encode_sensor_fd`]);
 //! * a handshake: [`Hello`] / [`HelloAck`] carry [`PROTOCOL_VERSION`], [`SCHEMA_HASH`] and a
-//!   nonce; both sides refuse a peer whose version or schema differs.
+//!   nonce; both sides refuse a peer whose version or schema differs;
+//! * the protocol's facts in one home, for hosts to read instead of copying: parameter names,
+//!   units, descriptions and allowed ranges ([`ParamId::range`], checked by the firmware with
+//!   [`ParamId::accepts`]), names of enum values, flag and capability bits ([`STATUS_BITS`],
+//!   [`CMD_FLAG_BITS`], [`CAPABILITY_BITS`], [`MESSAGE_TYPES`]) and frame lengths
+//!   ([`frame_len_of`], [`SENSOR_FRAME_LEN`], ...).
 //!
 //! The full specification, byte tables and worked examples are in `firmware-bridge/PROTOCOL.md`.
 //!
@@ -43,11 +48,13 @@
 
 mod can;
 mod error;
+mod facts;
 mod frame;
 mod msg;
 
 pub use can::*;
 pub use error::Error;
+pub use facts::*;
 pub use frame::*;
 pub use msg::*;
 
@@ -101,11 +108,6 @@ pub const fn fnv1a32(bytes: &[u8]) -> u32 {
 
 /// FNV-1a 32 of the UTF-8 bytes of [`SCHEMA`], carried in [`Hello`] and [`HelloAck`].
 pub const SCHEMA_HASH: u32 = fnv1a32(SCHEMA.as_bytes());
-
-/// Bytes on the wire of a serial [`Sensor`] frame (the largest frame).
-pub const SENSOR_FRAME_LEN: usize = frame_len_for_payload(49);
-/// Bytes on the wire of a serial [`Command`] frame.
-pub const COMMAND_FRAME_LEN: usize = frame_len_for_payload(8);
 
 /// Highest tick rate (Hz) a full-duplex 8N1 UART at `baud` can carry with one [`Sensor`]
 /// frame MCU -> host and one [`Command`] frame host -> MCU per tick (10 bits per byte, no

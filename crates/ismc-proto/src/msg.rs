@@ -180,7 +180,8 @@ impl FaultCode {
 /// Parameter ids for [`ParamGet`], [`ParamSet`] and [`ParamValue`].
 ///
 /// Values travel as a raw `u32`: integer parameters as the integer, float parameters as
-/// IEEE-754 single-precision bits (`f32::to_bits`). See [`ParamId::is_float`].
+/// IEEE-754 single-precision bits (`f32::to_bits`). See [`ParamId::kind`]; names, units and
+/// allowed ranges are [`ParamId::name`], [`ParamId::unit`] and [`ParamId::range`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 #[repr(u8)]
 pub enum ParamId {
@@ -215,9 +216,10 @@ impl ParamId {
         }
     }
 
-    /// True when the value is an `f32` carried as its bits, false for a `u32`.
+    /// True when the value is an `f32` carried as its bits, false for a `u32`
+    /// (see [`ParamId::kind`]).
     pub const fn is_float(self) -> bool {
-        matches!(self, ParamId::TiltLimitRad | ParamId::DutyMax)
+        matches!(self.kind(), crate::ParamKind::F32)
     }
 }
 

@@ -1,0 +1,201 @@
+//! The protocol facts (names, ranges, bit tables, frame lengths) agree with the schema string
+//! and with the codec.
+
+mod common;
+
+use common::{random_message, Rng};
+use ismc_proto::*;
+
+/// `name=value` pairs of the `;name{...}` section of [`SCHEMA`].
+fn schema_section(name: &str) -> Vec<(String, String)> {
+    let start = SCHEMA
+        .find(&format!(";{name}{{"))
+        .unwrap_or_else(|| panic!("SCHEMA has a {name} section"))
+        + name.len()
+        + 2;
+    let end = start + SCHEMA[start..].find('}').unwrap();
+    SCHEMA[start..end]
+        .split(',')
+        .map(|kv| {
+            let (k, v) = kv.split_once('=').unwrap();
+            (k.to_string(), v.to_string())
+        })
+        .collect()
+}
+
+fn bits_of<T: Copy + Into<u64>>(table: &[(&str, T)]) -> Vec<(String, String)> {
+    table
+        .iter()
+        .map(|&(n, m)| {
+            let m: u64 = m.into();
+            assert_eq!(m.count_ones(), 1, "{n} is one bit");
+            (n.to_string(), m.trailing_zeros().to_string())
+        })
+        .collect()
+}
+
+fn snake(camel: &str) -> String {
+    let mut s = String::new();
+    for (i, c) in camel.chars().enumerate() {
+        if c.is_ascii_uppercase() && i > 0 {
+            s.push('_');
+        }
+        s.push(c.to_ascii_lowercase());
+    }
+    s
+}
+
+#[test]
+fn bit_names_are_the_schemas() {
+    assert_eq!(bits_of(&STATUS_BITS), schema_section("status"));
+    assert_eq!(bits_of(&CMD_FLAG_BITS), schema_section("cmd_flags"));
+    assert_eq!(bits_of(&CAPABILITY_BITS), schema_section("caps"));
+    let all = CMD_FLAG_BITS.iter().fold(0, |a, &(_, m)| a | m);
+    assert_eq!(all, cmd_flags::ALL);
+}
+
+#[test]
+fn enum_names_are_the_schemas() {
+    let faults: Vec<(String, String)> = FaultCode::ALL
+        .iter()
+        .map(|f| (f.name().to_string(), f.code().to_string()))
+        .collect();
+    assert_eq!(faults, schema_section("FaultCode"));
+    let modes: Vec<(String, String)> = schema_section("FailsafeMode")
+        .into_iter()
+        .map(|(k, v)| (k.to_lowercase(), v))
+        .collect();
+    let ours: Vec<(String, String)> = FailsafeMode::ALL
+        .iter()
+        .map(|&m| (m.name().to_string(), (m as u32).to_string()))
+        .collect();
+    assert_eq!(ours, modes);
+    for m in FailsafeMode::ALL {
+        assert_eq!(FailsafeMode::from_name(m.name()), Some(m));
+        assert_eq!(FailsafeMode::from_u32(m as u32), Some(m));
+    }
+    assert_eq!(FailsafeMode::from_name("Coast"), None);
+    let statuses = schema_section("ParamStatus");
+    assert_eq!(statuses.len(), ParamStatus::ALL.len());
+    for (s, (_, v)) in ParamStatus::ALL.iter().zip(&statuses) {
+        assert_eq!((*s as u8).to_string(), *v);
+        assert_eq!(ParamStatus::from_u8(*s as u8), Some(*s));
+    }
+    assert_eq!(ParamStatus::Busy.description(), "busy (not while armed)");
+}
+
+#[test]
+fn param_names_ids_and_kinds_are_the_schemas() {
+    let schema = schema_section("ParamId");
+    assert_eq!(schema.len(), ParamId::ALL.len());
+    for (id, (camel, v)) in ParamId::ALL.iter().zip(&schema) {
+        let (num, kind) = v.split_once(':').unwrap();
+        assert_eq!(id.name(), snake(camel));
+        assert_eq!((*id as u8).to_string(), num);
+        assert_eq!(id.kind().name(), kind);
+        assert_eq!(id.is_float(), id.kind() == ParamKind::F32);
+        assert_eq!(ParamId::from_name(id.name()), Some(*id));
+        assert!(!id.description().is_empty());
+    }
+    assert_eq!(ParamId::from_name("TickRateHz"), None);
+    assert_eq!(ParamId::from_name(""), None);
+}
+
+/// The raw wire values at each bound and the nearest ones outside.
+fn bounds(id: ParamId) -> ([u32; 2], [Option<u32>; 2]) {
+    let r = id.range();
+    match id.kind() {
+        ParamKind::U32 => {
+            let (lo, hi) = (r.min as u32, r.max as u32);
+            assert_eq!((lo as f64, hi as f64), (r.min, r.max), "integer bounds");
+            assert!(!r.min_exclusive);
+            ([lo, hi], [lo.checked_sub(1), hi.checked_add(1)])
+        }
+        ParamKind::F32 => {
+            let (lo, hi) = (r.min as f32, r.max as f32);
+            let lo_in = if r.min_exclusive { lo.next_up() } else { lo };
+            let lo_out = if r.min_exclusive { lo } else { lo.next_down() };
+            (
+                [lo_in.to_bits(), hi.to_bits()],
+                [Some(lo_out.to_bits()), Some(hi.next_up().to_bits())],
+            )
+        }
+    }
+}
+
+#[test]
+fn ranges_accept_their_bounds_and_nothing_just_outside() {
+    for id in ParamId::ALL {
+        let (inside, outside) = bounds(id);
+        for raw in inside {
+            assert!(id.accepts(raw), "{} accepts raw {raw:#x}", id.name());
+        }
+        for raw in outside.into_iter().flatten() {
+            assert!(!id.accepts(raw), "{} refuses raw {raw:#x}", id.name());
+        }
+        if id.kind() == ParamKind::F32 {
+            for bad in [f32::NAN, f32::INFINITY, f32::NEG_INFINITY] {
+                assert!(!id.accepts(bad.to_bits()), "{} refuses {bad}", id.name());
+            }
+        }
+    }
+    // Every failsafe mode value is accepted, and only those.
+    for v in 0..10u32 {
+        assert_eq!(
+            ParamId::FailsafeMode.accepts(v),
+            FailsafeMode::from_u32(v).is_some()
+        );
+    }
+    // The limits the firmware documents.
+    assert!(ParamId::TickRateHz.accepts(5000) && !ParamId::TickRateHz.accepts(9));
+    assert!(!ParamId::DutyMax.accepts(0.0f32.to_bits()));
+    assert!(ParamId::TiltLimitRad.accepts(0.05f32.to_bits()));
+    assert!(!ParamId::TiltLimitRad.range().contains(f64::NAN));
+}
+
+#[test]
+fn frame_lengths_are_the_codecs() {
+    let consts = [
+        (type_id::HELLO, HELLO_FRAME_LEN),
+        (type_id::HELLO_ACK, HELLO_ACK_FRAME_LEN),
+        (type_id::SENSOR, SENSOR_FRAME_LEN),
+        (type_id::COMMAND, COMMAND_FRAME_LEN),
+        (type_id::PARAM_GET, PARAM_GET_FRAME_LEN),
+        (type_id::PARAM_SET, PARAM_SET_FRAME_LEN),
+        (type_id::PARAM_VALUE, PARAM_VALUE_FRAME_LEN),
+        (type_id::FAULT, FAULT_FRAME_LEN),
+        (type_id::HEARTBEAT, HEARTBEAT_FRAME_LEN),
+    ];
+    assert_eq!(consts.len(), MESSAGE_TYPES.len());
+    for ((id, len), &(name, tid)) in consts.iter().zip(&MESSAGE_TYPES) {
+        assert_eq!(*id, tid);
+        assert_eq!(frame_len_of(*id), Some(*len));
+        assert_eq!(message_type_name(*id), Some(name));
+        assert_eq!(message_type_id(name), Some(*id));
+    }
+    assert_eq!((SENSOR_FRAME_LEN, COMMAND_FRAME_LEN), (56, 15));
+    assert_eq!(SENSOR_FRAME_LEN, MAX_FRAME_LEN);
+    assert_eq!(frame_len_of(0x7F), None);
+    assert_eq!(message_type_name(0x7F), None);
+    assert_eq!(message_type_id("Sensor"), None);
+    // Every encoded frame has its type's length, whatever its bytes.
+    let mut r = Rng(11);
+    for _ in 0..2000 {
+        let m = random_message(&mut r);
+        let n = common::encode(&m, r.u8()).len();
+        assert_eq!(Some(n), frame_len_of(m.type_id()), "{m:?}");
+    }
+}
+
+#[test]
+fn can_base_rule() {
+    assert_eq!(CAN_BASE_MAX, 0x7F0);
+    assert_eq!(check_can_base(CAN_BASE_MAX), Ok(()));
+    assert_eq!(check_can_base(0), Ok(()));
+    assert_eq!(
+        check_can_base(CAN_BASE_MAX + CAN_IDS_PER_NODE),
+        Err(Error::BadCanId)
+    );
+    assert_eq!(check_can_base(DEFAULT_CAN_BASE + 8), Err(Error::BadCanId));
+    assert_eq!(DEFAULT_CAN_BASE % CAN_IDS_PER_NODE, 0);
+}
