@@ -147,7 +147,11 @@ class CanDecoder:
         """Push one received frame; a message when one is complete."""
     @property
     def rejected(self) -> int:
-        """Frames rejected so far."""
+        """Frames rejected so far (foreign ids, wrong lengths, bad CRCs, forbidden values,
+        unpaired hello-ack parts, illegal frames)."""
+    def stats(self) -> dict[str, int]:
+        """``frames``, ``messages``, ``foreign_id``, ``bad_length``, ``bad_crc``, ``bad_value``,
+        ``unsupported``, ``unpaired_ack``, ``incomplete_dropped``, ``illegal_frames``."""
 
 @final
 class VirtualRobot:

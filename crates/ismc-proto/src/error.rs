@@ -33,6 +33,8 @@ pub enum Error {
     BadCanId,
     /// The message has no layout on the requested link (e.g. `Hello` on classic CAN).
     Unsupported,
+    /// The second frame of a two-frame CAN message (HelloAck part B) arrived without the first.
+    MissingPart,
 }
 
 impl Error {
@@ -51,6 +53,7 @@ impl Error {
             Error::NonceMismatch => "handshake nonce not echoed",
             Error::BadCanId => "CAN id outside this node's id map",
             Error::Unsupported => "message has no layout on this link",
+            Error::MissingPart => "second part of a two-frame message without its first part",
         }
     }
 }

@@ -7,8 +7,8 @@
 //! * serial framing: `COBS(payload ++ link seq u8 ++ CRC-32C LE) ++ 0x00` ([`encode_frame`])
 //!   and a streaming, self-resynchronising [`FrameDecoder`] with counters;
 //! * CAN: a per-node 11-bit id map, single-frame messages ([`can_encode`], [`can_decode`]), the
-//!   7-part classic split of [`Sensor`] and its [`CanSensorAssembler`], and a one-frame CAN FD
-//!   sensor layout ([`can_encode_sensor_fd`]);
+//!   7-part classic split of [`Sensor`] and its [`CanSensorAssembler`], a one-frame CAN FD
+//!   sensor layout ([`can_encode_sensor_fd`]), and a node's whole receive side, [`CanReceiver`];
 //! * a handshake: [`Hello`] / [`HelloAck`] carry [`PROTOCOL_VERSION`], [`SCHEMA_HASH`] and a
 //!   nonce; both sides refuse a peer whose version or schema differs;
 //! * the protocol's facts in one home, for hosts to read instead of copying: parameter names,
@@ -47,12 +47,14 @@
 #![warn(missing_docs)]
 
 mod can;
+mod can_rx;
 mod error;
 mod facts;
 mod frame;
 mod msg;
 
 pub use can::*;
+pub use can_rx::*;
 pub use error::Error;
 pub use facts::*;
 pub use frame::*;

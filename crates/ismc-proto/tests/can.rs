@@ -1,4 +1,5 @@
-//! CAN: reassembly, mixed-tick rejection, corrupted parts, random-drop fuzz.
+//! CAN: reassembly, mixed-tick rejection, corrupted parts, random-drop fuzz, and the whole
+//! receive side of a node (`CanReceiver`).
 
 mod common;
 
@@ -220,4 +221,164 @@ fn random_drop_fuzz_never_yields_a_wrong_sensor() {
         clean_ok * 100 >= clean_sets * 99,
         "undamaged sets must be reassembled (only a stale set whose stamp came round again may cost one)"
     );
+}
+
+// ------------------------------------------------------------------ CanReceiver
+
+fn push_rx(rx: &mut CanReceiver, frames: &[CanFrame]) -> Vec<Result<Message, Error>> {
+    frames.iter().filter_map(|f| rx.push(f)).collect()
+}
+
+fn all_frames(m: &Message, fd: bool) -> Vec<CanFrame> {
+    match m {
+        Message::Sensor(s) if fd => vec![can_encode_sensor_fd(s, BASE).unwrap()],
+        Message::Sensor(s) => can_encode_sensor(s, BASE).unwrap().to_vec(),
+        Message::Hello(h) => vec![can_encode_hello(h, BASE).unwrap()],
+        Message::HelloAck(a) => can_encode_hello_ack(a, BASE).unwrap().to_vec(),
+        m => vec![can_encode(m, BASE).unwrap()],
+    }
+}
+
+#[test]
+fn receiver_yields_every_message_type() {
+    let mut r = Rng(21);
+    let mut rx = CanReceiver::new(BASE).unwrap();
+    assert_eq!(rx.base(), BASE);
+    let mut sent = 0;
+    for i in 0..2000 {
+        let mut m = common::random_message(&mut r);
+        if let Message::Hello(h) = &mut m {
+            h.host_nonce &= 0xFFFF; // on CAN the host picks 16-bit nonces
+        }
+        let fd = i % 3 == 0;
+        let got = push_rx(&mut rx, &all_frames(&m, fd));
+        assert_eq!(got, vec![Ok(m)], "{m:?}");
+        sent += 1;
+    }
+    let s = rx.stats();
+    assert_eq!(s.messages, sent);
+    assert_eq!(s.rejected(), 0);
+    assert_eq!(s.incomplete_dropped, 0);
+}
+
+#[test]
+fn receiver_pairs_the_two_part_hello_ack() {
+    let ack = |nonce| HelloAck::answer(&Hello::new(nonce), 1000, caps::LOCKSTEP);
+    let [a1, b1] = can_encode_hello_ack(&ack(1), BASE).unwrap();
+    let [a2, b2] = can_encode_hello_ack(&ack(2), BASE).unwrap();
+    let hb = can_encode(
+        &Message::Heartbeat(Heartbeat {
+            tick: 1,
+            uptime_ms: 1,
+        }),
+        BASE,
+    )
+    .unwrap();
+    let mut rx = CanReceiver::new(BASE).unwrap();
+    // Part A alone: kept, nothing yet.
+    assert_eq!(rx.push(&a1), None);
+    // Other frames in between do not break the pair.
+    assert!(matches!(rx.push(&hb), Some(Ok(Message::Heartbeat(_)))));
+    assert_eq!(rx.push(&b1), Some(Ok(Message::HelloAck(ack(1)))));
+    // The pair was consumed: a repeated part B has no part A.
+    assert_eq!(rx.push(&b1), Some(Err(Error::MissingPart)));
+    assert_eq!(rx.stats().unpaired_ack, 1);
+    // A newer part A replaces an older one. The parts of acks 1 and 2 differ only in part B
+    // (the nonce), so pair a part A of another tick rate to see which A is used.
+    let slow = HelloAck {
+        tick_rate_hz: 200,
+        ..ack(2)
+    };
+    let [a_slow, _] = can_encode_hello_ack(&slow, BASE).unwrap();
+    assert_eq!(rx.push(&a2), None);
+    assert_eq!(rx.push(&a_slow), None);
+    assert_eq!(rx.push(&b2), Some(Ok(Message::HelloAck(slow))));
+    // Part B without any part A since start.
+    let mut rx = CanReceiver::new(BASE).unwrap();
+    assert_eq!(rx.push(&b2), Some(Err(Error::MissingPart)));
+    // A part A dropped by reset is not paired.
+    assert_eq!(rx.push(&a2), None);
+    rx.reset();
+    assert_eq!(rx.push(&b2), Some(Err(Error::MissingPart)));
+    assert_eq!(rx.stats().unpaired_ack, 2);
+    assert_eq!(rx.stats().rejected(), 2);
+    // A short part A is rejected at once.
+    let short = CanFrame::classic(a2.id, &a2.data()[..6]).unwrap();
+    assert_eq!(rx.push(&short), Some(Err(Error::BadLength)));
+    assert_eq!(rx.push(&b2), Some(Err(Error::MissingPart)));
+}
+
+#[test]
+fn receiver_rejects_foreign_and_reserved_ids() {
+    let mut rx = CanReceiver::new(BASE).unwrap();
+    let hb = Message::Heartbeat(Heartbeat {
+        tick: 3,
+        uptime_ms: 4,
+    });
+    // The same heartbeat from the neighbouring nodes, and frames at the reserved id.
+    for base in [BASE - 0x10, BASE + 0x10] {
+        let f = can_encode(&hb, base).unwrap();
+        assert_eq!(rx.push(&f), Some(Err(Error::BadCanId)));
+    }
+    for id in [0, BASE - 1, BASE + 0xF, 0x7FF] {
+        let f = CanFrame::classic(id, &[0; 8]).unwrap();
+        assert_eq!(rx.push(&f), Some(Err(Error::BadCanId)), "id {id:#x}");
+    }
+    assert_eq!(rx.stats().foreign_id, 6);
+    // FD frames where only the sensor has an FD layout.
+    for off in [CAN_OFF_COMMAND, CAN_OFF_SENSOR + 2, CAN_OFF_HELLO] {
+        let f = CanFrame::fd(BASE + off, &[0; 8]).unwrap();
+        assert_eq!(
+            rx.push(&f),
+            Some(Err(Error::Unsupported)),
+            "offset {off:#x}"
+        );
+    }
+    // Wrong lengths, bad CRC-8, unknown parameter op.
+    let f = CanFrame::classic(BASE + CAN_OFF_HEARTBEAT, &[0; 7]).unwrap();
+    assert_eq!(rx.push(&f), Some(Err(Error::BadLength)));
+    let mut cmd = can_encode(&Message::Command(random_command(&mut Rng(5))), BASE).unwrap();
+    cmd.data[7] ^= 1;
+    assert_eq!(rx.push(&cmd), Some(Err(Error::BadCrc)));
+    let op = CanFrame::classic(BASE + CAN_OFF_PARAM_REQ, &[7, 1]).unwrap();
+    assert_eq!(rx.push(&op), Some(Err(Error::BadValue)));
+    let s = rx.stats();
+    assert_eq!(
+        (s.unsupported, s.bad_length, s.bad_crc, s.bad_value),
+        (3, 1, 1, 1)
+    );
+    assert_eq!(s.frames, 12);
+    assert_eq!(s.rejected(), 12);
+    assert_eq!(s.messages, 0);
+    // Still works afterwards.
+    let f = can_encode(&hb, BASE).unwrap();
+    assert_eq!(rx.push(&f), Some(Ok(hb)));
+}
+
+#[test]
+fn receiver_never_mixes_interleaved_sensor_parts_of_different_ticks() {
+    let mut r = Rng(22);
+    let a = sensor_with_tick(&mut r, 500);
+    let b = sensor_with_tick(&mut r, 501);
+    let pa = can_encode_sensor(&a, BASE).unwrap();
+    let pb = can_encode_sensor(&b, BASE).unwrap();
+    let mut rx = CanReceiver::new(BASE).unwrap();
+    let interleaved: Vec<CanFrame> = pa.iter().zip(&pb).flat_map(|(x, y)| [*x, *y]).collect();
+    assert_eq!(push_rx(&mut rx, &interleaved), vec![]);
+    // Every stamp change dropped the unfinished set.
+    assert_eq!(rx.stats().incomplete_dropped, 13);
+    assert_eq!(rx.stats().rejected(), 0);
+    // A clean set, its parts in any order, completes.
+    let mut shuffled = pb;
+    shuffled.reverse();
+    assert_eq!(push_rx(&mut rx, &shuffled), vec![Ok(Message::Sensor(b))]);
+    // Ticks 256 apart share a stamp: the CRC-16 refuses the mixture.
+    let c = sensor_with_tick(&mut r, 500 + 256);
+    let pc = can_encode_sensor(&c, BASE).unwrap();
+    let mixed: Vec<CanFrame> = pa[..3].iter().chain(&pc[3..]).copied().collect();
+    assert_eq!(push_rx(&mut rx, &mixed), vec![Err(Error::BadCrc)]);
+    assert_eq!(rx.stats().bad_crc, 1);
+    // The FD layout of the same sensor passes straight through.
+    let fd = can_encode_sensor_fd(&a, BASE).unwrap();
+    assert_eq!(rx.push(&fd), Some(Ok(Message::Sensor(a))));
 }

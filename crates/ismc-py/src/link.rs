@@ -3,10 +3,9 @@
 
 use ismc_core::{BalanceLoop, GyroCalibrator, SensorSample};
 use ismc_proto::{
-    can_decode, can_decode_sensor_fd, can_encode, can_encode_sensor, can_encode_sensor_fd,
-    encode_frame as proto_encode_frame, CanFrame, CanSensorAssembler, Command, FailsafeMode, Fault,
-    FaultCode, Heartbeat, Hello, HelloAck, Message, ParamGet, ParamSet, ParamStatus, ParamValue,
-    Sensor, CAN_OFF_SENSOR, MAX_FRAME_LEN,
+    can_encode, can_encode_sensor, can_encode_sensor_fd, encode_frame as proto_encode_frame,
+    CanFrame, CanReceiver, Command, FailsafeMode, Fault, FaultCode, Heartbeat, Hello, HelloAck,
+    Message, ParamGet, ParamSet, ParamStatus, ParamValue, Sensor, MAX_FRAME_LEN,
 };
 use ismc_sim::{Scenario, ScenarioError};
 use ismc_vrobot::{VirtualRobot as Robot, VirtualRobotError, VirtualRobotOptions};
@@ -16,6 +15,9 @@ use pyo3::prelude::*;
 use pyo3::types::{PyBytes, PyDict};
 
 use crate::to_py;
+
+// The `0x100` defaults in the signatures below (pyo3 needs literals to show them).
+const _: () = assert!(ismc_proto::DEFAULT_CAN_BASE == 0x100);
 
 fn proto_err(what: &str, e: ismc_proto::Error) -> PyErr {
     PyValueError::new_err(format!("{what}: {}", e.as_str()))
@@ -290,67 +292,18 @@ pub fn can_encode_message(
     Ok(frames.iter().map(to_py_frame).collect())
 }
 
-/// CAN receiver for one node: reassembles split sensors and two-part hello acks.
+/// CAN receiver for one node (`ismc_proto::CanReceiver`): reassembles split sensors and
+/// two-part hello acks.
 #[pyclass(module = "twmr._core")]
 pub struct CanDecoder {
-    base: u16,
-    sensors: CanSensorAssembler,
-    ack_first: Option<CanFrame>,
-    rejected: u32,
+    inner: CanReceiver,
+    /// Frames that are not legal 11-bit CAN frames at all (so never reach `inner`).
+    illegal: u32,
 }
 
 impl CanDecoder {
     fn push_frame(&mut self, f: &CanFrame) -> Option<Message> {
-        let off = f.id.wrapping_sub(self.base);
-        if f.fd && off == CAN_OFF_SENSOR {
-            return match can_decode_sensor_fd(f, self.base) {
-                Ok(s) => Some(Message::Sensor(s)),
-                Err(_) => {
-                    self.rejected += 1;
-                    None
-                }
-            };
-        }
-        if (CAN_OFF_SENSOR..CAN_OFF_SENSOR + 7).contains(&off) {
-            return match self.sensors.push(f) {
-                Some(Ok(s)) => Some(Message::Sensor(s)),
-                Some(Err(_)) => {
-                    self.rejected += 1;
-                    None
-                }
-                None => None,
-            };
-        }
-        if off == ismc_proto::CAN_OFF_HELLO_ACK_A {
-            self.ack_first = Some(*f);
-            return None;
-        }
-        if off == ismc_proto::CAN_OFF_HELLO_ACK_B {
-            let first = self.ack_first.take()?;
-            return match ismc_proto::can_decode_hello_ack(&first, f, self.base) {
-                Ok(a) => Some(Message::HelloAck(a)),
-                Err(_) => {
-                    self.rejected += 1;
-                    None
-                }
-            };
-        }
-        if off == ismc_proto::CAN_OFF_HELLO {
-            return match ismc_proto::can_decode_hello(f, self.base) {
-                Ok(h) => Some(Message::Hello(h)),
-                Err(_) => {
-                    self.rejected += 1;
-                    None
-                }
-            };
-        }
-        match can_decode(f, self.base) {
-            Ok(m) => Some(m),
-            Err(_) => {
-                self.rejected += 1;
-                None
-            }
-        }
+        self.inner.push(f)?.ok()
     }
 }
 
@@ -360,10 +313,8 @@ impl CanDecoder {
     #[pyo3(signature = (base_id = 0x100))]
     fn new(base_id: u16) -> PyResult<Self> {
         Ok(Self {
-            base: base_id,
-            sensors: CanSensorAssembler::new(base_id).map_err(|e| proto_err("CAN base id", e))?,
-            ack_first: None,
-            rejected: 0,
+            inner: CanReceiver::new(base_id).map_err(|e| proto_err("CAN base id", e))?,
+            illegal: 0,
         })
     }
 
@@ -376,12 +327,9 @@ impl CanDecoder {
         data: Vec<u8>,
         fd: bool,
     ) -> PyResult<Option<Bound<'py, PyDict>>> {
-        let f = match from_py_frame(&(arbitration_id, data, fd)) {
-            Ok(f) => f,
-            Err(_) => {
-                self.rejected += 1;
-                return Ok(None);
-            }
+        let Ok(f) = from_py_frame(&(arbitration_id, data, fd)) else {
+            self.illegal = self.illegal.wrapping_add(1);
+            return Ok(None);
         };
         match self.push_frame(&f) {
             Some(m) => Ok(Some(msg_to_dict(py, &m)?)),
@@ -389,10 +337,29 @@ impl CanDecoder {
         }
     }
 
-    /// Frames rejected (bad CRC, wrong length, mixed ticks, foreign ids).
+    /// Frames rejected (foreign ids, wrong lengths, bad CRCs, forbidden values, unpaired
+    /// hello-ack parts, illegal frames).
     #[getter]
     fn rejected(&self) -> u32 {
-        self.rejected + self.sensors.stats().crc_errors + self.sensors.stats().bad_frames
+        self.inner.stats().rejected().wrapping_add(self.illegal)
+    }
+
+    /// Counters: frames, messages, foreign_id, bad_length, bad_crc, bad_value, unsupported,
+    /// unpaired_ack, incomplete_dropped, illegal_frames.
+    fn stats<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let s = self.inner.stats();
+        let d = PyDict::new(py);
+        d.set_item("frames", s.frames)?;
+        d.set_item("messages", s.messages)?;
+        d.set_item("foreign_id", s.foreign_id)?;
+        d.set_item("bad_length", s.bad_length)?;
+        d.set_item("bad_crc", s.bad_crc)?;
+        d.set_item("bad_value", s.bad_value)?;
+        d.set_item("unsupported", s.unsupported)?;
+        d.set_item("unpaired_ack", s.unpaired_ack)?;
+        d.set_item("incomplete_dropped", s.incomplete_dropped)?;
+        d.set_item("illegal_frames", self.illegal)?;
+        Ok(d)
     }
 }
 
