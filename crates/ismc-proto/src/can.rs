@@ -14,6 +14,9 @@
 //! | 0xA | host -> MCU | [`ParamGet`](crate::ParamGet) (op 0) / [`ParamSet`](crate::ParamSet) (op 1) | 2 / 6 |
 //! | 0xB | MCU -> host | [`ParamValue`](crate::ParamValue) | 6 |
 //! | 0xC..=0xF | | reserved (handshake) | |
+//!
+//! [`can_encode_message`] encodes any message with its layout; [`CanReceiver`](crate::CanReceiver)
+//! is a node's whole receive side.
 
 use crate::msg::type_id;
 use crate::{Error, Message, Sensor};
@@ -384,6 +387,47 @@ impl CanSensorAssembler {
         };
         *c = c.wrapping_add(1);
     }
+}
+
+/// The CAN frames of one message, in sending order (at most [`CAN_SENSOR_PARTS`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct CanFrames {
+    frames: [CanFrame; CAN_SENSOR_PARTS],
+    len: usize,
+}
+
+impl CanFrames {
+    fn of(fs: &[CanFrame]) -> CanFrames {
+        let mut out = CanFrames {
+            frames: [CanFrame {
+                id: 0,
+                len: 0,
+                fd: false,
+                data: [0; 64],
+            }; CAN_SENSOR_PARTS],
+            len: fs.len().min(CAN_SENSOR_PARTS),
+        };
+        out.frames[..out.len].copy_from_slice(&fs[..out.len]);
+        out
+    }
+
+    /// The frames.
+    pub fn as_slice(&self) -> &[CanFrame] {
+        &self.frames[..self.len]
+    }
+}
+
+/// Encodes any message for node `base` with the layout its type has on CAN: a [`Sensor`] as 7
+/// classic parts (or one FD frame when `fd`), a [`Hello`](crate::Hello) as one frame, a
+/// [`HelloAck`](crate::HelloAck) as its two frames, everything else as [`can_encode`] does.
+pub fn can_encode_message(msg: &Message, base: u16, fd: bool) -> Result<CanFrames, Error> {
+    Ok(match msg {
+        Message::Sensor(s) if fd => CanFrames::of(&[can_encode_sensor_fd(s, base)?]),
+        Message::Sensor(s) => CanFrames::of(&can_encode_sensor(s, base)?),
+        Message::Hello(h) => CanFrames::of(&[can_encode_hello(h, base)?]),
+        Message::HelloAck(a) => CanFrames::of(&can_encode_hello_ack(a, base)?),
+        other => CanFrames::of(&[can_encode(other, base)?]),
+    })
 }
 
 /// Worst-case bits on the bus of one classic frame with an 11-bit id and `dlc` data bytes,

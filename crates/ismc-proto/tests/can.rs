@@ -230,13 +230,14 @@ fn push_rx(rx: &mut CanReceiver, frames: &[CanFrame]) -> Vec<Result<Message, Err
 }
 
 fn all_frames(m: &Message, fd: bool) -> Vec<CanFrame> {
-    match m {
-        Message::Sensor(s) if fd => vec![can_encode_sensor_fd(s, BASE).unwrap()],
-        Message::Sensor(s) => can_encode_sensor(s, BASE).unwrap().to_vec(),
-        Message::Hello(h) => vec![can_encode_hello(h, BASE).unwrap()],
-        Message::HelloAck(a) => can_encode_hello_ack(a, BASE).unwrap().to_vec(),
-        m => vec![can_encode(m, BASE).unwrap()],
-    }
+    let frames = can_encode_message(m, BASE, fd).unwrap().as_slice().to_vec();
+    let want = match m {
+        Message::Sensor(_) if !fd => CAN_SENSOR_PARTS,
+        Message::HelloAck(_) => 2,
+        _ => 1,
+    };
+    assert_eq!(frames.len(), want, "{m:?}");
+    frames
 }
 
 #[test]

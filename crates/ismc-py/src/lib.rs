@@ -10,7 +10,9 @@ use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
-mod link;
+mod host_loop;
+mod proto;
+mod vrobot;
 
 create_exception!(
     _core,
@@ -311,7 +313,9 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(discretize, m)?)?;
     m.add_function(wrap_pyfunction!(torque_to_duty, m)?)?;
     m.add("ConfigError", m.py().get_type::<ConfigError>())?;
-    link::register(m)?;
+    proto::register(m)?;
+    vrobot::register(m)?;
+    host_loop::register(m)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())
 }

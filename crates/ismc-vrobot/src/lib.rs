@@ -10,7 +10,10 @@
 #![warn(missing_docs)]
 
 use firmware_bridge::{Board, Firmware, FirmwareConfig, FirmwareError, ImuReading, MotorOutput};
-use ismc_proto::{caps, status, FailsafeMode};
+use ismc_proto::{
+    can_encode_message, caps, encode_frame, status, CanFrame, CanReceiver, FailsafeMode,
+    FrameDecoder, MAX_FRAME_LEN,
+};
 use ismc_sim::actuator::{DcMotorModel, WheelDrive};
 use ismc_sim::plant::{Plant, PlantInput};
 use ismc_sim::rng::Rng;
@@ -312,5 +315,57 @@ impl VirtualRobot {
     /// The firmware (read-only).
     pub fn firmware(&self) -> &Firmware<SimBoard> {
         &self.fw
+    }
+}
+
+/// The robot's CAN transceiver, modelled as a bridge between the bus and the firmware's serial
+/// frame endpoint: host frames are received with a [`CanReceiver`], handed to the firmware as
+/// serial frames, and the firmware's frames go back out with their CAN layouts.
+#[derive(Debug, Clone)]
+pub struct CanAdapter {
+    rx: CanReceiver,
+    from_fw: FrameDecoder,
+    fd: bool,
+    seq: u8,
+}
+
+impl CanAdapter {
+    /// An adapter for node `base_id`, sending the sensor as one CAN FD frame when `fd`; fails
+    /// for an illegal base id (see [`ismc_proto::check_can_base`]).
+    pub fn new(base_id: u16, fd: bool) -> Result<Self, ismc_proto::Error> {
+        Ok(Self {
+            rx: CanReceiver::new(base_id)?,
+            from_fw: FrameDecoder::new(),
+            fd,
+            seq: 0,
+        })
+    }
+
+    /// One MCU tick of `robot` over CAN: the host's frames `rx` in, the MCU's frames appended
+    /// to `tx`. Frames the receiver refuses are dropped (and counted in
+    /// [`CanAdapter::receiver`]).
+    pub fn tick(&mut self, robot: &mut VirtualRobot, rx: &[CanFrame], tx: &mut Vec<CanFrame>) {
+        let mut bytes = Vec::new();
+        for f in rx {
+            if let Some(Ok(m)) = self.rx.push(f) {
+                let mut buf = [0u8; MAX_FRAME_LEN];
+                if let Ok(n) = encode_frame(&m, self.seq, &mut buf) {
+                    self.seq = self.seq.wrapping_add(1);
+                    bytes.extend_from_slice(&buf[..n]);
+                }
+            }
+        }
+        let mut out = Vec::with_capacity(2 * MAX_FRAME_LEN);
+        robot.tick(&bytes, &mut out);
+        for (_, m) in self.from_fw.feed(&out).flatten() {
+            if let Ok(frames) = can_encode_message(&m, self.rx.base(), self.fd) {
+                tx.extend_from_slice(frames.as_slice());
+            }
+        }
+    }
+
+    /// The receive side, with its counters.
+    pub fn receiver(&self) -> &CanReceiver {
+        &self.rx
     }
 }

@@ -1,29 +1,27 @@
-//! Bindings for the robot link: the wire protocol of `ismc-proto` (messages as
-//! dicts), the virtual robot of `ismc-vrobot`, and the host-side balance loop.
+//! The wire protocol of `ismc-proto` for Python: messages as dicts, the serial frame codec,
+//! the CAN codec and receiver, and the protocol's constants.
 
-use ismc_core::{BalanceLoop, GyroCalibrator, SensorSample};
 use ismc_proto::{
-    can_encode, can_encode_sensor, can_encode_sensor_fd, encode_frame as proto_encode_frame,
-    CanFrame, CanReceiver, Command, FailsafeMode, Fault, FaultCode, Heartbeat, Hello, HelloAck,
-    Message, ParamGet, ParamSet, ParamStatus, ParamValue, Sensor, MAX_FRAME_LEN,
+    encode_frame as proto_encode_frame, CanFrame, CanReceiver, Command, Fault, FaultCode,
+    Heartbeat, Hello, HelloAck, Message, ParamGet, ParamSet, ParamStatus, ParamValue, Sensor,
+    MAX_FRAME_LEN,
 };
-use ismc_sim::{Scenario, ScenarioError};
-use ismc_vrobot::{VirtualRobot as Robot, VirtualRobotError, VirtualRobotOptions};
-use numpy::{IntoPyArray, PyArrayMethods};
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use pyo3::types::{PyBytes, PyDict};
 
-use crate::to_py;
-
 // The `0x100` defaults in the signatures below (pyo3 needs literals to show them).
 const _: () = assert!(ismc_proto::DEFAULT_CAN_BASE == 0x100);
 
-fn proto_err(what: &str, e: ismc_proto::Error) -> PyErr {
+pub(crate) fn proto_err(what: &str, e: ismc_proto::Error) -> PyErr {
     PyValueError::new_err(format!("{what}: {}", e.as_str()))
 }
 
-fn get<'py, T: FromPyObject<'py>>(d: &Bound<'py, PyDict>, key: &str, kind: &str) -> PyResult<T> {
+pub(crate) fn get<'py, T: FromPyObject<'py>>(
+    d: &Bound<'py, PyDict>,
+    key: &str,
+    kind: &str,
+) -> PyResult<T> {
     match d.get_item(key)? {
         Some(v) => v.extract().map_err(|_| {
             PyValueError::new_err(format!("{kind} message: field {key:?} has the wrong type"))
@@ -35,7 +33,7 @@ fn get<'py, T: FromPyObject<'py>>(d: &Bound<'py, PyDict>, key: &str, kind: &str)
 }
 
 /// A protocol message from its dict form (`{"type": "command", ...}`).
-fn dict_to_msg(d: &Bound<'_, PyDict>) -> PyResult<Message> {
+pub(crate) fn dict_to_msg(d: &Bound<'_, PyDict>) -> PyResult<Message> {
     let kind: String = get(d, "type", "a")?;
     let k = kind.as_str();
     Ok(match k {
@@ -120,7 +118,7 @@ fn dict_to_msg(d: &Bound<'_, PyDict>) -> PyResult<Message> {
 }
 
 /// The dict form of a protocol message.
-fn msg_to_dict<'py>(py: Python<'py>, m: &Message) -> PyResult<Bound<'py, PyDict>> {
+pub(crate) fn msg_to_dict<'py>(py: Python<'py>, m: &Message) -> PyResult<Bound<'py, PyDict>> {
     let d = PyDict::new(py);
     match m {
         Message::Hello(h) => {
@@ -247,13 +245,13 @@ impl FrameDecoder {
     }
 }
 
-type PyCanFrame = (u16, Vec<u8>, bool);
+pub(crate) type PyCanFrame = (u16, Vec<u8>, bool);
 
-fn to_py_frame(f: &CanFrame) -> PyCanFrame {
+pub(crate) fn to_py_frame(f: &CanFrame) -> PyCanFrame {
     (f.id, f.data().to_vec(), f.fd)
 }
 
-fn from_py_frame(f: &PyCanFrame) -> PyResult<CanFrame> {
+pub(crate) fn from_py_frame(f: &PyCanFrame) -> PyResult<CanFrame> {
     let built = if f.2 {
         CanFrame::fd(f.0, &f.1)
     } else {
@@ -269,16 +267,6 @@ fn from_py_frame(f: &PyCanFrame) -> PyResult<CanFrame> {
     })
 }
 
-fn can_frames(m: &Message, base: u16, fd: bool) -> Result<Vec<CanFrame>, ismc_proto::Error> {
-    Ok(match m {
-        Message::Sensor(s) if fd => vec![can_encode_sensor_fd(s, base)?],
-        Message::Sensor(s) => can_encode_sensor(s, base)?.to_vec(),
-        Message::Hello(h) => vec![ismc_proto::can_encode_hello(h, base)?],
-        Message::HelloAck(a) => ismc_proto::can_encode_hello_ack(a, base)?.to_vec(),
-        other => vec![can_encode(other, base)?],
-    })
-}
-
 /// Encode one message as CAN frames of node `base_id`: `[(id, data, is_fd), ...]`.
 #[pyfunction]
 #[pyo3(signature = (msg, base_id = 0x100, fd = false))]
@@ -288,8 +276,9 @@ pub fn can_encode_message(
     fd: bool,
 ) -> PyResult<Vec<PyCanFrame>> {
     let m = dict_to_msg(msg)?;
-    let frames = can_frames(&m, base_id, fd).map_err(|e| proto_err("CAN encode", e))?;
-    Ok(frames.iter().map(to_py_frame).collect())
+    let frames =
+        ismc_proto::can_encode_message(&m, base_id, fd).map_err(|e| proto_err("CAN encode", e))?;
+    Ok(frames.as_slice().iter().map(to_py_frame).collect())
 }
 
 /// CAN receiver for one node (`ismc_proto::CanReceiver`): reassembles split sensors and
@@ -363,267 +352,12 @@ impl CanDecoder {
     }
 }
 
-fn vr_err(e: VirtualRobotError) -> PyErr {
-    match e {
-        VirtualRobotError::Scenario(s) => to_py(s),
-        VirtualRobotError::Firmware(f) => to_py(ScenarioError {
-            key: "firmware".into(),
-            message: format!("configuration refused: {f:?}"),
-        }),
-    }
-}
-
-/// The virtual robot: firmware-bridge on simulated peripherals over the SIL plant.
-#[pyclass(module = "twmr._core", unsendable)]
-pub struct VirtualRobot {
-    inner: Robot,
-    can_base: u16,
-    can_fd: bool,
-    can_rx: CanDecoder,
-    serial_rx: ismc_proto::FrameDecoder,
-    seq: u8,
-}
-
-#[pymethods]
-impl VirtualRobot {
-    #[new]
-    #[pyo3(signature = (scenario_json, failsafe = "balance", watchdog_ticks = 50, hold_until_armed = true, can_base_id = 0x100, can_fd = false, lockstep = true))]
-    #[allow(clippy::too_many_arguments)]
-    fn new(
-        scenario_json: &str,
-        failsafe: &str,
-        watchdog_ticks: u32,
-        hold_until_armed: bool,
-        can_base_id: u16,
-        can_fd: bool,
-        lockstep: bool,
-    ) -> PyResult<Self> {
-        let sc = Scenario::from_json(scenario_json).map_err(to_py)?;
-        let failsafe = match failsafe {
-            "coast" => FailsafeMode::Coast,
-            "brake" => FailsafeMode::Brake,
-            "balance" => FailsafeMode::Balance,
-            other => {
-                return Err(PyValueError::new_err(format!(
-                    "failsafe {other:?}: allowed are \"coast\", \"brake\", \"balance\""
-                )))
-            }
-        };
-        let opts = VirtualRobotOptions {
-            failsafe,
-            watchdog_ticks,
-            hold_until_armed,
-            lockstep,
-        };
-        Ok(Self {
-            inner: Robot::new(&sc, opts).map_err(vr_err)?,
-            can_base: can_base_id,
-            can_fd,
-            can_rx: CanDecoder::new(can_base_id)?,
-            serial_rx: ismc_proto::FrameDecoder::new(),
-            seq: 0,
-        })
-    }
-
-    /// One MCU tick over the serial protocol: host bytes in, MCU bytes out.
-    fn tick<'py>(&mut self, py: Python<'py>, rx: &[u8]) -> Bound<'py, PyBytes> {
-        let mut tx = Vec::with_capacity(2 * MAX_FRAME_LEN);
-        self.inner.tick(rx, &mut tx);
-        PyBytes::new(py, &tx)
-    }
-
-    /// One MCU tick over CAN: host frames in, MCU frames out (`(id, data, is_fd)`).
-    /// The CAN transceiver is modelled as a bridge to the firmware's frame endpoint.
-    fn tick_can(&mut self, rx: Vec<PyCanFrame>) -> PyResult<Vec<PyCanFrame>> {
-        let mut bytes = Vec::new();
-        for f in &rx {
-            let Ok(frame) = from_py_frame(f) else {
-                continue;
-            };
-            if let Some(m) = self.can_rx.push_frame(&frame) {
-                let mut buf = [0u8; MAX_FRAME_LEN];
-                if let Ok(n) = proto_encode_frame(&m, self.seq, &mut buf) {
-                    self.seq = self.seq.wrapping_add(1);
-                    bytes.extend_from_slice(&buf[..n]);
-                }
-            }
-        }
-        let mut tx = Vec::with_capacity(2 * MAX_FRAME_LEN);
-        self.inner.tick(&bytes, &mut tx);
-        let mut out = Vec::new();
-        for &b in &tx {
-            if let Some(Ok((_, m))) = self.serial_rx.push(b) {
-                if let Ok(frames) = can_frames(&m, self.can_base, self.can_fd) {
-                    out.extend(frames.iter().map(to_py_frame));
-                }
-            }
-        }
-        Ok(out)
-    }
-
-    /// Control period [s].
-    #[getter]
-    fn period_s(&self) -> f64 {
-        self.inner.period_s()
-    }
-
-    /// Ticks run so far.
-    #[getter]
-    fn ticks(&self) -> u64 {
-        self.inner.ticks()
-    }
-
-    /// Tick at which the robot was first armed and released.
-    #[getter]
-    fn released_at(&self) -> Option<u64> {
-        self.inner.released_at()
-    }
-
-    /// Tick at which the body hit the ground.
-    #[getter]
-    fn fallen_at(&self) -> Option<u64> {
-        self.inner.fallen_at()
-    }
-
-    /// Firmware status bits now.
-    #[getter]
-    fn status(&self) -> u16 {
-        self.inner.firmware().status()
-    }
-
-    /// Latched fault bits now.
-    #[getter]
-    fn faults(&self) -> u16 {
-        self.inner.firmware().faults()
-    }
-
-    /// Ground truth so far: tick, time_s, states (n, 4), duty (n, 2), status, faults.
-    fn truth<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
-        let t = self.inner.truth();
-        let n = t.tick.len();
-        let d = PyDict::new(py);
-        d.set_item("tick", t.tick.clone().into_pyarray(py))?;
-        d.set_item("time_s", t.time_s.clone().into_pyarray(py))?;
-        d.set_item(
-            "states",
-            t.states
-                .clone()
-                .into_flattened()
-                .into_pyarray(py)
-                .reshape([n, 4])?,
-        )?;
-        d.set_item(
-            "duty",
-            t.duty
-                .clone()
-                .into_flattened()
-                .into_pyarray(py)
-                .reshape([n, 2])?,
-        )?;
-        d.set_item("status", t.status.clone().into_pyarray(py))?;
-        d.set_item("faults", t.faults.clone().into_pyarray(py))?;
-        d.set_item("released_at", self.inner.released_at())?;
-        d.set_item("fallen_at", self.inner.fallen_at())?;
-        Ok(d)
-    }
-
-    /// Status/fault changes: `[{"tick", "status", "faults"}, ...]`.
-    fn events<'py>(&self, py: Python<'py>) -> PyResult<Vec<Bound<'py, PyDict>>> {
-        self.inner
-            .events()
-            .iter()
-            .map(|e| {
-                let d = PyDict::new(py);
-                d.set_item("tick", e.tick)?;
-                d.set_item("status", e.status)?;
-                d.set_item("faults", e.faults)?;
-                Ok(d)
-            })
-            .collect()
-    }
-}
-
-/// The host side of the balance loop: estimator, reference, controller, duty
-/// mapping and safety from the core, fed with the MCU's sensor messages.
-#[pyclass(module = "twmr._core")]
-pub struct HostLoop {
-    inner: BalanceLoop,
-    calibrator: GyroCalibrator,
-    gyro_sign: f64,
-}
-
-#[pymethods]
-impl HostLoop {
-    #[new]
-    fn new(scenario_json: &str) -> PyResult<Self> {
-        let sc = Scenario::from_json(scenario_json).map_err(to_py)?;
-        let inner = BalanceLoop::new(&sc.loop_config())
-            .map_err(|e| to_py(ismc_sim::config::map_core("controller", e)))?;
-        Ok(Self {
-            inner,
-            calibrator: GyroCalibrator::default(),
-            gyro_sign: sc.estimator.gyro_sign,
-        })
-    }
-
-    /// Add one still gyro sample (the pitch channel, rad/s) to the start-up calibration.
-    fn calibrate(&mut self, gyro_pitch_rad_s: f64) {
-        self.calibrator.add(self.gyro_sign * gyro_pitch_rad_s);
-    }
-
-    /// Use the calibrated gyro bias; returns it [rad/s] (None without samples).
-    fn finish_calibration(&mut self) -> Option<f64> {
-        let b = self.calibrator.bias()?;
-        self.inner.estimator_mut().set_gyro_bias(b);
-        Some(b)
-    }
-
-    /// Start again (new sliding integral, estimator origin).
-    fn reset(&mut self) {
-        self.inner.reset();
-    }
-
-    /// One tick at time `t_s` [s] from a sensor message dict; returns
-    /// `(duty_left, duty_right, u, u0, u1, sigma, faults, estimate)`.
-    #[allow(clippy::type_complexity)]
-    fn step(
-        &mut self,
-        t_s: f64,
-        sensor: &Bound<'_, PyDict>,
-    ) -> PyResult<(f64, f64, f64, f64, f64, f64, u16, (f64, f64, f64, f64))> {
-        let enc: [i32; 2] = get(sensor, "encoders", "sensor")?;
-        let gyro: [f32; 3] = get(sensor, "gyro", "sensor")?;
-        let accel: [f32; 3] = get(sensor, "accel", "sensor")?;
-        let battery_mv: u16 = get(sensor, "battery_mv", "sensor")?;
-        let s = SensorSample {
-            encoder_counts: enc,
-            gyro_rad_s: gyro.map(f64::from),
-            accel_mps2: accel.map(f64::from),
-            battery_v: f64::from(battery_mv) / 1000.0,
-        };
-        let o = self.inner.step_measured(t_s, &s);
-        let e = o.estimate;
-        Ok((
-            o.duty[0],
-            o.duty[1],
-            o.control.u,
-            o.control.u0,
-            o.control.u1,
-            o.control.sigma,
-            o.faults,
-            (e[0], e[1], e[2], e[3]),
-        ))
-    }
-}
-
-/// Add the link classes and functions to the module.
+/// Add the protocol functions, classes and constants to the module.
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(encode_frame, m)?)?;
     m.add_function(wrap_pyfunction!(can_encode_message, m)?)?;
     m.add_class::<FrameDecoder>()?;
     m.add_class::<CanDecoder>()?;
-    m.add_class::<VirtualRobot>()?;
-    m.add_class::<HostLoop>()?;
     m.add("PROTOCOL_VERSION", ismc_proto::PROTOCOL_VERSION)?;
     m.add("SCHEMA_HASH", ismc_proto::SCHEMA_HASH)?;
     Ok(())
