@@ -26,6 +26,34 @@ pub enum FirmwareError {
     ImuErrorLimit,
 }
 
+/// A sentence naming what was wrong and what is allowed.
+impl core::fmt::Display for FirmwareError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self {
+            FirmwareError::Param(id) => {
+                let unit = id.unit();
+                let sep = if unit.is_empty() { "" } else { " " };
+                write!(
+                    f,
+                    "initial {} out of range: allowed {}{sep}{unit}",
+                    id.name(),
+                    id.range()
+                )
+            }
+            FirmwareError::Model(field) => {
+                write!(f, "model parameter {field} must be a finite number > 0")
+            }
+            FirmwareError::Controller(e) => write!(f, "fallback controller refused: {e}"),
+            FirmwareError::ImuErrorLimit => f.write_str(
+                "imu_error_limit must be at least 1 (consecutive failed IMU reads that latch \
+                 ImuReadError)",
+            ),
+        }
+    }
+}
+
+impl core::error::Error for FirmwareError {}
+
 /// The coarse state, for display (the exact bits are in [`Firmware::status`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum State {

@@ -34,6 +34,22 @@ pub enum MotorError<P, D> {
     NonFinite,
 }
 
+impl<P: core::fmt::Debug, D: core::fmt::Debug> core::fmt::Display for MotorError<P, D> {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self {
+            MotorError::Pwm(e) => write!(f, "the PWM channel failed ({e:?}); the channel coasts"),
+            MotorError::Pin(e) => {
+                write!(f, "a direction pin failed ({e:?}); the channel coasts")
+            }
+            MotorError::NonFinite => {
+                f.write_str("duty must be a finite number in [-1, 1]; the channel was coasted")
+            }
+        }
+    }
+}
+
+impl<P: core::fmt::Debug, D: core::fmt::Debug> core::error::Error for MotorError<P, D> {}
+
 /// One TB6612FNG channel: `IN1`/`IN2` direction pins and a PWM input.
 ///
 /// TB6612FNG truth table: IN1=H IN2=L forward (CW), IN1=L IN2=H reverse (CCW), IN1=IN2=H short

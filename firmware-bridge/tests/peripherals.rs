@@ -175,6 +175,11 @@ fn tb6612_pin_error_is_reported_not_panicked() {
     m.set(0.3).unwrap();
     hw.borrow_mut().fail_pin = true;
     assert_eq!(m.set(-0.3), Err(MotorError::Pin(Fail)));
+    let e: MotorError<Fail, Fail> = MotorError::Pin(Fail);
+    assert_eq!(
+        e.to_string(),
+        "a direction pin failed (Fail); the channel coasts"
+    );
     // The Motor view reports false and still tries to coast (PWM goes to 0).
     assert!(!m.apply(MotorOutput::Duty(0.5)));
     assert_eq!(hw.borrow().duty, 0);

@@ -572,6 +572,43 @@ fn bad_initial_config_is_refused() {
     )
     .unwrap_err();
     assert_eq!(e, firmware_bridge::FirmwareError::Param(ParamId::DutyMax));
+    assert_eq!(
+        e.to_string(),
+        "initial duty_max out of range: allowed > 0 and <= 1"
+    );
+    let e = firmware_bridge::Firmware::new(
+        MockBoard::upright(),
+        FirmwareConfig {
+            watchdog_ticks: 0,
+            ..cfg()
+        },
+    )
+    .unwrap_err();
+    assert_eq!(
+        e.to_string(),
+        "initial watchdog_ticks out of range: allowed 1 ..= 60000 ticks"
+    );
+    let e = firmware_bridge::Firmware::new(
+        MockBoard::upright(),
+        FirmwareConfig {
+            imu_error_limit: 0,
+            ..cfg()
+        },
+    )
+    .unwrap_err();
+    assert!(e
+        .to_string()
+        .starts_with("imu_error_limit must be at least 1"));
+    let model = ismc_core::PhysicalParams {
+        wheel_radius_m: -1.0,
+        ..Default::default()
+    };
+    let e = firmware_bridge::Firmware::new(MockBoard::upright(), FirmwareConfig { model, ..cfg() })
+        .unwrap_err();
+    assert_eq!(
+        e.to_string(),
+        "model parameter wheel_radius_m must be a finite number > 0"
+    );
 }
 
 // ------------------------------------------------------------------ CALIBRATE

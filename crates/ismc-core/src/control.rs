@@ -136,6 +136,21 @@ impl ConfigError {
     }
 }
 
+/// The field (if any) and [`ConfigError::message`], e.g. `"rho0: switching-gain coefficients
+/// must be >= 0"`.
+impl core::fmt::Display for ConfigError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self {
+            ConfigError::NonFinite(field) | ConfigError::NegativeGain(field) => {
+                write!(f, "{field}: {}", self.message())
+            }
+            _ => f.write_str(self.message()),
+        }
+    }
+}
+
+impl core::error::Error for ConfigError {}
+
 /// What one controller step returns.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct StepOutput {

@@ -50,6 +50,18 @@ pub struct InvalidParam {
     pub field: &'static str,
 }
 
+impl core::fmt::Display for InvalidParam {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        write!(
+            f,
+            "model parameter {} must be a finite number > 0",
+            self.field
+        )
+    }
+}
+
+impl core::error::Error for InvalidParam {}
+
 impl PhysicalParams {
     /// `a = m_w + m_p + I_w / r^2` [kg].
     pub fn a(&self) -> f64 {

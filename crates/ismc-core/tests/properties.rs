@@ -86,3 +86,32 @@ fn sigma_stays_zero_on_the_nominal_discrete_model() {
         x = nx;
     }
 }
+
+#[test]
+fn errors_print_what_was_wrong_and_what_is_allowed() {
+    use ismc_core::ConfigError;
+    let lin = PhysicalParams::default().linearize();
+    let e = Controller::new(
+        config(Mode::Ismc, Switching::Sign, 0.01, (-1.0, 0.0, 0.0)),
+        &lin,
+        1e-3,
+    )
+    .unwrap_err();
+    assert_eq!(e, ConfigError::NegativeGain("rho0"));
+    assert_eq!(
+        e.to_string(),
+        "rho0: switching-gain coefficients must be >= 0"
+    );
+    assert_eq!(
+        ConfigError::BadPeriod.to_string(),
+        "the control period must be a finite number of seconds > 0"
+    );
+    let bad = PhysicalParams {
+        body_mass_kg: f64::NAN,
+        ..Default::default()
+    };
+    assert_eq!(
+        bad.validate().unwrap_err().to_string(),
+        "model parameter body_mass_kg must be a finite number > 0"
+    );
+}

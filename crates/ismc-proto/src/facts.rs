@@ -75,6 +75,17 @@ impl ParamRange {
     }
 }
 
+/// `"10 ..= 5000"`, or `"> 0 and <= 1"` when the lower bound is exclusive.
+impl core::fmt::Display for ParamRange {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        if self.min_exclusive {
+            write!(f, "> {} and <= {}", self.min, self.max)
+        } else {
+            write!(f, "{} ..= {}", self.min, self.max)
+        }
+    }
+}
+
 impl ParamId {
     /// The snake_case name hosts use (`tick_rate_hz`, `watchdog_ticks`, `tilt_limit_rad`,
     /// `duty_max`, `failsafe_mode`).

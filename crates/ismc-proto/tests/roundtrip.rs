@@ -286,5 +286,9 @@ fn fault_codes_and_params_are_consistent() {
     assert_eq!(FailsafeMode::from_u32(2), Some(FailsafeMode::Balance));
     assert_eq!(FailsafeMode::from_u32(3), None);
     let e = Error::BadCrc;
-    assert_eq!(format!("{e}"), e.as_str());
+    assert!(format!("{e}").starts_with(e.as_str()));
+    assert!(format!("{}", Error::BadCanId).contains("multiple of 16 at most 0x7F0"));
+    assert!(format!("{}", Error::UnknownType).contains("0x31 (heartbeat)"));
+    assert!(format!("{}", Error::SchemaMismatch).contains(&format!("0x{SCHEMA_HASH:08X}")));
+    assert!(format!("{}", Error::Overrun).contains("55 bytes"));
 }

@@ -14,7 +14,7 @@ use pyo3::types::{PyBytes, PyDict};
 const _: () = assert!(ismc_proto::DEFAULT_CAN_BASE == 0x100);
 
 pub(crate) fn proto_err(what: &str, e: ismc_proto::Error) -> PyErr {
-    PyValueError::new_err(format!("{what}: {}", e.as_str()))
+    PyValueError::new_err(format!("{what}: {e}"))
 }
 
 pub(crate) fn get<'py, T: FromPyObject<'py>>(

@@ -16,7 +16,7 @@ fn vr_err(e: VirtualRobotError) -> PyErr {
         VirtualRobotError::Scenario(s) => to_py(s),
         VirtualRobotError::Firmware(f) => to_py(ScenarioError {
             key: "firmware".into(),
-            message: format!("configuration refused: {f:?}"),
+            message: format!("configuration refused: {f}"),
         }),
     }
 }

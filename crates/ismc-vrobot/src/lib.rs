@@ -157,10 +157,12 @@ impl core::fmt::Display for VirtualRobotError {
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
         match self {
             VirtualRobotError::Scenario(e) => write!(f, "{e}"),
-            VirtualRobotError::Firmware(e) => write!(f, "firmware configuration refused: {e:?}"),
+            VirtualRobotError::Firmware(e) => write!(f, "firmware configuration refused: {e}"),
         }
     }
 }
+
+impl std::error::Error for VirtualRobotError {}
 
 /// The firmware on simulated peripherals over the SIL plant.
 pub struct VirtualRobot {
