@@ -16,6 +16,9 @@ plot
     Paper-style figures.
 reference
     A pure-Python reference of the plant and the controller step, for cross-checks.
+protocol
+    The wire protocol's facts (bits, parameters and their ranges, faults, frame lengths), read
+    from the Rust protocol crate; parameter value encoding with the firmware's range checks.
 runtime
     The host side of the robot link: ``Host`` over serial, CAN or an in-process robot.
 vrobot

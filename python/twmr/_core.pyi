@@ -28,12 +28,57 @@ __all__ = [
     "CanDecoder",
     "VirtualRobot",
     "HostLoop",
+    "param_accepts",
     "PROTOCOL_VERSION",
     "SCHEMA_HASH",
+    "SCHEMA",
+    "STATUS_BITS",
+    "CMD_FLAG_BITS",
+    "CAPABILITY_BITS",
+    "MESSAGE_TYPES",
+    "FRAME_LEN",
+    "SENSOR_FRAME_LEN",
+    "COMMAND_FRAME_LEN",
+    "MAX_FRAME_LEN",
+    "PARAMS",
+    "FAILSAFE_MODES",
+    "PARAM_STATUS",
+    "FAULT_CODES",
+    "DEFAULT_CAN_BASE",
+    "CAN_BASE_MAX",
+    "CAN_IDS_PER_NODE",
 ]
 
+# Protocol facts, from their one home in ``ismc_proto`` (read them through :mod:`twmr.protocol`).
 PROTOCOL_VERSION: int
 SCHEMA_HASH: int
+SCHEMA: str
+"""The canonical schema string hashed into ``SCHEMA_HASH``."""
+STATUS_BITS: dict[str, int]
+"""``Sensor.status`` bit name -> mask, in bit order."""
+CMD_FLAG_BITS: dict[str, int]
+"""``Command.flags`` bit name -> mask, in bit order."""
+CAPABILITY_BITS: dict[str, int]
+"""``HelloAck.capabilities`` bit name -> mask, in bit order."""
+MESSAGE_TYPES: dict[str, int]
+"""Message type name (a message dict's ``"type"``) -> type id."""
+FRAME_LEN: dict[str, int]
+"""Message type name -> bytes of its serial frame on the wire, delimiter included."""
+SENSOR_FRAME_LEN: int
+COMMAND_FRAME_LEN: int
+MAX_FRAME_LEN: int
+PARAMS: dict[str, dict[str, Any]]
+"""Parameter name -> ``id``, ``kind`` ("u32" or "f32"), ``min``, ``max``, ``min_exclusive``,
+``unit``, ``description``."""
+FAILSAFE_MODES: dict[str, int]
+"""Failsafe mode name -> value of the ``failsafe_mode`` parameter."""
+PARAM_STATUS: dict[int, str]
+"""``ParamValue.status`` value -> description."""
+FAULT_CODES: dict[int, tuple[str, int, str]]
+"""Fault code -> ``(name, bit in Sensor.faults, sentence)``."""
+DEFAULT_CAN_BASE: int
+CAN_BASE_MAX: int
+CAN_IDS_PER_NODE: int
 
 _Message = dict[str, Any]
 _CanFrame = tuple[int, list[int] | bytes, bool]
@@ -125,6 +170,10 @@ def encode_frame(msg: _Message, seq: int) -> bytes:
 
 def can_encode_message(msg: _Message, base_id: int = 0x100, fd: bool = False) -> list[_CanFrame]:
     """Encode one message as CAN frames ``(id, data, is_fd)`` of node ``base_id``."""
+
+def param_accepts(param_id: int, raw: int) -> bool:
+    """Is the raw wire value ``raw`` allowed for parameter ``param_id`` (the firmware's own
+    range check)? ``ValueError`` for an unknown id."""
 
 @final
 class FrameDecoder:

@@ -1,10 +1,11 @@
 //! The wire protocol of `ismc-proto` for Python: messages as dicts, the serial frame codec,
 //! the CAN codec and receiver, and the protocol's constants.
 
+use ismc_proto::type_id;
 use ismc_proto::{
-    encode_frame as proto_encode_frame, CanFrame, CanReceiver, Command, Fault, FaultCode,
-    Heartbeat, Hello, HelloAck, Message, ParamGet, ParamSet, ParamStatus, ParamValue, Sensor,
-    MAX_FRAME_LEN,
+    encode_frame as proto_encode_frame, CanFrame, CanReceiver, Command, FailsafeMode, Fault,
+    FaultCode, Heartbeat, Hello, HelloAck, Message, ParamGet, ParamId, ParamSet, ParamStatus,
+    ParamValue, Sensor, MAX_FRAME_LEN,
 };
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
@@ -32,24 +33,38 @@ pub(crate) fn get<'py, T: FromPyObject<'py>>(
     }
 }
 
+fn unreachable_type(k: &str) -> PyResult<Message> {
+    // message_type_id only returns ids of MESSAGE_TYPES, all matched above.
+    Err(PyValueError::new_err(format!(
+        "message type {k:?} has no dict form"
+    )))
+}
+
 /// A protocol message from its dict form (`{"type": "command", ...}`).
 pub(crate) fn dict_to_msg(d: &Bound<'_, PyDict>) -> PyResult<Message> {
     let kind: String = get(d, "type", "a")?;
     let k = kind.as_str();
-    Ok(match k {
-        "hello" => Message::Hello(Hello {
+    let Some(t) = ismc_proto::message_type_id(k) else {
+        let allowed: Vec<&str> = ismc_proto::MESSAGE_TYPES.iter().map(|t| t.0).collect();
+        return Err(PyValueError::new_err(format!(
+            "unknown message type {k:?}; allowed: {}",
+            allowed.join(", ")
+        )));
+    };
+    Ok(match t {
+        type_id::HELLO => Message::Hello(Hello {
             protocol_version: get(d, "protocol_version", k)?,
             schema_hash: get(d, "schema_hash", k)?,
             host_nonce: get(d, "nonce", k)?,
         }),
-        "hello_ack" => Message::HelloAck(HelloAck {
+        type_id::HELLO_ACK => Message::HelloAck(HelloAck {
             protocol_version: get(d, "protocol_version", k)?,
             schema_hash: get(d, "schema_hash", k)?,
             tick_rate_hz: get(d, "tick_rate_hz", k)?,
             capabilities: get(d, "capabilities", k)?,
             nonce: get(d, "nonce", k)?,
         }),
-        "sensor" => {
+        type_id::SENSOR => {
             let enc: [i32; 2] = get(d, "encoders", k)?;
             Message::Sensor(Sensor {
                 tick: get(d, "tick", k)?,
@@ -64,7 +79,7 @@ pub(crate) fn dict_to_msg(d: &Bound<'_, PyDict>) -> PyResult<Message> {
                 last_cmd_seq: get(d, "last_cmd_seq", k)?,
             })
         }
-        "command" => {
+        type_id::COMMAND => {
             let duty: [f32; 2] = get(d, "duty", k)?;
             let to = |x: f32| {
                 Command::duty_from_f32(x).ok_or_else(|| {
@@ -80,14 +95,14 @@ pub(crate) fn dict_to_msg(d: &Bound<'_, PyDict>) -> PyResult<Message> {
                 flags: get(d, "flags", k)?,
             })
         }
-        "param_get" => Message::ParamGet(ParamGet {
+        type_id::PARAM_GET => Message::ParamGet(ParamGet {
             id: get(d, "id", k)?,
         }),
-        "param_set" => Message::ParamSet(ParamSet {
+        type_id::PARAM_SET => Message::ParamSet(ParamSet {
             id: get(d, "id", k)?,
             value: get(d, "value", k)?,
         }),
-        "param_value" => {
+        type_id::PARAM_VALUE => {
             let st: u8 = get(d, "status", k)?;
             Message::ParamValue(ParamValue {
                 id: get(d, "id", k)?,
@@ -96,7 +111,7 @@ pub(crate) fn dict_to_msg(d: &Bound<'_, PyDict>) -> PyResult<Message> {
                 value: get(d, "value", k)?,
             })
         }
-        "fault" => {
+        type_id::FAULT => {
             let c: u16 = get(d, "code", k)?;
             Message::Fault(Fault {
                 code: FaultCode::from_code(c)
@@ -104,31 +119,25 @@ pub(crate) fn dict_to_msg(d: &Bound<'_, PyDict>) -> PyResult<Message> {
                 tick: get(d, "tick", k)?,
             })
         }
-        "heartbeat" => Message::Heartbeat(Heartbeat {
+        type_id::HEARTBEAT => Message::Heartbeat(Heartbeat {
             tick: get(d, "tick", k)?,
             uptime_ms: get(d, "uptime_ms", k)?,
         }),
-        other => {
-            return Err(PyValueError::new_err(format!(
-                "unknown message type {other:?}; allowed: hello, hello_ack, sensor, command, \
-                 param_get, param_set, param_value, fault, heartbeat"
-            )))
-        }
+        _ => unreachable_type(k)?,
     })
 }
 
 /// The dict form of a protocol message.
 pub(crate) fn msg_to_dict<'py>(py: Python<'py>, m: &Message) -> PyResult<Bound<'py, PyDict>> {
     let d = PyDict::new(py);
+    d.set_item("type", ismc_proto::message_type_name(m.type_id()))?;
     match m {
         Message::Hello(h) => {
-            d.set_item("type", "hello")?;
             d.set_item("protocol_version", h.protocol_version)?;
             d.set_item("schema_hash", h.schema_hash)?;
             d.set_item("nonce", h.host_nonce)?;
         }
         Message::HelloAck(a) => {
-            d.set_item("type", "hello_ack")?;
             d.set_item("protocol_version", a.protocol_version)?;
             d.set_item("schema_hash", a.schema_hash)?;
             d.set_item("tick_rate_hz", a.tick_rate_hz)?;
@@ -136,7 +145,6 @@ pub(crate) fn msg_to_dict<'py>(py: Python<'py>, m: &Message) -> PyResult<Bound<'
             d.set_item("nonce", a.nonce)?;
         }
         Message::Sensor(s) => {
-            d.set_item("type", "sensor")?;
             d.set_item("tick", s.tick)?;
             d.set_item("timestamp_us", s.timestamp_us)?;
             d.set_item("encoders", [s.enc_left, s.enc_right])?;
@@ -148,7 +156,6 @@ pub(crate) fn msg_to_dict<'py>(py: Python<'py>, m: &Message) -> PyResult<Bound<'
             d.set_item("last_cmd_seq", s.last_cmd_seq)?;
         }
         Message::Command(c) => {
-            d.set_item("type", "command")?;
             d.set_item("seq", c.seq)?;
             d.set_item(
                 "duty",
@@ -160,28 +167,23 @@ pub(crate) fn msg_to_dict<'py>(py: Python<'py>, m: &Message) -> PyResult<Bound<'
             d.set_item("flags", c.flags)?;
         }
         Message::ParamGet(g) => {
-            d.set_item("type", "param_get")?;
             d.set_item("id", g.id)?;
         }
         Message::ParamSet(s) => {
-            d.set_item("type", "param_set")?;
             d.set_item("id", s.id)?;
             d.set_item("value", s.value)?;
         }
         Message::ParamValue(v) => {
-            d.set_item("type", "param_value")?;
             d.set_item("id", v.id)?;
             d.set_item("status", v.status as u8)?;
             d.set_item("value", v.value)?;
         }
         Message::Fault(f) => {
-            d.set_item("type", "fault")?;
             d.set_item("code", f.code.code())?;
             d.set_item("tick", f.tick)?;
             d.set_item("description", f.description())?;
         }
         Message::Heartbeat(h) => {
-            d.set_item("type", "heartbeat")?;
             d.set_item("tick", h.tick)?;
             d.set_item("uptime_ms", h.uptime_ms)?;
         }
@@ -352,13 +354,92 @@ impl CanDecoder {
     }
 }
 
+/// Is the raw wire value `raw` allowed for parameter `param_id` (`ismc_proto::ParamId::accepts`,
+/// the firmware's own check)?
+#[pyfunction]
+pub fn param_accepts(param_id: u8, raw: u32) -> PyResult<bool> {
+    let id = ParamId::from_u8(param_id).ok_or_else(|| {
+        PyValueError::new_err(format!(
+            "unknown parameter id {param_id}; known are 1..={}",
+            ParamId::ALL.len()
+        ))
+    })?;
+    Ok(id.accepts(raw))
+}
+
+fn bit_dict<'py, T: IntoPyObject<'py> + Copy>(
+    py: Python<'py>,
+    table: &[(&str, T)],
+) -> PyResult<Bound<'py, PyDict>> {
+    let d = PyDict::new(py);
+    for &(name, bit) in table {
+        d.set_item(name, bit)?;
+    }
+    Ok(d)
+}
+
+/// The protocol's facts (`ismc_proto`'s one home) as module constants.
+fn add_facts(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    let py = m.py();
+    m.add("PROTOCOL_VERSION", ismc_proto::PROTOCOL_VERSION)?;
+    m.add("SCHEMA_HASH", ismc_proto::SCHEMA_HASH)?;
+    m.add("SCHEMA", ismc_proto::SCHEMA)?;
+    m.add("STATUS_BITS", bit_dict(py, &ismc_proto::STATUS_BITS)?)?;
+    m.add("CMD_FLAG_BITS", bit_dict(py, &ismc_proto::CMD_FLAG_BITS)?)?;
+    m.add(
+        "CAPABILITY_BITS",
+        bit_dict(py, &ismc_proto::CAPABILITY_BITS)?,
+    )?;
+    m.add("MESSAGE_TYPES", bit_dict(py, &ismc_proto::MESSAGE_TYPES)?)?;
+    let frame_len = PyDict::new(py);
+    for (name, id) in ismc_proto::MESSAGE_TYPES {
+        frame_len.set_item(name, ismc_proto::frame_len_of(id))?;
+    }
+    m.add("FRAME_LEN", frame_len)?;
+    m.add("SENSOR_FRAME_LEN", ismc_proto::SENSOR_FRAME_LEN)?;
+    m.add("COMMAND_FRAME_LEN", ismc_proto::COMMAND_FRAME_LEN)?;
+    m.add("MAX_FRAME_LEN", MAX_FRAME_LEN)?;
+    let params = PyDict::new(py);
+    for id in ParamId::ALL {
+        let r = id.range();
+        let p = PyDict::new(py);
+        p.set_item("id", id as u8)?;
+        p.set_item("kind", id.kind().name())?;
+        p.set_item("min", r.min)?;
+        p.set_item("max", r.max)?;
+        p.set_item("min_exclusive", r.min_exclusive)?;
+        p.set_item("unit", id.unit())?;
+        p.set_item("description", id.description())?;
+        params.set_item(id.name(), p)?;
+    }
+    m.add("PARAMS", params)?;
+    let modes = PyDict::new(py);
+    for mode in FailsafeMode::ALL {
+        modes.set_item(mode.name(), mode as u32)?;
+    }
+    m.add("FAILSAFE_MODES", modes)?;
+    let status = PyDict::new(py);
+    for st in ParamStatus::ALL {
+        status.set_item(st as u8, st.description())?;
+    }
+    m.add("PARAM_STATUS", status)?;
+    let faults = PyDict::new(py);
+    for f in FaultCode::ALL {
+        faults.set_item(f.code(), (f.name(), f.bit(), f.description()))?;
+    }
+    m.add("FAULT_CODES", faults)?;
+    m.add("DEFAULT_CAN_BASE", ismc_proto::DEFAULT_CAN_BASE)?;
+    m.add("CAN_BASE_MAX", ismc_proto::CAN_BASE_MAX)?;
+    m.add("CAN_IDS_PER_NODE", ismc_proto::CAN_IDS_PER_NODE)?;
+    Ok(())
+}
+
 /// Add the protocol functions, classes and constants to the module.
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(encode_frame, m)?)?;
     m.add_function(wrap_pyfunction!(can_encode_message, m)?)?;
+    m.add_function(wrap_pyfunction!(param_accepts, m)?)?;
     m.add_class::<FrameDecoder>()?;
     m.add_class::<CanDecoder>()?;
-    m.add("PROTOCOL_VERSION", ismc_proto::PROTOCOL_VERSION)?;
-    m.add("SCHEMA_HASH", ismc_proto::SCHEMA_HASH)?;
-    Ok(())
+    add_facts(m)
 }
