@@ -19,6 +19,7 @@ written (atomically) to ``record_path`` as ``.npz`` when it stops.
 from __future__ import annotations
 
 import json
+import math
 import signal
 import time
 from collections.abc import Callable
@@ -28,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from . import _core
+from . import _core, protocol
 from ._files import atomic_output
 from .link import CanFrame, SlcanServer, Ticker, open_pty
 from .runtime import robot_scenario
@@ -36,7 +37,71 @@ from .scenario import Scenario
 
 LINKS = ("serial", "slcan")
 MODES = ("lockstep", "realtime")
-FAILSAFES = ("coast", "brake", "balance")
+FAILSAFES = tuple(protocol.FAILSAFE_MODES)
+
+
+def _flag(name: str) -> str:
+    return f"{name} (--{name.replace('_', '-')})"
+
+
+def _whole(name: str, value: object, lo: int, hi: int | None, allowed: str) -> int:
+    """``value`` as an int if it is a whole number in ``lo..=hi``; else ValueError naming the
+    argument (and its command-line flag), the value and ``allowed``."""
+    n: int | None = None
+    if isinstance(value, int) and not isinstance(value, bool):
+        n = value
+    elif isinstance(value, float) and value.is_integer():
+        n = int(value)
+    if n is None or n < lo or (hi is not None and n > hi):
+        raise ValueError(f"{_flag(name)} = {value!r}: must be a whole number {allowed}")
+    return n
+
+
+def _positive(name: str, value: object) -> float:
+    """``value`` as a float if it is a finite number > 0; else ValueError as :func:`_whole`."""
+    x: float | None = None
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        x = float(value)
+    if x is None or not (math.isfinite(x) and x > 0):
+        raise ValueError(f"{_flag(name)} = {value!r}: must be a finite number > 0")
+    return x
+
+
+def check_serve_args(
+    watchdog_ticks: object,
+    can_base_id: object,
+    max_ticks: object,
+    duration_s: object,
+    idle_timeout_s: object,
+) -> tuple[int, int, int | None, float | None, float]:
+    """Check :func:`serve`'s numeric arguments against the protocol (``watchdog_ticks`` within
+    the WatchdogTicks parameter's range, ``can_base_id`` a node base of the 11-bit CAN id map)
+    and the server's own limits; returns them normalised.
+
+    Raises
+    ------
+    ValueError
+        Naming the argument, its command-line flag, the value and what is allowed.
+    """
+    wd = protocol.PARAMS["watchdog_ticks"]
+    wd_ticks = _whole(
+        "watchdog_ticks",
+        watchdog_ticks,
+        int(wd.min),
+        int(wd.max),
+        f"within {wd.allowed()} (the protocol's watchdog_ticks range)",
+    )
+    step, top = protocol.CAN_IDS_PER_NODE, protocol.CAN_BASE_MAX
+    allowed = (
+        f"a multiple of 0x{step:x} from 0x0 to 0x{top:x} (each CAN node owns {step} ids of "
+        "the 11-bit id map, from its base)"
+    )
+    base = _whole("can_base_id", can_base_id, 0, None, f"that is {allowed}")
+    if base % step or base > top:
+        raise ValueError(f"{_flag('can_base_id')} = 0x{base:x}: must be {allowed}")
+    ticks = None if max_ticks is None else _whole("max_ticks", max_ticks, 1, None, ">= 1")
+    duration = None if duration_s is None else _positive("duration_s", duration_s)
+    return wd_ticks, base, ticks, duration, _positive("idle_timeout_s", idle_timeout_s)
 
 
 @dataclass
@@ -100,7 +165,7 @@ def serve(
     mode: str = "lockstep",
     failsafe: str = "balance",
     watchdog_ticks: int = 50,
-    can_base_id: int = 0x100,
+    can_base_id: int = protocol.DEFAULT_CAN_BASE,
     max_ticks: int | None = None,
     duration_s: float | None = None,
     idle_timeout_s: float = 10.0,
@@ -121,18 +186,27 @@ def serve(
     failsafe : {"coast", "brake", "balance"}
         What the firmware does when the host goes silent.
     watchdog_ticks : int
-        Ticks without a valid command before the failsafe acts.
+        Ticks without a valid command before the failsafe acts (the protocol's
+        ``watchdog_ticks`` range, :data:`twmr.protocol.PARAMS`).
     can_base_id : int
-        CAN node base id (slcan).
+        CAN node base id (slcan): a multiple of 16 up to 0x7F0.
     max_ticks, duration_s : optional
-        Stop after this many ticks / this much robot time [s].
+        Stop after this many ticks (>= 1) / this much robot time [s] (finite, > 0).
     idle_timeout_s : float
-        Lockstep only: stop when the host has sent nothing for this long [s].
+        Lockstep only: stop when the host has sent nothing for this long [s] (finite, > 0).
     record_path : path, optional
         Where to write the record when the server stops.
     announce : callable
         Receives the ``"<link> <device>"`` line (printed and flushed by default).
+
+    Raises
+    ------
+    ValueError
+        A bad argument (see :func:`check_serve_args`), before anything is opened.
     """
+    watchdog_ticks, can_base_id, max_ticks, duration_s, idle_timeout_s = check_serve_args(
+        watchdog_ticks, can_base_id, max_ticks, duration_s, idle_timeout_s
+    )
     if link not in LINKS:
         raise ValueError(f"link {link!r}: allowed are {', '.join(LINKS)}")
     if mode not in MODES:
