@@ -199,3 +199,34 @@ fn can_base_rule() {
     assert_eq!(check_can_base(DEFAULT_CAN_BASE + 8), Err(Error::BadCanId));
     assert_eq!(DEFAULT_CAN_BASE % CAN_IDS_PER_NODE, 0);
 }
+
+/// PROTOCOL.md's parameter table shows the ranges of their one home, `ParamId::range`.
+#[test]
+fn protocol_md_parameter_table_is_the_crates() {
+    let doc = include_str!("../../../firmware-bridge/PROTOCOL.md");
+    for id in ParamId::ALL {
+        let r = id.range();
+        let range = if r.min_exclusive {
+            format!("> {} and <= {}", r.min, r.max)
+        } else {
+            format!("{} ..= {}", r.min, r.max)
+        };
+        assert_eq!(range, r.to_string());
+        let value = match id.kind() {
+            ParamKind::U32 => "u32",
+            ParamKind::F32 => "f32 bits",
+        };
+        let row = format!(
+            "| {} | {:?} | {} | {value} | {} | {range} |",
+            id as u8,
+            id,
+            id.name(),
+            id.unit()
+        );
+        let row = row.replace("|  |", "| |");
+        assert!(
+            doc.lines().any(|l| l.starts_with(&row)),
+            "PROTOCOL.md has no row starting {row:?}"
+        );
+    }
+}
