@@ -34,7 +34,7 @@ pub(crate) fn get<'py, T: FromPyObject<'py>>(
 }
 
 fn unreachable_type(k: &str) -> PyResult<Message> {
-    // message_type_id only returns ids of MESSAGE_TYPES, all matched above.
+    // message_type_id only returns ids of MESSAGE_TYPES, and dict_to_msg matches them all.
     Err(PyValueError::new_err(format!(
         "message type {k:?} has no dict form"
     )))
