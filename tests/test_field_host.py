@@ -178,6 +178,7 @@ def test_robot_killed_host_notices_within_3_periods_and_exits_3(tmp_path: Path) 
     h = twmr_run("s1", *RATE, *LT, "--serial", server.device, "--log", str(log_path))
     wait_armed(log_path, h)
     time.sleep(0.5)
+    killed_ns = time.time_ns()
     server.kill()
     out, err = h.communicate(timeout=30)
     assert h.returncode == 3, err
@@ -187,7 +188,9 @@ def test_robot_killed_host_notices_within_3_periods_and_exits_3(tmp_path: Path) 
     lost = [e for e in log["topics"]["/events"] if "link lost" in e["message"]]
     assert lost
     noticed_ns = lost[0]["_log_time"]
-    assert noticed_ns - last_sensor_ns <= 3 * PERIOD_S * 1e9, (noticed_ns - last_sensor_ns) / 1e6
+    # from the cable pull (or the last sensor, if the robot had already gone quiet)
+    since = noticed_ns - min(killed_ns, last_sensor_ns + int(PERIOD_S * 1e9))
+    assert since <= 3 * PERIOD_S * 1e9, since / 1e6
     assert log["metadata"]["twmr.stop"]["reason"] == "link_lost"
 
 

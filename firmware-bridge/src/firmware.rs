@@ -16,7 +16,7 @@ use ismc_proto::{
 /// Why [`Firmware::new`] refused a configuration.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum FirmwareError {
-    /// An initial parameter value is out of its range (see [`crate::config::limits`]).
+    /// An initial parameter value is out of its range (see [`ParamId::range`]).
     Param(ParamId),
     /// A physical parameter of the model is not finite and positive; names the field.
     Model(&'static str),
@@ -25,6 +25,34 @@ pub enum FirmwareError {
     /// `imu_error_limit` must be at least 1.
     ImuErrorLimit,
 }
+
+/// A sentence naming what was wrong and what is allowed.
+impl core::fmt::Display for FirmwareError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self {
+            FirmwareError::Param(id) => {
+                let unit = id.unit();
+                let sep = if unit.is_empty() { "" } else { " " };
+                write!(
+                    f,
+                    "initial {} out of range: allowed {}{sep}{unit}",
+                    id.name(),
+                    id.range()
+                )
+            }
+            FirmwareError::Model(field) => {
+                write!(f, "model parameter {field} must be a finite number > 0")
+            }
+            FirmwareError::Controller(e) => write!(f, "fallback controller refused: {e}"),
+            FirmwareError::ImuErrorLimit => f.write_str(
+                "imu_error_limit must be at least 1 (consecutive failed IMU reads that latch \
+                 ImuReadError)",
+            ),
+        }
+    }
+}
+
+impl core::error::Error for FirmwareError {}
 
 /// The coarse state, for display (the exact bits are in [`Firmware::status`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -78,6 +106,7 @@ pub struct Firmware<B> {
     controller: Controller,
     calibrator: GyroCalibrator,
     calib_left: u32,
+    sample_in_window: bool,
     est: Estimate,
     est_valid: bool,
     imu: ImuReading,
@@ -151,6 +180,7 @@ impl<B: Board> Firmware<B> {
             controller,
             calibrator: GyroCalibrator::default(),
             calib_left: cfg.gyro_calibration_ticks,
+            sample_in_window: false,
             cfg,
             params,
             decoder: FrameDecoder::new(),
@@ -265,6 +295,7 @@ impl<B: Board> Firmware<B> {
         let imu = self.board.imu().filter(ImuReading::is_finite);
         self.battery_v = self.board.battery_volts();
         let Some(r) = imu else {
+            self.sample_in_window = false;
             self.imu_errors = self.imu_errors.saturating_add(1);
             if self.imu_errors >= self.cfg.imu_error_limit {
                 self.est_valid = false;
@@ -281,6 +312,7 @@ impl<B: Board> Firmware<B> {
             accel_mps2: f(r.accel_mps2),
             battery_v: f64::from(self.battery_v),
         };
+        self.sample_in_window = self.calib_left > 0;
         if self.calib_left > 0 {
             self.calibrator
                 .add(self.cfg.estimator.gyro_sign * s.gyro_rad_s[1]);
@@ -448,7 +480,11 @@ impl<B: Board> Firmware<B> {
         }
         // ARM set. During or after a failsafe, or with a latched fault, it is refused: the
         // host must send CLEAR_FAULTS (with ARM clear), then a fresh ARM.
-        if self.failsafe != Failsafe::Off || self.faults != 0 || self.calib_left > 0 {
+        if self.failsafe != Failsafe::Off
+            || self.faults != 0
+            || self.calib_left > 0
+            || self.sample_in_window
+        {
             return;
         }
         self.armed = true;
@@ -630,7 +666,9 @@ impl<B: Board> Firmware<B> {
         if matches!(self.failsafe, Failsafe::Balancing { .. }) {
             s |= status::FALLBACK_BALANCING;
         }
-        if self.calib_left > 0 {
+        // exactly the frames whose sample is in the window, so that a host that averages the
+        // flagged frames uses the MCU's own samples
+        if self.sample_in_window {
             s |= status::CALIBRATING;
         }
         if self.faults != 0 {

@@ -5,8 +5,8 @@ mod common;
 use common::{cfg, MockBoard, Rig};
 use firmware_bridge::{FailsafePhase, FirmwareConfig, MotorOutput, State};
 use ismc_proto::{
-    cmd_flags, status, FailsafeMode, FaultCode, Hello, Message, ParamGet, ParamId, ParamSet,
-    ParamStatus, SCHEMA_HASH,
+    cmd_flags, status, FailsafeMode, FaultCode, Hello, Message, ParamGet, ParamId, ParamKind,
+    ParamSet, ParamStatus, SCHEMA_HASH,
 };
 
 fn rig() -> Rig<MockBoard> {
@@ -366,6 +366,65 @@ fn param_get_set_and_range_checks() {
         .any(|m| matches!(m, Message::HelloAck(a) if a.tick_rate_hz == 500)));
 }
 
+/// Raw wire values at both ends of `id`'s protocol range and the nearest ones outside it.
+fn range_edges(id: ParamId) -> (Vec<u32>, Vec<u32>) {
+    let r = id.range();
+    match id.kind() {
+        ParamKind::U32 => {
+            let (lo, hi) = (r.min as u32, r.max as u32);
+            let outside = [lo.checked_sub(1), hi.checked_add(1)];
+            (vec![lo, hi], outside.into_iter().flatten().collect())
+        }
+        ParamKind::F32 => {
+            let (lo, hi) = (r.min as f32, r.max as f32);
+            let (lo_in, lo_out) = if r.min_exclusive {
+                (lo.next_up(), lo)
+            } else {
+                (lo, lo.next_down())
+            };
+            (
+                vec![lo_in.to_bits(), hi.to_bits()],
+                vec![lo_out.to_bits(), hi.next_up().to_bits()],
+            )
+        }
+    }
+}
+
+#[test]
+fn the_firmware_checks_the_protocols_param_ranges() {
+    let mut r = rig();
+    let h = r.host.hello();
+    r.tick(&h);
+    for id in ParamId::ALL {
+        let (inside, outside) = range_edges(id);
+        for raw in inside {
+            let f = r.host.frame(&Message::ParamSet(ParamSet {
+                id: id as u8,
+                value: raw,
+            }));
+            let v = param_values(&r.tick(&f));
+            assert_eq!(
+                (v[0].status, v[0].value),
+                (ParamStatus::Ok, raw),
+                "{id:?} {raw:#x}"
+            );
+        }
+        for raw in outside {
+            let before = r.fw.params().get(id);
+            let f = r.host.frame(&Message::ParamSet(ParamSet {
+                id: id as u8,
+                value: raw,
+            }));
+            let v = param_values(&r.tick(&f));
+            assert_eq!(
+                (v[0].status, v[0].value),
+                (ParamStatus::OutOfRange, before),
+                "{id:?} {raw:#x}"
+            );
+        }
+    }
+}
+
 #[test]
 fn duty_is_clamped_to_duty_max() {
     let mut r = rig();
@@ -490,7 +549,7 @@ fn calibration_blocks_arming_and_sets_the_status_bit() {
     );
     let h = r.host.hello();
     r.tick(&h); // calibration sample 1 of 10
-    for _ in 0..8 {
+    for _ in 0..9 {
         let a = r.host.arm();
         let s = r.tick(&a).sensor();
         assert_ne!(s.status & status::CALIBRATING, 0);
@@ -513,4 +572,217 @@ fn bad_initial_config_is_refused() {
     )
     .unwrap_err();
     assert_eq!(e, firmware_bridge::FirmwareError::Param(ParamId::DutyMax));
+    assert_eq!(
+        e.to_string(),
+        "initial duty_max out of range: allowed > 0 and <= 1"
+    );
+    let e = firmware_bridge::Firmware::new(
+        MockBoard::upright(),
+        FirmwareConfig {
+            watchdog_ticks: 0,
+            ..cfg()
+        },
+    )
+    .unwrap_err();
+    assert_eq!(
+        e.to_string(),
+        "initial watchdog_ticks out of range: allowed 1 ..= 60000 ticks"
+    );
+    let e = firmware_bridge::Firmware::new(
+        MockBoard::upright(),
+        FirmwareConfig {
+            imu_error_limit: 0,
+            ..cfg()
+        },
+    )
+    .unwrap_err();
+    assert!(e
+        .to_string()
+        .starts_with("imu_error_limit must be at least 1"));
+    let model = ismc_core::PhysicalParams {
+        wheel_radius_m: -1.0,
+        ..Default::default()
+    };
+    let e = firmware_bridge::Firmware::new(MockBoard::upright(), FirmwareConfig { model, ..cfg() })
+        .unwrap_err();
+    assert_eq!(
+        e.to_string(),
+        "model parameter wheel_radius_m must be a finite number > 0"
+    );
+}
+
+// ------------------------------------------------------------------ CALIBRATE
+
+const CALIB_TICKS: u32 = 10;
+
+/// Handshake done and the boot calibration (gyro 0, so bias 0) finished.
+fn calibrated_rig(mode: FailsafeMode) -> Rig<MockBoard> {
+    let mut r = Rig::new(
+        MockBoard::upright(),
+        FirmwareConfig {
+            gyro_calibration_ticks: CALIB_TICKS,
+            failsafe_mode: mode,
+            ..cfg()
+        },
+    );
+    let h = r.host.hello();
+    r.tick(&h);
+    for _ in 0..CALIB_TICKS {
+        r.tick(&[]);
+    }
+    assert_eq!(r.fw.status() & status::CALIBRATING, 0, "boot window over");
+    r
+}
+
+/// The pitch rate the estimator reports for gyro reading `g` with its current bias: it is
+/// `gyro_sign * g - bias`, so a reading of 0 shows `-bias`.
+fn pitch_rate_for(r: &mut Rig<MockBoard>, g: f32) -> f64 {
+    r.fw.board_mut().gyro_pitch(g);
+    let c = r.host.command(0.0, 0.0, 0);
+    r.tick(&c);
+    r.fw.estimate().state[3]
+}
+
+#[test]
+fn calibrate_opens_a_fresh_window_and_the_bias_is_its_mean() {
+    let mut r = calibrated_rig(FailsafeMode::Coast);
+    let sign = r.fw.config().estimator.gyro_sign;
+    assert_eq!(pitch_rate_for(&mut r, 0.0), 0.0, "boot bias is 0");
+    // The tick that carries CALIBRATE samples before the command is handled: its reading (0.5)
+    // is not part of the window, and its frame is not flagged.
+    r.fw.board_mut().gyro_pitch(0.5);
+    let c = r.host.command(0.0, 0.0, cmd_flags::CALIBRATE);
+    let s = r.tick(&c).sensor();
+    assert_eq!(
+        s.status & status::CALIBRATING,
+        0,
+        "the CALIBRATE tick's own sample is not in the window"
+    );
+    let mut calibrating = 0;
+    // The window's samples: a known offset of 0.03125 rad/s with +-0.015625 ripple.
+    let window: Vec<f32> = (0..CALIB_TICKS)
+        .map(|k| if k % 2 == 0 { 0.015625 } else { 0.046875 })
+        .collect();
+    for (k, &g) in window.iter().enumerate() {
+        r.fw.board_mut().gyro_pitch(g);
+        // ARM every tick: refused on every tick whose sample is in the window
+        let a = r.host.arm();
+        let s = r.tick(&a).sensor();
+        assert_ne!(
+            s.status & status::CALIBRATING,
+            0,
+            "window tick {k}: every frame whose sample is in the window is flagged"
+        );
+        assert_eq!(s.status & status::ARMED, 0, "window tick {k}: not armed");
+        if s.status & status::CALIBRATING != 0 {
+            calibrating += 1;
+        }
+    }
+    // N frames flagged: exactly the N ticks whose samples make the window, so a host that
+    // averages the flagged frames averages the MCU's samples.
+    assert_eq!(
+        calibrating, CALIB_TICKS,
+        "CALIBRATING for exactly gyro_calibration_ticks"
+    );
+    // the first tick after the window arms
+    let a = r.host.arm();
+    let s = r.tick(&a).sensor();
+    assert_eq!(s.status & status::CALIBRATING, 0);
+    assert_ne!(s.status & status::ARMED, 0);
+    let c = r.host.command(0.0, 0.0, 0);
+    r.tick(&c);
+    let mean = window.iter().map(|&g| sign * f64::from(g)).sum::<f64>() / window.len() as f64;
+    assert_eq!(mean, 0.03125 * sign);
+    // The estimator now subtracts exactly the window's mean.
+    assert_eq!(pitch_rate_for(&mut r, 0.03125), 0.0);
+    assert_eq!(pitch_rate_for(&mut r, 0.0), -mean);
+}
+
+#[test]
+fn calibrate_is_ignored_while_a_window_is_open() {
+    let mut r = Rig::new(
+        MockBoard::upright(),
+        FirmwareConfig {
+            gyro_calibration_ticks: CALIB_TICKS,
+            ..cfg()
+        },
+    );
+    let h = r.host.hello();
+    r.fw.board_mut().gyro_pitch(0.25);
+    assert_ne!(r.tick(&h).sensor().status & status::CALIBRATING, 0);
+    // CALIBRATE on every tick that finds the boot window open (ticks 1..=N-2; on tick N-1 the
+    // last sample closes it before commands are handled): it neither restarts nor lengthens
+    // the window, and the bias is the boot window's mean, half 0.25 and half 0.0625.
+    let mut calibrating = 1;
+    for k in 1..3 * CALIB_TICKS {
+        if k == CALIB_TICKS / 2 {
+            r.fw.board_mut().gyro_pitch(0.0625);
+        }
+        let flags = if k + 1 < CALIB_TICKS {
+            cmd_flags::CALIBRATE
+        } else {
+            0
+        };
+        let c = r.host.command(0.0, 0.0, flags);
+        if r.tick(&c).sensor().status & status::CALIBRATING != 0 {
+            calibrating += 1;
+        }
+    }
+    // The boot window samples ticks 0..N and reports CALIBRATING on exactly those N ticks.
+    assert_eq!(calibrating, CALIB_TICKS);
+    let boot_mean = (f64::from(0.25f32) * f64::from(CALIB_TICKS / 2)
+        + f64::from(0.0625f32) * f64::from(CALIB_TICKS - CALIB_TICKS / 2))
+        / f64::from(CALIB_TICKS);
+    let sign = r.fw.config().estimator.gyro_sign;
+    assert_eq!(pitch_rate_for(&mut r, 0.0), -sign * boot_mean);
+}
+
+#[test]
+fn calibrate_is_ignored_while_armed() {
+    let mut r = calibrated_rig(FailsafeMode::Coast);
+    r.connect_and_arm();
+    r.fw.board_mut().gyro_pitch(0.125);
+    for _ in 0..2 * CALIB_TICKS {
+        let c = r
+            .host
+            .command(0.2, 0.2, cmd_flags::ARM | cmd_flags::CALIBRATE);
+        let s = r.tick(&c).sensor();
+        assert_eq!(s.status & status::CALIBRATING, 0);
+        assert_ne!(s.status & status::ARMED, 0, "stays armed and driven");
+        assert!(matches!(r.fw.board().out[0], MotorOutput::Duty(_)));
+    }
+    // The bias is still the boot window's (0): the armed ticks' readings were not averaged.
+    let sign = r.fw.config().estimator.gyro_sign;
+    assert_eq!(pitch_rate_for(&mut r, 0.125), sign * f64::from(0.125f32));
+}
+
+#[test]
+fn calibrate_is_ignored_while_a_failsafe_runs() {
+    let mut r = calibrated_rig(FailsafeMode::Brake);
+    r.connect_and_arm();
+    let wd = r.fw.params().watchdog_ticks;
+    for _ in 0..wd {
+        r.tick(&[]);
+    }
+    assert_eq!(r.fw.state(), State::Failsafe(FailsafePhase::Braking));
+    // CALIBRATE (ARM clear) while braking: the host is back, so the failsafe ends, but no
+    // window opens; nor does one open while the failsafe result is latched.
+    for k in 0..2 * CALIB_TICKS {
+        let c = r.host.command(0.0, 0.0, cmd_flags::CALIBRATE);
+        let s = r.tick(&c).sensor();
+        assert_eq!(s.status & status::CALIBRATING, 0, "tick {k}");
+        assert_ne!(s.status & status::FAILSAFE_ACTIVE, 0, "tick {k}");
+        assert_eq!(r.fw.state(), State::Failsafe(FailsafePhase::Done));
+    }
+    // Once CLEAR_FAULTS has ended the failsafe, CALIBRATE opens a window (here in the same
+    // command: CLEAR_FAULTS is handled first).
+    let c = r
+        .host
+        .command(0.0, 0.0, cmd_flags::CLEAR_FAULTS | cmd_flags::CALIBRATE);
+    let s = r.tick(&c).sensor();
+    assert_eq!(s.status & status::FAILSAFE_ACTIVE, 0);
+    // the window's first sample is the next tick's
+    assert_eq!(s.status & status::CALIBRATING, 0);
+    let c = r.host.command(0.0, 0.0, 0);
+    assert_ne!(r.tick(&c).sensor().status & status::CALIBRATING, 0);
 }

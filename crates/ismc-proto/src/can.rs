@@ -14,6 +14,9 @@
 //! | 0xA | host -> MCU | [`ParamGet`](crate::ParamGet) (op 0) / [`ParamSet`](crate::ParamSet) (op 1) | 2 / 6 |
 //! | 0xB | MCU -> host | [`ParamValue`](crate::ParamValue) | 6 |
 //! | 0xC..=0xF | | reserved (handshake) | |
+//!
+//! [`can_encode_message`] encodes any message with its layout; [`CanReceiver`](crate::CanReceiver)
+//! is a node's whole receive side.
 
 use crate::msg::type_id;
 use crate::{Error, Message, Sensor};
@@ -29,6 +32,10 @@ pub static CRC8_AUTOSAR: Crc<u8> = Crc::<u8>::new(&CRC_8_AUTOSAR);
 
 /// Default base id of node 0. Node `n` conventionally uses `0x100 + 0x10 * n`.
 pub const DEFAULT_CAN_BASE: u16 = 0x100;
+/// Standard ids a node owns, from its base; a base is a multiple of this.
+pub const CAN_IDS_PER_NODE: u16 = 16;
+/// Highest legal base id: the last 16 ids of the 11-bit id space.
+pub const CAN_BASE_MAX: u16 = 0x800 - CAN_IDS_PER_NODE;
 /// Id offset of [`Command`](crate::Command).
 pub const CAN_OFF_COMMAND: u16 = 0x0;
 /// Id offset of sensor part 0 (parts 0..=6 use offsets 0x1..=0x7), and of the FD sensor frame.
@@ -109,9 +116,10 @@ impl CanFrame {
     }
 }
 
-/// Checks that `base` is a legal node base id (a multiple of 16, at most 0x7F0).
+/// Checks that `base` is a legal node base id (a multiple of [`CAN_IDS_PER_NODE`], at most
+/// [`CAN_BASE_MAX`] = 0x7F0).
 pub const fn check_can_base(base: u16) -> Result<(), Error> {
-    if base & 0xF == 0 && base <= 0x7F0 {
+    if base.is_multiple_of(CAN_IDS_PER_NODE) && base <= CAN_BASE_MAX {
         Ok(())
     } else {
         Err(Error::BadCanId)
@@ -379,6 +387,47 @@ impl CanSensorAssembler {
         };
         *c = c.wrapping_add(1);
     }
+}
+
+/// The CAN frames of one message, in sending order (at most [`CAN_SENSOR_PARTS`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct CanFrames {
+    frames: [CanFrame; CAN_SENSOR_PARTS],
+    len: usize,
+}
+
+impl CanFrames {
+    fn of(fs: &[CanFrame]) -> CanFrames {
+        let mut out = CanFrames {
+            frames: [CanFrame {
+                id: 0,
+                len: 0,
+                fd: false,
+                data: [0; 64],
+            }; CAN_SENSOR_PARTS],
+            len: fs.len().min(CAN_SENSOR_PARTS),
+        };
+        out.frames[..out.len].copy_from_slice(&fs[..out.len]);
+        out
+    }
+
+    /// The frames.
+    pub fn as_slice(&self) -> &[CanFrame] {
+        &self.frames[..self.len]
+    }
+}
+
+/// Encodes any message for node `base` with the layout its type has on CAN: a [`Sensor`] as 7
+/// classic parts (or one FD frame when `fd`), a [`Hello`](crate::Hello) as one frame, a
+/// [`HelloAck`](crate::HelloAck) as its two frames, everything else as [`can_encode`] does.
+pub fn can_encode_message(msg: &Message, base: u16, fd: bool) -> Result<CanFrames, Error> {
+    Ok(match msg {
+        Message::Sensor(s) if fd => CanFrames::of(&[can_encode_sensor_fd(s, base)?]),
+        Message::Sensor(s) => CanFrames::of(&can_encode_sensor(s, base)?),
+        Message::Hello(h) => CanFrames::of(&[can_encode_hello(h, base)?]),
+        Message::HelloAck(a) => CanFrames::of(&can_encode_hello_ack(a, base)?),
+        other => CanFrames::of(&[can_encode(other, base)?]),
+    })
 }
 
 /// Worst-case bits on the bus of one classic frame with an 11-bit id and `dlc` data bytes,

@@ -5,13 +5,13 @@ use std::collections::BTreeMap;
 use std::path::PathBuf;
 
 use ismc_host::{HostOptions, HostSession as Session, StopReason};
-use ismc_proto::Message;
+use ismc_proto::{CanReceiver, Message};
 use ismc_sim::Scenario;
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use pyo3::types::{PyBytes, PyDict};
 
-use crate::link::{can_frames, dict_to_msg, from_py_frame, to_py_frame, CanDecoder, PyCanFrame};
+use crate::proto::{dict_to_msg, from_py_frame, proto_err, to_py_frame, PyCanFrame};
 use crate::to_py;
 
 /// The host side of the balance loop: handshake, start checks, shared calibration, arming,
@@ -20,7 +20,7 @@ use crate::to_py;
 pub struct HostSession {
     inner: Session,
     out: Vec<Message>,
-    can: Option<(CanDecoder, u16, bool)>,
+    can: Option<(CanReceiver, u16, bool)>,
     can_rejected: u32,
 }
 
@@ -42,8 +42,8 @@ impl HostSession {
         };
         let mut v = Vec::new();
         for m in self.out.drain(..) {
-            if let Ok(fs) = can_frames(&m, base, fd) {
-                v.extend(fs.iter().map(to_py_frame));
+            if let Ok(fs) = ismc_proto::can_encode_message(&m, base, fd) {
+                v.extend(fs.as_slice().iter().map(to_py_frame));
             }
         }
         Ok(v)
@@ -70,7 +70,11 @@ impl HostSession {
         let inner = Session::new(&sc, opts, log_path.as_deref(), &meta, now_ns)
             .map_err(PyValueError::new_err)?;
         let can = match can_base_id {
-            Some(b) => Some((CanDecoder::new(b)?, b, can_fd)),
+            Some(b) => Some((
+                CanReceiver::new(b).map_err(|e| proto_err("CAN base id", e))?,
+                b,
+                can_fd,
+            )),
             None => None,
         };
         Ok(Self {
@@ -123,12 +127,12 @@ impl HostSession {
             };
             for f in &frames {
                 if let Ok(frame) = from_py_frame(f) {
-                    if let Some(m) = dec.push_frame(&frame) {
+                    if let Some(Ok(m)) = dec.push(&frame) {
                         msgs.push(m);
                     }
                 }
             }
-            let r = dec.rejected();
+            let r = dec.stats().rejected();
             self.inner
                 .add_can_rejected(r.wrapping_sub(self.can_rejected));
             self.can_rejected = r;
@@ -380,7 +384,5 @@ fn log_channel_schemas() -> Vec<(&'static str, &'static str, String)> {
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<HostSession>()?;
     m.add_function(wrap_pyfunction!(log_channel_schemas, m)?)?;
-    m.add("SENSOR_FRAME_LEN", ismc_proto::SENSOR_FRAME_LEN)?;
-    m.add("COMMAND_FRAME_LEN", ismc_proto::COMMAND_FRAME_LEN)?;
     Ok(())
 }
