@@ -188,8 +188,9 @@ def test_robot_killed_host_notices_within_3_periods_and_exits_3(tmp_path: Path) 
     lost = [e for e in log["topics"]["/events"] if "link lost" in e["message"]]
     assert lost
     noticed_ns = lost[0]["_log_time"]
-    # from the cable pull (or the last sensor, if the robot had already gone quiet)
-    since = noticed_ns - min(killed_ns, last_sensor_ns + int(PERIOD_S * 1e9))
+    # from the cable pull (the robot process killed) to the host noticing
+    assert last_sensor_ns < noticed_ns
+    since = noticed_ns - killed_ns
     assert since <= 3 * PERIOD_S * 1e9, since / 1e6
     assert log["metadata"]["twmr.stop"]["reason"] == "link_lost"
 
