@@ -12,15 +12,15 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from twmr import vrobot
+from twmr import protocol, vrobot
 
-ARMED = 1 << 0
-FAILSAFE_ACTIVE = 1 << 2
-FALLBACK_BALANCING = 1 << 3
-CALIBRATING = 1 << 4
-FAULT_LATCHED = 1 << 5
-WATCHDOG_BIT = 1 << 0  # FaultCode::WatchdogExpired bit in the fault bits
-FLAG_ARM = 1 << 0
+ARMED = protocol.ARMED
+FAILSAFE_ACTIVE = protocol.FAILSAFE_ACTIVE
+FALLBACK_BALANCING = protocol.FALLBACK_BALANCING
+CALIBRATING = protocol.CALIBRATING
+FAULT_LATCHED = protocol.FAULT_LATCHED
+WATCHDOG_BIT = protocol.FAULT_BITS[1]  # FaultCode::WatchdogExpired
+FLAG_ARM = protocol.FLAG_ARM
 
 
 class Server:

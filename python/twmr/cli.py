@@ -154,14 +154,14 @@ def _positive_seconds(text: str, flag: str) -> float:
 
 def _parse_params(items: Sequence[str]) -> list[tuple[str, float | int | str]]:
     """``NAME=VALUE`` pairs, checked before connecting."""
-    from . import runtime
+    from . import protocol, runtime
 
     out: list[tuple[str, float | int | str]] = []
     for item in items:
         if "=" not in item:
             raise ValueError(
                 f"--param {item!r}: expected NAME=VALUE, e.g. --param watchdog_ticks=100; "
-                f"names: {', '.join(runtime.PARAMS)}"
+                f"names: {', '.join(protocol.PARAMS)}"
             )
         name, _, text = item.partition("=")
         name, text = name.strip(), text.strip()
@@ -170,7 +170,7 @@ def _parse_params(items: Sequence[str]) -> list[tuple[str, float | int | str]]:
             value = float(text) if any(c in text for c in ".eE") else int(text)
         except ValueError:
             pass
-        runtime.param_request(name, value)  # refuses unknown names and wrong kinds
+        runtime.param_request(name, value)  # refuses unknown names, wrong kinds and ranges
         out.append((name, value))
     return out
 
@@ -205,7 +205,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     import tempfile
     import time as _time
 
-    from . import _core, host, runtime, scenario
+    from . import _core, host, protocol, runtime, scenario
     from .link import CanLink, SerialLink, check_rate, check_rate_can
 
     # ---- everything that can be checked is checked before a byte goes out or a file is made
@@ -222,12 +222,13 @@ def cmd_run(args: argparse.Namespace) -> int:
     params = _parse_params(args.param or [])
     rate_hz = 1.0 / sc.period_s
     if args.serial:
-        check_rate(args.baud, _core.SENSOR_FRAME_LEN + _core.COMMAND_FRAME_LEN, rate_hz)
+        check_rate(args.baud, protocol.SENSOR_FRAME_LEN + protocol.COMMAND_FRAME_LEN, rate_hz)
     elif args.slcan:
-        if args.can_base_id % 16 or not 0 <= args.can_base_id <= 0x7F0:
+        per, top = protocol.CAN_IDS_PER_NODE, protocol.CAN_BASE_MAX
+        if args.can_base_id % per or not 0 <= args.can_base_id <= top:
             raise ValueError(
-                f"--can-base-id 0x{args.can_base_id:x}: must be a multiple of 0x10 from 0x000 "
-                "to 0x7f0 (the node uses base+0x0 .. base+0xE)"
+                f"--can-base-id 0x{args.can_base_id:x}: must be a multiple of 0x{per:x} from "
+                f"0x000 to 0x{top:x} (a node uses {per} ids from its base)"
             )
         if args.fd:
             check_rate_can(2, rate_hz, args.can_bitrate, True, args.can_data_bitrate, 48)

@@ -35,7 +35,7 @@ from . import _core
 from .link import LinkError
 from .scenario import Scenario
 
-#: Notes bits returned by the session (ismc_host::notes).
+#: Notes bits returned by the session (ismc_host::notes, a host-side fact, not the protocol's).
 NOTE_EVENTS = 1 << 0
 NOTE_MESSAGES = 1 << 1
 NOTE_DONE = 1 << 2
@@ -486,20 +486,26 @@ class FieldHost:
         ValueError
             When the MCU refuses it, naming the reason and the value it keeps.
         """
-        from .runtime import Host, param_request
+        from . import protocol
+        from .runtime import param_request
 
-        pid, is_float, msg = param_request(name, value)
+        _pid, _is_float, msg = param_request(name, value)
         reply = self.request(msg)
-        got = Host._decode_param(name, is_float, reply)
+        got = protocol.decode_param_value(name, int(reply["value"]))
         if reply["status"] != 0:
-            from .runtime import PARAM_STATUS
-
             kept = f"{got:.6g}" if isinstance(got, float) else repr(got)
             raise ValueError(
                 f"the MCU refused {name} = {value!r}: "
-                f"{PARAM_STATUS.get(reply['status'], '?')}; it keeps {kept}"
+                f"{protocol.PARAM_STATUS.get(reply['status'], '?')}; it keeps {kept}"
             )
         return got
+
+    def get_param(self, name: str) -> float | int | str:
+        """Read one MCU parameter."""
+        from . import protocol
+
+        reply = self.request({"type": "param_get", "id": protocol.param_info(name).id})
+        return protocol.decode_param_value(name, int(reply["value"]))
 
     def run(self) -> RunResult:
         """Start checks, calibration, arming and the loop, until the session stops.

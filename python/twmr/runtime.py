@@ -23,34 +23,24 @@ from typing import Any
 
 import numpy as np
 
-from . import _core
+from . import _core, protocol
 from .link import LinkError
 from .link.closing import Closing
 from .scenario import Scenario
 
-# status bits (ismc_proto::status)
-ARMED = 1 << 0
-HANDSHAKE_DONE = 1 << 1
-FAILSAFE_ACTIVE = 1 << 2
-FALLBACK_BALANCING = 1 << 3
-CALIBRATING = 1 << 4
-FAULT_LATCHED = 1 << 5
-# command flags (ismc_proto::cmd_flags)
-FLAG_ARM = 1 << 0
-FLAG_CLEAR_FAULTS = 1 << 1
+# protocol facts, from their one home in ismc-proto (see twmr.protocol)
+ARMED = protocol.ARMED
+HANDSHAKE_DONE = protocol.HANDSHAKE_DONE
+FAILSAFE_ACTIVE = protocol.FAILSAFE_ACTIVE
+FALLBACK_BALANCING = protocol.FALLBACK_BALANCING
+CALIBRATING = protocol.CALIBRATING
+FAULT_LATCHED = protocol.FAULT_LATCHED
+FLAG_ARM = protocol.FLAG_ARM
+FLAG_CLEAR_FAULTS = protocol.FLAG_CLEAR_FAULTS
+FAILSAFE_MODES = protocol.FAILSAFE_MODES
+PARAM_STATUS = protocol.PARAM_STATUS
 
 Message = dict[str, Any]
-
-# parameters (ismc_proto::ParamId): name -> (id, is_float)
-PARAMS: dict[str, tuple[int, bool]] = {
-    "tick_rate_hz": (1, False),
-    "watchdog_ticks": (2, False),
-    "tilt_limit_rad": (3, True),
-    "duty_max": (4, True),
-    "failsafe_mode": (5, False),
-}
-FAILSAFE_MODES = {"coast": 0, "brake": 1, "balance": 2}
-PARAM_STATUS = {0: "ok", 1: "unknown id", 2: "out of range", 3: "busy (not while armed)"}
 
 
 def param_request(name: str, value: float | int | str) -> tuple[int, bool, Message]:
@@ -59,22 +49,12 @@ def param_request(name: str, value: float | int | str) -> tuple[int, bool, Messa
     Raises
     ------
     ValueError
-        For an unknown name or a value of the wrong kind.
+        For an unknown name, or a value of the wrong kind or out of the parameter's range (the
+        firmware's own range, from ``ismc_proto::ParamId::range``).
     """
-    import struct
-
-    pid, is_float = Host._param_id(name)
-    if name == "failsafe_mode" and isinstance(value, str):
-        if value not in FAILSAFE_MODES:
-            raise ValueError(f"failsafe_mode {value!r}: allowed {', '.join(FAILSAFE_MODES)}")
-        value = FAILSAFE_MODES[value]
-    if is_float:
-        raw = struct.unpack("<I", struct.pack("<f", float(value)))[0]
-    else:
-        if isinstance(value, str) or int(value) != value or value < 0:
-            raise ValueError(f"{name} must be a whole number >= 0, got {value!r}")
-        raw = int(value)
-    return pid, is_float, {"type": "param_set", "id": pid, "value": raw}
+    info = protocol.param_info(name)
+    raw = protocol.encode_param_value(name, value)
+    return info.id, info.kind == "f32", {"type": "param_set", "id": info.id, "value": raw}
 
 
 class HandshakeError(LinkError):
@@ -340,20 +320,12 @@ class Host:
 
     @staticmethod
     def _param_id(name: str) -> tuple[int, bool]:
-        if name not in PARAMS:
-            raise ValueError(f"unknown parameter {name!r}; allowed: {', '.join(PARAMS)}")
-        return PARAMS[name]
+        info = protocol.param_info(name)
+        return info.id, info.kind == "f32"
 
     @staticmethod
     def _decode_param(name: str, is_float: bool, msg: Message) -> float | int | str:
-        import struct
-
-        raw = int(msg["value"])
-        if is_float:
-            return float(struct.unpack("<f", struct.pack("<I", raw))[0])
-        if name == "failsafe_mode":
-            return {v: k for k, v in FAILSAFE_MODES.items()}.get(raw, str(raw))
-        return raw
+        return protocol.decode_param_value(name, int(msg["value"]))
 
     def get_param(self, name: str, timeout_s: float = 1.0) -> float | int | str:
         """Read one MCU parameter (``tick_rate_hz``, ``watchdog_ticks``, ``tilt_limit_rad``,
