@@ -338,10 +338,13 @@ def cmd_run(args: argparse.Namespace) -> int:
         if args.test_raise_at_tick is not None:
             fh._raise_at_tick = args.test_raise_at_tick
         try:
-            if fh.connect() is not None:
-                for name, value in params:
-                    got = fh.set_param(name, value)
-                    print(f"twmr: param {name} = {got}", flush=True)
+            try:
+                if fh.connect() is not None:
+                    for name, value in params:
+                        got = fh.set_param(name, value)
+                        print(f"twmr: param {name} = {got}", flush=True)
+            except host.StopRequested:
+                pass  # run() carries out the safe stop and reports it
             res = fh.run()
         except ValueError as e:
             # a parameter the MCU refused: stop safely, then report it as bad input

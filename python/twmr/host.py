@@ -51,6 +51,11 @@ EXIT_REFUSED = 4
 EXIT_INTERRUPTED = 130
 
 
+class StopRequested(Exception):
+    """A signal asked for the stop while the host waited for an answer; :meth:`FieldHost.run`
+    then carries out the safe stop."""
+
+
 class PortBusyError(LinkError):
     """Another process holds the port."""
 
@@ -369,6 +374,7 @@ class FieldHost:
         self._last_tx_ns = now
         self._stop: tuple[str, str] | None = None
         self._signals = 0
+        self._old_handlers: dict[int, Any] | None = None
         self._raise_at_tick: int | None = None
         #: Called at the stop for extra keys of the log's ``twmr.stop`` record.
         self.stop_metadata: Callable[[], dict[str, str]] | None = None
@@ -430,6 +436,19 @@ class FieldHost:
 
     # ---------------------------------------------------------------- signals
 
+    def _install_signals(self) -> None:
+        """SIGINT and SIGTERM request the safe stop from now until the run ends."""
+        if self._old_handlers is None:
+            self._old_handlers = {
+                sig: signal.signal(sig, self._on_signal) for sig in (signal.SIGINT, signal.SIGTERM)
+            }
+
+    def _restore_signals(self) -> None:
+        if self._old_handlers is not None:
+            for sig, h in self._old_handlers.items():
+                signal.signal(sig, h)
+            self._old_handlers = None
+
     def _on_signal(self, signum: int, _frame: FrameType | None) -> None:
         self._signals += 1
         name = "sigint" if signum == signal.SIGINT else "sigterm"
@@ -451,6 +470,7 @@ class FieldHost:
         """Handshake; returns the hello_ack, or None when the session stopped (no answer,
         or another protocol)."""
         s = self.session
+        self._install_signals()
         now = time.monotonic_ns()
         self._send(s.start_can(now) if self.port.can else s.start(now))
         while s.phase == "handshake" and self._stop is None:
@@ -471,11 +491,13 @@ class FieldHost:
         self._send(s.send_can(msg, now) if self.port.can else s.send(msg, now))
         deadline = time.monotonic() + timeout_s
         self.messages.clear()
-        while time.monotonic() < deadline and not s.done:
+        while time.monotonic() < deadline and not s.done and self._stop is None:
             self._step(0.01)
             for m in self.messages:
                 if m["type"] == "param_value" and m["id"] == msg["id"]:
                     return m
+        if self._stop is not None:
+            raise StopRequested(self._stop[1])
         raise LinkError(f"no answer to {msg['type']} {msg['id']} within {timeout_s} s")
 
     def set_param(self, name: str, value: float | int | str) -> float | int | str:
@@ -530,8 +552,7 @@ class FieldHost:
                 raise
             self._finish_stop()
         finally:
-            for sig, h in old.items():
-                signal.signal(sig, h)
+            self._restore_signals()
             if self.status is not None:
                 self.status.clear()
         self._close_log()
