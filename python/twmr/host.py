@@ -536,7 +536,7 @@ class FieldHost:
         requested, or the MCU or the link ends it. Signals SIGINT and SIGTERM request the stop.
         """
         s = self.session
-        old = {sig: signal.signal(sig, self._on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+        self._install_signals()
         try:
             try:
                 if not s.done:
