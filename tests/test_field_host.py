@@ -595,3 +595,36 @@ def test_a_second_ctrl_c_forces_the_exit_after_a_disarm(tmp_path: Path) -> None:
     released = rec["meta"]["released_at"]
     assert first_not_armed_after(rec, released) is not None
     assert not np.any(rec["status"] & FAILSAFE_ACTIVE)
+
+
+def test_robot_params_lists_what_the_mcu_holds(tmp_path: Path) -> None:
+    """``twmr robot params`` reads every parameter from the robot: values it was started with,
+    not the defaults, each with its range."""
+    import subprocess
+    import sys
+
+    server = realtime_robot(tmp_path, "--watchdog-ticks", "77", failsafe="brake")
+    out = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "twmr.cli",
+            "robot",
+            "params",
+            "s1",
+            *RATE,
+            "--serial",
+            server.device,
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    rec = server.stop()
+    assert out.returncode == 0, out.stderr
+    rows = {line.split()[0]: line.split()[1] for line in out.stdout.splitlines()[1:] if line}
+    assert rows["watchdog_ticks"] == "77"
+    assert rows["failsafe_mode"] == "brake"
+    assert rows["tick_rate_hz"] == "200"
+    assert "1 ..= 60000 ticks" in out.stdout
+    assert not np.any(rec["status"] & ARMED)

@@ -201,12 +201,101 @@ def _write_npz_record(log_path: Path, out: Path) -> None:
         np.savez(f, **arrays)  # type: ignore[arg-type]
 
 
+def _open_port(args: argparse.Namespace, sc: Any, inject: Any = None) -> tuple[Any, Any, str, str]:
+    """Lock and open the robot's port from ``--serial`` / ``--slcan`` (or an in-process
+    virtual robot): ``(lock or None, port, link name, device)``. The lock is released again
+    when the port cannot be opened.
+
+    Raises
+    ------
+    LinkError
+        A busy port, or one that cannot be opened.
+    """
+    from . import _core, host
+    from .link import CanLink, SerialLink
+
+    device = args.serial or args.slcan or "in-process"
+    lock = None
+    if args.serial or args.slcan:
+        lock = host.PortLock(device, "serial port" if args.serial else "slcan adapter")
+    try:
+        port: host.Port
+        if args.serial:
+            sl = SerialLink(args.serial, baudrate=args.baud, timeout_s=0.0005)
+            if sl.latency_warning:
+                print(f"twmr: warning: {sl.latency_warning}", file=sys.stderr)
+            transport: object = sl
+            if inject is not None:
+                from .link.faults import FaultyTransport
+
+                transport = FaultyTransport(sl, inject)
+            port = host.SerialPort(transport)
+            return lock, port, "serial", device
+        if args.slcan:
+            fd = bool(getattr(args, "fd", False))
+            kw = {"data_bitrate": args.can_data_bitrate} if fd else {}
+            bus = CanLink(
+                args.slcan,
+                interface="slcan",
+                bitrate=args.can_bitrate,
+                sleep_after_open=0,
+                **kw,
+            )
+            can_bus: object = bus
+            if inject is not None:
+                from .link.faults import FaultyCanBus
+
+                can_bus = FaultyCanBus(bus, inject)
+            return lock, host.CanPort(can_bus), "slcan", device
+        port = host.InProcessPort(_core.VirtualRobot(sc.to_json()))
+        return lock, port, "in-process", device
+    except BaseException:
+        if lock is not None:
+            lock.release()
+        raise
+
+
+def cmd_robot_params(args: argparse.Namespace) -> int:
+    """List the MCU's parameters: value, unit, allowed range and what each does."""
+    from . import host, protocol, runtime, scenario
+
+    sc = runtime.robot_scenario(scenario.load(args.scenario, list(args.set or [])))
+    lock, port, _link, device = _open_port(args, sc)
+    try:
+        fh = host.FieldHost(sc, port, {}, log_path=None)
+        values: dict[str, float | int | str] = {}
+        try:
+            if fh.connect() is None:
+                res = fh.result()
+                print(f"twmr: {res.message}", file=sys.stderr)
+                return res.exit_status
+            for name in protocol.PARAMS:
+                values[name] = fh.get_param(name)
+        finally:
+            res = fh.close("parameters read")
+            port.close()
+    finally:
+        if lock is not None:
+            lock.release()
+    width = max(len(n) for n in protocol.PARAMS)
+    print(f"{'parameter':<{width}}  {'value':>10}  {'unit':<6}  {'allowed':<22}  meaning")
+    for name, info in protocol.PARAMS.items():
+        v = values[name]
+        shown = f"{v:.6g}" if isinstance(v, float) else str(v)
+        print(
+            f"{name:<{width}}  {shown:>10}  {info.unit:<6}  {info.allowed():<22}  "
+            f"{info.description}"
+        )
+    print(f"twmr: read from {device}; disarm {'confirmed' if res.disarm_confirmed else 'sent'}")
+    return 0
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     import tempfile
     import time as _time
 
-    from . import _core, host, protocol, runtime, scenario
-    from .link import CanLink, SerialLink, check_rate, check_rate_can
+    from . import host, protocol, runtime, scenario
+    from .link import check_rate, check_rate_can
 
     # ---- everything that can be checked is checked before a byte goes out or a file is made
     sc = runtime.robot_scenario(scenario.load(args.scenario, list(args.set or [])))
@@ -271,42 +360,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         except RuntimeError as e:
             raise ValueError(str(e)) from None
         print(f"twmr: foxglove ws://127.0.0.1:{live.port}", flush=True)
-    lock: host.PortLock | None = None
-    port: host.Port
-    device = args.serial or args.slcan or "in-process"
-    if args.serial or args.slcan:
-        lock = host.PortLock(device, "serial port" if args.serial else "slcan adapter")
+    lock, port, link, device = _open_port(args, sc, inject)
     try:
-        if args.serial:
-            sl = SerialLink(args.serial, baudrate=args.baud, timeout_s=0.0005)
-            if sl.latency_warning:
-                print(f"twmr: warning: {sl.latency_warning}", file=sys.stderr)
-            transport: object = sl
-            if inject is not None:
-                from .link.faults import FaultyTransport
-
-                transport = FaultyTransport(sl, inject)
-            port = host.SerialPort(transport)
-            link = "serial"
-        elif args.slcan:
-            kw = {"data_bitrate": args.can_data_bitrate} if args.fd else {}
-            bus = CanLink(
-                args.slcan,
-                interface="slcan",
-                bitrate=args.can_bitrate,
-                sleep_after_open=0,
-                **kw,
-            )
-            can_bus: object = bus
-            if inject is not None:
-                from .link.faults import FaultyCanBus
-
-                can_bus = FaultyCanBus(bus, inject)
-            port = host.CanPort(can_bus)
-            link = "slcan"
-        else:
-            port = host.InProcessPort(_core.VirtualRobot(sc.to_json()))
-            link = "in-process"
         tmp_log = None
         if log_path is None and record is not None:
             tmp_log = Path(tempfile.mkdtemp()) / "run.mcap"
@@ -708,6 +763,21 @@ def build_parser() -> argparse.ArgumentParser:
     le.add_argument("file", help="a run log (.mcap)")
     le.add_argument("--csv", required=True, metavar="OUT.csv", help="output file")
     le.set_defaults(func=cmd_log_export)
+
+    rb = sub.add_parser("robot", help="the robot's MCU: parameters")
+    rbsub = rb.add_subparsers(dest="what", required=True)
+    rp = rbsub.add_parser("params", help="list the MCU's parameters with values and ranges")
+    rp.add_argument(
+        "scenario", nargs="?", default="s1", help="scenario for the link's tick rate (default s1)"
+    )
+    rp.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario key")
+    rwhere = rp.add_mutually_exclusive_group()
+    rwhere.add_argument("--serial", metavar="DEV", help="serial device")
+    rwhere.add_argument("--slcan", metavar="DEV", help="slcan adapter device (python-can)")
+    rp.add_argument("--baud", type=int, default=921600)
+    rp.add_argument("--can-bitrate", type=int, default=1_000_000, help="[bit/s]")
+    rp.add_argument("--can-base-id", type=lambda s: int(s, 0), default=0x100)
+    rp.set_defaults(func=cmd_robot_params)
 
     s = sub.add_parser("scenarios", help="list the shipped scenario presets")
     s.set_defaults(func=cmd_scenarios)

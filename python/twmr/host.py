@@ -558,6 +558,18 @@ class FieldHost:
         self._close_log()
         return self.result()
 
+    def close(self, message: str = "done") -> RunResult:
+        """End a session that was only connected (to read or set parameters): the safe stop
+        (disarm, confirmed), then the log is finished. Never raises."""
+        try:
+            self._request_stop("end", message)
+        except Exception:  # noqa: BLE001 - the stop path cannot raise
+            pass
+        self._finish_stop()
+        self._restore_signals()
+        self._close_log()
+        return self.result()
+
     def _loop(self) -> None:
         s = self.session
         wait = s.wait_s()
