@@ -56,6 +56,10 @@ pub struct DriveConfig {
     pub nominal_battery_v: f64,
     /// Include the back-EMF term `K_e omega_m` in the voltage.
     pub back_emf_compensation: bool,
+    /// Sign of each motor channel `[left, right]`: +1 when a positive duty turns the wheel
+    /// forward, -1 when the motor is wired reversed (from `twmr calibrate`). Applied last, to
+    /// the duty and the counts.
+    pub motor_sign: [f64; 2],
 }
 
 impl Default for DriveConfig {
@@ -68,6 +72,7 @@ impl Default for DriveConfig {
             battery_compensation: true,
             nominal_battery_v: 12.0,
             back_emf_compensation: true,
+            motor_sign: [1.0, 1.0],
         }
     }
 }
@@ -75,13 +80,15 @@ impl Default for DriveConfig {
 /// The drive command for both wheels.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct DutyCommand {
-    /// Per-wheel torque `[left, right]` [N m].
+    /// Per-wheel torque `[left, right]` [N m], positive forward.
     pub wheel_torque_nm: [f64; 2],
-    /// Per-motor terminal voltage asked for `[left, right]` [V].
+    /// Per-motor voltage asked for `[left, right]` [V], positive forward (before the motor
+    /// sign).
     pub voltage_v: [f64; 2],
-    /// Duty after deadband compensation and clamping, in [-duty_max, duty_max].
+    /// Duty after deadband compensation and clamping, in [-duty_max, duty_max], as the
+    /// channel sees it (with [`DriveConfig::motor_sign`] applied).
     pub duty: [f64; 2],
-    /// Duty as integer PWM counts (sign gives the direction).
+    /// Duty as integer PWM counts (sign gives the channel's direction).
     pub counts: [i32; 2],
     /// True when either side was clamped at `duty_max`.
     pub saturated: bool,
@@ -138,6 +145,9 @@ impl DriveConfig {
                 d = -self.duty_max;
                 out.saturated = true;
             }
+            if self.motor_sign[i] < 0.0 {
+                d = -d;
+            }
             out.duty[i] = d;
             // round half away from zero (|d * top| <= 2^31 since |d| <= 1)
             let c = d * top;
@@ -178,6 +188,28 @@ mod tests {
         assert!(c.saturated && c.duty[0] == 0.95);
         let y = cfg.torque_to_duty(0.0, 0.2, [0.0; 2], 12.0);
         assert!(y.wheel_torque_nm[0] == -0.1 && y.wheel_torque_nm[1] == 0.1);
+    }
+
+    #[test]
+    fn motor_sign_flips_the_reversed_channel_only() {
+        let plain = DriveConfig {
+            deadband_duty: 0.05,
+            ..Default::default()
+        };
+        let flipped = DriveConfig {
+            motor_sign: [1.0, -1.0],
+            ..plain
+        };
+        for (u, ws) in [(0.3, [0.0, 0.0]), (-0.2, [1.0, 1.5]), (5.0, [0.0, 0.0])] {
+            let a = plain.torque_to_duty(u, 0.0, ws, 11.0);
+            let b = flipped.torque_to_duty(u, 0.0, ws, 11.0);
+            assert_eq!(b.duty[0], a.duty[0]);
+            assert_eq!(b.duty[1], -a.duty[1]);
+            assert_eq!(b.counts, [a.counts[0], -a.counts[1]]);
+            // the torque asked for and the saturation flag are the wheel's, not the channel's
+            assert_eq!(b.wheel_torque_nm, a.wheel_torque_nm);
+            assert_eq!(b.saturated, a.saturated);
+        }
     }
 
     #[test]

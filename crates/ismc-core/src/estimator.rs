@@ -32,6 +32,9 @@ pub struct EstimatorConfig {
     /// keeps zero-mean vibration, such as ISMC chattering, from rectifying into a lean bias
     /// through the nonlinear `atan2`.
     pub accel_cutoff_hz: f64,
+    /// Pitch the accelerometer reads when the body is level [rad] (its mounting offset, from
+    /// `twmr calibrate`); subtracted from the accelerometer pitch.
+    pub accel_pitch_offset_rad: f64,
 }
 
 impl Default for EstimatorConfig {
@@ -46,6 +49,7 @@ impl Default for EstimatorConfig {
             complementary_tau_s: 0.5,
             speed_cutoff_hz: 30.0,
             accel_cutoff_hz: 5.0,
+            accel_pitch_offset_rad: 0.0,
         }
     }
 }
@@ -129,7 +133,8 @@ impl Estimator {
         self.cfg.gyro_bias_rad_s = bias_rad_s;
     }
 
-    /// Pitch from the accelerometer alone [rad].
+    /// Pitch from the accelerometer alone [rad], before the mounting offset
+    /// [`EstimatorConfig::accel_pitch_offset_rad`] is subtracted.
     pub fn accel_pitch(accel: &[f64; 3]) -> f64 {
         libm::atan2(-accel[0], accel[2])
     }
@@ -144,7 +149,7 @@ impl Estimator {
         } else {
             self.accel = s.accel_mps2;
         }
-        let th_acc = Self::accel_pitch(&self.accel);
+        let th_acc = Self::accel_pitch(&self.accel) - self.cfg.accel_pitch_offset_rad;
         if !self.initialised {
             self.origin = s.encoder_counts;
         }
@@ -296,6 +301,32 @@ mod tests {
             "the unfiltered estimate should show the bias"
         );
         assert!(run(5.0).abs() < 2e-4, "bias {}", run(5.0));
+    }
+
+    #[test]
+    fn accel_pitch_offset_is_subtracted() {
+        // an IMU mounted pitched by `off` on a body leaning `th` reads gravity at `th + off`
+        let (th, off, g): (f64, f64, f64) = (0.05, 0.03, 9.81);
+        let cfg = EstimatorConfig {
+            accel_pitch_offset_rad: off,
+            ..EstimatorConfig::default()
+        };
+        let mut e = Estimator::new(cfg, 0.001);
+        let s = SensorSample {
+            accel_mps2: [-g * (th + off).sin(), 0.0, g * (th + off).cos()],
+            ..Default::default()
+        };
+        let est = e.update(&s);
+        assert!((est.state[2] - th).abs() < 1e-12, "{}", est.state[2]);
+        // held there, the filtered estimate stays at the body's lean, not the IMU's
+        let mut last = est;
+        for _ in 0..2000 {
+            last = e.update(&s);
+        }
+        assert!((last.state[2] - th).abs() < 1e-9, "{}", last.state[2]);
+        // without the offset the same readings give the IMU's pitch
+        let mut e0 = Estimator::new(EstimatorConfig::default(), 0.001);
+        assert!((e0.update(&s).state[2] - (th + off)).abs() < 1e-12);
     }
 
     #[test]
