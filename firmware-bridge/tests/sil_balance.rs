@@ -78,6 +78,8 @@ fn balance_failsafe_keeps_it_up_stops_it_and_disarms() {
         wheel_radius_m: 0.08,
         slope_rad: 0.0,
         gravity_mps2: 9.81,
+        encoder_reversed: [false; 2],
+        accel_pitch_offset_rad: 0.0,
     };
     let mut rng = Rng::new(7);
     let board = SimBoard {

@@ -21,12 +21,15 @@ pub enum WheelDrive {
 pub struct DcMotorModel {
     /// Motor parameters.
     pub motor: MotorParams,
-    /// |duty| below which the motor gives no torque (driver and static friction).
+    /// |duty| at or below which the motor gives no torque (driver and static friction);
+    /// above it the effective duty is `|duty| - deadband_duty`.
     pub deadband_duty: f64,
     /// Battery voltage [V].
     pub battery_v: f64,
     /// Timer counts at full duty (the duty is quantised to these).
     pub pwm_resolution_counts: u32,
+    /// Channels wired backwards `[left, right]`: a positive duty turns that wheel backwards.
+    pub reversed: [bool; 2],
 }
 
 impl DcMotorModel {
@@ -36,33 +39,56 @@ impl DcMotorModel {
         m.gear_ratio * m.gear_efficiency * m.torque_constant_nm_per_a / m.resistance_ohm
     }
 
-    /// The plant input for both channels over one tick.
-    pub fn input(&self, wheels: [WheelDrive; 2]) -> PlantInput {
-        let m = &self.motor;
-        let k = self.nm_per_volt();
-        let damping_one = k * m.back_emf_v_s_per_rad * m.gear_ratio;
-        let top = self.pwm_resolution_counts.max(1) as f64;
+    /// Back-EMF damping of one channel at the wheel while it is driven or braked
+    /// [N m s/rad].
+    pub fn damping_one_nms_per_rad(&self) -> f64 {
+        self.nm_per_volt() * self.motor.back_emf_v_s_per_rad * self.motor.gear_ratio
+    }
+
+    /// What one channel (`0` left, `1` right) gives its wheel over a tick: torque at zero
+    /// speed, positive forward, and back-EMF damping.
+    pub fn channel(&self, wheel: usize, drive: WheelDrive) -> PlantInput {
         let mut out = PlantInput::default();
-        for w in wheels {
-            match w {
-                WheelDrive::Coast => {}
-                WheelDrive::Brake => out.emf_damping_nms_per_rad += damping_one,
-                WheelDrive::Duty(d) => {
-                    let d = if d.is_finite() {
-                        d.clamp(-1.0, 1.0)
-                    } else {
-                        0.0
-                    };
-                    let d = (d * top).round() / top;
-                    let eff = if d.abs() > self.deadband_duty {
-                        d.signum() * (d.abs() - self.deadband_duty)
-                    } else {
-                        0.0
-                    };
-                    out.torque_nm += k * eff * self.battery_v;
-                    out.emf_damping_nms_per_rad += damping_one;
-                }
+        match drive {
+            WheelDrive::Coast => {}
+            WheelDrive::Brake => out.emf_damping_nms_per_rad = self.damping_one_nms_per_rad(),
+            WheelDrive::Duty(d) => {
+                let top = self.pwm_resolution_counts.max(1) as f64;
+                let d = if d.is_finite() {
+                    d.clamp(-1.0, 1.0)
+                } else {
+                    0.0
+                };
+                let d = (d * top).round() / top;
+                let d = if self.reversed.get(wheel).copied().unwrap_or(false) {
+                    -d
+                } else {
+                    d
+                };
+                let eff = if d.abs() > self.deadband_duty {
+                    d.signum() * (d.abs() - self.deadband_duty)
+                } else {
+                    0.0
+                };
+                out.torque_nm = self.nm_per_volt() * eff * self.battery_v;
+                out.emf_damping_nms_per_rad = self.damping_one_nms_per_rad();
             }
+        }
+        out
+    }
+
+    /// Both channels over one tick, one input per wheel.
+    pub fn wheel_inputs(&self, wheels: [WheelDrive; 2]) -> [PlantInput; 2] {
+        [self.channel(0, wheels[0]), self.channel(1, wheels[1])]
+    }
+
+    /// The plant input for both channels over one tick (the two wheels act together on the
+    /// lumped plant).
+    pub fn input(&self, wheels: [WheelDrive; 2]) -> PlantInput {
+        let mut out = PlantInput::default();
+        for w in self.wheel_inputs(wheels) {
+            out.torque_nm += w.torque_nm;
+            out.emf_damping_nms_per_rad += w.emf_damping_nms_per_rad;
         }
         out
     }
@@ -78,6 +104,7 @@ mod tests {
             deadband_duty: 0.0,
             battery_v: 12.0,
             pwm_resolution_counts: 1000,
+            reversed: [false; 2],
         }
     }
 
@@ -104,5 +131,43 @@ mod tests {
         let b = m.input([WheelDrive::Brake, WheelDrive::Brake]);
         assert_eq!(b.torque_nm, 0.0);
         assert!(b.emf_damping_nms_per_rad > 0.0);
+    }
+
+    #[test]
+    fn deadband_gives_no_torque_below_and_the_excess_above() {
+        let m = DcMotorModel {
+            deadband_duty: 0.08,
+            ..model()
+        };
+        // stall torque per wheel at full effective duty, 12 V: 1.37 N m (datasheet)
+        for d in [0.0, 0.05, 0.08, -0.08] {
+            let i = m.channel(0, WheelDrive::Duty(d));
+            assert_eq!(i.torque_nm, 0.0, "duty {d}");
+            // the driver still switches: the winding is in circuit, so back-EMF damps
+            assert!(i.emf_damping_nms_per_rad > 0.0);
+        }
+        let i = m.channel(1, WheelDrive::Duty(0.3));
+        assert!((i.torque_nm - 1.37 * (0.3 - 0.08)).abs() < 1e-9);
+        let i = m.channel(1, WheelDrive::Duty(-0.3));
+        assert!((i.torque_nm + 1.37 * (0.3 - 0.08)).abs() < 1e-9);
+    }
+
+    #[test]
+    fn a_reversed_channel_drives_its_wheel_backwards() {
+        let m = DcMotorModel {
+            reversed: [false, true],
+            ..model()
+        };
+        let [l, r] = m.wheel_inputs([WheelDrive::Duty(0.5), WheelDrive::Duty(0.5)]);
+        assert!((l.torque_nm - 0.5 * 1.37).abs() < 1e-9);
+        assert!((r.torque_nm + 0.5 * 1.37).abs() < 1e-9);
+        assert_eq!(l.emf_damping_nms_per_rad, r.emf_damping_nms_per_rad);
+        // on the lumped plant the two cancel
+        let both = m.input([WheelDrive::Duty(0.5), WheelDrive::Duty(0.5)]);
+        assert!(both.torque_nm.abs() < 1e-12);
+        assert_eq!(
+            both.emf_damping_nms_per_rad,
+            2.0 * l.emf_damping_nms_per_rad
+        );
     }
 }

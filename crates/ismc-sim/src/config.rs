@@ -107,6 +107,12 @@ pub struct PlantConfig {
     pub pushes: Vec<Push>,
     /// |theta| at which the body lies on the ground and the run stops [rad].
     pub fall_angle_rad: f64,
+    /// Encoders wired backwards `[left, right]`: a reversed encoder counts down when its wheel
+    /// turns forward (a fault for `twmr calibrate` to find).
+    pub encoder_reversed: [bool; 2],
+    /// Motors wired backwards `[left, right]`: a reversed motor turns its wheel backwards for
+    /// a positive duty.
+    pub motor_reversed: [bool; 2],
 }
 
 impl Default for PlantConfig {
@@ -119,6 +125,8 @@ impl Default for PlantConfig {
             initial_state: [0.0; 4],
             pushes: Vec::new(),
             fall_angle_rad: 1.4,
+            encoder_reversed: [false; 2],
+            motor_reversed: [false; 2],
         }
     }
 }
@@ -167,6 +175,10 @@ pub enum Sensors {
         battery_noise_v: f64,
         /// Time the robot is held still at start-up for gyro calibration [s].
         calibration_s: f64,
+        /// Pitch of the IMU's mounting on the body [rad]: the accelerometer reads the body's
+        /// lean plus this.
+        #[serde(default)]
+        accel_pitch_offset_rad: f64,
     },
 }
 
@@ -280,6 +292,28 @@ fn finite(key: &str, v: f64) -> Result<(), ScenarioError> {
     }
 }
 
+fn unit_sign(key: &str, v: f64) -> Result<(), ScenarioError> {
+    if v == 1.0 || v == -1.0 {
+        Ok(())
+    } else {
+        Err(err(key, format!("must be 1 or -1, got {v}")))
+    }
+}
+
+/// Largest accelerometer mounting offset accepted [rad].
+pub const MAX_PITCH_OFFSET_RAD: f64 = 0.5;
+
+fn pitch_offset(key: &str, v: f64) -> Result<(), ScenarioError> {
+    if v.is_finite() && v.abs() <= MAX_PITCH_OFFSET_RAD {
+        Ok(())
+    } else {
+        Err(err(
+            key,
+            format!("must be in [-{MAX_PITCH_OFFSET_RAD}, {MAX_PITCH_OFFSET_RAD}] rad, got {v}"),
+        ))
+    }
+}
+
 fn physical(prefix: &str, p: &PhysicalParams) -> Result<(), ScenarioError> {
     p.validate().map_err(|e| {
         err(
@@ -317,6 +351,7 @@ impl Scenario {
                 deadband_duty,
                 battery_v,
                 pwm_resolution_counts,
+                reversed: self.plant.motor_reversed,
             }),
         }
     }
@@ -332,6 +367,7 @@ impl Scenario {
                 accel_noise_mps2,
                 imu_height_m,
                 battery_noise_v,
+                accel_pitch_offset_rad,
                 ..
             } => Some(SensorModel {
                 counts_per_rev: encoder_counts_per_rev,
@@ -346,6 +382,8 @@ impl Scenario {
                 wheel_radius_m: self.plant.params.wheel_radius_m,
                 slope_rad: self.plant.slope_rad,
                 gravity_mps2: self.plant.params.gravity_mps2,
+                encoder_reversed: self.plant.encoder_reversed,
+                accel_pitch_offset_rad,
             }),
         }
     }
@@ -478,6 +516,9 @@ impl Scenario {
             return Err(err("drive.deadband_duty", "must be in [0, 1)"));
         }
         motor("drive.motor", &d.motor)?;
+        for (i, v) in d.motor_sign.iter().enumerate() {
+            unit_sign(&format!("drive.motor_sign[{i}]"), *v)?;
+        }
         positive("drive.nominal_battery_v", d.nominal_battery_v)?;
         if d.pwm_resolution_counts == 0 {
             return Err(err("drive.pwm_resolution_counts", "must be >= 1"));
@@ -506,6 +547,7 @@ impl Scenario {
             imu_height_m,
             battery_noise_v,
             calibration_s,
+            accel_pitch_offset_rad,
         } = self.sensors
         {
             positive("sensors.encoder_counts_per_rev", encoder_counts_per_rev)?;
@@ -515,12 +557,17 @@ impl Scenario {
             finite("sensors.imu_height_m", imu_height_m)?;
             non_negative("sensors.battery_noise_v", battery_noise_v)?;
             non_negative("sensors.calibration_s", calibration_s)?;
+            pitch_offset("sensors.accel_pitch_offset_rad", accel_pitch_offset_rad)?;
             let e = &self.estimator;
             positive("estimator.wheel_radius_m", e.wheel_radius_m)?;
             positive("estimator.gear_ratio", e.gear_ratio)?;
             positive("estimator.encoder_counts_per_rev", e.encoder_counts_per_rev)?;
             positive("estimator.complementary_tau_s", e.complementary_tau_s)?;
             positive("estimator.speed_cutoff_hz", e.speed_cutoff_hz)?;
+            for (i, v) in e.encoder_sign.iter().enumerate() {
+                unit_sign(&format!("estimator.encoder_sign[{i}]"), *v)?;
+            }
+            pitch_offset("estimator.accel_pitch_offset_rad", e.accel_pitch_offset_rad)?;
         }
         positive("safety.tilt_limit_rad", self.safety.tilt_limit_rad)?;
         Ok(())

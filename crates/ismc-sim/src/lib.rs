@@ -3,7 +3,8 @@
 //! The software-in-the-loop plant for twmr: the nonlinear wheeled inverted
 //! pendulum of the paper model (equations (1), (2)) with stick-slip Coulomb
 //! friction, slope, pushes, optional backlash, DC motors behind an H-bridge,
-//! encoders and an IMU, closed around the `ismc-core` controller.
+//! encoders and an IMU, closed around the `ismc-core` controller; and the robot on a
+//! stand (body fixed, wheels free) for calibration.
 //!
 //! Deterministic: the same scenario and seed give the same run, bit for bit.
 
@@ -15,6 +16,7 @@ pub mod plant;
 pub mod rng;
 pub mod runner;
 pub mod sensors;
+pub mod stand;
 
 pub use config::{
     Actuator, Backlash, Friction, PlantConfig, Push, Scenario, ScenarioError, Sensors,

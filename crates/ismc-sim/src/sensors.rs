@@ -29,6 +29,11 @@ pub struct SensorModel {
     pub slope_rad: f64,
     /// Gravity [m/s^2].
     pub gravity_mps2: f64,
+    /// Encoders wired backwards `[left, right]` (they count down for forward travel).
+    pub encoder_reversed: [bool; 2],
+    /// Pitch of the IMU's mounting on the body [rad]: the accelerometer reads the lean plus
+    /// this.
+    pub accel_pitch_offset_rad: f64,
 }
 
 impl SensorModel {
@@ -50,6 +55,32 @@ impl SensorModel {
         [ax * ct - az * st, ax * st + az * ct]
     }
 
+    /// Encoder counts `[left, right]` for each wheel's motor-side angle relative to the body
+    /// [rad], with the wiring of [`SensorModel::encoder_reversed`].
+    pub fn encoder_counts(&self, wheel_rad: [f64; 2]) -> [i32; 2] {
+        let mut out = [0; 2];
+        for (i, c) in out.iter_mut().enumerate() {
+            let a = if self.encoder_reversed[i] {
+                -wheel_rad[i]
+            } else {
+                wheel_rad[i]
+            };
+            *c = self.counts(a);
+        }
+        out
+    }
+
+    /// The specific force `[forward, up]` in the accelerometer's axes, which are pitched by
+    /// [`SensorModel::accel_pitch_offset_rad`] from the body's [m/s^2].
+    pub fn mounted(&self, f: [f64; 2]) -> [f64; 2] {
+        let d = self.accel_pitch_offset_rad;
+        if d == 0.0 {
+            return f;
+        }
+        let (sd, cd) = d.sin_cos();
+        [f[0] * cd - f[1] * sd, f[0] * sd + f[1] * cd]
+    }
+
     /// Sample every sensor at time `t` with the plant under `input`.
     /// `held_still` models the robot held at its pose during calibration.
     pub fn sample(
@@ -60,6 +91,32 @@ impl SensorModel {
         input: &PlantInput,
         battery_v: f64,
         held_still: bool,
+    ) -> SensorSample {
+        let s = plant.state;
+        let wheel_rel = s[0] / self.wheel_radius_m - s[2] + s[4];
+        self.sample_wheels(
+            rng,
+            plant,
+            t,
+            input,
+            battery_v,
+            held_still,
+            [wheel_rel, wheel_rel],
+        )
+    }
+
+    /// [`SensorModel::sample`] with each wheel's motor-side angle relative to the body given
+    /// `[left, right]` [rad] (the wheels of a robot on a stand turn on their own).
+    #[allow(clippy::too_many_arguments)]
+    pub fn sample_wheels(
+        &self,
+        rng: &mut Rng,
+        plant: &Plant,
+        t: f64,
+        input: &PlantInput,
+        battery_v: f64,
+        held_still: bool,
+        wheel_rad: [f64; 2],
     ) -> SensorSample {
         let s = plant.state;
         let (xdd, thdd, thd) = if held_still {
@@ -73,9 +130,8 @@ impl SensorModel {
             still[1] = 0.0;
             still[3] = 0.0;
         }
-        let f = self.specific_force(&still, xdd, thdd);
-        let wheel_rel = s[0] / self.wheel_radius_m - s[2] + s[4];
-        let c = self.counts(wheel_rel);
+        let f = self.mounted(self.specific_force(&still, xdd, thdd));
+        let encoder_counts = self.encoder_counts(wheel_rad);
         let gyro_y = thd + self.gyro_bias_rad_s + self.gyro_noise_rad_s * rng.normal();
         let gyro_x = self.gyro_noise_rad_s * rng.normal();
         let gyro_z = self.gyro_noise_rad_s * rng.normal();
@@ -83,7 +139,7 @@ impl SensorModel {
         let ay = self.accel_noise_mps2 * rng.normal();
         let az = f[1] + self.accel_noise_mps2 * rng.normal();
         SensorSample {
-            encoder_counts: [c, c],
+            encoder_counts,
             gyro_rad_s: [gyro_x, gyro_y, gyro_z],
             accel_mps2: [ax, ay, az],
             battery_v: battery_v + self.battery_noise_v * rng.normal(),
@@ -107,6 +163,8 @@ mod tests {
             wheel_radius_m: 0.08,
             slope_rad: 0.0,
             gravity_mps2: 9.81,
+            encoder_reversed: [false; 2],
+            accel_pitch_offset_rad: 0.0,
         }
     }
 
@@ -134,5 +192,33 @@ mod tests {
         assert_eq!(m.counts(0.5 * one), 0);
         assert_eq!(m.counts(1.5 * one), 1);
         assert_eq!(m.counts(-0.5 * one), -1);
+    }
+
+    #[test]
+    fn a_reversed_encoder_counts_down_for_forward_travel() {
+        let m = SensorModel {
+            encoder_reversed: [false, true],
+            ..model()
+        };
+        let one = 2.0 * core::f64::consts::PI / (64.0 * 30.0);
+        // 10.5 counts forward: the straight encoder reads 10, the reversed one floor(-10.5)
+        assert_eq!(m.encoder_counts([10.5 * one, 10.5 * one]), [10, -11]);
+        assert_eq!(m.encoder_counts([-3.5 * one, 2.5 * one]), [-4, -3]);
+    }
+
+    #[test]
+    fn a_pitched_mounting_adds_to_the_accelerometer_pitch() {
+        let (th, off, g): (f64, f64, f64) = (0.1, -0.04, 9.81);
+        let m = SensorModel {
+            accel_pitch_offset_rad: off,
+            ..model()
+        };
+        let f = m.mounted(m.specific_force(&[0.0, 0.0, th, 0.0, 0.0, 0.0], 0.0, 0.0));
+        let pitch = (-f[0]).atan2(f[1]);
+        assert!((pitch - (th + off)).abs() < 1e-12, "{pitch}");
+        assert!((f[0].hypot(f[1]) - g).abs() < 1e-12);
+        // a level mounting changes nothing, bit for bit
+        let f0 = model().specific_force(&[0.0, 0.0, th, 0.0, 0.0, 0.0], 0.3, 0.2);
+        assert_eq!(model().mounted(f0), f0);
     }
 }
