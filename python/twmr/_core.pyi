@@ -30,10 +30,16 @@ __all__ = [
     "HostLoop",
     "PROTOCOL_VERSION",
     "SCHEMA_HASH",
+    "SENSOR_FRAME_LEN",
+    "COMMAND_FRAME_LEN",
 ]
 
 PROTOCOL_VERSION: int
 SCHEMA_HASH: int
+SENSOR_FRAME_LEN: int
+"""Bytes of a sensor frame on the serial link (COBS, CRC and delimiter included)."""
+COMMAND_FRAME_LEN: int
+"""Bytes of a command frame on the serial link."""
 
 _Message = dict[str, Any]
 _CanFrame = tuple[int, list[int] | bytes, bool]
