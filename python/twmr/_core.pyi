@@ -175,6 +175,9 @@ class VirtualRobot:
         Send the sensor as one CAN FD frame.
     lockstep : bool
         Advertise ``caps::LOCKSTEP`` (one tick per host frame) in the hello_ack.
+    on_stand : bool
+        The robot sits on a stand: the body is held upright and fixed, each wheel turns on its
+        own under its motor (for ``twmr calibrate``).
     """
 
     def __new__(
@@ -186,6 +189,7 @@ class VirtualRobot:
         can_base_id: int = 0x100,
         can_fd: bool = False,
         lockstep: bool = True,
+        on_stand: bool = False,
     ) -> VirtualRobot: ...
     def tick(self, rx: bytes) -> bytes:
         """One MCU tick over the serial protocol: host bytes in, MCU bytes out."""
@@ -197,6 +201,10 @@ class VirtualRobot:
     @property
     def ticks(self) -> int:
         """Ticks run so far."""
+    @property
+    def wheel_angles(self) -> tuple[float, float]:
+        """Each wheel's true angle relative to the body ``(left, right)`` [rad], positive
+        forward."""
     @property
     def released_at(self) -> int | None:
         """Tick at which the robot was first armed and released."""

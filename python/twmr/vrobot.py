@@ -106,6 +106,7 @@ def serve(
     idle_timeout_s: float = 10.0,
     record_path: str | Path | None = None,
     announce: Callable[[str], None] = print,
+    on_stand: bool = False,
 ) -> ServeResult:
     """Serve a virtual robot until a limit is reached or SIGTERM/SIGINT arrives.
 
@@ -132,6 +133,9 @@ def serve(
         Where to write the record when the server stops.
     announce : callable
         Receives the ``"<link> <device>"`` line (printed and flushed by default).
+    on_stand : bool
+        Put the robot on a stand: the body held upright and fixed, each wheel free to turn
+        under its motor (for ``twmr calibrate``).
     """
     if link not in LINKS:
         raise ValueError(f"link {link!r}: allowed are {', '.join(LINKS)}")
@@ -146,6 +150,7 @@ def serve(
         watchdog_ticks=watchdog_ticks,
         can_base_id=can_base_id,
         lockstep=mode == "lockstep",
+        on_stand=on_stand,
     )
     if duration_s is not None:
         limit = int(round(duration_s / sc.period_s))
@@ -230,6 +235,7 @@ def serve(
                 "mode": mode,
                 "failsafe": failsafe,
                 "watchdog_ticks": watchdog_ticks,
+                "on_stand": on_stand,
                 "stopped_by": stop["reason"] or "error",
             }
             path = write_record(robot, Path(record_path), meta)

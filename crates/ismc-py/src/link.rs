@@ -424,7 +424,7 @@ pub struct VirtualRobot {
 #[pymethods]
 impl VirtualRobot {
     #[new]
-    #[pyo3(signature = (scenario_json, failsafe = "balance", watchdog_ticks = 50, hold_until_armed = true, can_base_id = 0x100, can_fd = false, lockstep = true))]
+    #[pyo3(signature = (scenario_json, failsafe = "balance", watchdog_ticks = 50, hold_until_armed = true, can_base_id = 0x100, can_fd = false, lockstep = true, on_stand = false))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         scenario_json: &str,
@@ -434,6 +434,7 @@ impl VirtualRobot {
         can_base_id: u16,
         can_fd: bool,
         lockstep: bool,
+        on_stand: bool,
     ) -> PyResult<Self> {
         let sc = Scenario::from_json(scenario_json).map_err(to_py)?;
         let failsafe = match failsafe {
@@ -451,6 +452,7 @@ impl VirtualRobot {
             watchdog_ticks,
             hold_until_armed,
             lockstep,
+            on_stand,
         };
         Ok(Self {
             inner: Robot::new(&sc, opts).map_err(vr_err)?,
@@ -508,6 +510,13 @@ impl VirtualRobot {
     #[getter]
     fn ticks(&self) -> u64 {
         self.inner.ticks()
+    }
+
+    /// Each wheel's true angle relative to the body `(left, right)` [rad], positive forward.
+    #[getter]
+    fn wheel_angles(&self) -> (f64, f64) {
+        let [l, r] = self.inner.wheel_angles_rad();
+        (l, r)
     }
 
     /// Tick at which the robot was first armed and released.

@@ -6,6 +6,10 @@
 //! the host's bytes and returns the MCU's bytes one tick at a time, so a pty or
 //! slcan server can put it behind a real byte path, and it keeps its own record
 //! of ground truth and of the firmware's state changes.
+//!
+//! On a stand ([`VirtualRobotOptions::on_stand`]) the body is held upright and fixed and
+//! each wheel turns on its own under its motor ([`ismc_sim::stand`]): the set-up of the
+//! wheel steps of `twmr calibrate`.
 
 #![warn(missing_docs)]
 
@@ -15,6 +19,7 @@ use ismc_sim::actuator::{DcMotorModel, WheelDrive};
 use ismc_sim::plant::{Plant, PlantInput};
 use ismc_sim::rng::Rng;
 use ismc_sim::sensors::SensorModel;
+use ismc_sim::stand::Stand;
 use ismc_sim::{Scenario, ScenarioError};
 
 /// Simulated peripherals: encoders, IMU and battery read from the plant;
@@ -33,6 +38,9 @@ pub struct SimBoard {
     pub held: bool,
     cache: Option<ismc_core::SensorSample>,
     drive_log: [MotorOutput; 2],
+    /// The wheels on the stand, when the robot is on one (the body is then fixed).
+    pub stand: Option<Stand>,
+    wheel_inputs: [PlantInput; 2],
 }
 
 impl SimBoard {
@@ -40,14 +48,26 @@ impl SimBoard {
         if let Some(s) = self.cache {
             return s;
         }
-        let s = self.sensors.sample(
-            &mut self.rng,
-            &self.plant,
-            self.time_s,
-            &self.applied,
-            self.motors.battery_v,
-            self.held,
-        );
+        let s = match &self.stand {
+            // the body is fixed on the stand: it reads as held still, the wheels turn
+            Some(stand) => self.sensors.sample_wheels(
+                &mut self.rng,
+                &self.plant,
+                self.time_s,
+                &self.applied,
+                self.motors.battery_v,
+                true,
+                stand.angle_rad,
+            ),
+            None => self.sensors.sample(
+                &mut self.rng,
+                &self.plant,
+                self.time_s,
+                &self.applied,
+                self.motors.battery_v,
+                self.held,
+            ),
+        };
         self.cache = Some(s);
         s
     }
@@ -55,6 +75,19 @@ impl SimBoard {
     /// The outputs the firmware applied last `[left, right]`.
     pub fn last_outputs(&self) -> [MotorOutput; 2] {
         self.drive_log
+    }
+
+    /// Each wheel's true angle relative to the body, positive forward `[left, right]` [rad]
+    /// (on the ground both are the plant's `x / r - theta`, plus the backlash coordinate).
+    pub fn wheel_angles_rad(&self) -> [f64; 2] {
+        match &self.stand {
+            Some(stand) => stand.angle_rad,
+            None => {
+                let s = self.plant.state;
+                let w = s[0] / self.sensors.wheel_radius_m - s[2] + s[4];
+                [w, w]
+            }
+        }
     }
 }
 
@@ -83,7 +116,9 @@ impl Board for SimBoard {
             MotorOutput::Brake => WheelDrive::Brake,
             MotorOutput::Duty(d) => WheelDrive::Duty(f64::from(d)),
         };
-        self.applied = self.motors.input([map(left), map(right)]);
+        let wheels = [map(left), map(right)];
+        self.applied = self.motors.input(wheels);
+        self.wheel_inputs = self.motors.wheel_inputs(wheels);
         self.drive_log = [left, right];
         true
     }
@@ -128,6 +163,10 @@ pub struct VirtualRobotOptions {
     pub hold_until_armed: bool,
     /// The robot ticks once per host frame (advertised as `caps::LOCKSTEP` in the HelloAck).
     pub lockstep: bool,
+    /// The robot sits on a stand: the body is held upright (`theta = 0`) and fixed for the
+    /// whole run, whatever the scenario's initial state, and each wheel turns freely under
+    /// its own motor with its inertia and the joint friction.
+    pub on_stand: bool,
 }
 
 impl Default for VirtualRobotOptions {
@@ -137,6 +176,7 @@ impl Default for VirtualRobotOptions {
             watchdog_ticks: 50,
             hold_until_armed: true,
             lockstep: true,
+            on_stand: false,
         }
     }
 }
@@ -208,8 +248,14 @@ impl VirtualRobot {
         if opts.lockstep {
             cfg.capabilities |= caps::LOCKSTEP;
         }
+        let mut plant = Plant::new(&sc.plant);
+        if opts.on_stand {
+            plant.state = [0.0; ismc_sim::plant::N_STATES];
+        }
         let board = SimBoard {
-            plant: Plant::new(&sc.plant),
+            stand: opts.on_stand.then(|| Stand::new(&sc.plant)),
+            wheel_inputs: [PlantInput::default(); 2],
+            plant,
             sensors,
             motors,
             rng: Rng::new(sc.seed),
@@ -267,7 +313,12 @@ impl VirtualRobot {
             MotorOutput::Duty(d) => f64::from(d),
             _ => 0.0,
         });
-        if !board.held && self.fallen_at.is_none() {
+        if let Some(stand) = board.stand.as_mut() {
+            stand.advance(self.period_s, self.substeps, &board.wheel_inputs);
+            if !board.held {
+                board.time_s += self.period_s;
+            }
+        } else if !board.held && self.fallen_at.is_none() {
             let t = board.time_s;
             let input = board.applied;
             board.plant.advance(t, self.period_s, self.substeps, &input);
@@ -312,5 +363,13 @@ impl VirtualRobot {
     /// The firmware (read-only).
     pub fn firmware(&self) -> &Firmware<SimBoard> {
         &self.fw
+    }
+    /// Each wheel's true angle relative to the body `[left, right]` [rad], positive forward.
+    pub fn wheel_angles_rad(&self) -> [f64; 2] {
+        self.fw.board().wheel_angles_rad()
+    }
+    /// True when the robot is on a stand.
+    pub fn on_stand(&self) -> bool {
+        self.fw.board().stand.is_some()
     }
 }
