@@ -26,7 +26,7 @@ def _fmt_poles(poles: Sequence[complex]) -> str:
 def cmd_sim(args: argparse.Namespace) -> int:
     from . import plot, scenario, sim
 
-    overrides = list(args.set or [])
+    overrides = _overrides(args)
     if args.controller:
         overrides.append(f"controller.mode={args.controller}")
     sc = scenario.load(args.scenario, overrides)
@@ -98,7 +98,7 @@ def cmd_scenarios(args: argparse.Namespace) -> int:
 def cmd_virtual_robot(args: argparse.Namespace) -> int:
     from . import scenario, vrobot
 
-    sc = scenario.load(args.scenario, list(args.set or []))
+    sc = scenario.load(args.scenario, _overrides(args))
 
     def announce(line: str) -> None:
         print(line, flush=True)
@@ -222,7 +222,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     from .link import CanLink, SerialLink, check_rate, check_rate_can
 
     # ---- everything that can be checked is checked before a byte goes out or a file is made
-    sc = runtime.robot_scenario(scenario.load(args.scenario, list(args.set or [])))
+    sc = runtime.robot_scenario(scenario.load(args.scenario, _overrides(args)))
     duration_s = (
         _positive_seconds(args.duration_s, "--duration-s")
         if args.duration_s is not None
@@ -345,6 +345,28 @@ def cmd_run(args: argparse.Namespace) -> int:
     return res.exit_status
 
 
+def _overrides(args: argparse.Namespace) -> list[str]:
+    """The scenario overrides of a command: ``--robot FILE`` as the ``robot_file`` override,
+    then every ``--set`` (so a ``--set robot_file=...`` wins)."""
+    from . import scenario
+
+    robot = getattr(args, "robot", None)
+    return ([scenario.robot_override(robot)] if robot else []) + list(args.set or [])
+
+
+def cmd_init_robot(args: argparse.Namespace) -> int:
+    from . import robotfile
+
+    path = Path(args.file)
+    if path.exists() and not args.force:
+        raise ValueError(f"{path} exists; give --force to overwrite it")
+    _check_writable(path, "init-robot")
+    robotfile.write_template(path, force=True)
+    print(f"twmr: wrote {path}: the reference robot, every key commented; edit it, then use it")
+    print(f"      with --robot {path} (twmr sim, twmr run)")
+    return 0
+
+
 def _model(items: Sequence[str] | None) -> design.RobotModel:
     values: dict[str, float] = {}
     for item in items or []:
@@ -408,6 +430,9 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="KEY=VALUE",
         help="override a scenario key, e.g. --set plant.slope_rad=0.1 (repeatable)",
     )
+    s.add_argument(
+        "--robot", metavar="FILE", help="robot hardware file (same as --set robot_file=FILE)"
+    )
     s.add_argument("--plot", metavar="OUT.png", help="write a paper-style figure")
     s.add_argument("--csv", metavar="OUT.csv", help="write every tick as CSV")
     s.set_defaults(func=cmd_sim)
@@ -427,6 +452,7 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--duration-s", type=float, help="stop after this much robot time [s]")
     v.add_argument("--idle-timeout-s", type=float, default=10.0, help="lockstep: stop when idle")
     v.add_argument("--record", metavar="OUT.npz", help="write ground truth and events here")
+    v.add_argument("--robot", metavar="FILE", help="robot hardware file")
     v.set_defaults(func=cmd_virtual_robot)
 
     r = sub.add_parser(
@@ -437,6 +463,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     r.add_argument("scenario", help="preset name or TOML file: the controller and the robot model")
     r.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario key")
+    r.add_argument(
+        "--robot", metavar="FILE", help="robot hardware file (same as --set robot_file=FILE)"
+    )
     where = r.add_mutually_exclusive_group()
     where.add_argument("--serial", metavar="DEV", help="serial device (/dev/ttyACM0, /dev/pts/N)")
     where.add_argument("--slcan", metavar="DEV", help="slcan adapter device (python-can)")
@@ -478,6 +507,13 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--record", metavar="OUT.npz", help="also write the armed ticks as .npz")
     r.add_argument("--test-raise-at-tick", type=int, help=argparse.SUPPRESS)
     r.set_defaults(func=cmd_run)
+
+    ir = sub.add_parser(
+        "init-robot", help="write a commented robot hardware file to start your robot's from"
+    )
+    ir.add_argument("file", help="the robot file to write (.toml)")
+    ir.add_argument("--force", action="store_true", help="overwrite an existing file")
+    ir.set_defaults(func=cmd_init_robot)
 
     s = sub.add_parser("scenarios", help="list the shipped scenario presets")
     s.set_defaults(func=cmd_scenarios)

@@ -18,7 +18,7 @@ from typing import Any
 
 import tomllib
 
-from . import design
+from . import design, robotfile
 
 PACKAGE_DIR = Path(__file__).resolve().parent
 PRESET_DIR = PACKAGE_DIR / "scenarios"
@@ -274,9 +274,20 @@ def _model(d: Mapping[str, Any], source: str, key: str) -> design.RobotModel:
         raise ScenarioError(source, key, str(exc)) from None
 
 
-def load_robot(raw: Mapping[str, Any], source: str) -> dict[str, Any]:
-    """The robot hardware file named by ``robot_file`` (default ``reference``), with the
-    scenario's ``[robot]`` overrides merged in."""
+def robot_override(name_or_path: str | Path) -> str:
+    """The ``--set`` override that makes a scenario use a robot file (``twmr ... --robot FILE``).
+
+    A ``.toml`` path is made absolute (relative to the working directory, where a command-line
+    user means it); anything else names a preset in ``twmr/robots``.
+    """
+    text = str(name_or_path)
+    if Path(text).suffix == ".toml":
+        text = str(Path(text).absolute())
+    return f"robot_file={json.dumps(text)}"
+
+
+def robot_path(raw: Mapping[str, Any], source: str) -> Path:
+    """The robot file a raw scenario names (``robot_file``, default ``reference``)."""
     name = raw.get("robot_file", "reference")
     if not isinstance(name, str):
         raise ScenarioError(source, "robot_file", "must be a preset name or a path")
@@ -290,23 +301,54 @@ def load_robot(raw: Mapping[str, Any], source: str) -> dict[str, Any]:
         raise ScenarioError(
             source, "robot_file", f"{name!r} not found; presets: {presets}, or give a .toml path"
         )
-    robot = _read_toml(path)
+    return path
+
+
+def load_robot(raw: Mapping[str, Any], source: str) -> dict[str, Any]:
+    """The robot hardware file named by ``robot_file`` (default ``reference``), checked against
+    the robot-file schema (:data:`twmr.robotfile.SCHEMA`), with the scenario's ``[robot]``
+    overrides merged in and checked too.
+
+    Raises
+    ------
+    ScenarioError
+        For an unknown table or key, a wrong type or a value out of range, naming the robot file
+        (or the scenario, for an override), the key and what is allowed.
+    """
+    path = robot_path(raw, source)
+    try:
+        with path.open("rb") as fh:
+            robot = tomllib.load(fh)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(str(path), "", f"not valid TOML: {exc}") from None
+    except OSError as exc:
+        raise ScenarioError(str(path), "", f"cannot read: {exc.strerror}") from None
     over = _table(raw, "robot", source)
+    origin: dict[str, tuple[str, str]] = {}
     for section, values in over.items():
-        if section not in robot or not isinstance(values, dict):
+        if section not in robotfile.SCHEMA or not isinstance(values, dict):
             raise ScenarioError(
-                source, f"robot.{section}", f"allowed sections: {', '.join(sorted(robot))}"
+                source,
+                f"robot.{section}",
+                f"allowed sections: {', '.join(sorted(robotfile.SCHEMA))} (each a table)",
             )
         for k, v in values.items():
-            if k not in robot[section]:
+            if k not in robotfile.SCHEMA[section]:
                 raise ScenarioError(
                     source,
                     f"robot.{section}.{k}",
-                    f"unknown key; allowed: {', '.join(sorted(robot[section]))}",
+                    f"unknown key; allowed: {robotfile.allowed_keys(section)}",
                 )
+            if not isinstance(robot.get(section), dict):
+                robot[section] = {}
             robot[section][k] = v
-    robot["_path"] = str(path)
-    return robot
+            origin[f"{section}.{k}"] = (source, "robot.")
+    try:
+        checked: dict[str, Any] = robotfile.validate(robot, str(path), origin)
+    except robotfile.RobotFileError as exc:
+        raise ScenarioError(exc.source, exc.key, exc.message) from None
+    checked["_path"] = str(path)
+    return checked
 
 
 def _motor(robot: Mapping[str, Any]) -> dict[str, float]:
@@ -431,6 +473,13 @@ def resolve(raw: dict[str, Any], source: str) -> Scenario:
     robot = load_robot(raw, source)
 
     plant = _table(raw, "plant", source)
+    # the simulated robot is wired as its robot file says, unless [plant] says otherwise
+    plant.setdefault(
+        "encoder_reversed", [robot["encoder"]["sign_left"] < 0, robot["encoder"]["sign_right"] < 0]
+    )
+    plant.setdefault(
+        "motor_reversed", [robot["motor"]["sign_left"] < 0, robot["motor"]["sign_right"] < 0]
+    )
     params = dict(model_dict)
     p_over = _table(plant, "params", source)
     _check_keys(p_over, MODEL_KEYS, source, "plant.params")
@@ -476,6 +525,7 @@ def resolve(raw: dict[str, Any], source: str) -> Scenario:
             "imu_height_m": float(imu["height_m"]),
             "battery_noise_v": float(robot["battery"]["measurement_noise_v"]),
             "calibration_s": float(imu["calibration_s"]),
+            "accel_pitch_offset_rad": float(imu["accel_pitch_offset_rad"]),
         }
     else:
         raise ScenarioError(
@@ -489,6 +539,7 @@ def resolve(raw: dict[str, Any], source: str) -> Scenario:
         "battery_compensation": True,
         "nominal_battery_v": float(robot["battery"]["voltage_v"]),
         "back_emf_compensation": True,
+        "motor_sign": [float(robot["motor"]["sign_left"]), float(robot["motor"]["sign_right"])],
     }
     d_over = _table(raw, "drive", source)
     _check_keys(d_over, set(drive), source, "drive")
@@ -497,12 +548,17 @@ def resolve(raw: dict[str, Any], source: str) -> Scenario:
         "wheel_radius_m": model.wheel_radius_m,
         "gear_ratio": float(robot["motor"]["gear_ratio"]),
         "encoder_counts_per_rev": float(robot["encoder"]["counts_per_rev"]),
-        "encoder_sign": [1.0, 1.0],
+        "encoder_sign": [
+            float(robot["encoder"]["sign_left"]),
+            float(robot["encoder"]["sign_right"]),
+        ],
         "gyro_sign": 1.0,
-        "gyro_bias_rad_s": 0.0,
+        # the start value; the start-up calibration replaces it
+        "gyro_bias_rad_s": float(imu["gyro_bias_rad_s"]),
         "complementary_tau_s": 0.5,
         "speed_cutoff_hz": 10.0,
         "accel_cutoff_hz": 5.0,
+        "accel_pitch_offset_rad": float(imu["accel_pitch_offset_rad"]),
     }
     e_over = _table(raw, "estimator", source)
     _check_keys(e_over, set(estimator), source, "estimator")
