@@ -1,14 +1,22 @@
-"""Robot files as input (``twmr init-robot``, ``--robot``)."""
+"""Robot files as input (``twmr init-robot``, ``--robot``) and ``twmr calibrate``: against the
+in-process virtual robot on its stand and over a pty, calibration recovers the faults the test
+injected into the simulated robot (its sensor and motor models), within what the noise and the
+ramp resolve."""
 
 from __future__ import annotations
 
+import math
 import re
+import signal
+import subprocess
+import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
 import tomllib
-from twmr import cli, robotfile, runtime, scenario
+from twmr import _core, calibrate, cli, robotfile, runtime, scenario, vrobot
 
 REFERENCE = tomllib.loads(robotfile.REFERENCE.read_text())
 G = 9.81
@@ -16,6 +24,16 @@ G = 9.81
 
 def robot(*overrides: str) -> scenario.Scenario:
     return runtime.robot_scenario(scenario.load("s1", list(overrides)))
+
+
+def calibrate_in_process(
+    sc: scenario.Scenario, steps: tuple[str, ...], **settings: Any
+) -> tuple[calibrate.Calibration, Any]:
+    vr = _core.VirtualRobot(sc.to_json(), on_stand=True)
+    host = calibrate.CalibrationHost(
+        sc, runtime.LoopbackLink(vr), calibrate.Settings(steps=steps, **settings)
+    )
+    return host.run_steps(calibrate.TruthObserver(vr)), vr
 
 
 # ---------------------------------------------------------------- robot files
@@ -175,3 +193,305 @@ def test_write_values_keeps_comments_and_adds_missing_keys(tmp_path: Path) -> No
     # layouts it cannot edit line by line are refused, not mangled
     with pytest.raises(ValueError, match="by hand"):
         robotfile.set_values("motor.sign_left = 1\n[imu]\nx = 1\n", {("motor", "sign_left"): -1})
+
+
+# ---------------------------------------------------------------- the still step
+
+
+def test_gyro_bias_and_accelerometer_offset_are_recovered() -> None:
+    bias, offset = 0.05, 0.03
+    sc = robot(f"robot.imu.gyro_bias_rad_s={bias}", f"robot.imu.accel_pitch_offset_rad={offset}")
+    cal, vr = calibrate_in_process(sc, ("imu",))
+    m = cal.imu
+    assert m is not None
+    n = round(REFERENCE["imu"]["calibration_s"] / sc.period_s)
+    assert m.samples == n
+    gyro_noise = REFERENCE["imu"]["gyro_noise_rad_s"]
+    assert abs(m.gyro_bias_rad_s - bias) < 3 * gyro_noise / math.sqrt(n)
+    # the pitch of the mean of n samples with noise sigma_a per axis, at |a| = g
+    accel_noise = REFERENCE["imu"]["accel_noise_mps2"]
+    assert abs(m.accel_pitch_rad - offset) < 3 * accel_noise / (G * math.sqrt(n))
+    assert abs(m.gyro_std_rad_s - gyro_noise) < 0.1 * gyro_noise
+    assert not vr.status & runtime.ARMED
+
+
+def test_a_moving_robot_is_refused_naming_the_rate() -> None:
+    # gyro noise far above a still robot's: the spread the calibration measures is this one
+    sc = robot("robot.imu.gyro_noise_rad_s=0.05")
+    with pytest.raises(calibrate.CalibrationRefused, match="moved") as info:
+        calibrate_in_process(sc, ("imu",))
+    got = float(re.search(r"std ([0-9.]+) rad/s", str(info.value)).group(1))  # type: ignore[union-attr]
+    assert abs(got - 0.05) < 0.005
+
+
+def test_a_turning_wheel_is_refused_naming_the_encoder() -> None:
+    sc = robot()
+    vr = _core.VirtualRobot(sc.to_json(), on_stand=True)
+    host = calibrate.CalibrationHost(sc, runtime.LoopbackLink(vr))
+    host.connect()
+    host.prepare()
+    host.imu_step()  # still: passes
+    for _ in range(300):  # spin the left wheel, then let it coast (no friction in S1)
+        host._drive((0.3, 0.0), 0)
+    host.disarm()
+    with pytest.raises(calibrate.CalibrationRefused, match="the left encoder travelled"):
+        host.imu_step()
+    assert host.safe_stop() is None and not vr.status & runtime.ARMED
+
+
+def test_a_body_off_level_is_refused() -> None:
+    with pytest.raises(calibrate.CalibrationRefused, match=r"not level.*\+0\.400 rad"):
+        calibrate_in_process(robot("robot.imu.accel_pitch_offset_rad=0.4"), ("imu",))
+
+
+# ---------------------------------------------------------------- the wheel steps
+
+
+@pytest.mark.parametrize(
+    "fault,motor,encoder",
+    [
+        ("plant.encoder_reversed=[false, true]", [1, 1], [1, -1]),
+        ("plant.motor_reversed=[true, false]", [-1, 1], [1, 1]),
+        ("plant.motor_reversed=[true, true]", [-1, -1], [1, 1]),
+        ("plant.encoder_reversed=[true, false]", [1, 1], [-1, 1]),
+    ],
+    ids=["right-encoder", "left-motor", "both-motors", "left-encoder"],
+)
+def test_reversed_encoders_and_motors_are_told_apart(
+    fault: str, motor: list[int], encoder: list[int]
+) -> None:
+    cal, vr = calibrate_in_process(robot(fault), ("direction",))
+    assert [r.motor_sign for r in cal.direction] == motor
+    assert [r.encoder_sign for r in cal.direction] == encoder
+    for r in cal.direction:
+        assert abs(r.counts) > 100 and r.other_counts == 0
+    assert not vr.status & runtime.ARMED
+
+
+def test_a_wheel_that_does_not_turn_is_reported() -> None:
+    # a deadband above the spin duty: the motor gives no torque
+    sc = robot("robot.driver.deadband_duty=0.3")
+    with pytest.raises(calibrate.CalibrationRefused, match="left wheel did not turn at duty 0.20"):
+        calibrate_in_process(sc, ("direction",))
+
+
+def _excess_duty_to_move(sc: scenario.Scenario, counts: int, seconds: float) -> float:
+    """The duty above the deadband that turns a free wheel of the stand by ``counts`` encoder
+    counts within ``seconds`` from rest: J w' = k V e - D w, the closed form of the angle, solved
+    for e by bisection (S1 has no friction)."""
+    m = sc.config["actuator"]["motor"]
+    k = m["gear_ratio"] * m["gear_efficiency"] * m["torque_constant_nm_per_a"] / m["resistance_ohm"]
+    d = k * m["back_emf_v_s_per_rad"] * m["gear_ratio"]
+    j = 0.5 * (
+        sc.config["plant"]["params"]["wheel_inertia_kgm2"]
+        + sc.config["plant"]["backlash"]["motor_inertia_kgm2"]
+    )
+    target = counts * 2 * math.pi / (REFERENCE["encoder"]["counts_per_rev"] * m["gear_ratio"])
+    v = sc.config["actuator"]["battery_v"]
+
+    def angle(e: float) -> float:
+        tau = k * v * e
+        return tau / d * (seconds - j / d * (1 - math.exp(-seconds * d / j)))
+
+    lo, hi = 0.0, 1.0
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if angle(mid) < target else (lo, mid)
+    return hi
+
+
+@pytest.mark.parametrize("deadband", [0.08, 0.0812])
+def test_the_motor_deadband_is_recovered(deadband: float) -> None:
+    sc = robot(f"robot.driver.deadband_duty={deadband}")
+    st = calibrate.Settings()
+    cal, vr = calibrate_in_process(sc, ("deadband",))
+    assert len(cal.deadband) == 4
+    # no level at or below the deadband moves the wheel; the first level above it whose excess
+    # moves the wheel move_counts counts within one dwell (less the command's two ticks on the
+    # way) does; and the PWM timer quantises the duty to one count
+    reach = _excess_duty_to_move(sc, st.move_counts, st.ramp_dwell_s - 0.003)
+    assert reach < st.ramp_step
+    quantum = 1.0 / REFERENCE["driver"]["pwm_resolution_counts"]
+    for r in cal.deadband:
+        assert deadband < r.duty <= deadband + st.ramp_step + reach + quantum, r
+    assert cal.deadband_duty is not None
+    assert deadband < cal.deadband_duty <= deadband + st.ramp_step + reach + quantum
+    assert not vr.status & runtime.ARMED
+
+
+# ---------------------------------------------------------------- disarming
+
+
+class _InterruptWhileArmed(runtime.LoopbackLink):
+    """A lock-step link whose operator presses Ctrl-C a while after the robot first armed."""
+
+    def __init__(self, robot: Any, after: int) -> None:
+        super().__init__(robot)
+        self.after = after
+        self.armed_sends = 0
+        self.sent: list[dict] = []
+
+    def send(self, msg: dict) -> None:
+        self.sent.append(msg)
+        super().send(msg)
+        if self.robot.status & runtime.ARMED:
+            self.armed_sends += 1
+            if self.armed_sends == self.after:
+                raise KeyboardInterrupt
+
+
+def test_ctrl_c_disarms_the_robot_first() -> None:
+    sc = robot()
+    vr = _core.VirtualRobot(sc.to_json(), on_stand=True)
+    link = _InterruptWhileArmed(vr, after=150)  # in the middle of the first spin
+    host = calibrate.CalibrationHost(sc, link, calibrate.Settings(steps=("direction",)))
+    with pytest.raises(KeyboardInterrupt):
+        host.run_steps(calibrate.TruthObserver(vr))
+    assert host.stop_problem is None
+    assert not vr.status & runtime.ARMED
+    assert link.sent[-1]["flags"] == 0 and link.sent[-1]["duty"] == [0.0, 0.0]
+    assert vr.truth()["duty"][-1].tolist() == [0.0, 0.0]
+
+
+# ---------------------------------------------------------------- the command
+
+
+FAULTS = [
+    "robot.imu.gyro_bias_rad_s=0.05",
+    "robot.imu.accel_pitch_offset_rad=0.03",
+    "robot.driver.deadband_duty=0.08",
+    "plant.encoder_reversed=[false, true]",
+    "plant.motor_reversed=[true, false]",
+]
+
+
+def _check_written(path: Path, before: str) -> None:
+    """The calibrated file: the injected faults' corrections, everything else as it was."""
+    sc = runtime.robot_scenario(scenario.load("s1", [scenario.robot_override(path)]))
+    e, d = sc.config["estimator"], sc.config["drive"]
+    n = 1000
+    assert abs(e["gyro_bias_rad_s"] - 0.05) < 3 * 0.0012 / math.sqrt(n) + 5e-7
+    assert abs(e["accel_pitch_offset_rad"] - 0.03) < 3 * 0.054 / (G * math.sqrt(n)) + 5e-6
+    assert e["encoder_sign"] == [1.0, -1.0]
+    assert d["motor_sign"] == [-1.0, 1.0]
+    assert 0.08 < d["deadband_duty"] <= 0.08 + 0.005 + 0.001
+    # the other keys and every comment line are as they were
+    old, new = tomllib.loads(before), tomllib.loads(path.read_text())
+    for section, values in old.items():
+        for key, value in values.items():
+            if (section, key) not in {
+                ("imu", "gyro_bias_rad_s"),
+                ("imu", "accel_pitch_offset_rad"),
+                ("driver", "deadband_duty"),
+                ("motor", "sign_left"),
+                ("encoder", "sign_right"),
+            }:
+                assert new[section][key] == value, (section, key)
+    comments = [line for line in before.splitlines() if line.startswith("#")]
+    assert [line for line in path.read_text().splitlines() if line.startswith("#")] == comments
+
+
+def test_calibrate_in_process_writes_the_robot_file(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    path = tmp_path / "bot.toml"
+    robotfile.write_template(path)
+    before = path.read_text()
+    sets = [a for f in FAULTS for a in ("--set", f)]
+    status = cli.main(["calibrate", "s1", "--robot", str(path), "--write", str(path), *sets])
+    out = capsys.readouterr()
+    assert status == 0, out.err
+    assert "motor.sign_left 1 -> -1" in out.out and "encoder.sign_right 1 -> -1" in out.out
+    assert "disarmed" in out.out
+    _check_written(path, before)
+    # the same robot, simulated with the same faults and corrected by the file, balances
+    sc = runtime.robot_scenario(scenario.load("s1", [scenario.robot_override(path), *FAULTS[3:]]))
+    truth, _ = runtime.lockstep_in_process(sc, 4.0)
+    st = truth["states"][truth["released_at"] :]
+    assert truth["fallen_at"] is None and np.max(np.abs(st[-500:, 2])) < 0.02
+
+
+def test_calibrate_refusal_exits_4_and_writes_nothing(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    path = tmp_path / "bot.toml"
+    robotfile.write_template(path)
+    before = path.read_text()
+    status = cli.main(
+        ["calibrate", "s1", "--write", str(path), "--set", "robot.imu.gyro_noise_rad_s=0.05"]
+    )
+    err = capsys.readouterr().err
+    assert status == 4 and "moved" in err and "nothing written" in err
+    assert path.read_text() == before
+
+
+def test_calibrate_over_a_serial_link_needs_an_observer_for_directions(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    # stdin is not a terminal under pytest: refused before the port is opened
+    assert cli.main(["calibrate", "s1", "--serial", "/nonexistent/tty"]) == 2
+    assert "--wheels-turned" in capsys.readouterr().err
+
+
+def test_calibrate_with_a_missing_port_is_a_link_error(capsys: pytest.CaptureFixture[str]) -> None:
+    args = ["calibrate", "s1", "--serial", "/nonexistent/tty", "--wheels-turned", "forward,forward"]
+    assert cli.main(args) == 3
+    assert "/nonexistent/tty" in capsys.readouterr().err
+
+
+class _Server:
+    """``twmr virtual-robot --on-stand`` in a subprocess, in lock-step on a pty."""
+
+    def __init__(self, tmp: Path, *args: str) -> None:
+        self.record = tmp / "vr.npz"
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "twmr.cli", "virtual-robot", "s1", "--on-stand", *args]
+            + ["--link", "serial", "--mode", "lockstep", "--record", str(self.record)],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            stdin=subprocess.DEVNULL,
+            text=True,
+        )
+        assert self.proc.stdout is not None
+        line = self.proc.stdout.readline().split()
+        assert len(line) == 2, self.proc.stderr.read() if self.proc.stderr else line
+        self.device = line[1]
+
+    def stop(self) -> dict:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+        self.proc.wait(timeout=60)
+        assert self.proc.returncode == 0, self.proc.stderr.read() if self.proc.stderr else ""
+        return vrobot.read_record(self.record)
+
+
+def test_calibrate_over_a_pty_against_the_virtual_robot_on_its_stand(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # the faults are the robot's (the server's scenario); the host knows only the reference
+    server = _Server(tmp_path, *[a for f in FAULTS for a in ("--set", f)])
+    path = tmp_path / "bot.toml"
+    try:
+        status = cli.main(
+            [
+                "calibrate",
+                "s1",
+                "--serial",
+                server.device,
+                "--write",
+                str(path),
+                # what the operator saw: the left motor is the reversed one
+                "--wheels-turned",
+                "backward,forward",
+            ]
+        )
+    finally:
+        rec = server.stop()
+    out = capsys.readouterr()
+    assert status == 0, out.err
+    assert f"created from {robotfile.REFERENCE}" in out.out
+    _check_written(path, robotfile.REFERENCE.read_text())
+    # the robot ended disarmed, with the motors off
+    assert not rec["status"][-1] & runtime.ARMED
+    assert rec["duty"][-1].tolist() == [0.0, 0.0]
+    assert rec["meta"]["on_stand"]

@@ -6,8 +6,12 @@ import argparse
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from . import design
+
+if TYPE_CHECKING:
+    from . import calibrate
 
 
 def _floats(text: str) -> list[float]:
@@ -115,6 +119,7 @@ def cmd_virtual_robot(args: argparse.Namespace) -> int:
         idle_timeout_s=args.idle_timeout_s,
         record_path=args.record,
         announce=announce,
+        on_stand=bool(args.on_stand),
     )
     print(f"stopped after {res.ticks} ticks ({res.reason})", flush=True)
     if res.record_path is not None:
@@ -363,7 +368,174 @@ def cmd_init_robot(args: argparse.Namespace) -> int:
     _check_writable(path, "init-robot")
     robotfile.write_template(path, force=True)
     print(f"twmr: wrote {path}: the reference robot, every key commented; edit it, then use it")
-    print(f"      with --robot {path} (twmr sim, twmr run)")
+    print(f"      with --robot {path} (twmr sim, twmr run, twmr calibrate)")
+    return 0
+
+
+CALIBRATE_EPILOG = """\
+steps (--steps, in this order):
+  imu        the robot still and its body level (upright), e.g. on a stand: gyro bias and
+             the accelerometer's level offset over the MCU's calibration window
+  direction  the wheels lifted (on a stand): each wheel spun briefly at --spin-duty; you are
+             asked which way it turned (or give --wheels-turned); the motor and encoder signs
+  deadband   the wheels lifted: the duty ramped per wheel and direction until the encoder
+             moves; the mean of the four is the deadband
+Without --serial or --slcan the in-process virtual robot is calibrated, on its stand (its
+ground truth answers the direction question).
+
+exit status:
+  0    calibrated (and written with --write)
+  1    the robot faulted, went to failsafe, or refused to arm or calibrate
+  2    bad input, found before connecting
+  3    link or connection
+  4    a check refused the result (the robot moved or was not level, a wheel did not
+       turn as it should); nothing is written
+  130  interrupted (Ctrl-C or SIGTERM)
+Every exit sends a disarm and waits for the MCU to confirm it.
+"""
+
+
+def _calibration_settings(args: argparse.Namespace) -> calibrate.Settings:
+    from . import calibrate
+
+    steps = tuple(s.strip() for s in args.steps.split(",") if s.strip())
+    st = calibrate.Settings(
+        steps=steps,
+        still_rate_std_rad_s=args.still_rate_std,
+        still_counts=args.still_counts,
+        level_limit_rad=args.level_limit_rad,
+        spin_duty=args.spin_duty,
+        spin_s=args.spin_s,
+        move_counts=args.move_counts,
+        ramp_step=args.ramp_step,
+        ramp_dwell_s=args.ramp_dwell_s,
+        ramp_max=args.ramp_max,
+        clear_faults=bool(args.clear_faults),
+    )
+    st.check()
+    return st
+
+
+def cmd_calibrate(args: argparse.Namespace) -> int:
+    import signal
+
+    from . import _core, calibrate, host, robotfile, runtime, scenario
+    from .link import CanLink, LinkError, SerialLink, check_rate, check_rate_can
+
+    # ---- everything that can be checked is checked before a byte goes out
+    settings = _calibration_settings(args)
+    sc = runtime.robot_scenario(scenario.load(args.scenario, _overrides(args)))
+    robot_path = scenario.robot_path(sc.raw, sc.source)
+    shown = robotfile.read(robot_path)
+    write = Path(args.write) if args.write else None
+    existed = write is not None and write.exists()
+    if write is not None:
+        _check_writable(write, "--write")
+        if write.exists():
+            shown = robotfile.read(write)
+    in_process = not (args.serial or args.slcan)
+    observer: calibrate.Observer | None = None
+    if args.wheels_turned:
+        observer = calibrate.FixedObserver([t.strip() for t in args.wheels_turned.split(",")])
+    rate_hz = 1.0 / sc.period_s
+    if args.serial:
+        check_rate(args.baud, _core.SENSOR_FRAME_LEN + _core.COMMAND_FRAME_LEN, rate_hz)
+    elif args.slcan:
+        if args.can_base_id % 16 or not 0 <= args.can_base_id <= 0x7F0:
+            raise ValueError(
+                f"--can-base-id 0x{args.can_base_id:x}: must be a multiple of 0x10 from 0x000 "
+                "to 0x7f0"
+            )
+        check_rate_can(8, rate_hz, args.can_bitrate)
+    if observer is None and "direction" in settings.steps and not in_process:
+        if not sys.stdin.isatty():
+            raise ValueError(
+                "the direction step needs to know which way each wheel turned: run it on a "
+                "terminal to be asked, give --wheels-turned LEFT,RIGHT (forward|backward|still "
+                "each), or leave the step out with --steps"
+            )
+        observer = calibrate.PromptObserver()
+
+    # ---- connect
+    device = args.serial or args.slcan or "in-process"
+    lock: host.PortLock | None = None
+
+    def on_term(signum: int, _frame: object) -> None:
+        raise KeyboardInterrupt
+
+    old_term = signal.signal(signal.SIGTERM, on_term)
+    status = 0
+    error: BaseException | None = None
+    cal_host: calibrate.CalibrationHost | None = None
+    cal = calibrate.Calibration()
+    try:
+        if not in_process:
+            lock = host.PortLock(device)
+        link: runtime.MessageLink
+        if args.serial:
+            link = runtime.SerialMessageLink(
+                SerialLink(args.serial, baudrate=args.baud, timeout_s=0.0005)
+            )
+        elif args.slcan:
+            bus = CanLink(
+                args.slcan, interface="slcan", bitrate=args.can_bitrate, sleep_after_open=0
+            )
+            link = runtime.CanMessageLink(bus, base_id=args.can_base_id)
+        else:
+            vr = _core.VirtualRobot(sc.to_json(), on_stand=True)
+            link = runtime.LoopbackLink(vr)
+            if observer is None:
+                observer = calibrate.TruthObserver(vr)
+        cal_host = calibrate.CalibrationHost(
+            sc, link, settings, log=lambda line: print(f"twmr: {line}", flush=True)
+        )
+        print(f"twmr: calibrating over {device} ({', '.join(settings.steps)})", flush=True)
+        with link:
+            cal = cal_host.run_steps(observer)
+    except calibrate.CalibrationRefused as e:
+        error, status = e, 4
+        print(f"twmr: refused: {e}; nothing written", file=sys.stderr)
+    except calibrate.RobotFault as e:
+        error, status = e, 1
+        print(f"twmr: robot fault: {e}; nothing written", file=sys.stderr)
+    except LinkError as e:
+        error, status = e, 3
+        print(f"twmr: link error: {e}", file=sys.stderr)
+    except KeyboardInterrupt as e:
+        error, status = e, 130
+        print("twmr: interrupted; nothing written", file=sys.stderr)
+    finally:
+        signal.signal(signal.SIGTERM, old_term)
+        if lock is not None:
+            lock.release()
+    if cal_host is not None and cal_host.hello_ack is not None:
+        problem = cal_host.stop_problem
+        if problem is None:
+            print("twmr: disarmed", flush=True)
+        elif problem is not error:
+            print(f"twmr: warning: {problem}", file=sys.stderr)
+        if status != 0:
+            cal = cal_host.result
+    if cal.imu or cal.direction or cal.deadband:
+        print(calibrate.format_table(cal, shown), flush=True)
+        if cal.deadband:
+            print(
+                "twmr: the deadband is the mean of the four ramps, each the first ramp step at "
+                f"which the wheel had moved {settings.move_counts} counts: an upper estimate by "
+                f"up to about one step ({settings.ramp_step})",
+                flush=True,
+            )
+    if status != 0:
+        return status
+    if write is not None:
+        changes = robotfile.write_values(write, cal.values(), create_from=robot_path)
+        made = "updated" if existed else f"created from {robot_path}"
+        if changes:
+            print(f"twmr: {write} {made}:", flush=True)
+            for c in changes:
+                print(f"  {c.describe()}", flush=True)
+        else:
+            print(f"twmr: {write} already has these values; unchanged", flush=True)
     return 0
 
 
@@ -415,6 +587,9 @@ Ctrl-C forces the exit.
 """
 
 
+STEPS = ("imu", "direction", "deadband")  # as twmr.calibrate.STEPS (not imported at start-up)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="twmr", description="ISMC/LQR controller host for two-wheeled balancing robots"
@@ -453,6 +628,11 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--idle-timeout-s", type=float, default=10.0, help="lockstep: stop when idle")
     v.add_argument("--record", metavar="OUT.npz", help="write ground truth and events here")
     v.add_argument("--robot", metavar="FILE", help="robot hardware file")
+    v.add_argument(
+        "--on-stand",
+        action="store_true",
+        help="the robot on a stand: body held upright, wheels free (for twmr calibrate)",
+    )
     v.set_defaults(func=cmd_virtual_robot)
 
     r = sub.add_parser(
@@ -514,6 +694,58 @@ def build_parser() -> argparse.ArgumentParser:
     ir.add_argument("file", help="the robot file to write (.toml)")
     ir.add_argument("--force", action="store_true", help="overwrite an existing file")
     ir.set_defaults(func=cmd_init_robot)
+
+    c = sub.add_parser(
+        "calibrate",
+        help="measure gyro bias, accelerometer offset, motor/encoder signs and deadband",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog=CALIBRATE_EPILOG,
+    )
+    c.add_argument("scenario", help="preset name or TOML file: the robot's configuration")
+    c.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario key")
+    c.add_argument("--robot", metavar="FILE", help="robot hardware file of the robot")
+    c.add_argument(
+        "--write",
+        metavar="FILE",
+        help="write the results into this robot file (created from the robot file if absent)",
+    )
+    where = c.add_mutually_exclusive_group()
+    where.add_argument("--serial", metavar="DEV", help="serial device of the robot's MCU")
+    where.add_argument("--slcan", metavar="DEV", help="slcan adapter device (python-can)")
+    c.add_argument("--baud", type=int, default=921600)
+    c.add_argument("--can-bitrate", type=int, default=1_000_000, help="[bit/s]")
+    c.add_argument("--can-base-id", type=lambda s: int(s, 0), default=0x100)
+    c.add_argument(
+        "--steps", default=",".join(STEPS), help="comma-separated, of: " + ", ".join(STEPS)
+    )
+    c.add_argument(
+        "--wheels-turned",
+        metavar="LEFT,RIGHT",
+        help="which way each wheel turned in the direction step (forward|backward|still), "
+        "instead of being asked",
+    )
+    c.add_argument(
+        "--clear-faults", action="store_true", help="clear faults the MCU latched before"
+    )
+    c.add_argument(
+        "--still-rate-std",
+        type=float,
+        default=0.01,
+        help="largest pitch-rate std of a still robot [rad/s]",
+    )
+    c.add_argument(
+        "--still-counts", type=int, default=20, help="largest encoder travel when still [counts]"
+    )
+    c.add_argument(
+        "--level-limit-rad", type=float, default=0.2, help="largest pitch taken as level [rad]"
+    )
+    c.add_argument("--spin-duty", type=float, default=0.2, help="duty of the direction spin")
+    c.add_argument("--spin-s", type=float, default=0.3, help="length of the spin [s]")
+    c.add_argument("--move-counts", type=int, default=3, help="encoder counts that count as moving")
+    c.add_argument("--ramp-step", type=float, default=0.005, help="deadband ramp duty step")
+    c.add_argument("--ramp-dwell-s", type=float, default=0.2, help="time per ramp step [s]")
+    c.add_argument("--ramp-max", type=float, default=0.5, help="highest duty of the ramp")
+    c.set_defaults(func=cmd_calibrate)
 
     s = sub.add_parser("scenarios", help="list the shipped scenario presets")
     s.set_defaults(func=cmd_scenarios)
