@@ -211,6 +211,7 @@ def serve(
     idle_timeout_s: float = 10.0,
     record_path: str | Path | None = None,
     announce: Callable[[str], None] = print,
+    on_stand: bool = False,
 ) -> ServeResult:
     """Serve a virtual robot until a limit is reached or SIGTERM/SIGINT arrives.
 
@@ -243,6 +244,9 @@ def serve(
     ------
     ValueError
         A bad argument (see :func:`check_serve_args`), before anything is opened.
+    on_stand : bool
+        Put the robot on a stand: the body held upright and fixed, each wheel free to turn
+        under its motor (for ``twmr calibrate``).
     """
     watchdog_ticks, can_base_id, max_ticks, duration_s, idle_timeout_s = check_serve_args(
         watchdog_ticks, can_base_id, max_ticks, duration_s, idle_timeout_s
@@ -260,6 +264,7 @@ def serve(
         watchdog_ticks=watchdog_ticks,
         can_base_id=can_base_id,
         lockstep=mode == "lockstep",
+        on_stand=on_stand,
     )
     if duration_s is not None:
         limit = int(round(duration_s / sc.period_s))
@@ -344,6 +349,7 @@ def serve(
                 "mode": mode,
                 "failsafe": failsafe,
                 "watchdog_ticks": watchdog_ticks,
+                "on_stand": on_stand,
                 "stopped_by": stop["reason"] or "error",
             }
             path = write_record(robot, Path(record_path), meta)

@@ -349,6 +349,7 @@ pub struct HostSession {
     opts: HostOptions,
     period_s: f64,
     gyro_sign: f64,
+    accel_pitch_offset_rad: f64,
     low_battery_v: f64,
     core: BalanceLoop,
     phase: Phase,
@@ -499,6 +500,7 @@ impl HostSession {
             opts,
             period_s: scenario.period_s,
             gyro_sign: scenario.estimator.gyro_sign,
+            accel_pitch_offset_rad: scenario.estimator.accel_pitch_offset_rad,
             low_battery_v,
             core,
             phase: Phase::Handshake,
@@ -1373,7 +1375,8 @@ impl HostSession {
                     return (disarm, idle, 0.0);
                 }
                 let a = [c.accel[0] / n, c.accel[1] / n, c.accel[2] / n];
-                let lean = Estimator::accel_pitch(&a);
+                // the robot file's level offset of the accelerometer mounting is the estimator's too
+                let lean = Estimator::accel_pitch(&a) - self.accel_pitch_offset_rad;
                 if lean.is_nan() || lean.abs() > self.opts.arm_limit_rad {
                     self.refuse(
                         format!(
