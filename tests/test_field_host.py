@@ -628,3 +628,66 @@ def test_robot_params_lists_what_the_mcu_holds(tmp_path: Path) -> None:
     assert rows["tick_rate_hz"] == "200"
     assert "1 ..= 60000 ticks" in out.stdout
     assert not np.any(rec["status"] & ARMED)
+
+
+def test_robot_params_save_then_run_applies_the_robot_files_mcu_table(tmp_path: Path) -> None:
+    """``--save`` writes the MCU's values into the robot file's ``[mcu]`` table (the file still
+    loads); ``twmr run --robot FILE`` sets them on the next robot before arming."""
+    import subprocess
+    import sys
+
+    from twmr import protocol, robotfile
+
+    robot_file = tmp_path / "robot.toml"
+    assert cli.main(["init-robot", str(robot_file)]) == 0
+    server = realtime_robot(tmp_path, "--watchdog-ticks", "77", failsafe="brake")
+    out = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "twmr.cli",
+            "robot",
+            "params",
+            "s1",
+            *RATE,
+            "--serial",
+            server.device,
+            "--save",
+            str(robot_file),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    server.stop()
+    assert out.returncode == 0, out.stderr
+    mcu = robotfile.read(robot_file)["mcu"]
+    assert mcu["watchdog_ticks"] == 77
+    assert mcu["failsafe_mode"] == protocol.FAILSAFE_MODES["brake"]
+    assert mcu["tick_rate_hz"] == 200
+    # a fresh robot with the default watchdog (50) gets the file's 77 before arming
+    fresh = realtime_robot(tmp_path)
+    log_path = tmp_path / "run.mcap"
+    h = twmr_run(
+        "s1",
+        *RATE,
+        *LT,
+        "--robot",
+        str(robot_file),
+        "--serial",
+        fresh.device,
+        "--log",
+        str(log_path),
+        "--duration-s",
+        "0.5",
+    )
+    _, err = h.communicate(timeout=60)
+    fresh.stop()
+    assert h.returncode == 0, err
+    replies = [
+        m["message"]
+        for m in read_mcap(log_path)["topics"]["/messages"]
+        if m["direction"] == "rx" and m["message"]["type"] == "param_value"
+    ]
+    wd = protocol.PARAMS["watchdog_ticks"].id
+    assert any(r["id"] == wd and r["value"] == 77 and r["status"] == 0 for r in replies)

@@ -264,9 +264,15 @@ def cmd_robot_params(args: argparse.Namespace) -> int:
     from . import host, protocol, runtime, scenario
 
     sc = runtime.robot_scenario(scenario.load(args.scenario, _overrides(args)))
+    save = Path(args.save) if args.save else None
+    if save is not None:
+        _check_writable(save, "--save")
+        if not save.exists():
+            raise ValueError(f"--save {save}: no such robot file (make one with twmr init-robot)")
     lock, port, _link, device = _open_port(args, sc)
     try:
-        fh = host.FieldHost(sc, port, {}, log_path=None)
+        # reading parameters is not a control loop: a generous link timeout
+        fh = host.FieldHost(sc, port, {"link_timeout_ticks": 100}, log_path=None)
         values: dict[str, float | int | str] = {}
         try:
             if fh.connect() is None:
@@ -291,6 +297,17 @@ def cmd_robot_params(args: argparse.Namespace) -> int:
             f"{info.description}"
         )
     print(f"twmr: read from {device}; disarm {'confirmed' if res.disarm_confirmed else 'sent'}")
+    if save is not None:
+        from . import robotfile
+
+        updates = {
+            ("mcu", name): protocol.FAILSAFE_MODES[v] if isinstance(v, str) else v
+            for name, v in values.items()
+        }
+        changes = robotfile.write_values(save, updates)
+        print(f"twmr: {save}: [mcu] {'updated' if changes else 'already up to date'}")
+        for c in changes:
+            print(f"  {c.describe()}")
     return 0
 
 
@@ -312,7 +329,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         raise ValueError(f"--link-timeout-ticks {args.link_timeout_ticks}: must be >= 1")
     if not (args.arm_limit_rad > 0 and args.arm_limit_rad < 1.6):
         raise ValueError(f"--arm-limit-rad {args.arm_limit_rad}: must be in (0, 1.6) rad")
-    params = _parse_params(args.param or [])
+    # the robot file's [mcu] table first, then --param (which wins)
+    params = [(k, v) for k, v in sc.mcu.items()] + _parse_params(args.param or [])
     rate_hz = 1.0 / sc.period_s
     if args.serial:
         check_rate(args.baud, protocol.SENSOR_FRAME_LEN + protocol.COMMAND_FRAME_LEN, rate_hz)
@@ -980,6 +998,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     rp.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario key")
     rp.add_argument("--robot", metavar="FILE", help="robot hardware file")
+    rp.add_argument(
+        "--save", metavar="ROBOT.toml", help="write the values into this robot file's [mcu] table"
+    )
     rwhere = rp.add_mutually_exclusive_group()
     rwhere.add_argument("--serial", metavar="DEV", help="serial device")
     rwhere.add_argument("--slcan", metavar="DEV", help="slcan adapter device (python-can)")

@@ -232,6 +232,37 @@ SCHEMA: dict[str, dict[str, Key]] = {
 }
 
 
+def _mcu_keys() -> dict[str, Key]:
+    """The optional ``[mcu]`` table: the MCU's parameters, with the firmware's own ranges (from
+    ``ismc_proto::ParamId::range`` through :mod:`twmr.protocol`). ``failsafe_mode`` is the
+    mode's number (0 coast, 1 brake, 2 balance)."""
+    from . import protocol
+
+    keys: dict[str, Key] = {}
+    for name, info in protocol.PARAMS.items():
+
+        def ok(v: float, info: protocol.ParamInfo = info) -> bool:
+            above = v > info.min if info.min_exclusive else v >= info.min
+            return above and v <= info.max and (info.kind == "f32" or float(v).is_integer())
+
+        what = f"MCU parameter: {info.description}; twmr run sets it before arming"
+        if name == "failsafe_mode":
+            what += " (" + ", ".join(f"{v} {k}" for k, v in protocol.FAILSAFE_MODES.items()) + ")"
+        keys[name] = Key(
+            info.unit or "1",
+            what,
+            info.allowed(),
+            ok,
+            kind="int" if info.kind == "u32" else "float",
+        )
+    return keys
+
+
+SCHEMA["mcu"] = _mcu_keys()
+#: Tables a robot file may leave out.
+OPTIONAL_SECTIONS = frozenset({"mcu"})
+
+
 def allowed_keys(section: str) -> str:
     """The keys of ``section``, comma-separated (for error messages)."""
     return ", ".join(sorted(SCHEMA[section]))
@@ -293,6 +324,8 @@ def validate(
             raise RobotFileError(source, section, "must be a table")
     for section, keys in SCHEMA.items():
         values = robot.get(section)
+        if values is None and section in OPTIONAL_SECTIONS:
+            continue
         if values is None:
             raise RobotFileError(source, f"[{section}]", f"missing; keys: {allowed_keys(section)}")
         sec: dict[str, Value] = {}
@@ -300,6 +333,8 @@ def validate(
             src, prefix = origin.get(f"{section}.{k}", (source, ""))
             sec[k] = check_value(section, k, v, src, prefix)
         for k, spec in keys.items():
+            if k not in sec and section in OPTIONAL_SECTIONS:
+                continue
             if k not in sec:
                 if spec.default is None:
                     raise RobotFileError(

@@ -119,6 +119,8 @@ class Scenario:
     config: dict[str, Any]
     design: dict[str, Any] = field(default_factory=dict)
     paper: dict[str, Any] = field(default_factory=dict)
+    mcu: dict[str, int | float] = field(default_factory=dict)
+    """The robot file's ``[mcu]`` table: MCU parameters ``twmr run`` sets before arming."""
 
     def to_json(self) -> str:
         """The resolved configuration as JSON (what ``twmr._core.simulate`` takes)."""
@@ -615,6 +617,7 @@ def resolve(raw: dict[str, Any], source: str) -> Scenario:
         config=config,
         design=info,
         paper=paper if isinstance(paper, dict) else {"reports": str(paper)},
+        mcu=dict(robot.get("mcu", {})),
     )
 
 
