@@ -970,14 +970,6 @@ def test_log_commands_on_a_vrobot_record(
     np.testing.assert_array_equal(bits(got), bits(truth["states"]))
 
 
-STALE_CORE = "lockstep" not in (getattr(_core.VirtualRobot, "__text_signature__", None) or "")
-
-
-@pytest.mark.skipif(
-    STALE_CORE,
-    reason="the compiled twmr._core predates VirtualRobot(lockstep=...), which `twmr "
-    "virtual-robot` passes: rebuild the extension",
-)
 def test_virtual_robot_command_writes_an_mcap_record(tmp_path: Path) -> None:
     """``twmr virtual-robot --record FILE.mcap`` end to end (stopped before any tick)."""
     out = subprocess.run(
@@ -987,8 +979,8 @@ def test_virtual_robot_command_writes_an_mcap_record(tmp_path: Path) -> None:
             "twmr.cli",
             "virtual-robot",
             "s1",
-            "--max-ticks",
-            "0",
+            "--idle-timeout-s",
+            "0.1",
             "--record",
             "vr.mcap",
         ],
@@ -1003,5 +995,5 @@ def test_virtual_robot_command_writes_an_mcap_record(tmp_path: Path) -> None:
     assert "record vr.mcap" in out.stdout
     rec = vrobot.read_record(tmp_path / "vr.mcap")
     assert rec["tick"].shape == (0,) and rec["states"].shape == (0, 4)
-    assert rec["meta"]["stopped_by"] == "max_ticks" and rec["meta"]["released_at"] is None
+    assert rec["meta"]["stopped_by"] == "idle" and rec["meta"]["released_at"] is None
     assert runlog.read_log(tmp_path / "vr.mcap").info()["ticks"] == 0

@@ -323,10 +323,11 @@ def test_host_reads_and_sets_mcu_parameters_with_range_checks() -> None:
     assert host.get_param("watchdog_ticks") == 120
     assert host.set_param("tilt_limit_rad", 0.6) == pytest.approx(0.6)
     assert host.set_param("failsafe_mode", "coast") == "coast"
-    # firmware-bridge range: TiltLimitRad in [0.05, 1.5]
+    # TiltLimitRad in [0.05, 1.5] (ismc_proto::ParamId::range): the host refuses before
+    # sending; the MCU's own refusal of the same value is tested in test_protocol_facts.py
     with pytest.raises(ValueError, match="out of range") as info:
         host.set_param("tilt_limit_rad", 3.0)
-    assert "0.6" in str(info.value)
+    assert "0.05 ..= 1.5 rad" in str(info.value)
     assert host.get_param("tilt_limit_rad") == pytest.approx(0.6)
     with pytest.raises(ValueError, match="allowed"):
         host.set_param("gain", 1)
