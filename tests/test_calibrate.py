@@ -49,6 +49,10 @@ def test_init_robot_template_round_trips_to_the_reference_robot(
     # every key of the schema is there, after a comment with what it is and its unit
     lines = text.splitlines()
     for section, keys in robotfile.SCHEMA.items():
+        if section in robotfile.OPTIONAL_SECTIONS:
+            # [mcu] is written by `twmr robot params --save`; the template says so
+            assert f"[{section}]" not in lines and f"[{section}]" in text
+            continue
         assert f"[{section}]" in lines
         for key, spec in keys.items():
             i = next(i for i, line in enumerate(lines) if line.startswith(f"{key} ="))

@@ -390,6 +390,8 @@ TEMPLATE_HEADER = """\
 #   twmr run SCENARIO --robot THIS_FILE --serial DEV the host uses its motors, encoders, IMU
 #   twmr calibrate SCENARIO --robot THIS_FILE --write THIS_FILE
 #                                                    measures the keys marked (twmr calibrate)
+#   twmr robot params --serial DEV --save THIS_FILE  adds an [mcu] table of the MCU's
+#                                                    parameters, which twmr run sets on the MCU
 #
 # An unknown key, a wrong type or a value out of range is refused, naming the key.
 """
