@@ -20,4 +20,6 @@ pub use config::{
     Actuator, Backlash, Friction, PlantConfig, Push, Scenario, ScenarioError, Sensors,
 };
 pub use plant::{Plant, PlantInput};
-pub use runner::{run, simulate, simulate_batch, Recorder, Summary, TickRecord, Trace};
+pub use runner::{
+    run, simulate, simulate_batch, simulate_every, Every, Recorder, Summary, TickRecord, Trace,
+};

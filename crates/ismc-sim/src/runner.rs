@@ -44,6 +44,67 @@ pub struct TickRecord {
 pub trait Recorder {
     /// Called once per tick.
     fn record(&mut self, rec: &TickRecord);
+
+    /// Asked after each tick has been recorded (`tick` counts from 0). Returning `false`
+    /// stops the run there, before the plant advances; the recorder that said so knows why.
+    /// The default never stops.
+    #[inline]
+    fn keep_going(&mut self, _tick: usize) -> bool {
+        true
+    }
+}
+
+/// Two recorders side by side (e.g. a decimated [`Trace`] and a [`Summary`] of every tick).
+impl<A: Recorder, B: Recorder> Recorder for (A, B) {
+    #[inline]
+    fn record(&mut self, rec: &TickRecord) {
+        self.0.record(rec);
+        self.1.record(rec);
+    }
+
+    #[inline]
+    fn keep_going(&mut self, tick: usize) -> bool {
+        // both are asked, so each sees every tick
+        let a = self.0.keep_going(tick);
+        let b = self.1.keep_going(tick);
+        a && b
+    }
+}
+
+/// Hands only every `every`-th tick (ticks 0, `every`, 2 `every`, ...) to `inner`.
+#[derive(Debug, Clone, Default)]
+pub struct Every<R> {
+    /// Keep one tick in this many (1 keeps all; 0 counts as 1).
+    pub every: usize,
+    /// The recorder that gets the kept ticks.
+    pub inner: R,
+    seen: usize,
+}
+
+impl<R> Every<R> {
+    /// Keep every `every`-th tick in `inner`.
+    pub fn new(every: usize, inner: R) -> Self {
+        Self {
+            every: every.max(1),
+            inner,
+            seen: 0,
+        }
+    }
+}
+
+impl<R: Recorder> Recorder for Every<R> {
+    #[inline]
+    fn record(&mut self, rec: &TickRecord) {
+        if self.seen.is_multiple_of(self.every.max(1)) {
+            self.inner.record(rec);
+        }
+        self.seen += 1;
+    }
+
+    #[inline]
+    fn keep_going(&mut self, tick: usize) -> bool {
+        self.inner.keep_going(tick)
+    }
 }
 
 /// Columns of a whole run.
@@ -119,11 +180,24 @@ impl Recorder for Trace {
     }
 }
 
-/// A few numbers per run, for batches.
+/// A few numbers per run, over every tick: for batches, and beside a decimated [`Trace`] so
+/// that its metrics stay exact.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct Summary {
     /// State at the last tick.
     pub final_state: [f64; 4],
+    /// Reference state at the last tick.
+    pub final_x_ref: [f64; 4],
+    /// Time of the first tick [s].
+    pub first_time_s: f64,
+    /// Time of the last tick [s].
+    pub last_time_s: f64,
+    /// Control total variation, the sum of |u[k+1] - u[k]| [N m].
+    pub u_total_variation: f64,
+    /// Sign changes of the switching part `u1`, zeros skipped.
+    pub u1_sign_changes: u64,
+    /// Time the body hit the ground [s], if it did.
+    pub fallen_at_s: Option<f64>,
     /// Largest |theta| [rad].
     pub max_abs_theta: f64,
     /// Largest |u| [N m].
@@ -136,12 +210,50 @@ pub struct Summary {
     pub fallen: bool,
     /// Ticks run.
     pub ticks: u64,
+    last_u: f64,
+    last_u1_sign: i8,
+}
+
+impl Summary {
+    /// Sign changes of `u1` per second of the run (0 for a run of one tick) [Hz].
+    pub fn switching_frequency_hz(&self) -> f64 {
+        let duration = self.last_time_s - self.first_time_s;
+        if duration > 0.0 {
+            self.u1_sign_changes as f64 / duration
+        } else {
+            0.0
+        }
+    }
 }
 
 impl Recorder for Summary {
     #[inline]
     fn record(&mut self, r: &TickRecord) {
+        if self.ticks == 0 {
+            self.first_time_s = r.time_s;
+        } else {
+            self.u_total_variation += (r.u - self.last_u).abs();
+        }
+        self.last_u = r.u;
+        let sign: i8 = if r.u1 > 0.0 {
+            1
+        } else if r.u1 < 0.0 {
+            -1
+        } else {
+            0
+        };
+        if sign != 0 {
+            if self.last_u1_sign != 0 && sign != self.last_u1_sign {
+                self.u1_sign_changes += 1;
+            }
+            self.last_u1_sign = sign;
+        }
+        self.last_time_s = r.time_s;
         self.final_state = r.state;
+        self.final_x_ref = r.x_ref;
+        if r.fallen && self.fallen_at_s.is_none() {
+            self.fallen_at_s = Some(r.time_s);
+        }
         self.max_abs_theta = self.max_abs_theta.max(r.state[2].abs());
         self.max_abs_u = self.max_abs_u.max(r.u.abs());
         let e = r.state[0] - r.x_ref[0];
@@ -152,7 +264,8 @@ impl Recorder for Summary {
     }
 }
 
-/// Run one scenario, handing each tick to `rec`.
+/// Run one scenario, handing each tick to `rec`; stops early when
+/// [`Recorder::keep_going`] says so.
 pub fn run<R: Recorder>(sc: &Scenario, rec: &mut R) -> Result<(), ScenarioError> {
     sc.validate()?;
     let t_period = sc.period_s;
@@ -262,6 +375,9 @@ pub fn run<R: Recorder>(sc: &Scenario, rec: &mut R) -> Result<(), ScenarioError>
             faults: out.faults,
             fallen,
         });
+        if !rec.keep_going(k) {
+            return Ok(());
+        }
         if !fallen {
             plant.advance(t, t_period, sc.substeps, &applied);
             fallen = plant.check_fallen(sc.plant.fall_angle_rad);
@@ -275,6 +391,18 @@ pub fn simulate(sc: &Scenario) -> Result<Trace, ScenarioError> {
     let mut trace = Trace::with_capacity(sc.n_ticks());
     run(sc, &mut trace)?;
     Ok(trace)
+}
+
+/// Run one scenario; keep every `every`-th tick in the trace (ticks 0, `every`, ...) and a
+/// [`Summary`] of every tick.
+pub fn simulate_every(sc: &Scenario, every: usize) -> Result<(Trace, Summary), ScenarioError> {
+    let every = every.max(1);
+    let mut rec = (
+        Every::new(every, Trace::with_capacity(sc.n_ticks().div_ceil(every))),
+        Summary::default(),
+    );
+    run(sc, &mut rec)?;
+    Ok((rec.0.inner, rec.1))
 }
 
 /// Run many scenarios and keep a summary of each.
