@@ -5,7 +5,7 @@ Python package builds it (see :mod:`twmr.scenario`). Errors raise :class:`Config
 ``args == (key, message)``.
 """
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any, final
 
 import numpy.typing as npt
@@ -95,10 +95,20 @@ class Plant:
     def derivative(self, u_nm: float) -> _Vec4:
         """``d/dt [x, xdot, theta, thetadot]`` at the current state under torque ``u_nm``."""
 
-def simulate(scenario_json: str) -> dict[str, Any]:
-    """Run a whole scenario in Rust; a dict of numpy arrays: ``time`` (n,), ``states``,
-    ``estimates``, ``x_ref`` (n, 4), ``u``, ``u0``, ``u1``, ``sigma``, ``gamma_c``,
-    ``wheel_torque`` (n,), ``duty`` (n, 2), ``faults`` (n,) uint16, ``fallen_at_s``."""
+def simulate(
+    scenario_json: str,
+    every: int = 1,
+    progress: Callable[[int, int], object] | None = None,
+) -> dict[str, Any]:
+    """Run a whole scenario in Rust; a dict of numpy arrays of every ``every``-th tick:
+    ``time`` (n,), ``states``, ``estimates``, ``x_ref`` (n, 4), ``u``, ``u0``, ``u1``,
+    ``sigma``, ``gamma_c``, ``wheel_torque`` (n,), ``duty`` (n, 2), ``faults`` (n,) uint16;
+    and over every tick ``fallen_at_s``, ``ticks``, ``every`` and ``metrics`` (a dict: see
+    ``twmr.sim.Trace.metrics``).
+
+    Every 4096 ticks the run looks at Python: a pending signal (KeyboardInterrupt) or an
+    exception from ``progress(ticks_done, ticks_total)`` stops it and is raised, before any
+    array is built. ``progress`` is also called once at the end."""
 
 def simulate_batch(scenario_jsons: list[str]) -> dict[str, npt.NDArray[Any]]:
     """Run many scenarios; per-run ``final_state`` (N, 4), ``max_abs_theta``, ``max_abs_u``,

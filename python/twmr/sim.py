@@ -6,8 +6,8 @@ from __future__ import annotations
 import csv
 import json
 import math
-from collections.abc import Iterable, Sequence
-from dataclasses import dataclass
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -52,7 +52,16 @@ class Trace:
     faults : ndarray of uint16, shape (n,)
         Latched fault bits.
     fallen_at_s : float or None
-        Time the body hit the ground [s], if it did.
+        Time the body hit the ground [s], if it did (exact, also when ticks were dropped).
+    every : int
+        One tick in this many was kept (1: every tick). The arrays hold ticks 0, ``every``,
+        2 ``every``, ...
+    summary : mapping or None
+        :meth:`metrics` over every tick of the run, computed in Rust while it ran (``None``
+        for a trace built by hand: then :meth:`metrics` uses the arrays).
+    ticks : int or None
+        Ticks the run had, kept or not (``None`` for a trace built by hand; see
+        :attr:`n_ticks`).
     """
 
     scenario: Scenario
@@ -69,6 +78,14 @@ class Trace:
     wheel_torque: np.ndarray
     faults: np.ndarray
     fallen_at_s: float | None
+    every: int = 1
+    summary: Mapping[str, float] | None = field(default=None, compare=False)
+    ticks: int | None = None
+
+    @property
+    def n_ticks(self) -> int:
+        """Ticks the run had, kept or not."""
+        return len(self.time) if self.ticks is None else self.ticks
 
     @property
     def inputs(self) -> np.ndarray:
@@ -90,7 +107,8 @@ class Trace:
         return (self.time >= t_from_s) & (self.time < t_to_s)
 
     def metrics(self) -> dict[str, float]:
-        """Summary numbers: maxima, final errors, chattering.
+        """Summary numbers: maxima, final errors, chattering. They cover every tick of the run,
+        also when the trace kept only every n-th tick (``every > 1``).
 
         Returns
         -------
@@ -100,6 +118,12 @@ class Trace:
             (sum of |u[k+1]-u[k]|), ``switching_frequency_hz`` (sign changes of ``u1`` per
             second), ``fallen`` (1 or 0).
         """
+        if self.summary is not None:
+            return dict(self.summary)
+        return self.metrics_from_arrays()
+
+    def metrics_from_arrays(self) -> dict[str, float]:
+        """:meth:`metrics` computed in numpy from the ticks this trace holds."""
         du = np.abs(np.diff(self.u)).sum() if len(self.u) > 1 else 0.0
         s = np.sign(self.u1)
         s = s[s != 0]
@@ -140,14 +164,26 @@ class Trace:
         )
         return cols
 
-    def to_csv(self, path: str | Path) -> Path:
-        """Write every column to a CSV file (written to a temporary file, then renamed, so a
-        failure never leaves a half-written file).
+    def to_csv(
+        self,
+        path: str | Path,
+        progress: Callable[[int, int], object] | None = None,
+        block_rows: int = 8192,
+    ) -> Path:
+        """Write every column to a CSV file, exact floats (shortest round-trip ``repr``).
+
+        Rows are formatted and written in blocks, so memory stays small whatever the length.
+        The file is written to a temporary file, then renamed, so a failure or an interrupt
+        never leaves a half-written file.
 
         Parameters
         ----------
         path : str or Path
             Output file.
+        progress : callable, optional
+            Called as ``progress(rows_written, rows_total)`` after each block.
+        block_rows : int
+            Rows per block.
 
         Returns
         -------
@@ -156,14 +192,18 @@ class Trace:
         """
         path = Path(path)
         cols = self.columns()
+        n = len(self.time)
         with atomic_output(path) as tmp, tmp.open("w", newline="") as fh:
-            w = csv.writer(fh)
-            w.writerow(list(cols))
-            arrays = list(cols.values())
-            for i in range(len(self.time)):
-                w.writerow(
-                    [repr(float(a[i])) if a.dtype.kind == "f" else int(a[i]) for a in arrays]
+            csv.writer(fh).writerow(list(cols))
+            for start in range(0, n, max(1, block_rows)):
+                stop = min(n, start + max(1, block_rows))
+                # tolist() gives Python floats and ints, whose repr is the exact round trip
+                block = [a[start:stop].tolist() for a in cols.values()]
+                fh.write(
+                    "".join(",".join(map(repr, row)) + "\r\n" for row in zip(*block, strict=True))
                 )
+                if progress is not None:
+                    progress(stop, n)
         return path
 
     def to_pandas(self) -> pd.DataFrame:
@@ -189,11 +229,23 @@ def _trace(scenario: Scenario, out: dict[str, Any]) -> Trace:
         wheel_torque=out["wheel_torque"],
         faults=out["faults"],
         fallen_at_s=out["fallen_at_s"],
+        every=int(out.get("every", 1)),
+        summary=out.get("metrics"),
+        ticks=out.get("ticks"),
     )
 
 
-def run(scenario: Scenario | str | Path, overrides: Sequence[str] = ()) -> Trace:
+def run(
+    scenario: Scenario | str | Path,
+    overrides: Sequence[str] = (),
+    *,
+    every: int = 1,
+    progress: Callable[[int, int], object] | None = None,
+) -> Trace:
     """Run one scenario in the Rust SIL.
+
+    The run looks at Python every 4096 ticks: Ctrl-C (KeyboardInterrupt) stops it there, and
+    so does an exception raised by ``progress``.
 
     Parameters
     ----------
@@ -201,17 +253,24 @@ def run(scenario: Scenario | str | Path, overrides: Sequence[str] = ()) -> Trace
         A resolved scenario, a preset name (``"s1"``) or a TOML file.
     overrides : sequence of str
         ``key=value`` overrides (see :func:`twmr.scenario.load`).
+    every : int
+        Keep one tick in this many in the trace (ticks 0, ``every``, ...), to save memory on
+        long runs; :meth:`Trace.metrics` still covers every tick.
+    progress : callable, optional
+        Called as ``progress(ticks_done, ticks_total)`` every 4096 ticks and at the end.
 
     Returns
     -------
     Trace
-        Every tick of the run.
+        The kept ticks of the run.
     """
     if not isinstance(scenario, Scenario):
         scenario = load(scenario, overrides)
     elif overrides:
         scenario = scenario.with_overrides(overrides)
-    return _trace(scenario, _core.simulate(scenario.to_json()))
+    if isinstance(every, bool) or not isinstance(every, int) or every < 1:
+        raise ValueError(f"every must be an integer >= 1, got {every!r}")
+    return _trace(scenario, _core.simulate(scenario.to_json(), every, progress))
 
 
 def run_batch(scenarios: Iterable[Scenario]) -> dict[str, np.ndarray]:

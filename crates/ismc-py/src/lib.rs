@@ -158,11 +158,95 @@ fn scenario(json: &str) -> PyResult<Scenario> {
     Scenario::from_json(json).map_err(to_py)
 }
 
-/// Run a whole scenario in Rust; returns a dict of numpy arrays.
+/// Ticks between two looks at Python while a run is detached from the GIL: pending signals
+/// (Ctrl-C) and the progress callback.
+const CHECK_EVERY_TICKS: usize = 4096;
+
+/// The recorders of one `simulate` call: the kept ticks, a summary of every tick, and the
+/// periodic return to Python for signals and progress.
+struct Watched<'a> {
+    kept: ismc_sim::Every<ismc_sim::Trace>,
+    summary: ismc_sim::Summary,
+    progress: Option<&'a Py<PyAny>>,
+    n_ticks: usize,
+    error: Option<PyErr>,
+}
+
+impl ismc_sim::Recorder for Watched<'_> {
+    #[inline]
+    fn record(&mut self, rec: &ismc_sim::TickRecord) {
+        self.kept.record(rec);
+        self.summary.record(rec);
+    }
+
+    #[inline]
+    fn keep_going(&mut self, tick: usize) -> bool {
+        if !(tick + 1).is_multiple_of(CHECK_EVERY_TICKS) {
+            return true;
+        }
+        let progress = self.progress;
+        let n = self.n_ticks;
+        let res = Python::attach(|py| -> PyResult<()> {
+            py.check_signals()?;
+            if let Some(cb) = progress {
+                cb.call1(py, (tick + 1, n))?;
+            }
+            Ok(())
+        });
+        match res {
+            Ok(()) => true,
+            Err(e) => {
+                self.error = Some(e);
+                false
+            }
+        }
+    }
+}
+
+/// Run a whole scenario in Rust; returns a dict of numpy arrays (every `every`-th tick) and
+/// the metrics over every tick. Every 4096 ticks the run looks at Python: a pending signal
+/// (KeyboardInterrupt) or an exception from `progress(ticks_done, ticks_total)` stops it, and
+/// is raised before any array is built.
 #[pyfunction]
-fn simulate<'py>(py: Python<'py>, scenario_json: &str) -> PyResult<Bound<'py, PyDict>> {
+#[pyo3(signature = (scenario_json, every = 1, progress = None))]
+fn simulate<'py>(
+    py: Python<'py>,
+    scenario_json: &str,
+    every: usize,
+    progress: Option<Py<PyAny>>,
+) -> PyResult<Bound<'py, PyDict>> {
+    if every == 0 {
+        return Err(to_py(ScenarioError {
+            key: "every".into(),
+            message: "must be an integer >= 1 (keep one tick in every)".into(),
+        }));
+    }
     let sc = scenario(scenario_json)?;
-    let trace = py.detach(|| ismc_sim::simulate(&sc)).map_err(to_py)?;
+    let n_ticks = sc.n_ticks();
+    // numpy's array API is looked up (running Python code) on first use: do it now, so that a
+    // Ctrl-C pending at the end of the run cannot make that look-up fail (it would panic)
+    py.check_signals()?;
+    drop(Vec::<f64>::new().into_pyarray(py));
+    let mut rec = Watched {
+        kept: ismc_sim::Every::new(
+            every,
+            ismc_sim::Trace::with_capacity(n_ticks.div_ceil(every)),
+        ),
+        summary: ismc_sim::Summary::default(),
+        progress: progress.as_ref(),
+        n_ticks,
+        error: None,
+    };
+    py.detach(|| ismc_sim::run(&sc, &mut rec)).map_err(to_py)?;
+    if let Some(e) = rec.error {
+        return Err(e);
+    }
+    py.check_signals()?;
+    if let Some(cb) = &progress {
+        cb.call1(py, (n_ticks, n_ticks))?;
+    }
+    let s = rec.summary;
+    let trace = rec.kept.inner;
     let n = trace.time.len();
     let d = PyDict::new(py);
     d.set_item("time", trace.time.into_pyarray(py))?;
@@ -205,7 +289,23 @@ fn simulate<'py>(py: Python<'py>, scenario_json: &str) -> PyResult<Bound<'py, Py
     )?;
     d.set_item("wheel_torque", trace.wheel_torque.into_pyarray(py))?;
     d.set_item("faults", trace.faults.into_pyarray(py))?;
-    d.set_item("fallen_at_s", trace.fallen_at_s)?;
+    // exact whatever was kept: from the summary of every tick
+    d.set_item("fallen_at_s", s.fallen_at_s)?;
+    d.set_item("every", every)?;
+    d.set_item("ticks", s.ticks)?;
+    let m = PyDict::new(py);
+    m.set_item("max_abs_u_nm", s.max_abs_u)?;
+    m.set_item("max_abs_theta_rad", s.max_abs_theta)?;
+    m.set_item("final_x_m", s.final_state[0])?;
+    m.set_item("final_theta_rad", s.final_state[2])?;
+    m.set_item(
+        "final_position_error_m",
+        s.final_state[0] - s.final_x_ref[0],
+    )?;
+    m.set_item("u_total_variation_nm", s.u_total_variation)?;
+    m.set_item("switching_frequency_hz", s.switching_frequency_hz())?;
+    m.set_item("fallen", if s.fallen { 1.0 } else { 0.0 })?;
+    d.set_item("metrics", m)?;
     Ok(d)
 }
 
