@@ -4,12 +4,14 @@ logs."""
 from __future__ import annotations
 
 import argparse
+import re
 import sys
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from . import design
+if TYPE_CHECKING:
+    from . import design
 
 
 def _floats(text: str) -> list[float]:
@@ -25,14 +27,101 @@ def _fmt_poles(poles: Sequence[complex]) -> str:
     return ", ".join(f"{p.real:.4g}{p.imag:+.4g}j" if p.imag else f"{p.real:.4g}" for p in poles)
 
 
+def _sim_outputs(args: argparse.Namespace) -> tuple[Path | None, Path | None]:
+    """``--plot`` and ``--csv`` checked before any work: the figure format, and that each path
+    can be written (nothing is created)."""
+    from . import plot
+
+    plot_path = csv_path = None
+    if args.plot:
+        try:
+            plot.output_format(args.plot)
+        except ValueError as exc:
+            raise ValueError(f"--plot {exc}") from None
+        plot_path = Path(args.plot)
+        _check_writable(plot_path, "--plot")
+    if args.csv:
+        csv_path = Path(args.csv)
+        _check_writable(csv_path, "--csv")
+    if plot_path and csv_path and plot_path.resolve() == csv_path.resolve():
+        raise ValueError(f"--plot and --csv name the same file {plot_path}")
+    return plot_path, csv_path
+
+
+def _progress_bar(total: int, what: str, unit: str) -> Any:
+    """A progress bar on a terminal's stderr, drawn only once the work has taken 2 s
+    (``TWMR_PROGRESS_DELAY_S`` changes that, for tests); ``None`` when stderr is not a
+    terminal (pipes and tests stay clean)."""
+    import os
+
+    if not sys.stderr.isatty():
+        return None
+    try:
+        delay = float(os.environ.get("TWMR_PROGRESS_DELAY_S", "2"))
+    except ValueError:
+        delay = 2.0
+    try:
+        from tqdm import tqdm
+    except ImportError:  # a dependency, but the run does not need it
+        return None
+    try:
+        cols = os.get_terminal_size(sys.stderr.fileno()).columns
+    except OSError:
+        cols = 0
+    # a terminal that reports no width (some ptys) would get an empty bar
+    width: dict[str, Any] = {"dynamic_ncols": True} if cols > 0 else {"ncols": 80, "nrows": 24}
+    return tqdm(
+        total=total,
+        desc=what,
+        unit=unit,
+        unit_scale=True,
+        delay=delay,
+        leave=False,
+        file=sys.stderr,
+        **width,
+    )
+
+
+def _with_bar(total: int, what: str, unit: str, work: Any) -> Any:
+    """``work(progress)`` with a progress callback driving :func:`_progress_bar`."""
+    bar = _progress_bar(total, what, unit)
+    if bar is None:
+        return work(None)
+
+    def progress(done: int, _total: int) -> None:
+        bar.update(done - bar.n)
+
+    try:
+        return work(progress)
+    finally:
+        bar.close()
+
+
+def _ordinal(n: int) -> str:
+    suffix = "th" if 10 <= n % 100 <= 20 else {1: "st", 2: "nd", 3: "rd"}.get(n % 10, "th")
+    return f"{n}{suffix}"
+
+
 def cmd_sim(args: argparse.Namespace) -> int:
+    import math
+    import shlex
+
     from . import plot, scenario, sim
 
+    # ---- everything that can be checked is checked before the run
+    plot_path, csv_path = _sim_outputs(args)
+    every = int(args.every)
+    if every < 1:
+        raise ValueError(f"--every {every}: must be an integer >= 1 (keep one tick in N)")
     overrides = list(args.set or [])
     if args.controller:
         overrides.append(f"controller.mode={args.controller}")
     sc = scenario.load(args.scenario, overrides)
-    trace = sim.run(sc)
+    # the bar's total only: Rust counts the ticks (it rounds half away from zero)
+    expected = math.floor(float(sc.config["duration_s"]) / sc.period_s + 0.5)
+    trace = _with_bar(
+        expected, f"{sc.name} run", "tick", lambda cb: sim.run(sc, every=every, progress=cb)
+    )
     m = trace.metrics()
     out = sys.stdout
     print(f"scenario   {sc.name}: {sc.description}", file=out)
@@ -56,8 +145,9 @@ def cmd_sim(args: argparse.Namespace) -> int:
             f" -> gamma_c = {d['gamma_c_nm']:.4f} N m",
             file=out,
         )
+    kept = "" if every == 1 else f" (kept every {_ordinal(every)}: {len(trace.time)})"
     print(
-        f"result     {len(trace.time)} ticks of {sc.period_s * 1e3:g} ms; "
+        f"result     {trace.n_ticks} ticks of {sc.period_s * 1e3:g} ms{kept}; "
         f"max|u| = {m['max_abs_u_nm']:.3f} N m, max|theta| = {m['max_abs_theta_rad']:.4f} rad",
         file=out,
     )
@@ -78,18 +168,64 @@ def cmd_sim(args: argparse.Namespace) -> int:
         print(f"           faults latched: 0x{int(trace.faults[-1]):04x}", file=out)
     if sc.paper.get("reports"):
         print(f"paper      {sc.paper['reports']}", file=out)
-    if args.plot:
-        p = plot.save(trace, args.plot)
-        print(f"plot       {p}", file=out)
-    if args.csv:
-        p = trace.to_csv(args.csv)
+    if sc.paper.get("compare_with_other_controller"):
+        other = "lqr" if ctrl["mode"] == "ismc" else "ismc"
+        cmd = ["twmr", "sim", args.scenario]
+        for item in args.set or []:
+            cmd += ["--set", item]
+        cmd += ["--controller", other]
+        print(f"compare    {shlex.join(cmd)}   (this run: {ctrl['mode']})", file=out)
+    if plot_path is not None:
+        plot_path.parent.mkdir(parents=True, exist_ok=True)
+        print(f"plot       {plot.save(trace, plot_path)}", file=out)
+    if csv_path is not None:
+        csv_path.parent.mkdir(parents=True, exist_ok=True)
+        p = _with_bar(
+            len(trace.time), f"{csv_path.name}", "row", lambda cb: trace.to_csv(csv_path, cb)
+        )
         print(f"csv        {p}", file=out)
     return 0
+
+
+def _copy_preset(name: str, dest: Path, force: bool) -> None:
+    """Write a preset's TOML to ``dest``: through a temporary file, then renamed (with
+    ``force``) or hard-linked into place (without: an existing file is never replaced)."""
+    import os
+
+    from . import scenario
+
+    src = scenario.PRESET_DIR / f"{name.lower()}.toml"
+    if not src.is_file():
+        names = ", ".join(p.name for p in scenario.list_presets())
+        raise ValueError(f"--copy {name}: not a preset; presets are: {names}")
+    _check_writable(dest, "--copy")
+    if dest.exists() and not force:
+        raise ValueError(f"--copy {name} {dest}: the file exists; add --force to replace it")
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    tmp = dest.with_name(f"{dest.name}.part")
+    try:
+        tmp.write_bytes(src.read_bytes())
+        if force:
+            tmp.replace(dest)
+        else:
+            try:
+                os.link(tmp, dest)
+            except FileExistsError:
+                raise ValueError(
+                    f"--copy {name} {dest}: the file exists; add --force to replace it"
+                ) from None
+    finally:
+        tmp.unlink(missing_ok=True)
 
 
 def cmd_scenarios(args: argparse.Namespace) -> int:
     from . import scenario
 
+    if args.copy:
+        name, dest = args.copy
+        _copy_preset(name, Path(dest), args.force)
+        print(f"copied     {name.lower()} to {dest}; run it with: twmr sim {dest}")
+        return 0
     presets = scenario.list_presets()
     width = max(len(p.name) for p in presets)
     for p in presets:
@@ -533,6 +669,8 @@ def cmd_log_export(args: argparse.Namespace) -> int:
 
 
 def _model(items: Sequence[str] | None) -> design.RobotModel:
+    from . import design
+
     values: dict[str, float] = {}
     for item in items or []:
         if "=" not in item:
@@ -546,6 +684,8 @@ def _model(items: Sequence[str] | None) -> design.RobotModel:
 
 
 def cmd_design_lqr(args: argparse.Namespace) -> int:
+    from . import design
+
     model = _model(args.model)
     res = design.lqr(model, args.q, args.r)
     print(f"k     = [{', '.join(f'{k:.4f}' for k in res.gains)}]   (u = -k^T x)")
@@ -554,6 +694,8 @@ def cmd_design_lqr(args: argparse.Namespace) -> int:
 
 
 def cmd_design_rho(args: argparse.Namespace) -> int:
+    from . import design
+
     model = _model(args.model)
     sw = design.switching_gain(
         model,
@@ -581,9 +723,12 @@ Ctrl-C forces the exit.
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from . import __version__
+
     p = argparse.ArgumentParser(
         prog="twmr", description="ISMC/LQR controller host for two-wheeled balancing robots"
     )
+    p.add_argument("--version", action="version", version=f"twmr {__version__}")
     sub = p.add_subparsers(dest="command", required=True)
 
     s = sub.add_parser("sim", help="run a software-in-the-loop scenario")
@@ -595,8 +740,18 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="KEY=VALUE",
         help="override a scenario key, e.g. --set plant.slope_rad=0.1 (repeatable)",
     )
-    s.add_argument("--plot", metavar="OUT.png", help="write a paper-style figure")
-    s.add_argument("--csv", metavar="OUT.csv", help="write every tick as CSV")
+    s.add_argument(
+        "--plot", metavar="OUT.png", help="write a paper-style figure (.png, .svg or .pdf)"
+    )
+    s.add_argument("--csv", metavar="OUT.csv", help="write every kept tick as CSV")
+    s.add_argument(
+        "--every",
+        type=int,
+        default=1,
+        metavar="N",
+        help="keep one tick in N in the trace, CSV and plot (saves memory on long runs); the "
+        "printed metrics still cover every tick",
+    )
     s.set_defaults(func=cmd_sim)
 
     v = sub.add_parser(
@@ -705,13 +860,25 @@ def build_parser() -> argparse.ArgumentParser:
     le.add_argument("--csv", required=True, metavar="OUT.csv", help="output file")
     le.set_defaults(func=cmd_log_export)
 
-    s = sub.add_parser("scenarios", help="list the shipped scenario presets")
+    s = sub.add_parser("scenarios", help="list the shipped scenario presets, or copy one")
+    s.add_argument(
+        "--copy",
+        nargs=2,
+        metavar=("PRESET", "FILE"),
+        help="write the preset's TOML to FILE, to start your own scenario from it",
+    )
+    s.add_argument("--force", action="store_true", help="with --copy: replace an existing FILE")
     s.set_defaults(func=cmd_scenarios)
 
     d = sub.add_parser("design", help="gain design")
     dsub = d.add_subparsers(dest="what", required=True)
     lq = dsub.add_parser("lqr", help="continuous-time LQR gains for the model")
-    lq.add_argument("--q", type=_floats, default=[50.0, 0.1, 500.0, 1.0], help="diag(Q)")
+    lq.add_argument(
+        "--q",
+        type=_floats,
+        default=[50.0, 0.1, 500.0, 1.0],
+        help="diag(Q), comma-separated (a leading minus works: --q -1,0,0,0)",
+    )
     lq.add_argument("--r", type=float, default=1.0, help="R (> 0)")
     lq.add_argument("--model", action="append", metavar="KEY=VALUE", help="model parameter")
     lq.set_defaults(func=cmd_design_lqr)
@@ -726,14 +893,52 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+#: Options whose value is a list of numbers, which may start with a minus sign.
+_NUMBER_LIST_OPTIONS = ("--q",)
+_NUMBER_LIST = re.compile(r"^-\.?\d[\d.,eE+-]*$")
+
+
+def _attach_negative_values(argv: Sequence[str]) -> list[str]:
+    """``--q -50,0.1,500,1`` as ``--q=-50,0.1,500,1``: argparse reads a value that starts with
+    ``-`` as an option unless it is attached with ``=``."""
+    out: list[str] = []
+    it = iter(argv)
+    for tok in it:
+        if tok == "--":
+            out.append(tok)
+            out.extend(it)
+            break
+        if tok in _NUMBER_LIST_OPTIONS:
+            nxt = next(it, None)
+            if nxt is not None and _NUMBER_LIST.match(nxt):
+                out.append(f"{tok}={nxt}")
+                continue
+            out.append(tok)
+            if nxt is not None:
+                out.append(nxt)
+            continue
+        out.append(tok)
+    return out
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the ``twmr`` command. Returns the exit status (2 for bad input)."""
+    """Entry point of the ``twmr`` command. Returns the exit status (2 for bad input, 130 when
+    interrupted)."""
+    try:
+        return _main(argv)
+    except KeyboardInterrupt:
+        print("twmr: interrupted", file=sys.stderr)
+        return 130
+
+
+def _main(argv: Sequence[str] | None) -> int:
+    from . import design
     from .link import LinkError
     from .scenario import ScenarioError
 
     parser = build_parser()
-    args = parser.parse_args(argv)
     try:
+        args = parser.parse_args(_attach_negative_values(sys.argv[1:] if argv is None else argv))
         return int(args.func(args))
     except (ScenarioError, design.DesignError, ValueError) as exc:
         print(f"twmr: error: {exc}", file=sys.stderr)

@@ -196,14 +196,15 @@ def figure(trace: Trace, title: str | None = None) -> Figure:
 
 
 def save(trace: Trace, path: str | Path, title: str | None = None) -> Path:
-    """Write :func:`figure` to a PNG file (via a temporary file, then renamed).
+    """Write :func:`figure` to a file whose extension picks the format (``.png``, ``.svg``
+    or ``.pdf``), via a temporary file, then renamed.
 
     Parameters
     ----------
     trace : Trace
         A SIL run.
     path : str or Path
-        Output file (``.png``).
+        Output file.
     title : str, optional
         Figure title.
 
@@ -211,5 +212,11 @@ def save(trace: Trace, path: str | Path, title: str | None = None) -> Path:
     -------
     Path
         The file written.
+
+    Raises
+    ------
+    ValueError
+        The extension is not one of :data:`FORMATS` (checked before the figure is drawn).
     """
-    return write_figure(figure(trace, title), path, "png")
+    fmt = output_format(path)
+    return write_figure(figure(trace, title), path, fmt)

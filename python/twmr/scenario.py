@@ -11,6 +11,7 @@ from __future__ import annotations
 import copy
 import json
 import math
+import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -31,7 +32,7 @@ class ScenarioError(ValueError):
     Parameters
     ----------
     source : str
-        The file (or ``"<override>"``) the bad value came from.
+        The file (or ``"--set KEY=VALUE"``, the override) the bad value came from.
     key : str
         Dotted key of the offending value, e.g. ``plant.friction.stick_band``.
     message : str
@@ -134,7 +135,10 @@ class Scenario:
         raw = copy.deepcopy(self.raw)
         for item in overrides:
             apply_override(raw, item)
-        return resolve(raw, self.source)
+        try:
+            return resolve(raw, self.source)
+        except ScenarioError as exc:
+            raise _blame_override(exc, overrides) from None
 
 
 @dataclass(frozen=True)
@@ -159,6 +163,10 @@ def list_presets() -> list[PresetInfo]:
 def find(name_or_path: str | Path) -> Path:
     """Locate a scenario: a path to a TOML file, or a preset name (``s1``, ``S4b``...)."""
     p = Path(name_or_path)
+    if p.is_dir():
+        raise ScenarioError(
+            str(p), "", "is a directory; give a scenario .toml file or a preset name"
+        )
     if p.suffix == ".toml" or p.exists():
         if not p.is_file():
             raise ScenarioError(str(p), "", "no such scenario file")
@@ -203,9 +211,52 @@ def load(name_or_path: str | Path, overrides: Sequence[str] = ()) -> Scenario:
     """
     path = find(name_or_path)
     raw = _read_toml(path)
+    if not raw:
+        raise ScenarioError(
+            str(path),
+            "",
+            "the file is empty (no keys): nothing says which controller to run; "
+            "start from a preset with `twmr scenarios --copy s1 FILE`",
+        )
     for item in overrides:
         apply_override(raw, item)
-    return resolve(raw, str(path))
+    try:
+        return resolve(raw, str(path))
+    except ScenarioError as exc:
+        raise _blame_override(exc, overrides) from None
+
+
+def _override_key(item: str) -> str:
+    return item.split("=", 1)[0].strip()
+
+
+def _blame_override(exc: ScenarioError, overrides: Sequence[str]) -> ScenarioError:
+    """The error re-addressed to the ``--set KEY=VALUE`` it came from (the last override whose
+    key is the bad key, inside it or around it), or ``exc`` when no override touched it."""
+    bad = exc.key
+    for item in reversed(list(overrides)):
+        key = _override_key(item)
+        if not bad or not (
+            bad == key or bad.startswith((key + ".", key + "[")) or key.startswith(bad + ".")
+        ):
+            continue
+        message = exc.message
+        text = item.split("=", 1)[1].strip() if "=" in item else ""
+        value = parse_value(text)
+        if (
+            isinstance(value, str)
+            and not text.startswith(('"', "'"))
+            and "invalid type: string" in message
+        ):
+            message += (
+                f"; the value was read as the string {value!r} (values are TOML: numbers, "
+                'true/false, [arrays], "quoted strings")'
+            )
+        top = key.split(".", 1)[0]
+        if top == key and top in TOP_KEYS:
+            message += f"; {top} is the {TOP_KEYS[top]}"
+        return ScenarioError(f"--set {item}", "" if bad == key else bad, message)
+    return exc
 
 
 def parse_value(text: str) -> Any:
@@ -219,22 +270,25 @@ def parse_value(text: str) -> Any:
 
 def apply_override(raw: dict[str, Any], item: str) -> None:
     """Apply one ``dotted.key=value`` override to a raw scenario dict in place."""
+    where = f"--set {item}"
     if "=" not in item:
-        raise ScenarioError("<override>", item, "expected key=value, e.g. plant.slope_rad=0.1")
+        raise ScenarioError(where, "", "expected key=value, e.g. --set plant.slope_rad=0.1")
     key, text = item.split("=", 1)
     key = key.strip()
     parts = key.split(".")
     if not all(parts):
-        raise ScenarioError("<override>", key, "empty component in the dotted key")
+        raise ScenarioError(where, "", "empty component in the dotted key")
     if parts[0] not in TOP_KEYS:
         raise ScenarioError(
-            "<override>", key, f"unknown top-level key; allowed: {', '.join(sorted(TOP_KEYS))}"
+            where,
+            "",
+            f"unknown top-level key {parts[0]!r}; allowed: {', '.join(sorted(TOP_KEYS))}",
         )
     node = raw
     for p in parts[:-1]:
         nxt = node.setdefault(p, {})
         if not isinstance(nxt, dict):
-            raise ScenarioError("<override>", key, f"{p} is not a table")
+            raise ScenarioError(where, "", f"{p} is not a table, so {key} cannot be set")
         node = nxt
     node[parts[-1]] = parse_value(text.strip())
 
@@ -567,6 +621,8 @@ def _validated(config: dict[str, Any], source: str, core: Any) -> dict[str, Any]
         return json.loads(core.normalize_scenario(json.dumps(config)))
     except core.ConfigError as exc:
         key, message = exc.args
+        # the position is in the JSON built here from the file, not in anything the user wrote
+        message = re.sub(r" at line \d+ column \d+$", "", str(message))
         raise ScenarioError(source, key, message) from None
 
 
