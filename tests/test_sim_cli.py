@@ -3,6 +3,7 @@ the work, Ctrl-C, long runs, the scenario's own figures, and the small things.""
 
 from __future__ import annotations
 
+import math
 import os
 import re
 import signal
@@ -11,11 +12,12 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pytest
 import tomllib
 import twmr
-from twmr import cli, scenario
+from twmr import cli, scenario, sim
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -183,6 +185,16 @@ def test_every_keeps_a_tenth_of_the_rows_with_the_full_runs_values(
     assert "result     3000 ticks of 1 ms (kept every 10th: 300);" in "\n".join(tenth_out)
 
 
+def test_a_large_every_keeps_the_figures_quiet(capsys: pytest.CaptureFixture[str]) -> None:
+    # one kept tick (t = 0): S5's last-5-s window holds no kept tick, and nothing breaks
+    status, out, err = run_cli(capsys, "sim", "s5", "--set", "duration_s=10", "--every", "10000")
+    assert status == 0 and err == []
+    text = "\n".join(out)
+    assert "result     10000 ticks of 1 ms (kept every 10000th: 1);" in text
+    assert not [ln for ln in out if ln.startswith("figures")]
+    assert "nan" not in text
+
+
 def test_every_must_be_positive(capsys: pytest.CaptureFixture[str]) -> None:
     msg = refused(capsys, "sim", "s1", "--every", "0")
     assert "--every 0" in msg
@@ -304,6 +316,10 @@ def test_s2_is_described_as_it_behaves(capsys: pytest.CaptureFixture[str]) -> No
     _, out, _ = run_cli(capsys, "scenarios")
     s2 = next(ln for ln in out if ln.split()[0] == "s2")
     assert claim in s2 and "limit cycle" not in s2
+    # and it does: the printed rest position is 1.3 cm
+    _, out, _ = run_cli(capsys, "sim", "s2")
+    x = float(re.search(r"stalled at x (\S+) m", "\n".join(out)).group(1))  # type: ignore[union-attr]
+    assert abs(x - 0.013) < 0.0005
 
 
 @pytest.mark.parametrize("mode,other", [("ismc", "lqr"), ("lqr", "ismc")])
@@ -366,3 +382,53 @@ def test_design_q_with_a_negative_zero_runs(capsys: pytest.CaptureFixture[str]) 
     assert status == 0
     _, b, _ = run_cli(capsys, "design", "lqr", "--q", "0,0.1,500,1", "--r", "1")
     assert a == b
+
+
+# ---- 5. the scenario's own figures ----------------------------------------------------------
+
+
+def test_s4_prints_the_travel_lean_the_closed_form_predicts(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    status, out, _ = run_cli(capsys, "sim", "s4")
+    assert status == 0
+    text = "\n".join(out)
+    lean = float(re.search(r"travel lean (\S+) rad", text).group(1))  # type: ignore[union-attr]
+    lag = float(re.search(r"travel lag (\S+) m", text).group(1))  # type: ignore[union-attr]
+    # paper-model section 7: theta_r = asin(r f_r / (m_p g l)), f_r = cg_v v + cg_c, with the
+    # paper's r = 0.08 m, m_p = 1.6 kg, l = 0.13 m, g = 9.81 and S4's 0.1 m/s, 0.5 N s/m, 1 N
+    closed = math.asin(0.08 * (0.5 * 0.1 + 1.0) / (1.6 * 9.81 * 0.13))
+    # the README gives the lean as 0.041 rad: three decimals
+    assert abs(lean - closed) < 0.0005
+    assert f"closed form asin(r f_r / (m_p g l)) = {closed:.4g}" in text
+    assert lag > 0.05  # a lag exists while travelling (the README: 0.151 m)
+
+
+def test_s5_prints_the_ratio_and_its_closed_form(capsys: pytest.CaptureFixture[str]) -> None:
+    _, out, _ = run_cli(capsys, "sim", "s5")
+    text = "\n".join(out)
+    theta_e = float(re.search(r"theta_e (\S+) rad", text).group(1))  # type: ignore[union-attr]
+    e1 = float(re.search(r"\be1 (\S+) m", text).group(1))  # type: ignore[union-attr]
+    ratio = float(re.search(r"e1/theta_e (\S+) m/rad", text).group(1))  # type: ignore[union-attr]
+    assert ratio == pytest.approx(e1 / theta_e, rel=2e-3)  # 4 significant digits each
+    # the README: closed form -3.648
+    assert "closed form (A43/B4 - k3) / k1 = -3.648" in text
+    assert abs(ratio - -3.648) < 0.01 * 3.648
+
+
+def test_s7_prints_the_push_displacement(capsys: pytest.CaptureFixture[str]) -> None:
+    _, out, _ = run_cli(capsys, "sim", "s7")
+    text = "\n".join(out)
+    pushed = float(re.search(r"pushed (\S+) m", text).group(1))  # type: ignore[union-attr]
+    tr = sim.run("s7")
+    during = tr.window(18.0, 22.0)
+    assert pushed == pytest.approx(float(np.max(np.abs(tr.x[during]))), rel=5e-4)
+    assert pushed > 0.05
+
+
+def test_every_figure_name_has_an_implementation_and_bad_names_are_refused(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert set(sim._FIGURE_FUNCS) == set(scenario.FIGURES)
+    msg = refused(capsys, "sim", "s1", "--set", 'figures=["lean"]')
+    assert "unknown figure 'lean'" in msg and "travel_lean" in msg

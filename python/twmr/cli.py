@@ -166,6 +166,10 @@ def cmd_sim(args: argparse.Namespace) -> int:
         print(f"           FELL at t = {trace.fallen_at_s:.3f} s", file=out)
     if int(trace.faults[-1]):
         print(f"           faults latched: 0x{int(trace.faults[-1]):04x}", file=out)
+    for i, f in enumerate(sim.figures(trace)):
+        print(f"{'figures' if i == 0 else '':<10} {f.text()}", file=out)
+    if every > 1 and sc.figures:
+        print(f"           (figures from the kept ticks, every {_ordinal(every)})", file=out)
     if sc.paper.get("reports"):
         print(f"paper      {sc.paper['reports']}", file=out)
     if sc.paper.get("compare_with_other_controller"):
@@ -750,7 +754,7 @@ def build_parser() -> argparse.ArgumentParser:
         default=1,
         metavar="N",
         help="keep one tick in N in the trace, CSV and plot (saves memory on long runs); the "
-        "printed metrics still cover every tick",
+        "printed metrics still cover every tick, the scenario's figures the kept ticks",
     )
     s.set_defaults(func=cmd_sim)
 

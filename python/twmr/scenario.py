@@ -67,6 +67,18 @@ TOP_KEYS = {
     "safety": "table: tilt and saturation limits",
     "estimator": "table: overrides of the state estimator",
     "drive": "table: overrides of the torque-to-duty mapping",
+    "figures": "list of the scenario's own figures that `twmr sim` prints",
+}
+#: The scenario's own figures ``twmr sim`` can print (computed by :func:`twmr.sim.figures`),
+#: named in a scenario's top-level ``figures`` list.
+FIGURES = {
+    "travel_lean": "mean lean while travelling at the ramp's speed, with its closed form",
+    "travel_lag": "mean x_d - x while travelling",
+    "travel_error": "largest |x_d - x| while travelling",
+    "equilibrium": "theta_e and e1 over the last 5 s, e1/theta_e and its closed form",
+    "residual_error": "largest |x - x_d| over the last 5 s",
+    "push": "largest |x - x_d| within 4 s of each push, and over the last 2 s",
+    "stall": "where the robot came to rest, and its wheel speed over the last 5 s",
 }
 CONTROLLER_KEYS = {
     "mode",
@@ -111,6 +123,8 @@ class Scenario:
         Design-time results: gains, closed-loop poles, switching gain, lean compensation.
     paper : dict
         What the paper reports for this scenario, if the file says.
+    figures : list of str
+        The scenario's own figures ``twmr sim`` prints (names from :data:`FIGURES`).
     """
 
     name: str
@@ -120,6 +134,7 @@ class Scenario:
     config: dict[str, Any]
     design: dict[str, Any] = field(default_factory=dict)
     paper: dict[str, Any] = field(default_factory=dict)
+    figures: list[str] = field(default_factory=list)
 
     def to_json(self) -> str:
         """The resolved configuration as JSON (what ``twmr._core.simulate`` takes)."""
@@ -604,6 +619,14 @@ def resolve(raw: dict[str, Any], source: str) -> Scenario:
         reference["feedforward"] = {"kind": "constant", "theta_r_rad": 0.0, "gamma_c_nm": gamma_c}
 
     config = _validated(config, source, _core)
+    figures = raw.get("figures", [])
+    if not isinstance(figures, list) or not all(isinstance(f, str) for f in figures):
+        raise ScenarioError(source, "figures", f"must be a list of names, got {figures!r}")
+    for f in figures:
+        if f not in FIGURES:
+            raise ScenarioError(
+                source, "figures", f"unknown figure {f!r}; allowed: {', '.join(FIGURES)}"
+            )
     paper = raw.get("paper", {})
     return Scenario(
         name=str(config["name"]),
@@ -613,6 +636,7 @@ def resolve(raw: dict[str, Any], source: str) -> Scenario:
         config=config,
         design=info,
         paper=paper if isinstance(paper, dict) else {"reports": str(paper)},
+        figures=list(figures),
     )
 
 

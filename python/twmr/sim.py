@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from . import _core
+from . import _core, design
 from ._files import atomic_output
 from .scenario import Scenario, load
 
@@ -271,6 +271,192 @@ def run(
     if isinstance(every, bool) or not isinstance(every, int) or every < 1:
         raise ValueError(f"every must be an integer >= 1, got {every!r}")
     return _trace(scenario, _core.simulate(scenario.to_json(), every, progress))
+
+
+@dataclass(frozen=True)
+class Figure:
+    """One of a scenario's own figures (the numbers the README's preset table cites).
+
+    Attributes
+    ----------
+    key : str
+        The figure's name in the scenario's ``figures`` list (see :data:`FIGURES`).
+    label : str
+        What it is, e.g. ``"travel lean"``.
+    value : float
+        The value, in ``unit``.
+    unit : str
+        SI unit, or ``""``.
+    how : str
+        How it was computed (window, closed form), for the reader.
+    """
+
+    key: str
+    label: str
+    value: float
+    unit: str
+    how: str
+
+    def text(self) -> str:
+        """``label value unit (how)`` with four significant digits."""
+        unit = f" {self.unit}" if self.unit else ""
+        return f"{self.label} {self.value:.4g}{unit} ({self.how})"
+
+
+def _span(t0: float, t1: float) -> str:
+    return f"{t0:g}-{t1:g} s"
+
+
+def _travel_window(trace: Trace) -> tuple[float, float] | None:
+    """The constant-speed part of a ``ramp_hold`` reference: from 3 s after the ramp starts
+    (the transient) to the end of the ramp."""
+    prof = trace.scenario.config["reference"].get("profile", {})
+    if prof.get("kind") != "ramp_hold":
+        return None
+    t0, t1 = float(prof["start_s"]) + 3.0, float(prof["end_s"])
+    return (t0, t1) if t1 > t0 else None
+
+
+def _tail(trace: Trace, seconds: float) -> tuple[float, float]:
+    end = float(trace.scenario.config["duration_s"])
+    return max(0.0, end - seconds), end
+
+
+def _figures_travel(trace: Trace, key: str) -> list[Figure]:
+    win = _travel_window(trace)
+    if win is None:
+        return []
+    mask = trace.window(*win)
+    if not mask.any():
+        return []
+    lag = trace.x_ref[mask, 0] - trace.x[mask]
+    if key == "travel_lag":
+        return [Figure(key, "travel lag", float(np.mean(lag)), "m", f"mean x_d - x, {_span(*win)}")]
+    if key == "travel_error":
+        err = float(np.max(np.abs(lag)))
+        return [Figure(key, "largest travel error", err, "m", f"max |x_d - x|, {_span(*win)}")]
+    lean = float(np.mean(trace.theta[mask]))
+    cfg = trace.scenario.config
+    how = f"mean theta, {_span(*win)}"
+    fr = cfg["plant"]["friction"]
+    try:
+        closed = design.theta_r_travel(
+            design.RobotModel.from_mapping(cfg["plant"]["params"]),
+            float(cfg["reference"]["profile"]["speed_mps"]),
+            float(fr["ground_viscous_ns_per_m"]),
+            float(fr["ground_coulomb_n"]),
+        )
+        how += f"; closed form asin(r f_r / (m_p g l)) = {closed:.4g}"
+    except design.DesignError:
+        pass
+    return [Figure(key, "travel lean", lean, "rad", how)]
+
+
+def _figures_equilibrium(trace: Trace, key: str) -> list[Figure]:
+    win = _tail(trace, 5.0)
+    mask = trace.window(*win)
+    if not mask.any():  # with a large ``every``, no kept tick may fall in the window
+        return []
+    e1 = float(np.mean(trace.x[mask] - trace.x_ref[mask, 0]))
+    theta_e = float(np.mean(trace.theta[mask]))
+    span = _span(*win)
+    out = [
+        Figure(key, "theta_e", theta_e, "rad", f"mean theta, {span}"),
+        Figure(key, "e1", e1, "m", f"mean x - x_d, {span}"),
+    ]
+    if theta_e != 0.0:
+        cfg = trace.scenario.config
+        how = "m/rad"
+        try:
+            closed = design.position_error_per_lean(
+                design.RobotModel.from_mapping(cfg["model"]), cfg["controller"]["gains"]
+            )
+            how = f"closed form (A43/B4 - k3) / k1 = {closed:.4g}"
+        except design.DesignError:
+            pass
+        out.append(Figure(key, "e1/theta_e", e1 / theta_e, "m/rad", how))
+    return out
+
+
+def _figures_residual(trace: Trace, key: str) -> list[Figure]:
+    win = _tail(trace, 5.0)
+    mask = trace.window(*win)
+    if not mask.any():
+        return []
+    err = float(np.max(np.abs(trace.x[mask] - trace.x_ref[mask, 0])))
+    return [Figure(key, "residual error", err, "m", f"max |x - x_d|, {_span(*win)}")]
+
+
+def _figures_push(trace: Trace, key: str) -> list[Figure]:
+    out = []
+    for push in trace.scenario.config["plant"].get("pushes", []):
+        t0 = float(push["time_s"])
+        win = (t0, t0 + 4.0)
+        mask = trace.window(*win)
+        if not mask.any():
+            continue
+        d = float(np.max(np.abs(trace.x[mask] - trace.x_ref[mask, 0])))
+        out.append(Figure(key, "pushed", d, "m", f"max |x - x_d|, {_span(*win)}"))
+    win = _tail(trace, 2.0)
+    mask = trace.window(*win)
+    if out and mask.any():
+        back = float(np.max(np.abs(trace.x[mask] - trace.x_ref[mask, 0])))
+        out.append(Figure(key, "back within", back, "m", f"max |x - x_d|, {_span(*win)}"))
+    return out
+
+
+def _figures_stall(trace: Trace, key: str) -> list[Figure]:
+    win = _tail(trace, 5.0)
+    mask = trace.window(*win)
+    if not mask.any():
+        return []
+    span = _span(*win)
+    return [
+        Figure(key, "stalled at x", float(trace.x[-1]), "m", "last tick"),
+        Figure(key, "lean", float(trace.theta[-1]), "rad", "last tick"),
+        Figure(
+            key,
+            "wheel speed",
+            float(np.max(np.abs(trace.states[mask, 1]))),
+            "m/s",
+            f"max |xdot|, {span}: 0 when the friction sticks",
+        ),
+    ]
+
+
+_FIGURE_FUNCS: dict[str, Callable[[Trace, str], list[Figure]]] = {
+    "travel_lean": _figures_travel,
+    "travel_lag": _figures_travel,
+    "travel_error": _figures_travel,
+    "equilibrium": _figures_equilibrium,
+    "residual_error": _figures_residual,
+    "push": _figures_push,
+    "stall": _figures_stall,
+}
+
+
+def figures(trace: Trace) -> list[Figure]:
+    """The scenario's own figures: those named by its ``figures`` key (see
+    :data:`twmr.scenario.FIGURES`), the numbers the README's preset table cites.
+
+    They are window means and maxima over the ticks the trace holds: with ``every > 1``
+    they come from the kept ticks only (unlike :meth:`Trace.metrics`).
+
+    Parameters
+    ----------
+    trace : Trace
+        A SIL run.
+
+    Returns
+    -------
+    list of Figure
+        In the order the scenario names them; a figure whose window the run does not reach
+        is left out.
+    """
+    out: list[Figure] = []
+    for key in trace.scenario.figures:
+        out.extend(_FIGURE_FUNCS[key](trace, key))
+    return out
 
 
 def run_batch(scenarios: Iterable[Scenario]) -> dict[str, np.ndarray]:
