@@ -6,14 +6,14 @@ from __future__ import annotations
 import csv
 import json
 import math
-from collections.abc import Iterable, Sequence
-from dataclasses import dataclass
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from . import _core
+from . import _core, design
 from ._files import atomic_output
 from .scenario import Scenario, load
 
@@ -52,7 +52,16 @@ class Trace:
     faults : ndarray of uint16, shape (n,)
         Latched fault bits.
     fallen_at_s : float or None
-        Time the body hit the ground [s], if it did.
+        Time the body hit the ground [s], if it did (exact, also when ticks were dropped).
+    every : int
+        One tick in this many was kept (1: every tick). The arrays hold ticks 0, ``every``,
+        2 ``every``, ...
+    summary : mapping or None
+        :meth:`metrics` over every tick of the run, computed in Rust while it ran (``None``
+        for a trace built by hand: then :meth:`metrics` uses the arrays).
+    ticks : int or None
+        Ticks the run had, kept or not (``None`` for a trace built by hand; see
+        :attr:`n_ticks`).
     """
 
     scenario: Scenario
@@ -69,6 +78,14 @@ class Trace:
     wheel_torque: np.ndarray
     faults: np.ndarray
     fallen_at_s: float | None
+    every: int = 1
+    summary: Mapping[str, float] | None = field(default=None, compare=False)
+    ticks: int | None = None
+
+    @property
+    def n_ticks(self) -> int:
+        """Ticks the run had, kept or not."""
+        return len(self.time) if self.ticks is None else self.ticks
 
     @property
     def inputs(self) -> np.ndarray:
@@ -90,7 +107,8 @@ class Trace:
         return (self.time >= t_from_s) & (self.time < t_to_s)
 
     def metrics(self) -> dict[str, float]:
-        """Summary numbers: maxima, final errors, chattering.
+        """Summary numbers: maxima, final errors, chattering. They cover every tick of the run,
+        also when the trace kept only every n-th tick (``every > 1``).
 
         Returns
         -------
@@ -100,6 +118,12 @@ class Trace:
             (sum of |u[k+1]-u[k]|), ``switching_frequency_hz`` (sign changes of ``u1`` per
             second), ``fallen`` (1 or 0).
         """
+        if self.summary is not None:
+            return dict(self.summary)
+        return self.metrics_from_arrays()
+
+    def metrics_from_arrays(self) -> dict[str, float]:
+        """:meth:`metrics` computed in numpy from the ticks this trace holds."""
         du = np.abs(np.diff(self.u)).sum() if len(self.u) > 1 else 0.0
         s = np.sign(self.u1)
         s = s[s != 0]
@@ -140,14 +164,26 @@ class Trace:
         )
         return cols
 
-    def to_csv(self, path: str | Path) -> Path:
-        """Write every column to a CSV file (written to a temporary file, then renamed, so a
-        failure never leaves a half-written file).
+    def to_csv(
+        self,
+        path: str | Path,
+        progress: Callable[[int, int], object] | None = None,
+        block_rows: int = 8192,
+    ) -> Path:
+        """Write every column to a CSV file, exact floats (shortest round-trip ``repr``).
+
+        Rows are formatted and written in blocks, so memory stays small whatever the length.
+        The file is written to a temporary file, then renamed, so a failure or an interrupt
+        never leaves a half-written file.
 
         Parameters
         ----------
         path : str or Path
             Output file.
+        progress : callable, optional
+            Called as ``progress(rows_written, rows_total)`` after each block.
+        block_rows : int
+            Rows per block.
 
         Returns
         -------
@@ -156,14 +192,18 @@ class Trace:
         """
         path = Path(path)
         cols = self.columns()
+        n = len(self.time)
         with atomic_output(path) as tmp, tmp.open("w", newline="") as fh:
-            w = csv.writer(fh)
-            w.writerow(list(cols))
-            arrays = list(cols.values())
-            for i in range(len(self.time)):
-                w.writerow(
-                    [repr(float(a[i])) if a.dtype.kind == "f" else int(a[i]) for a in arrays]
+            csv.writer(fh).writerow(list(cols))
+            for start in range(0, n, max(1, block_rows)):
+                stop = min(n, start + max(1, block_rows))
+                # tolist() gives Python floats and ints, whose repr is the exact round trip
+                block = [a[start:stop].tolist() for a in cols.values()]
+                fh.write(
+                    "".join(",".join(map(repr, row)) + "\r\n" for row in zip(*block, strict=True))
                 )
+                if progress is not None:
+                    progress(stop, n)
         return path
 
     def to_pandas(self) -> pd.DataFrame:
@@ -189,11 +229,23 @@ def _trace(scenario: Scenario, out: dict[str, Any]) -> Trace:
         wheel_torque=out["wheel_torque"],
         faults=out["faults"],
         fallen_at_s=out["fallen_at_s"],
+        every=int(out.get("every", 1)),
+        summary=out.get("metrics"),
+        ticks=out.get("ticks"),
     )
 
 
-def run(scenario: Scenario | str | Path, overrides: Sequence[str] = ()) -> Trace:
+def run(
+    scenario: Scenario | str | Path,
+    overrides: Sequence[str] = (),
+    *,
+    every: int = 1,
+    progress: Callable[[int, int], object] | None = None,
+) -> Trace:
     """Run one scenario in the Rust SIL.
+
+    The run looks at Python every 4096 ticks: Ctrl-C (KeyboardInterrupt) stops it there, and
+    so does an exception raised by ``progress``.
 
     Parameters
     ----------
@@ -201,17 +253,210 @@ def run(scenario: Scenario | str | Path, overrides: Sequence[str] = ()) -> Trace
         A resolved scenario, a preset name (``"s1"``) or a TOML file.
     overrides : sequence of str
         ``key=value`` overrides (see :func:`twmr.scenario.load`).
+    every : int
+        Keep one tick in this many in the trace (ticks 0, ``every``, ...), to save memory on
+        long runs; :meth:`Trace.metrics` still covers every tick.
+    progress : callable, optional
+        Called as ``progress(ticks_done, ticks_total)`` every 4096 ticks and at the end.
 
     Returns
     -------
     Trace
-        Every tick of the run.
+        The kept ticks of the run.
     """
     if not isinstance(scenario, Scenario):
         scenario = load(scenario, overrides)
     elif overrides:
         scenario = scenario.with_overrides(overrides)
-    return _trace(scenario, _core.simulate(scenario.to_json()))
+    if isinstance(every, bool) or not isinstance(every, int) or every < 1:
+        raise ValueError(f"every must be an integer >= 1, got {every!r}")
+    return _trace(scenario, _core.simulate(scenario.to_json(), every, progress))
+
+
+@dataclass(frozen=True)
+class Figure:
+    """One of a scenario's own figures (the numbers the README's preset table cites).
+
+    Attributes
+    ----------
+    key : str
+        The figure's name in the scenario's ``figures`` list (see :data:`FIGURES`).
+    label : str
+        What it is, e.g. ``"travel lean"``.
+    value : float
+        The value, in ``unit``.
+    unit : str
+        SI unit, or ``""``.
+    how : str
+        How it was computed (window, closed form), for the reader.
+    """
+
+    key: str
+    label: str
+    value: float
+    unit: str
+    how: str
+
+    def text(self) -> str:
+        """``label value unit (how)`` with four significant digits."""
+        unit = f" {self.unit}" if self.unit else ""
+        return f"{self.label} {self.value:.4g}{unit} ({self.how})"
+
+
+def _span(t0: float, t1: float) -> str:
+    return f"{t0:g}-{t1:g} s"
+
+
+def _travel_window(trace: Trace) -> tuple[float, float] | None:
+    """The constant-speed part of a ``ramp_hold`` reference: from 3 s after the ramp starts
+    (the transient) to the end of the ramp."""
+    prof = trace.scenario.config["reference"].get("profile", {})
+    if prof.get("kind") != "ramp_hold":
+        return None
+    t0, t1 = float(prof["start_s"]) + 3.0, float(prof["end_s"])
+    return (t0, t1) if t1 > t0 else None
+
+
+def _tail(trace: Trace, seconds: float) -> tuple[float, float]:
+    end = float(trace.scenario.config["duration_s"])
+    return max(0.0, end - seconds), end
+
+
+def _figures_travel(trace: Trace, key: str) -> list[Figure]:
+    win = _travel_window(trace)
+    if win is None:
+        return []
+    mask = trace.window(*win)
+    if not mask.any():
+        return []
+    lag = trace.x_ref[mask, 0] - trace.x[mask]
+    if key == "travel_lag":
+        return [Figure(key, "travel lag", float(np.mean(lag)), "m", f"mean x_d - x, {_span(*win)}")]
+    if key == "travel_error":
+        err = float(np.max(np.abs(lag)))
+        return [Figure(key, "largest travel error", err, "m", f"max |x_d - x|, {_span(*win)}")]
+    lean = float(np.mean(trace.theta[mask]))
+    cfg = trace.scenario.config
+    how = f"mean theta, {_span(*win)}"
+    fr = cfg["plant"]["friction"]
+    try:
+        closed = design.theta_r_travel(
+            design.RobotModel.from_mapping(cfg["plant"]["params"]),
+            float(cfg["reference"]["profile"]["speed_mps"]),
+            float(fr["ground_viscous_ns_per_m"]),
+            float(fr["ground_coulomb_n"]),
+        )
+        how += f"; closed form asin(r f_r / (m_p g l)) = {closed:.4g}"
+    except design.DesignError:
+        pass
+    return [Figure(key, "travel lean", lean, "rad", how)]
+
+
+def _figures_equilibrium(trace: Trace, key: str) -> list[Figure]:
+    win = _tail(trace, 5.0)
+    mask = trace.window(*win)
+    if not mask.any():  # with a large ``every``, no kept tick may fall in the window
+        return []
+    e1 = float(np.mean(trace.x[mask] - trace.x_ref[mask, 0]))
+    theta_e = float(np.mean(trace.theta[mask]))
+    span = _span(*win)
+    out = [
+        Figure(key, "theta_e", theta_e, "rad", f"mean theta, {span}"),
+        Figure(key, "e1", e1, "m", f"mean x - x_d, {span}"),
+    ]
+    if theta_e != 0.0:
+        cfg = trace.scenario.config
+        how = "m/rad"
+        try:
+            closed = design.position_error_per_lean(
+                design.RobotModel.from_mapping(cfg["model"]), cfg["controller"]["gains"]
+            )
+            how = f"closed form (A43/B4 - k3) / k1 = {closed:.4g}"
+        except design.DesignError:
+            pass
+        out.append(Figure(key, "e1/theta_e", e1 / theta_e, "m/rad", how))
+    return out
+
+
+def _figures_residual(trace: Trace, key: str) -> list[Figure]:
+    win = _tail(trace, 5.0)
+    mask = trace.window(*win)
+    if not mask.any():
+        return []
+    err = float(np.max(np.abs(trace.x[mask] - trace.x_ref[mask, 0])))
+    return [Figure(key, "residual error", err, "m", f"max |x - x_d|, {_span(*win)}")]
+
+
+def _figures_push(trace: Trace, key: str) -> list[Figure]:
+    out = []
+    for push in trace.scenario.config["plant"].get("pushes", []):
+        t0 = float(push["time_s"])
+        win = (t0, t0 + 4.0)
+        mask = trace.window(*win)
+        if not mask.any():
+            continue
+        d = float(np.max(np.abs(trace.x[mask] - trace.x_ref[mask, 0])))
+        out.append(Figure(key, "pushed", d, "m", f"max |x - x_d|, {_span(*win)}"))
+    win = _tail(trace, 2.0)
+    mask = trace.window(*win)
+    if out and mask.any():
+        back = float(np.max(np.abs(trace.x[mask] - trace.x_ref[mask, 0])))
+        out.append(Figure(key, "back within", back, "m", f"max |x - x_d|, {_span(*win)}"))
+    return out
+
+
+def _figures_stall(trace: Trace, key: str) -> list[Figure]:
+    win = _tail(trace, 5.0)
+    mask = trace.window(*win)
+    if not mask.any():
+        return []
+    span = _span(*win)
+    return [
+        Figure(key, "stalled at x", float(trace.x[-1]), "m", "last tick"),
+        Figure(key, "lean", float(trace.theta[-1]), "rad", "last tick"),
+        Figure(
+            key,
+            "wheel speed",
+            float(np.max(np.abs(trace.states[mask, 1]))),
+            "m/s",
+            f"max |xdot|, {span}: 0 when the friction sticks",
+        ),
+    ]
+
+
+_FIGURE_FUNCS: dict[str, Callable[[Trace, str], list[Figure]]] = {
+    "travel_lean": _figures_travel,
+    "travel_lag": _figures_travel,
+    "travel_error": _figures_travel,
+    "equilibrium": _figures_equilibrium,
+    "residual_error": _figures_residual,
+    "push": _figures_push,
+    "stall": _figures_stall,
+}
+
+
+def figures(trace: Trace) -> list[Figure]:
+    """The scenario's own figures: those named by its ``figures`` key (see
+    :data:`twmr.scenario.FIGURES`), the numbers the README's preset table cites.
+
+    They are window means and maxima over the ticks the trace holds: with ``every > 1``
+    they come from the kept ticks only (unlike :meth:`Trace.metrics`).
+
+    Parameters
+    ----------
+    trace : Trace
+        A SIL run.
+
+    Returns
+    -------
+    list of Figure
+        In the order the scenario names them; a figure whose window the run does not reach
+        is left out.
+    """
+    out: list[Figure] = []
+    for key in trace.scenario.figures:
+        out.extend(_FIGURE_FUNCS[key](trace, key))
+    return out
 
 
 def run_batch(scenarios: Iterable[Scenario]) -> dict[str, np.ndarray]:
