@@ -7,16 +7,14 @@ from __future__ import annotations
 
 import math
 import re
-import signal
-import subprocess
-import sys
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
 import tomllib
-from twmr import _core, calibrate, cli, robotfile, runtime, scenario, vrobot
+from twmr import _core, calibrate, cli, robotfile, runtime, scenario
+from vr_helpers import Server
 
 REFERENCE = tomllib.loads(robotfile.REFERENCE.read_text())
 G = 9.81
@@ -443,30 +441,9 @@ def test_calibrate_with_a_missing_port_is_a_link_error(capsys: pytest.CaptureFix
     assert "/nonexistent/tty" in capsys.readouterr().err
 
 
-class _Server:
+def _Server(tmp: Path, *args: str) -> Server:  # noqa: N802 - reads as the class it makes
     """``twmr virtual-robot --on-stand`` in a subprocess, in lock-step on a pty."""
-
-    def __init__(self, tmp: Path, *args: str) -> None:
-        self.record = tmp / "vr.npz"
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "twmr.cli", "virtual-robot", "s1", "--on-stand", *args]
-            + ["--link", "serial", "--mode", "lockstep", "--record", str(self.record)],
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-            stdin=subprocess.DEVNULL,
-            text=True,
-        )
-        assert self.proc.stdout is not None
-        line = self.proc.stdout.readline().split()
-        assert len(line) == 2, self.proc.stderr.read() if self.proc.stderr else line
-        self.device = line[1]
-
-    def stop(self) -> dict:
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-        self.proc.wait(timeout=60)
-        assert self.proc.returncode == 0, self.proc.stderr.read() if self.proc.stderr else ""
-        return vrobot.read_record(self.record)
+    return Server(tmp, "s1", "--on-stand", *args, "--link", "serial", "--mode", "lockstep")
 
 
 def test_calibrate_over_a_pty_against_the_virtual_robot_on_its_stand(

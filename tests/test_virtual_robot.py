@@ -12,8 +12,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from twmr import runtime, scenario, sim, vrobot
+from twmr import runtime, scenario, sim
 from twmr.link import CanLink, SerialLink
+from vr_helpers import Server
 
 FAILSAFE_ACTIVE = runtime.FAILSAFE_ACTIVE
 FALLBACK_BALANCING = runtime.FALLBACK_BALANCING
@@ -22,39 +23,6 @@ ARMED = runtime.ARMED
 
 def robot(name: str, *overrides: str) -> scenario.Scenario:
     return runtime.robot_scenario(scenario.load(name, list(overrides)))
-
-
-class Server:
-    """``twmr virtual-robot`` in a subprocess; ``.device`` is the pty it serves."""
-
-    def __init__(self, tmp: Path, *args: str) -> None:
-        self.record = tmp / "vr.npz"
-        self.proc = subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "twmr.cli",
-                "virtual-robot",
-                *args,
-                "--record",
-                str(self.record),
-            ],
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-            stdin=subprocess.DEVNULL,
-            text=True,
-        )
-        assert self.proc.stdout is not None
-        line = self.proc.stdout.readline().split()
-        assert len(line) == 2, self.proc.stderr.read() if self.proc.stderr else line
-        self.link, self.device = line
-
-    def stop(self) -> dict:
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-        self.proc.wait(timeout=60)
-        assert self.proc.returncode == 0, self.proc.stderr.read() if self.proc.stderr else ""
-        return vrobot.read_record(self.record)
 
 
 # ---------------------------------------------------------------- in process

@@ -999,6 +999,19 @@ Ctrl-C forces the exit.
 STEPS = ("imu", "direction", "deadband")  # as twmr.calibrate.STEPS (not imported at start-up)
 
 
+def _add_link_args(p: argparse.ArgumentParser) -> None:
+    """Where the robot is: ``--serial DEV`` or ``--slcan DEV`` (else an in-process virtual
+    robot), with the link's rates and the CAN node's base id."""
+    where = p.add_mutually_exclusive_group()
+    where.add_argument("--serial", metavar="DEV", help="serial device (/dev/ttyACM0, /dev/pts/N)")
+    where.add_argument("--slcan", metavar="DEV", help="slcan adapter device (python-can)")
+    p.add_argument("--baud", type=int, default=921600, help="serial line rate [Bd]")
+    p.add_argument("--can-bitrate", type=int, default=1_000_000, help="[bit/s]")
+    p.add_argument(
+        "--can-base-id", type=lambda s: int(s, 0), default=0x100, help="the CAN node's base id"
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     from . import __version__
 
@@ -1072,12 +1085,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument(
         "--robot", metavar="FILE", help="robot hardware file (same as --set robot_file=FILE)"
     )
-    where = r.add_mutually_exclusive_group()
-    where.add_argument("--serial", metavar="DEV", help="serial device (/dev/ttyACM0, /dev/pts/N)")
-    where.add_argument("--slcan", metavar="DEV", help="slcan adapter device (python-can)")
-    r.add_argument("--baud", type=int, default=921600)
-    r.add_argument("--can-bitrate", type=int, default=1_000_000, help="[bit/s]")
-    r.add_argument("--can-base-id", type=lambda s: int(s, 0), default=0x100)
+    _add_link_args(r)
     r.add_argument("--fd", action="store_true", help="CAN FD layout (the sensor in one frame)")
     r.add_argument(
         "--can-data-bitrate", type=int, default=5_000_000, help="CAN FD data phase [bit/s]"
@@ -1160,12 +1168,7 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument(
         "--save", metavar="ROBOT.toml", help="write the values into this robot file's [mcu] table"
     )
-    rwhere = rp.add_mutually_exclusive_group()
-    rwhere.add_argument("--serial", metavar="DEV", help="serial device")
-    rwhere.add_argument("--slcan", metavar="DEV", help="slcan adapter device (python-can)")
-    rp.add_argument("--baud", type=int, default=921600)
-    rp.add_argument("--can-bitrate", type=int, default=1_000_000, help="[bit/s]")
-    rp.add_argument("--can-base-id", type=lambda s: int(s, 0), default=0x100)
+    _add_link_args(rp)
     rp.set_defaults(func=cmd_robot_params)
     ir = sub.add_parser(
         "init-robot", help="write a commented robot hardware file to start your robot's from"
@@ -1188,12 +1191,7 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="FILE",
         help="write the results into this robot file (created from the robot file if absent)",
     )
-    where = c.add_mutually_exclusive_group()
-    where.add_argument("--serial", metavar="DEV", help="serial device of the robot's MCU")
-    where.add_argument("--slcan", metavar="DEV", help="slcan adapter device (python-can)")
-    c.add_argument("--baud", type=int, default=921600)
-    c.add_argument("--can-bitrate", type=int, default=1_000_000, help="[bit/s]")
-    c.add_argument("--can-base-id", type=lambda s: int(s, 0), default=0x100)
+    _add_link_args(c)
     c.add_argument(
         "--steps", default=",".join(STEPS), help="comma-separated, of: " + ", ".join(STEPS)
     )

@@ -1089,21 +1089,7 @@ impl HostSession {
         let t = self.t_log(rx_ns);
         let mcu_ns = self.mcu_ns;
         if let Some(log) = self.log.as_mut() {
-            log.sensor(
-                t,
-                mcu_ns,
-                &SensorRow {
-                    tick: s.tick,
-                    timestamp_us: s.timestamp_us,
-                    encoders: [s.enc_left, s.enc_right],
-                    gyro: s.gyro,
-                    accel: s.accel,
-                    battery_mv: s.battery_mv,
-                    status: s.status,
-                    faults: s.faults,
-                    last_cmd_seq: s.last_cmd_seq,
-                },
-            );
+            log.sensor(t, mcu_ns, &SensorRow::from(s));
         }
         self.phase_ticks = self.phase_ticks.saturating_add(1);
         self.watch(s, rx_ns);
@@ -1143,17 +1129,7 @@ impl HostSession {
             if live.len() >= 10_000 {
                 live.drain(..2);
             }
-            let srow = SensorRow {
-                tick: s.tick,
-                timestamp_us: s.timestamp_us,
-                encoders: [s.enc_left, s.enc_right],
-                gyro: s.gyro,
-                accel: s.accel,
-                battery_mv: s.battery_mv,
-                status: s.status,
-                faults: s.faults,
-                last_cmd_seq: s.last_cmd_seq,
-            };
+            let srow = SensorRow::from(s);
             if let (Ok(a), Ok(b)) = (serde_json::to_string(&srow), serde_json::to_string(&row)) {
                 live.push((0, t, a));
                 live.push((1, t, b));

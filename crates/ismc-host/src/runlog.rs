@@ -48,6 +48,22 @@ pub struct SensorRow {
     pub last_cmd_seq: u16,
 }
 
+impl From<&ismc_proto::Sensor> for SensorRow {
+    fn from(s: &ismc_proto::Sensor) -> Self {
+        Self {
+            tick: s.tick,
+            timestamp_us: s.timestamp_us,
+            encoders: [s.enc_left, s.enc_right],
+            gyro: s.gyro,
+            accel: s.accel,
+            battery_mv: s.battery_mv,
+            status: s.status,
+            faults: s.faults,
+            last_cmd_seq: s.last_cmd_seq,
+        }
+    }
+}
+
 /// What the host computed and sent for one sensor message.
 #[derive(Debug, Clone, Copy, Serialize)]
 pub struct ControlRow {

@@ -25,6 +25,22 @@ pub struct HostSession {
 }
 
 impl HostSession {
+    /// Request the stop and queue the disarm to send now (nothing once stopped).
+    fn stop(&mut self, reason: &str, message: &str, now_ns: u64) -> PyResult<()> {
+        let r = StopReason::requested(reason).ok_or_else(|| {
+            PyValueError::new_err(format!(
+                "stop reason {reason:?}: allowed are end, sigint, sigterm, exception, link_lost"
+            ))
+        })?;
+        let was_stopped = self.inner.phase() == ismc_host::Phase::Stopped;
+        self.inner.request_stop(r, message, now_ns);
+        if !was_stopped && self.inner.phase() != ismc_host::Phase::Stopped {
+            let m = self.inner.disarm_command();
+            self.out.push(m);
+        }
+        Ok(())
+    }
+
     fn serial<'py>(&mut self, py: Python<'py>) -> Bound<'py, PyBytes> {
         let mut tx = Vec::new();
         let out = core::mem::take(&mut self.out);
@@ -194,18 +210,7 @@ impl HostSession {
         message: &str,
         now_ns: u64,
     ) -> PyResult<Bound<'py, PyBytes>> {
-        let r = StopReason::requested(reason).ok_or_else(|| {
-            PyValueError::new_err(format!(
-                "stop reason {reason:?}: allowed are end, sigint, sigterm, exception, link_lost"
-            ))
-        })?;
-        let was_stopped = self.inner.phase() == ismc_host::Phase::Stopped;
-        self.inner.request_stop(r, message, now_ns);
-        if was_stopped || self.inner.phase() == ismc_host::Phase::Stopped {
-            return Ok(PyBytes::new(py, &[]));
-        }
-        let m = self.inner.disarm_command();
-        self.out.push(m);
+        self.stop(reason, message, now_ns)?;
         Ok(self.serial(py))
     }
 
@@ -216,18 +221,7 @@ impl HostSession {
         message: &str,
         now_ns: u64,
     ) -> PyResult<Vec<PyCanFrame>> {
-        let r = StopReason::requested(reason).ok_or_else(|| {
-            PyValueError::new_err(format!(
-                "stop reason {reason:?}: allowed are end, sigint, sigterm, exception, link_lost"
-            ))
-        })?;
-        let was_stopped = self.inner.phase() == ismc_host::Phase::Stopped;
-        self.inner.request_stop(r, message, now_ns);
-        if was_stopped || self.inner.phase() == ismc_host::Phase::Stopped {
-            return Ok(Vec::new());
-        }
-        let m = self.inner.disarm_command();
-        self.out.push(m);
+        self.stop(reason, message, now_ns)?;
         self.frames()
     }
 
