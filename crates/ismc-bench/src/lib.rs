@@ -1,4 +1,4 @@
-//! Shared helpers of the twmr benchmark binaries (`ismc-bench`, `proto`).
+//! Shared helpers of the twmr benchmark binaries (`ismc-bench`, `proto`, `host`).
 
 use serde_json::{json, Value};
 
