@@ -118,6 +118,14 @@ def cmd_virtual_robot(args: argparse.Namespace) -> int:
         announce=announce,
     )
     print(f"stopped after {res.ticks} ticks ({res.reason})", flush=True)
+    if res.ticker is not None:
+        t = res.ticker
+        print(
+            f"ticker: {t.count} deadlines served, {t.missed} missed; lateness p50 "
+            f"{t.lateness_p50_s * 1e6:.1f} us, p99 {t.lateness_p99_s * 1e6:.1f} us, "
+            f"max {t.lateness_max_s * 1e6:.1f} us",
+            flush=True,
+        )
     if res.record_path is not None:
         print(f"record {res.record_path}", flush=True)
     return 0

@@ -32,7 +32,7 @@ import numpy as np
 
 from . import _core
 from ._files import atomic_output
-from .link import CanFrame, SlcanServer, Ticker, open_pty
+from .link import CanFrame, SlcanServer, Ticker, TickStats, open_pty
 from .runtime import robot_scenario
 from .scenario import Scenario
 
@@ -48,6 +48,8 @@ class ServeResult:
     ticks: int
     reason: str
     record_path: Path | None
+    #: The real-time ticker's counters (deadlines missed, lateness); None in lock step.
+    ticker: TickStats | None = None
 
 
 def write_record(robot: Any, path: Path, meta: dict[str, Any]) -> Path:
@@ -202,6 +204,7 @@ def serve(
     buf = bytearray()
 
     realtime = mode == "realtime"
+    ticker: Ticker | None = None
 
     def tick_serial(data: bytes) -> None:
         out = robot.tick(data)
@@ -274,4 +277,9 @@ def serve(
             }
             path = write_record(robot, Path(record_path), meta)
         pty.close()
-    return ServeResult(ticks=int(robot.ticks), reason=stop["reason"], record_path=path)
+    return ServeResult(
+        ticks=int(robot.ticks),
+        reason=stop["reason"],
+        record_path=path,
+        ticker=ticker.stats() if ticker is not None else None,
+    )
