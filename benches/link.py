@@ -1,28 +1,40 @@
 #!/usr/bin/env python3
-"""twmr link benchmarks: protocol codec cost, pty round trips, lock-step rates, link budget.
+"""twmr link benchmarks: codec cost, host CPU per tick, pty round trips, the real-time run,
+memory over a long run, lock-step rates, link budget.
 
     python benches/link.py [--quick] [--jobs N] [--no-rust] [--out-dir DIR]
 
-1. Runs the Rust codec bench (``cargo run --release -p ismc-bench --bin proto``): ns per
-   frame of ``ismc_proto::encode_frame``, ``FrameDecoder::push``, ``can_encode_sensor`` and
-   ``CanSensorAssembler::push``.
-2. Times the same codec through the bindings (``_core.encode_frame``, ``FrameDecoder.feed``,
-   ``can_encode_message``, ``CanDecoder.push``) and the host's work per tick without a byte
-   path (decode + ``Host.on_sensor`` + encode).
-3. Round trips over a pseudo-terminal with a child process holding the pty master (as the
+1. Runs the Rust benches: ``ismc-bench --bin proto`` (ns per frame of ``encode_frame``,
+   ``FrameDecoder::push``, ``can_encode_sensor``, ``CanSensorAssembler::push``) and
+   ``ismc-bench --bin host`` (ns per tick of ``ismc_host::HostSession::feed_serial`` on an
+   armed session, with and without the MCAP log, and the log rows alone).
+2. Times the codec through the bindings (``_core.encode_frame``, ``FrameDecoder.feed``,
+   ``can_encode_message``, ``CanDecoder.push``).
+3. Host CPU per tick, before and after, in one run: the old dict host (``FrameDecoder.feed`` +
+   ``runtime.Host.on_sensor`` + encode) against ``_core.HostSession.feed`` with the MCAP log on
+   and with no log, on the same recorded sensor frames of a balancing robot. The sessions are
+   armed first (handshake, calibration window, arming) by an in-process lock-step
+   ``_core.VirtualRobot``.
+4. Round trips over a pseudo-terminal with a child process holding the pty master (as the
    virtual robot does) and this process on the follower through pyserial (``SerialLink``):
 
    * raw echo, host-driven: this process writes 56 B, the child answers 15 B;
-   * raw echo, robot-driven: the child writes a real 56 B sensor frame and times until 15 B
-     come back; this process reads 56 B and writes a fixed 15 B command frame;
-   * host reaction: the same child and the same sensor frames, but this process answers with
-     ``runtime.Host.on_sensor`` through ``runtime.SerialMessageLink`` (decode, estimator,
-     controller, duty, encode). The robot-driven echo is its like-for-like baseline: the
-     same processes, byte path, frames and timing point; only the answer differs.
+   * robot-driven, back to back and paced at 200, 500 and 1000 Hz (absolute deadlines): the
+     child writes a recorded 56 B sensor frame and times until 15 B came back. This process
+     answers, in alternating blocks, with a raw echo (``host.SerialPort`` reads, a fixed 15 B
+     command frame), with an armed ``HostSession.feed`` through ``host.SerialPort`` (read,
+     feed, write: the field host's step) and with the old ``runtime.Host``.
 
-4. Lock-step ticks per second: ``twmr.cli virtual-robot s1 --mode lockstep`` (serial and
+5. The real-time run: ``twmr virtual-robot s1 --mode realtime`` against
+   ``twmr run s1 --serial DEV --duration-s 60 --log L`` (3 s in quick mode); missed ticks
+   (``/link``), lateness and receive-to-send times (``/timing``) from the log, the robot's
+   ticker counters from its output.
+6. Memory over a long lock-step run with the log on: the process RSS sampled every few
+   seconds, with the robot in this process (as ``host.run_in_process``) and in a subprocess
+   over a pty (the host alone).
+7. Lock-step ticks per second: ``twmr.cli virtual-robot s1 --mode lockstep`` (serial and
    slcan) in a subprocess against a ``runtime.Host``; and ``runtime.lockstep_in_process``.
-5. Protocol overhead per tick and the highest tick rate each link carries.
+8. Protocol overhead per tick and the highest tick rate each link carries.
 
 Timing never fails the run: figures with a target are marked PASS/FAIL for information only.
 Writes ``benches/link_results.json`` and ``benches/LINK_RESULTS.md`` (or ``--out-dir``).
@@ -37,15 +49,17 @@ import gc
 import json
 import os
 import platform
+import re
+import signal
 import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-from twmr import _core, runtime, scenario
+from twmr import _core, host, runlog, runtime, scenario
 from twmr.link import (
     CanLink,
     SerialLink,
@@ -69,6 +83,16 @@ HEARTBEAT_FRAME = 16
 HEARTBEAT_EVERY = 100  # ticks (firmware-bridge Config::heartbeat_every_ticks)
 CAN_BASE = 0x100
 REACTION_TARGET_RATIO = 1.5
+HOST_CPU_TARGET_NS = 1500.0  # HostSession.feed with the log on, median
+RATES_HZ = (200, 500, 1000)
+PERIOD_NS = 1_000_000  # the synthetic 1 kHz clock of the CPU figures
+TX_AFTER_NS = 20_000  # ... on which each command is written 20 us after its sensor
+WARM_ARMED = 300  # armed ticks before any timing
+NOTES = host.NOTE_EVENTS | host.NOTE_MESSAGES
+# ground truth the in-process virtual robot keeps per tick (ismc_vrobot::Truth: tick u64,
+# time_s f64, state 4 x f64, duty 2 x f64, status u16, faults u16)
+ROBOT_TRUTH_BYTES_PER_TICK = 68
+PAGE = os.sysconf("SC_PAGE_SIZE")
 
 # ------------------------------------------------------------------------------------
 # statistics and timing
@@ -93,8 +117,20 @@ def per_call_ns(fn: Callable[[int], object], samples: int, reps: int) -> list[fl
     return out
 
 
+def loadavg() -> str:
+    try:
+        return " ".join(Path("/proc/loadavg").read_text().split()[:3])
+    except OSError:
+        return "n/a"
+
+
+def rss_bytes() -> int:
+    """This process's resident set size [bytes] (``/proc/self/statm``)."""
+    return int(Path("/proc/self/statm").read_text().split()[1]) * PAGE
+
+
 # ------------------------------------------------------------------------------------
-# inputs
+# inputs: armed sessions and recorded frames
 
 
 def robot_scenario() -> scenario.Scenario:
@@ -102,20 +138,79 @@ def robot_scenario() -> scenario.Scenario:
     return runtime.robot_scenario(scenario.load("s1"))
 
 
-def real_sensor(sc: scenario.Scenario) -> Message:
-    """A sensor message from a real ``VirtualRobot`` tick, armed and balancing (after the
-    start-up calibration and 300 ticks of an in-process host)."""
-    robot = _core.VirtualRobot(sc.to_json())
-    host = runtime.Host(sc, runtime.LoopbackLink(robot), nonce=0x1234)
-    host.run(300)
-    cmd = {"type": "command", "seq": 301, "duty": [0.01, 0.01], "flags": runtime.FLAG_ARM}
-    out = robot.tick(_core.encode_frame(cmd, 0))
-    sensors = [m for _, m in _core.FrameDecoder().feed(out) if m["type"] == "sensor"]
-    if not sensors:
-        raise RuntimeError("the virtual robot sent no sensor frame")
-    msg = sensors[0]
-    assert len(_core.encode_frame(msg, 0)) == SENSOR_FRAME
-    return msg
+class ArmedSession:
+    """A ``_core.HostSession`` driven through the handshake, the calibration window and arming
+    by an in-process lock-step ``_core.VirtualRobot``, then :data:`WARM_ARMED` armed ticks.
+
+    ``real_clock=False`` runs it on a synthetic 1 kHz clock (one robot tick per 1 ms, each
+    command written :data:`TX_AFTER_NS` after its sensor); ``True`` on ``time.monotonic_ns``
+    (for a session that goes on over a real byte path). Both are deterministic in what the
+    robot sends: a twin armed the same way is in the same state.
+    """
+
+    def __init__(
+        self, sc: scenario.Scenario, log_path: Path | None = None, real_clock: bool = False
+    ) -> None:
+        self.robot = _core.VirtualRobot(sc.to_json())
+        self.real_clock = real_clock
+        now = time.monotonic_ns()
+        opts = json.dumps({"epoch_offset_ns": time.time_ns() - now})
+        log = None if log_path is None else str(log_path)
+        meta = {"bench": "benches/link.py"}
+        self.session = _core.HostSession(sc.to_json(), opts, log, meta, now)
+        s = self.session
+        self.now = now
+        self.last_tx = now
+        tx = s.start(now)
+        began = False
+        for _ in range(100_000):
+            out = self.robot.tick(tx)
+            self.now = time.monotonic_ns() if real_clock else self.now + PERIOD_NS
+            tx, _ = s.feed(out, self.now, self.last_tx) if out else s.poll(self.now)
+            if tx:
+                self.last_tx = time.monotonic_ns() if real_clock else self.now + TX_AFTER_NS
+            s.take_events()
+            s.take_messages()
+            if s.phase == "connected" and not began:
+                s.begin(self.now)
+                began = True
+            if s.phase == "armed" and s.armed_ticks >= WARM_ARMED:
+                break
+            if s.done:
+                raise RuntimeError(f"the session stopped before arming: {s.stop_info()}")
+        else:
+            raise RuntimeError("the session did not arm within 100 000 ticks")
+        self.tx = tx
+
+
+def record_ticks(sc: scenario.Scenario, n: int) -> list[bytes]:
+    """The robot's bytes of each of the next ``n`` ticks of an armed twin pair: real sensor
+    frames of a balancing robot, ticks advancing, the MCU heartbeat every 100 ticks."""
+    a = ArmedSession(sc)
+    s, tx = a.session, a.tx
+    ticks = []
+    for _ in range(n):
+        out = a.robot.tick(tx)
+        a.now += PERIOD_NS
+        tx, notes = s.feed(out, a.now, a.last_tx)
+        a.last_tx = a.now + TX_AFTER_NS
+        if notes & NOTES:
+            s.take_events()
+            s.take_messages()
+        ticks.append(out)
+    if s.phase != "armed" or s.stats()["missed_ticks"]:
+        raise RuntimeError(f"the recording twin stopped balancing: {s.stop_info()}")
+    return ticks
+
+
+def sensor_frames(ticks: Sequence[bytes]) -> list[bytes]:
+    """The 56-byte sensor frames of recorded ticks (heartbeats left out)."""
+    out = []
+    for t in ticks:
+        for part in t.split(b"\x00")[:-1]:
+            if len(part) + 1 == SENSOR_FRAME:
+                out.append(part + b"\x00")
+    return out
 
 
 def command_frame() -> bytes:
@@ -127,48 +222,30 @@ def command_frame() -> bytes:
 
 
 # ------------------------------------------------------------------------------------
-# 1. Rust codec bench
+# 1. Rust benches
 
 
-def run_rust(quick: bool, jobs: int, tmp: Path) -> dict[str, Any] | None:
-    """Build and run ``ismc-bench --bin proto``; its JSON, or ``None`` if it failed."""
-    out = tmp / "proto.json"
+def run_rust(bin_name: str, extra: list[str], quick: bool, jobs: int, tmp: Path) -> Any:
+    """Build and run ``ismc-bench --bin BIN``; its JSON, or ``None`` if it failed."""
+    out = tmp / f"{bin_name}.json"
     cmd = ["cargo", "run", "--release", "-q", "-j", str(jobs), "-p", "ismc-bench"]
-    cmd += ["--bin", "proto", "--", "--out", str(out)] + (["--quick"] if quick else [])
+    cmd += ["--bin", bin_name, "--", "--out", str(out), *extra]
+    cmd += ["--quick"] if quick else []
     print("$", " ".join(cmd), flush=True)
     try:
         subprocess.run(cmd, cwd=ROOT, check=True)
         return dict(json.loads(out.read_text()))
     except (OSError, subprocess.CalledProcessError, ValueError) as e:
-        print(f"link.py: the Rust bench failed ({e}); Rust figures are missing", flush=True)
+        print(f"link.py: the Rust bench {bin_name} failed ({e}); its figures are missing")
         return None
 
 
 # ------------------------------------------------------------------------------------
-# 2. codec through the bindings, host work per tick
-
-
-class _SinkTransport:
-    """A transport that keeps only the last frame written (no byte path)."""
-
-    def __init__(self) -> None:
-        self.last = b""
-
-    def write(self, data: bytes) -> None:
-        self.last = data
-
-    def read_available(self) -> bytes:
-        return b""
-
-    def read(self, n: int, timeout_s: float) -> bytes:
-        return b""
-
-    def close(self) -> None:
-        pass
+# 2. codec through the bindings
 
 
 def bench_bindings(sensor: Message, quick: bool) -> dict[str, Stats]:
-    """ns per frame through the pyo3 bindings, and the host's work per tick."""
+    """ns per frame through the pyo3 bindings."""
     samples, reps = (20, 200) if quick else (60, 500)
     cmd = {"type": "command", "seq": 1, "duty": [0.0123, -0.0117], "flags": 1}
     frames = [_core.encode_frame(dict(sensor, tick=sensor["tick"] + k), k) for k in range(256)]
@@ -198,45 +275,164 @@ def bench_bindings(sensor: Message, quick: bool) -> dict[str, Stats]:
     }
     if dec.stats()["frames_ok"] == 0 or cdec.rejected:
         raise RuntimeError("binding decode bench rejected frames")
-
-    # the host's work per tick, no byte path: decode the sensor frame, Host.on_sensor
-    # (estimator, controller, duty, safety) and encode the command frame
-    sc = robot_scenario()
-    sink = _SinkTransport()
-    host = runtime.Host(sc, runtime.SerialMessageLink(sink), nonce=0x1234)
-    hdec = _core.FrameDecoder()
-    n_frames = 1 + samples * reps + reps
-    ticks = [
-        _core.encode_frame(dict(sensor, tick=sensor["tick"] + k), k & 0xFF) for k in range(n_frames)
-    ]
-
-    # per_call_ns calls fn(0..reps) once to warm up, then `samples` times again: count calls
-    # so that every call sees the next tick
-    state = {"k": 0}
-
-    def host_tick_fresh(_i: int) -> object:
-        state["k"] += 1
-        for _, m in hdec.feed(ticks[state["k"]]):
-            host.on_sensor(m)
-        return sink.last
-
-    out["py_host_tick"] = per_call_ns(host_tick_fresh, samples, reps)
-    if len(sink.last) != COMMAND_FRAME:
-        raise RuntimeError("the host answered no command frame")
     return {k: stats(v) for k, v in out.items()}
 
 
 # ------------------------------------------------------------------------------------
-# 3. round trips over a pty
+# 3. host CPU per tick, before and after
+
+
+class _SinkTransport:
+    """A transport that keeps only the last frame written (no byte path)."""
+
+    def __init__(self) -> None:
+        self.last = b""
+
+    def write(self, data: bytes) -> None:
+        self.last = data
+
+    def read_available(self) -> bytes:
+        return b""
+
+    def read(self, n: int, timeout_s: float) -> bytes:
+        return b""
+
+    def close(self) -> None:
+        pass
+
+
+Chunk = list[tuple[bytes, int, int]]
+
+
+def bench_host_cpu(
+    sc: scenario.Scenario, ticks: list[bytes], quick: bool, tmp: Path
+) -> dict[str, Any]:
+    """ns per tick of the host's own work, no byte path, the variants interleaved sample by
+    sample (so they share the machine's conditions):
+
+    * ``before``: ``FrameDecoder.feed`` of the tick's bytes + ``runtime.Host.on_sensor`` of
+      the sensor (estimator, controller, duty, safety, the whole-run record, ``encode_frame``
+      of the command into a sink): the old dict host, as ``py_host_tick`` measured it;
+    * ``after_log``: ``HostSession.feed(bytes, rx_ns, prev_tx_ns)`` of an armed session with
+      the MCAP log on a temporary file (decode, step, encode, the log rows, a chunk closed
+      every 250 ticks of its 1 kHz clock);
+    * ``after_nolog``: the same with no log;
+    * ``loop``: the bare ``for f, t, p in chunk`` loop, included in all three.
+    """
+    samples, reps = (20, 200) if quick else (60, 500)
+    n = (samples + 1) * reps
+    if len(ticks) < n:
+        raise RuntimeError("too few recorded ticks")
+
+    def chunks(t0: int) -> list[Chunk]:
+        out, t = [], t0
+        for k in range(samples + 1):
+            c = []
+            for f in ticks[k * reps : (k + 1) * reps]:
+                t += PERIOD_NS
+                c.append((f, t, t - PERIOD_NS + TX_AFTER_NS))
+            out.append(c)
+        return out
+
+    sink = _SinkTransport()
+    legacy = runtime.Host(sc, runtime.SerialMessageLink(sink), nonce=0x1234)
+    hdec = _core.FrameDecoder()
+
+    def run_before(chunk: Chunk) -> object:
+        on_sensor = legacy.on_sensor
+        for f, _t, _p in chunk:
+            for _, m in hdec.feed(f):
+                if m["type"] == "sensor":
+                    on_sensor(m)
+        return sink.last
+
+    log_path = tmp / "host-cpu.mcap"
+    with_log = ArmedSession(sc, log_path)
+    no_log = ArmedSession(sc, None)
+
+    def session_run(s: Any) -> Callable[[Chunk], object]:
+        feed = s.feed
+
+        def run(chunk: Chunk) -> object:
+            r = None
+            for f, t, p in chunk:
+                r = feed(f, t, p)
+            return r
+
+        return run
+
+    def run_loop(chunk: Chunk) -> object:
+        for _f, _t, _p in chunk:
+            pass
+        return None
+
+    variants: dict[str, tuple[Callable[[Chunk], object], list[Chunk], Any]] = {
+        "before": (run_before, chunks(0), None),
+        "after_log": (session_run(with_log.session), chunks(with_log.now), with_log.session),
+        "after_nolog": (session_run(no_log.session), chunks(no_log.now), no_log.session),
+        "loop": (run_loop, chunks(0), None),
+    }
+    times: dict[str, list[float]] = {k: [] for k in variants}
+    last: dict[str, object] = {}
+    gc_was = gc.isenabled()
+    gc.disable()
+    try:
+        for k in range(samples + 1):
+            for name, (run, cs, sess) in variants.items():
+                chunk = cs[k]
+                t0 = time.perf_counter_ns()
+                last[name] = run(chunk)
+                dt = time.perf_counter_ns() - t0
+                if k:  # the first chunk warms up
+                    times[name].append(dt / len(chunk))
+                if sess is not None:  # what the field host drains, outside the timing
+                    sess.take_events()
+                    sess.take_messages()
+    finally:
+        if gc_was:
+            gc.enable()
+    if len(sink.last) != COMMAND_FRAME:
+        raise RuntimeError("the old host answered no command frame")
+    for name, (_run, _cs, sess) in variants.items():
+        if sess is None:
+            continue
+        got = last[name]
+        if not isinstance(got, tuple) or len(got[0]) != COMMAND_FRAME or sess.phase != "armed":
+            raise RuntimeError(f"host CPU bench: the {name} session stopped answering")
+        if sess.stats()["missed_ticks"]:
+            raise RuntimeError(f"host CPU bench: the {name} session saw missed ticks")
+    logged = int(with_log.session.stats()["sensors"])
+    with_log.session.finish_log()
+    log_bytes = log_path.stat().st_size
+    log_path.unlink()
+    res: dict[str, Any] = {k: stats(v) for k, v in times.items()}
+    before, after = res["before"], res["after_log"]
+    res.update(
+        samples=samples,
+        reps_per_sample=reps,
+        ratio_before_after_p50=before["median"] / after["median"],
+        ratio_before_after_p99=before["p99"] / after["p99"],
+        ratio_before_after_nolog_p50=before["median"] / res["after_nolog"]["median"],
+        target_ns=HOST_CPU_TARGET_NS,
+        met=after["median"] <= HOST_CPU_TARGET_NS,
+        log_bytes=log_bytes,
+        log_ticks=logged,
+        log_bytes_per_tick=log_bytes / logged,
+    )
+    return res
+
+
+# ------------------------------------------------------------------------------------
+# 4. round trips over a pty
 
 # The child process: holds the pty master like the virtual robot, prints the follower path,
 # waits for the parent's start byte (pyserial flushes input on open, so nothing may be sent
-# before), then either echoes ("echo": 15 B per 56 B received) or drives ("drive": writes
-# sensor frames one at a time and times until 15 B came back; prints the times as JSON).
+# before), then either echoes ("echo": 15 B per 56 B received) or drives ("drive": writes the
+# 56-byte frames of a file one at a time, back to back or at absolute deadlines of a rate,
+# and times each until 15 B came back; prints the times as JSON).
 CHILD = r"""
 import gc, json, os, select, sys, time
-from twmr import _core
-from twmr.link import open_pty
+from twmr.link import Ticker, open_pty
 
 mode, total = sys.argv[1], int(sys.argv[2])
 with open_pty() as pty:
@@ -263,23 +459,34 @@ with open_pty() as pty:
                 pending += len(read_some())
             pending -= 56
             os.write(fd, reply)
-        print("[]", flush=True)
+        print("{}", flush=True)
     else:
-        sensor = json.loads(sys.argv[3])
-        frames = [
-            _core.encode_frame(dict(sensor, tick=sensor["tick"] + k), k & 0xFF)
-            for k in range(total)
-        ]
-        rtt = []
+        with open(sys.argv[3], "rb") as fh:
+            blob = fh.read()
+        frames = [blob[i : i + 56] for i in range(0, len(blob), 56)]
+        assert len(frames) == total, (len(frames), total)
+        rate = float(sys.argv[4])
+        ticker = Ticker(1.0 / rate) if rate > 0 else None
+        rtt, surplus, got = [], 0, 0
         gc.disable()
         for frame in frames:
+            if ticker is not None:
+                ticker.wait()
             t0 = time.perf_counter_ns()
             os.write(fd, frame)
-            got = 0
             while got < 15:
                 got += len(read_some())
             rtt.append(time.perf_counter_ns() - t0)
-        print(json.dumps(rtt), flush=True)
+            surplus += got - 15
+            got = 0
+        out = {"rtt": rtt, "surplus_bytes": surplus}
+        if ticker is not None:
+            st = ticker.stats()
+            out["ticker"] = {"count": st.count, "missed": st.missed,
+                "lateness_p50_us": st.lateness_p50_s * 1e6,
+                "lateness_p99_us": st.lateness_p99_s * 1e6,
+                "lateness_max_us": st.lateness_max_s * 1e6}
+        print(json.dumps(out), flush=True)
     # keep the master open until the parent has read the last reply
     sys.stdin.read()
 """
@@ -288,9 +495,9 @@ with open_pty() as pty:
 class PtyChild:
     """The child process of :data:`CHILD` and its pty follower opened with pyserial."""
 
-    def __init__(self, mode: str, total: int, arg: str) -> None:
+    def __init__(self, mode: str, total: int, args: Sequence[str]) -> None:
         self.proc = subprocess.Popen(
-            [sys.executable, "-c", CHILD, mode, str(total), arg],
+            [sys.executable, "-c", CHILD, mode, str(total), *args],
             stdin=subprocess.PIPE,
             stdout=subprocess.PIPE,
             text=True,
@@ -301,22 +508,24 @@ class PtyChild:
             self.proc.kill()
             raise RuntimeError("the pty child announced no device")
         # the port timeout of `twmr run --serial`
-        self.port = SerialLink(device, timeout_s=0.001)
+        self.port = SerialLink(device, timeout_s=0.0005)
         self.port.write(b"\x00")  # start byte (an empty frame to a protocol decoder)
 
-    def result_ns(self) -> list[float]:
-        """The child's timings; closes the port and reaps the child."""
+    def result(self) -> dict[str, Any]:
+        """The child's JSON; closes the port and reaps the child."""
         assert self.proc.stdout is not None and self.proc.stdin is not None
         line = self.proc.stdout.readline()
         self.proc.stdin.close()
         self.port.close()
         self.proc.wait(10)
-        return [float(v) for v in json.loads(line)]
+        if not line:
+            raise RuntimeError("the pty child printed no result")
+        return dict(json.loads(line))
 
 
 def echo_host_driven(total: int, warmup: int) -> list[float]:
     """Round trip [ns] timed here: write 56 B with pyserial, read 15 B back."""
-    child = PtyChild("echo", total + warmup, command_frame().hex())
+    child = PtyChild("echo", total + warmup, [command_frame().hex()])
     payload = bytes(range(1, SENSOR_FRAME + 1))
     rtt: list[float] = []
     gc.disable()
@@ -330,65 +539,432 @@ def echo_host_driven(total: int, warmup: int) -> list[float]:
                 raise RuntimeError("raw echo: the child did not answer 15 bytes")
     finally:
         gc.enable()
-    child.result_ns()
+    child.result()
     return rtt[warmup:]
 
 
-MODES = ("echo", "host", "host_direct")
+MODES = ("echo", "session", "legacy")
 BLOCK = 50
 
 
-def robot_driven(sensor: Message, total: int, warmup: int) -> dict[str, list[float]]:
-    """Round trips [ns] timed in the child, which writes a real 56 B sensor frame and waits
-    for 15 B back. This process answers blocks of :data:`BLOCK` frames in turn (so the three
-    share one child, one pty and the same scheduling conditions) with:
+class FrameCursor:
+    """Hands out recorded sensor frames in order; ``wrap=False`` refuses to reuse any."""
 
-    * ``echo``: one pyserial ``read(56)``, then a fixed 15 B command frame (the baseline);
-    * ``host``: ``SerialMessageLink.receive`` + ``Host.on_sensor``, which sends the command
-      through ``SerialMessageLink`` (the real host path);
-    * ``host_direct``: diagnostic, one pyserial ``read(56)`` fed to a ``FrameDecoder``, then
-      ``Host.on_sensor``: the difference to ``host`` is ``SerialMessageLink.receive``'s read
-      pattern, the difference to ``echo`` is decode + control step + encode.
+    def __init__(self, frames: list[bytes], wrap: bool) -> None:
+        self.frames = frames
+        self.wrap = wrap
+        self.i = 0
+
+    def take(self) -> bytes:
+        if not self.wrap and self.i >= len(self.frames):
+            raise RuntimeError("out of recorded frames for the session")
+        f = self.frames[self.i % len(self.frames)]
+        self.i += 1
+        return f
+
+
+def robot_driven(
+    sc: scenario.Scenario,
+    armed: ArmedSession,
+    cursors: dict[str, FrameCursor],
+    n: int,
+    warmup: int,
+    rate_hz: float,
+    tmp: Path,
+) -> dict[str, Any]:
+    """Round trips [ns] timed in the child, which writes a recorded 56 B sensor frame (at
+    absolute deadlines of ``rate_hz``, or back to back for 0) and waits for 15 B back. This
+    process answers blocks of :data:`BLOCK` frames in turn (so the modes share one child, one
+    pty and the same scheduling conditions) with:
+
+    * ``echo``: ``host.SerialPort.recv`` until 56 B are in, then a fixed 15 B command frame
+      (the baseline: the same reads and write as the field host, no host work);
+    * ``session``: the field host's step: ``host.SerialPort.recv``, ``HostSession.feed`` of
+      what came (an armed session, MCAP log on), ``SerialPort.send`` of its answer; the
+      session's frames continue its own tick sequence;
+    * ``legacy``: ``runtime.SerialMessageLink.receive`` + ``runtime.Host.on_sensor`` (which
+      sends the command through ``SerialMessageLink``): the old host.
     """
-    sc = robot_scenario()
-    n = len(MODES) * (total + warmup)
-    child = PtyChild("drive", n, json.dumps(sensor))
+    total = len(MODES) * (n + warmup)
+    order = [MODES[(i // BLOCK) % len(MODES)] for i in range(total)]
+    plan = [cursors[m].take() for m in order]
+    path = tmp / f"frames-{int(rate_hz)}.bin"
+    path.write_bytes(b"".join(plan))
+    child = PtyChild("drive", total, [str(path), repr(float(rate_hz))])
+    port = host.SerialPort(child.port)
     link = runtime.SerialMessageLink(child.port)
-    host = runtime.Host(sc, link, nonce=0x1234)
-    decoder = _core.FrameDecoder()
+    legacy = runtime.Host(sc, link, nonce=0x1234)
+    s = armed.session
+    missed0 = s.stats()["missed_ticks"]
+    feed = s.feed
+    recv = port.recv
+    send = port.send
+    now_ns = time.monotonic_ns
+    last_tx = armed.last_tx
     reply = command_frame()
-    order: list[str] = []
     gc.disable()
     try:
-        for i in range(n):
-            mode = MODES[(i // BLOCK) % len(MODES)]
-            order.append(mode)
+        for mode in order:
             if mode == "echo":
-                if len(child.port.read(SENSOR_FRAME, 5.0)) != SENSOR_FRAME:
-                    raise RuntimeError("raw echo: the child sent no 56-byte frame")
-                child.port.write(reply)
-                continue
-            if mode == "host":
-                msgs = link.receive(5.0)
+                got = 0
+                while got < SENSOR_FRAME:
+                    data = recv(5.0)
+                    if not data:
+                        raise RuntimeError("raw echo: the child sent no frame for 5 s")
+                    got += len(data)
+                send(reply)
+            elif mode == "session":
+                while True:
+                    rx = recv(5.0)
+                    if not rx:
+                        raise RuntimeError("session: the child sent no frame for 5 s")
+                    tx, notes = feed(rx, now_ns(), last_tx)
+                    if tx:
+                        send(tx)
+                        last_tx = now_ns()
+                    if notes & NOTES:
+                        s.take_events()
+                        s.take_messages()
+                    if tx:
+                        break
+                    if s.done:
+                        raise RuntimeError(f"session stopped: {s.stop_info()}")
             else:
-                msgs = [m for _, m in decoder.feed(child.port.read(SENSOR_FRAME, 5.0))]
-            if len(msgs) != 1 or msgs[0]["type"] != "sensor":
-                raise RuntimeError(f"host reaction: expected one sensor message, got {msgs}")
-            host.on_sensor(msgs[0])
+                msgs = link.receive(5.0)
+                if len(msgs) != 1 or msgs[0]["type"] != "sensor":
+                    raise RuntimeError(f"old host: expected one sensor message, got {msgs}")
+                legacy.on_sensor(msgs[0])
     finally:
         gc.enable()
-    if len(host.record.tick) != order.count("host") + order.count("host_direct"):
-        raise RuntimeError("host reaction: the host did not run its control step every tick")
-    rtt = child.result_ns()
-    out: dict[str, list[float]] = {}
+    armed.last_tx = last_tx
+    if s.phase != "armed":
+        raise RuntimeError(f"the session stopped over the pty: {s.stop_info()}")
+    if len(legacy.record.tick) != order.count("legacy"):
+        raise RuntimeError("the old host did not run its control step every tick")
+    res = child.result()
+    rtt = res["rtt"]
+    out: dict[str, Any] = {"rate_hz": rate_hz, "n": n, "warmup": warmup, "block": BLOCK}
     for mode in MODES:
-        got = [t for t, m in zip(rtt, order, strict=True) if m == mode]
-        out[mode] = got[warmup:]
+        got = [float(t) for t, m in zip(rtt, order, strict=True) if m == mode]
+        out[mode] = stats(got[warmup:])
+    e, h, old = out["echo"], out["session"], out["legacy"]
+    out["ratio_p50"] = h["median"] / e["median"]
+    out["ratio_p99"] = h["p99"] / e["p99"]
+    out["ratio_legacy_p50"] = old["median"] / e["median"]
+    out["ratio_legacy_p99"] = old["p99"] / e["p99"]
+    out["surplus_bytes"] = res["surplus_bytes"]
+    out["session_missed_ticks"] = s.stats()["missed_ticks"] - missed0
+    if "ticker" in res:
+        out["child_ticker"] = res["ticker"]
     return out
 
 
 # ------------------------------------------------------------------------------------
-# 4. lock-step rates
+# 5. the real-time run
+
+TICKER_RE = re.compile(
+    r"ticker: (\d+) deadlines served, (\d+) missed; lateness p50 ([\d.]+) us, "
+    r"p99 ([\d.]+) us, max ([\d.]+) us"
+)
+
+
+def _pcts(v: Any) -> dict[str, float] | None:
+    import numpy as np
+
+    a = np.asarray(v, dtype=float)
+    if not a.size:
+        return None
+    p50, p99 = np.percentile(a, [50.0, 99.0])
+    return {"p50": float(p50), "p99": float(p99), "max": float(a.max()), "n": float(a.size)}
+
+
+def _realtime_robot(duration_s: float) -> tuple[subprocess.Popen[str], str]:
+    """``twmr virtual-robot s1 --mode realtime`` in a subprocess, and its device."""
+    robot = subprocess.Popen(
+        [sys.executable, "-m", "twmr.cli", "virtual-robot", "s1", "--mode", "realtime"]
+        + ["--duration-s", str(duration_s + 60)],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    assert robot.stdout is not None
+    _kind, device = robot.stdout.readline().split()
+    return robot, device
+
+
+def _robot_ticker(robot: subprocess.Popen[str]) -> dict[str, float] | None:
+    """Stop the robot (SIGTERM) and parse the ticker line it prints."""
+    robot.send_signal(signal.SIGTERM)
+    out, _ = robot.communicate(timeout=20)
+    m = TICKER_RE.search(out)
+    if not m:
+        return None
+    count, missed = int(m.group(1)), int(m.group(2))
+    return {
+        "count": count,
+        "missed": missed,
+        "missed_per_1e5": missed / max(1, count + missed) * 1e5,
+        "lateness_p50_us": float(m.group(3)),
+        "lateness_p99_us": float(m.group(4)),
+        "lateness_max_us": float(m.group(5)),
+    }
+
+
+def realtime_figures(log_path: Path) -> dict[str, Any]:
+    """Missed ticks (``/link``), lateness and receive-to-send (``/timing``) of a run log, the
+    armed ticks apart; and the lateness against a baseline that follows the MCU clock's
+    steps (see the README)."""
+    import numpy as np
+
+    lg = runlog.read_log(log_path)
+    out: dict[str, Any] = {"log_bytes": lg.size_bytes, "stop": lg.metadata.get("twmr.stop", {})}
+    lk = {k: int(v[-1]) for k, v in lg.link.items()} if lg.link else {}
+    out["link"] = lk
+    sensors, missed = lk.get("sensors", 0), lk.get("missed_ticks", 0)
+    out["missed_per_1e5"] = missed / max(1, sensors + missed) * 1e5
+    out["late_per_1e5"] = lk.get("late_ticks", 0) / max(1, sensors) * 1e5
+    ctl = lg.control
+    armed = (
+        set(np.asarray(ctl["tick"])[np.asarray(ctl["phase"]) == "armed"].tolist()) if ctl else set()
+    )
+    out["armed_ticks_logged"] = len(armed)
+    tm = lg.timing
+    if tm:
+        sel = np.asarray([t in armed for t in np.asarray(tm["tick"]).tolist()], dtype=bool)
+        answered = np.asarray(tm["answered"], dtype=bool)
+        lat = np.asarray(tm["lateness_us"], dtype=float)
+        r2t = np.asarray(tm["rx_to_tx_us"], dtype=float)
+        out["lateness_us_armed"] = _pcts(lat[sel])
+        out["lateness_us_all"] = _pcts(lat)
+        out["rx_to_tx_us_armed"] = _pcts(r2t[sel & answered])
+        out["unanswered_armed"] = int((sel & ~answered).sum())
+    st = np.asarray(lg.sensor.get("tick", []), dtype=np.int64)
+    sel_s = np.asarray([t in armed for t in st.tolist()], dtype=bool)
+    if sel_s.sum() > 1:
+        ts = st[sel_s]
+        gaps = np.diff(ts) - 1
+        out["missed_armed"] = int(gaps[gaps > 0].sum())
+        out["missed_armed_per_1e5"] = out["missed_armed"] / (int(ts[-1] - ts[0]) + 1) * 1e5
+        # arrival minus MCU time; the virtual robot's clock stops while its process misses
+        # deadlines, which steps this offset up for good. Against the minimum of the offsets
+        # from here on (a baseline that steps with the clock) what is left is the arrival
+        # lateness of the byte path and the host.
+        off = (lg.log_time_ns["/sensor"] - lg.publish_time_ns["/sensor"])[sel_s].astype(float)
+        base = np.minimum.accumulate(off[::-1])[::-1]
+        out["lateness_us_armed_stepped_baseline"] = _pcts((off - base) / 1e3)
+        out["mcu_clock_lag_ms"] = float(base[-1] - base[0]) / 1e6
+        out["armed_s_logged"] = (int(ts[-1] - ts[0]) + 1) * (lg.period_s or 0.001)
+    return out
+
+
+def realtime_cli(duration_s: float, tmp: Path) -> dict[str, Any]:
+    """``twmr run s1 --serial DEV --duration-s D --log L`` (the field defaults) against the
+    real-time virtual robot."""
+    log = tmp / "realtime-cli.mcap"
+    robot, device = _realtime_robot(duration_s)
+    try:
+        cmd = [sys.executable, "-m", "twmr.cli", "run", "s1", "--serial", device]
+        cmd += ["--duration-s", str(duration_s), "--log", str(log)]
+        print("$ twmr " + " ".join(cmd[3:]), flush=True)
+        t0 = time.perf_counter()
+        hp = subprocess.run(cmd, capture_output=True, text=True, timeout=duration_s + 120)
+        wall = time.perf_counter() - t0
+    finally:
+        ticker = _robot_ticker(robot)
+    out: dict[str, Any] = {
+        "how": "cli",
+        "duration_s": duration_s,
+        "host_exit_status": hp.returncode,
+        "host_wall_s": wall,
+        "host_output_tail": (hp.stdout + hp.stderr)[-1500:],
+        "robot_ticker": ticker,
+    }
+    out.update(realtime_figures(log))
+    return out
+
+
+def realtime_tolerant(duration_s: float, tmp: Path) -> dict[str, Any]:
+    """The same run with ``host.FieldHost`` in this process over ``host.SerialPort`` (what
+    ``twmr run --serial`` builds), with the two checks that the virtual robot's own missed
+    deadlines trip relaxed: ``stale_after_ticks`` (the robot's stopped clock makes every
+    later sensor look stale) and ``link_timeout_ticks`` (its stalls look like link loss), so
+    that the run lasts its duration and measures the host."""
+    sc = robot_scenario()
+    log = tmp / "realtime-tolerant.mcap"
+    robot, device = _realtime_robot(duration_s)
+    opts = {
+        "run_ticks": int(round(duration_s / sc.period_s)),
+        "stale_after_ticks": 1_000_000,
+        "link_timeout_ticks": 100,
+    }
+    try:
+        port = host.SerialPort(SerialLink(device, baudrate=921600, timeout_s=0.0005))
+        fh = host.FieldHost(sc, port, opts, log_path=log, on_event=lambda lv, text: None)
+        t0 = time.perf_counter()
+        try:
+            if fh.connect() is not None:
+                res = fh.run()
+            else:
+                res = fh.result()
+        finally:
+            port.close()
+        wall = time.perf_counter() - t0
+    finally:
+        ticker = _robot_ticker(robot)
+    out: dict[str, Any] = {
+        "how": "FieldHost in process, stale_after_ticks 1e6, link_timeout_ticks 100",
+        "duration_s": duration_s,
+        "options": opts,
+        "host_exit_status": res.exit_status,
+        "host_reason": res.reason,
+        "host_message": res.message,
+        "host_wall_s": wall,
+        "robot_ticker": ticker,
+    }
+    out.update(realtime_figures(log))
+    return out
+
+
+# ------------------------------------------------------------------------------------
+# 6. memory over a long lock-step run
+
+
+class SamplingPort:
+    """A :class:`twmr.host.Port` that samples this process's RSS every ``every_s`` [s] or
+    ``every_ticks`` sends (checked every 256 sends, about one per tick), whichever comes
+    first, and otherwise passes everything through."""
+
+    def __init__(self, inner: Any, every_s: float, every_ticks: int) -> None:
+        self.inner = inner
+        self.can = bool(inner.can)
+        self.every_ns = int(every_s * 1e9)
+        self.every_ticks = every_ticks
+        self.sampled_at = 0
+        self.session: Any = None
+        self.sends = 0
+        self.next_ns = 0
+        self.t0 = time.monotonic_ns()
+        self.samples: list[tuple[float, int, int]] = []  # (wall s, armed ticks, RSS bytes)
+
+    def sample(self) -> None:
+        now = time.monotonic_ns()
+        armed = int(self.session.armed_ticks) if self.session is not None else 0
+        self.samples.append(((now - self.t0) / 1e9, armed, rss_bytes()))
+        self.next_ns = now + self.every_ns
+        self.sampled_at = self.sends
+
+    def send(self, tx: Any) -> None:
+        self.inner.send(tx)
+        self.sends += 1
+        if self.sends & 0xFF == 0 and (
+            self.sends - self.sampled_at >= self.every_ticks or time.monotonic_ns() >= self.next_ns
+        ):
+            self.sample()
+
+    def recv(self, timeout_s: float) -> Any:
+        return self.inner.recv(timeout_s)
+
+    def close(self) -> None:
+        self.inner.close()
+
+
+def _growth(samples: list[tuple[float, int, int]], skip_ticks: int) -> dict[str, Any]:
+    """RSS at start (the first sample past ``skip_ticks`` armed ticks) and end, and the growth
+    per 1e5 ticks (end - start, and the least-squares slope)."""
+    import numpy as np
+
+    use = [s for s in samples if s[1] >= skip_ticks]
+    if len(use) < 2:
+        use = samples[-2:]
+    t = np.asarray([s[1] for s in use], dtype=float)
+    r = np.asarray([s[2] for s in use], dtype=float)
+    slope = float(np.polyfit(t, r, 1)[0]) if len(use) > 2 and np.ptp(t) > 0 else float("nan")
+    span = max(1.0, float(t[-1] - t[0]))
+    return {
+        "start_ticks": int(t[0]),
+        "end_ticks": int(t[-1]),
+        "rss_start_bytes": int(r[0]),
+        "rss_end_bytes": int(r[-1]),
+        "growth_bytes": int(r[-1] - r[0]),
+        "growth_per_1e5_ticks_bytes": float(r[-1] - r[0]) / span * 1e5,
+        "slope_per_1e5_ticks_bytes": slope * 1e5,
+        "rss_max_bytes": int(r.max()),
+    }
+
+
+def rss_run(
+    sc: scenario.Scenario, robot_s: float, in_process: bool, every_s: float, tmp: Path
+) -> dict[str, Any]:
+    """A whole field-host run of ``robot_s`` armed seconds against a lock-step virtual robot,
+    log on, sampling RSS: the robot in this process (``host.InProcessPort``, as
+    ``host.run_in_process``) or in a ``twmr virtual-robot --mode lockstep`` subprocess over a
+    pty (``host.SerialPort``: this process is the host alone)."""
+    log = tmp / ("rss-inproc.mcap" if in_process else "rss-pty.mcap")
+    run_ticks = int(round(robot_s / sc.period_s))
+    proc = None
+    robot = None
+    gc.collect()
+    rss0 = rss_bytes()
+    if in_process:
+        robot = _core.VirtualRobot(sc.to_json())
+        inner: Any = host.InProcessPort(robot)
+    else:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "twmr.cli", "virtual-robot", "s1", "--mode", "lockstep"]
+            + ["--idle-timeout-s", "5"],
+            stdout=subprocess.PIPE,
+            text=True,
+        )
+        assert proc.stdout is not None
+        _kind, device = proc.stdout.readline().split()
+        inner = host.SerialPort(SerialLink(device, timeout_s=0.0005))
+    port = SamplingPort(inner, every_s, max(256, run_ticks // 50))
+    try:
+        fh = host.FieldHost(
+            sc, port, {"run_ticks": run_ticks}, log_path=log, on_event=lambda lv, text: None
+        )
+        port.session = fh.session
+        port.sample()
+        t0 = time.perf_counter()
+        if fh.connect() is None:
+            raise RuntimeError("RSS run: no handshake")
+        res = fh.run()
+        wall = time.perf_counter() - t0
+        port.sample()
+    finally:
+        port.close()
+        if proc is not None:
+            proc.terminate()
+            proc.wait(10)
+    g = _growth(port.samples, skip_ticks=min(5000, run_ticks // 10))
+    out: dict[str, Any] = {
+        "robot_in_process": in_process,
+        "robot_s": robot_s,
+        "run_ticks": run_ticks,
+        "exit_status": res.exit_status,
+        "reason": res.reason,
+        "armed_ticks": res.armed_ticks,
+        "wall_s": wall,
+        "ticks_per_s": res.stats["sensors"] / wall,
+        "rss_before_bytes": rss0,
+        "log_bytes": log.stat().st_size,
+        "log_bytes_per_tick": log.stat().st_size / max(1, res.stats["sensors"]),
+        "host_messages_kept": len(fh.messages),
+        "host_events_kept": len(fh.events),
+        "samples": port.samples,
+        **g,
+    }
+    if robot is not None:
+        out["robot_truth_bytes_per_tick"] = ROBOT_TRUTH_BYTES_PER_TICK
+        out["robot_truth_growth_per_1e5_ticks_bytes"] = ROBOT_TRUTH_BYTES_PER_TICK * 1e5
+        out["growth_net_of_robot_per_1e5_ticks_bytes"] = (
+            g["growth_per_1e5_ticks_bytes"] - ROBOT_TRUTH_BYTES_PER_TICK * 1e5
+        )
+    log.unlink()
+    return out
+
+
+# ------------------------------------------------------------------------------------
+# 7. lock-step rates
 
 
 class CountingLink(runtime.MessageLink):
@@ -454,7 +1030,7 @@ def lockstep_local(ticks: int, via_can: bool) -> dict[str, float]:
 
 
 # ------------------------------------------------------------------------------------
-# 5. protocol overhead and link budget
+# 8. protocol overhead and link budget
 
 
 def link_budget() -> dict[str, Any]:
@@ -501,14 +1077,20 @@ def link_budget() -> dict[str, Any]:
 # ------------------------------------------------------------------------------------
 # report
 
+Row = tuple[str, str, str, str, str, str]
+
 
 def verdict(ok: bool | None) -> str:
     return "-" if ok is None else ("PASS" if ok else "FAIL")
 
 
-def build_rows(res: dict[str, Any]) -> list[tuple[str, str, str, str, str, str]]:
+def _mb(b: float) -> str:
+    return f"{b / 1e6:.1f} MB"
+
+
+def build_rows(res: dict[str, Any]) -> list[Row]:
     """(figure, median, p99, unit, target, verdict) rows."""
-    rows: list[tuple[str, str, str, str, str, str]] = []
+    rows: list[Row] = []
     rust = res.get("rust")
     if rust:
         for key, fig in rust["figures"].items():
@@ -523,38 +1105,186 @@ def build_rows(res: dict[str, Any]) -> list[tuple[str, str, str, str, str, str]]
         "py_decode_sensor": "bindings FrameDecoder.feed(56 B)",
         "py_can_encode_sensor": "bindings can_encode_message(sensor), 7 frames",
         "py_can_decode_sensor": "bindings CanDecoder.push x 7",
-        "py_host_tick": "host tick, no pty (feed + on_sensor + encode)",
     }
     for key, label in names.items():
         st = res["bindings"][key]
         rows.append((label, f"{st['median']:.0f}", f"{st['p99']:.0f}", "ns/frame", "reported", "-"))
-    pty = res["pty"]
-    for key, label in (
-        ("echo_host_driven", "raw pty echo 56->15 B, host-driven (pyserial)"),
-        ("echo_robot_driven", "raw pty echo 56->15 B, robot-driven (baseline)"),
-        ("host_reaction", "host reaction over pty, sensor in -> command out"),
-        ("host_reaction_direct_read", "  diagnostic: host, one pyserial read(56) per frame"),
+
+    # host CPU per tick
+    cpu = res["host_cpu"]
+    target = f"<= {HOST_CPU_TARGET_NS:.0f} ns"
+    for key, label, tgt, ok in (
+        ("before", "host CPU/tick before: FrameDecoder.feed + Host.on_sensor + encode", "", None),
+        ("after_log", "host CPU/tick after: HostSession.feed, MCAP log on", target, cpu["met"]),
+        ("after_nolog", "host CPU/tick: HostSession.feed, no log", "", None),
+        ("loop", "  the bare Python for-loop (included in the three above)", "", None),
     ):
-        st = pty[key]
-        target = "reported"
-        ok: bool | None = None
-        if key == "host_reaction":
-            target = f"<= {REACTION_TARGET_RATIO}x baseline"
-            ok = pty["ratio_p50"] <= REACTION_TARGET_RATIO
+        st = cpu[key]
         rows.append(
-            (label, f"{st['median'] / 1e3:.1f}", f"{st['p99'] / 1e3:.1f}", "us", target)
-            + (verdict(ok),)
+            (label, f"{st['median']:.0f}", f"{st['p99']:.0f}", "ns/tick")
+            + (tgt or "reported", verdict(ok))
         )
-    for key in ("ratio_p50", "ratio_p99"):
-        r = pty[key]
-        label = f"ratio host reaction / baseline echo, {key[6:]}"
-        ok = r <= REACTION_TARGET_RATIO
-        rows.append((label, f"{r:.2f}", "", "x", f"<= {REACTION_TARGET_RATIO}x", verdict(ok)))
-    for key in ("ratio_p50_vs_host_driven", "ratio_p99_vs_host_driven"):
-        r = pty[key]
-        label = f"ratio host reaction / host-driven echo, {key[6:9]}"
-        ok = r <= REACTION_TARGET_RATIO
-        rows.append((label, f"{r:.2f}", "", "x", f"<= {REACTION_TARGET_RATIO}x", verdict(ok)))
+    rows.append(
+        (
+            "ratio host CPU/tick before / after (log on), p50 and p99",
+            f"{cpu['ratio_before_after_p50']:.2f}",
+            f"{cpu['ratio_before_after_p99']:.2f}",
+            "x",
+            "reported",
+            "-",
+        )
+    )
+    rh = res.get("rust_host")
+    if rh:
+        for key, label in (
+            ("feed_serial_log", "Rust HostSession::feed_serial, MCAP log on"),
+            ("feed_serial_nolog", "Rust HostSession::feed_serial, no log"),
+            ("log_rows_json", "  Rust: serde_json of the 3 log rows of a tick"),
+            ("log_rows_mcap", "  Rust: RunLog sensor + control + timing (JSON + MCAP)"),
+        ):
+            st = rh["figures"][key]["stats"]
+            ok = st["median"] <= HOST_CPU_TARGET_NS if key == "feed_serial_log" else None
+            rows.append(
+                (label, f"{st['median']:.0f}", f"{st['p99']:.0f}", "ns/tick")
+                + (target if ok is not None else "reported", verdict(ok))
+            )
+    rows.append(
+        (
+            "MCAP log size per tick (HostSession, armed)",
+            f"{cpu['log_bytes_per_tick']:.0f}",
+            "",
+            "B/tick",
+            "reported",
+            "-",
+        )
+    )
+
+    # pty round trips
+    pty = res["pty"]
+    st = pty["echo_host_driven"]
+    rows.append(
+        ("raw pty echo 56->15 B, host-driven (pyserial)", f"{st['median'] / 1e3:.1f}")
+        + (f"{st['p99'] / 1e3:.1f}", f"us (max {st['max'] / 1e3:.0f})", "reported", "-")
+    )
+    for run in pty["robot_driven"]:
+        rate = run["rate_hz"]
+        tag = f"{rate:.0f} Hz" if rate else "back to back"
+        for key, label in (
+            ("echo", "raw echo (SerialPort reads + 15 B)"),
+            ("session", "HostSession.feed via SerialPort"),
+            ("legacy", "old runtime.Host via SerialMessageLink"),
+        ):
+            st = run[key]
+            rows.append(
+                (f"pty {tag}: {label}", f"{st['median'] / 1e3:.1f}", f"{st['p99'] / 1e3:.1f}")
+                + (f"us (max {st['max'] / 1e3:.0f})", "reported", "-")
+            )
+        ok = run["ratio_p50"] <= REACTION_TARGET_RATIO and run["ratio_p99"] <= REACTION_TARGET_RATIO
+        rows.append(
+            (
+                f"pty {tag}: ratio HostSession / echo, p50 and p99",
+                f"{run['ratio_p50']:.2f}",
+                f"{run['ratio_p99']:.2f}",
+                "x",
+                f"<= {REACTION_TARGET_RATIO}x both",
+                verdict(ok),
+            )
+        )
+        rows.append(
+            (
+                f"pty {tag}: ratio old Host / echo, p50 and p99",
+                f"{run['ratio_legacy_p50']:.2f}",
+                f"{run['ratio_legacy_p99']:.2f}",
+                "x",
+                "reported",
+                "-",
+            )
+        )
+
+    # the real-time run
+    for key, tag in (("cli", "twmr run, field defaults"), ("tolerant", "FieldHost, tolerant")):
+        rt = res["realtime"][key]
+        lk = rt["link"]
+        armed_s = rt.get("armed_s_logged", 0.0)
+        ended = rt["stop"].get("reason", "?")
+        rows.append(
+            (
+                f"real-time 1 kHz ({tag}): host missed ticks (/link)",
+                f"{rt['missed_per_1e5']:.1f}",
+                "",
+                f"per 1e5 ticks ({lk.get('missed_ticks', 0)} of "
+                f"{lk.get('sensors', 0) + lk.get('missed_ticks', 0)}); armed "
+                f"{armed_s:.1f} of {rt['duration_s']:.0f} s, {ended}, "
+                f"exit {rt['host_exit_status']}",
+                "reported",
+                "-",
+            )
+        )
+        for k, label in (
+            ("lateness_us_armed", "lateness, armed (/timing)"),
+            ("lateness_us_armed_stepped_baseline", "  lateness vs the stepping MCU clock"),
+            ("rx_to_tx_us_armed", "sensor read -> command written, armed"),
+        ):
+            pc = rt.get(k)
+            if pc:
+                rows.append(
+                    (f"real-time ({key}): {label}", f"{pc['p50']:.1f}", f"{pc['p99']:.1f}")
+                    + (f"us (max {pc['max']:.0f})", "reported", "-")
+                )
+        tk = rt.get("robot_ticker")
+        if tk:
+            rows.append(
+                (
+                    f"real-time ({key}): the robot's own missed deadlines",
+                    f"{tk['missed_per_1e5']:.1f}",
+                    "",
+                    f"per 1e5 ticks ({tk['missed']}; clock lag "
+                    f"{rt.get('mcu_clock_lag_ms', 0.0):.0f} ms); its lateness p50 "
+                    f"{tk['lateness_p50_us']:.1f}, p99 {tk['lateness_p99_us']:.0f} us",
+                    "reported",
+                    "-",
+                )
+            )
+
+    # memory
+    for key, label in (
+        ("in_process", "RSS growth, lock-step, robot in process (run_in_process)"),
+        ("pty", "RSS growth, lock-step, host alone (robot subprocess, pty)"),
+    ):
+        m = res["rss"][key]
+        rows.append(
+            (
+                f"{label}, {m['robot_s']:.0f} s",
+                f"{m['growth_per_1e5_ticks_bytes'] / 1e3:.0f}",
+                f"{m['slope_per_1e5_ticks_bytes'] / 1e3:.0f}",
+                f"kB per 1e5 ticks ({_mb(m['rss_start_bytes'])} -> {_mb(m['rss_end_bytes'])}); "
+                "p99 col: fitted slope",
+                "~0",
+                "-",
+            )
+        )
+        if key == "in_process":
+            rows.append(
+                (
+                    "  of which the robot's ground truth (68 B/tick, expected)",
+                    f"{m['robot_truth_growth_per_1e5_ticks_bytes'] / 1e3:.0f}",
+                    "",
+                    "kB per 1e5 ticks",
+                    "reported",
+                    "-",
+                )
+            )
+        rows.append(
+            (
+                f"  log file of that run ({m['armed_ticks']} armed ticks)",
+                f"{m['log_bytes'] / 1e6:.1f}",
+                f"{m['log_bytes_per_tick']:.0f} B/tick",
+                "MB",
+                "reported",
+                "-",
+            )
+        )
+
     for key, label in (
         ("serial", "lock-step over pty (virtual-robot subprocess)"),
         ("slcan", "lock-step over slcan (python-can, ptys)"),
@@ -613,7 +1343,7 @@ def build_rows(res: dict[str, Any]) -> list[tuple[str, str, str, str, str, str]]
     return rows
 
 
-def render(rows: list[tuple[str, str, str, str, str, str]]) -> str:
+def render(rows: list[Row]) -> str:
     head = ("figure", "median", "p99", "unit", "target", "")
     widths = [max(len(r[i]) for r in [head, *rows]) for i in range(6)]
     lines = []
@@ -624,15 +1354,16 @@ def render(rows: list[tuple[str, str, str, str, str, str]]) -> str:
     return "\n".join(lines)
 
 
-def markdown(res: dict[str, Any], rows: list[tuple[str, str, str, str, str, str]]) -> str:
+def markdown(res: dict[str, Any], rows: list[Row]) -> str:
     m = res["machine"]
+    loads = ", ".join(f"{k} {v}" for k, v in m["loadavg"].items())
     out = [
         "# twmr link benchmark results",
         "",
         f"Run {res['started']} on {m['platform']} ({m['cpus']} CPUs), Python {m['python']}, "
         f"{'quick' if res['quick'] else 'full'} mode, {res['wall_s']:.0f} s. Load average "
-        f"{m['loadavg_start']} at start, {m['loadavg_end']} at end. Timing never fails the run; "
-        'tails describe this VM. See `benches/README.md`, "Link benchmarks".',
+        f"(1, 5, 15 min) by section: {loads}. Timing never fails the run; tails describe "
+        'this VM. See `benches/README.md`, "Link benchmarks".',
         "",
         "| figure | median | p99 | unit | target | |",
         "|---|---:|---:|---|---|---|",
@@ -641,22 +1372,16 @@ def markdown(res: dict[str, Any], rows: list[tuple[str, str, str, str, str, str]
     return "\n".join(out) + "\n"
 
 
-def loadavg() -> str:
-    try:
-        return " ".join(Path("/proc/loadavg").read_text().split()[:3])
-    except OSError:
-        return "n/a"
-
-
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    p.add_argument("--quick", action="store_true", help="fewer samples (< 40 s)")
+    p.add_argument("--quick", action="store_true", help="fewer samples, shorter runs (< 1 min)")
     p.add_argument("-j", "--jobs", type=int, default=1, help="cargo -j (default 1)")
-    p.add_argument("--no-rust", action="store_true", help="skip the Rust codec bench")
+    p.add_argument("--no-rust", action="store_true", help="skip the Rust benches")
     p.add_argument("--out-dir", type=Path, default=ROOT / "benches")
     args = p.parse_args(argv)
     quick: bool = args.quick
     t_start = time.perf_counter()
+    loads: dict[str, str] = {"start": loadavg()}
     res: dict[str, Any] = {
         "started": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
         "quick": quick,
@@ -664,49 +1389,85 @@ def main(argv: list[str] | None = None) -> int:
             "platform": platform.platform(),
             "python": platform.python_version(),
             "cpus": os.cpu_count(),
-            "loadavg_start": loadavg(),
+            "loadavg": loads,
         },
     }
-    with tempfile.TemporaryDirectory() as tmp:
-        res["rust"] = None if args.no_rust else run_rust(quick, args.jobs, Path(tmp))
-
     sc = robot_scenario()
-    sensor = real_sensor(sc)
-    res["sensor_message"] = sensor
-    print("bindings ...", flush=True)
-    res["bindings"] = bench_bindings(sensor, quick)
+    with tempfile.TemporaryDirectory() as tmp_name:
+        tmp = Path(tmp_name)
+        if args.no_rust:
+            res["rust"] = res["rust_host"] = None
+        else:
+            res["rust"] = run_rust("proto", [], quick, args.jobs, tmp)
+            robot_json = tmp / "robot-s1.json"
+            robot_json.write_text(sc.to_json())
+            res["rust_host"] = run_rust(
+                "host", ["--scenario", str(robot_json)], quick, args.jobs, tmp
+            )
+        loads["after_rust"] = loadavg()
 
-    n, warm = (1000, 100) if quick else (5000, 300)
-    print(f"pty round trips, {n} each ...", flush=True)
-    host_driven = echo_host_driven(n, warm)
-    rd = robot_driven(sensor, n, warm)
-    pty: dict[str, Any] = {
-        "n": n,
-        "warmup": warm,
-        "echo_host_driven": stats(host_driven),
-        "block": BLOCK,
-        "echo_robot_driven": stats(rd["echo"]),
-        "host_reaction": stats(rd["host"]),
-        "host_reaction_direct_read": stats(rd["host_direct"]),
-    }
-    base, react = pty["echo_robot_driven"], pty["host_reaction"]
-    pty["ratio_p50"] = react["median"] / base["median"]
-    pty["ratio_p99"] = react["p99"] / base["p99"]
-    hd = pty["echo_host_driven"]
-    pty["ratio_p50_vs_host_driven"] = react["median"] / hd["median"]
-    pty["ratio_p99_vs_host_driven"] = react["p99"] / hd["p99"]
-    res["pty"] = pty
+        # recorded robot bytes (one twin run, used by every host figure below)
+        cpu_ticks = (21 * 200) if quick else (61 * 500)
+        n_b2b, warm_b2b = (1000, 100) if quick else (5000, 300)
+        paced = {200: (100, 20), 500: (200, 20), 1000: (300, 30)}
+        if not quick:
+            paced = {200: (1500, 100), 500: (3000, 100), 1000: (5000, 100)}
+        need = (n_b2b + warm_b2b) + sum(n + w for n, w in paced.values())
+        ticks = record_ticks(sc, max(cpu_ticks, need) + 1000)
+        frames = sensor_frames(ticks)
+        sensor = next(m for _, m in _core.FrameDecoder().feed(frames[0]))
+        assert sensor["type"] == "sensor"
+        res["sensor_message"] = sensor
 
-    ticks, can_ticks = (1000, 300) if quick else (5000, 1000)
-    print(f"lock-step, {ticks} ticks ({can_ticks} over slcan) ...", flush=True)
+        print("bindings ...", flush=True)
+        res["bindings"] = bench_bindings(sensor, quick)
+        print("host CPU per tick ...", flush=True)
+        res["host_cpu"] = bench_host_cpu(sc, ticks, quick, tmp)
+        loads["after_host_cpu"] = loadavg()
+
+        print("pty round trips ...", flush=True)
+        pty: dict[str, Any] = {"echo_host_driven": stats(echo_host_driven(n_b2b, warm_b2b))}
+        armed = ArmedSession(sc, tmp / "pty-session.mcap", real_clock=True)
+        cursors = {
+            "session": FrameCursor(frames, wrap=False),
+            "echo": FrameCursor(frames, wrap=True),
+            "legacy": FrameCursor(frames, wrap=True),
+        }
+        runs = [robot_driven(sc, armed, cursors, n_b2b, warm_b2b, 0.0, tmp)]
+        for rate, (n, w) in paced.items():
+            print(f"  at {rate} Hz, {n} per mode ...", flush=True)
+            runs.append(robot_driven(sc, armed, cursors, n, w, float(rate), tmp))
+        armed.session.finish_log()
+        pty["robot_driven"] = runs
+        res["pty"] = pty
+        loads["after_pty"] = loadavg()
+
+        rt_s = 3.0 if quick else 60.0
+        print(f"real-time runs, {rt_s:.0f} s each ...", flush=True)
+        res["realtime"] = {
+            "cli": realtime_cli(rt_s, tmp),
+            "tolerant": realtime_tolerant(rt_s, tmp),
+        }
+        loads["after_realtime"] = loadavg()
+
+        rss_s, every = (20.0, 0.5) if quick else (300.0, 2.0)
+        print(f"RSS over {rss_s:.0f} s of lock-step robot time, twice ...", flush=True)
+        res["rss"] = {
+            "in_process": rss_run(sc, rss_s, True, every, tmp),
+            "pty": rss_run(sc, rss_s, False, every, tmp),
+        }
+        loads["after_rss"] = loadavg()
+
+    ticks_ls, can_ticks = (1000, 300) if quick else (5000, 1000)
+    print(f"lock-step, {ticks_ls} ticks ({can_ticks} over slcan) ...", flush=True)
     res["lockstep"] = {
-        "serial": lockstep_subprocess("serial", ticks),
+        "serial": lockstep_subprocess("serial", ticks_ls),
         "slcan": lockstep_subprocess("slcan", can_ticks),
-        "in_process": lockstep_local(ticks, via_can=False),
-        "in_process_can": lockstep_local(ticks, via_can=True),
+        "in_process": lockstep_local(ticks_ls, via_can=False),
+        "in_process_can": lockstep_local(ticks_ls, via_can=True),
     }
     res["budget"] = link_budget()
-    res["machine"]["loadavg_end"] = loadavg()
+    loads["end"] = loadavg()
     res["wall_s"] = time.perf_counter() - t_start
 
     rows = build_rows(res)

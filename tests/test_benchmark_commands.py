@@ -33,7 +33,9 @@ def test_benchmark_command_runs_and_writes_results(
     assert len(table) >= 10
     # run.py writes rows as dicts, link.py as [figure, median, p99, unit, target, verdict]
     rows = [
-        r if isinstance(r, dict) else {"median": r[1], "verdict": r[5], "figure": r[0]}
+        r
+        if isinstance(r, dict)
+        else {"median": r[1], "verdict": r[5], "figure": r[0], "unit": r[3]}
         for r in table
     ]
     measured = 0
@@ -42,8 +44,11 @@ def test_benchmark_command_runs_and_writes_results(
             median = float(str(row["median"]).replace(",", ""))
         except ValueError:
             continue
-        # every reported figure is a real, positive measurement
-        assert math.isfinite(median) and median > 0, row
+        # every reported figure is a real measurement; times and rates are positive, while
+        # counts and growths per 1e5 ticks (missed ticks, RSS growth) may be 0 or negative
+        assert math.isfinite(median), row
+        if "per 1e5 ticks" not in str(row.get("unit", "")):
+            assert median > 0, row
         measured += 1
     assert measured >= 10
     assert any(row.get("verdict") in ("PASS", "FAIL") for row in rows)
