@@ -891,6 +891,18 @@ def _growth(samples: list[tuple[float, int, int]], skip_ticks: int) -> dict[str,
     }
 
 
+def rss_child(which: str, robot_s: float, every_s: float, tmp: Path) -> dict[str, Any]:
+    """:func:`rss_run` in a fresh Python process (``link.py --rss-child``), so that its RSS is
+    the run's alone: in this process, memory the earlier sections freed would be reused and
+    hide growth."""
+    cmd = [sys.executable, str(Path(__file__).resolve()), "--rss-child", which]
+    cmd += ["--rss-s", str(robot_s), "--rss-every-s", str(every_s), "--out-dir", str(tmp)]
+    p = subprocess.run(cmd, capture_output=True, text=True, timeout=robot_s * 10 + 300)
+    if p.returncode != 0:
+        raise RuntimeError(f"RSS run {which} failed: {p.stderr[-2000:]}")
+    return dict(json.loads(p.stdout.strip().splitlines()[-1]))
+
+
 def rss_run(
     sc: scenario.Scenario, robot_s: float, in_process: bool, every_s: float, tmp: Path
 ) -> dict[str, Any]:
@@ -1257,8 +1269,8 @@ def build_rows(res: dict[str, Any]) -> list[Row]:
                 f"{label}, {m['robot_s']:.0f} s",
                 f"{m['growth_per_1e5_ticks_bytes'] / 1e3:.0f}",
                 f"{m['slope_per_1e5_ticks_bytes'] / 1e3:.0f}",
-                f"kB per 1e5 ticks ({_mb(m['rss_start_bytes'])} -> {_mb(m['rss_end_bytes'])}); "
-                "p99 col: fitted slope",
+                f"kB per 1e5 ticks ({_mb(m['rss_start_bytes'])} -> {_mb(m['rss_end_bytes'])}, "
+                f"{m['host_messages_kept']} messages kept); p99 col: fitted slope",
                 "~0",
                 "-",
             )
@@ -1378,7 +1390,21 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("-j", "--jobs", type=int, default=1, help="cargo -j (default 1)")
     p.add_argument("--no-rust", action="store_true", help="skip the Rust benches")
     p.add_argument("--out-dir", type=Path, default=ROOT / "benches")
+    p.add_argument("--rss-child", choices=["in_process", "pty"], help=argparse.SUPPRESS)
+    p.add_argument("--rss-s", type=float, default=20.0, help=argparse.SUPPRESS)
+    p.add_argument("--rss-every-s", type=float, default=0.5, help=argparse.SUPPRESS)
     args = p.parse_args(argv)
+    if args.rss_child:
+        # one RSS run in this fresh process (see rss_child); its JSON on the last line
+        out = rss_run(
+            robot_scenario(),
+            args.rss_s,
+            args.rss_child == "in_process",
+            args.rss_every_s,
+            args.out_dir,
+        )
+        print(json.dumps(out), flush=True)
+        return 0
     quick: bool = args.quick
     t_start = time.perf_counter()
     loads: dict[str, str] = {"start": loadavg()}
@@ -1453,8 +1479,8 @@ def main(argv: list[str] | None = None) -> int:
         rss_s, every = (20.0, 0.5) if quick else (300.0, 2.0)
         print(f"RSS over {rss_s:.0f} s of lock-step robot time, twice ...", flush=True)
         res["rss"] = {
-            "in_process": rss_run(sc, rss_s, True, every, tmp),
-            "pty": rss_run(sc, rss_s, False, every, tmp),
+            "in_process": rss_child("in_process", rss_s, every, tmp),
+            "pty": rss_child("pty", rss_s, every, tmp),
         }
         loads["after_rss"] = loadavg()
 
