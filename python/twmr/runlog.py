@@ -1299,7 +1299,17 @@ def _host_figure(log: RunLog) -> Any:
         missing = ", ".join(k for k in need if k not in c)
         raise ValueError(f"{log.path}: nothing to plot: /control lacks {missing}")
     t0 = log._t0_ns() or 0
-    t = (log.log_time_ns["/control"] - t0) / 1e9
+    # the robot's clock (tick x period) where the log has it: right for a lock-step robot too,
+    # whose ticks do not follow the host's wall clock
+    period = log.period_s
+    tick0 = int(c["tick"][0]) if "tick" in c and len(c["tick"]) else None
+
+    def clock(ticks: Any, log_ns: Any) -> Any:
+        if period is not None and tick0 is not None:
+            return (np.asarray(ticks, dtype=float) - tick0) * period
+        return (np.asarray(log_ns) - t0) / 1e9
+
+    t = clock(c.get("tick"), log.log_time_ns["/control"])
     fig, axes = plot.new_figure(5, 11)
     est, ref = np.asarray(c["estimate"], float), np.asarray(c["x_ref"], float)
     plot.state_panels(
@@ -1317,7 +1327,7 @@ def _host_figure(log: RunLog) -> Any:
     ax = axes[4]
     tm = log.timing
     if "rx_to_tx_us" in tm or "lateness_us" in tm:
-        tt = (log.log_time_ns["/timing"] - t0) / 1e9
+        tt = clock(tm.get("tick"), log.log_time_ns["/timing"])
         if "rx_to_tx_us" in tm:
             rx = np.asarray(tm["rx_to_tx_us"], dtype=float)
             if "answered" in tm and tm["answered"].dtype == bool:
@@ -1329,7 +1339,11 @@ def _host_figure(log: RunLog) -> Any:
     else:
         ax.text(0.5, 0.5, "no /timing channel", ha="center", va="center", transform=ax.transAxes)
     ax.set_ylabel("timing [us]")
-    ax.set_xlabel("time since the first sensor message [s]")
+    ax.set_xlabel(
+        "MCU time since the first sensor message [s]"
+        if period is not None and tick0 is not None
+        else "time since the first sensor message [s]"
+    )
     phase = c.get("phase")
     if phase is not None and np.any(phase == "armed"):
         armed = np.flatnonzero(phase == "armed")
@@ -1338,7 +1352,9 @@ def _host_figure(log: RunLog) -> Any:
     for m in log.messages:
         msg = m.get("message")
         if isinstance(msg, dict) and msg.get("type") == "fault" and m.get("direction") == "rx":
-            plot.mark_time(axes, (m["log_time_ns"] - t0) / 1e9, color="red", lw=0.8)
+            plot.mark_time(
+                axes, clock([msg.get("tick", 0)], [m["log_time_ns"]])[0], color="red", lw=0.8
+            )
     for a in axes:
         a.grid(True, alpha=0.3)
     info = log.metadata.get("twmr", {})
