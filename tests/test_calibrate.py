@@ -7,12 +7,12 @@ from __future__ import annotations
 
 import math
 import re
+import tomllib
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
-import tomllib
 from twmr import _core, calibrate, cli, robotfile, runtime, scenario
 from vr_helpers import Server
 

@@ -207,6 +207,7 @@ def _kill_host_in_realtime(tmp_path: Path, failsafe: str, *extra: str) -> dict:
             # link timeout keeps the shared machine's scheduling from ending the run early
             "--link-timeout-ticks",
             "50",
+            "--no-log",
         ],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,

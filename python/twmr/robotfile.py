@@ -13,12 +13,11 @@ import datetime
 import math
 import re
 import textwrap
+import tomllib
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
-
-import tomllib
 
 from ._files import atomic_output
 
