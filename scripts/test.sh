@@ -12,8 +12,8 @@ cargo fmt --all --check
 cargo clippy --workspace --all-targets --quiet -- -D warnings
 cargo test --workspace --quiet
 
-echo "== firmware board ports (built only where their target is installed)"
-bash firmware-bridge/boards/build-if-available.sh
+echo "== firmware for the MCU: board ports and no_std crates for thumbv6m-none-eabi (installs Debian's toolchain under CI)"
+bash firmware-bridge/boards/build.sh
 
 echo "== python: ruff, mypy, stub check"
 python3 -m ruff check python tests benches

@@ -1,0 +1,65 @@
+#!/usr/bin/env bash
+# Builds the firmware for a real chip: every board port in firmware-bridge/boards/*/ and a plain
+# no_std build of firmware-bridge, ismc-core and ismc-proto for thumbv6m-none-eabi (ARMv6-M,
+# the RP2040's Cortex-M0+). Prints each board's flash and RAM use and fails when they exceed
+# the chip's (the board's memory.x).
+#
+# The toolchain, the first that is present:
+#   1. rustup with the target installed (rustup target add thumbv6m-none-eabi);
+#   2. Debian's rustc-web + rust-web-src + lld: the standard library's source lets cargo build
+#      `core` for the target (-Z build-std, with RUSTC_BOOTSTRAP=1), and ld.lld links it;
+#   3. under CI (CI=true, as root, with apt-get), step 2's packages are installed first.
+# With none of them it says so and exits 0, so a laptop without an embedded toolchain can still
+# run the test suite.
+set -euo pipefail
+here=$(cd "$(dirname "$0")" && pwd)
+root=$(cd "$here/../.." && pwd)
+target=thumbv6m-none-eabi
+export CARGO_TARGET_DIR="$root/target/mcu"
+
+debian_ready() {
+    [ -x /usr/bin/rustc ] && command -v ld.lld >/dev/null 2>&1 &&
+        [ -d "$(/usr/bin/rustc --print sysroot)/lib/rustlib/src/rust/library/core" ]
+}
+
+mode=""
+if command -v rustup >/dev/null 2>&1 && rustup target list --installed 2>/dev/null | grep -qx "$target"; then
+    mode=rustup
+elif debian_ready; then
+    mode=debian
+elif [ "${CI:-}" = "true" ] && [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then
+    echo "installing Debian's rustc-web, rust-web-src and lld for the $target build"
+    apt-get update -qq
+    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq rustc-web rust-web-src lld >/dev/null
+    debian_ready && mode=debian
+fi
+
+if [ -z "$mode" ]; then
+    echo "skipped the MCU builds: no no_std toolchain for $target (rustup target add $target," \
+        "or apt-get install rustc-web rust-web-src lld)"
+    exit 0
+fi
+
+build=(cargo build --release --quiet)
+if [ "$mode" = debian ]; then
+    export RUSTC=/usr/bin/rustc RUSTC_BOOTSTRAP=1
+    export CARGO_TARGET_THUMBV6M_NONE_EABI_LINKER=ld.lld
+    build+=(-Z build-std=core -Z build-std-features=compiler-builtins-mem)
+    echo "MCU builds with $(/usr/bin/rustc --version), core built from source, ld.lld"
+else
+    echo "MCU builds with rustup's $target target"
+fi
+
+echo "-- no_std crates for $target"
+(cd "$root" && "${build[@]}" --target "$target" -p ismc-core -p ismc-proto -p firmware-bridge)
+
+status=0
+for board in "$here"/*/; do
+    [ -f "$board/Cargo.toml" ] || continue
+    name=$(sed -n 's/^name = "\(.*\)"/\1/p' "$board/Cargo.toml" | head -1)
+    echo "-- board $(basename "$board") ($name)"
+    (cd "$board" && "${build[@]}")
+    elf="$CARGO_TARGET_DIR/$target/release/$name"
+    python3 "$here/elf_size.py" "$elf" "$board/memory.x" || status=1
+done
+exit $status
