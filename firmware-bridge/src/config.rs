@@ -57,6 +57,24 @@ pub struct FirmwareConfig {
     pub imu_error_limit: u32,
     /// Consecutive ticks at `|duty| >= DutyMax` that latch `DutySaturation` (0 = off).
     pub saturation_limit_ticks: u32,
+    /// Battery voltage below which `LowBattery` latches while armed [V] (0 = off). A measured
+    /// 0 V means "not measured" and never trips. The default, 9.0 V, is 3.0 V per cell of a
+    /// 3S pack (the 12 V reference robot).
+    pub low_battery_v: f32,
+    /// Consecutive ticks below `low_battery_v` before `LowBattery` latches (debounce against
+    /// load sag) [ticks]; 0 counts as 1.
+    pub low_battery_ticks: u32,
+    /// `LoopOverrun` latches while armed when `now_us` advanced by more than this many tick
+    /// periods (`1 / TickRateHz`) since the previous tick [periods] (0 = off).
+    pub overrun_factor: f32,
+    /// `EncoderError` latches while armed when an encoder count changed by more than this in
+    /// one tick [counts/tick] (0 = off). The default, 1000, is about 100 times the reference
+    /// motor's free speed at 1 kHz (10.6 counts/tick) and still above it down to 11 Hz.
+    pub max_encoder_step_counts: u32,
+    /// `WheelSpeedLimit` latches while armed when either wheel's estimated speed relative to
+    /// the body exceeds this [rad/s] (0 = off). The default, 50 rad/s, is above the reference
+    /// motor's free speed at 12 V (330 rpm, 34.6 rad/s).
+    pub wheel_speed_limit_rad_s: f32,
     /// Answer a mismatching Hello with our own HelloAck (as PROTOCOL.md section 5 says), so the
     /// host can show both versions. The handshake is refused either way.
     pub ack_mismatched_hello: bool,
@@ -86,6 +104,11 @@ impl Default for FirmwareConfig {
             gyro_calibration_ticks: 1000,
             imu_error_limit: 5,
             saturation_limit_ticks: 0,
+            low_battery_v: 9.0,
+            low_battery_ticks: 100,
+            overrun_factor: 1.5,
+            max_encoder_step_counts: 1000,
+            wheel_speed_limit_rad_s: 50.0,
             ack_mismatched_hello: true,
             model: PhysicalParams::default(),
             estimator: EstimatorConfig::default(),

@@ -113,6 +113,9 @@ pub struct Firmware<B> {
     imu_errors: u32,
     battery_v: f32,
     enc: [i32; 2],
+    enc_seen: bool,
+    enc_step: u32,
+    low_battery_ticks: u32,
     tick: u32,
     now_us: u32,
     last_now_us: Option<u32>,
@@ -190,6 +193,9 @@ impl<B: Board> Firmware<B> {
             imu_errors: 0,
             battery_v: 0.0,
             enc: [0; 2],
+            enc_seen: false,
+            enc_step: 0,
+            low_battery_ticks: 0,
             tick: 0,
             now_us: 0,
             last_now_us: None,
@@ -219,12 +225,18 @@ impl<B: Board> Firmware<B> {
     ///   included), in order: answers (HelloAck, ParamValue), Fault events, Sensor, Heartbeat.
     ///
     /// Order: sample encoders, IMU and battery and update the estimator; decode `rx` and
-    /// handle every frame (the newest valid Command wins); run the watchdog, the tilt check
-    /// and the failsafe; drive the motors; send the Sensor frame (and a Heartbeat every
+    /// handle every frame (the newest valid Command wins); run the watchdog, the tilt check,
+    /// the armed-only limits (LowBattery, LoopOverrun, EncoderError, WheelSpeedLimit) and the
+    /// failsafe; drive the motors; send the Sensor frame (and a Heartbeat every
     /// `heartbeat_every_ticks`).
     pub fn tick<T: FnMut(&[u8])>(&mut self, now_us: u32, rx: &[u8], tx: &mut T) {
+        let mut overrun = false;
         if let Some(prev) = self.last_now_us {
-            self.uptime_us += u64::from(now_us.wrapping_sub(prev));
+            let dt_us = now_us.wrapping_sub(prev);
+            self.uptime_us += u64::from(dt_us);
+            let factor = self.cfg.overrun_factor;
+            overrun = factor > 0.0
+                && f64::from(dt_us) * f64::from(self.params.tick_rate_hz) > f64::from(factor) * 1e6;
         }
         self.last_now_us = Some(now_us);
         self.now_us = now_us;
@@ -259,6 +271,7 @@ impl<B: Board> Firmware<B> {
         {
             self.latch(FaultCode::TiltLimit, tx);
         }
+        self.check_limits(overrun, tx);
 
         let out = self.compute_output(tx);
         self.output = out;
@@ -291,9 +304,29 @@ impl<B: Board> Firmware<B> {
     }
 
     fn sample<T: FnMut(&[u8])>(&mut self, tx: &mut T) {
-        self.enc = self.board.encoders();
+        let enc = self.board.encoders();
+        // The first tick has no previous count (the counters may start anywhere).
+        self.enc_step = if !self.enc_seen {
+            0
+        } else {
+            enc.iter()
+                .zip(self.enc.iter())
+                .map(|(&n, &o)| n.wrapping_sub(o).unsigned_abs())
+                .fold(0, u32::max)
+        };
+        self.enc = enc;
+        self.enc_seen = true;
         let imu = self.board.imu().filter(ImuReading::is_finite);
         self.battery_v = self.board.battery_volts();
+        let lim = self.cfg.low_battery_v;
+        // 0 V (or a non-finite reading) is "not measured" and resets the debounce.
+        let low =
+            lim > 0.0 && self.battery_v.is_finite() && self.battery_v > 0.0 && self.battery_v < lim;
+        self.low_battery_ticks = if low {
+            self.low_battery_ticks.saturating_add(1)
+        } else {
+            0
+        };
         let Some(r) = imu else {
             self.sample_in_window = false;
             self.imu_errors = self.imu_errors.saturating_add(1);
@@ -617,6 +650,34 @@ impl<B: Board> Firmware<B> {
                 }
                 out
             }
+        }
+    }
+
+    /// The armed-only limits: LowBattery, LoopOverrun, EncoderError, WheelSpeedLimit.
+    fn check_limits<T: FnMut(&[u8])>(&mut self, overrun: bool, tx: &mut T) {
+        if !self.armed {
+            return;
+        }
+        if self.low_battery_ticks >= self.cfg.low_battery_ticks.max(1) {
+            self.latch(FaultCode::LowBattery, tx);
+        }
+        if overrun {
+            self.latch(FaultCode::LoopOverrun, tx);
+        }
+        let max_step = self.cfg.max_encoder_step_counts;
+        if max_step > 0 && self.enc_step > max_step {
+            self.latch(FaultCode::EncoderError, tx);
+        }
+        let w = f64::from(self.cfg.wheel_speed_limit_rad_s);
+        if w > 0.0
+            && self.est_valid
+            && self
+                .est
+                .wheel_speed_rad_s
+                .iter()
+                .any(|&s| libm::fabs(s) > w)
+        {
+            self.latch(FaultCode::WheelSpeedLimit, tx);
         }
     }
 
