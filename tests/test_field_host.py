@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import os
 import signal
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -597,29 +599,18 @@ def test_a_second_ctrl_c_forces_the_exit_after_a_disarm(tmp_path: Path) -> None:
     assert not np.any(rec["status"] & FAILSAFE_ACTIVE)
 
 
+def robot_params(device: str, *extra: str) -> subprocess.CompletedProcess[str]:
+    """``twmr robot params s1`` at the test rate against ``device``, in a subprocess."""
+    cmd = [sys.executable, "-m", "twmr.cli", "robot", "params", "s1", *RATE, "--serial", device]
+    return subprocess.run([*cmd, *extra], capture_output=True, text=True, timeout=60)
+
+
 def test_robot_params_lists_what_the_mcu_holds(tmp_path: Path) -> None:
     """``twmr robot params`` reads every parameter from the robot: values it was started with,
     not the defaults, each with its range."""
-    import subprocess
-    import sys
 
     server = realtime_robot(tmp_path, "--watchdog-ticks", "77", failsafe="brake")
-    out = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "twmr.cli",
-            "robot",
-            "params",
-            "s1",
-            *RATE,
-            "--serial",
-            server.device,
-        ],
-        capture_output=True,
-        text=True,
-        timeout=60,
-    )
+    out = robot_params(server.device)
     rec = server.stop()
     assert out.returncode == 0, out.stderr
     rows = {line.split()[0]: line.split()[1] for line in out.stdout.splitlines()[1:] if line}
@@ -633,32 +624,13 @@ def test_robot_params_lists_what_the_mcu_holds(tmp_path: Path) -> None:
 def test_robot_params_save_then_run_applies_the_robot_files_mcu_table(tmp_path: Path) -> None:
     """``--save`` writes the MCU's values into the robot file's ``[mcu]`` table (the file still
     loads); ``twmr run --robot FILE`` sets them on the next robot before arming."""
-    import subprocess
-    import sys
 
     from twmr import protocol, robotfile
 
     robot_file = tmp_path / "robot.toml"
     assert cli.main(["init-robot", str(robot_file)]) == 0
     server = realtime_robot(tmp_path, "--watchdog-ticks", "77", failsafe="brake")
-    out = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "twmr.cli",
-            "robot",
-            "params",
-            "s1",
-            *RATE,
-            "--serial",
-            server.device,
-            "--save",
-            str(robot_file),
-        ],
-        capture_output=True,
-        text=True,
-        timeout=60,
-    )
+    out = robot_params(server.device, "--save", str(robot_file))
     server.stop()
     assert out.returncode == 0, out.stderr
     mcu = robotfile.read(robot_file)["mcu"]

@@ -277,17 +277,26 @@ def cmd_virtual_robot(args: argparse.Namespace) -> int:
 
 
 def _check_writable(path: Path, flag: str) -> None:
-    """Refuse an output path that cannot be written, before any work (nothing is created)."""
+    """Refuse an output path that cannot be written, before any work. Directories that do not
+    exist yet are allowed (the writer makes them); the nearest existing one is tried with a
+    temporary file, which also holds for root, whom permission bits do not stop."""
     import os
+    import tempfile
 
     if path.is_dir():
         raise ValueError(f"{flag} {path}: is a directory; give a file name")
-    parent = path.parent if str(path.parent) else Path(".")
-    probe = parent
+    probe = path.parent if str(path.parent) else Path(".")
     while not probe.exists():
         probe = probe.parent
-    if not probe.is_dir() or not os.access(probe, os.W_OK | os.X_OK):
-        raise ValueError(f"{flag} {path}: the directory {probe} is not writable")
+    if not probe.is_dir():
+        raise ValueError(f"{flag} {path}: {probe} is not writable as a directory: it is a file")
+    try:
+        with tempfile.TemporaryFile(dir=probe):
+            pass
+    except OSError as exc:
+        raise ValueError(
+            f"{flag} {path}: the directory {probe} is not writable ({exc.strerror or exc})"
+        ) from None
     if path.exists() and not os.access(path, os.W_OK):
         raise ValueError(f"{flag} {path}: the file exists and is not writable")
 
@@ -548,6 +557,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             can_base_id=args.can_base_id if args.slcan else None,
             can_fd=bool(args.fd),
             live=live,
+            test_raise_at_tick=args.test_raise_at_tick,
         )
         if inject is not None:
             faulty: Any = port.transport if isinstance(port, host.SerialPort) else port.bus  # type: ignore[union-attr]
@@ -560,8 +570,6 @@ def cmd_run(args: argparse.Namespace) -> int:
                 return {"inject_stats": _json.dumps(st)}
 
             fh.stop_metadata = injected
-        if args.test_raise_at_tick is not None:
-            fh._raise_at_tick = args.test_raise_at_tick
         try:
             try:
                 if fh.connect() is not None:
@@ -573,9 +581,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             res = fh.run()
         except ValueError as e:
             # a parameter the MCU refused: stop safely, then report it as bad input
-            fh._request_stop("end", f"stopped before arming: {e}")
-            fh._finish_stop()
-            fh._close_log()
+            fh.close(f"stopped before arming: {e}")
             raise
         finally:
             port.close()
@@ -605,22 +611,12 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def _check_output(path: str, what: str) -> Path:
-    """Refuse an output path that cannot be written, before any work is done."""
-    import tempfile
-
+    """Like :func:`_check_writable`, but the directory must exist already (``twmr log`` writes
+    into an existing directory only)."""
     p = Path(path)
-    if p.is_dir():
-        raise ValueError(f"{p}: is a directory; give a file name for the {what}")
-    parent = p.parent
-    if not parent.is_dir():
-        raise ValueError(f"cannot write the {what} {p}: directory {parent} does not exist")
-    try:
-        with tempfile.TemporaryFile(dir=parent):
-            pass
-    except OSError as exc:
-        raise ValueError(
-            f"cannot write the {what} {p}: {exc.strerror or exc} in {parent}"
-        ) from None
+    if not p.is_dir() and not p.parent.is_dir():
+        raise ValueError(f"cannot write the {what} {p}: directory {p.parent} does not exist")
+    _check_writable(p, f"the {what}")
     return p
 
 

@@ -316,6 +316,9 @@ class FieldHost:
         Use the CAN FD layout.
     live : twmr.live.FoxgloveStream or None
         Stream the log's channels live.
+    test_raise_at_tick : int or None
+        Test aid: raise an exception inside the loop at this armed tick, to exercise the
+        exception exit path.
     """
 
     def __init__(
@@ -330,6 +333,7 @@ class FieldHost:
         can_base_id: int | None = None,
         can_fd: bool = False,
         live: Any = None,
+        test_raise_at_tick: int | None = None,
     ) -> None:
         from . import __version__
 
@@ -375,7 +379,7 @@ class FieldHost:
         self._stop: tuple[str, str] | None = None
         self._signals = 0
         self._old_handlers: dict[int, Any] | None = None
-        self._raise_at_tick: int | None = None
+        self._raise_at_tick = test_raise_at_tick
         #: Called at the stop for extra keys of the log's ``twmr.stop`` record.
         self.stop_metadata: Callable[[], dict[str, str]] | None = None
 
@@ -508,19 +512,10 @@ class FieldHost:
         ValueError
             When the MCU refuses it, naming the reason and the value it keeps.
         """
-        from . import protocol
-        from .runtime import param_request
+        from .runtime import param_reply_value, param_request
 
         _pid, _is_float, msg = param_request(name, value)
-        reply = self.request(msg)
-        got = protocol.decode_param_value(name, int(reply["value"]))
-        if reply["status"] != 0:
-            kept = f"{got:.6g}" if isinstance(got, float) else repr(got)
-            raise ValueError(
-                f"the MCU refused {name} = {value!r}: "
-                f"{protocol.PARAM_STATUS.get(reply['status'], '?')}; it keeps {kept}"
-            )
-        return got
+        return param_reply_value(name, value, self.request(msg))
 
     def get_param(self, name: str) -> float | int | str:
         """Read one MCU parameter."""

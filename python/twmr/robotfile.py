@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from ._files import atomic_output
+from .errors import SourcedValueError
 
 PACKAGE_DIR = Path(__file__).resolve().parent
 ROBOT_DIR = PACKAGE_DIR / "robots"
@@ -28,25 +29,9 @@ REFERENCE = ROBOT_DIR / "reference.toml"
 Value = int | float
 
 
-class RobotFileError(ValueError):
-    """A robot file (or an override of one) could not be used.
-
-    Parameters
-    ----------
-    source : str
-        The file the bad value came from.
-    key : str
-        Dotted key, e.g. ``motor.resistance_ohm``.
-    message : str
-        What was wrong and what is allowed.
-    """
-
-    def __init__(self, source: str, key: str, message: str) -> None:
-        self.source = source
-        self.key = key
-        self.message = message
-        where = f"{source}: {key}" if key else source
-        super().__init__(f"{where}: {message}")
+class RobotFileError(SourcedValueError):
+    """A robot file (or an override of one) could not be used (see
+    :class:`twmr.errors.SourcedValueError`)."""
 
 
 @dataclass(frozen=True)

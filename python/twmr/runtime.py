@@ -57,6 +57,24 @@ def param_request(name: str, value: float | int | str) -> tuple[int, bool, Messa
     return info.id, info.kind == "f32", {"type": "param_set", "id": info.id, "value": raw}
 
 
+def param_reply_value(name: str, value: float | int | str, reply: Message) -> float | int | str:
+    """The value in force from the MCU's ``param_value`` answer to setting ``name = value``.
+
+    Raises
+    ------
+    ValueError
+        When the MCU refused it, naming the reason and the value it keeps.
+    """
+    got = protocol.decode_param_value(name, int(reply["value"]))
+    if reply["status"] != 0:
+        kept = f"{got:.6g}" if isinstance(got, float) else repr(got)
+        raise ValueError(
+            f"the MCU refused {name} = {value!r}: "
+            f"{PARAM_STATUS.get(reply['status'], '?')}; it keeps {kept}"
+        )
+    return got
+
+
 class HandshakeError(LinkError):
     """The MCU did not answer the handshake, or answered with another protocol."""
 
@@ -345,16 +363,8 @@ class Host:
             When the MCU refuses it (out of range, unknown, busy while armed); the MCU keeps
             its old value.
         """
-        pid, is_float, request = param_request(name, value)
-        msg = self._param(request, pid, timeout_s)
-        if msg["status"] != 0:
-            old = self._decode_param(name, is_float, msg)
-            kept = f"{old:.6g}" if isinstance(old, float) else repr(old)
-            raise ValueError(
-                f"the MCU refused {name} = {value!r}: {PARAM_STATUS.get(msg['status'], '?')}; "
-                f"it keeps {kept}"
-            )
-        return self._decode_param(name, is_float, msg)
+        pid, _is_float, request = param_request(name, value)
+        return param_reply_value(name, value, self._param(request, pid, timeout_s))
 
     def _on_other(self, msg: Message) -> None:
         if msg["type"] != "sensor":

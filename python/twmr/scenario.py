@@ -19,31 +19,15 @@ from pathlib import Path
 from typing import Any
 
 from . import design, robotfile
+from .errors import SourcedValueError
 
 PACKAGE_DIR = Path(__file__).resolve().parent
 PRESET_DIR = PACKAGE_DIR / "scenarios"
 ROBOT_DIR = PACKAGE_DIR / "robots"
 
 
-class ScenarioError(ValueError):
-    """A scenario could not be used.
-
-    Parameters
-    ----------
-    source : str
-        The file (or ``"--set KEY=VALUE"``, the override) the bad value came from.
-    key : str
-        Dotted key of the offending value, e.g. ``plant.friction.stick_band``.
-    message : str
-        What was wrong and what is allowed.
-    """
-
-    def __init__(self, source: str, key: str, message: str) -> None:
-        self.source = source
-        self.key = key
-        self.message = message
-        where = f"{source}: {key}" if key else source
-        super().__init__(f"{where}: {message}")
+class ScenarioError(SourcedValueError):
+    """A scenario could not be used (see :class:`twmr.errors.SourcedValueError`)."""
 
 
 TOP_KEYS = {

@@ -399,6 +399,7 @@ pub struct HostSession {
     live: Option<Vec<(u8, u64, String)>>,
     stop: Option<StopInfo>,
     msgs: Vec<Message>,
+    out_msgs: Vec<Message>,
 }
 
 fn sensor_sample(s: &Sensor) -> SensorSample {
@@ -550,6 +551,7 @@ impl HostSession {
             live: None,
             stop: None,
             msgs: Vec::with_capacity(8),
+            out_msgs: Vec::with_capacity(4),
         })
     }
 
@@ -865,7 +867,9 @@ impl HostSession {
                 msgs.push(m);
             }
         }
-        let mut out = Vec::new();
+        // both buffers are the session's own, reused tick after tick (no allocation per tick)
+        let mut out = core::mem::take(&mut self.out_msgs);
+        out.clear();
         let mut n = self.handle(&msgs, rx_ns, prev_tx_ns, &mut out);
         let got_sensor = msgs.iter().any(|m| matches!(m, Message::Sensor(_)));
         self.msgs = msgs;
@@ -886,6 +890,7 @@ impl HostSession {
         for m in &out {
             self.encode_serial(m, tx);
         }
+        self.out_msgs = out;
         n
     }
 

@@ -20,6 +20,7 @@ use crate::to_py;
 pub struct HostSession {
     inner: Session,
     out: Vec<Message>,
+    tx: Vec<u8>,
     can: Option<(CanReceiver, u16, bool)>,
     can_rejected: u32,
 }
@@ -41,15 +42,19 @@ impl HostSession {
         Ok(())
     }
 
+    /// The queued messages as serial frames, in the reused byte buffer.
     fn serial<'py>(&mut self, py: Python<'py>) -> Bound<'py, PyBytes> {
-        let mut tx = Vec::new();
+        let mut tx = core::mem::take(&mut self.tx);
+        tx.clear();
         let out = core::mem::take(&mut self.out);
         for m in &out {
             self.inner.encode_serial(m, &mut tx);
         }
         self.out = out;
         self.out.clear();
-        PyBytes::new(py, &tx)
+        let bytes = PyBytes::new(py, &tx);
+        self.tx = tx;
+        bytes
     }
 
     fn frames(&mut self) -> PyResult<Vec<PyCanFrame>> {
@@ -96,6 +101,7 @@ impl HostSession {
         Ok(Self {
             inner,
             out: Vec::with_capacity(4),
+            tx: Vec::with_capacity(64),
             can,
             can_rejected: 0,
         })
@@ -124,9 +130,12 @@ impl HostSession {
         rx_ns: u64,
         prev_tx_ns: u64,
     ) -> (Bound<'py, PyBytes>, u32) {
-        let mut tx = Vec::with_capacity(32);
+        let mut tx = core::mem::take(&mut self.tx);
+        tx.clear();
         let n = self.inner.feed_serial(data, rx_ns, prev_tx_ns, &mut tx);
-        (PyBytes::new(py, &tx), n)
+        let out = PyBytes::new(py, &tx);
+        self.tx = tx;
+        (out, n)
     }
 
     /// One tick over CAN: frames `(id, data, is_fd)` in; `(frames to send, notes)` out.
