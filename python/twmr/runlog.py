@@ -71,6 +71,7 @@ from typing import Any
 
 import numpy as np
 
+from . import protocol
 from ._files import atomic_output
 
 __all__ = [
@@ -113,29 +114,10 @@ _OPNAMES = {
     0x0F: "DataEnd",
 }
 
-#: ``Sensor.status`` bits (firmware-bridge/PROTOCOL.md section 4): bit -> name.
-STATUS_BITS = {
-    0: "ARMED",
-    1: "HANDSHAKE_DONE",
-    2: "FAILSAFE_ACTIVE",
-    3: "FALLBACK_BALANCING",
-    4: "CALIBRATING",
-    5: "FAULT_LATCHED",
-    6: "DUTY_CLAMPED",
-}
-#: FaultCode (PROTOCOL.md section 4): code -> name; ``Sensor.faults`` bit is ``code - 1``.
-FAULT_CODES = {
-    1: "WatchdogExpired",
-    2: "TiltLimit",
-    3: "DutySaturation",
-    4: "ImuReadError",
-    5: "EncoderError",
-    6: "HandshakeMismatch",
-    7: "NonFiniteCommand",
-    8: "LowBattery",
-    9: "LoopOverrun",
-    10: "WheelSpeedLimit",
-}
+#: ``Sensor.status`` bits, from the protocol crate (:mod:`twmr.protocol`): bit -> name.
+STATUS_BITS = {mask.bit_length() - 1: name for name, mask in protocol.STATUS.items()}
+#: FaultCode, from the protocol crate: code -> name; ``Sensor.faults`` bit is ``code - 1``.
+FAULT_CODES = {code: name for code, (name, _sentence) in protocol.FAULTS.items()}
 #: Host safety bits (``ismc_core::safety::fault``): bit -> name.
 HOST_FAULT_BITS = {0: "NON_FINITE", 1: "TILT", 2: "SATURATION"}
 #: foxglove.Log levels.
@@ -286,17 +268,9 @@ def fault_names(bits: int) -> list[str]:
 
 @functools.cache
 def fault_description(code: int) -> str:
-    """The firmware's sentence for a fault code (``FaultCode::description``, taken from the
-    protocol crate through the bindings), or ``""`` for a code the protocol does not know."""
-    try:
-        from . import _core
-
-        msg = {"type": "fault", "code": int(code), "tick": 0}
-        for _, m in _core.FrameDecoder().feed(_core.encode_frame(msg, 0)):
-            return str(m.get("description", ""))
-    except (ImportError, ValueError, TypeError, OverflowError):
-        pass
-    return ""
+    """The firmware's sentence for a fault code (``FaultCode::description``, from the protocol
+    crate), or ``""`` for a code the protocol does not know."""
+    return protocol.FAULTS.get(int(code), ("", ""))[1]
 
 
 # ---------------------------------------------------------------- the record scanner
