@@ -265,6 +265,13 @@ def test_lqr_refuses_bad_r(model: RobotModel, r: float) -> None:
         design.lqr(model, PAPER_Q_DIAGONAL, r)
 
 
+def test_check_hurwitz_refuses_a_pole_at_the_origin(model: RobotModel) -> None:
+    # det(A0 - g0 k^T) is proportional to k1 (the position gain): with k1 = 0 one pole sits
+    # exactly at the origin, whichever sign rounding gives it
+    with pytest.raises(UnstableGainsError):
+        design.check_hurwitz(model, (0.0, *PAPER_LQR_GAINS[1:]))
+
+
 def test_lqr_refuses_undetectable_weight(model: RobotModel) -> None:
     # Q = 0: the double integrator in x is invisible in the cost, so the Riccati
     # solution cannot stabilise it; either the solver or check_hurwitz must refuse

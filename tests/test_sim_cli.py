@@ -378,9 +378,10 @@ def test_design_q_may_start_with_a_minus(
 
 
 def test_design_q_with_a_negative_zero_runs(capsys: pytest.CaptureFixture[str]) -> None:
-    status, a, _ = run_cli(capsys, "design", "lqr", "--q", "-0.0,0.1,500,1", "--r", "1")
+    # a zero weight on xdot (not on x, which would leave the position undetectable)
+    status, a, _ = run_cli(capsys, "design", "lqr", "--q", "50,-0.0,500,1", "--r", "1")
     assert status == 0
-    _, b, _ = run_cli(capsys, "design", "lqr", "--q", "0,0.1,500,1", "--r", "1")
+    _, b, _ = run_cli(capsys, "design", "lqr", "--q", "50,0,500,1", "--r", "1")
     assert a == b
 
 

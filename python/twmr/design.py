@@ -20,6 +20,10 @@ from typing import Any
 import numpy as np
 import scipy.linalg
 
+from . import defaults
+
+_MODEL = defaults.section("model")
+
 __all__ = [
     "DesignError",
     "LqrDesign",
@@ -150,13 +154,14 @@ class RobotModel:
         If any field is not a finite number > 0.
     """
 
-    body_mass_kg: float = 1.6
-    com_height_m: float = 0.13
-    wheel_radius_m: float = 0.08
-    body_inertia_kgm2: float = 0.027
-    wheel_mass_kg: float = 2.0
-    wheel_inertia_kgm2: float = 0.00212608
-    gravity_mps2: float = 9.81
+    # the defaults are the core's (PhysicalParams::default), their one home
+    body_mass_kg: float = _MODEL["body_mass_kg"]
+    com_height_m: float = _MODEL["com_height_m"]
+    wheel_radius_m: float = _MODEL["wheel_radius_m"]
+    body_inertia_kgm2: float = _MODEL["body_inertia_kgm2"]
+    wheel_mass_kg: float = _MODEL["wheel_mass_kg"]
+    wheel_inertia_kgm2: float = _MODEL["wheel_inertia_kgm2"]
+    gravity_mps2: float = _MODEL["gravity_mps2"]
 
     def __post_init__(self) -> None:
         for field in fields(self):
@@ -323,6 +328,10 @@ def _format_poles(poles: np.ndarray) -> str:
 def check_hurwitz(model: RobotModel, gains: Sequence[float] | np.ndarray) -> np.ndarray:
     """Return the closed-loop poles, refusing gains that leave a pole with ``Re >= 0``.
 
+    A pole within rounding of the imaginary axis (``Re >= -1e-9 max(1, max |p|)``) counts as
+    on it: a double integrator left undamped by the design (a zero weight on ``x``) gives poles
+    at +-1e-16 whose sign is the solver's rounding, not a stable mode.
+
     Parameters
     ----------
     model : RobotModel
@@ -338,10 +347,12 @@ def check_hurwitz(model: RobotModel, gains: Sequence[float] | np.ndarray) -> np.
     Raises
     ------
     UnstableGainsError
-        If any pole has a real part >= 0; the message lists all poles.
+        If any pole has a real part >= 0 (to rounding, see above); the message lists all
+        poles.
     """
     poles = closed_loop_poles(model, gains)
-    if np.any(poles.real >= 0.0):
+    margin = 1e-9 * max(1.0, float(np.max(np.abs(poles))))
+    if np.any(poles.real >= -margin):
         raise UnstableGainsError(
             f"gains {np.asarray(gains, dtype=float).tolist()} do not stabilise the nominal "
             f"model: closed-loop poles {_format_poles(poles)} [1/s] include Re >= 0",
