@@ -106,6 +106,52 @@ impl Default for ControllerConfig {
     }
 }
 
+impl ControllerConfig {
+    /// Check the fields on their own (finite gains and projection, non-negative switching
+    /// gains, `eps > 0` for the smooth switching functions). [`Controller::new`] calls it and
+    /// adds the checks that need the model and the period.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        for v in self.gains {
+            if !v.is_finite() {
+                return Err(ConfigError::NonFinite("gains"));
+            }
+        }
+        for v in self.s {
+            if !v.is_finite() {
+                return Err(ConfigError::NonFinite("s"));
+            }
+        }
+        for (name, v) in [
+            ("rho0", self.rho.rho0),
+            ("rho_x2", self.rho.rho_x2),
+            ("rho_x4", self.rho.rho_x4),
+        ] {
+            if !v.is_finite() {
+                return Err(ConfigError::NonFinite(name));
+            }
+            if v < 0.0 {
+                return Err(ConfigError::NegativeGain(name));
+            }
+        }
+        let smooth = matches!(self.switching, Switching::Sat | Switching::Tanh);
+        if smooth && !(self.eps.is_finite() && self.eps > 0.0) {
+            return Err(ConfigError::NonPositiveEps);
+        }
+        for (name, v) in [
+            ("super_twisting.lambda", self.super_twisting.lambda),
+            ("super_twisting.alpha", self.super_twisting.alpha),
+        ] {
+            if !v.is_finite() {
+                return Err(ConfigError::NonFinite(name));
+            }
+            if v < 0.0 {
+                return Err(ConfigError::NegativeGain(name));
+            }
+        }
+        Ok(())
+    }
+}
+
 /// Why a controller configuration was refused.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum ConfigError {
@@ -193,43 +239,7 @@ impl Controller {
         if !(period_s.is_finite() && period_s > 0.0) {
             return Err(ConfigError::BadPeriod);
         }
-        for v in cfg.gains {
-            if !v.is_finite() {
-                return Err(ConfigError::NonFinite("gains"));
-            }
-        }
-        for v in cfg.s {
-            if !v.is_finite() {
-                return Err(ConfigError::NonFinite("s"));
-            }
-        }
-        for (name, v) in [
-            ("rho0", cfg.rho.rho0),
-            ("rho_x2", cfg.rho.rho_x2),
-            ("rho_x4", cfg.rho.rho_x4),
-        ] {
-            if !v.is_finite() {
-                return Err(ConfigError::NonFinite(name));
-            }
-            if v < 0.0 {
-                return Err(ConfigError::NegativeGain(name));
-            }
-        }
-        let smooth = matches!(cfg.switching, Switching::Sat | Switching::Tanh);
-        if smooth && !(cfg.eps.is_finite() && cfg.eps > 0.0) {
-            return Err(ConfigError::NonPositiveEps);
-        }
-        for (name, v) in [
-            ("super_twisting.lambda", cfg.super_twisting.lambda),
-            ("super_twisting.alpha", cfg.super_twisting.alpha),
-        ] {
-            if !v.is_finite() {
-                return Err(ConfigError::NonFinite(name));
-            }
-            if v < 0.0 {
-                return Err(ConfigError::NegativeGain(name));
-            }
-        }
+        cfg.validate()?;
         let sg = dot4(&cfg.s, &lin.g0);
         if cfg.mode == Mode::Ismc && sg == 0.0 {
             return Err(ConfigError::ProjectionBlind);

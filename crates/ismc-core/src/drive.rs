@@ -3,6 +3,9 @@
 //! and quantisation to PWM counts.
 
 use crate::linalg::sgn;
+use crate::validate::{
+    at_least_one, fraction, fraction_below_one, non_negative, positive, unit_sign, InvalidParam,
+};
 
 /// A DC gear-motor, one per wheel (datasheet-style numbers, SI).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -22,17 +25,54 @@ pub struct MotorParams {
 }
 
 impl Default for MotorParams {
-    /// A 12 V 30:1 37 mm brushed gear-motor (Pololu 37D class: stall 5.5 A,
-    /// 1.37 N m at the output, 330 rpm free): `R = 12/5.5`,
-    /// `K_t = 1.37/(30 * 5.5)`, `K_e = 12/(330 * 30 * 2 pi / 60)`.
+    /// The default robot's motor (`python/twmr/robots/default.toml`, `[motor]`): a 12 V 30:1
+    /// 37 mm brushed gear-motor (Pololu 37D class: stall 5.5 A, 1.37 N m at the output,
+    /// 330 rpm free), `R = 12/5.5`, `K_t = 1.37/(30 * 5.5)`, `K_e = 12/(330 * 30 * 2 pi / 60)`,
+    /// to the five significant figures the robot file prints (a test holds the two equal).
     fn default() -> Self {
         Self {
-            resistance_ohm: 12.0 / 5.5,
-            torque_constant_nm_per_a: 1.37 / (30.0 * 5.5),
-            back_emf_v_s_per_rad: 12.0 / (330.0 * 30.0 * core::f64::consts::PI / 30.0),
+            resistance_ohm: 2.1818,
+            torque_constant_nm_per_a: 0.0083030,
+            back_emf_v_s_per_rad: 0.011575,
             gear_ratio: 30.0,
             gear_efficiency: 1.0,
         }
+    }
+}
+
+impl MotorParams {
+    /// A motor from its datasheet: supply `voltage_v` [V], `stall_current_a` [A],
+    /// `stall_torque_out_nm` at the gearbox output [N m], `free_speed_out_rpm` at the output
+    /// [rpm] and `gear_ratio`. `R = V / I_stall`, `K_t = tau_stall / (N I_stall)` (the
+    /// gearbox efficiency folded into `K_t`, so `gear_efficiency` is 1),
+    /// `K_e = V / (omega_free N)`.
+    pub fn from_datasheet(
+        voltage_v: f64,
+        stall_current_a: f64,
+        stall_torque_out_nm: f64,
+        free_speed_out_rpm: f64,
+        gear_ratio: f64,
+    ) -> Self {
+        let free_rad_s = free_speed_out_rpm * core::f64::consts::PI / 30.0;
+        Self {
+            resistance_ohm: voltage_v / stall_current_a,
+            torque_constant_nm_per_a: stall_torque_out_nm / (gear_ratio * stall_current_a),
+            back_emf_v_s_per_rad: voltage_v / (free_rad_s * gear_ratio),
+            gear_ratio,
+            gear_efficiency: 1.0,
+        }
+    }
+
+    /// Check the ranges; the error names the field (`motor.<field>`) and what is allowed.
+    pub fn validate(&self) -> Result<(), InvalidParam> {
+        positive("motor.resistance_ohm", self.resistance_ohm)?;
+        positive(
+            "motor.torque_constant_nm_per_a",
+            self.torque_constant_nm_per_a,
+        )?;
+        non_negative("motor.back_emf_v_s_per_rad", self.back_emf_v_s_per_rad)?;
+        positive("motor.gear_ratio", self.gear_ratio)?;
+        fraction("motor.gear_efficiency", self.gear_efficiency)
     }
 }
 
@@ -63,17 +103,39 @@ pub struct DriveConfig {
 }
 
 impl Default for DriveConfig {
+    /// The default robot's drive (`python/twmr/robots/default.toml`, `[driver]` and
+    /// `[battery]`): TB6612FNG, 1000 PWM counts, duty_max 0.95, deadband 0.03, 3S LiPo 11.1 V.
     fn default() -> Self {
         Self {
             motor: MotorParams::default(),
             duty_max: 0.95,
-            deadband_duty: 0.0,
+            deadband_duty: 0.03,
             pwm_resolution_counts: 1000,
             battery_compensation: true,
-            nominal_battery_v: 12.0,
+            nominal_battery_v: 11.1,
             back_emf_compensation: true,
             motor_sign: [1.0, 1.0],
         }
+    }
+}
+
+impl DriveConfig {
+    /// Check the ranges; the error names the field and what is allowed.
+    pub fn validate(&self) -> Result<(), InvalidParam> {
+        self.motor.validate()?;
+        fraction("duty_max", self.duty_max)?;
+        fraction_below_one("deadband_duty", self.deadband_duty)?;
+        if self.deadband_duty >= self.duty_max {
+            return Err(InvalidParam {
+                field: "deadband_duty",
+                allowed: "must be below duty_max",
+                value: self.deadband_duty,
+            });
+        }
+        at_least_one("pwm_resolution_counts", self.pwm_resolution_counts)?;
+        positive("nominal_battery_v", self.nominal_battery_v)?;
+        unit_sign("motor_sign[0]", self.motor_sign[0])?;
+        unit_sign("motor_sign[1]", self.motor_sign[1])
     }
 }
 
@@ -161,11 +223,38 @@ impl DriveConfig {
 mod tests {
     use super::*;
 
+    /// The datasheet motor (Pololu 37D 30:1 at 12 V), unrounded.
+    fn datasheet() -> DriveConfig {
+        DriveConfig {
+            motor: MotorParams::from_datasheet(12.0, 5.5, 1.37, 330.0, 30.0),
+            deadband_duty: 0.0,
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn datasheet_constants_are_the_closed_forms() {
+        let m = MotorParams::from_datasheet(12.0, 5.5, 1.37, 330.0, 30.0);
+        assert_eq!(m.resistance_ohm, 12.0 / 5.5);
+        assert_eq!(m.torque_constant_nm_per_a, 1.37 / (30.0 * 5.5));
+        // 330 rpm = 34.5575 rad/s at the output, 1036.73 rad/s at the motor
+        assert!((m.back_emf_v_s_per_rad - 12.0 / 1036.725575).abs() < 1e-9);
+        // the default robot's motor is this one to five significant figures
+        let d = MotorParams::default();
+        for (a, b) in [
+            (d.resistance_ohm, m.resistance_ohm),
+            (d.torque_constant_nm_per_a, m.torque_constant_nm_per_a),
+            (d.back_emf_v_s_per_rad, m.back_emf_v_s_per_rad),
+        ] {
+            assert!((a / b - 1.0).abs() < 5e-5, "{a} vs {b}");
+        }
+    }
+
     #[test]
     fn stall_inversion_closed_form() {
         let cfg = DriveConfig {
             duty_max: 1.0,
-            ..Default::default()
+            ..datasheet()
         };
         // total 1.37 N m -> 0.685 N m per wheel -> half stall -> 6 V of 12 V
         let d = cfg.torque_to_duty(1.37, 0.0, [0.0, 0.0], 12.0);
@@ -180,7 +269,7 @@ mod tests {
 
     #[test]
     fn battery_compensation_and_clamp() {
-        let cfg = DriveConfig::default();
+        let cfg = datasheet();
         let a = cfg.torque_to_duty(1.0, 0.0, [0.0; 2], 12.0);
         let b = cfg.torque_to_duty(1.0, 0.0, [0.0; 2], 10.0);
         assert!((b.duty[0] / a.duty[0] - 1.2).abs() < 1e-12);
@@ -194,7 +283,7 @@ mod tests {
     fn motor_sign_flips_the_reversed_channel_only() {
         let plain = DriveConfig {
             deadband_duty: 0.05,
-            ..Default::default()
+            ..datasheet()
         };
         let flipped = DriveConfig {
             motor_sign: [1.0, -1.0],
@@ -216,7 +305,7 @@ mod tests {
     fn deadband_adds_in_direction_of_motion() {
         let cfg = DriveConfig {
             deadband_duty: 0.05,
-            ..Default::default()
+            ..datasheet()
         };
         let z = cfg.torque_to_duty(0.0, 0.0, [0.0; 2], 12.0);
         assert_eq!(z.duty, [0.0, 0.0]);

@@ -5,6 +5,8 @@
 
 use core::f64::consts::PI;
 
+use crate::validate::{finite, non_negative, pitch_offset, positive, unit_sign, InvalidParam};
+
 /// Estimator configuration (SI).
 #[derive(Debug, Clone, Copy, PartialEq)]
 #[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
@@ -25,7 +27,13 @@ pub struct EstimatorConfig {
     /// Complementary-filter time constant [s]: below `1/tau` the
     /// accelerometer angle wins, above it the integrated gyro.
     pub complementary_tau_s: f64,
-    /// Cut-off of the first-order low-pass on the differentiated speed [Hz].
+    /// Cut-off of the first-order low-pass on the differentiated speed [Hz]. Default 10 Hz:
+    /// one encoder count a tick is `2 pi r / (N counts) * rate` = 0.26 m/s of raw speed on the
+    /// default robot (1920 counts a wheel turn, r = 0.08 m) at 1 kHz, and a first-order filter
+    /// passes noise power in proportion to its cut-off, so 10 Hz carries `sqrt(3)` less
+    /// quantisation noise into the `k2 xdot` term than 30 Hz. Its lag at the LQR loop's
+    /// crossover (about 1 Hz) is under 6 degrees. The paper's scenarios are reproduced with it,
+    /// and the MCU's balance failsafe balances with it (`firmware-bridge/tests/sil_balance.rs`).
     pub speed_cutoff_hz: f64,
     /// Cut-off of the first-order low-pass on the accelerometer vector, applied before the
     /// pitch is computed from it [Hz]; 0 turns it off. Filtering the vector (not the angle)
@@ -47,10 +55,27 @@ impl Default for EstimatorConfig {
             gyro_sign: 1.0,
             gyro_bias_rad_s: 0.0,
             complementary_tau_s: 0.5,
-            speed_cutoff_hz: 30.0,
+            speed_cutoff_hz: 10.0,
             accel_cutoff_hz: 5.0,
             accel_pitch_offset_rad: 0.0,
         }
+    }
+}
+
+impl EstimatorConfig {
+    /// Check the ranges; the error names the field and what is allowed.
+    pub fn validate(&self) -> Result<(), InvalidParam> {
+        positive("wheel_radius_m", self.wheel_radius_m)?;
+        positive("gear_ratio", self.gear_ratio)?;
+        positive("encoder_counts_per_rev", self.encoder_counts_per_rev)?;
+        unit_sign("encoder_sign[0]", self.encoder_sign[0])?;
+        unit_sign("encoder_sign[1]", self.encoder_sign[1])?;
+        unit_sign("gyro_sign", self.gyro_sign)?;
+        finite("gyro_bias_rad_s", self.gyro_bias_rad_s)?;
+        positive("complementary_tau_s", self.complementary_tau_s)?;
+        positive("speed_cutoff_hz", self.speed_cutoff_hz)?;
+        non_negative("accel_cutoff_hz", self.accel_cutoff_hz)?;
+        pitch_offset("accel_pitch_offset_rad", self.accel_pitch_offset_rad)
     }
 }
 

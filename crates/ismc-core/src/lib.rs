@@ -31,6 +31,7 @@ pub mod model;
 pub mod pipeline;
 pub mod reference;
 pub mod safety;
+pub mod validate;
 
 pub use control::{
     ConfigError, Controller, ControllerConfig, Mode, StepOutput, SuperTwistingGains, Switching,
@@ -39,6 +40,7 @@ pub use control::{
 pub use drive::{DriveConfig, DutyCommand, MotorParams};
 pub use estimator::{Estimate, Estimator, EstimatorConfig, GyroCalibrator, SensorSample};
 pub use model::{Discretization, Linearization, PhysicalParams};
-pub use pipeline::{BalanceLoop, LoopConfig, LoopOutput};
+pub use pipeline::{BalanceLoop, LoopConfig, LoopConfigError, LoopOutput};
 pub use reference::{Feedforward, Profile, RefSample, ReferenceConfig, ReferenceGenerator};
 pub use safety::{SafetyConfig, SafetyMonitor};
+pub use validate::InvalidParam;

@@ -43,24 +43,7 @@ impl Default for PhysicalParams {
     }
 }
 
-/// Why a set of physical parameters was refused.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct InvalidParam {
-    /// Name of the offending field, as in the config.
-    pub field: &'static str,
-}
-
-impl core::fmt::Display for InvalidParam {
-    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
-        write!(
-            f,
-            "model parameter {} must be a finite number > 0",
-            self.field
-        )
-    }
-}
-
-impl core::error::Error for InvalidParam {}
+pub use crate::validate::InvalidParam;
 
 impl PhysicalParams {
     /// `a = m_w + m_p + I_w / r^2` [kg].
@@ -80,21 +63,14 @@ impl PhysicalParams {
 
     /// Check that every field is finite and strictly positive.
     pub fn validate(&self) -> Result<(), InvalidParam> {
-        let fields = [
-            ("body_mass_kg", self.body_mass_kg),
-            ("com_height_m", self.com_height_m),
-            ("wheel_radius_m", self.wheel_radius_m),
-            ("body_inertia_kgm2", self.body_inertia_kgm2),
-            ("wheel_mass_kg", self.wheel_mass_kg),
-            ("wheel_inertia_kgm2", self.wheel_inertia_kgm2),
-            ("gravity_mps2", self.gravity_mps2),
-        ];
-        for (field, v) in fields {
-            if !(v.is_finite() && v > 0.0) {
-                return Err(InvalidParam { field });
-            }
-        }
-        Ok(())
+        use crate::validate::positive;
+        positive("body_mass_kg", self.body_mass_kg)?;
+        positive("com_height_m", self.com_height_m)?;
+        positive("wheel_radius_m", self.wheel_radius_m)?;
+        positive("body_inertia_kgm2", self.body_inertia_kgm2)?;
+        positive("wheel_mass_kg", self.wheel_mass_kg)?;
+        positive("wheel_inertia_kgm2", self.wheel_inertia_kgm2)?;
+        positive("gravity_mps2", self.gravity_mps2)
     }
 
     /// Linearisation at the upright on flat ground (paper-model section 4).

@@ -1,13 +1,15 @@
-//! The whole per-tick pipeline of the balance loop, in one place so that the
-//! SIL runner, the host runtime and the firmware's fallback run the same code:
-//! estimate -> reference -> control law -> torque-to-duty -> safety.
+//! The whole per-tick pipeline of the balance loop, in one place so that the SIL runner
+//! (`ismc-sim`), the field host (`ismc-host`, through `twmr run`) and the MCU's balance failsafe
+//! (`firmware-bridge`) run the same code: estimate -> reference -> control law ->
+//! torque-to-duty -> safety, with the start-up gyro calibration in front of it.
 
 use crate::control::{ConfigError, Controller, ControllerConfig, StepOutput};
 use crate::drive::{DriveConfig, DutyCommand};
-use crate::estimator::{Estimator, EstimatorConfig, SensorSample};
+use crate::estimator::{Estimate, Estimator, EstimatorConfig, GyroCalibrator, SensorSample};
 use crate::model::PhysicalParams;
-use crate::reference::{RefSample, ReferenceConfig, ReferenceGenerator};
+use crate::reference::{Feedforward, Profile, RefSample, ReferenceConfig, ReferenceGenerator};
 use crate::safety::{SafetyConfig, SafetyMonitor};
+use crate::validate::{positive, InvalidParam};
 
 /// Everything the loop needs (SI units).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -26,6 +28,70 @@ pub struct LoopConfig {
     pub estimator: EstimatorConfig,
     /// Limits.
     pub safety: SafetyConfig,
+}
+
+/// Why a [`LoopConfig`] was refused: the section, and the field with what is allowed.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum LoopConfigError {
+    /// `period_s` (a field of the loop itself).
+    Loop(InvalidParam),
+    /// A field of `model`.
+    Model(InvalidParam),
+    /// The controller refused its configuration.
+    Controller(ConfigError),
+    /// A field of `drive`.
+    Drive(InvalidParam),
+    /// A field of `estimator`.
+    Estimator(InvalidParam),
+    /// A field of `safety`.
+    Safety(InvalidParam),
+}
+
+impl LoopConfigError {
+    /// The config section the field is in (`""` for the loop's own `period_s`).
+    pub fn section(&self) -> &'static str {
+        match self {
+            LoopConfigError::Loop(_) => "",
+            LoopConfigError::Model(_) => "model",
+            LoopConfigError::Controller(_) => "controller",
+            LoopConfigError::Drive(_) => "drive",
+            LoopConfigError::Estimator(_) => "estimator",
+            LoopConfigError::Safety(_) => "safety",
+        }
+    }
+}
+
+/// `"<section>.<field> <what is allowed>, got <value>"`.
+impl core::fmt::Display for LoopConfigError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self {
+            LoopConfigError::Loop(e) => write!(f, "{e}"),
+            LoopConfigError::Controller(e) => write!(f, "controller: {e}"),
+            LoopConfigError::Model(e)
+            | LoopConfigError::Drive(e)
+            | LoopConfigError::Estimator(e)
+            | LoopConfigError::Safety(e) => write!(f, "{}.{e}", self.section()),
+        }
+    }
+}
+
+impl core::error::Error for LoopConfigError {}
+
+impl LoopConfig {
+    /// Check every section with its own `validate()`; the first refusal wins. The controller
+    /// is also checked against the model (e.g. a projection blind to the input).
+    pub fn validate(&self) -> Result<(), LoopConfigError> {
+        positive("period_s", self.period_s).map_err(LoopConfigError::Loop)?;
+        self.model.validate().map_err(LoopConfigError::Model)?;
+        self.drive.validate().map_err(LoopConfigError::Drive)?;
+        self.estimator
+            .validate()
+            .map_err(LoopConfigError::Estimator)?;
+        self.safety.validate().map_err(LoopConfigError::Safety)?;
+        Controller::new(self.controller, &self.model.linearize(), self.period_s)
+            .map(|_| ())
+            .map_err(LoopConfigError::Controller)
+    }
 }
 
 /// What one tick of the loop produced.
@@ -48,28 +114,95 @@ pub struct LoopOutput {
 /// The balance loop. No allocation, no I/O.
 #[derive(Debug, Clone)]
 pub struct BalanceLoop {
+    cfg: LoopConfig,
     ctrl: Controller,
     refgen: ReferenceGenerator,
     estimator: Estimator,
+    calibrator: GyroCalibrator,
     drive: DriveConfig,
     safety: SafetyMonitor,
 }
 
 impl BalanceLoop {
-    /// Build the loop; fails when the controller configuration is refused.
-    pub fn new(cfg: &LoopConfig) -> Result<Self, ConfigError> {
+    /// Build the loop; fails when [`LoopConfig::validate`] refuses the configuration.
+    pub fn new(cfg: &LoopConfig) -> Result<Self, LoopConfigError> {
+        cfg.validate()?;
         Ok(Self {
-            ctrl: Controller::new(cfg.controller, &cfg.model.linearize(), cfg.period_s)?,
+            ctrl: Controller::new(cfg.controller, &cfg.model.linearize(), cfg.period_s)
+                .map_err(LoopConfigError::Controller)?,
             refgen: ReferenceGenerator::new(cfg.reference, cfg.model),
             estimator: Estimator::new(cfg.estimator, cfg.period_s),
+            cfg: *cfg,
+            calibrator: GyroCalibrator::default(),
             drive: cfg.drive,
             safety: SafetyMonitor::new(cfg.safety),
         })
     }
 
-    /// The estimator (e.g. to set the calibrated gyro bias).
-    pub fn estimator_mut(&mut self) -> &mut Estimator {
-        &mut self.estimator
+    /// Add one still sample to the gyro-bias calibration (the robot is held still; the pitch
+    /// channel, with the estimator's gyro sign applied).
+    pub fn calibration_sample(&mut self, sample: &SensorSample) {
+        self.calibrator
+            .add(self.cfg.estimator.gyro_sign * sample.gyro_rad_s[1]);
+    }
+
+    /// Samples in the calibration so far.
+    pub fn calibration_count(&self) -> u32 {
+        self.calibrator.count()
+    }
+
+    /// End the calibration: the estimator subtracts the mean of its samples from now on.
+    /// Returns that bias [rad/s], or `None` (bias unchanged) without samples.
+    pub fn finish_calibration(&mut self) -> Option<f64> {
+        let b = self.calibrator.bias()?;
+        self.set_gyro_bias(b);
+        Some(b)
+    }
+
+    /// Subtract `bias_rad_s` [rad/s] from the gyro pitch channel from now on (a bias measured
+    /// elsewhere, e.g. by the field host's own calibration checks).
+    pub fn set_gyro_bias(&mut self, bias_rad_s: f64) {
+        self.cfg.estimator.gyro_bias_rad_s = bias_rad_s;
+        self.estimator.set_gyro_bias(bias_rad_s);
+    }
+
+    /// The configuration in force (with the calibrated gyro bias and any [`BalanceLoop::hold_at`]).
+    pub fn config(&self) -> &LoopConfig {
+        &self.cfg
+    }
+
+    /// Run at a new period `period_s` [s] (a tick-rate change): the controller is
+    /// re-discretised and the estimator starts again with its filters at the new period; the
+    /// gyro bias, the reference and any latched faults stay. Refused (nothing changed) when
+    /// the configuration at that period is.
+    pub fn set_period(&mut self, period_s: f64) -> Result<(), LoopConfigError> {
+        let cfg = LoopConfig {
+            period_s,
+            ..self.cfg
+        };
+        cfg.validate()?;
+        self.ctrl = Controller::new(cfg.controller, &cfg.model.linearize(), period_s)
+            .map_err(LoopConfigError::Controller)?;
+        self.estimator = Estimator::new(cfg.estimator, period_s);
+        self.cfg = cfg;
+        Ok(())
+    }
+
+    /// Drop the calibration samples so far (a new window starts); the bias in use stays.
+    pub fn restart_calibration(&mut self) {
+        self.calibrator = GyroCalibrator::default();
+    }
+
+    /// Hold the robot at `x_m` [m] from now on: the reference becomes [`Profile::Hold`] at
+    /// that position with no lean feedforward (the MCU's balance failsafe).
+    pub fn hold_at(&mut self, x_m: f64) {
+        self.cfg.reference = ReferenceConfig {
+            start_position_m: x_m,
+            profile: Profile::Hold,
+            forward_only: false,
+            feedforward: Feedforward::None,
+        };
+        self.refgen = ReferenceGenerator::new(self.cfg.reference, self.cfg.model);
     }
 
     /// The controller (e.g. for live gain changes).
@@ -88,10 +221,26 @@ impl BalanceLoop {
         self.safety.clear();
     }
 
-    /// One tick from raw sensors at time `t_s` [s].
+    /// Estimate only: update the estimator with one sample and return its estimate (a loop
+    /// that does not command the motors this tick, but keeps its estimate current). Follow it
+    /// with [`BalanceLoop::step_estimated`] for the same sample to close the loop.
+    #[inline]
+    pub fn observe(&mut self, sample: &SensorSample) -> Estimate {
+        self.estimator.update(sample)
+    }
+
+    /// One tick from raw sensors at time `t_s` [s]: [`BalanceLoop::observe`] then
+    /// [`BalanceLoop::step_estimated`].
     #[inline]
     pub fn step_measured(&mut self, t_s: f64, sample: &SensorSample) -> LoopOutput {
-        let e = self.estimator.update(sample);
+        let e = self.observe(sample);
+        self.step_estimated(t_s, &e, sample)
+    }
+
+    /// The rest of a tick after [`BalanceLoop::observe`]: reference, control law, duty and
+    /// safety for the estimate `e` of `sample` at time `t_s` [s].
+    #[inline]
+    pub fn step_estimated(&mut self, t_s: f64, e: &Estimate, sample: &SensorSample) -> LoopOutput {
         let checks = [
             sample.battery_v,
             sample.gyro_rad_s[1],

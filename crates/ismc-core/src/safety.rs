@@ -38,6 +38,13 @@ pub struct SafetyConfig {
     pub saturation_limit_ticks: u32,
 }
 
+impl SafetyConfig {
+    /// Check the ranges; the error names the field and what is allowed.
+    pub fn validate(&self) -> Result<(), crate::validate::InvalidParam> {
+        crate::validate::positive("tilt_limit_rad", self.tilt_limit_rad)
+    }
+}
+
 impl Default for SafetyConfig {
     fn default() -> Self {
         Self {

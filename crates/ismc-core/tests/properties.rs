@@ -112,6 +112,52 @@ fn errors_print_what_was_wrong_and_what_is_allowed() {
     };
     assert_eq!(
         bad.validate().unwrap_err().to_string(),
-        "model parameter body_mass_kg must be a finite number > 0"
+        "body_mass_kg must be a finite number > 0, got NaN"
     );
+    // each config type's validate() names its field and what is allowed
+    let drive = ismc_core::DriveConfig {
+        deadband_duty: 0.96,
+        ..Default::default()
+    };
+    assert_eq!(
+        drive.validate().unwrap_err().to_string(),
+        "deadband_duty must be below duty_max, got 0.96"
+    );
+    let est = ismc_core::EstimatorConfig {
+        accel_pitch_offset_rad: 0.6,
+        ..Default::default()
+    };
+    assert_eq!(
+        est.validate().unwrap_err().to_string(),
+        "accel_pitch_offset_rad must be in [-0.5, 0.5] rad, got 0.6"
+    );
+    let safety = ismc_core::SafetyConfig {
+        tilt_limit_rad: 0.0,
+        ..Default::default()
+    };
+    assert_eq!(
+        safety.validate().unwrap_err().to_string(),
+        "tilt_limit_rad must be a finite number > 0, got 0"
+    );
+    // and the loop names the section
+    let cfg = ismc_core::LoopConfig {
+        period_s: 0.001,
+        model: PhysicalParams::default(),
+        controller: ismc_core::ControllerConfig::default(),
+        reference: ismc_core::ReferenceConfig::default(),
+        drive: ismc_core::DriveConfig::default(),
+        estimator: est,
+        safety: ismc_core::SafetyConfig::default(),
+    };
+    assert_eq!(
+        ismc_core::BalanceLoop::new(&cfg).unwrap_err().to_string(),
+        "estimator.accel_pitch_offset_rad must be in [-0.5, 0.5] rad, got 0.6"
+    );
+    // every default is valid
+    assert!(ismc_core::LoopConfig {
+        estimator: ismc_core::EstimatorConfig::default(),
+        ..cfg
+    }
+    .validate()
+    .is_ok());
 }
