@@ -1,6 +1,6 @@
 //! Construction-time configuration and the run-time parameters.
 
-use ismc_core::{DriveConfig, EstimatorConfig, PhysicalParams};
+use ismc_core::{ControllerConfig, DriveConfig, EstimatorConfig, PhysicalParams, SafetyConfig};
 use ismc_proto::{caps, FailsafeMode, ParamId};
 
 /// The local fallback balance loop and the brake failsafe.
@@ -23,7 +23,8 @@ pub struct FallbackConfig {
 impl Default for FallbackConfig {
     fn default() -> Self {
         Self {
-            gains: [-7.0711, -9.6708, -27.0228, -2.8418],
+            // the core's default LQR gains (the paper's k), one home for them
+            gains: ControllerConfig::default().gains,
             rest_speed_mps: 0.05,
             rest_rate_rad_s: 0.1,
             rest_hold_s: 0.5,
@@ -93,8 +94,9 @@ impl Default for FirmwareConfig {
         Self {
             tick_rate_hz: 1000,
             watchdog_ticks: 50,
-            tilt_limit_rad: 0.8,
-            duty_max: 0.95,
+            // the core's limits, one home for them
+            tilt_limit_rad: SafetyConfig::default().tilt_limit_rad as f32,
+            duty_max: DriveConfig::default().duty_max as f32,
             failsafe_mode: FailsafeMode::Balance,
             heartbeat_every_ticks: 100,
             capabilities: caps::ENCODERS

@@ -5,7 +5,8 @@ use crate::config::{FirmwareConfig, Params};
 use crate::imu::ImuReading;
 use crate::motor::MotorOutput;
 use ismc_core::{
-    Controller, ControllerConfig, Estimate, Estimator, GyroCalibrator, Mode, SensorSample,
+    BalanceLoop, ControllerConfig, Estimate, LoopConfig, LoopConfigError, Mode, ReferenceConfig,
+    SafetyConfig, SensorSample,
 };
 use ismc_proto::{
     cmd_flags, encode_frame, status, Command, Error as ProtoError, FailsafeMode, Fault, FaultCode,
@@ -14,14 +15,13 @@ use ismc_proto::{
 };
 
 /// Why [`Firmware::new`] refused a configuration.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub enum FirmwareError {
     /// An initial parameter value is out of its range (see [`ParamId::range`]).
     Param(ParamId),
-    /// A physical parameter of the model is not finite and positive; names the field.
-    Model(&'static str),
-    /// The fallback controller refused its configuration.
-    Controller(ismc_core::ConfigError),
+    /// The fallback balance loop (model, estimator, drive or LQR gains) refused its
+    /// configuration; names the section and field.
+    Loop(LoopConfigError),
     /// `imu_error_limit` must be at least 1.
     ImuErrorLimit,
 }
@@ -40,10 +40,7 @@ impl core::fmt::Display for FirmwareError {
                     id.range()
                 )
             }
-            FirmwareError::Model(field) => {
-                write!(f, "model parameter {field} must be a finite number > 0")
-            }
-            FirmwareError::Controller(e) => write!(f, "fallback controller refused: {e}"),
+            FirmwareError::Loop(e) => write!(f, "fallback balance loop refused: {e}"),
             FirmwareError::ImuErrorLimit => f.write_str(
                 "imu_error_limit must be at least 1 (consecutive failed IMU reads that latch \
                  ImuReadError)",
@@ -81,14 +78,8 @@ pub enum FailsafePhase {
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum Failsafe {
     Off,
-    Braking {
-        ticks_left: u32,
-    },
-    Balancing {
-        x_hold: f64,
-        rest_ticks: u32,
-        elapsed: u32,
-    },
+    Braking { ticks_left: u32 },
+    Balancing { rest_ticks: u32, elapsed: u32 },
     Done,
 }
 
@@ -102,9 +93,10 @@ pub struct Firmware<B> {
     cfg: FirmwareConfig,
     params: Params,
     decoder: FrameDecoder,
-    estimator: Estimator,
-    controller: Controller,
-    calibrator: GyroCalibrator,
+    /// The core's balance loop: the estimator every tick, and the whole loop in the balance
+    /// failsafe (the same code as the host's and the SIL's).
+    balance: BalanceLoop,
+    sample_now: SensorSample,
     calib_left: u32,
     sample_in_window: bool,
     est: Estimate,
@@ -144,14 +136,27 @@ fn ticks_for(seconds: f64, rate_hz: u32) -> u32 {
     }
 }
 
-fn build_controller(cfg: &FirmwareConfig, rate_hz: u32) -> Result<Controller, FirmwareError> {
-    let c = ControllerConfig {
-        mode: Mode::Lqr,
-        gains: cfg.fallback.gains,
-        ..ControllerConfig::default()
-    };
-    Controller::new(c, &cfg.model.linearize(), 1.0 / rate_hz as f64)
-        .map_err(FirmwareError::Controller)
+/// The fallback balance loop's configuration at `rate_hz`: the LQR law with the fallback
+/// gains around the MCU's own estimator and drive mapping, holding its position. Its own tilt
+/// check is set to pi/2 (lying down) and its saturation check is off: the firmware enforces the
+/// host-settable `TiltLimitRad` and its `saturation_limit_ticks` itself, before the loop runs.
+fn loop_config(cfg: &FirmwareConfig, rate_hz: u32) -> LoopConfig {
+    LoopConfig {
+        period_s: 1.0 / rate_hz as f64,
+        model: cfg.model,
+        controller: ControllerConfig {
+            mode: Mode::Lqr,
+            gains: cfg.fallback.gains,
+            ..ControllerConfig::default()
+        },
+        reference: ReferenceConfig::default(),
+        drive: cfg.drive,
+        estimator: cfg.estimator,
+        safety: SafetyConfig {
+            tilt_limit_rad: core::f64::consts::FRAC_PI_2,
+            saturation_limit_ticks: 0,
+        },
+    }
 }
 
 impl<B: Board> Firmware<B> {
@@ -170,18 +175,15 @@ impl<B: Board> Firmware<B> {
                 return Err(FirmwareError::Param(id));
             }
         }
-        cfg.model
-            .validate()
-            .map_err(|e| FirmwareError::Model(e.field))?;
         if cfg.imu_error_limit == 0 {
             return Err(FirmwareError::ImuErrorLimit);
         }
-        let controller = build_controller(&cfg, params.tick_rate_hz)?;
+        let balance = BalanceLoop::new(&loop_config(&cfg, params.tick_rate_hz))
+            .map_err(FirmwareError::Loop)?;
         Ok(Self {
             board,
-            estimator: Estimator::new(cfg.estimator, 1.0 / params.tick_rate_hz as f64),
-            controller,
-            calibrator: GyroCalibrator::default(),
+            balance,
+            sample_now: SensorSample::default(),
             calib_left: cfg.gyro_calibration_ticks,
             sample_in_window: false,
             cfg,
@@ -347,17 +349,15 @@ impl<B: Board> Firmware<B> {
         };
         self.sample_in_window = self.calib_left > 0;
         if self.calib_left > 0 {
-            self.calibrator
-                .add(self.cfg.estimator.gyro_sign * s.gyro_rad_s[1]);
+            self.balance.calibration_sample(&s);
             self.calib_left -= 1;
             if self.calib_left == 0 {
-                if let Some(b) = self.calibrator.bias() {
-                    self.estimator.set_gyro_bias(b);
-                }
-                self.estimator.reset();
+                self.balance.finish_calibration();
+                self.balance.reset();
             }
         }
-        self.est = self.estimator.update(&s);
+        self.sample_now = s;
+        self.est = self.balance.observe(&s);
         self.est_valid = self.est.state.iter().all(|v| v.is_finite());
         if !self.est_valid {
             self.latch(FaultCode::ImuReadError, tx);
@@ -447,14 +447,8 @@ impl<B: Board> Firmware<B> {
                 None => ParamStatus::OutOfRange,
                 Some(p) => {
                     if id == ParamId::TickRateHz && p.tick_rate_hz != self.params.tick_rate_hz {
-                        match build_controller(&self.cfg, p.tick_rate_hz) {
-                            Ok(c) => {
-                                self.controller = c;
-                                self.estimator =
-                                    Estimator::new(self.cfg.estimator, 1.0 / p.tick_rate_hz as f64);
-                                if let Some(b) = self.calibrator.bias() {
-                                    self.estimator.set_gyro_bias(b);
-                                }
+                        match self.balance.set_period(1.0 / p.tick_rate_hz as f64) {
+                            Ok(()) => {
                                 self.params = p;
                                 ParamStatus::Ok
                             }
@@ -506,7 +500,7 @@ impl<B: Board> Firmware<B> {
             {
                 // A host asks for a calibration window it shares: start a fresh one, so a host
                 // that connects after the boot calibration still calibrates on still samples.
-                self.calibrator = GyroCalibrator::default();
+                self.balance.restart_calibration();
                 self.calib_left = self.cfg.gyro_calibration_ticks.max(1);
             }
             return;
@@ -534,9 +528,12 @@ impl<B: Board> Firmware<B> {
                 }
             }
             FailsafeMode::Balance if self.est_valid => {
-                self.controller.reset();
+                // a fresh LQR law (the controller only: the estimator keeps its origin) and
+                // no fault left from an earlier failsafe
+                self.balance.controller_mut().reset();
+                self.balance.clear_faults();
+                self.balance.hold_at(self.est.state[0]);
                 self.failsafe = Failsafe::Balancing {
-                    x_hold: self.est.state[0],
                     rest_ticks: 0,
                     elapsed: 0,
                 };
@@ -578,7 +575,6 @@ impl<B: Board> Firmware<B> {
                 }
             }
             Failsafe::Balancing {
-                x_hold,
                 rest_ticks,
                 elapsed,
             } => {
@@ -596,21 +592,21 @@ impl<B: Board> Firmware<B> {
                     return COAST;
                 }
                 self.failsafe = Failsafe::Balancing {
-                    x_hold,
                     rest_ticks,
                     elapsed,
                 };
-                let u = self.controller.step(&s, &[x_hold, 0.0, 0.0, 0.0], 0.0).u;
-                let d = self.cfg.drive.torque_to_duty(
-                    u,
-                    0.0,
-                    self.est.wheel_speed_rad_s,
-                    f64::from(self.battery_v),
-                );
+                let t_s = f64::from(elapsed) / f64::from(rate);
+                let d = self
+                    .balance
+                    .step_estimated(t_s, &self.est, &self.sample_now);
+                if d.faults != 0 {
+                    // the loop refused its inputs (a non-finite value): no drive
+                    return COAST;
+                }
                 let mut out = COAST;
                 for (o, &di) in out.iter_mut().zip(d.duty.iter()) {
                     let c = di.clamp(-duty_max, duty_max);
-                    if d.saturated || c != di {
+                    if d.command.saturated || c != di {
                         self.duty_clamped = true;
                     }
                     *o = if c.is_finite() {
@@ -800,7 +796,7 @@ impl<B: Board> Firmware<B> {
     /// Replace the fallback LQR gains (takes effect at the next failsafe).
     pub fn set_fallback_gains(&mut self, gains: [f64; 4]) {
         self.cfg.fallback.gains = gains;
-        self.controller.set_gains(gains);
+        self.balance.controller_mut().set_gains(gains);
     }
 }
 

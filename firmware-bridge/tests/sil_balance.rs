@@ -5,14 +5,16 @@ mod common;
 
 use common::{cfg, Host};
 use firmware_bridge::{Board, FailsafePhase, Firmware, ImuReading, MotorOutput, State};
-use ismc_core::{MotorParams, SensorSample};
+use ismc_core::{DriveConfig, SensorSample};
 use ismc_proto::{cmd_flags, status, FaultCode, FrameDecoder, Message};
+use ismc_sim::actuator::{DcMotorModel, WheelDrive};
 use ismc_sim::rng::Rng;
 use ismc_sim::sensors::SensorModel;
 use ismc_sim::{Plant, PlantConfig, PlantInput};
 
 const PERIOD: f64 = 0.001;
-const BATTERY_V: f64 = 12.0;
+/// The default robot's 3S pack [V].
+const BATTERY_V: f64 = 11.1;
 
 /// The simulated robot as the firmware sees it.
 struct SimBoard {
@@ -40,28 +42,29 @@ impl Board for SimBoard {
     }
 }
 
-/// H-bridge + DC motor per wheel (as ismc-sim's runner models it): duty -> stall torque and
-/// back-EMF damping; brake = shorted winding (damping only); coast = nothing.
-fn plant_input(out: [MotorOutput; 2], m: &MotorParams) -> PlantInput {
-    let k = m.gear_ratio * m.gear_efficiency * m.torque_constant_nm_per_a / m.resistance_ohm;
-    let damp = k * m.back_emf_v_s_per_rad * m.gear_ratio;
-    let mut p = PlantInput::default();
-    for o in out {
-        match o {
-            MotorOutput::Coast => {}
-            MotorOutput::Brake => p.emf_damping_nms_per_rad += damp,
-            MotorOutput::Duty(d) => {
-                p.torque_nm += k * f64::from(d) * BATTERY_V;
-                p.emf_damping_nms_per_rad += damp;
-            }
-        }
-    }
-    p
+/// The true H-bridge and motors: ismc-sim's model (the same one the SIL runner and the
+/// virtual robot drive), fed with what the firmware put on the board.
+fn plant_input(out: [MotorOutput; 2], motors: &DcMotorModel) -> PlantInput {
+    let wheel = |o: MotorOutput| match o {
+        MotorOutput::Coast => WheelDrive::Coast,
+        MotorOutput::Brake => WheelDrive::Brake,
+        MotorOutput::Duty(d) => WheelDrive::Duty(f64::from(d)),
+    };
+    motors.input([wheel(out[0]), wheel(out[1])])
 }
 
 #[test]
 fn balance_failsafe_keeps_it_up_stops_it_and_disarms() {
-    let motor = MotorParams::default();
+    // the default robot's motors and driver, as the firmware's drive mapping assumes them
+    let drive = DriveConfig::default();
+    let motors = DcMotorModel {
+        motor: drive.motor,
+        deadband_duty: drive.deadband_duty,
+        battery_v: BATTERY_V,
+        pwm_resolution_counts: drive.pwm_resolution_counts,
+        reversed: [false; 2],
+    };
+    let motor = motors.motor;
     let mut plant = Plant::new(&PlantConfig {
         // Leaning forward and rolling forward when the link drops.
         initial_state: [0.0, 0.3, 0.05, 0.0],
@@ -143,7 +146,7 @@ fn balance_failsafe_keeps_it_up_stops_it_and_disarms() {
             assert!(dx.abs() < 0.5, "drifted {dx} m from the hold position");
             break;
         }
-        applied = plant_input(fw.board().out, &motor);
+        applied = plant_input(fw.board().out, &motors);
         plant.advance(t, PERIOD, 1, &applied);
     }
     match first_failsafe_duty {

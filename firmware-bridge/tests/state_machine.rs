@@ -607,7 +607,36 @@ fn bad_initial_config_is_refused() {
         .unwrap_err();
     assert_eq!(
         e.to_string(),
-        "model parameter wheel_radius_m must be a finite number > 0"
+        "fallback balance loop refused: model.wheel_radius_m must be a finite number > 0, got -1"
+    );
+    // the core's own validate() of each config type runs in the firmware's constructor too
+    let mut drive = ismc_core::DriveConfig::default();
+    drive.motor.gear_efficiency = 1.5;
+    let e = firmware_bridge::Firmware::new(MockBoard::upright(), FirmwareConfig { drive, ..cfg() })
+        .unwrap_err();
+    assert_eq!(
+        e.to_string(),
+        "fallback balance loop refused: drive.motor.gear_efficiency must be in (0, 1], got 1.5"
+    );
+    let estimator = ismc_core::EstimatorConfig {
+        encoder_sign: [1.0, 0.0],
+        ..Default::default()
+    };
+    let e =
+        firmware_bridge::Firmware::new(MockBoard::upright(), FirmwareConfig { estimator, ..cfg() })
+            .unwrap_err();
+    assert_eq!(
+        e.to_string(),
+        "fallback balance loop refused: estimator.encoder_sign[1] must be 1 or -1, got 0"
+    );
+    let mut fallback = firmware_bridge::FallbackConfig::default();
+    fallback.gains[2] = f64::NAN;
+    let e =
+        firmware_bridge::Firmware::new(MockBoard::upright(), FirmwareConfig { fallback, ..cfg() })
+            .unwrap_err();
+    assert_eq!(
+        e.to_string(),
+        "fallback balance loop refused: controller: gains: must be a finite number"
     );
 }
 

@@ -478,8 +478,7 @@ impl HostSession {
         now_ns: u64,
     ) -> Result<Self, String> {
         opts.validate()?;
-        let core =
-            BalanceLoop::new(&scenario.loop_config()).map_err(|e| format!("controller: {e:?}"))?;
+        let core = BalanceLoop::new(&scenario.loop_config()).map_err(|e| e.to_string())?;
         let log = match log_path {
             Some(p) => Some(
                 RunLog::create(
@@ -1370,7 +1369,7 @@ impl HostSession {
                     return (disarm, idle, 0.0);
                 }
                 self.gyro_bias = Some(mean);
-                self.core.estimator_mut().set_gyro_bias(mean);
+                self.core.set_gyro_bias(mean);
                 self.core.reset();
                 let text = format!(
                     "calibrated on {} samples: gyro bias {mean:+.5} rad/s (std {std:.5}), start \

@@ -1,6 +1,6 @@
 //! The host-side balance loop of `ismc-core` for Python.
 
-use ismc_core::{BalanceLoop, GyroCalibrator, SensorSample};
+use ismc_core::{BalanceLoop, SensorSample};
 use ismc_sim::Scenario;
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
@@ -13,8 +13,6 @@ use crate::to_py;
 #[pyclass(module = "twmr._core")]
 pub struct HostLoop {
     inner: BalanceLoop,
-    calibrator: GyroCalibrator,
-    gyro_sign: f64,
 }
 
 #[pymethods]
@@ -23,24 +21,21 @@ impl HostLoop {
     fn new(scenario_json: &str) -> PyResult<Self> {
         let sc = Scenario::from_json(scenario_json).map_err(to_py)?;
         let inner = BalanceLoop::new(&sc.loop_config())
-            .map_err(|e| to_py(ismc_sim::config::map_core("controller", e)))?;
-        Ok(Self {
-            inner,
-            calibrator: GyroCalibrator::default(),
-            gyro_sign: sc.estimator.gyro_sign,
-        })
+            .map_err(|e| to_py(ismc_sim::config::map_loop(e)))?;
+        Ok(Self { inner })
     }
 
     /// Add one still gyro sample (the pitch channel, rad/s) to the start-up calibration.
     fn calibrate(&mut self, gyro_pitch_rad_s: f64) {
-        self.calibrator.add(self.gyro_sign * gyro_pitch_rad_s);
+        self.inner.calibration_sample(&SensorSample {
+            gyro_rad_s: [0.0, gyro_pitch_rad_s, 0.0],
+            ..SensorSample::default()
+        });
     }
 
     /// Use the calibrated gyro bias; returns it [rad/s] (None without samples).
     fn finish_calibration(&mut self) -> Option<f64> {
-        let b = self.calibrator.bias()?;
-        self.inner.estimator_mut().set_gyro_bias(b);
-        Some(b)
+        self.inner.finish_calibration()
     }
 
     /// Start again (new sliding integral, estimator origin).

@@ -2,6 +2,7 @@
 //! wheel torque. The torque is affine in the motor speed (back-EMF), which the
 //! plant resolves inside each RK4 stage through [`PlantInput`].
 
+use crate::config::{Actuator, Scenario};
 use crate::plant::PlantInput;
 use ismc_core::MotorParams;
 
@@ -33,6 +34,26 @@ pub struct DcMotorModel {
 }
 
 impl DcMotorModel {
+    /// The true motors of a scenario, when its actuator is modelled (`None` for the ideal
+    /// torque actuator).
+    pub fn for_scenario(sc: &Scenario) -> Option<Self> {
+        match sc.actuator {
+            Actuator::IdealTorque => None,
+            Actuator::DcMotor {
+                motor,
+                deadband_duty,
+                battery_v,
+                pwm_resolution_counts,
+            } => Some(Self {
+                motor,
+                deadband_duty,
+                battery_v,
+                pwm_resolution_counts,
+                reversed: sc.plant.motor_reversed,
+            }),
+        }
+    }
+
     /// Torque constant of one channel at the wheel per volt [N m / V].
     fn nm_per_volt(&self) -> f64 {
         let m = &self.motor;
@@ -100,7 +121,8 @@ mod tests {
 
     fn model() -> DcMotorModel {
         DcMotorModel {
-            motor: MotorParams::default(),
+            // the datasheet motor, unrounded: the tests check its datasheet figures
+            motor: MotorParams::from_datasheet(12.0, 5.5, 1.37, 330.0, 30.0),
             deadband_duty: 0.0,
             battery_v: 12.0,
             pwm_resolution_counts: 1000,

@@ -2,11 +2,9 @@
 //! a TOML scenario (design-time quantities such as LQR gains included) into
 //! this structure and hands it over as JSON; unknown keys are refused.
 
-use crate::actuator::DcMotorModel;
-use crate::sensors::SensorModel;
 use ismc_core::{
-    ControllerConfig, DriveConfig, EstimatorConfig, LoopConfig, MotorParams, PhysicalParams,
-    ReferenceConfig, SafetyConfig,
+    ControllerConfig, DriveConfig, EstimatorConfig, InvalidParam, LoopConfig, LoopConfigError,
+    MotorParams, PhysicalParams, ReferenceConfig, SafetyConfig,
 };
 use serde::{Deserialize, Serialize};
 
@@ -292,35 +290,31 @@ fn finite(key: &str, v: f64) -> Result<(), ScenarioError> {
     }
 }
 
-fn unit_sign(key: &str, v: f64) -> Result<(), ScenarioError> {
-    if v == 1.0 || v == -1.0 {
-        Ok(())
-    } else {
-        Err(err(key, format!("must be 1 or -1, got {v}")))
-    }
+/// Largest accelerometer mounting offset accepted [rad] (the core's rule).
+pub use ismc_core::validate::MAX_PITCH_OFFSET_RAD;
+
+/// A core field refusal as a scenario error under `prefix` (e.g. `plant.params`).
+pub fn map_field(prefix: &str, e: &InvalidParam) -> ScenarioError {
+    err(
+        &if prefix.is_empty() {
+            e.field.to_string()
+        } else {
+            format!("{prefix}.{}", e.field)
+        },
+        e.message().to_string(),
+    )
 }
 
-/// Largest accelerometer mounting offset accepted [rad].
-pub const MAX_PITCH_OFFSET_RAD: f64 = 0.5;
-
-fn pitch_offset(key: &str, v: f64) -> Result<(), ScenarioError> {
-    if v.is_finite() && v.abs() <= MAX_PITCH_OFFSET_RAD {
-        Ok(())
-    } else {
-        Err(err(
-            key,
-            format!("must be in [-{MAX_PITCH_OFFSET_RAD}, {MAX_PITCH_OFFSET_RAD}] rad, got {v}"),
-        ))
+/// A refused loop configuration as a scenario error naming the scenario key.
+pub fn map_loop(e: LoopConfigError) -> ScenarioError {
+    match e {
+        LoopConfigError::Controller(c) => map_core("controller", c),
+        LoopConfigError::Loop(f)
+        | LoopConfigError::Model(f)
+        | LoopConfigError::Drive(f)
+        | LoopConfigError::Estimator(f)
+        | LoopConfigError::Safety(f) => map_field(e.section(), &f),
     }
-}
-
-fn physical(prefix: &str, p: &PhysicalParams) -> Result<(), ScenarioError> {
-    p.validate().map_err(|e| {
-        err(
-            &format!("{prefix}.{}", e.field),
-            "must be a finite number > 0",
-        )
-    })
 }
 
 impl Scenario {
@@ -334,57 +328,6 @@ impl Scenario {
             drive: self.drive,
             estimator: self.estimator,
             safety: self.safety,
-        }
-    }
-
-    /// The true motors, when the actuator is modelled.
-    pub fn motor_model(&self) -> Option<DcMotorModel> {
-        match self.actuator {
-            Actuator::IdealTorque => None,
-            Actuator::DcMotor {
-                motor,
-                deadband_duty,
-                battery_v,
-                pwm_resolution_counts,
-            } => Some(DcMotorModel {
-                motor,
-                deadband_duty,
-                battery_v,
-                pwm_resolution_counts,
-                reversed: self.plant.motor_reversed,
-            }),
-        }
-    }
-
-    /// The sensor model, when sensors are modelled.
-    pub fn sensor_model(&self) -> Option<SensorModel> {
-        match self.sensors {
-            Sensors::Ideal => None,
-            Sensors::Modelled {
-                encoder_counts_per_rev,
-                gyro_bias_rad_s,
-                gyro_noise_rad_s,
-                accel_noise_mps2,
-                imu_height_m,
-                battery_noise_v,
-                accel_pitch_offset_rad,
-                ..
-            } => Some(SensorModel {
-                counts_per_rev: encoder_counts_per_rev,
-                gear_ratio: self
-                    .motor_model()
-                    .map_or(self.estimator.gear_ratio, |m| m.motor.gear_ratio),
-                gyro_bias_rad_s,
-                gyro_noise_rad_s,
-                accel_noise_mps2,
-                imu_height_m,
-                battery_noise_v,
-                wheel_radius_m: self.plant.params.wheel_radius_m,
-                slope_rad: self.plant.slope_rad,
-                gravity_mps2: self.plant.params.gravity_mps2,
-                encoder_reversed: self.plant.encoder_reversed,
-                accel_pitch_offset_rad,
-            }),
         }
     }
 
@@ -444,8 +387,11 @@ impl Scenario {
         if self.delay_ticks > 1000 {
             return Err(err("delay_ticks", "must be in 0..=1000"));
         }
-        physical("model", &self.model)?;
-        physical("plant.params", &self.plant.params)?;
+        self.loop_config().validate().map_err(map_loop)?;
+        self.plant
+            .params
+            .validate()
+            .map_err(|e| map_field("plant.params", &e))?;
         let p = &self.plant;
         finite("plant.slope_rad", p.slope_rad)?;
         if p.slope_rad.abs() >= 0.5 * core::f64::consts::PI {
@@ -499,30 +445,6 @@ impl Scenario {
             }
         }
         positive("plant.fall_angle_rad", p.fall_angle_rad)?;
-        let c = &self.controller;
-        for (i, v) in c.gains.iter().enumerate() {
-            finite(&format!("controller.gains[{i}]"), *v)?;
-        }
-        ismc_core::Controller::new(*c, &self.model.linearize(), self.period_s)
-            .map_err(|e| map_core("controller", e))?;
-        let d = &self.drive;
-        if !(d.duty_max > 0.0 && d.duty_max <= 1.0) {
-            return Err(err(
-                "drive.duty_max",
-                format!("must be in (0, 1], got {}", d.duty_max),
-            ));
-        }
-        if !(d.deadband_duty >= 0.0 && d.deadband_duty < 1.0) {
-            return Err(err("drive.deadband_duty", "must be in [0, 1)"));
-        }
-        motor("drive.motor", &d.motor)?;
-        for (i, v) in d.motor_sign.iter().enumerate() {
-            unit_sign(&format!("drive.motor_sign[{i}]"), *v)?;
-        }
-        positive("drive.nominal_battery_v", d.nominal_battery_v)?;
-        if d.pwm_resolution_counts == 0 {
-            return Err(err("drive.pwm_resolution_counts", "must be >= 1"));
-        }
         if let Actuator::DcMotor {
             motor: m,
             deadband_duty,
@@ -530,9 +452,12 @@ impl Scenario {
             pwm_resolution_counts,
         } = &self.actuator
         {
-            motor("actuator.motor", m)?;
+            m.validate().map_err(|e| map_field("actuator", &e))?;
             if !(*deadband_duty >= 0.0 && *deadband_duty < 1.0) {
-                return Err(err("actuator.deadband_duty", "must be in [0, 1)"));
+                return Err(err(
+                    "actuator.deadband_duty",
+                    format!("must be in [0, 1), got {deadband_duty}"),
+                ));
             }
             positive("actuator.battery_v", *battery_v)?;
             if *pwm_resolution_counts == 0 {
@@ -557,41 +482,20 @@ impl Scenario {
             finite("sensors.imu_height_m", imu_height_m)?;
             non_negative("sensors.battery_noise_v", battery_noise_v)?;
             non_negative("sensors.calibration_s", calibration_s)?;
-            pitch_offset("sensors.accel_pitch_offset_rad", accel_pitch_offset_rad)?;
-            let e = &self.estimator;
-            positive("estimator.wheel_radius_m", e.wheel_radius_m)?;
-            positive("estimator.gear_ratio", e.gear_ratio)?;
-            positive("estimator.encoder_counts_per_rev", e.encoder_counts_per_rev)?;
-            positive("estimator.complementary_tau_s", e.complementary_tau_s)?;
-            positive("estimator.speed_cutoff_hz", e.speed_cutoff_hz)?;
-            for (i, v) in e.encoder_sign.iter().enumerate() {
-                unit_sign(&format!("estimator.encoder_sign[{i}]"), *v)?;
+            if !(accel_pitch_offset_rad.is_finite()
+                && accel_pitch_offset_rad.abs() <= MAX_PITCH_OFFSET_RAD)
+            {
+                return Err(err(
+                    "sensors.accel_pitch_offset_rad",
+                    format!(
+                        "must be in [-{MAX_PITCH_OFFSET_RAD}, {MAX_PITCH_OFFSET_RAD}] rad, got \
+                         {accel_pitch_offset_rad}"
+                    ),
+                ));
             }
-            pitch_offset("estimator.accel_pitch_offset_rad", e.accel_pitch_offset_rad)?;
         }
-        positive("safety.tilt_limit_rad", self.safety.tilt_limit_rad)?;
         Ok(())
     }
-}
-
-fn motor(prefix: &str, m: &MotorParams) -> Result<(), ScenarioError> {
-    positive(&format!("{prefix}.resistance_ohm"), m.resistance_ohm)?;
-    positive(
-        &format!("{prefix}.torque_constant_nm_per_a"),
-        m.torque_constant_nm_per_a,
-    )?;
-    non_negative(
-        &format!("{prefix}.back_emf_v_s_per_rad"),
-        m.back_emf_v_s_per_rad,
-    )?;
-    positive(&format!("{prefix}.gear_ratio"), m.gear_ratio)?;
-    if !(m.gear_efficiency > 0.0 && m.gear_efficiency <= 1.0) {
-        return Err(err(
-            &format!("{prefix}.gear_efficiency"),
-            "must be in (0, 1]",
-        ));
-    }
-    Ok(())
 }
 
 /// Name the controller key behind a core configuration error.

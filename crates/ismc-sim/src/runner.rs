@@ -4,10 +4,10 @@
 use std::collections::VecDeque;
 
 use crate::actuator::WheelDrive;
-use crate::config::{map_core, Push, Scenario, ScenarioError};
+use crate::config::{map_loop, Push, Scenario, ScenarioError};
 use crate::plant::{Plant, PlantInput};
 use crate::rng::Rng;
-use ismc_core::{BalanceLoop, GyroCalibrator};
+use ismc_core::BalanceLoop;
 
 /// What happened in one tick, handed to a [`Recorder`].
 #[derive(Debug, Clone, Copy, Default)]
@@ -269,7 +269,7 @@ impl Recorder for Summary {
 pub fn run<R: Recorder>(sc: &Scenario, rec: &mut R) -> Result<(), ScenarioError> {
     sc.validate()?;
     let t_period = sc.period_s;
-    let mut control = BalanceLoop::new(&sc.loop_config()).map_err(|e| map_core("controller", e))?;
+    let mut control = BalanceLoop::new(&sc.loop_config()).map_err(map_loop)?;
     let mut plant = Plant::new(&sc.plant);
     let mut rng = Rng::new(sc.seed);
     let mut impulses: Vec<(f64, f64)> = sc
@@ -287,12 +287,11 @@ pub fn run<R: Recorder>(sc: &Scenario, rec: &mut R) -> Result<(), ScenarioError>
     impulses.sort_by(|a, b| a.0.total_cmp(&b.0));
     let mut next_impulse = 0usize;
 
-    let motors = sc.motor_model();
+    let motors = crate::actuator::DcMotorModel::for_scenario(sc);
     let battery_v = motors.map_or(sc.drive.nominal_battery_v, |m| m.battery_v);
-    let sensor_model = sc.sensor_model();
+    let sensor_model = crate::sensors::SensorModel::for_scenario(sc);
     if let Some(sm) = &sensor_model {
         // the robot is held still at its initial pose while the gyro bias is measured
-        let mut cal = GyroCalibrator::default();
         for _ in 0..sc.calibration_ticks() {
             let s = sm.sample(
                 &mut rng,
@@ -302,11 +301,9 @@ pub fn run<R: Recorder>(sc: &Scenario, rec: &mut R) -> Result<(), ScenarioError>
                 battery_v,
                 true,
             );
-            cal.add(sc.estimator.gyro_sign * s.gyro_rad_s[1]);
+            control.calibration_sample(&s);
         }
-        if let Some(b) = cal.bias() {
-            control.estimator_mut().set_gyro_bias(b);
-        }
+        control.finish_calibration();
     }
 
     let mut queue: VecDeque<PlantInput> = VecDeque::with_capacity(sc.delay_ticks as usize + 1);

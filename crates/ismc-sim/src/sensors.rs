@@ -2,6 +2,8 @@
 //! bias and noise, accelerometer that sees gravity and the motion) at a
 //! height on the body, and a battery monitor.
 
+use crate::actuator::DcMotorModel;
+use crate::config::{Scenario, Sensors};
 use crate::plant::{Plant, PlantInput, N_STATES};
 use crate::rng::Rng;
 use ismc_core::SensorSample;
@@ -37,6 +39,38 @@ pub struct SensorModel {
 }
 
 impl SensorModel {
+    /// The sensors of a scenario, when they are modelled (`None` for ideal sensors). The
+    /// encoders' gear ratio is the true motors' (the estimator's with an ideal actuator).
+    pub fn for_scenario(sc: &Scenario) -> Option<Self> {
+        match sc.sensors {
+            Sensors::Ideal => None,
+            Sensors::Modelled {
+                encoder_counts_per_rev,
+                gyro_bias_rad_s,
+                gyro_noise_rad_s,
+                accel_noise_mps2,
+                imu_height_m,
+                battery_noise_v,
+                accel_pitch_offset_rad,
+                ..
+            } => Some(Self {
+                counts_per_rev: encoder_counts_per_rev,
+                gear_ratio: DcMotorModel::for_scenario(sc)
+                    .map_or(sc.estimator.gear_ratio, |m| m.motor.gear_ratio),
+                gyro_bias_rad_s,
+                gyro_noise_rad_s,
+                accel_noise_mps2,
+                imu_height_m,
+                battery_noise_v,
+                wheel_radius_m: sc.plant.params.wheel_radius_m,
+                slope_rad: sc.plant.slope_rad,
+                gravity_mps2: sc.plant.params.gravity_mps2,
+                encoder_reversed: sc.plant.encoder_reversed,
+                accel_pitch_offset_rad,
+            }),
+        }
+    }
+
     /// Encoder counts for a motor-side wheel angle relative to the body [rad].
     pub fn counts(&self, motor_side_wheel_angle_rad: f64) -> i32 {
         let turns = motor_side_wheel_angle_rad * self.gear_ratio / (2.0 * core::f64::consts::PI);

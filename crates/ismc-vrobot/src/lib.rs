@@ -224,13 +224,13 @@ impl VirtualRobot {
     /// model, estimator and drive mapping for the firmware's fallback loop.
     pub fn new(sc: &Scenario, opts: VirtualRobotOptions) -> Result<Self, VirtualRobotError> {
         sc.validate().map_err(VirtualRobotError::Scenario)?;
-        let motors = sc.motor_model().ok_or_else(|| {
+        let motors = ismc_sim::actuator::DcMotorModel::for_scenario(sc).ok_or_else(|| {
             VirtualRobotError::Scenario(ScenarioError {
                 key: "actuator".into(),
                 message: "the virtual robot drives DC motors: use actuator = \"dc_motor\"".into(),
             })
         })?;
-        let sensors = sc.sensor_model().ok_or_else(|| {
+        let sensors = ismc_sim::sensors::SensorModel::for_scenario(sc).ok_or_else(|| {
             VirtualRobotError::Scenario(ScenarioError {
                 key: "sensors".into(),
                 message: "the virtual robot has real sensors: use sensors = \"modelled\"".into(),
