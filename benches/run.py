@@ -154,15 +154,12 @@ def run_rust(scenario_json: str, quick: bool, jobs: int | None) -> dict:
 # ------------------------------------------------------------------------------------
 # Python-side figures
 
-# ismc_core::ControllerConfig::default(): the configuration the Rust step bench uses
-ISMC_DEFAULT = {
-    "mode": "ismc",
-    "gains": [-7.0711, -9.6708, -27.0228, -2.8418],
-    "s": [0.0, 0.0, 0.0, 1.0],
-    "rho": {"rho0": 0.4, "rho_x2": 0.0, "rho_x4": 0.2},
-    "switching": "sign",
-    "eps": 0.01,
-}
+def ismc_default() -> dict:
+    """``ismc_core::ControllerConfig::default()``, read from the core: the configuration the
+    Rust step bench uses."""
+    from twmr import defaults
+
+    return defaults.section("controller")
 
 
 def _states(n: int) -> list[tuple[float, float, float, float]]:
@@ -174,7 +171,7 @@ def bench_steps(quick: bool) -> dict:
     from twmr import _core, design, reference
 
     model = design.RobotModel()
-    c = ISMC_DEFAULT
+    c = ismc_default()
     ref = reference.ReferenceController.from_model(
         model,
         0.001,

@@ -282,6 +282,7 @@ def test_torque_to_duty_binding_inverts_the_motor_model() -> None:
             "gear_efficiency": 1.0,
         },
         "duty_max": 0.95,
+        "deadband_duty": 0.0,
         "pwm_resolution_counts": 1000,
     }
     out = _core.torque_to_duty(json.dumps(drive), 1.0, 0.0, (2.0, 2.0), 11.1)

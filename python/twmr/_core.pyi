@@ -17,6 +17,7 @@ __all__ = [
     "simulate",
     "simulate_batch",
     "normalize_scenario",
+    "core_defaults",
     "linearize",
     "discretize",
     "torque_to_duty",
@@ -159,6 +160,10 @@ def simulate_batch(scenario_jsons: list[str]) -> dict[str, npt.NDArray[Any]]:
 
 def normalize_scenario(scenario_json: str) -> str:
     """Validate a scenario and return it with every default filled in."""
+
+def core_defaults() -> str:
+    """The core's defaults as JSON: ``model``, ``controller``, ``drive``, ``estimator``,
+    ``safety`` and ``reference``, each the ``Default`` of its ``ismc-core`` type."""
 
 def linearize(model_json: str) -> tuple[list[list[float]], list[float]]:
     """``(A0, g0)`` of the core's linearisation at the upright."""

@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from . import design, robotfile
+from . import defaults, design, robotfile
 from .errors import SourcedValueError
 
 PACKAGE_DIR = Path(__file__).resolve().parent
@@ -424,7 +424,8 @@ def _controller(
 ) -> tuple[dict[str, Any], dict[str, Any]]:
     _check_keys(c, CONTROLLER_KEYS, source, "controller")
     info: dict[str, Any] = {}
-    mode = c.get("mode", "ismc")
+    core = defaults.section("controller")
+    mode = c.get("mode", core["mode"])
     if mode not in ("lqr", "ismc"):
         raise ScenarioError(source, "controller.mode", f'must be "lqr" or "ismc", got {mode!r}')
     if "gains" in c and ("q" in c or "r" in c):
@@ -445,8 +446,8 @@ def _controller(
     poles = design.closed_loop_poles(model, gains)
     info["poles"] = [complex(p) for p in poles]
     info["hurwitz"] = bool(all(p.real < 0 for p in poles))
-    s = _vec4(c.get("s", [0.0, 0.0, 0.0, 1.0]), source, "controller.s")
-    switching = c.get("switching", "sign")
+    s = _vec4(c.get("s", core["s"]), source, "controller.s")
+    switching = c.get("switching", core["switching"])
     if switching not in SWITCHING:
         allowed = ", ".join(f'"{v}"' for v in SWITCHING)
         raise ScenarioError(
@@ -457,10 +458,12 @@ def _controller(
         raise ScenarioError(source, "controller.super_twisting", "must be a table")
     _check_keys(st_in, {"lambda", "alpha"}, source, "controller.super_twisting")
     st = {
-        "lambda": _number(st_in.get("lambda", 1.5), source, "controller.super_twisting.lambda"),
-        "alpha": _number(st_in.get("alpha", 20.0), source, "controller.super_twisting.alpha"),
+        k: _number(
+            st_in.get(k, core["super_twisting"][k]), source, f"controller.super_twisting.{k}"
+        )
+        for k in ("lambda", "alpha")
     }
-    eps = _number(c.get("eps", 0.01), source, "controller.eps")
+    eps = _number(c.get("eps", core["eps"]), source, "controller.eps")
     if "rho" in c and "rho_bound" in c:
         raise ScenarioError(source, "controller", "give either rho or rho_bound, not both")
     if "rho_bound" in c:
@@ -585,19 +588,22 @@ def resolve(raw: dict[str, Any], source: str) -> Scenario:
         raise ScenarioError(
             source, "sensors", f'must be "ideal" or "modelled", got {sensors_kind!r}'
         )
+    core_drive = defaults.section("drive")
     drive = {
         "motor": _motor(robot),
         "duty_max": float(drv["duty_max"]),
         "deadband_duty": float(drv["deadband_duty"]),
         "pwm_resolution_counts": int(drv["pwm_resolution_counts"]),
-        "battery_compensation": True,
+        "battery_compensation": core_drive["battery_compensation"],
         "nominal_battery_v": float(robot["battery"]["voltage_v"]),
-        "back_emf_compensation": True,
+        "back_emf_compensation": core_drive["back_emf_compensation"],
         "motor_sign": [float(robot["motor"]["sign_left"]), float(robot["motor"]["sign_right"])],
     }
     d_over = _table(raw, "drive", source)
     _check_keys(d_over, set(drive), source, "drive")
     drive.update(d_over)
+    # the filter settings are the core's defaults (their one home); the rest is the robot's
+    core_est = defaults.section("estimator")
     estimator = {
         "wheel_radius_m": model.wheel_radius_m,
         "gear_ratio": float(robot["motor"]["gear_ratio"]),
@@ -606,12 +612,12 @@ def resolve(raw: dict[str, Any], source: str) -> Scenario:
             float(robot["encoder"]["sign_left"]),
             float(robot["encoder"]["sign_right"]),
         ],
-        "gyro_sign": 1.0,
+        "gyro_sign": core_est["gyro_sign"],
         # the start value; the start-up calibration replaces it
         "gyro_bias_rad_s": float(imu["gyro_bias_rad_s"]),
-        "complementary_tau_s": 0.5,
-        "speed_cutoff_hz": 10.0,
-        "accel_cutoff_hz": 5.0,
+        "complementary_tau_s": core_est["complementary_tau_s"],
+        "speed_cutoff_hz": core_est["speed_cutoff_hz"],
+        "accel_cutoff_hz": core_est["accel_cutoff_hz"],
         "accel_pitch_offset_rad": float(imu["accel_pitch_offset_rad"]),
     }
     e_over = _table(raw, "estimator", source)

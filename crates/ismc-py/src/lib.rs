@@ -57,12 +57,9 @@ impl Controller {
     fn new(config_json: &str, model_json: &str, period_s: f64) -> PyResult<Self> {
         let cfg: ControllerConfig = parse("controller", config_json)?;
         let model: PhysicalParams = parse("model", model_json)?;
-        model.validate().map_err(|e| {
-            to_py(ScenarioError {
-                key: format!("model.{}", e.field),
-                message: "must be a finite number > 0".into(),
-            })
-        })?;
+        model
+            .validate()
+            .map_err(|e| to_py(ismc_sim::config::map_field("model", &e)))?;
         let inner = ismc_core::Controller::new(cfg, &model.linearize(), period_s)
             .map_err(|e| to_py(ismc_sim::config::map_core("controller", e)))?;
         Ok(Self { inner })
@@ -354,6 +351,22 @@ fn simulate_batch<'py>(
 }
 
 /// Validate a scenario and return it normalised (all defaults filled in) as JSON.
+/// The core's defaults, as JSON: `{"model", "controller", "drive", "estimator", "safety",
+/// "reference"}`, each the `Default` of its `ismc-core` type. They are the one home of these
+/// values; Python reads them from here.
+#[pyfunction]
+fn core_defaults() -> String {
+    serde_json::json!({
+        "model": PhysicalParams::default(),
+        "controller": ControllerConfig::default(),
+        "drive": ismc_core::DriveConfig::default(),
+        "estimator": ismc_core::EstimatorConfig::default(),
+        "safety": ismc_core::SafetyConfig::default(),
+        "reference": ismc_core::ReferenceConfig::default(),
+    })
+    .to_string()
+}
+
 #[pyfunction]
 fn normalize_scenario(scenario_json: &str) -> PyResult<String> {
     Ok(scenario(scenario_json)?.to_json())
@@ -410,6 +423,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(simulate, m)?)?;
     m.add_function(wrap_pyfunction!(simulate_batch, m)?)?;
     m.add_function(wrap_pyfunction!(normalize_scenario, m)?)?;
+    m.add_function(wrap_pyfunction!(core_defaults, m)?)?;
     m.add_function(wrap_pyfunction!(linearize, m)?)?;
     m.add_function(wrap_pyfunction!(discretize, m)?)?;
     m.add_function(wrap_pyfunction!(torque_to_duty, m)?)?;

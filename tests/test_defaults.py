@@ -1,0 +1,97 @@
+"""One home for every default: the default robot file, the Rust core's defaults and the
+Python view of them agree exactly.
+
+The core (``ismc-core``'s ``Default`` of each config type, read through
+``_core.core_defaults``) is the home of the defaults; ``robots/reference.toml`` states the same
+robot for users, and Python reads the core instead of declaring the values again. A value
+changed in one place and not in the others fails here.
+"""
+
+from __future__ import annotations
+
+import json
+import tomllib
+from typing import Any
+
+import pytest
+
+from twmr import _core, defaults, design, scenario
+
+ROBOT_FILE = scenario.ROBOT_DIR / "reference.toml"
+
+
+def _robot() -> dict[str, Any]:
+    with ROBOT_FILE.open("rb") as fh:
+        return tomllib.load(fh)
+
+
+CORE = json.loads(_core.core_defaults())
+
+# (robot-file table, key) -> (core section, path inside it)
+ROBOT_TO_CORE = {
+    ("motor", "resistance_ohm"): ("drive", ("motor", "resistance_ohm")),
+    ("motor", "torque_constant_nm_per_a"): ("drive", ("motor", "torque_constant_nm_per_a")),
+    ("motor", "back_emf_v_s_per_rad"): ("drive", ("motor", "back_emf_v_s_per_rad")),
+    ("motor", "gear_ratio"): ("drive", ("motor", "gear_ratio")),
+    ("motor", "gear_efficiency"): ("drive", ("motor", "gear_efficiency")),
+    ("motor", "sign_left"): ("drive", ("motor_sign", 0)),
+    ("motor", "sign_right"): ("drive", ("motor_sign", 1)),
+    ("encoder", "counts_per_rev"): ("estimator", ("encoder_counts_per_rev",)),
+    ("encoder", "sign_left"): ("estimator", ("encoder_sign", 0)),
+    ("encoder", "sign_right"): ("estimator", ("encoder_sign", 1)),
+    ("imu", "accel_pitch_offset_rad"): ("estimator", ("accel_pitch_offset_rad",)),
+    ("battery", "voltage_v"): ("drive", ("nominal_battery_v",)),
+    ("driver", "deadband_duty"): ("drive", ("deadband_duty",)),
+    ("driver", "pwm_resolution_counts"): ("drive", ("pwm_resolution_counts",)),
+    ("driver", "duty_max"): ("drive", ("duty_max",)),
+}
+
+
+def _at(d: Any, path: tuple[Any, ...]) -> Any:
+    for k in path:
+        d = d[k]
+    return d
+
+
+@pytest.mark.parametrize(("table", "key"), sorted(ROBOT_TO_CORE))
+def test_the_default_robot_file_states_the_core_defaults(table: str, key: str) -> None:
+    section, path = ROBOT_TO_CORE[(table, key)]
+    assert _robot()[table][key] == _at(CORE[section], path), f"{table}.{key}"
+
+
+def test_the_motor_gear_is_the_encoder_gear_and_the_wheel_is_the_model_wheel() -> None:
+    assert CORE["estimator"]["gear_ratio"] == CORE["drive"]["motor"]["gear_ratio"]
+    assert CORE["estimator"]["wheel_radius_m"] == CORE["model"]["wheel_radius_m"]
+
+
+def test_python_design_model_defaults_are_the_core_model() -> None:
+    m = design.RobotModel()
+    assert {f: getattr(m, f) for f in m.field_names()} == CORE["model"]
+
+
+def test_the_paper_gains_are_the_core_default_gains() -> None:
+    # the paper's printed k (paper-model section 6) is the core's default ControllerConfig
+    assert CORE["controller"]["gains"] == [-7.0711, -9.6708, -27.0228, -2.8418]
+    # and the LQR design of the default model with the paper's weights gives it
+    k = design.lqr(design.RobotModel(), q=[50, 0.1, 500, 1], r=1.0).gains
+    assert list(k) == pytest.approx(CORE["controller"]["gains"], abs=5e-5)
+
+
+def test_a_scenario_on_the_default_robot_resolves_to_the_core_defaults() -> None:
+    # the Python view: a scenario that names nothing but the controller's gains
+    sc = scenario.resolve({"controller": {"gains": CORE["controller"]["gains"]}}, "t.toml")
+    cfg = sc.config
+    assert cfg["drive"] == CORE["drive"]
+    assert cfg["estimator"] == {**CORE["estimator"], "gyro_bias_rad_s": _robot()["imu"]["gyro_bias_rad_s"]}
+    assert cfg["safety"] == CORE["safety"]
+    assert cfg["model"] == CORE["model"]
+    for k in ("mode", "s", "switching", "eps", "super_twisting"):
+        assert cfg["controller"][k] == CORE["controller"][k], k
+
+
+def test_defaults_sections_are_copies_and_unknown_sections_are_named() -> None:
+    a = defaults.section("estimator")
+    a["speed_cutoff_hz"] = -1.0
+    assert defaults.section("estimator")["speed_cutoff_hz"] == CORE["estimator"]["speed_cutoff_hz"]
+    with pytest.raises(KeyError, match="allowed: model, controller"):
+        defaults.section("nope")
