@@ -31,9 +31,11 @@ pub struct EstimatorConfig {
     /// one encoder count a tick is `2 pi r / (N counts) * rate` = 0.26 m/s of raw speed on the
     /// default robot (1920 counts a wheel turn, r = 0.08 m) at 1 kHz, and a first-order filter
     /// passes noise power in proportion to its cut-off, so 10 Hz carries `sqrt(3)` less
-    /// quantisation noise into the `k2 xdot` term than 30 Hz. Its lag at the LQR loop's
-    /// crossover (about 1 Hz) is under 6 degrees. The paper's scenarios are reproduced with it,
-    /// and the MCU's balance failsafe balances with it (`firmware-bridge/tests/sil_balance.rs`).
+    /// quantisation noise into the `k2 xdot` term than 30 Hz. It lags the speed by
+    /// `atan(f / 10 Hz)`: under 1 degree at the default LQR's slow closed-loop pair (0.8 rad/s,
+    /// the travel mode the speed feedback damps). Every validated figure (the paper's scenarios,
+    /// the field host) was measured with it, and the MCU's balance failsafe balances with it
+    /// (`firmware-bridge/tests/sil_balance.rs`).
     pub speed_cutoff_hz: f64,
     /// Cut-off of the first-order low-pass on the accelerometer vector, applied before the
     /// pitch is computed from it [Hz]; 0 turns it off. Filtering the vector (not the angle)
