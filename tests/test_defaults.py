@@ -14,7 +14,6 @@ import tomllib
 from typing import Any
 
 import pytest
-
 from twmr import _core, defaults, design, scenario
 
 ROBOT_FILE = scenario.ROBOT_DIR / "reference.toml"
@@ -82,7 +81,10 @@ def test_a_scenario_on_the_default_robot_resolves_to_the_core_defaults() -> None
     sc = scenario.resolve({"controller": {"gains": CORE["controller"]["gains"]}}, "t.toml")
     cfg = sc.config
     assert cfg["drive"] == CORE["drive"]
-    assert cfg["estimator"] == {**CORE["estimator"], "gyro_bias_rad_s": _robot()["imu"]["gyro_bias_rad_s"]}
+    assert cfg["estimator"] == {
+        **CORE["estimator"],
+        "gyro_bias_rad_s": _robot()["imu"]["gyro_bias_rad_s"],
+    }
     assert cfg["safety"] == CORE["safety"]
     assert cfg["model"] == CORE["model"]
     for k in ("mode", "s", "switching", "eps", "super_twisting"):
@@ -95,3 +97,38 @@ def test_defaults_sections_are_copies_and_unknown_sections_are_named() -> None:
     assert defaults.section("estimator")["speed_cutoff_hz"] == CORE["estimator"]["speed_cutoff_hz"]
     with pytest.raises(KeyError, match="allowed: model, controller"):
         defaults.section("nope")
+
+
+def test_twmr_run_flags_default_to_the_rust_host_options() -> None:
+    from twmr import cli
+
+    run = next(
+        a.choices["run"]
+        for a in cli.build_parser()._actions
+        if getattr(a, "choices", None) and "run" in a.choices
+    )
+    got = {a.dest: a.default for a in run._actions}
+    host = defaults.host_options()
+    assert got["arm_limit_rad"] == host["arm_limit_rad"]
+    assert got["link_timeout_ticks"] == host["link_timeout_ticks"]
+    assert got["lockstep_resend_ms"] == pytest.approx(host["lockstep_resend_s"] * 1e3, rel=1e-15)
+
+
+def test_exit_statuses_are_the_rust_hosts() -> None:
+    from twmr import host
+
+    # the documented contract (README, `twmr run --help`): 0 end, 1 fault, 3 link, 4 refused,
+    # 130 interrupted
+    assert (host.EXIT_OK, host.EXIT_FAULT, host.EXIT_LINK, host.EXIT_REFUSED) == (0, 1, 3, 4)
+    assert host.EXIT_INTERRUPTED == 130 == host.EXIT_STATUS["sigterm"]
+    assert set(host.EXIT_STATUS) == {
+        "end",
+        "sigint",
+        "sigterm",
+        "exception",
+        "link_lost",
+        "failsafe",
+        "fault",
+        "host_fault",
+        "refused",
+    }

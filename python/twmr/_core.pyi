@@ -18,6 +18,8 @@ __all__ = [
     "simulate_batch",
     "normalize_scenario",
     "core_defaults",
+    "host_option_defaults",
+    "EXIT_STATUS",
     "linearize",
     "discretize",
     "torque_to_duty",
@@ -160,6 +162,13 @@ def simulate_batch(scenario_jsons: list[str]) -> dict[str, npt.NDArray[Any]]:
 
 def normalize_scenario(scenario_json: str) -> str:
     """Validate a scenario and return it with every default filled in."""
+
+def host_option_defaults() -> str:
+    """``ismc_host::HostOptions::default()`` as JSON (the field host's defaults, SI units)."""
+
+EXIT_STATUS: dict[str, int]
+"""The process exit status of each stop reason (``end`` 0, ``link_lost`` 3, ``sigint`` 130,
+...)."""
 
 def core_defaults() -> str:
     """The core's defaults as JSON: ``model``, ``controller``, ``drive``, ``estimator``,

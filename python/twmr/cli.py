@@ -1017,7 +1017,9 @@ def _add_link_args(p: argparse.ArgumentParser) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from . import __version__
+    from . import __version__, defaults
+
+    host_defaults = defaults.host_options()
 
     p = argparse.ArgumentParser(
         prog="twmr", description="ISMC/LQR controller host for two-wheeled balancing robots"
@@ -1112,12 +1114,15 @@ def build_parser() -> argparse.ArgumentParser:
         help="clear faults the MCU latched in an earlier run (after checking the robot)",
     )
     r.add_argument(
-        "--arm-limit-rad", type=float, default=0.35, help="largest start lean that arms [rad]"
+        "--arm-limit-rad",
+        type=float,
+        default=host_defaults["arm_limit_rad"],
+        help="largest start lean that arms [rad] (default %(default)s)",
     )
     r.add_argument(
         "--link-timeout-ticks",
         type=int,
-        default=3,
+        default=host_defaults["link_timeout_ticks"],
         help="tick periods of silence after which the link counts as lost",
     )
     r.add_argument("--log", metavar="OUT.mcap", help="the run log (default runs/NAME-TIME.mcap)")
@@ -1132,7 +1137,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument(
         "--lockstep-resend-ms",
         type=float,
-        default=20.0,
+        default=host_defaults["lockstep_resend_s"] * 1e3,
         help="lock-step robots: resend the last command after this silence [ms]",
     )
     r.add_argument(

@@ -8,6 +8,9 @@ Python side does not declare them again; it reads them here::
     >>> defaults.section("estimator")["speed_cutoff_hz"]
     10.0
 
+The field host's options (``twmr run``) have their defaults in ``ismc-host``; read them with
+:func:`host_options`.
+
 The default robot's hardware numbers are in ``twmr/robots/default.toml`` too; a test holds the
 file and these defaults equal.
 """
@@ -30,6 +33,7 @@ SECTIONS: Final[tuple[str, ...]] = (
 )
 
 _CORE: Final[dict[str, Any]] = json.loads(_core.core_defaults())
+_HOST: Final[dict[str, Any]] = json.loads(_core.host_option_defaults())
 
 
 def section(name: str) -> dict[str, Any]:
@@ -53,3 +57,9 @@ def section(name: str) -> dict[str, Any]:
     if name not in _CORE:
         raise KeyError(f"unknown defaults section {name!r}; allowed: {', '.join(SECTIONS)}")
     return copy.deepcopy(_CORE[name])
+
+
+def host_options() -> dict[str, Any]:
+    """A fresh copy of the field host's defaults, ``ismc_host::HostOptions::default()`` (SI
+    units: ``arm_limit_rad``, ``link_timeout_ticks``, ``lockstep_resend_s``, ...)."""
+    return copy.deepcopy(_HOST)

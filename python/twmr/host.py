@@ -29,7 +29,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import FrameType
-from typing import Any, Protocol
+from typing import Any, Final, Protocol
 
 from . import _core
 from .link import LinkError
@@ -42,13 +42,16 @@ NOTE_DONE = 1 << 2
 
 LEVEL_NAMES = {1: "debug", 2: "info", 3: "warning", 4: "error", 5: "fatal"}
 
-#: Exit statuses.
-EXIT_OK = 0
-EXIT_FAULT = 1
+#: The exit status of each stop reason, from the Rust host (``StopReason::exit_status``).
+EXIT_STATUS: Final[dict[str, int]] = dict(_core.EXIT_STATUS)
+#: Exit statuses: the host's (named after a stop reason), and 2 for bad input, which the
+#: command line refuses before any session exists.
+EXIT_OK = EXIT_STATUS["end"]
+EXIT_FAULT = EXIT_STATUS["fault"]
 EXIT_BAD_INPUT = 2
-EXIT_LINK = 3
-EXIT_REFUSED = 4
-EXIT_INTERRUPTED = 130
+EXIT_LINK = EXIT_STATUS["link_lost"]
+EXIT_REFUSED = EXIT_STATUS["refused"]
+EXIT_INTERRUPTED = EXIT_STATUS["sigint"]
 
 
 class StopRequested(Exception):

@@ -26,13 +26,13 @@ use ismc_proto::{
     Message, ParamId, ParamStatus, Sensor, MAX_FRAME_LEN, PROTOCOL_VERSION, SCHEMA_HASH,
 };
 use ismc_sim::Scenario;
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 use serde_json::{json, Value};
 
 pub use runlog::{ControlRow, LinkStats, LogError, RunLog, SensorRow, TimingRow};
 
 /// Host options beyond the scenario (SI units).
-#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct HostOptions {
     /// Largest start lean at which the host arms [rad].
@@ -204,6 +204,19 @@ pub enum StopReason {
 }
 
 impl StopReason {
+    /// Every reason.
+    pub const ALL: [StopReason; 9] = [
+        StopReason::End,
+        StopReason::Sigint,
+        StopReason::Sigterm,
+        StopReason::Exception,
+        StopReason::LinkLost,
+        StopReason::Failsafe,
+        StopReason::Fault,
+        StopReason::HostFault,
+        StopReason::Refused,
+    ];
+
     /// The reason's name in the log.
     pub fn name(self) -> &'static str {
         match self {

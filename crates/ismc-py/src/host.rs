@@ -383,9 +383,21 @@ fn log_channel_schemas() -> Vec<(&'static str, &'static str, String)> {
     ismc_host::runlog::channel_schemas()
 }
 
+/// `HostOptions::default()` as JSON: the one home of the field host's defaults.
+#[pyfunction]
+fn host_option_defaults() -> String {
+    serde_json::to_string(&HostOptions::default()).unwrap_or_default()
+}
+
 /// Add the host classes to the module.
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<HostSession>()?;
     m.add_function(wrap_pyfunction!(log_channel_schemas, m)?)?;
+    m.add_function(wrap_pyfunction!(host_option_defaults, m)?)?;
+    let exit: BTreeMap<&str, i32> = StopReason::ALL
+        .iter()
+        .map(|r| (r.name(), r.exit_status()))
+        .collect();
+    m.add("EXIT_STATUS", exit)?;
     Ok(())
 }
