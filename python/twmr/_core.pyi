@@ -20,6 +20,7 @@ __all__ = [
     "core_defaults",
     "host_option_defaults",
     "EXIT_STATUS",
+    "CORE_FAULT_BITS",
     "linearize",
     "discretize",
     "torque_to_duty",
@@ -165,6 +166,9 @@ def normalize_scenario(scenario_json: str) -> str:
 
 def host_option_defaults() -> str:
     """``ismc_host::HostOptions::default()`` as JSON (the field host's defaults, SI units)."""
+
+CORE_FAULT_BITS: dict[int, tuple[str, str]]
+"""The core safety monitor's fault bits: ``{bit index: (name, sentence)}``."""
 
 EXIT_STATUS: dict[str, int]
 """The process exit status of each stop reason (``end`` 0, ``link_lost`` 3, ``sigint`` 130,

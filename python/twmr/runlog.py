@@ -71,7 +71,7 @@ from typing import Any
 
 import numpy as np
 
-from . import protocol
+from . import _core, protocol
 from ._files import atomic_output
 
 __all__ = [
@@ -119,7 +119,7 @@ STATUS_BITS = {mask.bit_length() - 1: name for name, mask in protocol.STATUS.ite
 #: FaultCode, from the protocol crate: code -> name; ``Sensor.faults`` bit is ``code - 1``.
 FAULT_CODES = {code: name for code, (name, _sentence) in protocol.FAULTS.items()}
 #: Host safety bits (``ismc_core::safety::fault``): bit -> name.
-HOST_FAULT_BITS = {0: "NON_FINITE", 1: "TILT", 2: "SATURATION"}
+HOST_FAULT_BITS = {bit: name for bit, (name, _sentence) in _core.CORE_FAULT_BITS.items()}
 #: foxglove.Log levels.
 LEVELS = {0: "unknown", 1: "debug", 2: "info", 3: "warning", 4: "error", 5: "fatal"}
 #: The stop reason of a log without a ``twmr.stop`` record.

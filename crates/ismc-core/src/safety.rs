@@ -12,6 +12,12 @@ pub mod fault {
     pub const SATURATION: u16 = 1 << 2;
     /// All bits defined by the core.
     pub const ALL: u16 = NON_FINITE | TILT | SATURATION;
+    /// Each bit with its name (as the run log and `twmr log info` print it).
+    pub const NAMES: [(&str, u16); 3] = [
+        ("NON_FINITE", NON_FINITE),
+        ("TILT", TILT),
+        ("SATURATION", SATURATION),
+    ];
 }
 
 /// A human sentence for each fault bit.

@@ -424,6 +424,18 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(simulate_batch, m)?)?;
     m.add_function(wrap_pyfunction!(normalize_scenario, m)?)?;
     m.add_function(wrap_pyfunction!(core_defaults, m)?)?;
+    // the core safety monitor's fault bits: {bit index: (name, sentence)}
+    let core_faults: std::collections::BTreeMap<u32, (&str, &str)> =
+        ismc_core::safety::fault::NAMES
+            .into_iter()
+            .map(|(name, bit)| {
+                (
+                    bit.trailing_zeros(),
+                    (name, ismc_core::safety::describe(bit)),
+                )
+            })
+            .collect();
+    m.add("CORE_FAULT_BITS", core_faults)?;
     m.add_function(wrap_pyfunction!(linearize, m)?)?;
     m.add_function(wrap_pyfunction!(discretize, m)?)?;
     m.add_function(wrap_pyfunction!(torque_to_duty, m)?)?;
