@@ -154,6 +154,7 @@ def run_rust(scenario_json: str, quick: bool, jobs: int | None) -> dict:
 # ------------------------------------------------------------------------------------
 # Python-side figures
 
+
 def ismc_default() -> dict:
     """``ismc_core::ControllerConfig::default()``, read from the core: the configuration the
     Rust step bench uses."""

@@ -69,7 +69,7 @@ def test_python_design_model_defaults_are_the_core_model() -> None:
 
 
 def test_the_paper_gains_are_the_core_default_gains() -> None:
-    # the paper's printed k (paper-model section 6) is the core's default ControllerConfig
+    # the paper's printed k (docs/MODEL.md section 6) is the core's default ControllerConfig
     assert CORE["controller"]["gains"] == [-7.0711, -9.6708, -27.0228, -2.8418]
     # and the LQR design of the default model with the paper's weights gives it
     k = design.lqr(design.RobotModel(), q=[50, 0.1, 500, 1], r=1.0).gains

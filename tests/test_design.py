@@ -1,6 +1,6 @@
 """Tests for twmr.design against independent oracles.
 
-Oracles: the numbers printed in the paper / spec (shared/reference/paper-model.md),
+Oracles: the numbers printed in the paper / spec (docs/MODEL.md),
 python-control, scipy.signal, a Taylor series, closed forms computed by hand here
 from the printed numbers, and a numerical Jacobian of the reference plant.
 """

@@ -1,4 +1,4 @@
-"""The paper's scenarios (paper-model.md section 9), checked against the paper's printed numbers
+"""The paper's scenarios (docs/MODEL.md section 9), checked against the paper's printed numbers
 and the closed forms of section 7. Each test names the acceptance item it covers."""
 
 from __future__ import annotations

@@ -396,7 +396,7 @@ def test_s4_prints_the_travel_lean_the_closed_form_predicts(
     text = "\n".join(out)
     lean = float(re.search(r"travel lean (\S+) rad", text).group(1))  # type: ignore[union-attr]
     lag = float(re.search(r"travel lag (\S+) m", text).group(1))  # type: ignore[union-attr]
-    # paper-model section 7: theta_r = asin(r f_r / (m_p g l)), f_r = cg_v v + cg_c, with the
+    # docs/MODEL.md section 7: theta_r = asin(r f_r / (m_p g l)), f_r = cg_v v + cg_c, with the
     # paper's r = 0.08 m, m_p = 1.6 kg, l = 0.13 m, g = 9.81 and S4's 0.1 m/s, 0.5 N s/m, 1 N
     closed = math.asin(0.08 * (0.5 * 0.1 + 1.0) / (1.6 * 9.81 * 0.13))
     # the README gives the lean as 0.041 rad: three decimals

@@ -1,6 +1,6 @@
 """Offline design for the two-wheeled robot: model, linearisation, LQR, ISMC gains.
 
-Everything here follows ``shared/reference/paper-model.md`` (the spec) and
+Everything here follows ``docs/MODEL.md`` (the spec) and
 ``docs/ALGORITHMS.md`` sections 1-2. All quantities are SI: metres, seconds,
 kilograms, radians, newtons, newton-metres.
 

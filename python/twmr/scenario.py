@@ -701,7 +701,7 @@ def _validated(config: dict[str, Any], source: str, core: Any) -> dict[str, Any]
 def measure_equilibrium_lean(config: Mapping[str, Any], tail_fraction: float = 0.2) -> float:
     """Run a resolved configuration and return the mean lean over its last part [rad].
 
-    This is the "measured equilibrium lean" theta_e of paper-model section 7, taken from the
+    This is the "measured equilibrium lean" theta_e of docs/MODEL.md section 7, taken from the
     simulated run rather than the robot.
     """
     from . import _core

@@ -1,5 +1,5 @@
 //! The balance law: LQR nominal control plus the integral sliding-mode
-//! (ISMC) switching term (paper-model sections 5-6, `docs/ALGORITHMS.md`
+//! (ISMC) switching term (docs/MODEL.md sections 5-6, `docs/ALGORITHMS.md`
 //! section 3).
 
 use crate::linalg::{dot4, sgn};

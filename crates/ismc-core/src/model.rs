@@ -73,7 +73,7 @@ impl PhysicalParams {
         positive("gravity_mps2", self.gravity_mps2)
     }
 
-    /// Linearisation at the upright on flat ground (paper-model section 4).
+    /// Linearisation at the upright on flat ground (docs/MODEL.md section 4).
     pub fn linearize(&self) -> Linearization {
         let (a, b, c) = (self.a(), self.b(), self.c());
         let g = self.gravity_mps2;
@@ -91,7 +91,7 @@ impl PhysicalParams {
     }
 
     /// `A0[3][2] / g0[3] = -a b g r / (a r + b)` [N m / rad]: the torque per
-    /// radian of steady lean on the sliding surface (paper-model section 7).
+    /// radian of steady lean on the sliding surface (docs/MODEL.md section 7).
     pub fn a43_over_b4(&self) -> f64 {
         let (a, b) = (self.a(), self.b());
         let r = self.wheel_radius_m;

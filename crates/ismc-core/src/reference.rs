@@ -1,5 +1,5 @@
 //! Reference generation: the planned position/velocity profile and the lean
-//! feedforward `theta_r`, `gamma_c` (paper-model sections 7-8).
+//! feedforward `theta_r`, `gamma_c` (docs/MODEL.md sections 7-8).
 
 use crate::linalg::sgn;
 use crate::model::PhysicalParams;

@@ -8,7 +8,7 @@ use ismc_core::{
 };
 use serde::{Deserialize, Serialize};
 
-/// Friction of the true plant (paper-model section 2).
+/// Friction of the true plant (docs/MODEL.md section 2).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct Friction {
