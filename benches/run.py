@@ -4,8 +4,8 @@
     python benches/run.py [--quick] [--jobs N] [--no-rust] [--out-dir DIR]
 
 Builds and runs the Rust bench (``crates/ismc-bench``), then measures in this one
-Python process: the pure-Python reference step, the Python -> Rust ``Controller.step``
-call, the SIL real-time factor of ``_core.simulate``, of the pure-Python reference
+Python process: the pure-Python oracle step (``tests/oracle/sil_oracle.py``), the Python ->
+Rust ``Controller.step`` call, the SIL real-time factor of ``_core.simulate``, of the oracle's
 closed loop and of scipy ``solve_ivp`` stepped per tick, and the batch throughput of
 ``_core.simulate_batch`` against a numpy-vectorised batch of the same model.
 
@@ -38,10 +38,12 @@ from pathlib import Path
 
 import numpy as np
 
+ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+# the SIL oracle is test code, not part of the twmr package: tests/oracle/sil_oracle.py
+sys.path.insert(0, str(ROOT / "tests"))
 from _stats import stats  # noqa: E402
 
-ROOT = Path(__file__).resolve().parent.parent
 BENCH_CRATE = ROOT / "crates" / "ismc-bench"
 
 # ------------------------------------------------------------------------------------
@@ -171,11 +173,12 @@ def _states(n: int) -> list[tuple[float, float, float, float]]:
 
 
 def bench_steps(quick: bool) -> dict:
-    from twmr import _core, design, reference
+    from oracle import sil_oracle
+    from twmr import _core, design
 
     model = design.RobotModel()
     c = ISMC_DEFAULT
-    ref = reference.ReferenceController.from_model(
+    ref = sil_oracle.OracleController.from_model(
         model,
         0.001,
         c["gains"],
@@ -190,7 +193,7 @@ def bench_steps(quick: bool) -> dict:
     model_json = json.dumps({f: getattr(model, f) for f in model.field_names()})
     rust = _core.Controller(json.dumps(c), model_json, 0.001)
 
-    # agreement check (the reference is the oracle at 1e-12)
+    # agreement check (the oracle agrees with Rust to 1e-12)
     chk = _states(1000)
     zero = (0.0, 0.0, 0.0, 0.0)
     max_diff = 0.0
@@ -241,14 +244,15 @@ def bench_steps(quick: bool) -> dict:
 
 
 def _ref_objects(cfg: dict):
-    from twmr import reference
+    from oracle import sil_oracle
 
-    return reference.ReferenceController.from_config(cfg), reference.PlantParams.from_config(cfg)
+    return sil_oracle.OracleController.from_config(cfg), sil_oracle.PlantParams.from_config(cfg)
 
 
 def bench_sil(sc, quick: bool) -> dict:
+    from oracle import sil_oracle
     from scipy.integrate import solve_ivp
-    from twmr import _core, reference, sim
+    from twmr import _core, sim
 
     cfg = sc.config
     js = sc.to_json()
@@ -268,7 +272,7 @@ def bench_sil(sc, quick: bool) -> dict:
     n_e2e = 3 if quick else 10
     e2e_ns = timed(lambda: sim.run(sc.name.lower()), n_e2e)
 
-    # (ii) pure-Python reference closed loop (ideal sensors, ideal torque)
+    # (ii) pure-Python oracle closed loop (ideal sensors, ideal torque)
     ref_horizon = 0.5 if quick else 2.0
     n_ref_ticks = round(ref_horizon / period)
     n_ref = 3 if quick else 7
@@ -277,7 +281,7 @@ def bench_sil(sc, quick: bool) -> dict:
 
     def ref_run():
         ctrl.reset()
-        ref_out["r"] = reference.simulate_closed_loop(
+        ref_out["r"] = sil_oracle.simulate_closed_loop(
             ctrl, plant, x0, period, substeps, n_ref_ticks
         )
 
@@ -289,7 +293,7 @@ def bench_sil(sc, quick: bool) -> dict:
     ivp_horizon = 0.1 if quick else 0.5
     n_ivp_ticks = round(ivp_horizon / period)
     n_ivp = 2 if quick else 5
-    rhs = reference.rhs
+    rhs = sil_oracle.rhs
     ivp_out = {}
 
     def ivp_run():
@@ -328,7 +332,7 @@ def bench_sil(sc, quick: bool) -> dict:
 
 class NumpyBatch:
     """N robots of the same model as (4, N) arrays (rows x, xd, th, thd): the LQR+ISMC step
-    and classical RK4 of reference.rhs without the Coulomb (and push) terms, written to be
+    and classical RK4 of the oracle's rhs without the Coulomb (and push) terms, written to be
     as fast as numpy allows (zero coefficients dropped, one op per term, no BLAS calls so
     it stays on one core)."""
 
@@ -566,7 +570,7 @@ def build_rows(res: dict) -> list[dict]:
             " ns",
         )
     row(
-        "pure-Python reference step",
+        "pure-Python oracle step",
         st["python_ref_step_ns"]["median"],
         st["python_ref_step_ns"]["p99"],
         " ns",
@@ -574,7 +578,7 @@ def build_rows(res: dict) -> list[dict]:
     )
     if r_step:
         row(
-            "ratio: Python ref step / Rust step",
+            "ratio: Python oracle step / Rust step",
             st["python_ref_step_ns"]["median"] / r_step,
             None,
             "x",
@@ -633,7 +637,7 @@ def build_rows(res: dict) -> list[dict]:
         note="TOML + LQR design + run",
     )
     row(
-        "SIL RTF, pure-Python reference",
+        "SIL RTF, pure-Python oracle",
         sil["python_ref_rtf"]["median"],
         sil["python_ref_rtf"]["slow_tail_p99"],
         "x",
@@ -655,7 +659,7 @@ def build_rows(res: dict) -> list[dict]:
     best_rtf = r_rtf if r_rtf else c_rtf
     src = "Rust full trace" if r_rtf else "_core.simulate"
     row(
-        "ratio: Rust RTF / Python-ref RTF",
+        "ratio: Rust RTF / Python-oracle RTF",
         best_rtf / sil["python_ref_rtf"]["median"],
         None,
         "x",

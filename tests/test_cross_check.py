@@ -1,5 +1,5 @@
-"""The Rust core and plant against independent oracles: the pure-Python reference written from
-docs/ALGORITHMS.md, scipy, and closed forms."""
+"""The Rust core and plant against independent oracles: the pure-Python SIL oracle written from
+docs/ALGORITHMS.md (tests/oracle/sil_oracle.py), scipy, and closed forms."""
 
 from __future__ import annotations
 
@@ -12,7 +12,8 @@ import scipy.integrate
 import scipy.linalg
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from twmr import _core, design, reference, scenario
+from oracle import sil_oracle
+from twmr import _core, design, scenario
 
 
 def _model_json(model: design.RobotModel) -> str:
@@ -65,9 +66,7 @@ vec4 = st.tuples(finite, finite, finite, finite)
     period_s=st.sampled_from([0.001, 0.005, 0.01]),
     xs=st.lists(st.tuples(vec4, vec4, st.floats(-1, 1)), min_size=1, max_size=12),
 )
-def test_rust_step_equals_reference_step(
-    mode, switching, st_gains, eps, rho, s, gains, period_s, xs
-):
+def test_rust_step_equals_oracle_step(mode, switching, st_gains, eps, rho, s, gains, period_s, xs):
     """The ISMC step, over a random sequence of inputs, to 1e-12 (acceptance item)."""
     model = design.RobotModel()
     cfg = {
@@ -80,7 +79,7 @@ def test_rust_step_equals_reference_step(
         "super_twisting": {"lambda": st_gains[0], "alpha": st_gains[1]},
     }
     rust = _core.Controller(json.dumps(cfg), _model_json(model), period_s)
-    py = reference.ReferenceController.from_model(
+    py = sil_oracle.OracleController.from_model(
         model,
         period_s,
         gains,
@@ -106,9 +105,9 @@ def _closed_loop_pair(name: str, overrides: list[str], seconds: float):
     cfg = sc.config
     rust = _core.simulate(sc.to_json())
     n = len(rust["time"])
-    py = reference.simulate_closed_loop(
-        reference.ReferenceController.from_config(cfg),
-        reference.PlantParams.from_config(cfg),
+    py = sil_oracle.simulate_closed_loop(
+        sil_oracle.OracleController.from_config(cfg),
+        sil_oracle.PlantParams.from_config(cfg),
         cfg["plant"]["initial_state"],
         cfg["period_s"],
         cfg["substeps"],
@@ -135,8 +134,8 @@ def _closed_loop_pair(name: str, overrides: list[str], seconds: float):
         ),
     ],
 )
-def test_rust_plant_follows_reference_plant(name: str, overrides: list[str]) -> None:
-    """Coulomb terms off: the Rust SIL follows the pure-Python reference to 1e-9 over 10 s."""
+def test_rust_plant_follows_oracle_plant(name: str, overrides: list[str]) -> None:
+    """Coulomb terms off: the Rust SIL follows the pure-Python oracle to 1e-9 over 10 s."""
     rust, py = _closed_loop_pair(name, overrides, 10.0)
     states = np.array(py["states"])
     assert states.shape == rust["states"].shape
@@ -160,8 +159,8 @@ def test_rust_coulomb_plant_agrees_with_solve_ivp() -> None:
     sc = scenario.load("s2", ["duration_s=2.0"])
     cfg = sc.config
     rust = _core.simulate(sc.to_json())
-    ctrl = reference.ReferenceController.from_config(cfg)
-    p = reference.PlantParams.from_config(cfg)
+    ctrl = sil_oracle.OracleController.from_config(cfg)
+    p = sil_oracle.PlantParams.from_config(cfg)
     period = cfg["period_s"]
     y = list(cfg["plant"]["initial_state"])
     states = []
@@ -169,7 +168,7 @@ def test_rust_coulomb_plant_agrees_with_solve_ivp() -> None:
         states.append(y)
         u = ctrl.step(y, (0.0, 0.0, 0.0, 0.0), 0.0)[0]
         sol = scipy.integrate.solve_ivp(
-            lambda _t, s, u=u: reference.rhs(s, u, 0.0, p),
+            lambda _t, s, u=u: sil_oracle.rhs(s, u, 0.0, p),
             (k * period, (k + 1) * period),
             y,
             method="RK45",
@@ -189,8 +188,8 @@ def test_rust_coulomb_plant_agrees_with_solve_ivp() -> None:
     assert np.max(np.abs(states_a[tail, 1])) < 1e-6
 
 
-def test_rust_plant_single_step_matches_reference_rhs() -> None:
-    """One RK4 tick of the bound ``Plant`` against the reference ``rk4_tick``, with
+def test_rust_plant_single_step_matches_oracle_rhs() -> None:
+    """One RK4 tick of the bound ``Plant`` against the oracle's ``rk4_tick``, with
     friction and slope but no Coulomb terms."""
     plant_cfg = {
         "params": {k: getattr(design.RobotModel(), k) for k in design.RobotModel.field_names()},
@@ -199,7 +198,7 @@ def test_rust_plant_single_step_matches_reference_rhs() -> None:
         "initial_state": [0.1, -0.2, 0.15, 0.4],
     }
     p = _core.Plant(json.dumps(plant_cfg))
-    ref = reference.PlantParams.from_model(
+    ref = sil_oracle.PlantParams.from_model(
         design.RobotModel(),
         slope_rad=0.1,
         joint_viscous_nms_per_rad=0.2,
@@ -209,13 +208,13 @@ def test_rust_plant_single_step_matches_reference_rhs() -> None:
     for k in range(50):
         u = 0.3 * math.sin(0.1 * k)
         got = p.step(u, 0.002, 2)
-        y = reference.rk4_tick(y, u, 0.002, 2, ref)
+        y = sil_oracle.rk4_tick(y, u, 0.002, 2, ref)
         np.testing.assert_allclose(got, y, rtol=0, atol=1e-13)
 
 
-def test_rust_derivative_equals_reference_rhs_with_stick_slip() -> None:
+def test_rust_derivative_equals_oracle_rhs_with_stick_slip() -> None:
     """The bound plant's right-hand side, Karnopp friction included, at states inside and
-    outside the stick bands, against the reference ``rhs``."""
+    outside the stick bands, against the oracle's ``rhs``."""
     model = design.RobotModel()
     friction = {
         "joint_viscous_nms_per_rad": 0.2,
@@ -226,7 +225,7 @@ def test_rust_derivative_equals_reference_rhs_with_stick_slip() -> None:
         "stick_relax_s": 0.005,
     }
     params = {k: getattr(model, k) for k in model.field_names()}
-    ref = reference.PlantParams(**params, slope_rad=0.05, **friction)
+    ref = sil_oracle.PlantParams(**params, slope_rad=0.05, **friction)
     rng = np.random.default_rng(3)
     for _ in range(200):
         # a third of the velocities inside the stick band
@@ -238,7 +237,7 @@ def test_rust_derivative_equals_reference_rhs_with_stick_slip() -> None:
         u = float(rng.normal(0, 1.0))
         cfg = {"params": params, "slope_rad": 0.05, "friction": friction, "initial_state": state}
         got = _core.Plant(json.dumps(cfg)).derivative(u)
-        want = reference.rhs(state, u, 0.0, ref)
+        want = sil_oracle.rhs(state, u, 0.0, ref)
         np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)
 
 

@@ -2,7 +2,7 @@
 
 Oracles: the numbers printed in the paper / spec (shared/reference/paper-model.md),
 python-control, scipy.signal, a Taylor series, closed forms computed by hand here
-from the printed numbers, and a numerical Jacobian of the reference plant.
+from the printed numbers, and a numerical Jacobian of the SIL oracle's plant (tests/oracle).
 """
 
 from __future__ import annotations
@@ -13,9 +13,9 @@ import control
 import numpy as np
 import pytest
 import scipy.signal
+from oracle.sil_oracle import PlantParams, rhs
 from twmr import design
 from twmr.design import DesignError, RobotModel, UnstableGainsError
-from twmr.reference import PlantParams, rhs
 
 PAPER_Q_DIAGONAL = (50.0, 0.1, 500.0, 1.0)
 PAPER_R = 1.0
@@ -55,7 +55,7 @@ def test_linearization_matches_printed_numbers(model: RobotModel) -> None:
 
 
 def _numerical_jacobian(params: PlantParams, step: float = 1e-6) -> tuple[np.ndarray, np.ndarray]:
-    """Central-difference Jacobian of the reference rhs at the upright, u = 0."""
+    """Central-difference Jacobian of the oracle's rhs at the upright, u = 0."""
     upright = [0.0, 0.0, 0.0, 0.0]
     jac_state = np.zeros((4, 4))
     for j in range(4):

@@ -14,8 +14,6 @@ sim
     ``run(scenario) -> Trace``: a whole closed loop in Rust.
 plot
     Paper-style figures.
-reference
-    A pure-Python reference of the plant and the controller step, for cross-checks.
 protocol
     The wire protocol's facts (bits, parameters and their ranges, faults, frame lengths), read
     from the Rust protocol crate; parameter value encoding with the firmware's range checks.

@@ -1,4 +1,4 @@
-"""Tests for the pure-Python reference controller and plant (twmr.reference).
+"""Tests of the SIL oracle (tests/oracle/sil_oracle.py): the pure-Python controller and plant.
 
 Oracles: the formulas of docs/ALGORITHMS.md evaluated independently here (numpy),
 scipy's matrix exponential of the linear model, hand derivations from equations (1),
@@ -7,23 +7,30 @@ scipy's matrix exponential of the linear model, hand derivations from equations 
 
 from __future__ import annotations
 
+import ast
+import importlib.util
 import itertools
 import math
+import os
+import pkgutil
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
 import scipy.linalg
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from twmr import design
-from twmr.reference import (
+from oracle.sil_oracle import (
+    OracleController,
     PlantParams,
-    ReferenceController,
     coulomb_parts,
     rhs,
     rk4_tick,
     simulate_closed_loop,
 )
+from twmr import design
 
 PAPER_GAINS = (-7.0711, -9.6708, -27.0228, -2.8418)
 PITCH_RATE_PROJECTION = (0.0, 0.0, 0.0, 1.0)
@@ -38,8 +45,8 @@ state_strategy = st.lists(finite, min_size=4, max_size=4)
 
 def _ismc(
     switching: str = "sign", eps: float = 1.0, s: tuple[float, ...] = PITCH_RATE_PROJECTION
-) -> ReferenceController:
-    return ReferenceController.from_model(
+) -> OracleController:
+    return OracleController.from_model(
         MODEL,
         PERIOD_S,
         PAPER_GAINS,
@@ -71,7 +78,7 @@ def test_from_model_precomputes_p_q_sg() -> None:
 def test_lqr_mode_is_exactly_the_nominal_law(
     x: list[float], x_ref: list[float], gamma_c: float
 ) -> None:
-    controller = ReferenceController.from_model(
+    controller = OracleController.from_model(
         MODEL, PERIOD_S, PAPER_GAINS, PITCH_RATE_PROJECTION, mode="lqr"
     )
     for _ in range(3):  # the integral advances, but must not leak into u in LQR mode
@@ -118,7 +125,7 @@ def test_sigma_follows_zoh_integral_over_many_steps() -> None:
 
 
 def _second_step_with_pitch_rate_jump(
-    controller: ReferenceController, jump_radps: float
+    controller: OracleController, jump_radps: float
 ) -> tuple[float, float, float, float]:
     """Step at rest, then at a state whose pitch rate jumped by ``jump_radps``."""
     controller.step([0.0, 0.0, 0.0, 0.0], [0.0] * 4, 0.0)
@@ -203,7 +210,7 @@ def test_controller_refuses_bad_configuration(overrides: dict, message: str) -> 
         **overrides,
     }
     with pytest.raises(ValueError, match=message):
-        ReferenceController(**arguments)
+        OracleController(**arguments)
 
 
 # ----------------------------------------------------------------------------------------
@@ -472,7 +479,7 @@ def test_simulate_closed_loop_order_of_operations() -> None:
 def test_nominal_lqr_regulates_initial_lean() -> None:
     # spec S1: nominal plant, LQR, x(0) = [0, 0, 0.1, 0]: converges, max |u| = 2.70 N m
     lqr_gains = design.lqr(MODEL, (50.0, 0.1, 500.0, 1.0), 1.0).gains
-    controller = ReferenceController.from_model(
+    controller = OracleController.from_model(
         MODEL, PERIOD_S, lqr_gains, PITCH_RATE_PROJECTION, mode="lqr"
     )
     result = simulate_closed_loop(
@@ -492,7 +499,7 @@ def test_ismc_cancels_joint_friction() -> None:
     period, ticks = 0.001, 3000
 
     def run(mode: str, params: PlantParams) -> np.ndarray:
-        controller = ReferenceController.from_model(
+        controller = OracleController.from_model(
             MODEL,
             period,
             lqr_gains,
@@ -515,3 +522,83 @@ def test_ismc_cancels_joint_friction() -> None:
     # a millimetre of it (spec S3: |x1| < 1e-3 m)
     assert lqr_deviation > 1e-2
     assert ismc_deviation < 1e-3
+
+
+# ---- the oracle is test code: outside the package, and independent of what it checks ------
+
+
+def _imported_modules(path: Path, package: str) -> set[str]:
+    """Every module an ``import`` in ``path`` (a module of ``package``) can name, resolved to
+    absolute dotted names (``from . import x`` gives ``package.x`` and ``package``)."""
+    out: set[str] = set()
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.Import):
+            out.update(a.name for a in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            parts = package.split(".")
+            base = ".".join(parts[: len(parts) - node.level + 1]) if node.level else ""
+            base = ".".join(p for p in (base, node.module or "") if p)
+            out.add(base)
+            out.update(f"{base}.{a.name}" for a in node.names)
+    return out
+
+
+def test_the_twmr_package_ships_no_oracle() -> None:
+    """No module of the installed ``twmr`` is the oracle, and none imports it."""
+    import twmr
+
+    assert importlib.util.find_spec("twmr.reference") is None
+    names = [m.name for m in pkgutil.walk_packages(twmr.__path__, "twmr.")]
+    assert {"twmr.sim", "twmr.link.faults"} <= set(names)  # the walk sees the whole package
+    assert [n for n in names if "oracle" in n or n.endswith(".reference")] == []
+    root = Path(twmr.__file__).parent
+    sources = sorted(root.rglob("*.py"))
+    modules = {
+        ".".join(["twmr", *p.relative_to(root).with_suffix("").parts]).removesuffix(".__init__")
+        for p in sources
+    }
+    assert modules == {"twmr", *names} - {"twmr._core"}  # every Python module is read
+    imports = {
+        str(p.relative_to(root)): _imported_modules(
+            p, ".".join(["twmr", *p.relative_to(root).parent.parts])
+        )
+        for p in sources
+    }
+    assert "twmr.design" in imports["scenario.py"]  # relative imports are resolved
+    bad = {
+        f: sorted(m for m in mods if m == "twmr.reference" or "oracle" in m.split("."))
+        for f, mods in imports.items()
+    }
+    assert {f: m for f, m in bad.items() if m} == {}
+    assert _imported_modules(Path(__file__), "tests") >= {"oracle.sil_oracle"}  # it would see one
+
+
+def test_the_oracle_never_imports_the_compiled_core() -> None:
+    """Building the oracle's controller and plant and running a closed loop, in a fresh
+    interpreter, loads ``twmr.design`` but not ``twmr._core``, the code it checks."""
+    import twmr
+
+    code = (
+        "import sys\n"
+        "from oracle import sil_oracle\n"
+        "from twmr import design\n"
+        "m = design.RobotModel()\n"
+        "c = sil_oracle.OracleController.from_model(m, 0.005, [-7.0, -9.7, -27.0, -2.8],"
+        " [0, 0, 0, 1], rho0=0.4)\n"
+        "p = sil_oracle.PlantParams.from_model(m, joint_coulomb_nm=0.3)\n"
+        "r = sil_oracle.simulate_closed_loop(c, p, [0, 0, 0.1, 0], 0.005, 2, 100)\n"
+        "assert abs(r['final_state'][2]) < 0.1\n"
+        "print(' '.join(sorted(n for n in sys.modules if n.startswith('twmr'))))\n"
+    )
+    path = os.pathsep.join([str(Path(__file__).parent), str(Path(twmr.__file__).parent.parent)])
+    out = subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        env={**os.environ, "PYTHONPATH": path},
+        timeout=120,
+    )
+    assert out.returncode == 0, out.stderr
+    loaded = out.stdout.split()
+    assert "twmr.design" in loaded
+    assert "twmr._core" not in loaded

@@ -1,17 +1,22 @@
-"""Pure-Python reference of the controller step and the SIL plant (docs/ALGORITHMS.md).
+"""The SIL oracle: a pure-Python re-implementation of the controller step and the SIL plant
+(docs/ALGORITHMS.md), written independently of the Rust code.
 
-This module is the oracle that the Rust core (``crates/ismc-core``) and SIL plant
-(``crates/ismc-sim``) are tested against: 1e-12 for a controller step, 1e-9 for the
-plant over 10 s. It therefore follows ALGORITHMS.md sections 3-5 to the order of
-operations, and its hot functions use only the standard library ``math`` module
-(no numpy), which also makes it a fair speed baseline.
+The Rust core (``crates/ismc-core``) and SIL plant (``crates/ismc-sim``) are tested against
+this module: 1e-12 for a controller step, 1e-9 for the plant over 10 s. It therefore follows
+ALGORITHMS.md sections 3-5 to the order of operations, and its hot functions use only the
+standard library ``math`` module (no numpy), which also makes it a fair speed baseline.
+
+It is test code, not part of the ``twmr`` package (the wheel ships no oracle; see
+``tests/test_sil_oracle.py``), and it never imports the compiled ``twmr._core`` it checks.
+Tests import it as ``from oracle import sil_oracle`` (pytest puts ``tests/`` on
+``sys.path``); the benchmarks put ``tests/`` on ``sys.path`` themselves.
 
 Units are SI throughout. State ``[x, xd, th, thd]`` is ``[m, m/s, rad, rad/s]``;
 torques are N m, forces N, times s.
 
-Only :meth:`ReferenceController.from_model` and :meth:`PlantParams.from_model` touch
-:mod:`twmr.design` (imported lazily, so importing this module needs nothing but the
-standard library).
+Only :meth:`OracleController.from_model`, :meth:`OracleController.from_config` and
+:meth:`PlantParams.from_model` touch :mod:`twmr.design` (numpy and scipy, no ``twmr._core``;
+imported lazily, so importing this module needs nothing but the standard library).
 """
 
 from __future__ import annotations
@@ -22,12 +27,12 @@ from dataclasses import dataclass, fields
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
-    from .design import RobotModel
+    from twmr.design import RobotModel
 
 __all__ = [
     "PlantParams",
     "PushSpec",
-    "ReferenceController",
+    "OracleController",
     "coulomb_parts",
     "rhs",
     "rk4_tick",
@@ -73,7 +78,7 @@ def _finite(value: float, name: str) -> float:
 # controller (ALGORITHMS.md section 3)
 
 
-class ReferenceController:
+class OracleController:
     """LQR / ISMC controller step, exactly as ALGORITHMS.md section 3.
 
     Parameters
@@ -171,7 +176,7 @@ class ReferenceController:
         eps: float = 1.0,
         st_lambda: float = 0.0,
         st_alpha: float = 0.0,
-    ) -> ReferenceController:
+    ) -> OracleController:
         """Build a controller, computing ``p``, ``q``, ``sg`` from the nominal model.
 
         Parameters
@@ -185,9 +190,9 @@ class ReferenceController:
 
         Returns
         -------
-        ReferenceController
+        OracleController
         """
-        from . import design
+        from twmr import design
 
         a0, g0 = design.linearize(model)
         phi, gamma = design.discretize(a0, g0, period_s)
@@ -216,10 +221,10 @@ class ReferenceController:
         )
 
     @classmethod
-    def from_config(cls, config: Mapping[str, Any]) -> ReferenceController:
+    def from_config(cls, config: Mapping[str, Any]) -> OracleController:
         """The controller of a resolved scenario (``twmr.scenario.Scenario.config``): its
         designer's model, period and controller block, super-twisting gains included."""
-        from .design import RobotModel
+        from twmr.design import RobotModel
 
         c = config["controller"]
         st = c.get("super_twisting", {"lambda": 0.0, "alpha": 0.0})
@@ -330,7 +335,7 @@ class ReferenceController:
 
 @dataclass
 class PlantParams:
-    """The true plant for the SIL reference.
+    """The true plant, as the oracle models it.
 
     Parameters
     ----------
@@ -367,6 +372,11 @@ class PlantParams:
     The defaults are the spec's nominal robot (section 3) without friction.
     """
 
+    # The physical defaults are the oracle's own, independent statement of the spec's numbers
+    # (paper-model.md section 3): written here from the spec, not imported from twmr.design or
+    # the Rust core, so that a wrong value there shows up as a disagreement. Test data, not a
+    # copy for production use. (The stick band and relaxation time are the scenario schema's
+    # defaults; the cross-checks take them from the scenario.)
     body_mass_kg: float = 1.6
     com_height_m: float = 0.13
     wheel_radius_m: float = 0.08
@@ -655,7 +665,7 @@ def rk4_tick(
 
 
 def simulate_closed_loop(
-    controller: ReferenceController,
+    controller: OracleController,
     plant_params: PlantParams,
     x0: Sequence[float],
     period_s: float,
@@ -673,7 +683,7 @@ def simulate_closed_loop(
 
     Parameters
     ----------
-    controller : ReferenceController
+    controller : OracleController
         Controller; it is used as given (call ``reset()`` first for a fresh run).
     plant_params : PlantParams
         Plant.
