@@ -135,7 +135,7 @@ def rss_bytes() -> int:
 
 def robot_scenario() -> scenario.Scenario:
     """S1 as a robot runs it (DC motors, modelled sensors)."""
-    return runtime.robot_scenario(scenario.load("s1"))
+    return scenario.robot_scenario(scenario.load("s1"))
 
 
 class ArmedSession:

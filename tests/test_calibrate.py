@@ -21,7 +21,7 @@ G = 9.81
 
 
 def robot(*overrides: str) -> scenario.Scenario:
-    return runtime.robot_scenario(scenario.load("s1", list(overrides)))
+    return scenario.robot_scenario(scenario.load("s1", list(overrides)))
 
 
 def calibrate_in_process(
@@ -139,7 +139,7 @@ def test_robot_file_keys_reach_the_estimator_the_drive_and_the_simulated_robot(
         ("driver", "deadband_duty"): 0.061,
     }
     robotfile.write_values(path, updates)
-    sc = runtime.robot_scenario(scenario.load("s1", [scenario.robot_override(path)]))
+    sc = scenario.robot_scenario(scenario.load("s1", [scenario.robot_override(path)]))
     c = sc.config
     assert c["estimator"]["encoder_sign"] == [-1.0, 1.0]
     assert c["estimator"]["accel_pitch_offset_rad"] == 0.021
@@ -369,7 +369,7 @@ FAULTS = [
 
 def _check_written(path: Path, before: str) -> None:
     """The calibrated file: the injected faults' corrections, everything else as it was."""
-    sc = runtime.robot_scenario(scenario.load("s1", [scenario.robot_override(path)]))
+    sc = scenario.robot_scenario(scenario.load("s1", [scenario.robot_override(path)]))
     e, d = sc.config["estimator"], sc.config["drive"]
     n = 1000
     assert abs(e["gyro_bias_rad_s"] - 0.05) < 3 * 0.0012 / math.sqrt(n) + 5e-7
@@ -407,7 +407,7 @@ def test_calibrate_in_process_writes_the_robot_file(
     assert "disarmed" in out.out
     _check_written(path, before)
     # the same robot, simulated with the same faults and corrected by the file, balances
-    sc = runtime.robot_scenario(scenario.load("s1", [scenario.robot_override(path), *FAULTS[3:]]))
+    sc = scenario.robot_scenario(scenario.load("s1", [scenario.robot_override(path), *FAULTS[3:]]))
     truth, _ = runtime.lockstep_in_process(sc, 4.0)
     st = truth["states"][truth["released_at"] :]
     assert truth["fallen_at"] is None and np.max(np.abs(st[-500:, 2])) < 0.02

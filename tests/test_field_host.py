@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from twmr import cli, host, runtime, scenario
+from twmr import cli, host, scenario
 from twmr.link import SerialLink
 from vr_helpers import (
     ARMED,
@@ -152,7 +152,7 @@ class CutRx:
 
 def test_link_loss_disarms_and_exits_3(tmp_path: Path) -> None:
     server = realtime_robot(tmp_path)
-    sc = runtime.robot_scenario(scenario.load("s1", ["period_s=0.005"]))
+    sc = scenario.robot_scenario(scenario.load("s1", ["period_s=0.005"]))
     log_path = tmp_path / "run.mcap"
     port = host.SerialPort(CutRx(SerialLink(server.device, timeout_s=0.0005), after_s=4.0))
     fh = host.FieldHost(sc, port, {"run_ticks": 10_000, "link_timeout_ticks": 6}, log_path=log_path)
@@ -402,7 +402,7 @@ def test_bad_input_exits_2_before_connecting(
 def test_log_has_one_sensor_and_one_control_row_per_tick(tmp_path: Path) -> None:
     from mcap.reader import make_reader
 
-    sc = runtime.robot_scenario(scenario.load("s1"))
+    sc = scenario.robot_scenario(scenario.load("s1"))
     log_path = tmp_path / "run.mcap"
     res, robot = host.run_in_process(sc, 2.0, log_path=log_path)
     assert res.exit_status == 0
@@ -470,7 +470,7 @@ def test_s7_through_the_fault_injector_applies_no_corrupted_command(tmp_path: Pa
     t = np.arange(len(st)) * 0.001
     assert np.max(np.abs(st[(t > 18) & (t < 21), 0])) > 0.05  # the push happened
     log = read_mcap(log_path)
-    sc = runtime.robot_scenario(scenario.load("s7"))
+    sc = scenario.robot_scenario(scenario.load("s7"))
     dmax = np.float32(sc.config["drive"]["duty_max"])
     sent = {
         tuple(np.clip(np.float32(r["duty"]), -dmax, dmax).tolist())
@@ -493,7 +493,7 @@ def test_log_export_csv_gives_the_numbers_the_robot_applied(tmp_path: Path) -> N
     it applied a tick later, and the sensor columns are the robot's encoder counts."""
     import csv
 
-    sc = runtime.robot_scenario(scenario.load("s1"))
+    sc = scenario.robot_scenario(scenario.load("s1"))
     log_path = tmp_path / "run.mcap"
     res, robot = host.run_in_process(sc, 1.5, log_path=log_path)
     assert res.exit_status == 0

@@ -9,7 +9,7 @@ import struct
 from typing import Any
 
 import pytest
-from twmr import _core, protocol, runtime, scenario
+from twmr import _core, protocol, scenario
 
 
 def f32_bits(x: float) -> int:
@@ -39,7 +39,7 @@ class Robot:
     """A virtual robot after the handshake, driven frame by frame as a host would."""
 
     def __init__(self) -> None:
-        sc = runtime.robot_scenario(scenario.load("s1"))
+        sc = scenario.robot_scenario(scenario.load("s1"))
         self.vr = _core.VirtualRobot(sc.to_json())
         self.dec = _core.FrameDecoder()
         self.seq = 0
@@ -268,7 +268,7 @@ def test_describe_faults_and_status() -> None:
 
 
 def test_a_watchdog_fault_from_the_firmware_reads_as_the_protocol_says() -> None:
-    sc = runtime.robot_scenario(scenario.load("s1"))
+    sc = scenario.robot_scenario(scenario.load("s1"))
     vr = _core.VirtualRobot(sc.to_json(), failsafe="coast", watchdog_ticks=5)
     dec = _core.FrameDecoder()
     hello = {"type": "hello", "protocol_version": protocol.PROTOCOL_VERSION}
@@ -305,7 +305,7 @@ def test_a_watchdog_fault_from_the_firmware_reads_as_the_protocol_says() -> None
 
 
 def test_a_refused_firmware_config_names_the_param_and_its_range() -> None:
-    sc = runtime.robot_scenario(scenario.load("s1"))
+    sc = scenario.robot_scenario(scenario.load("s1"))
     with pytest.raises(_core.ConfigError) as info:
         _core.VirtualRobot(sc.to_json(), watchdog_ticks=0)
     key, message = info.value.args

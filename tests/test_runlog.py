@@ -838,7 +838,7 @@ def test_log_info_in_a_subprocess(host_log: Written, tmp_path: Path) -> None:
 def robot() -> Any:
     """A virtual robot that ran S1 with a host for 300 ticks after arming, then 120 ticks with
     no host, so its watchdog expired (failsafe coast)."""
-    sc = runtime.robot_scenario(scenario.load("s1", []))
+    sc = scenario.robot_scenario(scenario.load("s1", []))
     vr = _core.VirtualRobot(sc.to_json(), failsafe="coast")
     host = runtime.Host(sc, runtime.LoopbackLink(vr), nonce=0x1234)
     host.run(300)

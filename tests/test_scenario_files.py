@@ -92,3 +92,20 @@ def test_numbers_cross_to_rust_bit_for_bit() -> None:
     sc = scenario.load("s1")
     assert sc.config["controller"]["gains"] == sc.design["gains"]
     assert sc.config["drive"]["motor"]["back_emf_v_s_per_rad"] == 0.011575
+
+
+def test_robot_scenario_gives_dc_motors_and_modelled_sensors() -> None:
+    """A robot has no ideal actuator and no ideal sensors: the robot form of S1 (which has
+    both) changes just those two, and a scenario that has neither is returned as it is."""
+    s1 = scenario.load("s1")
+    assert (s1.config["actuator"]["kind"], s1.config["sensors"]["kind"]) == (
+        "ideal_torque",
+        "ideal",
+    )
+    robot = scenario.robot_scenario(s1)
+    assert (robot.config["actuator"]["kind"], robot.config["sensors"]["kind"]) == (
+        "dc_motor",
+        "modelled",
+    )
+    assert robot.design["gains"] == s1.design["gains"]
+    assert scenario.robot_scenario(robot) is robot

@@ -22,7 +22,7 @@ ARMED = runtime.ARMED
 
 
 def robot(name: str, *overrides: str) -> scenario.Scenario:
-    return runtime.robot_scenario(scenario.load(name, list(overrides)))
+    return scenario.robot_scenario(scenario.load(name, list(overrides)))
 
 
 # ---------------------------------------------------------------- in process

@@ -418,9 +418,9 @@ def _open_port(args: argparse.Namespace, sc: Any, inject: Any = None) -> tuple[A
 
 def cmd_robot_params(args: argparse.Namespace) -> int:
     """List the MCU's parameters: value, unit, allowed range and what each does."""
-    from . import host, protocol, runtime, scenario
+    from . import host, protocol, scenario
 
-    sc = runtime.robot_scenario(scenario.load(args.scenario, _overrides(args)))
+    sc = scenario.robot_scenario(scenario.load(args.scenario, _overrides(args)))
     save = Path(args.save) if args.save else None
     if save is not None:
         _check_writable(save, "--save")
@@ -472,11 +472,11 @@ def cmd_run(args: argparse.Namespace) -> int:
     import tempfile
     import time as _time
 
-    from . import host, protocol, runtime, scenario
+    from . import host, protocol, scenario
     from .link import check_rate, check_rate_can
 
     # ---- everything that can be checked is checked before a byte goes out or a file is made
-    sc = runtime.robot_scenario(scenario.load(args.scenario, _overrides(args)))
+    sc = scenario.robot_scenario(scenario.load(args.scenario, _overrides(args)))
     duration_s = (
         _positive_seconds(args.duration_s, "--duration-s")
         if args.duration_s is not None
@@ -831,7 +831,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
 
     # ---- everything that can be checked is checked before a byte goes out
     settings = _calibration_settings(args)
-    sc = runtime.robot_scenario(scenario.load(args.scenario, _overrides(args)))
+    sc = scenario.robot_scenario(scenario.load(args.scenario, _overrides(args)))
     robot_path = scenario.robot_path(sc.raw, sc.source)
     shown = robotfile.read(robot_path)
     write = Path(args.write) if args.write else None

@@ -467,14 +467,3 @@ def lockstep_in_process(
     truth = robot.truth()
     truth["events"] = robot.events()
     return truth, host.record
-
-
-def robot_scenario(scenario: Scenario) -> Scenario:
-    """The scenario as a robot runs it: DC motors and modelled sensors (a virtual or real
-    robot has no ideal-torque actuator and no ideal sensors)."""
-    over = []
-    if scenario.config["actuator"]["kind"] != "dc_motor":
-        over.append("actuator=dc_motor")
-    if scenario.config["sensors"]["kind"] != "modelled":
-        over.append("sensors=modelled")
-    return scenario.with_overrides(over) if over else scenario

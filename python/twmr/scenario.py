@@ -226,6 +226,31 @@ def load(name_or_path: str | Path, overrides: Sequence[str] = ()) -> Scenario:
         raise _blame_override(exc, overrides) from None
 
 
+def robot_scenario(scenario: Scenario) -> Scenario:
+    """The scenario as a robot runs it: DC motors and modelled sensors.
+
+    A virtual or real robot has no ideal-torque actuator and no ideal sensors, so ``twmr run``,
+    ``twmr virtual-robot``, ``twmr calibrate`` and ``twmr robot params`` run this form.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        Any resolved scenario.
+
+    Returns
+    -------
+    Scenario
+        ``scenario`` itself when it already has ``actuator = "dc_motor"`` and
+        ``sensors = "modelled"``, else a copy with those overrides.
+    """
+    over = []
+    if scenario.config["actuator"]["kind"] != "dc_motor":
+        over.append("actuator=dc_motor")
+    if scenario.config["sensors"]["kind"] != "modelled":
+        over.append("sensors=modelled")
+    return scenario.with_overrides(over) if over else scenario
+
+
 def _override_key(item: str) -> str:
     return item.split("=", 1)[0].strip()
 

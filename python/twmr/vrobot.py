@@ -34,8 +34,7 @@ import numpy as np
 from . import _core, protocol
 from ._files import atomic_output
 from .link import CanFrame, SlcanServer, Ticker, TickStats, open_pty
-from .runtime import robot_scenario
-from .scenario import Scenario
+from .scenario import Scenario, robot_scenario
 
 LINKS = ("serial", "slcan")
 MODES = ("lockstep", "realtime")
