@@ -69,6 +69,7 @@ from twmr.link import (
     max_tick_rate_hz,
     max_tick_rate_hz_can,
 )
+from twmr.link.messages import CanMessageLink, MessageLink, SerialMessageLink
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _stats import stats  # noqa: E402
@@ -335,7 +336,7 @@ def bench_host_cpu(
         return out
 
     sink = _SinkTransport()
-    legacy = runtime.Host(sc, runtime.SerialMessageLink(sink), nonce=0x1234)
+    legacy = runtime.Host(sc, SerialMessageLink(sink), nonce=0x1234)
     hdec = _core.FrameDecoder()
 
     def run_before(chunk: Chunk) -> object:
@@ -582,7 +583,7 @@ def robot_driven(
     * ``session``: the field host's step: ``host.SerialPort.recv``, ``HostSession.feed`` of
       what came (an armed session, MCAP log on), ``SerialPort.send`` of its answer; the
       session's frames continue its own tick sequence;
-    * ``legacy``: ``runtime.SerialMessageLink.receive`` + ``runtime.Host.on_sensor`` (which
+    * ``legacy``: ``SerialMessageLink.receive`` + ``runtime.Host.on_sensor`` (which
       sends the command through ``SerialMessageLink``): the old host.
     """
     total = len(MODES) * (n + warmup)
@@ -592,7 +593,7 @@ def robot_driven(
     path.write_bytes(b"".join(plan))
     child = PtyChild("drive", total, [str(path), repr(float(rate_hz))])
     port = host.SerialPort(child.port)
-    link = runtime.SerialMessageLink(child.port)
+    link = SerialMessageLink(child.port)
     legacy = runtime.Host(sc, link, nonce=0x1234)
     s = armed.session
     missed0 = s.stats()["missed_ticks"]
@@ -979,10 +980,10 @@ def rss_run(
 # 7. lock-step rates
 
 
-class CountingLink(runtime.MessageLink):
+class CountingLink(MessageLink):
     """Counts the sensor messages received through another link."""
 
-    def __init__(self, inner: runtime.MessageLink) -> None:
+    def __init__(self, inner: MessageLink) -> None:
         self.inner = inner
         self.sensors = 0
 
@@ -1011,12 +1012,12 @@ def lockstep_subprocess(link_kind: str, ticks: int) -> dict[str, float]:
         assert proc.stdout is not None
         kind, device = proc.stdout.readline().split()
         assert kind == link_kind
-        inner: runtime.MessageLink
+        inner: MessageLink
         if link_kind == "serial":
-            inner = runtime.SerialMessageLink(SerialLink(device, timeout_s=0.001))
+            inner = SerialMessageLink(SerialLink(device, timeout_s=0.001))
         else:
             bus = CanLink(device, interface="slcan", bitrate=1_000_000, sleep_after_open=0)
-            inner = runtime.CanMessageLink(bus, base_id=CAN_BASE)
+            inner = CanMessageLink(bus, base_id=CAN_BASE)
         link = CountingLink(inner)
         host = runtime.Host(sc, link, nonce=0x1234)
         with link:

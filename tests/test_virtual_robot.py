@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 from twmr import runtime, scenario, sim
 from twmr.link import CanLink, SerialLink
+from twmr.link.messages import CanMessageLink, LoopbackLink, MessageLink, SerialMessageLink
 from vr_helpers import Server
 
 FAILSAFE_ACTIVE = runtime.FAILSAFE_ACTIVE
@@ -76,7 +77,7 @@ def test_no_arming_before_the_handshake() -> None:
     assert np.all(vr.truth()["duty"] == 0.0)
 
 
-class _OtherFirmware(runtime.MessageLink):
+class _OtherFirmware(MessageLink):
     """Answers every hello with a hello_ack of another schema."""
 
     def __init__(self) -> None:
@@ -139,7 +140,7 @@ def test_lockstep_over_a_pty_matches_the_in_process_run_exactly(
     server = Server(tmp_path, name, *sets, "--link", "serial", "--mode", "lockstep")
     sc = robot(name, *overrides)
     port = SerialLink(server.device, timeout_s=0.001)
-    host = runtime.Host(sc, runtime.SerialMessageLink(port), nonce=0x1234)
+    host = runtime.Host(sc, SerialMessageLink(port), nonce=0x1234)
     with host.link:
         host.run(int(seconds / sc.period_s))
     rec = server.stop()
@@ -163,7 +164,7 @@ def test_lockstep_over_slcan_matches_the_in_process_run_exactly(
     assert server.link == "slcan"
     sc = robot(name, *overrides)
     bus = CanLink(server.device, interface="slcan", bitrate=1_000_000, sleep_after_open=0)
-    host = runtime.Host(sc, runtime.CanMessageLink(bus), nonce=0x4321)
+    host = runtime.Host(sc, CanMessageLink(bus), nonce=0x4321)
     with host.link:
         host.run(int(seconds / sc.period_s))
     rec = server.stop()
@@ -285,7 +286,7 @@ def test_host_reads_and_sets_mcu_parameters_with_range_checks() -> None:
     from twmr import _core
 
     robot_ = _core.VirtualRobot(robot("s1").to_json())
-    host = runtime.Host(robot("s1"), runtime.LoopbackLink(robot_))
+    host = runtime.Host(robot("s1"), LoopbackLink(robot_))
     host.handshake()
     assert host.get_param("watchdog_ticks") == 50
     assert host.set_param("watchdog_ticks", 120) == 120

@@ -36,7 +36,8 @@ import numpy as np
 
 from . import runtime
 from .link import LinkError
-from .runtime import ARMED, CALIBRATING, FAILSAFE_ACTIVE, FAULT_LATCHED, Message
+from .link.messages import Message, MessageLink
+from .runtime import ARMED, CALIBRATING, FAILSAFE_ACTIVE, FAULT_LATCHED
 from .scenario import Scenario
 
 STEPS = ("imu", "direction", "deadband")
@@ -357,7 +358,7 @@ class CalibrationHost(runtime.Host):
     ----------
     scenario : Scenario
         The robot's configuration (the estimator's gyro sign; the handshake).
-    link : twmr.runtime.MessageLink
+    link : twmr.link.messages.MessageLink
         Where the MCU is.
     settings : Settings
         Limits and timings.
@@ -370,7 +371,7 @@ class CalibrationHost(runtime.Host):
     def __init__(
         self,
         scenario: Scenario,
-        link: runtime.MessageLink,
+        link: MessageLink,
         settings: Settings | None = None,
         nonce: int | None = None,
         log: Callable[[str], None] = lambda line: None,

@@ -362,63 +362,10 @@ def _write_npz_record(log_path: Path, out: Path) -> None:
         np.savez(f, **arrays)  # type: ignore[arg-type]
 
 
-def _open_port(args: argparse.Namespace, sc: Any, inject: Any = None) -> tuple[Any, Any, str, str]:
-    """Lock and open the robot's port from ``--serial`` / ``--slcan`` (or an in-process
-    virtual robot): ``(lock or None, port, link name, device)``. The lock is released again
-    when the port cannot be opened.
-
-    Raises
-    ------
-    LinkError
-        A busy port, or one that cannot be opened.
-    """
-    from . import _core, host
-    from .link import CanLink, SerialLink
-
-    device = args.serial or args.slcan or "in-process"
-    lock = None
-    if args.serial or args.slcan:
-        lock = host.PortLock(device, "serial port" if args.serial else "slcan adapter")
-    try:
-        port: host.Port
-        if args.serial:
-            sl = SerialLink(args.serial, baudrate=args.baud, timeout_s=0.0005)
-            if sl.latency_warning:
-                print(f"twmr: warning: {sl.latency_warning}", file=sys.stderr)
-            transport: object = sl
-            if inject is not None:
-                from .link.faults import FaultyTransport
-
-                transport = FaultyTransport(sl, inject)
-            port = host.SerialPort(transport)
-            return lock, port, "serial", device
-        if args.slcan:
-            fd = bool(getattr(args, "fd", False))
-            kw = {"data_bitrate": args.can_data_bitrate} if fd else {}
-            bus = CanLink(
-                args.slcan,
-                interface="slcan",
-                bitrate=args.can_bitrate,
-                sleep_after_open=0,
-                **kw,
-            )
-            can_bus: object = bus
-            if inject is not None:
-                from .link.faults import FaultyCanBus
-
-                can_bus = FaultyCanBus(bus, inject)
-            return lock, host.CanPort(can_bus), "slcan", device
-        port = host.InProcessPort(_core.VirtualRobot(sc.to_json()))
-        return lock, port, "in-process", device
-    except BaseException:
-        if lock is not None:
-            lock.release()
-        raise
-
-
 def cmd_robot_params(args: argparse.Namespace) -> int:
     """List the MCU's parameters: value, unit, allowed range and what each does."""
     from . import host, protocol, scenario
+    from .link.messages import LinkArgs, open_port
 
     sc = scenario.robot_scenario(scenario.load(args.scenario, _overrides(args)))
     save = Path(args.save) if args.save else None
@@ -426,10 +373,10 @@ def cmd_robot_params(args: argparse.Namespace) -> int:
         _check_writable(save, "--save")
         if not save.exists():
             raise ValueError(f"--save {save}: no such robot file (make one with twmr init-robot)")
-    lock, port, _link, device = _open_port(args, sc)
-    try:
+    where = LinkArgs.from_args(args)
+    with open_port(where, sc) as opened:
         # reading parameters is not a control loop: a generous link timeout
-        fh = host.FieldHost(sc, port, {"link_timeout_ticks": 100}, log_path=None)
+        fh = host.FieldHost(sc, opened.link, {"link_timeout_ticks": 100}, log_path=None)
         values: dict[str, float | int | str] = {}
         try:
             if fh.connect() is None:
@@ -440,10 +387,6 @@ def cmd_robot_params(args: argparse.Namespace) -> int:
                 values[name] = fh.get_param(name)
         finally:
             res = fh.close("parameters read")
-            port.close()
-    finally:
-        if lock is not None:
-            lock.release()
     width = max(len(n) for n in protocol.PARAMS)
     print(f"{'parameter':<{width}}  {'value':>10}  {'unit':<6}  {'allowed':<22}  meaning")
     for name, info in protocol.PARAMS.items():
@@ -453,7 +396,9 @@ def cmd_robot_params(args: argparse.Namespace) -> int:
             f"{name:<{width}}  {shown:>10}  {info.unit:<6}  {info.allowed():<22}  "
             f"{info.description}"
         )
-    print(f"twmr: read from {device}; disarm {'confirmed' if res.disarm_confirmed else 'sent'}")
+    print(
+        f"twmr: read from {where.device}; disarm {'confirmed' if res.disarm_confirmed else 'sent'}"
+    )
     if save is not None:
         from . import robotfile
 
@@ -472,8 +417,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     import tempfile
     import time as _time
 
-    from . import host, protocol, scenario
-    from .link import check_rate, check_rate_can
+    from . import host, scenario
+    from .link.messages import LinkArgs, open_port
 
     # ---- everything that can be checked is checked before a byte goes out or a file is made
     sc = scenario.robot_scenario(scenario.load(args.scenario, _overrides(args)))
@@ -488,20 +433,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         raise ValueError(f"--arm-limit-rad {args.arm_limit_rad}: must be in (0, 1.6) rad")
     # the robot file's [mcu] table first, then --param (which wins)
     params = [(k, v) for k, v in sc.mcu.items()] + _parse_params(args.param or [])
-    rate_hz = 1.0 / sc.period_s
-    if args.serial:
-        check_rate(args.baud, protocol.SENSOR_FRAME_LEN + protocol.COMMAND_FRAME_LEN, rate_hz)
-    elif args.slcan:
-        per, top = protocol.CAN_IDS_PER_NODE, protocol.CAN_BASE_MAX
-        if args.can_base_id % per or not 0 <= args.can_base_id <= top:
-            raise ValueError(
-                f"--can-base-id 0x{args.can_base_id:x}: must be a multiple of 0x{per:x} from "
-                f"0x000 to 0x{top:x} (a node uses {per} ids from its base)"
-            )
-        if args.fd:
-            check_rate_can(2, rate_hz, args.can_bitrate, True, args.can_data_bitrate, 48)
-        else:
-            check_rate_can(8, rate_hz, args.can_bitrate)
+    where = LinkArgs.from_args(args)
+    where.check(sc.period_s)
     log_path: Path | None = None
     if not args.no_log:
         if args.log:
@@ -539,55 +472,57 @@ def cmd_run(args: argparse.Namespace) -> int:
         except RuntimeError as e:
             raise ValueError(str(e)) from None
         print(f"twmr: foxglove ws://127.0.0.1:{live.port}", flush=True)
-    lock, port, link, device = _open_port(args, sc, inject)
     try:
-        tmp_log = None
-        if log_path is None and record is not None:
-            tmp_log = Path(tempfile.mkdtemp()) / "run.mcap"
-        if log_path is not None:
-            log_path.parent.mkdir(parents=True, exist_ok=True)
-        status = host.StatusLine()
-        fh = host.FieldHost(
-            sc,
-            port,
-            options,
-            log_path=log_path or tmp_log,
-            metadata={"link": link, "device": device, "inject": args.inject or ""},
-            status=status,
-            can_base_id=args.can_base_id if args.slcan else None,
-            can_fd=bool(args.fd),
-            live=live,
-            test_raise_at_tick=args.test_raise_at_tick,
-        )
-        if inject is not None:
-            faulty: Any = port.transport if isinstance(port, host.SerialPort) else port.bus  # type: ignore[union-attr]
+        with open_port(where, sc, inject) as opened:
+            if opened.warning:
+                print(f"twmr: warning: {opened.warning}", file=sys.stderr)
+            tmp_log = None
+            if log_path is None and record is not None:
+                tmp_log = Path(tempfile.mkdtemp()) / "run.mcap"
+            if log_path is not None:
+                log_path.parent.mkdir(parents=True, exist_ok=True)
+            status = host.StatusLine()
+            fh = host.FieldHost(
+                sc,
+                opened.link,
+                options,
+                log_path=log_path or tmp_log,
+                metadata={
+                    "link": opened.kind,
+                    "device": opened.device,
+                    "inject": args.inject or "",
+                },
+                status=status,
+                can_base_id=where.can_base_id if where.slcan else None,
+                can_fd=where.fd,
+                live=live,
+                test_raise_at_tick=args.test_raise_at_tick,
+            )
+            faulty = opened.injector
+            if faulty is not None:
 
-            def injected() -> dict[str, str]:
-                import dataclasses
-                import json as _json
+                def injected() -> dict[str, str]:
+                    import dataclasses
+                    import json as _json
 
-                st = {d: dataclasses.asdict(v) for d, v in faulty.stats.items()}
-                return {"inject_stats": _json.dumps(st)}
+                    st = {d: dataclasses.asdict(v) for d, v in faulty.stats.items()}
+                    return {"inject_stats": _json.dumps(st)}
 
-            fh.stop_metadata = injected
-        try:
+                fh.stop_metadata = injected
             try:
-                if fh.connect() is not None:
-                    for name, value in params:
-                        got = fh.set_param(name, value)
-                        print(f"twmr: param {name} = {got}", flush=True)
-            except host.StopRequested:
-                pass  # run() carries out the safe stop and reports it
-            res = fh.run()
-        except ValueError as e:
-            # a parameter the MCU refused: stop safely, then report it as bad input
-            fh.close(f"stopped before arming: {e}")
-            raise
-        finally:
-            port.close()
+                try:
+                    if fh.connect() is not None:
+                        for name, value in params:
+                            got = fh.set_param(name, value)
+                            print(f"twmr: param {name} = {got}", flush=True)
+                except host.StopRequested:
+                    pass  # run() carries out the safe stop and reports it
+                res = fh.run()
+            except ValueError as e:
+                # a parameter the MCU refused: stop safely, then report it as bad input
+                fh.close(f"stopped before arming: {e}")
+                raise
     finally:
-        if lock is not None:
-            lock.release()
         if live is not None:
             live.close()
     print(
@@ -826,8 +761,9 @@ def _calibration_settings(args: argparse.Namespace) -> calibrate.Settings:
 def cmd_calibrate(args: argparse.Namespace) -> int:
     import signal
 
-    from . import _core, calibrate, host, robotfile, runtime, scenario
-    from .link import CanLink, LinkError, SerialLink, check_rate, check_rate_can
+    from . import calibrate, robotfile, scenario
+    from .link import LinkError
+    from .link.messages import LinkArgs, open_link
 
     # ---- everything that can be checked is checked before a byte goes out
     settings = _calibration_settings(args)
@@ -840,20 +776,12 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         _check_writable(write, "--write")
         if write.exists():
             shown = robotfile.read(write)
-    in_process = not (args.serial or args.slcan)
+    where = LinkArgs.from_args(args)
+    in_process = where.kind == "in-process"
     observer: calibrate.Observer | None = None
     if args.wheels_turned:
         observer = calibrate.FixedObserver([t.strip() for t in args.wheels_turned.split(",")])
-    rate_hz = 1.0 / sc.period_s
-    if args.serial:
-        check_rate(args.baud, _core.SENSOR_FRAME_LEN + _core.COMMAND_FRAME_LEN, rate_hz)
-    elif args.slcan:
-        if args.can_base_id % 16 or not 0 <= args.can_base_id <= 0x7F0:
-            raise ValueError(
-                f"--can-base-id 0x{args.can_base_id:x}: must be a multiple of 0x10 from 0x000 "
-                "to 0x7f0"
-            )
-        check_rate_can(8, rate_hz, args.can_bitrate)
+    where.check(sc.period_s)
     if observer is None and "direction" in settings.steps and not in_process:
         if not sys.stdin.isatty():
             raise ValueError(
@@ -864,9 +792,6 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         observer = calibrate.PromptObserver()
 
     # ---- connect
-    device = args.serial or args.slcan or "in-process"
-    lock: host.PortLock | None = None
-
     def on_term(signum: int, _frame: object) -> None:
         raise KeyboardInterrupt
 
@@ -876,28 +801,15 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     cal_host: calibrate.CalibrationHost | None = None
     cal = calibrate.Calibration()
     try:
-        if not in_process:
-            lock = host.PortLock(device)
-        link: runtime.MessageLink
-        if args.serial:
-            link = runtime.SerialMessageLink(
-                SerialLink(args.serial, baudrate=args.baud, timeout_s=0.0005)
+        with open_link(where, sc, on_stand=True) as opened:
+            if observer is None and opened.robot is not None:
+                observer = calibrate.TruthObserver(opened.robot)
+            cal_host = calibrate.CalibrationHost(
+                sc, opened.link, settings, log=lambda line: print(f"twmr: {line}", flush=True)
             )
-        elif args.slcan:
-            bus = CanLink(
-                args.slcan, interface="slcan", bitrate=args.can_bitrate, sleep_after_open=0
+            print(
+                f"twmr: calibrating over {where.device} ({', '.join(settings.steps)})", flush=True
             )
-            link = runtime.CanMessageLink(bus, base_id=args.can_base_id)
-        else:
-            vr = _core.VirtualRobot(sc.to_json(), on_stand=True)
-            link = runtime.LoopbackLink(vr)
-            if observer is None:
-                observer = calibrate.TruthObserver(vr)
-        cal_host = calibrate.CalibrationHost(
-            sc, link, settings, log=lambda line: print(f"twmr: {line}", flush=True)
-        )
-        print(f"twmr: calibrating over {device} ({', '.join(settings.steps)})", flush=True)
-        with link:
             cal = cal_host.run_steps(observer)
     except calibrate.CalibrationRefused as e:
         error, status = e, 4
@@ -913,8 +825,6 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         print("twmr: interrupted; nothing written", file=sys.stderr)
     finally:
         signal.signal(signal.SIGTERM, old_term)
-        if lock is not None:
-            lock.release()
     if cal_host is not None and cal_host.hello_ack is not None:
         problem = cal_host.stop_problem
         if problem is None:
@@ -1005,15 +915,14 @@ STEPS = ("imu", "direction", "deadband")  # as twmr.calibrate.STEPS (not importe
 
 def _add_link_args(p: argparse.ArgumentParser) -> None:
     """Where the robot is: ``--serial DEV`` or ``--slcan DEV`` (else an in-process virtual
-    robot), with the link's rates and the CAN node's base id."""
+    robot), with the link's rates and the CAN node's base id. An option left out is ``None``:
+    :class:`twmr.link.messages.LinkArgs` has the defaults."""
     where = p.add_mutually_exclusive_group()
     where.add_argument("--serial", metavar="DEV", help="serial device (/dev/ttyACM0, /dev/pts/N)")
     where.add_argument("--slcan", metavar="DEV", help="slcan adapter device (python-can)")
-    p.add_argument("--baud", type=int, default=921600, help="serial line rate [Bd]")
-    p.add_argument("--can-bitrate", type=int, default=1_000_000, help="[bit/s]")
-    p.add_argument(
-        "--can-base-id", type=lambda s: int(s, 0), default=0x100, help="the CAN node's base id"
-    )
+    p.add_argument("--baud", type=int, help="serial line rate [Bd]")
+    p.add_argument("--can-bitrate", type=int, help="[bit/s]")
+    p.add_argument("--can-base-id", type=lambda s: int(s, 0), help="the CAN node's base id")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -1091,9 +1000,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _add_link_args(r)
     r.add_argument("--fd", action="store_true", help="CAN FD layout (the sensor in one frame)")
-    r.add_argument(
-        "--can-data-bitrate", type=int, default=5_000_000, help="CAN FD data phase [bit/s]"
-    )
+    r.add_argument("--can-data-bitrate", type=int, help="CAN FD data phase [bit/s]")
     r.add_argument(
         "--duration-s",
         metavar="SECONDS",

@@ -3,20 +3,19 @@
 The MCU (or the virtual robot) owns the clock. Each tick it sends a ``sensor`` message; the host
 estimates the state, runs the reference, the ISMC/LQR law, the torque-to-duty mapping and its
 safety checks (all in the Rust core, :class:`twmr._core.HostLoop`), and answers with one
-``command`` message. The same :class:`Host` runs over a serial port (pyserial), over CAN
-(python-can, e.g. ``slcan``), or in-process against a :class:`twmr._core.VirtualRobot`;
-picking the back end is the only difference.
+``command`` message. The same :class:`Host` runs over any :class:`twmr.link.messages.MessageLink`:
+a serial port (pyserial), CAN (python-can, e.g. ``slcan``), or an in-process
+:class:`twmr._core.VirtualRobot`; :func:`twmr.link.messages.open_link` picks the back end, the
+only difference.
 
 Protocol messages are dicts, encoded and decoded by the Rust protocol crate through the bindings
-(:func:`twmr._core.encode_frame`, :class:`twmr._core.FrameDecoder`,
-:func:`twmr._core.can_encode_message`, :class:`twmr._core.CanDecoder`).
+(see :mod:`twmr.link.messages`).
 """
 
 from __future__ import annotations
 
 import random
 import time
-from abc import ABC, abstractmethod
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -25,7 +24,7 @@ import numpy as np
 
 from . import _core, protocol
 from .link import LinkError
-from .link.closing import Closing
+from .link.messages import LoopbackLink, Message, MessageLink
 from .scenario import Scenario
 
 # protocol facts, from their one home in ismc-proto (see twmr.protocol)
@@ -39,8 +38,6 @@ FLAG_ARM = protocol.FLAG_ARM
 FLAG_CLEAR_FAULTS = protocol.FLAG_CLEAR_FAULTS
 FAILSAFE_MODES = protocol.FAILSAFE_MODES
 PARAM_STATUS = protocol.PARAM_STATUS
-
-Message = dict[str, Any]
 
 
 def param_request(name: str, value: float | int | str) -> tuple[int, bool, Message]:
@@ -77,133 +74,6 @@ def param_reply_value(name: str, value: float | int | str, reply: Message) -> fl
 
 class HandshakeError(LinkError):
     """The MCU did not answer the handshake, or answered with another protocol."""
-
-
-class MessageLink(Closing, ABC):
-    """A bidirectional link that carries protocol messages (``with link:`` closes it)."""
-
-    @abstractmethod
-    def send(self, msg: Message) -> None:
-        """Send one message."""
-
-    @abstractmethod
-    def receive(self, timeout_s: float) -> list[Message]:
-        """Messages that arrived, waiting at most ``timeout_s`` [s] for the first."""
-
-
-class SerialMessageLink(MessageLink):
-    """Messages over a byte stream (COBS + CRC-32C frames, see firmware-bridge/PROTOCOL.md).
-
-    Parameters
-    ----------
-    transport : object
-        Anything with ``write(bytes)``, ``read_available() -> bytes`` and
-        ``read(n, timeout_s) -> bytes``, e.g. :class:`twmr.link.SerialLink`.
-    """
-
-    def __init__(self, transport: Any) -> None:
-        self.transport = transport
-        self.decoder = _core.FrameDecoder()
-        self._seq = 0
-
-    def send(self, msg: Message) -> None:
-        self.transport.write(_core.encode_frame(msg, self._seq))
-        self._seq = (self._seq + 1) & 0xFF
-
-    def receive(self, timeout_s: float) -> list[Message]:
-        deadline = time.monotonic() + timeout_s
-        while True:
-            data = self.transport.read_available()
-            if not data:
-                data = self.transport.read(1, max(0.0, deadline - time.monotonic()))
-                if data:
-                    data += self.transport.read_available()
-            out = [m for _, m in self.decoder.feed(data)] if data else []
-            # a part of a frame is not a message: keep reading until one completes
-            if out or time.monotonic() >= deadline:
-                return out
-
-    def close(self) -> None:
-        self.transport.close()
-
-
-class CanMessageLink(MessageLink):
-    """Messages over CAN frames of one node (the ID map of firmware-bridge/PROTOCOL.md).
-
-    Parameters
-    ----------
-    bus : object
-        Anything with ``send_frame(CanFrame)`` and ``recv(timeout_s) -> CanFrame | None``,
-        e.g. :class:`twmr.link.CanLink`.
-    base_id : int
-        The node's base identifier (a multiple of 16).
-    fd : bool
-        Use the CAN FD layout (the sensor in one 48-byte frame).
-    """
-
-    def __init__(self, bus: Any, base_id: int = 0x100, fd: bool = False) -> None:
-        from .link import CanFrame
-
-        self._frame = CanFrame
-        self.bus = bus
-        self.base_id = base_id
-        self.fd = fd
-        self.decoder = _core.CanDecoder(base_id)
-
-    def send(self, msg: Message) -> None:
-        for arb, data, is_fd in _core.can_encode_message(msg, self.base_id, self.fd):
-            self.bus.send_frame(self._frame(arb, bytes(data), is_fd=is_fd))
-
-    def receive(self, timeout_s: float) -> list[Message]:
-        deadline = time.monotonic() + timeout_s
-        out: list[Message] = []
-        while True:
-            frame = self.bus.recv(max(0.0, deadline - time.monotonic()))
-            while frame is not None:
-                m = self.decoder.push(frame.arbitration_id, bytes(frame.data), frame.is_fd)
-                if m is not None:
-                    out.append(m)
-                frame = self.bus.recv(0.0)
-            # the parts of a split sensor arrive one by one: wait for a whole message
-            if out or time.monotonic() >= deadline:
-                return out
-
-    def close(self) -> None:
-        self.bus.close()
-
-
-class LoopbackLink(MessageLink):
-    """In-process lock-step link to a :class:`twmr._core.VirtualRobot`: every message sent
-    makes the robot run one tick with it; what the robot sends back is received next.
-
-    This is the in-process simulation the pty and slcan paths are compared against: the same
-    firmware, plant and host code, with no byte path in between.
-    """
-
-    def __init__(self, robot: Any, via_can: bool = False, base_id: int = 0x100) -> None:
-        self.robot = robot
-        self.via_can = via_can
-        self.base_id = base_id
-        self.decoder = _core.FrameDecoder()
-        self.can_decoder = _core.CanDecoder(base_id)
-        self._pending: list[Message] = []
-        self._seq = 0
-
-    def send(self, msg: Message) -> None:
-        if self.via_can:
-            frames = _core.can_encode_message(msg, self.base_id, False)
-            for arb, data, fd in self.robot.tick_can(frames):
-                m = self.can_decoder.push(arb, bytes(data), fd)
-                if m is not None:
-                    self._pending.append(m)
-        else:
-            out = self.robot.tick(_core.encode_frame(msg, self._seq))
-            self._seq = (self._seq + 1) & 0xFF
-            self._pending.extend(m for _, m in self.decoder.feed(out))
-
-    def receive(self, timeout_s: float) -> list[Message]:
-        out, self._pending = self._pending, []
-        return out
 
 
 @dataclass

@@ -3,7 +3,7 @@
 No protocol codec lives here (framing and messages are done in Rust); this package moves
 bytes over serial ports and pseudo-terminals, CAN frames through python-can (including an
 slcan adapter served on a pty, so host and virtual robot talk over real byte paths), checks
-link budgets, and times fixed-rate loops.
+link budgets, times fixed-rate loops, and opens the link to a robot.
 
 Modules
 -------
@@ -20,6 +20,13 @@ ticker
 faults
     :class:`FaultSpec`, :class:`FaultyTransport`, :class:`FaultyCanBus`: seeded fault
     injection (drop, duplicate, corrupt, delay frames) for tests.
+messages
+    The message links (:class:`~twmr.link.messages.SerialMessageLink`,
+    :class:`~twmr.link.messages.CanMessageLink`, the in-process one) through the Rust codec,
+    and the one place that decides which back end a command opens:
+    :class:`~twmr.link.messages.LinkArgs`, :func:`~twmr.link.messages.open_link` (message
+    links) and :func:`~twmr.link.messages.open_port` (field-host ports). Not imported by
+    ``import twmr.link``: ``from twmr.link.messages import open_link``.
 
 pyserial and python-can are imported only when a :class:`SerialLink` or :class:`CanLink`
 is created.
