@@ -17,7 +17,7 @@ from twmr import _core, calibrate, cli, robotfile, runtime, scenario
 from twmr.link.messages import LoopbackLink
 from vr_helpers import Server
 
-REFERENCE = tomllib.loads(robotfile.REFERENCE.read_text())
+DEFAULT_ROBOT = tomllib.loads(robotfile.DEFAULT_ROBOT.read_text())
 G = 9.81
 
 
@@ -38,13 +38,13 @@ def calibrate_in_process(
 # ---------------------------------------------------------------- robot files
 
 
-def test_init_robot_template_round_trips_to_the_reference_robot(
+def test_init_robot_template_round_trips_to_the_default_robot(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     path = tmp_path / "bot.toml"
     assert cli.main(["init-robot", str(path)]) == 0
     text = path.read_text()
-    assert tomllib.loads(text) == REFERENCE
+    assert tomllib.loads(text) == DEFAULT_ROBOT
     # every key of the schema is there, after a comment with what it is and its unit
     lines = text.splitlines()
     for section, keys in robotfile.SCHEMA.items():
@@ -63,11 +63,11 @@ def test_init_robot_template_round_trips_to_the_reference_robot(
             note = " ".join(line[2:] for line in above)
             assert f"[{spec.unit}]" in note and spec.allowed in note, (key, note)
 
-    # each value carries its source from the reference file, [assumed] marks included
+    # each value carries its source from the default robot's file, [assumed] marks included
     def sources(t: str) -> list[tuple[str, str]]:
         return re.findall(r"^(\w+) = \S+ +(#.*)$", t, flags=re.M)
 
-    assert sources(text) == sources(robotfile.REFERENCE.read_text())
+    assert sources(text) == sources(robotfile.DEFAULT_ROBOT.read_text())
     assert sum("[assumed]" in c for _, c in sources(text)) >= 10
     # it does not overwrite without --force, and leaves the file as it was
     path.write_text(text + "# mine\n")
@@ -207,12 +207,12 @@ def test_gyro_bias_and_accelerometer_offset_are_recovered() -> None:
     cal, vr = calibrate_in_process(sc, ("imu",))
     m = cal.imu
     assert m is not None
-    n = round(REFERENCE["imu"]["calibration_s"] / sc.period_s)
+    n = round(DEFAULT_ROBOT["imu"]["calibration_s"] / sc.period_s)
     assert m.samples == n
-    gyro_noise = REFERENCE["imu"]["gyro_noise_rad_s"]
+    gyro_noise = DEFAULT_ROBOT["imu"]["gyro_noise_rad_s"]
     assert abs(m.gyro_bias_rad_s - bias) < 3 * gyro_noise / math.sqrt(n)
     # the pitch of the mean of n samples with noise sigma_a per axis, at |a| = g
-    accel_noise = REFERENCE["imu"]["accel_noise_mps2"]
+    accel_noise = DEFAULT_ROBOT["imu"]["accel_noise_mps2"]
     assert abs(m.accel_pitch_rad - offset) < 3 * accel_noise / (G * math.sqrt(n))
     assert abs(m.gyro_std_rad_s - gyro_noise) < 0.1 * gyro_noise
     assert not vr.status & runtime.ARMED
@@ -289,7 +289,7 @@ def _excess_duty_to_move(sc: scenario.Scenario, counts: int, seconds: float) -> 
         sc.config["plant"]["params"]["wheel_inertia_kgm2"]
         + sc.config["plant"]["backlash"]["motor_inertia_kgm2"]
     )
-    target = counts * 2 * math.pi / (REFERENCE["encoder"]["counts_per_rev"] * m["gear_ratio"])
+    target = counts * 2 * math.pi / (DEFAULT_ROBOT["encoder"]["counts_per_rev"] * m["gear_ratio"])
     v = sc.config["actuator"]["battery_v"]
 
     def angle(e: float) -> float:
@@ -314,7 +314,7 @@ def test_the_motor_deadband_is_recovered(deadband: float) -> None:
     # way) does; and the PWM timer quantises the duty to one count
     reach = _excess_duty_to_move(sc, st.move_counts, st.ramp_dwell_s - 0.003)
     assert reach < st.ramp_step
-    quantum = 1.0 / REFERENCE["driver"]["pwm_resolution_counts"]
+    quantum = 1.0 / DEFAULT_ROBOT["driver"]["pwm_resolution_counts"]
     for r in cal.deadband:
         assert deadband < r.duty <= deadband + st.ramp_step + reach + quantum, r
     assert cal.deadband_duty is not None
@@ -450,7 +450,7 @@ def _Server(tmp: Path, *args: str) -> Server:  # noqa: N802 - reads as the class
 def test_calibrate_over_a_pty_against_the_virtual_robot_on_its_stand(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    # the faults are the robot's (the server's scenario); the host knows only the reference
+    # the faults are the robot's (the server's scenario); the host knows only the default robot
     server = _Server(tmp_path, *[a for f in FAULTS for a in ("--set", f)])
     path = tmp_path / "bot.toml"
     try:
@@ -471,8 +471,8 @@ def test_calibrate_over_a_pty_against_the_virtual_robot_on_its_stand(
         rec = server.stop()
     out = capsys.readouterr()
     assert status == 0, out.err
-    assert f"created from {robotfile.REFERENCE}" in out.out
-    _check_written(path, robotfile.REFERENCE.read_text())
+    assert f"created from {robotfile.DEFAULT_ROBOT}" in out.out
+    _check_written(path, robotfile.DEFAULT_ROBOT.read_text())
     # the robot ended disarmed, with the motors off
     assert not rec["status"][-1] & runtime.ARMED
     assert rec["duty"][-1].tolist() == [0.0, 0.0]

@@ -269,7 +269,7 @@ def test_controller_zoh_terms_and_live_gains() -> None:
 
 
 def test_torque_to_duty_binding_inverts_the_motor_model() -> None:
-    """Datasheet closed form of the reference motor: at stall, V = R tau / (N K_t); moving,
+    """Datasheet closed form of the default robot's motor: at stall, V = R tau / (N K_t); moving,
     the back-EMF K_e N omega adds on; the duty is V over the measured battery voltage."""
     r_ohm, kt, ke, n = 12 / 5.5, 1.37 / (30 * 5.5), 12 / (330 * 30 * np.pi / 30), 30.0
     drive = {

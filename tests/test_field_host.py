@@ -40,8 +40,8 @@ RATE = ["--set", "period_s=0.005"]
 # test_link_loss_disarms_and_exits_3 runs with 6 (30 ms).
 LT = ["--link-timeout-ticks", "20"]
 PERIOD_S = 0.005
-GYRO_NOISE_RAD_S = 0.0012  # robots/reference.toml
-GYRO_BIAS_RAD_S = 0.02  # robots/reference.toml
+GYRO_NOISE_RAD_S = 0.0012  # robots/default.toml
+GYRO_BIAS_RAD_S = 0.02  # robots/default.toml
 
 
 def realtime_robot(tmp: Path, *extra: str, failsafe: str = "coast") -> Server:

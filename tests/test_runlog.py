@@ -140,7 +140,7 @@ def write_host_log(path: Path, n: int = 700, seed: int = 7, chunk_size: int = 16
         "argv": json.dumps(["twmr", "run", "s1", "--serial", "/dev/ttyACM0"]),
         "started_utc": "2025-10-09T08:53:20.123456Z",
         "scenario_json": json.dumps({"name": "s1", "period_s": 0.001}),
-        "robot_file": "robots/reference.toml",
+        "robot_file": "robots/default.toml",
         "gains": json.dumps([-1.0, -2.5, -30.25, -4.0]),
     }
     w.add_metadata("twmr", meta)

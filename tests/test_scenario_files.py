@@ -40,7 +40,7 @@ def write(tmp_path: Path, text: str) -> Path:
             "plant.pushes[0].duration_s",
             "> 0",
         ),
-        ("robot_file = 'nosuch'\n", "robot_file", "reference"),
+        ("robot_file = 'nosuch'\n", "robot_file", "default"),
         ("[robot.motor]\ngear = 3\n", "robot.motor.gear", "gear_ratio"),
         ("[safety]\ntilt_limit_rad = 0\n", "safety.tilt_limit_rad", "> 0"),
     ],
@@ -80,7 +80,7 @@ def test_overrides_parse_toml_values(tmp_path: Path) -> None:
 
 
 def test_user_robot_file(tmp_path: Path) -> None:
-    robot = scenario.ROBOT_DIR.joinpath("reference.toml").read_text()
+    robot = scenario.ROBOT_DIR.joinpath("default.toml").read_text()
     (tmp_path / "bot.toml").write_text(robot.replace("voltage_v = 11.1", "voltage_v = 7.4"))
     p = write(tmp_path, "robot_file = 'bot.toml'\nactuator = 'dc_motor'\nduration_s = 0.5\n")
     sc = scenario.load(p)
@@ -109,3 +109,22 @@ def test_robot_scenario_gives_dc_motors_and_modelled_sensors() -> None:
     )
     assert robot.design["gains"] == s1.design["gains"]
     assert scenario.robot_scenario(robot) is robot
+
+
+def test_the_default_robot_is_default_and_reference_is_told_it_was_renamed(
+    tmp_path: Path,
+) -> None:
+    """Without ``robot_file`` a scenario runs ``robots/default.toml``; a scenario or an
+    override naming the old ``"reference"`` is refused with the new name."""
+    sc = scenario.load(write(tmp_path, "duration_s = 0.5\n"))
+    assert sc.config["estimator"]["gyro_bias_rad_s"] == 0.02  # robots/default.toml
+    assert scenario.robot_path({}, "x") == scenario.ROBOT_DIR / "default.toml"
+    named = scenario.load(write(tmp_path, "robot_file = 'default'\nduration_s = 0.5\n"))
+    assert named.config == sc.config
+    p = write(tmp_path, "robot_file = 'reference'\nduration_s = 0.5\n")
+    with pytest.raises(ScenarioError, match="renamed to 'default'") as info:
+        scenario.load(p)
+    assert (info.value.source, info.value.key) == (str(p), "robot_file")
+    with pytest.raises(ScenarioError, match="renamed to 'default'") as info:
+        scenario.load("s1", [scenario.robot_override("reference")])
+    assert "--set robot_file" in str(info.value)

@@ -59,7 +59,7 @@ pub struct FirmwareConfig {
     pub saturation_limit_ticks: u32,
     /// Battery voltage below which `LowBattery` latches while armed [V] (0 = off). A measured
     /// 0 V means "not measured" and never trips. The default, 9.0 V, is 3.0 V per cell of a
-    /// 3S pack (the 12 V reference robot).
+    /// 3S pack (the 12 V default robot, `python/twmr/robots/default.toml`).
     pub low_battery_v: f32,
     /// Consecutive ticks below `low_battery_v` before `LowBattery` latches (debounce against
     /// load sag) [ticks]; 0 counts as 1.
@@ -68,12 +68,12 @@ pub struct FirmwareConfig {
     /// periods (`1 / TickRateHz`) since the previous tick [periods] (0 = off).
     pub overrun_factor: f32,
     /// `EncoderError` latches while armed when an encoder count changed by more than this in
-    /// one tick [counts/tick] (0 = off). The default, 1000, is about 100 times the reference
-    /// motor's free speed at 1 kHz (10.6 counts/tick) and still above it down to 11 Hz.
+    /// one tick [counts/tick] (0 = off). The default, 1000, is about 100 times the default
+    /// robot's motor free speed at 1 kHz (10.6 counts/tick) and still above it down to 11 Hz.
     pub max_encoder_step_counts: u32,
     /// `WheelSpeedLimit` latches while armed when either wheel's estimated speed relative to
-    /// the body exceeds this [rad/s] (0 = off). The default, 50 rad/s, is above the reference
-    /// motor's free speed at 12 V (330 rpm, 34.6 rad/s).
+    /// the body exceeds this [rad/s] (0 = off). The default, 50 rad/s, is above the default
+    /// robot's motor free speed at 12 V (330 rpm, 34.6 rad/s).
     pub wheel_speed_limit_rad_s: f32,
     /// Answer a mismatching Hello with our own HelloAck (as PROTOCOL.md section 5 says), so the
     /// host can show both versions. The handshake is refused either way.

@@ -709,7 +709,7 @@ def cmd_init_robot(args: argparse.Namespace) -> int:
         raise ValueError(f"{path} exists; give --force to overwrite it")
     _check_writable(path, "init-robot")
     robotfile.write_template(path, force=True)
-    print(f"twmr: wrote {path}: the reference robot, every key commented; edit it, then use it")
+    print(f"twmr: wrote {path}: the default robot, every key commented; edit it, then use it")
     print(f"      with --robot {path} (twmr sim, twmr run, twmr calibrate)")
     return 0
 

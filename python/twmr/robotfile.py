@@ -2,7 +2,7 @@
 ``twmr init-robot`` writes, and the conservative text edit ``twmr calibrate --write`` makes.
 
 A robot file is a TOML file of six tables (``[motor]``, ``[encoder]``, ``[imu]``, ``[battery]``,
-``[driver]``), SI units throughout; the reference robot is ``twmr/robots/reference.toml``. The
+``[driver]``), SI units throughout; the default robot is ``twmr/robots/default.toml``. The
 same file describes the robot to the host (estimator, torque-to-duty mapping) and, in
 simulation, the simulated robot. Errors name the file, the key and what is allowed.
 """
@@ -24,7 +24,9 @@ from .errors import SourcedValueError
 
 PACKAGE_DIR = Path(__file__).resolve().parent
 ROBOT_DIR = PACKAGE_DIR / "robots"
-REFERENCE = ROBOT_DIR / "reference.toml"
+#: The default robot: what a scenario without ``robot_file`` runs, and what ``twmr init-robot``
+#: writes a commented copy of.
+DEFAULT_ROBOT = ROBOT_DIR / "default.toml"
 
 Value = int | float
 
@@ -365,8 +367,8 @@ _KEY_RE = re.compile(
 )
 
 TEMPLATE_HEADER = """\
-# A twmr robot hardware file, written by `twmr init-robot` from the reference robot
-# (twmr/robots/reference.toml). Every value is in SI units. Replace each value with your
+# A twmr robot hardware file, written by `twmr init-robot` from the default robot
+# (twmr/robots/default.toml). Every value is in SI units. Replace each value with your
 # robot's and note its source after it; [assumed] marks a value that is not from a
 # datasheet or a measurement.
 #
@@ -381,13 +383,14 @@ TEMPLATE_HEADER = """\
 """
 
 
-def template_text(reference: str | Path = REFERENCE) -> str:
-    """The commented robot-file template: every key of ``reference`` with its value and source
-    as written there, preceded by a line saying what it is, its unit and what is allowed.
+def template_text(robot: str | Path = DEFAULT_ROBOT) -> str:
+    """The commented robot-file template: every key of the robot file ``robot`` (by default
+    the default robot) with its value and source as written there, preceded by a line saying
+    what it is, its unit and what is allowed.
 
-    The template loads back equal to ``reference`` (the values are copied as written).
+    The template loads back equal to ``robot`` (the values are copied as written).
     """
-    lines = Path(reference).read_text().splitlines()
+    lines = Path(robot).read_text().splitlines()
     out = [TEMPLATE_HEADER.rstrip("\n")]
     section = ""
     for line in lines:

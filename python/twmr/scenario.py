@@ -23,7 +23,9 @@ from .errors import SourcedValueError
 
 PACKAGE_DIR = Path(__file__).resolve().parent
 PRESET_DIR = PACKAGE_DIR / "scenarios"
-ROBOT_DIR = PACKAGE_DIR / "robots"
+ROBOT_DIR = robotfile.ROBOT_DIR
+#: Robot presets that were renamed: the old name, which a scenario is told about, -> the new.
+RENAMED_ROBOTS = {"reference": robotfile.DEFAULT_ROBOT.stem}
 
 
 class ScenarioError(SourcedValueError):
@@ -366,12 +368,28 @@ def robot_override(name_or_path: str | Path) -> str:
 
 
 def robot_path(raw: Mapping[str, Any], source: str) -> Path:
-    """The robot file a raw scenario names (``robot_file``, default ``reference``)."""
-    name = raw.get("robot_file", "reference")
+    """The robot file a raw scenario names (``robot_file``; without it the default robot,
+    ``twmr/robots/default.toml``).
+
+    Raises
+    ------
+    ScenarioError
+        For a name that is neither a preset nor a file, and for a preset that was renamed
+        (:data:`RENAMED_ROBOTS`), naming the new name.
+    """
+    name = raw.get("robot_file", robotfile.DEFAULT_ROBOT.stem)
     if not isinstance(name, str):
         raise ScenarioError(source, "robot_file", "must be a preset name or a path")
     path = Path(name)
     if path.suffix != ".toml":
+        if name in RENAMED_ROBOTS:
+            new = RENAMED_ROBOTS[name]
+            raise ScenarioError(
+                source,
+                "robot_file",
+                f"the robot preset {name!r} was renamed to {new!r} (the default robot, "
+                f"twmr/robots/{new}.toml): give {new!r}, or leave robot_file out for it",
+            )
         path = ROBOT_DIR / f"{name}.toml"
     elif not path.is_absolute() and not path.exists():
         path = Path(source).parent / name
@@ -384,7 +402,7 @@ def robot_path(raw: Mapping[str, Any], source: str) -> Path:
 
 
 def load_robot(raw: Mapping[str, Any], source: str) -> dict[str, Any]:
-    """The robot hardware file named by ``robot_file`` (default ``reference``), checked against
+    """The robot hardware file named by ``robot_file`` (default ``default``), checked against
     the robot-file schema (:data:`twmr.robotfile.SCHEMA`), with the scenario's ``[robot]``
     overrides merged in and checked too.
 
