@@ -32,7 +32,7 @@ from twmr.link import (
     check_latency_timer,
     check_rate,
     check_rate_can,
-    encode_frame,
+    encode_slcan_line,
     max_tick_rate_hz,
     max_tick_rate_hz_can,
     open_pty,
@@ -241,8 +241,8 @@ def test_slcan_server_raw_lines() -> None:
 
         assert wait_until(more)
         assert bytes(got) == b"z\rZ\r\az\r"  # the bare hex line is garbage: one BELL
-        assert encode_frame(CanFrame(0x1ABCDEF0, b"\x01", is_extended=True)) == "T1ABCDEF0101"
-        assert encode_frame(CanFrame(0x10, b"\x00" * 12, is_fd=True)) == "d0109" + "00" * 12
+        assert encode_slcan_line(CanFrame(0x1ABCDEF0, b"\x01", is_extended=True)) == "T1ABCDEF0101"
+        assert encode_slcan_line(CanFrame(0x10, b"\x00" * 12, is_fd=True)) == "d0109" + "00" * 12
 
 
 BAD_LINES = [

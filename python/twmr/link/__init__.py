@@ -52,7 +52,7 @@ from .serial_link import (
     check_rate,
     max_tick_rate_hz,
 )
-from .slcan_server import SlcanServer, SlcanStats, encode_frame
+from .slcan_server import SlcanServer, SlcanStats, encode_slcan_line
 from .ticker import Ticker, TickInfo, TickStats
 
 __all__ = [
@@ -79,7 +79,7 @@ __all__ = [
     "check_latency_timer",
     "check_rate",
     "check_rate_can",
-    "encode_frame",
+    "encode_slcan_line",
     "max_tick_rate_hz",
     "max_tick_rate_hz_can",
     "open_pty",

@@ -50,7 +50,7 @@ __all__ = [
     "SLCAN_DATA_BITRATES",
     "SlcanServer",
     "SlcanStats",
-    "encode_frame",
+    "encode_slcan_line",
     "main",
 ]
 
@@ -284,7 +284,7 @@ class SlcanServer:
 
     def _handle_frame(self, cmd: str, arg: str) -> CanFrame | None:
         extended, fd, brs = _FRAME_KINDS[cmd]
-        frame = _parse_frame(arg, extended, fd, brs) if (self.fd_capable or not fd) else None
+        frame = _decode_slcan_frame(arg, extended, fd, brs) if (self.fd_capable or not fd) else None
         if frame is None:
             self._bell()
             return None
@@ -320,7 +320,7 @@ class SlcanServer:
         if not self.is_open:
             self.stats.refused_to_host += 1
             return False
-        line = encode_frame(frame)
+        line = encode_slcan_line(frame)
         if self.timestamps:
             ms = int((time.monotonic() - self._t0) * 1000) % 60_000
             line += f"{ms:04X}"
@@ -372,8 +372,10 @@ class SlcanServer:
                         self.send(reply)
 
 
-def _parse_frame(arg: str, extended: bool, fd: bool, brs: bool) -> CanFrame | None:
-    """Parse the part of a frame line after the command letter; ``None`` if malformed."""
+def _decode_slcan_frame(arg: str, extended: bool, fd: bool, brs: bool) -> CanFrame | None:
+    """The frame of an slcan frame line, from the part after its command letter (which gave
+    ``extended``, ``fd`` and ``brs``); ``None`` if malformed. The inverse of
+    :func:`encode_slcan_line`."""
     id_len = 8 if extended else 3
     if len(arg) < id_len + 1 or not set(arg) <= _HEX:
         return None
@@ -394,8 +396,9 @@ def _parse_frame(arg: str, extended: bool, fd: bool, brs: bool) -> CanFrame | No
         return None  # id out of range
 
 
-def encode_frame(frame: CanFrame) -> str:
-    """The slcan line (without ``\\r``) of a frame, e.g. ``t1232ABCD``."""
+def encode_slcan_line(frame: CanFrame) -> str:
+    """The slcan line (without ``\\r``) of a frame, e.g. ``t1232ABCD``: ASCII for an slcan
+    adapter, not the protocol's COBS frame (that is :func:`twmr._core.encode_frame`)."""
     if frame.is_fd:
         letter = "b" if frame.bitrate_switch else "d"
     else:
