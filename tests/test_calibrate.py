@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 import pytest
 from twmr import _core, calibrate, cli, robotfile, runtime, scenario
-from twmr.link.messages import LoopbackLink
+from twmr.link.messages import InProcessLink
 from vr_helpers import Server
 
 DEFAULT_ROBOT = tomllib.loads(robotfile.DEFAULT_ROBOT.read_text())
@@ -30,7 +30,7 @@ def calibrate_in_process(
 ) -> tuple[calibrate.Calibration, Any]:
     vr = _core.VirtualRobot(sc.to_json(), on_stand=True)
     host = calibrate.CalibrationHost(
-        sc, LoopbackLink(vr), calibrate.Settings(steps=steps, **settings)
+        sc, InProcessLink(vr), calibrate.Settings(steps=steps, **settings)
     )
     return host.run_steps(calibrate.TruthObserver(vr)), vr
 
@@ -230,7 +230,7 @@ def test_a_moving_robot_is_refused_naming_the_rate() -> None:
 def test_a_turning_wheel_is_refused_naming_the_encoder() -> None:
     sc = robot()
     vr = _core.VirtualRobot(sc.to_json(), on_stand=True)
-    host = calibrate.CalibrationHost(sc, LoopbackLink(vr))
+    host = calibrate.CalibrationHost(sc, InProcessLink(vr))
     host.connect()
     host.prepare()
     host.imu_step()  # still: passes
@@ -325,7 +325,7 @@ def test_the_motor_deadband_is_recovered(deadband: float) -> None:
 # ---------------------------------------------------------------- disarming
 
 
-class _InterruptWhileArmed(LoopbackLink):
+class _InterruptWhileArmed(InProcessLink):
     """A lock-step link whose operator presses Ctrl-C a while after the robot first armed."""
 
     def __init__(self, robot: Any, after: int) -> None:

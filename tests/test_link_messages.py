@@ -11,8 +11,8 @@ from twmr import cli, host, scenario
 from twmr.link import LinkError, open_pty
 from twmr.link.faults import FaultSpec, FaultyTransport
 from twmr.link.messages import (
+    InProcessLink,
     LinkArgs,
-    LoopbackLink,
     SerialMessageLink,
     open_link,
     open_port,
@@ -74,7 +74,7 @@ def test_without_a_device_both_open_an_in_process_robot(sc: scenario.Scenario) -
         assert opened.link.robot is opened.robot and opened.robot is not None
         assert (opened.kind, opened.device, opened.lock) == ("in-process", "in-process", None)
     with open_link(LinkArgs(), sc, on_stand=True) as link:
-        assert isinstance(link.link, LoopbackLink)
+        assert isinstance(link.link, InProcessLink)
         assert link.link.robot is link.robot and link.lock is None
 
 

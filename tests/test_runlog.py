@@ -25,7 +25,7 @@ from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 from twmr import _core, runlog, runtime, scenario, vrobot
 from twmr.cli import main
-from twmr.link.messages import LoopbackLink
+from twmr.link.messages import InProcessLink
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 T0_NS = 1_760_000_000_123_456_789  # host receive time of the first sensor message [ns]
@@ -841,7 +841,7 @@ def robot() -> Any:
     no host, so its watchdog expired (failsafe coast)."""
     sc = scenario.robot_scenario(scenario.load("s1", []))
     vr = _core.VirtualRobot(sc.to_json(), failsafe="coast")
-    host = runtime.Host(sc, LoopbackLink(vr), nonce=0x1234)
+    host = runtime.Host(sc, InProcessLink(vr), nonce=0x1234)
     host.run(300)
     for _ in range(120):
         vr.tick(b"")

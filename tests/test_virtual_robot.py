@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from twmr import runtime, scenario, sim
 from twmr.link import CanLink, SerialLink
-from twmr.link.messages import CanMessageLink, LoopbackLink, MessageLink, SerialMessageLink
+from twmr.link.messages import CanMessageLink, InProcessLink, MessageLink, SerialMessageLink
 from vr_helpers import Server
 
 FAILSAFE_ACTIVE = runtime.FAILSAFE_ACTIVE
@@ -286,7 +286,7 @@ def test_host_reads_and_sets_mcu_parameters_with_range_checks() -> None:
     from twmr import _core
 
     robot_ = _core.VirtualRobot(robot("s1").to_json())
-    host = runtime.Host(robot("s1"), LoopbackLink(robot_))
+    host = runtime.Host(robot("s1"), InProcessLink(robot_))
     host.handshake()
     assert host.get_param("watchdog_ticks") == 50
     assert host.set_param("watchdog_ticks", 120) == 120

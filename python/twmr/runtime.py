@@ -24,7 +24,7 @@ import numpy as np
 
 from . import _core, protocol
 from .link import LinkError
-from .link.messages import LoopbackLink, Message, MessageLink
+from .link.messages import InProcessLink, Message, MessageLink
 from .scenario import Scenario
 
 # protocol facts, from their one home in ismc-proto (see twmr.protocol)
@@ -332,7 +332,7 @@ def lockstep_in_process(
         What the host did.
     """
     robot = _core.VirtualRobot(scenario.to_json(), failsafe=failsafe)
-    host = Host(scenario, LoopbackLink(robot, via_can=via_can), nonce=nonce)
+    host = Host(scenario, InProcessLink(robot, via_can=via_can), nonce=nonce)
     host.run(int(round(seconds / scenario.period_s)))
     truth = robot.truth()
     truth["events"] = robot.events()

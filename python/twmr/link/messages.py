@@ -40,7 +40,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "CanMessageLink",
-    "LoopbackLink",
+    "InProcessLink",
     "LinkArgs",
     "Message",
     "MessageLink",
@@ -146,7 +146,7 @@ class CanMessageLink(MessageLink):
         self.bus.close()
 
 
-class LoopbackLink(MessageLink):
+class InProcessLink(MessageLink):
     """In-process lock-step link to a :class:`twmr._core.VirtualRobot`: every message sent
     makes the robot run one tick with it; what the robot sends back is received next.
 
@@ -392,7 +392,7 @@ def _open(
 def open_link(args: LinkArgs, scenario: Scenario, on_stand: bool = False) -> Opened[MessageLink]:
     """Open a message link to the robot ``args`` names: a :class:`SerialMessageLink` over
     ``args.serial``, a :class:`CanMessageLink` over an slcan adapter at ``args.slcan``, or an
-    :class:`LoopbackLink` to a new in-process virtual robot of ``scenario``.
+    :class:`InProcessLink` to a new in-process virtual robot of ``scenario``.
 
     Parameters
     ----------
@@ -420,7 +420,7 @@ def open_link(args: LinkArgs, scenario: Scenario, on_stand: bool = False) -> Ope
         on_stand,
         SerialMessageLink,
         lambda bus: CanMessageLink(bus, base_id=args.can_base_id, fd=args.fd),
-        LoopbackLink,
+        InProcessLink,
     )
 
 
