@@ -24,11 +24,16 @@ vrobot
 runlog
     MCAP run logs (``docs/LOG_FORMAT.md``): read (also after a kill), summarise, plot, export.
 link
-    Transports: ptys, pyserial, an slcan adapter, python-can, link budgets, a ticker.
+    Transports: ptys, pyserial, an slcan adapter, python-can, link budgets, a ticker; the
+    message links and the one place that opens a link to a robot (``link.messages``).
+errors
+    :class:`TwmrError`, the root of every twmr exception (also ``twmr.TwmrError``).
 """
 
 from __future__ import annotations
 
+from .errors import TwmrError
+
 __version__ = "0.1.0"
 
-__all__ = ["__version__"]
+__all__ = ["TwmrError", "__version__"]

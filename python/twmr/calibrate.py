@@ -35,6 +35,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from . import runtime
+from .errors import TwmrError
 from .link import LinkError
 from .link.messages import Message, MessageLink
 from .runtime import ARMED, CALIBRATING, FAILSAFE_ACTIVE, FAULT_LATCHED
@@ -48,12 +49,12 @@ FLAG_CALIBRATE = 1 << 3
 GRAVITY_MPS2 = 9.81
 
 
-class CalibrationRefused(Exception):
+class CalibrationRefused(TwmrError):
     """A check failed: the robot moved, was not level, or a wheel did not turn as it should.
     The message says what was measured and what is allowed."""
 
 
-class RobotFault(Exception):
+class RobotFault(TwmrError):
     """The MCU latched a fault, went to failsafe, or refused to arm or to calibrate."""
 
 

@@ -20,6 +20,8 @@ from typing import Any
 import numpy as np
 import scipy.linalg
 
+from .errors import TwmrError
+
 __all__ = [
     "DesignError",
     "LqrDesign",
@@ -44,7 +46,7 @@ STATE_DIM = 4
 """Length of the state vector ``[x, xdot, theta, thetadot]``."""
 
 
-class DesignError(ValueError):
+class DesignError(TwmrError, ValueError):
     """A design input is invalid; the message names the input and what is allowed."""
 
 

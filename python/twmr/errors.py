@@ -1,10 +1,27 @@
-"""Errors that name where a bad value was written: the file (or override), the key and what is
-allowed."""
+"""The root of every twmr error, and errors that name where a bad value was written: the file
+(or override), the key and what is allowed.
+
+Every exception class twmr defines derives from :class:`TwmrError`, so ``except
+twmr.TwmrError`` catches whatever twmr raises on purpose (``tests/test_errors.py`` holds every
+module to it). A class that is also a kind of built-in error keeps that base too
+(:class:`SourcedValueError` is a ``ValueError``, :class:`twmr.link.LinkError` a
+``RuntimeError``), so ``except ValueError`` goes on working.
+
+The one exception outside the root is :class:`twmr._core.ConfigError` (a ``ValueError``),
+which the compiled extension defines.
+"""
 
 from __future__ import annotations
 
+__all__ = ["SourcedValueError", "TwmrError"]
 
-class SourcedValueError(ValueError):
+
+class TwmrError(Exception):
+    """The base of every exception twmr defines: scenario, robot file, design, link,
+    handshake, calibration and run-log errors, and the rest."""
+
+
+class SourcedValueError(TwmrError, ValueError):
     """A value from a file could not be used.
 
     Parameters

@@ -32,6 +32,7 @@ from types import FrameType
 from typing import Any, Protocol
 
 from . import _core
+from .errors import TwmrError
 from .link import LinkError
 from .scenario import Scenario
 
@@ -51,7 +52,7 @@ EXIT_REFUSED = 4
 EXIT_INTERRUPTED = 130
 
 
-class StopRequested(Exception):
+class StopRequested(TwmrError):
     """A signal asked for the stop while the host waited for an answer; :meth:`FieldHost.run`
     then carries out the safe stop."""
 

@@ -73,6 +73,7 @@ import numpy as np
 
 from . import protocol
 from ._files import atomic_output
+from .errors import TwmrError
 
 __all__ = [
     "RunLog",
@@ -236,7 +237,7 @@ LOG_SCHEMA: dict[str, Any] = {
 }
 
 
-class RunLogError(ValueError):
+class RunLogError(TwmrError, ValueError):
     """A file is not a run log (not MCAP at all, or not readable); the message names it."""
 
 
@@ -303,8 +304,8 @@ class _Scan:
 _json_decode = json.JSONDecoder().decode
 
 
-class _Invalid(Exception):
-    """A record that cannot be parsed."""
+class _Invalid(TwmrError):
+    """A record that cannot be parsed; the scanner (:func:`_scan`) catches it and reports it."""
 
 
 def _stream(body: bytes) -> Any:
