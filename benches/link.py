@@ -1410,7 +1410,7 @@ def main(argv: list[str] | None = None) -> int:
     t_start = time.perf_counter()
     loads: dict[str, str] = {"start": loadavg()}
     res: dict[str, Any] = {
-        "started": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+        "started": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
         "quick": quick,
         "machine": {
             "platform": platform.platform(),

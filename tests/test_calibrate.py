@@ -7,13 +7,13 @@ from __future__ import annotations
 
 import math
 import re
-import tomllib
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
 from twmr import _core, calibrate, cli, robotfile, runtime, scenario
+from twmr._tomllib import tomllib
 from twmr.link.messages import InProcessLink
 from vr_helpers import Server
 

@@ -3,6 +3,7 @@ the work, Ctrl-C, long runs, the scenario's own figures, and the small things.""
 
 from __future__ import annotations
 
+import ast
 import math
 import os
 import re
@@ -10,7 +11,6 @@ import signal
 import subprocess
 import sys
 import time
-import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -18,6 +18,7 @@ import pandas as pd
 import pytest
 import twmr
 from twmr import cli, scenario, sim
+from twmr._tomllib import tomllib
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -271,6 +272,32 @@ def test_version_is_the_packages(capsys: pytest.CaptureFixture[str]) -> None:
     project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
     assert capsys.readouterr().out.strip() == f"twmr {project['version']}"
     assert twmr.__version__ == project["version"]
+
+
+def test_the_python_floor_the_checkers_and_the_toml_reader_agree() -> None:
+    """``requires-python`` admits 3.10, which has no ``tomllib``: ``tomli`` is a dependency
+    exactly below 3.11, ruff and mypy check for the floor, and no module imports ``tomllib``
+    other than through ``twmr._tomllib``, the one guarded import."""
+    config = tomllib.loads((ROOT / "pyproject.toml").read_text())
+    project = config["project"]
+    floor = re.fullmatch(r">=\s*3\.(\d+)", project["requires-python"])
+    assert floor is not None, project["requires-python"]
+    minor = int(floor.group(1))
+    assert config["tool"]["ruff"]["target-version"] == f"py3{minor}"
+    assert config["tool"]["mypy"]["python_version"] == f"3.{minor}"
+    deps = {d.split(";")[0].split(">")[0].strip(): d for d in project["dependencies"]}
+    if minor < 11:
+        marker = deps["tomli"].split(";")[1].replace(" ", "").replace('"', "'")
+        assert marker == "python_version<'3.11'"
+    direct, shim = set(), set()
+    for path in Path(twmr.__file__).parent.rglob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Import) and "tomllib" in {a.name for a in node.names}:
+                direct.add(path.name)
+            elif isinstance(node, ast.ImportFrom) and node.module in ("tomllib", "_tomllib"):
+                (direct if node.module == "tomllib" else shim).add(path.name)
+    assert direct == {"_tomllib.py"}
+    assert {"scenario.py", "robotfile.py"} <= shim
 
 
 def test_scenarios_copy_writes_the_preset_and_never_clobbers(

@@ -13,13 +13,13 @@ import datetime
 import math
 import re
 import textwrap
-import tomllib
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from ._files import atomic_output
+from ._tomllib import tomllib
 from .errors import SourcedValueError
 
 PACKAGE_DIR = Path(__file__).resolve().parent

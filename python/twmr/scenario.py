@@ -12,13 +12,13 @@ import copy
 import json
 import math
 import re
-import tomllib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from . import design, robotfile
+from ._tomllib import tomllib
 from .errors import SourcedValueError
 
 PACKAGE_DIR = Path(__file__).resolve().parent
