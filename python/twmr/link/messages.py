@@ -24,7 +24,6 @@ import time
 from abc import ABC, abstractmethod
 from collections.abc import Callable
 from dataclasses import dataclass, fields
-from types import TracebackType
 from typing import TYPE_CHECKING, Any, Generic, Protocol, TypeVar
 
 from .. import _core, protocol
@@ -289,7 +288,7 @@ L = TypeVar("L", bound=_Closable)
 
 
 @dataclass
-class Opened(Generic[L]):
+class Opened(Closing, Generic[L]):
     """A link or port made by :func:`open_link` or :func:`open_port`, with what the caller
     reports about it. ``with opened:`` (or :meth:`close`) closes the link, then releases the
     port's lock.
@@ -328,17 +327,6 @@ class Opened(Generic[L]):
         finally:
             if self.lock is not None:
                 self.lock.release()
-
-    def __enter__(self) -> Opened[L]:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
 
 
 def _open(
@@ -434,15 +422,11 @@ def open_port(
 
     Parameters
     ----------
-    args : LinkArgs
-        Where the robot is (checked with :meth:`LinkArgs.check` beforehand, if at all).
-    scenario : Scenario
-        The scenario the in-process virtual robot runs (unused for a real robot).
+    args, scenario, on_stand
+        As for :func:`open_link`.
     inject : FaultSpec or None
         Put a seeded fault injector (:class:`twmr.link.FaultyTransport` or
         :class:`twmr.link.FaultyCanBus`) between the port and the device (a test aid).
-    on_stand : bool
-        The in-process robot sits on a stand (body held upright, wheels free).
 
     Returns
     -------
@@ -452,7 +436,7 @@ def open_port(
     Raises
     ------
     twmr.link.LinkError
-        A busy device (:class:`twmr.host.PortBusyError`) or one that cannot be opened.
+        As for :func:`open_link`.
     """
     from ..host import CanPort, InProcessPort, SerialPort
 
