@@ -7,21 +7,22 @@ from __future__ import annotations
 
 import math
 import re
-import tomllib
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
 from twmr import _core, calibrate, cli, robotfile, runtime, scenario
+from twmr._tomllib import tomllib
+from twmr.link.messages import InProcessLink
 from vr_helpers import Server
 
-REFERENCE = tomllib.loads(robotfile.REFERENCE.read_text())
+DEFAULT_ROBOT = tomllib.loads(robotfile.DEFAULT_ROBOT.read_text())
 G = 9.81
 
 
 def robot(*overrides: str) -> scenario.Scenario:
-    return runtime.robot_scenario(scenario.load("s1", list(overrides)))
+    return scenario.robot_scenario(scenario.load("s1", list(overrides)))
 
 
 def calibrate_in_process(
@@ -29,7 +30,7 @@ def calibrate_in_process(
 ) -> tuple[calibrate.Calibration, Any]:
     vr = _core.VirtualRobot(sc.to_json(), on_stand=True)
     host = calibrate.CalibrationHost(
-        sc, runtime.LoopbackLink(vr), calibrate.Settings(steps=steps, **settings)
+        sc, InProcessLink(vr), calibrate.Settings(steps=steps, **settings)
     )
     return host.run_steps(calibrate.TruthObserver(vr)), vr
 
@@ -37,13 +38,13 @@ def calibrate_in_process(
 # ---------------------------------------------------------------- robot files
 
 
-def test_init_robot_template_round_trips_to_the_reference_robot(
+def test_init_robot_template_round_trips_to_the_default_robot(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     path = tmp_path / "bot.toml"
     assert cli.main(["init-robot", str(path)]) == 0
     text = path.read_text()
-    assert tomllib.loads(text) == REFERENCE
+    assert tomllib.loads(text) == DEFAULT_ROBOT
     # every key of the schema is there, after a comment with what it is and its unit
     lines = text.splitlines()
     for section, keys in robotfile.SCHEMA.items():
@@ -62,11 +63,11 @@ def test_init_robot_template_round_trips_to_the_reference_robot(
             note = " ".join(line[2:] for line in above)
             assert f"[{spec.unit}]" in note and spec.allowed in note, (key, note)
 
-    # each value carries its source from the reference file, [assumed] marks included
+    # each value carries its source from the default robot's file, [assumed] marks included
     def sources(t: str) -> list[tuple[str, str]]:
         return re.findall(r"^(\w+) = \S+ +(#.*)$", t, flags=re.M)
 
-    assert sources(text) == sources(robotfile.REFERENCE.read_text())
+    assert sources(text) == sources(robotfile.DEFAULT_ROBOT.read_text())
     assert sum("[assumed]" in c for _, c in sources(text)) >= 10
     # it does not overwrite without --force, and leaves the file as it was
     path.write_text(text + "# mine\n")
@@ -139,7 +140,7 @@ def test_robot_file_keys_reach_the_estimator_the_drive_and_the_simulated_robot(
         ("driver", "deadband_duty"): 0.061,
     }
     robotfile.write_values(path, updates)
-    sc = runtime.robot_scenario(scenario.load("s1", [scenario.robot_override(path)]))
+    sc = scenario.robot_scenario(scenario.load("s1", [scenario.robot_override(path)]))
     c = sc.config
     assert c["estimator"]["encoder_sign"] == [-1.0, 1.0]
     assert c["estimator"]["accel_pitch_offset_rad"] == 0.021
@@ -206,12 +207,12 @@ def test_gyro_bias_and_accelerometer_offset_are_recovered() -> None:
     cal, vr = calibrate_in_process(sc, ("imu",))
     m = cal.imu
     assert m is not None
-    n = round(REFERENCE["imu"]["calibration_s"] / sc.period_s)
+    n = round(DEFAULT_ROBOT["imu"]["calibration_s"] / sc.period_s)
     assert m.samples == n
-    gyro_noise = REFERENCE["imu"]["gyro_noise_rad_s"]
+    gyro_noise = DEFAULT_ROBOT["imu"]["gyro_noise_rad_s"]
     assert abs(m.gyro_bias_rad_s - bias) < 3 * gyro_noise / math.sqrt(n)
     # the pitch of the mean of n samples with noise sigma_a per axis, at |a| = g
-    accel_noise = REFERENCE["imu"]["accel_noise_mps2"]
+    accel_noise = DEFAULT_ROBOT["imu"]["accel_noise_mps2"]
     assert abs(m.accel_pitch_rad - offset) < 3 * accel_noise / (G * math.sqrt(n))
     assert abs(m.gyro_std_rad_s - gyro_noise) < 0.1 * gyro_noise
     assert not vr.status & runtime.ARMED
@@ -229,7 +230,7 @@ def test_a_moving_robot_is_refused_naming_the_rate() -> None:
 def test_a_turning_wheel_is_refused_naming_the_encoder() -> None:
     sc = robot()
     vr = _core.VirtualRobot(sc.to_json(), on_stand=True)
-    host = calibrate.CalibrationHost(sc, runtime.LoopbackLink(vr))
+    host = calibrate.CalibrationHost(sc, InProcessLink(vr))
     host.connect()
     host.prepare()
     host.imu_step()  # still: passes
@@ -288,7 +289,7 @@ def _excess_duty_to_move(sc: scenario.Scenario, counts: int, seconds: float) -> 
         sc.config["plant"]["params"]["wheel_inertia_kgm2"]
         + sc.config["plant"]["backlash"]["motor_inertia_kgm2"]
     )
-    target = counts * 2 * math.pi / (REFERENCE["encoder"]["counts_per_rev"] * m["gear_ratio"])
+    target = counts * 2 * math.pi / (DEFAULT_ROBOT["encoder"]["counts_per_rev"] * m["gear_ratio"])
     v = sc.config["actuator"]["battery_v"]
 
     def angle(e: float) -> float:
@@ -313,7 +314,7 @@ def test_the_motor_deadband_is_recovered(deadband: float) -> None:
     # way) does; and the PWM timer quantises the duty to one count
     reach = _excess_duty_to_move(sc, st.move_counts, st.ramp_dwell_s - 0.003)
     assert reach < st.ramp_step
-    quantum = 1.0 / REFERENCE["driver"]["pwm_resolution_counts"]
+    quantum = 1.0 / DEFAULT_ROBOT["driver"]["pwm_resolution_counts"]
     for r in cal.deadband:
         assert deadband < r.duty <= deadband + st.ramp_step + reach + quantum, r
     assert cal.deadband_duty is not None
@@ -324,7 +325,7 @@ def test_the_motor_deadband_is_recovered(deadband: float) -> None:
 # ---------------------------------------------------------------- disarming
 
 
-class _InterruptWhileArmed(runtime.LoopbackLink):
+class _InterruptWhileArmed(InProcessLink):
     """A lock-step link whose operator presses Ctrl-C a while after the robot first armed."""
 
     def __init__(self, robot: Any, after: int) -> None:
@@ -369,7 +370,7 @@ FAULTS = [
 
 def _check_written(path: Path, before: str) -> None:
     """The calibrated file: the injected faults' corrections, everything else as it was."""
-    sc = runtime.robot_scenario(scenario.load("s1", [scenario.robot_override(path)]))
+    sc = scenario.robot_scenario(scenario.load("s1", [scenario.robot_override(path)]))
     e, d = sc.config["estimator"], sc.config["drive"]
     n = 1000
     assert abs(e["gyro_bias_rad_s"] - 0.05) < 3 * 0.0012 / math.sqrt(n) + 5e-7
@@ -407,7 +408,7 @@ def test_calibrate_in_process_writes_the_robot_file(
     assert "disarmed" in out.out
     _check_written(path, before)
     # the same robot, simulated with the same faults and corrected by the file, balances
-    sc = runtime.robot_scenario(scenario.load("s1", [scenario.robot_override(path), *FAULTS[3:]]))
+    sc = scenario.robot_scenario(scenario.load("s1", [scenario.robot_override(path), *FAULTS[3:]]))
     truth, _ = runtime.lockstep_in_process(sc, 4.0)
     st = truth["states"][truth["released_at"] :]
     assert truth["fallen_at"] is None and np.max(np.abs(st[-500:, 2])) < 0.02
@@ -449,7 +450,7 @@ def _Server(tmp: Path, *args: str) -> Server:  # noqa: N802 - reads as the class
 def test_calibrate_over_a_pty_against_the_virtual_robot_on_its_stand(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    # the faults are the robot's (the server's scenario); the host knows only the reference
+    # the faults are the robot's (the server's scenario); the host knows only the default robot
     server = _Server(tmp_path, *[a for f in FAULTS for a in ("--set", f)])
     path = tmp_path / "bot.toml"
     try:
@@ -470,8 +471,8 @@ def test_calibrate_over_a_pty_against_the_virtual_robot_on_its_stand(
         rec = server.stop()
     out = capsys.readouterr()
     assert status == 0, out.err
-    assert f"created from {robotfile.REFERENCE}" in out.out
-    _check_written(path, robotfile.REFERENCE.read_text())
+    assert f"created from {robotfile.DEFAULT_ROBOT}" in out.out
+    _check_written(path, robotfile.DEFAULT_ROBOT.read_text())
     # the robot ended disarmed, with the motors off
     assert not rec["status"][-1] & runtime.ARMED
     assert rec["duty"][-1].tolist() == [0.0, 0.0]

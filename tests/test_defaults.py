@@ -2,7 +2,7 @@
 Python view of them agree exactly.
 
 The core (``ismc-core``'s ``Default`` of each config type, read through
-``_core.core_defaults``) is the home of the defaults; ``robots/reference.toml`` states the same
+``_core.core_defaults``) is the home of the defaults; ``robots/default.toml`` states the same
 robot for users, and Python reads the core instead of declaring the values again. A value
 changed in one place and not in the others fails here.
 """
@@ -10,13 +10,13 @@ changed in one place and not in the others fails here.
 from __future__ import annotations
 
 import json
-import tomllib
 from typing import Any
 
 import pytest
 from twmr import _core, defaults, design, scenario
+from twmr._tomllib import tomllib
 
-ROBOT_FILE = scenario.ROBOT_DIR / "reference.toml"
+ROBOT_FILE = scenario.ROBOT_DIR / "default.toml"
 
 
 def _robot() -> dict[str, Any]:

@@ -25,6 +25,7 @@ from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 from twmr import _core, runlog, runtime, scenario, vrobot
 from twmr.cli import main
+from twmr.link.messages import InProcessLink
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 T0_NS = 1_760_000_000_123_456_789  # host receive time of the first sensor message [ns]
@@ -139,7 +140,7 @@ def write_host_log(path: Path, n: int = 700, seed: int = 7, chunk_size: int = 16
         "argv": json.dumps(["twmr", "run", "s1", "--serial", "/dev/ttyACM0"]),
         "started_utc": "2025-10-09T08:53:20.123456Z",
         "scenario_json": json.dumps({"name": "s1", "period_s": 0.001}),
-        "robot_file": "robots/reference.toml",
+        "robot_file": "robots/default.toml",
         "gains": json.dumps([-1.0, -2.5, -30.25, -4.0]),
     }
     w.add_metadata("twmr", meta)
@@ -838,9 +839,9 @@ def test_log_info_in_a_subprocess(host_log: Written, tmp_path: Path) -> None:
 def robot() -> Any:
     """A virtual robot that ran S1 with a host for 300 ticks after arming, then 120 ticks with
     no host, so its watchdog expired (failsafe coast)."""
-    sc = runtime.robot_scenario(scenario.load("s1", []))
+    sc = scenario.robot_scenario(scenario.load("s1", []))
     vr = _core.VirtualRobot(sc.to_json(), failsafe="coast")
-    host = runtime.Host(sc, runtime.LoopbackLink(vr), nonce=0x1234)
+    host = runtime.Host(sc, InProcessLink(vr), nonce=0x1234)
     host.run(300)
     for _ in range(120):
         vr.tick(b"")

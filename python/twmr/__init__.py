@@ -14,8 +14,6 @@ sim
     ``run(scenario) -> Trace``: a whole closed loop in Rust.
 plot
     Paper-style figures.
-reference
-    A pure-Python reference of the plant and the controller step, for cross-checks.
 protocol
     The wire protocol's facts (bits, parameters and their ranges, faults, frame lengths), read
     from the Rust protocol crate; parameter value encoding with the firmware's range checks.
@@ -26,11 +24,16 @@ vrobot
 runlog
     MCAP run logs (``docs/LOG_FORMAT.md``): read (also after a kill), summarise, plot, export.
 link
-    Transports: ptys, pyserial, an slcan adapter, python-can, link budgets, a ticker.
+    Transports: ptys, pyserial, an slcan adapter, python-can, link budgets, a ticker; the
+    message links and the one place that opens a link to a robot (``link.messages``).
+errors
+    :class:`TwmrError`, the root of every twmr exception (also ``twmr.TwmrError``).
 """
 
 from __future__ import annotations
 
+from .errors import TwmrError
+
 __version__ = "0.1.0"
 
-__all__ = ["__version__"]
+__all__ = ["TwmrError", "__version__"]

@@ -35,8 +35,10 @@ from typing import Any, Protocol
 import numpy as np
 
 from . import runtime
+from .errors import TwmrError
 from .link import LinkError
-from .runtime import ARMED, CALIBRATING, FAILSAFE_ACTIVE, FAULT_LATCHED, Message
+from .link.messages import Message, MessageLink
+from .runtime import ARMED, CALIBRATING, FAILSAFE_ACTIVE, FAULT_LATCHED
 from .scenario import Scenario
 
 STEPS = ("imu", "direction", "deadband")
@@ -47,12 +49,12 @@ FLAG_CALIBRATE = 1 << 3
 GRAVITY_MPS2 = 9.81
 
 
-class CalibrationRefused(Exception):
+class CalibrationRefused(TwmrError):
     """A check failed: the robot moved, was not level, or a wheel did not turn as it should.
     The message says what was measured and what is allowed."""
 
 
-class RobotFault(Exception):
+class RobotFault(TwmrError):
     """The MCU latched a fault, went to failsafe, or refused to arm or to calibrate."""
 
 
@@ -357,7 +359,7 @@ class CalibrationHost(runtime.Host):
     ----------
     scenario : Scenario
         The robot's configuration (the estimator's gyro sign; the handshake).
-    link : twmr.runtime.MessageLink
+    link : twmr.link.messages.MessageLink
         Where the MCU is.
     settings : Settings
         Limits and timings.
@@ -370,7 +372,7 @@ class CalibrationHost(runtime.Host):
     def __init__(
         self,
         scenario: Scenario,
-        link: runtime.MessageLink,
+        link: MessageLink,
         settings: Settings | None = None,
         nonce: int | None = None,
         log: Callable[[str], None] = lambda line: None,

@@ -21,6 +21,7 @@ import numpy as np
 import scipy.linalg
 
 from . import defaults
+from .errors import TwmrError
 
 _MODEL = defaults.section("model")
 
@@ -48,7 +49,7 @@ STATE_DIM = 4
 """Length of the state vector ``[x, xdot, theta, thetadot]``."""
 
 
-class DesignError(ValueError):
+class DesignError(TwmrError, ValueError):
     """A design input is invalid; the message names the input and what is allowed."""
 
 

@@ -32,6 +32,7 @@ from types import FrameType
 from typing import Any, Final, Protocol
 
 from . import _core
+from .errors import TwmrError
 from .link import LinkError
 from .scenario import Scenario
 
@@ -54,7 +55,7 @@ EXIT_REFUSED = EXIT_STATUS["refused"]
 EXIT_INTERRUPTED = EXIT_STATUS["sigint"]
 
 
-class StopRequested(Exception):
+class StopRequested(TwmrError):
     """A signal asked for the stop while the host waited for an answer; :meth:`FieldHost.run`
     then carries out the safe stop."""
 

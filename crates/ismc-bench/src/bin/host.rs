@@ -5,7 +5,7 @@
 //! ```
 //!
 //! `ROBOT.json` is the scenario as a robot runs it
-//! (`twmr.runtime.robot_scenario(twmr.scenario.load("s1")).to_json()`).
+//! (`twmr.scenario.robot_scenario(twmr.scenario.load("s1")).to_json()`).
 //!
 //! An `ismc_host::HostSession` is driven through the handshake, the calibration window and
 //! arming by an `ismc_vrobot::VirtualRobot` in lock step, on a synthetic 1 kHz clock (one robot
