@@ -574,15 +574,17 @@ def test_the_twmr_package_ships_no_oracle() -> None:
 
 
 def test_the_oracle_never_imports_the_compiled_core() -> None:
-    """Building the oracle's controller and plant and running a closed loop, in a fresh
-    interpreter, loads ``twmr.design`` but not ``twmr._core``, the code it checks."""
+    """Building the oracle's controller and plant from a model and running a closed loop, in a
+    fresh interpreter, loads nothing of ``twmr`` (neither the compiled ``twmr._core`` it checks
+    nor the Python design code)."""
     import twmr
 
     code = (
         "import sys\n"
         "from oracle import sil_oracle\n"
-        "from twmr import design\n"
-        "m = design.RobotModel()\n"
+        "m = {'body_mass_kg': 1.6, 'com_height_m': 0.13, 'wheel_radius_m': 0.08,"
+        " 'body_inertia_kgm2': 0.027, 'wheel_mass_kg': 2.0, 'wheel_inertia_kgm2': 0.00212608,"
+        " 'gravity_mps2': 9.81}\n"
         "c = sil_oracle.OracleController.from_model(m, 0.005, [-7.0, -9.7, -27.0, -2.8],"
         " [0, 0, 0, 1], rho0=0.4)\n"
         "p = sil_oracle.PlantParams.from_model(m, joint_coulomb_nm=0.3)\n"
@@ -600,5 +602,22 @@ def test_the_oracle_never_imports_the_compiled_core() -> None:
     )
     assert out.returncode == 0, out.stderr
     loaded = out.stdout.split()
-    assert "twmr.design" in loaded
-    assert "twmr._core" not in loaded
+    assert loaded == [], loaded
+
+
+def test_the_oracles_linearisation_is_the_design_modules() -> None:
+    """The oracle writes ALGORITHMS.md section 2 itself; so does ``twmr.design``. Two
+    independent writings agree (and both are held to the Rust core elsewhere)."""
+    import numpy as np
+    from oracle import sil_oracle
+    from twmr import design
+
+    m = design.RobotModel(body_mass_kg=2.0, com_height_m=0.18)
+    a0, g0 = sil_oracle.linearize(sil_oracle.PlantParams.from_model(m))
+    da0, dg0 = design.linearize(m)
+    np.testing.assert_allclose(a0, da0, rtol=1e-15, atol=0)
+    np.testing.assert_allclose(g0, dg0, rtol=1e-15, atol=0)
+    phi, gamma = sil_oracle.discretize(a0, g0, 0.001)
+    dphi, dgamma = design.discretize(da0, dg0, 0.001)
+    np.testing.assert_allclose(phi, dphi, rtol=1e-13, atol=1e-16)
+    np.testing.assert_allclose(gamma, dgamma, rtol=1e-13, atol=1e-19)

@@ -14,9 +14,11 @@ Tests import it as ``from oracle import sil_oracle`` (pytest puts ``tests/`` on
 Units are SI throughout. State ``[x, xd, th, thd]`` is ``[m, m/s, rad, rad/s]``;
 torques are N m, forces N, times s.
 
-Only :meth:`OracleController.from_model`, :meth:`OracleController.from_config` and
-:meth:`PlantParams.from_model` touch :mod:`twmr.design` (numpy and scipy, no ``twmr._core``;
-imported lazily, so importing this module needs nothing but the standard library).
+Nothing here imports ``twmr``: a model is any object with the physical fields (a
+``twmr.design.RobotModel`` or the oracle's own :class:`PlantParams`), or a mapping of them.
+:meth:`OracleController.from_model` linearises and discretises it itself (ALGORITHMS.md
+section 2, with ``scipy.linalg.expm``, imported lazily), so importing this module needs nothing
+but the standard library.
 """
 
 from __future__ import annotations
@@ -181,10 +183,12 @@ class OracleController:
 
         Parameters
         ----------
-        model : twmr.design.RobotModel
-            Designer's model; ``A0, g0`` come from :func:`twmr.design.linearize`.
+        model : object or mapping
+            Designer's model: the seven physical fields (e.g. a ``twmr.design.RobotModel``);
+            ``A0, g0`` are the closed forms of ALGORITHMS.md section 2.
         period_s : float
-            Control period ``T`` [s]; ``Phi, Gamma`` from :func:`twmr.design.discretize`.
+            Control period ``T`` [s]; ``Phi, Gamma`` from the exponential of the augmented
+            matrix ``[[A0 T, g0 T], [0, 0]]`` (ALGORITHMS.md section 2).
         gains, s, mode, rho0, rho_x2, rho_x4, switching, eps
             As for the constructor.
 
@@ -192,13 +196,11 @@ class OracleController:
         -------
         OracleController
         """
-        from twmr import design
-
-        a0, g0 = design.linearize(model)
-        phi, gamma = design.discretize(a0, g0, period_s)
+        a0, g0 = linearize(PlantParams.from_model(model))
+        phi, gamma = discretize(a0, g0, period_s)
         s_row = _four_floats(s, "s")
         p = [
-            float(sum(s_row[i] * (phi[i, j] - (1.0 if i == j else 0.0)) for i in range(4)))
+            float(sum(s_row[i] * (phi[i][j] - (1.0 if i == j else 0.0)) for i in range(4)))
             for j in range(4)
         ]
         q = float(sum(s_row[i] * gamma[i] for i in range(4)))
@@ -224,12 +226,10 @@ class OracleController:
     def from_config(cls, config: Mapping[str, Any]) -> OracleController:
         """The controller of a resolved scenario (``twmr.scenario.Scenario.config``): its
         designer's model, period and controller block, super-twisting gains included."""
-        from twmr.design import RobotModel
-
         c = config["controller"]
         st = c.get("super_twisting", {"lambda": 0.0, "alpha": 0.0})
         return cls.from_model(
-            RobotModel.from_mapping(config["model"]),
+            config["model"],
             config["period_s"],
             c["gains"],
             c["s"],
@@ -424,11 +424,53 @@ class PlantParams:
         return cls(**p["params"], slope_rad=p["slope_rad"], **p["friction"])
 
     @classmethod
-    def from_model(cls, model: RobotModel, **others: float) -> PlantParams:
+    def from_model(cls, model: Any, **others: float) -> PlantParams:
         """Plant with ``model``'s 7 physical parameters; ``others`` sets the rest
         (slope, frictions, stick band/relaxation) by field name, SI units."""
-        physical = {name: float(getattr(model, name)) for name in model.field_names()}
+        get = model.get if isinstance(model, Mapping) else lambda k: getattr(model, k)
+        physical = {name: float(get(name)) for name in _PHYSICAL}
         return cls(**physical, **others)
+
+
+#: The physical fields of a model (ALGORITHMS.md section 1).
+_PHYSICAL = (
+    "body_mass_kg",
+    "com_height_m",
+    "wheel_radius_m",
+    "body_inertia_kgm2",
+    "wheel_mass_kg",
+    "wheel_inertia_kgm2",
+    "gravity_mps2",
+)
+
+
+def linearize(p: PlantParams) -> tuple[list[list[float]], list[float]]:
+    """``(A0, g0)`` at the upright on flat ground, ALGORITHMS.md section 2 [SI]."""
+    a, b, c, _ = _mass_terms(p)
+    g, r = p.gravity_mps2, p.wheel_radius_m
+    d = a * c - b * b
+    a0 = [
+        [0.0, 1.0, 0.0, 0.0],
+        [0.0, 0.0, -b * b * g / d, 0.0],
+        [0.0, 0.0, 0.0, 1.0],
+        [0.0, 0.0, a * b * g / d, 0.0],
+    ]
+    return a0, [0.0, (c / r + b) / d, 0.0, -(a + b / r) / d]
+
+
+def discretize(
+    a0: Sequence[Sequence[float]], g0: Sequence[float], period_s: float
+) -> tuple[list[list[float]], list[float]]:
+    """``(Phi, Gamma)`` of the zero-order hold at ``period_s`` [s]: the top blocks of
+    ``expm([[A0 T, g0 T], [0, 0]])`` (ALGORITHMS.md section 2)."""
+    import numpy as np
+    import scipy.linalg
+
+    m = np.zeros((5, 5))
+    m[:4, :4] = np.asarray(a0, dtype=float) * period_s
+    m[:4, 4] = np.asarray(g0, dtype=float) * period_s
+    e = scipy.linalg.expm(m)
+    return e[:4, :4].tolist(), e[:4, 4].tolist()
 
 
 def _mass_terms(p: PlantParams) -> tuple[float, float, float, float]:
