@@ -1,0 +1,272 @@
+#!/usr/bin/env python3
+"""Independent oracle for every golden vector of the wire protocol.
+
+Recomputes, in plain Python from the field values and the layouts of
+firmware-bridge/PROTOCOL.md, without the Rust crate and without importing twmr, all of
+crates/ismc-proto/tests/golden_vectors.txt: the FNV-1a 32 of the SCHEMA string (read from
+src/lib.rs), the serial frames (payload, seq, CRC-32C LE, COBS, 0x00) and the CAN frames
+(CRC-8/AUTOSAR on the Command, the classic Sensor split with its CRC-16/CCITT-FALSE, the FD
+Sensor, the handshake). Each algorithm is written from its specification and checked against
+its catalogue check value before anything is printed. It prints the whole file; after a
+SCHEMA or layout change, regenerate it (and PROTOCOL.md section 7) with
+
+    cd crates/ismc-proto/tests && python3 oracle/golden_vectors.py > golden_vectors.txt
+
+tests/test_golden_vectors.py holds the file equal to this output byte for byte.
+"""
+
+from __future__ import annotations
+
+import re
+import struct
+from pathlib import Path
+
+# --------------------------------------------------------------------------- algorithms
+
+
+def fnv1a32(data: bytes) -> int:
+    """FNV-1a, 32 bits: offset basis 0x811C9DC5, prime 0x01000193, XOR then multiply."""
+    h = 0x811C9DC5
+    for b in data:
+        h ^= b
+        h = (h * 0x01000193) & 0xFFFFFFFF
+    return h
+
+
+def crc32c(data: bytes) -> int:
+    """CRC-32C (CRC-32/ISCSI): poly 0x1EDC6F41 (reflected 0x82F63B78), init and xorout
+    0xFFFFFFFF, reflected input and output."""
+    crc = 0xFFFFFFFF
+    for b in data:
+        crc ^= b
+        for _ in range(8):
+            crc = (crc >> 1) ^ 0x82F63B78 if crc & 1 else crc >> 1
+    return crc ^ 0xFFFFFFFF
+
+
+def crc16_ccitt_false(data: bytes) -> int:
+    """CRC-16/CCITT-FALSE (CRC-16/IBM-3740): poly 0x1021, init 0xFFFF, no reflection,
+    xorout 0."""
+    crc = 0xFFFF
+    for b in data:
+        crc ^= b << 8
+        for _ in range(8):
+            crc = ((crc << 1) ^ 0x1021) & 0xFFFF if crc & 0x8000 else (crc << 1) & 0xFFFF
+    return crc
+
+
+def crc8_autosar(data: bytes) -> int:
+    """CRC-8/AUTOSAR: poly 0x2F, init 0xFF, no reflection, xorout 0xFF."""
+    crc = 0xFF
+    for b in data:
+        crc ^= b
+        for _ in range(8):
+            crc = ((crc << 1) ^ 0x2F) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
+    return crc ^ 0xFF
+
+
+def cobs(data: bytes) -> bytes:
+    """Consistent Overhead Byte Stuffing (Cheshire & Baker), sentinel 0x00, no delimiter."""
+    out = bytearray()
+    block = bytearray()
+    for b in data:
+        if b == 0:
+            out += bytes([len(block) + 1]) + block
+            block = bytearray()
+        else:
+            block.append(b)
+            if len(block) == 254:
+                out += bytes([255]) + block
+                block = bytearray()
+    out += bytes([len(block) + 1]) + block
+    return bytes(out)
+
+
+def self_check() -> None:
+    """The catalogue check values (over ASCII "123456789") and PROTOCOL.md's COBS example."""
+    check = b"123456789"
+    assert crc32c(check) == 0xE3069283
+    assert crc16_ccitt_false(check) == 0x29B1
+    assert crc8_autosar(check) == 0xDF
+    assert fnv1a32(b"") == 0x811C9DC5 and fnv1a32(b"a") == 0xE40C292C
+    assert cobs(bytes.fromhex("11220033")) == bytes.fromhex("0311220233")
+
+
+# --------------------------------------------------------------------------- layouts
+
+
+def frame(payload: bytes, seq: int) -> bytes:
+    """A serial frame: COBS(payload || seq || crc32c_le) || 0x00."""
+    raw = payload + bytes([seq])
+    raw += struct.pack("<I", crc32c(raw))
+    return cobs(raw) + b"\x00"
+
+
+def f32_bits(x: float) -> int:
+    return int(struct.unpack("<I", struct.pack("<f", x))[0])
+
+
+def schema() -> str:
+    src = (Path(__file__).resolve().parents[2] / "src" / "lib.rs").read_text()
+    body = src.split("pub const SCHEMA: &str = concat!(", 1)[1].split(");", 1)[0]
+    return "".join(re.findall(r'"((?:[^"\\]|\\.)*)"', body))
+
+
+PROTOCOL_VERSION = 1
+ARM = 0x01
+CAPS = 0x0F  # ENCODERS | BATTERY_SENSE | BRAKE | FALLBACK_BALANCE
+TILT_LIMIT_RAD, DUTY_MAX, FAILSAFE_MODE = 3, 4, 5  # ParamId
+TILT_LIMIT = 2  # FaultCode
+BALANCE = 2  # FailsafeMode
+CAN_PARAM_SET = 1  # op of the CAN param request
+
+
+def sensor_fields() -> bytes:
+    """The 48 Sensor field bytes F (serial payload offsets 1..48)."""
+    return struct.pack(
+        "<IIii3f3fHHHH",
+        100000,
+        123456789,
+        -1500,
+        1520,
+        0.015625,
+        -0.25,
+        1.5,
+        0.125,
+        -0.5,
+        9.8125,
+        11850,
+        0x0003,
+        0x0000,
+        1234,
+    )
+
+
+def can_sensor_parts(fields: bytes) -> list[bytes]:
+    """Classic split: stamp = F[0], S = F[1..48] || crc16_le(F), part k = stamp || S[7k..7k+7]."""
+    assert len(fields) == 48
+    stream = fields[1:] + struct.pack("<H", crc16_ccitt_false(fields))
+    return [fields[:1] + stream[7 * k : 7 * k + 7] for k in range(7)]
+
+
+def vectors() -> list[tuple[str, str, bytes]]:
+    """(comment, name, bytes) in file order."""
+    h = fnv1a32(schema().encode())
+    nonce = 0xDEADBEEF
+    command = struct.pack("<HhhB", 1234, 8192, -8192, ARM)
+    fields = sensor_fields()
+    fault = struct.pack("<HI", TILT_LIMIT, 100500)
+    tilt_bits = f32_bits(0.75)
+    assert tilt_bits == 0x3F400000
+    out = [
+        (
+            "# Hello{protocol_version=1, schema_hash=SCHEMA_HASH, host_nonce=0xDEADBEEF}, seq=0",
+            "frame.hello",
+            frame(struct.pack("<BHII", 0x01, PROTOCOL_VERSION, h, nonce), 0),
+        ),
+        (
+            "# HelloAck{protocol_version=1, schema_hash=SCHEMA_HASH, tick_rate_hz=1000, "
+            "capabilities=0x0000000F, nonce=0xDEADBEEF}, seq=0",
+            "frame.hello_ack",
+            frame(struct.pack("<BHIHII", 0x02, PROTOCOL_VERSION, h, 1000, CAPS, nonce), 0),
+        ),
+        (
+            "# Command{seq=1234, duty_left=8192, duty_right=-8192, flags=ARM(0x01)}, seq=17",
+            "frame.command",
+            frame(b"\x11" + command, 17),
+        ),
+        (
+            "# Sensor{tick=100000, timestamp_us=123456789, enc_left=-1500, enc_right=1520, "
+            "gyro=[0.015625,-0.25,1.5], accel=[0.125,-0.5,9.8125], battery_mv=11850, "
+            "status=0x0003, faults=0x0000, last_cmd_seq=1234}, seq=200",
+            "frame.sensor",
+            frame(b"\x10" + fields, 200),
+        ),
+        (
+            "# Fault{code=TiltLimit(2), tick=100500}, seq=201",
+            "frame.fault",
+            frame(b"\x30" + fault, 201),
+        ),
+        (
+            "# Heartbeat{tick=0, uptime_ms=0}, seq=0",
+            "frame.heartbeat",
+            frame(struct.pack("<BII", 0x31, 0, 0), 0),
+        ),
+        (
+            "# ParamSet{id=TiltLimitRad(3), value=0.75f32 (0x3F400000)}, seq=5",
+            "frame.param_set",
+            frame(struct.pack("<BBI", 0x21, TILT_LIMIT_RAD, tilt_bits), 5),
+        ),
+        (
+            "# ParamValue{id=FailsafeMode(5), status=Ok(0), value=2 (Balance)}, seq=6",
+            "frame.param_value",
+            frame(struct.pack("<BBBI", 0x22, FAILSAFE_MODE, 0, BALANCE), 6),
+        ),
+        (
+            "# ParamGet{id=DutyMax(4)}, seq=255",
+            "frame.param_get",
+            frame(struct.pack("<BB", 0x20, DUTY_MAX), 255),
+        ),
+        (
+            "# id=0x120 classic; Command{seq=1234, duty_left=8192, duty_right=-8192, flags=ARM}",
+            "can.command",
+            command + bytes([crc8_autosar(command)]),
+        ),
+    ]
+    for k, part in enumerate(can_sensor_parts(fields)):
+        out.append(
+            (
+                f"# id=0x{0x121 + k:03X} classic; part {k} of the frame.sensor Sensor",
+                f"can.sensor.{k}",
+                part,
+            )
+        )
+    out += [
+        ("# id=0x121 FD len 48; the frame.sensor Sensor", "can.sensor_fd", fields),
+        ("# id=0x128 classic; Fault{code=TiltLimit(2), tick=100500}", "can.fault", fault),
+        (
+            "# id=0x12A classic; ParamSet{id=TiltLimitRad(3), value=0x3F400000}",
+            "can.param_set",
+            struct.pack("<BBI", CAN_PARAM_SET, TILT_LIMIT_RAD, tilt_bits),
+        ),
+        (
+            "# id=0x12C classic; Hello{protocol_version=1, schema_hash=SCHEMA_HASH, "
+            "host_nonce=0xBEEF}",
+            "can.hello",
+            struct.pack("<HIH", PROTOCOL_VERSION, h, 0xBEEF),
+        ),
+        (
+            "# id=0x12D classic; HelloAck part A {protocol_version=1, schema_hash=SCHEMA_HASH, "
+            "tick_rate_hz=1000}",
+            "can.hello_ack.a",
+            struct.pack("<HIH", PROTOCOL_VERSION, h, 1000),
+        ),
+        (
+            "# id=0x12E classic; HelloAck part B {capabilities=0x0000000F, nonce=0xBEEF}",
+            "can.hello_ack.b",
+            struct.pack("<II", CAPS, 0xBEEF),
+        ),
+    ]
+    return out
+
+
+HEADER = """\
+# ismc-proto golden vectors, computed by an independent Python implementation of
+# COBS, CRC-32C, CRC-16/CCITT-FALSE, CRC-8/AUTOSAR and FNV-1a (not by the Rust crate):
+# tests/oracle/golden_vectors.py prints this whole file from the field values, and the
+# pytest tests/test_golden_vectors.py (repository root) holds the file equal to its output.
+# Format: name = hex  (a '#' line before each gives the field values)
+# schema_hash is FNV-1a 32 of the SCHEMA string in src/lib.rs.
+"""
+
+
+def render() -> str:
+    self_check()
+    lines = [HEADER.rstrip("\n"), f"schema_hash = {fnv1a32(schema().encode()):08x}"]
+    for comment, name, data in vectors():
+        lines += [comment, f"{name} = {data.hex()}"]
+    return "\n".join(lines) + "\n"
+
+
+if __name__ == "__main__":
+    print(render(), end="")
