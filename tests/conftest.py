@@ -3,11 +3,28 @@
 from __future__ import annotations
 
 import functools
+from pathlib import Path
 
 from twmr import sim
+
+#: The wire protocol's golden vectors, computed by the independent generator
+#: crates/ismc-proto/tests/oracle/golden_vectors.py (see tests/test_golden_vectors.py).
+GOLDEN_VECTORS = Path(__file__).resolve().parents[1] / "crates/ismc-proto/tests/golden_vectors.txt"
 
 
 @functools.cache
 def run_preset(name: str, *overrides: str) -> sim.Trace:
     """Run a preset once per test session (the runs are deterministic)."""
     return sim.run(name, list(overrides))
+
+
+@functools.cache
+def _golden_vectors() -> dict[str, bytes]:
+    lines = GOLDEN_VECTORS.read_text().splitlines()
+    pairs = (ln.split(" = ", 1) for ln in lines if ln and not ln.startswith("#"))
+    return {name: bytes.fromhex(value) for name, value in pairs}
+
+
+def golden(name: str) -> bytes:
+    """The bytes of the golden vector ``name`` (e.g. ``"frame.command"``, ``"can.sensor.3"``)."""
+    return _golden_vectors()[name]

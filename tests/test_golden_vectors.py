@@ -9,9 +9,10 @@ import subprocess
 import sys
 from pathlib import Path
 
+from conftest import GOLDEN_VECTORS as VECTORS
+
 ROOT = Path(__file__).resolve().parents[1]
-ORACLE = ROOT / "crates" / "ismc-proto" / "tests" / "oracle" / "golden_vectors.py"
-VECTORS = ROOT / "crates" / "ismc-proto" / "tests" / "golden_vectors.txt"
+ORACLE = VECTORS.parent / "oracle" / "golden_vectors.py"
 
 
 def test_golden_vectors_file_is_the_independent_generators_output() -> None:

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import can
 import pytest
+from conftest import golden
 from twmr.link import (
     CanFrame,
     CanLink,
@@ -243,6 +244,41 @@ def test_slcan_server_raw_lines() -> None:
         assert bytes(got) == b"z\rZ\r\az\r"  # the bare hex line is garbage: one BELL
         assert encode_frame(CanFrame(0x1ABCDEF0, b"\x01", is_extended=True)) == "T1ABCDEF0101"
         assert encode_frame(CanFrame(0x10, b"\x00" * 12, is_fd=True)) == "d0109" + "00" * 12
+
+
+def test_slcan_lines_carry_the_golden_can_frames() -> None:
+    """Both directions of the adapter, pinned to golden CAN vectors (golden_vectors.txt, from
+    the independent generator) with the LAWICEL line built here from its spec: a letter
+    (``t`` classic, ``b`` CAN FD with bit-rate switch), three hex digits of id, one hex DLC
+    code (a classic frame's length; 48 bytes is code 14 in the CAN FD DLC table of ISO
+    11898-1), the data in hex, ``\\r``."""
+    command, part6, sensor_fd = (
+        golden(n) for n in ("can.command", "can.sensor.6", "can.sensor_fd")
+    )
+    command_line = b"t1208" + command.hex().encode()  # lower-case hex is accepted too
+    part6_line = b"t1278" + part6.hex().upper().encode()
+    fd_line = b"b121E" + sensor_fd.hex().upper().encode()
+    assert len(command) == len(part6) == 8 and len(sensor_fd) == 48
+    fd_frame = CanFrame(0x121, sensor_fd, is_fd=True, bitrate_switch=True)
+    assert encode_frame(CanFrame(0x127, part6)).encode() == part6_line
+    assert encode_frame(fd_frame).encode() == fd_line
+    with open_pty() as pty, SerialLink(pty.device) as link:
+        server = SlcanServer(pty.master_fd)
+        link.write(b"S8\rY5\rO\r")
+        assert _read_reply(link, server, 3) == b"\r\r\r"
+        link.write(command_line + b"\r" + fd_line + b"\r")
+        frames: list[CanFrame] = []
+
+        def step() -> bool:
+            frames.extend(server.poll())
+            return len(frames) >= 2
+
+        assert wait_until(step)
+        assert frames == [CanFrame(0x120, command), fd_frame]
+        assert _read_reply(link, server, 4) == b"z\rz\r"
+        assert server.send(CanFrame(0x127, part6)) and server.send(fd_frame)
+        want = part6_line + b"\r" + fd_line + b"\r"
+        assert _read_reply(link, server, len(want)) == want
 
 
 BAD_LINES = [
