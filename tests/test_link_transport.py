@@ -542,16 +542,45 @@ def test_ticker_absolute_deadlines_do_not_drift() -> None:
     assert clock.sleeps == 10_000  # it slept every tick rather than spinning the whole period
 
 
-def test_relative_sleep_drifts_where_the_ticker_does_not() -> None:
-    """The oracle for 'no drift': a naive relative sleep with the same fake clock drifts."""
+def test_ticker_does_not_drift_where_a_relative_sleep_does() -> None:
+    """The same loop (100 us of work a tick) and the same bad clock, whose every sleep
+    overshoots by 300 us, more than the ticker's 200 us spin margin: a relative
+    ``sleep(period - elapsed)`` runs 30 % slow, while the ticker is late on every tick by the
+    overshoot the margin does not absorb (100 us) but serves each deadline
+    ``start + (k + 1) * period`` and keeps the rate."""
+    period, overshoot, work, n = 1_000_000, 300_000, 100_000, 1000
+    margin = 200_000
+
+    relative = FakeClock()
+    relative.overshoot_ns = overshoot
+    start = relative.t
+    for _ in range(n):
+        t0 = relative.now_ns()
+        relative.advance(work)
+        relative.sleep(max(0.0, period / 1e9 - (relative.now_ns() - t0) / 1e9))
+    assert relative.t - start > n * (period + overshoot) * 0.99  # the oracle: it drifts
+
     clock = FakeClock()
-    clock.overshoot_ns = 60_000
+    clock.overshoot_ns = overshoot
     start = clock.t
-    for _ in range(1000):
-        t0 = clock.now_ns()
-        clock.advance(100_000)
-        clock.sleep(max(0.0, 1e-3 - (clock.now_ns() - t0) / 1e9))
-    assert clock.t - start > 1000 * 1_000_000 + 50 * 1_000_000  # > 5 % slow
+    ticker = Ticker(
+        period / 1e9,
+        spin_margin_s=margin / 1e9,
+        now_ns=clock.now_ns,
+        sleep=clock.sleep,
+        start_ns=start,
+    )
+    for k in range(n):
+        info = ticker.wait()
+        assert (info.tick, info.missed) == (k, 0)
+        assert info.deadline_ns == start + (k + 1) * period
+        # each return is late by the overshoot the margin does not absorb, plus clock reads
+        late_ns = round(info.lateness_s * 1e9)
+        assert overshoot - margin <= late_ns <= overshoot - margin + 3_000
+        clock.advance(work)
+    # n ticks took n periods (plus the last tick's lateness and work), not n * 1.3 periods
+    assert clock.t - start <= n * period + (overshoot - margin) + work + 3_000
+    assert ticker.stats().missed == 0
 
 
 def test_ticker_counts_missed_ticks_and_skips_ahead() -> None:
