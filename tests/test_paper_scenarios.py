@@ -3,6 +3,8 @@ and the closed forms of section 7. Each test names the acceptance item it covers
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from conftest import run_preset
 from twmr import design
@@ -64,18 +66,66 @@ def test_s3_ismc_rejects_joint_friction_with_no_reaching_phase() -> None:
     assert tr.metrics()["switching_frequency_hz"] > 100
 
 
+# The lean that balances the ground friction at S4's 0.1 m/s (paper-model section 7), and the
+# share of it that the viscous term cg_v v makes: 0.0020 rad of 0.0412.
+S4_LEAN = design.theta_r_travel(design.RobotModel(), 0.1, 0.5, 1.0)
+S4_VISCOUS_SHARE = S4_LEAN - design.theta_r_travel(design.RobotModel(), 0.1, 0.0, 1.0)
+# In steady travel (10-15 s: the ramp starts at 3 s and the closed loop's slowest poles settle
+# in a few seconds) the mean lean is the closed form up to the sign switching's chattering:
+# 1.5e-4 rad, under a tenth of the viscous share, so losing that term anywhere fails.
+STEADY_LEAN_TOL = 1.5e-4
+
+
 def test_s4_travel_lean_and_lag() -> None:
     tr = run_preset("s4")
     travel = tr.window(6.0, 15.0)
     lean = float(np.mean(tr.theta[travel]))
-    # paper: theta = 0.041 rad during travel; the closed form asin(r f_r / (m_p g l))
-    closed_form = design.theta_r_travel(design.RobotModel(), 0.1, 0.5, 1.0)
+    # paper: theta = 0.041 rad during travel (6-15 s, the transient after the start included)
     assert abs(lean - 0.041) < 0.002
-    assert abs(lean - closed_form) < 0.002
+    # the closed form asin(r f_r / (m_p g l)) in steady travel
+    assert S4_VISCOUS_SHARE > 10 * STEADY_LEAN_TOL
+    steady = float(np.mean(tr.theta[tr.window(10.0, 15.0)]))
+    assert abs(steady - S4_LEAN) < STEADY_LEAN_TOL
     lag = float(np.mean(tr.x_ref[travel, 0] - tr.x[travel]))
     assert lag > 0.05  # a tracking error exists while travelling (reconstruction: 0.15 m)
     # the reference reaches 1.2 m at t = 15 s and holds
     assert abs(tr.x_ref[-1, 0] - 1.2) < 1e-9
+
+
+def test_s4_after_the_stop_the_lag_shrinks_into_the_friction_dead_band() -> None:
+    """Paper: the travel lag vanishes after the stop. With the spec's stick-slip ground friction
+    it cannot vanish exactly: at rest the ground's Coulomb force holds any lean with
+    m_p g l sin(theta) = r F_c, |F_c| <= cg_c. What must hold is the sliding mode's equilibrium.
+    In the sliding mode (s = [0, 0, 0, 1]) the mean nominal pitch acceleration
+    A43 theta + B4 u0 vanishes, so mean u0 = -(A43/B4) mean theta; and with u0 =
+    -k^T (x - x_ref) the position error is e1 = (A43/B4 - k3)/k1 theta (the S5 ratio), which
+    puts the robot short of the plan by at most |e1/theta| asin(r cg_c / (m_p g l))."""
+    tr = run_preset("s4")
+    cfg = tr.scenario.config
+    model = design.RobotModel.from_mapping(cfg["model"])
+    k = np.array(tr.scenario.design["gains"])
+    prof = cfg["reference"]["profile"]
+    planned = prof["speed_mps"] * (prof["end_s"] - prof["start_s"])  # 0.1 m/s from 3 s to 15 s
+    assert abs(tr.x_ref[-1, 0] - planned) < 1e-9
+    after = tr.window(20.0, 25.0)
+    theta = float(np.mean(tr.theta[after]))
+    u0 = float(np.mean(tr.u0[after]))
+    # The window mean of A43 theta + B4 u0 is (change of thetadot - change of sigma) / 5 s,
+    # both of which stay at chattering size: 1 % of u0 is a wide bound. A switching term of
+    # the wrong sign loses the sliding mode and misses this by a factor of about 20.
+    assert abs(u0 + design.a43_over_b4(model) * theta) < 0.01 * abs(u0)
+    # The lag has shrunk from the travel lag into the dead band, still short of the plan.
+    fr = cfg["plant"]["friction"]
+    p = design.RobotModel.from_mapping(cfg["plant"]["params"])
+    weight_torque = p.body_mass_kg * p.gravity_mps2 * p.com_height_m
+    max_rest_lean = math.asin(p.wheel_radius_m * fr["ground_coulomb_n"] / weight_torque)
+    dead_band = abs(design.position_error_per_lean(model, k)) * max_rest_lean  # 0.143 m
+    travel = tr.window(6.0, 15.0)
+    travel_lag = float(np.mean(tr.x_ref[travel, 0] - tr.x[travel]))
+    final_lag = planned - float(tr.x[-1])
+    assert 0.0 < final_lag < min(dead_band, travel_lag)
+    # and it leans forward against the stuck ground friction, within what that can hold
+    assert 0.0 < theta < max_rest_lean
 
 
 def test_s4b_lean_feedforward_removes_the_travel_error() -> None:
@@ -84,6 +134,15 @@ def test_s4b_lean_feedforward_removes_the_travel_error() -> None:
     assert np.max(np.abs(tr.x_ref[travel, 0] - tr.x[travel])) < 0.01
     # and the robot still leans into the friction as section 7 says
     assert abs(np.mean(tr.theta[travel]) - 0.041) < 0.002
+    steady = tr.window(10.0, 15.0)
+    assert abs(np.mean(tr.theta[steady]) - S4_LEAN) < STEADY_LEAN_TOL
+    # With the exact theta_r and gamma_c the steady travel error is 0; a lean reference off by
+    # d_theta leaves e1 = (A43/B4 - k3)/k1 d_theta (section 7), 7 mm for the viscous share.
+    # 1 mm allows a reference error of 3e-4 rad, a seventh of that share.
+    model = design.RobotModel.from_mapping(tr.scenario.config["model"])
+    ratio = abs(design.position_error_per_lean(model, tr.scenario.design["gains"]))
+    assert ratio * S4_VISCOUS_SHARE > 5 * 1e-3
+    assert abs(np.mean(tr.x_ref[steady, 0] - tr.x[steady])) < 1e-3
 
 
 def test_s5_equilibrium_obeys_the_plant_independent_ratio() -> None:
