@@ -293,3 +293,97 @@ fn travel_feedforward_leans_by_the_closed_form_and_compensates_with_a43_over_b4(
         assert_eq!((s.x_ref[2], s.gamma_c), (0.0, 0.0), "t {t}");
     }
 }
+
+/// `s^T (Phi - I)` and `s^T Gamma` of the exact ZOH discretisation, read off the continuous
+/// model integrated over one period here: `Phi e_j` from `e_j` with no input, `Gamma` from 0
+/// with a unit input.
+fn zoh_row(m: &PhysicalParams, s: &[f64; 4]) -> ([f64; 4], f64) {
+    let (a0, g0) = linear_model(m);
+    let p = core::array::from_fn(|j| {
+        let mut e = [0.0; 4];
+        e[j] = 1.0;
+        let phi_e = advance(&a0, &g0, &e, 0.0);
+        dot(s, &phi_e) - s[j]
+    });
+    (p, dot(s, &advance(&a0, &g0, &[0.0; 4], 1.0)))
+}
+
+#[test]
+fn zoh_terms_are_s_times_phi_minus_i_and_s_times_gamma() {
+    let m = PhysicalParams::default();
+    for s in [[0.0, 0.0, 0.0, 1.0], [0.3, -0.2, 0.5, 1.0]] {
+        let c = Controller::new(ismc(s, Switching::Sign, 0.0), &m.linearize(), T).unwrap();
+        let (p, q) = c.zoh_terms();
+        let (want_p, want_q) = zoh_row(&m, &s);
+        for j in 0..4 {
+            assert!(
+                (p[j] - want_p[j]).abs() < 1e-13,
+                "s {s:?}: p {p:?} want {want_p:?}"
+            );
+        }
+        assert!((q - want_q).abs() < 1e-13, "s {s:?}: q {q} want {want_q}");
+        assert!(q != 0.0 && p.iter().any(|&v| v != 0.0));
+    }
+}
+
+/// A deterministic wandering state sequence, every component non-zero.
+fn states(n: usize) -> impl Iterator<Item = [f64; 4]> {
+    (0..n).map(|k| {
+        let t = k as f64 * 0.37;
+        [
+            0.1 + 0.05 * t.sin(),
+            -0.2 + 0.3 * (1.3 * t).cos(),
+            0.02 + 0.04 * (0.7 * t).sin(),
+            0.1 + 0.5 * (2.1 * t).cos(),
+        ]
+    })
+}
+
+#[test]
+fn sigma_is_the_projection_minus_the_nominal_prediction_over_many_steps() {
+    // ALGORITHMS.md section 3: sigma_k = s^T (x_k - x_0) - sum_{j<k} (p^T x_j + q u0_j) with
+    // u0_j = -k^T (x_j - x_ref) + gamma_c, here with every component of s, x, x_init and
+    // x_ref non-zero, and live gain changes (set_gains keeps the integral).
+    let m = PhysicalParams::default();
+    let (_, g0) = linear_model(&m);
+    let s = [0.3, -0.2, 0.5, 1.0];
+    let sg = sgn(dot(&s, &g0));
+    let (p, q) = zoh_row(&m, &s);
+    let x_ref = [0.05, 0.02, -0.01, 0.03];
+    let gamma_c = 0.07;
+    for switching in [Switching::Sign, Switching::Sat, Switching::Tanh] {
+        let cfg = ismc(s, switching, 0.05);
+        let mut c = Controller::new(cfg, &m.linearize(), T).unwrap();
+        assert_eq!(*c.config(), cfg);
+        let mut gains = cfg.gains;
+        let (mut integral, mut x0) = (0.0, None);
+        for (k, x) in states(200).enumerate() {
+            if k == 100 {
+                gains = [-5.0, -8.0, -30.0, -3.5];
+                c.set_gains(gains);
+                assert_eq!(c.config().gains, gains);
+            }
+            let x0 = *x0.get_or_insert(x);
+            let o = c.step(&x, &x_ref, gamma_c);
+            let u0 = -(0..4).map(|i| gains[i] * (x[i] - x_ref[i])).sum::<f64>() + gamma_c;
+            let d: [f64; 4] = core::array::from_fn(|i| x[i] - x0[i]);
+            let sigma = dot(&s, &d) - integral;
+            let z = sg * sigma;
+            let rho = 0.4 + 0.3 * x[1].abs() + 0.2 * x[3].abs();
+            let u1 = match switching {
+                Switching::Sign => -rho * sgn(z),
+                Switching::Sat => -rho * (z / 0.05).clamp(-1.0, 1.0),
+                _ => -rho * (z / 0.05).tanh(),
+            };
+            let what = format!("{switching:?} step {k}");
+            assert!((o.u0 - u0).abs() < 1e-12, "{what}: u0 {} want {u0}", o.u0);
+            assert!(
+                (o.sigma - sigma).abs() < 1e-11,
+                "{what}: sigma {} want {sigma}",
+                o.sigma
+            );
+            assert!((o.u1 - u1).abs() < 1e-9, "{what}: u1 {} want {u1}", o.u1);
+            integral += dot(&p, &x) + q * u0;
+        }
+    }
+}

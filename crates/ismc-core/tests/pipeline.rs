@@ -1,0 +1,189 @@
+//! The balance loop (`BalanceLoop`) end to end against the closed forms it chains: the LQR law
+//! `u0 = -k^T (x - x_ref) + gamma_c` on the reference, the DC-motor inversion of
+//! `DriveConfig::torque_to_duty` (`V = R / (K_t N eta) * u/2 + K_e N omega`, duty = V / V_batt),
+//! the accelerometer pitch `atan2(-a_x, a_z)`, and the fault gate (latched faults zero the duty
+//! until `clear_faults`).
+
+use ismc_core::safety::fault;
+use ismc_core::{
+    BalanceLoop, ControllerConfig, DriveConfig, EstimatorConfig, Feedforward, LoopConfig, Mode,
+    PhysicalParams, Profile, ReferenceConfig, SafetyConfig, SensorSample,
+};
+
+const K: [f64; 4] = [-7.0711, -9.6708, -27.0228, -2.8418];
+const X_REF: [f64; 4] = [0.2, 0.0, 0.01, 0.0];
+const GAMMA_C: f64 = 0.05;
+
+fn config(mode: Mode) -> LoopConfig {
+    LoopConfig {
+        period_s: 0.001,
+        model: PhysicalParams::default(),
+        controller: ControllerConfig {
+            mode,
+            gains: K,
+            ..ControllerConfig::default()
+        },
+        reference: ReferenceConfig {
+            start_position_m: X_REF[0],
+            profile: Profile::Hold,
+            forward_only: false,
+            feedforward: Feedforward::Constant {
+                theta_r_rad: X_REF[2],
+                gamma_c_nm: GAMMA_C,
+            },
+        },
+        drive: DriveConfig::default(),
+        estimator: EstimatorConfig::default(),
+        safety: SafetyConfig {
+            tilt_limit_rad: 0.8,
+            saturation_limit_ticks: 0,
+        },
+    }
+}
+
+/// `u0 = -k^T (x - x_ref) + gamma_c` (ALGORITHMS.md section 3).
+fn lqr(k: &[f64; 4], x: &[f64; 4]) -> f64 {
+    -(0..4).map(|i| k[i] * (x[i] - X_REF[i])).sum::<f64>() + GAMMA_C
+}
+
+/// Per-wheel duty of torque `u` (split evenly) by the DC-motor model, before any clamp.
+fn duty(d: &DriveConfig, u: f64, wheel_rad_s: [f64; 2], battery_v: f64) -> [f64; 2] {
+    let m = &d.motor;
+    core::array::from_fn(|i| {
+        let volts = m.resistance_ohm
+            / (m.torque_constant_nm_per_a * m.gear_ratio * m.gear_efficiency)
+            * (u / 2.0)
+            + m.back_emf_v_s_per_rad * m.gear_ratio * wheel_rad_s[i];
+        volts / battery_v
+    })
+}
+
+fn close(a: f64, b: f64, what: &str) {
+    assert!(
+        (a - b).abs() < 1e-12 * (1.0 + b.abs()),
+        "{what}: {a} want {b}"
+    );
+}
+
+#[test]
+fn a_tick_is_the_lqr_law_on_the_reference_through_the_motor_model() {
+    let cfg = config(Mode::Lqr);
+    let mut lp = BalanceLoop::new(&cfg).unwrap();
+    let x = [0.15, -0.05, 0.03, 0.2];
+    let (w, vb) = ([1.0, 1.2], 11.5);
+    let o = lp.step_state(0.5, &x, w, vb);
+    assert_eq!(o.estimate, x);
+    assert_eq!(o.reference.x_ref, X_REF);
+    assert_eq!(o.reference.gamma_c, GAMMA_C);
+    let u = lqr(&K, &x);
+    close(o.control.u0, u, "u0");
+    assert_eq!((o.control.u1, o.control.u), (0.0, o.control.u0));
+    let want = duty(&cfg.drive, u, w, vb);
+    assert!(
+        want.iter().all(|d| d.abs() < cfg.drive.duty_max),
+        "unclamped: {want:?}"
+    );
+    for i in 0..2 {
+        close(o.command.duty[i], want[i], "duty");
+    }
+    assert_eq!(o.faults, 0);
+    assert_eq!(o.duty, o.command.duty);
+}
+
+#[test]
+fn a_latched_fault_zeroes_the_duty_until_it_is_cleared() {
+    let mut lp = BalanceLoop::new(&config(Mode::Lqr)).unwrap();
+    let healthy = [0.15, 0.0, 0.03, 0.0];
+    let tilted = [0.15, 0.0, 0.9, 0.0]; // past the 0.8 rad limit
+    let o = lp.step_state(0.0, &tilted, [0.0; 2], 12.0);
+    assert_eq!(o.faults, fault::TILT);
+    assert_eq!(o.duty, [0.0; 2]);
+    assert!(
+        o.command.duty.iter().all(|&d| d != 0.0),
+        "the command is still computed"
+    );
+    // latched: upright again, still no duty
+    let o = lp.step_state(0.001, &healthy, [0.0; 2], 12.0);
+    assert_eq!((o.faults, o.duty), (fault::TILT, [0.0; 2]));
+    lp.clear_faults();
+    let o = lp.step_state(0.002, &healthy, [0.0; 2], 12.0);
+    assert_eq!(o.faults, 0);
+    assert!(o.duty.iter().all(|&d| d != 0.0));
+    assert_eq!(o.duty, o.command.duty);
+    // a non-finite battery reading is a fault too
+    let o = lp.step_state(0.003, &healthy, [0.0; 2], f64::NAN);
+    assert_eq!((o.faults, o.duty), (fault::NON_FINITE, [0.0; 2]));
+}
+
+#[test]
+fn reset_starts_a_new_sliding_integral_and_a_new_position_origin() {
+    let mut lp = BalanceLoop::new(&config(Mode::Ismc)).unwrap();
+    let x1 = [0.15, 0.0, 0.03, 0.0];
+    let x2 = [0.15, 0.1, 0.03, 0.4];
+    assert_eq!(lp.step_state(0.0, &x1, [0.0; 2], 12.0).control.sigma, 0.0);
+    assert!(lp.step_state(0.001, &x2, [0.0; 2], 12.0).control.sigma != 0.0);
+    lp.reset();
+    // the first step after a reset is the new x_init: no reaching phase
+    assert_eq!(lp.step_state(0.002, &x2, [0.0; 2], 12.0).control.sigma, 0.0);
+
+    // measured: the first sample after a reset is the new position origin
+    let level = |counts: i32| SensorSample {
+        encoder_counts: [counts; 2],
+        gyro_rad_s: [0.0; 3],
+        accel_mps2: [0.0, 0.0, 9.81],
+        battery_v: 12.0,
+    };
+    let mut lp = BalanceLoop::new(&config(Mode::Lqr)).unwrap();
+    lp.step_measured(0.0, &level(0));
+    let moved = lp.step_measured(0.001, &level(500)).estimate[0];
+    let e = EstimatorConfig::default();
+    let metres = 500.0 * 2.0 * core::f64::consts::PI * e.wheel_radius_m
+        / (e.encoder_counts_per_rev * e.gear_ratio);
+    close(moved, metres, "x after 500 counts");
+    lp.reset();
+    assert_eq!(lp.step_measured(0.002, &level(500)).estimate[0], 0.0);
+}
+
+#[test]
+fn a_measured_tick_estimates_the_pitch_and_rate_and_controls_on_them() {
+    let cfg = config(Mode::Lqr);
+    let mut lp = BalanceLoop::new(&cfg).unwrap();
+    let theta: f64 = 0.04;
+    let g = 9.81;
+    let s = SensorSample {
+        encoder_counts: [1234, -77],
+        gyro_rad_s: [0.0, 0.3, 0.0],
+        accel_mps2: [-g * theta.sin(), 0.0, g * theta.cos()],
+        battery_v: 11.0,
+    };
+    let o = lp.step_measured(0.0, &s);
+    // first sample: the origin is here (x = 0, xdot = 0), the pitch the accelerometer's,
+    // the rate the gyro's
+    let want = [0.0, 0.0, (g * theta.sin()).atan2(g * theta.cos()), 0.3];
+    for i in 0..4 {
+        close(o.estimate[i], want[i], "estimate");
+    }
+    close(o.control.u, lqr(&K, &want), "u");
+    let d = duty(&cfg.drive, o.control.u, [0.0; 2], 11.0);
+    close(o.duty[0], d[0], "duty");
+    // the estimator's gyro bias and the controller's gains are the loop's own
+    lp.estimator_mut().set_gyro_bias(0.3);
+    lp.controller_mut().set_gains([0.0, 0.0, -10.0, 0.0]);
+    let o = lp.step_measured(0.001, &s);
+    assert_eq!(o.estimate[3], 0.0);
+    close(
+        o.control.u,
+        -(-10.0) * (o.estimate[2] - X_REF[2]) + GAMMA_C,
+        "u with the new gains",
+    );
+    // a non-finite sensor reading is a fault
+    let bad = SensorSample {
+        accel_mps2: [f64::NAN, 0.0, g],
+        ..s
+    };
+    let o = lp.step_measured(0.002, &bad);
+    assert_eq!(
+        (o.faults & fault::NON_FINITE, o.duty),
+        (fault::NON_FINITE, [0.0; 2])
+    );
+}
