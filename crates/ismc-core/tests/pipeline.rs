@@ -46,7 +46,8 @@ fn lqr(k: &[f64; 4], x: &[f64; 4]) -> f64 {
     -(0..4).map(|i| k[i] * (x[i] - X_REF[i])).sum::<f64>() + GAMMA_C
 }
 
-/// Per-wheel duty of torque `u` (split evenly) by the DC-motor model, before any clamp.
+/// Per-wheel duty of torque `u` (split evenly) by the DC-motor model, plus the deadband in the
+/// direction of the duty, before any clamp.
 fn duty(d: &DriveConfig, u: f64, wheel_rad_s: [f64; 2], battery_v: f64) -> [f64; 2] {
     let m = &d.motor;
     core::array::from_fn(|i| {
@@ -54,7 +55,8 @@ fn duty(d: &DriveConfig, u: f64, wheel_rad_s: [f64; 2], battery_v: f64) -> [f64;
             / (m.torque_constant_nm_per_a * m.gear_ratio * m.gear_efficiency)
             * (u / 2.0)
             + m.back_emf_v_s_per_rad * m.gear_ratio * wheel_rad_s[i];
-        volts / battery_v
+        let d0 = volts / battery_v;
+        d0 + d.deadband_duty * d0.signum()
     })
 }
 
@@ -167,7 +169,7 @@ fn a_measured_tick_estimates_the_pitch_and_rate_and_controls_on_them() {
     let d = duty(&cfg.drive, o.control.u, [0.0; 2], 11.0);
     close(o.duty[0], d[0], "duty");
     // the estimator's gyro bias and the controller's gains are the loop's own
-    lp.estimator_mut().set_gyro_bias(0.3);
+    lp.set_gyro_bias(0.3);
     lp.controller_mut().set_gains([0.0, 0.0, -10.0, 0.0]);
     let o = lp.step_measured(0.001, &s);
     assert_eq!(o.estimate[3], 0.0);
