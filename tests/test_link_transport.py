@@ -260,8 +260,8 @@ def test_slcan_lines_carry_the_golden_can_frames() -> None:
     fd_line = b"b121E" + sensor_fd.hex().upper().encode()
     assert len(command) == len(part6) == 8 and len(sensor_fd) == 48
     fd_frame = CanFrame(0x121, sensor_fd, is_fd=True, bitrate_switch=True)
-    assert encode_frame(CanFrame(0x127, part6)).encode() == part6_line
-    assert encode_frame(fd_frame).encode() == fd_line
+    assert encode_slcan_line(CanFrame(0x127, part6)).encode() == part6_line
+    assert encode_slcan_line(fd_frame).encode() == fd_line
     with open_pty() as pty, SerialLink(pty.device) as link:
         server = SlcanServer(pty.master_fd)
         link.write(b"S8\rY5\rO\r")
