@@ -621,6 +621,37 @@ def test_robot_params_lists_what_the_mcu_holds(tmp_path: Path) -> None:
     assert not np.any(rec["status"] & ARMED)
 
 
+def test_robot_params_over_slcan_on_a_node_at_another_base_id(tmp_path: Path) -> None:
+    """Over slcan the parameters are read from the node at ``--can-base-id`` (it used to ask
+    the default node 0x100 whatever the flag said, and got no answer)."""
+    server = Server(
+        tmp_path,
+        "s1",
+        *RATE,
+        "--mode",
+        "realtime",
+        "--link",
+        "slcan",
+        "--can-base-id",
+        "0x230",
+        "--watchdog-ticks",
+        "66",
+        "--duration-s",
+        "120",
+    )
+    cmd = [sys.executable, "-m", "twmr.cli", "robot", "params", "s1", *RATE]
+    out = subprocess.run(
+        [*cmd, "--slcan", server.device, "--can-base-id", "0x230"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    server.stop()
+    assert out.returncode == 0, out.stderr
+    rows = {line.split()[0]: line.split()[1] for line in out.stdout.splitlines()[1:] if line}
+    assert rows["watchdog_ticks"] == "66"
+
+
 def test_robot_params_save_then_run_applies_the_robot_files_mcu_table(tmp_path: Path) -> None:
     """``--save`` writes the MCU's values into the robot file's ``[mcu]`` table (the file still
     loads); ``twmr run --robot FILE`` sets them on the next robot before arming."""

@@ -376,7 +376,13 @@ def cmd_robot_params(args: argparse.Namespace) -> int:
     where = LinkArgs.from_args(args)
     with open_port(where, sc) as opened:
         # reading parameters is not a control loop: a generous link timeout
-        fh = host.FieldHost(sc, opened.link, {"link_timeout_ticks": 100}, log_path=None)
+        fh = host.FieldHost(
+            sc,
+            opened.link,
+            {"link_timeout_ticks": 100},
+            log_path=None,
+            **where.host_can_options(),
+        )
         values: dict[str, float | int | str] = {}
         try:
             if fh.connect() is None:
@@ -493,9 +499,8 @@ def cmd_run(args: argparse.Namespace) -> int:
                     "inject": args.inject or "",
                 },
                 status=status,
-                can_base_id=where.can_base_id if where.slcan else None,
-                can_fd=where.fd,
                 live=live,
+                **where.host_can_options(),
                 test_raise_at_tick=args.test_raise_at_tick,
             )
             faulty = opened.injector

@@ -245,6 +245,11 @@ class LinkArgs:
         """The device path, or ``"in-process"``."""
         return self.serial or self.slcan or "in-process"
 
+    def host_can_options(self) -> dict[str, Any]:
+        """The CAN keyword arguments of :class:`twmr.host.FieldHost` for this link:
+        ``can_base_id`` (``None`` unless over slcan) and ``can_fd``."""
+        return {"can_base_id": self.can_base_id if self.slcan else None, "can_fd": self.fd}
+
     def check(self, period_s: float) -> None:
         """Refuse, before connecting, a CAN base id the ID map does not have and a control
         period the link cannot carry with 20 % headroom (serial by baud rate; classic CAN or
