@@ -8,13 +8,15 @@ use ismc_proto::{caps, FailsafeMode, ParamId};
 pub struct FallbackConfig {
     /// LQR gains `k` for `u = -k^T (x - x_hold)` [N m/m, N m s/m, N m/rad, N m s/rad].
     pub gains: [f64; 4],
-    /// `|xdot|` below which the robot counts as at rest [m/s].
+    /// `|xdot|` strictly below which the robot counts as at rest [m/s] (0: never at rest, the
+    /// fallback runs for `max_duration_s`).
     pub rest_speed_mps: f64,
-    /// `|thetadot|` below which the robot counts as at rest [rad/s].
+    /// `|thetadot|` strictly below which the robot counts as at rest [rad/s] (0: never).
     pub rest_rate_rad_s: f64,
     /// How long both must stay below their thresholds before disarming [s].
     pub rest_hold_s: f64,
-    /// Longest the fallback loop runs before disarming anyway [s].
+    /// Longest the fallback loop runs before disarming anyway [s]: it disarms on the tick this
+    /// long after the watchdog expired (durations round to whole ticks, at least one).
     pub max_duration_s: f64,
     /// How long the brake failsafe shorts the windings before disarming [s].
     pub brake_s: f64,

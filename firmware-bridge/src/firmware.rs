@@ -595,10 +595,10 @@ impl<B: Board> Firmware<B> {
                     rest_ticks,
                     elapsed,
                 };
-                let t_s = f64::from(elapsed) / f64::from(rate);
+                // the reference is a hold (BalanceLoop::hold_at): it has no time to follow
                 let d = self
                     .balance
-                    .step_estimated(t_s, &self.est, &self.sample_now);
+                    .step_estimated(0.0, &self.est, &self.sample_now);
                 if d.faults != 0 {
                     // the loop refused its inputs (a non-finite value): no drive
                     return COAST;

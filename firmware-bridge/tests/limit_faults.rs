@@ -193,3 +193,52 @@ fn wheel_speed_limit_latches_above_the_limit() {
     assert!(r.fw.estimate().wheel_speed_rad_s[1] < -50.0);
     assert_latched(&mut r, &o, FaultCode::WheelSpeedLimit);
 }
+
+#[test]
+fn duty_saturation_latches_after_exactly_the_limit_of_consecutive_ticks_at_duty_max() {
+    // Relay mode: a Command at (or past) DutyMax on either wheel counts a saturated tick; any
+    // tick below it on both wheels starts the count again. `saturation_limit_ticks` such ticks
+    // in a row latch DutySaturation.
+    let mut c = cfg();
+    c.saturation_limit_ticks = 5;
+    c.duty_max = 0.5;
+    let mut r = Rig::new(MockBoard::upright(), c);
+    r.connect_and_arm();
+    let drive = |r: &mut Rig<MockBoard>, left: f32, right: f32| {
+        let cmd = r.host.command(left, right, ismc_proto::cmd_flags::ARM);
+        r.tick(&cmd)
+    };
+    // four at the limit (one wheel is enough), one below, four more: never five in a row
+    for (l, rt) in [
+        (0.5, 0.0),
+        (0.0, -0.9),
+        (0.7, 0.7),
+        (-0.5, 0.1),
+        (0.49, -0.49),
+    ] {
+        let o = drive(&mut r, l, rt);
+        assert_quiet(&o, &format!("({l}, {rt})"));
+    }
+    for _ in 0..4 {
+        let o = drive(&mut r, 0.6, 0.0);
+        assert_quiet(&o, "four saturated ticks");
+    }
+    let o = drive(&mut r, 0.6, 0.0);
+    assert_latched(&mut r, &o, FaultCode::DutySaturation);
+}
+
+#[test]
+fn duty_saturation_is_off_at_zero_and_below_duty_max() {
+    for (limit, duty) in [(0u32, 1.0f32), (3, 0.45)] {
+        let mut c = cfg();
+        c.saturation_limit_ticks = limit;
+        c.duty_max = 0.5;
+        let mut r = Rig::new(MockBoard::upright(), c);
+        r.connect_and_arm();
+        for _ in 0..50 {
+            let cmd = r.host.command(duty, -duty, ismc_proto::cmd_flags::ARM);
+            let o = r.tick(&cmd);
+            assert_quiet(&o, &format!("limit {limit}, duty {duty}"));
+        }
+    }
+}

@@ -815,3 +815,60 @@ fn calibrate_is_ignored_while_a_failsafe_runs() {
     let c = r.host.command(0.0, 0.0, 0);
     assert_ne!(r.tick(&c).sensor().status & status::CALIBRATING, 0);
 }
+
+#[test]
+fn heartbeat_every_zero_ticks_sends_none() {
+    let mut r = Rig::new(
+        MockBoard::upright(),
+        FirmwareConfig {
+            heartbeat_every_ticks: 0,
+            ..cfg()
+        },
+    );
+    for k in 0..300u32 {
+        let o = r.tick(&[]);
+        assert!(
+            !o.msgs.iter().any(|m| matches!(m, Message::Heartbeat(_))),
+            "a heartbeat at tick {k}"
+        );
+    }
+}
+
+/// A board whose motor driver fails every third write.
+struct FlakyDriver {
+    inner: MockBoard,
+    writes: u32,
+}
+
+impl firmware_bridge::Board for FlakyDriver {
+    fn encoders(&mut self) -> [i32; 2] {
+        self.inner.encoders()
+    }
+    fn imu(&mut self) -> Option<firmware_bridge::ImuReading> {
+        self.inner.imu()
+    }
+    fn battery_volts(&mut self) -> f32 {
+        self.inner.battery_volts()
+    }
+    fn drive(&mut self, left: MotorOutput, right: MotorOutput) -> bool {
+        self.writes += 1;
+        self.inner.drive(left, right);
+        !self.writes.is_multiple_of(3)
+    }
+}
+
+#[test]
+fn failed_motor_writes_are_counted_and_good_ones_are_not() {
+    let mut r = Rig::new(
+        FlakyDriver {
+            inner: MockBoard::upright(),
+            writes: 0,
+        },
+        cfg(),
+    );
+    for _ in 0..10 {
+        r.tick(&[]);
+    }
+    assert_eq!(r.fw.board().writes, 10);
+    assert_eq!(r.fw.drive_errors(), 3);
+}
