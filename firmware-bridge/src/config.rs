@@ -74,6 +74,15 @@ pub struct FirmwareConfig {
     /// one tick [counts/tick] (0 = off). The default, 1000, is about 100 times the default
     /// robot's motor free speed at 1 kHz (10.6 counts/tick) and still above it down to 11 Hz.
     pub max_encoder_step_counts: u32,
+    /// `EncoderError` also latches while armed when a wheel was driven at `|duty| >=
+    /// encoder_stall_duty` for this many consecutive ticks and its encoder did not count once
+    /// (a broken or unplugged encoder, or a stalled motor) [ticks] (0 = off). The default,
+    /// 500, is 0.5 s at 1 kHz: the reference motor at half duty turns its wheel about 9 rad/s,
+    /// some 2 700 counts/s, so a working encoder counts within a tick or two.
+    pub encoder_stall_ticks: u32,
+    /// The `|duty|` at or above which a wheel counts as driven for `encoder_stall_ticks`, in
+    /// (0, 1].
+    pub encoder_stall_duty: f32,
     /// `WheelSpeedLimit` latches while armed when either wheel's estimated speed relative to
     /// the body exceeds this [rad/s] (0 = off). The default, 50 rad/s, is above the default
     /// robot's motor free speed at 12 V (330 rpm, 34.6 rad/s).
@@ -112,6 +121,8 @@ impl Default for FirmwareConfig {
             low_battery_ticks: 100,
             overrun_factor: 1.5,
             max_encoder_step_counts: 1000,
+            encoder_stall_ticks: 500,
+            encoder_stall_duty: 0.5,
             wheel_speed_limit_rad_s: 50.0,
             ack_mismatched_hello: true,
             model: PhysicalParams::default(),

@@ -24,6 +24,8 @@ pub enum FirmwareError {
     Loop(LoopConfigError),
     /// `imu_error_limit` must be at least 1.
     ImuErrorLimit,
+    /// `encoder_stall_duty` must be in (0, 1].
+    EncoderStallDuty,
 }
 
 /// A sentence naming what was wrong and what is allowed.
@@ -44,6 +46,10 @@ impl core::fmt::Display for FirmwareError {
             FirmwareError::ImuErrorLimit => f.write_str(
                 "imu_error_limit must be at least 1 (consecutive failed IMU reads that latch \
                  ImuReadError)",
+            ),
+            FirmwareError::EncoderStallDuty => f.write_str(
+                "encoder_stall_duty must be in (0, 1] (the |duty| at which a wheel whose \
+                 encoder does not count is a stalled encoder)",
             ),
         }
     }
@@ -107,6 +113,8 @@ pub struct Firmware<B> {
     enc: [i32; 2],
     enc_seen: bool,
     enc_step: u32,
+    /// Per wheel: consecutive armed ticks driven at `encoder_stall_duty` or more without a count.
+    stall_ticks: [u32; 2],
     low_battery_ticks: u32,
     tick: u32,
     now_us: u32,
@@ -178,6 +186,9 @@ impl<B: Board> Firmware<B> {
         if cfg.imu_error_limit == 0 {
             return Err(FirmwareError::ImuErrorLimit);
         }
+        if !(cfg.encoder_stall_duty > 0.0 && cfg.encoder_stall_duty <= 1.0) {
+            return Err(FirmwareError::EncoderStallDuty);
+        }
         let balance = BalanceLoop::new(&loop_config(&cfg, params.tick_rate_hz))
             .map_err(FirmwareError::Loop)?;
         Ok(Self {
@@ -197,6 +208,7 @@ impl<B: Board> Firmware<B> {
             enc: [0; 2],
             enc_seen: false,
             enc_step: 0,
+            stall_ticks: [0; 2],
             low_battery_ticks: 0,
             tick: 0,
             now_us: 0,
@@ -308,14 +320,25 @@ impl<B: Board> Firmware<B> {
     fn sample<T: FnMut(&[u8])>(&mut self, tx: &mut T) {
         let enc = self.board.encoders();
         // The first tick has no previous count (the counters may start anywhere).
-        self.enc_step = if !self.enc_seen {
-            0
+        let steps: [u32; 2] = if !self.enc_seen {
+            [0; 2]
         } else {
-            enc.iter()
-                .zip(self.enc.iter())
-                .map(|(&n, &o)| n.wrapping_sub(o).unsigned_abs())
-                .fold(0, u32::max)
+            core::array::from_fn(|i| enc[i].wrapping_sub(self.enc[i]).unsigned_abs())
         };
+        self.enc_step = steps[0].max(steps[1]);
+        // A wheel driven hard on the previous tick whose encoder did not move: count it.
+        let hard = self.cfg.encoder_stall_duty;
+        for (i, n) in self.stall_ticks.iter_mut().enumerate() {
+            let driven = match self.output[i] {
+                MotorOutput::Duty(d) => self.armed && self.enc_seen && libm::fabsf(d) >= hard,
+                _ => false,
+            };
+            *n = if driven && steps[i] == 0 {
+                n.saturating_add(1)
+            } else {
+                0
+            };
+        }
         self.enc = enc;
         self.enc_seen = true;
         let imu = self.board.imu().filter(ImuReading::is_finite);
@@ -661,7 +684,10 @@ impl<B: Board> Firmware<B> {
             self.latch(FaultCode::LoopOverrun, tx);
         }
         let max_step = self.cfg.max_encoder_step_counts;
-        if max_step > 0 && self.enc_step > max_step {
+        let stalled = self.cfg.encoder_stall_ticks;
+        if (max_step > 0 && self.enc_step > max_step)
+            || (stalled > 0 && self.stall_ticks.iter().any(|&n| n >= stalled))
+        {
             self.latch(FaultCode::EncoderError, tx);
         }
         let w = f64::from(self.cfg.wheel_speed_limit_rad_s);

@@ -242,3 +242,71 @@ fn duty_saturation_is_off_at_zero_and_below_duty_max() {
         }
     }
 }
+
+#[test]
+fn an_encoder_that_stops_counting_under_drive_latches_encoder_error() {
+    // A wheel commanded at |duty| >= encoder_stall_duty whose encoder does not count for
+    // encoder_stall_ticks consecutive ticks latches EncoderError; one count, a lighter duty or
+    // the other wheel moving alone starts the count again.
+    let mut c = cfg();
+    c.encoder_stall_ticks = 20;
+    c.encoder_stall_duty = 0.5;
+    c.wheel_speed_limit_rad_s = 0.0;
+    let mut r = Rig::new(MockBoard::upright(), c);
+    r.connect_and_arm();
+    let drive = |r: &mut Rig<MockBoard>, left: f32, right: f32| {
+        let cmd = r.host.command(left, right, ismc_proto::cmd_flags::ARM);
+        r.tick(&cmd)
+    };
+    // The first driven tick sets the duty; the stall is counted from the samples after it.
+    assert_quiet(&drive(&mut r, 0.0, 0.6), "first");
+    // right wheel at 0.6, its encoder still, for 19 ticks; then it counts once
+    for k in 0..19 {
+        assert_quiet(&drive(&mut r, 0.0, 0.6), &format!("stalled {k}"));
+    }
+    r.fw.board_mut().enc[1] += 1;
+    assert_quiet(&drive(&mut r, 0.0, 0.6), "it counted");
+    // under the stall duty it may stand still as long as it likes
+    for k in 0..100 {
+        assert_quiet(&drive(&mut r, 0.49, -0.49), &format!("light {k}"));
+    }
+    // left at -0.5 (the magnitude counts), right moving: the left one latches on the 20th
+    // sample after the tick that first drove it
+    for k in 0..=20 {
+        r.fw.board_mut().enc[1] += 3;
+        let o = drive(&mut r, -0.5, 0.6);
+        if k < 20 {
+            assert_quiet(&o, &format!("left stalled {k}"));
+        } else {
+            assert_latched(&mut r, &o, FaultCode::EncoderError);
+        }
+    }
+}
+
+#[test]
+fn the_stalled_encoder_check_is_off_at_zero_and_refuses_a_bad_duty() {
+    let mut c = cfg();
+    c.encoder_stall_ticks = 0;
+    c.wheel_speed_limit_rad_s = 0.0;
+    let mut r = Rig::new(MockBoard::upright(), c);
+    r.connect_and_arm();
+    for k in 0..1000 {
+        let cmd = r.host.command(0.9, 0.9, ismc_proto::cmd_flags::ARM);
+        assert_quiet(&r.tick(&cmd), &format!("off {k}"));
+    }
+    for bad in [0.0f32, -0.1, 1.5, f32::NAN] {
+        let e = firmware_bridge::Firmware::new(
+            MockBoard::upright(),
+            FirmwareConfig {
+                encoder_stall_duty: bad,
+                ..cfg()
+            },
+        )
+        .unwrap_err();
+        assert!(
+            e.to_string()
+                .starts_with("encoder_stall_duty must be in (0, 1]"),
+            "{bad}: {e}"
+        );
+    }
+}
