@@ -362,6 +362,12 @@ def _write_npz_record(log_path: Path, out: Path) -> None:
         np.savez(f, **arrays)  # type: ignore[arg-type]
 
 
+def _warn(opened: Any) -> None:
+    """Print the warning an opened link carries (a serial adapter's latency timer), if any."""
+    if opened.warning:
+        print(f"twmr: warning: {opened.warning}", file=sys.stderr)
+
+
 def cmd_robot_params(args: argparse.Namespace) -> int:
     """List the MCU's parameters: value, unit, allowed range and what each does."""
     from . import host, protocol, scenario
@@ -375,6 +381,7 @@ def cmd_robot_params(args: argparse.Namespace) -> int:
             raise ValueError(f"--save {save}: no such robot file (make one with twmr init-robot)")
     where = LinkArgs.from_args(args)
     with open_port(where, sc) as opened:
+        _warn(opened)
         # reading parameters is not a control loop: a generous link timeout
         fh = host.FieldHost(
             sc,
@@ -480,8 +487,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         print(f"twmr: foxglove ws://127.0.0.1:{live.port}", flush=True)
     try:
         with open_port(where, sc, inject) as opened:
-            if opened.warning:
-                print(f"twmr: warning: {opened.warning}", file=sys.stderr)
+            _warn(opened)
             tmp_log = None
             if log_path is None and record is not None:
                 tmp_log = Path(tempfile.mkdtemp()) / "run.mcap"
@@ -807,6 +813,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     cal = calibrate.Calibration()
     try:
         with open_link(where, sc, on_stand=True) as opened:
+            _warn(opened)
             if observer is None and opened.robot is not None:
                 observer = calibrate.TruthObserver(opened.robot)
             cal_host = calibrate.CalibrationHost(
