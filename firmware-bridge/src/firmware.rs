@@ -159,27 +159,41 @@ fn loop_config(cfg: &FirmwareConfig, rate_hz: u32) -> LoopConfig {
     }
 }
 
+/// The initial parameters and the fallback loop of `cfg`, or why [`Firmware::new`] refuses it.
+fn checked(cfg: &FirmwareConfig) -> Result<(Params, BalanceLoop), FirmwareError> {
+    let params = Params {
+        tick_rate_hz: cfg.tick_rate_hz,
+        watchdog_ticks: cfg.watchdog_ticks,
+        tilt_limit_rad: cfg.tilt_limit_rad,
+        duty_max: cfg.duty_max,
+        failsafe_mode: cfg.failsafe_mode,
+    };
+    for id in ParamId::ALL {
+        if params.with(id, params.get(id)).is_none() {
+            return Err(FirmwareError::Param(id));
+        }
+    }
+    if cfg.imu_error_limit == 0 {
+        return Err(FirmwareError::ImuErrorLimit);
+    }
+    let balance =
+        BalanceLoop::new(&loop_config(cfg, params.tick_rate_hz)).map_err(FirmwareError::Loop)?;
+    Ok((params, balance))
+}
+
+impl FirmwareConfig {
+    /// What [`Firmware::new`] would say of this configuration, without a board: a PIL plant
+    /// checks the configuration it is about to send to the emulated MCU with it.
+    pub fn validate(&self) -> Result<(), FirmwareError> {
+        checked(self).map(|_| ())
+    }
+}
+
 impl<B: Board> Firmware<B> {
     /// Firmware around `board`, configured by `cfg`. Nothing is driven until the first tick,
     /// which coasts both motors.
     pub fn new(board: B, cfg: FirmwareConfig) -> Result<Self, FirmwareError> {
-        let params = Params {
-            tick_rate_hz: cfg.tick_rate_hz,
-            watchdog_ticks: cfg.watchdog_ticks,
-            tilt_limit_rad: cfg.tilt_limit_rad,
-            duty_max: cfg.duty_max,
-            failsafe_mode: cfg.failsafe_mode,
-        };
-        for id in ParamId::ALL {
-            if params.with(id, params.get(id)).is_none() {
-                return Err(FirmwareError::Param(id));
-            }
-        }
-        if cfg.imu_error_limit == 0 {
-            return Err(FirmwareError::ImuErrorLimit);
-        }
-        let balance = BalanceLoop::new(&loop_config(&cfg, params.tick_rate_hz))
-            .map_err(FirmwareError::Loop)?;
+        let (params, balance) = checked(&cfg)?;
         Ok(Self {
             board,
             balance,

@@ -10,6 +10,10 @@
 //! On a stand ([`VirtualRobotOptions::on_stand`]) the body is held upright and fixed and
 //! each wheel turns on its own under its motor ([`ismc_sim::stand`]): the set-up of the
 //! wheel steps of `twmr calibrate`.
+//!
+//! Processor in the loop ([`PilPlant`]): the same plant, sensors and stepping with the firmware
+//! taken out, served to the firmware running on an emulated MCU over the PIL link
+//! (`firmware_bridge::pil`).
 
 #![warn(missing_docs)]
 
@@ -204,9 +208,12 @@ impl core::fmt::Display for VirtualRobotError {
 
 impl std::error::Error for VirtualRobotError {}
 
-/// The firmware on simulated peripherals over the SIL plant.
-pub struct VirtualRobot {
-    fw: Firmware<SimBoard>,
+/// The robot's world around its MCU, one tick at a time: the plant advances under the outputs
+/// the firmware applied, the robot is held still until it is first armed, and every tick
+/// leaves a row of ground truth. The in-process [`VirtualRobot`] and the processor-in-the-loop
+/// [`PilPlant`] both step their [`SimBoard`] through it, so the two cannot drift apart.
+#[derive(Debug, Clone)]
+struct World {
     period_s: f64,
     substeps: u32,
     fall_angle_rad: f64,
@@ -217,62 +224,13 @@ pub struct VirtualRobot {
     truth: Truth,
     events: Vec<Event>,
     last: (u16, u16),
+    /// True state and time at the start of the tick under way.
+    start: ([f64; 4], f64),
 }
 
-impl VirtualRobot {
-    /// Build from a scenario: its true plant, sensors and DC motors, and its
-    /// model, estimator and drive mapping for the firmware's fallback loop.
-    pub fn new(sc: &Scenario, opts: VirtualRobotOptions) -> Result<Self, VirtualRobotError> {
-        sc.validate().map_err(VirtualRobotError::Scenario)?;
-        let motors = ismc_sim::actuator::DcMotorModel::for_scenario(sc).ok_or_else(|| {
-            VirtualRobotError::Scenario(ScenarioError {
-                key: "actuator".into(),
-                message: "the virtual robot drives DC motors: use actuator = \"dc_motor\"".into(),
-            })
-        })?;
-        let sensors = ismc_sim::sensors::SensorModel::for_scenario(sc).ok_or_else(|| {
-            VirtualRobotError::Scenario(ScenarioError {
-                key: "sensors".into(),
-                message: "the virtual robot has real sensors: use sensors = \"modelled\"".into(),
-            })
-        })?;
-        let rate = (1.0 / sc.period_s).round();
-        let mut cfg = FirmwareConfig {
-            tick_rate_hz: rate as u32,
-            watchdog_ticks: opts.watchdog_ticks,
-            failsafe_mode: opts.failsafe,
-            tilt_limit_rad: sc.safety.tilt_limit_rad as f32,
-            duty_max: sc.drive.duty_max as f32,
-            gyro_calibration_ticks: sc.calibration_ticks(),
-            model: sc.model,
-            estimator: sc.estimator,
-            drive: sc.drive,
-            ..FirmwareConfig::default()
-        };
-        cfg.fallback.gains = sc.controller.gains;
-        if opts.lockstep {
-            cfg.capabilities |= caps::LOCKSTEP;
-        }
-        let mut plant = Plant::new(&sc.plant);
-        if opts.on_stand {
-            plant.state = [0.0; ismc_sim::plant::N_STATES];
-        }
-        let board = SimBoard {
-            stand: opts.on_stand.then(|| Stand::new(&sc.plant)),
-            wheel_inputs: [PlantInput::default(); 2],
-            plant,
-            sensors,
-            motors,
-            rng: Rng::new(sc.seed),
-            applied: PlantInput::default(),
-            time_s: 0.0,
-            held: opts.hold_until_armed,
-            cache: None,
-            drive_log: [MotorOutput::Coast; 2],
-        };
-        let fw = Firmware::new(board, cfg).map_err(VirtualRobotError::Firmware)?;
-        Ok(Self {
-            fw,
+impl World {
+    fn new(sc: &Scenario, opts: &VirtualRobotOptions) -> Self {
+        Self {
             period_s: sc.period_s,
             substeps: sc.substeps,
             fall_angle_rad: sc.plant.fall_angle_rad,
@@ -283,23 +241,25 @@ impl VirtualRobot {
             truth: Truth::default(),
             events: Vec::new(),
             last: (0, 0),
-        })
+            start: ([0.0; 4], 0.0),
+        }
     }
 
-    /// One MCU tick: the firmware reads the simulated sensors, consumes `rx`
-    /// (bytes from the host), drives the motors and appends its frames to `tx`;
-    /// then the plant advances one period.
-    pub fn tick(&mut self, rx: &[u8], tx: &mut Vec<u8>) {
-        let now_us = ((self.ticks as f64) * self.period_s * 1e6).round() as u64 as u32;
-        let state = {
-            let s = self.fw.board().plant.state;
-            [s[0], s[1], s[2], s[3]]
-        };
-        let time_s = self.fw.board().time_s;
-        self.fw
-            .tick(now_us, rx, &mut |f: &[u8]| tx.extend_from_slice(f));
-        let st = self.fw.status();
-        let faults = self.fw.faults();
+    /// The MCU clock of the tick under way [us] (wrapping).
+    fn now_us(&self) -> u32 {
+        ((self.ticks as f64) * self.period_s * 1e6).round() as u64 as u32
+    }
+
+    /// Before the firmware samples: note the true state the tick starts from.
+    fn begin(&mut self, board: &SimBoard) {
+        let s = board.plant.state;
+        self.start = ([s[0], s[1], s[2], s[3]], board.time_s);
+    }
+
+    /// After the firmware's tick (`st`, `faults` its status and fault bits): release the robot
+    /// at its first arming, advance the plant (or the stand) one period under the outputs
+    /// `board` was given, and record the tick.
+    fn end(&mut self, board: &mut SimBoard, st: u16, faults: u16) {
         if (st, faults) != self.last {
             self.events.push(Event {
                 tick: self.ticks,
@@ -308,7 +268,6 @@ impl VirtualRobot {
             });
             self.last = (st, faults);
         }
-        let board = self.fw.board_mut();
         if board.held && (st & status::ARMED != 0 || !self.hold_until_armed) {
             board.held = false;
             self.released_at = Some(self.ticks);
@@ -332,6 +291,7 @@ impl VirtualRobot {
                 self.fallen_at = Some(self.ticks);
             }
         }
+        let (state, time_s) = self.start;
         self.truth.tick.push(self.ticks);
         self.truth.time_s.push(time_s);
         self.truth.states.push(state);
@@ -340,31 +300,136 @@ impl VirtualRobot {
         self.truth.faults.push(faults);
         self.ticks += 1;
     }
+}
 
-    /// Control period [s].
-    pub fn period_s(&self) -> f64 {
-        self.period_s
+/// The firmware configuration a virtual robot of `sc` runs with: the scenario's rate, limits,
+/// calibration window, model, estimator, drive mapping and (as fallback gains) its controller's
+/// gains, and the failsafe and watchdog of `opts`.
+pub fn firmware_config(sc: &Scenario, opts: &VirtualRobotOptions) -> FirmwareConfig {
+    let rate = (1.0 / sc.period_s).round();
+    let mut cfg = FirmwareConfig {
+        tick_rate_hz: rate as u32,
+        watchdog_ticks: opts.watchdog_ticks,
+        failsafe_mode: opts.failsafe,
+        tilt_limit_rad: sc.safety.tilt_limit_rad as f32,
+        duty_max: sc.drive.duty_max as f32,
+        gyro_calibration_ticks: sc.calibration_ticks(),
+        model: sc.model,
+        estimator: sc.estimator,
+        drive: sc.drive,
+        ..FirmwareConfig::default()
+    };
+    cfg.fallback.gains = sc.controller.gains;
+    if opts.lockstep {
+        cfg.capabilities |= caps::LOCKSTEP;
     }
-    /// Ticks run so far.
-    pub fn ticks(&self) -> u64 {
-        self.ticks
+    cfg
+}
+
+impl SimBoard {
+    /// The simulated peripherals of `sc` (checked first): its true plant, DC motors and
+    /// sensors, the noise seeded by the scenario's seed; held still until armed when `opts`
+    /// says so, on a stand when it says so.
+    pub fn new(sc: &Scenario, opts: &VirtualRobotOptions) -> Result<Self, VirtualRobotError> {
+        sc.validate().map_err(VirtualRobotError::Scenario)?;
+        let motors = ismc_sim::actuator::DcMotorModel::for_scenario(sc).ok_or_else(|| {
+            VirtualRobotError::Scenario(ScenarioError {
+                key: "actuator".into(),
+                message: "the virtual robot drives DC motors: use actuator = \"dc_motor\"".into(),
+            })
+        })?;
+        let sensors = ismc_sim::sensors::SensorModel::for_scenario(sc).ok_or_else(|| {
+            VirtualRobotError::Scenario(ScenarioError {
+                key: "sensors".into(),
+                message: "the virtual robot has real sensors: use sensors = \"modelled\"".into(),
+            })
+        })?;
+        let mut plant = Plant::new(&sc.plant);
+        if opts.on_stand {
+            plant.state = [0.0; ismc_sim::plant::N_STATES];
+        }
+        Ok(SimBoard {
+            stand: opts.on_stand.then(|| Stand::new(&sc.plant)),
+            wheel_inputs: [PlantInput::default(); 2],
+            plant,
+            sensors,
+            motors,
+            rng: Rng::new(sc.seed),
+            applied: PlantInput::default(),
+            time_s: 0.0,
+            held: opts.hold_until_armed,
+            cache: None,
+            drive_log: [MotorOutput::Coast; 2],
+        })
     }
-    /// Tick at which the robot was released (first armed), if it was.
-    pub fn released_at(&self) -> Option<u64> {
-        self.released_at
+}
+
+/// The firmware on simulated peripherals over the SIL plant.
+pub struct VirtualRobot {
+    fw: Firmware<SimBoard>,
+    world: World,
+}
+
+/// The ground-truth accessors the in-process and the PIL robot share.
+macro_rules! world_accessors {
+    () => {
+        /// Control period [s].
+        pub fn period_s(&self) -> f64 {
+            self.world.period_s
+        }
+        /// Ticks run so far.
+        pub fn ticks(&self) -> u64 {
+            self.world.ticks
+        }
+        /// Tick at which the robot was released (first armed), if it was.
+        pub fn released_at(&self) -> Option<u64> {
+            self.world.released_at
+        }
+        /// Tick at which the body hit the ground, if it did.
+        pub fn fallen_at(&self) -> Option<u64> {
+            self.world.fallen_at
+        }
+        /// Ground truth so far.
+        pub fn truth(&self) -> &Truth {
+            &self.world.truth
+        }
+        /// Status and fault changes so far.
+        pub fn events(&self) -> &[Event] {
+            &self.world.events
+        }
+    };
+}
+
+mod pil;
+pub use pil::{PilPhase, PilPlant, PilPlantError};
+
+impl VirtualRobot {
+    /// Build from a scenario: its true plant, sensors and DC motors, and its
+    /// model, estimator and drive mapping for the firmware's fallback loop.
+    pub fn new(sc: &Scenario, opts: VirtualRobotOptions) -> Result<Self, VirtualRobotError> {
+        let board = SimBoard::new(sc, &opts)?;
+        let fw = Firmware::new(board, firmware_config(sc, &opts))
+            .map_err(VirtualRobotError::Firmware)?;
+        Ok(Self {
+            fw,
+            world: World::new(sc, &opts),
+        })
     }
-    /// Tick at which the body hit the ground, if it did.
-    pub fn fallen_at(&self) -> Option<u64> {
-        self.fallen_at
+
+    /// One MCU tick: the firmware reads the simulated sensors, consumes `rx`
+    /// (bytes from the host), drives the motors and appends its frames to `tx`;
+    /// then the plant advances one period.
+    pub fn tick(&mut self, rx: &[u8], tx: &mut Vec<u8>) {
+        let now_us = self.world.now_us();
+        self.world.begin(self.fw.board());
+        self.fw
+            .tick(now_us, rx, &mut |f: &[u8]| tx.extend_from_slice(f));
+        let (st, faults) = (self.fw.status(), self.fw.faults());
+        self.world.end(self.fw.board_mut(), st, faults);
     }
-    /// Ground truth so far.
-    pub fn truth(&self) -> &Truth {
-        &self.truth
-    }
-    /// Status and fault changes so far.
-    pub fn events(&self) -> &[Event] {
-        &self.events
-    }
+
+    world_accessors!();
+
     /// The firmware (read-only).
     pub fn firmware(&self) -> &Firmware<SimBoard> {
         &self.fw
