@@ -874,9 +874,12 @@ impl HostSession {
         self.stats.rx_bytes += rx.len() as u64;
         let mut msgs = core::mem::take(&mut self.msgs);
         msgs.clear();
+        let mut damaged = false;
         for &b in rx {
-            if let Some(Ok((_, m))) = self.decoder.push(b) {
-                msgs.push(m);
+            match self.decoder.push(b) {
+                Some(Ok((_, m))) => msgs.push(m),
+                Some(Err(_)) => damaged = true,
+                None => {}
             }
         }
         // both buffers are the session's own, reused tick after tick (no allocation per tick)
@@ -887,12 +890,16 @@ impl HostSession {
         self.msgs = msgs;
         if self.lockstep
             && !got_sensor
+            && damaged
             && out.is_empty()
             && rx.last() == Some(&0)
             && !matches!(self.phase, Phase::Handshake | Phase::Stopped)
         {
-            // a lock-step robot answered, but its sensor frame did not survive the link: ask
-            // again now rather than after the resend timeout
+            // a lock-step robot answered, but its sensor frame did not survive the link (a
+            // frame was rejected): ask again now rather than after the resend timeout. Intact
+            // frames without a sensor are no reason: a robot behind a real UART (the PIL
+            // firmware in QEMU) sends a tick's frames byte by byte, so a read can end after
+            // the sensor's heartbeat, or before the sensor, and asking then would tick it twice
             if let Some(c) = self.last_cmd {
                 out.push(Message::Command(c));
                 self.stats.resent_commands += 1;

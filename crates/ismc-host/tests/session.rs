@@ -211,3 +211,45 @@ fn bad_options_are_refused_by_name() {
         .unwrap();
     assert!(e.contains("arm_limit_rad"), "{e}");
 }
+
+fn serial(m: &Message, seq: u8) -> Vec<u8> {
+    let mut buf = [0u8; ismc_proto::MAX_FRAME_LEN];
+    let n = ismc_proto::encode_frame(m, seq, &mut buf).unwrap();
+    buf[..n].to_vec()
+}
+
+#[test]
+fn a_lock_step_robot_is_asked_again_only_for_a_damaged_frame() {
+    let mut s = session(HostOptions::default());
+    let mut tx = Vec::new();
+    s.start(0);
+    s.feed_serial(&serial(&ack(1000, true), 0), MS, 0, &mut tx);
+    assert!(s.lockstep());
+    s.begin(MS);
+    tx.clear();
+    s.feed_serial(
+        &serial(&sensor(1, status::HANDSHAKE_DONE, 0.0, 0), 1),
+        2 * MS,
+        MS,
+        &mut tx,
+    );
+    assert!(!tx.is_empty(), "the sensor is answered");
+    let resent = s.stats().resent_commands;
+    // the rest of the tick's output on its own (a UART hands it over byte by byte): a whole
+    // heartbeat, no sensor in it; nothing to resend
+    let hb = Message::Heartbeat(ismc_proto::Heartbeat {
+        tick: 1,
+        uptime_ms: 1,
+    });
+    tx.clear();
+    s.feed_serial(&serial(&hb, 2), 3 * MS, 2 * MS, &mut tx);
+    assert!(tx.is_empty());
+    assert_eq!(s.stats().resent_commands, resent);
+    // the next tick's sensor frame with a flipped bit: the robot did answer, the answer did not
+    // survive, so the last command goes out again at once
+    let mut bad = serial(&sensor(2, status::HANDSHAKE_DONE, 0.0, 0), 3);
+    bad[5] ^= 0x10;
+    s.feed_serial(&bad, 4 * MS, 3 * MS, &mut tx);
+    assert_eq!(s.stats().resent_commands, resent + 1);
+    assert!(!tx.is_empty());
+}
