@@ -12,7 +12,7 @@
 //! |---|---|---|---|
 //! | `B` | [`Msg::Boot`] | MCU -> plant | `version u16, schema_hash u32` ([`PIL_VERSION`], [`ismc_proto::SCHEMA_HASH`]) |
 //! | `C` | [`Msg::Config`] | plant -> MCU | the whole [`FirmwareConfig`], field by field ([`CONFIG_LEN`] bytes) |
-//! | `A` | [`Msg::Ready`] | MCU -> plant | empty: the firmware took the configuration |
+//! | `A` | [`Msg::Ready`] | MCU -> plant | empty: the firmware took the configuration; later, a probe's byte is written |
 //! | `R` | [`Msg::Refused`] | MCU -> plant | UTF-8 text: why the firmware refused it |
 //! | `P` | [`Msg::Probe`] | plant -> MCU | empty: write one `0x00` on the protocol UART (a start-up flush PROTOCOL.md allows) |
 //! | `G` | [`Msg::Go`] | plant -> MCU | empty: start ticking |
@@ -47,7 +47,7 @@ pub mod kind {
     pub const BOOT: u8 = b'B';
     /// Plant -> MCU: the firmware configuration.
     pub const CONFIG: u8 = b'C';
-    /// MCU -> plant: configuration taken.
+    /// MCU -> plant: configuration taken (and, after that, a probe answered).
     pub const READY: u8 = b'A';
     /// MCU -> plant: configuration refused.
     pub const REFUSED: u8 = b'R';

@@ -85,6 +85,7 @@ pub struct PilPlant {
     phase: PilPhase,
     status: u16,
     faults: u16,
+    probes_answered: u32,
 }
 
 fn send(msg: &Msg, tx: &mut Vec<u8>) {
@@ -110,6 +111,7 @@ impl PilPlant {
             phase: PilPhase::Boot,
             status: 0,
             faults: 0,
+            probes_answered: 0,
         })
     }
 
@@ -144,6 +146,8 @@ impl PilPlant {
                 self.phase = PilPhase::Configuring;
             }
             (Msg::Ready, PilPhase::Configuring) => self.phase = PilPhase::Ready,
+            // the answer to a probe: the MCU has written its 0x00 to the UART
+            (Msg::Ready, PilPhase::Ready) => self.probes_answered += 1,
             (Msg::Refused(t), _) => return Err(PilPlantError::Refused(t.as_str().into())),
             (Msg::Panic(t), _) => return Err(PilPlantError::Panic(t.as_str().into())),
             (Msg::Drive(d), PilPhase::Running) => {
@@ -165,7 +169,8 @@ impl PilPlant {
     }
 
     /// Ask the MCU to write one 0x00 on its protocol UART (to see that the UART's pty is
-    /// connected before a host uses it). Only in [`PilPhase::Ready`]; else nothing is sent.
+    /// connected before a host uses it); it answers `Ready` once the byte is written
+    /// ([`PilPlant::probes_answered`]). Only in [`PilPhase::Ready`]; else nothing is sent.
     pub fn probe(&self, tx: &mut Vec<u8>) {
         if self.phase == PilPhase::Ready {
             send(&Msg::Probe, tx);
@@ -221,6 +226,10 @@ impl PilPlant {
     /// The firmware's latched fault bits after its last tick.
     pub fn faults(&self) -> u16 {
         self.faults
+    }
+    /// Probes the MCU has answered.
+    pub fn probes_answered(&self) -> u32 {
+        self.probes_answered
     }
     /// The configuration sent to the MCU.
     pub fn config(&self) -> &FirmwareConfig {

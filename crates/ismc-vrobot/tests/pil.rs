@@ -105,7 +105,10 @@ impl Mcu {
                     self.fw = Some(Firmware::new(PilBoard::default(), c).unwrap());
                     send(&Msg::Ready, tx);
                 }
-                Some(Ok(Msg::Probe)) => self.probes += 1,
+                Some(Ok(Msg::Probe)) => {
+                    self.probes += 1;
+                    send(&Msg::Ready, tx);
+                }
                 Some(Ok(Msg::Go)) => {}
                 Some(Ok(Msg::Sample(s))) => self.sample = Some(s),
                 Some(other) => panic!("unexpected {other:?}"),
@@ -150,11 +153,17 @@ fn the_pil_plant_gives_the_virtual_robots_run_bit_for_bit() {
     down.clear();
     plant.feed(&up, &mut down).unwrap(); // the Ready frame
     assert_eq!(plant.phase(), PilPhase::Ready);
+    down.clear();
     plant.probe(&mut down);
+    up.clear();
+    mcu.feed(&down, &mut up);
+    assert_eq!(mcu.probes, 1);
+    plant.feed(&up, &mut Vec::new()).unwrap();
+    assert_eq!(plant.probes_answered(), 1);
+    down.clear();
     assert!(plant.go(&mut down));
     assert!(!plant.go(&mut Vec::new()), "go twice");
     mcu.feed(&down, &mut up);
-    assert_eq!(mcu.probes, 1);
 
     let mut failsafe_ticks = 0;
     for f in host_frames() {
