@@ -276,6 +276,35 @@ def cmd_virtual_robot(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_pil(args: argparse.Namespace) -> int:
+    """``twmr pil``: the firmware on an emulated Cortex-M0 (QEMU), its peripherals from the
+    SIL plant (:mod:`twmr.pil`)."""
+    from . import pil, scenario
+
+    sc = scenario.load(args.scenario, _overrides(args))
+    try:
+        res = pil.serve(
+            sc,
+            elf=args.elf,
+            failsafe=args.failsafe,
+            watchdog_ticks=args.watchdog_ticks,
+            max_ticks=args.max_ticks,
+            duration_s=args.duration_s,
+            idle_timeout_s=args.idle_timeout_s,
+            record_path=args.record,
+            announce=lambda line: print(line, flush=True),
+        )
+    except pil.PilError as e:
+        print(f"twmr: error: {e}", file=sys.stderr)
+        return 3
+    if res.error:
+        print(f"twmr: error: {res.error}", file=sys.stderr)
+    print(f"stopped after {res.ticks} ticks ({res.reason})", flush=True)
+    if res.record_path is not None:
+        print(f"record {res.record_path}", flush=True)
+    return 1 if res.error else 0
+
+
 def _check_writable(path: Path, flag: str) -> None:
     """Refuse an output path that cannot be written, before any work. Directories that do not
     exist yet are allowed (the writer makes them); the nearest existing one is tried with a
@@ -1079,6 +1108,29 @@ def build_parser() -> argparse.ArgumentParser:
         help="the robot on a stand: body held upright, wheels free (for twmr calibrate)",
     )
     v.set_defaults(func=cmd_virtual_robot)
+
+    pl = sub.add_parser(
+        "pil",
+        help="processor in the loop: the firmware on an emulated Cortex-M0 (QEMU), "
+        "the plant in this process",
+    )
+    pl.add_argument("scenario", help="preset name or TOML file (run with DC motors, real sensors)")
+    pl.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario key")
+    pl.add_argument("--robot", metavar="FILE", help="robot hardware file")
+    pl.add_argument(
+        "--elf", help="the firmware (default: build.sh's output, or $TWMR_PIL_ELF)"
+    )
+    pl.add_argument("--failsafe", choices=["coast", "brake", "balance"], default="balance")
+    pl.add_argument("--watchdog-ticks", type=int, default=50)
+    pl.add_argument("--max-ticks", type=int)
+    pl.add_argument("--duration-s", type=float, help="stop after this much robot time [s]")
+    pl.add_argument("--idle-timeout-s", type=float, default=10.0, help="stop when idle [s]")
+    pl.add_argument(
+        "--record",
+        metavar="OUT.mcap|OUT.npz",
+        help="write ground truth and events here (.mcap: the run-log format; else numpy .npz)",
+    )
+    pl.set_defaults(func=cmd_pil)
 
     r = sub.add_parser(
         "run",
