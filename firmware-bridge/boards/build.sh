@@ -11,11 +11,38 @@
 #   3. under CI (CI=true, as root, with apt-get), step 2's packages are installed first.
 # With none of them it says so and exits 0, so a laptop without an embedded toolchain can still
 # run the test suite.
+#
+# The processor-in-the-loop tests (tests/test_pil.py) run the qemu-m0 board's ELF under
+# qemu-system-arm: under CI (CI=true, as root, with apt-get) it is installed here too; elsewhere
+# a missing QEMU is reported and left to you (apt-get install qemu-system-arm).
 set -euo pipefail
 here=$(cd "$(dirname "$0")" && pwd)
 root=$(cd "$here/../.." && pwd)
 target=thumbv6m-none-eabi
 export CARGO_TARGET_DIR="$root/target/mcu"
+
+ci_root_apt() {
+    [ "${CI:-}" = "true" ] && [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1
+}
+
+apt_updated=""
+apt_install() {
+    if [ -z "$apt_updated" ]; then
+        apt-get update -qq
+        apt_updated=1
+    fi
+    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq "$@" >/dev/null
+}
+
+if command -v qemu-system-arm >/dev/null 2>&1; then
+    echo "PIL: $(qemu-system-arm --version | head -1)"
+elif ci_root_apt; then
+    echo "installing Debian's qemu-system-arm for the processor-in-the-loop tests"
+    apt_install qemu-system-arm
+else
+    echo "skipped installing qemu-system-arm (not CI as root): the PIL tests need it" \
+        "(apt-get install qemu-system-arm)"
+fi
 
 debian_ready() {
     [ -x /usr/bin/rustc ] && command -v ld.lld >/dev/null 2>&1 &&
@@ -27,10 +54,9 @@ if command -v rustup >/dev/null 2>&1 && rustup target list --installed 2>/dev/nu
     mode=rustup
 elif debian_ready; then
     mode=debian
-elif [ "${CI:-}" = "true" ] && [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then
+elif ci_root_apt; then
     echo "installing Debian's rustc-web, rust-web-src and lld for the $target build"
-    apt-get update -qq
-    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq rustc-web rust-web-src lld >/dev/null
+    apt_install rustc-web rust-web-src lld
     debian_ready && mode=debian
 fi
 
