@@ -24,16 +24,19 @@ FLAG_ARM = protocol.FLAG_ARM
 
 
 class Server:
-    """``twmr virtual-robot`` in a subprocess; ``.device`` is the pty it serves."""
+    """``twmr virtual-robot`` (or, with ``command="pil"``, the processor-in-the-loop robot) in a
+    subprocess; ``.device`` is the pty it serves."""
 
-    def __init__(self, tmp: Path, *args: str, record: str = "vr.npz") -> None:
+    def __init__(
+        self, tmp: Path, *args: str, record: str = "vr.npz", command: str = "virtual-robot"
+    ) -> None:
         self.record = tmp / record
         self.proc = subprocess.Popen(
             [
                 sys.executable,
                 "-m",
                 "twmr.cli",
-                "virtual-robot",
+                command,
                 *args,
                 "--record",
                 str(self.record),

@@ -301,6 +301,71 @@ class VirtualRobot:
         """Status and fault changes: ``tick``, ``status``, ``faults``."""
 
 @final
+class PilPlant:
+    """The plant side of a processor-in-the-loop robot: the virtual robot's plant, sensors and
+    motors without its firmware, served to the firmware on an emulated MCU over the PIL link
+    (``firmware_bridge::pil``). Lock-step: each ``Drive`` from the MCU advances one period and
+    is answered with the next tick's sample.
+
+    Parameters
+    ----------
+    scenario_json : str
+        A resolved scenario with ``actuator = dc_motor`` and ``sensors = modelled``.
+    failsafe : {"coast", "brake", "balance"}
+        What the firmware does when the host goes silent (sent in its configuration).
+    watchdog_ticks : int
+        Ticks without a valid command before the failsafe acts.
+    hold_until_armed : bool
+        Hold the robot still at its initial pose until the first arming.
+    """
+
+    def __new__(
+        cls,
+        scenario_json: str,
+        failsafe: str = "balance",
+        watchdog_ticks: int = 50,
+        hold_until_armed: bool = True,
+    ) -> PilPlant: ...
+    def feed(self, rx: bytes) -> bytes:
+        """Bytes from the MCU's PIL link in, the plant's answers out. Raises RuntimeError when
+        the MCU refused its configuration, panicked, sent a bad frame or runs another link
+        version."""
+    def probe(self) -> bytes:
+        """A probe for the MCU (answered with one 0x00 on its protocol UART, then ``Ready``);
+        empty unless the phase is ``"ready"``."""
+    def go(self) -> bytes:
+        """Start the ticks: the bytes to send (Go and tick 0's sample). RuntimeError unless the
+        phase is ``"ready"``."""
+    @property
+    def probes_answered(self) -> int:
+        """Probes the MCU has answered."""
+    @property
+    def phase(self) -> str:
+        """``"boot"``, ``"configuring"``, ``"ready"`` or ``"running"``."""
+    @property
+    def period_s(self) -> float:
+        """Control period [s]."""
+    @property
+    def ticks(self) -> int:
+        """Ticks run so far."""
+    @property
+    def released_at(self) -> int | None:
+        """Tick at which the robot was first armed and released."""
+    @property
+    def fallen_at(self) -> int | None:
+        """Tick at which the body hit the ground."""
+    @property
+    def status(self) -> int:
+        """The firmware's status bits after its last tick."""
+    @property
+    def faults(self) -> int:
+        """The firmware's latched fault bits after its last tick."""
+    def truth(self) -> dict[str, Any]:
+        """Ground truth, as :meth:`VirtualRobot.truth`."""
+    def events(self) -> list[dict[str, int]]:
+        """Status and fault changes, as :meth:`VirtualRobot.events`."""
+
+@final
 class HostLoop:
     """The host side of the balance loop (estimator, reference, controller, duty, safety)."""
 

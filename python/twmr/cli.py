@@ -293,6 +293,7 @@ def cmd_pil(args: argparse.Namespace) -> int:
             idle_timeout_s=args.idle_timeout_s,
             record_path=args.record,
             announce=lambda line: print(line, flush=True),
+            qemu_args=args.qemu_arg,
         )
     except pil.PilError as e:
         print(f"twmr: error: {e}", file=sys.stderr)
@@ -1117,9 +1118,7 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("scenario", help="preset name or TOML file (run with DC motors, real sensors)")
     pl.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario key")
     pl.add_argument("--robot", metavar="FILE", help="robot hardware file")
-    pl.add_argument(
-        "--elf", help="the firmware (default: build.sh's output, or $TWMR_PIL_ELF)"
-    )
+    pl.add_argument("--elf", help="the firmware (default: build.sh's output, or $TWMR_PIL_ELF)")
     pl.add_argument("--failsafe", choices=["coast", "brake", "balance"], default="balance")
     pl.add_argument("--watchdog-ticks", type=int, default=50)
     pl.add_argument("--max-ticks", type=int)
@@ -1129,6 +1128,14 @@ def build_parser() -> argparse.ArgumentParser:
         "--record",
         metavar="OUT.mcap|OUT.npz",
         help="write ground truth and events here (.mcap: the run-log format; else numpy .npz)",
+    )
+    pl.add_argument(
+        "--qemu-arg",
+        action="append",
+        default=[],
+        metavar="ARG",
+        help="one more QEMU argument, repeatable; attach values that start with '-' with '=' "
+        "(--qemu-arg=-plugin: benches/pil.py adds its instruction counter so)",
     )
     pl.set_defaults(func=cmd_pil)
 

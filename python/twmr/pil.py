@@ -84,9 +84,7 @@ def find_qemu() -> str:
     return exe
 
 
-def qemu_command(
-    qemu: str, elf: Path, plant_socket: Path, extra: Sequence[str] = ()
-) -> list[str]:
+def qemu_command(qemu: str, elf: Path, plant_socket: Path, extra: Sequence[str] = ()) -> list[str]:
     """QEMU's command line: the micro:bit with the ELF, UART0 on a new pty, the semihosting
     console on a client socket to ``plant_socket``, nothing else (no monitor, no display)."""
     return [
@@ -121,6 +119,19 @@ class ServeResult:
     error: str = ""
 
 
+def _die_with_parent() -> None:
+    """In the QEMU child before exec: be killed when this process dies, however it dies (a
+    SIGKILLed ``twmr pil`` must not leave an emulator behind). Linux only; elsewhere a no-op."""
+    import ctypes
+    import ctypes.util
+
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c"), use_errno=True)
+        libc.prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
 class _Qemu:
     """QEMU in a child process, its output in a file, stopped by :meth:`stop` (idempotent)."""
 
@@ -128,7 +139,11 @@ class _Qemu:
         self.log_path = log_path
         self._log = log_path.open("wb")
         self.proc = subprocess.Popen(
-            cmd, stdin=subprocess.DEVNULL, stdout=self._log, stderr=subprocess.STDOUT
+            cmd,
+            stdin=subprocess.DEVNULL,
+            stdout=self._log,
+            stderr=subprocess.STDOUT,
+            preexec_fn=_die_with_parent,
         )
 
     def output(self) -> str:
@@ -339,7 +354,61 @@ def serve(
     )
 
 
+def silent_host_frames(scenario: Scenario, armed_ticks: int, silent_ticks: int) -> list[bytes]:
+    """A scripted lock-step host that arms and then goes silent, one frame per robot tick:
+    hello, disarmed commands past the robot's boot calibration, ``armed_ticks`` armed
+    commands at zero duty, then ``silent_ticks`` heartbeats (which do not feed the watchdog),
+    so the MCU's balance failsafe takes over. The same frames drive the PIL robot
+    (:func:`send_lockstep`) and the in-process virtual robot (``VirtualRobot.tick``), which is
+    how the tests compare the MCU's own balance loop on both, and how ``benches/pil.py``
+    measures its cost.
+
+    ``scenario`` must be the robot's (:func:`twmr.runtime.robot_scenario`)."""
+    from . import _core, protocol
+
+    hello = {
+        "type": "hello",
+        "protocol_version": _core.PROTOCOL_VERSION,
+        "schema_hash": _core.SCHEMA_HASH,
+        "nonce": 0x5EED,
+    }
+    frames = [_core.encode_frame(hello, 0)]
+    calibration = round(float(scenario.config["sensors"]["calibration_s"]) / scenario.period_s)
+    for i in range(calibration + 10 + armed_ticks):
+        flags = protocol.FLAG_ARM if i >= calibration + 10 else 0
+        cmd = {"type": "command", "seq": i & 0xFFFF, "duty": [0.0, 0.0], "flags": flags}
+        frames.append(_core.encode_frame(cmd, (i + 1) & 0xFF))
+    for i in range(silent_ticks):
+        hb = {"type": "heartbeat", "tick": i, "uptime_ms": i}
+        frames.append(_core.encode_frame(hb, i & 0xFF))
+    return frames
+
+
+def send_lockstep(device: str, frames: Sequence[bytes], timeout_s: float = 10.0) -> None:
+    """Send ``frames`` to the lock-step robot on ``device``, each after the robot's sensor
+    frame answering the one before (so: one tick each).
+
+    Raises
+    ------
+    PilError
+        When the robot sends no sensor frame for ``timeout_s``.
+    """
+    from . import _core
+    from .link import SerialLink
+
+    decoder = _core.FrameDecoder()
+    with SerialLink(device, timeout_s=0.001) as port:
+        for f in frames:
+            port.write(f)
+            deadline = time.monotonic() + timeout_s
+            while not any(m["type"] == "sensor" for _, m in decoder.feed(port.read(1, 0.5))):
+                if time.monotonic() > deadline:
+                    raise PilError(f"the robot on {device} sent no sensor frame in {timeout_s} s")
+
+
 __all__ = [
+    "send_lockstep",
+    "silent_host_frames",
     "PilError",
     "ServeResult",
     "check_elf",

@@ -235,11 +235,12 @@ pub extern "C" fn pil_tick_begin(tick: u32) -> u32 {
     core::hint::black_box(tick)
 }
 
-/// Called right after `Firmware::tick` (see [`pil_tick_begin`]).
+/// Called right after `Firmware::tick` (see [`pil_tick_begin`]). Its body differs from that
+/// one's (it returns the next tick), so that the compiler cannot fold the two into one address.
 #[no_mangle]
 #[inline(never)]
 pub extern "C" fn pil_tick_end(tick: u32) -> u32 {
-    core::hint::black_box(tick)
+    core::hint::black_box(tick.wrapping_add(1))
 }
 
 #[entry]
