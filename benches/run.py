@@ -719,7 +719,47 @@ def build_rows(res: dict) -> list[dict]:
             f"{_fmt(cb['median'] / nps['robot_s_per_s']['median'], 'x')}"
         ),
     )
+    pil = res.get("pil") or {}
+    if pil.get("skipped"):
+        row("PIL: firmware cost per tick on the emulated M0", None, None, "", note=pil["skipped"])
+    for mode, label in (("relay", "relay"), ("failsafe", "balance failsafe")):
+        m = (pil.get("modes") or {}).get(mode) or {}
+        if not m.get("ticks"):
+            continue
+        i, c = m["instructions"], m["cycles"]
+        row(
+            f"PIL {label}: instructions per tick on the emulated M0",
+            i["median"],
+            i["p99"],
+            "",
+            note=f"{m['ticks']} ticks, max {i['max']:,} (benches/pil.py)",
+        )
+        row(
+            f"PIL {label}: Cortex-M0+ cycles of the worst tick (model)",
+            float(c["max"]),
+            None,
+            " cycles",
+            target=pil["budget_cycles"],
+            cmp="<=",
+            note=(
+                f"{c['max'] / pil['budget_cycles']:.2f} of the {pil['budget_cycles']:,.0f}-cycle "
+                f"budget (25 % of a 125 MHz RP2040 at 1 kHz); median {c['median']:,.0f}"
+            ),
+        )
     return rows
+
+
+def run_pil(quick: bool, out_dir: Path) -> dict:
+    """``benches/pil.py`` (the firmware's cost per tick under QEMU) in its own process; its
+    results (or why it was skipped)."""
+    cmd = [sys.executable, str(Path(__file__).resolve().parent / "pil.py"), "--out-dir"]
+    cmd.append(str(out_dir))
+    if quick:
+        cmd.append("--quick")
+    done = subprocess.run(cmd, capture_output=True, text=True, stdin=subprocess.DEVNULL)
+    if done.returncode != 0:
+        return {"skipped": f"benches/pil.py failed: {done.stderr.strip()[-500:]}"}
+    return json.loads((out_dir / "pil_results.json").read_text())
 
 
 def render_table(rows: list[dict]) -> str:
@@ -761,6 +801,8 @@ def main(argv: list[str] | None = None) -> int:
     res["sil"] = bench_sil(sc, args.quick)
     print("python: batch throughput ...", flush=True)
     res["batch"] = bench_batch(sc, args.quick)
+    print("processor in the loop: the firmware's cost per tick (benches/pil.py) ...", flush=True)
+    res["pil"] = run_pil(args.quick, args.out_dir)
     res["total_wall_s"] = time.perf_counter() - t_start
     res["machine"]["loadavg_at_end"] = _loadavg()
     rows = build_rows(res)

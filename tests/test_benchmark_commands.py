@@ -52,3 +52,30 @@ def test_benchmark_command_runs_and_writes_results(
         measured += 1
     assert measured >= 10
     assert any(row.get("verdict") in ("PASS", "FAIL") for row in rows)
+
+
+def test_pil_benchmark_counts_both_modes(tmp_path: Path) -> None:
+    """``benches/pil.py`` (which ``run.py`` calls) counts the firmware's instructions in relay
+    ticks and in balance-failsafe ticks and rates the worst against the cycle budget; the
+    counts themselves are figures for the benchmark, not asserted here."""
+    from vr_helpers import require_pil
+
+    require_pil()
+    out = subprocess.run(
+        [sys.executable, str(ROOT / "benches" / "pil.py"), "--quick", "--out-dir", str(tmp_path)],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        stdin=subprocess.DEVNULL,
+    )
+    assert out.returncode == 0, out.stderr[-2000:]
+    data = json.loads((tmp_path / "pil_results.json").read_text())
+    assert "skipped" not in data, data.get("skipped")
+    for mode in ("relay", "failsafe"):
+        m = data["modes"][mode]
+        assert m["ticks"] > 100, mode
+        assert 0 < m["instructions"]["median"] <= m["instructions"]["max"]
+        assert m["cycles"]["max"] >= m["instructions"]["max"]  # no instruction takes < 1 cycle
+    verdicts = [r[5] for r in data["table"] if "cycles" in r[0]]
+    assert len(verdicts) == 2 and set(verdicts) <= {"PASS", "FAIL"}
+    assert "31,250" in (tmp_path / "PIL_RESULTS.md").read_text()

@@ -27,26 +27,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 from twmr import _core, host, pil, protocol, runtime, scenario
-from vr_helpers import Server, read_mcap, twmr_run
-
-
-def _need_pil() -> None:
-    """QEMU and the firmware ELF, or (outside CI) a skip saying how to get them; under CI
-    their absence is a failure."""
-    try:
-        pil.check_elf(None)
-        pil.find_qemu()
-    except pil.PilError as e:
-        why = f"processor-in-the-loop test needs QEMU and the PIL firmware: {e}"
-        if os.environ.get("CI"):
-            pytest.fail(f"{why} (under CI, firmware-bridge/boards/build.sh provides both)")
-        print(why, file=sys.stderr)
-        pytest.skip(why)
+from vr_helpers import Server, read_mcap, require_pil, twmr_run
 
 
 @pytest.fixture
 def need_pil() -> None:
-    _need_pil()
+    require_pil()
 
 
 def robot(name: str, *overrides: str) -> scenario.Scenario:

@@ -4,6 +4,7 @@ subprocesses, and readers for the robot's record and the host's MCAP log."""
 from __future__ import annotations
 
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -12,7 +13,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from twmr import protocol, vrobot
+import pytest
+from twmr import pil, protocol, vrobot
 
 ARMED = protocol.ARMED
 FAILSAFE_ACTIVE = protocol.FAILSAFE_ACTIVE
@@ -113,3 +115,18 @@ def last_arm_command_tick(log: dict) -> int:
     rows = [r for r in log["topics"]["/control"] if r["flags"] & FLAG_ARM]
     assert rows, "the host never sent ARM"
     return int(rows[-1]["tick"])
+
+
+def require_pil() -> None:
+    """QEMU and the PIL firmware ELF (``twmr pil``), or: under CI a failure (build.sh installs
+    and builds both before pytest, so their absence is a bug); elsewhere a skip that says how
+    to get them."""
+    try:
+        pil.check_elf(None)
+        pil.find_qemu()
+    except pil.PilError as e:
+        why = f"processor-in-the-loop test needs QEMU and the PIL firmware: {e}"
+        if os.environ.get("CI"):
+            pytest.fail(f"{why} (under CI, firmware-bridge/boards/build.sh provides both)")
+        print(why, file=sys.stderr)
+        pytest.skip(why)
