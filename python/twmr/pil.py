@@ -190,13 +190,25 @@ def _exchange(conn: socket.socket, plant: Any, timeout_s: float) -> bool:
     return True
 
 
-def _boot(conn: socket.socket, plant: Any, follower: int, timeout_s: float) -> None:
+def _boot(
+    conn: socket.socket,
+    plant: Any,
+    follower: int,
+    timeout_s: float,
+    stopped: Callable[[], str] = lambda: "",
+) -> None:
     """Configure the MCU, then probe until its 0x00 comes out of the pty: QEMU connects a pty
     only once it sees it opened, polling once a second, and drops what the guest writes
     before that. After this, the UART and the pty are connected for good (``follower`` stays
     open), and nothing is left to read on the pty."""
     deadline = time.monotonic() + timeout_s
+
+    def check() -> None:
+        if stopped():
+            raise PilError(f"stopped by {stopped()} while the emulated MCU booted")
+
     while plant.phase != "ready":
+        check()
         if time.monotonic() > deadline:
             raise PilError(f"the emulated MCU did not take its configuration in {timeout_s} s")
         _exchange(conn, plant, 0.05)
@@ -204,6 +216,7 @@ def _boot(conn: socket.socket, plant: Any, follower: int, timeout_s: float) -> N
         answered = plant.probes_answered
         conn.sendall(plant.probe())
         while plant.probes_answered == answered:
+            check()
             if time.monotonic() > deadline:
                 raise PilError(f"the emulated MCU did not answer a probe in {timeout_s} s")
             _exchange(conn, plant, 0.05)
@@ -285,6 +298,7 @@ def serve(
     conn: socket.socket | None = None
     follower: int | None = None
     device = ""
+    announced = False
     error = ""
     try:
         listener.bind(str(sock_path))
@@ -303,9 +317,10 @@ def serve(
         # held open for the whole serve, never read after the boot: QEMU then sees the pty
         # connected throughout and reads a host's first frame at once, host or no host
         follower = os.open(device, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
-        _boot(conn, plant, follower, boot_timeout_s)
+        _boot(conn, plant, follower, boot_timeout_s, lambda: stop["reason"])
         conn.sendall(plant.go())
         announce(f"serial {device}")
+        announced = True
         last = time.monotonic()
         while not stop["reason"]:
             if max_ticks is not None and plant.ticks >= max_ticks:
@@ -317,7 +332,7 @@ def serve(
             if _exchange(conn, plant, 0.05):
                 last = time.monotonic()
     except PilError as e:
-        if not device:
+        if not announced:
             raise
         error = str(e)
         stop["reason"] = "error"
