@@ -31,6 +31,7 @@ __all__ = [
     "FrameDecoder",
     "CanDecoder",
     "VirtualRobot",
+    "PilPlant",
     "HostLoop",
     "HostSession",
     "log_channel_schemas",
