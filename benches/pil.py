@@ -45,7 +45,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "python"))
 
-from twmr import pil, protocol, runtime, scenario, vrobot  # noqa: E402
+from twmr import pil, protocol, scenario, vrobot  # noqa: E402
 
 PLUGIN_SRC = Path(__file__).resolve().parent / "qemu_m0_cycles.c"
 #: 25 % of a 125 MHz RP2040 at 1 kHz.
@@ -222,7 +222,7 @@ def run_relay(tmp: Path, plugin: str, seconds: float) -> tuple[dict[str, np.ndar
 
 def run_failsafe(tmp: Path, plugin: str, silent_ticks: int) -> tuple[dict[str, np.ndarray], Path]:
     upright = "plant.initial_state=[0.0, 0.0, 0.0, 0.0]"
-    sc = runtime.robot_scenario(scenario.load("s1", [upright]))
+    sc = scenario.robot_scenario(scenario.load("s1", [upright]))
     server = PilServer(tmp, "s1", ["--set", upright], plugin, "failsafe")
     pil.send_lockstep(
         server.device, pil.silent_host_frames(sc, armed_ticks=200, silent_ticks=silent_ticks)

@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from twmr import _core, host, pil, protocol, runtime, scenario
+from twmr import _core, host, pil, protocol, scenario
 from vr_helpers import Server, read_mcap, require_pil, twmr_run
 
 
@@ -36,7 +36,7 @@ def need_pil() -> None:
 
 
 def robot(name: str, *overrides: str) -> scenario.Scenario:
-    return runtime.robot_scenario(scenario.load(name, list(overrides)))
+    return scenario.robot_scenario(scenario.load(name, list(overrides)))
 
 
 # A lock-step resend (after this much silence) is a recovery for a lossy link: it ticks the

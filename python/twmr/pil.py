@@ -269,7 +269,7 @@ def serve(
         The ELF or QEMU is missing, or the emulator did not come up.
     """
     from . import _core, protocol
-    from .runtime import robot_scenario
+    from .scenario import robot_scenario
     from .vrobot import FAILSAFES, check_serve_args, write_record
 
     watchdog_ticks, _, max_ticks, duration_s, idle_timeout_s = check_serve_args(
@@ -378,7 +378,7 @@ def silent_host_frames(scenario: Scenario, armed_ticks: int, silent_ticks: int) 
     how the tests compare the MCU's own balance loop on both, and how ``benches/pil.py``
     measures its cost.
 
-    ``scenario`` must be the robot's (:func:`twmr.runtime.robot_scenario`)."""
+    ``scenario`` must be the robot's (:func:`twmr.scenario.robot_scenario`)."""
     from . import _core, protocol
 
     hello = {
