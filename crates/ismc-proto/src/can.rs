@@ -1,30 +1,32 @@
-//! CAN layouts: an 11-bit id map per node, single-frame messages, the 7-part classic split of
-//! [`Sensor`] with its [`CanSensorAssembler`], and the one-frame CAN FD sensor layout.
+//! CAN layouts: an 11-bit id map per node, the single-frame messages and the handshake
+//! frames. The sensor's cyclic frames (classic and FD) are in `can_sensor`.
 //!
 //! Each node owns 16 consecutive standard ids from a base that is a multiple of 16 and at most
 //! 0x7F0 ([`DEFAULT_CAN_BASE`] is 0x100). Offsets from the base:
 //!
-//! | offset | direction | content | len |
-//! |---|---|---|---|
-//! | 0x0 | host -> MCU | [`Command`](crate::Command) + CRC-8/AUTOSAR | 8 |
-//! | 0x1..=0x7 | MCU -> host | [`Sensor`] parts 0..=6 (classic) | 8 each |
-//! | 0x1 (FD) | MCU -> host | [`Sensor`] in one CAN FD frame | 48 |
-//! | 0x8 | MCU -> host | [`Fault`](crate::Fault) | 6 |
-//! | 0x9 | MCU -> host | [`Heartbeat`](crate::Heartbeat) | 8 |
-//! | 0xA | host -> MCU | [`ParamGet`](crate::ParamGet) (op 0) / [`ParamSet`](crate::ParamSet) (op 1) | 2 / 6 |
-//! | 0xB | MCU -> host | [`ParamValue`](crate::ParamValue) | 6 |
-//! | 0xC..=0xF | | reserved (handshake) | |
+//! | offset | direction | content | len | sent |
+//! |---|---|---|---|---|
+//! | 0x0 | host -> MCU | [`Command`](crate::Command) + CRC-8/AUTOSAR | 8 | every tick |
+//! | 0x1 | MCU -> host | sensor status: tick, battery, faults | 8 | every 10 ticks, and on a faults change |
+//! | 0x1 (FD) | MCU -> host | [`Sensor`](crate::Sensor) in one CAN FD frame | 48 | every tick |
+//! | 0x2 | MCU -> host | sensor motion: stamp, timestamp, encoders, status | 8 | every tick |
+//! | 0x3 | MCU -> host | sensor gyro: stamp, rate x y z, last command seq | 8 | every tick |
+//! | 0x4 | MCU -> host | sensor accel: stamp, specific force x y z | 8 | every tick |
+//! | 0x5..=0x7 | | reserved | | |
+//! | 0x8 | MCU -> host | [`Fault`](crate::Fault) | 6 | on occurrence |
+//! | 0x9 | MCU -> host | [`Heartbeat`](crate::Heartbeat) | 8 | |
+//! | 0xA | host -> MCU | [`ParamGet`](crate::ParamGet) (op 0) / [`ParamSet`](crate::ParamSet) (op 1) | 2 / 6 | |
+//! | 0xB | MCU -> host | [`ParamValue`](crate::ParamValue) | 6 | |
+//! | 0xC | host -> MCU | [`Hello`](crate::Hello) | 8 | |
+//! | 0xD, 0xE | MCU -> host | [`HelloAck`](crate::HelloAck) parts A and B | 8 each | |
+//! | 0xF | | reserved | | |
 //!
-//! [`can_encode_message`] encodes any message with its layout; [`CanReceiver`](crate::CanReceiver)
-//! is a node's whole receive side.
+//! [`can_encode_message`](crate::can_encode_message) encodes any message with its layout;
+//! [`CanReceiver`](crate::CanReceiver) is a node's whole receive side.
 
 use crate::msg::type_id;
-use crate::{Error, Message, Sensor};
-use crc::{Crc, CRC_16_IBM_3740, CRC_8_AUTOSAR};
-
-/// CRC-16/IBM-3740 (a.k.a. CCITT-FALSE): poly 0x1021, init 0xFFFF, no reflection, xorout 0,
-/// check("123456789") = 0x29B1. Protects a reassembled classic-CAN [`Sensor`].
-pub static CRC16_CCITT_FALSE: Crc<u16> = Crc::<u16>::new(&CRC_16_IBM_3740);
+use crate::{Error, Message};
+use crc::{Crc, CRC_8_AUTOSAR};
 
 /// CRC-8/AUTOSAR: poly 0x2F, init 0xFF, no reflection, xorout 0xFF, check = 0xDF.
 /// Last byte of a CAN [`Command`](crate::Command) frame.
@@ -38,8 +40,18 @@ pub const CAN_IDS_PER_NODE: u16 = 16;
 pub const CAN_BASE_MAX: u16 = 0x800 - CAN_IDS_PER_NODE;
 /// Id offset of [`Command`](crate::Command).
 pub const CAN_OFF_COMMAND: u16 = 0x0;
-/// Id offset of sensor part 0 (parts 0..=6 use offsets 0x1..=0x7), and of the FD sensor frame.
-pub const CAN_OFF_SENSOR: u16 = 0x1;
+/// Id offset of the classic sensor status frame (tick, battery, faults), and of the CAN FD
+/// sensor frame.
+pub const CAN_OFF_SENSOR_STATUS: u16 = 0x1;
+/// Id offset of the CAN FD sensor frame (the same id as the classic status frame: a node sends
+/// one layout or the other).
+pub const CAN_OFF_SENSOR_FD: u16 = 0x1;
+/// Id offset of the classic sensor motion frame (stamp, timestamp, encoders, status).
+pub const CAN_OFF_SENSOR_MOTION: u16 = 0x2;
+/// Id offset of the classic sensor gyro frame (stamp, angular rate, last command seq).
+pub const CAN_OFF_SENSOR_GYRO: u16 = 0x3;
+/// Id offset of the classic sensor accel frame (stamp, specific force).
+pub const CAN_OFF_SENSOR_ACCEL: u16 = 0x4;
 /// Id offset of [`Fault`](crate::Fault).
 pub const CAN_OFF_FAULT: u16 = 0x8;
 /// Id offset of the MCU's [`Heartbeat`](crate::Heartbeat).
@@ -55,15 +67,6 @@ pub const CAN_OFF_HELLO: u16 = 0xC;
 pub const CAN_OFF_HELLO_ACK_A: u16 = 0xD;
 /// Id offset of the second frame of a [`HelloAck`](crate::HelloAck): capabilities, nonce.
 pub const CAN_OFF_HELLO_ACK_B: u16 = 0xE;
-/// Number of classic frames a [`Sensor`] is split into.
-pub const CAN_SENSOR_PARTS: usize = 7;
-/// Data bytes of the CAN FD sensor frame.
-pub const CAN_FD_SENSOR_LEN: u8 = 48;
-
-/// Sensor field bytes (the serial payload without its type byte).
-const BODY: usize = 48;
-/// Bytes of the classic split stream: body without the stamp byte, then CRC-16 LE.
-const STREAM: usize = BODY - 1 + 2;
 
 /// A CAN frame with an 11-bit id, classic (up to 8 bytes) or FD (up to 64 bytes).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -126,13 +129,13 @@ pub const fn check_can_base(base: u16) -> Result<(), Error> {
     }
 }
 
-fn frame(id: u16, data: &[u8]) -> Result<CanFrame, Error> {
+pub(crate) fn frame(id: u16, data: &[u8]) -> Result<CanFrame, Error> {
     CanFrame::classic(id, data).ok_or(Error::BadCanId)
 }
 
 /// Encodes a single-frame message for classic CAN: [`Command`](crate::Command), [`Fault`](crate::Fault), [`Heartbeat`](crate::Heartbeat),
 /// [`ParamGet`](crate::ParamGet), [`ParamSet`](crate::ParamSet) or [`ParamValue`](crate::ParamValue). Others give [`Error::Unsupported`]
-/// (use [`can_encode_sensor`] for a sensor).
+/// (use [`can_encode_sensor`](crate::can_encode_sensor) for a sensor).
 pub fn can_encode(msg: &Message, base: u16) -> Result<CanFrame, Error> {
     check_can_base(base)?;
     msg.validate()?;
@@ -158,7 +161,7 @@ pub fn can_encode(msg: &Message, base: u16) -> Result<CanFrame, Error> {
     }
 }
 
-fn with_type(t: u8, fields: &[u8]) -> Result<Message, Error> {
+pub(crate) fn with_type(t: u8, fields: &[u8]) -> Result<Message, Error> {
     let mut p = [0u8; 64];
     let n = fields.len();
     if n + 1 > p.len() {
@@ -171,7 +174,8 @@ fn with_type(t: u8, fields: &[u8]) -> Result<Message, Error> {
 
 /// Decodes a single-frame classic CAN message of node `base` (see [`can_encode`]).
 ///
-/// Sensor part ids give [`Error::Unsupported`] (feed them to a [`CanSensorAssembler`]); ids
+/// Sensor ids (0x1..=0x4) give [`Error::Unsupported`] (feed them to a
+/// [`CanSensorCollector`](crate::CanSensorCollector)); ids
 /// outside the node's map give [`Error::BadCanId`]; FD frames give [`Error::Unsupported`].
 pub fn can_decode(frame: &CanFrame, base: u16) -> Result<Message, Error> {
     check_can_base(base)?;
@@ -201,246 +205,9 @@ pub fn can_decode(frame: &CanFrame, base: u16) -> Result<Message, Error> {
             None => Err(Error::BadLength),
         },
         CAN_OFF_PARAM_VALUE => with_type(type_id::PARAM_VALUE, d),
-        0x1..=0x7 => Err(Error::Unsupported),
+        CAN_OFF_SENSOR_STATUS..=CAN_OFF_SENSOR_ACCEL => Err(Error::Unsupported),
         _ => Err(Error::BadCanId),
     }
-}
-
-fn sensor_body(s: &Sensor) -> Result<[u8; BODY], Error> {
-    let mut p = [0u8; BODY + 1];
-    Message::Sensor(*s).encode_payload(&mut p)?;
-    let mut b = [0u8; BODY];
-    b.copy_from_slice(&p[1..]);
-    Ok(b)
-}
-
-fn sensor_from_body(b: &[u8]) -> Result<Sensor, Error> {
-    match with_type(type_id::SENSOR, b)? {
-        Message::Sensor(s) => Ok(s),
-        _ => Err(Error::UnknownType),
-    }
-}
-
-/// Splits a sensor over 7 classic frames with ids `base + 1 ..= base + 7`.
-///
-/// Every part starts with the stamp `tick as u8`. The 48 sensor field bytes (serial payload
-/// without its type byte) minus their first byte (which is the stamp), followed by the
-/// CRC-16/CCITT-FALSE of all 48 field bytes (LE), make a 49-byte stream; part `k` carries
-/// stream bytes `7k .. 7k+7` in data bytes 1..8.
-pub fn can_encode_sensor(s: &Sensor, base: u16) -> Result<[CanFrame; CAN_SENSOR_PARTS], Error> {
-    check_can_base(base)?;
-    let body = sensor_body(s)?;
-    let mut stream = [0u8; STREAM];
-    stream[..BODY - 1].copy_from_slice(&body[1..]);
-    stream[BODY - 1..].copy_from_slice(&CRC16_CCITT_FALSE.checksum(&body).to_le_bytes());
-    let mut out = [CanFrame {
-        id: 0,
-        len: 0,
-        fd: false,
-        data: [0; 64],
-    }; CAN_SENSOR_PARTS];
-    for (k, f) in out.iter_mut().enumerate() {
-        let mut d = [0u8; 8];
-        d[0] = body[0];
-        d[1..].copy_from_slice(&stream[7 * k..7 * k + 7]);
-        *f = frame(base + CAN_OFF_SENSOR + k as u16, &d)?;
-    }
-    Ok(out)
-}
-
-/// Encodes a sensor as one 48-byte CAN FD frame with id `base + 1` (the 48 sensor field
-/// bytes; the FD frame's own CRC-17 protects it, there is no extra CRC).
-pub fn can_encode_sensor_fd(s: &Sensor, base: u16) -> Result<CanFrame, Error> {
-    check_can_base(base)?;
-    let body = sensor_body(s)?;
-    CanFrame::fd(base + CAN_OFF_SENSOR, &body).ok_or(Error::BadCanId)
-}
-
-/// Decodes the one-frame CAN FD sensor layout (see [`can_encode_sensor_fd`]).
-pub fn can_decode_sensor_fd(frame: &CanFrame, base: u16) -> Result<Sensor, Error> {
-    check_can_base(base)?;
-    if frame.id != base + CAN_OFF_SENSOR || !frame.fd {
-        return Err(Error::BadCanId);
-    }
-    if frame.len != CAN_FD_SENSOR_LEN {
-        return Err(Error::BadLength);
-    }
-    sensor_from_body(frame.data())
-}
-
-/// Counters kept by [`CanSensorAssembler`]. They wrap on overflow.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
-pub struct AssemblerStats {
-    /// Sensors reassembled and accepted.
-    pub sensors_ok: u32,
-    /// Incomplete part sets dropped because a part of another tick arrived.
-    pub incomplete_dropped: u32,
-    /// Complete sets rejected by the CRC-16 (mixed ticks with equal stamps, corruption).
-    pub crc_errors: u32,
-    /// Sensor-id frames with a wrong length, or complete sets with an invalid field value.
-    pub bad_frames: u32,
-}
-
-/// Reassembles classic-CAN sensor parts (and passes CAN FD sensor frames through).
-///
-/// It keeps one set of parts, all with the same stamp. A part with another stamp, or a part
-/// whose slot is already filled with different bytes (a stale set whose stamp came round
-/// again), drops the incomplete set and starts a new one, so parts of different ticks are not
-/// combined; an exact duplicate of a part is harmless. When all 7 parts are present the
-/// CRC-16 over the reassembled fields must match.
-#[derive(Debug, Clone)]
-pub struct CanSensorAssembler {
-    base: u16,
-    stamp: u8,
-    have: u8,
-    parts: [[u8; 7]; CAN_SENSOR_PARTS],
-    stats: AssemblerStats,
-}
-
-impl CanSensorAssembler {
-    /// An assembler for node `base`; fails with [`Error::BadCanId`] for an illegal base.
-    pub const fn new(base: u16) -> Result<CanSensorAssembler, Error> {
-        if let Err(e) = check_can_base(base) {
-            return Err(e);
-        }
-        Ok(CanSensorAssembler {
-            base,
-            stamp: 0,
-            have: 0,
-            parts: [[0; 7]; CAN_SENSOR_PARTS],
-            stats: AssemblerStats {
-                sensors_ok: 0,
-                incomplete_dropped: 0,
-                crc_errors: 0,
-                bad_frames: 0,
-            },
-        })
-    }
-
-    /// The counters so far.
-    pub const fn stats(&self) -> AssemblerStats {
-        self.stats
-    }
-
-    /// Drops the partial set.
-    pub fn reset(&mut self) {
-        self.have = 0;
-    }
-
-    /// Pushes one received frame. Frames that are not this node's sensor frames give `None`.
-    /// Returns `Some(Ok(sensor))` when a set completes and checks, `Some(Err(_))` when a
-    /// sensor frame or a completed set is rejected.
-    pub fn push(&mut self, frame: &CanFrame) -> Option<Result<Sensor, Error>> {
-        let first = self.base + CAN_OFF_SENSOR;
-        if frame.id < first || frame.id >= first + CAN_SENSOR_PARTS as u16 {
-            return None;
-        }
-        if frame.fd {
-            if frame.id != first {
-                return None;
-            }
-            let r = can_decode_sensor_fd(frame, self.base);
-            self.count(&r);
-            return Some(r);
-        }
-        if frame.len != 8 {
-            self.stats.bad_frames = self.stats.bad_frames.wrapping_add(1);
-            return Some(Err(Error::BadLength));
-        }
-        let k = usize::from(frame.id - first);
-        let stamp = frame.data[0];
-        let refill = self.have & (1 << k) != 0 && self.parts[k] != frame.data[1..8];
-        if self.have != 0 && (stamp != self.stamp || refill) {
-            self.stats.incomplete_dropped = self.stats.incomplete_dropped.wrapping_add(1);
-            self.have = 0;
-        }
-        self.stamp = stamp;
-        self.parts[k].copy_from_slice(&frame.data[1..8]);
-        self.have |= 1 << k;
-        if self.have != (1 << CAN_SENSOR_PARTS) - 1 {
-            return None;
-        }
-        self.have = 0;
-        let mut stream = [0u8; CAN_SENSOR_PARTS * 7];
-        for (chunk, part) in stream.chunks_exact_mut(7).zip(self.parts.iter()) {
-            chunk.copy_from_slice(part);
-        }
-        let mut body = [0u8; BODY];
-        body[0] = stamp;
-        body[1..].copy_from_slice(&stream[..BODY - 1]);
-        let crc = u16::from_le_bytes([stream[BODY - 1], stream[BODY]]);
-        let r = if CRC16_CCITT_FALSE.checksum(&body) != crc {
-            Err(Error::BadCrc)
-        } else {
-            sensor_from_body(&body)
-        };
-        self.count(&r);
-        Some(r)
-    }
-
-    fn count(&mut self, r: &Result<Sensor, Error>) {
-        let s = &mut self.stats;
-        let c = match r {
-            Ok(_) => &mut s.sensors_ok,
-            Err(Error::BadCrc) => &mut s.crc_errors,
-            Err(_) => &mut s.bad_frames,
-        };
-        *c = c.wrapping_add(1);
-    }
-}
-
-/// The CAN frames of one message, in sending order (at most [`CAN_SENSOR_PARTS`]).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct CanFrames {
-    frames: [CanFrame; CAN_SENSOR_PARTS],
-    len: usize,
-}
-
-impl CanFrames {
-    fn of(fs: &[CanFrame]) -> CanFrames {
-        let mut out = CanFrames {
-            frames: [CanFrame {
-                id: 0,
-                len: 0,
-                fd: false,
-                data: [0; 64],
-            }; CAN_SENSOR_PARTS],
-            len: fs.len().min(CAN_SENSOR_PARTS),
-        };
-        out.frames[..out.len].copy_from_slice(&fs[..out.len]);
-        out
-    }
-
-    /// The frames.
-    pub fn as_slice(&self) -> &[CanFrame] {
-        &self.frames[..self.len]
-    }
-}
-
-/// Encodes any message for node `base` with the layout its type has on CAN: a [`Sensor`] as 7
-/// classic parts (or one FD frame when `fd`), a [`Hello`](crate::Hello) as one frame, a
-/// [`HelloAck`](crate::HelloAck) as its two frames, everything else as [`can_encode`] does.
-pub fn can_encode_message(msg: &Message, base: u16, fd: bool) -> Result<CanFrames, Error> {
-    Ok(match msg {
-        Message::Sensor(s) if fd => CanFrames::of(&[can_encode_sensor_fd(s, base)?]),
-        Message::Sensor(s) => CanFrames::of(&can_encode_sensor(s, base)?),
-        Message::Hello(h) => CanFrames::of(&[can_encode_hello(h, base)?]),
-        Message::HelloAck(a) => CanFrames::of(&can_encode_hello_ack(a, base)?),
-        other => CanFrames::of(&[can_encode(other, base)?]),
-    })
-}
-
-/// Worst-case bits on the bus of one classic frame with an 11-bit id and `dlc` data bytes,
-/// including worst-case bit stuffing and the 3-bit interframe space.
-pub const fn can_classic_frame_bits(dlc: u32) -> u32 {
-    let stuffable = 34 + 8 * dlc;
-    stuffable + (stuffable - 1) / 4 + 13
-}
-
-/// Highest tick rate (Hz) at which classic CAN at `bitrate` carries one [`Command`](crate::Command) and one
-/// split [`Sensor`] (8 full frames) per tick in the worst case, with the bus otherwise idle.
-pub const fn can_classic_max_tick_rate_hz(bitrate: u32) -> u32 {
-    bitrate / ((1 + CAN_SENSOR_PARTS as u32) * can_classic_frame_bits(8))
 }
 
 /// Encodes a [`Hello`](crate::Hello) as one classic frame at `base + 0xC`:

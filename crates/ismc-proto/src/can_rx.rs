@@ -2,17 +2,17 @@
 //! messages out.
 
 use crate::can::{
-    can_decode, can_decode_hello, can_decode_hello_ack, check_can_base, CanFrame,
-    CanSensorAssembler, CAN_OFF_HELLO, CAN_OFF_HELLO_ACK_A, CAN_OFF_HELLO_ACK_B, CAN_OFF_SENSOR,
-    CAN_SENSOR_PARTS,
+    can_decode, can_decode_hello, can_decode_hello_ack, check_can_base, CanFrame, CAN_OFF_HELLO,
+    CAN_OFF_HELLO_ACK_A, CAN_OFF_HELLO_ACK_B, CAN_OFF_SENSOR_ACCEL, CAN_OFF_SENSOR_STATUS,
 };
+use crate::can_sensor::CanSensorCollector;
 use crate::{Error, Message};
 
 /// Counters kept by [`CanReceiver`]. They wrap on overflow.
 ///
 /// Every frame pushed is counted in `frames`, and at most one of the rejection counters (see
-/// [`CanReceiverStats::rejected`]); sensor parts and HelloAck part A frames that are kept for
-/// later count in none.
+/// [`CanReceiverStats::rejected`]); sensor frames and HelloAck part A frames that are kept for
+/// later (or dropped by the sensor collector's rules) count in none.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct CanReceiverStats {
     /// Frames pushed.
@@ -23,19 +23,25 @@ pub struct CanReceiverStats {
     pub foreign_id: u32,
     /// Frames with the wrong data length for their id.
     pub bad_length: u32,
-    /// Command frames failing their CRC-8, or complete sensor sets failing their CRC-16
-    /// (corruption, or parts of ticks 256 apart that share a stamp).
+    /// Command frames failing their CRC-8.
     pub bad_crc: u32,
-    /// Frames (or complete sensor sets) holding a value the protocol forbids: an unknown
-    /// parameter op, a non-finite float, reserved flag bits, an unknown fault code or status.
+    /// Frames holding a value the protocol forbids: an unknown parameter op, a non-finite
+    /// float, reserved flag bits or bytes, an unknown fault code or status.
     pub bad_value: u32,
     /// Frames with no layout at their id: CAN FD frames other than the one-frame sensor.
     pub unsupported: u32,
     /// HelloAck part B frames with no part A before them.
     pub unpaired_ack: u32,
-    /// Unfinished sensor part sets dropped because a part of another tick arrived (these are
-    /// sets, not frames, and are not in [`CanReceiverStats::rejected`]).
+    /// Ticks whose classic sensor frames were dropped incomplete because a frame of a newer
+    /// tick arrived (these are ticks, not frames, and are not in
+    /// [`CanReceiverStats::rejected`]).
     pub incomplete_dropped: u32,
+    /// Sensor frames dropped as stale: of a tick not newer than the last sensor built, or
+    /// older than the tick being collected (not in [`CanReceiverStats::rejected`]).
+    pub stale_frames: u32,
+    /// Complete classic sensor ticks dropped because no status frame had arrived yet (not in
+    /// [`CanReceiverStats::rejected`]).
+    pub no_status: u32,
 }
 
 impl CanReceiverStats {
@@ -50,9 +56,9 @@ impl CanReceiverStats {
     }
 }
 
-/// The receive side of one CAN node: reassembles the 7-part classic [`Sensor`](crate::Sensor)
-/// (and takes the one-frame CAN FD sensor), pairs the two HelloAck frames, and decodes Hello
-/// and every single-frame message.
+/// The receive side of one CAN node: builds each tick's [`Sensor`](crate::Sensor) from the
+/// classic cyclic sensor frames with a [`CanSensorCollector`] (and takes the one-frame CAN FD
+/// sensor), pairs the two HelloAck frames, and decodes Hello and every single-frame message.
 ///
 /// It does not care about direction: a host pushes the MCU's frames (Sensor, Fault,
 /// Heartbeat, ParamValue, HelloAck), an MCU or a virtual robot the host's (Command, parameter
@@ -71,7 +77,7 @@ impl CanReceiverStats {
 #[derive(Debug, Clone)]
 pub struct CanReceiver {
     base: u16,
-    sensors: CanSensorAssembler,
+    sensors: CanSensorCollector,
     ack_a: Option<CanFrame>,
     stats: CanReceiverStats,
 }
@@ -83,7 +89,7 @@ impl CanReceiver {
         if let Err(e) = check_can_base(base) {
             return Err(e);
         }
-        let sensors = match CanSensorAssembler::new(base) {
+        let sensors = match CanSensorCollector::new(base) {
             Ok(s) => s,
             Err(e) => return Err(e),
         };
@@ -101,6 +107,8 @@ impl CanReceiver {
                 unsupported: 0,
                 unpaired_ack: 0,
                 incomplete_dropped: 0,
+                stale_frames: 0,
+                no_status: 0,
             },
         })
     }
@@ -112,16 +120,26 @@ impl CanReceiver {
 
     /// The counters so far.
     pub fn stats(&self) -> CanReceiverStats {
+        let c = self.sensors.stats();
         CanReceiverStats {
-            incomplete_dropped: self.sensors.stats().incomplete_dropped,
+            incomplete_dropped: c.incomplete_dropped,
+            stale_frames: c.stale_frames,
+            no_status: c.no_status,
             ..self.stats
         }
     }
 
-    /// Drops a partial sensor set and a pending HelloAck part A (the counters are kept).
+    /// Forgets the sensor collector's state (partial tick, status frame, last sensor) and a
+    /// pending HelloAck part A (the counters are kept).
     pub fn reset(&mut self) {
         self.sensors.reset();
         self.ack_a = None;
+    }
+
+    /// Tells the receiver the seq of the newest [`Command`](crate::Command) this side sent
+    /// (see [`CanSensorCollector::command_sent`]); a host calls it for every Command.
+    pub fn command_sent(&mut self, seq: u16) {
+        self.sensors.command_sent(seq);
     }
 
     /// Pushes one received frame. Returns `Some(Ok(message))` when a message is complete,
@@ -149,10 +167,7 @@ impl CanReceiver {
             return Some(Err(Error::BadCanId));
         }
         let off = f.id - self.base;
-        if (CAN_OFF_SENSOR..CAN_OFF_SENSOR + CAN_SENSOR_PARTS as u16).contains(&off) {
-            if f.fd && off != CAN_OFF_SENSOR {
-                return Some(Err(Error::Unsupported));
-            }
+        if (CAN_OFF_SENSOR_STATUS..=CAN_OFF_SENSOR_ACCEL).contains(&off) {
             return self.sensors.push(f).map(|r| r.map(Message::Sensor));
         }
         match off {

@@ -83,8 +83,9 @@ impl fmt::Display for Error {
             }
             Error::BadValue => f.write_str(
                 "field value not allowed by the protocol: floats must be finite, duty within \
-                 -32767..=32767, reserved flag bits zero, fault codes, parameter statuses and \
-                 CAN parameter ops known",
+                 -32767..=32767, reserved flag bits and bytes zero, fault codes, parameter \
+                 statuses and CAN parameter ops known, a classic-CAN sensor's status within \
+                 8 bits and a CAN Hello nonce within 16",
             ),
             Error::BadCrc => f.write_str("CRC mismatch: the frame's bytes were corrupted"),
             Error::Cobs => f.write_str(
@@ -119,8 +120,7 @@ impl fmt::Display for Error {
                 crate::CAN_IDS_PER_NODE - 1
             ),
             Error::Unsupported => f.write_str(
-                "the message has no layout on this link: on CAN FD only the Sensor has one, and \
-                 Hello nonces on CAN must fit in 16 bits",
+                "the message has no layout on this link: on CAN FD only the Sensor has one",
             ),
             Error::MissingPart => f.write_str(
                 "the second frame of a two-frame CAN message (HelloAck part B) arrived without \

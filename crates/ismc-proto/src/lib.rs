@@ -7,8 +7,10 @@
 //! * serial framing: `COBS(payload ++ link seq u8 ++ CRC-32C LE) ++ 0x00` ([`encode_frame`])
 //!   and a streaming, self-resynchronising [`FrameDecoder`] with counters;
 //! * CAN: a per-node 11-bit id map, single-frame messages ([`can_encode`], [`can_decode`]), the
-//!   7-part classic split of [`Sensor`] and its [`CanSensorAssembler`], a one-frame CAN FD
-//!   sensor layout ([`can_encode_sensor_fd`]), and a node's whole receive side, [`CanReceiver`];
+//!   classic [`Sensor`] as self-contained cyclic frames ([`CanSensorSender`],
+//!   [`CanSensorCollector`]), a one-frame CAN FD sensor layout ([`can_encode_sensor_fd`]), a
+//!   node's whole receive side, [`CanReceiver`], and the bus budget of a tick
+//!   ([`CAN_CLASSIC_CYCLE`], [`can_max_tick_rate_hz`]);
 //! * a handshake: [`Hello`] / [`HelloAck`] carry [`PROTOCOL_VERSION`], [`SCHEMA_HASH`] and a
 //!   nonce; both sides refuse a peer whose version or schema differs;
 //! * the protocol's facts in one home, for hosts to read instead of copying: parameter names,
@@ -47,14 +49,18 @@
 #![warn(missing_docs)]
 
 mod can;
+mod can_budget;
 mod can_rx;
+mod can_sensor;
 mod error;
 mod facts;
 mod frame;
 mod msg;
 
 pub use can::*;
+pub use can_budget::*;
 pub use can_rx::*;
+pub use can_sensor::*;
 pub use error::Error;
 pub use facts::*;
 pub use frame::*;
@@ -90,8 +96,11 @@ pub const SCHEMA: &str = concat!(
     "ParamId{TickRateHz=1:u32,WatchdogTicks=2:u32,TiltLimitRad=3:f32,DutyMax=4:f32,FailsafeMode=5:u32};",
     "FailsafeMode{Coast=0,Brake=1,Balance=2};",
     "ParamStatus{Ok=0,UnknownId=1,OutOfRange=2,Busy=3};",
-    "can{base%16,0x0 Command+crc8autosar,0x1-0x7 Sensor7x(stamp,7B)+crc16ccittfalse,",
-    "0x1fd Sensor48,0x8 Fault,0x9 Heartbeat,0xA ParamReq(op,id[,value]),0xB ParamValue,",
+    "can{base%16,0x0 Command+crc8autosar,0x1 SensorStatus(tick:u32,battery_mv:u16,faults:u16)",
+    "/10ticks+onfaults,0x2 SensorMotion(stamp:u8,timestamp_lo:u16,enc_left_lo:u16,",
+    "enc_right_lo:u16,status:u8),0x3 SensorGyro(stamp:u8,gyro:i16[3]/2^-11,last_cmd_seq_lo:u8),",
+    "0x4 SensorAccel(stamp:u8,accel:i16[3]/2^-9,reserved:u8),0x1fd Sensor48,0x8 Fault,",
+    "0x9 Heartbeat,0xA ParamReq(op,id[,value]),0xB ParamValue,",
     "0xC Hello(version:u16,schema:u32,nonce:u16),0xD HelloAckA(version:u16,schema:u32,",
     "tick_rate_hz:u16),0xE HelloAckB(capabilities:u32,nonce:u32)}"
 );

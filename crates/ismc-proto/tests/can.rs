@@ -1,4 +1,5 @@
-//! CAN: reassembly, mixed-tick rejection, corrupted parts, random-drop fuzz, and the whole
+//! CAN: the classic cyclic sensor frames (pairing by stamp, incomplete and late ticks, the
+//! narrow counters, the status frame), a random drop/duplicate/delay fuzz, and the whole
 //! receive side of a node (`CanReceiver`).
 
 mod common;
@@ -8,76 +9,406 @@ use ismc_proto::*;
 
 const BASE: u16 = 0x230;
 
-fn sensor_with_tick(r: &mut Rng, tick: u32) -> Sensor {
+/// What the classic layout carries of `x`, from the layout's definition (PROTOCOL.md 6):
+/// `round(x / lsb)` (halves away from zero), saturated to +-32767, times `lsb`.
+fn q(x: f32, lsb: f64) -> f32 {
+    ((f64::from(x) / lsb).round().clamp(-32767.0, 32767.0) * lsb) as f32
+}
+
+/// The sensor a receiver builds from `s`'s frames when the previous sensor it built was
+/// `built` from the sent `sent` (`prev = (sent, built)`), holding the status frame `status`:
+/// the IMU quantised, the counters continued from the previous sensor by the true step (the
+/// steps in these tests are within the layout's bounds).
+fn expected(s: &Sensor, prev: Option<(&Sensor, &Sensor)>, status: (u16, u16)) -> Sensor {
+    let (enc_left, enc_right, timestamp_us, last_cmd_seq) = match prev {
+        Some((ps, p)) => (
+            p.enc_left
+                .wrapping_add(s.enc_left.wrapping_sub(ps.enc_left)),
+            p.enc_right
+                .wrapping_add(s.enc_right.wrapping_sub(ps.enc_right)),
+            p.timestamp_us
+                .wrapping_add(s.timestamp_us.wrapping_sub(ps.timestamp_us)),
+            p.last_cmd_seq
+                .wrapping_add(s.last_cmd_seq.wrapping_sub(ps.last_cmd_seq)),
+        ),
+        None => (
+            i32::from(s.enc_left as i16),
+            i32::from(s.enc_right as i16),
+            u32::from(s.timestamp_us as u16),
+            u16::from(s.last_cmd_seq as u8),
+        ),
+    };
+    Sensor {
+        enc_left,
+        enc_right,
+        timestamp_us,
+        last_cmd_seq,
+        gyro: s.gyro.map(|x| q(x, 1.0 / 2048.0)),
+        accel: s.accel.map(|x| q(x, 1.0 / 512.0)),
+        battery_mv: status.0,
+        faults: status.1,
+        ..*s
+    }
+}
+
+/// A classic-carriable random sensor (status bits 0..=7).
+fn classic_sensor(r: &mut Rng, tick: u32) -> Sensor {
     Sensor {
         tick,
+        status: r.u16() & 0x7F,
         ..random_sensor(r)
     }
 }
 
-fn push_all(asm: &mut CanSensorAssembler, frames: &[CanFrame]) -> Vec<Result<Sensor, Error>> {
-    frames.iter().filter_map(|f| asm.push(f)).collect()
-}
-
-#[test]
-fn split_sensor_reassembles() {
-    let mut r = Rng(1);
-    let s = random_sensor(&mut r);
-    let parts = can_encode_sensor(&s, BASE).unwrap();
-    for (k, p) in parts.iter().enumerate() {
-        assert_eq!(p.id, BASE + 1 + k as u16);
-        assert_eq!((p.len, p.fd), (8, false));
-        assert_eq!(p.data[0], s.tick as u8, "every part carries the stamp");
-    }
-    let mut asm = CanSensorAssembler::new(BASE).unwrap();
-    assert_eq!(push_all(&mut asm, &parts), vec![Ok(s)]);
-    assert_eq!(asm.stats().sensors_ok, 1);
-}
-
-#[test]
-fn mixed_tick_parts_are_discarded() {
-    let mut r = Rng(2);
-    let a = sensor_with_tick(&mut r, 1000);
-    let b = sensor_with_tick(&mut r, 1001);
-    let pa = can_encode_sensor(&a, BASE).unwrap();
-    let pb = can_encode_sensor(&b, BASE).unwrap();
-    let mut asm = CanSensorAssembler::new(BASE).unwrap();
-    // Parts 0..4 of tick A, then parts 4..7 of tick B: never a sensor.
-    let mixed: Vec<CanFrame> = pa[..4].iter().chain(&pb[4..]).copied().collect();
-    assert_eq!(push_all(&mut asm, &mixed), vec![]);
-    assert_eq!(asm.stats().incomplete_dropped, 1);
-    // The rest of tick B completes B.
-    assert_eq!(push_all(&mut asm, &pb[..4]), vec![Ok(b)]);
-
-    // Same stamp (ticks 256 apart): the CRC-16 rejects the mixture.
-    let c = sensor_with_tick(&mut r, 1000 + 256);
-    let pc = can_encode_sensor(&c, BASE).unwrap();
-    let mixed: Vec<CanFrame> = pa[..4].iter().chain(&pc[4..]).copied().collect();
-    assert_eq!(push_all(&mut asm, &mixed), vec![Err(Error::BadCrc)]);
-    assert_eq!(asm.stats().crc_errors, 1);
-}
-
-#[test]
-fn every_single_bit_flip_in_a_part_is_rejected() {
-    let mut r = Rng(3);
-    let s = random_sensor(&mut r);
-    let parts = can_encode_sensor(&s, BASE).unwrap();
-    for k in 0..parts.len() {
-        for byte in 0..8 {
-            for bit in 0..8 {
-                let mut p = parts;
-                p[k].data[byte] ^= 1 << bit;
-                let mut asm = CanSensorAssembler::new(BASE).unwrap();
-                let got = push_all(&mut asm, &p);
-                assert!(
-                    got.iter().all(|g| g.is_err()),
-                    "part {k} byte {byte} bit {bit}: {got:?}"
-                );
-                // The assembler recovers with the next clean set.
-                assert_eq!(push_all(&mut asm, &parts), vec![Ok(s)]);
-            }
+/// A robot's run: consecutive ticks, counters moving by plausible steps.
+fn run(r: &mut Rng, start: Sensor, n: usize) -> Vec<Sensor> {
+    let mut s = start;
+    let mut out = Vec::with_capacity(n);
+    for _ in 0..n {
+        out.push(s);
+        s.tick = s.tick.wrapping_add(1);
+        s.timestamp_us = s.timestamp_us.wrapping_add(900 + r.u32() % 200);
+        s.enc_left = s.enc_left.wrapping_add((r.u32() % 2001) as i32 - 1000);
+        s.enc_right = s.enc_right.wrapping_add((r.u32() % 2001) as i32 - 1000);
+        s.last_cmd_seq = s.last_cmd_seq.wrapping_add(1);
+        s.gyro = [r.f32() / 1e3, r.f32() / 1e3, r.f32() / 1e3];
+        s.accel = [r.f32() / 1e3, r.f32() / 1e3, 9.81 + r.f32() / 1e4];
+        s.battery_mv = 11_000 + r.u16() % 1000;
+        s.status = r.u16() & 0x7F;
+        if r.chance(0.002) {
+            s.faults ^= 1 << r.below(10);
         }
     }
+    out
+}
+
+fn push_all(c: &mut CanSensorCollector, frames: &[CanFrame]) -> Vec<Result<Sensor, Error>> {
+    frames.iter().filter_map(|f| c.push(f)).collect()
+}
+
+#[test]
+fn frame_ids_lengths_and_stamps() {
+    let mut r = Rng(1);
+    let s = classic_sensor(&mut r, 0x1234_56AB);
+    let f = can_encode_sensor(&s, BASE).unwrap();
+    let ids: Vec<u16> = f.iter().map(|f| f.id).collect();
+    assert_eq!(ids, [BASE + 1, BASE + 2, BASE + 3, BASE + 4]);
+    for x in &f {
+        assert_eq!((x.len, x.fd), (8, false));
+        assert_eq!(
+            x.data[0], 0xAB,
+            "byte 0 of every sensor frame is the tick's low byte"
+        );
+    }
+    assert_eq!(&f[0].data[..4], &s.tick.to_le_bytes());
+    assert_eq!(
+        &f[0].data[4..8],
+        &[s.battery_mv.to_le_bytes(), s.faults.to_le_bytes()].concat()[..]
+    );
+    assert_eq!(f[1].data[7], s.status as u8);
+    assert_eq!(f[2].data[7], s.last_cmd_seq as u8);
+    assert_eq!(f[3].data[7], 0, "reserved");
+    // every frame decodes on its own
+    for x in &f {
+        let d = CanSensorFrame::decode(x, BASE).unwrap();
+        assert_eq!(d.stamp(), 0xAB);
+        assert_eq!(d.encode(BASE).unwrap(), *x);
+    }
+    // a status above 8 bits has no classic layout
+    let wide = Sensor { status: 0x100, ..s };
+    assert_eq!(can_encode_sensor(&wide, BASE), Err(Error::BadValue));
+    let nan = Sensor {
+        gyro: [f32::NAN, 0.0, 0.0],
+        ..s
+    };
+    assert_eq!(can_encode_sensor(&nan, BASE), Err(Error::BadValue));
+}
+
+#[test]
+fn quantisation_matches_its_definition() {
+    // the LSBs are the powers of two PROTOCOL.md states, finer than the MPU-6050's raw LSB at
+    // +-1000 deg/s and +-8 g (32.8 LSB per deg/s, 4096 LSB per g)
+    assert_eq!(f64::from(CAN_GYRO_LSB_RAD_S), 2f64.powi(-11));
+    assert_eq!(f64::from(CAN_ACCEL_LSB_MPS2), 2f64.powi(-9));
+    assert!(f64::from(CAN_GYRO_LSB_RAD_S) < std::f64::consts::PI / 180.0 / 32.8);
+    assert!(f64::from(CAN_ACCEL_LSB_MPS2) < 9.80665 / 4096.0);
+    // and their ranges cover the firmware's +-500 deg/s and +-4 g
+    assert!(32767.0 * f64::from(CAN_GYRO_LSB_RAD_S) > 500f64.to_radians());
+    assert!(32767.0 * f64::from(CAN_ACCEL_LSB_MPS2) > 4.0 * 9.80665);
+    let lsb = 1.0 / 2048.0;
+    for (x, want) in [
+        (0.0f32, 0i16),
+        (1.5, 3072),
+        (-0.25, -512),
+        (0.5 / 2048.0, 1), // halves away from zero
+        (-0.5 / 2048.0, -1),
+        (0.49 / 2048.0, 0),
+        (100.0, 32767), // saturates
+        (-100.0, -32767),
+        (f32::MAX, 32767),
+    ] {
+        assert_eq!(can_quantise(x, lsb), want, "{x}");
+    }
+    let mut r = Rng(9);
+    for _ in 0..10_000 {
+        let x = r.f32() / 2e3; // within the +-16 rad/s range
+        let got = f32::from(can_quantise(x, lsb)) * lsb;
+        assert_eq!(got, q(x, f64::from(lsb)));
+        assert!((f64::from(got) - f64::from(x)).abs() <= f64::from(lsb) / 2.0 + 1e-12);
+    }
+}
+
+#[test]
+fn a_run_comes_back_tick_by_tick() {
+    let mut r = Rng(2);
+    // counters start far from zero: absolute values come back modulo 2^16, differences exact
+    let start = Sensor {
+        enc_left: 1_000_000,
+        enc_right: -3,
+        timestamp_us: 4_000_000_000,
+        last_cmd_seq: 65_500,
+        ..classic_sensor(&mut r, 0xFFFF_FF00)
+    };
+    let sent = run(&mut r, start, 5000);
+    let mut tx = CanSensorSender::new();
+    let mut rx = CanSensorCollector::new(BASE).unwrap();
+    let mut status = (0, 0);
+    let mut prev: Option<(Sensor, Sensor)> = None;
+    let mut frames_sent = 0;
+    for s in &sent {
+        let fs = tx.encode(s, BASE).unwrap();
+        frames_sent += fs.as_slice().len();
+        if fs.as_slice().len() == 4 {
+            status = (s.battery_mv, s.faults);
+        }
+        let got = push_all(&mut rx, fs.as_slice());
+        let want = expected(s, prev.as_ref().map(|(a, b)| (a, b)), status);
+        assert_eq!(got, vec![Ok(want)], "tick {}", s.tick);
+        prev = Some((*s, want));
+    }
+    let st = rx.stats();
+    assert_eq!(st.sensors_ok, 5000);
+    assert_eq!(
+        (st.incomplete_dropped, st.stale_frames, st.no_status),
+        (0, 0, 0)
+    );
+    // the status frame every 10 ticks (and on the few faults changes)
+    let status_frames = frames_sent - 3 * 5000;
+    assert!((500..520).contains(&status_frames), "{status_frames}");
+    // differences of the counters are the MCU's
+    let first = expected(&sent[0], None, (0, 0));
+    let last = prev.unwrap().1;
+    assert_eq!(
+        last.enc_left.wrapping_sub(first.enc_left),
+        sent[4999].enc_left.wrapping_sub(sent[0].enc_left)
+    );
+    assert_eq!(
+        last.timestamp_us.wrapping_sub(first.timestamp_us),
+        sent[4999].timestamp_us.wrapping_sub(sent[0].timestamp_us)
+    );
+    assert_eq!(last.tick, sent[4999].tick, "the tick is exact");
+}
+
+#[test]
+fn counters_near_zero_come_back_exactly() {
+    let mut r = Rng(3);
+    let start = Sensor {
+        enc_left: -20_000,
+        enc_right: 20_000,
+        timestamp_us: 10,
+        last_cmd_seq: 0,
+        gyro: [0.015625, -0.25, 1.5],
+        accel: [0.125, -0.5, 9.8125],
+        ..classic_sensor(&mut r, 7)
+    };
+    let mut tx = CanSensorSender::new();
+    let mut rx = CanSensorCollector::new(BASE).unwrap();
+    let got = push_all(&mut rx, tx.encode(&start, BASE).unwrap().as_slice());
+    // the IMU values are exact multiples of the LSBs: the whole sensor is exact
+    assert_eq!(got, vec![Ok(start)]);
+}
+
+#[test]
+fn a_missing_frame_costs_its_tick_and_a_late_one_costs_itself() {
+    let mut r = Rng(4);
+    let first = classic_sensor(&mut r, 100);
+    let sent = run(&mut r, first, 6);
+    let frames: Vec<[CanFrame; 4]> = sent
+        .iter()
+        .map(|s| can_encode_sensor(s, BASE).unwrap())
+        .collect();
+    let mut rx = CanSensorCollector::new(BASE).unwrap();
+    assert_eq!(push_all(&mut rx, &frames[0]).len(), 1);
+    // tick 101 loses its gyro frame: no sensor for it; 102 is whole
+    let t101 = [frames[1][0], frames[1][1], frames[1][3]];
+    assert_eq!(push_all(&mut rx, &t101), vec![]);
+    let got = push_all(&mut rx, &frames[2]);
+    assert_eq!(got.len(), 1);
+    assert_eq!(got[0].as_ref().unwrap().tick, 102);
+    assert_eq!(rx.stats().incomplete_dropped, 1);
+    // 101's gyro frame arrives now, too late: dropped alone
+    assert_eq!(rx.push(&frames[1][2]), None);
+    assert_eq!(rx.stats().stale_frames, 1);
+    // tick 104's frames start before 103's last one arrives: 103 is dropped, 104 completes
+    let mixed = [
+        frames[3][1],
+        frames[3][2],
+        frames[4][1],
+        frames[3][3],
+        frames[4][2],
+        frames[4][3],
+    ];
+    let got = push_all(&mut rx, &mixed);
+    assert_eq!(got.len(), 1);
+    assert_eq!(got[0].as_ref().unwrap().tick, 104);
+    let st = rx.stats();
+    assert_eq!((st.incomplete_dropped, st.stale_frames), (2, 2));
+    // an exact duplicate inside a set is harmless; a duplicate after use is stale
+    let dup = [
+        frames[5][1],
+        frames[5][1],
+        frames[5][2],
+        frames[5][3],
+        frames[5][3],
+    ];
+    let got = push_all(&mut rx, &dup);
+    assert_eq!(got.len(), 1);
+    assert_eq!(got[0].as_ref().unwrap().tick, 105);
+    assert_eq!(rx.stats().stale_frames, 3);
+    assert_eq!(rx.stats().sensors_ok, 4);
+}
+
+#[test]
+fn the_status_frame_comes_first_and_is_kept() {
+    let mut r = Rng(5);
+    let first = classic_sensor(&mut r, 1000);
+    let sent = run(&mut r, first, 3);
+    let f: Vec<[CanFrame; 4]> = sent
+        .iter()
+        .map(|s| can_encode_sensor(s, BASE).unwrap())
+        .collect();
+    let mut rx = CanSensorCollector::new(BASE).unwrap();
+    // without a status frame nothing is built
+    assert_eq!(push_all(&mut rx, &f[0][1..]), vec![]);
+    assert_eq!(rx.stats().no_status, 1);
+    // a status frame after its tick's frames applies from the next tick on
+    assert_eq!(rx.push(&f[0][0]), None);
+    let got = push_all(&mut rx, &f[1][1..]);
+    let s1 = got[0].unwrap();
+    assert_eq!(
+        (s1.tick, s1.battery_mv, s1.faults),
+        (1001, sent[0].battery_mv, sent[0].faults)
+    );
+    // an older status frame does not replace a newer one
+    assert_eq!(rx.push(&f[2][0]), None);
+    assert_eq!(rx.push(&f[1][0]), None);
+    let s2 = push_all(&mut rx, &f[2][1..])[0].unwrap();
+    assert_eq!((s2.tick, s2.battery_mv), (1002, sent[2].battery_mv));
+}
+
+#[test]
+fn the_sender_sends_status_every_ten_ticks_and_on_a_faults_change() {
+    let mut r = Rng(6);
+    let mut tx = CanSensorSender::new();
+    let mut s = classic_sensor(&mut r, 13);
+    s.faults = 0;
+    let mut with_status = Vec::new();
+    for _ in 0..40 {
+        if s.tick == 25 {
+            s.faults = 0x2; // TiltLimit latches at tick 25
+        }
+        let n = tx.encode(&s, BASE).unwrap().as_slice().len();
+        if n == 4 {
+            with_status.push(s.tick);
+        } else {
+            assert_eq!(n, 3);
+        }
+        s.tick += 1;
+    }
+    // the first sensor, every multiple of CAN_STATUS_EVERY_TICKS (10), and tick 25
+    assert_eq!(with_status, vec![13, 20, 25, 30, 40, 50]);
+}
+
+#[test]
+fn last_cmd_seq_is_extended_against_the_newest_command_sent() {
+    let mut r = Rng(7);
+    let s = Sensor {
+        last_cmd_seq: 0x12F0,
+        ..classic_sensor(&mut r, 50)
+    };
+    let frames = can_encode_sensor(&s, BASE).unwrap();
+    let mut rx = CanSensorCollector::new(BASE).unwrap();
+    rx.command_sent(0x1302); // the host sent up to 0x1302; the MCU echoes 0x12F0
+    let got = push_all(&mut rx, &frames)[0].unwrap();
+    assert_eq!(got.last_cmd_seq, 0x12F0);
+    // across the u16 wrap
+    let s = Sensor {
+        tick: 51,
+        last_cmd_seq: 0xFFFE,
+        ..s
+    };
+    rx.command_sent(0x0003);
+    let got = push_all(&mut rx, &can_encode_sensor(&s, BASE).unwrap())[0].unwrap();
+    assert_eq!(got.last_cmd_seq, 0xFFFE);
+}
+
+#[test]
+fn a_long_gap_is_put_right_by_the_next_status_frame() {
+    let mut r = Rng(8);
+    let first = classic_sensor(&mut r, 5000);
+    let sent = run(&mut r, first, 400);
+    let mut rx = CanSensorCollector::new(BASE).unwrap();
+    assert_eq!(
+        push_all(&mut rx, &can_encode_sensor(&sent[0], BASE).unwrap()).len(),
+        1
+    );
+    // ticks 5001..5199 are lost; tick 5200 arrives without its status frame: its stamp is
+    // nearest to 56 ticks before 5000 (200 - 256), so it is taken for stale
+    let f = can_encode_sensor(&sent[200], BASE).unwrap();
+    assert_eq!(push_all(&mut rx, &f[1..]), vec![]);
+    assert_eq!(rx.stats().stale_frames, 3);
+    // the status frame of 5210 gives the tick again
+    let f = can_encode_sensor(&sent[210], BASE).unwrap();
+    let got = push_all(&mut rx, &f)[0].unwrap();
+    assert_eq!(got.tick, 5210);
+    let moved = sent[210].enc_left.wrapping_sub(sent[0].enc_left);
+    assert_eq!(
+        got.enc_left
+            .wrapping_sub(i32::from(sent[0].enc_left as i16)),
+        moved
+    );
+    // after a longer gap (100 ticks here) the status frame sent with the tick puts it right
+    let f = can_encode_sensor(&sent[310], BASE).unwrap();
+    let got = push_all(&mut rx, &f)[0].unwrap();
+    assert_eq!(got.tick, 5310);
+}
+
+#[test]
+fn fd_sensor_is_exact_and_classic_rejections_are_reasons() {
+    let mut r = Rng(10);
+    let s = random_sensor(&mut r);
+    let fd = can_encode_sensor_fd(&s, BASE).unwrap();
+    assert_eq!((fd.id, fd.fd, fd.len), (BASE + 1, true, 48));
+    let mut rx = CanSensorCollector::new(BASE).unwrap();
+    assert_eq!(rx.push(&fd), Some(Ok(s)));
+    let short = CanFrame::fd(BASE + 1, &[0; 32]).unwrap();
+    assert_eq!(rx.push(&short), Some(Err(Error::BadLength)));
+    let fd_motion = CanFrame::fd(BASE + 2, &[0; 8]).unwrap();
+    assert_eq!(rx.push(&fd_motion), Some(Err(Error::Unsupported)));
+    let f = can_encode_sensor(&classic_sensor(&mut r, 1), BASE).unwrap();
+    let short = CanFrame::classic(f[2].id, &f[2].data()[..7]).unwrap();
+    assert_eq!(rx.push(&short), Some(Err(Error::BadLength)));
+    let mut reserved = f[3];
+    reserved.data[7] = 1;
+    assert_eq!(rx.push(&reserved), Some(Err(Error::BadValue)));
+    // not this node's sensor ids
+    for id in [BASE, BASE + 5, BASE + 0x11] {
+        assert_eq!(rx.push(&CanFrame::classic(id, &[0; 8]).unwrap()), None);
+    }
+    assert_eq!(
+        CanSensorFrame::decode(&CanFrame::classic(BASE + 5, &[0; 8]).unwrap(), BASE),
+        Err(Error::BadCanId)
+    );
 }
 
 #[test]
@@ -104,7 +435,8 @@ fn ids_lengths_and_bases_are_checked() {
     assert_eq!(check_can_base(0x7F0), Ok(()));
     assert_eq!(check_can_base(0x101), Err(Error::BadCanId));
     assert_eq!(check_can_base(0x800), Err(Error::BadCanId));
-    assert!(CanSensorAssembler::new(0x105).is_err());
+    assert!(CanSensorCollector::new(0x105).is_err());
+    assert!(CanSender::new(0x105, false).is_err());
     let hb = Message::Heartbeat(Heartbeat {
         tick: 5,
         uptime_ms: 6,
@@ -114,10 +446,18 @@ fn ids_lengths_and_bases_are_checked() {
     assert_eq!(can_decode(&f, BASE + 0x10), Err(Error::BadCanId));
     let short = CanFrame::classic(f.id, &f.data()[..7]).unwrap();
     assert_eq!(can_decode(&short, BASE), Err(Error::BadLength));
-    let reserved = CanFrame::classic(BASE + 0xC, &[0; 8]).unwrap();
-    assert_eq!(can_decode(&reserved, BASE), Err(Error::BadCanId));
-    let part = CanFrame::classic(BASE + 3, &[0; 8]).unwrap();
-    assert_eq!(can_decode(&part, BASE), Err(Error::Unsupported));
+    for off in [0x5, 0x6, 0x7, 0xC] {
+        let reserved = CanFrame::classic(BASE + off, &[0; 8]).unwrap();
+        assert_eq!(
+            can_decode(&reserved, BASE),
+            Err(Error::BadCanId),
+            "{off:#x}"
+        );
+    }
+    for off in 0x1..=0x4 {
+        let part = CanFrame::classic(BASE + off, &[0; 8]).unwrap();
+        assert_eq!(can_decode(&part, BASE), Err(Error::Unsupported));
+    }
     let bad_op = CanFrame::classic(BASE + CAN_OFF_PARAM_REQ, &[2, 1]).unwrap();
     assert_eq!(can_decode(&bad_op, BASE), Err(Error::BadValue));
     assert_eq!(
@@ -128,99 +468,134 @@ fn ids_lengths_and_bases_are_checked() {
     assert!(CanFrame::classic(0x10, &[0; 9]).is_none());
     assert!(CanFrame::fd(0x10, &[0; 9]).is_none());
     assert!(CanFrame::fd(0x10, &[0; 48]).is_some());
-    // A short sensor part is rejected; frames of other nodes are ignored.
-    let mut asm = CanSensorAssembler::new(BASE).unwrap();
-    let p = CanFrame::classic(BASE + 1, &[0; 7]).unwrap();
-    assert_eq!(asm.push(&p), Some(Err(Error::BadLength)));
-    let other = CanFrame::classic(BASE + 0x11, &[0; 8]).unwrap();
-    assert_eq!(asm.push(&other), None);
-    let cmd = CanFrame::classic(BASE, &[0; 8]).unwrap();
-    assert_eq!(asm.push(&cmd), None);
-    // FD sensor with the wrong length.
-    let fd = CanFrame::fd(BASE + 1, &[0; 32]).unwrap();
-    assert_eq!(can_decode_sensor_fd(&fd, BASE), Err(Error::BadLength));
 }
 
-/// 1 000 000 frames on the bus: sensor parts of consecutive ticks with random drops, duplicates,
-/// swaps of neighbours, bit flips and junk frames on the sensor ids. No panic, and every
-/// sensor the assembler yields is one that was sent.
+/// 1 000 000 frames on the bus: the cyclic frames of a run with random drops, duplicates,
+/// swaps of neighbours, frames delayed by a few frames, and foreign or short frames. No panic;
+/// every sensor built is that of a tick that was sent (its per-tick fields exactly, battery
+/// and faults those of a status frame sent at or before it), ticks only go forward, and
+/// nearly every tick whose frames all arrived in order is built.
 #[test]
 fn random_drop_fuzz_never_yields_a_wrong_sensor() {
-    let mut r = Rng(5);
-    let mut asm = CanSensorAssembler::new(BASE).unwrap();
-    let mut bus: Vec<CanFrame> = Vec::new();
-    let mut sent = Vec::new();
-    let mut tick = 0u32;
-    let (mut ok, mut err, mut clean_sets, mut clean_ok) = (0, 0, 0, 0);
-    while bus.len() < 1_000_000 {
-        tick = tick.wrapping_add(if r.chance(0.01) { 256 } else { 1 });
-        let s = sensor_with_tick(&mut r, tick);
-        sent.push(s);
-        let parts = can_encode_sensor(&s, BASE).unwrap();
+    let mut r = Rng(11);
+    let mut tx = CanSensorSender::new();
+    let mut rx = CanSensorCollector::new(BASE).unwrap();
+    let start = classic_sensor(&mut r, 0xFFFF_0000);
+    let mut s = start;
+    let mut sent: std::collections::VecDeque<Sensor> = Default::default();
+    let mut statuses: std::collections::VecDeque<(u32, u16, u16)> = Default::default();
+    let mut delayed: Vec<(usize, CanFrame)> = Vec::new();
+    let (mut bus, mut built, mut clean, mut clean_built) = (0usize, 0u64, 0u64, 0u64);
+    let mut last_tick: Option<u32> = None;
+    let mut prev_built: Option<Sensor> = None;
+    while bus < 1_000_000 {
+        let next = run(&mut r, s, 2);
+        s = next[1];
+        let cur = next[0];
+        sent.push_back(cur);
+        if sent.len() > 300 {
+            sent.pop_front();
+        }
+        let fs = tx.encode(&cur, BASE).unwrap();
+        if fs.as_slice().len() == 4 {
+            statuses.push_back((cur.tick, cur.battery_mv, cur.faults));
+            if statuses.len() > 40 {
+                statuses.pop_front();
+            }
+        }
         let mut frames: Vec<CanFrame> = Vec::new();
-        let mut damaged = false;
-        for p in parts {
-            if r.chance(0.05) {
+        let mut damaged = !delayed.is_empty();
+        for &f in fs.as_slice() {
+            if r.chance(0.03) {
                 damaged = true;
                 continue; // dropped
             }
-            let mut p = p;
             if r.chance(0.01) {
                 damaged = true;
-                p.data[r.below(8)] ^= 1 << r.below(8);
+                delayed.push((1 + r.below(6), f)); // arrives a few frames later
+                continue;
             }
-            frames.push(p);
+            frames.push(f);
             if r.chance(0.01) {
-                frames.push(p); // duplicated
+                frames.push(f); // duplicated
             }
             if r.chance(0.005) {
-                damaged = true;
-                let mut junk = CanFrame::classic(BASE + 1 + r.below(7) as u16, &[0; 8]).unwrap();
-                for b in &mut junk.data[..8] {
-                    *b = r.u8();
-                }
+                let junk = if r.chance(0.5) {
+                    CanFrame::classic(BASE + 5 + r.below(3) as u16, &[r.u8(); 8]).unwrap()
+                } else {
+                    CanFrame::classic(BASE + 1 + r.below(4) as u16, &[r.u8(); 5]).unwrap()
+                };
                 frames.push(junk);
             }
         }
         if frames.len() > 1 && r.chance(0.02) {
             let i = r.below(frames.len() - 1);
             frames.swap(i, i + 1);
+            damaged = true;
         }
-        let before = ok;
+        let mut out = Vec::new();
         for f in &frames {
-            match asm.push(f) {
-                Some(Ok(got)) => {
-                    assert!(
-                        sent.iter().rev().take(3).any(|x| *x == got),
-                        "assembler yielded a sensor that was never sent: {got:?}"
-                    );
-                    ok += 1;
+            out.push(*f);
+            delayed.retain_mut(|(k, g)| {
+                *k -= 1;
+                if *k == 0 {
+                    out.push(*g);
                 }
-                Some(Err(_)) => err += 1,
-                None => {}
+                *k > 0
+            });
+        }
+        let before = built;
+        for f in &out {
+            bus += 1;
+            if let Some(Ok(got)) = rx.push(f) {
+                built += 1;
+                let Some(orig) = sent.iter().rev().find(|x| x.tick == got.tick) else {
+                    panic!("a sensor of a tick never sent: {got:?}");
+                };
+                if let Some(t) = last_tick {
+                    assert!(
+                        got.tick.wrapping_sub(t).wrapping_sub(1) < 1 << 30,
+                        "ticks go forward"
+                    );
+                }
+                last_tick = Some(got.tick);
+                // the per-tick fields exactly; the counters continue the previous sensor
+                let status = (got.battery_mv, got.faults);
+                let prev = prev_built.and_then(|p: Sensor| {
+                    sent.iter().find(|x| x.tick == p.tick).map(|ps| (*ps, p))
+                });
+                let want = expected(orig, prev.as_ref().map(|(a, b)| (a, b)), status);
+                assert_eq!(got, want);
+                // a status frame sent before, or (when a frame of this tick was delayed behind
+                // it) up to two ticks after
+                let at_or_before = |t: u32| got.tick.wrapping_add(2).wrapping_sub(t) < 1 << 30;
+                assert!(
+                    statuses
+                        .iter()
+                        .any(|&(t, b, fl)| at_or_before(t) && (b, fl) == status),
+                    "battery and faults from a status frame sent near tick {}",
+                    got.tick
+                );
+                prev_built = Some(got);
             }
         }
         if !damaged {
-            clean_sets += 1;
-            if ok > before {
-                clean_ok += 1;
+            clean += 1;
+            if built > before {
+                clean_built += 1;
             }
         }
-        bus.extend(frames);
-        if sent.len() > 16 {
-            sent.drain(..8);
-        }
     }
-    let s = asm.stats();
+    let st = rx.stats();
     println!(
-        "CAN fuzz: {} frames, {ok} sensors accepted, {err} rejections, {clean_sets} undamaged \
-         sets of which {clean_ok} accepted, stats {s:?}",
-        bus.len()
+        "CAN fuzz: {bus} frames, {built} sensors, {clean} undamaged ticks of which \
+         {clean_built} built, stats {st:?}"
     );
     assert!(
-        clean_ok * 100 >= clean_sets * 99,
-        "undamaged sets must be reassembled (only a stale set whose stamp came round again may cost one)"
+        clean_built * 1000 >= clean * 999,
+        "undamaged ticks must be built"
     );
+    assert!(st.incomplete_dropped > 0 && st.stale_frames > 0);
 }
 
 // ------------------------------------------------------------------ CanReceiver
@@ -229,37 +604,59 @@ fn push_rx(rx: &mut CanReceiver, frames: &[CanFrame]) -> Vec<Result<Message, Err
     frames.iter().filter_map(|f| rx.push(f)).collect()
 }
 
-fn all_frames(m: &Message, fd: bool) -> Vec<CanFrame> {
-    let frames = can_encode_message(m, BASE, fd).unwrap().as_slice().to_vec();
-    let want = match m {
-        Message::Sensor(_) if !fd => CAN_SENSOR_PARTS,
-        Message::HelloAck(_) => 2,
-        _ => 1,
-    };
-    assert_eq!(frames.len(), want, "{m:?}");
-    frames
-}
-
 #[test]
 fn receiver_yields_every_message_type() {
     let mut r = Rng(21);
     let mut rx = CanReceiver::new(BASE).unwrap();
     assert_eq!(rx.base(), BASE);
     let mut sent = 0;
+    let mut tick = 77u32;
     for i in 0..2000 {
         let mut m = common::random_message(&mut r);
+        let fd = i % 3 == 0;
         if let Message::Hello(h) = &mut m {
             h.host_nonce &= 0xFFFF; // on CAN the host picks 16-bit nonces
         }
-        let fd = i % 3 == 0;
-        let got = push_rx(&mut rx, &all_frames(&m, fd));
+        if let Message::Sensor(s) = &mut m {
+            // classic sensors of a run: consecutive ticks, small counters, exact IMU values
+            tick += 1;
+            *s = Sensor {
+                tick,
+                status: s.status & 0x7F,
+                enc_left: i32::from(s.enc_left as i16),
+                enc_right: i32::from(s.enc_right as i16),
+                timestamp_us: u32::from(s.timestamp_us as u16),
+                last_cmd_seq: u16::from(s.last_cmd_seq as u8),
+                gyro: [0.5, -0.25, 0.0],
+                accel: [0.0, 1.0, 9.8125],
+                ..*s
+            };
+            if !fd {
+                // counters are extended from the previous sensor: start each afresh
+                rx.reset();
+            }
+        }
+        let frames = can_encode_message(&m, BASE, fd)
+            .unwrap()
+            .as_slice()
+            .to_vec();
+        let want = match m {
+            Message::Sensor(_) if !fd => 4,
+            Message::HelloAck(_) => 2,
+            _ => 1,
+        };
+        assert_eq!(frames.len(), want, "{m:?}");
+        let got = push_rx(&mut rx, &frames);
         assert_eq!(got, vec![Ok(m)], "{m:?}");
         sent += 1;
     }
     let s = rx.stats();
     assert_eq!(s.messages, sent);
     assert_eq!(s.rejected(), 0);
-    assert_eq!(s.incomplete_dropped, 0);
+    assert_eq!(
+        (s.incomplete_dropped, s.stale_frames, s.no_status),
+        (0, 0, 0)
+    );
 }
 
 #[test]
@@ -316,18 +713,18 @@ fn receiver_rejects_foreign_and_reserved_ids() {
         tick: 3,
         uptime_ms: 4,
     });
-    // The same heartbeat from the neighbouring nodes, and frames at the reserved id.
+    // The same heartbeat from the neighbouring nodes, and frames at the reserved ids.
     for base in [BASE - 0x10, BASE + 0x10] {
         let f = can_encode(&hb, base).unwrap();
         assert_eq!(rx.push(&f), Some(Err(Error::BadCanId)));
     }
-    for id in [0, BASE - 1, BASE + 0xF, 0x7FF] {
+    for id in [0, BASE - 1, BASE + 5, BASE + 7, BASE + 0xF, 0x7FF] {
         let f = CanFrame::classic(id, &[0; 8]).unwrap();
         assert_eq!(rx.push(&f), Some(Err(Error::BadCanId)), "id {id:#x}");
     }
-    assert_eq!(rx.stats().foreign_id, 6);
+    assert_eq!(rx.stats().foreign_id, 8);
     // FD frames where only the sensor has an FD layout.
-    for off in [CAN_OFF_COMMAND, CAN_OFF_SENSOR + 2, CAN_OFF_HELLO] {
+    for off in [CAN_OFF_COMMAND, CAN_OFF_SENSOR_GYRO, CAN_OFF_HELLO] {
         let f = CanFrame::fd(BASE + off, &[0; 8]).unwrap();
         assert_eq!(
             rx.push(&f),
@@ -335,7 +732,7 @@ fn receiver_rejects_foreign_and_reserved_ids() {
             "offset {off:#x}"
         );
     }
-    // Wrong lengths, bad CRC-8, unknown parameter op.
+    // Wrong lengths, bad CRC-8, unknown parameter op, a reserved byte set.
     let f = CanFrame::classic(BASE + CAN_OFF_HEARTBEAT, &[0; 7]).unwrap();
     assert_eq!(rx.push(&f), Some(Err(Error::BadLength)));
     let mut cmd = can_encode(&Message::Command(random_command(&mut Rng(5))), BASE).unwrap();
@@ -343,13 +740,15 @@ fn receiver_rejects_foreign_and_reserved_ids() {
     assert_eq!(rx.push(&cmd), Some(Err(Error::BadCrc)));
     let op = CanFrame::classic(BASE + CAN_OFF_PARAM_REQ, &[7, 1]).unwrap();
     assert_eq!(rx.push(&op), Some(Err(Error::BadValue)));
+    let acc = CanFrame::classic(BASE + CAN_OFF_SENSOR_ACCEL, &[0, 0, 0, 0, 0, 0, 0, 9]).unwrap();
+    assert_eq!(rx.push(&acc), Some(Err(Error::BadValue)));
     let s = rx.stats();
     assert_eq!(
         (s.unsupported, s.bad_length, s.bad_crc, s.bad_value),
-        (3, 1, 1, 1)
+        (3, 1, 1, 2)
     );
-    assert_eq!(s.frames, 12);
-    assert_eq!(s.rejected(), 12);
+    assert_eq!(s.frames, 15);
+    assert_eq!(s.rejected(), 15);
     assert_eq!(s.messages, 0);
     // Still works afterwards.
     let f = can_encode(&hb, BASE).unwrap();
@@ -357,29 +756,58 @@ fn receiver_rejects_foreign_and_reserved_ids() {
 }
 
 #[test]
-fn receiver_never_mixes_interleaved_sensor_parts_of_different_ticks() {
+fn receiver_builds_the_newest_complete_tick_of_interleaved_frames() {
     let mut r = Rng(22);
-    let a = sensor_with_tick(&mut r, 500);
-    let b = sensor_with_tick(&mut r, 501);
+    let a = classic_sensor(&mut r, 500);
+    let b = Sensor {
+        tick: 501,
+        ..classic_sensor(&mut r, 501)
+    };
     let pa = can_encode_sensor(&a, BASE).unwrap();
     let pb = can_encode_sensor(&b, BASE).unwrap();
     let mut rx = CanReceiver::new(BASE).unwrap();
-    let interleaved: Vec<CanFrame> = pa.iter().zip(&pb).flat_map(|(x, y)| [*x, *y]).collect();
-    assert_eq!(push_rx(&mut rx, &interleaved), vec![]);
-    // Every stamp change dropped the unfinished set.
-    assert_eq!(rx.stats().incomplete_dropped, 13);
-    assert_eq!(rx.stats().rejected(), 0);
-    // A clean set, its parts in any order, completes.
-    let mut shuffled = pb;
-    shuffled.reverse();
-    assert_eq!(push_rx(&mut rx, &shuffled), vec![Ok(Message::Sensor(b))]);
-    // Ticks 256 apart share a stamp: the CRC-16 refuses the mixture.
-    let c = sensor_with_tick(&mut r, 500 + 256);
-    let pc = can_encode_sensor(&c, BASE).unwrap();
-    let mixed: Vec<CanFrame> = pa[..3].iter().chain(&pc[3..]).copied().collect();
-    assert_eq!(push_rx(&mut rx, &mixed), vec![Err(Error::BadCrc)]);
-    assert_eq!(rx.stats().bad_crc, 1);
-    // The FD layout of the same sensor passes straight through.
+    // status of 500, then the per-tick frames of 500 and 501 interleaved
+    assert_eq!(rx.push(&pa[0]), None);
+    let interleaved: Vec<CanFrame> = pa[1..]
+        .iter()
+        .zip(&pb[1..])
+        .flat_map(|(x, y)| [*x, *y])
+        .collect();
+    let got = push_rx(&mut rx, &interleaved);
+    // 500 is dropped when 501 begins; its later frames are stale; 501 completes
+    assert_eq!(got.len(), 1);
+    let Ok(Message::Sensor(s)) = got[0] else {
+        panic!("{got:?}")
+    };
+    assert_eq!(s.tick, 501);
+    assert_eq!(
+        s.battery_mv, a.battery_mv,
+        "the status frame of 500 is the newest"
+    );
+    let st = rx.stats();
+    assert_eq!(
+        (st.incomplete_dropped, st.stale_frames, st.rejected()),
+        (1, 2, 0)
+    );
+    // The FD layout of a sensor passes straight through, exact.
     let fd = can_encode_sensor_fd(&a, BASE).unwrap();
     assert_eq!(rx.push(&fd), Some(Ok(Message::Sensor(a))));
+}
+
+#[test]
+fn the_sender_uses_the_cyclic_layout_and_fd() {
+    let mut r = Rng(23);
+    let mut tx = CanSender::new(BASE, false).unwrap();
+    let s = classic_sensor(&mut r, 11);
+    assert_eq!(tx.encode(&Message::Sensor(s)).unwrap().as_slice().len(), 4);
+    let s = Sensor { tick: 12, ..s };
+    assert_eq!(tx.encode(&Message::Sensor(s)).unwrap().as_slice().len(), 3);
+    let mut fd = CanSender::new(BASE, true).unwrap();
+    let f = fd.encode(&Message::Sensor(s)).unwrap();
+    assert_eq!(f.as_slice(), &[can_encode_sensor_fd(&s, BASE).unwrap()]);
+    let c = Message::Command(random_command(&mut r));
+    assert_eq!(
+        tx.encode(&c).unwrap().as_slice(),
+        &[can_encode(&c, BASE).unwrap()]
+    );
 }

@@ -146,8 +146,39 @@ fn frame_sizes_match_link_budget_docs() {
     assert_eq!(vector("frame.command").len(), COMMAND_FRAME_LEN);
     assert_eq!(serial_max_tick_rate_hz(115_200), 205);
     assert_eq!(serial_max_tick_rate_hz(921_600), 1645);
+}
+
+#[test]
+fn can_budget_matches_its_closed_form() {
+    // a classic frame of n data bytes and an 11-bit id: 47 + 8n + floor((34 + 8n - 1) / 4)
+    for n in 0..=8u32 {
+        assert_eq!(
+            can_classic_frame_bits(n),
+            47 + 8 * n + (33 + 8 * n) / 4,
+            "{n}"
+        );
+    }
     assert_eq!(can_classic_frame_bits(8), 135);
-    assert_eq!(can_classic_max_tick_rate_hz(1_000_000), 925);
+    // a tick on classic CAN: command + motion + gyro + accel every tick (4 x 135 bits), the
+    // status frame every 10 ticks (135 / 10): 553.5 bits, 55.35 % of 1 Mbit/s at 1 kHz
+    let per_tick = 4.0 * 135.0 + 135.0 / 10.0;
+    assert_eq!(can_classic_bits_per_tick(&CAN_CLASSIC_CYCLE), per_tick);
+    let t = can_tick_time_s(&CAN_CLASSIC_CYCLE, 1_000_000, 1_000_000);
+    assert!((t - per_tick * 1e-6).abs() < 1e-15);
+    assert!(
+        per_tick * 1000.0 <= 0.6 * 1e6,
+        "1 kHz within 60 % of 1 Mbit/s"
+    );
+    assert_eq!(
+        can_classic_max_tick_rate_hz(1_000_000),
+        (0.6e6 / per_tick) as u32
+    );
+    assert_eq!(can_classic_max_tick_rate_hz(1_000_000), 1084);
+    // CAN FD 1 / 5 Mbit/s: the classic command, and a 48-byte FD sensor of 34 nominal bits
+    // (17 header + 4 stuff + 13 tail) and 518 data bits (389 + 97 stuff + 25 CRC + 7 fixed)
+    assert_eq!(can_fd_frame_bits(48), (34, 389 + 97 + 25 + 7));
+    let fd = can_tick_time_s(&CAN_FD_CYCLE, 1_000_000, 5_000_000);
+    assert!((fd - ((135.0 + 34.0) * 1e-6 + 518.0 / 5e6)).abs() < 1e-15);
 }
 
 #[test]
@@ -158,22 +189,65 @@ fn can_frames_match_golden_bytes() {
     assert_eq!(f.data(), &vector("can.command")[..]);
     assert_eq!(can_decode(&f, base), Ok(Message::Command(command())));
 
-    let parts = can_encode_sensor(&sensor(), base).unwrap();
-    let mut asm = CanSensorAssembler::new(base).unwrap();
-    for (k, p) in parts.iter().enumerate() {
-        assert_eq!(p.id, 0x121 + k as u16);
+    let frames = can_encode_sensor(&sensor(), base).unwrap();
+    let mut rx = CanSensorCollector::new(base).unwrap();
+    let names = ["status", "motion", "gyro", "accel"];
+    for (k, f) in frames.iter().enumerate() {
+        assert_eq!((f.id, f.fd), (0x121 + k as u16, false));
+        let name = format!("can.sensor.{}", names[k]);
+        assert_eq!(f.data(), &vector(&name)[..], "{name}");
+        // each golden frame decodes on its own, and encodes back to the same bytes
+        let g = CanFrame::classic(f.id, &vector(&name)).unwrap();
         assert_eq!(
-            p.data(),
-            &vector(&format!("can.sensor.{k}"))[..],
-            "part {k}"
+            CanSensorFrame::decode(&g, base).unwrap().encode(base),
+            Ok(g)
         );
-        let r = asm.push(p);
-        if k < 6 {
+        let r = rx.push(&g);
+        if k < 3 {
             assert_eq!(r, None);
         } else {
-            assert_eq!(r, Some(Ok(sensor())));
+            // the golden sensor's counters are far from zero: the first sensor a receiver
+            // builds has them modulo 2^16 (2^8 for last_cmd_seq), the IMU values are exact
+            let want = Sensor {
+                timestamp_us: 123_456_789 % 65_536,
+                last_cmd_seq: 1234 % 256,
+                ..sensor()
+            };
+            assert_eq!(r, Some(Ok(want)));
         }
     }
+    // rounding (halves away from zero) and saturation, as the oracle computes them
+    let rounded = Sensor {
+        tick: 100_001,
+        timestamp_us: 0,
+        enc_left: 0,
+        enc_right: 0,
+        gyro: [0.1, -0.1, 20.0],
+        accel: [-0.001, 0.3, -70.0],
+        battery_mv: 0,
+        status: 0,
+        faults: 0,
+        last_cmd_seq: 0x01FF,
+    };
+    let f = can_encode_sensor(&rounded, base).unwrap();
+    assert_eq!(f[2].data(), &vector("can.sensor.gyro_rounded")[..]);
+    assert_eq!(f[3].data(), &vector("can.sensor.accel_rounded")[..]);
+    assert_eq!(
+        CanSensorFrame::decode(&f[2], base),
+        Ok(CanSensorFrame::Gyro {
+            stamp: 0xA1,
+            raw: [205, -205, 32767],
+            last_cmd_seq_lo: 0xFF
+        })
+    );
+    // the cyclic sender of a tick that is a multiple of 10 sends the status frame too
+    let mut tx = CanSensorSender::new();
+    assert_eq!(tx.encode(&sensor(), base).unwrap().as_slice(), &frames[..]);
+    let next = Sensor {
+        tick: 100_001,
+        ..sensor()
+    };
+    assert_eq!(tx.encode(&next, base).unwrap().as_slice().len(), 3);
 
     let fd = can_encode_sensor_fd(&sensor(), base).unwrap();
     assert_eq!((fd.id, fd.fd, fd.len), (0x121, true, 48));

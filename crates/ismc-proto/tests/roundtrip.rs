@@ -143,27 +143,70 @@ proptest! {
     #[test]
     fn can_sensor_round_trip(s in sensor(), node in 0u16..0x70) {
         let base = node * 0x10;
-        let parts = can_encode_sensor(&s, base).unwrap();
-        let mut asm = CanSensorAssembler::new(base).unwrap();
-        let mut got = None;
-        for p in &parts {
-            if let Some(r) = asm.push(p) { got = Some(r); }
-        }
-        prop_assert_eq!(got, Some(Ok(s)));
         let fd = can_encode_sensor_fd(&s, base).unwrap();
         prop_assert_eq!(can_decode_sensor_fd(&fd, base), Ok(s));
-        prop_assert_eq!(asm.push(&fd), Some(Ok(s)));
+        let mut rx = CanSensorCollector::new(base).unwrap();
+        prop_assert_eq!(rx.push(&fd), Some(Ok(s)));
+        if s.status > 0xFF {
+            prop_assert_eq!(can_encode_sensor(&s, base), Err(Error::BadValue));
+            return Ok(());
+        }
+        // classic: the first sensor a receiver sees, from its definition (PROTOCOL.md 6)
+        let q = |x: f32, lsb: f64| ((f64::from(x) / lsb).round().clamp(-32767.0, 32767.0) * lsb) as f32;
+        let want = Sensor {
+            timestamp_us: u32::from(s.timestamp_us as u16),
+            enc_left: i32::from(s.enc_left as i16),
+            enc_right: i32::from(s.enc_right as i16),
+            last_cmd_seq: u16::from(s.last_cmd_seq as u8),
+            gyro: s.gyro.map(|x| q(x, 1.0 / 2048.0)),
+            accel: s.accel.map(|x| q(x, 1.0 / 512.0)),
+            ..s
+        };
+        let frames = can_encode_sensor(&s, base).unwrap();
+        let mut got = None;
+        for f in &frames {
+            if let Some(r) = rx.push(f) { got = Some(r); }
+        }
+        prop_assert_eq!(got, Some(Ok(want)));
+        // every frame decodes alone and encodes back to itself
+        for f in &frames {
+            let d = CanSensorFrame::decode(f, base).unwrap();
+            prop_assert_eq!(d.encode(base).unwrap(), *f);
+            prop_assert_eq!(d.stamp(), s.tick as u8);
+        }
     }
 
     #[test]
-    fn can_sensor_parts_in_any_order(s in sensor(), perm in Just((0..7usize).collect::<Vec<_>>()).prop_shuffle()) {
-        let parts = can_encode_sensor(&s, DEFAULT_CAN_BASE).unwrap();
-        let mut asm = CanSensorAssembler::new(DEFAULT_CAN_BASE).unwrap();
-        let mut got = None;
-        for &k in &perm {
-            if let Some(r) = asm.push(&parts[k]) { got = Some(r); }
+    fn can_sensor_frames_in_any_order(
+        s in sensor(),
+        perm in Just(vec![1usize, 2, 3]).prop_shuffle(),
+    ) {
+        let s = Sensor { status: s.status & 0xFF, ..s };
+        let frames = can_encode_sensor(&s, DEFAULT_CAN_BASE).unwrap();
+        let mut in_order = CanSensorCollector::new(DEFAULT_CAN_BASE).unwrap();
+        let mut shuffled = CanSensorCollector::new(DEFAULT_CAN_BASE).unwrap();
+        let mut a = None;
+        let mut b = None;
+        for f in &frames {
+            if let Some(r) = in_order.push(f) { a = Some(r); }
         }
-        prop_assert_eq!(got, Some(Ok(s)));
+        // the status frame first, then the per-tick frames in any order
+        prop_assert_eq!(shuffled.push(&frames[0]), None);
+        for &k in &perm {
+            if let Some(r) = shuffled.push(&frames[k]) { b = Some(r); }
+        }
+        prop_assert!(matches!(a, Some(Ok(_))));
+        prop_assert_eq!(a, b);
+    }
+
+    #[test]
+    fn can_sensor_frames_of_any_bytes_never_panic(id in 0u16..0x10, data in proptest::collection::vec(any::<u8>(), 0..=8)) {
+        let f = CanFrame::classic(DEFAULT_CAN_BASE + id, &data).unwrap();
+        let mut rx = CanReceiver::new(DEFAULT_CAN_BASE).unwrap();
+        let _ = rx.push(&f);
+        if let Ok(d) = CanSensorFrame::decode(&f, DEFAULT_CAN_BASE) {
+            prop_assert_eq!(d.encode(DEFAULT_CAN_BASE).unwrap(), f);
+        }
     }
 
     #[test]

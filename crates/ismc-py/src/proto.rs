@@ -283,8 +283,8 @@ pub fn can_encode_message(
     Ok(frames.as_slice().iter().map(to_py_frame).collect())
 }
 
-/// CAN receiver for one node (`ismc_proto::CanReceiver`): reassembles split sensors and
-/// two-part hello acks.
+/// CAN receiver for one node (`ismc_proto::CanReceiver`): builds each tick's sensor from the
+/// classic cyclic frames (or takes the FD one), pairs two-part hello acks.
 #[pyclass(module = "twmr._core")]
 pub struct CanDecoder {
     inner: CanReceiver,
@@ -328,6 +328,12 @@ impl CanDecoder {
         }
     }
 
+    /// Tell the decoder the seq of the newest command this side sent: a classic sensor
+    /// carries the low 8 bits of `last_cmd_seq`, extended against it.
+    fn command_sent(&mut self, seq: u16) {
+        self.inner.command_sent(seq);
+    }
+
     /// Frames rejected (foreign ids, wrong lengths, bad CRCs, forbidden values, unpaired
     /// hello-ack parts, illegal frames).
     #[getter]
@@ -336,7 +342,7 @@ impl CanDecoder {
     }
 
     /// Counters: frames, messages, foreign_id, bad_length, bad_crc, bad_value, unsupported,
-    /// unpaired_ack, incomplete_dropped, illegal_frames.
+    /// unpaired_ack, incomplete_dropped, stale_frames, no_status, illegal_frames.
     fn stats<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
         let s = self.inner.stats();
         let d = PyDict::new(py);
@@ -349,6 +355,8 @@ impl CanDecoder {
         d.set_item("unsupported", s.unsupported)?;
         d.set_item("unpaired_ack", s.unpaired_ack)?;
         d.set_item("incomplete_dropped", s.incomplete_dropped)?;
+        d.set_item("stale_frames", s.stale_frames)?;
+        d.set_item("no_status", s.no_status)?;
         d.set_item("illegal_frames", self.illegal)?;
         Ok(d)
     }
@@ -431,6 +439,30 @@ fn add_facts(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("DEFAULT_CAN_BASE", ismc_proto::DEFAULT_CAN_BASE)?;
     m.add("CAN_BASE_MAX", ismc_proto::CAN_BASE_MAX)?;
     m.add("CAN_IDS_PER_NODE", ismc_proto::CAN_IDS_PER_NODE)?;
+    let cycle = PyDict::new(py);
+    for (name, fd) in [("classic", false), ("fd", true)] {
+        let frames = pyo3::types::PyList::empty(py);
+        for f in ismc_proto::can_cycle(fd) {
+            let d = PyDict::new(py);
+            d.set_item("name", f.name)?;
+            d.set_item("offset", f.offset)?;
+            d.set_item("len", f.len)?;
+            d.set_item("fd", f.fd)?;
+            d.set_item("every_ticks", f.every_ticks)?;
+            let sender = match f.sender {
+                ismc_proto::CanSide::Host => "host",
+                ismc_proto::CanSide::Mcu => "mcu",
+            };
+            d.set_item("sender", sender)?;
+            frames.append(d)?;
+        }
+        cycle.set_item(name, frames)?;
+    }
+    m.add("CAN_CYCLE", cycle)?;
+    m.add("CAN_MAX_BUS_LOAD", ismc_proto::CAN_MAX_BUS_LOAD)?;
+    m.add("CAN_STATUS_EVERY_TICKS", ismc_proto::CAN_STATUS_EVERY_TICKS)?;
+    m.add("CAN_GYRO_LSB_RAD_S", ismc_proto::CAN_GYRO_LSB_RAD_S)?;
+    m.add("CAN_ACCEL_LSB_MPS2", ismc_proto::CAN_ACCEL_LSB_MPS2)?;
     Ok(())
 }
 

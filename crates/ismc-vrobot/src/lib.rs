@@ -15,8 +15,8 @@
 
 use firmware_bridge::{Board, Firmware, FirmwareConfig, FirmwareError, ImuReading, MotorOutput};
 use ismc_proto::{
-    can_encode_message, caps, encode_frame, status, CanFrame, CanReceiver, FailsafeMode,
-    FrameDecoder, MAX_FRAME_LEN,
+    caps, encode_frame, status, CanFrame, CanReceiver, CanSender, FailsafeMode, FrameDecoder,
+    MAX_FRAME_LEN,
 };
 use ismc_sim::actuator::{DcMotorModel, WheelDrive};
 use ismc_sim::plant::{Plant, PlantInput};
@@ -381,12 +381,14 @@ impl VirtualRobot {
 
 /// The robot's CAN transceiver, modelled as a bridge between the bus and the firmware's serial
 /// frame endpoint: host frames are received with a [`CanReceiver`], handed to the firmware as
-/// serial frames, and the firmware's frames go back out with their CAN layouts.
+/// serial frames, and the firmware's frames go back out with their CAN layouts through a
+/// [`CanSender`] (on classic CAN the sensor as its cyclic frames: three a tick, and the status
+/// frame every 10 ticks and on a faults change).
 #[derive(Debug, Clone)]
 pub struct CanAdapter {
     rx: CanReceiver,
+    tx: CanSender,
     from_fw: FrameDecoder,
-    fd: bool,
     seq: u8,
 }
 
@@ -396,8 +398,8 @@ impl CanAdapter {
     pub fn new(base_id: u16, fd: bool) -> Result<Self, ismc_proto::Error> {
         Ok(Self {
             rx: CanReceiver::new(base_id)?,
+            tx: CanSender::new(base_id, fd)?,
             from_fw: FrameDecoder::new(),
-            fd,
             seq: 0,
         })
     }
@@ -419,7 +421,7 @@ impl CanAdapter {
         let mut out = Vec::with_capacity(2 * MAX_FRAME_LEN);
         robot.tick(&bytes, &mut out);
         for (_, m) in self.from_fw.feed(&out).flatten() {
-            if let Ok(frames) = can_encode_message(&m, self.rx.base(), self.fd) {
+            if let Ok(frames) = self.tx.encode(&m) {
                 tx.extend_from_slice(frames.as_slice());
             }
         }

@@ -4,7 +4,7 @@
 //! cargo run --release -p ismc-bench --bin proto -- --out proto.json [--quick]
 //! ```
 //!
-//! Figures, in ns per frame (or per 7-part CAN set), median and p99 over samples; each
+//! Figures, in ns per frame (or per CAN tick), median and p99 over samples; each
 //! sample times many repetitions with `std::time::Instant`, inputs vary per repetition
 //! (the sensor tick) and every result goes through `black_box`:
 //!
@@ -12,16 +12,18 @@
 //!   (payload, seq, CRC-32C, COBS, delimiter);
 //! * `decode_sensor`: `FrameDecoder::push` over every byte of a whole 56-byte sensor frame
 //!   (the frames are encoded before timing);
-//! * `can_encode_sensor`: the 7 classic parts of one sensor (`can_encode_sensor`);
-//! * `can_assemble_sensor`: `CanSensorAssembler::push` of those 7 parts (CRC-16 checked).
+//! * `can_encode_sensor`: the classic cyclic frames of one tick's sensor
+//!   (`CanSensorSender::encode`: 3 frames, and the status frame every 10 ticks);
+//! * `can_assemble_sensor`: `CanSensorCollector::push` of those frames, consecutive ticks,
+//!   until the tick's sensor is built.
 
 use std::hint::black_box;
 use std::time::Instant;
 
 use ismc_bench::{arg, stats};
 use ismc_proto::{
-    can_encode_sensor, encode_frame, CanFrame, CanSensorAssembler, Command, FrameDecoder, Message,
-    Sensor, CAN_SENSOR_PARTS, COMMAND_FRAME_LEN, DEFAULT_CAN_BASE, MAX_FRAME_LEN, SENSOR_FRAME_LEN,
+    encode_frame, CanFrames, CanSensorCollector, CanSensorSender, Command, FrameDecoder, Message,
+    Sensor, COMMAND_FRAME_LEN, DEFAULT_CAN_BASE, MAX_FRAME_LEN, SENSOR_FRAME_LEN,
 };
 use serde_json::json;
 
@@ -112,28 +114,39 @@ fn main() {
     });
     assert_eq!(dec.stats().crc_errors, 0);
 
+    let mut tx = CanSensorSender::new();
     let can_encode = bench(samples, reps, |i| {
-        let parts = can_encode_sensor(&sensor(black_box(i as u32)), base).expect("encodes");
-        black_box(&parts);
-        parts.len()
+        let frames = tx
+            .encode(&sensor(black_box(i as u32)), base)
+            .expect("encodes");
+        black_box(&frames);
+        frames.as_slice().len()
     });
-    let sets: Vec<[CanFrame; CAN_SENSOR_PARTS]> = (0..256u32)
-        .map(|t| can_encode_sensor(&sensor(t), base).unwrap())
+    // consecutive ticks, as the collector takes them; it starts afresh with each sample
+    let mut tx = CanSensorSender::new();
+    let ticks: Vec<CanFrames> = (0..reps as u32)
+        .map(|t| tx.encode(&sensor(t), base).unwrap())
         .collect();
-    let mut asm = CanSensorAssembler::new(base).expect("default base");
+    let mut rx = CanSensorCollector::new(base).expect("default base");
     let can_assemble = bench(samples, reps, |i| {
+        if i == 0 {
+            rx.reset();
+        }
         let mut got = 0usize;
-        for f in black_box(&sets[i & 0xFF]).iter() {
-            if let Some(r) = asm.push(f) {
-                let s = r.expect("set assembles");
+        for f in black_box(&ticks[i]).as_slice() {
+            if let Some(r) = rx.push(f) {
+                let s = r.expect("the tick's sensor is built");
                 black_box(&s);
                 got += s.tick as usize;
             }
         }
         got
     });
-    assert_eq!(asm.stats().crc_errors, 0);
-    assert_eq!(asm.stats().incomplete_dropped, 0);
+    let st = rx.stats();
+    assert_eq!(
+        (st.incomplete_dropped, st.stale_frames, st.no_status),
+        (0, 0, 0)
+    );
 
     let rows = [
         (
@@ -149,12 +162,12 @@ fn main() {
         ("decode_sensor", "FrameDecoder::push x 56 B", &decode_sensor),
         (
             "can_encode_sensor",
-            "can_encode_sensor, 7 parts",
+            "CanSensorSender::encode, 3.1 frames",
             &can_encode,
         ),
         (
             "can_assemble_sensor",
-            "CanSensorAssembler::push x 7",
+            "CanSensorCollector::push x 3.1",
             &can_assemble,
         ),
     ];

@@ -5,9 +5,10 @@ Recomputes, in plain Python from the field values and the layouts of
 firmware-bridge/PROTOCOL.md, without the Rust crate and without importing twmr, all of
 crates/ismc-proto/tests/golden_vectors.txt: the FNV-1a 32 of the SCHEMA string (read from
 src/lib.rs), the serial frames (payload, seq, CRC-32C LE, COBS, 0x00) and the CAN frames
-(CRC-8/AUTOSAR on the Command, the classic Sensor split with its CRC-16/CCITT-FALSE, the FD
-Sensor, the handshake). Each algorithm is written from its specification and checked against
-its catalogue check value before anything is printed. It prints the whole file; after a
+(CRC-8/AUTOSAR on the Command, the classic Sensor's cyclic frames with their stamps and
+quantised IMU fields, the FD Sensor, the handshake). Each algorithm is written from its
+specification and checked against its catalogue check value (or, for the quantisation, its
+defining cases) before anything is printed. It prints the whole file; after a
 SCHEMA or layout change, regenerate it (and PROTOCOL.md section 7) with
 
     cd crates/ismc-proto/tests && python3 oracle/golden_vectors.py > golden_vectors.txt
@@ -17,6 +18,7 @@ tests/test_golden_vectors.py holds the file equal to this output byte for byte.
 
 from __future__ import annotations
 
+import math
 import re
 import struct
 from pathlib import Path
@@ -42,17 +44,6 @@ def crc32c(data: bytes) -> int:
         for _ in range(8):
             crc = (crc >> 1) ^ 0x82F63B78 if crc & 1 else crc >> 1
     return crc ^ 0xFFFFFFFF
-
-
-def crc16_ccitt_false(data: bytes) -> int:
-    """CRC-16/CCITT-FALSE (CRC-16/IBM-3740): poly 0x1021, init 0xFFFF, no reflection,
-    xorout 0."""
-    crc = 0xFFFF
-    for b in data:
-        crc ^= b << 8
-        for _ in range(8):
-            crc = ((crc << 1) ^ 0x1021) & 0xFFFF if crc & 0x8000 else (crc << 1) & 0xFFFF
-    return crc
 
 
 def crc8_autosar(data: bytes) -> int:
@@ -86,10 +77,18 @@ def self_check() -> None:
     """The catalogue check values (over ASCII "123456789") and PROTOCOL.md's COBS example."""
     check = b"123456789"
     assert crc32c(check) == 0xE3069283
-    assert crc16_ccitt_false(check) == 0x29B1
     assert crc8_autosar(check) == 0xDF
     assert fnv1a32(b"") == 0x811C9DC5 and fnv1a32(b"a") == 0xE40C292C
     assert cobs(bytes.fromhex("11220033")) == bytes.fromhex("0311220233")
+    lsb = GYRO_LSB
+    assert [quantise(x * lsb, lsb) for x in (0.5, -0.5, 0.49, 1.5, 40000.0, -40000.0)] == [
+        1,
+        -1,
+        0,
+        2,
+        32767,
+        -32767,
+    ]
 
 
 # --------------------------------------------------------------------------- layouts
@@ -142,11 +141,50 @@ def sensor_fields() -> bytes:
     )
 
 
-def can_sensor_parts(fields: bytes) -> list[bytes]:
-    """Classic split: stamp = F[0], S = F[1..48] || crc16_le(F), part k = stamp || S[7k..7k+7]."""
-    assert len(fields) == 48
-    stream = fields[1:] + struct.pack("<H", crc16_ccitt_false(fields))
-    return [fields[:1] + stream[7 * k : 7 * k + 7] for k in range(7)]
+GYRO_LSB = 2.0**-11  # rad/s per count of the classic-CAN gyro fields
+ACCEL_LSB = 2.0**-9  # m/s^2 per count of the classic-CAN accel fields
+
+
+def quantise(x: float, lsb: float) -> int:
+    """round(x / lsb), halves away from zero, saturated to -32767..32767 (PROTOCOL.md 6)."""
+    y = max(-32767.0, min(32767.0, x / lsb))
+    return int(math.copysign(math.floor(abs(y) + 0.5), y))
+
+
+def can_sensor_frames(
+    tick: int,
+    timestamp_us: int,
+    enc: tuple[int, int],
+    gyro: tuple[float, float, float],
+    accel: tuple[float, float, float],
+    battery_mv: int,
+    status: int,
+    faults: int,
+    last_cmd_seq: int,
+) -> list[tuple[str, bytes]]:
+    """The classic cyclic frames of one tick, from PROTOCOL.md 6: status (base+1), motion
+    (base+2), gyro (base+3), accel (base+4); byte 0 of each is the tick's low byte."""
+    stamp = tick & 0xFF
+    assert 0 <= status <= 0xFF
+    return [
+        ("status", struct.pack("<IHH", tick, battery_mv, faults)),
+        (
+            "motion",
+            struct.pack(
+                "<BHHHB",
+                stamp,
+                timestamp_us & 0xFFFF,
+                enc[0] & 0xFFFF,
+                enc[1] & 0xFFFF,
+                status,
+            ),
+        ),
+        (
+            "gyro",
+            struct.pack("<B3hB", stamp, *(quantise(g, GYRO_LSB) for g in gyro), last_cmd_seq & 0xFF),
+        ),
+        ("accel", struct.pack("<B3hB", stamp, *(quantise(a, ACCEL_LSB) for a in accel), 0)),
+    ]
 
 
 def vectors() -> list[tuple[str, str, bytes]]:
@@ -213,14 +251,42 @@ def vectors() -> list[tuple[str, str, bytes]]:
             command + bytes([crc8_autosar(command)]),
         ),
     ]
-    for k, part in enumerate(can_sensor_parts(fields)):
+    classic = can_sensor_frames(
+        100000,
+        123456789,
+        (-1500, 1520),
+        (0.015625, -0.25, 1.5),
+        (0.125, -0.5, 9.8125),
+        11850,
+        0x0003,
+        0x0000,
+        1234,
+    )
+    for k, (name, data) in enumerate(classic):
         out.append(
             (
-                f"# id=0x{0x121 + k:03X} classic; part {k} of the frame.sensor Sensor",
-                f"can.sensor.{k}",
-                part,
+                f"# id=0x{0x121 + k:03X} classic; the {name} frame of the frame.sensor Sensor",
+                f"can.sensor.{name}",
+                data,
             )
         )
+    rounded = can_sensor_frames(
+        100001, 0, (0, 0), (0.1, -0.1, 20.0), (-0.001, 0.3, -70.0), 0, 0, 0, 0x01FF
+    )
+    out += [
+        (
+            "# id=0x123 classic; gyro frame of tick 100001, gyro=[0.1,-0.1,20.0] rad/s (rounded "
+            "to 205, -205 LSB, 20.0 saturates to 32767), last_cmd_seq=0x01FF",
+            "can.sensor.gyro_rounded",
+            rounded[2][1],
+        ),
+        (
+            "# id=0x124 classic; accel frame of tick 100001, accel=[-0.001,0.3,-70.0] m/s^2 "
+            "(-1, 154 LSB, -70.0 saturates to -32767)",
+            "can.sensor.accel_rounded",
+            rounded[3][1],
+        ),
+    ]
     out += [
         ("# id=0x121 FD len 48; the frame.sensor Sensor", "can.sensor_fd", fields),
         ("# id=0x128 classic; Fault{code=TiltLimit(2), tick=100500}", "can.fault", fault),
@@ -252,7 +318,7 @@ def vectors() -> list[tuple[str, str, bytes]]:
 
 HEADER = """\
 # ismc-proto golden vectors, computed by an independent Python implementation of
-# COBS, CRC-32C, CRC-16/CCITT-FALSE, CRC-8/AUTOSAR and FNV-1a (not by the Rust crate):
+# COBS, CRC-32C, CRC-8/AUTOSAR, FNV-1a and the CAN layouts (not by the Rust crate):
 # tests/oracle/golden_vectors.py prints this whole file from the field values, and the
 # pytest tests/test_golden_vectors.py (repository root) holds the file equal to its output.
 # Format: name = hex  (a '#' line before each gives the field values)
