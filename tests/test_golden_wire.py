@@ -81,9 +81,10 @@ def test_binding_serial_frames_are_the_golden_bytes(
     assert (got_seq, got) == (seq, as_decoded(msg))
 
 
+CLASSIC = ("status", "motion", "gyro", "accel")
 CAN: list[tuple[dict[str, Any], bool, list[tuple[int, str, bool]]]] = [
     (COMMAND, False, [(BASE + 0x0, "can.command", False)]),
-    (SENSOR, False, [(BASE + 1 + k, f"can.sensor.{k}", False) for k in range(7)]),
+    (SENSOR, False, [(BASE + 1 + k, f"can.sensor.{n}", False) for k, n in enumerate(CLASSIC)]),
     (SENSOR, True, [(BASE + 0x1, "can.sensor_fd", True)]),
     (FAULT, False, [(BASE + 0x8, "can.fault", False)]),
     (PARAM_SET, False, [(BASE + 0xA, "can.param_set", False)]),
@@ -110,5 +111,14 @@ def test_binding_can_frames_are_the_golden_bytes(
     decoded = got[-1]
     assert decoded is not None
     decoded.pop("description", None)
-    assert decoded == as_decoded(msg)
+    want_msg = as_decoded(msg)
+    if msg["type"] == "sensor" and not fd:
+        # the first classic sensor a receiver builds carries the counters modulo 2^16
+        # (last_cmd_seq modulo 2^8, PROTOCOL.md 6); the golden IMU values are exact multiples
+        # of the LSBs
+        want_msg |= {
+            "timestamp_us": msg["timestamp_us"] % 65_536,
+            "last_cmd_seq": msg["last_cmd_seq"] % 256,
+        }
+    assert decoded == want_msg
     assert dec.rejected == 0

@@ -27,15 +27,19 @@ from twmr.link import (
     SerialLink,
     SlcanServer,
     Ticker,
+    can_bits_per_tick,
+    can_bus_load,
     can_classic_frame_bits,
     can_fd_frame_bits,
     can_frame_time_s,
+    can_tick_time_s,
     check_latency_timer,
     check_rate,
     check_rate_can,
     encode_slcan_line,
     max_tick_rate_hz,
     max_tick_rate_hz_can,
+    max_tick_rate_hz_can_layout,
     open_pty,
 )
 
@@ -170,11 +174,31 @@ def test_can_classic_worst_case_reproduces_810us_for_6_frames() -> None:
     assert 6 * can_frame_time_s(8, 1_000_000) == pytest.approx(810e-6, rel=1e-12)
     assert can_classic_frame_bits(0) == 34 + 8 + 13
     assert can_classic_frame_bits(8, extended=True) == 118 + 29 + 13 == 160
-    # PROTOCOL.md: 8 frames per tick -> 925 Hz ceiling; 1 kHz is refused.
+    # the closed form of the brief: 47 + 8n + floor((34 + 8n - 1) / 4), n = 0..8
+    for n in range(9):
+        assert can_classic_frame_bits(n) == 47 + 8 * n + (34 + 8 * n - 1) // 4
+    # 8 equal frames per tick (the old split layout) top out at 925 Hz
     assert int(max_tick_rate_hz_can(8, 1_000_000)) == 925
-    with pytest.raises(LinkBudgetError, match="8 frames of 8 bytes per tick at 1000 Hz"):
-        check_rate_can(8, 1000, 1_000_000)
-    assert check_rate_can(8, 500, 1_000_000) == pytest.approx(0.54)
+
+
+def test_classic_can_carries_1khz_within_60_percent() -> None:
+    """The protocol's classic layout (PROTOCOL.md 6): per tick the Command and the motion,
+    gyro and accel frames, 8 bytes each, and a status frame every 10 ticks. Computed here from
+    the closed form, independently of the frame table the budget reads."""
+    per_tick = 4 * (47 + 64 + (34 + 64 - 1) // 4) + (47 + 64 + (34 + 64 - 1) // 4) / 10
+    assert per_tick == 553.5
+    assert can_bits_per_tick() == (per_tick, 0.0)
+    load = per_tick * 1000 / 1_000_000
+    assert load <= 0.6
+    assert can_bus_load(1000) == pytest.approx(load, rel=1e-12)
+    assert check_rate_can(1000, 1_000_000) == pytest.approx(load, rel=1e-12)
+    assert max_tick_rate_hz_can_layout() == pytest.approx(0.6e6 / per_tick, rel=1e-12)
+    assert int(max_tick_rate_hz_can_layout()) == 1084 >= 1000
+    # above 60 % it is refused, naming the highest rate that fits
+    with pytest.raises(LinkBudgetError, match=r"highest tick rate that fits is 1084 Hz"):
+        check_rate_can(1100, 1_000_000)
+    with pytest.raises(LinkBudgetError, match=r"classic CAN 500000 bit/s .* 542 Hz"):
+        check_rate_can(1000, 500_000)
 
 
 def test_can_fd_worst_case_reproduces_178us() -> None:
@@ -186,8 +210,14 @@ def test_can_fd_worst_case_reproduces_178us() -> None:
     )
     assert t == pytest.approx(178.2e-6, rel=1e-12)
     assert can_fd_frame_bits(40) == can_fd_frame_bits(48)  # padded to the next FD length
-    # 1 kHz with a Command and a 48-byte Sensor (both padded to 48 bytes) fits easily.
-    assert check_rate_can(2, 1000, 1_000_000, fd=True, data_bitrate=5_000_000, payload_bytes=48)
+    # the FD layout: a classic 8-byte Command (135 bits) and one 48-byte FD sensor frame
+    # (34 nominal bits, 389 + 97 + 25 + 7 = 518 data bits) per tick
+    assert can_bits_per_tick(fd=True) == (135 + 34, 518)
+    t_tick = (135 + 34) / 1e6 + 518 / 5e6
+    assert can_tick_time_s(True, 1_000_000, 5_000_000) == pytest.approx(t_tick, rel=1e-12)
+    assert check_rate_can(1000, 1_000_000, fd=True, data_bitrate=5_000_000) == pytest.approx(
+        t_tick * 1000, rel=1e-12
+    )
 
 
 # --------------------------------------------------------------------------- slcan
@@ -252,15 +282,15 @@ def test_slcan_lines_carry_the_golden_can_frames() -> None:
     (``t`` classic, ``b`` CAN FD with bit-rate switch), three hex digits of id, one hex DLC
     code (a classic frame's length; 48 bytes is code 14 in the CAN FD DLC table of ISO
     11898-1), the data in hex, ``\\r``."""
-    command, part6, sensor_fd = (
-        golden(n) for n in ("can.command", "can.sensor.6", "can.sensor_fd")
+    command, accel, sensor_fd = (
+        golden(n) for n in ("can.command", "can.sensor.accel", "can.sensor_fd")
     )
     command_line = b"t1208" + command.hex().encode()  # lower-case hex is accepted too
-    part6_line = b"t1278" + part6.hex().upper().encode()
+    accel_line = b"t1248" + accel.hex().upper().encode()
     fd_line = b"b121E" + sensor_fd.hex().upper().encode()
-    assert len(command) == len(part6) == 8 and len(sensor_fd) == 48
+    assert len(command) == len(accel) == 8 and len(sensor_fd) == 48
     fd_frame = CanFrame(0x121, sensor_fd, is_fd=True, bitrate_switch=True)
-    assert encode_slcan_line(CanFrame(0x127, part6)).encode() == part6_line
+    assert encode_slcan_line(CanFrame(0x124, accel)).encode() == accel_line
     assert encode_slcan_line(fd_frame).encode() == fd_line
     with open_pty() as pty, SerialLink(pty.device) as link:
         server = SlcanServer(pty.master_fd)
@@ -276,8 +306,8 @@ def test_slcan_lines_carry_the_golden_can_frames() -> None:
         assert wait_until(step)
         assert frames == [CanFrame(0x120, command), fd_frame]
         assert _read_reply(link, server, 4) == b"z\rz\r"
-        assert server.send(CanFrame(0x127, part6)) and server.send(fd_frame)
-        want = part6_line + b"\r" + fd_line + b"\r"
+        assert server.send(CanFrame(0x124, accel)) and server.send(fd_frame)
+        want = accel_line + b"\r" + fd_line + b"\r"
         assert _read_reply(link, server, len(want)) == want
 
 

@@ -53,6 +53,11 @@ __all__ = [
     "DEFAULT_CAN_BASE",
     "CAN_BASE_MAX",
     "CAN_IDS_PER_NODE",
+    "CAN_CYCLE",
+    "CAN_MAX_BUS_LOAD",
+    "CAN_STATUS_EVERY_TICKS",
+    "CAN_GYRO_LSB_RAD_S",
+    "CAN_ACCEL_LSB_MPS2",
 ]
 
 # Protocol facts, from their one home in ``ismc_proto`` (read them through :mod:`twmr.protocol`).
@@ -85,6 +90,18 @@ FAULT_CODES: dict[int, tuple[str, int, str]]
 DEFAULT_CAN_BASE: int
 CAN_BASE_MAX: int
 CAN_IDS_PER_NODE: int
+CAN_CYCLE: dict[str, list[dict[str, Any]]]
+"""The frames one control tick puts on the bus, by layout (``"classic"``, ``"fd"``): dicts
+with ``name``, ``offset`` (id offset from the base), ``len`` (data bytes), ``fd``,
+``every_ticks`` (1 = every tick) and ``sender`` (``"host"`` or ``"mcu"``)."""
+CAN_MAX_BUS_LOAD: float
+"""The bus load a tick rate may use at most (0.6)."""
+CAN_STATUS_EVERY_TICKS: int
+"""A classic-CAN sensor status frame goes out at least every this many ticks."""
+CAN_GYRO_LSB_RAD_S: float
+"""LSB of the classic-CAN gyro fields [rad/s]."""
+CAN_ACCEL_LSB_MPS2: float
+"""LSB of the classic-CAN accel fields [m/s^2]."""
 
 _Message = dict[str, Any]
 _CanFrame = tuple[int, list[int] | bytes, bool]
@@ -217,9 +234,13 @@ class FrameDecoder:
 
 @final
 class CanDecoder:
-    """CAN receiver for one node: reassembles split sensors and two-part hello acks."""
+    """CAN receiver for one node: builds each tick's sensor from the classic cyclic frames (or
+    takes the FD one), pairs two-part hello acks."""
 
     def __new__(cls, base_id: int = 0x100) -> CanDecoder: ...
+    def command_sent(self, seq: int) -> None:
+        """Tell the decoder the seq of the newest command this side sent: a classic sensor
+        carries the low 8 bits of ``last_cmd_seq``, extended against it."""
     def push(
         self, arbitration_id: int, data: bytes | list[int], fd: bool = False
     ) -> _Message | None:
@@ -230,7 +251,8 @@ class CanDecoder:
         unpaired hello-ack parts, illegal frames)."""
     def stats(self) -> dict[str, int]:
         """``frames``, ``messages``, ``foreign_id``, ``bad_length``, ``bad_crc``, ``bad_value``,
-        ``unsupported``, ``unpaired_ack``, ``incomplete_dropped``, ``illegal_frames``."""
+        ``unsupported``, ``unpaired_ack``, ``incomplete_dropped``, ``stale_frames``,
+        ``no_status``, ``illegal_frames``."""
 
 @final
 class VirtualRobot:

@@ -261,6 +261,7 @@ def cmd_virtual_robot(args: argparse.Namespace) -> int:
         record_path=args.record,
         announce=announce,
         on_stand=bool(args.on_stand),
+        can_fd=bool(args.fd),
     )
     print(f"stopped after {res.ticks} ticks ({res.reason})", flush=True)
     if res.ticker is not None:
@@ -928,6 +929,12 @@ def _add_link_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--baud", type=int, help="serial line rate [Bd]")
     p.add_argument("--can-bitrate", type=int, help="[bit/s]")
     p.add_argument("--can-base-id", type=lambda s: int(s, 0), help="the CAN node's base id")
+    p.add_argument(
+        "--slcan-reader",
+        choices=["fast", "stock"],
+        help="slcan: 'fast' reads the adapter in bulk (twmr.link.slcan_fast, the default); "
+        "'stock' uses python-can's own slcan interface",
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -978,6 +985,9 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--failsafe", choices=["coast", "brake", "balance"], default="balance")
     v.add_argument("--watchdog-ticks", type=int, default=50)
     v.add_argument("--can-base-id", type=lambda s: int(s, 0), default=0x100)
+    v.add_argument(
+        "--fd", action="store_true", help="slcan: CAN FD layout (the sensor in one FD frame)"
+    )
     v.add_argument("--max-ticks", type=int)
     v.add_argument("--duration-s", type=float, help="stop after this much robot time [s]")
     v.add_argument("--idle-timeout-s", type=float, default=10.0, help="lockstep: stop when idle")

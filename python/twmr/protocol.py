@@ -20,7 +20,7 @@ from __future__ import annotations
 import math
 import struct
 from dataclasses import dataclass
-from typing import Final, Literal, cast
+from typing import Any, Final, Literal, cast
 
 from . import _core
 
@@ -67,6 +67,11 @@ CAN_IDS_PER_NODE: Final[int] = _core.CAN_IDS_PER_NODE
 """Standard ids a CAN node owns from its base; a base is a multiple of this."""
 CAN_BASE_MAX: Final[int] = _core.CAN_BASE_MAX
 """Highest legal CAN base id."""
+CAN_CYCLE: Final[dict[str, list[dict[str, Any]]]] = _core.CAN_CYCLE
+"""The frames one control tick puts on the bus, by layout (``"classic"``, ``"fd"``); see
+:data:`twmr._core.CAN_CYCLE`. The CAN budget (:func:`twmr.link.can_bits_per_tick`) reads it."""
+CAN_MAX_BUS_LOAD: Final[float] = _core.CAN_MAX_BUS_LOAD
+"""The CAN bus load a tick rate may use at most (0..1)."""
 
 FAILSAFE_MODES: Final[dict[str, int]] = dict(_core.FAILSAFE_MODES)
 """Failsafe mode name -> value of the ``failsafe_mode`` parameter."""
@@ -247,6 +252,8 @@ __all__ = [
     "DEFAULT_CAN_BASE",
     "CAN_IDS_PER_NODE",
     "CAN_BASE_MAX",
+    "CAN_CYCLE",
+    "CAN_MAX_BUS_LOAD",
     "FAILSAFE_MODES",
     "PARAM_STATUS",
     "FAULTS",

@@ -213,6 +213,7 @@ def serve(
     record_path: str | Path | None = None,
     announce: Callable[[str], None] = print,
     on_stand: bool = False,
+    can_fd: bool = False,
 ) -> ServeResult:
     """Serve a virtual robot until a limit is reached or SIGTERM/SIGINT arrives.
 
@@ -248,6 +249,9 @@ def serve(
     on_stand : bool
         Put the robot on a stand: the body held upright and fixed, each wheel free to turn
         under its motor (for ``twmr calibrate``).
+    can_fd : bool
+        slcan: send the sensor as one CAN FD frame (the ``--fd`` layout) instead of the
+        classic cyclic frames.
     """
     watchdog_ticks, can_base_id, max_ticks, duration_s, idle_timeout_s = check_serve_args(
         watchdog_ticks, can_base_id, max_ticks, duration_s, idle_timeout_s
@@ -264,6 +268,7 @@ def serve(
         failsafe=failsafe,
         watchdog_ticks=watchdog_ticks,
         can_base_id=can_base_id,
+        can_fd=can_fd,
         lockstep=mode == "lockstep",
         on_stand=on_stand,
     )
@@ -352,6 +357,7 @@ def serve(
                 "failsafe": failsafe,
                 "watchdog_ticks": watchdog_ticks,
                 "on_stand": on_stand,
+                "can_fd": can_fd,
                 "stopped_by": stop["reason"] or "error",
             }
             path = write_record(robot, Path(record_path), meta)

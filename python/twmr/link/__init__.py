@@ -37,11 +37,15 @@ from __future__ import annotations
 from .can_frame import CAN_FD_LENGTHS, CanFrame
 from .can_link import (
     CanLink,
+    can_bits_per_tick,
+    can_bus_load,
     can_classic_frame_bits,
     can_fd_frame_bits,
     can_frame_time_s,
+    can_tick_time_s,
     check_rate_can,
     max_tick_rate_hz_can,
+    max_tick_rate_hz_can_layout,
 )
 from .errors import LinkBudgetError, LinkError
 from .faults import FaultSpec, FaultStats, FaultyCanBus, FaultyTransport, SerialFaultStats
@@ -73,14 +77,18 @@ __all__ = [
     "TickInfo",
     "TickStats",
     "Ticker",
+    "can_bits_per_tick",
+    "can_bus_load",
     "can_classic_frame_bits",
     "can_fd_frame_bits",
     "can_frame_time_s",
+    "can_tick_time_s",
     "check_latency_timer",
     "check_rate",
     "check_rate_can",
     "encode_slcan_line",
     "max_tick_rate_hz",
     "max_tick_rate_hz_can",
+    "max_tick_rate_hz_can_layout",
     "open_pty",
 ]

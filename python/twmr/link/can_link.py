@@ -23,6 +23,16 @@ CAN FD frame (ISO 11898-1:2015) with ``n`` data bytes, counted in two phases:
 
 With 1 / 5 Mbit/s a 16-byte and a 32-byte FD frame take 72.6 + 105.6 = 178.2 us, the field
 notes' "178 us"; a classic 8-byte Command plus a 48-byte FD Sensor take 135 + 137.6 us.
+
+A control tick's frames
+-----------------------
+Which frames a tick puts on the bus, how long and how often, is a protocol fact with one home,
+``ismc_proto::CAN_CLASSIC_CYCLE`` / ``CAN_FD_CYCLE``, read here through
+:data:`twmr.protocol.CAN_CYCLE`; this module only adds up their worst-case bits
+(:func:`can_bits_per_tick`, :func:`can_tick_time_s`). On classic CAN a tick is the host's
+Command and the MCU's motion, gyro and accel frames (4 x 135 bits) and a status frame every 10
+ticks (13.5 bits on average): 553.5 bits, so 1 kHz loads a 1 Mbit/s bus to 55.4 %, within the
+60 % the host allows (:data:`twmr.protocol.CAN_MAX_BUS_LOAD`), whose ceiling is 1 084 Hz.
 """
 
 from __future__ import annotations
@@ -31,17 +41,22 @@ import math
 import time
 from typing import Any, cast
 
+from .. import protocol
 from .can_frame import CAN_FD_LENGTHS, CanFrame
 from .closing import Closing
 from .errors import LinkBudgetError, LinkError
 
 __all__ = [
     "CanLink",
+    "can_bits_per_tick",
+    "can_bus_load",
     "can_classic_frame_bits",
     "can_fd_frame_bits",
     "can_frame_time_s",
+    "can_tick_time_s",
     "check_rate_can",
     "max_tick_rate_hz_can",
+    "max_tick_rate_hz_can_layout",
 ]
 
 _TAIL_BITS = 13  # CRC delimiter 1 + ACK slot 1 + ACK delimiter 1 + EOF 7 + interframe space 3
@@ -168,16 +183,103 @@ def max_tick_rate_hz_can(
     return 1.0 / (frames_per_tick * t)
 
 
+def _cycle(fd: bool) -> list[dict[str, Any]]:
+    return list(protocol.CAN_CYCLE["fd" if fd else "classic"])
+
+
+def can_bits_per_tick(fd: bool = False) -> tuple[float, float]:
+    """Worst-case bits one control tick puts on the bus, averaged over the frames sent every
+    few ticks, from the protocol's frame table (:data:`twmr.protocol.CAN_CYCLE`).
+
+    Parameters
+    ----------
+    fd : bool
+        The CAN FD layout (classic Command, one 48-byte FD sensor frame) instead of the classic
+        one.
+
+    Returns
+    -------
+    tuple of float
+        ``(nominal_bits, data_bits)``: bits at the nominal rate and at the FD data rate (0 for
+        the classic layout). Classic: 553.5 bits.
+    """
+    nominal = data = 0.0
+    for f in _cycle(fd):
+        if f["fd"]:
+            n, d = can_fd_frame_bits(int(f["len"]))
+        else:
+            n, d = can_classic_frame_bits(int(f["len"])), 0
+        nominal += n / int(f["every_ticks"])
+        data += d / int(f["every_ticks"])
+    return nominal, data
+
+
+def can_tick_time_s(
+    fd: bool = False, bitrate: int = 1_000_000, data_bitrate: int | None = None
+) -> float:
+    """Worst-case bus time [s] of one control tick (see :func:`can_bits_per_tick`).
+
+    Parameters
+    ----------
+    fd : bool
+        The CAN FD layout.
+    bitrate : int
+        Nominal (arbitration) bit rate [bit/s].
+    data_bitrate : int or None
+        CAN FD data-phase bit rate [bit/s]; ``None`` = the nominal rate.
+    """
+    if bitrate <= 0:
+        raise ValueError(f"bitrate must be positive, got {bitrate}")
+    nominal, data = can_bits_per_tick(fd)
+    return nominal / bitrate + data / (data_bitrate or bitrate)
+
+
+def can_bus_load(
+    tick_rate_hz: float,
+    fd: bool = False,
+    bitrate: int = 1_000_000,
+    data_bitrate: int | None = None,
+) -> float:
+    """Bus load (0..1, worst case) of the protocol's frames at ``tick_rate_hz`` [Hz]; 0.5535
+    for 1 kHz on classic CAN at 1 Mbit/s."""
+    return tick_rate_hz * can_tick_time_s(fd, bitrate, data_bitrate)
+
+
+def max_tick_rate_hz_can_layout(
+    fd: bool = False,
+    bitrate: int = 1_000_000,
+    data_bitrate: int | None = None,
+    max_load: float | None = None,
+) -> float:
+    """Highest tick rate [Hz] at which the protocol's frames load the bus to at most
+    ``max_load`` (default :data:`twmr.protocol.CAN_MAX_BUS_LOAD`, 60 %): 1 084 Hz on classic
+    CAN at 1 Mbit/s."""
+    load = protocol.CAN_MAX_BUS_LOAD if max_load is None else max_load
+    return load / can_tick_time_s(fd, bitrate, data_bitrate)
+
+
 def check_rate_can(
-    frames_per_tick: int,
     tick_rate_hz: float,
     bitrate: int = 1_000_000,
     fd: bool = False,
     data_bitrate: int | None = None,
-    payload_bytes: int = 8,
-    headroom: float = 0.2,
+    max_load: float | None = None,
 ) -> float:
-    """Refuse a tick rate the CAN bus cannot carry with ``headroom`` of bus time to spare.
+    """Refuse a tick rate whose frames (the protocol's, :func:`can_bits_per_tick`) would load
+    the CAN bus above ``max_load`` (default :data:`twmr.protocol.CAN_MAX_BUS_LOAD`, 60 %).
+
+    Parameters
+    ----------
+    tick_rate_hz : float
+        Control tick rate [Hz].
+    bitrate : int
+        Nominal (arbitration) bit rate [bit/s].
+    fd : bool
+        The CAN FD layout.
+    data_bitrate : int or None
+        CAN FD data-phase bit rate [bit/s].
+    max_load : float or None
+        Highest bus load allowed (0..1].
 
     Returns
     -------
@@ -187,25 +289,33 @@ def check_rate_can(
     Raises
     ------
     LinkBudgetError
-        Naming the frames, the bit rates, the bus time per tick needed and available.
+        Naming the layout, the bit rates, the bus time per tick needed and available, and the
+        highest tick rate that fits.
     """
-    if not 0.0 <= headroom < 1.0:
-        raise ValueError(f"headroom must be in [0, 1), got {headroom}")
+    limit = protocol.CAN_MAX_BUS_LOAD if max_load is None else max_load
+    if not 0.0 < limit <= 1.0:
+        raise ValueError(f"max_load must be in (0, 1], got {limit}")
     if tick_rate_hz <= 0:
         raise ValueError(f"tick_rate_hz must be positive, got {tick_rate_hz}")
-    t_tick = frames_per_tick * can_frame_time_s(payload_bytes, bitrate, fd, data_bitrate)
+    t_tick = can_tick_time_s(fd, bitrate, data_bitrate)
     period = 1.0 / tick_rate_hz
     load = t_tick / period
-    if load > 1.0 - headroom:
-        kind = f"CAN FD {bitrate}/{data_bitrate or bitrate}" if fd else f"CAN {bitrate}"
-        best_hz = max_tick_rate_hz_can(frames_per_tick, bitrate, fd, data_bitrate, payload_bytes)
-        best = best_hz * (1.0 - headroom)
+    if load > limit:
+        kind = (
+            f"CAN FD {bitrate}/{data_bitrate or bitrate} bit/s"
+            if fd
+            else f"classic CAN {bitrate} bit/s"
+        )
+        frames = ", ".join(
+            f"{f['name']}{'' if f['every_ticks'] == 1 else ' every ' + str(f['every_ticks'])}"
+            for f in _cycle(fd)
+        )
+        best = max_tick_rate_hz_can_layout(fd, bitrate, data_bitrate, limit)
         raise LinkBudgetError(
-            f"{kind} bit/s cannot carry {frames_per_tick} frames of {payload_bytes} bytes per "
-            f"tick at {tick_rate_hz:g} Hz: they need {t_tick * 1e6:.1f} us of bus time (worst "
-            f"case) per {period * 1e6:.1f} us period, {load:.0%} of the bus, over the "
-            f"{1.0 - headroom:.0%} allowed; the highest tick rate that fits is "
-            f"{math.floor(best)} Hz."
+            f"{kind} cannot carry the protocol's frames ({frames}) at {tick_rate_hz:g} Hz: "
+            f"they need {t_tick * 1e6:.1f} us of bus time (worst case) per {period * 1e6:.1f} "
+            f"us period, {load:.0%} of the bus, over the {limit:.0%} allowed; the highest tick "
+            f"rate that fits is {math.floor(best)} Hz."
         )
     return load
 
@@ -219,9 +329,14 @@ class CanLink(Closing):
         Channel: the serial device for ``slcan`` (``/dev/ttyACM0``, a pty ``/dev/pts/N``),
         ``can0`` for ``socketcan``, ...
     interface : str
-        python-can interface name.
+        python-can interface name (``slcan``, ``socketcan``, ``virtual``, ...).
     bitrate : int
         Nominal bit rate [bit/s].
+    slcan_reader : {"fast", "stock"}
+        With ``interface="slcan"`` (keyword only): ``"fast"`` opens the adapter with
+        :class:`twmr.link.slcan_fast.FastSlcanBus`, which reads the port in bulk; ``"stock"``
+        with python-can's own ``slcan`` interface, which reads it one byte per call (too slow
+        for the classic layout at 1 kHz on a slow machine).
     data_bitrate : int or None
         CAN FD data bit rate [bit/s] (keyword only). For ``slcan`` it must be 2 or 5 Mbit/s
         (python-can sends ``Y2``/``Y5``); for other interfaces it is passed on with ``fd=True``.
@@ -242,11 +357,15 @@ class CanLink(Closing):
         bitrate: int = 1_000_000,
         *,
         data_bitrate: int | None = None,
+        slcan_reader: str = "fast",
         **kwargs: Any,
     ) -> None:
         import can
 
+        if slcan_reader not in ("fast", "stock"):
+            raise ValueError(f"slcan_reader {slcan_reader!r}: allowed are 'fast', 'stock'")
         self.channel = channel
+        self.slcan_reader = slcan_reader
         self.interface = interface
         self.bitrate = bitrate
         self.data_bitrate = data_bitrate
@@ -258,9 +377,14 @@ class CanLink(Closing):
             kwargs.setdefault("fd", True)
             kwargs.setdefault("data_bitrate", data_bitrate)
         try:
-            self._bus: Any = cast(
-                Any, can.Bus(interface=interface, channel=channel, bitrate=bitrate, **kwargs)
-            )
+            if interface == "slcan" and slcan_reader == "fast":
+                from .slcan_fast import FastSlcanBus
+
+                self._bus: Any = FastSlcanBus(channel, bitrate=bitrate, **kwargs)
+            else:
+                self._bus = cast(
+                    Any, can.Bus(interface=interface, channel=channel, bitrate=bitrate, **kwargs)
+                )
         except (can.CanError, ValueError, OSError, ImportError) as e:
             raise LinkError(
                 f"cannot open CAN interface {interface!r} channel {channel!r} at {bitrate} "
@@ -401,4 +525,5 @@ class CanLink(Closing):
             pass
 
     def __repr__(self) -> str:
-        return f"CanLink(channel={self.channel!r}, interface={self.interface!r})"
+        reader = f", slcan_reader={self.slcan_reader!r}" if self.interface == "slcan" else ""
+        return f"CanLink(channel={self.channel!r}, interface={self.interface!r}{reader})"

@@ -12,7 +12,7 @@ Two kinds of link reach a robot's MCU:
 
 Both are opened from the same command-line arguments, :class:`LinkArgs` (``--serial``,
 ``--slcan``, ``--baud``, ``--can-bitrate``, ``--can-base-id``, ``--fd``,
-``--can-data-bitrate``): a serial port, a CAN bus through an slcan adapter, or, with neither,
+``--can-data-bitrate``, ``--slcan-reader``): a serial port, a CAN bus through an slcan adapter, or, with neither,
 an in-process virtual robot. :func:`open_link` and :func:`open_port` make that choice, and
 :meth:`LinkArgs.check` checks the arguments against the link budget; nothing else does.
 """
@@ -48,6 +48,9 @@ __all__ = [
     "open_link",
     "open_port",
 ]
+
+#: The slcan readers ``--slcan-reader`` chooses from: the project's bulk reader, python-can's.
+SLCAN_READERS = ("fast", "stock")
 
 Message = dict[str, Any]
 """A protocol message as a dict (``{"type": "sensor", ...}``, see PROTOCOL.md)."""
@@ -124,6 +127,9 @@ class CanMessageLink(MessageLink):
         self.decoder = _core.CanDecoder(base_id)
 
     def send(self, msg: Message) -> None:
+        if msg["type"] == "command":
+            # a classic sensor carries last_cmd_seq's low byte, extended against this
+            self.decoder.command_sent(int(msg["seq"]))
         for arb, data, is_fd in _core.can_encode_message(msg, self.base_id, self.fd):
             self.bus.send_frame(CanFrame(arb, bytes(data), is_fd=is_fd))
 
@@ -137,7 +143,7 @@ class CanMessageLink(MessageLink):
                 if m is not None:
                     out.append(m)
                 frame = self.bus.recv(0.0)
-            # the parts of a split sensor arrive one by one: wait for a whole message
+            # a sensor's frames arrive one by one: wait for a whole message
             if out or time.monotonic() >= deadline:
                 return out
 
@@ -175,6 +181,8 @@ class InProcessLink(MessageLink):
 
     def send(self, msg: Message) -> None:
         if self.via_can:
+            if msg["type"] == "command":
+                self.can_decoder.command_sent(int(msg["seq"]))
             frames = _core.can_encode_message(msg, self.base_id, False)
             for arb, data, fd in self.robot.tick_can(frames):
                 m = self.can_decoder.push(arb, bytes(data), fd)
@@ -214,6 +222,9 @@ class LinkArgs:
         CAN FD layout, the sensor in one frame (``--fd``).
     can_data_bitrate : int
         CAN FD data-phase bit rate [bit/s] (``--can-data-bitrate``).
+    slcan_reader : str
+        ``"fast"`` (:class:`twmr.link.slcan_fast.FastSlcanBus`) or ``"stock"`` (python-can's
+        own ``slcan`` interface) (``--slcan-reader``).
     """
 
     serial: str | None = None
@@ -223,10 +234,15 @@ class LinkArgs:
     can_base_id: int = protocol.DEFAULT_CAN_BASE
     fd: bool = False
     can_data_bitrate: int = 5_000_000
+    slcan_reader: str = "fast"
 
     def __post_init__(self) -> None:
         if self.serial and self.slcan:
             raise ValueError("give --serial or --slcan, not both")
+        if self.slcan_reader not in SLCAN_READERS:
+            raise ValueError(
+                f"--slcan-reader {self.slcan_reader!r}: allowed are {', '.join(SLCAN_READERS)}"
+            )
 
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> LinkArgs:
@@ -252,8 +268,11 @@ class LinkArgs:
 
     def check(self, period_s: float) -> None:
         """Refuse, before connecting, a CAN base id the ID map does not have and a control
-        period the link cannot carry with 20 % headroom (serial by baud rate; classic CAN or
-        CAN FD by bit rate, with worst-case bit stuffing). An in-process robot has no budget.
+        period the link cannot carry: serial by baud rate with 20 % headroom; classic CAN or
+        CAN FD by bit rate, the protocol's frames of a tick (``ismc_proto``'s frame tables,
+        :data:`twmr.protocol.CAN_CYCLE`) with worst-case bit stuffing within
+        :data:`twmr.protocol.CAN_MAX_BUS_LOAD` (60 %) of the bus. An in-process robot has no
+        budget.
 
         Parameters
         ----------
@@ -278,11 +297,7 @@ class LinkArgs:
                     f"--can-base-id 0x{self.can_base_id:x}: must be a multiple of 0x{per:x} from "
                     f"0x000 to 0x{top:x} (a node uses {per} ids from its base)"
                 )
-            # frames per tick: the sensor and the command, as PROTOCOL.md's CAN map splits them
-            if self.fd:
-                check_rate_can(2, rate_hz, self.can_bitrate, True, self.can_data_bitrate, 48)
-            else:
-                check_rate_can(8, rate_hz, self.can_bitrate)
+            check_rate_can(rate_hz, self.can_bitrate, self.fd, self.can_data_bitrate)
 
 
 class _Closable(Protocol):
@@ -369,7 +384,12 @@ def _open(
             )
         kw = {"data_bitrate": args.can_data_bitrate} if args.fd else {}
         bus: Any = CanLink(
-            args.device, interface="slcan", bitrate=args.can_bitrate, sleep_after_open=0, **kw
+            args.device,
+            interface="slcan",
+            bitrate=args.can_bitrate,
+            sleep_after_open=0,
+            slcan_reader=args.slcan_reader,
+            **kw,
         )
         if inject is not None:
             from .faults import FaultyCanBus
