@@ -12,9 +12,10 @@ Two kinds of link reach a robot's MCU:
 
 Both are opened from the same command-line arguments, :class:`LinkArgs` (``--serial``,
 ``--slcan``, ``--baud``, ``--can-bitrate``, ``--can-base-id``, ``--fd``,
-``--can-data-bitrate``, ``--slcan-reader``): a serial port, a CAN bus through an slcan adapter, or, with neither,
-an in-process virtual robot. :func:`open_link` and :func:`open_port` make that choice, and
-:meth:`LinkArgs.check` checks the arguments against the link budget; nothing else does.
+``--can-data-bitrate``, ``--slcan-reader``): a serial port, a CAN bus through an slcan
+adapter, or, with neither, an in-process virtual robot. :func:`open_link` and
+:func:`open_port` make that choice, and :meth:`LinkArgs.check` checks the arguments against
+the link budget; nothing else does.
 """
 
 from __future__ import annotations
