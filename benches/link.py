@@ -46,6 +46,7 @@ from __future__ import annotations
 import argparse
 import datetime as _dt
 import gc
+import itertools
 import json
 import os
 import platform
@@ -59,15 +60,20 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-from twmr import _core, host, runlog, runtime, scenario
+from twmr import _core, host, protocol, runlog, runtime, scenario
 from twmr.link import (
+    CanFrame,
     CanLink,
     SerialLink,
+    SlcanServer,
+    can_bits_per_tick,
+    can_bus_load,
     can_classic_frame_bits,
-    can_fd_frame_bits,
-    can_frame_time_s,
+    can_tick_time_s,
     max_tick_rate_hz,
     max_tick_rate_hz_can,
+    max_tick_rate_hz_can_layout,
+    open_pty,
 )
 from twmr.link.messages import CanMessageLink, MessageLink, SerialMessageLink
 
@@ -250,14 +256,21 @@ def bench_bindings(sensor: Message, quick: bool) -> dict[str, Stats]:
     samples, reps = (20, 200) if quick else (60, 500)
     cmd = {"type": "command", "seq": 1, "duty": [0.0123, -0.0117], "flags": 1}
     frames = [_core.encode_frame(dict(sensor, tick=sensor["tick"] + k), k) for k in range(256)]
-    cans = [_core.can_encode_message(dict(sensor, tick=sensor["tick"] + k)) for k in range(256)]
+    # the classic cyclic frames of consecutive ticks, as a receiver takes them (it refuses a
+    # tick that is not newer than the last): a fresh decoder each time the ticks start over
+    n_sets = 4096
+    cans = [_core.can_encode_message(dict(sensor, tick=sensor["tick"] + k)) for k in range(n_sets)]
     dec = _core.FrameDecoder()
-    cdec = _core.CanDecoder(CAN_BASE)
+    cdecs = [_core.CanDecoder(CAN_BASE)]
+    calls = itertools.count()
 
     def can_push(i: int) -> object:
+        n = next(calls) % n_sets
+        if n == 0:
+            cdecs[0] = _core.CanDecoder(CAN_BASE)
         m = None
-        for arb, data, fd in cans[i & 0xFF]:
-            m = cdec.push(arb, data, fd)
+        for arb, data, fd in cans[n]:
+            m = cdecs[0].push(arb, data, fd)
         assert m is not None
         return m
 
@@ -274,7 +287,7 @@ def bench_bindings(sensor: Message, quick: bool) -> dict[str, Stats]:
         ),
         "py_can_decode_sensor": per_call_ns(can_push, samples, reps),
     }
-    if dec.stats()["frames_ok"] == 0 or cdec.rejected:
+    if dec.stats()["frames_ok"] == 0 or cdecs[0].rejected:
         raise RuntimeError("binding decode bench rejected frames")
     return {k: stats(v) for k, v in out.items()}
 
@@ -1043,6 +1056,175 @@ def lockstep_local(ticks: int, via_can: bool) -> dict[str, float]:
 
 
 # ------------------------------------------------------------------------------------
+# 7b. slcan: host reader throughput, and real time at 1 kHz
+
+
+def slcan_feed_child(n: int) -> int:
+    """``link.py --slcan-feed N``: serve an slcan adapter on a new pty (its path on stdout),
+    wait for the host to open the channel, send N frames (the classic cyclic sensor frames of
+    consecutive ticks) as fast as the pty takes them, then wait for stdin to close."""
+    sensor = {
+        "type": "sensor",
+        "tick": 0,
+        "timestamp_us": 0,
+        "encoders": [0, 0],
+        "gyro": [0.001, -0.04, 0.0007],
+        "accel": [0.21, -0.02, 9.79],
+        "battery_mv": 12150,
+        "status": 3,
+        "faults": 0,
+        "last_cmd_seq": 0,
+    }
+    frames: list[CanFrame] = []
+    tick = 0
+    while len(frames) < n:
+        msg = dict(sensor, tick=tick, timestamp_us=1000 * tick, last_cmd_seq=tick & 0xFFFF)
+        out = _core.can_encode_message(msg, CAN_BASE, False)
+        frames += [CanFrame(a, bytes(d)) for a, d, _ in (out if tick % 10 == 0 else out[1:])]
+        tick += 1
+    with open_pty() as pty:
+        server = SlcanServer(pty.master_fd)
+        print(pty.device, flush=True)
+        while not server.is_open:
+            server.poll(0.01)
+        for f in frames[:n]:
+            server.send(f)
+        sys.stdin.read()
+    return 0
+
+
+def slcan_throughput(n: int, reader: str) -> dict[str, float]:
+    """Frames per second the host's slcan reader (``CanLink(..., slcan_reader=reader)``)
+    takes from an adapter in another process that sends ``n`` frames back to back: from the
+    first frame received to the last."""
+    child = subprocess.Popen(
+        [sys.executable, __file__, "--slcan-feed", str(n)],
+        stdout=subprocess.PIPE,
+        stdin=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert child.stdout is not None
+        device = child.stdout.readline().strip()
+        link = CanLink(device, "slcan", 1_000_000, sleep_after_open=0, slcan_reader=reader)
+        got = 0
+        t0 = t1 = 0.0
+        try:
+            while got < n:
+                f = link.recv(5.0)
+                if f is None:
+                    break
+                t1 = time.perf_counter()
+                if got == 0:
+                    t0 = t1
+                got += 1
+        finally:
+            link.close()
+    finally:
+        if child.stdin is not None:
+            child.stdin.close()
+        child.wait(10)
+    span = max(t1 - t0, 1e-9)
+    return {"frames": got, "wall_s": span, "frames_per_s": (got - 1) / span}
+
+
+def command_lateness_ticks(log: dict[str, Any]) -> list[float]:
+    """For each armed tick of a run log, how old the command in force at the MCU was (its
+    ``/sensor.last_cmd_seq``): the sensor's tick minus the tick whose sensor that command
+    answered, minus one (0 = the answer to the previous tick, as in lock step)."""
+    answered: dict[int, int] = {}
+    armed = set()
+    for r in log["topics"].get("/control", []):
+        if r["phase"] == "armed":
+            armed.add(r["tick"])
+            if r["flags"]:
+                answered.setdefault(r["cmd_seq"], r["tick"])
+    return [
+        float(r["tick"] - answered[r["last_cmd_seq"]] - 1)
+        for r in log["topics"].get("/sensor", [])
+        if r["tick"] in armed and r["last_cmd_seq"] in answered
+    ]
+
+
+def slcan_realtime_run(seconds: float, tmp: Path, k: int) -> dict[str, Any]:
+    """One ``twmr run s4b --slcan DEV --duration-s S --link-timeout-ticks 50`` against ``twmr
+    virtual-robot s4b --link slcan --mode realtime`` (python-can's slcan across processes):
+    the exit, the robot's failsafe ticks, missed ticks and command lateness from the log. The
+    host's link timeout is the robot's watchdog (50 ticks) rather than the default 3 ticks:
+    on this shared 2-core VM the two Python processes stall for more than 3 ms now and then,
+    which is a property of the machine, not of the CAN link (the serial real-time figures
+    above show the same)."""
+    import numpy as np
+    from twmr import vrobot
+
+    record = tmp / f"slcan-rt-{k}.npz"
+    log_path = tmp / f"slcan-rt-{k}.mcap"
+    robot = subprocess.Popen(
+        [sys.executable, "-m", "twmr.cli", "virtual-robot", "s4b", "--link", "slcan"]
+        + ["--mode", "realtime", "--duration-s", str(seconds + 30), "--record", str(record)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert robot.stdout is not None
+        _, device = robot.stdout.readline().split()
+        run = subprocess.run(
+            [sys.executable, "-m", "twmr.cli", "run", "s4b", "--slcan", device]
+            + ["--duration-s", str(seconds), "--link-timeout-ticks", "50"]
+            + ["--log", str(log_path)],
+            capture_output=True,
+            text=True,
+            timeout=seconds + 120,
+        )
+    finally:
+        robot.send_signal(signal.SIGTERM)
+        robot.wait(60)
+    rec = vrobot.read_record(record)
+    log = _read_mcap_rows(log_path)
+    late = command_lateness_ticks(log)
+    link = log["topics"].get("/link", [{}])[-1]
+    fs = int(np.count_nonzero(np.asarray(rec["status"]) & protocol.FAILSAFE_ACTIVE))
+    return {
+        "exit_status": run.returncode,
+        "reason": log["metadata"].get("twmr.stop", {}).get("reason", "?"),
+        "failsafe_ticks": fs,
+        "armed_ticks": sum(1 for r in log["topics"].get("/control", []) if r["phase"] == "armed"),
+        "missed_ticks": int(link.get("missed_ticks", 0)),
+        "can_rejected": int(link.get("can_rejected", 0)),
+        "command_late_ticks": _pcts(late) or {"p50": float("nan"), "p99": float("nan")},
+    }
+
+
+def _read_mcap_rows(path: Path) -> dict[str, Any]:
+    """The topics' rows (decoded JSON) and the metadata of a run log, record by record (as
+    ``tests/vr_helpers.read_mcap``)."""
+    from mcap.records import Channel, Message, Metadata
+    from mcap.stream_reader import StreamReader
+
+    out: dict[str, Any] = {"topics": {}, "metadata": {}}
+    channels: dict[int, str] = {}
+    with path.open("rb") as fh:
+        for rec in StreamReader(fh, skip_magic=False).records:
+            if isinstance(rec, Channel):
+                channels[rec.id] = rec.topic
+            elif isinstance(rec, Message):
+                out["topics"].setdefault(channels[rec.channel_id], []).append(json.loads(rec.data))
+            elif isinstance(rec, Metadata):
+                out["metadata"][rec.name] = dict(rec.metadata)
+    return out
+
+
+def slcan_realtime(runs: int, seconds: float, tmp: Path) -> dict[str, Any]:
+    """``runs`` real-time runs of :func:`slcan_realtime_run`."""
+    out = []
+    for k in range(runs):
+        print(f"  run {k + 1} of {runs}, {seconds:.0f} s ...", flush=True)
+        out.append(slcan_realtime_run(seconds, tmp, k))
+    return {"runs": out, "seconds": seconds}
+
+
+# ------------------------------------------------------------------------------------
 # 8. protocol overhead and link budget
 
 
@@ -1065,24 +1247,28 @@ def link_budget() -> dict[str, Any]:
             # half duplex or strict request/response: both directions share the line
             "half_duplex_hz": baud / (10 * (up + down)),
         }
-    classic = can_classic_frame_bits(8)
-    fd_nom, fd_data = can_fd_frame_bits(48)
-    t_classic = can_frame_time_s(8, 1_000_000)
-    t_fd = can_frame_time_s(48, 1_000_000, fd=True, data_bitrate=5_000_000)
+    # the protocol's frames of a tick (ismc_proto's frame tables, through twmr._core)
+    classic_bits, _ = can_bits_per_tick(False)
+    fd_nom, fd_data = can_bits_per_tick(True)
+    hb = can_classic_frame_bits(8) / HEARTBEAT_EVERY
     can: dict[str, Any] = {
-        "classic_frame_bits_worst": classic,
-        "classic_frames_per_tick": 8,
-        "classic_bits_per_tick": 8 * classic,
-        "classic_1M_hz": max_tick_rate_hz_can(8, 1_000_000),
-        "classic_1M_hz_with_heartbeat": 1.0 / ((8 + 1 / HEARTBEAT_EVERY) * t_classic),
-        "fd_sensor_frame_bits_worst": [fd_nom, fd_data],
-        "fd_frames_per_tick": 2,
-        # command stays a classic 8-byte frame in the FD layout, the sensor is one FD frame
-        "fd_1M_5M_tick_time_us": (t_classic + t_fd) * 1e6,
-        "fd_1M_5M_hz": 1.0 / (t_classic + t_fd),
-        "fd_1M_5M_hz_both_fd48": max_tick_rate_hz_can(
-            2, 1_000_000, fd=True, data_bitrate=5_000_000, payload_bytes=48
+        "classic_frames": protocol.CAN_CYCLE["classic"],
+        "classic_frame_bits_worst": can_classic_frame_bits(8),
+        "classic_bits_per_tick": classic_bits,
+        "classic_bits_per_tick_busiest": sum(
+            can_classic_frame_bits(int(f["len"])) for f in protocol.CAN_CYCLE["classic"]
         ),
+        "classic_1M_load_at_1kHz": can_bus_load(1000, False, 1_000_000),
+        "classic_1M_load_at_1kHz_with_heartbeat": (classic_bits + hb) * 1000 / 1e6,
+        "classic_1M_hz_at_60pct": max_tick_rate_hz_can_layout(False, 1_000_000),
+        "classic_1M_hz_at_100pct": max_tick_rate_hz_can_layout(False, 1_000_000, max_load=1.0),
+        "fd_frames": protocol.CAN_CYCLE["fd"],
+        "fd_bits_per_tick": [fd_nom, fd_data],
+        "fd_1M_5M_tick_time_us": can_tick_time_s(True, 1_000_000, 5_000_000) * 1e6,
+        "fd_1M_5M_load_at_1kHz": can_bus_load(1000, True, 1_000_000, 5_000_000),
+        "fd_1M_5M_hz_at_60pct": max_tick_rate_hz_can_layout(True, 1_000_000, 5_000_000),
+        "max_bus_load": protocol.CAN_MAX_BUS_LOAD,
+        "old_split_layout_1M_hz": max_tick_rate_hz_can(8, 1_000_000),
     }
     return {"serial": serial, "can": can}
 
@@ -1116,8 +1302,8 @@ def build_rows(res: dict[str, Any]) -> list[Row]:
         "py_encode_sensor": "bindings encode_frame(sensor)",
         "py_encode_command": "bindings encode_frame(command)",
         "py_decode_sensor": "bindings FrameDecoder.feed(56 B)",
-        "py_can_encode_sensor": "bindings can_encode_message(sensor), 7 frames",
-        "py_can_decode_sensor": "bindings CanDecoder.push x 7",
+        "py_can_encode_sensor": "bindings can_encode_message(sensor), 4 frames",
+        "py_can_decode_sensor": "bindings CanDecoder.push x 4",
     }
     for key, label in names.items():
         st = res["bindings"][key]
@@ -1332,27 +1518,83 @@ def build_rows(res: dict[str, Any]) -> list[Row]:
                 "-",
             )
         )
-    c = b["can"]
+    return rows + can_rows(res)
+
+
+def can_rows(res: dict[str, Any]) -> list[Row]:
+    """The CAN rows: the budget of the protocol's frames, slcan throughput and real time."""
+    rows: list[Row] = []
+    c = res["budget"]["can"]
     rows.append(
         (
-            "CAN 1 Mbit/s classic, 8 frames/tick worst-case stuffing",
-            f"{c['classic_1M_hz']:.1f}",
-            f"{c['classic_bits_per_tick']} bit",
-            "Hz",
-            "reported",
-            "-",
+            "CAN 1 Mbit/s classic: bus load at 1 kHz (cmd + 3 sensor frames + status/10)",
+            f"{c['classic_1M_load_at_1kHz']:.1%}",
+            f"{c['classic_bits_per_tick']:.1f} bit",
+            "load",
+            "<= 60 %",
+            verdict(c["classic_1M_load_at_1kHz"] <= 0.6),
         )
     )
     rows.append(
         (
-            "CAN FD 1/5 Mbit/s, 2 frames/tick (classic cmd + FD48 sensor)",
-            f"{c['fd_1M_5M_hz']:.0f}",
+            "CAN 1 Mbit/s classic: highest tick rate at 60 % load (at 100 %)",
+            f"{c['classic_1M_hz_at_60pct']:.0f}",
+            f"({c['classic_1M_hz_at_100pct']:.0f})",
+            "Hz",
+            ">= 1000 Hz",
+            verdict(c["classic_1M_hz_at_60pct"] >= 1000),
+        )
+    )
+    rows.append(
+        (
+            "CAN FD 1/5 Mbit/s: bus load at 1 kHz (classic cmd + FD48 sensor)",
+            f"{c['fd_1M_5M_load_at_1kHz']:.1%}",
             f"{c['fd_1M_5M_tick_time_us']:.1f} us",
-            "Hz",
+            "load",
             "reported",
             "-",
         )
     )
+    thr = res.get("slcan_throughput")
+    if thr:
+        for key in ("stock", "fast"):
+            t = thr[key]
+            rows.append(
+                (
+                    f"slcan host reader throughput, {key} (pty, another process sends)",
+                    f"{t['frames_per_s']:.0f}",
+                    f"({t['frames']} frames)",
+                    "frames/s",
+                    ">= 4000" if key == "fast" else "reported",
+                    verdict(t["frames_per_s"] >= 4000) if key == "fast" else "-",
+                )
+            )
+    srt = res.get("slcan_realtime")
+    if srt:
+        runs = srt["runs"]
+        ok = [r for r in runs if r["exit_status"] == 0 and r["failsafe_ticks"] == 0]
+        p99 = max((r["command_late_ticks"]["p99"] for r in runs), default=float("nan"))
+        rows.append(
+            (
+                f"slcan real time 1 kHz S4b: runs without failsafe of {len(runs)} x "
+                f"{srt['seconds']:.0f} s",
+                f"{len(ok)}",
+                f"(of {len(runs)})",
+                "runs",
+                "all",
+                verdict(len(ok) == len(runs)),
+            )
+        )
+        rows.append(
+            (
+                "slcan real time 1 kHz S4b: commands late, worst run's p99",
+                f"{p99:.0f}",
+                "",
+                "ticks",
+                "<= 2",
+                verdict(p99 <= 2),
+            )
+        )
     return rows
 
 
@@ -1394,7 +1636,23 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--rss-child", choices=["in_process", "pty"], help=argparse.SUPPRESS)
     p.add_argument("--rss-s", type=float, default=20.0, help=argparse.SUPPRESS)
     p.add_argument("--rss-every-s", type=float, default=0.5, help=argparse.SUPPRESS)
+    p.add_argument("--slcan-feed", type=int, help=argparse.SUPPRESS)
+    p.add_argument(
+        "--slcan-runs",
+        type=int,
+        help="real-time runs of S4b over slcan at 1 kHz (default 10, quick 2)",
+    )
+    p.add_argument(
+        "--slcan-s", type=float, help="seconds of each slcan real-time run (default 30, quick 4)"
+    )
+    p.add_argument(
+        "--only-can",
+        action="store_true",
+        help="only the CAN figures: budget, slcan throughput, slcan real time",
+    )
     args = p.parse_args(argv)
+    if args.slcan_feed:
+        return slcan_feed_child(args.slcan_feed)
     if args.rss_child:
         # one RSS run in this fresh process (see rss_child); its JSON on the last line
         out = rss_run(
@@ -1407,6 +1665,8 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(out), flush=True)
         return 0
     quick: bool = args.quick
+    runs = args.slcan_runs if args.slcan_runs is not None else (2 if quick else 10)
+    run_s = args.slcan_s if args.slcan_s is not None else (4.0 if quick else 30.0)
     t_start = time.perf_counter()
     loads: dict[str, str] = {"start": loadavg()}
     res: dict[str, Any] = {
@@ -1419,6 +1679,23 @@ def main(argv: list[str] | None = None) -> int:
             "loadavg": loads,
         },
     }
+    n_thr = 3000 if quick else 20000
+    print(f"slcan reader throughput, {n_thr} frames, stock and fast ...", flush=True)
+    res["slcan_throughput"] = {r: slcan_throughput(n_thr, r) for r in ("stock", "fast")}
+    with tempfile.TemporaryDirectory() as tmp_name:
+        print(f"slcan real time at 1 kHz, {runs} runs of {run_s:.0f} s ...", flush=True)
+        res["slcan_realtime"] = slcan_realtime(runs, run_s, Path(tmp_name))
+    loads["after_slcan"] = loadavg()
+    if args.only_can:
+        res["budget"] = link_budget()
+        rows = can_rows(res)
+        res["table"] = [list(r) for r in rows]
+        print()
+        print(render(rows))
+        args.out_dir.mkdir(parents=True, exist_ok=True)
+        (args.out_dir / "link_can_results.json").write_text(json.dumps(res, indent=2) + "\n")
+        print(f"\nwrote {args.out_dir / 'link_can_results.json'}")
+        return 0
     sc = robot_scenario()
     with tempfile.TemporaryDirectory() as tmp_name:
         tmp = Path(tmp_name)
