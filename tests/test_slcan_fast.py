@@ -61,6 +61,11 @@ def _receive(bus: can.BusABC, n: int) -> list[can.Message]:
     return got
 
 
+def _send_all(server: SlcanServer, frames: list[CanFrame]) -> None:
+    for f in frames:
+        server.send(f)
+
+
 def _open(reader: str, device: str, **kw: object) -> can.BusABC:
     if reader == "fast":
         return FastSlcanBus(device, bitrate=1_000_000, sleep_after_open=0, **kw)
@@ -209,7 +214,7 @@ def test_canlink_chooses_the_reader_and_both_carry_a_stream_the_same() -> None:
             assert isinstance(link.bus, kind)
             try:
                 _serve_open(server)
-                feeder = threading.Thread(target=lambda: [server.send(f) for f in frames])
+                feeder = threading.Thread(target=_send_all, args=(server, frames))
                 feeder.start()
                 got = []
                 deadline = time.monotonic() + 4 * WAIT_S
