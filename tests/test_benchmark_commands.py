@@ -45,9 +45,11 @@ def test_benchmark_command_runs_and_writes_results(
         except ValueError:
             continue
         # every reported figure is a real measurement; times and rates are positive, while
-        # counts and growths per 1e5 ticks (missed ticks, RSS growth) may be 0 or negative
+        # counts of ticks (how late a command was) and growths per 1e5 ticks (missed ticks, RSS
+        # growth) may be 0 or negative
         assert math.isfinite(median), row
-        if "per 1e5 ticks" not in str(row.get("unit", "")):
+        unit = str(row.get("unit", ""))
+        if unit != "ticks" and "per 1e5 ticks" not in unit:
             assert median > 0, row
         measured += 1
     assert measured >= 10

@@ -33,6 +33,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from .errors import TwmrError
 from .scenario import Scenario
 
 #: The board port's package (and ELF) name.
@@ -46,7 +47,7 @@ MACHINE = "microbit"
 QEMU = "qemu-system-arm"
 
 
-class PilError(Exception):
+class PilError(TwmrError):
     """The PIL robot could not be set up or stopped early: a missing ELF or QEMU (the message
     says how to get them), QEMU failing to start, or the emulated MCU refusing its
     configuration or panicking."""
