@@ -10,8 +10,16 @@
 //! On a stand ([`VirtualRobotOptions::on_stand`]) the body is held upright and fixed and
 //! each wheel turns on its own under its motor ([`ismc_sim::stand`]): the set-up of the
 //! wheel steps of `twmr calibrate`.
+//!
+//! In real time, [`realtime::RealtimeRunner`] ticks the robot on its own thread with absolute
+//! deadlines, serving it on a pty with the serial protocol or as an slcan adapter
+//! ([`slcan`]).
 
 #![warn(missing_docs)]
+
+pub mod realtime;
+pub mod rtsys;
+pub mod slcan;
 
 use firmware_bridge::{Board, Firmware, FirmwareConfig, FirmwareError, ImuReading, MotorOutput};
 use ismc_proto::{
