@@ -31,6 +31,7 @@ __all__ = [
     "FrameDecoder",
     "CanDecoder",
     "VirtualRobot",
+    "RealtimeRunner",
     "HostLoop",
     "HostSession",
     "log_channel_schemas",
@@ -299,6 +300,84 @@ class VirtualRobot:
         ``faults``, ``released_at``, ``fallen_at``."""
     def events(self) -> list[dict[str, int]]:
         """Status and fault changes: ``tick``, ``status``, ``faults``."""
+
+@final
+class RealtimeRunner:
+    """A Rust thread (``ismc_vrobot::realtime``) that ticks a :class:`VirtualRobot` on the wall
+    clock and serves it on a pty master, with no Python in its loop.
+
+    Deadline ``k`` is ``start + (k + 1) * period`` on ``CLOCK_MONOTONIC`` (the robot's
+    period, the first one period after the start). Each tick: ``clock_nanosleep`` with
+    ``TIMER_ABSTIME`` until ``spin_margin_s`` before the deadline, a spin to it, a non-blocking
+    read of what the host wrote, one robot tick, a non-blocking write (output the host does not
+    read is dropped: the follower's input is flushed and the tick's output written again). More
+    than a period behind, it skips to the latest deadline passed and counts the others as
+    missed. The policy of :class:`twmr.link.Ticker`.
+
+    While it runs the robot is lent to it: the robot's methods raise ``RuntimeError`` until
+    :meth:`stop` hands it back. The runner works on its own duplicates of the fds.
+
+    Parameters
+    ----------
+    robot : VirtualRobot
+        The robot (made with ``lockstep=False`` for a real-time robot).
+    master_fd : int
+        The pty master (made non-blocking).
+    follower_fd : int, optional
+        The pty's follower fd kept open by the server; without it, output nobody reads is
+        dropped as it comes rather than by flushing the queue.
+    link : {"serial", "slcan"}
+        The serial protocol, or an slcan adapter (the rules of
+        :class:`twmr.link.SlcanServer`) in front of the robot's CAN transceiver.
+    max_ticks : int, optional
+        Stop when the robot has run this many ticks.
+    spin_margin_s : float
+        Sleep until this long [s] before each deadline, then spin (0..1; 0 = sleep only).
+    window : int
+        Ticks kept for the lateness percentiles (>= 1).
+    rt_priority : int, optional
+        Try ``SCHED_FIFO`` at this priority (1..99) for the thread, and ``mlockall``; each
+        falls back silently when refused.
+    fd_capable : bool
+        slcan: the adapter accepts and sends CAN FD frames.
+
+    Raises
+    ------
+    ValueError
+        A bad argument.
+    OSError
+        A bad fd.
+    RuntimeError
+        The robot is already lent to a runner.
+    """
+
+    def __new__(
+        cls,
+        robot: VirtualRobot,
+        master_fd: int,
+        follower_fd: int | None = None,
+        link: str = "serial",
+        max_ticks: int | None = None,
+        spin_margin_s: float = 200e-6,
+        window: int = 100_000,
+        rt_priority: int | None = None,
+        fd_capable: bool = True,
+    ) -> RealtimeRunner: ...
+    def wait(self, timeout_s: float) -> bool:
+        """Wait up to ``timeout_s`` [s], GIL released, for the loop to end by itself
+        (``max_ticks``, or an I/O error); True if it has ended."""
+    @property
+    def finished(self) -> bool:
+        """Whether the loop has ended."""
+    def stop(self) -> dict[str, Any]:
+        """Stop the thread, hand the robot back, and return the counters (the same dict on
+        every call): ``reason`` ("stopped", "max_ticks" or "error"), ``error`` (message or
+        None), ``count``, ``missed``, ``missed_per_1e5``, ``lateness_p50_s``,
+        ``lateness_p99_s``, ``lateness_max_s`` [s] (over the last ``window`` ticks), ``sched``
+        ("SCHED_OTHER", "SCHED_FIFO 10 + mlockall", or what was refused), ``bytes_in``,
+        ``bytes_out``, ``dropped_bytes``, ``flushes``, and ``slcan`` (the adapter's counters
+        ``frames_from_host``, ``frames_to_host``, ``refused_from_host``, ``refused_to_host``,
+        ``bad_lines``; None on a serial link)."""
 
 @final
 class HostLoop:

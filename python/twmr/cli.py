@@ -261,16 +261,14 @@ def cmd_virtual_robot(args: argparse.Namespace) -> int:
         record_path=args.record,
         announce=announce,
         on_stand=bool(args.on_stand),
+        ticker=args.ticker,
+        rt_priority=args.rt_priority,
     )
     print(f"stopped after {res.ticks} ticks ({res.reason})", flush=True)
-    if res.ticker is not None:
-        t = res.ticker
-        print(
-            f"ticker: {t.count} deadlines served, {t.missed} missed; lateness p50 "
-            f"{t.lateness_p50_s * 1e6:.1f} us, p99 {t.lateness_p99_s * 1e6:.1f} us, "
-            f"max {t.lateness_max_s * 1e6:.1f} us",
-            flush=True,
-        )
+    if res.ticker is not None and res.ticker_kind is not None:
+        sched = None if res.runner is None else res.runner["sched"]
+        meta = vrobot.ticker_meta(res.ticker_kind, res.ticker, sched)
+        print(vrobot.ticker_line(meta), file=sys.stderr, flush=True)
     if res.record_path is not None:
         print(f"record {res.record_path}", flush=True)
     return 0
@@ -580,6 +578,10 @@ def _print_log_info(info: dict) -> None:
         dur = "" if info["duration_s"] is None else f" ({info['duration_s']:.3f} s"
         dur += "" if period is None else f" at {period * 1e3:g} ms)"
         print(f"ticks      {info['ticks']}{dur}")
+        if info.get("ticker"):
+            from .vrobot import ticker_line
+
+            print(f"ticker     {ticker_line(info).removeprefix('ticker: ')}")
         for key, label in (("released_at", "released"), ("fallen_at", "fallen")):
             v = info[key]
             print(f"{label:<10} {'never' if v is None else f'at tick {v}'}")
@@ -981,6 +983,19 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--max-ticks", type=int)
     v.add_argument("--duration-s", type=float, help="stop after this much robot time [s]")
     v.add_argument("--idle-timeout-s", type=float, default=10.0, help="lockstep: stop when idle")
+    v.add_argument(
+        "--ticker",
+        choices=["rust", "python"],
+        default="rust",
+        help="realtime: the Rust runner thread (default) or the older Python loop",
+    )
+    v.add_argument(
+        "--rt-priority",
+        type=int,
+        metavar="N",
+        help="realtime, Rust ticker: try SCHED_FIFO priority N (1-99) and mlockall for its "
+        "thread; falls back to normal scheduling when refused",
+    )
     v.add_argument(
         "--record",
         metavar="OUT.mcap|OUT.npz",

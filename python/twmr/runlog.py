@@ -607,6 +607,17 @@ def _percentiles(values: np.ndarray) -> dict[str, float] | None:
     }
 
 
+#: The real-time ticker's numbers in a virtual robot's metadata (:func:`twmr.vrobot.ticker_meta`).
+TICKER_META_NUMBERS = (
+    "ticks_served",
+    "ticks_missed",
+    "missed_per_1e5",
+    "lateness_p50_us",
+    "lateness_p99_us",
+    "lateness_max_us",
+)
+
+
 def _meta_value(text: str | None) -> Any:
     """A metadata value that holds a JSON literal (number, ``null``, ``true``...), parsed."""
     if text is None or text.strip().lower() in ("", "null", "none"):
@@ -862,6 +873,11 @@ class RunLog:
             k: meta.get(k) for k in ("scenario", "link", "mode", "failsafe", "stopped_by")
         }
         for k in ("watchdog_ticks", "released_at", "fallen_at"):
+            out[k] = _meta_value(meta.get(k))
+        # the real-time ticker's figures (None in lock step, and in records from before them)
+        out["ticker"] = meta.get("ticker")
+        out["ticker_sched"] = _meta_value(meta.get("ticker_sched"))
+        for k in TICKER_META_NUMBERS:
             out[k] = _meta_value(meta.get(k))
         out["period_s"] = self.period_s
         tr = self.truth
@@ -1205,7 +1221,7 @@ def vrobot_record(log: RunLog) -> dict[str, Any]:
 
     ev = [m.groups() for _, _, text in log.events if (m := _EVENT.match(text))]
     meta: dict[str, Any] = dict(log.metadata["twmr.vrobot"])
-    for k in ("watchdog_ticks", "released_at", "fallen_at", "period_s"):
+    for k in ("watchdog_ticks", "released_at", "fallen_at", "period_s", *TICKER_META_NUMBERS):
         if k in meta:
             meta[k] = _meta_value(meta[k])
     return {

@@ -11,6 +11,12 @@ Modes:
 - ``lockstep``: one MCU tick per frame received from the host, so a run is deterministic and as
   fast as the host answers.
 - ``realtime``: ticks on the wall clock with absolute deadlines; the firmware watchdog is live.
+  The ticker is a Rust thread (:class:`twmr._core.RealtimeRunner`, ``ismc_vrobot::realtime``)
+  that owns the robot and the pty while it runs: ``clock_nanosleep`` to an absolute deadline on
+  ``CLOCK_MONOTONIC`` less a spin margin, then a spin, then a non-blocking read, one tick and a
+  non-blocking write, for the serial protocol and for slcan alike, with no Python and no GIL
+  in the loop. ``ticker="python"`` keeps the older Python loop (:class:`twmr.link.Ticker`), as
+  a fallback and as the benchmarks' reference.
 
 The server keeps its own record of ground truth and of the firmware's status and fault changes,
 written (atomically) to ``record_path`` when it stops: MCAP for a ``.mcap`` path (the run-log
@@ -38,6 +44,8 @@ from .scenario import Scenario, robot_scenario
 
 LINKS = ("serial", "slcan")
 MODES = ("lockstep", "realtime")
+#: Real-time tickers: the Rust thread, or the older Python loop.
+TICKERS = ("rust", "python")
 FAILSAFES = tuple(protocol.FAILSAFE_MODES)
 
 
@@ -114,6 +122,56 @@ class ServeResult:
     record_path: Path | None
     #: The real-time ticker's counters (deadlines missed, lateness); None in lock step.
     ticker: TickStats | None = None
+    #: Which real-time ticker ran: ``"rust"`` or ``"python"``; None in lock step.
+    ticker_kind: str | None = None
+    #: The Rust runner's own counters (:meth:`twmr._core.RealtimeRunner.stop`: scheduling,
+    #: bytes in, out and dropped, the slcan adapter's counters); None otherwise.
+    runner: dict[str, Any] | None = None
+
+
+def ticker_meta(kind: str, stats: TickStats, sched: str | None = None) -> dict[str, Any]:
+    """The real-time ticker's figures as flat record metadata.
+
+    Parameters
+    ----------
+    kind : {"rust", "python"}
+        Which ticker ran.
+    stats : TickStats
+        Its counters.
+    sched : str, optional
+        The scheduling it ran under (the Rust runner's ``sched``).
+
+    Returns
+    -------
+    dict
+        ``ticker``, ``ticker_sched``, ``ticks_served``, ``ticks_missed``, ``missed_per_1e5``
+        (missed over served + missed deadlines, x 1e5), ``lateness_p50_us``,
+        ``lateness_p99_us``, ``lateness_max_us`` [us].
+    """
+    every = stats.count + stats.missed
+    return {
+        "ticker": kind,
+        "ticker_sched": sched,
+        "ticks_served": stats.count,
+        "ticks_missed": stats.missed,
+        "missed_per_1e5": stats.missed / every * 1e5 if every else 0.0,
+        "lateness_p50_us": stats.lateness_p50_s * 1e6,
+        "lateness_p99_us": stats.lateness_p99_s * 1e6,
+        "lateness_max_us": stats.lateness_max_s * 1e6,
+    }
+
+
+def ticker_line(meta: dict[str, Any]) -> str:
+    """One line for a person from :func:`ticker_meta`'s dict: ``"ticker: rust, 60001
+    deadlines served, 2 missed (3.3 per 1e5); lateness p50 1.2 us, p99 48.0 us, max 812.4 us;
+    SCHED_OTHER"``."""
+    line = (
+        f"ticker: {meta['ticker']}, {meta['ticks_served']} deadlines served, "
+        f"{meta['ticks_missed']} missed ({meta['missed_per_1e5']:.1f} per 1e5); lateness p50 "
+        f"{meta['lateness_p50_us']:.1f} us, p99 {meta['lateness_p99_us']:.1f} us, max "
+        f"{meta['lateness_max_us']:.1f} us"
+    )
+    return line + (f"; {meta['ticker_sched']}" if meta.get("ticker_sched") else "")
 
 
 def write_record(robot: Any, path: Path, meta: dict[str, Any]) -> Path:
@@ -213,6 +271,8 @@ def serve(
     record_path: str | Path | None = None,
     announce: Callable[[str], None] = print,
     on_stand: bool = False,
+    ticker: str = "rust",
+    rt_priority: int | None = None,
 ) -> ServeResult:
     """Serve a virtual robot until a limit is reached or SIGTERM/SIGINT arrives.
 
@@ -248,6 +308,22 @@ def serve(
     on_stand : bool
         Put the robot on a stand: the body held upright and fixed, each wheel free to turn
         under its motor (for ``twmr calibrate``).
+    ticker : {"rust", "python"}
+        Real time only: the Rust runner thread (default), or the older Python loop.
+    rt_priority : int, optional
+        Rust ticker only: try ``SCHED_FIFO`` at this priority (1..99) for its thread and
+        ``mlockall``; each falls back silently to normal scheduling when refused (the result's
+        ``runner["sched"]`` and the record say what ran).
+
+    Returns
+    -------
+    ServeResult
+        Ticks run, why it stopped, the record's path, and in real time the ticker's counters.
+
+    Raises
+    ------
+    OSError
+        The Rust runner stopped on an I/O error on the pty (after the record was written).
     """
     watchdog_ticks, can_base_id, max_ticks, duration_s, idle_timeout_s = check_serve_args(
         watchdog_ticks, can_base_id, max_ticks, duration_s, idle_timeout_s
@@ -258,6 +334,12 @@ def serve(
         raise ValueError(f"mode {mode!r}: allowed are {', '.join(MODES)}")
     if failsafe not in FAILSAFES:
         raise ValueError(f"failsafe {failsafe!r}: allowed are {', '.join(FAILSAFES)}")
+    if ticker not in TICKERS:
+        raise ValueError(f"ticker {ticker!r}: allowed are {', '.join(TICKERS)}")
+    if rt_priority is not None:
+        rt_priority = _whole("rt_priority", rt_priority, 1, 99, "within 1 ..= 99")
+        if mode != "realtime" or ticker != "rust":
+            raise ValueError(f"{_flag('rt_priority')}: applies to the Rust real-time ticker only")
     sc = robot_scenario(scenario)
     robot = _core.VirtualRobot(
         sc.to_json(),
@@ -271,7 +353,11 @@ def serve(
         limit = int(round(duration_s / sc.period_s))
         max_ticks = limit if max_ticks is None else min(max_ticks, limit)
     pty = open_pty()
-    slcan = SlcanServer(pty.master_fd, fd_capable=True) if link == "slcan" else None
+    rust_ticker = mode == "realtime" and ticker == "rust"
+    # the Rust runner has its own slcan adapter (a port of SlcanServer's rules)
+    slcan = (
+        SlcanServer(pty.master_fd, fd_capable=True) if link == "slcan" and not rust_ticker else None
+    )
     stop = {"reason": ""}
 
     def on_signal(signum: int, _frame: object) -> None:
@@ -282,7 +368,9 @@ def serve(
     buf = bytearray()
 
     realtime = mode == "realtime"
-    ticker: Ticker | None = None
+    py_ticker: Ticker | None = None
+    runner: _core.RealtimeRunner | None = None
+    runner_stats: dict[str, Any] | None = None
 
     def tick_serial(data: bytes) -> None:
         out = robot.tick(data)
@@ -329,20 +417,50 @@ def serve(
                     break
                 if lockstep_round():
                     last = time.monotonic()
-        else:
-            ticker = Ticker(sc.period_s)
+        elif not rust_ticker:
+            py_ticker = Ticker(sc.period_s)
             while not stop["reason"]:
                 if max_ticks is not None and robot.ticks >= max_ticks:
                     stop["reason"] = "max_ticks"
                     break
-                ticker.wait()
+                py_ticker.wait()
                 if slcan is None:
                     tick_serial(pty.read())
                 else:
                     tick_can(slcan.poll(0.0))
+        else:
+            runner = _core.RealtimeRunner(
+                robot,
+                pty.master_fd,
+                follower_fd=pty.follower_fd,
+                link=link,
+                max_ticks=max_ticks,
+                rt_priority=rt_priority,
+            )
+            # the Python thread only waits, with the GIL released; a signal's handler runs
+            # between two waits
+            while not stop["reason"] and not runner.wait(0.05):
+                pass
+            runner_stats = runner.stop()
+            if not stop["reason"]:
+                stop["reason"] = runner_stats["reason"]
     finally:
+        if runner is not None:
+            # hands the robot back (idempotent), whatever ended the serve
+            runner_stats = runner.stop()
         for s, h in old.items():
             signal.signal(s, h)
+        stats: TickStats | None = None
+        if py_ticker is not None:
+            stats = py_ticker.stats()
+        elif runner_stats is not None:
+            stats = TickStats(
+                runner_stats["count"],
+                runner_stats["missed"],
+                runner_stats["lateness_p50_s"],
+                runner_stats["lateness_p99_s"],
+                runner_stats["lateness_max_s"],
+            )
         path = None
         if record_path is not None:
             meta = {
@@ -354,11 +472,18 @@ def serve(
                 "on_stand": on_stand,
                 "stopped_by": stop["reason"] or "error",
             }
+            if stats is not None:
+                sched = None if runner_stats is None else runner_stats["sched"]
+                meta.update(ticker_meta(ticker, stats, sched))
             path = write_record(robot, Path(record_path), meta)
         pty.close()
+    if runner_stats is not None and runner_stats["error"]:
+        raise OSError(f"the virtual robot's real-time runner stopped: {runner_stats['error']}")
     return ServeResult(
         ticks=int(robot.ticks),
         reason=stop["reason"],
         record_path=path,
-        ticker=ticker.stats() if ticker is not None else None,
+        ticker=stats,
+        ticker_kind=ticker if realtime else None,
+        runner=runner_stats,
     )

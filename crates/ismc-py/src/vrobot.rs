@@ -2,9 +2,13 @@
 
 use ismc_proto::{FailsafeMode, MAX_FRAME_LEN};
 use ismc_sim::{Scenario, ScenarioError};
+use std::time::Duration;
+
+use ismc_vrobot::realtime as rt;
+use ismc_vrobot::rtsys::dup_fd;
 use ismc_vrobot::{CanAdapter, VirtualRobot as Robot, VirtualRobotError, VirtualRobotOptions};
 use numpy::{IntoPyArray, PyArrayMethods};
-use pyo3::exceptions::PyValueError;
+use pyo3::exceptions::{PyOSError, PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::{PyBytes, PyDict};
 
@@ -21,11 +25,34 @@ fn vr_err(e: VirtualRobotError) -> PyErr {
     }
 }
 
+/// The robot and its CAN transceiver; lent to a [`RealtimeRunner`] while it runs.
+struct Parts {
+    robot: Robot,
+    can: CanAdapter,
+}
+
+fn lent() -> PyErr {
+    PyRuntimeError::new_err(
+        "the virtual robot is running in a RealtimeRunner: stop() the runner first",
+    )
+}
+
 /// The virtual robot: firmware-bridge on simulated peripherals over the SIL plant.
 #[pyclass(module = "twmr._core", unsendable)]
 pub struct VirtualRobot {
-    inner: Robot,
-    can: CanAdapter,
+    parts: Option<Parts>,
+}
+
+impl VirtualRobot {
+    fn parts(&self) -> PyResult<&Parts> {
+        self.parts.as_ref().ok_or_else(lent)
+    }
+    fn parts_mut(&mut self) -> PyResult<&mut Parts> {
+        self.parts.as_mut().ok_or_else(lent)
+    }
+    fn robot(&self) -> PyResult<&Robot> {
+        Ok(&self.parts()?.robot)
+    }
 }
 
 #[pymethods]
@@ -62,16 +89,19 @@ impl VirtualRobot {
             on_stand,
         };
         Ok(Self {
-            inner: Robot::new(&sc, opts).map_err(vr_err)?,
-            can: CanAdapter::new(can_base_id, can_fd).map_err(|e| proto_err("CAN base id", e))?,
+            parts: Some(Parts {
+                robot: Robot::new(&sc, opts).map_err(vr_err)?,
+                can: CanAdapter::new(can_base_id, can_fd)
+                    .map_err(|e| proto_err("CAN base id", e))?,
+            }),
         })
     }
 
     /// One MCU tick over the serial protocol: host bytes in, MCU bytes out.
-    fn tick<'py>(&mut self, py: Python<'py>, rx: &[u8]) -> Bound<'py, PyBytes> {
+    fn tick<'py>(&mut self, py: Python<'py>, rx: &[u8]) -> PyResult<Bound<'py, PyBytes>> {
         let mut tx = Vec::with_capacity(2 * MAX_FRAME_LEN);
-        self.inner.tick(rx, &mut tx);
-        PyBytes::new(py, &tx)
+        self.parts_mut()?.robot.tick(rx, &mut tx);
+        Ok(PyBytes::new(py, &tx))
     }
 
     /// One MCU tick over CAN: host frames in, MCU frames out (`(id, data, is_fd)`).
@@ -80,56 +110,58 @@ impl VirtualRobot {
         // Frames that are not legal CAN frames never reach the bus side.
         let frames: Vec<_> = rx.iter().filter_map(|f| from_py_frame(f).ok()).collect();
         let mut tx = Vec::new();
-        self.can.tick(&mut self.inner, &frames, &mut tx);
+        let p = self.parts_mut()?;
+        p.can.tick(&mut p.robot, &frames, &mut tx);
         Ok(tx.iter().map(to_py_frame).collect())
     }
 
     /// Control period [s].
     #[getter]
-    fn period_s(&self) -> f64 {
-        self.inner.period_s()
+    fn period_s(&self) -> PyResult<f64> {
+        Ok(self.robot()?.period_s())
     }
 
     /// Ticks run so far.
     #[getter]
-    fn ticks(&self) -> u64 {
-        self.inner.ticks()
+    fn ticks(&self) -> PyResult<u64> {
+        Ok(self.robot()?.ticks())
     }
 
     /// Each wheel's true angle relative to the body `(left, right)` [rad], positive forward.
     #[getter]
-    fn wheel_angles(&self) -> (f64, f64) {
-        let [l, r] = self.inner.wheel_angles_rad();
-        (l, r)
+    fn wheel_angles(&self) -> PyResult<(f64, f64)> {
+        let [l, r] = self.robot()?.wheel_angles_rad();
+        Ok((l, r))
     }
 
     /// Tick at which the robot was first armed and released.
     #[getter]
-    fn released_at(&self) -> Option<u64> {
-        self.inner.released_at()
+    fn released_at(&self) -> PyResult<Option<u64>> {
+        Ok(self.robot()?.released_at())
     }
 
     /// Tick at which the body hit the ground.
     #[getter]
-    fn fallen_at(&self) -> Option<u64> {
-        self.inner.fallen_at()
+    fn fallen_at(&self) -> PyResult<Option<u64>> {
+        Ok(self.robot()?.fallen_at())
     }
 
     /// Firmware status bits now.
     #[getter]
-    fn status(&self) -> u16 {
-        self.inner.firmware().status()
+    fn status(&self) -> PyResult<u16> {
+        Ok(self.robot()?.firmware().status())
     }
 
     /// Latched fault bits now.
     #[getter]
-    fn faults(&self) -> u16 {
-        self.inner.firmware().faults()
+    fn faults(&self) -> PyResult<u16> {
+        Ok(self.robot()?.firmware().faults())
     }
 
     /// Ground truth so far: tick, time_s, states (n, 4), duty (n, 2), status, faults.
     fn truth<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
-        let t = self.inner.truth();
+        let robot = self.robot()?;
+        let t = robot.truth();
         let n = t.tick.len();
         let d = PyDict::new(py);
         d.set_item("tick", t.tick.clone().into_pyarray(py))?;
@@ -152,14 +184,14 @@ impl VirtualRobot {
         )?;
         d.set_item("status", t.status.clone().into_pyarray(py))?;
         d.set_item("faults", t.faults.clone().into_pyarray(py))?;
-        d.set_item("released_at", self.inner.released_at())?;
-        d.set_item("fallen_at", self.inner.fallen_at())?;
+        d.set_item("released_at", robot.released_at())?;
+        d.set_item("fallen_at", robot.fallen_at())?;
         Ok(d)
     }
 
     /// Status/fault changes: `[{"tick", "status", "faults"}, ...]`.
     fn events<'py>(&self, py: Python<'py>) -> PyResult<Vec<Bound<'py, PyDict>>> {
-        self.inner
+        self.robot()?
             .events()
             .iter()
             .map(|e| {
@@ -173,8 +205,166 @@ impl VirtualRobot {
     }
 }
 
-/// Add the virtual robot to the module.
+fn os_err(what: &str, e: std::io::Error) -> PyErr {
+    PyOSError::new_err((e.raw_os_error().unwrap_or(0), format!("{what}: {e}")))
+}
+
+/// A real-time runner (`ismc_vrobot::realtime`): a Rust thread that ticks a virtual robot on
+/// the wall clock and serves it on a pty master, without the GIL.
+#[pyclass(module = "twmr._core", unsendable)]
+pub struct RealtimeRunner {
+    runner: Option<rt::RealtimeRunner>,
+    robot: Py<VirtualRobot>,
+    /// The transceiver, kept here while a serial runner has the robot.
+    can: Option<CanAdapter>,
+    result: Option<Py<PyDict>>,
+}
+
+#[pymethods]
+impl RealtimeRunner {
+    #[new]
+    #[pyo3(signature = (robot, master_fd, follower_fd = None, link = "serial", max_ticks = None, spin_margin_s = 200e-6, window = 100_000, rt_priority = None, fd_capable = true))]
+    #[allow(clippy::too_many_arguments)]
+    fn new(
+        robot: Bound<'_, VirtualRobot>,
+        master_fd: i32,
+        follower_fd: Option<i32>,
+        link: &str,
+        max_ticks: Option<u64>,
+        spin_margin_s: f64,
+        window: usize,
+        rt_priority: Option<i32>,
+        fd_capable: bool,
+    ) -> PyResult<Self> {
+        if link != "serial" && link != "slcan" {
+            return Err(PyValueError::new_err(format!(
+                "link {link:?}: allowed are serial, slcan"
+            )));
+        }
+        if !(spin_margin_s.is_finite() && (0.0..=1.0).contains(&spin_margin_s)) {
+            return Err(PyValueError::new_err(format!(
+                "spin_margin_s = {spin_margin_s}: must be within 0 ..= 1 s"
+            )));
+        }
+        if window == 0 {
+            return Err(PyValueError::new_err("window must be >= 1"));
+        }
+        if let Some(p) = rt_priority {
+            if !(1..=99).contains(&p) {
+                return Err(PyValueError::new_err(format!(
+                    "rt_priority = {p}: must be a SCHED_FIFO priority within 1 ..= 99"
+                )));
+            }
+        }
+        // the runner's own fds: the pty stays open for it whatever the caller closes
+        let master = dup_fd(master_fd).map_err(|e| os_err("master_fd", e))?;
+        let follower = follower_fd
+            .map(dup_fd)
+            .transpose()
+            .map_err(|e| os_err("follower_fd", e))?;
+        let Parts { robot: inner, can } = robot.borrow_mut().parts.take().ok_or_else(lent)?;
+        let (link, kept) = if link == "slcan" {
+            let link = rt::RealtimeLink::Slcan {
+                can: Box::new(can),
+                fd_capable,
+            };
+            (link, None)
+        } else {
+            (rt::RealtimeLink::Serial, Some(can))
+        };
+        let opts = rt::RealtimeOptions {
+            spin_margin_ns: (spin_margin_s * 1e9).round() as i64,
+            window,
+            max_ticks,
+            rt_priority,
+        };
+        // start() fails only on fcntl of the fd just duplicated or when the OS refuses a
+        // thread; the robot is then dropped with the error and this VirtualRobot stays unusable
+        let runner = rt::RealtimeRunner::start(inner, link, master, follower, opts)
+            .map_err(|e| os_err("starting the real-time runner", e))?;
+        Ok(Self {
+            runner: Some(runner),
+            robot: robot.unbind(),
+            can: kept,
+            result: None,
+        })
+    }
+
+    /// Wait up to `timeout_s` [s] for the runner to end by itself (``max_ticks`` reached, or an
+    /// I/O error), with the GIL released; True if it has ended (or was stopped).
+    fn wait(&self, py: Python<'_>, timeout_s: f64) -> bool {
+        match &self.runner {
+            None => true,
+            Some(r) => {
+                let t = Duration::from_secs_f64(timeout_s.clamp(0.0, 1e6));
+                py.detach(|| r.wait_timeout(t))
+            }
+        }
+    }
+
+    /// Whether the runner's loop has ended.
+    #[getter]
+    fn finished(&self) -> bool {
+        self.runner.as_ref().is_none_or(|r| r.is_finished())
+    }
+
+    /// Stop the thread (if it still runs), hand the robot back to its `VirtualRobot`, and
+    /// return the run's counters (the same dict on every call).
+    fn stop(&mut self, py: Python<'_>) -> PyResult<Py<PyDict>> {
+        if let Some(d) = &self.result {
+            return Ok(d.clone_ref(py));
+        }
+        let runner = self.runner.take().ok_or_else(lent)?;
+        let out = py.detach(move || runner.finish());
+        let can = match out.can {
+            Some(c) => *c,
+            None => self.can.take().ok_or_else(lent)?,
+        };
+        self.robot.borrow_mut(py).parts = Some(Parts {
+            robot: out.robot,
+            can,
+        });
+        let st = out.stats;
+        let d = PyDict::new(py);
+        let (reason, error) = match out.reason {
+            rt::StopReason::Stopped => ("stopped", None),
+            rt::StopReason::MaxTicks => ("max_ticks", None),
+            rt::StopReason::Error(m) => ("error", Some(m)),
+        };
+        d.set_item("reason", reason)?;
+        d.set_item("error", error)?;
+        d.set_item("count", st.count)?;
+        d.set_item("missed", st.missed)?;
+        d.set_item("missed_per_1e5", st.missed_per_1e5())?;
+        d.set_item("lateness_p50_s", st.lateness_p50_ns / 1e9)?;
+        d.set_item("lateness_p99_s", st.lateness_p99_ns / 1e9)?;
+        d.set_item("lateness_max_s", st.lateness_max_ns / 1e9)?;
+        d.set_item("sched", out.sched)?;
+        d.set_item("bytes_in", out.io.bytes_in)?;
+        d.set_item("bytes_out", out.io.bytes_out)?;
+        d.set_item("dropped_bytes", out.io.dropped_bytes)?;
+        d.set_item("flushes", out.io.flushes)?;
+        match out.slcan {
+            None => d.set_item("slcan", py.None())?,
+            Some(s) => {
+                let sd = PyDict::new(py);
+                sd.set_item("frames_from_host", s.frames_from_host)?;
+                sd.set_item("frames_to_host", s.frames_to_host)?;
+                sd.set_item("refused_from_host", s.refused_from_host)?;
+                sd.set_item("refused_to_host", s.refused_to_host)?;
+                sd.set_item("bad_lines", s.bad_lines)?;
+                d.set_item("slcan", sd)?;
+            }
+        }
+        let d = d.unbind();
+        self.result = Some(d.clone_ref(py));
+        Ok(d)
+    }
+}
+
+/// Add the virtual robot and its real-time runner to the module.
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<VirtualRobot>()?;
+    m.add_class::<RealtimeRunner>()?;
     Ok(())
 }
