@@ -443,8 +443,8 @@ pub struct RealtimeOptions {
     /// Stop when the robot has run this many ticks.
     pub max_ticks: Option<u64>,
     /// Try to run the thread under `SCHED_FIFO` at this priority (1..=99), and to lock the
-    /// process's memory; either falls back silently to what it was (see
-    /// [`RealtimeOutcome::sched`]).
+    /// process's memory for the run (`mlockall`, undone when it ends); either falls back
+    /// silently to what it was (see [`RealtimeOutcome::sched`]).
     pub rt_priority: Option<i32>,
 }
 
@@ -495,19 +495,27 @@ pub struct RealtimeRunner {
     thread: Option<JoinHandle<RealtimeOutcome>>,
 }
 
-fn apply_sched(priority: Option<i32>) -> String {
+/// Try the real-time scheduling of `priority` for the calling thread, and lock memory; what
+/// ran, and whether memory was locked (to unlock it when the run ends).
+fn apply_sched(priority: Option<i32>) -> (String, bool) {
     let Some(p) = priority else {
-        return "SCHED_OTHER".into();
+        return ("SCHED_OTHER".into(), false);
     };
     let mut out = match rtsys::set_fifo_priority(p) {
         Ok(()) => format!("SCHED_FIFO {p}"),
         Err(e) => format!("SCHED_OTHER (SCHED_FIFO {p} refused: {e})"),
     };
-    match rtsys::lock_memory() {
-        Ok(()) => out.push_str(" + mlockall"),
-        Err(e) => out.push_str(&format!(" (mlockall refused: {e})")),
-    }
-    out
+    let locked = match rtsys::lock_memory() {
+        Ok(()) => {
+            out.push_str(" + mlockall");
+            true
+        }
+        Err(e) => {
+            out.push_str(&format!(" (mlockall refused: {e})"));
+            false
+        }
+    };
+    (out, locked)
 }
 
 impl RealtimeRunner {
@@ -532,7 +540,7 @@ impl RealtimeRunner {
         let thread = std::thread::Builder::new()
             .name("vrobot-realtime".into())
             .spawn(move || {
-                let sched = apply_sched(opts.rt_priority);
+                let (sched, locked) = apply_sched(opts.rt_priority);
                 let slcan = match link {
                     RealtimeLink::Serial => None,
                     RealtimeLink::Slcan { can, fd_capable } => Some(SlcanLink {
@@ -592,6 +600,10 @@ impl RealtimeRunner {
                 };
                 // the pty fds close here, before the waiter hears that the loop ended
                 drop(port);
+                if locked {
+                    // the lock is the process's: it lasts the run only (the thread ends here)
+                    let _ = rtsys::unlock_memory();
+                }
                 *inner.done.lock().unwrap_or_else(|e| e.into_inner()) = true;
                 inner.cv.notify_all();
                 out

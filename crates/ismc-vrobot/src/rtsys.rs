@@ -131,6 +131,18 @@ pub fn lock_memory() -> io::Result<()> {
     Ok(())
 }
 
+/// Undo [`lock_memory`] (`munlockall`).
+///
+/// # Errors
+/// Those of `munlockall` (none in practice).
+pub fn unlock_memory() -> io::Result<()> {
+    // SAFETY: munlockall takes no arguments and changes no memory contents.
+    if unsafe { libc::munlockall() } < 0 {
+        return Err(io::Error::last_os_error());
+    }
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
