@@ -237,16 +237,18 @@ def test_bad_runner_arguments_are_refused_and_the_robot_kept() -> None:
         vrobot.serve(sc, mode="realtime", ticker="c")
     with pytest.raises(ValueError, match="Rust real-time ticker only"):
         vrobot.serve(sc, mode="realtime", ticker="python", rt_priority=10)
+    with pytest.raises(ValueError, match=r"lock_memory \(--lock-memory\): applies to the Rust"):
+        vrobot.serve(sc, mode="lockstep", lock_memory=True)
     with pytest.raises(ValueError, match=r"rt_priority \(--rt-priority\) = 0"):
         vrobot.serve(sc, mode="realtime", rt_priority=0)
 
 
 def test_real_time_scheduling_is_tried_and_what_ran_is_reported(tmp_path: Path) -> None:
-    """``--rt-priority``: SCHED_FIFO and mlockall when permitted, else normal scheduling; the
-    line on stderr and the record say which, and the run is the same either way. (In a
-    subprocess: mlockall is the whole process's.)"""
+    """``--rt-priority``, ``--lock-memory``: SCHED_FIFO and mlockall when permitted, else normal
+    scheduling; the line on stderr and the record say which, and the run is the same either
+    way. (In a subprocess: mlockall is the whole process's.)"""
     rec = tmp_path / "vr.npz"
-    args = ["--max-ticks", "200", "--rt-priority", "5", "--record", str(rec)]
+    args = ["--max-ticks", "200", "--rt-priority", "5", "--lock-memory", "--record", str(rec)]
     proc, _ = _server(tmp_path, *args)
     out, err = proc.communicate(timeout=60)
     assert proc.returncode == 0, err

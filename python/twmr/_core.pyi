@@ -336,8 +336,12 @@ class RealtimeRunner:
     window : int
         Ticks kept for the lateness percentiles (>= 1).
     rt_priority : int, optional
-        Try ``SCHED_FIFO`` at this priority (1..99) for the thread, and ``mlockall``; each
-        falls back silently when refused.
+        Try ``SCHED_FIFO`` at this priority (1..99) for the thread; falls back silently to
+        normal scheduling when refused.
+    lock_memory : bool
+        Try ``mlockall`` for the run (the whole process's memory; undone when the run ends);
+        falls back silently. A killed process then exits more slowly: its locked pages are
+        released before its fds close.
     fd_capable : bool
         slcan: the adapter accepts and sends CAN FD frames.
 
@@ -361,6 +365,7 @@ class RealtimeRunner:
         spin_margin_s: float = 200e-6,
         window: int = 100_000,
         rt_priority: int | None = None,
+        lock_memory: bool = False,
         fd_capable: bool = True,
     ) -> RealtimeRunner: ...
     def wait(self, timeout_s: float) -> bool:
@@ -374,7 +379,7 @@ class RealtimeRunner:
         every call): ``reason`` ("stopped", "max_ticks" or "error"), ``error`` (message or
         None), ``count``, ``missed``, ``missed_per_1e5``, ``lateness_p50_s``,
         ``lateness_p99_s``, ``lateness_max_s`` [s] (over the last ``window`` ticks), ``sched``
-        ("SCHED_OTHER", "SCHED_FIFO 10 + mlockall", or what was refused), ``bytes_in``,
+        ("SCHED_OTHER", "SCHED_FIFO 10", "... + mlockall", or what was refused), ``bytes_in``,
         ``bytes_out``, ``dropped_bytes``, ``flushes``, and ``slcan`` (the adapter's counters
         ``frames_from_host``, ``frames_to_host``, ``refused_from_host``, ``refused_to_host``,
         ``bad_lines``; None on a serial link)."""

@@ -263,6 +263,7 @@ def cmd_virtual_robot(args: argparse.Namespace) -> int:
         on_stand=bool(args.on_stand),
         ticker=args.ticker,
         rt_priority=args.rt_priority,
+        lock_memory=bool(args.lock_memory),
     )
     print(f"stopped after {res.ticks} ticks ({res.reason})", flush=True)
     if res.ticker is not None and res.ticker_kind is not None:
@@ -993,8 +994,14 @@ def build_parser() -> argparse.ArgumentParser:
         "--rt-priority",
         type=int,
         metavar="N",
-        help="realtime, Rust ticker: try SCHED_FIFO priority N (1-99) and mlockall for its "
-        "thread; falls back to normal scheduling when refused",
+        help="realtime, Rust ticker: try SCHED_FIFO priority N (1-99) for its thread; falls "
+        "back to normal scheduling when refused",
+    )
+    v.add_argument(
+        "--lock-memory",
+        action="store_true",
+        help="realtime, Rust ticker: try mlockall for the run (a killed "
+        "server then takes longer to close its pty)",
     )
     v.add_argument(
         "--record",

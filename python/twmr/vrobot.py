@@ -273,6 +273,7 @@ def serve(
     on_stand: bool = False,
     ticker: str = "rust",
     rt_priority: int | None = None,
+    lock_memory: bool = False,
 ) -> ServeResult:
     """Serve a virtual robot until a limit is reached or SIGTERM/SIGINT arrives.
 
@@ -300,20 +301,20 @@ def serve(
         Where to write the record when the server stops.
     announce : callable
         Receives the ``"<link> <device>"`` line (printed and flushed by default).
-
-    Raises
-    ------
-    ValueError
-        A bad argument (see :func:`check_serve_args`), before anything is opened.
     on_stand : bool
         Put the robot on a stand: the body held upright and fixed, each wheel free to turn
         under its motor (for ``twmr calibrate``).
     ticker : {"rust", "python"}
         Real time only: the Rust runner thread (default), or the older Python loop.
     rt_priority : int, optional
-        Rust ticker only: try ``SCHED_FIFO`` at this priority (1..99) for its thread and
-        ``mlockall``; each falls back silently to normal scheduling when refused (the result's
-        ``runner["sched"]`` and the record say what ran).
+        Rust ticker only: try ``SCHED_FIFO`` at this priority (1..99) for its thread; falls
+        back silently to normal scheduling when refused (the result's ``runner["sched"]`` and
+        the record say what ran).
+    lock_memory : bool
+        Rust ticker only: try ``mlockall`` for the run (falls back silently). It locks the
+        whole process, and a killed server then exits more slowly (its locked pages are
+        released before the pty closes: 80 ms on the shared VM, which a host that watches for
+        the cable pull sees).
 
     Returns
     -------
@@ -322,6 +323,8 @@ def serve(
 
     Raises
     ------
+    ValueError
+        A bad argument (see :func:`check_serve_args`), before anything is opened.
     OSError
         The Rust runner stopped on an I/O error on the pty (after the record was written).
     """
@@ -338,8 +341,9 @@ def serve(
         raise ValueError(f"ticker {ticker!r}: allowed are {', '.join(TICKERS)}")
     if rt_priority is not None:
         rt_priority = _whole("rt_priority", rt_priority, 1, 99, "within 1 ..= 99")
-        if mode != "realtime" or ticker != "rust":
-            raise ValueError(f"{_flag('rt_priority')}: applies to the Rust real-time ticker only")
+    for name, given in (("rt_priority", rt_priority is not None), ("lock_memory", lock_memory)):
+        if given and (mode != "realtime" or ticker != "rust"):
+            raise ValueError(f"{_flag(name)}: applies to the Rust real-time ticker only")
     sc = robot_scenario(scenario)
     robot = _core.VirtualRobot(
         sc.to_json(),
@@ -436,6 +440,7 @@ def serve(
                 link=link,
                 max_ticks=max_ticks,
                 rt_priority=rt_priority,
+                lock_memory=lock_memory,
             )
             # the Python thread only waits, with the GIL released; a signal's handler runs
             # between two waits

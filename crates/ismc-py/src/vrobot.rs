@@ -223,7 +223,7 @@ pub struct RealtimeRunner {
 #[pymethods]
 impl RealtimeRunner {
     #[new]
-    #[pyo3(signature = (robot, master_fd, follower_fd = None, link = "serial", max_ticks = None, spin_margin_s = 200e-6, window = 100_000, rt_priority = None, fd_capable = true))]
+    #[pyo3(signature = (robot, master_fd, follower_fd = None, link = "serial", max_ticks = None, spin_margin_s = 200e-6, window = 100_000, rt_priority = None, lock_memory = false, fd_capable = true))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         robot: Bound<'_, VirtualRobot>,
@@ -234,6 +234,7 @@ impl RealtimeRunner {
         spin_margin_s: f64,
         window: usize,
         rt_priority: Option<i32>,
+        lock_memory: bool,
         fd_capable: bool,
     ) -> PyResult<Self> {
         if link != "serial" && link != "slcan" {
@@ -277,6 +278,7 @@ impl RealtimeRunner {
             window,
             max_ticks,
             rt_priority,
+            lock_memory,
         };
         // start() fails only on fcntl of the fd just duplicated or when the OS refuses a
         // thread; the robot is then dropped with the error and this VirtualRobot stays unusable

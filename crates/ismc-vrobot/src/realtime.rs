@@ -442,10 +442,14 @@ pub struct RealtimeOptions {
     pub window: usize,
     /// Stop when the robot has run this many ticks.
     pub max_ticks: Option<u64>,
-    /// Try to run the thread under `SCHED_FIFO` at this priority (1..=99), and to lock the
-    /// process's memory for the run (`mlockall`, undone when it ends); either falls back
-    /// silently to what it was (see [`RealtimeOutcome::sched`]).
+    /// Try to run the thread under `SCHED_FIFO` at this priority (1..=99); falls back silently
+    /// to normal scheduling (see [`RealtimeOutcome::sched`]).
     pub rt_priority: Option<i32>,
+    /// Try to lock the process's memory for the run (`mlockall`, undone when it ends); falls
+    /// back silently. The lock is the whole process's: a killed process then takes longer to
+    /// exit (its locked pages are released before its fds close; 80 ms for a twmr server on
+    /// this VM, where a host notices a closed pty within a few ms otherwise).
+    pub lock_memory: bool,
 }
 
 impl Default for RealtimeOptions {
@@ -455,6 +459,7 @@ impl Default for RealtimeOptions {
             window: 100_000,
             max_ticks: None,
             rt_priority: None,
+            lock_memory: false,
         }
     }
 }
@@ -495,16 +500,19 @@ pub struct RealtimeRunner {
     thread: Option<JoinHandle<RealtimeOutcome>>,
 }
 
-/// Try the real-time scheduling of `priority` for the calling thread, and lock memory; what
-/// ran, and whether memory was locked (to unlock it when the run ends).
-fn apply_sched(priority: Option<i32>) -> (String, bool) {
-    let Some(p) = priority else {
-        return ("SCHED_OTHER".into(), false);
+/// Try the real-time scheduling of `priority` for the calling thread, and to lock memory if
+/// asked; what ran, and whether memory was locked (to unlock it when the run ends).
+fn apply_sched(priority: Option<i32>, lock: bool) -> (String, bool) {
+    let mut out = match priority {
+        None => "SCHED_OTHER".to_string(),
+        Some(p) => match rtsys::set_fifo_priority(p) {
+            Ok(()) => format!("SCHED_FIFO {p}"),
+            Err(e) => format!("SCHED_OTHER (SCHED_FIFO {p} refused: {e})"),
+        },
     };
-    let mut out = match rtsys::set_fifo_priority(p) {
-        Ok(()) => format!("SCHED_FIFO {p}"),
-        Err(e) => format!("SCHED_OTHER (SCHED_FIFO {p} refused: {e})"),
-    };
+    if !lock {
+        return (out, false);
+    }
     let locked = match rtsys::lock_memory() {
         Ok(()) => {
             out.push_str(" + mlockall");
@@ -540,7 +548,7 @@ impl RealtimeRunner {
         let thread = std::thread::Builder::new()
             .name("vrobot-realtime".into())
             .spawn(move || {
-                let (sched, locked) = apply_sched(opts.rt_priority);
+                let (sched, locked) = apply_sched(opts.rt_priority, opts.lock_memory);
                 let slcan = match link {
                     RealtimeLink::Serial => None,
                     RealtimeLink::Slcan { can, fd_capable } => Some(SlcanLink {
