@@ -28,7 +28,10 @@ memory over a long run, lock-step rates, link budget.
 5. The real-time run: ``twmr virtual-robot s1 --mode realtime`` against
    ``twmr run s1 --serial DEV --duration-s 60 --log L`` (3 s in quick mode); missed ticks
    (``/link``), lateness and receive-to-send times (``/timing``) from the log, the robot's
-   ticker counters from its output.
+   ticker counters from its output. Then the virtual robot's own tick lateness and missed
+   deadlines at 1 kHz with no host, 60 000 ticks (5 000 quick): the Rust ticker, the old
+   Python loop (``--ticker python``) as the reference, and the Rust ticker with
+   ``--rt-priority 10``, back to back, and the ratio Python / Rust.
 6. Memory over a long lock-step run with the log on: the process RSS sampled every few
    seconds, with the robot in this process (as ``host.run_in_process``) and in a subprocess
    over a pty (the host alone).
@@ -663,9 +666,11 @@ def robot_driven(
 # ------------------------------------------------------------------------------------
 # 5. the real-time run
 
+# the line ``twmr virtual-robot --mode realtime`` prints on stderr when it stops
+# (twmr.vrobot.ticker_line)
 TICKER_RE = re.compile(
-    r"ticker: (\d+) deadlines served, (\d+) missed; lateness p50 ([\d.]+) us, "
-    r"p99 ([\d.]+) us, max ([\d.]+) us"
+    r"ticker: (\w+), (\d+) deadlines served, (\d+) missed \([\d.]+ per 1e5\); lateness p50 "
+    r"([\d.]+) us, p99 ([\d.]+) us, max ([\d.]+) us"
 )
 
 
@@ -685,6 +690,7 @@ def _realtime_robot(duration_s: float) -> tuple[subprocess.Popen[str], str]:
         [sys.executable, "-m", "twmr.cli", "virtual-robot", "s1", "--mode", "realtime"]
         + ["--duration-s", str(duration_s + 60)],
         stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
         text=True,
     )
     assert robot.stdout is not None
@@ -695,18 +701,19 @@ def _realtime_robot(duration_s: float) -> tuple[subprocess.Popen[str], str]:
 def _robot_ticker(robot: subprocess.Popen[str]) -> dict[str, float] | None:
     """Stop the robot (SIGTERM) and parse the ticker line it prints."""
     robot.send_signal(signal.SIGTERM)
-    out, _ = robot.communicate(timeout=20)
-    m = TICKER_RE.search(out)
+    _, err = robot.communicate(timeout=20)
+    m = TICKER_RE.search(err)
     if not m:
         return None
-    count, missed = int(m.group(1)), int(m.group(2))
+    count, missed = int(m.group(2)), int(m.group(3))
     return {
+        "ticker": m.group(1),
         "count": count,
         "missed": missed,
         "missed_per_1e5": missed / max(1, count + missed) * 1e5,
-        "lateness_p50_us": float(m.group(3)),
-        "lateness_p99_us": float(m.group(4)),
-        "lateness_max_us": float(m.group(5)),
+        "lateness_p50_us": float(m.group(4)),
+        "lateness_p99_us": float(m.group(5)),
+        "lateness_max_us": float(m.group(6)),
     }
 
 
@@ -822,6 +829,54 @@ def realtime_tolerant(duration_s: float, tmp: Path) -> dict[str, Any]:
         "robot_ticker": ticker,
     }
     out.update(realtime_figures(log))
+    return out
+
+
+def vrobot_ticker_run(ticker: str, ticks: int, tmp: Path, rt_priority: int | None = None) -> Any:
+    """``twmr virtual-robot s1 --mode realtime --ticker T --max-ticks N`` in a subprocess with
+    no host: the ticker alone at 1 kHz (the robot held, a tick's work about 2 us). Its figures
+    from the record's metadata (:func:`twmr.vrobot.ticker_meta`)."""
+    from twmr import vrobot
+
+    rec = tmp / f"ticker-{ticker}-{rt_priority}.npz"
+    cmd = [sys.executable, "-m", "twmr.cli", "virtual-robot", "s1", "--mode", "realtime"]
+    cmd += ["--ticker", ticker, "--max-ticks", str(ticks), "--record", str(rec)]
+    cmd += [] if rt_priority is None else ["--rt-priority", str(rt_priority)]
+    load = loadavg()
+    t0 = time.perf_counter()
+    p = subprocess.run(cmd, capture_output=True, text=True, timeout=ticks / 1000 * 3 + 120)
+    wall = time.perf_counter() - t0
+    if p.returncode != 0:
+        return {"error": p.stderr[-1500:], "ticker": ticker}
+    meta = vrobot.read_record(rec)["meta"]
+    keys = ("ticker", "ticker_sched", "ticks_served", "ticks_missed", "missed_per_1e5")
+    out: dict[str, Any] = {k: meta[k] for k in keys}
+    for k in ("lateness_p50_us", "lateness_p99_us", "lateness_max_us"):
+        out[k] = meta[k]
+    out.update({"wall_s": wall, "loadavg_before": load, "loadavg_after": loadavg()})
+    return out
+
+
+def vrobot_tickers(ticks: int, tmp: Path) -> dict[str, Any]:
+    """The virtual robot's tick lateness and missed deadlines at 1 kHz: the Rust ticker, the
+    old Python loop (``--ticker python``) as the reference, back to back in this run; then the
+    Rust ticker with ``--rt-priority 10`` (SCHED_FIFO + mlockall where permitted)."""
+    out: dict[str, Any] = {"ticks": ticks}
+    for key, ticker, prio in (("rust", "rust", None), ("python", "python", None)):
+        print(f"  {key} ticker, {ticks} ticks ...", flush=True)
+        out[key] = vrobot_ticker_run(ticker, ticks, tmp, prio)
+    print(f"  rust ticker --rt-priority 10, {ticks} ticks ...", flush=True)
+    out["rust_fifo"] = vrobot_ticker_run("rust", ticks, tmp, 10)
+    r, py = out["rust"], out["python"]
+    if "error" not in r and "error" not in py:
+
+        def ratio(a: float, b: float) -> float | None:
+            return a / b if b > 0 else None
+
+        out["ratio_python_rust"] = {
+            k: ratio(py[k], r[k])
+            for k in ("lateness_p50_us", "lateness_p99_us", "lateness_max_us", "missed_per_1e5")
+        }
     return out
 
 
@@ -1259,6 +1314,49 @@ def build_rows(res: dict[str, Any]) -> list[Row]:
                 )
             )
 
+    # the virtual robot's own ticker
+    vt = res.get("vrobot_ticker")
+    if vt:
+        for key, label in (
+            ("rust", "Rust ticker"),
+            ("python", "old Python loop (--ticker python)"),
+            ("rust_fifo", "Rust ticker, --rt-priority 10"),
+        ):
+            t = vt[key]
+            if "error" in t:
+                rows.append((f"vrobot tick lateness 1 kHz, {label}", "error", "", "", "", "-"))
+                continue
+            sched = "" if key != "rust_fifo" else f"; {t['ticker_sched']}"
+            rows.append(
+                (
+                    f"vrobot tick lateness 1 kHz, {label}, no host",
+                    f"{t['lateness_p50_us']:.2f}",
+                    f"{t['lateness_p99_us']:.1f}",
+                    f"us (max {t['lateness_max_us']:.0f}); missed {t['missed_per_1e5']:.1f} "
+                    f"per 1e5 ({t['ticks_missed']} of {t['ticks_served'] + t['ticks_missed']})"
+                    + sched,
+                    "reported",
+                    "-",
+                )
+            )
+        rt = vt.get("ratio_python_rust")
+        if rt:
+
+            def fx(v: float | None) -> str:
+                return "n/a" if v is None else f"{v:.2f}"
+
+            rows.append(
+                (
+                    "vrobot tick lateness: ratio Python loop / Rust ticker, p50 and p99",
+                    fx(rt["lateness_p50_us"]),
+                    fx(rt["lateness_p99_us"]),
+                    f"x (max {fx(rt['lateness_max_us'])}x, missed per 1e5 "
+                    f"{fx(rt['missed_per_1e5'])}x)",
+                    "reported",
+                    "-",
+                )
+            )
+
     # memory
     for key, label in (
         ("in_process", "RSS growth, lock-step, robot in process (run_in_process)"),
@@ -1476,6 +1574,11 @@ def main(argv: list[str] | None = None) -> int:
             "tolerant": realtime_tolerant(rt_s, tmp),
         }
         loads["after_realtime"] = loadavg()
+
+        tk_n = 5_000 if quick else 60_000
+        print(f"virtual-robot tick lateness at 1 kHz, {tk_n} ticks a ticker ...", flush=True)
+        res["vrobot_ticker"] = vrobot_tickers(tk_n, tmp)
+        loads["after_vrobot_ticker"] = loadavg()
 
         rss_s, every = (20.0, 0.5) if quick else (300.0, 2.0)
         print(f"RSS over {rss_s:.0f} s of lock-step robot time, twice ...", flush=True)

@@ -2,10 +2,10 @@
 disarms explicitly, the exit status says what happened, start checks refuse before arming, and
 the MCAP log is complete (or, after SIGKILL, complete to within its flush interval).
 
-The real-time runs use a 200 Hz robot (``period_s = 0.005``): the virtual robot's Python ticker
-and the host share this 2-core machine with the test, and at 1 kHz their scheduling jitter
-alone can exceed the 3-period link timeout. The tick-rate figures at 1 kHz are measured in
-``benches/link.py``, not asserted here.
+The real-time runs use a 200 Hz robot (``period_s = 0.005``): the virtual robot (its ticker a
+Rust thread, under normal scheduling) and the host, a Python process, share this 2-core machine
+with the test, and at 1 kHz their scheduling jitter alone can exceed the 3-period link timeout.
+The tick-rate figures at 1 kHz are measured in ``benches/link.py``, not asserted here.
 """
 
 from __future__ import annotations
