@@ -1331,7 +1331,7 @@ def build_rows(res: dict[str, Any]) -> list[Row]:
                 (
                     f"vrobot tick lateness 1 kHz, {label}, no host",
                     f"{t['lateness_p50_us']:.2f}",
-                    f"{t['lateness_p99_us']:.1f}",
+                    f"{t['lateness_p99_us']:.2f}",
                     f"us (max {t['lateness_max_us']:.0f}); missed {t['missed_per_1e5']:.1f} "
                     f"per 1e5 ({t['ticks_missed']} of {t['ticks_served'] + t['ticks_missed']})"
                     + sched,
