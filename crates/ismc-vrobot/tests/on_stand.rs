@@ -1,34 +1,16 @@
 //! The virtual robot on a stand: the body stays fixed and upright, each wheel turns under its
 //! own motor, and the wiring faults of the scenario show in the encoders.
 
-use ismc_core::MotorParams;
+mod common;
+
 use ismc_proto::{cmd_flags, encode_frame, status, Command, FrameDecoder, Hello, Message};
-use ismc_sim::{Actuator, PlantConfig, Scenario, Sensors};
+use ismc_sim::{PlantConfig, Scenario};
 use ismc_vrobot::{VirtualRobot, VirtualRobotOptions};
 
 const DEADBAND: f64 = 0.08;
 
 fn scenario(plant: PlantConfig) -> Scenario {
-    Scenario {
-        plant,
-        actuator: Actuator::DcMotor {
-            motor: MotorParams::default(),
-            deadband_duty: DEADBAND,
-            battery_v: 12.0,
-            pwm_resolution_counts: 1000,
-        },
-        sensors: Sensors::Modelled {
-            encoder_counts_per_rev: 64.0,
-            gyro_bias_rad_s: 0.0,
-            gyro_noise_rad_s: 0.0,
-            accel_noise_mps2: 0.0,
-            imu_height_m: 0.1,
-            battery_noise_v: 0.0,
-            calibration_s: 0.05,
-            accel_pitch_offset_rad: 0.0,
-        },
-        ..Scenario::default()
-    }
+    common::dc_scenario(plant, DEADBAND)
 }
 
 /// A host that answers every tick with one command and keeps the last sensor frame.

@@ -7,40 +7,23 @@ use std::io::{Read, Write};
 use std::os::unix::net::UnixStream;
 use std::time::{Duration, Instant};
 
-use ismc_core::MotorParams;
 use ismc_proto::{
     can_encode_message, encode_frame, CanFrame, CanReceiver, FrameDecoder, Hello, Message,
 };
-use ismc_sim::{Actuator, Scenario, Sensors};
+use ismc_sim::PlantConfig;
 use ismc_vrobot::realtime::{RealtimeLink, RealtimeOptions, RealtimeRunner, StopReason};
 use ismc_vrobot::slcan::encode_slcan_line;
 use ismc_vrobot::{CanAdapter, VirtualRobot, VirtualRobotOptions};
 
+mod common;
+
 fn robot() -> VirtualRobot {
-    let sc = Scenario {
-        actuator: Actuator::DcMotor {
-            motor: MotorParams::default(),
-            deadband_duty: 0.0,
-            battery_v: 12.0,
-            pwm_resolution_counts: 1000,
-        },
-        sensors: Sensors::Modelled {
-            encoder_counts_per_rev: 64.0,
-            gyro_bias_rad_s: 0.0,
-            gyro_noise_rad_s: 0.0,
-            accel_noise_mps2: 0.0,
-            imu_height_m: 0.1,
-            battery_noise_v: 0.0,
-            calibration_s: 0.05,
-            accel_pitch_offset_rad: 0.0,
-        },
-        ..Scenario::default()
-    };
     let opts = VirtualRobotOptions {
         lockstep: false,
         ..VirtualRobotOptions::default()
     };
-    VirtualRobot::new(&sc, opts).expect("a valid scenario")
+    VirtualRobot::new(&common::dc_scenario(PlantConfig::default(), 0.0), opts)
+        .expect("a valid scenario")
 }
 
 /// Read from the host's end until `done(bytes)` or 20 s.
