@@ -14,8 +14,15 @@
 //! Processor in the loop ([`PilPlant`]): the same plant, sensors and stepping with the firmware
 //! taken out, served to the firmware running on an emulated MCU over the PIL link
 //! (`firmware_bridge::pil`).
+//! In real time, [`realtime::RealtimeRunner`] ticks the robot on its own thread with absolute
+//! deadlines, serving it on a pty with the serial protocol or as an slcan adapter
+//! ([`slcan`]).
 
 #![warn(missing_docs)]
+
+pub mod realtime;
+pub mod rtsys;
+pub mod slcan;
 
 use firmware_bridge::{Board, Firmware, FirmwareConfig, FirmwareError, ImuReading, MotorOutput};
 use ismc_proto::{
