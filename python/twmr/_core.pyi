@@ -325,22 +325,6 @@ class VirtualRobot:
         """Status and fault changes: ``tick``, ``status``, ``faults``."""
 
 @final
-class PilPlant:
-    """The plant side of a processor-in-the-loop robot: the virtual robot's plant, sensors and
-    motors without its firmware, served to the firmware on an emulated MCU over the PIL link
-    (``firmware_bridge::pil``). Lock-step: each ``Drive`` from the MCU advances one period and
-    is answered with the next tick's sample.
-
-    Parameters
-    ----------
-    scenario_json : str
-        A resolved scenario with ``actuator = dc_motor`` and ``sensors = modelled``.
-    failsafe : {"coast", "brake", "balance"}
-        What the firmware does when the host goes silent (sent in its configuration).
-    watchdog_ticks : int
-        Ticks without a valid command before the failsafe acts.
-    hold_until_armed : bool
-        Hold the robot still at its initial pose until the first arming.
 class RealtimeRunner:
     """A Rust thread (``ismc_vrobot::realtime``) that ticks a :class:`VirtualRobot` on the wall
     clock and serves it on a pty master, with no Python in its loop.
@@ -396,6 +380,54 @@ class RealtimeRunner:
 
     def __new__(
         cls,
+        robot: VirtualRobot,
+        master_fd: int,
+        follower_fd: int | None = None,
+        link: str = "serial",
+        max_ticks: int | None = None,
+        spin_margin_s: float = 200e-6,
+        window: int = 100_000,
+        rt_priority: int | None = None,
+        lock_memory: bool = False,
+        fd_capable: bool = True,
+    ) -> RealtimeRunner: ...
+    def wait(self, timeout_s: float) -> bool:
+        """Wait up to ``timeout_s`` [s], GIL released, for the loop to end by itself
+        (``max_ticks``, or an I/O error); True if it has ended."""
+    @property
+    def finished(self) -> bool:
+        """Whether the loop has ended."""
+    def stop(self) -> dict[str, Any]:
+        """Stop the thread, hand the robot back, and return the counters (the same dict on
+        every call): ``reason`` ("stopped", "max_ticks" or "error"), ``error`` (message or
+        None), ``count``, ``missed``, ``missed_per_1e5``, ``lateness_p50_s``,
+        ``lateness_p99_s``, ``lateness_max_s`` [s] (over the last ``window`` ticks), ``sched``
+        ("SCHED_OTHER", "SCHED_FIFO 10", "... + mlockall", or what was refused), ``bytes_in``,
+        ``bytes_out``, ``dropped_bytes``, ``flushes``, and ``slcan`` (the adapter's counters
+        ``frames_from_host``, ``frames_to_host``, ``refused_from_host``, ``refused_to_host``,
+        ``bad_lines``; None on a serial link)."""
+
+@final
+class PilPlant:
+    """The plant side of a processor-in-the-loop robot: the virtual robot's plant, sensors and
+    motors without its firmware, served to the firmware on an emulated MCU over the PIL link
+    (``firmware_bridge::pil``). Lock-step: each ``Drive`` from the MCU advances one period and
+    is answered with the next tick's sample.
+
+    Parameters
+    ----------
+    scenario_json : str
+        A resolved scenario with ``actuator = dc_motor`` and ``sensors = modelled``.
+    failsafe : {"coast", "brake", "balance"}
+        What the firmware does when the host goes silent (sent in its configuration).
+    watchdog_ticks : int
+        Ticks without a valid command before the failsafe acts.
+    hold_until_armed : bool
+        Hold the robot still at its initial pose until the first arming.
+    """
+
+    def __new__(
+        cls,
         scenario_json: str,
         failsafe: str = "balance",
         watchdog_ticks: int = 50,
@@ -439,32 +471,6 @@ class RealtimeRunner:
         """Ground truth, as :meth:`VirtualRobot.truth`."""
     def events(self) -> list[dict[str, int]]:
         """Status and fault changes, as :meth:`VirtualRobot.events`."""
-        robot: VirtualRobot,
-        master_fd: int,
-        follower_fd: int | None = None,
-        link: str = "serial",
-        max_ticks: int | None = None,
-        spin_margin_s: float = 200e-6,
-        window: int = 100_000,
-        rt_priority: int | None = None,
-        lock_memory: bool = False,
-        fd_capable: bool = True,
-    ) -> RealtimeRunner: ...
-    def wait(self, timeout_s: float) -> bool:
-        """Wait up to ``timeout_s`` [s], GIL released, for the loop to end by itself
-        (``max_ticks``, or an I/O error); True if it has ended."""
-    @property
-    def finished(self) -> bool:
-        """Whether the loop has ended."""
-    def stop(self) -> dict[str, Any]:
-        """Stop the thread, hand the robot back, and return the counters (the same dict on
-        every call): ``reason`` ("stopped", "max_ticks" or "error"), ``error`` (message or
-        None), ``count``, ``missed``, ``missed_per_1e5``, ``lateness_p50_s``,
-        ``lateness_p99_s``, ``lateness_max_s`` [s] (over the last ``window`` ticks), ``sched``
-        ("SCHED_OTHER", "SCHED_FIFO 10", "... + mlockall", or what was refused), ``bytes_in``,
-        ``bytes_out``, ``dropped_bytes``, ``flushes``, and ``slcan`` (the adapter's counters
-        ``frames_from_host``, ``frames_to_host``, ``refused_from_host``, ``refused_to_host``,
-        ``bad_lines``; None on a serial link)."""
 
 @final
 class HostLoop:
