@@ -376,6 +376,8 @@ def test_late_host_calibrates_on_a_window_it_opens(tmp_path: Path) -> None:
         (["--slcan", "/dev/null", "--can-bitrate", "125000"], "cannot carry"),
         (["--serial", "/dev/null", "--baud", "115200"], "115200"),
         (["--inject", "ber=2"], "ber"),
+        (["--hello-retry-ms", "0"], "--hello-retry-ms 0.0: must be in (0, 2000)"),
+        (["--hello-retry-ms", "2000"], "below the handshake's timeout"),
     ],
 )
 def test_bad_input_exits_2_before_connecting(

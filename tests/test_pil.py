@@ -43,6 +43,10 @@ def robot(name: str, *overrides: str) -> scenario.Scenario:
 # robot once more than the lossless in-process run. The emulated UART loses nothing, so the
 # resend is set far above any tick's wall time, and the run cannot depend on how fast QEMU is.
 RESEND = ["--lockstep-resend-ms", "1000"]
+# Each hello the host resends while the emulated MCU is still slow to answer (a cold QEMU
+# translates the firmware on first use) is one more frame, so one more lock-step tick than the
+# in-process run, which answers the first hello at once: wait for the answer far longer.
+HELLO = ["--hello-retry-ms", "1900"]
 
 
 def _pil_run(
@@ -53,7 +57,7 @@ def _pil_run(
     sets = [a for o in overrides for a in ("--set", o)]
     server = Server(tmp_path, name, *sets, command="pil")
     log_path = tmp_path / "run.mcap"
-    h = twmr_run(name, *sets, "--serial", server.device, "--log", str(log_path), *RESEND)
+    h = twmr_run(name, *sets, "--serial", server.device, "--log", str(log_path), *RESEND, *HELLO)
     out, err = h.communicate(timeout=240)
     rec = server.stop()
     assert h.returncode == 0, err

@@ -392,6 +392,13 @@ def _write_npz_record(log_path: Path, out: Path) -> None:
         np.savez(f, **arrays)  # type: ignore[arg-type]
 
 
+def host_defaults_ms(name: str) -> float:
+    """A field-host option default (``ismc_host::HostOptions``) that is in seconds, in ms."""
+    from . import defaults
+
+    return float(defaults.host_options()[name]) * 1e3
+
+
 def _warn(opened: Any) -> None:
     """Print the warning an opened link carries (a serial adapter's latency timer), if any."""
     if opened.warning:
@@ -496,8 +503,15 @@ def cmd_run(args: argparse.Namespace) -> int:
         inject = FaultSpec.parse(args.inject)
     if not (args.lockstep_resend_ms > 0 and args.lockstep_resend_ms < 1e4):
         raise ValueError(f"--lockstep-resend-ms {args.lockstep_resend_ms}: must be in (0, 10000)")
+    hello_timeout_ms = host_defaults_ms("hello_timeout_s")
+    if not (args.hello_retry_ms > 0 and args.hello_retry_ms < hello_timeout_ms):
+        raise ValueError(
+            f"--hello-retry-ms {args.hello_retry_ms}: must be in (0, {hello_timeout_ms:g}) "
+            "(below the handshake's timeout)"
+        )
     options = {
         "lockstep_resend_s": args.lockstep_resend_ms / 1e3,
+        "hello_retry_s": args.hello_retry_ms / 1e3,
         "run_ticks": max(1, int(round(duration_s / sc.period_s))),
         "clear_faults": bool(args.clear_faults),
         "arm_limit_rad": args.arm_limit_rad,
@@ -1149,6 +1163,14 @@ def build_parser() -> argparse.ArgumentParser:
         type=float,
         default=host_defaults["lockstep_resend_s"] * 1e3,
         help="lock-step robots: resend the last command after this silence [ms]",
+    )
+    r.add_argument(
+        "--hello-retry-ms",
+        type=float,
+        default=host_defaults["hello_retry_s"] * 1e3,
+        help="resend the handshake's hello after this silence [ms] (default %(default)g); "
+        "raise it for a robot that boots slowly, e.g. an emulated MCU: a lock-step robot "
+        "ticks once for every frame, hellos included",
     )
     r.add_argument(
         "--foxglove",
