@@ -331,3 +331,40 @@ def test_can_decoder_counts_rejections_by_reason() -> None:
     s = dec.stats()
     assert (s["frames"], s["messages"], s["foreign_id"], s["unpaired_ack"]) == (3, 1, 1, 1)
     assert dec.rejected == 2
+
+
+def _crc8_autosar(data: bytes) -> int:
+    """CRC-8/AUTOSAR from its definition: poly 0x2F, init 0xFF, no reflection, xorout 0xFF."""
+    crc = 0xFF
+    for b in data:
+        crc ^= b
+        for _ in range(8):
+            crc = ((crc << 1) ^ 0x2F) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
+    return crc ^ 0xFF
+
+
+def test_a_forbidden_command_over_can_is_reported_as_over_serial() -> None:
+    """A CAN Command whose CRC-8 holds but whose duty is the forbidden -32768 is refused by the
+    firmware with one Fault(NonFiniteCommand) frame, as over serial; a bad CRC-8 is dropped
+    silently (it is a corrupted frame, not a bad command)."""
+    assert _crc8_autosar(b"123456789") == 0xDF  # the check value PROTOCOL.md gives
+    sc = scenario.robot_scenario(scenario.load("s1"))
+    base = protocol.DEFAULT_CAN_BASE
+    vr = _core.VirtualRobot(sc.to_json(), lockstep=True)
+    hello = {
+        "type": "hello",
+        "protocol_version": protocol.PROTOCOL_VERSION,
+        "schema_hash": protocol.SCHEMA_HASH,
+        "nonce": 0x1234,
+    }
+    vr.tick_can(_core.can_encode_message(hello, base))
+    body = bytes([0x01, 0x00, 0x00, 0x80, 0x00, 0x00, 0x01])  # seq 1, duty -32768, 0, ARM
+    fault_code = next(c for c, (n, _b, _s) in _core.FAULT_CODES.items() if n == "NonFiniteCommand")
+
+    def faults(frames: list) -> list[int]:
+        return [int.from_bytes(bytes(d)[:2], "little") for a, d, _ in frames if a == base + 0x8]
+
+    out = vr.tick_can([(base, body + bytes([_crc8_autosar(body)]), False)])
+    assert faults(out) == [fault_code]
+    out = vr.tick_can([(base, body + bytes([_crc8_autosar(body) ^ 1]), False)])
+    assert faults(out) == []

@@ -201,6 +201,27 @@ impl Iterator for Feed<'_> {
     }
 }
 
+/// Frames raw payload bytes (`type id ++ fields`, as [`Message::encode_payload`] writes them)
+/// with link sequence number `seq` into `out`, without checking the fields: a bridge that
+/// carries a message it could not decode (a CAN Command with a forbidden value) on to a serial
+/// endpoint, so that endpoint refuses and reports it as it would its own. Returns the bytes
+/// written, delimiter included.
+pub fn encode_payload_frame(payload: &[u8], seq: u8, out: &mut [u8]) -> Result<usize, Error> {
+    let n = payload.len();
+    if n + SEQ_LEN + CRC_LEN > MAX_RAW_FRAME_LEN {
+        return Err(Error::BadLength);
+    }
+    let mut raw = [0u8; MAX_RAW_FRAME_LEN];
+    raw[..n].copy_from_slice(payload);
+    raw[n] = seq;
+    let crc = CRC32C.checksum(&raw[..n + SEQ_LEN]);
+    raw[n + SEQ_LEN..n + SEQ_LEN + CRC_LEN].copy_from_slice(&crc.to_le_bytes());
+    let k =
+        cobs::try_encode(&raw[..n + SEQ_LEN + CRC_LEN], out).map_err(|_| Error::BufferTooSmall)?;
+    *out.get_mut(k).ok_or(Error::BufferTooSmall)? = DELIMITER;
+    Ok(k + 1)
+}
+
 /// Frames lost between two consecutively received link sequence numbers.
 pub const fn frames_lost(prev_seq: u8, seq: u8) -> u8 {
     seq.wrapping_sub(prev_seq).wrapping_sub(1)

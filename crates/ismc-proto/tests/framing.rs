@@ -221,3 +221,53 @@ fn encode_frame_needs_room_for_the_whole_frame_and_its_delimiter() {
         }
     }
 }
+
+#[test]
+fn a_raw_payload_is_framed_as_the_definition_says_even_when_its_fields_are_forbidden() {
+    // A Command with duty -32768 (forbidden): encode_frame cannot make it, encode_payload_frame
+    // frames it as given, and the receiver refuses it by value, not by framing.
+    let payload = [type_id::COMMAND, 0x01, 0x00, 0x00, 0x80, 0x00, 0x00, 0x01];
+    let mut out = [0u8; MAX_FRAME_LEN];
+    let n = encode_payload_frame(&payload, 9, &mut out).unwrap();
+    assert_eq!(&out[..n], wire(&raw(&payload, 9)).as_slice());
+    let mut dec = FrameDecoder::new();
+    let got: Vec<_> = dec.feed(&out[..n]).collect();
+    assert_eq!(got, vec![Err(Error::BadValue)]);
+    // a valid payload frames exactly as encode_frame frames its message
+    let cmd = Message::Command(Command {
+        seq: 1234,
+        duty_left: 8192,
+        duty_right: -8192,
+        flags: 1,
+    });
+    let mut p = [0u8; 64];
+    let k = cmd.encode_payload(&mut p).unwrap();
+    let mut a = [0u8; MAX_FRAME_LEN];
+    let mut b = [0u8; MAX_FRAME_LEN];
+    let na = encode_frame(&cmd, 17, &mut a).unwrap();
+    let nb = encode_payload_frame(&p[..k], 17, &mut b).unwrap();
+    assert_eq!(a[..na], b[..nb]);
+    // the longest payload a frame holds (PROTOCOL.md section 2: the Sensor's 49 bytes) frames;
+    // one byte more, or far more, is refused by length
+    assert_eq!(MAX_PAYLOAD_LEN, 49);
+    let longest = [0x10u8; 49];
+    let mut big = [0u8; 64];
+    let n = encode_payload_frame(&longest, 3, &mut big).unwrap();
+    assert_eq!(&big[..n], wire(&raw(&longest, 3)).as_slice());
+    for len in [50, 51, 60] {
+        assert_eq!(
+            encode_payload_frame(&[0x10; 60][..len], 0, &mut big),
+            Err(Error::BadLength),
+            "payload of {len}"
+        );
+    }
+    let need = wire(&raw(&payload, 9)).len();
+    for len in 0..need {
+        let mut small = vec![0u8; len];
+        assert_eq!(
+            encode_payload_frame(&payload, 9, &mut small),
+            Err(Error::BufferTooSmall),
+            "buffer of {len}"
+        );
+    }
+}

@@ -482,12 +482,25 @@ impl CanAdapter {
     pub fn tick(&mut self, robot: &mut VirtualRobot, rx: &[CanFrame], tx: &mut Vec<CanFrame>) {
         let mut bytes = Vec::new();
         for f in rx {
-            if let Some(Ok(m)) = self.rx.push(f) {
-                let mut buf = [0u8; MAX_FRAME_LEN];
-                if let Ok(n) = encode_frame(&m, self.seq, &mut buf) {
-                    self.seq = self.seq.wrapping_add(1);
-                    bytes.extend_from_slice(&buf[..n]);
+            let mut buf = [0u8; MAX_FRAME_LEN];
+            let n = match self.rx.push(f) {
+                Some(Ok(m)) => encode_frame(&m, self.seq, &mut buf).ok(),
+                // A Command whose CRC-8 holds but whose value the protocol forbids (duty
+                // -32768, reserved flags): the firmware is the one to refuse it, and it reports
+                // a Fault(NonFiniteCommand) as it does over serial.
+                Some(Err(ismc_proto::Error::BadValue))
+                    if f.id == self.rx.base() + ismc_proto::CAN_OFF_COMMAND && !f.fd =>
+                {
+                    let mut payload = [0u8; 8];
+                    payload[0] = ismc_proto::type_id::COMMAND;
+                    payload[1..].copy_from_slice(&f.data[..7]);
+                    ismc_proto::encode_payload_frame(&payload, self.seq, &mut buf).ok()
                 }
+                _ => None,
+            };
+            if let Some(n) = n {
+                self.seq = self.seq.wrapping_add(1);
+                bytes.extend_from_slice(&buf[..n]);
             }
         }
         let mut out = Vec::with_capacity(2 * MAX_FRAME_LEN);
