@@ -334,13 +334,16 @@ def test_can_decoder_counts_rejections_by_reason() -> None:
 
 
 def _crc8_autosar(data: bytes) -> int:
-    """CRC-8/AUTOSAR from its definition: poly 0x2F, init 0xFF, no reflection, xorout 0xFF."""
-    crc = 0xFF
-    for b in data:
-        crc ^= b
-        for _ in range(8):
-            crc = ((crc << 1) ^ 0x2F) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
-    return crc ^ 0xFF
+    """CRC-8/AUTOSAR of the independent golden-vector generator (written from its definition)."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).parents[1] / "crates/ismc-proto/tests/oracle/golden_vectors.py"
+    spec = importlib.util.spec_from_file_location("golden_vectors", path)
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return int(mod.crc8_autosar(data))
 
 
 def test_a_forbidden_command_over_can_is_reported_as_over_serial() -> None:

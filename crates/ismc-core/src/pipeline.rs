@@ -146,11 +146,6 @@ impl BalanceLoop {
             .add(self.cfg.estimator.gyro_sign * sample.gyro_rad_s[1]);
     }
 
-    /// Samples in the calibration so far.
-    pub fn calibration_count(&self) -> u32 {
-        self.calibrator.count()
-    }
-
     /// End the calibration: the estimator subtracts the mean of its samples from now on.
     /// Returns that bias [rad/s], or `None` (bias unchanged) without samples.
     pub fn finish_calibration(&mut self) -> Option<f64> {
@@ -164,11 +159,6 @@ impl BalanceLoop {
     pub fn set_gyro_bias(&mut self, bias_rad_s: f64) {
         self.cfg.estimator.gyro_bias_rad_s = bias_rad_s;
         self.estimator.set_gyro_bias(bias_rad_s);
-    }
-
-    /// The configuration in force (with the calibrated gyro bias and any [`BalanceLoop::hold_at`]).
-    pub fn config(&self) -> &LoopConfig {
-        &self.cfg
     }
 
     /// Run at a new period `period_s` [s] (a tick-rate change): the controller is
