@@ -225,7 +225,7 @@ def sensor_frames(ticks: Sequence[bytes]) -> list[bytes]:
 
 def command_frame() -> bytes:
     """A real 15-byte command frame."""
-    cmd = {"type": "command", "seq": 7, "duty": [0.0123, -0.0117], "flags": runtime.FLAG_ARM}
+    cmd = {"type": "command", "tick": 7, "duty": [0.0123, -0.0117], "flags": runtime.FLAG_ARM}
     frame = _core.encode_frame(cmd, 7)
     assert len(frame) == COMMAND_FRAME
     return frame
@@ -257,7 +257,7 @@ def run_rust(bin_name: str, extra: list[str], quick: bool, jobs: int, tmp: Path)
 def bench_bindings(sensor: Message, quick: bool) -> dict[str, Stats]:
     """ns per frame through the pyo3 bindings."""
     samples, reps = (20, 200) if quick else (60, 500)
-    cmd = {"type": "command", "seq": 1, "duty": [0.0123, -0.0117], "flags": 1}
+    cmd = {"type": "command", "tick": 1, "duty": [0.0123, -0.0117], "flags": 1}
     frames = [_core.encode_frame(dict(sensor, tick=sensor["tick"] + k), k) for k in range(256)]
     # the classic cyclic frames of consecutive ticks, as a receiver takes them (it refuses a
     # tick that is not newer than the last): a fresh decoder each time the ticks start over
@@ -1128,12 +1128,13 @@ def slcan_feed_child(n: int) -> int:
         "battery_mv": 12150,
         "status": 3,
         "faults": 0,
-        "last_cmd_seq": 0,
+        "cmd_age": 0,
+        "refused_cmds": 0,
     }
     frames: list[CanFrame] = []
     tick = 0
     while len(frames) < n:
-        msg = dict(sensor, tick=tick, timestamp_us=1000 * tick, last_cmd_seq=tick & 0xFFFF)
+        msg = dict(sensor, tick=tick, timestamp_us=1000 * tick)
         out = _core.can_encode_message(msg, CAN_BASE, False)
         frames += [CanFrame(a, bytes(d)) for a, d, _ in (out if tick % 10 == 0 else out[1:])]
         tick += 1
@@ -1184,21 +1185,11 @@ def slcan_throughput(n: int, reader: str) -> dict[str, float]:
 
 
 def command_lateness_ticks(log: dict[str, Any]) -> list[float]:
-    """For each armed tick of a run log, how old the command in force at the MCU was (its
-    ``/sensor.last_cmd_seq``): the sensor's tick minus the tick whose sensor that command
-    answered, minus one (0 = the answer to the previous tick, as in lock step)."""
-    answered: dict[int, int] = {}
-    armed = set()
-    for r in log["topics"].get("/control", []):
-        if r["phase"] == "armed":
-            armed.add(r["tick"])
-            if r["flags"]:
-                answered.setdefault(r["cmd_seq"], r["tick"])
-    return [
-        float(r["tick"] - answered[r["last_cmd_seq"]] - 1)
-        for r in log["topics"].get("/sensor", [])
-        if r["tick"] in armed and r["last_cmd_seq"] in answered
-    ]
+    """For each armed tick of a run log, how old the command in force at the MCU was, from the
+    MCU's ``/sensor.cmd_age`` (:func:`twmr.runlog.command_age_ticks`; 0 = the answer to the
+    previous tick, as in lock step)."""
+    armed = [r["tick"] for r in log["topics"].get("/control", []) if r["phase"] == "armed"]
+    return runlog.command_age_ticks(log["topics"].get("/sensor", []), armed)
 
 
 def slcan_realtime_run(seconds: float, tmp: Path, k: int) -> dict[str, Any]:

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from twmr import _core
+from twmr.runlog import command_age_ticks
 from vr_helpers import (
     ARMED,
     FAILSAFE_ACTIVE,
@@ -32,23 +33,11 @@ HOST_SLACK = ["--link-timeout-ticks", "100"]
 
 
 def command_lateness_ticks(log: dict) -> np.ndarray:
-    """For each armed tick, how old the command in force at the MCU was: the tick of the
-    sensor (its ``last_cmd_seq``, the newest command the MCU applied) minus the tick whose
-    sensor that command answered, minus one. 0 = the answer to the previous tick, as in lock
-    step."""
-    answered: dict[int, int] = {}
-    armed = set()
-    for r in log["topics"]["/control"]:
-        if r["phase"] == "armed":
-            armed.add(r["tick"])
-            if r["flags"]:
-                answered.setdefault(r["cmd_seq"], r["tick"])
-    late = [
-        r["tick"] - answered[r["last_cmd_seq"]] - 1
-        for r in log["topics"]["/sensor"]
-        if r["tick"] in armed and r["last_cmd_seq"] in answered
-    ]
-    return np.asarray(late, dtype=float)
+    """For each armed tick, how old the command in force at the MCU was, from the MCU's own
+    ``cmd_age`` (:func:`twmr.runlog.command_age_ticks`). 0 = the answer to the previous
+    tick, as in lock step."""
+    armed = [r["tick"] for r in log["topics"]["/control"] if r["phase"] == "armed"]
+    return np.asarray(command_age_ticks(log["topics"]["/sensor"], armed), dtype=float)
 
 
 @pytest.mark.parametrize("fd", [False, True], ids=["classic", "fd"])
@@ -123,7 +112,8 @@ def test_socketcan_carries_the_protocol_frames_where_a_can_interface_exists() ->
         "battery_mv": 11850,
         "status": 3,
         "faults": 0,
-        "last_cmd_seq": 12,
+        "cmd_age": 1,
+        "refused_cmds": 3,
     }
     tx = CanLink("vcan0", interface="socketcan")
     rx = CanLink("vcan0", interface="socketcan")

@@ -489,7 +489,8 @@ def _sensor(i: int) -> dict[str, Any]:
         "battery_mv": 12_000 + i % 100,
         "status": 3,
         "faults": 0,
-        "last_cmd_seq": i & 0xFFFF,
+        "cmd_age": i % 7,
+        "refused_cmds": i & 0xFF,
     }
 
 

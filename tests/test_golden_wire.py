@@ -34,7 +34,7 @@ HELLO_ACK = {
     "capabilities": 0x0F,
     "nonce": 0xDEADBEEF,
 }
-COMMAND = {"type": "command", "seq": 1234, "duty": [DUTY, -DUTY], "flags": 0x01}
+COMMAND = {"type": "command", "tick": 1234, "duty": [DUTY, -DUTY], "flags": 0x01}
 SENSOR = {
     "type": "sensor",
     "tick": 100000,
@@ -45,7 +45,8 @@ SENSOR = {
     "battery_mv": 11850,
     "status": 0x0003,
     "faults": 0,
-    "last_cmd_seq": 1234,
+    "cmd_age": 2,
+    "refused_cmds": 7,
 }
 FAULT = {"type": "fault", "code": 2, "tick": 100500}
 PARAM_SET = {"type": "param_set", "id": 3, "value": 0x3F400000}
@@ -114,11 +115,7 @@ def test_binding_can_frames_are_the_golden_bytes(
     want_msg = as_decoded(msg)
     if msg["type"] == "sensor" and not fd:
         # the first classic sensor a receiver builds carries the counters modulo 2^16
-        # (last_cmd_seq modulo 2^8, PROTOCOL.md 6); the golden IMU values are exact multiples
-        # of the LSBs
-        want_msg |= {
-            "timestamp_us": msg["timestamp_us"] % 65_536,
-            "last_cmd_seq": msg["last_cmd_seq"] % 256,
-        }
+        # (PROTOCOL.md 6); the golden IMU values are exact multiples of the LSBs
+        want_msg |= {"timestamp_us": msg["timestamp_us"] % 65_536}
     assert decoded == want_msg
     assert dec.rejected == 0

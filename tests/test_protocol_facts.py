@@ -142,9 +142,10 @@ def test_frame_lengths_are_what_the_codec_and_the_firmware_send(robot: Robot) ->
             "battery_mv": 12000,
             "status": 2,
             "faults": 0,
-            "last_cmd_seq": 5,
+            "cmd_age": 5,
+            "refused_cmds": 0,
         },
-        "command": {"type": "command", "seq": 1, "duty": [0.1, -0.1], "flags": 0},
+        "command": {"type": "command", "tick": 1, "duty": [0.1, -0.1], "flags": 0},
         "param_get": {"type": "param_get", "id": 1},
         "param_set": {"type": "param_set", "id": 1, "value": 1000},
         "param_value": {"type": "param_value", "id": 1, "status": 0, "value": 1000},
@@ -157,7 +158,7 @@ def test_frame_lengths_are_what_the_codec_and_the_firmware_send(robot: Robot) ->
     assert protocol.SENSOR_FRAME_LEN == protocol.FRAME_LEN["sensor"] == protocol.MAX_FRAME_LEN
     assert protocol.COMMAND_FRAME_LEN == protocol.FRAME_LEN["command"]
     # The firmware's own sensor frame.
-    robot.send({"type": "command", "seq": 1, "duty": [0.0, 0.0], "flags": 0})
+    robot.send({"type": "command", "tick": 0, "duty": [0.0, 0.0], "flags": 0})
     assert protocol.SENSOR_FRAME_LEN in [len(f) for f in robot.last_frames]
     with pytest.raises(
         ValueError, match='unknown message type "sensr"; allowed: hello, hello_ack, '
@@ -185,6 +186,18 @@ def outside_values(p: protocol.ParamInfo) -> list[float]:
 @pytest.mark.parametrize("name", list(protocol.PARAMS))
 def test_every_param_round_trips_through_the_firmware(robot: Robot, name: str) -> None:
     p = protocol.PARAMS[name]
+    if p.read_only:
+        # the firmware answers every set with ReadOnly and its value in force, and the host
+        # side refuses to encode one
+        now = robot.param({"type": "param_get", "id": p.id})
+        for value in inside_values(p) + outside_values(p):
+            raw = int(value) if p.kind == "u32" else f32_bits(value)
+            pv = robot.param({"type": "param_set", "id": p.id, "value": raw})
+            assert protocol.PARAM_STATUS[pv["status"]] == "read-only", (name, value)
+            assert pv["value"] == now["value"]
+            with pytest.raises(ValueError, match=f"{name} is read-only"):
+                protocol.encode_param_value(name, value)
+        return
     for value in inside_values(p):
         v: float | int = int(value) if p.kind == "u32" else value
         raw = protocol.encode_param_value(name, v)
@@ -205,6 +218,8 @@ def test_just_outside_each_range_is_refused_by_the_firmware_and_by_encode(
     robot: Robot, name: str
 ) -> None:
     p = protocol.PARAMS[name]
+    if p.read_only:
+        return  # every set is refused as read-only (test_every_param_round_trips_...)
     for value in outside_values(p):
         raw = int(value) if p.kind == "u32" else f32_bits(value)
         before = robot.param({"type": "param_get", "id": p.id})["value"]
@@ -279,7 +294,8 @@ def test_a_watchdog_fault_from_the_firmware_reads_as_the_protocol_says() -> None
     # Disarmed commands until the calibration window is over, then arm.
     for seq in range(1, 5000):
         flags = protocol.FLAG_ARM if not status & protocol.CALIBRATING else 0
-        cmd = {"type": "command", "seq": seq, "duty": [0.0, 0.0], "flags": flags}
+        # frame `seq` is lock-step tick `seq`: it answers the sensor of tick seq - 1
+        cmd = {"type": "command", "tick": seq - 1, "duty": [0.0, 0.0], "flags": flags}
         msgs = [m for _, m in dec.feed(vr.tick(_core.encode_frame(cmd, seq % 256)))]
         status = [m["status"] for m in msgs if m["type"] == "sensor"][-1]
         if status & protocol.ARMED:

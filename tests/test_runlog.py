@@ -44,7 +44,8 @@ CHANNELS = {
             "battery_mv",
             "status",
             "faults",
-            "last_cmd_seq",
+            "cmd_age",
+            "refused_cmds",
         ],
     ),
     "/control": (
@@ -63,7 +64,7 @@ CHANNELS = {
             "duty_cmd",
             "duty",
             "flags",
-            "cmd_seq",
+            "cmd_tick",
             "host_faults",
             "saturated",
         ],
@@ -217,7 +218,8 @@ def write_host_log(path: Path, n: int = 700, seed: int = 7, chunk_size: int = 16
                 "battery_mv": int(rng.integers(11_500, 12_400)),
                 "status": status,
                 "faults": faults,
-                "last_cmd_seq": (k - 1) & 0xFFFF,
+                "cmd_age": 0 if k else 255,
+                "refused_cmds": k // 100 & 0xFF,
             },
             rx,
             publish_time=(7_000_000 + k * 1000) * 1000,
@@ -255,7 +257,7 @@ def write_host_log(path: Path, n: int = 700, seed: int = 7, chunk_size: int = 16
                 "duty_cmd": rng.uniform(-1, 1, 2).tolist(),
                 "duty": [0.0, 0.0] if phase != "armed" else rng.uniform(-1, 1, 2).tolist(),
                 "flags": 1 if phase == "armed" else 0,
-                "cmd_seq": k & 0xFFFF,
+                "cmd_tick": k & 0xFFFF,
                 "host_faults": 0b10 if k >= fault_tick_index else 0,
                 "saturated": bool(k % 97 == 0),
             },
@@ -652,10 +654,10 @@ def test_other_topics_and_new_fields_are_kept(tmp_path: Path) -> None:
 
 CSV_HEADER = (
     "tick log_time_ns timestamp_us enc_left_counts enc_right_counts gyro_x_radps gyro_y_radps "
-    "gyro_z_radps accel_x_mps2 accel_y_mps2 accel_z_mps2 battery_mv status faults last_cmd_seq "
-    "t_s phase x_m xdot_mps theta_rad thetadot_radps x_ref_m xdot_ref_mps theta_ref_rad "
-    "thetadot_ref_radps gamma_c_nm u0_nm u1_nm u_nm sigma duty_cmd_left duty_cmd_right duty_left "
-    "duty_right flags cmd_seq host_faults saturated rx_to_tx_us lateness_us answered"
+    "gyro_z_radps accel_x_mps2 accel_y_mps2 accel_z_mps2 battery_mv status faults cmd_age "
+    "refused_cmds t_s phase x_m xdot_mps theta_rad thetadot_radps x_ref_m xdot_ref_mps "
+    "theta_ref_rad thetadot_ref_radps gamma_c_nm u0_nm u1_nm u_nm sigma duty_cmd_left duty_cmd_right duty_left "
+    "duty_right flags cmd_tick host_faults saturated rx_to_tx_us lateness_us answered"
 ).split()
 
 

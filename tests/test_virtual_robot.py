@@ -69,8 +69,11 @@ def test_no_arming_before_the_handshake() -> None:
     from twmr import _core
 
     vr = _core.VirtualRobot(robot("s1").to_json())
-    cmd = {"type": "command", "seq": 1, "duty": [0.5, 0.5], "flags": runtime.FLAG_ARM}
-    for _ in range(1200):  # past the gyro calibration
+    for i in range(1200):  # past the gyro calibration
+        # each a fresh command (it answers the previous tick's sensor): refused only because
+        # no handshake came first
+        tick = (i - 1) & 0xFFFF
+        cmd = {"type": "command", "tick": tick, "duty": [0.5, 0.5], "flags": runtime.FLAG_ARM}
         vr.tick(_core.encode_frame(cmd, 0))
     assert not vr.status & ARMED
     assert vr.released_at is None
@@ -235,21 +238,27 @@ def _failsafe_window(rec: dict) -> tuple[int, int | None]:
     return start, end
 
 
-def test_realtime_sigkill_balance_failsafe_comes_to_rest(tmp_path: Path) -> None:
+def test_realtime_sigkill_balance_failsafe_holds_the_robot(tmp_path: Path) -> None:
+    """SIGKILL the host during S4b travel: the MCU's balance failsafe keeps the robot up where
+    the link was lost, and holds it there (it does not disarm once at rest, as it did before
+    the ride-through rule: PROTOCOL.md section 9, HoldMaxS 30 s by default)."""
     rec = _kill_host_in_realtime(tmp_path, "balance")
     start, end = _failsafe_window(rec)
-    assert end is not None, "the failsafe never disarmed"
+    assert end is None, f"the hold disarmed at tick {end}"
     st = rec["states"]
     # the host was killed while the robot travelled
     assert np.mean(st[start - 200 : start, 1]) > 0.05
-    # the MCU balanced on its own: status said so, the tilt stayed well inside the limit
-    assert np.any(rec["status"][start:end] & FALLBACK_BALANCING)
-    assert np.max(np.abs(st[start:end, 2])) < 0.3
-    # and it came to rest before disarming
-    assert np.max(np.abs(st[end - 50 : end, 1])) < 0.1
-    assert np.max(np.abs(st[end - 50 : end, 3])) < 0.3
-    # the record says what happened
-    assert any(f & 0x1 for f in rec["event_faults"]) or np.any(rec["faults"][start:] & 0x1)
+    # the MCU balanced on its own to the end of the serve (over 4 s), the tilt well inside the
+    # limit, the robot near where the link was lost and at rest in the last second
+    assert len(st) - start > 4000
+    assert np.all(rec["status"][start:] & FALLBACK_BALANCING)
+    assert np.all(rec["status"][start:] & ARMED)
+    assert np.max(np.abs(st[start:, 2])) < 0.3
+    assert abs(st[-1, 0] - st[start, 0]) < 0.3
+    assert np.max(np.abs(st[-1000:, 1])) < 0.05
+    assert rec["meta"]["fallen_at"] is None
+    # and nothing latched: no WatchdogExpired while it holds
+    assert not np.any(rec["faults"][start:])
 
 
 def test_realtime_sigkill_coast_failsafe_falls(tmp_path: Path) -> None:

@@ -3,21 +3,12 @@
 use ismc_core::{ControllerConfig, DriveConfig, EstimatorConfig, PhysicalParams, SafetyConfig};
 use ismc_proto::{caps, FailsafeMode, ParamId};
 
-/// The local fallback balance loop and the brake failsafe.
+/// The local fallback balance loop and the brake failsafe. How long the balance failsafe
+/// holds is the host-settable `HoldMaxS` ([`FirmwareConfig::hold_max_s`]).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FallbackConfig {
     /// LQR gains `k` for `u = -k^T (x - x_hold)` [N m/m, N m s/m, N m/rad, N m s/rad].
     pub gains: [f64; 4],
-    /// `|xdot|` strictly below which the robot counts as at rest [m/s] (0: never at rest, the
-    /// fallback runs for `max_duration_s`).
-    pub rest_speed_mps: f64,
-    /// `|thetadot|` strictly below which the robot counts as at rest [rad/s] (0: never).
-    pub rest_rate_rad_s: f64,
-    /// How long both must stay below their thresholds before disarming [s].
-    pub rest_hold_s: f64,
-    /// Longest the fallback loop runs before disarming anyway [s]: it disarms on the tick this
-    /// long after the watchdog expired (durations round to whole ticks, at least one).
-    pub max_duration_s: f64,
     /// How long the brake failsafe shorts the windings before disarming [s].
     pub brake_s: f64,
 }
@@ -27,16 +18,12 @@ impl Default for FallbackConfig {
         Self {
             // the core's default LQR gains (the paper's k), one home for them
             gains: ControllerConfig::default().gains,
-            rest_speed_mps: 0.05,
-            rest_rate_rad_s: 0.1,
-            rest_hold_s: 0.5,
-            max_duration_s: 5.0,
             brake_s: 0.5,
         }
     }
 }
 
-/// Everything [`crate::Firmware::new`] needs. The first five fields are the initial values of
+/// Everything [`crate::Firmware::new`] needs. The first seven fields are the initial values of
 /// the host-settable parameters ([`Params`]); the rest are fixed at construction.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FirmwareConfig {
@@ -50,6 +37,13 @@ pub struct FirmwareConfig {
     pub duty_max: f32,
     /// Initial `FailsafeMode`.
     pub failsafe_mode: FailsafeMode,
+    /// Initial `CommandMaxAgeTicks`: the oldest Command (ticks behind the newest Sensor sent)
+    /// that is still applied and feeds the watchdog. The default, 5, is 5 ms at 1 kHz: over
+    /// twice the 99th-percentile command age the slcan benchmark measures.
+    pub command_max_age_ticks: u32,
+    /// Initial `HoldMaxS`: the longest the balance failsafe holds the robot before it
+    /// disarms with `HoldExpired` [s]. The default is 30 s.
+    pub hold_max_s: f32,
     /// A Heartbeat frame every this many ticks (0 = never).
     pub heartbeat_every_ticks: u32,
     /// Capability bits announced in HelloAck (see `ismc_proto::caps`).
@@ -109,6 +103,8 @@ impl Default for FirmwareConfig {
             tilt_limit_rad: SafetyConfig::default().tilt_limit_rad as f32,
             duty_max: DriveConfig::default().duty_max as f32,
             failsafe_mode: FailsafeMode::Balance,
+            command_max_age_ticks: 5,
+            hold_max_s: 30.0,
             heartbeat_every_ticks: 100,
             capabilities: caps::ENCODERS
                 | caps::BATTERY_SENSE
@@ -146,10 +142,15 @@ pub struct Params {
     pub duty_max: f32,
     /// Action on watchdog expiry.
     pub failsafe_mode: FailsafeMode,
+    /// Oldest Command still applied [ticks].
+    pub command_max_age_ticks: u32,
+    /// Longest balance-failsafe hold [s].
+    pub hold_max_s: f32,
 }
 
 impl Params {
-    /// The raw wire value of `id`.
+    /// The raw wire value of `id` (0 for the read-only [`ParamId::GyroBiasRadS`], which the
+    /// firmware answers itself).
     pub fn get(&self, id: ParamId) -> u32 {
         match id {
             ParamId::TickRateHz => self.tick_rate_hz,
@@ -157,14 +158,18 @@ impl Params {
             ParamId::TiltLimitRad => self.tilt_limit_rad.to_bits(),
             ParamId::DutyMax => self.duty_max.to_bits(),
             ParamId::FailsafeMode => self.failsafe_mode as u32,
+            ParamId::CommandMaxAgeTicks => self.command_max_age_ticks,
+            ParamId::HoldMaxS => self.hold_max_s.to_bits(),
+            ParamId::GyroBiasRadS => 0,
         }
     }
 
-    /// `self` with `id` set to the raw wire value `raw`, or `None` if it is out of range.
+    /// `self` with `id` set to the raw wire value `raw`, or `None` if it is out of range (or
+    /// read-only).
     ///
     /// The ranges are the protocol's, [`ParamId::range`] (checked by [`ParamId::accepts`]).
     pub fn with(&self, id: ParamId, raw: u32) -> Option<Params> {
-        if !id.accepts(raw) {
+        if id.read_only() || !id.accepts(raw) {
             return None;
         }
         let mut p = *self;
@@ -174,6 +179,9 @@ impl Params {
             ParamId::TiltLimitRad => p.tilt_limit_rad = f32::from_bits(raw),
             ParamId::DutyMax => p.duty_max = f32::from_bits(raw),
             ParamId::FailsafeMode => p.failsafe_mode = FailsafeMode::from_u32(raw)?,
+            ParamId::CommandMaxAgeTicks => p.command_max_age_ticks = raw,
+            ParamId::HoldMaxS => p.hold_max_s = f32::from_bits(raw),
+            ParamId::GyroBiasRadS => return None,
         }
         Some(p)
     }
@@ -182,6 +190,6 @@ impl Params {
     pub fn valid(&self) -> bool {
         ismc_proto::ParamId::ALL
             .iter()
-            .all(|&id| self.with(id, self.get(id)).is_some())
+            .all(|&id| id.read_only() || self.with(id, self.get(id)).is_some())
     }
 }

@@ -85,8 +85,17 @@ pub enum FailsafePhase {
 enum Failsafe {
     Off,
     Braking { ticks_left: u32 },
-    Balancing { rest_ticks: u32, elapsed: u32 },
+    Balancing { elapsed: u32 },
     Done,
+}
+
+/// The Commands of one tick, sorted by [`Firmware::offer`].
+#[derive(Debug, Default)]
+struct Commands {
+    /// The fresh Command naming the newest tick, with its age [ticks].
+    fresh: Option<(Command, u16)>,
+    /// The last refused Command that only stops.
+    stale_stop: Option<Command>,
 }
 
 /// The MCU firmware: protocol endpoint, watchdog, failsafe and limits around a [`Board`].
@@ -126,7 +135,14 @@ pub struct Firmware<B> {
     faults: u16,
     failsafe: Failsafe,
     since_cmd: u32,
-    last_cmd_seq: u16,
+    /// The tick named by the last fresh Command applied in this session.
+    last_cmd_tick: Option<u16>,
+    /// `Sensor::cmd_age` of this tick.
+    cmd_age: u8,
+    /// `Sensor::refused_cmds` (wrapping).
+    refused_cmds: u8,
+    /// A handshake happened while the balance failsafe holds: a `TAKEOVER` may end it.
+    takeover_ok: bool,
     active: Option<Command>,
     duty_clamped: bool,
     saturated_ticks: u32,
@@ -175,9 +191,11 @@ fn checked(cfg: &FirmwareConfig) -> Result<(Params, BalanceLoop), FirmwareError>
         tilt_limit_rad: cfg.tilt_limit_rad,
         duty_max: cfg.duty_max,
         failsafe_mode: cfg.failsafe_mode,
+        command_max_age_ticks: cfg.command_max_age_ticks,
+        hold_max_s: cfg.hold_max_s,
     };
     for id in ParamId::ALL {
-        if params.with(id, params.get(id)).is_none() {
+        if !id.read_only() && params.with(id, params.get(id)).is_none() {
             return Err(FirmwareError::Param(id));
         }
     }
@@ -234,7 +252,10 @@ impl<B: Board> Firmware<B> {
             faults: 0,
             failsafe: Failsafe::Off,
             since_cmd: 0,
-            last_cmd_seq: 0,
+            last_cmd_tick: None,
+            cmd_age: Sensor::NO_COMMAND,
+            refused_cmds: 0,
+            takeover_ok: false,
             active: None,
             duty_clamped: false,
             saturated_ticks: 0,
@@ -253,7 +274,8 @@ impl<B: Board> Firmware<B> {
     ///   included), in order: answers (HelloAck, ParamValue), Fault events, Sensor, Heartbeat.
     ///
     /// Order: sample encoders, IMU and battery and update the estimator; decode `rx` and
-    /// handle every frame (the newest valid Command wins); run the watchdog, the tilt check,
+    /// handle every frame (of the fresh Commands, the one naming the newest tick wins; see
+    /// [`Firmware::command_is_fresh`]); run the watchdog, the tilt check,
     /// the armed-only limits (LowBattery, LoopOverrun, EncoderError, WheelSpeedLimit) and the
     /// failsafe; drive the motors; send the Sensor frame (and a Heartbeat every
     /// `heartbeat_every_ticks`).
@@ -269,21 +291,30 @@ impl<B: Board> Firmware<B> {
         self.last_now_us = Some(now_us);
         self.now_us = now_us;
         self.duty_clamped = false;
+        self.cmd_age = Sensor::NO_COMMAND;
 
         self.sample(tx);
 
-        let mut newest: Option<Command> = None;
+        let mut got = Commands::default();
         for &b in rx {
             if let Some(r) = self.decoder.push(b) {
-                self.on_frame(r, &mut newest, tx);
+                self.on_frame(r, &mut got, tx);
             }
         }
-        match newest {
-            Some(c) => {
+        match (got.fresh, got.stale_stop) {
+            (Some((c, age)), _) => {
                 self.since_cmd = 0;
+                self.last_cmd_tick = Some(c.tick);
+                self.cmd_age = age.min(u16::from(Sensor::NO_COMMAND - 1)) as u8;
                 self.on_command(c, tx);
             }
-            None => self.since_cmd = self.since_cmd.saturating_add(1),
+            (None, Some(c)) => {
+                // a stale command that only stops: stopping is always safe, so it is honoured,
+                // but it does not feed the watchdog
+                self.since_cmd = self.since_cmd.saturating_add(1);
+                self.on_command(c, tx);
+            }
+            (None, None) => self.since_cmd = self.since_cmd.saturating_add(1),
         }
 
         if self.armed
@@ -317,7 +348,8 @@ impl<B: Board> Firmware<B> {
             battery_mv: battery_mv(self.battery_v),
             status: self.status(),
             faults: self.faults,
-            last_cmd_seq: self.last_cmd_seq,
+            cmd_age: self.cmd_age,
+            refused_cmds: self.refused_cmds,
         };
         self.send(tx, &Message::Sensor(sensor));
         let k = self.cfg.heartbeat_every_ticks;
@@ -401,17 +433,61 @@ impl<B: Board> Firmware<B> {
         }
     }
 
+    /// The age of a Command naming `tick` (see [`Command::tick`]): the tick of the newest
+    /// Sensor sent minus `tick`, or `None` when it names a tick not sent yet (or nothing was
+    /// sent yet).
+    fn command_age(&self, tick: u16) -> Option<u16> {
+        if self.tick == 0 {
+            return None;
+        }
+        let newest_sent = self.tick.wrapping_sub(1) as u16;
+        let age = newest_sent.wrapping_sub(tick);
+        (age < 0x8000).then_some(age)
+    }
+
+    /// True when the MCU applies a Command naming `tick` as fresh: it answers one of the last
+    /// `CommandMaxAgeTicks + 1` Sensors sent, and names a later tick than the last Command
+    /// applied in this session (so a duplicate or a replay is refused).
+    pub fn command_is_fresh(&self, tick: u16) -> bool {
+        let young = matches!(self.command_age(tick), Some(a)
+            if u32::from(a) <= self.params.command_max_age_ticks);
+        let newer = self
+            .last_cmd_tick
+            .is_none_or(|t| (tick.wrapping_sub(t) as i16) > 0);
+        young && newer
+    }
+
+    /// Sort one valid Command: the freshest one wins; a refused one is counted, and kept only
+    /// when it merely stops (ARM, CLEAR_FAULTS and CALIBRATE clear).
+    fn offer(&mut self, c: Command, got: &mut Commands) {
+        if self.command_is_fresh(c.tick) {
+            let age = self.command_age(c.tick).unwrap_or(0);
+            if got
+                .fresh
+                .is_none_or(|(n, _)| (c.tick.wrapping_sub(n.tick) as i16) >= 0)
+            {
+                got.fresh = Some((c, age));
+            }
+            return;
+        }
+        self.refused_cmds = self.refused_cmds.wrapping_add(1);
+        if c.flags & (cmd_flags::ARM | cmd_flags::CLEAR_FAULTS | cmd_flags::CALIBRATE) == 0 {
+            got.stale_stop = Some(c);
+        }
+    }
+
     fn on_frame<T: FnMut(&[u8])>(
         &mut self,
         r: Result<(u8, Message), ProtoError>,
-        newest: &mut Option<Command>,
+        got: &mut Commands,
         tx: &mut T,
     ) {
         let msg = match r {
             Ok((_seq, m)) => m,
             // A good CRC around a forbidden value: from the host that is a Command with duty
-            // -32768 or reserved flags. Refuse it (the frame is dropped) and say so.
+            // -32768 or reserved flags. Refuse it (the frame is dropped), count it, say so.
             Err(ProtoError::BadValue) if self.handshake => {
+                self.refused_cmds = self.refused_cmds.wrapping_add(1);
                 self.event(FaultCode::NonFiniteCommand, tx);
                 return;
             }
@@ -419,9 +495,14 @@ impl<B: Board> Firmware<B> {
         };
         match msg {
             Message::Hello(h) => self.on_hello(&h, tx),
-            Message::Command(c) if self.handshake => *newest = Some(c),
+            Message::Command(c) if self.handshake => self.offer(c, got),
             Message::ParamGet(g) if self.handshake => {
                 let pv = match ParamId::from_u8(g.id) {
+                    Some(ParamId::GyroBiasRadS) => ParamValue {
+                        id: g.id,
+                        status: ParamStatus::Ok,
+                        value: (self.balance.gyro_bias_rad_s() as f32).to_bits(),
+                    },
                     Some(id) => ParamValue {
                         id: g.id,
                         status: ParamStatus::Ok,
@@ -452,11 +533,14 @@ impl<B: Board> Firmware<B> {
             self.armed = false;
             self.active = None;
         }
+        // a new session: its commands are not compared with the last host's
+        self.last_cmd_tick = None;
         let ack = HelloAck::answer(h, self.params.tick_rate_hz as u16, self.cfg.capabilities);
         if ok {
             self.handshake = true;
             self.faults &= !FaultCode::HandshakeMismatch.bit();
             self.since_cmd = 0;
+            self.takeover_ok = matches!(self.failsafe, Failsafe::Balancing { .. });
             self.send(tx, &Message::HelloAck(ack));
         } else {
             self.handshake = false;
@@ -476,6 +560,13 @@ impl<B: Board> Firmware<B> {
                 value: 0,
             };
         };
+        if id == ParamId::GyroBiasRadS {
+            return ParamValue {
+                id: raw_id,
+                status: ParamStatus::ReadOnly,
+                value: (self.balance.gyro_bias_rad_s() as f32).to_bits(),
+            };
+        }
         let busy = id == ParamId::TickRateHz && (self.armed || self.failsafe != Failsafe::Off);
         let status = if busy {
             ParamStatus::Busy
@@ -506,7 +597,6 @@ impl<B: Board> Firmware<B> {
     }
 
     fn on_command<T: FnMut(&[u8])>(&mut self, c: Command, tx: &mut T) {
-        self.last_cmd_seq = c.seq;
         let dl = Command::duty_to_f32(c.duty_left);
         let dr = Command::duty_to_f32(c.duty_right);
         if !(dl.is_finite() && dr.is_finite())
@@ -542,6 +632,19 @@ impl<B: Board> Firmware<B> {
             }
             return;
         }
+        // ARM with TAKEOVER while the balance failsafe holds, from a host that handshook since
+        // it began: the host's commands drive the motors from this tick on, without a disarm.
+        if c.flags & cmd_flags::TAKEOVER != 0
+            && self.takeover_ok
+            && matches!(self.failsafe, Failsafe::Balancing { .. })
+            && self.armed
+            && self.faults == 0
+        {
+            self.failsafe = Failsafe::Off;
+            self.takeover_ok = false;
+            self.active = Some(c);
+            return;
+        }
         // ARM set. During or after a failsafe, or with a latched fault, it is refused: the
         // host must send CLEAR_FAULTS (with ARM clear), then a fresh ARM.
         if self.failsafe != Failsafe::Off
@@ -570,10 +673,8 @@ impl<B: Board> Firmware<B> {
                 self.balance.controller_mut().reset();
                 self.balance.clear_faults();
                 self.balance.hold_at(self.est.state[0]);
-                self.failsafe = Failsafe::Balancing {
-                    rest_ticks: 0,
-                    elapsed: 0,
-                };
+                self.takeover_ok = false;
+                self.failsafe = Failsafe::Balancing { elapsed: 0 };
             }
             FailsafeMode::Balance => self.finish_failsafe(tx),
         }
@@ -611,27 +712,17 @@ impl<B: Board> Firmware<B> {
                     [MotorOutput::Brake; 2]
                 }
             }
-            Failsafe::Balancing {
-                rest_ticks,
-                elapsed,
-            } => {
-                let fb = &self.cfg.fallback;
-                let rate = self.params.tick_rate_hz;
-                let s = self.est.state;
-                let at_rest =
-                    libm::fabs(s[1]) < fb.rest_speed_mps && libm::fabs(s[3]) < fb.rest_rate_rad_s;
-                let rest_ticks = if at_rest { rest_ticks + 1 } else { 0 };
+            Failsafe::Balancing { elapsed } => {
+                // hold until a host takes over, a fault latches (the battery included), or
+                // HoldMaxS passes
                 let elapsed = elapsed + 1;
-                if rest_ticks >= ticks_for(fb.rest_hold_s, rate)
-                    || elapsed >= ticks_for(fb.max_duration_s, rate)
-                {
+                let hold_max = f64::from(self.params.hold_max_s);
+                if elapsed >= ticks_for(hold_max, self.params.tick_rate_hz) {
+                    self.latch(FaultCode::HoldExpired, tx);
                     self.finish_failsafe(tx);
                     return COAST;
                 }
-                self.failsafe = Failsafe::Balancing {
-                    rest_ticks,
-                    elapsed,
-                };
+                self.failsafe = Failsafe::Balancing { elapsed };
                 // the reference is a hold (BalanceLoop::hold_at): it has no time to follow
                 let d = self
                     .balance

@@ -64,7 +64,7 @@ pub mod kind {
 }
 
 /// Bytes of an encoded [`FirmwareConfig`].
-pub const CONFIG_LEN: usize = 17 * 4 + 1 + 7 * 8 + 11 * 8 + 10 * 8 + 4 + 2 + 9 * 8;
+pub const CONFIG_LEN: usize = 19 * 4 + 1 + 7 * 8 + 11 * 8 + 10 * 8 + 4 + 2 + 5 * 8;
 /// Longest text a [`Msg::Refused`] or [`Msg::Panic`] carries [bytes]; longer text is cut.
 pub const TEXT_LEN: usize = 160;
 /// Longest un-stuffed frame: kind, the largest body, CRC.
@@ -303,6 +303,8 @@ fn put_config(w: &mut Wr<'_>, c: &FirmwareConfig) {
         tilt_limit_rad,
         duty_max,
         failsafe_mode,
+        command_max_age_ticks,
+        hold_max_s,
         heartbeat_every_ticks,
         capabilities,
         gyro_calibration_ticks,
@@ -328,6 +330,8 @@ fn put_config(w: &mut Wr<'_>, c: &FirmwareConfig) {
     w.f32(duty_max);
     for v in [
         failsafe_mode as u32,
+        command_max_age_ticks,
+        hold_max_s.to_bits(),
         heartbeat_every_ticks,
         capabilities,
         gyro_calibration_ticks,
@@ -419,22 +423,9 @@ fn put_config(w: &mut Wr<'_>, c: &FirmwareConfig) {
     w.u32(pwm_resolution_counts);
     w.u8(u8::from(battery_compensation));
     w.u8(u8::from(back_emf_compensation));
-    let FallbackConfig {
-        gains,
-        rest_speed_mps,
-        rest_rate_rad_s,
-        rest_hold_s,
-        max_duration_s,
-        brake_s,
-    } = fallback;
+    let FallbackConfig { gains, brake_s } = fallback;
     w.f64s(&gains);
-    w.f64s(&[
-        rest_speed_mps,
-        rest_rate_rad_s,
-        rest_hold_s,
-        max_duration_s,
-        brake_s,
-    ]);
+    w.f64s(&[brake_s]);
 }
 
 fn get_config(r: &mut Rd<'_>) -> Result<FirmwareConfig, PilError> {
@@ -443,6 +434,8 @@ fn get_config(r: &mut Rd<'_>) -> Result<FirmwareConfig, PilError> {
     let tilt_limit_rad = r.f32()?;
     let duty_max = r.f32()?;
     let failsafe_mode = FailsafeMode::from_u32(r.u32()?).ok_or(PilError::Payload)?;
+    let command_max_age_ticks = r.u32()?;
+    let hold_max_s = f32::from_bits(r.u32()?);
     let heartbeat_every_ticks = r.u32()?;
     let capabilities = r.u32()?;
     let gyro_calibration_ticks = r.u32()?;
@@ -500,10 +493,6 @@ fn get_config(r: &mut Rd<'_>) -> Result<FirmwareConfig, PilError> {
     };
     let fallback = FallbackConfig {
         gains: r.f64x4()?,
-        rest_speed_mps: r.f64()?,
-        rest_rate_rad_s: r.f64()?,
-        rest_hold_s: r.f64()?,
-        max_duration_s: r.f64()?,
         brake_s: r.f64()?,
     };
     Ok(FirmwareConfig {
@@ -512,6 +501,8 @@ fn get_config(r: &mut Rd<'_>) -> Result<FirmwareConfig, PilError> {
         tilt_limit_rad,
         duty_max,
         failsafe_mode,
+        command_max_age_ticks,
+        hold_max_s,
         heartbeat_every_ticks,
         capabilities,
         gyro_calibration_ticks,
@@ -821,12 +812,10 @@ mod tests {
         d.motor_sign = [-1.0, 1.0];
         c.fallback = FallbackConfig {
             gains: [-1.5, -2.5, -30.5, -3.5],
-            rest_speed_mps: 0.06,
-            rest_rate_rad_s: 0.11,
-            rest_hold_s: 0.6,
-            max_duration_s: 5.5,
             brake_s: 0.4,
         };
+        c.command_max_age_ticks = 7;
+        c.hold_max_s = 12.5;
         c
     }
 

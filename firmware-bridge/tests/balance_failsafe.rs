@@ -1,10 +1,11 @@
-//! The balance failsafe against a mock board whose sensors the test sets: its output limit and
-//! its rest rule, with expectations derived from the configuration.
+//! The balance failsafe against a mock board whose sensors the test sets: its output limit, its
+//! hold and what ends it, and a new host's takeover, with expectations derived from the
+//! configuration.
 
 mod common;
 
 use common::{cfg, MockBoard, Out, Rig};
-use firmware_bridge::{FailsafePhase, FirmwareConfig, MotorOutput, State};
+use firmware_bridge::{FailsafePhase, MotorOutput, State};
 use ismc_proto::{status, FaultCode, Message, ParamId, ParamSet};
 
 const BALANCING: State = State::Failsafe(FailsafePhase::Balancing);
@@ -56,105 +57,6 @@ fn balance_failsafe_never_drives_past_duty_max() {
         assert!(balancing > 100, "lean {lean}: balanced {balancing} ticks");
         assert_eq!(at_limit, 2 * balancing, "lean {lean}");
     }
-}
-
-/// Meters of travel per encoder count of `c`'s estimator.
-fn metres_per_count(c: &FirmwareConfig) -> f64 {
-    let e = &c.estimator;
-    2.0 * core::f64::consts::PI * e.wheel_radius_m / (e.encoder_counts_per_rev * e.gear_ratio)
-}
-
-/// The rest rule of the balance failsafe, for the threshold `rest_speed_mps` and hold time
-/// `rest_hold_s` the caller expects (not read back from `c`): with the robot rolling 20 %
-/// above the rest speed the failsafe keeps balancing for three hold times; 20 % below, it ends
-/// on exactly the hold-th consecutive tick whose estimate is below both rest thresholds.
-fn check_rest_rule(mut c: FirmwareConfig, rest_speed_mps: f64, rest_hold_s: f64) {
-    // A fine encoder, so that whole counts per tick give speeds 20 % either side of the
-    // threshold. The robot rolls at a constant speed (the mock board does not answer the
-    // motors); the estimator's speed settles on counts * metres_per_count * rate.
-    c.estimator.encoder_counts_per_rev = 64_000.0;
-    let rate = f64::from(c.tick_rate_hz);
-    let per_tick = metres_per_count(&c) * rate; // m/s per count per tick
-    let above = (1.2 * rest_speed_mps / per_tick).ceil() as i32;
-    let below = (0.8 * rest_speed_mps / per_tick).floor() as i32;
-    let (v_above, v_below) = (f64::from(above) * per_tick, f64::from(below) * per_tick);
-    assert!(v_above > 1.15 * rest_speed_mps && v_above < 1.25 * rest_speed_mps);
-    assert!(v_below < 0.85 * rest_speed_mps && v_below > 0.75 * rest_speed_mps);
-    let hold = (rest_hold_s * rate).round() as u32; // ticks at rest before disarming
-    let cap = (c.fallback.max_duration_s * rate).round() as u32;
-    assert!(
-        4 * hold + 300 < cap,
-        "the test fits in the failsafe's time cap"
-    );
-    let rest_rate = c.fallback.rest_rate_rad_s; // the gyro reads 0: always below it
-
-    let mut r = Rig::new(MockBoard::upright(), c);
-    let roll = |r: &mut Rig<MockBoard>, counts: i32, rx: &[u8]| {
-        let e = &mut r.fw.board_mut().enc;
-        *e = [e[0] + counts, e[1] + counts];
-        r.tick(rx)
-    };
-    let h = r.host.hello();
-    roll(&mut r, above, &h);
-    // Armed and fed for 0.3 s: the speed estimate settles above the threshold.
-    for _ in 0..300 {
-        let a = r.host.arm();
-        roll(&mut r, above, &a);
-    }
-    assert_eq!(r.fw.state(), State::Armed);
-    // The link drops; the watchdog starts the balance failsafe.
-    let mut ticks = 0;
-    while r.fw.state() != BALANCING {
-        roll(&mut r, above, &[]);
-        ticks += 1;
-        assert!(ticks <= r.fw.params().watchdog_ticks, "no failsafe");
-    }
-    // Three rest-hold times just above the rest speed: it keeps balancing.
-    for _ in 0..3 * hold {
-        let o = roll(&mut r, above, &[]);
-        let v = r.fw.estimate().state[1];
-        assert!(v > rest_speed_mps, "estimated speed {v}");
-        assert_eq!(
-            r.fw.state(),
-            BALANCING,
-            "disarmed at {v} m/s, above {rest_speed_mps}"
-        );
-        assert!(o.faults().is_empty());
-    }
-    // Just below it: the failsafe ends on the hold-th consecutive tick whose estimate is below
-    // both rest thresholds (the speed estimate needs a few ticks to fall below), sending
-    // WatchdogExpired.
-    let mut at_rest = 0;
-    for _ in 0..hold + 100 {
-        let o = roll(&mut r, below, &[]);
-        let s = r.fw.estimate().state;
-        let still = s[1].abs() < rest_speed_mps && s[3].abs() < rest_rate;
-        at_rest = if still { at_rest + 1 } else { 0 };
-        if at_rest == hold {
-            assert_eq!(r.fw.state(), DONE);
-            assert_eq!(r.fw.board().out, [MotorOutput::Coast; 2]);
-            assert_eq!(o.faults(), vec![FaultCode::WatchdogExpired]);
-            return;
-        }
-        assert_eq!(r.fw.state(), BALANCING, "{at_rest} ticks at rest of {hold}");
-        assert!(o.faults().is_empty());
-    }
-    panic!("still balancing {at_rest} ticks below {rest_speed_mps} m/s");
-}
-
-#[test]
-fn balance_failsafe_rests_by_the_documented_rule() {
-    // firmware-bridge/README.md and the README: "at rest (|xdot| < 0.05 m/s and
-    // |thetadot| < 0.1 rad/s for 0.5 s)".
-    check_rest_rule(cfg(), 0.05, 0.5);
-}
-
-#[test]
-fn balance_failsafe_rests_by_its_configured_thresholds() {
-    let mut c = cfg();
-    c.fallback.rest_speed_mps = 0.02;
-    c.fallback.rest_hold_s = 0.2;
-    check_rest_rule(c, 0.02, 0.2);
 }
 
 /// Handshake and arm on `r`, then drop the link: ticks until the failsafe runs `phase`.
@@ -222,46 +124,123 @@ fn the_fallback_is_the_lqr_law_on_the_hold_position_through_the_motor_model() {
 }
 
 #[test]
-fn a_zero_rest_threshold_never_counts_as_at_rest_and_the_time_cap_ends_it() {
-    // The robot stands still on the mock board: speed and pitch rate are exactly 0. "At rest"
-    // is strictly below both thresholds, so a threshold of 0 never holds and the failsafe
-    // balances until max_duration_s, then disarms with WatchdogExpired.
-    for (speed, rate) in [(0.0, 0.1), (0.05, 0.0)] {
-        let mut c = cfg();
-        c.fallback.rest_speed_mps = speed;
-        c.fallback.rest_rate_rad_s = rate;
-        c.fallback.rest_hold_s = 0.05;
-        c.fallback.max_duration_s = 0.4;
-        let cap = 400; // max_duration_s x 1 kHz
-        let mut r = Rig::new(MockBoard::upright(), c);
-        lose_link(&mut r, BALANCING);
-        // ticks from the expiry (the first) to the one that disarms
-        let mut ticks = 1;
-        loop {
-            let o = r.tick(&[]);
-            ticks += 1;
-            assert_eq!(r.fw.estimate().state[1], 0.0);
-            assert_eq!(r.fw.estimate().state[3], 0.0);
-            if r.fw.state() == DONE {
-                assert_eq!(o.faults(), vec![FaultCode::WatchdogExpired]);
-                break;
-            }
-            assert!(ticks < cap, "rest ({speed}, {rate}): balancing at the cap");
+fn a_still_robot_is_held_for_hold_max_s_then_disarmed_with_hold_expired() {
+    // The robot stands still on the mock board. The old rule disarmed a robot at rest after
+    // 0.5 s, and a balancing robot then fell from standstill; now the failsafe holds until
+    // HoldMaxS passes (PROTOCOL.md section 6), set here to 0.4 s = 400 ticks at 1 kHz, from
+    // the tick the watchdog expired (the first) to the one that disarms.
+    let mut r = Rig::new(MockBoard::upright(), cfg());
+    let h = r.host.hello();
+    let p = r
+        .host
+        .frame(&Message::ParamSet(ParamSet::float(ParamId::HoldMaxS, 0.4)));
+    r.tick(&[h, p].concat());
+    assert_eq!(r.fw.params().hold_max_s, 0.4);
+    lose_link(&mut r, BALANCING);
+    let mut ticks = 1;
+    loop {
+        let o = r.tick(&[]);
+        ticks += 1;
+        if r.fw.state() == DONE {
+            assert_eq!(
+                o.faults(),
+                vec![FaultCode::HoldExpired, FaultCode::WatchdogExpired]
+            );
+            assert_eq!(r.fw.board().out, [MotorOutput::Coast; 2]);
+            break;
         }
-        assert_eq!(ticks, cap, "rest ({speed}, {rate}): ended on tick {ticks}");
+        assert!(o.faults().is_empty());
+        assert!(ticks < 400, "balancing at the cap");
     }
-    // and with positive thresholds the still robot rests after rest_hold_s (50 ticks)
-    let mut c = cfg();
-    c.fallback.rest_hold_s = 0.05;
+    assert_eq!(ticks, 400, "ended on tick {ticks}");
+}
+
+#[test]
+fn by_default_the_hold_outlasts_a_host_restart() {
+    // The default HoldMaxS is 30 s (FirmwareConfig docs): 10 s after the link was lost a still
+    // robot is still balanced, driving duty, with no fault.
+    let c = cfg();
+    assert_eq!(c.hold_max_s, 30.0);
     let mut r = Rig::new(MockBoard::upright(), c);
     lose_link(&mut r, BALANCING);
-    let mut balancing = 1;
-    while r.fw.state() == BALANCING {
-        r.tick(&[]);
-        balancing += 1;
+    for tick in 0..10_000 {
+        let o = r.tick(&[]);
+        assert_eq!(r.fw.state(), BALANCING, "tick {tick}");
+        assert!(o.faults().is_empty(), "tick {tick}");
+        assert!(matches!(r.fw.board().out[0], MotorOutput::Duty(_)));
     }
+}
+
+#[test]
+fn a_low_battery_ends_the_hold_and_says_why() {
+    let c = cfg();
+    let mut r = Rig::new(MockBoard::upright(), c);
+    lose_link(&mut r, BALANCING);
+    r.fw.board_mut().volts = 0.9 * c.low_battery_v;
+    // LowBattery latches on the low_battery_ticks-th consecutive low sample
+    for _ in 1..c.low_battery_ticks {
+        let o = r.tick(&[]);
+        assert_eq!(r.fw.state(), BALANCING);
+        assert!(o.faults().is_empty());
+    }
+    let o = r.tick(&[]);
     assert_eq!(r.fw.state(), DONE);
-    assert_eq!(balancing, 50);
+    assert_eq!(r.fw.board().out, [MotorOutput::Coast; 2]);
+    assert_eq!(
+        o.faults(),
+        vec![FaultCode::LowBattery, FaultCode::WatchdogExpired]
+    );
+}
+
+#[test]
+fn a_new_host_takes_over_the_hold_without_a_disarm() {
+    use ismc_proto::cmd_flags::{ARM, TAKEOVER};
+    let mut board = MockBoard::upright();
+    board.tilt(0.03);
+    let mut r = Rig::new(board, cfg());
+    lose_link(&mut r, BALANCING);
+    for _ in 0..200 {
+        r.tick(&[]);
+    }
+    // A TAKEOVER before a new handshake is no takeover (and a plain ARM is refused as ever).
+    for flags in [ARM | TAKEOVER, ARM] {
+        let a = r.host.command(0.1, 0.1, flags);
+        r.tick(&a);
+        assert_eq!(r.fw.state(), BALANCING, "flags {flags:#x}");
+    }
+    // A new host handshakes: the hold goes on, and says so.
+    let h = r.host.hello();
+    let o = r.tick(&h);
+    assert_eq!(r.fw.state(), BALANCING);
+    assert_ne!(o.sensor().status & status::FALLBACK_BALANCING, 0);
+    // A plain ARM from it is still refused; ARM | TAKEOVER hands it the motors on that tick.
+    let a = r.host.command(0.1, 0.1, ARM);
+    r.tick(&a);
+    assert_eq!(r.fw.state(), BALANCING);
+    let t = r.host.command(0.25, -0.125, ARM | TAKEOVER);
+    let o = r.tick(&t);
+    assert_eq!(r.fw.state(), State::Armed);
+    let st = o.sensor().status;
+    assert_ne!(st & status::ARMED, 0);
+    assert_eq!(
+        st & (status::FAILSAFE_ACTIVE | status::FALLBACK_BALANCING),
+        0
+    );
+    assert!(o.faults().is_empty(), "no fault: {:?}", o.faults());
+    let want = [0.25f32, -0.125]
+        .map(|d| ismc_proto::Command::duty_to_f32(ismc_proto::Command::duty_from_f32(d).unwrap()));
+    assert_eq!(
+        r.fw.board().out,
+        [MotorOutput::Duty(want[0]), MotorOutput::Duty(want[1])]
+    );
+    // and it then follows the host's plain ARM commands
+    let a = r.host.command(-0.05, -0.05, ARM);
+    r.tick(&a);
+    assert_eq!(r.fw.state(), State::Armed);
+    let MotorOutput::Duty(d) = r.fw.board().out[0] else {
+        panic!("{:?}", r.fw.board().out)
+    };
+    assert!((d + 0.05).abs() < 1e-4);
 }
 
 #[test]

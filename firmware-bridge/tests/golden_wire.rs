@@ -43,8 +43,15 @@ fn firmware_answers_the_golden_hello_with_the_golden_hello_ack() {
     assert_eq!(out[0], golden("frame.hello_ack"));
     assert_ne!(fw.status() & status::HANDSHAKE_DONE, 0);
 
-    // The golden Command (seq 1234, duty +-8192 counts, ARM) arms it at +-8192/32767.
-    tick(&mut fw, 1000, &golden("frame.command"));
+    // The golden Command (tick 1234, duty +-8192 counts, ARM) answers the Sensor of tick 1234:
+    // sent on the next tick, it is fresh and arms the MCU at +-8192/32767.
+    let mut now = 0;
+    while fw.tick_count() < 1235 {
+        now += 1000;
+        tick(&mut fw, now, &[]);
+    }
+    tick(&mut fw, now + 1000, &golden("frame.command"));
+    assert_eq!(fw.tick_count(), 1236);
     assert_ne!(fw.status() & status::ARMED, 0);
     let d = (8192.0f64 / 32767.0) as f32;
     assert_eq!(
@@ -52,6 +59,6 @@ fn firmware_answers_the_golden_hello_with_the_golden_hello_ack() {
         [MotorOutput::Duty(d), MotorOutput::Duty(-d)]
     );
     // The golden ParamSet (TiltLimitRad = 0.75f32) is applied.
-    tick(&mut fw, 2000, &golden("frame.param_set"));
+    tick(&mut fw, now + 2000, &golden("frame.param_set"));
     assert_eq!(fw.params().tilt_limit_rad, 0.75);
 }

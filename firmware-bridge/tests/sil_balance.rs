@@ -1,5 +1,6 @@
 //! The balance failsafe closed around ismc-sim's nonlinear plant: the firmware's own estimator
-//! and LQR keep the robot up after the link drops, stop it, then disarm.
+//! and LQR keep the robot up after the link drops and hold it where the link was lost, until
+//! `HoldMaxS` passes; then it disarms and says why.
 
 mod common;
 
@@ -89,7 +90,16 @@ fn balance_failsafe_keeps_it_up_stops_it_and_disarms() {
         sample: SensorSample::default(),
         out: [MotorOutput::Coast; 2],
     };
-    let mut fw = Firmware::new(board, cfg()).unwrap();
+    // a 4 s hold (the default is 30 s): the test runs to its end
+    let hold_max_s = 4.0f32;
+    let mut fw = Firmware::new(
+        board,
+        firmware_bridge::FirmwareConfig {
+            hold_max_s,
+            ..cfg()
+        },
+    )
+    .unwrap();
     let mut host = Host::new();
     let mut dec = FrameDecoder::new();
     let mut applied = PlantInput::default();
@@ -117,7 +127,10 @@ fn balance_failsafe_keeps_it_up_stops_it_and_disarms() {
         let mut st = 0;
         for r in dec.feed(&bytes) {
             match r.unwrap().1 {
-                Message::Sensor(s) => st = s.status,
+                Message::Sensor(s) => {
+                    st = s.status;
+                    host.sensor_tick = s.tick as u16;
+                }
                 Message::Fault(f) => watchdog_faults.push((k, f.code)),
                 _ => {}
             }
@@ -139,11 +152,11 @@ fn balance_failsafe_keeps_it_up_stops_it_and_disarms() {
             assert_eq!(st & status::ARMED, 0);
             assert_ne!(st & status::FAILSAFE_ACTIVE, 0);
             assert_eq!(fw.board().out, [MotorOutput::Coast; 2]);
-            // At rest, near where the link was lost.
-            assert!(plant.state[1].abs() < 0.1, "xdot {}", plant.state[1]);
-            assert!(plant.state[2].abs() < 0.1, "theta {}", plant.state[2]);
+            // Held upright, at rest, near where the link was lost, to the end.
+            assert!(plant.state[1].abs() < 0.02, "xdot {}", plant.state[1]);
+            assert!(plant.state[2].abs() < 0.02, "theta {}", plant.state[2]);
             let dx = plant.state[0] - x_at_loss.unwrap();
-            assert!(dx.abs() < 0.5, "drifted {dx} m from the hold position");
+            assert!(dx.abs() < 0.3, "drifted {dx} m from the hold position");
             break;
         }
         applied = plant_input(fw.board().out, &motors);
@@ -161,10 +174,15 @@ fn balance_failsafe_keeps_it_up_stops_it_and_disarms() {
     let done_at = done_at.expect("the failsafe finished");
     eprintln!("done at tick {done_at}, balanced {balancing_ticks} ticks, max tilt {max_tilt:.4} rad, first duty {first_failsafe_duty:?}, x {:.3} (hold {:.3})", plant.state[0], x_at_loss.unwrap());
     assert!(max_tilt < 0.3, "stayed up: max |theta| {max_tilt}");
-    // It stopped because it came to rest, before the 5 s cap.
-    assert!(
-        balancing_ticks > 500 && balancing_ticks < 4999,
-        "{balancing_ticks}"
+    // It held for HoldMaxS exactly (4000 ticks at 1 kHz, from the expiry tick), then disarmed
+    // with HoldExpired: it did not stop because the robot came to rest.
+    let hold_ticks = (f64::from(hold_max_s) / PERIOD).round() as u32;
+    assert_eq!(balancing_ticks, hold_ticks - 1, "the done tick is not balancing");
+    assert_eq!(
+        watchdog_faults,
+        vec![
+            (done_at, FaultCode::HoldExpired),
+            (done_at, FaultCode::WatchdogExpired)
+        ]
     );
-    assert_eq!(watchdog_faults, vec![(done_at, FaultCode::WatchdogExpired)]);
 }

@@ -6,7 +6,7 @@ use common::{cfg, MockBoard, Rig};
 use firmware_bridge::{FailsafePhase, FirmwareConfig, MotorOutput, State};
 use ismc_proto::{
     cmd_flags, status, FailsafeMode, FaultCode, Hello, Message, ParamGet, ParamId, ParamKind,
-    ParamSet, ParamStatus, SCHEMA_HASH,
+    ParamSet, ParamStatus, Sensor, SCHEMA_HASH,
 };
 
 fn rig() -> Rig<MockBoard> {
@@ -42,7 +42,8 @@ fn nothing_arms_before_the_handshake() {
         let s = o.sensor();
         assert_eq!(s.status & (status::ARMED | status::HANDSHAKE_DONE), 0);
         assert_eq!(
-            s.last_cmd_seq, 0,
+            s.cmd_age,
+            Sensor::NO_COMMAND,
             "commands before the handshake are not applied"
         );
         assert_eq!(r.fw.board().out, [MotorOutput::Coast; 2]);
@@ -58,7 +59,7 @@ fn nothing_arms_before_the_handshake() {
     let c = r.host.command(0.5, -0.25, cmd_flags::ARM);
     let o = r.tick(&c);
     assert_ne!(o.sensor().status & status::ARMED, 0);
-    assert_eq!(o.sensor().last_cmd_seq, r.host.cmd_seq);
+    assert_eq!(o.sensor().cmd_age, 0, "it answers the newest sensor");
     match r.fw.board().out {
         [MotorOutput::Duty(a), MotorOutput::Duty(b)] => {
             assert!((a - 0.5).abs() < 1e-4 && (b + 0.25).abs() < 1e-4)
@@ -397,6 +398,23 @@ fn the_firmware_checks_the_protocols_param_ranges() {
     r.tick(&h);
     for id in ParamId::ALL {
         let (inside, outside) = range_edges(id);
+        if id.read_only() {
+            // every set is refused as read-only, in range or not, and answers the value in use
+            // (the MCU's gyro bias: 0 without a calibration)
+            for raw in inside.into_iter().chain(outside) {
+                let f = r.host.frame(&Message::ParamSet(ParamSet {
+                    id: id as u8,
+                    value: raw,
+                }));
+                let v = param_values(&r.tick(&f));
+                assert_eq!(
+                    (v[0].status, v[0].value),
+                    (ParamStatus::ReadOnly, 0f32.to_bits()),
+                    "{id:?} {raw:#x}"
+                );
+            }
+            continue;
+        }
         for raw in inside {
             let f = r.host.frame(&Message::ParamSet(ParamSet {
                 id: id as u8,
@@ -466,7 +484,7 @@ fn corrupted_command_frame_is_ignored() {
         let mut bad = fresh.clone();
         bad[i] ^= 0x10;
         let o = r.tick(&bad);
-        assert_ne!(o.sensor().last_cmd_seq, r.host.cmd_seq, "byte {i}");
+        assert_eq!(o.sensor().cmd_age, Sensor::NO_COMMAND, "byte {i}");
         assert_eq!(r.fw.board().out, seq_before, "byte {i}");
         if i > 40 {
             break;
@@ -475,9 +493,11 @@ fn corrupted_command_frame_is_ignored() {
     // The bad frames did not feed the watchdog: it fires 50 ticks after the good one.
     assert!(r.fw.ticks_since_command() >= 14);
     assert!(r.fw.link_stats().crc_errors + r.fw.link_stats().framing_errors >= 1);
-    // The decoder resynchronised: the intact frame is applied.
+    // The decoder resynchronised: an intact frame is applied (a new one: the first is stale by
+    // now, see freshness.rs).
+    let fresh = r.host.command(-0.7, -0.7, cmd_flags::ARM);
     let o = r.tick(&fresh);
-    assert_eq!(o.sensor().last_cmd_seq, r.host.cmd_seq);
+    assert_eq!(o.sensor().cmd_age, 0);
     assert!(matches!(r.fw.board().out[0], MotorOutput::Duty(d) if (d + 0.7).abs() < 1e-4));
 }
 
@@ -494,9 +514,11 @@ fn command_with_forbidden_duty_is_refused_with_a_fault() {
     let n = cobs::encode(&raw, &mut wire);
     wire.truncate(n);
     wire.push(0);
+    let before = r.tick(&[]).sensor().refused_cmds;
     let o = r.tick(&wire);
     assert_eq!(o.faults(), vec![FaultCode::NonFiniteCommand]);
-    assert_ne!(o.sensor().last_cmd_seq, 9);
+    assert_eq!(o.sensor().cmd_age, Sensor::NO_COMMAND);
+    assert_eq!(o.sensor().refused_cmds, before.wrapping_add(1), "counted");
 }
 
 #[test]

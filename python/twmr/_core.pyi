@@ -80,6 +80,7 @@ FRAME_LEN: dict[str, int]
 SENSOR_FRAME_LEN: int
 COMMAND_FRAME_LEN: int
 MAX_FRAME_LEN: int
+NO_COMMAND: int
 PARAMS: dict[str, dict[str, Any]]
 """Parameter name -> ``id``, ``kind`` ("u32" or "f32"), ``min``, ``max``, ``min_exclusive``,
 ``unit``, ``description``."""
@@ -240,9 +241,6 @@ class CanDecoder:
     takes the FD one), pairs two-part hello acks."""
 
     def __new__(cls, base_id: int = 0x100) -> CanDecoder: ...
-    def command_sent(self, seq: int) -> None:
-        """Tell the decoder the seq of the newest command this side sent: a classic sensor
-        carries the low 8 bits of ``last_cmd_seq``, extended against it."""
     def push(
         self, arbitration_id: int, data: bytes | list[int], fd: bool = False
     ) -> _Message | None:

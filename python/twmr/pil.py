@@ -392,7 +392,8 @@ def silent_host_frames(scenario: Scenario, armed_ticks: int, silent_ticks: int) 
     calibration = round(float(scenario.config["sensors"]["calibration_s"]) / scenario.period_s)
     for i in range(calibration + 10 + armed_ticks):
         flags = protocol.FLAG_ARM if i >= calibration + 10 else 0
-        cmd = {"type": "command", "seq": i & 0xFFFF, "duty": [0.0, 0.0], "flags": flags}
+        # frame i + 1 is tick i + 1: its command answers the sensor of tick i
+        cmd = {"type": "command", "tick": i & 0xFFFF, "duty": [0.0, 0.0], "flags": flags}
         frames.append(_core.encode_frame(cmd, (i + 1) & 0xFF))
     for i in range(silent_ticks):
         hb = {"type": "heartbeat", "tick": i, "uptime_ms": i}

@@ -60,6 +60,8 @@ COMMAND_FRAME_LEN: Final[int] = _core.COMMAND_FRAME_LEN
 """Bytes of a serial Command frame."""
 MAX_FRAME_LEN: Final[int] = _core.MAX_FRAME_LEN
 """Bytes of the largest serial frame."""
+NO_COMMAND: Final[int] = _core.NO_COMMAND
+"""``Sensor.cmd_age`` when no fresh command was applied on the tick (255)."""
 
 DEFAULT_CAN_BASE: Final[int] = _core.DEFAULT_CAN_BASE
 """Default CAN base id of node 0."""
@@ -108,6 +110,8 @@ class ParamInfo:
     min_exclusive: bool
     unit: str
     description: str
+    read_only: bool = False
+    """The MCU reports it but refuses a set (``ParamStatus`` ``ReadOnly``)."""
 
     def allowed(self) -> str:
         """The allowed values in words, e.g. ``"1 ..= 60000 ticks"``, ``"> 0 and <= 1"``."""
@@ -130,6 +134,7 @@ PARAMS: Final[dict[str, ParamInfo]] = {
         min_exclusive=bool(p["min_exclusive"]),
         unit=str(p["unit"]),
         description=str(p["description"]),
+        read_only=bool(p["read_only"]),
     )
     for name, p in _core.PARAMS.items()
 }
@@ -163,10 +168,14 @@ def encode_param_value(name: str, value: float | int | str) -> int:
     Raises
     ------
     ValueError
-        Unknown parameter, a value of the wrong kind, or out of range; the message names the
-        parameter, the value and the allowed range.
+        Unknown parameter, a read-only one, a value of the wrong kind, or out of range; the
+        message names the parameter, the value and the allowed range.
     """
     p = param_info(name)
+    if p.read_only:
+        raise ValueError(
+            f"{name} is read-only: the MCU reports it ({p.description}), no host sets it"
+        )
     if isinstance(value, str):
         if name != "failsafe_mode":
             raise ValueError(f"{name} = {value!r}: must be a number, allowed {p.allowed()}")

@@ -36,11 +36,11 @@ the order of their ``log_time``. The columns are:
 - ``tick``, ``log_time_ns`` (host receive time [ns since the Unix epoch]).
 - From ``/sensor``: ``timestamp_us``, ``enc_left_counts``, ``enc_right_counts``,
   ``gyro_x_radps``, ``gyro_y_radps``, ``gyro_z_radps``, ``accel_x_mps2``, ``accel_y_mps2``,
-  ``accel_z_mps2``, ``battery_mv``, ``status``, ``faults``, ``last_cmd_seq``.
+  ``accel_z_mps2``, ``battery_mv``, ``status``, ``faults``, ``cmd_age``, ``refused_cmds``.
 - From ``/control``: ``t_s``, ``phase``, ``x_m``, ``xdot_mps``, ``theta_rad``,
   ``thetadot_radps`` (the estimate), ``x_ref_m``, ``xdot_ref_mps``, ``theta_ref_rad``,
   ``thetadot_ref_radps``, ``gamma_c_nm``, ``u0_nm``, ``u1_nm``, ``u_nm``, ``sigma``,
-  ``duty_cmd_left``, ``duty_cmd_right``, ``duty_left``, ``duty_right``, ``flags``, ``cmd_seq``,
+  ``duty_cmd_left``, ``duty_cmd_right``, ``duty_left``, ``duty_right``, ``flags``, ``cmd_tick``,
   ``host_faults``, ``saturated``.
 - From ``/timing``: ``rx_to_tx_us``, ``lateness_us``, ``answered``.
 
@@ -85,6 +85,7 @@ __all__ = [
     "bit_names",
     "fault_names",
     "fault_description",
+    "command_age_ticks",
     "STATUS_BITS",
     "FAULT_CODES",
     "HOST_FAULT_BITS",
@@ -144,7 +145,8 @@ _CSV_FIELDS: dict[str, dict[str, list[str]]] = {
         "battery_mv": ["battery_mv"],
         "status": ["status"],
         "faults": ["faults"],
-        "last_cmd_seq": ["last_cmd_seq"],
+        "cmd_age": ["cmd_age"],
+        "refused_cmds": ["refused_cmds"],
     },
     "control": {
         "t_s": ["t_s"],
@@ -159,7 +161,7 @@ _CSV_FIELDS: dict[str, dict[str, list[str]]] = {
         "duty_cmd": ["duty_cmd_left", "duty_cmd_right"],
         "duty": ["duty_left", "duty_right"],
         "flags": ["flags"],
-        "cmd_seq": ["cmd_seq"],
+        "cmd_tick": ["cmd_tick"],
         "host_faults": ["host_faults"],
         "saturated": ["saturated"],
     },
@@ -265,6 +267,35 @@ def fault_names(bits: int) -> list[str]:
     return [
         FAULT_CODES.get(i + 1, f"code {i + 1}") for i in range(bits.bit_length()) if bits >> i & 1
     ]
+
+
+def command_age_ticks(
+    sensor_rows: Iterable[Mapping[str, Any]], armed_ticks: Iterable[int]
+) -> list[float]:
+    """How old the command in force at the MCU was on each armed tick [ticks].
+
+    From the MCU's own report (``/sensor.cmd_age``, PROTOCOL.md section 9): on a tick that
+    applied a command, its age; on a tick that applied none (``cmd_age`` 255), the age of the
+    last one applied plus the ticks since. 0 means the command answered the previous tick's
+    sensor, as in lock step.
+
+    Parameters
+    ----------
+    sensor_rows : iterable of mapping
+        The ``/sensor`` rows, in tick order (``tick``, ``cmd_age``).
+    armed_ticks : iterable of int
+        The ticks to report (those the host's ``/control`` shows armed).
+    """
+    armed = set(int(t) for t in armed_ticks)
+    out: list[float] = []
+    last: tuple[int, int] | None = None  # (tick applied, its age)
+    for r in sensor_rows:
+        tick, age = int(r["tick"]), int(r["cmd_age"])
+        if age != protocol.NO_COMMAND:
+            last = (tick, age)
+        if tick in armed and last is not None:
+            out.append(float(tick - last[0] + last[1]))
+    return out
 
 
 @functools.cache

@@ -147,7 +147,7 @@ class Host:
         self.nonce = random.randrange(1, 1 << 16) if nonce is None else nonce
         self.record = HostRecord()
         self.hello_ack: Message | None = None
-        self._seq = 0
+        self._sensor_tick = 0  # the newest sensor tick seen: every command names it
         self._calibrated = False
         self._armed_tick: int | None = None
         self._inbox: list[Message] = []
@@ -241,13 +241,15 @@ class Host:
             self.record.messages.append(msg)
 
     def _command(self, duty: tuple[float, float], flags: int) -> None:
-        self.link.send({"type": "command", "seq": self._seq, "duty": list(duty), "flags": flags})
-        self._seq = (self._seq + 1) & 0xFFFF
+        self.link.send(
+            {"type": "command", "tick": self._sensor_tick, "duty": list(duty), "flags": flags}
+        )
 
     def on_sensor(self, msg: Message, answer: bool = True) -> None:
         """Step the loop with one sensor message and (if ``answer``) send its command."""
         status = int(msg["status"])
         tick = int(msg["tick"])
+        self._sensor_tick = tick & 0xFFFF
         if status & CALIBRATING or not status & HANDSHAKE_DONE:
             # the robot is held still while the MCU calibrates: calibrate the host gyro too
             self.loop.calibrate(float(msg["gyro"][1]))

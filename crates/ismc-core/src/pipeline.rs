@@ -161,6 +161,12 @@ impl BalanceLoop {
         self.estimator.set_gyro_bias(bias_rad_s);
     }
 
+    /// The gyro pitch-channel bias subtracted now [rad/s] (calibrated, set, or the
+    /// configuration's).
+    pub fn gyro_bias_rad_s(&self) -> f64 {
+        self.cfg.estimator.gyro_bias_rad_s
+    }
+
     /// Run at a new period `period_s` [s] (a tick-rate change): the controller is
     /// re-discretised and the estimator starts again with its filters at the new period; the
     /// gyro bias, the reference and any latched faults stay. Refused (nothing changed) when

@@ -374,7 +374,6 @@ pub struct HostSession {
     ack: Option<HelloAck>,
     tick_rate_hz: u32,
     lockstep: bool,
-    seq: u16,
     link_seq: u8,
     decoder: FrameDecoder,
     calib: Calibration,
@@ -435,8 +434,9 @@ pub fn message_json(m: &Message) -> Value {
         Message::Sensor(s) => json!({"type": "sensor", "tick": s.tick,
             "timestamp_us": s.timestamp_us, "encoders": [s.enc_left, s.enc_right],
             "gyro": s.gyro, "accel": s.accel, "battery_mv": s.battery_mv, "status": s.status,
-            "faults": s.faults, "last_cmd_seq": s.last_cmd_seq}),
-        Message::Command(c) => json!({"type": "command", "seq": c.seq,
+            "faults": s.faults, "cmd_age": s.cmd_age,
+            "refused_cmds": s.refused_cmds}),
+        Message::Command(c) => json!({"type": "command", "tick": c.tick,
             "duty": [Command::duty_to_f32(c.duty_left), Command::duty_to_f32(c.duty_right)],
             "flags": c.flags}),
         Message::ParamGet(g) => json!({"type": "param_get", "id": g.id}),
@@ -525,7 +525,6 @@ impl HostSession {
             ack: None,
             tick_rate_hz: 0,
             lockstep: false,
-            seq: 0,
             link_seq: 0,
             decoder: FrameDecoder::new(),
             calib: Calibration::default(),
@@ -802,14 +801,13 @@ impl HostSession {
 
     fn command(&mut self, duty: [f64; 2], flags: u8) -> Command {
         let to = |d: f64| Command::duty_from_f32(d as f32).unwrap_or(0);
-        let c = Command {
-            seq: self.seq,
+        Command {
+            // the freshness the MCU checks: the newest sensor tick this host has seen
+            tick: self.last_tick.map_or(0, |t| t as u16),
             duty_left: to(duty[0]),
             duty_right: to(duty[1]),
             flags,
-        };
-        self.seq = self.seq.wrapping_add(1);
-        c
+        }
     }
 
     /// The disarm command (flags 0, zero duty), for a caller that must send one without a
@@ -1143,7 +1141,7 @@ impl HostSession {
                 ]
             }),
             flags: c.map_or(0, |c| c.flags),
-            cmd_seq: c.map_or(0, |c| c.seq),
+            cmd_tick: c.map_or(0, |c| c.tick),
             host_faults: out.faults,
             saturated: out.command.saturated,
         };

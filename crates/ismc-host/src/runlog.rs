@@ -44,8 +44,10 @@ pub struct SensorRow {
     pub status: u16,
     /// MCU fault bits.
     pub faults: u16,
-    /// Last command sequence the MCU applied.
-    pub last_cmd_seq: u16,
+    /// Age of the command the MCU applied on this tick [ticks] (255: none applied).
+    pub cmd_age: u8,
+    /// Commands the MCU refused since boot (wrapping).
+    pub refused_cmds: u8,
 }
 
 impl From<&ismc_proto::Sensor> for SensorRow {
@@ -59,7 +61,8 @@ impl From<&ismc_proto::Sensor> for SensorRow {
             battery_mv: s.battery_mv,
             status: s.status,
             faults: s.faults,
-            last_cmd_seq: s.last_cmd_seq,
+            cmd_age: s.cmd_age,
+            refused_cmds: s.refused_cmds,
         }
     }
 }
@@ -93,8 +96,8 @@ pub struct ControlRow {
     pub duty: [f64; 2],
     /// Command flags sent.
     pub flags: u8,
-    /// Command sequence number sent.
-    pub cmd_seq: u16,
+    /// The sensor tick the command sent names (low 16 bits).
+    pub cmd_tick: u16,
     /// Host safety bits.
     pub host_faults: u16,
     /// Torque-to-duty saturated.
@@ -224,7 +227,8 @@ fn schema_table() -> [(&'static str, String); 6] {
                     ("battery_mv", i()),
                     ("status", i()),
                     ("faults", i()),
-                    ("last_cmd_seq", i()),
+                    ("cmd_age", i()),
+                    ("refused_cmds", i()),
                 ],
             ),
         ),
@@ -246,7 +250,7 @@ fn schema_table() -> [(&'static str, String); 6] {
                     ("duty_cmd", arr(NUM, 2)),
                     ("duty", arr(NUM, 2)),
                     ("flags", i()),
-                    ("cmd_seq", i()),
+                    ("cmd_tick", i()),
                     ("host_faults", i()),
                     ("saturated", r#"{"type":"boolean"}"#.into()),
                 ],

@@ -32,7 +32,8 @@ fn sensor(tick: u32, st: u16, gyro_y: f32, enc: i32) -> Message {
         battery_mv: 11_100,
         status: st,
         faults: 0,
-        last_cmd_seq: 0,
+        cmd_age: 255,
+        refused_cmds: 0,
     })
 }
 

@@ -136,12 +136,6 @@ impl CanReceiver {
         self.ack_a = None;
     }
 
-    /// Tells the receiver the seq of the newest [`Command`](crate::Command) this side sent
-    /// (see [`CanSensorCollector::command_sent`]); a host calls it for every Command.
-    pub fn command_sent(&mut self, seq: u16) {
-        self.sensors.command_sent(seq);
-    }
-
     /// Pushes one received frame. Returns `Some(Ok(message))` when a message is complete,
     /// `Some(Err(_))` when the frame (or the sensor set it completed) is rejected, and `None`
     /// when the frame was kept for a message still incomplete.

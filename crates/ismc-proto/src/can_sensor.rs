@@ -6,8 +6,8 @@
 //! | id | frame | bytes |
 //! |---|---|---|
 //! | base + 0x2 | motion | stamp u8, timestamp_us low 16 bits, enc_left low 16, enc_right low 16, status u8 |
-//! | base + 0x3 | gyro | stamp u8, gyro x, y, z i16 ([`CAN_GYRO_LSB_RAD_S`]), last_cmd_seq low 8 |
-//! | base + 0x4 | accel | stamp u8, accel x, y, z i16 ([`CAN_ACCEL_LSB_MPS2`]), reserved u8 = 0 |
+//! | base + 0x3 | gyro | stamp u8, gyro x, y, z i16 ([`CAN_GYRO_LSB_RAD_S`]), cmd_age u8 |
+//! | base + 0x4 | accel | stamp u8, accel x, y, z i16 ([`CAN_ACCEL_LSB_MPS2`]), refused_cmds u8 |
 //!
 //! and, every [`CAN_STATUS_EVERY_TICKS`] ticks and on any tick whose `faults` differ from the
 //! last status frame sent, before the tick's other frames:
@@ -84,8 +84,8 @@ pub enum CanSensorFrame {
         stamp: u8,
         /// Angular rate x, y, z in units of [`CAN_GYRO_LSB_RAD_S`].
         raw: [i16; 3],
-        /// Low 8 bits of `last_cmd_seq`.
-        last_cmd_seq_lo: u8,
+        /// `cmd_age` (see [`Sensor::cmd_age`]).
+        cmd_age: u8,
     },
     /// base + 0x4.
     Accel {
@@ -93,6 +93,8 @@ pub enum CanSensorFrame {
         stamp: u8,
         /// Specific force x, y, z in units of [`CAN_ACCEL_LSB_MPS2`].
         raw: [i16; 3],
+        /// `refused_cmds` (see [`Sensor::refused_cmds`]).
+        refused_cmds: u8,
     },
 }
 
@@ -138,16 +140,21 @@ impl CanSensorFrame {
             CanSensorFrame::Gyro {
                 stamp,
                 raw,
-                last_cmd_seq_lo,
+                cmd_age,
             } => {
                 d[0] = stamp;
                 put3(&mut d, raw);
-                d[7] = last_cmd_seq_lo;
+                d[7] = cmd_age;
                 CAN_OFF_SENSOR_GYRO
             }
-            CanSensorFrame::Accel { stamp, raw } => {
+            CanSensorFrame::Accel {
+                stamp,
+                raw,
+                refused_cmds,
+            } => {
                 d[0] = stamp;
                 put3(&mut d, raw);
+                d[7] = refused_cmds;
                 CAN_OFF_SENSOR_ACCEL
             }
         };
@@ -156,7 +163,7 @@ impl CanSensorFrame {
 
     /// Decodes a classic frame of node `base` at one of the four sensor ids. Other ids give
     /// [`Error::BadCanId`], FD frames [`Error::Unsupported`], a length other than 8
-    /// [`Error::BadLength`], a non-zero reserved byte [`Error::BadValue`].
+    /// [`Error::BadLength`].
     pub fn decode(f: &CanFrame, base: u16) -> Result<CanSensorFrame, Error> {
         check_can_base(base)?;
         if f.id < base + CAN_OFF_SENSOR_STATUS || f.id > base + CAN_OFF_SENSOR_ACCEL {
@@ -186,17 +193,13 @@ impl CanSensorFrame {
             CAN_OFF_SENSOR_GYRO => CanSensorFrame::Gyro {
                 stamp: d[0],
                 raw: raw3(),
-                last_cmd_seq_lo: d[7],
+                cmd_age: d[7],
             },
-            _ => {
-                if d[7] != 0 {
-                    return Err(Error::BadValue);
-                }
-                CanSensorFrame::Accel {
-                    stamp: d[0],
-                    raw: raw3(),
-                }
-            }
+            _ => CanSensorFrame::Accel {
+                stamp: d[0],
+                raw: raw3(),
+                refused_cmds: d[7],
+            },
         })
     }
 }
@@ -231,11 +234,12 @@ pub fn can_sensor_frames(s: &Sensor) -> Result<[CanSensorFrame; 4], Error> {
         CanSensorFrame::Gyro {
             stamp,
             raw: q(s.gyro, CAN_GYRO_LSB_RAD_S),
-            last_cmd_seq_lo: s.last_cmd_seq as u8,
+            cmd_age: s.cmd_age,
         },
         CanSensorFrame::Accel {
             stamp,
             raw: q(s.accel, CAN_ACCEL_LSB_MPS2),
+            refused_cmds: s.refused_cmds,
         },
     ])
 }
@@ -328,7 +332,6 @@ struct Last {
     tick: u32,
     timestamp_us: u32,
     enc: [i32; 2],
-    last_cmd_seq: u16,
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -337,7 +340,7 @@ struct Set {
     have: u8,
     motion: (u16, [u16; 2], u8),
     gyro: ([i16; 3], u8),
-    accel: [i16; 3],
+    accel: ([i16; 3], u8),
 }
 
 /// The host side of the classic sensor layout: pairs the per-tick frames of one stamp and
@@ -364,10 +367,8 @@ struct Set {
 ///    the signed 16-bit difference of their low bits (exact while a wheel moves less than
 ///    32 767 counts between two sensors received), `timestamp_us` by the unsigned 16-bit
 ///    difference (exact while less than 65.5 ms pass); for the first sensor they are the low
-///    bits sign-extended (encoders) or zero-extended (timestamp). `last_cmd_seq` is the
-///    newest seq at or before the one given to [`CanSensorCollector::command_sent`] with the
-///    same low byte; without one, it is extended like an encoder by the signed 8-bit
-///    difference (the first one is the low byte).
+///    bits sign-extended (encoders) or zero-extended (timestamp). `cmd_age` and
+///    `refused_cmds` are carried whole (8 bits).
 ///
 /// So a missing frame costs exactly its tick (the host sees a missed tick), a late frame costs
 /// nothing but itself, and the sensor yielded is always that of the newest complete tick.
@@ -380,7 +381,6 @@ pub struct CanSensorCollector {
     status: Option<(u32, u16, u16)>,
     set: Option<Set>,
     last: Option<Last>,
-    cmd_seq: Option<u16>,
     stats: CanSensorStats,
 }
 
@@ -401,7 +401,6 @@ impl CanSensorCollector {
             status: None,
             set: None,
             last: None,
-            cmd_seq: None,
             stats: CanSensorStats {
                 sensors_ok: 0,
                 incomplete_dropped: 0,
@@ -421,12 +420,6 @@ impl CanSensorCollector {
         self.set = None;
         self.status = None;
         self.last = None;
-    }
-
-    /// Tells the collector the seq of the newest [`Command`](crate::Command) this side sent,
-    /// so that `last_cmd_seq` (8 bits on the wire) is extended against it.
-    pub fn command_sent(&mut self, seq: u16) {
-        self.cmd_seq = Some(seq);
     }
 
     /// Pushes one frame. Frames outside the node's four sensor ids give `None`. Returns
@@ -484,7 +477,7 @@ impl CanSensorCollector {
                     have: 0,
                     motion: (0, [0; 2], 0),
                     gyro: ([0; 3], 0),
-                    accel: [0; 3],
+                    accel: ([0; 3], 0),
                 }
             }
         };
@@ -500,18 +493,16 @@ impl CanSensorCollector {
                 set.motion = v;
                 (1, same)
             }
-            CanSensorFrame::Gyro {
-                raw,
-                last_cmd_seq_lo,
-                ..
-            } => {
-                let same = set.gyro == (raw, last_cmd_seq_lo);
-                set.gyro = (raw, last_cmd_seq_lo);
+            CanSensorFrame::Gyro { raw, cmd_age, .. } => {
+                let same = set.gyro == (raw, cmd_age);
+                set.gyro = (raw, cmd_age);
                 (2, same)
             }
-            CanSensorFrame::Accel { raw, .. } => {
-                let same = set.accel == raw;
-                set.accel = raw;
+            CanSensorFrame::Accel {
+                raw, refused_cmds, ..
+            } => {
+                let same = set.accel == (raw, refused_cmds);
+                set.accel = (raw, refused_cmds);
                 (4, same)
             }
             CanSensorFrame::Status { .. } => return None, // handled above
@@ -562,7 +553,8 @@ impl CanSensorCollector {
 
     fn build(&mut self, set: &Set, battery_mv: u16, faults: u16) -> Sensor {
         let (ts_lo, enc_lo, status) = set.motion;
-        let (gyro, seq_lo) = set.gyro;
+        let (gyro, cmd_age) = set.gyro;
+        let (accel, refused_cmds) = set.accel;
         let (timestamp_us, enc) = match self.last {
             Some(l) => (
                 l.timestamp_us
@@ -574,20 +566,11 @@ impl CanSensorCollector {
             ),
             None => (u32::from(ts_lo), enc_lo.map(|e| i32::from(e as i16))),
         };
-        let last_cmd_seq = match (self.cmd_seq, self.last) {
-            (Some(h), _) => h.wrapping_sub(u16::from((h as u8).wrapping_sub(seq_lo))),
-            (None, Some(l)) => {
-                let d = seq_lo.wrapping_sub(l.last_cmd_seq as u8) as i8;
-                l.last_cmd_seq.wrapping_add(d as i16 as u16)
-            }
-            (None, None) => u16::from(seq_lo),
-        };
         let si = |raw: [i16; 3], lsb: f32| raw.map(|v| f32::from(v) * lsb);
         self.last = Some(Last {
             tick: set.tick,
             timestamp_us,
             enc,
-            last_cmd_seq,
         });
         Sensor {
             tick: set.tick,
@@ -595,11 +578,12 @@ impl CanSensorCollector {
             enc_left: enc[0],
             enc_right: enc[1],
             gyro: si(gyro, CAN_GYRO_LSB_RAD_S),
-            accel: si(set.accel, CAN_ACCEL_LSB_MPS2),
+            accel: si(accel, CAN_ACCEL_LSB_MPS2),
             battery_mv,
             status: u16::from(status),
             faults,
-            last_cmd_seq,
+            cmd_age,
+            refused_cmds,
         }
     }
 }

@@ -96,6 +96,9 @@ impl ParamId {
             ParamId::TiltLimitRad => "tilt_limit_rad",
             ParamId::DutyMax => "duty_max",
             ParamId::FailsafeMode => "failsafe_mode",
+            ParamId::CommandMaxAgeTicks => "command_max_age_ticks",
+            ParamId::HoldMaxS => "hold_max_s",
+            ParamId::GyroBiasRadS => "gyro_bias_rad_s",
         }
     }
 
@@ -114,8 +117,14 @@ impl ParamId {
     /// How the value is carried on the wire.
     pub const fn kind(self) -> ParamKind {
         match self {
-            ParamId::TiltLimitRad | ParamId::DutyMax => ParamKind::F32,
-            ParamId::TickRateHz | ParamId::WatchdogTicks | ParamId::FailsafeMode => ParamKind::U32,
+            ParamId::TiltLimitRad
+            | ParamId::DutyMax
+            | ParamId::HoldMaxS
+            | ParamId::GyroBiasRadS => ParamKind::F32,
+            ParamId::TickRateHz
+            | ParamId::WatchdogTicks
+            | ParamId::FailsafeMode
+            | ParamId::CommandMaxAgeTicks => ParamKind::U32,
         }
     }
 
@@ -123,7 +132,9 @@ impl ParamId {
     pub const fn unit(self) -> &'static str {
         match self {
             ParamId::TickRateHz => "Hz",
-            ParamId::WatchdogTicks => "ticks",
+            ParamId::WatchdogTicks | ParamId::CommandMaxAgeTicks => "ticks",
+            ParamId::HoldMaxS => "s",
+            ParamId::GyroBiasRadS => "rad/s",
             ParamId::TiltLimitRad => "rad",
             ParamId::DutyMax | ParamId::FailsafeMode => "",
         }
@@ -139,8 +150,14 @@ impl ParamId {
             ParamId::TiltLimitRad => "tilt past which the MCU latches TiltLimit and disarms",
             ParamId::DutyMax => "largest duty magnitude, as a fraction of full scale",
             ParamId::FailsafeMode => {
-                "action on watchdog expiry: coast, brake, or balance (local loop, then stop)"
+                "action on watchdog expiry: coast, brake, or balance (hold until a host takes over)"
             }
+            ParamId::CommandMaxAgeTicks => {
+                "oldest command (ticks behind the newest sensor) still applied and fed to the \
+                 watchdog"
+            }
+            ParamId::HoldMaxS => "longest the balance failsafe holds before it disarms",
+            ParamId::GyroBiasRadS => "the MCU's calibrated pitch-rate gyro bias (read-only)",
         }
     }
 
@@ -164,7 +181,20 @@ impl ParamId {
                 min_exclusive: true,
             },
             ParamId::FailsafeMode => incl(0.0, (FailsafeMode::ALL.len() - 1) as f64),
+            ParamId::CommandMaxAgeTicks => incl(0.0, 100.0),
+            ParamId::HoldMaxS => ParamRange {
+                min: 0.0,
+                max: 3600.0,
+                min_exclusive: true,
+            },
+            ParamId::GyroBiasRadS => incl(-10.0, 10.0),
         }
+    }
+
+    /// True for a parameter the MCU reports but a host cannot set ([`ParamId::GyroBiasRadS`]);
+    /// a set is answered with [`ParamStatus::ReadOnly`](crate::ParamStatus::ReadOnly).
+    pub const fn read_only(self) -> bool {
+        matches!(self, ParamId::GyroBiasRadS)
     }
 
     /// The raw wire value read as a number: the integer, or the `f32` widened to `f64`.
@@ -213,11 +243,12 @@ impl FailsafeMode {
 
 impl ParamStatus {
     /// Every status, in value order.
-    pub const ALL: [ParamStatus; 4] = [
+    pub const ALL: [ParamStatus; 5] = [
         ParamStatus::Ok,
         ParamStatus::UnknownId,
         ParamStatus::OutOfRange,
         ParamStatus::Busy,
+        ParamStatus::ReadOnly,
     ];
 
     /// A few words for a host to show: `"ok"`, `"unknown id"`, `"out of range"`,
@@ -228,6 +259,7 @@ impl ParamStatus {
             ParamStatus::UnknownId => "unknown id",
             ParamStatus::OutOfRange => "out of range",
             ParamStatus::Busy => "busy (not while armed)",
+            ParamStatus::ReadOnly => "read-only",
         }
     }
 }
@@ -246,6 +278,7 @@ impl FaultCode {
             FaultCode::LowBattery => "LowBattery",
             FaultCode::LoopOverrun => "LoopOverrun",
             FaultCode::WheelSpeedLimit => "WheelSpeedLimit",
+            FaultCode::HoldExpired => "HoldExpired",
         }
     }
 }
@@ -262,11 +295,12 @@ pub const STATUS_BITS: [(&str, u16); 7] = [
 ];
 
 /// Names and masks of the [`Command::flags`](crate::Command::flags) bits, in bit order.
-pub const CMD_FLAG_BITS: [(&str, u8); 4] = [
+pub const CMD_FLAG_BITS: [(&str, u8); 5] = [
     ("ARM", cmd_flags::ARM),
     ("CLEAR_FAULTS", cmd_flags::CLEAR_FAULTS),
     ("BRAKE", cmd_flags::BRAKE),
     ("CALIBRATE", cmd_flags::CALIBRATE),
+    ("TAKEOVER", cmd_flags::TAKEOVER),
 ];
 
 /// Names and masks of the [`HelloAck::capabilities`](crate::HelloAck::capabilities) bits, in

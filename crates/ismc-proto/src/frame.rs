@@ -33,7 +33,7 @@ pub const fn frame_len_for_payload(payload_len: usize) -> usize {
 /// ```
 /// use ismc_proto::{encode_frame, Command, Message, MAX_FRAME_LEN};
 /// let mut out = [0u8; MAX_FRAME_LEN];
-/// let cmd = Message::Command(Command { seq: 1, duty_left: 100, duty_right: -100, flags: 1 });
+/// let cmd = Message::Command(Command { tick: 1, duty_left: 100, duty_right: -100, flags: 1 });
 /// let n = encode_frame(&cmd, 7, &mut out).unwrap();
 /// assert_eq!(out[n - 1], 0);
 /// assert!(out[..n - 1].iter().all(|&b| b != 0));

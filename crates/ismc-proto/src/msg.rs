@@ -48,7 +48,7 @@ pub mod caps {
     pub const LOCKSTEP: u32 = 1 << 6;
 }
 
-/// Bits of [`Command::flags`]. Bits 4..=7 are reserved and must be zero.
+/// Bits of [`Command::flags`]. Bits 5..=7 are reserved and must be zero.
 pub mod cmd_flags {
     /// Drive the motors. Without it the MCU applies its disarmed state (coast) and ignores duty.
     pub const ARM: u8 = 1 << 0;
@@ -60,8 +60,12 @@ pub mod cmd_flags {
     /// no failsafe is running and no window is already open). The MCU sets
     /// `status::CALIBRATING` for the whole window, so the host calibrates on the same samples.
     pub const CALIBRATE: u8 = 1 << 3;
+    /// With `ARM`: take over from the balance failsafe without disarming (bumpless). Only
+    /// honoured while the failsafe holds the robot (`status::FALLBACK_BALANCING`) and after a
+    /// handshake made since it started; ignored otherwise (plain `ARM` rules apply).
+    pub const TAKEOVER: u8 = 1 << 4;
     /// All defined bits; any other bit makes the command invalid.
-    pub const ALL: u8 = ARM | CLEAR_FAULTS | BRAKE | CALIBRATE;
+    pub const ALL: u8 = ARM | CLEAR_FAULTS | BRAKE | CALIBRATE | TAKEOVER;
 }
 
 /// Bits of [`Sensor::status`].
@@ -106,11 +110,13 @@ pub enum FaultCode {
     LoopOverrun = 9,
     /// A wheel exceeded its speed limit.
     WheelSpeedLimit = 10,
+    /// The balance failsafe held the robot for `HoldMaxS` and no host took over.
+    HoldExpired = 11,
 }
 
 impl FaultCode {
     /// Every fault code, in code order.
-    pub const ALL: [FaultCode; 10] = [
+    pub const ALL: [FaultCode; 11] = [
         FaultCode::WatchdogExpired,
         FaultCode::TiltLimit,
         FaultCode::DutySaturation,
@@ -121,6 +127,7 @@ impl FaultCode {
         FaultCode::LowBattery,
         FaultCode::LoopOverrun,
         FaultCode::WheelSpeedLimit,
+        FaultCode::HoldExpired,
     ];
 
     /// The wire value.
@@ -173,6 +180,10 @@ impl FaultCode {
             FaultCode::WheelSpeedLimit => {
                 "Wheel speed limit exceeded: a wheel spun faster than allowed."
             }
+            FaultCode::HoldExpired => {
+                "Hold expired: the balance failsafe held the robot for HoldMaxS and no host took \
+                 over; it disarmed."
+            }
         }
     }
 }
@@ -195,16 +206,26 @@ pub enum ParamId {
     DutyMax = 4,
     /// Action on watchdog expiry (u32, see [`FailsafeMode`]).
     FailsafeMode = 5,
+    /// Oldest Command, in ticks, the MCU still applies (u32; see [`Command::tick`]).
+    CommandMaxAgeTicks = 6,
+    /// Longest the balance failsafe holds the robot before it disarms, in seconds (f32).
+    HoldMaxS = 7,
+    /// The MCU's calibrated pitch-rate gyro bias in rad/s (f32, read-only: a set is answered
+    /// with [`ParamStatus::ReadOnly`]); a host taking over a holding robot uses it.
+    GyroBiasRadS = 8,
 }
 
 impl ParamId {
     /// Every parameter id, in id order.
-    pub const ALL: [ParamId; 5] = [
+    pub const ALL: [ParamId; 8] = [
         ParamId::TickRateHz,
         ParamId::WatchdogTicks,
         ParamId::TiltLimitRad,
         ParamId::DutyMax,
         ParamId::FailsafeMode,
+        ParamId::CommandMaxAgeTicks,
+        ParamId::HoldMaxS,
+        ParamId::GyroBiasRadS,
     ];
 
     /// The id for a wire value, if it is known.
@@ -231,7 +252,8 @@ pub enum FailsafeMode {
     Coast = 0,
     /// Short the windings: the wheels lock, the robot falls over more slowly.
     Brake = 1,
-    /// Run the local fallback balance loop, stop, then disarm.
+    /// Run the local fallback balance loop: hold the robot where the link was lost until a
+    /// host takes over, `HoldMaxS` passes, the battery runs low or a fault latches.
     Balance = 2,
 }
 
@@ -259,6 +281,8 @@ pub enum ParamStatus {
     OutOfRange = 2,
     /// The parameter cannot be changed while armed; `value` is the unchanged current value.
     Busy = 3,
+    /// The parameter is read-only; `value` is its current value.
+    ReadOnly = 4,
 }
 
 impl ParamStatus {
@@ -269,6 +293,7 @@ impl ParamStatus {
             1 => Some(ParamStatus::UnknownId),
             2 => Some(ParamStatus::OutOfRange),
             3 => Some(ParamStatus::Busy),
+            4 => Some(ParamStatus::ReadOnly),
             _ => None,
         }
     }
@@ -368,11 +393,21 @@ pub struct Sensor {
     pub status: u16,
     /// Latched fault bits, [`FaultCode::bit`] of each latched fault.
     pub faults: u16,
-    /// `seq` of the last command the MCU applied.
-    pub last_cmd_seq: u16,
+    /// Age, in ticks, of the Command applied on this tick: this tick's number minus one (the
+    /// tick of the newest Sensor sent before it) minus the tick the Command names (see
+    /// [`Command::tick`]). 0 means the host answered the newest Sensor in time. 255
+    /// ([`Sensor::NO_COMMAND`]) when no fresh Command was applied on this tick.
+    pub cmd_age: u8,
+    /// Commands refused since boot, wrapping: stale (older than `CommandMaxAgeTicks`), not
+    /// newer than the last one applied (a duplicate or a replay), naming a tick not yet sent,
+    /// or carrying a forbidden value.
+    pub refused_cmds: u8,
 }
 
 impl Sensor {
+    /// [`Sensor::cmd_age`] when no fresh Command was applied on the tick.
+    pub const NO_COMMAND: u8 = 255;
+
     /// Battery voltage in volts.
     pub fn battery_volts(&self) -> f32 {
         f32::from(self.battery_mv) / 1000.0
@@ -382,8 +417,10 @@ impl Sensor {
 /// Host -> MCU: wheel duty for the next tick. Also feeds the link watchdog.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub struct Command {
-    /// Command sequence number, echoed in [`Sensor::last_cmd_seq`].
-    pub seq: u16,
+    /// The low 16 bits of the [`Sensor::tick`] this command answers (its freshness: the MCU
+    /// refuses an ARM, CLEAR_FAULTS or CALIBRATE command older than `CommandMaxAgeTicks` or
+    /// not newer than the last one it applied).
+    pub tick: u16,
     /// Left duty in units of 1/32767 of full scale, -32767..=32767 (-32768 is invalid).
     pub duty_left: i16,
     /// Right duty in units of 1/32767 of full scale, -32767..=32767 (-32768 is invalid).
@@ -678,10 +715,11 @@ impl Message {
                 w.u16(m.battery_mv);
                 w.u16(m.status);
                 w.u16(m.faults);
-                w.u16(m.last_cmd_seq);
+                w.u8(m.cmd_age);
+                w.u8(m.refused_cmds);
             }
             Message::Command(m) => {
-                w.u16(m.seq);
+                w.u16(m.tick);
                 w.i16(m.duty_left);
                 w.i16(m.duty_right);
                 w.u8(m.flags);
@@ -742,10 +780,11 @@ impl Message {
                 battery_mv: r.u16(),
                 status: r.u16(),
                 faults: r.u16(),
-                last_cmd_seq: r.u16(),
+                cmd_age: r.u8(),
+                refused_cmds: r.u8(),
             }),
             type_id::COMMAND => Message::Command(Command {
-                seq: r.u16(),
+                tick: r.u16(),
                 duty_left: r.i16(),
                 duty_right: r.i16(),
                 flags: r.u8(),

@@ -20,7 +20,7 @@ fn q(x: f32, lsb: f64) -> f32 {
 /// the IMU quantised, the counters continued from the previous sensor by the true step (the
 /// steps in these tests are within the layout's bounds).
 fn expected(s: &Sensor, prev: Option<(&Sensor, &Sensor)>, status: (u16, u16)) -> Sensor {
-    let (enc_left, enc_right, timestamp_us, last_cmd_seq) = match prev {
+    let (enc_left, enc_right, timestamp_us) = match prev {
         Some((ps, p)) => (
             p.enc_left
                 .wrapping_add(s.enc_left.wrapping_sub(ps.enc_left)),
@@ -28,21 +28,17 @@ fn expected(s: &Sensor, prev: Option<(&Sensor, &Sensor)>, status: (u16, u16)) ->
                 .wrapping_add(s.enc_right.wrapping_sub(ps.enc_right)),
             p.timestamp_us
                 .wrapping_add(s.timestamp_us.wrapping_sub(ps.timestamp_us)),
-            p.last_cmd_seq
-                .wrapping_add(s.last_cmd_seq.wrapping_sub(ps.last_cmd_seq)),
         ),
         None => (
             i32::from(s.enc_left as i16),
             i32::from(s.enc_right as i16),
             u32::from(s.timestamp_us as u16),
-            u16::from(s.last_cmd_seq as u8),
         ),
     };
     Sensor {
         enc_left,
         enc_right,
         timestamp_us,
-        last_cmd_seq,
         gyro: s.gyro.map(|x| q(x, 1.0 / 2048.0)),
         accel: s.accel.map(|x| q(x, 1.0 / 512.0)),
         battery_mv: status.0,
@@ -70,7 +66,8 @@ fn run(r: &mut Rng, start: Sensor, n: usize) -> Vec<Sensor> {
         s.timestamp_us = s.timestamp_us.wrapping_add(900 + r.u32() % 200);
         s.enc_left = s.enc_left.wrapping_add((r.u32() % 2001) as i32 - 1000);
         s.enc_right = s.enc_right.wrapping_add((r.u32() % 2001) as i32 - 1000);
-        s.last_cmd_seq = s.last_cmd_seq.wrapping_add(1);
+        s.cmd_age = (r.u32() % 4) as u8;
+        s.refused_cmds = s.refused_cmds.wrapping_add(r.chance(0.01) as u8);
         s.gyro = [r.f32() / 1e3, r.f32() / 1e3, r.f32() / 1e3];
         s.accel = [r.f32() / 1e3, r.f32() / 1e3, 9.81 + r.f32() / 1e4];
         s.battery_mv = 11_000 + r.u16() % 1000;
@@ -106,8 +103,8 @@ fn frame_ids_lengths_and_stamps() {
         &[s.battery_mv.to_le_bytes(), s.faults.to_le_bytes()].concat()[..]
     );
     assert_eq!(f[1].data[7], s.status as u8);
-    assert_eq!(f[2].data[7], s.last_cmd_seq as u8);
-    assert_eq!(f[3].data[7], 0, "reserved");
+    assert_eq!(f[2].data[7], s.cmd_age);
+    assert_eq!(f[3].data[7], s.refused_cmds);
     // every frame decodes on its own
     for x in &f {
         let d = CanSensorFrame::decode(x, BASE).unwrap();
@@ -166,7 +163,6 @@ fn a_run_comes_back_tick_by_tick() {
         enc_left: 1_000_000,
         enc_right: -3,
         timestamp_us: 4_000_000_000,
-        last_cmd_seq: 65_500,
         ..classic_sensor(&mut r, 0xFFFF_FF00)
     };
     let sent = run(&mut r, start, 5000);
@@ -216,7 +212,6 @@ fn counters_near_zero_come_back_exactly() {
         enc_left: -20_000,
         enc_right: 20_000,
         timestamp_us: 10,
-        last_cmd_seq: 0,
         gyro: [0.015625, -0.25, 1.5],
         accel: [0.125, -0.5, 9.8125],
         ..classic_sensor(&mut r, 7)
@@ -330,29 +325,6 @@ fn the_sender_sends_status_every_ten_ticks_and_on_a_faults_change() {
 }
 
 #[test]
-fn last_cmd_seq_is_extended_against_the_newest_command_sent() {
-    let mut r = Rng(7);
-    let s = Sensor {
-        last_cmd_seq: 0x12F0,
-        ..classic_sensor(&mut r, 50)
-    };
-    let frames = can_encode_sensor(&s, BASE).unwrap();
-    let mut rx = CanSensorCollector::new(BASE).unwrap();
-    rx.command_sent(0x1302); // the host sent up to 0x1302; the MCU echoes 0x12F0
-    let got = push_all(&mut rx, &frames)[0].unwrap();
-    assert_eq!(got.last_cmd_seq, 0x12F0);
-    // across the u16 wrap
-    let s = Sensor {
-        tick: 51,
-        last_cmd_seq: 0xFFFE,
-        ..s
-    };
-    rx.command_sent(0x0003);
-    let got = push_all(&mut rx, &can_encode_sensor(&s, BASE).unwrap())[0].unwrap();
-    assert_eq!(got.last_cmd_seq, 0xFFFE);
-}
-
-#[test]
 fn a_long_gap_is_put_right_by_the_next_status_frame() {
     let mut r = Rng(8);
     let first = classic_sensor(&mut r, 5000);
@@ -398,9 +370,6 @@ fn fd_sensor_is_exact_and_classic_rejections_are_reasons() {
     let f = can_encode_sensor(&classic_sensor(&mut r, 1), BASE).unwrap();
     let short = CanFrame::classic(f[2].id, &f[2].data()[..7]).unwrap();
     assert_eq!(rx.push(&short), Some(Err(Error::BadLength)));
-    let mut reserved = f[3];
-    reserved.data[7] = 1;
-    assert_eq!(rx.push(&reserved), Some(Err(Error::BadValue)));
     // not this node's sensor ids
     for id in [BASE, BASE + 5, BASE + 0x11] {
         assert_eq!(rx.push(&CanFrame::classic(id, &[0; 8]).unwrap()), None);
@@ -626,7 +595,6 @@ fn receiver_yields_every_message_type() {
                 enc_left: i32::from(s.enc_left as i16),
                 enc_right: i32::from(s.enc_right as i16),
                 timestamp_us: u32::from(s.timestamp_us as u16),
-                last_cmd_seq: u16::from(s.last_cmd_seq as u8),
                 gyro: [0.5, -0.25, 0.0],
                 accel: [0.0, 1.0, 9.8125],
                 ..*s
@@ -732,7 +700,7 @@ fn receiver_rejects_foreign_and_reserved_ids() {
             "offset {off:#x}"
         );
     }
-    // Wrong lengths, bad CRC-8, unknown parameter op, a reserved byte set.
+    // Wrong lengths, bad CRC-8, unknown parameter op.
     let f = CanFrame::classic(BASE + CAN_OFF_HEARTBEAT, &[0; 7]).unwrap();
     assert_eq!(rx.push(&f), Some(Err(Error::BadLength)));
     let mut cmd = can_encode(&Message::Command(random_command(&mut Rng(5))), BASE).unwrap();
@@ -740,15 +708,13 @@ fn receiver_rejects_foreign_and_reserved_ids() {
     assert_eq!(rx.push(&cmd), Some(Err(Error::BadCrc)));
     let op = CanFrame::classic(BASE + CAN_OFF_PARAM_REQ, &[7, 1]).unwrap();
     assert_eq!(rx.push(&op), Some(Err(Error::BadValue)));
-    let acc = CanFrame::classic(BASE + CAN_OFF_SENSOR_ACCEL, &[0, 0, 0, 0, 0, 0, 0, 9]).unwrap();
-    assert_eq!(rx.push(&acc), Some(Err(Error::BadValue)));
     let s = rx.stats();
     assert_eq!(
         (s.unsupported, s.bad_length, s.bad_crc, s.bad_value),
-        (3, 1, 1, 2)
+        (3, 1, 1, 1)
     );
-    assert_eq!(s.frames, 15);
-    assert_eq!(s.rejected(), 15);
+    assert_eq!(s.frames, 14);
+    assert_eq!(s.rejected(), 14);
     assert_eq!(s.messages, 0);
     // Still works afterwards.
     let f = can_encode(&hb, BASE).unwrap();

@@ -198,7 +198,8 @@ fn encode_frame_needs_room_for_the_whole_frame_and_its_delimiter() {
             battery_mv: 12000,
             status: 3,
             faults: 0,
-            last_cmd_seq: 9,
+            cmd_age: 9,
+            refused_cmds: 1,
         }),
     ];
     for msg in msgs {
@@ -235,7 +236,7 @@ fn a_raw_payload_is_framed_as_the_definition_says_even_when_its_fields_are_forbi
     assert_eq!(got, vec![Err(Error::BadValue)]);
     // a valid payload frames exactly as encode_frame frames its message
     let cmd = Message::Command(Command {
-        seq: 1234,
+        tick: 1234,
         duty_left: 8192,
         duty_right: -8192,
         flags: 1,

@@ -34,13 +34,14 @@ fn sensor() -> Sensor {
         battery_mv: 11850,
         status: status::ARMED | status::HANDSHAKE_DONE,
         faults: 0,
-        last_cmd_seq: 1234,
+        cmd_age: 2,
+        refused_cmds: 7,
     }
 }
 
 fn command() -> Command {
     Command {
-        seq: 1234,
+        tick: 1234,
         duty_left: 8192,
         duty_right: -8192,
         flags: cmd_flags::ARM,
@@ -207,10 +208,9 @@ fn can_frames_match_golden_bytes() {
             assert_eq!(r, None);
         } else {
             // the golden sensor's counters are far from zero: the first sensor a receiver
-            // builds has them modulo 2^16 (2^8 for last_cmd_seq), the IMU values are exact
+            // builds has them modulo 2^16, the IMU values are exact
             let want = Sensor {
                 timestamp_us: 123_456_789 % 65_536,
-                last_cmd_seq: 1234 % 256,
                 ..sensor()
             };
             assert_eq!(r, Some(Ok(want)));
@@ -227,7 +227,8 @@ fn can_frames_match_golden_bytes() {
         battery_mv: 0,
         status: 0,
         faults: 0,
-        last_cmd_seq: 0x01FF,
+        cmd_age: 255,
+        refused_cmds: 9,
     };
     let f = can_encode_sensor(&rounded, base).unwrap();
     assert_eq!(f[2].data(), &vector("can.sensor.gyro_rounded")[..]);
@@ -237,7 +238,7 @@ fn can_frames_match_golden_bytes() {
         Ok(CanSensorFrame::Gyro {
             stamp: 0xA1,
             raw: [205, -205, 32767],
-            last_cmd_seq_lo: 0xFF
+            cmd_age: 0xFF
         })
     );
     // the cyclic sender of a tick that is a multiple of 10 sends the status frame too

@@ -31,14 +31,15 @@ fn sensor() -> impl Strategy<Value = Sensor> {
                 battery_mv: mv,
                 status: st,
                 faults: fl,
-                last_cmd_seq: seq,
+                cmd_age: seq as u8,
+                refused_cmds: (seq >> 8) as u8,
             },
         )
 }
 
 fn command() -> impl Strategy<Value = Command> {
-    (any::<u16>(), duty(), duty(), 0u8..=cmd_flags::ALL).prop_map(|(seq, l, r, f)| Command {
-        seq,
+    (any::<u16>(), duty(), duty(), 0u8..=cmd_flags::ALL).prop_map(|(tick, l, r, f)| Command {
+        tick,
         duty_left: l,
         duty_right: r,
         flags: f,
@@ -157,7 +158,6 @@ proptest! {
             timestamp_us: u32::from(s.timestamp_us as u16),
             enc_left: i32::from(s.enc_left as i16),
             enc_right: i32::from(s.enc_right as i16),
-            last_cmd_seq: u16::from(s.last_cmd_seq as u8),
             gyro: s.gyro.map(|x| q(x, 1.0 / 2048.0)),
             accel: s.accel.map(|x| q(x, 1.0 / 512.0)),
             ..s
@@ -230,7 +230,7 @@ fn duty_non_finite_is_refused() {
 fn forbidden_values_are_refused_both_ways() {
     let mut buf = [0u8; MAX_PAYLOAD_LEN];
     let good = Command {
-        seq: 1,
+        tick: 1,
         duty_left: 0,
         duty_right: 0,
         flags: 0,
@@ -245,7 +245,7 @@ fn forbidden_values_are_refused_both_ways() {
             ..good
         },
         Command {
-            flags: 0x10,
+            flags: 0x20,
             ..good
         },
     ] {
@@ -268,11 +268,11 @@ fn forbidden_values_are_refused_both_ways() {
         Err(Error::BadValue)
     );
     assert_eq!(
-        Message::decode_payload(&[0x30, 11, 0, 0, 0, 0, 0]),
+        Message::decode_payload(&[0x30, 12, 0, 0, 0, 0, 0]),
         Err(Error::BadValue)
     );
     assert_eq!(
-        Message::decode_payload(&[0x22, 1, 4, 0, 0, 0, 0]),
+        Message::decode_payload(&[0x22, 1, 5, 0, 0, 0, 0]),
         Err(Error::BadValue)
     );
     let mut s = [0u8; 49];
@@ -320,7 +320,7 @@ fn fault_codes_and_params_are_consistent() {
         bits |= c.bit();
     }
     assert_eq!(FaultCode::from_code(0), None);
-    assert_eq!(FaultCode::from_code(11), None);
+    assert_eq!(FaultCode::from_code(12), None);
     for (i, p) in ParamId::ALL.iter().enumerate() {
         assert_eq!(*p as usize, i + 1);
         assert_eq!(ParamId::from_u8(*p as u8), Some(*p));

@@ -58,16 +58,12 @@ impl HostSession {
     }
 
     fn frames(&mut self) -> PyResult<Vec<PyCanFrame>> {
-        let Some((rx, base, fd)) = self.can.as_mut() else {
+        let Some((_, base, fd)) = self.can.as_mut() else {
             return Err(PyValueError::new_err("this session was not opened for CAN"));
         };
         let mut v = Vec::new();
         for m in self.out.drain(..) {
             if let Ok(fs) = ismc_proto::can_encode_message(&m, *base, *fd) {
-                if let Message::Command(c) = m {
-                    // the sensor's last_cmd_seq is 8 bits on classic CAN: extended against this
-                    rx.command_sent(c.seq);
-                }
                 v.extend(fs.as_slice().iter().map(to_py_frame));
             }
         }

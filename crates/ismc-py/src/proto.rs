@@ -76,7 +76,8 @@ pub(crate) fn dict_to_msg(d: &Bound<'_, PyDict>) -> PyResult<Message> {
                 battery_mv: get(d, "battery_mv", k)?,
                 status: get(d, "status", k)?,
                 faults: get(d, "faults", k)?,
-                last_cmd_seq: get(d, "last_cmd_seq", k)?,
+                cmd_age: get(d, "cmd_age", k)?,
+                refused_cmds: get(d, "refused_cmds", k)?,
             })
         }
         type_id::COMMAND => {
@@ -89,7 +90,7 @@ pub(crate) fn dict_to_msg(d: &Bound<'_, PyDict>) -> PyResult<Message> {
                 })
             };
             Message::Command(Command {
-                seq: get(d, "seq", k)?,
+                tick: get(d, "tick", k)?,
                 duty_left: to(duty[0])?,
                 duty_right: to(duty[1])?,
                 flags: get(d, "flags", k)?,
@@ -153,10 +154,11 @@ pub(crate) fn msg_to_dict<'py>(py: Python<'py>, m: &Message) -> PyResult<Bound<'
             d.set_item("battery_mv", s.battery_mv)?;
             d.set_item("status", s.status)?;
             d.set_item("faults", s.faults)?;
-            d.set_item("last_cmd_seq", s.last_cmd_seq)?;
+            d.set_item("cmd_age", s.cmd_age)?;
+            d.set_item("refused_cmds", s.refused_cmds)?;
         }
         Message::Command(c) => {
-            d.set_item("seq", c.seq)?;
+            d.set_item("tick", c.tick)?;
             d.set_item(
                 "duty",
                 [
@@ -328,12 +330,6 @@ impl CanDecoder {
         }
     }
 
-    /// Tell the decoder the seq of the newest command this side sent: a classic sensor
-    /// carries the low 8 bits of `last_cmd_seq`, extended against it.
-    fn command_sent(&mut self, seq: u16) {
-        self.inner.command_sent(seq);
-    }
-
     /// Frames rejected (foreign ids, wrong lengths, bad CRCs, forbidden values, unpaired
     /// hello-ack parts, illegal frames).
     #[getter]
@@ -407,6 +403,7 @@ fn add_facts(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("SENSOR_FRAME_LEN", ismc_proto::SENSOR_FRAME_LEN)?;
     m.add("COMMAND_FRAME_LEN", ismc_proto::COMMAND_FRAME_LEN)?;
     m.add("MAX_FRAME_LEN", MAX_FRAME_LEN)?;
+    m.add("NO_COMMAND", ismc_proto::Sensor::NO_COMMAND)?;
     let params = PyDict::new(py);
     for id in ParamId::ALL {
         let r = id.range();
@@ -418,6 +415,7 @@ fn add_facts(m: &Bound<'_, PyModule>) -> PyResult<()> {
         p.set_item("min_exclusive", r.min_exclusive)?;
         p.set_item("unit", id.unit())?;
         p.set_item("description", id.description())?;
+        p.set_item("read_only", id.read_only())?;
         params.set_item(id.name(), p)?;
     }
     m.add("PARAMS", params)?;

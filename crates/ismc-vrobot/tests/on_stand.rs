@@ -20,6 +20,8 @@ struct Rig {
     status: u16,
     enc: [i32; 2],
     seq: u8,
+    /// The newest sensor tick: the freshness each command names.
+    sensor_tick: u16,
 }
 
 impl Rig {
@@ -34,6 +36,7 @@ impl Rig {
             status: 0,
             enc: [0; 2],
             seq: 0,
+            sensor_tick: 0,
         };
         rig.send(&Message::Hello(Hello::new(7)));
         rig
@@ -48,6 +51,7 @@ impl Rig {
         for b in tx {
             if let Some(Ok((_, Message::Sensor(s)))) = self.rx.push(b) {
                 self.status = s.status;
+                self.sensor_tick = s.tick as u16;
                 self.enc = [s.enc_left, s.enc_right];
             }
         }
@@ -56,7 +60,7 @@ impl Rig {
     fn command(&mut self, duty: [f32; 2], flags: u8, ticks: u32) {
         for _ in 0..ticks {
             let c = Command {
-                seq: 0,
+                tick: self.sensor_tick,
                 duty_left: Command::duty_from_f32(duty[0]).unwrap_or(0),
                 duty_right: Command::duty_from_f32(duty[1]).unwrap_or(0),
                 flags,

@@ -55,7 +55,7 @@ fn host_frames() -> Vec<Vec<u8>> {
             0.0
         };
         let c = Command {
-            seq: i as u16,
+            tick: i as u16, // frame i + 1 is tick i + 1: it answers sensor i
             duty_left: Command::duty_from_f32(d).unwrap(),
             duty_right: Command::duty_from_f32(-d).unwrap(),
             flags: if armed { cmd_flags::ARM } else { 0 },

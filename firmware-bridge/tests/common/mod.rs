@@ -9,7 +9,8 @@ use ismc_proto::{
 /// The host end of the link: encodes frames, decodes what the firmware sent.
 pub struct Host {
     pub seq: u8,
-    pub cmd_seq: u16,
+    /// The tick of the newest Sensor received: the freshness every command names.
+    pub sensor_tick: u16,
     pub dec: FrameDecoder,
 }
 
@@ -17,7 +18,7 @@ impl Host {
     pub fn new() -> Self {
         Self {
             seq: 0,
-            cmd_seq: 0,
+            sensor_tick: 0,
             dec: FrameDecoder::new(),
         }
     }
@@ -33,10 +34,15 @@ impl Host {
         self.frame(&Message::Hello(Hello::new(0x1234_5678)))
     }
 
+    /// A command answering the newest Sensor received.
     pub fn command(&mut self, left: f32, right: f32, flags: u8) -> Vec<u8> {
-        self.cmd_seq = self.cmd_seq.wrapping_add(1);
+        self.command_naming(self.sensor_tick, left, right, flags)
+    }
+
+    /// A command naming sensor tick `tick` (any freshness).
+    pub fn command_naming(&mut self, tick: u16, left: f32, right: f32, flags: u8) -> Vec<u8> {
         let c = Command {
-            seq: self.cmd_seq,
+            tick,
             duty_left: Command::duty_from_f32(left).unwrap(),
             duty_right: Command::duty_from_f32(right).unwrap(),
             flags,
@@ -160,7 +166,11 @@ impl<B: Board> Rig<B> {
         self.now_us = self.now_us.wrapping_add(1000);
         let mut out = Out::default();
         for r in self.host.dec.feed(&bytes) {
-            out.msgs.push(r.expect("firmware frames decode").1);
+            let m = r.expect("firmware frames decode").1;
+            if let Message::Sensor(s) = m {
+                self.host.sensor_tick = s.tick as u16;
+            }
+            out.msgs.push(m);
         }
         out
     }

@@ -128,9 +128,6 @@ class CanMessageLink(MessageLink):
         self.decoder = _core.CanDecoder(base_id)
 
     def send(self, msg: Message) -> None:
-        if msg["type"] == "command":
-            # a classic sensor carries last_cmd_seq's low byte, extended against this
-            self.decoder.command_sent(int(msg["seq"]))
         for arb, data, is_fd in _core.can_encode_message(msg, self.base_id, self.fd):
             self.bus.send_frame(CanFrame(arb, bytes(data), is_fd=is_fd))
 
@@ -182,8 +179,6 @@ class InProcessLink(MessageLink):
 
     def send(self, msg: Message) -> None:
         if self.via_can:
-            if msg["type"] == "command":
-                self.can_decoder.command_sent(int(msg["seq"]))
             frames = _core.can_encode_message(msg, self.base_id, False)
             for arb, data, fd in self.robot.tick_can(frames):
                 m = self.can_decoder.push(arb, bytes(data), fd)

@@ -199,7 +199,8 @@ fn sensor_row(s: &Sensor) -> SensorRow {
         battery_mv: s.battery_mv,
         status: s.status,
         faults: s.faults,
-        last_cmd_seq: s.last_cmd_seq,
+        cmd_age: s.cmd_age,
+        refused_cmds: s.refused_cmds,
     }
 }
 
@@ -220,7 +221,7 @@ fn control_row(s: &Sensor, k: usize) -> ControlRow {
         duty_cmd: [f(0.21), f(0.22)],
         duty: [f(0.21), f(0.22)],
         flags: 1,
-        cmd_seq: k as u16,
+        cmd_tick: k as u16,
         host_faults: 0,
         saturated: false,
     }

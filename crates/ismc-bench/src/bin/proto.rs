@@ -39,7 +39,8 @@ fn sensor(tick: u32) -> Sensor {
         battery_mv: 12_150,
         status: 0b11,
         faults: 0,
-        last_cmd_seq: tick as u16,
+        cmd_age: 0,
+        refused_cmds: 0,
     }
 }
 
@@ -81,7 +82,7 @@ fn main() {
     let encode_command = bench(samples, reps, |i| {
         let mut buf = [0u8; MAX_FRAME_LEN];
         let msg = Message::Command(Command {
-            seq: black_box(i as u16),
+            tick: black_box(i as u16),
             duty_left: 1200,
             duty_right: -1150,
             flags: 1,

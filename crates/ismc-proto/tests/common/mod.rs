@@ -55,14 +55,15 @@ pub fn random_sensor(r: &mut Rng) -> Sensor {
         battery_mv: r.u16(),
         status: r.small_or_any() as u16,
         faults: r.small_or_any() as u16,
-        last_cmd_seq: r.u16(),
+        cmd_age: r.u8(),
+        refused_cmds: r.u8(),
     }
 }
 
 pub fn random_command(r: &mut Rng) -> Command {
     let d = |r: &mut Rng| (r.u16() as i16).max(-32767);
     Command {
-        seq: r.u16(),
+        tick: r.u16(),
         duty_left: d(r),
         duty_right: d(r),
         flags: r.u8() & cmd_flags::ALL,

@@ -123,7 +123,7 @@ CAN_PARAM_SET = 1  # op of the CAN param request
 def sensor_fields() -> bytes:
     """The 48 Sensor field bytes F (serial payload offsets 1..48)."""
     return struct.pack(
-        "<IIii3f3fHHHH",
+        "<IIii3f3fHHHBB",
         100000,
         123456789,
         -1500,
@@ -137,7 +137,8 @@ def sensor_fields() -> bytes:
         11850,
         0x0003,
         0x0000,
-        1234,
+        2,
+        7,
     )
 
 
@@ -160,7 +161,8 @@ def can_sensor_frames(
     battery_mv: int,
     status: int,
     faults: int,
-    last_cmd_seq: int,
+    cmd_age: int,
+    refused_cmds: int,
 ) -> list[tuple[str, bytes]]:
     """The classic cyclic frames of one tick, from PROTOCOL.md 6: status (base+1), motion
     (base+2), gyro (base+3), accel (base+4); byte 0 of each is the tick's low byte."""
@@ -181,9 +183,12 @@ def can_sensor_frames(
         ),
         (
             "gyro",
-            struct.pack("<B3hB", stamp, *(quantise(g, GYRO_LSB) for g in gyro), last_cmd_seq & 0xFF),
+            struct.pack("<B3hB", stamp, *(quantise(g, GYRO_LSB) for g in gyro), cmd_age),
         ),
-        ("accel", struct.pack("<B3hB", stamp, *(quantise(a, ACCEL_LSB) for a in accel), 0)),
+        (
+            "accel",
+            struct.pack("<B3hB", stamp, *(quantise(a, ACCEL_LSB) for a in accel), refused_cmds),
+        ),
     ]
 
 
@@ -209,14 +214,14 @@ def vectors() -> list[tuple[str, str, bytes]]:
             frame(struct.pack("<BHIHII", 0x02, PROTOCOL_VERSION, h, 1000, CAPS, nonce), 0),
         ),
         (
-            "# Command{seq=1234, duty_left=8192, duty_right=-8192, flags=ARM(0x01)}, seq=17",
+            "# Command{tick=1234, duty_left=8192, duty_right=-8192, flags=ARM(0x01)}, seq=17",
             "frame.command",
             frame(b"\x11" + command, 17),
         ),
         (
             "# Sensor{tick=100000, timestamp_us=123456789, enc_left=-1500, enc_right=1520, "
             "gyro=[0.015625,-0.25,1.5], accel=[0.125,-0.5,9.8125], battery_mv=11850, "
-            "status=0x0003, faults=0x0000, last_cmd_seq=1234}, seq=200",
+            "status=0x0003, faults=0x0000, cmd_age=2, refused_cmds=7}, seq=200",
             "frame.sensor",
             frame(b"\x10" + fields, 200),
         ),
@@ -246,7 +251,7 @@ def vectors() -> list[tuple[str, str, bytes]]:
             frame(struct.pack("<BB", 0x20, DUTY_MAX), 255),
         ),
         (
-            "# id=0x120 classic; Command{seq=1234, duty_left=8192, duty_right=-8192, flags=ARM}",
+            "# id=0x120 classic; Command{tick=1234, duty_left=8192, duty_right=-8192, flags=ARM}",
             "can.command",
             command + bytes([crc8_autosar(command)]),
         ),
@@ -260,7 +265,8 @@ def vectors() -> list[tuple[str, str, bytes]]:
         11850,
         0x0003,
         0x0000,
-        1234,
+        2,
+        7,
     )
     for k, (name, data) in enumerate(classic):
         out.append(
@@ -271,18 +277,18 @@ def vectors() -> list[tuple[str, str, bytes]]:
             )
         )
     rounded = can_sensor_frames(
-        100001, 0, (0, 0), (0.1, -0.1, 20.0), (-0.001, 0.3, -70.0), 0, 0, 0, 0x01FF
+        100001, 0, (0, 0), (0.1, -0.1, 20.0), (-0.001, 0.3, -70.0), 0, 0, 0, 255, 9
     )
     out += [
         (
             "# id=0x123 classic; gyro frame of tick 100001, gyro=[0.1,-0.1,20.0] rad/s (rounded "
-            "to 205, -205 LSB, 20.0 saturates to 32767), last_cmd_seq=0x01FF",
+            "to 205, -205 LSB, 20.0 saturates to 32767), cmd_age=255 (none applied)",
             "can.sensor.gyro_rounded",
             rounded[2][1],
         ),
         (
             "# id=0x124 classic; accel frame of tick 100001, accel=[-0.001,0.3,-70.0] m/s^2 "
-            "(-1, 154 LSB, -70.0 saturates to -32767)",
+            "(-1, 154 LSB, -70.0 saturates to -32767), refused_cmds=9",
             "can.sensor.accel_rounded",
             rounded[3][1],
         ),
