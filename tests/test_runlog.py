@@ -656,8 +656,9 @@ CSV_HEADER = (
     "tick log_time_ns timestamp_us enc_left_counts enc_right_counts gyro_x_radps gyro_y_radps "
     "gyro_z_radps accel_x_mps2 accel_y_mps2 accel_z_mps2 battery_mv status faults cmd_age "
     "refused_cmds t_s phase x_m xdot_mps theta_rad thetadot_radps x_ref_m xdot_ref_mps "
-    "theta_ref_rad thetadot_ref_radps gamma_c_nm u0_nm u1_nm u_nm sigma duty_cmd_left duty_cmd_right duty_left "
-    "duty_right flags cmd_tick host_faults saturated rx_to_tx_us lateness_us answered"
+    "theta_ref_rad thetadot_ref_radps gamma_c_nm u0_nm u1_nm u_nm sigma duty_cmd_left "
+    "duty_cmd_right duty_left duty_right flags cmd_tick host_faults saturated rx_to_tx_us "
+    "lateness_us answered"
 ).split()
 
 

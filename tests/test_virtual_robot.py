@@ -15,7 +15,7 @@ import pytest
 from twmr import runtime, scenario, sim
 from twmr.link import CanLink, SerialLink
 from twmr.link.messages import CanMessageLink, InProcessLink, MessageLink, SerialMessageLink
-from vr_helpers import Server
+from vr_helpers import Server, read_mcap, twmr_run
 
 FAILSAFE_ACTIVE = runtime.FAILSAFE_ACTIVE
 FALLBACK_BALANCING = runtime.FALLBACK_BALANCING
@@ -178,10 +178,15 @@ def test_lockstep_over_slcan_matches_the_in_process_run_exactly(
     _check_balanced({**rec, "states": rec["states"][:n]}, sc.period_s, pushed)
 
 
-def _kill_host_in_realtime(tmp_path: Path, failsafe: str, *extra: str) -> dict:
+def _kill_host_in_realtime(
+    tmp_path: Path, failsafe: str, *extra: str, restart_after_s: float | None = None
+) -> tuple[dict, Path | None]:
     """Real time at 1 kHz: a host subprocess drives S4b on the robot (ISMC, travelling at
-    0.1 m/s from t = 1 s), then is SIGKILLed while the robot moves."""
+    0.1 m/s from t = 1 s), then is SIGKILLed while the robot moves. With ``restart_after_s``,
+    a new ``twmr run`` (logging to ``host2.mcap``) starts that long after the kill and runs
+    3 s. Returns the robot's record and the new host's log."""
     overrides = ["--set", "reference.profile.start_s=1.0", *extra]
+    serve_s = 9.0 if restart_after_s is None else 4.5 + restart_after_s + 5.0
     server = Server(
         tmp_path,
         "s4b",
@@ -193,36 +198,37 @@ def _kill_host_in_realtime(tmp_path: Path, failsafe: str, *extra: str) -> dict:
         "--watchdog-ticks",
         "50",
         "--duration-s",
-        "9.0",
+        str(serve_s),
     )
-    host = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "twmr.cli",
-            "run",
-            "s4b",
-            *overrides,
-            "--serial",
-            server.device,
-            "--duration-s",
-            "60",
-            # this test is about the MCU's failsafe, not the host's link timing: a generous
-            # link timeout keeps the shared machine's scheduling from ending the run early
-            "--link-timeout-ticks",
-            "50",
-            "--no-log",
-        ],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        stdin=subprocess.DEVNULL,
+    # this test is about the MCU's failsafe, not the host's link timing: a generous link
+    # timeout keeps the shared machine's scheduling from ending a run early
+    slack = ["--link-timeout-ticks", "200"]
+    host = twmr_run(
+        "s4b", *overrides, "--serial", server.device, "--duration-s", "60", *slack, "--no-log"
     )
     time.sleep(4.5)  # ~1 s handshake and calibration, then balancing
     assert host.poll() is None, host.stderr.read() if host.stderr else ""
     os.kill(host.pid, signal.SIGKILL)
     host.wait(timeout=10)
+    log = None
+    if restart_after_s is not None:
+        time.sleep(restart_after_s)
+        log = tmp_path / "host2.mcap"
+        second = twmr_run(
+            "s4b",
+            *overrides,
+            "--serial",
+            server.device,
+            "--duration-s",
+            "3",
+            *slack,
+            "--log",
+            str(log),
+        )
+        out, err = second.communicate(timeout=30)
+        assert second.returncode == 0, err
     server.proc.wait(timeout=60)
-    return server.stop()
+    return server.stop(), log
 
 
 def _failsafe_window(rec: dict) -> tuple[int, int | None]:
@@ -238,27 +244,42 @@ def _failsafe_window(rec: dict) -> tuple[int, int | None]:
     return start, end
 
 
-def test_realtime_sigkill_balance_failsafe_holds_the_robot(tmp_path: Path) -> None:
-    """SIGKILL the host during S4b travel: the MCU's balance failsafe keeps the robot up where
-    the link was lost, and holds it there (it does not disarm once at rest, as it did before
-    the ride-through rule: PROTOCOL.md section 9, HoldMaxS 30 s by default)."""
-    rec = _kill_host_in_realtime(tmp_path, "balance")
-    start, end = _failsafe_window(rec)
-    assert end is None, f"the hold disarmed at tick {end}"
-    st = rec["states"]
+def test_realtime_sigkill_then_a_new_host_takes_over_the_hold_bumplessly(tmp_path: Path) -> None:
+    """Issue 7's ride-through acceptance: SIGKILL the host during S4b travel at 0.1 m/s and
+    start a new ``twmr run`` 5 s later. The MCU's balance failsafe holds the robot where the link
+    was lost (it does not disarm at rest), the new host takes over without a disarm
+    (PROTOCOL.md section 9), and the robot never falls."""
+    rec, log = _kill_host_in_realtime(tmp_path, "balance", restart_after_s=5.0)
+    assert log is not None
+    st, status = rec["states"], rec["status"]
+    hold = np.flatnonzero(status & FALLBACK_BALANCING)
+    assert len(hold), "the failsafe never held"
+    start, took = int(hold[0]), int(hold[-1]) + 1
     # the host was killed while the robot travelled
     assert np.mean(st[start - 200 : start, 1]) > 0.05
-    # the MCU balanced on its own to the end of the serve (over 4 s), the tilt well inside the
-    # limit, the robot near where the link was lost and at rest in the last second
-    assert len(st) - start > 4000
-    assert np.all(rec["status"][start:] & FALLBACK_BALANCING)
-    assert np.all(rec["status"][start:] & ARMED)
-    assert np.max(np.abs(st[start:, 2])) < 0.3
-    assert abs(st[-1, 0] - st[start, 0]) < 0.3
-    assert np.max(np.abs(st[-1000:, 1])) < 0.05
+    # the hold: one stretch, over 5 s, armed throughout, nothing latched
+    assert took - start == len(hold) and len(hold) > 5000
+    armed = np.flatnonzero(status & ARMED)
+    assert np.all(status[armed[0] : took + 2000] & ARMED), "disarmed between arming and takeover"
+    assert not np.any(rec["faults"][armed[0] : took + 2000])
+    # at rest near where the link was lost, just before the takeover
+    assert abs(st[took, 0] - st[start, 0]) < 0.3
+    assert np.max(np.abs(st[took - 1000 : took, 1])) < 0.05
+    # the takeover: the MCU's status shows the host in control (no failsafe bits) on the next
+    # tick, and the lean does not jump: within 50 ms of it (the first half of the pendulum's
+    # open-loop time constant, 1/sqrt(g/l) = 0.1 s) it moves by under 0.02 rad
+    assert status[took] & (FAILSAFE_ACTIVE | FALLBACK_BALANCING) == 0
+    jump = float(np.max(np.abs(st[took : took + 50, 2] - st[took, 2])))
+    assert jump < 0.02, f"lean jump {jump:.4f} rad"
+    # the robot never falls, and stays well inside the tilt limit
     assert rec["meta"]["fallen_at"] is None
-    # and nothing latched: no WatchdogExpired while it holds
-    assert not np.any(rec["faults"][start:])
+    assert np.max(np.abs(st[start:, 2])) < 0.3
+    # the new host's log shows the takeover
+    events = [e["message"] for e in read_mcap(log)["topics"]["/events"]]
+    assert any("held by the MCU's balance failsafe" in m for m in events), events
+    assert any("took over from the MCU's balance failsafe" in m for m in events), events
+    phases = [r["phase"] for r in read_mcap(log)["topics"]["/control"]]
+    assert "taking_over" in phases and "calibrating" not in phases
 
 
 def test_realtime_sigkill_coast_failsafe_falls(tmp_path: Path) -> None:
@@ -270,7 +291,7 @@ def test_realtime_sigkill_coast_failsafe_falls(tmp_path: Path) -> None:
         "--set",
         "plant.friction.ground_coulomb_n=0",
     ]
-    rec = _kill_host_in_realtime(tmp_path, "coast", *no_stiction)
+    rec, _ = _kill_host_in_realtime(tmp_path, "coast", *no_stiction)
     start, end = _failsafe_window(rec)
     assert end is not None and end - start <= 2  # coast disarms at once
     fallen = rec["meta"]["fallen_at"]

@@ -55,7 +55,11 @@ fn a_command_is_applied_up_to_the_window_and_refused_one_tick_beyond() {
             );
         } else {
             assert_eq!(s.cmd_age, Sensor::NO_COMMAND, "age {age}");
-            assert_eq!(s.refused_cmds, before.refused_cmds.wrapping_add(1), "age {age}");
+            assert_eq!(
+                s.refused_cmds,
+                before.refused_cmds.wrapping_add(1),
+                "age {age}"
+            );
             assert!(
                 matches!(r.fw.board().out[0], MotorOutput::Duty(d) if d.abs() < 1e-4),
                 "age {age}: the previous duty (0) stays, got {:?}",
@@ -122,7 +126,10 @@ fn duplicates_and_commands_from_the_future_are_refused() {
     let newer = r.host.command_naming(newest, 0.6, 0.6, cmd_flags::ARM);
     let s3 = r.tick(&[newer, older].concat()).sensor();
     assert_eq!(s3.cmd_age, 0);
-    assert_eq!(s3.refused_cmds, s2.refused_cmds, "superseded is not refused");
+    assert_eq!(
+        s3.refused_cmds, s2.refused_cmds,
+        "superseded is not refused"
+    );
     assert!(matches!(r.fw.board().out[0], MotorOutput::Duty(d) if (d - 0.6).abs() < 1e-4));
 }
 

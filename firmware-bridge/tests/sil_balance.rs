@@ -177,7 +177,11 @@ fn balance_failsafe_keeps_it_up_stops_it_and_disarms() {
     // It held for HoldMaxS exactly (4000 ticks at 1 kHz, from the expiry tick), then disarmed
     // with HoldExpired: it did not stop because the robot came to rest.
     let hold_ticks = (f64::from(hold_max_s) / PERIOD).round() as u32;
-    assert_eq!(balancing_ticks, hold_ticks - 1, "the done tick is not balancing");
+    assert_eq!(
+        balancing_ticks,
+        hold_ticks - 1,
+        "the done tick is not balancing"
+    );
     assert_eq!(
         watchdog_faults,
         vec![

@@ -48,6 +48,7 @@ __all__ = [
     "SENSOR_FRAME_LEN",
     "COMMAND_FRAME_LEN",
     "MAX_FRAME_LEN",
+    "NO_COMMAND",
     "PARAMS",
     "FAILSAFE_MODES",
     "PARAM_STATUS",

@@ -455,6 +455,7 @@ def cmd_robot_params(args: argparse.Namespace) -> int:
         updates = {
             ("mcu", name): protocol.FAILSAFE_MODES[v] if isinstance(v, str) else v
             for name, v in values.items()
+            if not protocol.PARAMS[name].read_only
         }
         changes = robotfile.write_values(save, updates)
         print(f"twmr: {save}: [mcu] {'updated' if changes else 'already up to date'}")

@@ -114,7 +114,10 @@ class ParamInfo:
     """The MCU reports it but refuses a set (``ParamStatus`` ``ReadOnly``)."""
 
     def allowed(self) -> str:
-        """The allowed values in words, e.g. ``"1 ..= 60000 ticks"``, ``"> 0 and <= 1"``."""
+        """The allowed values in words, e.g. ``"1 ..= 60000 ticks"``, ``"> 0 and <= 1"``,
+        ``"read-only"``."""
+        if self.read_only:
+            return "read-only"
         unit = f" {self.unit}" if self.unit else ""
         if self.name == "failsafe_mode":
             names = ", ".join(FAILSAFE_MODES)

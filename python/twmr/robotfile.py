@@ -226,6 +226,8 @@ def _mcu_keys() -> dict[str, Key]:
 
     keys: dict[str, Key] = {}
     for name, info in protocol.PARAMS.items():
+        if info.read_only:
+            continue  # the MCU reports it; a robot file does not set it
 
         def ok(v: float, info: protocol.ParamInfo = info) -> bool:
             above = v > info.min if info.min_exclusive else v >= info.min

@@ -156,7 +156,12 @@ class Host:
         if self._inbox:
             out, self._inbox = self._inbox, []
             return out
-        return self.link.receive(timeout_s)
+        out = self.link.receive(timeout_s)
+        for m in out:
+            if m["type"] == "sensor":
+                # the freshness every command names: the newest sensor seen
+                self._sensor_tick = int(m["tick"]) & 0xFFFF
+        return out
 
     def handshake(self, timeout_s: float = 2.0, retries: int = 5) -> Message:
         """Send ``hello`` until a matching ``hello_ack`` arrives.
@@ -249,7 +254,6 @@ class Host:
         """Step the loop with one sensor message and (if ``answer``) send its command."""
         status = int(msg["status"])
         tick = int(msg["tick"])
-        self._sensor_tick = tick & 0xFFFF
         if status & CALIBRATING or not status & HANDSHAKE_DONE:
             # the robot is held still while the MCU calibrates: calibrate the host gyro too
             self.loop.calibrate(float(msg["gyro"][1]))

@@ -143,6 +143,11 @@ impl HostOptions {
     }
 }
 
+/// How long a host taking over a held robot runs its estimator on the live sensors before it
+/// sends `ARM | TAKEOVER` [s]: several time constants of the complementary filter and the speed
+/// filters (docs/ALGORITHMS.md), so the first command is the loop's, not a transient's.
+pub const TAKEOVER_WARMUP_S: f64 = 0.5;
+
 /// Where the session is.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Phase {
@@ -152,6 +157,9 @@ pub enum Phase {
     Connected,
     /// Asking the MCU to clear latched faults (`clear_faults`).
     ClearingFaults,
+    /// The MCU's balance failsafe holds the robot: reading its gyro bias, warming the
+    /// estimator up on the live sensors, then taking over with `ARM | TAKEOVER` (no disarm).
+    TakingOver,
     /// In the calibration window host and MCU share.
     Calibrating,
     /// Sending ARM until the MCU's status shows it armed.
@@ -171,6 +179,7 @@ impl Phase {
             Phase::Handshake => "handshake",
             Phase::Connected => "connected",
             Phase::ClearingFaults => "clearing_faults",
+            Phase::TakingOver => "taking_over",
             Phase::Calibrating => "calibrating",
             Phase::Arming => "arming",
             Phase::Armed => "armed",
@@ -412,6 +421,10 @@ pub struct HostSession {
     stop: Option<StopInfo>,
     msgs: Vec<Message>,
     out_msgs: Vec<Message>,
+    /// A message the session sends by itself with the next answer (the takeover's ParamGet).
+    extra_out: Option<Message>,
+    /// Takeover: the MCU's gyro bias once read, and the ticks observed since.
+    takeover: Option<(Option<f64>, u32)>,
 }
 
 fn sensor_sample(s: &Sensor) -> SensorSample {
@@ -563,6 +576,8 @@ impl HostSession {
             stop: None,
             msgs: Vec::with_capacity(8),
             out_msgs: Vec::with_capacity(4),
+            extra_out: None,
+            takeover: None,
         })
     }
 
@@ -745,7 +760,93 @@ impl HostSession {
             self.begin_stop(StopReason::Refused, msg, now_ns);
             return;
         }
+        let holding = self.last_sensor.is_some_and(|s| {
+            s.status & (status::FALLBACK_BALANCING | status::ARMED)
+                == status::FALLBACK_BALANCING | status::ARMED
+        });
+        if holding {
+            let text = format!(
+                "the robot is held by the MCU's balance failsafe (tick {}): taking over without \
+                 a disarm",
+                self.last_tick.unwrap_or(0)
+            );
+            self.event(now_ns, level::WARNING, text);
+            self.takeover = Some((None, 0));
+            self.extra_out = Some(Message::ParamGet(ismc_proto::ParamGet {
+                id: ParamId::GyroBiasRadS as u8,
+            }));
+            self.set_phase(Phase::TakingOver, now_ns);
+            return;
+        }
         self.set_phase(Phase::ClearingFaults, now_ns);
+    }
+
+    /// The takeover of a robot the MCU's balance failsafe holds (PROTOCOL.md section 9): read
+    /// the MCU's gyro bias (no calibration: the robot is not still), run the estimator on the
+    /// live sensors for [`TAKEOVER_WARMUP_S`], then answer with `ARM | TAKEOVER` and the
+    /// loop's duty until the MCU's status shows the host in control. Sends nothing before
+    /// that: any Command that only stops would end the hold.
+    fn take_over(&mut self, s: &Sensor, rx_ns: u64) -> (Option<([f64; 2], u8)>, LoopOutput, f64) {
+        let idle = LoopOutput::default();
+        let st = s.status;
+        let Some((bias, seen)) = self.takeover else {
+            return (None, idle, 0.0);
+        };
+        let holding = st & status::FALLBACK_BALANCING != 0 && st & status::ARMED != 0;
+        let warm = ((TAKEOVER_WARMUP_S / self.period_s).round() as u32).max(1);
+        if !holding {
+            if seen >= warm && st & status::ARMED != 0 && st & status::FAILSAFE_ACTIVE == 0 {
+                // the MCU applied the takeover: the host is in control, never disarmed
+                self.takeover = None;
+                self.was_armed = true;
+                let text = format!(
+                    "took over from the MCU's balance failsafe at tick {} without a disarm \
+                     (lean {:+.4} rad)",
+                    s.tick, self.last_out.estimate[2]
+                );
+                self.event(rx_ns, level::INFO, text);
+                self.set_phase(Phase::Armed, rx_ns);
+                return self.decide(s, rx_ns, 1);
+            }
+            let msg = format!(
+                "the MCU's balance failsafe stopped holding before the takeover (status \
+                 0x{st:04x}): {}",
+                if s.faults != 0 {
+                    describe_mcu_faults(s.faults)
+                } else {
+                    "it disarmed".into()
+                }
+            );
+            self.takeover = None;
+            self.begin_stop(StopReason::Failsafe, msg, rx_ns);
+            return (Some(([0.0; 2], 0)), idle, 0.0);
+        }
+        let Some(_) = bias else {
+            if self.phase_ticks > self.opts.answer_timeout_ticks {
+                // leave the robot as it is: the MCU keeps holding it (HoldMaxS)
+                let msg = format!(
+                    "the MCU did not report its gyro bias within {} ticks: no takeover; the \
+                     robot is left held by its failsafe",
+                    self.opts.answer_timeout_ticks
+                );
+                self.takeover = None;
+                self.begin_stop(StopReason::Refused, msg, rx_ns);
+                self.set_phase(Phase::Stopped, rx_ns);
+            }
+            return (None, idle, 0.0);
+        };
+        self.takeover = Some((bias, seen.saturating_add(1)));
+        if seen + 1 < warm {
+            self.core.observe(&sensor_sample(s));
+            return (None, idle, 0.0);
+        }
+        if seen + 1 == warm {
+            // the host's loop starts here: a fresh sliding integral, the estimator warm
+            self.core.controller_mut().reset();
+            self.armed_tick = Some(s.tick);
+        }
+        let (c, o, t) = self.step_armed(s, 1);
+        (c.map(|(d, f)| (d, f | cmd_flags::TAKEOVER)), o, t)
     }
 
     /// Ask for the safe stop (from a signal handler's flag, an exception, or the end of input).
@@ -863,6 +964,10 @@ impl HostSession {
                 }
                 other => self.on_other(other, rx_ns),
             }
+        }
+        if let Some(m) = self.extra_out.take() {
+            self.log_tx(&m, rx_ns);
+            out.push(m);
         }
         self.poll(rx_ns, out)
     }
@@ -1035,6 +1140,23 @@ impl HostSession {
                 if v.id == ParamId::TickRateHz as u8 && v.status == ParamStatus::Ok =>
             {
                 self.tick_rate_hz = v.value;
+            }
+            Message::ParamValue(v)
+                if v.id == ParamId::GyroBiasRadS as u8
+                    && v.status == ParamStatus::Ok
+                    && matches!(self.takeover, Some((None, _))) =>
+            {
+                let b = f64::from(f32::from_bits(v.value));
+                self.gyro_bias = Some(b);
+                self.core.set_gyro_bias(b);
+                // the estimator's origin: where the host's loop starts from
+                self.core.reset();
+                self.takeover = Some((Some(b), 0));
+                let text = format!(
+                    "the MCU's gyro bias is {b:+.5} rad/s; warming the estimator up for {} s",
+                    TAKEOVER_WARMUP_S
+                );
+                self.event(rx_ns, level::INFO, text);
             }
             Message::Fault(f) => {
                 let text = format!(
@@ -1241,7 +1363,10 @@ impl HostSession {
         let timeout = self.phase_ticks > self.opts.answer_timeout_ticks;
         match self.phase {
             Phase::Handshake | Phase::Stopped => (None, idle, 0.0),
+            // a robot the MCU's balance failsafe holds is not disarmed: it would fall
+            Phase::Connected if st & status::FALLBACK_BALANCING != 0 => (None, idle, 0.0),
             Phase::Connected => (disarm, idle, 0.0),
+            Phase::TakingOver => self.take_over(s, rx_ns),
             Phase::ClearingFaults => {
                 let latched =
                     s.faults != 0 || st & (status::FAULT_LATCHED | status::FAILSAFE_ACTIVE) != 0;
