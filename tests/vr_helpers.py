@@ -130,3 +130,9 @@ def require_pil() -> None:
             pytest.fail(f"{why} (under CI, firmware-bridge/boards/build.sh provides both)")
         print(why, file=sys.stderr)
         pytest.skip(why)
+
+
+def command_message(seq: int, duty: tuple[float, float], flags: int) -> dict[str, Any]:
+    """The Command message a test host sends: sequence number ``seq``, duty ``(left, right)``
+    as fractions of full PWM, ``flags`` (``protocol.FLAG_*``). The one place tests build it."""
+    return {"type": "command", "seq": seq, "duty": [float(duty[0]), float(duty[1])], "flags": flags}

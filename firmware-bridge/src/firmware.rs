@@ -790,13 +790,15 @@ impl<B: Board> Firmware<B> {
         }
         let max_step = self.cfg.max_encoder_step_counts;
         let stalled = self.cfg.encoder_stall_ticks;
-        if (max_step > 0 && self.enc_step > max_step)
-            || (stalled > 0 && self.stall_ticks.iter().any(|&n| n >= stalled))
-        {
+        let encoder_bad = (max_step > 0 && self.enc_step > max_step)
+            || (stalled > 0 && self.stall_ticks.iter().any(|&n| n >= stalled));
+        if encoder_bad {
             self.latch(FaultCode::EncoderError, tx);
         }
+        // a wheel speed estimated from an encoder found broken on this tick says nothing
         let w = f64::from(self.cfg.wheel_speed_limit_rad_s);
         if w > 0.0
+            && !encoder_bad
             && self.est_valid
             && self
                 .est

@@ -164,6 +164,17 @@ fn encoder_jump_latches_encoder_error() {
 }
 
 #[test]
+fn an_encoder_jump_is_an_encoder_error_not_also_a_wheel_speed_limit() {
+    // the default wheel-speed limit on: the jump reads as a speed of thousands of rad/s, but
+    // a speed estimated from an encoder found broken on this tick is not judged
+    let mut r = rig(cfg());
+    assert!(r.fw.config().wheel_speed_limit_rad_s > 0.0);
+    r.fw.board_mut().enc[0] += 1001;
+    let o = fed(&mut r);
+    assert_latched(&mut r, &o, FaultCode::EncoderError);
+}
+
+#[test]
 fn wheel_speed_limit_latches_above_the_limit() {
     // counts_to_rad = 2 pi / (64 * 30); at 1 kHz, 15 counts/tick = 49.09 rad/s and
     // 16 counts/tick = 52.36 rad/s; the speed low-pass approaches them from below.

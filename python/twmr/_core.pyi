@@ -316,6 +316,42 @@ class VirtualRobot:
     @property
     def faults(self) -> int:
         """Latched fault bits now."""
+    def inject(
+        self,
+        kind: str,
+        at_tick: int,
+        duration_ticks: int | None = None,
+        *,
+        volts: float | None = None,
+        delay_s: float | None = None,
+        wheel: str | None = None,
+        counts: int | None = None,
+    ) -> None:
+        """Schedule a fault on the robot's peripherals or clock, as the world would cause it
+        (the firmware's state is not touched).
+
+        Parameters
+        ----------
+        kind : {"battery_voltage", "tick_late", "encoder_jump", "encoder_unplugged", "imu_failure"}
+            ``battery_voltage``: the battery is at ``volts`` [V] (motors and monitor);
+            ``tick_late``: tick ``at_tick`` comes ``delay_s`` [s] late (the MCU clock and the
+            plant step; later ticks keep their period from it); ``encoder_jump``: the
+            ``wheel``'s counter jumps by ``counts`` and keeps the offset;
+            ``encoder_unplugged``: the ``wheel``'s counter stops; ``imu_failure``: every IMU
+            read fails.
+        at_tick : int
+            The robot tick it starts on (:attr:`ticks` or later).
+        duration_ticks : int or None
+            How long it lasts [ticks] (None: to the end); not for ``tick_late`` and
+            ``encoder_jump``, which happen once.
+        volts, delay_s, wheel, counts
+            The kind's own parameters (``wheel``: "left" or "right"); the others must be None.
+
+        Raises
+        ------
+        ConfigError
+            Key ``inject.<parameter>``, naming what was wrong and what is allowed.
+        """
     def truth(self) -> dict[str, Any]:
         """Ground truth: ``tick``, ``time_s``, ``states`` (n, 4), ``duty`` (n, 2), ``status``,
         ``faults``, ``released_at``, ``fallen_at``."""

@@ -7,8 +7,8 @@ use std::time::Duration;
 use ismc_vrobot::realtime as rt;
 use ismc_vrobot::rtsys::dup_fd;
 use ismc_vrobot::{
-    CanAdapter, Event, PilPhase, PilPlant as Plant, Truth, VirtualRobot as Robot,
-    VirtualRobotError, VirtualRobotOptions,
+    CanAdapter, Event, FaultKind, Injection, PilPhase, PilPlant as Plant, Truth,
+    VirtualRobot as Robot, VirtualRobotError, VirtualRobotOptions, Wheel,
 };
 use numpy::{IntoPyArray, PyArrayMethods};
 use pyo3::exceptions::{PyOSError, PyRuntimeError, PyValueError};
@@ -38,6 +38,85 @@ fn failsafe_mode(name: &str) -> PyResult<FailsafeMode> {
             "failsafe {name:?}: allowed are {}",
             allowed.join(", ")
         ))
+    })
+}
+
+fn inject_err(key: &str, message: String) -> PyErr {
+    to_py(ScenarioError {
+        key: format!("inject.{key}"),
+        message,
+    })
+}
+
+/// The [`FaultKind`] named `kind` with its parameters; each kind takes exactly its own
+/// (`battery_voltage`: volts; `tick_late`: delay_s; `encoder_jump`: wheel, counts;
+/// `encoder_unplugged`: wheel; `imu_failure`: none).
+fn fault_kind(
+    kind: &str,
+    volts: Option<f64>,
+    delay_s: Option<f64>,
+    wheel: Option<&str>,
+    counts: Option<i32>,
+) -> PyResult<FaultKind> {
+    let (needs, k): (&[&str], _) = match kind {
+        "battery_voltage" => (
+            &["volts"],
+            volts.map(|volts| FaultKind::BatteryVoltage { volts }),
+        ),
+        "tick_late" => (
+            &["delay_s"],
+            delay_s.map(|delay_s| FaultKind::TickLate { delay_s }),
+        ),
+        "encoder_jump" => (&["wheel", "counts"], None),
+        "encoder_unplugged" => (&["wheel"], None),
+        "imu_failure" => (&[], Some(FaultKind::ImuFailure)),
+        _ => {
+            return Err(inject_err(
+                "kind",
+                format!(
+                    "{kind:?}: allowed are {}",
+                    FaultKind::NAMES
+                        .iter()
+                        .map(|n| format!("{n:?}"))
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                ),
+            ))
+        }
+    };
+    let given = [
+        ("volts", volts.is_some()),
+        ("delay_s", delay_s.is_some()),
+        ("wheel", wheel.is_some()),
+        ("counts", counts.is_some()),
+    ];
+    for (name, is) in given {
+        if is != needs.contains(&name) {
+            let what = if is { "does not take" } else { "needs" };
+            let takes = if needs.is_empty() {
+                "no parameter".to_string()
+            } else {
+                needs.join(", ")
+            };
+            return Err(inject_err(
+                name,
+                format!("{kind} {what} {name}; it takes {takes}"),
+            ));
+        }
+    }
+    if let Some(k) = k {
+        return Ok(k);
+    }
+    let wheel = wheel.unwrap_or_default();
+    let wheel = Wheel::from_name(wheel).ok_or_else(|| {
+        inject_err(
+            "wheel",
+            format!("{wheel:?}: allowed are \"left\", \"right\""),
+        )
+    })?;
+    Ok(match counts {
+        Some(counts) => FaultKind::EncoderJump { wheel, counts },
+        None => FaultKind::EncoderUnplugged { wheel },
     })
 }
 
@@ -209,6 +288,32 @@ impl VirtualRobot {
     #[getter]
     fn faults(&self) -> PyResult<u16> {
         Ok(self.robot()?.firmware().faults())
+    }
+
+    /// Schedule a fault on the robot's peripherals or clock from tick `at_tick` (see
+    /// `_core.pyi` and `ismc_vrobot::inject`). Raises ConfigError naming the parameter.
+    #[pyo3(signature = (kind, at_tick, duration_ticks = None, *, volts = None, delay_s = None, wheel = None, counts = None))]
+    #[allow(clippy::too_many_arguments)]
+    fn inject(
+        &mut self,
+        kind: &str,
+        at_tick: u64,
+        duration_ticks: Option<u64>,
+        volts: Option<f64>,
+        delay_s: Option<f64>,
+        wheel: Option<&str>,
+        counts: Option<i32>,
+    ) -> PyResult<()> {
+        let kind = fault_kind(kind, volts, delay_s, wheel, counts)?;
+        let inj = Injection {
+            kind,
+            at_tick,
+            duration_ticks,
+        };
+        self.parts_mut()?
+            .robot
+            .inject(inj)
+            .map_err(|e| inject_err(e.key, e.message))
     }
 
     /// Ground truth so far: tick, time_s, states (n, 4), duty (n, 2), status, faults.

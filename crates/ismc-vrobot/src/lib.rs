@@ -20,9 +20,12 @@
 
 #![warn(missing_docs)]
 
+pub mod inject;
 pub mod realtime;
 pub mod rtsys;
 pub mod slcan;
+
+pub use inject::{FaultKind, InjectError, Injection, Wheel};
 
 use firmware_bridge::{Board, Firmware, FirmwareConfig, FirmwareError, ImuReading, MotorOutput};
 use ismc_proto::{
@@ -55,6 +58,14 @@ pub struct SimBoard {
     /// The wheels on the stand, when the robot is on one (the body is then fixed).
     pub stand: Option<Stand>,
     wheel_inputs: [PlantInput; 2],
+    /// Scheduled faults ([`SimBoard::inject`]).
+    injections: Vec<Injection>,
+    /// The tick under way (set by the world before the firmware samples).
+    tick: u64,
+    /// The battery voltage of the scenario [V] (the motors' when no injection acts).
+    battery_nominal_v: f64,
+    /// The encoder counts read last `[left, right]` (an unplugged encoder keeps reading them).
+    last_counts: [i32; 2],
 }
 
 impl SimBoard {
@@ -91,6 +102,35 @@ impl SimBoard {
         self.drive_log
     }
 
+    /// The faults scheduled so far.
+    pub fn injections(&self) -> &[Injection] {
+        &self.injections
+    }
+
+    /// Before tick `tick` samples: the battery voltage in force on it.
+    fn begin_tick(&mut self, tick: u64) {
+        self.tick = tick;
+        let mut v = self.battery_nominal_v;
+        for i in self.injections.iter().filter(|i| i.active(tick)) {
+            if let FaultKind::BatteryVoltage { volts } = i.kind {
+                v = volts;
+            }
+        }
+        self.motors.battery_v = v;
+    }
+
+    /// How late the MCU clock runs on tick `tick`, from the [`FaultKind::TickLate`] at or
+    /// before it [s].
+    fn clock_late_s(&self, tick: u64) -> f64 {
+        self.injections
+            .iter()
+            .filter_map(|i| match i.kind {
+                FaultKind::TickLate { delay_s } if i.at_tick <= tick => Some(delay_s),
+                _ => None,
+            })
+            .sum()
+    }
+
     /// Each wheel's true angle relative to the body, positive forward `[left, right]` [rad]
     /// (on the ground both are the plant's `x / r - theta`, plus the backlash coordinate).
     pub fn wheel_angles_rad(&self) -> [f64; 2] {
@@ -112,9 +152,34 @@ fn f32x3(v: [f64; 3]) -> [f32; 3] {
 impl Board for SimBoard {
     fn encoders(&mut self) -> [i32; 2] {
         self.cache = None;
-        self.sample().encoder_counts
+        let mut counts = self.sample().encoder_counts;
+        let tick = self.tick;
+        for inj in &self.injections {
+            match inj.kind {
+                FaultKind::EncoderJump { wheel, counts: c } if inj.at_tick <= tick => {
+                    let w = wheel as usize;
+                    counts[w] = counts[w].wrapping_add(c);
+                }
+                _ => {}
+            }
+        }
+        for inj in self.injections.iter().filter(|i| i.active(tick)) {
+            if let FaultKind::EncoderUnplugged { wheel } = inj.kind {
+                counts[wheel as usize] = self.last_counts[wheel as usize];
+            }
+        }
+        self.last_counts = counts;
+        counts
     }
     fn imu(&mut self) -> Option<ImuReading> {
+        let tick = self.tick;
+        let failed = self
+            .injections
+            .iter()
+            .any(|i| i.kind == FaultKind::ImuFailure && i.active(tick));
+        if failed {
+            return None;
+        }
         let s = self.sample();
         Some(ImuReading {
             gyro_rad_s: f32x3(s.gyro_rad_s),
@@ -233,6 +298,8 @@ struct World {
     last: (u16, u16),
     /// True state and time at the start of the tick under way.
     start: ([f64; 4], f64),
+    /// How late the tick under way runs ([`FaultKind::TickLate`]) [s].
+    late_s: f64,
 }
 
 impl World {
@@ -249,16 +316,21 @@ impl World {
             events: Vec::new(),
             last: (0, 0),
             start: ([0.0; 4], 0.0),
+            late_s: 0.0,
         }
     }
 
-    /// The MCU clock of the tick under way [us] (wrapping).
+    /// The MCU clock of the tick under way [us] (wrapping), after [`World::begin`]: its
+    /// scheduled time, plus the lateness injected up to it.
     fn now_us(&self) -> u32 {
-        ((self.ticks as f64) * self.period_s * 1e6).round() as u64 as u32
+        ((self.ticks as f64 * self.period_s + self.late_s) * 1e6).round() as u64 as u32
     }
 
-    /// Before the firmware samples: note the true state the tick starts from.
-    fn begin(&mut self, board: &SimBoard) {
+    /// Before the firmware samples: note the true state the tick starts from, and put the
+    /// board's injected faults of this tick in force.
+    fn begin(&mut self, board: &mut SimBoard) {
+        board.begin_tick(self.ticks);
+        self.late_s = board.clock_late_s(self.ticks);
         let s = board.plant.state;
         self.start = ([s[0], s[1], s[2], s[3]], board.time_s);
     }
@@ -284,16 +356,18 @@ impl World {
             MotorOutput::Duty(d) => f64::from(d),
             _ => 0.0,
         });
+        // a late next tick: the outputs of this one act that much longer
+        let dt = self.period_s + (board.clock_late_s(self.ticks + 1) - self.late_s);
         if let Some(stand) = board.stand.as_mut() {
-            stand.advance(self.period_s, self.substeps, &board.wheel_inputs);
+            stand.advance(dt, self.substeps, &board.wheel_inputs);
             if !board.held {
-                board.time_s += self.period_s;
+                board.time_s += dt;
             }
         } else if !board.held && self.fallen_at.is_none() {
             let t = board.time_s;
             let input = board.applied;
-            board.plant.advance(t, self.period_s, self.substeps, &input);
-            board.time_s += self.period_s;
+            board.plant.advance(t, dt, self.substeps, &input);
+            board.time_s += dt;
             if board.plant.check_fallen(self.fall_angle_rad) {
                 self.fallen_at = Some(self.ticks);
             }
@@ -309,9 +383,10 @@ impl World {
     }
 }
 
-/// The firmware configuration a virtual robot of `sc` runs with: the scenario's rate, limits,
-/// calibration window, model, estimator, drive mapping and (as fallback gains) its controller's
-/// gains, and the failsafe and watchdog of `opts`.
+/// The firmware configuration a virtual robot of `sc` runs with: the scenario's rate, limits
+/// (`[safety]` tilt limit and saturation limit, the drive's `duty_max`), calibration window,
+/// model, estimator, drive mapping and (as fallback gains) its controller's gains, and the
+/// failsafe and watchdog of `opts`; the other limits are [`FirmwareConfig::default`]'s.
 pub fn firmware_config(sc: &Scenario, opts: &VirtualRobotOptions) -> FirmwareConfig {
     let rate = (1.0 / sc.period_s).round();
     let mut cfg = FirmwareConfig {
@@ -320,6 +395,8 @@ pub fn firmware_config(sc: &Scenario, opts: &VirtualRobotOptions) -> FirmwareCon
         failsafe_mode: opts.failsafe,
         tilt_limit_rad: sc.safety.tilt_limit_rad as f32,
         duty_max: sc.drive.duty_max as f32,
+        // the same check as the host's (ismc_core::SafetyConfig): |duty| at duty_max this long
+        saturation_limit_ticks: sc.safety.saturation_limit_ticks,
         gyro_calibration_ticks: sc.calibration_ticks(),
         model: sc.model,
         estimator: sc.estimator,
@@ -351,6 +428,7 @@ impl SimBoard {
                 message: "the virtual robot has real sensors: use sensors = \"modelled\"".into(),
             })
         })?;
+        let battery_nominal_v = motors.battery_v;
         let mut plant = Plant::new(&sc.plant);
         if opts.on_stand {
             plant.state = [0.0; ismc_sim::plant::N_STATES];
@@ -367,6 +445,10 @@ impl SimBoard {
             held: opts.hold_until_armed,
             cache: None,
             drive_log: [MotorOutput::Coast; 2],
+            injections: Vec::new(),
+            tick: 0,
+            battery_nominal_v,
+            last_counts: [0; 2],
         })
     }
 }
@@ -427,8 +509,8 @@ impl VirtualRobot {
     /// (bytes from the host), drives the motors and appends its frames to `tx`;
     /// then the plant advances one period.
     pub fn tick(&mut self, rx: &[u8], tx: &mut Vec<u8>) {
+        self.world.begin(self.fw.board_mut());
         let now_us = self.world.now_us();
-        self.world.begin(self.fw.board());
         self.fw
             .tick(now_us, rx, &mut |f: &[u8]| tx.extend_from_slice(f));
         let (st, faults) = (self.fw.status(), self.fw.faults());
@@ -445,6 +527,16 @@ impl VirtualRobot {
     pub fn wheel_angles_rad(&self) -> [f64; 2] {
         self.fw.board().wheel_angles_rad()
     }
+    /// Schedule a fault on the robot's peripherals or clock ([`inject`](crate::inject)),
+    /// checked first: it may not start before [`VirtualRobot::ticks`] and its values must be in
+    /// range ([`Injection::check`]).
+    pub fn inject(&mut self, injection: Injection) -> Result<(), InjectError> {
+        let now = self.world.ticks;
+        injection.check(now)?;
+        self.fw.board_mut().injections.push(injection);
+        Ok(())
+    }
+
     /// True when the robot is on a stand.
     pub fn on_stand(&self) -> bool {
         self.fw.board().stand.is_some()

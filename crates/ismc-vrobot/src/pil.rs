@@ -193,7 +193,7 @@ impl PilPlant {
     /// The peripherals at the start of a tick, read in the firmware's order (encoders, IMU,
     /// battery: the order the noise is drawn in).
     fn sample(&mut self) -> Sample {
-        self.world.begin(&self.board);
+        self.world.begin(&mut self.board);
         let encoders = self.board.encoders();
         let imu = self.board.imu();
         let battery_v = self.board.battery_volts();

@@ -1,0 +1,481 @@
+"""Every fault code of the firmware raised on the virtual robot by its physical or injected
+cause (``VirtualRobot.inject``), and reported as PROTOCOL.md says: over serial by a Fault frame
+and the Sensor's ``faults`` bits, over classic CAN by a Fault frame (base + 0x8) and the status
+frame's ``faults`` (base + 0x1), over CAN FD by the Fault frame and the 48-byte sensor.
+
+The robot is armed through the real protocol (Hello, the calibration window with disarmed
+Commands, then ARM), frame by frame as a host would. The thresholds are the documented ones
+(``FirmwareConfig`` in firmware-bridge/src/config.rs, PROTOCOL.md section 9), not read back from
+the firmware. The CAN frames are decoded here from the byte layouts of PROTOCOL.md section 6,
+not with twmr's CAN decoder.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import pytest
+from twmr import _core, protocol, scenario
+from vr_helpers import command_message
+
+# The documented limits (FirmwareConfig defaults, PROTOCOL.md section 9).
+LOW_BATTERY_V = 9.0  # low_battery_v
+LOW_BATTERY_TICKS = 100  # low_battery_ticks
+OVERRUN_FACTOR = 1.5  # overrun_factor [periods]
+MAX_ENCODER_STEP_COUNTS = 1000  # max_encoder_step_counts
+ENCODER_STALL_TICKS = 500  # encoder_stall_ticks
+ENCODER_STALL_DUTY = 0.5  # encoder_stall_duty
+WHEEL_SPEED_LIMIT_RAD_S = 50.0  # wheel_speed_limit_rad_s
+IMU_ERROR_LIMIT = 5  # imu_error_limit
+# the scenario's [safety] limits, which the virtual robot's firmware takes
+# (ismc_vrobot::firmware_config)
+TILT_LIMIT_RAD = 0.8  # s1's safety.tilt_limit_rad
+SATURATION_LIMIT_TICKS = 200  # set below with safety.saturation_limit_ticks
+
+CODE = {name: code for code, (name, _) in protocol.FAULTS.items()}
+LINKS = ("serial", "can", "can_fd")
+BASE = protocol.DEFAULT_CAN_BASE
+ARM = protocol.FLAG_ARM
+# a short start-up calibration keeps the runs short
+SHORT_CALIBRATION = "robot.imu.calibration_s=0.05"
+
+
+@dataclass
+class TickOut:
+    """What the robot sent on one tick, decoded from the wire."""
+
+    faults_sent: list[tuple[int, int]] = field(default_factory=list)  # (code, tick)
+    sensor_faults: int | None = None  # None: no frame carried the faults bits this tick
+    status: int | None = None  # low 8 bits over classic CAN
+    battery_mv: int | None = None
+    timestamp_us: int | None = None
+    enc_left: int | None = None
+
+
+class Rig:
+    """A virtual robot (S1 on DC motors and modelled sensors) behind one link, ticked frame
+    by frame; ``out[k]`` is what tick ``k`` sent."""
+
+    def __init__(self, link: str, overrides: tuple[str, ...] = (), on_stand: bool = True) -> None:
+        self.sc = scenario.robot_scenario(scenario.load("s1", [SHORT_CALIBRATION, *overrides]))
+        self.link = link
+        self.vr = _core.VirtualRobot(self.sc.to_json(), can_fd=link == "can_fd", on_stand=on_stand)
+        self.dec = _core.FrameDecoder()
+        self.out: list[TickOut] = []
+        self.seq = 0
+
+    # ------------------------------------------------------------ the wire
+    def _send(self, msg: dict[str, Any]) -> TickOut:
+        t = TickOut()
+        if self.link == "serial":
+            raw = self.vr.tick(_core.encode_frame(msg, self.seq & 0xFF))
+            for _, m in self.dec.feed(raw):
+                if m["type"] == "fault":
+                    t.faults_sent.append((m["code"], m["tick"]))
+                elif m["type"] == "sensor":
+                    t.sensor_faults, t.status = m["faults"], m["status"]
+                    t.battery_mv, t.timestamp_us = m["battery_mv"], m["timestamp_us"]
+                    t.enc_left = m["encoders"][0]
+        else:
+            frames = _core.can_encode_message(msg, BASE, False)
+            for arb, data, fd in self.vr.tick_can(frames):
+                data = bytes(data)
+                if arb == BASE + 0x8:
+                    assert len(data) == 6 and not fd
+                    t.faults_sent.append(struct.unpack("<HI", data))
+                elif arb == BASE + 0x1 and fd:
+                    assert self.link == "can_fd" and len(data) == 48
+                    t.timestamp_us, t.enc_left = struct.unpack_from("<Ii", data, 4)
+                    t.battery_mv, t.status, t.sensor_faults = struct.unpack_from("<HHH", data, 40)
+                elif arb == BASE + 0x1:
+                    assert len(data) == 8
+                    _tick, t.battery_mv, t.sensor_faults = struct.unpack("<IHH", data)
+                elif arb == BASE + 0x2:
+                    t.status = data[7]
+        self.seq += 1
+        self.out.append(t)
+        return t
+
+    def command(self, duty: tuple[float, float], flags: int) -> TickOut:
+        return self._send(command_message(self.seq & 0xFFFF, duty, flags))
+
+    @property
+    def tick(self) -> int:
+        """The index of the next tick."""
+        return int(self.vr.ticks)
+
+    def arm(self, duty: tuple[float, float] = (0.0, 0.0)) -> int:
+        """Hello, disarmed Commands through the calibration window, then ARM; the tick at which
+        the robot armed."""
+        nonce = 0x2345
+        hello = {"type": "hello", "protocol_version": protocol.PROTOCOL_VERSION}
+        t = self._send(hello | {"schema_hash": protocol.SCHEMA_HASH, "nonce": nonce})
+        for _ in range(1000):
+            st = t.status if t.status is not None else protocol.CALIBRATING
+            flags = 0 if st & protocol.CALIBRATING or not st & protocol.HANDSHAKE_DONE else ARM
+            t = self.command(duty if flags else (0.0, 0.0), flags)
+            assert t.status is not None
+            # armed, or armed and at once disarmed by a fault
+            if t.status & protocol.ARMED or (flags and t.faults_sent):
+                return len(self.out) - 1
+        raise AssertionError("the robot never armed")
+
+    def run(self, n: int, duty: tuple[float, float] = (0.0, 0.0), flags: int = ARM) -> None:
+        for _ in range(n):
+            self.command(duty, flags)
+
+    def run_through(self, tick: int, duty: tuple[float, float] = (0.0, 0.0)) -> None:
+        """Armed Commands at ``duty`` up to and including tick ``tick``."""
+        self.run(tick + 1 - self.tick, duty)
+
+    # ------------------------------------------------------------ what was reported
+    def faults_sent(self) -> list[tuple[int, int, int]]:
+        """``(code, tick in the frame, tick it was sent on)`` of every Fault frame."""
+        return [(c, t, k) for k, o in enumerate(self.out) for c, t in o.faults_sent]
+
+    def true_duty(self) -> np.ndarray:
+        return np.asarray(self.vr.truth()["duty"])
+
+
+def assert_reported(rig: Rig, name: str, at_tick: int, armed_before: bool = True) -> None:
+    """Fault ``name`` raised on tick ``at_tick``, once, and nothing else; the faults bit in
+    the sensor from that tick on; the robot disarmed and its motors off; ARM refused after.
+    ``armed_before``: the robot was armed on the tick before (else it was arming)."""
+    after = 20
+    code, bit = CODE[name], protocol.FAULT_BITS[CODE[name]]
+    rig.run(after)  # keep asking to be armed
+    assert rig.faults_sent() == [(code, at_tick, at_tick)], name
+    before, at = rig.out[at_tick - 1], rig.out[at_tick]
+    assert before.status is not None and bool(before.status & protocol.ARMED) == armed_before
+    assert before.sensor_faults in (0, None)
+    # over classic CAN the status frame goes out on the tick the faults change
+    assert at.sensor_faults == bit
+    assert at.status is not None and not at.status & protocol.ARMED
+    assert at.status & protocol.FAULT_LATCHED
+    for o in rig.out[at_tick:]:
+        assert o.status is not None and not o.status & protocol.ARMED
+        assert o.sensor_faults in (bit, None)
+    # every status frame after it says so (classic CAN: every 10 ticks)
+    assert sum(o.sensor_faults == bit for o in rig.out[at_tick:]) >= after // 10
+    # the motors coast from the fault on
+    assert np.all(rig.true_duty()[at_tick:] == 0.0)
+    assert rig.vr.faults == bit
+
+
+def assert_no_fault(rig: Rig) -> None:
+    assert rig.faults_sent() == []
+    last = rig.out[-1]
+    assert last.status is not None and last.status & protocol.ARMED
+    assert rig.vr.faults == 0
+
+
+# ---------------------------------------------------------------- LowBattery
+
+
+@pytest.mark.parametrize("link", LINKS)
+def test_low_battery_pack_latches_after_the_debounce(link: str) -> None:
+    """A pack at 8.9 V (the scenario's battery): low from boot, so LowBattery latches on the
+    100th low sample (tick 99) once armed."""
+    rig = Rig(link, ("robot.battery.voltage_v=8.9",))
+    armed = rig.arm()
+    assert armed < LOW_BATTERY_TICKS - 1
+    rig.run_through(LOW_BATTERY_TICKS - 1)
+    assert_reported(rig, "LowBattery", LOW_BATTERY_TICKS - 1)
+    mv = [o.battery_mv for o in rig.out if o.battery_mv]
+    assert abs(np.mean(mv) - 8900) < 20
+
+
+@pytest.mark.parametrize("link", LINKS)
+def test_battery_sag_latches_low_battery_100_ticks_later(link: str) -> None:
+    rig = Rig(link)
+    armed = rig.arm()
+    sag = armed + 20
+    rig.vr.inject("battery_voltage", sag, volts=8.9)
+    rig.run_through(sag + LOW_BATTERY_TICKS - 1)
+    assert_reported(rig, "LowBattery", sag + LOW_BATTERY_TICKS - 1)
+    # the monitor reads the robot file's 11.1 V pack, then the sag
+    mv = [o.battery_mv for o in rig.out]
+    assert abs(np.mean([v for v in mv[armed:sag] if v]) - 11100) < 20
+    assert abs(np.mean([v for v in mv[sag:] if v]) - 8900) < 20
+
+
+@pytest.mark.parametrize("link", LINKS)
+def test_battery_just_above_the_threshold_does_not_latch(link: str) -> None:
+    """9.05 V with 0.02 V of monitor noise: a few samples dip under 9.0 V, never 100 in a row."""
+    rig = Rig(link, ("robot.battery.voltage_v=9.05",))
+    rig.arm()
+    rig.run(400)
+    assert_no_fault(rig)
+    # and a short sag, shorter than the debounce
+    rig.vr.inject("battery_voltage", rig.tick, LOW_BATTERY_TICKS - 1, volts=8.5)
+    rig.run(300)
+    assert_no_fault(rig)
+
+
+# ---------------------------------------------------------------- LoopOverrun
+
+
+@pytest.mark.parametrize("link", LINKS)
+def test_a_late_tick_latches_loop_overrun(link: str) -> None:
+    rig = Rig(link)
+    period_us = rig.sc.period_s * 1e6
+    armed = rig.arm()
+    late = armed + 10
+    delay_s = 0.51 * (OVERRUN_FACTOR - 1.0) * 2 * rig.sc.period_s  # 1.51 periods in all
+    rig.vr.inject("tick_late", late, delay_s=delay_s)
+    rig.run_through(late)
+    assert_reported(rig, "LoopOverrun", late)
+    if link != "can":  # classic CAN carries the timestamp's low 16 bits only
+        ts = [o.timestamp_us for o in rig.out]
+        assert ts[late] - ts[late - 1] == round(period_us + delay_s * 1e6)
+        assert ts[late + 1] - ts[late] == round(period_us)
+
+
+@pytest.mark.parametrize("link", LINKS)
+def test_a_tick_late_by_exactly_the_limit_does_not_latch(link: str) -> None:
+    """Late by half a period: the tick came 1.5 periods after the previous, not more."""
+    rig = Rig(link)
+    rig.arm()
+    rig.vr.inject("tick_late", rig.tick + 5, delay_s=(OVERRUN_FACTOR - 1.0) * rig.sc.period_s)
+    rig.run(50)
+    assert_no_fault(rig)
+
+
+# ---------------------------------------------------------------- EncoderError
+
+
+@pytest.mark.parametrize("link", LINKS)
+@pytest.mark.parametrize("counts", [MAX_ENCODER_STEP_COUNTS + 1, -(MAX_ENCODER_STEP_COUNTS + 1)])
+def test_an_encoder_jump_latches_encoder_error(link: str, counts: int) -> None:
+    """On the stand at rest the wheel does not move: the step is the glitch alone."""
+    rig = Rig(link)
+    armed = rig.arm()
+    at = armed + 10
+    rig.vr.inject("encoder_jump", at, wheel="right", counts=counts)
+    rig.run_through(at)
+    assert_reported(rig, "EncoderError", at)
+
+
+@pytest.mark.parametrize("link", LINKS)
+def test_an_encoder_jump_at_the_limit_is_no_encoder_error(link: str) -> None:
+    """A step of exactly 1000 counts is not an EncoderError; it is still 3.3 rad in 1 ms, so
+    the wheel-speed estimate (50 rad/s is 16 counts a tick) latches WheelSpeedLimit. A small
+    glitch of 10 counts trips neither."""
+    rig = Rig(link)
+    armed = rig.arm()
+    rig.vr.inject("encoder_jump", armed + 5, wheel="left", counts=10)
+    rig.run(30)
+    assert_no_fault(rig)
+    at = rig.tick + 5
+    rig.vr.inject("encoder_jump", at, wheel="left", counts=MAX_ENCODER_STEP_COUNTS)
+    rig.run_through(at)
+    assert_reported(rig, "WheelSpeedLimit", at)
+    if link != "can":
+        enc = [o.enc_left for o in rig.out]
+        assert enc[armed + 5] - enc[armed + 4] == 10
+        assert enc[at] - enc[at - 1] == MAX_ENCODER_STEP_COUNTS
+
+
+@pytest.mark.parametrize("link", LINKS)
+def test_an_unplugged_encoder_of_a_driven_wheel_latches_after_the_stall_time(link: str) -> None:
+    rig = Rig(link)
+    duty = (0.6, 0.6)
+    armed = rig.arm(duty)
+    at = armed + 100  # the wheel is turning
+    rig.vr.inject("encoder_unplugged", at, wheel="left")
+    rig.run_through(at + ENCODER_STALL_TICKS - 1, duty)
+    # 500 ticks without a count: ticks at .. at + 499
+    assert_reported(rig, "EncoderError", at + ENCODER_STALL_TICKS - 1)
+    if link != "can":
+        enc = [o.enc_left for o in rig.out]
+        assert enc[at - 1] - enc[at - 100] > 100  # it counted while plugged
+        assert len(set(enc[at - 1 : at + ENCODER_STALL_TICKS])) == 1
+
+
+@pytest.mark.parametrize("link", LINKS)
+def test_an_unplugged_encoder_below_the_stall_duty_does_not_latch(link: str) -> None:
+    rig = Rig(link)
+    duty = (ENCODER_STALL_DUTY - 0.05, ENCODER_STALL_DUTY - 0.05)
+    armed = rig.arm(duty)
+    rig.vr.inject("encoder_unplugged", armed + 100, wheel="left")
+    rig.run(100 + ENCODER_STALL_TICKS + 50, duty)
+    assert_no_fault(rig)
+
+
+# ---------------------------------------------------------------- ImuReadError
+
+
+@pytest.mark.parametrize("link", LINKS)
+def test_a_dead_imu_latches_imu_read_error_on_the_fifth_failed_read(link: str) -> None:
+    rig = Rig(link)
+    armed = rig.arm()
+    at = armed + 10
+    rig.vr.inject("imu_failure", at)
+    rig.run_through(at + IMU_ERROR_LIMIT - 1)
+    assert_reported(rig, "ImuReadError", at + IMU_ERROR_LIMIT - 1)
+
+
+@pytest.mark.parametrize("link", LINKS)
+def test_four_failed_imu_reads_do_not_latch(link: str) -> None:
+    rig = Rig(link)
+    armed = rig.arm()
+    rig.vr.inject("imu_failure", armed + 10, IMU_ERROR_LIMIT - 1)
+    rig.vr.inject("imu_failure", armed + 20, IMU_ERROR_LIMIT - 1)
+    rig.run(40)
+    assert_no_fault(rig)
+
+
+# ---------------------------------------------------------------- WheelSpeedLimit
+
+
+def stand_speed_rad_s(sc: scenario.Scenario, duty: float) -> float:
+    """The steady speed of a wheel on the stand at ``duty`` (closed form): the motor's torque
+    at stall ``k (d - d0) V`` against the back-EMF damping ``k K_e N`` and the joint friction
+    (viscous ``b``, Coulomb ``c``, half the plant's each), ``k = N eta K_t / R``."""
+    act, fr = sc.config["actuator"], sc.config["plant"]["friction"]
+    m = act["motor"]
+    k = m["gear_ratio"] * m["gear_efficiency"] * m["torque_constant_nm_per_a"] / m["resistance_ohm"]
+    drive = k * (duty - act["deadband_duty"]) * act["battery_v"]
+    damping = k * m["back_emf_v_s_per_rad"] * m["gear_ratio"]
+    b, c = 0.5 * fr["joint_viscous_nms_per_rad"], 0.5 * fr["joint_coulomb_nm"]
+    return (drive - c) / (damping + b)
+
+
+def duty_for_speed(sc: scenario.Scenario, speed_rad_s: float) -> float:
+    lo, hi = 0.0, 1.0
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if stand_speed_rad_s(sc, mid) < speed_rad_s else (lo, mid)
+    return lo
+
+
+SIX_CELLS = "robot.battery.voltage_v=22.2"  # a 6S pack on the 12 V motors
+
+
+def _true_speeds(rig: Rig, n: int, duty: tuple[float, float]) -> list[float]:
+    speeds, prev = [], rig.vr.wheel_angles[0]
+    for _ in range(n):
+        rig.command(duty, ARM)
+        now = rig.vr.wheel_angles[0]
+        speeds.append((now - prev) / rig.sc.period_s)
+        prev = now
+    return speeds
+
+
+@pytest.mark.parametrize("link", LINKS)
+def test_a_wheel_spun_past_the_limit_on_the_stand_latches_wheel_speed_limit(link: str) -> None:
+    """On a 6S pack the free wheel runs up to 55 rad/s; the fault comes as it passes 50."""
+    rig = Rig(link, (SIX_CELLS,))
+    d = duty_for_speed(rig.sc, 1.1 * WHEEL_SPEED_LIMIT_RAD_S)
+    assert d < rig.sc.config["drive"]["duty_max"]
+    duty = (d, d)
+    armed = rig.arm(duty)
+    speeds = _true_speeds(rig, 1000, duty)
+    faulted = [k for k, o in enumerate(rig.out) if o.faults_sent]
+    assert faulted, "no fault"
+    at = faulted[0]
+    # the true speed over the tick before the fault (the last driven one) is near the limit
+    # (the estimate filters the 3.3 mrad encoder steps; within 3 rad/s)
+    v = speeds[at - 1 - armed]
+    assert WHEEL_SPEED_LIMIT_RAD_S - 3.0 < v < WHEEL_SPEED_LIMIT_RAD_S + 3.0
+    assert_reported(rig, "WheelSpeedLimit", at)
+
+
+@pytest.mark.parametrize("link", LINKS)
+def test_a_wheel_settled_under_the_limit_does_not_latch(link: str) -> None:
+    rig = Rig(link, (SIX_CELLS,))
+    d = duty_for_speed(rig.sc, 0.95 * WHEEL_SPEED_LIMIT_RAD_S)
+    rig.arm((d, d))
+    speeds = _true_speeds(rig, 1000, (d, d))
+    assert_no_fault(rig)
+    # the wheel did settle at the closed-form speed, just under the limit
+    assert np.mean(speeds[-200:]) == pytest.approx(0.95 * WHEEL_SPEED_LIMIT_RAD_S, rel=0.01)
+
+
+# ---------------------------------------------------------------- DutySaturation
+
+
+@pytest.mark.parametrize("link", LINKS)
+def test_duty_held_at_duty_max_latches_duty_saturation(link: str) -> None:
+    rig = Rig(link, (f"safety.saturation_limit_ticks={SATURATION_LIMIT_TICKS}",))
+    duty_max = rig.sc.config["drive"]["duty_max"]
+    armed = rig.arm((duty_max, 0.0))
+    rig.run_through(armed + SATURATION_LIMIT_TICKS - 1, (duty_max, 0.0))
+    assert_reported(rig, "DutySaturation", armed + SATURATION_LIMIT_TICKS - 1)
+
+
+@pytest.mark.parametrize("link", LINKS)
+def test_duty_just_under_duty_max_does_not_saturate(link: str) -> None:
+    rig = Rig(link, (f"safety.saturation_limit_ticks={SATURATION_LIMIT_TICKS}",))
+    d = rig.sc.config["drive"]["duty_max"] - 0.01
+    rig.arm((d, -d))
+    rig.run(2 * SATURATION_LIMIT_TICKS, (d, -d))
+    assert_no_fault(rig)
+
+
+# ---------------------------------------------------------------- TiltLimit
+
+
+@pytest.mark.parametrize("link", LINKS)
+def test_a_robot_leaning_past_the_limit_latches_tilt_limit_at_arming(link: str) -> None:
+    lean = TILT_LIMIT_RAD + 0.05
+    rig = Rig(link, (f"plant.initial_state=[0, 0, {lean}, 0]",), on_stand=False)
+    armed = rig.arm()
+    assert_reported(rig, "TiltLimit", armed, armed_before=False)
+
+
+@pytest.mark.parametrize("link", LINKS)
+def test_a_robot_released_just_inside_the_limit_falls_and_latches_tilt_limit(link: str) -> None:
+    """Released at 0.75 rad with the motors idle, gravity pushes it over: no fault at arming,
+    TiltLimit when the body passes 0.8 rad."""
+    lean = TILT_LIMIT_RAD - 0.05
+    rig = Rig(link, (f"plant.initial_state=[0, 0, {lean}, 0]",), on_stand=False)
+    armed = rig.arm()
+    for _ in range(1000):
+        t = rig.command((0.0, 0.0), ARM)
+        if t.faults_sent:
+            break
+    at = len(rig.out) - 1
+    assert at > armed + 10
+    theta = np.asarray(rig.vr.truth()["states"])[:, 2]
+    assert abs(theta[at] - TILT_LIMIT_RAD) < 0.03
+    assert np.all(np.abs(theta[armed:at]) < TILT_LIMIT_RAD + 0.03)
+    assert_reported(rig, "TiltLimit", at)
+
+
+# ---------------------------------------------------------------- the injection API
+
+
+def test_inject_refuses_what_it_cannot_do() -> None:
+    sc = scenario.robot_scenario(scenario.load("s1"))
+    vr = _core.VirtualRobot(sc.to_json())
+    vr.tick(b"")
+    vr.tick(b"")
+
+    def refused(match: str, *args: Any, **kw: Any) -> None:
+        with pytest.raises(_core.ConfigError, match=match) as info:
+            vr.inject(*args, **kw)
+        assert info.value.args[0].startswith("inject.")
+
+    refused(
+        'allowed are "battery_voltage", "tick_late", "encoder_jump", "encoder_unplugged", '
+        '"imu_failure"',
+        "brownout",
+        5,
+    )
+    refused("battery_voltage needs volts", "battery_voltage", 5)
+    refused("tick_late does not take volts", "tick_late", 5, volts=3.0, delay_s=1e-3)
+    refused(
+        "imu_failure does not take wheel; it takes no parameter", "imu_failure", 5, wheel="left"
+    )
+    refused(r'"middle": allowed are "left", "right"', "encoder_unplugged", 5, wheel="middle")
+    refused("in the past: the robot has run 2 ticks; allowed: at_tick >= 2", "imu_failure", 1)
+    refused("tick_late happens once and takes no duration", "tick_late", 5, 3, delay_s=1e-3)
+    refused("must be at least 1 tick", "imu_failure", 5, 0)
+    refused("finite number > 0 V", "battery_voltage", 5, volts=math.nan)
+    refused("finite number > 0 s", "tick_late", 5, delay_s=-1e-3)
+    refused("non-zero", "encoder_jump", 5, wheel="left", counts=0)
