@@ -8,6 +8,11 @@ Commands, then ARM), frame by frame as a host would. The thresholds are the docu
 (``FirmwareConfig`` in firmware-bridge/src/config.rs, PROTOCOL.md section 9), not read back from
 the firmware. The CAN frames are decoded here from the byte layouts of PROTOCOL.md section 6,
 not with twmr's CAN decoder.
+
+Causes: LowBattery (a low pack, a sag), LoopOverrun (a late tick), EncoderError (a glitch, an
+unplugged encoder), ImuReadError (a dead IMU), WheelSpeedLimit (a 6S pack on the stand),
+DutySaturation (duty held at duty_max), TiltLimit (a lean past the limit), WatchdogExpired (a
+silent host), HandshakeMismatch (a Hello of another schema), NonFiniteCommand (duty -32768).
 """
 
 from __future__ import annotations
@@ -31,6 +36,7 @@ ENCODER_STALL_TICKS = 500  # encoder_stall_ticks
 ENCODER_STALL_DUTY = 0.5  # encoder_stall_duty
 WHEEL_SPEED_LIMIT_RAD_S = 50.0  # wheel_speed_limit_rad_s
 IMU_ERROR_LIMIT = 5  # imu_error_limit
+WATCHDOG_TICKS = 50  # given to the robot: the failsafe acts on the 50th tick without a Command
 # the scenario's [safety] limits, which the virtual robot's firmware takes
 # (ismc_vrobot::firmware_config)
 TILT_LIMIT_RAD = 0.8  # s1's safety.tilt_limit_rad
@@ -60,19 +66,33 @@ class Rig:
     """A virtual robot (S1 on DC motors and modelled sensors) behind one link, ticked frame
     by frame; ``out[k]`` is what tick ``k`` sent."""
 
-    def __init__(self, link: str, overrides: tuple[str, ...] = (), on_stand: bool = True) -> None:
+    def __init__(
+        self,
+        link: str,
+        overrides: tuple[str, ...] = (),
+        on_stand: bool = True,
+        failsafe: str = "balance",
+    ) -> None:
         self.sc = scenario.robot_scenario(scenario.load("s1", [SHORT_CALIBRATION, *overrides]))
         self.link = link
-        self.vr = _core.VirtualRobot(self.sc.to_json(), can_fd=link == "can_fd", on_stand=on_stand)
+        self.vr = _core.VirtualRobot(
+            self.sc.to_json(),
+            can_fd=link == "can_fd",
+            on_stand=on_stand,
+            failsafe=failsafe,
+            watchdog_ticks=WATCHDOG_TICKS,
+        )
         self.dec = _core.FrameDecoder()
         self.out: list[TickOut] = []
         self.seq = 0
 
     # ------------------------------------------------------------ the wire
-    def _send(self, msg: dict[str, Any]) -> TickOut:
+    def _send(self, msg: dict[str, Any] | None) -> TickOut:
+        """One tick with ``msg`` from the host (None: the host is silent)."""
         t = TickOut()
         if self.link == "serial":
-            raw = self.vr.tick(_core.encode_frame(msg, self.seq & 0xFF))
+            rx = b"" if msg is None else _core.encode_frame(msg, self.seq & 0xFF)
+            raw = self.vr.tick(rx)
             for _, m in self.dec.feed(raw):
                 if m["type"] == "fault":
                     t.faults_sent.append((m["code"], m["tick"]))
@@ -81,7 +101,7 @@ class Rig:
                     t.battery_mv, t.timestamp_us = m["battery_mv"], m["timestamp_us"]
                     t.enc_left = m["encoders"][0]
         else:
-            frames = _core.can_encode_message(msg, BASE, False)
+            frames = [] if msg is None else _core.can_encode_message(msg, BASE, False)
             for arb, data, fd in self.vr.tick_can(frames):
                 data = bytes(data)
                 if arb == BASE + 0x8:
@@ -108,12 +128,14 @@ class Rig:
         """The index of the next tick."""
         return int(self.vr.ticks)
 
+    def hello(self, schema_hash: int = protocol.SCHEMA_HASH) -> TickOut:
+        hello = {"type": "hello", "protocol_version": protocol.PROTOCOL_VERSION}
+        return self._send(hello | {"schema_hash": schema_hash, "nonce": 0x2345})
+
     def arm(self, duty: tuple[float, float] = (0.0, 0.0)) -> int:
         """Hello, disarmed Commands through the calibration window, then ARM; the tick at which
         the robot armed."""
-        nonce = 0x2345
-        hello = {"type": "hello", "protocol_version": protocol.PROTOCOL_VERSION}
-        t = self._send(hello | {"schema_hash": protocol.SCHEMA_HASH, "nonce": nonce})
+        t = self.hello()
         for _ in range(1000):
             st = t.status if t.status is not None else protocol.CALIBRATING
             flags = 0 if st & protocol.CALIBRATING or not st & protocol.HANDSHAKE_DONE else ARM
@@ -479,3 +501,70 @@ def test_inject_refuses_what_it_cannot_do() -> None:
     refused("finite number > 0 V", "battery_voltage", 5, volts=math.nan)
     refused("finite number > 0 s", "tick_late", 5, delay_s=-1e-3)
     refused("non-zero", "encoder_jump", 5, wheel="left", counts=0)
+
+
+# ------------------------------------------------ WatchdogExpired, HandshakeMismatch
+
+
+@pytest.mark.parametrize("link", LINKS)
+def test_a_silent_host_latches_watchdog_expired_under_the_coast_failsafe(link: str) -> None:
+    rig = Rig(link, failsafe="coast")
+    rig.arm()
+    rig.run(10)
+    last = rig.tick - 1
+    for _ in range(WATCHDOG_TICKS - 1):
+        assert rig._send(None).faults_sent == []
+    t = rig._send(None)  # the 50th tick without a Command
+    assert t.status is not None and t.status & protocol.FAILSAFE_ACTIVE
+    assert_reported(rig, "WatchdogExpired", last + WATCHDOG_TICKS)
+
+
+@pytest.mark.parametrize("link", LINKS)
+def test_a_hello_of_another_schema_is_a_handshake_mismatch_until_a_good_hello(link: str) -> None:
+    rig = Rig(link)
+    bit = protocol.FAULT_BITS[CODE["HandshakeMismatch"]]
+    t = rig.hello(protocol.SCHEMA_HASH ^ 1)
+    assert t.faults_sent == [(CODE["HandshakeMismatch"], 0)]
+    assert t.sensor_faults == bit  # classic CAN: the first sensor sent has its status frame
+    assert t.status is not None and not t.status & protocol.HANDSHAKE_DONE
+    rig.run(60)  # ARM before a good handshake: ignored
+    assert all(o.status is not None and not o.status & protocol.ARMED for o in rig.out)
+    t = rig.hello()
+    assert t.sensor_faults == 0 and t.faults_sent == []
+    assert t.status is not None and t.status & protocol.HANDSHAKE_DONE
+
+
+def _golden() -> Any:
+    """The independent golden-vector generator (framing, CRCs written from their definitions)."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).parents[1] / "crates/ismc-proto/tests/oracle/golden_vectors.py"
+    spec = importlib.util.spec_from_file_location("golden_vectors", path)
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@pytest.mark.parametrize("link", LINKS)
+def test_a_command_with_the_forbidden_duty_is_reported_not_latched(link: str) -> None:
+    """Duty -32768 (PROTOCOL.md: forbidden) in a frame with a good CRC: one
+    Fault(NonFiniteCommand), the frame dropped, no bit latched, the robot still armed."""
+    gv = _golden()
+    rig = Rig(link)
+    rig.arm()
+    body = struct.pack("<HhhB", rig.seq & 0xFFFF, -32768, 0, ARM)
+    if link == "serial":
+        raw = rig.vr.tick(gv.frame(bytes([0x11]) + body, rig.seq & 0xFF))
+        msgs = [m for _, m in rig.dec.feed(raw)]
+        faults = [m["code"] for m in msgs if m["type"] == "fault"]
+        (sensor,) = [m for m in msgs if m["type"] == "sensor"]
+        assert sensor["faults"] == 0 and sensor["status"] & protocol.ARMED
+    else:
+        frame = (BASE, body + bytes([gv.crc8_autosar(body)]), False)
+        out = rig.vr.tick_can([frame])
+        faults = [struct.unpack("<HI", bytes(d))[0] for a, d, _ in out if a == BASE + 0x8]
+        assert rig.vr.status & protocol.ARMED
+    assert faults == [CODE["NonFiniteCommand"]]
+    assert rig.vr.faults == 0
