@@ -12,7 +12,8 @@ not with twmr's CAN decoder.
 Causes: LowBattery (a low pack, a sag), LoopOverrun (a late tick), EncoderError (a glitch, an
 unplugged encoder), ImuReadError (a dead IMU), WheelSpeedLimit (a 6S pack on the stand),
 DutySaturation (duty held at duty_max), TiltLimit (a lean past the limit), WatchdogExpired (a
-silent host), HandshakeMismatch (a Hello of another schema), NonFiniteCommand (duty -32768).
+silent host), HandshakeMismatch (a Hello of another schema), NonFiniteCommand (duty -32768),
+HoldExpired (a balance hold no host takes over).
 """
 
 from __future__ import annotations
@@ -121,7 +122,8 @@ class Rig:
         return t
 
     def command(self, duty: tuple[float, float], flags: int) -> TickOut:
-        return self._send(command_message(self.seq & 0xFFFF, duty, flags))
+        """One tick with a Command answering the newest Sensor (the previous tick's)."""
+        return self._send(command_message(self.tick - 1, duty, flags))
 
     @property
     def tick(self) -> int:
@@ -554,7 +556,7 @@ def test_a_command_with_the_forbidden_duty_is_reported_not_latched(link: str) ->
     gv = _golden()
     rig = Rig(link)
     rig.arm()
-    body = struct.pack("<HhhB", rig.seq & 0xFFFF, -32768, 0, ARM)
+    body = struct.pack("<HhhB", (rig.tick - 1) & 0xFFFF, -32768, 0, ARM)
     if link == "serial":
         raw = rig.vr.tick(gv.frame(bytes([0x11]) + body, rig.seq & 0xFF))
         msgs = [m for _, m in rig.dec.feed(raw)]
@@ -568,3 +570,31 @@ def test_a_command_with_the_forbidden_duty_is_reported_not_latched(link: str) ->
         assert rig.vr.status & protocol.ARMED
     assert faults == [CODE["NonFiniteCommand"]]
     assert rig.vr.faults == 0
+
+
+@pytest.mark.parametrize("link", LINKS)
+def test_a_balance_hold_no_host_takes_over_ends_in_hold_expired(link: str) -> None:
+    """HoldMaxS set to 0.1 s: 100 ticks after the watchdog expired (the expiry tick counted),
+    HoldExpired then WatchdogExpired, disarmed."""
+    rig = Rig(link)
+    hold_s = 0.1
+    rig.arm()
+    raw = protocol.encode_param_value("hold_max_s", hold_s)
+    t = rig._send({"type": "param_set", "id": protocol.PARAMS["hold_max_s"].id, "value": raw})
+    rig.run(5)
+    last = rig.tick - 1
+    for _ in range(WATCHDOG_TICKS):
+        t = rig._send(None)
+    assert t.status is not None and t.status & protocol.FALLBACK_BALANCING
+    expired = last + WATCHDOG_TICKS
+    hold_ticks = round(hold_s / rig.sc.period_s)
+    for _ in range(hold_ticks + 20):
+        rig._send(None)
+    at = expired + hold_ticks - 1
+    codes = [CODE["HoldExpired"], CODE["WatchdogExpired"]]
+    assert rig.faults_sent() == [(c, at, at) for c in codes]
+    bits = sum(protocol.FAULT_BITS[c] for c in codes)
+    assert rig.out[at].sensor_faults == bits
+    assert rig.out[at - 1].status is not None and rig.out[at - 1].status & protocol.ARMED
+    assert all(o.status is not None and not o.status & protocol.ARMED for o in rig.out[at:])
+    assert np.all(rig.true_duty()[at:] == 0.0)

@@ -132,7 +132,9 @@ def require_pil() -> None:
         pytest.skip(why)
 
 
-def command_message(seq: int, duty: tuple[float, float], flags: int) -> dict[str, Any]:
-    """The Command message a test host sends: sequence number ``seq``, duty ``(left, right)``
-    as fractions of full PWM, ``flags`` (``protocol.FLAG_*``). The one place tests build it."""
-    return {"type": "command", "seq": seq, "duty": [float(duty[0]), float(duty[1])], "flags": flags}
+def command_message(tick: int, duty: tuple[float, float], flags: int) -> dict[str, Any]:
+    """The Command message a test host sends in answer to the Sensor of tick ``tick`` (its low
+    16 bits are sent): duty ``(left, right)`` as fractions of full PWM, ``flags``
+    (``protocol.FLAG_*``). The one place tests build it."""
+    d = [float(duty[0]), float(duty[1])]
+    return {"type": "command", "tick": tick & 0xFFFF, "duty": d, "flags": flags}
