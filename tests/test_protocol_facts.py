@@ -198,6 +198,14 @@ def test_every_param_round_trips_through_the_firmware(robot: Robot, name: str) -
             with pytest.raises(ValueError, match=f"{name} is read-only"):
                 protocol.encode_param_value(name, value)
         return
+    if name == "tick_rate_hz":
+        # the virtual robot's world steps at its scenario's period (1 kHz): its firmware has a
+        # fixed tick rate and refuses any other in range (PROTOCOL.md section 4), keeping its own
+        for value in inside_values(p):
+            pv = robot.param({"type": "param_set", "id": p.id, "value": int(value)})
+            want = ("ok", int(value)) if int(value) == 1000 else ("out of range", 1000)
+            assert (protocol.PARAM_STATUS[pv["status"]], pv["value"]) == want, value
+        return
     for value in inside_values(p):
         v: float | int = int(value) if p.kind == "u32" else value
         raw = protocol.encode_param_value(name, v)

@@ -84,6 +84,10 @@ pub struct FirmwareConfig {
     /// Answer a mismatching Hello with our own HelloAck (as PROTOCOL.md section 5 says), so the
     /// host can show both versions. The handshake is refused either way.
     pub ack_mismatched_hello: bool,
+    /// The board's tick clock cannot be reprogrammed (the virtual robot and the PIL plant step
+    /// their world at the scenario's period): a `TickRateHz` other than the one in force is
+    /// refused with `OutOfRange`, so the HelloAck, the timestamps and the world stay consistent.
+    pub fixed_tick_rate: bool,
     /// The designer's model (for the fallback loop's discretisation).
     pub model: PhysicalParams,
     /// The on-MCU estimator (encoders + IMU complementary filter).
@@ -121,6 +125,7 @@ impl Default for FirmwareConfig {
             encoder_stall_duty: 0.5,
             wheel_speed_limit_rad_s: 50.0,
             ack_mismatched_hello: true,
+            fixed_tick_rate: false,
             model: PhysicalParams::default(),
             estimator: EstimatorConfig::default(),
             drive: DriveConfig::default(),

@@ -574,7 +574,11 @@ impl<B: Board> Firmware<B> {
             match self.params.with(id, value) {
                 None => ParamStatus::OutOfRange,
                 Some(p) => {
-                    if id == ParamId::TickRateHz && p.tick_rate_hz != self.params.tick_rate_hz {
+                    let new_rate =
+                        id == ParamId::TickRateHz && p.tick_rate_hz != self.params.tick_rate_hz;
+                    if new_rate && self.cfg.fixed_tick_rate {
+                        ParamStatus::OutOfRange
+                    } else if new_rate {
                         match self.balance.set_period(1.0 / p.tick_rate_hz as f64) {
                             Ok(()) => {
                                 self.params = p;

@@ -64,7 +64,7 @@ pub mod kind {
 }
 
 /// Bytes of an encoded [`FirmwareConfig`].
-pub const CONFIG_LEN: usize = 19 * 4 + 1 + 7 * 8 + 11 * 8 + 10 * 8 + 4 + 2 + 5 * 8;
+pub const CONFIG_LEN: usize = 19 * 4 + 2 + 7 * 8 + 11 * 8 + 10 * 8 + 4 + 2 + 5 * 8;
 /// Longest text a [`Msg::Refused`] or [`Msg::Panic`] carries [bytes]; longer text is cut.
 pub const TEXT_LEN: usize = 160;
 /// Longest un-stuffed frame: kind, the largest body, CRC.
@@ -318,6 +318,7 @@ fn put_config(w: &mut Wr<'_>, c: &FirmwareConfig) {
         encoder_stall_duty,
         wheel_speed_limit_rad_s,
         ack_mismatched_hello,
+        fixed_tick_rate,
         model,
         estimator,
         drive,
@@ -348,6 +349,7 @@ fn put_config(w: &mut Wr<'_>, c: &FirmwareConfig) {
     w.f32(encoder_stall_duty);
     w.f32(wheel_speed_limit_rad_s);
     w.u8(u8::from(ack_mismatched_hello));
+    w.u8(u8::from(fixed_tick_rate));
     let PhysicalParams {
         body_mass_kg,
         com_height_m,
@@ -449,6 +451,7 @@ fn get_config(r: &mut Rd<'_>) -> Result<FirmwareConfig, PilError> {
     let encoder_stall_duty = r.f32()?;
     let wheel_speed_limit_rad_s = r.f32()?;
     let ack_mismatched_hello = r.flag()?;
+    let fixed_tick_rate = r.flag()?;
     let model = PhysicalParams {
         body_mass_kg: r.f64()?,
         com_height_m: r.f64()?,
@@ -516,6 +519,7 @@ fn get_config(r: &mut Rd<'_>) -> Result<FirmwareConfig, PilError> {
         encoder_stall_duty,
         wheel_speed_limit_rad_s,
         ack_mismatched_hello,
+        fixed_tick_rate,
         model,
         estimator,
         drive,
@@ -772,6 +776,7 @@ mod tests {
             encoder_stall_duty: 0.625,
             wheel_speed_limit_rad_s: 42.0,
             ack_mismatched_hello: false,
+            fixed_tick_rate: true,
             ..FirmwareConfig::default()
         };
         let m = &mut c.model;

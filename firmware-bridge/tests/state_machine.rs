@@ -894,3 +894,46 @@ fn failed_motor_writes_are_counted_and_good_ones_are_not() {
     assert_eq!(r.fw.board().writes, 10);
     assert_eq!(r.fw.drive_errors(), 3);
 }
+
+#[test]
+fn a_board_with_a_fixed_tick_rate_refuses_another_rate_and_keeps_its_own() {
+    // PROTOCOL.md section 4 (ParamStatus): the virtual robot and the PIL board step their world
+    // at the scenario's period, so their firmware refuses a TickRateHz other than its own, and
+    // the HelloAck and the timestamps stay as they were; the same rate is accepted.
+    let c = FirmwareConfig {
+        fixed_tick_rate: true,
+        ..cfg()
+    };
+    let mut r = Rig::new(MockBoard::upright(), c);
+    let h = r.host.hello();
+    r.tick(&h);
+    for (rate, want, keeps) in [
+        (500, ParamStatus::OutOfRange, 1000),
+        (1000, ParamStatus::Ok, 1000),
+    ] {
+        let f = r.host.frame(&Message::ParamSet(ParamSet {
+            id: ParamId::TickRateHz as u8,
+            value: rate,
+        }));
+        let v = param_values(&r.tick(&f));
+        assert_eq!((v[0].status, v[0].value), (want, keeps), "rate {rate}");
+        assert_eq!(r.fw.params().tick_rate_hz, 1000);
+    }
+    let h = r.host.hello();
+    let o = r.tick(&h);
+    let ack = o.msgs.iter().find_map(|m| match m {
+        Message::HelloAck(a) => Some(*a),
+        _ => None,
+    });
+    assert_eq!(ack.map(|a| a.tick_rate_hz), Some(1000));
+    // and a board whose clock can change takes the new rate
+    let mut r = rig();
+    let h = r.host.hello();
+    r.tick(&h);
+    let f = r.host.frame(&Message::ParamSet(ParamSet {
+        id: ParamId::TickRateHz as u8,
+        value: 500,
+    }));
+    let v = param_values(&r.tick(&f));
+    assert_eq!((v[0].status, v[0].value), (ParamStatus::Ok, 500));
+}

@@ -401,6 +401,9 @@ pub fn firmware_config(sc: &Scenario, opts: &VirtualRobotOptions) -> FirmwareCon
         model: sc.model,
         estimator: sc.estimator,
         drive: sc.drive,
+        // the world steps at the scenario's period: a new TickRateHz would leave the HelloAck
+        // and the timestamps disagreeing with it, so the robot refuses one
+        fixed_tick_rate: true,
         ..FirmwareConfig::default()
     };
     cfg.fallback.gains = sc.controller.gains;
