@@ -22,7 +22,7 @@ def write(tmp_path: Path, text: str) -> Path:
         ("[plant.friction]\nground_coulomb_n = -1.0\n", "plant.friction.ground_coulomb_n", ">= 0"),
         ("[plant]\ninitial_state = [0, 0, 0.1]\n", "plant.initial_state", "4 numbers"),
         ("[model]\nbody_mass_kg = 0\n", "model", "> 0"),
-        ("[controller]\nmode = 'pid'\n", "controller.mode", '"lqr" or "ismc"'),
+        ("[controller]\nmode = 'pid'\n", "controller.mode", '"lqr", "ismc", "smc", "fuzzy"'),
         ("[controller]\ngains = [1, 2, 3, 4]\nq = [1, 1, 1, 1]\n", "controller", "not both"),
         ("[controller]\nq = [1, 1, 1]\n", "controller.q", "q"),
         ("[controller.rho]\nrho0 = -1\n", "controller.rho0", ">= 0"),

@@ -117,9 +117,11 @@ def cmd_sim(args: argparse.Namespace) -> int:
     if every < 1:
         raise ValueError(f"--every {every}: must be an integer >= 1 (keep one tick in N)")
     overrides = _overrides(args)
-    if args.controller:
-        overrides.append(f"controller.mode={args.controller}")
     sc = scenario.load(args.scenario, overrides)
+    if args.controller:
+        from . import controllers
+
+        sc = controllers.select(args.controller, sc)
     # the bar's total only: Rust counts the ticks (it rounds half away from zero)
     expected = math.floor(float(sc.config["duration_s"]) / sc.period_s + 0.5)
     trace = _with_bar(
@@ -135,6 +137,21 @@ def cmd_sim(args: argparse.Namespace) -> int:
     print(f"           closed-loop poles (designer's model): {_fmt_poles(d['poles'])}", file=out)
     if not d["hurwitz"]:
         print("           note: these gains do not stabilise the nominal linear model", file=out)
+    if ctrl["mode"] == "smc":
+        g = ctrl["smc"]
+        print(
+            f"           smc surface c = {[round(v, 4) for v in g['surface']]}"
+            f"  eta = {g['eta']:.4g}  kappa = {g['kappa']:.4g}  phi = {g['boundary_layer']:.4g}",
+            file=out,
+        )
+    if ctrl["mode"] == "fuzzy":
+        g = ctrl["fuzzy"]
+        print(
+            f"           fuzzy PD (FTPC stand-in): theta scale {g['theta_scale_rad']:.4g} rad,"
+            f" rate scale {g['rate_scale_radps']:.4g} rad/s, U = {g['torque_scale_nm']:.4g} N m,"
+            f" k_x = {g['position_gain']:.4g}, k_v = {g['velocity_gain']:.4g}",
+            file=out,
+        )
     if ctrl["mode"] == "ismc":
         r = d["rho"]
         print(
@@ -1004,7 +1021,13 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("sim", help="run a software-in-the-loop scenario")
     s.add_argument("scenario", help="preset name (see `twmr scenarios`) or a TOML file")
-    s.add_argument("--controller", choices=["lqr", "ismc"], help="override controller.mode")
+    s.add_argument(
+        "--controller",
+        choices=["lqr", "ismc", "sta", "smc", "fuzzy"],  # twmr.controllers.CONTROLLERS
+        help="run this law instead of the scenario's: lqr, ismc, sta (ISMC with super-twisting"
+        " switching), smc (conventional sliding mode), fuzzy (fuzzy PD, a stand-in for the "
+        "paper's FTPC)",
+    )
     s.add_argument(
         "--set",
         action="append",

@@ -37,8 +37,12 @@ __all__ = [
     "discretize",
     "gamma_c_equilibrium",
     "gamma_c_travel",
+    "SMC_SURFACE_POLES",
     "linearize",
     "lqr",
+    "poles_from_spec",
+    "smc_linear_gains",
+    "smc_surface",
     "position_error_per_lean",
     "switching_gain",
     "theta_r_travel",
@@ -707,3 +711,157 @@ def position_error_per_lean(model: RobotModel, gains: Sequence[float] | np.ndarr
     if k[0] == 0.0:
         raise DesignError("gains[0] (k1, position gain) must be non-zero for this ratio")
     return (a43_over_b4(model) - float(k[2])) / float(k[0])
+
+
+# ----------------------------------------------------------------------------------------
+# conventional sliding-mode control (ALGORITHMS.md section 3.1)
+
+SMC_SURFACE_POLES: tuple[complex, ...] = (-0.8 + 0.77j, -0.8 - 0.77j, -28.8 + 0j)
+"""Default poles of the SMC's sliding motion [1/s]: the paper LQR design's slow pair and the
+real part of its fast pair (its closed loop is -28.80 +- 5.98j, -0.80 +- 0.77j)."""
+
+
+def poles_from_spec(spec: Any, count: int, name: str = "poles") -> list[complex]:
+    """Read a list of poles as a scenario file writes them.
+
+    Each entry is a real pole (a number) or a complex pair ``[re, im]`` standing for
+    ``re +- im j``; complex numbers are taken as they are (their conjugates must be listed too).
+
+    Parameters
+    ----------
+    spec : sequence
+        The entries [1/s].
+    count : int
+        How many poles the result must have (a pair counts 2).
+    name : str
+        The input's name, for errors.
+
+    Returns
+    -------
+    list of complex
+        The poles [1/s].
+
+    Raises
+    ------
+    DesignError
+        For a malformed entry, a pole that is not finite, a wrong count, or complex poles
+        without their conjugates.
+    """
+    if isinstance(spec, (str, bytes)) or not isinstance(spec, Sequence | np.ndarray):
+        raise DesignError(f"{name} must be a list of numbers or [re, im] pairs, got {spec!r}")
+    out: list[complex] = []
+    for i, item in enumerate(spec):
+        if isinstance(item, (complex, np.complexfloating)):
+            out.append(complex(item))
+        elif isinstance(item, Sequence) and not isinstance(item, str):
+            if len(item) != 2:
+                raise DesignError(f"{name}[{i}] must be a number or a pair [re, im], got {item!r}")
+            re = _finite_float(item[0], f"{name}[{i}][0]")
+            im = abs(_finite_float(item[1], f"{name}[{i}][1]"))
+            out.extend([complex(re, im), complex(re, -im)] if im else [complex(re, 0.0)])
+        else:
+            out.append(complex(_finite_float(item, f"{name}[{i}]"), 0.0))
+    if not all(math.isfinite(p.real) and math.isfinite(p.imag) for p in out):
+        raise DesignError(f"{name} must be finite, got {out}")
+    if len(out) != count:
+        raise DesignError(f"{name} must give {count} poles (a pair [re, im] counts 2), got {out}")
+    if not np.allclose(
+        np.sort_complex(np.conj(np.array(out))), np.sort_complex(np.array(out)), rtol=0, atol=1e-12
+    ):
+        raise DesignError(f"{name}: complex poles must come with their conjugates, got {out}")
+    return out
+
+
+def smc_surface(model: RobotModel, poles: Any = SMC_SURFACE_POLES) -> np.ndarray:
+    """Sliding surface ``c`` of the conventional SMC whose sliding motion has the given poles.
+
+    On ``s = c^T x = 0`` under the equivalent control, the linear model moves in the invariant
+    subspace spanned by the eigenvectors ``(p_i I - A0)^-1 g0`` of the poles ``p_i`` (for
+    single-input state feedback the eigenvector of ``p`` does not depend on the other poles),
+    so ``c`` solves ``c^T (p_i I - A0)^-1 g0 = 0`` for the three poles (a complex pair gives
+    its real and imaginary parts), normalised to ``c^T g0 = g0[3]``: ``s`` is then in rad/s,
+    like the ISMC sigma of ``s = [0, 0, 0, 1]``.
+
+    Parameters
+    ----------
+    model : RobotModel
+        Designer's model.
+    poles : sequence
+        Three sliding-motion poles [1/s] with negative real parts, in the form
+        :func:`poles_from_spec` reads; none may be an eigenvalue of ``A0``.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``c``, shape ``(4,)`` [rad/s per m, per m/s, per rad, per rad/s].
+
+    Raises
+    ------
+    DesignError
+        For poles that are not three, not stable, or that make the system singular.
+    """
+    p = poles_from_spec(poles, STATE_DIM - 1, "surface_poles")
+    if any(v.real >= 0.0 for v in p):
+        raise DesignError(f"surface_poles must all have negative real parts, got {p}")
+    a0, g0 = linearize(model)
+    rows: list[np.ndarray] = []
+    done: list[complex] = []
+    for v in p:
+        if any(abs(v - w) < 1e-12 for w in done):
+            continue
+        try:
+            w = np.linalg.solve(v * np.eye(STATE_DIM) - a0, g0.astype(complex))
+        except np.linalg.LinAlgError:
+            raise DesignError(f"surface pole {v} is an eigenvalue of A0") from None
+        if v.imag != 0.0:
+            rows.extend([w.real, w.imag])
+            done.extend([v, v.conjugate()])
+        else:
+            rows.append(w.real)
+            done.append(v)
+    if len(rows) != STATE_DIM - 1:
+        raise DesignError(f"surface_poles must be three distinct poles, got {p}")
+    rows.append(g0)
+    rhs = np.array([0.0, 0.0, 0.0, g0[3]])
+    matrix = np.array(rows)
+    if np.linalg.cond(matrix) > 1e12:
+        raise DesignError(f"surface_poles {p} give a singular surface design")
+    return np.linalg.solve(matrix, rhs)
+
+
+def smc_linear_gains(
+    model: RobotModel, surface: Any, eta: float, kappa: float, boundary_layer: float
+) -> np.ndarray:
+    """The conventional SMC inside its boundary layer, as a state feedback ``u = -K^T e``.
+
+    With ``|s| < phi`` the law of ALGORITHMS.md section 3.1 is linear:
+    ``K = (c^T A0 + (kappa + eta / phi) c^T) / (c^T g0)``, whose closed loop on the linear
+    model has the surface's three sliding poles and the reaching pole ``-(kappa + eta/phi)``.
+
+    Parameters
+    ----------
+    model : RobotModel
+        Designer's model.
+    surface : sequence of 4 floats
+        ``c``.
+    eta : float
+        Constant reaching rate [sigma units/s], >= 0.
+    kappa : float
+        Proportional reaching rate [1/s], >= 0.
+    boundary_layer : float
+        ``phi`` [sigma units], > 0.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``K``, shape ``(4,)`` [N m/m, N m s/m, N m/rad, N m s/rad].
+    """
+    c = _finite_array(surface, "surface", (STATE_DIM,))
+    rate = _nonnegative_float(kappa, "kappa") + _nonnegative_float(eta, "eta") / _positive_float(
+        boundary_layer, "boundary_layer"
+    )
+    a0, g0 = linearize(model)
+    cg = float(c @ g0)
+    if cg == 0.0:
+        raise DesignError("surface: c^T g0 = 0, the surface does not see the input")
+    return (c @ a0 + rate * c) / cg

@@ -47,7 +47,7 @@ TOP_KEYS = {
     "sensors": '"ideal" or "modelled"',
     "model": "table: the designer's model (physical parameters)",
     "plant": "table: the true robot",
-    "controller": "table: LQR/ISMC controller",
+    "controller": "table: the control law (lqr, ismc, smc or fuzzy) and its gains",
     "reference": "table: trajectory and lean feedforward",
     "safety": "table: tilt and saturation limits",
     "estimator": "table: overrides of the state estimator",
@@ -76,8 +76,22 @@ CONTROLLER_KEYS = {
     "rho",
     "rho_bound",
     "super_twisting",
+    "smc",
+    "fuzzy",
 }
+MODES = ("lqr", "ismc", "smc", "fuzzy")
 SWITCHING = ("sign", "sat", "tanh", "super_twisting")
+#: Keys of ``[controller.smc]``: ``surface`` or ``surface_poles`` (designed with
+#: :func:`twmr.design.smc_surface` for the designer's model), and the reaching law.
+SMC_KEYS = {"surface", "surface_poles", "eta", "kappa", "boundary_layer"}
+#: Keys of ``[controller.fuzzy]`` (the fuzzy PD stand-in for the paper's FTPC).
+FUZZY_KEYS = {
+    "theta_scale_rad",
+    "rate_scale_radps",
+    "torque_scale_nm",
+    "position_gain",
+    "velocity_gain",
+}
 RHO_BOUND_KEYS = {
     "joint_viscous_nms_per_rad",
     "joint_coulomb_nm",
@@ -469,8 +483,9 @@ def _controller(
     info: dict[str, Any] = {}
     core = defaults.section("controller")
     mode = c.get("mode", core["mode"])
-    if mode not in ("lqr", "ismc"):
-        raise ScenarioError(source, "controller.mode", f'must be "lqr" or "ismc", got {mode!r}')
+    if mode not in MODES:
+        allowed = ", ".join(f'"{m}"' for m in MODES)
+        raise ScenarioError(source, "controller.mode", f"must be one of {allowed}, got {mode!r}")
     if "gains" in c and ("q" in c or "r" in c):
         raise ScenarioError(source, "controller", "give either gains or q and r, not both")
     if "gains" in c:
@@ -536,6 +551,7 @@ def _controller(
             for k in ("rho0", "rho_x2", "rho_x4")
         }
     info["rho"] = rho
+    smc, fuzzy = _smc_and_fuzzy(c, model, source, core, info)
     cfg = {
         "mode": mode,
         "gains": gains,
@@ -544,8 +560,63 @@ def _controller(
         "switching": switching,
         "eps": eps,
         "super_twisting": st,
+        "smc": smc,
+        "fuzzy": fuzzy,
     }
     return cfg, info
+
+
+def _smc_and_fuzzy(
+    c: Mapping[str, Any],
+    model: design.RobotModel,
+    source: str,
+    core: Mapping[str, Any],
+    info: dict[str, Any],
+) -> tuple[dict[str, Any], dict[str, Any]]:
+    """``[controller.smc]`` and ``[controller.fuzzy]`` resolved: core defaults for what is left
+    out; the SMC surface from ``surface`` or designed from ``surface_poles`` (default
+    :data:`twmr.design.SMC_SURFACE_POLES`) for the designer's model."""
+    smc_in = c.get("smc", {})
+    if not isinstance(smc_in, dict):
+        raise ScenarioError(source, "controller.smc", "must be a table")
+    _check_keys(smc_in, SMC_KEYS, source, "controller.smc")
+    smc: dict[str, Any] = {
+        k: _number(smc_in.get(k, core["smc"][k]), source, f"controller.smc.{k}")
+        for k in ("eta", "kappa", "boundary_layer")
+    }
+    if "surface" in smc_in and "surface_poles" in smc_in:
+        raise ScenarioError(
+            source, "controller.smc", "give either surface or surface_poles, not both"
+        )
+    if "surface" in smc_in:
+        smc["surface"] = _vec4(smc_in["surface"], source, "controller.smc.surface")
+        info["smc_surface_from"] = "file"
+    else:
+        poles = smc_in.get("surface_poles", list(design.SMC_SURFACE_POLES))
+        try:
+            surface = design.smc_surface(model, poles)
+        except design.DesignError as exc:
+            raise ScenarioError(source, "controller.smc.surface_poles", str(exc)) from None
+        smc["surface"] = [float(v) for v in surface]
+        info["smc_surface_from"] = f"smc_surface(poles={design.poles_from_spec(poles, 3)})"
+    if c.get("mode") == "smc":
+        try:
+            k_eq = design.smc_linear_gains(
+                model, smc["surface"], smc["eta"], smc["kappa"], smc["boundary_layer"]
+            )
+        except design.DesignError as exc:
+            raise ScenarioError(source, "controller.smc", str(exc)) from None
+        info["smc_linear_gains"] = [float(v) for v in k_eq]
+        info["smc_poles"] = [complex(p) for p in design.closed_loop_poles(model, k_eq)]
+    fz_in = c.get("fuzzy", {})
+    if not isinstance(fz_in, dict):
+        raise ScenarioError(source, "controller.fuzzy", "must be a table")
+    _check_keys(fz_in, FUZZY_KEYS, source, "controller.fuzzy")
+    fuzzy = {
+        k: _number(fz_in.get(k, core["fuzzy"][k]), source, f"controller.fuzzy.{k}")
+        for k in sorted(FUZZY_KEYS)
+    }
+    return smc, fuzzy
 
 
 def resolve(raw: dict[str, Any], source: str) -> Scenario:

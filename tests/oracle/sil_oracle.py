@@ -32,6 +32,8 @@ if TYPE_CHECKING:
     from twmr.design import RobotModel
 
 __all__ = [
+    "FuzzyParams",
+    "SmcParams",
     "PlantParams",
     "PushSpec",
     "OracleController",
@@ -41,7 +43,7 @@ __all__ = [
     "simulate_closed_loop",
 ]
 
-MODES = ("lqr", "ismc")
+MODES = ("lqr", "ismc", "smc", "fuzzy")
 SWITCHING_FUNCTIONS = ("sign", "sat", "tanh", "super_twisting")
 
 PushSpec = Callable[[float], float] | tuple[float, float, float] | None
@@ -78,6 +80,77 @@ def _finite(value: float, name: str) -> float:
 
 # ----------------------------------------------------------------------------------------
 # controller (ALGORITHMS.md section 3)
+
+
+@dataclass(frozen=True)
+class SmcParams:
+    """The conventional SMC's parameters (ALGORITHMS.md section 3.1).
+
+    ``surface`` is ``c`` [sigma units per state unit]; ``eta`` [sigma units/s] and ``kappa``
+    [1/s] are the constant and proportional reaching rates; ``boundary_layer`` is ``phi``
+    [sigma units] of ``sat(s / phi)``."""
+
+    surface: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 1.0)
+    eta: float = 0.0
+    kappa: float = 0.0
+    boundary_layer: float = 1.0
+
+
+@dataclass(frozen=True)
+class FuzzyParams:
+    """The fuzzy PD stand-in's parameters (ALGORITHMS.md section 3.2): normalising scales of
+    the tilt [rad] and tilt rate [rad/s], the output singleton scale [N m] and the outer
+    position [N m/m] and velocity [N m s/m] gains."""
+
+    theta_scale_rad: float = 1.0
+    rate_scale_radps: float = 1.0
+    torque_scale_nm: float = 0.0
+    position_gain: float = 0.0
+    velocity_gain: float = 0.0
+
+
+#: The fuzzy rule table, written out from ALGORITHMS.md section 3.2: rows E = NB..PB, columns
+#: DE = NB..PB, each entry the rule's output singleton in units of ``torque_scale_nm``.
+_FUZZY_TABLE = (
+    (-1.0, -1.0, -1.0, -0.5, 0.0),
+    (-1.0, -1.0, -0.5, 0.0, 0.5),
+    (-1.0, -0.5, 0.0, 0.5, 1.0),
+    (-0.5, 0.0, 0.5, 1.0, 1.0),
+    (0.0, 0.5, 1.0, 1.0, 1.0),
+)
+
+
+def _triangle(v: float, centre: float, half_width: float) -> float:
+    """Grade of ``v`` in the triangle of apex ``centre`` and base ``2 half_width``."""
+    if v <= centre - half_width or v >= centre + half_width:
+        return 0.0
+    if v <= centre:
+        return (v - (centre - half_width)) / half_width
+    return ((centre + half_width) - v) / half_width
+
+
+def _clamp(v: float, lo: float, hi: float) -> float:
+    return lo if v < lo else hi if v > hi else v
+
+
+def fuzzy_pd(e: float, de: float) -> float:
+    """The fuzzy PD surface on the normalised universe: product inference over the 5x5 rule
+    table, weighted-average (singleton centroid) defuzzification; inputs clamped to [-1, 1].
+    Returns the output in units of ``torque_scale_nm``."""
+    e = _clamp(e, -1.0, 1.0)
+    de = _clamp(de, -1.0, 1.0)
+    centres = (-1.0, -0.5, 0.0, 0.5, 1.0)
+    weight_sum = 0.0
+    weighted = 0.0
+    for i, ce in enumerate(centres):
+        mu_e = _triangle(e, ce, 0.5)
+        if mu_e == 0.0:
+            continue
+        for j, cd in enumerate(centres):
+            w = mu_e * _triangle(de, cd, 0.5)
+            weight_sum += w
+            weighted += w * _FUZZY_TABLE[i][j]
+    return weighted / weight_sum
 
 
 class OracleController:
@@ -132,6 +205,10 @@ class OracleController:
         st_lambda: float = 0.0,
         st_alpha: float = 0.0,
         period_s: float = 0.0,
+        smc: SmcParams | None = None,
+        smc_ca: Sequence[float] = (0.0, 0.0, 0.0, 0.0),
+        smc_cg: float = 0.0,
+        fuzzy: FuzzyParams | None = None,
     ) -> None:
         if mode not in MODES:
             raise ValueError(f"mode must be one of {list(MODES)}, got {mode!r}")
@@ -162,6 +239,16 @@ class OracleController:
         self._initialised = False
         self._x_init = (0.0, 0.0, 0.0, 0.0)
         self._integral = 0.0
+        self.smc = smc or SmcParams()
+        self.smc_ca = _four_floats(smc_ca, "smc_ca")
+        self.smc_cg = _finite(smc_cg, "smc_cg")
+        if mode == "smc" and self.smc_cg == 0.0:
+            raise ValueError("smc_cg (c^T g0) must be non-zero for mode smc")
+        if not self.smc.boundary_layer > 0.0:
+            raise ValueError(f"boundary_layer must be > 0, got {self.smc.boundary_layer!r}")
+        self.fuzzy = fuzzy or FuzzyParams()
+        if not (self.fuzzy.theta_scale_rad > 0.0 and self.fuzzy.rate_scale_radps > 0.0):
+            raise ValueError("fuzzy theta_scale_rad and rate_scale_radps must be > 0")
 
     @classmethod
     def from_model(
@@ -178,6 +265,8 @@ class OracleController:
         eps: float = 1.0,
         st_lambda: float = 0.0,
         st_alpha: float = 0.0,
+        smc: SmcParams | None = None,
+        fuzzy: FuzzyParams | None = None,
     ) -> OracleController:
         """Build a controller, computing ``p``, ``q``, ``sg`` from the nominal model.
 
@@ -205,6 +294,10 @@ class OracleController:
         ]
         q = float(sum(s_row[i] * gamma[i] for i in range(4)))
         sg = float(sum(s_row[i] * g0[i] for i in range(4)))
+        smc = smc or SmcParams()
+        c_row = _four_floats(smc.surface, "surface")
+        smc_ca = [float(sum(c_row[i] * a0[i][j] for i in range(4))) for j in range(4)]
+        smc_cg = float(sum(c_row[i] * g0[i] for i in range(4)))
         return cls(
             gains,
             s_row,
@@ -220,6 +313,10 @@ class OracleController:
             st_lambda=st_lambda,
             st_alpha=st_alpha,
             period_s=period_s,
+            smc=smc,
+            smc_ca=smc_ca,
+            smc_cg=smc_cg,
+            fuzzy=fuzzy,
         )
 
     @classmethod
@@ -241,6 +338,15 @@ class OracleController:
             eps=c["eps"],
             st_lambda=st["lambda"],
             st_alpha=st["alpha"],
+            smc=SmcParams(
+                surface=tuple(c["smc"]["surface"]),
+                eta=c["smc"]["eta"],
+                kappa=c["smc"]["kappa"],
+                boundary_layer=c["smc"]["boundary_layer"],
+            )
+            if "smc" in c
+            else None,
+            fuzzy=FuzzyParams(**c["fuzzy"]) if "fuzzy" in c else None,
         )
 
     @property
@@ -286,6 +392,10 @@ class OracleController:
             Sliding variable before this tick's integral update [sigma units].
         """
         x0, x1, x2, x3 = x[0], x[1], x[2], x[3]
+        if self.mode == "smc":
+            return self._step_smc(x, x_ref, gamma_c)
+        if self.mode == "fuzzy":
+            return self._step_fuzzy(x, x_ref, gamma_c)
         if not self._initialised:
             self._x_init = (x0, x1, x2, x3)
             self._integral = 0.0
@@ -327,6 +437,31 @@ class OracleController:
         self._integral = self._integral + (p0 * x0 + p1 * x1 + p2 * x2 + p3 * x3) + self.q * u0
         u = u0 + u1
         return u, u0, u1, sigma
+
+    def _step_smc(
+        self, x: Sequence[float], x_ref: Sequence[float], gamma_c: float
+    ) -> tuple[float, float, float, float]:
+        """ALGORITHMS.md section 3.1: ``s = c^T e``; ``u0 = -(c^T A0 e) / (c^T g0) +
+        gamma_c``; ``u1 = -(eta sat(s / phi) + kappa s) / (c^T g0)``."""
+        e = [x[i] - x_ref[i] for i in range(4)]
+        p = self.smc
+        s = sum(p.surface[i] * e[i] for i in range(4))
+        u0 = -sum(self.smc_ca[i] * e[i] for i in range(4)) / self.smc_cg + gamma_c
+        u1 = -(p.eta * _clamp(s / p.boundary_layer, -1.0, 1.0) + p.kappa * s) / self.smc_cg
+        return u0 + u1, u0, u1, s
+
+    def _step_fuzzy(
+        self, x: Sequence[float], x_ref: Sequence[float], gamma_c: float
+    ) -> tuple[float, float, float, float]:
+        """ALGORITHMS.md section 3.2: ``u1 = U F(E, DE)``, ``u0 = -(k_x e_x + k_v e_v) +
+        gamma_c``, ``sigma = 0``."""
+        f = self.fuzzy
+        out = fuzzy_pd(
+            (x[2] - x_ref[2]) / f.theta_scale_rad, (x[3] - x_ref[3]) / f.rate_scale_radps
+        )
+        u1 = f.torque_scale_nm * out
+        u0 = -(f.position_gain * (x[0] - x_ref[0]) + f.velocity_gain * (x[1] - x_ref[1])) + gamma_c
+        return u0 + u1, u0, u1, 0.0
 
 
 # ----------------------------------------------------------------------------------------

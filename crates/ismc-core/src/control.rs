@@ -1,6 +1,8 @@
-//! The balance law: LQR nominal control plus the integral sliding-mode
+//! The balance laws: LQR nominal control plus the integral sliding-mode
 //! (ISMC) switching term (docs/MODEL.md sections 5-6, `docs/ALGORITHMS.md`
-//! section 3).
+//! section 3), and the laws the paper compares against: a conventional
+//! sliding-mode controller with a reaching phase and a fuzzy PD balancing
+//! controller (a stand-in for the paper's FTPC), `docs/ALGORITHMS.md` sections 3.1-3.2.
 
 use crate::linalg::{dot4, sgn};
 use crate::model::Linearization;
@@ -14,6 +16,29 @@ pub enum Mode {
     Lqr,
     /// Nominal law plus the ISMC switching term: `u = u0 + u1`.
     Ismc,
+    /// Conventional sliding-mode control: linear surface `s = c^T (x - x_ref)`, equivalent
+    /// control plus a constant-plus-proportional reaching law with a boundary layer
+    /// ([`SmcGains`]). `u0` is the equivalent control, `u1` the reaching term, `sigma = s`.
+    Smc,
+    /// Fuzzy PD on the tilt and tilt rate plus a linear position/velocity term ([`FuzzyGains`]);
+    /// a stand-in for the paper's fuzzy traveling-and-position controller (FTPC). `u0` is the
+    /// linear outer term, `u1` the fuzzy balancing term, `sigma = 0`.
+    Fuzzy,
+}
+
+impl Mode {
+    /// Every mode, in the order of the docs.
+    pub const ALL: [Mode; 4] = [Mode::Lqr, Mode::Ismc, Mode::Smc, Mode::Fuzzy];
+
+    /// The name used in scenario files (`"lqr"`, `"ismc"`, `"smc"`, `"fuzzy"`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Mode::Lqr => "lqr",
+            Mode::Ismc => "ismc",
+            Mode::Smc => "smc",
+            Mode::Fuzzy => "fuzzy",
+        }
+    }
 }
 
 /// The switching function applied to the sliding variable.
@@ -52,6 +77,77 @@ impl Default for SuperTwistingGains {
     }
 }
 
+/// Gains of the conventional sliding-mode controller ([`Mode::Smc`], `docs/ALGORITHMS.md`
+/// section 3.1). The surface `c` is designed offline (`twmr.design.smc_surface`) so that the
+/// sliding motion `c^T e = 0` of the linear model has chosen poles; `c^T g0` must not be 0.
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+#[cfg_attr(feature = "serde", serde(default, deny_unknown_fields))]
+pub struct SmcGains {
+    /// Sliding surface `c`, `s = c^T (x - x_ref)` [sigma units per m, m/s, rad, rad/s]. The
+    /// default is the design for the default model with surface poles `-0.8 +- 0.77j, -28.8`
+    /// (the LQR design's slow pair and its fast pair's real part), normalised to
+    /// `c^T g0 = g0[3]` so that `s` is in rad/s like the ISMC sigma of `s = [0, 0, 0, 1]`.
+    pub surface: [f64; 4],
+    /// Constant reaching rate `eta` [sigma units/s], >= 0.
+    pub eta: f64,
+    /// Proportional reaching rate `kappa` [1/s], >= 0.
+    pub kappa: f64,
+    /// Boundary-layer width `phi` of `sat(s / phi)` [sigma units], > 0.
+    pub boundary_layer: f64,
+}
+
+impl Default for SmcGains {
+    fn default() -> Self {
+        Self {
+            surface: [
+                9.093_633_738_884_954,
+                12.117_044_043_754_394,
+                31.629_941_736_062_044,
+                2.638_867_213_596_798_3,
+            ],
+            eta: 15.0,
+            kappa: 15.0,
+            boundary_layer: 1.0,
+        }
+    }
+}
+
+/// Gains of the fuzzy PD balancing controller ([`Mode::Fuzzy`], `docs/ALGORITHMS.md`
+/// section 3.2): a stand-in for the paper's FTPC, not the paper's controller.
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+#[cfg_attr(feature = "serde", serde(default, deny_unknown_fields))]
+pub struct FuzzyGains {
+    /// Tilt error that maps to the edge of the universe, `E = (theta - theta_r) / scale`
+    /// [rad], > 0.
+    pub theta_scale_rad: f64,
+    /// Tilt-rate error that maps to the edge, `DE = (thetadot - thetadot_r) / scale`
+    /// [rad/s], > 0.
+    pub rate_scale_radps: f64,
+    /// Torque of the output singleton `PB` (`+1`) [N m], >= 0.
+    pub torque_scale_nm: f64,
+    /// Outer position gain `k_x` of `u0 = -(k_x e_x + k_v e_v) + gamma_c` [N m/m].
+    pub position_gain: f64,
+    /// Outer velocity gain `k_v` [N m s/m].
+    pub velocity_gain: f64,
+}
+
+impl Default for FuzzyGains {
+    /// Near the upright the fuzzy surface is `U (E + DE)`; these scales give it the paper's
+    /// LQR slopes `-k3 = 27.0228 N m/rad`, `-k4 = 2.8418 N m s/rad` with `U = 6 N m`, and the
+    /// outer term the paper's `k1`, `k2`.
+    fn default() -> Self {
+        Self {
+            theta_scale_rad: 6.0 / 27.0228,
+            rate_scale_radps: 6.0 / 2.8418,
+            torque_scale_nm: 6.0,
+            position_gain: -7.0711,
+            velocity_gain: -9.6708,
+        }
+    }
+}
+
 /// Switching gain `rho(x) = rho0 + rho_x2 |xdot| + rho_x4 |thetadot|`.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 #[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
@@ -70,7 +166,7 @@ pub struct SwitchingGain {
 #[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 #[cfg_attr(feature = "serde", serde(deny_unknown_fields))]
 pub struct ControllerConfig {
-    /// LQR or ISMC.
+    /// Which law runs: LQR, ISMC, conventional SMC or fuzzy PD.
     pub mode: Mode,
     /// State-feedback gains `k`, `u0 = -k^T (x - x_r) + gamma_c`
     /// [N m/m, N m s/m, N m/rad, N m s/rad].
@@ -86,6 +182,12 @@ pub struct ControllerConfig {
     /// Gains of the super-twisting switching function (used only by it).
     #[cfg_attr(feature = "serde", serde(default))]
     pub super_twisting: SuperTwistingGains,
+    /// Gains of the conventional sliding-mode controller (used only by [`Mode::Smc`]).
+    #[cfg_attr(feature = "serde", serde(default))]
+    pub smc: SmcGains,
+    /// Gains of the fuzzy PD controller (used only by [`Mode::Fuzzy`]).
+    #[cfg_attr(feature = "serde", serde(default))]
+    pub fuzzy: FuzzyGains,
 }
 
 impl Default for ControllerConfig {
@@ -102,6 +204,8 @@ impl Default for ControllerConfig {
             switching: Switching::Sign,
             eps: 0.01,
             super_twisting: SuperTwistingGains::default(),
+            smc: SmcGains::default(),
+            fuzzy: FuzzyGains::default(),
         }
     }
 }
@@ -148,12 +252,67 @@ impl ControllerConfig {
                 return Err(ConfigError::NegativeGain(name));
             }
         }
+        for v in self.smc.surface {
+            if !v.is_finite() {
+                return Err(ConfigError::NonFinite("smc.surface"));
+            }
+        }
+        let smc = &self.smc;
+        let fz = &self.fuzzy;
+        for (field, allowed, value, ok) in [
+            ("smc.eta", ">= 0 [sigma units/s]", smc.eta, smc.eta >= 0.0),
+            ("smc.kappa", ">= 0 [1/s]", smc.kappa, smc.kappa >= 0.0),
+            (
+                "smc.boundary_layer",
+                "> 0 [sigma units]",
+                smc.boundary_layer,
+                smc.boundary_layer > 0.0,
+            ),
+            (
+                "fuzzy.theta_scale_rad",
+                "> 0 [rad]",
+                fz.theta_scale_rad,
+                fz.theta_scale_rad > 0.0,
+            ),
+            (
+                "fuzzy.rate_scale_radps",
+                "> 0 [rad/s]",
+                fz.rate_scale_radps,
+                fz.rate_scale_radps > 0.0,
+            ),
+            (
+                "fuzzy.torque_scale_nm",
+                ">= 0 [N m]",
+                fz.torque_scale_nm,
+                fz.torque_scale_nm >= 0.0,
+            ),
+            (
+                "fuzzy.position_gain",
+                "finite [N m/m]",
+                fz.position_gain,
+                true,
+            ),
+            (
+                "fuzzy.velocity_gain",
+                "finite [N m s/m]",
+                fz.velocity_gain,
+                true,
+            ),
+        ] {
+            if !(value.is_finite() && ok) {
+                return Err(ConfigError::OutOfRange {
+                    field,
+                    allowed,
+                    value,
+                });
+            }
+        }
         Ok(())
     }
 }
 
 /// Why a controller configuration was refused.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub enum ConfigError {
     /// A number was NaN or infinite; names the field.
     NonFinite(&'static str),
@@ -165,6 +324,17 @@ pub enum ConfigError {
     ProjectionBlind,
     /// The period must be finite and > 0.
     BadPeriod,
+    /// A number outside its range: the field, what is allowed, the value given.
+    OutOfRange {
+        /// Dotted field name, e.g. `"smc.boundary_layer"`.
+        field: &'static str,
+        /// What is allowed, e.g. `"> 0 [sigma units]"`.
+        allowed: &'static str,
+        /// The value given.
+        value: f64,
+    },
+    /// `c^T g0 = 0`: the SMC surface does not see the input, so no equivalent control exists.
+    SurfaceBlind,
 }
 
 impl ConfigError {
@@ -178,6 +348,11 @@ impl ConfigError {
                 "s^T g0 = 0: the sliding projection s must see the input channel (e.g. s = [0, 0, 0, 1])"
             }
             ConfigError::BadPeriod => "the control period must be a finite number of seconds > 0",
+            ConfigError::OutOfRange { .. } => "out of range",
+            ConfigError::SurfaceBlind => {
+                "c^T g0 = 0: the SMC surface must see the input channel (design it with \
+                 twmr.design.smc_surface, or give surface_poles)"
+            }
         }
     }
 }
@@ -190,6 +365,11 @@ impl core::fmt::Display for ConfigError {
             ConfigError::NonFinite(field) | ConfigError::NegativeGain(field) => {
                 write!(f, "{field}: {}", self.message())
             }
+            ConfigError::OutOfRange {
+                field,
+                allowed,
+                value,
+            } => write!(f, "{field}: must be {allowed}, got {value}"),
             _ => f.write_str(self.message()),
         }
     }
@@ -227,6 +407,14 @@ pub struct Controller {
     integral: f64,
     /// Super-twisting integral term [N m].
     st_v: f64,
+    /// SMC: `c^T A0` of the designer's model.
+    smc_ca: [f64; 4],
+    /// SMC: `1 / (c^T g0)`.
+    smc_inv_cg: f64,
+    /// SMC: `1 / phi`.
+    smc_inv_phi: f64,
+    /// Fuzzy: `1 / theta_scale_rad`, `1 / rate_scale_radps`.
+    fz_inv_scale: [f64; 2],
 }
 
 impl Controller {
@@ -255,6 +443,18 @@ impl Controller {
             *pj = acc;
         }
         let q = dot4(&cfg.s, &d.gamma);
+        let c = &cfg.smc.surface;
+        let cg = dot4(c, &lin.g0);
+        if cfg.mode == Mode::Smc && cg == 0.0 {
+            return Err(ConfigError::SurfaceBlind);
+        }
+        let mut smc_ca = [0.0; 4];
+        for (j, v) in smc_ca.iter_mut().enumerate() {
+            *v = c[0] * lin.a0[0][j]
+                + c[1] * lin.a0[1][j]
+                + c[2] * lin.a0[2][j]
+                + c[3] * lin.a0[3][j];
+        }
         Ok(Self {
             cfg,
             p,
@@ -266,6 +466,13 @@ impl Controller {
             x_init: [0.0; 4],
             integral: 0.0,
             st_v: 0.0,
+            smc_ca,
+            smc_inv_cg: if cg != 0.0 { 1.0 / cg } else { 0.0 },
+            smc_inv_phi: 1.0 / cfg.smc.boundary_layer,
+            fz_inv_scale: [
+                1.0 / cfg.fuzzy.theta_scale_rad,
+                1.0 / cfg.fuzzy.rate_scale_radps,
+            ],
         })
     }
 
@@ -297,6 +504,11 @@ impl Controller {
     /// Does not allocate and cannot panic.
     #[inline]
     pub fn step(&mut self, x: &[f64; 4], x_ref: &[f64; 4], gamma_c: f64) -> StepOutput {
+        match self.cfg.mode {
+            Mode::Smc => return self.step_smc(x, x_ref, gamma_c),
+            Mode::Fuzzy => return self.step_fuzzy(x, x_ref, gamma_c),
+            Mode::Lqr | Mode::Ismc => {}
+        }
         if !self.initialised {
             self.x_init = *x;
             self.integral = 0.0;
@@ -317,7 +529,7 @@ impl Controller {
             + s[3] * (x[3] - xi[3]))
             - self.integral;
         let u1 = match self.cfg.mode {
-            Mode::Lqr => 0.0,
+            Mode::Lqr | Mode::Smc | Mode::Fuzzy => 0.0,
             Mode::Ismc => {
                 let z = self.sg_sign * sigma;
                 let rho = || {
@@ -348,6 +560,87 @@ impl Controller {
             sigma,
         }
     }
+
+    /// The conventional SMC step (`docs/ALGORITHMS.md` section 3.1): no state.
+    #[inline]
+    fn step_smc(&self, x: &[f64; 4], x_ref: &[f64; 4], gamma_c: f64) -> StepOutput {
+        let g = &self.cfg.smc;
+        let c = &g.surface;
+        let ca = &self.smc_ca;
+        let e = [
+            x[0] - x_ref[0],
+            x[1] - x_ref[1],
+            x[2] - x_ref[2],
+            x[3] - x_ref[3],
+        ];
+        let s = c[0] * e[0] + c[1] * e[1] + c[2] * e[2] + c[3] * e[3];
+        let u0 = -(ca[0] * e[0] + ca[1] * e[1] + ca[2] * e[2] + ca[3] * e[3]) * self.smc_inv_cg
+            + gamma_c;
+        let reach = g.eta * (s * self.smc_inv_phi).clamp(-1.0, 1.0) + g.kappa * s;
+        let u1 = -reach * self.smc_inv_cg;
+        StepOutput {
+            u: u0 + u1,
+            u0,
+            u1,
+            sigma: s,
+        }
+    }
+
+    /// The fuzzy PD step (`docs/ALGORITHMS.md` section 3.2): no state.
+    #[inline]
+    fn step_fuzzy(&self, x: &[f64; 4], x_ref: &[f64; 4], gamma_c: f64) -> StepOutput {
+        let fz = &self.cfg.fuzzy;
+        let e = ((x[2] - x_ref[2]) * self.fz_inv_scale[0]).clamp(-1.0, 1.0);
+        let de = ((x[3] - x_ref[3]) * self.fz_inv_scale[1]).clamp(-1.0, 1.0);
+        let mu_e = memberships(e);
+        let mu_de = memberships(de);
+        let mut num = 0.0;
+        let mut den = 0.0;
+        for i in 0..5 {
+            for j in 0..5 {
+                let w = mu_e[i] * mu_de[j];
+                num += w * FUZZY_RULES[i][j];
+                den += w;
+            }
+        }
+        // den >= 1 - rounding: the five triangles cover [-1, 1] and sum to 1 there
+        let f = if den > 0.0 { num / den } else { 0.0 };
+        let u0 = -(fz.position_gain * (x[0] - x_ref[0]) + fz.velocity_gain * (x[1] - x_ref[1]))
+            + gamma_c;
+        let u1 = fz.torque_scale_nm * f;
+        StepOutput {
+            u: u0 + u1,
+            u0,
+            u1,
+            sigma: 0.0,
+        }
+    }
+}
+
+/// Centres of the five triangular fuzzy sets NB, NS, ZE, PS, PB on the normalised universe.
+pub const FUZZY_CENTRES: [f64; 5] = [-1.0, -0.5, 0.0, 0.5, 1.0];
+
+/// The fuzzy PD rule table: the output singleton (in units of `torque_scale_nm`) of the rule
+/// "if E is set i and DE is set j", rows `i` = E from NB to PB, columns `j` = DE from NB to
+/// PB. It is `clamp(i + j - 4, -2, 2) / 2`: the classic diagonal PD table.
+pub const FUZZY_RULES: [[f64; 5]; 5] = [
+    [-1.0, -1.0, -1.0, -0.5, 0.0],
+    [-1.0, -1.0, -0.5, 0.0, 0.5],
+    [-1.0, -0.5, 0.0, 0.5, 1.0],
+    [-0.5, 0.0, 0.5, 1.0, 1.0],
+    [0.0, 0.5, 1.0, 1.0, 1.0],
+];
+
+/// Grades of `v` (in [-1, 1]) in the five triangles of half-width 0.5 centred on
+/// [`FUZZY_CENTRES`]: `max(0, 1 - 2 |v - c_i|)`.
+#[inline]
+fn memberships(v: f64) -> [f64; 5] {
+    let mut mu = [0.0; 5];
+    for (m, c) in mu.iter_mut().zip(FUZZY_CENTRES) {
+        let g = 1.0 - 2.0 * libm::fabs(v - c);
+        *m = if g > 0.0 { g } else { 0.0 };
+    }
+    mu
 }
 
 #[cfg(test)]
@@ -388,6 +681,70 @@ mod tests {
         c.reset();
         let out = c.step(&[0.0, 0.0, 0.1, 1.0], &[0.0; 4], 0.0);
         assert_eq!(out.sigma, 0.0);
+    }
+
+    #[test]
+    fn smc_reaching_law_and_fuzzy_linear_region() {
+        let lin = PhysicalParams::default().linearize();
+        let mut c = ctrl(Mode::Smc);
+        let g = SmcGains::default();
+        let cg = dot4(&g.surface, &lin.g0);
+        // on the surface's zero set (e = 0) only gamma_c acts; far from it the reaching term
+        // is eta + kappa |s| of the right sign: ds/dt = c^T g0 u1 = -(eta sgn(s) + kappa s)
+        assert_eq!(c.step(&[0.0; 4], &[0.0; 4], 0.25).u, 0.25);
+        let x = [0.0, 0.0, 0.0, 2.0];
+        let out = c.step(&x, &[0.0; 4], 0.0);
+        let s = g.surface[3] * 2.0;
+        assert_eq!(out.sigma, s);
+        assert!((cg * out.u1 + g.eta + g.kappa * s).abs() < 1e-12);
+        // the fuzzy law near the upright: U (E + DE) plus the outer term
+        let mut f = ctrl(Mode::Fuzzy);
+        let fz = FuzzyGains::default();
+        let x = [0.01, 0.02, 0.01, -0.05];
+        let out = f.step(&x, &[0.0; 4], 0.0);
+        let fuzzy = fz.torque_scale_nm * (0.01 / fz.theta_scale_rad - 0.05 / fz.rate_scale_radps);
+        assert!((out.u1 - fuzzy).abs() < 1e-12);
+        assert!((out.u0 + fz.position_gain * 0.01 + fz.velocity_gain * 0.02).abs() < 1e-15);
+        // saturated far out
+        assert!(
+            (f.step(&[0.0, 0.0, 1.0, 50.0], &[0.0; 4], 0.0).u1 - fz.torque_scale_nm).abs() < 1e-12
+        );
+    }
+
+    #[test]
+    fn refuses_bad_smc_and_fuzzy_values_naming_them() {
+        let lin = PhysicalParams::default().linearize();
+        let mut cfg = ControllerConfig {
+            mode: Mode::Smc,
+            ..Default::default()
+        };
+        cfg.smc.boundary_layer = 0.0;
+        let e = Controller::new(cfg, &lin, 0.001).unwrap_err();
+        assert!(matches!(
+            e,
+            ConfigError::OutOfRange {
+                field: "smc.boundary_layer",
+                ..
+            }
+        ));
+        let mut cfg = ControllerConfig {
+            mode: Mode::Smc,
+            ..Default::default()
+        };
+        cfg.smc.surface = [1.0, 0.0, 0.0, 0.0];
+        assert_eq!(
+            Controller::new(cfg, &lin, 0.001).unwrap_err(),
+            ConfigError::SurfaceBlind
+        );
+        let mut cfg = ControllerConfig::default();
+        cfg.fuzzy.rate_scale_radps = -1.0;
+        let e = Controller::new(cfg, &lin, 0.001).unwrap_err();
+        extern crate std;
+        use std::string::ToString;
+        assert_eq!(
+            e.to_string(),
+            "fuzzy.rate_scale_radps: must be > 0 [rad/s], got -1"
+        );
     }
 
     #[test]

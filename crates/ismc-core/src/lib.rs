@@ -34,8 +34,8 @@ pub mod safety;
 pub mod validate;
 
 pub use control::{
-    ConfigError, Controller, ControllerConfig, Mode, StepOutput, SuperTwistingGains, Switching,
-    SwitchingGain,
+    ConfigError, Controller, ControllerConfig, FuzzyGains, Mode, SmcGains, StepOutput,
+    SuperTwistingGains, Switching, SwitchingGain,
 };
 pub use drive::{DriveConfig, DutyCommand, MotorParams};
 pub use estimator::{Estimate, Estimator, EstimatorConfig, GyroCalibrator, SensorSample};

@@ -505,6 +505,17 @@ pub fn map_core(prefix: &str, e: ismc_core::ConfigError) -> ScenarioError {
         ismc_core::ConfigError::NonPositiveEps => "eps",
         ismc_core::ConfigError::ProjectionBlind => "s",
         ismc_core::ConfigError::BadPeriod => "period_s",
+        ismc_core::ConfigError::SurfaceBlind => "smc.surface",
+        ismc_core::ConfigError::OutOfRange {
+            field,
+            allowed,
+            value,
+        } => {
+            return ScenarioError {
+                key: format!("{prefix}.{field}"),
+                message: format!("must be {allowed}, got {value}"),
+            }
+        }
     };
     ScenarioError {
         key: format!("{prefix}.{field}"),
