@@ -4,6 +4,7 @@ logs."""
 from __future__ import annotations
 
 import argparse
+import math
 import re
 import sys
 from collections.abc import Sequence
@@ -958,6 +959,58 @@ def cmd_design_lqr(args: argparse.Namespace) -> int:
     return 0
 
 
+def _pole_list(text: str) -> list[complex]:
+    """``-1,-2,-0.8+0.77j,-0.8-0.77j``: real or complex poles, comma-separated."""
+    try:
+        return [complex(v.strip().replace(" ", "")) for v in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected comma-separated poles, e.g. -1,-2,-0.8+0.77j,-0.8-0.77j; got {text!r}"
+        ) from None
+
+
+def cmd_design_dlqr(args: argparse.Namespace) -> int:
+    from . import design
+
+    model = _model(args.model)
+    res = design.dlqr(model, args.q, args.r, args.period_s)
+    print(f"k     = [{', '.join(f'{k:.4f}' for k in res.gains)}]   (u_k = -k^T x_k)")
+    print(f"poles = {_fmt_poles(list(res.poles))}   (z-plane, T = {res.period_s:g} s)")
+    return 0
+
+
+def cmd_design_place(args: argparse.Namespace) -> int:
+    from . import design
+
+    model = _model(args.model)
+    k = design.place(model, args.poles)
+    print(f"k     = [{', '.join(f'{v:.4f}' for v in k)}]   (u = -k^T x)")
+    print(f"poles = {_fmt_poles(list(design.closed_loop_poles(model, k)))}")
+    return 0
+
+
+def cmd_design_margins(args: argparse.Namespace) -> int:
+    from . import design
+
+    model = _model(args.model)
+    gains = args.gains if args.gains is not None else design.lqr(model, args.q, args.r).gains
+    if len(gains) != 4:
+        raise design.DesignError(f"--gains must give 4 numbers, got {len(gains)}")
+    mg = design.margins(model, gains, args.period_s)
+    print(f"k             = [{', '.join(f'{v:.4f}' for v in gains)}]   T = {mg.period_s:g} s")
+    gms = ", ".join(
+        f"{g:.4g} ({20 * math.log10(g):+.1f} dB) at {w:.4g} rad/s"
+        for g, w in zip(mg.gain_margins, mg.phase_crossovers_radps, strict=True)
+    )
+    print(f"gain margin   = {mg.gain_margin:.4g}   (every phase crossover: {gms or 'none'})")
+    print(f"phase margin  = {mg.phase_margin_deg:.2f} deg at {mg.gain_crossover_radps:.4g} rad/s")
+    print(
+        f"delay margin  = {mg.delay_margin_s * 1e3:.3f} ms = {mg.delay_margin_ticks} ticks"
+        " of extra delay at the plant input"
+    )
+    return 0
+
+
 def cmd_design_rho(args: argparse.Namespace) -> int:
     from . import design
 
@@ -1310,6 +1363,30 @@ def build_parser() -> argparse.ArgumentParser:
     lq.add_argument("--r", type=float, default=1.0, help="R (> 0)")
     lq.add_argument("--model", action="append", metavar="KEY=VALUE", help="model parameter")
     lq.set_defaults(func=cmd_design_lqr)
+    dl = dsub.add_parser("dlqr", help="discrete-time LQR gains at the loop rate")
+    dl.add_argument("--q", type=_floats, default=[50.0, 0.1, 500.0, 1.0], help="diag(Q)")
+    dl.add_argument("--r", type=float, default=1.0, help="R (> 0)")
+    dl.add_argument("--period-s", type=float, default=0.001, help="loop period T [s]")
+    dl.add_argument("--model", action="append", metavar="KEY=VALUE", help="model parameter")
+    dl.set_defaults(func=cmd_design_dlqr)
+    pp = dsub.add_parser("place", help="state-feedback gains placing the closed-loop poles")
+    pp.add_argument(
+        "--poles",
+        type=_pole_list,
+        required=True,
+        help="four poles [1/s], comma-separated, e.g. -1,-2,-0.8+0.77j,-0.8-0.77j",
+    )
+    pp.add_argument("--model", action="append", metavar="KEY=VALUE", help="model parameter")
+    pp.set_defaults(func=cmd_design_place)
+    mg = dsub.add_parser(
+        "margins", help="gain, phase and delay margins of the sampled loop (broken at the input)"
+    )
+    mg.add_argument("--gains", type=_floats, help="k (default: the LQR of --q, --r)")
+    mg.add_argument("--q", type=_floats, default=[50.0, 0.1, 500.0, 1.0], help="diag(Q)")
+    mg.add_argument("--r", type=float, default=1.0, help="R (> 0)")
+    mg.add_argument("--period-s", type=float, default=0.001, help="loop period T [s]")
+    mg.add_argument("--model", action="append", metavar="KEY=VALUE", help="model parameter")
+    mg.set_defaults(func=cmd_design_margins)
     rh = dsub.add_parser("rho", help="ISMC switching gain from friction bounds")
     rh.add_argument("--joint-viscous", type=float, default=0.2, help="[N m s/rad]")
     rh.add_argument("--joint-coulomb", type=float, default=0.3, help="[N m]")
@@ -1322,8 +1399,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 #: Options whose value is a list of numbers, which may start with a minus sign.
-_NUMBER_LIST_OPTIONS = ("--q",)
-_NUMBER_LIST = re.compile(r"^-\.?\d[\d.,eE+-]*$")
+_NUMBER_LIST_OPTIONS = ("--q", "--gains", "--poles")
+_NUMBER_LIST = re.compile(r"^-\.?\d[\d.,eEj+-]*$")
 
 
 def _attach_negative_values(argv: Sequence[str]) -> list[str]:

@@ -37,7 +37,12 @@ __all__ = [
     "discretize",
     "gamma_c_equilibrium",
     "gamma_c_travel",
+    "DlqrDesign",
+    "LoopMargins",
     "SMC_SURFACE_POLES",
+    "dlqr",
+    "margins",
+    "place",
     "linearize",
     "lqr",
     "poles_from_spec",
@@ -865,3 +870,241 @@ def smc_linear_gains(
     if cg == 0.0:
         raise DesignError("surface: c^T g0 = 0, the surface does not see the input")
     return (c @ a0 + rate * c) / cg
+
+
+# ----------------------------------------------------------------------------------------
+# discrete LQR, pole placement, loop margins
+
+
+@dataclass(frozen=True)
+class DlqrDesign:
+    """Result of :func:`dlqr`.
+
+    Attributes
+    ----------
+    gains : numpy.ndarray
+        ``k`` [N m/m, N m s/m, N m/rad, N m s/rad] for ``u_k = -k^T x_k``.
+    poles : numpy.ndarray
+        Discrete closed-loop poles, eigenvalues of ``Phi - Gamma k^T`` (inside the unit circle).
+    riccati : numpy.ndarray
+        ``P`` of the discrete algebraic Riccati equation, shape ``(4, 4)``.
+    period_s : float
+        Loop period ``T`` [s].
+    """
+
+    gains: np.ndarray
+    poles: np.ndarray
+    riccati: np.ndarray
+    period_s: float
+
+
+def dlqr(model: RobotModel, q: Any, r: float, period_s: float) -> DlqrDesign:
+    """Discrete-time LQR at the loop rate: minimise ``sum x_k^T Q x_k + R u_k^2`` for the exact
+    zero-order-hold model ``x_{k+1} = Phi x_k + Gamma u_k`` (ALGORITHMS.md section 2).
+
+    ``P`` solves ``P = Phi^T P Phi - Phi^T P Gamma (R + Gamma^T P Gamma)^-1 Gamma^T P Phi + Q``;
+    ``k = (R + Gamma^T P Gamma)^-1 Gamma^T P Phi``.
+
+    Parameters
+    ----------
+    model : RobotModel
+        Designer's model.
+    q : array_like
+        State weight: a length-4 diagonal or a 4x4 symmetric positive semi-definite matrix.
+    r : float
+        Input weight, > 0.
+    period_s : float
+        Loop period ``T`` [s], > 0.
+
+    Returns
+    -------
+    DlqrDesign
+
+    Raises
+    ------
+    DesignError
+        For invalid weights or period, or when the Riccati equation has no stabilising solution.
+    """
+    weight_q = _state_weight(q)
+    weight_r = _positive_float(r, "r")
+    period = _positive_float(period_s, "period_s")
+    a0, g0 = linearize(model)
+    phi, gamma = discretize(a0, g0, period)
+    b = gamma[:, None]
+    try:
+        riccati = scipy.linalg.solve_discrete_are(phi, b, weight_q, np.array([[weight_r]]))
+    except (np.linalg.LinAlgError, ValueError) as error:
+        raise DesignError(
+            f"the discrete Riccati equation for q={weight_q.tolist()}, r={weight_r}, "
+            f"period_s={period} has no stabilising solution: {error}"
+        ) from error
+    gains = np.linalg.solve(weight_r + b.T @ riccati @ b, b.T @ riccati @ phi).ravel()
+    poles = np.sort_complex(np.linalg.eigvals(phi - np.outer(gamma, gains)).astype(complex))
+    if np.any(np.abs(poles) >= 1.0):
+        raise DesignError(f"dlqr gave poles outside the unit circle: {_format_poles(poles)}")
+    for array in (gains, poles, riccati):
+        array.setflags(write=False)
+    return DlqrDesign(gains=gains, poles=poles, riccati=riccati, period_s=period)
+
+
+def place(model: RobotModel, poles: Any) -> np.ndarray:
+    """State-feedback gains placing the continuous closed-loop poles of ``A0 - g0 k^T``.
+
+    Ackermann's formula for the single input: ``k^T = e_4^T C^-1 p(A0)``, with ``C`` the
+    controllability matrix ``[g0, A0 g0, A0^2 g0, A0^3 g0]`` and ``p`` the desired
+    characteristic polynomial.
+
+    Parameters
+    ----------
+    model : RobotModel
+        Designer's model.
+    poles : sequence
+        Four poles [1/s] (numbers, complex values, or ``[re, im]`` pairs for ``re +- im j``),
+        conjugates included.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``k``, shape ``(4,)`` [N m/m, N m s/m, N m/rad, N m s/rad], for ``u = -k^T x``.
+
+    Raises
+    ------
+    DesignError
+        For a malformed pole list.
+    """
+    p = poles_from_spec(poles, STATE_DIM, "poles")
+    a0, g0 = linearize(model)
+    ctrb = np.column_stack([np.linalg.matrix_power(a0, i) @ g0 for i in range(STATE_DIM)])
+    coeffs = np.real(np.poly(p))  # s^4 + c1 s^3 + ... + c4
+    p_of_a = sum(c * np.linalg.matrix_power(a0, STATE_DIM - i) for i, c in enumerate(coeffs))
+    last = np.zeros(STATE_DIM)
+    last[-1] = 1.0
+    return np.asarray(np.linalg.solve(ctrb.T, last) @ p_of_a, dtype=float)
+
+
+@dataclass(frozen=True)
+class LoopMargins:
+    """Stability margins of the nominal sampled loop, broken at the plant input.
+
+    Attributes
+    ----------
+    gain_margin : float
+        The gain margin closest to 1 in log scale (python-control's choice): a factor on the
+        loop gain [1]; < 1 means the loop goes unstable when the gain is reduced by it (the
+        open loop is unstable, so the pendulum has a lower gain margin). ``inf`` if no phase
+        crossover.
+    gain_margins : tuple of float
+        Every gain margin, one per phase crossover, in order of frequency.
+    phase_crossovers_radps : tuple of float
+        Their frequencies [rad/s].
+    phase_margin_deg : float
+        The phase margin of smallest magnitude [deg]; ``inf`` if ``|L| = 1`` nowhere.
+    gain_crossover_radps : float
+        Its frequency [rad/s].
+    delay_margin_s : float
+        Extra delay at the plant input the loop tolerates: ``min PM_i / w_i`` over the gain
+        crossovers with positive phase margin [s].
+    delay_margin_ticks : int
+        Whole ticks of extra delay it tolerates: the largest ``d`` with ``d T < delay_margin_s``
+        (``-1`` when unbounded: no gain crossover).
+    period_s : float
+        Loop period [s].
+    """
+
+    gain_margin: float
+    gain_margins: tuple[float, ...]
+    phase_crossovers_radps: tuple[float, ...]
+    phase_margin_deg: float
+    gain_crossover_radps: float
+    delay_margin_s: float
+    delay_margin_ticks: int
+    period_s: float
+
+
+def loop_gain(model: RobotModel, gains: Any, period_s: float, omega_radps: Any) -> np.ndarray:
+    """The sampled loop ``L(z) = k^T (z I - Phi)^-1 Gamma`` at ``z = exp(j w T)``.
+
+    The loop is broken at the plant input: ``u = -k^T x`` computed from the state sampled at a
+    tick is held over that tick (the SIL's timing, no extra delay).
+    """
+    k = _gain_vector(gains)
+    period = _positive_float(period_s, "period_s")
+    a0, g0 = linearize(model)
+    phi, gamma = discretize(a0, g0, period)
+    w = np.atleast_1d(np.asarray(omega_radps, dtype=float))
+    eye = np.eye(STATE_DIM)
+    return np.array([k @ np.linalg.solve(np.exp(1j * v * period) * eye - phi, gamma) for v in w])
+
+
+def margins(
+    model: RobotModel, gains: Any, period_s: float, grid_points: int = 20000
+) -> LoopMargins:
+    """Gain, phase and delay margins of the nominal sampled loop (see :class:`LoopMargins`).
+
+    Crossings are found on a logarithmic grid of ``grid_points`` frequencies from ``1e-4``
+    rad/s to the Nyquist frequency ``pi / T`` and refined with Brent's method: phase
+    crossovers where ``Im L = 0`` with ``Re L < 0``, gain crossovers where ``|L| = 1``.
+
+    Parameters
+    ----------
+    model : RobotModel
+        Designer's model.
+    gains : sequence of 4 floats
+        ``k`` for ``u = -k^T x``.
+    period_s : float
+        Loop period ``T`` [s].
+    grid_points : int
+        Size of the search grid.
+
+    Returns
+    -------
+    LoopMargins
+    """
+    import scipy.optimize
+
+    period = _positive_float(period_s, "period_s")
+    k = _gain_vector(gains)
+    if isinstance(grid_points, bool) or not isinstance(grid_points, int) or grid_points < 100:
+        raise DesignError(f"grid_points must be an integer >= 100, got {grid_points!r}")
+    nyquist = math.pi / period
+    w = np.geomspace(1e-4, nyquist * (1.0 - 1e-9), grid_points)
+    loop = loop_gain(model, k, period, w)
+
+    def at(v: float) -> complex:
+        return complex(loop_gain(model, k, period, [v])[0])
+
+    phase_w: list[float] = []
+    for i in np.nonzero(np.diff(np.sign(loop.imag)))[0]:
+        if loop.real[i] < 0.0 or loop.real[i + 1] < 0.0:
+            v = scipy.optimize.brentq(lambda x: at(x).imag, w[i], w[i + 1], xtol=1e-14)
+            if at(v).real < 0.0:
+                phase_w.append(float(v))
+    gms = tuple(1.0 / abs(at(v)) for v in phase_w)
+    gain_w = [
+        float(scipy.optimize.brentq(lambda x: abs(at(x)) - 1.0, w[i], w[i + 1], xtol=1e-14))
+        for i in np.nonzero(np.diff(np.sign(np.abs(loop) - 1.0)))[0]
+    ]
+    pms = [float(np.remainder(np.angle(at(v), deg=True), 360.0) - 180.0) for v in gain_w]
+    if gms:
+        gm = min(gms, key=lambda g: abs(math.log(g)))
+    else:
+        gm = math.inf
+    if pms:
+        i_pm = min(range(len(pms)), key=lambda i: abs(pms[i]))
+        pm, wc = pms[i_pm], gain_w[i_pm]
+    else:
+        pm, wc = math.inf, math.nan
+    delays = [math.radians(p) / v for p, v in zip(pms, gain_w, strict=True) if p > 0.0]
+    dm = min(delays) if delays else (math.inf if not pms else 0.0)
+    # the largest whole d with d T < dm; -1 when the margin is unbounded (no gain crossover)
+    ticks = max(0, math.ceil(dm / period) - 1) if math.isfinite(dm) else -1
+    return LoopMargins(
+        gain_margin=gm,
+        gain_margins=gms,
+        phase_crossovers_radps=tuple(phase_w),
+        phase_margin_deg=pm,
+        gain_crossover_radps=wc,
+        delay_margin_s=dm,
+        delay_margin_ticks=ticks,
+        period_s=period,
+    )
