@@ -212,6 +212,52 @@ def cmd_sim(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_compare(args: argparse.Namespace) -> int:
+    from . import compare, controllers, plot, scenario
+
+    # ---- everything that can be checked is checked before the runs
+    names = controllers.parse_names(args.controllers)
+    if not (math.isfinite(args.band_m) and args.band_m > 0):
+        raise ValueError(f"--band-m {args.band_m}: must be a finite number > 0 [m]")
+    sc = scenario.load(args.scenario, _overrides(args))
+    plot_path = Path(args.plot or f"compare-{sc.name.lower()}.png")
+    try:
+        plot.output_format(plot_path)
+    except ValueError as exc:
+        raise ValueError(f"--plot {exc}") from None
+    _check_writable(plot_path, "--plot")
+    json_path = Path(args.json) if args.json else None
+    if json_path is not None:
+        _check_writable(json_path, "--json")
+    for n in names:
+        controllers.select(n, sc)  # every controller resolves, or the error comes now
+    search = None if args.no_push else compare.PushSearch(bisections=args.push_bisections)
+    out = sys.stdout
+    print(f"scenario   {sc.name}: {sc.description}", file=out)
+    print(f"source     {sc.source}", file=out)
+    rows, traces = compare.compare(sc, names, band_m=args.band_m, push_search=search)
+    for line in compare.table(rows):
+        print(line, file=out)
+    print(
+        f"settle: last exit of |x - x_d| from {args.band_m:g} m; ss_err: mean |x - x_d| over the "
+        "last 2 s; TV(u), du_sw: chattering index (total variation of u per second, sign "
+        "changes of du per second)"
+        + ("" if search is None else "; max_push: largest push impulse recovered (bisection)"),
+        file=out,
+    )
+    plot_path.parent.mkdir(parents=True, exist_ok=True)
+    title = f"{sc.name}: {', '.join(names)}"
+    print(f"plot       {compare.save_overlay(traces, plot_path, title)}", file=out)
+    if json_path is not None:
+        from ._files import atomic_output
+
+        json_path.parent.mkdir(parents=True, exist_ok=True)
+        with atomic_output(json_path) as tmp:
+            tmp.write_text(compare.rows_json(rows))
+        print(f"json       {json_path}", file=out)
+    return 0
+
+
 def _copy_preset(name: str, dest: Path, force: bool) -> None:
     """Write a preset's TOML to ``dest``: through a temporary file, then renamed (with
     ``force``) or hard-linked into place (without: an existing file is never replaced)."""
@@ -1103,6 +1149,26 @@ def build_parser() -> argparse.ArgumentParser:
         "printed metrics still cover every tick, the scenario's figures the kept ticks",
     )
     s.set_defaults(func=cmd_sim)
+
+    cp = sub.add_parser(
+        "compare", help="one scenario under several controllers: a metrics row each, overlay plot"
+    )
+    cp.add_argument("scenario", help="preset name (see `twmr scenarios`) or a TOML file")
+    cp.add_argument(
+        "--controllers",
+        default="lqr,ismc,sta,smc,fuzzy",
+        help="comma-separated, from: lqr, ismc, sta, smc, fuzzy (default: all)",
+    )
+    cp.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario key")
+    cp.add_argument("--robot", metavar="FILE", help="robot hardware file")
+    cp.add_argument("--plot", metavar="OUT.png", help="overlay plot (default compare-NAME.png)")
+    cp.add_argument("--json", metavar="OUT.json", help="also write the rows as JSON")
+    cp.add_argument("--band-m", type=float, default=0.01, help="settling band on |x - x_d| [m]")
+    cp.add_argument("--no-push", action="store_true", help="skip the largest-push search (faster)")
+    cp.add_argument(
+        "--push-bisections", type=int, default=8, help="bisection steps of the push search"
+    )
+    cp.set_defaults(func=cmd_compare)
 
     v = sub.add_parser(
         "virtual-robot",
