@@ -7,6 +7,7 @@ the linear model, and the fuzzy table's linear region worked out by hand."""
 
 from __future__ import annotations
 
+import argparse
 import json
 import math
 
@@ -345,3 +346,17 @@ def test_chattering_index_closed_forms() -> None:
     ramp = metrics.chattering_index(t, 2.0 * t)
     assert ramp.switching_frequency_hz == 0.0
     assert ramp.total_variation_per_s == pytest.approx(2.0, rel=1e-9)
+
+
+def test_twmr_sim_runs_each_new_law_and_says_which(capsys) -> None:
+    from twmr import cli
+
+    assert cli.main(["sim", "s1", "--controller", "smc", "--set", "duration_s=2"]) == 0
+    out = capsys.readouterr().out
+    assert "controller smc  surface c = " in out
+    # the linear-region poles printed are the surface's and the reaching pole -(15 + 15/1)
+    assert "-30, -28.8, -0.8-0.77j, -0.8+0.77j" in out
+    assert cli.main(["sim", "s1", "--controller", "fuzzy", "--set", "duration_s=2"]) == 0
+    assert "stand-in for the paper's FTPC" in capsys.readouterr().out
+    with pytest.raises((SystemExit, argparse.ArgumentError), match="pid|2"):
+        cli.main(["sim", "s1", "--controller", "pid"])

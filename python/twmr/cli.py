@@ -134,25 +134,36 @@ def cmd_sim(args: argparse.Namespace) -> int:
     print(f"source     {sc.source}", file=out)
     d = sc.design
     ctrl = sc.config["controller"]
-    print(f"controller {ctrl['mode']}  gains k = {[round(k, 4) for k in d['gains']]}", file=out)
-    print(f"           closed-loop poles (designer's model): {_fmt_poles(d['poles'])}", file=out)
-    if not d["hurwitz"]:
-        print("           note: these gains do not stabilise the nominal linear model", file=out)
     if ctrl["mode"] == "smc":
         g = ctrl["smc"]
         print(
-            f"           smc surface c = {[round(v, 4) for v in g['surface']]}"
+            f"controller smc  surface c = {[round(v, 4) for v in g['surface']]}"
             f"  eta = {g['eta']:.4g}  kappa = {g['kappa']:.4g}  phi = {g['boundary_layer']:.4g}",
             file=out,
         )
-    if ctrl["mode"] == "fuzzy":
-        g = ctrl["fuzzy"]
         print(
-            f"           fuzzy PD (FTPC stand-in): theta scale {g['theta_scale_rad']:.4g} rad,"
-            f" rate scale {g['rate_scale_radps']:.4g} rad/s, U = {g['torque_scale_nm']:.4g} N m,"
-            f" k_x = {g['position_gain']:.4g}, k_v = {g['velocity_gain']:.4g}",
+            "           closed-loop poles inside the boundary layer (designer's model): "
+            f"{_fmt_poles(d['smc_poles'])}",
             file=out,
         )
+    elif ctrl["mode"] == "fuzzy":
+        g = ctrl["fuzzy"]
+        print(
+            f"controller fuzzy PD (a stand-in for the paper's FTPC): theta scale "
+            f"{g['theta_scale_rad']:.4g} rad, rate scale {g['rate_scale_radps']:.4g} rad/s,"
+            f" U = {g['torque_scale_nm']:.4g} N m, k_x = {g['position_gain']:.4g},"
+            f" k_v = {g['velocity_gain']:.4g}",
+            file=out,
+        )
+    else:
+        print(f"controller {ctrl['mode']}  gains k = {[round(k, 4) for k in d['gains']]}", file=out)
+        print(
+            f"           closed-loop poles (designer's model): {_fmt_poles(d['poles'])}", file=out
+        )
+        if not d["hurwitz"]:
+            print(
+                "           note: these gains do not stabilise the nominal linear model", file=out
+            )
     if ctrl["mode"] == "ismc":
         r = d["rho"]
         print(
@@ -177,7 +188,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
         f" final theta = {m['final_theta_rad']:+.4f} rad",
         file=out,
     )
-    if ctrl["mode"] == "ismc":
+    if ctrl["mode"] in ("ismc", "smc"):
         print(
             f"           chattering: u total variation {m['u_total_variation_nm']:.1f} N m, "
             f"u1 switching {m['switching_frequency_hz']:.0f} Hz",
