@@ -126,10 +126,11 @@ def test_the_balance_failsafe_in_soft_float_is_the_hosts_hardware_float_bit_for_
     rec = server.stop()
     vr = _core.VirtualRobot(sc.to_json())
     for f in frames:
-        vr.tick(f)
+        vr.lockstep(f)
     truth = vr.truth()
     n = len(truth["states"])
-    assert len(rec["states"]) == n == len(frames)
+    # one tick per command: the hello is answered without one (PROTOCOL.md section 10)
+    assert len(rec["states"]) == n == len(frames) - 1
     for key in ("states", "duty", "status", "faults"):
         np.testing.assert_array_equal(rec[key], truth[key], err_msg=key)
     balancing = (rec["status"] & protocol.FALLBACK_BALANCING) != 0

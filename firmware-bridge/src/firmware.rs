@@ -90,7 +90,7 @@ enum Failsafe {
 }
 
 /// The Commands of one tick, sorted by [`Firmware::offer`].
-#[derive(Debug, Default)]
+#[derive(Debug, Default, Clone, Copy)]
 struct Commands {
     /// The fresh Command naming the newest tick, with its age [ticks].
     fresh: Option<(Command, u16)>,
@@ -143,6 +143,8 @@ pub struct Firmware<B> {
     refused_cmds: u8,
     /// A handshake happened while the balance failsafe holds: a `TAKEOVER` may end it.
     takeover_ok: bool,
+    /// Commands [`Firmware::service`] received, for the next tick.
+    pending: Commands,
     active: Option<Command>,
     duty_clamped: bool,
     saturated_ticks: u32,
@@ -256,6 +258,7 @@ impl<B: Board> Firmware<B> {
             cmd_age: Sensor::NO_COMMAND,
             refused_cmds: 0,
             takeover_ok: false,
+            pending: Commands::default(),
             active: None,
             duty_clamped: false,
             saturated_ticks: 0,
@@ -295,7 +298,7 @@ impl<B: Board> Firmware<B> {
 
         self.sample(tx);
 
-        let mut got = Commands::default();
+        let mut got = core::mem::take(&mut self.pending);
         for &b in rx {
             if let Some(r) = self.decoder.push(b) {
                 self.on_frame(r, &mut got, tx);
@@ -431,6 +434,20 @@ impl<B: Board> Firmware<B> {
         if !self.est_valid {
             self.latch(FaultCode::ImuReadError, tx);
         }
+    }
+
+    /// Handle `rx` without a control tick, for a lock-step board (`caps::LOCKSTEP`, PROTOCOL.md
+    /// section 10) that ticks only on Commands: a Hello and parameter requests are answered at
+    /// once (`tx`), as in a tick; a Command is sorted as in a tick and kept for the next one.
+    /// Nothing is sampled, driven or sent otherwise, and the tick count does not move.
+    pub fn service<T: FnMut(&[u8])>(&mut self, rx: &[u8], tx: &mut T) {
+        let mut got = core::mem::take(&mut self.pending);
+        for &b in rx {
+            if let Some(r) = self.decoder.push(b) {
+                self.on_frame(r, &mut got, tx);
+            }
+        }
+        self.pending = got;
     }
 
     /// The age of a Command naming `tick` (see [`Command::tick`]): the tick of the newest

@@ -27,6 +27,7 @@ __all__ = [
     "ConfigError",
     "__version__",
     "encode_frame",
+    "frame_is_command",
     "can_encode_message",
     "FrameDecoder",
     "CanDecoder",
@@ -219,6 +220,10 @@ def encode_frame(msg: _Message, seq: int) -> bytes:
     """Encode one protocol message (dict with ``"type"``) as a serial frame: COBS of
     ``payload, seq, CRC-32C``, then 0x00 (firmware-bridge/PROTOCOL.md)."""
 
+def frame_is_command(frame: bytes) -> bool:
+    """True when ``frame`` (one serial frame's wire bytes) is a command whose CRC holds: what
+    ticks a lock-step robot."""
+
 def can_encode_message(msg: _Message, base_id: int = 0x100, fd: bool = False) -> list[_CanFrame]:
     """Encode one message as CAN frames ``(id, data, is_fd)`` of node ``base_id``."""
 
@@ -295,6 +300,12 @@ class VirtualRobot:
         """One MCU tick over the serial protocol: host bytes in, MCU bytes out."""
     def tick_can(self, rx: Sequence[_CanFrame]) -> list[_CanFrame]:
         """One MCU tick over CAN: host frames in, MCU frames out."""
+    def lockstep(self, rx: bytes) -> bytes:
+        """Lock-step: host bytes in (any split); each complete Command frame is one tick, every
+        other frame is answered without one; MCU bytes out."""
+    def lockstep_can(self, rx: Sequence[_CanFrame]) -> list[_CanFrame]:
+        """Lock-step over CAN: a Command frame is one tick, every other frame is answered
+        without one; MCU frames out."""
     @property
     def period_s(self) -> float:
         """Control period [s]."""

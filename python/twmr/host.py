@@ -483,11 +483,10 @@ class FieldHost:
         self._send(s.start_can(now) if self.port.can else s.start(now))
         while s.phase == "handshake" and self._stop is None:
             self._step(0.01)
-        # A lock-step robot sends its HelloAck with that tick's sensor frame. Over a link that
-        # hands the bytes over as they come (a UART: the PIL firmware in QEMU) the sensor can
-        # arrive in a later read: wait for it, so that it is answered in the connected phase
-        # as when both arrive in one read, and a lock-step run does not depend on where the
-        # link cut the bytes.
+        # A lock-step robot ticks on commands only: the session answers its HelloAck with one
+        # disarm, and the robot answers that with its first sensor frame. Wait for it, so that
+        # it is answered in the connected phase whatever the link's timing, and a lock-step run
+        # does not depend on where the link cut the bytes.
         deadline = time.monotonic() + timeout_s
         while (
             s.lockstep

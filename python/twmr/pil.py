@@ -371,11 +371,13 @@ def serve(
 
 
 def silent_host_frames(scenario: Scenario, armed_ticks: int, silent_ticks: int) -> list[bytes]:
-    """A scripted lock-step host that arms and then goes silent, one frame per robot tick:
-    hello, disarmed commands past the robot's boot calibration, ``armed_ticks`` armed
-    commands at zero duty, then ``silent_ticks`` heartbeats (which do not feed the watchdog),
-    so the MCU's balance failsafe takes over. The same frames drive the PIL robot
-    (:func:`send_lockstep`) and the in-process virtual robot (``VirtualRobot.tick``), which is
+    """A scripted lock-step host that arms and then falls behind: a hello (answered without a
+    tick), then one command per robot tick: disarmed commands past the robot's boot
+    calibration, ``armed_ticks`` fresh armed commands at zero duty, then ``silent_ticks`` ARM
+    commands each one tick older than the MCU's freshness window (refused, so they tick the
+    lock-step robot but do not feed its watchdog), so the MCU's balance failsafe takes over.
+    The same frames drive the PIL robot (:func:`send_lockstep`) and the in-process virtual
+    robot (``VirtualRobot.lockstep``), which is
     how the tests compare the MCU's own balance loop on both, and how ``benches/pil.py``
     measures its cost.
 
@@ -390,20 +392,22 @@ def silent_host_frames(scenario: Scenario, armed_ticks: int, silent_ticks: int) 
     }
     frames = [_core.encode_frame(hello, 0)]
     calibration = round(float(scenario.config["sensors"]["calibration_s"]) / scenario.period_s)
-    for i in range(calibration + 10 + armed_ticks):
-        flags = protocol.FLAG_ARM if i >= calibration + 10 else 0
-        # frame i + 1 is tick i + 1: its command answers the sensor of tick i
-        cmd = {"type": "command", "tick": i & 0xFFFF, "duty": [0.0, 0.0], "flags": flags}
-        frames.append(_core.encode_frame(cmd, (i + 1) & 0xFF))
-    for i in range(silent_ticks):
-        hb = {"type": "heartbeat", "tick": i, "uptime_ms": i}
-        frames.append(_core.encode_frame(hb, i & 0xFF))
+    late = protocol.PARAMS["command_max_age_ticks"]  # the range's top: older than any window
+    n = calibration + 10 + armed_ticks
+    for k in range(n + silent_ticks):
+        flags = protocol.FLAG_ARM if k >= calibration + 10 else 0
+        # command k is tick k: a fresh one answers the sensor of tick k - 1 (the first, with no
+        # sensor before it, only stops: honoured anyway); a late one is older than the window
+        named = k - 1 if k < n else k - 1 - int(late.max) - 1
+        cmd = {"type": "command", "tick": named & 0xFFFF, "duty": [0.0, 0.0], "flags": flags}
+        frames.append(_core.encode_frame(cmd, (k + 1) & 0xFF))
     return frames
 
 
 def send_lockstep(device: str, frames: Sequence[bytes], timeout_s: float = 10.0) -> None:
-    """Send ``frames`` to the lock-step robot on ``device``, each after the robot's sensor
-    frame answering the one before (so: one tick each).
+    """Send ``frames`` to the lock-step robot on ``device``, each after the robot's answer to
+    the one before: its sensor frame for a command (one tick each), any frame for another
+    message (a hello is answered without a tick).
 
     Raises
     ------
@@ -417,10 +421,14 @@ def send_lockstep(device: str, frames: Sequence[bytes], timeout_s: float = 10.0)
     with SerialLink(device, timeout_s=0.001) as port:
         for f in frames:
             port.write(f)
+            ticks = _core.frame_is_command(f)
             deadline = time.monotonic() + timeout_s
-            while not any(m["type"] == "sensor" for _, m in decoder.feed(port.read(1, 0.5))):
+            while True:
+                got = [m["type"] for _, m in decoder.feed(port.read(1, 0.5))]
+                if ("sensor" in got) if ticks else bool(got):
+                    break
                 if time.monotonic() > deadline:
-                    raise PilError(f"the robot on {device} sent no sensor frame in {timeout_s} s")
+                    raise PilError(f"the robot on {device} did not answer in {timeout_s} s")
 
 
 __all__ = [

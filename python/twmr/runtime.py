@@ -195,6 +195,10 @@ class Host:
                         )
                     self.hello_ack = msg
                     self._inbox = msgs[i + 1 :]
+                    if int(msg["capabilities"]) & protocol.CAP_LOCKSTEP:
+                        # a lock-step robot ticks only on commands: a disarm (always honoured)
+                        # starts it; every sensor is answered from then on
+                        self._command((0.0, 0.0), 0)
                     return msg
                 self._on_other(msg)
         raise HandshakeError(f"no hello_ack within {timeout_s} s: is the MCU connected and on?")

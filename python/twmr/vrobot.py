@@ -8,8 +8,9 @@
 
 Modes:
 
-- ``lockstep``: one MCU tick per frame received from the host, so a run is deterministic and as
-  fast as the host answers.
+- ``lockstep``: one MCU tick per Command frame received from the host (a Hello, a parameter
+  request or a heartbeat is answered without a tick), so a run is deterministic and as fast as
+  the host answers.
 - ``realtime``: ticks on the wall clock with absolute deadlines; the firmware watchdog is live.
   The ticker is a Rust thread (:class:`twmr._core.RealtimeRunner`, ``ismc_vrobot::realtime``)
   that owns the robot and the pty while it runs: ``clock_nanosleep`` to an absolute deadline on
@@ -400,18 +401,23 @@ def serve(
             slcan.send(CanFrame(arb, bytes(data), is_fd=fd))
 
     def lockstep_round() -> int:
-        """One tick per frame the host sent since the last round; returns the tick count."""
+        """One tick per Command frame the host sent since the last round (other frames are
+        answered without one); returns the frames handled."""
         if slcan is not None:
             frames_can = slcan.poll(0.05)
-            for f in frames_can:
-                tick_can([f])
+            if frames_can:
+                rx = [(f.arbitration_id, bytes(f.data), f.is_fd) for f in frames_can]
+                for arb, data, fd in robot.lockstep_can(rx):
+                    slcan.send(CanFrame(arb, bytes(data), is_fd=fd))
             return len(frames_can)
         if not pty.wait_readable(0.05):
             return 0
         buf.extend(pty.read())
         frames = _split_frames(buf)
         for frame in frames:
-            tick_serial(frame)
+            out = robot.lockstep(frame)
+            if out:
+                pty.write(out)
         return len(frames)
 
     try:

@@ -421,8 +421,9 @@ pub struct HostSession {
     stop: Option<StopInfo>,
     msgs: Vec<Message>,
     out_msgs: Vec<Message>,
-    /// A message the session sends by itself with the next answer (the takeover's ParamGet).
-    extra_out: Option<Message>,
+    /// Messages the session sends by itself with the next answer: the first Command that
+    /// starts a lock-step robot ticking, the takeover's ParamGet.
+    extra_out: Vec<Message>,
     /// Takeover: the MCU's gyro bias once read, and the ticks observed since.
     takeover: Option<(Option<f64>, u32)>,
 }
@@ -576,7 +577,7 @@ impl HostSession {
             stop: None,
             msgs: Vec::with_capacity(8),
             out_msgs: Vec::with_capacity(4),
-            extra_out: None,
+            extra_out: Vec::new(),
             takeover: None,
         })
     }
@@ -772,7 +773,7 @@ impl HostSession {
             );
             self.event(now_ns, level::WARNING, text);
             self.takeover = Some((None, 0));
-            self.extra_out = Some(Message::ParamGet(ismc_proto::ParamGet {
+            self.extra_out.push(Message::ParamGet(ismc_proto::ParamGet {
                 id: ParamId::GyroBiasRadS as u8,
             }));
             self.set_phase(Phase::TakingOver, now_ns);
@@ -965,7 +966,7 @@ impl HostSession {
                 other => self.on_other(other, rx_ns),
             }
         }
-        if let Some(m) = self.extra_out.take() {
+        for m in core::mem::take(&mut self.extra_out) {
             self.log_tx(&m, rx_ns);
             out.push(m);
         }
@@ -1127,6 +1128,12 @@ impl HostSession {
                 self.lockstep = a.capabilities & caps::LOCKSTEP != 0;
                 self.last_sensor_ns = rx_ns;
                 self.set_phase(Phase::Connected, rx_ns);
+                if self.lockstep {
+                    // a lock-step robot ticks only on Commands: a disarm (always honoured)
+                    // starts it, and every Sensor is answered from then on
+                    let c = self.disarm_command();
+                    self.extra_out.push(c);
+                }
                 let text = format!(
                     "connected: protocol {}, MCU tick rate {} Hz, capabilities 0x{:x}{}",
                     a.protocol_version,

@@ -69,6 +69,29 @@ pub fn decode_raw_frame(raw: &[u8]) -> Result<(u8, Message), Error> {
     Ok((seq, msg))
 }
 
+/// True when `frame` (the wire bytes of one frame, its 0x00 delimiter optional) is a Command
+/// whose CRC holds, a forbidden value included: what ticks a lock-step board
+/// (`caps::LOCKSTEP`, PROTOCOL.md section 10). Any other frame, or a damaged one, is not.
+pub fn frame_is_command(frame: &[u8]) -> bool {
+    let body = match frame.split_last() {
+        Some((&DELIMITER, rest)) => rest,
+        _ => frame,
+    };
+    let mut raw = [0u8; MAX_FRAME_LEN];
+    let Some(buf) = raw.get_mut(..body.len()) else {
+        return false;
+    };
+    buf.copy_from_slice(body);
+    let Ok(n) = cobs::decode_in_place(buf) else {
+        return false;
+    };
+    raw[..n].first() == Some(&crate::type_id::COMMAND)
+        && matches!(
+            decode_raw_frame(&raw[..n]),
+            Ok((_, Message::Command(_))) | Err(Error::BadValue)
+        )
+}
+
 /// Counters kept by [`FrameDecoder`]. They wrap on overflow.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct DecoderStats {

@@ -41,10 +41,11 @@ pub mod caps {
     pub const PARAM_SAVE: u32 = 1 << 4;
     /// The MCU speaks the CAN FD layout.
     pub const CAN_FD: u32 = 1 << 5;
-    /// The MCU ticks once per frame received from the host instead of on its own clock (a test
-    /// device such as the virtual robot in lock-step). A host must then answer every Sensor
-    /// and may resend its last Command when an answer is lost; it must not expect wall-clock
-    /// tick timing.
+    /// The MCU ticks once per Command frame received from the host instead of on its own clock
+    /// (a test device such as the virtual robot in lock-step); other frames are answered
+    /// without a tick. A host must then send one Command to start it (a disarm), answer every
+    /// Sensor, and may resend its last Command when an answer is lost; it must not expect
+    /// wall-clock tick timing.
     pub const LOCKSTEP: u32 = 1 << 6;
 }
 

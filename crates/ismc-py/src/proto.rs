@@ -193,6 +193,13 @@ pub(crate) fn msg_to_dict<'py>(py: Python<'py>, m: &Message) -> PyResult<Bound<'
     Ok(d)
 }
 
+/// True when `frame` (one serial frame's wire bytes) is a Command whose CRC holds: what ticks
+/// a lock-step robot.
+#[pyfunction]
+pub fn frame_is_command(frame: &[u8]) -> bool {
+    ismc_proto::frame_is_command(frame)
+}
+
 /// Encode one message as a serial frame (COBS, CRC-32C, trailing 0x00).
 #[pyfunction]
 pub fn encode_frame<'py>(
@@ -467,6 +474,7 @@ fn add_facts(m: &Bound<'_, PyModule>) -> PyResult<()> {
 /// Add the protocol functions, classes and constants to the module.
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(encode_frame, m)?)?;
+    m.add_function(wrap_pyfunction!(frame_is_command, m)?)?;
     m.add_function(wrap_pyfunction!(can_encode_message, m)?)?;
     m.add_function(wrap_pyfunction!(param_accepts, m)?)?;
     m.add_class::<FrameDecoder>()?;

@@ -236,6 +236,25 @@ impl VirtualRobot {
         Ok(PyBytes::new(py, &tx))
     }
 
+    /// Lock-step: the host's bytes (any split), as a lock-step MCU takes them: each complete
+    /// Command frame is one tick; every other frame is answered without one. Returns what the
+    /// MCU sent.
+    fn lockstep<'py>(&mut self, py: Python<'py>, rx: &[u8]) -> PyResult<Bound<'py, PyBytes>> {
+        let mut tx = Vec::with_capacity(2 * MAX_FRAME_LEN);
+        self.parts_mut()?.robot.lockstep(rx, &mut tx);
+        Ok(PyBytes::new(py, &tx))
+    }
+
+    /// Lock-step over CAN: each host frame in order; a Command frame is one tick, every other
+    /// frame is answered without one. Returns the MCU's frames (`(id, data, is_fd)`).
+    fn lockstep_can(&mut self, rx: Vec<PyCanFrame>) -> PyResult<Vec<PyCanFrame>> {
+        let frames: Vec<_> = rx.iter().filter_map(|f| from_py_frame(f).ok()).collect();
+        let mut tx = Vec::new();
+        let p = self.parts_mut()?;
+        p.can.lockstep(&mut p.robot, &frames, &mut tx);
+        Ok(tx.iter().map(to_py_frame).collect())
+    }
+
     /// One MCU tick over CAN: host frames in, MCU frames out (`(id, data, is_fd)`).
     /// The CAN transceiver is modelled as a bridge to the firmware's frame endpoint.
     fn tick_can(&mut self, rx: Vec<PyCanFrame>) -> PyResult<Vec<PyCanFrame>> {

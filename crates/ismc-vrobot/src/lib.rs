@@ -460,6 +460,8 @@ impl SimBoard {
 pub struct VirtualRobot {
     fw: Firmware<SimBoard>,
     world: World,
+    /// Lock-step: the bytes of a host frame not yet complete.
+    partial: Vec<u8>,
 }
 
 /// The ground-truth accessors the in-process and the PIL robot share.
@@ -505,7 +507,34 @@ impl VirtualRobot {
         Ok(Self {
             fw,
             world: World::new(sc, &opts),
+            partial: Vec::new(),
         })
+    }
+
+    /// Lock-step (PROTOCOL.md section 10): the host's bytes `rx`, any split, as a lock-step MCU
+    /// takes them. Each complete Command frame is one [`VirtualRobot::tick`] (its answers and
+    /// Sensor appended to `tx`); every other frame (a Hello, a parameter request, a heartbeat,
+    /// a damaged frame, a stray 0x00) is handled without a tick ([`Firmware::service`]).
+    /// Returns the ticks run.
+    pub fn lockstep(&mut self, rx: &[u8], tx: &mut Vec<u8>) -> u32 {
+        let mut ticks = 0;
+        for &b in rx {
+            self.partial.push(b);
+            if b != 0 {
+                continue;
+            }
+            let frame = core::mem::take(&mut self.partial);
+            if ismc_proto::frame_is_command(&frame) {
+                self.tick(&frame, tx);
+                ticks += 1;
+            } else {
+                self.fw
+                    .service(&frame, &mut |f: &[u8]| tx.extend_from_slice(f));
+            }
+            self.partial = frame;
+            self.partial.clear();
+        }
+        ticks
     }
 
     /// One MCU tick: the firmware reads the simulated sensors, consumes `rx`
@@ -571,10 +600,45 @@ impl CanAdapter {
         })
     }
 
+    /// Lock-step over CAN (PROTOCOL.md section 10): each host frame in `rx`, in order; a
+    /// Command frame (the node's base id, classic) is one tick, every other frame is handled
+    /// without one ([`Firmware::service`]). The MCU's frames are appended to `tx`. Returns the
+    /// ticks run.
+    pub fn lockstep(
+        &mut self,
+        robot: &mut VirtualRobot,
+        rx: &[CanFrame],
+        tx: &mut Vec<CanFrame>,
+    ) -> u32 {
+        let mut ticks = 0;
+        for f in rx {
+            if f.id == self.rx.base() + ismc_proto::CAN_OFF_COMMAND && !f.fd {
+                self.tick(robot, core::slice::from_ref(f), tx);
+                ticks += 1;
+            } else {
+                let bytes = self.frames_to_firmware(core::slice::from_ref(f));
+                let mut out = Vec::with_capacity(2 * MAX_FRAME_LEN);
+                robot
+                    .fw
+                    .service(&bytes, &mut |b: &[u8]| out.extend_from_slice(b));
+                self.firmware_to_frames(&out, tx);
+            }
+        }
+        ticks
+    }
+
     /// One MCU tick of `robot` over CAN: the host's frames `rx` in, the MCU's frames appended
     /// to `tx`. Frames the receiver refuses are dropped (and counted in
     /// [`CanAdapter::receiver`]).
     pub fn tick(&mut self, robot: &mut VirtualRobot, rx: &[CanFrame], tx: &mut Vec<CanFrame>) {
+        let bytes = self.frames_to_firmware(rx);
+        let mut out = Vec::with_capacity(2 * MAX_FRAME_LEN);
+        robot.tick(&bytes, &mut out);
+        self.firmware_to_frames(&out, tx);
+    }
+
+    /// The host's CAN frames as the serial frames the firmware takes.
+    fn frames_to_firmware(&mut self, rx: &[CanFrame]) -> Vec<u8> {
         let mut bytes = Vec::new();
         for f in rx {
             let mut buf = [0u8; MAX_FRAME_LEN];
@@ -598,9 +662,12 @@ impl CanAdapter {
                 bytes.extend_from_slice(&buf[..n]);
             }
         }
-        let mut out = Vec::with_capacity(2 * MAX_FRAME_LEN);
-        robot.tick(&bytes, &mut out);
-        for (_, m) in self.from_fw.feed(&out).flatten() {
+        bytes
+    }
+
+    /// The firmware's serial frames `out` as CAN frames, appended to `tx`.
+    fn firmware_to_frames(&mut self, out: &[u8], tx: &mut Vec<CanFrame>) {
+        for (_, m) in self.from_fw.feed(out).flatten() {
             if let Ok(frames) = self.tx.encode(&m) {
                 tx.extend_from_slice(frames.as_slice());
             }

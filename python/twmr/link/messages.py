@@ -150,8 +150,9 @@ class CanMessageLink(MessageLink):
 
 
 class InProcessLink(MessageLink):
-    """In-process lock-step link to a :class:`twmr._core.VirtualRobot`: every message sent
-    makes the robot run one tick with it; what the robot sends back is received next.
+    """In-process lock-step link to a :class:`twmr._core.VirtualRobot`: every command sent
+    makes the robot run one tick with it (other messages are answered without a tick); what the
+    robot sends back is received next.
 
     This is the in-process simulation the pty and slcan paths are compared against: the same
     firmware, plant and host code, with no byte path in between.
@@ -180,12 +181,12 @@ class InProcessLink(MessageLink):
     def send(self, msg: Message) -> None:
         if self.via_can:
             frames = _core.can_encode_message(msg, self.base_id, False)
-            for arb, data, fd in self.robot.tick_can(frames):
+            for arb, data, fd in self.robot.lockstep_can(frames):
                 m = self.can_decoder.push(arb, bytes(data), fd)
                 if m is not None:
                     self._pending.append(m)
         else:
-            out = self.robot.tick(_core.encode_frame(msg, self._seq))
+            out = self.robot.lockstep(_core.encode_frame(msg, self._seq))
             self._seq = (self._seq + 1) & 0xFF
             self._pending.extend(m for _, m in self.decoder.feed(out))
 

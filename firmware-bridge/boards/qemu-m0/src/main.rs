@@ -8,7 +8,8 @@
 //!   plant process (`firmware_bridge::pil`): the firmware configuration at boot, then one sample
 //!   of the encoders, IMU and battery per tick in, the motor outputs out.
 //!
-//! Lock-step: each complete host frame on UART0 is one tick, with the sample the plant sent for
+//! Lock-step: each complete host Command frame on UART0 is one tick (other frames are answered
+//! without one, `Firmware::service`), with the sample the plant sent for
 //! it. See README.md.
 #![no_std]
 #![no_main]
@@ -291,6 +292,13 @@ fn main() -> ! {
     };
     loop {
         let n = uart0::read_frame(&mut frame);
+        if !ismc_proto::frame_is_command(&frame[..n]) {
+            // lock-step: only a Command ticks; a Hello or a parameter request is answered now
+            tx.len = 0;
+            fw.service(&frame[..n], &mut |f: &[u8]| tx.push(f));
+            uart0::write(&tx.buf[..tx.len]);
+            continue;
+        }
         let Msg::Sample(s) = plant.recv() else {
             panic!("PIL link: expected a Sample");
         };
