@@ -53,6 +53,12 @@ CLOCK_HZ = 125e6
 TICK_HZ = 1000.0
 BUDGET_CYCLES = 0.25 * CLOCK_HZ / TICK_HZ
 MARKS = ("pil_tick_begin", "pil_tick_end")
+#: Ticks per chunk of the callers profile (the plugin's ``chunk=``): a chunk counts for a mode
+#: when all its ticks are of that mode.
+CHUNK_TICKS = 50
+#: Crates whose code the callers profile names (the rest is the runtime: soft float, 64-bit
+#: helpers, memcpy, core's inlined helpers).
+PROJECT_CRATES = ("ismc_core", "ismc_proto", "firmware_bridge", "twmr_qemu_m0", "libm", "cobs")
 
 
 def elf_functions(elf: bytes) -> list[tuple[int, int, str]]:
@@ -133,6 +139,233 @@ def profile(path: Path, funcs: list[tuple[int, int, str]], top: int = 12) -> lis
     return [[name, round(v / total, 4)] for name, v in ranked]
 
 
+def strip_generics(name: str) -> str:
+    """A demangled Rust path without its generic arguments and trait qualifications:
+    ``<firmware_bridge::firmware::Firmware<..>>::sample::<..>`` ->
+    ``firmware_bridge::firmware::Firmware::sample``."""
+    out, depth, i = [], 0, 0
+    if name.startswith("<"):
+        # <Type as Trait>::rest: keep the type's path
+        d = 0
+        for j, c in enumerate(name):
+            d += (c == "<") - (c == ">")
+            if d == 0:
+                inner = name[1:j].split(" as ")[0]
+                return strip_generics(inner) + strip_generics(name[j + 1 :])
+    while i < len(name):
+        c = name[i]
+        if c == "<":
+            depth += 1
+        elif c == ">":
+            depth -= 1
+        elif depth == 0:
+            out.append(c)
+        i += 1
+    return "".join(out).replace("::::", "::").rstrip(":")
+
+
+def symbolize(elf: Path, addrs: list[int]) -> dict[int, list[str]] | None:
+    """Each address's inlined-function chain, innermost first, generic arguments stripped
+    (binutils' ``addr2line -i`` on the ELF's debug info; llvm-symbolizer 14 and 22 are misled
+    by the compiler_builtins unit, whose dropped functions' ranges start at 0 where this
+    firmware's code is); None without addr2line."""
+    exe = shutil.which("addr2line")
+    if exe is None:
+        return None
+    res = subprocess.run(
+        [exe, "-e", str(elf), "-i", "-f", "-C", "-a", *(f"{a:#x}" for a in addrs)],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    out: dict[int, list[str]] = {}
+    cur: list[str] = []
+    lines = res.stdout.splitlines()
+    k = 0
+    while k < len(lines):
+        ln = lines[k]
+        if ln.startswith("0x"):
+            cur = out.setdefault(int(ln, 16), [])
+            k += 1
+            continue
+        cur.append(strip_generics(ln))
+        k += 2  # the function, then its file:line
+    return out
+
+
+def is_runtime(symbol: str) -> bool:
+    """A function of the compiler's runtime (soft float, 64-bit helpers, memcpy, panics)."""
+    return symbol.startswith(("__", "compiler_builtins::", "core::", "$"))
+
+
+def per_tick(
+    t: dict[str, list[int]], calls: dict[str, dict[str, int]], ticks: int
+) -> list[dict[str, Any]]:
+    """Rows of a callers-profile table, per tick, the costliest first."""
+    ranked = sorted(t.items(), key=lambda kv: -kv[1][1])
+    return [
+        {
+            "name": k,
+            "instructions": v[0] / ticks,
+            "cycles": v[1] / ticks,
+            "runtime_instructions": v[2] / ticks,
+            "runtime_calls": {
+                f: n / ticks for f, n in sorted(calls.get(k, {}).items(), key=lambda kv: -kv[1])
+            },
+        }
+        for k, v in ranked
+    ]
+
+
+def callers_profile(
+    path: Path, elf: Path, funcs: list[tuple[int, int, str]], mode_of_tick: np.ndarray
+) -> dict[str, Any]:
+    """The plugin's callers profile (``callers=``) per mode: for the chunks all of whose ticks
+    are of one mode, per tick, the instructions and cycles by phase of ``Firmware::tick`` (the
+    function ``tick`` called, as inlined) and by owner (the innermost project function, its
+    runtime calls included), and the runtime calls each owner makes (soft-float operations,
+    64-bit helpers) per tick."""
+    import bisect
+
+    starts = [f[0] for f in funcs]
+
+    def func_of(addr: int) -> tuple[int, str]:
+        k = bisect.bisect_right(starts, addr) - 1
+        if k >= 0 and addr < funcs[k][0] + max(funcs[k][1], 1):
+            return funcs[k][0], funcs[k][2]
+        return -1, "?"
+
+    rows = []
+    for line in path.read_text().splitlines():
+        f = line.split()
+        chunk, block = int(f[0]), int(f[1], 16)
+        insns, cyc, execs, taken = (int(v) for v in f[2:6])
+        rets = [int(v, 16) for v in f[6:] if int(v, 16)]
+        rows.append((chunk, block, insns * execs, cyc * execs + taken, execs, rets))
+    # a chunk's mode, or None when its ticks are of more than one mode
+    n_chunks = (len(mode_of_tick) + CHUNK_TICKS - 1) // CHUNK_TICKS
+    chunk_mode: list[str | None] = []
+    for k in range(n_chunks):
+        modes = set(mode_of_tick[k * CHUNK_TICKS : (k + 1) * CHUNK_TICKS].tolist())
+        full = (k + 1) * CHUNK_TICKS <= len(mode_of_tick)
+        chunk_mode.append(modes.pop() if len(modes) == 1 and full else None)
+    # the address each row is charged to: the block itself, or the innermost call site (a
+    # return address - 2, inside the BL or BLX) in project code when the block is the runtime's
+    sites: set[int] = set()
+    for _c, block, _i, _cy, _e, rets in rows:
+        sites.add(block)
+        sites.update(r - 2 for r in rets)
+    chains = symbolize(elf, sorted(sites))
+    if chains is None:
+        return {"skipped": "no addr2line (binutils) to read the ELF's debug info"}
+
+    def frames(block: int, rets: list[int]) -> list[str]:
+        out = list(chains.get(block, []))
+        for r in rets:
+            out += chains.get(r - 2, [])
+        return out
+
+    def project(name: str) -> bool:
+        return name.startswith(PROJECT_CRATES)
+
+    def phase_of(fr: list[str]) -> str:
+        tick = "firmware_bridge::firmware::Firmware::tick"
+        if tick in fr:
+            i = fr.index(tick)
+            inner = [x for x in fr[:i] if x.startswith("firmware_bridge::firmware::Firmware::")]
+            return inner[-1] if inner else tick + " (own code)"
+        return next((x for x in fr if project(x)), fr[0] if fr else "?")
+
+    res: dict[str, Any] = {"chunk_ticks": CHUNK_TICKS}
+    for mode in ("relay", "failsafe", "disarmed"):
+        ticks = sum(CHUNK_TICKS for m in chunk_mode if m == mode)
+        if ticks == 0:
+            continue
+        by_phase: dict[str, list[int]] = {}
+        by_owner: dict[str, list[int]] = {}
+        calls: dict[str, dict[str, int]] = {}
+        for chunk, block, ins, cyc, execs, rets in rows:
+            if chunk >= len(chunk_mode) or chunk_mode[chunk] != mode:
+                continue
+            fr = frames(block, rets)
+            owner = next((x for x in fr if project(x)), func_of(block)[1])
+            phase = phase_of(fr)
+            for table, key in ((by_phase, phase), (by_owner, owner)):
+                acc = table.setdefault(key, [0, 0, 0])
+                acc[0] += ins
+                acc[1] += cyc
+                if is_runtime(func_of(block)[1]):
+                    acc[2] += ins
+            # a call from project code into the runtime: the runtime function's first block,
+            # its return address in a project function
+            start, name = func_of(block)
+            if block == start and is_runtime(name) and rets and not is_runtime(func_of(rets[0])[1]):
+                per = calls.setdefault(owner, {})
+                per[name] = per.get(name, 0) + execs
+
+        res[mode] = {
+            "ticks": ticks,
+            "by_phase": per_tick(by_phase, calls, ticks),
+            "by_owner": per_tick(by_owner, calls, ticks),
+        }
+        # runtime calls by phase as well
+        res[mode]["by_phase"] = [
+            {k: v for k, v in row.items() if k != "runtime_calls"} for row in res[mode]["by_phase"]
+        ]
+    return res
+
+
+def short(name: str) -> str:
+    """A function's path without its crate's module path: ``Estimator::update``."""
+    parts = name.split("::")
+    for i, p in enumerate(parts):
+        if p[:1].isupper():
+            return "::".join(parts[i:])
+    return "::".join(parts[-2:])
+
+
+def callers_markdown(cp: dict[str, Any], top: int = 14) -> list[str]:
+    """The callers profile as Markdown tables (per mode: by phase, then by owner)."""
+    if "skipped" in cp:
+        return ["", f"Callers profile skipped: {cp['skipped']}."]
+    out: list[str] = []
+    labels = {"relay": "relay", "failsafe": "balance failsafe", "disarmed": "disarmed"}
+    for mode, label in labels.items():
+        m = cp.get(mode)
+        if not m:
+            continue
+        out += [
+            "",
+            f"{label}, per tick, by what `Firmware::tick` was doing (mean over {m['ticks']} "
+            f"ticks, in chunks of {cp['chunk_ticks']} ticks of this mode only):",
+            "",
+            "| phase | instructions | M0+ cycles | of which runtime (soft float, helpers) |",
+            "|---|---:|---:|---:|",
+        ]
+        for r in m["by_phase"][:top]:
+            out.append(
+                f"| `{short(r['name'])}` | {r['instructions']:,.0f} | {r['cycles']:,.0f} | "
+                f"{r['runtime_instructions']:,.0f} |"
+            )
+        out += [
+            "",
+            f"{label}, per tick, by the innermost project function (its runtime calls "
+            "included), with the runtime calls it makes per tick:",
+            "",
+            "| function | instructions | M0+ cycles | runtime calls per tick |",
+            "|---|---:|---:|---|",
+        ]
+        for r in m["by_owner"][:top]:
+            rc = ", ".join(
+                f"{k.removeprefix('__aeabi_')} {v:.1f}"
+                for k, v in list(r["runtime_calls"].items())[:8]
+            )
+            out.append(
+                f"| `{short(r['name'])}` | {r['instructions']:,.0f} | {r['cycles']:,.0f} | {rc} |"
+            )
+    return out
+
+
 def build_plugin(tmp: Path) -> Path:
     cc = shutil.which("cc") or shutil.which("gcc")
     if cc is None:
@@ -148,10 +381,14 @@ class PilServer:
     def __init__(self, tmp: Path, name: str, sets: list[str], plugin: str, tag: str) -> None:
         self.counts = tmp / f"{tag}.txt"
         self.profile = tmp / f"{tag}.profile"
+        self.callers = tmp / f"{tag}.callers"
         self.record = tmp / f"{tag}.npz"
         cmd = [sys.executable, "-m", "twmr.cli", "pil", name, *sets]
         cmd += ["--qemu-arg=-plugin"]
-        cmd += [f"--qemu-arg={plugin},out={self.counts},profile={self.profile}"]
+        cmd += [
+            f"--qemu-arg={plugin},out={self.counts},profile={self.profile},"
+            f"callers={self.callers},chunk={CHUNK_TICKS}"
+        ]
         cmd += ["--record", str(self.record)]
         self.proc = subprocess.Popen(
             cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, stdin=subprocess.DEVNULL, text=True
@@ -189,6 +426,21 @@ def classify(counts: np.ndarray, rec: dict[str, Any]) -> dict[str, np.ndarray]:
     }
 
 
+def mode_labels(counts: np.ndarray, rec: dict[str, Any]) -> np.ndarray:
+    """Each tick's mode as :func:`classify` sees it (``"other"``: a failsafe that is not
+    balancing, e.g. done), for the callers profile's chunks."""
+    n = min(len(counts), len(rec["status"]))
+    st = rec["status"][:n]
+    armed = (st & protocol.ARMED) != 0
+    failsafe = (st & protocol.FAILSAFE_ACTIVE) != 0
+    balancing = (st & protocol.FALLBACK_BALANCING) != 0
+    out = np.full(n, "other", dtype=object)
+    out[armed & ~failsafe] = "relay"
+    out[balancing] = "failsafe"
+    out[~armed & ~failsafe] = "disarmed"
+    return out
+
+
 def summary(c: np.ndarray) -> dict[str, Any]:
     if len(c) == 0:
         return {"ticks": 0}
@@ -204,7 +456,10 @@ def summary(c: np.ndarray) -> dict[str, Any]:
     return out
 
 
-def run_relay(tmp: Path, plugin: str, seconds: float) -> tuple[dict[str, np.ndarray], Path]:
+Run = tuple[dict[str, np.ndarray], Path, Path, np.ndarray]
+
+
+def run_relay(tmp: Path, plugin: str, seconds: float) -> Run:
     server = PilServer(tmp, "s1", [], plugin, "relay")
     run = subprocess.run(
         [sys.executable, "-m", "twmr.cli", "run", "s1", "--serial", server.device]
@@ -217,10 +472,10 @@ def run_relay(tmp: Path, plugin: str, seconds: float) -> tuple[dict[str, np.ndar
     counts, rec = server.stop()
     if run.returncode != 0:
         raise SystemExit(f"twmr run against the PIL robot failed: {run.stderr[-2000:]}")
-    return classify(counts, rec), server.profile
+    return classify(counts, rec), server.profile, server.callers, mode_labels(counts, rec)
 
 
-def run_failsafe(tmp: Path, plugin: str, silent_ticks: int) -> tuple[dict[str, np.ndarray], Path]:
+def run_failsafe(tmp: Path, plugin: str, silent_ticks: int) -> Run:
     upright = "plant.initial_state=[0.0, 0.0, 0.0, 0.0]"
     sc = scenario.robot_scenario(scenario.load("s1", [upright]))
     server = PilServer(tmp, "s1", ["--set", upright], plugin, "failsafe")
@@ -228,7 +483,7 @@ def run_failsafe(tmp: Path, plugin: str, silent_ticks: int) -> tuple[dict[str, n
         server.device, pil.silent_host_frames(sc, armed_ticks=200, silent_ticks=silent_ticks)
     )
     counts, rec = server.stop()
-    return classify(counts, rec), server.profile
+    return classify(counts, rec), server.profile, server.callers, mode_labels(counts, rec)
 
 
 def rows_of(res: dict[str, Any]) -> list[list[str]]:
@@ -298,6 +553,8 @@ def markdown(res: dict[str, Any], rows: list[list[str]]) -> str:
     for run, label in (("relay_run", "the relay run"), ("failsafe_run", "the failsafe run")):
         out += ["", f"Where the instructions of {label}'s ticks go (share, largest first):", ""]
         out += [f"- {share * 100:.1f} % `{name}`" for name, share in res["profile"][run]]
+    if "callers" in res:
+        out += callers_markdown(res["callers"])
     return "\n".join(out) + "\n"
 
 
@@ -329,12 +586,21 @@ def main(argv: list[str] | None = None) -> int:
             res["marks"] = {k: f"{v:#x}" for k, v in marks.items()}
             seconds, silent = (1.0, 800) if args.quick else (5.0, 1500)
             print(f"relay: twmr run s1 for {seconds:.0f} s against the PIL robot ...", flush=True)
-            relay, relay_prof = run_relay(tmp, plugin, seconds)
+            relay, relay_prof, relay_callers, relay_modes = run_relay(tmp, plugin, seconds)
             print(f"balance failsafe: {silent} silent ticks ...", flush=True)
-            fs, fs_prof = run_failsafe(tmp, plugin, silent)
+            fs, fs_prof, fs_callers, fs_modes = run_failsafe(tmp, plugin, silent)
             res["profile"] = {
                 "relay_run": profile(relay_prof, funcs),
                 "failsafe_run": profile(fs_prof, funcs),
+            }
+            print("callers profile ...", flush=True)
+            # relay and disarmed from the relay run, the failsafe from the failsafe run
+            cr = callers_profile(relay_callers, elf, funcs, relay_modes)
+            cf = callers_profile(fs_callers, elf, funcs, fs_modes)
+            res["callers"] = {
+                "chunk_ticks": CHUNK_TICKS,
+                **{k: v for k, v in cr.items() if k in ("relay", "disarmed", "skipped")},
+                **{k: v for k, v in cf.items() if k in ("failsafe", "skipped")},
             }
     except pil.PilError as e:
         print(f"PIL benchmark skipped: {e}", flush=True)

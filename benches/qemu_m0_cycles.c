@@ -11,6 +11,15 @@
  * at exit, one line per translated block that ran inside a tick: "address instructions
  * executions" (benches/pil.py sums them by function).
  *
+ * With `callers=PATH` (and `chunk=N`, default 100) it keeps a shadow call stack (a block that
+ * ends in BL or BLX pushes its return address; a block that starts at an address on the stack
+ * pops down to it) and, every N ticks and at exit, writes the counts of those ticks by block
+ * and by the eight innermost return addresses on the stack: "chunk address instructions
+ * base_cycles executions taken_cycles ret0 .. ret7", chunk k covering ticks
+ * [kN, (k+1)N). benches/pil.py attributes the instructions of the runtime routines (soft
+ * float, 64-bit helpers) to the Rust code that called them, and the chunks to the firmware's
+ * modes.
+ *
  * Cycles follow the Cortex-M0+ Technical Reference Manual (ARM DDI 0484C, table 3-1) for the
  * ARMv6-M Thumb instructions, on zero-wait-state memory (the RP2040's SRAM; flash through the
  * XIP cache when it hits) and a single-cycle multiplier (the RP2040's): data processing,
@@ -53,16 +62,36 @@ uint64_t qemu_plugin_insn_vaddr(const struct qemu_plugin_insn *insn);
 __attribute__((visibility("default"))) int qemu_plugin_version = 1;
 
 /* One translated block: where it starts, its instructions and their base cycles, and, when it
- * ends in a conditional branch, the address execution falls through to. */
+ * ends in a conditional branch, the address execution falls through to; when it ends in a call
+ * (BL, BLX), the return address. */
 struct block {
     uint64_t vaddr;
     uint64_t insns;
     uint64_t cycles;
     bool cond;
     uint64_t fallthrough;
+    uint64_t call_ret;
     uint64_t execs_in_tick;
     struct block *next;
 };
+
+/* The callers profile: counts by (block, the eight innermost return addresses). */
+#define STACK_MAX 64
+#define NRET 8
+struct site {
+    const struct block *b; /* NULL: an empty slot */
+    uint64_t ret[NRET];
+    uint64_t execs;
+    uint64_t taken;
+};
+static const char *callers_path;
+static FILE *callers;
+static uint64_t chunk_ticks = 100, ticks_done, chunk_index;
+static uint64_t stack[STACK_MAX];
+static size_t depth;
+static struct site *sites;
+static size_t sites_cap, sites_used;
+static struct site *last_site;
 
 static uint64_t mark_begin, mark_end;
 static FILE *out;
@@ -124,12 +153,99 @@ static uint64_t m0plus_cycles(uint16_t h, uint16_t h2, size_t size, bool *cond)
     }
 }
 
+static size_t site_hash(const struct block *b, const uint64_t *ret)
+{
+    uint64_t h = (uint64_t)(uintptr_t)b * 0x9E3779B97F4A7C15ull;
+    for (int i = 0; i < NRET; i++) {
+        h = (h ^ ret[i]) * 0xC2B2AE3D27D4EB4Full;
+    }
+    return (size_t)(h ^ (h >> 29));
+}
+
+static struct site *site_slot(struct site *table, size_t cap, const struct block *b,
+                              const uint64_t *ret)
+{
+    size_t i = site_hash(b, ret) & (cap - 1);
+    while (table[i].b != NULL &&
+           (table[i].b != b || memcmp(table[i].ret, ret, sizeof table[i].ret) != 0)) {
+        i = (i + 1) & (cap - 1);
+    }
+    return &table[i];
+}
+
+static void sites_grow(void)
+{
+    size_t cap = sites_cap ? 2 * sites_cap : 1u << 14;
+    struct site *t = calloc(cap, sizeof *t);
+    if (t == NULL) {
+        abort();
+    }
+    for (size_t i = 0; i < sites_cap; i++) {
+        if (sites[i].b != NULL) {
+            *site_slot(t, cap, sites[i].b, sites[i].ret) = sites[i];
+        }
+    }
+    free(sites);
+    sites = t;
+    sites_cap = cap;
+}
+
+static struct site *site_of(const struct block *b)
+{
+    uint64_t ret[NRET] = {0};
+    for (size_t i = 0; i < NRET && i < depth; i++) {
+        ret[i] = stack[depth - 1 - i];
+    }
+    if (2 * (sites_used + 1) > sites_cap) {
+        sites_grow();
+    }
+    struct site *s = site_slot(sites, sites_cap, b, ret);
+    if (s->b == NULL) {
+        s->b = b;
+        memcpy(s->ret, ret, sizeof ret);
+        sites_used++;
+    }
+    return s;
+}
+
+/* Writes the counts gathered since the last flush as chunk `chunk_index`, and clears them. */
+static void sites_flush(void)
+{
+    for (size_t i = 0; i < sites_cap; i++) {
+        struct site *s = &sites[i];
+        if (s->b != NULL && s->execs) {
+            fprintf(callers, "%" PRIu64 " %#" PRIx64 " %" PRIu64 " %" PRIu64 " %" PRIu64 " %" PRIu64,
+                    chunk_index, s->b->vaddr, s->b->insns, s->b->cycles, s->execs, s->taken);
+            for (int k = 0; k < NRET; k++) {
+                fprintf(callers, " %#" PRIx64, s->ret[k]);
+            }
+            fputc('\n', callers);
+            s->execs = 0;
+            s->taken = 0;
+        }
+    }
+    chunk_index++;
+}
+
 static void block_exec(unsigned int vcpu, void *userdata)
 {
     (void)vcpu;
     const struct block *b = userdata;
     if (pending_cond && b->vaddr != pending_fallthrough) {
         cycles += 1; /* the conditional branch before this block was taken */
+        if (last_site != NULL) {
+            last_site->taken++;
+        }
+    }
+    last_site = NULL;
+    if (callers != NULL) {
+        /* a return: this block starts at a return address on the shadow stack */
+        for (size_t i = depth; i-- > 0;) {
+            if (stack[i] == b->vaddr) {
+                depth = i;
+                break;
+            }
+        }
     }
     pending_cond = b->cond;
     pending_fallthrough = b->fallthrough;
@@ -140,12 +256,29 @@ static void block_exec(unsigned int vcpu, void *userdata)
     } else if (b->vaddr == mark_end && in_tick) {
         fprintf(out, "%" PRIu64 " %" PRIu64 "\n", insns - insns0, cycles - cycles0);
         in_tick = false;
+        ticks_done++;
+        if (callers != NULL && ticks_done % chunk_ticks == 0) {
+            sites_flush();
+        }
     }
     if (in_tick) {
         ((struct block *)userdata)->execs_in_tick++;
+        if (callers != NULL) {
+            last_site = site_of(b);
+            last_site->execs++;
+        }
     }
     insns += b->insns;
     cycles += b->cycles;
+    if (callers != NULL && b->call_ret) {
+        if (depth < STACK_MAX) {
+            stack[depth++] = b->call_ret;
+        } else {
+            /* deeper than any call chain of the firmware: keep the innermost frames */
+            memmove(stack, stack + 1, (STACK_MAX - 1) * sizeof stack[0]);
+            stack[STACK_MAX - 1] = b->call_ret;
+        }
+    }
 }
 
 static void block_trans(qemu_plugin_id_t id, struct qemu_plugin_tb *tb)
@@ -171,6 +304,12 @@ static void block_trans(qemu_plugin_id_t id, struct qemu_plugin_tb *tb)
             b->cond = true;
             b->fallthrough = qemu_plugin_insn_vaddr(insn) + size;
         }
+        /* BL (32-bit: 11110... then 11.1...) or BLX register (010001111...) */
+        bool bl = size == 4 && (h[0] & 0xf800) == 0xf000 && (h[1] & 0xd000) == 0xd000;
+        bool blx = size == 2 && (h[0] & 0xff87) == 0x4780;
+        if (i + 1 == n && (bl || blx)) {
+            b->call_ret = qemu_plugin_insn_vaddr(insn) + size;
+        }
     }
     qemu_plugin_register_vcpu_tb_exec_cb(tb, block_exec, QEMU_PLUGIN_CB_NO_REGS, b);
 }
@@ -180,6 +319,11 @@ static void at_exit(qemu_plugin_id_t id, void *userdata)
     (void)id;
     (void)userdata;
     fflush(out);
+    if (callers != NULL) {
+        sites_flush();
+        fclose(callers);
+        callers = NULL;
+    }
     FILE *f = profile_path ? fopen(profile_path, "w") : NULL;
     if (f != NULL) {
         for (const struct block *b = blocks; b != NULL; b = b->next) {
@@ -206,6 +350,14 @@ qemu_plugin_install(qemu_plugin_id_t id, const struct qemu_info_t *info, int arg
             path = argv[i] + 4;
         } else if (strncmp(argv[i], "profile=", 8) == 0) {
             profile_path = argv[i] + 8;
+        } else if (strncmp(argv[i], "callers=", 8) == 0) {
+            callers_path = argv[i] + 8;
+        } else if (strncmp(argv[i], "chunk=", 6) == 0) {
+            chunk_ticks = strtoull(argv[i] + 6, NULL, 0);
+            if (chunk_ticks == 0) {
+                fprintf(stderr, "m0cycles: chunk must be at least 1\n");
+                return 1;
+            }
         } else {
             fprintf(stderr, "m0cycles: unknown argument %s\n", argv[i]);
             return 1;
@@ -221,6 +373,14 @@ qemu_plugin_install(qemu_plugin_id_t id, const struct qemu_info_t *info, int arg
         return 1;
     }
     setvbuf(out, NULL, _IOLBF, 0);
+    if (callers_path != NULL) {
+        callers = fopen(callers_path, "w");
+        if (callers == NULL) {
+            perror(callers_path);
+            return 1;
+        }
+        sites_grow();
+    }
     qemu_plugin_register_vcpu_tb_trans_cb(id, block_trans);
     qemu_plugin_register_atexit_cb(id, at_exit, NULL);
     return 0;

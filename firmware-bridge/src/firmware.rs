@@ -4,6 +4,7 @@ use crate::board::Board;
 use crate::config::{FirmwareConfig, Params};
 use crate::imu::ImuReading;
 use crate::motor::MotorOutput;
+use crate::overrun::overran;
 use ismc_core::{
     BalanceLoop, ControllerConfig, Estimate, LoopConfig, LoopConfigError, Mode, ReferenceConfig,
     SafetyConfig, SensorSample,
@@ -84,8 +85,16 @@ pub enum FailsafePhase {
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum Failsafe {
     Off,
-    Braking { ticks_left: u32 },
-    Balancing { rest_ticks: u32, elapsed: u32 },
+    Braking {
+        ticks_left: u32,
+    },
+    // the two limits in ticks, fixed while it runs (ticks_for costs soft-float operations)
+    Balancing {
+        rest_ticks: u32,
+        elapsed: u32,
+        rest_limit: u32,
+        max_ticks: u32,
+    },
     Done,
 }
 
@@ -262,9 +271,7 @@ impl<B: Board> Firmware<B> {
         if let Some(prev) = self.last_now_us {
             let dt_us = now_us.wrapping_sub(prev);
             self.uptime_us += u64::from(dt_us);
-            let factor = self.cfg.overrun_factor;
-            overrun = factor > 0.0
-                && f64::from(dt_us) * f64::from(self.params.tick_rate_hz) > f64::from(factor) * 1e6;
+            overrun = overran(dt_us, self.params.tick_rate_hz, self.cfg.overrun_factor);
         }
         self.last_now_us = Some(now_us);
         self.now_us = now_us;
@@ -570,9 +577,12 @@ impl<B: Board> Firmware<B> {
                 self.balance.controller_mut().reset();
                 self.balance.clear_faults();
                 self.balance.hold_at(self.est.state[0]);
+                let (fb, rate) = (&self.cfg.fallback, self.params.tick_rate_hz);
                 self.failsafe = Failsafe::Balancing {
                     rest_ticks: 0,
                     elapsed: 0,
+                    rest_limit: ticks_for(fb.rest_hold_s, rate),
+                    max_ticks: ticks_for(fb.max_duration_s, rate),
                 };
             }
             FailsafeMode::Balance => self.finish_failsafe(tx),
@@ -614,28 +624,29 @@ impl<B: Board> Firmware<B> {
             Failsafe::Balancing {
                 rest_ticks,
                 elapsed,
+                rest_limit,
+                max_ticks,
             } => {
                 let fb = &self.cfg.fallback;
-                let rate = self.params.tick_rate_hz;
                 let s = self.est.state;
                 let at_rest =
                     libm::fabs(s[1]) < fb.rest_speed_mps && libm::fabs(s[3]) < fb.rest_rate_rad_s;
                 let rest_ticks = if at_rest { rest_ticks + 1 } else { 0 };
                 let elapsed = elapsed + 1;
-                if rest_ticks >= ticks_for(fb.rest_hold_s, rate)
-                    || elapsed >= ticks_for(fb.max_duration_s, rate)
-                {
+                if rest_ticks >= rest_limit || elapsed >= max_ticks {
                     self.finish_failsafe(tx);
                     return COAST;
                 }
                 self.failsafe = Failsafe::Balancing {
                     rest_ticks,
                     elapsed,
+                    rest_limit,
+                    max_ticks,
                 };
                 // the reference is a hold (BalanceLoop::hold_at): it has no time to follow
                 let d = self
                     .balance
-                    .step_estimated(0.0, &self.est, &self.sample_now);
+                    .step_estimated_duty(0.0, &self.est, &self.sample_now);
                 if d.faults != 0 {
                     // the loop refused its inputs (a non-finite value): no drive
                     return COAST;

@@ -33,6 +33,7 @@ pub mod config;
 pub mod firmware;
 pub mod imu;
 pub mod motor;
+mod overrun;
 pub mod pil;
 
 pub use board::{AxisMap, BatteryMonitor, Board, HalBoard, QuadratureCounter};

@@ -2,7 +2,7 @@
 //! (ISMC) switching term (docs/MODEL.md sections 5-6, `docs/ALGORITHMS.md`
 //! section 3).
 
-use crate::linalg::{dot4, sgn};
+use crate::linalg::{dot4, minus, plus, sgn};
 use crate::model::Linearization;
 
 /// Which law the controller runs.
@@ -346,6 +346,28 @@ impl Controller {
             u0,
             u1,
             sigma,
+        }
+    }
+
+    /// What [`Controller::step`] gives as `u` and `u0` in [`Mode::Lqr`], bit for bit, for a
+    /// caller that needs nothing else (the MCU's balance failsafe): the LQR law alone, without
+    /// the sliding variable and its integral, which that mode computes only to report `sigma`
+    /// (here 0, as `u1`); it leaves the controller's state as it is. The zeros of a held
+    /// reference cost no soft-float operation (`linalg::minus`, `linalg::plus`). In
+    /// [`Mode::Ismc`] use [`Controller::step`].
+    #[inline]
+    pub fn step_lqr(&self, x: &[f64; 4], x_ref: &[f64; 4], gamma_c: f64) -> StepOutput {
+        let k = &self.cfg.gains;
+        let e = |i: usize| minus(x[i], x_ref[i]);
+        let u0 = plus(
+            -(k[0] * e(0) + k[1] * e(1) + k[2] * e(2) + k[3] * e(3)),
+            gamma_c,
+        );
+        StepOutput {
+            u: plus(u0, 0.0),
+            u0,
+            u1: 0.0,
+            sigma: 0.0,
         }
     }
 }

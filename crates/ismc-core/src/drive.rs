@@ -2,7 +2,7 @@
 //! back-EMF, battery-voltage compensation, deadband compensation, clamping
 //! and quantisation to PWM counts.
 
-use crate::linalg::sgn;
+use crate::linalg::half;
 use crate::validate::{
     at_least_one, fraction, fraction_below_one, non_negative, positive, unit_sign, InvalidParam,
 };
@@ -169,20 +169,48 @@ impl DriveConfig {
         wheel_speed_rad_s: [f64; 2],
         battery_v: f64,
     ) -> DutyCommand {
+        self.torque_to_duty_with(
+            self.volts_per_wheel_nm(),
+            u_nm,
+            yaw_nm,
+            wheel_speed_rad_s,
+            battery_v,
+        )
+    }
+
+    /// The winding voltage per newton metre of wheel torque, `R / (k_t N eta)` [V/(N m)]: a
+    /// constant of the configuration, which [`crate::BalanceLoop`] computes once (a soft-float
+    /// MCU pays three multiplies and a division for it otherwise).
+    #[inline]
+    pub fn volts_per_wheel_nm(&self) -> f64 {
+        let m = &self.motor;
+        m.resistance_ohm / (m.torque_constant_nm_per_a * m.gear_ratio * m.gear_efficiency)
+    }
+
+    /// [`DriveConfig::torque_to_duty`] with its [`DriveConfig::volts_per_wheel_nm`] given:
+    /// the same result bit for bit when `volts_per_wheel_nm` is that value.
+    #[inline]
+    pub fn torque_to_duty_with(
+        &self,
+        volts_per_wheel_nm: f64,
+        u_nm: f64,
+        yaw_nm: f64,
+        wheel_speed_rad_s: [f64; 2],
+        battery_v: f64,
+    ) -> DutyCommand {
         let m = &self.motor;
         let supply = if self.battery_compensation && battery_v.is_finite() && battery_v > 0.0 {
             battery_v
         } else {
             self.nominal_battery_v
         };
-        let wheel = [0.5 * (u_nm - yaw_nm), 0.5 * (u_nm + yaw_nm)];
+        // `half(v)` is `0.5 * v` bit for bit, without a soft-float multiply
+        let wheel = [half(u_nm - yaw_nm), half(u_nm + yaw_nm)];
         let mut out = DutyCommand {
             wheel_torque_nm: wheel,
             ..Default::default()
         };
         let top = self.pwm_resolution_counts.max(1) as f64;
-        let volts_per_wheel_nm =
-            m.resistance_ohm / (m.torque_constant_nm_per_a * m.gear_ratio * m.gear_efficiency);
         let inv_supply = 1.0 / supply;
         for i in 0..2 {
             let omega_m = m.gear_ratio * wheel_speed_rad_s[i];
@@ -195,7 +223,15 @@ impl DriveConfig {
             out.voltage_v[i] = v;
             let mut d = v * inv_supply;
             if d != 0.0 {
-                d += sgn(d) * self.deadband_duty;
+                // `sgn(d) * deadband_duty` without the multiply: the deadband with d's sign
+                // (a NaN d adds a NaN or nothing: it is zeroed below either way)
+                d += if d > 0.0 {
+                    self.deadband_duty
+                } else if d < 0.0 {
+                    -self.deadband_duty
+                } else {
+                    0.0
+                };
             }
             if !d.is_finite() {
                 d = 0.0;
@@ -211,9 +247,17 @@ impl DriveConfig {
                 d = -d;
             }
             out.duty[i] = d;
-            // round half away from zero (|d * top| <= 2^31 since |d| <= 1)
+            // round half away from zero (|d * top| <= 2^31 since |d| <= 1); `0.5 * sgn(c)`
+            // without the multiply
             let c = d * top;
-            out.counts[i] = (c + 0.5 * sgn(c)) as i32;
+            let half_away = if c > 0.0 {
+                0.5
+            } else if c < 0.0 {
+                -0.5
+            } else {
+                0.0
+            };
+            out.counts[i] = (c + half_away) as i32;
         }
         out
     }
@@ -222,6 +266,107 @@ impl DriveConfig {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::linalg::sgn;
+    use proptest::prelude::*;
+
+    /// The mapping as it was written before the multiplies by 0.5 and by signs were taken out
+    /// and `volts_per_wheel_nm` hoisted (the oracle for bit-for-bit equality).
+    fn reference_torque_to_duty(
+        cfg: &DriveConfig,
+        u_nm: f64,
+        yaw_nm: f64,
+        wheel_speed_rad_s: [f64; 2],
+        battery_v: f64,
+    ) -> DutyCommand {
+        let m = &cfg.motor;
+        let supply = if cfg.battery_compensation && battery_v.is_finite() && battery_v > 0.0 {
+            battery_v
+        } else {
+            cfg.nominal_battery_v
+        };
+        let wheel = [0.5 * (u_nm - yaw_nm), 0.5 * (u_nm + yaw_nm)];
+        let mut out = DutyCommand {
+            wheel_torque_nm: wheel,
+            ..Default::default()
+        };
+        let top = cfg.pwm_resolution_counts.max(1) as f64;
+        let volts_per_wheel_nm =
+            m.resistance_ohm / (m.torque_constant_nm_per_a * m.gear_ratio * m.gear_efficiency);
+        let inv_supply = 1.0 / supply;
+        for i in 0..2 {
+            let omega_m = m.gear_ratio * wheel_speed_rad_s[i];
+            let emf = if cfg.back_emf_compensation {
+                m.back_emf_v_s_per_rad * omega_m
+            } else {
+                0.0
+            };
+            let v = volts_per_wheel_nm * wheel[i] + emf;
+            out.voltage_v[i] = v;
+            let mut d = v * inv_supply;
+            if d != 0.0 {
+                d += sgn(d) * cfg.deadband_duty;
+            }
+            if !d.is_finite() {
+                d = 0.0;
+            }
+            if d > cfg.duty_max {
+                d = cfg.duty_max;
+                out.saturated = true;
+            } else if d < -cfg.duty_max {
+                d = -cfg.duty_max;
+                out.saturated = true;
+            }
+            if cfg.motor_sign[i] < 0.0 {
+                d = -d;
+            }
+            out.duty[i] = d;
+            let c = d * top;
+            out.counts[i] = (c + 0.5 * sgn(c)) as i32;
+        }
+        out
+    }
+
+    fn same_bits(a: &DutyCommand, b: &DutyCommand) -> bool {
+        let bits = |v: &[f64; 2]| [v[0].to_bits(), v[1].to_bits()];
+        // NaN torques and voltages pass through as NaN (payloads are the platform's)
+        let nan_or_bits = |x: &[f64; 2], y: &[f64; 2]| {
+            (0..2).all(|i| x[i].to_bits() == y[i].to_bits() || (x[i].is_nan() && y[i].is_nan()))
+        };
+        nan_or_bits(&a.wheel_torque_nm, &b.wheel_torque_nm)
+            && nan_or_bits(&a.voltage_v, &b.voltage_v)
+            && bits(&a.duty) == bits(&b.duty)
+            && a.counts == b.counts
+            && a.saturated == b.saturated
+    }
+
+    proptest! {
+        #[test]
+        fn the_mapping_is_the_reference_bit_for_bit(
+            u in prop_oneof![-5.0..5.0f64, Just(0.0), Just(-0.0), Just(1e-310), Just(f64::NAN)],
+            yaw in prop_oneof![-1.0..1.0f64, Just(0.0), Just(-0.0)],
+            ws in prop::array::uniform2(prop_oneof![-80.0..80.0f64, Just(0.0), Just(f64::INFINITY)]),
+            battery in prop_oneof![6.0..13.0f64, Just(0.0), Just(f64::NAN)],
+            deadband in prop_oneof![0.0..0.2f64, Just(0.0)],
+            compensate in any::<bool>(),
+            emf in any::<bool>(),
+            sign in prop::array::uniform2(prop_oneof![Just(1.0), Just(-1.0)]),
+            counts in 1u32..5000,
+            efficiency in 0.5..1.0f64,
+        ) {
+            let cfg = DriveConfig {
+                motor: MotorParams { gear_efficiency: efficiency, ..MotorParams::default() },
+                deadband_duty: deadband,
+                battery_compensation: compensate,
+                back_emf_compensation: emf,
+                motor_sign: sign,
+                pwm_resolution_counts: counts,
+                ..DriveConfig::default()
+            };
+            let got = cfg.torque_to_duty(u, yaw, ws, battery);
+            let want = reference_torque_to_duty(&cfg, u, yaw, ws, battery);
+            prop_assert!(same_bits(&got, &want), "{:?} vs {:?}", got, want);
+        }
+    }
 
     /// The datasheet motor (Pololu 37D 30:1 at 12 V), unrounded.
     fn datasheet() -> DriveConfig {

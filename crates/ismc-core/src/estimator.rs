@@ -5,6 +5,7 @@
 
 use core::f64::consts::PI;
 
+use crate::linalg::{half, minus, signed};
 use crate::validate::{finite, non_negative, pitch_offset, positive, unit_sign, InvalidParam};
 
 /// Estimator configuration (SI).
@@ -109,6 +110,8 @@ pub struct Estimator {
     cfg: EstimatorConfig,
     period_s: f64,
     alpha: f64,
+    /// `1 - alpha`, once (the MCU pays a soft-float subtraction for it every tick otherwise).
+    one_minus_alpha: f64,
     beta: f64,
     beta_accel: f64,
     accel: [f64; 3],
@@ -127,8 +130,10 @@ impl Estimator {
     /// An estimator for loop period `period_s` [s].
     pub fn new(cfg: EstimatorConfig, period_s: f64) -> Self {
         let tau = cfg.complementary_tau_s;
+        let alpha = tau / (tau + period_s);
         Self {
-            alpha: tau / (tau + period_s),
+            alpha,
+            one_minus_alpha: 1.0 - alpha,
             beta: 1.0 - libm::exp(-2.0 * PI * cfg.speed_cutoff_hz * period_s),
             beta_accel: if cfg.accel_cutoff_hz > 0.0 {
                 1.0 - libm::exp(-2.0 * PI * cfg.accel_cutoff_hz * period_s)
@@ -168,7 +173,10 @@ impl Estimator {
 
     /// Update with one sample; returns the estimate.
     pub fn update(&mut self, s: &SensorSample) -> Estimate {
-        let rate = self.cfg.gyro_sign * s.gyro_rad_s[1] - self.cfg.gyro_bias_rad_s;
+        // `signed`, `half` and `minus` are `gyro_sign * v`, `encoder_sign * v`, `0.5 * v` and
+        // `v - offset` bit for bit, without the soft-float operations an MCU pays for where
+        // the sign is 1 or -1 or the offset 0 (benches/README.md, PIL benchmark)
+        let rate = signed(self.cfg.gyro_sign, s.gyro_rad_s[1]) - self.cfg.gyro_bias_rad_s;
         if self.initialised {
             for i in 0..3 {
                 self.accel[i] += self.beta_accel * (s.accel_mps2[i] - self.accel[i]);
@@ -176,14 +184,17 @@ impl Estimator {
         } else {
             self.accel = s.accel_mps2;
         }
-        let th_acc = Self::accel_pitch(&self.accel) - self.cfg.accel_pitch_offset_rad;
+        let th_acc = minus(
+            Self::accel_pitch(&self.accel),
+            self.cfg.accel_pitch_offset_rad,
+        );
         if !self.initialised {
             self.origin = s.encoder_counts;
         }
         let mut wheel = [0.0; 2];
         for (i, w) in wheel.iter_mut().enumerate() {
             let d = s.encoder_counts[i].wrapping_sub(self.origin[i]);
-            *w = self.cfg.encoder_sign[i] * d as f64 * self.counts_to_rad;
+            *w = signed(self.cfg.encoder_sign[i], d as f64) * self.counts_to_rad;
         }
         if !self.initialised {
             self.theta = th_acc;
@@ -193,10 +204,9 @@ impl Estimator {
             self.x_origin = self.cfg.wheel_radius_m * th_acc;
         } else {
             self.theta =
-                self.alpha * (self.theta + self.period_s * rate) + (1.0 - self.alpha) * th_acc;
+                self.alpha * (self.theta + self.period_s * rate) + self.one_minus_alpha * th_acc;
         }
-        let x =
-            self.cfg.wheel_radius_m * (0.5 * (wheel[0] + wheel[1]) + self.theta) - self.x_origin;
+        let x = self.cfg.wheel_radius_m * (half(wheel[0] + wheel[1]) + self.theta) - self.x_origin;
         if self.initialised {
             let raw = (x - self.last_x) / self.period_s;
             self.speed += self.beta * (raw - self.speed);

@@ -95,9 +95,165 @@ pub fn sgn(v: f64) -> f64 {
     }
 }
 
+/// `0.5 * v`, bit for bit: where the half is a normal number it is `v` with its exponent
+/// decremented (exact), and otherwise (zero, subnormal results, infinities, NaN) the multiply
+/// itself. On a soft-float MCU (the firmware's balance failsafe on a Cortex-M0+) this is a few
+/// integer instructions instead of a whole `__aeabi_dmul`.
+#[inline(always)]
+pub fn half(v: f64) -> f64 {
+    let b = v.to_bits();
+    let exp = (b >> 52) & 0x7ff;
+    if exp > 1 && exp < 0x7ff {
+        f64::from_bits(b - (1u64 << 52))
+    } else {
+        0.5 * v
+    }
+}
+
+/// `s * v` for a sign `s`, bit for bit: a sign flip (or nothing) where `s` is exactly -1 (or
+/// 1) and `v` is not NaN (whose payload the multiply may change), and otherwise the multiply.
+/// The configurations' `*_sign` fields are validated to be 1 or -1, so on a soft-float MCU
+/// this saves a `__aeabi_dmul`; the comparisons are on the bits, not float compares.
+#[inline(always)]
+pub fn signed(s: f64, v: f64) -> f64 {
+    const ONE: u64 = 0x3ff0_0000_0000_0000;
+    const MINUS_ONE: u64 = 0xbff0_0000_0000_0000;
+    const ABS: u64 = 0x7fff_ffff_ffff_ffff;
+    const INF: u64 = 0x7ff0_0000_0000_0000;
+    let (sb, vb) = (s.to_bits(), v.to_bits());
+    if vb & ABS > INF {
+        s * v
+    } else if sb == ONE {
+        v
+    } else if sb == MINUS_ONE {
+        -v
+    } else {
+        s * v
+    }
+}
+
+const NAN_ABOVE: u64 = 0x7ff0_0000_0000_0000;
+const ABS_MASK: u64 = 0x7fff_ffff_ffff_ffff;
+
+/// `a - b`, bit for bit, without the subtraction when `b` is `+0.0` and `a` is not NaN (then
+/// `a - b` is `a`): a held reference's zero speed, lean and rate cost a soft-float MCU nothing.
+#[inline(always)]
+pub fn minus(a: f64, b: f64) -> f64 {
+    if b.to_bits() == 0 && a.to_bits() & ABS_MASK <= NAN_ABOVE {
+        a
+    } else {
+        a - b
+    }
+}
+
+/// `a + b`, bit for bit, without the addition when `b` is `+0.0` and `a` is not NaN (then
+/// `a + b` is `a`, except `-0.0 + 0.0`, which is `+0.0`).
+#[inline(always)]
+pub fn plus(a: f64, b: f64) -> f64 {
+    if b.to_bits() == 0 && a.to_bits() & ABS_MASK <= NAN_ABOVE {
+        if a.to_bits() == 1 << 63 {
+            0.0
+        } else {
+            a
+        }
+    } else {
+        a + b
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+    use proptest::prelude::*;
+
+    /// Values at the edges of the formats: zeros, the subnormal/normal boundary, the largest
+    /// finite, infinities, NaNs of both signs and payloads.
+    fn edge_values() -> [f64; 16] {
+        [
+            0.0,
+            -0.0,
+            f64::from_bits(1),
+            -f64::from_bits(3),
+            f64::MIN_POSITIVE,
+            -f64::MIN_POSITIVE,
+            2.0 * f64::MIN_POSITIVE,
+            f64::MIN_POSITIVE * 1.5,
+            f64::from_bits(0x001f_ffff_ffff_ffff),
+            f64::MAX,
+            f64::MIN,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            f64::NAN,
+            f64::from_bits(0xfff8_0000_0000_1234),
+            1.0,
+        ]
+    }
+
+    fn same(a: f64, b: f64) -> bool {
+        // NaN payloads are the platform's; a NaN is all that is asked for
+        a.to_bits() == b.to_bits() || (a.is_nan() && b.is_nan())
+    }
+
+    #[test]
+    fn half_is_the_multiply_at_the_edges() {
+        for v in edge_values() {
+            assert!(same(half(v), 0.5 * v), "{v:e}");
+        }
+    }
+
+    #[test]
+    fn signed_is_the_multiply_at_the_edges() {
+        for s in [1.0, -1.0, 0.5, 0.0, -0.0, f64::NAN, 2.0] {
+            for v in edge_values() {
+                let got = signed(s, v);
+                let want = s * v;
+                if v.is_nan() || s.is_nan() {
+                    assert!(got.is_nan(), "{s} * {v:e}");
+                } else {
+                    assert_eq!(got.to_bits(), want.to_bits(), "{s} * {v:e}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn minus_and_plus_are_the_operations_at_the_edges() {
+        for a in edge_values() {
+            for b in edge_values().into_iter().chain([0.5, -2.0]) {
+                assert!(same(minus(a, b), a - b), "{a:e} - {b:e}");
+                assert!(same(plus(a, b), a + b), "{a:e} + {b:e}");
+            }
+        }
+    }
+
+    proptest! {
+        #[test]
+        fn minus_and_plus_are_the_operations_for_any_bits(
+            a in any::<u64>(),
+            b in prop_oneof![Just(0u64), Just(1u64 << 63), any::<u64>()],
+        ) {
+            let (a, b) = (f64::from_bits(a), f64::from_bits(b));
+            prop_assert!(same(minus(a, b), a - b));
+            prop_assert!(same(plus(a, b), a + b));
+        }
+
+        #[test]
+        fn half_is_the_multiply_for_any_bits(bits in any::<u64>()) {
+            let v = f64::from_bits(bits);
+            prop_assert!(same(half(v), 0.5 * v));
+        }
+
+        #[test]
+        fn signed_is_the_multiply_for_any_bits(bits in any::<u64>(), neg in any::<bool>()) {
+            let v = f64::from_bits(bits);
+            let s = if neg { -1.0 } else { 1.0 };
+            if v.is_nan() {
+                prop_assert!(signed(s, v).is_nan());
+            } else {
+                prop_assert_eq!(signed(s, v).to_bits(), (s * v).to_bits());
+            }
+        }
+    }
 
     #[test]
     fn expm_of_rotation_generator_is_rotation() {

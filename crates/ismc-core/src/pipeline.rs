@@ -3,9 +3,10 @@
 //! (`firmware-bridge`) run the same code: estimate -> reference -> control law ->
 //! torque-to-duty -> safety, with the start-up gyro calibration in front of it.
 
-use crate::control::{ConfigError, Controller, ControllerConfig, StepOutput};
+use crate::control::{ConfigError, Controller, ControllerConfig, Mode, StepOutput};
 use crate::drive::{DriveConfig, DutyCommand};
 use crate::estimator::{Estimate, Estimator, EstimatorConfig, GyroCalibrator, SensorSample};
+use crate::linalg::signed;
 use crate::model::PhysicalParams;
 use crate::reference::{Feedforward, Profile, RefSample, ReferenceConfig, ReferenceGenerator};
 use crate::safety::{SafetyConfig, SafetyMonitor};
@@ -120,6 +121,8 @@ pub struct BalanceLoop {
     estimator: Estimator,
     calibrator: GyroCalibrator,
     drive: DriveConfig,
+    /// `drive.volts_per_wheel_nm()`, once.
+    volts_per_wheel_nm: f64,
     safety: SafetyMonitor,
 }
 
@@ -135,6 +138,7 @@ impl BalanceLoop {
             cfg: *cfg,
             calibrator: GyroCalibrator::default(),
             drive: cfg.drive,
+            volts_per_wheel_nm: cfg.drive.volts_per_wheel_nm(),
             safety: SafetyMonitor::new(cfg.safety),
         })
     }
@@ -143,7 +147,7 @@ impl BalanceLoop {
     /// channel, with the estimator's gyro sign applied).
     pub fn calibration_sample(&mut self, sample: &SensorSample) {
         self.calibrator
-            .add(self.cfg.estimator.gyro_sign * sample.gyro_rad_s[1]);
+            .add(signed(self.cfg.estimator.gyro_sign, sample.gyro_rad_s[1]));
     }
 
     /// End the calibration: the estimator subtracts the mean of its samples from now on.
@@ -231,13 +235,38 @@ impl BalanceLoop {
     /// safety for the estimate `e` of `sample` at time `t_s` [s].
     #[inline]
     pub fn step_estimated(&mut self, t_s: f64, e: &Estimate, sample: &SensorSample) -> LoopOutput {
+        self.step_estimated_as::<true>(t_s, e, sample)
+    }
+
+    /// [`BalanceLoop::step_estimated`] for a caller that uses only the duty, the command, the
+    /// faults and `control.u`/`u0` (the MCU's balance failsafe): the same values bit for bit,
+    /// but in [`crate::Mode::Lqr`] the controller skips the sliding variable and its integral
+    /// ([`Controller::step_lqr`]), so `control.sigma` is 0. In [`crate::Mode::Ismc`] it is
+    /// [`BalanceLoop::step_estimated`].
+    #[inline]
+    pub fn step_estimated_duty(
+        &mut self,
+        t_s: f64,
+        e: &Estimate,
+        sample: &SensorSample,
+    ) -> LoopOutput {
+        self.step_estimated_as::<false>(t_s, e, sample)
+    }
+
+    #[inline]
+    fn step_estimated_as<const SIGMA: bool>(
+        &mut self,
+        t_s: f64,
+        e: &Estimate,
+        sample: &SensorSample,
+    ) -> LoopOutput {
         let checks = [
             sample.battery_v,
             sample.gyro_rad_s[1],
             sample.accel_mps2[0],
             sample.accel_mps2[2],
         ];
-        self.finish(
+        self.finish::<SIGMA>(
             t_s,
             &e.state,
             e.wheel_speed_rad_s,
@@ -256,7 +285,7 @@ impl BalanceLoop {
         wheel_speed_rad_s: [f64; 2],
         battery_v: f64,
     ) -> LoopOutput {
-        self.finish(
+        self.finish::<true>(
             t_s,
             state,
             wheel_speed_rad_s,
@@ -266,7 +295,7 @@ impl BalanceLoop {
     }
 
     #[inline]
-    fn finish(
+    fn finish<const SIGMA: bool>(
         &mut self,
         t_s: f64,
         est: &[f64; 4],
@@ -275,10 +304,18 @@ impl BalanceLoop {
         checks: &[f64; 4],
     ) -> LoopOutput {
         let reference = self.refgen.sample(t_s, est);
-        let control = self.ctrl.step(est, &reference.x_ref, reference.gamma_c);
-        let command = self
-            .drive
-            .torque_to_duty(control.u, 0.0, wheel_speed, battery_v);
+        let control = if SIGMA || self.ctrl.config().mode != Mode::Lqr {
+            self.ctrl.step(est, &reference.x_ref, reference.gamma_c)
+        } else {
+            self.ctrl.step_lqr(est, &reference.x_ref, reference.gamma_c)
+        };
+        let command = self.drive.torque_to_duty_with(
+            self.volts_per_wheel_nm,
+            control.u,
+            0.0,
+            wheel_speed,
+            battery_v,
+        );
         let values = [control.u, checks[0], checks[1], checks[2], checks[3]];
         let faults = self.safety.check(est, &values, command.saturated);
         LoopOutput {

@@ -189,3 +189,62 @@ fn a_measured_tick_estimates_the_pitch_and_rate_and_controls_on_them() {
         (fault::NON_FINITE, [0.0; 2])
     );
 }
+
+/// `step_estimated_duty` (the MCU's balance failsafe) gives what `step_estimated` gives, bit for
+/// bit, for everything its callers use, over a run with a moving estimate, a held reference
+/// (whose zeros it skips) and a lean feedforward, in both modes; in Lqr mode its `sigma` is 0.
+#[test]
+fn the_duty_only_step_is_the_full_step_bit_for_bit() {
+    let held = |mut c: LoopConfig| {
+        c.reference.feedforward = Feedforward::None;
+        c
+    };
+    for cfg in [
+        config(Mode::Lqr),
+        held(config(Mode::Lqr)),
+        config(Mode::Ismc),
+        held(config(Mode::Ismc)),
+    ] {
+        let mut full = BalanceLoop::new(&cfg).unwrap();
+        let mut lean = BalanceLoop::new(&cfg).unwrap();
+        for k in 0..400 {
+            let t = k as f64 * 0.001;
+            // a lean that swings through zero (and an exact 0.0 rate on some ticks)
+            let th = 0.05 * (7.0 * t).sin();
+            let s = SensorSample {
+                encoder_counts: [(k * 3) % 17 - 8, (k * 5) % 13 - 6],
+                gyro_rad_s: [
+                    0.0,
+                    if k % 10 == 0 {
+                        0.0
+                    } else {
+                        0.3 * (5.0 * t).cos()
+                    },
+                    0.0,
+                ],
+                accel_mps2: [-9.81 * th.sin(), 0.0, 9.81 * th.cos()],
+                battery_v: 11.0 + 0.1 * (t * 3.0).sin(),
+            };
+            let e = full.observe(&s);
+            assert_eq!(lean.observe(&s), e);
+            let a = full.step_estimated(t, &e, &s);
+            let b = lean.step_estimated_duty(t, &e, &s);
+            let bits = |v: [f64; 2]| v.map(f64::to_bits);
+            assert_eq!(
+                bits(b.duty),
+                bits(a.duty),
+                "tick {k} {:?}",
+                cfg.controller.mode
+            );
+            assert_eq!(b.command, a.command, "tick {k}");
+            assert_eq!(b.faults, a.faults);
+            assert_eq!(b.control.u.to_bits(), a.control.u.to_bits(), "tick {k}");
+            assert_eq!(b.control.u0.to_bits(), a.control.u0.to_bits());
+            if cfg.controller.mode == Mode::Lqr {
+                assert_eq!(b.control.sigma, 0.0);
+            } else {
+                assert_eq!(b.control, a.control);
+            }
+        }
+    }
+}
