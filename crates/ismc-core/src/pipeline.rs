@@ -196,7 +196,7 @@ impl BalanceLoop {
             forward_only: false,
             feedforward: Feedforward::None,
         };
-        self.refgen = ReferenceGenerator::new(self.cfg.reference, self.cfg.model);
+        self.refgen.set_config(self.cfg.reference);
     }
 
     /// The controller (e.g. for live gain changes).

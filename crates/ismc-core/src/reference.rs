@@ -133,6 +133,13 @@ impl ReferenceGenerator {
         }
     }
 
+    /// Follow `cfg` from now on, for the same model: what `ReferenceGenerator::new(cfg,
+    /// model)` would be, without computing the model's constants again (a soft-float MCU
+    /// pays thousands of cycles for them when its balance failsafe starts a hold).
+    pub fn set_config(&mut self, cfg: ReferenceConfig) {
+        self.cfg = cfg;
+    }
+
     /// Planned position [m] and velocity [m/s] at time `t_s`.
     pub fn plan(&self, t_s: f64) -> (f64, f64) {
         let x0 = self.cfg.start_position_m;
