@@ -56,6 +56,8 @@ MARKS = ("pil_tick_begin", "pil_tick_end")
 #: Ticks per chunk of the callers profile (the plugin's ``chunk=``): a chunk counts for a mode
 #: when all its ticks are of that mode.
 CHUNK_TICKS = 50
+#: Rows of each callers-profile table kept in pil_results.json.
+CALLERS_ROWS = 20
 #: Crates whose code the callers profile names (the rest is the runtime: soft float, 64-bit
 #: helpers, memcpy, core's inlined helpers).
 PROJECT_CRATES = ("ismc_core", "ismc_proto", "firmware_bridge", "twmr_qemu_m0", "libm", "cobs")
@@ -284,6 +286,9 @@ def callers_profile(
         by_phase: dict[str, list[int]] = {}
         by_owner: dict[str, list[int]] = {}
         calls: dict[str, dict[str, int]] = {}
+        # per runtime routine called from project code: [calls, instructions, cycles], its
+        # callees (soft float's 64-bit helpers) included
+        routines: dict[str, list[int]] = {}
         for chunk, block, ins, cyc, execs, rets in rows:
             if chunk >= len(chunk_mode) or chunk_mode[chunk] != mode:
                 continue
@@ -302,12 +307,35 @@ def callers_profile(
             if block == start and is_runtime(name) and rets and not is_runtime(func_of(rets[0])[1]):
                 per = calls.setdefault(owner, {})
                 per[name] = per.get(name, 0) + execs
+                routines.setdefault(name, [0, 0, 0])[0] += execs
+            # the runtime routine this block runs in, as project code called it: the
+            # outermost of the runtime functions on the stack before the first project one
+            chain = [func_of(block)[1]] + [func_of(r - 2)[1] for r in rets]
+            if is_runtime(chain[0]):
+                entry = chain[0]
+                for f in chain[1:]:
+                    if not is_runtime(f):
+                        break
+                    entry = f
+                acc = routines.setdefault(entry, [0, 0, 0])
+                acc[1] += ins
+                acc[2] += cyc
 
         res[mode] = {
             "ticks": ticks,
             "by_phase": per_tick(by_phase, calls, ticks),
             "by_owner": per_tick(by_owner, calls, ticks),
         }
+        res[mode]["routines"] = [
+            {
+                "name": k,
+                "calls_per_tick": v[0] / ticks,
+                "cycles_per_tick": v[2] / ticks,
+                "instructions_per_call": v[1] / v[0] if v[0] else None,
+                "cycles_per_call": v[2] / v[0] if v[0] else None,
+            }
+            for k, v in sorted(routines.items(), key=lambda kv: -kv[1][2])
+        ]
         # runtime calls by phase as well
         res[mode]["by_phase"] = [
             {k: v for k, v in row.items() if k != "runtime_calls"} for row in res[mode]["by_phase"]
@@ -362,6 +390,21 @@ def callers_markdown(cp: dict[str, Any], top: int = 14) -> list[str]:
             )
             out.append(
                 f"| `{short(r['name'])}` | {r['instructions']:,.0f} | {r['cycles']:,.0f} | {rc} |"
+            )
+        out += [
+            "",
+            f"{label}, per tick, the runtime routines project code called (soft float, 64-bit "
+            "and division helpers), each with what it calls:",
+            "",
+            "| routine | calls | M0+ cycles | cycles per call | instructions per call |",
+            "|---|---:|---:|---:|---:|",
+        ]
+        for r in m["routines"][:top]:
+            if r["cycles_per_call"] is None:
+                continue
+            out.append(
+                f"| `{r['name']}` | {r['calls_per_tick']:.1f} | {r['cycles_per_tick']:,.0f} | "
+                f"{r['cycles_per_call']:,.0f} | {r['instructions_per_call']:,.0f} |"
             )
     return out
 
@@ -597,6 +640,11 @@ def main(argv: list[str] | None = None) -> int:
             # relay and disarmed from the relay run, the failsafe from the failsafe run
             cr = callers_profile(relay_callers, elf, funcs, relay_modes)
             cf = callers_profile(fs_callers, elf, funcs, fs_modes)
+            for part in (cr, cf):
+                for m in ("relay", "failsafe", "disarmed"):
+                    for table in ("by_phase", "by_owner", "routines"):
+                        if m in part:
+                            part[m][table] = part[m][table][:CALLERS_ROWS]
             res["callers"] = {
                 "chunk_ticks": CHUNK_TICKS,
                 **{k: v for k, v in cr.items() if k in ("relay", "disarmed", "skipped")},

@@ -110,8 +110,9 @@ pub fn half(v: f64) -> f64 {
     }
 }
 
-/// `s * v` for a sign `s`, bit for bit: a sign flip (or nothing) where `s` is exactly -1 (or
-/// 1) and `v` is not NaN (whose payload the multiply may change), and otherwise the multiply.
+/// `s * v` for a sign `s`, bit for bit: a sign flip where `s` is exactly -1, `v` itself where
+/// it is exactly 1 (for any `v` but a NaN, whose payload the multiply may change), and
+/// otherwise the multiply.
 /// The configurations' `*_sign` fields are validated to be 1 or -1, so on a soft-float MCU
 /// this saves a `__aeabi_dmul`; the comparisons are on the bits, not float compares.
 #[inline(always)]
