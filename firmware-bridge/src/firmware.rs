@@ -4,7 +4,7 @@ use crate::board::Board;
 use crate::config::{FirmwareConfig, Params};
 use crate::imu::ImuReading;
 use crate::motor::MotorOutput;
-use crate::overrun::overran;
+use crate::tick_checks::{below_tick_limit, overran};
 use ismc_core::{
     BalanceLoop, ControllerConfig, Estimate, LoopConfig, LoopConfigError, Mode, ReferenceConfig,
     SafetyConfig, SensorSample,
@@ -716,7 +716,10 @@ impl<B: Board> Firmware<B> {
                 // HoldMaxS passes
                 let elapsed = elapsed + 1;
                 let hold_max = f64::from(self.params.hold_max_s);
-                if elapsed >= ticks_for(hold_max, self.params.tick_rate_hz) {
+                let rate = self.params.tick_rate_hz;
+                if !below_tick_limit(elapsed, self.params.hold_max_s, rate)
+                    && elapsed >= ticks_for(hold_max, rate)
+                {
                     self.latch(FaultCode::HoldExpired, tx);
                     self.finish_failsafe(tx);
                     return COAST;

@@ -33,7 +33,7 @@ pub mod config;
 pub mod firmware;
 pub mod imu;
 pub mod motor;
-mod overrun;
+mod tick_checks;
 pub mod pil;
 
 pub use board::{AxisMap, BatteryMonitor, Board, HalBoard, QuadratureCounter};
