@@ -115,8 +115,9 @@ def test_the_balance_failsafe_in_soft_float_is_the_hosts_hardware_float_bit_for_
 ) -> None:
     """The host arms the robot (upright), then sends only heartbeats: after the watchdog the
     MCU runs the core's BalanceLoop itself (estimator, LQR, drive mapping, in f64 soft float
-    on the emulated M0), brings the robot to rest and disarms. Every duty it applied equals
-    the duty the same firmware computes in process with the host's hardware floats."""
+    on the emulated M0) and holds the robot at rest (until a host takes over or HoldMaxS).
+    Every duty it applied equals the duty the same firmware computes in process with the
+    host's hardware floats."""
     upright = ["plant.initial_state=[0.0, 0.0, 0.0, 0.0]"]
     sc = robot("s1", *upright)
     frames = pil.silent_host_frames(sc, armed_ticks=200, silent_ticks=1500)
@@ -135,8 +136,12 @@ def test_the_balance_failsafe_in_soft_float_is_the_hosts_hardware_float_bit_for_
     assert balancing.sum() > 300, "the failsafe balanced for a while"
     assert np.count_nonzero(rec["duty"][balancing, 0]) > 300, "with the MCU's own duty"
     assert np.max(np.abs(rec["states"][balancing, 2])) < 0.05
+    # it holds the robot (it does not disarm at rest): still balancing at the end, at rest,
+    # WatchdogExpired not latched (that is latched when a failsafe finishes)
     watchdog = protocol.FAULT_BITS[1]
-    assert rec["faults"][-1] & watchdog, "and disarmed at rest, WatchdogExpired latched"
+    assert rec["status"][-1] & protocol.FALLBACK_BALANCING, "still holding at the end"
+    assert not rec["faults"][-1] & watchdog
+    assert np.max(np.abs(rec["states"][-100:, 1])) < 0.05, "at rest"
 
 
 def test_a_missing_elf_is_refused_naming_the_build_command(tmp_path: Path) -> None:
