@@ -130,3 +130,11 @@ def require_pil() -> None:
             pytest.fail(f"{why} (under CI, firmware-bridge/boards/build.sh provides both)")
         print(why, file=sys.stderr)
         pytest.skip(why)
+
+
+def command_message(tick: int, duty: tuple[float, float], flags: int) -> dict[str, Any]:
+    """The Command message a test host sends in answer to the Sensor of tick ``tick`` (its low
+    16 bits are sent): duty ``(left, right)`` as fractions of full PWM, ``flags``
+    (``protocol.FLAG_*``). The one place tests build it."""
+    d = [float(duty[0]), float(duty[1])]
+    return {"type": "command", "tick": tick & 0xFFFF, "duty": d, "flags": flags}
