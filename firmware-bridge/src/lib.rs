@@ -33,8 +33,8 @@ pub mod config;
 pub mod firmware;
 pub mod imu;
 pub mod motor;
-mod tick_checks;
 pub mod pil;
+mod tick_checks;
 
 pub use board::{AxisMap, BatteryMonitor, Board, HalBoard, QuadratureCounter};
 pub use config::{FallbackConfig, FirmwareConfig, Params};

@@ -4,6 +4,7 @@ logs."""
 from __future__ import annotations
 
 import argparse
+import math
 import re
 import sys
 from collections.abc import Sequence
@@ -117,9 +118,11 @@ def cmd_sim(args: argparse.Namespace) -> int:
     if every < 1:
         raise ValueError(f"--every {every}: must be an integer >= 1 (keep one tick in N)")
     overrides = _overrides(args)
-    if args.controller:
-        overrides.append(f"controller.mode={args.controller}")
     sc = scenario.load(args.scenario, overrides)
+    if args.controller:
+        from . import controllers
+
+        sc = controllers.select(args.controller, sc)
     # the bar's total only: Rust counts the ticks (it rounds half away from zero)
     expected = math.floor(float(sc.config["duration_s"]) / sc.period_s + 0.5)
     trace = _with_bar(
@@ -131,10 +134,36 @@ def cmd_sim(args: argparse.Namespace) -> int:
     print(f"source     {sc.source}", file=out)
     d = sc.design
     ctrl = sc.config["controller"]
-    print(f"controller {ctrl['mode']}  gains k = {[round(k, 4) for k in d['gains']]}", file=out)
-    print(f"           closed-loop poles (designer's model): {_fmt_poles(d['poles'])}", file=out)
-    if not d["hurwitz"]:
-        print("           note: these gains do not stabilise the nominal linear model", file=out)
+    if ctrl["mode"] == "smc":
+        g = ctrl["smc"]
+        print(
+            f"controller smc  surface c = {[round(v, 4) for v in g['surface']]}"
+            f"  eta = {g['eta']:.4g}  kappa = {g['kappa']:.4g}  phi = {g['boundary_layer']:.4g}",
+            file=out,
+        )
+        print(
+            "           closed-loop poles inside the boundary layer (designer's model): "
+            f"{_fmt_poles(d['smc_poles'])}",
+            file=out,
+        )
+    elif ctrl["mode"] == "fuzzy":
+        g = ctrl["fuzzy"]
+        print(
+            f"controller fuzzy PD (a stand-in for the paper's FTPC): theta scale "
+            f"{g['theta_scale_rad']:.4g} rad, rate scale {g['rate_scale_radps']:.4g} rad/s,"
+            f" U = {g['torque_scale_nm']:.4g} N m, k_x = {g['position_gain']:.4g},"
+            f" k_v = {g['velocity_gain']:.4g}",
+            file=out,
+        )
+    else:
+        print(f"controller {ctrl['mode']}  gains k = {[round(k, 4) for k in d['gains']]}", file=out)
+        print(
+            f"           closed-loop poles (designer's model): {_fmt_poles(d['poles'])}", file=out
+        )
+        if not d["hurwitz"]:
+            print(
+                "           note: these gains do not stabilise the nominal linear model", file=out
+            )
     if ctrl["mode"] == "ismc":
         r = d["rho"]
         print(
@@ -159,7 +188,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
         f" final theta = {m['final_theta_rad']:+.4f} rad",
         file=out,
     )
-    if ctrl["mode"] == "ismc":
+    if ctrl["mode"] in ("ismc", "smc"):
         print(
             f"           chattering: u total variation {m['u_total_variation_nm']:.1f} N m, "
             f"u1 switching {m['switching_frequency_hz']:.0f} Hz",
@@ -191,6 +220,52 @@ def cmd_sim(args: argparse.Namespace) -> int:
             len(trace.time), f"{csv_path.name}", "row", lambda cb: trace.to_csv(csv_path, cb)
         )
         print(f"csv        {p}", file=out)
+    return 0
+
+
+def cmd_compare(args: argparse.Namespace) -> int:
+    from . import compare, controllers, plot, scenario
+
+    # ---- everything that can be checked is checked before the runs
+    names = controllers.parse_names(args.controllers)
+    if not (math.isfinite(args.band_m) and args.band_m > 0):
+        raise ValueError(f"--band-m {args.band_m}: must be a finite number > 0 [m]")
+    sc = scenario.load(args.scenario, _overrides(args))
+    plot_path = Path(args.plot or f"compare-{sc.name.lower()}.png")
+    try:
+        plot.output_format(plot_path)
+    except ValueError as exc:
+        raise ValueError(f"--plot {exc}") from None
+    _check_writable(plot_path, "--plot")
+    json_path = Path(args.json) if args.json else None
+    if json_path is not None:
+        _check_writable(json_path, "--json")
+    for n in names:
+        controllers.select(n, sc)  # every controller resolves, or the error comes now
+    search = None if args.no_push else compare.PushSearch(bisections=args.push_bisections)
+    out = sys.stdout
+    print(f"scenario   {sc.name}: {sc.description}", file=out)
+    print(f"source     {sc.source}", file=out)
+    rows, traces = compare.compare(sc, names, band_m=args.band_m, push_search=search)
+    for line in compare.table(rows):
+        print(line, file=out)
+    print(
+        f"settle: last exit of |x - x_d| from {args.band_m:g} m; ss_err: mean |x - x_d| over the "
+        "last 2 s; TV(u), du_sw: chattering index (total variation of u per second, sign "
+        "changes of du per second)"
+        + ("" if search is None else "; max_push: largest push impulse recovered (bisection)"),
+        file=out,
+    )
+    plot_path.parent.mkdir(parents=True, exist_ok=True)
+    title = f"{sc.name}: {', '.join(names)}"
+    print(f"plot       {compare.save_overlay(traces, plot_path, title)}", file=out)
+    if json_path is not None:
+        from ._files import atomic_output
+
+        json_path.parent.mkdir(parents=True, exist_ok=True)
+        with atomic_output(json_path) as tmp:
+            tmp.write_text(compare.rows_json(rows))
+        print(f"json       {json_path}", file=out)
     return 0
 
 
@@ -942,6 +1017,58 @@ def cmd_design_lqr(args: argparse.Namespace) -> int:
     return 0
 
 
+def _pole_list(text: str) -> list[complex]:
+    """``-1,-2,-0.8+0.77j,-0.8-0.77j``: real or complex poles, comma-separated."""
+    try:
+        return [complex(v.strip().replace(" ", "")) for v in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected comma-separated poles, e.g. -1,-2,-0.8+0.77j,-0.8-0.77j; got {text!r}"
+        ) from None
+
+
+def cmd_design_dlqr(args: argparse.Namespace) -> int:
+    from . import design
+
+    model = _model(args.model)
+    res = design.dlqr(model, args.q, args.r, args.period_s)
+    print(f"k     = [{', '.join(f'{k:.4f}' for k in res.gains)}]   (u_k = -k^T x_k)")
+    print(f"poles = {_fmt_poles(list(res.poles))}   (z-plane, T = {res.period_s:g} s)")
+    return 0
+
+
+def cmd_design_place(args: argparse.Namespace) -> int:
+    from . import design
+
+    model = _model(args.model)
+    k = design.place(model, args.poles)
+    print(f"k     = [{', '.join(f'{v:.4f}' for v in k)}]   (u = -k^T x)")
+    print(f"poles = {_fmt_poles(list(design.closed_loop_poles(model, k)))}")
+    return 0
+
+
+def cmd_design_margins(args: argparse.Namespace) -> int:
+    from . import design
+
+    model = _model(args.model)
+    gains = args.gains if args.gains is not None else design.lqr(model, args.q, args.r).gains
+    if len(gains) != 4:
+        raise design.DesignError(f"--gains must give 4 numbers, got {len(gains)}")
+    mg = design.margins(model, gains, args.period_s)
+    print(f"k             = [{', '.join(f'{v:.4f}' for v in gains)}]   T = {mg.period_s:g} s")
+    gms = ", ".join(
+        f"{g:.4g} ({20 * math.log10(g):+.1f} dB) at {w:.4g} rad/s"
+        for g, w in zip(mg.gain_margins, mg.phase_crossovers_radps, strict=True)
+    )
+    print(f"gain margin   = {mg.gain_margin:.4g}   (every phase crossover: {gms or 'none'})")
+    print(f"phase margin  = {mg.phase_margin_deg:.2f} deg at {mg.gain_crossover_radps:.4g} rad/s")
+    print(
+        f"delay margin  = {mg.delay_margin_s * 1e3:.3f} ms = {mg.delay_margin_ticks} ticks"
+        " of extra delay at the plant input"
+    )
+    return 0
+
+
 def cmd_design_rho(args: argparse.Namespace) -> int:
     from . import design
 
@@ -1005,7 +1132,13 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("sim", help="run a software-in-the-loop scenario")
     s.add_argument("scenario", help="preset name (see `twmr scenarios`) or a TOML file")
-    s.add_argument("--controller", choices=["lqr", "ismc"], help="override controller.mode")
+    s.add_argument(
+        "--controller",
+        choices=["lqr", "ismc", "sta", "smc", "fuzzy"],  # twmr.controllers.CONTROLLERS
+        help="run this law instead of the scenario's: lqr, ismc, sta (ISMC with super-twisting"
+        " switching), smc (conventional sliding mode), fuzzy (fuzzy PD, a stand-in for the "
+        "paper's FTPC)",
+    )
     s.add_argument(
         "--set",
         action="append",
@@ -1028,6 +1161,26 @@ def build_parser() -> argparse.ArgumentParser:
         "printed metrics still cover every tick, the scenario's figures the kept ticks",
     )
     s.set_defaults(func=cmd_sim)
+
+    cp = sub.add_parser(
+        "compare", help="one scenario under several controllers: a metrics row each, overlay plot"
+    )
+    cp.add_argument("scenario", help="preset name (see `twmr scenarios`) or a TOML file")
+    cp.add_argument(
+        "--controllers",
+        default="lqr,ismc,sta,smc,fuzzy",
+        help="comma-separated, from: lqr, ismc, sta, smc, fuzzy (default: all)",
+    )
+    cp.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario key")
+    cp.add_argument("--robot", metavar="FILE", help="robot hardware file")
+    cp.add_argument("--plot", metavar="OUT.png", help="overlay plot (default compare-NAME.png)")
+    cp.add_argument("--json", metavar="OUT.json", help="also write the rows as JSON")
+    cp.add_argument("--band-m", type=float, default=0.01, help="settling band on |x - x_d| [m]")
+    cp.add_argument("--no-push", action="store_true", help="skip the largest-push search (faster)")
+    cp.add_argument(
+        "--push-bisections", type=int, default=8, help="bisection steps of the push search"
+    )
+    cp.set_defaults(func=cmd_compare)
 
     v = sub.add_parser(
         "virtual-robot",
@@ -1288,6 +1441,30 @@ def build_parser() -> argparse.ArgumentParser:
     lq.add_argument("--r", type=float, default=1.0, help="R (> 0)")
     lq.add_argument("--model", action="append", metavar="KEY=VALUE", help="model parameter")
     lq.set_defaults(func=cmd_design_lqr)
+    dl = dsub.add_parser("dlqr", help="discrete-time LQR gains at the loop rate")
+    dl.add_argument("--q", type=_floats, default=[50.0, 0.1, 500.0, 1.0], help="diag(Q)")
+    dl.add_argument("--r", type=float, default=1.0, help="R (> 0)")
+    dl.add_argument("--period-s", type=float, default=0.001, help="loop period T [s]")
+    dl.add_argument("--model", action="append", metavar="KEY=VALUE", help="model parameter")
+    dl.set_defaults(func=cmd_design_dlqr)
+    pp = dsub.add_parser("place", help="state-feedback gains placing the closed-loop poles")
+    pp.add_argument(
+        "--poles",
+        type=_pole_list,
+        required=True,
+        help="four poles [1/s], comma-separated, e.g. -1,-2,-0.8+0.77j,-0.8-0.77j",
+    )
+    pp.add_argument("--model", action="append", metavar="KEY=VALUE", help="model parameter")
+    pp.set_defaults(func=cmd_design_place)
+    mg = dsub.add_parser(
+        "margins", help="gain, phase and delay margins of the sampled loop (broken at the input)"
+    )
+    mg.add_argument("--gains", type=_floats, help="k (default: the LQR of --q, --r)")
+    mg.add_argument("--q", type=_floats, default=[50.0, 0.1, 500.0, 1.0], help="diag(Q)")
+    mg.add_argument("--r", type=float, default=1.0, help="R (> 0)")
+    mg.add_argument("--period-s", type=float, default=0.001, help="loop period T [s]")
+    mg.add_argument("--model", action="append", metavar="KEY=VALUE", help="model parameter")
+    mg.set_defaults(func=cmd_design_margins)
     rh = dsub.add_parser("rho", help="ISMC switching gain from friction bounds")
     rh.add_argument("--joint-viscous", type=float, default=0.2, help="[N m s/rad]")
     rh.add_argument("--joint-coulomb", type=float, default=0.3, help="[N m]")
@@ -1300,8 +1477,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 #: Options whose value is a list of numbers, which may start with a minus sign.
-_NUMBER_LIST_OPTIONS = ("--q",)
-_NUMBER_LIST = re.compile(r"^-\.?\d[\d.,eE+-]*$")
+_NUMBER_LIST_OPTIONS = ("--q", "--gains", "--poles")
+_NUMBER_LIST = re.compile(r"^-\.?\d[\d.,eEj+-]*$")
 
 
 def _attach_negative_values(argv: Sequence[str]) -> list[str]:
