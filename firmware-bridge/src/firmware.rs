@@ -4,6 +4,7 @@ use crate::board::Board;
 use crate::config::{FirmwareConfig, Params};
 use crate::imu::ImuReading;
 use crate::motor::MotorOutput;
+use crate::tick_checks::{below_tick_limit, overran};
 use ismc_core::{
     BalanceLoop, ControllerConfig, Estimate, LoopConfig, LoopConfigError, Mode, ReferenceConfig,
     SafetyConfig, SensorSample,
@@ -287,9 +288,7 @@ impl<B: Board> Firmware<B> {
         if let Some(prev) = self.last_now_us {
             let dt_us = now_us.wrapping_sub(prev);
             self.uptime_us += u64::from(dt_us);
-            let factor = self.cfg.overrun_factor;
-            overrun = factor > 0.0
-                && f64::from(dt_us) * f64::from(self.params.tick_rate_hz) > f64::from(factor) * 1e6;
+            overrun = overran(dt_us, self.params.tick_rate_hz, self.cfg.overrun_factor);
         }
         self.last_now_us = Some(now_us);
         self.now_us = now_us;
@@ -738,7 +737,10 @@ impl<B: Board> Firmware<B> {
                 // HoldMaxS passes
                 let elapsed = elapsed + 1;
                 let hold_max = f64::from(self.params.hold_max_s);
-                if elapsed >= ticks_for(hold_max, self.params.tick_rate_hz) {
+                let rate = self.params.tick_rate_hz;
+                if !below_tick_limit(elapsed, self.params.hold_max_s, rate)
+                    && elapsed >= ticks_for(hold_max, rate)
+                {
                     self.latch(FaultCode::HoldExpired, tx);
                     self.finish_failsafe(tx);
                     return COAST;
@@ -747,7 +749,7 @@ impl<B: Board> Firmware<B> {
                 // the reference is a hold (BalanceLoop::hold_at): it has no time to follow
                 let d = self
                     .balance
-                    .step_estimated(0.0, &self.est, &self.sample_now);
+                    .step_estimated_duty(0.0, &self.est, &self.sample_now);
                 if d.faults != 0 {
                     // the loop refused its inputs (a non-finite value): no drive
                     return COAST;

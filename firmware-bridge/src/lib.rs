@@ -34,6 +34,7 @@ pub mod firmware;
 pub mod imu;
 pub mod motor;
 pub mod pil;
+mod tick_checks;
 
 pub use board::{AxisMap, BatteryMonitor, Board, HalBoard, QuadratureCounter};
 pub use config::{FallbackConfig, FirmwareConfig, Params};
