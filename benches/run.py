@@ -608,6 +608,24 @@ def build_rows(res: dict) -> list[dict]:
             ">=",
             "ismc-bench: ismc_sim::simulate, 10 s",
         )
+        if "rtf_bare_loop" in rr:
+            bare = rr["rtf_bare_loop"]["median"]
+            row(
+                "SIL RTF, S1 bare loop (plant + controller only)",
+                bare,
+                rr["rtf_bare_loop"]["p01"],
+                "x",
+                note="Controller::step + Plant::advance, no recorder, no config",
+            )
+            row(
+                "overhead: full-trace run over the bare loop",
+                100.0 * (bare / r_rtf - 1.0),
+                None,
+                " %",
+                25,
+                "<=",
+                "bare RTF / full-trace RTF - 1",
+            )
         row(
             "SIL RTF, S1 in Rust, summary only",
             rr["rtf_summary_only"]["median"],

@@ -176,9 +176,14 @@ def simulate(
     exception from ``progress(ticks_done, ticks_total)`` stops it and is raised, before any
     array is built. ``progress`` is also called once at the end."""
 
-def simulate_batch(scenario_jsons: list[str]) -> dict[str, npt.NDArray[Any]]:
-    """Run many scenarios; per-run ``final_state`` (N, 4), ``max_abs_theta``, ``max_abs_u``,
-    ``mse_position``, ``ticks``, ``faults``, ``fallen``."""
+def simulate_batch(
+    scenario_jsons: list[str], threads: int = 1, vectorise: bool = True
+) -> dict[str, npt.NDArray[Any]]:
+    """Run many scenarios over ``threads`` threads (0: one per CPU); each row bit for bit the
+    summary of that scenario run alone. Per run: ``final_state``, ``final_x_ref`` (N, 4),
+    ``max_abs_theta`` [rad], ``max_abs_u`` [N m], ``mse_position`` [m^2], ``ticks``,
+    ``u_total_variation`` [N m], ``switching_frequency_hz``, ``fallen_at_s`` (NaN: never),
+    ``faults`` (uint16), ``fallen``, ``vectorised`` (ran in the SIMD lanes)."""
 
 def normalize_scenario(scenario_json: str) -> str:
     """Validate a scenario and return it with every default filled in."""

@@ -459,16 +459,36 @@ def figures(trace: Trace) -> list[Figure]:
     return out
 
 
-def run_batch(scenarios: Iterable[Scenario]) -> dict[str, np.ndarray]:
+def run_batch(
+    scenarios: Iterable[Scenario], *, threads: int = 1, vectorise: bool = True
+) -> dict[str, np.ndarray]:
     """Run many resolved scenarios in one Rust call and return per-run summaries.
+
+    Each row is bit for bit what :func:`run` of that scenario alone reports. Robots with ideal
+    sensors and torque, no Coulomb friction, backlash or force pushes and an ``lqr``/``ismc``
+    law run in vectorised lanes (``ismc_sim::batch``); the others run alone, in the same
+    call.
+
+    Parameters
+    ----------
+    scenarios : iterable of Scenario
+        Resolved scenarios.
+    threads : int
+        Threads of the Rust pool (0: one per CPU).
+    vectorise : bool
+        Use the vectorised lanes where they apply (``False``: every robot alone).
 
     Returns
     -------
     dict
-        ``final_state`` (n, 4), ``max_abs_theta`` [rad], ``max_abs_u`` [N m],
-        ``mse_position`` [m^2], ``ticks``, ``faults``, ``fallen`` (bool).
+        ``final_state``, ``final_x_ref`` (n, 4), ``max_abs_theta`` [rad], ``max_abs_u``
+        [N m], ``mse_position`` [m^2], ``ticks``, ``u_total_variation`` [N m],
+        ``switching_frequency_hz`` [Hz], ``fallen_at_s`` [s] (NaN: never), ``faults``,
+        ``fallen`` (bool), ``vectorised`` (bool).
     """
-    return _core.simulate_batch([s.to_json() for s in scenarios])
+    if isinstance(threads, bool) or not isinstance(threads, int) or not 0 <= threads <= 1024:
+        raise ValueError(f"threads must be an integer in 0..1024 (0: one per CPU), got {threads!r}")
+    return _core.simulate_batch([s.to_json() for s in scenarios], threads, vectorise)
 
 
 def vary(base: Scenario, key: str, values: Iterable[Any]) -> list[Scenario]:

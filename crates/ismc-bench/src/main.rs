@@ -19,7 +19,7 @@ use std::time::Instant;
 
 use ismc_bench::{arg, stats};
 use ismc_core::{Controller, ControllerConfig, Mode, PhysicalParams};
-use ismc_sim::{run, simulate, simulate_batch, Scenario, Summary};
+use ismc_sim::{run, simulate, simulate_batch, Plant, PlantInput, Scenario, Summary};
 use serde_json::{json, Value};
 
 fn median(v: &Value) -> f64 {
@@ -105,6 +105,38 @@ fn loop_overhead(samples: usize, reps: usize) -> Vec<f64> {
     out
 }
 
+/// The bare loop of the scenario's plant and controller: `Controller::step` then
+/// `Plant::advance` with the torque, every tick, nothing else (no reference generator, duty
+/// mapping, safety monitor, delay queue or recorder; the scenario is read once, before).
+/// Returns the final state, so that the work cannot be dropped.
+fn bare_loop(sc: &Scenario) -> [f64; 4] {
+    let mut ctrl = Controller::new(sc.controller, &sc.model.linearize(), sc.period_s)
+        .expect("scenario controller");
+    let mut plant = Plant::new(&sc.plant);
+    let x_ref = [0.0; 4];
+    for k in 0..sc.n_ticks() {
+        let t = k as f64 * sc.period_s;
+        let x = [
+            plant.state[0],
+            plant.state[1],
+            plant.state[2],
+            plant.state[3],
+        ];
+        let u = ctrl.step(&x, &x_ref, 0.0).u;
+        let input = PlantInput {
+            torque_nm: u,
+            emf_damping_nms_per_rad: 0.0,
+        };
+        plant.advance(t, sc.period_s, sc.substeps, &input);
+    }
+    [
+        plant.state[0],
+        plant.state[1],
+        plant.state[2],
+        plant.state[3],
+    ]
+}
+
 fn main() {
     let args: Vec<String> = std::env::args().collect();
     if args.iter().any(|a| a == "-h" || a == "--help") {
@@ -149,6 +181,7 @@ fn main() {
     let mut full = Vec::with_capacity(sil_runs);
     let mut summ = Vec::with_capacity(sil_runs);
     let mut parse_and_full = Vec::with_capacity(sil_runs);
+    let mut bare = Vec::with_capacity(sil_runs);
     let mut last_summary = Summary::default();
     let _ = simulate(&sc); // warm-up
     for _ in 0..sil_runs {
@@ -167,6 +200,10 @@ fn main() {
         summ.push(sim_s / dt);
 
         let t0 = Instant::now();
+        black_box(bare_loop(black_box(&sc)));
+        bare.push(sim_s / t0.elapsed().as_secs_f64());
+
+        let t0 = Instant::now();
         let sc2 = Scenario::from_json(black_box(&text)).expect("scenario parses");
         let trace = simulate(&sc2).expect("scenario runs");
         let dt = t0.elapsed().as_secs_f64();
@@ -176,6 +213,7 @@ fn main() {
     let rtf_full = stats(&full);
     let rtf_summary = stats(&summ);
     let rtf_parse_full = stats(&parse_and_full);
+    let rtf_bare = stats(&bare);
 
     // (d): batch of robots with varied initial tilt, one thread
     let batch: Vec<Scenario> = (0..batch_robots)
@@ -224,6 +262,8 @@ fn main() {
             "rtf_full_trace": rtf_full,
             "rtf_summary_only": rtf_summary,
             "rtf_parse_plus_full_trace": rtf_parse_full,
+            "rtf_bare_loop": rtf_bare,
+            "full_trace_overhead_over_bare": median(&rtf_bare) / median(&rtf_full) - 1.0,
             "final_state": last_summary.final_state,
             "max_abs_u": last_summary.max_abs_u,
         },
@@ -267,6 +307,7 @@ fn main() {
     row_rate("SIL RTF, full trace [x]", &rtf_full);
     row_rate("SIL RTF, summary only [x]", &rtf_summary);
     row_rate("SIL RTF, JSON parse + full trace [x]", &rtf_parse_full);
+    row_rate("SIL RTF, bare plant + controller loop [x]", &rtf_bare);
     row_rate(
         &format!("batch {batch_robots} robots, 1 thread [robot-s/s]"),
         &batch_stats,

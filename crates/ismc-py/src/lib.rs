@@ -308,45 +308,84 @@ fn simulate<'py>(
     Ok(d)
 }
 
-/// Run many scenarios in Rust; returns a dict of numpy arrays, one row each.
+/// Run many scenarios in Rust; returns a dict of numpy arrays, one row each. Each row is bit
+/// for bit the summary of that scenario run alone (`ismc_sim::simulate_many`): robots the
+/// vectorised lanes take run `ismc_sim::LANES` at a time, the others alone; all over a pool
+/// of `threads` threads (0: one per CPU).
 #[pyfunction]
+#[pyo3(signature = (scenario_jsons, threads = 1, vectorise = true))]
 fn simulate_batch<'py>(
     py: Python<'py>,
     scenario_jsons: Vec<String>,
+    threads: usize,
+    vectorise: bool,
 ) -> PyResult<Bound<'py, PyDict>> {
-    let scs = scenario_jsons
-        .iter()
-        .enumerate()
-        .map(|(i, j)| {
-            Scenario::from_json(j).map_err(|e| {
-                to_py(ScenarioError {
-                    key: format!("[{i}].{}", e.key),
-                    message: e.message,
-                })
-            })
+    if threads > 1024 {
+        return Err(to_py(ScenarioError {
+            key: "threads".into(),
+            message: format!("must be in 0..=1024 (0: one per CPU), got {threads}"),
+        }));
+    }
+    let scs = py
+        .detach(|| {
+            scenario_jsons
+                .iter()
+                .enumerate()
+                .map(|(i, j)| Scenario::from_json(j).map_err(|e| (i, e)))
+                .collect::<Result<Vec<_>, _>>()
         })
-        .collect::<PyResult<Vec<_>>>()?;
-    let out = py
-        .detach(|| ismc_sim::simulate_batch(&scs))
         .map_err(|(i, e)| {
             to_py(ScenarioError {
                 key: format!("[{i}].{}", e.key),
                 message: e.message,
             })
         })?;
-    let n = out.len();
+    let opts = ismc_sim::BatchOptions {
+        threads,
+        vectorise,
+        avx2: true,
+    };
+    let out = py
+        .detach(|| ismc_sim::simulate_many(&scs, &opts))
+        .map_err(|(i, e)| {
+            to_py(ScenarioError {
+                key: if e.key == "threads" {
+                    e.key
+                } else {
+                    format!("[{i}].{}", e.key)
+                },
+                message: e.message,
+            })
+        })?;
+    let sums = &out.summaries;
+    let n = sums.len();
     let d = PyDict::new(py);
-    let fs: Vec<f64> = out.iter().flat_map(|s| s.final_state).collect();
+    let fs: Vec<f64> = sums.iter().flat_map(|s| s.final_state).collect();
     d.set_item("final_state", fs.into_pyarray(py).reshape([n, 4])?)?;
-    let col = |f: &dyn Fn(&ismc_sim::Summary) -> f64| -> Vec<f64> { out.iter().map(f).collect() };
+    let fr: Vec<f64> = sums.iter().flat_map(|s| s.final_x_ref).collect();
+    d.set_item("final_x_ref", fr.into_pyarray(py).reshape([n, 4])?)?;
+    let col = |f: &dyn Fn(&ismc_sim::Summary) -> f64| -> Vec<f64> { sums.iter().map(f).collect() };
     d.set_item("max_abs_theta", col(&|s| s.max_abs_theta).into_pyarray(py))?;
     d.set_item("max_abs_u", col(&|s| s.max_abs_u).into_pyarray(py))?;
     d.set_item("mse_position", col(&|s| s.mse_position).into_pyarray(py))?;
     d.set_item("ticks", col(&|s| s.ticks as f64).into_pyarray(py))?;
-    let faults: Vec<u16> = out.iter().map(|s| s.faults).collect();
+    d.set_item(
+        "u_total_variation",
+        col(&|s| s.u_total_variation).into_pyarray(py),
+    )?;
+    d.set_item(
+        "switching_frequency_hz",
+        col(&|s| s.switching_frequency_hz()).into_pyarray(py),
+    )?;
+    d.set_item(
+        "fallen_at_s",
+        col(&|s| s.fallen_at_s.unwrap_or(f64::NAN)).into_pyarray(py),
+    )?;
+    let faults: Vec<u16> = sums.iter().map(|s| s.faults).collect();
     d.set_item("faults", faults.into_pyarray(py))?;
-    let fallen: Vec<bool> = out.iter().map(|s| s.fallen).collect();
+    let fallen: Vec<bool> = sums.iter().map(|s| s.fallen).collect();
     d.set_item("fallen", PyArray1::from_vec(py, fallen))?;
+    d.set_item("vectorised", PyArray1::from_vec(py, out.vectorised))?;
     Ok(d)
 }
 

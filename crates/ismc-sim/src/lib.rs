@@ -11,13 +11,16 @@
 #![warn(missing_docs)]
 
 pub mod actuator;
+pub mod batch;
 pub mod config;
 pub mod plant;
 pub mod rng;
 pub mod runner;
 pub mod sensors;
 pub mod stand;
+pub mod trig;
 
+pub use batch::{scalar_reason, simulate_many, BatchOptions, BatchOutput, LANES};
 pub use config::{
     Actuator, Backlash, Friction, PlantConfig, Push, Scenario, ScenarioError, Sensors,
 };

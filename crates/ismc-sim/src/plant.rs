@@ -25,30 +25,30 @@ pub struct PlantInput {
 /// Plant parameters, precomputed.
 #[derive(Debug, Clone)]
 pub struct Plant {
-    a: f64,
-    b: f64,
-    c: f64,
-    ms_g_sin_phi: f64,
-    g: f64,
-    r: f64,
-    l: f64,
-    inv_r: f64,
-    phi: f64,
-    cos_phi: f64,
-    sin_phi: f64,
-    cjv: f64,
-    cjc: f64,
-    cgv: f64,
-    cgc: f64,
-    band: f64,
-    inv_relax: f64,
-    backlash_half: f64,
-    backlash_k: f64,
-    backlash_c: f64,
-    inv_motor_j: f64,
-    has_backlash: bool,
-    has_coulomb: bool,
-    forces: Vec<(f64, f64, f64)>,
+    pub(crate) a: f64,
+    pub(crate) b: f64,
+    pub(crate) c: f64,
+    pub(crate) ms_g_sin_phi: f64,
+    pub(crate) g: f64,
+    pub(crate) r: f64,
+    pub(crate) l: f64,
+    pub(crate) inv_r: f64,
+    pub(crate) phi: f64,
+    pub(crate) cos_phi: f64,
+    pub(crate) sin_phi: f64,
+    pub(crate) cjv: f64,
+    pub(crate) cjc: f64,
+    pub(crate) cgv: f64,
+    pub(crate) cgc: f64,
+    pub(crate) band: f64,
+    pub(crate) inv_relax: f64,
+    pub(crate) backlash_half: f64,
+    pub(crate) backlash_k: f64,
+    pub(crate) backlash_c: f64,
+    pub(crate) inv_motor_j: f64,
+    pub(crate) has_backlash: bool,
+    pub(crate) has_coulomb: bool,
+    pub(crate) forces: Vec<(f64, f64, f64)>,
     /// Current state.
     pub state: [f64; N_STATES],
 }
@@ -145,7 +145,7 @@ impl Plant {
     /// Time derivative of the state at time `t` [s].
     #[inline]
     pub fn rhs(&self, t: f64, s: &[f64; N_STATES], input: &PlantInput) -> [f64; N_STATES] {
-        self.rhs_trig(t, s, input, s[2].sin_cos())
+        self.rhs_trig(t, s, input, crate::trig::sin_cos(s[2]))
     }
 
     /// [`Plant::rhs`] with `(sin theta, cos theta)` supplied by the caller.
@@ -281,7 +281,7 @@ impl Plant {
         let s = self.state;
         // the stage angles differ from theta by a few milliradians at most: their sines
         // and cosines follow from one sin_cos by angle addition (see `shifted`)
-        let base = s[2].sin_cos();
+        let base = crate::trig::sin_cos(s[2]);
         let k1 = self.rhs_trig(t, &s, input, base);
         let s2 = axpy(&s, 0.5 * dt, &k1);
         let k2 = self.rhs_trig(t + 0.5 * dt, &s2, input, shifted(base, s2[2], s2[2] - s[2]));
@@ -323,12 +323,19 @@ impl Plant {
 
 /// `(sin, cos)` of `theta = theta0 + delta` from `(sin theta0, cos theta0)`. For
 /// `|delta| <= 2e-3` the Taylor series of `sin delta`, `cos delta` used here are exact to
-/// below 1e-22; larger steps call `sin_cos` directly.
+/// below 1e-22; larger steps call [`crate::trig::sin_cos`] directly. (The batch runner,
+/// [`crate::batch`], evaluates the same expressions lane by lane.)
 #[inline(always)]
-fn shifted((s0, c0): (f64, f64), theta: f64, delta: f64) -> (f64, f64) {
+pub(crate) fn shifted((s0, c0): (f64, f64), theta: f64, delta: f64) -> (f64, f64) {
     if delta.abs() > 2e-3 {
-        return theta.sin_cos();
+        return crate::trig::sin_cos(theta);
     }
+    shifted_taylor((s0, c0), delta)
+}
+
+/// The Taylor branch of [`shifted`] (for `|delta| <= 2e-3`).
+#[inline(always)]
+pub(crate) fn shifted_taylor((s0, c0): (f64, f64), delta: f64) -> (f64, f64) {
     let d2 = delta * delta;
     let sd = delta * (1.0 - d2 * (1.0 / 6.0) * (1.0 - d2 * (1.0 / 20.0)));
     let cd = 1.0 - d2 * 0.5 * (1.0 - d2 * (1.0 / 12.0) * (1.0 - d2 * (1.0 / 30.0)));

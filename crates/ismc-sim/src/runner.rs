@@ -210,8 +210,8 @@ pub struct Summary {
     pub fallen: bool,
     /// Ticks run.
     pub ticks: u64,
-    last_u: f64,
-    last_u1_sign: i8,
+    pub(crate) last_u: f64,
+    pub(crate) last_u1_sign: i8,
 }
 
 impl Summary {

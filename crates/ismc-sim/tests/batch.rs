@@ -1,0 +1,201 @@
+//! The batch runner against the single-robot runner: every summary bit for bit, on both paths
+//! (vectorised lanes and robots run alone), for several control laws and plants, any number
+//! of threads.
+
+use ismc_core::{Mode, Switching};
+use ismc_sim::{
+    run, scalar_reason, simulate_many, Actuator, BatchOptions, Friction, Push, Scenario, Sensors,
+    Summary, LANES,
+};
+
+fn alone(sc: &Scenario) -> Summary {
+    let mut s = Summary::default();
+    run(sc, &mut s).expect("scenario runs");
+    s
+}
+
+/// Every field, floats by their bits (so NaN and -0 count).
+fn bits(s: &Summary) -> String {
+    let f = |v: f64| format!("{:016x}", v.to_bits());
+    let mut out = String::new();
+    for v in s.final_state.iter().chain(&s.final_x_ref) {
+        out += &f(*v);
+    }
+    for v in [
+        s.first_time_s,
+        s.last_time_s,
+        s.u_total_variation,
+        s.max_abs_theta,
+        s.max_abs_u,
+        s.mse_position,
+        s.switching_frequency_hz(),
+    ] {
+        out += &f(v);
+    }
+    out += &format!(
+        "|{}|{:?}|{}|{}|{}",
+        s.u1_sign_changes,
+        s.fallen_at_s.map(f64::to_bits),
+        s.faults,
+        s.fallen,
+        s.ticks
+    );
+    out
+}
+
+fn base(duration_s: f64) -> Scenario {
+    Scenario {
+        duration_s,
+        ..Default::default()
+    }
+}
+
+/// A spread of robots: control laws, tilts (some fall), slopes, viscous friction, model
+/// mismatch, impulses, delays, two substeps, the saturation check; plus robots the lanes do
+/// not take (Coulomb friction, modelled sensors, a force push).
+fn spread() -> Vec<Scenario> {
+    let mut out = Vec::new();
+    let laws = [
+        (Mode::Lqr, Switching::Sign),
+        (Mode::Ismc, Switching::Sign),
+        (Mode::Ismc, Switching::Sat),
+        (Mode::Ismc, Switching::Tanh),
+        (Mode::Ismc, Switching::SuperTwisting),
+    ];
+    for (li, (mode, sw)) in laws.into_iter().enumerate() {
+        for j in 0..11 {
+            let mut sc = base(1.5);
+            sc.seed = j as u64;
+            sc.controller.mode = mode;
+            sc.controller.switching = sw;
+            sc.controller.eps = 0.02;
+            sc.plant.initial_state = [0.01 * j as f64, 0.0, -0.25 + 0.05 * j as f64, 0.1];
+            sc.plant.params.body_mass_kg *= 1.0 + 0.03 * j as f64;
+            sc.plant.params.com_height_m *= 1.0 - 0.02 * j as f64;
+            sc.plant.friction.joint_viscous_nms_per_rad = 0.01 * (j % 3) as f64;
+            sc.plant.friction.ground_viscous_ns_per_m = 0.2 * (j % 2) as f64;
+            if j % 4 == 1 {
+                sc.plant.slope_rad = 0.03 * (li as f64 - 2.0);
+            }
+            if j % 5 == 2 {
+                sc.plant.pushes.push(Push::Impulse {
+                    time_s: 0.4,
+                    delta_xdot_mps: 0.3,
+                });
+            }
+            if j == 7 {
+                sc.plant.initial_state[2] = 0.7; // falls (and trips the tilt limit)
+            }
+            if j == 8 {
+                sc.safety.saturation_limit_ticks = 20;
+                sc.drive.duty_max = 0.3;
+            }
+            if j == 9 {
+                sc.substeps = 2;
+            }
+            if j == 10 {
+                sc.delay_ticks = 3;
+            }
+            out.push(sc);
+        }
+    }
+    let mut coulomb = base(1.0);
+    coulomb.plant.friction = Friction {
+        joint_coulomb_nm: 0.1,
+        ..Default::default()
+    };
+    out.push(coulomb);
+    let mut sensed = base(1.0);
+    sensed.sensors = Sensors::Modelled {
+        encoder_counts_per_rev: 1920.0,
+        gyro_bias_rad_s: 0.01,
+        gyro_noise_rad_s: 0.002,
+        accel_noise_mps2: 0.05,
+        imu_height_m: 0.1,
+        battery_noise_v: 0.01,
+        calibration_s: 0.2,
+        accel_pitch_offset_rad: 0.0,
+    };
+    sensed.plant.initial_state[2] = 0.05;
+    out.push(sensed);
+    let mut pushed = base(1.0);
+    pushed.plant.pushes.push(Push::Force {
+        time_s: 0.2,
+        force_n: 3.0,
+        duration_s: 0.1,
+    });
+    out.push(pushed);
+    out
+}
+
+#[test]
+fn every_summary_equals_the_single_runner_bit_for_bit() {
+    let scs = spread();
+    let want: Vec<String> = scs.iter().map(|s| bits(&alone(s))).collect();
+    for (threads, avx2) in [(1, true), (2, true), (1, false)] {
+        let got = simulate_many(
+            &scs,
+            &BatchOptions {
+                threads,
+                vectorise: true,
+                avx2,
+            },
+        )
+        .expect("batch runs");
+        assert_eq!(got.summaries.len(), scs.len());
+        for (i, s) in got.summaries.iter().enumerate() {
+            assert_eq!(bits(s), want[i], "robot {i} ({threads} threads)");
+            assert_eq!(*s, alone(&scs[i]), "robot {i}");
+        }
+        // 55 lane robots, 3 alone
+        assert_eq!(got.vectorised.iter().filter(|v| **v).count(), 55);
+        assert!(!got.vectorised[55] && !got.vectorised[56] && !got.vectorised[57]);
+    }
+    // the spread means something: some fall, some saturate, laws differ
+    let sums: Vec<Summary> = scs.iter().map(alone).collect();
+    assert!(sums.iter().any(|s| s.fallen));
+    assert!(sums
+        .iter()
+        .any(|s| s.faults & ismc_core::safety::fault::SATURATION != 0));
+    assert!(sums.iter().filter(|s| !s.fallen).count() > 30);
+}
+
+#[test]
+fn the_scalar_path_alone_gives_the_same() {
+    let scs: Vec<Scenario> = spread().into_iter().take(LANES + 3).collect();
+    let opts = BatchOptions {
+        threads: 2,
+        vectorise: false,
+        avx2: true,
+    };
+    let got = simulate_many(&scs, &opts).expect("batch runs");
+    assert!(got.vectorised.iter().all(|v| !v));
+    for (i, s) in got.summaries.iter().enumerate() {
+        assert_eq!(bits(s), bits(&alone(&scs[i])), "robot {i}");
+    }
+}
+
+#[test]
+fn reasons_name_the_key() {
+    let mut sc = base(1.0);
+    assert_eq!(scalar_reason(&sc), None);
+    sc.actuator = Actuator::DcMotor {
+        motor: Default::default(),
+        deadband_duty: 0.0,
+        battery_v: 12.0,
+        pwm_resolution_counts: 1000,
+    };
+    assert!(scalar_reason(&sc).unwrap().starts_with("actuator"));
+    let mut sc = base(1.0);
+    sc.plant.backlash.width_rad = 0.01;
+    assert!(scalar_reason(&sc).unwrap().starts_with("plant.backlash"));
+}
+
+#[test]
+fn a_bad_scenario_is_refused_with_its_index() {
+    let mut scs = vec![base(0.5), base(0.5), base(0.5)];
+    scs[2].plant.friction.stick_band = -1.0;
+    let (i, e) = simulate_many(&scs, &BatchOptions::default()).unwrap_err();
+    assert_eq!(i, 2);
+    assert_eq!(e.key, "plant.friction.stick_band");
+}
