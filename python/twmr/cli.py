@@ -1295,6 +1295,10 @@ def build_parser() -> argparse.ArgumentParser:
     rh.add_argument("--margin", type=float, default=0.1, help="[N m]")
     rh.add_argument("--model", action="append", metavar="KEY=VALUE", help="model parameter")
     rh.set_defaults(func=cmd_design_rho)
+
+    from . import montecarlo
+
+    montecarlo.add_parser(sub)
     return p
 
 
