@@ -326,27 +326,13 @@ fn simulate_batch<'py>(
             message: format!("must be in 0..=1024 (0: one per CPU), got {threads}"),
         }));
     }
-    let scs = py
-        .detach(|| {
-            scenario_jsons
-                .iter()
-                .enumerate()
-                .map(|(i, j)| Scenario::from_json(j).map_err(|e| (i, e)))
-                .collect::<Result<Vec<_>, _>>()
-        })
-        .map_err(|(i, e)| {
-            to_py(ScenarioError {
-                key: format!("[{i}].{}", e.key),
-                message: e.message,
-            })
-        })?;
     let opts = ismc_sim::BatchOptions {
         threads,
         vectorise,
         avx2: true,
     };
     let out = py
-        .detach(|| ismc_sim::simulate_many(&scs, &opts))
+        .detach(|| ismc_sim::simulate_many_json(&scenario_jsons, &opts))
         .map_err(|(i, e)| {
             to_py(ScenarioError {
                 key: if e.key == "threads" {

@@ -127,9 +127,55 @@ pub fn simulate_many(
     scenarios: &[Scenario],
     opts: &BatchOptions,
 ) -> Result<BatchOutput, (usize, ScenarioError)> {
-    for (i, sc) in scenarios.iter().enumerate() {
-        sc.validate().map_err(|e| (i, e))?;
-    }
+    let pool = pool(opts.threads)?;
+    let checked: Vec<Result<(), ScenarioError>> =
+        pool.install(|| scenarios.par_iter().map(|sc| sc.validate()).collect());
+    first_error(checked)?;
+    run_validated(scenarios, opts, &pool)
+}
+
+/// [`simulate_many`] of scenarios given as JSON ([`Scenario::from_json`]), parsed and
+/// validated in the pool. Errors name the index of the first scenario refused.
+pub fn simulate_many_json(
+    jsons: &[String],
+    opts: &BatchOptions,
+) -> Result<BatchOutput, (usize, ScenarioError)> {
+    let pool = pool(opts.threads)?;
+    let parsed: Vec<Result<Scenario, ScenarioError>> =
+        pool.install(|| jsons.par_iter().map(|j| Scenario::from_json(j)).collect());
+    let scenarios = first_error(parsed)?;
+    run_validated(&scenarios, opts, &pool)
+}
+
+/// The values, or the error of the lowest index.
+fn first_error<T>(v: Vec<Result<T, ScenarioError>>) -> Result<Vec<T>, (usize, ScenarioError)> {
+    v.into_iter()
+        .enumerate()
+        .map(|(i, r)| r.map_err(|e| (i, e)))
+        .collect()
+}
+
+fn pool(threads: usize) -> Result<rayon::ThreadPool, (usize, ScenarioError)> {
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .map_err(|e| {
+            (
+                0,
+                ScenarioError {
+                    key: "threads".into(),
+                    message: format!("cannot start a pool of {threads} threads: {e}"),
+                },
+            )
+        })
+}
+
+/// [`simulate_many`] of scenarios already validated, in `pool`.
+fn run_validated(
+    scenarios: &[Scenario],
+    opts: &BatchOptions,
+    pool: &rayon::ThreadPool,
+) -> Result<BatchOutput, (usize, ScenarioError)> {
     // group the vectorisable robots by what a chunk's lanes must share
     let mut groups: std::collections::BTreeMap<(usize, u64, u32, u32, u8), Vec<usize>> =
         Default::default();
@@ -158,18 +204,6 @@ pub fn simulate_many(
             work.push(chunk.to_vec());
         }
     }
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(opts.threads)
-        .build()
-        .map_err(|e| {
-            (
-                0,
-                ScenarioError {
-                    key: "threads".into(),
-                    message: format!("cannot start a pool of {} threads: {e}", opts.threads),
-                },
-            )
-        })?;
     let done: Vec<PartResult> = pool.install(|| {
         work.par_iter()
             .map(|idx| {

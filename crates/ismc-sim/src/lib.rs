@@ -20,7 +20,9 @@ pub mod sensors;
 pub mod stand;
 pub mod trig;
 
-pub use batch::{scalar_reason, simulate_many, BatchOptions, BatchOutput, LANES};
+pub use batch::{
+    scalar_reason, simulate_many, simulate_many_json, BatchOptions, BatchOutput, LANES,
+};
 pub use config::{
     Actuator, Backlash, Friction, PlantConfig, Push, Scenario, ScenarioError, Sensors,
 };

@@ -199,3 +199,22 @@ fn a_bad_scenario_is_refused_with_its_index() {
     assert_eq!(i, 2);
     assert_eq!(e.key, "plant.friction.stick_band");
 }
+
+#[test]
+fn from_json_the_same_and_the_first_bad_index() {
+    let scs: Vec<Scenario> = spread().into_iter().skip(20).take(12).collect();
+    let jsons: Vec<String> = scs.iter().map(Scenario::to_json).collect();
+    let opts = BatchOptions {
+        threads: 2,
+        ..Default::default()
+    };
+    let a = ismc_sim::simulate_many_json(&jsons, &opts).expect("batch runs");
+    for (i, s) in a.summaries.iter().enumerate() {
+        assert_eq!(bits(s), bits(&alone(&scs[i])), "robot {i}");
+    }
+    let mut bad = jsons.clone();
+    bad[9] = bad[9].replace("\"period_s\":0.001", "\"period_s\":-1.0");
+    bad[4] = bad[4].replace("\"substeps\":1", "\"substeps\":0");
+    let (i, e) = ismc_sim::simulate_many_json(&bad, &opts).unwrap_err();
+    assert_eq!((i, e.key.as_str()), (4, "substeps"));
+}
