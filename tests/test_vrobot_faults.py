@@ -61,6 +61,8 @@ class TickOut:
     battery_mv: int | None = None
     timestamp_us: int | None = None
     enc_left: int | None = None
+    cmd_age: int | None = None
+    refused_cmds: int | None = None
 
 
 class Rig:
@@ -99,6 +101,7 @@ class Rig:
                     t.faults_sent.append((m["code"], m["tick"]))
                 elif m["type"] == "sensor":
                     t.sensor_faults, t.status = m["faults"], m["status"]
+                    t.cmd_age, t.refused_cmds = m["cmd_age"], m["refused_cmds"]
                     t.battery_mv, t.timestamp_us = m["battery_mv"], m["timestamp_us"]
                     t.enc_left = m["encoders"][0]
         else:
@@ -112,11 +115,16 @@ class Rig:
                     assert self.link == "can_fd" and len(data) == 48
                     t.timestamp_us, t.enc_left = struct.unpack_from("<Ii", data, 4)
                     t.battery_mv, t.status, t.sensor_faults = struct.unpack_from("<HHH", data, 40)
+                    t.cmd_age, t.refused_cmds = data[46], data[47]
                 elif arb == BASE + 0x1:
                     assert len(data) == 8
                     _tick, t.battery_mv, t.sensor_faults = struct.unpack("<IHH", data)
                 elif arb == BASE + 0x2:
                     t.status = data[7]
+                elif arb == BASE + 0x3:
+                    t.cmd_age = data[7]  # the gyro frame's last byte (PROTOCOL.md 6.1)
+                elif arb == BASE + 0x4:
+                    t.refused_cmds = data[7]  # the accel frame's last byte
         self.seq += 1
         self.out.append(t)
         return t
@@ -598,3 +606,47 @@ def test_a_balance_hold_no_host_takes_over_ends_in_hold_expired(link: str) -> No
     assert rig.out[at - 1].status is not None and rig.out[at - 1].status & protocol.ARMED
     assert all(o.status is not None and not o.status & protocol.ARMED for o in rig.out[at:])
     assert np.all(rig.true_duty()[at:] == 0.0)
+
+
+# ---------------------------------------------------------------- freshness (PROTOCOL.md 9)
+
+
+@pytest.mark.parametrize("link", LINKS)
+def test_a_replayed_arm_and_a_late_command_are_refused_and_counted(link: str) -> None:
+    """Issue 7's acceptance: a replayed ARM frame and a command older than the freshness window
+    (CommandMaxAgeTicks, 5 by default) are rejected and counted, over serial and CAN: the
+    sensor's ``refused_cmds`` goes up by one for each and ``cmd_age`` says none was applied."""
+    window = 5
+    rig = Rig(link)
+    rig.arm()
+    rig.run(20)
+    recorded = command_message(rig.tick - 1, (0.0, 0.0), ARM)  # a fresh ARM, kept
+    t = rig._send(recorded)
+    assert t.cmd_age == 0 and t.status is not None and t.status & protocol.ARMED
+    refused = t.refused_cmds
+    assert refused is not None
+    t = rig.command((0.0, 0.0), 0)  # the host disarms
+    assert t.status is not None and not t.status & protocol.ARMED
+    assert t.refused_cmds == refused
+    # the recorded ARM replayed, at once (a duplicate) and later (older than the window)
+    for wait in (0, 30):
+        for _ in range(wait):
+            rig.command((0.0, 0.0), 0)
+        t = rig._send(recorded)
+        assert t.status is not None and not t.status & protocol.ARMED, f"re-armed after {wait}"
+        assert t.cmd_age == protocol.NO_COMMAND
+        refused += 1
+        assert t.refused_cmds == refused
+    # a fresh ARM arms; after a few silent ticks (the watchdog allows 50), a command one tick
+    # past the window is refused, then one exactly at its edge is applied (both name later
+    # ticks than the last command applied, so only their age decides)
+    t = rig.command((0.0, 0.0), ARM)
+    assert t.status is not None and t.status & protocol.ARMED
+    for _ in range(window + 2):
+        rig._send(None)
+    t = rig._send(command_message(rig.tick - 2 - window, (0.0, 0.0), ARM))
+    refused += 1
+    assert (t.cmd_age, t.refused_cmds) == (protocol.NO_COMMAND, refused)
+    t = rig._send(command_message(rig.tick - 1 - window, (0.0, 0.0), ARM))
+    assert (t.cmd_age, t.refused_cmds) == (window, refused)
+    assert rig.faults_sent() == []
