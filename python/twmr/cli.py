@@ -1477,6 +1477,9 @@ def build_parser() -> argparse.ArgumentParser:
     from . import montecarlo
 
     montecarlo.add_parser(sub)
+    from . import optimize
+
+    optimize.add_parser(sub)
     return p
 
 
