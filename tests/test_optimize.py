@@ -260,3 +260,14 @@ def test_cli_bad_input_exits_2_with_the_reason(capsys, tmp_path: Path) -> None:
         assert code == 2, (argv, err)
         assert needle in err, (argv, err)
     assert not (tmp_path / "x").exists()
+
+
+def test_powell_keeps_to_its_budget_and_never_reports_worse_than_the_start() -> None:
+    sc = scenario.load("s1", ["duration_s=1"])
+    start = optimize.start_gains([sc]).with_values({"q_x": 1e-3, "q_theta": 1e-3})
+    res = optimize.optimize(
+        [sc], start, mc_draws=2, seed=0, method="Powell", max_evaluations=15, free=["q_x"]
+    )
+    assert res.evaluations <= 15
+    assert res.best_cost.total < res.start_cost.total  # q_x = 1e-3 leaves x nearly uncontrolled
+    assert res.best.q[1:] == start.q[1:] and res.free == ["q_x"]
