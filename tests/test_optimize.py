@@ -271,3 +271,17 @@ def test_powell_keeps_to_its_budget_and_never_reports_worse_than_the_start() -> 
     assert res.evaluations <= 15
     assert res.best_cost.total < res.start_cost.total  # q_x = 1e-3 leaves x nearly uncontrolled
     assert res.best.q[1:] == start.q[1:] and res.free == ["q_x"]
+
+
+def test_cli_exits_1_when_the_constraint_cannot_hold(capsys, tmp_path: Path) -> None:
+    """Start leans drawn past the tilt limit fail whatever the gains: the files are still
+    written, the summary says the constraint does not hold, and the exit status is 1."""
+    argv = ["tune", "optimize", "s1", "--set", "duration_s=1", "--vary", "initial_tilt=0.6..1.0"]
+    argv += ["--draws", "8", "--max-evaluations", "3", "--out", str(tmp_path / "t")]
+    code = cli.main(argv)
+    out = capsys.readouterr().out
+    assert code == 1, out
+    assert "does NOT hold" in out
+    report = json.loads((tmp_path / "t" / "report.json").read_text())
+    assert report["best_cost"]["constraint_holds"] is False
+    assert 0 < report["best_cost"]["mc_balanced"] < 8
