@@ -1477,6 +1477,9 @@ def build_parser() -> argparse.ArgumentParser:
     from . import montecarlo
 
     montecarlo.add_parser(sub)
+    from . import replay
+
+    replay.add_parser(sub)
     return p
 
 

@@ -355,6 +355,10 @@ class FieldHost:
             "scenario": scenario.name,
             "gains": json.dumps(list(scenario.design["gains"])),
             "robot_file": str(scenario.config.get("robot_file", "")),
+            # what `twmr replay` needs to rebuild the session bit for bit (docs/LOG_FORMAT.md)
+            "host_options": json.dumps(opts),
+            "scenario_raw": json.dumps(scenario.raw, default=str),
+            "scenario_source": scenario.source,
         }
         meta.update(metadata or {})
         self.scenario = scenario

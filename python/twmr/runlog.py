@@ -708,6 +708,10 @@ class RunLog:
         Channels of other topics: the decoded JSON values (bytes for another encoding).
     log_time_ns, publish_time_ns : dict of ndarray
         Each topic's message times [ns], in file order.
+    file_order : dict of ndarray
+        Each topic's messages' positions among all the file's messages (0, 1, ...): the order
+        the writer wrote them in, across topics (``twmr replay`` interleaves ``/sensor`` and
+        ``/messages`` by it).
     recovered : bool
         The file has no footer, or a part of it could not be read: it was read record by
         record up to the cut.
@@ -731,6 +735,7 @@ class RunLog:
     raw: dict[str, list[Any]] = field(default_factory=dict)
     log_time_ns: dict[str, np.ndarray] = field(default_factory=dict)
     publish_time_ns: dict[str, np.ndarray] = field(default_factory=dict)
+    file_order: dict[str, np.ndarray] = field(default_factory=dict)
     recovered: bool = False
     recovery_note: str = ""
     warnings: list[str] = field(default_factory=list)
@@ -1071,9 +1076,12 @@ def read_log(path: str | Path) -> RunLog:
     for _, (topic, _enc, schema_id) in sorted(scan.channels.items()):
         log.topics[topic] = scan.schemas.get(schema_id, "")
     by_topic: dict[str, list[_Msg]] = {}
-    for m in scan.messages:
+    order: dict[str, list[int]] = {}
+    for k, m in enumerate(scan.messages):
         by_topic.setdefault(m.topic, []).append(m)
+        order.setdefault(m.topic, []).append(k)
     for topic, msgs in by_topic.items():
+        log.file_order[topic] = np.asarray(order[topic], dtype=np.int64)
         log.log_time_ns[topic] = np.asarray([m.log_time for m in msgs], dtype=np.int64)
         log.publish_time_ns[topic] = np.asarray([m.publish_time for m in msgs], dtype=np.int64)
         if topic in _COLUMN_TOPICS:
@@ -1081,6 +1089,7 @@ def read_log(path: str | Path) -> RunLog:
             if len(rows) < len(msgs):
                 log.warnings.append(f"{len(msgs) - len(rows)} messages on {topic} are not objects")
                 keep = [isinstance(m.value, dict) for m in msgs]
+                log.file_order[topic] = log.file_order[topic][keep]
                 log.log_time_ns[topic] = log.log_time_ns[topic][keep]
                 log.publish_time_ns[topic] = log.publish_time_ns[topic][keep]
             setattr(log, _COLUMN_TOPICS[topic], _columns(rows))

@@ -15,6 +15,7 @@
 
 #![warn(missing_docs)]
 
+pub mod replay;
 pub mod runlog;
 
 use std::collections::BTreeMap;
@@ -186,6 +187,24 @@ impl Phase {
             Phase::Stopping => "stopping",
             Phase::Stopped => "stopped",
         }
+    }
+
+    /// Every phase.
+    pub const ALL: [Phase; 9] = [
+        Phase::Handshake,
+        Phase::Connected,
+        Phase::ClearingFaults,
+        Phase::TakingOver,
+        Phase::Calibrating,
+        Phase::Arming,
+        Phase::Armed,
+        Phase::Stopping,
+        Phase::Stopped,
+    ];
+
+    /// The phase of a name in the log ([`Self::name`]).
+    pub fn from_name(name: &str) -> Option<Phase> {
+        Phase::ALL.into_iter().find(|p| p.name() == name)
     }
 }
 
@@ -426,6 +445,8 @@ pub struct HostSession {
     extra_out: Vec<Message>,
     /// Takeover: the MCU's gyro bias once read, and the ticks observed since.
     takeover: Option<(Option<f64>, u32)>,
+    /// Every `/control` row, kept for a replay ([`Self::set_capture`]); off by default.
+    capture: Option<Vec<ControlRow>>,
 }
 
 fn sensor_sample(s: &Sensor) -> SensorSample {
@@ -579,6 +600,7 @@ impl HostSession {
             out_msgs: Vec::with_capacity(4),
             extra_out: Vec::new(),
             takeover: None,
+            capture: None,
         })
     }
 
@@ -645,6 +667,18 @@ impl HostSession {
     /// channel 0 `/sensor`, 1 `/control` (at most the newest 10 000).
     pub fn take_live(&mut self) -> Vec<(u8, u64, String)> {
         match self.live.as_mut() {
+            Some(v) => core::mem::take(v),
+            None => Vec::new(),
+        }
+    }
+    /// Keep every `/control` row the session computes ([`Self::take_rows`]), for a replay;
+    /// off by default (it allocates as the rows accumulate).
+    pub fn set_capture(&mut self, on: bool) {
+        self.capture = if on { Some(Vec::new()) } else { None };
+    }
+    /// The `/control` rows kept since the last call (empty unless [`Self::set_capture`]).
+    pub fn take_rows(&mut self) -> Vec<ControlRow> {
+        match self.capture.as_mut() {
             Some(v) => core::mem::take(v),
             None => Vec::new(),
         }
@@ -1276,6 +1310,9 @@ impl HostSession {
         };
         self.last_out = out;
         self.last_duty = row.duty;
+        if let Some(rows) = self.capture.as_mut() {
+            rows.push(row);
+        }
         if let Some(live) = self.live.as_mut() {
             if live.len() >= 10_000 {
                 live.drain(..2);

@@ -389,11 +389,68 @@ fn host_option_defaults() -> String {
     serde_json::to_string(&HostOptions::default()).unwrap_or_default()
 }
 
+/// Replay a run log's recorded inputs through a new host session (`ismc_host::replay`).
+///
+/// `inputs` are `(log_time_ns, message dict, recorded phase or None)` in the log's record
+/// order: every `/sensor` row (as a `sensor` message dict, with its `/control` row's phase) and
+/// every `/messages` row received (`rx`). `start_ns` is the log time of the session's hello.
+/// Returns `{"rows": JSON array of /control rows, "begin_tick", "stop_tick", "events"}`.
+#[pyfunction]
+fn host_replay<'py>(
+    py: Python<'py>,
+    scenario_json: &str,
+    options_json: &str,
+    start_ns: u64,
+    inputs: Vec<(u64, Bound<'py, PyDict>, Option<String>)>,
+) -> PyResult<Bound<'py, PyDict>> {
+    use ismc_host::replay::{Input, Recorded};
+    let sc = Scenario::from_json(scenario_json).map_err(to_py)?;
+    let opts: HostOptions = serde_json::from_str(options_json)
+        .map_err(|e| PyValueError::new_err(format!("host options: {e}")))?;
+    let mut rec = Vec::with_capacity(inputs.len());
+    for (k, (t, d, phase)) in inputs.iter().enumerate() {
+        let m = dict_to_msg(d)
+            .map_err(|e| PyValueError::new_err(format!("replay input {k}: {e}")))?;
+        let input = match m {
+            Message::Sensor(s) => {
+                let p = match phase.as_deref() {
+                    None => None,
+                    Some(name) => Some(ismc_host::Phase::from_name(name).ok_or_else(|| {
+                        let all: Vec<&str> =
+                            ismc_host::Phase::ALL.iter().map(|p| p.name()).collect();
+                        PyValueError::new_err(format!(
+                            "replay input {k}: unknown phase {name:?}; allowed: {}",
+                            all.join(", ")
+                        ))
+                    })?),
+                };
+                Input::Sensor(s, p)
+            }
+            other => Input::Message(other),
+        };
+        rec.push(Recorded {
+            log_ns: *t,
+            input,
+        });
+    }
+    let r =
+        ismc_host::replay::replay(&sc, opts, start_ns, &rec).map_err(PyValueError::new_err)?;
+    let rows = serde_json::to_string(&r.rows)
+        .map_err(|e| PyValueError::new_err(format!("replay rows: {e}")))?;
+    let d = PyDict::new(py);
+    d.set_item("rows", rows)?;
+    d.set_item("begin_tick", r.begin_tick)?;
+    d.set_item("stop_tick", r.stop_tick)?;
+    d.set_item("events", r.events)?;
+    Ok(d)
+}
+
 /// Add the host classes to the module.
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<HostSession>()?;
     m.add_function(wrap_pyfunction!(log_channel_schemas, m)?)?;
     m.add_function(wrap_pyfunction!(host_option_defaults, m)?)?;
+    m.add_function(wrap_pyfunction!(host_replay, m)?)?;
     let exit: BTreeMap<&str, i32> = StopReason::ALL
         .iter()
         .map(|r| (r.name(), r.exit_status()))
