@@ -19,6 +19,7 @@ __all__ = [
     "normalize_scenario",
     "core_defaults",
     "host_option_defaults",
+    "host_replay",
     "EXIT_STATUS",
     "CORE_FAULT_BITS",
     "linearize",
@@ -193,6 +194,20 @@ def normalize_scenario(scenario_json: str) -> str:
 
 def host_option_defaults() -> str:
     """``ismc_host::HostOptions::default()`` as JSON (the field host's defaults, SI units)."""
+
+def host_replay(
+    scenario_json: str,
+    options_json: str,
+    start_ns: int,
+    inputs: list[tuple[int, dict[str, Any], str | None]],
+) -> dict[str, Any]:
+    """Replay a run log's recorded inputs through a new host session (``ismc_host::replay``).
+
+    ``inputs`` are ``(log_time_ns, message dict, recorded phase or None)`` in the log's record
+    order: every ``/sensor`` row as a ``sensor`` message (with its ``/control`` row's phase)
+    and every received ``/messages`` row. ``start_ns`` is the log time of the hello [ns].
+    Returns ``{"rows": JSON array of /control rows, "begin_tick", "stop_tick", "events"}``.
+    """
 
 CORE_FAULT_BITS: dict[int, tuple[str, str]]
 """The core safety monitor's fault bits: ``{bit index: (name, sentence)}``."""

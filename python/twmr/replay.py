@@ -157,7 +157,9 @@ def _plain(v: Any) -> Any:
     return v
 
 
-def compare_rows(recorded: dict[str, np.ndarray], replayed: dict[str, np.ndarray]) -> list[Difference]:
+def compare_rows(
+    recorded: dict[str, np.ndarray], replayed: dict[str, np.ndarray]
+) -> list[Difference]:
     """Every row where a field of :data:`COMPARED` differs, bit for bit.
 
     Parameters
@@ -187,7 +189,9 @@ def compare_rows(recorded: dict[str, np.ndarray], replayed: dict[str, np.ndarray
 
 def _metadata(log: RunLog) -> dict[str, str]:
     if log.kind != "host":
-        raise ReplayError(f"{log.path}: not a `twmr run` log (a {log.kind} record): nothing to replay")
+        raise ReplayError(
+            f"{log.path}: not a `twmr run` log (a {log.kind} record): nothing to replay"
+        )
     meta = log.metadata.get("twmr")
     if meta is None:
         raise ReplayError(
@@ -350,7 +354,9 @@ class WhatIf:
         return (t - t[0]) * self.period_s if len(t) else t
 
 
-def _figures(rec: dict[str, np.ndarray], alt: dict[str, np.ndarray], period_s: float) -> dict[str, float]:
+def _figures(
+    rec: dict[str, np.ndarray], alt: dict[str, np.ndarray], period_s: float
+) -> dict[str, float]:
     """Comparison figures over the ticks both ran armed."""
     armed = (rec["phase"] == "armed") & (alt["phase"] == "armed")
     u_r = np.asarray(rec["u_nm"], np.float64)
@@ -479,7 +485,7 @@ def plot_what_if(w: WhatIf, path: str | Path) -> Path:
         ),
         ("sigma", np.asarray(w.recorded["sigma"], float), np.asarray(w.what_if["sigma"], float)),
     )
-    for ax, (label, a, b) in zip(axes, panels):
+    for ax, (label, a, b) in zip(axes, panels, strict=True):
         ax.plot(t, a, lw=0.8, label="recorded")
         ax.plot(t, b, lw=0.8, ls="--", label="what-if")
         ax.set_ylabel(label)
@@ -560,7 +566,9 @@ def cmd_replay(args: Any) -> int:
             f"{f['max_abs_duty_what_if']:.4f}"
         )
         if f["what_if_host_fault_ticks"]:
-            print(f"host fault {int(f['what_if_host_fault_ticks'])} what-if ticks with safety faults")
+            print(
+                f"host fault {int(f['what_if_host_fault_ticks'])} what-if ticks with safety faults"
+            )
         try:
             p = plot_what_if(w, out)
         except OSError as exc:
@@ -580,7 +588,7 @@ def cmd_replay(args: Any) -> int:
         return 1
     print(
         f"differs: {len(r.differences)} of {r.ticks} ticks differ from the log "
-        f"(first at tick {r.differences[0].tick})",
+        f"(first at tick {r.differences[0].tick}; each field: recorded -> replayed)",
         file=sys.stderr,
     )
     for d in r.differences[: args.show]:

@@ -95,10 +95,13 @@ pub fn replay(
             let now = s.phase();
             let stopping = |p: Phase| matches!(p, Phase::Stopping | Phase::Stopped);
             if stopping(p) && !stopping(now) {
-                s.request_stop(StopReason::End, "stop requested by the caller (replayed)", t);
+                s.request_stop(
+                    StopReason::End,
+                    "stop requested by the caller (replayed)",
+                    t,
+                );
                 stop_tick.get_or_insert(tick);
-            } else if now == Phase::Connected && !matches!(p, Phase::Connected | Phase::Handshake)
-            {
+            } else if now == Phase::Connected && !matches!(p, Phase::Connected | Phase::Handshake) {
                 s.begin(t);
                 begin_tick.get_or_insert(tick);
             }
@@ -121,4 +124,17 @@ pub fn replay(
         stop_tick,
         events,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_phase_name_reads_back() {
+        for p in Phase::ALL {
+            assert_eq!(Phase::from_name(p.name()), Some(p));
+        }
+        assert_eq!(Phase::from_name("ready"), None);
+    }
 }

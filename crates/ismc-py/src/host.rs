@@ -409,8 +409,8 @@ fn host_replay<'py>(
         .map_err(|e| PyValueError::new_err(format!("host options: {e}")))?;
     let mut rec = Vec::with_capacity(inputs.len());
     for (k, (t, d, phase)) in inputs.iter().enumerate() {
-        let m = dict_to_msg(d)
-            .map_err(|e| PyValueError::new_err(format!("replay input {k}: {e}")))?;
+        let m =
+            dict_to_msg(d).map_err(|e| PyValueError::new_err(format!("replay input {k}: {e}")))?;
         let input = match m {
             Message::Sensor(s) => {
                 let p = match phase.as_deref() {
@@ -428,13 +428,9 @@ fn host_replay<'py>(
             }
             other => Input::Message(other),
         };
-        rec.push(Recorded {
-            log_ns: *t,
-            input,
-        });
+        rec.push(Recorded { log_ns: *t, input });
     }
-    let r =
-        ismc_host::replay::replay(&sc, opts, start_ns, &rec).map_err(PyValueError::new_err)?;
+    let r = ismc_host::replay::replay(&sc, opts, start_ns, &rec).map_err(PyValueError::new_err)?;
     let rows = serde_json::to_string(&r.rows)
         .map_err(|e| PyValueError::new_err(format!("replay rows: {e}")))?;
     let d = PyDict::new(py);
