@@ -243,3 +243,39 @@ def test_a_real_time_run_over_a_pty_replays_bit_exact(
     assert armed == 300
     assert main(["replay", str(path)]) == 0
     assert f"bit-exact: {n} ticks" in capsys.readouterr().out
+
+
+def test_a_run_stopped_by_ctrl_c_replays_bit_exact_through_the_stop(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    rate = ["--set", "period_s=0.005"]
+    server = Server(tmp_path, "s7", *rate, "--mode", "realtime", "--duration-s", "60")
+    path = tmp_path / "sigint.mcap"
+    args = ["--duration-s", "30", "--link-timeout-ticks", "20", "--serial", server.device]
+    h = twmr_run("s7", *rate, *args, "--log", str(path))
+    try:
+        deadline = time.monotonic() + 20
+        while time.monotonic() < deadline:
+            if path.exists():
+                c = runlog.read_log(path).control
+                if "phase" in c and np.count_nonzero(c["phase"] == "armed") > 60:
+                    break
+            assert h.poll() is None, h.communicate()
+            time.sleep(0.1)
+        h.send_signal(signal.SIGINT)  # the caller's stop: the log holds only its effect
+        _out, err = h.communicate(timeout=20)
+    finally:
+        if h.poll() is None:
+            h.kill()
+        server.kill()
+    assert h.returncode == 130, err
+    log = runlog.read_log(path)
+    assert log.metadata["twmr.stop"]["reason"] == "sigint"
+    stopping = np.flatnonzero(log.control["phase"] == "stopping")
+    assert len(stopping)
+    r = replay.replay_log(log)
+    assert r.bit_exact, r.differences[:3]
+    # the stop request was placed before the first row the recording answered while stopping
+    assert r.stop_tick == int(log.control["tick"][stopping[0]])
+    assert main(["replay", str(path)]) == 0
+    assert f"bit-exact: {r.ticks} ticks" in capsys.readouterr().out

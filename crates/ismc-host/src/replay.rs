@@ -13,8 +13,10 @@
 //! port: [`HostSession::request_stop`]). The replay takes them from the recorded phase column:
 //! it calls `begin` before the first sensor whose recorded phase is past `connected` while
 //! its own session is still connected, and `request_stop` before the first sensor recorded in
-//! `stopping` or `stopped` while its own session is not stopping. Everything else is
-//! recomputed.
+//! `stopping` or `stopped` while its own session is not stopping. Time-driven work the caller
+//! polled for between reads (link loss, the stop's timeout) is the session's own
+//! [`HostSession::poll`] at the next recorded receive time, called where the recorded phases
+//! show it happened. Everything else is recomputed.
 
 use std::collections::BTreeMap;
 
@@ -95,12 +97,22 @@ pub fn replay(
             let now = s.phase();
             let stopping = |p: Phase| matches!(p, Phase::Stopping | Phase::Stopped);
             if stopping(p) && !stopping(now) {
-                s.request_stop(
-                    StopReason::End,
-                    "stop requested by the caller (replayed)",
-                    t,
-                );
+                // the session's own time-driven checks first (link loss, the handshake's
+                // timeout: due by now if they were due when the caller polled); then the caller
+                out.clear();
+                s.poll(t, &mut out);
+                if !stopping(s.phase()) {
+                    s.request_stop(
+                        StopReason::End,
+                        "stop requested by the caller (replayed)",
+                        t,
+                    );
+                }
                 stop_tick.get_or_insert(tick);
+            } else if p == Phase::Stopped && now == Phase::Stopping {
+                // the stop's timeout ran out while the caller polled between reads
+                out.clear();
+                s.poll(t, &mut out);
             } else if now == Phase::Connected && !matches!(p, Phase::Connected | Phase::Handshake) {
                 s.begin(t);
                 begin_tick.get_or_insert(tick);
