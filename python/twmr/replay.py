@@ -115,6 +115,8 @@ class ReplayResult:
     unmatched_sensors : int
         Sensor messages at the cut without a recorded ``/control`` row (replayed, not
         compared).
+    events : list of (int, str)
+        The replayed session's events ``(level, sentence)``.
     """
 
     path: Path
@@ -263,13 +265,14 @@ def _inputs(log: RunLog) -> tuple[int, list[tuple[int, dict[str, Any], str | Non
 
 
 def _run(log: RunLog, scenario_json: str, options_json: str) -> dict[str, Any]:
-    start_ns, inputs, _ = _inputs(log)
+    start_ns, inputs, unmatched = _inputs(log)
     try:
         out: dict[str, Any] = _core.host_replay(scenario_json, options_json, start_ns, inputs)
     except ValueError as e:
         raise ReplayError(f"{log.path}: cannot replay: {e}") from None
     rows = json.loads(out["rows"])
     out["columns"] = _columns(rows)
+    out["unmatched"] = unmatched
     return out
 
 
@@ -301,12 +304,11 @@ def replay_log(log: str | Path | RunLog) -> ReplayResult:
     n = len(rec.get("tick", ()))
     rep = out["columns"]
     n_rep = len(rep.get("tick", ()))
-    diffs = compare_rows(rec, _cut(rep, n)) if n_rep >= n else []
     if n_rep < n:
         raise ReplayError(
             f"{lg.path}: the replay computed {n_rep} rows for {n} recorded /control rows"
         )
-    _, _, unmatched = _inputs(lg)
+    diffs = compare_rows(rec, _cut(rep, n))
     return ReplayResult(
         path=lg.path,
         ticks=n,
@@ -318,7 +320,7 @@ def replay_log(log: str | Path | RunLog) -> ReplayResult:
         stop_tick=out["stop_tick"],
         recovered=lg.recovered,
         recovery_note=lg.recovery_note,
-        unmatched_sensors=unmatched,
+        unmatched_sensors=int(out["unmatched"]),
         events=[(int(a), str(b)) for a, b in out["events"]],
     )
 
