@@ -1480,6 +1480,10 @@ def build_parser() -> argparse.ArgumentParser:
     from . import optimize
 
     optimize.add_parser(sub)
+
+    from . import replay
+
+    replay.add_parser(sub)
     return p
 
 
