@@ -272,6 +272,9 @@ fn main() -> ! {
     };
     let mut cfg = FirmwareConfig {
         tick_rate_hz: TICK_HZ,
+        // the tick timer below is programmed once for TICK_HZ: refuse another TickRateHz
+        // rather than report a rate the timer does not run at
+        fixed_tick_rate: true,
         ..FirmwareConfig::default()
     };
     // Right encoder counts down when the (mirrored) right wheel rolls forward: check on the bench.
