@@ -14,21 +14,38 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 
 
+# link.py's Rust benches are the same `ismc-bench` binaries run.py builds and runs; the test
+# runs them once (in run.py) and keeps link.py's slcan runs to one short one: the command's
+# whole path still runs, in about half the time
+EXTRA = {"run.py": [], "link.py": ["--no-rust", "--slcan-runs", "1", "--slcan-s", "2"]}
+
+
+@pytest.fixture(scope="module")
+def bench_out(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """Each benchmark command run once in quick mode; its output directory."""
+    out: dict[str, Path] = {}
+    for script in ("run.py", "link.py"):
+        d = tmp_path_factory.mktemp(script.replace(".", "_"))
+        done = subprocess.run(
+            [sys.executable, str(ROOT / "benches" / script), "--quick", "--out-dir", str(d)]
+            + EXTRA[script],
+            capture_output=True,
+            text=True,
+            timeout=900,
+            stdin=subprocess.DEVNULL,
+        )
+        assert done.returncode == 0, done.stderr[-2000:]
+        out[script] = d
+    return out
+
+
 @pytest.mark.parametrize(
     "script,results", [("run.py", "results.json"), ("link.py", "link_results.json")]
 )
 def test_benchmark_command_runs_and_writes_results(
-    script: str, results: str, tmp_path: Path
+    script: str, results: str, bench_out: dict[str, Path]
 ) -> None:
-    out = subprocess.run(
-        [sys.executable, str(ROOT / "benches" / script), "--quick", "--out-dir", str(tmp_path)],
-        capture_output=True,
-        text=True,
-        timeout=900,
-        stdin=subprocess.DEVNULL,
-    )
-    assert out.returncode == 0, out.stderr[-2000:]
-    data = json.loads((tmp_path / results).read_text())
+    data = json.loads((bench_out[script] / results).read_text())
     table = data["table"]
     assert len(table) >= 10
     # run.py writes rows as dicts, link.py as [figure, median, p99, unit, target, verdict]
@@ -56,22 +73,15 @@ def test_benchmark_command_runs_and_writes_results(
     assert any(row.get("verdict") in ("PASS", "FAIL") for row in rows)
 
 
-def test_pil_benchmark_counts_both_modes(tmp_path: Path) -> None:
-    """``benches/pil.py`` (which ``run.py`` calls) counts the firmware's instructions in relay
-    ticks and in balance-failsafe ticks and rates the worst against the cycle budget; the
-    counts themselves are figures for the benchmark, not asserted here."""
+def test_pil_benchmark_counts_both_modes(bench_out: dict[str, Path]) -> None:
+    """``benches/pil.py`` (which ``run.py`` runs, into the same output directory) counts the
+    firmware's instructions in relay ticks and in balance-failsafe ticks and rates the worst
+    against the cycle budget; the counts themselves are figures for the benchmark, not
+    asserted here."""
     from vr_helpers import require_pil
 
     require_pil()
-    out = subprocess.run(
-        [sys.executable, str(ROOT / "benches" / "pil.py"), "--quick", "--out-dir", str(tmp_path)],
-        capture_output=True,
-        text=True,
-        timeout=600,
-        stdin=subprocess.DEVNULL,
-    )
-    assert out.returncode == 0, out.stderr[-2000:]
-    data = json.loads((tmp_path / "pil_results.json").read_text())
+    data = json.loads((bench_out["run.py"] / "pil_results.json").read_text())
     assert "skipped" not in data, data.get("skipped")
     for mode in ("relay", "failsafe"):
         m = data["modes"][mode]
@@ -80,4 +90,4 @@ def test_pil_benchmark_counts_both_modes(tmp_path: Path) -> None:
         assert m["cycles"]["max"] >= m["instructions"]["max"]  # no instruction takes < 1 cycle
     verdicts = [r[5] for r in data["table"] if "cycles" in r[0]]
     assert len(verdicts) == 2 and set(verdicts) <= {"PASS", "FAIL"}
-    assert "31,250" in (tmp_path / "PIL_RESULTS.md").read_text()
+    assert "31,250" in (bench_out["run.py"] / "PIL_RESULTS.md").read_text()
