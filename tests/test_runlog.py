@@ -1001,3 +1001,21 @@ def test_virtual_robot_command_writes_an_mcap_record(tmp_path: Path) -> None:
     assert rec["tick"].shape == (0,) and rec["states"].shape == (0, 4)
     assert rec["meta"]["stopped_by"] == "idle" and rec["meta"]["released_at"] is None
     assert runlog.read_log(tmp_path / "vr.mcap").info()["ticks"] == 0
+
+
+def test_command_age_ticks_follows_the_mcus_cmd_age_through_ticks_without_a_command() -> None:
+    """PROTOCOL.md section 9: on tick n a command naming tick t has age (n - 1) - t; a tick that
+    applied none (cmd_age 255) keeps the last one in force, one tick older each tick. Worked by
+    hand: tick 10 applies a command of age 0 (it named 9); 11 and 12 apply none, so that one is
+    1 and 2 ticks old; 13 applies one of age 1 (it named 11); 14 applies one of age 0."""
+    rows = [
+        {"tick": 9, "cmd_age": 255},  # before any command: nothing in force, not reported
+        {"tick": 10, "cmd_age": 0},
+        {"tick": 11, "cmd_age": 255},
+        {"tick": 12, "cmd_age": 255},
+        {"tick": 13, "cmd_age": 1},
+        {"tick": 14, "cmd_age": 0},
+    ]
+    assert runlog.command_age_ticks(rows, range(9, 15)) == [0.0, 1.0, 2.0, 1.0, 0.0]
+    # only the armed ticks asked for are reported
+    assert runlog.command_age_ticks(rows, [12, 14]) == [2.0, 0.0]

@@ -297,12 +297,7 @@ impl<B: Board> Firmware<B> {
 
         self.sample(tx);
 
-        let mut got = core::mem::take(&mut self.pending);
-        for &b in rx {
-            if let Some(r) = self.decoder.push(b) {
-                self.on_frame(r, &mut got, tx);
-            }
-        }
+        let got = self.receive(rx, tx);
         match (got.fresh, got.stale_stop) {
             (Some((c, age)), _) => {
                 self.since_cmd = 0;
@@ -440,13 +435,19 @@ impl<B: Board> Firmware<B> {
     /// once (`tx`), as in a tick; a Command is sorted as in a tick and kept for the next one.
     /// Nothing is sampled, driven or sent otherwise, and the tick count does not move.
     pub fn service<T: FnMut(&[u8])>(&mut self, rx: &[u8], tx: &mut T) {
+        self.pending = self.receive(rx, tx);
+    }
+
+    /// Decode `rx` and handle every frame; the Commands sorted so far (those `service` kept,
+    /// then these), which the caller applies or keeps.
+    fn receive<T: FnMut(&[u8])>(&mut self, rx: &[u8], tx: &mut T) -> Commands {
         let mut got = core::mem::take(&mut self.pending);
         for &b in rx {
             if let Some(r) = self.decoder.push(b) {
                 self.on_frame(r, &mut got, tx);
             }
         }
-        self.pending = got;
+        got
     }
 
     /// The age of a Command naming `tick` (see [`Command::tick`]): the tick of the newest

@@ -21,7 +21,7 @@ use rayon::prelude::*;
 
 use crate::config::{Actuator, Push, Scenario, ScenarioError, Sensors};
 use crate::plant::{shifted_taylor, Plant};
-use crate::runner::{run, Summary};
+use crate::runner::{run, sorted_impulses, Summary};
 use crate::trig::sin_cos;
 use ismc_core::linalg::{dot4, sgn};
 use ismc_core::{
@@ -532,25 +532,7 @@ fn run_lanes_generic(given: &[&Scenario]) -> Vec<Summary> {
     let battery_v = lanes(|i| sc[i].drive.nominal_battery_v);
     let wheel_r = lanes(|i| sc[i].plant.params.wheel_radius_m);
     let fall = lanes(|i| sc[i].plant.fall_angle_rad);
-    let impulses: Vec<Vec<(f64, f64)>> = sc
-        .iter()
-        .map(|s| {
-            let mut v: Vec<(f64, f64)> = s
-                .plant
-                .pushes
-                .iter()
-                .filter_map(|p| match *p {
-                    Push::Impulse {
-                        time_s,
-                        delta_xdot_mps,
-                    } => Some((time_s, delta_xdot_mps)),
-                    Push::Force { .. } => None,
-                })
-                .collect();
-            v.sort_by(|a, b| a.0.total_cmp(&b.0));
-            v
-        })
-        .collect();
+    let impulses: Vec<Vec<(f64, f64)>> = sc.iter().map(|s| sorted_impulses(s)).collect();
     let mut next_impulse = [0usize; LANES];
     let mut fallen = [false; LANES];
     let mut ring: Vec<Lane> = vec![[0.0; LANES]; delay];

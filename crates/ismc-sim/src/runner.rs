@@ -265,14 +265,10 @@ impl Recorder for Summary {
 }
 
 /// Run one scenario, handing each tick to `rec`; stops early when
-/// [`Recorder::keep_going`] says so.
-pub fn run<R: Recorder>(sc: &Scenario, rec: &mut R) -> Result<(), ScenarioError> {
-    sc.validate()?;
-    let t_period = sc.period_s;
-    let mut control = BalanceLoop::new(&sc.loop_config()).map_err(map_loop)?;
-    let mut plant = Plant::new(&sc.plant);
-    let mut rng = Rng::new(sc.seed);
-    let mut impulses: Vec<(f64, f64)> = sc
+/// The scenario's impulse pushes `(time_s, delta_xdot_mps)`, in time order: the single runner
+/// and the batch apply them the same way.
+pub(crate) fn sorted_impulses(sc: &Scenario) -> Vec<(f64, f64)> {
+    let mut v: Vec<(f64, f64)> = sc
         .plant
         .pushes
         .iter()
@@ -284,7 +280,18 @@ pub fn run<R: Recorder>(sc: &Scenario, rec: &mut R) -> Result<(), ScenarioError>
             Push::Force { .. } => None,
         })
         .collect();
-    impulses.sort_by(|a, b| a.0.total_cmp(&b.0));
+    v.sort_by(|a, b| a.0.total_cmp(&b.0));
+    v
+}
+
+/// [`Recorder::keep_going`] says so.
+pub fn run<R: Recorder>(sc: &Scenario, rec: &mut R) -> Result<(), ScenarioError> {
+    sc.validate()?;
+    let t_period = sc.period_s;
+    let mut control = BalanceLoop::new(&sc.loop_config()).map_err(map_loop)?;
+    let mut plant = Plant::new(&sc.plant);
+    let mut rng = Rng::new(sc.seed);
+    let impulses = sorted_impulses(sc);
     let mut next_impulse = 0usize;
 
     let motors = crate::actuator::DcMotorModel::for_scenario(sc);

@@ -523,7 +523,9 @@ impl VirtualRobot {
             if b != 0 {
                 continue;
             }
-            let frame = core::mem::take(&mut self.partial);
+            // the buffer is taken out for the frame's handling and put back, emptied: its
+            // allocation serves every frame
+            let mut frame = core::mem::take(&mut self.partial);
             if ismc_proto::frame_is_command(&frame) {
                 self.tick(&frame, tx);
                 ticks += 1;
@@ -531,8 +533,8 @@ impl VirtualRobot {
                 self.fw
                     .service(&frame, &mut |f: &[u8]| tx.extend_from_slice(f));
             }
+            frame.clear();
             self.partial = frame;
-            self.partial.clear();
         }
         ticks
     }
