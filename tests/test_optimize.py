@@ -191,7 +191,7 @@ def test_the_sampled_loop_check_agrees_with_python_control(delay_ticks: int) -> 
         plant = control.c2d(control.ss(a0, g0[:, None], k[None, :], [[0.0]]), 1e-3, "zoh")
         loop = plant * control.tf([1.0], [1.0] + [0.0] * delay_ticks, 1e-3)
         expected = float(np.max(np.abs(control.feedback(loop, 1).poles())))
-        got = optimize.sampled_loop_radius(model, k, 1e-3, delay_ticks)
+        got = design.sampled_loop_radius(model, k, 1e-3, delay_ticks)
         assert got == pytest.approx(expected, rel=1e-9)
 
 

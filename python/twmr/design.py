@@ -42,6 +42,7 @@ __all__ = [
     "SMC_SURFACE_POLES",
     "dlqr",
     "margins",
+    "sampled_loop_radius",
     "place",
     "linearize",
     "lqr",
@@ -1034,6 +1035,44 @@ def loop_gain(model: RobotModel, gains: Any, period_s: float, omega_radps: Any) 
     w = np.atleast_1d(np.asarray(omega_radps, dtype=float))
     eye = np.eye(STATE_DIM)
     return np.array([k @ np.linalg.solve(np.exp(1j * v * period) * eye - phi, gamma) for v in w])
+
+
+def sampled_loop_radius(
+    model: RobotModel, gains: Sequence[float], period_s: float, delay_ticks: int
+) -> float:
+    """Spectral radius of the nominal sampled loop ``u[k] = -k^T x[k - d]``.
+
+    The model is discretised exactly with a zero-order hold over ``period_s``
+    (:func:`discretize`); ``d = delay_ticks`` ticks of sensor-to-actuator delay are
+    kept as ``d`` past states. The loop is stable when the radius is < 1.
+
+    Parameters
+    ----------
+    model : RobotModel
+        Designer's model.
+    gains : sequence of 4 float
+        ``k`` [N m/m, N m s/m, N m/rad, N m s/rad].
+    period_s : float
+        Control period [s].
+    delay_ticks : int
+        Delay [whole ticks], >= 0.
+
+    Returns
+    -------
+    float
+        ``max |eig|`` of the closed loop [dimensionless].
+    """
+    a0, g0 = linearize(model)
+    phi, gamma = discretize(a0, g0, period_s)
+    n = len(g0)
+    d = int(delay_ticks)
+    k = np.asarray(gains, dtype=float)
+    big = np.zeros((n * (d + 1), n * (d + 1)))
+    big[:n, :n] = phi
+    big[:n, n * d : n * (d + 1)] -= np.outer(gamma, k)
+    for i in range(1, d + 1):
+        big[n * i : n * (i + 1), n * (i - 1) : n * i] = np.eye(n)
+    return float(np.max(np.abs(np.linalg.eigvals(big))))
 
 
 def margins(

@@ -6,7 +6,8 @@ Each evaluation
 
 1. designs the gains ``k = lqr(model, diag(q), r)`` (:func:`twmr.design.lqr`);
 2. refuses a design whose *sampled* nominal loop, at the scenario's period and with its
-   sensor-to-actuator delay, is not stable (:func:`sampled_loop_radius` >= 1): cost ``inf``;
+   sensor-to-actuator delay, is not stable (:func:`twmr.design.sampled_loop_radius` >= 1):
+   cost ``inf``;
 3. runs every scenario with these gains in the Rust SIL (:func:`twmr.sim.run`) and adds up,
    per scenario, the weighted ITAE of the position and tilt errors, ``integral u^2 dt`` and
    the chattering index (total variation of ``u`` per second and its switching frequency,
@@ -52,7 +53,6 @@ __all__ = [
     "evaluate",
     "load_gains",
     "optimize",
-    "sampled_loop_radius",
     "write_gains",
     "write_report",
 ]
@@ -229,44 +229,6 @@ class Cost:
         return not self.refused and self.mc_draws > 0 and self.mc_balanced == self.mc_draws
 
 
-def sampled_loop_radius(
-    model: design.RobotModel, gains: Sequence[float], period_s: float, delay_ticks: int
-) -> float:
-    """Spectral radius of the nominal sampled loop ``u[k] = -k^T x[k - d]``.
-
-    The model is discretised exactly with a zero-order hold over ``period_s``
-    (:func:`twmr.design.discretize`); ``d = delay_ticks`` ticks of sensor-to-actuator delay are
-    kept as ``d`` past states. The loop is stable when the radius is < 1.
-
-    Parameters
-    ----------
-    model : RobotModel
-        Designer's model.
-    gains : sequence of 4 float
-        ``k`` [N m/m, N m s/m, N m/rad, N m s/rad].
-    period_s : float
-        Control period [s].
-    delay_ticks : int
-        Delay [whole ticks], >= 0.
-
-    Returns
-    -------
-    float
-        ``max |eig|`` of the closed loop [dimensionless].
-    """
-    a0, g0 = design.linearize(model)
-    phi, gamma = design.discretize(a0, g0, period_s)
-    n = len(g0)
-    d = int(delay_ticks)
-    k = np.asarray(gains, dtype=float)
-    big = np.zeros((n * (d + 1), n * (d + 1)))
-    big[:n, :n] = phi
-    big[:n, n * d : n * (d + 1)] -= np.outer(gamma, k)
-    for i in range(1, d + 1):
-        big[n * i : n * (i + 1), n * (i - 1) : n * i] = np.eye(n)
-    return float(np.max(np.abs(np.linalg.eigvals(big))))
-
-
 def _model(sc: scenario_mod.Scenario) -> design.RobotModel:
     return design.RobotModel.from_mapping(sc.config["model"])
 
@@ -407,7 +369,7 @@ def _evaluate(p: _Problem, gains: Gains, with_mc: bool = True) -> Cost:
     table = _controller_table(gains, k)
     scs = []
     for sc in p.scenarios:
-        radius = sampled_loop_radius(p.model, k, sc.period_s, int(sc.config["delay_ticks"]))
+        radius = design.sampled_loop_radius(p.model, k, sc.period_s, int(sc.config["delay_ticks"]))
         if not radius < 1.0:
             return Cost(
                 math.inf,
