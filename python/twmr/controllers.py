@@ -23,10 +23,24 @@ from collections.abc import Sequence
 from .errors import TwmrError
 from .scenario import Scenario
 
-__all__ = ["CONTROLLERS", "ControllerNameError", "overrides_for", "parse_names", "select"]
+__all__ = [
+    "CONTROLLERS",
+    "SWITCHING_VARIANTS",
+    "ControllerNameError",
+    "overrides_for",
+    "parse_names",
+    "select",
+]
 
 CONTROLLERS: tuple[str, ...] = ("lqr", "ismc", "sta", "smc", "fuzzy")
 """The names ``--controller`` and ``--controllers`` accept."""
+
+SWITCHING_VARIANTS: dict[str, tuple[str, ...]] = {
+    "ismc-sign": ("controller.mode=ismc", 'controller.switching="sign"'),
+    "ismc-sat": ("controller.mode=ismc", 'controller.switching="sat"'),
+    "ismc-tanh": ("controller.mode=ismc", 'controller.switching="tanh"'),
+}
+"""ISMC with a named switching function, beside the family (``twmr montecarlo`` takes them)."""
 
 
 class ControllerNameError(TwmrError, ValueError):
@@ -57,7 +71,10 @@ def parse_names(text: str | Sequence[str], option: str = "--controllers") -> lis
 
 
 def overrides_for(name: str, scenario: Scenario) -> list[str]:
-    """The ``--set`` overrides that make ``scenario`` run the controller ``name``."""
+    """The ``--set`` overrides that make ``scenario`` run the controller ``name`` (one of
+    :data:`CONTROLLERS` or :data:`SWITCHING_VARIANTS`)."""
+    if name in SWITCHING_VARIANTS:
+        return list(SWITCHING_VARIANTS[name])
     if name not in CONTROLLERS:
         raise ControllerNameError(f"unknown controller {name!r}; allowed: {', '.join(CONTROLLERS)}")
     if name == "sta":

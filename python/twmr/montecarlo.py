@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from . import controllers as controllers_mod
 from . import scenario as scenario_mod
 from ._files import atomic_output
 from .errors import TwmrError
@@ -74,17 +75,13 @@ VARY_KEYS: dict[str, tuple[str, str]] = {
     "battery_voltage": ("actuator.battery_v", "battery voltage [V] (dc_motor actuator)"),
 }
 
-#: Controller names ``--controllers`` knows, as scenario overrides. Any other name is handed
-#: to the scenario resolver as ``controller.mode=NAME``, so a mode the resolver accepts plugs
-#: in by its name.
-CONTROLLERS: dict[str, tuple[str, ...]] = {
-    "lqr": ("controller.mode=lqr",),
-    "ismc": ("controller.mode=ismc",),
-    "ismc-sign": ("controller.mode=ismc", "controller.switching=sign"),
-    "ismc-sat": ("controller.mode=ismc", "controller.switching=sat"),
-    "ismc-tanh": ("controller.mode=ismc", "controller.switching=tanh"),
-    "sta": ("controller.mode=ismc", "controller.switching=super_twisting"),
-}
+#: Controller names ``--controllers`` knows: the family of :mod:`twmr.controllers` and its
+#: ISMC switching variants, resolved there. Any other name is handed to the scenario resolver
+#: as ``controller.mode=NAME``, so a mode the resolver accepts plugs in by its name.
+CONTROLLERS: tuple[str, ...] = (
+    *controllers_mod.CONTROLLERS,
+    *controllers_mod.SWITCHING_VARIANTS,
+)
 
 #: Per-draw metrics: name -> (what it is, unit).
 METRICS: dict[str, tuple[str, str]] = {
@@ -265,12 +262,12 @@ def controller_scenario(
     MonteCarloError
         When the resolver refuses the controller, naming the known names.
     """
-    extra = CONTROLLERS.get(controller, (f"controller.mode={controller}",))
+    base = scenario_mod.load(name_or_path, list(overrides))
+    if controller in CONTROLLERS:
+        return controllers_mod.select(controller, base)
     try:
-        return scenario_mod.load(name_or_path, [*overrides, *extra])
+        return base.with_overrides([f"controller.mode={controller}"])
     except scenario_mod.ScenarioError as exc:
-        if controller in CONTROLLERS:
-            raise
         known = ", ".join(CONTROLLERS)
         raise MonteCarloError(
             f"--controllers: {controller!r} is not a controller the scenario resolver knows "
