@@ -29,7 +29,7 @@ use ismc_core::{
 };
 
 /// Robots per vectorised chunk.
-pub const LANES: usize = 8;
+pub const LANES: usize = 16;
 
 type Lane = [f64; LANES];
 
@@ -310,9 +310,16 @@ fn shifted_lanes(base: &(Lane, Lane), theta: &Lane, theta0: &Lane) -> (Lane, Lan
         s[i] = si;
         c[i] = ci;
     }
-    for i in 0..LANES {
-        if (theta[i] - theta0[i]).abs() > 2e-3 {
-            (s[i], c[i]) = sin_cos(theta[i]);
+    // A lane whose stage step is larger takes `sin_cos` of its angle, as `shifted` does.
+    // Such steps are rare (|theta_dot| > 2 rad/s at 1 kHz): the test over all lanes comes
+    // first, so that the usual tick does not evaluate `sin_cos` for every lane and then
+    // throw it away (a vectorised conditional would compute it for all of them).
+    let far: [bool; LANES] = core::array::from_fn(|i| (theta[i] - theta0[i]).abs() > 2e-3);
+    if far.iter().any(|&f| f) {
+        for i in 0..LANES {
+            if far[i] {
+                (s[i], c[i]) = sin_cos(theta[i]);
+            }
         }
     }
     (s, c)
@@ -338,6 +345,28 @@ fn rk4_lanes(p: &LaneParams, st: &mut [Lane; 4], dt: f64, torque: &Lane) {
             st[j][i] = s[j][i] + dt / 6.0 * (k1[j][i] + 2.0 * k2[j][i] + 2.0 * k3[j][i] + k4[j][i]);
         }
     }
+}
+
+/// Everything a lane's ZOH terms `(p, q)` and the sign of `s . g0` are computed from, as bits:
+/// the designer's model, the period and the sliding surface `s`. Lanes with equal keys share
+/// one computation (the same inputs give the same bits).
+fn zoh_key(sc: &Scenario) -> [u64; 12] {
+    let m = &sc.model;
+    let s = &sc.controller.s;
+    [
+        m.body_mass_kg.to_bits(),
+        m.com_height_m.to_bits(),
+        m.wheel_radius_m.to_bits(),
+        m.body_inertia_kgm2.to_bits(),
+        m.wheel_mass_kg.to_bits(),
+        m.wheel_inertia_kgm2.to_bits(),
+        m.gravity_mps2.to_bits(),
+        sc.period_s.to_bits(),
+        s[0].to_bits(),
+        s[1].to_bits(),
+        s[2].to_bits(),
+        s[3].to_bits(),
+    ]
 }
 
 /// The control law's constants and state, lane by lane (as in [`Controller`]).
@@ -368,19 +397,31 @@ impl LaneControl {
         let mut p = [[0.0; LANES]; 4];
         let mut q = [0.0; LANES];
         let mut sg_sign = [0.0; LANES];
+        let keys: [[u64; 12]; LANES] = core::array::from_fn(|i| zoh_key(lanes_sc[i]));
         for i in 0..LANES {
             let sc = lanes_sc[i];
-            let lin = sc.model.linearize();
-            // validated by the caller: the core builds the same controller in `run`
-            let ctrl = Controller::new(sc.controller, &lin, sc.period_s).ok();
-            let (pi, qi) = ctrl.map_or(([0.0; 4], 0.0), |c| c.zoh_terms());
+            // the ZOH terms (a matrix exponential) of an earlier lane with the same inputs
+            if let Some(e) = (0..i).find(|&e| keys[e] == keys[i]) {
+                for j in 0..4 {
+                    p[j][i] = p[j][e];
+                }
+                q[i] = q[e];
+                sg_sign[i] = sg_sign[e];
+            } else {
+                let lin = sc.model.linearize();
+                // validated by the caller: the core builds the same controller in `run`
+                let ctrl = Controller::new(sc.controller, &lin, sc.period_s).ok();
+                let (pi, qi) = ctrl.map_or(([0.0; 4], 0.0), |c| c.zoh_terms());
+                for j in 0..4 {
+                    p[j][i] = pi[j];
+                }
+                q[i] = qi;
+                sg_sign[i] = sgn(dot4(&cfg(i).s, &lin.g0));
+            }
             for j in 0..4 {
                 k[j][i] = cfg(i).gains[j];
                 s[j][i] = cfg(i).s[j];
-                p[j][i] = pi[j];
             }
-            q[i] = qi;
-            sg_sign[i] = sgn(dot4(&cfg(i).s, &lin.g0));
         }
         let st = |i: usize| -> SuperTwistingGains { cfg(i).super_twisting };
         Self {
@@ -524,8 +565,11 @@ fn run_lanes_generic(given: &[&Scenario]) -> Vec<Summary> {
         .iter()
         .map(|s| ReferenceGenerator::new(s.reference, s.model))
         .collect();
+    let ref_constant: [bool; LANES] = core::array::from_fn(|i| refgen[i].is_constant());
     let mut safety: Vec<SafetyMonitor> = sc.iter().map(|s| SafetyMonitor::new(s.safety)).collect();
     let drive: Vec<DriveConfig> = sc.iter().map(|s| s.drive).collect();
+    // once, as `BalanceLoop` does (`torque_to_duty_with` is `torque_to_duty` bit for bit)
+    let volts_per_nm = lanes(|i| drive[i].volts_per_wheel_nm());
     // the duty mapping matters to the summary only through the saturation fault
     let needs_duty: [bool; LANES] =
         core::array::from_fn(|i| sc[i].safety.saturation_limit_ticks > 0);
@@ -568,6 +612,10 @@ fn run_lanes_generic(given: &[&Scenario]) -> Vec<Summary> {
         }
         let truth = st;
         for i in 0..LANES {
+            // a constant generator (a Hold) was sampled at tick 0 for good
+            if k > 0 && ref_constant[i] {
+                continue;
+            }
             let xi = [truth[0][i], truth[1][i], truth[2][i], truth[3][i]];
             let r = refgen[i].sample(t, &xi);
             for j in 0..4 {
@@ -582,15 +630,15 @@ fn run_lanes_generic(given: &[&Scenario]) -> Vec<Summary> {
         }
         let (u, u1) = ctrl.step(&truth, &x_ref, &gamma_c);
         for i in 0..LANES {
-            let xi = [truth[0][i], truth[1][i], truth[2][i], truth[3][i]];
             let saturated = if needs_duty[i] {
-                let ws = xi[1] / wheel_r[i] - xi[3];
+                let ws = truth[1][i] / wheel_r[i] - truth[3][i];
                 drive[i]
-                    .torque_to_duty(u[i], 0.0, [ws, ws], battery_v[i])
+                    .torque_to_duty_with(volts_per_nm[i], u[i], 0.0, [ws, ws], battery_v[i])
                     .saturated
             } else {
                 false
             };
+            let xi = [truth[0][i], truth[1][i], truth[2][i], truth[3][i]];
             let values = [u[i], battery_v[i], 0.0, 0.0, 0.0];
             faults[i] = safety[i].check(&xi, &values, saturated);
             torque[i] = if faults[i] != 0 { 0.0 } else { u[i] };

@@ -343,11 +343,18 @@ impl Scenario {
 
     /// Parse a scenario from JSON, naming the key of the first error.
     pub fn from_json(text: &str) -> Result<Self, ScenarioError> {
-        let de = &mut serde_json::Deserializer::from_str(text);
-        let sc: Scenario = serde_path_to_error::deserialize(de).map_err(|e| {
-            let path = e.path().to_string();
-            err(if path == "." { "" } else { &path }, e.inner().to_string())
-        })?;
+        // The plain parse is about twice as fast as one that tracks the path; only a text
+        // it refuses is parsed again, with the path, to name the key.
+        let sc: Scenario = match serde_json::from_str(text) {
+            Ok(sc) => sc,
+            Err(_) => {
+                let de = &mut serde_json::Deserializer::from_str(text);
+                serde_path_to_error::deserialize(de).map_err(|e| {
+                    let path = e.path().to_string();
+                    err(if path == "." { "" } else { &path }, e.inner().to_string())
+                })?
+            }
+        };
         sc.validate()?;
         Ok(sc)
     }

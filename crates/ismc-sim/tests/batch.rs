@@ -2,7 +2,7 @@
 //! (vectorised lanes and robots run alone), for several control laws and plants, any number
 //! of threads.
 
-use ismc_core::{Mode, Switching};
+use ismc_core::{Mode, Profile, Switching};
 use ismc_sim::{
     run, scalar_reason, simulate_many, Actuator, BatchOptions, Friction, Push, Scenario, Sensors,
     Summary, LANES,
@@ -95,6 +95,31 @@ fn spread() -> Vec<Scenario> {
             }
             if j == 10 {
                 sc.delay_ticks = 3;
+            }
+            // lanes of one chunk whose controllers differ in the designer's model or the
+            // sliding surface (the batch shares the ZOH terms of lanes with the same inputs)
+            if j % 3 == 0 {
+                sc.model.body_mass_kg *= 1.0 + 0.05 * j as f64;
+            }
+            if j == 2 || j == 5 {
+                sc.controller.s = [0.0, 0.1 * j as f64, 0.5, 1.0];
+            }
+            // references that move (sampled every tick) beside the holds (sampled once)
+            if j == 3 {
+                sc.reference.profile = Profile::RampHold {
+                    start_s: 0.2,
+                    end_s: 1.0,
+                    speed_mps: 0.1,
+                };
+            }
+            if j == 4 {
+                sc.reference.profile = Profile::Trapezoid {
+                    start_s: 0.1,
+                    distance_m: -0.2,
+                    max_speed_mps: 0.3,
+                    max_accel_mps2: 1.0,
+                };
+                sc.reference.forward_only = true;
             }
             out.push(sc);
         }
