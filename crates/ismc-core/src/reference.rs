@@ -140,14 +140,6 @@ impl ReferenceGenerator {
         self.cfg = cfg;
     }
 
-    /// Whether [`ReferenceGenerator::sample`] gives the same sample at every time and for
-    /// every measured state: true for a [`Profile::Hold`] (its planned velocity is 0, so the
-    /// forward-only rule never moves the position and the travel feedforward is that of
-    /// standing still), whatever the feedforward. A batch samples such a generator once.
-    pub fn is_constant(&self) -> bool {
-        matches!(self.cfg.profile, Profile::Hold)
-    }
-
     /// Planned position [m] and velocity [m/s] at time `t_s`.
     pub fn plan(&self, t_s: f64) -> (f64, f64) {
         let x0 = self.cfg.start_position_m;
@@ -236,61 +228,20 @@ impl ReferenceGenerator {
     }
 }
 
+impl ReferenceGenerator {
+    /// Whether the planned position profile is a [`Profile::Hold`]. With no live setpoint,
+    /// [`ReferenceGenerator::sample`] then gives the same `x_ref` and `gamma_c` at every time
+    /// and for every measured state: the planned velocity is 0, so the forward-only rule never
+    /// moves the position and the travel feedforward is that of standing still. The batch
+    /// (`ismc_sim::batch`, which gives no live setpoint) samples such a generator once.
+    pub fn is_hold(&self) -> bool {
+        matches!(self.cfg.profile, Profile::Hold)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn a_hold_samples_the_same_at_every_time_and_state() {
-        // the property the batch relies on to sample a Hold once: the oracle is the sample
-        // at t = 0 from the upright state, against other times and states, for every
-        // feedforward and both forward_only settings
-        let feedforwards = [
-            Feedforward::None,
-            Feedforward::Travel {
-                ground_viscous_ns_per_m: 0.7,
-                ground_coulomb_n: 0.3,
-            },
-            Feedforward::Constant {
-                theta_r_rad: 0.01,
-                gamma_c_nm: -0.02,
-            },
-        ];
-        for ff in feedforwards {
-            for forward_only in [false, true] {
-                let cfg = ReferenceConfig {
-                    start_position_m: 0.25,
-                    profile: Profile::Hold,
-                    forward_only,
-                    feedforward: ff,
-                };
-                let g = ReferenceGenerator::new(cfg, PhysicalParams::default());
-                assert!(g.is_constant());
-                let first = g.sample(0.0, &[0.0; 4]);
-                for (t, x) in [(0.5, 1.0), (3.0, -2.0), (1e4, 0.25), (7.0, f64::NAN)] {
-                    let s = g.sample(t, &[x, 0.3, -0.1, 2.0]);
-                    for j in 0..4 {
-                        assert_eq!(s.x_ref[j].to_bits(), first.x_ref[j].to_bits(), "{ff:?}");
-                    }
-                    assert_eq!(s.gamma_c.to_bits(), first.gamma_c.to_bits());
-                }
-            }
-        }
-        let moving = ReferenceConfig {
-            profile: Profile::RampHold {
-                start_s: 1.0,
-                end_s: 2.0,
-                speed_mps: 0.1,
-            },
-            ..Default::default()
-        };
-        let g = ReferenceGenerator::new(moving, PhysicalParams::default());
-        assert!(!g.is_constant());
-        assert_ne!(
-            g.sample(0.0, &[0.0; 4]).x_ref,
-            g.sample(1.5, &[0.0; 4]).x_ref
-        );
-    }
 
     #[test]
     fn paper_ramp_reaches_1_2_m() {
@@ -352,5 +303,61 @@ mod tests {
         assert_eq!(s.x_ref[0], 0.3);
         let s = g.sample(1.0, &[0.05, 0.0, 0.0, 0.0]);
         assert!((s.x_ref[0] - 0.1).abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_hold_samples_the_same_at_every_time_and_state() {
+        // the property the batch relies on to sample a Hold once: the oracle is the sample
+        // at t = 0 from the upright state, against other times and states, for every
+        // feedforward and both forward_only settings (x_ref and gamma_c, bit for bit)
+        let feedforwards = [
+            Feedforward::None,
+            Feedforward::Travel {
+                ground_viscous_ns_per_m: 0.7,
+                ground_coulomb_n: 0.3,
+            },
+            Feedforward::Constant {
+                theta_r_rad: 0.01,
+                gamma_c_nm: -0.02,
+            },
+        ];
+        for ff in feedforwards {
+            for forward_only in [false, true] {
+                let cfg = ReferenceConfig {
+                    profile: Profile::Hold,
+                    forward_only,
+                    feedforward: ff,
+                    ..Default::default()
+                };
+                let cfg = ReferenceConfig {
+                    start_position_m: 0.25,
+                    ..cfg
+                };
+                let g = ReferenceGenerator::new(cfg, PhysicalParams::default());
+                assert!(g.is_hold());
+                let first = g.sample(0.0, &[0.0; 4]);
+                for (t, x) in [(0.5, 1.0), (3.0, -2.0), (1e4, 0.25), (7.0, f64::NAN)] {
+                    let s = g.sample(t, &[x, 0.3, -0.1, 2.0]);
+                    for j in 0..4 {
+                        assert_eq!(s.x_ref[j].to_bits(), first.x_ref[j].to_bits(), "{ff:?}");
+                    }
+                    assert_eq!(s.gamma_c.to_bits(), first.gamma_c.to_bits());
+                }
+            }
+        }
+        let moving = ReferenceConfig {
+            profile: Profile::RampHold {
+                start_s: 1.0,
+                end_s: 2.0,
+                speed_mps: 0.1,
+            },
+            ..Default::default()
+        };
+        let g = ReferenceGenerator::new(moving, PhysicalParams::default());
+        assert!(!g.is_hold());
+        assert_ne!(
+            g.sample(0.0, &[0.0; 4]).x_ref,
+            g.sample(1.5, &[0.0; 4]).x_ref
+        );
     }
 }

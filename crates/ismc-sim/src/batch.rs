@@ -565,7 +565,7 @@ fn run_lanes_generic(given: &[&Scenario]) -> Vec<Summary> {
         .iter()
         .map(|s| ReferenceGenerator::new(s.reference, s.model))
         .collect();
-    let ref_constant: [bool; LANES] = core::array::from_fn(|i| refgen[i].is_constant());
+    let ref_constant: [bool; LANES] = core::array::from_fn(|i| refgen[i].is_hold());
     let mut safety: Vec<SafetyMonitor> = sc.iter().map(|s| SafetyMonitor::new(s.safety)).collect();
     let drive: Vec<DriveConfig> = sc.iter().map(|s| s.drive).collect();
     // once, as `BalanceLoop` does (`torque_to_duty_with` is `torque_to_duty` bit for bit)
@@ -612,7 +612,8 @@ fn run_lanes_generic(given: &[&Scenario]) -> Vec<Summary> {
         }
         let truth = st;
         for i in 0..LANES {
-            // a constant generator (a Hold) was sampled at tick 0 for good
+            // a Hold (with no live setpoint: the lanes give none) was sampled at tick 0 for
+            // good (`ReferenceGenerator::is_hold`)
             if k > 0 && ref_constant[i] {
                 continue;
             }
