@@ -12,7 +12,11 @@ share the machine's load:
   1 s (quick: 1 000 x 2 s and 10 000 x 0.2 s), initial tilt spread over [-0.2, 0.2] rad;
   Rust on one thread, numpy on one core (no BLAS calls);
 * the same batch through the scalar path (every robot run alone, ``vectorise=False``);
-* Rust at 10 000 robots on 1 and on 2 threads: the scaling ratio.
+* Rust at both sizes on 1 and on 2 threads (each call starts its own rayon pool): the
+  scaling ratio. Beside it, for every run, the process's CPU time per sample and what the rest
+  of the machine used meanwhile (``/proc/stat``'s busy time less this process's): on this
+  shared 2-core VM the 2-thread figure means something only when the second core was free,
+  and the table says when it was not.
 
 Medians and p99 (slow tail) over samples, ratios of medians. Writes ``batch_results.json``
 and ``BATCH_RESULTS.md`` (in ``benches/`` or ``--out-dir``). Timing never fails the run.
@@ -20,14 +24,24 @@ and ``BATCH_RESULTS.md`` (in ``benches/`` or ``--out-dir``). Timing never fails 
 
 from __future__ import annotations
 
-import argparse
-import copy
-import json
-import sys
-import time
-from pathlib import Path
+import os
 
-import numpy as np
+# numpy's and scipy's OpenBLAS start a thread pool per library that spins after each BLAS
+# call (the LQR design of the scenario makes some): those threads took 5-6 % of this process's
+# samples and competed with the Rust pool for the second core. The numpy batch makes no BLAS
+# call, so one BLAS thread changes none of its figures. Set before numpy is imported.
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import argparse  # noqa: E402
+import copy  # noqa: E402
+import json  # noqa: E402
+import resource  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
@@ -53,15 +67,62 @@ def _numpy_run(cfg: dict, x0: np.ndarray, ticks: int) -> np.ndarray:
     return nb.X
 
 
-def interleaved(fns: dict, samples: int) -> dict[str, list[int]]:
-    """Wall ns of each of ``fns`` per sample, the functions taking turns sample by sample."""
-    out: dict[str, list[int]] = {k: [] for k in fns}
+def _cpu_ns() -> int:
+    """CPU time of this process, every thread (the Rust pool's too) [ns]."""
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return round((r.ru_utime + r.ru_stime) * 1e9)
+
+
+def _machine_ticks() -> tuple[int, int]:
+    """``/proc/stat``'s busy (user, nice, system, irq, softirq) and steal time of all CPUs,
+    in clock ticks (``(0, 0)`` where there is no ``/proc/stat``)."""
+    try:
+        f = Path("/proc/stat").read_text().splitlines()[0].split()
+    except OSError:
+        return (0, 0)
+    v = [int(x) for x in f[1:9]]
+    return (v[0] + v[1] + v[2] + v[5] + v[6], v[7])
+
+
+def interleaved(fns: dict, samples: int) -> dict[str, dict[str, list[int]]]:
+    """Per sample of each of ``fns`` (taking turns sample by sample): wall ns, this process's
+    CPU ns, and the machine's busy and steal clock ticks over the sample."""
+    out: dict[str, dict[str, list[int]]] = {
+        k: {"wall_ns": [], "cpu_ns": [], "busy_ticks": [], "steal_ticks": []} for k in fns
+    }
     for _ in range(samples):
         for k, fn in fns.items():
+            b0, s0 = _machine_ticks()
+            c0 = _cpu_ns()
             t0 = time.perf_counter_ns()
             fn()
-            out[k].append(time.perf_counter_ns() - t0)
+            t1 = time.perf_counter_ns()
+            c1 = _cpu_ns()
+            b1, s1 = _machine_ticks()
+            o = out[k]
+            o["wall_ns"].append(t1 - t0)
+            o["cpu_ns"].append(c1 - c0)
+            o["busy_ticks"].append(b1 - b0)
+            o["steal_ticks"].append(s1 - s0)
     return out
+
+
+def machine_share(m: dict[str, list[int]]) -> dict[str, float]:
+    """Over all samples of one run: this process's CPU per wall second (the cores it got),
+    and the rest of the machine's (busy time less this process's CPU) and the hypervisor's
+    steal per wall second [cores]. ``/proc/stat`` counts in clock ticks (10 ms): the sums
+    over the samples are what is meaningful, not one sample's."""
+    hz = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+    wall = sum(m["wall_ns"]) * 1e-9
+    own = sum(m["cpu_ns"]) * 1e-9
+    busy = sum(m["busy_ticks"]) / hz
+    steal = sum(m["steal_ticks"]) / hz
+    return {
+        "own_cores": own / wall,
+        "others_cores": max(0.0, busy - own) / wall,
+        "steal_cores": steal / wall,
+        "cpu_s_per_sample": own / len(m["cpu_ns"]),
+    }
 
 
 def rates(work: float, ns: list[int]) -> dict:
@@ -73,6 +134,7 @@ def rates(work: float, ns: list[int]) -> dict:
 def bench_size(cfg: dict, n: int, duration_s: float, samples: int) -> dict:
     from twmr import _core
 
+    load_before = _loadavg()
     period = cfg["period_s"]
     ticks = round(duration_s / period)
     jsons = _scenarios(cfg, n, duration_s)
@@ -95,16 +157,30 @@ def bench_size(cfg: dict, n: int, duration_s: float, samples: int) -> dict:
         },
         samples,
     )
-    r = {k: rates(work, v) for k, v in ns.items()}
+    r = {k: rates(work, v["wall_ns"]) for k, v in ns.items()}
     med = {k: v["median"] for k, v in r.items()}
+    share = {k: machine_share(v) for k, v in ns.items()}
+    one, two = share["rust_1_thread"], share["rust_2_threads"]
+    # the second core was free when the rest of the machine (and the hypervisor) took at
+    # most a fifth of a core during both runs' samples
+    free = max(one["others_cores"], two["others_cores"]) + max(
+        one["steal_cores"], two["steal_cores"]
+    )
     return {
         "robots": n,
         "simulated_s": ticks * period,
         "robot_seconds": work,
         "samples": samples,
+        "loadavg_before": (load_before or "?").split()[0],
+        "loadavg_after": (_loadavg() or "?").split()[0],
         "robot_s_per_s": r,
+        "samples_raw": ns,
+        "machine_share": share,
         "ratio_rust_over_numpy": med["rust_1_thread"] / med["numpy"],
         "ratio_2_threads_over_1": med["rust_2_threads"] / med["rust_1_thread"],
+        "cpu_ratio_2_threads_over_1": two["cpu_s_per_sample"] / one["cpu_s_per_sample"],
+        "others_cores_during_thread_runs": free,
+        "scaling_meaningful": free <= 0.2,
         "ratio_vectorised_over_scalar": med["rust_1_thread"] / med["rust_scalar_1_thread"],
         "max_abs_diff_final_state_numpy_vs_rust": diff,
         "scalar_path_bit_identical": same,
@@ -123,7 +199,7 @@ def main(argv: list[str] | None = None) -> int:
     cfg = scenario.load("s1").config
     res: dict = {"quick": args.quick, "machine": machine_info(), "scenario": "S1"}
     sizes = (
-        [(1000, 2.0, 3), (10_000, 0.2, 3)] if args.quick else [(1000, 10.0, 5), (10_000, 1.0, 5)]
+        [(1000, 2.0, 3), (10_000, 0.2, 3)] if args.quick else [(1000, 10.0, 7), (10_000, 1.0, 7)]
     )
     res["sizes"] = []
     for n, dur, samples in sizes:
@@ -135,8 +211,9 @@ def main(argv: list[str] | None = None) -> int:
         "|---|---:|---:|---|---|---|",
     ]
 
-    def row(name, med, tail, unit, target=None, note=""):
-        verdict = "" if target is None else ("PASS" if med >= target else "FAIL")
+    def row(name, med, tail, unit, target=None, note="", verdict=None):
+        if verdict is None:
+            verdict = "" if target is None else ("PASS" if med >= target else "FAIL")
         tgt = "" if target is None else f">= {_fmt(target, unit)}"
         lines.append(
             f"| {name} | {_fmt(med, unit)} | {_fmt(tail, unit)} | {tgt} | {verdict} | {note} |"
@@ -160,7 +237,28 @@ def main(argv: list[str] | None = None) -> int:
             3.0,
             f"final states agree to {s['max_abs_diff_final_state_numpy_vs_rust']:.1e}",
         )
-        row(f"ratio: 2 threads / 1 thread ({tag})", s["ratio_2_threads_over_1"], None, "x", 1.8)
+        sh = s["machine_share"]
+        if s["scaling_meaningful"]:
+            note = "the second core was free"
+        else:
+            note = (
+                f"**not meaningful**: the rest of the machine used "
+                f"{s['others_cores_during_thread_runs']:.2f} cores meanwhile"
+            )
+        note += (
+            f"; this process got {sh['rust_2_threads']['own_cores']:.2f} cores on 2 threads; "
+            f"CPU time 2 threads / 1 thread {s['cpu_ratio_2_threads_over_1']:.2f}; "
+            f"loadavg `{s['loadavg_before']}` -> `{s['loadavg_after']}`"
+        )
+        row(
+            f"ratio: 2 threads / 1 thread ({tag})",
+            s["ratio_2_threads_over_1"],
+            None,
+            "x",
+            1.8,
+            note,
+            None if s["scaling_meaningful"] else "n/a (busy)",
+        )
         row(
             f"ratio: lanes / every robot alone ({tag})",
             s["ratio_vectorised_over_scalar"],
