@@ -499,6 +499,40 @@ impl Controller {
         self.cfg.gains = gains;
     }
 
+    /// Take over the running state of `previous`, the controller this one replaces at a tick
+    /// boundary (a live gain change, `docs/ALGORITHMS.md` section 3.3), so that the change is
+    /// bumpless where the law allows it:
+    ///
+    /// - same mode and the same sliding projection `s` (bit for bit): the sliding integral,
+    ///   its origin `x_init` and the super-twisting term are kept. `sigma` then runs on
+    ///   continuously: the integral already holds the nominal motion predicted from the `u0`
+    ///   actually applied, and from this tick on it adds the new `u0` (new `k`). New `rho` and
+    ///   `eps` act on the same `sigma`;
+    /// - another `s` (or another mode): the integral of the old projection means nothing for
+    ///   the new one, so the sliding variable starts again at this tick: `sigma = 0` at the
+    ///   first step, as at arming (no reaching phase), and the super-twisting term restarts
+    ///   at 0.
+    ///
+    /// Neither allocates nor fails; the stateless laws ([`Mode::Smc`], [`Mode::Fuzzy`]) have
+    /// nothing to keep.
+    pub fn continue_from(&mut self, previous: &Controller) {
+        let same = self.cfg.mode == previous.cfg.mode
+            && self
+                .cfg
+                .s
+                .iter()
+                .zip(previous.cfg.s.iter())
+                .all(|(a, b)| a.to_bits() == b.to_bits());
+        if same {
+            self.initialised = previous.initialised;
+            self.x_init = previous.x_init;
+            self.integral = previous.integral;
+            self.st_v = previous.st_v;
+        } else {
+            self.reset();
+        }
+    }
+
     /// One control step. `x`, `x_ref`: state and reference `[x, xdot, theta,
     /// thetadot]` [m, m/s, rad, rad/s]; `gamma_c`: lean compensation [N m].
     /// Does not allocate and cannot panic.
@@ -767,6 +801,56 @@ mod tests {
             e.to_string(),
             "fuzzy.rate_scale_radps: must be > 0 [rad/s], got -1"
         );
+    }
+
+    #[test]
+    fn a_replacement_controller_continues_the_sliding_state_unless_s_changes() {
+        let lin = PhysicalParams::default().linearize();
+        let base = ControllerConfig {
+            switching: Switching::SuperTwisting,
+            ..Default::default()
+        };
+        let xs = |k: usize| {
+            let t = k as f64 * 0.01;
+            [0.01 * t, 0.02, 0.05 - 0.01 * t, 0.3 * (3.0 * t).sin()]
+        };
+        let mut old = Controller::new(base, &lin, 0.001).unwrap();
+        let mut same = old.clone();
+        for k in 0..50 {
+            old.step(&xs(k), &[0.0; 4], 0.0);
+            same.step(&xs(k), &[0.0; 4], 0.0);
+        }
+        // new k and rho, same s: the same as changing the gains in place (the integral, its
+        // origin and the super-twisting term kept), bit for bit
+        let cfg = ControllerConfig {
+            gains: [-5.0, -8.0, -30.0, -3.5],
+            rho: SwitchingGain {
+                rho0: 0.7,
+                ..base.rho
+            },
+            ..base
+        };
+        let mut next = Controller::new(cfg, &lin, 0.001).unwrap();
+        next.continue_from(&old);
+        same.set_gains(cfg.gains);
+        same.cfg.rho = cfg.rho;
+        for k in 50..80 {
+            assert_eq!(
+                next.step(&xs(k), &[0.0; 4], 0.0),
+                same.step(&xs(k), &[0.0; 4], 0.0)
+            );
+        }
+        assert!(next.step(&xs(80), &[0.0; 4], 0.0).sigma != 0.0);
+        // another s: the sliding variable starts again at the first step, as at arming
+        let cfg = ControllerConfig {
+            s: [0.0, 0.0, 0.0, 2.0],
+            ..cfg
+        };
+        let mut fresh = Controller::new(cfg, &lin, 0.001).unwrap();
+        fresh.continue_from(&next);
+        let out = fresh.step(&xs(81), &[0.0; 4], 0.0);
+        assert_eq!((out.sigma, out.u1), (0.0, 0.0));
+        assert!(fresh.step(&xs(82), &[0.0; 4], 0.0).sigma != 0.0);
     }
 
     #[test]

@@ -187,6 +187,15 @@ impl DriveConfig {
         m.resistance_ohm / (m.torque_constant_nm_per_a * m.gear_ratio * m.gear_efficiency)
     }
 
+    /// The largest total torque the drive can command at rest [N m]: both wheels at
+    /// `duty_max` less the dead-band compensation, on the nominal battery, with no back-EMF
+    /// (the stall torque the robot file's motor, driver and battery allow):
+    /// `2 (duty_max - deadband_duty) nominal_battery_v / volts_per_wheel_nm`.
+    pub fn stall_torque_nm(&self) -> f64 {
+        2.0 * (self.duty_max - self.deadband_duty) * self.nominal_battery_v
+            / self.volts_per_wheel_nm()
+    }
+
     /// [`DriveConfig::torque_to_duty`] with its [`DriveConfig::volts_per_wheel_nm`] given:
     /// the same result bit for bit when `volts_per_wheel_nm` is that value.
     #[inline]
@@ -268,6 +277,18 @@ mod tests {
     use super::*;
     use crate::linalg::sgn;
     use proptest::prelude::*;
+
+    #[test]
+    fn the_stall_torque_is_the_duty_left_after_the_deadband_on_the_nominal_battery() {
+        // the default robot: 2 (0.95 - 0.03) 11.1 V * K_t N eta / R, worked by hand
+        let want = 2.0 * 0.92 * 11.1 * 0.0083030 * 30.0 / 2.1818;
+        let got = DriveConfig::default().stall_torque_nm();
+        assert!((got - want).abs() < 1e-12, "{got} {want}");
+        // and at exactly that torque, at rest, the mapping sits at duty_max
+        let cfg = DriveConfig::default();
+        let d = cfg.torque_to_duty(got, 0.0, [0.0; 2], cfg.nominal_battery_v);
+        assert!((d.duty[0] - cfg.duty_max).abs() < 1e-12);
+    }
 
     /// The mapping as it was written before the multiplies by 0.5 and by signs were taken out
     /// and `volts_per_wheel_nm` hoisted (the oracle for bit-for-bit equality).

@@ -210,6 +210,29 @@ impl BalanceLoop {
         &mut self.ctrl
     }
 
+    /// The controller in force.
+    pub fn controller(&self) -> &Controller {
+        &self.ctrl
+    }
+
+    /// Build, and fully check, a controller for `cfg` on this loop's model and period, to
+    /// install later with [`BalanceLoop::install_controller`] (a live gain change: the work
+    /// and every refusal happen here, before the tick boundary; the loop is not touched).
+    pub fn prepare_controller(&self, cfg: ControllerConfig) -> Result<Controller, ConfigError> {
+        Controller::new(cfg, &self.cfg.model.linearize(), self.cfg.period_s)
+    }
+
+    /// Put a controller made by [`BalanceLoop::prepare_controller`] in force from the next
+    /// step on, between two ticks: it takes over the running controller's sliding state where
+    /// that stays meaningful ([`Controller::continue_from`]). A swap of one value: no
+    /// allocation, no failure. A later [`BalanceLoop::set_period`] keeps the new
+    /// configuration.
+    pub fn install_controller(&mut self, mut next: Controller) {
+        next.continue_from(&self.ctrl);
+        self.cfg.controller = *next.config();
+        self.ctrl = next;
+    }
+
     /// Start again: new sliding integral and estimator origin. Latched faults stay.
     pub fn reset(&mut self) {
         self.ctrl.reset();
