@@ -204,8 +204,9 @@ def host_replay(
     """Replay a run log's recorded inputs through a new host session (``ismc_host::replay``).
 
     ``inputs`` are ``(log_time_ns, message dict, recorded phase or None)`` in the log's record
-    order: every ``/sensor`` row as a ``sensor`` message (with its ``/control`` row's phase)
-    and every received ``/messages`` row. ``start_ns`` is the log time of the hello [ns].
+    order: every ``/sensor`` row as a ``sensor`` message (with its ``/control`` row's phase),
+    every received ``/messages`` row, and every applied ``/gains`` record as ``{"type":
+    "gains", "set": {...}}``. ``start_ns`` is the log time of the hello [ns].
     Returns ``{"rows": JSON array of /control rows, "begin_tick", "stop_tick", "events"}``.
     """
 
@@ -656,3 +657,17 @@ class HostSession:
         """The live-view figures."""
     def finish_log(self, extra: dict[str, str] | None = None) -> None:
         """Write the ``twmr.stop`` record and close the log."""
+    def stage_gains(
+        self, update_json: str, request: str, client: str, now_ns: int
+    ) -> tuple[int, str | None]:
+        """Stage a live gain update (JSON of ``k``, ``s``, ``rho0``, ``rho_x2``, ``rho_x4``,
+        ``eps``) for the next armed tick: ``(id, None)``, or ``(id, reason)`` when refused
+        (logged; nothing changed)."""
+    def refuse_gains(self, request: str, client: str, reason: str, now_ns: int) -> int:
+        """Log the refusal of a live gain update the caller refused; returns its id."""
+    def controller_state(self) -> str:
+        """JSON ``{"mode", "switching", "gains": {k, s, rho0, rho_x2, rho_x4, eps},
+        "rho0_max_nm", "pending"}``."""
+    def take_gain_results(self) -> str:
+        """JSON array of the outcomes since the last call: ``{"id", "applied", "tick",
+        "staged_tick", "reason", "gains"}``."""

@@ -15,13 +15,14 @@
 
 #![warn(missing_docs)]
 
+pub mod gains;
 pub mod replay;
 pub mod runlog;
 
 use std::collections::BTreeMap;
 use std::path::Path;
 
-use ismc_core::{BalanceLoop, Estimator, LoopOutput, SensorSample};
+use ismc_core::{BalanceLoop, Controller, Estimator, LoopOutput, Mode, SensorSample};
 use ismc_proto::{
     caps, cmd_flags, encode_frame, status, Command, FaultCode, FrameDecoder, Hello, HelloAck,
     Message, ParamId, ParamStatus, Sensor, MAX_FRAME_LEN, PROTOCOL_VERSION, SCHEMA_HASH,
@@ -30,6 +31,7 @@ use ismc_sim::Scenario;
 use serde::{Deserialize, Serialize};
 use serde_json::{json, Value};
 
+pub use gains::{GainResult, GainUpdate, Gains, GainsRow};
 pub use runlog::{ControlRow, LinkStats, LogError, RunLog, SensorRow, TimingRow};
 
 /// Host options beyond the scenario (SI units).
@@ -385,6 +387,16 @@ pub struct Snapshot {
     pub faults: u16,
 }
 
+/// A live gain update checked and waiting for its tick ([`HostSession::stage_gains`]).
+struct PendingGains {
+    id: u64,
+    ctrl: Controller,
+    update: GainUpdate,
+    request: String,
+    client: String,
+    staged_tick: Option<u32>,
+}
+
 /// The host session.
 pub struct HostSession {
     opts: HostOptions,
@@ -447,6 +459,14 @@ pub struct HostSession {
     takeover: Option<(Option<f64>, u32)>,
     /// Every `/control` row, kept for a replay ([`Self::set_capture`]); off by default.
     capture: Option<Vec<ControlRow>>,
+    /// The drive's stall torque, the limit of `rho0` [N m].
+    rho0_max_nm: f64,
+    /// Live gain updates numbered so far.
+    gain_seq: u64,
+    /// The update waiting for its tick.
+    pending_gains: Option<PendingGains>,
+    /// Outcomes of staged and refused updates, for the caller.
+    gain_results: Vec<GainResult>,
 }
 
 fn sensor_sample(s: &Sensor) -> SensorSample {
@@ -513,6 +533,8 @@ pub mod notes {
     pub const MESSAGES: u32 = 1 << 1;
     /// The session has stopped.
     pub const DONE: u32 = 1 << 2;
+    /// Live gain outcomes are waiting in [`super::HostSession::take_gain_results`].
+    pub const GAINS: u32 = 1 << 3;
 }
 
 impl HostSession {
@@ -601,6 +623,10 @@ impl HostSession {
             extra_out: Vec::new(),
             takeover: None,
             capture: None,
+            rho0_max_nm: scenario.drive.stall_torque_nm(),
+            gain_seq: 0,
+            pending_gains: None,
+            gain_results: Vec::new(),
         })
     }
 
@@ -699,6 +725,9 @@ impl HostSession {
         if self.phase == Phase::Stopped {
             n |= notes::DONE;
         }
+        if !self.gain_results.is_empty() {
+            n |= notes::GAINS;
+        }
         n
     }
     /// Seconds the caller should wait for input at most before calling [`Self::poll`].
@@ -732,6 +761,210 @@ impl HostSession {
             status: s.map_or(0, |s| s.status),
             faults: s.map_or(0, |s| s.faults),
         }
+    }
+
+    // ------------------------------------------------------------------ live gains
+
+    /// The live-tunable values in force.
+    pub fn gains(&self) -> Gains {
+        Gains::from(self.core.controller().config())
+    }
+
+    /// The law that runs.
+    pub fn controller_mode(&self) -> Mode {
+        self.core.controller().config().mode
+    }
+
+    /// The controller configuration in force.
+    pub fn controller_config(&self) -> ismc_core::ControllerConfig {
+        *self.core.controller().config()
+    }
+
+    /// The largest `rho0` a live update may set: the drive's stall torque [N m].
+    pub fn rho0_max_nm(&self) -> f64 {
+        self.rho0_max_nm
+    }
+
+    /// The number of the update waiting for its tick, if any.
+    pub fn pending_gains(&self) -> Option<u64> {
+        self.pending_gains.as_ref().map(|p| p.id)
+    }
+
+    /// Check a live gain update in full and, if it passes, hold it for the next tick: the
+    /// first armed tick the session steps from now on runs the new gains (all fields at
+    /// once), and a `/gains` record with that tick is logged then. Accepted only while armed
+    /// (before, the host's controller is not running; after, the run is stopping), one at a
+    /// time. `request` is the client's request as it arrived, `client` who sent it (both
+    /// logged). Returns the update's number, or the refusal (also logged to `/gains` and
+    /// `/events`, with nothing changed).
+    ///
+    /// The stability of the nominal loop under a new `k` is the caller's check (see
+    /// [`gains`]); everything else is checked here: finite values in range, `rho0` below the
+    /// drive's stall torque, and the controller the configuration builds (e.g. an `s` blind
+    /// to the input).
+    pub fn stage_gains(
+        &mut self,
+        update: &GainUpdate,
+        request: &str,
+        client: &str,
+        now_ns: u64,
+    ) -> Result<u64, (u64, String)> {
+        let checked = self.check_gains(update);
+        match checked {
+            Ok(ctrl) => {
+                self.gain_seq += 1;
+                let id = self.gain_seq;
+                self.pending_gains = Some(PendingGains {
+                    id,
+                    ctrl,
+                    update: *update,
+                    request: request.to_string(),
+                    client: client.to_string(),
+                    staged_tick: self.last_tick,
+                });
+                Ok(id)
+            }
+            Err(why) => {
+                let id = self.refuse_gains(request, client, &why, now_ns);
+                Err((id, why))
+            }
+        }
+    }
+
+    fn check_gains(&self, update: &GainUpdate) -> Result<Controller, String> {
+        match self.phase {
+            Phase::Armed => {}
+            Phase::Stopping | Phase::Stopped => {
+                return Err(format!(
+                    "the run is {}: live gains apply while the robot is armed",
+                    self.phase.name()
+                ))
+            }
+            p => {
+                return Err(format!(
+                    "the host's controller is not running yet (phase {}): live gains apply                      once the robot is armed",
+                    p.name()
+                ))
+            }
+        }
+        if let Some(p) = &self.pending_gains {
+            return Err(format!(
+                "update {} is still waiting for its tick; send the next one after it",
+                p.id
+            ));
+        }
+        let cfg = self.controller_config();
+        update.check(cfg.mode, self.rho0_max_nm)?;
+        self.core
+            .prepare_controller(update.applied_to(&cfg))
+            .map_err(|e| format!("controller: {e}"))
+    }
+
+    /// Log the refusal of a live update the caller checked and refused (an unstable nominal
+    /// loop, a request it could not parse): a `/gains` record and an event; nothing changes.
+    /// Returns the update's number.
+    pub fn refuse_gains(&mut self, request: &str, client: &str, reason: &str, now_ns: u64) -> u64 {
+        self.gain_seq += 1;
+        let id = self.gain_seq;
+        let row = GainsRow {
+            id,
+            status: "refused",
+            tick: None,
+            staged_tick: self.last_tick,
+            client: client.to_string(),
+            request: request.to_string(),
+            set: None,
+            old: self.gains(),
+            new: None,
+            reason: reason.to_string(),
+        };
+        self.log_gains(now_ns, &row);
+        let text = format!("gain update {id} from {client} refused: {reason}");
+        self.event(now_ns, level::WARNING, text);
+        self.gain_results.push(GainResult {
+            id,
+            applied: false,
+            tick: None,
+            staged_tick: self.last_tick,
+            reason: reason.to_string(),
+            gains: row.old,
+        });
+        id
+    }
+
+    /// Outcomes of the updates staged or refused since the last call.
+    pub fn take_gain_results(&mut self) -> Vec<GainResult> {
+        core::mem::take(&mut self.gain_results)
+    }
+
+    fn log_gains(&mut self, now_ns: u64, row: &GainsRow) {
+        let t = self.t_log(now_ns);
+        if let Some(log) = self.log.as_mut() {
+            log.gains(t, row);
+        }
+    }
+
+    fn refuse_pending(&mut self, p: PendingGains, why: String, now_ns: u64) {
+        let row = GainsRow {
+            id: p.id,
+            status: "refused",
+            tick: None,
+            staged_tick: p.staged_tick,
+            client: p.client,
+            request: p.request,
+            set: None,
+            old: self.gains(),
+            new: None,
+            reason: why.clone(),
+        };
+        self.log_gains(now_ns, &row);
+        let text = format!("gain update {} dropped: {why}", p.id);
+        self.event(now_ns, level::WARNING, text);
+        self.gain_results.push(GainResult {
+            id: p.id,
+            applied: false,
+            tick: None,
+            staged_tick: p.staged_tick,
+            reason: why,
+            gains: row.old,
+        });
+    }
+
+    /// Put a staged update in force before the step of `tick` (logged at that sensor's
+    /// receive time, so that a replay finds it in the same read).
+    fn apply_gains(&mut self, p: PendingGains, tick: u32) {
+        let old = self.gains();
+        self.core.install_controller(p.ctrl);
+        let new = self.gains();
+        let rx_ns = self.last_sensor_ns;
+        let text = format!(
+            "gains updated at tick {tick} (update {} from {}): {}",
+            p.id,
+            p.client,
+            old.describe_change(&new)
+        );
+        let row = GainsRow {
+            id: p.id,
+            status: "applied",
+            tick: Some(tick),
+            staged_tick: p.staged_tick,
+            client: p.client,
+            request: p.request,
+            set: Some(p.update),
+            old,
+            new: Some(new),
+            reason: String::new(),
+        };
+        self.log_gains(rx_ns, &row);
+        self.event(rx_ns, level::INFO, text);
+        self.gain_results.push(GainResult {
+            id: p.id,
+            applied: true,
+            tick: Some(tick),
+            staged_tick: p.staged_tick,
+            reason: String::new(),
+            gains: new,
+        });
     }
 
     // ------------------------------------------------------------------ events
@@ -899,6 +1132,13 @@ impl HostSession {
             _ => level::ERROR,
         };
         self.event(now_ns, lvl, message.clone());
+        if let Some(p) = self.pending_gains.take() {
+            let why = format!(
+                "the run stopped ({}) before the update took effect",
+                reason.name()
+            );
+            self.refuse_pending(p, why, now_ns);
+        }
         self.stop = Some(StopInfo {
             reason,
             message,
@@ -1673,6 +1913,12 @@ impl HostSession {
     fn step_armed(&mut self, s: &Sensor, gap: u32) -> (Option<([f64; 2], u8)>, LoopOutput, f64) {
         let sample = sensor_sample(s);
         let g = gap.clamp(1, 50);
+        if self.phase == Phase::Armed {
+            if let Some(p) = self.pending_gains.take() {
+                // between two ticks: the first tick stepped from here on runs the new gains
+                self.apply_gains(p, s.tick.wrapping_sub(g - 1));
+            }
+        }
         let mut o = LoopOutput::default();
         for j in (0..g).rev() {
             let t = self.t_of(s.tick.wrapping_sub(j));

@@ -17,13 +17,19 @@
 //! polled for between reads (link loss, the stop's timeout) is the session's own
 //! [`HostSession::poll`] at the next recorded receive time, called where the recorded phases
 //! show it happened. Everything else is recomputed.
+//!
+//! A live gain update the recorded session applied (a `/gains` record with status `applied`)
+//! is a third decision from outside. The session logged it at the receive time of the sensor
+//! whose step it entered, so it lies in the same read: the replay stages its fields
+//! ([`HostSession::stage_gains`]) before it hands that read to the session, which then puts
+//! them in force at the same tick. Refused updates changed nothing and are not replayed.
 
 use std::collections::BTreeMap;
 
 use ismc_proto::{Message, Sensor};
 use ismc_sim::Scenario;
 
-use crate::{ControlRow, HostOptions, HostSession, Phase, StopReason};
+use crate::{ControlRow, GainUpdate, HostOptions, HostSession, Phase, StopReason};
 
 /// One recorded input of the session.
 #[derive(Debug, Clone, PartialEq)]
@@ -33,6 +39,8 @@ pub enum Input {
     Sensor(Sensor, Option<Phase>),
     /// Another received message (`/messages`, direction `rx`).
     Message(Message),
+    /// A live gain update the session applied (`/gains`, status `applied`: its `set`).
+    Gains(GainUpdate),
 }
 
 /// An input at its recorded receive time.
@@ -91,7 +99,7 @@ pub fn replay(
         let group = &inputs[i..j];
         let first = group.iter().find_map(|r| match &r.input {
             Input::Sensor(m, p) => Some((m.tick, *p)),
-            Input::Message(_) => None,
+            Input::Message(_) | Input::Gains(_) => None,
         });
         if let Some((tick, Some(p))) = first {
             let now = s.phase();
@@ -118,10 +126,17 @@ pub fn replay(
                 begin_tick.get_or_insert(tick);
             }
         }
+        for r in group {
+            if let Input::Gains(u) = &r.input {
+                // a refusal (a what-if under another law) is the replayed session's own event
+                let _ = s.stage_gains(u, "(replayed)", "twmr replay", t);
+            }
+        }
         msgs.clear();
-        msgs.extend(group.iter().map(|r| match &r.input {
-            Input::Sensor(m, _) => Message::Sensor(*m),
-            Input::Message(m) => *m,
+        msgs.extend(group.iter().filter_map(|r| match &r.input {
+            Input::Sensor(m, _) => Some(Message::Sensor(*m)),
+            Input::Message(m) => Some(*m),
+            Input::Gains(_) => None,
         }));
         out.clear();
         s.handle(&msgs, t, prev_ns, &mut out);

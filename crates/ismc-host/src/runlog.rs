@@ -186,18 +186,19 @@ fn object(title: &str, fields: &[(&str, String)]) -> String {
     )
 }
 
-fn schemas() -> [(&'static str, String); 6] {
+fn schemas() -> [(&'static str, String); 7] {
     schema_table()
 }
 
 /// The topics of the log, in channel order.
-pub const TOPICS: [&str; 6] = [
+pub const TOPICS: [&str; 7] = [
     "/sensor",
     "/control",
     "/timing",
     "/link",
     "/messages",
     "/events",
+    "/gains",
 ];
 
 /// `(topic, schema name, JSON Schema)` of every channel (for a live stream with the same
@@ -210,7 +211,7 @@ pub fn channel_schemas() -> Vec<(&'static str, &'static str, String)> {
         .collect()
 }
 
-fn schema_table() -> [(&'static str, String); 6] {
+fn schema_table() -> [(&'static str, String); 7] {
     let i = || INT.to_string();
     let n = || NUM.to_string();
     [
@@ -315,7 +316,43 @@ fn schema_table() -> [(&'static str, String); 6] {
                 ],
             ),
         ),
+        ("twmr.Gains", gains_schema()),
     ]
+}
+
+/// The JSON Schema of a `/gains` record ([`crate::GainsRow`]).
+fn gains_schema() -> String {
+    let row4 = arr(NUM, 4);
+    let values = object(
+        "twmr.GainValues",
+        &[
+            ("k", row4.clone()),
+            ("s", row4.clone()),
+            ("rho0", NUM.into()),
+            ("rho_x2", NUM.into()),
+            ("rho_x4", NUM.into()),
+            ("eps", NUM.into()),
+        ],
+    );
+    let nullable = |s: &str| format!(r#"{{"anyOf":[{s},{{"type":"null"}}]}}"#);
+    object(
+        "twmr.Gains",
+        &[
+            ("id", INT.into()),
+            (
+                "status",
+                r#"{"type":"string","enum":["applied","refused"]}"#.into(),
+            ),
+            ("tick", nullable(INT)),
+            ("staged_tick", nullable(INT)),
+            ("client", r#"{"type":"string"}"#.into()),
+            ("request", r#"{"type":"string"}"#.into()),
+            ("set", nullable(r#"{"type":"object"}"#)),
+            ("old", values.clone()),
+            ("new", nullable(&values)),
+            ("reason", r#"{"type":"string"}"#.into()),
+        ],
+    )
 }
 
 /// Channel ids, in the order of [`schemas`].
@@ -327,6 +364,7 @@ struct Channels {
     link: u16,
     messages: u16,
     events: u16,
+    gains: u16,
 }
 
 /// The open log.
@@ -358,7 +396,7 @@ impl RunLog {
         let mut writer = opts
             .create(BufWriter::with_capacity(1 << 16, file))
             .map_err(|e| err("create", e))?;
-        let mut ids = [0u16; 6];
+        let mut ids = [0u16; 7];
         let topics = TOPICS;
         for (k, (name, schema)) in schemas().iter().enumerate() {
             let sid = writer
@@ -383,6 +421,7 @@ impl RunLog {
                 link: ids[3],
                 messages: ids[4],
                 events: ids[5],
+                gains: ids[6],
             },
             buf: Vec::with_capacity(1024),
             seq: 0,
@@ -455,6 +494,11 @@ impl RunLog {
             line: 0,
         };
         self.put(self.ch.events, log_ns, log_ns, &row);
+    }
+
+    /// Log a live gain update, applied or refused.
+    pub fn gains(&mut self, log_ns: u64, row: &crate::GainsRow) {
+        self.put(self.ch.gains, log_ns, log_ns, row);
     }
 
     /// Close the open chunk and push it to the file when `flush_every_s` has passed.

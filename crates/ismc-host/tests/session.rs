@@ -254,3 +254,114 @@ fn a_lock_step_robot_is_asked_again_only_for_a_damaged_frame() {
     assert_eq!(s.stats().resent_commands, resent + 1);
     assert!(!tx.is_empty());
 }
+
+/// A session calibrated on a still window and armed, capturing its `/control` rows; returns it
+/// with the next tick and receive time.
+fn armed_session() -> (HostSession, u32, u64) {
+    let mut s = calibrate(|_| 0.0, 400);
+    assert_eq!(s.phase(), Phase::Arming);
+    s.set_capture(true);
+    let mut out = Vec::new();
+    let st = status::HANDSHAKE_DONE | status::ARMED;
+    let (mut tick, mut t) = (403, 404 * MS);
+    for _ in 0..5 {
+        s.handle(&[sensor(tick, st, 0.01, 3)], t, t, &mut out);
+        tick += 1;
+        t += MS;
+    }
+    assert_eq!(s.phase(), Phase::Armed);
+    (s, tick, t)
+}
+
+fn u0_of(k: &[f64; 4], r: &ismc_host::ControlRow) -> f64 {
+    -(k[0] * (r.estimate[0] - r.x_ref[0])
+        + k[1] * (r.estimate[1] - r.x_ref[1])
+        + k[2] * (r.estimate[2] - r.x_ref[2])
+        + k[3] * (r.estimate[3] - r.x_ref[3]))
+        + r.gamma_c_nm
+}
+
+#[test]
+fn a_staged_gain_update_runs_from_the_next_tick_on_and_only_while_armed() {
+    use ismc_host::GainUpdate;
+    let st = status::HANDSHAKE_DONE | status::ARMED;
+    // before arming there is nothing to tune
+    let mut early = calibrate(|_| 0.0, 400);
+    let u = GainUpdate {
+        k: Some([-5.0, -8.0, -30.0, -3.5]),
+        ..Default::default()
+    };
+    let (_, why) = early.stage_gains(&u, "{}", "test", 0).unwrap_err();
+    assert!(why.contains("not running yet (phase arming)"), "{why}");
+
+    let (mut s, mut tick, mut t) = armed_session();
+    let old_k = s.gains().k;
+    let mut out = Vec::new();
+    s.take_rows();
+    let id = s.stage_gains(&u, r#"{"op":"set"}"#, "test", t).unwrap();
+    assert_eq!(s.pending_gains(), Some(id));
+    assert_eq!(
+        s.gains().k,
+        old_k,
+        "nothing changes before the tick boundary"
+    );
+    // a second update waits for the first
+    assert!(s
+        .stage_gains(&u, "{}", "test", t)
+        .unwrap_err()
+        .1
+        .contains("still waiting"));
+    for _ in 0..3 {
+        s.handle(&[sensor(tick, st, 0.01, 3)], t, t, &mut out);
+        tick += 1;
+        t += MS;
+    }
+    let rows = s.take_rows();
+    assert_eq!(s.gains().k, u.k.unwrap());
+    let res = s.take_gain_results();
+    let applied = res.iter().find(|r| r.applied).expect("applied");
+    assert_eq!((applied.id, applied.tick), (id, Some(rows[0].tick)));
+    assert_eq!(applied.staged_tick, Some(rows[0].tick - 1));
+    // the first tick after staging already runs the new k (an independent evaluation of
+    // u0 = -k (x - x_ref) + gamma_c on the row's own estimate and reference)
+    for r in &rows {
+        assert!(
+            (r.u0_nm - u0_of(&u.k.unwrap(), r)).abs() < 1e-12,
+            "tick {}",
+            r.tick
+        );
+        assert!((r.u0_nm - u0_of(&old_k, r)).abs() > 1e-6);
+    }
+    // refusals change nothing and say why
+    let high = GainUpdate {
+        rho0: Some(100.0),
+        ..Default::default()
+    };
+    let (_, why) = s.stage_gains(&high, "{}", "test", t).unwrap_err();
+    assert!(why.contains("stall torque"), "{why}");
+    let blind = GainUpdate {
+        s: Some([0.0, 0.0, 1.0, 0.0]),
+        ..Default::default()
+    };
+    let (_, why) = s.stage_gains(&blind, "{}", "test", t).unwrap_err();
+    assert!(why.contains("s^T g0 = 0"), "{why}");
+    assert_eq!(s.pending_gains(), None);
+    // an update still waiting when the run stops is dropped, and says so
+    s.stage_gains(&high_ok(), "{}", "test", t).unwrap();
+    s.request_stop(StopReason::Sigterm, "stop", t);
+    let res = s.take_gain_results();
+    let last = res.last().unwrap();
+    assert!(
+        !last.applied && last.reason.contains("stopped (sigterm)"),
+        "{last:?}"
+    );
+    assert_eq!(s.gains().k, u.k.unwrap());
+}
+
+fn high_ok() -> ismc_host::GainUpdate {
+    ismc_host::GainUpdate {
+        rho0: Some(0.6),
+        eps: Some(0.02),
+        ..Default::default()
+    }
+}

@@ -4,7 +4,7 @@
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 
-use ismc_host::{HostOptions, HostSession as Session, StopReason};
+use ismc_host::{GainUpdate, HostOptions, HostSession as Session, StopReason};
 use ismc_proto::{CanReceiver, Message};
 use ismc_sim::Scenario;
 use pyo3::exceptions::PyValueError;
@@ -368,6 +368,50 @@ impl HostSession {
         Ok(d)
     }
 
+    /// Stage a live gain update (`update_json`: the `ismc_host::GainUpdate` fields `k`, `s`,
+    /// `rho0`, `rho_x2`, `rho_x4`, `eps`) for the next armed tick; `request` and `client` are
+    /// logged. Returns `(id, None)` when staged, `(id, reason)` when refused (logged, nothing
+    /// changed). The caller checks the nominal loop's stability first.
+    fn stage_gains(
+        &mut self,
+        update_json: &str,
+        request: &str,
+        client: &str,
+        now_ns: u64,
+    ) -> PyResult<(u64, Option<String>)> {
+        let u: GainUpdate = serde_json::from_str(update_json)
+            .map_err(|e| PyValueError::new_err(format!("gain update: {e}")))?;
+        Ok(match self.inner.stage_gains(&u, request, client, now_ns) {
+            Ok(id) => (id, None),
+            Err((id, why)) => (id, Some(why)),
+        })
+    }
+
+    /// Log the refusal of a live gain update the caller refused; returns its id.
+    fn refuse_gains(&mut self, request: &str, client: &str, reason: &str, now_ns: u64) -> u64 {
+        self.inner.refuse_gains(request, client, reason, now_ns)
+    }
+
+    /// The controller in force as JSON: `{"mode", "switching", "gains": {k, s, rho0, rho_x2,
+    /// rho_x4, eps}, "rho0_max_nm", "pending"}`.
+    fn controller_state(&self) -> String {
+        let c = self.inner.controller_config();
+        serde_json::json!({
+            "mode": c.mode.name(),
+            "switching": serde_json::to_value(c.switching).unwrap_or_default(),
+            "gains": self.inner.gains(),
+            "rho0_max_nm": self.inner.rho0_max_nm(),
+            "pending": self.inner.pending_gains(),
+        })
+        .to_string()
+    }
+
+    /// Outcomes of the gain updates staged or refused since the last call, as a JSON array of
+    /// `{"id", "applied", "tick", "staged_tick", "reason", "gains"}`.
+    fn take_gain_results(&mut self) -> String {
+        serde_json::to_string(&self.inner.take_gain_results()).unwrap_or_else(|_| "[]".into())
+    }
+
     /// Write the `twmr.stop` record (with `extra` keys) and close the log.
     #[pyo3(signature = (extra = None))]
     fn finish_log(&mut self, extra: Option<BTreeMap<String, String>>) -> PyResult<()> {
@@ -392,8 +436,9 @@ fn host_option_defaults() -> String {
 /// Replay a run log's recorded inputs through a new host session (`ismc_host::replay`).
 ///
 /// `inputs` are `(log_time_ns, message dict, recorded phase or None)` in the log's record
-/// order: every `/sensor` row (as a `sensor` message dict, with its `/control` row's phase) and
-/// every `/messages` row received (`rx`). `start_ns` is the log time of the session's hello.
+/// order: every `/sensor` row (as a `sensor` message dict, with its `/control` row's phase),
+/// every `/messages` row received (`rx`), and every applied `/gains` record as
+/// `{"type": "gains", "set": {...}}`. `start_ns` is the log time of the session's hello.
 /// Returns `{"rows": JSON array of /control rows, "begin_tick", "stop_tick", "events"}`.
 #[pyfunction]
 fn host_replay<'py>(
@@ -409,6 +454,21 @@ fn host_replay<'py>(
         .map_err(|e| PyValueError::new_err(format!("host options: {e}")))?;
     let mut rec = Vec::with_capacity(inputs.len());
     for (k, (t, d, phase)) in inputs.iter().enumerate() {
+        if d.get_item("type")?
+            .is_some_and(|v| v.extract::<String>().is_ok_and(|s| s == "gains"))
+        {
+            let set = d.get_item("set")?.ok_or_else(|| {
+                PyValueError::new_err(format!("replay input {k}: gains without set"))
+            })?;
+            let json = py.import("json")?.call_method1("dumps", (set,))?;
+            let u: GainUpdate = serde_json::from_str(&json.extract::<String>()?)
+                .map_err(|e| PyValueError::new_err(format!("replay input {k}: gains: {e}")))?;
+            rec.push(Recorded {
+                log_ns: *t,
+                input: Input::Gains(u),
+            });
+            continue;
+        }
         let m =
             dict_to_msg(d).map_err(|e| PyValueError::new_err(format!("replay input {k}: {e}")))?;
         let input = match m {
