@@ -540,6 +540,7 @@ def cmd_robot_params(args: argparse.Namespace) -> int:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
+    import os
     import tempfile
     import time as _time
 
@@ -595,6 +596,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     }
     if args.foxglove is not None and not 0 <= args.foxglove <= 65535:
         raise ValueError(f"--foxglove {args.foxglove}: a TCP port is 0..65535")
+    if args.control_socket and args.no_control_socket:
+        raise ValueError("give --control-socket PATH or --no-control-socket, not both")
     # ---- connect
     live = None
     if args.foxglove is not None:
@@ -605,6 +608,28 @@ def cmd_run(args: argparse.Namespace) -> int:
         except RuntimeError as e:
             raise ValueError(str(e)) from None
         print(f"twmr: foxglove ws://127.0.0.1:{live.port}", flush=True)
+    # ---- the control socket (live gains): created now, so a live one of another run, a
+    # path that holds something else, or a directory that is not ours is refused before a
+    # byte goes to the robot; removed on every way out (the finally below)
+    from .control_socket import ControlServer, default_socket_path, is_live
+
+    control = None
+    if not args.no_control_socket:
+        if args.control_socket:
+            sock_path = Path(args.control_socket)  # refused below if another run serves it
+        else:
+            run_name = log_path.stem if log_path is not None else f"{sc.name}-{os.getpid()}"
+            sock_path = default_socket_path(run_name)
+            if is_live(sock_path):
+                # another run logs under the same name elsewhere: this one gets its own
+                sock_path = default_socket_path(f"{run_name}-{os.getpid()}")
+        try:
+            control = ControlServer(sock_path)
+        except BaseException:
+            if live is not None:
+                live.close()
+            raise
+        print(f"twmr: control socket {sock_path}", flush=True)
     try:
         with open_port(where, sc, inject) as opened:
             _warn(opened)
@@ -618,6 +643,7 @@ def cmd_run(args: argparse.Namespace) -> int:
                 sc,
                 opened.link,
                 options,
+                control=control,
                 log_path=log_path or tmp_log,
                 metadata={
                     "link": opened.kind,
@@ -656,6 +682,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     finally:
         if live is not None:
             live.close()
+        if control is not None:
+            control.close()
     print(
         f"twmr: stopped: {res.reason} ({res.message}); exit {res.exit_status}",
         file=sys.stdout if res.exit_status == 0 else sys.stderr,
@@ -690,6 +718,31 @@ def _stats(s: dict | None) -> str:
     if not s:
         return "no data"
     return f"p50 {s['p50']:.1f} us, p99 {s['p99']:.1f} us, max {s['max']:.1f} us ({s['n']} ticks)"
+
+
+def _gain_value(v: Any) -> str:
+    if isinstance(v, list):
+        return "[" + ", ".join(f"{x:.6g}" for x in v) + "]"
+    return f"{v:.6g}" if isinstance(v, int | float) else str(v)
+
+
+def _print_gain_updates(updates: Sequence[dict]) -> None:
+    """The live gain updates of a run (``/gains``), one line each."""
+    if not updates:
+        print("gains      no live update")
+        return
+    applied = sum(u["status"] == "applied" for u in updates)
+    refused = len(updates) - applied
+    print(f"gains      {len(updates)} live updates: {applied} applied, {refused} refused")
+    for u in updates:
+        at = "" if u["time_s"] is None else f" at {u['time_s']:.3f} s"
+        if u["status"] == "applied":
+            what = "; ".join(
+                f"{k} {_gain_value(a)} -> {_gain_value(b)}" for k, (a, b) in u["changes"].items()
+            )
+            print(f"  {u['id']:>3} applied at tick {u['tick']}{at} ({u['client']}): {what}")
+        else:
+            print(f"  {u['id']:>3} refused{at} ({u['client']}): {u['reason']}")
 
 
 def _print_log_info(info: dict) -> None:
@@ -775,6 +828,7 @@ def _print_log_info(info: dict) -> None:
             )
         print(f"loop       rx_to_tx {_stats(info['rx_to_tx_us'])}")
         print(f"           lateness {_stats(info['lateness_us'])}")
+        _print_gain_updates(info.get("gain_updates") or [])
     ev = ", ".join(f"{n} {lv}" for lv, n in info["events"].items()) or "none"
     print(f"events     {ev}")
     if info["recovered"]:
@@ -1333,6 +1387,16 @@ def build_parser() -> argparse.ArgumentParser:
         type=int,
         metavar="PORT",
         help="stream the log's channels live to Foxglove on ws://127.0.0.1:PORT (default 8765)",
+    )
+    r.add_argument(
+        "--control-socket",
+        metavar="PATH",
+        help="the run's control socket for live gains (twmr tune set/get/save), mode 0600 "
+        "(default $XDG_RUNTIME_DIR/twmr/NAME.sock, or /tmp/twmr-UID/NAME.sock; NAME is the "
+        "log's name)",
+    )
+    r.add_argument(
+        "--no-control-socket", action="store_true", help="no control socket (no live gains)"
     )
     r.add_argument("--test-raise-at-tick", type=int, help=argparse.SUPPRESS)
     r.set_defaults(func=cmd_run)

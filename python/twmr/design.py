@@ -42,6 +42,7 @@ __all__ = [
     "SMC_SURFACE_POLES",
     "dlqr",
     "margins",
+    "sampled_loop_matrix",
     "sampled_loop_radius",
     "place",
     "linearize",
@@ -1064,7 +1065,35 @@ def sampled_loop_radius(
     """
     a0, g0 = linearize(model)
     phi, gamma = discretize(a0, g0, period_s)
-    n = len(g0)
+    big = sampled_loop_matrix(phi, gamma, gains, delay_ticks)
+    return float(np.max(np.abs(np.linalg.eigvals(big))))
+
+
+def sampled_loop_matrix(
+    phi: np.ndarray, gamma: np.ndarray, gains: Sequence[float], delay_ticks: int
+) -> np.ndarray:
+    """The state matrix of the nominal sampled loop ``u[k] = -k^T x[k - d]`` (see
+    :func:`sampled_loop_radius`), for a discretisation ``phi``, ``gamma`` computed once
+    (:func:`discretize`): the state ``[x[k], x[k-1], ..., x[k-d]]``.
+
+    Parameters
+    ----------
+    phi : numpy.ndarray
+        ``Phi``, shape ``(n, n)``.
+    gamma : numpy.ndarray
+        ``Gamma``, shape ``(n,)`` [state units per N m].
+    gains : sequence of n float
+        ``k``.
+    delay_ticks : int
+        ``d`` [whole ticks], >= 0.
+
+    Returns
+    -------
+    numpy.ndarray
+        Shape ``(n (d + 1), n (d + 1))``; the loop is stable when every eigenvalue has
+        ``|z| < 1``.
+    """
+    n = len(gamma)
     d = int(delay_ticks)
     k = np.asarray(gains, dtype=float)
     big = np.zeros((n * (d + 1), n * (d + 1)))
@@ -1072,7 +1101,7 @@ def sampled_loop_radius(
     big[:n, n * d : n * (d + 1)] -= np.outer(gamma, k)
     for i in range(1, d + 1):
         big[n * i : n * (i + 1), n * (i - 1) : n * i] = np.eye(n)
-    return float(np.max(np.abs(np.linalg.eigvals(big))))
+    return big
 
 
 def margins(

@@ -40,6 +40,13 @@ from .scenario import Scenario
 NOTE_EVENTS = 1 << 0
 NOTE_MESSAGES = 1 << 1
 NOTE_DONE = 1 << 2
+NOTE_GAINS = 1 << 3
+
+#: How often the loop serves its control socket at most [ns]: every tick at 1 kHz, and not
+#: more than that when a lock-step robot runs faster than real time.
+CONTROL_POLL_NS = 1_000_000
+#: How long the status line shows "gains updated at tick N" [ns].
+GAINS_NOTE_NS = 3_000_000_000
 
 LEVEL_NAMES = {1: "debug", 2: "info", 3: "warning", 4: "error", 5: "fatal"}
 
@@ -323,6 +330,10 @@ class FieldHost:
     test_raise_at_tick : int or None
         Test aid: raise an exception inside the loop at this armed tick, to exercise the
         exception exit path.
+    control : twmr.control_socket.ControlServer or None
+        The run's control socket: the loop serves it between two ticks, and registers the
+        live-gain operations ``get``, ``set`` and ``save`` on it (:class:`twmr.tune.LiveGains`).
+        The caller owns it (and closes it, which removes the socket file).
     """
 
     def __init__(
@@ -338,6 +349,7 @@ class FieldHost:
         can_fd: bool = False,
         live: Any = None,
         test_raise_at_tick: int | None = None,
+        control: Any = None,
     ) -> None:
         from . import __version__
 
@@ -390,6 +402,15 @@ class FieldHost:
         self._raise_at_tick = test_raise_at_tick
         #: Called at the stop for extra keys of the log's ``twmr.stop`` record.
         self.stop_metadata: Callable[[], dict[str, str]] | None = None
+        self.control = control
+        self.live_gains: Any = None
+        self._control_next_ns = 0
+        self._gains_note: tuple[str, int] | None = None
+        if control is not None:
+            from .tune import LiveGains
+
+            self.live_gains = LiveGains(self)
+            self.live_gains.register(control)
 
     # ---------------------------------------------------------------- plumbing
 
@@ -430,7 +451,49 @@ class FieldHost:
         self._send(tx)
         if notes & (NOTE_EVENTS | NOTE_MESSAGES):
             self._drain(notes)
+        if notes & NOTE_GAINS:
+            self._gain_results(now)
+        if self.control is not None and now >= self._control_next_ns:
+            self._serve_control(now)
         return int(notes)
+
+    # ---------------------------------------------------------------- the control socket
+
+    def _serve_control(self, now: int) -> None:
+        """Serve the control socket at a tick boundary; never raises into the loop."""
+        self._control_next_ns = now + CONTROL_POLL_NS
+        try:
+            self.control.poll()
+        except Exception as e:  # noqa: BLE001 - the control socket must not stop the loop
+            self.on_event(4, f"control socket: {type(e).__name__}: {e}; it is closed")
+            try:
+                self.control.close()
+            finally:
+                self.control = None
+
+    def _gain_results(self, now: int) -> None:
+        results = json.loads(self.session.take_gain_results())
+        if self.live_gains is None:
+            return
+        self.live_gains.on_results(results)
+        for r in results:
+            if r["applied"]:
+                self._gains_note = (f"  gains updated at tick {r['tick']}", now + GAINS_NOTE_NS)
+        if self.control is not None:
+            self._serve_control(now)  # the waiting client's reply goes out now
+
+    def _close_control(self) -> None:
+        """Answer what is still waiting on the control socket (the run ended); never raises.
+        The socket itself is the caller's to close."""
+        if self.control is None:
+            return
+        try:
+            if self.live_gains is not None:
+                self.live_gains.on_results(json.loads(self.session.take_gain_results()))
+                self.live_gains.shutdown("the run ended before the update took effect")
+            self.control.poll()
+        except Exception:  # noqa: BLE001 - the stop path cannot raise
+            pass
 
     def _request_stop(self, reason: str, message: str) -> None:
         s = self.session
@@ -472,6 +535,8 @@ class FieldHost:
             except Exception:  # noqa: BLE001 - the forced exit must not raise
                 pass
             os.write(2, b"\ntwmr: forced exit (second Ctrl-C); the log is recoverable\n")
+            if self.control is not None:
+                self.control.unlink_now()
             os._exit(EXIT_INTERRUPTED)
         if self._stop is None:
             self._stop = (name, f"stop requested by {signal.Signals(signum).name}")
@@ -568,6 +633,7 @@ class FieldHost:
                 raise
             self._finish_stop()
         finally:
+            self._close_control()
             self._restore_signals()
             if self.status is not None:
                 self.status.clear()
@@ -596,7 +662,9 @@ class FieldHost:
                 return
             notes = self._step(wait)
             if status is not None and status.enabled:
-                status.update(s, time.monotonic_ns())
+                now = time.monotonic_ns()
+                note = self._gains_note
+                status.update(s, now, note[0] if note is not None and now < note[1] else "")
             if self.live is not None:
                 now = time.monotonic_ns()
                 if now >= self._live_next_ns:

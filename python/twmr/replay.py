@@ -258,6 +258,12 @@ def _inputs(log: RunLog) -> tuple[int, list[tuple[int, dict[str, Any], str | Non
             "heartbeat",
         }:
             items.append((int(o_msgs[k]), int(m["log_time_ns"]), body, None))
+    # live gain updates the run applied, in the read whose sensor they entered
+    o_gains = log.file_order.get("/gains", np.zeros(0, dtype=np.int64))
+    for k, g in enumerate(log.gains):
+        if g.get("status") == "applied" and isinstance(g.get("set"), dict):
+            update = {"type": "gains", "set": g["set"]}
+            items.append((int(o_gains[k]), int(g["log_time_ns"]), update, None))
     items.sort(key=lambda it: it[0])
     if start_ns is None:
         start_ns = items[0][1]

@@ -22,8 +22,9 @@ of a column follows the JSON values:
   ``control["estimate"]`` is (n, 4));
 - anything else gives an object array.
 
-``/messages`` becomes a list of ``{"log_time_ns", "direction", "message"}``, and ``/events`` a
-list of ``(time_ns, level, message)``. A channel of any other topic is kept in ``RunLog.raw``,
+``/messages`` becomes a list of ``{"log_time_ns", "direction", "message"}``, ``/events`` a
+list of ``(time_ns, level, message)``, and ``/gains`` (live gain updates) a list of its
+records, each with ``log_time_ns`` added. A channel of any other topic is kept in ``RunLog.raw``,
 as a list of its decoded JSON values (or of the bytes, for another encoding). ``RunLog.log_time_ns``
 and ``RunLog.publish_time_ns`` hold each topic's message times [ns].
 
@@ -704,6 +705,10 @@ class RunLog:
         dict form.
     events : list of tuple
         ``/events``: ``(time_ns, level, message)``, level 1 debug ... 5 fatal.
+    gains : list of dict
+        ``/gains``: every live gain update, applied or refused (``id``, ``status``, ``tick``,
+        ``staged_tick``, ``client``, ``request``, ``set``, ``old``, ``new``, ``reason``), with
+        ``log_time_ns``.
     raw : dict
         Channels of other topics: the decoded JSON values (bytes for another encoding).
     log_time_ns, publish_time_ns : dict of ndarray
@@ -732,6 +737,7 @@ class RunLog:
     truth: dict[str, np.ndarray] = field(default_factory=dict)
     messages: list[dict[str, Any]] = field(default_factory=list)
     events: list[tuple[int, int, str]] = field(default_factory=list)
+    gains: list[dict[str, Any]] = field(default_factory=list)
     raw: dict[str, list[Any]] = field(default_factory=dict)
     log_time_ns: dict[str, np.ndarray] = field(default_factory=dict)
     publish_time_ns: dict[str, np.ndarray] = field(default_factory=dict)
@@ -792,7 +798,10 @@ class RunLog:
             ``late_ticks``, ``decoder_errors`` (CRC + framing + payload + overrun errors + CAN
             rejections), ``rx_to_tx_us`` and ``lateness_us`` (``p50``, ``p99``, ``max`` [us]
             by ``numpy.percentile``, and ``n``; ``rx_to_tx_us`` over answered ticks only),
-            ``events`` (count by level name), ``end_s`` (last message after the first [s]),
+            ``gain_updates`` (every live gain update: ``id``, ``status``, ``tick``,
+            ``staged_tick``, ``time_s``, ``client``, ``changes`` (``{field: [old, new]}`` of
+            the values that changed), ``reason``), ``events`` (count by level name),
+            ``end_s`` (last message after the first [s]),
             ``recovered``, ``recovery_note``, ``warnings``.
 
             For a virtual-robot record: ``kind``, ``path``, ``size_bytes``, the ``twmr.vrobot``
@@ -901,6 +910,7 @@ class RunLog:
         out["rx_to_tx_us"] = None if rx is None else _percentiles(rx)
         lat = t.get("lateness_us")
         out["lateness_us"] = None if lat is None else _percentiles(lat)
+        out["gain_updates"] = [_gain_update(g, t0) for g in self.gains]
         return out
 
     def _vrobot_info(self) -> dict[str, Any]:
@@ -1050,6 +1060,27 @@ class RunLog:
 # ---------------------------------------------------------------- reading
 
 
+def _gain_update(g: Mapping[str, Any], t0: int | None) -> dict[str, Any]:
+    """One ``/gains`` record as :meth:`RunLog.info` reports it."""
+    old, new = g.get("old") or {}, g.get("new") or {}
+    changes = {
+        k: [old.get(k), new[k]]
+        for k in ("k", "s", "rho0", "rho_x2", "rho_x4", "eps")
+        if isinstance(new, dict) and k in new and new[k] != old.get(k)
+    }
+    lt = g.get("log_time_ns")
+    return {
+        "id": g.get("id"),
+        "status": g.get("status"),
+        "tick": g.get("tick"),
+        "staged_tick": g.get("staged_tick"),
+        "time_s": None if t0 is None or lt is None else (int(lt) - t0) / 1e9,
+        "client": g.get("client", ""),
+        "changes": changes,
+        "reason": g.get("reason", ""),
+    }
+
+
 def read_log(path: str | Path) -> RunLog:
     """Read a run log (MCAP, ``docs/LOG_FORMAT.md``): complete, or cut by a killed writer.
 
@@ -1103,6 +1134,12 @@ def read_log(path: str | Path) -> RunLog:
                         "message": v.get("message", m.value),
                     }
                 )
+        elif topic == "/gains":
+            for m in msgs:
+                if isinstance(m.value, dict):
+                    log.gains.append({**m.value, "log_time_ns": m.log_time})
+                else:
+                    log.warnings.append("a /gains message is not an object")
         elif topic == "/events":
             for m in msgs:
                 v = m.value if isinstance(m.value, dict) else {"message": str(m.value)}
