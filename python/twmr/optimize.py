@@ -277,6 +277,18 @@ def _apply_table(sc: scenario_mod.Scenario, table: Mapping[str, Any]) -> scenari
         ctl.pop(key, None)
     ctl.update(copy.deepcopy(dict(table)))
     raw["controller"] = ctl
+    tuned = sc.design.get("tuned_keys", [])
+    if tuned:
+        # the robot file's [controller] table (gains tuned live) replaces the scenario's
+        # values: the candidate overrides it through the scenario's [robot.controller]
+        rho = table.get("rho", {})
+        values = {"gains": table.get("gains"), "eps": table.get("eps")}
+        values.update(rho if isinstance(rho, dict) else {})
+        robot = raw.setdefault("robot", {})
+        over = robot.setdefault("controller", {})
+        for k in tuned:
+            if values.get(k) is not None:
+                over[k] = copy.deepcopy(values[k])
     return scenario_mod.resolve(raw, sc.source)
 
 
@@ -959,6 +971,9 @@ def add_parser(sub: Any) -> None:
     o.add_argument("--threads", type=int, default=1, help="Rust batch threads (0: one per CPU)")
     o.add_argument("--out", type=Path, default=Path("tune"), help="output directory")
     o.set_defaults(func=cmd_tune_optimize)
+    from . import tune
+
+    tune.add_live_parsers(tsub)
 
 
 def cmd_tune_optimize(args: Any, out: Callable[[str], object] = print) -> int:

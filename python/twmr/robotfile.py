@@ -1,8 +1,10 @@
 """Robot hardware files: the schema every robot file is checked against, the commented template
 ``twmr init-robot`` writes, and the conservative text edit ``twmr calibrate --write`` makes.
 
-A robot file is a TOML file of six tables (``[motor]``, ``[encoder]``, ``[imu]``, ``[battery]``,
-``[driver]``), SI units throughout; the default robot is ``twmr/robots/default.toml``. The
+A robot file is a TOML file of five tables (``[motor]``, ``[encoder]``, ``[imu]``, ``[battery]``,
+``[driver]``) and two optional ones (``[mcu]``: the MCU's parameters; ``[controller]``: gains
+tuned live on this robot, which ``twmr tune save`` writes and every scenario that runs the
+robot uses), SI units throughout; the default robot is ``twmr/robots/default.toml``. The
 same file describes the robot to the host (estimator, torque-to-duty mapping) and, in
 simulation, the simulated robot. Errors name the file, the key and what is allowed.
 """
@@ -29,6 +31,8 @@ ROBOT_DIR = PACKAGE_DIR / "robots"
 DEFAULT_ROBOT = ROBOT_DIR / "default.toml"
 
 Value = int | float
+#: A value a robot file may hold: a number, or a row of 4 (``[controller]``'s ``gains``, ``s``).
+TomlValue = int | float | list[float]
 
 
 class RobotFileError(SourcedValueError):
@@ -50,8 +54,9 @@ class Key:
         What is allowed, as the error message says it.
     check : callable
         True when a number is allowed.
-    kind : {"float", "int", "sign"}
-        Floats accept TOML integers; ``int`` wants a whole number; ``sign`` is 1 or -1.
+    kind : {"float", "int", "sign", "vec4"}
+        Floats accept TOML integers; ``int`` wants a whole number; ``sign`` is 1 or -1;
+        ``vec4`` is an array of 4 finite numbers (``check`` is not used).
     default : int or float, optional
         For keys added after the first robot files: the value a file without it gets (today's
         behaviour). Keys without a default are required.
@@ -247,8 +252,43 @@ def _mcu_keys() -> dict[str, Key]:
 
 
 SCHEMA["mcu"] = _mcu_keys()
-#: Tables a robot file may leave out.
-OPTIONAL_SECTIONS = frozenset({"mcu"})
+
+ROW4 = "an array of 4 finite numbers"
+SCHEMA["controller"] = {
+    "gains": Key(
+        "N m/m, N m s/m, N m/rad, N m s/rad",
+        "state-feedback row k of u0 = -k^T (x - x_r) + gamma_c, tuned on this robot (twmr tune "
+        "save); it replaces the scenario's controller.gains or q and r",
+        ROW4,
+        _any,
+        kind="vec4",
+    ),
+    "s": Key(
+        "1",
+        "ISMC sliding projection s, tuned on this robot; replaces the scenario's controller.s",
+        ROW4,
+        _any,
+        kind="vec4",
+    ),
+    "rho0": Key(
+        "N m",
+        "ISMC switching gain, constant part; replaces the scenario's (rho or rho_bound)",
+        NON_NEGATIVE,
+        _non_negative,
+    ),
+    "rho_x2": Key("N s", "switching gain on |xdot|; as rho0", NON_NEGATIVE, _non_negative),
+    "rho_x4": Key(
+        "N m s/rad", "switching gain on |thetadot|; as rho0", NON_NEGATIVE, _non_negative
+    ),
+    "eps": Key(
+        "sigma units",
+        "boundary-layer width of sat/tanh switching; replaces the scenario's controller.eps",
+        POSITIVE,
+        _positive,
+    ),
+}
+#: Tables a robot file may leave out (and whose keys are each optional).
+OPTIONAL_SECTIONS = frozenset({"mcu", "controller"})
 
 
 def allowed_keys(section: str) -> str:
@@ -273,6 +313,16 @@ def check_value(section: str, key: str, value: Any, source: str, prefix: str = "
     spec = SCHEMA[section].get(key)
     if spec is None:
         raise RobotFileError(source, name, f"unknown key; allowed: {allowed_keys(section)}")
+    if spec.kind == "vec4":
+        ok = (
+            isinstance(value, list)
+            and len(value) == 4
+            and all(not isinstance(v, bool) and isinstance(v, int | float) for v in value)
+            and all(math.isfinite(float(v)) for v in value)
+        )
+        if not ok:
+            raise RobotFileError(source, name, f"must be {spec.allowed}, got {value!r}")
+        return [float(v) for v in value]  # type: ignore[return-value]
     ok_type = not isinstance(value, bool) and isinstance(value, int | float)
     if spec.kind == "int":
         ok_type = ok_type and isinstance(value, int)
@@ -380,6 +430,8 @@ TEMPLATE_HEADER = """\
 #                                                    measures the keys marked (twmr calibrate)
 #   twmr robot params --serial DEV --save THIS_FILE  adds an [mcu] table of the MCU's
 #                                                    parameters, which twmr run sets on the MCU
+#   twmr tune save (while twmr run runs)             adds a [controller] table of the gains
+#                                                    tuned live; every scenario uses them
 #
 # An unknown key, a wrong type or a value out of range is refused, naming the key.
 """
@@ -437,11 +489,13 @@ def write_template(path: str | Path, force: bool = False) -> Path:
 # ---------------------------------------------------------------- editing a file in place
 
 
-def toml_literal(value: Value) -> str:
+def toml_literal(value: TomlValue) -> str:
     """A TOML literal for a number (an integer stays one; a float always reads back as a
-    float)."""
+    float, bit for bit) or an array of numbers."""
     if isinstance(value, bool):
         raise TypeError("booleans are not robot-file values")
+    if isinstance(value, list):
+        return "[" + ", ".join(repr(float(v)) for v in value) + "]"
     if isinstance(value, int):
         return str(value)
     return repr(float(value))
@@ -452,14 +506,18 @@ class Change:
     """One value written into a robot file."""
 
     key: str
-    old: Value | None
-    new: Value
+    old: TomlValue | None
+    new: TomlValue
 
     def describe(self) -> str:
         """``key old -> new`` (or ``key added = new``)."""
         if self.old is None:
             return f"{self.key} added = {toml_literal(self.new)}"
-        return f"{self.key} {toml_literal(self.old)} -> {toml_literal(self.new)}"
+        try:
+            old = toml_literal(self.old)
+        except (TypeError, ValueError):
+            old = repr(self.old)  # a value of another type, which the new one replaced
+        return f"{self.key} {old} -> {toml_literal(self.new)}"
 
 
 def _sections(lines: list[str]) -> dict[str, tuple[int, int]]:
@@ -478,7 +536,7 @@ def _sections(lines: list[str]) -> dict[str, tuple[int, int]]:
 
 
 def set_values(
-    text: str, updates: Mapping[tuple[str, str], Value], note: str = ""
+    text: str, updates: Mapping[tuple[str, str], TomlValue], note: str = ""
 ) -> tuple[str, list[Change]]:
     """Put ``updates`` into the TOML ``text`` of a robot file, touching only their lines.
 
@@ -525,8 +583,8 @@ def set_values(
                 had = m.group("comment") or ""
                 comment = had
                 if note:
-                    # keep the comment; replace the note of an earlier calibration
-                    comment = re.sub(r";? ?measured by twmr calibrate on [0-9-]+", "", had)
+                    # keep the comment; replace the note of an earlier calibration or tuning
+                    comment = re.sub(_NOTE_RE, "", had)
                     comment = f"{comment.rstrip()}; {note}" if comment.strip("# ") else f"# {note}"
                 tail = ""
                 if comment and had:
@@ -569,10 +627,15 @@ def set_values(
     return new_text, changes
 
 
+#: The notes :func:`write_values` leaves after a value it wrote (the last one replaces them).
+_NOTE_RE = r";? ?(measured by twmr calibrate|tuned live by twmr run) on [0-9-]+"
+
+
 def write_values(
     path: str | Path,
-    updates: Mapping[tuple[str, str], Value],
+    updates: Mapping[tuple[str, str], TomlValue],
     create_from: str | Path | None = None,
+    note: str | None = None,
 ) -> list[Change]:
     """Write ``updates`` into the robot file ``path`` with :func:`set_values`, atomically, after
     checking that the result is a valid robot file.
@@ -585,6 +648,9 @@ def write_values(
         ``(section, key) -> value``.
     create_from : path, optional
         The robot file to start from when ``path`` does not exist.
+    note : str, optional
+        What to write after each changed value (default ``measured by twmr calibrate on
+        DATE``).
 
     Returns
     -------
@@ -598,7 +664,8 @@ def write_values(
         text = Path(create_from).read_text()
     else:
         raise FileNotFoundError(f"{path} does not exist")
-    note = f"measured by twmr calibrate on {datetime.date.today().isoformat()}"
+    if note is None:
+        note = f"measured by twmr calibrate on {datetime.date.today().isoformat()}"
     new_text, changes = set_values(text, updates, note=note)
     validate(tomllib.loads(new_text), str(path))
     if changes or not path.exists():

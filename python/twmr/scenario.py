@@ -152,9 +152,11 @@ class Scenario:
         for item in overrides:
             apply_override(raw, item)
         try:
-            return resolve(raw, self.source)
+            sc = resolve(raw, self.source)
         except ScenarioError as exc:
             raise _blame_override(exc, overrides) from None
+        _refuse_shadowed_overrides(sc, overrides)
+        return sc
 
 
 @dataclass(frozen=True)
@@ -237,9 +239,11 @@ def load(name_or_path: str | Path, overrides: Sequence[str] = ()) -> Scenario:
     for item in overrides:
         apply_override(raw, item)
     try:
-        return resolve(raw, str(path))
+        sc = resolve(raw, str(path))
     except ScenarioError as exc:
         raise _blame_override(exc, overrides) from None
+    _refuse_shadowed_overrides(sc, overrides)
+    return sc
 
 
 def robot_scenario(scenario: Scenario) -> Scenario:
@@ -269,6 +273,40 @@ def robot_scenario(scenario: Scenario) -> Scenario:
 
 def _override_key(item: str) -> str:
     return item.split("=", 1)[0].strip()
+
+
+#: Which robot-file ``[controller]`` key (tuned live) a ``controller.*`` override would be
+#: shadowed by.
+_TUNED_BY = {
+    "controller.gains": ("gains",),
+    "controller.q": ("gains",),
+    "controller.r": ("gains",),
+    "controller.s": ("s",),
+    "controller.eps": ("eps",),
+    "controller.rho": ("rho0", "rho_x2", "rho_x4"),
+    "controller.rho_bound": ("rho0", "rho_x2", "rho_x4"),
+}
+
+
+def _refuse_shadowed_overrides(sc: Scenario, overrides: Sequence[str]) -> None:
+    """Refuse a ``--set controller.X=...`` that the robot file's tuned ``[controller]`` table
+    would silently replace, naming the override that does work."""
+    tuned = set(sc.design.get("tuned_keys", ()))
+    if not tuned:
+        return
+    for item in overrides:
+        key = _override_key(item)
+        for prefix, keys in _TUNED_BY.items():
+            if key == prefix or key.startswith(prefix + "."):
+                hit = sorted(tuned.intersection(keys))
+                if hit:
+                    raise ScenarioError(
+                        f"--set {item}",
+                        "",
+                        f"the robot file {sc.design['tuned_from']} sets {', '.join(hit)} in its "
+                        "[controller] table (gains tuned live), which replace the scenario's; "
+                        f"override them with --set robot.controller.{hit[0]}=...",
+                    )
 
 
 def _blame_override(exc: ScenarioError, overrides: Sequence[str]) -> ScenarioError:
@@ -477,10 +515,20 @@ def _motor(robot: Mapping[str, Any]) -> dict[str, float]:
 
 
 def _controller(
-    c: dict[str, Any], model: design.RobotModel, source: str
+    c: dict[str, Any],
+    model: design.RobotModel,
+    source: str,
+    tuned: Mapping[str, Any] | None = None,
+    tuned_from: str = "",
 ) -> tuple[dict[str, Any], dict[str, Any]]:
+    """The controller section; ``tuned`` is the robot file's ``[controller]`` table (gains
+    tuned live on the robot, ``tuned_from`` that file), whose keys replace the scenario's."""
     _check_keys(c, CONTROLLER_KEYS, source, "controller")
+    tuned = dict(tuned or {})
     info: dict[str, Any] = {}
+    if tuned:
+        info["tuned_from"] = tuned_from
+        info["tuned_keys"] = sorted(tuned)
     core = defaults.section("controller")
     mode = c.get("mode", core["mode"])
     if mode not in MODES:
@@ -488,7 +536,10 @@ def _controller(
         raise ScenarioError(source, "controller.mode", f"must be one of {allowed}, got {mode!r}")
     if "gains" in c and ("q" in c or "r" in c):
         raise ScenarioError(source, "controller", "give either gains or q and r, not both")
-    if "gains" in c:
+    if "gains" in tuned:
+        gains = [float(v) for v in tuned["gains"]]
+        info["gains_from"] = f"robot file {tuned_from} [controller]"
+    elif "gains" in c:
         gains = _vec4(c["gains"], source, "controller.gains")
         info["gains_from"] = "file"
     else:
@@ -505,6 +556,8 @@ def _controller(
     info["poles"] = [complex(p) for p in poles]
     info["hurwitz"] = bool(all(p.real < 0 for p in poles))
     s = _vec4(c.get("s", core["s"]), source, "controller.s")
+    if "s" in tuned:
+        s = [float(v) for v in tuned["s"]]
     switching = c.get("switching", core["switching"])
     if switching not in SWITCHING:
         allowed = ", ".join(f'"{v}"' for v in SWITCHING)
@@ -522,6 +575,8 @@ def _controller(
         for k in ("lambda", "alpha")
     }
     eps = _number(c.get("eps", core["eps"]), source, "controller.eps")
+    if "eps" in tuned:
+        eps = float(tuned["eps"])
     if "rho" in c and "rho_bound" in c:
         raise ScenarioError(source, "controller", "give either rho or rho_bound, not both")
     if "rho_bound" in c:
@@ -550,6 +605,7 @@ def _controller(
             k: _number(rho_in.get(k, 0.0), source, f"controller.rho.{k}")
             for k in ("rho0", "rho_x2", "rho_x4")
         }
+    rho.update({k: float(tuned[k]) for k in ("rho0", "rho_x2", "rho_x4") if k in tuned})
     info["rho"] = rho
     smc, fuzzy = _smc_and_fuzzy(c, model, source, core, info)
     cfg = {
@@ -664,7 +720,13 @@ def resolve(raw: dict[str, Any], source: str) -> Scenario:
     if "initial_state" in plant:
         plant["initial_state"] = _vec4(plant["initial_state"], source, "plant.initial_state")
 
-    controller, info = _controller(_table(raw, "controller", source), model, source)
+    controller, info = _controller(
+        _table(raw, "controller", source),
+        model,
+        source,
+        tuned=robot.get("controller"),
+        tuned_from=str(robot["_path"]),
+    )
 
     actuator_kind = raw.get("actuator", "ideal_torque")
     drv = robot["driver"]
