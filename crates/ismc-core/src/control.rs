@@ -500,7 +500,7 @@ impl Controller {
     }
 
     /// Take over the running state of `previous`, the controller this one replaces at a tick
-    /// boundary (a live gain change, `docs/ALGORITHMS.md` section 3.3), so that the change is
+    /// boundary (a live gain change, `docs/ALGORITHMS.md` section 3.4), so that the change is
     /// bumpless where the law allows it:
     ///
     /// - same mode and the same sliding projection `s` (bit for bit): the sliding integral,

@@ -1,6 +1,6 @@
 //! Live gains: a change of the running controller's `k`, `s`, `rho` or `eps`, checked in full
 //! before the tick boundary and put in force, all fields together, between two ticks
-//! (`docs/CONTROL_SOCKET.md`, `docs/ALGORITHMS.md` section 3.3).
+//! (`docs/CONTROL_SOCKET.md`, `docs/ALGORITHMS.md` section 3.4).
 //!
 //! The session ([`crate::HostSession::stage_gains`]) checks what needs only the configuration
 //! and the robot file: finite values, their ranges, the drive's torque limit, the projection
