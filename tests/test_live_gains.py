@@ -148,6 +148,7 @@ def session(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
                 ("a_dir", tmp),
                 ("dotted", inline),
                 ("shipped", None),  # the run's robot file is the shipped default
+                ("shipped_path", robotfile.DEFAULT_ROBOT),
             ]:
                 bad_saves[name] = _attempt(lambda p=path: c.save(p))
             out["bad_saves"] = bad_saves
@@ -364,7 +365,7 @@ def test_a_save_to_a_bad_path_refuses_and_writes_nothing(session: dict[str, Any]
     assert "edit it by hand" in bad["dotted"]
     assert (tmp / "dotted.toml").read_bytes() == session["inline_before"]
     assert not list(tmp.glob("*.part*"))
-    assert "shipped with twmr" in bad["shipped"]
+    assert "shipped with twmr" in bad["shipped"] and "shipped with twmr" in bad["shipped_path"]
     assert robotfile.read(robotfile.DEFAULT_ROBOT)  # untouched, still valid
 
 

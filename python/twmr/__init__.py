@@ -23,6 +23,12 @@ vrobot
     The virtual robot server (firmware + SIL plant on a pseudo-terminal).
 runlog
     MCAP run logs (``docs/LOG_FORMAT.md``): read (also after a kill), summarise, plot, export.
+tune
+    Live gains of a running ``twmr run``: ``connect() -> TuneClient`` (``get``, ``set``,
+    ``save``), the checks an update must pass, and ``twmr tune set|get|save``.
+control_socket
+    The running host's control socket (``docs/CONTROL_SOCKET.md``): a 0600 Unix socket of
+    line-delimited JSON with a registry of operations.
 link
     Transports: ptys, pyserial, an slcan adapter, python-can, link budgets, a ticker; the
     message links and the one place that opens a link to a robot (``link.messages``).

@@ -29,12 +29,16 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import FrameType
-from typing import Any, Final, Protocol
+from typing import TYPE_CHECKING, Any, Final, Protocol
 
 from . import _core
 from .errors import TwmrError
 from .link import LinkError
 from .scenario import Scenario
+
+if TYPE_CHECKING:
+    from .control_socket import ControlServer
+    from .tune import LiveGains
 
 #: Notes bits returned by the session (ismc_host::notes, a host-side fact, not the protocol's).
 NOTE_EVENTS = 1 << 0
@@ -349,7 +353,7 @@ class FieldHost:
         can_fd: bool = False,
         live: Any = None,
         test_raise_at_tick: int | None = None,
-        control: Any = None,
+        control: ControlServer | None = None,
     ) -> None:
         from . import __version__
 
@@ -403,7 +407,7 @@ class FieldHost:
         #: Called at the stop for extra keys of the log's ``twmr.stop`` record.
         self.stop_metadata: Callable[[], dict[str, str]] | None = None
         self.control = control
-        self.live_gains: Any = None
+        self.live_gains: LiveGains | None = None
         self._control_next_ns = 0
         self._gains_note: tuple[str, int] | None = None
         if control is not None:
@@ -462,14 +466,15 @@ class FieldHost:
     def _serve_control(self, now: int) -> None:
         """Serve the control socket at a tick boundary; never raises into the loop."""
         self._control_next_ns = now + CONTROL_POLL_NS
+        ctl = self.control
+        if ctl is None:
+            return
         try:
-            self.control.poll()
+            ctl.poll()
         except Exception as e:  # noqa: BLE001 - the control socket must not stop the loop
+            self.control = None
             self.on_event(4, f"control socket: {type(e).__name__}: {e}; it is closed")
-            try:
-                self.control.close()
-            finally:
-                self.control = None
+            ctl.close()
 
     def _gain_results(self, now: int) -> None:
         results = json.loads(self.session.take_gain_results())
@@ -485,13 +490,14 @@ class FieldHost:
     def _close_control(self) -> None:
         """Answer what is still waiting on the control socket (the run ended); never raises.
         The socket itself is the caller's to close."""
-        if self.control is None:
+        ctl = self.control
+        if ctl is None:
             return
         try:
             if self.live_gains is not None:
                 self.live_gains.on_results(json.loads(self.session.take_gain_results()))
                 self.live_gains.shutdown("the run ended before the update took effect")
-            self.control.poll()
+            ctl.poll()
         except Exception:  # noqa: BLE001 - the stop path cannot raise
             pass
 

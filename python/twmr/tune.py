@@ -319,16 +319,16 @@ class LiveGains:
         path = req.get("path")
         if path is None:
             target = self.robot_file
-            if target.is_relative_to(robotfile.ROBOT_DIR.resolve()):
-                raise TuneError(
-                    f"the run uses a robot file shipped with twmr ({target}), which is not "
-                    "yours to change: save to your own file (twmr tune save --to my_robot.toml, "
-                    "created from it), then run with --robot my_robot.toml"
-                )
         else:
             if not isinstance(path, str) or not Path(path).is_absolute():
                 raise TuneError(f"path must be an absolute path (a string), got {path!r}")
             target = Path(path)
+        if target.resolve().is_relative_to(robotfile.ROBOT_DIR.resolve()):
+            raise TuneError(
+                f"{target} is a robot file shipped with twmr, not yours to change: save to "
+                "your own file (twmr tune save --to my_robot.toml, created from the run's), "
+                "then run with --robot my_robot.toml"
+            )
         gains = self._state()["gains"]
         updates = {("controller", ROBOT_FILE_KEY[f]): gains[f] for f in sorted(self.applied_fields)}
         note = f"tuned live by twmr run on {datetime.date.today().isoformat()}"
@@ -449,8 +449,13 @@ class TuneClient:
                 raise TuneError(
                     f"unknown gain {key!r}; allowed: {', '.join(GAIN_FIELDS)} (rho is rho0)"
                 )
-        plain = {k: list(v) if isinstance(v, tuple | np.ndarray) else v for k, v in gains.items()}
-        plain = {k: [float(x) for x in v] if isinstance(v, list) else v for k, v in plain.items()}
+        plain: dict[str, Any] = {}
+        for k, v in gains.items():
+            if isinstance(v, tuple | list | np.ndarray):
+                v = [float(x) if isinstance(x, int | float | np.number) else x for x in v]
+            elif isinstance(v, np.number):
+                v = float(v)
+            plain[k] = v  # anything else goes as it is, for the run to refuse with its reason
         return int(self.request("set", **plain)["tick"])
 
     def save(self, path: str | Path | None = None) -> Path:
