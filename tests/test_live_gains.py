@@ -48,11 +48,14 @@ MODEL = design.RobotModel()  # s4b's designer's model: the paper's robot
 
 
 def _tune_cli(*args: str) -> subprocess.CompletedProcess[str]:
+    """``twmr tune ...`` in a subprocess, at the lowest CPU priority: its start-up (imports)
+    must not take the shared machine's CPU from the real-time run it talks to."""
     return subprocess.run(
         [sys.executable, "-m", "twmr.cli", "tune", *args],
         capture_output=True,
         text=True,
         timeout=30,
+        preexec_fn=lambda: os.nice(19),
     )
 
 
@@ -94,7 +97,7 @@ def session(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
         "--duration-s",
         "60",
         "--link-timeout-ticks",
-        "20",
+        "100",  # (the test is not about link timing: a stall of the loaded VM must not end it)
         "--log",
         str(log),
         "--control-socket",
@@ -127,11 +130,8 @@ def session(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
             out["refused"], out["bad"] = refused, bad
             out["after_refused"] = c.get()
             time.sleep(0.3)  # ticks run on under the unchanged gains
-            # 3. the sliding projection, from the command line; then a refusal there
-            cli = _tune_cli("set", "s=0,0,0,2", "--socket", str(sock))
-            out["cli_set"] = cli
-            out["cli_refused"] = _tune_cli("set", "rho=100", "--socket", str(sock))
-            out["cli_get"] = _tune_cli("get", "--socket", str(sock))
+            # 3. the sliding projection, from the command line
+            out["cli_set"] = _tune_cli("set", "s=0,0,0,0.5", "--socket", str(sock))
             # 4. save: into a new robot file, into an existing one, and to bad paths
             saved = tmp / "my_robot.toml"
             out["saved"] = c.save(saved)
@@ -153,8 +153,10 @@ def session(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
                 bad_saves[name] = _attempt(lambda p=path: c.save(p))
             out["bad_saves"] = bad_saves
             out["final"] = c.get()
-            time.sleep(0.2)
-        # 5. the user stops the run
+            # 5. a refusal and a look, from the command line
+            out["cli_refused"] = _tune_cli("set", "rho=100", "--socket", str(sock))
+            out["cli_get"] = _tune_cli("get", "--socket", str(sock))
+        # 6. the user stops the run
         h.send_signal(signal.SIGTERM)
         stdout, stderr = h.communicate(timeout=30)
         out["exit"], out["stdout"], out["stderr"] = h.returncode, stdout, stderr
@@ -310,20 +312,20 @@ def test_a_new_sliding_projection_restarts_sigma_from_the_cli(session: dict[str,
     run = session["run"]
     rec = _records(run, "applied")[1]
     assert rec["tick"] == n2 and rec["staged_tick"] == n2 - 1
-    assert rec["set"] == {"s": [0.0, 0.0, 0.0, 2.0]}
+    assert rec["set"] == {"s": [0.0, 0.0, 0.0, 0.5]}
     c = _rows(run)
     at = np.flatnonzero(c["tick"] == n2)[0]
     # the documented bumpless choice: a new s starts the sliding integral again, sigma = 0 at
     # the first tick of the new s (and no switching torque there), as at arming
     assert c["sigma"][at] == 0.0 and c["u1_nm"][at] == 0.0
     assert c["sigma"][at - 1] != 0.0 and c["sigma"][at + 1] != 0.0
-    assert session["final"]["gains"]["s"] == [0.0, 0.0, 0.0, 2.0]
+    assert session["final"]["gains"]["s"] == [0.0, 0.0, 0.0, 0.5]
     # the refusal on the command line: exit 1 and the reason
     bad = session["cli_refused"]
     assert bad.returncode == 1
     assert "twmr: refused: rho0 = 100 N m is not below the drive's stall torque" in bad.stderr
     get = session["cli_get"]
-    assert get.returncode == 0 and "s          [0, 0, 0, 2]" in get.stdout
+    assert get.returncode == 0 and "s          [0, 0, 0, 0.5]" in get.stdout
 
 
 def test_save_writes_the_robot_file_and_it_loads_back(session: dict[str, Any]) -> None:
