@@ -196,8 +196,9 @@ def symbolize(elf: Path, addrs: list[int]) -> dict[int, list[str]] | None:
 
 
 def is_runtime(symbol: str) -> bool:
-    """A function of the compiler's runtime (soft float, 64-bit helpers, memcpy, panics)."""
-    return symbol.startswith(("__", "compiler_builtins::", "core::", "$"))
+    """A function of the compiler's runtime (soft float, 64-bit helpers, memcpy, panics),
+    m0-float's soft float (which replaces compiler-builtins' ``__aeabi_d*``) included."""
+    return symbol.startswith(("__", "compiler_builtins::", "core::", "m0_float::", "$"))
 
 
 def per_tick(

@@ -19,6 +19,9 @@ use cortex_m_rt::entry;
 use firmware_bridge::pil::{self, Drive, Msg, PilBoard, Text, PIL_VERSION};
 use firmware_bridge::Firmware;
 use ismc_proto::SCHEMA_HASH;
+// every f64 operation (the estimator, the balance failsafe) through m0-float's routines, bit for
+// bit the host's results and several times faster than compiler-builtins' (see its docs)
+use m0_float as _;
 
 // ---- memory-mapped registers --------------------------------------------------------------
 

@@ -20,6 +20,9 @@ use hal::gpio::{DynPinId, FunctionI2C, FunctionSioInput, FunctionUart, Interrupt
 use hal::pac::{self, interrupt};
 use hal::uart::{DataBits, StopBits, UartConfig, UartPeripheral};
 use hal::Clock;
+// every f64 operation (the estimator, the balance failsafe) through m0-float's routines, bit for
+// bit the host's results and several times faster than compiler-builtins' (see its docs)
+use m0_float as _;
 use panic_halt as _;
 use rp2040_hal as hal;
 
