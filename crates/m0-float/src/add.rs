@@ -3,8 +3,8 @@
 //! normalise, round once.
 
 use crate::bits::{
-    clz64, exp_field, is_nan, join, quiet, round_pack, shl64, shr_jam64, split, DEFAULT_NAN,
-    FRAC_HI, IMPLICIT_HI, SIGN,
+    clz64, exp_field, is_nan, join, quiet, round_bits, round_pack, shl64, shr_jam64, split,
+    DEFAULT_NAN, FRAC_HI, IMPLICIT_HI, INF_HI, SIGN,
 };
 
 /// `a + b`, correctly rounded, on binary64 bits.
@@ -40,16 +40,63 @@ fn add_flipped(a: u64, b: u64, flip: u64) -> u64 {
     if ex.wrapping_sub(1) >= 2046 || ey == 0 {
         return add_special(a, b, flip);
     }
-    add_core(
-        xhi,
-        ex,
-        (xhi & FRAC_HI) | IMPLICIT_HI,
-        xlo,
-        yhi,
-        ey,
-        (yhi & FRAC_HI) | IMPLICIT_HI,
-        ylo,
-    )
+    add_normal(xhi, xlo, ex, yhi, ylo, ey)
+}
+
+/// The rounded sum of the normal numbers `x` and `y`, `|x| >= |y|`, `ex >= ey` their
+/// exponents: [`add_core`] with the exponent kept beside the sign, in place, and checked only
+/// where it can leave the normal range (a carry out of the largest binade, a cancellation).
+#[inline(always)]
+fn add_normal(xhi: u32, xlo: u32, ex: u32, yhi: u32, ylo: u32, ey: u32) -> u64 {
+    // leading ones at bit 62: 10 guard bits below the 53
+    let (mut mh, mut ml) = (
+        (((xhi & FRAC_HI) | IMPLICIT_HI) << 10) | (xlo >> 22),
+        xlo << 10,
+    );
+    let (yh, yl) = shr_jam64(
+        (((yhi & FRAC_HI) | IMPLICIT_HI) << 10) | (ylo >> 22),
+        ylo << 10,
+        ex - ey,
+    );
+    // x's sign and exponent field less one (the implicit one adds it back in round_bits)
+    let sign_exp = (xhi & 0xfff0_0000) - IMPLICIT_HI;
+    if (xhi ^ yhi) & SIGN == 0 {
+        let (l, carry) = ml.overflowing_add(yl);
+        mh = mh + yh + u32::from(carry);
+        ml = l;
+        if mh & SIGN == 0 {
+            return round_bits(sign_exp, mh, ml);
+        }
+        // a carry into bit 63: one place down, the exponent one up
+        if ex == 2046 {
+            return join((xhi & SIGN) | INF_HI, 0);
+        }
+        let l = (ml >> 1) | (mh << 31) | (ml & 1);
+        return round_bits(sign_exp + IMPLICIT_HI, mh >> 1, l);
+    }
+    let (l, borrow) = ml.overflowing_sub(yl);
+    mh = mh - yh - u32::from(borrow);
+    ml = l;
+    if mh >= 1 << 30 {
+        return round_bits(sign_exp, mh, ml);
+    }
+    // cancellation: one place when the exponents differ by 2 or more (the guard and sticky
+    // bits then round right one place up), any number when they differ by 0 or 1 (and the
+    // difference is exact)
+    let s = if mh >= 1 << 29 {
+        1
+    } else if mh | ml == 0 {
+        // x - x is +0 when rounding to nearest
+        return 0;
+    } else {
+        clz64(mh, ml) - 1
+    };
+    let (mh, ml) = shl64(mh, ml, s);
+    if ex > s {
+        round_bits(sign_exp - (s << 20), mh, ml)
+    } else {
+        round_pack(xhi & SIGN, ex as i32 - s as i32, mh, ml)
+    }
 }
 
 /// The rounded sum of `x` and `y` with `|x| >= |y|`, both finite and nonzero: `xhi`, `yhi` their

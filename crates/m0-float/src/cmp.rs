@@ -11,6 +11,13 @@ pub(crate) fn is_nan(x: u64) -> bool {
     (x << 1) > 0xffe0_0000_0000_0000
 }
 
+/// Whether the high word `hi` has the exponent field of an infinity or a NaN (all ones): the
+/// field, shifted to the top and back down with its sign, is -1.
+#[inline(always)]
+fn inf_or_nan(hi: u32) -> bool {
+    ((hi << 1) as i32 >> 21) == -1
+}
+
 /// `a < b` for binary64 bits that are not NaN (anything for a NaN): with the same signs, the
 /// bits compare as the numbers do, reversed for negative numbers (XOR with the sign, spread
 /// over both words, reverses them); with different signs the negative one is the smaller,
@@ -30,19 +37,42 @@ fn less_ordered(a: u64, b: u64) -> bool {
 /// `a < b`, false when either is NaN.
 #[inline(always)]
 pub(crate) fn lt(a: u64, b: u64) -> bool {
-    less_ordered(a, b) && !is_nan(a) && !is_nan(b)
+    if inf_or_nan((a >> 32) as u32) || inf_or_nan((b >> 32) as u32) {
+        return lt_special(a, b);
+    }
+    less_ordered(a, b)
+}
+
+/// [`lt`] when an operand is infinite or NaN.
+#[cold]
+#[inline(never)]
+fn lt_special(a: u64, b: u64) -> bool {
+    !is_nan(a) && !is_nan(b) && less_ordered(a, b)
 }
 
 /// `a <= b`, false when either is NaN.
 #[inline(always)]
 pub(crate) fn le(a: u64, b: u64) -> bool {
-    !less_ordered(b, a) && !is_nan(a) && !is_nan(b)
+    if inf_or_nan((a >> 32) as u32) || inf_or_nan((b >> 32) as u32) {
+        return le_special(a, b);
+    }
+    !less_ordered(b, a)
+}
+
+/// [`le`] when an operand is infinite or NaN.
+#[cold]
+#[inline(never)]
+fn le_special(a: u64, b: u64) -> bool {
+    !is_nan(a) && !is_nan(b) && !less_ordered(b, a)
 }
 
 /// `a == b`, false when either is NaN; `-0 == +0`.
 #[inline(always)]
 pub(crate) fn eq(a: u64, b: u64) -> bool {
-    (a == b || ((a | b) << 1) == 0) && !is_nan(a)
+    if a == b {
+        return !inf_or_nan((a >> 32) as u32) || !is_nan(a);
+    }
+    ((a | b) << 1) == 0
 }
 
 /// Whether `a` or `b` is NaN.

@@ -25,14 +25,12 @@ pub fn mul(a: u64, b: u64) -> u64 {
     // significands left-aligned, the leading one at bit 63: 1.f * 2^63
     let ah = (ahi << 11) | (alo >> 21) | SIGN;
     let bh = (bhi << 11) | (blo >> 21) | SIGN;
-    mul_core(
-        (ahi ^ bhi) & SIGN,
-        ea as i32 + eb as i32 - 1023,
-        ah,
-        alo << 11,
-        bh,
-        blo << 11,
-    )
+    let sign = (ahi ^ bhi) & SIGN;
+    let e = ea as i32 + eb as i32 - 1023;
+    match mul_short(sign, e, ah, alo << 11, bh, blo << 11) {
+        Some(r) => r,
+        None => mul_exact_normal(a, b),
+    }
 }
 
 /// The full 64-bit product of two 32-bit words, `(high, low)`, from four 16 x 16-bit products.
@@ -58,9 +56,10 @@ fn mul32_high_approx(a: u32, b: u32) -> u32 {
 }
 
 /// The rounded product of the left-aligned significands `ah:al`, `bh:bl` (leading ones at
-/// bit 63), `e` the biased exponent of a product in [1, 2).
+/// bit 63), `e` the biased exponent of a product in [1, 2), from ten partial products; `None`
+/// when that cannot decide it (then [`mul_exact`] does).
 #[inline(always)]
-fn mul_core(sign: u32, e: i32, ah: u32, al: u32, bh: u32, bl: u32) -> u64 {
+fn mul_short(sign: u32, e: i32, ah: u32, al: u32, bh: u32, bl: u32) -> Option<u64> {
     // m = the top 64 bits of the product, at most 6 under: ah * bh in full, the high words of
     // the cross products ah * bl and al * bh each at most 2 under, al * bl's carry (at most 2
     // with the cross products' low words) dropped
@@ -83,14 +82,26 @@ fn mul_core(sign: u32, e: i32, ah: u32, al: u32, bh: u32, bl: u32) -> u64 {
         || guard >= 0x400 - 6
         || (e_m as u32).wrapping_sub(1) >= 2046
     {
-        return mul_exact(sign, e, ah, al, bh, bl);
+        return None;
     }
-    round_pack(sign, e_m, mh, ml)
+    Some(round_pack(sign, e_m, mh, ml))
 }
 
-/// [`mul_core`]'s result from the full 128-bit product, for the rare guard bits at which the
-/// short path's approximation could round differently.
+/// [`mul`]'s result from the full product, for normal operands whose short-path result could
+/// round differently: everything recomputed from the operands, so that the short path keeps
+/// none of it.
 #[cold]
+#[inline(never)]
+fn mul_exact_normal(a: u64, b: u64) -> u64 {
+    let (ahi, alo) = split(a);
+    let (bhi, blo) = split(b);
+    let (ea, ah, al) = left_align(ahi, alo);
+    let (eb, bh, bl) = left_align(bhi, blo);
+    mul_exact((ahi ^ bhi) & SIGN, ea + eb - 1023, ah, al, bh, bl)
+}
+
+/// The rounded product from the full 128-bit product: for the rare guard bits at which the
+/// short path's approximation could round differently.
 #[inline(never)]
 fn mul_exact(sign: u32, e: i32, ah: u32, al: u32, bh: u32, bl: u32) -> u64 {
     let (ll_h, ll_l) = mul32(al, bl);
@@ -146,7 +157,7 @@ fn mul_special(a: u64, b: u64) -> u64 {
     }
     let (ea, ah, al) = left_align(ahi, alo);
     let (eb, bh, bl) = left_align(bhi, blo);
-    mul_core(sign, ea + eb - 1023, ah, al, bh, bl)
+    mul_exact(sign, ea + eb - 1023, ah, al, bh, bl)
 }
 
 /// A nonzero finite binary64's significand with its leading one at bit 63 and the biased
