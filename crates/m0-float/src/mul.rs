@@ -175,3 +175,62 @@ pub(crate) fn left_align(hi: u32, lo: u32) -> (i32, u32, u32) {
     // a fraction with its top bit (bit 51) set, s = 12, is 2^-1023: exponent 0
     (12 - s as i32, h, l)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The short path's top 64 bits against the exact 128-bit product (u128 on the host): never
+    /// over, at most 6 under, which is what its rounding window allows for.
+    #[test]
+    fn short_product_is_at_most_six_under() {
+        let mut state = 0x2545_f491_4f6c_dd1du64;
+        let mut next = || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            state
+        };
+        let mut worst = 0;
+        for k in 0..1_000_000u32 {
+            // left-aligned significands (leading one at bit 63); every 8th pair all ones or
+            // nearly, where the dropped carries are largest
+            let (a, b) = if k % 8 == 0 {
+                (u64::MAX - (next() & 0xff), u64::MAX - (next() & 0xff_ffff))
+            } else {
+                (next() | 1 << 63, next() | 1 << 63)
+            };
+            let exact = ((u128::from(a) * u128::from(b)) >> 64) as u64;
+            let (ah, al, bh, bl) = ((a >> 32) as u32, a as u32, (b >> 32) as u32, b as u32);
+            let (hh_h, hh_l) = mul32(ah, bh);
+            let cross = u64::from(mul32_high_approx(ah, bl)) + u64::from(mul32_high_approx(al, bh));
+            let approx = (u64::from(hh_h) << 32 | u64::from(hh_l)) + cross;
+            assert!(approx <= exact && exact - approx <= 6, "{a:#x} * {b:#x}");
+            worst = worst.max(exact - approx);
+        }
+        // the bound is not slack: the all-ones corner reaches 5 here
+        assert!(worst >= 4, "worst {worst}");
+    }
+
+    /// `mul32` against the host's 64-bit product.
+    #[test]
+    fn mul32_is_the_full_product() {
+        for (a, b) in [
+            (0, 0),
+            (u32::MAX, u32::MAX),
+            (0xffff, 0x1_0000),
+            (0x8000_0001, 3),
+        ]
+        .into_iter()
+        .chain((0..100_000u64).map(|k| {
+            let x = k.wrapping_mul(0x9e37_79b9_7f4a_7c15);
+            ((x >> 32) as u32, x as u32)
+        })) {
+            let (h, l) = mul32(a, b);
+            assert_eq!(
+                u64::from(h) << 32 | u64::from(l),
+                u64::from(a) * u64::from(b)
+            );
+        }
+    }
+}

@@ -282,6 +282,37 @@ fn near_equal_magnitudes_cancel() {
     }
 }
 
+/// x just under a power of two, y of the same sign at most 63 binades down.
+fn carry_pair(r: &mut Rng) -> (f64, f64) {
+    let ex = 1 + r.below(2046);
+    let gap = r.below(20);
+    let x = compose(0, ex, (1 << 52) - 1 - r.below(1 << gap));
+    let ey = ex.saturating_sub(r.below(64)).max(1);
+    let low_zeros = r.below(52);
+    let y = compose(0, ey, r.next() & !((1u64 << low_zeros) - 1));
+    let sign = r.sign();
+    (
+        f64::from_bits(x.to_bits() | sign),
+        f64::from_bits(y.to_bits() | sign),
+    )
+}
+
+#[test]
+fn sums_that_carry_into_the_next_binade() {
+    // the sum carries out of x's binade (one place down, its lost bit jammed) and rounds
+    // there, exactly halfway or just past it among them
+    let seen = random_pairs(11, N, carry_pair);
+    let mut rng = Rng(11);
+    let carries = (0..N / 10)
+        .filter(|_| {
+            let (x, y) = carry_pair(&mut rng);
+            (x + y).abs().to_bits() >> 52 > x.abs().to_bits() >> 52
+        })
+        .count() as u64;
+    assert!(carries > N / 40, "{carries} carries");
+    assert!(seen[0].inexact_ties > N / 1000, "{:?}", seen[0]);
+}
+
 #[test]
 fn products_that_are_exact_ties() {
     // significands of 1 + ka and 1 + kb bits with their last bits set, ka + kb = 52 or 53: the
