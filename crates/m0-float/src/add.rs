@@ -38,6 +38,10 @@ fn add_flipped(a: u64, b: u64, flip: u64) -> u64 {
     let ey = exp_field(yhi);
     // x infinite or NaN, or y zero or subnormal (then x may be subnormal too, never otherwise)
     if ex.wrapping_sub(1) >= 2046 || ey == 0 {
+        if ex.wrapping_sub(1) < 2046 && (yhi << 1) | ylo == 0 {
+            // x + 0 with x normal: common enough to answer without the call
+            return join(xhi, xlo);
+        }
         return add_special(a, b, flip);
     }
     add_normal(xhi, xlo, ex, yhi, ylo, ey)
@@ -143,32 +147,33 @@ fn add_core(xhi: u32, ex: u32, xmh: u32, xml: u32, yhi: u32, ey: u32, ymh: u32, 
 fn add_special(a: u64, b: u64, flip: u64) -> u64 {
     let (ahi, alo) = split(a);
     let (bhi, blo) = split(b);
-    if is_nan(ahi, alo) {
-        return quiet(a);
-    }
-    if is_nan(bhi, blo) {
-        return quiet(b ^ flip);
-    }
     let (ea, eb) = (exp_field(ahi), exp_field(bhi));
-    if ea == 0x7ff {
+    if ea == 0x7ff || eb == 0x7ff {
+        if is_nan(ahi, alo) {
+            return quiet(a);
+        }
+        if is_nan(bhi, blo) {
+            return quiet(b ^ flip);
+        }
         // inf + (-inf) is invalid; inf + anything else is that infinity
+        if ea != 0x7ff {
+            return b;
+        }
         return if eb == 0x7ff && (ahi ^ bhi) & SIGN != 0 {
             DEFAULT_NAN
         } else {
             a
         };
     }
-    if eb == 0x7ff {
-        return b;
-    }
+    // both finite (a zero operand, the common case here, first)
     let a_zero = (ahi & !SIGN) | alo == 0;
     let b_zero = (bhi & !SIGN) | blo == 0;
-    if a_zero {
-        // (-0) + (-0) is -0, (+0) + (-0) is +0 when rounding to nearest
-        return if b_zero { join(ahi & bhi & SIGN, 0) } else { b };
-    }
     if b_zero {
-        return a;
+        // (-0) + (-0) is -0, (+0) + (-0) is +0 when rounding to nearest
+        return if a_zero { join(ahi & bhi & SIGN, 0) } else { a };
+    }
+    if a_zero {
+        return b;
     }
     // both finite and nonzero, at least one subnormal
     let (amag, bmag) = (ahi & !SIGN, bhi & !SIGN);

@@ -135,16 +135,16 @@ fn mul_special(a: u64, b: u64) -> u64 {
     let (ahi, alo) = split(a);
     let (bhi, blo) = split(b);
     let sign = (ahi ^ bhi) & SIGN;
-    if is_nan(ahi, alo) {
-        return quiet(a);
-    }
-    if is_nan(bhi, blo) {
-        return quiet(b);
-    }
     let a_zero = (ahi & !SIGN) | alo == 0;
     let b_zero = (bhi & !SIGN) | blo == 0;
     let (ea, eb) = (exp_field(ahi), exp_field(bhi));
     if ea == 0x7ff || eb == 0x7ff {
+        if is_nan(ahi, alo) {
+            return quiet(a);
+        }
+        if is_nan(bhi, blo) {
+            return quiet(b);
+        }
         // an infinity: times zero is invalid
         return if a_zero || b_zero {
             DEFAULT_NAN
@@ -152,6 +152,7 @@ fn mul_special(a: u64, b: u64) -> u64 {
             join(sign | INF_HI, 0)
         };
     }
+    // both finite: a zero (the common case here) or a subnormal
     if a_zero || b_zero {
         return join(sign, 0);
     }
