@@ -9,7 +9,7 @@ use crate::bits::{
     clz64, exp_field, is_nan, join, quiet, round_pack, shl64, split, DEFAULT_NAN, FRAC_HI,
     IMPLICIT_HI, INF_HI, SIGN,
 };
-use crate::mul::mul32;
+use crate::mul::{mul32, mul32_high_approx};
 
 /// `a / b`, correctly rounded, on binary64 bits.
 #[inline]
@@ -77,7 +77,7 @@ pub(crate) fn reciprocal(dh: u32) -> u32 {
     };
     // |e1| * 2^46; then y1 * e1 * 2^31 = (y1 * 2^31) * (|e1| * 2^46) / 2^46
     let mag = (mh << 16) | (ml >> 16);
-    let corr = mul32(y1, mag).0 >> 14;
+    let corr = mul32_high_approx(y1, mag) >> 14;
     if negative {
         y1 - corr
     } else {
@@ -96,10 +96,9 @@ fn div_core(sign: u32, de: i32, amh: u32, aml: u32, bmh: u32, bml: u32) -> u64 {
         (amh, aml, de + 1023)
     };
     let y = reciprocal((bmh << 11) | (bml >> 21));
-    // first digit: q0 ~ A/D * 2^29 from A's top 32 bits, taken 6 low so that the remainder is
-    // never negative (the estimate is within the reciprocal's error + 2 of the truth)
-    let (top, _) = mul32((ahi << 10) | (alo >> 22), y);
-    let q0 = top - 6;
+    // first digit: q0 ~ A/D * 2^29 from A's top 32 bits, taken 8 low so that the remainder is
+    // never negative (the estimate is within the reciprocal's error + 1 over, + 4 under)
+    let q0 = mul32_high_approx((ahi << 10) | (alo >> 22), y) - 8;
     // r0 = A * 2^29 - q0 * D, exact in 64 bits (it is in [0, 16 D) < 2^57)
     let (ph, pl) = mul_53(q0, bmh, bml);
     let (r0l, borrow) = (alo << 29).overflowing_sub(pl);
@@ -108,7 +107,7 @@ fn div_core(sign: u32, de: i32, amh: u32, aml: u32, bmh: u32, bml: u32) -> u64 {
         .wrapping_sub(u32::from(borrow));
     debug_assert!(r0h < 1 << 25, "r0 out of range: {r0h:#x}");
     // second digit: q1 ~ r0 * 2^25 / D, from r0's top bits (r0 / 2^25 < 2^32)
-    let q1 = mul32((r0h << 7) | (r0l >> 25), y).0 >> 1;
+    let q1 = mul32_high_approx((r0h << 7) | (r0l >> 25), y) >> 1;
     // R = r0 * 2^25 - q1 * D, exact in 64 bits (small: within a few D of [0, D))
     let (ph, pl) = mul_53(q1, bmh, bml);
     let (mut rl, borrow) = (r0l << 25).overflowing_sub(pl);
@@ -208,7 +207,7 @@ mod tests {
             let y = u128::from(reciprocal(dh));
             let err = truth.abs_diff(y) as u64;
             worst = worst.max(err);
-            // within 3 units of 2^-31: the quotient's first digit, taken 6 low, then leaves a
+            // within 3 units of 2^-31: the quotient's first digit, taken 8 low, then leaves a
             // remainder in [0, 16 D) (see div_core)
             assert!(err <= 3, "dh {dh:#x}: reciprocal {y:#x}, truth {truth:#x}");
         };

@@ -49,7 +49,7 @@ pub(crate) fn mul32(a: u32, b: u32) -> (u32, u32) {
 /// The high word of `a * b`, less 0, 1 or 2 (the low partial product and the carries of the
 /// middle ones dropped): three 16 x 16-bit products.
 #[inline(always)]
-fn mul32_high_approx(a: u32, b: u32) -> u32 {
+pub(crate) fn mul32_high_approx(a: u32, b: u32) -> u32 {
     let (a0, a1) = (a & 0xffff, a >> 16);
     let (b0, b1) = (b & 0xffff, b >> 16);
     a1 * b1 + ((a1 * b0) >> 16) + ((a0 * b1) >> 16)
