@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Builds the firmware for a real chip: every board port in firmware-bridge/boards/*/ and a plain
-# no_std build of firmware-bridge, ismc-core and ismc-proto for thumbv6m-none-eabi (ARMv6-M,
-# the RP2040's Cortex-M0+). Prints each board's flash and RAM use and fails when they exceed
+# no_std build of firmware-bridge, ismc-core, ismc-proto and m0-float (the boards' f64 soft
+# float) for thumbv6m-none-eabi (ARMv6-M, the RP2040's Cortex-M0+). Prints each board's flash and RAM use and fails when they exceed
 # the chip's (the board's memory.x).
 #
 # The toolchain, the first that is present:
@@ -77,7 +77,7 @@ else
 fi
 
 echo "-- no_std crates for $target"
-(cd "$root" && "${build[@]}" --target "$target" -p ismc-core -p ismc-proto -p firmware-bridge)
+(cd "$root" && "${build[@]}" --target "$target" -p ismc-core -p ismc-proto -p firmware-bridge -p m0-float)
 
 status=0
 for board in "$here"/*/; do

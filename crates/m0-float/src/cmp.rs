@@ -78,5 +78,5 @@ pub(crate) fn eq(a: u64, b: u64) -> bool {
 /// Whether `a` or `b` is NaN.
 #[inline(always)]
 pub(crate) fn unordered(a: u64, b: u64) -> bool {
-    is_nan(a) || is_nan(b)
+    (inf_or_nan((a >> 32) as u32) && is_nan(a)) || (inf_or_nan((b >> 32) as u32) && is_nan(b))
 }

@@ -61,6 +61,23 @@ pub fn to_f32(x: u64) -> u32 {
     let (hi, lo) = split(x);
     let sign = hi & SIGN;
     let e = exp_field(hi);
+    let ef = e as i32 - 896; // the binary32 exponent field
+    if (ef as u32).wrapping_sub(1) < 254 {
+        // a normal binary32: 29 bits dropped, rounded at bit 29 of the low word
+        let frac = ((hi & FRAC_HI) << 3) | (lo >> 29);
+        let guard = lo & 0x1fff_ffff;
+        let inc = (guard + (frac & 1) + 0x0fff_ffff) >> 29;
+        // a carry out of the fraction increments the exponent (the next binade, or infinity)
+        return (sign | ((ef as u32) << 23)) + frac + inc;
+    }
+    to_f32_edge(sign, e, ef, hi, lo)
+}
+
+/// [`to_f32`] outside the normal binary32 range: infinity or NaN, overflow, a binary32
+/// subnormal or zero.
+#[cold]
+#[inline(never)]
+fn to_f32_edge(sign: u32, e: u32, ef: i32, hi: u32, lo: u32) -> u32 {
     if e == 0x7ff {
         let payload = ((hi & FRAC_HI) << 3) | (lo >> 29);
         let is_nan = (hi & FRAC_HI) | lo != 0;
@@ -74,18 +91,16 @@ pub fn to_f32(x: u64) -> u32 {
         // zero or a binary64 subnormal: under half the least binary32 subnormal
         return sign;
     }
-    let ef = e as i32 - 896; // the binary32 exponent field
     if ef >= 255 {
         return sign | 0x7f80_0000;
     }
-    // the 53-bit significand to 24 bits (29 dropped), more for a binary32 subnormal; 2 extra
-    // bits kept, the rest jammed
-    let drop = 29 + if ef < 1 { (1 - ef) as u32 } else { 0 };
+    // a binary32 subnormal: the 53-bit significand to fewer than 24 bits; 2 extra bits kept,
+    // the rest jammed
+    let drop = 29 + (1 - ef) as u32;
     let (_, v) = shr_jam64((hi & FRAC_HI) | IMPLICIT_HI, lo, drop - 2);
     let guard = v & 3;
     let v = v >> 2;
     let inc = (guard + (v & 1) + 1) >> 2;
-    // the implicit one (bit 23) adds the last 1 to the exponent field; a carry out of the
-    // fraction increments it (the next binade, or infinity)
-    sign + (((ef.max(1) - 1) as u32) << 23) + v + inc
+    // a carry into bit 23 makes it the least normal, exactly right
+    sign + v + inc
 }

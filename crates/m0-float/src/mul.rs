@@ -4,8 +4,9 @@
 //! The short path takes ten of them: the top 64 bits of the 128-bit product of the two
 //! left-aligned significands, less the low halves that reach them only through carries, which
 //! leaves it at most 6 units under the truth. That is the correctly rounded result unless the
-//! guard bits sit within 6 of a rounding boundary (a tie, or a carry into the kept bits): then,
-//! about once in 150 products of random operands, the full product (sixteen multiplies) decides.
+//! guard bits sit within 6 of a rounding boundary (a tie, or a carry into the kept bits), or
+//! the result is subnormal: then (13 guard values in 1,024, about one product in 80 of random
+//! operands) the full product, sixteen multiplies, decides.
 
 use crate::bits::{
     clz64, exp_field, is_nan, join, quiet, round_pack, shl64, split, DEFAULT_NAN, FRAC_HI, INF_HI,
