@@ -4,12 +4,14 @@ over the UART's pty in lock-step, and the plant process keeps the ground truth.
 
 The oracle is the in-process virtual robot of the same scenario (``host.run_in_process``: the
 same firmware source, plant and host, compiled for this machine, with no byte path). The
-firmware's f64 arithmetic is compiler-builtins soft float on the emulated M0 and the host's
-SSE2 here; both round every + - * / and sqrt correctly (IEEE 754, round to nearest even), the
+firmware's f64 arithmetic is m0-float's soft float on the emulated M0 and the host's SSE2
+here; both round every + - * / and sqrt correctly (IEEE 754, round to nearest even), the
 code forms no fused multiply-adds, and the transcendental functions are the same Rust ``libm``
 source on both, built from those same operations. So the runs must agree bit for bit, not to a
 tolerance, and the tests assert exact equality (in the balance failsafe too, where the MCU's
-own estimator and LQR drive the motors).
+own estimator and LQR drive the motors). The duties and states compared here do not show a
+last-bit error of one operation; ``tests/test_pil_softfloat.py`` holds the emulated core's
+soft float itself to this machine's FPU.
 
 Needs QEMU and the ELF: under CI ``firmware-bridge/boards/build.sh`` installs and builds both
 before pytest; elsewhere the tests skip saying how to get them.
