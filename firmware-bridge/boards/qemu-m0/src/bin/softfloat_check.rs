@@ -123,7 +123,11 @@ fn canon(x: f64) -> u64 {
 /// A binary32's bits, any NaN as the one quiet NaN.
 fn canon32(x: f32) -> u64 {
     let b = x.to_bits();
-    u64::from(if (b << 1) > 0xff00_0000 { 0x7fc0_0000 } else { b })
+    u64::from(if (b << 1) > 0xff00_0000 {
+        0x7fc0_0000
+    } else {
+        b
+    })
 }
 
 /// The `k`-th pair of the edge draw: `EDGES` with both signs, every pair of them.
