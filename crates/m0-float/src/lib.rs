@@ -16,9 +16,10 @@
 //!
 //! On `thumbv6m`/`thumbv7m`-class bare-metal ARM targets (`target_arch = "arm"`,
 //! `target_os = "none"`) the crate also defines the runtime's symbols (`__aeabi_dadd`,
-//! `__aeabi_dsub`, `__aeabi_dmul`, `__aeabi_ddiv`, `__aeabi_i2d`, `__aeabi_ui2d`,
-//! `__aeabi_f2d`, `__aeabi_d2f` and the `__aeabi_dcmp*` comparisons): compiler-builtins
-//! defines them weak there, so a firmware that links this crate (`use m0_float as _;`) gets
+//! `__aeabi_drsub`, `__aeabi_dsub`, `__aeabi_dmul`, `__aeabi_ddiv`, `__aeabi_i2d`,
+//! `__aeabi_ui2d`, `__aeabi_f2d`, `__aeabi_d2f` and the `__aeabi_dcmp*` comparisons):
+//! compiler-builtins defines them weak there (seen on `thumbv6m-none-eabi` with Rust 1.96), so
+//! a firmware that links this crate (`use m0_float as _;`) gets
 //! these routines for every `f64` operation it does, with no change to its code. Elsewhere the
 //! functions below are ordinary functions, tested against the host's own `f64`.
 //!
