@@ -131,6 +131,34 @@ def rates(work: float, ns: list[int]) -> dict:
     return r
 
 
+#: At most this much of a core used by the rest of the machine (and the hypervisor's steal)
+#: counts as the second core being free.
+FREE_CORE = 0.2
+
+
+def free_pairs(one: dict[str, list[int]], two: dict[str, list[int]]) -> dict:
+    """The 1-thread / 2-thread ratio of each sample pair (the two runs took turns, so sample
+    ``k`` of one and of the other are neighbours in time) during which the rest of the machine
+    took at most ``FREE_CORE`` (busy less ours, plus steal, over the pair): the scaling when
+    the second core was there to be had. ``/proc/stat`` counts 10 ms ticks, so a pair's share
+    is good to about 0.05 of a core."""
+    hz = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+    ratios = []
+    for k in range(len(one["wall_ns"])):
+        wall = (one["wall_ns"][k] + two["wall_ns"][k]) * 1e-9
+        own = (one["cpu_ns"][k] + two["cpu_ns"][k]) * 1e-9
+        busy = (one["busy_ticks"][k] + two["busy_ticks"][k]) / hz
+        steal = (one["steal_ticks"][k] + two["steal_ticks"][k]) / hz
+        if (max(0.0, busy - own) + steal) / wall <= FREE_CORE:
+            ratios.append(one["wall_ns"][k] / two["wall_ns"][k])
+    return {
+        "n_free": len(ratios),
+        "n_pairs": len(one["wall_ns"]),
+        "median_ratio": stats(ratios)["median"] if ratios else None,
+        "ratios": ratios,
+    }
+
+
 def bench_size(cfg: dict, n: int, duration_s: float, samples: int) -> dict:
     from twmr import _core
 
@@ -166,6 +194,7 @@ def bench_size(cfg: dict, n: int, duration_s: float, samples: int) -> dict:
     free = max(one["others_cores"], two["others_cores"]) + max(
         one["steal_cores"], two["steal_cores"]
     )
+    pairs = free_pairs(ns["rust_1_thread"], ns["rust_2_threads"])
     return {
         "robots": n,
         "simulated_s": ticks * period,
@@ -180,7 +209,8 @@ def bench_size(cfg: dict, n: int, duration_s: float, samples: int) -> dict:
         "ratio_2_threads_over_1": med["rust_2_threads"] / med["rust_1_thread"],
         "cpu_ratio_2_threads_over_1": two["cpu_s_per_sample"] / one["cpu_s_per_sample"],
         "others_cores_during_thread_runs": free,
-        "scaling_meaningful": free <= 0.2,
+        "scaling_meaningful": free <= FREE_CORE,
+        "scaling_free_pairs": pairs,
         "ratio_vectorised_over_scalar": med["rust_1_thread"] / med["rust_scalar_1_thread"],
         "max_abs_diff_final_state_numpy_vs_rust": diff,
         "scalar_path_bit_identical": same,
@@ -238,6 +268,7 @@ def main(argv: list[str] | None = None) -> int:
             f"final states agree to {s['max_abs_diff_final_state_numpy_vs_rust']:.1e}",
         )
         sh = s["machine_share"]
+        fp = s["scaling_free_pairs"]
         if s["scaling_meaningful"]:
             note = "the second core was free"
         else:
@@ -258,6 +289,16 @@ def main(argv: list[str] | None = None) -> int:
             1.8,
             note,
             None if s["scaling_meaningful"] else "n/a (busy)",
+        )
+        enough = fp["n_free"] >= 3
+        row(
+            f"ratio: 2 threads / 1 thread, sample pairs with the second core free ({tag})",
+            fp["median_ratio"],
+            None,
+            "x",
+            1.8 if enough else None,
+            f"{fp['n_free']} of {fp['n_pairs']} pairs had the rest of the machine at <= "
+            f"{FREE_CORE} of a core" + ("" if enough else "; fewer than 3: no verdict"),
         )
         row(
             f"ratio: lanes / every robot alone ({tag})",
