@@ -613,8 +613,20 @@ def build_rows(res: dict) -> list[dict]:
             "x",
             10_000,
             ">=",
-            "ismc-bench: ismc_sim::simulate, 10 s",
+            "ismc-bench: ismc_sim::simulate, 10 s, a new Trace each run "
+            "(allocation and first touch of its 1.7 MB included)",
         )
+        reused = rr.get("rtf_full_trace_reused")
+        if reused:
+            row(
+                "SIL RTF, S1 in Rust, full trace into reused columns",
+                reused["median"],
+                reused["p01"],
+                "x",
+                10_000,
+                ">=",
+                "ismc_sim::simulate_into: the previous run's Trace, every tick recorded",
+            )
         if "rtf_bare_loop" in rr:
             bare = rr["rtf_bare_loop"]["median"]
             row(
@@ -633,6 +645,16 @@ def build_rows(res: dict) -> list[dict]:
                 "<=",
                 "bare RTF / full-trace RTF - 1",
             )
+            if reused:
+                row(
+                    "overhead: full trace into reused columns over the bare loop",
+                    100.0 * (bare / reused["median"] - 1.0),
+                    None,
+                    " %",
+                    25,
+                    "<=",
+                    "bare RTF / reused-trace RTF - 1",
+                )
         row(
             "SIL RTF, S1 in Rust, summary only",
             rr["rtf_summary_only"]["median"],
@@ -703,10 +725,18 @@ def build_rows(res: dict) -> list[dict]:
             rb["robot_s_per_s"]["median"],
             rb["robot_s_per_s"]["p01"],
             " robot-s/s",
-            10_000,
-            ">=",
-            "1 thread, in Rust",
+            note="1 thread, in Rust: every robot alone through ismc_sim::run",
         )
+        if "lanes_robot_s_per_s" in rb:
+            row(
+                f"batch, Rust simulate_many ({rb['robots']} robots)",
+                rb["lanes_robot_s_per_s"]["median"],
+                rb["lanes_robot_s_per_s"]["p01"],
+                " robot-s/s",
+                10_000,
+                ">=",
+                "1 thread, in Rust: the SIMD lanes, the same summaries",
+            )
     row(
         f"batch, _core.simulate_batch ({bt['robots']} robots)",
         cb["median"],

@@ -19,7 +19,10 @@ use std::time::Instant;
 
 use ismc_bench::{arg, stats};
 use ismc_core::{Controller, ControllerConfig, Mode, PhysicalParams};
-use ismc_sim::{run, simulate, simulate_batch, Plant, PlantInput, Scenario, Summary};
+use ismc_sim::{
+    run, simulate, simulate_batch, simulate_into, simulate_many, BatchOptions, Plant, PlantInput,
+    Scenario, Summary, Trace,
+};
 use serde_json::{json, Value};
 
 fn median(v: &Value) -> f64 {
@@ -179,11 +182,14 @@ fn main() {
     let parse_us = t0.elapsed().as_nanos() as f64 / 1e3;
     let sim_s = sc.n_ticks() as f64 * sc.period_s;
     let mut full = Vec::with_capacity(sil_runs);
+    let mut reused = Vec::with_capacity(sil_runs);
+    let mut reused_trace = Trace::default();
     let mut summ = Vec::with_capacity(sil_runs);
     let mut parse_and_full = Vec::with_capacity(sil_runs);
     let mut bare = Vec::with_capacity(sil_runs);
     let mut last_summary = Summary::default();
     let _ = simulate(&sc); // warm-up
+    simulate_into(&sc, &mut reused_trace).expect("scenario runs");
     for _ in 0..sil_runs {
         let t0 = Instant::now();
         let trace = simulate(black_box(&sc)).expect("scenario runs");
@@ -191,6 +197,13 @@ fn main() {
         black_box(&trace);
         drop(trace);
         full.push(sim_s / dt);
+
+        // the same full trace, written into the columns of the previous run
+        let t0 = Instant::now();
+        simulate_into(black_box(&sc), &mut reused_trace).expect("scenario runs");
+        let dt = t0.elapsed().as_secs_f64();
+        black_box(&reused_trace);
+        reused.push(sim_s / dt);
 
         let t0 = Instant::now();
         let mut s = Summary::default();
@@ -211,6 +224,7 @@ fn main() {
         parse_and_full.push(sim_s / dt);
     }
     let rtf_full = stats(&full);
+    let rtf_reused = stats(&reused);
     let rtf_summary = stats(&summ);
     let rtf_parse_full = stats(&parse_and_full);
     let rtf_bare = stats(&bare);
@@ -233,16 +247,32 @@ fn main() {
         .map(|s| s.n_ticks() as f64 * s.period_s)
         .sum::<f64>();
     let mut batch_rate = Vec::with_capacity(batch_samples);
+    let mut lanes_rate = Vec::with_capacity(batch_samples);
     let mut n_fallen = 0;
+    let one_thread = BatchOptions {
+        threads: 1,
+        ..Default::default()
+    };
     for _ in 0..batch_samples {
+        // every robot alone, one after the other (`ismc_sim::simulate_batch`)
         let t0 = Instant::now();
         let out = simulate_batch(black_box(&batch)).expect("batch runs");
         let dt = t0.elapsed().as_secs_f64();
         n_fallen = out.iter().filter(|s| s.fallen || s.faults != 0).count();
         black_box(&out);
         batch_rate.push(robot_s / dt);
+        // the SIMD lanes on one thread (`ismc_sim::simulate_many`), the same summaries
+        let t0 = Instant::now();
+        let lanes = simulate_many(black_box(&batch), &one_thread).expect("batch runs");
+        let dt = t0.elapsed().as_secs_f64();
+        assert!(
+            lanes.summaries == out,
+            "the lanes must give the single runner's summaries"
+        );
+        lanes_rate.push(robot_s / dt);
     }
     let batch_stats = stats(&batch_rate);
+    let lanes_stats = stats(&lanes_rate);
 
     let result = json!({
         "quick": quick,
@@ -260,10 +290,12 @@ fn main() {
             "ticks": sc.n_ticks(),
             "scenario_parse_us": parse_us,
             "rtf_full_trace": rtf_full,
+            "rtf_full_trace_reused": rtf_reused,
             "rtf_summary_only": rtf_summary,
             "rtf_parse_plus_full_trace": rtf_parse_full,
             "rtf_bare_loop": rtf_bare,
             "full_trace_overhead_over_bare": median(&rtf_bare) / median(&rtf_full) - 1.0,
+            "reused_trace_overhead_over_bare": median(&rtf_bare) / median(&rtf_reused) - 1.0,
             "final_state": last_summary.final_state,
             "max_abs_u": last_summary.max_abs_u,
         },
@@ -272,6 +304,7 @@ fn main() {
             "robot_seconds": robot_s,
             "threads": 1,
             "robot_s_per_s": batch_stats,
+            "lanes_robot_s_per_s": lanes_stats,
             "fallen_or_faulted": n_fallen,
         },
     });
@@ -305,12 +338,17 @@ fn main() {
         );
     };
     row_rate("SIL RTF, full trace [x]", &rtf_full);
+    row_rate("SIL RTF, full trace, reused columns [x]", &rtf_reused);
     row_rate("SIL RTF, summary only [x]", &rtf_summary);
     row_rate("SIL RTF, JSON parse + full trace [x]", &rtf_parse_full);
     row_rate("SIL RTF, bare plant + controller loop [x]", &rtf_bare);
     row_rate(
-        &format!("batch {batch_robots} robots, 1 thread [robot-s/s]"),
+        &format!("batch {batch_robots} robots alone, 1 thread [robot-s/s]"),
         &batch_stats,
+    );
+    row_rate(
+        &format!("batch {batch_robots} robots in lanes, 1 thread [robot-s/s]"),
+        &lanes_stats,
     );
 
     if let Some(path) = out_path {

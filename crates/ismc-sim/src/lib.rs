@@ -28,5 +28,6 @@ pub use config::{
 };
 pub use plant::{Plant, PlantInput};
 pub use runner::{
-    run, simulate, simulate_batch, simulate_every, Every, Recorder, Summary, TickRecord, Trace,
+    run, simulate, simulate_batch, simulate_every, simulate_into, Every, Recorder, Summary,
+    TickRecord, Trace,
 };

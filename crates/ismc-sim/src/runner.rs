@@ -159,6 +159,44 @@ impl Trace {
     }
 }
 
+impl Trace {
+    /// Empty every column, keeping its memory, and make room for `n` ticks: a trace reused
+    /// run after run ([`simulate_into`]) writes into memory it already has, where a new one
+    /// pays the allocation and the first touch of each page (about 1.7 MB for S1's 10 s, a
+    /// third of the run's time on a VM).
+    pub fn reset(&mut self, n: usize) {
+        // every field by name, so that a new column cannot be forgotten here
+        let Trace {
+            time,
+            states,
+            estimates,
+            x_ref,
+            u,
+            u0,
+            u1,
+            sigma,
+            gamma_c,
+            duty,
+            wheel_torque,
+            faults,
+            fallen_at_s,
+        } = self;
+        for v in [time, u, u0, u1, sigma, gamma_c, wheel_torque] {
+            v.clear();
+            v.reserve(n);
+        }
+        for v in [states, estimates, x_ref] {
+            v.clear();
+            v.reserve(n);
+        }
+        duty.clear();
+        duty.reserve(n);
+        faults.clear();
+        faults.reserve(n);
+        *fallen_at_s = None;
+    }
+}
+
 impl Recorder for Trace {
     #[inline]
     fn record(&mut self, r: &TickRecord) {
@@ -395,6 +433,13 @@ pub fn simulate(sc: &Scenario) -> Result<Trace, ScenarioError> {
     let mut trace = Trace::with_capacity(sc.n_ticks());
     run(sc, &mut trace)?;
     Ok(trace)
+}
+
+/// Run one scenario and keep every tick in `trace`, which is emptied first
+/// ([`Trace::reset`]): [`simulate`] into memory the caller reuses from run to run.
+pub fn simulate_into(sc: &Scenario, trace: &mut Trace) -> Result<(), ScenarioError> {
+    trace.reset(sc.n_ticks());
+    run(sc, trace)
 }
 
 /// Run one scenario; keep every `every`-th tick in the trace (ticks 0, `every`, ...) and a

@@ -1,6 +1,6 @@
 //! Recorders beside the trace: decimation, the exact summary, stopping early.
 
-use ismc_sim::{run, simulate, simulate_every, Recorder, Scenario, TickRecord};
+use ismc_sim::{run, simulate, simulate_every, simulate_into, Recorder, Scenario, TickRecord};
 
 fn tilted(duration_s: f64) -> Scenario {
     let mut sc = Scenario {
@@ -87,4 +87,25 @@ fn a_recorder_can_stop_the_run_early() {
     let mut r = StopAt { at: 99, seen: 0 };
     run(&sc, &mut r).unwrap();
     assert_eq!(r.seen, 100);
+}
+
+#[test]
+fn a_reused_trace_holds_exactly_the_new_run() {
+    // a trace left by a longer run that fell (more ticks, a fall time) is reset and refilled:
+    // column for column the trace a new `simulate` gives (Debug prints every float exactly)
+    let mut fell = tilted(1.5);
+    fell.plant.initial_state[2] = 1.2;
+    let mut trace = simulate(&fell).unwrap();
+    assert!(trace.fallen_at_s.is_some());
+    let sc = tilted(0.5);
+    let cap = trace.u.capacity();
+    simulate_into(&sc, &mut trace).unwrap();
+    assert_eq!(
+        format!("{trace:?}"),
+        format!("{:?}", simulate(&sc).unwrap())
+    );
+    assert_eq!(trace.time.len(), 500);
+    assert_eq!(trace.fallen_at_s, None);
+    // the columns kept their memory
+    assert_eq!(trace.u.capacity(), cap);
 }
