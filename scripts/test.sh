@@ -4,6 +4,18 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
+# the teleop test drives `twmr run --teleop` in a terminal as a person would: tmux
+if ! command -v tmux >/dev/null 2>&1; then
+    if [ "${CI:-}" = "true" ] && [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then
+        echo "== install: Debian's tmux for the terminal teleop test"
+        apt-get update -qq
+        DEBIAN_FRONTEND=noninteractive apt-get install -y -qq tmux >/dev/null
+    else
+        echo "== tmux is missing and this is not CI as root: install it (apt-get install tmux)" \
+            "or the terminal teleop test fails"
+    fi
+fi
+
 echo "== install: twmr (builds the Rust extension from source) with its test extras"
 python3 -m pip install --quiet --disable-pip-version-check -e ".[test]"
 

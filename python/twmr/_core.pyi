@@ -205,7 +205,8 @@ def host_replay(
 
     ``inputs`` are ``(log_time_ns, message dict, recorded phase or None)`` in the log's record
     order: every ``/sensor`` row as a ``sensor`` message (with its ``/control`` row's phase)
-    and every received ``/messages`` row. ``start_ns`` is the log time of the hello [ns].
+    and every received ``/messages`` row, and every ``/setpoint`` row as ``{"type": "setpoint",
+    "v_mps": ..., "omega_radps": ...}``. ``start_ns`` is the log time of the hello [ns].
     Returns ``{"rows": JSON array of /control rows, "begin_tick", "stop_tick", "events"}``.
     """
 
@@ -609,6 +610,10 @@ class HostSession:
         """Encode a message of the caller's as a serial frame (logged)."""
     def send_can(self, msg: _Message, now_ns: int) -> list[_CanFrame]:
         """Encode a message of the caller's as CAN frames (logged)."""
+    def set_velocity(self, v_mps: float, omega_radps: float, now_ns: int) -> None:
+        """A live velocity setpoint [m/s, rad/s, positive turning left] given at ``now_ns``:
+        logged (``/setpoint``), applied at the next armed tick, dropped while not armed;
+        ValueError for a non-finite value."""
     def begin(self, now_ns: int) -> None:
         """Start the checks, the calibration window and arming."""
     def request_stop(self, reason: str, message: str, now_ns: int) -> bytes:
@@ -617,6 +622,8 @@ class HostSession:
         """Ask for the safe stop over CAN; returns the disarm frames."""
     def disarm_frame(self) -> bytes:
         """A disarm command as a serial frame."""
+    def note(self, level: int, text: str, now_ns: int) -> None:
+        """An event of the caller's: logged on ``/events``, returned by ``take_events``."""
     def take_events(self) -> list[tuple[int, str]]:
         """Host events since the last call: ``(level, sentence)``."""
     def take_messages(self) -> list[str]:

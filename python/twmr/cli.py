@@ -547,10 +547,18 @@ def cmd_run(args: argparse.Namespace) -> int:
     from .link.messages import LinkArgs, open_port
 
     # ---- everything that can be checked is checked before a byte goes out or a file is made
+    teleop_fd = None
+    if args.teleop:
+        from .teleop import require_tty
+
+        teleop_fd = require_tty()  # before anything: no terminal, no teleop
     sc = scenario.robot_scenario(scenario.load(args.scenario, _overrides(args)))
-    duration_s = (
+    drivers, driven = _drive_drivers(args, sc, teleop_fd)
+    duration_s: float | None = (
         _positive_seconds(args.duration_s, "--duration-s")
         if args.duration_s is not None
+        else None
+        if driven
         else float(sc.config["duration_s"])
     )
     if args.link_timeout_ticks < 1:
@@ -572,6 +580,15 @@ def cmd_run(args: argparse.Namespace) -> int:
     record = Path(args.record) if args.record else None
     if record is not None:
         _check_writable(record, "--record")
+    vrecord = Path(args.vrobot_record) if args.vrobot_record else None
+    if vrecord is not None:
+        if args.serial or args.slcan:
+            raise ValueError(
+                "--vrobot-record: only the in-process virtual robot (no --serial or --slcan) "
+                "has a ground truth to record; a virtual robot on a pty records its own "
+                "(twmr virtual-robot --record)"
+            )
+        _check_writable(vrecord, "--vrobot-record")
     inject = None
     if args.inject:
         from .link.faults import FaultSpec
@@ -588,7 +605,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     options = {
         "lockstep_resend_s": args.lockstep_resend_ms / 1e3,
         "hello_retry_s": args.hello_retry_ms / 1e3,
-        "run_ticks": max(1, int(round(duration_s / sc.period_s))),
+        # a driven run (keys, a gamepad) lasts until it is stopped unless --duration-s
+        "run_ticks": 0 if duration_s is None else max(1, int(round(duration_s / sc.period_s))),
         "clear_faults": bool(args.clear_faults),
         "arm_limit_rad": args.arm_limit_rad,
         "link_timeout_ticks": args.link_timeout_ticks,
@@ -605,15 +623,17 @@ def cmd_run(args: argparse.Namespace) -> int:
         except RuntimeError as e:
             raise ValueError(str(e)) from None
         print(f"twmr: foxglove ws://127.0.0.1:{live.port}", flush=True)
+    # a person drives an in-process robot in real time; a script or a program runs lock-step
+    paced = args.teleop or args.gamepad is not None
     try:
-        with open_port(where, sc, inject) as opened:
+        with open_port(where, sc, inject, realtime=paced) as opened:
             _warn(opened)
             tmp_log = None
             if log_path is None and record is not None:
                 tmp_log = Path(tempfile.mkdtemp()) / "run.mcap"
             if log_path is not None:
                 log_path.parent.mkdir(parents=True, exist_ok=True)
-            status = host.StatusLine()
+            status = host.StatusLine(drive=bool(drivers))
             fh = host.FieldHost(
                 sc,
                 opened.link,
@@ -626,6 +646,7 @@ def cmd_run(args: argparse.Namespace) -> int:
                 },
                 status=status,
                 live=live,
+                drivers=drivers,
                 **where.host_can_options(),
                 test_raise_at_tick=args.test_raise_at_tick,
             )
@@ -641,6 +662,10 @@ def cmd_run(args: argparse.Namespace) -> int:
 
                 fh.stop_metadata = injected
             try:
+                for d in drivers:
+                    start = getattr(d, "start", None)
+                    if start is not None:
+                        start()  # the teleop takes the terminal; every way out gives it back
                 try:
                     if fh.connect() is not None:
                         for name, value in params:
@@ -653,7 +678,26 @@ def cmd_run(args: argparse.Namespace) -> int:
                 # a parameter the MCU refused: stop safely, then report it as bad input
                 fh.close(f"stopped before arming: {e}")
                 raise
+            finally:
+                fh._close_drivers()
+            if vrecord is not None and opened.robot is not None:
+                from .vrobot import write_record
+
+                write_record(
+                    opened.robot,
+                    vrecord,
+                    {
+                        "scenario": sc.name,
+                        "link": "in-process",
+                        "mode": "realtime" if paced else "lockstep",
+                        "failsafe": "balance",
+                        "watchdog_ticks": 50,
+                        "stopped_by": res.reason,
+                    },
+                )
     finally:
+        for d in drivers:
+            d.close()
         if live is not None:
             live.close()
     print(
@@ -673,7 +717,48 @@ def cmd_run(args: argparse.Namespace) -> int:
     if record is not None:
         _write_npz_record(log_path or tmp_log, record)  # type: ignore[arg-type]
         print(f"twmr: record {record}", flush=True)
+    if vrecord is not None:
+        print(f"twmr: virtual robot record {vrecord}", flush=True)
     return res.exit_status
+
+
+def _drive_drivers(
+    args: argparse.Namespace, sc: Any, teleop_fd: int | None
+) -> tuple[list[Any], bool]:
+    """The live setpoint drivers ``--teleop``, ``--gamepad`` or ``--setpoints`` ask for, made
+    (and so checked: the gamepad opened, the script read) before anything is connected.
+    Returns ``(drivers, driven by a person)``."""
+    import math
+
+    if not (math.isfinite(args.teleop_idle_s) and args.teleop_idle_s >= 0):
+        raise ValueError(
+            f"--teleop-idle-s {args.teleop_idle_s}: must be a finite number of seconds >= 0 "
+            "(0: off)"
+        )
+    if args.teleop:
+        from . import teleop
+
+        assert teleop_fd is not None
+        v_max, w_max = _drive_limits(sc)
+        settings = teleop.TeleopSettings(
+            idle_s=args.teleop_idle_s, v_max_mps=v_max, omega_max_radps=w_max
+        )
+        return [teleop.KeyboardTeleop(settings, teleop_fd)], True
+    if args.gamepad is not None:
+        from . import gamepad
+
+        v_max, w_max = _drive_limits(sc)
+        settings_g = gamepad.GamepadSettings(v_max_mps=v_max, omega_max_radps=w_max)
+        dev = gamepad.open_gamepad(args.gamepad or None, settings_g)
+        return [gamepad.GamepadDriver(dev, settings_g)], True
+    if args.setpoints:
+        raise ValueError("--setpoints: not available yet (needs twmr.setpoints)")
+    return [], False
+
+
+def _drive_limits(sc: Any) -> tuple[float, float]:
+    """The robot's speed limits for a driver's full scale: ``(v_max_mps, omega_max_radps)``."""
+    return 0.5, 1.5
 
 
 def _check_output(path: str, what: str) -> Path:
@@ -1333,6 +1418,43 @@ def build_parser() -> argparse.ArgumentParser:
         type=int,
         metavar="PORT",
         help="stream the log's channels live to Foxglove on ws://127.0.0.1:PORT (default 8765)",
+    )
+    drive = r.add_mutually_exclusive_group()
+    drive.add_argument(
+        "--teleop",
+        action="store_true",
+        help="drive with the terminal's keys: Up/w faster, Down/s slower or back, Left/a and "
+        "Right/d turn, space stop, q end the run (see README, 'Driving the robot'); the run "
+        "lasts until q or Ctrl-C unless --duration-s",
+    )
+    drive.add_argument(
+        "--gamepad",
+        nargs="?",
+        const="",
+        metavar="DEVICE",
+        help="drive with a joystick (python-evdev, Linux: pip install 'twmr[gamepad]'): left "
+        "stick speed and turn, A/cross stop; DEVICE /dev/input/eventN (default: the first "
+        "gamepad found)",
+    )
+    drive.add_argument(
+        "--setpoints",
+        metavar="FILE",
+        help="drive by a timed (v, omega) script (.csv or .toml; twmr.setpoints), its times "
+        "counted from arming",
+    )
+    r.add_argument(
+        "--teleop-idle-s",
+        type=float,
+        default=5.0,
+        metavar="SECONDS",
+        help="--teleop: no key for this long sets the setpoint to zero (default %(default)g; "
+        "0 off)",
+    )
+    r.add_argument(
+        "--vrobot-record",
+        metavar="OUT.mcap",
+        help="in-process virtual robot only: also write its ground truth (the plant's state "
+        "and world pose) as a virtual-robot record (.mcap or .npz)",
     )
     r.add_argument("--test-raise-at-tick", type=int, help=argparse.SUPPRESS)
     r.set_defaults(func=cmd_run)

@@ -21,9 +21,12 @@ from __future__ import annotations
 
 import fcntl
 import json
+import math
 import os
+import shutil
 import signal
 import sys
+import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -53,6 +56,33 @@ EXIT_BAD_INPUT = 2
 EXIT_LINK = EXIT_STATUS["link_lost"]
 EXIT_REFUSED = EXIT_STATUS["refused"]
 EXIT_INTERRUPTED = EXIT_STATUS["sigint"]
+
+
+class SetpointError(TwmrError, ValueError):
+    """A live velocity setpoint that is not a pair of finite numbers."""
+
+
+class Driver(Protocol):
+    """What gives live setpoints from inside the host loop (:mod:`twmr.teleop`'s keyboard,
+    :mod:`twmr.gamepad`'s joystick, a timed setpoint script).
+
+    The loop calls :meth:`poll` between ticks, at most every ``poll_every_s`` of wall time
+    (0: every round, which in lock-step is every tick), and the driver calls
+    :meth:`FieldHost.set_velocity` or :meth:`FieldHost.request_stop`. :meth:`close` is called
+    on every way out of the run, the forced exit of a second Ctrl-C included.
+    """
+
+    #: Least wall time between two polls [s] (0: every loop round).
+    poll_every_s: float
+
+    def poll(self, host: FieldHost, now_ns: int) -> None:
+        """Read the input device; give setpoints to ``host``."""
+
+    def status(self) -> str:
+        """Text for the end of the live status line ('' for none)."""
+
+    def close(self) -> None:
+        """Give back what the driver took (the terminal's mode); idempotent, never raises."""
 
 
 class StopRequested(TwmrError):
@@ -193,20 +223,51 @@ class CanPort:
 
 class InProcessPort:
     """An in-process lock-step :class:`twmr._core.VirtualRobot`: each send is one robot tick,
-    whose output is what the next recv returns."""
+    whose output is what the next recv returns.
 
-    def __init__(self, robot: Any, can: bool = False) -> None:
+    Parameters
+    ----------
+    robot : twmr._core.VirtualRobot
+        The robot.
+    can : bool
+        Speak the CAN layout instead of serial frames.
+    realtime : bool
+        Pace the robot to the wall clock: a tick's output is handed over no sooner than one
+        period [s] (``robot.period_s``) after the previous one, so robot time runs as wall time
+        (for a person driving it: ``twmr run --teleop`` or ``--gamepad`` in process). A host
+        that falls behind gets the output at once; the robot never bursts to catch up, so its
+        clock then falls behind the wall's. False (the default): as fast as the host answers.
+    """
+
+    def __init__(self, robot: Any, can: bool = False, realtime: bool = False) -> None:
         self.robot = robot
         self.can = can
         self._pending: Any = [] if can else b""
+        self.realtime = realtime
+        self._period_ns = int(round(float(robot.period_s) * 1e9)) if realtime else 0
+        self._due_ns = 0
 
     def send(self, tx: Any) -> None:
         if self.can:
-            self._pending = list(self._pending) + self.robot.tick_can(list(tx))
+            out: Any = self.robot.tick_can(list(tx))
+            self._pending = list(self._pending) + out
         else:
-            self._pending = bytes(self._pending) + self.robot.tick(bytes(tx))
+            out = self.robot.tick(bytes(tx))
+            self._pending = bytes(self._pending) + out
+        if self.realtime and len(out):
+            now = time.monotonic_ns()
+            # the next output is due a period after the previous one; behind by more than a
+            # period, the schedule restarts from now (no burst to catch up)
+            due = self._due_ns + self._period_ns
+            self._due_ns = now if due < now - self._period_ns else due
 
     def recv(self, timeout_s: float) -> Any:
+        if self.realtime and len(self._pending):
+            wait_ns = self._due_ns - time.monotonic_ns()
+            if wait_ns > 0:
+                time.sleep(min(wait_ns / 1e9, max(timeout_s, 0.0)))
+                if time.monotonic_ns() < self._due_ns:
+                    return [] if self.can else b""
         out, self._pending = self._pending, ([] if self.can else b"")
         return out
 
@@ -253,14 +314,27 @@ class RunResult:
 
 
 class StatusLine:
-    """The live status line (a TTY only, at most ``rate_hz``)."""
+    """The live status line (a TTY only, at most ``rate_hz``), cut to the terminal's width so
+    that it never wraps.
 
-    def __init__(self, stream: Any = None, rate_hz: float = 10.0) -> None:
+    Parameters
+    ----------
+    stream : file or None
+        Where to draw (default stdout).
+    rate_hz : float
+        Most redraws a second [Hz].
+    drive : bool
+        The driving view (``--teleop``, ``--gamepad``, ``--setpoints``): the setpoint in force
+        and the measured speed first, the link figures dropped.
+    """
+
+    def __init__(self, stream: Any = None, rate_hz: float = 10.0, drive: bool = False) -> None:
         self.stream = stream if stream is not None else sys.stdout
         self.enabled = bool(getattr(self.stream, "isatty", lambda: False)())
         self.every_ns = int(1e9 / rate_hz)
         self.next_ns = 0
         self.shown = False
+        self.drive = drive
 
     def clear(self) -> None:
         """Erase the line before an event is printed."""
@@ -268,20 +342,35 @@ class StatusLine:
             self.stream.write("\r\x1b[K")
             self.shown = False
 
-    def update(self, session: Any, now_ns: int, extra: str = "") -> None:
-        """Redraw when due."""
-        if not self.enabled or now_ns < self.next_ns:
-            return
-        self.next_ns = now_ns + self.every_ns
-        s = session.snapshot()
+    @staticmethod
+    def text(snapshot: dict[str, Any], drive: bool = False, extra: str = "") -> str:
+        """The line for a :meth:`twmr._core.HostSession.snapshot`."""
+        s = snapshot
         d = s["duty"]
-        text = (
+        if drive:
+            sp = s["setpoint"]
+            return (
+                f"{s['phase']:<8} t {s['armed_s']:6.1f} s  set v {sp[0]:+.2f} m/s "
+                f"w {sp[1]:+.2f} rad/s  meas v {s['v_mps']:+.2f} m/s  "
+                f"x {s['x_m']:+.2f} m  lean {s['theta_rad']:+.3f}  "
+                f"duty {d[0]:+.2f}/{d[1]:+.2f}  batt {s['battery_v']:4.1f} V{extra}"
+            )
+        return (
             f"{s['phase']:<11} t {s['armed_s']:7.2f} s  {s['rate_hz']:6.0f} Hz  "
             f"lean {s['theta_rad']:+.3f} rad  x {s['x_m']:+.3f} m  "
             f"duty {d[0]:+.2f}/{d[1]:+.2f}  batt {s['battery_v']:5.2f} V  "
             f"link err {s['link_errors']}  late p99 {s['lateness_p99_us']:.0f} us{extra}"
         )
-        self.stream.write("\r\x1b[K" + text)
+
+    def update(self, session: Any, now_ns: int, extra: str | Callable[[], str] = "") -> None:
+        """Redraw when due; ``extra`` (text, or a callable giving it) ends the line."""
+        if not self.enabled or now_ns < self.next_ns:
+            return
+        self.next_ns = now_ns + self.every_ns
+        more = extra() if callable(extra) else extra
+        text = self.text(session.snapshot(), self.drive, more)
+        width = shutil.get_terminal_size((200, 24)).columns
+        self.stream.write("\r\x1b[K" + text[: max(width - 1, 20)])
         self.stream.flush()
         self.shown = True
 
@@ -320,6 +409,9 @@ class FieldHost:
         Use the CAN FD layout.
     live : twmr.live.FoxgloveStream or None
         Stream the log's channels live.
+    drivers : sequence of Driver
+        Live setpoint sources polled by the loop (keyboard, gamepad, script); each is closed
+        on every way out of :meth:`run`.
     test_raise_at_tick : int or None
         Test aid: raise an exception inside the loop at this armed tick, to exercise the
         exception exit path.
@@ -337,6 +429,7 @@ class FieldHost:
         can_base_id: int | None = None,
         can_fd: bool = False,
         live: Any = None,
+        drivers: Sequence[Driver] = (),
         test_raise_at_tick: int | None = None,
     ) -> None:
         from . import __version__
@@ -390,6 +483,82 @@ class FieldHost:
         self._raise_at_tick = test_raise_at_tick
         #: Called at the stop for extra keys of the log's ``twmr.stop`` record.
         self.stop_metadata: Callable[[], dict[str, str]] | None = None
+        self.drivers: list[Driver] = list(drivers)
+        self._driver_next_ns = [0] * len(self.drivers)
+        self._setpoint_lock = threading.Lock()
+        self._setpoint: tuple[float, float] | None = None
+        self._caller_stop: tuple[str, str] | None = None
+
+    # ---------------------------------------------------------------- live setpoints
+
+    def set_velocity(self, v_mps: float, omega_radps: float) -> None:
+        """Give a live velocity setpoint: forward speed ``v_mps`` [m/s] and yaw rate
+        ``omega_radps`` [rad/s], positive turning left (counter-clockwise seen from above).
+
+        Safe to call from any thread while :meth:`run` runs: the newest value is handed to
+        the Rust session at the next round of the loop and applied at the next armed tick,
+        with that tick's time. The core's reference generator shapes it with the robot's
+        acceleration and jerk limits and clamps it to its speed limits; when no setpoint comes
+        for its deadman time (0.5 s by default) it ramps to zero, so a program that drives the
+        robot must repeat its setpoint (every 0.1 s is plenty). Setpoints given while the robot
+        is not armed are dropped (one warning event); every setpoint given is logged
+        (``/setpoint``), and ``twmr replay`` feeds them back.
+
+        Raises
+        ------
+        SetpointError
+            When either value is not a finite number.
+        """
+        try:
+            v, w = float(v_mps), float(omega_radps)
+        except (TypeError, ValueError):
+            raise SetpointError(
+                f"set_velocity({v_mps!r}, {omega_radps!r}): v_mps [m/s] and omega_radps "
+                "[rad/s] must be numbers"
+            ) from None
+        if not (math.isfinite(v) and math.isfinite(w)):
+            raise SetpointError(
+                f"set_velocity({v}, {w}): v_mps [m/s] and omega_radps [rad/s] must be finite"
+            )
+        with self._setpoint_lock:
+            self._setpoint = (v, w)
+
+    def request_stop(self, message: str = "stop requested by the caller") -> None:
+        """Ask for the normal safe stop of the run (exit status 0, reason ``end``), as the
+        end of the run would; safe to call from any thread or a driver."""
+        if self._caller_stop is None:
+            self._caller_stop = ("end", message)
+
+    def note(self, level: int, text: str) -> None:
+        """An event of the caller's or a driver's (2 info, 3 warning, 4 error): printed like
+        the session's events and logged on ``/events``. Call it from the loop's thread (a
+        driver's :meth:`Driver.poll`)."""
+        self.session.note(level, text, time.monotonic_ns())
+        self._drain(NOTE_EVENTS)
+
+    def _give_setpoint(self) -> None:
+        with self._setpoint_lock:
+            sp, self._setpoint = self._setpoint, None
+        if sp is not None:
+            self.session.set_velocity(sp[0], sp[1], time.monotonic_ns())
+            self._drain(NOTE_EVENTS)
+
+    def _poll_drivers(self) -> None:
+        now = time.monotonic_ns()
+        for k, d in enumerate(self.drivers):
+            if now >= self._driver_next_ns[k]:
+                self._driver_next_ns[k] = now + int(d.poll_every_s * 1e9)
+                d.poll(self, now)
+
+    def _drivers_status(self) -> str:
+        return "".join(d.status() for d in self.drivers)
+
+    def _close_drivers(self) -> None:
+        for d in self.drivers:
+            try:
+                d.close()
+            except Exception:  # noqa: BLE001 - the stop path cannot raise
+                pass
 
     # ---------------------------------------------------------------- plumbing
 
@@ -449,10 +618,12 @@ class FieldHost:
     # ---------------------------------------------------------------- signals
 
     def _install_signals(self) -> None:
-        """SIGINT and SIGTERM request the safe stop from now until the run ends."""
+        """SIGINT, SIGTERM and SIGHUP (the terminal hung up: an SSH session lost) request the
+        safe stop from now until the run ends."""
         if self._old_handlers is None:
             self._old_handlers = {
-                sig: signal.signal(sig, self._on_signal) for sig in (signal.SIGINT, signal.SIGTERM)
+                sig: signal.signal(sig, self._on_signal)
+                for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
             }
 
     def _restore_signals(self) -> None:
@@ -463,7 +634,7 @@ class FieldHost:
 
     def _on_signal(self, signum: int, _frame: FrameType | None) -> None:
         self._signals += 1
-        name = "sigint" if signum == signal.SIGINT else "sigterm"
+        name = "sigint" if signum == signal.SIGINT else "sigterm"  # SIGHUP stops as SIGTERM
         if self._signals >= 2 and signum == signal.SIGINT:
             # a second Ctrl-C forces the exit: one disarm, best effort, then out
             try:
@@ -471,6 +642,7 @@ class FieldHost:
                     self.port.send(self.session.disarm_frame())
             except Exception:  # noqa: BLE001 - the forced exit must not raise
                 pass
+            self._close_drivers()  # the terminal's mode back, even on the forced exit
             os.write(2, b"\ntwmr: forced exit (second Ctrl-C); the log is recoverable\n")
             os._exit(EXIT_INTERRUPTED)
         if self._stop is None:
@@ -568,6 +740,7 @@ class FieldHost:
                 raise
             self._finish_stop()
         finally:
+            self._close_drivers()
             self._restore_signals()
             if self.status is not None:
                 self.status.clear()
@@ -582,6 +755,7 @@ class FieldHost:
         except Exception:  # noqa: BLE001 - the stop path cannot raise
             pass
         self._finish_stop()
+        self._close_drivers()
         self._restore_signals()
         self._close_log()
         return self.result()
@@ -590,13 +764,21 @@ class FieldHost:
         s = self.session
         wait = s.wait_s()
         status = self.status
+        drivers = bool(self.drivers)
+        extra = self._drivers_status if drivers else ""
         while not s.done:
+            if drivers:
+                self._poll_drivers()
+            if self._caller_stop is not None and self._stop is None:
+                self._stop = self._caller_stop
             if self._stop is not None:
                 self._request_stop(*self._stop)
                 return
+            if self._setpoint is not None:
+                self._give_setpoint()
             notes = self._step(wait)
             if status is not None and status.enabled:
-                status.update(s, time.monotonic_ns())
+                status.update(s, time.monotonic_ns(), extra)
             if self.live is not None:
                 now = time.monotonic_ns()
                 if now >= self._live_next_ns:

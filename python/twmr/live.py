@@ -2,7 +2,8 @@
 WebSocket on localhost only, with the foxglove-sdk (``pip install foxglove-sdk``).
 
 The channels and their JSON Schemas are the log's own (``docs/LOG_FORMAT.md``): ``/sensor`` and
-``/control`` every tick, ``/events`` as they happen. Open Foxglove, "Open connection",
+``/control`` every tick, ``/events`` as they happen, ``/setpoint`` per live setpoint given.
+Open Foxglove, "Open connection",
 ``ws://127.0.0.1:8765``.
 """
 
@@ -43,7 +44,7 @@ class FoxgloveStream:
         self._ctx = foxglove.Context()
         schemas = {topic: (name, schema) for topic, name, schema in _core.log_channel_schemas()}
         self._channels: dict[str, Any] = {}
-        for topic in ("/sensor", "/control", "/events"):
+        for topic in ("/sensor", "/control", "/events", "/setpoint"):
             name, schema = schemas[topic]
             self._channels[topic] = foxglove.Channel(
                 topic,
@@ -58,7 +59,7 @@ class FoxgloveStream:
         except Exception as e:  # the SDK raises its own error types
             raise RuntimeError(f"--foxglove: cannot listen on {HOST}:{port}: {e}") from e
         self.port = int(self._server.port)
-        self._order = ("/sensor", "/control")
+        self._order = ("/sensor", "/control", "/setpoint")
 
     def publish(self, session: Any) -> int:
         """Send the rows the session kept since the last call; returns how many."""

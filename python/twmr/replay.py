@@ -258,6 +258,18 @@ def _inputs(log: RunLog) -> tuple[int, list[tuple[int, dict[str, Any], str | Non
             "heartbeat",
         }:
             items.append((int(o_msgs[k]), int(m["log_time_ns"]), body, None))
+    # live setpoints the caller gave (``/setpoint``): inputs too, where they stand in the file
+    sp = log.setpoint
+    if "v_mps" in sp:
+        o_sp = log.file_order["/setpoint"]
+        t_sp = log.log_time_ns["/setpoint"]
+        for k in range(len(t_sp)):
+            body = {
+                "type": "setpoint",
+                "v_mps": float(sp["v_mps"][k]),
+                "omega_radps": float(sp["omega_radps"][k]),
+            }
+            items.append((int(o_sp[k]), int(t_sp[k]), body, None))
     items.sort(key=lambda it: it[0])
     if start_ns is None:
         start_ns = items[0][1]

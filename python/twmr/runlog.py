@@ -133,6 +133,7 @@ _COLUMN_TOPICS = {
     "/timing": "timing",
     "/link": "link",
     "/truth": "truth",
+    "/setpoint": "setpoint",
 }
 
 # CSV names of the documented fields: field -> column names (one per element of an array)
@@ -696,8 +697,9 @@ class RunLog:
         ``dict[str, str]``.
     topics : dict
         Schema name of each topic's channel.
-    sensor, control, timing, link, truth : dict of ndarray
-        The columns of ``/sensor``, ``/control``, ``/timing``, ``/link`` and ``/truth`` (empty
+    sensor, control, timing, link, truth, setpoint : dict of ndarray
+        The columns of ``/sensor``, ``/control``, ``/timing``, ``/link``, ``/truth`` and
+        ``/setpoint`` (``tick``, ``v_mps``, ``omega_radps``: the live setpoints given; empty
         when the log has no such channel); see the module docs.
     messages : list of dict
         ``/messages``: ``{"log_time_ns", "direction", "message"}``, ``message`` in the bindings'
@@ -730,6 +732,7 @@ class RunLog:
     timing: dict[str, np.ndarray] = field(default_factory=dict)
     link: dict[str, np.ndarray] = field(default_factory=dict)
     truth: dict[str, np.ndarray] = field(default_factory=dict)
+    setpoint: dict[str, np.ndarray] = field(default_factory=dict)
     messages: list[dict[str, Any]] = field(default_factory=list)
     events: list[tuple[int, int, str]] = field(default_factory=list)
     raw: dict[str, list[Any]] = field(default_factory=dict)

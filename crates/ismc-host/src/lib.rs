@@ -30,7 +30,7 @@ use ismc_sim::Scenario;
 use serde::{Deserialize, Serialize};
 use serde_json::{json, Value};
 
-pub use runlog::{ControlRow, LinkStats, LogError, RunLog, SensorRow, TimingRow};
+pub use runlog::{ControlRow, LinkStats, LogError, RunLog, SensorRow, SetpointRow, TimingRow};
 
 /// Host options beyond the scenario (SI units).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -367,6 +367,10 @@ pub struct Snapshot {
     pub theta_rad: f64,
     /// Estimated position [m].
     pub x_m: f64,
+    /// Estimated forward speed [m/s].
+    pub v_mps: f64,
+    /// The live setpoint last applied `[v_mps, omega_radps]` (zero before any).
+    pub setpoint: [f64; 2],
     /// Duty sent `[left, right]`.
     pub duty: [f64; 2],
     /// Battery [V].
@@ -447,6 +451,12 @@ pub struct HostSession {
     takeover: Option<(Option<f64>, u32)>,
     /// Every `/control` row, kept for a replay ([`Self::set_capture`]); off by default.
     capture: Option<Vec<ControlRow>>,
+    /// The live setpoint given since the last armed tick, applied at the next one.
+    pending_setpoint: Option<[f64; 2]>,
+    /// The live setpoint last applied.
+    setpoint: [f64; 2],
+    /// A setpoint given before arming was dropped, and said so (once).
+    setpoint_dropped: bool,
 }
 
 fn sensor_sample(s: &Sensor) -> SensorSample {
@@ -601,6 +611,9 @@ impl HostSession {
             extra_out: Vec::new(),
             takeover: None,
             capture: None,
+            pending_setpoint: None,
+            setpoint: [0.0; 2],
+            setpoint_dropped: false,
         })
     }
 
@@ -664,7 +677,7 @@ impl HostSession {
         self.live = if on { Some(Vec::new()) } else { None };
     }
     /// The rows kept for the live stream since the last call: `(channel, log time ns, JSON)`,
-    /// channel 0 `/sensor`, 1 `/control` (at most the newest 10 000).
+    /// channel 0 `/sensor`, 1 `/control`, 2 `/setpoint` (at most the newest 10 000).
     pub fn take_live(&mut self) -> Vec<(u8, u64, String)> {
         match self.live.as_mut() {
             Some(v) => core::mem::take(v),
@@ -719,6 +732,8 @@ impl HostSession {
             rate_hz: self.rate_hz,
             theta_rad: self.last_out.estimate[2],
             x_m: self.last_out.estimate[0],
+            v_mps: self.last_out.estimate[1],
+            setpoint: self.setpoint,
             duty: self.last_duty,
             battery_v: s.map_or(0.0, |s| f64::from(s.battery_mv) / 1000.0),
             link_errors: u64::from(st.crc_errors)
@@ -735,6 +750,13 @@ impl HostSession {
     }
 
     // ------------------------------------------------------------------ events
+
+    /// An event of the caller's (a teleop's idle stop, a gamepad lost): logged on `/events`
+    /// and handed back by [`Self::take_events`] like the session's own, so it is printed and
+    /// streamed in order with them. `lvl` as [`level`] (clamped to 1..=5).
+    pub fn note(&mut self, lvl: u8, text: &str, now_ns: u64) {
+        self.event(now_ns, lvl.clamp(1, 5), text.to_string());
+    }
 
     fn event(&mut self, now_ns: u64, lvl: u8, text: String) {
         let t = self.t_log(now_ns);
@@ -882,6 +904,72 @@ impl HostSession {
         }
         let (c, o, t) = self.step_armed(s, 1);
         (c.map(|(d, f)| (d, f | cmd_flags::TAKEOVER)), o, t)
+    }
+
+    /// A live velocity setpoint: forward speed `v_mps` [m/s] and yaw rate `omega_radps` [rad/s]
+    /// (positive turning left), given at `now_ns`. It is logged at once (`/setpoint`, an input
+    /// `twmr replay` feeds back) and applied at the next armed tick, with that tick's time, to
+    /// the core's reference generator, which shapes it with the robot's acceleration and jerk
+    /// limits and ramps it to zero when no setpoint comes for its deadman time. A newer
+    /// setpoint given before that tick replaces it. Setpoints given while the session is not
+    /// armed (connecting, calibrating, arming, taking over, stopping) are dropped, with one
+    /// warning event: the robot starts at rest whatever was pressed before it armed.
+    ///
+    /// # Errors
+    /// A value that is not finite, naming it; nothing is logged or applied then.
+    pub fn set_velocity(
+        &mut self,
+        v_mps: f64,
+        omega_radps: f64,
+        now_ns: u64,
+    ) -> Result<(), String> {
+        if !v_mps.is_finite() || !omega_radps.is_finite() {
+            return Err(format!(
+                "set_velocity({v_mps}, {omega_radps}): v_mps and omega_radps must be finite \
+                 numbers (m/s and rad/s)"
+            ));
+        }
+        let t = self.t_log(now_ns);
+        let row = SetpointRow {
+            tick: self.last_tick.unwrap_or(0),
+            v_mps,
+            omega_radps,
+        };
+        if let Some(log) = self.log.as_mut() {
+            log.setpoint(t, &row);
+        }
+        if let Some(live) = self.live.as_mut() {
+            if let Ok(text) = serde_json::to_string(&row) {
+                live.push((2, t, text));
+            }
+        }
+        self.pending_setpoint = Some([v_mps, omega_radps]);
+        Ok(())
+    }
+
+    /// Hand the pending live setpoint to the core before the armed step of `first_tick` (the
+    /// first tick of a gap filled by holding); drop it outside the armed phase.
+    fn apply_setpoint(&mut self, first_tick: u32, rx_ns: u64) {
+        let Some(sp) = self.pending_setpoint.take() else {
+            return;
+        };
+        if self.phase != Phase::Armed {
+            if !self.setpoint_dropped {
+                self.setpoint_dropped = true;
+                let text = format!(
+                    "setpoint ({:+.3} m/s, {:+.3} rad/s) dropped: the robot is not armed (phase \
+                     {}); setpoints apply only while armed",
+                    sp[0],
+                    sp[1],
+                    self.phase.name()
+                );
+                self.event(rx_ns, level::WARNING, text);
+            }
+            return;
+        }
+        let _t = self.t_of(first_tick);
+        // TODO(h-yaw): self.core.set_velocity(sp[0], sp[1], _t);
+        self.setpoint = sp;
     }
 
     /// Ask for the safe stop (from a signal handler's flag, an exception, or the end of input).
@@ -1673,6 +1761,9 @@ impl HostSession {
     fn step_armed(&mut self, s: &Sensor, gap: u32) -> (Option<([f64; 2], u8)>, LoopOutput, f64) {
         let sample = sensor_sample(s);
         let g = gap.clamp(1, 50);
+        if self.pending_setpoint.is_some() {
+            self.apply_setpoint(s.tick.wrapping_sub(g - 1), self.last_sensor_ns);
+        }
         let mut o = LoopOutput::default();
         for j in (0..g).rev() {
             let t = self.t_of(s.tick.wrapping_sub(j));

@@ -16,7 +16,10 @@
 //! `stopping` or `stopped` while its own session is not stopping. Time-driven work the caller
 //! polled for between reads (link loss, the stop's timeout) is the session's own
 //! [`HostSession::poll`] at the next recorded receive time, called where the recorded phases
-//! show it happened. Everything else is recomputed.
+//! show it happened. Live velocity setpoints (`/setpoint`) are inputs too: each is given to the
+//! session ([`HostSession::set_velocity`]) where it stands in the file, between the reads it
+//! came between, and the session itself decides again at which tick it applies and whether
+//! it was dropped. Everything else is recomputed.
 
 use std::collections::BTreeMap;
 
@@ -33,6 +36,9 @@ pub enum Input {
     Sensor(Sensor, Option<Phase>),
     /// Another received message (`/messages`, direction `rx`).
     Message(Message),
+    /// A live velocity setpoint the caller gave (`/setpoint`): `v_mps` [m/s], `omega_radps`
+    /// [rad/s]. It was given between reads, so it is never part of a read's group.
+    Setpoint(f64, f64),
 }
 
 /// An input at its recorded receive time.
@@ -84,14 +90,23 @@ pub fn replay(
     let mut i = 0;
     while i < inputs.len() {
         let t = inputs[i].log_ns;
+        if let Input::Setpoint(v, w) = inputs[i].input {
+            s.set_velocity(v, w, t)?;
+            events.extend(s.take_events());
+            i += 1;
+            continue;
+        }
         let mut j = i;
-        while j < inputs.len() && inputs[j].log_ns == t {
+        while j < inputs.len()
+            && inputs[j].log_ns == t
+            && !matches!(inputs[j].input, Input::Setpoint(..))
+        {
             j += 1;
         }
         let group = &inputs[i..j];
         let first = group.iter().find_map(|r| match &r.input {
             Input::Sensor(m, p) => Some((m.tick, *p)),
-            Input::Message(_) => None,
+            Input::Message(_) | Input::Setpoint(..) => None,
         });
         if let Some((tick, Some(p))) = first {
             let now = s.phase();
@@ -119,9 +134,10 @@ pub fn replay(
             }
         }
         msgs.clear();
-        msgs.extend(group.iter().map(|r| match &r.input {
-            Input::Sensor(m, _) => Message::Sensor(*m),
-            Input::Message(m) => *m,
+        msgs.extend(group.iter().filter_map(|r| match &r.input {
+            Input::Sensor(m, _) => Some(Message::Sensor(*m)),
+            Input::Message(m) => Some(*m),
+            Input::Setpoint(..) => None,
         }));
         out.clear();
         s.handle(&msgs, t, prev_ns, &mut out);

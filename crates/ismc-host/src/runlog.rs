@@ -117,6 +117,18 @@ pub struct TimingRow {
     pub answered: bool,
 }
 
+/// A live velocity setpoint the caller gave the session ([`crate::HostSession::set_velocity`]),
+/// logged when it was given: an input of the session, which `twmr replay` feeds back.
+#[derive(Debug, Clone, Copy, Serialize, PartialEq)]
+pub struct SetpointRow {
+    /// The newest MCU tick the session had seen when the setpoint was given (0 before any).
+    pub tick: u32,
+    /// Forward speed setpoint [m/s].
+    pub v_mps: f64,
+    /// Yaw-rate setpoint [rad/s], positive turning left (counter-clockwise seen from above).
+    pub omega_radps: f64,
+}
+
 /// Link counters.
 #[derive(Debug, Clone, Copy, Default, Serialize, PartialEq, Eq)]
 pub struct LinkStats {
@@ -186,18 +198,19 @@ fn object(title: &str, fields: &[(&str, String)]) -> String {
     )
 }
 
-fn schemas() -> [(&'static str, String); 6] {
+fn schemas() -> [(&'static str, String); 7] {
     schema_table()
 }
 
 /// The topics of the log, in channel order.
-pub const TOPICS: [&str; 6] = [
+pub const TOPICS: [&str; 7] = [
     "/sensor",
     "/control",
     "/timing",
     "/link",
     "/messages",
     "/events",
+    "/setpoint",
 ];
 
 /// `(topic, schema name, JSON Schema)` of every channel (for a live stream with the same
@@ -210,7 +223,7 @@ pub fn channel_schemas() -> Vec<(&'static str, &'static str, String)> {
         .collect()
 }
 
-fn schema_table() -> [(&'static str, String); 6] {
+fn schema_table() -> [(&'static str, String); 7] {
     let i = || INT.to_string();
     let n = || NUM.to_string();
     [
@@ -315,6 +328,13 @@ fn schema_table() -> [(&'static str, String); 6] {
                 ],
             ),
         ),
+        (
+            "twmr.Setpoint",
+            object(
+                "twmr.Setpoint",
+                &[("tick", i()), ("v_mps", n()), ("omega_radps", n())],
+            ),
+        ),
     ]
 }
 
@@ -327,6 +347,7 @@ struct Channels {
     link: u16,
     messages: u16,
     events: u16,
+    setpoint: u16,
 }
 
 /// The open log.
@@ -358,7 +379,7 @@ impl RunLog {
         let mut writer = opts
             .create(BufWriter::with_capacity(1 << 16, file))
             .map_err(|e| err("create", e))?;
-        let mut ids = [0u16; 6];
+        let mut ids = [0u16; 7];
         let topics = TOPICS;
         for (k, (name, schema)) in schemas().iter().enumerate() {
             let sid = writer
@@ -383,6 +404,7 @@ impl RunLog {
                 link: ids[3],
                 messages: ids[4],
                 events: ids[5],
+                setpoint: ids[6],
             },
             buf: Vec::with_capacity(1024),
             seq: 0,
@@ -439,6 +461,11 @@ impl RunLog {
     pub fn message(&mut self, log_ns: u64, direction: &str, message: &serde_json::Value) {
         let row = MessageRow { direction, message };
         self.put(self.ch.messages, log_ns, log_ns, &row);
+    }
+
+    /// Log a live setpoint the caller gave.
+    pub fn setpoint(&mut self, log_ns: u64, row: &SetpointRow) {
+        self.put(self.ch.setpoint, log_ns, log_ns, row);
     }
 
     /// Log a host event.

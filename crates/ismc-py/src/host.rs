@@ -205,6 +205,16 @@ impl HostSession {
         self.frames()
     }
 
+    /// A live velocity setpoint given at `now_ns`: `v_mps` [m/s] and `omega_radps` [rad/s],
+    /// positive turning left. Logged at once (`/setpoint`), applied at the next armed tick;
+    /// dropped (with one warning event) while not armed. Raises ValueError for a non-finite
+    /// value.
+    fn set_velocity(&mut self, v_mps: f64, omega_radps: f64, now_ns: u64) -> PyResult<()> {
+        self.inner
+            .set_velocity(v_mps, omega_radps, now_ns)
+            .map_err(PyValueError::new_err)
+    }
+
     /// Start the checks, the calibration window and arming.
     fn begin(&mut self, now_ns: u64) {
         self.inner.begin(now_ns);
@@ -241,6 +251,12 @@ impl HostSession {
         self.serial(py)
     }
 
+    /// An event of the caller's at `now_ns`: logged on `/events` and returned by
+    /// `take_events` with the session's own (level 1 debug ... 5 fatal).
+    fn note(&mut self, level: u8, text: &str, now_ns: u64) {
+        self.inner.note(level, text, now_ns);
+    }
+
     /// Host events since the last call: `[(level, sentence)]` (2 info, 3 warning, 4 error).
     fn take_events(&mut self) -> Vec<(u8, String)> {
         self.inner.take_events()
@@ -251,7 +267,8 @@ impl HostSession {
         self.inner.set_live(on);
     }
 
-    /// Rows kept for the live stream: `[(channel, log_time_ns, json)]` (0 sensor, 1 control).
+    /// Rows kept for the live stream: `[(channel, log_time_ns, json)]` (0 sensor, 1 control,
+    /// 2 setpoint).
     fn take_live(&mut self) -> Vec<(u8, u64, String)> {
         self.inner.take_live()
     }
@@ -357,6 +374,8 @@ impl HostSession {
         d.set_item("rate_hz", s.rate_hz)?;
         d.set_item("theta_rad", s.theta_rad)?;
         d.set_item("x_m", s.x_m)?;
+        d.set_item("v_mps", s.v_mps)?;
+        d.set_item("setpoint", s.setpoint)?;
         d.set_item("duty", s.duty)?;
         d.set_item("battery_v", s.battery_v)?;
         d.set_item("link_errors", s.link_errors)?;
@@ -393,7 +412,9 @@ fn host_option_defaults() -> String {
 ///
 /// `inputs` are `(log_time_ns, message dict, recorded phase or None)` in the log's record
 /// order: every `/sensor` row (as a `sensor` message dict, with its `/control` row's phase) and
-/// every `/messages` row received (`rx`). `start_ns` is the log time of the session's hello.
+/// every `/messages` row received (`rx`), and every `/setpoint` row as
+/// `{"type": "setpoint", "v_mps": ..., "omega_radps": ...}`. `start_ns` is the log time of the
+/// session's hello.
 /// Returns `{"rows": JSON array of /control rows, "begin_tick", "stop_tick", "events"}`.
 #[pyfunction]
 fn host_replay<'py>(
@@ -409,6 +430,19 @@ fn host_replay<'py>(
         .map_err(|e| PyValueError::new_err(format!("host options: {e}")))?;
     let mut rec = Vec::with_capacity(inputs.len());
     for (k, (t, d, phase)) in inputs.iter().enumerate() {
+        let kind: Option<String> = d.get_item("type")?.map(|v| v.extract()).transpose()?;
+        if kind.as_deref() == Some("setpoint") {
+            let num = |key: &str| -> PyResult<f64> {
+                d.get_item(key)?
+                    .ok_or_else(|| {
+                        PyValueError::new_err(format!("replay input {k}: setpoint lacks {key}"))
+                    })?
+                    .extract()
+            };
+            let input = Input::Setpoint(num("v_mps")?, num("omega_radps")?);
+            rec.push(Recorded { log_ns: *t, input });
+            continue;
+        }
         let m =
             dict_to_msg(d).map_err(|e| PyValueError::new_err(format!("replay input {k}: {e}")))?;
         let input = match m {

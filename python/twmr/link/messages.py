@@ -435,7 +435,11 @@ def open_link(args: LinkArgs, scenario: Scenario, on_stand: bool = False) -> Ope
 
 
 def open_port(
-    args: LinkArgs, scenario: Scenario, inject: FaultSpec | None = None, on_stand: bool = False
+    args: LinkArgs,
+    scenario: Scenario,
+    inject: FaultSpec | None = None,
+    on_stand: bool = False,
+    realtime: bool = False,
 ) -> Opened[Port]:
     """Open a field-host port to the robot ``args`` names: a :class:`twmr.host.SerialPort`
     over ``args.serial``, a :class:`twmr.host.CanPort` over an slcan adapter at
@@ -449,6 +453,9 @@ def open_port(
     inject : FaultSpec or None
         Put a seeded fault injector (:class:`twmr.link.FaultyTransport` or
         :class:`twmr.link.FaultyCanBus`) between the port and the device (a test aid).
+    realtime : bool
+        Pace an in-process virtual robot to the wall clock (a person drives it); a real robot
+        has its own clock, so this changes nothing for one.
 
     Returns
     -------
@@ -462,4 +469,12 @@ def open_port(
     """
     from ..host import CanPort, InProcessPort, SerialPort
 
-    return _open(args, scenario, inject, on_stand, SerialPort, CanPort, InProcessPort)
+    return _open(
+        args,
+        scenario,
+        inject,
+        on_stand,
+        SerialPort,
+        CanPort,
+        lambda robot: InProcessPort(robot, realtime=realtime),
+    )
