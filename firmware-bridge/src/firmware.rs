@@ -7,7 +7,7 @@ use crate::motor::MotorOutput;
 use crate::tick_checks::{below_tick_limit, overran};
 use ismc_core::{
     BalanceLoop, ControllerConfig, Estimate, LoopConfig, LoopConfigError, Mode, ReferenceConfig,
-    SafetyConfig, SensorSample,
+    SafetyConfig, SensorSample, YawConfig,
 };
 use ismc_proto::{
     cmd_flags, encode_frame, status, Command, Error as ProtoError, FailsafeMode, Fault, FaultCode,
@@ -183,6 +183,9 @@ fn loop_config(cfg: &FirmwareConfig, rate_hz: u32) -> LoopConfig {
             tilt_limit_rad: core::f64::consts::FRAC_PI_2,
             saturation_limit_ticks: 0,
         },
+        // no heading loop in the failsafe: it holds the position for at most hold_max_s, and
+        // the heading estimate and yaw law would cost the M0 soft-float cycles every tick
+        yaw: YawConfig::default(),
     }
 }
 

@@ -187,6 +187,61 @@ impl DriveConfig {
         m.resistance_ohm / (m.torque_constant_nm_per_a * m.gear_ratio * m.gear_efficiency)
     }
 
+    /// The yaw torque that fits beside the pitch torque (balance priority): `yaw_nm` itself
+    /// when both wheels' duties stay within `duty_max` with it, else the `y` of the same sign
+    /// and the largest `|y| <= |yaw_nm|` for which they do, and 0 when the pitch torque `u_nm`
+    /// alone saturates a wheel (the pitch torque is never reduced for the yaw). Inputs as
+    /// [`DriveConfig::torque_to_duty_with`]. With the duty before the deadband
+    /// `p_L = c_L - g y`, `p_R = c_R + g y`, `c_i = (V/Nm u/2 + K_e N omega_i) / V_batt`,
+    /// `g = V/Nm / (2 V_batt)`, each wheel fits when `|p_i| <= duty_max - deadband - 1e-9`.
+    /// A non-finite input gives 0 (never a panic).
+    #[inline]
+    pub fn yaw_that_fits(
+        &self,
+        volts_per_wheel_nm: f64,
+        u_nm: f64,
+        yaw_nm: f64,
+        wheel_speed_rad_s: [f64; 2],
+        battery_v: f64,
+    ) -> f64 {
+        let m = &self.motor;
+        let supply = if self.battery_compensation && battery_v.is_finite() && battery_v > 0.0 {
+            battery_v
+        } else {
+            self.nominal_battery_v
+        };
+        let inv_supply = 1.0 / supply;
+        let base = volts_per_wheel_nm * half(u_nm);
+        let mut c = [0.0; 2];
+        for (i, ci) in c.iter_mut().enumerate() {
+            let emf = if self.back_emf_compensation {
+                m.back_emf_v_s_per_rad * (m.gear_ratio * wheel_speed_rad_s[i])
+            } else {
+                0.0
+            };
+            *ci = (base + emf) * inv_supply;
+        }
+        let g = half(volts_per_wheel_nm * inv_supply);
+        let room = self.duty_max - self.deadband_duty - 1e-9;
+        // feasible y: |c_L - g y| <= room and |c_R + g y| <= room
+        let lo_l = (c[0] - room) / g;
+        let hi_l = (c[0] + room) / g;
+        let lo_r = (-room - c[1]) / g;
+        let hi_r = (room - c[1]) / g;
+        let lo = if lo_l > lo_r { lo_l } else { lo_r };
+        let hi = if hi_l < hi_r { hi_l } else { hi_r };
+        // NaN anywhere fails these comparisons: no yaw
+        if !(lo <= 0.0 && hi >= 0.0 && yaw_nm.is_finite()) {
+            0.0
+        } else if yaw_nm < lo {
+            lo
+        } else if yaw_nm > hi {
+            hi
+        } else {
+            yaw_nm
+        }
+    }
+
     /// [`DriveConfig::torque_to_duty`] with its [`DriveConfig::volts_per_wheel_nm`] given:
     /// the same result bit for bit when `volts_per_wheel_nm` is that value.
     #[inline]

@@ -160,6 +160,13 @@ impl Estimator {
         self.initialised = false;
     }
 
+    /// Each wheel's angle relative to the body at the last update `[left, right]` [rad], from
+    /// the origin the first sample set, with the encoder signs applied.
+    #[inline]
+    pub fn wheel_angles_rad(&self) -> [f64; 2] {
+        self.last_wheel
+    }
+
     /// Set the gyro bias [rad/s], e.g. after [`GyroCalibrator`] has finished.
     pub fn set_gyro_bias(&mut self, bias_rad_s: f64) {
         self.cfg.gyro_bias_rad_s = bias_rad_s;

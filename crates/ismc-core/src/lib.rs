@@ -32,6 +32,7 @@ pub mod pipeline;
 pub mod reference;
 pub mod safety;
 pub mod validate;
+pub mod yaw;
 
 pub use control::{
     ConfigError, Controller, ControllerConfig, FuzzyGains, Mode, SmcGains, StepOutput,
@@ -41,6 +42,10 @@ pub use drive::{DriveConfig, DutyCommand, MotorParams};
 pub use estimator::{Estimate, Estimator, EstimatorConfig, GyroCalibrator, SensorSample};
 pub use model::{Discretization, Linearization, PhysicalParams};
 pub use pipeline::{BalanceLoop, LoopConfig, LoopConfigError, LoopOutput};
-pub use reference::{Feedforward, Profile, RefSample, ReferenceConfig, ReferenceGenerator};
+pub use reference::{
+    Feedforward, HeadingProfile, LiveSetpoint, Profile, RefSample, ReferenceConfig,
+    ReferenceGenerator, SetpointLimits, Shaper,
+};
 pub use safety::{SafetyConfig, SafetyMonitor};
 pub use validate::InvalidParam;
+pub use yaw::{HeadingEstimator, YawConfig, YawController};

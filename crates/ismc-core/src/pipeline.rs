@@ -1,7 +1,11 @@
 //! The whole per-tick pipeline of the balance loop, in one place so that the SIL runner
 //! (`ismc-sim`), the field host (`ismc-host`, through `twmr run`) and the MCU's balance failsafe
 //! (`firmware-bridge`) run the same code: estimate -> reference -> control law ->
-//! torque-to-duty -> safety, with the start-up gyro calibration in front of it.
+//! torque-to-duty -> safety, with the start-up gyro calibration in front of it. Beside the pitch
+//! loop runs the heading (yaw) loop when [`YawConfig::enabled`] says so: the heading estimate,
+//! the yaw law and the saturation priority that lets the yaw torque yield to the pitch torque
+//! (`docs/ALGORITHMS.md` section 6); and the reference takes live velocity setpoints
+//! ([`BalanceLoop::set_velocity`], section 7).
 
 use crate::control::{ConfigError, Controller, ControllerConfig, Mode, StepOutput};
 use crate::drive::{DriveConfig, DutyCommand};
@@ -10,7 +14,8 @@ use crate::linalg::signed;
 use crate::model::PhysicalParams;
 use crate::reference::{Feedforward, Profile, RefSample, ReferenceConfig, ReferenceGenerator};
 use crate::safety::{SafetyConfig, SafetyMonitor};
-use crate::validate::{positive, InvalidParam};
+use crate::validate::{check_limit, positive, InvalidParam};
+use crate::yaw::{HeadingEstimator, YawConfig, YawController};
 
 /// Everything the loop needs (SI units).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -29,6 +34,8 @@ pub struct LoopConfig {
     pub estimator: EstimatorConfig,
     /// Limits.
     pub safety: SafetyConfig,
+    /// The heading (yaw) loop; off by default.
+    pub yaw: YawConfig,
 }
 
 /// Why a [`LoopConfig`] was refused: the section, and the field with what is allowed.
@@ -46,6 +53,10 @@ pub enum LoopConfigError {
     Estimator(InvalidParam),
     /// A field of `safety`.
     Safety(InvalidParam),
+    /// A field of `reference` (its setpoint limits or heading profile).
+    Reference(InvalidParam),
+    /// A field of `yaw` (the field is named `yaw.<field>`).
+    Yaw(InvalidParam),
 }
 
 impl LoopConfigError {
@@ -58,6 +69,8 @@ impl LoopConfigError {
             LoopConfigError::Drive(_) => "drive",
             LoopConfigError::Estimator(_) => "estimator",
             LoopConfigError::Safety(_) => "safety",
+            LoopConfigError::Reference(_) => "reference",
+            LoopConfigError::Yaw(_) => "",
         }
     }
 }
@@ -66,12 +79,13 @@ impl LoopConfigError {
 impl core::fmt::Display for LoopConfigError {
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
         match self {
-            LoopConfigError::Loop(e) => write!(f, "{e}"),
+            LoopConfigError::Loop(e) | LoopConfigError::Yaw(e) => write!(f, "{e}"),
             LoopConfigError::Controller(e) => write!(f, "controller: {e}"),
             LoopConfigError::Model(e)
             | LoopConfigError::Drive(e)
             | LoopConfigError::Estimator(e)
-            | LoopConfigError::Safety(e) => write!(f, "{}.{e}", self.section()),
+            | LoopConfigError::Safety(e)
+            | LoopConfigError::Reference(e) => write!(f, "{}.{e}", self.section()),
         }
     }
 }
@@ -89,6 +103,10 @@ impl LoopConfig {
             .validate()
             .map_err(LoopConfigError::Estimator)?;
         self.safety.validate().map_err(LoopConfigError::Safety)?;
+        self.reference
+            .validate()
+            .map_err(LoopConfigError::Reference)?;
+        self.yaw.validate().map_err(LoopConfigError::Yaw)?;
         Controller::new(self.controller, &self.model.linearize(), self.period_s)
             .map(|_| ())
             .map_err(LoopConfigError::Controller)
@@ -110,6 +128,25 @@ pub struct LoopOutput {
     pub faults: u16,
     /// Duty to apply `[left, right]`: `command.duty`, or zero while faulted.
     pub duty: [f64; 2],
+    /// Yaw torque applied (right minus left) after the saturation priority [N m]: the demand,
+    /// or less when the pitch torque needed the duty (0 with the yaw loop off).
+    pub yaw_nm: f64,
+    /// Yaw torque the yaw law asked for [N m] (0 with the yaw loop off).
+    pub yaw_demand_nm: f64,
+    /// True when the yaw torque yielded to the pitch torque this tick (`|yaw_nm| <
+    /// |yaw_demand_nm|`).
+    pub yaw_limited: bool,
+    /// Heading estimate [rad], counter-clockwise positive, 0 at the start (0 with the yaw loop
+    /// off).
+    pub heading_rad: f64,
+    /// Yaw-rate estimate [rad/s] (0 with the yaw loop off).
+    pub yaw_rate_radps: f64,
+    /// Heading reference [rad].
+    pub heading_ref_rad: f64,
+    /// Speed reference [m/s] (`reference.x_ref[1]`: the plan's plus the live setpoint's).
+    pub v_ref_mps: f64,
+    /// Yaw-rate reference [rad/s] (the shaped live setpoint's).
+    pub omega_ref_radps: f64,
 }
 
 /// The balance loop. No allocation, no I/O.
@@ -124,17 +161,25 @@ pub struct BalanceLoop {
     /// `drive.volts_per_wheel_nm()`, once.
     volts_per_wheel_nm: f64,
     safety: SafetyMonitor,
+    heading: HeadingEstimator,
+    yaw_law: YawController,
+    yaw_calibrator: GyroCalibrator,
 }
 
 impl BalanceLoop {
     /// Build the loop; fails when [`LoopConfig::validate`] refuses the configuration.
     pub fn new(cfg: &LoopConfig) -> Result<Self, LoopConfigError> {
         cfg.validate()?;
+        let mut refgen = ReferenceGenerator::new(cfg.reference, cfg.model);
+        refgen.set_period(cfg.period_s);
         Ok(Self {
             ctrl: Controller::new(cfg.controller, &cfg.model.linearize(), cfg.period_s)
                 .map_err(LoopConfigError::Controller)?,
-            refgen: ReferenceGenerator::new(cfg.reference, cfg.model),
+            refgen,
             estimator: Estimator::new(cfg.estimator, cfg.period_s),
+            heading: HeadingEstimator::new(&cfg.yaw, cfg.estimator.wheel_radius_m, cfg.period_s),
+            yaw_law: YawController::new(&cfg.yaw, cfg.model.wheel_radius_m),
+            yaw_calibrator: GyroCalibrator::default(),
             cfg: *cfg,
             calibrator: GyroCalibrator::default(),
             drive: cfg.drive,
@@ -148,14 +193,72 @@ impl BalanceLoop {
     pub fn calibration_sample(&mut self, sample: &SensorSample) {
         self.calibrator
             .add(signed(self.cfg.estimator.gyro_sign, sample.gyro_rad_s[1]));
+        if self.cfg.yaw.enabled {
+            self.yaw_calibrator
+                .add(signed(self.cfg.yaw.gyro_sign, sample.gyro_rad_s[2]));
+        }
     }
 
-    /// End the calibration: the estimator subtracts the mean of its samples from now on.
-    /// Returns that bias [rad/s], or `None` (bias unchanged) without samples.
+    /// End the calibration: the estimator subtracts the mean of its samples from now on (and,
+    /// with the yaw loop on, the heading estimator the mean of the z channel's).
+    /// Returns the pitch bias [rad/s], or `None` (biases unchanged) without samples.
     pub fn finish_calibration(&mut self) -> Option<f64> {
         let b = self.calibrator.bias()?;
         self.set_gyro_bias(b);
+        if let Some(bz) = self.yaw_calibrator.bias() {
+            self.set_yaw_gyro_bias(bz);
+        }
         Some(b)
+    }
+
+    /// Subtract `bias_rad_s` [rad/s] from the gyro z (yaw) channel from now on.
+    pub fn set_yaw_gyro_bias(&mut self, bias_rad_s: f64) {
+        self.cfg.yaw.gyro_bias_rad_s = bias_rad_s;
+        self.heading.set_gyro_bias(bias_rad_s);
+    }
+
+    /// The gyro z-channel bias subtracted now [rad/s].
+    pub fn yaw_gyro_bias_rad_s(&self) -> f64 {
+        self.cfg.yaw.gyro_bias_rad_s
+    }
+
+    /// A live velocity setpoint: speed `v_mps` [m/s] and yaw rate `omega_radps` [rad/s]
+    /// (counter-clockwise positive), arriving at loop time `t_s` [s] (the clock of the `t_s`
+    /// given to the step functions). The reference generator shapes it within the
+    /// acceleration and jerk limits of [`crate::SetpointLimits`] and integrates it into the
+    /// position and heading references, on top of the planned profile. Values beyond
+    /// `max_speed_mps` / `max_yaw_rate_radps` are clamped to them. Each call refreshes the
+    /// deadman: `deadman_s` after the last call the setpoint becomes `(0, 0)` and the robot
+    /// ramps to rest within the limits.
+    ///
+    /// Refused, with nothing changed: a non-finite number, and a non-zero `omega_radps` while
+    /// the yaw loop is off (nothing would turn the robot).
+    pub fn set_velocity(
+        &mut self,
+        v_mps: f64,
+        omega_radps: f64,
+        t_s: f64,
+    ) -> Result<(), InvalidParam> {
+        if !self.cfg.yaw.enabled && omega_radps.is_finite() {
+            check_limit(
+                "omega_radps",
+                "must be 0 while the yaw loop is off (turn it on with controller.yaw.enabled = \
+                 true)",
+                omega_radps,
+                omega_radps == 0.0,
+            )?;
+        }
+        self.refgen.set_velocity(v_mps, omega_radps, t_s)
+    }
+
+    /// The live setpoint and its shaped state (`target`, the shaped speed and yaw rate).
+    pub fn live_setpoint(&self) -> &crate::reference::LiveSetpoint {
+        self.refgen.live()
+    }
+
+    /// Forget the live setpoint: the references are the plan's again from the next tick.
+    pub fn clear_velocity(&mut self) {
+        self.refgen.clear_live();
     }
 
     /// Subtract `bias_rad_s` [rad/s] from the gyro pitch channel from now on (a bias measured
@@ -184,6 +287,9 @@ impl BalanceLoop {
         self.ctrl = Controller::new(cfg.controller, &cfg.model.linearize(), period_s)
             .map_err(LoopConfigError::Controller)?;
         self.estimator = Estimator::new(cfg.estimator, period_s);
+        self.heading = HeadingEstimator::new(&cfg.yaw, cfg.estimator.wheel_radius_m, period_s);
+        self.heading.set_gyro_bias(cfg.yaw.gyro_bias_rad_s);
+        self.refgen.set_period(period_s);
         self.cfg = cfg;
         Ok(())
     }
@@ -201,8 +307,10 @@ impl BalanceLoop {
             profile: Profile::Hold,
             forward_only: false,
             feedforward: Feedforward::None,
+            ..self.cfg.reference
         };
         self.refgen.set_config(self.cfg.reference);
+        self.refgen.clear_live();
     }
 
     /// The controller (e.g. for live gain changes).
@@ -210,10 +318,13 @@ impl BalanceLoop {
         &mut self.ctrl
     }
 
-    /// Start again: new sliding integral and estimator origin. Latched faults stay.
+    /// Start again: new sliding integral and estimator origin (the heading's too), no live
+    /// setpoint. Latched faults stay.
     pub fn reset(&mut self) {
         self.ctrl.reset();
         self.estimator.reset();
+        self.heading.reset();
+        self.refgen.clear_live();
     }
 
     /// Clear latched faults (an explicit operator action).
@@ -224,9 +335,16 @@ impl BalanceLoop {
     /// Estimate only: update the estimator with one sample and return its estimate (a loop
     /// that does not command the motors this tick, but keeps its estimate current). Follow it
     /// with [`BalanceLoop::step_estimated`] for the same sample to close the loop.
+    /// With the yaw loop on it also updates the heading estimate from the wheel angles and the
+    /// gyro z channel.
     #[inline]
     pub fn observe(&mut self, sample: &SensorSample) -> Estimate {
-        self.estimator.update(sample)
+        let e = self.estimator.update(sample);
+        if self.cfg.yaw.enabled {
+            self.heading
+                .update(self.estimator.wheel_angles_rad(), sample.gyro_rad_s[2]);
+        }
+        e
     }
 
     /// One tick from raw sensors at time `t_s` [s]: [`BalanceLoop::observe`] then
@@ -272,9 +390,12 @@ impl BalanceLoop {
             sample.accel_mps2[0],
             sample.accel_mps2[2],
         ];
+        let (heading, rate) = self.heading.estimate();
         self.finish::<SIGMA>(
             t_s,
             &e.state,
+            heading,
+            rate,
             e.wheel_speed_rad_s,
             sample.battery_v,
             &checks,
@@ -282,7 +403,8 @@ impl BalanceLoop {
     }
 
     /// One tick from a known state (ideal sensors) at time `t_s` [s];
-    /// `wheel_speed_rad_s` relative to the body, `battery_v` [V].
+    /// `wheel_speed_rad_s` relative to the body, `battery_v` [V]. The heading is taken as 0
+    /// and the yaw rate as 0: with the yaw loop on, use [`BalanceLoop::step_state_heading`].
     #[inline]
     pub fn step_state(
         &mut self,
@@ -291,46 +413,102 @@ impl BalanceLoop {
         wheel_speed_rad_s: [f64; 2],
         battery_v: f64,
     ) -> LoopOutput {
+        self.step_state_heading(t_s, state, 0.0, 0.0, wheel_speed_rad_s, battery_v)
+    }
+
+    /// [`BalanceLoop::step_state`] with the known heading `heading_rad` [rad] and yaw rate
+    /// `yaw_rate_radps` [rad/s] (ideal sensors with the yaw loop).
+    #[inline]
+    pub fn step_state_heading(
+        &mut self,
+        t_s: f64,
+        state: &[f64; 4],
+        heading_rad: f64,
+        yaw_rate_radps: f64,
+        wheel_speed_rad_s: [f64; 2],
+        battery_v: f64,
+    ) -> LoopOutput {
         self.finish::<true>(
             t_s,
             state,
+            heading_rad,
+            yaw_rate_radps,
             wheel_speed_rad_s,
             battery_v,
             &[battery_v, 0.0, 0.0, 0.0],
         )
     }
 
+    #[allow(clippy::too_many_arguments)]
     #[inline]
     fn finish<const SIGMA: bool>(
         &mut self,
         t_s: f64,
         est: &[f64; 4],
+        heading: f64,
+        yaw_rate: f64,
         wheel_speed: [f64; 2],
         battery_v: f64,
         checks: &[f64; 4],
     ) -> LoopOutput {
+        self.refgen.advance_live(t_s);
         let reference = self.refgen.sample(t_s, est);
         let control = if SIGMA || self.ctrl.config().mode != Mode::Lqr {
             self.ctrl.step(est, &reference.x_ref, reference.gamma_c)
         } else {
             self.ctrl.step_lqr(est, &reference.x_ref, reference.gamma_c)
         };
-        let command = self.drive.torque_to_duty_with(
-            self.volts_per_wheel_nm,
-            control.u,
-            0.0,
-            wheel_speed,
-            battery_v,
-        );
-        let values = [control.u, checks[0], checks[1], checks[2], checks[3]];
-        let faults = self.safety.check(est, &values, command.saturated);
-        LoopOutput {
+        let mut out = LoopOutput {
             estimate: *est,
             reference,
             control,
-            command,
-            faults,
-            duty: if faults != 0 { [0.0; 2] } else { command.duty },
+            heading_ref_rad: reference.heading_rad,
+            v_ref_mps: reference.x_ref[1],
+            omega_ref_radps: reference.yaw_rate_radps,
+            ..LoopOutput::default()
+        };
+        if self.cfg.yaw.enabled {
+            let demand = self.yaw_law.demand(heading, yaw_rate, &reference);
+            let applied = self.drive.yaw_that_fits(
+                self.volts_per_wheel_nm,
+                control.u,
+                demand,
+                wheel_speed,
+                battery_v,
+            );
+            out.yaw_demand_nm = demand;
+            out.yaw_nm = applied;
+            out.yaw_limited = applied != demand;
+            out.heading_rad = heading;
+            out.yaw_rate_radps = yaw_rate;
+            out.command = self.drive.torque_to_duty_with(
+                self.volts_per_wheel_nm,
+                control.u,
+                applied,
+                wheel_speed,
+                battery_v,
+            );
+            // a non-finite heading or yaw torque is a fault like a non-finite pitch torque
+            let values = [
+                control.u, checks[0], checks[1], checks[2], checks[3], demand, heading, yaw_rate,
+            ];
+            out.faults = self.safety.check(est, &values, out.command.saturated);
+        } else {
+            out.command = self.drive.torque_to_duty_with(
+                self.volts_per_wheel_nm,
+                control.u,
+                0.0,
+                wheel_speed,
+                battery_v,
+            );
+            let values = [control.u, checks[0], checks[1], checks[2], checks[3]];
+            out.faults = self.safety.check(est, &values, out.command.saturated);
         }
+        out.duty = if out.faults != 0 {
+            [0.0; 2]
+        } else {
+            out.command.duty
+        };
+        out
     }
 }

@@ -1,8 +1,11 @@
 //! Reference generation: the planned position/velocity profile and the lean
-//! feedforward `theta_r`, `gamma_c` (docs/MODEL.md sections 7-8).
+//! feedforward `theta_r`, `gamma_c` (docs/MODEL.md sections 7-8), the planned heading, and the
+//! live velocity setpoint `(v, omega)` shaped by acceleration and jerk limits and integrated
+//! into the position and heading references (`docs/ALGORITHMS.md` section 7).
 
 use crate::linalg::sgn;
 use crate::model::PhysicalParams;
+use crate::validate::{check_limit, positive, InvalidParam};
 
 /// The planned position profile.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -64,6 +67,77 @@ pub enum Feedforward {
     },
 }
 
+/// The planned heading (the yaw loop's reference before any live yaw-rate setpoint).
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+#[cfg_attr(
+    feature = "serde",
+    serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)
+)]
+pub enum HeadingProfile {
+    /// Keep the heading the robot started with (0 rad).
+    Hold,
+    /// Step the heading reference to `heading_rad` at `time_s` (a step-response test).
+    Step {
+        /// When the step happens [s].
+        time_s: f64,
+        /// The heading reference from then on [rad], counter-clockwise (left) positive.
+        heading_rad: f64,
+    },
+}
+
+/// Limits of the live velocity setpoint (`BalanceLoop::set_velocity`) and its deadman: the
+/// robot file's `[drive_limits]`. SI units; every limit is `> 0`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+#[cfg_attr(feature = "serde", serde(default, deny_unknown_fields))]
+pub struct SetpointLimits {
+    /// Largest |v| of a setpoint [m/s]; a larger live setpoint is clamped to it.
+    pub max_speed_mps: f64,
+    /// Largest |dv/dt| of the shaped speed [m/s^2].
+    pub max_accel_mps2: f64,
+    /// Largest |d^2v/dt^2| of the shaped speed [m/s^3].
+    pub max_jerk_mps3: f64,
+    /// Largest |omega| of a setpoint [rad/s]; a larger live setpoint is clamped to it.
+    pub max_yaw_rate_radps: f64,
+    /// Largest |d omega/dt| of the shaped yaw rate [rad/s^2].
+    pub max_yaw_accel_radps2: f64,
+    /// Largest |d^2 omega/dt^2| of the shaped yaw rate [rad/s^3].
+    pub max_yaw_jerk_radps3: f64,
+    /// Time without a new setpoint after which the setpoint becomes `(0, 0)` [s] (the shaped
+    /// speeds then ramp to zero within the limits above).
+    pub deadman_s: f64,
+}
+
+impl Default for SetpointLimits {
+    /// The default robot's `[drive_limits]` (`python/twmr/robots/default.toml`): 0.5 m/s,
+    /// 0.5 m/s^2, 2 m/s^3, 2 rad/s, 4 rad/s^2, 20 rad/s^3, deadman 0.5 s [assumed].
+    fn default() -> Self {
+        Self {
+            max_speed_mps: 0.5,
+            max_accel_mps2: 0.5,
+            max_jerk_mps3: 2.0,
+            max_yaw_rate_radps: 2.0,
+            max_yaw_accel_radps2: 4.0,
+            max_yaw_jerk_radps3: 20.0,
+            deadman_s: 0.5,
+        }
+    }
+}
+
+impl SetpointLimits {
+    /// Check the ranges; the error names the field (`limits.<field>`) and what is allowed.
+    pub fn validate(&self) -> Result<(), InvalidParam> {
+        positive("limits.max_speed_mps", self.max_speed_mps)?;
+        positive("limits.max_accel_mps2", self.max_accel_mps2)?;
+        positive("limits.max_jerk_mps3", self.max_jerk_mps3)?;
+        positive("limits.max_yaw_rate_radps", self.max_yaw_rate_radps)?;
+        positive("limits.max_yaw_accel_radps2", self.max_yaw_accel_radps2)?;
+        positive("limits.max_yaw_jerk_radps3", self.max_yaw_jerk_radps3)?;
+        positive("limits.deadman_s", self.deadman_s)
+    }
+}
+
 /// Reference generator configuration.
 #[derive(Debug, Clone, Copy, PartialEq)]
 #[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
@@ -79,6 +153,10 @@ pub struct ReferenceConfig {
     pub forward_only: bool,
     /// Lean feedforward.
     pub feedforward: Feedforward,
+    /// Planned heading.
+    pub heading: HeadingProfile,
+    /// Limits of the live velocity setpoint and its deadman.
+    pub limits: SetpointLimits,
 }
 
 impl Default for ReferenceConfig {
@@ -88,17 +166,118 @@ impl Default for ReferenceConfig {
             profile: Profile::Hold,
             forward_only: false,
             feedforward: Feedforward::None,
+            heading: HeadingProfile::Hold,
+            limits: SetpointLimits::default(),
         }
+    }
+}
+
+impl ReferenceConfig {
+    /// Check the setpoint limits and the heading profile; the error names the field.
+    pub fn validate(&self) -> Result<(), InvalidParam> {
+        self.limits.validate()?;
+        if let HeadingProfile::Step {
+            time_s,
+            heading_rad,
+        } = self.heading
+        {
+            check_limit(
+                "heading.time_s",
+                "must be a finite number",
+                time_s,
+                time_s.is_finite(),
+            )?;
+            check_limit(
+                "heading.heading_rad",
+                "must be a finite number",
+                heading_rad,
+                heading_rad.is_finite(),
+            )?;
+        }
+        Ok(())
     }
 }
 
 /// One sample of the reference.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct RefSample {
-    /// Reference state `[x_d, xdot_d, theta_r, 0]`.
+    /// Reference state `[x_d, xdot_d, theta_r, 0]` (planned profile plus the live setpoint).
     pub x_ref: [f64; 4],
     /// Compensation torque `gamma_c` [N m].
     pub gamma_c: f64,
+    /// Heading reference `psi_d` [rad] (planned heading plus the integrated live yaw rate).
+    pub heading_rad: f64,
+    /// Yaw-rate reference `omega_d` [rad/s] (the shaped live yaw rate).
+    pub yaw_rate_radps: f64,
+    /// Yaw acceleration of the reference `domega_d/dt` [rad/s^2] (for the yaw feedforward).
+    pub yaw_accel_radps2: f64,
+    /// Acceleration of the live speed reference [m/s^2] (0 without a live setpoint).
+    pub accel_mps2: f64,
+}
+
+/// One channel of the live setpoint: the shaped value and its rate, shaped toward a target
+/// within a rate (acceleration) and a jerk limit (`docs/ALGORITHMS.md` section 7.1).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Shaper {
+    /// Shaped value (speed [m/s] or yaw rate [rad/s]).
+    pub value: f64,
+    /// Its rate of change (acceleration [m/s^2] or yaw acceleration [rad/s^2]).
+    pub rate: f64,
+    /// Integral of `value` since the generator started (position [m] or heading [rad]).
+    pub integral: f64,
+}
+
+impl Shaper {
+    /// One tick of length `dt` toward `target`, with `|rate| <= rate_max` and
+    /// `|d rate/dt| <= jerk_max`:
+    ///
+    /// ```text
+    /// e = target - value
+    /// if |e| <= jerk_max dt^2 and |rate| <= jerk_max dt:  value = target, rate = 0   (arrived)
+    /// else:
+    ///     rate_want = sgn(e) min(rate_max, sqrt(2 jerk_max |e|))   (can still stop on target)
+    ///     rate += clamp(rate_want - rate, -jerk_max dt, jerk_max dt)
+    ///     value += rate dt
+    /// integral += value dt
+    /// ```
+    #[inline]
+    pub fn step(&mut self, target: f64, rate_max: f64, jerk_max: f64, dt: f64) {
+        let e = target - self.value;
+        let dj = jerk_max * dt;
+        if libm::fabs(e) <= dj * dt && libm::fabs(self.rate) <= dj {
+            self.value = target;
+            self.rate = 0.0;
+        } else {
+            let want = libm::sqrt(2.0 * jerk_max * libm::fabs(e));
+            let want = sgn(e) * if want < rate_max { want } else { rate_max };
+            self.rate += (want - self.rate).clamp(-dj, dj);
+            self.value += self.rate * dt;
+        }
+        self.integral += self.value * dt;
+    }
+
+    /// True when the channel is at rest at zero (nothing left to shape).
+    #[inline]
+    pub fn at_rest(&self) -> bool {
+        self.value == 0.0 && self.rate == 0.0
+    }
+}
+
+/// The live velocity setpoint and its shaped speed and yaw rate.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct LiveSetpoint {
+    /// The setpoint asked for, after clamping `(v [m/s], omega [rad/s])`.
+    pub target: (f64, f64),
+    /// Loop time of the last setpoint [s].
+    pub last_s: f64,
+    /// True once any setpoint has arrived.
+    pub active: bool,
+    /// True while the deadman holds the target at `(0, 0)`.
+    pub deadman: bool,
+    /// The shaped speed, with its acceleration and integral (the live position offset).
+    pub speed: Shaper,
+    /// The shaped yaw rate, with its acceleration and integral (the live heading offset).
+    pub yaw: Shaper,
 }
 
 /// Travel lean for a speed (section 7): `asin(r f_r(v) / (m_p g l))` [rad],
@@ -115,21 +294,134 @@ pub fn theta_r_travel(
     libm::asin(arg.clamp(-1.0, 1.0))
 }
 
+/// Travel lean for a speed and an acceleration: the steady lean of equations (1), (2) with
+/// `thetadd = 0`, `asin((r f_r(v) + (a r + b) a_d) / (b g))` [rad], clamped to the range of
+/// `asin`. With `a_d = 0` it is [`theta_r_travel`]'s closed form.
+pub fn theta_r_drive(
+    model: &PhysicalParams,
+    speed_mps: f64,
+    accel_mps2: f64,
+    ground_viscous_ns_per_m: f64,
+    ground_coulomb_n: f64,
+) -> f64 {
+    let f_r = ground_viscous_ns_per_m * speed_mps + ground_coulomb_n * sgn(speed_mps);
+    let r = model.wheel_radius_m;
+    let arg =
+        (r * f_r + (model.a() * r + model.b()) * accel_mps2) / (model.b() * model.gravity_mps2);
+    libm::asin(arg.clamp(-1.0, 1.0))
+}
+
 /// Evaluates the reference each tick. No allocation.
 #[derive(Debug, Clone)]
 pub struct ReferenceGenerator {
     cfg: ReferenceConfig,
     model: PhysicalParams,
     a43_over_b4: f64,
+    period_s: f64,
+    live: LiveSetpoint,
 }
 
 impl ReferenceGenerator {
-    /// Build a generator for the designer's model.
+    /// Build a generator for the designer's model. The live setpoint is shaped with a period of
+    /// 1 ms until [`ReferenceGenerator::set_period`] says otherwise.
     pub fn new(cfg: ReferenceConfig, model: PhysicalParams) -> Self {
         Self {
             cfg,
             a43_over_b4: model.a43_over_b4(),
             model,
+            period_s: 0.001,
+            live: LiveSetpoint::default(),
+        }
+    }
+
+    /// The loop period the live setpoint is shaped and integrated at [s].
+    pub fn set_period(&mut self, period_s: f64) {
+        self.period_s = period_s;
+    }
+
+    /// The configuration in use.
+    pub fn config(&self) -> &ReferenceConfig {
+        &self.cfg
+    }
+
+    /// A live velocity setpoint `(v_mps [m/s], omega_radps [rad/s])` arriving at loop time
+    /// `t_s` [s]. Non-finite values are refused (nothing changes); values beyond
+    /// [`SetpointLimits::max_speed_mps`] / [`SetpointLimits::max_yaw_rate_radps`] are clamped
+    /// to them. Each call refreshes the deadman.
+    pub fn set_velocity(
+        &mut self,
+        v_mps: f64,
+        omega_radps: f64,
+        t_s: f64,
+    ) -> Result<(), InvalidParam> {
+        check_limit(
+            "v_mps",
+            "must be a finite number [m/s]",
+            v_mps,
+            v_mps.is_finite(),
+        )?;
+        check_limit(
+            "omega_radps",
+            "must be a finite number [rad/s]",
+            omega_radps,
+            omega_radps.is_finite(),
+        )?;
+        check_limit("t_s", "must be a finite number [s]", t_s, t_s.is_finite())?;
+        let l = &self.cfg.limits;
+        self.live.target = (
+            v_mps.clamp(-l.max_speed_mps, l.max_speed_mps),
+            omega_radps.clamp(-l.max_yaw_rate_radps, l.max_yaw_rate_radps),
+        );
+        self.live.last_s = t_s;
+        self.live.active = true;
+        self.live.deadman = false;
+        Ok(())
+    }
+
+    /// The live setpoint and its shaped state.
+    pub fn live(&self) -> &LiveSetpoint {
+        &self.live
+    }
+
+    /// Advance the live setpoint by one period at loop time `t_s` [s]: the deadman check
+    /// (`t_s - last >= deadman_s` sets the target to `(0, 0)`), then one [`Shaper::step`] per
+    /// channel. Nothing happens before the first setpoint.
+    #[inline]
+    pub fn advance_live(&mut self, t_s: f64) {
+        if !self.live.active {
+            return;
+        }
+        let l = self.cfg.limits;
+        if t_s - self.live.last_s >= l.deadman_s {
+            self.live.deadman = true;
+            self.live.target = (0.0, 0.0);
+        }
+        let dt = self.period_s;
+        self.live
+            .speed
+            .step(self.live.target.0, l.max_accel_mps2, l.max_jerk_mps3, dt);
+        self.live.yaw.step(
+            self.live.target.1,
+            l.max_yaw_accel_radps2,
+            l.max_yaw_jerk_radps3,
+            dt,
+        );
+    }
+
+    /// Planned heading [rad] at time `t_s`.
+    pub fn plan_heading(&self, t_s: f64) -> f64 {
+        match self.cfg.heading {
+            HeadingProfile::Hold => 0.0,
+            HeadingProfile::Step {
+                time_s,
+                heading_rad,
+            } => {
+                if t_s >= time_s {
+                    heading_rad
+                } else {
+                    0.0
+                }
+            }
         }
     }
 
@@ -138,6 +430,11 @@ impl ReferenceGenerator {
     /// pays thousands of cycles for them when its balance failsafe starts a hold).
     pub fn set_config(&mut self, cfg: ReferenceConfig) {
         self.cfg = cfg;
+    }
+
+    /// Forget the live setpoint (no setpoint, nothing shaped: the references are the plan's).
+    pub fn clear_live(&mut self) {
+        self.live = LiveSetpoint::default();
     }
 
     /// Planned position [m] and velocity [m/s] at time `t_s`.
@@ -197,9 +494,15 @@ impl ReferenceGenerator {
     }
 
     /// The reference at time `t_s` given the measured state `x_meas` (used by
-    /// the forward-only mode).
+    /// the forward-only mode): the plan plus the live setpoint's shaped state as it stands
+    /// (advance it first with [`ReferenceGenerator::advance_live`]).
     pub fn sample(&self, t_s: f64, x_meas: &[f64; 4]) -> RefSample {
-        let (mut x_d, v_d) = self.plan(t_s);
+        let (mut x_d, mut v_d) = self.plan(t_s);
+        let live = self.live.active;
+        if live {
+            x_d += self.live.speed.integral;
+            v_d += self.live.speed.value;
+        }
         if self.cfg.forward_only {
             let ahead = (v_d > 0.0 && x_meas[0] > x_d) || (v_d < 0.0 && x_meas[0] < x_d);
             if ahead {
@@ -212,8 +515,17 @@ impl ReferenceGenerator {
                 ground_viscous_ns_per_m,
                 ground_coulomb_n,
             } => {
-                let th =
-                    theta_r_travel(&self.model, v_d, ground_viscous_ns_per_m, ground_coulomb_n);
+                let th = if live {
+                    theta_r_drive(
+                        &self.model,
+                        v_d,
+                        self.live.speed.rate,
+                        ground_viscous_ns_per_m,
+                        ground_coulomb_n,
+                    )
+                } else {
+                    theta_r_travel(&self.model, v_d, ground_viscous_ns_per_m, ground_coulomb_n)
+                };
                 (th, -self.a43_over_b4 * th)
             }
             Feedforward::Constant {
@@ -221,9 +533,21 @@ impl ReferenceGenerator {
                 gamma_c_nm,
             } => (theta_r_rad, gamma_c_nm),
         };
+        let mut heading = self.plan_heading(t_s);
+        let (mut yaw_rate, mut yaw_accel, mut accel) = (0.0, 0.0, 0.0);
+        if live {
+            heading += self.live.yaw.integral;
+            yaw_rate = self.live.yaw.value;
+            yaw_accel = self.live.yaw.rate;
+            accel = self.live.speed.rate;
+        }
         RefSample {
             x_ref: [x_d, v_d, theta_r, 0.0],
             gamma_c,
+            heading_rad: heading,
+            yaw_rate_radps: yaw_rate,
+            yaw_accel_radps2: yaw_accel,
+            accel_mps2: accel,
         }
     }
 }

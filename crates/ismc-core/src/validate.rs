@@ -58,6 +58,16 @@ fn check(
     }
 }
 
+/// `Ok` when `ok`, else the refusal of `value` for `field` with the sentence `allowed`.
+pub(crate) fn check_limit(
+    field: &'static str,
+    allowed: &'static str,
+    value: f64,
+    ok: bool,
+) -> Result<(), InvalidParam> {
+    check(field, allowed, value, ok)
+}
+
 /// Finite and `> 0`.
 pub(crate) fn positive(field: &'static str, v: f64) -> Result<(), InvalidParam> {
     check(

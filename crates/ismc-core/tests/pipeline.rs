@@ -31,6 +31,7 @@ fn config(mode: Mode) -> LoopConfig {
                 theta_r_rad: X_REF[2],
                 gamma_c_nm: GAMMA_C,
             },
+            ..ReferenceConfig::default()
         },
         drive: DriveConfig::default(),
         estimator: EstimatorConfig::default(),
@@ -38,6 +39,7 @@ fn config(mode: Mode) -> LoopConfig {
             tilt_limit_rad: 0.8,
             saturation_limit_ticks: 0,
         },
+        yaw: ismc_core::YawConfig::default(),
     }
 }
 

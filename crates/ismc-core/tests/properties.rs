@@ -148,6 +148,7 @@ fn errors_print_what_was_wrong_and_what_is_allowed() {
         drive: ismc_core::DriveConfig::default(),
         estimator: est,
         safety: ismc_core::SafetyConfig::default(),
+        yaw: ismc_core::YawConfig::default(),
     };
     assert_eq!(
         ismc_core::BalanceLoop::new(&cfg).unwrap_err().to_string(),

@@ -4,7 +4,7 @@
 
 use ismc_core::{
     ControllerConfig, DriveConfig, EstimatorConfig, InvalidParam, LoopConfig, LoopConfigError,
-    MotorParams, PhysicalParams, ReferenceConfig, SafetyConfig,
+    MotorParams, PhysicalParams, ReferenceConfig, SafetyConfig, YawConfig,
 };
 use serde::{Deserialize, Serialize};
 
@@ -214,6 +214,24 @@ pub struct Scenario {
     pub estimator: EstimatorConfig,
     /// Safety limits.
     pub safety: SafetyConfig,
+    /// The heading (yaw) loop of the controller (off by default).
+    pub yaw: YawConfig,
+    /// A script of live velocity setpoints, in time order ([`Setpoint`]).
+    pub setpoints: Vec<Setpoint>,
+}
+
+/// One row of a setpoint script: from `time_s` until the next row's time the runner gives the
+/// loop this setpoint every tick ([`ismc_core::BalanceLoop::set_velocity`]); the last row is
+/// given once, at its time, and ends the script (the deadman then acts `deadman_s` later).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Setpoint {
+    /// When the setpoint starts [s].
+    pub t_s: f64,
+    /// Speed [m/s].
+    pub v_mps: f64,
+    /// Yaw rate [rad/s], counter-clockwise positive.
+    pub omega_radps: f64,
 }
 
 impl Default for Scenario {
@@ -234,6 +252,8 @@ impl Default for Scenario {
             sensors: Sensors::default(),
             estimator: EstimatorConfig::default(),
             safety: SafetyConfig::default(),
+            yaw: YawConfig::default(),
+            setpoints: Vec::new(),
         }
     }
 }
@@ -313,7 +333,9 @@ pub fn map_loop(e: LoopConfigError) -> ScenarioError {
         | LoopConfigError::Model(f)
         | LoopConfigError::Drive(f)
         | LoopConfigError::Estimator(f)
-        | LoopConfigError::Safety(f) => map_field(e.section(), &f),
+        | LoopConfigError::Safety(f)
+        | LoopConfigError::Reference(f)
+        | LoopConfigError::Yaw(f) => map_field(e.section(), &f),
     }
 }
 
@@ -328,6 +350,7 @@ impl Scenario {
             drive: self.drive,
             estimator: self.estimator,
             safety: self.safety,
+            yaw: self.yaw,
         }
     }
 
@@ -360,6 +383,56 @@ impl Scenario {
     /// Number of control ticks in the run.
     pub fn n_ticks(&self) -> usize {
         (self.duration_s / self.period_s).round() as usize
+    }
+
+    /// Check the setpoint script: finite numbers, times `>= 0` and strictly increasing, speeds
+    /// and yaw rates within `reference.limits`, and no yaw rate while the yaw loop is off.
+    pub fn validate_setpoints(&self) -> Result<(), ScenarioError> {
+        let l = &self.reference.limits;
+        let mut last = f64::NEG_INFINITY;
+        for (i, sp) in self.setpoints.iter().enumerate() {
+            let key = |f: &str| format!("setpoints[{i}].{f}");
+            non_negative(&key("t_s"), sp.t_s)?;
+            finite(&key("v_mps"), sp.v_mps)?;
+            finite(&key("omega_radps"), sp.omega_radps)?;
+            if sp.t_s <= last {
+                return Err(err(
+                    &key("t_s"),
+                    format!("times must increase strictly, got {} after {last}", sp.t_s),
+                ));
+            }
+            last = sp.t_s;
+            if sp.v_mps.abs() > l.max_speed_mps {
+                return Err(err(
+                    &key("v_mps"),
+                    format!(
+                        "must be within +-{} m/s (reference.limits.max_speed_mps, the robot \
+                         file's drive_limits), got {}",
+                        l.max_speed_mps, sp.v_mps
+                    ),
+                ));
+            }
+            if sp.omega_radps.abs() > l.max_yaw_rate_radps {
+                return Err(err(
+                    &key("omega_radps"),
+                    format!(
+                        "must be within +-{} rad/s (reference.limits.max_yaw_rate_radps, the \
+                         robot file's drive_limits), got {}",
+                        l.max_yaw_rate_radps, sp.omega_radps
+                    ),
+                ));
+            }
+            if !self.yaw.enabled && sp.omega_radps != 0.0 {
+                return Err(err(
+                    &key("omega_radps"),
+                    format!(
+                        "must be 0 while the yaw loop is off (yaw.enabled = false), got {}",
+                        sp.omega_radps
+                    ),
+                ));
+            }
+        }
+        Ok(())
     }
 
     /// Check ranges; errors name the key and what is allowed.
@@ -445,6 +518,7 @@ impl Scenario {
             }
         }
         positive("plant.fall_angle_rad", p.fall_angle_rad)?;
+        self.validate_setpoints()?;
         if let Actuator::DcMotor {
             motor: m,
             deadband_duty,

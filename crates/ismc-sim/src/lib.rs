@@ -24,9 +24,10 @@ pub use batch::{
     scalar_reason, simulate_many, simulate_many_json, BatchOptions, BatchOutput, LANES,
 };
 pub use config::{
-    Actuator, Backlash, Friction, PlantConfig, Push, Scenario, ScenarioError, Sensors,
+    Actuator, Backlash, Friction, PlantConfig, Push, Scenario, ScenarioError, Sensors, Setpoint,
 };
 pub use plant::{Plant, PlantInput};
 pub use runner::{
-    run, simulate, simulate_batch, simulate_every, Every, Recorder, Summary, TickRecord, Trace,
+    run, simulate, simulate_batch, simulate_every, Every, Recorder, SetpointPlayer, Summary,
+    TickRecord, Trace,
 };

@@ -264,7 +264,46 @@ impl Recorder for Summary {
     }
 }
 
-/// Run one scenario, handing each tick to `rec`; stops early when
+/// Plays a setpoint script into the loop: from each row's time until the next row's, the row's
+/// setpoint every tick; the last row once, at its time (then the script has ended and the
+/// deadman acts). Shared by the runner and the virtual robot's drivers.
+#[derive(Debug, Clone, Default)]
+pub struct SetpointPlayer {
+    rows: Vec<crate::config::Setpoint>,
+    next: usize,
+    last_sent: bool,
+}
+
+impl SetpointPlayer {
+    /// A player for `rows` (in time order, as [`Scenario::validate`] checks).
+    pub fn new(rows: &[crate::config::Setpoint]) -> Self {
+        Self {
+            rows: rows.to_vec(),
+            next: 0,
+            last_sent: false,
+        }
+    }
+
+    /// The setpoint `(v [m/s], omega [rad/s])` to give the loop at time `t` [s], if any.
+    #[inline]
+    pub fn at(&mut self, t: f64) -> Option<(f64, f64)> {
+        while self.next < self.rows.len() && self.rows[self.next].t_s <= t + 1e-12 {
+            self.next += 1;
+        }
+        if self.next == 0 {
+            return None;
+        }
+        let row = self.rows[self.next - 1];
+        if self.next == self.rows.len() {
+            if self.last_sent {
+                return None;
+            }
+            self.last_sent = true;
+        }
+        Some((row.v_mps, row.omega_radps))
+    }
+}
+
 /// The scenario's impulse pushes `(time_s, delta_xdot_mps)`, in time order: the single runner
 /// and the batch apply them the same way.
 pub(crate) fn sorted_impulses(sc: &Scenario) -> Vec<(f64, f64)> {
@@ -284,6 +323,7 @@ pub(crate) fn sorted_impulses(sc: &Scenario) -> Vec<(f64, f64)> {
     v
 }
 
+/// Run one scenario, handing each tick to `rec`; stops early when
 /// [`Recorder::keep_going`] says so.
 pub fn run<R: Recorder>(sc: &Scenario, rec: &mut R) -> Result<(), ScenarioError> {
     sc.validate()?;
@@ -293,6 +333,7 @@ pub fn run<R: Recorder>(sc: &Scenario, rec: &mut R) -> Result<(), ScenarioError>
     let mut rng = Rng::new(sc.seed);
     let impulses = sorted_impulses(sc);
     let mut next_impulse = 0usize;
+    let mut script = SetpointPlayer::new(&sc.setpoints);
 
     let motors = crate::actuator::DcMotorModel::for_scenario(sc);
     let battery_v = motors.map_or(sc.drive.nominal_battery_v, |m| m.battery_v);
@@ -335,6 +376,10 @@ pub fn run<R: Recorder>(sc: &Scenario, rec: &mut R) -> Result<(), ScenarioError>
             plant.state[2],
             plant.state[3],
         ];
+        if let Some((v, w)) = script.at(t) {
+            // validated with the scenario: finite, within the limits, no yaw rate without yaw
+            let _ = control.set_velocity(v, w, t);
+        }
         let out = match &sensor_model {
             None => {
                 let ws = truth[1] / sc.plant.params.wheel_radius_m - truth[3];
