@@ -19,6 +19,7 @@ import threading
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 from twmr import cli, host
 from vr_helpers import Server, read_mcap
@@ -272,16 +273,19 @@ def test_a_setpoint_before_arming_is_logged_and_dropped(tmp_path: Path) -> None:
         sc, host.InProcessPort(VirtualRobot(sc.to_json())), {"run_ticks": 200}, log_path=log
     )
     assert fh.connect() is not None
-    fh.set_velocity(0.25, -0.5)
+    fh.set_velocity(0.25, 0.0)
     with pytest.raises(host.SetpointError, match="finite"):
         fh.set_velocity(float("nan"), 0.0)
+    with pytest.raises(host.SetpointError, match="yaw loop is off"):
+        fh.set_velocity(0.1, 0.5)
     res = fh.run()
     assert res.exit_status == 0
     lg = runlog.read_log(log)
-    assert list(lg.setpoint["v_mps"]) == [0.25] and list(lg.setpoint["omega_radps"]) == [-0.5]
+    assert list(lg.setpoint["v_mps"]) == [0.25] and list(lg.setpoint["omega_radps"]) == [0.0]
     first_sensor_tick = int(lg.sensor["tick"][0])
     assert int(lg.setpoint["tick"][0]) == first_sensor_tick  # after connect's first sensor
     dropped = [(lv, t) for lv, t in res.events if "dropped" in t]
     # held until the first step of the loop, at the calibration's end, then dropped there
     assert len(dropped) == 1 and dropped[0][0] == 3, dropped
     assert "not armed (phase arming)" in dropped[0][1]
+    assert np.all(lg.control["x_ref"][:, 1] == 0.0)  # no speed reference: it never applied

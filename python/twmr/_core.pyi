@@ -652,6 +652,12 @@ class HostSession:
     @property
     def armed_ticks(self) -> int:
         """Armed ticks so far."""
+    @property
+    def loop_time_s(self) -> float:
+        """The loop time of the newest tick [s] (0 before arming)."""
+    @property
+    def period_s(self) -> float:
+        """The control period [s]."""
     def hello_ack(self) -> dict[str, int] | None:
         """The HelloAck, once connected."""
     def stop_info(self) -> dict[str, Any] | None:

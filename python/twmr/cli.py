@@ -735,30 +735,42 @@ def _drive_drivers(
             f"--teleop-idle-s {args.teleop_idle_s}: must be a finite number of seconds >= 0 "
             "(0: off)"
         )
+    from . import drive, setpoints
+
+    limits = drive.drive_limits(sc.config)
+    if (args.teleop or args.gamepad is not None) and not limits.yaw_enabled:
+        print(
+            "twmr: note: the scenario's yaw loop is off, so the robot drives straight only "
+            "(turn it on with --set controller.yaw.enabled=true)",
+            file=sys.stderr,
+        )
     if args.teleop:
         from . import teleop
 
         assert teleop_fd is not None
-        v_max, w_max = _drive_limits(sc)
         settings = teleop.TeleopSettings(
-            idle_s=args.teleop_idle_s, v_max_mps=v_max, omega_max_radps=w_max
+            idle_s=args.teleop_idle_s,
+            v_max_mps=limits.max_speed_mps,
+            omega_max_radps=limits.max_yaw_rate_radps,
         )
         return [teleop.KeyboardTeleop(settings, teleop_fd)], True
     if args.gamepad is not None:
         from . import gamepad
 
-        v_max, w_max = _drive_limits(sc)
-        settings_g = gamepad.GamepadSettings(v_max_mps=v_max, omega_max_radps=w_max)
+        settings_g = gamepad.GamepadSettings(
+            v_max_mps=limits.max_speed_mps, omega_max_radps=limits.max_yaw_rate_radps
+        )
         dev = gamepad.open_gamepad(args.gamepad or None, settings_g)
         return [gamepad.GamepadDriver(dev, settings_g)], True
     if args.setpoints:
-        raise ValueError("--setpoints: not available yet (needs twmr.setpoints)")
+        script = setpoints.load(args.setpoints).check_for(sc.config)
+        return [drive.ScriptDriver(script)], False
+    rows = sc.config.get("setpoints") or []
+    if rows:
+        # the scenario's own [[setpoints]], played as twmr sim plays them
+        script = setpoints.from_rows(rows, sc.source).check_for(sc.config)
+        return [drive.ScriptDriver(script)], False
     return [], False
-
-
-def _drive_limits(sc: Any) -> tuple[float, float]:
-    """The robot's speed limits for a driver's full scale: ``(v_max_mps, omega_max_radps)``."""
-    return 0.5, 1.5
 
 
 def _check_output(path: str, what: str) -> Path:

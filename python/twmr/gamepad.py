@@ -82,7 +82,7 @@ class GamepadSettings:
     v_max_mps : float
         Forward speed at full deflection [m/s].
     omega_max_radps : float
-        Yaw rate at full deflection [rad/s].
+        Yaw rate at full deflection [rad/s]; 0 when the robot has no yaw loop.
     deadzone : float
         Fraction of the half range around the centre that reads 0 (0 <= deadzone < 1).
     resend_s : float
@@ -100,10 +100,14 @@ class GamepadSettings:
     stop_button: str = "BTN_SOUTH"
 
     def __post_init__(self) -> None:
-        for name in ("v_max_mps", "omega_max_radps"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise GamepadError(f"gamepad {name} = {v!r}: must be a finite number > 0")
+        v, w = self.v_max_mps, self.omega_max_radps
+        if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+            raise GamepadError(f"gamepad v_max_mps = {v!r}: must be a finite number > 0")
+        if not (isinstance(w, (int, float)) and math.isfinite(w) and w >= 0):
+            raise GamepadError(
+                f"gamepad omega_max_radps = {w!r}: must be a finite number >= 0 (0: no yaw "
+                "loop, the robot drives straight)"
+            )
         if not (0 <= self.deadzone < 1):
             raise GamepadError(f"gamepad deadzone = {self.deadzone!r}: must be in [0, 1)")
         if not (0 < self.resend_s <= 0.25):

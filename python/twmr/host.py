@@ -487,6 +487,10 @@ class FieldHost:
         self._driver_next_ns = [0] * len(self.drivers)
         self._setpoint_lock = threading.Lock()
         self._setpoint: tuple[float, float] | None = None
+        self._yaw_enabled = bool(scenario.config.get("yaw", {}).get("enabled", False))
+        #: The session's phase as of the loop's last round (``"armed"`` while balancing): a
+        #: plain string, safe to read from any thread (the session itself is the loop's).
+        self.phase = self.session.phase
         self._caller_stop: tuple[str, str] | None = None
 
     # ---------------------------------------------------------------- live setpoints
@@ -519,6 +523,12 @@ class FieldHost:
         if not (math.isfinite(v) and math.isfinite(w)):
             raise SetpointError(
                 f"set_velocity({v}, {w}): v_mps [m/s] and omega_radps [rad/s] must be finite"
+            )
+        if w != 0.0 and not self._yaw_enabled:
+            raise SetpointError(
+                f"set_velocity({v}, {w}): omega_radps must be 0 while the scenario's yaw loop "
+                "is off (nothing would turn the robot); turn it on with "
+                "controller.yaw.enabled = true"
             )
         with self._setpoint_lock:
             self._setpoint = (v, w)
@@ -777,6 +787,7 @@ class FieldHost:
             if self._setpoint is not None:
                 self._give_setpoint()
             notes = self._step(wait)
+            self.phase = s.phase
             if status is not None and status.enabled:
                 status.update(s, time.monotonic_ns(), extra)
             if self.live is not None:
@@ -808,6 +819,7 @@ class FieldHost:
             except Exception:  # noqa: BLE001 - the stop path cannot raise
                 break
         self._drain(NOTE_EVENTS | NOTE_MESSAGES)
+        self.phase = s.phase
         if self.live is not None:
             try:
                 self.live.publish(s)

@@ -59,6 +59,15 @@ COMPARED: tuple[str, ...] = (
     "cmd_tick",
     "host_faults",
     "saturated",
+    # the heading loop's figures (rows carry them with the yaw loop on)
+    "heading_rad",
+    "yaw_rate_radps",
+    "heading_ref_rad",
+    "v_ref_mps",
+    "omega_ref_radps",
+    "yaw_nm",
+    "yaw_demand_nm",
+    "yaw_limited",
 )
 
 #: ``twmr`` metadata keys a replay needs; logs written before they were recorded are refused.

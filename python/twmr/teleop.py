@@ -82,7 +82,8 @@ class TeleopSettings:
     v_max_mps : float
         Largest forward speed setpoint, either way [m/s].
     omega_max_radps : float
-        Largest yaw-rate setpoint, either way [rad/s].
+        Largest yaw-rate setpoint, either way [rad/s]; 0 when the robot has no yaw loop
+        (Left and Right then do nothing).
     idle_s : float
         No key for this long with a non-zero setpoint: the setpoint goes to zero [s]; 0 off.
     resend_s : float
@@ -97,11 +98,14 @@ class TeleopSettings:
     resend_s: float = 0.1
 
     def __post_init__(self) -> None:
-        for name in ("v_step_mps", "omega_step_radps", "v_max_mps", "omega_max_radps"):
+        for name in ("v_step_mps", "omega_step_radps", "v_max_mps"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise TeleopError(f"teleop {name} = {v!r}: must be a finite number > 0")
-        if self.v_step_mps > self.v_max_mps or self.omega_step_radps > self.omega_max_radps:
+        w = self.omega_max_radps
+        if not (isinstance(w, (int, float)) and math.isfinite(w) and w >= 0):
+            raise TeleopError(f"teleop omega_max_radps = {w!r}: must be a finite number >= 0")
+        if self.v_step_mps > self.v_max_mps or (0 < w < self.omega_step_radps):
             raise TeleopError(
                 f"teleop steps ({self.v_step_mps} m/s, {self.omega_step_radps} rad/s) must not "
                 f"exceed the limits ({self.v_max_mps} m/s, {self.omega_max_radps} rad/s)"

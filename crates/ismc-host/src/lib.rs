@@ -30,7 +30,9 @@ use ismc_sim::Scenario;
 use serde::{Deserialize, Serialize};
 use serde_json::{json, Value};
 
-pub use runlog::{ControlRow, LinkStats, LogError, RunLog, SensorRow, SetpointRow, TimingRow};
+pub use runlog::{
+    ControlRow, LinkStats, LogError, RunLog, SensorRow, SetpointRow, TimingRow, YawRow,
+};
 
 /// Host options beyond the scenario (SI units).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -318,6 +320,8 @@ struct Calibration {
     n: u32,
     sum: f64,
     sum_sq: f64,
+    /// Sum of the signed gyro z (yaw) channel, for the heading estimator's bias.
+    sum_z: f64,
     accel: [f64; 3],
     enc_min: [i32; 2],
     enc_max: [i32; 2],
@@ -371,6 +375,12 @@ pub struct Snapshot {
     pub v_mps: f64,
     /// The live setpoint last applied `[v_mps, omega_radps]` (zero before any).
     pub setpoint: [f64; 2],
+    /// Heading estimate [rad], counter-clockwise positive (0 with the yaw loop off).
+    pub heading_rad: f64,
+    /// Yaw-rate estimate [rad/s] (0 with the yaw loop off).
+    pub yaw_rate_radps: f64,
+    /// The shaped references `[v_ref_mps, omega_ref_radps]` the loop follows.
+    pub reference: [f64; 2],
     /// Duty sent `[left, right]`.
     pub duty: [f64; 2],
     /// Battery [V].
@@ -394,6 +404,9 @@ pub struct HostSession {
     opts: HostOptions,
     period_s: f64,
     gyro_sign: f64,
+    yaw_gyro_sign: f64,
+    /// The heading loop runs (its figures go into the `/control` rows).
+    yaw_on: bool,
     accel_pitch_offset_rad: f64,
     low_battery_v: f64,
     core: BalanceLoop,
@@ -457,6 +470,10 @@ pub struct HostSession {
     setpoint: [f64; 2],
     /// A setpoint given before arming was dropped, and said so (once).
     setpoint_dropped: bool,
+    /// A setpoint the loop refused was reported (once).
+    setpoint_refused: bool,
+    /// The loop time of the newest tick [s] (0 before arming).
+    last_t_s: f64,
 }
 
 fn sensor_sample(s: &Sensor) -> SensorSample {
@@ -558,6 +575,8 @@ impl HostSession {
             opts,
             period_s: scenario.period_s,
             gyro_sign: scenario.estimator.gyro_sign,
+            yaw_gyro_sign: scenario.yaw.gyro_sign,
+            yaw_on: scenario.yaw.enabled,
             accel_pitch_offset_rad: scenario.estimator.accel_pitch_offset_rad,
             low_battery_v,
             core,
@@ -614,6 +633,8 @@ impl HostSession {
             pending_setpoint: None,
             setpoint: [0.0; 2],
             setpoint_dropped: false,
+            setpoint_refused: false,
+            last_t_s: 0.0,
         })
     }
 
@@ -654,6 +675,15 @@ impl HostSession {
     /// Armed ticks so far.
     pub fn armed_ticks(&self) -> u64 {
         self.armed_ticks
+    }
+    /// The loop time of the newest tick [s]: the `t_s` of its `/control` row (time since the
+    /// arming tick; 0 before). A setpoint given now applies at the next tick, one period on.
+    pub fn loop_time_s(&self) -> f64 {
+        self.last_t_s
+    }
+    /// The control period [s].
+    pub fn period_s(&self) -> f64 {
+        self.period_s
     }
     /// Link counters.
     pub fn stats(&self) -> LinkStats {
@@ -734,6 +764,9 @@ impl HostSession {
             x_m: self.last_out.estimate[0],
             v_mps: self.last_out.estimate[1],
             setpoint: self.setpoint,
+            heading_rad: self.last_out.heading_rad,
+            yaw_rate_radps: self.last_out.yaw_rate_radps,
+            reference: [self.last_out.v_ref_mps, self.last_out.omega_ref_radps],
             duty: self.last_duty,
             battery_v: s.map_or(0.0, |s| f64::from(s.battery_mv) / 1000.0),
             link_errors: u64::from(st.crc_errors)
@@ -967,9 +1000,20 @@ impl HostSession {
             }
             return;
         }
-        let _t = self.t_of(first_tick);
-        // TODO(h-yaw): self.core.set_velocity(sp[0], sp[1], _t);
-        self.setpoint = sp;
+        let t = self.t_of(first_tick);
+        match self.core.set_velocity(sp[0], sp[1], t) {
+            Ok(()) => self.setpoint = sp,
+            Err(e) => {
+                if !self.setpoint_refused {
+                    self.setpoint_refused = true;
+                    let text = format!(
+                        "setpoint ({:+.3} m/s, {:+.3} rad/s) refused by the loop: {e}",
+                        sp[0], sp[1]
+                    );
+                    self.event(rx_ns, level::WARNING, text);
+                }
+            }
+        }
     }
 
     /// Ask for the safe stop (from a signal handler's flag, an exception, or the end of input).
@@ -1395,9 +1439,20 @@ impl HostSession {
             cmd_tick: c.map_or(0, |c| c.tick),
             host_faults: out.faults,
             saturated: out.command.saturated,
+            yaw: self.yaw_on.then_some(YawRow {
+                heading_rad: out.heading_rad,
+                yaw_rate_radps: out.yaw_rate_radps,
+                heading_ref_rad: out.heading_ref_rad,
+                v_ref_mps: out.v_ref_mps,
+                omega_ref_radps: out.omega_ref_radps,
+                yaw_nm: out.yaw_nm,
+                yaw_demand_nm: out.yaw_demand_nm,
+                yaw_limited: out.yaw_limited,
+            }),
         };
         self.last_out = out;
         self.last_duty = row.duty;
+        self.last_t_s = t_s;
         if let Some(rows) = self.capture.as_mut() {
             rows.push(row);
         }
@@ -1575,6 +1630,7 @@ impl HostSession {
                     c.n += 1;
                     c.sum += r;
                     c.sum_sq += r * r;
+                    c.sum_z += self.yaw_gyro_sign * f64::from(s.gyro[2]);
                     for i in 0..3 {
                         c.accel[i] += f64::from(s.accel[i]);
                     }
@@ -1645,6 +1701,9 @@ impl HostSession {
                 }
                 self.gyro_bias = Some(mean);
                 self.core.set_gyro_bias(mean);
+                // the heading estimator's z channel over the same still window (used only
+                // with the yaw loop on)
+                self.core.set_yaw_gyro_bias(c.sum_z / n);
                 self.core.reset();
                 let text = format!(
                     "calibrated on {} samples: gyro bias {mean:+.5} rad/s (std {std:.5}), start \

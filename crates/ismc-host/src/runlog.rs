@@ -102,6 +102,31 @@ pub struct ControlRow {
     pub host_faults: u16,
     /// Torque-to-duty saturated.
     pub saturated: bool,
+    /// The heading loop's figures, with the yaw loop on (absent from the row otherwise: with
+    /// it off they are all 0, and the speed reference is `x_ref[1]`).
+    #[serde(flatten, skip_serializing_if = "Option::is_none")]
+    pub yaw: Option<YawRow>,
+}
+
+/// The heading (yaw) loop's part of a `/control` row (SI units).
+#[derive(Debug, Clone, Copy, Serialize, PartialEq)]
+pub struct YawRow {
+    /// Heading estimate [rad], counter-clockwise positive.
+    pub heading_rad: f64,
+    /// Yaw-rate estimate [rad/s].
+    pub yaw_rate_radps: f64,
+    /// Heading reference [rad].
+    pub heading_ref_rad: f64,
+    /// Speed reference [m/s]: the plan's plus the shaped live setpoint's.
+    pub v_ref_mps: f64,
+    /// Yaw-rate reference [rad/s]: the shaped live setpoint's.
+    pub omega_ref_radps: f64,
+    /// Yaw torque applied, right minus left, after the saturation priority [N m].
+    pub yaw_nm: f64,
+    /// Yaw torque the yaw law asked for [N m].
+    pub yaw_demand_nm: f64,
+    /// The yaw torque yielded to the pitch torque this tick.
+    pub yaw_limited: bool,
 }
 
 /// Host timing of one tick.
@@ -266,6 +291,14 @@ fn schema_table() -> [(&'static str, String); 7] {
                     ("cmd_tick", i()),
                     ("host_faults", i()),
                     ("saturated", r#"{"type":"boolean"}"#.into()),
+                    ("heading_rad", n()),
+                    ("yaw_rate_radps", n()),
+                    ("heading_ref_rad", n()),
+                    ("v_ref_mps", n()),
+                    ("omega_ref_radps", n()),
+                    ("yaw_nm", n()),
+                    ("yaw_demand_nm", n()),
+                    ("yaw_limited", r#"{"type":"boolean"}"#.into()),
                 ],
             ),
         ),

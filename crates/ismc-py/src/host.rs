@@ -319,6 +319,18 @@ impl HostSession {
         self.inner.armed_ticks()
     }
 
+    /// The loop time of the newest tick [s] (its `/control` row's `t_s`; 0 before arming).
+    #[getter]
+    fn loop_time_s(&self) -> f64 {
+        self.inner.loop_time_s()
+    }
+
+    /// The control period [s].
+    #[getter]
+    fn period_s(&self) -> f64 {
+        self.inner.period_s()
+    }
+
     /// The HelloAck as a dict, once connected.
     fn hello_ack<'py>(&self, py: Python<'py>) -> PyResult<Option<Bound<'py, PyDict>>> {
         let Some(a) = self.inner.hello_ack() else {
@@ -376,6 +388,9 @@ impl HostSession {
         d.set_item("x_m", s.x_m)?;
         d.set_item("v_mps", s.v_mps)?;
         d.set_item("setpoint", s.setpoint)?;
+        d.set_item("heading_rad", s.heading_rad)?;
+        d.set_item("yaw_rate_radps", s.yaw_rate_radps)?;
+        d.set_item("reference", s.reference)?;
         d.set_item("duty", s.duty)?;
         d.set_item("battery_v", s.battery_v)?;
         d.set_item("link_errors", s.link_errors)?;

@@ -224,6 +224,7 @@ fn control_row(s: &Sensor, k: usize) -> ControlRow {
         cmd_tick: k as u16,
         host_faults: 0,
         saturated: false,
+        yaw: None,
     }
 }
 
