@@ -64,6 +64,7 @@ fn balance_failsafe_keeps_it_up_stops_it_and_disarms() {
         battery_v: BATTERY_V,
         pwm_resolution_counts: drive.pwm_resolution_counts,
         reversed: [false; 2],
+        constant_scale: [1.0; 2],
     };
     let motor = motors.motor;
     let mut plant = Plant::new(&PlantConfig {
@@ -75,6 +76,7 @@ fn balance_failsafe_keeps_it_up_stops_it_and_disarms() {
         counts_per_rev: 64.0,
         gear_ratio: motor.gear_ratio,
         gyro_bias_rad_s: 0.0,
+        gyro_z_bias_rad_s: 0.0,
         gyro_noise_rad_s: 0.002,
         accel_noise_mps2: 0.05,
         imu_height_m: 0.1,

@@ -154,11 +154,28 @@ class Plant:
     """
 
     def __new__(cls, config_json: str) -> Plant: ...
-    def step(self, u_nm: float, period_s: float, substeps: int = 1) -> _Vec4:
-        """Advance one period [s] with torque ``u_nm`` [N m] held; returns the new state."""
+    def step(
+        self,
+        u_nm: float,
+        period_s: float,
+        substeps: int = 1,
+        yaw_nm: float = 0.0,
+        emf_damping_nms_per_rad: float = 0.0,
+        emf_damping_diff_nms_per_rad: float = 0.0,
+    ) -> _Vec4:
+        """Advance one period [s] with the input held: torque ``u_nm`` (both wheels) and
+        ``yaw_nm`` (right minus left) [N m] at zero speed, back-EMF damping (both wheels) and
+        its right-minus-left difference [N m s/rad]; returns ``[x, xdot, theta, thetadot]``."""
     @property
     def state(self) -> _Vec4:
         """``[x, xdot, theta, thetadot]`` [m, m/s, rad, rad/s]."""
+    @property
+    def full_state(self) -> list[float]:
+        """All 10 states ``[x, xdot, theta, thetadot, beta, betadot, psi, psidot, X, Y]``
+        [m, m/s, rad, rad/s, rad, rad/s, rad, rad/s, m, m]."""
+    @property
+    def wheel_angles(self) -> tuple[float, float]:
+        """Each wheel's angle relative to the body ``(left, right)`` [rad]."""
     @property
     def time_s(self) -> float:
         """Simulated time [s]."""
@@ -172,7 +189,10 @@ def simulate(
 ) -> dict[str, Any]:
     """Run a whole scenario in Rust; a dict of numpy arrays of every ``every``-th tick:
     ``time`` (n,), ``states``, ``estimates``, ``x_ref`` (n, 4), ``u``, ``u0``, ``u1``,
-    ``sigma``, ``gamma_c``, ``wheel_torque`` (n,), ``duty`` (n, 2), ``faults`` (n,) uint16;
+    ``sigma``, ``gamma_c``, ``wheel_torque`` (n,), ``duty`` (n, 2), ``faults`` (n,) uint16,
+    ``heading`` (n, 2: true heading [rad], yaw rate [rad/s]), ``world_xy`` (n, 2) [m],
+    ``heading_estimate`` (n, 2), ``heading_ref`` (n, 2: heading [rad], yaw rate [rad/s]),
+    ``v_ref`` (n,) [m/s], ``yaw_nm`` (n, 2: applied, demanded [N m]), ``yaw_limited`` (n,) bool;
     and over every tick ``fallen_at_s``, ``ticks``, ``every`` and ``metrics`` (a dict: see
     ``twmr.sim.Trace.metrics``).
 
@@ -385,8 +405,9 @@ class VirtualRobot:
             Key ``inject.<parameter>``, naming what was wrong and what is allowed.
         """
     def truth(self) -> dict[str, Any]:
-        """Ground truth: ``tick``, ``time_s``, ``states`` (n, 4), ``duty`` (n, 2), ``status``,
-        ``faults``, ``released_at``, ``fallen_at``."""
+        """Ground truth: ``tick``, ``time_s``, ``states`` (n, 4), ``yaw`` (n, 4: heading [rad],
+        yaw rate [rad/s], world X, Y [m]), ``duty`` (n, 2), ``status``, ``faults``,
+        ``released_at``, ``fallen_at``."""
     def events(self) -> list[dict[str, int]]:
         """Status and fault changes: ``tick``, ``status``, ``faults``."""
 

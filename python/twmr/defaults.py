@@ -30,6 +30,7 @@ SECTIONS: Final[tuple[str, ...]] = (
     "estimator",
     "safety",
     "reference",
+    "yaw",
 )
 
 _CORE: Final[dict[str, Any]] = json.loads(_core.core_defaults())

@@ -53,6 +53,11 @@ __all__ = [
     "switching_gain",
     "theta_r_travel",
     "unmatched_factor",
+    "YawLqrDesign",
+    "YawModel",
+    "yaw_closed_loop_poles",
+    "yaw_linearize",
+    "yaw_lqr",
 ]
 
 STATE_DIM = 4
@@ -1147,3 +1152,143 @@ def margins(
         delay_margin_ticks=ticks,
         period_s=period,
     )
+
+
+# ----------------------------------------------------------------------------------------
+# yaw (heading) loop: docs/ALGORITHMS.md section 6, docs/MODEL.md section 12
+
+_YAW = defaults.section("yaw")
+
+
+@dataclass(frozen=True)
+class YawModel:
+    """The designer's yaw model: ``J psidd = (W / (2 r)) yaw_nm - c psid`` (decoupled from the
+    pitch, the standard two-wheeled inverted pendulum linearisation), ``yaw_nm`` the wheel
+    torque difference right minus left.
+
+    Parameters
+    ----------
+    wheel_base_m : float
+        Distance between the wheels' contact points ``W`` [m] (robot file ``[chassis]``).
+    yaw_inertia_kgm2 : float
+        Yaw inertia ``J`` about the vertical axis through the axle centre [kg m^2].
+    yaw_friction_nms_per_rad : float
+        Viscous yaw friction ``c`` [N m s/rad], >= 0.
+    wheel_radius_m : float
+        Wheel radius ``r`` [m].
+
+    Raises
+    ------
+    DesignError
+        For a value that is not finite, or not > 0 (``c``: not >= 0).
+    """
+
+    wheel_base_m: float = _YAW["wheel_base_m"]
+    yaw_inertia_kgm2: float = _YAW["yaw_inertia_kgm2"]
+    yaw_friction_nms_per_rad: float = _YAW["yaw_friction_nms_per_rad"]
+    wheel_radius_m: float = _MODEL["wheel_radius_m"]
+
+    def __post_init__(self) -> None:
+        for name in ("wheel_base_m", "yaw_inertia_kgm2", "wheel_radius_m"):
+            object.__setattr__(self, name, _positive_float(getattr(self, name), name))
+        object.__setattr__(
+            self,
+            "yaw_friction_nms_per_rad",
+            _nonnegative_float(self.yaw_friction_nms_per_rad, "yaw_friction_nms_per_rad"),
+        )
+
+    @property
+    def input_gain(self) -> float:
+        """``W / (2 r J)`` [1/(N m s^2)]: the yaw acceleration per N m of ``yaw_nm``."""
+        return self.wheel_base_m / (2.0 * self.wheel_radius_m * self.yaw_inertia_kgm2)
+
+
+def yaw_linearize(model: YawModel) -> tuple[np.ndarray, np.ndarray]:
+    """The yaw model as ``d/dt [e_psi, psid] = A [e_psi, psid] + B yaw_nm``.
+
+    Returns
+    -------
+    A : numpy.ndarray
+        ``[[0, 1], [0, -c/J]]``, shape ``(2, 2)`` [1/s].
+    B : numpy.ndarray
+        ``[0, W/(2 r J)]``, shape ``(2,)``.
+    """
+    a = np.array([[0.0, 1.0], [0.0, -model.yaw_friction_nms_per_rad / model.yaw_inertia_kgm2]])
+    return a, np.array([0.0, model.input_gain])
+
+
+def yaw_closed_loop_poles(model: YawModel, gains: Sequence[float] | np.ndarray) -> np.ndarray:
+    """Poles [1/s] of ``A - B k^T`` for the yaw law ``yaw_nm = -k^T [e_psi, e_r]``."""
+    k = _finite_array(gains, "gains", (2,))
+    a, b = yaw_linearize(model)
+    return np.sort_complex(np.linalg.eigvals(a - np.outer(b, k)).astype(complex))
+
+
+@dataclass(frozen=True, eq=False)
+class YawLqrDesign:
+    """Result of :func:`yaw_lqr`. Arrays are read-only.
+
+    Attributes
+    ----------
+    gains : numpy.ndarray
+        ``[k_psi, k_r]`` [N m/rad, N m s/rad] of ``yaw_nm = -(k_psi e_psi + k_r e_r)``.
+    poles : numpy.ndarray
+        Closed-loop poles [1/s], complex, shape ``(2,)``.
+    riccati : numpy.ndarray
+        ``P``, shape ``(2, 2)``.
+    """
+
+    gains: np.ndarray
+    poles: np.ndarray
+    riccati: np.ndarray
+
+
+def yaw_lqr(model: YawModel, q: Any = (1.0, 0.02), r: float = 1.0) -> YawLqrDesign:
+    """Continuous-time LQR of the yaw model: minimise ``int x^T Q x + R yaw_nm^2 dt`` with
+    ``x = [e_psi, psid - omega_d]``.
+
+    Parameters
+    ----------
+    model : YawModel
+        Designer's yaw model.
+    q : array_like
+        Diagonal of ``Q`` (2 numbers >= 0) [(N m)^2/rad^2, (N m)^2 s^2/rad^2], or a 2x2
+        symmetric PSD matrix. Default ``(1, 0.02)``: the core's default gains.
+    r : float
+        Input weight, > 0.
+
+    Returns
+    -------
+    YawLqrDesign
+
+    Raises
+    ------
+    DesignError
+        For bad weights, or a Riccati equation without a stabilising solution (``q[0] = 0``).
+    """
+    try:
+        weight = np.asarray(q, dtype=float)
+    except (TypeError, ValueError):
+        raise DesignError(f"q must be 2 numbers or a 2x2 matrix, got {q!r}") from None
+    if weight.shape == (2,):
+        weight = np.diag(weight)
+    if weight.shape != (2, 2) or not np.all(np.isfinite(weight)):
+        raise DesignError(f"q must be 2 finite numbers or a 2x2 matrix, got {q!r}")
+    if not np.allclose(weight, weight.T) or np.min(np.linalg.eigvalsh(weight)) < 0.0:
+        raise DesignError(f"q must be symmetric positive semi-definite, got {weight.tolist()}")
+    weight_r = _positive_float(r, "r")
+    if weight[0, 0] <= 0.0:
+        raise DesignError(
+            "q[0] (the heading-error weight) must be > 0: without it nothing holds the heading"
+        )
+    a, b = yaw_linearize(model)
+    col = b[:, None]
+    try:
+        riccati = scipy.linalg.solve_continuous_are(a, col, weight, np.array([[weight_r]]))
+    except (np.linalg.LinAlgError, ValueError) as error:
+        raise DesignError(f"the yaw Riccati equation has no stabilising solution: {error}") from error
+    gains = (col.T @ riccati).ravel() / weight_r
+    poles = yaw_closed_loop_poles(model, gains)
+    for array in (gains, poles, riccati):
+        array.setflags(write=False)
+    return YawLqrDesign(gains=gains, poles=poles, riccati=riccati)

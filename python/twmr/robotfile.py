@@ -1,8 +1,9 @@
 """Robot hardware files: the schema every robot file is checked against, the commented template
 ``twmr init-robot`` writes, and the conservative text edit ``twmr calibrate --write`` makes.
 
-A robot file is a TOML file of six tables (``[motor]``, ``[encoder]``, ``[imu]``, ``[battery]``,
-``[driver]``), SI units throughout; the default robot is ``twmr/robots/default.toml``. The
+A robot file is a TOML file of tables (``[motor]``, ``[encoder]``, ``[imu]``, ``[battery]``,
+``[driver]``, and the optional ``[chassis]``, ``[drive_limits]`` and ``[mcu]``), SI units
+throughout; the default robot is ``twmr/robots/default.toml``. The
 same file describes the robot to the host (estimator, torque-to-duty mapping) and, in
 simulation, the simulated robot. Errors name the file, the key and what is allowed.
 """
@@ -181,6 +182,14 @@ SCHEMA: dict[str, dict[str, Key]] = {
             NON_NEGATIVE,
             _non_negative,
         ),
+        "gyro_z_bias_rad_s": Key(
+            "rad/s",
+            "gyro yaw-rate (vertical axis) zero offset: the heading estimator starts from it "
+            "until the start-up calibration replaces it; the simulated gyro has it",
+            FINITE,
+            _any,
+            default=0.0,
+        ),
         "accel_pitch_offset_rad": Key(
             "rad",
             "pitch the accelerometer reads with the body level (the IMU's mounting offset): "
@@ -246,9 +255,68 @@ def _mcu_keys() -> dict[str, Key]:
     return keys
 
 
+SCHEMA["chassis"] = {
+    "wheel_base_m": Key(
+        "m",
+        "distance between the wheels' contact points W: the heading from the encoder "
+        "difference, the yaw model",
+        POSITIVE,
+        _positive,
+        default=0.2,
+    ),
+    "yaw_inertia_kgm2": Key(
+        "kg m^2",
+        "yaw inertia J about the vertical axis through the axle centre, wheels included "
+        "(the yaw model: J psidd = W/(2r) yaw_nm - c psid)",
+        POSITIVE,
+        _positive,
+        default=0.03,
+    ),
+    "yaw_friction_nms_per_rad": Key(
+        "N m s/rad",
+        "viscous yaw friction c (tyre scrub) of the yaw model",
+        NON_NEGATIVE,
+        _non_negative,
+        default=0.02,
+    ),
+}
+SCHEMA["drive_limits"] = {
+    "max_speed_mps": Key(
+        "m/s", "largest speed a velocity setpoint may ask for", POSITIVE, _positive, default=0.5
+    ),
+    "max_accel_mps2": Key(
+        "m/s^2", "largest acceleration of the shaped speed", POSITIVE, _positive, default=0.5
+    ),
+    "max_jerk_mps3": Key(
+        "m/s^3", "largest jerk of the shaped speed", POSITIVE, _positive, default=2.0
+    ),
+    "max_yaw_rate_radps": Key(
+        "rad/s",
+        "largest yaw rate a velocity setpoint may ask for",
+        POSITIVE,
+        _positive,
+        default=2.0,
+    ),
+    "max_yaw_accel_radps2": Key(
+        "rad/s^2", "largest yaw acceleration of the shaped yaw rate", POSITIVE, _positive,
+        default=4.0,
+    ),
+    "max_yaw_jerk_radps3": Key(
+        "rad/s^3", "largest yaw jerk of the shaped yaw rate", POSITIVE, _positive, default=20.0
+    ),
+    "deadman_s": Key(
+        "s",
+        "time without a new velocity setpoint after which it ramps to (0, 0)",
+        POSITIVE,
+        _positive,
+        default=0.5,
+    ),
+}
 SCHEMA["mcu"] = _mcu_keys()
 #: Tables a robot file may leave out.
 OPTIONAL_SECTIONS = frozenset({"mcu"})
+#: Tables a robot file may leave out, whose keys then all take their defaults.
+DEFAULTED_SECTIONS = frozenset({"chassis", "drive_limits"})
 
 
 def allowed_keys(section: str) -> str:
@@ -314,6 +382,8 @@ def validate(
         values = robot.get(section)
         if values is None and section in OPTIONAL_SECTIONS:
             continue
+        if values is None and section in DEFAULTED_SECTIONS:
+            values = {}
         if values is None:
             raise RobotFileError(source, f"[{section}]", f"missing; keys: {allowed_keys(section)}")
         sec: dict[str, Value] = {}

@@ -23,6 +23,8 @@ from .errors import SourcedValueError
 
 PACKAGE_DIR = Path(__file__).resolve().parent
 PRESET_DIR = PACKAGE_DIR / "scenarios"
+#: Setpoint scripts shipped with twmr (``setpoints = "square"`` in a scenario).
+SETPOINT_DIR = PACKAGE_DIR / "setpoint_scripts"
 ROBOT_DIR = robotfile.ROBOT_DIR
 #: Robot presets that were renamed: the old name, which a scenario is told about, -> the new.
 RENAMED_ROBOTS = {"reference": robotfile.DEFAULT_ROBOT.stem}
@@ -53,6 +55,8 @@ TOP_KEYS = {
     "estimator": "table: overrides of the state estimator",
     "drive": "table: overrides of the torque-to-duty mapping",
     "figures": "list of the scenario's own figures that `twmr sim` prints",
+    "setpoints": "a script of live velocity setpoints (twmr.setpoints): an array of tables "
+    "[[setpoints]] of t_s, v_mps, omega_radps, or a shipped script's name or a .csv/.toml path",
 }
 #: The scenario's own figures ``twmr sim`` can print (computed by :func:`twmr.sim.figures`),
 #: named in a scenario's top-level ``figures`` list.
@@ -78,7 +82,15 @@ CONTROLLER_KEYS = {
     "super_twisting",
     "smc",
     "fuzzy",
+    "yaw",
 }
+#: Keys of ``[controller.yaw]``, the heading loop (``docs/ALGORITHMS.md`` section 6): ``gains``
+#: or the LQR weights ``q`` (2 numbers) and ``r`` (:func:`twmr.design.yaw_lqr` on the robot
+#: file's ``[chassis]``); off unless ``enabled = true``.
+YAW_KEYS = {"enabled", "gains", "q", "r", "feedforward", "heading_tau_s", "gyro_sign"}
+#: The yaw LQR's default weights ``Q = diag(q)`` [(N m)^2/rad^2, (N m)^2 s^2/rad^2], ``R``.
+YAW_Q_DEFAULT = (1.0, 0.02)
+YAW_R_DEFAULT = 1.0
 MODES = ("lqr", "ismc", "smc", "fuzzy")
 SWITCHING = ("sign", "sat", "tanh", "super_twisting")
 #: Keys of ``[controller.smc]``: ``surface`` or ``surface_poles`` (designed with
@@ -145,6 +157,26 @@ class Scenario:
     def period_s(self) -> float:
         """Control period [s]."""
         return float(self.config["period_s"])
+
+    def with_setpoints(self, script: Any) -> Scenario:
+        """A new scenario that plays the setpoint script ``script`` (a
+        :class:`twmr.setpoints.Setpoints`, e.g. from ``twmr.setpoints.load``) instead of its
+        own, checked against its limits and yaw loop (``twmr sim --setpoints FILE``).
+
+        Raises
+        ------
+        ScenarioError
+            When a row is beyond the robot's ``[drive_limits]`` or turns with the yaw loop off,
+            naming the script's file and row.
+        """
+        raw = copy.deepcopy(self.raw)
+        raw["setpoints"] = script.rows()
+        try:
+            return resolve(raw, self.source)
+        except ScenarioError as exc:
+            if exc.key.startswith("setpoints"):
+                raise ScenarioError(script.source, exc.key, exc.message) from None
+            raise
 
     def with_overrides(self, overrides: Sequence[str]) -> Scenario:
         """A new scenario with ``key=value`` overrides applied to the raw TOML."""
@@ -369,6 +401,33 @@ def _model(d: Mapping[str, Any], source: str, key: str) -> design.RobotModel:
         raise ScenarioError(source, key, str(exc)) from None
 
 
+def setpoint_path(name: str, source: str) -> Path:
+    """The setpoint script a scenario's ``setpoints = "..."`` names: a shipped script in
+    ``twmr/setpoint_scripts`` (``"square"``), or a ``.csv``/``.toml`` path (relative to the
+    scenario file when it is not found from the working directory).
+
+    Raises
+    ------
+    ScenarioError
+        When neither exists, naming the shipped scripts.
+    """
+    path = Path(name)
+    if path.suffix.lower() in (".csv", ".toml"):
+        if not path.is_absolute() and not path.exists():
+            path = Path(source).parent / name
+        if path.is_file():
+            return path
+    else:
+        for ext in (".csv", ".toml"):
+            shipped = SETPOINT_DIR / f"{name}{ext}"
+            if shipped.is_file():
+                return shipped
+    names = ", ".join(sorted(p.stem for p in SETPOINT_DIR.glob("*.*")))
+    raise ScenarioError(
+        source, "setpoints", f"{name!r} not found; shipped scripts: {names}, or give a .csv/.toml path"
+    )
+
+
 def robot_override(name_or_path: str | Path) -> str:
     """The ``--set`` override that makes a scenario use a robot file (``twmr ... --robot FILE``).
 
@@ -566,6 +625,74 @@ def _controller(
     return cfg, info
 
 
+def _yaw(
+    y: Any,
+    model: design.RobotModel,
+    chassis: Mapping[str, Any],
+    robot: Mapping[str, Any],
+    source: str,
+    info: dict[str, Any],
+) -> dict[str, Any]:
+    """``[controller.yaw]`` resolved into the core's ``YawConfig``: the designer's yaw model from
+    the robot file's ``[chassis]``, the gains given or designed by :func:`twmr.design.yaw_lqr`
+    (weights ``q``, ``r``, default :data:`YAW_Q_DEFAULT`, :data:`YAW_R_DEFAULT`), the z-gyro
+    bias from ``[imu]``; the filter settings the core's defaults."""
+    if not isinstance(y, dict):
+        raise ScenarioError(source, "controller.yaw", "must be a table")
+    _check_keys(y, YAW_KEYS, source, "controller.yaw")
+    core = defaults.section("yaw")
+    enabled = y.get("enabled", core["enabled"])
+    if not isinstance(enabled, bool):
+        raise ScenarioError(
+            source, "controller.yaw.enabled", f"must be true or false, got {enabled!r}"
+        )
+    feedforward = y.get("feedforward", core["feedforward"])
+    if not isinstance(feedforward, bool):
+        raise ScenarioError(
+            source, "controller.yaw.feedforward", f"must be true or false, got {feedforward!r}"
+        )
+    yaw_model = design.YawModel(
+        wheel_base_m=float(chassis["wheel_base_m"]),
+        yaw_inertia_kgm2=float(chassis["yaw_inertia_kgm2"]),
+        yaw_friction_nms_per_rad=float(chassis["yaw_friction_nms_per_rad"]),
+        wheel_radius_m=model.wheel_radius_m,
+    )
+    if "gains" in y and ("q" in y or "r" in y):
+        raise ScenarioError(source, "controller.yaw", "give either gains or q and r, not both")
+    if "gains" in y:
+        g = y["gains"]
+        if not isinstance(g, list) or len(g) != 2:
+            raise ScenarioError(
+                source, "controller.yaw.gains", f"must be an array of 2 numbers, got {g!r}"
+            )
+        gains = [_number(v, source, f"controller.yaw.gains[{i}]") for i, v in enumerate(g)]
+        info["yaw_gains_from"] = "file"
+    else:
+        q = y.get("q", list(YAW_Q_DEFAULT))
+        r = y.get("r", YAW_R_DEFAULT)
+        try:
+            gains = [float(v) for v in design.yaw_lqr(yaw_model, q, r).gains]
+        except design.DesignError as exc:
+            raise ScenarioError(source, "controller.yaw.q", str(exc)) from None
+        info["yaw_gains_from"] = f"yaw_lqr(q={q}, r={r})"
+    info["yaw_gains"] = gains
+    info["yaw_poles"] = [complex(p) for p in design.yaw_closed_loop_poles(yaw_model, gains)]
+    out = {
+        "enabled": enabled,
+        "gains": gains,
+        "wheel_base_m": yaw_model.wheel_base_m,
+        "yaw_inertia_kgm2": yaw_model.yaw_inertia_kgm2,
+        "yaw_friction_nms_per_rad": yaw_model.yaw_friction_nms_per_rad,
+        "feedforward": feedforward,
+        "heading_tau_s": _number(
+            y.get("heading_tau_s", core["heading_tau_s"]), source, "controller.yaw.heading_tau_s"
+        ),
+        "gyro_sign": _number(y.get("gyro_sign", core["gyro_sign"]), source, "controller.yaw.gyro_sign"),
+        "gyro_bias_rad_s": float(robot["imu"]["gyro_z_bias_rad_s"]),
+    }
+    return out
+
+
 def _smc_and_fuzzy(
     c: Mapping[str, Any],
     model: design.RobotModel,
@@ -664,7 +791,13 @@ def resolve(raw: dict[str, Any], source: str) -> Scenario:
     if "initial_state" in plant:
         plant["initial_state"] = _vec4(plant["initial_state"], source, "plant.initial_state")
 
-    controller, info = _controller(_table(raw, "controller", source), model, source)
+    controller_tbl = _table(raw, "controller", source)
+    yaw_tbl = controller_tbl.pop("yaw", {})
+    controller, info = _controller(controller_tbl, model, source)
+    chassis = robot["chassis"]
+    for k in ("wheel_base_m", "yaw_inertia_kgm2", "yaw_friction_nms_per_rad"):
+        plant.setdefault(k, float(chassis[k]))
+    yaw = _yaw(yaw_tbl, model, chassis, robot, source, info)
 
     actuator_kind = raw.get("actuator", "ideal_torque")
     drv = robot["driver"]
@@ -697,6 +830,7 @@ def resolve(raw: dict[str, Any], source: str) -> Scenario:
             "battery_noise_v": float(robot["battery"]["measurement_noise_v"]),
             "calibration_s": float(imu["calibration_s"]),
             "accel_pitch_offset_rad": float(imu["accel_pitch_offset_rad"]),
+            "gyro_z_bias_rad_s": float(imu["gyro_z_bias_rad_s"]),
         }
     else:
         raise ScenarioError(
@@ -739,6 +873,14 @@ def resolve(raw: dict[str, Any], source: str) -> Scenario:
     estimator.update(e_over)
 
     reference = _table(raw, "reference", source)
+    if "limits" in reference:
+        raise ScenarioError(
+            source,
+            "reference.limits",
+            "the setpoint limits are the robot file's [drive_limits]; override them with "
+            "[robot.drive_limits] in the scenario",
+        )
+    reference["limits"] = {k: float(v) for k, v in robot["drive_limits"].items()}
     ff = reference.get("feedforward", {"kind": "none"})
     if isinstance(ff, dict) and ff.get("kind") == "equilibrium":
         _check_keys(ff, {"kind", "theta_e_rad"}, source, "reference.feedforward")
@@ -762,7 +904,21 @@ def resolve(raw: dict[str, Any], source: str) -> Scenario:
         "sensors": sensors,
         "estimator": estimator,
         "safety": _table(raw, "safety", source),
+        "yaw": yaw,
     }
+    script = None
+    if "setpoints" in raw:
+        from . import setpoints as _setpoints
+
+        try:
+            spec = raw["setpoints"]
+            if isinstance(spec, str):
+                script = _setpoints.load(setpoint_path(spec, source))
+            else:
+                script = _setpoints.from_rows(spec, source)
+        except _setpoints.SetpointError as exc:
+            raise ScenarioError(exc.source, exc.key, exc.message) from None
+        config["setpoints"] = script.rows()
     for k in ("duration_s", "period_s", "substeps", "seed", "delay_ticks"):
         if k in raw:
             config[k] = raw[k]
@@ -779,6 +935,17 @@ def resolve(raw: dict[str, Any], source: str) -> Scenario:
         info["gamma_c_nm"] = float(gamma_c)
         reference["feedforward"] = {"kind": "constant", "theta_r_rad": 0.0, "gamma_c_nm": gamma_c}
 
+    if script is not None:
+        from . import setpoints as _setpoints
+
+        try:
+            script.check_limits(
+                float(reference["limits"]["max_speed_mps"]),
+                float(reference["limits"]["max_yaw_rate_radps"]),
+                bool(yaw["enabled"]),
+            )
+        except _setpoints.SetpointError as exc:
+            raise ScenarioError(exc.source, exc.key, exc.message) from None
     config = _validated(config, source, _core)
     figures = raw.get("figures", [])
     if not isinstance(figures, list) or not all(isinstance(f, str) for f in figures):

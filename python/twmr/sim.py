@@ -53,6 +53,22 @@ class Trace:
         Latched fault bits.
     fallen_at_s : float or None
         Time the body hit the ground [s], if it did (exact, also when ticks were dropped).
+    heading : ndarray, shape (n, 2)
+        True heading ``psi`` [rad] (counter-clockwise positive) and yaw rate [rad/s].
+    world_xy : ndarray, shape (n, 2)
+        True axle-centre position in the world ``[X, Y]`` [m] (``X`` along the initial
+        heading).
+    heading_estimate : ndarray, shape (n, 2)
+        The yaw loop's heading [rad] and yaw-rate [rad/s] estimate (0 with it off).
+    heading_ref : ndarray, shape (n, 2)
+        Heading reference [rad] and yaw-rate reference [rad/s].
+    v_ref : ndarray, shape (n,)
+        Speed reference [m/s] (the plan's plus the live setpoint's; ``x_ref[:, 1]``).
+    yaw_nm : ndarray, shape (n, 2)
+        Yaw torque (right minus left) applied after the saturation priority, and demanded by
+        the yaw law [N m].
+    yaw_limited : ndarray of bool, shape (n,)
+        The yaw torque yielded to the pitch torque on that tick.
     every : int
         One tick in this many was kept (1: every tick). The arrays hold ticks 0, ``every``,
         2 ``every``, ...
@@ -78,6 +94,13 @@ class Trace:
     wheel_torque: np.ndarray
     faults: np.ndarray
     fallen_at_s: float | None
+    heading: np.ndarray
+    world_xy: np.ndarray
+    heading_estimate: np.ndarray
+    heading_ref: np.ndarray
+    v_ref: np.ndarray
+    yaw_nm: np.ndarray
+    yaw_limited: np.ndarray
     every: int = 1
     summary: Mapping[str, float] | None = field(default=None, compare=False)
     ticks: int | None = None
@@ -162,6 +185,25 @@ class Trace:
                 "faults": self.faults.astype(np.int64),
             }
         )
+        cfg = self.scenario.config
+        if cfg.get("yaw", {}).get("enabled") or cfg.get("setpoints"):
+            # the heading columns, for runs that turn (a planar run's CSV is as it was)
+            cols.update(
+                {
+                    "heading_rad": self.heading[:, 0],
+                    "yaw_rate_radps": self.heading[:, 1],
+                    "world_x_m": self.world_xy[:, 0],
+                    "world_y_m": self.world_xy[:, 1],
+                    "est_heading_rad": self.heading_estimate[:, 0],
+                    "est_yaw_rate_radps": self.heading_estimate[:, 1],
+                    "ref_heading_rad": self.heading_ref[:, 0],
+                    "ref_yaw_rate_radps": self.heading_ref[:, 1],
+                    "ref_speed_mps": self.v_ref,
+                    "yaw_nm": self.yaw_nm[:, 0],
+                    "yaw_demand_nm": self.yaw_nm[:, 1],
+                    "yaw_limited": self.yaw_limited.astype(np.int64),
+                }
+            )
         return cols
 
     def to_csv(
@@ -229,6 +271,13 @@ def _trace(scenario: Scenario, out: dict[str, Any]) -> Trace:
         wheel_torque=out["wheel_torque"],
         faults=out["faults"],
         fallen_at_s=out["fallen_at_s"],
+        heading=out["heading"],
+        world_xy=out["world_xy"],
+        heading_estimate=out["heading_estimate"],
+        heading_ref=out["heading_ref"],
+        v_ref=out["v_ref"],
+        yaw_nm=out["yaw_nm"],
+        yaw_limited=out["yaw_limited"],
         every=int(out.get("every", 1)),
         summary=out.get("metrics"),
         ticks=out.get("ticks"),

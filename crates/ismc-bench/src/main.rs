@@ -126,6 +126,7 @@ fn bare_loop(sc: &Scenario) -> [f64; 4] {
         let input = PlantInput {
             torque_nm: u,
             emf_damping_nms_per_rad: 0.0,
+            ..Default::default()
         };
         plant.advance(t, sc.period_s, sc.substeps, &input);
     }

@@ -112,8 +112,17 @@ impl Plant {
         })
     }
 
-    #[pyo3(signature = (u_nm, period_s, substeps = 1))]
-    fn step(&mut self, u_nm: f64, period_s: f64, substeps: u32) -> PyResult<Vec4> {
+    #[allow(clippy::too_many_arguments)]
+    #[pyo3(signature = (u_nm, period_s, substeps = 1, yaw_nm = 0.0, emf_damping_nms_per_rad = 0.0, emf_damping_diff_nms_per_rad = 0.0))]
+    fn step(
+        &mut self,
+        u_nm: f64,
+        period_s: f64,
+        substeps: u32,
+        yaw_nm: f64,
+        emf_damping_nms_per_rad: f64,
+        emf_damping_diff_nms_per_rad: f64,
+    ) -> PyResult<Vec4> {
         if !(period_s.is_finite() && period_s > 0.0) || substeps == 0 {
             return Err(to_py(ScenarioError {
                 key: "period_s".into(),
@@ -122,7 +131,9 @@ impl Plant {
         }
         let input = PlantInput {
             torque_nm: u_nm,
-            emf_damping_nms_per_rad: 0.0,
+            emf_damping_nms_per_rad,
+            yaw_torque_nm: yaw_nm,
+            emf_damping_diff_nms_per_rad,
         };
         self.inner.advance(self.time_s, period_s, substeps, &input);
         self.time_s += period_s;
@@ -136,6 +147,17 @@ impl Plant {
     }
 
     #[getter]
+    fn full_state(&self) -> Vec<f64> {
+        self.inner.state.to_vec()
+    }
+
+    #[getter]
+    fn wheel_angles(&self) -> (f64, f64) {
+        let w = self.inner.wheel_angles_rad();
+        (w[0], w[1])
+    }
+
+    #[getter]
     fn time_s(&self) -> f64 {
         self.time_s
     }
@@ -146,7 +168,7 @@ impl Plant {
             &self.inner.state,
             &PlantInput {
                 torque_nm: u_nm,
-                emf_damping_nms_per_rad: 0.0,
+                ..PlantInput::default()
             },
         );
         (d[0], d[1], d[2], d[3])
@@ -288,6 +310,46 @@ fn simulate<'py>(
     )?;
     d.set_item("wheel_torque", trace.wheel_torque.into_pyarray(py))?;
     d.set_item("faults", trace.faults.into_pyarray(py))?;
+    let yaw = &trace.yaw;
+    let col2 = |f: &dyn Fn(&ismc_sim::YawRecord) -> [f64; 2]| -> Vec<f64> {
+        yaw.iter().flat_map(f).collect()
+    };
+    d.set_item(
+        "heading",
+        col2(&|r| r.heading).into_pyarray(py).reshape([n, 2])?,
+    )?;
+    d.set_item(
+        "world_xy",
+        col2(&|r| r.world_xy).into_pyarray(py).reshape([n, 2])?,
+    )?;
+    d.set_item(
+        "heading_estimate",
+        col2(&|r| r.heading_estimate)
+            .into_pyarray(py)
+            .reshape([n, 2])?,
+    )?;
+    d.set_item(
+        "heading_ref",
+        col2(&|r| r.heading_ref).into_pyarray(py).reshape([n, 2])?,
+    )?;
+    d.set_item(
+        "v_ref",
+        yaw.iter()
+            .map(|r| r.v_ref_mps)
+            .collect::<Vec<f64>>()
+            .into_pyarray(py),
+    )?;
+    d.set_item(
+        "yaw_nm",
+        col2(&|r| r.yaw_nm).into_pyarray(py).reshape([n, 2])?,
+    )?;
+    d.set_item(
+        "yaw_limited",
+        yaw.iter()
+            .map(|r| r.yaw_limited)
+            .collect::<Vec<bool>>()
+            .into_pyarray(py),
+    )?;
     // exact whatever was kept: from the summary of every tick
     d.set_item("fallen_at_s", s.fallen_at_s)?;
     d.set_item("every", every)?;
@@ -377,7 +439,7 @@ fn simulate_batch<'py>(
 
 /// Validate a scenario and return it normalised (all defaults filled in) as JSON.
 /// The core's defaults, as JSON: `{"model", "controller", "drive", "estimator", "safety",
-/// "reference"}`, each the `Default` of its `ismc-core` type. They are the one home of these
+/// "reference", "yaw"}`, each the `Default` of its `ismc-core` type. They are the one home of these
 /// values; Python reads them from here.
 #[pyfunction]
 fn core_defaults() -> String {
@@ -388,6 +450,7 @@ fn core_defaults() -> String {
         "estimator": ismc_core::EstimatorConfig::default(),
         "safety": ismc_core::SafetyConfig::default(),
         "reference": ismc_core::ReferenceConfig::default(),
+        "yaw": ismc_core::YawConfig::default(),
     })
     .to_string()
 }

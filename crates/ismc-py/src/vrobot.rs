@@ -140,6 +140,14 @@ fn truth_dict<'py>(
             .reshape([n, 4])?,
     )?;
     d.set_item(
+        "yaw",
+        t.yaw
+            .clone()
+            .into_flattened()
+            .into_pyarray(py)
+            .reshape([n, 4])?,
+    )?;
+    d.set_item(
         "duty",
         t.duty
             .clone()
@@ -335,7 +343,7 @@ impl VirtualRobot {
             .map_err(|e| inject_err(e.key, e.message))
     }
 
-    /// Ground truth so far: tick, time_s, states (n, 4), duty (n, 2), status, faults.
+    /// Ground truth so far: tick, time_s, states (n, 4), yaw (n, 4), duty (n, 2), status, faults.
     fn truth<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
         let r = self.robot()?;
         truth_dict(py, r.truth(), r.released_at(), r.fallen_at())

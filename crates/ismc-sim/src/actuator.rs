@@ -31,6 +31,10 @@ pub struct DcMotorModel {
     pub pwm_resolution_counts: u32,
     /// Channels wired backwards `[left, right]`: a positive duty turns that wheel backwards.
     pub reversed: [bool; 2],
+    /// Each motor's constant (`K_t` and `K_e` together, the same constant in SI units) as a
+    /// multiple of `motor`'s `[left, right]`: torque per volt scales with it, back-EMF
+    /// damping with its square.
+    pub constant_scale: [f64; 2],
 }
 
 impl DcMotorModel {
@@ -50,6 +54,7 @@ impl DcMotorModel {
                 battery_v,
                 pwm_resolution_counts,
                 reversed: sc.plant.motor_reversed,
+                constant_scale: sc.plant.motor_constant_scale,
             }),
         }
     }
@@ -70,9 +75,12 @@ impl DcMotorModel {
     /// speed, positive forward, and back-EMF damping.
     pub fn channel(&self, wheel: usize, drive: WheelDrive) -> PlantInput {
         let mut out = PlantInput::default();
+        let k = self.constant_scale.get(wheel).copied().unwrap_or(1.0);
         match drive {
             WheelDrive::Coast => {}
-            WheelDrive::Brake => out.emf_damping_nms_per_rad = self.damping_one_nms_per_rad(),
+            WheelDrive::Brake => {
+                out.emf_damping_nms_per_rad = self.damping_one_nms_per_rad() * k * k;
+            }
             WheelDrive::Duty(d) => {
                 let top = self.pwm_resolution_counts.max(1) as f64;
                 let d = if d.is_finite() {
@@ -91,8 +99,8 @@ impl DcMotorModel {
                 } else {
                     0.0
                 };
-                out.torque_nm = self.nm_per_volt() * eff * self.battery_v;
-                out.emf_damping_nms_per_rad = self.damping_one_nms_per_rad();
+                out.torque_nm = self.nm_per_volt() * k * eff * self.battery_v;
+                out.emf_damping_nms_per_rad = self.damping_one_nms_per_rad() * k * k;
             }
         }
         out
@@ -103,14 +111,17 @@ impl DcMotorModel {
         [self.channel(0, wheels[0]), self.channel(1, wheels[1])]
     }
 
-    /// The plant input for both channels over one tick (the two wheels act together on the
-    /// lumped plant).
+    /// The plant input for both channels over one tick: the sums (the common mode, which
+    /// drives equations (1), (2)) and the right-minus-left differences (the yaw).
     pub fn input(&self, wheels: [WheelDrive; 2]) -> PlantInput {
         let mut out = PlantInput::default();
-        for w in self.wheel_inputs(wheels) {
+        let [l, r] = self.wheel_inputs(wheels);
+        for w in [l, r] {
             out.torque_nm += w.torque_nm;
             out.emf_damping_nms_per_rad += w.emf_damping_nms_per_rad;
         }
+        out.yaw_torque_nm = r.torque_nm - l.torque_nm;
+        out.emf_damping_diff_nms_per_rad = r.emf_damping_nms_per_rad - l.emf_damping_nms_per_rad;
         out
     }
 }
@@ -127,6 +138,7 @@ mod tests {
             battery_v: 12.0,
             pwm_resolution_counts: 1000,
             reversed: [false; 2],
+            constant_scale: [1.0; 2],
         }
     }
 
@@ -184,9 +196,10 @@ mod tests {
         assert!((l.torque_nm - 0.5 * 1.37).abs() < 1e-9);
         assert!((r.torque_nm + 0.5 * 1.37).abs() < 1e-9);
         assert_eq!(l.emf_damping_nms_per_rad, r.emf_damping_nms_per_rad);
-        // on the lumped plant the two cancel
+        // on the lumped plant the two cancel, and turn the robot
         let both = m.input([WheelDrive::Duty(0.5), WheelDrive::Duty(0.5)]);
         assert!(both.torque_nm.abs() < 1e-12);
+        assert!((both.yaw_torque_nm + 2.0 * 0.5 * 1.37).abs() < 1e-9);
         assert_eq!(
             both.emf_damping_nms_per_rad,
             2.0 * l.emf_damping_nms_per_rad

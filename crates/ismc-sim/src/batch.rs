@@ -92,6 +92,17 @@ pub fn scalar_reason(sc: &Scenario) -> Option<&'static str> {
     if law_code(sc).is_none() {
         return Some("controller.mode: only lqr and ismc are vectorised");
     }
+    // the lanes are planar (equations (1), (2) only): anything that turns or splits the
+    // wheels runs alone, through the full plant
+    if sc.yaw.enabled {
+        return Some("yaw.enabled: the heading loop (the lanes are planar)");
+    }
+    if !sc.setpoints.is_empty() {
+        return Some("setpoints: a setpoint script");
+    }
+    if sc.plant.wheel_radius_scale != [1.0; 2] || sc.plant.motor_constant_scale != [1.0; 2] {
+        return Some("plant: wheels or motors that differ (the lanes are planar)");
+    }
     None
 }
 

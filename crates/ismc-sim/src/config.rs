@@ -111,6 +111,24 @@ pub struct PlantConfig {
     /// Motors wired backwards `[left, right]`: a reversed motor turns its wheel backwards for
     /// a positive duty.
     pub motor_reversed: [bool; 2],
+    /// Distance between the wheels' contact points `W` [m].
+    pub wheel_base_m: f64,
+    /// Yaw inertia about the vertical axis through the axle centre, wheels included, `J`
+    /// [kg m^2].
+    pub yaw_inertia_kgm2: f64,
+    /// Viscous yaw friction `c_psi` (tyre scrub) [N m s/rad].
+    pub yaw_friction_nms_per_rad: f64,
+    /// Each wheel's radius as a multiple of `params.wheel_radius_m` `[left, right]` (the
+    /// designer assumes 1).
+    pub wheel_radius_scale: [f64; 2],
+    /// Each motor's constant (`K_t` and `K_e` together) as a multiple of the motor's
+    /// `[left, right]`; with the ideal torque actuator, each wheel's torque as a multiple of
+    /// the commanded one (the designer assumes 1).
+    pub motor_constant_scale: [f64; 2],
+    /// Initial heading `psi` [rad].
+    pub initial_heading_rad: f64,
+    /// Initial yaw rate `psidot` [rad/s].
+    pub initial_yaw_rate_radps: f64,
 }
 
 impl Default for PlantConfig {
@@ -125,6 +143,13 @@ impl Default for PlantConfig {
             fall_angle_rad: 1.4,
             encoder_reversed: [false; 2],
             motor_reversed: [false; 2],
+            wheel_base_m: 0.2,
+            yaw_inertia_kgm2: 0.03,
+            yaw_friction_nms_per_rad: 0.02,
+            wheel_radius_scale: [1.0; 2],
+            motor_constant_scale: [1.0; 2],
+            initial_heading_rad: 0.0,
+            initial_yaw_rate_radps: 0.0,
         }
     }
 }
@@ -163,6 +188,9 @@ pub enum Sensors {
         encoder_counts_per_rev: f64,
         /// Gyro bias on the pitch channel [rad/s].
         gyro_bias_rad_s: f64,
+        /// Gyro bias on the vertical (yaw) channel [rad/s].
+        #[serde(default)]
+        gyro_z_bias_rad_s: f64,
         /// Gyro white-noise standard deviation per sample [rad/s].
         gyro_noise_rad_s: f64,
         /// Accelerometer noise standard deviation per sample [m/s^2].
@@ -518,6 +546,24 @@ impl Scenario {
             }
         }
         positive("plant.fall_angle_rad", p.fall_angle_rad)?;
+        positive("plant.wheel_base_m", p.wheel_base_m)?;
+        positive("plant.yaw_inertia_kgm2", p.yaw_inertia_kgm2)?;
+        non_negative("plant.yaw_friction_nms_per_rad", p.yaw_friction_nms_per_rad)?;
+        for i in 0..2 {
+            for (name, v) in [
+                ("wheel_radius_scale", p.wheel_radius_scale[i]),
+                ("motor_constant_scale", p.motor_constant_scale[i]),
+            ] {
+                if !(v.is_finite() && (0.5..=2.0).contains(&v)) {
+                    return Err(err(
+                        &format!("plant.{name}[{i}]"),
+                        format!("must be in [0.5, 2] (a multiple of the nominal), got {v}"),
+                    ));
+                }
+            }
+        }
+        finite("plant.initial_heading_rad", p.initial_heading_rad)?;
+        finite("plant.initial_yaw_rate_radps", p.initial_yaw_rate_radps)?;
         self.validate_setpoints()?;
         if let Actuator::DcMotor {
             motor: m,
@@ -541,6 +587,7 @@ impl Scenario {
         if let Sensors::Modelled {
             encoder_counts_per_rev,
             gyro_bias_rad_s,
+            gyro_z_bias_rad_s,
             gyro_noise_rad_s,
             accel_noise_mps2,
             imu_height_m,
@@ -551,6 +598,7 @@ impl Scenario {
         {
             positive("sensors.encoder_counts_per_rev", encoder_counts_per_rev)?;
             finite("sensors.gyro_bias_rad_s", gyro_bias_rad_s)?;
+            finite("sensors.gyro_z_bias_rad_s", gyro_z_bias_rad_s)?;
             non_negative("sensors.gyro_noise_rad_s", gyro_noise_rad_s)?;
             non_negative("sensors.accel_noise_mps2", accel_noise_mps2)?;
             finite("sensors.imu_height_m", imu_height_m)?;

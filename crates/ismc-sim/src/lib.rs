@@ -29,5 +29,5 @@ pub use config::{
 pub use plant::{Plant, PlantInput};
 pub use runner::{
     run, simulate, simulate_batch, simulate_every, Every, Recorder, SetpointPlayer, Summary,
-    TickRecord, Trace,
+    TickRecord, Trace, YawRecord,
 };

@@ -1,25 +1,43 @@
 //! The true robot: equations (1), (2) of the paper model with Karnopp
 //! stick-slip Coulomb friction, optional drivetrain backlash and a DC-motor
-//! input that is affine in the motor speed (back-EMF), integrated by
+//! input that is affine in the motor speed (back-EMF), and beside them the decoupled yaw
+//! degree of freedom driven by the differential wheel torque, with per-wheel asymmetry of the
+//! wheel radius, and the robot's position and heading in the world, integrated by
 //! fixed-step RK4 (`docs/ALGORITHMS.md` sections 4-5).
 
 use crate::config::{PlantConfig, Push};
 
-/// Number of plant states: `[x, xdot, theta, thetadot, beta, betadot]`,
+/// Number of plant states: `[x, xdot, theta, thetadot, beta, betadot, psi, psidot, X, Y]`,
 /// where `beta` is the backlash coordinate (motor side minus wheel side, at
-/// the wheel) and stays 0 without backlash.
-pub const N_STATES: usize = 6;
+/// the wheel) and stays 0 without backlash, `psi` the heading (counter-clockwise seen from
+/// above, 0 along the world `X` axis) and `(X, Y)` the axle centre in the world [m].
+pub const N_STATES: usize = 10;
+
+/// Index of the heading `psi` [rad] in the state.
+pub const PSI: usize = 6;
+/// Index of the yaw rate `psidot` [rad/s] in the state.
+pub const PSI_DOT: usize = 7;
+/// Index of the world position `X` [m] in the state.
+pub const WORLD_X: usize = 8;
+/// Index of the world position `Y` [m] in the state.
+pub const WORLD_Y: usize = 9;
 
 /// The drive input held over one tick. The torque that reaches the
 /// drivetrain is `torque_nm - emf_damping_nms_per_rad * omega`, with `omega`
 /// the motor-side speed relative to the body at the wheel [rad/s]. An ideal
-/// torque source has zero damping.
+/// torque source has zero damping. Per wheel (`docs/ALGORITHMS.md` section 4.1):
+/// `T_L = (torque_nm - yaw_torque_nm) / 2`, `T_R = (torque_nm + yaw_torque_nm) / 2`, and the
+/// same for the damping with `emf_damping_diff_nms_per_rad`.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct PlantInput {
     /// Torque at zero speed, both wheels [N m].
     pub torque_nm: f64,
     /// Back-EMF damping, both wheels [N m s/rad].
     pub emf_damping_nms_per_rad: f64,
+    /// Torque at zero speed, right wheel minus left wheel [N m].
+    pub yaw_torque_nm: f64,
+    /// Back-EMF damping, right wheel minus left wheel [N m s/rad].
+    pub emf_damping_diff_nms_per_rad: f64,
 }
 
 /// Plant parameters, precomputed.
@@ -49,6 +67,18 @@ pub struct Plant {
     pub(crate) has_backlash: bool,
     pub(crate) has_coulomb: bool,
     pub(crate) forces: Vec<(f64, f64, f64)>,
+    /// Half the wheel base `W / 2` [m].
+    pub(crate) half_base: f64,
+    /// `W / (2 r)` [m/m].
+    pub(crate) half_base_over_r: f64,
+    /// `1 / J` [1/(kg m^2)].
+    pub(crate) inv_yaw_inertia: f64,
+    /// Yaw friction `c_psi` [N m s/rad].
+    pub(crate) yaw_friction: f64,
+    /// The wheel radii differ: the per-wheel forces of section 4.1.
+    pub(crate) asymmetric_radii: bool,
+    /// `1 / r_L`, `1 / r_R` [1/m].
+    pub(crate) inv_r_wheel: [f64; 2],
     /// Current state.
     pub state: [f64; N_STATES],
 }
@@ -61,6 +91,8 @@ impl Plant {
         let bl = &cfg.backlash;
         let mut state = [0.0; N_STATES];
         state[..4].copy_from_slice(&cfg.initial_state);
+        state[PSI] = cfg.initial_heading_rad;
+        state[PSI_DOT] = cfg.initial_yaw_rate_radps;
         let forces = cfg
             .pushes
             .iter()
@@ -102,7 +134,32 @@ impl Plant {
             has_backlash: bl.width_rad > 0.0,
             has_coulomb: f.joint_coulomb_nm > 0.0 || f.ground_coulomb_n > 0.0,
             forces,
+            half_base: 0.5 * cfg.wheel_base_m,
+            half_base_over_r: 0.5 * cfg.wheel_base_m / p.wheel_radius_m,
+            inv_yaw_inertia: 1.0 / cfg.yaw_inertia_kgm2,
+            yaw_friction: cfg.yaw_friction_nms_per_rad,
+            asymmetric_radii: cfg.wheel_radius_scale[0] != 1.0 || cfg.wheel_radius_scale[1] != 1.0,
+            inv_r_wheel: [
+                1.0 / (p.wheel_radius_m * cfg.wheel_radius_scale[0]),
+                1.0 / (p.wheel_radius_m * cfg.wheel_radius_scale[1]),
+            ],
             state,
+        }
+    }
+
+    /// Each wheel's angle relative to the body `[left, right]` [rad] on the ground (rolling
+    /// without slip): `(x -+ (W/2) psi) / r_i - theta + beta`.
+    pub fn wheel_angles_rad(&self) -> [f64; 2] {
+        let s = &self.state;
+        if self.asymmetric_radii || s[PSI] != 0.0 {
+            let d = self.half_base * s[PSI];
+            [
+                (s[0] - d) * self.inv_r_wheel[0] - s[2] + s[4],
+                (s[0] + d) * self.inv_r_wheel[1] - s[2] + s[4],
+            ]
+        } else {
+            let w = s[0] / self.r - s[2] + s[4];
+            [w, w]
         }
     }
 
@@ -158,8 +215,9 @@ impl Plant {
         (st, ct): (f64, f64),
     ) -> [f64; N_STATES] {
         let (xd, thd) = (s[1], s[3]);
+        let psid = s[PSI_DOT];
         let alpha_dot = xd * self.inv_r - thd;
-        let (u, drive) = if self.has_backlash {
+        let (mut u, drive) = if self.has_backlash {
             let drive = input.torque_nm - input.emf_damping_nms_per_rad * (alpha_dot + s[5]);
             (self.contact_torque(s), drive)
         } else {
@@ -168,6 +226,39 @@ impl Plant {
                 0.0,
             )
         };
+        // the differential mode (section 4.1): w = (W/2) psid / r is each wheel's speed
+        // relative to the body beyond the common alpha_dot (right +w, left -w)
+        let w = self.half_base_over_r * psid;
+        let dd = input.emf_damping_diff_nms_per_rad;
+        let (q_psi, extra_x) = if self.asymmetric_radii {
+            // per wheel, with each wheel's own radius
+            let v = self.half_base * psid;
+            let rel = [
+                (xd - v) * self.inv_r_wheel[0] - thd,
+                (xd + v) * self.inv_r_wheel[1] - thd,
+            ];
+            let t_l = 0.5 * (input.torque_nm - input.yaw_torque_nm)
+                - 0.5 * (input.emf_damping_nms_per_rad - dd) * rel[0];
+            let t_r = 0.5 * (input.torque_nm + input.yaw_torque_nm)
+                - 0.5 * (input.emf_damping_nms_per_rad + dd) * rel[1];
+            if !self.has_backlash {
+                u = t_l + t_r;
+            }
+            let dtau = t_r - t_l;
+            // split the common torque as the wheels deliver it; each pushes with 1 / r_i
+            let (tl, tr) = (0.5 * (u - dtau), 0.5 * (u + dtau));
+            let extra =
+                tl * (self.inv_r_wheel[0] - self.inv_r) + tr * (self.inv_r_wheel[1] - self.inv_r);
+            let q_psi = self.half_base * (tr * self.inv_r_wheel[1] - tl * self.inv_r_wheel[0]);
+            (q_psi, extra)
+        } else {
+            if dd != 0.0 && !self.has_backlash {
+                u -= dd * w;
+            }
+            let dtau = input.yaw_torque_nm - dd * alpha_dot - input.emf_damping_nms_per_rad * w;
+            (self.half_base_over_r * dtau, 0.0)
+        };
+        let psidd = (q_psi - self.yaw_friction * psid) * self.inv_yaw_inertia;
         let force = if self.forces.is_empty() {
             0.0
         } else {
@@ -185,8 +276,11 @@ impl Plant {
         let (a, b, c) = (self.a, self.b, self.c);
         let bco = b * co;
         let tau_v = u + self.cjv * thd;
-        let h1 = b * sn * thd * thd - self.ms_g_sin_phi + tau_v * self.inv_r - self.cgv * xd
+        let mut h1 = b * sn * thd * thd - self.ms_g_sin_phi + tau_v * self.inv_r - self.cgv * xd
             + force * self.cos_phi;
+        if self.asymmetric_radii {
+            h1 += extra_x;
+        }
         let h2 = b * self.g * st - tau_v + force * self.l * ct;
         let inv_det = 1.0 / (a * c - bco * bco);
         let (tc, fc) = if self.has_coulomb {
@@ -198,7 +292,23 @@ impl Plant {
         let r2 = h2 - tc;
         let xdd = (c * r1 - bco * r2) * inv_det;
         let thdd = (a * r2 - bco * r1) * inv_det;
-        let mut out = [xd, xdd, thd, thdd, 0.0, 0.0];
+        let (sin_psi, cos_psi) = if s[PSI] == 0.0 {
+            (0.0, 1.0)
+        } else {
+            crate::trig::sin_cos(s[PSI])
+        };
+        let mut out = [
+            xd,
+            xdd,
+            thd,
+            thdd,
+            0.0,
+            0.0,
+            psid,
+            psidd,
+            xd * cos_psi,
+            xd * sin_psi,
+        ];
         if self.has_backlash {
             let alpha_dd = xdd * self.inv_r - thdd;
             out[4] = s[5];
@@ -304,6 +414,7 @@ impl Plant {
         self.state[1] = 0.0;
         self.state[3] = 0.0;
         self.state[5] = 0.0;
+        self.state[PSI_DOT] = 0.0;
         self.state[2] = if th.is_finite() {
             th.signum() * fall_angle_rad
         } else {
@@ -400,6 +511,7 @@ mod tests {
         let input = PlantInput {
             torque_nm: 0.01,
             emf_damping_nms_per_rad: 0.0,
+            ..Default::default()
         };
         for i in 0..1000 {
             p.rk4(i as f64 * 1e-3, 1e-3, &input);
@@ -421,6 +533,7 @@ mod tests {
         let input = PlantInput {
             torque_nm: 0.5,
             emf_damping_nms_per_rad: 0.0,
+            ..Default::default()
         };
         for i in 0..100 {
             p.rk4(i as f64 * 1e-3, 1e-3, &input);

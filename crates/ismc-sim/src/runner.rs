@@ -5,7 +5,7 @@ use std::collections::VecDeque;
 
 use crate::actuator::WheelDrive;
 use crate::config::{map_loop, Push, Scenario, ScenarioError};
-use crate::plant::{Plant, PlantInput};
+use crate::plant::{Plant, PlantInput, PSI, PSI_DOT, WORLD_X, WORLD_Y};
 use crate::rng::Rng;
 use ismc_core::BalanceLoop;
 
@@ -38,6 +38,27 @@ pub struct TickRecord {
     pub faults: u16,
     /// True once the body lies on the ground.
     pub fallen: bool,
+    /// The yaw degree of freedom this tick.
+    pub yaw: YawRecord,
+}
+
+/// The heading side of a tick: the true yaw and world position, and the yaw loop's outputs.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct YawRecord {
+    /// True heading `psi` [rad] and yaw rate [rad/s].
+    pub heading: [f64; 2],
+    /// True axle-centre position in the world `[X, Y]` [m].
+    pub world_xy: [f64; 2],
+    /// The loop's heading and yaw-rate estimate [rad, rad/s].
+    pub heading_estimate: [f64; 2],
+    /// Heading reference [rad] and yaw-rate reference [rad/s].
+    pub heading_ref: [f64; 2],
+    /// Speed reference [m/s] (`x_ref[1]`).
+    pub v_ref_mps: f64,
+    /// Yaw torque applied [N m] and demanded [N m].
+    pub yaw_nm: [f64; 2],
+    /// The yaw torque yielded to the pitch torque.
+    pub yaw_limited: bool,
 }
 
 /// Receives every tick of a run.
@@ -136,6 +157,8 @@ pub struct Trace {
     pub faults: Vec<u16>,
     /// Time the body hit the ground [s], if it did.
     pub fallen_at_s: Option<f64>,
+    /// The yaw side of each tick.
+    pub yaw: Vec<YawRecord>,
 }
 
 impl Trace {
@@ -155,6 +178,7 @@ impl Trace {
             wheel_torque: Vec::with_capacity(n),
             faults: Vec::with_capacity(n),
             fallen_at_s: None,
+            yaw: Vec::with_capacity(n),
         }
     }
 }
@@ -174,6 +198,7 @@ impl Recorder for Trace {
         self.duty.push(r.duty);
         self.wheel_torque.push(r.wheel_torque_nm);
         self.faults.push(r.faults);
+        self.yaw.push(r.yaw);
         if r.fallen && self.fallen_at_s.is_none() {
             self.fallen_at_s = Some(r.time_s);
         }
@@ -304,6 +329,27 @@ impl SetpointPlayer {
     }
 }
 
+/// The ideal torque actuator's input for the pitch torque `u` and yaw torque `yaw` [N m]:
+/// each wheel's half, `(u -+ yaw) / 2`, times its `motor_constant_scale` (exactly `u` and `yaw`
+/// when both scales are 1).
+pub fn ideal_input(u: f64, yaw: f64, scale: [f64; 2]) -> PlantInput {
+    if scale == [1.0, 1.0] {
+        PlantInput {
+            torque_nm: u,
+            yaw_torque_nm: yaw,
+            ..PlantInput::default()
+        }
+    } else {
+        let l = scale[0] * (0.5 * (u - yaw));
+        let r = scale[1] * (0.5 * (u + yaw));
+        PlantInput {
+            torque_nm: l + r,
+            yaw_torque_nm: r - l,
+            ..PlantInput::default()
+        }
+    }
+}
+
 /// The scenario's impulse pushes `(time_s, delta_xdot_mps)`, in time order: the single runner
 /// and the batch apply them the same way.
 pub(crate) fn sorted_impulses(sc: &Scenario) -> Vec<(f64, f64)> {
@@ -381,6 +427,17 @@ pub fn run<R: Recorder>(sc: &Scenario, rec: &mut R) -> Result<(), ScenarioError>
             let _ = control.set_velocity(v, w, t);
         }
         let out = match &sensor_model {
+            None if sc.yaw.enabled => {
+                let s = &plant.state;
+                let v = 0.5 * sc.plant.wheel_base_m * s[PSI_DOT];
+                let r = sc.plant.params.wheel_radius_m;
+                let k = sc.plant.wheel_radius_scale;
+                let ws = [
+                    (truth[1] - v) / (r * k[0]) - truth[3],
+                    (truth[1] + v) / (r * k[1]) - truth[3],
+                ];
+                control.step_state_heading(t, &truth, s[PSI], s[PSI_DOT], ws, battery_v)
+            }
             None => {
                 let ws = truth[1] / sc.plant.params.wheel_radius_m - truth[3];
                 control.step_state(t, &truth, [ws, ws], battery_v)
@@ -394,10 +451,7 @@ pub fn run<R: Recorder>(sc: &Scenario, rec: &mut R) -> Result<(), ScenarioError>
             PlantInput::default()
         } else {
             match &motors {
-                None => PlantInput {
-                    torque_nm: out.control.u,
-                    emf_damping_nms_per_rad: 0.0,
-                },
+                None => ideal_input(out.control.u, out.yaw_nm, sc.plant.motor_constant_scale),
                 Some(m) => {
                     let [l, r] = out.command.counts;
                     m.input([
@@ -423,6 +477,15 @@ pub fn run<R: Recorder>(sc: &Scenario, rec: &mut R) -> Result<(), ScenarioError>
             wheel_torque_nm: plant.wheel_torque(&plant.state, &applied),
             faults: out.faults,
             fallen,
+            yaw: YawRecord {
+                heading: [plant.state[PSI], plant.state[PSI_DOT]],
+                world_xy: [plant.state[WORLD_X], plant.state[WORLD_Y]],
+                heading_estimate: [out.heading_rad, out.yaw_rate_radps],
+                heading_ref: [out.heading_ref_rad, out.omega_ref_radps],
+                v_ref_mps: out.v_ref_mps,
+                yaw_nm: [out.yaw_nm, out.yaw_demand_nm],
+                yaw_limited: out.yaw_limited,
+            },
         });
         if !rec.keep_going(k) {
             return Ok(());

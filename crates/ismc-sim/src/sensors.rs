@@ -4,7 +4,7 @@
 
 use crate::actuator::DcMotorModel;
 use crate::config::{Scenario, Sensors};
-use crate::plant::{Plant, PlantInput, N_STATES};
+use crate::plant::{Plant, PlantInput, N_STATES, PSI_DOT};
 use crate::rng::Rng;
 use ismc_core::SensorSample;
 
@@ -17,6 +17,8 @@ pub struct SensorModel {
     pub gear_ratio: f64,
     /// Gyro pitch bias [rad/s].
     pub gyro_bias_rad_s: f64,
+    /// Gyro vertical (yaw) bias [rad/s].
+    pub gyro_z_bias_rad_s: f64,
     /// Gyro noise standard deviation [rad/s].
     pub gyro_noise_rad_s: f64,
     /// Accelerometer noise standard deviation [m/s^2].
@@ -47,6 +49,7 @@ impl SensorModel {
             Sensors::Modelled {
                 encoder_counts_per_rev,
                 gyro_bias_rad_s,
+                gyro_z_bias_rad_s,
                 gyro_noise_rad_s,
                 accel_noise_mps2,
                 imu_height_m,
@@ -58,6 +61,7 @@ impl SensorModel {
                 gear_ratio: DcMotorModel::for_scenario(sc)
                     .map_or(sc.estimator.gear_ratio, |m| m.motor.gear_ratio),
                 gyro_bias_rad_s,
+                gyro_z_bias_rad_s,
                 gyro_noise_rad_s,
                 accel_noise_mps2,
                 imu_height_m,
@@ -126,8 +130,6 @@ impl SensorModel {
         battery_v: f64,
         held_still: bool,
     ) -> SensorSample {
-        let s = plant.state;
-        let wheel_rel = s[0] / self.wheel_radius_m - s[2] + s[4];
         self.sample_wheels(
             rng,
             plant,
@@ -135,7 +137,7 @@ impl SensorModel {
             input,
             battery_v,
             held_still,
-            [wheel_rel, wheel_rel],
+            plant.wheel_angles_rad(),
         )
     }
 
@@ -167,11 +169,25 @@ impl SensorModel {
         let f = self.mounted(self.specific_force(&still, xdd, thdd));
         let encoder_counts = self.encoder_counts(wheel_rad);
         let gyro_y = thd + self.gyro_bias_rad_s + self.gyro_noise_rad_s * rng.normal();
-        let gyro_x = self.gyro_noise_rad_s * rng.normal();
-        let gyro_z = self.gyro_noise_rad_s * rng.normal();
+        let mut gyro_x = self.gyro_noise_rad_s * rng.normal();
+        let mut gyro_z = self.gyro_noise_rad_s * rng.normal();
         let ax = f[0] + self.accel_noise_mps2 * rng.normal();
-        let ay = self.accel_noise_mps2 * rng.normal();
+        let mut ay = self.accel_noise_mps2 * rng.normal();
         let az = f[1] + self.accel_noise_mps2 * rng.normal();
+        // the yaw rate seen by the body's axes (pitched by theta): z reads psid cos(theta),
+        // x reads -psid sin(theta); the lateral accelerometer the axle's centripetal
+        // acceleration xdot psid (docs/ALGORITHMS.md section 4.2). Nothing is added at zero
+        // yaw rate and bias, so a planar run reads bit for bit what it read before.
+        let psid = if held_still { 0.0 } else { s[PSI_DOT] };
+        if psid != 0.0 {
+            let (st, ct) = s[2].sin_cos();
+            gyro_z += psid * ct;
+            gyro_x -= psid * st;
+            ay += s[1] * psid;
+        }
+        if self.gyro_z_bias_rad_s != 0.0 {
+            gyro_z += self.gyro_z_bias_rad_s;
+        }
         SensorSample {
             encoder_counts,
             gyro_rad_s: [gyro_x, gyro_y, gyro_z],
@@ -190,6 +206,7 @@ mod tests {
             counts_per_rev: 64.0,
             gear_ratio: 30.0,
             gyro_bias_rad_s: 0.0,
+            gyro_z_bias_rad_s: 0.0,
             gyro_noise_rad_s: 0.0,
             accel_noise_mps2: 0.0,
             imu_height_m: 0.1,
@@ -206,7 +223,7 @@ mod tests {
     fn accelerometer_at_rest_sees_tilted_gravity() {
         let m = model();
         let th: f64 = 0.2;
-        let f = m.specific_force(&[0.0, 0.0, th, 0.0, 0.0, 0.0], 0.0, 0.0);
+        let f = m.specific_force(&[0.0, 0.0, th, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0], 0.0, 0.0);
         assert!((f[0] - -9.81 * th.sin()).abs() < 1e-12);
         assert!((f[1] - 9.81 * th.cos()).abs() < 1e-12);
     }
@@ -214,7 +231,7 @@ mod tests {
     #[test]
     fn accelerometer_upright_sees_forward_acceleration() {
         let m = model();
-        let f = m.specific_force(&[0.0; 6], 2.0, 0.0);
+        let f = m.specific_force(&[0.0; N_STATES], 2.0, 0.0);
         assert!((f[0] - 2.0).abs() < 1e-12 && (f[1] - 9.81).abs() < 1e-12);
     }
 
@@ -247,12 +264,17 @@ mod tests {
             accel_pitch_offset_rad: off,
             ..model()
         };
-        let f = m.mounted(m.specific_force(&[0.0, 0.0, th, 0.0, 0.0, 0.0], 0.0, 0.0));
+        let f = m.mounted(m.specific_force(
+            &[0.0, 0.0, th, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+            0.0,
+            0.0,
+        ));
         let pitch = (-f[0]).atan2(f[1]);
         assert!((pitch - (th + off)).abs() < 1e-12, "{pitch}");
         assert!((f[0].hypot(f[1]) - g).abs() < 1e-12);
         // a level mounting changes nothing, bit for bit
-        let f0 = model().specific_force(&[0.0, 0.0, th, 0.0, 0.0, 0.0], 0.3, 0.2);
+        let f0 =
+            model().specific_force(&[0.0, 0.0, th, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0], 0.3, 0.2);
         assert_eq!(model().mounted(f0), f0);
     }
 }

@@ -120,6 +120,7 @@ mod tests {
         let input = PlantInput {
             torque_nm: 0.2,
             emf_damping_nms_per_rad: 0.04,
+            ..Default::default()
         };
         let j = s.wheels[0].inertia_kgm2;
         // half of both wheels (paper fit) and half of both reflected rotors (2 x 3e-6 x 30^2)
@@ -159,10 +160,12 @@ mod tests {
         let small = PlantInput {
             torque_nm: 0.14,
             emf_damping_nms_per_rad: 0.0,
+            ..Default::default()
         };
         let big = PlantInput {
             torque_nm: 0.16,
             emf_damping_nms_per_rad: 0.0,
+            ..Default::default()
         };
         for _ in 0..1000 {
             s.advance(0.001, 1, &[small, big]);
@@ -189,6 +192,7 @@ mod tests {
         let brake = PlantInput {
             torque_nm: 0.0,
             emf_damping_nms_per_rad: 0.04,
+            ..Default::default()
         };
         for _ in 0..2000 {
             s.advance(0.001, 1, &[brake, brake]);

@@ -109,6 +109,7 @@ fn spread() -> Vec<Scenario> {
     sensed.sensors = Sensors::Modelled {
         encoder_counts_per_rev: 1920.0,
         gyro_bias_rad_s: 0.01,
+        gyro_z_bias_rad_s: 0.0,
         gyro_noise_rad_s: 0.002,
         accel_noise_mps2: 0.05,
         imu_height_m: 0.1,

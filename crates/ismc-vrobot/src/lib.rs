@@ -132,15 +132,12 @@ impl SimBoard {
     }
 
     /// Each wheel's true angle relative to the body, positive forward `[left, right]` [rad]
-    /// (on the ground both are the plant's `x / r - theta`, plus the backlash coordinate).
+    /// (on the ground the plant's `(x -+ (W/2) psi) / r_i - theta`, plus the backlash
+    /// coordinate).
     pub fn wheel_angles_rad(&self) -> [f64; 2] {
         match &self.stand {
             Some(stand) => stand.angle_rad,
-            None => {
-                let s = self.plant.state;
-                let w = s[0] / self.sensors.wheel_radius_m - s[2] + s[4];
-                [w, w]
-            }
+            None => self.plant.wheel_angles_rad(),
         }
     }
 }
@@ -223,6 +220,9 @@ pub struct Truth {
     pub time_s: Vec<f64>,
     /// True state at the start of the tick.
     pub states: Vec<[f64; 4]>,
+    /// True heading, yaw rate and world position at the start of the tick `[psi, psidot, X, Y]`
+    /// [rad, rad/s, m, m].
+    pub yaw: Vec<[f64; 4]>,
     /// Duty the firmware applied (0 for coast/brake) `[left, right]`.
     pub duty: Vec<[f64; 2]>,
     /// Status bits.
@@ -298,6 +298,8 @@ struct World {
     last: (u16, u16),
     /// True state and time at the start of the tick under way.
     start: ([f64; 4], f64),
+    /// True `[psi, psidot, X, Y]` at the start of the tick under way.
+    start_yaw: [f64; 4],
     /// How late the tick under way runs ([`FaultKind::TickLate`]) [s].
     late_s: f64,
 }
@@ -316,6 +318,7 @@ impl World {
             events: Vec::new(),
             last: (0, 0),
             start: ([0.0; 4], 0.0),
+            start_yaw: [0.0; 4],
             late_s: 0.0,
         }
     }
@@ -333,6 +336,8 @@ impl World {
         self.late_s = board.clock_late_s(self.ticks);
         let s = board.plant.state;
         self.start = ([s[0], s[1], s[2], s[3]], board.time_s);
+        use ismc_sim::plant::{PSI, PSI_DOT, WORLD_X, WORLD_Y};
+        self.start_yaw = [s[PSI], s[PSI_DOT], s[WORLD_X], s[WORLD_Y]];
     }
 
     /// After the firmware's tick (`st`, `faults` its status and fault bits): release the robot
@@ -376,6 +381,7 @@ impl World {
         self.truth.tick.push(self.ticks);
         self.truth.time_s.push(time_s);
         self.truth.states.push(state);
+        self.truth.yaw.push(self.start_yaw);
         self.truth.duty.push(duty);
         self.truth.status.push(st);
         self.truth.faults.push(faults);

@@ -25,6 +25,7 @@ fn scenario() -> Scenario {
         sensors: Sensors::Modelled {
             encoder_counts_per_rev: 64.0,
             gyro_bias_rad_s: 0.01,
+            gyro_z_bias_rad_s: 0.0,
             gyro_noise_rad_s: 0.002,
             accel_noise_mps2: 0.05,
             imu_height_m: 0.1,

@@ -17,6 +17,7 @@ pub fn dc_scenario(plant: PlantConfig, deadband_duty: f64) -> Scenario {
         sensors: Sensors::Modelled {
             encoder_counts_per_rev: 64.0,
             gyro_bias_rad_s: 0.0,
+            gyro_z_bias_rad_s: 0.0,
             gyro_noise_rad_s: 0.0,
             accel_noise_mps2: 0.0,
             imu_height_m: 0.1,
