@@ -177,6 +177,7 @@ _CSV_FIELDS: dict[str, dict[str, list[str]]] = {
         "duty": ["duty_left", "duty_right"],
         "status": ["status"],
         "faults": ["faults"],
+        "yaw": ["psi_rad", "psidot_radps", "world_x_m", "world_y_m"],
     },
 }
 
@@ -204,6 +205,13 @@ TRUTH_SCHEMA: dict[str, Any] = {
         },
         "status": {"type": "integer", "description": "firmware status bits"},
         "faults": {"type": "integer", "description": "latched fault bits (code - 1)"},
+        "yaw": {
+            "type": "array",
+            "items": {"type": "number"},
+            "minItems": 4,
+            "maxItems": 4,
+            "description": "true heading and world position [psi rad, psidot rad/s, X m, Y m]",
+        },
     },
 }
 LOG_SCHEMA: dict[str, Any] = {
@@ -1160,7 +1168,8 @@ def write_vrobot_log(
         Output file (``.mcap``).
     truth : mapping
         :meth:`twmr._core.VirtualRobot.truth`: ``tick``, ``time_s``, ``states`` (n, 4),
-        ``duty`` (n, 2), ``status``, ``faults``.
+        ``duty`` (n, 2), ``status``, ``faults``, and ``yaw`` (n, 4: heading, yaw rate, world
+        X, Y) when it has it.
     events : sequence of mapping
         :meth:`twmr._core.VirtualRobot.events`: ``tick``, ``status``, ``faults``.
     meta : mapping
@@ -1186,6 +1195,8 @@ def write_vrobot_log(
         for topic, schema in (("/truth", TRUTH_SCHEMA), ("/events", LOG_SCHEMA)):
             sid = w.register_schema(schema["title"], "jsonschema", json.dumps(schema).encode())
             ids[topic] = w.register_channel(topic, "json", sid)
+        n = len(np.asarray(truth["tick"]))
+        yaw = truth.get("yaw")
         columns = zip(
             np.asarray(truth["tick"]).tolist(),
             np.asarray(truth["time_s"], dtype=np.float64).tolist(),
@@ -1193,11 +1204,16 @@ def write_vrobot_log(
             np.asarray(truth["duty"], dtype=np.float64).reshape(-1, 2).tolist(),
             np.asarray(truth["status"]).tolist(),
             np.asarray(truth["faults"]).tolist(),
+            (
+                np.asarray(yaw, dtype=np.float64).reshape(-1, 4).tolist()
+                if yaw is not None
+                else [None] * n
+            ),
             strict=True,
         )
         evs = sorted(events, key=lambda e: int(e["tick"]))
         k, prev_faults = 0, 0
-        for seq, (tick, time_s, state, duty, status, faults) in enumerate(columns):
+        for seq, (tick, time_s, state, duty, status, faults, pose) in enumerate(columns):
             t = tick * period_ns
             while k < len(evs) and int(evs[k]["tick"]) <= tick:
                 prev_faults = _write_event(w, ids["/events"], evs[k], prev_faults, period_ns)
@@ -1210,6 +1226,8 @@ def write_vrobot_log(
                 "status": status,
                 "faults": faults,
             }
+            if pose is not None:
+                row["yaw"] = _json_or_null(pose)
             w.add_message(ids["/truth"], t, json.dumps(row).encode(), t, sequence=seq & 0xFFFFFFFF)
         for e in evs[k:]:
             prev_faults = _write_event(w, ids["/events"], e, prev_faults, period_ns)
@@ -1274,6 +1292,7 @@ def vrobot_record(log: RunLog) -> dict[str, Any]:
         "duty": col("duty", np.float64, 2),
         "status": col("status", np.uint16),
         "faults": col("faults", np.uint16),
+        "yaw": col("yaw", np.float64, 4),
         "event_tick": np.asarray([int(t) for t, _, _ in ev], dtype=np.int64),
         "event_status": np.asarray([int(s, 16) for _, s, _ in ev], dtype=np.int64),
         "event_faults": np.asarray([int(f, 16) for _, _, f in ev], dtype=np.int64),

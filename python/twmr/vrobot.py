@@ -214,6 +214,7 @@ def write_record(robot: Any, path: Path, meta: dict[str, Any]) -> Path:
         "duty": truth["duty"],
         "status": truth["status"],
         "faults": truth["faults"],
+        "yaw": truth["yaw"],
         "event_tick": np.asarray([e["tick"] for e in events], dtype=np.int64),
         "event_status": np.asarray([e["status"] for e in events], dtype=np.int64),
         "event_faults": np.asarray([e["faults"] for e in events], dtype=np.int64),
@@ -232,6 +233,8 @@ def read_record(path: str | Path) -> dict[str, Any]:
     -------
     dict
         ``tick``, ``time_s``, ``states`` (n, 4), ``duty`` (n, 2), ``status``, ``faults``,
+        ``yaw`` (n, 4: the true heading [rad], yaw rate [rad/s] and world position X, Y [m];
+        zeros in an MCAP record written before the plant turned, absent from such an .npz),
         ``event_tick``, ``event_status``, ``event_faults`` (numpy arrays) and ``meta`` (the
         metadata, with ``released_at``, ``fallen_at`` and ``period_s``): the same for either
         format.
