@@ -269,3 +269,29 @@ def test_a_bad_setpoint_script_is_refused_before_anything_is_sent(
     assert rc == 2, err
     assert match in err and "bad.csv" in err
     assert not log.exists()
+
+
+def test_the_square_on_the_virtual_robot_closes_within_5_cm(tmp_path: Path) -> None:
+    """The square preset's script (4 x 1 m sides, four 90-degree left turns) played by
+    ``twmr run`` against the in-process virtual robot, through the firmware, lock-step at
+    200 Hz: the plant's own world position returns to within 5 cm of where it started, after one
+    full turn, balanced all the way; and the run replays bit for bit."""
+    log, rec = tmp_path / "square.mcap", tmp_path / "square-truth.mcap"
+    argv = ["run", "square", "--set", "period_s=0.005", "--set", "robot.imu.calibration_s=0.3"]
+    assert cli.main([*argv, "--log", str(log), "--vrobot-record", str(rec)]) == 0
+    from twmr import vrobot
+
+    truth = vrobot.read_record(rec)
+    start = truth["meta"]["released_at"]
+    assert truth["meta"]["fallen_at"] is None
+    pose = truth["yaw"]
+    closing = float(np.hypot(*(pose[-1, 2:] - pose[start, 2:])))
+    assert closing < 0.05, closing
+    assert pose[-1, 0] - pose[start, 0] == pytest.approx(2 * math.pi, abs=math.radians(3))
+    # it did drive the square: the far corner is about (1, 1) m from the start
+    far = np.max(np.hypot(pose[start:, 2], pose[start:, 3]))
+    assert far == pytest.approx(math.sqrt(2), abs=0.1)
+    assert np.max(np.abs(truth["states"][start:, 2])) < 0.2
+    lg = runlog.read_log(log)
+    assert len(lg.setpoint["v_mps"]) > 17  # the script's rows, re-given within the deadman
+    assert replay.replay_log(lg).bit_exact

@@ -345,7 +345,7 @@ class GamepadDriver:
         if not self._armed:
             return "  gamepad: waiting to arm"
         v, w = self.mapping.setpoint
-        return f"  pad {v:+.2f} m/s {w:+.2f} rad/s{' STOP' if self.mapping.latched else ''}"
+        return f"  pad {v:+.2f} {w:+.2f}{' STOP' if self.mapping.latched else ''}"
 
     def close(self) -> None:
         """Close the device (idempotent, never raises)."""

@@ -325,7 +325,8 @@ class StatusLine:
         Most redraws a second [Hz].
     drive : bool
         The driving view (``--teleop``, ``--gamepad``, ``--setpoints``): the setpoint in force
-        and the measured speed first, the link figures dropped.
+        (``set`` v [m/s], omega [rad/s]), the measured speed and yaw rate (``meas``), the
+        heading [deg], the lean [rad] and the battery; the link figures are dropped.
     """
 
     def __init__(self, stream: Any = None, rate_hz: float = 10.0, drive: bool = False) -> None:
@@ -350,10 +351,10 @@ class StatusLine:
         if drive:
             sp = s["setpoint"]
             return (
-                f"{s['phase']:<8} t {s['armed_s']:6.1f} s  set v {sp[0]:+.2f} m/s "
-                f"w {sp[1]:+.2f} rad/s  meas v {s['v_mps']:+.2f} m/s  "
-                f"x {s['x_m']:+.2f} m  lean {s['theta_rad']:+.3f}  "
-                f"duty {d[0]:+.2f}/{d[1]:+.2f}  batt {s['battery_v']:4.1f} V{extra}"
+                f"{s['phase']:<7}{s['armed_s']:6.1f} s  set {sp[0]:+.2f} m/s {sp[1]:+.2f} rad/s  "
+                f"meas {s['v_mps']:+.2f} {s['yaw_rate_radps']:+.2f}  "
+                f"hdg {math.degrees(s['heading_rad']):+4.0f} deg  "
+                f"lean {s['theta_rad']:+.3f}  {s['battery_v']:4.1f} V{extra}"
             )
         return (
             f"{s['phase']:<11} t {s['armed_s']:7.2f} s  {s['rate_hz']:6.0f} Hz  "

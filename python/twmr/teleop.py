@@ -426,8 +426,8 @@ class KeyboardTeleop:
             return "  keys: waiting to arm"
         left = self.settings.idle_s - (time.monotonic() - self._last_key_s)
         idle = (
-            f"  idle stop {max(left, 0.0):.0f} s"
+            f" idle {max(left, 0.0):.0f} s"
             if self.settings.idle_s > 0 and (v, w) != (0.0, 0.0) and left < 3
             else ""
         )
-        return f"  keys {v:+.2f} m/s {w:+.2f} rad/s{idle}"
+        return f"  keys {v:+.2f} {w:+.2f}{idle}"
