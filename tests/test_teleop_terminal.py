@@ -167,7 +167,9 @@ def test_hangup_stops_the_run_safely(tmp_path: Path) -> None:
         run.wait_for("armed at tick")
         os.close(run.master)  # the terminal goes away: SIGHUP to its session
         run.master = -1
-        run.finish()
+        # printing to the hung-up terminal fails (EIO): that must not turn the safe stop into
+        # the exception path or leave the log unfinished
+        assert run.finish() == 130
         stop = _stop(log)
         assert stop["reason"] == "sigterm", stop
         assert "SIGHUP" in stop["message"] and stop["disarm_confirmed"] == "true"

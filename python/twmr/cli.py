@@ -700,6 +700,17 @@ def cmd_run(args: argparse.Namespace) -> int:
             d.close()
         if live is not None:
             live.close()
+    if record is not None:
+        _write_npz_record(log_path or tmp_log, record)  # type: ignore[arg-type]
+    try:
+        _report_run(res, log_path, record, vrecord)
+    except OSError:
+        pass  # the terminal hung up: the run stopped safely and its log says how
+    return res.exit_status
+
+
+def _report_run(res: Any, log_path: Path | None, record: Path | None, vrecord: Any) -> None:
+    """The closing lines of ``twmr run``."""
     print(
         f"twmr: stopped: {res.reason} ({res.message}); exit {res.exit_status}",
         file=sys.stdout if res.exit_status == 0 else sys.stderr,
@@ -715,11 +726,9 @@ def cmd_run(args: argparse.Namespace) -> int:
     if log_path is not None:
         print(f"twmr: log {log_path}", flush=True)
     if record is not None:
-        _write_npz_record(log_path or tmp_log, record)  # type: ignore[arg-type]
         print(f"twmr: record {record}", flush=True)
     if vrecord is not None:
         print(f"twmr: virtual robot record {vrecord}", flush=True)
-    return res.exit_status
 
 
 def _drive_drivers(

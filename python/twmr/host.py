@@ -340,8 +340,11 @@ class StatusLine:
     def clear(self) -> None:
         """Erase the line before an event is printed."""
         if self.shown:
-            self.stream.write("\r\x1b[K")
             self.shown = False
+            try:
+                self.stream.write("\r\x1b[K")
+            except OSError:  # the terminal has gone: no more status line
+                self.enabled = False
 
     @staticmethod
     def text(snapshot: dict[str, Any], drive: bool = False, extra: str = "") -> str:
@@ -371,17 +374,26 @@ class StatusLine:
         more = extra() if callable(extra) else extra
         text = self.text(session.snapshot(), self.drive, more)
         width = shutil.get_terminal_size((200, 24)).columns
-        self.stream.write("\r\x1b[K" + text[: max(width - 1, 20)])
-        self.stream.flush()
+        try:
+            self.stream.write("\r\x1b[K" + text[: max(width - 1, 20)])
+            self.stream.flush()
+        except OSError:  # the terminal has gone (hung up): no more status line
+            self.enabled = False
+            return
         self.shown = True
 
 
 def default_printer(level: int, text: str) -> None:
-    """Print an event: info to stdout, warnings and errors to stderr."""
-    if level >= 3:
-        print(f"twmr: {LEVEL_NAMES.get(level, 'error')}: {text}", file=sys.stderr, flush=True)
-    else:
-        print(f"twmr: {text}", flush=True)
+    """Print an event: info to stdout, warnings and errors to stderr. A terminal that has gone
+    (hung up: ``EIO``) is not a reason to stop a run the safe way less: the event is in the log
+    anyway, so a failed print is dropped."""
+    try:
+        if level >= 3:
+            print(f"twmr: {LEVEL_NAMES.get(level, 'error')}: {text}", file=sys.stderr, flush=True)
+        else:
+            print(f"twmr: {text}", flush=True)
+    except OSError:
+        pass
 
 
 class FieldHost:
