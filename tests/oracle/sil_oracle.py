@@ -32,6 +32,11 @@ if TYPE_CHECKING:
     from twmr.design import RobotModel
 
 __all__ = [
+    "YawParams",
+    "WheelInput",
+    "rhs_yaw",
+    "rk4_tick_yaw",
+    "simulate_closed_loop_yaw",
     "FuzzyParams",
     "SmcParams",
     "PlantParams",
@@ -619,9 +624,15 @@ def _mass_terms(p: PlantParams) -> tuple[float, float, float, float]:
 
 
 def _coulomb(
-    state: Sequence[float], u_nm: float, push_force_n: float, p: PlantParams
+    state: Sequence[float],
+    u_nm: float,
+    push_force_n: float,
+    p: PlantParams,
+    extra_force_n: float = 0.0,
 ) -> tuple[float, float, float, float, float, float, float]:
-    """Karnopp Coulomb parts and the smooth forcing.
+    """Karnopp Coulomb parts and the smooth forcing; ``extra_force_n`` [N] is added to the
+    ``x`` forcing ``h1`` (the wheels' force beyond ``u / r`` when their radii differ,
+    ALGORITHMS.md section 4.1).
 
     Returns ``(Tc, Fc, a, b cos(th+phi), c, h1, h2)``.
     """
@@ -642,6 +653,7 @@ def _coulomb(
         + (u_nm + cj_v * thd) / r
         - cg_v * xd
         + force * math.cos(phi)
+        + extra_force_n
     )
     h2 = b * g * math.sin(th) - (u_nm + cj_v * thd) + force * l_com * math.cos(th)
 
@@ -908,3 +920,156 @@ def simulate_closed_loop(
         state = rk4_tick(state, u, period_s, substeps, plant_params, push, t)
     record["final_state"] = state
     return record
+
+
+# ----------------------------------------------------------------------------------------
+# yaw and the two wheels (ALGORITHMS.md section 4.1), written per wheel from the equations
+
+
+@dataclass(frozen=True)
+class YawParams:
+    """The yaw side of the true plant.
+
+    Parameters
+    ----------
+    wheel_base_m : float
+        ``W``, the distance between the wheels' contact points [m].
+    yaw_inertia_kgm2 : float
+        ``J`` about the vertical axis through the axle centre [kg m^2].
+    yaw_friction_nms_per_rad : float
+        ``c_psi`` [N m s/rad].
+    radius_scale : tuple of 2 floats
+        ``(k_L, k_R)``: each wheel's radius is ``r k_i``.
+    """
+
+    # the spec's default robot, written here from docs/MODEL.md section 12 (not imported)
+    wheel_base_m: float = 0.2
+    yaw_inertia_kgm2: float = 0.03
+    yaw_friction_nms_per_rad: float = 0.02
+    radius_scale: tuple[float, float] = (1.0, 1.0)
+
+    @classmethod
+    def from_config(cls, config: Mapping[str, Any]) -> YawParams:
+        """The yaw side of a resolved scenario's true plant."""
+        p = config["plant"]
+        return cls(
+            float(p["wheel_base_m"]),
+            float(p["yaw_inertia_kgm2"]),
+            float(p["yaw_friction_nms_per_rad"]),
+            (float(p["wheel_radius_scale"][0]), float(p["wheel_radius_scale"][1])),
+        )
+
+
+@dataclass(frozen=True)
+class WheelInput:
+    """What the two drives give over a tick, wheel by wheel: torque at zero speed [N m] and
+    back-EMF damping [N m s/rad] of the left and the right wheel."""
+
+    torque_left_nm: float = 0.0
+    torque_right_nm: float = 0.0
+    damping_left_nms_per_rad: float = 0.0
+    damping_right_nms_per_rad: float = 0.0
+
+
+def rhs_yaw(
+    state: Sequence[float], wheels: WheelInput, push_force_n: float, p: PlantParams, y: YawParams
+) -> list[float]:
+    """Time derivative of ``[x, xd, th, thd, psi, psid, X, Y]`` (ALGORITHMS.md sections 4,
+    4.1): each wheel's speed relative to the body, the torque it delivers, the generalised
+    forces of the two wheels on ``x``, ``theta`` and ``psi``, equations (1), (2) with them, the
+    yaw equation and the world kinematics.
+
+    Units: [m, m/s, rad, rad/s, rad, rad/s, m, m] in, their rates out.
+    """
+    x, xd, th, thd, psi, psid = (float(v) for v in state[:6])
+    r = p.wheel_radius_m
+    r_left = r * y.radius_scale[0]
+    r_right = r * y.radius_scale[1]
+    half_base = 0.5 * y.wheel_base_m
+    # the left wheel's contact point runs at xd - (W/2) psid, the right one's at xd + (W/2) psid
+    rel_left = (xd - half_base * psid) / r_left - thd
+    rel_right = (xd + half_base * psid) / r_right - thd
+    tau_left = wheels.torque_left_nm - wheels.damping_left_nms_per_rad * rel_left
+    tau_right = wheels.torque_right_nm - wheels.damping_right_nms_per_rad * rel_right
+    total = tau_left + tau_right
+    force_x = tau_left / r_left + tau_right / r_right
+    yaw_torque = half_base * (tau_right / r_right - tau_left / r_left)
+    # equations (1), (2) take force_x for u / r and total for u
+    tc, fc, a, b_cos, c, h1, h2 = _coulomb(
+        [x, xd, th, thd], total, push_force_n, p, extra_force_n=force_x - total / r
+    )
+    r1 = h1 + tc / r - fc
+    r2 = h2 - tc
+    det = a * c - b_cos * b_cos
+    xdd = (c * r1 - b_cos * r2) / det
+    thdd = (a * r2 - b_cos * r1) / det
+    psidd = (yaw_torque - y.yaw_friction_nms_per_rad * psid) / y.yaw_inertia_kgm2
+    return [xd, xdd, thd, thdd, psid, psidd, xd * math.cos(psi), xd * math.sin(psi)]
+
+
+def rk4_tick_yaw(
+    state: Sequence[float],
+    wheels: WheelInput,
+    period_s: float,
+    substeps: int,
+    p: PlantParams,
+    y: YawParams,
+) -> list[float]:
+    """One control period of :func:`rhs_yaw` with classical RK4 (ALGORITHMS.md section 5),
+    the input held; ``state`` is ``[x, xd, th, thd, psi, psid, X, Y]``."""
+    if substeps < 1 or not period_s > 0.0:
+        raise ValueError("substeps must be >= 1 and period_s > 0")
+    h = period_s / substeps
+    n = len(state)
+    s = [float(v) for v in state]
+    for _ in range(substeps):
+        k1 = rhs_yaw(s, wheels, 0.0, p, y)
+        k2 = rhs_yaw([s[j] + 0.5 * h * k1[j] for j in range(n)], wheels, 0.0, p, y)
+        k3 = rhs_yaw([s[j] + 0.5 * h * k2[j] for j in range(n)], wheels, 0.0, p, y)
+        k4 = rhs_yaw([s[j] + h * k3[j] for j in range(n)], wheels, 0.0, p, y)
+        s = [s[j] + (h / 6.0) * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j]) for j in range(n)]
+    return s
+
+
+def simulate_closed_loop_yaw(
+    controller: OracleController,
+    yaw_gains: Sequence[float],
+    plant_params: PlantParams,
+    yaw_params: YawParams,
+    x0: Sequence[float],
+    heading0: Sequence[float],
+    period_s: float,
+    substeps: int,
+    n_ticks: int,
+    heading_ref: Callable[[float], float],
+    torque_scale: tuple[float, float] = (1.0, 1.0),
+) -> dict[str, list]:
+    """Closed loop with ideal sensors and the ideal torque actuator, pitch and yaw.
+
+    Per tick ``k`` (``t = k T``): ``u`` from ``controller.step(state, 0, 0)``; the yaw law
+    ``yaw = -(k_psi (psi - heading_ref(t)) + k_r psid)`` (ALGORITHMS.md section 6 without a live
+    setpoint, so without feedforward); each wheel's torque ``k_i (u -+ yaw) / 2``
+    (``torque_scale``); then one :func:`rk4_tick_yaw`.
+
+    Returns
+    -------
+    dict
+        ``"states"`` (n_ticks lists of 8: ``[x, xd, th, thd, psi, psid, X, Y]`` before each
+        tick), ``"u"``, ``"yaw"`` [N m].
+    """
+    state = [float(v) for v in x0] + [float(heading0[0]), float(heading0[1]), 0.0, 0.0]
+    out: dict[str, list] = {"states": [], "u": [], "yaw": []}
+    k_psi, k_r = float(yaw_gains[0]), float(yaw_gains[1])
+    for k in range(n_ticks):
+        t = k * period_s
+        u = controller.step(state[:4], (0.0, 0.0, 0.0, 0.0), 0.0)[0]
+        yaw = -(k_psi * (state[4] - heading_ref(t)) + k_r * state[5])
+        out["states"].append(list(state))
+        out["u"].append(u)
+        out["yaw"].append(yaw)
+        wheels = WheelInput(
+            torque_left_nm=torque_scale[0] * (0.5 * (u - yaw)),
+            torque_right_nm=torque_scale[1] * (0.5 * (u + yaw)),
+        )
+        state = rk4_tick_yaw(state, wheels, period_s, substeps, plant_params, yaw_params)
+    return out

@@ -233,7 +233,8 @@ impl Shaper {
     ///
     /// ```text
     /// e = target - value
-    /// if |e| <= jerk_max dt^2 and |rate| <= jerk_max dt:  value = target, rate = 0   (arrived)
+    /// if |e| <= jerk_max dt^2 and |e - rate dt| <= jerk_max dt^2 and |rate| <= jerk_max dt:
+    ///     value = target, rate = 0                                  (arrived)
     /// else:
     ///     rate_want = sgn(e) min(rate_max, sqrt(2 jerk_max |e|))   (can still stop on target)
     ///     rate += clamp(rate_want - rate, -jerk_max dt, jerk_max dt)
@@ -244,7 +245,11 @@ impl Shaper {
     pub fn step(&mut self, target: f64, rate_max: f64, jerk_max: f64, dt: f64) {
         let e = target - self.value;
         let dj = jerk_max * dt;
-        if libm::fabs(e) <= dj * dt && libm::fabs(self.rate) <= dj {
+        let djt = dj * dt;
+        // arrive when the last step to the target keeps the jerk: the step's rate e/dt within
+        // dj of the rate before it and of the 0 after it
+        if libm::fabs(e) <= djt && libm::fabs(e - self.rate * dt) <= djt && libm::fabs(self.rate) <= dj
+        {
             self.value = target;
             self.rate = 0.0;
         } else {
