@@ -76,7 +76,8 @@ def shaper_step(s: list[float], target: float, rate_max: float, jerk_max: float,
     value, rate, integral = s
     e = target - value
     dj = jerk_max * dt
-    if abs(e) <= dj * dt and abs(rate) <= dj:
+    djt = dj * dt
+    if abs(e) <= djt and abs(e - rate * dt) <= djt and abs(rate) <= dj:
         value, rate = target, 0.0
     else:
         want = math.sqrt(2.0 * jerk_max * abs(e))
