@@ -254,3 +254,52 @@ fn a_lock_step_robot_is_asked_again_only_for_a_damaged_frame() {
     assert_eq!(s.stats().resent_commands, resent + 1);
     assert!(!tx.is_empty());
 }
+
+/// One scripted sensor message `ms` ms after the start, its tick the same number.
+fn tick_at(s: &mut HostSession, ms: u32, st: u16) {
+    let mut out = Vec::new();
+    let t = u64::from(ms) * MS;
+    s.handle(&[sensor(ms, st, 0.0, 0)], t, t, &mut out);
+}
+
+#[test]
+fn a_live_setpoint_applies_at_the_next_armed_tick_and_is_dropped_before() {
+    let mut s = calibrate(|_| 0.0, 100);
+    assert_eq!(s.phase(), Phase::Arming);
+    let base = status::HANDSHAKE_DONE;
+    let armed = base | status::ARMED;
+    // given while arming: dropped, with one warning, and nothing applied
+    s.set_velocity(0.2, 0.0, 200 * MS).unwrap();
+    tick_at(&mut s, 201, base);
+    let ev = s.take_events();
+    assert!(
+        ev.iter().any(|(l, e)| *l == 3 && e.contains("dropped")),
+        "{ev:?}"
+    );
+    assert_eq!(s.snapshot().setpoint, [0.0, 0.0]);
+    tick_at(&mut s, 202, armed);
+    assert_eq!(s.phase(), Phase::Armed);
+    // given while armed: applied at the next tick, with that tick's loop time
+    let t_before = s.loop_time_s();
+    s.set_velocity(0.3, 0.0, 202 * MS).unwrap();
+    assert_eq!(
+        s.snapshot().setpoint,
+        [0.0, 0.0],
+        "not before the next tick"
+    );
+    tick_at(&mut s, 203, armed);
+    assert_eq!(s.snapshot().setpoint, [0.3, 0.0]);
+    assert!((s.loop_time_s() - t_before - 1e-3).abs() < 1e-12);
+    // a turn without the yaw loop (the default scenario's) is refused by the loop, once
+    s.set_velocity(0.1, 0.5, 203 * MS).unwrap();
+    tick_at(&mut s, 204, armed);
+    assert_eq!(s.snapshot().setpoint, [0.3, 0.0]);
+    let ev = s.take_events();
+    assert!(
+        ev.iter().any(|(_, e)| e.contains("refused by the loop")),
+        "{ev:?}"
+    );
+    // a value that is not a number never gets in
+    assert!(s.set_velocity(f64::NAN, 0.0, 204 * MS).is_err());
+    assert!(s.set_velocity(0.0, f64::INFINITY, 204 * MS).is_err());
+}
