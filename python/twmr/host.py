@@ -21,9 +21,12 @@ from __future__ import annotations
 
 import fcntl
 import json
+import math
 import os
+import shutil
 import signal
 import sys
+import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -64,6 +67,33 @@ EXIT_BAD_INPUT = 2
 EXIT_LINK = EXIT_STATUS["link_lost"]
 EXIT_REFUSED = EXIT_STATUS["refused"]
 EXIT_INTERRUPTED = EXIT_STATUS["sigint"]
+
+
+class SetpointError(TwmrError, ValueError):
+    """A live velocity setpoint that is not a pair of finite numbers."""
+
+
+class Driver(Protocol):
+    """What gives live setpoints from inside the host loop (:mod:`twmr.teleop`'s keyboard,
+    :mod:`twmr.gamepad`'s joystick, a timed setpoint script).
+
+    The loop calls :meth:`poll` between ticks, at most every ``poll_every_s`` of wall time
+    (0: every round, which in lock-step is every tick), and the driver calls
+    :meth:`FieldHost.set_velocity` or :meth:`FieldHost.request_stop`. :meth:`close` is called
+    on every way out of the run, the forced exit of a second Ctrl-C included.
+    """
+
+    #: Least wall time between two polls [s] (0: every loop round).
+    poll_every_s: float
+
+    def poll(self, host: FieldHost, now_ns: int) -> None:
+        """Read the input device; give setpoints to ``host``."""
+
+    def status(self) -> str:
+        """Text for the end of the live status line ('' for none)."""
+
+    def close(self) -> None:
+        """Give back what the driver took (the terminal's mode); idempotent, never raises."""
 
 
 class StopRequested(TwmrError):
@@ -204,20 +234,51 @@ class CanPort:
 
 class InProcessPort:
     """An in-process lock-step :class:`twmr._core.VirtualRobot`: each send is one robot tick,
-    whose output is what the next recv returns."""
+    whose output is what the next recv returns.
 
-    def __init__(self, robot: Any, can: bool = False) -> None:
+    Parameters
+    ----------
+    robot : twmr._core.VirtualRobot
+        The robot.
+    can : bool
+        Speak the CAN layout instead of serial frames.
+    realtime : bool
+        Pace the robot to the wall clock: a tick's output is handed over no sooner than one
+        period [s] (``robot.period_s``) after the previous one, so robot time runs as wall time
+        (for a person driving it: ``twmr run --teleop`` or ``--gamepad`` in process). A host
+        that falls behind gets the output at once; the robot never bursts to catch up, so its
+        clock then falls behind the wall's. False (the default): as fast as the host answers.
+    """
+
+    def __init__(self, robot: Any, can: bool = False, realtime: bool = False) -> None:
         self.robot = robot
         self.can = can
         self._pending: Any = [] if can else b""
+        self.realtime = realtime
+        self._period_ns = int(round(float(robot.period_s) * 1e9)) if realtime else 0
+        self._due_ns = 0
 
     def send(self, tx: Any) -> None:
         if self.can:
-            self._pending = list(self._pending) + self.robot.tick_can(list(tx))
+            out: Any = self.robot.tick_can(list(tx))
+            self._pending = list(self._pending) + out
         else:
-            self._pending = bytes(self._pending) + self.robot.tick(bytes(tx))
+            out = self.robot.tick(bytes(tx))
+            self._pending = bytes(self._pending) + out
+        if self.realtime and len(out):
+            now = time.monotonic_ns()
+            # the next output is due a period after the previous one; behind by more than a
+            # period, the schedule restarts from now (no burst to catch up)
+            due = self._due_ns + self._period_ns
+            self._due_ns = now if due < now - self._period_ns else due
 
     def recv(self, timeout_s: float) -> Any:
+        if self.realtime and len(self._pending):
+            wait_ns = self._due_ns - time.monotonic_ns()
+            if wait_ns > 0:
+                time.sleep(min(wait_ns / 1e9, max(timeout_s, 0.0)))
+                if time.monotonic_ns() < self._due_ns:
+                    return [] if self.can else b""
         out, self._pending = self._pending, ([] if self.can else b"")
         return out
 
@@ -264,45 +325,86 @@ class RunResult:
 
 
 class StatusLine:
-    """The live status line (a TTY only, at most ``rate_hz``)."""
+    """The live status line (a TTY only, at most ``rate_hz``), cut to the terminal's width so
+    that it never wraps.
 
-    def __init__(self, stream: Any = None, rate_hz: float = 10.0) -> None:
+    Parameters
+    ----------
+    stream : file or None
+        Where to draw (default stdout).
+    rate_hz : float
+        Most redraws a second [Hz].
+    drive : bool
+        The driving view (``--teleop``, ``--gamepad``, ``--setpoints``): the setpoint in force
+        (``set`` v [m/s], omega [rad/s]), the measured speed and yaw rate (``meas``), the
+        heading [deg], the lean [rad] and the battery; the link figures are dropped.
+    """
+
+    def __init__(self, stream: Any = None, rate_hz: float = 10.0, drive: bool = False) -> None:
         self.stream = stream if stream is not None else sys.stdout
         self.enabled = bool(getattr(self.stream, "isatty", lambda: False)())
         self.every_ns = int(1e9 / rate_hz)
         self.next_ns = 0
         self.shown = False
+        self.drive = drive
 
     def clear(self) -> None:
         """Erase the line before an event is printed."""
         if self.shown:
-            self.stream.write("\r\x1b[K")
             self.shown = False
+            try:
+                self.stream.write("\r\x1b[K")
+            except OSError:  # the terminal has gone: no more status line
+                self.enabled = False
 
-    def update(self, session: Any, now_ns: int, extra: str = "") -> None:
-        """Redraw when due."""
-        if not self.enabled or now_ns < self.next_ns:
-            return
-        self.next_ns = now_ns + self.every_ns
-        s = session.snapshot()
+    @staticmethod
+    def text(snapshot: dict[str, Any], drive: bool = False, extra: str = "") -> str:
+        """The line for a :meth:`twmr._core.HostSession.snapshot`."""
+        s = snapshot
         d = s["duty"]
-        text = (
+        if drive:
+            sp = s["setpoint"]
+            return (
+                f"{s['phase']:<7}{s['armed_s']:6.1f} s  set {sp[0]:+.2f} m/s {sp[1]:+.2f} rad/s  "
+                f"meas {s['v_mps']:+.2f} {s['yaw_rate_radps']:+.2f}  "
+                f"hdg {math.degrees(s['heading_rad']):+4.0f} deg  "
+                f"lean {s['theta_rad']:+.3f}  {s['battery_v']:4.1f} V{extra}"
+            )
+        return (
             f"{s['phase']:<11} t {s['armed_s']:7.2f} s  {s['rate_hz']:6.0f} Hz  "
             f"lean {s['theta_rad']:+.3f} rad  x {s['x_m']:+.3f} m  "
             f"duty {d[0]:+.2f}/{d[1]:+.2f}  batt {s['battery_v']:5.2f} V  "
             f"link err {s['link_errors']}  late p99 {s['lateness_p99_us']:.0f} us{extra}"
         )
-        self.stream.write("\r\x1b[K" + text)
-        self.stream.flush()
+
+    def update(self, session: Any, now_ns: int, extra: str | Callable[[], str] = "") -> None:
+        """Redraw when due; ``extra`` (text, or a callable giving it) ends the line."""
+        if not self.enabled or now_ns < self.next_ns:
+            return
+        self.next_ns = now_ns + self.every_ns
+        more = extra() if callable(extra) else extra
+        text = self.text(session.snapshot(), self.drive, more)
+        width = shutil.get_terminal_size((200, 24)).columns
+        try:
+            self.stream.write("\r\x1b[K" + text[: max(width - 1, 20)])
+            self.stream.flush()
+        except OSError:  # the terminal has gone (hung up): no more status line
+            self.enabled = False
+            return
         self.shown = True
 
 
 def default_printer(level: int, text: str) -> None:
-    """Print an event: info to stdout, warnings and errors to stderr."""
-    if level >= 3:
-        print(f"twmr: {LEVEL_NAMES.get(level, 'error')}: {text}", file=sys.stderr, flush=True)
-    else:
-        print(f"twmr: {text}", flush=True)
+    """Print an event: info to stdout, warnings and errors to stderr. A terminal that has gone
+    (hung up: ``EIO``) is not a reason to stop a run the safe way less: the event is in the log
+    anyway, so a failed print is dropped."""
+    try:
+        if level >= 3:
+            print(f"twmr: {LEVEL_NAMES.get(level, 'error')}: {text}", file=sys.stderr, flush=True)
+        else:
+            print(f"twmr: {text}", flush=True)
+    except OSError:
+        pass
 
 
 class FieldHost:
@@ -331,6 +433,9 @@ class FieldHost:
         Use the CAN FD layout.
     live : twmr.live.FoxgloveStream or None
         Stream the log's channels live.
+    drivers : sequence of Driver
+        Live setpoint sources polled by the loop (keyboard, gamepad, script); each is closed
+        on every way out of :meth:`run`.
     test_raise_at_tick : int or None
         Test aid: raise an exception inside the loop at this armed tick, to exercise the
         exception exit path.
@@ -352,6 +457,7 @@ class FieldHost:
         can_base_id: int | None = None,
         can_fd: bool = False,
         live: Any = None,
+        drivers: Sequence[Driver] = (),
         test_raise_at_tick: int | None = None,
         control: ControlServer | None = None,
     ) -> None:
@@ -415,6 +521,92 @@ class FieldHost:
 
             self.live_gains = LiveGains(self)
             self.live_gains.register(control)
+        self.drivers: list[Driver] = list(drivers)
+        self._driver_next_ns = [0] * len(self.drivers)
+        self._setpoint_lock = threading.Lock()
+        self._setpoint: tuple[float, float] | None = None
+        self._yaw_enabled = bool(scenario.config.get("yaw", {}).get("enabled", False))
+        #: The session's phase as of the loop's last round (``"armed"`` while balancing): a
+        #: plain string, safe to read from any thread (the session itself is the loop's).
+        self.phase = self.session.phase
+        self._caller_stop: tuple[str, str] | None = None
+
+    # ---------------------------------------------------------------- live setpoints
+
+    def set_velocity(self, v_mps: float, omega_radps: float) -> None:
+        """Give a live velocity setpoint: forward speed ``v_mps`` [m/s] and yaw rate
+        ``omega_radps`` [rad/s], positive turning left (counter-clockwise seen from above).
+
+        Safe to call from any thread while :meth:`run` runs: the newest value is handed to
+        the Rust session at the next round of the loop and applied at the next armed tick,
+        with that tick's time. The core's reference generator shapes it with the robot's
+        acceleration and jerk limits and clamps it to its speed limits; when no setpoint comes
+        for its deadman time (0.5 s by default) it ramps to zero, so a program that drives the
+        robot must repeat its setpoint (every 0.1 s is plenty). Setpoints given while the robot
+        is not armed are dropped (one warning event); every setpoint given is logged
+        (``/setpoint``), and ``twmr replay`` feeds them back.
+
+        Raises
+        ------
+        SetpointError
+            When either value is not a finite number.
+        """
+        try:
+            v, w = float(v_mps), float(omega_radps)
+        except (TypeError, ValueError):
+            raise SetpointError(
+                f"set_velocity({v_mps!r}, {omega_radps!r}): v_mps [m/s] and omega_radps "
+                "[rad/s] must be numbers"
+            ) from None
+        if not (math.isfinite(v) and math.isfinite(w)):
+            raise SetpointError(
+                f"set_velocity({v}, {w}): v_mps [m/s] and omega_radps [rad/s] must be finite"
+            )
+        if w != 0.0 and not self._yaw_enabled:
+            raise SetpointError(
+                f"set_velocity({v}, {w}): omega_radps must be 0 while the scenario's yaw loop "
+                "is off (nothing would turn the robot); turn it on with "
+                "controller.yaw.enabled = true"
+            )
+        with self._setpoint_lock:
+            self._setpoint = (v, w)
+
+    def request_stop(self, message: str = "stop requested by the caller") -> None:
+        """Ask for the normal safe stop of the run (exit status 0, reason ``end``), as the
+        end of the run would; safe to call from any thread or a driver."""
+        if self._caller_stop is None:
+            self._caller_stop = ("end", message)
+
+    def note(self, level: int, text: str) -> None:
+        """An event of the caller's or a driver's (2 info, 3 warning, 4 error): printed like
+        the session's events and logged on ``/events``. Call it from the loop's thread (a
+        driver's :meth:`Driver.poll`)."""
+        self.session.note(level, text, time.monotonic_ns())
+        self._drain(NOTE_EVENTS)
+
+    def _give_setpoint(self) -> None:
+        with self._setpoint_lock:
+            sp, self._setpoint = self._setpoint, None
+        if sp is not None:
+            self.session.set_velocity(sp[0], sp[1], time.monotonic_ns())
+            self._drain(NOTE_EVENTS)
+
+    def _poll_drivers(self) -> None:
+        now = time.monotonic_ns()
+        for k, d in enumerate(self.drivers):
+            if now >= self._driver_next_ns[k]:
+                self._driver_next_ns[k] = now + int(d.poll_every_s * 1e9)
+                d.poll(self, now)
+
+    def _drivers_status(self) -> str:
+        return "".join(d.status() for d in self.drivers)
+
+    def _close_drivers(self) -> None:
+        for d in self.drivers:
+            try:
+                d.close()
+            except Exception:  # noqa: BLE001 - the stop path cannot raise
+                pass
 
     # ---------------------------------------------------------------- plumbing
 
@@ -518,10 +710,12 @@ class FieldHost:
     # ---------------------------------------------------------------- signals
 
     def _install_signals(self) -> None:
-        """SIGINT and SIGTERM request the safe stop from now until the run ends."""
+        """SIGINT, SIGTERM and SIGHUP (the terminal hung up: an SSH session lost) request the
+        safe stop from now until the run ends."""
         if self._old_handlers is None:
             self._old_handlers = {
-                sig: signal.signal(sig, self._on_signal) for sig in (signal.SIGINT, signal.SIGTERM)
+                sig: signal.signal(sig, self._on_signal)
+                for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
             }
 
     def _restore_signals(self) -> None:
@@ -532,7 +726,7 @@ class FieldHost:
 
     def _on_signal(self, signum: int, _frame: FrameType | None) -> None:
         self._signals += 1
-        name = "sigint" if signum == signal.SIGINT else "sigterm"
+        name = "sigint" if signum == signal.SIGINT else "sigterm"  # SIGHUP stops as SIGTERM
         if self._signals >= 2 and signum == signal.SIGINT:
             # a second Ctrl-C forces the exit: one disarm, best effort, then out
             try:
@@ -540,6 +734,7 @@ class FieldHost:
                     self.port.send(self.session.disarm_frame())
             except Exception:  # noqa: BLE001 - the forced exit must not raise
                 pass
+            self._close_drivers()  # the terminal's mode back, even on the forced exit
             os.write(2, b"\ntwmr: forced exit (second Ctrl-C); the log is recoverable\n")
             if self.control is not None:
                 self.control.unlink_now()
@@ -640,6 +835,7 @@ class FieldHost:
             self._finish_stop()
         finally:
             self._close_control()
+            self._close_drivers()
             self._restore_signals()
             if self.status is not None:
                 self.status.clear()
@@ -654,6 +850,7 @@ class FieldHost:
         except Exception:  # noqa: BLE001 - the stop path cannot raise
             pass
         self._finish_stop()
+        self._close_drivers()
         self._restore_signals()
         self._close_log()
         return self.result()
@@ -662,15 +859,27 @@ class FieldHost:
         s = self.session
         wait = s.wait_s()
         status = self.status
+        drivers = bool(self.drivers)
         while not s.done:
+            if drivers:
+                self._poll_drivers()
+            if self._caller_stop is not None and self._stop is None:
+                self._stop = self._caller_stop
             if self._stop is not None:
                 self._request_stop(*self._stop)
                 return
+            if self._setpoint is not None:
+                self._give_setpoint()
             notes = self._step(wait)
+            self.phase = s.phase
             if status is not None and status.enabled:
                 now = time.monotonic_ns()
                 note = self._gains_note
-                status.update(s, now, note[0] if note is not None and now < note[1] else "")
+                gains = note[0] if note is not None and now < note[1] else ""
+                if drivers:
+                    status.update(s, now, lambda: self._drivers_status() + gains)
+                else:
+                    status.update(s, now, gains)
             if self.live is not None:
                 now = time.monotonic_ns()
                 if now >= self._live_next_ns:
@@ -700,6 +909,7 @@ class FieldHost:
             except Exception:  # noqa: BLE001 - the stop path cannot raise
                 break
         self._drain(NOTE_EVENTS | NOTE_MESSAGES)
+        self.phase = s.phase
         if self.live is not None:
             try:
                 self.live.publish(s)

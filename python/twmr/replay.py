@@ -59,6 +59,15 @@ COMPARED: tuple[str, ...] = (
     "cmd_tick",
     "host_faults",
     "saturated",
+    # the heading loop's figures (rows carry them with the yaw loop on)
+    "heading_rad",
+    "yaw_rate_radps",
+    "heading_ref_rad",
+    "v_ref_mps",
+    "omega_ref_radps",
+    "yaw_nm",
+    "yaw_demand_nm",
+    "yaw_limited",
 )
 
 #: ``twmr`` metadata keys a replay needs; logs written before they were recorded are refused.
@@ -264,6 +273,18 @@ def _inputs(log: RunLog) -> tuple[int, list[tuple[int, dict[str, Any], str | Non
         if g.get("status") == "applied" and isinstance(g.get("set"), dict):
             update = {"type": "gains", "set": g["set"]}
             items.append((int(o_gains[k]), int(g["log_time_ns"]), update, None))
+    # live setpoints the caller gave (``/setpoint``): inputs too, where they stand in the file
+    sp = log.setpoint
+    if "v_mps" in sp:
+        o_sp = log.file_order["/setpoint"]
+        t_sp = log.log_time_ns["/setpoint"]
+        for k in range(len(t_sp)):
+            body = {
+                "type": "setpoint",
+                "v_mps": float(sp["v_mps"][k]),
+                "omega_radps": float(sp["omega_radps"][k]),
+            }
+            items.append((int(o_sp[k]), int(t_sp[k]), body, None))
     items.sort(key=lambda it: it[0])
     if start_ns is None:
         start_ns = items[0][1]

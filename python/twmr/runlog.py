@@ -134,6 +134,7 @@ _COLUMN_TOPICS = {
     "/timing": "timing",
     "/link": "link",
     "/truth": "truth",
+    "/setpoint": "setpoint",
 }
 
 # CSV names of the documented fields: field -> column names (one per element of an array)
@@ -177,6 +178,7 @@ _CSV_FIELDS: dict[str, dict[str, list[str]]] = {
         "duty": ["duty_left", "duty_right"],
         "status": ["status"],
         "faults": ["faults"],
+        "yaw": ["psi_rad", "psidot_radps", "world_x_m", "world_y_m"],
     },
 }
 
@@ -204,6 +206,13 @@ TRUTH_SCHEMA: dict[str, Any] = {
         },
         "status": {"type": "integer", "description": "firmware status bits"},
         "faults": {"type": "integer", "description": "latched fault bits (code - 1)"},
+        "yaw": {
+            "type": "array",
+            "items": {"type": "number"},
+            "minItems": 4,
+            "maxItems": 4,
+            "description": "true heading and world position [psi rad, psidot rad/s, X m, Y m]",
+        },
     },
 }
 LOG_SCHEMA: dict[str, Any] = {
@@ -697,8 +706,9 @@ class RunLog:
         ``dict[str, str]``.
     topics : dict
         Schema name of each topic's channel.
-    sensor, control, timing, link, truth : dict of ndarray
-        The columns of ``/sensor``, ``/control``, ``/timing``, ``/link`` and ``/truth`` (empty
+    sensor, control, timing, link, truth, setpoint : dict of ndarray
+        The columns of ``/sensor``, ``/control``, ``/timing``, ``/link``, ``/truth`` and
+        ``/setpoint`` (``tick``, ``v_mps``, ``omega_radps``: the live setpoints given; empty
         when the log has no such channel); see the module docs.
     messages : list of dict
         ``/messages``: ``{"log_time_ns", "direction", "message"}``, ``message`` in the bindings'
@@ -735,6 +745,7 @@ class RunLog:
     timing: dict[str, np.ndarray] = field(default_factory=dict)
     link: dict[str, np.ndarray] = field(default_factory=dict)
     truth: dict[str, np.ndarray] = field(default_factory=dict)
+    setpoint: dict[str, np.ndarray] = field(default_factory=dict)
     messages: list[dict[str, Any]] = field(default_factory=list)
     events: list[tuple[int, int, str]] = field(default_factory=list)
     gains: list[dict[str, Any]] = field(default_factory=list)
@@ -1194,7 +1205,8 @@ def write_vrobot_log(
         Output file (``.mcap``).
     truth : mapping
         :meth:`twmr._core.VirtualRobot.truth`: ``tick``, ``time_s``, ``states`` (n, 4),
-        ``duty`` (n, 2), ``status``, ``faults``.
+        ``duty`` (n, 2), ``status``, ``faults``, and ``yaw`` (n, 4: heading, yaw rate, world
+        X, Y) when it has it.
     events : sequence of mapping
         :meth:`twmr._core.VirtualRobot.events`: ``tick``, ``status``, ``faults``.
     meta : mapping
@@ -1220,6 +1232,8 @@ def write_vrobot_log(
         for topic, schema in (("/truth", TRUTH_SCHEMA), ("/events", LOG_SCHEMA)):
             sid = w.register_schema(schema["title"], "jsonschema", json.dumps(schema).encode())
             ids[topic] = w.register_channel(topic, "json", sid)
+        n = len(np.asarray(truth["tick"]))
+        yaw = truth.get("yaw")
         columns = zip(
             np.asarray(truth["tick"]).tolist(),
             np.asarray(truth["time_s"], dtype=np.float64).tolist(),
@@ -1227,11 +1241,16 @@ def write_vrobot_log(
             np.asarray(truth["duty"], dtype=np.float64).reshape(-1, 2).tolist(),
             np.asarray(truth["status"]).tolist(),
             np.asarray(truth["faults"]).tolist(),
+            (
+                np.asarray(yaw, dtype=np.float64).reshape(-1, 4).tolist()
+                if yaw is not None
+                else [None] * n
+            ),
             strict=True,
         )
         evs = sorted(events, key=lambda e: int(e["tick"]))
         k, prev_faults = 0, 0
-        for seq, (tick, time_s, state, duty, status, faults) in enumerate(columns):
+        for seq, (tick, time_s, state, duty, status, faults, pose) in enumerate(columns):
             t = tick * period_ns
             while k < len(evs) and int(evs[k]["tick"]) <= tick:
                 prev_faults = _write_event(w, ids["/events"], evs[k], prev_faults, period_ns)
@@ -1244,6 +1263,8 @@ def write_vrobot_log(
                 "status": status,
                 "faults": faults,
             }
+            if pose is not None:
+                row["yaw"] = _json_or_null(pose)
             w.add_message(ids["/truth"], t, json.dumps(row).encode(), t, sequence=seq & 0xFFFFFFFF)
         for e in evs[k:]:
             prev_faults = _write_event(w, ids["/events"], e, prev_faults, period_ns)
@@ -1308,6 +1329,7 @@ def vrobot_record(log: RunLog) -> dict[str, Any]:
         "duty": col("duty", np.float64, 2),
         "status": col("status", np.uint16),
         "faults": col("faults", np.uint16),
+        "yaw": col("yaw", np.float64, 4),
         "event_tick": np.asarray([int(t) for t, _, _ in ev], dtype=np.int64),
         "event_status": np.asarray([int(s, 16) for _, s, _ in ev], dtype=np.int64),
         "event_faults": np.asarray([int(f, 16) for _, _, f in ev], dtype=np.int64),

@@ -4,7 +4,7 @@
 
 use ismc_core::{
     ControllerConfig, DriveConfig, EstimatorConfig, InvalidParam, LoopConfig, LoopConfigError,
-    MotorParams, PhysicalParams, ReferenceConfig, SafetyConfig,
+    MotorParams, PhysicalParams, ReferenceConfig, SafetyConfig, YawConfig,
 };
 use serde::{Deserialize, Serialize};
 
@@ -111,6 +111,24 @@ pub struct PlantConfig {
     /// Motors wired backwards `[left, right]`: a reversed motor turns its wheel backwards for
     /// a positive duty.
     pub motor_reversed: [bool; 2],
+    /// Distance between the wheels' contact points `W` [m].
+    pub wheel_base_m: f64,
+    /// Yaw inertia about the vertical axis through the axle centre, wheels included, `J`
+    /// [kg m^2].
+    pub yaw_inertia_kgm2: f64,
+    /// Viscous yaw friction `c_psi` (tyre scrub) [N m s/rad].
+    pub yaw_friction_nms_per_rad: f64,
+    /// Each wheel's radius as a multiple of `params.wheel_radius_m` `[left, right]` (the
+    /// designer assumes 1).
+    pub wheel_radius_scale: [f64; 2],
+    /// Each motor's constant (`K_t` and `K_e` together) as a multiple of the motor's
+    /// `[left, right]`; with the ideal torque actuator, each wheel's torque as a multiple of
+    /// the commanded one (the designer assumes 1).
+    pub motor_constant_scale: [f64; 2],
+    /// Initial heading `psi` [rad].
+    pub initial_heading_rad: f64,
+    /// Initial yaw rate `psidot` [rad/s].
+    pub initial_yaw_rate_radps: f64,
 }
 
 impl Default for PlantConfig {
@@ -125,6 +143,13 @@ impl Default for PlantConfig {
             fall_angle_rad: 1.4,
             encoder_reversed: [false; 2],
             motor_reversed: [false; 2],
+            wheel_base_m: 0.2,
+            yaw_inertia_kgm2: 0.03,
+            yaw_friction_nms_per_rad: 0.02,
+            wheel_radius_scale: [1.0; 2],
+            motor_constant_scale: [1.0; 2],
+            initial_heading_rad: 0.0,
+            initial_yaw_rate_radps: 0.0,
         }
     }
 }
@@ -163,6 +188,9 @@ pub enum Sensors {
         encoder_counts_per_rev: f64,
         /// Gyro bias on the pitch channel [rad/s].
         gyro_bias_rad_s: f64,
+        /// Gyro bias on the vertical (yaw) channel [rad/s].
+        #[serde(default)]
+        gyro_z_bias_rad_s: f64,
         /// Gyro white-noise standard deviation per sample [rad/s].
         gyro_noise_rad_s: f64,
         /// Accelerometer noise standard deviation per sample [m/s^2].
@@ -214,6 +242,24 @@ pub struct Scenario {
     pub estimator: EstimatorConfig,
     /// Safety limits.
     pub safety: SafetyConfig,
+    /// The heading (yaw) loop of the controller (off by default).
+    pub yaw: YawConfig,
+    /// A script of live velocity setpoints, in time order ([`Setpoint`]).
+    pub setpoints: Vec<Setpoint>,
+}
+
+/// One row of a setpoint script: from `time_s` until the next row's time the runner gives the
+/// loop this setpoint every tick ([`ismc_core::BalanceLoop::set_velocity`]); the last row is
+/// given once, at its time, and ends the script (the deadman then acts `deadman_s` later).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Setpoint {
+    /// When the setpoint starts [s].
+    pub t_s: f64,
+    /// Speed [m/s].
+    pub v_mps: f64,
+    /// Yaw rate [rad/s], counter-clockwise positive.
+    pub omega_radps: f64,
 }
 
 impl Default for Scenario {
@@ -234,6 +280,8 @@ impl Default for Scenario {
             sensors: Sensors::default(),
             estimator: EstimatorConfig::default(),
             safety: SafetyConfig::default(),
+            yaw: YawConfig::default(),
+            setpoints: Vec::new(),
         }
     }
 }
@@ -313,7 +361,9 @@ pub fn map_loop(e: LoopConfigError) -> ScenarioError {
         | LoopConfigError::Model(f)
         | LoopConfigError::Drive(f)
         | LoopConfigError::Estimator(f)
-        | LoopConfigError::Safety(f) => map_field(e.section(), &f),
+        | LoopConfigError::Safety(f)
+        | LoopConfigError::Reference(f)
+        | LoopConfigError::Yaw(f) => map_field(e.section(), &f),
     }
 }
 
@@ -328,6 +378,7 @@ impl Scenario {
             drive: self.drive,
             estimator: self.estimator,
             safety: self.safety,
+            yaw: self.yaw,
         }
     }
 
@@ -360,6 +411,56 @@ impl Scenario {
     /// Number of control ticks in the run.
     pub fn n_ticks(&self) -> usize {
         (self.duration_s / self.period_s).round() as usize
+    }
+
+    /// Check the setpoint script: finite numbers, times `>= 0` and strictly increasing, speeds
+    /// and yaw rates within `reference.limits`, and no yaw rate while the yaw loop is off.
+    pub fn validate_setpoints(&self) -> Result<(), ScenarioError> {
+        let l = &self.reference.limits;
+        let mut last = f64::NEG_INFINITY;
+        for (i, sp) in self.setpoints.iter().enumerate() {
+            let key = |f: &str| format!("setpoints[{i}].{f}");
+            non_negative(&key("t_s"), sp.t_s)?;
+            finite(&key("v_mps"), sp.v_mps)?;
+            finite(&key("omega_radps"), sp.omega_radps)?;
+            if sp.t_s <= last {
+                return Err(err(
+                    &key("t_s"),
+                    format!("times must increase strictly, got {} after {last}", sp.t_s),
+                ));
+            }
+            last = sp.t_s;
+            if sp.v_mps.abs() > l.max_speed_mps {
+                return Err(err(
+                    &key("v_mps"),
+                    format!(
+                        "must be within +-{} m/s (reference.limits.max_speed_mps, the robot \
+                         file's drive_limits), got {}",
+                        l.max_speed_mps, sp.v_mps
+                    ),
+                ));
+            }
+            if sp.omega_radps.abs() > l.max_yaw_rate_radps {
+                return Err(err(
+                    &key("omega_radps"),
+                    format!(
+                        "must be within +-{} rad/s (reference.limits.max_yaw_rate_radps, the \
+                         robot file's drive_limits), got {}",
+                        l.max_yaw_rate_radps, sp.omega_radps
+                    ),
+                ));
+            }
+            if !self.yaw.enabled && sp.omega_radps != 0.0 {
+                return Err(err(
+                    &key("omega_radps"),
+                    format!(
+                        "must be 0 while the yaw loop is off (yaw.enabled = false), got {}",
+                        sp.omega_radps
+                    ),
+                ));
+            }
+        }
+        Ok(())
     }
 
     /// Check ranges; errors name the key and what is allowed.
@@ -445,6 +546,25 @@ impl Scenario {
             }
         }
         positive("plant.fall_angle_rad", p.fall_angle_rad)?;
+        positive("plant.wheel_base_m", p.wheel_base_m)?;
+        positive("plant.yaw_inertia_kgm2", p.yaw_inertia_kgm2)?;
+        non_negative("plant.yaw_friction_nms_per_rad", p.yaw_friction_nms_per_rad)?;
+        for i in 0..2 {
+            for (name, v) in [
+                ("wheel_radius_scale", p.wheel_radius_scale[i]),
+                ("motor_constant_scale", p.motor_constant_scale[i]),
+            ] {
+                if !(v.is_finite() && (0.5..=2.0).contains(&v)) {
+                    return Err(err(
+                        &format!("plant.{name}[{i}]"),
+                        format!("must be in [0.5, 2] (a multiple of the nominal), got {v}"),
+                    ));
+                }
+            }
+        }
+        finite("plant.initial_heading_rad", p.initial_heading_rad)?;
+        finite("plant.initial_yaw_rate_radps", p.initial_yaw_rate_radps)?;
+        self.validate_setpoints()?;
         if let Actuator::DcMotor {
             motor: m,
             deadband_duty,
@@ -467,6 +587,7 @@ impl Scenario {
         if let Sensors::Modelled {
             encoder_counts_per_rev,
             gyro_bias_rad_s,
+            gyro_z_bias_rad_s,
             gyro_noise_rad_s,
             accel_noise_mps2,
             imu_height_m,
@@ -477,6 +598,7 @@ impl Scenario {
         {
             positive("sensors.encoder_counts_per_rev", encoder_counts_per_rev)?;
             finite("sensors.gyro_bias_rad_s", gyro_bias_rad_s)?;
+            finite("sensors.gyro_z_bias_rad_s", gyro_z_bias_rad_s)?;
             non_negative("sensors.gyro_noise_rad_s", gyro_noise_rad_s)?;
             non_negative("sensors.accel_noise_mps2", accel_noise_mps2)?;
             finite("sensors.imu_height_m", imu_height_m)?;
