@@ -32,7 +32,9 @@ use serde::{Deserialize, Serialize};
 use serde_json::{json, Value};
 
 pub use gains::{GainResult, GainUpdate, Gains, GainsRow};
-pub use runlog::{ControlRow, LinkStats, LogError, RunLog, SensorRow, TimingRow};
+pub use runlog::{
+    ControlRow, LinkStats, LogError, RunLog, SensorRow, SetpointRow, TimingRow, YawRow,
+};
 
 /// Host options beyond the scenario (SI units).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -320,6 +322,8 @@ struct Calibration {
     n: u32,
     sum: f64,
     sum_sq: f64,
+    /// Sum of the signed gyro z (yaw) channel, for the heading estimator's bias.
+    sum_z: f64,
     accel: [f64; 3],
     enc_min: [i32; 2],
     enc_max: [i32; 2],
@@ -369,6 +373,16 @@ pub struct Snapshot {
     pub theta_rad: f64,
     /// Estimated position [m].
     pub x_m: f64,
+    /// Estimated forward speed [m/s].
+    pub v_mps: f64,
+    /// The live setpoint last applied `[v_mps, omega_radps]` (zero before any).
+    pub setpoint: [f64; 2],
+    /// Heading estimate [rad], counter-clockwise positive (0 with the yaw loop off).
+    pub heading_rad: f64,
+    /// Yaw-rate estimate [rad/s] (0 with the yaw loop off).
+    pub yaw_rate_radps: f64,
+    /// The shaped references `[v_ref_mps, omega_ref_radps]` the loop follows.
+    pub reference: [f64; 2],
     /// Duty sent `[left, right]`.
     pub duty: [f64; 2],
     /// Battery [V].
@@ -402,6 +416,9 @@ pub struct HostSession {
     opts: HostOptions,
     period_s: f64,
     gyro_sign: f64,
+    yaw_gyro_sign: f64,
+    /// The heading loop runs (its figures go into the `/control` rows).
+    yaw_on: bool,
     accel_pitch_offset_rad: f64,
     low_battery_v: f64,
     core: BalanceLoop,
@@ -467,6 +484,16 @@ pub struct HostSession {
     pending_gains: Option<PendingGains>,
     /// Outcomes of staged and refused updates, for the caller.
     gain_results: Vec<GainResult>,
+    /// The live setpoint given since the last armed tick, applied at the next one.
+    pending_setpoint: Option<[f64; 2]>,
+    /// The live setpoint last applied.
+    setpoint: [f64; 2],
+    /// A setpoint given before arming was dropped, and said so (once).
+    setpoint_dropped: bool,
+    /// A setpoint the loop refused was reported (once).
+    setpoint_refused: bool,
+    /// The loop time of the newest tick [s] (0 before arming).
+    last_t_s: f64,
 }
 
 fn sensor_sample(s: &Sensor) -> SensorSample {
@@ -570,6 +597,8 @@ impl HostSession {
             opts,
             period_s: scenario.period_s,
             gyro_sign: scenario.estimator.gyro_sign,
+            yaw_gyro_sign: scenario.yaw.gyro_sign,
+            yaw_on: scenario.yaw.enabled,
             accel_pitch_offset_rad: scenario.estimator.accel_pitch_offset_rad,
             low_battery_v,
             core,
@@ -627,6 +656,11 @@ impl HostSession {
             gain_seq: 0,
             pending_gains: None,
             gain_results: Vec::new(),
+            pending_setpoint: None,
+            setpoint: [0.0; 2],
+            setpoint_dropped: false,
+            setpoint_refused: false,
+            last_t_s: 0.0,
         })
     }
 
@@ -668,6 +702,15 @@ impl HostSession {
     pub fn armed_ticks(&self) -> u64 {
         self.armed_ticks
     }
+    /// The loop time of the newest tick [s]: the `t_s` of its `/control` row (time since the
+    /// arming tick; 0 before). A setpoint given now applies at the next tick, one period on.
+    pub fn loop_time_s(&self) -> f64 {
+        self.last_t_s
+    }
+    /// The control period [s].
+    pub fn period_s(&self) -> f64 {
+        self.period_s
+    }
     /// Link counters.
     pub fn stats(&self) -> LinkStats {
         let d = self.decoder.stats();
@@ -690,7 +733,7 @@ impl HostSession {
         self.live = if on { Some(Vec::new()) } else { None };
     }
     /// The rows kept for the live stream since the last call: `(channel, log time ns, JSON)`,
-    /// channel 0 `/sensor`, 1 `/control` (at most the newest 10 000).
+    /// channel 0 `/sensor`, 1 `/control`, 2 `/setpoint` (at most the newest 10 000).
     pub fn take_live(&mut self) -> Vec<(u8, u64, String)> {
         match self.live.as_mut() {
             Some(v) => core::mem::take(v),
@@ -748,6 +791,11 @@ impl HostSession {
             rate_hz: self.rate_hz,
             theta_rad: self.last_out.estimate[2],
             x_m: self.last_out.estimate[0],
+            v_mps: self.last_out.estimate[1],
+            setpoint: self.setpoint,
+            heading_rad: self.last_out.heading_rad,
+            yaw_rate_radps: self.last_out.yaw_rate_radps,
+            reference: [self.last_out.v_ref_mps, self.last_out.omega_ref_radps],
             duty: self.last_duty,
             battery_v: s.map_or(0.0, |s| f64::from(s.battery_mv) / 1000.0),
             link_errors: u64::from(st.crc_errors)
@@ -969,6 +1017,13 @@ impl HostSession {
 
     // ------------------------------------------------------------------ events
 
+    /// An event of the caller's (a teleop's idle stop, a gamepad lost): logged on `/events`
+    /// and handed back by [`Self::take_events`] like the session's own, so it is printed and
+    /// streamed in order with them. `lvl` as [`level`] (clamped to 1..=5).
+    pub fn note(&mut self, lvl: u8, text: &str, now_ns: u64) {
+        self.event(now_ns, lvl.clamp(1, 5), text.to_string());
+    }
+
     fn event(&mut self, now_ns: u64, lvl: u8, text: String) {
         let t = self.t_log(now_ns);
         if let Some(log) = self.log.as_mut() {
@@ -1115,6 +1170,83 @@ impl HostSession {
         }
         let (c, o, t) = self.step_armed(s, 1);
         (c.map(|(d, f)| (d, f | cmd_flags::TAKEOVER)), o, t)
+    }
+
+    /// A live velocity setpoint: forward speed `v_mps` [m/s] and yaw rate `omega_radps` [rad/s]
+    /// (positive turning left), given at `now_ns`. It is logged at once (`/setpoint`, an input
+    /// `twmr replay` feeds back) and applied at the next armed tick, with that tick's time, to
+    /// the core's reference generator, which shapes it with the robot's acceleration and jerk
+    /// limits and ramps it to zero when no setpoint comes for its deadman time. A newer
+    /// setpoint given before that tick replaces it. Setpoints given while the session is not
+    /// armed (connecting, calibrating, arming, taking over, stopping) are dropped, with one
+    /// warning event: the robot starts at rest whatever was pressed before it armed.
+    ///
+    /// # Errors
+    /// A value that is not finite, naming it; nothing is logged or applied then.
+    pub fn set_velocity(
+        &mut self,
+        v_mps: f64,
+        omega_radps: f64,
+        now_ns: u64,
+    ) -> Result<(), String> {
+        if !v_mps.is_finite() || !omega_radps.is_finite() {
+            return Err(format!(
+                "set_velocity({v_mps}, {omega_radps}): v_mps and omega_radps must be finite \
+                 numbers (m/s and rad/s)"
+            ));
+        }
+        let t = self.t_log(now_ns);
+        let row = SetpointRow {
+            tick: self.last_tick.unwrap_or(0),
+            v_mps,
+            omega_radps,
+        };
+        if let Some(log) = self.log.as_mut() {
+            log.setpoint(t, &row);
+        }
+        if let Some(live) = self.live.as_mut() {
+            if let Ok(text) = serde_json::to_string(&row) {
+                live.push((2, t, text));
+            }
+        }
+        self.pending_setpoint = Some([v_mps, omega_radps]);
+        Ok(())
+    }
+
+    /// Hand the pending live setpoint to the core before the armed step of `first_tick` (the
+    /// first tick of a gap filled by holding); drop it outside the armed phase.
+    fn apply_setpoint(&mut self, first_tick: u32, rx_ns: u64) {
+        let Some(sp) = self.pending_setpoint.take() else {
+            return;
+        };
+        if self.phase != Phase::Armed {
+            if !self.setpoint_dropped {
+                self.setpoint_dropped = true;
+                let text = format!(
+                    "setpoint ({:+.3} m/s, {:+.3} rad/s) dropped: the robot is not armed (phase \
+                     {}); setpoints apply only while armed",
+                    sp[0],
+                    sp[1],
+                    self.phase.name()
+                );
+                self.event(rx_ns, level::WARNING, text);
+            }
+            return;
+        }
+        let t = self.t_of(first_tick);
+        match self.core.set_velocity(sp[0], sp[1], t) {
+            Ok(()) => self.setpoint = sp,
+            Err(e) => {
+                if !self.setpoint_refused {
+                    self.setpoint_refused = true;
+                    let text = format!(
+                        "setpoint ({:+.3} m/s, {:+.3} rad/s) refused by the loop: {e}",
+                        sp[0], sp[1]
+                    );
+                    self.event(rx_ns, level::WARNING, text);
+                }
+            }
+        }
     }
 
     /// Ask for the safe stop (from a signal handler's flag, an exception, or the end of input).
@@ -1547,9 +1679,20 @@ impl HostSession {
             cmd_tick: c.map_or(0, |c| c.tick),
             host_faults: out.faults,
             saturated: out.command.saturated,
+            yaw: self.yaw_on.then_some(YawRow {
+                heading_rad: out.heading_rad,
+                yaw_rate_radps: out.yaw_rate_radps,
+                heading_ref_rad: out.heading_ref_rad,
+                v_ref_mps: out.v_ref_mps,
+                omega_ref_radps: out.omega_ref_radps,
+                yaw_nm: out.yaw_nm,
+                yaw_demand_nm: out.yaw_demand_nm,
+                yaw_limited: out.yaw_limited,
+            }),
         };
         self.last_out = out;
         self.last_duty = row.duty;
+        self.last_t_s = t_s;
         if let Some(rows) = self.capture.as_mut() {
             rows.push(row);
         }
@@ -1727,6 +1870,7 @@ impl HostSession {
                     c.n += 1;
                     c.sum += r;
                     c.sum_sq += r * r;
+                    c.sum_z += self.yaw_gyro_sign * f64::from(s.gyro[2]);
                     for i in 0..3 {
                         c.accel[i] += f64::from(s.accel[i]);
                     }
@@ -1797,6 +1941,9 @@ impl HostSession {
                 }
                 self.gyro_bias = Some(mean);
                 self.core.set_gyro_bias(mean);
+                // the heading estimator's z channel over the same still window (used only
+                // with the yaw loop on)
+                self.core.set_yaw_gyro_bias(c.sum_z / n);
                 self.core.reset();
                 let text = format!(
                     "calibrated on {} samples: gyro bias {mean:+.5} rad/s (std {std:.5}), start \
@@ -1918,6 +2065,9 @@ impl HostSession {
                 // between two ticks: the first tick stepped from here on runs the new gains
                 self.apply_gains(p, s.tick.wrapping_sub(g - 1));
             }
+        }
+        if self.pending_setpoint.is_some() {
+            self.apply_setpoint(s.tick.wrapping_sub(g - 1), self.last_sensor_ns);
         }
         let mut o = LoopOutput::default();
         for j in (0..g).rev() {

@@ -23,6 +23,11 @@
 //! whose step it entered, so it lies in the same read: the replay stages its fields
 //! ([`HostSession::stage_gains`]) before it hands that read to the session, which then puts
 //! them in force at the same tick. Refused updates changed nothing and are not replayed.
+//!
+//! Live velocity setpoints (`/setpoint`) are inputs too: each is given to the
+//! session ([`HostSession::set_velocity`]) where it stands in the file, between the reads it
+//! came between, and the session itself decides again at which tick it applies and whether
+//! it was dropped. Everything else is recomputed.
 
 use std::collections::BTreeMap;
 
@@ -41,6 +46,9 @@ pub enum Input {
     Message(Message),
     /// A live gain update the session applied (`/gains`, status `applied`: its `set`).
     Gains(GainUpdate),
+    /// A live velocity setpoint the caller gave (`/setpoint`): `v_mps` [m/s], `omega_radps`
+    /// [rad/s]. It was given between reads, so it is never part of a read's group.
+    Setpoint(f64, f64),
 }
 
 /// An input at its recorded receive time.
@@ -92,14 +100,23 @@ pub fn replay(
     let mut i = 0;
     while i < inputs.len() {
         let t = inputs[i].log_ns;
+        if let Input::Setpoint(v, w) = inputs[i].input {
+            s.set_velocity(v, w, t)?;
+            events.extend(s.take_events());
+            i += 1;
+            continue;
+        }
         let mut j = i;
-        while j < inputs.len() && inputs[j].log_ns == t {
+        while j < inputs.len()
+            && inputs[j].log_ns == t
+            && !matches!(inputs[j].input, Input::Setpoint(..))
+        {
             j += 1;
         }
         let group = &inputs[i..j];
         let first = group.iter().find_map(|r| match &r.input {
             Input::Sensor(m, p) => Some((m.tick, *p)),
-            Input::Message(_) | Input::Gains(_) => None,
+            Input::Message(_) | Input::Gains(_) | Input::Setpoint(..) => None,
         });
         if let Some((tick, Some(p))) = first {
             let now = s.phase();
@@ -136,7 +153,7 @@ pub fn replay(
         msgs.extend(group.iter().filter_map(|r| match &r.input {
             Input::Sensor(m, _) => Some(Message::Sensor(*m)),
             Input::Message(m) => Some(*m),
-            Input::Gains(_) => None,
+            Input::Gains(_) | Input::Setpoint(..) => None,
         }));
         out.clear();
         s.handle(&msgs, t, prev_ns, &mut out);

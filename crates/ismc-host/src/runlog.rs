@@ -102,6 +102,31 @@ pub struct ControlRow {
     pub host_faults: u16,
     /// Torque-to-duty saturated.
     pub saturated: bool,
+    /// The heading loop's figures, with the yaw loop on (absent from the row otherwise: with
+    /// it off they are all 0, and the speed reference is `x_ref[1]`).
+    #[serde(flatten, skip_serializing_if = "Option::is_none")]
+    pub yaw: Option<YawRow>,
+}
+
+/// The heading (yaw) loop's part of a `/control` row (SI units).
+#[derive(Debug, Clone, Copy, Serialize, PartialEq)]
+pub struct YawRow {
+    /// Heading estimate [rad], counter-clockwise positive.
+    pub heading_rad: f64,
+    /// Yaw-rate estimate [rad/s].
+    pub yaw_rate_radps: f64,
+    /// Heading reference [rad].
+    pub heading_ref_rad: f64,
+    /// Speed reference [m/s]: the plan's plus the shaped live setpoint's.
+    pub v_ref_mps: f64,
+    /// Yaw-rate reference [rad/s]: the shaped live setpoint's.
+    pub omega_ref_radps: f64,
+    /// Yaw torque applied, right minus left, after the saturation priority [N m].
+    pub yaw_nm: f64,
+    /// Yaw torque the yaw law asked for [N m].
+    pub yaw_demand_nm: f64,
+    /// The yaw torque yielded to the pitch torque this tick.
+    pub yaw_limited: bool,
 }
 
 /// Host timing of one tick.
@@ -115,6 +140,18 @@ pub struct TimingRow {
     pub lateness_us: f64,
     /// False when a newer sensor message was answered instead.
     pub answered: bool,
+}
+
+/// A live velocity setpoint the caller gave the session ([`crate::HostSession::set_velocity`]),
+/// logged when it was given: an input of the session, which `twmr replay` feeds back.
+#[derive(Debug, Clone, Copy, Serialize, PartialEq)]
+pub struct SetpointRow {
+    /// The newest MCU tick the session had seen when the setpoint was given (0 before any).
+    pub tick: u32,
+    /// Forward speed setpoint [m/s].
+    pub v_mps: f64,
+    /// Yaw-rate setpoint [rad/s], positive turning left (counter-clockwise seen from above).
+    pub omega_radps: f64,
 }
 
 /// Link counters.
@@ -186,12 +223,12 @@ fn object(title: &str, fields: &[(&str, String)]) -> String {
     )
 }
 
-fn schemas() -> [(&'static str, String); 7] {
+fn schemas() -> [(&'static str, String); 8] {
     schema_table()
 }
 
 /// The topics of the log, in channel order.
-pub const TOPICS: [&str; 7] = [
+pub const TOPICS: [&str; 8] = [
     "/sensor",
     "/control",
     "/timing",
@@ -199,6 +236,7 @@ pub const TOPICS: [&str; 7] = [
     "/messages",
     "/events",
     "/gains",
+    "/setpoint",
 ];
 
 /// `(topic, schema name, JSON Schema)` of every channel (for a live stream with the same
@@ -211,7 +249,7 @@ pub fn channel_schemas() -> Vec<(&'static str, &'static str, String)> {
         .collect()
 }
 
-fn schema_table() -> [(&'static str, String); 7] {
+fn schema_table() -> [(&'static str, String); 8] {
     let i = || INT.to_string();
     let n = || NUM.to_string();
     [
@@ -254,6 +292,14 @@ fn schema_table() -> [(&'static str, String); 7] {
                     ("cmd_tick", i()),
                     ("host_faults", i()),
                     ("saturated", r#"{"type":"boolean"}"#.into()),
+                    ("heading_rad", n()),
+                    ("yaw_rate_radps", n()),
+                    ("heading_ref_rad", n()),
+                    ("v_ref_mps", n()),
+                    ("omega_ref_radps", n()),
+                    ("yaw_nm", n()),
+                    ("yaw_demand_nm", n()),
+                    ("yaw_limited", r#"{"type":"boolean"}"#.into()),
                 ],
             ),
         ),
@@ -317,6 +363,13 @@ fn schema_table() -> [(&'static str, String); 7] {
             ),
         ),
         ("twmr.Gains", gains_schema()),
+        (
+            "twmr.Setpoint",
+            object(
+                "twmr.Setpoint",
+                &[("tick", i()), ("v_mps", n()), ("omega_radps", n())],
+            ),
+        ),
     ]
 }
 
@@ -365,6 +418,7 @@ struct Channels {
     messages: u16,
     events: u16,
     gains: u16,
+    setpoint: u16,
 }
 
 /// The open log.
@@ -396,7 +450,7 @@ impl RunLog {
         let mut writer = opts
             .create(BufWriter::with_capacity(1 << 16, file))
             .map_err(|e| err("create", e))?;
-        let mut ids = [0u16; 7];
+        let mut ids = [0u16; 8];
         let topics = TOPICS;
         for (k, (name, schema)) in schemas().iter().enumerate() {
             let sid = writer
@@ -422,6 +476,7 @@ impl RunLog {
                 messages: ids[4],
                 events: ids[5],
                 gains: ids[6],
+                setpoint: ids[7],
             },
             buf: Vec::with_capacity(1024),
             seq: 0,
@@ -478,6 +533,11 @@ impl RunLog {
     pub fn message(&mut self, log_ns: u64, direction: &str, message: &serde_json::Value) {
         let row = MessageRow { direction, message };
         self.put(self.ch.messages, log_ns, log_ns, &row);
+    }
+
+    /// Log a live setpoint the caller gave.
+    pub fn setpoint(&mut self, log_ns: u64, row: &SetpointRow) {
+        self.put(self.ch.setpoint, log_ns, log_ns, row);
     }
 
     /// Log a host event.

@@ -5,7 +5,7 @@ use std::collections::VecDeque;
 
 use crate::actuator::WheelDrive;
 use crate::config::{map_loop, Push, Scenario, ScenarioError};
-use crate::plant::{Plant, PlantInput};
+use crate::plant::{Plant, PlantInput, PSI, PSI_DOT, WORLD_X, WORLD_Y};
 use crate::rng::Rng;
 use ismc_core::BalanceLoop;
 
@@ -38,6 +38,27 @@ pub struct TickRecord {
     pub faults: u16,
     /// True once the body lies on the ground.
     pub fallen: bool,
+    /// The yaw degree of freedom this tick.
+    pub yaw: YawRecord,
+}
+
+/// The heading side of a tick: the true yaw and world position, and the yaw loop's outputs.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct YawRecord {
+    /// True heading `psi` [rad] and yaw rate [rad/s].
+    pub heading: [f64; 2],
+    /// True axle-centre position in the world `[X, Y]` [m].
+    pub world_xy: [f64; 2],
+    /// The loop's heading and yaw-rate estimate [rad, rad/s].
+    pub heading_estimate: [f64; 2],
+    /// Heading reference [rad] and yaw-rate reference [rad/s].
+    pub heading_ref: [f64; 2],
+    /// Speed reference [m/s] (`x_ref[1]`).
+    pub v_ref_mps: f64,
+    /// Yaw torque applied [N m] and demanded [N m].
+    pub yaw_nm: [f64; 2],
+    /// The yaw torque yielded to the pitch torque.
+    pub yaw_limited: bool,
 }
 
 /// Receives every tick of a run.
@@ -136,6 +157,8 @@ pub struct Trace {
     pub faults: Vec<u16>,
     /// Time the body hit the ground [s], if it did.
     pub fallen_at_s: Option<f64>,
+    /// The yaw side of each tick.
+    pub yaw: Vec<YawRecord>,
 }
 
 impl Trace {
@@ -155,6 +178,7 @@ impl Trace {
             wheel_torque: Vec::with_capacity(n),
             faults: Vec::with_capacity(n),
             fallen_at_s: None,
+            yaw: Vec::with_capacity(n),
         }
     }
 }
@@ -162,8 +186,8 @@ impl Trace {
 impl Trace {
     /// Empty every column, keeping its memory, and make room for `n` ticks: a trace reused
     /// run after run ([`simulate_into`]) writes into memory it already has, where a new one
-    /// pays the allocation and the first touch of each page (about 1.7 MB for S1's 10 s, a
-    /// third of the run's time on a VM).
+    /// pays the allocation and the first touch of each page (for S1's 10 s, 1.7 MB of pitch
+    /// columns and 1.1 MB of yaw records: a third of the run's time on a VM, or more).
     pub fn reset(&mut self, n: usize) {
         // every field by name, so that a new column cannot be forgotten here
         let Trace {
@@ -180,6 +204,7 @@ impl Trace {
             wheel_torque,
             faults,
             fallen_at_s,
+            yaw,
         } = self;
         for v in [time, u, u0, u1, sigma, gamma_c, wheel_torque] {
             v.clear();
@@ -193,6 +218,8 @@ impl Trace {
         duty.reserve(n);
         faults.clear();
         faults.reserve(n);
+        yaw.clear();
+        yaw.reserve(n);
         *fallen_at_s = None;
     }
 }
@@ -212,6 +239,7 @@ impl Recorder for Trace {
         self.duty.push(r.duty);
         self.wheel_torque.push(r.wheel_torque_nm);
         self.faults.push(r.faults);
+        self.yaw.push(r.yaw);
         if r.fallen && self.fallen_at_s.is_none() {
             self.fallen_at_s = Some(r.time_s);
         }
@@ -302,7 +330,67 @@ impl Recorder for Summary {
     }
 }
 
-/// Run one scenario, handing each tick to `rec`; stops early when
+/// Plays a setpoint script into the loop: from each row's time until the next row's, the row's
+/// setpoint every tick; the last row once, at its time (then the script has ended and the
+/// deadman acts). Shared by the runner and the virtual robot's drivers.
+#[derive(Debug, Clone, Default)]
+pub struct SetpointPlayer {
+    rows: Vec<crate::config::Setpoint>,
+    next: usize,
+    last_sent: bool,
+}
+
+impl SetpointPlayer {
+    /// A player for `rows` (in time order, as [`Scenario::validate`] checks).
+    pub fn new(rows: &[crate::config::Setpoint]) -> Self {
+        Self {
+            rows: rows.to_vec(),
+            next: 0,
+            last_sent: false,
+        }
+    }
+
+    /// The setpoint `(v [m/s], omega [rad/s])` to give the loop at time `t` [s], if any.
+    #[inline]
+    pub fn at(&mut self, t: f64) -> Option<(f64, f64)> {
+        while self.next < self.rows.len() && self.rows[self.next].t_s <= t + 1e-12 {
+            self.next += 1;
+        }
+        if self.next == 0 {
+            return None;
+        }
+        let row = self.rows[self.next - 1];
+        if self.next == self.rows.len() {
+            if self.last_sent {
+                return None;
+            }
+            self.last_sent = true;
+        }
+        Some((row.v_mps, row.omega_radps))
+    }
+}
+
+/// The ideal torque actuator's input for the pitch torque `u` and yaw torque `yaw` [N m]:
+/// each wheel's half, `(u -+ yaw) / 2`, times its `motor_constant_scale` (exactly `u` and `yaw`
+/// when both scales are 1).
+pub fn ideal_input(u: f64, yaw: f64, scale: [f64; 2]) -> PlantInput {
+    if scale == [1.0, 1.0] {
+        PlantInput {
+            torque_nm: u,
+            yaw_torque_nm: yaw,
+            ..PlantInput::default()
+        }
+    } else {
+        let l = scale[0] * (0.5 * (u - yaw));
+        let r = scale[1] * (0.5 * (u + yaw));
+        PlantInput {
+            torque_nm: l + r,
+            yaw_torque_nm: r - l,
+            ..PlantInput::default()
+        }
+    }
+}
+
 /// The scenario's impulse pushes `(time_s, delta_xdot_mps)`, in time order: the single runner
 /// and the batch apply them the same way.
 pub(crate) fn sorted_impulses(sc: &Scenario) -> Vec<(f64, f64)> {
@@ -322,6 +410,7 @@ pub(crate) fn sorted_impulses(sc: &Scenario) -> Vec<(f64, f64)> {
     v
 }
 
+/// Run one scenario, handing each tick to `rec`; stops early when
 /// [`Recorder::keep_going`] says so.
 pub fn run<R: Recorder>(sc: &Scenario, rec: &mut R) -> Result<(), ScenarioError> {
     sc.validate()?;
@@ -331,6 +420,7 @@ pub fn run<R: Recorder>(sc: &Scenario, rec: &mut R) -> Result<(), ScenarioError>
     let mut rng = Rng::new(sc.seed);
     let impulses = sorted_impulses(sc);
     let mut next_impulse = 0usize;
+    let mut script = SetpointPlayer::new(&sc.setpoints);
 
     let motors = crate::actuator::DcMotorModel::for_scenario(sc);
     let battery_v = motors.map_or(sc.drive.nominal_battery_v, |m| m.battery_v);
@@ -373,7 +463,22 @@ pub fn run<R: Recorder>(sc: &Scenario, rec: &mut R) -> Result<(), ScenarioError>
             plant.state[2],
             plant.state[3],
         ];
+        if let Some((v, w)) = script.at(t) {
+            // validated with the scenario: finite, within the limits, no yaw rate without yaw
+            let _ = control.set_velocity(v, w, t);
+        }
         let out = match &sensor_model {
+            None if sc.yaw.enabled => {
+                let s = &plant.state;
+                let v = 0.5 * sc.plant.wheel_base_m * s[PSI_DOT];
+                let r = sc.plant.params.wheel_radius_m;
+                let k = sc.plant.wheel_radius_scale;
+                let ws = [
+                    (truth[1] - v) / (r * k[0]) - truth[3],
+                    (truth[1] + v) / (r * k[1]) - truth[3],
+                ];
+                control.step_state_heading(t, &truth, s[PSI], s[PSI_DOT], ws, battery_v)
+            }
             None => {
                 let ws = truth[1] / sc.plant.params.wheel_radius_m - truth[3];
                 control.step_state(t, &truth, [ws, ws], battery_v)
@@ -387,10 +492,7 @@ pub fn run<R: Recorder>(sc: &Scenario, rec: &mut R) -> Result<(), ScenarioError>
             PlantInput::default()
         } else {
             match &motors {
-                None => PlantInput {
-                    torque_nm: out.control.u,
-                    emf_damping_nms_per_rad: 0.0,
-                },
+                None => ideal_input(out.control.u, out.yaw_nm, sc.plant.motor_constant_scale),
                 Some(m) => {
                     let [l, r] = out.command.counts;
                     m.input([
@@ -416,6 +518,15 @@ pub fn run<R: Recorder>(sc: &Scenario, rec: &mut R) -> Result<(), ScenarioError>
             wheel_torque_nm: plant.wheel_torque(&plant.state, &applied),
             faults: out.faults,
             fallen,
+            yaw: YawRecord {
+                heading: [plant.state[PSI], plant.state[PSI_DOT]],
+                world_xy: [plant.state[WORLD_X], plant.state[WORLD_Y]],
+                heading_estimate: [out.heading_rad, out.yaw_rate_radps],
+                heading_ref: [out.heading_ref_rad, out.omega_ref_radps],
+                v_ref_mps: out.v_ref_mps,
+                yaw_nm: [out.yaw_nm, out.yaw_demand_nm],
+                yaw_limited: out.yaw_limited,
+            },
         });
         if !rec.keep_going(k) {
             return Ok(());
