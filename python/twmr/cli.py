@@ -1505,6 +1505,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     r.add_argument(
         "--no-control-socket", action="store_true", help="no control socket (no live gains)"
+    )
     drive = r.add_mutually_exclusive_group()
     drive.add_argument(
         "--teleop",
