@@ -16,7 +16,9 @@ share the machine's load:
   scaling ratio. Beside it, for every run, the process's CPU time per sample and what the rest
   of the machine used meanwhile (``/proc/stat``'s busy time less this process's): on this
   shared 2-core VM the 2-thread figure means something only when the second core was free,
-  and the table says when it was not.
+  and the table says when it was not. Then, per size, pairs of a 1- and a 2-thread run timed
+  in quiet moments (``--quiet-pairs``, ``--quiet-wait-s``): the scaling when the second core
+  was there to be had.
 
 Medians and p99 (slow tail) over samples, ratios of medians. Writes ``batch_results.json``
 and ``BATCH_RESULTS.md`` (in ``benches/`` or ``--out-dir``). Timing never fails the run.
@@ -132,8 +134,9 @@ def rates(work: float, ns: list[int]) -> dict:
 
 
 #: At most this much of a core used by the rest of the machine (and the hypervisor's steal)
-#: counts as the second core being free.
-FREE_CORE = 0.2
+#: over a sample pair counts as the second core being free. ``/proc/stat`` counts 10 ms
+#: ticks: over a pair of about 0.5 s one tick is 0.02 of a core.
+FREE_CORE = 0.05
 
 
 def free_pairs(one: dict[str, list[int]], two: dict[str, list[int]]) -> dict:
@@ -159,7 +162,61 @@ def free_pairs(one: dict[str, list[int]], two: dict[str, list[int]]) -> dict:
     }
 
 
-def bench_size(cfg: dict, n: int, duration_s: float, samples: int) -> dict:
+def _others_cores(fn_or_sleep) -> tuple[float, float, int]:
+    """Run ``fn_or_sleep()`` and return (wall s, the rest of the machine's cores meanwhile:
+    busy less this process's CPU, plus steal, this process's CPU ns)."""
+    hz = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+    b0, s0 = _machine_ticks()
+    c0 = _cpu_ns()
+    t0 = time.perf_counter_ns()
+    fn_or_sleep()
+    t1 = time.perf_counter_ns()
+    c1 = _cpu_ns()
+    b1, s1 = _machine_ticks()
+    wall = (t1 - t0) * 1e-9
+    own = (c1 - c0) * 1e-9
+    return wall, (max(0.0, (b1 - b0) / hz - own) + (s1 - s0) / hz) / wall, c1 - c0
+
+
+def quiet_pairs(jsons: list[str], want: int, max_wait_s: float) -> dict:
+    """The 2-thread scaling when the second core is there: wait for a second in which the
+    rest of the machine used at most half of ``FREE_CORE``, then time one run on 1 thread and
+    one on 2 (the order alternating), and keep the pair if the rest of the machine stayed at
+    <= ``FREE_CORE`` over it; until ``want`` pairs are kept or ``max_wait_s`` has passed. The
+    process sleeps while it waits, so it takes nothing from the others."""
+    from twmr import _core
+
+    end = time.monotonic() + max_wait_s
+    kept: list[float] = []
+    tried = 0
+    t_start = time.monotonic()
+    while len(kept) < want and time.monotonic() < end:
+        _, others, _ = _others_cores(lambda: time.sleep(1.0))
+        if others > FREE_CORE / 2:
+            continue
+        walls: dict[int, float] = {}
+        busy = 0.0
+        order = (1, 2) if tried % 2 == 0 else (2, 1)
+        for threads in order:
+            w, o, _ = _others_cores(lambda t=threads: _core.simulate_batch(jsons, t))
+            walls[threads] = w
+            busy += o * w
+        tried += 1
+        if busy / (walls[1] + walls[2]) <= FREE_CORE:
+            kept.append(walls[1] / walls[2])
+    return {
+        "wanted": want,
+        "kept": len(kept),
+        "tried": tried,
+        "waited_s": time.monotonic() - t_start,
+        "median_ratio": stats(kept)["median"] if kept else None,
+        "ratios": kept,
+    }
+
+
+def bench_size(
+    cfg: dict, n: int, duration_s: float, samples: int, want_quiet: int, max_wait_s: float
+) -> dict:
     from twmr import _core
 
     load_before = _loadavg()
@@ -185,6 +242,7 @@ def bench_size(cfg: dict, n: int, duration_s: float, samples: int) -> dict:
         },
         samples,
     )
+    quiet = quiet_pairs(jsons, want_quiet, max_wait_s)
     r = {k: rates(work, v["wall_ns"]) for k, v in ns.items()}
     med = {k: v["median"] for k, v in r.items()}
     share = {k: machine_share(v) for k, v in ns.items()}
@@ -211,6 +269,7 @@ def bench_size(cfg: dict, n: int, duration_s: float, samples: int) -> dict:
         "others_cores_during_thread_runs": free,
         "scaling_meaningful": free <= FREE_CORE,
         "scaling_free_pairs": pairs,
+        "scaling_quiet_pairs": quiet,
         "ratio_vectorised_over_scalar": med["rust_1_thread"] / med["rust_scalar_1_thread"],
         "max_abs_diff_final_state_numpy_vs_rust": diff,
         "scalar_path_bit_identical": same,
@@ -223,6 +282,18 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--quick", action="store_true", help="short horizons, fewer samples")
     ap.add_argument("--out-dir", type=Path, default=HERE)
+    ap.add_argument(
+        "--quiet-pairs",
+        type=int,
+        default=7,
+        help="1-/2-thread pairs to time in quiet moments of the machine, per size (default 7)",
+    )
+    ap.add_argument(
+        "--quiet-wait-s",
+        type=float,
+        default=90.0,
+        help="the longest wait for them, per size [s] (default 90)",
+    )
     args = ap.parse_args(argv)
     from twmr import scenario
 
@@ -231,10 +302,11 @@ def main(argv: list[str] | None = None) -> int:
     sizes = (
         [(1000, 2.0, 3), (10_000, 0.2, 3)] if args.quick else [(1000, 10.0, 7), (10_000, 1.0, 7)]
     )
+    want, wait = (2, 20.0) if args.quick else (args.quiet_pairs, args.quiet_wait_s)
     res["sizes"] = []
     for n, dur, samples in sizes:
         print(f"batch: {n} robots x {dur:g} s ...", flush=True)
-        res["sizes"].append(bench_size(cfg, n, dur, samples))
+        res["sizes"].append(bench_size(cfg, n, dur, samples, want, wait))
     res["machine"]["loadavg_at_end"] = _loadavg()
     lines = [
         "| figure | median | p99 (slow tail) | target | vs target | note |",
@@ -289,6 +361,19 @@ def main(argv: list[str] | None = None) -> int:
             1.8,
             note,
             None if s["scaling_meaningful"] else "n/a (busy)",
+        )
+        qp = s["scaling_quiet_pairs"]
+        q_enough = qp["kept"] >= 3
+        row(
+            f"ratio: 2 threads / 1 thread, pairs timed in quiet moments ({tag})",
+            qp["median_ratio"],
+            None,
+            "x",
+            1.8 if q_enough else None,
+            f"{qp['kept']} pairs kept of {qp['tried']} timed in {qp['waited_s']:.0f} s: each "
+            f"after 1 s with the rest of the machine at <= {FREE_CORE / 2} of a core, kept if "
+            f"it stayed at <= {FREE_CORE} over the pair"
+            + ("" if q_enough else "; fewer than 3: no verdict"),
         )
         enough = fp["n_free"] >= 3
         row(
