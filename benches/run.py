@@ -614,7 +614,7 @@ def build_rows(res: dict) -> list[dict]:
             10_000,
             ">=",
             "ismc-bench: ismc_sim::simulate, 10 s, a new Trace each run "
-            "(allocation and first touch of its 1.7 MB included)",
+            "(the allocation and first touch of its columns included)",
         )
         reused = rr.get("rtf_full_trace_reused")
         if reused:
