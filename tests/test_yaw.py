@@ -77,12 +77,13 @@ def test_oracle_free_yaw_decays_exponentially_and_rk4_follows() -> None:
 # ---------------------------------------------------------------- Rust plant vs oracle
 
 
-def test_yaw_plant_follows_the_oracle_to_1e9_over_10_s() -> None:
+@pytest.mark.parametrize("scale", [(1.0, 1.0), (1.0, 1.04)])
+def test_yaw_plant_follows_the_oracle_to_1e9_over_10_s(scale: tuple[float, float]) -> None:
     """The Rust plant (``_core.Plant``, stepped with sums and differences of the wheels' torque
     and back-EMF damping) and the oracle (per wheel), each in its own closed loop under the same
-    laws, with unequal wheel radii, unequal motor damping, an initial yaw rate and a heading
-    reference step: every state to 1e-9 over 10 s."""
-    scale = (1.0, 1.04)
+    laws, with equal and with unequal wheel radii (the Rust plant's two branches), unequal motor
+    damping, an initial yaw rate and a heading reference step: every state to 1e-9 over
+    10 s."""
     rust = _core.Plant(
         _plant_json(
             initial_state=[0.05, 0.0, 0.03, 0.0],
@@ -128,9 +129,10 @@ def test_yaw_plant_follows_the_oracle_to_1e9_over_10_s() -> None:
     assert abs(py_state[4]) > 1.0 and abs(py_state[6]) + abs(py_state[7]) > 0.1
 
 
-def test_the_yaw_sil_follows_the_oracle_closed_loop() -> None:
-    """The whole SIL (runner, core yaw law, ideal actuator with unequal motors and wheels)
-    against the oracle's closed loop: every state to 1e-9 over 10 s."""
+@pytest.mark.parametrize("radius_scale", ["[1.0, 1.0]", "[0.98, 1.0]"])
+def test_the_yaw_sil_follows_the_oracle_closed_loop(radius_scale: str) -> None:
+    """The whole SIL (runner, core yaw law, ideal actuator with unequal motors, equal and
+    unequal wheels) against the oracle's closed loop: every state to 1e-9 over 10 s."""
     sc = scenario.load(
         "s1",
         [
@@ -141,7 +143,7 @@ def test_the_yaw_sil_follows_the_oracle_closed_loop() -> None:
             "plant.initial_state=[0.1, 0.0, 0.01, 0.0]",
             "plant.initial_yaw_rate_radps=0.5",
             "plant.motor_constant_scale=[1.0, 1.03]",
-            "plant.wheel_radius_scale=[0.98, 1.0]",
+            f"plant.wheel_radius_scale={radius_scale}",
             "plant.friction.ground_viscous_ns_per_m=0.5",
         ],
     )
