@@ -123,6 +123,10 @@ def cmd_sim(args: argparse.Namespace) -> int:
         from . import controllers
 
         sc = controllers.select(args.controller, sc)
+    if args.setpoints:
+        from . import setpoints
+
+        sc = sc.with_setpoints(setpoints.load(args.setpoints))
     # the bar's total only: Rust counts the ticks (it rounds half away from zero)
     expected = math.floor(float(sc.config["duration_s"]) / sc.period_s + 0.5)
     trace = _with_bar(
@@ -177,6 +181,20 @@ def cmd_sim(args: argparse.Namespace) -> int:
             f" -> gamma_c = {d['gamma_c_nm']:.4f} N m",
             file=out,
         )
+    yaw = sc.config["yaw"]
+    if yaw["enabled"]:
+        print(
+            f"heading    yaw k = {[round(k, 4) for k in yaw['gains']]}"
+            f" ({d.get('yaw_gains_from', 'file')}), poles {_fmt_poles(d['yaw_poles'])}",
+            file=out,
+        )
+    script = sc.config.get("setpoints") or []
+    if script:
+        print(
+            f"setpoints  {len(script)} rows, {script[0]['t_s']:g}-{script[-1]['t_s']:g} s "
+            f"(deadman {sc.config['reference']['limits']['deadman_s']:g} s after the last)",
+            file=out,
+        )
     kept = "" if every == 1 else f" (kept every {_ordinal(every)}: {len(trace.time)})"
     print(
         f"result     {trace.n_ticks} ticks of {sc.period_s * 1e3:g} ms{kept}; "
@@ -192,6 +210,15 @@ def cmd_sim(args: argparse.Namespace) -> int:
         print(
             f"           chattering: u total variation {m['u_total_variation_nm']:.1f} N m, "
             f"u1 switching {m['switching_frequency_hz']:.0f} Hz",
+            file=out,
+        )
+    if yaw["enabled"] or script:
+        xy = trace.world_xy[-1]
+        print(
+            f"           final heading = {math.degrees(trace.heading[-1, 0]):+.2f} deg "
+            f"(reference {math.degrees(trace.heading_ref[-1, 0]):+.2f}), world X, Y = "
+            f"{xy[0]:+.4f}, {xy[1]:+.4f} m; yaw yielded on "
+            f"{int(trace.yaw_limited.sum())} kept ticks",
             file=out,
         )
     if trace.fallen_at_s is not None:
@@ -1152,6 +1179,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--plot", metavar="OUT.png", help="write a paper-style figure (.png, .svg or .pdf)"
     )
     s.add_argument("--csv", metavar="OUT.csv", help="write every kept tick as CSV")
+    s.add_argument(
+        "--setpoints",
+        metavar="FILE",
+        help="play this velocity-setpoint script instead of the scenario's: CSV with the header "
+        "t_s,v_mps,omega_radps, or TOML [[setpoints]] (twmr.setpoints); checked before the run",
+    )
     s.add_argument(
         "--every",
         type=int,

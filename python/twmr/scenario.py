@@ -169,14 +169,15 @@ class Scenario:
             When a row is beyond the robot's ``[drive_limits]`` or turns with the yaw loop off,
             naming the script's file and row.
         """
+        from . import setpoints as _setpoints
+
+        try:
+            script.check_for(self.config)
+        except _setpoints.SetpointError as exc:
+            raise ScenarioError(exc.source, exc.key, exc.message) from None
         raw = copy.deepcopy(self.raw)
         raw["setpoints"] = script.rows()
-        try:
-            return resolve(raw, self.source)
-        except ScenarioError as exc:
-            if exc.key.startswith("setpoints"):
-                raise ScenarioError(script.source, exc.key, exc.message) from None
-            raise
+        return resolve(raw, self.source)
 
     def with_overrides(self, overrides: Sequence[str]) -> Scenario:
         """A new scenario with ``key=value`` overrides applied to the raw TOML."""

@@ -70,6 +70,11 @@ class Setpoints:
     v_mps: np.ndarray
     omega_radps: np.ndarray
     source: str = "<setpoints>"
+    row_names: tuple[str, ...] = ()
+    """How an error names each row (``"line 7"`` for a CSV file); ``setpoints[i]`` without."""
+
+    def _row(self, i: int) -> str:
+        return self.row_names[i] if i < len(self.row_names) else f"setpoints[{i}]"
 
     def __len__(self) -> int:
         return len(self.t_s)
@@ -125,21 +130,21 @@ class Setpoints:
             if abs(v) > max_speed_mps:
                 raise SetpointError(
                     self.source,
-                    f"setpoints[{i}].v_mps",
+                    f"{self._row(i)}: v_mps",
                     f"must be within +-{max_speed_mps:g} m/s (drive_limits.max_speed_mps), "
                     f"got {float(v)!r}",
                 )
             if abs(w) > max_yaw_rate_radps:
                 raise SetpointError(
                     self.source,
-                    f"setpoints[{i}].omega_radps",
+                    f"{self._row(i)}: omega_radps",
                     f"must be within +-{max_yaw_rate_radps:g} rad/s "
                     f"(drive_limits.max_yaw_rate_radps), got {float(w)!r}",
                 )
             if not yaw_enabled and w != 0.0:
                 raise SetpointError(
                     self.source,
-                    f"setpoints[{i}].omega_radps",
+                    f"{self._row(i)}: omega_radps",
                     "must be 0 while the yaw loop is off (turn it on with "
                     f"controller.yaw.enabled = true), got {float(w)!r}",
                 )
@@ -165,8 +170,13 @@ def _number(value: Any, source: str, key: str) -> float:
     return number
 
 
-def from_rows(rows: Iterable[Mapping[str, Any]], source: str = "<setpoints>") -> Setpoints:
-    """Check rows ``{"t_s", "v_mps", "omega_radps"}`` (e.g. a TOML ``[[setpoints]]`` array).
+def from_rows(
+    rows: Iterable[Mapping[str, Any]],
+    source: str = "<setpoints>",
+    row_names: tuple[str, ...] = (),
+) -> Setpoints:
+    """Check rows ``{"t_s", "v_mps", "omega_radps"}`` (e.g. a TOML ``[[setpoints]]`` array);
+    ``row_names`` says how an error names each row (default ``setpoints[i]``).
 
     Raises
     ------
@@ -174,39 +184,41 @@ def from_rows(rows: Iterable[Mapping[str, Any]], source: str = "<setpoints>") ->
         For a row that is not a table, an unknown or missing key, a value that is not a finite
         number, a negative time or times that do not increase strictly.
     """
-    if isinstance(rows, Mapping) or isinstance(rows, str | bytes):
+    if not isinstance(rows, list | tuple):
         raise SetpointError(source, "setpoints", "must be an array of tables [[setpoints]]")
     t: list[float] = []
     v: list[float] = []
     w: list[float] = []
     for i, row in enumerate(rows):
-        key = f"setpoints[{i}]"
+        named = i < len(row_names)
+        key = row_names[i] if named else f"setpoints[{i}]"
+        sep = ": " if named else "."
         if not isinstance(row, Mapping):
             raise SetpointError(source, key, f"must be a table of {', '.join(COLUMNS)}")
         unknown = sorted(str(k) for k in row if k not in COLUMNS)
         if unknown:
             raise SetpointError(
-                source, f"{key}.{unknown[0]}", f"unknown key; allowed: {', '.join(COLUMNS)}"
+                source, f"{key}{sep}{unknown[0]}", f"unknown key; allowed: {', '.join(COLUMNS)}"
             )
         for name in COLUMNS:
             if name not in row:
-                raise SetpointError(source, f"{key}.{name}", "missing")
-        ti = _number(row["t_s"], source, f"{key}.t_s")
+                raise SetpointError(source, f"{key}{sep}{name}", "missing")
+        ti = _number(row["t_s"], source, f"{key}{sep}t_s")
         if ti < 0.0:
-            raise SetpointError(source, f"{key}.t_s", f"must be >= 0 s, got {ti!r}")
+            raise SetpointError(source, f"{key}{sep}t_s", f"must be >= 0 s, got {ti!r}")
         if t and ti <= t[-1]:
             raise SetpointError(
                 source,
-                f"{key}.t_s",
+                f"{key}{sep}t_s",
                 f"times must increase strictly, got {ti!r} after {t[-1]!r}",
             )
         t.append(ti)
-        v.append(_number(row["v_mps"], source, f"{key}.v_mps"))
-        w.append(_number(row["omega_radps"], source, f"{key}.omega_radps"))
+        v.append(_number(row["v_mps"], source, f"{key}{sep}v_mps"))
+        w.append(_number(row["omega_radps"], source, f"{key}{sep}omega_radps"))
     arrays = [np.asarray(a, dtype=float) for a in (t, v, w)]
     for a in arrays:
         a.setflags(write=False)
-    return Setpoints(arrays[0], arrays[1], arrays[2], source)
+    return Setpoints(arrays[0], arrays[1], arrays[2], source, tuple(row_names[: len(t)]))
 
 
 def _read_csv(path: Path) -> Setpoints:
@@ -236,7 +248,9 @@ def _read_csv(path: Path) -> Setpoints:
             f"must name each of {','.join(COLUMNS)} once, got {','.join(header)}",
         )
     rows: list[dict[str, Any]] = []
+    names: list[str] = []
     for (line_no, _), cells in zip(lines[1:], reader, strict=True):
+        names.append(f"line {line_no}")
         if len(cells) != len(header):
             raise SetpointError(
                 source,
@@ -252,7 +266,7 @@ def _read_csv(path: Path) -> Setpoints:
                     source, f"line {line_no}: {name}", f"must be a finite number, got {cell!r}"
                 ) from None
         rows.append(row)
-    return from_rows(rows, source)
+    return from_rows(rows, source, tuple(names))
 
 
 def _read_toml(path: Path) -> Setpoints:
