@@ -234,7 +234,7 @@ impl Shaper {
     /// ```text
     /// e = target - value
     /// if |e| <= jerk_max dt^2 and |e - rate dt| <= jerk_max dt^2 and |rate| <= jerk_max dt:
-    ///     value = target, rate = 0                                  (arrived)
+    ///     rate = e / dt, value = target          (arrived; the tick after, rate = 0)
     /// else:
     ///     rate_want = sgn(e) min(rate_max, sqrt(2 jerk_max |e|))   (can still stop on target)
     ///     rate += clamp(rate_want - rate, -jerk_max dt, jerk_max dt)
@@ -248,10 +248,13 @@ impl Shaper {
         let djt = dj * dt;
         // arrive when the last step to the target keeps the jerk: the step's rate e/dt within
         // dj of the rate before it and of the 0 after it
-        if libm::fabs(e) <= djt && libm::fabs(e - self.rate * dt) <= djt && libm::fabs(self.rate) <= dj
+        if libm::fabs(e) <= djt
+            && libm::fabs(e - self.rate * dt) <= djt
+            && libm::fabs(self.rate) <= dj
         {
+            // the rate is the step actually taken (0 once it stands on the target)
+            self.rate = e / dt;
             self.value = target;
-            self.rate = 0.0;
         } else {
             let want = libm::sqrt(2.0 * jerk_max * libm::fabs(e));
             let want = sgn(e) * if want < rate_max { want } else { rate_max };
