@@ -560,6 +560,38 @@ def build_rows(res: dict) -> list[dict]:
             "<=",
             "next state depends on this torque",
         )
+        if "ismc_yaw_ns" in rs:
+            row(
+                "Rust ISMC + yaw law step (throughput)",
+                rs["ismc_yaw_ns"]["median"],
+                rs["ismc_yaw_ns"]["p99"],
+                " ns",
+                25,
+                "<=",
+                "the heading law beside the pitch law (issue 10)",
+            )
+            row(
+                "ratio: ISMC + yaw step / ISMC step",
+                rs["yaw_over_pitch_step"]["median"],
+                rs["yaw_over_pitch_step"]["p99"],
+                "x",
+                note="paired samples, interleaved in the same run; "
+                f"ISMC alone {_fmt(rs['ismc_paired_ns']['median'], ' ns')}",
+            )
+            row(
+                "Rust BalanceLoop tick, yaw loop on",
+                rs["loop_yaw_ns"]["median"],
+                rs["loop_yaw_ns"]["p99"],
+                " ns",
+                note="reference, ISMC, torque-to-duty with the yaw priority, safety; "
+                f"yaw off {_fmt(rs['loop_pitch_ns']['median'], ' ns')}",
+            )
+            row(
+                "ratio: BalanceLoop tick yaw on / off",
+                rs["loop_yaw_over_pitch"]["median"],
+                rs["loop_yaw_over_pitch"]["p99"],
+                "x",
+            )
         row("Rust LQR step (throughput)", rs["lqr_ns"]["median"], rs["lqr_ns"]["p99"], " ns")
         row(
             "Rust LQR step (latency-bound)",

@@ -15,13 +15,24 @@ from twmr import scenario, setpoints, sim
 HEADER = "t_s,v_mps,omega_radps\n"
 
 
+def _rows(*rows: tuple[float, float, float]) -> str:
+    """A ``--set setpoints=...`` override (TOML inline tables)."""
+    return (
+        "setpoints=["
+        + ", ".join(f"{{t_s={t!r}, v_mps={v!r}, omega_radps={w!r}}}" for t, v, w in rows)
+        + "]"
+    )
+
+
 def _write(path: Path, text: str) -> Path:
     path.write_text(text)
     return path
 
 
 def test_csv_and_toml_read_the_same_script(tmp_path: Path) -> None:
-    csv = _write(tmp_path / "a.csv", "# a comment\n" + "omega_radps,t_s,v_mps\n0,0.5,0.1\n\n0.3,2,0\n")
+    csv = _write(
+        tmp_path / "a.csv", "# a comment\n" + "omega_radps,t_s,v_mps\n0,0.5,0.1\n\n0.3,2,0\n"
+    )
     toml = _write(
         tmp_path / "a.toml",
         "[[setpoints]]\nt_s = 0.5\nv_mps = 0.1\nomega_radps = 0\n"
@@ -35,15 +46,22 @@ def test_csv_and_toml_read_the_same_script(tmp_path: Path) -> None:
         assert s.end_s == 2.0 and len(s) == 2
         with pytest.raises(ValueError):
             s.t_s[0] = 1.0  # read-only
-    assert a.rows() == b.rows() == [
-        {"t_s": 0.5, "v_mps": 0.1, "omega_radps": 0.0},
-        {"t_s": 2.0, "v_mps": 0.0, "omega_radps": 0.3},
-    ]
+    assert (
+        a.rows()
+        == b.rows()
+        == [
+            {"t_s": 0.5, "v_mps": 0.1, "omega_radps": 0.0},
+            {"t_s": 2.0, "v_mps": 0.0, "omega_radps": 0.3},
+        ]
+    )
 
 
 def test_value_at_holds_each_row_until_the_next_and_gives_the_last_only_at_its_time() -> None:
     s = setpoints.from_rows(
-        [{"t_s": 1.0, "v_mps": 0.2, "omega_radps": 0.0}, {"t_s": 3.0, "v_mps": 0.0, "omega_radps": 0.5}]
+        [
+            {"t_s": 1.0, "v_mps": 0.2, "omega_radps": 0.0},
+            {"t_s": 3.0, "v_mps": 0.0, "omega_radps": 0.5},
+        ]
     )
     assert s.value_at(0.999) is None
     assert s.value_at(1.0) == (0.2, 0.0)
@@ -81,11 +99,13 @@ def test_bad_csv_scripts_are_refused_naming_the_line(
 @pytest.mark.parametrize(
     ("text", "where", "what"),
     [
-        ("[[setpoints]]\nt_s = 1\nv_mps = 0\nomega_radps = 0\nspeed = 1\n", "setpoints[0].speed",
-         "unknown key"),
+        (
+            "[[setpoints]]\nt_s = 1\nv_mps = 0\nomega_radps = 0\nspeed = 1\n",
+            "setpoints[0].speed",
+            "unknown key",
+        ),
         ("[[setpoints]]\nt_s = 1\nv_mps = 0\n", "setpoints[0].omega_radps", "missing"),
-        ("[[setpoints]]\nt_s = 1\nv_mps = true\nomega_radps = 0\n", "setpoints[0].v_mps",
-         "finite"),
+        ("[[setpoints]]\nt_s = 1\nv_mps = true\nomega_radps = 0\n", "setpoints[0].v_mps", "finite"),
         ("setpoints = 3\n", "setpoints", "array of tables"),
         ("rows = []\n", "rows", "unknown key"),
         ("x = \n", "", "not valid TOML"),
@@ -138,7 +158,7 @@ def test_scenario_setpoints_inline_by_name_or_path(tmp_path: Path) -> None:
     assert float(np.sum(shipped.omega_radps[:-1] * dt)) == pytest.approx(2 * math.pi, abs=1e-12)
     inline = tmp_path / "inline.toml"
     inline.write_text(
-        'controller = { yaw = { enabled = true } }\n'
+        "controller = { yaw = { enabled = true } }\n"
         "[[setpoints]]\nt_s = 0.5\nv_mps = 0.1\nomega_radps = 0.2\n"
     )
     assert scenario.load(inline).config["setpoints"] == [
@@ -155,7 +175,7 @@ def test_scenario_setpoints_inline_by_name_or_path(tmp_path: Path) -> None:
     with pytest.raises(scenario.ScenarioError, match="increase strictly") as err:
         scenario.load(
             "s1",
-            ["setpoints=[{t_s=1.0, v_mps=0.0, omega_radps=0.0}, {t_s=1.0, v_mps=0.0, omega_radps=0.0}]"],
+            [_rows((1.0, 0.0, 0.0), (1.0, 0.0, 0.0))],
         )
     assert err.value.key == "setpoints[1].t_s"
 
@@ -169,7 +189,7 @@ def test_a_script_drives_the_sil_as_its_rows_say() -> None:
         [
             "plant.initial_state=[0, 0, 0, 0]",
             "duration_s=15",
-            "setpoints=[{t_s=1.0, v_mps=0.3, omega_radps=0.0}, {t_s=3.0, v_mps=0.0, omega_radps=0.0}]",
+            _rows((1.0, 0.3, 0.0), (3.0, 0.0, 0.0)),
         ],
     )
     assert np.all(tr.v_ref[tr.time < 1.0] == 0.0)

@@ -34,9 +34,11 @@ def _plant_json(**extra: object) -> str:
 
 def _rows(*rows: tuple[float, float, float]) -> str:
     """A ``--set setpoints=...`` value (TOML inline tables)."""
-    return "setpoints=[" + ", ".join(
-        f"{{t_s={t!r}, v_mps={v!r}, omega_radps={w!r}}}" for t, v, w in rows
-    ) + "]"
+    return (
+        "setpoints=["
+        + ", ".join(f"{{t_s={t!r}, v_mps={v!r}, omega_radps={w!r}}}" for t, v, w in rows)
+        + "]"
+    )
 
 
 # ---------------------------------------------------------------- the oracle on its own
@@ -191,7 +193,9 @@ def test_yaw_lqr_is_python_controls_lqr_and_the_core_default() -> None:
         design.yaw_lqr(m, [0.0, 1.0], 1.0)
 
 
-def _step_figures(t: np.ndarray, psi: np.ndarray, target: float, band: float) -> tuple[float, float]:
+def _step_figures(
+    t: np.ndarray, psi: np.ndarray, target: float, band: float
+) -> tuple[float, float]:
     """Settling time into ``target +- band`` (the last time outside it) and the overshoot as a
     fraction of the step."""
     outside = np.nonzero(np.abs(psi - target) > band)[0]

@@ -1286,7 +1286,9 @@ def yaw_lqr(model: YawModel, q: Any = (1.0, 0.02), r: float = 1.0) -> YawLqrDesi
     try:
         riccati = scipy.linalg.solve_continuous_are(a, col, weight, np.array([[weight_r]]))
     except (np.linalg.LinAlgError, ValueError) as error:
-        raise DesignError(f"the yaw Riccati equation has no stabilising solution: {error}") from error
+        raise DesignError(
+            f"the yaw Riccati equation has no stabilising solution: {error}"
+        ) from error
     gains = (col.T @ riccati).ravel() / weight_r
     poles = yaw_closed_loop_poles(model, gains)
     for array in (gains, poles, riccati):

@@ -298,7 +298,10 @@ SCHEMA["drive_limits"] = {
         default=2.0,
     ),
     "max_yaw_accel_radps2": Key(
-        "rad/s^2", "largest yaw acceleration of the shaped yaw rate", POSITIVE, _positive,
+        "rad/s^2",
+        "largest yaw acceleration of the shaped yaw rate",
+        POSITIVE,
+        _positive,
         default=4.0,
     ),
     "max_yaw_jerk_radps3": Key(

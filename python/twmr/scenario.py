@@ -425,7 +425,9 @@ def setpoint_path(name: str, source: str) -> Path:
                 return shipped
     names = ", ".join(sorted(p.stem for p in SETPOINT_DIR.glob("*.*")))
     raise ScenarioError(
-        source, "setpoints", f"{name!r} not found; shipped scripts: {names}, or give a .csv/.toml path"
+        source,
+        "setpoints",
+        f"{name!r} not found; shipped scripts: {names}, or give a .csv/.toml path",
     )
 
 
@@ -688,7 +690,9 @@ def _yaw(
         "heading_tau_s": _number(
             y.get("heading_tau_s", core["heading_tau_s"]), source, "controller.yaw.heading_tau_s"
         ),
-        "gyro_sign": _number(y.get("gyro_sign", core["gyro_sign"]), source, "controller.yaw.gyro_sign"),
+        "gyro_sign": _number(
+            y.get("gyro_sign", core["gyro_sign"]), source, "controller.yaw.gyro_sign"
+        ),
         "gyro_bias_rad_s": float(robot["imu"]["gyro_z_bias_rad_s"]),
     }
     return out

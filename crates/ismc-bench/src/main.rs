@@ -18,7 +18,10 @@ use std::hint::black_box;
 use std::time::Instant;
 
 use ismc_bench::{arg, stats};
-use ismc_core::{Controller, ControllerConfig, Mode, PhysicalParams};
+use ismc_core::{
+    BalanceLoop, Controller, ControllerConfig, DriveConfig, EstimatorConfig, LoopConfig, Mode,
+    PhysicalParams, RefSample, ReferenceConfig, SafetyConfig, YawConfig, YawController,
+};
 use ismc_sim::{run, simulate, simulate_batch, Plant, PlantInput, Scenario, Summary};
 use serde_json::{json, Value};
 
@@ -84,6 +87,70 @@ fn step_latency(mode: Mode, samples: usize, reps: usize) -> Vec<f64> {
         }
         black_box(x);
         out.push(t0.elapsed().as_nanos() as f64 / reps as f64);
+    }
+    out
+}
+
+/// ns per pitch-and-yaw control step, throughput-bound: [`step_throughput`]'s ISMC step plus
+/// the yaw law ([`YawController::demand`]) on a heading and yaw rate that change every
+/// iteration, against a reference with a live yaw rate (so the feedforward terms are live).
+fn step_yaw_throughput(samples: usize, reps: usize) -> Vec<f64> {
+    let mut ctrl = controller(Mode::Ismc);
+    let yaw = YawController::new(&YawConfig::default(), 0.08);
+    let x_ref = [0.0; 4];
+    let r = RefSample {
+        heading_rad: 0.3,
+        yaw_rate_radps: 0.2,
+        yaw_accel_radps2: 0.1,
+        ..RefSample::default()
+    };
+    let mut out = Vec::with_capacity(samples);
+    for _ in 0..samples {
+        ctrl.reset();
+        let mut acc = 0.0;
+        let t0 = Instant::now();
+        for i in 0..reps {
+            let f = i as f64 * 1e-9;
+            let x = [0.01 + f, -0.02 - f, 0.05 - f, 0.1 + f];
+            let o = ctrl.step(&x, &x_ref, 0.0);
+            let y = yaw.demand(0.25 + f, 0.15 - f, &r);
+            acc += o.u + o.sigma + y;
+        }
+        out.push(t0.elapsed().as_nanos() as f64 / reps as f64);
+        black_box(acc);
+    }
+    out
+}
+
+/// ns per whole `BalanceLoop` tick from a known state (reference, ISMC law, torque-to-duty,
+/// safety), with the yaw loop on (heading law and the saturation priority) or off.
+fn loop_throughput(yaw_on: bool, samples: usize, reps: usize) -> Vec<f64> {
+    let cfg = LoopConfig {
+        period_s: 0.001,
+        model: PhysicalParams::default(),
+        controller: ControllerConfig::default(),
+        reference: ReferenceConfig::default(),
+        drive: DriveConfig::default(),
+        estimator: EstimatorConfig::default(),
+        safety: SafetyConfig::default(),
+        yaw: YawConfig {
+            enabled: yaw_on,
+            ..YawConfig::default()
+        },
+    };
+    let mut out = Vec::with_capacity(samples);
+    for _ in 0..samples {
+        let mut lp = BalanceLoop::new(&cfg).expect("default loop config");
+        let mut acc = 0.0;
+        let t0 = Instant::now();
+        for i in 0..reps {
+            let f = i as f64 * 1e-9;
+            let x = [0.01 + f, -0.02 - f, 0.02 - f, 0.1 + f];
+            let o = lp.step_state_heading(1e-3 * i as f64, &x, 0.02 + f, 0.1, [1.0, 1.1], 11.1);
+            acc += o.duty[0] + o.duty[1];
+        }
+        out.push(t0.elapsed().as_nanos() as f64 / reps as f64);
+        black_box(acc);
     }
     out
 }
@@ -167,6 +234,23 @@ fn main() {
     let lqr = stats(&step_throughput(Mode::Lqr, step_samples, step_reps));
     let lqr_lat = stats(&step_latency(Mode::Lqr, step_samples, step_reps));
     let overhead = stats(&loop_overhead(step_samples, step_reps));
+    // the same runs interleaved, so that a slow spell of the VM hits both sides of a ratio
+    let (mut yaw_s, mut pitch_s, mut loop_yaw_s, mut loop_pitch_s) =
+        (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    for _ in 0..step_samples {
+        yaw_s.extend(step_yaw_throughput(1, step_reps));
+        pitch_s.extend(step_throughput(Mode::Ismc, 1, step_reps));
+        loop_yaw_s.extend(loop_throughput(true, 1, step_reps / 4));
+        loop_pitch_s.extend(loop_throughput(false, 1, step_reps / 4));
+    }
+    let ratio_of = |a: &[f64], b: &[f64]| {
+        let r: Vec<f64> = a.iter().zip(b).map(|(x, y)| x / y).collect();
+        stats(&r)
+    };
+    let yaw_ratio = ratio_of(&yaw_s, &pitch_s);
+    let loop_ratio = ratio_of(&loop_yaw_s, &loop_pitch_s);
+    let (yaw_step, pitch_step) = (stats(&yaw_s), stats(&pitch_s));
+    let (loop_yaw, loop_pitch) = (stats(&loop_yaw_s), stats(&loop_pitch_s));
 
     // (c): whole scenario
     let t0 = Instant::now();
@@ -255,6 +339,12 @@ fn main() {
             "lqr_ns": lqr,
             "lqr_latency_ns": lqr_lat,
             "loop_overhead_ns": overhead,
+            "ismc_yaw_ns": yaw_step,
+            "ismc_paired_ns": pitch_step,
+            "yaw_over_pitch_step": yaw_ratio,
+            "loop_yaw_ns": loop_yaw,
+            "loop_pitch_ns": loop_pitch,
+            "loop_yaw_over_pitch": loop_ratio,
         },
         "sil": {
             "simulated_s": sim_s,
@@ -296,6 +386,12 @@ fn main() {
     row("LQR step, throughput [ns]", &lqr, "ns");
     row("LQR step, latency-bound [ns]", &lqr_lat, "ns");
     row("harness loop alone [ns]", &overhead, "ns");
+    row("ISMC + yaw law step, throughput [ns]", &yaw_step, "ns");
+    row("ISMC step, paired with it [ns]", &pitch_step, "ns");
+    row("  ratio yaw+pitch / pitch [x]", &yaw_ratio, "x");
+    row("BalanceLoop tick, yaw on [ns]", &loop_yaw, "ns");
+    row("BalanceLoop tick, yaw off [ns]", &loop_pitch, "ns");
+    row("  ratio yaw on / off [x]", &loop_ratio, "x");
     // for rates the slow tail is the low one: print p01 (the p99 of the time per run)
     let row_rate = |name: &str, v: &Value| {
         println!(
