@@ -418,3 +418,30 @@ def test_a_hard_turn_at_speed_yields_the_yaw_and_keeps_the_balance() -> None:
     assert np.median(near) > duty_max - 2e-3
     assert tr.fallen_at_s is None and tr.faults.max() == 0
     assert np.max(np.abs(tr.theta)) < 0.3
+
+
+def test_the_lean_feedforward_follows_the_shaped_speed_and_acceleration() -> None:
+    """The first side of the square with and without the travel feedforward (the plant's ground
+    friction known to the designer): with ``theta_r`` following the shaped speed and
+    acceleration (ALGORITHMS.md section 7.2) the robot leans before it accelerates and tracks
+    the position reference much closer, and ``theta_r`` is the closed form of the references."""
+    ff = 'reference.feedforward={kind="travel", ground_viscous_ns_per_m=0.5, ground_coulomb_n=0.0}'
+    runs = [sim.run("square", ["duration_s=8", *extra]) for extra in ([], [ff])]
+    window = (runs[0].time > 1.0) & (runs[0].time < 8.0)
+    errors = [float(np.max(np.abs(tr.x[window] - tr.x_ref[window, 0]))) for tr in runs]
+    assert errors[1] < 0.75 * errors[0], errors
+    with_ff = runs[1]
+    m = design.RobotModel()
+    v = with_ff.v_ref
+    acc = np.concatenate([[0.0], np.diff(v) / PERIOD_S])
+    # theta_r = asin((r f_r(v) + (a r + b) a_d) / (b g)) with the shaped a_d (one tick's lag
+    # between the reference's rate and the difference of its values: compare where a_d is
+    # steady, on the ramps' flat parts and at cruise)
+    steady = np.abs(np.diff(acc, prepend=0.0)) < 1e-12
+    arg = (m.wheel_radius_m * 0.5 * v + (m.a * m.wheel_radius_m + m.b) * acc) / (
+        m.b * m.gravity_mps2
+    )
+    np.testing.assert_allclose(with_ff.x_ref[steady, 2], np.arcsin(arg[steady]), rtol=0, atol=1e-9)
+    assert np.max(with_ff.x_ref[:, 2]) > 0.1  # it leans into the 0.5 m/s^2
+    assert np.all(runs[0].x_ref[:, 2] == 0.0)  # without feedforward, no lean reference
+    assert all(tr.fallen_at_s is None and tr.faults.max() == 0 for tr in runs)

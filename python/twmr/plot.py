@@ -158,7 +158,8 @@ def write_figure(fig: Figure, path: str | Path, fmt: str) -> Path:
 
 def figure(trace: Trace, title: str | None = None) -> Figure:
     """Four stacked panels: ``x`` (with its reference), ``theta``, ``u`` (with ``u0``) and
-    ``sigma``, against time [s].
+    ``sigma``, against time [s]; a fifth, the heading with its reference [rad], for a run with
+    the heading loop or a setpoint script.
 
     Parameters
     ----------
@@ -171,7 +172,9 @@ def figure(trace: Trace, title: str | None = None) -> Figure:
     -------
     matplotlib.figure.Figure
     """
-    fig, axes = new_figure(4, 9)
+    cfg = trace.scenario.config
+    turns = bool(cfg.get("yaw", {}).get("enabled") or cfg.get("setpoints"))
+    fig, axes = new_figure(5 if turns else 4, 11 if turns else 9)
     state_panels(
         axes,
         trace.time,
@@ -183,7 +186,18 @@ def figure(trace: Trace, title: str | None = None) -> Figure:
         u0=trace.u0,
         sigma=trace.sigma,
     )
-    axes[3].set_xlabel("time [s]")
+    if turns:
+        # the heading loop's panel: the true heading against its reference
+        ax = axes[4]
+        ax.plot(trace.time, trace.heading[:, 0], label="psi")
+        ax.plot(trace.time, trace.heading_ref[:, 0], "--", label="psi_d")
+        ax.set_ylabel("heading [rad]")
+        ax.legend(loc="best", fontsize="small")
+        xy = trace.world_xy[-1]
+        ax.set_title(
+            f"ends at world X, Y = {xy[0]:+.3f}, {xy[1]:+.3f} m", fontsize="small", loc="right"
+        )
+    axes[-1].set_xlabel("time [s]")
     for a in axes:
         a.grid(True, alpha=0.3)
     sc = trace.scenario

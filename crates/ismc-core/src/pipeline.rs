@@ -188,6 +188,11 @@ impl BalanceLoop {
         })
     }
 
+    /// The configuration in use (with the calibrated gyro biases and the current period).
+    pub fn config(&self) -> &LoopConfig {
+        &self.cfg
+    }
+
     /// Add one still sample to the gyro-bias calibration (the robot is held still; the pitch
     /// channel, with the estimator's gyro sign applied).
     pub fn calibration_sample(&mut self, sample: &SensorSample) {

@@ -318,6 +318,8 @@ struct Calibration {
     n: u32,
     sum: f64,
     sum_sq: f64,
+    /// Sum of the raw gyro z (yaw) readings, for the heading loop's bias.
+    sum_z: f64,
     accel: [f64; 3],
     enc_min: [i32; 2],
     enc_max: [i32; 2],
@@ -1487,6 +1489,7 @@ impl HostSession {
                     c.n += 1;
                     c.sum += r;
                     c.sum_sq += r * r;
+                    c.sum_z += f64::from(s.gyro[2]);
                     for i in 0..3 {
                         c.accel[i] += f64::from(s.accel[i]);
                     }
@@ -1557,6 +1560,11 @@ impl HostSession {
                 }
                 self.gyro_bias = Some(mean);
                 self.core.set_gyro_bias(mean);
+                let yaw = self.core.config().yaw;
+                if yaw.enabled {
+                    // the heading loop's z bias from the same still window
+                    self.core.set_yaw_gyro_bias(yaw.gyro_sign * (c.sum_z / n));
+                }
                 self.core.reset();
                 let text = format!(
                     "calibrated on {} samples: gyro bias {mean:+.5} rad/s (std {std:.5}), start \
