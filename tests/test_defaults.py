@@ -43,6 +43,22 @@ ROBOT_TO_CORE = {
     ("driver", "deadband_duty"): ("drive", ("deadband_duty",)),
     ("driver", "pwm_resolution_counts"): ("drive", ("pwm_resolution_counts",)),
     ("driver", "duty_max"): ("drive", ("duty_max",)),
+    ("chassis", "wheel_base_m"): ("yaw", ("wheel_base_m",)),
+    ("chassis", "yaw_inertia_kgm2"): ("yaw", ("yaw_inertia_kgm2",)),
+    ("chassis", "yaw_friction_nms_per_rad"): ("yaw", ("yaw_friction_nms_per_rad",)),
+    ("imu", "gyro_z_bias_rad_s"): ("yaw", ("gyro_bias_rad_s",)),
+    **{
+        ("drive_limits", k): ("reference", ("limits", k))
+        for k in (
+            "max_speed_mps",
+            "max_accel_mps2",
+            "max_jerk_mps3",
+            "max_yaw_rate_radps",
+            "max_yaw_accel_radps2",
+            "max_yaw_jerk_radps3",
+            "deadman_s",
+        )
+    },
 }
 
 
@@ -56,6 +72,13 @@ def _at(d: Any, path: tuple[Any, ...]) -> Any:
 def test_the_default_robot_file_states_the_core_defaults(table: str, key: str) -> None:
     section, path = ROBOT_TO_CORE[(table, key)]
     assert _robot()[table][key] == _at(CORE[section], path), f"{table}.{key}"
+
+
+def test_the_sil_plants_yaw_defaults_are_the_default_robots_chassis() -> None:
+    plant = json.loads(_core.normalize_scenario("{}"))["plant"]
+    for k in ("wheel_base_m", "yaw_inertia_kgm2", "yaw_friction_nms_per_rad"):
+        assert plant[k] == _robot()["chassis"][k] == CORE["yaw"][k], k
+    assert plant["motor_constant_scale"] == plant["wheel_radius_scale"] == [1.0, 1.0]
 
 
 def test_the_motor_gear_is_the_encoder_gear_and_the_wheel_is_the_model_wheel() -> None:

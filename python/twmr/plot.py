@@ -172,8 +172,9 @@ def figure(trace: Trace, title: str | None = None) -> Figure:
     -------
     matplotlib.figure.Figure
     """
-    cfg = trace.scenario.config
-    turns = bool(cfg.get("yaw", {}).get("enabled") or cfg.get("setpoints"))
+    from .sim import turns as _turns
+
+    turns = _turns(trace.scenario.config)
     fig, axes = new_figure(5 if turns else 4, 11 if turns else 9)
     state_panels(
         axes,

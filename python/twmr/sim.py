@@ -185,8 +185,7 @@ class Trace:
                 "faults": self.faults.astype(np.int64),
             }
         )
-        cfg = self.scenario.config
-        if cfg.get("yaw", {}).get("enabled") or cfg.get("setpoints"):
+        if turns(self.scenario.config):
             # the heading columns, for runs that turn (a planar run's CSV is as it was)
             cols.update(
                 {
@@ -253,6 +252,23 @@ class Trace:
         import pandas as pd
 
         return pd.DataFrame(self.columns()).set_index("time_s")
+
+
+def turns(config: Mapping[str, Any]) -> bool:
+    """Whether a resolved scenario configuration can turn or has a heading reference (the yaw
+    loop, a setpoint script, a heading profile, wheels or motors that differ, an initial heading
+    or yaw rate): ``ismc_sim::Scenario::turns``. A run that does not keeps no yaw side (its
+    heading arrays are zeros) and its CSV has no heading columns."""
+    p = config.get("plant", {})
+    return bool(
+        config.get("yaw", {}).get("enabled")
+        or config.get("setpoints")
+        or config.get("reference", {}).get("heading", {"kind": "hold"}).get("kind") != "hold"
+        or p.get("wheel_radius_scale", [1.0, 1.0]) != [1.0, 1.0]
+        or p.get("motor_constant_scale", [1.0, 1.0]) != [1.0, 1.0]
+        or p.get("initial_heading_rad", 0.0) != 0.0
+        or p.get("initial_yaw_rate_radps", 0.0) != 0.0
+    )
 
 
 def _trace(scenario: Scenario, out: dict[str, Any]) -> Trace:

@@ -4,7 +4,7 @@
 
 use ismc_core::{ControllerConfig, DriveConfig, PhysicalParams};
 use ismc_sim::{PlantConfig, PlantInput, Scenario, ScenarioError};
-use numpy::{IntoPyArray, PyArray1, PyArrayMethods};
+use numpy::{IntoPyArray, PyArray1, PyArray2, PyArrayMethods};
 use pyo3::create_exception;
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
@@ -287,6 +287,12 @@ fn simulate<'py>(
             .into_pyarray(py)
             .reshape([n, 4])?,
     )?;
+    let v_ref: Vec<f64> = if trace.keep_yaw {
+        trace.yaw.iter().map(|r| r.v_ref_mps).collect()
+    } else {
+        trace.x_ref.iter().map(|r| r[1]).collect()
+    };
+    d.set_item("v_ref", v_ref.into_pyarray(py))?;
     d.set_item(
         "x_ref",
         trace
@@ -310,46 +316,39 @@ fn simulate<'py>(
     )?;
     d.set_item("wheel_torque", trace.wheel_torque.into_pyarray(py))?;
     d.set_item("faults", trace.faults.into_pyarray(py))?;
-    let yaw = &trace.yaw;
-    let col2 = |f: &dyn Fn(&ismc_sim::YawRecord) -> [f64; 2]| -> Vec<f64> {
-        yaw.iter().flat_map(f).collect()
-    };
-    d.set_item(
-        "heading",
-        col2(&|r| r.heading).into_pyarray(py).reshape([n, 2])?,
-    )?;
-    d.set_item(
-        "world_xy",
-        col2(&|r| r.world_xy).into_pyarray(py).reshape([n, 2])?,
-    )?;
-    d.set_item(
-        "heading_estimate",
-        col2(&|r| r.heading_estimate)
-            .into_pyarray(py)
-            .reshape([n, 2])?,
-    )?;
-    d.set_item(
-        "heading_ref",
-        col2(&|r| r.heading_ref).into_pyarray(py).reshape([n, 2])?,
-    )?;
-    d.set_item(
-        "v_ref",
-        yaw.iter()
-            .map(|r| r.v_ref_mps)
-            .collect::<Vec<f64>>()
-            .into_pyarray(py),
-    )?;
-    d.set_item(
-        "yaw_nm",
-        col2(&|r| r.yaw_nm).into_pyarray(py).reshape([n, 2])?,
-    )?;
-    d.set_item(
-        "yaw_limited",
-        yaw.iter()
-            .map(|r| r.yaw_limited)
-            .collect::<Vec<bool>>()
-            .into_pyarray(py),
-    )?;
+    if trace.keep_yaw {
+        let yaw = &trace.yaw;
+        let col2 = |f: &dyn Fn(&ismc_sim::YawRecord) -> [f64; 2]| -> Vec<f64> {
+            yaw.iter().flat_map(f).collect()
+        };
+        for (key, f) in [
+            (
+                "heading",
+                (|r| r.heading) as fn(&ismc_sim::YawRecord) -> [f64; 2],
+            ),
+            ("world_xy", |r| r.world_xy),
+            ("heading_estimate", |r| r.heading_estimate),
+            ("heading_ref", |r| r.heading_ref),
+            ("yaw_nm", |r| r.yaw_nm),
+        ] {
+            d.set_item(key, col2(&f).into_pyarray(py).reshape([n, 2])?)?;
+        }
+        let limited: Vec<bool> = yaw.iter().map(|r| r.yaw_limited).collect();
+        d.set_item("yaw_limited", limited.into_pyarray(py))?;
+    } else {
+        // a planar run keeps no yaw side (Scenario::turns): its heading columns are all zero,
+        // numpy's zeros (allocated lazily), so a long run costs no memory for them
+        for key in [
+            "heading",
+            "world_xy",
+            "heading_estimate",
+            "heading_ref",
+            "yaw_nm",
+        ] {
+            d.set_item(key, PyArray2::<f64>::zeros(py, [n, 2], false))?;
+        }
+        d.set_item("yaw_limited", PyArray1::<bool>::zeros(py, [n], false))?;
+    }
     // exact whatever was kept: from the summary of every tick
     d.set_item("fallen_at_s", s.fallen_at_s)?;
     d.set_item("every", every)?;

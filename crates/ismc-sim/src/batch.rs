@@ -94,14 +94,11 @@ pub fn scalar_reason(sc: &Scenario) -> Option<&'static str> {
     }
     // the lanes are planar (equations (1), (2) only): anything that turns or splits the
     // wheels runs alone, through the full plant
-    if sc.yaw.enabled {
-        return Some("yaw.enabled: the heading loop (the lanes are planar)");
-    }
-    if !sc.setpoints.is_empty() {
-        return Some("setpoints: a setpoint script");
-    }
-    if sc.plant.wheel_radius_scale != [1.0; 2] || sc.plant.motor_constant_scale != [1.0; 2] {
-        return Some("plant: wheels or motors that differ (the lanes are planar)");
+    if sc.turns() {
+        return Some(
+            "yaw: the heading loop, a setpoint script, a heading profile, wheels or motors that \
+             differ or an initial yaw (the lanes are planar)",
+        );
     }
     None
 }

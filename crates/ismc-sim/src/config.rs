@@ -413,6 +413,19 @@ impl Scenario {
         (self.duration_s / self.period_s).round() as usize
     }
 
+    /// Whether the run can turn or has a heading reference: the yaw loop, a setpoint script,
+    /// a heading profile, wheels or motors that differ, or an initial heading or yaw rate.
+    pub fn turns(&self) -> bool {
+        let p = &self.plant;
+        self.yaw.enabled
+            || !self.setpoints.is_empty()
+            || self.reference.heading != ismc_core::HeadingProfile::Hold
+            || p.wheel_radius_scale != [1.0; 2]
+            || p.motor_constant_scale != [1.0; 2]
+            || p.initial_heading_rad != 0.0
+            || p.initial_yaw_rate_radps != 0.0
+    }
+
     /// Check the setpoint script: finite numbers, times `>= 0` and strictly increasing, speeds
     /// and yaw rates within `reference.limits`, and no yaw rate while the yaw loop is off.
     pub fn validate_setpoints(&self) -> Result<(), ScenarioError> {

@@ -157,8 +157,11 @@ pub struct Trace {
     pub faults: Vec<u16>,
     /// Time the body hit the ground [s], if it did.
     pub fallen_at_s: Option<f64>,
-    /// The yaw side of each tick.
+    /// The yaw side of each tick (empty when [`Trace::keep_yaw`] is false).
     pub yaw: Vec<YawRecord>,
+    /// Record [`TickRecord::yaw`] (true from [`Trace::with_capacity`]; a planar run may leave
+    /// it out, [`Scenario::turns`], and save its 112 bytes a tick).
+    pub keep_yaw: bool,
 }
 
 impl Trace {
@@ -179,7 +182,39 @@ impl Trace {
             faults: Vec::with_capacity(n),
             fallen_at_s: None,
             yaw: Vec::with_capacity(n),
+            keep_yaw: true,
         }
+    }
+
+    /// An empty trace with room for `n` ticks of `sc`: the yaw side kept only when the
+    /// scenario turns ([`Scenario::turns`]).
+    pub fn for_scenario(sc: &Scenario, n: usize) -> Self {
+        if sc.turns() {
+            Self::with_capacity(n)
+        } else {
+            Self {
+                yaw: Vec::new(),
+                keep_yaw: false,
+                ..Self::with_capacity(0)
+            }
+            .reserved(n)
+        }
+    }
+
+    fn reserved(mut self, n: usize) -> Self {
+        self.time.reserve(n);
+        self.states.reserve(n);
+        self.estimates.reserve(n);
+        self.x_ref.reserve(n);
+        self.u.reserve(n);
+        self.u0.reserve(n);
+        self.u1.reserve(n);
+        self.sigma.reserve(n);
+        self.gamma_c.reserve(n);
+        self.duty.reserve(n);
+        self.wheel_torque.reserve(n);
+        self.faults.reserve(n);
+        self
     }
 }
 
@@ -198,7 +233,9 @@ impl Recorder for Trace {
         self.duty.push(r.duty);
         self.wheel_torque.push(r.wheel_torque_nm);
         self.faults.push(r.faults);
-        self.yaw.push(r.yaw);
+        if self.keep_yaw {
+            self.yaw.push(r.yaw);
+        }
         if r.fallen && self.fallen_at_s.is_none() {
             self.fallen_at_s = Some(r.time_s);
         }
