@@ -407,6 +407,46 @@ impl BalanceLoop {
         )
     }
 
+    /// The yaw side of [`BalanceLoop::finish`] with the loop on: the law, the saturation
+    /// priority, the duty of both torques and the safety check with the heading's numbers. Kept
+    /// out of line, so that the pitch-only tick (the MCU's failsafe) compiles as it did before
+    /// the yaw loop existed: the duty map inlined with its yaw torque the constant 0.
+    #[allow(clippy::too_many_arguments)]
+    #[inline(never)]
+    fn finish_yaw(
+        &mut self,
+        out: &mut LoopOutput,
+        est: &[f64; 4],
+        heading: f64,
+        yaw_rate: f64,
+        wheel_speed: [f64; 2],
+        battery_v: f64,
+        checks: &[f64; 4],
+    ) {
+        let u = out.control.u;
+        let demand = self.yaw_law.demand(heading, yaw_rate, &out.reference);
+        let applied =
+            self.drive
+                .yaw_that_fits(self.volts_per_wheel_nm, u, demand, wheel_speed, battery_v);
+        out.yaw_demand_nm = demand;
+        out.yaw_nm = applied;
+        out.yaw_limited = applied != demand;
+        out.heading_rad = heading;
+        out.yaw_rate_radps = yaw_rate;
+        out.command = self.drive.torque_to_duty_with(
+            self.volts_per_wheel_nm,
+            u,
+            applied,
+            wheel_speed,
+            battery_v,
+        );
+        // a non-finite heading or yaw torque is a fault like a non-finite pitch torque
+        let values = [
+            u, checks[0], checks[1], checks[2], checks[3], demand, heading, yaw_rate,
+        ];
+        out.faults = self.safety.check(est, &values, out.command.saturated);
+    }
+
     /// One tick from a known state (ideal sensors) at time `t_s` [s];
     /// `wheel_speed_rad_s` relative to the body, `battery_v` [V]. The heading is taken as 0
     /// and the yaw rate as 0: with the yaw loop on, use [`BalanceLoop::step_state_heading`].
@@ -473,31 +513,15 @@ impl BalanceLoop {
             ..LoopOutput::default()
         };
         if self.cfg.yaw.enabled {
-            let demand = self.yaw_law.demand(heading, yaw_rate, &reference);
-            let applied = self.drive.yaw_that_fits(
-                self.volts_per_wheel_nm,
-                control.u,
-                demand,
+            self.finish_yaw(
+                &mut out,
+                est,
+                heading,
+                yaw_rate,
                 wheel_speed,
                 battery_v,
+                checks,
             );
-            out.yaw_demand_nm = demand;
-            out.yaw_nm = applied;
-            out.yaw_limited = applied != demand;
-            out.heading_rad = heading;
-            out.yaw_rate_radps = yaw_rate;
-            out.command = self.drive.torque_to_duty_with(
-                self.volts_per_wheel_nm,
-                control.u,
-                applied,
-                wheel_speed,
-                battery_v,
-            );
-            // a non-finite heading or yaw torque is a fault like a non-finite pitch torque
-            let values = [
-                control.u, checks[0], checks[1], checks[2], checks[3], demand, heading, yaw_rate,
-            ];
-            out.faults = self.safety.check(est, &values, out.command.saturated);
         } else {
             out.command = self.drive.torque_to_duty_with(
                 self.volts_per_wheel_nm,
