@@ -417,6 +417,7 @@ impl ReferenceGenerator {
     }
 
     /// Planned heading [rad] at time `t_s`.
+    #[inline]
     pub fn plan_heading(&self, t_s: f64) -> f64 {
         match self.cfg.heading {
             HeadingProfile::Hold => 0.0,
@@ -504,13 +505,12 @@ impl ReferenceGenerator {
     /// The reference at time `t_s` given the measured state `x_meas` (used by
     /// the forward-only mode): the plan plus the live setpoint's shaped state as it stands
     /// (advance it first with [`ReferenceGenerator::advance_live`]).
+    #[inline]
     pub fn sample(&self, t_s: f64, x_meas: &[f64; 4]) -> RefSample {
-        let (mut x_d, mut v_d) = self.plan(t_s);
-        let live = self.live.active;
-        if live {
-            x_d += self.live.speed.integral;
-            v_d += self.live.speed.value;
+        if self.live.active {
+            return self.sample_live(t_s, x_meas);
         }
+        let (mut x_d, v_d) = self.plan(t_s);
         if self.cfg.forward_only {
             let ahead = (v_d > 0.0 && x_meas[0] > x_d) || (v_d < 0.0 && x_meas[0] < x_d);
             if ahead {
@@ -523,17 +523,8 @@ impl ReferenceGenerator {
                 ground_viscous_ns_per_m,
                 ground_coulomb_n,
             } => {
-                let th = if live {
-                    theta_r_drive(
-                        &self.model,
-                        v_d,
-                        self.live.speed.rate,
-                        ground_viscous_ns_per_m,
-                        ground_coulomb_n,
-                    )
-                } else {
-                    theta_r_travel(&self.model, v_d, ground_viscous_ns_per_m, ground_coulomb_n)
-                };
+                let th =
+                    theta_r_travel(&self.model, v_d, ground_viscous_ns_per_m, ground_coulomb_n);
                 (th, -self.a43_over_b4 * th)
             }
             Feedforward::Constant {
@@ -541,21 +532,56 @@ impl ReferenceGenerator {
                 gamma_c_nm,
             } => (theta_r_rad, gamma_c_nm),
         };
-        let mut heading = self.plan_heading(t_s);
-        let (mut yaw_rate, mut yaw_accel, mut accel) = (0.0, 0.0, 0.0);
-        if live {
-            heading += self.live.yaw.integral;
-            yaw_rate = self.live.yaw.value;
-            yaw_accel = self.live.yaw.rate;
-            accel = self.live.speed.rate;
-        }
         RefSample {
             x_ref: [x_d, v_d, theta_r, 0.0],
             gamma_c,
-            heading_rad: heading,
-            yaw_rate_radps: yaw_rate,
-            yaw_accel_radps2: yaw_accel,
-            accel_mps2: accel,
+            heading_rad: self.plan_heading(t_s),
+            ..RefSample::default()
+        }
+    }
+
+    /// [`ReferenceGenerator::sample`] with a live setpoint: the plan plus the shaped speed and
+    /// yaw rate and their integrals, the travel lean with the shaped acceleration. Out of line,
+    /// so that the planned-only sample (the batch lanes, the MCU's failsafe hold) stays as small
+    /// as it was.
+    #[inline(never)]
+    fn sample_live(&self, t_s: f64, x_meas: &[f64; 4]) -> RefSample {
+        let (mut x_d, mut v_d) = self.plan(t_s);
+        x_d += self.live.speed.integral;
+        v_d += self.live.speed.value;
+        if self.cfg.forward_only {
+            let ahead = (v_d > 0.0 && x_meas[0] > x_d) || (v_d < 0.0 && x_meas[0] < x_d);
+            if ahead {
+                x_d = x_meas[0];
+            }
+        }
+        let (theta_r, gamma_c) = match self.cfg.feedforward {
+            Feedforward::None => (0.0, 0.0),
+            Feedforward::Travel {
+                ground_viscous_ns_per_m,
+                ground_coulomb_n,
+            } => {
+                let th = theta_r_drive(
+                    &self.model,
+                    v_d,
+                    self.live.speed.rate,
+                    ground_viscous_ns_per_m,
+                    ground_coulomb_n,
+                );
+                (th, -self.a43_over_b4 * th)
+            }
+            Feedforward::Constant {
+                theta_r_rad,
+                gamma_c_nm,
+            } => (theta_r_rad, gamma_c_nm),
+        };
+        RefSample {
+            x_ref: [x_d, v_d, theta_r, 0.0],
+            gamma_c,
+            heading_rad: self.plan_heading(t_s) + self.live.yaw.integral,
+            yaw_rate_radps: self.live.yaw.value,
+            yaw_accel_radps2: self.live.yaw.rate,
+            accel_mps2: self.live.speed.rate,
         }
     }
 }

@@ -148,7 +148,9 @@ impl Plant {
 
     #[getter]
     fn full_state(&self) -> Vec<f64> {
-        self.inner.state.to_vec()
+        let mut v = self.inner.state.to_vec();
+        v.extend_from_slice(&self.inner.yaw);
+        v
     }
 
     #[getter]

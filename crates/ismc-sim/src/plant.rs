@@ -7,20 +7,22 @@
 
 use crate::config::{PlantConfig, Push};
 
-/// Number of plant states: `[x, xdot, theta, thetadot, beta, betadot, psi, psidot, X, Y]`,
+/// Number of plant states: `[x, xdot, theta, thetadot, beta, betadot]`,
 /// where `beta` is the backlash coordinate (motor side minus wheel side, at
-/// the wheel) and stays 0 without backlash, `psi` the heading (counter-clockwise seen from
-/// above, 0 along the world `X` axis) and `(X, Y)` the axle centre in the world [m].
-pub const N_STATES: usize = 10;
+/// the wheel) and stays 0 without backlash.
+pub const N_STATES: usize = 6;
 
-/// Index of the heading `psi` [rad] in the state.
-pub const PSI: usize = 6;
-/// Index of the yaw rate `psidot` [rad/s] in the state.
-pub const PSI_DOT: usize = 7;
-/// Index of the world position `X` [m] in the state.
-pub const WORLD_X: usize = 8;
-/// Index of the world position `Y` [m] in the state.
-pub const WORLD_Y: usize = 9;
+/// Number of yaw states, [`Plant::yaw`]: `[psi, psidot, X, Y]`, the heading (counter-clockwise
+/// seen from above, 0 along the world `X` axis), its rate, and the axle centre in the world [m].
+pub const N_YAW: usize = 4;
+/// Index of the heading `psi` [rad] in [`Plant::yaw`].
+pub const PSI: usize = 0;
+/// Index of the yaw rate `psidot` [rad/s] in [`Plant::yaw`].
+pub const PSI_DOT: usize = 1;
+/// Index of the world position `X` [m] in [`Plant::yaw`].
+pub const WORLD_X: usize = 2;
+/// Index of the world position `Y` [m] in [`Plant::yaw`].
+pub const WORLD_Y: usize = 3;
 
 /// The drive input held over one tick. The torque that reaches the
 /// drivetrain is `torque_nm - emf_damping_nms_per_rad * omega`, with `omega`
@@ -81,6 +83,8 @@ pub struct Plant {
     pub(crate) inv_r_wheel: [f64; 2],
     /// Current state.
     pub state: [f64; N_STATES],
+    /// Current yaw state `[psi, psidot, X, Y]` ([`PSI`], [`PSI_DOT`], [`WORLD_X`], [`WORLD_Y`]).
+    pub yaw: [f64; N_YAW],
 }
 
 impl Plant {
@@ -91,8 +95,12 @@ impl Plant {
         let bl = &cfg.backlash;
         let mut state = [0.0; N_STATES];
         state[..4].copy_from_slice(&cfg.initial_state);
-        state[PSI] = cfg.initial_heading_rad;
-        state[PSI_DOT] = cfg.initial_yaw_rate_radps;
+        let yaw = [
+            cfg.initial_heading_rad,
+            cfg.initial_yaw_rate_radps,
+            0.0,
+            0.0,
+        ];
         let forces = cfg
             .pushes
             .iter()
@@ -144,6 +152,7 @@ impl Plant {
                 1.0 / (p.wheel_radius_m * cfg.wheel_radius_scale[1]),
             ],
             state,
+            yaw,
         }
     }
 
@@ -151,8 +160,9 @@ impl Plant {
     /// without slip): `(x -+ (W/2) psi) / r_i - theta + beta`.
     pub fn wheel_angles_rad(&self) -> [f64; 2] {
         let s = &self.state;
-        if self.asymmetric_radii || s[PSI] != 0.0 {
-            let d = self.half_base * s[PSI];
+        let psi = self.yaw[PSI];
+        if self.asymmetric_radii || psi != 0.0 {
+            let d = self.half_base * psi;
             [
                 (s[0] - d) * self.inv_r_wheel[0] - s[2] + s[4],
                 (s[0] + d) * self.inv_r_wheel[1] - s[2] + s[4],
@@ -202,20 +212,47 @@ impl Plant {
     /// Time derivative of the state at time `t` [s].
     #[inline]
     pub fn rhs(&self, t: f64, s: &[f64; N_STATES], input: &PlantInput) -> [f64; N_STATES] {
-        self.rhs_trig(t, s, input, crate::trig::sin_cos(s[2]))
+        self.rhs_full(t, s, &self.yaw, input).0
     }
 
-    /// [`Plant::rhs`] with `(sin theta, cos theta)` supplied by the caller.
-    #[inline(always)]
-    fn rhs_trig(
+    /// Time derivative of the pitch states `s` and the yaw states `y` at time `t` [s].
+    #[inline]
+    pub fn rhs_full(
         &self,
         t: f64,
         s: &[f64; N_STATES],
+        y: &[f64; N_YAW],
+        input: &PlantInput,
+    ) -> ([f64; N_STATES], [f64; N_YAW]) {
+        self.rhs_trig::<true>(t, s, y, input, crate::trig::sin_cos(s[2]))
+    }
+
+    /// Whether the yaw stays at rest over a step under `input`: equal wheels, no yaw torque or
+    /// damping difference, no heading or yaw rate. The pitch is then the planar plant's, bit
+    /// for bit, and the step integrates the pitch states only (`X` follows `x`).
+    #[inline(always)]
+    fn planar(&self, input: &PlantInput) -> bool {
+        !self.asymmetric_radii
+            && self.yaw[PSI] == 0.0
+            && self.yaw[PSI_DOT] == 0.0
+            && input.yaw_torque_nm == 0.0
+            && input.emf_damping_diff_nms_per_rad == 0.0
+    }
+
+    /// [`Plant::rhs_full`] with `(sin theta, cos theta)` supplied by the caller; without `YAW`
+    /// the yaw terms are left out (they are zero for a planar step: [`Plant::planar`]) and the
+    /// yaw derivative is zero.
+    #[inline(always)]
+    fn rhs_trig<const YAW: bool>(
+        &self,
+        t: f64,
+        s: &[f64; N_STATES],
+        y: &[f64; N_YAW],
         input: &PlantInput,
         (st, ct): (f64, f64),
-    ) -> [f64; N_STATES] {
+    ) -> ([f64; N_STATES], [f64; N_YAW]) {
         let (xd, thd) = (s[1], s[3]);
-        let psid = s[PSI_DOT];
+        let psid = y[PSI_DOT];
         let alpha_dot = xd * self.inv_r - thd;
         let (mut u, drive) = if self.has_backlash {
             let drive = input.torque_nm - input.emf_damping_nms_per_rad * (alpha_dot + s[5]);
@@ -230,7 +267,9 @@ impl Plant {
         // relative to the body beyond the common alpha_dot (right +w, left -w)
         let w = self.half_base_over_r * psid;
         let dd = input.emf_damping_diff_nms_per_rad;
-        let (q_psi, extra_x) = if self.asymmetric_radii {
+        let (q_psi, extra_x) = if !YAW {
+            (0.0, 0.0)
+        } else if self.asymmetric_radii {
             // per wheel, with each wheel's own radius
             let v = self.half_base * psid;
             let rel = [
@@ -278,7 +317,7 @@ impl Plant {
         let tau_v = u + self.cjv * thd;
         let mut h1 = b * sn * thd * thd - self.ms_g_sin_phi + tau_v * self.inv_r - self.cgv * xd
             + force * self.cos_phi;
-        if self.asymmetric_radii {
+        if YAW && self.asymmetric_radii {
             h1 += extra_x;
         }
         let h2 = b * self.g * st - tau_v + force * self.l * ct;
@@ -292,29 +331,23 @@ impl Plant {
         let r2 = h2 - tc;
         let xdd = (c * r1 - bco * r2) * inv_det;
         let thdd = (a * r2 - bco * r1) * inv_det;
-        let (sin_psi, cos_psi) = if s[PSI] == 0.0 {
-            (0.0, 1.0)
-        } else {
-            crate::trig::sin_cos(s[PSI])
-        };
-        let mut out = [
-            xd,
-            xdd,
-            thd,
-            thdd,
-            0.0,
-            0.0,
-            psid,
-            psidd,
-            xd * cos_psi,
-            xd * sin_psi,
-        ];
+        let mut out = [xd, xdd, thd, thdd, 0.0, 0.0];
         if self.has_backlash {
             let alpha_dd = xdd * self.inv_r - thdd;
             out[4] = s[5];
             out[5] = (drive - u) * self.inv_motor_j - alpha_dd;
         }
-        out
+        let yaw_out = if !YAW {
+            [0.0; N_YAW]
+        } else {
+            let (sin_psi, cos_psi) = if y[PSI] == 0.0 {
+                (0.0, 1.0)
+            } else {
+                crate::trig::sin_cos(y[PSI])
+            };
+            [psid, psidd, xd * cos_psi, xd * sin_psi]
+        };
+        (out, yaw_out)
     }
 
     /// Karnopp stick-slip: the Coulomb joint torque `Tc` and ground force
@@ -388,19 +421,66 @@ impl Plant {
     /// Advance by `dt` [s] from time `t` [s] with one classical RK4 step.
     #[inline]
     pub fn rk4(&mut self, t: f64, dt: f64, input: &PlantInput) {
+        if self.planar(input) {
+            // the yaw stays at rest: the pitch states alone, X follows x (what RK4 gives X
+            // for Xd = xd, up to rounding)
+            let x0 = self.state[0];
+            self.rk4_pitch(t, dt, input);
+            self.yaw[WORLD_X] += self.state[0] - x0;
+        } else {
+            self.rk4_both(t, dt, input);
+        }
+    }
+
+    /// One RK4 step of the pitch states with the yaw at rest.
+    #[inline(always)]
+    fn rk4_pitch(&mut self, t: f64, dt: f64, input: &PlantInput) {
         let s = self.state;
+        let y = self.yaw;
         // the stage angles differ from theta by a few milliradians at most: their sines
         // and cosines follow from one sin_cos by angle addition (see `shifted`)
         let base = crate::trig::sin_cos(s[2]);
-        let k1 = self.rhs_trig(t, &s, input, base);
+        let k1 = self.rhs_trig::<false>(t, &s, &y, input, base).0;
         let s2 = axpy(&s, 0.5 * dt, &k1);
-        let k2 = self.rhs_trig(t + 0.5 * dt, &s2, input, shifted(base, s2[2], s2[2] - s[2]));
+        let trig2 = shifted(base, s2[2], s2[2] - s[2]);
+        let k2 = self
+            .rhs_trig::<false>(t + 0.5 * dt, &s2, &y, input, trig2)
+            .0;
         let s3 = axpy(&s, 0.5 * dt, &k2);
-        let k3 = self.rhs_trig(t + 0.5 * dt, &s3, input, shifted(base, s3[2], s3[2] - s[2]));
+        let trig3 = shifted(base, s3[2], s3[2] - s[2]);
+        let k3 = self
+            .rhs_trig::<false>(t + 0.5 * dt, &s3, &y, input, trig3)
+            .0;
         let s4 = axpy(&s, dt, &k3);
-        let k4 = self.rhs_trig(t + dt, &s4, input, shifted(base, s4[2], s4[2] - s[2]));
+        let trig4 = shifted(base, s4[2], s4[2] - s[2]);
+        let k4 = self.rhs_trig::<false>(t + dt, &s4, &y, input, trig4).0;
         for i in 0..N_STATES {
             self.state[i] = s[i] + dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
+        }
+    }
+
+    /// One RK4 step of the pitch and the yaw states together (the same expressions, stage by
+    /// stage). Out of line: a planar run's step ([`Plant::rk4_pitch`]) compiles as it did
+    /// before the yaw existed.
+    #[inline(never)]
+    fn rk4_both(&mut self, t: f64, dt: f64, input: &PlantInput) {
+        let (s, y) = (self.state, self.yaw);
+        let base = crate::trig::sin_cos(s[2]);
+        let (k1, q1) = self.rhs_trig::<true>(t, &s, &y, input, base);
+        let (s2, y2) = (axpy(&s, 0.5 * dt, &k1), axpy(&y, 0.5 * dt, &q1));
+        let trig2 = shifted(base, s2[2], s2[2] - s[2]);
+        let (k2, q2) = self.rhs_trig::<true>(t + 0.5 * dt, &s2, &y2, input, trig2);
+        let (s3, y3) = (axpy(&s, 0.5 * dt, &k2), axpy(&y, 0.5 * dt, &q2));
+        let trig3 = shifted(base, s3[2], s3[2] - s[2]);
+        let (k3, q3) = self.rhs_trig::<true>(t + 0.5 * dt, &s3, &y3, input, trig3);
+        let (s4, y4) = (axpy(&s, dt, &k3), axpy(&y, dt, &q3));
+        let trig4 = shifted(base, s4[2], s4[2] - s[2]);
+        let (k4, q4) = self.rhs_trig::<true>(t + dt, &s4, &y4, input, trig4);
+        for i in 0..N_STATES {
+            self.state[i] = s[i] + dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
+        }
+        for i in 0..N_YAW {
+            self.yaw[i] = y[i] + dt / 6.0 * (q1[i] + 2.0 * q2[i] + 2.0 * q3[i] + q4[i]);
         }
     }
 
@@ -414,7 +494,7 @@ impl Plant {
         self.state[1] = 0.0;
         self.state[3] = 0.0;
         self.state[5] = 0.0;
-        self.state[PSI_DOT] = 0.0;
+        self.yaw[PSI_DOT] = 0.0;
         self.state[2] = if th.is_finite() {
             th.signum() * fall_angle_rad
         } else {
@@ -426,8 +506,18 @@ impl Plant {
     /// Advance one control period `period_s` [s] in `substeps` RK4 steps.
     pub fn advance(&mut self, t: f64, period_s: f64, substeps: u32, input: &PlantInput) {
         let h = period_s / substeps as f64;
-        for i in 0..substeps {
-            self.rk4(t + i as f64 * h, h, input);
+        // the input is held: a step that starts planar stays planar (the yaw acceleration is
+        // exactly 0), so the choice is made once for the period
+        if self.planar(input) {
+            let x0 = self.state[0];
+            for i in 0..substeps {
+                self.rk4_pitch(t + i as f64 * h, h, input);
+            }
+            self.yaw[WORLD_X] += self.state[0] - x0;
+        } else {
+            for i in 0..substeps {
+                self.rk4_both(t + i as f64 * h, h, input);
+            }
         }
     }
 }
@@ -454,9 +544,9 @@ pub(crate) fn shifted_taylor((s0, c0): (f64, f64), delta: f64) -> (f64, f64) {
 }
 
 #[inline(always)]
-fn axpy(s: &[f64; N_STATES], h: f64, k: &[f64; N_STATES]) -> [f64; N_STATES] {
-    let mut o = [0.0; N_STATES];
-    for i in 0..N_STATES {
+fn axpy<const N: usize>(s: &[f64; N], h: f64, k: &[f64; N]) -> [f64; N] {
+    let mut o = [0.0; N];
+    for i in 0..N {
         o[i] = s[i] + h * k[i];
     }
     o

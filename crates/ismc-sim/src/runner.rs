@@ -465,15 +465,15 @@ pub fn run<R: Recorder>(sc: &Scenario, rec: &mut R) -> Result<(), ScenarioError>
         }
         let out = match &sensor_model {
             None if sc.yaw.enabled => {
-                let s = &plant.state;
-                let v = 0.5 * sc.plant.wheel_base_m * s[PSI_DOT];
+                let y = &plant.yaw;
+                let v = 0.5 * sc.plant.wheel_base_m * y[PSI_DOT];
                 let r = sc.plant.params.wheel_radius_m;
                 let k = sc.plant.wheel_radius_scale;
                 let ws = [
                     (truth[1] - v) / (r * k[0]) - truth[3],
                     (truth[1] + v) / (r * k[1]) - truth[3],
                 ];
-                control.step_state_heading(t, &truth, s[PSI], s[PSI_DOT], ws, battery_v)
+                control.step_state_heading(t, &truth, y[PSI], y[PSI_DOT], ws, battery_v)
             }
             None => {
                 let ws = truth[1] / sc.plant.params.wheel_radius_m - truth[3];
@@ -515,8 +515,8 @@ pub fn run<R: Recorder>(sc: &Scenario, rec: &mut R) -> Result<(), ScenarioError>
             faults: out.faults,
             fallen,
             yaw: YawRecord {
-                heading: [plant.state[PSI], plant.state[PSI_DOT]],
-                world_xy: [plant.state[WORLD_X], plant.state[WORLD_Y]],
+                heading: [plant.yaw[PSI], plant.yaw[PSI_DOT]],
+                world_xy: [plant.yaw[WORLD_X], plant.yaw[WORLD_Y]],
                 heading_estimate: [out.heading_rad, out.yaw_rate_radps],
                 heading_ref: [out.heading_ref_rad, out.omega_ref_radps],
                 v_ref_mps: out.v_ref_mps,
@@ -535,9 +535,10 @@ pub fn run<R: Recorder>(sc: &Scenario, rec: &mut R) -> Result<(), ScenarioError>
     Ok(())
 }
 
-/// Run one scenario and keep every tick.
+/// Run one scenario and keep every tick (the yaw side only when it turns:
+/// [`Trace::for_scenario`]).
 pub fn simulate(sc: &Scenario) -> Result<Trace, ScenarioError> {
-    let mut trace = Trace::with_capacity(sc.n_ticks());
+    let mut trace = Trace::for_scenario(sc, sc.n_ticks());
     run(sc, &mut trace)?;
     Ok(trace)
 }
@@ -547,7 +548,7 @@ pub fn simulate(sc: &Scenario) -> Result<Trace, ScenarioError> {
 pub fn simulate_every(sc: &Scenario, every: usize) -> Result<(Trace, Summary), ScenarioError> {
     let every = every.max(1);
     let mut rec = (
-        Every::new(every, Trace::with_capacity(sc.n_ticks().div_ceil(every))),
+        Every::new(every, Trace::for_scenario(sc, sc.n_ticks().div_ceil(every))),
         Summary::default(),
     );
     run(sc, &mut rec)?;

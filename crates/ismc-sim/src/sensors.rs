@@ -178,7 +178,7 @@ impl SensorModel {
         // x reads -psid sin(theta); the lateral accelerometer the axle's centripetal
         // acceleration xdot psid (docs/ALGORITHMS.md section 4.2). Nothing is added at zero
         // yaw rate and bias, so a planar run reads bit for bit what it read before.
-        let psid = if held_still { 0.0 } else { s[PSI_DOT] };
+        let psid = if held_still { 0.0 } else { plant.yaw[PSI_DOT] };
         if psid != 0.0 {
             let (st, ct) = s[2].sin_cos();
             gyro_z += psid * ct;
@@ -223,7 +223,7 @@ mod tests {
     fn accelerometer_at_rest_sees_tilted_gravity() {
         let m = model();
         let th: f64 = 0.2;
-        let f = m.specific_force(&[0.0, 0.0, th, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0], 0.0, 0.0);
+        let f = m.specific_force(&[0.0, 0.0, th, 0.0, 0.0, 0.0], 0.0, 0.0);
         assert!((f[0] - -9.81 * th.sin()).abs() < 1e-12);
         assert!((f[1] - 9.81 * th.cos()).abs() < 1e-12);
     }
@@ -264,17 +264,12 @@ mod tests {
             accel_pitch_offset_rad: off,
             ..model()
         };
-        let f = m.mounted(m.specific_force(
-            &[0.0, 0.0, th, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
-            0.0,
-            0.0,
-        ));
+        let f = m.mounted(m.specific_force(&[0.0, 0.0, th, 0.0, 0.0, 0.0], 0.0, 0.0));
         let pitch = (-f[0]).atan2(f[1]);
         assert!((pitch - (th + off)).abs() < 1e-12, "{pitch}");
         assert!((f[0].hypot(f[1]) - g).abs() < 1e-12);
         // a level mounting changes nothing, bit for bit
-        let f0 =
-            model().specific_force(&[0.0, 0.0, th, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0], 0.3, 0.2);
+        let f0 = model().specific_force(&[0.0, 0.0, th, 0.0, 0.0, 0.0], 0.3, 0.2);
         assert_eq!(model().mounted(f0), f0);
     }
 }

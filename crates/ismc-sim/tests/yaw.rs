@@ -4,7 +4,7 @@
 //! of it its back-EMF damping, and the script player's timing.
 
 use ismc_sim::actuator::{DcMotorModel, WheelDrive};
-use ismc_sim::plant::{Plant, PlantInput, N_STATES, PSI, PSI_DOT, WORLD_X, WORLD_Y};
+use ismc_sim::plant::{Plant, PlantInput, N_STATES, N_YAW, PSI, PSI_DOT, WORLD_X, WORLD_Y};
 use ismc_sim::rng::Rng;
 use ismc_sim::sensors::SensorModel;
 use ismc_sim::{Friction, PlantConfig, Setpoint, SetpointPlayer};
@@ -52,11 +52,11 @@ fn with_equal_wheels_a_yaw_torque_leaves_the_pitch_bit_for_bit() {
             "state {i}"
         );
     }
-    assert!(turning.state[PSI].abs() > 0.05, "it turned");
-    assert_eq!(straight.state[PSI], 0.0);
+    assert!(turning.yaw[PSI].abs() > 0.05, "it turned");
+    assert_eq!(straight.yaw[PSI], 0.0);
     // driving straight, the world position is the path: X = x - x0, Y = 0
-    assert!((straight.state[WORLD_X] - (straight.state[0] - 0.0)).abs() < 1e-12);
-    assert_eq!(straight.state[WORLD_Y], 0.0);
+    assert!((straight.yaw[WORLD_X] - (straight.state[0] - 0.0)).abs() < 1e-12);
+    assert_eq!(straight.yaw[WORLD_Y], 0.0);
 }
 
 #[test]
@@ -78,13 +78,9 @@ fn a_constant_yaw_torque_spins_up_to_its_closed_form() {
     }
     let g = cfg.wheel_base_m / (2.0 * cfg.params.wheel_radius_m);
     let steady = g * 0.05 / (cfg.yaw_friction_nms_per_rad + g * g * 0.08);
-    assert!(
-        (p.state[PSI_DOT] - steady).abs() < 1e-9,
-        "{}",
-        p.state[PSI_DOT]
-    );
+    assert!((p.yaw[PSI_DOT] - steady).abs() < 1e-9, "{}", p.yaw[PSI_DOT]);
     // turning on the spot: the axle centre stays where it was
-    assert!(p.state[0].abs() < 1e-12 && p.state[WORLD_X].abs() < 1e-12);
+    assert!(p.state[0].abs() < 1e-12 && p.yaw[WORLD_X].abs() < 1e-12);
 }
 
 #[test]
@@ -96,7 +92,7 @@ fn the_encoders_read_each_wheels_rolling_angle() {
     let mut p = Plant::new(&cfg);
     p.state[0] = 0.4;
     p.state[2] = 0.03;
-    p.state[PSI] = 0.5;
+    p.yaw[PSI] = 0.5;
     let (r, half) = (cfg.params.wheel_radius_m, 0.5 * cfg.wheel_base_m);
     let w = p.wheel_angles_rad();
     assert!((w[0] - ((0.4 - half * 0.5) / r - 0.03)).abs() < 1e-15);
@@ -117,7 +113,7 @@ fn the_encoders_read_each_wheels_rolling_angle() {
         encoder_reversed: [false; 2],
         accel_pitch_offset_rad: 0.0,
     };
-    p.state[PSI_DOT] = 0.7;
+    p.yaw[PSI_DOT] = 0.7;
     p.state[1] = 0.2;
     let s = sm.sample(
         &mut Rng::new(1),
@@ -155,7 +151,7 @@ fn the_encoders_read_each_wheels_rolling_angle() {
     assert_eq!(a.gyro_rad_s[0].to_bits(), (0.001 * draws[1]).to_bits());
     assert_eq!(a.gyro_rad_s[2].to_bits(), (0.001 * draws[2]).to_bits());
     assert_eq!(a.accel_mps2[1].to_bits(), (0.0 * draws[4]).to_bits());
-    assert_eq!(N_STATES, 10);
+    assert_eq!((N_STATES, N_YAW), (6, 4));
 }
 
 #[test]

@@ -336,8 +336,7 @@ impl World {
         self.late_s = board.clock_late_s(self.ticks);
         let s = board.plant.state;
         self.start = ([s[0], s[1], s[2], s[3]], board.time_s);
-        use ismc_sim::plant::{PSI, PSI_DOT, WORLD_X, WORLD_Y};
-        self.start_yaw = [s[PSI], s[PSI_DOT], s[WORLD_X], s[WORLD_Y]];
+        self.start_yaw = board.plant.yaw;
     }
 
     /// After the firmware's tick (`st`, `faults` its status and fault bits): release the robot
