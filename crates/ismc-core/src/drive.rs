@@ -193,8 +193,9 @@ impl DriveConfig {
     /// alone saturates a wheel (the pitch torque is never reduced for the yaw). Inputs as
     /// [`DriveConfig::torque_to_duty_with`]. With the duty before the deadband
     /// `p_L = c_L - g y`, `p_R = c_R + g y`, `c_i = (V/Nm u/2 + K_e N omega_i) / V_batt`,
-    /// `g = V/Nm / (2 V_batt)`, each wheel fits when `|p_i| <= duty_max - deadband - 1e-9`.
-    /// A non-finite input gives 0 (never a panic).
+    /// `g = V/Nm / (2 V_batt)`, each wheel fits when `|p_i| <= duty_max - deadband - 1e-9`:
+    /// `g y` within `[max(c_L - m, -m - c_R), min(c_L + m, m - c_R)]`, a division only when it
+    /// yields. A non-finite input gives 0 (never a panic).
     #[inline]
     pub fn yaw_that_fits(
         &self,
@@ -223,20 +224,19 @@ impl DriveConfig {
         }
         let g = half(volts_per_wheel_nm * inv_supply);
         let room = self.duty_max - self.deadband_duty - 1e-9;
-        // feasible y: |c_L - g y| <= room and |c_R + g y| <= room
-        let lo_l = (c[0] - room) / g;
-        let hi_l = (c[0] + room) / g;
-        let lo_r = (-room - c[1]) / g;
-        let hi_r = (room - c[1]) / g;
+        // feasible g y (in duty): |c_L - g y| <= room and |c_R + g y| <= room
+        let (lo_l, hi_l) = (c[0] - room, c[0] + room);
+        let (lo_r, hi_r) = (-room - c[1], room - c[1]);
         let lo = if lo_l > lo_r { lo_l } else { lo_r };
         let hi = if hi_l < hi_r { hi_l } else { hi_r };
+        let want = g * yaw_nm;
         // NaN anywhere fails these comparisons: no yaw
-        if !(lo <= 0.0 && hi >= 0.0 && yaw_nm.is_finite()) {
+        if !(lo <= 0.0 && hi >= 0.0 && want.is_finite()) {
             0.0
-        } else if yaw_nm < lo {
-            lo
-        } else if yaw_nm > hi {
-            hi
+        } else if want < lo {
+            lo / g
+        } else if want > hi {
+            hi / g
         } else {
             yaw_nm
         }
