@@ -415,25 +415,21 @@ impl BalanceLoop {
     #[inline(never)]
     fn finish_yaw(
         &mut self,
-        out: &mut LoopOutput,
         est: &[f64; 4],
+        reference: RefSample,
+        control: StepOutput,
         heading: f64,
         yaw_rate: f64,
         wheel_speed: [f64; 2],
         battery_v: f64,
         checks: &[f64; 4],
-    ) {
-        let u = out.control.u;
-        let demand = self.yaw_law.demand(heading, yaw_rate, &out.reference);
+    ) -> LoopOutput {
+        let u = control.u;
+        let demand = self.yaw_law.demand(heading, yaw_rate, &reference);
         let applied =
             self.drive
                 .yaw_that_fits(self.volts_per_wheel_nm, u, demand, wheel_speed, battery_v);
-        out.yaw_demand_nm = demand;
-        out.yaw_nm = applied;
-        out.yaw_limited = applied != demand;
-        out.heading_rad = heading;
-        out.yaw_rate_radps = yaw_rate;
-        out.command = self.drive.torque_to_duty_with(
+        let command = self.drive.torque_to_duty_with(
             self.volts_per_wheel_nm,
             u,
             applied,
@@ -444,7 +440,23 @@ impl BalanceLoop {
         let values = [
             u, checks[0], checks[1], checks[2], checks[3], demand, heading, yaw_rate,
         ];
-        out.faults = self.safety.check(est, &values, out.command.saturated);
+        let faults = self.safety.check(est, &values, command.saturated);
+        LoopOutput {
+            estimate: *est,
+            reference,
+            control,
+            command,
+            faults,
+            duty: if faults != 0 { [0.0; 2] } else { command.duty },
+            yaw_nm: applied,
+            yaw_demand_nm: demand,
+            yaw_limited: applied != demand,
+            heading_rad: heading,
+            yaw_rate_radps: yaw_rate,
+            heading_ref_rad: reference.heading_rad,
+            v_ref_mps: reference.x_ref[1],
+            omega_ref_radps: reference.yaw_rate_radps,
+        }
     }
 
     /// One tick from a known state (ideal sensors) at time `t_s` [s];
@@ -503,41 +515,42 @@ impl BalanceLoop {
         } else {
             self.ctrl.step_lqr(est, &reference.x_ref, reference.gamma_c)
         };
-        let mut out = LoopOutput {
-            estimate: *est,
-            reference,
-            control,
-            heading_ref_rad: reference.heading_rad,
-            v_ref_mps: reference.x_ref[1],
-            omega_ref_radps: reference.yaw_rate_radps,
-            ..LoopOutput::default()
-        };
         if self.cfg.yaw.enabled {
-            self.finish_yaw(
-                &mut out,
+            return self.finish_yaw(
                 est,
+                reference,
+                control,
                 heading,
                 yaw_rate,
                 wheel_speed,
                 battery_v,
                 checks,
             );
-        } else {
-            out.command = self.drive.torque_to_duty_with(
-                self.volts_per_wheel_nm,
-                control.u,
-                0.0,
-                wheel_speed,
-                battery_v,
-            );
-            let values = [control.u, checks[0], checks[1], checks[2], checks[3]];
-            out.faults = self.safety.check(est, &values, out.command.saturated);
         }
-        out.duty = if out.faults != 0 {
-            [0.0; 2]
-        } else {
-            out.command.duty
-        };
-        out
+        let command = self.drive.torque_to_duty_with(
+            self.volts_per_wheel_nm,
+            control.u,
+            0.0,
+            wheel_speed,
+            battery_v,
+        );
+        let values = [control.u, checks[0], checks[1], checks[2], checks[3]];
+        let faults = self.safety.check(est, &values, command.saturated);
+        LoopOutput {
+            estimate: *est,
+            reference,
+            control,
+            command,
+            faults,
+            duty: if faults != 0 { [0.0; 2] } else { command.duty },
+            yaw_nm: 0.0,
+            yaw_demand_nm: 0.0,
+            yaw_limited: false,
+            heading_rad: 0.0,
+            yaw_rate_radps: 0.0,
+            heading_ref_rad: reference.heading_rad,
+            v_ref_mps: reference.x_ref[1],
+            omega_ref_radps: reference.yaw_rate_radps,
+        }
     }
 }
