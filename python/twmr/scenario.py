@@ -169,14 +169,15 @@ class Scenario:
             When a row is beyond the robot's ``[drive_limits]`` or turns with the yaw loop off,
             naming the script's file and row.
         """
+        from . import setpoints as _setpoints
+
+        try:
+            script.check_for(self.config)
+        except _setpoints.SetpointError as exc:
+            raise ScenarioError(exc.source, exc.key, exc.message) from None
         raw = copy.deepcopy(self.raw)
         raw["setpoints"] = script.rows()
-        try:
-            return resolve(raw, self.source)
-        except ScenarioError as exc:
-            if exc.key.startswith("setpoints"):
-                raise ScenarioError(script.source, exc.key, exc.message) from None
-            raise
+        return resolve(raw, self.source)
 
     def with_overrides(self, overrides: Sequence[str]) -> Scenario:
         """A new scenario with ``key=value`` overrides applied to the raw TOML."""
@@ -462,7 +463,9 @@ def setpoint_path(name: str, source: str) -> Path:
                 return shipped
     names = ", ".join(sorted(p.stem for p in SETPOINT_DIR.glob("*.*")))
     raise ScenarioError(
-        source, "setpoints", f"{name!r} not found; shipped scripts: {names}, or give a .csv/.toml path"
+        source,
+        "setpoints",
+        f"{name!r} not found; shipped scripts: {names}, or give a .csv/.toml path",
     )
 
 
@@ -743,7 +746,9 @@ def _yaw(
         "heading_tau_s": _number(
             y.get("heading_tau_s", core["heading_tau_s"]), source, "controller.yaw.heading_tau_s"
         ),
-        "gyro_sign": _number(y.get("gyro_sign", core["gyro_sign"]), source, "controller.yaw.gyro_sign"),
+        "gyro_sign": _number(
+            y.get("gyro_sign", core["gyro_sign"]), source, "controller.yaw.gyro_sign"
+        ),
         "gyro_bias_rad_s": float(robot["imu"]["gyro_z_bias_rad_s"]),
     }
     return out
