@@ -598,6 +598,12 @@ class FieldHost:
                 self._driver_next_ns[k] = now + int(d.poll_every_s * 1e9)
                 d.poll(self, now)
 
+    def _status_extra(self) -> str:
+        """The end of the status line: the drivers' setpoints and a recent live gain change."""
+        note = self._gains_note
+        gains = note[0] if note is not None and time.monotonic_ns() < note[1] else ""
+        return self._drivers_status() + gains
+
     def _drivers_status(self) -> str:
         return "".join(d.status() for d in self.drivers)
 
@@ -873,13 +879,7 @@ class FieldHost:
             notes = self._step(wait)
             self.phase = s.phase
             if status is not None and status.enabled:
-                now = time.monotonic_ns()
-                note = self._gains_note
-                gains = note[0] if note is not None and now < note[1] else ""
-                if drivers:
-                    status.update(s, now, lambda: self._drivers_status() + gains)
-                else:
-                    status.update(s, now, gains)
+                status.update(s, time.monotonic_ns(), self._status_extra)
             if self.live is not None:
                 now = time.monotonic_ns()
                 if now >= self._live_next_ns:
