@@ -296,3 +296,71 @@ def test_the_square_on_the_virtual_robot_closes_within_5_cm(tmp_path: Path) -> N
     lg = runlog.read_log(log)
     assert len(lg.setpoint["v_mps"]) > 17  # the script's rows, re-given within the deadman
     assert replay.replay_log(lg).bit_exact
+
+
+def test_set_velocity_over_the_control_socket_drives_the_robot_and_refusals_say_why(
+    tmp_path: Path,
+) -> None:
+    """The same setpoint from another process's point of view: a client of the run's control
+    socket (``twmr.tune.connect(...).set_velocity``) gives 0.2 m/s every 0.1 s while the robot
+    balances, in real time; a turn with the yaw loop off, a value that is not a number, and a
+    setpoint before arming are refused with the reason and give nothing."""
+    from twmr import tune
+    from twmr.control_socket import ControlServer
+
+    sc = _scenario()
+    robot = VirtualRobot(sc.to_json())
+    log = tmp_path / "socket.mcap"
+    server = ControlServer(tmp_path / "run.sock")
+    fh = host.FieldHost(
+        sc,
+        host.InProcessPort(robot, realtime=True),
+        {"run_ticks": int(round(3.6 / PERIOD_S))},
+        log_path=log,
+        on_event=lambda level, text: None,
+        control=server,
+    )
+    refused: dict[str, str] = {}
+    stop = threading.Event()
+
+    def client() -> None:
+        with tune.connect(path=tmp_path / "run.sock") as c:
+            try:
+                c.set_velocity(0.2, 0.0)  # not armed yet (the handshake, the calibration)
+            except tune.TuneRefused as e:
+                refused["early"] = str(e)
+            while fh.phase != "armed" and not stop.is_set():
+                time.sleep(0.01)
+            for name, (v, w) in {"turn": (0.2, 0.5), "nan": (math.nan, 0.0)}.items():
+                try:
+                    c.set_velocity(v, w)
+                except tune.TuneRefused as e:
+                    refused[name] = str(e)
+            while not stop.is_set():
+                try:
+                    c.set_velocity(0.2, 0.0)
+                except tune.TuneRefused:
+                    break  # the run is stopping
+                time.sleep(0.1)
+
+    assert fh.connect() is not None
+    th = threading.Thread(target=client)
+    th.start()
+    try:
+        res = fh.run()
+    finally:
+        stop.set()
+        th.join(timeout=10)
+        server.close()
+    assert res.exit_status == 0, res.message
+    assert "not armed" in refused["early"], refused
+    assert "omega_radps must be 0" in refused["turn"], refused
+    assert "finite" in refused["nan"], refused
+    lg = runlog.read_log(log)
+    # only the accepted ones reached the log, every one the 0.2 m/s the client gave
+    assert len(lg.setpoint["v_mps"]) >= 20
+    assert np.all(lg.setpoint["v_mps"] == 0.2) and np.all(lg.setpoint["omega_radps"] == 0.0)
+    tr = _truth_at(robot, lg)
+    t, v = tr["t_arm"], tr["states"][:, 1]
+    cruise = (t > 2.5) & (t < 3.5)
+    assert np.mean(v[cruise]) == pytest.approx(0.2, abs=0.02)

@@ -526,6 +526,8 @@ class FieldHost:
         self._setpoint_lock = threading.Lock()
         self._setpoint: tuple[float, float] | None = None
         self._yaw_enabled = bool(scenario.config.get("yaw", {}).get("enabled", False))
+        if control is not None:
+            control.register("set_velocity", self._op_set_velocity)
         #: The session's phase as of the loop's last round (``"armed"`` while balancing): a
         #: plain string, safe to read from any thread (the session itself is the loop's).
         self.phase = self.session.phase
@@ -570,6 +572,29 @@ class FieldHost:
             )
         with self._setpoint_lock:
             self._setpoint = (v, w)
+
+    def _op_set_velocity(self, req: dict[str, Any], _client: Any) -> dict[str, Any]:
+        """The control socket's ``set_velocity``: ``{"op": "set_velocity", "v_mps": V,
+        "omega_radps": W}``, handed on as :meth:`set_velocity` (the same checks, the same
+        deadman: a program repeats it). Replies with the values and the phase; a value that
+        is not a finite number, a turn with the yaw loop off, or a robot that is not armed is
+        refused with the reason."""
+        missing = [k for k in ("v_mps", "omega_radps") if k not in req]
+        if missing:
+            raise SetpointError(
+                f"set_velocity needs {' and '.join(missing)}: v_mps [m/s] and omega_radps "
+                "[rad/s], finite numbers"
+            )
+        v, w = req["v_mps"], req["omega_radps"]
+        if isinstance(v, bool) or isinstance(w, bool):
+            raise SetpointError("set_velocity: v_mps and omega_radps must be numbers")
+        if self.phase != "armed":
+            raise SetpointError(
+                f"set_velocity: the robot is not armed (phase {self.phase}); a setpoint is "
+                "taken only while it balances"
+            )
+        self.set_velocity(v, w)
+        return {"ok": True, "v_mps": float(v), "omega_radps": float(w), "phase": self.phase}
 
     def request_stop(self, message: str = "stop requested by the caller") -> None:
         """Ask for the normal safe stop of the run (exit status 0, reason ``end``), as the

@@ -411,6 +411,21 @@ class TuneClient:
             raise TuneRefused(str(reply.get("error", "refused")))
         return reply
 
+    def set_velocity(self, v_mps: float, omega_radps: float) -> dict[str, Any]:
+        """Give the running robot a live velocity setpoint, as
+        :meth:`twmr.host.FieldHost.set_velocity` does in the run's own process: forward speed
+        ``v_mps`` [m/s] and yaw rate ``omega_radps`` [rad/s], shaped by the robot's limits and
+        applied at the next armed tick. Repeat it (every 0.1 s is plenty): with no setpoint
+        for the deadman time (0.5 s by default) the robot ramps to rest.
+
+        Raises
+        ------
+        TuneRefused
+            When the run refuses it (not a finite number, a turn with the yaw loop off, the
+            robot not armed), with the reason.
+        """
+        return self.request("set_velocity", v_mps=v_mps, omega_radps=omega_radps)
+
     def ping(self) -> dict[str, Any]:
         """``ping``: the operations the run offers."""
         return self.request("ping")
