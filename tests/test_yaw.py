@@ -34,9 +34,11 @@ def _plant_json(**extra: object) -> str:
 
 def _rows(*rows: tuple[float, float, float]) -> str:
     """A ``--set setpoints=...`` value (TOML inline tables)."""
-    return "setpoints=[" + ", ".join(
-        f"{{t_s={t!r}, v_mps={v!r}, omega_radps={w!r}}}" for t, v, w in rows
-    ) + "]"
+    return (
+        "setpoints=["
+        + ", ".join(f"{{t_s={t!r}, v_mps={v!r}, omega_radps={w!r}}}" for t, v, w in rows)
+        + "]"
+    )
 
 
 # ---------------------------------------------------------------- the oracle on its own
@@ -77,12 +79,13 @@ def test_oracle_free_yaw_decays_exponentially_and_rk4_follows() -> None:
 # ---------------------------------------------------------------- Rust plant vs oracle
 
 
-def test_yaw_plant_follows_the_oracle_to_1e9_over_10_s() -> None:
+@pytest.mark.parametrize("scale", [(1.0, 1.0), (1.0, 1.04)])
+def test_yaw_plant_follows_the_oracle_to_1e9_over_10_s(scale: tuple[float, float]) -> None:
     """The Rust plant (``_core.Plant``, stepped with sums and differences of the wheels' torque
     and back-EMF damping) and the oracle (per wheel), each in its own closed loop under the same
-    laws, with unequal wheel radii, unequal motor damping, an initial yaw rate and a heading
-    reference step: every state to 1e-9 over 10 s."""
-    scale = (1.0, 1.04)
+    laws, with equal and with unequal wheel radii (the Rust plant's two branches), unequal motor
+    damping, an initial yaw rate and a heading reference step: every state to 1e-9 over
+    10 s."""
     rust = _core.Plant(
         _plant_json(
             initial_state=[0.05, 0.0, 0.03, 0.0],
@@ -128,9 +131,10 @@ def test_yaw_plant_follows_the_oracle_to_1e9_over_10_s() -> None:
     assert abs(py_state[4]) > 1.0 and abs(py_state[6]) + abs(py_state[7]) > 0.1
 
 
-def test_the_yaw_sil_follows_the_oracle_closed_loop() -> None:
-    """The whole SIL (runner, core yaw law, ideal actuator with unequal motors and wheels)
-    against the oracle's closed loop: every state to 1e-9 over 10 s."""
+@pytest.mark.parametrize("radius_scale", ["[1.0, 1.0]", "[0.98, 1.0]"])
+def test_the_yaw_sil_follows_the_oracle_closed_loop(radius_scale: str) -> None:
+    """The whole SIL (runner, core yaw law, ideal actuator with unequal motors, equal and
+    unequal wheels) against the oracle's closed loop: every state to 1e-9 over 10 s."""
     sc = scenario.load(
         "s1",
         [
@@ -141,7 +145,7 @@ def test_the_yaw_sil_follows_the_oracle_closed_loop() -> None:
             "plant.initial_state=[0.1, 0.0, 0.01, 0.0]",
             "plant.initial_yaw_rate_radps=0.5",
             "plant.motor_constant_scale=[1.0, 1.03]",
-            "plant.wheel_radius_scale=[0.98, 1.0]",
+            f"plant.wheel_radius_scale={radius_scale}",
             "plant.friction.ground_viscous_ns_per_m=0.5",
         ],
     )
@@ -189,7 +193,9 @@ def test_yaw_lqr_is_python_controls_lqr_and_the_core_default() -> None:
         design.yaw_lqr(m, [0.0, 1.0], 1.0)
 
 
-def _step_figures(t: np.ndarray, psi: np.ndarray, target: float, band: float) -> tuple[float, float]:
+def _step_figures(
+    t: np.ndarray, psi: np.ndarray, target: float, band: float
+) -> tuple[float, float]:
     """Settling time into ``target +- band`` (the last time outside it) and the overshoot as a
     fraction of the step."""
     outside = np.nonzero(np.abs(psi - target) > band)[0]
@@ -412,3 +418,30 @@ def test_a_hard_turn_at_speed_yields_the_yaw_and_keeps_the_balance() -> None:
     assert np.median(near) > duty_max - 2e-3
     assert tr.fallen_at_s is None and tr.faults.max() == 0
     assert np.max(np.abs(tr.theta)) < 0.3
+
+
+def test_the_lean_feedforward_follows_the_shaped_speed_and_acceleration() -> None:
+    """The first side of the square with and without the travel feedforward (the plant's ground
+    friction known to the designer): with ``theta_r`` following the shaped speed and
+    acceleration (ALGORITHMS.md section 7.2) the robot leans before it accelerates and tracks
+    the position reference much closer, and ``theta_r`` is the closed form of the references."""
+    ff = 'reference.feedforward={kind="travel", ground_viscous_ns_per_m=0.5, ground_coulomb_n=0.0}'
+    runs = [sim.run("square", ["duration_s=8", *extra]) for extra in ([], [ff])]
+    window = (runs[0].time > 1.0) & (runs[0].time < 8.0)
+    errors = [float(np.max(np.abs(tr.x[window] - tr.x_ref[window, 0]))) for tr in runs]
+    assert errors[1] < 0.75 * errors[0], errors
+    with_ff = runs[1]
+    m = design.RobotModel()
+    v = with_ff.v_ref
+    acc = np.concatenate([[0.0], np.diff(v) / PERIOD_S])
+    # theta_r = asin((r f_r(v) + (a r + b) a_d) / (b g)) with the shaped a_d (one tick's lag
+    # between the reference's rate and the difference of its values: compare where a_d is
+    # steady, on the ramps' flat parts and at cruise)
+    steady = np.abs(np.diff(acc, prepend=0.0)) < 1e-12
+    arg = (m.wheel_radius_m * 0.5 * v + (m.a * m.wheel_radius_m + m.b) * acc) / (
+        m.b * m.gravity_mps2
+    )
+    np.testing.assert_allclose(with_ff.x_ref[steady, 2], np.arcsin(arg[steady]), rtol=0, atol=1e-9)
+    assert np.max(with_ff.x_ref[:, 2]) > 0.1  # it leans into the 0.5 m/s^2
+    assert np.all(runs[0].x_ref[:, 2] == 0.0)  # without feedforward, no lean reference
+    assert all(tr.fallen_at_s is None and tr.faults.max() == 0 for tr in runs)

@@ -526,6 +526,8 @@ class FieldHost:
         self._setpoint_lock = threading.Lock()
         self._setpoint: tuple[float, float] | None = None
         self._yaw_enabled = bool(scenario.config.get("yaw", {}).get("enabled", False))
+        if control is not None:
+            control.register("set_velocity", self._op_set_velocity)
         #: The session's phase as of the loop's last round (``"armed"`` while balancing): a
         #: plain string, safe to read from any thread (the session itself is the loop's).
         self.phase = self.session.phase
@@ -571,6 +573,29 @@ class FieldHost:
         with self._setpoint_lock:
             self._setpoint = (v, w)
 
+    def _op_set_velocity(self, req: dict[str, Any], _client: Any) -> dict[str, Any]:
+        """The control socket's ``set_velocity``: ``{"op": "set_velocity", "v_mps": V,
+        "omega_radps": W}``, handed on as :meth:`set_velocity` (the same checks, the same
+        deadman: a program repeats it). Replies with the values and the phase; a value that
+        is not a finite number, a turn with the yaw loop off, or a robot that is not armed is
+        refused with the reason."""
+        missing = [k for k in ("v_mps", "omega_radps") if k not in req]
+        if missing:
+            raise SetpointError(
+                f"set_velocity needs {' and '.join(missing)}: v_mps [m/s] and omega_radps "
+                "[rad/s], finite numbers"
+            )
+        v, w = req["v_mps"], req["omega_radps"]
+        if isinstance(v, bool) or isinstance(w, bool):
+            raise SetpointError("set_velocity: v_mps and omega_radps must be numbers")
+        if self.phase != "armed":
+            raise SetpointError(
+                f"set_velocity: the robot is not armed (phase {self.phase}); a setpoint is "
+                "taken only while it balances"
+            )
+        self.set_velocity(v, w)
+        return {"ok": True, "v_mps": float(v), "omega_radps": float(w), "phase": self.phase}
+
     def request_stop(self, message: str = "stop requested by the caller") -> None:
         """Ask for the normal safe stop of the run (exit status 0, reason ``end``), as the
         end of the run would; safe to call from any thread or a driver."""
@@ -597,6 +622,12 @@ class FieldHost:
             if now >= self._driver_next_ns[k]:
                 self._driver_next_ns[k] = now + int(d.poll_every_s * 1e9)
                 d.poll(self, now)
+
+    def _status_extra(self) -> str:
+        """The end of the status line: the drivers' setpoints and a recent live gain change."""
+        note = self._gains_note
+        gains = note[0] if note is not None and time.monotonic_ns() < note[1] else ""
+        return self._drivers_status() + gains
 
     def _drivers_status(self) -> str:
         return "".join(d.status() for d in self.drivers)
@@ -873,13 +904,7 @@ class FieldHost:
             notes = self._step(wait)
             self.phase = s.phase
             if status is not None and status.enabled:
-                now = time.monotonic_ns()
-                note = self._gains_note
-                gains = note[0] if note is not None and now < note[1] else ""
-                if drivers:
-                    status.update(s, now, lambda: self._drivers_status() + gains)
-                else:
-                    status.update(s, now, gains)
+                status.update(s, time.monotonic_ns(), self._status_extra)
             if self.live is not None:
                 now = time.monotonic_ns()
                 if now >= self._live_next_ns:

@@ -188,6 +188,11 @@ impl BalanceLoop {
         })
     }
 
+    /// The configuration in use (with the calibrated gyro biases and the current period).
+    pub fn config(&self) -> &LoopConfig {
+        &self.cfg
+    }
+
     /// Add one still sample to the gyro-bias calibration (the robot is held still; the pitch
     /// channel, with the estimator's gyro sign applied).
     pub fn calibration_sample(&mut self, sample: &SensorSample) {
@@ -425,6 +430,58 @@ impl BalanceLoop {
         )
     }
 
+    /// The yaw side of [`BalanceLoop::finish`] with the loop on: the law, the saturation
+    /// priority, the duty of both torques and the safety check with the heading's numbers. Kept
+    /// out of line, so that the pitch-only tick (the MCU's failsafe) compiles as it did before
+    /// the yaw loop existed: the duty map inlined with its yaw torque the constant 0.
+    #[allow(clippy::too_many_arguments)]
+    #[inline(never)]
+    fn finish_yaw(
+        &mut self,
+        est: &[f64; 4],
+        reference: RefSample,
+        control: StepOutput,
+        heading: f64,
+        yaw_rate: f64,
+        wheel_speed: [f64; 2],
+        battery_v: f64,
+        checks: &[f64; 4],
+    ) -> LoopOutput {
+        let u = control.u;
+        let demand = self.yaw_law.demand(heading, yaw_rate, &reference);
+        let applied =
+            self.drive
+                .yaw_that_fits(self.volts_per_wheel_nm, u, demand, wheel_speed, battery_v);
+        let command = self.drive.torque_to_duty_with(
+            self.volts_per_wheel_nm,
+            u,
+            applied,
+            wheel_speed,
+            battery_v,
+        );
+        // a non-finite heading or yaw torque is a fault like a non-finite pitch torque
+        let values = [
+            u, checks[0], checks[1], checks[2], checks[3], demand, heading, yaw_rate,
+        ];
+        let faults = self.safety.check(est, &values, command.saturated);
+        LoopOutput {
+            estimate: *est,
+            reference,
+            control,
+            command,
+            faults,
+            duty: if faults != 0 { [0.0; 2] } else { command.duty },
+            yaw_nm: applied,
+            yaw_demand_nm: demand,
+            yaw_limited: applied != demand,
+            heading_rad: heading,
+            yaw_rate_radps: yaw_rate,
+            heading_ref_rad: reference.heading_rad,
+            v_ref_mps: reference.x_ref[1],
+            omega_ref_radps: reference.yaw_rate_radps,
+        }
+    }
+
     /// One tick from a known state (ideal sensors) at time `t_s` [s];
     /// `wheel_speed_rad_s` relative to the body, `battery_v` [V]. The heading is taken as 0
     /// and the yaw rate as 0: with the yaw loop on, use [`BalanceLoop::step_state_heading`].
@@ -481,57 +538,42 @@ impl BalanceLoop {
         } else {
             self.ctrl.step_lqr(est, &reference.x_ref, reference.gamma_c)
         };
-        let mut out = LoopOutput {
+        if self.cfg.yaw.enabled {
+            return self.finish_yaw(
+                est,
+                reference,
+                control,
+                heading,
+                yaw_rate,
+                wheel_speed,
+                battery_v,
+                checks,
+            );
+        }
+        let command = self.drive.torque_to_duty_with(
+            self.volts_per_wheel_nm,
+            control.u,
+            0.0,
+            wheel_speed,
+            battery_v,
+        );
+        let values = [control.u, checks[0], checks[1], checks[2], checks[3]];
+        let faults = self.safety.check(est, &values, command.saturated);
+        LoopOutput {
             estimate: *est,
             reference,
             control,
+            command,
+            faults,
+            duty: if faults != 0 { [0.0; 2] } else { command.duty },
+            yaw_nm: 0.0,
+            yaw_demand_nm: 0.0,
+            yaw_limited: false,
+            heading_rad: 0.0,
+            yaw_rate_radps: 0.0,
             heading_ref_rad: reference.heading_rad,
             v_ref_mps: reference.x_ref[1],
             omega_ref_radps: reference.yaw_rate_radps,
-            ..LoopOutput::default()
-        };
-        if self.cfg.yaw.enabled {
-            let demand = self.yaw_law.demand(heading, yaw_rate, &reference);
-            let applied = self.drive.yaw_that_fits(
-                self.volts_per_wheel_nm,
-                control.u,
-                demand,
-                wheel_speed,
-                battery_v,
-            );
-            out.yaw_demand_nm = demand;
-            out.yaw_nm = applied;
-            out.yaw_limited = applied != demand;
-            out.heading_rad = heading;
-            out.yaw_rate_radps = yaw_rate;
-            out.command = self.drive.torque_to_duty_with(
-                self.volts_per_wheel_nm,
-                control.u,
-                applied,
-                wheel_speed,
-                battery_v,
-            );
-            // a non-finite heading or yaw torque is a fault like a non-finite pitch torque
-            let values = [
-                control.u, checks[0], checks[1], checks[2], checks[3], demand, heading, yaw_rate,
-            ];
-            out.faults = self.safety.check(est, &values, out.command.saturated);
-        } else {
-            out.command = self.drive.torque_to_duty_with(
-                self.volts_per_wheel_nm,
-                control.u,
-                0.0,
-                wheel_speed,
-                battery_v,
-            );
-            let values = [control.u, checks[0], checks[1], checks[2], checks[3]];
-            out.faults = self.safety.check(est, &values, out.command.saturated);
         }
-        out.duty = if out.faults != 0 {
-            [0.0; 2]
-        } else {
-            out.command.duty
-        };
-        out
     }
 }

@@ -322,7 +322,7 @@ struct Calibration {
     n: u32,
     sum: f64,
     sum_sq: f64,
-    /// Sum of the signed gyro z (yaw) channel, for the heading estimator's bias.
+    /// Sum of the raw gyro z (yaw) readings, for the heading loop's bias.
     sum_z: f64,
     accel: [f64; 3],
     enc_min: [i32; 2],
@@ -416,7 +416,6 @@ pub struct HostSession {
     opts: HostOptions,
     period_s: f64,
     gyro_sign: f64,
-    yaw_gyro_sign: f64,
     /// The heading loop runs (its figures go into the `/control` rows).
     yaw_on: bool,
     accel_pitch_offset_rad: f64,
@@ -597,7 +596,6 @@ impl HostSession {
             opts,
             period_s: scenario.period_s,
             gyro_sign: scenario.estimator.gyro_sign,
-            yaw_gyro_sign: scenario.yaw.gyro_sign,
             yaw_on: scenario.yaw.enabled,
             accel_pitch_offset_rad: scenario.estimator.accel_pitch_offset_rad,
             low_battery_v,
@@ -1870,7 +1868,7 @@ impl HostSession {
                     c.n += 1;
                     c.sum += r;
                     c.sum_sq += r * r;
-                    c.sum_z += self.yaw_gyro_sign * f64::from(s.gyro[2]);
+                    c.sum_z += f64::from(s.gyro[2]);
                     for i in 0..3 {
                         c.accel[i] += f64::from(s.accel[i]);
                     }
@@ -1941,9 +1939,11 @@ impl HostSession {
                 }
                 self.gyro_bias = Some(mean);
                 self.core.set_gyro_bias(mean);
-                // the heading estimator's z channel over the same still window (used only
-                // with the yaw loop on)
-                self.core.set_yaw_gyro_bias(c.sum_z / n);
+                let yaw = self.core.config().yaw;
+                if yaw.enabled {
+                    // the heading loop's z bias from the same still window
+                    self.core.set_yaw_gyro_bias(yaw.gyro_sign * (c.sum_z / n));
+                }
                 self.core.reset();
                 let text = format!(
                     "calibrated on {} samples: gyro bias {mean:+.5} rad/s (std {std:.5}), start \

@@ -91,13 +91,17 @@ fn a_recorder_can_stop_the_run_early() {
 
 #[test]
 fn a_reused_trace_holds_exactly_the_new_run() {
-    // a trace left by a longer run that fell (more ticks, a fall time) is reset and refilled:
-    // column for column the trace a new `simulate` gives (Debug prints every float exactly)
+    // a trace left by a longer run that fell and turned (more ticks, a fall time, yaw
+    // records) is reset and refilled by a planar run, and back: column for column the trace a
+    // new `simulate` gives (Debug prints every float exactly, and `keep_yaw`)
     let mut fell = tilted(1.5);
     fell.plant.initial_state[2] = 1.2;
+    fell.plant.initial_yaw_rate_radps = 0.3;
+    assert!(fell.turns());
     let mut trace = simulate(&fell).unwrap();
-    assert!(trace.fallen_at_s.is_some());
+    assert!(trace.fallen_at_s.is_some() && !trace.yaw.is_empty());
     let sc = tilted(0.5);
+    assert!(!sc.turns());
     let cap = trace.u.capacity();
     simulate_into(&sc, &mut trace).unwrap();
     assert_eq!(
@@ -106,6 +110,15 @@ fn a_reused_trace_holds_exactly_the_new_run() {
     );
     assert_eq!(trace.time.len(), 500);
     assert_eq!(trace.fallen_at_s, None);
+    assert!(trace.yaw.is_empty() && !trace.keep_yaw);
     // the columns kept their memory
     assert_eq!(trace.u.capacity(), cap);
+    let mut turning = tilted(0.3);
+    turning.plant.initial_yaw_rate_radps = -0.2;
+    simulate_into(&turning, &mut trace).unwrap();
+    assert_eq!(
+        format!("{trace:?}"),
+        format!("{:?}", simulate(&turning).unwrap())
+    );
+    assert_eq!(trace.yaw.len(), 300);
 }
