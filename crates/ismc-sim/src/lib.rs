@@ -28,6 +28,6 @@ pub use config::{
 };
 pub use plant::{Plant, PlantInput};
 pub use runner::{
-    run, simulate, simulate_batch, simulate_every, simulate_into, Every, Recorder,
-    SetpointPlayer, Summary, TickRecord, Trace, YawRecord,
+    run, simulate, simulate_batch, simulate_every, simulate_into, Every, Recorder, SetpointPlayer,
+    Summary, TickRecord, Trace, YawRecord,
 };
