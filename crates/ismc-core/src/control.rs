@@ -418,20 +418,36 @@ pub struct Controller {
 }
 
 impl Controller {
+    /// Whether [`Controller::new`] accepts `cfg` for `lin` at `period_s` [s]: its checks, in
+    /// its order and with its errors, without building the controller (the matrix
+    /// exponential of the zero-order hold, thousands of soft-float cycles on an MCU). A
+    /// configuration check ([`crate::LoopConfig::validate`]) needs no more.
+    pub fn check(
+        cfg: &ControllerConfig,
+        lin: &Linearization,
+        period_s: f64,
+    ) -> Result<(), ConfigError> {
+        if !(period_s.is_finite() && period_s > 0.0) {
+            return Err(ConfigError::BadPeriod);
+        }
+        cfg.validate()?;
+        if cfg.mode == Mode::Ismc && dot4(&cfg.s, &lin.g0) == 0.0 {
+            return Err(ConfigError::ProjectionBlind);
+        }
+        if cfg.mode == Mode::Smc && dot4(&cfg.smc.surface, &lin.g0) == 0.0 {
+            return Err(ConfigError::SurfaceBlind);
+        }
+        Ok(())
+    }
+
     /// Build a controller for the model `lin` at loop period `period_s` [s].
     pub fn new(
         cfg: ControllerConfig,
         lin: &Linearization,
         period_s: f64,
     ) -> Result<Self, ConfigError> {
-        if !(period_s.is_finite() && period_s > 0.0) {
-            return Err(ConfigError::BadPeriod);
-        }
-        cfg.validate()?;
+        Self::check(&cfg, lin, period_s)?;
         let sg = dot4(&cfg.s, &lin.g0);
-        if cfg.mode == Mode::Ismc && sg == 0.0 {
-            return Err(ConfigError::ProjectionBlind);
-        }
         let d = lin.discretize(period_s);
         let mut p = [0.0; 4];
         for (j, pj) in p.iter_mut().enumerate() {
@@ -445,9 +461,6 @@ impl Controller {
         let q = dot4(&cfg.s, &d.gamma);
         let c = &cfg.smc.surface;
         let cg = dot4(c, &lin.g0);
-        if cfg.mode == Mode::Smc && cg == 0.0 {
-            return Err(ConfigError::SurfaceBlind);
-        }
         let mut smc_ca = [0.0; 4];
         for (j, v) in smc_ca.iter_mut().enumerate() {
             *v = c[0] * lin.a0[0][j]

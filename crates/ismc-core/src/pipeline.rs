@@ -107,8 +107,7 @@ impl LoopConfig {
             .validate()
             .map_err(LoopConfigError::Reference)?;
         self.yaw.validate().map_err(LoopConfigError::Yaw)?;
-        Controller::new(self.controller, &self.model.linearize(), self.period_s)
-            .map(|_| ())
+        Controller::check(&self.controller, &self.model.linearize(), self.period_s)
             .map_err(LoopConfigError::Controller)
     }
 }

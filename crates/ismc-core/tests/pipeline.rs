@@ -6,8 +6,9 @@
 
 use ismc_core::safety::fault;
 use ismc_core::{
-    BalanceLoop, ControllerConfig, DriveConfig, EstimatorConfig, Feedforward, LoopConfig, Mode,
-    PhysicalParams, Profile, ReferenceConfig, SafetyConfig, SensorSample,
+    BalanceLoop, ConfigError, ControllerConfig, DriveConfig, EstimatorConfig, Feedforward,
+    LoopConfig, LoopConfigError, Mode, PhysicalParams, Profile, ReferenceConfig, SafetyConfig,
+    SensorSample,
 };
 
 const K: [f64; 4] = [-7.0711, -9.6708, -27.0228, -2.8418];
@@ -249,4 +250,56 @@ fn the_duty_only_step_is_the_full_step_bit_for_bit() {
             }
         }
     }
+}
+
+#[test]
+fn the_loop_refuses_the_controllers_that_cannot_be_built() {
+    // LoopConfig::validate checks the controller without building it (Controller::check):
+    // it must still refuse, with the controller's own reason, what Controller::new refuses.
+    // The oracle: s = [0, 0, 1, 0] and the surface [1, 0, 0, 0] are orthogonal to the
+    // input vector g0 = [0, g0_2, 0, g0_4] of the linear model (docs/MODEL.md), and the
+    // other two are bad fields.
+    let ctrl = |f: &dyn Fn(&mut ControllerConfig)| {
+        let mut c = config(Mode::Ismc);
+        f(&mut c.controller);
+        c
+    };
+    let cases: [(LoopConfig, ConfigError); 4] = [
+        (
+            ctrl(&|c| c.s = [0.0, 0.0, 1.0, 0.0]),
+            ConfigError::ProjectionBlind,
+        ),
+        (
+            ctrl(&|c| {
+                c.mode = Mode::Smc;
+                c.smc.surface = [1.0, 0.0, 0.0, 0.0];
+            }),
+            ConfigError::SurfaceBlind,
+        ),
+        (
+            ctrl(&|c| c.gains[1] = f64::NAN),
+            ConfigError::NonFinite("gains"),
+        ),
+        (
+            ctrl(&|c| c.rho.rho_x2 = -0.5),
+            ConfigError::NegativeGain("rho_x2"),
+        ),
+    ];
+    for (cfg, why) in cases {
+        assert_eq!(cfg.validate(), Err(LoopConfigError::Controller(why)));
+        assert!(BalanceLoop::new(&cfg).is_err());
+    }
+    // and the same fields elsewhere are fine: LQR ignores s, ISMC ignores the surface
+    assert_eq!(
+        ctrl(&|c| {
+            c.mode = Mode::Lqr;
+            c.s = [0.0, 0.0, 1.0, 0.0];
+        })
+        .validate(),
+        Ok(())
+    );
+    assert_eq!(
+        ctrl(&|c| c.smc.surface = [1.0, 0.0, 0.0, 0.0]).validate(),
+        Ok(())
+    );
 }
