@@ -931,8 +931,9 @@ def test_vrobot_mcap_record_follows_log_format(robot: Any, tmp_path: Path) -> No
         "fallen_at",
         "period_s",
     }
-    assert set(rows[0]) == {"tick", "time_s", "state", "duty", "status", "faults"}
+    assert set(rows[0]) == {"tick", "time_s", "state", "duty", "status", "faults", "yaw"}
     assert rows[-1]["state"] == truth["states"][-1].tolist()
+    assert rows[-1]["yaw"] == truth["yaw"][-1].tolist()  # [psi, psidot, X, Y]
     # the events carry the firmware's fault sentence (PROTOCOL.md, FaultCode 1)
     log = runlog.read_log(path)
     assert log.kind == "vrobot"
