@@ -215,11 +215,7 @@ impl DriveConfig {
         battery_v: f64,
     ) -> f64 {
         let m = &self.motor;
-        let supply = if self.battery_compensation && battery_v.is_finite() && battery_v > 0.0 {
-            battery_v
-        } else {
-            self.nominal_battery_v
-        };
+        let supply = self.supply_v(battery_v);
         let inv_supply = 1.0 / supply;
         let base = volts_per_wheel_nm * half(u_nm);
         let mut c = [0.0; 2];
@@ -251,6 +247,17 @@ impl DriveConfig {
         }
     }
 
+    /// The supply voltage the duty is computed for [V]: the measured `battery_v` with battery
+    /// compensation on and a reading that is a positive number, else the nominal battery.
+    #[inline]
+    fn supply_v(&self, battery_v: f64) -> f64 {
+        if self.battery_compensation && battery_v.is_finite() && battery_v > 0.0 {
+            battery_v
+        } else {
+            self.nominal_battery_v
+        }
+    }
+
     /// [`DriveConfig::torque_to_duty`] with its [`DriveConfig::volts_per_wheel_nm`] given:
     /// the same result bit for bit when `volts_per_wheel_nm` is that value.
     #[inline]
@@ -263,11 +270,7 @@ impl DriveConfig {
         battery_v: f64,
     ) -> DutyCommand {
         let m = &self.motor;
-        let supply = if self.battery_compensation && battery_v.is_finite() && battery_v > 0.0 {
-            battery_v
-        } else {
-            self.nominal_battery_v
-        };
+        let supply = self.supply_v(battery_v);
         // `half(v)` is `0.5 * v` bit for bit, without a soft-float multiply
         let wheel = [half(u_nm - yaw_nm), half(u_nm + yaw_nm)];
         let mut out = DutyCommand {
