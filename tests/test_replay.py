@@ -207,8 +207,11 @@ def test_a_host_killed_mid_run_replays_bit_exact_up_to_the_cut(
 ) -> None:
     path = tmp_path / "killed.mcap"
     h = twmr_run("s7", "--duration-s", "60", "--log", str(path))
-    deadline = time.monotonic() + 20
-    while time.monotonic() < deadline and (not path.exists() or path.stat().st_size < 400_000):
+    # Calibration is 1 000 ticks of about 0.9 kB of log each (every channel, the yaw records
+    # included); wait for well past it so the cut falls inside the armed phase, whatever the
+    # machine's speed (the 60 s run writes about 50 MB).
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and (not path.exists() or path.stat().st_size < 4_000_000):
         assert h.poll() is None, h.communicate()
         time.sleep(0.05)
     os.kill(h.pid, signal.SIGKILL)
