@@ -3,11 +3,14 @@
 # pytest). Installs what it needs from the project's own files; run from anywhere.
 set -euo pipefail
 cd "$(dirname "$0")/.."
+start=$SECONDS
+# each phase says when it starts, in seconds since the start of the run
+phase() { echo "== [$((SECONDS - start)) s] $*"; }
 
 # the teleop test drives `twmr run --teleop` in a terminal as a person would: tmux
 if ! command -v tmux >/dev/null 2>&1; then
     if [ "${CI:-}" = "true" ] && [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then
-        echo "== install: Debian's tmux for the terminal teleop test"
+        phase "install: Debian's tmux for the terminal teleop test"
         apt-get update -qq
         DEBIAN_FRONTEND=noninteractive apt-get install -y -qq tmux >/dev/null
     else
@@ -16,23 +19,24 @@ if ! command -v tmux >/dev/null 2>&1; then
     fi
 fi
 
-echo "== install: twmr (builds the Rust extension from source) with its test extras"
+phase "install: twmr (builds the Rust extension from source) with its test extras"
 python3 -m pip install --quiet --disable-pip-version-check -e ".[test]"
 
-echo "== rust: fmt, clippy, tests"
+phase "rust: fmt, clippy, tests"
 cargo fmt --all --check
 cargo clippy --workspace --all-targets --quiet -- -D warnings
 cargo test --workspace --quiet
 
-echo "== firmware for the MCU: board ports and no_std crates for thumbv6m-none-eabi (installs Debian's toolchain under CI)"
+phase "firmware for the MCU: board ports and no_std crates for thumbv6m-none-eabi (installs Debian's toolchain under CI)"
 bash firmware-bridge/boards/build.sh
 
-echo "== python: ruff, mypy, stub check"
+phase "python: ruff, mypy, stub check"
 python3 -m ruff check python tests benches
 python3 -m ruff format --check python tests benches
 python3 -m mypy python/twmr
 python3 -m mypy.stubtest twmr._core
 
-echo "== python: pytest"
+phase "python: pytest"
 # pytest exits 5 when it collects nothing; set -e turns that (like any failure) into a red run
-python3 -m pytest -q -p no:cacheprovider tests
+python3 -m pytest -q -p no:cacheprovider --durations=25 tests
+phase "done"
