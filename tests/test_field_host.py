@@ -517,15 +517,21 @@ def test_log_export_csv_gives_the_numbers_the_robot_applied(tmp_path: Path) -> N
 # ---------------------------------------------------------------- live view
 
 
-def test_foxglove_stream_carries_the_control_channel_on_localhost(tmp_path: Path) -> None:
+def test_foxglove_stream_carries_the_control_and_gains_channels_on_localhost(
+    tmp_path: Path,
+) -> None:
     """A Foxglove client (the foxglove.sdk.v1 WebSocket protocol, spoken here with ``websockets``)
     connects to ``twmr run --foxglove``, sees the log's channels advertised and receives
-    ``/control`` rows of the running loop."""
+    ``/control`` rows of the running loop, then the ``/gains`` record of a live gain update
+    made over the control socket (applied, at the tick ``set`` returned, with the new k),
+    and that of a refused one (with its reason)."""
     import json
     import struct
 
+    from twmr import tune
     from websockets.sync.client import connect
 
+    sock = tmp_path / "fg.sock"
     server = realtime_robot(tmp_path)
     h = twmr_run(
         "s1",
@@ -535,36 +541,48 @@ def test_foxglove_stream_carries_the_control_channel_on_localhost(tmp_path: Path
         server.device,
         "--no-log",
         "--duration-s",
-        "6",
+        "8",
         "--foxglove",
         "0",
+        "--control-socket",
+        str(sock),
     )
     assert h.stdout is not None
     line = h.stdout.readline()
     assert line.startswith("twmr: foxglove ws://127.0.0.1:"), line
     url = line.split()[-1]
-    rows = []
+    rows: list[dict] = []
+    gains: list[dict] = []
     with connect(
         url, subprotocols=["foxglove.sdk.v1", "foxglove.websocket.v1"], open_timeout=10
     ) as ws:
         channels: dict[str, int] = {}
-        while "/control" not in channels:
+        while not {"/control", "/gains"} <= set(channels):
             msg = json.loads(ws.recv(timeout=10))
             if msg["op"] == "advertise":
                 channels.update({c["topic"]: c["id"] for c in msg["channels"]})
-        assert {"/sensor", "/control", "/events"} <= set(channels)
-        ws.send(
-            json.dumps(
-                {"op": "subscribe", "subscriptions": [{"id": 7, "channelId": channels["/control"]}]}
-            )
-        )
-        deadline = time.monotonic() + 15
-        while len(rows) < 50 and time.monotonic() < deadline:
+        assert {"/sensor", "/control", "/events", "/setpoint", "/gains"} <= set(channels)
+        subs = [{"id": 7, "channelId": channels["/control"]}]
+        subs.append({"id": 8, "channelId": channels["/gains"]})
+        ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+
+        def take() -> None:
             data = ws.recv(timeout=10)
             if isinstance(data, bytes) and data[0] == 1:
                 sub, _t = struct.unpack_from("<IQ", data, 1)
-                assert sub == 7
-                rows.append(json.loads(data[13:]))
+                assert sub in (7, 8)
+                (rows if sub == 7 else gains).append(json.loads(data[13:]))
+
+        deadline = time.monotonic() + 15
+        while (len(rows) < 50 or rows[-1]["phase"] != "armed") and time.monotonic() < deadline:
+            take()
+        with tune.connect(path=sock) as c:
+            k1 = [1.05 * v for v in c.get()["gains"]["k"]]  # S1's LQR, a little stiffer
+            tick = c.set(k=k1)
+            with pytest.raises(tune.TuneRefused):
+                c.set(rho=0.5)  # S1 runs LQR, which has no rho
+        while len(gains) < 2 and time.monotonic() < deadline:
+            take()
     h.communicate(timeout=60)
     server.stop()
     assert h.returncode == 0
@@ -572,6 +590,10 @@ def test_foxglove_stream_carries_the_control_channel_on_localhost(tmp_path: Path
     assert {"tick", "phase", "estimate", "u_nm", "duty"} <= set(rows[0])
     ticks = [r["tick"] for r in rows]
     assert ticks == sorted(ticks)
+    assert [g["status"] for g in gains] == ["applied", "refused"], gains
+    assert gains[0]["tick"] == tick and gains[0]["new"]["k"] == k1
+    assert gains[1]["tick"] is None and "uses only k" in gains[1]["reason"], gains[1]
+    assert gains[1]["new"] is None and gains[1]["old"]["k"] == k1
 
 
 def test_a_second_ctrl_c_forces_the_exit_after_a_disarm(tmp_path: Path) -> None:

@@ -651,9 +651,11 @@ class HostSession:
     def take_messages(self) -> list[str]:
         """Non-sensor messages received since the last call, as JSON text."""
     def set_live(self, on: bool) -> None:
-        """Keep every ``/sensor`` and ``/control`` row for a live stream."""
+        """Keep every ``/sensor``, ``/control``, ``/setpoint`` and ``/gains`` row for a live
+        stream."""
     def take_live(self) -> list[tuple[int, int, str]]:
-        """Rows kept for the live stream: ``(channel, log_time_ns, json)``."""
+        """Rows kept for the live stream: ``(channel, log_time_ns, json)``; channel 0
+        ``/sensor``, 1 ``/control``, 2 ``/setpoint``, 3 ``/gains``."""
     def wait_s(self) -> float:
         """Seconds to wait for input at most before calling ``poll``."""
     @property

@@ -2,7 +2,8 @@
 WebSocket on localhost only, with the foxglove-sdk (``pip install foxglove-sdk``).
 
 The channels and their JSON Schemas are the log's own (``docs/LOG_FORMAT.md``): ``/sensor`` and
-``/control`` every tick, ``/events`` as they happen, ``/setpoint`` per live setpoint given.
+``/control`` every tick, ``/events`` as they happen, ``/setpoint`` per live setpoint given and
+``/gains`` per live gain update (applied or refused, with the reason).
 Open Foxglove, "Open connection",
 ``ws://127.0.0.1:8765``.
 """
@@ -20,7 +21,8 @@ HOST = "127.0.0.1"
 
 
 class FoxgloveStream:
-    """A Foxglove WebSocket server carrying ``/sensor``, ``/control`` and ``/events``.
+    """A Foxglove WebSocket server carrying the run log's ``/sensor``, ``/control``,
+    ``/events``, ``/setpoint`` and ``/gains`` channels.
 
     Parameters
     ----------
@@ -44,7 +46,7 @@ class FoxgloveStream:
         self._ctx = foxglove.Context()
         schemas = {topic: (name, schema) for topic, name, schema in _core.log_channel_schemas()}
         self._channels: dict[str, Any] = {}
-        for topic in ("/sensor", "/control", "/events", "/setpoint"):
+        for topic in ("/sensor", "/control", "/events", "/setpoint", "/gains"):
             name, schema = schemas[topic]
             self._channels[topic] = foxglove.Channel(
                 topic,
@@ -59,7 +61,7 @@ class FoxgloveStream:
         except Exception as e:  # the SDK raises its own error types
             raise RuntimeError(f"--foxglove: cannot listen on {HOST}:{port}: {e}") from e
         self.port = int(self._server.port)
-        self._order = ("/sensor", "/control", "/setpoint")
+        self._order = ("/sensor", "/control", "/setpoint", "/gains")
 
     def publish(self, session: Any) -> int:
         """Send the rows the session kept since the last call; returns how many."""

@@ -725,13 +725,14 @@ impl HostSession {
     pub fn take_events(&mut self) -> Vec<(u8, String)> {
         core::mem::take(&mut self.events)
     }
-    /// Keep a copy of every `/sensor` and `/control` row for a live stream
-    /// ([`Self::take_live`]); off by default.
+    /// Keep a copy of every `/sensor`, `/control`, `/setpoint` and `/gains` row for a live
+    /// stream ([`Self::take_live`]); off by default.
     pub fn set_live(&mut self, on: bool) {
         self.live = if on { Some(Vec::new()) } else { None };
     }
     /// The rows kept for the live stream since the last call: `(channel, log time ns, JSON)`,
-    /// channel 0 `/sensor`, 1 `/control`, 2 `/setpoint` (at most the newest 10 000).
+    /// channel 0 `/sensor`, 1 `/control`, 2 `/setpoint`, 3 `/gains` (at most the newest
+    /// 10 000 `/sensor` and `/control` rows).
     pub fn take_live(&mut self) -> Vec<(u8, u64, String)> {
         match self.live.as_mut() {
             Some(v) => core::mem::take(v),
@@ -947,6 +948,11 @@ impl HostSession {
         let t = self.t_log(now_ns);
         if let Some(log) = self.log.as_mut() {
             log.gains(t, row);
+        }
+        if let Some(live) = self.live.as_mut() {
+            if let Ok(text) = serde_json::to_string(row) {
+                live.push((3, t, text));
+            }
         }
     }
 

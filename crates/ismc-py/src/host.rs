@@ -262,13 +262,14 @@ impl HostSession {
         self.inner.take_events()
     }
 
-    /// Keep every `/sensor` and `/control` row for a live stream (see `take_live`).
+    /// Keep every `/sensor`, `/control`, `/setpoint` and `/gains` row for a live stream (see
+    /// `take_live`).
     fn set_live(&mut self, on: bool) {
         self.inner.set_live(on);
     }
 
     /// Rows kept for the live stream: `[(channel, log_time_ns, json)]` (0 sensor, 1 control,
-    /// 2 setpoint).
+    /// 2 setpoint, 3 gains).
     fn take_live(&mut self) -> Vec<(u8, u64, String)> {
         self.inner.take_live()
     }
