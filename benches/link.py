@@ -2,7 +2,7 @@
 """twmr link benchmarks: codec cost, host CPU per tick, pty round trips, the real-time run,
 memory over a long run, lock-step rates, link budget.
 
-    python benches/link.py [--quick] [--jobs N] [--no-rust] [--out-dir DIR]
+    python benches/link.py [--quick | --smoke] [--jobs N] [--no-rust] [--out-dir DIR]
 
 1. Runs the Rust benches: ``ismc-bench --bin proto`` (ns per frame of ``encode_frame``,
    ``FrameDecoder::push``, ``can_encode_sensor``, ``CanSensorAssembler::push``) and
@@ -1719,6 +1719,12 @@ def markdown(res: dict[str, Any], rows: list[Row]) -> str:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     p.add_argument("--quick", action="store_true", help="fewer samples, shorter runs (< 1 min)")
+    p.add_argument(
+        "--smoke",
+        action="store_true",
+        help="--quick with the shortest runs that still take every path (the test suite's "
+        "check that the command works; its figures mean little)",
+    )
     p.add_argument("-j", "--jobs", type=int, default=1, help="cargo -j (default 1)")
     p.add_argument("--no-rust", action="store_true", help="skip the Rust benches")
     p.add_argument("--out-dir", type=Path, default=ROOT / "benches")
@@ -1753,7 +1759,8 @@ def main(argv: list[str] | None = None) -> int:
         )
         print(json.dumps(out), flush=True)
         return 0
-    quick: bool = args.quick
+    smoke: bool = args.smoke
+    quick: bool = args.quick or smoke
     runs = args.slcan_runs if args.slcan_runs is not None else (2 if quick else 10)
     run_s = args.slcan_s if args.slcan_s is not None else (4.0 if quick else 30.0)
     t_start = time.perf_counter()
@@ -1835,7 +1842,7 @@ def main(argv: list[str] | None = None) -> int:
         res["pty"] = pty
         loads["after_pty"] = loadavg()
 
-        rt_s = 3.0 if quick else 60.0
+        rt_s = 1.5 if smoke else 3.0 if quick else 60.0
         print(f"real-time runs, {rt_s:.0f} s each ...", flush=True)
         res["realtime"] = {
             "cli": realtime_cli(rt_s, tmp),
@@ -1843,12 +1850,12 @@ def main(argv: list[str] | None = None) -> int:
         }
         loads["after_realtime"] = loadavg()
 
-        tk_n = 5_000 if quick else 60_000
+        tk_n = 1_000 if smoke else 5_000 if quick else 60_000
         print(f"virtual-robot tick lateness at 1 kHz, {tk_n} ticks a ticker ...", flush=True)
         res["vrobot_ticker"] = vrobot_tickers(tk_n, tmp)
         loads["after_vrobot_ticker"] = loadavg()
 
-        rss_s, every = (20.0, 0.5) if quick else (300.0, 2.0)
+        rss_s, every = (4.0, 0.5) if smoke else (20.0, 0.5) if quick else (300.0, 2.0)
         print(f"RSS over {rss_s:.0f} s of lock-step robot time, twice ...", flush=True)
         res["rss"] = {
             "in_process": rss_child("in_process", rss_s, every, tmp),

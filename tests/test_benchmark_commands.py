@@ -15,9 +15,9 @@ ROOT = Path(__file__).resolve().parent.parent
 
 
 # link.py's Rust benches are the same `ismc-bench` binaries run.py builds and runs; the test
-# runs them once (in run.py) and keeps link.py's slcan runs to one short one: the command's
-# whole path still runs, in about half the time
-EXTRA = {"run.py": [], "link.py": ["--no-rust", "--slcan-runs", "1", "--slcan-s", "2"]}
+# runs them once (in run.py), and link.py with --smoke (its shortest runs, one short slcan
+# run): the command's whole path still runs, in a third of the time
+EXTRA = {"run.py": [], "link.py": ["--smoke", "--no-rust", "--slcan-runs", "1", "--slcan-s", "1"]}
 
 
 @pytest.fixture(scope="module")

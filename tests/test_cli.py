@@ -33,12 +33,7 @@ def test_scenarios_lists_every_paper_scenario(tmp_path: Path) -> None:
         assert required in names
 
 
-@pytest.mark.parametrize("name", PRESETS)
-def test_every_preset_runs_and_writes_a_png(name: str, tmp_path: Path) -> None:
-    png = tmp_path / f"{name}.png"
-    out = twmr("sim", name, "--plot", str(png), cwd=tmp_path)
-    assert out.returncode == 0, out.stderr
-    assert "result" in out.stdout
+def _check_png(png: Path, tmp_path: Path) -> None:
     data = png.read_bytes()
     assert data.startswith(PNG_MAGIC)
     import matplotlib.image
@@ -48,6 +43,32 @@ def test_every_preset_runs_and_writes_a_png(name: str, tmp_path: Path) -> None:
     # not a blank canvas: the plot has many distinct colours
     assert len(np.unique(img.reshape(-1, img.shape[2]), axis=0)) > 20
     assert not list(tmp_path.glob("*.part*"))
+
+
+def test_a_preset_runs_in_a_subprocess_and_writes_a_png(tmp_path: Path) -> None:
+    """The README's first command, as a user types it (the other presets run in-process below:
+    the same ``main``, without an interpreter and matplotlib started for each)."""
+    png = tmp_path / "s1.png"
+    out = twmr("sim", "s1", "--plot", str(png), cwd=tmp_path)
+    assert out.returncode == 0, out.stderr
+    assert "result" in out.stdout
+    _check_png(png, tmp_path)
+
+
+@pytest.mark.parametrize("name", PRESETS)
+def test_every_preset_runs_and_writes_a_png(
+    name: str,
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    from twmr import cli
+
+    monkeypatch.chdir(tmp_path)
+    png = tmp_path / f"{name}.png"
+    assert cli.main(["sim", name, "--plot", str(png)]) == 0, capsys.readouterr().err
+    assert "result" in capsys.readouterr().out
+    _check_png(png, tmp_path)
 
 
 def test_sim_csv_and_overrides(tmp_path: Path) -> None:

@@ -414,7 +414,11 @@ def _without_gains(src: Path, dst: Path) -> Path:
 def test_the_replay_of_a_run_with_live_changes_is_bit_exact(session: dict[str, Any]) -> None:
     r = replay.replay_log(session["run"])
     assert r.bit_exact, r.differences[:3]
-    assert np.count_nonzero(np.asarray(r.replayed["phase"]) == "armed") > 500
+    # the run went on after the updates: the replay covers armed ticks on both sides of the
+    # first (how many depends on how fast the session's requests went, not on the code)
+    armed_ticks = np.asarray(r.replayed["tick"])[np.asarray(r.replayed["phase"]) == "armed"]
+    assert armed_ticks.min() < session["tick1"] < armed_ticks.max()
+    assert np.count_nonzero(armed_ticks > session["tick1"]) > 50
     # the replay applies the recorded updates at their ticks: without the /gains records it
     # departs from the recording exactly at the first update's tick
     bare = replay.replay_log(_without_gains(session["log"], session["tmp"] / "bare.mcap"))

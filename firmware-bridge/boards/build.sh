@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
-# Builds the firmware for a real chip: every board port in firmware-bridge/boards/*/ and a plain
-# no_std build of firmware-bridge, ismc-core, ismc-proto and m0-float (the boards' f64 soft
-# float) for thumbv6m-none-eabi (ARMv6-M, the RP2040's Cortex-M0+). Prints each board's flash and RAM use and fails when they exceed
+# Builds the firmware for a real chip: every board port in firmware-bridge/boards/*/, and with it
+# the no_std crates firmware-bridge, ismc-core, ismc-proto and m0-float (the boards' f64 soft
+# float), for thumbv6m-none-eabi (ARMv6-M, the RP2040's Cortex-M0+). Prints each board's flash and RAM use and fails when they exceed
 # the chip's (the board's memory.x).
 #
 # The toolchain, the first that is present:
@@ -76,9 +76,9 @@ else
     echo "MCU builds with rustup's $target target"
 fi
 
-echo "-- no_std crates for $target"
-(cd "$root" && "${build[@]}" --target "$target" -p ismc-core -p ismc-proto -p firmware-bridge -p m0-float)
-
+# The no_std crates (ismc-core, ismc-proto, firmware-bridge, m0-float) are compiled for the chip
+# by the boards, with their default features, as the boards' dependencies: a separate build of
+# them here cost as much again (mostly `core`) and showed nothing more.
 status=0
 for board in "$here"/*/; do
     [ -f "$board/Cargo.toml" ] || continue
