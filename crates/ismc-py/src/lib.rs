@@ -4,7 +4,7 @@
 
 use ismc_core::{ControllerConfig, DriveConfig, PhysicalParams};
 use ismc_sim::{PlantConfig, PlantInput, Scenario, ScenarioError};
-use numpy::{IntoPyArray, PyArray1, PyArray2, PyArrayMethods};
+use numpy::{IntoPyArray, PyArray1, PyArray2, PyArrayMethods, PyReadonlyArray2};
 use pyo3::create_exception;
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
@@ -383,12 +383,7 @@ fn simulate_batch<'py>(
     threads: usize,
     vectorise: bool,
 ) -> PyResult<Bound<'py, PyDict>> {
-    if threads > 1024 {
-        return Err(to_py(ScenarioError {
-            key: "threads".into(),
-            message: format!("must be in 0..=1024 (0: one per CPU), got {threads}"),
-        }));
-    }
+    check_threads(threads)?;
     let opts = ismc_sim::BatchOptions {
         threads,
         vectorise,
@@ -396,16 +391,12 @@ fn simulate_batch<'py>(
     };
     let out = py
         .detach(|| ismc_sim::simulate_many_json(&scenario_jsons, &opts))
-        .map_err(|(i, e)| {
-            to_py(ScenarioError {
-                key: if e.key == "threads" {
-                    e.key
-                } else {
-                    format!("[{i}].{}", e.key)
-                },
-                message: e.message,
-            })
-        })?;
+        .map_err(batch_err)?;
+    batch_dict(py, &out)
+}
+
+/// The numpy columns of a batch's summaries (what `simulate_batch` returns).
+fn batch_dict<'py>(py: Python<'py>, out: &ismc_sim::BatchOutput) -> PyResult<Bound<'py, PyDict>> {
     let sums = &out.summaries;
     let n = sums.len();
     let d = PyDict::new(py);
@@ -434,8 +425,86 @@ fn simulate_batch<'py>(
     d.set_item("faults", faults.into_pyarray(py))?;
     let fallen: Vec<bool> = sums.iter().map(|s| s.fallen).collect();
     d.set_item("fallen", PyArray1::from_vec(py, fallen))?;
-    d.set_item("vectorised", PyArray1::from_vec(py, out.vectorised))?;
+    d.set_item("vectorised", PyArray1::from_slice(py, &out.vectorised))?;
     Ok(d)
+}
+
+/// Name the robot behind a batch error (`[i].key`), except the batch's own keys.
+fn batch_err((i, e): (usize, ScenarioError)) -> PyErr {
+    to_py(ScenarioError {
+        key: if e.key == "threads" {
+            e.key
+        } else {
+            format!("[{i}].{}", e.key)
+        },
+        message: e.message,
+    })
+}
+
+fn check_threads(threads: usize) -> PyResult<()> {
+    if threads > 1024 {
+        return Err(to_py(ScenarioError {
+            key: "threads".into(),
+            message: format!("must be in 0..=1024 (0: one per CPU), got {threads}"),
+        }));
+    }
+    Ok(())
+}
+
+/// `simulate_batch` of copies of one scenario, robot `i` with `keys[j]` set to
+/// `values[i, j]`: the same rows, bit for bit, as `simulate_batch` of the JSON texts with those
+/// numbers, without a text to copy and parse per robot. `keys` name numbers of the scenario
+/// as its errors do (`plant.initial_state[2]`; `ismc_sim::OverrideKey` lists them); `values`
+/// is `(robots, len(keys))`, finite.
+#[pyfunction]
+#[pyo3(signature = (base_json, keys, values, threads = 1, vectorise = true))]
+fn simulate_batch_overrides<'py>(
+    py: Python<'py>,
+    base_json: &str,
+    keys: Vec<String>,
+    values: PyReadonlyArray2<'py, f64>,
+    threads: usize,
+    vectorise: bool,
+) -> PyResult<Bound<'py, PyDict>> {
+    check_threads(threads)?;
+    let base = scenario(base_json)?;
+    let mut parsed: Vec<ismc_sim::OverrideKey> = Vec::with_capacity(keys.len());
+    for (j, k) in keys.iter().enumerate() {
+        let key = ismc_sim::OverrideKey::parse(k).map_err(|e| {
+            to_py(ScenarioError {
+                key: format!("keys[{j}]"),
+                message: format!("{:?} {}", e.key, e.message),
+            })
+        })?;
+        if parsed.iter().any(|p| p.name() == key.name()) {
+            return Err(to_py(ScenarioError {
+                key: format!("keys[{j}]"),
+                message: format!("{k:?} is given twice; give each key once"),
+            }));
+        }
+        parsed.push(key);
+    }
+    let v = values.as_array();
+    let (robots, cols) = v.dim();
+    if cols != keys.len() {
+        return Err(to_py(ScenarioError {
+            key: "values".into(),
+            message: format!(
+                "must have one column per key ({}), got shape ({robots}, {cols})",
+                keys.len()
+            ),
+        }));
+    }
+    let flat: Vec<f64> = v.iter().copied().collect();
+    let opts = ismc_sim::BatchOptions {
+        threads,
+        vectorise,
+        avx2: true,
+    };
+    let out = py
+        .detach(|| ismc_sim::simulate_many_overrides(&base, &parsed, &flat, robots, &opts))
+        .map_err(batch_err)?;
+    batch_dict(py, &out)
 }
 
 /// Validate a scenario and return it normalised (all defaults filled in) as JSON.
@@ -511,6 +580,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<Plant>()?;
     m.add_function(wrap_pyfunction!(simulate, m)?)?;
     m.add_function(wrap_pyfunction!(simulate_batch, m)?)?;
+    m.add_function(wrap_pyfunction!(simulate_batch_overrides, m)?)?;
     m.add_function(wrap_pyfunction!(normalize_scenario, m)?)?;
     m.add_function(wrap_pyfunction!(core_defaults, m)?)?;
     // the core safety monitor's fault bits: {bit index: (name, sentence)}

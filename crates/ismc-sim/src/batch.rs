@@ -155,6 +155,186 @@ pub fn simulate_many_json(
     run_validated(&scenarios, opts, &pool)
 }
 
+/// Where [`OverrideKey::place`] writes: the number of a scenario a key names.
+type Place = fn(&mut Scenario) -> &mut f64;
+
+/// The numbers of a scenario a batch may set robot by robot ([`simulate_many_overrides`]):
+/// each key as [`Scenario::validate`] names it, and where it lives.
+static OVERRIDE_KEYS: &[(&str, Place)] = &[
+    ("duration_s", |s| &mut s.duration_s),
+    ("model.body_mass_kg", |s| &mut s.model.body_mass_kg),
+    ("model.com_height_m", |s| &mut s.model.com_height_m),
+    ("model.wheel_radius_m", |s| &mut s.model.wheel_radius_m),
+    ("model.body_inertia_kgm2", |s| {
+        &mut s.model.body_inertia_kgm2
+    }),
+    ("model.wheel_mass_kg", |s| &mut s.model.wheel_mass_kg),
+    ("model.wheel_inertia_kgm2", |s| {
+        &mut s.model.wheel_inertia_kgm2
+    }),
+    ("model.gravity_mps2", |s| &mut s.model.gravity_mps2),
+    ("plant.params.body_mass_kg", |s| {
+        &mut s.plant.params.body_mass_kg
+    }),
+    ("plant.params.com_height_m", |s| {
+        &mut s.plant.params.com_height_m
+    }),
+    ("plant.params.wheel_radius_m", |s| {
+        &mut s.plant.params.wheel_radius_m
+    }),
+    ("plant.params.body_inertia_kgm2", |s| {
+        &mut s.plant.params.body_inertia_kgm2
+    }),
+    ("plant.params.wheel_mass_kg", |s| {
+        &mut s.plant.params.wheel_mass_kg
+    }),
+    ("plant.params.wheel_inertia_kgm2", |s| {
+        &mut s.plant.params.wheel_inertia_kgm2
+    }),
+    ("plant.params.gravity_mps2", |s| {
+        &mut s.plant.params.gravity_mps2
+    }),
+    ("plant.slope_rad", |s| &mut s.plant.slope_rad),
+    ("plant.friction.joint_viscous_nms_per_rad", |s| {
+        &mut s.plant.friction.joint_viscous_nms_per_rad
+    }),
+    ("plant.friction.joint_coulomb_nm", |s| {
+        &mut s.plant.friction.joint_coulomb_nm
+    }),
+    ("plant.friction.ground_viscous_ns_per_m", |s| {
+        &mut s.plant.friction.ground_viscous_ns_per_m
+    }),
+    ("plant.friction.ground_coulomb_n", |s| {
+        &mut s.plant.friction.ground_coulomb_n
+    }),
+    ("plant.initial_state[0]", |s| &mut s.plant.initial_state[0]),
+    ("plant.initial_state[1]", |s| &mut s.plant.initial_state[1]),
+    ("plant.initial_state[2]", |s| &mut s.plant.initial_state[2]),
+    ("plant.initial_state[3]", |s| &mut s.plant.initial_state[3]),
+    ("plant.fall_angle_rad", |s| &mut s.plant.fall_angle_rad),
+    ("controller.gains[0]", |s| &mut s.controller.gains[0]),
+    ("controller.gains[1]", |s| &mut s.controller.gains[1]),
+    ("controller.gains[2]", |s| &mut s.controller.gains[2]),
+    ("controller.gains[3]", |s| &mut s.controller.gains[3]),
+    ("controller.s[0]", |s| &mut s.controller.s[0]),
+    ("controller.s[1]", |s| &mut s.controller.s[1]),
+    ("controller.s[2]", |s| &mut s.controller.s[2]),
+    ("controller.s[3]", |s| &mut s.controller.s[3]),
+    ("controller.rho.rho0", |s| &mut s.controller.rho.rho0),
+    ("controller.rho.rho_x2", |s| &mut s.controller.rho.rho_x2),
+    ("controller.rho.rho_x4", |s| &mut s.controller.rho.rho_x4),
+    ("controller.eps", |s| &mut s.controller.eps),
+    ("controller.super_twisting.lambda", |s| {
+        &mut s.controller.super_twisting.lambda
+    }),
+    ("controller.super_twisting.alpha", |s| {
+        &mut s.controller.super_twisting.alpha
+    }),
+    ("safety.tilt_limit_rad", |s| &mut s.safety.tilt_limit_rad),
+];
+
+/// A number of the scenario that [`simulate_many_overrides`] sets robot by robot, named as
+/// [`Scenario::validate`] names it (`plant.initial_state[2]`, `controller.gains[0]`...).
+#[derive(Clone, Copy)]
+pub struct OverrideKey {
+    name: &'static str,
+    place: Place,
+}
+
+impl core::fmt::Debug for OverrideKey {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        write!(f, "OverrideKey({})", self.name)
+    }
+}
+
+impl OverrideKey {
+    /// The key named `key`, or an error that lists the keys allowed.
+    pub fn parse(key: &str) -> Result<Self, ScenarioError> {
+        OVERRIDE_KEYS
+            .iter()
+            .find(|(name, _)| *name == key)
+            .map(|&(name, place)| Self { name, place })
+            .ok_or_else(|| ScenarioError {
+                key: key.into(),
+                message: format!(
+                    "cannot be set robot by robot; the keys allowed are {}",
+                    Self::names().collect::<Vec<_>>().join(", ")
+                ),
+            })
+    }
+
+    /// Every key allowed, in a fixed order.
+    pub fn names() -> impl Iterator<Item = &'static str> {
+        OVERRIDE_KEYS.iter().map(|(name, _)| *name)
+    }
+
+    /// The key's name.
+    pub fn name(&self) -> &'static str {
+        self.name
+    }
+
+    /// Set the number this key names in `sc` to `value`.
+    pub fn set(&self, sc: &mut Scenario, value: f64) {
+        *(self.place)(sc) = value;
+    }
+}
+
+/// [`simulate_many`] of `robots` copies of `base`, robot `i` with `keys[j]` set to
+/// `values[i * keys.len() + j]`: bit for bit the batch of the scenarios that JSON with those
+/// numbers would give (the numbers must be finite, as JSON's are), without a text to parse
+/// per robot. Each copy is validated ([`Scenario::validate`]); errors name the index of the
+/// first robot refused (with the key and the value), or index 0 for a bad `base` or a
+/// `values` of the wrong length. Nothing derived from a key is recomputed: setting `model.*`
+/// leaves `controller.gains` as they are, as the JSON would.
+pub fn simulate_many_overrides(
+    base: &Scenario,
+    keys: &[OverrideKey],
+    values: &[f64],
+    robots: usize,
+    opts: &BatchOptions,
+) -> Result<BatchOutput, (usize, ScenarioError)> {
+    base.validate().map_err(|e| (0, e))?;
+    if values.len() != robots * keys.len() {
+        return Err((
+            0,
+            ScenarioError {
+                key: "values".into(),
+                message: format!(
+                    "must hold {robots} robots x {} keys = {} numbers, got {}",
+                    keys.len(),
+                    robots * keys.len(),
+                    values.len()
+                ),
+            },
+        ));
+    }
+    let pool = pool(opts.threads)?;
+    let k = keys.len();
+    let built: Vec<Result<Scenario, ScenarioError>> = pool.install(|| {
+        (0..robots)
+            .into_par_iter()
+            .map(|i| {
+                let mut sc = base.clone();
+                for (key, &v) in keys.iter().zip(&values[i * k..(i + 1) * k]) {
+                    if !v.is_finite() {
+                        return Err(ScenarioError {
+                            key: key.name.into(),
+                            message: format!("must be finite, got {v}"),
+                        });
+                    }
+                    key.set(&mut sc, v);
+                }
+                if k > 0 {
+                    sc.validate()?;
+                }
+                Ok(sc)
+            })
+            .collect()
+    });
+    let scenarios = first_error(built)?;
+    run_validated(&scenarios, opts, &pool)
+}
+
 /// The values, or the error of the lowest index.
 fn first_error<T>(v: Vec<Result<T, ScenarioError>>) -> Result<Vec<T>, (usize, ScenarioError)> {
     v.into_iter()

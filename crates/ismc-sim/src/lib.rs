@@ -21,7 +21,8 @@ pub mod stand;
 pub mod trig;
 
 pub use batch::{
-    scalar_reason, simulate_many, simulate_many_json, BatchOptions, BatchOutput, LANES,
+    scalar_reason, simulate_many, simulate_many_json, simulate_many_overrides, BatchOptions,
+    BatchOutput, OverrideKey, LANES,
 };
 pub use config::{
     Actuator, Backlash, Friction, PlantConfig, Push, Scenario, ScenarioError, Sensors, Setpoint,
