@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from twmr import scenario, sim
+from twmr import _core, scenario, sim
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -90,6 +90,79 @@ def test_bad_threads_refused() -> None:
         sim.run_batch([scenario.load("s1")], threads=-1)
 
 
+def _set(cfg: dict, key: str, value: float) -> None:
+    """Set a dotted key with ``[i]`` indices in a plain JSON dict (the oracle of the override
+    path's own table of keys)."""
+    *path, last = key.split(".")
+    node = cfg
+    for part in path:
+        node = node[part]
+    if "[" in last:
+        name, idx = last[:-1].split("[")
+        node[name][int(idx)] = value
+    else:
+        node[last] = value
+
+
+@pytest.mark.parametrize("threads", [1, 2])
+def test_overrides_equal_the_json_batch_and_the_single_run(threads: int) -> None:
+    base = scenario.load(
+        "s1", ["duration_s=0.5", "controller.mode=ismc", "controller.rho.rho0=0.3"]
+    )
+    n = 37
+    overrides = {
+        "plant.initial_state[2]": np.linspace(-0.3, 0.3, n),
+        "plant.params.body_mass_kg": 1.6 * (1.0 + 0.02 * (np.arange(n) % 5)),
+        "controller.gains[2]": base.config["controller"]["gains"][2]
+        * np.where(np.arange(n) % 3 == 1, 1.05, 1.0),
+        "duration_s": np.where(np.arange(n) % 4 == 0, 0.3, 0.5),
+        # Coulomb friction on a few: they run alone
+        "plant.friction.joint_coulomb_nm": np.where(np.arange(n) % 10 == 3, 0.02, 0.0),
+    }
+    jsons = []
+    for i in range(n):
+        c = json.loads(base.to_json())
+        for k, v in overrides.items():
+            _set(c, k, float(v[i]))
+        jsons.append(json.dumps(c))
+    want = _core.simulate_batch(jsons, 1)
+    got = sim.run_batch_overrides(base, overrides, threads=threads)
+    assert set(got) == set(want)
+    for k in want:
+        assert got[k].tobytes() == want[k].tobytes(), k
+    assert int((~got["vectorised"]).sum()) == 4
+    assert got["ticks"][0] == 300 and got["ticks"][1] == 500
+    # and row 0 (the base's mass and gains) against the single-robot run of the TOML
+    sc = base.with_overrides(["duration_s=0.3", "plant.initial_state=[0.0, 0.0, -0.3, 0.0]"])
+    tr = sim.run(sc)
+    assert [_bits(v) for v in got["final_state"][0]] == [_bits(v) for v in tr.states[-1]]
+
+
+def test_overrides_refuse_what_they_cannot_set() -> None:
+    base = scenario.load("s1", ["duration_s=0.1"])
+    with pytest.raises(_core.ConfigError, match=r"plant\.initial_state\[2\]"):
+        sim.run_batch_overrides(base, {"plant.initial_state": [0.1, 0.2]})
+    with pytest.raises(_core.ConfigError, match="same length"):
+        sim.run_batch_overrides(
+            base, {"plant.initial_state[2]": [0.1, 0.2], "controller.eps": [0.1]}
+        )
+    with pytest.raises(_core.ConfigError, match="at least one key"):
+        sim.run_batch_overrides(base, {})
+    with pytest.raises(_core.ConfigError, match="finite") as e:
+        sim.run_batch_overrides(base, {"plant.initial_state[2]": [0.1, float("nan")]})
+    assert e.value.args[0] == "[1].plant.initial_state[2]"
+    with pytest.raises(_core.ConfigError) as e:
+        sim.run_batch_overrides(base, {"plant.fall_angle_rad": [1.0, 1.2, -1.0]})
+    assert e.value.args[0] == "[2].plant.fall_angle_rad"
+    vals = np.zeros((2, 2))
+    with pytest.raises(_core.ConfigError, match="twice"):
+        _core.simulate_batch_overrides(
+            base.to_json(), ["controller.eps", "controller.eps"], vals, 1
+        )
+    with pytest.raises(_core.ConfigError, match="one column per key"):
+        _core.simulate_batch_overrides(base.to_json(), ["controller.eps"], vals, 1)
+
+
 def test_batch_beats_numpy_by_a_margin() -> None:
     """1000 robots x 0.5 s of S1: the Rust batch on one thread against run.py's NumpyBatch (the
     same model, one core). The benchmark's goal is 3x; the test asks for 1.5x (shared VM)."""
@@ -105,8 +178,6 @@ def test_batch_beats_numpy_by_a_margin() -> None:
         c = json.loads(sc.to_json())
         c["plant"]["initial_state"] = [0.0, 0.0, float(t), 0.0]
         jsons.append(json.dumps(c))
-    from twmr import _core
-
     x0 = np.array([[0.0, 0.0, t, 0.0] for t in tilts])
     # a summary's final state is the state at the last tick, before its plant step
     ticks = round(cfg["duration_s"] / cfg["period_s"]) - 1

@@ -8,6 +8,7 @@ Python package builds it (see :mod:`twmr.scenario`). Errors raise :class:`Config
 from collections.abc import Callable, Sequence
 from typing import Any, final
 
+import numpy as np
 import numpy.typing as npt
 
 __version__: str
@@ -16,6 +17,7 @@ __all__ = [
     "Plant",
     "simulate",
     "simulate_batch",
+    "simulate_batch_overrides",
     "normalize_scenario",
     "core_defaults",
     "host_option_defaults",
@@ -208,6 +210,19 @@ def simulate_batch(
     ``max_abs_theta`` [rad], ``max_abs_u`` [N m], ``mse_position`` [m^2], ``ticks``,
     ``u_total_variation`` [N m], ``switching_frequency_hz``, ``fallen_at_s`` (NaN: never),
     ``faults`` (uint16), ``fallen``, ``vectorised`` (ran in the SIMD lanes)."""
+
+def simulate_batch_overrides(
+    base_json: str,
+    keys: list[str],
+    values: npt.NDArray[np.float64],
+    threads: int = 1,
+    vectorise: bool = True,
+) -> dict[str, npt.NDArray[Any]]:
+    """``simulate_batch`` of copies of one scenario, robot ``i`` with ``keys[j]`` set to
+    ``values[i, j]`` (``values`` of shape (robots, len(keys)), finite): the same rows, bit for
+    bit, as ``simulate_batch`` of the JSON texts with those numbers, without a text to copy
+    and parse per robot. ``keys`` name numbers as the scenario's errors do
+    (``plant.initial_state[2]``); others are refused with the list of those allowed."""
 
 def normalize_scenario(scenario_json: str) -> str:
     """Validate a scenario and return it with every default filled in."""

@@ -556,6 +556,63 @@ def run_batch(
     return _core.simulate_batch([s.to_json() for s in scenarios], threads, vectorise)
 
 
+def run_batch_overrides(
+    base: Scenario,
+    overrides: Mapping[str, Any],
+    *,
+    threads: int = 1,
+    vectorise: bool = True,
+) -> dict[str, np.ndarray]:
+    """Run copies of one resolved scenario with some numbers set robot by robot, in one Rust
+    call: what :func:`run_batch` gives for the scenarios whose JSON holds those numbers, bit
+    for bit, without a JSON text per robot (the base is sent and parsed once).
+
+    The keys name numbers of the resolved scenario as its errors name them
+    (``plant.initial_state[2]``, ``controller.gains[0]``, ``plant.params.body_mass_kg``,
+    ``duration_s``...; a key not allowed is refused with the list of those allowed). They are
+    set after resolution: nothing is designed again (setting ``model.*`` leaves
+    ``controller.gains`` as they are); use :func:`vary` for a key of the TOML.
+
+    Parameters
+    ----------
+    base : Scenario
+        The resolved scenario every robot starts from.
+    overrides : mapping of str to array_like
+        Key -> one finite number per robot (in the key's SI unit); every array of the same
+        length, the number of robots. At least one key.
+    threads : int
+        Threads of the Rust pool (0: one per CPU).
+    vectorise : bool
+        Use the vectorised lanes where they apply (``False``: every robot alone).
+
+    Returns
+    -------
+    dict
+        As :func:`run_batch`, one row per robot.
+
+    Raises
+    ------
+    twmr._core.ConfigError
+        No key, arrays of different lengths or not 1-D, a key not allowed or given twice, a
+        number not finite, or a robot the scenario's checks refuse (``[i].key``).
+    """
+    if isinstance(threads, bool) or not isinstance(threads, int) or not 0 <= threads <= 1024:
+        raise ValueError(f"threads must be an integer in 0..1024 (0: one per CPU), got {threads!r}")
+    if not overrides:
+        raise _core.ConfigError("overrides", "give at least one key (the robots are its values)")
+    keys = list(overrides)
+    cols = [np.asarray(overrides[k], dtype=np.float64) for k in keys]
+    for k, c in zip(keys, cols, strict=True):
+        if c.ndim != 1 or len(c) != len(cols[0]):
+            raise _core.ConfigError(
+                k,
+                f"must be a 1-D array of one number per robot, of the same length as "
+                f"{keys[0]!r} ({len(cols[0])}), got shape {c.shape}",
+            )
+    values = np.ascontiguousarray(np.stack(cols, axis=1))
+    return _core.simulate_batch_overrides(base.to_json(), keys, values, threads, vectorise)
+
+
 def vary(base: Scenario, key: str, values: Iterable[Any]) -> list[Scenario]:
     """Copies of ``base`` with one dotted key set to each value (for batch sweeps)."""
     return [base.with_overrides([f"{key}={json.dumps(v)}"]) for v in values]
