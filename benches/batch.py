@@ -1,6 +1,6 @@
 #!/usr/bin/env python3
-"""Batch throughput: the Rust batch (``_core.simulate_batch``, SIMD lanes + rayon) against the
-numpy batch of the same model (``run.py``'s ``NumpyBatch``), and its scaling over threads.
+"""Batch throughput: the Rust batch (SIMD lanes + rayon) against the numpy batch of the same
+model (``run.py``'s ``NumpyBatch``), and its scaling over threads.
 
     python benches/batch.py [--quick] [--out-dir DIR]
 
@@ -10,8 +10,13 @@ share the machine's load:
 * robot-seconds per wall second of S1 (LQR, ideal sensors and torque, no Coulomb friction:
   the model ``NumpyBatch`` implements exactly) at 1 000 robots x 10 s and 10 000 robots x
   1 s (quick: 1 000 x 2 s and 10 000 x 0.2 s), initial tilt spread over [-0.2, 0.2] rad;
-  Rust on one thread, numpy on one core (no BLAS calls);
-* the same batch through the scalar path (every robot run alone, ``vectorise=False``);
+  Rust on one thread, numpy on one core (no BLAS calls). Both sides get the same input: one
+  scenario and the robots' initial tilts as an array (numpy: ``NumpyBatch(cfg, x0)``; Rust:
+  ``_core.simulate_batch_overrides`` of the scenario's JSON and the tilts as
+  ``plant.initial_state[2]``), and both build their model from it inside the timing;
+* the same batch given as one JSON text per robot (``_core.simulate_batch``: a 3 kB text to
+  copy, parse and check per robot), and through the scalar path (every robot run alone,
+  ``vectorise=False``);
 * Rust at both sizes on 1 and on 2 threads (each call starts its own rayon pool): the
   scaling ratio. Beside it, for every run, the process's CPU time per sample and what the rest
   of the machine used meanwhile (``/proc/stat``'s busy time less this process's): on this
@@ -41,6 +46,7 @@ import json  # noqa: E402
 import resource  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
+from collections.abc import Callable  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
@@ -50,6 +56,9 @@ sys.path.insert(0, str(HERE))
 sys.path.insert(0, str(HERE.parent / "tests"))
 from _stats import stats  # noqa: E402
 from run import NumpyBatch, _fmt, _loadavg, _tilts, machine_info  # noqa: E402
+
+#: What the Rust batch sets robot by robot: the initial tilt (``NumpyBatch``'s ``x0``).
+KEYS = ["plant.initial_state[2]"]
 
 
 def _scenarios(cfg: dict, n: int, duration_s: float) -> list[str]:
@@ -178,14 +187,13 @@ def _others_cores(fn_or_sleep) -> tuple[float, float, int]:
     return wall, (max(0.0, (b1 - b0) / hz - own) + (s1 - s0) / hz) / wall, c1 - c0
 
 
-def quiet_pairs(jsons: list[str], want: int, max_wait_s: float) -> dict:
+def quiet_pairs(run_on: Callable[[int], object], want: int, max_wait_s: float) -> dict:
     """The 2-thread scaling when the second core is there: wait for a second in which the
     rest of the machine used at most half of ``FREE_CORE``, then time one run on 1 thread and
     one on 2 (the order alternating), and keep the pair if the rest of the machine stayed at
     <= ``FREE_CORE`` over it; until ``want`` pairs are kept or ``max_wait_s`` has passed. The
-    process sleeps while it waits, so it takes nothing from the others."""
-    from twmr import _core
-
+    process sleeps while it waits, so it takes nothing from the others. ``run_on(threads)``
+    runs the batch."""
     end = time.monotonic() + max_wait_s
     kept: list[float] = []
     tried = 0
@@ -198,7 +206,7 @@ def quiet_pairs(jsons: list[str], want: int, max_wait_s: float) -> dict:
         busy = 0.0
         order = (1, 2) if tried % 2 == 0 else (2, 1)
         for threads in order:
-            w, o, _ = _others_cores(lambda t=threads: _core.simulate_batch(jsons, t))
+            w, o, _ = _others_cores(lambda t=threads: run_on(t))
             walls[threads] = w
             busy += o * w
         tried += 1
@@ -223,26 +231,37 @@ def bench_size(
     period = cfg["period_s"]
     ticks = round(duration_s / period)
     jsons = _scenarios(cfg, n, duration_s)
+    base = json.dumps({**cfg, "duration_s": duration_s})
+    tilts = np.ascontiguousarray(_tilts(n).reshape(n, 1))
     x0 = np.array([[0.0, 0.0, float(th), 0.0] for th in _tilts(n)])
     work = n * ticks * period
+
+    def rust_run(threads: int, vectorise: bool = True) -> dict:
+        return _core.simulate_batch_overrides(base, KEYS, tilts, threads, vectorise)
+
     # correctness first: the same final states (numpy differs by rounding only)
-    rust = _core.simulate_batch(jsons, 1)
+    rust = rust_run(1)
     assert bool(np.all(rust["vectorised"])), "S1 robots must take the vectorised lanes"
+    # the per-robot JSON texts give the same rows, byte for byte
+    from_json = _core.simulate_batch(jsons, 1)
+    json_same = all(rust[k].tobytes() == from_json[k].tobytes() for k in from_json)
+    assert json_same, "the override batch must equal the JSON batch"
     # a summary's final state is the state at the last tick, before that tick's plant step
     xn = _numpy_run(cfg, x0, ticks - 1)
     diff = float(np.max(np.abs(xn.T - rust["final_state"])))
-    scalar = _core.simulate_batch(jsons, 1, False)
+    scalar = rust_run(1, False)
     same = bool(np.array_equal(scalar["final_state"], rust["final_state"]))
     ns = interleaved(
         {
-            "rust_1_thread": lambda: _core.simulate_batch(jsons, 1),
-            "rust_2_threads": lambda: _core.simulate_batch(jsons, 2),
-            "rust_scalar_1_thread": lambda: _core.simulate_batch(jsons, 1, False),
+            "rust_1_thread": lambda: rust_run(1),
+            "rust_2_threads": lambda: rust_run(2),
+            "rust_json_1_thread": lambda: _core.simulate_batch(jsons, 1),
+            "rust_scalar_1_thread": lambda: rust_run(1, False),
             "numpy": lambda: _numpy_run(cfg, x0, ticks),
         },
         samples,
     )
-    quiet = quiet_pairs(jsons, want_quiet, max_wait_s)
+    quiet = quiet_pairs(rust_run, want_quiet, max_wait_s)
     r = {k: rates(work, v["wall_ns"]) for k, v in ns.items()}
     med = {k: v["median"] for k, v in r.items()}
     share = {k: machine_share(v) for k, v in ns.items()}
@@ -264,6 +283,8 @@ def bench_size(
         "samples_raw": ns,
         "machine_share": share,
         "ratio_rust_over_numpy": med["rust_1_thread"] / med["numpy"],
+        "ratio_rust_json_over_numpy": med["rust_json_1_thread"] / med["numpy"],
+        "json_path_bit_identical": json_same,
         "ratio_2_threads_over_1": med["rust_2_threads"] / med["rust_1_thread"],
         "cpu_ratio_2_threads_over_1": two["cpu_s_per_sample"] / one["cpu_s_per_sample"],
         "others_cores_during_thread_runs": free,
@@ -327,6 +348,7 @@ def main(argv: list[str] | None = None) -> int:
         for k, label in (
             ("rust_1_thread", "Rust batch, 1 thread"),
             ("rust_2_threads", "Rust batch, 2 threads"),
+            ("rust_json_1_thread", "Rust batch, a JSON text per robot, 1 thread"),
             ("rust_scalar_1_thread", "Rust, every robot alone, 1 thread"),
             ("numpy", "numpy batch, 1 core"),
         ):
@@ -337,7 +359,17 @@ def main(argv: list[str] | None = None) -> int:
             None,
             "x",
             3.0,
-            f"final states agree to {s['max_abs_diff_final_state_numpy_vs_rust']:.1e}",
+            f"final states agree to {s['max_abs_diff_final_state_numpy_vs_rust']:.1e}; "
+            "Rust given the scenario once and the tilts as an array, as numpy is",
+        )
+        row(
+            f"ratio: Rust batch, a JSON text per robot / numpy ({tag})",
+            s["ratio_rust_json_over_numpy"],
+            None,
+            "x",
+            3.0,
+            "`simulate_batch`: each robot's 3 kB scenario copied, parsed and checked; rows "
+            f"byte-identical to the batch above: {s['json_path_bit_identical']}",
         )
         sh = s["machine_share"]
         fp = s["scaling_free_pairs"]
@@ -398,7 +430,7 @@ def main(argv: list[str] | None = None) -> int:
         f"{m['timestamp_utc']} - {m['cpu_model']}, {m['logical_cpus']} logical CPUs - "
         f"numpy {m['numpy']} - git {str(m['git_head'])[:12]} - loadavg start "
         f"`{m['loadavg_at_start']}`, end `{m['loadavg_at_end']}`\n\n"
-        "Samples of the four runs interleaved; medians, p99 = slow tail; ratios of medians in "
+        "Samples of the five runs interleaved; medians, p99 = slow tail; ratios of medians in "
         "this run. PASS/FAIL is informational. Regenerate with "
         f"`python benches/batch.py{' --quick' if args.quick else ''}`.\n\n"
     )
