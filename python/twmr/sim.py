@@ -524,6 +524,12 @@ def figures(trace: Trace) -> list[Figure]:
     return out
 
 
+def _check_threads(threads: object) -> None:
+    """Refuse a thread count the Rust pool cannot take (``ValueError`` naming the range)."""
+    if isinstance(threads, bool) or not isinstance(threads, int) or not 0 <= threads <= 1024:
+        raise ValueError(f"threads must be an integer in 0..1024 (0: one per CPU), got {threads!r}")
+
+
 def run_batch(
     scenarios: Iterable[Scenario], *, threads: int = 1, vectorise: bool = True
 ) -> dict[str, np.ndarray]:
@@ -551,8 +557,7 @@ def run_batch(
         ``switching_frequency_hz`` [Hz], ``fallen_at_s`` [s] (NaN: never), ``faults``,
         ``fallen`` (bool), ``vectorised`` (bool).
     """
-    if isinstance(threads, bool) or not isinstance(threads, int) or not 0 <= threads <= 1024:
-        raise ValueError(f"threads must be an integer in 0..1024 (0: one per CPU), got {threads!r}")
+    _check_threads(threads)
     return _core.simulate_batch([s.to_json() for s in scenarios], threads, vectorise)
 
 
@@ -596,8 +601,7 @@ def run_batch_overrides(
         No key, arrays of different lengths or not 1-D, a key not allowed or given twice, a
         number not finite, or a robot the scenario's checks refuse (``[i].key``).
     """
-    if isinstance(threads, bool) or not isinstance(threads, int) or not 0 <= threads <= 1024:
-        raise ValueError(f"threads must be an integer in 0..1024 (0: one per CPU), got {threads!r}")
+    _check_threads(threads)
     if not overrides:
         raise _core.ConfigError("overrides", "give at least one key (the robots are its values)")
     keys = list(overrides)
