@@ -142,17 +142,25 @@ def test_ctrl_c_stops_a_long_sim_at_once(tmp_path: Path) -> None:
         # a shell's background job ignores SIGINT, and Python would then keep ignoring it
         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
-    time.sleep(1.5)
+    # the signal goes in once the run is simulating (its CSV is being streamed), however long
+    # the interpreter took to start on a loaded machine
+    deadline = time.monotonic() + 60
+    while not list(tmp_path.glob("out.csv*")) and time.monotonic() < deadline:
+        assert proc.poll() is None, proc.communicate()
+        time.sleep(0.05)
+    time.sleep(0.3)
     assert proc.poll() is None, "the run ended before the signal: make it longer"
     sent = time.monotonic()
     proc.send_signal(signal.SIGINT)
+    # "at once": within a few seconds on a loaded VM (well under 0.1 s on a quiet one), where
+    # finishing the 2000 s run takes about a minute (a 500 MB CSV)
     try:
-        out, err = proc.communicate(timeout=1.0)
+        out, err = proc.communicate(timeout=5.0)
     except subprocess.TimeoutExpired:
         proc.kill()
         proc.communicate()
-        pytest.fail("still running 1 s after SIGINT")
-    assert time.monotonic() - sent < 1.0
+        pytest.fail("still running 5 s after SIGINT")
+    assert time.monotonic() - sent < 5.0
     assert proc.returncode == 130, err
     assert "Traceback" not in err and "panic" not in err
     assert err.strip().splitlines() == ["twmr: interrupted"]
