@@ -427,6 +427,32 @@ def test_the_replay_of_a_run_with_live_changes_is_bit_exact(session: dict[str, A
     assert "u0_nm" in bare.differences[0].fields
 
 
+def test_the_log_plot_marks_each_applied_update_at_its_tick(session: dict[str, Any]) -> None:
+    """``twmr log plot``: a dashed line on every panel at the robot time of each update that
+    took effect, at the ticks the socket and the CLI answered (the refusals unmarked)."""
+    from matplotlib import pyplot as plt
+
+    run = session["run"]
+    n2 = int(session["cli_set"].stdout.split("applied at tick ")[1].split()[0])
+    tick0 = int(run.control["tick"][0])
+    want = sorted((t - tick0) * PERIOD_S for t in (session["tick1"], n2))
+    fig = runlog._host_figure(run)
+    try:
+        for ax in fig.axes:
+            marks = sorted(
+                float(line.get_xdata()[0])
+                for line in ax.get_lines()
+                if line.get_color() == runlog.GAINS_MARK_COLOR and line.get_linestyle() == "--"
+            )
+            assert marks == pytest.approx(want, abs=1e-12)
+        labels = [t.get_text() for t in fig.axes[0].texts]
+        assert labels.count("gains #1") == 1 and len([x for x in labels if "gains #" in x]) == 2
+    finally:
+        plt.close(fig)
+    out = runlog.plot_log(run, session["tmp"] / "run.png")
+    assert out.read_bytes().startswith(b"\x89PNG")
+
+
 # -------------------------------------------------------------------- without the robot
 
 

@@ -1340,10 +1340,15 @@ def vrobot_record(log: RunLog) -> dict[str, Any]:
 # ---------------------------------------------------------------- plotting
 
 
+#: The colour of the dashed lines that mark live gain updates in :func:`plot_log`.
+GAINS_MARK_COLOR = "tab:purple"
+
+
 def plot_log(log: RunLog, path: str | Path) -> Path:
     """The run's figure, written atomically: ``x`` and ``x_ref``, ``theta``, ``u`` / ``u0`` /
     ``u1``, ``sigma``, and the loop timing (``rx_to_tx`` and lateness [us]) against the time
-    since the first sensor message [s]; the armed span is shaded and faults are red lines. A
+    since the first sensor message [s]; the armed span is shaded, faults are red lines and
+    live gain updates dashed purple lines at the first tick they ran, numbered. A
     virtual robot's record gives ``x``, ``theta``, duty and status against robot time.
 
     Parameters
@@ -1445,6 +1450,23 @@ def _host_figure(log: RunLog) -> Any:
             plot.mark_time(
                 axes, clock([msg.get("tick", 0)], [m["log_time_ns"]])[0], color="red", lw=0.8
             )
+    # live gain updates that took effect: a dashed line at the first tick that ran them,
+    # numbered on the top panel as `twmr log info` numbers them
+    for g in log.gains:
+        if g.get("status") != "applied" or not isinstance(g.get("tick"), int):
+            continue
+        tg = float(clock([g["tick"]], [g["log_time_ns"]])[0])
+        plot.mark_time(axes, tg, color=GAINS_MARK_COLOR, lw=0.8, ls="--")
+        axes[0].annotate(
+            f"gains #{g.get('id', '?')}",
+            (tg, 1.0),
+            xycoords=("data", "axes fraction"),
+            xytext=(2, -2),
+            textcoords="offset points",
+            va="top",
+            fontsize="x-small",
+            color=GAINS_MARK_COLOR,
+        )
     for a in axes:
         a.grid(True, alpha=0.3)
     info = log.metadata.get("twmr", {})
