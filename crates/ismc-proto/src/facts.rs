@@ -305,7 +305,7 @@ pub const CMD_FLAG_BITS: [(&str, u8); 5] = [
 
 /// Names and masks of the [`HelloAck::capabilities`](crate::HelloAck::capabilities) bits, in
 /// bit order.
-pub const CAPABILITY_BITS: [(&str, u32); 7] = [
+pub const CAPABILITY_BITS: [(&str, u32); 8] = [
     ("ENCODERS", caps::ENCODERS),
     ("BATTERY_SENSE", caps::BATTERY_SENSE),
     ("BRAKE", caps::BRAKE),
@@ -313,13 +313,16 @@ pub const CAPABILITY_BITS: [(&str, u32); 7] = [
     ("PARAM_SAVE", caps::PARAM_SAVE),
     ("CAN_FD", caps::CAN_FD),
     ("LOCKSTEP", caps::LOCKSTEP),
+    ("DESCRIBE", caps::DESCRIBE),
 ];
 
 /// The snake_case name of every message type and its type id, in id order. Hosts use these
 /// names for the message kinds (the Python dicts' `"type"`).
-pub const MESSAGE_TYPES: [(&str, u8); 9] = [
+pub const MESSAGE_TYPES: [(&str, u8); 11] = [
     ("hello", type_id::HELLO),
     ("hello_ack", type_id::HELLO_ACK),
+    ("describe_get", type_id::DESCRIBE_GET),
+    ("describe", type_id::DESCRIBE),
     ("sensor", type_id::SENSOR),
     ("command", type_id::COMMAND),
     ("param_get", type_id::PARAM_GET),
@@ -373,6 +376,10 @@ const fn known_frame_len(id: u8) -> usize {
 pub const HELLO_FRAME_LEN: usize = known_frame_len(type_id::HELLO);
 /// Bytes on the wire of a serial [`HelloAck`](crate::HelloAck) frame.
 pub const HELLO_ACK_FRAME_LEN: usize = known_frame_len(type_id::HELLO_ACK);
+/// Bytes on the wire of a serial [`DescribeGet`](crate::DescribeGet) frame.
+pub const DESCRIBE_GET_FRAME_LEN: usize = known_frame_len(type_id::DESCRIBE_GET);
+/// Bytes on the wire of a serial [`Describe`](crate::Describe) frame.
+pub const DESCRIBE_FRAME_LEN: usize = known_frame_len(type_id::DESCRIBE);
 /// Bytes on the wire of a serial [`Sensor`](crate::Sensor) frame (the largest frame).
 pub const SENSOR_FRAME_LEN: usize = known_frame_len(type_id::SENSOR);
 /// Bytes on the wire of a serial [`Command`](crate::Command) frame.

@@ -11,6 +11,10 @@ pub mod type_id {
     pub const HELLO: u8 = 0x01;
     /// [`HelloAck`](super::HelloAck), MCU -> host.
     pub const HELLO_ACK: u8 = 0x02;
+    /// [`DescribeGet`](super::DescribeGet), host -> MCU: ask for the [`Describe`](super::Describe).
+    pub const DESCRIBE_GET: u8 = 0x03;
+    /// [`Describe`](super::Describe), MCU -> host: the MCU's encoders and IMU mounting.
+    pub const DESCRIBE: u8 = 0x04;
     /// [`Sensor`](super::Sensor), MCU -> host, once per control tick.
     pub const SENSOR: u8 = 0x10;
     /// [`Command`](super::Command), host -> MCU.
@@ -47,6 +51,10 @@ pub mod caps {
     /// Sensor, and may resend its last Command when an answer is lost; it must not expect
     /// wall-clock tick timing.
     pub const LOCKSTEP: u32 = 1 << 6;
+    /// The MCU answers a [`DescribeGet`](super::DescribeGet) with a
+    /// [`Describe`](super::Describe): its encoder counts, gear ratio, encoder signs and IMU
+    /// mounting, for the host to check its robot file against before arming.
+    pub const DESCRIBE: u32 = 1 << 7;
 }
 
 /// Bits of [`Command::flags`]. Bits 5..=7 are reserved and must be zero.
@@ -528,6 +536,54 @@ pub struct Heartbeat {
     pub uptime_ms: u32,
 }
 
+/// Host -> MCU: ask for the MCU's [`Describe`]. It has no fields. Only an MCU announcing
+/// [`caps::DESCRIBE`] answers it; it is answered in any state (before a handshake too) and never
+/// ticks a lock-step MCU.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
+pub struct DescribeGet;
+
+/// MCU -> host: how the MCU's raw readings relate to the robot, the numbers a host converts
+/// with (PROTOCOL.md section 10). Sent once per [`DescribeGet`], not per tick.
+///
+/// The [`Sensor`] carries the IMU in SI units already mapped to body axes, so no IMU
+/// sensitivity is needed; what can disagree with a robot file is which body axis is the pitch
+/// axis and its sign.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Describe {
+    /// Encoder counts per **wheel** revolution, after quadrature decoding, `[left, right]`:
+    /// the motor-shaft counts per motor turn times the gear ratio [counts/rev]. Finite, > 0.
+    pub counts_per_wheel_rev: [f32; 2],
+    /// Gear ratio the MCU's own estimator uses: motor turns per wheel turn [1]. Finite, > 0.
+    pub gear_ratio: f32,
+    /// Sign that turns each raw encoder count into forward-positive travel, `[left, right]`:
+    /// +1 when it counts up as the wheel turns forward, -1 when it is wired to count down.
+    /// The MCU does not apply it to `Sensor.enc_*`; a host must. +1 or -1.
+    pub encoder_sign: [i8; 2],
+    /// Index (0, 1, 2 = body x, y, z) of the `Sensor.gyro` axis that carries the pitch rate.
+    /// This protocol version puts it at 1 (body y); an MCU reporting another index has a board
+    /// axis map the host cannot use.
+    pub pitch_axis: u8,
+    /// Sign that turns `Sensor.gyro[pitch_axis]` into the body pitching further forward: +1 or
+    /// -1.
+    pub pitch_sign: i8,
+}
+
+impl Describe {
+    /// True when every field holds an allowed value (finite positive counts and gear ratio,
+    /// signs of +-1, a pitch axis of 0..=2).
+    pub fn valid(&self) -> bool {
+        let pos = |x: f32| x.is_finite() && x > 0.0;
+        let sign = |s: i8| s == 1 || s == -1;
+        pos(self.counts_per_wheel_rev[0])
+            && pos(self.counts_per_wheel_rev[1])
+            && pos(self.gear_ratio)
+            && sign(self.encoder_sign[0])
+            && sign(self.encoder_sign[1])
+            && self.pitch_axis <= 2
+            && sign(self.pitch_sign)
+    }
+}
+
 /// Any protocol message.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Message {
@@ -535,6 +591,10 @@ pub enum Message {
     Hello(Hello),
     /// See [`HelloAck`].
     HelloAck(HelloAck),
+    /// See [`DescribeGet`].
+    DescribeGet(DescribeGet),
+    /// See [`Describe`].
+    Describe(Describe),
     /// See [`Sensor`].
     Sensor(Sensor),
     /// See [`Command`].
@@ -559,6 +619,8 @@ pub const fn payload_len_of(id: u8) -> Option<usize> {
     match id {
         type_id::HELLO => Some(11),
         type_id::HELLO_ACK => Some(17),
+        type_id::DESCRIBE_GET => Some(1),
+        type_id::DESCRIBE => Some(17),
         type_id::SENSOR => Some(49),
         type_id::COMMAND => Some(8),
         type_id::PARAM_GET => Some(2),
@@ -646,6 +708,8 @@ impl Message {
         match self {
             Message::Hello(_) => type_id::HELLO,
             Message::HelloAck(_) => type_id::HELLO_ACK,
+            Message::DescribeGet(_) => type_id::DESCRIBE_GET,
+            Message::Describe(_) => type_id::DESCRIBE,
             Message::Sensor(_) => type_id::SENSOR,
             Message::Command(_) => type_id::COMMAND,
             Message::ParamGet(_) => type_id::PARAM_GET,
@@ -669,6 +733,7 @@ impl Message {
         let ok = match self {
             Message::Sensor(s) => finite3(&s.gyro) && finite3(&s.accel),
             Message::Command(c) => command_valid(c),
+            Message::Describe(d) => d.valid(),
             _ => true,
         };
         if ok {
@@ -701,6 +766,16 @@ impl Message {
                 w.u16(m.tick_rate_hz);
                 w.u32(m.capabilities);
                 w.u32(m.nonce);
+            }
+            Message::DescribeGet(_) => {}
+            Message::Describe(m) => {
+                w.f32(m.counts_per_wheel_rev[0]);
+                w.f32(m.counts_per_wheel_rev[1]);
+                w.f32(m.gear_ratio);
+                w.u8(m.encoder_sign[0] as u8);
+                w.u8(m.encoder_sign[1] as u8);
+                w.u8(m.pitch_axis);
+                w.u8(m.pitch_sign as u8);
             }
             Message::Sensor(m) => {
                 w.u32(m.tick);
@@ -770,6 +845,14 @@ impl Message {
                 tick_rate_hz: r.u16(),
                 capabilities: r.u32(),
                 nonce: r.u32(),
+            }),
+            type_id::DESCRIBE_GET => Message::DescribeGet(DescribeGet),
+            type_id::DESCRIBE => Message::Describe(Describe {
+                counts_per_wheel_rev: [r.f32(), r.f32()],
+                gear_ratio: r.f32(),
+                encoder_sign: [r.u8() as i8, r.u8() as i8],
+                pitch_axis: r.u8(),
+                pitch_sign: r.u8() as i8,
             }),
             type_id::SENSOR => Message::Sensor(Sensor {
                 tick: r.u32(),

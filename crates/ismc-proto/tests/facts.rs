@@ -158,6 +158,8 @@ fn frame_lengths_are_the_codecs() {
     let consts = [
         (type_id::HELLO, HELLO_FRAME_LEN),
         (type_id::HELLO_ACK, HELLO_ACK_FRAME_LEN),
+        (type_id::DESCRIBE_GET, DESCRIBE_GET_FRAME_LEN),
+        (type_id::DESCRIBE, DESCRIBE_FRAME_LEN),
         (type_id::SENSOR, SENSOR_FRAME_LEN),
         (type_id::COMMAND, COMMAND_FRAME_LEN),
         (type_id::PARAM_GET, PARAM_GET_FRAME_LEN),
@@ -174,6 +176,8 @@ fn frame_lengths_are_the_codecs() {
         assert_eq!(message_type_id(name), Some(*id));
     }
     assert_eq!((SENSOR_FRAME_LEN, COMMAND_FRAME_LEN), (56, 15));
+    // payload + seq + CRC-32C + COBS code byte + delimiter (PROTOCOL.md section 2)
+    assert_eq!((DESCRIBE_GET_FRAME_LEN, DESCRIBE_FRAME_LEN), (1 + 7, 17 + 7));
     assert_eq!(SENSOR_FRAME_LEN, MAX_FRAME_LEN);
     assert_eq!(frame_len_of(0x7F), None);
     assert_eq!(message_type_name(0x7F), None);

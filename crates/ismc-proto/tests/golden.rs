@@ -99,6 +99,18 @@ fn frames() -> Vec<(&'static str, Message, u8)> {
             }),
             255,
         ),
+        ("frame.describe_get", Message::DescribeGet(DescribeGet), 3),
+        (
+            "frame.describe",
+            Message::Describe(Describe {
+                counts_per_wheel_rev: [1920.0, 1920.0],
+                gear_ratio: 30.0,
+                encoder_sign: [1, -1],
+                pitch_axis: 1,
+                pitch_sign: -1,
+            }),
+            4,
+        ),
     ]
 }
 

@@ -59,8 +59,37 @@ fn param_status() -> impl Strategy<Value = ParamStatus> {
     ]
 }
 
+fn positive() -> impl Strategy<Value = f32> {
+    any::<f32>().prop_filter("finite and > 0", |x| x.is_finite() && *x > 0.0)
+}
+
+fn sign() -> impl Strategy<Value = i8> {
+    prop_oneof![Just(1i8), Just(-1i8)]
+}
+
+fn describe() -> impl Strategy<Value = Describe> {
+    (
+        [positive(), positive()],
+        positive(),
+        [sign(), sign()],
+        0u8..=2,
+        sign(),
+    )
+        .prop_map(
+            |(counts_per_wheel_rev, gear_ratio, encoder_sign, pitch_axis, pitch_sign)| Describe {
+                counts_per_wheel_rev,
+                gear_ratio,
+                encoder_sign,
+                pitch_axis,
+                pitch_sign,
+            },
+        )
+}
+
 fn message() -> impl Strategy<Value = Message> {
     prop_oneof![
+        Just(Message::DescribeGet(DescribeGet)),
+        describe().prop_map(Message::Describe),
         (any::<u16>(), any::<u32>(), any::<u32>()).prop_map(|(v, h, n)| Message::Hello(Hello {
             protocol_version: v,
             schema_hash: h,
@@ -136,7 +165,8 @@ proptest! {
             }
             Err(e) => {
                 prop_assert_eq!(e, Error::Unsupported);
-                prop_assert!(matches!(msg, Message::Hello(_) | Message::HelloAck(_) | Message::Sensor(_)));
+                prop_assert!(matches!(msg, Message::Hello(_) | Message::HelloAck(_) | Message::Sensor(_)
+                    | Message::DescribeGet(_) | Message::Describe(_)));
             }
         }
     }
@@ -305,7 +335,7 @@ fn every_type_id_has_a_length_and_unknown_ids_do_not() {
             assert!(n <= MAX_PAYLOAD_LEN);
         }
     }
-    assert_eq!(known, 9);
+    assert_eq!(known, 11);
 }
 
 #[test]
@@ -334,4 +364,29 @@ fn fault_codes_and_params_are_consistent() {
     assert!(format!("{}", Error::UnknownType).contains("0x31 (heartbeat)"));
     assert!(format!("{}", Error::SchemaMismatch).contains(&format!("0x{SCHEMA_HASH:08X}")));
     assert!(format!("{}", Error::Overrun).contains("55 bytes"));
+}
+
+proptest! {
+    /// Every forbidden value of a Describe is refused on decode (and on encode): a count or gear
+    /// ratio that is not finite and positive, a sign other than +-1, a pitch axis above 2.
+    #[test]
+    fn describe_forbidden_values_are_rejected(d in describe(), which in 0usize..7, bad in any::<u8>()) {
+        let mut buf = [0u8; MAX_PAYLOAD_LEN];
+        let n = Message::Describe(d).encode_payload(&mut buf).unwrap();
+        prop_assert_eq!(n, 17);
+        let mut b = buf;
+        let mut set_f32 = |off: usize, x: f32| b[off..off + 4].copy_from_slice(&x.to_le_bytes());
+        let floats = [0.0f32, -1.0, f32::NAN, f32::INFINITY, -0.0];
+        match which {
+            0 => set_f32(1, floats[bad as usize % 5]),
+            1 => set_f32(5, floats[bad as usize % 5]),
+            2 => set_f32(9, floats[bad as usize % 5]),
+            k @ (3 | 4 | 6) => {
+                let off = [13, 14, 0, 16][k - 3];
+                b[off] = if bad == 1 || bad == 0xFF { 0 } else { bad };
+            }
+            _ => b[15] = 3u8.saturating_add(bad % 253),
+        }
+        prop_assert_eq!(Message::decode_payload(&b[..n]), Err(Error::BadValue));
+    }
 }

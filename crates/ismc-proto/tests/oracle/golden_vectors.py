@@ -116,6 +116,8 @@ ARM = 0x01
 CAPS = 0x0F  # ENCODERS | BATTERY_SENSE | BRAKE | FALLBACK_BALANCE
 TILT_LIMIT_RAD, DUTY_MAX, FAILSAFE_MODE = 3, 4, 5  # ParamId
 TILT_LIMIT = 2  # FaultCode
+DESCRIBE_GET = 0x03  # type id of DescribeGet (PROTOCOL.md section 3)
+DESCRIBE = 0x04  # type id of Describe
 BALANCE = 2  # FailsafeMode
 CAN_PARAM_SET = 1  # op of the CAN param request
 
@@ -249,6 +251,17 @@ def vectors() -> list[tuple[str, str, bytes]]:
             "# ParamGet{id=DutyMax(4)}, seq=255",
             "frame.param_get",
             frame(struct.pack("<BB", 0x20, DUTY_MAX), 255),
+        ),
+        (
+            "# DescribeGet{} (no fields), seq=3",
+            "frame.describe_get",
+            frame(bytes([DESCRIBE_GET]), 3),
+        ),
+        (
+            "# Describe{counts_per_wheel_rev=[1920.0, 1920.0], gear_ratio=30.0, "
+            "encoder_sign=[+1, -1], pitch_axis=1, pitch_sign=-1}, seq=4",
+            "frame.describe",
+            frame(struct.pack("<BfffbbBb", DESCRIBE, 1920.0, 1920.0, 30.0, 1, -1, 1, -1), 4),
         ),
         (
             "# id=0x120 classic; Command{tick=1234, duty_left=8192, duty_right=-8192, flags=ARM}",
