@@ -1,7 +1,7 @@
 //! Construction-time configuration and the run-time parameters.
 
 use ismc_core::{ControllerConfig, DriveConfig, EstimatorConfig, PhysicalParams, SafetyConfig};
-use ismc_proto::{caps, FailsafeMode, ParamId};
+use ismc_proto::{caps, Describe, FailsafeMode, ParamId};
 
 /// The local fallback balance loop and the brake failsafe. How long the balance failsafe
 /// holds is the host-settable `HoldMaxS` ([`FirmwareConfig::hold_max_s`]).
@@ -113,7 +113,8 @@ impl Default for FirmwareConfig {
             capabilities: caps::ENCODERS
                 | caps::BATTERY_SENSE
                 | caps::BRAKE
-                | caps::FALLBACK_BALANCE,
+                | caps::FALLBACK_BALANCE
+                | caps::DESCRIBE,
             gyro_calibration_ticks: 1000,
             imu_error_limit: 5,
             saturation_limit_ticks: 0,
@@ -130,6 +131,27 @@ impl Default for FirmwareConfig {
             estimator: EstimatorConfig::default(),
             drive: DriveConfig::default(),
             fallback: FallbackConfig::default(),
+        }
+    }
+}
+
+impl FirmwareConfig {
+    /// The MCU's answer to a `DescribeGet` (PROTOCOL.md section 3, "Describe"): the numbers
+    /// this configuration's own estimator converts the board's readings with, so a host
+    /// converts them the same way. Counts per wheel turn are the estimator's
+    /// `encoder_counts_per_rev * gear_ratio` (both wheels: the configuration has one encoder
+    /// type); the encoder signs are `encoder_sign`; the pitch rate is `gyro[1]` (the estimator
+    /// reads that axis, after the board's [`crate::AxisMap`]) with the sign `gyro_sign`.
+    pub fn describe(&self) -> Describe {
+        let e = &self.estimator;
+        let per_wheel = (e.encoder_counts_per_rev * e.gear_ratio) as f32;
+        let sign = |x: f64| if x < 0.0 { -1i8 } else { 1i8 };
+        Describe {
+            counts_per_wheel_rev: [per_wheel; 2],
+            gear_ratio: e.gear_ratio as f32,
+            encoder_sign: [sign(e.encoder_sign[0]), sign(e.encoder_sign[1])],
+            pitch_axis: 1,
+            pitch_sign: sign(e.gyro_sign),
         }
     }
 }

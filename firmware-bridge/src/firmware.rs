@@ -10,9 +10,9 @@ use ismc_core::{
     SafetyConfig, SensorSample, YawConfig,
 };
 use ismc_proto::{
-    cmd_flags, encode_frame, status, Command, Error as ProtoError, FailsafeMode, Fault, FaultCode,
-    FrameDecoder, Heartbeat, Hello, HelloAck, Message, ParamId, ParamStatus, ParamValue, Sensor,
-    MAX_FRAME_LEN,
+    caps, cmd_flags, encode_frame, status, Command, Error as ProtoError, FailsafeMode, Fault,
+    FaultCode, FrameDecoder, Heartbeat, Hello, HelloAck, Message, ParamId, ParamStatus, ParamValue,
+    Sensor, MAX_FRAME_LEN,
 };
 
 /// Why [`Firmware::new`] refused a configuration.
@@ -539,6 +539,13 @@ impl<B: Board> Firmware<B> {
             Message::ParamSet(s) if self.handshake => {
                 let pv = self.param_set(s.id, s.value);
                 self.send(tx, &Message::ParamValue(pv));
+            }
+            // Only a board that announces DESCRIBE answers (an older one would not know it).
+            Message::DescribeGet(_)
+                if self.handshake && self.cfg.capabilities & caps::DESCRIBE != 0 =>
+            {
+                let d = self.cfg.describe();
+                self.send(tx, &Message::Describe(d));
             }
             // Commands and params before the handshake, heartbeats (they do not feed the
             // watchdog) and MCU -> host types are ignored.

@@ -35,9 +35,10 @@ fn tick(fw: &mut Firmware<MockBoard>, now_us: u32, rx: &[u8]) -> Vec<Vec<u8>> {
 fn firmware_answers_the_golden_hello_with_the_golden_hello_ack() {
     // The golden HelloAck is the answer to the golden Hello (nonce 0xDEADBEEF) of an MCU at
     // 1000 Hz with capabilities 0x0F, sent as the MCU's first frame (link seq 0): the
-    // firmware's defaults.
-    let c = cfg();
-    assert_eq!((c.tick_rate_hz, c.capabilities), (1000, 0x0F));
+    // firmware's defaults without DESCRIBE (bit 7, which the golden vector predates).
+    let mut c = cfg();
+    assert_eq!((c.tick_rate_hz, c.capabilities), (1000, 0x8F));
+    c.capabilities &= !ismc_proto::caps::DESCRIBE;
     let mut fw = Firmware::new(MockBoard::upright(), c).unwrap();
     let out = tick(&mut fw, 0, &golden("frame.hello"));
     assert_eq!(out[0], golden("frame.hello_ack"));

@@ -85,6 +85,7 @@ fn balance_failsafe_keeps_it_up_stops_it_and_disarms() {
         slope_rad: 0.0,
         gravity_mps2: 9.81,
         encoder_reversed: [false; 2],
+        gyro_pitch_reversed: false,
         accel_pitch_offset_rad: 0.0,
     };
     let mut rng = Rng::new(7);

@@ -537,7 +537,7 @@ pub struct Heartbeat {
 }
 
 /// Host -> MCU: ask for the MCU's [`Describe`]. It has no fields. Only an MCU announcing
-/// [`caps::DESCRIBE`] answers it; it is answered in any state (before a handshake too) and never
+/// [`caps::DESCRIBE`] answers it, after a matching handshake (like a [`ParamGet`]); it never
 /// ticks a lock-step MCU.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
 pub struct DescribeGet;

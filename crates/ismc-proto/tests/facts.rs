@@ -177,7 +177,10 @@ fn frame_lengths_are_the_codecs() {
     }
     assert_eq!((SENSOR_FRAME_LEN, COMMAND_FRAME_LEN), (56, 15));
     // payload + seq + CRC-32C + COBS code byte + delimiter (PROTOCOL.md section 2)
-    assert_eq!((DESCRIBE_GET_FRAME_LEN, DESCRIBE_FRAME_LEN), (1 + 7, 17 + 7));
+    assert_eq!(
+        (DESCRIBE_GET_FRAME_LEN, DESCRIBE_FRAME_LEN),
+        (1 + 7, 17 + 7)
+    );
     assert_eq!(SENSOR_FRAME_LEN, MAX_FRAME_LEN);
     assert_eq!(frame_len_of(0x7F), None);
     assert_eq!(message_type_name(0x7F), None);

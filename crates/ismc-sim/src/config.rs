@@ -108,6 +108,10 @@ pub struct PlantConfig {
     /// Encoders wired backwards `[left, right]`: a reversed encoder counts down when its wheel
     /// turns forward (a fault for `twmr calibrate` to find).
     pub encoder_reversed: [bool; 2],
+    /// The IMU is mounted so that its pitch rate reads reversed: the gyro's body-y reading is
+    /// `-thetadot` (bias and noise included). A robot file says so with
+    /// `imu.gyro_pitch_sign = -1`, which the estimator applies.
+    pub gyro_pitch_reversed: bool,
     /// Motors wired backwards `[left, right]`: a reversed motor turns its wheel backwards for
     /// a positive duty.
     pub motor_reversed: [bool; 2],
@@ -142,6 +146,7 @@ impl Default for PlantConfig {
             pushes: Vec::new(),
             fall_angle_rad: 1.4,
             encoder_reversed: [false; 2],
+            gyro_pitch_reversed: false,
             motor_reversed: [false; 2],
             wheel_base_m: 0.2,
             yaw_inertia_kgm2: 0.03,

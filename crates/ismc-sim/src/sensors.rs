@@ -35,6 +35,8 @@ pub struct SensorModel {
     pub gravity_mps2: f64,
     /// Encoders wired backwards `[left, right]` (they count down for forward travel).
     pub encoder_reversed: [bool; 2],
+    /// The gyro's pitch channel reads reversed (`PlantConfig::gyro_pitch_reversed`).
+    pub gyro_pitch_reversed: bool,
     /// Pitch of the IMU's mounting on the body [rad]: the accelerometer reads the lean plus
     /// this.
     pub accel_pitch_offset_rad: f64,
@@ -70,6 +72,7 @@ impl SensorModel {
                 slope_rad: sc.plant.slope_rad,
                 gravity_mps2: sc.plant.params.gravity_mps2,
                 encoder_reversed: sc.plant.encoder_reversed,
+                gyro_pitch_reversed: sc.plant.gyro_pitch_reversed,
                 accel_pitch_offset_rad,
             }),
         }
@@ -168,7 +171,10 @@ impl SensorModel {
         }
         let f = self.mounted(self.specific_force(&still, xdd, thdd));
         let encoder_counts = self.encoder_counts(wheel_rad);
-        let gyro_y = thd + self.gyro_bias_rad_s + self.gyro_noise_rad_s * rng.normal();
+        let mut gyro_y = thd + self.gyro_bias_rad_s + self.gyro_noise_rad_s * rng.normal();
+        if self.gyro_pitch_reversed {
+            gyro_y = -gyro_y;
+        }
         let mut gyro_x = self.gyro_noise_rad_s * rng.normal();
         let mut gyro_z = self.gyro_noise_rad_s * rng.normal();
         let ax = f[0] + self.accel_noise_mps2 * rng.normal();
@@ -215,6 +221,7 @@ mod tests {
             slope_rad: 0.0,
             gravity_mps2: 9.81,
             encoder_reversed: [false; 2],
+            gyro_pitch_reversed: false,
             accel_pitch_offset_rad: 0.0,
         }
     }

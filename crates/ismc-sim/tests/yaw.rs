@@ -111,6 +111,7 @@ fn the_encoders_read_each_wheels_rolling_angle() {
         slope_rad: 0.0,
         gravity_mps2: 9.81,
         encoder_reversed: [false; 2],
+        gyro_pitch_reversed: false,
         accel_pitch_offset_rad: 0.0,
     };
     p.yaw[PSI_DOT] = 0.7;

@@ -246,6 +246,10 @@ pub struct VirtualRobotOptions {
     /// whole run, whatever the scenario's initial state, and each wheel turns freely under
     /// its own motor with its inertia and the joint friction.
     pub on_stand: bool,
+    /// The firmware announces `caps::DESCRIBE` and answers a `DescribeGet` from its
+    /// configuration (the scenario's robot file). Off, it behaves as firmware older than the
+    /// Describe message: a host cannot check its robot file against it.
+    pub describe: bool,
 }
 
 impl Default for VirtualRobotOptions {
@@ -256,6 +260,7 @@ impl Default for VirtualRobotOptions {
             hold_until_armed: true,
             lockstep: true,
             on_stand: false,
+            describe: true,
         }
     }
 }
@@ -391,7 +396,9 @@ impl World {
 /// The firmware configuration a virtual robot of `sc` runs with: the scenario's rate, limits
 /// (`[safety]` tilt limit and saturation limit, the drive's `duty_max`), calibration window,
 /// model, estimator, drive mapping and (as fallback gains) its controller's gains, and the
-/// failsafe and watchdog of `opts`; the other limits are [`FirmwareConfig::default`]'s.
+/// failsafe and watchdog of `opts`; the other limits are [`FirmwareConfig::default`]'s. Its
+/// `Describe` answer is so the scenario's estimator's (from its robot file), unless
+/// `opts.describe` is off.
 pub fn firmware_config(sc: &Scenario, opts: &VirtualRobotOptions) -> FirmwareConfig {
     let rate = (1.0 / sc.period_s).round();
     let mut cfg = FirmwareConfig {
@@ -414,6 +421,9 @@ pub fn firmware_config(sc: &Scenario, opts: &VirtualRobotOptions) -> FirmwareCon
     cfg.fallback.gains = sc.controller.gains;
     if opts.lockstep {
         cfg.capabilities |= caps::LOCKSTEP;
+    }
+    if !opts.describe {
+        cfg.capabilities &= !caps::DESCRIBE;
     }
     cfg
 }
