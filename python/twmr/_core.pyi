@@ -325,6 +325,9 @@ class VirtualRobot:
     on_stand : bool
         The robot sits on a stand: the body is held upright and fixed, each wheel turns on its
         own under its motor (for ``twmr calibrate``).
+    describe : bool
+        Announce ``caps::DESCRIBE`` and answer a ``describe_get`` from the scenario's robot
+        file; False behaves as firmware older than the Describe message.
     """
 
     def __new__(
@@ -337,6 +340,7 @@ class VirtualRobot:
         can_fd: bool = False,
         lockstep: bool = True,
         on_stand: bool = False,
+        describe: bool = True,
     ) -> VirtualRobot: ...
     def tick(self, rx: bytes) -> bytes:
         """One MCU tick over the serial protocol: host bytes in, MCU bytes out."""
@@ -682,6 +686,8 @@ class HostSession:
         """The control period [s]."""
     def hello_ack(self) -> dict[str, int] | None:
         """The HelloAck, once connected."""
+    def description(self) -> dict[str, Any] | None:
+        """The MCU's description of itself (a ``describe`` message dict), once received."""
     def stop_info(self) -> dict[str, Any] | None:
         """How the session ended: ``reason``, ``message``, ``exit_status``,
         ``disarm_confirmed``."""

@@ -367,6 +367,7 @@ def cmd_virtual_robot(args: argparse.Namespace) -> int:
         ticker=args.ticker,
         rt_priority=args.rt_priority,
         lock_memory=bool(args.lock_memory),
+        describe=not args.no_describe,
     )
     print(f"stopped after {res.ticks} ticks ({res.reason})", flush=True)
     if res.ticker is not None and res.ticker_kind is not None:
@@ -507,6 +508,20 @@ def _warn(opened: Any) -> None:
         print(f"twmr: warning: {opened.warning}", file=sys.stderr)
 
 
+def _print_description(d: dict[str, Any] | None) -> None:
+    """Print the MCU's description of itself (``twmr robot params``)."""
+    if d is None:
+        print("the MCU does not describe itself (no DESCRIBE capability, or over CAN)")
+        return
+    left, right = d["counts_per_wheel_rev"]
+    print("the MCU describes itself:")
+    print(f"  encoder counts per wheel turn  {left:.6g} (left), {right:.6g} (right)")
+    print(f"  gear ratio                     {d['gear_ratio']:.6g} motor turns per wheel turn")
+    sl, sr = d["encoder_sign"]
+    print(f"  encoder signs                  {sl:+d} (left), {sr:+d} (right)")
+    print(f"  pitch rate                     gyro[{d['pitch_axis']}], sign {d['pitch_sign']:+d}")
+
+
 def cmd_robot_params(args: argparse.Namespace) -> int:
     """List the MCU's parameters: value, unit, allowed range and what each does."""
     from . import host, protocol, scenario
@@ -537,6 +552,7 @@ def cmd_robot_params(args: argparse.Namespace) -> int:
                 return res.exit_status
             for name in protocol.PARAMS:
                 values[name] = fh.get_param(name)
+            described = fh.description()
         finally:
             res = fh.close("parameters read")
     width = max(len(n) for n in protocol.PARAMS)
@@ -548,6 +564,7 @@ def cmd_robot_params(args: argparse.Namespace) -> int:
             f"{name:<{width}}  {shown:>10}  {info.unit:<6}  {info.allowed():<22}  "
             f"{info.description}"
         )
+    _print_description(described)
     print(
         f"twmr: read from {where.device}; disarm {'confirmed' if res.disarm_confirmed else 'sent'}"
     )
@@ -1423,6 +1440,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--on-stand",
         action="store_true",
         help="the robot on a stand: body held upright, wheels free (for twmr calibrate)",
+    )
+    v.add_argument(
+        "--no-describe",
+        action="store_true",
+        help="behave as firmware older than the Describe message (no DESCRIBE capability): "
+        "a host cannot check its robot file against it",
     )
     v.set_defaults(func=cmd_virtual_robot)
 

@@ -195,6 +195,16 @@ SCHEMA: dict[str, dict[str, Key]] = {
             _any,
             default=0.0,
         ),
+        "gyro_pitch_sign": Key(
+            "1",
+            "+1 when the MCU's gyro[1] (body y) reads positive as the body pitches further "
+            "forward, -1 when it reads the pitch rate reversed; the estimator applies it, and "
+            "twmr run checks it against the MCU's own description before arming",
+            SIGN,
+            _sign,
+            kind="sign",
+            default=1,
+        ),
         "accel_pitch_offset_rad": Key(
             "rad",
             "pitch the accelerometer reads with the body level (the IMU's mounting offset): "

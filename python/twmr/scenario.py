@@ -839,6 +839,7 @@ def resolve(raw: dict[str, Any], source: str) -> Scenario:
     plant.setdefault(
         "motor_reversed", [robot["motor"]["sign_left"] < 0, robot["motor"]["sign_right"] < 0]
     )
+    plant.setdefault("gyro_pitch_reversed", robot["imu"]["gyro_pitch_sign"] < 0)
     params = dict(model_dict)
     p_over = _table(plant, "params", source)
     _check_keys(p_over, MODEL_KEYS, source, "plant.params")
@@ -927,7 +928,7 @@ def resolve(raw: dict[str, Any], source: str) -> Scenario:
             float(robot["encoder"]["sign_left"]),
             float(robot["encoder"]["sign_right"]),
         ],
-        "gyro_sign": core_est["gyro_sign"],
+        "gyro_sign": float(imu["gyro_pitch_sign"]),
         # the start value; the start-up calibration replaces it
         "gyro_bias_rad_s": float(imu["gyro_bias_rad_s"]),
         "complementary_tau_s": core_est["complementary_tau_s"],

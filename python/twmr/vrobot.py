@@ -279,6 +279,7 @@ def serve(
     ticker: str = "rust",
     rt_priority: int | None = None,
     lock_memory: bool = False,
+    describe: bool = True,
 ) -> ServeResult:
     """Serve a virtual robot until a limit is reached or SIGTERM/SIGINT arrives.
 
@@ -323,6 +324,10 @@ def serve(
         whole process, and a killed server then exits more slowly (its locked pages are
         released before the pty closes: 80 ms on the shared VM, which a host that watches for
         the cable pull sees).
+    describe : bool
+        The firmware describes itself (``caps::DESCRIBE``: its encoder counts, gear ratio,
+        encoder signs and IMU pitch sign, from the scenario's robot file). False serves
+        firmware older than the Describe message (``twmr virtual-robot --no-describe``).
 
     Returns
     -------
@@ -361,6 +366,7 @@ def serve(
         can_fd=can_fd,
         lockstep=mode == "lockstep",
         on_stand=on_stand,
+        describe=describe,
     )
     if duration_s is not None:
         limit = int(round(duration_s / sc.period_s))

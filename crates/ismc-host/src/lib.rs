@@ -15,6 +15,7 @@
 
 #![warn(missing_docs)]
 
+pub mod describe;
 pub mod gains;
 pub mod replay;
 pub mod runlog;
@@ -24,13 +25,15 @@ use std::path::Path;
 
 use ismc_core::{BalanceLoop, Controller, Estimator, LoopOutput, Mode, SensorSample};
 use ismc_proto::{
-    caps, cmd_flags, encode_frame, status, Command, FaultCode, FrameDecoder, Hello, HelloAck,
-    Message, ParamId, ParamStatus, Sensor, MAX_FRAME_LEN, PROTOCOL_VERSION, SCHEMA_HASH,
+    caps, cmd_flags, encode_frame, status, Command, Describe, DescribeGet, FaultCode, FrameDecoder,
+    Hello, HelloAck, Message, ParamId, ParamStatus, Sensor, MAX_FRAME_LEN, PROTOCOL_VERSION,
+    SCHEMA_HASH,
 };
 use ismc_sim::Scenario;
 use serde::{Deserialize, Serialize};
 use serde_json::{json, Value};
 
+pub use describe::{describe_json, describe_mismatches, describe_text, RobotFileDescription};
 pub use gains::{GainResult, GainUpdate, Gains, GainsRow};
 pub use runlog::{
     ControlRow, LinkStats, LogError, RunLog, SensorRow, SetpointRow, TimingRow, YawRow,
@@ -493,6 +496,12 @@ pub struct HostSession {
     setpoint_refused: bool,
     /// The loop time of the newest tick [s] (0 before arming).
     last_t_s: f64,
+    /// What the robot file says of the numbers the MCU describes (the start check).
+    robot_file: RobotFileDescription,
+    /// The MCU's description of itself, once received.
+    description: Option<Describe>,
+    /// The link is CAN, which does not carry the Describe message.
+    can_link: bool,
 }
 
 fn sensor_sample(s: &Sensor) -> SensorSample {
@@ -528,6 +537,8 @@ pub fn message_json(m: &Message) -> Value {
             "description": f.code.description()}),
         Message::Heartbeat(h) => json!({"type": "heartbeat", "tick": h.tick,
             "uptime_ms": h.uptime_ms}),
+        Message::DescribeGet(_) => json!({"type": "describe_get"}),
+        Message::Describe(d) => describe_json(d),
     }
 }
 
@@ -659,6 +670,9 @@ impl HostSession {
             setpoint_dropped: false,
             setpoint_refused: false,
             last_t_s: 0.0,
+            robot_file: RobotFileDescription::of(scenario),
+            description: None,
+            can_link: false,
         })
     }
 
@@ -1081,6 +1095,9 @@ impl HostSession {
             self.begin_stop(StopReason::Refused, msg, now_ns);
             return;
         }
+        if !self.check_description(now_ns) {
+            return;
+        }
         let holding = self.last_sensor.is_some_and(|s| {
             s.status & (status::FALLBACK_BALANCING | status::ARMED)
                 == status::FALLBACK_BALANCING | status::ARMED
@@ -1100,6 +1117,57 @@ impl HostSession {
             return;
         }
         self.set_phase(Phase::ClearingFaults, now_ns);
+    }
+
+    /// The start check of the MCU's self-description: false (and the session refused, exit 4)
+    /// when the MCU's numbers disagree with the robot file's, or it announced DESCRIBE and
+    /// never answered; an MCU without the capability passes with one warning.
+    fn check_description(&mut self, now_ns: u64) -> bool {
+        let announced = self
+            .ack
+            .is_some_and(|a| a.capabilities & caps::DESCRIBE != 0);
+        if !announced || self.can_link {
+            let why = if announced {
+                "the description is not carried over CAN"
+            } else {
+                "it does not announce the DESCRIBE capability (older firmware)"
+            };
+            let text = format!(
+                "the MCU's encoder counts, gear ratio, encoder signs and IMU mounting could not \
+                 be checked against the robot file: {why}; make sure they match"
+            );
+            self.event(now_ns, level::WARNING, text);
+            return true;
+        }
+        let Some(d) = self.description else {
+            let msg = "refused: the MCU announces DESCRIBE but did not answer the DescribeGet                        before the start checks; fix: check the link, or flash firmware that                        answers it"
+                .to_string();
+            self.begin_stop(StopReason::Refused, msg, now_ns);
+            return false;
+        };
+        let bad = describe_mismatches(&self.robot_file, &d);
+        if bad.is_empty() {
+            let text = "the robot file matches the MCU's description of itself".to_string();
+            self.event(now_ns, level::INFO, text);
+            return true;
+        }
+        let msg = format!(
+            "refused: the robot file disagrees with the MCU's description of itself: {}",
+            bad.join("; ")
+        );
+        self.begin_stop(StopReason::Refused, msg, now_ns);
+        false
+    }
+
+    /// Tell the session its link is CAN, which does not carry the Describe message: it then
+    /// does not ask for it, and the start check warns instead.
+    pub fn set_can_link(&mut self, on: bool) {
+        self.can_link = on;
+    }
+
+    /// The MCU's description of itself, once received.
+    pub fn description(&self) -> Option<&Describe> {
+        self.description.as_ref()
     }
 
     /// The takeover of a robot the MCU's balance failsafe holds (PROTOCOL.md section 9): read
@@ -1538,6 +1606,9 @@ impl HostSession {
                     let c = self.disarm_command();
                     self.extra_out.push(c);
                 }
+                if a.capabilities & caps::DESCRIBE != 0 && !self.can_link {
+                    self.extra_out.push(Message::DescribeGet(DescribeGet));
+                }
                 let text = format!(
                     "connected: protocol {}, MCU tick rate {} Hz, capabilities 0x{:x}{}",
                     a.protocol_version,
@@ -1545,6 +1616,11 @@ impl HostSession {
                     a.capabilities,
                     if self.lockstep { " (lock-step)" } else { "" }
                 );
+                self.event(rx_ns, level::INFO, text);
+            }
+            Message::Describe(d) if self.description.is_none() => {
+                self.description = Some(*d);
+                let text = describe_text(d);
                 self.event(rx_ns, level::INFO, text);
             }
             Message::ParamValue(v)

@@ -88,8 +88,9 @@ impl HostSession {
         let opts: HostOptions = serde_json::from_str(options_json)
             .map_err(|e| PyValueError::new_err(format!("host options: {e}")))?;
         let meta = metadata.unwrap_or_default();
-        let inner = Session::new(&sc, opts, log_path.as_deref(), &meta, now_ns)
+        let mut inner = Session::new(&sc, opts, log_path.as_deref(), &meta, now_ns)
             .map_err(PyValueError::new_err)?;
+        inner.set_can_link(can_base_id.is_some());
         let can = match can_base_id {
             Some(b) => Some((
                 CanReceiver::new(b).map_err(|e| proto_err("CAN base id", e))?,
@@ -343,6 +344,14 @@ impl HostSession {
         d.set_item("capabilities", a.capabilities)?;
         d.set_item("nonce", a.nonce)?;
         Ok(Some(d))
+    }
+
+    /// The MCU's description of itself (a `describe` message dict), once received.
+    fn description<'py>(&self, py: Python<'py>) -> PyResult<Option<Bound<'py, PyDict>>> {
+        self.inner
+            .description()
+            .map(|d| crate::proto::msg_to_dict(py, &ismc_proto::Message::Describe(*d)))
+            .transpose()
     }
 
     /// How the session ended: `{"reason", "message", "exit_status", "disarm_confirmed"}`.

@@ -124,6 +124,14 @@ pub(crate) fn dict_to_msg(d: &Bound<'_, PyDict>) -> PyResult<Message> {
             tick: get(d, "tick", k)?,
             uptime_ms: get(d, "uptime_ms", k)?,
         }),
+        type_id::DESCRIBE_GET => Message::DescribeGet(ismc_proto::DescribeGet),
+        type_id::DESCRIBE => Message::Describe(ismc_proto::Describe {
+            counts_per_wheel_rev: get(d, "counts_per_wheel_rev", k)?,
+            gear_ratio: get(d, "gear_ratio", k)?,
+            encoder_sign: get(d, "encoder_sign", k)?,
+            pitch_axis: get(d, "pitch_axis", k)?,
+            pitch_sign: get(d, "pitch_sign", k)?,
+        }),
         _ => unreachable_type(k)?,
     })
 }
@@ -188,6 +196,14 @@ pub(crate) fn msg_to_dict<'py>(py: Python<'py>, m: &Message) -> PyResult<Bound<'
         Message::Heartbeat(h) => {
             d.set_item("tick", h.tick)?;
             d.set_item("uptime_ms", h.uptime_ms)?;
+        }
+        Message::DescribeGet(_) => {}
+        Message::Describe(x) => {
+            d.set_item("counts_per_wheel_rev", x.counts_per_wheel_rev)?;
+            d.set_item("gear_ratio", x.gear_ratio)?;
+            d.set_item("encoder_sign", x.encoder_sign)?;
+            d.set_item("pitch_axis", x.pitch_axis)?;
+            d.set_item("pitch_sign", x.pitch_sign)?;
         }
     }
     Ok(d)

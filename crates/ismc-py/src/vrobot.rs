@@ -208,7 +208,7 @@ impl VirtualRobot {
 #[pymethods]
 impl VirtualRobot {
     #[new]
-    #[pyo3(signature = (scenario_json, failsafe = "balance", watchdog_ticks = 50, hold_until_armed = true, can_base_id = 0x100, can_fd = false, lockstep = true, on_stand = false))]
+    #[pyo3(signature = (scenario_json, failsafe = "balance", watchdog_ticks = 50, hold_until_armed = true, can_base_id = 0x100, can_fd = false, lockstep = true, on_stand = false, describe = true))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         scenario_json: &str,
@@ -219,6 +219,7 @@ impl VirtualRobot {
         can_fd: bool,
         lockstep: bool,
         on_stand: bool,
+        describe: bool,
     ) -> PyResult<Self> {
         let sc = Scenario::from_json(scenario_json).map_err(to_py)?;
         let opts = VirtualRobotOptions {
@@ -227,6 +228,7 @@ impl VirtualRobot {
             hold_until_armed,
             lockstep,
             on_stand,
+            describe,
         };
         Ok(Self {
             parts: Some(Parts {
@@ -539,6 +541,7 @@ impl PilPlant {
             hold_until_armed,
             lockstep: true,
             on_stand: false,
+            describe: true,
         };
         Ok(Self {
             inner: Plant::new(&sc, opts).map_err(vr_err)?,

@@ -1,0 +1,214 @@
+//! The start check of the MCU's self-description (PROTOCOL.md section 3, "Describe"): the
+//! numbers the host converts the MCU's readings with, from its robot file, against the ones
+//! the MCU reports. A mismatch makes the host scale the encoders or the pitch rate wrongly (on
+//! a real robot a runaway), so the host refuses to arm.
+
+use ismc_proto::Describe;
+use ismc_sim::Scenario;
+use serde_json::{json, Value};
+
+/// Relative tolerance of the count and gear-ratio comparisons: the MCU sends `f32`, and a
+/// non-integer gear ratio (e.g. 29.86) times the counts rounds in its last bits.
+pub const DESCRIBE_REL_TOL: f64 = 1e-4;
+
+/// What the host's robot file (through its scenario) says of the numbers a [`Describe`]
+/// carries.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RobotFileDescription {
+    /// `encoder.counts_per_rev`: counts per motor turn, after quadrature [counts/rev].
+    pub counts_per_rev: f64,
+    /// `motor.gear_ratio`: motor turns per wheel turn [1].
+    pub gear_ratio: f64,
+    /// `encoder.sign_left`, `encoder.sign_right` [1].
+    pub encoder_sign: [f64; 2],
+    /// `imu.gyro_pitch_sign`: the sign the host applies to `gyro[1]` [1].
+    pub gyro_pitch_sign: f64,
+}
+
+impl RobotFileDescription {
+    /// The values of `sc`'s estimator, which its robot file filled in.
+    pub fn of(sc: &Scenario) -> Self {
+        let e = &sc.estimator;
+        Self {
+            counts_per_rev: e.encoder_counts_per_rev,
+            gear_ratio: e.gear_ratio,
+            encoder_sign: e.encoder_sign,
+            gyro_pitch_sign: e.gyro_sign,
+        }
+    }
+
+    /// Encoder counts per wheel turn: `counts_per_rev * gear_ratio`.
+    pub fn counts_per_wheel_rev(&self) -> f64 {
+        self.counts_per_rev * self.gear_ratio
+    }
+}
+
+fn differ(a: f64, b: f64) -> bool {
+    (a - b).abs() > DESCRIBE_REL_TOL * a.abs().max(b.abs())
+}
+
+fn sign_of(x: f64) -> i8 {
+    if x < 0.0 {
+        -1
+    } else {
+        1
+    }
+}
+
+/// One sentence per field where the robot file `rf` and the MCU's description `d` disagree:
+/// the field, the robot file's value, the MCU's value and the fix. Empty when they agree.
+pub fn describe_mismatches(rf: &RobotFileDescription, d: &Describe) -> Vec<String> {
+    let mut out = Vec::new();
+    let want = rf.counts_per_wheel_rev();
+    let sides: Vec<usize> = (0..2)
+        .filter(|&i| differ(want, f64::from(d.counts_per_wheel_rev[i])))
+        .collect();
+    let name = ["left", "right"];
+    let mut groups: Vec<(String, f64)> = Vec::new();
+    if sides.len() == 2 && d.counts_per_wheel_rev[0] == d.counts_per_wheel_rev[1] {
+        groups.push((
+            "left and right".into(),
+            f64::from(d.counts_per_wheel_rev[0]),
+        ));
+    } else {
+        for &i in &sides {
+            groups.push((name[i].into(), f64::from(d.counts_per_wheel_rev[i])));
+        }
+    }
+    for (which, mcu) in groups {
+        out.push(format!(
+            "encoder counts per wheel turn ({which}): the robot file gives {want} \
+             (encoder.counts_per_rev {} x motor.gear_ratio {}), the MCU {mcu}; fix: set the \
+             robot file's encoder.counts_per_rev to {} (the MCU's counts / motor.gear_ratio), \
+             or pass this robot's own file with --robot FILE",
+            rf.counts_per_rev,
+            rf.gear_ratio,
+            mcu / rf.gear_ratio
+        ));
+    }
+    if differ(rf.gear_ratio, f64::from(d.gear_ratio)) {
+        out.push(format!(
+            "gear ratio (motor turns per wheel turn): the robot file's motor.gear_ratio is {}, \
+             the MCU's {}; fix: set the robot file's motor.gear_ratio to {}, or pass this \
+             robot's own file with --robot FILE",
+            rf.gear_ratio, d.gear_ratio, d.gear_ratio
+        ));
+    }
+    for i in 0..2 {
+        let host = sign_of(rf.encoder_sign[i]);
+        if host != d.encoder_sign[i] {
+            out.push(format!(
+                "{} encoder sign: the robot file's encoder.sign_{} is {host:+}, the MCU's \
+                 {:+}; fix: set the robot file's encoder.sign_{} = {}, or pass this robot's \
+                 own file with --robot FILE",
+                name[i], name[i], d.encoder_sign[i], name[i], d.encoder_sign[i]
+            ));
+        }
+    }
+    if d.pitch_axis != 1 {
+        out.push(format!(
+            "IMU pitch axis: the host reads the pitch rate from gyro[1] (body y), the MCU \
+             reports it on gyro[{}]; fix: the board's axis map (firmware_bridge::AxisMap) must \
+             put the pitch axis at body y",
+            d.pitch_axis
+        ));
+    }
+    let host = sign_of(rf.gyro_pitch_sign);
+    if host != d.pitch_sign {
+        out.push(format!(
+            "IMU pitch-rate sign: the robot file's imu.gyro_pitch_sign is {host:+}, the MCU's \
+             {:+}; fix: set the robot file's imu.gyro_pitch_sign = {}, or pass this robot's \
+             own file with --robot FILE",
+            d.pitch_sign, d.pitch_sign
+        ));
+    }
+    out
+}
+
+/// The JSON form of a [`Describe`] (the `/messages` record and the bindings' dicts).
+pub fn describe_json(d: &Describe) -> Value {
+    json!({"type": "describe", "counts_per_wheel_rev": d.counts_per_wheel_rev,
+        "gear_ratio": d.gear_ratio, "encoder_sign": d.encoder_sign,
+        "pitch_axis": d.pitch_axis, "pitch_sign": d.pitch_sign})
+}
+
+/// A one-line summary of a [`Describe`] for the events and the console.
+pub fn describe_text(d: &Describe) -> String {
+    format!(
+        "the MCU describes itself: {} / {} encoder counts per wheel turn (left / right), gear \
+         ratio {}, encoder signs {:+} / {:+}, pitch rate on gyro[{}] with sign {:+}",
+        d.counts_per_wheel_rev[0],
+        d.counts_per_wheel_rev[1],
+        d.gear_ratio,
+        d.encoder_sign[0],
+        d.encoder_sign[1],
+        d.pitch_axis,
+        d.pitch_sign
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn rf() -> RobotFileDescription {
+        RobotFileDescription {
+            counts_per_rev: 64.0,
+            gear_ratio: 30.0,
+            encoder_sign: [1.0, 1.0],
+            gyro_pitch_sign: 1.0,
+        }
+    }
+
+    fn matching() -> Describe {
+        Describe {
+            counts_per_wheel_rev: [1920.0, 1920.0],
+            gear_ratio: 30.0,
+            encoder_sign: [1, 1],
+            pitch_axis: 1,
+            pitch_sign: 1,
+        }
+    }
+
+    #[test]
+    fn agreeing_numbers_give_no_sentence() {
+        assert!(describe_mismatches(&rf(), &matching()).is_empty());
+        // within the f32 tolerance: a 29.86 gear in f32 against its f64
+        let r = RobotFileDescription {
+            gear_ratio: 29.86,
+            ..rf()
+        };
+        let d = Describe {
+            counts_per_wheel_rev: [(64.0 * 29.86f64) as f32; 2],
+            gear_ratio: 29.86,
+            ..matching()
+        };
+        assert!(describe_mismatches(&r, &d).is_empty());
+    }
+
+    #[test]
+    fn each_field_is_named_with_both_values_and_the_fix() {
+        let d = Describe {
+            counts_per_wheel_rev: [3840.0, 3840.0],
+            ..matching()
+        };
+        let m = describe_mismatches(&rf(), &d);
+        assert_eq!(m.len(), 1, "{m:?}");
+        assert!(m[0].contains("left and right") && m[0].contains("1920") && m[0].contains("3840"));
+        assert!(m[0].contains("encoder.counts_per_rev to 128"), "{}", m[0]);
+        let d = Describe {
+            counts_per_wheel_rev: [1920.0, 1000.0],
+            gear_ratio: 15.0,
+            encoder_sign: [1, -1],
+            pitch_axis: 0,
+            pitch_sign: -1,
+        };
+        let m = describe_mismatches(&rf(), &d);
+        assert_eq!(m.len(), 5, "{m:?}");
+        assert!(m[0].contains("(right)") && m[0].contains("1000"));
+        assert!(m[1].contains("motor.gear_ratio to 15"));
+        assert!(m[2].contains("encoder.sign_right = -1"));
+        assert!(m[3].contains("gyro[0]"));
+        assert!(m[4].contains("imu.gyro_pitch_sign = -1"));
+    }
+}

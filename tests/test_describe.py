@@ -1,0 +1,156 @@
+"""The MCU describes itself and the host checks its robot file against it (PROTOCOL.md section
+3, "Describe"; README, "The MCU describes itself").
+
+The oracle is the robot files' own numbers, read here with ``tomllib`` (not through twmr):
+counts per wheel turn = ``encoder.counts_per_rev * motor.gear_ratio``, and the signs as written.
+A virtual robot is built from one robot file and the host from another; the robot's own record
+(its ``status`` bits, tick by tick) says whether it was ever armed.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from twmr import _core, host, protocol, robotfile, scenario
+from vr_helpers import Server, read_mcap, twmr_run
+
+DEFAULT_ROBOT = Path(robotfile.DEFAULT_ROBOT)
+DESCRIBE = protocol.CAPS["DESCRIBE"]
+RUN_S = 0.3
+
+
+def robot_numbers(path: Path) -> dict[str, Any]:
+    """The numbers a Describe carries, straight from the robot file's TOML (defaults of the
+    optional keys as the README states them: signs 1)."""
+    with path.open("rb") as fh:
+        t = tomllib.load(fh)
+    per_wheel = float(t["encoder"]["counts_per_rev"]) * float(t["motor"]["gear_ratio"])
+    return {
+        "counts_per_wheel_rev": [per_wheel, per_wheel],
+        "gear_ratio": float(t["motor"]["gear_ratio"]),
+        "encoder_sign": [t["encoder"].get("sign_left", 1), t["encoder"].get("sign_right", 1)],
+        "pitch_axis": 1,
+        "pitch_sign": t["imu"].get("gyro_pitch_sign", 1),
+    }
+
+
+def variant(tmp: Path, name: str, updates: dict[tuple[str, str], float | int]) -> Path:
+    path = tmp / f"{name}.toml"
+    robotfile.write_template(path)
+    robotfile.write_values(path, updates)
+    return path
+
+
+def load(robot: Path | None) -> scenario.Scenario:
+    over = [] if robot is None else [scenario.robot_override(robot)]
+    return scenario.robot_scenario(scenario.load("s1", over))
+
+
+def session(
+    host_robot: Path | None,
+    mcu_robot: Path | None,
+    log_path: Path | None = None,
+    describe: bool = True,
+) -> tuple[host.RunResult, Any, host.FieldHost]:
+    """A host of ``host_robot`` against an in-process lock-step virtual robot of
+    ``mcu_robot`` (None: the default robot)."""
+    robot = _core.VirtualRobot(load(mcu_robot).to_json(), describe=describe)
+    sc = load(host_robot)
+    fh = host.FieldHost(
+        sc,
+        host.InProcessPort(robot),
+        {"run_ticks": int(round(RUN_S / sc.period_s))},
+        log_path=log_path,
+        on_event=lambda level, text: None,
+    )
+    assert fh.connect() is not None
+    return fh.run(), robot, fh
+
+
+def never_armed(robot: Any) -> bool:
+    status = np.asarray(robot.truth()["status"], dtype=np.int64)
+    return bool(np.all(status & protocol.ARMED == 0))
+
+
+def test_a_matching_robot_describes_the_robot_files_numbers_and_arms(tmp_path: Path) -> None:
+    odd = variant(tmp_path, "odd", {("encoder", "counts_per_rev"): 48.0, ("motor", "gear_ratio"): 19.0})
+    for path in (DEFAULT_ROBOT, odd):
+        res, robot, fh = session(path, path)
+        d = fh.description()
+        assert d is not None
+        want = robot_numbers(path)
+        assert d["counts_per_wheel_rev"] == want["counts_per_wheel_rev"]
+        assert d["gear_ratio"] == want["gear_ratio"]
+        assert list(d["encoder_sign"]) == want["encoder_sign"]
+        assert (d["pitch_axis"], d["pitch_sign"]) == (want["pitch_axis"], want["pitch_sign"])
+        assert res.exit_status == 0, res.message
+        assert any("matches the MCU's description" in t for _, t in res.events)
+        assert not never_armed(robot)
+
+
+def test_a_different_encoder_count_is_refused_before_arming_with_exit_4(tmp_path: Path) -> None:
+    mcu = variant(tmp_path, "mcu128", {("encoder", "counts_per_rev"): 128.0})
+    log = tmp_path / "run.mcap"
+    res, robot, _ = session(None, mcu, log_path=log)
+    assert res.exit_status == 4 and res.reason == "refused", res.message
+    host_n = robot_numbers(DEFAULT_ROBOT)["counts_per_wheel_rev"][0]
+    mcu_n = robot_numbers(mcu)["counts_per_wheel_rev"][0]
+    assert host_n != mcu_n
+    msg = res.message
+    assert "encoder.counts_per_rev" in msg and f"{host_n:g}" in msg and f"{mcu_n:g}" in msg
+    assert "--robot FILE" in msg and "  " not in msg
+    # the fix names the count that makes them agree: the MCU's per-wheel count / gear ratio
+    assert f"encoder.counts_per_rev to {mcu_n / 30.0:g}" in msg
+    # only the wrong field is named
+    assert "gear_ratio is" not in msg and "pitch-rate sign" not in msg
+    assert never_armed(robot) and res.armed_ticks == 0
+    # the log has the MCU's description on the message channel and the refusal as an event
+    logged = read_mcap(log)
+    rx = [m["message"] for m in logged["topics"]["/messages"] if m["direction"] == "rx"]
+    described = [m for m in rx if m["type"] == "describe"]
+    assert len(described) == 1 and described[0]["counts_per_wheel_rev"] == [mcu_n, mcu_n]
+    events = [e["message"] for e in logged["topics"]["/events"]]
+    assert any("refused" in t and "encoder.counts_per_rev" in t for t in events)
+
+
+def test_a_flipped_imu_sign_is_refused_and_the_matching_file_balances(tmp_path: Path) -> None:
+    flipped = variant(tmp_path, "flipped", {("imu", "gyro_pitch_sign"): -1})
+    res, robot, _ = session(None, flipped)
+    assert res.exit_status == 4, res.message
+    assert "imu.gyro_pitch_sign" in res.message and "+1" in res.message
+    assert "imu.gyro_pitch_sign = -1" in res.message
+    assert "encoder.counts_per_rev" not in res.message
+    assert never_armed(robot)
+    # the robot is really mounted so: with its own file the host balances it
+    res, robot, _ = session(flipped, flipped)
+    assert res.exit_status == 0, res.message
+    truth = robot.truth()
+    lean = np.abs(np.asarray(truth["states"])[truth["released_at"] :, 2])
+    # s1 starts leaning 0.1 rad: the loop brings it up instead of letting it fall
+    assert truth["fallen_at"] is None and lean[-1] < 0.5 * lean[0]
+
+
+def test_older_firmware_is_accepted_with_one_warning(tmp_path: Path) -> None:
+    mcu = variant(tmp_path, "mcu128", {("encoder", "counts_per_rev"): 128.0})
+    res, robot, fh = session(None, mcu, describe=False)
+    assert fh.session.hello_ack()["capabilities"] & DESCRIBE == 0
+    assert fh.description() is None
+    # not checkable, so it runs (the wrong count is then the user's to find)
+    assert res.exit_status == 0, res.message
+    warnings = [t for lvl, t in res.events if "could not be checked" in t]
+    assert len(warnings) == 1 and "older firmware" in warnings[0] and "  " not in warnings[0]
+    assert not never_armed(robot)
+
+
+def test_twmr_run_exits_4_against_a_virtual_robot_of_another_robot_file(tmp_path: Path) -> None:
+    mcu = variant(tmp_path, "mcu128", {("encoder", "counts_per_rev"): 128.0})
+    server = Server(tmp_path, "s1", "--robot", str(mcu))
+    h = twmr_run("s1", "--serial", server.device, "--duration-s", "0.5")
+    _, err = h.communicate(timeout=60)
+    rec = server.stop()
+    assert h.returncode == 4, err
+    assert "encoder.counts_per_rev" in err and "3840" in err and "1920" in err
+    assert np.all(np.asarray(rec["status"]) & protocol.ARMED == 0)
