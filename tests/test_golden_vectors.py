@@ -26,7 +26,7 @@ def test_golden_vectors_file_is_the_independent_generators_output() -> None:
     lines = run.stdout.decode().splitlines()
     names = [ln.split(" = ")[0] for ln in lines if not ln.startswith("#")]
     assert names[0] == "schema_hash"
-    assert len(names) == len(set(names)) == 1 + 22
+    assert len(names) == len(set(names)) == 1 + 24
 
 
 def test_protocol_md_shows_every_golden_vector() -> None:

@@ -151,6 +151,15 @@ def test_frame_lengths_are_what_the_codec_and_the_firmware_send(robot: Robot) ->
         "param_value": {"type": "param_value", "id": 1, "status": 0, "value": 1000},
         "fault": {"type": "fault", "code": 1, "tick": 9},
         "heartbeat": {"type": "heartbeat", "tick": 1, "uptime_ms": 2},
+        "describe_get": {"type": "describe_get"},
+        "describe": {
+            "type": "describe",
+            "counts_per_wheel_rev": [1920.0, 1920.0],
+            "gear_ratio": 30.0,
+            "encoder_sign": [1, -1],
+            "pitch_axis": 1,
+            "pitch_sign": 1,
+        },
     }
     assert set(msgs) == set(protocol.MESSAGE_TYPES) == set(protocol.FRAME_LEN)
     for name, msg in msgs.items():
