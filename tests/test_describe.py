@@ -9,11 +9,11 @@ A virtual robot is built from one robot file and the host from another; the robo
 
 from __future__ import annotations
 
-import tomllib
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import tomllib
 from twmr import _core, host, protocol, robotfile, scenario
 from vr_helpers import Server, read_mcap, twmr_run
 
@@ -76,7 +76,9 @@ def never_armed(robot: Any) -> bool:
 
 
 def test_a_matching_robot_describes_the_robot_files_numbers_and_arms(tmp_path: Path) -> None:
-    odd = variant(tmp_path, "odd", {("encoder", "counts_per_rev"): 48.0, ("motor", "gear_ratio"): 19.0})
+    odd = variant(
+        tmp_path, "odd", {("encoder", "counts_per_rev"): 48.0, ("motor", "gear_ratio"): 19.0}
+    )
     for path in (DEFAULT_ROBOT, odd):
         res, robot, fh = session(path, path)
         d = fh.description()

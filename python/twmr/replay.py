@@ -262,6 +262,7 @@ def _inputs(log: RunLog) -> tuple[int, list[tuple[int, dict[str, Any], str | Non
             start_ns = int(m["log_time_ns"])
         if m.get("direction") == "rx" and body.get("type") in {
             "hello_ack",
+            "describe",
             "param_value",
             "fault",
             "heartbeat",
