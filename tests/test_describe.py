@@ -54,14 +54,15 @@ def session(
     mcu_robot: Path | None,
     log_path: Path | None = None,
     describe: bool = True,
+    can: bool = False,
 ) -> tuple[host.RunResult, Any, host.FieldHost]:
     """A host of ``host_robot`` against an in-process lock-step virtual robot of
-    ``mcu_robot`` (None: the default robot)."""
+    ``mcu_robot`` (None: the default robot), over serial frames or CAN frames."""
     robot = _core.VirtualRobot(load(mcu_robot).to_json(), describe=describe)
     sc = load(host_robot)
     fh = host.FieldHost(
         sc,
-        host.InProcessPort(robot),
+        host.InProcessPort(robot, can=can),
         {"run_ticks": int(round(RUN_S / sc.period_s))},
         log_path=log_path,
         on_event=lambda level, text: None,
@@ -156,3 +157,14 @@ def test_twmr_run_exits_4_against_a_virtual_robot_of_another_robot_file(tmp_path
     assert h.returncode == 4, err
     assert "encoder.counts_per_rev" in err and "3840" in err and "1920" in err
     assert np.all(np.asarray(rec["status"]) & protocol.ARMED == 0)
+
+
+def test_over_can_the_check_is_not_possible_and_says_so(tmp_path: Path) -> None:
+    # CAN has no Describe layout (PROTOCOL.md section 6): the MCU announces the bit, but the
+    # host cannot ask, so it warns once and runs, as with an MCU without the bit
+    res, robot, fh = session(None, None, can=True)
+    assert fh.session.hello_ack()["capabilities"] & DESCRIBE != 0
+    assert fh.description() is None
+    assert res.exit_status == 0, res.message
+    warnings = [t for _, t in res.events if "could not be checked" in t]
+    assert len(warnings) == 1 and "not carried over CAN" in warnings[0]
