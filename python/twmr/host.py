@@ -48,8 +48,6 @@ NOTE_EVENTS = 1 << 0
 NOTE_MESSAGES = 1 << 1
 NOTE_DONE = 1 << 2
 NOTE_GAINS = 1 << 3
-#: The HelloAck capability bit of an MCU that answers a DescribeGet (ismc_proto::caps).
-DESCRIBE_CAPABILITY: Final[int] = dict(_core.CAPABILITY_BITS)["DESCRIBE"]
 
 #: How often the loop serves its control socket at most [ns]: every tick at 1 kHz, and not
 #: more than that when a lock-step robot runs faster than real time.
@@ -799,26 +797,15 @@ class FieldHost:
             and time.monotonic() < deadline
         ):
             self._step(0.01)
-        # An MCU that describes itself is asked at once (the session sends the DescribeGet
-        # with its first answer); wait for the reply so the start checks can hold the robot
-        # file against it (PROTOCOL.md section 3, "Describe"). Not over CAN, which does not
-        # carry it.
-        ack = s.hello_ack()
-        if ack is not None and ack["capabilities"] & DESCRIBE_CAPABILITY and not self.port.can:
-            deadline = time.monotonic() + timeout_s
-            while (
-                s.description() is None
-                and not s.done
-                and self._stop is None
-                and time.monotonic() < deadline
-            ):
-                self._step(0.01)
+        # An MCU that describes itself is asked at once (the session sends the DescribeGet with
+        # its answer to the HelloAck); the start checks wait for the reply themselves.
         return s.hello_ack() if not s.done else None
 
     def description(self) -> dict[str, Any] | None:
         """The MCU's description of itself (a ``describe`` message: ``counts_per_wheel_rev``
         [counts/rev, left and right], ``gear_ratio`` [1], ``encoder_sign``, ``pitch_axis``,
-        ``pitch_sign``), once received after :meth:`connect`; None from an MCU that does not
+        ``pitch_sign``), once received (the session asks right after the handshake, and the
+        start checks of :meth:`run` wait for it); None before, from an MCU that does not
         announce the ``DESCRIBE`` capability (older firmware), or over CAN."""
         d = self.session.description()
         return None if d is None else dict(d)

@@ -502,7 +502,13 @@ pub struct HostSession {
     description: Option<Describe>,
     /// The link is CAN, which does not carry the Describe message.
     can_link: bool,
+    /// [`Self::begin`] was called before the MCU's Describe arrived (at this time): it goes on
+    /// when the Describe arrives, or refuses after [`DESCRIBE_TIMEOUT_S`].
+    describe_wait: Option<u64>,
 }
+
+/// How long the start checks wait for the Describe of an MCU that announces `DESCRIBE` [s].
+pub const DESCRIBE_TIMEOUT_S: f64 = 1.0;
 
 fn sensor_sample(s: &Sensor) -> SensorSample {
     SensorSample {
@@ -673,6 +679,7 @@ impl HostSession {
             robot_file: RobotFileDescription::of(scenario),
             description: None,
             can_link: false,
+            describe_wait: None,
         })
     }
 
@@ -1095,6 +1102,13 @@ impl HostSession {
             self.begin_stop(StopReason::Refused, msg, now_ns);
             return;
         }
+        if self.describe_announced() && self.description.is_none() {
+            // asked for at the HelloAck and not yet here: go on when it arrives (in the
+            // same read, before that read's sensors, so the run's ticks do not depend on it)
+            self.describe_wait.get_or_insert(now_ns);
+            return;
+        }
+        self.describe_wait = None;
         if !self.check_description(now_ns) {
             return;
         }
@@ -1126,7 +1140,7 @@ impl HostSession {
         let announced = self
             .ack
             .is_some_and(|a| a.capabilities & caps::DESCRIBE != 0);
-        if !announced || self.can_link {
+        if !self.describe_announced() {
             let why = if announced {
                 "the description is not carried over CAN"
             } else {
@@ -1140,10 +1154,7 @@ impl HostSession {
             return true;
         }
         let Some(d) = self.description else {
-            let msg = "refused: the MCU announces DESCRIBE but did not answer the DescribeGet                        before the start checks; fix: check the link, or flash firmware that                        answers it"
-                .to_string();
-            self.begin_stop(StopReason::Refused, msg, now_ns);
-            return false;
+            return false; // begin() waits for it
         };
         let bad = describe_mismatches(&self.robot_file, &d);
         if bad.is_empty() {
@@ -1157,6 +1168,14 @@ impl HostSession {
         );
         self.begin_stop(StopReason::Refused, msg, now_ns);
         false
+    }
+
+    /// The MCU announced `DESCRIBE` and the link carries it: the session asks, and checks.
+    fn describe_announced(&self) -> bool {
+        !self.can_link
+            && self
+                .ack
+                .is_some_and(|a| a.capabilities & caps::DESCRIBE != 0)
     }
 
     /// Tell the session its link is CAN, which does not carry the Describe message: it then
@@ -1508,6 +1527,17 @@ impl HostSession {
     /// the stop timeout, the log flush. Appends what to send to `out`; returns the notes.
     pub fn poll(&mut self, now_ns: u64, out: &mut Vec<Message>) -> u32 {
         let since = |t: u64| now_ns.saturating_sub(t) as f64 * 1e-9;
+        if let Some(t0) = self.describe_wait {
+            if self.phase == Phase::Connected && since(t0) > DESCRIBE_TIMEOUT_S {
+                self.describe_wait = None;
+                let msg = format!(
+                    "refused: the MCU announces DESCRIBE but did not answer the DescribeGet \
+                     within {DESCRIBE_TIMEOUT_S} s; fix: check the link, or flash firmware that \
+                     answers it"
+                );
+                self.begin_stop(StopReason::Refused, msg, now_ns);
+            }
+        }
         match self.phase {
             Phase::Handshake => {
                 if since(self.started_ns) > self.opts.hello_timeout_s {
@@ -1600,14 +1630,17 @@ impl HostSession {
                 self.lockstep = a.capabilities & caps::LOCKSTEP != 0;
                 self.last_sensor_ns = rx_ns;
                 self.set_phase(Phase::Connected, rx_ns);
+                if a.capabilities & caps::DESCRIBE != 0 && !self.can_link {
+                    // before the first Command: a lock-step robot answers it without a tick,
+                    // so the Describe arrives before the first Sensor and waiting for it
+                    // costs no tick (the run stays independent of the link's timing)
+                    self.extra_out.push(Message::DescribeGet(DescribeGet));
+                }
                 if self.lockstep {
                     // a lock-step robot ticks only on Commands: a disarm (always honoured)
                     // starts it, and every Sensor is answered from then on
                     let c = self.disarm_command();
                     self.extra_out.push(c);
-                }
-                if a.capabilities & caps::DESCRIBE != 0 && !self.can_link {
-                    self.extra_out.push(Message::DescribeGet(DescribeGet));
                 }
                 let text = format!(
                     "connected: protocol {}, MCU tick rate {} Hz, capabilities 0x{:x}{}",
@@ -1622,6 +1655,9 @@ impl HostSession {
                 self.description = Some(*d);
                 let text = describe_text(d);
                 self.event(rx_ns, level::INFO, text);
+                if self.describe_wait.is_some() {
+                    self.begin(rx_ns);
+                }
             }
             Message::ParamValue(v)
                 if v.id == ParamId::TickRateHz as u8 && v.status == ParamStatus::Ok =>

@@ -1,0 +1,112 @@
+//! The start check of the MCU's self-description, driven by a scripted MCU (PROTOCOL.md section
+//! 3, "Describe"): the session asks right after the HelloAck, waits for the answer before it
+//! checks, and refuses an MCU that announces DESCRIBE and never answers. Expected values are
+//! the scenario's own estimator numbers (the robot file's).
+
+use std::collections::BTreeMap;
+
+use ismc_host::{HostOptions, HostSession, Phase, StopReason, DESCRIBE_TIMEOUT_S};
+use ismc_proto::{caps, Describe, HelloAck, Message, PROTOCOL_VERSION, SCHEMA_HASH};
+use ismc_sim::Scenario;
+
+const MS: u64 = 1_000_000;
+
+fn connected(capabilities: u32) -> (HostSession, Vec<Message>) {
+    let sc = Scenario::default();
+    // a scripted MCU that sends no sensors: the link-loss check must not end the wait first
+    let opts = HostOptions {
+        link_timeout_ticks: 10_000,
+        ..HostOptions::default()
+    };
+    let mut s = HostSession::new(&sc, opts, None, &BTreeMap::new(), 0).unwrap();
+    let mut out = Vec::new();
+    s.start(0);
+    let ack = Message::HelloAck(HelloAck {
+        protocol_version: PROTOCOL_VERSION,
+        schema_hash: SCHEMA_HASH,
+        tick_rate_hz: 1000,
+        capabilities,
+        nonce: 0x1234,
+    });
+    s.handle(&[ack], MS, 0, &mut out);
+    assert_eq!(s.phase(), Phase::Connected);
+    (s, out)
+}
+
+fn robot_files(sc: &Scenario) -> Describe {
+    let e = &sc.estimator;
+    let sign = |x: f64| if x < 0.0 { -1 } else { 1 };
+    Describe {
+        counts_per_wheel_rev: [(e.encoder_counts_per_rev * e.gear_ratio) as f32; 2],
+        gear_ratio: e.gear_ratio as f32,
+        encoder_sign: [sign(e.encoder_sign[0]), sign(e.encoder_sign[1])],
+        pitch_axis: 1,
+        pitch_sign: sign(e.gyro_sign),
+    }
+}
+
+#[test]
+fn the_session_asks_and_waits_for_the_answer_before_its_checks() {
+    let (mut s, out) = connected(caps::DESCRIBE);
+    assert!(out.iter().any(|m| matches!(m, Message::DescribeGet(_))));
+    s.begin(2 * MS);
+    // nothing checked yet: still connected, no refusal
+    assert_eq!(s.phase(), Phase::Connected);
+    let mut out = Vec::new();
+    let d = robot_files(&Scenario::default());
+    s.handle(&[Message::Describe(d)], 3 * MS, 2 * MS, &mut out);
+    assert_eq!(s.description(), Some(&d));
+    assert_eq!(s.phase(), Phase::ClearingFaults);
+}
+
+#[test]
+fn an_mcu_that_announces_describe_and_never_answers_is_refused() {
+    let (mut s, _) = connected(caps::DESCRIBE);
+    s.begin(2 * MS);
+    let mut out = Vec::new();
+    s.poll(2 * MS + (DESCRIBE_TIMEOUT_S * 0.9e9) as u64, &mut out);
+    assert_eq!(s.phase(), Phase::Connected);
+    s.poll(2 * MS + (DESCRIBE_TIMEOUT_S * 1.1e9) as u64, &mut out);
+    let info = s.stop_info().expect("stopped");
+    assert_eq!(info.reason, StopReason::Refused);
+    assert!(info.message.contains("did not answer the DescribeGet"));
+}
+
+#[test]
+fn without_the_capability_nothing_is_asked_and_one_warning_is_given() {
+    let (mut s, out) = connected(caps::ENCODERS);
+    assert!(!out.iter().any(|m| matches!(m, Message::DescribeGet(_))));
+    s.begin(2 * MS);
+    assert_eq!(s.phase(), Phase::ClearingFaults);
+    let warned: Vec<_> = s
+        .take_events()
+        .into_iter()
+        .filter(|(_, t)| t.contains("could not be checked"))
+        .collect();
+    assert_eq!(warned.len(), 1);
+}
+
+#[test]
+fn a_wrong_gear_ratio_is_refused() {
+    let sc = Scenario::default();
+    let (mut s, _) = connected(caps::DESCRIBE);
+    let d = Describe {
+        gear_ratio: (sc.estimator.gear_ratio * 2.0) as f32,
+        ..robot_files(&sc)
+    };
+    let mut out = Vec::new();
+    s.handle(&[Message::Describe(d)], 2 * MS, MS, &mut out);
+    s.begin(3 * MS);
+    let info = s.stop_info().expect("refused");
+    assert_eq!(info.reason, StopReason::Refused);
+    assert!(
+        info.message.contains("motor.gear_ratio"),
+        "{}",
+        info.message
+    );
+    assert!(
+        !info.message.contains("counts per wheel turn"),
+        "{}",
+        info.message
+    );
+}
