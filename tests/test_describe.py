@@ -168,3 +168,24 @@ def test_over_can_the_check_is_not_possible_and_says_so(tmp_path: Path) -> None:
     assert res.exit_status == 0, res.message
     warnings = [t for _, t in res.events if "could not be checked" in t]
     assert len(warnings) == 1 and "not carried over CAN" in warnings[0]
+
+
+def test_a_lock_step_robot_answers_describe_get_without_a_tick() -> None:
+    # PROTOCOL.md section 10: only Command frames tick a lock-step MCU; the DescribeGet is
+    # answered at once, with the robot file's numbers, and no Sensor goes with it
+    robot = _core.VirtualRobot(load(None).to_json(), lockstep=True)
+    dec = _core.FrameDecoder()
+    hello = {
+        "type": "hello",
+        "protocol_version": _core.PROTOCOL_VERSION,
+        "schema_hash": _core.SCHEMA_HASH,
+        "nonce": 7,
+    }
+    got = [m for _, m in dec.feed(robot.lockstep(_core.encode_frame(hello, 0)))]
+    assert [m["type"] for m in got] == ["hello_ack"]
+    assert got[0]["capabilities"] & DESCRIBE
+    got = [m for _, m in dec.feed(robot.lockstep(_core.encode_frame({"type": "describe_get"}, 1)))]
+    assert [m["type"] for m in got] == ["describe"]
+    want = robot_numbers(DEFAULT_ROBOT)
+    assert got[0]["counts_per_wheel_rev"] == want["counts_per_wheel_rev"]
+    assert robot.truth()["tick"].size == 0
