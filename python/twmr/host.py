@@ -797,7 +797,18 @@ class FieldHost:
             and time.monotonic() < deadline
         ):
             self._step(0.01)
+        # An MCU that describes itself is asked at once (the session sends the DescribeGet with
+        # its answer to the HelloAck); the start checks wait for the reply themselves.
         return s.hello_ack() if not s.done else None
+
+    def description(self) -> dict[str, Any] | None:
+        """The MCU's description of itself (a ``describe`` message: ``counts_per_wheel_rev``
+        [counts/rev, left and right], ``gear_ratio`` [1], ``encoder_sign``, ``pitch_axis``,
+        ``pitch_sign``), once received (the session asks right after the handshake, and the
+        start checks of :meth:`run` wait for it); None before, from an MCU that does not
+        announce the ``DESCRIBE`` capability (older firmware), or over CAN."""
+        d = self.session.description()
+        return None if d is None else dict(d)
 
     def request(self, msg: dict[str, Any], timeout_s: float = 1.0) -> dict[str, Any]:
         """Send a message of the caller's (``param_get``, ``param_set``) and wait for its

@@ -15,6 +15,7 @@
 
 #![warn(missing_docs)]
 
+pub mod describe;
 pub mod gains;
 pub mod replay;
 pub mod runlog;
@@ -24,13 +25,15 @@ use std::path::Path;
 
 use ismc_core::{BalanceLoop, Controller, Estimator, LoopOutput, Mode, SensorSample};
 use ismc_proto::{
-    caps, cmd_flags, encode_frame, status, Command, FaultCode, FrameDecoder, Hello, HelloAck,
-    Message, ParamId, ParamStatus, Sensor, MAX_FRAME_LEN, PROTOCOL_VERSION, SCHEMA_HASH,
+    caps, cmd_flags, encode_frame, status, Command, Describe, DescribeGet, FaultCode, FrameDecoder,
+    Hello, HelloAck, Message, ParamId, ParamStatus, Sensor, MAX_FRAME_LEN, PROTOCOL_VERSION,
+    SCHEMA_HASH,
 };
 use ismc_sim::Scenario;
 use serde::{Deserialize, Serialize};
 use serde_json::{json, Value};
 
+pub use describe::{describe_json, describe_mismatches, describe_text, RobotFileDescription};
 pub use gains::{GainResult, GainUpdate, Gains, GainsRow};
 pub use runlog::{
     ControlRow, LinkStats, LogError, RunLog, SensorRow, SetpointRow, TimingRow, YawRow,
@@ -493,7 +496,19 @@ pub struct HostSession {
     setpoint_refused: bool,
     /// The loop time of the newest tick [s] (0 before arming).
     last_t_s: f64,
+    /// What the robot file says of the numbers the MCU describes (the start check).
+    robot_file: RobotFileDescription,
+    /// The MCU's description of itself, once received.
+    description: Option<Describe>,
+    /// The link is CAN, which does not carry the Describe message.
+    can_link: bool,
+    /// [`Self::begin`] was called before the MCU's Describe arrived (at this time): it goes on
+    /// when the Describe arrives, or refuses after [`DESCRIBE_TIMEOUT_S`].
+    describe_wait: Option<u64>,
 }
+
+/// How long the start checks wait for the Describe of an MCU that announces `DESCRIBE` [s].
+pub const DESCRIBE_TIMEOUT_S: f64 = 1.0;
 
 fn sensor_sample(s: &Sensor) -> SensorSample {
     SensorSample {
@@ -528,6 +543,8 @@ pub fn message_json(m: &Message) -> Value {
             "description": f.code.description()}),
         Message::Heartbeat(h) => json!({"type": "heartbeat", "tick": h.tick,
             "uptime_ms": h.uptime_ms}),
+        Message::DescribeGet(_) => json!({"type": "describe_get"}),
+        Message::Describe(d) => describe_json(d),
     }
 }
 
@@ -659,6 +676,10 @@ impl HostSession {
             setpoint_dropped: false,
             setpoint_refused: false,
             last_t_s: 0.0,
+            robot_file: RobotFileDescription::of(scenario),
+            description: None,
+            can_link: false,
+            describe_wait: None,
         })
     }
 
@@ -1087,6 +1108,16 @@ impl HostSession {
             self.begin_stop(StopReason::Refused, msg, now_ns);
             return;
         }
+        if self.describe_announced() && self.description.is_none() {
+            // asked for at the HelloAck and not yet here: go on when it arrives (in the
+            // same read, before that read's sensors, so the run's ticks do not depend on it)
+            self.describe_wait.get_or_insert(now_ns);
+            return;
+        }
+        self.describe_wait = None;
+        if !self.check_description(now_ns) {
+            return;
+        }
         let holding = self.last_sensor.is_some_and(|s| {
             s.status & (status::FALLBACK_BALANCING | status::ARMED)
                 == status::FALLBACK_BALANCING | status::ARMED
@@ -1106,6 +1137,62 @@ impl HostSession {
             return;
         }
         self.set_phase(Phase::ClearingFaults, now_ns);
+    }
+
+    /// The start check of the MCU's self-description: false (and the session refused, exit 4)
+    /// when the MCU's numbers disagree with the robot file's, or it announced DESCRIBE and
+    /// never answered; an MCU without the capability passes with one warning.
+    fn check_description(&mut self, now_ns: u64) -> bool {
+        let announced = self
+            .ack
+            .is_some_and(|a| a.capabilities & caps::DESCRIBE != 0);
+        if !self.describe_announced() {
+            let why = if announced {
+                "the description is not carried over CAN"
+            } else {
+                "it does not announce the DESCRIBE capability (older firmware)"
+            };
+            let text = format!(
+                "the MCU's encoder counts, gear ratio, encoder signs and IMU mounting could not \
+                 be checked against the robot file: {why}; make sure they match"
+            );
+            self.event(now_ns, level::WARNING, text);
+            return true;
+        }
+        let Some(d) = self.description else {
+            return false; // begin() waits for it
+        };
+        let bad = describe_mismatches(&self.robot_file, &d);
+        if bad.is_empty() {
+            let text = "the robot file matches the MCU's description of itself".to_string();
+            self.event(now_ns, level::INFO, text);
+            return true;
+        }
+        let msg = format!(
+            "refused: the robot file disagrees with the MCU's description of itself: {}",
+            bad.join("; ")
+        );
+        self.begin_stop(StopReason::Refused, msg, now_ns);
+        false
+    }
+
+    /// The MCU announced `DESCRIBE` and the link carries it: the session asks, and checks.
+    fn describe_announced(&self) -> bool {
+        !self.can_link
+            && self
+                .ack
+                .is_some_and(|a| a.capabilities & caps::DESCRIBE != 0)
+    }
+
+    /// Tell the session its link is CAN, which does not carry the Describe message: it then
+    /// does not ask for it, and the start check warns instead.
+    pub fn set_can_link(&mut self, on: bool) {
+        self.can_link = on;
+    }
+
+    /// The MCU's description of itself, once received.
+    pub fn description(&self) -> Option<&Describe> {
+        self.description.as_ref()
     }
 
     /// The takeover of a robot the MCU's balance failsafe holds (PROTOCOL.md section 9): read
@@ -1446,6 +1533,17 @@ impl HostSession {
     /// the stop timeout, the log flush. Appends what to send to `out`; returns the notes.
     pub fn poll(&mut self, now_ns: u64, out: &mut Vec<Message>) -> u32 {
         let since = |t: u64| now_ns.saturating_sub(t) as f64 * 1e-9;
+        if let Some(t0) = self.describe_wait {
+            if self.phase == Phase::Connected && since(t0) > DESCRIBE_TIMEOUT_S {
+                self.describe_wait = None;
+                let msg = format!(
+                    "refused: the MCU announces DESCRIBE but did not answer the DescribeGet \
+                     within {DESCRIBE_TIMEOUT_S} s; fix: check the link, or flash firmware that \
+                     answers it"
+                );
+                self.begin_stop(StopReason::Refused, msg, now_ns);
+            }
+        }
         match self.phase {
             Phase::Handshake => {
                 if since(self.started_ns) > self.opts.hello_timeout_s {
@@ -1538,6 +1636,12 @@ impl HostSession {
                 self.lockstep = a.capabilities & caps::LOCKSTEP != 0;
                 self.last_sensor_ns = rx_ns;
                 self.set_phase(Phase::Connected, rx_ns);
+                if a.capabilities & caps::DESCRIBE != 0 && !self.can_link {
+                    // before the first Command: a lock-step robot answers it without a tick,
+                    // so the Describe arrives before the first Sensor and waiting for it
+                    // costs no tick (the run stays independent of the link's timing)
+                    self.extra_out.push(Message::DescribeGet(DescribeGet));
+                }
                 if self.lockstep {
                     // a lock-step robot ticks only on Commands: a disarm (always honoured)
                     // starts it, and every Sensor is answered from then on
@@ -1552,6 +1656,14 @@ impl HostSession {
                     if self.lockstep { " (lock-step)" } else { "" }
                 );
                 self.event(rx_ns, level::INFO, text);
+            }
+            Message::Describe(d) if self.description.is_none() => {
+                self.description = Some(*d);
+                let text = describe_text(d);
+                self.event(rx_ns, level::INFO, text);
+                if self.describe_wait.is_some() {
+                    self.begin(rx_ns);
+                }
             }
             Message::ParamValue(v)
                 if v.id == ParamId::TickRateHz as u8 && v.status == ParamStatus::Ok =>
