@@ -910,7 +910,8 @@ impl HostSession {
             }
             p => {
                 return Err(format!(
-                    "the host's controller is not running yet (phase {}): live gains apply                      once the robot is armed",
+                    "the host's controller is not running yet (phase {}): live gains apply \
+                     once the robot is armed",
                     p.name()
                 ))
             }

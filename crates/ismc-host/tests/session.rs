@@ -293,6 +293,10 @@ fn a_staged_gain_update_runs_from_the_next_tick_on_and_only_while_armed() {
     };
     let (_, why) = early.stage_gains(&u, "{}", "test", 0).unwrap_err();
     assert!(why.contains("not running yet (phase arming)"), "{why}");
+    assert!(
+        why.ends_with("live gains apply once the robot is armed"),
+        "{why}"
+    );
 
     let (mut s, mut tick, mut t) = armed_session();
     let old_k = s.gains().k;
