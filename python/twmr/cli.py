@@ -1444,8 +1444,8 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument(
         "--no-describe",
         action="store_true",
-        help="behave as firmware older than the Describe message (no DESCRIBE capability): "
-        "a host cannot check its robot file against it",
+        help="behave as a board that leaves the DESCRIBE capability clear (nothing to "
+        "describe): a host cannot check its robot file against it",
     )
     v.set_defaults(func=cmd_virtual_robot)
 
