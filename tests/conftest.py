@@ -5,7 +5,14 @@ from __future__ import annotations
 import functools
 from pathlib import Path
 
-from twmr import sim
+from twmr import cli
+
+# before numpy is imported: one BLAS thread in this process and every `twmr` it starts, as the
+# command itself runs (an OpenBLAS pool spinning after a small solve took the second core from
+# the real-time tests' virtual robots, and a 0.1 s test once took 24 s under load)
+cli.one_blas_thread()
+
+from twmr import sim  # noqa: E402
 
 #: The wire protocol's golden vectors, computed by the independent generator
 #: crates/ismc-proto/tests/oracle/golden_vectors.py (see tests/test_golden_vectors.py).

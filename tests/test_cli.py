@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from twmr import scenario
+from twmr import cli, scenario
 
 PRESETS = [p.name for p in scenario.list_presets()]
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -62,8 +62,6 @@ def test_every_preset_runs_and_writes_a_png(
     monkeypatch: pytest.MonkeyPatch,
     capsys: pytest.CaptureFixture[str],
 ) -> None:
-    from twmr import cli
-
     monkeypatch.chdir(tmp_path)
     png = tmp_path / f"{name}.png"
     assert cli.main(["sim", name, "--plot", str(png)]) == 0, capsys.readouterr().err
@@ -143,3 +141,37 @@ def test_run_refuses_a_rate_the_link_cannot_carry(tmp_path: Path) -> None:
     out = twmr("run", "s1", "--serial", "/dev/null", "--baud", "115200", cwd=tmp_path)
     assert out.returncode == 2
     assert "115200" in out.stderr and "Hz" in out.stderr
+
+
+def test_the_twmr_command_runs_blas_on_one_thread() -> None:
+    """``twmr`` sets one BLAS thread before numpy loads (its matrices are tiny, and a spinning
+    pool would take the real-time loop's core); without it numpy's OpenBLAS starts a pool.
+    Threads counted in /proc after a matrix product, in fresh interpreters with the variables
+    unset; a variable the user set is kept."""
+    import os
+
+    probe = (
+        "import os, sys\n"
+        "from twmr import cli\n"
+        "if sys.argv[1] == 'twmr': cli.one_blas_thread()\n"
+        "import numpy as np\n"
+        "a = np.ones((400, 400)); a @ a\n"
+        "print(len(os.listdir('/proc/self/task')), os.environ.get('OPENBLAS_NUM_THREADS'))\n"
+    )
+    env = {k: v for k, v in os.environ.items() if k not in cli.BLAS_THREAD_VARS}
+
+    def threads(mode: str, **extra: str) -> tuple[int, str]:
+        out = subprocess.run(
+            [sys.executable, "-c", probe, mode],
+            capture_output=True,
+            text=True,
+            env={**env, **extra},
+            timeout=60,
+            check=True,
+        ).stdout.split()
+        return int(out[0]), out[1]
+
+    assert threads("twmr") == (1, "1")
+    if (os.cpu_count() or 1) >= 2:
+        assert threads("plain")[0] > 1  # the probe sees a pool where there is one
+    assert threads("twmr", OPENBLAS_NUM_THREADS="2") == (2, "2")

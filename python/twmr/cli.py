@@ -1780,9 +1780,25 @@ def _attach_negative_values(argv: Sequence[str]) -> list[str]:
     return out
 
 
+#: BLAS thread pools the ``twmr`` command runs with, unless the environment says otherwise:
+#: its matrices are 4x4 and 5x5, and a pool's threads spin after each call, taking the core the
+#: real-time loop (or the virtual robot beside it) needs on a 2-core robot computer.
+BLAS_THREAD_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+def one_blas_thread() -> None:
+    """Set :data:`BLAS_THREAD_VARS` to 1 where unset; effective only before numpy is imported
+    in this process (``twmr`` imports it lazily, after this)."""
+    import os
+
+    for var in BLAS_THREAD_VARS:
+        os.environ.setdefault(var, "1")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``twmr`` command. Returns the exit status (2 for bad input, 130 when
     interrupted)."""
+    one_blas_thread()
     try:
         return _main(argv)
     except KeyboardInterrupt:
