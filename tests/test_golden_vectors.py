@@ -22,11 +22,11 @@ def test_golden_vectors_file_is_the_independent_generators_output() -> None:
         [sys.executable, "-I", "-S", str(ORACLE)], capture_output=True, check=True, timeout=60
     )
     assert run.stdout == VECTORS.read_bytes()
-    # the schema hash and the 22 vectors of PROTOCOL.md section 7, each once
+    # the schema hash and the 26 vectors of PROTOCOL.md section 7, each once
     lines = run.stdout.decode().splitlines()
     names = [ln.split(" = ")[0] for ln in lines if not ln.startswith("#")]
     assert names[0] == "schema_hash"
-    assert len(names) == len(set(names)) == 1 + 24
+    assert len(names) == len(set(names)) == 1 + 26
 
 
 def test_protocol_md_shows_every_golden_vector() -> None:

@@ -12,7 +12,8 @@
 //! | 0x2 | MCU -> host | sensor motion: stamp, timestamp, encoders, status | 8 | every tick |
 //! | 0x3 | MCU -> host | sensor gyro: stamp, rate x y z, last command seq | 8 | every tick |
 //! | 0x4 | MCU -> host | sensor accel: stamp, specific force x y z | 8 | every tick |
-//! | 0x5..=0x7 | | reserved | | |
+//! | 0x5 | host -> MCU | [`DescribeGet`](crate::DescribeGet) (no data) | 0 | once at connect |
+//! | 0x6, 0x7 | MCU -> host | [`Describe`](crate::Describe) parts A (counts per wheel turn) and B (gear ratio, signs, pitch axis) | 8 each | once per DescribeGet |
 //! | 0x8 | MCU -> host | [`Fault`](crate::Fault) | 6 | on occurrence |
 //! | 0x9 | MCU -> host | [`Heartbeat`](crate::Heartbeat) | 8 | |
 //! | 0xA | host -> MCU | [`ParamGet`](crate::ParamGet) (op 0) / [`ParamSet`](crate::ParamSet) (op 1) | 2 / 6 | |
@@ -52,6 +53,14 @@ pub const CAN_OFF_SENSOR_MOTION: u16 = 0x2;
 pub const CAN_OFF_SENSOR_GYRO: u16 = 0x3;
 /// Id offset of the classic sensor accel frame (stamp, specific force).
 pub const CAN_OFF_SENSOR_ACCEL: u16 = 0x4;
+/// Id offset of [`DescribeGet`](crate::DescribeGet): a frame with no data.
+pub const CAN_OFF_DESCRIBE_GET: u16 = 0x5;
+/// Id offset of the first frame of a [`Describe`](crate::Describe): the counts per wheel
+/// revolution, left and right, f32 each.
+pub const CAN_OFF_DESCRIBE_A: u16 = 0x6;
+/// Id offset of the second frame of a [`Describe`](crate::Describe): gear ratio f32, encoder
+/// signs i8 left and right, pitch axis u8, pitch sign i8.
+pub const CAN_OFF_DESCRIBE_B: u16 = 0x7;
 /// Id offset of [`Fault`](crate::Fault).
 pub const CAN_OFF_FAULT: u16 = 0x8;
 /// Id offset of the MCU's [`Heartbeat`](crate::Heartbeat).
@@ -134,7 +143,8 @@ pub(crate) fn frame(id: u16, data: &[u8]) -> Result<CanFrame, Error> {
 }
 
 /// Encodes a single-frame message for classic CAN: [`Command`](crate::Command), [`Fault`](crate::Fault), [`Heartbeat`](crate::Heartbeat),
-/// [`ParamGet`](crate::ParamGet), [`ParamSet`](crate::ParamSet) or [`ParamValue`](crate::ParamValue). Others give [`Error::Unsupported`]
+/// [`ParamGet`](crate::ParamGet), [`ParamSet`](crate::ParamSet), [`ParamValue`](crate::ParamValue) or
+/// [`DescribeGet`](crate::DescribeGet). Others give [`Error::Unsupported`]
 /// (use [`can_encode_sensor`](crate::can_encode_sensor) for a sensor).
 pub fn can_encode(msg: &Message, base: u16) -> Result<CanFrame, Error> {
     check_can_base(base)?;
@@ -157,6 +167,7 @@ pub fn can_encode(msg: &Message, base: u16) -> Result<CanFrame, Error> {
             frame(base + CAN_OFF_PARAM_REQ, &[1, s.id, v[0], v[1], v[2], v[3]])
         }
         Message::ParamValue(_) => frame(base + CAN_OFF_PARAM_VALUE, f),
+        Message::DescribeGet(_) => frame(base + CAN_OFF_DESCRIBE_GET, &[]),
         _ => Err(Error::Unsupported),
     }
 }
@@ -205,6 +216,7 @@ pub fn can_decode(frame: &CanFrame, base: u16) -> Result<Message, Error> {
             None => Err(Error::BadLength),
         },
         CAN_OFF_PARAM_VALUE => with_type(type_id::PARAM_VALUE, d),
+        CAN_OFF_DESCRIBE_GET => with_type(type_id::DESCRIBE_GET, d),
         CAN_OFF_SENSOR_STATUS..=CAN_OFF_SENSOR_ACCEL => Err(Error::Unsupported),
         _ => Err(Error::BadCanId),
     }
@@ -279,4 +291,61 @@ pub fn can_decode_hello_ack(
         capabilities: u32::from_le_bytes([e[0], e[1], e[2], e[3]]),
         nonce: u32::from_le_bytes([e[4], e[5], e[6], e[7]]),
     })
+}
+
+/// Encodes a [`Describe`](crate::Describe) as two classic frames, each of whole fields:
+/// `base + 0x6` carries `counts_per_wheel_rev` left and right (f32 each), `base + 0x7` carries
+/// `gear_ratio f32, encoder_sign i8 left, i8 right, pitch_axis u8, pitch_sign i8` (LE). A
+/// description with a forbidden value gives [`Error::BadValue`].
+pub fn can_encode_describe(d: &crate::Describe, base: u16) -> Result<[CanFrame; 2], Error> {
+    check_can_base(base)?;
+    if !d.valid() {
+        return Err(Error::BadValue);
+    }
+    let mut a = [0u8; 8];
+    a[..4].copy_from_slice(&d.counts_per_wheel_rev[0].to_le_bytes());
+    a[4..].copy_from_slice(&d.counts_per_wheel_rev[1].to_le_bytes());
+    let mut b = [0u8; 8];
+    b[..4].copy_from_slice(&d.gear_ratio.to_le_bytes());
+    b[4] = d.encoder_sign[0] as u8;
+    b[5] = d.encoder_sign[1] as u8;
+    b[6] = d.pitch_axis;
+    b[7] = d.pitch_sign as u8;
+    Ok([
+        frame(base + CAN_OFF_DESCRIBE_A, &a)?,
+        frame(base + CAN_OFF_DESCRIBE_B, &b)?,
+    ])
+}
+
+/// Decodes the two frames of [`can_encode_describe`] (each of whole fields; the message is
+/// complete when both have arrived). A forbidden value gives [`Error::BadValue`].
+pub fn can_decode_describe(
+    first: &CanFrame,
+    second: &CanFrame,
+    base: u16,
+) -> Result<crate::Describe, Error> {
+    check_can_base(base)?;
+    if first.id != base + CAN_OFF_DESCRIBE_A || second.id != base + CAN_OFF_DESCRIBE_B {
+        return Err(Error::BadCanId);
+    }
+    if first.fd || second.fd {
+        return Err(Error::Unsupported);
+    }
+    let (a, b) = (first.data(), second.data());
+    if a.len() != 8 || b.len() != 8 {
+        return Err(Error::BadLength);
+    }
+    let f = |x: &[u8]| f32::from_le_bytes([x[0], x[1], x[2], x[3]]);
+    let d = crate::Describe {
+        counts_per_wheel_rev: [f(&a[..4]), f(&a[4..])],
+        gear_ratio: f(&b[..4]),
+        encoder_sign: [b[4] as i8, b[5] as i8],
+        pitch_axis: b[6],
+        pitch_sign: b[7] as i8,
+    };
+    if d.valid() {
+        Ok(d)
+    } else {
+        Err(Error::BadValue)
+    }
 }

@@ -2,8 +2,9 @@
 //! messages out.
 
 use crate::can::{
-    can_decode, can_decode_hello, can_decode_hello_ack, check_can_base, CanFrame, CAN_OFF_HELLO,
-    CAN_OFF_HELLO_ACK_A, CAN_OFF_HELLO_ACK_B, CAN_OFF_SENSOR_ACCEL, CAN_OFF_SENSOR_STATUS,
+    can_decode, can_decode_describe, can_decode_hello, can_decode_hello_ack, check_can_base,
+    CanFrame, CAN_OFF_DESCRIBE_A, CAN_OFF_DESCRIBE_B, CAN_OFF_HELLO, CAN_OFF_HELLO_ACK_A,
+    CAN_OFF_HELLO_ACK_B, CAN_OFF_SENSOR_ACCEL, CAN_OFF_SENSOR_STATUS,
 };
 use crate::can_sensor::CanSensorCollector;
 use crate::{Error, Message};
@@ -11,7 +12,7 @@ use crate::{Error, Message};
 /// Counters kept by [`CanReceiver`]. They wrap on overflow.
 ///
 /// Every frame pushed is counted in `frames`, and at most one of the rejection counters (see
-/// [`CanReceiverStats::rejected`]); sensor frames and HelloAck part A frames that are kept for
+/// [`CanReceiverStats::rejected`]); sensor frames and HelloAck or Describe part A frames that are kept for
 /// later (or dropped by the sensor collector's rules) count in none.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct CanReceiverStats {
@@ -30,7 +31,7 @@ pub struct CanReceiverStats {
     pub bad_value: u32,
     /// Frames with no layout at their id: CAN FD frames other than the one-frame sensor.
     pub unsupported: u32,
-    /// HelloAck part B frames with no part A before them.
+    /// HelloAck or Describe part B frames with no part A before them.
     pub unpaired_ack: u32,
     /// Ticks whose classic sensor frames were dropped incomplete because a frame of a newer
     /// tick arrived (these are ticks, not frames, and are not in
@@ -61,9 +62,10 @@ impl CanReceiverStats {
 /// sensor), pairs the two HelloAck frames, and decodes Hello and every single-frame message.
 ///
 /// It does not care about direction: a host pushes the MCU's frames (Sensor, Fault,
-/// Heartbeat, ParamValue, HelloAck), an MCU or a virtual robot the host's (Command, parameter
-/// requests, Hello). HelloAck part B is paired with the last part A received; a part A is kept
-/// until then (a newer part A replaces it).
+/// Heartbeat, ParamValue, HelloAck, Describe), an MCU or a virtual robot the host's (Command,
+/// parameter requests, Hello, DescribeGet). HelloAck part B is paired with the last part A
+/// received, and Describe part B with the last Describe part A; a part A is kept until then (a
+/// newer part A replaces it). Each part carries whole fields: nothing is split across frames.
 ///
 /// ```
 /// use ismc_proto::{can_encode_hello_ack, CanReceiver, Hello, HelloAck, Message};
@@ -79,6 +81,7 @@ pub struct CanReceiver {
     base: u16,
     sensors: CanSensorCollector,
     ack_a: Option<CanFrame>,
+    describe_a: Option<CanFrame>,
     stats: CanReceiverStats,
 }
 
@@ -97,6 +100,7 @@ impl CanReceiver {
             base,
             sensors,
             ack_a: None,
+            describe_a: None,
             stats: CanReceiverStats {
                 frames: 0,
                 messages: 0,
@@ -130,10 +134,11 @@ impl CanReceiver {
     }
 
     /// Forgets the sensor collector's state (partial tick, status frame, last sensor) and a
-    /// pending HelloAck part A (the counters are kept).
+    /// pending HelloAck or Describe part A (the counters are kept).
     pub fn reset(&mut self) {
         self.sensors.reset();
         self.ack_a = None;
+        self.describe_a = None;
     }
 
     /// Pushes one received frame. Returns `Some(Ok(message))` when a message is complete,
@@ -183,6 +188,22 @@ impl CanReceiver {
                     return Some(Err(Error::Unsupported));
                 }
                 Some(can_decode_hello_ack(&a, f, self.base).map(Message::HelloAck))
+            }
+            CAN_OFF_DESCRIBE_A => {
+                if f.fd {
+                    return Some(Err(Error::Unsupported));
+                }
+                if f.len != 8 {
+                    return Some(Err(Error::BadLength));
+                }
+                self.describe_a = Some(*f);
+                None
+            }
+            CAN_OFF_DESCRIBE_B => {
+                let Some(a) = self.describe_a.take() else {
+                    return Some(Err(Error::MissingPart));
+                };
+                Some(can_decode_describe(&a, f, self.base).map(Message::Describe))
             }
             CAN_OFF_HELLO => {
                 if f.fd {

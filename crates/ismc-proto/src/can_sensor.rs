@@ -29,7 +29,9 @@ use crate::can::{
     CAN_OFF_SENSOR_GYRO, CAN_OFF_SENSOR_MOTION, CAN_OFF_SENSOR_STATUS,
 };
 use crate::msg::type_id;
-use crate::{can_encode, can_encode_hello, can_encode_hello_ack, Error, Message, Sensor};
+use crate::{
+    can_encode, can_encode_describe, can_encode_hello, can_encode_hello_ack, Error, Message, Sensor,
+};
 
 /// A classic-CAN status frame goes out at least every this many ticks (on ticks that are a
 /// multiple of it), and also on any tick whose `faults` differ from the last one sent.
@@ -618,7 +620,9 @@ impl CanFrames {
 
 /// Encodes any message for node `base` with the layout its type has on CAN, statelessly: a
 /// [`Sensor`] as its four classic frames (status included) or one FD frame when `fd`, a
-/// [`Hello`](crate::Hello) as one frame, a [`HelloAck`](crate::HelloAck) as its two frames,
+/// [`Hello`](crate::Hello) as one frame, a [`HelloAck`](crate::HelloAck) and a
+/// [`Describe`](crate::Describe) as their two frames each (the same classic frames on an FD
+/// link),
 /// everything else as [`can_encode`] does. A cyclic sender uses a [`CanSender`].
 pub fn can_encode_message(msg: &Message, base: u16, fd: bool) -> Result<CanFrames, Error> {
     Ok(match msg {
@@ -626,6 +630,7 @@ pub fn can_encode_message(msg: &Message, base: u16, fd: bool) -> Result<CanFrame
         Message::Sensor(s) => CanFrames::of(&can_encode_sensor(s, base)?),
         Message::Hello(h) => CanFrames::of(&[can_encode_hello(h, base)?]),
         Message::HelloAck(a) => CanFrames::of(&can_encode_hello_ack(a, base)?),
+        Message::Describe(d) => CanFrames::of(&can_encode_describe(d, base)?),
         other => CanFrames::of(&[can_encode(other, base)?]),
     })
 }

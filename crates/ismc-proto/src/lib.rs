@@ -105,7 +105,9 @@ pub const SCHEMA: &str = concat!(
     "can{base%16,0x0 Command+crc8autosar,0x1 SensorStatus(tick:u32,battery_mv:u16,faults:u16)",
     "/10ticks+onfaults,0x2 SensorMotion(stamp:u8,timestamp_lo:u16,enc_left_lo:u16,",
     "enc_right_lo:u16,status:u8),0x3 SensorGyro(stamp:u8,gyro:i16[3]/2^-11,cmd_age:u8),",
-    "0x4 SensorAccel(stamp:u8,accel:i16[3]/2^-9,refused_cmds:u8),0x1fd Sensor48,0x8 Fault,",
+    "0x4 SensorAccel(stamp:u8,accel:i16[3]/2^-9,refused_cmds:u8),0x1fd Sensor48,",
+    "0x5 DescribeGet(),0x6 DescribeA(counts_per_wheel_rev:f32[2]),",
+    "0x7 DescribeB(gear_ratio:f32,encoder_sign:i8[2],pitch_axis:u8,pitch_sign:i8),0x8 Fault,",
     "0x9 Heartbeat,0xA ParamReq(op,id[,value]),0xB ParamValue,",
     "0xC Hello(version:u16,schema:u32,nonce:u16),0xD HelloAckA(version:u16,schema:u32,",
     "tick_rate_hz:u16),0xE HelloAckB(capabilities:u32,nonce:u32)}"

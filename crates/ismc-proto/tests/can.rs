@@ -415,7 +415,11 @@ fn ids_lengths_and_bases_are_checked() {
     assert_eq!(can_decode(&f, BASE + 0x10), Err(Error::BadCanId));
     let short = CanFrame::classic(f.id, &f.data()[..7]).unwrap();
     assert_eq!(can_decode(&short, BASE), Err(Error::BadLength));
-    for off in [0x5, 0x6, 0x7, 0xC] {
+    // a DescribeGet has no data
+    let get = CanFrame::classic(BASE + CAN_OFF_DESCRIBE_GET, &[0; 8]).unwrap();
+    assert_eq!(can_decode(&get, BASE), Err(Error::BadLength));
+    // the two-part messages and the Hello have decoders of their own
+    for off in [0x6, 0x7, 0xC, 0xD, 0xE, 0xF] {
         let reserved = CanFrame::classic(BASE + off, &[0; 8]).unwrap();
         assert_eq!(
             can_decode(&reserved, BASE),
@@ -610,7 +614,7 @@ fn receiver_yields_every_message_type() {
             .to_vec();
         let want = match m {
             Message::Sensor(_) if !fd => 4,
-            Message::HelloAck(_) => 2,
+            Message::HelloAck(_) | Message::Describe(_) => 2,
             _ => 1,
         };
         assert_eq!(frames.len(), want, "{m:?}");
@@ -675,6 +679,57 @@ fn receiver_pairs_the_two_part_hello_ack() {
 }
 
 #[test]
+fn receiver_pairs_the_two_part_describe() {
+    let d = |left: f32| Describe {
+        counts_per_wheel_rev: [left, 2048.0],
+        gear_ratio: 30.0,
+        encoder_sign: [1, -1],
+        pitch_axis: 1,
+        pitch_sign: 1,
+    };
+    let [a1, b1] = can_encode_describe(&d(1920.0), BASE).unwrap();
+    let [a2, _] = can_encode_describe(&d(4096.0), BASE).unwrap();
+    let [ack_a, _] =
+        can_encode_hello_ack(&HelloAck::answer(&Hello::new(3), 1000, 0), BASE).unwrap();
+    let mut rx = CanReceiver::new(BASE).unwrap();
+    // A HelloAck part A in between is no Describe part A.
+    assert_eq!(rx.push(&a1), None);
+    assert_eq!(rx.push(&ack_a), None);
+    assert_eq!(rx.push(&b1), Some(Ok(Message::Describe(d(1920.0)))));
+    // consumed: a repeated part B has no part A
+    assert_eq!(rx.push(&b1), Some(Err(Error::MissingPart)));
+    // a newer part A replaces an older one
+    assert_eq!(rx.push(&a1), None);
+    assert_eq!(rx.push(&a2), None);
+    assert_eq!(rx.push(&b1), Some(Ok(Message::Describe(d(4096.0)))));
+    // a part A dropped by reset is not paired
+    assert_eq!(rx.push(&a1), None);
+    rx.reset();
+    assert_eq!(rx.push(&b1), Some(Err(Error::MissingPart)));
+    assert_eq!(rx.stats().unpaired_ack, 2);
+    // forbidden values are refused: a zero count, a sign of 2, a pitch axis of 3
+    let mut zero = a1;
+    zero.data[..4].copy_from_slice(&0f32.to_le_bytes());
+    for (i, v) in [(None, 0u8), (Some(4), 2), (Some(6), 3)] {
+        let mut b = b1;
+        if let Some(i) = i {
+            b.data[i] = v;
+        }
+        assert_eq!(rx.push(if i.is_none() { &zero } else { &a1 }), None);
+        assert_eq!(rx.push(&b), Some(Err(Error::BadValue)), "byte {i:?} = {v}");
+    }
+    // a short part A is rejected at once; a DescribeGet carries no data
+    let short = CanFrame::classic(a1.id, &a1.data()[..4]).unwrap();
+    assert_eq!(rx.push(&short), Some(Err(Error::BadLength)));
+    let get = CanFrame::classic(BASE + CAN_OFF_DESCRIBE_GET, &[0]).unwrap();
+    assert_eq!(rx.push(&get), Some(Err(Error::BadLength)));
+    let get = CanFrame::classic(BASE + CAN_OFF_DESCRIBE_GET, &[]).unwrap();
+    assert_eq!(rx.push(&get), Some(Ok(Message::DescribeGet(DescribeGet))));
+    let s = rx.stats();
+    assert_eq!((s.bad_value, s.bad_length, s.messages), (3, 2, 3));
+}
+
+#[test]
 fn receiver_rejects_foreign_and_reserved_ids() {
     let mut rx = CanReceiver::new(BASE).unwrap();
     let hb = Message::Heartbeat(Heartbeat {
@@ -686,13 +741,19 @@ fn receiver_rejects_foreign_and_reserved_ids() {
         let f = can_encode(&hb, base).unwrap();
         assert_eq!(rx.push(&f), Some(Err(Error::BadCanId)));
     }
-    for id in [0, BASE - 1, BASE + 5, BASE + 7, BASE + 0xF, 0x7FF] {
+    for id in [0, BASE - 1, BASE + 0xF, 0x7FF] {
         let f = CanFrame::classic(id, &[0; 8]).unwrap();
         assert_eq!(rx.push(&f), Some(Err(Error::BadCanId)), "id {id:#x}");
     }
-    assert_eq!(rx.stats().foreign_id, 8);
-    // FD frames where only the sensor has an FD layout.
-    for off in [CAN_OFF_COMMAND, CAN_OFF_SENSOR_GYRO, CAN_OFF_HELLO] {
+    assert_eq!(rx.stats().foreign_id, 6);
+    // FD frames where only the sensor has an FD layout (the Describe keeps its classic frames
+    // on an FD link).
+    for off in [
+        CAN_OFF_COMMAND,
+        CAN_OFF_SENSOR_GYRO,
+        CAN_OFF_HELLO,
+        CAN_OFF_DESCRIBE_A,
+    ] {
         let f = CanFrame::fd(BASE + off, &[0; 8]).unwrap();
         assert_eq!(
             rx.push(&f),
@@ -711,10 +772,10 @@ fn receiver_rejects_foreign_and_reserved_ids() {
     let s = rx.stats();
     assert_eq!(
         (s.unsupported, s.bad_length, s.bad_crc, s.bad_value),
-        (3, 1, 1, 1)
+        (4, 1, 1, 1)
     );
-    assert_eq!(s.frames, 14);
-    assert_eq!(s.rejected(), 14);
+    assert_eq!(s.frames, 13);
+    assert_eq!(s.rejected(), 13);
     assert_eq!(s.messages, 0);
     // Still works afterwards.
     let f = can_encode(&hb, BASE).unwrap();

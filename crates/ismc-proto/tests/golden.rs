@@ -324,3 +324,35 @@ fn can_handshake_frames_match_golden_bytes() {
         Err(Error::BadValue)
     );
 }
+
+#[test]
+fn can_describe_frames_match_golden_bytes() {
+    let base = 0x120;
+    let d = Describe {
+        counts_per_wheel_rev: [1920.0, 2048.0],
+        gear_ratio: 30.0,
+        encoder_sign: [1, -1],
+        pitch_axis: 1,
+        pitch_sign: -1,
+    };
+    let [a, b] = can_encode_describe(&d, base).unwrap();
+    assert_eq!(
+        (a.id, a.fd, a.data()),
+        (0x126, false, &vector("can.describe.a")[..])
+    );
+    assert_eq!(
+        (b.id, b.fd, b.data()),
+        (0x127, false, &vector("can.describe.b")[..])
+    );
+    assert_eq!(can_decode_describe(&a, &b, base), Ok(d));
+    // the same two classic frames on an FD link
+    let fs = can_encode_message(&Message::Describe(d), base, true).unwrap();
+    assert_eq!(fs.as_slice(), &[a, b]);
+    let mut rx = CanReceiver::new(base).unwrap();
+    assert_eq!(rx.push(&a), None);
+    assert_eq!(rx.push(&b), Some(Ok(Message::Describe(d))));
+    // DescribeGet: base + 0x5, no data
+    let g = can_encode(&Message::DescribeGet(DescribeGet), base).unwrap();
+    assert_eq!((g.id, g.fd, g.len), (0x125, false, 0));
+    assert_eq!(can_decode(&g, base), Ok(Message::DescribeGet(DescribeGet)));
+}

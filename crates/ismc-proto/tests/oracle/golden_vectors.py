@@ -6,7 +6,8 @@ firmware-bridge/PROTOCOL.md, without the Rust crate and without importing twmr, 
 crates/ismc-proto/tests/golden_vectors.txt: the FNV-1a 32 of the SCHEMA string (read from
 src/lib.rs), the serial frames (payload, seq, CRC-32C LE, COBS, 0x00) and the CAN frames
 (CRC-8/AUTOSAR on the Command, the classic Sensor's cyclic frames with their stamps and
-quantised IMU fields, the FD Sensor, the handshake). Each algorithm is written from its
+quantised IMU fields, the FD Sensor, the Describe's two frames, the
+handshake). Each algorithm is written from its
 specification and checked against its catalogue check value (or, for the quantisation, its
 defining cases) before anything is printed. It prints the whole file; after a
 SCHEMA or layout change, regenerate it (and PROTOCOL.md section 7) with
@@ -313,6 +314,17 @@ def vectors() -> list[tuple[str, str, bytes]]:
             "# id=0x12A classic; ParamSet{id=TiltLimitRad(3), value=0x3F400000}",
             "can.param_set",
             struct.pack("<BBI", CAN_PARAM_SET, TILT_LIMIT_RAD, tilt_bits),
+        ),
+        (
+            "# id=0x126 classic; Describe part A {counts_per_wheel_rev=[1920.0, 2048.0]}",
+            "can.describe.a",
+            struct.pack("<ff", 1920.0, 2048.0),
+        ),
+        (
+            "# id=0x127 classic; Describe part B {gear_ratio=30.0, encoder_sign=[+1, -1], "
+            "pitch_axis=1, pitch_sign=-1}",
+            "can.describe.b",
+            struct.pack("<fbbBb", 30.0, 1, -1, 1, -1),
         ),
         (
             "# id=0x12C classic; Hello{protocol_version=1, schema_hash=SCHEMA_HASH, "
