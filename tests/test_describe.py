@@ -13,8 +13,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pytest
 import tomllib
-from twmr import _core, host, protocol, robotfile, scenario
+from twmr import _core, cli, host, protocol, robotfile, scenario
 from vr_helpers import Server, read_mcap, twmr_run
 
 DEFAULT_ROBOT = Path(robotfile.DEFAULT_ROBOT)
@@ -55,10 +56,12 @@ def session(
     log_path: Path | None = None,
     describe: bool = True,
     can: bool = False,
+    fd: bool = False,
 ) -> tuple[host.RunResult, Any, host.FieldHost]:
     """A host of ``host_robot`` against an in-process lock-step virtual robot of
-    ``mcu_robot`` (None: the default robot), over serial frames or CAN frames."""
-    robot = _core.VirtualRobot(load(mcu_robot).to_json(), describe=describe)
+    ``mcu_robot`` (None: the default robot), over serial frames or CAN frames (classic, or
+    the FD layout with ``fd``)."""
+    robot = _core.VirtualRobot(load(mcu_robot).to_json(), describe=describe, can_fd=fd)
     sc = load(host_robot)
     fh = host.FieldHost(
         sc,
@@ -66,6 +69,7 @@ def session(
         {"run_ticks": int(round(RUN_S / sc.period_s))},
         log_path=log_path,
         on_event=lambda level, text: None,
+        can_fd=fd,
     )
     assert fh.connect() is not None
     return fh.run(), robot, fh
@@ -159,15 +163,52 @@ def test_twmr_run_exits_4_against_a_virtual_robot_of_another_robot_file(tmp_path
     assert np.all(np.asarray(rec["status"]) & protocol.ARMED == 0)
 
 
-def test_over_can_the_check_is_not_possible_and_says_so(tmp_path: Path) -> None:
-    # CAN has no Describe layout (PROTOCOL.md section 6): the MCU announces the bit, but the
-    # host cannot ask, so it warns once and runs, as with an MCU without the bit
-    res, robot, fh = session(None, None, can=True)
-    assert fh.session.hello_ack()["capabilities"] & DESCRIBE != 0
-    assert fh.description() is None
+@pytest.mark.parametrize("fd", [False, True], ids=["classic", "fd"])
+def test_over_can_a_matching_robot_arms_and_a_mismatch_is_refused(tmp_path: Path, fd: bool) -> None:
+    # PROTOCOL.md section 6: DescribeGet at base + 0x5, the Describe as two classic frames at
+    # base + 0x6 and 0x7 (on an FD link too); the check is the one of the serial link
+    res, robot, fh = session(None, None, can=True, fd=fd)
+    assert fh.session.hello_ack()["capabilities"] & DESCRIBE
+    d = fh.description()
+    assert d is not None
+    want = robot_numbers(DEFAULT_ROBOT)
+    assert d["counts_per_wheel_rev"] == want["counts_per_wheel_rev"]
+    assert d["gear_ratio"] == want["gear_ratio"]
+    assert list(d["encoder_sign"]) == want["encoder_sign"]
+    assert (d["pitch_axis"], d["pitch_sign"]) == (want["pitch_axis"], want["pitch_sign"])
     assert res.exit_status == 0, res.message
+    assert any("matches the MCU's description" in t for _, t in res.events)
+    assert not any("could not be checked" in t for _, t in res.events)
+    assert not never_armed(robot)
+
+    mcu = variant(tmp_path, "mcu128", {("encoder", "counts_per_rev"): 128.0})
+    res, robot, fh = session(None, mcu, can=True, fd=fd)
+    mcu_n = robot_numbers(mcu)["counts_per_wheel_rev"][0]
+    assert fh.description()["counts_per_wheel_rev"] == [mcu_n, mcu_n]  # type: ignore[index]
+    assert res.exit_status == 4 and res.reason == "refused", res.message
+    assert "encoder.counts_per_rev" in res.message and f"{mcu_n:g}" in res.message
+    assert never_armed(robot) and res.armed_ticks == 0
+
+    # an MCU that leaves the bit clear still runs, with the one warning
+    res, robot, fh = session(None, mcu, describe=False, can=True, fd=fd)
+    assert fh.description() is None and res.exit_status == 0, res.message
     warnings = [t for _, t in res.events if "could not be checked" in t]
-    assert len(warnings) == 1 and "not carried over CAN" in warnings[0]
+    assert len(warnings) == 1 and "older firmware" in warnings[0]
+
+
+@pytest.mark.parametrize("fd", [False, True], ids=["classic", "fd"])
+def test_twmr_run_over_slcan_exits_4_against_another_robot_file(tmp_path: Path, fd: bool) -> None:
+    mcu = variant(tmp_path, "mcu128", {("encoder", "counts_per_rev"): 128.0})
+    link = ["--link", "slcan", *(["--fd"] if fd else [])]
+    server = Server(tmp_path, "s1", "--robot", str(mcu), *link)
+    assert server.link == "slcan"
+    h = twmr_run("s1", "--slcan", server.device, "--duration-s", "0.5", *(["--fd"] if fd else []))
+    _, err = h.communicate(timeout=60)
+    rec = server.stop()
+    assert h.returncode == 4, err
+    assert "encoder.counts_per_rev" in err and "3840" in err and "1920" in err
+    assert "could not be checked" not in err
+    assert np.all(np.asarray(rec["status"]) & protocol.ARMED == 0)
 
 
 def test_a_lock_step_robot_answers_describe_get_without_a_tick() -> None:
@@ -189,3 +230,73 @@ def test_a_lock_step_robot_answers_describe_get_without_a_tick() -> None:
     want = robot_numbers(DEFAULT_ROBOT)
     assert got[0]["counts_per_wheel_rev"] == want["counts_per_wheel_rev"]
     assert robot.truth()["tick"].size == 0
+
+
+# ---------------------------------------------------------------- twmr calibrate
+
+
+@pytest.mark.parametrize("link", ["serial", "slcan"])
+def test_twmr_calibrate_refuses_another_robot_file_with_run_s_sentences(
+    tmp_path: Path, link: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # the robot (a virtual robot on its stand, in a subprocess) was built from a robot file of
+    # 128 counts per motor turn; the host calibrates with the default robot's 64
+    mcu = variant(tmp_path, "mcu128", {("encoder", "counts_per_rev"): 128.0})
+    server = Server(
+        tmp_path, "s1", "--on-stand", "--robot", str(mcu), "--link", link, "--mode", "lockstep"
+    )
+    try:
+        status = cli.main(["calibrate", "s1", f"--{link}", server.device, "--steps", "imu"])
+    finally:
+        rec = server.stop()
+    err = capsys.readouterr().err
+    assert status == 4, err
+    host_n = robot_numbers(DEFAULT_ROBOT)["counts_per_wheel_rev"][0]
+    mcu_n = robot_numbers(mcu)["counts_per_wheel_rev"][0]
+    assert "encoder.counts_per_rev" in err and f"{host_n:g}" in err and f"{mcu_n:g}" in err
+    assert "nothing written" in err
+    # the very sentences twmr run's session refuses with, for the same two robot files
+    res, _, _ = session(None, mcu)
+    assert res.exit_status == 4 and res.message.startswith("refused: ")
+    assert f"twmr: refused: {res.message.removeprefix('refused: ')}; nothing written" in err
+    # refused before anything was calibrated: never armed, and the lock-step robot ran only
+    # the few ticks of the handshake and the wait for the Describe (one per command), not the
+    # calibration window the imu step waits through (the next test's run has hundreds)
+    status_bits = np.asarray(rec["status"], dtype=np.int64)
+    assert np.all(status_bits & protocol.ARMED == 0)
+    assert 0 < status_bits.size < 20
+
+
+def test_twmr_calibrate_runs_with_a_warning_against_firmware_without_describe(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    mcu = variant(tmp_path, "mcu128", {("encoder", "counts_per_rev"): 128.0})
+    server = Server(
+        tmp_path, "s1", "--on-stand", "--robot", str(mcu), "--no-describe", "--mode", "lockstep"
+    )
+    try:
+        status = cli.main(["calibrate", "s1", "--serial", server.device, "--steps", "imu"])
+    finally:
+        rec = server.stop()
+    out = capsys.readouterr()
+    assert status == 0, out.err
+    warned = [ln for ln in out.out.splitlines() if "could not be checked" in ln]
+    assert len(warned) == 1 and "older firmware" in warned[0]
+    # it did calibrate: the robot ran through a calibration window
+    status_bits = np.asarray(rec["status"], dtype=np.int64)
+    assert status_bits.size > 100 and np.any(status_bits & protocol.CALIBRATING)
+
+
+def test_calibrate_check_matches_and_the_bindings_refuse_bad_input(tmp_path: Path) -> None:
+    # the binding twmr calibrate calls: the robot file's own numbers (from its TOML) agree,
+    # one changed count is refused naming it, and a malformed description is an error
+    sc = load(None)
+    want = {"type": "describe", **robot_numbers(DEFAULT_ROBOT)}
+    assert _core.describe_refusal(sc.to_json(), want) is None
+    other = {**want, "counts_per_wheel_rev": [want["counts_per_wheel_rev"][0], 1000.0]}
+    why = _core.describe_refusal(sc.to_json(), other)
+    assert why is not None and "(right)" in why and "1000" in why and "(left" not in why
+    with pytest.raises(ValueError, match="describe"):
+        _core.describe_refusal(sc.to_json(), {"type": "describe_get"})
+    with pytest.raises(ValueError, match="forbidden value"):
+        _core.describe_refusal(sc.to_json(), {**want, "pitch_sign": 0})

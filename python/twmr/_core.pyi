@@ -22,6 +22,10 @@ __all__ = [
     "core_defaults",
     "host_option_defaults",
     "host_replay",
+    "describe_refusal",
+    "DESCRIBE_UNCHECKED",
+    "DESCRIBE_UNANSWERED",
+    "DESCRIBE_TIMEOUT_S",
     "EXIT_STATUS",
     "CORE_FAULT_BITS",
     "linearize",
@@ -245,6 +249,23 @@ def host_replay(
     "omega_radps": ...}``. ``start_ns`` is the log time of the hello [ns].
     Returns ``{"rows": JSON array of /control rows, "begin_tick", "stop_tick", "events"}``.
     """
+
+def describe_refusal(scenario_json: str, describe: dict[str, Any]) -> str | None:
+    """The start check of the MCU's self-description (``ismc_host::describe_refusal``), the one
+    ``twmr run``'s session runs: the scenario's robot file against a ``describe`` message dict.
+    Returns the refusal (each disagreeing field with both values and the fix, without a
+    leading "refused: "), or None when they agree. A dict of another type, or a description
+    with a forbidden value, raises ValueError."""
+
+DESCRIBE_UNCHECKED: str
+"""The warning for an MCU that leaves the ``DESCRIBE`` capability clear (nothing checked)."""
+
+DESCRIBE_UNANSWERED: str
+"""The refusal when an MCU announces ``DESCRIBE`` but does not answer the ``describe_get``
+within :data:`DESCRIBE_TIMEOUT_S` (without a leading "refused: ")."""
+
+DESCRIBE_TIMEOUT_S: float
+"""How long the start check waits for the ``describe`` of an MCU that announces it [s]."""
 
 CORE_FAULT_BITS: dict[int, tuple[str, str]]
 """The core safety monitor's fault bits: ``{bit index: (name, sentence)}``."""

@@ -34,7 +34,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from . import runtime
+from . import _core, protocol, runtime
 from .errors import TwmrError
 from .link import LinkError
 from .link.messages import Message, MessageLink
@@ -390,11 +390,62 @@ class CalibrationHost(runtime.Host):
     # ---------------------------------------------------------------- the link
 
     def connect(self) -> Message:
-        """Handshake; the MCU's tick rate times the steps from then on."""
+        """Handshake; the MCU's tick rate times the steps from then on. Then the start check
+        of the MCU's self-description (:meth:`check_description`).
+
+        Raises
+        ------
+        CalibrationRefused
+            When the robot file disagrees with the MCU's description of itself.
+        """
         ack = self.handshake()
         if int(ack.get("tick_rate_hz", 0)) > 0:
             self.tick_rate_hz = int(ack["tick_rate_hz"])
+        self.check_description()
         return ack
+
+    def check_description(self) -> Message | None:
+        """The start check ``twmr run`` makes (PROTOCOL.md section 5, item 4), before anything
+        is calibrated: an MCU announcing ``DESCRIBE`` is sent a ``describe_get`` and its
+        ``describe`` compared with the robot file by the same comparison as ``twmr run``'s
+        (:func:`twmr._core.describe_refusal`), the MCU answered with disarmed commands while
+        waiting (at most :data:`twmr._core.DESCRIBE_TIMEOUT_S` [s]). An MCU that leaves the bit
+        clear is logged a warning (:data:`twmr._core.DESCRIBE_UNCHECKED`) and not checked.
+
+        Returns
+        -------
+        dict or None
+            The MCU's ``describe`` message, or None without the capability.
+
+        Raises
+        ------
+        CalibrationRefused
+            With the same sentences as ``twmr run`` (each field with both values and the fix)
+            when they disagree, or when the MCU announces the bit but does not answer.
+        """
+        assert self.hello_ack is not None
+        if not int(self.hello_ack["capabilities"]) & protocol.CAPS["DESCRIBE"]:
+            self.log(f"warning: {_core.DESCRIBE_UNCHECKED}")
+            return None
+        seen = len(self.record.messages)
+        self.link.send({"type": "describe_get"})
+        deadline = time.monotonic() + float(_core.DESCRIBE_TIMEOUT_S)
+        self._allow_faults = True  # faults from before are prepare()'s to refuse or clear
+        try:
+            while True:
+                got = [m for m in self.record.messages[seen:] if m["type"] == "describe"]
+                if got:
+                    break
+                if time.monotonic() >= deadline:
+                    raise CalibrationRefused(_core.DESCRIBE_UNANSWERED)
+                self.tick()
+        finally:
+            self._allow_faults = False
+        why = _core.describe_refusal(self.scenario.to_json(), got[0])
+        if why is not None:
+            raise CalibrationRefused(why)
+        self.log("the robot file matches the MCU's description of itself")
+        return got[0]
 
     def ticks(self, seconds: float) -> int:
         """Whole MCU ticks in ``seconds`` [s] (at least 1)."""

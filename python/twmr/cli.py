@@ -511,7 +511,7 @@ def _warn(opened: Any) -> None:
 def _print_description(d: dict[str, Any] | None) -> None:
     """Print the MCU's description of itself (``twmr robot params``)."""
     if d is None:
-        print("the MCU does not describe itself (no DESCRIBE capability, or over CAN)")
+        print("the MCU does not describe itself (no DESCRIBE capability: older firmware)")
         return
     left, right = d["counts_per_wheel_rev"]
     print("the MCU describes itself:")
@@ -1072,7 +1072,8 @@ exit status:
   2    bad input, found before connecting
   3    link or connection
   4    a check refused the result (the robot moved or was not level, a wheel did not
-       turn as it should); nothing is written
+       turn as it should), or the robot file disagrees with the MCU's description of
+       itself (checked first, as twmr run does); nothing is written
   130  interrupted (Ctrl-C or SIGTERM)
 Every exit sends a disarm and waits for the MCU to confirm it.
 """

@@ -806,7 +806,7 @@ class FieldHost:
         [counts/rev, left and right], ``gear_ratio`` [1], ``encoder_sign``, ``pitch_axis``,
         ``pitch_sign``), once received (the session asks right after the handshake, and the
         start checks of :meth:`run` wait for it); None before, from an MCU that does not
-        announce the ``DESCRIBE`` capability (older firmware), or over CAN."""
+        announce the ``DESCRIBE`` capability (older firmware)."""
         d = self.session.description()
         return None if d is None else dict(d)
 

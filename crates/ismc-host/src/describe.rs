@@ -125,6 +125,36 @@ pub fn describe_mismatches(rf: &RobotFileDescription, d: &Describe) -> Vec<Strin
     out
 }
 
+/// The start check's warning for an MCU that leaves the `DESCRIBE` capability clear (it has
+/// nothing to compare against): `twmr run` and `twmr calibrate` say this once and go on.
+pub const DESCRIBE_UNCHECKED: &str = "the MCU's encoder counts, gear ratio, encoder signs and \
+    IMU mounting could not be checked against the robot file: it does not announce the \
+    DESCRIBE capability (older firmware); make sure they match";
+
+/// The start check's refusal when an MCU announces `DESCRIBE` but its `Describe` did not
+/// arrive within [`crate::DESCRIBE_TIMEOUT_S`] (without a leading "refused: ").
+pub fn describe_unanswered() -> String {
+    format!(
+        "the MCU announces DESCRIBE but did not answer the DescribeGet within {} s; fix: check \
+         the link, or flash firmware that answers it",
+        crate::DESCRIBE_TIMEOUT_S
+    )
+}
+
+/// The start check's refusal when the robot file `rf` and the MCU's description `d` disagree
+/// (every sentence of [`describe_mismatches`] in one line, without a leading "refused: "),
+/// or `None` when they agree. `twmr run` and `twmr calibrate` refuse with it (exit 4).
+pub fn describe_refusal(rf: &RobotFileDescription, d: &Describe) -> Option<String> {
+    let bad = describe_mismatches(rf, d);
+    if bad.is_empty() {
+        return None;
+    }
+    Some(format!(
+        "the robot file disagrees with the MCU's description of itself: {}",
+        bad.join("; ")
+    ))
+}
+
 /// The JSON form of a [`Describe`] (the `/messages` record and the bindings' dicts).
 pub fn describe_json(d: &Describe) -> Value {
     json!({"type": "describe", "counts_per_wheel_rev": d.counts_per_wheel_rev,

@@ -33,7 +33,10 @@ use ismc_sim::Scenario;
 use serde::{Deserialize, Serialize};
 use serde_json::{json, Value};
 
-pub use describe::{describe_json, describe_mismatches, describe_text, RobotFileDescription};
+pub use describe::{
+    describe_json, describe_mismatches, describe_refusal, describe_text, describe_unanswered,
+    RobotFileDescription, DESCRIBE_UNCHECKED,
+};
 pub use gains::{GainResult, GainUpdate, Gains, GainsRow};
 pub use runlog::{
     ControlRow, LinkStats, LogError, RunLog, SensorRow, SetpointRow, TimingRow, YawRow,
@@ -500,8 +503,6 @@ pub struct HostSession {
     robot_file: RobotFileDescription,
     /// The MCU's description of itself, once received.
     description: Option<Describe>,
-    /// The link is CAN, which does not carry the Describe message.
-    can_link: bool,
     /// [`Self::begin`] was called before the MCU's Describe arrived (at this time): it goes on
     /// when the Describe arrives, or refuses after [`DESCRIBE_TIMEOUT_S`].
     describe_wait: Option<u64>,
@@ -678,7 +679,6 @@ impl HostSession {
             last_t_s: 0.0,
             robot_file: RobotFileDescription::of(scenario),
             description: None,
-            can_link: false,
             describe_wait: None,
         })
     }
@@ -1147,48 +1147,28 @@ impl HostSession {
         let announced = self
             .ack
             .is_some_and(|a| a.capabilities & caps::DESCRIBE != 0);
-        if !self.describe_announced() {
-            let why = if announced {
-                "the description is not carried over CAN"
-            } else {
-                "it does not announce the DESCRIBE capability (older firmware)"
-            };
-            let text = format!(
-                "the MCU's encoder counts, gear ratio, encoder signs and IMU mounting could not \
-                 be checked against the robot file: {why}; make sure they match"
-            );
+        if !announced {
+            let text = DESCRIBE_UNCHECKED.to_string();
             self.event(now_ns, level::WARNING, text);
             return true;
         }
         let Some(d) = self.description else {
             return false; // begin() waits for it
         };
-        let bad = describe_mismatches(&self.robot_file, &d);
-        if bad.is_empty() {
+        let Some(why) = describe_refusal(&self.robot_file, &d) else {
             let text = "the robot file matches the MCU's description of itself".to_string();
             self.event(now_ns, level::INFO, text);
             return true;
-        }
-        let msg = format!(
-            "refused: the robot file disagrees with the MCU's description of itself: {}",
-            bad.join("; ")
-        );
+        };
+        let msg = format!("refused: {why}");
         self.begin_stop(StopReason::Refused, msg, now_ns);
         false
     }
 
-    /// The MCU announced `DESCRIBE` and the link carries it: the session asks, and checks.
+    /// The MCU announced `DESCRIBE` (over serial or CAN): the session asks, and checks.
     fn describe_announced(&self) -> bool {
-        !self.can_link
-            && self
-                .ack
-                .is_some_and(|a| a.capabilities & caps::DESCRIBE != 0)
-    }
-
-    /// Tell the session its link is CAN, which does not carry the Describe message: it then
-    /// does not ask for it, and the start check warns instead.
-    pub fn set_can_link(&mut self, on: bool) {
-        self.can_link = on;
+        self.ack
+            .is_some_and(|a| a.capabilities & caps::DESCRIBE != 0)
     }
 
     /// The MCU's description of itself, once received.
@@ -1537,11 +1517,7 @@ impl HostSession {
         if let Some(t0) = self.describe_wait {
             if self.phase == Phase::Connected && since(t0) > DESCRIBE_TIMEOUT_S {
                 self.describe_wait = None;
-                let msg = format!(
-                    "refused: the MCU announces DESCRIBE but did not answer the DescribeGet \
-                     within {DESCRIBE_TIMEOUT_S} s; fix: check the link, or flash firmware that \
-                     answers it"
-                );
+                let msg = format!("refused: {}", describe_unanswered());
                 self.begin_stop(StopReason::Refused, msg, now_ns);
             }
         }
@@ -1637,7 +1613,7 @@ impl HostSession {
                 self.lockstep = a.capabilities & caps::LOCKSTEP != 0;
                 self.last_sensor_ns = rx_ns;
                 self.set_phase(Phase::Connected, rx_ns);
-                if a.capabilities & caps::DESCRIBE != 0 && !self.can_link {
+                if a.capabilities & caps::DESCRIBE != 0 {
                     // before the first Command: a lock-step robot answers it without a tick,
                     // so the Describe arrives before the first Sensor and waiting for it
                     // costs no tick (the run stays independent of the link's timing)

@@ -88,9 +88,8 @@ impl HostSession {
         let opts: HostOptions = serde_json::from_str(options_json)
             .map_err(|e| PyValueError::new_err(format!("host options: {e}")))?;
         let meta = metadata.unwrap_or_default();
-        let mut inner = Session::new(&sc, opts, log_path.as_deref(), &meta, now_ns)
+        let inner = Session::new(&sc, opts, log_path.as_deref(), &meta, now_ns)
             .map_err(PyValueError::new_err)?;
-        inner.set_can_link(can_base_id.is_some());
         let can = match can_base_id {
             Some(b) => Some((
                 CanReceiver::new(b).map_err(|e| proto_err("CAN base id", e))?,
@@ -558,12 +557,40 @@ fn host_replay<'py>(
     Ok(d)
 }
 
+/// The start check of the MCU's self-description (`ismc_host::describe_refusal`), the one
+/// `twmr run`'s session runs: the robot file of `scenario_json` against `describe` (a
+/// `describe` message dict). Returns the refusal (every disagreeing field with both values and
+/// the fix, without a leading "refused: "), or None when they agree.
+#[pyfunction]
+fn describe_refusal(scenario_json: &str, describe: &Bound<'_, PyDict>) -> PyResult<Option<String>> {
+    let sc = Scenario::from_json(scenario_json).map_err(to_py)?;
+    let Message::Describe(d) = dict_to_msg(describe)? else {
+        return Err(PyValueError::new_err(
+            "describe_refusal: the message must be of type 'describe'",
+        ));
+    };
+    if !d.valid() {
+        return Err(PyValueError::new_err(format!(
+            "describe_refusal: the description holds a forbidden value (counts and gear ratio \
+             must be finite and > 0, signs +1 or -1, pitch axis 0..2): {d:?}"
+        )));
+    }
+    Ok(ismc_host::describe_refusal(
+        &ismc_host::RobotFileDescription::of(&sc),
+        &d,
+    ))
+}
+
 /// Add the host classes to the module.
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<HostSession>()?;
     m.add_function(wrap_pyfunction!(log_channel_schemas, m)?)?;
     m.add_function(wrap_pyfunction!(host_option_defaults, m)?)?;
     m.add_function(wrap_pyfunction!(host_replay, m)?)?;
+    m.add_function(wrap_pyfunction!(describe_refusal, m)?)?;
+    m.add("DESCRIBE_UNCHECKED", ismc_host::DESCRIBE_UNCHECKED)?;
+    m.add("DESCRIBE_TIMEOUT_S", ismc_host::DESCRIBE_TIMEOUT_S)?;
+    m.add("DESCRIBE_UNANSWERED", ismc_host::describe_unanswered())?;
     let exit: BTreeMap<&str, i32> = StopReason::ALL
         .iter()
         .map(|r| (r.name(), r.exit_status()))
