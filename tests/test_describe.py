@@ -80,22 +80,28 @@ def never_armed(robot: Any) -> bool:
     return bool(np.all(status & protocol.ARMED == 0))
 
 
+def assert_described_and_armed(fh: Any, res: Any, robot: Any, path: Path) -> None:
+    """The MCU described the robot file at ``path`` (its own numbers, read with tomllib), the
+    check said so, and the run armed."""
+    d = fh.description()
+    assert d is not None
+    want = robot_numbers(path)
+    assert d["counts_per_wheel_rev"] == want["counts_per_wheel_rev"]
+    assert d["gear_ratio"] == want["gear_ratio"]
+    assert list(d["encoder_sign"]) == want["encoder_sign"]
+    assert (d["pitch_axis"], d["pitch_sign"]) == (want["pitch_axis"], want["pitch_sign"])
+    assert res.exit_status == 0, res.message
+    assert any("matches the MCU's description" in t for _, t in res.events)
+    assert not never_armed(robot)
+
+
 def test_a_matching_robot_describes_the_robot_files_numbers_and_arms(tmp_path: Path) -> None:
     odd = variant(
         tmp_path, "odd", {("encoder", "counts_per_rev"): 48.0, ("motor", "gear_ratio"): 19.0}
     )
     for path in (DEFAULT_ROBOT, odd):
         res, robot, fh = session(path, path)
-        d = fh.description()
-        assert d is not None
-        want = robot_numbers(path)
-        assert d["counts_per_wheel_rev"] == want["counts_per_wheel_rev"]
-        assert d["gear_ratio"] == want["gear_ratio"]
-        assert list(d["encoder_sign"]) == want["encoder_sign"]
-        assert (d["pitch_axis"], d["pitch_sign"]) == (want["pitch_axis"], want["pitch_sign"])
-        assert res.exit_status == 0, res.message
-        assert any("matches the MCU's description" in t for _, t in res.events)
-        assert not never_armed(robot)
+        assert_described_and_armed(fh, res, robot, path)
 
 
 def test_a_different_encoder_count_is_refused_before_arming_with_exit_4(tmp_path: Path) -> None:
@@ -169,17 +175,8 @@ def test_over_can_a_matching_robot_arms_and_a_mismatch_is_refused(tmp_path: Path
     # base + 0x6 and 0x7 (on an FD link too); the check is the one of the serial link
     res, robot, fh = session(None, None, can=True, fd=fd)
     assert fh.session.hello_ack()["capabilities"] & DESCRIBE
-    d = fh.description()
-    assert d is not None
-    want = robot_numbers(DEFAULT_ROBOT)
-    assert d["counts_per_wheel_rev"] == want["counts_per_wheel_rev"]
-    assert d["gear_ratio"] == want["gear_ratio"]
-    assert list(d["encoder_sign"]) == want["encoder_sign"]
-    assert (d["pitch_axis"], d["pitch_sign"]) == (want["pitch_axis"], want["pitch_sign"])
-    assert res.exit_status == 0, res.message
-    assert any("matches the MCU's description" in t for _, t in res.events)
+    assert_described_and_armed(fh, res, robot, DEFAULT_ROBOT)
     assert not any("could not be checked" in t for _, t in res.events)
-    assert not never_armed(robot)
 
     mcu = variant(tmp_path, "mcu128", {("encoder", "counts_per_rev"): 128.0})
     res, robot, fh = session(None, mcu, can=True, fd=fd)
