@@ -14,7 +14,11 @@ from typing import Any
 
 import numpy as np
 import pytest
-import tomllib
+
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python 3.10: its backport, a twmr dependency there
+    import tomli as tomllib  # type: ignore[no-redef]
 from twmr import _core, cli, host, protocol, robotfile, scenario
 from vr_helpers import Server, read_mcap, twmr_run
 
