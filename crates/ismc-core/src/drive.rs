@@ -214,18 +214,12 @@ impl DriveConfig {
         wheel_speed_rad_s: [f64; 2],
         battery_v: f64,
     ) -> f64 {
-        let m = &self.motor;
         let supply = self.supply_v(battery_v);
         let inv_supply = 1.0 / supply;
         let base = volts_per_wheel_nm * half(u_nm);
         let mut c = [0.0; 2];
         for (i, ci) in c.iter_mut().enumerate() {
-            let emf = if self.back_emf_compensation {
-                m.back_emf_v_s_per_rad * (m.gear_ratio * wheel_speed_rad_s[i])
-            } else {
-                0.0
-            };
-            *ci = (base + emf) * inv_supply;
+            *ci = (base + self.emf_compensation_v(wheel_speed_rad_s[i])) * inv_supply;
         }
         let g = half(volts_per_wheel_nm * inv_supply);
         let room = self.duty_max - self.deadband_duty - 1e-9;
@@ -244,6 +238,17 @@ impl DriveConfig {
             hi / g
         } else {
             yaw_nm
+        }
+    }
+
+    /// The back-EMF the duty adds for a wheel turning at `wheel_speed_rad_s` [V]: `K_e N omega`
+    /// with back-EMF compensation on, else 0.
+    #[inline]
+    fn emf_compensation_v(&self, wheel_speed_rad_s: f64) -> f64 {
+        if self.back_emf_compensation {
+            self.motor.back_emf_v_s_per_rad * (self.motor.gear_ratio * wheel_speed_rad_s)
+        } else {
+            0.0
         }
     }
 
@@ -269,7 +274,6 @@ impl DriveConfig {
         wheel_speed_rad_s: [f64; 2],
         battery_v: f64,
     ) -> DutyCommand {
-        let m = &self.motor;
         let supply = self.supply_v(battery_v);
         // `half(v)` is `0.5 * v` bit for bit, without a soft-float multiply
         let wheel = [half(u_nm - yaw_nm), half(u_nm + yaw_nm)];
@@ -280,13 +284,7 @@ impl DriveConfig {
         let top = self.pwm_resolution_counts.max(1) as f64;
         let inv_supply = 1.0 / supply;
         for i in 0..2 {
-            let omega_m = m.gear_ratio * wheel_speed_rad_s[i];
-            let emf = if self.back_emf_compensation {
-                m.back_emf_v_s_per_rad * omega_m
-            } else {
-                0.0
-            };
-            let v = volts_per_wheel_nm * wheel[i] + emf;
+            let v = volts_per_wheel_nm * wheel[i] + self.emf_compensation_v(wheel_speed_rad_s[i]);
             out.voltage_v[i] = v;
             let mut d = v * inv_supply;
             if d != 0.0 {
