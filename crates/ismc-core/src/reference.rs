@@ -7,6 +7,19 @@ use crate::linalg::sgn;
 use crate::model::PhysicalParams;
 use crate::validate::{check_limit, positive, InvalidParam};
 
+/// `x` limited to `[-m, m]`: `x.clamp(-m, m)` for a limit `m >= 0`, without its panic on a NaN
+/// or negative `m` (a limit set through an unchecked public call passes `x` through).
+#[inline]
+fn within(x: f64, m: f64) -> f64 {
+    if x > m {
+        m
+    } else if x < -m {
+        -m
+    } else {
+        x
+    }
+}
+
 /// The planned position profile.
 #[derive(Debug, Clone, Copy, PartialEq)]
 #[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
@@ -258,7 +271,7 @@ impl Shaper {
         } else {
             let want = libm::sqrt(2.0 * jerk_max * libm::fabs(e));
             let want = sgn(e) * if want < rate_max { want } else { rate_max };
-            self.rate += (want - self.rate).clamp(-dj, dj);
+            self.rate += within(want - self.rate, dj);
             self.value += self.rate * dt;
         }
         self.integral += self.value * dt;
@@ -377,8 +390,8 @@ impl ReferenceGenerator {
         check_limit("t_s", "must be a finite number [s]", t_s, t_s.is_finite())?;
         let l = &self.cfg.limits;
         self.live.target = (
-            v_mps.clamp(-l.max_speed_mps, l.max_speed_mps),
-            omega_radps.clamp(-l.max_yaw_rate_radps, l.max_yaw_rate_radps),
+            within(v_mps, l.max_speed_mps),
+            within(omega_radps, l.max_yaw_rate_radps),
         );
         self.live.last_s = t_s;
         self.live.active = true;
@@ -599,6 +612,21 @@ impl ReferenceGenerator {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn unchecked_limits_never_panic_the_shaper() {
+        // `f64::clamp` panics on a NaN or inverted bound; the control step must not
+        for (rate, jerk) in [(0.5, f64::NAN), (f64::NAN, 2.0), (-1.0, -3.0)] {
+            let mut sh = super::Shaper::default();
+            for _ in 0..10 {
+                sh.step(1.0, rate, jerk, 0.001);
+            }
+        }
+        // and within a valid limit it is the clamp, bit for bit
+        for x in [-3.0, -0.7, 0.0, 0.3, 2.5] {
+            assert_eq!(super::within(x, 1.5).to_bits(), x.clamp(-1.5, 1.5).to_bits());
+        }
+    }
+
     use super::*;
 
     #[test]
