@@ -79,19 +79,26 @@ pub fn describe_mismatches(rf: &RobotFileDescription, d: &Describe) -> Vec<Strin
         out.push(format!(
             "encoder counts per wheel turn ({which}): the robot file gives {want} \
              (encoder.counts_per_rev {} x motor.gear_ratio {}), the MCU {mcu}; fix: set the \
-             robot file's encoder.counts_per_rev to {} (the MCU's counts / motor.gear_ratio), \
-             or pass this robot's own file with --robot FILE",
+             robot file's encoder.counts_per_rev to {} (the MCU's counts / the MCU's gear \
+             ratio {}), or pass this robot's own file with --robot FILE",
             rf.counts_per_rev,
             rf.gear_ratio,
-            mcu / rf.gear_ratio
+            mcu / f64::from(d.gear_ratio),
+            d.gear_ratio
         ));
     }
     if differ(rf.gear_ratio, f64::from(d.gear_ratio)) {
         out.push(format!(
             "gear ratio (motor turns per wheel turn): the robot file's motor.gear_ratio is {}, \
-             the MCU's {}; fix: set the robot file's motor.gear_ratio to {}, or pass this \
-             robot's own file with --robot FILE",
-            rf.gear_ratio, d.gear_ratio, d.gear_ratio
+             the MCU's {}; fix: set the robot file's motor.gear_ratio to {} and \
+             encoder.counts_per_rev to {} (the MCU's {} counts a wheel turn / {}), or pass \
+             this robot's own file with --robot FILE",
+            rf.gear_ratio,
+            d.gear_ratio,
+            d.gear_ratio,
+            f64::from(d.counts_per_wheel_rev[0]) / f64::from(d.gear_ratio),
+            d.counts_per_wheel_rev[0],
+            d.gear_ratio
         ));
     }
     for i in 0..2 {
@@ -214,6 +221,55 @@ mod tests {
             ..matching()
         };
         assert!(describe_mismatches(&r, &d).is_empty());
+    }
+
+    /// The number a sentence's fix gives after `key to `.
+    fn fix_value(sentences: &[String], key: &str) -> Option<f64> {
+        let pat = format!("{key} to ");
+        sentences.iter().find_map(|t| {
+            let rest = &t[t.find(&pat)? + pat.len()..];
+            rest.split([' ', ',', ')']).next()?.parse().ok()
+        })
+    }
+
+    #[test]
+    fn following_the_fixes_makes_the_robot_file_agree() {
+        // the gear alone differs (the same counts per wheel turn), the counts alone, and both
+        for (counts, gear) in [
+            (1920.0, 15.0),
+            (3840.0, 30.0),
+            (3840.0, 15.0),
+            (1000.0, 20.0),
+        ] {
+            let d = Describe {
+                counts_per_wheel_rev: [counts; 2],
+                gear_ratio: gear,
+                ..matching()
+            };
+            let said = describe_mismatches(&rf(), &d);
+            assert!(!said.is_empty(), "{counts} x {gear}");
+            let mut fixed = rf();
+            if let Some(g) = fix_value(&said, "motor.gear_ratio") {
+                fixed.gear_ratio = g;
+            }
+            if let Some(c) = fix_value(&said, "encoder.counts_per_rev") {
+                fixed.counts_per_rev = c;
+            }
+            let again = describe_mismatches(&fixed, &d);
+            assert!(
+                again.is_empty(),
+                "{counts} x {gear}: {said:?} then {again:?}"
+            );
+        }
+    }
+
+    #[test]
+    fn a_real_difference_beyond_the_tolerance_is_named() {
+        let d = Describe {
+            counts_per_wheel_rev: [(1920.0 * (1.0 + 1e-3)) as f32; 2],
+            ..matching()
+        };
+        assert_eq!(describe_mismatches(&rf(), &d).len(), 1);
     }
 
     #[test]
