@@ -120,7 +120,8 @@ def test_a_different_encoder_count_is_refused_before_arming_with_exit_4(tmp_path
     assert "encoder.counts_per_rev" in msg and f"{host_n:g}" in msg and f"{mcu_n:g}" in msg
     assert "--robot FILE" in msg and "  " not in msg
     # the fix names the count that makes them agree: the MCU's per-wheel count / gear ratio
-    assert f"encoder.counts_per_rev to {mcu_n / 30.0:g}" in msg
+    mcu_gear = robot_numbers(mcu)["gear_ratio"]
+    assert f"encoder.counts_per_rev to {mcu_n / mcu_gear:g}" in msg
     # only the wrong field is named
     assert "gear_ratio is" not in msg and "pitch-rate sign" not in msg
     assert never_armed(robot) and res.armed_ticks == 0
@@ -137,7 +138,7 @@ def test_a_flipped_imu_sign_is_refused_and_the_matching_file_balances(tmp_path: 
     flipped = variant(tmp_path, "flipped", {("imu", "gyro_pitch_sign"): -1})
     res, robot, _ = session(None, flipped)
     assert res.exit_status == 4, res.message
-    assert "imu.gyro_pitch_sign" in res.message and "+1" in res.message
+    assert "imu.gyro_pitch_sign is +1, the MCU's -1" in res.message
     assert "imu.gyro_pitch_sign = -1" in res.message
     assert "encoder.counts_per_rev" not in res.message
     assert never_armed(robot)

@@ -174,7 +174,7 @@ def test_link_loss_disarms_and_exits_3(tmp_path: Path) -> None:
     assert log["metadata"]["twmr.stop"]["reason"] == "link_lost"
 
 
-def test_robot_killed_host_notices_within_3_periods_and_exits_3(tmp_path: Path) -> None:
+def test_robot_killed_host_notices_the_port_fail_at_once_and_exits_3(tmp_path: Path) -> None:
     server = realtime_robot(tmp_path)
     log_path = tmp_path / "run.mcap"
     h = twmr_run("s1", *RATE, *LT, "--serial", server.device, "--log", str(log_path))

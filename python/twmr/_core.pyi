@@ -25,6 +25,7 @@ __all__ = [
     "describe_refusal",
     "DESCRIBE_UNCHECKED",
     "DESCRIBE_UNANSWERED",
+    "DESCRIBE_RESEND_S",
     "DESCRIBE_TIMEOUT_S",
     "EXIT_STATUS",
     "CORE_FAULT_BITS",
@@ -266,6 +267,9 @@ within :data:`DESCRIBE_TIMEOUT_S` (without a leading "refused: ")."""
 
 DESCRIBE_TIMEOUT_S: float
 """How long the start check waits for the ``describe`` of an MCU that announces it [s]."""
+
+DESCRIBE_RESEND_S: float
+"""How often a ``describe_get`` that got no answer is sent again [s]."""
 
 CORE_FAULT_BITS: dict[int, tuple[str, str]]
 """The core safety monitor's fault bits: ``{bit index: (name, sentence)}``."""

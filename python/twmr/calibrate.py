@@ -429,15 +429,20 @@ class CalibrationHost(runtime.Host):
             return None
         seen = len(self.record.messages)
         self.link.send({"type": "describe_get"})
-        deadline = time.monotonic() + float(_core.DESCRIBE_TIMEOUT_S)
+        asked = time.monotonic()
+        deadline = asked + float(_core.DESCRIBE_TIMEOUT_S)
         self._allow_faults = True  # faults from before are prepare()'s to refuse or clear
         try:
             while True:
                 got = [m for m in self.record.messages[seen:] if m["type"] == "describe"]
                 if got:
                     break
-                if time.monotonic() >= deadline:
+                now = time.monotonic()
+                if now >= deadline:
                     raise CalibrationRefused(_core.DESCRIBE_UNANSWERED)
+                if now - asked > float(_core.DESCRIBE_RESEND_S):  # a lost frame: ask again
+                    self.link.send({"type": "describe_get"})
+                    asked = now
                 self.tick()
         finally:
             self._allow_faults = False

@@ -506,10 +506,16 @@ pub struct HostSession {
     /// [`Self::begin`] was called before the MCU's Describe arrived (at this time): it goes on
     /// when the Describe arrives, or refuses after [`DESCRIBE_TIMEOUT_S`].
     describe_wait: Option<u64>,
+    /// When the last `DescribeGet` went out: asked again every [`DESCRIBE_RESEND_S`] until the
+    /// Describe arrives (one lost frame must not refuse a correct robot).
+    describe_asked_ns: Option<u64>,
 }
 
 /// How long the start checks wait for the Describe of an MCU that announces `DESCRIBE` [s].
 pub const DESCRIBE_TIMEOUT_S: f64 = 1.0;
+
+/// How often the session asks again for a Describe that has not arrived [s].
+pub const DESCRIBE_RESEND_S: f64 = 0.2;
 
 fn sensor_sample(s: &Sensor) -> SensorSample {
     SensorSample {
@@ -680,6 +686,7 @@ impl HostSession {
             robot_file: RobotFileDescription::of(scenario),
             description: None,
             describe_wait: None,
+            describe_asked_ns: None,
         })
     }
 
@@ -1514,6 +1521,14 @@ impl HostSession {
     /// the stop timeout, the log flush. Appends what to send to `out`; returns the notes.
     pub fn poll(&mut self, now_ns: u64, out: &mut Vec<Message>) -> u32 {
         let since = |t: u64| now_ns.saturating_sub(t) as f64 * 1e-9;
+        if let Some(t) = self.describe_asked_ns {
+            if self.description.is_some() || self.phase != Phase::Connected {
+                self.describe_asked_ns = None;
+            } else if since(t) > DESCRIBE_RESEND_S {
+                out.push(Message::DescribeGet(DescribeGet));
+                self.describe_asked_ns = Some(now_ns);
+            }
+        }
         if let Some(t0) = self.describe_wait {
             if self.phase == Phase::Connected && since(t0) > DESCRIBE_TIMEOUT_S {
                 self.describe_wait = None;
@@ -1618,6 +1633,7 @@ impl HostSession {
                     // so the Describe arrives before the first Sensor and waiting for it
                     // costs no tick (the run stays independent of the link's timing)
                     self.extra_out.push(Message::DescribeGet(DescribeGet));
+                    self.describe_asked_ns = Some(rx_ns);
                 }
                 if self.lockstep {
                     // a lock-step robot ticks only on Commands: a disarm (always honoured)

@@ -5,7 +5,9 @@
 
 use std::collections::BTreeMap;
 
-use ismc_host::{HostOptions, HostSession, Phase, StopReason, DESCRIBE_TIMEOUT_S};
+use ismc_host::{
+    HostOptions, HostSession, Phase, StopReason, DESCRIBE_RESEND_S, DESCRIBE_TIMEOUT_S,
+};
 use ismc_proto::{caps, Describe, HelloAck, Message, PROTOCOL_VERSION, SCHEMA_HASH};
 use ismc_sim::Scenario;
 
@@ -56,6 +58,34 @@ fn the_session_asks_and_waits_for_the_answer_before_its_checks() {
     let d = robot_files(&Scenario::default());
     s.handle(&[Message::Describe(d)], 3 * MS, 2 * MS, &mut out);
     assert_eq!(s.description(), Some(&d));
+    assert_eq!(s.phase(), Phase::ClearingFaults);
+}
+
+#[test]
+fn a_lost_describe_get_is_asked_again_until_the_answer_arrives() {
+    let (mut s, _) = connected(caps::DESCRIBE);
+    let asks = |out: &[Message]| {
+        out.iter()
+            .filter(|m| matches!(m, Message::DescribeGet(_)))
+            .count()
+    };
+    let at = |f: f64| MS + (DESCRIBE_RESEND_S * f * 1e9) as u64;
+    let mut out = Vec::new();
+    s.poll(at(0.5), &mut out);
+    assert_eq!(asks(&out), 0, "asked again too soon");
+    s.poll(at(1.1), &mut out);
+    assert_eq!(asks(&out), 1, "the first DescribeGet was lost: ask again");
+    s.poll(at(1.5), &mut out);
+    assert_eq!(asks(&out), 1, "once per interval");
+    s.poll(at(2.3), &mut out);
+    assert_eq!(asks(&out), 2);
+    // the answer arrives: no more asking, and the check goes on
+    let d = robot_files(&Scenario::default());
+    s.handle(&[Message::Describe(d)], at(2.4), 0, &mut out);
+    let mut later = Vec::new();
+    s.poll(at(5.0), &mut later);
+    assert_eq!(asks(&later), 0);
+    s.begin(at(5.0));
     assert_eq!(s.phase(), Phase::ClearingFaults);
 }
 

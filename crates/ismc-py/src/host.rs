@@ -590,6 +590,7 @@ pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(describe_refusal, m)?)?;
     m.add("DESCRIBE_UNCHECKED", ismc_host::DESCRIBE_UNCHECKED)?;
     m.add("DESCRIBE_TIMEOUT_S", ismc_host::DESCRIBE_TIMEOUT_S)?;
+    m.add("DESCRIBE_RESEND_S", ismc_host::DESCRIBE_RESEND_S)?;
     m.add("DESCRIBE_UNANSWERED", ismc_host::describe_unanswered())?;
     let exit: BTreeMap<&str, i32> = StopReason::ALL
         .iter()
