@@ -623,7 +623,10 @@ mod tests {
         }
         // and within a valid limit it is the clamp, bit for bit
         for x in [-3.0, -0.7, 0.0, 0.3, 2.5] {
-            assert_eq!(super::within(x, 1.5).to_bits(), x.clamp(-1.5, 1.5).to_bits());
+            assert_eq!(
+                super::within(x, 1.5).to_bits(),
+                x.clamp(-1.5, 1.5).to_bits()
+            );
         }
     }
 
