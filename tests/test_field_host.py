@@ -261,6 +261,64 @@ def test_host_stalled_reports_the_failsafe_exits_1_and_commands_nothing_after(
     assert np.all(rec["duty"][active[0] :] == 0.0)
 
 
+class StallAfterAnEmptyRead:
+    """A :class:`twmr.host.SerialPort` whose one read, once the host has been armed for
+    ``after_ticks``, finds nothing, after which the host stalls ``stall_s`` before it looks at
+    the clock (the OS or a GC pause between the read and the clock): the robot's frames pile up
+    unread in the pty meanwhile. Deterministic, where a SIGSTOP lands wherever it lands."""
+
+    can = False
+
+    def __init__(self, inner: host.SerialPort, after_ticks: int, stall_s: float) -> None:
+        self.inner = inner
+        self.after_ticks = after_ticks
+        self.stall_s = stall_s
+        self.session: object = None
+        self.stalled = False
+
+    def send(self, tx: bytes) -> None:
+        self.inner.send(tx)
+
+    def recv(self, timeout_s: float) -> bytes:
+        s = self.session
+        if not self.stalled and s is not None and s.armed_ticks >= self.after_ticks:  # type: ignore[attr-defined]
+            self.stalled = True
+            time.sleep(self.stall_s)
+            return b""
+        return self.inner.recv(timeout_s)
+
+    def close(self) -> None:
+        self.inner.close()
+
+
+def test_a_stall_between_read_and_clock_is_not_link_silence(tmp_path: Path) -> None:
+    """After a stall, the host reads what waits in the port before it counts the silence: the
+    robot's frames say its watchdog tripped (failsafe, exit 1), not that the link was lost."""
+    server = realtime_robot(tmp_path, "--watchdog-ticks", "50")
+    sc = scenario.robot_scenario(scenario.load("s1", ["period_s=0.005"]))
+    log_path = tmp_path / "run.mcap"
+    port = StallAfterAnEmptyRead(
+        host.SerialPort(SerialLink(server.device, timeout_s=0.0005)), after_ticks=200, stall_s=0.4
+    )
+    fh = host.FieldHost(
+        sc,
+        port,
+        {"run_ticks": 10_000, "link_timeout_ticks": 20},
+        log_path=log_path,
+        on_event=lambda level, text: None,
+    )
+    port.session = fh.session
+    assert fh.connect() is not None
+    res = fh.run()
+    port.close()
+    rec = server.stop()
+    assert port.stalled, "the run ended before the stall"
+    # 0.4 s is 80 periods: over the link timeout (20) and the robot's watchdog (50)
+    assert (res.exit_status, res.reason) == (1, "failsafe"), res
+    assert "failsafe" in res.message
+    assert np.any(rec["status"] & FAILSAFE_ACTIVE)
+
+
 def test_refused_start_lean_beyond_the_arm_limit(tmp_path: Path) -> None:
     lean = ["--set", "plant.initial_state=[0.0, 0.0, 0.5, 0.0]"]
     server = realtime_robot(tmp_path, *lean)

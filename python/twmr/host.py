@@ -165,6 +165,7 @@ class Port(Protocol):
 
     def recv(self, timeout_s: float) -> Any:
         """What arrived, waiting at most ``timeout_s`` [s] for the first of it; empty if none.
+        ``timeout_s = 0`` looks without waiting.
 
         Raises
         ------
@@ -190,7 +191,7 @@ class SerialPort:
     def recv(self, timeout_s: float) -> bytes:
         t = self.transport
         data: bytes = t.read_available()
-        if not data:
+        if not data and timeout_s > 0.0:
             data = t.read(1, timeout_s)
         if data:
             # drain everything queued, so that after a stall the newest sensor is answered
@@ -670,6 +671,12 @@ class FieldHost:
         s = self.session
         rx = self.port.recv(wait_s)
         now = time.monotonic_ns()
+        if not rx:
+            # Silence counts only up to a moment after which the port was looked at: a host
+            # stalled (the OS, a GC pause) between the read above and the clock would
+            # otherwise count the stall as link silence, and call the link lost, while the
+            # robot's frames (perhaps reporting its failsafe) wait unread in the port.
+            rx = self.port.recv(0.0)
         tx: Any
         if self.port.can:
             tx, notes = s.feed_can(rx, now, self._last_tx_ns) if rx else s.poll_can(now)
