@@ -5,8 +5,8 @@
 //!
 //! Method: `n = round(x 2/pi)` by the add-and-subtract trick, `r = x - n pi/2` with pi/2 split
 //! in two (Cody-Waite; exact to ~1e-20 for `|x| < 1e5`), then Taylor polynomials of `sin r` and
-//! `cos r` on `|r| <= pi/4` (truncation below 1e-20) and the quadrant `n mod 4` from the low
-//! bits of the rounded sum. Error: within 2 ulp of the true value for `|x| < 1e5` (tested against
+//! `cos r` on `|r| <= pi/4` (truncation below 1e-19), evaluated by Estrin's scheme, and the
+//! quadrant `n mod 4` from the low bits of the rounded sum. Error: within 2 ulp of the true value for `|x| < 1e5` (tested against
 //! `f64::sin`/`cos` below). Non-finite `x` gives NaN.
 
 /// `2 / pi`.
@@ -19,34 +19,43 @@ const PIO2_LO: f64 = f64::from_bits(0x3DD0_B461_1A62_6331);
 /// `|v| < 2^51`, and leaves that integer in the low mantissa bits.
 const ROUNDER: f64 = 6_755_399_441_055_744.0;
 
-/// Coefficients of `sin r = r + r r^2 P(r^2)`, highest first: `(-1)^k / (2k+1)!` for k = 10..1.
-const SIN_COEFFS: [f64; 10] = [
-    1.0 / 51_090_942_171_709_440_000.0,
-    -1.0 / 121_645_100_408_832_000.0,
-    1.0 / 355_687_428_096_000.0,
-    -1.0 / 1_307_674_368_000.0,
-    1.0 / 6_227_020_800.0,
-    -1.0 / 39_916_800.0,
-    1.0 / 362_880.0,
-    -1.0 / 5_040.0,
-    1.0 / 120.0,
+/// Coefficients of `sin r = r + r r^2 P(r^2)`, lowest first: `(-1)^k / (2k+1)!` for
+/// k = 1..8 (the next term, `r^19 / 19!`, is below 1e-19 on `|r| <= pi/4`).
+const SIN_COEFFS: [f64; 8] = [
     -1.0 / 6.0,
+    1.0 / 120.0,
+    -1.0 / 5_040.0,
+    1.0 / 362_880.0,
+    -1.0 / 39_916_800.0,
+    1.0 / 6_227_020_800.0,
+    -1.0 / 1_307_674_368_000.0,
+    1.0 / 355_687_428_096_000.0,
 ];
 
-/// Coefficients of `cos r = 1 - r^2/2 + r^4 Q(r^2)`, highest first: `(-1)^k / (2k)!` for
-/// k = 11..2.
-const COS_COEFFS: [f64; 10] = [
-    -1.0 / 1_124_000_727_777_607_680_000.0,
-    1.0 / 2_432_902_008_176_640_000.0,
-    -1.0 / 6_402_373_705_728_000.0,
-    1.0 / 20_922_789_888_000.0,
-    -1.0 / 87_178_291_200.0,
-    1.0 / 479_001_600.0,
-    -1.0 / 3_628_800.0,
-    1.0 / 40_320.0,
-    -1.0 / 720.0,
+/// Coefficients of `cos r = 1 - r^2/2 + r^4 Q(r^2)`, lowest first: `(-1)^k / (2k)!` for
+/// k = 2..9 (the next term, `r^20 / 20!`, is below 1e-20 on `|r| <= pi/4`).
+const COS_COEFFS: [f64; 8] = [
     1.0 / 24.0,
+    -1.0 / 720.0,
+    1.0 / 40_320.0,
+    -1.0 / 3_628_800.0,
+    1.0 / 479_001_600.0,
+    -1.0 / 87_178_291_200.0,
+    1.0 / 20_922_789_888_000.0,
+    -1.0 / 6_402_373_705_728_000.0,
 ];
+
+/// `c[0] + c[1] z + ... + c[7] z^7` by Estrin's scheme, given `z^2` and `z^4`: three
+/// multiply-add levels deep instead of Horner's seven, so a single robot's tick (one chain
+/// through `sin_cos`) waits less for it.
+#[inline(always)]
+fn estrin8(c: &[f64; 8], z: f64, z2: f64, z4: f64) -> f64 {
+    let p01 = c[0] + c[1] * z;
+    let p23 = c[2] + c[3] * z;
+    let p45 = c[4] + c[5] * z;
+    let p67 = c[6] + c[7] * z;
+    (p01 + z2 * p23) + z4 * (p45 + z2 * p67)
+}
 
 /// `sin x` and `cos x` [x in rad]. See the module docs for the method and the accuracy.
 #[inline(always)]
@@ -57,19 +66,15 @@ pub fn sin_cos(x: f64) -> (f64, f64) {
     // NaN or infinite x makes r NaN, and so both results
     let r = (x - n * PIO2_HI) - n * PIO2_LO;
     let r2 = r * r;
-    let mut ps = SIN_COEFFS[0];
-    for c in &SIN_COEFFS[1..] {
-        ps = ps * r2 + c;
-    }
+    let r4 = r2 * r2;
+    let r8 = r4 * r4;
+    let ps = estrin8(&SIN_COEFFS, r2, r4, r8);
     let s = r + r * (r2 * ps);
-    let mut pc = COS_COEFFS[0];
-    for c in &COS_COEFFS[1..] {
-        pc = pc * r2 + c;
-    }
+    let pc = estrin8(&COS_COEFFS, r2, r4, r8);
     let half = 0.5 * r2;
     let w = 1.0 - half;
     // 1 - r^2/2 with the rounding error of the subtraction put back
-    let c = w + (((1.0 - w) - half) + r2 * r2 * pc);
+    let c = w + (((1.0 - w) - half) + r4 * pc);
     // quadrant n mod 4: odd swaps sin and cos; the sign bits follow from bits 1 of n and n + 1
     let (a, b) = if quadrant & 1 != 0 { (c, s) } else { (s, c) };
     let sn = f64::from_bits(a.to_bits() ^ ((quadrant & 2) << 62));
