@@ -28,6 +28,11 @@ use ismc_sim::{
 };
 use serde_json::{json, Value};
 
+/// As in the extension module: a full trace into a new `Trace` reuses the blocks the previous
+/// run freed (`ismc_sim::warm`), the memory a user's repeated runs get.
+#[global_allocator]
+static ALLOC: ismc_sim::warm::KeepWarm = ismc_sim::warm::KeepWarm::new();
+
 fn median(v: &Value) -> f64 {
     v["median"].as_f64().unwrap_or(f64::NAN)
 }

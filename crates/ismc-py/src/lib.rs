@@ -10,6 +10,11 @@ use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
+/// Large freed blocks (a trace's columns) are kept for the next run of the same size: a new
+/// trace then writes memory already faulted in (`ismc_sim::warm`).
+#[global_allocator]
+static ALLOC: ismc_sim::warm::KeepWarm = ismc_sim::warm::KeepWarm::new();
+
 mod host;
 mod host_loop;
 mod proto;

@@ -19,6 +19,7 @@ pub mod runner;
 pub mod sensors;
 pub mod stand;
 pub mod trig;
+pub mod warm;
 
 pub use batch::{
     scalar_reason, simulate_many, simulate_many_json, simulate_many_overrides, BatchOptions,
