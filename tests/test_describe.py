@@ -198,6 +198,50 @@ def test_over_can_a_matching_robot_arms_and_a_mismatch_is_refused(tmp_path: Path
     assert len(warnings) == 1 and "nothing to describe" in warnings[0]
 
 
+class ForbiddenPitchAxis:
+    """A CAN port in front of the robot that sets the pitch-axis byte of its Describe part B
+    (base + 0x7, byte 6: PROTOCOL.md section 6) to 3, which the protocol forbids: firmware
+    built with a broken robot configuration."""
+
+    can = True
+
+    def __init__(self, inner: host.InProcessPort, base_id: int = protocol.DEFAULT_CAN_BASE) -> None:
+        self.inner = inner
+        self.part_b = base_id + 0x7
+        self.rewritten = 0
+
+    def send(self, tx: Any) -> None:
+        self.inner.send(tx)
+
+    def recv(self, timeout_s: float) -> list[tuple[int, bytes, bool]]:
+        out = []
+        for arb, data, fd in self.inner.recv(timeout_s):
+            if arb == self.part_b:
+                data = bytes(data[:6]) + b"\x03" + bytes(data[7:])
+                self.rewritten += 1
+            out.append((arb, data, fd))
+        return out
+
+    def close(self) -> None:
+        self.inner.close()
+
+
+def test_over_can_a_describe_with_a_forbidden_value_is_refused_for_it(tmp_path: Path) -> None:
+    robot = _core.VirtualRobot(load(None).to_json(), describe=True)
+    port = ForbiddenPitchAxis(host.InProcessPort(robot, can=True))
+    sc = load(None)
+    fh = host.FieldHost(sc, port, {"run_ticks": 300}, on_event=lambda level, text: None)
+    assert fh.connect() is not None
+    res = fh.run()
+    assert port.rewritten >= 1
+    assert res.exit_status == 4 and res.reason == "refused", res.message
+    # what the MCU said is named, not "did not answer"
+    assert "forbids" in res.message and "pitch axis 0, 1 or 2" in res.message, res.message
+    assert "did not answer" not in res.message
+    assert fh.description() is None
+    assert never_armed(robot) and res.armed_ticks == 0
+
+
 @pytest.mark.parametrize("fd", [False, True], ids=["classic", "fd"])
 def test_twmr_run_over_slcan_exits_4_against_another_robot_file(tmp_path: Path, fd: bool) -> None:
     mcu = variant(tmp_path, "mcu128", {("encoder", "counts_per_rev"): 128.0})

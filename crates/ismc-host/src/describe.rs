@@ -148,6 +148,17 @@ pub fn describe_unanswered() -> String {
     )
 }
 
+/// The start check's refusal when the MCU's Describe arrived intact (its CRC held) but carried
+/// a value the protocol forbids (without a leading "refused: "). Not "did not answer": it
+/// did, and what it said is what needs fixing.
+pub fn describe_forbidden() -> String {
+    "the MCU's Describe carries a value the protocol forbids (allowed: counts per wheel \
+     revolution and gear ratio finite and > 0, encoder signs and pitch sign +1 or -1, pitch \
+     axis 0, 1 or 2; PROTOCOL.md, \"Describe\"); fix: correct the robot configuration the \
+     firmware was built or flashed with"
+        .to_string()
+}
+
 /// The start check's refusal when the robot file `rf` and the MCU's description `d` disagree
 /// (every sentence of [`describe_mismatches`] in one line, without a leading "refused: "),
 /// or `None` when they agree. `twmr run` and `twmr calibrate` refuse with it (exit 4).

@@ -34,8 +34,8 @@ use serde::{Deserialize, Serialize};
 use serde_json::{json, Value};
 
 pub use describe::{
-    describe_json, describe_mismatches, describe_refusal, describe_text, describe_unanswered,
-    RobotFileDescription, DESCRIBE_UNCHECKED,
+    describe_forbidden, describe_json, describe_mismatches, describe_refusal, describe_text,
+    describe_unanswered, RobotFileDescription, DESCRIBE_UNCHECKED,
 };
 pub use gains::{GainResult, GainUpdate, Gains, GainsRow};
 pub use runlog::{
@@ -509,6 +509,8 @@ pub struct HostSession {
     /// When the last `DescribeGet` went out: asked again every [`DESCRIBE_RESEND_S`] until the
     /// Describe arrives (one lost frame must not refuse a correct robot).
     describe_asked_ns: Option<u64>,
+    /// A Describe arrived intact with a value the protocol forbids ([`Self::describe_rejected`]).
+    describe_bad: bool,
 }
 
 /// How long the start checks wait for the Describe of an MCU that announces `DESCRIBE` [s].
@@ -687,6 +689,7 @@ impl HostSession {
             description: None,
             describe_wait: None,
             describe_asked_ns: None,
+            describe_bad: false,
         })
     }
 
@@ -1116,6 +1119,10 @@ impl HostSession {
             self.begin_stop(StopReason::Refused, msg, now_ns);
             return;
         }
+        if self.describe_announced() && self.description.is_none() && self.describe_bad {
+            self.refuse_bad_describe(now_ns);
+            return;
+        }
         if self.describe_announced() && self.description.is_none() {
             // asked for at the HelloAck and not yet here: go on when it arrives (in the
             // same read, before that read's sensors, so the run's ticks do not depend on it)
@@ -1170,6 +1177,27 @@ impl HostSession {
         let msg = format!("refused: {why}");
         self.begin_stop(StopReason::Refused, msg, now_ns);
         false
+    }
+
+    /// The MCU's Describe arrived intact (its CRC held) but with a value the protocol forbids,
+    /// at `rx_ns`: the start check refuses with that reason (at once if it is waiting for the
+    /// Describe, else when it runs), not with "did not answer". The serial path calls this
+    /// itself; a CAN caller calls it when its receiver rejects a Describe part B with
+    /// [`ismc_proto::Error::BadValue`].
+    pub fn describe_rejected(&mut self, rx_ns: u64) {
+        if self.description.is_some() || self.describe_bad {
+            return;
+        }
+        self.describe_bad = true;
+        self.describe_asked_ns = None; // asking again would get the same answer
+        if self.describe_wait.take().is_some() && self.phase == Phase::Connected {
+            self.refuse_bad_describe(rx_ns);
+        }
+    }
+
+    fn refuse_bad_describe(&mut self, now_ns: u64) {
+        let msg = format!("refused: {}", describe_forbidden());
+        self.begin_stop(StopReason::Refused, msg, now_ns);
     }
 
     /// The MCU announced `DESCRIBE` (over serial or CAN): the session asks, and checks.
@@ -1467,6 +1495,11 @@ impl HostSession {
         for &b in rx {
             match self.decoder.push(b) {
                 Some(Ok((_, m))) => msgs.push(m),
+                Some(Err(ismc_proto::Error::BadValue))
+                    if self.decoder.last_rejected_type() == Some(ismc_proto::type_id::DESCRIBE) =>
+                {
+                    self.describe_rejected(rx_ns);
+                }
                 Some(Err(_)) => damaged = true,
                 None => {}
             }

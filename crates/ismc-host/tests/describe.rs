@@ -8,7 +8,9 @@ use std::collections::BTreeMap;
 use ismc_host::{
     HostOptions, HostSession, Phase, StopReason, DESCRIBE_RESEND_S, DESCRIBE_TIMEOUT_S,
 };
-use ismc_proto::{caps, Describe, HelloAck, Message, PROTOCOL_VERSION, SCHEMA_HASH};
+use ismc_proto::{
+    caps, encode_payload_frame, Describe, HelloAck, Message, PROTOCOL_VERSION, SCHEMA_HASH,
+};
 use ismc_sim::Scenario;
 
 const MS: u64 = 1_000_000;
@@ -139,4 +141,60 @@ fn a_wrong_gear_ratio_is_refused() {
         "{}",
         info.message
     );
+}
+
+/// The serial frame of `d` with its pitch axis byte set to 3, which the protocol forbids
+/// (type id, counts L, counts R, gear ratio: 1 + 3 x 4 bytes; then the two encoder signs).
+fn forbidden_describe_frame(d: Describe) -> Vec<u8> {
+    let mut payload = [0u8; 64];
+    let n = Message::Describe(d).encode_payload(&mut payload).unwrap();
+    assert_eq!(payload[15], d.pitch_axis, "the layout of PROTOCOL.md");
+    payload[15] = 3;
+    let mut frame = [0u8; 128];
+    let k = encode_payload_frame(&payload[..n], 7, &mut frame).unwrap();
+    frame[..k].to_vec()
+}
+
+#[test]
+fn a_describe_with_a_forbidden_value_is_refused_for_what_it_says_at_once() {
+    // waiting for the Describe when it arrives: refused on arrival, not after the timeout
+    let (mut s, _) = connected(caps::DESCRIBE);
+    s.begin(2 * MS);
+    assert_eq!(s.phase(), Phase::Connected);
+    let bytes = forbidden_describe_frame(robot_files(&Scenario::default()));
+    let mut tx = Vec::new();
+    s.feed_serial(&bytes, 3 * MS, 2 * MS, &mut tx);
+    let info = s.stop_info().expect("refused on arrival");
+    assert_eq!(info.reason, StopReason::Refused);
+    assert!(info.message.contains("forbids"), "{}", info.message);
+    assert!(
+        info.message.contains("pitch axis 0, 1 or 2"),
+        "{}",
+        info.message
+    );
+    assert!(!info.message.contains("did not answer"), "{}", info.message);
+    assert_eq!(s.description(), None);
+
+    // arriving before the start checks: they refuse with the same reason when they run
+    let (mut s, _) = connected(caps::DESCRIBE);
+    s.feed_serial(&bytes, 2 * MS, MS, &mut tx);
+    assert_eq!(s.phase(), Phase::Connected);
+    s.begin(3 * MS);
+    let info = s.stop_info().expect("refused at the checks");
+    assert_eq!(info.reason, StopReason::Refused);
+    assert!(info.message.contains("forbids"), "{}", info.message);
+}
+
+#[test]
+fn a_damaged_describe_is_not_called_forbidden_and_is_asked_for_again() {
+    let (mut s, _) = connected(caps::DESCRIBE);
+    s.begin(2 * MS);
+    let mut bytes = forbidden_describe_frame(robot_files(&Scenario::default()));
+    bytes[3] ^= 0x40; // the CRC no longer holds: a damaged frame, not a forbidden value
+    let mut tx = Vec::new();
+    s.feed_serial(&bytes, 3 * MS, 2 * MS, &mut tx);
+    assert!(s.stop_info().is_none(), "a damaged frame refused the robot");
+    let mut out = Vec::new();
+    s.poll(3 * MS + (DESCRIBE_RESEND_S * 1.1e9) as u64, &mut out);
+    assert!(out.iter().any(|m| matches!(m, Message::DescribeGet(_))));
 }

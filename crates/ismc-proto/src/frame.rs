@@ -118,6 +118,7 @@ pub struct FrameDecoder {
     len: usize,
     discarding: bool,
     stats: DecoderStats,
+    rejected_type: Option<u8>,
 }
 
 impl Default for FrameDecoder {
@@ -140,7 +141,16 @@ impl FrameDecoder {
                 payload_errors: 0,
                 overruns: 0,
             },
+            rejected_type: None,
         }
+    }
+
+    /// The type id of the last frame whose CRC held but whose payload was rejected (an unknown
+    /// type, a bad length or a forbidden value); `None` before any. A receiver that must say
+    /// *which* message the other side got wrong (a Describe with a forbidden value, say) reads
+    /// it right after [`FrameDecoder::push`] returned that `Err`.
+    pub const fn last_rejected_type(&self) -> Option<u8> {
+        self.rejected_type
     }
 
     /// The counters so far.
@@ -184,7 +194,10 @@ impl FrameDecoder {
                 let counter = match res {
                     Ok(_) => &mut s.frames_ok,
                     Err(Error::BadCrc) => &mut s.crc_errors,
-                    Err(_) => &mut s.payload_errors,
+                    Err(_) => {
+                        self.rejected_type = Some(self.buf[0]);
+                        &mut s.payload_errors
+                    }
                 };
                 (res, counter)
             }

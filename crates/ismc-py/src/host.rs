@@ -146,14 +146,21 @@ impl HostSession {
         prev_tx_ns: u64,
     ) -> PyResult<(Vec<PyCanFrame>, u32)> {
         let mut msgs = Vec::new();
+        let mut bad_describe = false;
         {
-            let Some((dec, _, _)) = self.can.as_mut() else {
+            let Some((dec, base, _)) = self.can.as_mut() else {
                 return Err(PyValueError::new_err("this session was not opened for CAN"));
             };
+            let describe_b = *base + ismc_proto::CAN_OFF_DESCRIBE_B;
             for f in &frames {
                 if let Ok(frame) = from_py_frame(f) {
-                    if let Some(Ok(m)) = dec.push(&frame) {
-                        msgs.push(m);
+                    match dec.push(&frame) {
+                        Some(Ok(m)) => msgs.push(m),
+                        // the Describe's last part completes it: a forbidden value is named
+                        Some(Err(ismc_proto::Error::BadValue)) if frame.id == describe_b => {
+                            bad_describe = true;
+                        }
+                        _ => {}
                     }
                 }
             }
@@ -161,6 +168,9 @@ impl HostSession {
             self.inner
                 .add_can_rejected(r.wrapping_sub(self.can_rejected));
             self.can_rejected = r;
+        }
+        if bad_describe {
+            self.inner.describe_rejected(rx_ns);
         }
         let mut out = core::mem::take(&mut self.out);
         let n = self.inner.handle(&msgs, rx_ns, prev_tx_ns, &mut out);
