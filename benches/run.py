@@ -696,6 +696,14 @@ def build_rows(res: dict) -> list[dict]:
             ">=",
             "ismc_sim::run + Summary",
         )
+        row(
+            "overhead: full-trace run over the summary-only run (what recording costs)",
+            100.0 * (rr["rtf_summary_only"]["median"] / r_rtf - 1.0),
+            None,
+            " %",
+            note="summary RTF / full-trace RTF - 1: the closed loop is the same, only the "
+            "recorder differs",
+        )
     c_rtf = sil["core_simulate_rtf"]["median"]
     row(
         "SIL RTF, _core.simulate from Python",

@@ -9,6 +9,8 @@ A virtual robot is built from one robot file and the host from another; the robo
 
 from __future__ import annotations
 
+import importlib.util
+import struct
 from pathlib import Path
 from typing import Any
 
@@ -19,7 +21,8 @@ try:
     import tomllib
 except ModuleNotFoundError:  # Python 3.10: its backport, a twmr dependency there
     import tomli as tomllib  # type: ignore[no-redef]
-from twmr import _core, cli, host, protocol, robotfile, scenario
+from twmr import _core, calibrate, cli, host, protocol, robotfile, scenario
+from twmr.link.messages import InProcessLink
 from vr_helpers import Server, read_mcap, twmr_run
 
 DEFAULT_ROBOT = Path(robotfile.DEFAULT_ROBOT)
@@ -346,3 +349,76 @@ def test_calibrate_check_matches_and_the_bindings_refuse_bad_input(tmp_path: Pat
         _core.describe_refusal(sc.to_json(), {"type": "describe_get"})
     with pytest.raises(ValueError, match="forbidden value"):
         _core.describe_refusal(sc.to_json(), {**want, "pitch_sign": 0})
+
+
+# ---------------------------------------------------------------- a forbidden Describe
+
+
+def _oracle() -> Any:
+    """The independent standard-library encoder of the golden vectors (COBS and CRC-32C
+    written from their specs)."""
+    path = Path(__file__).resolve().parents[1] / "crates/ismc-proto/tests/oracle/golden_vectors.py"
+    spec = importlib.util.spec_from_file_location("golden_vectors_oracle", path)
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_the_decoders_tell_a_forbidden_describe_from_a_missing_one() -> None:
+    # PROTOCOL.md section 3: Describe 0x04 = counts f32[2], gear f32, encoder signs i8[2],
+    # pitch axis u8 (0..2), pitch sign i8; section 6: parts A (counts) and B (the rest)
+    frame = _oracle().frame
+    fields = struct.pack("<fff", 1920.0, 1920.0, 30.0)
+
+    def serial(axis: int) -> bytes:
+        return frame(bytes([0x04]) + fields + struct.pack("<bbBb", 1, 1, axis, 1), 5)
+
+    dec = _core.FrameDecoder()
+    assert [m["type"] for _, m in dec.feed(serial(1))] == ["describe"]
+    assert not dec.describe_forbidden
+    assert dec.feed(serial(3)) == [] and dec.describe_forbidden
+    # a damaged frame is not a forbidden value
+    dec = _core.FrameDecoder()
+    bad = bytearray(serial(3))
+    bad[2] ^= 0x10
+    assert dec.feed(bytes(bad)) == [] and not dec.describe_forbidden
+
+    base = protocol.DEFAULT_CAN_BASE
+    can = _core.CanDecoder(base)
+    part_a = struct.pack("<ff", 1920.0, 1920.0)
+    assert can.push(base + 0x6, part_a) is None
+    got = can.push(base + 0x7, struct.pack("<fbbBb", 30.0, 1, 1, 1, 1))
+    assert got is not None and got["type"] == "describe" and not can.describe_forbidden
+    assert can.push(base + 0x6, part_a) is None
+    assert can.push(base + 0x7, struct.pack("<fbbBb", 30.0, 1, 1, 3, 1)) is None
+    assert can.describe_forbidden
+
+
+class _ForbiddenAxisRobot:
+    """A lock-step virtual robot whose CAN Describe part B says pitch axis 3 (forbidden)."""
+
+    def __init__(self, robot: Any, base_id: int = protocol.DEFAULT_CAN_BASE) -> None:
+        self.robot = robot
+        self.part_b = base_id + 0x7
+
+    def lockstep_can(self, frames: Any) -> list[tuple[int, bytes, bool]]:
+        out = []
+        for arb, data, fd in self.robot.lockstep_can(frames):
+            if arb == self.part_b:
+                data = bytes(data[:6]) + b"\x03" + bytes(data[7:])
+            out.append((arb, bytes(data), fd))
+        return out
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.robot, name)
+
+
+def test_twmr_calibrate_refuses_a_forbidden_describe_for_what_it_says() -> None:
+    sc = load(None)
+    robot = _core.VirtualRobot(sc.to_json(), lockstep=True, describe=True, on_stand=True)
+    cal = calibrate.CalibrationHost(sc, InProcessLink(_ForbiddenAxisRobot(robot), via_can=True))
+    with pytest.raises(calibrate.CalibrationRefused) as e:
+        cal.connect()
+    assert str(e.value) == _core.DESCRIBE_FORBIDDEN
+    assert "pitch axis 0, 1 or 2" in str(e.value) and "did not answer" not in str(e.value)

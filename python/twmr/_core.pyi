@@ -25,6 +25,7 @@ __all__ = [
     "describe_refusal",
     "DESCRIBE_UNCHECKED",
     "DESCRIBE_UNANSWERED",
+    "DESCRIBE_FORBIDDEN",
     "DESCRIBE_RESEND_S",
     "DESCRIBE_TIMEOUT_S",
     "EXIT_STATUS",
@@ -265,6 +266,10 @@ DESCRIBE_UNANSWERED: str
 """The refusal when an MCU announces ``DESCRIBE`` but does not answer the ``describe_get``
 within :data:`DESCRIBE_TIMEOUT_S` (without a leading "refused: ")."""
 
+DESCRIBE_FORBIDDEN: str
+"""The refusal when the MCU's ``describe`` arrives intact but with a value the protocol forbids
+(without a leading "refused: ")."""
+
 DESCRIBE_TIMEOUT_S: float
 """How long the start check waits for the ``describe`` of an MCU that announces it [s]."""
 
@@ -322,6 +327,10 @@ class FrameDecoder:
         """Feed received bytes; returns the ``(seq, message)`` pairs they completed."""
     def stats(self) -> dict[str, int]:
         """``frames_ok``, ``crc_errors``, ``framing_errors``, ``payload_errors``, ``overruns``."""
+    @property
+    def describe_forbidden(self) -> bool:
+        """True once a ``describe`` arrived intact with a value the protocol forbids (the
+        frame is dropped; this says why no ``describe`` came)."""
 
 @final
 class CanDecoder:
@@ -337,6 +346,10 @@ class CanDecoder:
     def rejected(self) -> int:
         """Frames rejected so far (foreign ids, wrong lengths, bad CRCs, forbidden values,
         unpaired hello-ack parts, illegal frames)."""
+    @property
+    def describe_forbidden(self) -> bool:
+        """True once a ``describe`` arrived whole with a value the protocol forbids (the
+        message is dropped; this says why no ``describe`` came)."""
     def stats(self) -> dict[str, int]:
         """``frames``, ``messages``, ``foreign_id``, ``bad_length``, ``bad_crc``, ``bad_value``,
         ``unsupported``, ``unpaired_ack``, ``incomplete_dropped``, ``stale_frames``,

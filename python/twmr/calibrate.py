@@ -421,7 +421,8 @@ class CalibrationHost(runtime.Host):
         ------
         CalibrationRefused
             With the same sentences as ``twmr run`` (each field with both values and the fix)
-            when they disagree, or when the MCU announces the bit but does not answer.
+            when they disagree, when the MCU announces the bit but does not answer, or when
+            its answer carries a value the protocol forbids.
         """
         assert self.hello_ack is not None
         if not int(self.hello_ack["capabilities"]) & protocol.CAPS["DESCRIBE"]:
@@ -437,6 +438,8 @@ class CalibrationHost(runtime.Host):
                 got = [m for m in self.record.messages[seen:] if m["type"] == "describe"]
                 if got:
                     break
+                if self.link.describe_forbidden():
+                    raise CalibrationRefused(_core.DESCRIBE_FORBIDDEN)
                 now = time.monotonic()
                 if now >= deadline:
                     raise CalibrationRefused(_core.DESCRIBE_UNANSWERED)

@@ -602,6 +602,7 @@ pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("DESCRIBE_TIMEOUT_S", ismc_host::DESCRIBE_TIMEOUT_S)?;
     m.add("DESCRIBE_RESEND_S", ismc_host::DESCRIBE_RESEND_S)?;
     m.add("DESCRIBE_UNANSWERED", ismc_host::describe_unanswered())?;
+    m.add("DESCRIBE_FORBIDDEN", ismc_host::describe_forbidden())?;
     let exit: BTreeMap<&str, i32> = StopReason::ALL
         .iter()
         .map(|r| (r.name(), r.exit_status()))

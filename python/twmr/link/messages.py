@@ -68,6 +68,11 @@ class MessageLink(Closing, ABC):
     def receive(self, timeout_s: float) -> list[Message]:
         """Messages that arrived, waiting at most ``timeout_s`` [s] for the first."""
 
+    def describe_forbidden(self) -> bool:
+        """True once a ``describe`` arrived intact with a value the protocol forbids (dropped
+        by the decoder: this says why none came). False for a link that cannot tell."""
+        return False
+
 
 class SerialMessageLink(MessageLink):
     """Messages over a byte stream (COBS + CRC-32C frames, see firmware-bridge/PROTOCOL.md).
@@ -100,6 +105,9 @@ class SerialMessageLink(MessageLink):
             # a part of a frame is not a message: keep reading until one completes
             if out or time.monotonic() >= deadline:
                 return out
+
+    def describe_forbidden(self) -> bool:
+        return self.decoder.describe_forbidden
 
     def close(self) -> None:
         self.transport.close()
@@ -144,6 +152,9 @@ class CanMessageLink(MessageLink):
             # a sensor's frames arrive one by one: wait for a whole message
             if out or time.monotonic() >= deadline:
                 return out
+
+    def describe_forbidden(self) -> bool:
+        return self.decoder.describe_forbidden
 
     def close(self) -> None:
         self.bus.close()
@@ -193,6 +204,9 @@ class InProcessLink(MessageLink):
     def receive(self, timeout_s: float) -> list[Message]:
         out, self._pending = self._pending, []
         return out
+
+    def describe_forbidden(self) -> bool:
+        return self.decoder.describe_forbidden or self.can_decoder.describe_forbidden
 
 
 # ---------------------------------------------------------------- opening one
