@@ -19,6 +19,16 @@ if ! command -v tmux >/dev/null 2>&1; then
     fi
 fi
 
+# The firmware build (with, under CI, Debian's toolchain and QEMU installed: mostly downloads
+# and unpacking) runs beside the install and the Rust phase, which keep the CPU busy; its own
+# target directory (target/mcu) shares no lock with theirs. Its output is shown when it is
+# waited for, before the Python checks (the PIL tests need its ELF).
+phase "firmware for the MCU: board ports and no_std crates for thumbv6m-none-eabi (installs Debian's toolchain under CI), in the background"
+fw_log=$(mktemp)
+bash firmware-bridge/boards/build.sh >"$fw_log" 2>&1 &
+fw_pid=$!
+trap 'kill "$fw_pid" 2>/dev/null || true; rm -f "$fw_log"' EXIT
+
 phase "install: twmr (builds the Rust extension from source) with its test extras"
 python3 -m pip install --quiet --disable-pip-version-check -e ".[test]"
 
@@ -27,8 +37,14 @@ cargo fmt --all --check
 cargo clippy --workspace --all-targets --quiet -- -D warnings
 cargo test --workspace --quiet
 
-phase "firmware for the MCU: board ports and no_std crates for thumbv6m-none-eabi (installs Debian's toolchain under CI)"
-bash firmware-bridge/boards/build.sh
+phase "firmware for the MCU: waiting for the background build"
+fw_status=0
+wait "$fw_pid" || fw_status=$?
+cat "$fw_log"
+if [ "$fw_status" != 0 ]; then
+    echo "== the firmware build failed (exit $fw_status)"
+    exit "$fw_status"
+fi
 
 phase "python: ruff, mypy, stub check"
 python3 -m ruff check python tests benches
