@@ -392,3 +392,25 @@ def test_gamma_c_removes_position_error_consistently(model: RobotModel) -> None:
     e1 = design.position_error_per_lean(model, gains) * theta_e
     gamma_c = design.gamma_c_equilibrium(model, gains, theta_e)
     assert gamma_c == pytest.approx(-gains[0] * e1, rel=1e-12)
+
+
+def test_the_remembered_riccati_solution_is_scipys_and_follows_its_inputs() -> None:
+    """``design.solve_care`` answers equal inputs from memory: the answer is scipy's own, read
+    only, and any change to the inputs (here the weight) gives scipy's answer for those."""
+    import scipy.linalg
+
+    a0, g0 = design.linearize(RobotModel())
+    q = np.diag([1.0, 2.0, 30.0, 4.0])
+    want = scipy.linalg.solve_continuous_are(a0, g0[:, None], q, np.array([[0.5]]))
+    first = design.solve_care(a0, g0[:, None], q, 0.5)
+    again = design.solve_care(a0.copy(), g0[:, None].copy(), q.copy(), 0.5)
+    assert np.array_equal(first, want) and again is first
+    assert not first.flags.writeable
+    q2 = q.copy()
+    q2[2, 2] = 31.0
+    other = design.solve_care(a0, g0[:, None], q2, 0.5)
+    want2 = scipy.linalg.solve_continuous_are(a0, g0[:, None], q2, np.array([[0.5]]))
+    assert np.array_equal(other, want2) and not np.array_equal(other, first)
+    # and the designs built on it are python-control's
+    k, _, _ = control.lqr(a0, g0[:, None], q2, np.array([[0.5]]))
+    assert np.allclose(design.lqr(RobotModel(), q2, 0.5).gains, np.ravel(k), rtol=1e-9)

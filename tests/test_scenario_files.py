@@ -128,3 +128,29 @@ def test_the_default_robot_is_default_and_reference_is_told_it_was_renamed(
     with pytest.raises(ScenarioError, match="renamed to 'default'") as info:
         scenario.load("s1", [scenario.robot_override("reference")])
     assert "--set robot_file" in str(info.value)
+
+
+def test_a_file_loaded_again_is_parsed_once_and_an_edit_is_seen(tmp_path: Path) -> None:
+    """The parse of a scenario file is remembered by its content: loading it again gives the
+    same scenario, a change to what one load returned does not reach the next, and an edit of
+    the same length (the same size, perhaps the same mtime) is read as the new content."""
+    path = tmp_path / "mine.toml"
+    path.write_text("duration_s = 1.5\n")
+    a = scenario.load(path)
+    parsed = scenario._read_toml(path)
+    parsed["duration_s"] = 99.0  # the caller's own copy: the next read does not see it
+    assert scenario._read_toml(path) == {"duration_s": 1.5}
+    b = scenario.load(path)
+    assert b.config["duration_s"] == 1.5 and b.raw["duration_s"] == 1.5
+    assert b.to_json() == a.to_json()
+    path.write_text("duration_s = 2.5\n")
+    c = scenario.load(path)
+    assert c.config["duration_s"] == 2.5
+
+
+def test_a_file_that_is_not_utf8_is_named_as_not_valid_toml(tmp_path: Path) -> None:
+    path = tmp_path / "latin1.toml"
+    path.write_bytes('description = "caf\xe9"\n'.encode("latin-1"))
+    with pytest.raises(ScenarioError) as e:
+        scenario.load(path)
+    assert str(path) in str(e.value) and "not valid TOML" in str(e.value)

@@ -12,6 +12,7 @@ Only numpy and scipy are used; nothing from the compiled ``twmr._core``.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, fields
@@ -439,6 +440,49 @@ def _state_weight(q: Any) -> np.ndarray:
     return weight
 
 
+def solve_care(a: np.ndarray, b: np.ndarray, q: np.ndarray, r: float) -> np.ndarray:
+    """``scipy.linalg.solve_continuous_are(a, b, q, [[r]])``, remembered: the same inputs (the
+    same float64 bytes) give the same read-only solution without solving again. A scenario is
+    resolved with two of these solves (pitch and yaw), and re-running one, or comparing
+    controllers on it, asks the same ones again.
+
+    Parameters
+    ----------
+    a : ndarray, (n, n)
+        State matrix.
+    b : ndarray, (n, 1)
+        Input column.
+    q : ndarray, (n, n)
+        State weight.
+    r : float
+        Input weight (> 0).
+
+    Returns
+    -------
+    ndarray, (n, n)
+        The stabilising solution ``P`` (read-only; shared between equal calls).
+
+    Raises
+    ------
+    numpy.linalg.LinAlgError, ValueError
+        As scipy raises them (failures are not remembered).
+    """
+    a = np.ascontiguousarray(a, dtype=np.float64)
+    b = np.ascontiguousarray(b, dtype=np.float64)
+    q = np.ascontiguousarray(q, dtype=np.float64)
+    return _care(a.tobytes(), b.tobytes(), q.tobytes(), float(r), a.shape[0], b.shape[1])
+
+
+@functools.lru_cache(maxsize=256)
+def _care(a: bytes, b: bytes, q: bytes, r: float, n: int, m: int) -> np.ndarray:
+    def arr(raw: bytes, cols: int) -> np.ndarray:
+        return np.frombuffer(raw, dtype=np.float64).reshape(n, cols).copy()
+
+    p = scipy.linalg.solve_continuous_are(arr(a, n), arr(b, m), arr(q, n), np.array([[r]]))
+    p.setflags(write=False)
+    return p
+
+
 def lqr(model: RobotModel, q: Any, r: float) -> LqrDesign:
     """Continuous-time LQR for the nominal model: minimise ``int x^T Q x + R u^2 dt``.
 
@@ -471,7 +515,7 @@ def lqr(model: RobotModel, q: Any, r: float) -> LqrDesign:
     a0, g0 = linearize(model)
     g0_column = g0[:, None]
     try:
-        riccati = scipy.linalg.solve_continuous_are(a0, g0_column, weight_q, np.array([[weight_r]]))
+        riccati = solve_care(a0, g0_column, weight_q, weight_r)
     except (np.linalg.LinAlgError, ValueError) as error:
         raise DesignError(
             f"the Riccati equation for q={weight_q.tolist()}, r={weight_r} has no "
@@ -1313,7 +1357,7 @@ def yaw_lqr(model: YawModel, q: Any = (1.0, 0.02), r: float = 1.0) -> YawLqrDesi
     a, b = yaw_linearize(model)
     col = b[:, None]
     try:
-        riccati = scipy.linalg.solve_continuous_are(a, col, weight, np.array([[weight_r]]))
+        riccati = solve_care(a, col, weight, weight_r)
     except (np.linalg.LinAlgError, ValueError) as error:
         raise DesignError(
             f"the yaw Riccati equation has no stabilising solution: {error}"

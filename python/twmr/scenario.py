@@ -229,14 +229,34 @@ def find(name_or_path: str | Path) -> Path:
     raise ScenarioError(str(name_or_path), "", f"not a file and not a preset; presets are: {names}")
 
 
+#: Parsed TOML by file content (:func:`_read_toml`): at most this many texts are kept.
+_TOML_CACHE_SIZE = 64
+_toml_cache: dict[bytes, dict[str, Any]] = {}
+
+
 def _read_toml(path: Path) -> dict[str, Any]:
+    """The TOML file at ``path``, parsed (a fresh copy the caller may change).
+
+    The file is read every time and its parse is remembered by content, so that a scenario
+    and its robot file, loaded again and again (a notebook re-running, ``twmr compare``), are
+    parsed once; an edited file is a new content, parsed anew.
+    """
     try:
-        with path.open("rb") as fh:
-            return tomllib.load(fh)
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(str(path), "", f"not valid TOML: {exc}") from None
+        raw = path.read_bytes()
     except OSError as exc:
         raise ScenarioError(str(path), "", f"cannot read: {exc.strerror}") from None
+    parsed = _toml_cache.get(raw)
+    if parsed is None:
+        try:
+            parsed = tomllib.loads(raw.decode("utf-8"))
+        except UnicodeDecodeError as exc:
+            raise ScenarioError(str(path), "", f"not valid TOML: not UTF-8 ({exc})") from None
+        except tomllib.TOMLDecodeError as exc:
+            raise ScenarioError(str(path), "", f"not valid TOML: {exc}") from None
+        if len(_toml_cache) >= _TOML_CACHE_SIZE:
+            _toml_cache.pop(next(iter(_toml_cache)))
+        _toml_cache[raw] = parsed
+    return copy.deepcopy(parsed)
 
 
 def load(name_or_path: str | Path, overrides: Sequence[str] = ()) -> Scenario:
@@ -527,13 +547,7 @@ def load_robot(raw: Mapping[str, Any], source: str) -> dict[str, Any]:
         (or the scenario, for an override), the key and what is allowed.
     """
     path = robot_path(raw, source)
-    try:
-        with path.open("rb") as fh:
-            robot = tomllib.load(fh)
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(str(path), "", f"not valid TOML: {exc}") from None
-    except OSError as exc:
-        raise ScenarioError(str(path), "", f"cannot read: {exc.strerror}") from None
+    robot = _read_toml(path)
     over = _table(raw, "robot", source)
     origin: dict[str, tuple[str, str]] = {}
     for section, values in over.items():
