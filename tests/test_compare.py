@@ -131,3 +131,37 @@ def test_compare_on_s1_without_push_search(capsys, tmp_path: Path) -> None:
     for r in rows:
         assert r["fallen"] == 0.0 and float(r["settling_time_s"]) < 10.0
         assert 0.0999 < r["max_tilt_rad"] < 0.1001  # the initial lean of S1
+
+
+def test_two_controllers_with_the_same_torques_are_said_to_be_so_and_why(
+    capsys, tmp_path: Path
+) -> None:
+    """S1 sets no switching gain: its ISMC is the LQR law, tick for tick. The two rows are then
+    identical, and the output says so with the reason and the fix, rather than leave the reader
+    to wonder whether --controllers took effect. With a gain the note goes."""
+    lqr = sim.run(controllers.select("lqr", scenario.load("s1")))
+    ismc = sim.run(controllers.select("ismc", scenario.load("s1")))
+    assert np.array_equal(lqr.u, ismc.u)  # the fact the note states, seen independently
+    plot = str(tmp_path / "a.png")
+    code, out, err = _run(
+        capsys, "compare", "s1", "--controllers", "lqr,ismc,sta", "--no-push", "--plot", plot
+    )
+    assert code == 0, err
+    notes = [ln for ln in out.splitlines() if ln.startswith("note")]
+    assert len(notes) == 1, out
+    assert "ismc ran the torques of lqr at every tick" in notes[0]
+    assert "no switching gain" in notes[0] and "controller.rho.rho0" in notes[0]
+    code, out, err = _run(
+        capsys,
+        "compare",
+        "s1",
+        "--controllers",
+        "lqr,ismc",
+        "--no-push",
+        "--plot",
+        plot,
+        "--set",
+        "controller.rho.rho0=0.5",
+    )
+    assert code == 0, err
+    assert not [ln for ln in out.splitlines() if ln.startswith("note")], out

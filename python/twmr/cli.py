@@ -283,6 +283,8 @@ def cmd_compare(args: argparse.Namespace) -> int:
         + ("" if search is None else "; max_push: largest push impulse recovered (bisection)"),
         file=out,
     )
+    for sentence in compare.same_torques(traces, sc):
+        print(f"note       {sentence}", file=out)
     plot_path.parent.mkdir(parents=True, exist_ok=True)
     title = f"{sc.name}: {', '.join(names)}"
     print(f"plot       {compare.save_overlay(traces, plot_path, title)}", file=out)

@@ -209,6 +209,35 @@ def compare(
     return rows, traces
 
 
+def same_torques(traces: Mapping[str, sim.Trace], scenario: Scenario) -> list[str]:
+    """One sentence for each controller whose torque equals, tick for tick and bit for bit, an
+    earlier one's in ``traces`` (order kept), with the reason where it is a known one: a reader
+    of two identical rows should not have to guess whether the option took effect.
+
+    Returns
+    -------
+    list of str
+        E.g. ``"ismc ran the torques of lqr at every tick: ..."``; empty when all differ.
+    """
+    out: list[str] = []
+    names = list(traces)
+    for i, n in enumerate(names):
+        twin = next((m for m in names[:i] if np.array_equal(traces[m].u, traces[n].u)), None)
+        if twin is None:
+            continue
+        why = ""
+        sc = controllers.select(n, scenario)
+        ctl = sc.config["controller"]
+        if n == "ismc" and not any(float(v) for v in ctl["rho"].values()):
+            why = (
+                ": the scenario sets no switching gain (rho0 = rho_x2 = rho_x4 = 0), so ISMC is "
+                "its nominal LQR law; give one with --set controller.rho.rho0=VALUE [N m] (or "
+                "design it: twmr.design.switching_gain)"
+            )
+        out.append(f"{n} ran the torques of {twin} at every tick{why}")
+    return out
+
+
 COLUMNS: tuple[tuple[str, str, str], ...] = (
     ("settling_time_s", "settle[s]", "{:9.3f}"),
     ("overshoot_m", "overshoot[m]", "{:12.4f}"),
