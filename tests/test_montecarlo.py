@@ -183,3 +183,40 @@ def test_acceptance_ismc_balances_at_least_as_often_as_lqr(
             assert got["balanced"] == alone["balanced"], (draw["index"], c)
             for k in ("max_abs_theta_rad", "max_abs_u_nm", "u_total_variation_nm"):
                 assert got[k] == alone[k], (draw["index"], c, k)
+
+
+def test_an_ismc_without_a_switching_gain_is_said_to_be_the_lqr_law(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """S1 sets no switching gain, so its ISMC (and ISMC with sign switching) is the LQR law:
+    the rates and metrics equal LQR's draw for draw, and the output and the report say why and
+    how to change it; super-twisting, and a scenario with a gain, get no note."""
+    base = ["s1", "--draws", "6", "--seed", "2", "--vary", "body_mass=30%", "--no-progress"]
+    out_dir = tmp_path / "a"
+    code, out, err = _cli(
+        [*base, "--controllers", "lqr,ismc,ismc-sign,sta", "--out", str(out_dir)],
+        capsys,
+    )
+    assert code == 0, err
+    rep = json.loads((out_dir / "report.json").read_text())
+    per = rep["per_draw"]
+    # the fact the note states, in the rows themselves
+    assert all(d["results"]["ismc"] == d["results"]["lqr"] for d in per)
+    notes = [ln for ln in out.splitlines() if ln.startswith("note: ")]
+    assert [n.split(":")[1].strip() for n in notes] == ["ismc", "ismc-sign"], out
+    assert all("no switching gain" in n and "controller.rho.rho0" in n for n in notes)
+    assert rep["notes"] == [n.removeprefix("note: ") for n in notes]
+    code, out, err = _cli(
+        [
+            *base,
+            "--controllers",
+            "lqr,ismc",
+            "--set",
+            "controller.rho.rho0=0.5",
+            "--out",
+            str(tmp_path / "b"),
+        ],
+        capsys,
+    )
+    assert code == 0, err
+    assert "note:" not in out

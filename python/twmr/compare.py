@@ -225,16 +225,8 @@ def same_torques(traces: Mapping[str, sim.Trace], scenario: Scenario) -> list[st
         twin = next((m for m in names[:i] if np.array_equal(traces[m].u, traces[n].u)), None)
         if twin is None:
             continue
-        why = ""
-        sc = controllers.select(n, scenario)
-        ctl = sc.config["controller"]
-        if n == "ismc" and not any(float(v) for v in ctl["rho"].values()):
-            why = (
-                ": the scenario sets no switching gain (rho0 = rho_x2 = rho_x4 = 0), so ISMC is "
-                "its nominal LQR law; give one with --set controller.rho.rho0=VALUE [N m] (or "
-                "design it: twmr.design.switching_gain)"
-            )
-        out.append(f"{n} ran the torques of {twin} at every tick{why}")
+        why = controllers.lqr_law_reason(n, controllers.select(n, scenario))
+        out.append(f"{n} ran the torques of {twin} at every tick" + (f": {why}" if why else ""))
     return out
 
 

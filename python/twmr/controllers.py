@@ -28,6 +28,7 @@ __all__ = [
     "SWITCHING_VARIANTS",
     "ControllerNameError",
     "overrides_for",
+    "lqr_law_reason",
     "parse_names",
     "select",
 ]
@@ -90,3 +91,21 @@ def overrides_for(name: str, scenario: Scenario) -> list[str]:
 def select(name: str, scenario: Scenario) -> Scenario:
     """``scenario`` running the controller ``name`` (see the module's table)."""
     return scenario.with_overrides(overrides_for(name, scenario))
+
+
+def lqr_law_reason(name: str, selected: Scenario) -> str | None:
+    """Why the controller ``name``, in ``selected`` (a scenario :func:`select` returned), runs
+    the LQR law after all, or None: ISMC with ``sign``, ``sat`` or ``tanh`` switching
+    (``ismc``, ``ismc-sign``, ...) on a scenario that sets no switching gain (every ``rho``
+    coefficient 0) is its nominal law. ``twmr compare`` and ``twmr montecarlo`` say so, so
+    that an ``ismc`` row equal to the ``lqr`` row is not left unexplained."""
+    ctl = selected.config["controller"]
+    if ctl["mode"] != "ismc" or ctl["switching"] == "super_twisting":
+        return None
+    if any(float(v) != 0.0 for v in ctl["rho"].values()):
+        return None
+    return (
+        "the scenario sets no switching gain (rho0 = rho_x2 = rho_x4 = 0), so ISMC is its "
+        "nominal LQR law; give one with --set controller.rho.rho0=VALUE [N m] (or design it: "
+        "twmr.design.switching_gain)"
+    )

@@ -24,7 +24,7 @@ import os
 import sys
 from collections.abc import Callable, Sequence
 from concurrent.futures import Executor
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -315,6 +315,9 @@ class MonteCarloResult:
         Each controller's scenario tilt limit [rad].
     columns : dict
         Per controller, the batch's columns over the draws (see :func:`twmr.sim.run_batch`).
+    notes : list of str
+        Sentences for the reader, e.g. that ``ismc`` runs the LQR law on a scenario without a
+        switching gain (:func:`twmr.controllers.lqr_law_reason`).
     """
 
     scenario: str
@@ -325,6 +328,7 @@ class MonteCarloResult:
     noise_seeds: list[int]
     tilt_limit_rad: dict[str, float]
     columns: dict[str, dict[str, np.ndarray]]
+    notes: list[str] = field(default_factory=list)
 
     @property
     def draws(self) -> int:
@@ -400,6 +404,7 @@ class MonteCarloResult:
             "seed": self.seed,
             "vary": [v.text() for v in self.variations],
             "balances": "|theta| < safety.tilt_limit_rad throughout, never fell, no fault latched",
+            "notes": list(self.notes),
             "controllers": {
                 c: {
                     "success_rate_pct": self.success_rate_pct(c),
@@ -539,6 +544,7 @@ def run(
         noise_seeds=noise,
         tilt_limit_rad={c: float(scs[c].config["safety"]["tilt_limit_rad"]) for c in names},
         columns=columns,
+        notes=[f"{c}: {why}" for c in names if (why := controllers_mod.lqr_law_reason(c, scs[c]))],
     )
 
 
@@ -553,6 +559,7 @@ def summary_text(res: MonteCarloResult) -> str:
     for c in res.controllers:
         n = int(np.count_nonzero(res.balanced(c)))
         lines.append(f"  {c:<12} {res.success_rate_pct(c):6.1f} %  ({n}/{res.draws})")
+    lines.extend(f"note: {n}" for n in res.notes)
     lines.append("")
     head = f"  {'metric':<26} {'controller':<12}" + "".join(
         f"{'p' + str(p):>12}" for p in PERCENTILES
