@@ -181,6 +181,11 @@ def test_what_if_with_another_controller_differs_and_writes_the_plot(
     assert main(["replay", str(s7_log), "--controller", "lqr", "-o", str(out)]) == 0
     text = capsys.readouterr().out
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # --plot names it as in twmr sim and twmr compare
+    svg = tmp_path / "whatif.svg"
+    assert main(["replay", str(s7_log), "--controller", "lqr", "--plot", str(svg)]) == 0
+    capsys.readouterr()
+    assert svg.read_text().lstrip().startswith("<?xml")
     w = replay.what_if(s7_log, controller="lqr")
     f = w.figures
     assert f["max_abs_delta_u_nm"] > 0.01 and f"max |du|   {f['max_abs_delta_u_nm']:.6g}" in text

@@ -1613,7 +1613,15 @@ def build_parser() -> argparse.ArgumentParser:
     li.set_defaults(func=cmd_log_info)
     lp = lsub.add_parser("plot", help="state, torque, sliding variable and loop timing figure")
     lp.add_argument("file", help="a run log (.mcap)")
-    lp.add_argument("-o", "--output", required=True, metavar="OUT.png", help=".png, .svg or .pdf")
+    lp.add_argument(
+        "-o",
+        "--output",
+        "--plot",
+        dest="output",
+        required=True,
+        metavar="OUT.png",
+        help=".png, .svg or .pdf (--plot as in twmr sim)",
+    )
     lp.set_defaults(func=cmd_log_plot)
     le = lsub.add_parser("export", help="one CSV row per tick")
     le.add_argument("file", help="a run log (.mcap)")

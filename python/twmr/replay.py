@@ -556,8 +556,10 @@ def add_parser(sub: Any) -> None:
     p.add_argument(
         "-o",
         "--output",
+        "--plot",
+        dest="output",
         metavar="OUT.png",
-        help="what-if figure (default: LOG-whatif.png beside the log)",
+        help="what-if figure (default: LOG-whatif.png beside the log); --plot as in twmr sim",
     )
     p.add_argument(
         "--show", type=int, default=10, metavar="N", help="differing ticks to print (default 10)"
