@@ -191,7 +191,8 @@ def test_an_ismc_without_a_switching_gain_is_said_to_be_the_lqr_law(
     """S1 sets no switching gain, so its ISMC (and ISMC with sign switching) is the LQR law:
     the rates and metrics equal LQR's draw for draw, and the output and the report say why and
     how to change it; super-twisting, and a scenario with a gain, get no note."""
-    base = ["s1", "--draws", "6", "--seed", "2", "--vary", "body_mass=30%", "--no-progress"]
+    # 4 draws x 4 controllers: small enough to run in this process (no pool to start)
+    base = ["s1", "--draws", "4", "--seed", "2", "--vary", "body_mass=30%", "--no-progress"]
     out_dir = tmp_path / "a"
     code, out, err = _cli(
         [*base, "--controllers", "lqr,ismc,ismc-sign,sta", "--out", str(out_dir)],
@@ -206,17 +207,15 @@ def test_an_ismc_without_a_switching_gain_is_said_to_be_the_lqr_law(
     assert [n.split(":")[1].strip() for n in notes] == ["ismc", "ismc-sign"], out
     assert all("no switching gain" in n and "controller.rho.rho0" in n for n in notes)
     assert rep["notes"] == [n.removeprefix("note: ") for n in notes]
-    code, out, err = _cli(
-        [
-            *base,
-            "--controllers",
-            "lqr,ismc",
-            "--set",
-            "controller.rho.rho0=0.5",
-            "--out",
-            str(tmp_path / "b"),
-        ],
-        capsys,
+    # with a gain there is nothing to say (and the histograms of a report are not needed)
+    res = montecarlo.run(
+        "s1",
+        draws=4,
+        seed=2,
+        vary=["body_mass=30%"],
+        controllers=["lqr", "ismc"],
+        overrides=["controller.rho.rho0=0.5"],
+        progress=False,
     )
-    assert code == 0, err
-    assert "note:" not in out
+    assert res.notes == []
+    assert "note:" not in montecarlo.summary_text(res)
