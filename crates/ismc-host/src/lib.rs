@@ -1182,8 +1182,8 @@ impl HostSession {
     /// The MCU's Describe arrived intact (its CRC held) but with a value the protocol forbids,
     /// at `rx_ns`: the start check refuses with that reason (at once if it is waiting for the
     /// Describe, else when it runs), not with "did not answer". The serial path calls this
-    /// itself; a CAN caller calls it when its receiver rejects a Describe part B with
-    /// [`ismc_proto::Error::BadValue`].
+    /// itself; a CAN caller calls it when its receiver says
+    /// [`ismc_proto::CanReceiver::describe_forbidden`]. Calling it again does nothing.
     pub fn describe_rejected(&mut self, rx_ns: u64) {
         if self.description.is_some() || self.describe_bad {
             return;
@@ -1495,14 +1495,12 @@ impl HostSession {
         for &b in rx {
             match self.decoder.push(b) {
                 Some(Ok((_, m))) => msgs.push(m),
-                Some(Err(ismc_proto::Error::BadValue))
-                    if self.decoder.last_rejected_type() == Some(ismc_proto::type_id::DESCRIBE) =>
-                {
-                    self.describe_rejected(rx_ns);
-                }
                 Some(Err(_)) => damaged = true,
                 None => {}
             }
+        }
+        if self.decoder.describe_forbidden() {
+            self.describe_rejected(rx_ns);
         }
         // both buffers are the session's own, reused tick after tick (no allocation per tick)
         let mut out = core::mem::take(&mut self.out_msgs);

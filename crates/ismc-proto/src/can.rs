@@ -299,23 +299,18 @@ pub fn can_decode_hello_ack(
 /// description with a forbidden value gives [`Error::BadValue`].
 pub fn can_encode_describe(d: &crate::Describe, base: u16) -> Result<[CanFrame; 2], Error> {
     check_can_base(base)?;
-    if !d.valid() {
-        return Err(Error::BadValue);
-    }
-    let mut a = [0u8; 8];
-    a[..4].copy_from_slice(&d.counts_per_wheel_rev[0].to_le_bytes());
-    a[4..].copy_from_slice(&d.counts_per_wheel_rev[1].to_le_bytes());
-    let mut b = [0u8; 8];
-    b[..4].copy_from_slice(&d.gear_ratio.to_le_bytes());
-    b[4] = d.encoder_sign[0] as u8;
-    b[5] = d.encoder_sign[1] as u8;
-    b[6] = d.pitch_axis;
-    b[7] = d.pitch_sign as u8;
+    // the two parts are the serial payload's 16 bytes of fields, split after the counts: one
+    // layout, written once (`Message::encode_payload`), which also refuses forbidden values
+    let mut p = [0u8; DESCRIBE_PAYLOAD_LEN];
+    Message::Describe(*d).encode_payload(&mut p)?;
     Ok([
-        frame(base + CAN_OFF_DESCRIBE_A, &a)?,
-        frame(base + CAN_OFF_DESCRIBE_B, &b)?,
+        frame(base + CAN_OFF_DESCRIBE_A, &p[1..9])?,
+        frame(base + CAN_OFF_DESCRIBE_B, &p[9..])?,
     ])
 }
+
+/// A Describe's serial payload: the type byte and 16 bytes of fields.
+const DESCRIBE_PAYLOAD_LEN: usize = 17;
 
 /// Decodes the two frames of [`can_encode_describe`] (each of whole fields; the message is
 /// complete when both have arrived). A forbidden value gives [`Error::BadValue`].
@@ -335,17 +330,12 @@ pub fn can_decode_describe(
     if a.len() != 8 || b.len() != 8 {
         return Err(Error::BadLength);
     }
-    let f = |x: &[u8]| f32::from_le_bytes([x[0], x[1], x[2], x[3]]);
-    let d = crate::Describe {
-        counts_per_wheel_rev: [f(&a[..4]), f(&a[4..])],
-        gear_ratio: f(&b[..4]),
-        encoder_sign: [b[4] as i8, b[5] as i8],
-        pitch_axis: b[6],
-        pitch_sign: b[7] as i8,
-    };
-    if d.valid() {
-        Ok(d)
-    } else {
-        Err(Error::BadValue)
+    let mut p = [0u8; DESCRIBE_PAYLOAD_LEN];
+    p[0] = type_id::DESCRIBE;
+    p[1..9].copy_from_slice(a);
+    p[9..].copy_from_slice(b);
+    match Message::decode_payload(&p)? {
+        Message::Describe(d) => Ok(d),
+        _ => Err(Error::BadValue), // unreachable: the type byte says Describe
     }
 }

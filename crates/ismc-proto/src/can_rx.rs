@@ -82,6 +82,7 @@ pub struct CanReceiver {
     sensors: CanSensorCollector,
     ack_a: Option<CanFrame>,
     describe_a: Option<CanFrame>,
+    describe_forbidden: bool,
     stats: CanReceiverStats,
 }
 
@@ -101,6 +102,7 @@ impl CanReceiver {
             sensors,
             ack_a: None,
             describe_a: None,
+            describe_forbidden: false,
             stats: CanReceiverStats {
                 frames: 0,
                 messages: 0,
@@ -131,6 +133,13 @@ impl CanReceiver {
             no_status: c.no_status,
             ..self.stats
         }
+    }
+
+    /// True once a Describe arrived whole with a value the protocol forbids.
+    /// [`CanReceiver::push`] rejects it like any bad frame; this says why no Describe came,
+    /// so that a host refuses the MCU for what it said, not as one that did not answer.
+    pub const fn describe_forbidden(&self) -> bool {
+        self.describe_forbidden
     }
 
     /// Forgets the sensor collector's state (partial tick, status frame, last sensor) and a
@@ -203,7 +212,9 @@ impl CanReceiver {
                 let Some(a) = self.describe_a.take() else {
                     return Some(Err(Error::MissingPart));
                 };
-                Some(can_decode_describe(&a, f, self.base).map(Message::Describe))
+                let r = can_decode_describe(&a, f, self.base);
+                self.describe_forbidden |= r == Err(Error::BadValue);
+                Some(r.map(Message::Describe))
             }
             CAN_OFF_HELLO => {
                 if f.fd {

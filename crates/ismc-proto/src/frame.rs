@@ -118,7 +118,7 @@ pub struct FrameDecoder {
     len: usize,
     discarding: bool,
     stats: DecoderStats,
-    rejected_type: Option<u8>,
+    describe_forbidden: bool,
 }
 
 impl Default for FrameDecoder {
@@ -141,16 +141,15 @@ impl FrameDecoder {
                 payload_errors: 0,
                 overruns: 0,
             },
-            rejected_type: None,
+            describe_forbidden: false,
         }
     }
 
-    /// The type id of the last frame whose CRC held but whose payload was rejected (an unknown
-    /// type, a bad length or a forbidden value); `None` before any. A receiver that must say
-    /// *which* message the other side got wrong (a Describe with a forbidden value, say) reads
-    /// it right after [`FrameDecoder::push`] returned that `Err`.
-    pub const fn last_rejected_type(&self) -> Option<u8> {
-        self.rejected_type
+    /// True once a Describe arrived intact (its CRC held) with a value the protocol forbids.
+    /// [`FrameDecoder::push`] rejects it like any bad frame; this says why no Describe came,
+    /// so that a host refuses the MCU for what it said, not as one that did not answer.
+    pub const fn describe_forbidden(&self) -> bool {
+        self.describe_forbidden
     }
 
     /// The counters so far.
@@ -194,8 +193,10 @@ impl FrameDecoder {
                 let counter = match res {
                     Ok(_) => &mut s.frames_ok,
                     Err(Error::BadCrc) => &mut s.crc_errors,
-                    Err(_) => {
-                        self.rejected_type = Some(self.buf[0]);
+                    Err(e) => {
+                        if e == Error::BadValue && self.buf[0] == crate::type_id::DESCRIBE {
+                            self.describe_forbidden = true;
+                        }
                         &mut s.payload_errors
                     }
                 };

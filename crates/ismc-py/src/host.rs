@@ -146,24 +146,19 @@ impl HostSession {
         prev_tx_ns: u64,
     ) -> PyResult<(Vec<PyCanFrame>, u32)> {
         let mut msgs = Vec::new();
-        let mut bad_describe = false;
+        let bad_describe;
         {
-            let Some((dec, base, _)) = self.can.as_mut() else {
+            let Some((dec, _, _)) = self.can.as_mut() else {
                 return Err(PyValueError::new_err("this session was not opened for CAN"));
             };
-            let describe_b = *base + ismc_proto::CAN_OFF_DESCRIBE_B;
             for f in &frames {
                 if let Ok(frame) = from_py_frame(f) {
-                    match dec.push(&frame) {
-                        Some(Ok(m)) => msgs.push(m),
-                        // the Describe's last part completes it: a forbidden value is named
-                        Some(Err(ismc_proto::Error::BadValue)) if frame.id == describe_b => {
-                            bad_describe = true;
-                        }
-                        _ => {}
+                    if let Some(Ok(m)) = dec.push(&frame) {
+                        msgs.push(m);
                     }
                 }
             }
+            bad_describe = dec.describe_forbidden();
             let r = dec.stats().rejected();
             self.inner
                 .add_can_rejected(r.wrapping_sub(self.can_rejected));

@@ -233,7 +233,6 @@ pub fn encode_frame<'py>(
 #[pyclass(module = "twmr._core")]
 pub struct FrameDecoder {
     inner: ismc_proto::FrameDecoder,
-    describe_forbidden: bool,
 }
 
 #[pymethods]
@@ -242,7 +241,6 @@ impl FrameDecoder {
     fn new() -> Self {
         Self {
             inner: ismc_proto::FrameDecoder::new(),
-            describe_forbidden: false,
         }
     }
 
@@ -250,7 +248,7 @@ impl FrameDecoder {
     /// the frame is dropped, and this says why no Describe came.
     #[getter]
     fn describe_forbidden(&self) -> bool {
-        self.describe_forbidden
+        self.inner.describe_forbidden()
     }
 
     /// Feed received bytes; returns the `(seq, message)` pairs completed by them.
@@ -261,14 +259,8 @@ impl FrameDecoder {
     ) -> PyResult<Vec<(u8, Bound<'py, PyDict>)>> {
         let mut out = Vec::new();
         for &b in data {
-            match self.inner.push(b) {
-                Some(Ok((seq, m))) => out.push((seq, msg_to_dict(py, &m)?)),
-                Some(Err(ismc_proto::Error::BadValue))
-                    if self.inner.last_rejected_type() == Some(ismc_proto::type_id::DESCRIBE) =>
-                {
-                    self.describe_forbidden = true;
-                }
-                _ => {}
+            if let Some(Ok((seq, m))) = self.inner.push(b) {
+                out.push((seq, msg_to_dict(py, &m)?));
             }
         }
         Ok(out)
@@ -330,22 +322,11 @@ pub struct CanDecoder {
     inner: CanReceiver,
     /// Frames that are not legal 11-bit CAN frames at all (so never reach `inner`).
     illegal: u32,
-    /// The node's Describe part B id.
-    describe_b: u16,
-    describe_forbidden: bool,
 }
 
 impl CanDecoder {
     fn push_frame(&mut self, f: &CanFrame) -> Option<Message> {
-        match self.inner.push(f)? {
-            Ok(m) => Some(m),
-            // the Describe's last part completes it: a forbidden value is remembered
-            Err(ismc_proto::Error::BadValue) if f.id == self.describe_b => {
-                self.describe_forbidden = true;
-                None
-            }
-            Err(_) => None,
-        }
+        self.inner.push(f)?.ok()
     }
 }
 
@@ -357,8 +338,6 @@ impl CanDecoder {
         Ok(Self {
             inner: CanReceiver::new(base_id).map_err(|e| proto_err("CAN base id", e))?,
             illegal: 0,
-            describe_b: base_id + ismc_proto::CAN_OFF_DESCRIBE_B,
-            describe_forbidden: false,
         })
     }
 
@@ -366,7 +345,7 @@ impl CanDecoder {
     /// dropped, and this says why no Describe came.
     #[getter]
     fn describe_forbidden(&self) -> bool {
-        self.describe_forbidden
+        self.inner.describe_forbidden()
     }
 
     /// Push one received frame; returns a message when one is complete.
