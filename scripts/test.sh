@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # The whole test suite: Rust (fmt, clippy, cargo test) and Python (ruff, mypy, the stub check,
-# pytest). Installs what it needs from the project's own files; run from anywhere.
+# pytest). Installs what it needs from the project's own files; run from anywhere. The firmware
+# build and the Rust builds run in the background (below); a failure in either fails the run.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 start=$SECONDS
@@ -19,32 +20,64 @@ if ! command -v tmux >/dev/null 2>&1; then
     fi
 fi
 
+# Background work: the firmware build and, after the install, the Rust builds. Each chain runs in
+# its own process group (setsid), so that the exit trap stops it and its cargo and rustc children
+# whatever way this script ends.
+bg_pids=()
+bg_logs=()
+cleanup() {
+    for pid in "${bg_pids[@]}"; do kill -- "-$pid" 2>/dev/null || true; done
+    for log in "${bg_logs[@]}"; do rm -f "$log"; done
+}
+trap cleanup EXIT
+# a signal ends the run through `exit`, so the EXIT trap stops the background work too
+trap 'exit 130' INT
+trap 'exit 143' TERM
+# wait_for NAME PID LOG: wait for a background chain, show what it printed, stop on its failure
+wait_for() {
+    local status=0
+    wait "$2" || status=$?
+    cat "$3"
+    if [ "$status" != 0 ]; then
+        echo "== $1 failed (exit $status)"
+        exit "$status"
+    fi
+}
+
 # The firmware build (with, under CI, Debian's toolchain and QEMU installed: mostly downloads
-# and unpacking) runs beside the install and the Rust phase, which keep the CPU busy; its own
-# target directory (target/mcu) shares no lock with theirs. Its output is shown when it is
-# waited for, before the Python checks (the PIL tests need its ELF).
+# and unpacking) runs beside the install, which keeps the CPU busy; its own target directory
+# (target/mcu) shares no lock with the others. It is waited for before the Python checks (the
+# PIL tests need its ELF).
 phase "firmware for the MCU: board ports and no_std crates for thumbv6m-none-eabi (installs Debian's toolchain under CI), in the background"
 fw_log=$(mktemp)
-bash firmware-bridge/boards/build.sh >"$fw_log" 2>&1 &
+bg_logs+=("$fw_log")
+setsid bash firmware-bridge/boards/build.sh >"$fw_log" 2>&1 &
 fw_pid=$!
-trap 'kill "$fw_pid" 2>/dev/null || true; rm -f "$fw_log"' EXIT
+bg_pids+=("$fw_pid")
 
 phase "install: twmr (builds the Rust extension from source) with its test extras"
 python3 -m pip install --quiet --disable-pip-version-check -e ".[test]"
 
-phase "rust: fmt, clippy, tests"
+# The Rust builds (the benchmark binary that the benchmark-command test runs, clippy, the test
+# binaries) take minutes of CPU and no wall clock of their own: at nice 19 they use the CPU that
+# the Python checks and pytest leave idle (much of pytest waits on real-time clocks), and the
+# scheduler gives way to pytest's real-time tests at once. The Rust tests themselves run at
+# normal priority after pytest, when their binaries are built.
+phase "rust: fmt; then, in the background at nice 19, the benchmark binary, clippy and the test binaries"
 cargo fmt --all --check
-cargo clippy --workspace --all-targets --quiet -- -D warnings
-cargo test --workspace --quiet
+rust_log=$(mktemp)
+bg_logs+=("$rust_log")
+setsid nice -n 19 bash -c '
+    set -e
+    cargo build --release --quiet -p ismc-bench
+    cargo clippy --workspace --all-targets --quiet -- -D warnings
+    cargo test --workspace --quiet --no-run
+' >"$rust_log" 2>&1 &
+rust_pid=$!
+bg_pids+=("$rust_pid")
 
 phase "firmware for the MCU: waiting for the background build"
-fw_status=0
-wait "$fw_pid" || fw_status=$?
-cat "$fw_log"
-if [ "$fw_status" != 0 ]; then
-    echo "== the firmware build failed (exit $fw_status)"
-    exit "$fw_status"
-fi
+wait_for "the firmware build" "$fw_pid" "$fw_log"
 
 phase "python: ruff, mypy, stub check"
 python3 -m ruff check python tests benches
@@ -55,4 +88,9 @@ python3 -m mypy.stubtest twmr._core
 phase "python: pytest"
 # pytest exits 5 when it collects nothing; set -e turns that (like any failure) into a red run
 python3 -m pytest -q -p no:cacheprovider --durations=25 tests
+
+phase "rust: waiting for the background builds (benchmark binary, clippy -D warnings, test binaries)"
+wait_for "a Rust build or clippy" "$rust_pid" "$rust_log"
+phase "rust: tests"
+cargo test --workspace --quiet
 phase "done"
