@@ -46,8 +46,8 @@ wait_for() {
 
 # The firmware build (with, under CI, Debian's toolchain and QEMU installed: mostly downloads
 # and unpacking) runs beside the install, which keeps the CPU busy; its own target directory
-# (target/mcu) shares no lock with the others. It is waited for before the Python checks (the
-# PIL tests need its ELF).
+# (target/mcu) shares no lock with the others. It is waited for before pytest (the PIL tests need
+# its ELF).
 phase "firmware for the MCU: board ports and no_std crates for thumbv6m-none-eabi (installs Debian's toolchain under CI), in the background"
 fw_log=$(mktemp)
 bg_logs+=("$fw_log")
@@ -76,14 +76,14 @@ setsid nice -n 19 bash -c '
 rust_pid=$!
 bg_pids+=("$rust_pid")
 
-phase "firmware for the MCU: waiting for the background build"
-wait_for "the firmware build" "$fw_pid" "$fw_log"
-
 phase "python: ruff, mypy, stub check"
 python3 -m ruff check python tests benches
 python3 -m ruff format --check python tests benches
 python3 -m mypy python/twmr
 python3 -m mypy.stubtest twmr._core
+
+phase "firmware for the MCU: waiting for the background build"
+wait_for "the firmware build" "$fw_pid" "$fw_log"
 
 phase "python: pytest"
 # pytest exits 5 when it collects nothing; set -e turns that (like any failure) into a red run

@@ -23,9 +23,17 @@
 //!
 //! Install it in the final artifact (`ismc-py`'s extension module, `ismc-bench`):
 //!
-//! ```ignore
+//! ```
 //! #[global_allocator]
 //! static ALLOC: ismc_sim::warm::KeepWarm = ismc_sim::warm::KeepWarm::new();
+//!
+//! fn main() {
+//!     // a block of 1 MiB freed, then asked for again: the second comes from the cache
+//!     let a = vec![1u8; 1 << 20];
+//!     drop(a);
+//!     let b = vec![2u8; 1 << 20];
+//!     assert_eq!(b[0], 2);
+//! }
 //! ```
 #![allow(unsafe_code)]
 
