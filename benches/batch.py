@@ -189,11 +189,11 @@ def _others_cores(fn_or_sleep) -> tuple[float, float, int]:
 
 def quiet_pairs(run_on: Callable[[int], object], want: int, max_wait_s: float) -> dict:
     """The 2-thread scaling when the second core is there: wait for a second in which the
-    rest of the machine used at most half of ``FREE_CORE``, then time one run on 1 thread and
-    one on 2 (the order alternating), and keep the pair if the rest of the machine stayed at
-    <= ``FREE_CORE`` over it; until ``want`` pairs are kept or ``max_wait_s`` has passed. The
-    process sleeps while it waits, so it takes nothing from the others. ``run_on(threads)``
-    runs the batch."""
+    rest of the machine used at most half of ``FREE_CORE``, run once on 2 threads untimed (to
+    wake both cores), then time one run on 1 thread and one on 2 (the order alternating), and
+    keep the pair if the rest of the machine stayed at <= ``FREE_CORE`` over it; until
+    ``want`` pairs are kept or ``max_wait_s`` has passed. The process sleeps while it waits,
+    so it takes nothing from the others. ``run_on(threads)`` runs the batch."""
     end = time.monotonic() + max_wait_s
     kept: list[float] = []
     tried = 0
@@ -202,6 +202,10 @@ def quiet_pairs(run_on: Callable[[int], object], want: int, max_wait_s: float) -
         _, others, _ = _others_cores(lambda: time.sleep(1.0))
         if others > FREE_CORE / 2:
             continue
+        # a run on both cores first, untimed: after a second asleep the VM's second vCPU is
+        # halted and its first run pays for the wake-up (1000 robots x 10 s timed straight
+        # after the sleep gave 1.43x where the interleaved samples gave 1.93x)
+        run_on(2)
         walls: dict[int, float] = {}
         busy = 0.0
         order = (1, 2) if tried % 2 == 0 else (2, 1)
