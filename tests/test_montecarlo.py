@@ -219,3 +219,29 @@ def test_an_ismc_without_a_switching_gain_is_said_to_be_the_lqr_law(
     )
     assert res.notes == []
     assert "note:" not in montecarlo.summary_text(res)
+
+
+def test_the_percentile_table_lines_up_whatever_the_names() -> None:
+    """Every row of the printed percentile table starts its numbers where the header's
+    percentile columns start, with the longest metric label (``switching_frequency_hz [Hz]``)
+    and a controller name longer than the header's ``controller`` among them."""
+    res = montecarlo.run(
+        "s1",
+        draws=2,
+        seed=1,
+        vary=["body_mass=10%"],
+        controllers=["lqr", "ismc-sign"],
+        overrides=["controller.rho.rho0=0.5"],
+        progress=False,
+    )
+    text = montecarlo.summary_text(res)
+    lines = text.splitlines()
+    i = next(k for k, ln in enumerate(lines) if ln.lstrip().startswith("metric"))
+    head, rows = lines[i], lines[i + 1 :]
+    assert len(rows) == len(montecarlo.METRICS) * 2
+    assert any(r.lstrip().startswith("switching_frequency_hz [Hz]") for r in rows)
+    # the header's columns end where each row's cells end: one width for every line
+    assert {len(r) for r in rows} == {len(head)}, text
+    # and the controller column starts in the same place on every row
+    col = head.index("controller")
+    assert all(r[col:].split()[0] in ("lqr", "ismc-sign") for r in rows), text

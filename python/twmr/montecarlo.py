@@ -561,15 +561,19 @@ def summary_text(res: MonteCarloResult) -> str:
         lines.append(f"  {c:<12} {res.success_rate_pct(c):6.1f} %  ({n}/{res.draws})")
     lines.extend(f"note: {n}" for n in res.notes)
     lines.append("")
-    head = f"  {'metric':<26} {'controller':<12}" + "".join(
+    labels = {name: f"{name} [{unit}]" for name, (_label, unit) in METRICS.items()}
+    # the columns as wide as their longest entry, so that every row lines up
+    w_metric = max(len("metric"), *(len(v) for v in labels.values()))
+    w_ctrl = max(len("controller"), *(len(c) for c in res.controllers))
+    head = f"  {'metric':<{w_metric}} {'controller':<{w_ctrl}} " + "".join(
         f"{'p' + str(p):>12}" for p in PERCENTILES
     )
     lines.append(head)
-    for name, (_label, unit) in METRICS.items():
+    for name in METRICS:
         for c in res.controllers:
             d = res.distribution(c)[name]
             cells = "".join(f"{d.get('p' + str(p), math.nan):>12.4g}" for p in PERCENTILES)
-            lines.append(f"  {name + ' [' + unit + ']':<26} {c:<12}{cells}")
+            lines.append(f"  {labels[name]:<{w_metric}} {c:<{w_ctrl}} {cells}")
     return "\n".join(lines)
 
 
