@@ -208,32 +208,29 @@ def test_an_ismc_without_a_switching_gain_is_said_to_be_the_lqr_law(
     assert all("no switching gain" in n and "controller.rho.rho0" in n for n in notes)
     assert rep["notes"] == [n.removeprefix("note: ") for n in notes]
     # with a gain there is nothing to say (and the histograms of a report are not needed)
-    res = montecarlo.run(
-        "s1",
-        draws=4,
-        seed=2,
-        vary=["body_mass=30%"],
-        controllers=["lqr", "ismc"],
-        overrides=["controller.rho.rho0=0.5"],
-        progress=False,
-    )
+    res = _s1_with_a_switching_gain(4, ["lqr", "ismc"])
     assert res.notes == []
     assert "note:" not in montecarlo.summary_text(res)
 
 
-def test_the_percentile_table_lines_up_whatever_the_names() -> None:
-    """Every row of the printed percentile table starts its numbers where the header's
-    percentile columns start, with the longest metric label (``switching_frequency_hz [Hz]``)
-    and a controller name longer than the header's ``controller`` among them."""
-    res = montecarlo.run(
+def _s1_with_a_switching_gain(draws: int, controllers: list[str]) -> montecarlo.MonteCarloResult:
+    """A small sweep of S1 over +-30 % body mass, with the switching gain S1 does not set."""
+    return montecarlo.run(
         "s1",
-        draws=2,
-        seed=1,
-        vary=["body_mass=10%"],
-        controllers=["lqr", "ismc-sign"],
+        draws=draws,
+        seed=2,
+        vary=["body_mass=30%"],
+        controllers=controllers,
         overrides=["controller.rho.rho0=0.5"],
         progress=False,
     )
+
+
+def test_the_percentile_table_lines_up_whatever_the_names() -> None:
+    """Every row of the printed percentile table ends where the header ends, and its
+    controller sits under the header's ``controller``, with the longest metric label
+    (``switching_frequency_hz [Hz]``) among the rows."""
+    res = _s1_with_a_switching_gain(2, ["lqr", "ismc-sign"])
     text = montecarlo.summary_text(res)
     lines = text.splitlines()
     i = next(k for k, ln in enumerate(lines) if ln.lstrip().startswith("metric"))
