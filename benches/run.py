@@ -687,6 +687,27 @@ def build_rows(res: dict) -> list[dict]:
                     "<=",
                     "bare RTF / reused-trace RTF - 1",
                 )
+        closed = rr.get("rtf_bare_closed_loop")
+        if closed:
+            row(
+                "SIL RTF, S1 bare closed loop (plant + BalanceLoop only)",
+                closed["median"],
+                closed["p01"],
+                "x",
+                note="BalanceLoop::step_state (reference, control law, duty mapping, safety) + "
+                "Plant::advance, ideal sensors and actuator, no recorder, no config; ends where "
+                "the scenario's run ends, bit for bit (checked)",
+            )
+            row(
+                "overhead: full-trace run over the bare closed loop",
+                100.0 * (closed["median"] / r_rtf - 1.0),
+                None,
+                " %",
+                note="closed-loop RTF / full-trace RTF - 1: the issue's 'bare loop of the same "
+                "plant and controller' read as the controller the SIL and the robot run; what "
+                "the run adds is its recorder and the scenario's handling. The goal is judged "
+                "on the strict reading above",
+            )
         row(
             "SIL RTF, S1 in Rust, summary only",
             rr["rtf_summary_only"]["median"],

@@ -213,6 +213,45 @@ fn bare_loop(sc: &Scenario) -> [f64; 4] {
     ]
 }
 
+/// The bare closed loop of the SIL: the scenario's plant and its `BalanceLoop` (reference,
+/// control law, torque-to-duty mapping, safety checks: the controller as the robot runs it)
+/// with ideal sensors and the ideal torque actuator, every tick, and nothing else (no recorder,
+/// pushes, setpoint script, delay queue or fall check; the scenario is read once, before). The
+/// issue's "bare loop of the same plant and controller" read as the SIL's own closed loop:
+/// what a full-trace run adds to it is the recorder and the scenario's handling. Only for a
+/// scenario without motors, modelled sensors, pushes, setpoints, delay or the yaw loop (S1);
+/// returns the state of the last tick, before its plant step (a `Summary`'s `final_state`).
+/// scenario without motors, modelled sensors or the yaw loop (S1); returns the final state.
+fn bare_closed_loop(sc: &Scenario) -> [f64; 4] {
+    let mut control = BalanceLoop::new(&sc.loop_config()).expect("scenario loop");
+    let mut plant = Plant::new(&sc.plant);
+    let battery_v = sc.drive.nominal_battery_v;
+    let inv_r = 1.0 / sc.plant.params.wheel_radius_m;
+    let mut last = [0.0; 4];
+    for k in 0..sc.n_ticks() {
+        let t = k as f64 * sc.period_s;
+        let x = [
+            plant.state[0],
+            plant.state[1],
+            plant.state[2],
+            plant.state[3],
+        ];
+        last = x;
+        let ws = x[1] * inv_r - x[3];
+        let out = control.step_state(t, &x, [ws, ws], battery_v);
+        let input = if out.faults != 0 {
+            PlantInput::default()
+        } else {
+            PlantInput {
+                torque_nm: out.control.u,
+                ..Default::default()
+            }
+        };
+        plant.advance(t, sc.period_s, sc.substeps, &input);
+    }
+    last
+}
+
 fn main() {
     let args: Vec<String> = std::env::args().collect();
     if args.iter().any(|a| a == "-h" || a == "--help") {
@@ -277,6 +316,7 @@ fn main() {
     let mut summ = Vec::with_capacity(sil_runs);
     let mut parse_and_full = Vec::with_capacity(sil_runs);
     let mut bare = Vec::with_capacity(sil_runs);
+    let mut bare_closed = Vec::with_capacity(sil_runs);
     let mut last_summary = Summary::default();
     let _ = simulate(&sc); // warm-up
     simulate_into(&sc, &mut reused_trace).expect("scenario runs");
@@ -307,6 +347,15 @@ fn main() {
         bare.push(sim_s / t0.elapsed().as_secs_f64());
 
         let t0 = Instant::now();
+        let closed_final = black_box(bare_closed_loop(black_box(&sc)));
+        bare_closed.push(sim_s / t0.elapsed().as_secs_f64());
+        // the same closed loop as the scenario's run, or the comparison means nothing
+        assert_eq!(
+            closed_final, last_summary.final_state,
+            "the bare closed loop must end where the scenario's run ends, bit for bit"
+        );
+
+        let t0 = Instant::now();
         let sc2 = Scenario::from_json(black_box(&text)).expect("scenario parses");
         let trace = simulate(&sc2).expect("scenario runs");
         let dt = t0.elapsed().as_secs_f64();
@@ -318,6 +367,7 @@ fn main() {
     let rtf_summary = stats(&summ);
     let rtf_parse_full = stats(&parse_and_full);
     let rtf_bare = stats(&bare);
+    let rtf_bare_closed = stats(&bare_closed);
 
     // (d): batch of robots with varied initial tilt, one thread
     let batch: Vec<Scenario> = (0..batch_robots)
@@ -390,6 +440,9 @@ fn main() {
             "rtf_summary_only": rtf_summary,
             "rtf_parse_plus_full_trace": rtf_parse_full,
             "rtf_bare_loop": rtf_bare,
+            "rtf_bare_closed_loop": rtf_bare_closed,
+            "full_trace_overhead_over_bare_closed_loop":
+                median(&rtf_bare_closed) / median(&rtf_full) - 1.0,
             "full_trace_overhead_over_bare": median(&rtf_bare) / median(&rtf_full) - 1.0,
             "reused_trace_overhead_over_bare": median(&rtf_bare) / median(&rtf_reused) - 1.0,
             "final_state": last_summary.final_state,
@@ -444,6 +497,10 @@ fn main() {
     row_rate("SIL RTF, summary only [x]", &rtf_summary);
     row_rate("SIL RTF, JSON parse + full trace [x]", &rtf_parse_full);
     row_rate("SIL RTF, bare plant + controller loop [x]", &rtf_bare);
+    row_rate(
+        "SIL RTF, bare plant + BalanceLoop loop [x]",
+        &rtf_bare_closed,
+    );
     row_rate(
         &format!("batch {batch_robots} robots alone, 1 thread [robot-s/s]"),
         &batch_stats,
