@@ -263,6 +263,59 @@ impl DriveConfig {
         }
     }
 
+    /// One wheel of [`DriveConfig::torque_to_duty_with`]: its torque `wheel_nm` [N m] at
+    /// `wheel_speed_rad_s` [rad/s] relative to the body, motor `i`, with `1 / supply` [1/V]
+    /// and the PWM top count. Returns `(voltage [V], duty, counts, saturated)`.
+    #[inline]
+    fn wheel_duty(
+        &self,
+        volts_per_wheel_nm: f64,
+        wheel_nm: f64,
+        wheel_speed_rad_s: f64,
+        i: usize,
+        inv_supply: f64,
+        top: f64,
+    ) -> (f64, f64, i32, bool) {
+        let v = volts_per_wheel_nm * wheel_nm + self.emf_compensation_v(wheel_speed_rad_s);
+        let mut saturated = false;
+        let mut d = v * inv_supply;
+        if d != 0.0 {
+            // `sgn(d) * deadband_duty` without the multiply: the deadband with d's sign
+            // (a NaN d adds a NaN or nothing: it is zeroed below either way)
+            d += if d > 0.0 {
+                self.deadband_duty
+            } else if d < 0.0 {
+                -self.deadband_duty
+            } else {
+                0.0
+            };
+        }
+        if !d.is_finite() {
+            d = 0.0;
+        }
+        if d > self.duty_max {
+            d = self.duty_max;
+            saturated = true;
+        } else if d < -self.duty_max {
+            d = -self.duty_max;
+            saturated = true;
+        }
+        if self.motor_sign[i] < 0.0 {
+            d = -d;
+        }
+        // round half away from zero (|d * top| <= 2^31 since |d| <= 1); `0.5 * sgn(c)`
+        // without the multiply
+        let c = d * top;
+        let half_away = if c > 0.0 {
+            0.5
+        } else if c < 0.0 {
+            -0.5
+        } else {
+            0.0
+        };
+        (v, d, (c + half_away) as i32, saturated)
+    }
+
     /// [`DriveConfig::torque_to_duty`] with its [`DriveConfig::volts_per_wheel_nm`] given:
     /// the same result bit for bit when `volts_per_wheel_nm` is that value.
     #[inline]
@@ -283,47 +336,38 @@ impl DriveConfig {
         };
         let top = self.pwm_resolution_counts.max(1) as f64;
         let inv_supply = 1.0 / supply;
-        for i in 0..2 {
-            let v = volts_per_wheel_nm * wheel[i] + self.emf_compensation_v(wheel_speed_rad_s[i]);
-            out.voltage_v[i] = v;
-            let mut d = v * inv_supply;
-            if d != 0.0 {
-                // `sgn(d) * deadband_duty` without the multiply: the deadband with d's sign
-                // (a NaN d adds a NaN or nothing: it is zeroed below either way)
-                d += if d > 0.0 {
-                    self.deadband_duty
-                } else if d < 0.0 {
-                    -self.deadband_duty
-                } else {
-                    0.0
-                };
-            }
-            if !d.is_finite() {
-                d = 0.0;
-            }
-            if d > self.duty_max {
-                d = self.duty_max;
-                out.saturated = true;
-            } else if d < -self.duty_max {
-                d = -self.duty_max;
-                out.saturated = true;
-            }
-            if self.motor_sign[i] < 0.0 {
-                d = -d;
-            }
-            out.duty[i] = d;
-            // round half away from zero (|d * top| <= 2^31 since |d| <= 1); `0.5 * sgn(c)`
-            // without the multiply
-            let c = d * top;
-            let half_away = if c > 0.0 {
-                0.5
-            } else if c < 0.0 {
-                -0.5
-            } else {
-                0.0
-            };
-            out.counts[i] = (c + half_away) as i32;
-        }
+        let (v, d, c, sat) = self.wheel_duty(
+            volts_per_wheel_nm,
+            wheel[0],
+            wheel_speed_rad_s[0],
+            0,
+            inv_supply,
+            top,
+        );
+        out.voltage_v[0] = v;
+        out.duty[0] = d;
+        out.counts[0] = c;
+        // the two wheels' inputs the same, bit for bit (no yaw torque, equal speeds and signs:
+        // every planar tick): the right wheel's result is the left's, without a second pass
+        let same = wheel[0].to_bits() == wheel[1].to_bits()
+            && wheel_speed_rad_s[0].to_bits() == wheel_speed_rad_s[1].to_bits()
+            && self.motor_sign[0].to_bits() == self.motor_sign[1].to_bits();
+        let (v, d, c, sat_r) = if same {
+            (v, d, c, sat)
+        } else {
+            self.wheel_duty(
+                volts_per_wheel_nm,
+                wheel[1],
+                wheel_speed_rad_s[1],
+                1,
+                inv_supply,
+                top,
+            )
+        };
+        out.voltage_v[1] = v;
+        out.duty[1] = d;
+        out.counts[1] = c;
+        out.saturated = sat || sat_r;
         out
     }
 }
@@ -441,6 +485,34 @@ mod tests {
             };
             let got = cfg.torque_to_duty(u, yaw, ws, battery);
             let want = reference_torque_to_duty(&cfg, u, yaw, ws, battery);
+            prop_assert!(same_bits(&got, &want), "{:?} vs {:?}", got, want);
+        }
+    }
+
+    proptest! {
+        /// Both wheels given the same inputs (no yaw torque, equal speeds and motor signs):
+        /// the mapping copies the left wheel's result to the right, and that is still the
+        /// reference's two passes, bit for bit.
+        #[test]
+        fn equal_wheels_are_the_reference_bit_for_bit(
+            u in prop_oneof![-5.0..5.0f64, Just(0.0), Just(-0.0), Just(1e-310), Just(f64::NAN)],
+            yaw in prop_oneof![Just(0.0), Just(-0.0)],
+            ws in prop_oneof![-80.0..80.0f64, Just(0.0), Just(-0.0), Just(f64::INFINITY)],
+            battery in prop_oneof![6.0..13.0f64, Just(f64::NAN)],
+            deadband in prop_oneof![0.0..0.2f64, Just(0.0)],
+            emf in any::<bool>(),
+            sign in prop_oneof![Just(1.0), Just(-1.0)],
+            counts in 1u32..5000,
+        ) {
+            let cfg = DriveConfig {
+                deadband_duty: deadband,
+                back_emf_compensation: emf,
+                motor_sign: [sign, sign],
+                pwm_resolution_counts: counts,
+                ..DriveConfig::default()
+            };
+            let got = cfg.torque_to_duty(u, yaw, [ws, ws], battery);
+            let want = reference_torque_to_duty(&cfg, u, yaw, [ws, ws], battery);
             prop_assert!(same_bits(&got, &want), "{:?} vs {:?}", got, want);
         }
     }
