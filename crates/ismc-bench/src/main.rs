@@ -221,7 +221,6 @@ fn bare_loop(sc: &Scenario) -> [f64; 4] {
 /// what a full-trace run adds to it is the recorder and the scenario's handling. Only for a
 /// scenario without motors, modelled sensors, pushes, setpoints, delay or the yaw loop (S1);
 /// returns the state of the last tick, before its plant step (a `Summary`'s `final_state`).
-/// scenario without motors, modelled sensors or the yaw loop (S1); returns the final state.
 fn bare_closed_loop(sc: &Scenario) -> [f64; 4] {
     let mut control = BalanceLoop::new(&sc.loop_config()).expect("scenario loop");
     let mut plant = Plant::new(&sc.plant);
@@ -351,7 +350,8 @@ fn main() {
         bare_closed.push(sim_s / t0.elapsed().as_secs_f64());
         // the same closed loop as the scenario's run, or the comparison means nothing
         assert_eq!(
-            closed_final, last_summary.final_state,
+            closed_final.map(f64::to_bits),
+            last_summary.final_state.map(f64::to_bits),
             "the bare closed loop must end where the scenario's run ends, bit for bit"
         );
 
