@@ -96,8 +96,8 @@ def test_draws_depend_only_on_seed_and_index() -> None:
         assert a.values[i, 0] == nominal["body_mass_kg"] * (1 + 0.3 * (2 * u[0] - 1))
         assert a.values[i, 2] == -0.05 + 0.1 * u[2]
     # a different seed gives different robots
-    c = montecarlo.run("s1", executor=InlineExecutor(), **{**kw, "seed": 4})  # type: ignore[arg-type]
-    assert not np.array_equal(c.values, a.values)
+    other = montecarlo.run("s1", executor=InlineExecutor(), **{**kw, "seed": 4})  # type: ignore[arg-type]
+    assert not np.array_equal(other.values, a.values)
 
 
 def test_progress_bar_only_on_a_terminal_and_not_under_ci(monkeypatch: pytest.MonkeyPatch) -> None:

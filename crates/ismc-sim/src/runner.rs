@@ -544,8 +544,13 @@ pub fn run<R: Recorder>(sc: &Scenario, rec: &mut R) -> Result<(), ScenarioError>
                 }
             }
         };
-        queue.push_back(input);
-        applied = queue.pop_front().unwrap_or_default();
+        applied = if sc.delay_ticks == 0 {
+            // no delay: the queue would hand back what it was just given
+            input
+        } else {
+            queue.push_back(input);
+            queue.pop_front().unwrap_or_default()
+        };
         rec.record(&TickRecord {
             time_s: t,
             state: truth,
