@@ -180,6 +180,16 @@ fn loop_overhead(samples: usize, reps: usize) -> Vec<f64> {
     out
 }
 
+/// The plant's pitch states `[x, xdot, theta, thetadot]`, the controller's input.
+fn pitch_state(plant: &Plant) -> [f64; 4] {
+    [
+        plant.state[0],
+        plant.state[1],
+        plant.state[2],
+        plant.state[3],
+    ]
+}
+
 /// The bare loop of the scenario's plant and controller: `Controller::step` then
 /// `Plant::advance` with the torque, every tick, nothing else (no reference generator, duty
 /// mapping, safety monitor, delay queue or recorder; the scenario is read once, before).
@@ -191,12 +201,7 @@ fn bare_loop(sc: &Scenario) -> [f64; 4] {
     let x_ref = [0.0; 4];
     for k in 0..sc.n_ticks() {
         let t = k as f64 * sc.period_s;
-        let x = [
-            plant.state[0],
-            plant.state[1],
-            plant.state[2],
-            plant.state[3],
-        ];
+        let x = pitch_state(&plant);
         let u = ctrl.step(&x, &x_ref, 0.0).u;
         let input = PlantInput {
             torque_nm: u,
@@ -205,12 +210,7 @@ fn bare_loop(sc: &Scenario) -> [f64; 4] {
         };
         plant.advance(t, sc.period_s, sc.substeps, &input);
     }
-    [
-        plant.state[0],
-        plant.state[1],
-        plant.state[2],
-        plant.state[3],
-    ]
+    pitch_state(&plant)
 }
 
 /// The bare closed loop of the SIL: the scenario's plant and its `BalanceLoop` (reference,
@@ -229,12 +229,7 @@ fn bare_closed_loop(sc: &Scenario) -> [f64; 4] {
     let mut last = [0.0; 4];
     for k in 0..sc.n_ticks() {
         let t = k as f64 * sc.period_s;
-        let x = [
-            plant.state[0],
-            plant.state[1],
-            plant.state[2],
-            plant.state[3],
-        ];
+        let x = pitch_state(&plant);
         last = x;
         let ws = x[1] * inv_r - x[3];
         let out = control.step_state(t, &x, [ws, ws], battery_v);

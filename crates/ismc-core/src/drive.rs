@@ -336,14 +336,17 @@ impl DriveConfig {
         };
         let top = self.pwm_resolution_counts.max(1) as f64;
         let inv_supply = 1.0 / supply;
-        let (v, d, c, sat) = self.wheel_duty(
-            volts_per_wheel_nm,
-            wheel[0],
-            wheel_speed_rad_s[0],
-            0,
-            inv_supply,
-            top,
-        );
+        let map = |i: usize| {
+            self.wheel_duty(
+                volts_per_wheel_nm,
+                wheel[i],
+                wheel_speed_rad_s[i],
+                i,
+                inv_supply,
+                top,
+            )
+        };
+        let (v, d, c, sat) = map(0);
         out.voltage_v[0] = v;
         out.duty[0] = d;
         out.counts[0] = c;
@@ -352,18 +355,7 @@ impl DriveConfig {
         let same = wheel[0].to_bits() == wheel[1].to_bits()
             && wheel_speed_rad_s[0].to_bits() == wheel_speed_rad_s[1].to_bits()
             && self.motor_sign[0].to_bits() == self.motor_sign[1].to_bits();
-        let (v, d, c, sat_r) = if same {
-            (v, d, c, sat)
-        } else {
-            self.wheel_duty(
-                volts_per_wheel_nm,
-                wheel[1],
-                wheel_speed_rad_s[1],
-                1,
-                inv_supply,
-                top,
-            )
-        };
+        let (v, d, c, sat_r) = if same { (v, d, c, sat) } else { map(1) };
         out.voltage_v[1] = v;
         out.duty[1] = d;
         out.counts[1] = c;
