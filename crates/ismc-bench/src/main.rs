@@ -23,8 +23,8 @@ use ismc_core::{
     PhysicalParams, RefSample, ReferenceConfig, SafetyConfig, YawConfig, YawController,
 };
 use ismc_sim::{
-    run, simulate, simulate_batch, simulate_into, simulate_many, BatchOptions, Plant, PlantInput,
-    Scenario, Summary, Trace,
+    ideal_input, run, simulate, simulate_batch, simulate_into, simulate_many, BatchOptions, Plant,
+    PlantInput, Scenario, Summary, Trace,
 };
 use serde_json::{json, Value};
 
@@ -225,21 +225,18 @@ fn bare_closed_loop(sc: &Scenario) -> [f64; 4] {
     let mut control = BalanceLoop::new(&sc.loop_config()).expect("scenario loop");
     let mut plant = Plant::new(&sc.plant);
     let battery_v = sc.drive.nominal_battery_v;
-    let inv_r = 1.0 / sc.plant.params.wheel_radius_m;
     let mut last = [0.0; 4];
     for k in 0..sc.n_ticks() {
         let t = k as f64 * sc.period_s;
         let x = pitch_state(&plant);
         last = x;
-        let ws = x[1] * inv_r - x[3];
+        // the runner's own expressions for ideal sensors and the ideal actuator
+        let ws = x[1] / sc.plant.params.wheel_radius_m - x[3];
         let out = control.step_state(t, &x, [ws, ws], battery_v);
         let input = if out.faults != 0 {
             PlantInput::default()
         } else {
-            PlantInput {
-                torque_nm: out.control.u,
-                ..Default::default()
-            }
+            ideal_input(out.control.u, out.yaw_nm, sc.plant.motor_constant_scale)
         };
         plant.advance(t, sc.period_s, sc.substeps, &input);
     }

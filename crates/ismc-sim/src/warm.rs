@@ -28,11 +28,13 @@
 //! static ALLOC: ismc_sim::warm::KeepWarm = ismc_sim::warm::KeepWarm::new();
 //!
 //! fn main() {
-//!     // a block of 1 MiB freed, then asked for again: the second comes from the cache
+//!     // a large block freed and one of the same size asked for again: the allocator hands it
+//!     // out (from its cache; `tests/warm_alloc.rs` counts the page faults that shows) with
+//!     // the new contents, not the old
 //!     let a = vec![1u8; 1 << 20];
 //!     drop(a);
 //!     let b = vec![2u8; 1 << 20];
-//!     assert_eq!(b[0], 2);
+//!     assert!(b.iter().all(|&v| v == 2));
 //! }
 //! ```
 #![allow(unsafe_code)]
