@@ -9,6 +9,7 @@ them with ``twmr scenarios``. Errors name the file, the key and what is allowed.
 from __future__ import annotations
 
 import copy
+import functools
 import json
 import math
 import re
@@ -229,9 +230,10 @@ def find(name_or_path: str | Path) -> Path:
     raise ScenarioError(str(name_or_path), "", f"not a file and not a preset; presets are: {names}")
 
 
-#: Parsed TOML by file content (:func:`_read_toml`): at most this many texts are kept.
-_TOML_CACHE_SIZE = 64
-_toml_cache: dict[bytes, dict[str, Any]] = {}
+@functools.lru_cache(maxsize=64)
+def _parse_toml(raw: bytes) -> dict[str, Any]:
+    """``raw`` parsed as TOML, remembered by content (64 texts); never handed out itself."""
+    return tomllib.loads(raw.decode("utf-8"))
 
 
 def _read_toml(path: Path) -> dict[str, Any]:
@@ -245,18 +247,12 @@ def _read_toml(path: Path) -> dict[str, Any]:
         raw = path.read_bytes()
     except OSError as exc:
         raise ScenarioError(str(path), "", f"cannot read: {exc.strerror}") from None
-    parsed = _toml_cache.get(raw)
-    if parsed is None:
-        try:
-            parsed = tomllib.loads(raw.decode("utf-8"))
-        except UnicodeDecodeError as exc:
-            raise ScenarioError(str(path), "", f"not valid TOML: not UTF-8 ({exc})") from None
-        except tomllib.TOMLDecodeError as exc:
-            raise ScenarioError(str(path), "", f"not valid TOML: {exc}") from None
-        if len(_toml_cache) >= _TOML_CACHE_SIZE:
-            _toml_cache.pop(next(iter(_toml_cache)))
-        _toml_cache[raw] = parsed
-    return copy.deepcopy(parsed)
+    try:
+        return copy.deepcopy(_parse_toml(raw))
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(str(path), "", f"not valid TOML: not UTF-8 ({exc})") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(str(path), "", f"not valid TOML: {exc}") from None
 
 
 def load(name_or_path: str | Path, overrides: Sequence[str] = ()) -> Scenario:
