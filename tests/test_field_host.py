@@ -85,7 +85,7 @@ def check_host_disarmed(rec: dict, log: dict) -> None:
     assert not np.any(rec["faults"] & WATCHDOG_BIT)
     # the log is complete to the stop: its stop record, and control rows past the disarm
     stop = log["metadata"]["twmr.stop"]
-    assert stop["disarm_confirmed"] == "true"
+    assert stop["disarm_confirmed"] == "true" and stop["left_held"] == "false"
     assert max(r["tick"] for r in log["topics"]["/control"]) >= disarm - 1
     assert not log.get("truncated")
 

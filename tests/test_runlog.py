@@ -307,6 +307,7 @@ def write_host_log(path: Path, n: int = 700, seed: int = 7, chunk_size: int = 16
         "ticks": str(n),
         "armed_ticks": str(stop_at - arm_at),
         "disarm_confirmed": "true",
+        "left_held": "false",
     }
     w.add_metadata("twmr.stop", stop)
     out.stop_end = fh.tell()
@@ -426,6 +427,7 @@ def test_info_counts_ticks_faults_stop_and_loop_percentiles(host_log: Written) -
         "exit_status": 1,
         "message": host_log.metadata["twmr.stop"]["message"],
         "disarm_confirmed": True,
+        "left_held": False,
     }
     assert len(info["faults"]) == 1
     f = info["faults"][0]

@@ -183,8 +183,10 @@ def _kill_host_in_realtime(
 ) -> tuple[dict, Path | None]:
     """Real time at 1 kHz: a host subprocess drives S4b on the robot (ISMC, travelling at
     0.1 m/s from t = 1 s), then is SIGKILLed while the robot moves. With ``restart_after_s``,
-    a new ``twmr run`` (logging to ``host2.mcap``) starts that long after the kill and runs
-    3 s. Returns the robot's record and the new host's log."""
+    a ``twmr run`` with the wrong control period is refused 1 s after the kill (it must leave
+    the hold as it is), and a new ``twmr run`` (logging to ``host2.mcap``) starts
+    ``restart_after_s`` after the kill and runs 3 s. Returns the robot's record and the new
+    host's log."""
     overrides = ["--set", "reference.profile.start_s=1.0", *extra]
     serve_s = 9.0 if restart_after_s is None else 4.5 + restart_after_s + 5.0
     server = Server(
@@ -212,7 +214,25 @@ def _kill_host_in_realtime(
     host.wait(timeout=10)
     log = None
     if restart_after_s is not None:
-        time.sleep(restart_after_s)
+        killed = time.monotonic()
+        time.sleep(1.0)
+        # a host that refuses to start (its control period disagrees with the MCU's rate)
+        # must leave the held robot as it is: a disarm would end the hold and drop it
+        refused = twmr_run(
+            "s4b",
+            *overrides,
+            "--set",
+            "period_s=0.002",
+            "--serial",
+            server.device,
+            "--duration-s",
+            "3",
+            "--no-log",
+        )
+        _, err = refused.communicate(timeout=30)
+        assert refused.returncode == 4, err
+        assert "left as it is, held by the MCU's balance failsafe" in err, err
+        time.sleep(max(0.0, restart_after_s - (time.monotonic() - killed)))
         log = tmp_path / "host2.mcap"
         second = twmr_run(
             "s4b",
@@ -247,7 +267,8 @@ def _failsafe_window(rec: dict) -> tuple[int, int | None]:
 def test_realtime_sigkill_then_a_new_host_takes_over_the_hold_bumplessly(tmp_path: Path) -> None:
     """Issue 7's ride-through acceptance: SIGKILL the host during S4b travel at 0.1 m/s and
     start a new ``twmr run`` 5 s later. The MCU's balance failsafe holds the robot where the link
-    was lost (it does not disarm at rest), the new host takes over without a disarm
+    was lost (it does not disarm at rest), a host refused in between leaves the hold alone (the
+    hold is one stretch, armed throughout), the new host takes over without a disarm
     (PROTOCOL.md section 9), and the robot never falls."""
     rec, log = _kill_host_in_realtime(tmp_path, "balance", restart_after_s=5.0)
     assert log is not None

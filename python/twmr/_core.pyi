@@ -745,7 +745,8 @@ class HostSession:
         """The MCU's description of itself (a ``describe`` message dict), once received."""
     def stop_info(self) -> dict[str, Any] | None:
         """How the session ended: ``reason``, ``message``, ``exit_status``,
-        ``disarm_confirmed``."""
+        ``disarm_confirmed``, ``left_held`` (no disarm sent: the robot was left to the MCU's
+        balance hold)."""
     def stats(self) -> dict[str, int]:
         """Link counters."""
     def snapshot(self) -> dict[str, Any]:

@@ -567,9 +567,11 @@ def cmd_robot_params(args: argparse.Namespace) -> int:
             f"{info.description}"
         )
     _print_description(described)
-    print(
-        f"twmr: read from {where.device}; disarm {'confirmed' if res.disarm_confirmed else 'sent'}"
-    )
+    if res.left_held:
+        stopped = "nothing sent to the motors: the MCU's balance failsafe holds the robot"
+    else:
+        stopped = f"disarm {'confirmed' if res.disarm_confirmed else 'sent'}"
+    print(f"twmr: read from {where.device}; {stopped}")
     if save is not None:
         from . import robotfile
 
@@ -952,7 +954,9 @@ def _print_log_info(info: dict) -> None:
             line += f", exit status {st['exit_status']}"
         if st["message"]:
             line += f": {st['message']}"
-        if st["disarm_confirmed"] is not None:
+        if st.get("left_held"):
+            line += " (no disarm sent: left to the MCU's balance failsafe)"
+        elif st["disarm_confirmed"] is not None:
             line += f" (disarm confirmed: {'yes' if st['disarm_confirmed'] else 'no'})"
         print(f"stop       {line}")
         for i, f in enumerate(info["faults"]):

@@ -302,6 +302,10 @@ class RunResult:
         The sentence printed.
     disarm_confirmed : bool
         The MCU's status showed it disarmed after the host's disarm.
+    left_held : bool
+        No disarm was sent: the host stopped (a refusal, or the end of a session that only
+        connected) before it ever had the motors, while the MCU's balance failsafe held the
+        robot up; a disarm would have dropped it.
     log_path : Path or None
         The MCAP log.
     armed_ticks : int
@@ -323,6 +327,7 @@ class RunResult:
     stats: dict[str, int]
     gyro_bias_rad_s: float | None
     events: list[tuple[int, str]] = field(default_factory=list)
+    left_held: bool = False
 
 
 class StatusLine:
@@ -987,6 +992,7 @@ class FieldHost:
             stats=dict(s.stats()),
             gyro_bias_rad_s=s.gyro_bias,
             events=list(self.events),
+            left_held=bool(info.get("left_held", False)),
         )
 
 

@@ -804,8 +804,8 @@ class RunLog:
             ``description``, ``time_s``), ``mcu_fault_bits``, ``mcu_fault_names``,
             ``status_bits_seen``, ``status_names_seen``, ``host_fault_bits``,
             ``host_fault_names`` (OR over the run), ``stop`` (``reason``, ``exit_status``,
-            ``message``, ``disarm_confirmed``; reason :data:`NO_STOP_RECORD` without a stop
-            record), ``link_stats`` (the last ``/link`` record), ``missed_ticks``,
+            ``message``, ``disarm_confirmed``, ``left_held``; reason :data:`NO_STOP_RECORD`
+            without a stop record), ``link_stats`` (the last ``/link`` record), ``missed_ticks``,
             ``late_ticks``, ``decoder_errors`` (CRC + framing + payload + overrun errors + CAN
             rejections), ``rx_to_tx_us`` and ``lateness_us`` (``p50``, ``p99``, ``max`` [us]
             by ``numpy.percentile``, and ``n``; ``rx_to_tx_us`` over answered ticks only),
@@ -895,6 +895,7 @@ class RunLog:
                 "exit_status": None,
                 "message": "",
                 "disarm_confirmed": None,
+                "left_held": None,
             }
         else:
             out["stop"] = {
@@ -902,6 +903,7 @@ class RunLog:
                 "exit_status": _meta_value(stop.get("exit_status")),
                 "message": stop.get("message", ""),
                 "disarm_confirmed": _meta_value(stop.get("disarm_confirmed")),
+                "left_held": _meta_value(stop.get("left_held")),
             }
         last: dict[str, Any] | None = None
         if self.link and len(next(iter(self.link.values()))):

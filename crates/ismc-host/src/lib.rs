@@ -318,6 +318,9 @@ pub struct StopInfo {
     pub message: String,
     /// The MCU's status showed it disarmed after the host's disarm.
     pub disarm_confirmed: bool,
+    /// No disarm was sent: the host stopped before it ever had the motors, and left the robot
+    /// to the MCU's balance failsafe, which was holding it up (a disarm would drop it).
+    pub left_held: bool,
 }
 
 #[derive(Debug, Clone, Default)]
@@ -1133,11 +1136,7 @@ impl HostSession {
         if !self.check_description(now_ns) {
             return;
         }
-        let holding = self.last_sensor.is_some_and(|s| {
-            s.status & (status::FALLBACK_BALANCING | status::ARMED)
-                == status::FALLBACK_BALANCING | status::ARMED
-        });
-        if holding {
+        if self.mcu_holding() {
             let text = format!(
                 "the robot is held by the MCU's balance failsafe (tick {}): taking over without \
                  a disarm",
@@ -1253,15 +1252,13 @@ impl HostSession {
         }
         let Some(_) = bias else {
             if self.phase_ticks > self.opts.answer_timeout_ticks {
-                // leave the robot as it is: the MCU keeps holding it (HoldMaxS)
+                // the stop leaves the robot as it is: the MCU keeps holding it
                 let msg = format!(
-                    "the MCU did not report its gyro bias within {} ticks: no takeover; the \
-                     robot is left held by its failsafe",
+                    "the MCU did not report its gyro bias within {} ticks: no takeover",
                     self.opts.answer_timeout_ticks
                 );
                 self.takeover = None;
                 self.begin_stop(StopReason::Refused, msg, rx_ns);
-                self.set_phase(Phase::Stopped, rx_ns);
             }
             return (None, idle, 0.0);
         };
@@ -1364,7 +1361,38 @@ impl HostSession {
         self.begin_stop(reason, message.to_string(), now_ns);
     }
 
+    /// The MCU's balance failsafe holds the robot up (armed, `FALLBACK_BALANCING`), as the
+    /// latest sensor frame says.
+    fn mcu_holding(&self) -> bool {
+        self.last_sensor.is_some_and(|s| {
+            s.status & (status::FALLBACK_BALANCING | status::ARMED)
+                == status::FALLBACK_BALANCING | status::ARMED
+        })
+    }
+
+    /// A stop for `reason` now would leave the robot to the MCU's balance hold: the robot is
+    /// held, this host never had the motors (never armed, no `ARM | TAKEOVER` sent), and the
+    /// host stops of its own accord (a refusal, or the end of a session that only connected).
+    /// A disarm would end the hold and drop the robot; the MCU ends the hold itself when its
+    /// `hold_max_s` runs out. A stop the user asks for (SIGINT, SIGTERM) still disarms.
+    fn leaves_the_hold(&self, reason: StopReason) -> bool {
+        matches!(reason, StopReason::Refused | StopReason::End)
+            && !self.was_armed
+            && self.armed_tick.is_none()
+            && self.mcu_holding()
+    }
+
     fn begin_stop(&mut self, reason: StopReason, message: String, now_ns: u64) {
+        let leave_held = self.leaves_the_hold(reason);
+        let message = if leave_held {
+            format!(
+                "{message}; the robot is left as it is, held by the MCU's balance failsafe (no \
+                 disarm sent: it would drop the robot); a new `twmr run` can take over, and the \
+                 MCU disarms it itself when its hold_max_s runs out"
+            )
+        } else {
+            message
+        };
         let lvl = match reason {
             StopReason::End => level::INFO,
             StopReason::Sigint | StopReason::Sigterm => level::WARNING,
@@ -1382,9 +1410,10 @@ impl HostSession {
             reason,
             message,
             disarm_confirmed: false,
+            left_held: leave_held,
         });
-        if self.phase == Phase::Handshake {
-            // nothing was ever armed: no disarm to wait for
+        if self.phase == Phase::Handshake || leave_held {
+            // nothing was ever armed by this host: no disarm to send or wait for
             self.set_phase(Phase::Stopped, now_ns);
         } else {
             self.set_phase(Phase::Stopping, now_ns);
@@ -2242,6 +2271,8 @@ impl HostSession {
         m.insert("ticks".into(), self.stats.sensors.to_string());
         m.insert("armed_ticks".into(), self.armed_ticks.to_string());
         m.insert("disarm_confirmed".into(), confirmed.to_string());
+        let left_held = self.stop.as_ref().is_some_and(|s| s.left_held);
+        m.insert("left_held".into(), left_held.to_string());
         let mut log = log;
         let st = self.stats();
         let t = self.t_log(self.last_rx_ns.max(self.last_tx_ns));

@@ -418,3 +418,125 @@ fn a_live_setpoint_applies_at_the_next_armed_tick_and_is_dropped_before() {
     assert!(s.set_velocity(f64::NAN, 0.0, 204 * MS).is_err());
     assert!(s.set_velocity(0.0, f64::INFINITY, 204 * MS).is_err());
 }
+
+/// What the MCU reports while its balance failsafe holds the robot up (PROTOCOL.md section 9).
+const HOLDING: u16 =
+    status::HANDSHAKE_DONE | status::ARMED | status::FAILSAFE_ACTIVE | status::FALLBACK_BALANCING;
+
+/// A session connected to an MCU whose HelloAck says `rate_hz` and whose first sensor frame
+/// has status `st`; `begin` has run. Returns it with everything it sent so far.
+fn connect_seeing(rate_hz: u16, st: u16) -> (HostSession, Vec<Message>) {
+    let mut s = session(HostOptions::default());
+    let mut out = Vec::new();
+    s.start(0);
+    s.handle(
+        &[ack(rate_hz, false), sensor(7, st, 0.0, 0)],
+        MS,
+        0,
+        &mut out,
+    );
+    assert_eq!(s.phase(), Phase::Connected);
+    s.begin(MS);
+    (s, out)
+}
+
+/// `n` more sensor frames with status `st`, one a millisecond, from tick `from` on (tick 7
+/// came at 1 ms); returns what the session sent in answer.
+fn feed(s: &mut HostSession, st: u16, from: u32, n: u32) -> Vec<Message> {
+    let mut out = Vec::new();
+    for k in from..from + n {
+        let t = u64::from(k - 6) * MS;
+        s.handle(&[sensor(k, st, 0.0, 0)], t, t, &mut out);
+        s.poll(t, &mut out);
+    }
+    out
+}
+
+#[test]
+fn a_refusal_leaves_a_robot_the_mcu_holds_as_it_is_and_disarms_any_other() {
+    // a holding robot: the refusal sends no Command at all (a disarm would end the hold and
+    // drop the robot), the session ends at once, and the message says what was left
+    let (mut s, mut out) = connect_seeing(500, HOLDING);
+    out.extend(feed(&mut s, HOLDING, 8, 50));
+    assert_eq!(
+        flags_of(&out),
+        Vec::<u8>::new(),
+        "nothing sent to the motors"
+    );
+    assert_eq!(s.phase(), Phase::Stopped);
+    let info = s.stop_info().expect("refused");
+    assert_eq!(info.reason, StopReason::Refused);
+    assert!(info.left_held && !info.disarm_confirmed);
+    assert!(info.message.contains("500 Hz"), "{}", info.message);
+    assert!(
+        info.message
+            .contains("left as it is, held by the MCU's balance failsafe"),
+        "{}",
+        info.message
+    );
+    // the same refusal to a robot that is not held: the safe stop's disarm goes out
+    for st in [
+        status::HANDSHAKE_DONE,
+        status::HANDSHAKE_DONE | status::ARMED,
+    ] {
+        let (mut s, mut out) = connect_seeing(500, st);
+        out.extend(feed(&mut s, st, 8, 5));
+        let flags = flags_of(&out);
+        assert!(!flags.is_empty() && flags.iter().all(|f| f & cmd_flags::ARM == 0));
+        let info = s.stop_info().expect("refused");
+        assert_eq!(info.reason, StopReason::Refused);
+        assert!(!info.left_held);
+        assert!(!info.message.contains("left as it is"), "{}", info.message);
+    }
+}
+
+#[test]
+fn an_unanswered_bias_request_ends_the_takeover_without_a_command() {
+    let (mut s, mut out) = connect_seeing(1000, HOLDING);
+    assert_eq!(s.phase(), Phase::TakingOver);
+    out.extend(feed(&mut s, HOLDING, 8, 1));
+    let asked = out.iter().any(
+        |m| matches!(m, Message::ParamGet(p) if p.id == ismc_proto::ParamId::GyroBiasRadS as u8),
+    );
+    assert!(asked, "{out:?}");
+    let timeout = HostOptions::default().answer_timeout_ticks;
+    let out = feed(&mut s, HOLDING, 9, timeout + 5);
+    assert_eq!(flags_of(&out), Vec::<u8>::new());
+    let info = s.stop_info().expect("gave up");
+    assert_eq!(info.reason, StopReason::Refused);
+    assert!(info.left_held, "{}", info.message);
+    assert_eq!(s.phase(), Phase::Stopped);
+}
+
+#[test]
+fn a_stop_the_user_asks_for_during_a_takeover_still_disarms() {
+    // Ctrl-C while the host waits to take over: the user's stop, so the disarm goes out
+    let (mut s, _) = connect_seeing(1000, HOLDING);
+    assert_eq!(s.phase(), Phase::TakingOver);
+    feed(&mut s, HOLDING, 8, 3);
+    s.request_stop(StopReason::Sigint, "interrupted", 5 * MS);
+    let out = feed(&mut s, HOLDING, 11, 3);
+    let flags = flags_of(&out);
+    assert!(!flags.is_empty() && flags.iter().all(|f| f & cmd_flags::ARM == 0));
+    let info = s.stop_info().expect("stopped");
+    assert!(!info.left_held);
+    assert_eq!(s.phase(), Phase::Stopping);
+}
+
+#[test]
+fn a_session_that_only_connected_ends_without_a_disarm_to_a_held_robot() {
+    // `twmr robot params` to a robot the MCU holds: it reads and goes, the hold untouched;
+    // to any other robot its end sends the safe stop's disarm
+    for (st, held) in [(HOLDING, true), (status::HANDSHAKE_DONE, false)] {
+        let mut s = session(HostOptions::default());
+        let mut out = Vec::new();
+        s.start(0);
+        s.handle(&[ack(1000, false), sensor(7, st, 0.0, 0)], MS, 0, &mut out);
+        out.extend(feed(&mut s, st, 8, 3));
+        s.request_stop(StopReason::End, "parameters read", 4 * MS);
+        out.extend(feed(&mut s, st, 11, 3));
+        let info = s.stop_info().expect("ended");
+        assert_eq!(info.left_held, held, "{}", info.message);
+        assert_eq!(flags_of(&out).is_empty(), held, "{:?}", flags_of(&out));
+    }
+}

@@ -359,7 +359,8 @@ impl HostSession {
             .transpose()
     }
 
-    /// How the session ended: `{"reason", "message", "exit_status", "disarm_confirmed"}`.
+    /// How the session ended: `{"reason", "message", "exit_status", "disarm_confirmed",
+    /// "left_held"}`.
     fn stop_info<'py>(&self, py: Python<'py>) -> PyResult<Option<Bound<'py, PyDict>>> {
         let Some(s) = self.inner.stop_info() else {
             return Ok(None);
@@ -369,6 +370,7 @@ impl HostSession {
         d.set_item("message", &s.message)?;
         d.set_item("exit_status", s.reason.exit_status())?;
         d.set_item("disarm_confirmed", s.disarm_confirmed)?;
+        d.set_item("left_held", s.left_held)?;
         Ok(Some(d))
     }
 
