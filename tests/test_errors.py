@@ -15,9 +15,6 @@ from twmr import _core, calibrate, design, host, robotfile, runlog, runtime, sce
 from twmr.errors import SourcedValueError, TwmrError
 from twmr.link import LinkBudgetError, LinkError
 
-#: Defined by the compiled extension (pyo3), which cannot derive from a Python class without
-#: a change on the Rust side; scenario loading turns it into a ScenarioError.
-OUTSIDE_THE_ROOT = {"_core.ConfigError"}
 
 
 def twmr_modules() -> list[types.ModuleType]:
@@ -67,7 +64,10 @@ def test_every_twmr_exception_derives_from_twmr_error() -> None:
         _core.ConfigError,
     ):
         assert classes[f"{cls.__module__}.{cls.__qualname__}"] is cls
-    assert without_root(classes) == sorted(OUTSIDE_THE_ROOT)
+    assert without_root(classes) == []
+    # the extension's own error is both (made at import from the Python root)
+    assert issubclass(_core.ConfigError, ValueError)
+    assert _core.ConfigError.__module__ == "twmr._core"
 
 
 def test_every_class_statement_that_looks_like_an_error_is_seen() -> None:

@@ -11,6 +11,8 @@ from typing import Any, final
 import numpy as np
 import numpy.typing as npt
 
+from twmr.errors import TwmrError
+
 __version__: str
 __all__ = [
     "Controller",
@@ -122,8 +124,9 @@ _CanFrame = tuple[int, list[int] | bytes, bool]
 
 _Vec4 = tuple[float, float, float, float]
 
-class ConfigError(ValueError):
-    """A configuration was refused; ``args`` are ``(key, message)``."""
+class ConfigError(TwmrError, ValueError):
+    """A configuration was refused; ``args`` are ``(key, message)``. A :class:`twmr.TwmrError`
+    and a ``ValueError``."""
 
 @final
 class Controller:

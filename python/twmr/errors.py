@@ -7,8 +7,9 @@ module to it). A class that is also a kind of built-in error keeps that base too
 (:class:`SourcedValueError` is a ``ValueError``, :class:`twmr.link.LinkError` a
 ``RuntimeError``), so ``except ValueError`` goes on working.
 
-The one exception outside the root is :class:`twmr._core.ConfigError` (a ``ValueError``),
-which the compiled extension defines.
+The compiled extension's :class:`twmr._core.ConfigError` is one of them too (a ``TwmrError``
+and a ``ValueError``): the extension builds it from this module's root when it is imported,
+so this module must not import the extension.
 """
 
 from __future__ import annotations

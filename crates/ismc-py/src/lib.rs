@@ -5,10 +5,10 @@
 use ismc_core::{ControllerConfig, DriveConfig, PhysicalParams};
 use ismc_sim::{PlantConfig, PlantInput, Scenario, ScenarioError};
 use numpy::{IntoPyArray, PyArray1, PyArray2, PyArrayMethods, PyReadonlyArray2};
-use pyo3::create_exception;
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
-use pyo3::types::PyDict;
+use pyo3::sync::PyOnceLock;
+use pyo3::types::{PyDict, PyTuple, PyType};
 
 /// Large freed blocks (a trace's columns) are kept for the next run of the same size: a new
 /// trace then writes memory already faulted in (`ismc_sim::warm`).
@@ -20,16 +20,36 @@ mod host_loop;
 mod proto;
 mod vrobot;
 
-create_exception!(
-    _core,
-    ConfigError,
-    PyValueError,
-    "A configuration was refused; args are (key, message)."
-);
+/// `twmr._core.ConfigError`, made once: a class deriving from both `twmr.TwmrError` (the root
+/// of every twmr exception, a plain Python class in `twmr.errors`, which imports nothing of
+/// this extension) and `ValueError`. `create_exception!` could give it one base only.
+static CONFIG_ERROR: PyOnceLock<Py<PyType>> = PyOnceLock::new();
+
+const CONFIG_ERROR_DOC: &str = "A configuration was refused; args are (key, message). A \
+    twmr.TwmrError and a ValueError.";
+
+fn config_error(py: Python<'_>) -> PyResult<&Bound<'_, PyType>> {
+    CONFIG_ERROR
+        .get_or_try_init(py, || {
+            let root = py.import("twmr.errors")?.getattr("TwmrError")?;
+            let bases = PyTuple::new(py, [root, py.get_type::<PyValueError>().into_any()])?;
+            let namespace = PyDict::new(py);
+            namespace.set_item("__module__", "twmr._core")?;
+            namespace.set_item("__doc__", CONFIG_ERROR_DOC)?;
+            let cls = py
+                .get_type::<PyType>()
+                .call1(("ConfigError", bases, namespace))?;
+            Ok(cls.cast_into::<PyType>()?.unbind())
+        })
+        .map(|t| t.bind(py))
+}
 
 /// The one place where Rust errors become Python exceptions.
 fn to_py(e: ScenarioError) -> PyErr {
-    ConfigError::new_err((e.key, e.message))
+    Python::attach(|py| match config_error(py) {
+        Ok(cls) => PyErr::from_type(cls.clone(), (e.key, e.message)),
+        Err(err) => err,
+    })
 }
 
 fn parse<T: serde::de::DeserializeOwned>(what: &str, json: &str) -> PyResult<T> {
@@ -603,7 +623,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(linearize, m)?)?;
     m.add_function(wrap_pyfunction!(discretize, m)?)?;
     m.add_function(wrap_pyfunction!(torque_to_duty, m)?)?;
-    m.add("ConfigError", m.py().get_type::<ConfigError>())?;
+    m.add("ConfigError", config_error(m.py())?)?;
     proto::register(m)?;
     vrobot::register(m)?;
     host_loop::register(m)?;
