@@ -16,7 +16,6 @@ from twmr.errors import SourcedValueError, TwmrError
 from twmr.link import LinkBudgetError, LinkError
 
 
-
 def twmr_modules() -> list[types.ModuleType]:
     """``twmr`` and every module under it, imported."""
     names = [m.name for m in pkgutil.walk_packages(twmr.__path__, "twmr.")]

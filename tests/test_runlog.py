@@ -118,8 +118,15 @@ def _schema(name: str, fields: list[str]) -> bytes:
     ).encode()
 
 
-def write_host_log(path: Path, n: int = 700, seed: int = 7, chunk_size: int = 16384) -> Written:
-    """A synthetic ``twmr run`` log of ``n`` ticks, written as LOG_FORMAT.md specifies."""
+def write_host_log(
+    path: Path,
+    n: int = 700,
+    seed: int = 7,
+    chunk_size: int = 16384,
+    first_stamp_us: int = 7_000_000,
+) -> Written:
+    """A synthetic ``twmr run`` log of ``n`` ticks, written as LOG_FORMAT.md specifies; the
+    MCU stamps tick ``k`` at ``first_stamp_us + 1000 k`` [us], wrapping as its u32 does."""
     rng = np.random.default_rng(seed)
     out = Written(path=path, n=n)
     out.rows = {t: [] for t in CHANNELS}
@@ -211,7 +218,7 @@ def write_host_log(path: Path, n: int = 700, seed: int = 7, chunk_size: int = 16
             "/sensor",
             {
                 "tick": tick,
-                "timestamp_us": 7_000_000 + k * 1000,
+                "timestamp_us": (first_stamp_us + k * 1000) % (1 << 32),
                 "encoders": [int(rng.integers(-5000, 5000)), int(rng.integers(-5000, 5000))],
                 "gyro": gyro,
                 "accel": accel,
@@ -409,6 +416,17 @@ def test_complete_log_reads_every_column_bit_for_bit(host_log: Written) -> None:
     assert log.raw == {}
 
 
+def test_info_spans_the_mcu_clock_across_its_u32_wrap(tmp_path: Path) -> None:
+    """The MCU's microsecond stamp wraps at 2^32 (71.6 min): a log that crosses the wrap 300
+    ticks in still spans one millisecond a tick, not minus 71 minutes."""
+    n = 700
+    written = write_host_log(tmp_path / "wrap.mcap", n=n, first_stamp_us=(1 << 32) - 300_000)
+    stamps = [r["timestamp_us"] for r in written.rows["/sensor"]]
+    assert stamps[299] > stamps[300], "the stamps wrap"
+    info = runlog.read_log(written.path).info()
+    assert info["mcu_duration_s"] == pytest.approx((n - 1) * 1e-3, abs=1e-12)
+
+
 def test_info_counts_ticks_faults_stop_and_loop_percentiles(host_log: Written) -> None:
     info = runlog.read_log(host_log.path).info()
     sensor, control = host_log.rows["/sensor"], host_log.rows["/control"]
@@ -418,6 +436,9 @@ def test_info_counts_ticks_faults_stop_and_loop_percentiles(host_log: Written) -
     assert info["first_tick"] == sensor[0]["tick"] and info["last_tick"] == sensor[-1]["tick"]
     t = host_log.times["/sensor"]
     assert info["duration_s"] == (t[-1] - t[0]) / 1e9
+    # the MCU's clock: one tick a millisecond
+    assert info["mcu_duration_s"] == (sensor[-1]["timestamp_us"] - sensor[0]["timestamp_us"]) / 1e6
+    assert info["mcu_duration_s"] == pytest.approx((host_log.n - 1) * 1e-3, abs=1e-12)
     assert info["armed_ticks"] == sum(r["phase"] == "armed" for r in control)
     assert info["armed_ticks"] == int(host_log.metadata["twmr.stop"]["armed_ticks"])
     assert info["scenario"] == "s1" and info["link"] == "serial"
@@ -744,6 +765,8 @@ def test_log_commands_info_plot_export(
     out = capsys.readouterr().out
     armed = sum(r["phase"] == "armed" for r in host_log.rows["/control"])
     assert f"ticks      {host_log.n} sensor messages" in out
+    mcu_s = (host_log.n - 1) * 1e-3
+    assert f"over {mcu_s:.3f} s of the MCU's clock (" in out
     assert f"{armed} armed" in out
     assert "stop       fault, exit status 1: stopped on a fault" in out
     assert f"tick {host_log.fault_tick}" in out and TILT_SENTENCE in out

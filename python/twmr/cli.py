@@ -944,8 +944,11 @@ def _print_log_info(info: dict) -> None:
         if info["scenario"]:
             print(f"scenario   {info['scenario']}")
         period = "" if info["period_s"] is None else f", period {info['period_s'] * 1e3:g} ms"
+        span = f"{info['duration_s']:.3f} s on the host's clock"
+        if info.get("mcu_duration_s") is not None:
+            span = f"{info['mcu_duration_s']:.3f} s of the MCU's clock ({span})"
         print(
-            f"ticks      {info['ticks']} sensor messages over {info['duration_s']:.3f} s{period};"
+            f"ticks      {info['ticks']} sensor messages over {span}{period};"
             f" {info['armed_ticks']} armed"
         )
         st = info["stop"]

@@ -799,7 +799,9 @@ class RunLog:
             For a host log: ``kind``, ``path``, ``size_bytes``, the ``twmr`` metadata
             (``twmr_version``, ``link``, ``device``, ``started_utc``, ``scenario``, ``period_s``),
             ``ticks`` (sensor messages), ``first_tick``, ``last_tick``, ``duration_s`` (first to
-            last sensor message [s]), ``armed_ticks`` (control rows in phase ``armed``),
+            last sensor message on the host's clock [s]), ``mcu_duration_s`` (the same span
+            by the MCU's ``timestamp_us`` [s]; robot time, which in lock step differs from the
+            host's), ``armed_ticks`` (control rows in phase ``armed``),
             ``faults`` (the ``fault`` messages received: ``tick``, ``code``, ``name``,
             ``description``, ``time_s``), ``mcu_fault_bits``, ``mcu_fault_names``,
             ``status_bits_seen``, ``status_names_seen``, ``host_fault_bits``,
@@ -860,6 +862,13 @@ class RunLog:
         out["last_tick"] = int(ticks[-1]) if len(ticks) else None
         lt = self.log_time_ns.get("/sensor", np.zeros(0, dtype=np.int64))
         out["duration_s"] = (int(lt[-1]) - int(lt[0])) / 1e9 if len(lt) else 0.0
+        stamps = s.get("timestamp_us")
+        if stamps is not None and len(stamps):
+            # the MCU's own clock (u32 microseconds, wrapping every 71.6 min)
+            steps = np.mod(np.diff(stamps.astype(np.int64)), 1 << 32)
+            out["mcu_duration_s"] = int(np.sum(steps)) / 1e6
+        else:
+            out["mcu_duration_s"] = None
         phase = c.get("phase")
         out["armed_ticks"] = int(np.sum(phase == "armed")) if phase is not None else 0
         t0 = self._t0_ns()
