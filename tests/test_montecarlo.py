@@ -64,11 +64,16 @@ def test_a_bad_key_is_refused_with_the_allowed_keys(
         ("slope=30%", "give an absolute range"),
         ("imu_bias=30%", 'sensors = "modelled"'),
         ("battery_voltage=10..12", 'actuator = "dc_motor"'),
+        (
+            ["body_mass=30%", "body_mass=10%"],
+            "body_mass is given twice (body_mass=30% and body_mass=10%)",
+        ),
     ],
 )
-def test_bad_spreads_are_refused(item: str, words: str, tmp_path: Path) -> None:
+def test_bad_spreads_are_refused(item: str | list[str], words: str, tmp_path: Path) -> None:
+    items = [item] if isinstance(item, str) else item
     with pytest.raises(montecarlo.MonteCarloError, match="--vary") as exc:
-        montecarlo.run("s1", draws=2, seed=0, vary=[item], progress=False)
+        montecarlo.run("s1", draws=2, seed=0, vary=items, progress=False)
     assert words in str(exc.value)
 
 

@@ -233,6 +233,7 @@ def test_evaluations_are_deterministic() -> None:
         ({"method": "BFGS"}, "method"),
         ({"max_evaluations": 0}, "max_evaluations"),
         ({"vary": ["body_mass=abc"]}, "body_mass"),
+        ({"vary": ["slope=-0.1..0.1", "slope=0..0.2"]}, "slope is given twice"),
     ],
 )
 def test_bad_input_is_refused_before_any_run(monkeypatch, kwargs: dict, needle: str) -> None:

@@ -191,6 +191,24 @@ def _set(cfg: dict[str, Any], path: str, value: Any) -> None:
         node[last] = value
 
 
+def check_distinct(variations: Sequence[Variation]) -> None:
+    """Refuse two variations of one key, naming it and the spreads given.
+
+    Raises
+    ------
+    MonteCarloError
+        A key is varied twice.
+    """
+    seen: dict[str, Variation] = {}
+    for v in variations:
+        if v.key in seen:
+            raise MonteCarloError(
+                f"--vary: {v.key} is given twice ({seen[v.key].text()} and {v.text()}); "
+                "vary each key once"
+            )
+        seen[v.key] = v
+
+
 def _check_applies(v: Variation, cfg: dict[str, Any]) -> None:
     if v.key == "imu_bias" and cfg["sensors"]["kind"] != "modelled":
         raise MonteCarloError(
@@ -484,8 +502,7 @@ def run(
     if len(set(names)) != len(names):
         raise MonteCarloError(f"--controllers: a name is given twice in {','.join(names)}")
     variations = [v if isinstance(v, Variation) else parse_vary(v) for v in vary]
-    if len({v.key for v in variations}) != len(variations):
-        raise MonteCarloError("--vary: a key is given twice")
+    check_distinct(variations)
     scs = {c: controller_scenario(name_or_path, c, overrides) for c in names}
     configs = [scs[c].config for c in names]
     for v in variations:

@@ -597,13 +597,12 @@ def _problem(
     scs = _load_scenarios(scenarios, overrides)
     try:
         variations = [montecarlo.parse_vary(v) for v in vary]
+        montecarlo.check_distinct(variations)
         for sc in scs:
             for v in variations:
                 montecarlo._check_applies(v, sc.config)
     except montecarlo.MonteCarloError as exc:
         raise OptimizeError(str(exc)) from None
-    if len({v.key for v in variations}) != len(variations):
-        raise OptimizeError("vary: a key is given twice")
     rows = [_mc_configs(sc, variations, mc_draws, seed) for sc in scs]
     return _Problem(scs, _model(scs[0]), w, variations, mc_draws, seed, rows, threads)
 
