@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-from twmr import scenario, sim
+from twmr import design, scenario, sim
 from twmr.scenario import ScenarioError
 
 
@@ -154,3 +154,31 @@ def test_a_file_that_is_not_utf8_is_named_as_not_valid_toml(tmp_path: Path) -> N
     with pytest.raises(ScenarioError) as e:
         scenario.load(path)
     assert str(path) in str(e.value) and "not valid TOML" in str(e.value)
+
+
+@pytest.mark.parametrize("term", ["rho0", "rho_x2", "rho_x4"])
+def test_a_rho_term_set_beside_the_friction_bound_replaces_only_that_term(term: str) -> None:
+    """S7 designs rho from friction bounds ([controller.rho_bound]); ``--set
+    controller.rho.<term>=...`` tunes that term, and the other two stay the bound's, which
+    ``design.switching_gain`` on the preset's bounds gives independently."""
+    nominal = scenario.load("s7")
+    model = design.RobotModel.from_mapping(nominal.config["model"])
+    bound = design.switching_gain(model, **nominal.raw["controller"]["rho_bound"])
+    want = {"rho0": bound.rho0, "rho_x2": bound.rho_x2, "rho_x4": bound.rho_x4}
+    assert nominal.config["controller"]["rho"] == want
+    sc = scenario.load("s7", [f"controller.rho.{term}=0.75"])
+    want[term] = 0.75
+    assert sc.config["controller"]["rho"] == want
+    assert sc.design["rho_terms_replaced"] == [term]
+    # and it is the rho the run uses: the what-if changes the switching torque
+    assert sim.run(sc).metrics() != sim.run(nominal).metrics()
+
+
+def test_a_rho_table_beside_the_bound_is_still_checked(tmp_path: Path) -> None:
+    text = (
+        "[controller]\nmode = 'ismc'\n[controller.rho_bound]\njoint_coulomb_nm = 0.3\n"
+        "[controller.rho]\nrho1 = 0.2\n"
+    )
+    with pytest.raises(ScenarioError) as exc:
+        scenario.load(write(tmp_path, text))
+    assert exc.value.key == "controller.rho.rho1" and "rho_x4" in str(exc.value)

@@ -175,6 +175,13 @@ def cmd_sim(args: argparse.Namespace) -> int:
             f"  s = {ctrl['s']}  switching = {ctrl['switching']}",
             file=out,
         )
+        if d.get("rho_terms_replaced"):
+            given = ", ".join(d["rho_terms_replaced"])
+            print(
+                f"           ({given} from [controller.rho], the rest from the friction bounds "
+                "of [controller.rho_bound])",
+                file=out,
+            )
     if "gamma_c_nm" in d:
         print(
             f"           theta_e = {d['theta_e_rad']:.4f} rad ({d['theta_e_from']})"

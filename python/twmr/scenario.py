@@ -649,8 +649,10 @@ def _controller(
     eps = _number(c.get("eps", core["eps"]), source, "controller.eps")
     if "eps" in tuned:
         eps = float(tuned["eps"])
-    if "rho" in c and "rho_bound" in c:
-        raise ScenarioError(source, "controller", "give either rho or rho_bound, not both")
+    rho_in = c.get("rho", {})
+    if not isinstance(rho_in, dict):
+        raise ScenarioError(source, "controller.rho", "must be a table of rho0, rho_x2, rho_x4")
+    _check_keys(rho_in, {"rho0", "rho_x2", "rho_x4"}, source, "controller.rho")
     if "rho_bound" in c:
         b = c["rho_bound"]
         if not isinstance(b, dict):
@@ -668,11 +670,14 @@ def _controller(
         except design.DesignError as exc:
             raise ScenarioError(source, "controller.rho_bound", str(exc)) from None
         rho = {"rho0": sw.rho0, "rho_x2": sw.rho_x2, "rho_x4": sw.rho_x4}
+        # a term given in [controller.rho] beside the bound replaces the bound's (a --set
+        # controller.rho.rho0=... tunes one term of a preset that designs rho from friction)
+        for k in ("rho0", "rho_x2", "rho_x4"):
+            if k in rho_in:
+                rho[k] = _number(rho_in[k], source, f"controller.rho.{k}")
+        if rho_in:
+            info["rho_terms_replaced"] = [k for k in ("rho0", "rho_x2", "rho_x4") if k in rho_in]
     else:
-        rho_in = c.get("rho", {})
-        if not isinstance(rho_in, dict):
-            raise ScenarioError(source, "controller.rho", "must be a table of rho0, rho_x2, rho_x4")
-        _check_keys(rho_in, {"rho0", "rho_x2", "rho_x4"}, source, "controller.rho")
         rho = {
             k: _number(rho_in.get(k, 0.0), source, f"controller.rho.{k}")
             for k in ("rho0", "rho_x2", "rho_x4")
