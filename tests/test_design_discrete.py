@@ -118,8 +118,22 @@ def test_margins_against_closed_forms(period_s: float) -> None:
         nearest = eig[np.argmin(np.abs(np.abs(eig) - 1.0))]
         assert abs(nearest) == pytest.approx(1.0, abs=1e-8)
         assert abs(np.angle(nearest)) == pytest.approx(w * period_s, rel=1e-6)
-    # the pendulum is open-loop unstable: the nearest margin is a lower one (< 1)
-    assert mg.gain_margin < 1.0
+    # the margin reported is the one closest to 1 in log scale (python-control's choice)
+    assert mg.gain_margin == min(mg.gain_margins, key=lambda g: abs(math.log(g)))
+    # the stable range of gain factors: its ends are where the closed loop's spectral radius
+    # crosses 1, and the loop is stable in between; the pendulum is open-loop unstable, so
+    # there is a lower end, and the upper end of a sampled loop lies at the Nyquist frequency
+    # (a pole reaches z = -1)
+    low, high = mg.stable_gain_range
+    assert 0.0 < low < 1.0 < high < math.inf
+    assert mg.phase_crossovers_radps[-1] == pytest.approx(math.pi / period_s, rel=1e-12)
+
+    def radius(factor: float) -> float:
+        return float(np.max(np.abs(np.linalg.eigvals(phi - np.outer(gamma, factor * k)))))
+
+    assert radius(0.99 * low) > 1.0 > radius(1.01 * low)
+    assert radius(0.99 * high) < 1.0 < radius(1.01 * high)
+    assert all(radius(f) < 1.0 for f in np.geomspace(1.01 * low, 0.99 * high, 25))
     # delay margin: the phase margin spent at the crossover frequency
     assert mg.delay_margin_s == pytest.approx(math.radians(mg.phase_margin_deg) / wc, rel=1e-9)
     # in whole ticks: stable with that many ticks of extra delay, unstable with one more

@@ -1284,6 +1284,12 @@ def cmd_design_margins(args: argparse.Namespace) -> int:
         for g, w in zip(mg.gain_margins, mg.phase_crossovers_radps, strict=True)
     )
     print(f"gain margin   = {mg.gain_margin:.4g}   (every phase crossover: {gms or 'none'})")
+    low, high = mg.stable_gain_range
+    print(
+        f"gain range    = stable from {low:.4g}x to "
+        f"{'any gain' if math.isinf(high) else f'{high:.4g}x'} the designed gains"
+        f"{' (a lower margin: the pendulum is open-loop unstable)' if low > 0 else ''}"
+    )
     print(f"phase margin  = {mg.phase_margin_deg:.2f} deg at {mg.gain_crossover_radps:.4g} rad/s")
     print(
         f"delay margin  = {mg.delay_margin_s * 1e3:.3f} ms = {mg.delay_margin_ticks} ticks"

@@ -1071,6 +1071,16 @@ class LoopMargins:
     delay_margin_ticks: int
     period_s: float
 
+    @property
+    def stable_gain_range(self) -> tuple[float, float]:
+        """The factors on the loop gain between which the loop stays stable [1]: the largest
+        gain margin below 1 and the smallest above it (``0`` and ``inf`` where there is none).
+        Scaling the gains from 1 towards either end, a closed-loop pole first reaches the unit
+        circle there, at that margin's phase crossover."""
+        lower = max((g for g in self.gain_margins if g < 1.0), default=0.0)
+        upper = min((g for g in self.gain_margins if g > 1.0), default=math.inf)
+        return lower, upper
+
 
 def loop_gain(model: RobotModel, gains: Any, period_s: float, omega_radps: Any) -> np.ndarray:
     """The sampled loop ``L(z) = k^T (z I - Phi)^-1 Gamma`` at ``z = exp(j w T)``.
@@ -1160,7 +1170,9 @@ def margins(
 
     Crossings are found on a logarithmic grid of ``grid_points`` frequencies from ``1e-4``
     rad/s to the Nyquist frequency ``pi / T`` and refined with Brent's method: phase
-    crossovers where ``Im L = 0`` with ``Re L < 0``, gain crossovers where ``|L| = 1``.
+    crossovers where ``Im L = 0`` with ``Re L < 0``, gain crossovers where ``|L| = 1``. The
+    Nyquist frequency itself is a phase crossover when ``L(z = -1) < 0``: that is where a
+    sampled loop's upper gain margin usually lies.
 
     Parameters
     ----------
@@ -1196,6 +1208,11 @@ def margins(
             v = scipy.optimize.brentq(lambda x: at(x).imag, w[i], w[i + 1], xtol=1e-14)
             if at(v).real < 0.0:
                 phase_w.append(float(v))
+    # at the Nyquist frequency z = -1 and L is real: a phase crossover when it is negative
+    # (the sampled loop's upper gain margin; the grid stops short of it, and Im L reaches 0
+    # there without changing sign)
+    if at(nyquist).real < 0.0:
+        phase_w.append(nyquist)
     gms = tuple(1.0 / abs(at(v)) for v in phase_w)
     gain_w = [
         float(scipy.optimize.brentq(lambda x: abs(at(x)) - 1.0, w[i], w[i + 1], xtol=1e-14))
