@@ -755,6 +755,32 @@ def test_plot_writes_png_svg_pdf_and_refuses_other_extensions(
     assert not list(tmp_path.glob("*.part*"))
 
 
+def test_the_figure_draws_the_loop_only_where_it_ran(host_log: Written) -> None:
+    """Rows of ticks the loop did not run (connecting, calibrating, arming, stopping) carry
+    zeros, which drawn would read as the robot snapping to x = 0 at the stop: they are gaps."""
+    log = runlog.read_log(host_log.path)
+    rows = host_log.rows["/control"]
+    ran = np.array([r["phase"] == "armed" or bool(r["flags"] & 1) for r in rows])
+    assert ran.any() and not ran.all()
+    np.testing.assert_array_equal(runlog.loop_ran(log.control), ran)
+    fig = runlog._host_figure(log)
+    try:
+        x_line, theta_line = fig.axes[0].lines[0], fig.axes[1].lines[0]
+        u_line = fig.axes[2].lines[0]
+        for line, want in (
+            (x_line, [r["estimate"][0] for r in rows]),
+            (theta_line, [r["estimate"][2] for r in rows]),
+            (u_line, [r["u_nm"] for r in rows]),
+        ):
+            y = np.asarray(line.get_ydata(), dtype=float)
+            assert np.isnan(y[~ran]).all()
+            np.testing.assert_array_equal(y[ran], np.asarray(want)[ran])
+    finally:
+        import matplotlib.pyplot as plt
+
+        plt.close(fig)
+
+
 # ---------------------------------------------------------------- the command
 
 

@@ -104,7 +104,7 @@ def state_panels(
     ax.legend(loc="best", fontsize="small")
     ax = axes[1]
     ax.plot(t, theta, label="theta")
-    if (np.asarray(theta_ref) != 0).any():
+    if (np.nan_to_num(np.asarray(theta_ref, dtype=float)) != 0).any():
         ax.plot(t, theta_ref, "--", label="theta_r")
         ax.legend(loc="best", fontsize="small")
     ax.set_ylabel("theta [rad]")

@@ -1396,6 +1396,29 @@ def _title(log: RunLog, what: str) -> str:
     return text
 
 
+def loop_ran(control: Mapping[str, Any]) -> np.ndarray:
+    """Per ``/control`` row: whether the host's loop ran that tick (phase ``armed``, or a
+    command with ``ARM`` set: a takeover's first ticks). Other rows (connecting,
+    calibrating, arming, a takeover's warm-up, stopping) carry zeros in place of the
+    estimate, the reference and the torques.
+
+    Parameters
+    ----------
+    control : mapping
+        :attr:`RunLog.control`, with ``phase`` (and ``flags``).
+
+    Returns
+    -------
+    numpy.ndarray of bool
+    """
+    phase = np.asarray(control.get("phase", ()))
+    ran = phase == "armed"
+    flags = control.get("flags")
+    if flags is not None:
+        ran = ran | ((np.asarray(flags, dtype=np.int64) & protocol.FLAG_ARM) != 0)
+    return ran
+
+
 def _host_figure(log: RunLog) -> Any:
     from . import plot
 
@@ -1417,7 +1440,16 @@ def _host_figure(log: RunLog) -> Any:
 
     t = clock(c.get("tick"), log.log_time_ns["/control"])
     fig, axes = plot.new_figure(5, 11)
-    est, ref = np.asarray(c["estimate"], float), np.asarray(c["x_ref"], float)
+    ran = loop_ran(c)
+
+    def loop_values(v: Any) -> np.ndarray:
+        # the rows of ticks the host's loop did not run hold placeholders (zeros): gaps
+        a = np.array(v, dtype=float)
+        a[~ran] = np.nan
+        return a
+
+    est, ref = loop_values(c["estimate"]), loop_values(c["x_ref"])
+    u1 = c.get("u1_nm")
     plot.state_panels(
         axes,
         t,
@@ -1425,10 +1457,10 @@ def _host_figure(log: RunLog) -> Any:
         x_ref=ref[:, 0],
         theta=est[:, 2],
         theta_ref=ref[:, 2],
-        u=c["u_nm"],
-        u0=c["u0_nm"],
-        sigma=c["sigma"],
-        u1=c.get("u1_nm"),
+        u=loop_values(c["u_nm"]),
+        u0=loop_values(c["u0_nm"]),
+        sigma=loop_values(c["sigma"]),
+        u1=None if u1 is None else loop_values(u1),
     )
     ax = axes[4]
     tm = log.timing
