@@ -196,6 +196,19 @@ def test_what_if_with_another_controller_differs_and_writes_the_plot(
     armed = w.what_if["phase"] == "armed"
     assert np.array_equal(w.what_if["u_nm"][armed], w.what_if["u0_nm"][armed])
     assert not np.array_equal(w.recorded["u_nm"][armed], w.recorded["u0_nm"][armed])
+    # the figure draws u only where each loop ran (the other rows hold zeros)
+    fig = replay._what_if_figure(w)
+    try:
+        for line, rows in zip(fig.axes[0].lines, (w.recorded, w.what_if), strict=True):
+            y = np.asarray(line.get_ydata(), dtype=float)
+            ran = runlog.loop_ran(rows)
+            assert ran.any() and not ran.all()
+            assert np.isnan(y[~ran]).all()
+            np.testing.assert_array_equal(y[ran], rows["u_nm"][ran])
+    finally:
+        import matplotlib.pyplot as plt
+
+        plt.close(fig)
     # a what-if that changes nothing reproduces the recording
     same = replay.what_if(s7_log, ["controller.mode=ismc"])
     assert same.figures["max_abs_delta_u_nm"] == 0.0

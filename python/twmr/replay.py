@@ -27,7 +27,7 @@ import numpy as np
 
 from . import _core
 from .errors import TwmrError
-from .runlog import RunLog, _columns, read_log
+from .runlog import RunLog, _columns, loop_ran, read_log
 
 __all__ = [
     "COMPARED",
@@ -504,16 +504,31 @@ def plot_what_if(w: WhatIf, path: str | Path) -> Path:
     from . import plot
 
     fmt = plot.output_format(path)
+    return plot.write_figure(_what_if_figure(w), path, fmt)
+
+
+def _what_if_figure(w: WhatIf) -> Any:
+    from . import plot
+
     t = w.time_s()
     fig, axes = plot.new_figure(3, 7)
+
+    def loop_values(rows: dict[str, np.ndarray], key: str) -> np.ndarray:
+        # ticks the loop did not run hold zeros in place of u and sigma: gaps
+        # (the duty is what was sent, 0 included)
+        a = np.array(rows[key], dtype=float)
+        a[~loop_ran(rows)] = np.nan
+        return a
+
+    rec, new = w.recorded, w.what_if
     panels = (
-        ("u [N m]", np.asarray(w.recorded["u_nm"], float), np.asarray(w.what_if["u_nm"], float)),
+        ("u [N m]", loop_values(rec, "u_nm"), loop_values(new, "u_nm")),
         (
             "duty left",
-            np.asarray(w.recorded["duty"], float)[:, 0],
-            np.asarray(w.what_if["duty"], float)[:, 0],
+            np.asarray(rec["duty"], float)[:, 0],
+            np.asarray(new["duty"], float)[:, 0],
         ),
-        ("sigma", np.asarray(w.recorded["sigma"], float), np.asarray(w.what_if["sigma"], float)),
+        ("sigma", loop_values(rec, "sigma"), loop_values(new, "sigma")),
     )
     for ax, (label, a, b) in zip(axes, panels, strict=True):
         ax.plot(t, a, lw=0.8, label="recorded")
@@ -523,7 +538,7 @@ def plot_what_if(w: WhatIf, path: str | Path) -> Path:
         ax.legend(loc="best", fontsize="small")
     axes[-1].set_xlabel("MCU time since the first sensor message [s]")
     fig.suptitle(f"twmr replay what-if ({', '.join(w.changes)}): {w.path.name}", fontsize="medium")
-    return plot.write_figure(fig, path, fmt)
+    return fig
 
 
 # ---------------------------------------------------------------- the command line
