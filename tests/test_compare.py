@@ -165,3 +165,40 @@ def test_two_controllers_with_the_same_torques_are_said_to_be_so_and_why(
     )
     assert code == 0, err
     assert not [ln for ln in out.splitlines() if ln.startswith("note")], out
+
+
+def test_the_moving_mean_of_the_overlay_is_each_full_windows_mean() -> None:
+    from twmr import compare
+
+    rng = np.random.default_rng(5)
+    period = 0.001
+    t = np.arange(200) * period
+    u = rng.normal(size=200)
+    tc, mean = compare.moving_mean(t, u, 0.02)
+    n = 20
+    assert len(mean) == len(u) - n + 1
+    for i in (0, 7, len(mean) - 1):
+        assert mean[i] == pytest.approx(sum(u[i : i + n]) / n, rel=1e-12)
+        assert tc[i] == pytest.approx(t[i] + (n - 1) * period / 2, abs=1e-12)
+
+
+def test_the_overlay_draws_each_torque_faint_and_its_mean_in_the_same_colour() -> None:
+    import matplotlib.pyplot as plt
+    from twmr import compare
+
+    base = scenario.load("s1")
+    traces = {c: sim.run(controllers.select(c, base)) for c in ("lqr", "smc")}
+    fig = compare.overlay_figure(traces, "S1")
+    try:
+        lines = fig.axes[2].get_lines()
+        assert len(lines) == 2 * len(traces)
+        for k, (name, tr) in enumerate(traces.items()):
+            raw, mean = lines[2 * k], lines[2 * k + 1]
+            assert raw.get_color() == mean.get_color() == fig.axes[0].get_lines()[k + 1].get_color()
+            assert raw.get_alpha() is not None and raw.get_alpha() < 0.5
+            np.testing.assert_array_equal(raw.get_ydata(), tr.u)
+            _, want = compare.moving_mean(tr.time, tr.u, compare.U_MEAN_WINDOW_S)
+            np.testing.assert_array_equal(mean.get_ydata(), want)
+            assert mean.get_label() == name
+    finally:
+        plt.close(fig)

@@ -268,20 +268,43 @@ def rows_json(rows: Sequence[Row]) -> str:
     )
 
 
+#: Width of the moving mean drawn over each torque in the overlay [s].
+U_MEAN_WINDOW_S = 0.1
+
+
+def moving_mean(time_s: np.ndarray, values: np.ndarray, window_s: float) -> tuple[Any, Any]:
+    """The mean of ``values`` over each full window of ``window_s`` [s] (``time_s`` evenly
+    spaced), placed at the window's centre: ``(t, mean)``, shorter than the input by the
+    window less one sample (no window is padded)."""
+    t = np.asarray(time_s, dtype=float)
+    v = np.asarray(values, dtype=float)
+    if len(t) < 2:
+        return t, v
+    n = max(1, min(len(v), round(window_s / float(t[1] - t[0]))))
+    mean = np.convolve(v, np.ones(n) / n, mode="valid")
+    start = (n - 1) / 2.0
+    centre = np.interp(np.arange(len(mean)) + start, np.arange(len(t)), t)
+    return centre, mean
+
+
 def overlay_figure(traces: Mapping[str, sim.Trace], title: str) -> Figure:
-    """Position, lean and torque of every run, overlaid, against time [s]."""
+    """Position, lean and torque of every run, overlaid, against time [s]. The torque panel
+    draws every tick faintly and its :data:`U_MEAN_WINDOW_S` moving mean in the run's colour:
+    a switching law that chatters at the loop rate would otherwise hide every other run."""
     from .plot import new_figure
 
     fig, axes = new_figure(3, 8)
     first = next(iter(traces.values()))
     axes[0].plot(first.time, first.x_ref[:, 0], "k--", lw=0.8, label="x_d")
     for name, tr in traces.items():
-        axes[0].plot(tr.time, tr.x, lw=1.0, label=name)
-        axes[1].plot(tr.time, tr.theta, lw=1.0, label=name)
-        axes[2].plot(tr.time, tr.u, lw=0.6, label=name)
+        (line,) = axes[0].plot(tr.time, tr.x, lw=1.0, label=name)
+        colour = line.get_color()
+        axes[1].plot(tr.time, tr.theta, lw=1.0, color=colour, label=name)
+        axes[2].plot(tr.time, tr.u, lw=0.4, alpha=0.2, color=colour)
+        axes[2].plot(*moving_mean(tr.time, tr.u, U_MEAN_WINDOW_S), lw=1.0, color=colour, label=name)
     axes[0].set_ylabel("x [m]")
     axes[1].set_ylabel("theta [rad]")
-    axes[2].set_ylabel("u [N m]")
+    axes[2].set_ylabel(f"u [N m] ({U_MEAN_WINDOW_S * 1e3:g} ms mean; faint: every tick)")
     axes[2].set_xlabel("time [s]")
     axes[0].legend(fontsize="small", ncol=len(traces) + 1)
     for a in axes:
