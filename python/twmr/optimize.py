@@ -960,7 +960,8 @@ def add_parser(sub: Any) -> None:
         action="append",
         default=None,
         metavar="KEY=SPREAD",
-        help=f"Monte Carlo variation (default {' '.join(DEFAULT_VARY)})",
+        # argparse formats help with %: the spreads' % signs are written %%
+        help=f"Monte Carlo variation (default {' '.join(DEFAULT_VARY).replace('%', '%%')})",
     )
     o.add_argument("--method", default="Nelder-Mead", choices=("Nelder-Mead", "Powell"))
     o.add_argument("--max-evaluations", type=int, default=120, help="evaluation budget (120)")
