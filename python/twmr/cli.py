@@ -419,28 +419,11 @@ def cmd_pil(args: argparse.Namespace) -> int:
 
 
 def _check_writable(path: Path, flag: str) -> None:
-    """Refuse an output path that cannot be written, before any work. Directories that do not
-    exist yet are allowed (the writer makes them); the nearest existing one is tried with a
-    temporary file, which also holds for root, whom permission bits do not stop."""
-    import os
-    import tempfile
+    """Refuse an output path that cannot be written, before any work
+    (:func:`twmr._files.check_writable_file`)."""
+    from ._files import check_writable_file
 
-    if path.is_dir():
-        raise ValueError(f"{flag} {path}: is a directory; give a file name")
-    probe = path.parent if str(path.parent) else Path(".")
-    while not probe.exists():
-        probe = probe.parent
-    if not probe.is_dir():
-        raise ValueError(f"{flag} {path}: {probe} is not writable as a directory: it is a file")
-    try:
-        with tempfile.TemporaryFile(dir=probe):
-            pass
-    except OSError as exc:
-        raise ValueError(
-            f"{flag} {path}: the directory {probe} is not writable ({exc.strerror or exc})"
-        ) from None
-    if path.exists() and not os.access(path, os.W_OK):
-        raise ValueError(f"{flag} {path}: the file exists and is not writable")
+    check_writable_file(path, flag)
 
 
 def _positive_seconds(text: str, flag: str) -> float:

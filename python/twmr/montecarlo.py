@@ -711,7 +711,10 @@ def add_parser(sub: Any) -> None:
 
 def cmd_montecarlo(args: Any, out: Callable[[str], object] = print) -> int:
     """``twmr montecarlo``: run, print, write the report."""
+    from ._files import check_writable_dir
     from .executors import ExecutorError, dask_executor
+
+    check_writable_dir(args.out, "--out")
 
     kwargs = dict(
         draws=args.draws,

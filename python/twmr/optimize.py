@@ -978,6 +978,9 @@ def add_parser(sub: Any) -> None:
 
 def cmd_tune_optimize(args: Any, out: Callable[[str], object] = print) -> int:
     """``twmr tune optimize``: search, print progress, write gains.toml and the report."""
+    from ._files import check_writable_dir
+
+    check_writable_dir(args.out, "--out")
     names = [n.strip() for n in args.scenarios.split(",")]
     if not all(names):
         raise OptimizeError("SCENARIO: give comma-separated preset names or TOML files")
