@@ -355,6 +355,8 @@ def cmd_virtual_robot(args: argparse.Namespace) -> int:
     from . import scenario, vrobot
 
     sc = scenario.load(args.scenario, _overrides(args))
+    if args.record:
+        _check_writable(Path(args.record), "--record")
 
     def announce(line: str) -> None:
         print(line, flush=True)
@@ -394,6 +396,8 @@ def cmd_pil(args: argparse.Namespace) -> int:
     from . import pil, scenario
 
     sc = scenario.load(args.scenario, _overrides(args))
+    if args.record:
+        _check_writable(Path(args.record), "--record")
     try:
         res = pil.serve(
             sc,
@@ -855,7 +859,8 @@ def _check_output(path: str, what: str) -> Path:
     into an existing directory only)."""
     p = Path(path)
     if not p.is_dir() and not p.parent.is_dir():
-        raise ValueError(f"cannot write the {what} {p}: directory {p.parent} does not exist")
+        why = "it is a file" if p.parent.exists() else "it does not exist"
+        raise ValueError(f"cannot write the {what} {p}: the directory {p.parent}: {why}")
     _check_writable(p, f"the {what}")
     return p
 

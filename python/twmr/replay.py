@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 
 from . import _core
+from ._files import check_writable_file
 from .errors import TwmrError
 from .runlog import RunLog, _columns, loop_ran, read_log
 
@@ -594,6 +595,7 @@ def cmd_replay(args: Any) -> int:
     if args.set or args.controller:
         out = Path(args.output) if args.output else path.with_name(path.stem + "-whatif.png")
         plot.output_format(out)
+        check_writable_file(out, "--plot")
         w = what_if(path, args.set or [], args.controller)
         f = w.figures
         print(f"what-if    {', '.join(w.changes)} on {path} (open loop: the recorded sensors)")

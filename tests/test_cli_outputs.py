@@ -1,0 +1,80 @@
+"""Every output path a command takes is checked before the work starts: a path that cannot
+be written (here: one inside a regular file, which no user, root included, can create) is
+refused with exit 2, the flag and the path named, and the work never runs."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from twmr import cli, montecarlo, optimize, pil, replay, sim, vrobot
+
+
+@pytest.fixture
+def blocked(tmp_path: Path) -> Path:
+    """A directory name that is a regular file: nothing can be written under it."""
+    p = tmp_path / "afile"
+    p.write_text("not a directory")
+    return p
+
+
+def _no_work(*_a: object, **_k: object) -> None:
+    raise AssertionError("the work ran although an output path cannot be written")
+
+
+@pytest.fixture
+def s7_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    path = tmp_path_factory.mktemp("log") / "s7.mcap"
+    assert cli.main(["run", "s7", "--duration-s", "0.2", "--log", str(path)]) == 0
+    return path
+
+
+CASES = [
+    (["sim", "s1", "--plot", "{b}/x.png"], "--plot", sim, "run"),
+    (["sim", "s1", "--csv", "{b}/x.csv"], "--csv", sim, "run"),
+    (["compare", "s1", "--plot", "{b}/x.png"], "--plot", sim, "run"),
+    (["compare", "s1", "--json", "{b}/x.json"], "--json", sim, "run"),
+    (["montecarlo", "s1", "--out", "{b}/mc"], "--out", montecarlo, "run"),
+    (["tune", "optimize", "s1", "--out", "{b}/tune"], "--out", optimize, "optimize"),
+    (["virtual-robot", "s1", "--record", "{b}/r.mcap"], "--record", vrobot, "serve"),
+    (["pil", "s1", "--record", "{b}/r.npz"], "--record", pil, "serve"),
+    (["scenarios", "--copy", "s1", "{b}/s.toml"], "--copy", None, None),
+    (["run", "s1", "--log", "{b}/x.mcap"], "--log", None, None),
+    (["run", "s1", "--record", "{b}/x.npz"], "--record", None, None),
+]
+
+
+@pytest.mark.parametrize(("argv", "flag", "module", "work"), CASES, ids=lambda v: str(v))
+def test_an_unwritable_output_is_refused_before_the_work(
+    argv: list[str],
+    flag: str,
+    module: object,
+    work: str | None,
+    blocked: Path,
+    monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    if module is not None and work is not None:
+        monkeypatch.setattr(module, work, _no_work)
+    args = [a.format(b=blocked) for a in argv]
+    assert cli.main(args) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"twmr: error: {flag} {blocked}/"), err
+    assert "it is a file" in err, err
+
+
+def test_replay_and_log_outputs_are_checked_before_the_work(
+    s7_log: Path, blocked: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    monkeypatch.setattr(replay, "what_if", _no_work)
+    argv = ["replay", str(s7_log), "--set", "controller.eps=0.1", "--plot", f"{blocked}/w.png"]
+    assert cli.main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"twmr: error: --plot {blocked}/") and "it is a file" in err, err
+    for argv in (
+        ["log", "plot", str(s7_log), "--plot", f"{blocked}/p.png"],
+        ["log", "export", str(s7_log), "--csv", f"{blocked}/p.csv"],
+    ):
+        assert cli.main(argv) == 2
+        err = capsys.readouterr().err
+        assert "it is a file" in err and str(blocked) in err, err
