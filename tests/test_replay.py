@@ -300,3 +300,14 @@ def test_a_run_stopped_by_ctrl_c_replays_bit_exact_through_the_stop(
     assert r.stop_tick == int(log.control["tick"][stopping[0]])
     assert main(["replay", str(path)]) == 0
     assert f"bit-exact: {r.ticks} ticks" in capsys.readouterr().out
+
+
+def test_a_log_cut_before_its_first_message_says_so(s7_log: Path, tmp_path: Path) -> None:
+    """A log cut inside its metadata has no message at all: the replay says it was cut
+    there, not that it is some other kind of file."""
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(s7_log.read_bytes()[:5000])
+    log = runlog.read_log(cut)
+    assert log.recovered and log.kind == "unknown"
+    with pytest.raises(replay.ReplayError, match="cut before its first message"):
+        replay.replay_log(cut)

@@ -988,10 +988,13 @@ def _print_log_info(info: dict) -> None:
     ev = ", ".join(f"{n} {lv}" for lv, n in info["events"].items()) or "none"
     print(f"events     {ev}")
     if info["recovered"]:
-        end = "?" if info["end_s"] is None else f"{info['end_s']:.3f} s"
-        last = info.get("last_tick")
-        end += "" if last is None else f", tick {last}"
-        print(f"recovered: the log ends at {end} (no footer: the host did not finish writing)")
+        if info["end_s"] is None:
+            end = "before its first message"
+        else:
+            end = f"at {info['end_s']:.3f} s"
+            last = info.get("last_tick")
+            end += "" if last is None else f", tick {last}"
+        print(f"recovered: the log ends {end} (no footer: the host did not finish writing)")
         print(f"           {info['recovery_note']}")
     for w in info["warnings"]:
         print(f"warning    {w}")

@@ -200,10 +200,14 @@ def compare_rows(
 
 
 def _metadata(log: RunLog) -> dict[str, str]:
-    if log.kind != "host":
+    if log.kind == "unknown" and log.recovered:
         raise ReplayError(
-            f"{log.path}: not a `twmr run` log (a {log.kind} record): nothing to replay"
+            f"{log.path}: nothing to replay: the log was cut before its first message "
+            f"({log.recovery_note})"
         )
+    if log.kind != "host":
+        what = "a virtual robot's record" if log.kind == "vrobot" else "no twmr channels"
+        raise ReplayError(f"{log.path}: not a `twmr run` log ({what}): nothing to replay")
     meta = log.metadata.get("twmr")
     if meta is None:
         raise ReplayError(
