@@ -121,6 +121,17 @@ def test_a_bad_robot_file_exits_2_naming_the_file_and_key(
     assert str(path) in err[0] and key in err[0] and allowed in err[0], err[0]
 
 
+@pytest.mark.parametrize("given", ["missing.toml", "no_such_preset"])
+def test_a_robot_file_that_is_not_there_is_named_as_given(
+    given: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    monkeypatch.chdir(tmp_path)
+    assert cli.main(["sim", "s1", "--robot", given]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"twmr: error: --robot {given}: "), err
+    assert "not found" in err and "presets: default" in err, err
+
+
 def test_an_override_of_a_robot_key_is_checked_too(capsys: pytest.CaptureFixture[str]) -> None:
     assert cli.main(["sim", "s1", "--set", "robot.encoder.sign_right=-2"]) == 2
     err = capsys.readouterr().err

@@ -1046,7 +1046,12 @@ def _overrides(args: argparse.Namespace) -> list[str]:
     from . import scenario
 
     robot = getattr(args, "robot", None)
-    return ([scenario.robot_override(robot)] if robot else []) + list(args.set or [])
+    if not robot:
+        return list(args.set or [])
+    # a robot file that is not there is named as the user gave it (--robot FILE), not as the
+    # override it becomes
+    scenario.robot_path({"robot_file": scenario.robot_file_value(robot)}, f"--robot {robot}")
+    return [scenario.robot_override(robot), *(args.set or [])]
 
 
 def cmd_init_robot(args: argparse.Namespace) -> int:

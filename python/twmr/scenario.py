@@ -491,10 +491,16 @@ def robot_override(name_or_path: str | Path) -> str:
     A ``.toml`` path is made absolute (relative to the working directory, where a command-line
     user means it); anything else names a preset in ``twmr/robots``.
     """
+    return f"robot_file={json.dumps(robot_file_value(name_or_path))}"
+
+
+def robot_file_value(name_or_path: str | Path) -> str:
+    """The ``robot_file`` value ``twmr ... --robot FILE`` gives (:func:`robot_override`): a
+    ``.toml`` path made absolute, or a preset name as it is."""
     text = str(name_or_path)
     if Path(text).suffix == ".toml":
         text = str(Path(text).absolute())
-    return f"robot_file={json.dumps(text)}"
+    return text
 
 
 def robot_path(raw: Mapping[str, Any], source: str) -> Path:
