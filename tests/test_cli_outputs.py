@@ -41,6 +41,9 @@ CASES = [
     (["scenarios", "--copy", "s1", "{b}/s.toml"], "--copy", None, None),
     (["run", "s1", "--log", "{b}/x.mcap"], "--log", None, None),
     (["run", "s1", "--record", "{b}/x.npz"], "--record", None, None),
+    (["run", "s1", "--vrobot-record", "{b}/x.mcap"], "--vrobot-record", None, None),
+    (["calibrate", "s1", "--write", "{b}/robot.toml"], "--write", None, None),
+    (["robot", "params", "s1", "--save", "{b}/robot.toml"], "--save", None, None),
 ]
 
 
