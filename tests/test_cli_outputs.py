@@ -81,3 +81,21 @@ def test_replay_and_log_outputs_are_checked_before_the_work(
         assert cli.main(argv) == 2
         err = capsys.readouterr().err
         assert "it is a file" in err and str(blocked) in err, err
+
+
+@pytest.mark.parametrize(
+    ("argv", "module", "work"),
+    [(["montecarlo", "s1"], montecarlo, "run"), (["tune", "optimize", "s1"], optimize, "optimize")],
+)
+def test_an_output_directory_that_is_a_file_is_refused(
+    argv: list[str],
+    module: object,
+    work: str,
+    blocked: Path,
+    monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    monkeypatch.setattr(module, work, _no_work)
+    assert cli.main([*argv, "--out", str(blocked)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"twmr: error: --out {blocked}: is a file; give a directory"), err

@@ -44,24 +44,6 @@ def _cli(args: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, str,
     return code, out.out, out.err
 
 
-def test_an_output_directory_that_cannot_be_written_is_refused_before_the_draws(
-    monkeypatch: pytest.MonkeyPatch, tmp_path: Path, capsys: pytest.CaptureFixture[str]
-) -> None:
-    def no_run(*_a: object, **_k: object) -> None:
-        raise AssertionError("an unwritable --out must be refused before the draws")
-
-    monkeypatch.setattr(montecarlo, "run", no_run)
-    blocker = tmp_path / "afile"
-    blocker.write_text("")
-    for out, needle in (
-        (blocker, "is a file; give a directory"),
-        (blocker / "sub", "it is a file"),
-    ):
-        code, _, err = _cli(["s1", "--vary", "body_mass=30%", "--out", str(out)], capsys)
-        assert code == 2 and err.startswith("twmr: error: --out "), err
-        assert needle in err, err
-
-
 def test_a_bad_key_is_refused_with_the_allowed_keys(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:

@@ -263,25 +263,6 @@ def test_cli_bad_input_exits_2_with_the_reason(capsys, tmp_path: Path) -> None:
     assert not (tmp_path / "x").exists()
 
 
-def test_an_output_directory_that_cannot_be_written_is_refused_before_the_search(
-    monkeypatch, capsys, tmp_path: Path
-) -> None:
-    def no_search(*_a, **_k):
-        raise AssertionError("an unwritable --out must be refused before the search")
-
-    monkeypatch.setattr(optimize, "optimize", no_search)
-    blocker = tmp_path / "afile"
-    blocker.write_text("")
-    for out, needle in (
-        (blocker, "is a file; give a directory"),
-        (blocker / "sub", "it is a file"),
-    ):
-        code = cli.main(["tune", "optimize", "s1", "--out", str(out)])
-        err = capsys.readouterr().err
-        assert code == 2 and err.startswith("twmr: error: --out "), err
-        assert needle in err, err
-
-
 def test_powell_keeps_to_its_budget_and_never_reports_worse_than_the_start() -> None:
     sc = scenario.load("s1", ["duration_s=1"])
     start = optimize.start_gains([sc]).with_values({"q_x": 1e-3, "q_theta": 1e-3})
