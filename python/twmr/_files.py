@@ -47,6 +47,13 @@ def check_writable_file(path: str | Path, flag: str) -> None:
 
     Directories that do not exist yet are allowed (the writer makes them).
 
+    Parameters
+    ----------
+    path : str or Path
+        The file to be written.
+    flag : str
+        The option it was given with, for the message (``--plot``).
+
     Raises
     ------
     ValueError
@@ -62,6 +69,13 @@ def check_writable_file(path: str | Path, flag: str) -> None:
 
 def check_writable_dir(path: str | Path, flag: str) -> None:
     """Refuse an output directory that cannot be made or written into, before any work.
+
+    Parameters
+    ----------
+    path : str or Path
+        The directory to be written into (made if need be).
+    flag : str
+        The option it was given with, for the message (``--out``).
 
     Raises
     ------

@@ -273,9 +273,24 @@ U_MEAN_WINDOW_S = 0.1
 
 
 def moving_mean(time_s: np.ndarray, values: np.ndarray, window_s: float) -> tuple[Any, Any]:
-    """The mean of ``values`` over each full window of ``window_s`` [s] (``time_s`` evenly
-    spaced), placed at the window's centre: ``(t, mean)``, shorter than the input by the
-    window less one sample (no window is padded)."""
+    """The mean of ``values`` over each full window of ``window_s``, placed at the window's
+    centre (no window is padded, so the result is shorter than the input by the window less
+    one sample).
+
+    Parameters
+    ----------
+    time_s : numpy.ndarray
+        Evenly spaced times [s].
+    values : numpy.ndarray
+        One value per time (any unit).
+    window_s : float
+        Window width [s]; rounded to whole samples, at least one.
+
+    Returns
+    -------
+    tuple of numpy.ndarray
+        The window centres [s] and the means (the unit of ``values``).
+    """
     t = np.asarray(time_s, dtype=float)
     v = np.asarray(values, dtype=float)
     if len(t) < 2:

@@ -194,6 +194,11 @@ def _set(cfg: dict[str, Any], path: str, value: Any) -> None:
 def check_distinct(variations: Sequence[Variation]) -> None:
     """Refuse two variations of one key, naming it and the spreads given.
 
+    Parameters
+    ----------
+    variations : sequence of Variation
+        The parsed ``--vary`` items.
+
     Raises
     ------
     MonteCarloError
