@@ -46,17 +46,26 @@ wait_for() {
 
 # The firmware build (with, under CI, Debian's toolchain and QEMU installed: mostly downloads
 # and unpacking) runs beside the install, which keeps the CPU busy; its own target directory
-# (target/mcu) shares no lock with the others. It is waited for before pytest (the PIL tests need
-# its ELF).
+# (target/mcu) shares no lock with the others. When it ends it writes its exit status to
+# $fw_status, which the tests that need the firmware (the PIL tests and the benchmark commands,
+# run last by tests/conftest.py) wait for: pytest starts without it.
 phase "firmware for the MCU: board ports and no_std crates for thumbv6m-none-eabi (installs Debian's toolchain under CI), in the background"
 fw_log=$(mktemp)
-bg_logs+=("$fw_log")
-setsid bash firmware-bridge/boards/build.sh >"$fw_log" 2>&1 &
+fw_status=$(mktemp -u)
+bg_logs+=("$fw_log" "$fw_status" "$fw_status.part")
+setsid bash -c 'status=0; bash firmware-bridge/boards/build.sh || status=$?
+    echo "$status" >"$1.part" && mv "$1.part" "$1"; exit "$status"' fw "$fw_status" \
+    >"$fw_log" 2>&1 &
 fw_pid=$!
 bg_pids+=("$fw_pid")
+export TWMR_FIRMWARE_BUILD_STATUS="$fw_status"
 
 phase "install: twmr (builds the Rust extension from source) with its test extras"
 python3 -m pip install --quiet --disable-pip-version-check -e ".[test]"
+# from here on the firmware build shares the CPU with the checks and pytest: at nice 19, and
+# idle I/O priority, the scheduler gives way to pytest's real-time tests, as for the Rust builds
+renice -n 19 -g "$fw_pid" >/dev/null 2>&1 || true
+ionice -c 3 -P "$fw_pid" >/dev/null 2>&1 || true
 
 # The Rust builds (the benchmark binary that the benchmark-command test runs, clippy, the test
 # binaries) take minutes of CPU and no wall clock of their own: at nice 19 they use the CPU that
@@ -82,12 +91,18 @@ python3 -m ruff format --check python tests benches
 python3 -m mypy python/twmr
 python3 -m mypy.stubtest twmr._core
 
-phase "firmware for the MCU: waiting for the background build"
-wait_for "the firmware build" "$fw_pid" "$fw_log"
+phase "python: pytest (the firmware's tests last, once its background build has ended)"
+# pytest exits 5 when it collects nothing: that, like any failure, makes the run red (below,
+# once the firmware build's log, which a failing PIL test points to, has been shown)
+pytest_status=0
+python3 -m pytest -q -p no:cacheprovider --durations=25 tests || pytest_status=$?
 
-phase "python: pytest"
-# pytest exits 5 when it collects nothing; set -e turns that (like any failure) into a red run
-python3 -m pytest -q -p no:cacheprovider --durations=25 tests
+phase "firmware for the MCU: the background build's log and status"
+wait_for "the firmware build" "$fw_pid" "$fw_log"
+if [ "$pytest_status" != 0 ]; then
+    echo "== pytest failed (exit $pytest_status)"
+    exit "$pytest_status"
+fi
 
 phase "rust: waiting for the background builds (benchmark binary, clippy -D warnings, test binaries)"
 wait_for "a Rust build or clippy" "$rust_pid" "$rust_log"

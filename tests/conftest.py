@@ -5,6 +5,7 @@ from __future__ import annotations
 import functools
 from pathlib import Path
 
+import pytest
 from twmr import cli
 
 # before numpy is imported: one BLAS thread in this process and every `twmr` it starts, as the
@@ -17,6 +18,20 @@ from twmr import sim  # noqa: E402
 #: The wire protocol's golden vectors, computed by the independent generator
 #: crates/ismc-proto/tests/oracle/golden_vectors.py (see tests/test_golden_vectors.py).
 GOLDEN_VECTORS = Path(__file__).resolve().parents[1] / "crates/ismc-proto/tests/golden_vectors.txt"
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    config.addinivalue_line(
+        "markers",
+        "firmware: needs the MCU firmware build (QEMU and the PIL ELF); runs after the others",
+    )
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """The tests that need the firmware run last, in their own order: scripts/test.sh builds
+    the firmware in the background while the others run (``vr_helpers.wait_for_firmware_build``
+    waits for it)."""
+    items.sort(key=lambda item: item.get_closest_marker("firmware") is not None)
 
 
 @functools.cache

@@ -11,6 +11,9 @@ from pathlib import Path
 
 import pytest
 
+#: needs the MCU firmware build: runs after the other tests (conftest.py)
+pytestmark = pytest.mark.firmware
+
 ROOT = Path(__file__).resolve().parent.parent
 
 
@@ -22,7 +25,12 @@ EXTRA = {"run.py": [], "link.py": ["--smoke", "--no-rust", "--slcan-runs", "1", 
 
 @pytest.fixture(scope="module")
 def bench_out(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
-    """Each benchmark command run once in quick mode; its output directory."""
+    """Each benchmark command run once in quick mode; its output directory. run.py runs
+    benches/pil.py, which needs the firmware: under scripts/test.sh its background build is
+    waited for first."""
+    from vr_helpers import wait_for_firmware_build
+
+    wait_for_firmware_build()
     out: dict[str, Path] = {}
     for script in ("run.py", "link.py"):
         d = tmp_path_factory.mktemp(script.replace(".", "_"))

@@ -31,6 +31,9 @@ import pytest
 from twmr import _core, host, pil, protocol, scenario
 from vr_helpers import Server, read_mcap, require_pil, twmr_run
 
+#: needs the MCU firmware build: runs after the other tests (conftest.py)
+pytestmark = pytest.mark.firmware
+
 
 @pytest.fixture
 def need_pil() -> None:

@@ -26,6 +26,9 @@ import pytest
 from twmr import pil
 from vr_helpers import require_pil
 
+#: needs the MCU firmware build: runs after the other tests (conftest.py)
+pytestmark = pytest.mark.firmware
+
 PAIRS = 32768
 SIGN = np.uint64(1 << 63)
 FRAC = np.uint64((1 << 52) - 1)

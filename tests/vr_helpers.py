@@ -117,10 +117,37 @@ def last_arm_command_tick(log: dict) -> int:
     return int(rows[-1]["tick"])
 
 
+#: Set by scripts/test.sh: the file where its background firmware build writes its exit
+#: status when it ends (absent until then).
+FIRMWARE_BUILD_STATUS = "TWMR_FIRMWARE_BUILD_STATUS"
+
+
+def wait_for_firmware_build(timeout_s: float = 1800.0) -> None:
+    """Under scripts/test.sh, wait for its background firmware build (QEMU and the PIL ELF)
+    to end, and fail if it failed (its log is printed after pytest); elsewhere return at once.
+    The tests that need the firmware run last (``conftest.py``), so this rarely waits."""
+    status_file = os.environ.get(FIRMWARE_BUILD_STATUS)
+    if not status_file:
+        return
+    path = Path(status_file)
+    deadline = time.monotonic() + timeout_s
+    while not path.exists():
+        if time.monotonic() > deadline:
+            pytest.fail(f"the background firmware build did not end within {timeout_s:.0f} s")
+        time.sleep(0.5)
+    status = path.read_text().strip()
+    if status != "0":
+        pytest.fail(
+            f"the background firmware build failed (exit {status}); scripts/test.sh prints "
+            "its log after pytest"
+        )
+
+
 def require_pil() -> None:
     """QEMU and the PIL firmware ELF (``twmr pil``), or: under CI a failure (build.sh installs
-    and builds both before pytest, so their absence is a bug); elsewhere a skip that says how
-    to get them."""
+    and builds both, so their absence is a bug); elsewhere a skip that says how to get them.
+    Waits for scripts/test.sh's background firmware build first."""
+    wait_for_firmware_build()
     try:
         pil.check_elf(None)
         pil.find_qemu()
