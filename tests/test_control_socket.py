@@ -25,6 +25,7 @@ from twmr.control_socket import (
     Deferred,
     live_sockets,
     socket_dir,
+    sweep_stale_sockets,
 )
 
 
@@ -98,6 +99,44 @@ def test_a_stale_socket_is_replaced_and_a_live_one_or_a_file_refused(tmp_path: P
         ControlServer(tmp_path / "no" / "run.sock")
     with pytest.raises(ControlSocketError, match="over the 107"):
         ControlServer(tmp_path / ("x" * 120 + ".sock"))
+
+
+def _stale_socket(path: Path) -> None:
+    """A socket file that a process bound and left without listening (a SIGKILLed run's)."""
+    s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    s.bind(str(path))
+    s.close()
+
+
+def test_the_sweep_removes_only_stale_sockets_of_runs_that_are_gone(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    gone = subprocess.run(
+        [sys.executable, "-c", "import os; print(os.getpid())"],
+        text=True,
+        capture_output=True,
+        check=True,
+    )
+    dead_pid = int(gone.stdout)
+    dead = tmp_path / f"S4b-{dead_pid}.sock"  # its run was SIGKILLed
+    _stale_socket(dead)
+    mine = tmp_path / f"S4b-{os.getpid()}.sock"  # stale, but its pid is alive: kept
+    _stale_socket(mine)
+    named = tmp_path / "mylog.sock"  # named after a log: a new run of that name replaces it
+    _stale_socket(named)
+    not_a_socket = tmp_path / f"notes-{dead_pid}.sock"
+    not_a_socket.write_text("mine")
+    live_path = tmp_path / f"run-{dead_pid + 1}.sock"
+    server = ControlServer(live_path)  # a live server, whatever its name's pid says
+    try:
+        assert sweep_stale_sockets(tmp_path) == [dead]
+        assert not dead.exists()
+        assert mine.exists() and named.exists() and live_path.exists()
+        assert not_a_socket.read_text() == "mine"
+        assert sweep_stale_sockets(tmp_path) == []
+    finally:
+        server.close()
 
 
 def test_registered_ops_deferred_replies_and_bad_requests(tmp_path: Path) -> None:

@@ -94,9 +94,56 @@ def socket_dir(create: bool = False) -> Path:
 
 
 def default_socket_path(run_name: str) -> Path:
-    """``socket_dir() / f"{run_name}.sock"``, the directory created if need be."""
+    """``socket_dir() / f"{run_name}.sock"``, the directory created if need be; the stale
+    sockets of killed runs are swept from it first (:func:`sweep_stale_sockets`)."""
     safe = "".join(c if c.isalnum() or c in "-_." else "_" for c in run_name) or "run"
-    return socket_dir(create=True) / f"{safe}.sock"
+    d = socket_dir(create=True)
+    sweep_stale_sockets(d)
+    return d / f"{safe}.sock"
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True  # another user's process: alive
+    return True
+
+
+def sweep_stale_sockets(directory: str | Path) -> list[Path]:
+    """Remove the sockets that runs killed with SIGKILL left in ``directory``.
+
+    A socket is removed only when all three hold: its name ends in the pid of the run that
+    made it (``S4b-1234.sock``: a run without ``--log`` names its socket so), that process is
+    gone, and nothing accepts connections on the socket. A socket named after a log
+    (``mylog.sock``) is left: a new run with that name replaces it anyway. A pid that was reused
+    counts as alive, so a live run's socket is never touched.
+
+    Parameters
+    ----------
+    directory : str or Path
+        The socket directory (:func:`socket_dir`).
+
+    Returns
+    -------
+    list of Path
+        The sockets removed.
+    """
+    removed = []
+    for p in sorted(Path(directory).glob("*-*.sock")):
+        tail = p.stem.rsplit("-", 1)[1]
+        if not tail.isdigit() or _pid_alive(int(tail)):
+            continue
+        try:
+            if not stat.S_ISSOCK(os.lstat(p).st_mode) or is_live(p):
+                continue
+            p.unlink()
+        except OSError:
+            continue
+        removed.append(p)
+    return removed
 
 
 def is_live(path: str | Path) -> bool:
