@@ -755,6 +755,26 @@ def test_plot_writes_png_svg_pdf_and_refuses_other_extensions(
     assert not list(tmp_path.glob("*.part*"))
 
 
+def test_the_loop_ran_on_armed_rows_and_on_rows_that_sent_arm() -> None:
+    """LOG_FORMAT.md: a takeover's first ticks are in phase ``taking_over`` with ``ARM |
+    TAKEOVER`` sent (the loop runs), its warm-up sends nothing, and an armed tick whose host
+    fault zeroed the flags still ran the loop."""
+    from twmr import protocol
+
+    arm, takeover = protocol.FLAG_ARM, protocol.FLAGS["TAKEOVER"]
+    control = {
+        "phase": np.array(["connected", "taking_over", "taking_over", "armed", "stopping"]),
+        "flags": np.array([0, 0, arm | takeover, 0, 0]),
+        "u_nm": np.array([0.0, 0.0, 0.5, -0.25, 0.0]),
+    }
+    want = [False, False, True, True, False]
+    np.testing.assert_array_equal(runlog.loop_ran(control), want)
+    u = runlog.where_loop_ran(control, "u_nm")
+    np.testing.assert_array_equal(np.isnan(u), np.logical_not(want))
+    assert u[2] == 0.5 and u[3] == -0.25
+    assert not np.isnan(control["u_nm"]).any()  # a copy: the log's column is left as it was
+
+
 def test_the_figure_draws_the_loop_only_where_it_ran(host_log: Written) -> None:
     """Rows of ticks the loop did not run (connecting, calibrating, arming, stopping) carry
     zeros, which drawn would read as the robot snapping to x = 0 at the stop: they are gaps."""

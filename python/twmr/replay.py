@@ -28,7 +28,7 @@ import numpy as np
 from . import _core
 from ._files import check_writable_file
 from .errors import TwmrError
-from .runlog import RunLog, _columns, loop_ran, read_log
+from .runlog import RunLog, _columns, read_log, where_loop_ran
 
 __all__ = [
     "COMPARED",
@@ -517,23 +517,16 @@ def _what_if_figure(w: WhatIf) -> Any:
 
     t = w.time_s()
     fig, axes = plot.new_figure(3, 7)
-
-    def loop_values(rows: dict[str, np.ndarray], key: str) -> np.ndarray:
-        # ticks the loop did not run hold zeros in place of u and sigma: gaps
-        # (the duty is what was sent, 0 included)
-        a = np.array(rows[key], dtype=float)
-        a[~loop_ran(rows)] = np.nan
-        return a
-
     rec, new = w.recorded, w.what_if
+    # u and sigma only where each loop ran; the duty is what was sent, 0 included
     panels = (
-        ("u [N m]", loop_values(rec, "u_nm"), loop_values(new, "u_nm")),
+        ("u [N m]", where_loop_ran(rec, "u_nm"), where_loop_ran(new, "u_nm")),
         (
             "duty left",
             np.asarray(rec["duty"], float)[:, 0],
             np.asarray(new["duty"], float)[:, 0],
         ),
-        ("sigma", loop_values(rec, "sigma"), loop_values(new, "sigma")),
+        ("sigma", where_loop_ran(rec, "sigma"), where_loop_ran(new, "sigma")),
     )
     for ax, (label, a, b) in zip(axes, panels, strict=True):
         ax.plot(t, a, lw=0.8, label="recorded")

@@ -1419,6 +1419,27 @@ def loop_ran(control: Mapping[str, Any]) -> np.ndarray:
     return ran
 
 
+def where_loop_ran(control: Mapping[str, Any], key: str) -> np.ndarray:
+    """The ``/control`` column ``key`` as floats, NaN on the rows where the loop did not run
+    (:func:`loop_ran`): what a figure draws, with gaps for the placeholder zeros.
+
+    Parameters
+    ----------
+    control : mapping
+        :attr:`RunLog.control` (or a replay's rows), with ``phase`` (and ``flags``).
+    key : str
+        The column (``u_nm``, ``estimate``, ...).
+
+    Returns
+    -------
+    numpy.ndarray
+        A copy, in the column's unit.
+    """
+    a = np.array(control[key], dtype=float)
+    a[~loop_ran(control)] = np.nan
+    return a
+
+
 def _host_figure(log: RunLog) -> Any:
     from . import plot
 
@@ -1440,16 +1461,7 @@ def _host_figure(log: RunLog) -> Any:
 
     t = clock(c.get("tick"), log.log_time_ns["/control"])
     fig, axes = plot.new_figure(5, 11)
-    ran = loop_ran(c)
-
-    def loop_values(v: Any) -> np.ndarray:
-        # the rows of ticks the host's loop did not run hold placeholders (zeros): gaps
-        a = np.array(v, dtype=float)
-        a[~ran] = np.nan
-        return a
-
-    est, ref = loop_values(c["estimate"]), loop_values(c["x_ref"])
-    u1 = c.get("u1_nm")
+    est, ref = where_loop_ran(c, "estimate"), where_loop_ran(c, "x_ref")
     plot.state_panels(
         axes,
         t,
@@ -1457,10 +1469,10 @@ def _host_figure(log: RunLog) -> Any:
         x_ref=ref[:, 0],
         theta=est[:, 2],
         theta_ref=ref[:, 2],
-        u=loop_values(c["u_nm"]),
-        u0=loop_values(c["u0_nm"]),
-        sigma=loop_values(c["sigma"]),
-        u1=None if u1 is None else loop_values(u1),
+        u=where_loop_ran(c, "u_nm"),
+        u0=where_loop_ran(c, "u0_nm"),
+        sigma=where_loop_ran(c, "sigma"),
+        u1=where_loop_ran(c, "u1_nm") if "u1_nm" in c else None,
     )
     ax = axes[4]
     tm = log.timing
