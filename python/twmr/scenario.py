@@ -105,6 +105,8 @@ FUZZY_KEYS = {
     "position_gain",
     "velocity_gain",
 }
+#: The switching gain's terms, ``rho = rho0 + rho_x2 |xdot| + rho_x4 |thetadot|`` [N m].
+RHO_TERMS = ("rho0", "rho_x2", "rho_x4")
 RHO_BOUND_KEYS = {
     "joint_viscous_nms_per_rad",
     "joint_coulomb_nm",
@@ -332,8 +334,8 @@ _TUNED_BY = {
     "controller.r": ("gains",),
     "controller.s": ("s",),
     "controller.eps": ("eps",),
-    "controller.rho": ("rho0", "rho_x2", "rho_x4"),
-    "controller.rho_bound": ("rho0", "rho_x2", "rho_x4"),
+    "controller.rho": RHO_TERMS,
+    "controller.rho_bound": RHO_TERMS,
 }
 
 
@@ -658,7 +660,10 @@ def _controller(
     rho_in = c.get("rho", {})
     if not isinstance(rho_in, dict):
         raise ScenarioError(source, "controller.rho", "must be a table of rho0, rho_x2, rho_x4")
-    _check_keys(rho_in, {"rho0", "rho_x2", "rho_x4"}, source, "controller.rho")
+    _check_keys(rho_in, set(RHO_TERMS), source, "controller.rho")
+    # each term: [controller.rho]'s where given, else the friction bound's, else 0 (so a --set
+    # controller.rho.rho0=... tunes one term of a preset that designs rho from friction)
+    base = dict.fromkeys(RHO_TERMS, 0.0)
     if "rho_bound" in c:
         b = c["rho_bound"]
         if not isinstance(b, dict):
@@ -675,20 +680,14 @@ def _controller(
             )
         except design.DesignError as exc:
             raise ScenarioError(source, "controller.rho_bound", str(exc)) from None
-        rho = {"rho0": sw.rho0, "rho_x2": sw.rho_x2, "rho_x4": sw.rho_x4}
-        # a term given in [controller.rho] beside the bound replaces the bound's (a --set
-        # controller.rho.rho0=... tunes one term of a preset that designs rho from friction)
-        for k in ("rho0", "rho_x2", "rho_x4"):
-            if k in rho_in:
-                rho[k] = _number(rho_in[k], source, f"controller.rho.{k}")
+        base = {"rho0": sw.rho0, "rho_x2": sw.rho_x2, "rho_x4": sw.rho_x4}
         if rho_in:
-            info["rho_terms_replaced"] = [k for k in ("rho0", "rho_x2", "rho_x4") if k in rho_in]
-    else:
-        rho = {
-            k: _number(rho_in.get(k, 0.0), source, f"controller.rho.{k}")
-            for k in ("rho0", "rho_x2", "rho_x4")
-        }
-    rho.update({k: float(tuned[k]) for k in ("rho0", "rho_x2", "rho_x4") if k in tuned})
+            info["rho_terms_replaced"] = [k for k in RHO_TERMS if k in rho_in]
+    rho = {
+        k: _number(rho_in[k], source, f"controller.rho.{k}") if k in rho_in else base[k]
+        for k in RHO_TERMS
+    }
+    rho.update({k: float(tuned[k]) for k in RHO_TERMS if k in tuned})
     info["rho"] = rho
     smc, fuzzy = _smc_and_fuzzy(c, model, source, core, info)
     cfg = {
