@@ -25,6 +25,7 @@ import json
 import math
 import os
 import signal
+import socket
 import stat
 import subprocess
 import sys
@@ -537,12 +538,28 @@ def test_a_live_socket_refuses_a_second_run_and_every_exit_removes_it(
     runtime = tmp_path / "xdg"
     runtime.mkdir(mode=0o700)
     monkeypatch.setenv("XDG_RUNTIME_DIR", str(runtime))
+    # a socket a SIGKILLed run left under its pid's name: the next run on the default path
+    # sweeps it (a process that has exited gives the dead pid)
+    dead_pid = int(
+        subprocess.run(
+            [sys.executable, "-c", "import os; print(os.getpid())"],
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout
+    )
+    (runtime / "twmr").mkdir(mode=0o700)
+    stale = runtime / "twmr" / f"S4b-{dead_pid}.sock"
+    left = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    left.bind(str(stale))
+    left.close()
     busy = tmp_path / "busy.sock"
     other = ControlServer(busy)
     args = ["run", "s1", "--duration-s", "0.2", "--no-log"]
     assert main([*args, "--control-socket", str(busy)]) == 2
     assert "is live: another twmr run is using it" in capsys.readouterr().err
     assert os.path.lexists(busy)  # the other run's socket is left alone
+    assert os.path.lexists(stale)  # a run given --control-socket sweeps nothing
     other.close()
     # the default path, in the runtime directory; gone after the end and after an exception
     assert main(args) == 0
@@ -550,6 +567,7 @@ def test_a_live_socket_refuses_a_second_run_and_every_exit_removes_it(
     path = Path(out.split("twmr: control socket ")[1].split()[0])
     assert path.parent == runtime / "twmr" and path.name.startswith("S1-")
     assert not os.path.lexists(path)
+    assert not os.path.lexists(stale)
     with pytest.raises(RuntimeError, match="injected test exception"):
         main([*args, "--control-socket", str(tmp_path / "x.sock"), "--test-raise-at-tick", "50"])
     assert not os.path.lexists(tmp_path / "x.sock")

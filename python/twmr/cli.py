@@ -671,13 +671,21 @@ def cmd_run(args: argparse.Namespace) -> int:
     # ---- the control socket (live gains): created now, so a live one of another run, a
     # path that holds something else, or a directory that is not ours is refused before a
     # byte goes to the robot; removed on every way out (the finally below)
-    from .control_socket import ControlServer, default_socket_path, is_live
+    from .control_socket import (
+        ControlServer,
+        default_socket_path,
+        is_live,
+        socket_dir,
+        sweep_stale_sockets,
+    )
 
     control = None
     if not args.no_control_socket:
         if args.control_socket:
             sock_path = Path(args.control_socket)  # refused below if another run serves it
         else:
+            # the sockets SIGKILLed runs left under their pid's name go first: no run reuses them
+            sweep_stale_sockets(socket_dir(create=True))
             run_name = log_path.stem if log_path is not None else f"{sc.name}-{os.getpid()}"
             sock_path = default_socket_path(run_name)
             if is_live(sock_path):

@@ -94,12 +94,9 @@ def socket_dir(create: bool = False) -> Path:
 
 
 def default_socket_path(run_name: str) -> Path:
-    """``socket_dir() / f"{run_name}.sock"``, the directory created if need be; the stale
-    sockets of killed runs are swept from it first (:func:`sweep_stale_sockets`)."""
+    """``socket_dir() / f"{run_name}.sock"``, the directory created if need be."""
     safe = "".join(c if c.isalnum() or c in "-_." else "_" for c in run_name) or "run"
-    d = socket_dir(create=True)
-    sweep_stale_sockets(d)
-    return d / f"{safe}.sock"
+    return socket_dir(create=True) / f"{safe}.sock"
 
 
 def _pid_alive(pid: int) -> bool:
