@@ -11,6 +11,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from ._files import check_writable_file
+
 if TYPE_CHECKING:
     from . import design
 
@@ -43,10 +45,10 @@ def _sim_outputs(args: argparse.Namespace) -> tuple[Path | None, Path | None]:
         except ValueError as exc:
             raise ValueError(f"--plot {exc}") from None
         plot_path = Path(args.plot)
-        _check_writable(plot_path, "--plot")
+        check_writable_file(plot_path, "--plot")
     if args.csv:
         csv_path = Path(args.csv)
-        _check_writable(csv_path, "--csv")
+        check_writable_file(csv_path, "--csv")
     if plot_path and csv_path and plot_path.resolve() == csv_path.resolve():
         raise ValueError(f"--plot and --csv name the same file {plot_path}")
     return plot_path, csv_path
@@ -270,10 +272,10 @@ def cmd_compare(args: argparse.Namespace) -> int:
         plot.output_format(plot_path)
     except ValueError as exc:
         raise ValueError(f"--plot {exc}") from None
-    _check_writable(plot_path, "--plot")
+    check_writable_file(plot_path, "--plot")
     json_path = Path(args.json) if args.json else None
     if json_path is not None:
-        _check_writable(json_path, "--json")
+        check_writable_file(json_path, "--json")
     for n in names:
         controllers.select(n, sc)  # every controller resolves, or the error comes now
     search = None if args.no_push else compare.PushSearch(bisections=args.push_bisections)
@@ -316,7 +318,7 @@ def _copy_preset(name: str, dest: Path, force: bool) -> None:
     if not src.is_file():
         names = ", ".join(p.name for p in scenario.list_presets())
         raise ValueError(f"--copy {name}: not a preset; presets are: {names}")
-    _check_writable(dest, "--copy")
+    check_writable_file(dest, "--copy")
     if dest.exists() and not force:
         raise ValueError(f"--copy {name} {dest}: the file exists; add --force to replace it")
     dest.parent.mkdir(parents=True, exist_ok=True)
@@ -356,7 +358,7 @@ def cmd_virtual_robot(args: argparse.Namespace) -> int:
 
     sc = scenario.load(args.scenario, _overrides(args))
     if args.record:
-        _check_writable(Path(args.record), "--record")
+        check_writable_file(Path(args.record), "--record")
 
     def announce(line: str) -> None:
         print(line, flush=True)
@@ -397,7 +399,7 @@ def cmd_pil(args: argparse.Namespace) -> int:
 
     sc = scenario.load(args.scenario, _overrides(args))
     if args.record:
-        _check_writable(Path(args.record), "--record")
+        check_writable_file(Path(args.record), "--record")
     try:
         res = pil.serve(
             sc,
@@ -420,14 +422,6 @@ def cmd_pil(args: argparse.Namespace) -> int:
     if res.record_path is not None:
         print(f"record {res.record_path}", flush=True)
     return 1 if res.error else 0
-
-
-def _check_writable(path: Path, flag: str) -> None:
-    """Refuse an output path that cannot be written, before any work
-    (:func:`twmr._files.check_writable_file`)."""
-    from ._files import check_writable_file
-
-    check_writable_file(path, flag)
 
 
 def _positive_seconds(text: str, flag: str) -> float:
@@ -526,7 +520,7 @@ def cmd_robot_params(args: argparse.Namespace) -> int:
     sc = scenario.robot_scenario(scenario.load(args.scenario, _overrides(args)))
     save = Path(args.save) if args.save else None
     if save is not None:
-        _check_writable(save, "--save")
+        check_writable_file(save, "--save")
         if not save.exists():
             raise ValueError(f"--save {save}: no such robot file (make one with twmr init-robot)")
     where = LinkArgs.from_args(args)
@@ -619,10 +613,10 @@ def cmd_run(args: argparse.Namespace) -> int:
         else:
             stamp = _time.strftime("%Y%m%d-%H%M%S", _time.gmtime())
             log_path = Path("runs") / f"{sc.name}-{stamp}.mcap"
-        _check_writable(log_path, "--log")
+        check_writable_file(log_path, "--log")
     record = Path(args.record) if args.record else None
     if record is not None:
-        _check_writable(record, "--record")
+        check_writable_file(record, "--record")
     vrecord = Path(args.vrobot_record) if args.vrobot_record else None
     if vrecord is not None:
         if args.serial or args.slcan:
@@ -631,7 +625,7 @@ def cmd_run(args: argparse.Namespace) -> int:
                 "has a ground truth to record; a virtual robot on a pty records its own "
                 "(twmr virtual-robot --record)"
             )
-        _check_writable(vrecord, "--vrobot-record")
+        check_writable_file(vrecord, "--vrobot-record")
     inject = None
     if args.inject:
         from .link.faults import FaultSpec
@@ -869,7 +863,7 @@ def _check_output(path: str, what: str) -> Path:
     if not p.is_dir() and not p.parent.is_dir():
         why = "it is a file" if p.parent.exists() else "it does not exist"
         raise ValueError(f"cannot write the {what} {p}: the directory {p.parent}: {why}")
-    _check_writable(p, f"the {what}")
+    check_writable_file(p, f"the {what}")
     return p
 
 
@@ -1068,7 +1062,7 @@ def cmd_init_robot(args: argparse.Namespace) -> int:
     path = Path(args.file)
     if path.exists() and not args.force:
         raise ValueError(f"{path} exists; give --force to overwrite it")
-    _check_writable(path, "init-robot")
+    check_writable_file(path, "init-robot")
     robotfile.write_template(path, force=True)
     print(f"twmr: wrote {path}: the default robot, every key commented; edit it, then use it")
     print(f"      with --robot {path} (twmr sim, twmr run, twmr calibrate)")
@@ -1135,7 +1129,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     write = Path(args.write) if args.write else None
     existed = write is not None and write.exists()
     if write is not None:
-        _check_writable(write, "--write")
+        check_writable_file(write, "--write")
         if write.exists():
             shown = robotfile.read(write)
     where = LinkArgs.from_args(args)
