@@ -9,6 +9,16 @@ use std::alloc::{GlobalAlloc, Layout};
 #[global_allocator]
 static ALLOC: KeepWarm = KeepWarm::new();
 
+/// The tests of this binary run on parallel threads, and all share `ALLOC`'s cache: one test's
+/// blocks taken or evicted by another make the reuse and page-fault counts flaky (the
+/// page-fault test failed about one run in six). Each test holds this lock throughout.
+static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+/// Hold [`SERIAL`] (a test that panicked while holding it does not block the others).
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    SERIAL.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 /// Minor page faults of the calling thread so far (`/proc/thread-self/stat`, field 10).
 fn minor_faults() -> u64 {
     let s = std::fs::read_to_string("/proc/thread-self/stat").expect("procfs");
@@ -23,6 +33,7 @@ fn minor_faults() -> u64 {
 
 #[test]
 fn a_freed_large_block_serves_the_next_request_of_its_layout_only() {
+    let _serial = serial();
     // sizes no other test here uses, so that the tests running beside it cannot take them
     let a = vec![1.5f64; 100_003];
     let pa = a.as_ptr();
@@ -45,6 +56,7 @@ fn a_freed_large_block_serves_the_next_request_of_its_layout_only() {
 
 #[test]
 fn zeroed_requests_are_zero_even_after_a_dirty_block_of_their_size_was_kept() {
+    let _serial = serial();
     let dirty = vec![7u8; 300_001];
     drop(std::hint::black_box(dirty));
     let z = vec![0u8; 300_001];
@@ -53,6 +65,7 @@ fn zeroed_requests_are_zero_even_after_a_dirty_block_of_their_size_was_kept() {
 
 #[test]
 fn small_blocks_are_not_kept_and_the_cap_holds() {
+    let _serial = serial();
     let small = Layout::from_size_align(MIN_BYTES - 8, 8).unwrap();
     // SAFETY: a non-zero layout, freed with the same layout
     unsafe {
@@ -87,6 +100,7 @@ fn small_blocks_are_not_kept_and_the_cap_holds() {
 
 #[test]
 fn a_second_run_into_a_new_trace_takes_almost_none_of_the_first_runs_page_faults() {
+    let _serial = serial();
     let sc = ismc_sim::Scenario::default(); // 10 s at 1 kHz: columns of 80 KB and more
     let trace = ismc_sim::simulate(&sc).expect("runs");
     drop(trace);
