@@ -212,6 +212,46 @@ def test_rust_plant_single_step_matches_oracle_rhs() -> None:
         np.testing.assert_allclose(got, y, rtol=0, atol=1e-13)
 
 
+def test_rust_plant_back_emf_damping_matches_the_oracle_stage_by_stage() -> None:
+    """The back-EMF damping ``e`` of a DC motor makes the wheel torque ``T - e (xd / r - thd)``
+    at every RK4 stage (docs/ALGORITHMS.md section 4.1): the bound ``Plant`` under ``e``
+    against an RK4 written here that evaluates the oracle's ``rhs`` with that torque at each
+    stage state, with friction and slope."""
+    model = design.RobotModel()
+    plant_cfg = {
+        "params": {k: getattr(model, k) for k in model.field_names()},
+        "slope_rad": 0.08,
+        "friction": {"joint_viscous_nms_per_rad": 0.15, "ground_viscous_ns_per_m": 0.4},
+        "initial_state": [0.05, 0.6, 0.12, -0.5],
+    }
+    p = _core.Plant(json.dumps(plant_cfg))
+    ref = sil_oracle.PlantParams.from_model(
+        model, slope_rad=0.08, joint_viscous_nms_per_rad=0.15, ground_viscous_ns_per_m=0.4
+    )
+    r = model.wheel_radius_m
+    emf_nms = 0.08  # about the default motor's K_t K_e N^2 / R
+
+    def stage(y: list[float], torque_nm: float) -> list[float]:
+        return sil_oracle.rhs(y, torque_nm - emf_nms * (y[1] / r - y[3]), 0.0, ref)
+
+    y = [0.05, 0.6, 0.12, -0.5]
+    h = 0.001
+    for k in range(300):
+        torque = 0.4 * math.sin(0.02 * k)
+        got = p.step(torque, h, 1, emf_damping_nms_per_rad=emf_nms)
+        k1 = stage(y, torque)
+        k2 = stage([y[j] + 0.5 * h * k1[j] for j in range(4)], torque)
+        k3 = stage([y[j] + 0.5 * h * k2[j] for j in range(4)], torque)
+        k4 = stage([y[j] + h * k3[j] for j in range(4)], torque)
+        y = [y[j] + h / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j]) for j in range(4)]
+        np.testing.assert_allclose(got, y, rtol=0, atol=1e-12, err_msg=f"tick {k}")
+    # the damping acted: without it the same torques end elsewhere
+    free = _core.Plant(json.dumps(plant_cfg))
+    for k in range(300):
+        free.step(0.4 * math.sin(0.02 * k), h, 1)
+    assert abs(free.state[1] - y[1]) > 1e-3
+
+
 def test_rust_derivative_equals_oracle_rhs_with_stick_slip() -> None:
     """The bound plant's right-hand side, Karnopp friction included, at states inside and
     outside the stick bands, against the oracle's ``rhs``."""

@@ -20,7 +20,7 @@
 use rayon::prelude::*;
 
 use crate::config::{Actuator, Push, Scenario, ScenarioError, Sensors};
-use crate::plant::{shifted_taylor, Plant};
+use crate::plant::{plain_accel, shifted_taylor, PlainDrive, Plant};
 use crate::runner::{run, sorted_impulses, Summary};
 use crate::trig::sin_cos;
 use ismc_core::linalg::{dot4, sgn};
@@ -429,7 +429,6 @@ struct LaneParams {
     c: Lane,
     ms_g_sin_phi: Lane,
     g: Lane,
-    l: Lane,
     inv_r: Lane,
     phi_zero: [bool; LANES],
     cos_phi: Lane,
@@ -444,36 +443,79 @@ fn lanes(f: impl FnMut(usize) -> f64) -> Lane {
 }
 
 /// [`Plant::rhs`] for plants without Coulomb friction, backlash or force pushes (the only ones
-/// a chunk holds), lane by lane: `[xdot, xddot, thetadot, thetaddot]`.
+/// a chunk holds), lane by lane: `[xdot, xddot, thetadot, thetaddot]`, by the single plant's
+/// [`plain_accel`] with the drive terms `drive` ([`DriveLanes::new`]).
 #[inline(always)]
-fn rhs_lanes(p: &LaneParams, s: &[Lane; 4], torque: &Lane, trig: &(Lane, Lane)) -> [Lane; 4] {
+fn rhs_lanes(p: &LaneParams, s: &[Lane; 4], drive: &DriveLanes, trig: &(Lane, Lane)) -> [Lane; 4] {
     let mut xdd = [0.0; LANES];
     let mut thdd = [0.0; LANES];
     for i in 0..LANES {
-        let (xd, thd) = (s[1][i], s[3][i]);
         let (st, ct) = (trig.0[i], trig.1[i]);
-        let alpha_dot = xd * p.inv_r[i] - thd;
-        // an ideal torque actuator: no back-EMF damping
-        let u = torque[i] - 0.0 * alpha_dot;
-        let force = 0.0;
         let sn_mixed = st * p.cos_phi[i] + ct * p.sin_phi[i];
         let co_mixed = ct * p.cos_phi[i] - st * p.sin_phi[i];
         let sn = if p.phi_zero[i] { st } else { sn_mixed };
         let co = if p.phi_zero[i] { ct } else { co_mixed };
-        let (a, b, c) = (p.a[i], p.b[i], p.c[i]);
-        let bco = b * co;
-        let tau_v = u + p.cjv[i] * thd;
-        let h1 = b * sn * thd * thd - p.ms_g_sin_phi[i] + tau_v * p.inv_r[i] - p.cgv[i] * xd
-            + force * p.cos_phi[i];
-        let h2 = b * p.g[i] * st - tau_v + force * p.l[i] * ct;
-        let inv_det = 1.0 / (a * c - bco * bco);
-        let (tc, fc) = (0.0, 0.0);
-        let r1 = h1 + tc * p.inv_r[i] - fc;
-        let r2 = h2 - tc;
-        xdd[i] = (c * r1 - bco * r2) * inv_det;
-        thdd[i] = (a * r2 - bco * r1) * inv_det;
+        (xdd[i], thdd[i]) = plain_accel(
+            p.a[i],
+            p.b[i],
+            p.c[i],
+            p.b[i] * p.g[i],
+            &drive.lane(i),
+            s[1][i],
+            s[3][i],
+            (sn, co, st),
+        );
     }
     [s[1], xdd, s[3], thdd]
+}
+
+/// [`PlainDrive`] across the lanes, for one held torque per lane.
+struct DriveLanes {
+    h1_0: Lane,
+    h1_xd: Lane,
+    h1_thd: Lane,
+    h2_0: Lane,
+    h2_xd: Lane,
+    h2_thd: Lane,
+}
+
+impl DriveLanes {
+    /// The drive terms of each lane's torque `torque` [N m] (an ideal torque actuator: no
+    /// back-EMF damping, as the single runner's [`crate::ideal_input`]).
+    #[inline(always)]
+    fn new(p: &LaneParams, torque: &Lane) -> Self {
+        let d: [PlainDrive; LANES] = core::array::from_fn(|i| {
+            PlainDrive::new(
+                torque[i],
+                0.0,
+                p.inv_r[i],
+                p.ms_g_sin_phi[i],
+                p.cjv[i],
+                p.cgv[i],
+            )
+        });
+        Self {
+            h1_0: lanes(|i| d[i].h1_0),
+            h1_xd: lanes(|i| d[i].h1_xd),
+            h1_thd: lanes(|i| d[i].h1_thd),
+            h2_0: lanes(|i| d[i].h2_0),
+            h2_xd: lanes(|i| d[i].h2_xd),
+            h2_thd: lanes(|i| d[i].h2_thd),
+        }
+    }
+
+    /// Lane `i`'s terms.
+    #[inline(always)]
+    fn lane(&self, i: usize) -> PlainDrive {
+        PlainDrive {
+            h1_0: self.h1_0[i],
+            h1_xd: self.h1_xd[i],
+            h1_thd: self.h1_thd[i],
+            h2_0: self.h2_0[i],
+            h2_xd: self.h2_xd[i],
+            h2_thd: self.h2_thd[i],
+        }
+    }
 }
 
 #[inline(always)]
@@ -487,14 +529,14 @@ fn axpy_lanes(s: &[Lane; 4], h: f64, k: &[Lane; 4]) -> [Lane; 4] {
     o
 }
 
-/// `(sin, cos)` of each lane's angle after a stage step of `theta - theta0`, as
-/// [`crate::plant`]'s `shifted` computes it.
+/// `(sin, cos)` of each lane's angle `theta` after a stage step `h k` (its angle's rate `k` [rad/s]
+/// over `h` [s]), as [`crate::plant`]'s `shifted` computes it.
 #[inline(always)]
-fn shifted_lanes(base: &(Lane, Lane), theta: &Lane, theta0: &Lane) -> (Lane, Lane) {
+fn shifted_lanes(base: &(Lane, Lane), theta: &Lane, h: f64, k: &Lane) -> (Lane, Lane) {
     let mut s = [0.0; LANES];
     let mut c = [0.0; LANES];
     for i in 0..LANES {
-        let (si, ci) = shifted_taylor((base.0[i], base.1[i]), theta[i] - theta0[i]);
+        let (si, ci) = shifted_taylor((base.0[i], base.1[i]), h * k[i]);
         s[i] = si;
         c[i] = ci;
     }
@@ -502,7 +544,7 @@ fn shifted_lanes(base: &(Lane, Lane), theta: &Lane, theta0: &Lane) -> (Lane, Lan
     // Such steps are rare (|theta_dot| > 2 rad/s at 1 kHz): the test over all lanes comes
     // first, so that the usual tick does not evaluate `sin_cos` for every lane and then
     // throw it away (a vectorised conditional would compute it for all of them).
-    let far: [bool; LANES] = core::array::from_fn(|i| (theta[i] - theta0[i]).abs() > 2e-3);
+    let far: [bool; LANES] = core::array::from_fn(|i| (h * k[i]).abs() > 2e-3);
     if far.iter().any(|&f| f) {
         for i in 0..LANES {
             if far[i] {
@@ -521,13 +563,24 @@ fn rk4_lanes(p: &LaneParams, st: &mut [Lane; 4], dt: f64, torque: &Lane) {
     for i in 0..LANES {
         (base.0[i], base.1[i]) = sin_cos(s[2][i]);
     }
-    let k1 = rhs_lanes(p, &s, torque, &base);
+    let drive = DriveLanes::new(p, torque);
+    let k1 = rhs_lanes(p, &s, &drive, &base);
     let s2 = axpy_lanes(&s, 0.5 * dt, &k1);
-    let k2 = rhs_lanes(p, &s2, torque, &shifted_lanes(&base, &s2[2], &s[2]));
+    let k2 = rhs_lanes(
+        p,
+        &s2,
+        &drive,
+        &shifted_lanes(&base, &s2[2], 0.5 * dt, &k1[2]),
+    );
     let s3 = axpy_lanes(&s, 0.5 * dt, &k2);
-    let k3 = rhs_lanes(p, &s3, torque, &shifted_lanes(&base, &s3[2], &s[2]));
+    let k3 = rhs_lanes(
+        p,
+        &s3,
+        &drive,
+        &shifted_lanes(&base, &s3[2], 0.5 * dt, &k2[2]),
+    );
     let s4 = axpy_lanes(&s, dt, &k3);
-    let k4 = rhs_lanes(p, &s4, torque, &shifted_lanes(&base, &s4[2], &s[2]));
+    let k4 = rhs_lanes(p, &s4, &drive, &shifted_lanes(&base, &s4[2], dt, &k3[2]));
     for j in 0..4 {
         for i in 0..LANES {
             st[j][i] = s[j][i] + dt / 6.0 * (k1[j][i] + 2.0 * k2[j][i] + 2.0 * k3[j][i] + k4[j][i]);
@@ -738,7 +791,6 @@ fn run_lanes_generic(given: &[&Scenario]) -> Vec<Summary> {
         c: lanes(|i| plants[i].c),
         ms_g_sin_phi: lanes(|i| plants[i].ms_g_sin_phi),
         g: lanes(|i| plants[i].g),
-        l: lanes(|i| plants[i].l),
         inv_r: lanes(|i| plants[i].inv_r),
         phi_zero: core::array::from_fn(|i| plants[i].phi == 0.0),
         cos_phi: lanes(|i| plants[i].cos_phi),

@@ -42,6 +42,113 @@ pub struct PlantInput {
     pub emf_damping_diff_nms_per_rad: f64,
 }
 
+/// The drive terms of a plain plant's accelerations ([`plain_accel`]) under one held input.
+/// With `T` the torque, `e` the back-EMF damping, `r` the wheel radius and the viscous
+/// frictions `c_jv`, `c_gv`, the joint torque `tau_v = T - e (xdot / r - thetadot) + c_jv
+/// thetadot` is affine in the two speeds, and so are the generalised forces
+/// `h1 = b sin(theta+phi) thetadot^2 - m g sin phi + tau_v / r - c_gv xdot` and
+/// `h2 = b g sin theta - tau_v` (`docs/ALGORITHMS.md` section 4). Their coefficients are
+/// computed once per step, so a stage's accelerations wait on one multiply-add per speed
+/// rather than on the chain through `tau_v` (a single robot's tick is one long dependency
+/// chain). The single-robot plant and the batch lanes ([`crate::batch`]) both use this, so
+/// they agree bit for bit.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct PlainDrive {
+    /// `h1` at rest: `T / r - m g sin phi` [N].
+    pub h1_0: f64,
+    /// `d h1 / d xdot = -(e / r^2 + c_gv)` [N s/m].
+    pub h1_xd: f64,
+    /// `d h1 / d thetadot` without the centripetal term: `(e + c_jv) / r` [N s/rad].
+    pub h1_thd: f64,
+    /// `h2` at rest without gravity: `-T` [N m].
+    pub h2_0: f64,
+    /// `d h2 / d xdot = e / r` [N s].
+    pub h2_xd: f64,
+    /// `d h2 / d thetadot = -(e + c_jv)` [N m s/rad].
+    pub h2_thd: f64,
+}
+
+impl PlainDrive {
+    /// The coefficients for torque `torque_nm` [N m] and back-EMF damping `emf_nms` [N m s/rad]
+    /// on a plant with `1 / r` = `inv_r` [1/m], `m g sin phi` = `ms_g_sin_phi` [N] and the
+    /// viscous frictions `cjv` [N m s/rad], `cgv` [N s/m].
+    #[inline(always)]
+    pub(crate) fn new(
+        torque_nm: f64,
+        emf_nms: f64,
+        inv_r: f64,
+        ms_g_sin_phi: f64,
+        cjv: f64,
+        cgv: f64,
+    ) -> Self {
+        let e_j = emf_nms + cjv;
+        Self {
+            h1_0: torque_nm * inv_r - ms_g_sin_phi,
+            h1_xd: -(emf_nms * inv_r * inv_r + cgv),
+            h1_thd: e_j * inv_r,
+            h2_0: -torque_nm,
+            h2_xd: emf_nms * inv_r,
+            h2_thd: -e_j,
+        }
+    }
+}
+
+/// The generalised forces `(h1, h2)` [N, N m] of a plant whose joint torque is affine in the
+/// speeds ([`PlainDrive`]), with the inertia term `b`, `b g` = `bg`, the speeds `xd`, `thd`,
+/// `sn = sin(theta + phi)` and `st = sin theta`, before any push force or Coulomb term.
+#[inline(always)]
+pub(crate) fn affine_forces(
+    b: f64,
+    bg: f64,
+    d: &PlainDrive,
+    xd: f64,
+    thd: f64,
+    sn: f64,
+    st: f64,
+) -> (f64, f64) {
+    // `bg st + h2_0` waits on the angle only, which each stage knows a stage before its speeds
+    let h1 = (b * sn * thd) * thd + ((d.h1_0 + d.h1_xd * xd) + d.h1_thd * thd);
+    let h2 = ((bg * st + d.h2_0) + d.h2_xd * xd) + d.h2_thd * thd;
+    (h1, h2)
+}
+
+/// The mass matrix `[[a, b co], [b co, c]]` (`co = cos(theta + phi)`) inverted by its
+/// determinant, as the three products `(a, b co, c) / det` that multiply the forces:
+/// `xddot = c/det r1 - b co/det r2`, `thetaddot = a/det r2 - b co/det r1`. It depends on the
+/// angle only, so it is off the chain through the speeds.
+#[inline(always)]
+pub(crate) fn inverse_mass(a: f64, b: f64, c: f64, co: f64) -> (f64, f64, f64) {
+    let bco = b * co;
+    let inv_det = 1.0 / (a * c - bco * bco);
+    (a * inv_det, bco * inv_det, c * inv_det)
+}
+
+/// `(xddot, thetaddot)` from the forces `(r1, r2)` and [`inverse_mass`]'s `(ai, bi, ci)`.
+#[inline(always)]
+pub(crate) fn accelerations((ai, bi, ci): (f64, f64, f64), r1: f64, r2: f64) -> (f64, f64) {
+    (ci * r1 - bi * r2, ai * r2 - bi * r1)
+}
+
+/// `(xddot, thetaddot)` of a plain plant ([`Plant::plain`]: no backlash, Coulomb friction or
+/// push force) from the inertia terms `a, b, c`, `b g` = `bg`, the drive terms `d`, the speeds
+/// `xd`, `thd` and `sn = sin(theta + phi)`, `co = cos(theta + phi)`, `st = sin theta`.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+pub(crate) fn plain_accel(
+    a: f64,
+    b: f64,
+    c: f64,
+    bg: f64,
+    d: &PlainDrive,
+    xd: f64,
+    thd: f64,
+    (sn, co, st): (f64, f64, f64),
+) -> (f64, f64) {
+    let inv_m = inverse_mass(a, b, c, co);
+    let (h1, h2) = affine_forces(b, bg, d, xd, thd, sn, st);
+    accelerations(inv_m, h1, h2)
+}
+
 /// Plant parameters, precomputed.
 #[derive(Debug, Clone)]
 pub struct Plant {
@@ -50,6 +157,8 @@ pub struct Plant {
     pub(crate) c: f64,
     pub(crate) ms_g_sin_phi: f64,
     pub(crate) g: f64,
+    /// `b g` [kg m^2/s^2].
+    pub(crate) bg: f64,
     pub(crate) r: f64,
     pub(crate) l: f64,
     pub(crate) inv_r: f64,
@@ -119,6 +228,7 @@ impl Plant {
             c: p.c(),
             ms_g_sin_phi: (p.wheel_mass_kg + p.body_mass_kg) * p.gravity_mps2 * cfg.slope_rad.sin(),
             g: p.gravity_mps2,
+            bg: p.b() * p.gravity_mps2,
             r: p.wheel_radius_m,
             l: p.com_height_m,
             inv_r: 1.0 / p.wheel_radius_m,
@@ -298,11 +408,9 @@ impl Plant {
             (self.half_base_over_r * dtau, 0.0)
         };
         let psidd = (q_psi - self.yaw_friction * psid) * self.inv_yaw_inertia;
-        let force = if self.forces.is_empty() {
-            0.0
-        } else {
-            self.push_force(t)
-        };
+        // the joint torque is `T - e alpha_dot` (affine in the speeds, [`PlainDrive`]) unless
+        // backlash carries it, the wheels differ, or a damping difference adds to it
+        let affine = !self.has_backlash && !(YAW && (self.asymmetric_radii || dd != 0.0));
         // sin(th + phi), cos(th + phi) by angle addition
         let (sn, co) = if self.phi == 0.0 {
             (st, ct)
@@ -313,24 +421,35 @@ impl Plant {
             )
         };
         let (a, b, c) = (self.a, self.b, self.c);
-        let bco = b * co;
-        let tau_v = u + self.cjv * thd;
-        let mut h1 = b * sn * thd * thd - self.ms_g_sin_phi + tau_v * self.inv_r - self.cgv * xd
-            + force * self.cos_phi;
+        let inv_m = inverse_mass(a, b, c, co);
+        let (mut h1, mut h2) = if affine {
+            // the plain plant's forces, bit for bit: equal wheels decouple the pitch from the
+            // yaw to the bit
+            affine_forces(b, self.bg, &self.plain_drive(input), xd, thd, sn, st)
+        } else {
+            let tau_v = u + self.cjv * thd;
+            (
+                b * sn * thd * thd - self.ms_g_sin_phi + tau_v * self.inv_r - self.cgv * xd,
+                b * self.g * st - tau_v,
+            )
+        };
+        if !self.forces.is_empty() {
+            let force = self.push_force(t);
+            h1 += force * self.cos_phi;
+            h2 += force * self.l * ct;
+        }
         if YAW && self.asymmetric_radii {
             h1 += extra_x;
         }
-        let h2 = b * self.g * st - tau_v + force * self.l * ct;
-        let inv_det = 1.0 / (a * c - bco * bco);
-        let (tc, fc) = if self.has_coulomb {
-            self.coulomb(xd, thd, h1, h2, a, bco, c, inv_det)
+        let (r1, r2) = if self.has_coulomb {
+            let bco = b * co;
+            let inv_det = 1.0 / (a * c - bco * bco);
+            let (tc, fc) = self.coulomb(xd, thd, h1, h2, a, bco, c, inv_det);
+            (h1 + tc * self.inv_r - fc, h2 - tc)
         } else {
-            (0.0, 0.0)
+            (h1, h2)
         };
-        let r1 = h1 + tc * self.inv_r - fc;
-        let r2 = h2 - tc;
-        let xdd = (c * r1 - bco * r2) * inv_det;
-        let thdd = (a * r2 - bco * r1) * inv_det;
+        let (xdd, thdd) = accelerations(inv_m, r1, r2);
         let mut out = [xd, xdd, thd, thdd, 0.0, 0.0];
         if self.has_backlash {
             let alpha_dd = xdd * self.inv_r - thdd;
@@ -418,6 +537,61 @@ impl Plant {
         (tc, fc)
     }
 
+    /// Whether the plant has none of the optional elements: no backlash, no Coulomb friction,
+    /// no push force. A planar step of such a plant is [`Plant::rk4_plain`].
+    #[inline(always)]
+    fn plain(&self) -> bool {
+        !self.has_backlash && !self.has_coulomb && self.forces.is_empty()
+    }
+
+    /// The drive terms of [`plain_accel`] for `input`.
+    #[inline(always)]
+    fn plain_drive(&self, input: &PlantInput) -> PlainDrive {
+        PlainDrive::new(
+            input.torque_nm,
+            input.emf_damping_nms_per_rad,
+            self.inv_r,
+            self.ms_g_sin_phi,
+            self.cjv,
+            self.cgv,
+        )
+    }
+
+    /// `[xdot, xddot, thetadot, thetaddot]` of a plain plant at the pitch states `s` with
+    /// `(sin theta, cos theta)` = `(st, ct)`.
+    #[inline(always)]
+    fn plain_rhs(&self, s: &[f64; 4], d: &PlainDrive, (st, ct): (f64, f64)) -> [f64; 4] {
+        let (sn, co) = if self.phi == 0.0 {
+            (st, ct)
+        } else {
+            (
+                st * self.cos_phi + ct * self.sin_phi,
+                ct * self.cos_phi - st * self.sin_phi,
+            )
+        };
+        let (xdd, thdd) = plain_accel(self.a, self.b, self.c, self.bg, d, s[1], s[3], (sn, co, st));
+        [s[1], xdd, s[3], thdd]
+    }
+
+    /// One RK4 step of a plain plant's four pitch states with the yaw at rest ([`Plant::plain`],
+    /// [`Plant::planar`]): [`Plant::rk4_pitch`]'s step with the accelerations of
+    /// [`plain_accel`]. The backlash states stay 0.
+    #[inline(always)]
+    fn rk4_plain(&mut self, dt: f64, d: &PlainDrive) {
+        let s = [self.state[0], self.state[1], self.state[2], self.state[3]];
+        let base = crate::trig::sin_cos_near_zero(s[2]);
+        let k1 = self.plain_rhs(&s, d, base);
+        let s2 = axpy(&s, 0.5 * dt, &k1);
+        let k2 = self.plain_rhs(&s2, d, shifted(base, s2[2], 0.5 * dt * k1[2]));
+        let s3 = axpy(&s, 0.5 * dt, &k2);
+        let k3 = self.plain_rhs(&s3, d, shifted(base, s3[2], 0.5 * dt * k2[2]));
+        let s4 = axpy(&s, dt, &k3);
+        let k4 = self.plain_rhs(&s4, d, shifted(base, s4[2], dt * k3[2]));
+        for i in 0..4 {
+            self.state[i] = s[i] + dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
+        }
+    }
+
     /// Advance by `dt` [s] from time `t` [s] with one classical RK4 step.
     #[inline]
     pub fn rk4(&mut self, t: f64, dt: f64, input: &PlantInput) {
@@ -425,7 +599,11 @@ impl Plant {
             // the yaw stays at rest: the pitch states alone, X follows x (what RK4 gives X
             // for Xd = xd, up to rounding)
             let x0 = self.state[0];
-            self.rk4_pitch(t, dt, input);
+            if self.plain() {
+                self.rk4_plain(dt, &self.plain_drive(input));
+            } else {
+                self.rk4_pitch(t, dt, input);
+            }
             self.yaw[WORLD_X] += self.state[0] - x0;
         } else {
             self.rk4_both(t, dt, input);
@@ -439,20 +617,20 @@ impl Plant {
         let y = self.yaw;
         // the stage angles differ from theta by a few milliradians at most: their sines
         // and cosines follow from one sin_cos by angle addition (see `shifted`)
-        let base = crate::trig::sin_cos(s[2]);
+        let base = crate::trig::sin_cos_near_zero(s[2]);
         let k1 = self.rhs_trig::<false>(t, &s, &y, input, base).0;
         let s2 = axpy(&s, 0.5 * dt, &k1);
-        let trig2 = shifted(base, s2[2], s2[2] - s[2]);
+        let trig2 = shifted(base, s2[2], 0.5 * dt * k1[2]);
         let k2 = self
             .rhs_trig::<false>(t + 0.5 * dt, &s2, &y, input, trig2)
             .0;
         let s3 = axpy(&s, 0.5 * dt, &k2);
-        let trig3 = shifted(base, s3[2], s3[2] - s[2]);
+        let trig3 = shifted(base, s3[2], 0.5 * dt * k2[2]);
         let k3 = self
             .rhs_trig::<false>(t + 0.5 * dt, &s3, &y, input, trig3)
             .0;
         let s4 = axpy(&s, dt, &k3);
-        let trig4 = shifted(base, s4[2], s4[2] - s[2]);
+        let trig4 = shifted(base, s4[2], dt * k3[2]);
         let k4 = self.rhs_trig::<false>(t + dt, &s4, &y, input, trig4).0;
         for i in 0..N_STATES {
             self.state[i] = s[i] + dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
@@ -465,16 +643,16 @@ impl Plant {
     #[inline(never)]
     fn rk4_both(&mut self, t: f64, dt: f64, input: &PlantInput) {
         let (s, y) = (self.state, self.yaw);
-        let base = crate::trig::sin_cos(s[2]);
+        let base = crate::trig::sin_cos_near_zero(s[2]);
         let (k1, q1) = self.rhs_trig::<true>(t, &s, &y, input, base);
         let (s2, y2) = (axpy(&s, 0.5 * dt, &k1), axpy(&y, 0.5 * dt, &q1));
-        let trig2 = shifted(base, s2[2], s2[2] - s[2]);
+        let trig2 = shifted(base, s2[2], 0.5 * dt * k1[2]);
         let (k2, q2) = self.rhs_trig::<true>(t + 0.5 * dt, &s2, &y2, input, trig2);
         let (s3, y3) = (axpy(&s, 0.5 * dt, &k2), axpy(&y, 0.5 * dt, &q2));
-        let trig3 = shifted(base, s3[2], s3[2] - s[2]);
+        let trig3 = shifted(base, s3[2], 0.5 * dt * k2[2]);
         let (k3, q3) = self.rhs_trig::<true>(t + 0.5 * dt, &s3, &y3, input, trig3);
         let (s4, y4) = (axpy(&s, dt, &k3), axpy(&y, dt, &q3));
-        let trig4 = shifted(base, s4[2], s4[2] - s[2]);
+        let trig4 = shifted(base, s4[2], dt * k3[2]);
         let (k4, q4) = self.rhs_trig::<true>(t + dt, &s4, &y4, input, trig4);
         for i in 0..N_STATES {
             self.state[i] = s[i] + dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
@@ -510,8 +688,15 @@ impl Plant {
         // exactly 0), so the choice is made once for the period
         if self.planar(input) {
             let x0 = self.state[0];
-            for i in 0..substeps {
-                self.rk4_pitch(t + i as f64 * h, h, input);
+            if self.plain() {
+                let d = self.plain_drive(input);
+                for _ in 0..substeps {
+                    self.rk4_plain(h, &d);
+                }
+            } else {
+                for i in 0..substeps {
+                    self.rk4_pitch(t + i as f64 * h, h, input);
+                }
             }
             self.yaw[WORLD_X] += self.state[0] - x0;
         } else {
@@ -522,7 +707,9 @@ impl Plant {
     }
 }
 
-/// `(sin, cos)` of `theta = theta0 + delta` from `(sin theta0, cos theta0)`. For
+/// `(sin, cos)` of `theta = theta0 + delta` from `(sin theta0, cos theta0)`. A stage passes
+/// its step `h k` as `delta`, not `theta - theta0`: the two differ by the rounding of `theta`
+/// (below 1e-17 rad), and the product is known one subtraction sooner. For
 /// `|delta| <= 2e-3` the Taylor series of `sin delta`, `cos delta` used here are exact to
 /// below 1e-22; larger steps call [`crate::trig::sin_cos`] directly. (The batch runner,
 /// [`crate::batch`], evaluates the same expressions lane by lane.)
@@ -534,12 +721,15 @@ pub(crate) fn shifted((s0, c0): (f64, f64), theta: f64, delta: f64) -> (f64, f64
     shifted_taylor((s0, c0), delta)
 }
 
-/// The Taylor branch of [`shifted`] (for `|delta| <= 2e-3`).
+/// The Taylor branch of [`shifted`] (for `|delta| <= 2e-3`): `sin delta` to `delta^5 / 120`
+/// and `cos delta` to `delta^6 / 720`, grouped by powers of `delta^2` (Estrin) so that the
+/// terms are computed side by side rather than one after the other.
 #[inline(always)]
 pub(crate) fn shifted_taylor((s0, c0): (f64, f64), delta: f64) -> (f64, f64) {
     let d2 = delta * delta;
-    let sd = delta * (1.0 - d2 * (1.0 / 6.0) * (1.0 - d2 * (1.0 / 20.0)));
-    let cd = 1.0 - d2 * 0.5 * (1.0 - d2 * (1.0 / 12.0) * (1.0 - d2 * (1.0 / 30.0)));
+    let d4 = d2 * d2;
+    let sd = delta + (delta * d2) * (d2 * (1.0 / 120.0) - 1.0 / 6.0);
+    let cd = (1.0 - 0.5 * d2) + d4 * (1.0 / 24.0 - d2 * (1.0 / 720.0));
     (s0 * cd + c0 * sd, c0 * cd - s0 * sd)
 }
 

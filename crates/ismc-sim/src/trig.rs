@@ -65,6 +65,34 @@ pub fn sin_cos(x: f64) -> (f64, f64) {
     let quadrant = big.to_bits();
     // NaN or infinite x makes r NaN, and so both results
     let r = (x - n * PIO2_HI) - n * PIO2_LO;
+    let (s, c) = kernel(r);
+    // quadrant n mod 4: odd swaps sin and cos; the sign bits follow from bits 1 of n and n + 1
+    let (a, b) = if quadrant & 1 != 0 { (c, s) } else { (s, c) };
+    let sn = f64::from_bits(a.to_bits() ^ ((quadrant & 2) << 62));
+    let cs = f64::from_bits(b.to_bits() ^ ((quadrant.wrapping_add(1) & 2) << 62));
+    (sn, cs)
+}
+
+/// Below this `|x|` [rad] the range reduction of [`sin_cos`] is the identity: `x 2/pi` rounds
+/// to `n = 0` (it does for `|x 2/pi| <= 0.5`, that is `|x| <= pi/4 = 0.78539...`), so
+/// `r = x` exactly and the quadrant is 0.
+const NO_REDUCTION: f64 = 0.785;
+
+/// [`sin_cos`], bit for bit, with a branch: for `|x| < 0.785` rad (an upright robot's pitch)
+/// it skips the range reduction, which a single robot's tick would otherwise wait on; other
+/// `x` (and NaN) go through [`sin_cos`]. Not for loops meant to vectorise.
+#[inline(always)]
+pub fn sin_cos_near_zero(x: f64) -> (f64, f64) {
+    if x.abs() < NO_REDUCTION {
+        kernel(x)
+    } else {
+        sin_cos(x)
+    }
+}
+
+/// `(sin r, cos r)` for `|r| <= pi/4` by the polynomials of the module docs.
+#[inline(always)]
+fn kernel(r: f64) -> (f64, f64) {
     let r2 = r * r;
     let r4 = r2 * r2;
     let r8 = r4 * r4;
@@ -75,11 +103,7 @@ pub fn sin_cos(x: f64) -> (f64, f64) {
     let w = 1.0 - half;
     // 1 - r^2/2 with the rounding error of the subtraction put back
     let c = w + (((1.0 - w) - half) + r4 * pc);
-    // quadrant n mod 4: odd swaps sin and cos; the sign bits follow from bits 1 of n and n + 1
-    let (a, b) = if quadrant & 1 != 0 { (c, s) } else { (s, c) };
-    let sn = f64::from_bits(a.to_bits() ^ ((quadrant & 2) << 62));
-    let cs = f64::from_bits(b.to_bits() ^ ((quadrant.wrapping_add(1) & 2) << 62));
-    (sn, cs)
+    (s, c)
 }
 
 #[cfg(test)]
@@ -119,6 +143,31 @@ mod tests {
             );
         }
         assert!(worst <= 2.0, "worst error {worst} ulp");
+    }
+
+    #[test]
+    fn near_zero_is_sin_cos_bit_for_bit() {
+        // densely over the fast branch, across its edge at 0.785 and beyond pi/4, and the
+        // special values
+        let mut xs: Vec<f64> = (-20_000..=20_000).map(|k| k as f64 * 5e-5).collect();
+        for edge in [NO_REDUCTION, core::f64::consts::FRAC_PI_4] {
+            let mut v = edge;
+            for _ in 0..1000 {
+                xs.extend([v, -v]);
+                v = f64::from_bits(v.to_bits() - 1);
+            }
+        }
+        xs.extend([0.0, -0.0, f64::NAN, f64::INFINITY, 3.0, -1e4]);
+        for x in xs {
+            let (a, b) = (sin_cos(x), sin_cos_near_zero(x));
+            assert_eq!(
+                (a.0.to_bits(), a.1.to_bits()),
+                (b.0.to_bits(), b.1.to_bits()),
+                "{x:e}"
+            );
+        }
+        // the threshold is below the last x whose reduction is the identity
+        assert!((NO_REDUCTION * FRAC_2_PI).abs() < 0.5);
     }
 
     #[test]
