@@ -55,6 +55,27 @@ def test_a_bad_key_is_refused_with_the_allowed_keys(
     assert not (tmp_path / "o").exists()  # refused before any work
 
 
+def test_a_key_may_be_given_by_its_scenario_name_or_path() -> None:
+    """``body_mass_kg`` (the robot file's name) and ``plant.params.body_mass_kg`` (the resolved
+    scenario's path) are ``body_mass``: the same draws; the draws set that path."""
+    kw = dict(draws=3, seed=5, controllers=["lqr"], progress=False, overrides=["duration_s=0.2"])
+    want = montecarlo.run("s1", vary=["body_mass=30%", "slope=-0.05..0.05"], **kw)  # type: ignore[arg-type]
+    nominal = scenario.load("s1").config["plant"]["params"]["body_mass_kg"]
+    assert not np.all(want.values[:, 0] == nominal)
+    for names in (
+        ["body_mass_kg=30%", "slope_rad=-0.05..0.05"],
+        ["plant.params.body_mass_kg=30%", "plant.slope_rad=-0.05..0.05"],
+    ):
+        got = montecarlo.run("s1", vary=names, **kw)  # type: ignore[arg-type]
+        assert got.values.tobytes() == want.values.tobytes(), names
+    # an alias of a key already given is the same key given twice
+    with pytest.raises(montecarlo.MonteCarloError, match="body_mass is given twice"):
+        montecarlo.run("s1", vary=["body_mass=30%", "body_mass_kg=10%"], **kw)  # type: ignore[arg-type]
+    # a name that is neither lists both forms
+    with pytest.raises(montecarlo.MonteCarloError, match="their scenario names"):
+        montecarlo.parse_vary("plant.params.body_mass=30%")
+
+
 @pytest.mark.parametrize(
     ("item", "words"),
     [

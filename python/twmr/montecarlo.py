@@ -39,6 +39,7 @@ from .executors import InlineExecutor, local_pool, map_tasks
 __all__ = [
     "CONTROLLERS",
     "METRICS",
+    "VARY_ALIASES",
     "VARY_KEYS",
     "MonteCarloError",
     "MonteCarloResult",
@@ -103,7 +104,7 @@ class Variation:
     Attributes
     ----------
     key : str
-        A name from :data:`VARY_KEYS`.
+        A name from :data:`VARY_KEYS` (an alias of :data:`VARY_ALIASES` is read as its key).
     path : str
         The resolved-scenario path it sets.
     relative : float or None
@@ -125,8 +126,25 @@ class Variation:
         return f"{self.key}={self.low:g}..{self.high:g}"
 
 
+def _aliases() -> dict[str, str]:
+    """Other names of the :data:`VARY_KEYS`: each key's resolved-scenario path
+    (``plant.params.body_mass_kg``) and, where it is a name, the path's last part, the name the
+    robot file and the scenario use (``body_mass_kg``)."""
+    out: dict[str, str] = {}
+    for key, (path, _) in VARY_KEYS.items():
+        out[path] = key
+        last = path.rsplit(".", 1)[-1]
+        if not last.isdigit() and last not in VARY_KEYS:
+            out[last] = key
+    return out
+
+
+#: ``--vary`` also takes each key by its scenario name or path: alias -> key.
+VARY_ALIASES: dict[str, str] = _aliases()
+
+
 def _allowed() -> str:
-    return ", ".join(VARY_KEYS)
+    return ", ".join(VARY_KEYS) + " (or their scenario names: body_mass_kg, plant.slope_rad, ...)"
 
 
 def parse_vary(item: str) -> Variation:
@@ -144,6 +162,7 @@ def parse_vary(item: str) -> Variation:
         raise MonteCarloError(
             f"--vary {item!r}: write KEY=30% (relative) or KEY=a..b (absolute); keys: {_allowed()}"
         )
+    key = VARY_ALIASES.get(key, key)
     if key not in VARY_KEYS:
         raise MonteCarloError(f"--vary {item!r}: unknown key {key!r}; allowed keys: {_allowed()}")
     path = VARY_KEYS[key][0]
