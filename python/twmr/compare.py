@@ -306,17 +306,18 @@ def overlay_figure(traces: Mapping[str, sim.Trace], title: str) -> Figure:
     """Position, lean and torque of every run, overlaid, against time [s]. The torque panel
     draws every tick faintly and its :data:`U_MEAN_WINDOW_S` moving mean in the run's colour:
     a switching law that chatters at the loop rate would otherwise hide every other run."""
-    from .plot import new_figure
+    from .plot import line, new_figure, suptitle
 
     fig, axes = new_figure(3, 8)
     first = next(iter(traces.values()))
-    axes[0].plot(first.time, first.x_ref[:, 0], "k--", lw=0.8, label="x_d")
+    line(axes[0], first.time, first.x_ref[:, 0], "k--", lw=0.8, label="x_d")
     for name, tr in traces.items():
-        (line,) = axes[0].plot(tr.time, tr.x, lw=1.0, label=name)
-        colour = line.get_color()
-        axes[1].plot(tr.time, tr.theta, lw=1.0, color=colour, label=name)
-        axes[2].plot(tr.time, tr.u, lw=0.4, alpha=0.2, color=colour)
-        axes[2].plot(*moving_mean(tr.time, tr.u, U_MEAN_WINDOW_S), lw=1.0, color=colour, label=name)
+        colour = line(axes[0], tr.time, tr.x, lw=1.0, label=name).get_color()
+        line(axes[1], tr.time, tr.theta, lw=1.0, color=colour, label=name)
+        line(axes[2], tr.time, tr.u, lw=0.4, alpha=0.2, color=colour)
+        line(
+            axes[2], *moving_mean(tr.time, tr.u, U_MEAN_WINDOW_S), lw=1.0, color=colour, label=name
+        )
     axes[0].set_ylabel("x [m]")
     axes[1].set_ylabel("theta [rad]")
     axes[2].set_ylabel(f"u [N m] ({U_MEAN_WINDOW_S * 1e3:g} ms mean; faint: every tick)")
@@ -324,7 +325,7 @@ def overlay_figure(traces: Mapping[str, sim.Trace], title: str) -> Figure:
     axes[0].legend(fontsize="small", ncol=len(traces) + 1)
     for a in axes:
         a.grid(True, alpha=0.3)
-    fig.suptitle(title, fontsize="medium")
+    suptitle(fig, title)
     return fig
 
 

@@ -1,7 +1,12 @@
 """Paper-style figures: position, lean, control torque and sliding variable against time.
 
 The panel helpers (:func:`new_figure`, :func:`state_panels`, :func:`mark_time`,
-:func:`write_figure`) are shared with the run-log figure of :func:`twmr.runlog.plot_log`.
+:func:`write_figure`, :func:`line`) are shared with the run-log figure of
+:func:`twmr.runlog.plot_log`, the replay what-if and the compare overlay.
+
+A time series longer than :data:`DRAW_POINTS` is drawn as its min/max envelope
+(:func:`envelope`): the same picture at the figures' resolution, without drawing every tick of
+a long run (a 10-minute field log at 1 kHz has 600 000 per line).
 """
 
 from __future__ import annotations
@@ -19,6 +24,88 @@ if TYPE_CHECKING:
 
 #: Figure formats :func:`write_figure` writes, by file extension.
 FORMATS = ("png", "svg", "pdf")
+
+#: The most points :func:`line` draws of one series: beyond it, :func:`envelope`. The figures are
+#: about 1 000 pixels wide, so 20 000 points are 10 buckets a pixel column; a 10 s run at 1 kHz
+#: is drawn whole.
+DRAW_POINTS = 20_000
+
+
+def envelope(
+    t: npt.ArrayLike, y: npt.ArrayLike, max_points: int = DRAW_POINTS
+) -> tuple[npt.NDArray[Any], npt.NDArray[Any]]:
+    """The min/max envelope of a time series, for drawing: at most ``max_points`` points.
+
+    Parameters
+    ----------
+    t : array_like
+        Sample times [s], increasing.
+    y : array_like
+        Values, one per ``t``; NaN marks a gap.
+    max_points : int
+        The most points to return, >= 3.
+
+    Returns
+    -------
+    (t, y) : pair of ndarray
+        ``t`` and ``y`` themselves when they have at most ``max_points`` points. Otherwise the
+        series is cut into ``max_points // 3`` runs of consecutive samples and each run gives
+        three points, in time order: its smallest and its largest value at their own times, and
+        between them a NaN if the run holds one (so a gap stays a gap) or else the later of the
+        two again. Every point drawn is a sample, and every run's extremes are drawn.
+    """
+    import numpy as np
+
+    tt = np.asarray(t, dtype=float)
+    yy = np.asarray(y, dtype=float)
+    n = len(yy)
+    if max_points < 3:
+        raise ValueError(f"max_points must be >= 3, got {max_points}")
+    if n <= max_points:
+        return tt, yy
+    runs = max_points // 3
+    size = -(-n // runs)  # ceil: the last run may be shorter
+    runs = -(-n // size)
+    pad = runs * size - n
+    gaps = np.isnan(yy)
+    lo_v = np.concatenate([np.where(gaps, np.inf, yy), np.full(pad, np.inf)]).reshape(runs, size)
+    hi_v = np.concatenate([np.where(gaps, -np.inf, yy), np.full(pad, -np.inf)]).reshape(runs, size)
+    base = np.arange(runs) * size
+    lo = base + np.argmin(lo_v, axis=1)
+    hi = base + np.argmax(hi_v, axis=1)
+    has_gap = np.concatenate([gaps, np.zeros(pad, dtype=bool)]).reshape(runs, size).any(axis=1)
+    first = np.minimum(lo, hi)
+    last = np.maximum(lo, hi)
+    idx = np.stack([first, last, last], axis=1).ravel()
+    out_t = tt[idx]
+    out_y = yy[idx].copy()
+    out_y[1::3][has_gap] = np.nan
+    # a run of NaN only: its argmin/argmax fall on NaN samples, which stay NaN
+    return out_t, out_y
+
+
+def line(ax: Axes, t: npt.ArrayLike, y: npt.ArrayLike, *fmt: str, **style: Any) -> Any:
+    """``ax.plot(t, y, *fmt, **style)`` of the series' :func:`envelope`.
+
+    Parameters
+    ----------
+    ax : Axes
+        Where to draw.
+    t, y : array_like
+        Time [s] and values, one per ``t``.
+    *fmt : str
+        Matplotlib's format string, if any.
+    **style
+        Line properties (``lw``, ``label``, ...).
+
+    Returns
+    -------
+    Line2D
+        The line drawn.
+    """
+    et, ey = envelope(t, y)
+    (drawn,) = ax.plot(et, ey, *fmt, **style)
+    return drawn
 
 
 def output_format(path: str | Path) -> str:
@@ -45,6 +132,26 @@ def output_format(path: str | Path) -> str:
         allowed = ", ".join(f".{f}" for f in FORMATS)
         raise ValueError(f"{path}: cannot write a figure with {got}; allowed are {allowed}")
     return suffix
+
+
+#: The most characters a line of a figure's title holds (8 in wide at the medium font size).
+TITLE_CHARS = 95
+
+
+def suptitle(fig: Figure, text: str) -> None:
+    """Title ``fig`` with ``text``, wrapped at :data:`TITLE_CHARS` so that a scenario's long
+    description is not cut at the figure's edges.
+
+    Parameters
+    ----------
+    fig : Figure
+        The figure.
+    text : str
+        The title.
+    """
+    import textwrap
+
+    fig.suptitle(textwrap.fill(text, TITLE_CHARS), fontsize="medium")
 
 
 def new_figure(panels: int, height_in: float) -> tuple[Figure, list[Axes]]:
@@ -98,25 +205,25 @@ def state_panels(
     import numpy as np
 
     ax = axes[0]
-    ax.plot(t, x, label="x")
-    ax.plot(t, x_ref, "--", label="x_d")
+    line(ax, t, x, label="x")
+    line(ax, t, x_ref, "--", label="x_d")
     ax.set_ylabel("x [m]")
     ax.legend(loc="best", fontsize="small")
     ax = axes[1]
-    ax.plot(t, theta, label="theta")
+    line(ax, t, theta, label="theta")
     if (np.nan_to_num(np.asarray(theta_ref, dtype=float)) != 0).any():
-        ax.plot(t, theta_ref, "--", label="theta_r")
+        line(ax, t, theta_ref, "--", label="theta_r")
         ax.legend(loc="best", fontsize="small")
     ax.set_ylabel("theta [rad]")
     ax = axes[2]
-    ax.plot(t, u, lw=0.6, label="u")
-    ax.plot(t, u0, lw=1.0, label="u0 (nominal)")
+    line(ax, t, u, lw=0.6, label="u")
+    line(ax, t, u0, lw=1.0, label="u0 (nominal)")
     if u1 is not None:
-        ax.plot(t, u1, lw=0.5, alpha=0.7, label="u1 (switching)")
+        line(ax, t, u1, lw=0.5, alpha=0.7, label="u1 (switching)")
     ax.set_ylabel("u [N m]")
     ax.legend(loc="best", fontsize="small")
     ax = axes[3]
-    ax.plot(t, sigma, lw=0.8)
+    line(ax, t, sigma, lw=0.8)
     ax.set_ylabel("sigma")
 
 
@@ -190,8 +297,8 @@ def figure(trace: Trace, title: str | None = None) -> Figure:
     if turns:
         # the heading loop's panel: the true heading against its reference
         ax = axes[4]
-        ax.plot(trace.time, trace.heading[:, 0], label="psi")
-        ax.plot(trace.time, trace.heading_ref[:, 0], "--", label="psi_d")
+        line(ax, trace.time, trace.heading[:, 0], label="psi")
+        line(ax, trace.time, trace.heading_ref[:, 0], "--", label="psi_d")
         ax.set_ylabel("heading [rad]")
         ax.legend(loc="best", fontsize="small")
         xy = trace.world_xy[-1]
@@ -203,7 +310,7 @@ def figure(trace: Trace, title: str | None = None) -> Figure:
         a.grid(True, alpha=0.3)
     sc = trace.scenario
     mode = sc.config["controller"]["mode"].upper()
-    fig.suptitle(title or f"{sc.name} ({mode}): {sc.description}", fontsize="medium")
+    suptitle(fig, title or f"{sc.name} ({mode}): {sc.description}")
     if trace.fallen_at_s is not None:
         mark_time(axes, trace.fallen_at_s, color="red", lw=0.8)
         axes[0].set_title(f"fell at t = {trace.fallen_at_s:.2f} s", color="red", fontsize="small")

@@ -529,13 +529,13 @@ def _what_if_figure(w: WhatIf) -> Any:
         ("sigma", where_loop_ran(rec, "sigma"), where_loop_ran(new, "sigma")),
     )
     for ax, (label, a, b) in zip(axes, panels, strict=True):
-        ax.plot(t, a, lw=0.8, label="recorded")
-        ax.plot(t, b, lw=0.8, ls="--", label="what-if")
+        plot.line(ax, t, a, lw=0.8, label="recorded")
+        plot.line(ax, t, b, lw=0.8, ls="--", label="what-if")
         ax.set_ylabel(label)
         ax.grid(True, alpha=0.3)
         ax.legend(loc="best", fontsize="small")
     axes[-1].set_xlabel("MCU time since the first sensor message [s]")
-    fig.suptitle(f"twmr replay what-if ({', '.join(w.changes)}): {w.path.name}", fontsize="medium")
+    plot.suptitle(fig, f"twmr replay what-if ({', '.join(w.changes)}): {w.path.name}")
     return fig
 
 

@@ -1482,9 +1482,9 @@ def _host_figure(log: RunLog) -> Any:
             rx = np.asarray(tm["rx_to_tx_us"], dtype=float)
             if "answered" in tm and tm["answered"].dtype == bool:
                 rx = np.where(tm["answered"], rx, np.nan)
-            ax.plot(tt, rx, lw=0.6, label="rx_to_tx")
+            plot.line(ax, tt, rx, lw=0.6, label="rx_to_tx")
         if "lateness_us" in tm:
-            ax.plot(tt, tm["lateness_us"], lw=0.6, label="lateness")
+            plot.line(ax, tt, tm["lateness_us"], lw=0.6, label="lateness")
         ax.legend(loc="best", fontsize="small")
     else:
         ax.text(0.5, 0.5, "no /timing channel", ha="center", va="center", transform=ax.transAxes)
@@ -1530,7 +1530,7 @@ def _host_figure(log: RunLog) -> Any:
         what += f" {json.loads(info['scenario_json'])['name']}"
     except (KeyError, ValueError, TypeError):
         pass
-    fig.suptitle(_title(log, what), fontsize="medium")
+    plot.suptitle(fig, _title(log, what))
     return fig
 
 
@@ -1544,14 +1544,14 @@ def _vrobot_figure(log: RunLog) -> Any:
     t = np.asarray(tr["tick"], dtype=float) * p
     st = np.asarray(tr["state"], dtype=float)
     fig, axes = plot.new_figure(4, 9)
-    axes[0].plot(t, st[:, 0])
+    plot.line(axes[0], t, st[:, 0])
     axes[0].set_ylabel("x [m]")
-    axes[1].plot(t, st[:, 2])
+    plot.line(axes[1], t, st[:, 2])
     axes[1].set_ylabel("theta [rad]")
     if "duty" in tr:
         duty = np.asarray(tr["duty"], dtype=float)
-        axes[2].plot(t, duty[:, 0], lw=0.6, label="left")
-        axes[2].plot(t, duty[:, 1], lw=0.6, label="right")
+        plot.line(axes[2], t, duty[:, 0], lw=0.6, label="left")
+        plot.line(axes[2], t, duty[:, 1], lw=0.6, label="right")
         axes[2].legend(loc="best", fontsize="small")
     axes[2].set_ylabel("duty")
     if "status" in tr:
@@ -1568,5 +1568,5 @@ def _vrobot_figure(log: RunLog) -> Any:
             plot.mark_time(axes, float(v) * p, color=color, lw=0.8)
     for a in axes:
         a.grid(True, alpha=0.3)
-    fig.suptitle(_title(log, f"virtual robot {meta.get('scenario', '')}"), fontsize="medium")
+    plot.suptitle(fig, _title(log, f"virtual robot {meta.get('scenario', '')}"))
     return fig
