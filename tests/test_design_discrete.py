@@ -172,3 +172,70 @@ def test_design_cli_dlqr_place_margins(capsys) -> None:
     assert code == 2 and "4 poles" in err
     code, _, err = _cli(capsys, "design", "margins", "--gains", "1,2,3")
     assert code == 2 and "gains" in err
+
+
+def test_margins_say_when_the_nominal_loop_is_unstable(capsys) -> None:
+    """The paper's experimental gains of S6/S7, k = [-10, -0.5, -35, -3], leave the nominal
+    loop of the paper's model with a slowly growing oscillation (oracle: the eigenvalues of
+    A - G k^T from scipy/numpy, and of the ZOH loop from python-control's c2d). Margins of such
+    a loop mean nothing: ``stable`` is false, the range is nan, and the command says so with
+    the poles and exits 2, where it used to report a gain range of 0x to 17.7x."""
+    k = np.array([-10.0, -0.5, -35.0, -3.0])
+    a0, g0 = design.linearize(MODEL)
+    s_poles = np.linalg.eigvals(a0 - np.outer(g0, k))
+    assert max(s_poles.real) > 0.02  # the oracle: an unstable pair near +0.024 +- 1.1j 1/s
+    sysd = control.c2d(control.ss(a0, g0[:, None], np.eye(4), np.zeros((4, 1))), 0.001)
+    z_ref = np.linalg.eigvals(np.asarray(sysd.A) - np.asarray(sysd.B) @ k[None, :])
+    mg = design.margins(MODEL, k, 0.001)
+    assert not mg.stable
+    assert mg.closed_loop_radius == pytest.approx(max(abs(z_ref)), abs=1e-12)
+    assert all(math.isnan(v) for v in mg.stable_gain_range)
+    (growth,) = {round(z.real, 9) for z in mg.unstable_poles_s}
+    want = max(np.log(z_ref[abs(z_ref) >= 1.0]).real) / 0.001
+    assert growth == pytest.approx(want, rel=1e-6)
+    # the sampled loop's growth is the continuous loop's, up to the hold's effect at 1 kHz
+    assert growth == pytest.approx(max(s_poles.real), rel=1e-3)
+    code, _, err = _cli(capsys, "design", "margins", "--gains", "-10,-0.5,-35,-3")
+    assert code == 2
+    assert "unstable" in err and f"{mg.closed_loop_radius:.8f}" in err and "no margins" in err
+    # the same, as the scenario that runs them
+    code, _, err = _cli(capsys, "design", "margins", "s7")
+    assert code == 2 and "S7 (ismc)" in err and "unstable" in err
+    # stable gains are stable, and their range contains 1
+    good = design.margins(MODEL, design.lqr(MODEL, PAPER_Q, 1.0).gains, 0.001)
+    assert good.stable and good.closed_loop_radius < 1.0
+    low, high = good.stable_gain_range
+    assert low < 1.0 < high
+
+
+def test_margins_of_a_scenario_take_its_gains_period_and_design_model(capsys) -> None:
+    """``twmr design margins SCENARIO`` analyses what the scenario runs: S1's resolved gains
+    at its period on its design model, with ``--set`` applied; it refuses the loop options
+    beside a scenario, ``--set`` without one, and a controller without state feedback."""
+    from twmr import scenario
+
+    sc = scenario.load("s1", ["period_s=0.005", "model.com_height_m=0.15"])
+    c = sc.config
+    want = design.margins(
+        design.RobotModel.from_mapping(c["model"]), c["controller"]["gains"], 0.005
+    )
+    code, out, err = _cli(
+        capsys,
+        "design",
+        "margins",
+        "s1",
+        "--set",
+        "period_s=0.005",
+        "--set",
+        "model.com_height_m=0.15",
+    )
+    assert code == 0, err
+    assert "T = 0.005 s" in out and "S1 (lqr)" in out
+    assert f"{want.phase_margin_deg:.2f} deg" in out and f"{want.delay_margin_ticks} ticks" in out
+    assert f"{c['controller']['gains'][0]:.4f}" in out
+    code, _, err = _cli(capsys, "design", "margins", "s1", "--gains", "1,2,3,4", "--r", "2")
+    assert code == 2 and "give a scenario or --gains, --r, not both" in err
+    code, _, err = _cli(capsys, "design", "margins", "--set", "period_s=0.002")
+    assert code == 2 and "give one first" in err
+    code, _, err = _cli(capsys, "design", "margins", "s3", "--set", "controller.mode=fuzzy")
+    assert code == 2 and "'fuzzy'" in err and "controller.mode=lqr" in err

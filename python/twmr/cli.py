@@ -1268,15 +1268,85 @@ def cmd_design_place(args: argparse.Namespace) -> int:
     return 0
 
 
+#: ``twmr design margins`` defaults without a scenario: the paper's Q, R and the 1 kHz loop.
+MARGINS_DEFAULT_Q = (50.0, 0.1, 500.0, 1.0)
+MARGINS_DEFAULT_R = 1.0
+MARGINS_DEFAULT_PERIOD_S = 0.001
+
+
+def _margins_loop(args: argparse.Namespace) -> tuple[design.RobotModel, list[float], float, str]:
+    """The loop ``twmr design margins`` analyses: ``(model, k, period [s], what it is)``, from
+    a scenario (its controller's gains, period and design model, with ``--robot`` and
+    ``--set``) or from ``--gains``/``--q``/``--r``/``--period-s``/``--model``, not both."""
+    from . import design, scenario
+
+    loop_flags = [
+        flag
+        for flag, value in (
+            ("--gains", args.gains),
+            ("--q", args.q),
+            ("--r", args.r),
+            ("--period-s", args.period_s),
+            ("--model", args.model),
+        )
+        if value is not None
+    ]
+    if args.scenario is None:
+        if args.robot or args.set:
+            raise design.DesignError(
+                "--robot and --set change a scenario: give one first, "
+                "e.g. twmr design margins s1 --robot my_robot.toml"
+            )
+        model = _model(args.model)
+        q = args.q if args.q is not None else list(MARGINS_DEFAULT_Q)
+        r = args.r if args.r is not None else MARGINS_DEFAULT_R
+        gains = args.gains if args.gains is not None else list(design.lqr(model, q, r).gains)
+        if len(gains) != 4:
+            raise design.DesignError(f"--gains must give 4 numbers, got {len(gains)}")
+        period = args.period_s if args.period_s is not None else MARGINS_DEFAULT_PERIOD_S
+        return model, list(gains), period, "given" if args.gains is not None else "LQR of Q, R"
+    if loop_flags:
+        raise design.DesignError(
+            f"give a scenario or {', '.join(loop_flags)}, not both: {args.scenario} sets the "
+            "gains, the period and the model (change them with --set, e.g. "
+            "--set controller.gains=[...])"
+        )
+    sc = scenario.load(args.scenario, _overrides(args))
+    c = sc.config
+    mode = c["controller"]["mode"]
+    if mode not in ("lqr", "ismc"):
+        raise design.DesignError(
+            f"{sc.name}'s controller is {mode!r}: the margins are of the nominal state feedback "
+            "u0 = -k^T x of the lqr and ismc modes, which this controller does not run "
+            "(choose one with --set controller.mode=lqr or ismc)"
+        )
+    model = design.RobotModel.from_mapping(c["model"])
+    return model, list(c["controller"]["gains"]), float(c["period_s"]), f"{sc.name} ({mode})"
+
+
 def cmd_design_margins(args: argparse.Namespace) -> int:
     from . import design
 
-    model = _model(args.model)
-    gains = args.gains if args.gains is not None else design.lqr(model, args.q, args.r).gains
-    if len(gains) != 4:
-        raise design.DesignError(f"--gains must give 4 numbers, got {len(gains)}")
-    mg = design.margins(model, gains, args.period_s)
-    print(f"k             = [{', '.join(f'{v:.4f}' for v in gains)}]   T = {mg.period_s:g} s")
+    model, gains, period_s, source = _margins_loop(args)
+    mg = design.margins(model, gains, period_s)
+    if not mg.stable:
+        rates = ", ".join(
+            f"{z.real:+.4g}{z.imag:+.4g}j" if abs(z.imag) > 1e-12 else f"{z.real:+.4g}"
+            for z in mg.unstable_poles_s
+        )
+        growth = max(z.real for z in mg.unstable_poles_s)
+        doubling = f", doubling every {math.log(2.0) / growth:.3g} s" if growth > 0 else ""
+        print(f"k             = [{', '.join(f'{v:.4f}' for v in gains)}]   T = {mg.period_s:g} s")
+        raise design.DesignError(
+            f"the nominal closed loop of these gains ({source}) is unstable on the design model: "
+            f"largest |z| = {mg.closed_loop_radius:.8f} (poles s = {rates} 1/s{doubling}), so "
+            "it has no margins; choose gains whose nominal loop is stable (twmr design lqr, "
+            "dlqr or place)"
+        )
+    print(
+        f"k             = [{', '.join(f'{v:.4f}' for v in gains)}]   T = {mg.period_s:g} s"
+        f"   ({source}; the design model)"
+    )
     gms = ", ".join(
         f"{g:.4g} ({20 * math.log10(g):+.1f} dB) at {w:.4g} rad/s"
         for g, w in zip(mg.gain_margins, mg.phase_crossovers_radps, strict=True)
@@ -1753,10 +1823,22 @@ def build_parser() -> argparse.ArgumentParser:
     mg = dsub.add_parser(
         "margins", help="gain, phase and delay margins of the sampled loop (broken at the input)"
     )
+    mg.add_argument(
+        "scenario",
+        nargs="?",
+        metavar="SCENARIO",
+        help="a preset or a scenario TOML: the margins of its controller's gains at its period, "
+        "on its design model (with --robot FILE and --set); without it, the loop of the "
+        "options below",
+    )
+    mg.add_argument("--robot", metavar="FILE", help="with SCENARIO: robot hardware file")
+    mg.add_argument(
+        "--set", action="append", metavar="KEY=VALUE", help="with SCENARIO: override a key"
+    )
     mg.add_argument("--gains", type=_floats, help="k (default: the LQR of --q, --r)")
-    mg.add_argument("--q", type=_floats, default=[50.0, 0.1, 500.0, 1.0], help="diag(Q)")
-    mg.add_argument("--r", type=float, default=1.0, help="R (> 0)")
-    mg.add_argument("--period-s", type=float, default=0.001, help="loop period T [s]")
+    mg.add_argument("--q", type=_floats, help="diag(Q) (default 50,0.1,500,1)")
+    mg.add_argument("--r", type=float, help="R (> 0; default 1)")
+    mg.add_argument("--period-s", type=float, help="loop period T [s] (default 0.001)")
     mg.add_argument("--model", action="append", metavar="KEY=VALUE", help="model parameter")
     mg.set_defaults(func=cmd_design_margins)
     rh = dsub.add_parser("rho", help="ISMC switching gain from friction bounds")

@@ -1060,6 +1060,10 @@ class LoopMargins:
         (``-1`` when unbounded: no gain crossover).
     period_s : float
         Loop period [s].
+    closed_loop_poles : tuple of complex
+        The eigenvalues of the closed loop ``Phi - Gamma k^T`` at the designed gains (z-plane).
+        Margins describe a loop that is stable to begin with: when one of them is on or outside
+        the unit circle (:attr:`stable` false) the margins above mean nothing.
     """
 
     gain_margin: float
@@ -1070,13 +1074,38 @@ class LoopMargins:
     delay_margin_s: float
     delay_margin_ticks: int
     period_s: float
+    closed_loop_poles: tuple[complex, ...] = ()
+
+    @property
+    def closed_loop_radius(self) -> float:
+        """The largest ``|z|`` of :attr:`closed_loop_poles` [1] (``nan`` if none were given)."""
+        return max((abs(z) for z in self.closed_loop_poles), default=math.nan)
+
+    @property
+    def stable(self) -> bool:
+        """Whether the closed loop at the designed gains is stable: every pole inside the unit
+        circle."""
+        return self.closed_loop_radius < 1.0
+
+    @property
+    def unstable_poles_s(self) -> tuple[complex, ...]:
+        """The closed-loop poles on or outside the unit circle, as continuous-time rates
+        ``s = ln(z) / T`` [1/s] (a real part > 0 grows as ``exp(Re s t)``)."""
+        return tuple(
+            complex(np.log(complex(z))) / self.period_s
+            for z in self.closed_loop_poles
+            if abs(z) >= 1.0
+        )
 
     @property
     def stable_gain_range(self) -> tuple[float, float]:
         """The factors on the loop gain between which the loop stays stable [1]: the largest
         gain margin below 1 and the smallest above it (``0`` and ``inf`` where there is none).
         Scaling the gains from 1 towards either end, a closed-loop pole first reaches the unit
-        circle there, at that margin's phase crossover."""
+        circle there, at that margin's phase crossover. ``(nan, nan)`` when the loop is not
+        :attr:`stable` at the designed gains (factor 1)."""
+        if not self.stable:
+            return math.nan, math.nan
         lower = max((g for g in self.gain_margins if g < 1.0), default=0.0)
         upper = min((g for g in self.gain_margins if g > 1.0), default=math.inf)
         return lower, upper
@@ -1188,6 +1217,8 @@ def margins(
     Returns
     -------
     LoopMargins
+        With the closed-loop poles at the designed gains: check :attr:`LoopMargins.stable`
+        first, since the margins of a loop that is unstable to begin with mean nothing.
     """
     import scipy.optimize
 
@@ -1232,6 +1263,9 @@ def margins(
     dm = min(delays) if delays else (math.inf if not pms else 0.0)
     # the largest whole d with d T < dm; -1 when the margin is unbounded (no gain crossover)
     ticks = max(0, math.ceil(dm / period) - 1) if math.isfinite(dm) else -1
+    a0, g0 = linearize(model)
+    phi, gamma = discretize(a0, g0, period)
+    poles = tuple(complex(z) for z in np.linalg.eigvals(phi - np.outer(gamma, k)))
     return LoopMargins(
         gain_margin=gm,
         gain_margins=gms,
@@ -1241,6 +1275,7 @@ def margins(
         delay_margin_s=dm,
         delay_margin_ticks=ticks,
         period_s=period,
+        closed_loop_poles=poles,
     )
 
 
