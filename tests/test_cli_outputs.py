@@ -99,3 +99,25 @@ def test_an_output_directory_that_is_a_file_is_refused(
     assert cli.main([*argv, "--out", str(blocked)]) == 2
     err = capsys.readouterr().err
     assert err.startswith(f"twmr: error: --out {blocked}: is a file; give a directory"), err
+
+
+def test_twmr_run_notes_gains_that_do_not_stabilise_the_nominal_model(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """S7 runs the paper's experimental gains, whose nominal loop is unstable (oracle: the
+    eigenvalues of A - G k^T, computed here); ``twmr run`` says so before it connects, naming
+    the poles, and S1's LQR gains get no such note."""
+    import numpy as np
+    from twmr import design
+
+    a0, g0 = design.linearize(design.RobotModel())
+    poles = np.linalg.eigvals(a0 - np.outer(g0, [-10.0, -0.5, -35.0, -3.0]))
+    assert max(poles.real) > 0
+    assert cli.main(["run", "s7", "--duration-s", "0.05", "--no-log"]) == 0
+    out = capsys.readouterr().out
+    first = out.splitlines()[0]
+    assert first.startswith("twmr: note: gains k = [-10.0, -0.5, -35.0, -3.0] do not stabilise")
+    assert f"{max(poles.real):.4g}" in first and "switching term" in first
+    assert "twmr design margins s7" in first
+    assert cli.main(["run", "s1", "--duration-s", "0.05", "--no-log"]) == 0
+    assert "do not stabilise" not in capsys.readouterr().out

@@ -575,6 +575,29 @@ def cmd_robot_params(args: argparse.Namespace) -> int:
     return 0
 
 
+def _note_unstable_nominal(sc: Any, given: str) -> None:
+    """Say, before a run, when the scenario's state-feedback gains leave the nominal linear
+    model unstable (as ``twmr sim`` does): only a switching law then holds the robot, and a
+    live update to gains like these would be refused. ``given`` is the scenario as the user
+    named it, for the command that says more."""
+    import shlex
+
+    ctrl = sc.config["controller"]
+    if ctrl["mode"] not in ("lqr", "ismc") or sc.design.get("hurwitz", True):
+        return
+    held = (
+        "the ISMC's switching term has to hold the robot"
+        if ctrl["mode"] == "ismc"
+        else "nothing else holds the robot under lqr"
+    )
+    print(
+        f"twmr: note: gains k = {[round(k, 4) for k in ctrl['gains']]} do not stabilise the "
+        f"nominal linear model (closed-loop poles {_fmt_poles(sc.design['poles'])}); {held} "
+        f"(twmr design margins {shlex.quote(given)} gives the growth rate)",
+        flush=True,
+    )
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     import os
     import tempfile
@@ -652,6 +675,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         raise ValueError(f"--foxglove {args.foxglove}: a TCP port is 0..65535")
     if args.control_socket and args.no_control_socket:
         raise ValueError("give --control-socket PATH or --no-control-socket, not both")
+    _note_unstable_nominal(sc, args.scenario)
     # ---- connect
     live = None
     if args.foxglove is not None:
