@@ -1292,10 +1292,11 @@ def cmd_design_place(args: argparse.Namespace) -> int:
     return 0
 
 
-#: ``twmr design margins`` defaults without a scenario: the paper's Q, R and the 1 kHz loop.
-MARGINS_DEFAULT_Q = (50.0, 0.1, 500.0, 1.0)
-MARGINS_DEFAULT_R = 1.0
-MARGINS_DEFAULT_PERIOD_S = 0.001
+#: The design commands' defaults: the paper's Q and R (``twmr design lqr``, ``dlqr``, and
+#: ``margins`` without a scenario) and the 1 kHz loop.
+DESIGN_DEFAULT_Q = (50.0, 0.1, 500.0, 1.0)
+DESIGN_DEFAULT_R = 1.0
+DESIGN_DEFAULT_PERIOD_S = 0.001
 
 
 def _margins_loop(args: argparse.Namespace) -> tuple[design.RobotModel, list[float], float, str]:
@@ -1322,12 +1323,12 @@ def _margins_loop(args: argparse.Namespace) -> tuple[design.RobotModel, list[flo
                 "e.g. twmr design margins s1 --robot my_robot.toml"
             )
         model = _model(args.model)
-        q = args.q if args.q is not None else list(MARGINS_DEFAULT_Q)
-        r = args.r if args.r is not None else MARGINS_DEFAULT_R
+        q = args.q if args.q is not None else list(DESIGN_DEFAULT_Q)
+        r = args.r if args.r is not None else DESIGN_DEFAULT_R
         gains = args.gains if args.gains is not None else list(design.lqr(model, q, r).gains)
         if len(gains) != 4:
             raise design.DesignError(f"--gains must give 4 numbers, got {len(gains)}")
-        period = args.period_s if args.period_s is not None else MARGINS_DEFAULT_PERIOD_S
+        period = args.period_s if args.period_s is not None else DESIGN_DEFAULT_PERIOD_S
         return model, list(gains), period, "given" if args.gains is not None else "LQR of Q, R"
     if loop_flags:
         raise design.DesignError(
@@ -1353,6 +1354,10 @@ def cmd_design_margins(args: argparse.Namespace) -> int:
 
     model, gains, period_s, source = _margins_loop(args)
     mg = design.margins(model, gains, period_s)
+    print(
+        f"k             = [{', '.join(f'{v:.4f}' for v in gains)}]   T = {mg.period_s:g} s"
+        f"   ({source}; the design model)"
+    )
     if not mg.stable:
         rates = ", ".join(
             f"{z.real:+.4g}{z.imag:+.4g}j" if abs(z.imag) > 1e-12 else f"{z.real:+.4g}"
@@ -1360,17 +1365,12 @@ def cmd_design_margins(args: argparse.Namespace) -> int:
         )
         growth = max(z.real for z in mg.unstable_poles_s)
         doubling = f", doubling every {math.log(2.0) / growth:.3g} s" if growth > 0 else ""
-        print(f"k             = [{', '.join(f'{v:.4f}' for v in gains)}]   T = {mg.period_s:g} s")
         raise design.DesignError(
             f"the nominal closed loop of these gains ({source}) is unstable on the design model: "
             f"largest |z| = {mg.closed_loop_radius:.8f} (poles s = {rates} 1/s{doubling}), so "
             "it has no margins; choose gains whose nominal loop is stable (twmr design lqr, "
             "dlqr or place)"
         )
-    print(
-        f"k             = [{', '.join(f'{v:.4f}' for v in gains)}]   T = {mg.period_s:g} s"
-        f"   ({source}; the design model)"
-    )
     gms = ", ".join(
         f"{g:.4g} ({20 * math.log10(g):+.1f} dB) at {w:.4g} rad/s"
         for g, w in zip(mg.gain_margins, mg.phase_crossovers_radps, strict=True)
@@ -1823,16 +1823,18 @@ def build_parser() -> argparse.ArgumentParser:
     lq.add_argument(
         "--q",
         type=_floats,
-        default=[50.0, 0.1, 500.0, 1.0],
+        default=list(DESIGN_DEFAULT_Q),
         help="diag(Q), comma-separated (a leading minus works: --q -1,0,0,0)",
     )
-    lq.add_argument("--r", type=float, default=1.0, help="R (> 0)")
+    lq.add_argument("--r", type=float, default=DESIGN_DEFAULT_R, help="R (> 0)")
     lq.add_argument("--model", action="append", metavar="KEY=VALUE", help="model parameter")
     lq.set_defaults(func=cmd_design_lqr)
     dl = dsub.add_parser("dlqr", help="discrete-time LQR gains at the loop rate")
-    dl.add_argument("--q", type=_floats, default=[50.0, 0.1, 500.0, 1.0], help="diag(Q)")
-    dl.add_argument("--r", type=float, default=1.0, help="R (> 0)")
-    dl.add_argument("--period-s", type=float, default=0.001, help="loop period T [s]")
+    dl.add_argument("--q", type=_floats, default=list(DESIGN_DEFAULT_Q), help="diag(Q)")
+    dl.add_argument("--r", type=float, default=DESIGN_DEFAULT_R, help="R (> 0)")
+    dl.add_argument(
+        "--period-s", type=float, default=DESIGN_DEFAULT_PERIOD_S, help="loop period T [s]"
+    )
     dl.add_argument("--model", action="append", metavar="KEY=VALUE", help="model parameter")
     dl.set_defaults(func=cmd_design_dlqr)
     pp = dsub.add_parser("place", help="state-feedback gains placing the closed-loop poles")

@@ -1158,7 +1158,7 @@ def sampled_loop_radius(
 
 
 def sampled_loop_matrix(
-    phi: np.ndarray, gamma: np.ndarray, gains: Sequence[float], delay_ticks: int
+    phi: np.ndarray, gamma: np.ndarray, gains: Sequence[float] | np.ndarray, delay_ticks: int
 ) -> np.ndarray:
     """The state matrix of the nominal sampled loop ``u[k] = -k^T x[k - d]`` (see
     :func:`sampled_loop_radius`), for a discretisation ``phi``, ``gamma`` computed once
@@ -1265,7 +1265,7 @@ def margins(
     ticks = max(0, math.ceil(dm / period) - 1) if math.isfinite(dm) else -1
     a0, g0 = linearize(model)
     phi, gamma = discretize(a0, g0, period)
-    poles = tuple(complex(z) for z in np.linalg.eigvals(phi - np.outer(gamma, k)))
+    poles = tuple(complex(z) for z in np.linalg.eigvals(sampled_loop_matrix(phi, gamma, k, 0)))
     return LoopMargins(
         gain_margin=gm,
         gain_margins=gms,
