@@ -118,9 +118,16 @@ pub(crate) fn affine_forces(
 /// angle only, so it is off the chain through the speeds.
 #[inline(always)]
 pub(crate) fn inverse_mass(a: f64, b: f64, c: f64, co: f64) -> (f64, f64, f64) {
-    let bco = b * co;
-    let inv_det = 1.0 / (a * c - bco * bco);
+    let (bco, inv_det) = mass_terms(a, b, c, co);
     (a * inv_det, bco * inv_det, c * inv_det)
+}
+
+/// The mass matrix's off-diagonal `b co` and `1 / det` (`det = a c - (b co)^2`), which
+/// [`inverse_mass`] and the Karnopp solve both start from.
+#[inline(always)]
+fn mass_terms(a: f64, b: f64, c: f64, co: f64) -> (f64, f64) {
+    let bco = b * co;
+    (bco, 1.0 / (a * c - bco * bco))
 }
 
 /// `(xddot, thetaddot)` from the forces `(r1, r2)` and [`inverse_mass`]'s `(ai, bi, ci)`.
@@ -442,8 +449,7 @@ impl Plant {
             h1 += extra_x;
         }
         let (r1, r2) = if self.has_coulomb {
-            let bco = b * co;
-            let inv_det = 1.0 / (a * c - bco * bco);
+            let (bco, inv_det) = mass_terms(a, b, c, co);
             let (tc, fc) = self.coulomb(xd, thd, h1, h2, a, bco, c, inv_det);
             (h1 + tc * self.inv_r - fc, h2 - tc)
         } else {
