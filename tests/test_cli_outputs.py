@@ -121,3 +121,31 @@ def test_twmr_run_notes_gains_that_do_not_stabilise_the_nominal_model(
     assert "twmr design margins s7" in first
     assert cli.main(["run", "s1", "--duration-s", "0.05", "--no-log"]) == 0
     assert "do not stabilise" not in capsys.readouterr().out
+
+
+def test_twmr_run_refuses_lqr_gains_that_do_not_stabilise_the_nominal_model(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Under ``lqr`` nothing but the gains holds the robot: S7's paper gains (unstable on the
+    nominal model, oracle: the eigenvalues of A - G k^T) are refused with exit 2 before the
+    robot is reached or a log is made, and ``--allow-unstable-gains`` runs them with the
+    note. S1's LQR gains under ``lqr`` are not refused."""
+    import numpy as np
+    from twmr import design
+
+    a0, g0 = design.linearize(design.RobotModel())
+    poles = np.linalg.eigvals(a0 - np.outer(g0, [-10.0, -0.5, -35.0, -3.0]))
+    growth = f"{max(poles.real):.4g}"
+    log = tmp_path / "s7-lqr.mcap"
+    lqr = ["--set", "controller.mode=lqr", "--duration-s", "0.05"]
+    assert cli.main(["run", "s7", *lqr, "--log", str(log)]) == 2
+    cap = capsys.readouterr()
+    assert cap.err.startswith("twmr: error: controller gains k = [-10.0, -0.5, -35.0, -3.0]")
+    assert growth in cap.err and "not arming" in cap.err and "--allow-unstable-gains" in cap.err
+    assert "twmr: connected" not in cap.out and not log.exists()
+    assert cli.main(["run", "s7", *lqr, "--log", str(log), "--allow-unstable-gains"]) == 0
+    out = capsys.readouterr().out
+    assert out.splitlines()[0].startswith("twmr: note: gains k = [-10.0, -0.5, -35.0, -3.0]")
+    assert "nothing else holds the robot under lqr" in out and log.exists()
+    assert cli.main(["run", "s1", *lqr, "--no-log"]) == 0
+    assert "do not stabilise" not in capsys.readouterr().out

@@ -575,25 +575,44 @@ def cmd_robot_params(args: argparse.Namespace) -> int:
     return 0
 
 
-def _note_unstable_nominal(sc: Any, given: str) -> None:
-    """Say, before a run, when the scenario's state-feedback gains leave the nominal linear
-    model unstable (as ``twmr sim`` does): only a switching law then holds the robot, and a
-    live update to gains like these would be refused. ``given`` is the scenario as the user
-    named it, for the command that says more."""
+def _check_unstable_nominal(sc: Any, given: str, allow: bool) -> None:
+    """Before a run, the scenario's state-feedback gains against the nominal linear model (as
+    ``twmr sim`` checks them). Gains that leave it unstable are refused under ``lqr``, where
+    nothing else holds the robot, unless ``allow`` (``--allow-unstable-gains``: the design
+    model may be wrong, the robot may be held); under ``ismc`` only the switching term holds
+    it, and a note says so. A live update to gains like these would be refused either way.
+    ``given`` is the scenario as the user named it, for the command that says more.
+
+    Raises
+    ------
+    ValueError
+        ``lqr`` gains whose nominal closed loop has a pole with a real part >= 0 [1/s], and
+        ``allow`` is false.
+    """
     import shlex
 
     ctrl = sc.config["controller"]
     if ctrl["mode"] not in ("lqr", "ismc") or sc.design.get("hurwitz", True):
         return
+    k = [round(k, 4) for k in ctrl["gains"]]
+    poles = _fmt_poles(sc.design["poles"])
+    more = f"twmr design margins {shlex.quote(given)} gives the growth rate"
+    if ctrl["mode"] == "lqr" and not allow:
+        raise ValueError(
+            f"controller gains k = {k} do not stabilise the nominal linear model (closed-loop "
+            f"poles {poles}), and under lqr nothing else holds the robot: not arming ({more}). "
+            "Give gains that stabilise it (twmr design lqr, or controller.q and controller.r "
+            "in place of controller.gains), run the ismc mode, or pass "
+            "--allow-unstable-gains if the robot is held and you mean to try them"
+        )
     held = (
         "the ISMC's switching term has to hold the robot"
         if ctrl["mode"] == "ismc"
-        else "nothing else holds the robot under lqr"
+        else "nothing else holds the robot under lqr (--allow-unstable-gains)"
     )
     print(
-        f"twmr: note: gains k = {[round(k, 4) for k in ctrl['gains']]} do not stabilise the "
-        f"nominal linear model (closed-loop poles {_fmt_poles(sc.design['poles'])}); {held} "
-        f"(twmr design margins {shlex.quote(given)} gives the growth rate)",
+        f"twmr: note: gains k = {k} do not stabilise the nominal linear model (closed-loop "
+        f"poles {poles}); {held} ({more})",
         flush=True,
     )
 
@@ -613,6 +632,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
         teleop_fd = require_tty()  # before anything: no terminal, no teleop
     sc = scenario.robot_scenario(scenario.load(args.scenario, _overrides(args)))
+    _check_unstable_nominal(sc, args.scenario, args.allow_unstable_gains)
     drivers, driven = _drive_drivers(args, sc, teleop_fd)
     duration_s: float | None = (
         _positive_seconds(args.duration_s, "--duration-s")
@@ -675,7 +695,6 @@ def cmd_run(args: argparse.Namespace) -> int:
         raise ValueError(f"--foxglove {args.foxglove}: a TCP port is 0..65535")
     if args.control_socket and args.no_control_socket:
         raise ValueError("give --control-socket PATH or --no-control-socket, not both")
-    _note_unstable_nominal(sc, args.scenario)
     # ---- connect
     live = None
     if args.foxglove is not None:
@@ -1623,6 +1642,11 @@ def build_parser() -> argparse.ArgumentParser:
         "--clear-faults",
         action="store_true",
         help="clear faults the MCU latched in an earlier run (after checking the robot)",
+    )
+    r.add_argument(
+        "--allow-unstable-gains",
+        action="store_true",
+        help="arm lqr gains that do not stabilise the nominal linear model (refused otherwise)",
     )
     r.add_argument(
         "--arm-limit-rad",
