@@ -290,3 +290,172 @@ fn the_gyro_z_bias_is_calibrated_with_the_pitch_bias_when_the_loop_is_on() {
         "the loop off keeps its z bias untouched"
     );
 }
+
+#[test]
+fn the_calibrated_z_bias_reaches_the_heading_estimate() {
+    // after the calibration, a still robot whose gyro reads its bias has a zero yaw-rate
+    // estimate and holds its heading: the bias is subtracted in the estimator, not only stored
+    let sample = |gz: f64| SensorSample {
+        gyro_rad_s: [0.0, 0.01, gz],
+        accel_mps2: [0.0, 0.0, 9.81],
+        battery_v: 11.1,
+        ..SensorSample::default()
+    };
+    let mut lp = BalanceLoop::new(&config(true)).unwrap();
+    for _ in 0..100 {
+        lp.calibration_sample(&sample(0.03));
+    }
+    lp.finish_calibration();
+    for k in 0..50 {
+        let o = lp.step_measured(k as f64 * T, &sample(0.03));
+        // (the mean of 100 samples of 0.03 rounds to within an ulp of it)
+        assert!(o.yaw_rate_radps.abs() < 1e-16, "tick {k}: {}", o.yaw_rate_radps);
+        assert!(o.heading_rad.abs() < 1e-17, "tick {k}: {}", o.heading_rad);
+    }
+}
+
+#[test]
+fn the_heading_estimator_bias_reset_and_last_estimate() {
+    let cfg = YawConfig {
+        gyro_bias_rad_s: 0.01,
+        ..YawConfig::default()
+    };
+    let (r, w) = (0.08, cfg.wheel_base_m);
+    let mut h = HeadingEstimator::new(&cfg, r, T);
+    assert_eq!(h.gyro_bias_rad_s(), 0.01);
+    h.set_gyro_bias(0.05);
+    assert_eq!(h.gyro_bias_rad_s(), 0.05);
+    // the first sample takes the encoder heading, with the rate the gyro minus the new bias
+    let first = h.update([0.1, 0.4], 0.3);
+    assert_eq!(first, (r / w * (0.4 - 0.1), 0.3 - 0.05));
+    assert_eq!(h.estimate(), first);
+    // a filtered sample: alpha (psi + T rate) + (1 - alpha) psi_enc
+    let alpha = cfg.heading_tau_s / (cfg.heading_tau_s + T);
+    let (psi, rate) = h.update([0.0, 0.9], -0.2);
+    let want = alpha * (first.0 + T * (-0.2 - 0.05)) + (1.0 - alpha) * (r / w * 0.9);
+    assert!((psi - want).abs() < 1e-15, "{psi} vs {want}");
+    assert_eq!(h.estimate(), (psi, rate));
+    // after a reset the next sample is the encoder heading again, whatever came before
+    h.reset();
+    let again = h.update([-0.2, 0.6], 0.0);
+    assert_eq!(again.0, r / w * (0.6 - (-0.2)));
+}
+
+#[test]
+fn the_yaw_law_is_its_closed_form() {
+    // -(k_psi (psi - psi_d) + k_r (psid - omega_d)) + (2 r / W) (J domega_d/dt + c omega_d),
+    // every term nonzero and of its own size, so that a sign or a term wrong shows
+    let cfg = YawConfig {
+        gains: [1.7, 0.3],
+        wheel_base_m: 0.25,
+        yaw_inertia_kgm2: 0.04,
+        yaw_friction_nms_per_rad: 0.015,
+        ..YawConfig::default()
+    };
+    let r_w = 0.09;
+    let reference = ismc_core::RefSample {
+        heading_rad: 0.4,
+        yaw_rate_radps: 0.7,
+        yaw_accel_radps2: 2.5,
+        ..Default::default()
+    };
+    let (psi, psid) = (0.15, -0.35);
+    let ff = 2.0 * r_w / 0.25 * (0.04 * 2.5 + 0.015 * 0.7);
+    let want = -(1.7 * (psi - 0.4) + 0.3 * (psid - 0.7)) + ff;
+    let law = ismc_core::YawController::new(&cfg, r_w);
+    let got = law.demand(psi, psid, &reference);
+    assert!((got - want).abs() < 1e-15, "{got} vs {want}");
+    // without the feedforward, the feedback alone
+    let plain = ismc_core::YawController::new(
+        &YawConfig {
+            feedforward: false,
+            ..cfg
+        },
+        r_w,
+    );
+    let fb = -(1.7 * (psi - 0.4) + 0.3 * (psid - 0.7));
+    assert!((plain.demand(psi, psid, &reference) - fb).abs() < 1e-15);
+}
+
+#[test]
+fn each_yaw_field_out_of_range_is_refused_by_its_name() {
+    let ok = YawConfig::default();
+    assert_eq!(ok.validate(), Ok(()));
+    let cases: [(&str, YawConfig); 8] = [
+        (
+            "yaw.gains[0]",
+            YawConfig {
+                gains: [f64::NAN, 0.2],
+                ..ok
+            },
+        ),
+        (
+            "yaw.gains[1]",
+            YawConfig {
+                gains: [1.0, f64::INFINITY],
+                ..ok
+            },
+        ),
+        (
+            "yaw.wheel_base_m",
+            YawConfig {
+                wheel_base_m: 0.0,
+                ..ok
+            },
+        ),
+        (
+            "yaw.yaw_inertia_kgm2",
+            YawConfig {
+                yaw_inertia_kgm2: -0.1,
+                ..ok
+            },
+        ),
+        (
+            "yaw.yaw_friction_nms_per_rad",
+            YawConfig {
+                yaw_friction_nms_per_rad: -1e-3,
+                ..ok
+            },
+        ),
+        (
+            "yaw.heading_tau_s",
+            YawConfig {
+                heading_tau_s: 0.0,
+                ..ok
+            },
+        ),
+        (
+            "yaw.gyro_sign",
+            YawConfig {
+                gyro_sign: 0.5,
+                ..ok
+            },
+        ),
+        (
+            "yaw.gyro_bias_rad_s",
+            YawConfig {
+                gyro_bias_rad_s: f64::NAN,
+                ..ok
+            },
+        ),
+    ];
+    for (field, cfg) in cases {
+        let err = cfg.validate().expect_err(field);
+        assert_eq!(err.field, field);
+        // and the loop refuses it, naming the same field
+        let lc = LoopConfig {
+            yaw: cfg,
+            ..config(true)
+        };
+        match BalanceLoop::new(&lc) {
+            Err(ismc_core::LoopConfigError::Yaw(e)) => assert_eq!(e.field, field),
+            other => panic!("{field}: {other:?}"),
+        }
+    }
+    // zero friction is allowed, as documented (non-negative)
+    let frictionless = YawConfig {
+        yaw_friction_nms_per_rad: 0.0,
+        ..ok
+    };
+    assert_eq!(frictionless.validate(), Ok(()));
+}
