@@ -13,7 +13,7 @@ import json
 from typing import Any
 
 import pytest
-from twmr import _core, defaults, design, scenario
+from twmr import _core, cli, defaults, design, scenario, weights
 from twmr._tomllib import tomllib
 
 ROBOT_FILE = scenario.ROBOT_DIR / "default.toml"
@@ -97,6 +97,18 @@ def test_the_paper_gains_are_the_core_default_gains() -> None:
     # and the LQR design of the default model with the paper's weights gives it
     k = design.lqr(design.RobotModel(), q=[50, 0.1, 500, 1], r=1.0).gains
     assert list(k) == pytest.approx(CORE["controller"]["gains"], abs=5e-5)
+
+
+def test_the_default_weights_are_the_papers_and_every_design_starts_from_them() -> None:
+    # paper-model.md: Q = diag(50, 0.1, 500, 1), R = 1 [paper]
+    assert weights.PITCH_Q == (50.0, 0.1, 500.0, 1.0) and weights.PITCH_R == 1.0
+    # a controller table without gains or q is designed with them: the paper's k
+    sc = scenario.resolve({"controller": {"mode": "lqr"}}, "t.toml")
+    assert sc.design["gains_from"] == "lqr(q=[50.0, 0.1, 500.0, 1.0], r=1.0)"
+    assert sc.config["controller"]["gains"] == pytest.approx(CORE["controller"]["gains"], abs=5e-5)
+    # the design commands default to the same pair
+    ns = cli.build_parser().parse_args(["design", "lqr"])
+    assert (tuple(ns.q), ns.r) == (weights.PITCH_Q, weights.PITCH_R)
 
 
 def test_a_scenario_on_the_default_robot_resolves_to_the_core_defaults() -> None:

@@ -11,6 +11,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from . import weights
 from ._files import check_writable_file
 
 if TYPE_CHECKING:
@@ -1312,9 +1313,9 @@ def cmd_design_place(args: argparse.Namespace) -> int:
 
 
 #: The design commands' defaults: the paper's Q and R (``twmr design lqr``, ``dlqr``, and
-#: ``margins`` without a scenario) and the 1 kHz loop.
-DESIGN_DEFAULT_Q = (50.0, 0.1, 500.0, 1.0)
-DESIGN_DEFAULT_R = 1.0
+#: ``margins`` without a scenario; their home is :mod:`twmr.weights`) and the 1 kHz loop.
+DESIGN_DEFAULT_Q = weights.PITCH_Q
+DESIGN_DEFAULT_R = weights.PITCH_R
 DESIGN_DEFAULT_PERIOD_S = 0.001
 
 

@@ -34,7 +34,7 @@ from typing import Any
 
 import numpy as np
 
-from . import design, metrics, montecarlo, sim
+from . import design, metrics, montecarlo, sim, weights
 from . import scenario as scenario_mod
 from ._files import atomic_output
 from ._tomllib import tomllib
@@ -251,12 +251,12 @@ def start_gains(scenarios: Sequence[scenario_mod.Scenario]) -> Gains:
             "the start weights (--from-q, and --from-r if R is not 1)"
         )
     c = designed[0].raw.get("controller", {})
-    q = [float(v) for v in c.get("q", [50.0, 0.1, 500.0, 1.0])]
+    q = [float(v) for v in c.get("q", weights.PITCH_Q)]
     ismc = [s for s in scs if s.config["controller"]["mode"] == "ismc"]
     cfg = (ismc or scs)[0].config["controller"]
     return Gains(
         q=(q[0], q[1], q[2], q[3]),
-        r=float(c.get("r", 1.0)),
+        r=float(c.get("r", weights.PITCH_R)),
         rho={k: float(cfg["rho"][k]) for k in ("rho0", "rho_x2", "rho_x4")},
         eps=float(cfg["eps"]),
     )

@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from . import defaults, design, robotfile
+from . import defaults, design, robotfile, weights
 from ._tomllib import tomllib
 from .errors import SourcedValueError
 
@@ -89,9 +89,9 @@ CONTROLLER_KEYS = {
 #: or the LQR weights ``q`` (2 numbers) and ``r`` (:func:`twmr.design.yaw_lqr` on the robot
 #: file's ``[chassis]``); off unless ``enabled = true``.
 YAW_KEYS = {"enabled", "gains", "q", "r", "feedforward", "heading_tau_s", "gyro_sign"}
-#: The yaw LQR's default weights ``Q = diag(q)`` [(N m)^2/rad^2, (N m)^2 s^2/rad^2], ``R``.
-YAW_Q_DEFAULT = (1.0, 0.02)
-YAW_R_DEFAULT = 1.0
+#: The yaw LQR's default weights ``Q = diag(q)``, ``R`` (their home is :mod:`twmr.weights`).
+YAW_Q_DEFAULT = weights.YAW_Q
+YAW_R_DEFAULT = weights.YAW_R
 MODES = ("lqr", "ismc", "smc", "fuzzy")
 SWITCHING = ("sign", "sat", "tanh", "super_twisting")
 #: Keys of ``[controller.smc]``: ``surface`` or ``surface_poles`` (designed with
@@ -623,8 +623,8 @@ def _controller(
         gains = _vec4(c["gains"], source, "controller.gains")
         info["gains_from"] = "file"
     else:
-        q = c.get("q", [50.0, 0.1, 500.0, 1.0])
-        r = c.get("r", 1.0)
+        q = c.get("q", list(weights.PITCH_Q))
+        r = c.get("r", weights.PITCH_R)
         try:
             lq = design.lqr(model, q, r)
         except design.DesignError as exc:
