@@ -303,3 +303,177 @@ fn the_loop_refuses_the_controllers_that_cannot_be_built() {
         Ok(())
     );
 }
+
+/// A state and a measured sample that make every term of a tick nonzero.
+const X: [f64; 4] = [0.25, -0.1, 0.02, 0.3];
+
+#[test]
+fn an_installed_controller_runs_from_the_next_tick() {
+    let mut lp = BalanceLoop::new(&config(Mode::Lqr)).unwrap();
+    let before = lp.step_state(0.0, &X, [0.0; 2], 11.1);
+    close(before.control.u0, lqr(&K, &X), "old gains");
+    let k2 = [-3.0, -4.0, -20.0, -2.0];
+    let next = lp
+        .prepare_controller(ControllerConfig {
+            mode: Mode::Lqr,
+            gains: k2,
+            ..ControllerConfig::default()
+        })
+        .unwrap();
+    // prepared, not yet installed: the loop runs on as it was
+    let still = lp.step_state(0.001, &X, [0.0; 2], 11.1);
+    close(still.control.u0, lqr(&K, &X), "prepared only");
+    lp.install_controller(next);
+    assert_eq!(lp.controller().config().gains, k2);
+    let after = lp.step_state(0.002, &X, [0.0; 2], 11.1);
+    close(after.control.u0, lqr(&k2, &X), "new gains");
+}
+
+#[test]
+fn a_new_period_is_a_loop_built_at_that_period_and_a_bad_one_changes_nothing() {
+    let mut cfg = config(Mode::Ismc);
+    cfg.reference.feedforward = Feedforward::Travel {
+        ground_viscous_ns_per_m: 0.5,
+        ground_coulomb_n: 1.0,
+    };
+    let mut moved = BalanceLoop::new(&cfg).unwrap();
+    let mut built = BalanceLoop::new(&LoopConfig {
+        period_s: 0.002,
+        ..cfg
+    })
+    .unwrap();
+    for bad in [0.0, -0.001, f64::NAN, f64::INFINITY] {
+        assert!(moved.set_period(bad).is_err(), "{bad}");
+    }
+    moved.set_period(0.002).unwrap();
+    // the live setpoint shapes at the new period too; the estimator, the controller and the
+    // reference agree bit for bit with the loop built at 2 ms
+    moved.set_velocity(0.2, 0.0, 0.0).unwrap();
+    built.set_velocity(0.2, 0.0, 0.0).unwrap();
+    let s = SensorSample {
+        encoder_counts: [0, 0],
+        gyro_rad_s: [0.0, 0.05, 0.0],
+        accel_mps2: [-0.3, 0.0, 9.8],
+        battery_v: 11.1,
+    };
+    for k in 0..300 {
+        let t = k as f64 * 0.002;
+        let sample = SensorSample {
+            encoder_counts: [k * 3, k * 3],
+            ..s
+        };
+        assert_eq!(
+            moved.step_measured(t, &sample),
+            built.step_measured(t, &sample),
+            "tick {k}"
+        );
+    }
+}
+
+#[test]
+fn hold_at_holds_the_given_position_without_lean_and_forgets_the_live_setpoint() {
+    let mut cfg = config(Mode::Lqr);
+    cfg.reference.profile = Profile::RampHold {
+        start_s: 0.0,
+        end_s: 10.0,
+        speed_mps: 0.3,
+    };
+    let mut lp = BalanceLoop::new(&cfg).unwrap();
+    lp.set_velocity(0.2, 0.0, 0.0).unwrap();
+    for k in 0..100 {
+        lp.step_state(k as f64 * 0.001, &X, [0.0; 2], 11.1);
+    }
+    lp.hold_at(0.75);
+    assert!(!lp.live_setpoint().active);
+    let o = lp.step_state(0.1, &X, [0.0; 2], 11.1);
+    assert_eq!(o.reference.x_ref, [0.75, 0.0, 0.0, 0.0]);
+    assert_eq!(o.reference.gamma_c, 0.0);
+    // and the law acts on that reference: -k^T (x - [0.75, 0, 0, 0])
+    let want = -(0..4)
+        .map(|i| K[i] * (X[i] - [0.75, 0.0, 0.0, 0.0][i]))
+        .sum::<f64>();
+    close(o.control.u0, want, "u0 on the hold");
+}
+
+#[test]
+fn clear_velocity_returns_the_references_to_the_plan() {
+    let mut cfg = config(Mode::Lqr);
+    cfg.reference.feedforward = Feedforward::None;
+    let mut lp = BalanceLoop::new(&cfg).unwrap();
+    lp.set_velocity(0.2, 0.0, 0.0).unwrap();
+    let mut live = None;
+    for k in 0..200 {
+        live = Some(lp.step_state(k as f64 * 0.001, &X, [0.0; 2], 11.1));
+    }
+    let live = live.unwrap();
+    assert!(live.reference.x_ref[1] > 0.0 && live.reference.x_ref[0] > X_REF[0]);
+    lp.clear_velocity();
+    assert!(!lp.live_setpoint().active);
+    let o = lp.step_state(0.2, &X, [0.0; 2], 11.1);
+    assert_eq!(o.reference.x_ref, [X_REF[0], 0.0, 0.0, 0.0]);
+}
+
+#[test]
+fn restarting_the_calibration_drops_the_samples_so_far() {
+    let sample = |gy: f64| SensorSample {
+        gyro_rad_s: [0.0, gy, 0.0],
+        accel_mps2: [0.0, 0.0, 9.81],
+        battery_v: 11.1,
+        ..SensorSample::default()
+    };
+    let mut lp = BalanceLoop::new(&config(Mode::Lqr)).unwrap();
+    lp.set_gyro_bias(0.07);
+    assert_eq!(lp.gyro_bias_rad_s(), 0.07);
+    for _ in 0..50 {
+        lp.calibration_sample(&sample(0.5));
+    }
+    lp.restart_calibration();
+    // the bias in use stays until the new window ends
+    assert_eq!(lp.gyro_bias_rad_s(), 0.07);
+    for _ in 0..64 {
+        lp.calibration_sample(&sample(0.25));
+    }
+    assert_eq!(lp.finish_calibration(), Some(0.25));
+    assert_eq!(lp.gyro_bias_rad_s(), 0.25);
+}
+
+#[test]
+fn the_live_reference_keeps_forward_only_travel_and_its_lean_torque() {
+    // forward_only: while the reference moves forward, a robot ahead of it pulls the position
+    // reference to itself (and moving back, a robot behind it); gamma_c = -(A0[3][2]/g0[3]) theta_r
+    let mut cfg = config(Mode::Lqr);
+    cfg.reference.forward_only = true;
+    cfg.reference.feedforward = Feedforward::Travel {
+        ground_viscous_ns_per_m: 0.5,
+        ground_coulomb_n: 1.0,
+    };
+    let lin = cfg.model.linearize();
+    for (v, ahead) in [(0.2, 0.5), (-0.2, -0.5)] {
+        let mut lp = BalanceLoop::new(&cfg).unwrap();
+        lp.set_velocity(v, 0.0, 0.0).unwrap();
+        let mut o = None;
+        for k in 0..400 {
+            let x = [X_REF[0] + ahead, 0.0, 0.0, 0.0];
+            o = Some(lp.step_state(k as f64 * 0.001, &x, [0.0; 2], 11.1));
+        }
+        let o = o.unwrap();
+        assert_eq!(o.reference.x_ref[0], X_REF[0] + ahead, "v = {v}");
+        let th = o.reference.x_ref[2];
+        assert!(th * v > 0.0, "the lean is into the travel");
+        close(
+            o.reference.gamma_c,
+            -(lin.a0[3][2] / lin.g0[3]) * th,
+            "gamma_c of the live lean",
+        );
+        // a robot behind the reference is left behind it
+        let mut lp = BalanceLoop::new(&cfg).unwrap();
+        lp.set_velocity(v, 0.0, 0.0).unwrap();
+        let mut o = None;
+        for k in 0..400 {
+            let x = [X_REF[0] - ahead, 0.0, 0.0, 0.0];
+            o = Some(lp.step_state(k as f64 * 0.001, &x, [0.0; 2], 11.1));
+        }
+        let x_d = o.unwrap().reference.x_ref[0];
+        assert!((x_d - X_REF[0]) * v > 0.0, "the plan moved on: {x_d}");
+    }
+}

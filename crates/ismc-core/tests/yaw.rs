@@ -309,7 +309,11 @@ fn the_calibrated_z_bias_reaches_the_heading_estimate() {
     for k in 0..50 {
         let o = lp.step_measured(k as f64 * T, &sample(0.03));
         // (the mean of 100 samples of 0.03 rounds to within an ulp of it)
-        assert!(o.yaw_rate_radps.abs() < 1e-16, "tick {k}: {}", o.yaw_rate_radps);
+        assert!(
+            o.yaw_rate_radps.abs() < 1e-16,
+            "tick {k}: {}",
+            o.yaw_rate_radps
+        );
         assert!(o.heading_rad.abs() < 1e-17, "tick {k}: {}", o.heading_rad);
     }
 }
