@@ -477,3 +477,105 @@ fn the_live_reference_keeps_forward_only_travel_and_its_lean_torque() {
         assert!((x_d - X_REF[0]) * v > 0.0, "the plan moved on: {x_d}");
     }
 }
+
+#[test]
+fn after_a_new_period_the_live_setpoint_and_a_live_gain_change_use_it() {
+    let cfg = config(Mode::Ismc);
+    let mut lp = BalanceLoop::new(&cfg).unwrap();
+    lp.set_period(0.002).unwrap();
+    // the shaper's first step from rest raises the rate by one jerk step, j dt
+    lp.set_velocity(0.2, 0.0, 0.0).unwrap();
+    lp.step_state(0.0, &X, [0.0; 2], 11.1);
+    let j = cfg.reference.limits.max_jerk_mps3;
+    assert_eq!(lp.live_setpoint().speed.rate, j * 0.002);
+    // a controller prepared now is discretised at 2 ms, as a loop built at 2 ms prepares it
+    let built = BalanceLoop::new(&LoopConfig {
+        period_s: 0.002,
+        ..cfg
+    })
+    .unwrap();
+    let c = ControllerConfig {
+        gains: [-3.0, -4.0, -20.0, -2.0],
+        ..cfg.controller
+    };
+    assert_eq!(
+        lp.prepare_controller(c).unwrap().zoh_terms(),
+        built.prepare_controller(c).unwrap().zoh_terms()
+    );
+}
+
+#[test]
+fn a_hold_drops_forward_only_travel() {
+    let mut cfg = config(Mode::Lqr);
+    cfg.reference.forward_only = true;
+    cfg.reference.feedforward = Feedforward::None;
+    let mut lp = BalanceLoop::new(&cfg).unwrap();
+    lp.hold_at(0.5);
+    // a live setpoint after the hold moves the reference; a robot ahead of it does not pull it
+    lp.set_velocity(0.2, 0.0, 0.0).unwrap();
+    let mut o = None;
+    for k in 0..200 {
+        o = Some(lp.step_state(k as f64 * 0.001, &[2.0, 0.0, 0.0, 0.0], [0.0; 2], 11.1));
+    }
+    let x_d = o.unwrap().reference.x_ref[0];
+    assert!(x_d > 0.5 && x_d < 0.6, "{x_d}");
+}
+
+#[test]
+fn forward_only_pulls_nothing_while_the_live_reference_stands() {
+    // a live setpoint of zero speed: the reference does not move, so a robot ahead of it
+    // or behind it leaves it where the plan has it
+    let mut cfg = config(Mode::Lqr);
+    cfg.reference.forward_only = true;
+    cfg.reference.feedforward = Feedforward::None;
+    for x in [X_REF[0] + 0.4, X_REF[0] - 0.4] {
+        let mut lp = BalanceLoop::new(&cfg).unwrap();
+        lp.set_velocity(0.0, 0.0, 0.0).unwrap();
+        let o = lp.step_state(0.0, &[x, 0.0, 0.0, 0.0], [0.0; 2], 11.1);
+        assert!(lp.live_setpoint().active);
+        assert_eq!(o.reference.x_ref[0], X_REF[0], "robot at {x}");
+    }
+}
+
+#[test]
+fn the_estimator_integrates_the_gyro_rate_with_its_sign() {
+    // level accelerometer, constant pitch rate w: theta_1 = alpha (0 + T w) (the complementary
+    // filter's first step after the accelerometer start)
+    let cfg = EstimatorConfig::default();
+    let alpha = cfg.complementary_tau_s / (cfg.complementary_tau_s + 0.001);
+    let mut e = ismc_core::Estimator::new(cfg, 0.001);
+    let s = SensorSample {
+        gyro_rad_s: [0.0, 0.4, 0.0],
+        accel_mps2: [0.0, 0.0, 9.81],
+        battery_v: 11.1,
+        ..SensorSample::default()
+    };
+    assert_eq!(e.update(&s).state[2], 0.0);
+    let th = e.update(&s).state[2];
+    close(th, alpha * (0.001 * 0.4), "theta after one gyro step");
+}
+
+#[test]
+fn with_the_yaw_loop_on_a_fault_zeroes_the_duty_and_a_yielding_yaw_says_so() {
+    let mut cfg = config(Mode::Lqr);
+    cfg.yaw.enabled = true;
+    let mut lp = BalanceLoop::new(&cfg).unwrap();
+    // a heading error the wheels can carry: applied = demand, not limited
+    let o = lp.step_state_heading(0.0, &X_REF, 0.05, 0.0, [0.0; 2], 11.1);
+    assert_eq!(o.faults, 0);
+    assert!(o.yaw_demand_nm != 0.0 && o.yaw_nm == o.yaw_demand_nm && !o.yaw_limited);
+    // a heading error beyond what fits beside the pitch torque: it yields, and says so
+    let mut lp = BalanceLoop::new(&cfg).unwrap();
+    let o = lp.step_state_heading(0.0, &[0.2, 0.0, 0.2, 0.0], 30.0, 0.0, [0.0; 2], 11.1);
+    assert_eq!(o.faults, 0);
+    assert!(
+        o.yaw_nm.abs() < o.yaw_demand_nm.abs() && o.yaw_limited,
+        "{o:?}"
+    );
+    // beyond the tilt limit: a fault, and no duty, whatever the torques
+    let mut lp = BalanceLoop::new(&cfg).unwrap();
+    let o = lp.step_state_heading(0.0, &[0.2, 0.0, 0.9, 0.0], 0.05, 0.0, [0.0; 2], 11.1);
+    assert_ne!(o.faults, 0);
+    assert!(o.command.duty != [0.0; 2]);
+    assert_eq!(o.duty, [0.0; 2]);
+}
