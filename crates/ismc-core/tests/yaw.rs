@@ -267,14 +267,19 @@ fn with_the_yaw_loop_on_the_duty_is_the_map_of_the_pitch_and_applied_yaw_torques
     assert_eq!(o.duty, [0.0; 2]);
 }
 
-#[test]
-fn the_gyro_z_bias_is_calibrated_with_the_pitch_bias_when_the_loop_is_on() {
-    let sample = |gz: f64| SensorSample {
+/// A still, level robot's sample whose gyro z reads `gz` [rad/s] (and its pitch channel a
+/// bias of 0.01 rad/s).
+fn sample(gz: f64) -> SensorSample {
+    SensorSample {
         gyro_rad_s: [0.0, 0.01, gz],
         accel_mps2: [0.0, 0.0, 9.81],
         battery_v: 11.1,
         ..SensorSample::default()
-    };
+    }
+}
+
+#[test]
+fn the_gyro_z_bias_is_calibrated_with_the_pitch_bias_when_the_loop_is_on() {
     let mut on = BalanceLoop::new(&config(true)).unwrap();
     let mut off = BalanceLoop::new(&config(false)).unwrap();
     for k in 0..100 {
@@ -295,12 +300,6 @@ fn the_gyro_z_bias_is_calibrated_with_the_pitch_bias_when_the_loop_is_on() {
 fn the_calibrated_z_bias_reaches_the_heading_estimate() {
     // after the calibration, a still robot whose gyro reads its bias has a zero yaw-rate
     // estimate and holds its heading: the bias is subtracted in the estimator, not only stored
-    let sample = |gz: f64| SensorSample {
-        gyro_rad_s: [0.0, 0.01, gz],
-        accel_mps2: [0.0, 0.0, 9.81],
-        battery_v: 11.1,
-        ..SensorSample::default()
-    };
     let mut lp = BalanceLoop::new(&config(true)).unwrap();
     for _ in 0..100 {
         lp.calibration_sample(&sample(0.03));
