@@ -347,16 +347,20 @@ def test_refused_period_mismatch(tmp_path: Path) -> None:
 def test_busy_port_is_refused_and_the_first_run_is_undisturbed(tmp_path: Path) -> None:
     server = realtime_robot(tmp_path)
     log_a = tmp_path / "a.mcap"
+    # the first run lasts until it is stopped below: however long the second host takes to
+    # start on a loaded machine, the port is still the first one's when it tries
     a = twmr_run(
-        "s1", *RATE, *LT, "--serial", server.device, "--log", str(log_a), "--duration-s", "4"
+        "s1", *RATE, *LT, "--serial", server.device, "--log", str(log_a), "--duration-s", "120"
     )
     wait_armed(log_a, a)
     b = twmr_run("s1", *RATE, *LT, "--serial", server.device, "--log", str(tmp_path / "b.mcap"))
-    out_b, err_b = b.communicate(timeout=30)
+    out_b, err_b = b.communicate(timeout=60)
     assert b.returncode == 3, err_b
     assert "in use" in err_b and str(a.pid) in err_b
+    assert a.poll() is None, "the first run ended while the second was refused"
+    a.send_signal(signal.SIGINT)
     out_a, err_a = a.communicate(timeout=60)
-    assert a.returncode == 0, err_a
+    assert a.returncode == 130, err_a
     rec = server.stop()
     armed = (rec["status"] & ARMED) != 0
     # one armed stretch only: never disarmed and re-armed under the first host
