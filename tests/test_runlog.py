@@ -1091,3 +1091,25 @@ def test_command_age_ticks_follows_the_mcus_cmd_age_through_ticks_without_a_comm
     assert runlog.command_age_ticks(rows, range(9, 15)) == [0.0, 1.0, 2.0, 1.0, 0.0]
     # only the armed ticks asked for are reported
     assert runlog.command_age_ticks(rows, [12, 14]) == [2.0, 0.0]
+
+
+def test_a_run_logs_each_event_at_its_own_log_time_in_sequence(tmp_path: Path) -> None:
+    """The Rust writer's ``/events`` rows (``foxglove.Log``): ``timestamp`` {sec, nsec} is the
+    message's MCAP log time (docs/LOG_FORMAT.md), so Foxglove shows each event when it
+    happened; and the writer numbers its messages in order. Read back with the ``mcap``
+    package."""
+    path = tmp_path / "s1.mcap"
+    assert main(["run", "s1", "--duration-s", "0.1", "--log", str(path)]) == 0
+    events: list[tuple[int, int]] = []
+    sequences: list[int] = []
+    with path.open("rb") as f:
+        for _schema, channel, message in make_reader(f).iter_messages(log_time_order=False):
+            sequences.append(message.sequence)
+            if channel.topic == "/events":
+                ts = json.loads(message.data)["timestamp"]
+                assert 0 <= ts["nsec"] < 1_000_000_000, ts
+                events.append((ts["sec"] * 1_000_000_000 + ts["nsec"], message.log_time))
+    assert len(events) >= 3, events  # connected, calibrated, armed at least
+    assert [stamp for stamp, _ in events] == [log_time for _, log_time in events]
+    assert events[0][1] > 1_000_000_000 * 1_600_000_000  # a wall-clock time, after 2020
+    assert sequences == sorted(sequences) and len(set(sequences)) == len(sequences)
