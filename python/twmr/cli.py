@@ -606,6 +606,7 @@ def _check_unstable_nominal(sc: Any, given: str, allow: bool) -> None:
             "in place of controller.gains), run the ismc mode, or pass "
             "--allow-unstable-gains if the robot is held and you mean to try them"
         )
+    # reached under ismc, or under lqr with --allow-unstable-gains
     held = (
         "the ISMC's switching term has to hold the robot"
         if ctrl["mode"] == "ismc"
@@ -1312,10 +1313,7 @@ def cmd_design_place(args: argparse.Namespace) -> int:
     return 0
 
 
-#: The design commands' defaults: the paper's Q and R (``twmr design lqr``, ``dlqr``, and
-#: ``margins`` without a scenario; their home is :mod:`twmr.weights`) and the 1 kHz loop.
-DESIGN_DEFAULT_Q = weights.PITCH_Q
-DESIGN_DEFAULT_R = weights.PITCH_R
+#: The design commands' default loop period (1 kHz); their Q and R are :mod:`twmr.weights`'s.
 DESIGN_DEFAULT_PERIOD_S = 0.001
 
 
@@ -1343,8 +1341,8 @@ def _margins_loop(args: argparse.Namespace) -> tuple[design.RobotModel, list[flo
                 "e.g. twmr design margins s1 --robot my_robot.toml"
             )
         model = _model(args.model)
-        q = args.q if args.q is not None else list(DESIGN_DEFAULT_Q)
-        r = args.r if args.r is not None else DESIGN_DEFAULT_R
+        q = args.q if args.q is not None else list(weights.PITCH_Q)
+        r = args.r if args.r is not None else weights.PITCH_R
         gains = args.gains if args.gains is not None else list(design.lqr(model, q, r).gains)
         if len(gains) != 4:
             raise design.DesignError(f"--gains must give 4 numbers, got {len(gains)}")
@@ -1848,15 +1846,15 @@ def build_parser() -> argparse.ArgumentParser:
     lq.add_argument(
         "--q",
         type=_floats,
-        default=list(DESIGN_DEFAULT_Q),
+        default=list(weights.PITCH_Q),
         help="diag(Q), comma-separated (a leading minus works: --q -1,0,0,0)",
     )
-    lq.add_argument("--r", type=float, default=DESIGN_DEFAULT_R, help="R (> 0)")
+    lq.add_argument("--r", type=float, default=weights.PITCH_R, help="R (> 0)")
     lq.add_argument("--model", action="append", metavar="KEY=VALUE", help="model parameter")
     lq.set_defaults(func=cmd_design_lqr)
     dl = dsub.add_parser("dlqr", help="discrete-time LQR gains at the loop rate")
-    dl.add_argument("--q", type=_floats, default=list(DESIGN_DEFAULT_Q), help="diag(Q)")
-    dl.add_argument("--r", type=float, default=DESIGN_DEFAULT_R, help="R (> 0)")
+    dl.add_argument("--q", type=_floats, default=list(weights.PITCH_Q), help="diag(Q)")
+    dl.add_argument("--r", type=float, default=weights.PITCH_R, help="R (> 0)")
     dl.add_argument(
         "--period-s", type=float, default=DESIGN_DEFAULT_PERIOD_S, help="loop period T [s]"
     )
