@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import functools
+import os
+import shutil
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -20,11 +23,31 @@ from twmr import sim  # noqa: E402
 GOLDEN_VECTORS = Path(__file__).resolve().parents[1] / "crates/ismc-proto/tests/golden_vectors.txt"
 
 
+#: The control sockets of the runs the tests start go to this session's own runtime directory
+#: (``twmr.control_socket.socket_dir``), not the user's: a test's ``twmr run`` must not find the
+#: socket of a real run beside it, nor of a run in the other pytest process of scripts/test.sh,
+#: which names its logs the same.
+_RUNTIME_DIR: str | None = None
+
+
 def pytest_configure(config: pytest.Config) -> None:
+    global _RUNTIME_DIR
     config.addinivalue_line(
         "markers",
         "firmware: needs the MCU firmware build (QEMU and the PIL ELF); runs after the others",
     )
+    config.addinivalue_line(
+        "markers",
+        "realtime: runs a robot against a real-time clock or waits on one; scripts/test.sh runs "
+        "these in a pytest of their own at normal priority, and the rest beside it at nice 19",
+    )
+    _RUNTIME_DIR = tempfile.mkdtemp(prefix="twmr-tests-run-")  # mode 0700, as socket_dir wants
+    os.environ["XDG_RUNTIME_DIR"] = _RUNTIME_DIR
+
+
+def pytest_unconfigure(config: pytest.Config) -> None:
+    if _RUNTIME_DIR is not None:
+        shutil.rmtree(_RUNTIME_DIR, ignore_errors=True)
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:

@@ -28,6 +28,10 @@ from twmr.control_socket import (
     sweep_stale_sockets,
 )
 
+#: runs a robot against a real-time clock, or waits on one: scripts/test.sh runs these at
+#: normal priority, beside the other tests (conftest.py)
+pytestmark = pytest.mark.realtime
+
 
 def _client(path: Path) -> socket.socket:
     s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)

@@ -34,6 +34,10 @@ from vr_helpers import (
     twmr_run,
 )
 
+#: runs a robot against a real-time clock, or waits on one: scripts/test.sh runs these at
+#: normal priority, beside the other tests (conftest.py)
+pytestmark = pytest.mark.realtime
+
 RATE = ["--set", "period_s=0.005"]
 # Hosts in the tests that are not about link timing allow 20 silent periods (100 ms) before
 # the link counts as lost, so the shared machine's scheduling cannot end their runs early;

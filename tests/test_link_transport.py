@@ -43,6 +43,10 @@ from twmr.link import (
     open_pty,
 )
 
+#: runs a robot against a real-time clock, or waits on one: scripts/test.sh runs these at
+#: normal priority, beside the other tests (conftest.py)
+pytestmark = pytest.mark.realtime
+
 PYTHON_DIR = Path(__file__).resolve().parents[1] / "python"
 WAIT_S = 5.0  # generous upper bound for anything to arrive; never asserted as a duration
 

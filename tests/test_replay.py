@@ -28,6 +28,10 @@ from twmr import replay, runlog
 from twmr.cli import main
 from vr_helpers import Server, twmr_run
 
+#: runs a robot against a real-time clock, or waits on one: scripts/test.sh runs these at
+#: normal priority, beside the other tests (conftest.py)
+pytestmark = pytest.mark.realtime
+
 
 def _records(path: Path) -> tuple[list[Any], list[Any], list[tuple[str, dict[str, str]]]]:
     """``(channels by message, messages, metadata)`` of a complete log, via ``mcap``."""

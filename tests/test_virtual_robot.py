@@ -17,6 +17,10 @@ from twmr.link import CanLink, SerialLink
 from twmr.link.messages import CanMessageLink, InProcessLink, MessageLink, SerialMessageLink
 from vr_helpers import Server, read_mcap, twmr_run
 
+#: runs a robot against a real-time clock, or waits on one: scripts/test.sh runs these at
+#: normal priority, beside the other tests (conftest.py)
+pytestmark = pytest.mark.realtime
+
 FAILSAFE_ACTIVE = runtime.FAILSAFE_ACTIVE
 FALLBACK_BALANCING = runtime.FALLBACK_BALANCING
 ARMED = runtime.ARMED
