@@ -7,6 +7,7 @@ import os
 import shutil
 import tempfile
 from pathlib import Path
+from typing import Any
 
 import pytest
 from twmr import cli
@@ -68,6 +69,19 @@ def _golden_vectors() -> dict[str, bytes]:
     lines = GOLDEN_VECTORS.read_text().splitlines()
     pairs = (ln.split(" = ", 1) for ln in lines if ln and not ln.startswith("#"))
     return {name: bytes.fromhex(value) for name, value in pairs}
+
+
+def distinct_colours(img: Any) -> int:
+    """How many distinct colours an image from ``matplotlib.image.imread`` of one of our PNGs
+    holds. Its 8-bit channels (``imread`` gives each as value / 255) are packed into one
+    integer per pixel: ``np.unique(..., axis=0)`` over the pixel rows took 2-3 s a figure."""
+    import numpy as np
+
+    u8 = np.rint(np.asarray(img, dtype=np.float64) * 255.0).astype(np.uint32)
+    packed = np.zeros(u8.shape[:2], dtype=np.uint32)
+    for c in range(u8.shape[2]):
+        packed = (packed << np.uint32(8)) | u8[..., c]
+    return int(np.unique(packed).size)
 
 
 def golden(name: str) -> bytes:

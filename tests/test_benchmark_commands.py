@@ -11,11 +11,7 @@ from pathlib import Path
 
 import pytest
 
-#: needs the MCU firmware build: runs after the other tests (conftest.py)
-pytestmark = pytest.mark.firmware
-
 ROOT = Path(__file__).resolve().parent.parent
-
 
 # link.py's Rust benches are the same `ismc-bench` binaries run.py builds and runs; the test
 # runs them once (in run.py), and link.py with --smoke (its shortest runs, one short slcan
@@ -23,37 +19,34 @@ ROOT = Path(__file__).resolve().parent.parent
 EXTRA = {"run.py": [], "link.py": ["--smoke", "--no-rust", "--slcan-runs", "1", "--slcan-s", "1"]}
 
 
-@pytest.fixture(scope="module")
-def bench_out(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
-    """Each benchmark command run once in quick mode; its output directory. run.py runs
-    benches/pil.py, which needs the firmware: under scripts/test.sh its background build is
-    waited for first."""
-    from vr_helpers import wait_for_firmware_build
-
-    wait_for_firmware_build()
-    out: dict[str, Path] = {}
-    for script in ("run.py", "link.py"):
-        d = tmp_path_factory.mktemp(script.replace(".", "_"))
-        done = subprocess.run(
-            [sys.executable, str(ROOT / "benches" / script), "--quick", "--out-dir", str(d)]
-            + EXTRA[script],
-            capture_output=True,
-            text=True,
-            timeout=900,
-            stdin=subprocess.DEVNULL,
-        )
-        assert done.returncode == 0, done.stderr[-2000:]
-        out[script] = d
-    return out
-
-
 @pytest.mark.parametrize(
-    "script,results", [("run.py", "results.json"), ("link.py", "link_results.json")]
+    "script,results",
+    [
+        # run.py runs benches/pil.py, which needs the MCU firmware build: it runs after the other
+        # tests, and under scripts/test.sh waits for the firmware's background build first
+        pytest.param("run.py", "results.json", marks=pytest.mark.firmware),
+        # link.py drives real-time links (a 1 kHz slcan run that must end without the failsafe):
+        # it runs with the real-time tests, at normal priority
+        pytest.param("link.py", "link_results.json", marks=pytest.mark.realtime),
+    ],
 )
 def test_benchmark_command_runs_and_writes_results(
-    script: str, results: str, bench_out: dict[str, Path]
+    script: str, results: str, tmp_path: Path
 ) -> None:
-    data = json.loads((bench_out[script] / results).read_text())
+    if script == "run.py":
+        from vr_helpers import wait_for_firmware_build
+
+        wait_for_firmware_build()
+    done = subprocess.run(
+        [sys.executable, str(ROOT / "benches" / script), "--quick", "--out-dir", str(tmp_path)]
+        + EXTRA[script],
+        capture_output=True,
+        text=True,
+        timeout=900,
+        stdin=subprocess.DEVNULL,
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+    data = json.loads((tmp_path / results).read_text())
     table = data["table"]
     assert len(table) >= 10
     # run.py writes rows as dicts, link.py as [figure, median, p99, unit, target, verdict]

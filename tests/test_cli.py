@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import distinct_colours
 from twmr import cli, scenario
 
 PRESETS = [p.name for p in scenario.list_presets()]
@@ -41,7 +42,7 @@ def _check_png(png: Path, tmp_path: Path) -> None:
     img = matplotlib.image.imread(png)
     assert img.ndim == 3 and img.shape[0] > 200 and img.shape[1] > 200
     # not a blank canvas: the plot has many distinct colours
-    assert len(np.unique(img.reshape(-1, img.shape[2]), axis=0)) > 20
+    assert distinct_colours(img) > 20
     assert not list(tmp_path.glob("*.part*"))
 
 

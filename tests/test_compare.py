@@ -11,6 +11,7 @@ from pathlib import Path
 import matplotlib.image
 import numpy as np
 import pytest
+from conftest import distinct_colours
 from twmr import cli, controllers, scenario, sim
 
 
@@ -81,7 +82,7 @@ def test_compare_prints_rows_writes_files_and_its_metrics_hold(capsys, tmp_path:
     assert "max_push[Ns]" in lines[header] and "TV(u)[Nm/s]" in lines[header]
     assert [ln.split()[0] for ln in lines[header + 1 : header + 4]] == ["lqr", "sta", "smc"]
     img = matplotlib.image.imread(png)
-    assert img.ndim == 3 and len(np.unique(img.reshape(-1, img.shape[2]), axis=0)) > 20
+    assert img.ndim == 3 and distinct_colours(img) > 20
     rows = json.loads(js.read_text())
     assert [r["controller"] for r in rows] == ["lqr", "sta", "smc"]
     for row in rows:

@@ -30,8 +30,13 @@ def _floats(text: str) -> list[float]:
         ) from None
 
 
-def _fmt_poles(poles: Sequence[complex]) -> str:
-    return ", ".join(f"{p.real:.4g}{p.imag:+.4g}j" if p.imag else f"{p.real:.4g}" for p in poles)
+def _fmt_poles(poles: Sequence[complex], signed: bool = False) -> str:
+    """Poles as ``a+bj`` to 4 digits, a real one as ``a``; ``signed`` writes ``+`` on a real part
+    that is positive too (growth rates)."""
+    re = "+.4g" if signed else ".4g"
+    return ", ".join(
+        f"{p.real:{re}}{p.imag:+.4g}j" if abs(p.imag) > 1e-12 else f"{p.real:{re}}" for p in poles
+    )
 
 
 def _sim_outputs(args: argparse.Namespace) -> tuple[Path | None, Path | None]:
@@ -1377,10 +1382,7 @@ def cmd_design_margins(args: argparse.Namespace) -> int:
         f"   ({source}; the design model)"
     )
     if not mg.stable:
-        rates = ", ".join(
-            f"{z.real:+.4g}{z.imag:+.4g}j" if abs(z.imag) > 1e-12 else f"{z.real:+.4g}"
-            for z in mg.unstable_poles_s
-        )
+        rates = _fmt_poles(mg.unstable_poles_s, signed=True)
         growth = max(z.real for z in mg.unstable_poles_s)
         doubling = f", doubling every {math.log(2.0) / growth:.3g} s" if growth > 0 else ""
         raise design.DesignError(

@@ -1,41 +1,14 @@
 //! The host session driven by a scripted MCU: start checks, the calibration window, the stop
 //! and the timing figures, each against a value the script chose.
 
+mod common;
+
 use std::collections::BTreeMap;
 
+use common::{ack, sensor, MS};
 use ismc_host::{HostOptions, HostSession, Phase, StopReason};
-use ismc_proto::{
-    caps, cmd_flags, status, HelloAck, Message, Sensor, PROTOCOL_VERSION, SCHEMA_HASH,
-};
+use ismc_proto::{cmd_flags, status, Message};
 use ismc_sim::Scenario;
-
-const MS: u64 = 1_000_000;
-
-fn ack(rate_hz: u16, lockstep: bool) -> Message {
-    Message::HelloAck(HelloAck {
-        protocol_version: PROTOCOL_VERSION,
-        schema_hash: SCHEMA_HASH,
-        tick_rate_hz: rate_hz,
-        capabilities: caps::ENCODERS | if lockstep { caps::LOCKSTEP } else { 0 },
-        nonce: 0x1234,
-    })
-}
-
-fn sensor(tick: u32, st: u16, gyro_y: f32, enc: i32) -> Message {
-    Message::Sensor(Sensor {
-        tick,
-        timestamp_us: tick * 1000,
-        enc_left: enc,
-        enc_right: enc,
-        gyro: [0.0, gyro_y, 0.0],
-        accel: [0.0, 0.0, 9.81],
-        battery_mv: 11_100,
-        status: st,
-        faults: 0,
-        cmd_age: 255,
-        refused_cmds: 0,
-    })
-}
 
 fn session(opts: HostOptions) -> HostSession {
     let sc = Scenario::default();
