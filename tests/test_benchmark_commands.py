@@ -19,26 +19,10 @@ ROOT = Path(__file__).resolve().parent.parent
 EXTRA = {"run.py": [], "link.py": ["--smoke", "--no-rust", "--slcan-runs", "1", "--slcan-s", "1"]}
 
 
-@pytest.mark.parametrize(
-    "script,results",
-    [
-        # run.py runs benches/pil.py, which needs the MCU firmware build: it runs after the other
-        # tests, and under scripts/test.sh waits for the firmware's background build first
-        pytest.param("run.py", "results.json", marks=pytest.mark.firmware),
-        # link.py drives real-time links (a 1 kHz slcan run that must end without the failsafe):
-        # it runs with the real-time tests, at normal priority
-        pytest.param("link.py", "link_results.json", marks=pytest.mark.realtime),
-    ],
-)
-def test_benchmark_command_runs_and_writes_results(
-    script: str, results: str, tmp_path: Path
-) -> None:
-    if script == "run.py":
-        from vr_helpers import wait_for_firmware_build
-
-        wait_for_firmware_build()
+def _run(script: str, out: Path) -> Path:
+    """``benches/SCRIPT --quick`` into ``out``; returns ``out``."""
     done = subprocess.run(
-        [sys.executable, str(ROOT / "benches" / script), "--quick", "--out-dir", str(tmp_path)]
+        [sys.executable, str(ROOT / "benches" / script), "--quick", "--out-dir", str(out)]
         + EXTRA[script],
         capture_output=True,
         text=True,
@@ -46,7 +30,34 @@ def test_benchmark_command_runs_and_writes_results(
         stdin=subprocess.DEVNULL,
     )
     assert done.returncode == 0, done.stderr[-2000:]
-    data = json.loads((tmp_path / results).read_text())
+    return out
+
+
+@pytest.fixture(scope="module")
+def run_py_out(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """run.py run once; it runs benches/pil.py, which needs the MCU firmware build: under
+    scripts/test.sh its background build is waited for first."""
+    from vr_helpers import wait_for_firmware_build
+
+    wait_for_firmware_build()
+    return _run("run.py", tmp_path_factory.mktemp("run_py"))
+
+
+@pytest.mark.parametrize(
+    "script,results",
+    [
+        # run.py needs the firmware: it runs after the other tests (conftest.py)
+        pytest.param("run.py", "results.json", marks=pytest.mark.firmware),
+        # link.py drives real-time links (a 1 kHz slcan run that must end without the failsafe):
+        # it runs with the real-time tests, at normal priority
+        pytest.param("link.py", "link_results.json", marks=pytest.mark.realtime),
+    ],
+)
+def test_benchmark_command_runs_and_writes_results(
+    script: str, results: str, request: pytest.FixtureRequest, tmp_path: Path
+) -> None:
+    out = request.getfixturevalue("run_py_out") if script == "run.py" else _run(script, tmp_path)
+    data = json.loads((out / results).read_text())
     table = data["table"]
     assert len(table) >= 10
     # run.py writes rows as dicts, link.py as [figure, median, p99, unit, target, verdict]
@@ -74,7 +85,8 @@ def test_benchmark_command_runs_and_writes_results(
     assert any(row.get("verdict") in ("PASS", "FAIL") for row in rows)
 
 
-def test_pil_benchmark_counts_both_modes(bench_out: dict[str, Path]) -> None:
+@pytest.mark.firmware
+def test_pil_benchmark_counts_both_modes(run_py_out: Path) -> None:
     """``benches/pil.py`` (which ``run.py`` runs, into the same output directory) counts the
     firmware's instructions in relay ticks and in balance-failsafe ticks and rates the worst
     against the cycle budget; the counts themselves are figures for the benchmark, not
@@ -82,7 +94,7 @@ def test_pil_benchmark_counts_both_modes(bench_out: dict[str, Path]) -> None:
     from vr_helpers import require_pil
 
     require_pil()
-    data = json.loads((bench_out["run.py"] / "pil_results.json").read_text())
+    data = json.loads((run_py_out / "pil_results.json").read_text())
     assert "skipped" not in data, data.get("skipped")
     for mode in ("relay", "failsafe"):
         m = data["modes"][mode]
@@ -91,4 +103,4 @@ def test_pil_benchmark_counts_both_modes(bench_out: dict[str, Path]) -> None:
         assert m["cycles"]["max"] >= m["instructions"]["max"]  # no instruction takes < 1 cycle
     verdicts = [r[5] for r in data["table"] if "cycles" in r[0]]
     assert len(verdicts) == 2 and set(verdicts) <= {"PASS", "FAIL"}
-    assert "31,250" in (bench_out["run.py"] / "PIL_RESULTS.md").read_text()
+    assert "31,250" in (run_py_out / "PIL_RESULTS.md").read_text()
