@@ -198,3 +198,88 @@ fn a_damaged_describe_is_not_called_forbidden_and_is_asked_for_again() {
     s.poll(3 * MS + (DESCRIBE_RESEND_S * 1.1e9) as u64, &mut out);
     assert!(out.iter().any(|m| matches!(m, Message::DescribeGet(_))));
 }
+
+/// The check itself, on numbers chosen here.
+mod mismatches {
+    use ismc_host::describe::{
+        describe_json, describe_mismatches, describe_text, RobotFileDescription,
+    };
+    use ismc_proto::Describe;
+
+    const FILE: RobotFileDescription = RobotFileDescription {
+        counts_per_rev: 9999.0,
+        gear_ratio: 1.0,
+        encoder_sign: [-1.0, 1.0],
+        gyro_pitch_sign: -1.0,
+    };
+    const MCU: Describe = Describe {
+        counts_per_wheel_rev: [10_000.0; 2],
+        gear_ratio: 1.0,
+        encoder_sign: [-1, 1],
+        pitch_axis: 1,
+        pitch_sign: -1,
+    };
+
+    #[test]
+    fn counts_agree_up_to_the_relative_tolerance_and_no_further() {
+        // 9999 against 10 000: |a - b| = 1e-4 max(a, b), DESCRIBE_REL_TOL's edge, agrees
+        assert_eq!(describe_mismatches(&FILE, &MCU), Vec::<String>::new());
+        let off = RobotFileDescription {
+            counts_per_rev: 9998.0,
+            ..FILE
+        };
+        let m = describe_mismatches(&off, &MCU);
+        assert_eq!(m.len(), 1, "{m:?}");
+        assert!(
+            m[0].starts_with(
+                "encoder counts per wheel turn (left and right): the robot file gives 9998"
+            ),
+            "{}",
+            m[0]
+        );
+    }
+
+    #[test]
+    fn each_sign_the_mcu_flips_is_named_with_both_values() {
+        let flipped = Describe {
+            encoder_sign: [1, 1],
+            pitch_sign: 1,
+            ..MCU
+        };
+        let m = describe_mismatches(&FILE, &flipped);
+        assert_eq!(m.len(), 2, "{m:?}");
+        assert!(
+            m[0].starts_with(
+                "left encoder sign: the robot file's encoder.sign_left is -1, the MCU's +1"
+            ),
+            "{}",
+            m[0]
+        );
+        assert!(
+            m[1].starts_with(
+                "IMU pitch-rate sign: the robot file's imu.gyro_pitch_sign is -1, the MCU's +1"
+            ),
+            "{}",
+            m[1]
+        );
+    }
+
+    #[test]
+    fn a_description_reads_as_json_and_as_one_sentence() {
+        let d = Describe {
+            counts_per_wheel_rev: [4096.0, 4100.0],
+            gear_ratio: 30.0,
+            ..MCU
+        };
+        assert_eq!(
+            describe_json(&d),
+            serde_json::json!({"type": "describe", "counts_per_wheel_rev": [4096.0, 4100.0],
+                "gear_ratio": 30.0, "encoder_sign": [-1, 1], "pitch_axis": 1, "pitch_sign": -1})
+        );
+        assert_eq!(
+            describe_text(&d),
+            "the MCU describes itself: 4096 / 4100 encoder counts per wheel turn (left / right), \
+             gear ratio 30, encoder signs -1 / +1, pitch rate on gyro[1] with sign -1"
+        );
+    }
+}

@@ -159,3 +159,99 @@ fn a_stop_that_timed_out_between_reads_replays_to_the_same_rows_and_events() {
     assert_eq!(got.stop_tick, Some(stop_tick));
     assert_eq!(got.begin_tick, Some(1));
 }
+
+#[test]
+fn reads_before_begin_reads_of_several_sensors_and_setpoints_replay_to_the_same_rows() {
+    let mut r = Recorder::new();
+    r.read(&[ack(1000, false)], MS);
+    let base = status::HANDSHAKE_DONE;
+    // the MCU streams while the caller is still busy (reading parameters) before it begins
+    let mut t = MS;
+    for tick in 1..4 {
+        t += MS;
+        r.read(&[sensor(tick, base, 0.0, 0)], t);
+    }
+    assert_eq!(r.rows.last().unwrap().phase, "connected");
+    t += MS;
+    r.s.begin(t);
+    r.read(&[sensor(4, base, 0.0, 0)], t);
+    for k in 0..400 {
+        t += MS;
+        r.read(&[sensor(5 + k, base | status::CALIBRATING, 0.0, 0)], t);
+    }
+    t += MS;
+    r.read(&[sensor(405, base, 0.0, 0)], t);
+    let (mut tick, st) = (406, base | status::ARMED);
+    for n in 0..200 {
+        t += MS;
+        if n == 50 || n == 120 {
+            // a setpoint between reads, at the receive time of the read after it
+            let v = if n == 50 { 0.3 } else { -0.1 };
+            r.s.set_velocity(v, 0.0, t).unwrap();
+            r.inputs.push(Recorded {
+                log_ns: t,
+                input: Input::Setpoint(v, 0.0),
+            });
+        }
+        if n % 7 == 3 {
+            // a read that found two sensor messages (the host was late): only the newer one
+            // is answered
+            r.read(
+                &[
+                    sensor(tick, st, 0.01, 3 + n),
+                    sensor(tick + 1, st, 0.01, 4 + n),
+                ],
+                t,
+            );
+            tick += 2;
+        } else {
+            r.read(&[sensor(tick, st, 0.01, 3 + n)], t);
+            tick += 1;
+        }
+    }
+    assert_eq!(r.s.phase(), Phase::Armed);
+    let moving = r.rows.iter().filter(|row| row.x_ref[1] > 0.0).count();
+    assert!(
+        moving > 10,
+        "the setpoint moved the reference ({moving} rows)"
+    );
+
+    let got = replay(&Scenario::default(), HostOptions::default(), 0, &r.inputs).unwrap();
+    assert_same_rows(&got.rows, &r.rows);
+    assert_eq!(got.events, r.events);
+    assert_eq!(got.begin_tick, Some(4));
+    assert_eq!(got.stop_tick, None);
+}
+
+#[test]
+fn a_stop_that_timed_out_at_the_end_of_a_read_replays_with_that_read_still_stopping() {
+    // the MCU goes on streaming, armed, past the stop's timeout (0.25 s): the session's own
+    // poll at the end of a read ends the stop, so that read's row is still `stopping` and the
+    // next one `stopped`; a replay that polled before each read would end it a row early
+    let mut r = Recorder::new();
+    let (mut tick, mut t) = armed(&mut r);
+    t += MS;
+    r.request_stop(t);
+    let armed_st = status::HANDSHAKE_DONE | status::ARMED;
+    while r.s.phase() == Phase::Stopping {
+        r.read(&[sensor(tick, armed_st, 0.01, 3)], t);
+        tick += 1;
+        t += MS;
+        assert!(tick < 1000, "the stop did not time out");
+    }
+    assert!(!r.s.stop_info().expect("stopped").disarm_confirmed);
+    for _ in 0..3 {
+        r.read(&[sensor(tick, armed_st, 0.01, 3)], t);
+        tick += 1;
+        t += MS;
+    }
+    let phases: Vec<_> = r.rows.iter().rev().take(5).map(|row| row.phase).collect();
+    assert_eq!(
+        phases,
+        ["stopped", "stopped", "stopped", "stopping", "stopping"]
+    );
+
+    let got = replay(&Scenario::default(), HostOptions::default(), 0, &r.inputs).unwrap();
+    assert_same_rows(&got.rows, &r.rows);
+    assert_eq!(got.events, r.events);
+}
