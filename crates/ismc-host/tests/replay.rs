@@ -94,23 +94,32 @@ fn assert_same_rows(got: &[ControlRow], want: &[ControlRow]) {
     assert_eq!(got.len(), want.len(), "row counts");
 }
 
+/// The caller begins at `t` [ns], before the sensor of `tick`; the MCU then opens the
+/// calibration window the host asks for and holds still through it. Returns the next tick and
+/// receive time [ns], with the session arming.
+fn begin_and_calibrate(r: &mut Recorder, tick: u32, t: u64) -> (u32, u64) {
+    let base = status::HANDSHAKE_DONE;
+    r.s.begin(t);
+    r.read(&[sensor(tick, base, 0.0, 0)], t);
+    let mut t = t;
+    for k in 1..=400 {
+        t += MS;
+        r.read(&[sensor(tick + k, base | status::CALIBRATING, 0.0, 0)], t);
+    }
+    t += MS;
+    r.read(&[sensor(tick + 401, base, 0.0, 0)], t);
+    assert_eq!(r.s.phase(), Phase::Arming);
+    (tick + 402, t)
+}
+
 /// A session calibrated on a still window and armed for a few ticks; returns the next tick and
 /// receive time [ns].
 fn armed(r: &mut Recorder) -> (u32, u64) {
     r.read(&[ack(1000, false)], MS);
     assert_eq!(r.s.phase(), Phase::Connected);
     let base = status::HANDSHAKE_DONE;
-    let mut t = 2 * MS;
-    r.s.begin(t);
-    r.read(&[sensor(1, base, 0.0, 0)], t);
-    for k in 0..400 {
-        t += MS;
-        r.read(&[sensor(2 + k, base | status::CALIBRATING, 0.0, 0)], t);
-    }
-    t += MS;
-    r.read(&[sensor(402, base, 0.0, 0)], t);
-    assert_eq!(r.s.phase(), Phase::Arming);
-    let (mut tick, st) = (403, base | status::ARMED);
+    let (mut tick, mut t) = begin_and_calibrate(r, 1, 2 * MS);
+    let st = base | status::ARMED;
     for _ in 0..20 {
         t += MS;
         r.read(&[sensor(tick, st, 0.01, 3)], t);
@@ -172,16 +181,8 @@ fn reads_before_begin_reads_of_several_sensors_and_setpoints_replay_to_the_same_
         r.read(&[sensor(tick, base, 0.0, 0)], t);
     }
     assert_eq!(r.rows.last().unwrap().phase, "connected");
-    t += MS;
-    r.s.begin(t);
-    r.read(&[sensor(4, base, 0.0, 0)], t);
-    for k in 0..400 {
-        t += MS;
-        r.read(&[sensor(5 + k, base | status::CALIBRATING, 0.0, 0)], t);
-    }
-    t += MS;
-    r.read(&[sensor(405, base, 0.0, 0)], t);
-    let (mut tick, st) = (406, base | status::ARMED);
+    let (mut tick, mut t) = begin_and_calibrate(&mut r, 4, t + MS);
+    let st = base | status::ARMED;
     for n in 0..200 {
         t += MS;
         if n == 50 || n == 120 {
