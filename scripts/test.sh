@@ -91,37 +91,15 @@ python3 -m ruff format --check python tests benches
 python3 -m mypy python/twmr
 python3 -m mypy.stubtest twmr._core
 
-# Two pytest processes side by side, splitting the tests by their marker (a test is in exactly
-# one): the `realtime` ones (a robot against a real-time clock, ptys, terminals, sockets: about
-# half the wall time and a third of the CPU) at normal priority, as they always ran, and the
-# rest, CPU-bound, at nice 19 beside them, in the time the real-time tests spend waiting. The
-# scheduler gives way to the real-time tests at once, as it does for the background builds. In
-# each, the firmware's tests run last, once its background build has ended (conftest.py).
-phase "python: pytest, the real-time tests here and the rest at nice 19 beside them"
+# One pytest: the tests marked `realtime` (conftest.py) run at normal priority among the others.
+# Run beside the CPU-bound rest in a second pytest at nice 19, the whole run took 692 s against
+# 741 s on one VM (the CPU was busy throughout either way), and a real-time test saw a 106 ms gap
+# in a robot's frames: not worth the flake.
+phase "python: pytest (the firmware's tests last, once its background build has ended)"
 # pytest exits 5 when it collects nothing: that, like any failure, makes the run red (below,
 # once the firmware build's log, which a failing PIL test points to, has been shown)
-pytest_args=(-q -p no:cacheprovider --durations=15 tests)
-cpu_log=$(mktemp)
-cpu_tmp=$(mktemp -d)
-rt_tmp=$(mktemp -d)
-bg_logs+=("$cpu_log")
-cleanup_dirs() { rm -rf "$cpu_tmp" "$rt_tmp"; }
-trap 'cleanup; cleanup_dirs' EXIT
-setsid nice -n 19 python3 -m pytest "${pytest_args[@]}" -m "not realtime" --basetemp="$cpu_tmp" \
-    >"$cpu_log" 2>&1 </dev/null &
-cpu_pid=$!
-bg_pids+=("$cpu_pid")
-rt_status=0
-python3 -m pytest "${pytest_args[@]}" -m realtime --basetemp="$rt_tmp" || rt_status=$?
-phase "python: the real-time tests' pytest ended (exit $rt_status); waiting for the others' (nice 19)"
-cpu_status=0
-wait "$cpu_pid" || cpu_status=$?
-phase "python: the other tests' pytest ended (exit $cpu_status); what it printed:"
-cat "$cpu_log"
-pytest_status=$rt_status
-if [ "$pytest_status" = 0 ]; then
-    pytest_status=$cpu_status
-fi
+pytest_status=0
+python3 -m pytest -q -p no:cacheprovider --durations=25 tests || pytest_status=$?
 
 phase "firmware for the MCU: the background build's log and status"
 wait_for "the firmware build" "$fw_pid" "$fw_log"

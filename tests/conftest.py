@@ -26,8 +26,8 @@ GOLDEN_VECTORS = Path(__file__).resolve().parents[1] / "crates/ismc-proto/tests/
 
 #: The control sockets of the runs the tests start go to this session's own runtime directory
 #: (``twmr.control_socket.socket_dir``), not the user's: a test's ``twmr run`` must not find the
-#: socket of a real run beside it, nor of a run in the other pytest process of scripts/test.sh,
-#: which names its logs the same.
+#: socket of a real run beside it (two runs whose logs have the same name make the same socket,
+#: and the second is refused), nor a second pytest's runs.
 _RUNTIME_DIR: str | None = None
 
 
@@ -39,8 +39,8 @@ def pytest_configure(config: pytest.Config) -> None:
     )
     config.addinivalue_line(
         "markers",
-        "realtime: runs a robot against a real-time clock or waits on one; scripts/test.sh runs "
-        "these in a pytest of their own at normal priority, and the rest beside it at nice 19",
+        "realtime: runs a robot against a real-time clock or waits on one (ptys, terminals, "
+        "sockets); -m 'not realtime' leaves them out, for a quick run beside other work",
     )
     _RUNTIME_DIR = tempfile.mkdtemp(prefix="twmr-tests-run-")  # mode 0700, as socket_dir wants
     os.environ["XDG_RUNTIME_DIR"] = _RUNTIME_DIR

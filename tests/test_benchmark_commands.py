@@ -48,8 +48,7 @@ def run_py_out(tmp_path_factory: pytest.TempPathFactory) -> Path:
     [
         # run.py needs the firmware: it runs after the other tests (conftest.py)
         pytest.param("run.py", "results.json", marks=pytest.mark.firmware),
-        # link.py drives real-time links (a 1 kHz slcan run that must end without the failsafe):
-        # it runs with the real-time tests, at normal priority
+        # link.py drives real-time links (a 1 kHz slcan run that must end without the failsafe)
         pytest.param("link.py", "link_results.json", marks=pytest.mark.realtime),
     ],
 )

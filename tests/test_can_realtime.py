@@ -26,8 +26,7 @@ from vr_helpers import (
     twmr_run,
 )
 
-#: runs a robot against a real-time clock, or waits on one: scripts/test.sh runs these at
-#: normal priority, beside the other tests (conftest.py)
+#: runs a robot against a real-time clock, or waits on one (the `realtime` marker, conftest.py)
 pytestmark = pytest.mark.realtime
 
 # generous for the shared machine: 200 ms without a command before the robot's failsafe,

@@ -25,8 +25,7 @@ import pytest
 from twmr import cli, host, replay, runlog, scenario
 from twmr._core import VirtualRobot
 
-#: runs a robot against a real-time clock, or waits on one: scripts/test.sh runs these at
-#: normal priority, beside the other tests (conftest.py)
+#: runs a robot against a real-time clock, or waits on one (the `realtime` marker, conftest.py)
 pytestmark = pytest.mark.realtime
 
 FAST = ["period_s=0.005", "robot.imu.calibration_s=0.3", "plant.initial_state=[0.0, 0.0, 0.0, 0.0]"]

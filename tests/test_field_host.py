@@ -34,8 +34,7 @@ from vr_helpers import (
     twmr_run,
 )
 
-#: runs a robot against a real-time clock, or waits on one: scripts/test.sh runs these at
-#: normal priority, beside the other tests (conftest.py)
+#: runs a robot against a real-time clock, or waits on one (the `realtime` marker, conftest.py)
 pytestmark = pytest.mark.realtime
 
 RATE = ["--set", "period_s=0.005"]

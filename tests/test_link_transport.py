@@ -43,8 +43,7 @@ from twmr.link import (
     open_pty,
 )
 
-#: runs a robot against a real-time clock, or waits on one: scripts/test.sh runs these at
-#: normal priority, beside the other tests (conftest.py)
+#: runs a robot against a real-time clock, or waits on one (the `realtime` marker, conftest.py)
 pytestmark = pytest.mark.realtime
 
 PYTHON_DIR = Path(__file__).resolve().parents[1] / "python"

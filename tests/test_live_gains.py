@@ -42,8 +42,7 @@ from twmr import design, replay, robotfile, runlog, scenario, tune
 from twmr._tomllib import tomllib
 from vr_helpers import Server, twmr_run
 
-#: runs a robot against a real-time clock, or waits on one: scripts/test.sh runs these at
-#: normal priority, beside the other tests (conftest.py)
+#: runs a robot against a real-time clock, or waits on one (the `realtime` marker, conftest.py)
 pytestmark = pytest.mark.realtime
 
 PERIOD_S = 0.005

@@ -243,7 +243,7 @@ def test_a_host_killed_mid_run_replays_bit_exact_up_to_the_cut(
     assert "the log was cut" in out and f"bit-exact: {n} ticks" in out
 
 
-@pytest.mark.realtime  # a real-time virtual robot: with the real-time tests (conftest.py)
+@pytest.mark.realtime  # a real-time virtual robot (the marker: conftest.py)
 def test_a_real_time_run_over_a_pty_replays_bit_exact(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
@@ -267,7 +267,7 @@ def test_a_real_time_run_over_a_pty_replays_bit_exact(
     assert f"bit-exact: {n} ticks" in capsys.readouterr().out
 
 
-@pytest.mark.realtime  # a real-time virtual robot: with the real-time tests (conftest.py)
+@pytest.mark.realtime  # a real-time virtual robot (the marker: conftest.py)
 def test_a_run_stopped_by_ctrl_c_replays_bit_exact_through_the_stop(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:

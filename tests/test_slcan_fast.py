@@ -14,8 +14,7 @@ import pytest
 from twmr.link import CanFrame, CanLink, SlcanServer, encode_slcan_line, open_pty
 from twmr.link.slcan_fast import FastSlcanBus, parse_slcan_line, slcan_line
 
-#: runs a robot against a real-time clock, or waits on one: scripts/test.sh runs these at
-#: normal priority, beside the other tests (conftest.py)
+#: runs a robot against a real-time clock, or waits on one (the `realtime` marker, conftest.py)
 pytestmark = pytest.mark.realtime
 
 WAIT_S = 5.0  # generous upper bound for anything to arrive; never asserted as a duration

@@ -24,8 +24,7 @@ import pytest
 from twmr import cli, host
 from vr_helpers import Server, read_mcap
 
-#: runs a robot against a real-time clock, or waits on one: scripts/test.sh runs these at
-#: normal priority, beside the other tests (conftest.py)
+#: runs a robot against a real-time clock, or waits on one (the `realtime` marker, conftest.py)
 pytestmark = pytest.mark.realtime
 
 FAST = ["--set", "period_s=0.005", "--set", "robot.imu.calibration_s=0.3"]

@@ -22,8 +22,7 @@ import numpy as np
 import pytest
 from twmr import runlog, vrobot
 
-#: runs a robot against a real-time clock, or waits on one: scripts/test.sh runs these at
-#: normal priority, beside the other tests (conftest.py)
+#: runs a robot against a real-time clock, or waits on one (the `realtime` marker, conftest.py)
 pytestmark = pytest.mark.realtime
 
 PERIOD_S = 0.005

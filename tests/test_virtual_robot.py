@@ -264,7 +264,7 @@ def _failsafe_window(rec: dict) -> tuple[int, int | None]:
     return start, end
 
 
-@pytest.mark.realtime  # a real-time virtual robot: with the real-time tests (conftest.py)
+@pytest.mark.realtime  # a real-time virtual robot (the marker: conftest.py)
 def test_realtime_sigkill_then_a_new_host_takes_over_the_hold_bumplessly(tmp_path: Path) -> None:
     """Issue 7's ride-through acceptance: SIGKILL the host during S4b travel at 0.1 m/s and
     start a new ``twmr run`` 5 s later. The MCU's balance failsafe holds the robot where the link
@@ -304,7 +304,7 @@ def test_realtime_sigkill_then_a_new_host_takes_over_the_hold_bumplessly(tmp_pat
     assert "taking_over" in phases and "calibrating" not in phases
 
 
-@pytest.mark.realtime  # a real-time virtual robot: with the real-time tests (conftest.py)
+@pytest.mark.realtime  # a real-time virtual robot (the marker: conftest.py)
 def test_realtime_sigkill_coast_failsafe_falls(tmp_path: Path) -> None:
     # without Coulomb friction: the paper's joint stiction (0.3 N m on the pitch rate) can hold
     # a coasting body upright once it stops, which would hide the fall

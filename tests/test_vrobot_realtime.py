@@ -22,8 +22,7 @@ import pytest
 from twmr import _core, scenario, vrobot
 from twmr.link import open_pty
 
-#: runs a robot against a real-time clock, or waits on one: scripts/test.sh runs these at
-#: normal priority, beside the other tests (conftest.py)
+#: runs a robot against a real-time clock, or waits on one (the `realtime` marker, conftest.py)
 pytestmark = pytest.mark.realtime
 
 RATE_HZ = 1000.0  # S1 runs at 1 kHz
