@@ -7,7 +7,7 @@ mod common;
 
 use std::collections::BTreeMap;
 
-use common::{ack, sensor, MS};
+use common::{ack, sensor, still_window, MS};
 use ismc_host::replay::{replay, Input, Recorded};
 use ismc_host::{ControlRow, HostOptions, HostSession, Phase, StopReason};
 use ismc_proto::{status, Message};
@@ -98,18 +98,15 @@ fn assert_same_rows(got: &[ControlRow], want: &[ControlRow]) {
 /// calibration window the host asks for and holds still through it. Returns the next tick and
 /// receive time [ns], with the session arming.
 fn begin_and_calibrate(r: &mut Recorder, tick: u32, t: u64) -> (u32, u64) {
-    let base = status::HANDSHAKE_DONE;
     r.s.begin(t);
-    r.read(&[sensor(tick, base, 0.0, 0)], t);
-    let mut t = t;
-    for k in 1..=400 {
+    let window = still_window(tick);
+    let mut t = t - MS;
+    for m in &window {
         t += MS;
-        r.read(&[sensor(tick + k, base | status::CALIBRATING, 0.0, 0)], t);
+        r.read(std::slice::from_ref(m), t);
     }
-    t += MS;
-    r.read(&[sensor(tick + 401, base, 0.0, 0)], t);
     assert_eq!(r.s.phase(), Phase::Arming);
-    (tick + 402, t)
+    (tick + window.len() as u32, t)
 }
 
 /// A session calibrated on a still window and armed for a few ticks; returns the next tick and

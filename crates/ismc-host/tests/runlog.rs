@@ -8,10 +8,10 @@ mod common;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use common::{ack, sensor, MS};
+use common::{ack, sensor, still_window, MS};
 use ismc_host::runlog::{channel_schemas, RunLog, SetpointRow, TOPICS};
 use ismc_host::{ControlRow, GainUpdate, HostOptions, HostSession, Phase, StopReason};
-use ismc_proto::status;
+use ismc_proto::{status, Message};
 use ismc_sim::Scenario;
 use serde_json::Value;
 
@@ -99,18 +99,18 @@ fn run(path: &Path, metadata: &BTreeMap<String, String>) -> (Vec<ControlRow>, u6
     let base = status::HANDSHAKE_DONE;
     t += MS;
     s.begin(t);
-    let mut read = |s: &mut HostSession, tick: u32, st: u16, t: u64| {
-        s.handle(&[sensor(tick, st, 0.0, 0)], t, t - MS, &mut Vec::new());
+    let mut read_msg = |s: &mut HostSession, m: Message, t: u64| {
+        s.handle(&[m], t, t - MS, &mut Vec::new());
         rows.extend(s.take_rows());
     };
-    read(&mut s, 1, base, t);
-    for k in 0..400 {
-        t += MS;
-        read(&mut s, 2 + k, base | status::CALIBRATING, t);
+    let window = still_window(1);
+    for (k, m) in window.iter().enumerate() {
+        read_msg(&mut s, *m, t + k as u64 * MS);
     }
-    t += MS;
-    read(&mut s, 402, base, t);
-    let mut tick = 403;
+    t += (window.len() as u64 - 1) * MS;
+    let mut read =
+        |s: &mut HostSession, tick: u32, st: u16, t: u64| read_msg(s, sensor(tick, st, 0.0, 0), t);
+    let mut tick = 1 + window.len() as u32;
     for n in 0..300 {
         t += MS;
         if n == 100 {

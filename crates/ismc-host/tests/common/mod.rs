@@ -1,6 +1,9 @@
 //! What the scripted MCUs of the session tests send.
 
-use ismc_proto::{caps, HelloAck, Message, Sensor, PROTOCOL_VERSION, SCHEMA_HASH};
+// each test file compiles this module on its own and uses only some of it
+#![allow(dead_code)]
+
+use ismc_proto::{caps, status, HelloAck, Message, Sensor, PROTOCOL_VERSION, SCHEMA_HASH};
 
 /// One millisecond [ns].
 pub const MS: u64 = 1_000_000;
@@ -32,4 +35,15 @@ pub fn sensor(tick: u32, st: u16, gyro_y: f32, enc: i32) -> Message {
         cmd_age: 255,
         refused_cmds: 0,
     })
+}
+
+/// What a still MCU sends from `tick` on through the calibration window the host asks for:
+/// one sensor message before the window (the host answers it with the calibrate request), 400
+/// in it, and the one that closes it. The host is arming after the last.
+pub fn still_window(tick: u32) -> Vec<Message> {
+    let base = status::HANDSHAKE_DONE;
+    let mut m = vec![sensor(tick, base, 0.0, 0)];
+    m.extend((1..=400).map(|k| sensor(tick + k, base | status::CALIBRATING, 0.0, 0)));
+    m.push(sensor(tick + 401, base, 0.0, 0));
+    m
 }
