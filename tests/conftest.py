@@ -25,9 +25,9 @@ GOLDEN_VECTORS = Path(__file__).resolve().parents[1] / "crates/ismc-proto/tests/
 
 
 #: The control sockets of the runs the tests start go to this session's own runtime directory
-#: (``twmr.control_socket.socket_dir``), not the user's: a test's ``twmr run`` must not find the
-#: socket of a real run beside it (two runs whose logs have the same name make the same socket,
-#: and the second is refused), nor a second pytest's runs.
+#: (``twmr.control_socket.socket_dir``), not the user's: there, a plain ``twmr tune set ...``
+#: looks for the one live run, and would find a test's run beside (or instead of) a developer's
+#: real one; and each run started there sweeps that directory's stale sockets.
 _RUNTIME_DIR: str | None = None
 
 
