@@ -1,9 +1,11 @@
-//! The estimator's position and wheel angles from the encoders, and the duty map's edges,
-//! against closed forms (`docs/ALGORITHMS.md` sections 2 and 4): terms `cargo mutants` found
-//! no Rust test holding.
+//! The estimator's position, wheel angles and speeds from the encoders, the gyro calibrator,
+//! and the duty map's edges, against closed forms (`docs/ALGORITHMS.md` sections 2 and 4):
+//! terms `cargo mutants` found no Rust test holding.
 
 use core::f64::consts::PI;
-use ismc_core::{DriveConfig, Estimator, EstimatorConfig, MotorParams, SensorSample};
+use ismc_core::{
+    DriveConfig, Estimator, EstimatorConfig, GyroCalibrator, MotorParams, SensorSample,
+};
 
 const T: f64 = 0.001;
 
@@ -39,6 +41,60 @@ fn the_position_is_the_mean_wheel_angle_and_the_wheel_angles_are_the_counts() {
         "{} vs {want}",
         est.state[0]
     );
+}
+
+#[test]
+fn the_speeds_are_the_differentiated_encoders_through_a_first_order_low_pass() {
+    // Level and still (theta = 0), both wheels turning at constant rates, the right encoder
+    // mounted the other way round: each tick the wheel angles grow by dphi_i, so the raw
+    // speeds are dphi_i / T and r (dphi_L + dphi_R) / (2 T). The filter is a first-order
+    // low-pass with cut-off f (EstimatorConfig::speed_cutoff_hz) started at 0, sampled at T:
+    // its step response after k differentiated samples is 1 - exp(-2 pi f k T), the
+    // continuous filter's at t = k T.
+    let cfg = EstimatorConfig {
+        encoder_sign: [1.0, -1.0],
+        speed_cutoff_hz: 7.0,
+        ..EstimatorConfig::default()
+    };
+    let per_count = 2.0 * PI / (cfg.encoder_counts_per_rev * cfg.gear_ratio);
+    let (step_l, step_r) = (3, -5);
+    let dphi = [3.0 * per_count, 5.0 * per_count];
+    let raw_wheel = [dphi[0] / T, dphi[1] / T];
+    let raw_x = cfg.wheel_radius_m * 0.5 * (dphi[0] + dphi[1]) / T;
+    let mut e = Estimator::new(cfg, T);
+    let first = e.update(&level([1000, 1000]));
+    assert_eq!(first.state[1], 0.0);
+    assert_eq!(first.wheel_speed_rad_s, [0.0, 0.0]);
+    for k in 1..=200 {
+        let est = e.update(&level([1000 + step_l * k, 1000 + step_r * k]));
+        let gain = 1.0 - (-2.0 * PI * cfg.speed_cutoff_hz * k as f64 * T).exp();
+        if [1, 2, 10, 57, 200].contains(&k) {
+            let close = |got: f64, want: f64| (got - want).abs() <= 1e-12 * want.abs();
+            assert!(
+                close(est.state[1], gain * raw_x),
+                "k {k}: xdot {} vs {}",
+                est.state[1],
+                gain * raw_x
+            );
+            for i in 0..2 {
+                let (got, want) = (est.wheel_speed_rad_s[i], gain * raw_wheel[i]);
+                assert!(close(got, want), "k {k}: wheel {i} speed {got} vs {want}");
+            }
+        }
+    }
+}
+
+#[test]
+fn the_gyro_calibrator_counts_its_samples_and_averages_them() {
+    let mut c = GyroCalibrator::default();
+    assert_eq!(c.count(), 0);
+    assert_eq!(c.bias(), None);
+    for v in [0.02, 0.03, -0.01, 0.04] {
+        c.add(v);
+    }
+    assert_eq!(c.count(), 4);
+    let mean = (0.02 + 0.03 - 0.01 + 0.04) / 4.0;
+    assert!((c.bias().unwrap() - mean).abs() < 1e-17);
 }
 
 fn drive() -> DriveConfig {
