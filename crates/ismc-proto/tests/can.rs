@@ -443,6 +443,219 @@ fn ids_lengths_and_bases_are_checked() {
     assert!(CanFrame::fd(0x10, &[0; 48]).is_some());
 }
 
+#[test]
+fn the_hello_decoders_take_only_their_own_classic_frames_of_eight_bytes() {
+    // PROTOCOL.md 6: the Hello is one classic frame at base + 0xC, the HelloAck two at base +
+    // 0xD and base + 0xE, each of 8 bytes; anything else is refused, whichever part is wrong
+    let h = Hello {
+        protocol_version: 3,
+        schema_hash: 0xDEAD_BEEF,
+        host_nonce: 0x1234,
+    };
+    let f = can_encode_hello(&h, BASE).unwrap();
+    assert_eq!(can_decode_hello(&f, BASE), Ok(h));
+    let other_id = CanFrame::classic(BASE + CAN_OFF_HEARTBEAT, f.data()).unwrap();
+    assert_eq!(can_decode_hello(&other_id, BASE), Err(Error::BadCanId));
+    let fd = CanFrame::fd(f.id, f.data()).unwrap();
+    assert_eq!(can_decode_hello(&fd, BASE), Err(Error::BadCanId));
+    let short = CanFrame::classic(f.id, &f.data()[..7]).unwrap();
+    assert_eq!(can_decode_hello(&short, BASE), Err(Error::BadLength));
+
+    let a = HelloAck {
+        protocol_version: 3,
+        schema_hash: 0xDEAD_BEEF,
+        tick_rate_hz: 1000,
+        capabilities: 0b101,
+        nonce: 0x1234,
+    };
+    let [d, e] = can_encode_hello_ack(&a, BASE).unwrap();
+    assert_eq!(can_decode_hello_ack(&d, &e, BASE), Ok(a));
+    let foreign = CanFrame::classic(BASE + CAN_OFF_HEARTBEAT, &[0; 8]).unwrap();
+    assert_eq!(
+        can_decode_hello_ack(&foreign, &e, BASE),
+        Err(Error::BadCanId)
+    );
+    assert_eq!(
+        can_decode_hello_ack(&d, &foreign, BASE),
+        Err(Error::BadCanId)
+    );
+    assert_eq!(can_decode_hello_ack(&e, &d, BASE), Err(Error::BadCanId));
+    let cut = |f: &CanFrame| CanFrame::classic(f.id, &f.data()[..7]).unwrap();
+    let as_fd = |f: &CanFrame| CanFrame::fd(f.id, f.data()).unwrap();
+    for (first, second, what) in [
+        (cut(&d), e, "first frame short"),
+        (d, cut(&e), "second frame short"),
+        (as_fd(&d), e, "first frame FD"),
+        (d, as_fd(&e), "second frame FD"),
+    ] {
+        assert_eq!(
+            can_decode_hello_ack(&first, &second, BASE),
+            Err(Error::BadLength),
+            "{what}"
+        );
+    }
+}
+
+#[test]
+fn the_describe_and_fd_sensor_decoders_take_only_their_own_frames() {
+    let d = Describe {
+        counts_per_wheel_rev: [1920.0, 1920.0],
+        gear_ratio: 30.0,
+        encoder_sign: [1, -1],
+        pitch_axis: 1,
+        pitch_sign: 1,
+    };
+    let [a, b] = can_encode_describe(&d, BASE).unwrap();
+    assert_eq!(can_decode_describe(&a, &b, BASE), Ok(d));
+    let cut = |f: &CanFrame| CanFrame::classic(f.id, &f.data()[..7]).unwrap();
+    assert_eq!(
+        can_decode_describe(&cut(&a), &b, BASE),
+        Err(Error::BadLength)
+    );
+    assert_eq!(
+        can_decode_describe(&a, &cut(&b), BASE),
+        Err(Error::BadLength)
+    );
+    let foreign = CanFrame::classic(BASE + CAN_OFF_HEARTBEAT, &[0; 8]).unwrap();
+    assert_eq!(
+        can_decode_describe(&foreign, &b, BASE),
+        Err(Error::BadCanId)
+    );
+    assert_eq!(
+        can_decode_describe(&a, &foreign, BASE),
+        Err(Error::BadCanId)
+    );
+    let as_fd = |f: &CanFrame| CanFrame::fd(f.id, f.data()).unwrap();
+    assert_eq!(
+        can_decode_describe(&as_fd(&a), &b, BASE),
+        Err(Error::Unsupported)
+    );
+    assert_eq!(
+        can_decode_describe(&a, &as_fd(&b), BASE),
+        Err(Error::Unsupported)
+    );
+
+    // the one-frame FD sensor: an FD frame at base + 0x1, nothing else
+    let mut r = Rng(5);
+    let s = random_sensor(&mut r);
+    let f = can_encode_sensor_fd(&s, BASE).unwrap();
+    assert_eq!(can_decode_sensor_fd(&f, BASE), Ok(s));
+    let elsewhere = CanFrame::fd(BASE + CAN_OFF_HEARTBEAT, f.data()).unwrap();
+    assert_eq!(can_decode_sensor_fd(&elsewhere, BASE), Err(Error::BadCanId));
+    let classic = CanFrame::classic(f.id, &f.data()[..8]).unwrap();
+    assert_eq!(can_decode_sensor_fd(&classic, BASE), Err(Error::BadCanId));
+}
+
+#[test]
+fn the_receiver_counts_a_tick_without_status_and_says_why_no_describe_came() {
+    // a tick's three per-tick frames without any status frame before them build no sensor
+    // (battery and faults are unknown) and count as no_status
+    let mut r = Rng(9);
+    let mut rx = CanReceiver::new(BASE).unwrap();
+    let frames = can_encode_sensor(&random_sensor(&mut r), BASE).unwrap();
+    let without: Vec<CanFrame> = frames
+        .iter()
+        .copied()
+        .filter(|f| f.id != BASE + CAN_OFF_SENSOR_STATUS)
+        .collect();
+    assert_eq!(without.len(), 3);
+    assert!(push_rx(&mut rx, &without).is_empty());
+    assert_eq!(rx.stats().no_status, 1);
+
+    // a whole Describe with a value the protocol forbids (pitch_sign 0, the last byte) is
+    // refused like a bad frame, and describe_forbidden says that is why; a good one is not
+    let d = Describe {
+        counts_per_wheel_rev: [1920.0, 1920.0],
+        gear_ratio: 30.0,
+        encoder_sign: [1, 1],
+        pitch_axis: 1,
+        pitch_sign: 1,
+    };
+    let [a, b] = can_encode_describe(&d, BASE).unwrap();
+    let mut rx = CanReceiver::new(BASE).unwrap();
+    assert!(!rx.describe_forbidden());
+    assert_eq!(push_rx(&mut rx, &[a, b]), [Ok(Message::Describe(d))]);
+    assert!(!rx.describe_forbidden());
+    let mut bad = b.data().to_vec();
+    bad[7] = 0;
+    let bad = CanFrame::classic(b.id, &bad).unwrap();
+    assert_eq!(push_rx(&mut rx, &[a, bad]), [Err(Error::BadValue)]);
+    assert!(rx.describe_forbidden());
+    // it stays said: a good Describe after it does not take it back
+    assert_eq!(push_rx(&mut rx, &[a, b]), [Ok(Message::Describe(d))]);
+    assert!(rx.describe_forbidden());
+}
+
+/// The classic frames of `s` at tick `tick` by their offset (status, motion, gyro, accel).
+fn frames_of(s: &Sensor, tick: u32) -> [CanFrame; 4] {
+    let mut s = *s;
+    s.tick = tick;
+    let mut f = can_encode_sensor(&s, BASE).unwrap();
+    f.sort_by_key(|f| f.id);
+    assert_eq!(f[0].id, BASE + CAN_OFF_SENSOR_STATUS);
+    f
+}
+
+#[test]
+fn an_exact_duplicate_is_ignored_and_other_bytes_under_the_same_stamp_start_afresh() {
+    // PROTOCOL.md 6, rule 4 and the duplicate rule: a frame repeated byte for byte changes
+    // nothing; a frame of the same kind and stamp with other bytes is another tick's, so the
+    // tick collected so far is dropped
+    let mut r = Rng(31);
+    let (a, b) = (random_sensor(&mut r), random_sensor(&mut r));
+    for kind in [1, 3] {
+        // 1: the motion frame, 3: the accel frame
+        let fa = frames_of(&a, 10);
+        let mut c = CanSensorCollector::new(BASE).unwrap();
+        assert_eq!(c.push(&fa[0]), None);
+        assert_eq!(c.push(&fa[kind]), None);
+        assert_eq!(c.push(&fa[kind]), None);
+        let rest: Vec<_> = (1..4).filter(|&i| i != kind).map(|i| fa[i]).collect();
+        assert_eq!(c.push(&rest[0]), None);
+        assert!(matches!(c.push(&rest[1]), Some(Ok(s)) if s.tick == 10));
+        assert_eq!(
+            c.stats().incomplete_dropped,
+            0,
+            "kind {kind}: an exact duplicate"
+        );
+
+        let fb = frames_of(&b, 20);
+        let fb_as_a = frames_of(&a, 20);
+        let mut c = CanSensorCollector::new(BASE).unwrap();
+        assert_eq!(c.push(&fb[0]), None);
+        assert_eq!(c.push(&fb_as_a[kind]), None);
+        assert_ne!(fb_as_a[kind].data(), fb[kind].data());
+        assert_eq!(c.push(&fb[kind]), None);
+        assert_eq!(c.stats().incomplete_dropped, 1, "kind {kind}: other bytes");
+    }
+}
+
+#[test]
+fn a_stamp_resolves_near_the_last_sensor_when_the_status_frame_is_older() {
+    // rule 2: a frame's 8-bit stamp names the tick nearest the newest tick known, the last
+    // sensor built or the kept status frame's tick if that is newer. Status at tick 0, sensors
+    // up to tick 100, then tick 225 (stamp 225): nearest to 100 it is 225 (125 ahead), where
+    // nearest to the status frame's tick 0 it would be -31.
+    let mut r = Rng(41);
+    let s = random_sensor(&mut r);
+    let mut c = CanSensorCollector::new(BASE).unwrap();
+    assert_eq!(c.push(&frames_of(&s, 0)[0]), None);
+    let mut last = None;
+    for tick in 0..=100 {
+        for f in &frames_of(&s, tick)[1..] {
+            if let Some(got) = c.push(f) {
+                last = Some(got.unwrap().tick);
+            }
+        }
+    }
+    assert_eq!(last, Some(100));
+    let mut got = None;
+    for f in &frames_of(&s, 225)[1..] {
+        got = c.push(f).or(got);
+    }
+    assert!(matches!(got, Some(Ok(s)) if s.tick == 225), "{got:?}");
+}
+
 /// 1 000 000 frames on the bus: the cyclic frames of a run with random drops, duplicates,
 /// swaps of neighbours, frames delayed by a few frames, and foreign or short frames. No panic;
 /// every sensor built is that of a tick that was sent (its per-tick fields exactly, battery

@@ -231,9 +231,110 @@ fn protocol_md_parameter_table_is_the_crates() {
             id.unit()
         );
         let row = row.replace("|  |", "| |");
-        assert!(
-            doc.lines().any(|l| l.starts_with(&row)),
-            "PROTOCOL.md has no row starting {row:?}"
+        let Some(line) = doc.lines().find(|l| l.starts_with(&row)) else {
+            panic!("PROTOCOL.md has no row starting {row:?}");
+        };
+        // the table's last column says "read-only" of exactly the parameters a host cannot set
+        assert_eq!(
+            line[row.len()..].trim_start().starts_with("read-only"),
+            id.read_only(),
+            "{}: PROTOCOL.md and read_only() disagree",
+            id.name()
         );
+    }
+}
+
+#[test]
+fn each_parameter_and_each_error_says_something_of_its_own() {
+    // a host prints these to a user: each must be there, and none may repeat another
+    let mut seen = Vec::new();
+    for p in ParamId::ALL {
+        let d = p.description();
+        assert!(d.len() > 10, "{}: {d:?}", p.name());
+        assert!(!seen.contains(&d), "{} repeats a description", p.name());
+        seen.push(d);
+    }
+    let errors = [
+        Error::BufferTooSmall,
+        Error::BadLength,
+        Error::UnknownType,
+        Error::BadValue,
+        Error::BadCrc,
+        Error::Cobs,
+        Error::Overrun,
+        Error::VersionMismatch,
+        Error::SchemaMismatch,
+        Error::NonceMismatch,
+        Error::BadCanId,
+        Error::Unsupported,
+        Error::MissingPart,
+    ];
+    let (mut words, mut sentences) = (Vec::new(), Vec::new());
+    for e in errors {
+        let (w, s) = (e.as_str(), e.to_string());
+        assert!(w.len() > 5, "{e:?}: {w:?}");
+        assert!(!words.contains(&w), "{e:?} repeats another error's words");
+        assert!(
+            !sentences.contains(&s),
+            "{e:?} repeats another error's sentence"
+        );
+        words.push(w);
+        sentences.push(s);
+    }
+    // the unknown-type sentence lists every known type, comma-separated, from the first
+    let s = Error::UnknownType.to_string();
+    let listed: Vec<String> = MESSAGE_TYPES
+        .iter()
+        .map(|(name, id)| format!("0x{id:02X} ({name})"))
+        .collect();
+    assert_eq!(
+        s,
+        format!("unknown message type id; known are {}", listed.join(", "))
+    );
+}
+
+#[test]
+fn protocol_md_fault_table_gives_each_code_its_sensor_faults_bit() {
+    // PROTOCOL.md: "FaultCode (u16; `Sensor.faults` bit = code - 1)", then a row per code
+    let doc = include_str!("../../../firmware-bridge/PROTOCOL.md");
+    let table = &doc[doc
+        .find("**FaultCode** (u16; `Sensor.faults` bit = code - 1)")
+        .unwrap()..];
+    for f in FaultCode::ALL {
+        let name = format!("{f:?}");
+        let row = table
+            .lines()
+            .find(|l| l.split('|').nth(2).map(str::trim) == Some(name.as_str()))
+            .unwrap_or_else(|| panic!("PROTOCOL.md has no FaultCode row for {name}"));
+        let code: u16 = row.split('|').nth(1).unwrap().trim().parse().unwrap();
+        assert_eq!(f as u16, code, "{name}");
+        assert_eq!(f.bit(), 1 << (code - 1), "{name}'s bit in Sensor.faults");
+        // and its sentence, the table's third column, is what a Fault message of it says
+        let sentence = row.split('|').nth(3).unwrap().trim();
+        assert_eq!(f.description(), sentence, "{name}");
+        assert_eq!(Fault { code: f, tick: 7 }.description(), sentence, "{name}");
+    }
+}
+
+#[test]
+fn a_param_value_reads_its_raw_bits_as_the_f32_they_are() {
+    for v in [0.25f32, -3.5, 1e-7, 0.8] {
+        let p = ParamValue {
+            id: ParamId::TiltLimitRad as u8,
+            status: ParamStatus::Ok,
+            value: v.to_bits(),
+        };
+        assert_eq!(p.value_f32(), v);
+    }
+}
+
+#[test]
+fn param_ids_come_from_their_wire_values_and_nothing_else_does() {
+    for id in ParamId::ALL {
+        assert_eq!(ParamId::from_u8(id as u8), Some(id));
+    }
+    let past = ParamId::ALL.len() as u8 + 1;
+    for v in [0, past, 200, 255] {
+        assert_eq!(ParamId::from_u8(v), None, "wire value {v}");
     }
 }

@@ -272,3 +272,67 @@ fn a_raw_payload_is_framed_as_the_definition_says_even_when_its_fields_are_forbi
         );
     }
 }
+
+#[test]
+fn frame_is_command_takes_intact_commands_forbidden_values_included_and_nothing_else() {
+    // PROTOCOL.md section 10 (caps::LOCKSTEP): a board ticks on each Command frame whose CRC
+    // holds, a forbidden value included, with or without its delimiter
+    // tick 1, duties 8192 and -8192 (0x2000, 0xE000), flags ARM; then duty_left -32768
+    let cmd = [type_id::COMMAND, 0x01, 0x00, 0x00, 0x20, 0x00, 0xE0, 0x01];
+    let forbidden = [type_id::COMMAND, 0x01, 0x00, 0x00, 0x80, 0x00, 0x00, 0x01];
+    for payload in [&cmd[..], &forbidden[..]] {
+        let w = wire(&raw(payload, 4));
+        assert!(frame_is_command(&w), "{payload:02x?} with its delimiter");
+        assert!(
+            frame_is_command(&w[..w.len() - 1]),
+            "{payload:02x?} without it"
+        );
+        // one bit flipped in the CRC: damaged, not a command
+        let mut bad = raw(payload, 4);
+        *bad.last_mut().unwrap() ^= 0x10;
+        assert!(!frame_is_command(&wire(&bad)));
+    }
+    let heartbeat = Message::Heartbeat(Heartbeat {
+        tick: 3,
+        uptime_ms: 4,
+    });
+    let mut out = [0u8; MAX_FRAME_LEN];
+    let n = encode_frame(&heartbeat, 1, &mut out).unwrap();
+    assert!(!frame_is_command(&out[..n]), "a heartbeat");
+    assert!(!frame_is_command(&[]), "nothing");
+    assert!(!frame_is_command(&[0x05, 0x01, 0x00]), "not COBS");
+}
+
+#[test]
+fn the_decoder_says_a_describe_was_refused_for_its_values_and_nothing_else_does() {
+    // a Describe whose CRC holds but whose pitch_sign is 0 (the last field; PROTOCOL.md section
+    // 10 allows +1 or -1) is refused by value, and describe_forbidden says that is why no
+    // Describe came; a forbidden Command or a Describe with a bad CRC does not say so
+    let d = Message::Describe(Describe {
+        counts_per_wheel_rev: [1920.0, 1920.0],
+        gear_ratio: 30.0,
+        encoder_sign: [1, -1],
+        pitch_axis: 1,
+        pitch_sign: 1,
+    });
+    let mut p = [0u8; 64];
+    let k = d.encode_payload(&mut p).unwrap();
+    let mut bad_sign = p[..k].to_vec();
+    *bad_sign.last_mut().unwrap() = 0;
+    let forbidden_cmd = [type_id::COMMAND, 0x01, 0x00, 0x00, 0x80, 0x00, 0x00, 0x01];
+    let mut dec = FrameDecoder::new();
+    let got: Vec<_> = dec.feed(&wire(&raw(&forbidden_cmd, 1))).collect();
+    assert_eq!(got, vec![Err(Error::BadValue)]);
+    assert!(!dec.describe_forbidden());
+    let mut damaged = raw(&bad_sign, 2);
+    *damaged.last_mut().unwrap() ^= 1;
+    let got: Vec<_> = dec.feed(&wire(&damaged)).collect();
+    assert_eq!(got, vec![Err(Error::BadCrc)]);
+    assert!(!dec.describe_forbidden());
+    let got: Vec<_> = dec.feed(&wire(&raw(&p[..k], 3))).collect();
+    assert_eq!(got, vec![Ok((3, d))]);
+    assert!(!dec.describe_forbidden());
+    let got: Vec<_> = dec.feed(&wire(&raw(&bad_sign, 4))).collect();
+    assert_eq!(got, vec![Err(Error::BadValue)]);
+    assert!(dec.describe_forbidden());
+}

@@ -190,6 +190,12 @@ fn can_budget_matches_its_closed_form() {
     // CAN FD 1 / 5 Mbit/s: the classic command, and a 48-byte FD sensor of 34 nominal bits
     // (17 header + 4 stuff + 13 tail) and 518 data bits (389 + 97 stuff + 25 CRC + 7 fixed)
     assert_eq!(can_fd_frame_bits(48), (34, 389 + 97 + 25 + 7));
+    // up to 16 data bytes the CRC is CRC-17 (4 stuff-count + 17 bits, 6 fixed stuff bits),
+    // above it CRC-21 (4 + 21, 7): 8 bytes are 69 + 17 stuff + 21 + 6, 16 bytes 133 + 33 + 21
+    // + 6, 20 bytes 165 + 41 + 25 + 7 data-phase bits
+    assert_eq!(can_fd_frame_bits(8), (34, 69 + 17 + 21 + 6));
+    assert_eq!(can_fd_frame_bits(16), (34, 133 + 33 + 21 + 6));
+    assert_eq!(can_fd_frame_bits(20), (34, 165 + 41 + 25 + 7));
     let fd = can_tick_time_s(&CAN_FD_CYCLE, 1_000_000, 5_000_000);
     assert!((fd - ((135.0 + 34.0) * 1e-6 + 518.0 / 5e6)).abs() < 1e-15);
 }
