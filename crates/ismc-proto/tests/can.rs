@@ -470,29 +470,40 @@ fn the_hello_decoders_take_only_their_own_classic_frames_of_eight_bytes() {
     };
     let [d, e] = can_encode_hello_ack(&a, BASE).unwrap();
     assert_eq!(can_decode_hello_ack(&d, &e, BASE), Ok(a));
-    let foreign = CanFrame::classic(BASE + CAN_OFF_HEARTBEAT, &[0; 8]).unwrap();
-    assert_eq!(
-        can_decode_hello_ack(&foreign, &e, BASE),
-        Err(Error::BadCanId)
-    );
-    assert_eq!(
-        can_decode_hello_ack(&d, &foreign, BASE),
-        Err(Error::BadCanId)
-    );
     assert_eq!(can_decode_hello_ack(&e, &d, BASE), Err(Error::BadCanId));
+    refuses_each_bad_part(can_decode_hello_ack, d, e, Error::BadLength);
+}
+
+/// A two-frame message's decoder refuses, whichever of the two parts is wrong: a frame at
+/// another id (`BadCanId`), a short one (`BadLength`), an FD one (`fd_error`).
+fn refuses_each_bad_part<T: core::fmt::Debug + PartialEq>(
+    decode: impl Fn(&CanFrame, &CanFrame, u16) -> Result<T, Error>,
+    first: CanFrame,
+    second: CanFrame,
+    fd_error: Error,
+) {
+    let foreign = CanFrame::classic(BASE + CAN_OFF_HEARTBEAT, &[0; 8]).unwrap();
     let cut = |f: &CanFrame| CanFrame::classic(f.id, &f.data()[..7]).unwrap();
     let as_fd = |f: &CanFrame| CanFrame::fd(f.id, f.data()).unwrap();
-    for (first, second, what) in [
-        (cut(&d), e, "first frame short"),
-        (d, cut(&e), "second frame short"),
-        (as_fd(&d), e, "first frame FD"),
-        (d, as_fd(&e), "second frame FD"),
+    for (a, b, want, what) in [
+        (
+            foreign,
+            second,
+            Error::BadCanId,
+            "first frame at another id",
+        ),
+        (
+            first,
+            foreign,
+            Error::BadCanId,
+            "second frame at another id",
+        ),
+        (cut(&first), second, Error::BadLength, "first frame short"),
+        (first, cut(&second), Error::BadLength, "second frame short"),
+        (as_fd(&first), second, fd_error, "first frame FD"),
+        (first, as_fd(&second), fd_error, "second frame FD"),
     ] {
-        assert_eq!(
-            can_decode_hello_ack(&first, &second, BASE),
-            Err(Error::BadLength),
-            "{what}"
-        );
+        assert_eq!(decode(&a, &b, BASE), Err(want), "{what}");
     }
 }
 
@@ -507,33 +518,7 @@ fn the_describe_and_fd_sensor_decoders_take_only_their_own_frames() {
     };
     let [a, b] = can_encode_describe(&d, BASE).unwrap();
     assert_eq!(can_decode_describe(&a, &b, BASE), Ok(d));
-    let cut = |f: &CanFrame| CanFrame::classic(f.id, &f.data()[..7]).unwrap();
-    assert_eq!(
-        can_decode_describe(&cut(&a), &b, BASE),
-        Err(Error::BadLength)
-    );
-    assert_eq!(
-        can_decode_describe(&a, &cut(&b), BASE),
-        Err(Error::BadLength)
-    );
-    let foreign = CanFrame::classic(BASE + CAN_OFF_HEARTBEAT, &[0; 8]).unwrap();
-    assert_eq!(
-        can_decode_describe(&foreign, &b, BASE),
-        Err(Error::BadCanId)
-    );
-    assert_eq!(
-        can_decode_describe(&a, &foreign, BASE),
-        Err(Error::BadCanId)
-    );
-    let as_fd = |f: &CanFrame| CanFrame::fd(f.id, f.data()).unwrap();
-    assert_eq!(
-        can_decode_describe(&as_fd(&a), &b, BASE),
-        Err(Error::Unsupported)
-    );
-    assert_eq!(
-        can_decode_describe(&a, &as_fd(&b), BASE),
-        Err(Error::Unsupported)
-    );
+    refuses_each_bad_part(can_decode_describe, a, b, Error::Unsupported);
 
     // the one-frame FD sensor: an FD frame at base + 0x1, nothing else
     let mut r = Rng(5);
