@@ -74,10 +74,15 @@ def test_benchmark_command_runs_and_writes_results(
             continue
         # every reported figure is a real measurement; times and rates are positive, while
         # counts of ticks (how late a command was) and growths per 1e5 ticks (missed ticks, RSS
-        # growth) may be 0 or negative
+        # growth) may be 0 or negative, and a lateness is >= 0: against the running minimum of
+        # the arrival offsets (link.py's "lateness vs the stepping MCU clock") its median is
+        # exactly 0 whenever most offsets are their own minimum, as when the VM steps the
+        # virtual robot's clock often
         assert math.isfinite(median), row
         unit = str(row.get("unit", ""))
-        if unit != "ticks" and "per 1e5 ticks" not in unit:
+        if "lateness" in str(row.get("figure", "")):
+            assert median >= 0, row
+        elif unit != "ticks" and "per 1e5 ticks" not in unit:
             assert median > 0, row
         measured += 1
     assert measured >= 10
