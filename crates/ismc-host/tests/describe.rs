@@ -206,6 +206,14 @@ mod mismatches {
     };
     use ismc_proto::Describe;
 
+    /// `line` begins with the sentence `prefix` (the rest names the values).
+    fn assert_starts(line: &str, prefix: &str) {
+        assert!(
+            line.starts_with(prefix),
+            "{line:?} does not begin {prefix:?}"
+        );
+    }
+
     const FILE: RobotFileDescription = RobotFileDescription {
         counts_per_rev: 9999.0,
         gear_ratio: 1.0,
@@ -230,12 +238,9 @@ mod mismatches {
         };
         let m = describe_mismatches(&off, &MCU);
         assert_eq!(m.len(), 1, "{m:?}");
-        assert!(
-            m[0].starts_with(
-                "encoder counts per wheel turn (left and right): the robot file gives 9998"
-            ),
-            "{}",
-            m[0]
+        assert_starts(
+            &m[0],
+            "encoder counts per wheel turn (left and right): the robot file gives 9998",
         );
     }
 
@@ -248,19 +253,13 @@ mod mismatches {
         };
         let m = describe_mismatches(&FILE, &flipped);
         assert_eq!(m.len(), 2, "{m:?}");
-        assert!(
-            m[0].starts_with(
-                "left encoder sign: the robot file's encoder.sign_left is -1, the MCU's +1"
-            ),
-            "{}",
-            m[0]
+        assert_starts(
+            &m[0],
+            "left encoder sign: the robot file's encoder.sign_left is -1, the MCU's +1",
         );
-        assert!(
-            m[1].starts_with(
-                "IMU pitch-rate sign: the robot file's imu.gyro_pitch_sign is -1, the MCU's +1"
-            ),
-            "{}",
-            m[1]
+        assert_starts(
+            &m[1],
+            "IMU pitch-rate sign: the robot file's imu.gyro_pitch_sign is -1, the MCU's +1",
         );
     }
 
