@@ -4,6 +4,8 @@ them, and opens the message link or the field-host port every command uses."""
 from __future__ import annotations
 
 import os
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -116,3 +118,37 @@ def test_a_device_that_does_not_open_leaves_no_lock(
         with pytest.raises(LinkError, match="cannot open"):
             opener(where, sc)
         host.PortLock(str(device)).release()  # not busy
+
+
+def test_the_lock_holder_is_found_from_its_open_files_too() -> None:
+    """The fallback behind ``/proc/locks``: of two other processes with the pty open, the one
+    holding the flock is named, and the one that only has it open is not."""
+    with open_pty() as pty:
+        holder_code = (
+            "import fcntl, os, sys, time\n"
+            f"fd = os.open({pty.device!r}, os.O_RDONLY | os.O_NOCTTY | os.O_NONBLOCK)\n"
+            "if sys.argv[1] == 'lock':\n"
+            "    fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)\n"
+            "print('ready', flush=True)\n"
+            "time.sleep(60)\n"
+        )
+        procs = [
+            subprocess.Popen(
+                [sys.executable, "-c", holder_code, what], stdout=subprocess.PIPE, text=True
+            )
+            for what in ("open", "lock")
+        ]
+        try:
+            for p in procs:
+                assert p.stdout is not None and p.stdout.readline() == "ready\n"
+            st = os.stat(pty.device)
+            assert host._flock_holder_by_fdinfo(st.st_dev, st.st_ino) == procs[1].pid
+            with pytest.raises(host.PortBusyError, match=f"by process {procs[1].pid}"):
+                host.PortLock(pty.device)
+            procs[1].kill()
+            procs[1].wait()
+            assert host._flock_holder_by_fdinfo(st.st_dev, st.st_ino) is None
+        finally:
+            for p in procs:
+                p.kill()
+                p.wait()

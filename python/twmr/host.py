@@ -142,16 +142,50 @@ class PortLock:
 
 
 def _lock_holder(fd: int) -> int | None:
-    """The pid holding an flock on the file behind ``fd``, from /proc/locks."""
+    """The pid holding an flock on the file behind ``fd``.
+
+    ``/proc/locks`` is read first. A CI run once found the port refused and no line for it
+    there, so when it names nobody, each process's open files are searched as well: the one
+    whose ``/proc/PID/fdinfo`` shows an FLOCK on the same file holds it (that view comes from the
+    file's own lock list, not the global one ``/proc/locks`` prints).
+    """
     try:
         st = os.fstat(fd)
-        dev = f"{os.major(st.st_dev):02x}:{os.minor(st.st_dev):02x}:{st.st_ino}"
+    except OSError:
+        return None
+    dev = f"{os.major(st.st_dev):02x}:{os.minor(st.st_dev):02x}:{st.st_ino}"
+    try:
         for line in Path("/proc/locks").read_text().splitlines():
             parts = line.split()
-            if len(parts) > 5 and parts[1] == "FLOCK" and parts[5] == dev:
+            if len(parts) > 5 and parts[1] == "FLOCK" and parts[5] == dev and int(parts[4]) > 0:
                 return int(parts[4])
     except (OSError, ValueError):
-        return None
+        pass
+    return _flock_holder_by_fdinfo(st.st_dev, st.st_ino)
+
+
+def _flock_holder_by_fdinfo(dev: int, ino: int) -> int | None:
+    """The pid of a process with the file ``(dev, ino)`` open through a descriptor that holds
+    an flock on it, from ``/proc/PID/fd`` and ``/proc/PID/fdinfo``; None if none is visible.
+    A process that has the file open without the lock (the robot's side of a pty) is not
+    named."""
+    for proc in Path("/proc").iterdir():
+        if not proc.name.isdigit():
+            continue
+        try:
+            links = list((proc / "fd").iterdir())
+        except OSError:
+            continue  # gone, or not ours to read
+        for link in links:
+            try:
+                st = os.stat(link)
+                if st.st_dev != dev or st.st_ino != ino:
+                    continue
+                info = (proc / "fdinfo" / link.name).read_text()
+            except OSError:
+                continue
+            if any(ln.startswith("lock:") and " FLOCK " in ln for ln in info.splitlines()):
+                return int(proc.name)
     return None
 
 
