@@ -215,8 +215,14 @@ impl Params {
 
     /// True when every value is in range.
     pub fn valid(&self) -> bool {
-        ismc_proto::ParamId::ALL
-            .iter()
-            .all(|&id| id.read_only() || self.with(id, self.get(id)).is_some())
+        self.first_invalid().is_none()
+    }
+
+    /// The first settable parameter, in [`ParamId::ALL`]'s order, whose value is out of its
+    /// range ([`ParamId::range`]); `None` when every value is in range.
+    pub fn first_invalid(&self) -> Option<ParamId> {
+        ParamId::ALL
+            .into_iter()
+            .find(|&id| !id.read_only() && self.with(id, self.get(id)).is_none())
     }
 }

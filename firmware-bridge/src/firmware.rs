@@ -200,10 +200,8 @@ fn checked(cfg: &FirmwareConfig) -> Result<(Params, BalanceLoop), FirmwareError>
         command_max_age_ticks: cfg.command_max_age_ticks,
         hold_max_s: cfg.hold_max_s,
     };
-    for id in ParamId::ALL {
-        if !id.read_only() && params.with(id, params.get(id)).is_none() {
-            return Err(FirmwareError::Param(id));
-        }
+    if let Some(id) = params.first_invalid() {
+        return Err(FirmwareError::Param(id));
     }
     if cfg.imu_error_limit == 0 {
         return Err(FirmwareError::ImuErrorLimit);

@@ -4,7 +4,7 @@
 use embedded_hal::digital::{ErrorType as PinErrorType, OutputPin};
 use embedded_hal::pwm::{ErrorType as PwmErrorType, SetDutyCycle};
 use embedded_hal_mock::eh1::i2c::{Mock as I2cMock, Transaction};
-use firmware_bridge::{Imu, Motor, MotorDriver, MotorError, MotorOutput, Mpu6050};
+use firmware_bridge::{Imu, ImuReading, Motor, MotorDriver, MotorError, MotorOutput, Mpu6050};
 use std::cell::RefCell;
 use std::rc::Rc;
 
@@ -183,4 +183,56 @@ fn tb6612_pin_error_is_reported_not_panicked() {
     // The Motor view reports false and still tries to coast (PWM goes to 0).
     assert!(!m.apply(MotorOutput::Duty(0.5)));
     assert_eq!(hw.borrow().duty, 0);
+}
+
+#[test]
+fn mpu6050_converts_each_axis_with_its_own_value() {
+    // each of the six axes a different count, so that no axis can borrow another's or lose
+    // its scale unseen: accel (x, y, z) = (1024, -2048, 4096) LSB = (1/8, -1/4, 1/2) g;
+    // gyro (x, y, z) = (131, -262, 655) LSB = (2, -4, 10) deg/s. Temperature 0xFFFF, ignored.
+    let b: [u8; 14] = [
+        0x04, 0x00, 0xF8, 0x00, 0x10, 0x00, 0xFF, 0xFF, 0x00, 0x83, 0xFE, 0xFA, 0x02, 0x8F,
+    ];
+    let r = Mpu6050::<I2cMock>::convert(&b);
+    let g = 9.80665_f32;
+    let dps = std::f32::consts::PI / 180.0;
+    let want_accel = [g / 8.0, -g / 4.0, g / 2.0];
+    let want_gyro = [2.0 * dps, -4.0 * dps, 10.0 * dps];
+    for i in 0..3 {
+        assert!((r.accel_mps2[i] - want_accel[i]).abs() <= 1e-6 * g, "{r:?}");
+        assert!((r.gyro_rad_s[i] - want_gyro[i]).abs() <= 1e-6, "{r:?}");
+    }
+}
+
+#[test]
+fn mpu6050_who_am_i_reads_its_register() {
+    // WHO_AM_I is register 0x75 (datasheet RM-MPU-6000A-00, 4.32); a clone may answer 0x72
+    let ex = [
+        Transaction::write_read(ADDR, vec![0x75], vec![0x68]),
+        Transaction::write_read(ADDR, vec![0x75], vec![0x72]),
+    ];
+    let mut imu = Mpu6050::new(I2cMock::new(&ex), ADDR);
+    assert_eq!(imu.who_am_i().unwrap(), 0x68);
+    assert_eq!(imu.who_am_i().unwrap(), 0x72);
+    imu.release().done();
+}
+
+#[test]
+fn a_reading_with_any_value_not_finite_is_not_finite() {
+    let ok = ImuReading {
+        gyro_rad_s: [0.1, -0.2, 0.3],
+        accel_mps2: [0.0, 0.0, 9.81],
+    };
+    assert!(ok.is_finite());
+    for i in 0..6 {
+        for bad in [f32::NAN, f32::INFINITY, f32::NEG_INFINITY] {
+            let mut r = ok;
+            if i < 3 {
+                r.gyro_rad_s[i] = bad;
+            } else {
+                r.accel_mps2[i - 3] = bad;
+            }
+            assert!(!r.is_finite(), "value {i} = {bad}");
+        }
+    }
 }
