@@ -2280,3 +2280,43 @@ impl HostSession {
         log.finish(&m).map_err(|e| e.to_string())
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_ring_gives_the_nearest_rank_quantile_of_its_newest_values() {
+        let mut r = Ring::new();
+        assert_eq!(r.quantile(0.99), 0.0, "empty");
+        // 1..=100 in a scrambled order (37 is prime to 100): the nearest-rank quantile q of
+        // m sorted values is the one at index round(q (m - 1))
+        for i in 0..100u32 {
+            r.push(f64::from((i * 37) % 100 + 1));
+        }
+        assert_eq!(r.quantile(0.0), 1.0);
+        assert_eq!(r.quantile(0.5), 51.0); // round(49.5) = 50 -> the 51st value
+        assert_eq!(r.quantile(0.99), 99.0); // round(98.01) = 98
+        assert_eq!(r.quantile(1.0), 100.0);
+        // past RING values only the newest RING count: 1..=1500 keeps 477..=1500
+        let mut r = Ring::new();
+        for v in 1..=1500u32 {
+            r.push(f64::from(v));
+        }
+        assert_eq!(r.quantile(0.0), f64::from(1500 - RING as u32 + 1));
+        assert_eq!(r.quantile(1.0), 1500.0);
+    }
+
+    #[test]
+    fn host_faults_read_as_each_bits_sentence_joined() {
+        use ismc_core::safety::{describe, fault};
+        assert_eq!(describe_host_faults(0), "");
+        let (a, b) = (fault::TILT, fault::SATURATION);
+        assert_eq!(describe_host_faults(a), describe(a));
+        let lo_hi = if a < b { (a, b) } else { (b, a) };
+        assert_eq!(
+            describe_host_faults(a | b),
+            format!("{}; {}", describe(lo_hi.0), describe(lo_hi.1))
+        );
+    }
+}

@@ -513,3 +513,17 @@ fn a_session_that_only_connected_ends_without_a_disarm_to_a_held_robot() {
         assert_eq!(flags_of(&out).is_empty(), held, "{:?}", flags_of(&out));
     }
 }
+
+#[test]
+fn the_live_view_shows_the_time_armed_as_armed_ticks_times_the_period() {
+    let (s, _, _) = armed_session();
+    // the script sent five ARMED sensors at 1 kHz: the host counts them from its arming tick
+    let n = s.armed_ticks();
+    assert!((1..=5).contains(&n), "{n}");
+    assert_eq!(s.period_s(), 0.001);
+    let armed_s = s.snapshot().armed_s;
+    assert!(
+        (armed_s - n as f64 * 0.001).abs() < 1e-15,
+        "{armed_s} for {n} ticks"
+    );
+}
