@@ -67,10 +67,10 @@ pub struct HostOptions {
     pub lockstep_timeout_s: f64,
     /// Longest wait for the MCU to confirm the disarm [s].
     pub stop_timeout_s: f64,
-    /// A sensor message that arrives this many periods later than the earliest arrival seen
-    /// is not answered (a real-time robot only; 0 = off, the default). After a stall the
-    /// caller drains its input and only the newest sensor is answered anyway; this guards a
-    /// link that delivers late but in order. It still feeds the estimator.
+    /// A sensor message that arrives more than this many periods later than the earliest
+    /// arrival seen is not answered (a real-time robot only; 0 = off, the default). After a
+    /// stall the caller drains its input and only the newest sensor is answered anyway; this
+    /// guards a link that delivers late but in order. It still feeds the estimator.
     pub stale_after_ticks: u32,
     /// Handshake: resend the hello this often [s].
     pub hello_retry_s: f64,
@@ -327,7 +327,6 @@ pub struct StopInfo {
 struct Calibration {
     joined: bool,
     retried: bool,
-    asked: u32,
     n: u32,
     sum: f64,
     sum_sq: f64,
@@ -1376,8 +1375,12 @@ impl HostSession {
     /// A disarm would end the hold and drop the robot; the MCU ends the hold itself when its
     /// `hold_max_s` runs out. A stop the user asks for (SIGINT, SIGTERM) still disarms.
     fn leaves_the_hold(&self, reason: StopReason) -> bool {
-        matches!(reason, StopReason::Refused | StopReason::End)
-            && !self.was_armed
+        // a lost link as well: the host cannot take over, and a disarm reaching the MCU
+        // after a stall would drop a robot this host never had
+        matches!(
+            reason,
+            StopReason::Refused | StopReason::End | StopReason::LinkLost
+        ) && !self.was_armed
             && self.armed_tick.is_none()
             && self.mcu_holding()
     }
@@ -1636,8 +1639,11 @@ impl HostSession {
                         silent / self.period_s
                     );
                     self.begin_stop(StopReason::LinkLost, msg, now_ns);
-                    out.push(self.disarm_command());
-                    self.last_tx_ns = now_ns;
+                    if self.phase == Phase::Stopping {
+                        // not when the robot is left held (begin_stop went to Stopped)
+                        out.push(self.disarm_command());
+                        self.last_tx_ns = now_ns;
+                    }
                 } else if self.lockstep
                     && since(self.last_tx_ns.max(self.last_rx_ns)) > self.opts.lockstep_resend_s
                 {
@@ -1787,14 +1793,22 @@ impl HostSession {
     fn on_sensor(&mut self, s: &Sensor, rx_ns: u64, answer: bool) -> Option<Command> {
         self.stats.sensors += 1;
         self.last_sensor_ns = rx_ns;
-        let gap = match self.last_tick {
+        let ahead = match self.last_tick {
             Some(t) => s.tick.wrapping_sub(t),
             None => 1,
         };
-        if gap > 1 && gap < 1 << 30 {
+        // A tick that is not newer than the newest seen (repeated, or older: a link that
+        // reorders) is stepped as one period, never as the wrapped difference (about 2^32,
+        // which the zero-order hold would have filled with 50 periods); and the newest tick
+        // stays the reference for the next gap.
+        let newer = ahead > 0 && ahead < 1 << 30;
+        let gap = if newer { ahead } else { 1 };
+        if gap > 1 {
             self.stats.missed_ticks += u64::from(gap - 1);
         }
-        self.last_tick = Some(s.tick);
+        if newer || self.last_tick.is_none() {
+            self.last_tick = Some(s.tick);
+        }
         self.last_sensor = Some(*s);
         let lateness = self.track_time(s, rx_ns);
         let stale = !self.lockstep
@@ -2029,7 +2043,6 @@ impl HostSession {
                             );
                             return (disarm, idle, 0.0);
                         }
-                        self.calib.asked += 1;
                         return (Some(([0.0; 2], cmd_flags::CALIBRATE)), idle, 0.0);
                     }
                 }

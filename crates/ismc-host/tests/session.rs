@@ -5,15 +5,10 @@ mod common;
 
 use std::collections::BTreeMap;
 
-use common::{ack, sensor, MS};
+use common::{ack, flags_of, sensor, serial, session, MS};
 use ismc_host::{HostOptions, HostSession, Phase, StopReason};
 use ismc_proto::{cmd_flags, status, Message};
 use ismc_sim::Scenario;
-
-fn session(opts: HostOptions) -> HostSession {
-    let sc = Scenario::default();
-    HostSession::new(&sc, opts, None, &BTreeMap::new(), 0).unwrap()
-}
 
 fn connect(s: &mut HostSession, rate_hz: u16) {
     let mut out = Vec::new();
@@ -21,15 +16,6 @@ fn connect(s: &mut HostSession, rate_hz: u16) {
     s.handle(&[ack(rate_hz, false)], MS, 0, &mut out);
     assert_eq!(s.phase(), Phase::Connected);
     s.begin(MS);
-}
-
-fn flags_of(out: &[Message]) -> Vec<u8> {
-    out.iter()
-        .filter_map(|m| match m {
-            Message::Command(c) => Some(c.flags),
-            _ => None,
-        })
-        .collect()
 }
 
 #[test]
@@ -184,12 +170,6 @@ fn bad_options_are_refused_by_name() {
         .err()
         .unwrap();
     assert!(e.contains("arm_limit_rad"), "{e}");
-}
-
-fn serial(m: &Message, seq: u8) -> Vec<u8> {
-    let mut buf = [0u8; ismc_proto::MAX_FRAME_LEN];
-    let n = ismc_proto::encode_frame(m, seq, &mut buf).unwrap();
-    buf[..n].to_vec()
 }
 
 #[test]

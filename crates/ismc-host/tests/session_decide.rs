@@ -14,7 +14,7 @@ mod common;
 
 use std::collections::BTreeMap;
 
-use common::{ack, sensor, MS};
+use common::{ack, sensor, session, MS};
 use ismc_host::{level, HostOptions, HostSession, Phase, StopReason};
 use ismc_proto::{cmd_flags, status, Command, FaultCode, Message, ParamStatus, ParamValue, Sensor};
 use ismc_sim::Scenario;
@@ -161,14 +161,7 @@ fn the_handshake_figures_are_the_mcus_and_the_scenarios() {
 
 #[test]
 fn a_lock_step_hello_ack_makes_a_lock_step_session() {
-    let mut s = HostSession::new(
-        &Scenario::default(),
-        HostOptions::default(),
-        None,
-        &BTreeMap::new(),
-        0,
-    )
-    .unwrap();
+    let mut s = session(HostOptions::default());
     assert!(s.hello_ack().is_none(), "nothing before the HelloAck");
     let mut out = Vec::new();
     s.start(0);
@@ -205,14 +198,7 @@ fn while_connected_a_held_robot_is_sent_nothing_and_any_other_a_disarm() {
     // a lock-step robot ticks only on Commands, so every Sensor is answered (the disarm is
     // always honoured); a robot the MCU's failsafe holds gets no Command, which would end the
     // hold and drop it (PROTOCOL.md section 9)
-    let mut s = HostSession::new(
-        &Scenario::default(),
-        HostOptions::default(),
-        None,
-        &BTreeMap::new(),
-        0,
-    )
-    .unwrap();
+    let mut s = session(HostOptions::default());
     let mut out = Vec::new();
     s.start(0);
     s.handle(&[ack(1000, true)], MS, 0, &mut out);

@@ -15,7 +15,7 @@ mod common;
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 
-use common::{ack, sensor, still_window, MS};
+use common::{ack, flags_of, sensor, serial, session, still_window, MS};
 use ismc_host::{level, HostOptions, HostSession, Phase, StopReason, TAKEOVER_WARMUP_S};
 use ismc_proto::{
     cmd_flags, status, FaultCode, Heartbeat, Message, ParamId, ParamSet, ParamStatus, ParamValue,
@@ -30,10 +30,6 @@ const BASE: u16 = status::HANDSHAKE_DONE;
 const ARMED: u16 = BASE | status::ARMED;
 /// What the MCU reports while its balance failsafe holds the robot up (PROTOCOL.md section 9).
 const HOLDING: u16 = BASE | status::ARMED | status::FAILSAFE_ACTIVE | status::FALLBACK_BALANCING;
-
-fn session(opts: HostOptions) -> HostSession {
-    HostSession::new(&Scenario::default(), opts, None, &BTreeMap::new(), 0).unwrap()
-}
 
 /// A session that has had the HelloAck of a 1 kHz MCU at 1 ms (not begun).
 fn connected(opts: HostOptions, lockstep: bool) -> (HostSession, Vec<Message>) {
@@ -58,16 +54,6 @@ fn sensor_with(tick: u32, st: u16, battery_mv: u16, faults: u16) -> Message {
     s.battery_mv = battery_mv;
     s.faults = faults;
     Message::Sensor(s)
-}
-
-/// The flags of the Commands in `out`.
-fn flags_of(out: &[Message]) -> Vec<u8> {
-    out.iter()
-        .filter_map(|m| match m {
-            Message::Command(c) => Some(c.flags),
-            _ => None,
-        })
-        .collect()
 }
 
 /// Handles one read of `msgs` at `t` and returns what the session sent.
@@ -360,10 +346,9 @@ fn a_late_sensor_right_after_a_two_second_block_of_mcu_time_is_still_late() {
 
 // ------------------------------------------------------------------ the takeover
 
-/// A session whose MCU's balance failsafe holds the robot (ticks 7 and on, tick `k` at
-/// `k - 6` ms), which has asked for and got the MCU's gyro bias after tick 8; returns it in the
-/// phase `TakingOver` with what it sent so far.
-fn held(opts: HostOptions) -> (HostSession, Vec<Message>) {
+/// A session that has had the HelloAck of a 1 kHz MCU and its first sensor (tick 7, at 1 ms)
+/// showing the balance failsafe holding the robot (not begun); returns it with what it sent.
+fn connected_held(opts: HostOptions) -> (HostSession, Vec<Message>) {
     let mut s = session(opts);
     let mut out = Vec::new();
     s.start(0);
@@ -373,6 +358,14 @@ fn held(opts: HostOptions) -> (HostSession, Vec<Message>) {
         0,
         &mut out,
     );
+    (s, out)
+}
+
+/// A session whose MCU's balance failsafe holds the robot (ticks 7 and on, tick `k` at
+/// `k - 6` ms), which has asked for and got the MCU's gyro bias after tick 8; returns it in the
+/// phase `TakingOver` with what it sent so far.
+fn held(opts: HostOptions) -> (HostSession, Vec<Message>) {
+    let (mut s, mut out) = connected_held(opts);
     s.begin(MS);
     assert_eq!(s.phase(), Phase::TakingOver);
     out.extend(read(&mut s, &[sensor(8, HOLDING, 0.0, 0)], 2 * MS));
@@ -507,15 +500,7 @@ fn the_bias_may_come_within_answer_timeout_ticks_and_not_later() {
         answer_timeout_ticks: 10,
         ..HostOptions::default()
     };
-    let mut s = session(opts);
-    let mut out = Vec::new();
-    s.start(0);
-    s.handle(
-        &[ack(1000, false), sensor(7, HOLDING, 0.0, 0)],
-        MS,
-        0,
-        &mut out,
-    );
+    let (mut s, mut out) = connected_held(opts);
     s.begin(MS);
     for tick in 8..18 {
         out.extend(read(
@@ -638,12 +623,6 @@ fn non_sensor_messages_are_handed_over_once_as_json() {
     assert_eq!(got[1]["type"], "heartbeat");
     assert_eq!(got[1]["uptime_ms"], 77);
     assert!(s.take_messages().is_empty(), "each message once");
-}
-
-fn serial(m: &Message, seq: u8) -> Vec<u8> {
-    let mut buf = [0u8; ismc_proto::MAX_FRAME_LEN];
-    let n = ismc_proto::encode_frame(m, seq, &mut buf).unwrap();
-    buf[..n].to_vec()
 }
 
 #[test]
@@ -794,4 +773,41 @@ fn the_sensor_rows_publish_time_is_the_mcu_clock_unwrapped() {
             (wrap + 704) * 1000
         ]
     );
+}
+
+#[test]
+fn a_link_lost_before_the_takeover_leaves_the_held_robot_as_it_is() {
+    // README: "A host that stops before it ever had the motors also leaves a held robot as it
+    // is, because a disarm would end the hold and drop the robot": a stall of more than
+    // link_timeout_ticks periods during the warm-up is such a stop
+    let (mut s, mut sent) = held(HostOptions::default());
+    for tick in 9..20 {
+        sent.extend(read(
+            &mut s,
+            &[sensor(tick, HOLDING, 0.0, 0)],
+            held_at(tick),
+        ));
+    }
+    let mut out = Vec::new();
+    s.poll(held_at(19) + 4 * MS, &mut out);
+    let info = s.stop_info().expect("lost");
+    assert_eq!(info.reason, StopReason::LinkLost);
+    assert!(info.left_held, "{info:?}");
+    assert!(info.message.contains("left as it is"), "{}", info.message);
+    assert_eq!(s.phase(), Phase::Stopped);
+    // and later polls, or a sensor that comes back, get no Command either
+    s.poll(held_at(19) + 100 * MS, &mut out);
+    out.extend(read(&mut s, &[sensor(120, HOLDING, 0.0, 0)], held_at(120)));
+    sent.extend(out);
+    assert_eq!(flags_of(&sent), Vec::<u8>::new(), "{sent:?}");
+}
+
+#[test]
+fn a_link_lost_while_only_connected_to_a_held_robot_sends_nothing() {
+    let (mut s, mut out) = connected_held(HostOptions::default());
+    s.poll(5 * MS, &mut out);
+    let info = s.stop_info().expect("lost");
+    assert_eq!(info.reason, StopReason::LinkLost);
+    assert!(info.left_held);
+    assert_eq!(flags_of(&out), Vec::<u8>::new(), "{out:?}");
 }

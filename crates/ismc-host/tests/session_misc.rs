@@ -7,7 +7,7 @@ mod common;
 
 use std::collections::BTreeMap;
 
-use common::{ack, sensor, MS};
+use common::{ack, sensor, serial, MS};
 use ismc_host::{
     describe_mcu_faults, message_json, notes, HostOptions, HostSession, Phase, StopReason,
 };
@@ -189,24 +189,18 @@ fn each_note_is_raised_by_what_it_names_and_cleared_by_taking_it() {
     assert_eq!(s.notes() & notes::GAINS, 0);
 }
 
-fn frame(m: &Message, seq: u8) -> Vec<u8> {
-    let mut buf = [0u8; ismc_proto::MAX_FRAME_LEN];
-    let n = ismc_proto::encode_frame(m, seq, &mut buf).unwrap();
-    buf[..n].to_vec()
-}
-
 #[test]
 fn the_link_counters_count_each_kind_of_damage_and_the_live_view_adds_them_up() {
     let mut s = session();
     let mut tx = Vec::new();
     s.start(0);
-    let mut rx = frame(&ack(1000, false), 0);
+    let mut rx = serial(&ack(1000, false), 0);
     let st = status::HANDSHAKE_DONE;
     // two good sensor frames (ticks 1 and 4: two ticks missed between them)
-    rx.extend(frame(&sensor(1, st, 0.0, 0), 1));
-    rx.extend(frame(&sensor(4, st, 0.0, 0), 2));
+    rx.extend(serial(&sensor(1, st, 0.0, 0), 1));
+    rx.extend(serial(&sensor(4, st, 0.0, 0), 2));
     // one with a bit flipped: a CRC error
-    let mut crc = frame(&sensor(5, st, 0.0, 0), 3);
+    let mut crc = serial(&sensor(5, st, 0.0, 0), 3);
     crc[6] ^= 0x01;
     rx.extend(crc);
     // three bytes that are no COBS frame: a framing error (a code byte past the end)

@@ -10,9 +10,7 @@
 
 mod common;
 
-use std::collections::BTreeMap;
-
-use common::{ack, MS};
+use common::{ack, session, session_of, MS};
 use ismc_host::{GainUpdate, HostOptions, HostSession, Phase};
 use ismc_proto::{
     status, Describe, Fault, FaultCode, Message, ParamId, ParamStatus, ParamValue, Sensor,
@@ -25,14 +23,6 @@ const ARMED: u16 = status::HANDSHAKE_DONE | status::ARMED;
 /// What the MCU reports while its balance failsafe holds the robot up (PROTOCOL.md section 9).
 const HOLDING: u16 =
     status::HANDSHAKE_DONE | status::ARMED | status::FAILSAFE_ACTIVE | status::FALLBACK_BALANCING;
-
-fn session_of(sc: &Scenario, opts: HostOptions) -> HostSession {
-    HostSession::new(sc, opts, None, &BTreeMap::new(), 0).unwrap()
-}
-
-fn session(opts: HostOptions) -> HostSession {
-    session_of(&Scenario::default(), opts)
-}
 
 /// A still robot's sensor of `tick` (its MCU clock at `tick` ms), status `st`, pitch rate
 /// `gyro_y` [rad/s], both encoders at 0, battery `battery_mv` [mV].
@@ -134,6 +124,63 @@ fn a_repeated_or_reordered_tick_is_no_gap_and_the_counter_wraps() {
     }
     assert_eq!(s.stats().missed_ticks, 1);
     assert_eq!(s.stats().sensors, 4);
+}
+
+#[test]
+fn a_tick_older_than_the_newest_is_stepped_as_one_period_like_a_repeat() {
+    // an older tick carries no new time of the MCU's: the loop steps it as it steps a repeated
+    // tick (one period), not as a gap of the wrapped difference. Two sessions see the same
+    // armed ticks at a steady pitch rate, then one gets tick 109 again after 110 (reordered),
+    // the other 110 again (repeated), both with the same readings; then both get 111.
+    let sc = Scenario::default();
+    let rate = 0.05f32;
+    let lean_after = |late: u32| {
+        let (mut s, tick) = armed(&sc);
+        s.set_capture(true);
+        let at = |k: u32| u64::from(k + 1) * MS;
+        for k in tick..=110 {
+            read(
+                &mut s,
+                &[Message::Sensor(raw(k, ARMED, rate, 11_100))],
+                at(k),
+            );
+        }
+        read(
+            &mut s,
+            &[Message::Sensor(raw(late, ARMED, rate, 11_100))],
+            at(111) - MS / 2,
+        );
+        read(
+            &mut s,
+            &[Message::Sensor(raw(111, ARMED, rate, 11_100))],
+            at(111),
+        );
+        let rows = s.take_rows();
+        let theta: Vec<f64> = rows.iter().map(|r| r.estimate[2]).collect();
+        (theta, s.stats().missed_ticks)
+    };
+    let (reordered, missed_r) = lean_after(109);
+    let (repeated, missed_p) = lean_after(110);
+    assert_eq!(reordered.len(), repeated.len());
+    let n = reordered.len();
+    // the lean moves by about one period of the rate at the late tick, not by fifty
+    let step = (reordered[n - 2] - reordered[n - 3]).abs();
+    assert!(
+        step < 3.0 * f64::from(rate) * 1e-3,
+        "{step} rad in one sensor"
+    );
+    for (a, b) in reordered.iter().zip(&repeated) {
+        assert!((a - b).abs() < 1e-12, "{a} vs {b}");
+    }
+    assert_eq!((missed_r, missed_p), (0, 0));
+    // and the newest tick stays the reference: 1, 2, 4, 3, 5 misses tick 3 once (counted when
+    // the gap opened), the late 3 and then 5 after 4 add nothing
+    let mut s = session(HostOptions::default());
+    connect(&mut s, false);
+    for (i, k) in [1u32, 2, 4, 3, 5].into_iter().enumerate() {
+        read(&mut s, &[sensor(k, BASE)], (2 + i as u64) * MS);
+    }
+    assert_eq!(s.stats().missed_ticks, 1);
 }
 
 /// One sensor every 20 ticks of a 1 kHz MCU (far enough apart that a late one never arrives

@@ -47,3 +47,30 @@ pub fn still_window(tick: u32) -> Vec<Message> {
     m.push(sensor(tick + 401, base, 0.0, 0));
     m
 }
+
+/// A session for `sc` with `opts`: no log, no metadata, created at 0 ns.
+pub fn session_of(sc: &ismc_sim::Scenario, opts: ismc_host::HostOptions) -> ismc_host::HostSession {
+    ismc_host::HostSession::new(sc, opts, None, &std::collections::BTreeMap::new(), 0).unwrap()
+}
+
+/// A session for the default scenario (1 kHz) with `opts`.
+pub fn session(opts: ismc_host::HostOptions) -> ismc_host::HostSession {
+    session_of(&ismc_sim::Scenario::default(), opts)
+}
+
+/// The flags of the Commands in `out`.
+pub fn flags_of(out: &[Message]) -> Vec<u8> {
+    out.iter()
+        .filter_map(|m| match m {
+            Message::Command(c) => Some(c.flags),
+            _ => None,
+        })
+        .collect()
+}
+
+/// `m` as one serial frame with link sequence number `seq`, delimiter included.
+pub fn serial(m: &Message, seq: u8) -> Vec<u8> {
+    let mut buf = [0u8; ismc_proto::MAX_FRAME_LEN];
+    let n = ismc_proto::encode_frame(m, seq, &mut buf).unwrap();
+    buf[..n].to_vec()
+}
