@@ -1806,7 +1806,8 @@ impl HostSession {
         if gap > 1 {
             self.stats.missed_ticks += u64::from(gap - 1);
         }
-        if newer || self.last_tick.is_none() {
+        if newer {
+            // the first sensor is newer too (`ahead` = 1 when there was none)
             self.last_tick = Some(s.tick);
         }
         self.last_sensor = Some(*s);
@@ -2324,12 +2325,12 @@ mod tests {
     fn host_faults_read_as_each_bits_sentence_joined() {
         use ismc_core::safety::{describe, fault};
         assert_eq!(describe_host_faults(0), "");
+        // TILT is bit 1 and SATURATION bit 2: the sentences come in bit order
         let (a, b) = (fault::TILT, fault::SATURATION);
         assert_eq!(describe_host_faults(a), describe(a));
-        let lo_hi = if a < b { (a, b) } else { (b, a) };
         assert_eq!(
-            describe_host_faults(a | b),
-            format!("{}; {}", describe(lo_hi.0), describe(lo_hi.1))
+            describe_host_faults(b | a),
+            format!("{}; {}", describe(a), describe(b))
         );
     }
 }

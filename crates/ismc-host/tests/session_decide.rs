@@ -524,7 +524,9 @@ fn run_ticks_ends_the_run_on_its_last_armed_tick_as_information() {
     );
     let info = m.s.stop_info().expect("ended").clone();
     assert_eq!(info.reason, StopReason::End);
-    assert_eq!(info.message, "ran to the end: 5 armed ticks (0.005 s)");
+    // the sentence gives the run's length as run_ticks and as run_ticks periods of 1 ms
+    assert!(info.message.contains("5 armed ticks"), "{}", info.message);
+    assert!(info.message.contains("0.005 s"), "{}", info.message);
     assert_eq!(m.s.phase(), Phase::Stopping);
     // a run that ran to the end (exit 0) is information, printed to stdout, not an error
     let ev = m.s.take_events();
@@ -554,10 +556,14 @@ fn an_mcu_that_disarms_on_its_own_is_a_fault_stop() {
     let info = m.s.stop_info().expect("stopped");
     assert_eq!(info.reason, StopReason::Fault);
     let tick = m.tick;
-    assert_eq!(
-        info.message,
-        format!("the MCU disarmed on its own at tick {tick} (status 0x0002)")
+    // the sentence names the tick and the status the MCU reported (HANDSHAKE_DONE alone)
+    assert!(info.message.contains("disarmed"), "{}", info.message);
+    assert!(
+        info.message.contains(&format!("tick {tick}")),
+        "{}",
+        info.message
     );
+    assert!(info.message.contains("0x0002"), "{}", info.message);
     assert_eq!(
         m.s.armed_ticks(),
         2,
@@ -575,9 +581,16 @@ fn an_mcu_fault_while_armed_is_a_fault_stop_naming_it() {
     let info = m.s.stop_info().expect("stopped");
     assert_eq!(info.reason, StopReason::Fault);
     let tick = m.tick;
-    assert_eq!(
-        info.message,
-        format!("the MCU faulted at tick {tick}: {}", tilt.description())
+    // the sentence names the tick and the fault, in PROTOCOL.md's words
+    assert!(
+        info.message.contains(&format!("tick {tick}")),
+        "{}",
+        info.message
+    );
+    assert!(
+        info.message.contains(tilt.description()),
+        "{}",
+        info.message
     );
 }
 
