@@ -322,6 +322,32 @@ def test_a_stall_between_read_and_clock_is_not_link_silence(tmp_path: Path) -> N
     assert np.any(rec["status"] & FAILSAFE_ACTIVE)
 
 
+def test_an_mcu_that_resets_mid_run_ends_the_run_as_a_restart_with_exit_1(tmp_path: Path) -> None:
+    # a brown-out: the MCU starts again as at power-on (PROTOCOL.md section 5 (6)); the host
+    # must say so, not wait for an arm or call it a disarm of the MCU's own
+    reset_s = 6.0
+    server = realtime_robot(tmp_path, "--reset-at-s", str(reset_s))
+    log_path = tmp_path / "run.mcap"
+    h = twmr_run("s1", *RATE, *LT, "--serial", server.device, "--log", str(log_path))
+    out, err = h.communicate(timeout=90)
+    rec = server.stop()
+    assert h.returncode == 1, err
+    assert "the MCU restarted" in err and "no longer has this host's handshake" in err, err
+    log = read_mcap(log_path)
+    stop = log["metadata"]["twmr.stop"]
+    assert stop["reason"] == "fault" and stop["exit_status"] == "1"
+    assert not log.get("truncated")
+    released = rec["meta"]["released_at"]
+    reset_tick = int(round(reset_s / PERIOD_S))
+    assert released is not None and released < reset_tick, "not armed before the reset"
+    # the robot ran on the host's commands up to the reset, and no Command moved it after
+    assert rec["status"][reset_tick - 1] & ARMED and not rec["status"][reset_tick] & ARMED
+    assert np.all(rec["duty"][reset_tick:] == 0.0)
+    # the host's last sensor rows show the MCU's tick starting again
+    ticks = [r["tick"] for r in log["topics"]["/sensor"]]
+    assert min(ticks[-3:]) < 10 < max(ticks)
+
+
 def test_refused_start_lean_beyond_the_arm_limit(tmp_path: Path) -> None:
     lean = ["--set", "plant.initial_state=[0.0, 0.0, 0.5, 0.0]"]
     server = realtime_robot(tmp_path, *lean)

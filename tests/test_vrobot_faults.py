@@ -63,6 +63,7 @@ class TickOut:
     enc_left: int | None = None
     cmd_age: int | None = None
     refused_cmds: int | None = None
+    sensor_tick: int | None = None  # the MCU's own tick (classic CAN: every 10 ticks)
 
 
 class Rig:
@@ -103,6 +104,7 @@ class Rig:
                     t.sensor_faults, t.status = m["faults"], m["status"]
                     t.cmd_age, t.refused_cmds = m["cmd_age"], m["refused_cmds"]
                     t.battery_mv, t.timestamp_us = m["battery_mv"], m["timestamp_us"]
+                    t.sensor_tick = m["tick"]
                     t.enc_left = m["encoders"][0]
         else:
             frames = [] if msg is None else _core.can_encode_message(msg, BASE, False)
@@ -113,12 +115,12 @@ class Rig:
                     t.faults_sent.append(struct.unpack("<HI", data))
                 elif arb == BASE + 0x1 and fd:
                     assert self.link == "can_fd" and len(data) == 48
-                    t.timestamp_us, t.enc_left = struct.unpack_from("<Ii", data, 4)
+                    t.sensor_tick, t.timestamp_us, t.enc_left = struct.unpack_from("<IIi", data)
                     t.battery_mv, t.status, t.sensor_faults = struct.unpack_from("<HHH", data, 40)
                     t.cmd_age, t.refused_cmds = data[46], data[47]
                 elif arb == BASE + 0x1:
                     assert len(data) == 8
-                    _tick, t.battery_mv, t.sensor_faults = struct.unpack("<IHH", data)
+                    t.sensor_tick, t.battery_mv, t.sensor_faults = struct.unpack("<IHH", data)
                 elif arb == BASE + 0x2:
                     t.status = data[7]
                 elif arb == BASE + 0x3:
@@ -495,10 +497,12 @@ def test_inject_refuses_what_it_cannot_do() -> None:
 
     refused(
         'allowed are "battery_voltage", "tick_late", "encoder_jump", "encoder_unplugged", '
-        '"imu_failure"',
+        '"imu_failure", "mcu_reset"',
         "brownout",
         5,
     )
+    refused("mcu_reset happens once and takes no duration", "mcu_reset", 5, 3)
+    refused("mcu_reset does not take volts", "mcu_reset", 5, volts=3.0)
     refused("battery_voltage needs volts", "battery_voltage", 5)
     refused("tick_late does not take volts", "tick_late", 5, volts=3.0, delay_s=1e-3)
     refused(
@@ -511,6 +515,45 @@ def test_inject_refuses_what_it_cannot_do() -> None:
     refused("finite number > 0 V", "battery_voltage", 5, volts=math.nan)
     refused("finite number > 0 s", "tick_late", 5, delay_s=-1e-3)
     refused("non-zero", "encoder_jump", 5, wheel="left", counts=0)
+
+
+# ---------------------------------------------------------------- a reset MCU
+
+
+@pytest.mark.parametrize("link", LINKS)
+def test_a_reset_mcu_starts_again_as_at_power_on_and_honours_no_command(link: str) -> None:
+    # PROTOCOL.md section 5 (6): after a reset the MCU sends a Sensor every tick, its tick
+    # from 0 and HANDSHAKE_DONE clear, and honours no Command until a new Hello
+    rig = Rig(link)
+    rig.arm()
+    duty = (0.3, -0.3)
+    rig.run(20, duty)
+    # driven (the wire's duty is a 16-bit count: PROTOCOL.md section 3)
+    assert np.allclose(rig.true_duty()[-5:], duty, atol=1e-4)
+    at = rig.tick + 7
+    rig.vr.inject("mcu_reset", at)
+    rig.run_through(at + 60, duty)  # the host keeps commanding ARM at a duty
+    before = rig.out[at - 1]
+    assert before.status is not None and before.status & protocol.ARMED
+    assert before.status & protocol.HANDSHAKE_DONE
+    for k, o in enumerate(rig.out[at:]):
+        assert o.status is not None
+        assert not o.status & (protocol.ARMED | protocol.HANDSHAKE_DONE), (k, o.status)
+        if o.sensor_tick is not None:
+            assert o.sensor_tick == k, "the tick counts again from 0"
+    # the boot calibration window runs again (robot.imu.calibration_s = 0.05 s: 50 ticks)
+    assert rig.out[at].status is not None and rig.out[at].status & protocol.CALIBRATING
+    assert rig.out[at + 60].status is not None
+    assert not rig.out[at + 60].status & protocol.CALIBRATING
+    if link != "can":  # the classic layout carries the clock's low 16 bits only
+        assert rig.out[at].timestamp_us == 0 and before.timestamp_us is not None
+        assert before.timestamp_us > 0
+    # no Command reaches the motors; nothing latches
+    assert np.all(rig.true_duty()[at:] == 0.0)
+    assert rig.faults_sent() == [] and rig.vr.faults == 0
+    # a new Hello makes a new session
+    t = rig.hello()
+    assert t.status is not None and t.status & protocol.HANDSHAKE_DONE
 
 
 # ------------------------------------------------ WatchdogExpired, HandshakeMismatch

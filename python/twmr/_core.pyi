@@ -442,22 +442,25 @@ class VirtualRobot:
         counts: int | None = None,
     ) -> None:
         """Schedule a fault on the robot's peripherals or clock, as the world would cause it
-        (the firmware's state is not touched).
+        (the firmware's state is not touched, except by a reset, which starts it again).
 
         Parameters
         ----------
-        kind : {"battery_voltage", "tick_late", "encoder_jump", "encoder_unplugged", "imu_failure"}
+        kind : {"battery_voltage", "tick_late", "encoder_jump", "encoder_unplugged", \
+"imu_failure", "mcu_reset"}
             ``battery_voltage``: the battery is at ``volts`` [V] (motors and monitor);
             ``tick_late``: tick ``at_tick`` comes ``delay_s`` [s] late (the MCU clock and the
             plant step; later ticks keep their period from it); ``encoder_jump``: the
             ``wheel``'s counter jumps by ``counts`` and keeps the offset;
             ``encoder_unplugged``: the ``wheel``'s counter stops; ``imu_failure``: every IMU
-            read fails.
+            read fails; ``mcu_reset``: the MCU resets at ``at_tick`` (its firmware as at
+            power-on: tick and clock from 0, no handshake, motors coasting, a boot calibration
+            window) while the robot keeps its motion.
         at_tick : int
             The robot tick it starts on (:attr:`ticks` or later).
         duration_ticks : int or None
-            How long it lasts [ticks] (None: to the end); not for ``tick_late`` and
-            ``encoder_jump``, which happen once.
+            How long it lasts [ticks] (None: to the end); not for ``tick_late``,
+            ``encoder_jump`` and ``mcu_reset``, which happen once.
         volts, delay_s, wheel, counts
             The kind's own parameters (``wheel``: "left" or "right"); the others must be None.
 

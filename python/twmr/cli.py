@@ -387,6 +387,7 @@ def cmd_virtual_robot(args: argparse.Namespace) -> int:
         rt_priority=args.rt_priority,
         lock_memory=bool(args.lock_memory),
         describe=not args.no_describe,
+        reset_at_s=args.reset_at_s,
     )
     print(f"stopped after {res.ticks} ticks ({res.reason})", flush=True)
     if res.ticker is not None and res.ticker_kind is not None:
@@ -1581,6 +1582,13 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="behave as a board that leaves the DESCRIBE capability clear (nothing to "
         "describe): a host cannot check its robot file against it",
+    )
+    v.add_argument(
+        "--reset-at-s",
+        type=float,
+        metavar="S",
+        help="test aid: the MCU resets at robot time S [s] (a brown-out): its firmware starts "
+        "again as at power-on while the robot keeps moving",
     )
     v.set_defaults(func=cmd_virtual_robot)
 

@@ -280,6 +280,7 @@ def serve(
     rt_priority: int | None = None,
     lock_memory: bool = False,
     describe: bool = True,
+    reset_at_s: float | None = None,
 ) -> ServeResult:
     """Serve a virtual robot until a limit is reached or SIGTERM/SIGINT arrives.
 
@@ -328,6 +329,9 @@ def serve(
         The firmware describes itself (``caps::DESCRIBE``: its encoder counts, gear ratio,
         encoder signs and IMU pitch sign, from the scenario's robot file). False serves
         firmware older than the Describe message (``twmr virtual-robot --no-describe``).
+    reset_at_s : float, optional
+        A test aid: the MCU resets at this robot time [s] (finite, > 0; rounded to a tick),
+        as after a brown-out (``VirtualRobot.inject("mcu_reset", ...)``).
 
     Returns
     -------
@@ -357,6 +361,7 @@ def serve(
     for name, given in (("rt_priority", rt_priority is not None), ("lock_memory", lock_memory)):
         if given and (mode != "realtime" or ticker != "rust"):
             raise ValueError(f"{_flag(name)}: applies to the Rust real-time ticker only")
+    reset_at = None if reset_at_s is None else _positive("reset_at_s", reset_at_s)
     sc = robot_scenario(scenario)
     robot = _core.VirtualRobot(
         sc.to_json(),
@@ -368,6 +373,8 @@ def serve(
         on_stand=on_stand,
         describe=describe,
     )
+    if reset_at is not None:
+        robot.inject("mcu_reset", int(round(reset_at / sc.period_s)))
     if duration_s is not None:
         limit = int(round(duration_s / sc.period_s))
         max_ticks = limit if max_ticks is None else min(max_ticks, limit)

@@ -184,6 +184,12 @@ pub enum Phase {
 }
 
 impl Phase {
+    /// After the handshake and before the stop: the MCU's `Sensor.status` carries
+    /// `HANDSHAKE_DONE` for this host's session.
+    pub fn shares_a_session(self) -> bool {
+        !matches!(self, Phase::Handshake | Phase::Stopping | Phase::Stopped)
+    }
+
     /// The phase's name in the log.
     pub fn name(self) -> &'static str {
         match self {
@@ -1951,6 +1957,32 @@ impl HostSession {
         }
     }
 
+    /// The stop sentence for a sensor without `HANDSHAKE_DONE` after the handshake: the MCU
+    /// reset (it sends a Sensor every tick, before any Hello too, and its tick restarts from
+    /// 0: PROTOCOL.md section 5), or a Hello it could not accept ended the session
+    /// (`HandshakeMismatch`).
+    fn describe_lost_handshake(&self, s: &Sensor) -> String {
+        let newest = self.last_tick.unwrap_or(s.tick);
+        if s.faults & FaultCode::HandshakeMismatch.bit() != 0 {
+            return format!(
+                "the MCU dropped this host's handshake at tick {}: a Hello it could not accept                  reached it (another host on this link?); {}",
+                s.tick,
+                describe_mcu_faults(s.faults)
+            );
+        }
+        let went_back = if s.tick < newest {
+            format!(" (its tick went back from {newest} to {})", s.tick)
+        } else {
+            String::new()
+        };
+        format!(
+            "the MCU restarted{went_back}: it no longer has this host's handshake (status \
+             0x{:04x}). A reset: a brown-out, its own watchdog or a loose supply wire? Check \
+             the battery and the wiring",
+            s.status
+        )
+    }
+
     fn refuse(&mut self, msg: String, now_ns: u64) {
         self.begin_stop(
             StopReason::Refused,
@@ -1972,6 +2004,14 @@ impl HostSession {
         let disarm = Some(([0.0; 2], 0u8));
         let st = s.status;
         let timeout = self.phase_ticks > self.opts.answer_timeout_ticks;
+        if self.phase.shares_a_session() && st & status::HANDSHAKE_DONE == 0 {
+            // the MCU no longer has this host's handshake: it restarted, or another
+            // protocol's Hello reached it; none of its commands would be honoured now
+            let msg = self.describe_lost_handshake(s);
+            self.begin_stop(StopReason::Fault, msg, rx_ns);
+            let newest = self.last_tick.unwrap_or(s.tick);
+            return (disarm, idle, self.t_of(newest));
+        }
         match self.phase {
             Phase::Handshake | Phase::Stopped => (None, idle, 0.0),
             // a robot the MCU's balance failsafe holds is not disarmed: it would fall

@@ -811,3 +811,99 @@ fn a_link_lost_while_only_connected_to_a_held_robot_sends_nothing() {
     assert!(info.left_held);
     assert_eq!(flags_of(&out), Vec::<u8>::new(), "{out:?}");
 }
+
+// ------------------------------------------------------------------ the MCU restarts
+
+/// What a session stopped by a restarted MCU says and does: the stop is a fault (the robot
+/// side failed), and the sentence names the restart.
+fn assert_restart_stop(s: &HostSession) -> String {
+    let info = s.stop_info().expect("stopped").clone();
+    assert_eq!(info.reason, StopReason::Fault, "{}", info.message);
+    assert!(info.message.contains("restarted"), "{}", info.message);
+    assert!(!info.left_held);
+    info.message
+}
+
+#[test]
+fn an_mcu_that_restarts_while_armed_ends_the_run_as_a_restart_not_a_disarm() {
+    // PROTOCOL.md section 5 (6): after a reset the MCU's ticks start again at 0 and its
+    // status has HANDSHAKE_DONE clear
+    let (mut s, tick) = armed();
+    read(&mut s, &[sensor(tick, ARMED, 0.0, 0)], at(tick));
+    let out = read(&mut s, &[sensor(0, 0, 0.0, 0)], at(tick + 1));
+    // a disarm goes out with the stop (the reset MCU is disarmed anyway)
+    assert_eq!(flags_of(&out), vec![0]);
+    let msg = assert_restart_stop(&s);
+    assert!(
+        msg.contains(&format!("from {tick} to 0")),
+        "names the tick that went back: {msg}"
+    );
+    assert!(msg.contains("0x0000"), "{msg}");
+    // the next sensor shows ARMED clear: the disarm is confirmed and the session is done
+    read(&mut s, &[sensor(1, 0, 0.0, 0)], at(tick + 2));
+    assert_eq!(s.phase(), Phase::Stopped);
+    assert!(s.stop_info().unwrap().disarm_confirmed);
+    let ev = s.take_events();
+    assert_eq!(events_with(&ev, "restarted").len(), 1, "{ev:?}");
+    assert!(events_with(&ev, "disarmed on its own").is_empty(), "{ev:?}");
+}
+
+#[test]
+fn an_mcu_that_restarts_while_the_host_calibrates_is_reported_at_once() {
+    let (mut s, _) = connected(HostOptions::default(), false);
+    s.begin(MS);
+    // into the window
+    for k in 1..=20 {
+        let st = if k == 1 {
+            BASE
+        } else {
+            BASE | status::CALIBRATING
+        };
+        read(&mut s, &[sensor(k, st, 0.0, 0)], at(k));
+    }
+    assert_eq!(s.phase(), Phase::Calibrating);
+    // the restarted MCU opens its own boot window, without the handshake
+    read(&mut s, &[sensor(0, status::CALIBRATING, 0.0, 0)], at(21));
+    let msg = assert_restart_stop(&s);
+    assert!(msg.contains("from 20 to 0"), "{msg}");
+}
+
+#[test]
+fn a_restart_that_lands_on_a_later_tick_is_still_a_restart() {
+    // a reset MCU whose first tick happens to be newer than the host's newest (a short
+    // session): the handshake bit alone says it, with no tick to name
+    let (mut s, _) = connected(HostOptions::default(), false);
+    read(&mut s, &[sensor(1, BASE, 0.0, 0)], at(1));
+    assert_eq!(s.phase(), Phase::Connected);
+    read(&mut s, &[sensor(5, 0, 0.0, 0)], at(5));
+    let msg = assert_restart_stop(&s);
+    assert!(!msg.contains("went back"), "{msg}");
+}
+
+#[test]
+fn a_hello_the_mcu_could_not_accept_is_named_as_such() {
+    // PROTOCOL.md section 5 (2): a mismatched Hello clears HANDSHAKE_DONE and raises
+    // HandshakeMismatch; the MCU did not restart
+    let (mut s, tick) = armed();
+    let faults = FaultCode::HandshakeMismatch.bit();
+    read(&mut s, &[sensor_with(tick, 0, 11_100, faults)], at(tick));
+    let info = s.stop_info().unwrap().clone();
+    assert_eq!(info.reason, StopReason::Fault);
+    assert!(info.message.contains("handshake"), "{}", info.message);
+    assert!(!info.message.contains("restarted"), "{}", info.message);
+}
+
+#[test]
+fn sensors_before_the_handshake_and_while_stopping_are_not_a_restart() {
+    // before the HelloAck the MCU streams without HANDSHAKE_DONE: nothing is wrong
+    let mut s = session(HostOptions::default());
+    s.start(0);
+    read(&mut s, &[sensor(7, 0, 0.0, 0)], MS);
+    assert!(s.stop_info().is_none());
+    // a stop asked for, then the MCU resets while the host waits for the disarm: the stop
+    // keeps its own reason
+    let (mut s, tick) = armed();
+    s.request_stop(StopReason::Sigint, "interrupted", at(tick));
+    read(&mut s, &[sensor(0, 0, 0.0, 0)], at(tick));
+    assert_eq!(s.stop_info().unwrap().reason, StopReason::Sigint);
+}

@@ -50,7 +50,7 @@ fn inject_err(key: &str, message: String) -> PyErr {
 
 /// The [`FaultKind`] named `kind` with its parameters; each kind takes exactly its own
 /// (`battery_voltage`: volts; `tick_late`: delay_s; `encoder_jump`: wheel, counts;
-/// `encoder_unplugged`: wheel; `imu_failure`: none).
+/// `encoder_unplugged`: wheel; `imu_failure`, `mcu_reset`: none).
 fn fault_kind(
     kind: &str,
     volts: Option<f64>,
@@ -70,6 +70,7 @@ fn fault_kind(
         "encoder_jump" => (&["wheel", "counts"], None),
         "encoder_unplugged" => (&["wheel"], None),
         "imu_failure" => (&[], Some(FaultKind::ImuFailure)),
+        "mcu_reset" => (&[], Some(FaultKind::McuReset)),
         _ => {
             return Err(inject_err(
                 "kind",

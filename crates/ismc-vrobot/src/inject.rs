@@ -3,7 +3,9 @@
 //! here touches the firmware's state: a low battery is a lower battery voltage (the motors
 //! get less torque and the monitor reads it), a late tick is a later clock reading (and a
 //! longer plant step), an encoder glitch is a jump of the counter, an unplugged encoder is a
-//! counter that stops, a failed IMU is a read that fails.
+//! counter that stops, a failed IMU is a read that fails. A reset is the one that reaches the
+//! firmware: the MCU starts again from its power-on state, as after a brown-out, while the
+//! robot it drove goes on moving.
 //!
 //! Schedule them with [`crate::VirtualRobot::inject`] (or [`crate::SimBoard::inject`]).
 
@@ -61,16 +63,22 @@ pub enum FaultKind {
     },
     /// Every IMU read fails while the injection is active (a dead or disconnected IMU).
     ImuFailure,
+    /// The MCU resets at `at_tick` (a brown-out, its own watchdog, a loose supply wire): the
+    /// firmware starts again as at power-on, with its tick count and clock from 0, no
+    /// handshake, motors coasting and a fresh boot calibration window; the robot keeps the
+    /// motion it had. Instantaneous (no duration).
+    McuReset,
 }
 
 impl FaultKind {
     /// The names [`FaultKind::name`] gives, as `inject` takes them.
-    pub const NAMES: [&'static str; 5] = [
+    pub const NAMES: [&'static str; 6] = [
         "battery_voltage",
         "tick_late",
         "encoder_jump",
         "encoder_unplugged",
         "imu_failure",
+        "mcu_reset",
     ];
 
     /// Its name, one of [`FaultKind::NAMES`].
@@ -81,6 +89,7 @@ impl FaultKind {
             FaultKind::EncoderJump { .. } => "encoder_jump",
             FaultKind::EncoderUnplugged { .. } => "encoder_unplugged",
             FaultKind::ImuFailure => "imu_failure",
+            FaultKind::McuReset => "mcu_reset",
         }
     }
 
@@ -88,7 +97,7 @@ impl FaultKind {
     pub fn instantaneous(&self) -> bool {
         matches!(
             self,
-            FaultKind::TickLate { .. } | FaultKind::EncoderJump { .. }
+            FaultKind::TickLate { .. } | FaultKind::EncoderJump { .. } | FaultKind::McuReset
         )
     }
 }

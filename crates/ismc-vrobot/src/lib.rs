@@ -119,6 +119,13 @@ impl SimBoard {
         self.motors.battery_v = v;
     }
 
+    /// Whether a [`FaultKind::McuReset`] is scheduled for tick `tick`.
+    fn resets_at(&self, tick: u64) -> bool {
+        self.injections
+            .iter()
+            .any(|i| i.kind == FaultKind::McuReset && i.at_tick == tick)
+    }
+
     /// How late the MCU clock runs on tick `tick`, from the [`FaultKind::TickLate`] at or
     /// before it [s].
     fn clock_late_s(&self, tick: u64) -> f64 {
@@ -474,6 +481,10 @@ impl SimBoard {
 /// The firmware on simulated peripherals over the SIL plant.
 pub struct VirtualRobot {
     fw: Firmware<SimBoard>,
+    /// What the firmware was built with, and is built with again at a reset.
+    fw_cfg: FirmwareConfig,
+    /// The world's clock at the firmware's last power-on [us] (its own clock counts from it).
+    boot_us: u32,
     world: World,
     /// Lock-step: the bytes of a host frame not yet complete.
     partial: Vec<u8>,
@@ -517,10 +528,12 @@ impl VirtualRobot {
     /// model, estimator and drive mapping for the firmware's fallback loop.
     pub fn new(sc: &Scenario, opts: VirtualRobotOptions) -> Result<Self, VirtualRobotError> {
         let board = SimBoard::new(sc, &opts)?;
-        let fw = Firmware::new(board, firmware_config(sc, &opts))
-            .map_err(VirtualRobotError::Firmware)?;
+        let fw_cfg = firmware_config(sc, &opts);
+        let fw = Firmware::new(board, fw_cfg).map_err(VirtualRobotError::Firmware)?;
         Ok(Self {
             fw,
+            fw_cfg,
+            boot_us: 0,
             world: World::new(sc, &opts),
             partial: Vec::new(),
         })
@@ -559,11 +572,24 @@ impl VirtualRobot {
     /// then the plant advances one period.
     pub fn tick(&mut self, rx: &[u8], tx: &mut Vec<u8>) {
         self.world.begin(self.fw.board_mut());
-        let now_us = self.world.now_us();
+        if self.fw.board().resets_at(self.world.ticks) {
+            self.restart_firmware();
+        }
+        let now_us = self.world.now_us().wrapping_sub(self.boot_us);
         self.fw
             .tick(now_us, rx, &mut |f: &[u8]| tx.extend_from_slice(f));
         let (st, faults) = (self.fw.status(), self.fw.faults());
         self.world.end(self.fw.board_mut(), st, faults);
+    }
+
+    /// A [`FaultKind::McuReset`]: the firmware as at power-on around the same board (the
+    /// robot's peripherals and its motion are the world's), its clock from 0 at this tick.
+    fn restart_firmware(&mut self) {
+        // the configuration built the firmware before, so it builds it again
+        if let Ok(fw) = Firmware::new(self.fw.board().clone(), self.fw_cfg) {
+            self.fw = fw;
+            self.boot_us = self.world.now_us();
+        }
     }
 
     world_accessors!();
