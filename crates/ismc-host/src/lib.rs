@@ -55,6 +55,10 @@ pub struct HostOptions {
     pub calibration_max_encoder_counts: i32,
     /// Fewest samples a calibration window must have.
     pub calibration_min_samples: u32,
+    /// Longest a calibration window may stay open [s]: an MCU whose `CALIBRATING` bit stays
+    /// set past it (a stuck window) is refused. The MCU's own window is
+    /// `gyro_calibration_ticks` long (1 s by default at 1 kHz).
+    pub calibration_max_s: f64,
     /// Clear latched MCU faults at the start (an explicit operator action).
     pub clear_faults: bool,
     /// Armed ticks to run before the normal end (0 = until stopped).
@@ -96,6 +100,7 @@ impl Default for HostOptions {
             calibration_max_rate_std_rad_s: 0.01,
             calibration_max_encoder_counts: 20,
             calibration_min_samples: 50,
+            calibration_max_s: 10.0,
             clear_faults: false,
             run_ticks: 0,
             link_timeout_ticks: 3,
@@ -129,6 +134,7 @@ impl HostOptions {
             "calibration_max_rate_std_rad_s",
             self.calibration_max_rate_std_rad_s,
         )?;
+        pos("calibration_max_s", self.calibration_max_s)?;
         pos("lockstep_resend_s", self.lockstep_resend_s)?;
         pos("lockstep_timeout_s", self.lockstep_timeout_s)?;
         pos("stop_timeout_s", self.stop_timeout_s)?;
@@ -153,6 +159,14 @@ impl HostOptions {
         Ok(())
     }
 }
+
+/// Consecutive sensor frames without `DUTY_CLAMPED` that end a duty-clamp episode (its end
+/// event names the clamped ticks); a shorter gap belongs to the same episode.
+pub const CLAMP_EPISODE_END_TICKS: u32 = 100;
+
+/// Consecutive sensor frames under `low_battery_v` that raise the low-battery event (once per
+/// run); a shorter sag under load does not.
+pub const LOW_BATTERY_EVENT_TICKS: u32 = 100;
 
 /// How long a host taking over a held robot runs its estimator on the live sensors before it
 /// sends `ARM | TAKEOVER` [s]: several time constants of the complementary filter and the speed
@@ -1931,7 +1945,7 @@ impl HostSession {
             }
         } else if self.clamp_episode {
             self.clamp_quiet += 1;
-            if self.clamp_quiet >= 100 {
+            if self.clamp_quiet >= CLAMP_EPISODE_END_TICKS {
                 let text = format!(
                     "duty clamp episode ended: {} clamped ticks (tick {})",
                     self.clamp_ticks, s.tick
@@ -1944,7 +1958,7 @@ impl HostSession {
         let v = f64::from(s.battery_mv) / 1000.0;
         if s.battery_mv > 0 && v < self.low_battery_v {
             self.low_battery_ticks += 1;
-            if self.low_battery_ticks >= 100 && !self.low_battery_reported {
+            if self.low_battery_ticks >= LOW_BATTERY_EVENT_TICKS && !self.low_battery_reported {
                 self.low_battery_reported = true;
                 let text = format!(
                     "low battery: {v:.2} V, under {:.2} V; land the robot",
@@ -2101,6 +2115,16 @@ impl HostSession {
                     for i in 0..2 {
                         c.enc_min[i] = c.enc_min[i].min(e[i]);
                         c.enc_max[i] = c.enc_max[i].max(e[i]);
+                    }
+                    let open_s = f64::from(c.n) * self.period_s;
+                    if open_s > self.opts.calibration_max_s {
+                        let msg = format!(
+                            "the MCU's calibration window has stayed open for {} samples \
+                             ({open_s:.3} s), longer than calibration_max_s = {} s: its \
+                             CALIBRATING bit seems stuck; is its firmware current?",
+                            c.n, self.opts.calibration_max_s
+                        );
+                        self.refuse(msg, rx_ns);
                     }
                     return (disarm, idle, 0.0);
                 }

@@ -319,6 +319,49 @@ fn a_window_of_exactly_the_fewest_samples_arms() {
 }
 
 #[test]
+fn a_window_open_just_calibration_max_s_arms_and_one_sample_more_is_refused() {
+    // calibration_max_s = 0.2 s at 1 kHz: a window of 200 samples is within it
+    let opts = HostOptions {
+        calibration_max_s: 0.2,
+        ..HostOptions::default()
+    };
+    let mut m = Mcu::begun(opts);
+    m.window(200, |_, _| {});
+    assert_eq!(m.s.phase(), Phase::Arming);
+    // the 201st sample of a window that stays open is more than it was given
+    let mut m = Mcu::begun(opts);
+    assert_eq!(flags(&m.plain(HS)), vec![cmd_flags::CALIBRATE]);
+    for k in 1..=200 {
+        assert_eq!(flags(&m.plain(CAL)), vec![0], "sample {k}");
+        assert!(m.s.stop_info().is_none(), "refused at sample {k}");
+    }
+    assert_eq!(
+        flags(&m.plain(CAL)),
+        vec![0],
+        "the refusal answers with a disarm"
+    );
+    let msg = m.refusal();
+    assert!(msg.contains("201 samples"), "{msg}");
+    assert!(msg.contains("calibration_max_s = 0.2 s"), "{msg}");
+    assert!(msg.contains("stuck"), "{msg}");
+    // refused is final: the window closing later does not arm
+    m.plain(HS);
+    assert_ne!(m.s.phase(), Phase::Arming);
+}
+
+#[test]
+fn calibration_max_s_must_be_a_finite_number_above_zero() {
+    for bad in [0.0, -1.0, f64::NAN, f64::INFINITY] {
+        let opts = HostOptions {
+            calibration_max_s: bad,
+            ..HostOptions::default()
+        };
+        let err = opts.validate().unwrap_err();
+        assert!(err.starts_with("calibration_max_s = "), "{err}");
+    }
+}
+
+#[test]
 fn two_short_windows_are_refused_naming_the_count() {
     let mut m = Mcu::begun(HostOptions::default());
     // the first short window (joined late, say): a fresh one is asked for at once

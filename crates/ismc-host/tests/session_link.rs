@@ -602,6 +602,61 @@ fn low_battery_is_reported_once_for_a_battery_that_stays_under_the_limit() {
     assert_eq!(s.phase(), Phase::Connected, "an event, not a stop");
 }
 
+#[test]
+fn the_clamp_episode_ends_on_its_hundredth_quiet_frame_and_not_before() {
+    // CLAMP_EPISODE_END_TICKS = 100, as the README states
+    assert_eq!(ismc_host::CLAMP_EPISODE_END_TICKS, 100);
+    let (mut s, first) = armed();
+    let clamped = ARMED | status::DUTY_CLAMPED;
+    let mut tick = first;
+    let mut feed = |s: &mut HostSession, st: u16, n: u32| {
+        for _ in 0..n {
+            read(s, &[sensor(tick, st, 0.0, 0)], at(tick));
+            tick += 1;
+        }
+    };
+    feed(&mut s, clamped, 2);
+    s.take_events();
+    // 99 quiet frames, then a clamped one: still the same episode
+    feed(&mut s, ARMED, 99);
+    feed(&mut s, clamped, 1);
+    assert!(s.take_events().is_empty());
+    feed(&mut s, ARMED, 99);
+    assert!(s.take_events().is_empty());
+    feed(&mut s, ARMED, 1);
+    let ev = s.take_events();
+    assert_eq!(ev.len(), 1, "{ev:?}");
+    assert!(ev[0].1.contains("episode ended: 3 clamped ticks"), "{ev:?}");
+}
+
+#[test]
+fn low_battery_is_raised_on_the_hundredth_frame_under_the_limit_and_not_before() {
+    // LOW_BATTERY_EVENT_TICKS = 100, as the README states
+    assert_eq!(ismc_host::LOW_BATTERY_EVENT_TICKS, 100);
+    let opts = HostOptions {
+        low_battery_v: 10.0,
+        link_timeout_ticks: 1000,
+        ..HostOptions::default()
+    };
+    let (mut s, _) = connected(opts, false);
+    s.take_events();
+    let mut tick = 1;
+    let mut feed = |s: &mut HostSession, mv: u16, n: u32| {
+        for _ in 0..n {
+            read(s, &[sensor_with(tick, BASE, mv, 0)], at(tick));
+            tick += 1;
+        }
+    };
+    // 99 under, one back up: the count starts again
+    feed(&mut s, 9_900, 99);
+    feed(&mut s, 10_100, 1);
+    feed(&mut s, 9_900, 99);
+    assert!(s.take_events().is_empty());
+    feed(&mut s, 9_900, 1);
+    let ev = s.take_events();
+    assert_eq!(events_with(&ev, "low battery: 9.90 V").len(), 1, "{ev:?}");
+}
+
 // ------------------------------------------------------------------ counters and messages
 
 #[test]
