@@ -1694,6 +1694,22 @@ impl HostSession {
             log.message(t, "rx", &j);
         }
         match m {
+            Message::HelloAck(a) if self.phase.shares_a_session() && a.nonce != self.opts.nonce => {
+                // PROTOCOL.md section 5: the MCU answers every Hello; one that echoes another
+                // nonce answered another host, which the MCU now also takes commands from
+                // (section 9: it disarmed itself at that Hello, or its balance failsafe holds
+                // the robot for the other host to take over). Nothing more is sent: a disarm
+                // from here would end that hold, or break into the other host's arming.
+                let msg = format!(
+                    "another host connected to this MCU: a HelloAck answered nonce 0x{:04x} \
+                     (this host's is 0x{:04x}); a robot takes commands from one host at a time, \
+                     so this host sends nothing more (the MCU disarmed itself at that Hello, or \
+                     its failsafe holds the robot for the other host)",
+                    a.nonce, self.opts.nonce
+                );
+                self.begin_stop(StopReason::LinkLost, msg, rx_ns);
+                self.set_phase(Phase::Stopped, rx_ns);
+            }
             Message::HelloAck(a) if self.phase == Phase::Handshake => {
                 if a.nonce != self.opts.nonce {
                     return; // an answer to another host's hello

@@ -962,3 +962,66 @@ fn sensors_before_the_handshake_and_while_stopping_are_not_a_restart() {
     read(&mut s, &[sensor(0, 0, 0.0, 0)], at(tick));
     assert_eq!(s.stop_info().unwrap().reason, StopReason::Sigint);
 }
+
+// ------------------------------------------------------------------ another host
+
+/// The MCU's HelloAck to a Hello with `nonce` (PROTOCOL.md section 5: it echoes the nonce).
+fn ack_to(nonce: u32) -> Message {
+    let Message::HelloAck(mut a) = ack(1000, false) else {
+        unreachable!()
+    };
+    a.nonce = nonce;
+    Message::HelloAck(a)
+}
+
+#[test]
+fn a_helloack_to_another_hosts_nonce_while_armed_stops_the_run_and_sends_nothing_more() {
+    // on a shared CAN bus a second host's Hello reaches the same MCU, and its HelloAck
+    // reaches this host too: the robot would take commands from both. PROTOCOL.md section 9:
+    // the MCU disarms itself at a Hello (or its failsafe holds the robot for the new host),
+    // and a Command that only stops ends such a hold: this host must go quiet, not disarm
+    let (mut s, tick) = armed();
+    let ours = HostOptions::default().nonce;
+    let out = read(&mut s, &[ack_to(ours ^ 0x5555)], at(tick));
+    assert!(flags_of(&out).is_empty(), "{out:?}");
+    assert_eq!(s.phase(), Phase::Stopped);
+    // the sensors that follow (the other host's session) get no answer, and neither does
+    // silence
+    let out = read(&mut s, &[sensor(tick, ARMED, 0.0, 0)], at(tick + 1));
+    assert!(flags_of(&out).is_empty(), "{out:?}");
+    let mut out = Vec::new();
+    s.poll(at(tick + 500), &mut out);
+    assert!(out.is_empty(), "{out:?}");
+    let info = s.stop_info().unwrap().clone();
+    assert_eq!(info.reason, StopReason::LinkLost);
+    assert!(info.message.contains("another host"), "{}", info.message);
+    assert!(
+        info.message.contains(&format!("0x{:04x}", ours ^ 0x5555)),
+        "{}",
+        info.message
+    );
+    assert!(!info.left_held);
+}
+
+#[test]
+fn a_repeated_helloack_to_this_hosts_own_nonce_is_not_another_host() {
+    // the answer to one of this host's own hello retries, arriving late
+    let (mut s, tick) = armed();
+    let ours = HostOptions::default().nonce;
+    read(&mut s, &[ack_to(ours)], at(tick));
+    assert!(s.stop_info().is_none());
+    read(&mut s, &[sensor(tick, ARMED, 0.0, 0)], at(tick));
+    assert_eq!(s.phase(), Phase::Armed);
+}
+
+#[test]
+fn another_host_connecting_to_a_held_robot_leaves_the_hold_to_it() {
+    // before this host has the motors: no disarm, which would drop the held robot
+    let (mut s, _) = held(HostOptions::default());
+    let ours = HostOptions::default().nonce;
+    let out = read(&mut s, &[ack_to(ours + 1)], held_at(9));
+    assert!(flags_of(&out).is_empty(), "{out:?}");
+    let info = s.stop_info().unwrap().clone();
+    assert_eq!(info.reason, StopReason::LinkLost);
+    assert!(info.left_held, "{}", info.message);
+}
