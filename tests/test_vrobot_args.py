@@ -28,6 +28,9 @@ WD = protocol.PARAMS["watchdog_ticks"]
         ("--duration-s", "nan", "= nan: must be a finite number > 0"),
         ("--duration-s", "inf", "= inf: must be a finite number > 0"),
         ("--idle-timeout-s", "-1", "= -1.0: must be a finite number > 0"),
+        ("--reset-at-s", "0", "= 0.0: must be a finite number > 0"),
+        ("--reset-at-s", "-2", "= -2.0: must be a finite number > 0"),
+        ("--reset-at-s", "inf", "= inf: must be a finite number > 0"),
     ],
 )
 def test_bad_numbers_exit_2_naming_flag_value_and_range(
