@@ -420,7 +420,8 @@ class VirtualRobot:
         forward."""
     @property
     def released_at(self) -> int | None:
-        """Tick at which the robot was first armed and released."""
+        """Tick at which the robot held until armed was first armed and released (None while
+        it was not, and for a robot never held: ``hold_until_armed=False``)."""
     @property
     def fallen_at(self) -> int | None:
         """Tick at which the body hit the ground."""
@@ -609,7 +610,8 @@ class PilPlant:
         """Ticks run so far."""
     @property
     def released_at(self) -> int | None:
-        """Tick at which the robot was first armed and released."""
+        """Tick at which the robot held until armed was first armed and released (None while
+        it was not, and for a robot never held: ``hold_until_armed=False``)."""
     @property
     def fallen_at(self) -> int | None:
         """Tick at which the body hit the ground."""

@@ -301,7 +301,6 @@ struct World {
     period_s: f64,
     substeps: u32,
     fall_angle_rad: f64,
-    hold_until_armed: bool,
     ticks: u64,
     released_at: Option<u64>,
     fallen_at: Option<u64>,
@@ -317,12 +316,11 @@ struct World {
 }
 
 impl World {
-    fn new(sc: &Scenario, opts: &VirtualRobotOptions) -> Self {
+    fn new(sc: &Scenario) -> Self {
         Self {
             period_s: sc.period_s,
             substeps: sc.substeps,
             fall_angle_rad: sc.plant.fall_angle_rad,
-            hold_until_armed: opts.hold_until_armed,
             ticks: 0,
             released_at: None,
             fallen_at: None,
@@ -363,7 +361,9 @@ impl World {
             });
             self.last = (st, faults);
         }
-        if board.held && (st & status::ARMED != 0 || !self.hold_until_armed) {
+        // a robot held until armed is released at its first arming; one never held has no
+        // release (`released_at` stays None)
+        if board.held && st & status::ARMED != 0 {
             board.held = false;
             self.released_at = Some(self.ticks);
         }
@@ -501,7 +501,8 @@ macro_rules! world_accessors {
         pub fn ticks(&self) -> u64 {
             self.world.ticks
         }
-        /// Tick at which the robot was released (first armed), if it was.
+        /// Tick at which the robot held until armed was released (its first arming), if it
+        /// was; None for a robot never held (`hold_until_armed` false).
         pub fn released_at(&self) -> Option<u64> {
             self.world.released_at
         }
@@ -534,7 +535,7 @@ impl VirtualRobot {
             fw,
             fw_cfg,
             boot_us: 0,
-            world: World::new(sc, &opts),
+            world: World::new(sc),
             partial: Vec::new(),
         })
     }

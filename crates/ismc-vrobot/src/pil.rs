@@ -105,7 +105,7 @@ impl PilPlant {
         cfg.validate().map_err(VirtualRobotError::Firmware)?;
         Ok(Self {
             board,
-            world: World::new(sc, &opts),
+            world: World::new(sc),
             cfg,
             decoder: pil::Decoder::new(),
             phase: PilPhase::Boot,
