@@ -1995,7 +1995,8 @@ impl HostSession {
         let newest = self.last_tick.unwrap_or(s.tick);
         if s.faults & FaultCode::HandshakeMismatch.bit() != 0 {
             return format!(
-                "the MCU dropped this host's handshake at tick {}: a Hello it could not accept                  reached it (another host on this link?); {}",
+                "the MCU dropped this host's handshake at tick {}: a Hello it could not accept \
+                 reached it (another host on this link?); {}",
                 s.tick,
                 describe_mcu_faults(s.faults)
             );

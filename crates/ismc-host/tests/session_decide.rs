@@ -344,6 +344,7 @@ fn a_window_open_just_calibration_max_s_arms_and_one_sample_more_is_refused() {
     assert!(msg.contains("201 samples"), "{msg}");
     assert!(msg.contains("calibration_max_s = 0.2 s"), "{msg}");
     assert!(msg.contains("stuck"), "{msg}");
+    assert!(!msg.contains("  "), "one sentence: {msg}");
     // refused is final: the window closing later does not arm
     m.plain(HS);
     assert_ne!(m.s.phase(), Phase::Arming);

@@ -894,6 +894,7 @@ fn an_mcu_that_restarts_while_armed_ends_the_run_as_a_restart_not_a_disarm() {
         "names the tick that went back: {msg}"
     );
     assert!(msg.contains("0x0000"), "{msg}");
+    assert!(!msg.contains("  "), "one sentence: {msg}");
     // the next sensor shows ARMED clear: the disarm is confirmed and the session is done
     read(&mut s, &[sensor(1, 0, 0.0, 0)], at(tick + 2));
     assert_eq!(s.phase(), Phase::Stopped);
@@ -946,6 +947,11 @@ fn a_hello_the_mcu_could_not_accept_is_named_as_such() {
     assert_eq!(info.reason, StopReason::Fault);
     assert!(info.message.contains("handshake"), "{}", info.message);
     assert!(!info.message.contains("restarted"), "{}", info.message);
+    assert!(
+        !info.message.contains("  "),
+        "one sentence: {}",
+        info.message
+    );
 }
 
 #[test]
@@ -995,6 +1001,11 @@ fn a_helloack_to_another_hosts_nonce_while_armed_stops_the_run_and_sends_nothing
     let info = s.stop_info().unwrap().clone();
     assert_eq!(info.reason, StopReason::LinkLost);
     assert!(info.message.contains("another host"), "{}", info.message);
+    assert!(
+        !info.message.contains("  "),
+        "one sentence: {}",
+        info.message
+    );
     assert!(
         info.message.contains(&format!("0x{:04x}", ours ^ 0x5555)),
         "{}",
