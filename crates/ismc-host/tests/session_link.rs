@@ -522,18 +522,25 @@ fn the_bias_may_come_within_answer_timeout_ticks_and_not_later() {
 
 // ------------------------------------------------------------------ events of the sensors
 
-#[test]
-fn a_duty_clamp_episode_is_reported_once_when_it_starts_and_once_when_it_ends() {
-    let (mut s, first) = armed();
-    s.take_events();
-    let clamped = ARMED | status::DUTY_CLAMPED;
+/// An armed session, its next tick, and what feeds it `n` frames with status `st`, tick after
+/// tick from there.
+fn armed_feed() -> (HostSession, u32, impl FnMut(&mut HostSession, u16, u32)) {
+    let (s, first) = armed();
     let mut tick = first;
-    let mut feed = |s: &mut HostSession, st: u16, n: u32| {
+    let feed = move |s: &mut HostSession, st: u16, n: u32| {
         for _ in 0..n {
             read(s, &[sensor(tick, st, 0.0, 0)], at(tick));
             tick += 1;
         }
     };
+    (s, first, feed)
+}
+
+#[test]
+fn a_duty_clamp_episode_is_reported_once_when_it_starts_and_once_when_it_ends() {
+    let (mut s, first, mut feed) = armed_feed();
+    s.take_events();
+    let clamped = ARMED | status::DUTY_CLAMPED;
     feed(&mut s, ARMED, 5);
     assert!(s.take_events().is_empty());
     let start = first + 5; // the first clamped tick
@@ -559,8 +566,9 @@ fn a_duty_clamp_episode_is_reported_once_when_it_starts_and_once_when_it_ends() 
     assert_eq!(s.phase(), Phase::Armed);
 }
 
-#[test]
-fn low_battery_is_reported_once_for_a_battery_that_stays_under_the_limit() {
+/// A connected session with `low_battery_v` = 10 V (and a link that does not time out), its
+/// events taken, and what feeds it `n` frames at `mv` millivolts, tick after tick.
+fn battery_watch() -> (HostSession, impl FnMut(&mut HostSession, u16, u32)) {
     let opts = HostOptions {
         low_battery_v: 10.0,
         link_timeout_ticks: 1000,
@@ -569,12 +577,18 @@ fn low_battery_is_reported_once_for_a_battery_that_stays_under_the_limit() {
     let (mut s, _) = connected(opts, false);
     s.take_events();
     let mut tick = 1;
-    let mut feed = |s: &mut HostSession, mv: u16, n: u32| {
+    let feed = move |s: &mut HostSession, mv: u16, n: u32| {
         for _ in 0..n {
             read(s, &[sensor_with(tick, BASE, mv, 0)], at(tick));
             tick += 1;
         }
     };
+    (s, feed)
+}
+
+#[test]
+fn low_battery_is_reported_once_for_a_battery_that_stays_under_the_limit() {
+    let (mut s, mut feed) = battery_watch();
     feed(&mut s, 11_100, 500);
     // 0 mV is "not measured" (PROTOCOL.md section 3), and 10.000 V is not under 10 V
     feed(&mut s, 0, 500);
@@ -606,15 +620,8 @@ fn low_battery_is_reported_once_for_a_battery_that_stays_under_the_limit() {
 fn the_clamp_episode_ends_on_its_hundredth_quiet_frame_and_not_before() {
     // CLAMP_EPISODE_END_TICKS = 100, as the README states
     assert_eq!(ismc_host::CLAMP_EPISODE_END_TICKS, 100);
-    let (mut s, first) = armed();
+    let (mut s, _, mut feed) = armed_feed();
     let clamped = ARMED | status::DUTY_CLAMPED;
-    let mut tick = first;
-    let mut feed = |s: &mut HostSession, st: u16, n: u32| {
-        for _ in 0..n {
-            read(s, &[sensor(tick, st, 0.0, 0)], at(tick));
-            tick += 1;
-        }
-    };
     feed(&mut s, clamped, 2);
     s.take_events();
     // 99 quiet frames, then a clamped one: still the same episode
@@ -633,20 +640,7 @@ fn the_clamp_episode_ends_on_its_hundredth_quiet_frame_and_not_before() {
 fn low_battery_is_raised_on_the_hundredth_frame_under_the_limit_and_not_before() {
     // LOW_BATTERY_EVENT_TICKS = 100, as the README states
     assert_eq!(ismc_host::LOW_BATTERY_EVENT_TICKS, 100);
-    let opts = HostOptions {
-        low_battery_v: 10.0,
-        link_timeout_ticks: 1000,
-        ..HostOptions::default()
-    };
-    let (mut s, _) = connected(opts, false);
-    s.take_events();
-    let mut tick = 1;
-    let mut feed = |s: &mut HostSession, mv: u16, n: u32| {
-        for _ in 0..n {
-            read(s, &[sensor_with(tick, BASE, mv, 0)], at(tick));
-            tick += 1;
-        }
-    };
+    let (mut s, mut feed) = battery_watch();
     // 99 under, one back up: the count starts again
     feed(&mut s, 9_900, 99);
     feed(&mut s, 10_100, 1);

@@ -3,7 +3,7 @@
 
 mod common;
 
-use ismc_proto::{FrameDecoder, Message};
+use ismc_proto::{FrameDecoder, Message, Sensor};
 use ismc_sim::PlantConfig;
 use ismc_vrobot::{FaultKind, Injection, VirtualRobot, VirtualRobotOptions, Wheel};
 
@@ -62,19 +62,24 @@ fn nothing_changes_before_the_injection_tick() {
     assert_ne!(plain.truth().states[30], hurt.truth().states[30]);
 }
 
-fn timestamps(out: &[Vec<u8>]) -> Vec<u32> {
+/// `f` of each tick's Sensor in `out` (one a tick).
+fn per_sensor<T>(out: &[Vec<u8>], f: impl Fn(&Sensor) -> T) -> Vec<T> {
     let mut dec = FrameDecoder::new();
     out.iter()
         .map(|tx| {
             dec.feed(tx)
                 .flatten()
                 .find_map(|(_, m)| match m {
-                    Message::Sensor(s) => Some(s.timestamp_us),
+                    Message::Sensor(s) => Some(f(&s)),
                     _ => None,
                 })
                 .expect("a sensor every tick")
         })
         .collect()
+}
+
+fn timestamps(out: &[Vec<u8>]) -> Vec<u32> {
+    per_sensor(out, |s| s.timestamp_us)
 }
 
 #[test]
@@ -103,20 +108,7 @@ fn an_unplugged_encoder_reads_its_last_count_then_the_true_one() {
         Some(30),
     ))
     .expect("a valid injection");
-    let enc = |out: &[Vec<u8>]| -> Vec<[i32; 2]> {
-        let mut dec = FrameDecoder::new();
-        out.iter()
-            .map(|tx| {
-                dec.feed(tx)
-                    .flatten()
-                    .find_map(|(_, m)| match m {
-                        Message::Sensor(s) => Some([s.enc_left, s.enc_right]),
-                        _ => None,
-                    })
-                    .expect("a sensor every tick")
-            })
-            .collect()
-    };
+    let enc = |out: &[Vec<u8>]| per_sensor(out, |s| [s.enc_left, s.enc_right]);
     let (a, b) = (enc(&run(&mut plain, 60)), enc(&run(&mut hurt, 60)));
     assert_ne!(a[19][1], a[49][1], "the wheel turns");
     for k in 0..60 {
@@ -149,18 +141,7 @@ fn bad_injections_are_refused_naming_the_parameter() {
 
 /// Each tick's Sensor of `out`: `(tick, timestamp_us, status)`.
 fn sensors(out: &[Vec<u8>]) -> Vec<(u32, u32, u16)> {
-    let mut dec = FrameDecoder::new();
-    out.iter()
-        .map(|tx| {
-            dec.feed(tx)
-                .flatten()
-                .find_map(|(_, m)| match m {
-                    Message::Sensor(s) => Some((s.tick, s.timestamp_us, s.status)),
-                    _ => None,
-                })
-                .expect("a sensor every tick")
-        })
-        .collect()
+    per_sensor(out, |s| (s.tick, s.timestamp_us, s.status))
 }
 
 #[test]
