@@ -25,7 +25,9 @@ from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 from twmr import _core, runlog, runtime, scenario, vrobot
 from twmr.cli import main
+from twmr.host import run_in_process
 from twmr.link.messages import InProcessLink
+from vr_helpers import read_mcap
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 T0_NS = 1_760_000_000_123_456_789  # host receive time of the first sensor message [ns]
@@ -1113,3 +1115,26 @@ def test_a_run_logs_each_event_at_its_own_log_time_in_sequence(tmp_path: Path) -
     assert [stamp for stamp, _ in events] == [log_time for _, log_time in events]
     assert events[0][1] > 1_000_000_000 * 1_600_000_000  # a wall-clock time, after 2020
     assert sequences == sorted(sequences) and len(set(sequences)) == len(sequences)
+
+
+def test_each_run_says_hello_with_its_own_random_nonce_and_the_log_keeps_it(
+    tmp_path: Path,
+) -> None:
+    # PROTOCOL.md section 5: "a fresh random nonce"; it is what tells this host's HelloAck from
+    # another host's on a shared bus, and the log's host_options keep it for the replay
+    sc = scenario.robot_scenario(scenario.load("s1"))
+    nonces = []
+    for k in range(4):
+        path = tmp_path / f"run{k}.mcap"
+        res, _ = run_in_process(sc, 0.02, log_path=path)
+        assert res.exit_status == 0, res.message
+        log = read_mcap(path)
+        nonce = json.loads(log["metadata"]["twmr"]["host_options"])["nonce"]
+        assert 1 <= nonce <= 0xFFFF
+        rows = [r["message"] for r in log["topics"]["/messages"]]
+        hellos = [m["nonce"] for m in rows if m["type"] == "hello"]
+        acks = [m["nonce"] for m in rows if m["type"] == "hello_ack"]
+        assert hellos and set(hellos) == {nonce} and acks == [nonce]
+        nonces.append(nonce)
+    # four draws from 65 535 values all equal: about 1 in 3e14
+    assert len(set(nonces)) > 1, nonces

@@ -23,6 +23,7 @@ import fcntl
 import json
 import math
 import os
+import random
 import shutil
 import signal
 import sys
@@ -506,6 +507,10 @@ class FieldHost:
         opts = dict(options or {})
         now = time.monotonic_ns()
         opts.setdefault("epoch_offset_ns", time.time_ns() - now)
+        # a fresh random nonce per session (PROTOCOL.md section 5): it tells this host's
+        # HelloAck from another host's on a shared bus (the log's host_options keep it, so a
+        # replay answers the recorded HelloAck)
+        opts.setdefault("nonce", random.randrange(1, 1 << 16))
         meta = {
             "twmr_version": __version__,
             "protocol_version": str(_core.PROTOCOL_VERSION),

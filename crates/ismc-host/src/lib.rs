@@ -87,7 +87,9 @@ pub struct HostOptions {
     /// Battery voltage under which a low-battery event is raised [V] (0 = 85 % of the drive's
     /// nominal battery voltage).
     pub low_battery_v: f64,
-    /// Handshake nonce (16 bits, so it also fits the CAN layout).
+    /// Handshake nonce (16 bits, so it also fits the CAN layout): pick a fresh random one per
+    /// session (PROTOCOL.md section 5), as `twmr run` does; a HelloAck that echoes another
+    /// nonce after the handshake is another host's, and stops the session.
     pub nonce: u32,
     /// Offset from the caller's monotonic clock to Unix time [ns], for the log's times.
     pub epoch_offset_ns: i64,
