@@ -3,43 +3,16 @@
 //! stopping on request, at `max_ticks` and on an I/O error, with the robot handed back. No
 //! timing is asserted: counts only.
 
-use std::io::{Read, Write};
+use std::io::Write;
 use std::os::unix::net::UnixStream;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
-use ismc_proto::{
-    can_encode_message, encode_frame, CanFrame, CanReceiver, FrameDecoder, Hello, Message,
-};
-use ismc_sim::PlantConfig;
+use ismc_proto::{encode_frame, CanFrame, CanReceiver, FrameDecoder, Hello, Message};
 use ismc_vrobot::realtime::{RealtimeLink, RealtimeOptions, RealtimeRunner, StopReason};
-use ismc_vrobot::slcan::encode_slcan_line;
-use ismc_vrobot::{CanAdapter, VirtualRobot, VirtualRobotOptions};
 
 mod common;
 
-fn robot() -> VirtualRobot {
-    let opts = VirtualRobotOptions {
-        lockstep: false,
-        ..VirtualRobotOptions::default()
-    };
-    VirtualRobot::new(&common::dc_scenario(PlantConfig::default(), 0.0), opts)
-        .expect("a valid scenario")
-}
-
-/// Read from the host's end until `done(bytes)` or 20 s.
-fn read_until(host: &mut UnixStream, done: impl Fn(&[u8]) -> bool) -> Vec<u8> {
-    host.set_read_timeout(Some(Duration::from_millis(20)))
-        .unwrap();
-    let mut got = Vec::new();
-    let mut buf = [0u8; 4096];
-    let t0 = Instant::now();
-    while !done(&got) && t0.elapsed() < Duration::from_secs(20) {
-        if let Ok(n) = host.read(&mut buf) {
-            got.extend_from_slice(&buf[..n]);
-        }
-    }
-    got
-}
+use common::realtime::{push_slcan_hello, read_until, robot, slcan_runner};
 
 #[test]
 fn serial_the_robot_answers_the_hello_and_stops_at_max_ticks() {
@@ -86,24 +59,9 @@ fn serial_the_robot_answers_the_hello_and_stops_at_max_ticks() {
 #[test]
 fn slcan_the_adapter_opens_and_the_robot_answers_over_can() {
     let (mut host, master) = UnixStream::pair().unwrap();
-    let link = RealtimeLink::Slcan {
-        can: Box::new(CanAdapter::new(0x100, false).unwrap()),
-        fd_capable: true,
-    };
-    let runner = RealtimeRunner::start(
-        robot(),
-        link,
-        master.into(),
-        None,
-        RealtimeOptions::default(),
-    )
-    .unwrap();
+    let runner = slcan_runner(master);
     let mut lines = b"V\rS8\rO\r".to_vec();
-    let hello = Message::Hello(Hello::new(0x55));
-    for f in can_encode_message(&hello, 0x100, false).unwrap().as_slice() {
-        encode_slcan_line(f, &mut lines);
-        lines.push(b'\r');
-    }
+    push_slcan_hello(0x55, &mut lines);
     host.write_all(&lines).unwrap();
     let got = read_until(&mut host, |b| {
         b.iter().filter(|&&c| c == b'\r').count() > 40

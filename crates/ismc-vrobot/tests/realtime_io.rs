@@ -28,20 +28,16 @@ use std::os::unix::net::UnixStream;
 use std::rc::Rc;
 use std::time::{Duration, Instant};
 
-use ismc_proto::{can_encode_message, encode_frame, Hello, Message};
-use ismc_sim::PlantConfig;
+use ismc_proto::{encode_frame, Hello, Message};
 use ismc_vrobot::realtime::{
     Clock, MonotonicClock, RealtimeLink, RealtimeOptions, RealtimeOutcome, RealtimeRunner,
     StopReason, Ticker,
 };
 use ismc_vrobot::rtsys;
-use ismc_vrobot::slcan::encode_slcan_line;
-use ismc_vrobot::{CanAdapter, VirtualRobot, VirtualRobotOptions};
 
 mod common;
 
-/// Longer than any healthy run here takes; only a hang exceeds it.
-const HANG: Duration = Duration::from_secs(20);
+use common::realtime::{push_slcan_hello, read_until, robot, slcan_runner, HANG};
 
 // ---------------------------------------------------------------------------------------------
 // helpers
@@ -87,16 +83,6 @@ impl Clock for ScriptedClock {
 const P: i64 = 1_000_000;
 const T0: i64 = 1_000_000_000_000;
 
-/// The robot of the runner tests: streams once a host says hello, ticks on its own clock.
-fn robot() -> VirtualRobot {
-    let opts = VirtualRobotOptions {
-        lockstep: false,
-        ..VirtualRobotOptions::default()
-    };
-    VirtualRobot::new(&common::dc_scenario(PlantConfig::default(), 0.0), opts)
-        .expect("a valid scenario")
-}
-
 fn hello_bytes(nonce: u32) -> Vec<u8> {
     let mut buf = [0u8; 64];
     let n = encode_frame(&Message::Hello(Hello::new(nonce)), 0, &mut buf).unwrap();
@@ -135,21 +121,6 @@ fn raw_pty() -> (OwnedFd, OwnedFd) {
     assert_eq!(r, 0, "openpty: {}", std::io::Error::last_os_error());
     // SAFETY: openpty succeeded: `m` and `f` are fresh open fds that nothing else owns.
     unsafe { (OwnedFd::from_raw_fd(m), OwnedFd::from_raw_fd(f)) }
-}
-
-/// Read from the host's end until `done(bytes)` or a hang.
-fn read_until(host: &mut UnixStream, done: impl Fn(&[u8]) -> bool) -> Vec<u8> {
-    host.set_read_timeout(Some(Duration::from_millis(20)))
-        .unwrap();
-    let mut got = Vec::new();
-    let mut buf = [0u8; 4096];
-    let t0 = Instant::now();
-    while !done(&got) && t0.elapsed() < HANG {
-        if let Ok(n) = host.read(&mut buf) {
-            got.extend_from_slice(&buf[..n]);
-        }
-    }
-    got
 }
 
 /// `fcntl(F_GETFL)` of `fd`.
@@ -416,19 +387,8 @@ fn slcan_timestamps_count_milliseconds_since_the_run_began() {
     // open and the robot has a host, both asked for at `s2`. So every frame's timestamp lies
     // between floor((s2 - r1) / 1 ms) and the time since before the runner started.
     let (mut host, master) = UnixStream::pair().unwrap();
-    let link = RealtimeLink::Slcan {
-        can: Box::new(CanAdapter::new(0x100, false).unwrap()),
-        fd_capable: true,
-    };
     let before = Instant::now();
-    let runner = RealtimeRunner::start(
-        robot(),
-        link,
-        master.into(),
-        None,
-        RealtimeOptions::default(),
-    )
-    .unwrap();
+    let runner = slcan_runner(master);
     host.write_all(b"S8\rZ1\r").unwrap();
     read_until(&mut host, |b| {
         b.iter().filter(|&&c| c == b'\r').count() >= 2
@@ -436,11 +396,7 @@ fn slcan_timestamps_count_milliseconds_since_the_run_began() {
     let r1 = Instant::now();
     std::thread::sleep(Duration::from_millis(100));
     let mut lines = b"O\r".to_vec();
-    let hello = Message::Hello(Hello::new(0x42));
-    for f in can_encode_message(&hello, 0x100, false).unwrap().as_slice() {
-        encode_slcan_line(f, &mut lines);
-        lines.push(b'\r');
-    }
+    push_slcan_hello(0x42, &mut lines);
     let s2 = Instant::now();
     host.write_all(&lines).unwrap();
     let got = read_until(&mut host, |b| {

@@ -1,5 +1,7 @@
 //! Shared by the integration tests: a scenario the virtual robot accepts.
 
+pub mod realtime;
+
 use ismc_core::MotorParams;
 use ismc_sim::{Actuator, PlantConfig, Scenario, Sensors};
 
