@@ -6,31 +6,14 @@
 mod common;
 
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
-use common::{ack, sensor, still_window, MS};
+use common::{ack, sensor, still_window, TmpFile, MS};
 use ismc_host::runlog::{channel_schemas, RunLog, SetpointRow, TOPICS};
 use ismc_host::{ControlRow, GainUpdate, HostOptions, HostSession, Phase, StopReason};
 use ismc_proto::{status, Message};
 use ismc_sim::Scenario;
 use serde_json::Value;
-
-/// A file in the temporary directory, removed when dropped.
-struct TmpFile(PathBuf);
-
-impl TmpFile {
-    fn new(name: &str) -> Self {
-        let p = std::env::temp_dir().join(format!("twmr-{}-{name}", std::process::id()));
-        let _ = std::fs::remove_file(&p);
-        TmpFile(p)
-    }
-}
-
-impl Drop for TmpFile {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_file(&self.0);
-    }
-}
 
 /// One message read back: topic, sequence, log and publish time [ns], data.
 struct Read {

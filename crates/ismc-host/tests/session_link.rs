@@ -13,9 +13,8 @@
 mod common;
 
 use std::collections::BTreeMap;
-use std::path::PathBuf;
 
-use common::{ack, flags_of, sensor, serial, session, still_window, MS};
+use common::{ack, flags_of, sensor, serial, session, still_window, TmpFile, MS};
 use ismc_host::{level, HostOptions, HostSession, Phase, StopReason, TAKEOVER_WARMUP_S};
 use ismc_proto::{
     cmd_flags, status, FaultCode, Heartbeat, Message, ParamId, ParamSet, ParamStatus, ParamValue,
@@ -387,6 +386,15 @@ fn held_at(tick: u32) -> u64 {
     u64::from(tick - 6) * MS
 }
 
+/// The holding sensors of `ticks`, each read on time ([`held_at`]); what the host sent.
+fn hold_through(s: &mut HostSession, ticks: std::ops::Range<u32>) -> Vec<Message> {
+    let mut sent = Vec::new();
+    for tick in ticks {
+        sent.extend(read(s, &[sensor(tick, HOLDING, 0.0, 0)], held_at(tick)));
+    }
+    sent
+}
+
 /// The warm-up of `held`: the holding sensors from tick 9 until the first Command; returns
 /// the tick it answered and everything sent up to it.
 fn warm_up(s: &mut HostSession) -> (u32, Vec<Message>) {
@@ -469,13 +477,7 @@ fn a_hold_that_ends_during_the_warm_up_stops_the_takeover_with_nothing_armed() {
         ),
     ] {
         let (mut s, mut sent) = held(HostOptions::default());
-        for tick in 9..100 {
-            sent.extend(read(
-                &mut s,
-                &[sensor(tick, HOLDING, 0.0, 0)],
-                held_at(tick),
-            ));
-        }
+        sent.extend(hold_through(&mut s, 9..100));
         sent.extend(read(
             &mut s,
             &[sensor_with(100, st, 11_100, faults)],
@@ -502,13 +504,7 @@ fn the_bias_may_come_within_answer_timeout_ticks_and_not_later() {
     };
     let (mut s, mut out) = connected_held(opts);
     s.begin(MS);
-    for tick in 8..18 {
-        out.extend(read(
-            &mut s,
-            &[sensor(tick, HOLDING, 0.0, 0)],
-            held_at(tick),
-        ));
-    }
+    out.extend(hold_through(&mut s, 8..18));
     assert_eq!(s.phase(), Phase::TakingOver, "ten ticks without the bias");
     assert!(s.stop_info().is_none());
     out.extend(read(&mut s, &[sensor(18, HOLDING, 0.0, 0)], held_at(18)));
@@ -706,23 +702,6 @@ fn rejected_can_frames_are_counted_as_link_errors() {
 
 // ------------------------------------------------------------------ the log
 
-/// A file in the temporary directory, removed when dropped.
-struct TmpFile(PathBuf);
-
-impl TmpFile {
-    fn new(name: &str) -> Self {
-        let p = std::env::temp_dir().join(format!("twmr-link-{}-{name}", std::process::id()));
-        let _ = std::fs::remove_file(&p);
-        TmpFile(p)
-    }
-}
-
-impl Drop for TmpFile {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_file(&self.0);
-    }
-}
-
 /// `(topic, publish time [ns], data)` of every message in the finished log at `path`.
 fn log_rows(path: &std::path::Path) -> Vec<(String, u64, Value)> {
     let bytes = std::fs::read(path).unwrap();
@@ -830,13 +809,7 @@ fn a_link_lost_before_the_takeover_leaves_the_held_robot_as_it_is() {
     // is, because a disarm would end the hold and drop the robot": a stall of more than
     // link_timeout_ticks periods during the warm-up is such a stop
     let (mut s, mut sent) = held(HostOptions::default());
-    for tick in 9..20 {
-        sent.extend(read(
-            &mut s,
-            &[sensor(tick, HOLDING, 0.0, 0)],
-            held_at(tick),
-        ));
-    }
+    sent.extend(hold_through(&mut s, 9..20));
     let mut out = Vec::new();
     s.poll(held_at(19) + 4 * MS, &mut out);
     let info = s.stop_info().expect("lost");

@@ -481,8 +481,6 @@ impl SimBoard {
 /// The firmware on simulated peripherals over the SIL plant.
 pub struct VirtualRobot {
     fw: Firmware<SimBoard>,
-    /// What the firmware was built with, and is built with again at a reset.
-    fw_cfg: FirmwareConfig,
     /// The world's clock at the firmware's last power-on [us] (its own clock counts from it).
     boot_us: u32,
     world: World,
@@ -529,11 +527,10 @@ impl VirtualRobot {
     /// model, estimator and drive mapping for the firmware's fallback loop.
     pub fn new(sc: &Scenario, opts: VirtualRobotOptions) -> Result<Self, VirtualRobotError> {
         let board = SimBoard::new(sc, &opts)?;
-        let fw_cfg = firmware_config(sc, &opts);
-        let fw = Firmware::new(board, fw_cfg).map_err(VirtualRobotError::Firmware)?;
+        let fw = Firmware::new(board, firmware_config(sc, &opts))
+            .map_err(VirtualRobotError::Firmware)?;
         Ok(Self {
             fw,
-            fw_cfg,
             boot_us: 0,
             world: World::new(sc),
             partial: Vec::new(),
@@ -586,8 +583,8 @@ impl VirtualRobot {
     /// A [`FaultKind::McuReset`]: the firmware as at power-on around the same board (the
     /// robot's peripherals and its motion are the world's), its clock from 0 at this tick.
     fn restart_firmware(&mut self) {
-        // the configuration built the firmware before, so it builds it again
-        if let Ok(fw) = Firmware::new(self.fw.board().clone(), self.fw_cfg) {
+        // the firmware's own configuration built it before, so it builds it again
+        if let Ok(fw) = Firmware::new(self.fw.board().clone(), *self.fw.config()) {
             self.fw = fw;
             self.boot_us = self.world.now_us();
         }

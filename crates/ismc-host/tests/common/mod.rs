@@ -74,3 +74,20 @@ pub fn serial(m: &Message, seq: u8) -> Vec<u8> {
     let n = ismc_proto::encode_frame(m, seq, &mut buf).unwrap();
     buf[..n].to_vec()
 }
+
+/// A file in the temporary directory (named by this process and `name`), removed when dropped.
+pub struct TmpFile(pub std::path::PathBuf);
+
+impl TmpFile {
+    pub fn new(name: &str) -> Self {
+        let p = std::env::temp_dir().join(format!("twmr-{}-{name}", std::process::id()));
+        let _ = std::fs::remove_file(&p);
+        TmpFile(p)
+    }
+}
+
+impl Drop for TmpFile {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.0);
+    }
+}
