@@ -549,7 +549,7 @@ impl Controller {
     /// One control step. `x`, `x_ref`: state and reference `[x, xdot, theta,
     /// thetadot]` [m, m/s, rad, rad/s]; `gamma_c`: lean compensation [N m].
     /// Does not allocate and cannot panic.
-    #[inline]
+    #[inline(always)]
     pub fn step(&mut self, x: &[f64; 4], x_ref: &[f64; 4], gamma_c: f64) -> StepOutput {
         match self.cfg.mode {
             Mode::Smc => return self.step_smc(x, x_ref, gamma_c),

@@ -266,7 +266,7 @@ impl DriveConfig {
     /// One wheel of [`DriveConfig::torque_to_duty_with`]: its torque `wheel_nm` [N m] at
     /// `wheel_speed_rad_s` [rad/s] relative to the body, motor `i`, with `1 / supply` [1/V]
     /// and the PWM top count. Returns `(voltage [V], duty, counts, saturated)`.
-    #[inline]
+    #[inline(always)]
     fn wheel_duty(
         &self,
         volts_per_wheel_nm: f64,
@@ -318,7 +318,7 @@ impl DriveConfig {
 
     /// [`DriveConfig::torque_to_duty`] with its [`DriveConfig::volts_per_wheel_nm`] given:
     /// the same result bit for bit when `volts_per_wheel_nm` is that value.
-    #[inline]
+    #[inline(always)]
     pub fn torque_to_duty_with(
         &self,
         volts_per_wheel_nm: f64,

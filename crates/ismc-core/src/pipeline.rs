@@ -484,7 +484,7 @@ impl BalanceLoop {
     /// One tick from a known state (ideal sensors) at time `t_s` [s];
     /// `wheel_speed_rad_s` relative to the body, `battery_v` [V]. The heading is taken as 0
     /// and the yaw rate as 0: with the yaw loop on, use [`BalanceLoop::step_state_heading`].
-    #[inline]
+    #[inline(always)]
     pub fn step_state(
         &mut self,
         t_s: f64,
@@ -519,7 +519,7 @@ impl BalanceLoop {
     }
 
     #[allow(clippy::too_many_arguments)]
-    #[inline]
+    #[inline(always)]
     fn finish<const SIGMA: bool>(
         &mut self,
         t_s: f64,

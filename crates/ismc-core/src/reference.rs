@@ -518,7 +518,7 @@ impl ReferenceGenerator {
     /// The reference at time `t_s` given the measured state `x_meas` (used by
     /// the forward-only mode): the plan plus the live setpoint's shaped state as it stands
     /// (advance it first with [`ReferenceGenerator::advance_live`]).
-    #[inline]
+    #[inline(always)]
     pub fn sample(&self, t_s: f64, x_meas: &[f64; 4]) -> RefSample {
         if self.live.active {
             return self.sample_live(t_s, x_meas);

@@ -82,7 +82,7 @@ impl SafetyMonitor {
     /// numbers that must be finite (sensor readings, the torque command),
     /// `saturated` whether the duty was clamped this tick. Returns the latched
     /// fault bits (0 = healthy).
-    #[inline]
+    #[inline(always)]
     pub fn check(&mut self, state: &[f64; 4], values: &[f64], saturated: bool) -> u16 {
         if state.iter().chain(values.iter()).any(|v| !v.is_finite()) {
             self.faults |= fault::NON_FINITE;

@@ -687,7 +687,9 @@ impl Plant {
         true
     }
 
-    /// Advance one control period `period_s` [s] in `substeps` RK4 steps.
+    /// Advance one control period `period_s` [s] in `substeps` RK4 steps. Always inlined, so
+    /// that it takes the instruction set of its caller ([`crate::run`]'s AVX2 compilation).
+    #[inline(always)]
     pub fn advance(&mut self, t: f64, period_s: f64, substeps: u32, input: &PlantInput) {
         let h = period_s / substeps as f64;
         // the input is held: a step that starts planar stays planar (the yaw acceleration is

@@ -265,7 +265,7 @@ impl Trace {
 }
 
 impl Recorder for Trace {
-    #[inline]
+    #[inline(always)]
     fn record(&mut self, r: &TickRecord) {
         self.time.push(r.time_s);
         self.states.push(r.state);
@@ -454,7 +454,51 @@ pub(crate) fn sorted_impulses(sc: &Scenario) -> Vec<(f64, f64)> {
 
 /// Run one scenario, handing each tick to `rec`; stops early when
 /// [`Recorder::keep_going`] says so.
+///
+/// On an x86-64 CPU with AVX2 the loop runs as code compiled for it (three-operand
+/// instructions: fewer of them per tick), and elsewhere as the baseline code. The results are
+/// the same bit for bit: both are the same IEEE operations in the same order, with no fused
+/// multiply-add (Rust never contracts `a * b + c`, and FMA is not enabled). The tests hold the
+/// two to each other ([`run_baseline`]).
 pub fn run<R: Recorder>(sc: &Scenario, rec: &mut R) -> Result<(), ScenarioError> {
+    #[cfg(target_arch = "x86_64")]
+    if run_uses_avx2() {
+        // SAFETY: `run_avx2` only requires the CPU to support AVX2, which was checked on the
+        // line above; it is otherwise a safe function.
+        #[allow(unsafe_code)]
+        return unsafe { run_avx2(sc, rec) };
+    }
+    run_generic(sc, rec)
+}
+
+/// Whether [`run`] runs its AVX2 code on this CPU (for reports: the results are the same).
+pub fn run_uses_avx2() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx2")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+/// [`run`] as the baseline code, whatever the CPU has (for the tests that hold the AVX2 code
+/// to it, and for comparisons).
+pub fn run_baseline<R: Recorder>(sc: &Scenario, rec: &mut R) -> Result<(), ScenarioError> {
+    run_generic(sc, rec)
+}
+
+/// [`run_generic`] compiled with AVX2 enabled (no FMA, as [`run`] says).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn run_avx2<R: Recorder>(sc: &Scenario, rec: &mut R) -> Result<(), ScenarioError> {
+    run_generic(sc, rec)
+}
+
+/// The body of [`run`], inlined into each of its two compilations.
+#[inline(always)]
+fn run_generic<R: Recorder>(sc: &Scenario, rec: &mut R) -> Result<(), ScenarioError> {
     sc.validate()?;
     let t_period = sc.period_s;
     let mut control = BalanceLoop::new(&sc.loop_config()).map_err(map_loop)?;
