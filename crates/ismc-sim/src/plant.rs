@@ -576,7 +576,7 @@ impl Plant {
             )
         };
         let (xdd, thdd) = plain_accel(self.a, self.b, self.c, self.bg, d, s[1], s[3], (sn, co, st));
-        [s[1], xdd, s[3], thdd]
+        [s[1], opaque(xdd), s[3], opaque(thdd)]
     }
 
     /// One RK4 step of a plain plant's four pitch states with the yaw at rest ([`Plant::plain`],
@@ -594,7 +594,7 @@ impl Plant {
         let s4 = axpy(&s, dt, &k3);
         let k4 = self.plain_rhs(&s4, d, shifted(base, s4[2], dt * k3[2]));
         for i in 0..4 {
-            self.state[i] = s[i] + dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
+            self.state[i] = opaque(s[i] + dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]));
         }
     }
 
@@ -739,6 +739,34 @@ pub(crate) fn shifted_taylor((s0, c0): (f64, f64), delta: f64) -> (f64, f64) {
     let sd = delta + (delta * d2) * (d2 * (1.0 / 120.0) - 1.0 / 6.0);
     let cd = (1.0 - 0.5 * d2) + d4 * (1.0 / 24.0 - d2 * (1.0 / 720.0));
     (s0 * cd + c0 * sd, c0 * cd - s0 * sd)
+}
+
+/// `v`, hidden from the optimiser: on x86-64 an empty `asm!` names `v` as its input and
+/// output register, so the compiler can no longer see that the value is unchanged. Each
+/// stage's two accelerations ([`Plant::plain_rhs`]) and the four state updates of an RK4 step
+/// ([`Plant::rk4_plain`]) pass through it. Without it LLVM's SLP vectoriser packs them into
+/// vector registers with inserts and shuffles, which lengthen a tick's dependency chain: the
+/// plain plant's step took about 63 ns with them and 55 ns without, in [`crate::run`]'s AVX2
+/// code on this project's 2-core VM. No instruction is emitted, and the bits are the same.
+#[inline(always)]
+fn opaque(v: f64) -> f64 {
+    #[cfg(target_arch = "x86_64")]
+    {
+        let mut v = v;
+        // SAFETY: the template is a comment: it executes nothing, touches no memory, stack or
+        // flags (as its options declare), and leaves `v` in its register as it found it.
+        #[allow(unsafe_code)]
+        unsafe {
+            core::arch::asm!(
+                "/* {0} */",
+                inout(xmm_reg) v,
+                options(pure, nomem, nostack, preserves_flags)
+            );
+        }
+        v
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    v
 }
 
 #[inline(always)]
