@@ -646,7 +646,8 @@ def build_rows(res: dict) -> list[dict]:
             10_000,
             ">=",
             "ismc-bench: ismc_sim::simulate, 10 s, a new Trace each run "
-            "(the allocation and first touch of its columns included)",
+            "(the allocation and first touch of its columns included); "
+            f"{rr.get('code', 'baseline')} code",
         )
         reused = rr.get("rtf_full_trace_reused")
         if reused:
@@ -666,7 +667,8 @@ def build_rows(res: dict) -> list[dict]:
                 bare,
                 rr["rtf_bare_loop"]["p01"],
                 "x",
-                note="Controller::step + Plant::advance, no recorder, no config",
+                note="Controller::step + Plant::advance, no recorder, no config; compiled "
+                "as the run is (the same AVX2 or baseline code)",
             )
             row(
                 "overhead: full-trace run over the bare loop",

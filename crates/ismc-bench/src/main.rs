@@ -23,8 +23,8 @@ use ismc_core::{
     PhysicalParams, RefSample, ReferenceConfig, SafetyConfig, YawConfig, YawController,
 };
 use ismc_sim::{
-    ideal_input, run, simulate, simulate_batch, simulate_into, simulate_many, BatchOptions, Plant,
-    PlantInput, Scenario, Summary, Trace,
+    ideal_input, run, run_uses_avx2, simulate, simulate_batch, simulate_into, simulate_many,
+    BatchOptions, Plant, PlantInput, Scenario, Summary, Trace,
 };
 use serde_json::{json, Value};
 
@@ -195,6 +195,25 @@ fn pitch_state(plant: &Plant) -> [f64; 4] {
 /// mapping, safety monitor, delay queue or recorder; the scenario is read once, before).
 /// Returns the final state, so that the work cannot be dropped.
 fn bare_loop(sc: &Scenario) -> [f64; 4] {
+    #[cfg(target_arch = "x86_64")]
+    if run_uses_avx2() {
+        // SAFETY: `bare_loop_avx2` only requires AVX2, which `run_uses_avx2` found.
+        #[allow(unsafe_code)]
+        return unsafe { bare_loop_avx2(sc) };
+    }
+    bare_loop_body(sc)
+}
+
+/// [`bare_loop`] compiled for AVX2, as `ismc_sim::run` is on such a CPU: the comparison is
+/// between the same instructions, with and without the run's recorder and handling.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn bare_loop_avx2(sc: &Scenario) -> [f64; 4] {
+    bare_loop_body(sc)
+}
+
+#[inline(always)]
+fn bare_loop_body(sc: &Scenario) -> [f64; 4] {
     let mut ctrl = Controller::new(sc.controller, &sc.model.linearize(), sc.period_s)
         .expect("scenario controller");
     let mut plant = Plant::new(&sc.plant);
@@ -222,6 +241,24 @@ fn bare_loop(sc: &Scenario) -> [f64; 4] {
 /// scenario without motors, modelled sensors, pushes, setpoints, delay or the yaw loop (S1);
 /// returns the state of the last tick, before its plant step (a `Summary`'s `final_state`).
 fn bare_closed_loop(sc: &Scenario) -> [f64; 4] {
+    #[cfg(target_arch = "x86_64")]
+    if run_uses_avx2() {
+        // SAFETY: `bare_closed_loop_avx2` only requires AVX2, which `run_uses_avx2` found.
+        #[allow(unsafe_code)]
+        return unsafe { bare_closed_loop_avx2(sc) };
+    }
+    bare_closed_loop_body(sc)
+}
+
+/// [`bare_closed_loop`] compiled for AVX2, as `ismc_sim::run` is on such a CPU.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn bare_closed_loop_avx2(sc: &Scenario) -> [f64; 4] {
+    bare_closed_loop_body(sc)
+}
+
+#[inline(always)]
+fn bare_closed_loop_body(sc: &Scenario) -> [f64; 4] {
     let mut control = BalanceLoop::new(&sc.loop_config()).expect("scenario loop");
     let mut plant = Plant::new(&sc.plant);
     let battery_v = sc.drive.nominal_battery_v;
@@ -427,6 +464,7 @@ fn main() {
             "simulated_s": sim_s,
             "ticks": sc.n_ticks(),
             "scenario_parse_us": parse_us,
+            "code": if run_uses_avx2() { "avx2" } else { "baseline" },
             "rtf_full_trace": rtf_full,
             "rtf_full_trace_reused": rtf_reused,
             "rtf_summary_only": rtf_summary,
