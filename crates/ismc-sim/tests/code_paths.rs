@@ -6,7 +6,7 @@
 mod common;
 
 use ismc_core::{Mode, MotorParams};
-use ismc_sim::{run, run_baseline, run_uses_avx2, Actuator, Scenario, Sensors, Setpoint, Trace};
+use ismc_sim::{run, run_baseline, run_uses_avx2, Actuator, Scenario, Setpoint, Trace};
 
 /// Every number of a trace, floats by their bits (so NaN and -0 count), in one list.
 fn bits(t: &Trace) -> Vec<u64> {
@@ -66,17 +66,7 @@ fn others() -> Vec<Scenario> {
         },
     ];
     let mut sensed = turning.clone();
-    sensed.sensors = Sensors::Modelled {
-        encoder_counts_per_rev: 1920.0,
-        gyro_bias_rad_s: 0.01,
-        gyro_z_bias_rad_s: 0.003,
-        gyro_noise_rad_s: 0.002,
-        accel_noise_mps2: 0.05,
-        imu_height_m: 0.1,
-        battery_noise_v: 0.01,
-        calibration_s: 0.2,
-        accel_pitch_offset_rad: 0.0,
-    };
+    sensed.sensors = common::modelled_sensors(0.003);
     out.push(turning);
     out.push(sensed);
     // DC motors from a battery, through the duty mapping's counts

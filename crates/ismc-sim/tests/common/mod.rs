@@ -93,17 +93,7 @@ pub fn spread() -> Vec<Scenario> {
     };
     out.push(coulomb);
     let mut sensed = base(1.0);
-    sensed.sensors = Sensors::Modelled {
-        encoder_counts_per_rev: 1920.0,
-        gyro_bias_rad_s: 0.01,
-        gyro_z_bias_rad_s: 0.0,
-        gyro_noise_rad_s: 0.002,
-        accel_noise_mps2: 0.05,
-        imu_height_m: 0.1,
-        battery_noise_v: 0.01,
-        calibration_s: 0.2,
-        accel_pitch_offset_rad: 0.0,
-    };
+    sensed.sensors = modelled_sensors(0.0);
     sensed.plant.initial_state[2] = 0.05;
     out.push(sensed);
     let mut pushed = base(1.0);
@@ -114,4 +104,21 @@ pub fn spread() -> Vec<Scenario> {
     });
     out.push(pushed);
     out
+}
+
+/// Encoders of 1 920 counts a turn, a gyro with bias and noise (its yaw axis biased by
+/// `gyro_z_bias_rad_s` [rad/s]), a noisy accelerometer and battery monitor, 0.2 s of
+/// calibration.
+pub fn modelled_sensors(gyro_z_bias_rad_s: f64) -> Sensors {
+    Sensors::Modelled {
+        encoder_counts_per_rev: 1920.0,
+        gyro_bias_rad_s: 0.01,
+        gyro_z_bias_rad_s,
+        gyro_noise_rad_s: 0.002,
+        accel_noise_mps2: 0.05,
+        imu_height_m: 0.1,
+        battery_noise_v: 0.01,
+        calibration_s: 0.2,
+        accel_pitch_offset_rad: 0.0,
+    }
 }
