@@ -7,7 +7,7 @@
 //! firmware: the MCU starts again from its power-on state, as after a brown-out, while the
 //! robot it drove goes on moving.
 //!
-//! Schedule them with [`crate::VirtualRobot::inject`] (or [`crate::SimBoard::inject`]).
+//! Schedule them with [`crate::VirtualRobot::inject`].
 
 /// Which wheel.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
