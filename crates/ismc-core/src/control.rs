@@ -549,6 +549,8 @@ impl Controller {
     /// One control step. `x`, `x_ref`: state and reference `[x, xdot, theta,
     /// thetadot]` [m, m/s, rad, rad/s]; `gamma_c`: lean compensation [N m].
     /// Does not allocate and cannot panic.
+    // always inlined: a caller compiled for other instructions (ismc-sim's AVX2 run) compiles
+    // only what it inlines for them (benches/README.md, "18 Dec")
     #[inline(always)]
     pub fn step(&mut self, x: &[f64; 4], x_ref: &[f64; 4], gamma_c: f64) -> StepOutput {
         match self.cfg.mode {

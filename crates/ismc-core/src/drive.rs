@@ -266,6 +266,8 @@ impl DriveConfig {
     /// One wheel of [`DriveConfig::torque_to_duty_with`]: its torque `wheel_nm` [N m] at
     /// `wheel_speed_rad_s` [rad/s] relative to the body, motor `i`, with `1 / supply` [1/V]
     /// and the PWM top count. Returns `(voltage [V], duty, counts, saturated)`.
+    // always inlined: a caller compiled for other instructions (ismc-sim's AVX2 run) compiles
+    // only what it inlines for them (benches/README.md, "18 Dec")
     #[inline(always)]
     fn wheel_duty(
         &self,
@@ -318,6 +320,8 @@ impl DriveConfig {
 
     /// [`DriveConfig::torque_to_duty`] with its [`DriveConfig::volts_per_wheel_nm`] given:
     /// the same result bit for bit when `volts_per_wheel_nm` is that value.
+    // always inlined: a caller compiled for other instructions (ismc-sim's AVX2 run) compiles
+    // only what it inlines for them (benches/README.md, "18 Dec")
     #[inline(always)]
     pub fn torque_to_duty_with(
         &self,

@@ -484,6 +484,8 @@ impl BalanceLoop {
     /// One tick from a known state (ideal sensors) at time `t_s` [s];
     /// `wheel_speed_rad_s` relative to the body, `battery_v` [V]. The heading is taken as 0
     /// and the yaw rate as 0: with the yaw loop on, use [`BalanceLoop::step_state_heading`].
+    // always inlined: a caller compiled for other instructions (ismc-sim's AVX2 run) compiles
+    // only what it inlines for them (benches/README.md, "18 Dec")
     #[inline(always)]
     pub fn step_state(
         &mut self,
@@ -519,6 +521,8 @@ impl BalanceLoop {
     }
 
     #[allow(clippy::too_many_arguments)]
+    // always inlined: a caller compiled for other instructions (ismc-sim's AVX2 run) compiles
+    // only what it inlines for them (benches/README.md, "18 Dec")
     #[inline(always)]
     fn finish<const SIGMA: bool>(
         &mut self,

@@ -518,6 +518,8 @@ impl ReferenceGenerator {
     /// The reference at time `t_s` given the measured state `x_meas` (used by
     /// the forward-only mode): the plan plus the live setpoint's shaped state as it stands
     /// (advance it first with [`ReferenceGenerator::advance_live`]).
+    // always inlined: a caller compiled for other instructions (ismc-sim's AVX2 run) compiles
+    // only what it inlines for them (benches/README.md, "18 Dec")
     #[inline(always)]
     pub fn sample(&self, t_s: f64, x_meas: &[f64; 4]) -> RefSample {
         if self.live.active {

@@ -82,6 +82,8 @@ impl SafetyMonitor {
     /// numbers that must be finite (sensor readings, the torque command),
     /// `saturated` whether the duty was clamped this tick. Returns the latched
     /// fault bits (0 = healthy).
+    // always inlined: a caller compiled for other instructions (ismc-sim's AVX2 run) compiles
+    // only what it inlines for them (benches/README.md, "18 Dec")
     #[inline(always)]
     pub fn check(&mut self, state: &[f64; 4], values: &[f64], saturated: bool) -> u16 {
         if state.iter().chain(values.iter()).any(|v| !v.is_finite()) {
