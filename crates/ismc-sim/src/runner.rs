@@ -556,18 +556,14 @@ fn run_generic<R: Recorder>(sc: &Scenario, rec: &mut R) -> Result<(), ScenarioEr
         let out = match &sensor_model {
             None if sc.yaw.enabled => {
                 let y = &plant.yaw;
-                let v = 0.5 * sc.plant.wheel_base_m * y[PSI_DOT];
-                let r = sc.plant.params.wheel_radius_m;
-                let k = sc.plant.wheel_radius_scale;
-                let ws = [
-                    (truth[1] - v) / (r * k[0]) - truth[3],
-                    (truth[1] + v) / (r * k[1]) - truth[3],
-                ];
+                let ws = ideal_wheel_speeds(sc, &truth, y[PSI_DOT]);
                 control.step_state_heading(t, &truth, y[PSI], y[PSI_DOT], ws, battery_v)
             }
             None => {
-                let ws = truth[1] / sc.plant.params.wheel_radius_m - truth[3];
-                control.step_state(t, &truth, [ws, ws], battery_v)
+                // without the yaw loop the robot may still turn (wheels of unequal radius,
+                // an initial yaw rate): each wheel is given its own speed all the same
+                let ws = ideal_wheel_speeds(sc, &truth, plant.yaw[PSI_DOT]);
+                control.step_state(t, &truth, ws, battery_v)
             }
             Some(sm) => {
                 let s = sm.sample(&mut rng, &plant, t, &applied, battery_v, false);
@@ -628,6 +624,26 @@ fn run_generic<R: Recorder>(sc: &Scenario, rec: &mut R) -> Result<(), ScenarioEr
         }
     }
     Ok(())
+}
+
+/// Each wheel's speed relative to the body `[left, right]` [rad/s] as ideal sensors give it,
+/// from the true pitch state `truth` and yaw rate `psid` [rad/s]:
+/// `(xd -+ (W/2) psid) / (r k_i) - thd` (`docs/ALGORITHMS.md` section 4.1). With equal wheels
+/// and no yaw rate both are `xd / r - thd`, computed once: the same number, bit for bit
+/// (`xd - 0` is `xd` and `r * 1` is `r`).
+#[inline(always)]
+fn ideal_wheel_speeds(sc: &Scenario, truth: &[f64; 4], psid: f64) -> [f64; 2] {
+    let r = sc.plant.params.wheel_radius_m;
+    let k = sc.plant.wheel_radius_scale;
+    if psid == 0.0 && k == [1.0; 2] {
+        let ws = truth[1] / r - truth[3];
+        return [ws, ws];
+    }
+    let v = 0.5 * sc.plant.wheel_base_m * psid;
+    [
+        (truth[1] - v) / (r * k[0]) - truth[3],
+        (truth[1] + v) / (r * k[1]) - truth[3],
+    ]
 }
 
 /// Run one scenario and keep every tick (the yaw side only when it turns:
