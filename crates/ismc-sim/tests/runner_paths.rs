@@ -250,25 +250,42 @@ fn ideal_sensors_give_each_wheel_its_own_speed_relative_to_the_body_with_or_with
     // phid_i = (xd + s_i (W/2) psid) / (r k_i) - thd, s_L = -1, s_R = +1 (section 4.1); a robot
     // turns without the yaw loop too (unequal wheels, an initial yaw rate), and its wheels
     // still turn at their own speeds
-    for yaw_loop in [true, false] {
+    // (yaw loop, initial yaw rate [rad/s], wheel radius scales, initial tilt [rad]): unequal
+    // wheels turning, with the loop and without; unequal wheels with no yaw rate at tick 0
+    // (tilted less, so that tick 0's duty is not at its limit, where both speeds give the same);
+    // equal wheels turning
+    let cases = [
+        (true, 1.0, [0.97, 1.03], 0.05),
+        (false, 1.0, [0.97, 1.03], 0.05),
+        (false, 0.0, [0.97, 1.03], 0.005),
+        (false, 1.0, [1.0, 1.0], 0.05),
+    ];
+    for (yaw_loop, yaw_rate, scale, tilt) in cases {
         let mut sc = tilted(1.0);
-        sc.plant.initial_state = [0.0, 0.1, 0.05, 0.0];
+        sc.plant.initial_state = [0.0, 0.1, tilt, 0.0];
         sc.yaw.enabled = yaw_loop;
-        sc.plant.initial_yaw_rate_radps = 1.0;
-        sc.plant.wheel_radius_scale = [0.97, 1.03];
+        sc.plant.initial_yaw_rate_radps = yaw_rate;
+        sc.plant.wheel_radius_scale = scale;
         let tr = simulate(&sc).unwrap();
         assert_eq!(tr.yaw.len(), tr.time.len());
         let r = sc.plant.params.wheel_radius_m;
         let k = sc.plant.wheel_radius_scale;
         let half_base = 0.5 * sc.plant.wheel_base_m;
         let supply = sc.drive.nominal_battery_v;
-        let max_rate = tr
-            .yaw
-            .iter()
-            .fold(0.0_f64, |m, y| m.max(y.heading[1].abs()));
-        assert!(max_rate >= 0.5, "it turns: {max_rate}");
+        assert_eq!(tr.yaw[0].heading[1], yaw_rate, "the yaw rate at tick 0");
+        if yaw_rate != 0.0 {
+            let max_rate = tr
+                .yaw
+                .iter()
+                .fold(0.0_f64, |m, y| m.max(y.heading[1].abs()));
+            assert!(max_rate >= 0.5, "it turns: {max_rate}");
+        }
         let max_thd = tr.states.iter().fold(0.0_f64, |m, s| m.max(s[3].abs()));
         assert!(max_thd > 0.01, "it pitches: {max_thd}");
+        assert!(
+            tr.duty[0][0].abs() < sc.drive.duty_max,
+            "tick 0's duty below its limit"
+        );
         for (i, s) in tr.states.iter().enumerate() {
             assert_eq!(tr.faults[i], 0, "tick {i}");
             let y = &tr.yaw[i];
@@ -286,7 +303,8 @@ fn ideal_sensors_give_each_wheel_its_own_speed_relative_to_the_body_with_or_with
                 let want = expected_duty(&sc.drive, w, wheel_nm[w], ws[w], supply);
                 assert!(
                     (tr.duty[i][w] - want).abs() < 1e-9,
-                    "yaw loop {yaw_loop}, tick {i} wheel {w}: duty {} vs {want}",
+                    "yaw loop {yaw_loop}, yaw rate {yaw_rate}, wheels {scale:?}, tick {i} wheel \
+                     {w}: duty {} vs {want}",
                     tr.duty[i][w]
                 );
             }
@@ -367,4 +385,27 @@ fn a_batch_gives_each_scenario_its_own_summary_in_order() {
     bad.period_s = -1.0;
     let err = simulate_batch(&[a, bad]).unwrap_err();
     assert_eq!(err.0, 1);
+}
+
+#[test]
+fn with_ideal_sensors_the_yaw_loop_reads_the_true_heading_and_turns_the_robot_back() {
+    // the heading reference holds 0 (`HeadingProfile::Hold`); a robot started 0.3 rad off it,
+    // at rest, is turned back by the yaw law `-(k_psi (psi - psi_ref) + k_r psid)`, which
+    // only acts if the loop is handed the true heading: without it the heading stays put
+    let mut sc = common::base(3.0);
+    sc.yaw.enabled = true;
+    sc.plant.initial_heading_rad = 0.3;
+    let tr = simulate(&sc).unwrap();
+    let first = tr.yaw.first().unwrap();
+    let last = tr.yaw.last().unwrap();
+    assert_eq!(first.heading[0], 0.3);
+    // the loop's own view of the heading is the truth, tick by tick
+    for (i, y) in tr.yaw.iter().enumerate() {
+        assert_eq!(y.heading_estimate, y.heading, "tick {i}");
+    }
+    assert!(
+        last.heading[0].abs() < 0.1 * 0.3,
+        "heading {} after 3 s",
+        last.heading[0]
+    );
 }
