@@ -22,9 +22,10 @@ use ismc_core::{
     BalanceLoop, Controller, ControllerConfig, DriveConfig, EstimatorConfig, LoopConfig, Mode,
     PhysicalParams, RefSample, ReferenceConfig, SafetyConfig, YawConfig, YawController,
 };
+use ismc_sim::plant::PSI_DOT;
 use ismc_sim::{
-    ideal_input, run, run_uses_avx2, simulate, simulate_batch, simulate_into, simulate_many,
-    BatchOptions, Plant, PlantInput, Scenario, Summary, Trace,
+    ideal_input, ideal_wheel_speeds, run, run_uses_avx2, simulate, simulate_batch, simulate_into,
+    simulate_many, BatchOptions, Plant, PlantInput, Scenario, Summary, Trace,
 };
 use serde_json::{json, Value};
 
@@ -267,9 +268,9 @@ fn bare_closed_loop_body(sc: &Scenario) -> [f64; 4] {
         let t = k as f64 * sc.period_s;
         let x = pitch_state(&plant);
         last = x;
-        // the runner's own expressions for ideal sensors and the ideal actuator
-        let ws = x[1] / sc.plant.params.wheel_radius_m - x[3];
-        let out = control.step_state(t, &x, [ws, ws], battery_v);
+        // the runner's own functions for ideal sensors and the ideal actuator
+        let ws = ideal_wheel_speeds(sc, &x, plant.yaw[PSI_DOT]);
+        let out = control.step_state(t, &x, ws, battery_v);
         let input = if out.faults != 0 {
             PlantInput::default()
         } else {

@@ -30,6 +30,7 @@ pub use config::{
 };
 pub use plant::{Plant, PlantInput};
 pub use runner::{
-    ideal_input, run, run_baseline, run_uses_avx2, simulate, simulate_batch, simulate_every,
-    simulate_into, Every, Recorder, SetpointPlayer, Summary, TickRecord, Trace, YawRecord,
+    ideal_input, ideal_wheel_speeds, run, run_baseline, run_uses_avx2, simulate, simulate_batch,
+    simulate_every, simulate_into, Every, Recorder, SetpointPlayer, Summary, TickRecord, Trace,
+    YawRecord,
 };

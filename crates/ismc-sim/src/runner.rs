@@ -626,13 +626,13 @@ fn run_generic<R: Recorder>(sc: &Scenario, rec: &mut R) -> Result<(), ScenarioEr
     Ok(())
 }
 
-/// Each wheel's speed relative to the body `[left, right]` [rad/s] as ideal sensors give it,
-/// from the true pitch state `truth` and yaw rate `psid` [rad/s]:
+/// Each wheel's speed relative to the body `[left, right]` [rad/s] as ideal sensors give it
+/// to the loop in a run of `sc`, from the true pitch state `truth` and yaw rate `psid` [rad/s]:
 /// `(xd -+ (W/2) psid) / (r k_i) - thd` (`docs/ALGORITHMS.md` section 4.1). With equal wheels
-/// and no yaw rate both are `xd / r - thd`, computed once: the same number, bit for bit
-/// (`xd - 0` is `xd` and `r * 1` is `r`).
+/// and no yaw rate both are `xd / r - thd`, computed once; the general form gives the same
+/// numbers there but for the sign of a zero (`-0 + 0` is `+0`).
 #[inline(always)]
-fn ideal_wheel_speeds(sc: &Scenario, truth: &[f64; 4], psid: f64) -> [f64; 2] {
+pub fn ideal_wheel_speeds(sc: &Scenario, truth: &[f64; 4], psid: f64) -> [f64; 2] {
     let r = sc.plant.params.wheel_radius_m;
     let k = sc.plant.wheel_radius_scale;
     if psid == 0.0 && k == [1.0; 2] {
