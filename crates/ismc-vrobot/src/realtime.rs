@@ -314,11 +314,14 @@ struct Port {
 }
 
 impl Port {
-    /// Append whatever the host has written so far to `buf`, without blocking. `EIO` (no
-    /// client attached, when the follower is not kept open) reads as nothing.
+    /// Append whatever the host has written so far to `buf`, without blocking, until `buf`
+    /// holds [`MAX_READ_PER_TICK`] bytes (the rest stays in the pty for the next tick). `EIO`
+    /// (no client attached, when the follower is not kept open) reads as nothing.
     fn read_available(&mut self, buf: &mut Vec<u8>) -> io::Result<()> {
         while buf.len() < MAX_READ_PER_TICK {
-            match self.master.read(&mut self.chunk[..]) {
+            // never past the cap: a read into the whole chunk could overshoot it by 4 095
+            let room = (MAX_READ_PER_TICK - buf.len()).min(self.chunk.len());
+            match self.master.read(&mut self.chunk[..room]) {
                 Ok(0) => break,
                 Ok(n) => {
                     buf.extend_from_slice(&self.chunk[..n]);
@@ -710,6 +713,51 @@ mod tests {
 
     const P: i64 = 1_000_000;
     const T0: i64 = 1_000_000_000_000;
+
+    #[test]
+    fn one_tick_reads_at_most_its_cap_and_leaves_the_rest_for_the_next() {
+        // a socket stands in for the pty master: the same read(2) on a non-blocking fd
+        let (mut host, robot) = std::os::unix::net::UnixStream::pair().unwrap();
+        robot.set_nonblocking(true).unwrap();
+        let sent: Vec<u8> = (0..2 * MAX_READ_PER_TICK + 100)
+            .map(|i| (i % 251) as u8)
+            .collect();
+        let writer = std::thread::spawn(move || host.write_all(&sent).map(|()| sent));
+        let mut port = Port {
+            master: File::from(OwnedFd::from(robot)),
+            follower: None,
+            io: IoStats::default(),
+            chunk: Box::new([0; 4096]),
+        };
+        let mut got = Vec::new();
+        let mut reads = 0;
+        while got.len() < 2 * MAX_READ_PER_TICK + 100 && reads < 100_000 {
+            // a tick's buffer that already holds a byte not on a chunk boundary: the old
+            // loop read whole chunks while under the cap and ended 4 095 bytes past it
+            let mut buf = vec![0xEE];
+            port.read_available(&mut buf).unwrap();
+            assert!(buf.len() <= MAX_READ_PER_TICK, "{} bytes", buf.len());
+            got.extend_from_slice(&buf[1..]);
+            reads += 1;
+            if buf.len() < MAX_READ_PER_TICK {
+                std::thread::yield_now(); // the writer has more to put in the socket
+            }
+        }
+        let sent = writer.join().unwrap().unwrap();
+        assert_eq!(got, sent, "every byte once, in order");
+        assert_eq!(port.io.bytes_in, sent.len() as u64);
+        // at the cap exactly once the socket holds enough
+        let (mut host, robot) = std::os::unix::net::UnixStream::pair().unwrap();
+        robot.set_nonblocking(true).unwrap();
+        host.write_all(&[7; 3 * 4096]).unwrap();
+        port.master = File::from(OwnedFd::from(robot));
+        let mut buf = vec![0; MAX_READ_PER_TICK - 10];
+        port.read_available(&mut buf).unwrap();
+        assert_eq!(buf.len(), MAX_READ_PER_TICK);
+        let mut rest = Vec::new();
+        port.read_available(&mut rest).unwrap();
+        assert_eq!(rest.len(), 3 * 4096 - 10);
+    }
 
     #[test]
     fn deadlines_are_absolute_and_do_not_drift() {
