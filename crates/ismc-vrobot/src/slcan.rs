@@ -65,7 +65,7 @@ pub struct SlcanStats {
     /// Frames from the host refused because the channel was closed or listen-only.
     pub refused_from_host: u64,
     /// [`SlcanAdapter::send`] calls dropped because the channel was closed (or an FD frame on
-    /// an adapter that is not FD capable).
+    /// an adapter that is not FD capable, or a frame no slcan line can carry).
     pub refused_to_host: u64,
     /// Lines answered with BELL because they could not be parsed or were not allowed.
     pub bad_lines: u64,
@@ -130,17 +130,27 @@ fn push_hex(out: &mut Vec<u8>, value: u32, digits: u32) {
 
 /// The slcan line of an 11-bit frame, without its `\r`: `t` (classic) or `d` (CAN FD, as the
 /// Python server writes the robot's frames), three hex digits of id, the DLC code, the data in
-/// upper-case hex; e.g. `t1232ABCD`.
-pub fn encode_slcan_line(frame: &CanFrame, out: &mut Vec<u8>) {
+/// upper-case hex; e.g. `t1232ABCD`. Returns `false`, appending nothing, for a frame that no
+/// such line can carry: an id above 11 bits (0x7FF) or a length that is not a legal DLC of its
+/// kind (0..=8 classic; 0..=8, 12, 16, 20, 24, 32, 48 or 64 FD). [`CanFrame`]'s constructors
+/// never make one, but its fields are public, and a line with a cut id would reach another
+/// node's id silently.
+#[must_use = "a frame that cannot be encoded appends nothing"]
+pub fn encode_slcan_line(frame: &CanFrame, out: &mut Vec<u8>) -> bool {
     let data = frame.data();
+    let Some(code) = dlc_code(usize::from(frame.len), frame.fd) else {
+        return false;
+    };
+    if u32::from(frame.id) > MAX_STD_ID {
+        return false;
+    }
     out.push(if frame.fd { b'd' } else { b't' });
     push_hex(out, u32::from(frame.id), 3);
-    // a CanFrame's length is always legal for its kind
-    let code = dlc_code(data.len(), frame.fd).unwrap_or(0);
     push_hex(out, code as u32, 1);
     for &b in data {
         push_hex(out, u32::from(b), 2);
     }
+    true
 }
 
 /// Decode the part of a frame line after its letter; `None` if malformed (the inverse of the
@@ -354,14 +364,14 @@ impl SlcanAdapter {
 
     /// Deliver a frame "received from the bus" to the host: its line (with a timestamp of
     /// `now_ms % 60000` after `Z1`) and `\r` appended to `out`. Returns `false`, appending
-    /// nothing, if the channel is closed or the frame is CAN FD on an adapter that is not FD
-    /// capable (the frame is dropped, as an adapter does).
+    /// nothing, if the channel is closed, the frame is CAN FD on an adapter that is not FD
+    /// capable (the frame is dropped, as an adapter does), or no slcan line can carry it
+    /// ([`encode_slcan_line`]).
     pub fn send(&mut self, frame: &CanFrame, now_ms: u64, out: &mut Vec<u8>) -> bool {
-        if !self.is_open || (frame.fd && !self.fd_capable) {
+        if !self.is_open || (frame.fd && !self.fd_capable) || !encode_slcan_line(frame, out) {
             self.stats.refused_to_host += 1;
             return false;
         }
-        encode_slcan_line(frame, out);
         if self.timestamps {
             push_hex(out, (now_ms % 60_000) as u32, 4);
         }
@@ -492,5 +502,39 @@ mod tests {
         let mut b = SlcanAdapter::new(false);
         feed(&mut b, b"O\r");
         assert_eq!(feed(&mut b, b"d1230\rY5\r").1, b"\x07\x07");
+    }
+
+    #[test]
+    fn a_frame_no_line_can_carry_is_refused_not_cut() {
+        // CanFrame's fields are public: an id past 11 bits would lose its top bits in the
+        // line's three hex digits (0x8A7 -> "8A7" is fine, 0x1127 -> "127" is another node's
+        // id), and a length with no DLC code has no line at all
+        let mut a = SlcanAdapter::new(true);
+        feed(&mut a, b"O\r");
+        let legal = CanFrame::classic(0x7FF, &[0xAB]).unwrap();
+        let mut wide = CanFrame::classic(0x127, &[1]).unwrap();
+        wide.id = 0x1127;
+        let mut long_classic = CanFrame::classic(0x10, &[0; 8]).unwrap();
+        long_classic.len = 9;
+        let mut odd_fd = CanFrame::fd(0x10, &[0; 12]).unwrap();
+        odd_fd.len = 13;
+        let mut out = Vec::new();
+        for (i, f) in [wide, long_classic, odd_fd].iter().enumerate() {
+            assert!(!encode_slcan_line(f, &mut out), "frame {i}");
+            assert!(out.is_empty(), "frame {i}: {out:?}");
+            assert!(!a.send(f, 0, &mut out), "frame {i}");
+            assert!(out.is_empty(), "frame {i}: {out:?}");
+            assert_eq!(a.stats.refused_to_host, i as u64 + 1);
+        }
+        // the largest legal id and an FD frame at its largest length still go through
+        assert!(a.send(&legal, 0, &mut out));
+        assert_eq!(out, b"t7FF1AB\r");
+        out.clear();
+        let full = CanFrame::fd(0x7FF, &[0x5A; 64]).unwrap();
+        assert!(encode_slcan_line(&full, &mut out));
+        let mut want = b"d7FFF".to_vec();
+        want.extend_from_slice(&b"5A".repeat(64));
+        assert_eq!(out, want);
+        assert_eq!(a.stats.frames_to_host, 1);
     }
 }

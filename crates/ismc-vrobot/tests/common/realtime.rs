@@ -53,7 +53,7 @@ pub fn slcan_runner(master: UnixStream) -> RealtimeRunner {
 pub fn push_slcan_hello(nonce: u32, lines: &mut Vec<u8>) {
     let hello = Message::Hello(Hello::new(nonce));
     for f in can_encode_message(&hello, BASE, false).unwrap().as_slice() {
-        encode_slcan_line(f, lines);
+        assert!(encode_slcan_line(f, lines), "the Hello's frames are legal");
         lines.push(b'\r');
     }
 }
