@@ -6,8 +6,14 @@
 //! Method: `n = round(x 2/pi)` by the add-and-subtract trick, `r = x - n pi/2` with pi/2 split
 //! in two (Cody-Waite; exact to ~1e-20 for `|x| < 1e5`), then Taylor polynomials of `sin r` and
 //! `cos r` on `|r| <= pi/4` (truncation below 1e-19), evaluated by Estrin's scheme, and the
-//! quadrant `n mod 4` from the low bits of the rounded sum. Error: within 2 ulp of the true value for `|x| < 1e5` (tested against
-//! `f64::sin`/`cos` below). Non-finite `x` gives NaN.
+//! quadrant `n mod 4` from the low bits of the rounded sum. Error, for `|x| < 1e5`: within
+//! 2 ulp of the true value (tested against `f64::sin`/`cos` below and in
+//! `tests/trig_kernel.rs`), except where the result is itself near 0, close to a nonzero
+//! multiple of pi/2: there what is left is the reduction's absolute error, below 1e-21, which
+//! can be many ulps of so small a result (`sin(PI)` gives 1.224646799076922e-16 for
+//! 1.2246467991473532e-16). For the plant that is an absolute error of 1e-21 in a term such
+//! as `xdot cos psi` at a heading of 90 degrees; its pitch angles go through
+//! `sin_cos_near_zero`, where `n = 0` and the reduction is exact. Non-finite `x` gives NaN.
 
 /// `2 / pi`.
 const FRAC_2_PI: f64 = core::f64::consts::FRAC_2_PI;
