@@ -407,21 +407,11 @@ impl ReferenceGenerator {
     /// Advance the live setpoint by one period at loop time `t_s` [s]: the deadman check
     /// (`t_s - last >= deadman_s` sets the target to `(0, 0)`), then one [`Shaper::step`] per
     /// channel. Nothing happens before the first setpoint.
-    // the test always inlined, the shaping out of line: a run without live setpoints (every
-    // scenario without a setpoint script) then has no call in its tick. A call, even one that
-    // returns at once, makes the caller keep every floating-point value it holds across it
-    // in memory (no XMM register survives a call), and ismc-sim's AVX2 run loses its
-    // instruction set in the callee (benches/README.md, "18 Dec")
-    #[inline(always)]
+    #[inline]
     pub fn advance_live(&mut self, t_s: f64) {
-        if self.live.active {
-            self.advance_live_active(t_s);
+        if !self.live.active {
+            return;
         }
-    }
-
-    /// [`ReferenceGenerator::advance_live`] once a setpoint has come.
-    #[inline(never)]
-    fn advance_live_active(&mut self, t_s: f64) {
         let l = self.cfg.limits;
         if t_s - self.live.last_s >= l.deadman_s {
             self.live.deadman = true;
@@ -470,10 +460,6 @@ impl ReferenceGenerator {
     }
 
     /// Planned position [m] and velocity [m/s] at time `t_s`.
-    // always inlined, as `sample` is: called out of line it is the tick's one call, and the
-    // caller keeps every floating-point value it holds in memory across a call (see
-    // `advance_live`)
-    #[inline(always)]
     pub fn plan(&self, t_s: f64) -> (f64, f64) {
         let x0 = self.cfg.start_position_m;
         match self.cfg.profile {
