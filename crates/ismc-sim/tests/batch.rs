@@ -3,48 +3,16 @@
 //! of threads.
 
 mod common;
+#[path = "common/summary.rs"]
+mod summary;
 
 use common::{base, spread};
 use ismc_core::{Mode, Switching};
 use ismc_sim::{
-    run, scalar_reason, simulate_many, simulate_many_overrides, Actuator, BatchOptions,
-    OverrideKey, Scenario, Summary, LANES,
+    scalar_reason, simulate_many, simulate_many_overrides, Actuator, BatchOptions, OverrideKey,
+    Scenario, Summary, LANES,
 };
-
-fn alone(sc: &Scenario) -> Summary {
-    let mut s = Summary::default();
-    run(sc, &mut s).expect("scenario runs");
-    s
-}
-
-/// Every field, floats by their bits (so NaN and -0 count).
-fn bits(s: &Summary) -> String {
-    let f = |v: f64| format!("{:016x}", v.to_bits());
-    let mut out = String::new();
-    for v in s.final_state.iter().chain(&s.final_x_ref) {
-        out += &f(*v);
-    }
-    for v in [
-        s.first_time_s,
-        s.last_time_s,
-        s.u_total_variation,
-        s.max_abs_theta,
-        s.max_abs_u,
-        s.mse_position,
-        s.switching_frequency_hz(),
-    ] {
-        out += &f(v);
-    }
-    out += &format!(
-        "|{}|{:?}|{}|{}|{}",
-        s.u1_sign_changes,
-        s.fallen_at_s.map(f64::to_bits),
-        s.faults,
-        s.fallen,
-        s.ticks
-    );
-    out
-}
+use summary::{alone, bits};
 
 #[test]
 fn every_summary_equals_the_single_runner_bit_for_bit() {

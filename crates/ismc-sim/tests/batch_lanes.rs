@@ -10,49 +10,16 @@
 
 #[allow(dead_code)] // only `base` is used here
 mod common;
+#[path = "common/summary.rs"]
+mod summary;
 
 use common::base;
 use ismc_core::{Feedforward, Mode, Profile, Switching};
 use ismc_sim::{
-    run, scalar_reason, simulate, simulate_many, simulate_many_overrides, Actuator, BatchOptions,
+    scalar_reason, simulate, simulate_many, simulate_many_overrides, Actuator, BatchOptions,
     Friction, OverrideKey, Push, Scenario, Summary, LANES,
 };
-
-fn alone(sc: &Scenario) -> Summary {
-    let mut s = Summary::default();
-    run(sc, &mut s).expect("scenario runs");
-    s
-}
-
-/// Every public field of a summary, floats by their bits (the private ones, the last `u` and
-/// sign of `u1` that a summary continues from, count in `Summary`'s `==`: see `same`).
-fn bits(s: &Summary) -> String {
-    let f = |v: f64| format!("{:016x} ", v.to_bits());
-    let mut out = String::new();
-    for v in s.final_state.iter().chain(&s.final_x_ref) {
-        out += &f(*v);
-    }
-    for v in [
-        s.first_time_s,
-        s.last_time_s,
-        s.u_total_variation,
-        s.max_abs_theta,
-        s.max_abs_u,
-        s.mse_position,
-        s.switching_frequency_hz(),
-    ] {
-        out += &f(v);
-    }
-    out += &format!(
-        "|{}|{:?}|{}|{}|{}",
-        s.u1_sign_changes,
-        s.fallen_at_s.map(f64::to_bits),
-        s.faults,
-        s.fallen,
-        s.ticks,
-    );
-    out
-}
+use summary::{alone, bits};
 
 /// `got` is `want`: every field, the public floats by their bits.
 #[track_caller]
