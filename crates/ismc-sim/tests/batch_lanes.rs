@@ -474,3 +474,48 @@ fn a_body_whose_tilt_lands_exactly_on_the_fall_angle_lies_down() {
         same(&got.summaries[1], &alone(&sc), "past it");
     }
 }
+
+#[test]
+fn the_back_emf_alone_saturates_a_robot_cruising_at_its_reference_speed() {
+    // an LQR robot already travelling at its ramp's speed, upright (the ramp started a second
+    // before tick 0, from where it puts the robot at 0 m then): its error is about zero, and
+    // so is its torque, and the duty is the back-EMF compensation's
+    // K_e N (xdot / r - thetadot) / V_supply plus the deadband. With duty_max below that the
+    // saturation fault trips on the back-EMF term alone; without the compensation the same
+    // robot runs on. Both as `ismc_sim::run` gives them, lane for lane.
+    let mut cruising = base(0.5);
+    let v0 = 0.5;
+    cruising.controller.mode = Mode::Lqr;
+    cruising.plant.initial_state[1] = v0;
+    cruising.reference.start_position_m = -v0;
+    cruising.reference.profile = Profile::RampHold {
+        start_s: -1.0,
+        end_s: 10.0,
+        speed_mps: v0,
+    };
+    let d = &cruising.drive;
+    let wheel_speed = v0 / cruising.plant.params.wheel_radius_m;
+    let emf_duty =
+        d.motor.back_emf_v_s_per_rad * d.motor.gear_ratio * wheel_speed / d.nominal_battery_v;
+    // the compensation alone is past the new limit by a margin the torque cannot close
+    cruising.drive.duty_max = 0.8 * (emf_duty + d.deadband_duty);
+    cruising.safety.saturation_limit_ticks = 1;
+    assert!(cruising.drive.duty_max > 2.0 * cruising.drive.deadband_duty);
+    let mut uncompensated = cruising.clone();
+    uncompensated.drive.back_emf_compensation = false;
+    let scs = [cruising, uncompensated];
+    let want: Vec<Summary> = scs.iter().map(alone).collect();
+    assert_ne!(
+        want[0].faults & ismc_core::safety::fault::SATURATION,
+        0,
+        "the back-EMF term saturates the duty"
+    );
+    assert_eq!(want[1].faults, 0, "without it the same robot runs on");
+    for o in [opts(1, true), opts(1, false)] {
+        let got = simulate_many(&scs, &o).expect("batch runs");
+        assert!(got.vectorised.iter().all(|v| *v), "{:?}", got.vectorised);
+        for (i, s) in got.summaries.iter().enumerate() {
+            same(s, &want[i], &format!("robot {i} ({o:?})"));
+        }
+    }
+}
