@@ -1143,3 +1143,61 @@ fn barely_turning_steps_match_classical_rk4() {
         }
     }
 }
+
+#[test]
+fn stage_cosines_are_exact_under_a_nearly_singular_mass_matrix() {
+    // The stage cosines enter the mass matrix's determinant `det = a c - (b cos)^2`. With a
+    // nearly massless wheel and body inertia, `det` is about 1e-4 of `b^2` (here
+    // `(m_w + I_w/r^2)(I_p + m_p l^2) + m_p I_p ~ 1e-6` against `b^2 = 0.01`), so a relative
+    // error e in a stage's cos(th) moves that stage's accelerations by about
+    // `2 b^2 / det e ~ 2e4 e`. Upright at th = 0 with |thd| = 3.8 rad/s and h = 1 ms, the
+    // stage-1 pitch acceleration is 0 (h1 = h2 = 0 at rest upright on the flat), so stages 2
+    // and 3 sit at th = +-h/2 thd = +-1.9e-3 rad: inside the series' range (section 5: "exact
+    // to below 1e-19"). A cosine off by 1e-14 there (say `cd`'s `d4 (1/24 - d2/720)` with
+    // `d2 + 1/720` for `d2 / 720`: +d4/720 = 1.8e-14) moves the speeds after the step by ~2e-10
+    // relative; rounding, amplified alike, stays below 2e4 ulp ~ 2e-12.
+    let mut cfg = PlantConfig::default();
+    cfg.params.body_mass_kg = 1.0;
+    cfg.params.com_height_m = 0.1;
+    cfg.params.wheel_mass_kg = 1e-6;
+    cfg.params.wheel_inertia_kgm2 = 1e-12;
+    cfg.params.body_inertia_kgm2 = 1e-6;
+    let oracle = Ref::new(&cfg);
+    // the amplification claimed above, from the reference's own terms
+    let det = oracle.a * oracle.c - oracle.b * oracle.b;
+    assert!(det > 0.0 && det < 2e-4 * oracle.b * oracle.b, "det {det}");
+    for thd in [3.8, -3.8, 3.0] {
+        let s = [0.0, 0.0, 0.0, thd, 0.0, 0.0];
+        let u = PlantInput::default();
+        let (ws, wy) = oracle.rk4(0.0, 1e-3, &s, &[0.0; N_YAW], &u);
+        // the plain integrator, the pitch integrator (a push, due long after this step, makes
+        // the plant not plain) and the yawing one
+        let mut pushed = cfg.clone();
+        pushed.pushes = vec![Push::Force {
+            time_s: 10.0,
+            force_n: 1.0,
+            duration_s: 1.0,
+        }];
+        for (k, (c, y)) in [
+            (cfg.clone(), [0.0; N_YAW]),
+            (pushed, [0.0; N_YAW]),
+            (cfg.clone(), [0.0, 1e-9, 0.0, 0.0]),
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            let mut plant = Plant::new(&c);
+            plant.state = s;
+            plant.yaw = y;
+            plant.rk4(0.0, 1e-3, &u);
+            let (ws, wy) = if y == [0.0; N_YAW] {
+                (ws, wy)
+            } else {
+                oracle.rk4(0.0, 1e-3, &s, &y, &u)
+            };
+            let what = format!("integrator {k}, thd {thd}");
+            assert_close_slice(&plant.state, &ws, 1e-11, &what);
+            assert_close_slice(&plant.yaw, &wy, 1e-11, &what);
+        }
+    }
+}
