@@ -730,15 +730,15 @@ mod tests {
             chunk: Box::new([0; 4096]),
         };
         let mut got = Vec::new();
-        let mut reads = 0;
-        while got.len() < 2 * MAX_READ_PER_TICK + 100 && reads < 100_000 {
+        // a bound on a hang only (a stalled VM may starve the writer for a while)
+        let give_up = std::time::Instant::now() + Duration::from_secs(60);
+        while got.len() < 2 * MAX_READ_PER_TICK + 100 && std::time::Instant::now() < give_up {
             // a tick's buffer that already holds a byte not on a chunk boundary: the old
             // loop read whole chunks while under the cap and ended 4 095 bytes past it
             let mut buf = vec![0xEE];
             port.read_available(&mut buf).unwrap();
             assert!(buf.len() <= MAX_READ_PER_TICK, "{} bytes", buf.len());
             got.extend_from_slice(&buf[1..]);
-            reads += 1;
             if buf.len() < MAX_READ_PER_TICK {
                 std::thread::yield_now(); // the writer has more to put in the socket
             }
