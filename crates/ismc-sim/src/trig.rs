@@ -153,17 +153,24 @@ mod tests {
 
     #[test]
     fn near_zero_is_sin_cos_bit_for_bit() {
-        // densely over the fast branch, across its edge at 0.785 and beyond pi/4, and the
-        // special values
+        // densely over the fast branch, both sides of its edge at 0.785 and of pi/4, beyond
+        // them, and the special values
         let mut xs: Vec<f64> = (-20_000..=20_000).map(|k| k as f64 * 5e-5).collect();
-        for edge in [NO_REDUCTION, core::f64::consts::FRAC_PI_4] {
-            let mut v = edge;
+        for edge in [
+            NO_REDUCTION,
+            core::f64::consts::FRAC_PI_4,
+            1.0,
+            core::f64::consts::PI,
+        ] {
+            let (mut below, mut above) = (edge, edge);
             for _ in 0..1000 {
-                xs.extend([v, -v]);
-                v = f64::from_bits(v.to_bits() - 1);
+                xs.extend([below, -below, above, -above]);
+                below = f64::from_bits(below.to_bits() - 1);
+                above = f64::from_bits(above.to_bits() + 1);
             }
         }
         xs.extend([0.0, -0.0, f64::NAN, f64::INFINITY, 3.0, -1e4]);
+        xs.extend([5e-324, 1e-300, 2.0, -2.5, 10.0, 1e4, -99_999.0]);
         for x in xs {
             let (a, b) = (sin_cos(x), sin_cos_near_zero(x));
             assert_eq!(

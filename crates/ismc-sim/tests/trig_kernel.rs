@@ -1,8 +1,8 @@
 //! `ismc_sim::trig` held to its module docs: `sin_cos` within 2 ulp of the true value for
 //! `|x| < 1e5` (the oracle is std's `f64::sin` / `f64::cos`, correctly rounded or within an
 //! ulp), in every quadrant, across the quadrant boundaries at odd multiples of pi/4, for
-//! negative, large, tiny and subnormal arguments and signed zeros; NaN for NaN and infinities;
-//! and `sin_cos_near_zero` equal to `sin_cos` bit for bit.
+//! negative, large, tiny and subnormal arguments and signed zeros; NaN for NaN and infinities.
+//! (`sin_cos_near_zero` equal to `sin_cos` bit for bit is `trig.rs`'s own unit test.)
 //!
 //! Near a zero of sine or cosine other than `x = 0` (a multiple of pi/2) the result is a small
 //! difference and the range reduction's own error is what is left: the docs bound it
@@ -259,26 +259,5 @@ fn sine_is_odd_and_cosine_even_and_the_squares_sum_to_one() {
         assert!(close(-sn, s, 2.0) && close(cn, c, 2.0), "{x}");
         let one = s * s + c * c;
         assert!((one - 1.0).abs() <= 4.0 * f64::EPSILON, "{x}: {one}");
-    }
-}
-
-#[test]
-fn near_zero_is_sin_cos_bit_for_bit() {
-    // its documented contract, over the fast branch, both sides of its edge at 0.785 rad and
-    // of pi/4, beyond, and the special values
-    let mut xs: Vec<f64> = uniform(20_000, 11).map(|u| (u - 0.5) * 3.2).collect();
-    for edge in [0.785, FRAC_PI_4, 1.0, PI] {
-        for d in -200..=200 {
-            xs.extend([nudge(edge, d), -nudge(edge, d)]);
-        }
-    }
-    xs.extend([5e-324, 1e-300, 2.0, -2.5, 10.0, 1e4, -99_999.0]);
-    for x in xs {
-        let (a, b) = (sin_cos(x), sin_cos_near_zero(x));
-        assert_eq!(
-            (a.0.to_bits(), a.1.to_bits()),
-            (b.0.to_bits(), b.1.to_bits()),
-            "{x:e}"
-        );
     }
 }
