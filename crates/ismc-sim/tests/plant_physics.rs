@@ -121,15 +121,8 @@ impl Ref {
 
     /// The Karnopp Coulomb parts `(Tc, Fc)` as section 4's prose states them.
     fn karnopp(&self, xd: f64, thd: f64, h: [f64; 2], co: f64) -> (f64, f64) {
-        let sg = |v: f64| {
-            if v > 0.0 {
-                1.0
-            } else if v < 0.0 {
-                -1.0
-            } else {
-                0.0
-            }
-        };
+        // the sign with sgn(0) = 0 that section 4 writes
+        let sg = ismc_core::linalg::sgn;
         let joint = self.cjc > 0.0 && thd.abs() < self.band;
         let ground = self.cgc > 0.0 && xd.abs() < self.band;
         let mut tc = self.cjc * sg(thd);
